@@ -1,0 +1,2 @@
+//! armrl
+fn main() {}

@@ -1,0 +1,271 @@
+//! The iceoryx2 services of a run, built by one function each so that every process opens
+//! them with the same options (an opener whose options differ from the creator's is refused).
+//!
+//! Service options are part of the protocol: they size the shared memory each port
+//! preallocates, so they are chosen here deliberately rather than left at iceoryx2's defaults
+//! (which allow only 2 publishers and 2 buffered samples per subscriber).
+
+use crate::{
+    BatchHeader, EpisodeStats, LearnerStats, PROTOCOL_VERSION, ReplayStatus, SampleRequest, Step,
+    Topic, WeightsHeader, service_name,
+};
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::{publish_subscribe, request_response};
+
+/// The iceoryx2 service flavour of all roles: shared memory between processes.
+pub type Ipc = ipc::Service;
+
+/// Failure to create a node or open a service.
+#[derive(Debug, thiserror::Error)]
+pub enum IpcError {
+    /// The node could not be created.
+    #[error("cannot create iceoryx2 node {name:?}: {reason}")]
+    Node {
+        /// Node name.
+        name: String,
+        /// iceoryx2's error.
+        reason: String,
+    },
+    /// The service exists with another message layout: the peer was built from another
+    /// protocol version.
+    #[error(
+        "service {service} was created by a process with another message layout (this process speaks armrl protocol v{PROTOCOL_VERSION}, type {type_name}); rebuild all processes from one version ({reason})"
+    )]
+    IncompatibleProtocol {
+        /// Service name.
+        service: String,
+        /// Our payload type name.
+        type_name: &'static str,
+        /// iceoryx2's error.
+        reason: String,
+    },
+    /// Any other failure to open or create the service.
+    #[error("cannot open iceoryx2 service {service}: {reason}")]
+    Service {
+        /// Service name.
+        service: String,
+        /// iceoryx2's error.
+        reason: String,
+    },
+    /// A port could not be created.
+    #[error("cannot create a {port} port on {service}: {reason}")]
+    Port {
+        /// Which port.
+        port: &'static str,
+        /// Service name.
+        service: String,
+        /// iceoryx2's error.
+        reason: String,
+    },
+}
+
+impl IpcError {
+    /// Wraps a port-creation error.
+    pub fn port(port: &'static str, service: &str, e: impl std::fmt::Debug) -> Self {
+        IpcError::Port {
+            port,
+            service: service.to_owned(),
+            reason: format!("{e:?}"),
+        }
+    }
+}
+
+fn service_error(service: &str, type_name: &'static str, e: impl std::fmt::Debug) -> IpcError {
+    let reason = format!("{e:?}");
+    if reason.contains("Incompatible") {
+        IpcError::IncompatibleProtocol {
+            service: service.to_owned(),
+            type_name,
+            reason,
+        }
+    } else {
+        IpcError::Service {
+            service: service.to_owned(),
+            reason,
+        }
+    }
+}
+
+/// iceoryx2 configuration shared by every process of every run: defaults, without looking
+/// for a config file.
+pub fn config() -> Config {
+    Config::default()
+}
+
+/// A node named `name`. iceoryx2's own signal handling is disabled: each role is told to
+/// stop through the shutdown flag its binary owns.
+pub fn node(name: &str) -> Result<Node<Ipc>, IpcError> {
+    let err = |e: &dyn std::fmt::Debug| IpcError::Node {
+        name: name.to_owned(),
+        reason: format!("{e:?}"),
+    };
+    let node_name: NodeName = name.try_into().map_err(|e| err(&e))?;
+    NodeBuilder::new()
+        .name(&node_name)
+        .config(&config())
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<Ipc>()
+        .map_err(|e| err(&e))
+}
+
+fn name_of(run_id: &str, topic: Topic) -> Result<(String, ServiceName), IpcError> {
+    let s = service_name(run_id, topic);
+    let n: ServiceName = s.as_str().try_into().map_err(|e| IpcError::Service {
+        service: s.clone(),
+        reason: format!("invalid service name: {e:?}"),
+    })?;
+    Ok((s, n))
+}
+
+/// Sizes that every process of a run must agree on.
+#[derive(Debug, Clone, Copy)]
+pub struct RunShape {
+    /// Actor processes (publishers of steps and episodes).
+    pub n_actors: usize,
+    /// Steps a subscriber may buffer per publisher before the publisher waits.
+    pub step_buffer: usize,
+}
+
+impl RunShape {
+    /// Extra ports kept free for observers (the supervisor, benchmarks, tests).
+    const OBSERVERS: usize = 4;
+
+    fn nodes(&self) -> usize {
+        self.n_actors + 3 + Self::OBSERVERS
+    }
+}
+
+/// The steps service: N actors publish, replay subscribes. Overflow is unsafe (off) so a full
+/// buffer makes the publisher wait or drop, as its backpressure strategy says, and no step is
+/// overwritten silently.
+pub fn steps_service(
+    node: &Node<Ipc>,
+    run_id: &str,
+    shape: &RunShape,
+) -> Result<publish_subscribe::PortFactory<Ipc, Step, ()>, IpcError> {
+    let (s, name) = name_of(run_id, Topic::Steps)?;
+    node.service_builder(&name)
+        .publish_subscribe::<Step>()
+        .max_publishers(shape.n_actors + RunShape::OBSERVERS)
+        .max_subscribers(1 + RunShape::OBSERVERS)
+        .max_nodes(shape.nodes())
+        .subscriber_max_buffer_size(shape.step_buffer)
+        .subscriber_max_borrowed_samples(2)
+        .history_size(0)
+        .enable_safe_overflow(false)
+        .open_or_create()
+        .map_err(|e| service_error(&s, type_name::<Step>(), e))
+}
+
+/// The episodes service: actors publish, the supervisor (and others) subscribe.
+pub fn episodes_service(
+    node: &Node<Ipc>,
+    run_id: &str,
+    shape: &RunShape,
+) -> Result<publish_subscribe::PortFactory<Ipc, EpisodeStats, ()>, IpcError> {
+    let (s, name) = name_of(run_id, Topic::Episodes)?;
+    node.service_builder(&name)
+        .publish_subscribe::<EpisodeStats>()
+        .max_publishers(shape.n_actors + RunShape::OBSERVERS)
+        .max_subscribers(RunShape::OBSERVERS)
+        .max_nodes(shape.nodes())
+        .subscriber_max_buffer_size(256)
+        .history_size(0)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| service_error(&s, type_name::<EpisodeStats>(), e))
+}
+
+/// The learner-stats service: the learner publishes; history 1.
+pub fn learner_stats_service(
+    node: &Node<Ipc>,
+    run_id: &str,
+    shape: &RunShape,
+) -> Result<publish_subscribe::PortFactory<Ipc, LearnerStats, ()>, IpcError> {
+    let (s, name) = name_of(run_id, Topic::LearnerStats)?;
+    node.service_builder(&name)
+        .publish_subscribe::<LearnerStats>()
+        .max_publishers(1 + RunShape::OBSERVERS)
+        .max_subscribers(RunShape::OBSERVERS)
+        .max_nodes(shape.nodes())
+        .subscriber_max_buffer_size(16)
+        .history_size(1)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| service_error(&s, type_name::<LearnerStats>(), e))
+}
+
+/// The replay-status service: replay publishes, actors and the supervisor read the newest.
+pub fn replay_status_service(
+    node: &Node<Ipc>,
+    run_id: &str,
+    shape: &RunShape,
+) -> Result<publish_subscribe::PortFactory<Ipc, ReplayStatus, ()>, IpcError> {
+    let (s, name) = name_of(run_id, Topic::ReplayStatus)?;
+    node.service_builder(&name)
+        .publish_subscribe::<ReplayStatus>()
+        .max_publishers(1 + RunShape::OBSERVERS)
+        .max_subscribers(shape.n_actors + RunShape::OBSERVERS)
+        .max_nodes(shape.nodes())
+        .subscriber_max_buffer_size(1)
+        .subscriber_max_borrowed_samples(1)
+        .history_size(1)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| service_error(&s, type_name::<ReplayStatus>(), e))
+}
+
+/// The weights service: the learner publishes the policy's flat parameters; history 1 and
+/// safe overflow, so a late or slow actor simply sees the newest.
+pub fn weights_service(
+    node: &Node<Ipc>,
+    run_id: &str,
+    shape: &RunShape,
+) -> Result<publish_subscribe::PortFactory<Ipc, [f32], WeightsHeader>, IpcError> {
+    let (s, name) = name_of(run_id, Topic::Weights)?;
+    node.service_builder(&name)
+        .publish_subscribe::<[f32]>()
+        .user_header::<WeightsHeader>()
+        .max_publishers(1 + RunShape::OBSERVERS)
+        .max_subscribers(shape.n_actors + RunShape::OBSERVERS)
+        .max_nodes(shape.nodes())
+        .subscriber_max_buffer_size(1)
+        .subscriber_max_borrowed_samples(1)
+        .history_size(1)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| service_error(&s, type_name::<WeightsHeader>(), e))
+}
+
+/// Sample requests in flight per learner.
+pub const MAX_SAMPLE_REQUESTS_IN_FLIGHT: usize = 4;
+
+/// The sample service: the learner asks, replay answers with a [`BatchHeader`] and a flat
+/// `[f32]` batch.
+pub fn sample_service(
+    node: &Node<Ipc>,
+    run_id: &str,
+    shape: &RunShape,
+) -> Result<request_response::PortFactory<Ipc, SampleRequest, (), [f32], BatchHeader>, IpcError> {
+    let (s, name) = name_of(run_id, Topic::Sample)?;
+    node.service_builder(&name)
+        .request_response::<SampleRequest, [f32]>()
+        .response_user_header::<BatchHeader>()
+        .max_servers(1)
+        .max_clients(1 + RunShape::OBSERVERS)
+        .max_nodes(shape.nodes())
+        .max_active_requests_per_client(MAX_SAMPLE_REQUESTS_IN_FLIGHT)
+        .max_loaned_requests(2)
+        .max_response_buffer_size(1)
+        .max_borrowed_responses_per_pending_response(1)
+        .enable_fire_and_forget_requests(false)
+        .enable_safe_overflow_for_requests(false)
+        .enable_safe_overflow_for_responses(false)
+        .open_or_create()
+        .map_err(|e| service_error(&s, type_name::<SampleRequest>(), e))
+}
+
+fn type_name<T: ZeroCopySend>() -> &'static str {
+    // SAFETY: `type_name` of a derived type only returns the literal given to the derive.
+    unsafe { <T as ZeroCopySend>::type_name() }
+}

@@ -1,0 +1,416 @@
+//! The armrl wire protocol: every message that crosses a process boundary, and the names of
+//! the iceoryx2 services that carry them.
+//!
+//! Every type here is `#[repr(C)]`, `ZeroCopySend` and has a `type_name` that carries
+//! [`PROTOCOL_VERSION`], so a process built from another protocol version fails to open a
+//! service with iceoryx2's `IncompatibleTypes` instead of misreading shared memory. The size of
+//! each type is pinned by a compile-time assertion: changing a layout without bumping the
+//! version does not compile.
+//!
+//! This crate is data only: constructors and accessors, no logic.
+
+use iceoryx2::prelude::ZeroCopySend;
+
+pub mod ipc;
+
+/// Version of the message layouts below. Bump it with any layout change.
+pub const PROTOCOL_VERSION: u32 = 1;
+
+/// Largest observation vector a [`Step`] can carry.
+pub const MAX_OBS_DIM: usize = 48;
+/// Largest action vector a [`Step`] can carry.
+pub const MAX_ACTION_DIM: usize = 8;
+/// Largest number of actors of one run (the size of the per-actor tables in [`ReplayStatus`]).
+pub const MAX_ACTORS: usize = 64;
+
+/// The topics of one run. Each maps to the service `armrl/<run-id>/<topic>`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Topic {
+    /// Publish-subscribe, actors → replay: one [`Step`] per env step.
+    Steps,
+    /// Request-response, learner → replay: [`SampleRequest`] answered by a [`BatchHeader`]
+    /// and a flat `[f32]` batch.
+    Sample,
+    /// Publish-subscribe, learner → actors: a [`WeightsHeader`] and the policy's flat `[f32]`
+    /// parameters; history 1, newest wins.
+    Weights,
+    /// Publish-subscribe, actors → supervisor: one [`EpisodeStats`] per finished episode.
+    Episodes,
+    /// Publish-subscribe, learner → supervisor: [`LearnerStats`].
+    LearnerStats,
+    /// Publish-subscribe, replay → actors and supervisor: [`ReplayStatus`] (insert permits of
+    /// the rate limiter, per-actor insert counts); history 1.
+    ReplayStatus,
+}
+
+impl Topic {
+    /// The topic's part of the service name.
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            Topic::Steps => "steps",
+            Topic::Sample => "sample",
+            Topic::Weights => "weights",
+            Topic::Episodes => "episodes",
+            Topic::LearnerStats => "learner-stats",
+            Topic::ReplayStatus => "replay-status",
+        }
+    }
+}
+
+/// The iceoryx2 service name of `topic` in run `run_id`: `armrl/<run-id>/<topic>`, so two
+/// runs on one host never meet.
+pub fn service_name(run_id: &str, topic: Topic) -> String {
+    format!("armrl/{run_id}/{}", topic.as_str())
+}
+
+/// The shapes an environment produces and consumes; fixed for a run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct EnvSpec {
+    /// Length of the state observation vector.
+    pub obs_dim: usize,
+    /// Length of the action vector; every component lies in [-1, 1].
+    pub action_dim: usize,
+}
+
+/// What every role of a run is told at start, beside its own config section.
+#[derive(Debug, Clone)]
+pub struct RunContext {
+    /// Run id; scopes the service names.
+    pub run_id: String,
+    /// Sizes all processes agree on.
+    pub shape: ipc::RunShape,
+    /// The environment's shapes.
+    pub spec: EnvSpec,
+    /// Transitions per sampled batch.
+    pub batch_size: usize,
+}
+
+/// Bits of [`Step::flags`].
+pub mod step_flags {
+    /// The step is the first of an episode: it carries the initial observation only
+    /// (its action, reward and discount are meaningless).
+    pub const FIRST: u32 = 1;
+    /// The step is the last of an episode (terminal if its discount is 0, truncated if 1).
+    pub const LAST: u32 = 2;
+    /// The action that led here was drawn uniformly at random, not from the policy.
+    pub const RANDOM_ACTION: u32 = 4;
+}
+
+/// One environment step as an actor publishes it (dm_env `TimeStep` shape).
+///
+/// A transition (s, a, r, discount, s') is not sent as such: replay rebuilds it from two
+/// consecutive steps of one episode (s from the earlier, the rest from the later), so each
+/// observation travels and is stored once.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("armrl.v1.Step")]
+pub struct Step {
+    /// Episode counter of this actor, from 0.
+    pub episode_id: u64,
+    /// The actor that produced the step.
+    pub actor_id: u32,
+    /// Index of the step in its episode (0 for the first).
+    pub t: u32,
+    /// Version of the policy weights that chose the action (0: no weights received yet).
+    pub weights_version: u32,
+    /// [`step_flags`] bits.
+    pub flags: u32,
+    /// Reward received for the action that led here.
+    pub reward: f32,
+    /// Discount of this step: 0 at a terminal state, 1 otherwise (also at truncation).
+    pub discount: f32,
+    /// Valid length of [`Self::observation`].
+    pub obs_dim: u16,
+    /// Valid length of [`Self::action`].
+    pub action_dim: u16,
+    /// Keeps the arrays 8-byte aligned; always 0.
+    pub reserved: u32,
+    /// The action that led to this step, in [-1, 1].
+    pub action: [f32; MAX_ACTION_DIM],
+    /// The observation after the action.
+    pub observation: [f32; MAX_OBS_DIM],
+}
+const _: () = assert!(size_of::<Step>() == 264);
+
+impl Step {
+    /// A zeroed step with the given shape.
+    pub const fn zeroed() -> Self {
+        Self {
+            episode_id: 0,
+            actor_id: 0,
+            t: 0,
+            weights_version: 0,
+            flags: 0,
+            reward: 0.0,
+            discount: 0.0,
+            obs_dim: 0,
+            action_dim: 0,
+            reserved: 0,
+            action: [0.0; MAX_ACTION_DIM],
+            observation: [0.0; MAX_OBS_DIM],
+        }
+    }
+
+    /// Is this the first step of an episode?
+    pub const fn is_first(&self) -> bool {
+        self.flags & step_flags::FIRST != 0
+    }
+
+    /// Is this the last step of an episode?
+    pub const fn is_last(&self) -> bool {
+        self.flags & step_flags::LAST != 0
+    }
+
+    /// The valid part of the observation.
+    pub fn observation(&self) -> &[f32] {
+        &self.observation[..(self.obs_dim as usize).min(MAX_OBS_DIM)]
+    }
+
+    /// The valid part of the action.
+    pub fn action(&self) -> &[f32] {
+        &self.action[..(self.action_dim as usize).min(MAX_ACTION_DIM)]
+    }
+}
+
+/// The learner's request for one batch of transitions.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("armrl.v1.SampleRequest")]
+pub struct SampleRequest {
+    /// Sequence number chosen by the learner; echoed in the [`BatchHeader`].
+    pub seq: u64,
+    /// Number of transitions wanted.
+    pub batch_size: u32,
+    /// Always 0.
+    pub reserved: u32,
+}
+const _: () = assert!(size_of::<SampleRequest>() == 16);
+
+/// Header of a sampled batch; the payload is a flat `[f32]` in the layout of
+/// [`BatchLayout`].
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[type_name("armrl.v1.BatchHeader")]
+pub struct BatchHeader {
+    /// The request's [`SampleRequest::seq`].
+    pub seq: u64,
+    /// Transitions in the batch.
+    pub batch_size: u32,
+    /// Observation length.
+    pub obs_dim: u32,
+    /// Action length.
+    pub action_dim: u32,
+    /// Always 0.
+    pub reserved: u32,
+    /// Steps in replay when the batch was drawn.
+    pub replay_size: u64,
+    /// Steps inserted into replay so far.
+    pub inserts_total: u64,
+}
+const _: () = assert!(size_of::<BatchHeader>() == 40);
+
+/// The layout of a batch's flat `[f32]` payload: `obs[B×O] | action[B×A] | reward[B] |
+/// discount[B] | next_obs[B×O]`, row-major.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct BatchLayout {
+    /// Transitions B.
+    pub batch_size: usize,
+    /// Observation length O.
+    pub obs_dim: usize,
+    /// Action length A.
+    pub action_dim: usize,
+}
+
+impl BatchLayout {
+    /// Total f32 count of the payload.
+    pub const fn len(&self) -> usize {
+        self.batch_size * (2 * self.obs_dim + self.action_dim + 2)
+    }
+
+    /// Is the payload empty?
+    pub const fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Ranges of the five blocks, in order: obs, action, reward, discount, next_obs.
+    pub const fn ranges(&self) -> [std::ops::Range<usize>; 5] {
+        let b = self.batch_size;
+        let obs_end = b * self.obs_dim;
+        let act_end = obs_end + b * self.action_dim;
+        let rew_end = act_end + b;
+        let disc_end = rew_end + b;
+        let next_end = disc_end + b * self.obs_dim;
+        [
+            0..obs_end,
+            obs_end..act_end,
+            act_end..rew_end,
+            rew_end..disc_end,
+            disc_end..next_end,
+        ]
+    }
+}
+
+/// Header of a weights message; the payload is the policy's parameters as flat `[f32]`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[type_name("armrl.v1.WeightsHeader")]
+pub struct WeightsHeader {
+    /// Monotonic version, from 1; an actor that has none acts with version 0.
+    pub version: u64,
+    /// Hash of the parameter layout (names and shapes); an actor refuses weights whose hash
+    /// differs from its own network's.
+    pub layout_hash: u64,
+    /// Learner updates done when the weights were taken.
+    pub updates: u64,
+    /// Number of f32 values in the payload.
+    pub param_count: u32,
+    /// Always 0.
+    pub reserved: u32,
+}
+const _: () = assert!(size_of::<WeightsHeader>() == 32);
+
+/// Statistics of one finished episode.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("armrl.v1.EpisodeStats")]
+pub struct EpisodeStats {
+    /// The actor's episode counter.
+    pub episode_id: u64,
+    /// Env steps this actor has sent so far, this episode included.
+    pub actor_steps_total: u64,
+    /// The actor.
+    pub actor_id: u32,
+    /// Steps in the episode.
+    pub length: u32,
+    /// Undiscounted return.
+    pub episode_return: f32,
+    /// Task metric: final distance of the object to the goal, in metres (NaN if the task has
+    /// none).
+    pub final_distance_m: f32,
+    /// Newest weights version used in the episode.
+    pub weights_version: u32,
+    /// Policy lag at the end of the episode: weights versions published by the learner but
+    /// not yet used (as far as the actor knows).
+    pub policy_lag_max: u32,
+    /// Mean wall-clock time of one control cycle (policy + env step + publish), microseconds.
+    pub cycle_time_mean_us: f32,
+    /// Longest control cycle of the episode, microseconds.
+    pub cycle_time_max_us: f32,
+}
+const _: () = assert!(size_of::<EpisodeStats>() == 48);
+
+/// Learner progress, published every few updates.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("armrl.v1.LearnerStats")]
+pub struct LearnerStats {
+    /// SAC updates done.
+    pub updates: u64,
+    /// Transitions sampled so far.
+    pub samples_total: u64,
+    /// Newest published weights version.
+    pub weights_version: u64,
+    /// `losses/qf` (sum of both critics' losses) of the last update.
+    pub critic_loss: f32,
+    /// `losses/actor` of the last update.
+    pub actor_loss: f32,
+    /// `losses/alpha` of the last update.
+    pub alpha_loss: f32,
+    /// Entropy temperature α.
+    pub alpha: f32,
+    /// Mean Q1 over the last batch.
+    pub q_mean: f32,
+    /// Mean log π(a|s) over the last batch.
+    pub log_pi_mean: f32,
+    /// Updates per second since the previous stats message.
+    pub updates_per_s: f32,
+    /// Always 0.
+    pub reserved: u32,
+}
+const _: () = assert!(size_of::<LearnerStats>() == 56);
+
+/// Replay's state as the actors and the supervisor need it; history 1, newest wins.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[type_name("armrl.v1.ReplayStatus")]
+pub struct ReplayStatus {
+    /// Steps currently stored.
+    pub size: u64,
+    /// Steps inserted since start.
+    pub inserts_total: u64,
+    /// Transitions sampled since start.
+    pub samples_total: u64,
+    /// Steps refused (non-finite values, bad shape) since start.
+    pub rejected_total: u64,
+    /// How many more inserts the rate limiter allows right now (may be ≤ 0: actors in
+    /// simulation mode wait while it is).
+    pub insert_credit: i64,
+    /// Steps inserted from each actor id.
+    pub inserts_per_actor: [u64; MAX_ACTORS],
+}
+const _: () = assert!(size_of::<ReplayStatus>() == 40 + 8 * MAX_ACTORS);
+
+impl ReplayStatus {
+    /// A zeroed status.
+    pub const fn zeroed() -> Self {
+        Self {
+            size: 0,
+            inserts_total: 0,
+            samples_total: 0,
+            rejected_total: 0,
+            insert_credit: 0,
+            inserts_per_actor: [0; MAX_ACTORS],
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn service_names_are_scoped_by_run() {
+        assert_eq!(service_name("r1", Topic::Steps), "armrl/r1/steps");
+        assert_ne!(
+            service_name("r1", Topic::Weights),
+            service_name("r2", Topic::Weights)
+        );
+    }
+
+    #[test]
+    fn type_names_carry_the_protocol_version() {
+        use iceoryx2::prelude::ZeroCopySend;
+        let v = format!(".v{PROTOCOL_VERSION}.");
+        // SAFETY: `type_name` only returns the literal given to the derive.
+        let names = unsafe {
+            [
+                <Step as ZeroCopySend>::type_name(),
+                <SampleRequest as ZeroCopySend>::type_name(),
+                <BatchHeader as ZeroCopySend>::type_name(),
+                <WeightsHeader as ZeroCopySend>::type_name(),
+                <EpisodeStats as ZeroCopySend>::type_name(),
+                <LearnerStats as ZeroCopySend>::type_name(),
+                <ReplayStatus as ZeroCopySend>::type_name(),
+            ]
+        };
+        for name in names {
+            assert!(name.contains(&v), "{name} lacks {v}");
+        }
+    }
+
+    #[test]
+    fn batch_layout_ranges_tile_the_payload() {
+        let l = BatchLayout {
+            batch_size: 4,
+            obs_dim: 3,
+            action_dim: 2,
+        };
+        let r = l.ranges();
+        assert_eq!(r[0].start, 0);
+        for w in r.windows(2) {
+            assert_eq!(w[0].end, w[1].start);
+        }
+        assert_eq!(r[4].end, l.len());
+        assert_eq!(l.len(), 4 * (3 + 2 + 1 + 1 + 3));
+    }
+}

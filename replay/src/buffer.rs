@@ -1,0 +1,421 @@
+//! The step ring: a preallocated FIFO that stores each env step once and rebuilds
+//! transitions (s, a, r, discount, s') from consecutive steps of one episode.
+//!
+//! Steps of several actors arrive interleaved, so two steps of one episode are rarely
+//! neighbours in the ring. Each slot therefore remembers the slot of its predecessor in the
+//! same episode. A *transition* is named by the slot of its later step `j`: `s` is the
+//! observation of `prev[j]`, and `a`, `r`, `discount`, `s'` are those of `j`. The set of valid
+//! transitions is kept dense (`items`, with each slot's position in it), so that uniform
+//! sampling is exact and insertion and FIFO removal are O(1).
+
+use armrl_proto::{MAX_ACTORS, Step};
+
+/// Marks "no slot".
+const NONE: u32 = u32::MAX;
+
+/// Why a step was refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum InsertError {
+    /// The step's shape is not the buffer's.
+    #[error("step from actor {actor_id} has obs_dim {obs_dim} / action_dim {action_dim}, replay expects {expected_obs} / {expected_action}")]
+    Shape {
+        /// Sender.
+        actor_id: u32,
+        /// The step's observation length.
+        obs_dim: usize,
+        /// The step's action length.
+        action_dim: usize,
+        /// Replay's observation length.
+        expected_obs: usize,
+        /// Replay's action length.
+        expected_action: usize,
+    },
+    /// The step holds a NaN or infinite value.
+    #[error("step {t} of episode {episode_id} from actor {actor_id} holds a non-finite {field}")]
+    NonFinite {
+        /// Sender.
+        actor_id: u32,
+        /// Episode of the step.
+        episode_id: u64,
+        /// Index of the step.
+        t: u32,
+        /// Which field: "observation", "action", "reward" or "discount".
+        field: &'static str,
+    },
+    /// The actor id is outside 0..MAX_ACTORS.
+    #[error("actor id {actor_id} is outside 0..{MAX_ACTORS}")]
+    ActorId {
+        /// Sender.
+        actor_id: u32,
+    },
+}
+
+/// The ring of steps and the index of the transitions it holds.
+pub struct StepRing {
+    capacity: usize,
+    obs_dim: usize,
+    action_dim: usize,
+    /// Next slot to write; also the oldest slot once the ring is full.
+    head: usize,
+    len: usize,
+    obs: Vec<f32>,
+    action: Vec<f32>,
+    reward: Vec<f32>,
+    discount: Vec<f32>,
+    /// Slot of the predecessor in the same episode, or NONE.
+    prev: Vec<u32>,
+    /// Slot of the successor in the same episode, or NONE.
+    next: Vec<u32>,
+    /// Position of the slot in `items` (as a transition end), or NONE.
+    item_pos: Vec<u32>,
+    /// Slots that end a valid transition.
+    items: Vec<u32>,
+    /// Per actor: slot of its newest step if that step may still be followed, or NONE.
+    open_tail: Vec<u32>,
+    /// Per actor: (episode id, t) of that newest step.
+    open_tail_key: Vec<(u64, u32)>,
+}
+
+impl StepRing {
+    /// A ring of `capacity` steps of the given shape; all memory is allocated here.
+    pub fn new(capacity: usize, obs_dim: usize, action_dim: usize) -> Self {
+        assert!(capacity >= 2 && capacity < NONE as usize, "capacity {capacity} out of range");
+        Self {
+            capacity,
+            obs_dim,
+            action_dim,
+            head: 0,
+            len: 0,
+            obs: vec![0.0; capacity * obs_dim],
+            action: vec![0.0; capacity * action_dim],
+            reward: vec![0.0; capacity],
+            discount: vec![0.0; capacity],
+            prev: vec![NONE; capacity],
+            next: vec![NONE; capacity],
+            item_pos: vec![NONE; capacity],
+            items: Vec::with_capacity(capacity),
+            open_tail: vec![NONE; MAX_ACTORS],
+            open_tail_key: vec![(0, 0); MAX_ACTORS],
+        }
+    }
+
+    /// Steps stored.
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    /// Is the ring empty?
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// Steps it can hold.
+    pub fn capacity(&self) -> usize {
+        self.capacity
+    }
+
+    /// Valid transitions stored (what the sampler draws from).
+    pub fn num_transitions(&self) -> usize {
+        self.items.len()
+    }
+
+    /// Observation length.
+    pub fn obs_dim(&self) -> usize {
+        self.obs_dim
+    }
+
+    /// Action length.
+    pub fn action_dim(&self) -> usize {
+        self.action_dim
+    }
+
+    /// Checks a step without storing it.
+    pub fn validate(&self, step: &Step) -> Result<(), InsertError> {
+        if step.actor_id as usize >= MAX_ACTORS {
+            return Err(InsertError::ActorId {
+                actor_id: step.actor_id,
+            });
+        }
+        if step.obs_dim as usize != self.obs_dim || step.action_dim as usize != self.action_dim {
+            return Err(InsertError::Shape {
+                actor_id: step.actor_id,
+                obs_dim: step.obs_dim as usize,
+                action_dim: step.action_dim as usize,
+                expected_obs: self.obs_dim,
+                expected_action: self.action_dim,
+            });
+        }
+        let non_finite = |field| InsertError::NonFinite {
+            actor_id: step.actor_id,
+            episode_id: step.episode_id,
+            t: step.t,
+            field,
+        };
+        if !step.observation().iter().all(|x| x.is_finite()) {
+            return Err(non_finite("observation"));
+        }
+        if !step.is_first() {
+            if !step.action().iter().all(|x| x.is_finite()) {
+                return Err(non_finite("action"));
+            }
+            if !step.reward.is_finite() {
+                return Err(non_finite("reward"));
+            }
+            if !step.discount.is_finite() {
+                return Err(non_finite("discount"));
+            }
+        }
+        Ok(())
+    }
+
+    /// Stores a step, evicting the oldest one if the ring is full (FIFO removal).
+    pub fn insert(&mut self, step: &Step) -> Result<(), InsertError> {
+        self.validate(step)?;
+        if self.len == self.capacity {
+            self.evict_oldest();
+        }
+        let j = self.head;
+        let actor = step.actor_id as usize;
+        let (o, a) = (self.obs_dim, self.action_dim);
+        self.obs[j * o..(j + 1) * o].copy_from_slice(step.observation());
+        self.action[j * a..(j + 1) * a].copy_from_slice(step.action());
+        self.reward[j] = step.reward;
+        self.discount[j] = step.discount;
+        self.prev[j] = NONE;
+        self.next[j] = NONE;
+
+        // Link to the predecessor only if it is this episode's previous step and still here.
+        let tail = self.open_tail[actor];
+        if !step.is_first()
+            && tail != NONE
+            && self.open_tail_key[actor] == (step.episode_id, step.t.wrapping_sub(1))
+        {
+            self.prev[j] = tail;
+            self.next[tail as usize] = j as u32;
+            self.item_pos[j] = self.items.len() as u32;
+            self.items.push(j as u32);
+        }
+        if step.is_last() {
+            self.open_tail[actor] = NONE;
+        } else {
+            self.open_tail[actor] = j as u32;
+            self.open_tail_key[actor] = (step.episode_id, step.t);
+        }
+
+        self.head = (self.head + 1) % self.capacity;
+        self.len += 1;
+        Ok(())
+    }
+
+    fn oldest(&self) -> usize {
+        (self.head + self.capacity - self.len) % self.capacity
+    }
+
+    fn evict_oldest(&mut self) {
+        let i = self.oldest();
+        // The oldest slot can end a transition only if its predecessor is even older, which
+        // is impossible; but its successor's transition needs it as s.
+        self.remove_item(i);
+        let succ = self.next[i];
+        if succ != NONE {
+            self.remove_item(succ as usize);
+            self.prev[succ as usize] = NONE;
+        }
+        for tail in &mut self.open_tail {
+            if *tail == i as u32 {
+                *tail = NONE;
+            }
+        }
+        self.next[i] = NONE;
+        self.prev[i] = NONE;
+        self.len -= 1;
+    }
+
+    fn remove_item(&mut self, slot: usize) {
+        let pos = self.item_pos[slot];
+        if pos == NONE {
+            return;
+        }
+        let last = *self.items.last().expect("item_pos points into items");
+        self.items.swap_remove(pos as usize);
+        if last as usize != slot {
+            self.item_pos[last as usize] = pos;
+        }
+        self.item_pos[slot] = NONE;
+    }
+
+    /// The slot that ends the `k`-th valid transition, `k < num_transitions()`.
+    pub fn transition_end(&self, k: usize) -> usize {
+        self.items[k] as usize
+    }
+
+    /// Writes transition `k` into row `row` of a batch laid out as
+    /// [`armrl_proto::BatchLayout`].
+    pub fn write_transition(&self, k: usize, row: usize, batch: &mut BatchView<'_>) {
+        let j = self.items[k] as usize;
+        let i = self.prev[j] as usize;
+        let (o, a) = (self.obs_dim, self.action_dim);
+        batch.obs[row * o..(row + 1) * o].copy_from_slice(&self.obs[i * o..(i + 1) * o]);
+        batch.action[row * a..(row + 1) * a].copy_from_slice(&self.action[j * a..(j + 1) * a]);
+        batch.reward[row] = self.reward[j];
+        batch.discount[row] = self.discount[j];
+        batch.next_obs[row * o..(row + 1) * o].copy_from_slice(&self.obs[j * o..(j + 1) * o]);
+    }
+}
+
+/// Mutable views of the five blocks of a batch.
+pub struct BatchView<'a> {
+    /// s, B×O.
+    pub obs: &'a mut [f32],
+    /// a, B×A.
+    pub action: &'a mut [f32],
+    /// r, B.
+    pub reward: &'a mut [f32],
+    /// discount, B.
+    pub discount: &'a mut [f32],
+    /// s', B×O.
+    pub next_obs: &'a mut [f32],
+}
+
+impl<'a> BatchView<'a> {
+    /// Splits a flat payload into its blocks.
+    pub fn split(payload: &'a mut [f32], layout: &armrl_proto::BatchLayout) -> Self {
+        let [r_obs, r_act, r_rew, r_disc, r_next] = layout.ranges();
+        let (obs, rest) = payload[..layout.len()].split_at_mut(r_obs.end);
+        let (action, rest) = rest.split_at_mut(r_act.len());
+        let (reward, rest) = rest.split_at_mut(r_rew.len());
+        let (discount, next_obs) = rest.split_at_mut(r_disc.len());
+        debug_assert_eq!(next_obs.len(), r_next.len());
+        Self {
+            obs,
+            action,
+            reward,
+            discount,
+            next_obs,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use armrl_proto::{BatchLayout, step_flags};
+
+    /// A step whose observation is `[tag; 2]` and action `[tag]`.
+    fn step(actor: u32, episode: u64, t: u32, last: bool, tag: f32) -> Step {
+        let mut s = Step::zeroed();
+        s.actor_id = actor;
+        s.episode_id = episode;
+        s.t = t;
+        s.obs_dim = 2;
+        s.action_dim = 1;
+        s.flags = if t == 0 { step_flags::FIRST } else { 0 } | if last { step_flags::LAST } else { 0 };
+        s.reward = tag;
+        s.discount = 1.0;
+        s.observation[..2].fill(tag);
+        s.action[0] = tag;
+        s
+    }
+
+    fn transitions(ring: &StepRing) -> Vec<(f32, f32)> {
+        let layout = BatchLayout {
+            batch_size: 1,
+            obs_dim: 2,
+            action_dim: 1,
+        };
+        let mut v: Vec<_> = (0..ring.num_transitions())
+            .map(|k| {
+                let mut buf = vec![0.0; layout.len()];
+                ring.write_transition(k, 0, &mut BatchView::split(&mut buf, &layout));
+                (buf[0], buf[2])
+            })
+            .collect();
+        v.sort_by(|a, b| a.partial_cmp(b).unwrap());
+        v
+    }
+
+    #[test]
+    fn transitions_join_consecutive_steps_of_one_episode_across_interleaved_actors() {
+        let mut ring = StepRing::new(16, 2, 1);
+        // Actors 0 and 1 interleave; tags are actor*100 + t.
+        for t in 0..3 {
+            ring.insert(&step(0, 0, t, t == 2, t as f32)).unwrap();
+            ring.insert(&step(1, 0, t, false, 100.0 + t as f32)).unwrap();
+        }
+        assert_eq!(ring.len(), 6);
+        // (s tag, a tag): s from step t-1, a from step t.
+        assert_eq!(
+            transitions(&ring),
+            vec![(0.0, 1.0), (1.0, 2.0), (100.0, 101.0), (101.0, 102.0)]
+        );
+    }
+
+    #[test]
+    fn a_new_episode_never_links_to_the_last_step_of_the_previous_one() {
+        let mut ring = StepRing::new(16, 2, 1);
+        ring.insert(&step(0, 0, 0, false, 0.0)).unwrap();
+        ring.insert(&step(0, 0, 1, true, 1.0)).unwrap();
+        ring.insert(&step(0, 1, 0, false, 10.0)).unwrap();
+        ring.insert(&step(0, 1, 1, false, 11.0)).unwrap();
+        assert_eq!(transitions(&ring), vec![(0.0, 1.0), (10.0, 11.0)]);
+    }
+
+    #[test]
+    fn a_gap_in_t_does_not_make_a_transition() {
+        let mut ring = StepRing::new(16, 2, 1);
+        ring.insert(&step(0, 0, 0, false, 0.0)).unwrap();
+        ring.insert(&step(0, 0, 2, false, 2.0)).unwrap();
+        assert_eq!(ring.num_transitions(), 0);
+    }
+
+    #[test]
+    fn fifo_eviction_drops_the_oldest_step_and_the_transition_that_needs_it() {
+        let mut ring = StepRing::new(4, 2, 1);
+        for t in 0..4 {
+            ring.insert(&step(0, 0, t, false, t as f32)).unwrap();
+        }
+        assert_eq!(ring.num_transitions(), 3);
+        ring.insert(&step(0, 0, 4, false, 4.0)).unwrap();
+        assert_eq!(ring.len(), 4);
+        // Step 0 is gone, so (0 → 1) is gone; (1→2), (2→3), (3→4) remain.
+        assert_eq!(transitions(&ring), vec![(1.0, 2.0), (2.0, 3.0), (3.0, 4.0)]);
+        for t in 5..40 {
+            ring.insert(&step(0, 0, t, false, t as f32)).unwrap();
+            assert_eq!(ring.num_transitions(), 3);
+        }
+    }
+
+    #[test]
+    fn eviction_of_an_actors_open_tail_stops_linking_to_it() {
+        let mut ring = StepRing::new(2, 2, 1);
+        ring.insert(&step(0, 0, 0, false, 0.0)).unwrap();
+        ring.insert(&step(1, 0, 0, false, 100.0)).unwrap();
+        ring.insert(&step(1, 0, 1, false, 101.0)).unwrap(); // evicts actor 0's step 0
+        ring.insert(&step(0, 0, 1, false, 1.0)).unwrap(); // its predecessor is gone
+        assert_eq!(transitions(&ring), vec![]);
+    }
+
+    #[test]
+    fn non_finite_and_misshapen_steps_are_refused_and_not_stored() {
+        let mut ring = StepRing::new(4, 2, 1);
+        let mut s = step(0, 0, 1, false, 1.0);
+        s.reward = f32::NAN;
+        assert!(matches!(
+            ring.insert(&s),
+            Err(InsertError::NonFinite { field: "reward", .. })
+        ));
+        let mut s = step(0, 0, 1, false, 1.0);
+        s.observation[1] = f32::INFINITY;
+        assert!(matches!(
+            ring.insert(&s),
+            Err(InsertError::NonFinite {
+                field: "observation",
+                ..
+            })
+        ));
+        let mut s = step(0, 0, 1, false, 1.0);
+        s.obs_dim = 3;
+        assert!(matches!(ring.insert(&s), Err(InsertError::Shape { .. })));
+        assert_eq!(ring.len(), 0);
+    }
+}

@@ -1,0 +1,61 @@
+//! armrl replay: the buffer that stores each env step once, the sampler, the FIFO remover and
+//! the `SampleToInsertRatio` rate limiter, composed as in Reverb, and the iceoryx2 service
+//! around them that actors insert into and the learner samples from.
+//!
+//! The buffer logic ([`buffer`], [`sampler`], [`rate_limiter`]) is pure and unit-tested
+//! without shared memory; [`service`] is the process loop.
+
+pub mod buffer;
+pub mod rate_limiter;
+pub mod sampler;
+mod service;
+
+pub use service::{ReplayError, ReplaySummary, run};
+
+use serde::{Deserialize, Serialize};
+
+/// The replay section of an experiment.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    /// Steps stored before the oldest is removed (default: `1000000`).
+    pub capacity: usize,
+    /// Steps inserted before the learner may sample (default: `5000`).
+    pub min_size_to_sample: u64,
+    /// Target transitions sampled per step inserted; with batch B, `B` means one update per
+    /// env step (default: `256.0`).
+    pub samples_per_insert: f64,
+    /// Allowed deviation from the target, in samples; must be at least the batch size plus
+    /// `samples_per_insert` so that one of sampling and inserting is always allowed
+    /// (default: `25600.0`, i.e. 100 updates of 256).
+    pub error_buffer: f64,
+    /// Steps a replay subscriber buffers per actor before that actor waits (default: `1024`).
+    pub step_buffer: usize,
+    /// How long the service sleeps when a poll found nothing to do, in microseconds
+    /// (default: `200`).
+    pub idle_sleep_us: u64,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Self {
+            capacity: 1_000_000,
+            min_size_to_sample: 5_000,
+            samples_per_insert: 256.0,
+            error_buffer: 25_600.0,
+            step_buffer: 1024,
+            idle_sleep_us: 200,
+        }
+    }
+}
+
+impl Config {
+    /// The rate limiter's parameters.
+    pub fn rate_limiter(&self) -> rate_limiter::RateLimiterParams {
+        rate_limiter::RateLimiterParams {
+            min_size_to_sample: self.min_size_to_sample,
+            samples_per_insert: self.samples_per_insert,
+            error_buffer: self.error_buffer,
+        }
+    }
+}

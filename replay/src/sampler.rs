@@ -1,0 +1,81 @@
+//! The uniform sampler: each valid transition in the ring is equally likely, drawn with
+//! replacement (as Reverb's `Uniform` selector).
+
+use crate::buffer::{BatchView, StepRing};
+use armrl_proto::BatchLayout;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// Draws batches uniformly from a [`StepRing`].
+pub struct UniformSampler {
+    rng: ChaCha8Rng,
+}
+
+impl UniformSampler {
+    /// A sampler whose draws are fixed by `seed`.
+    pub fn new(seed: u64) -> Self {
+        Self {
+            rng: ChaCha8Rng::seed_from_u64(seed),
+        }
+    }
+
+    /// Fills `payload` (laid out as [`BatchLayout`]) with `layout.batch_size` transitions.
+    /// Returns `false`, leaving `payload` untouched, if the ring holds no transition.
+    pub fn sample_into(&mut self, ring: &StepRing, layout: &BatchLayout, payload: &mut [f32]) -> bool {
+        let n = ring.num_transitions();
+        if n == 0 {
+            return false;
+        }
+        let mut view = BatchView::split(payload, layout);
+        for row in 0..layout.batch_size {
+            let k = self.rng.random_range(0..n);
+            ring.write_transition(k, row, &mut view);
+        }
+        true
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use armrl_proto::{Step, step_flags};
+
+    #[test]
+    fn every_transition_is_drawn_about_equally_often() {
+        let mut ring = StepRing::new(64, 1, 1);
+        for t in 0..11u32 {
+            let mut s = Step::zeroed();
+            s.t = t;
+            s.obs_dim = 1;
+            s.action_dim = 1;
+            s.flags = if t == 0 { step_flags::FIRST } else { 0 };
+            s.observation[0] = t as f32;
+            ring.insert(&s).unwrap();
+        }
+        assert_eq!(ring.num_transitions(), 10);
+        let layout = BatchLayout { batch_size: 1000, obs_dim: 1, action_dim: 1 };
+        let mut payload = vec![0.0; layout.len()];
+        let mut counts = [0usize; 10];
+        let mut sampler = UniformSampler::new(7);
+        for _ in 0..20 {
+            assert!(sampler.sample_into(&ring, &layout, &mut payload));
+            let [obs, .., next] = layout.ranges();
+            for (s, s2) in payload[obs].iter().zip(&payload[next]) {
+                assert_eq!(*s + 1.0, *s2, "s' must follow s");
+                counts[*s as usize] += 1;
+            }
+        }
+        // 20,000 draws over 10 items: each near 2,000 (binomial sd ≈ 42).
+        for c in counts {
+            assert!((1800..2200).contains(&c), "{counts:?}");
+        }
+    }
+
+    #[test]
+    fn an_empty_ring_yields_no_batch() {
+        let ring = StepRing::new(4, 1, 1);
+        let layout = BatchLayout { batch_size: 2, obs_dim: 1, action_dim: 1 };
+        let mut payload = vec![0.0; layout.len()];
+        assert!(!UniformSampler::new(0).sample_into(&ring, &layout, &mut payload));
+    }
+}
