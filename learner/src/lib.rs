@@ -1,1 +1,84 @@
-//! placeholder
+//! armrl learner: SAC on the CPU. It keeps a few sample requests in flight to replay, runs
+//! one SAC update per batch, publishes the policy's parameters (only the policy's) to the
+//! actors every few updates with a version number, and writes safetensors checkpoints.
+
+pub mod network;
+pub mod params;
+pub mod sac;
+mod service;
+
+pub use service::{LearnerError, LearnerSummary, checkpoint_path, load_policy_checkpoint, run};
+
+use serde::{Deserialize, Serialize};
+
+/// The learner section of an experiment.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    /// Hidden layer widths of the policy and of each critic (default: `[256, 256]`).
+    pub hidden: Vec<usize>,
+    /// Transitions per update (default: `256`).
+    pub batch_size: usize,
+    /// Discount γ (default: `0.99`).
+    pub gamma: f32,
+    /// Polyak coefficient τ of the target critics (default: `0.005`).
+    pub tau: f32,
+    /// Adam learning rate of the policy (default: `3e-4`).
+    pub actor_lr: f64,
+    /// Adam learning rate of the critics (default: `3e-4`).
+    pub critic_lr: f64,
+    /// Adam learning rate of log α (default: `3e-4`).
+    pub alpha_lr: f64,
+    /// Initial entropy temperature α (default: `1.0`).
+    pub init_alpha: f32,
+    /// Target entropy H̄; `null` means SAC's −|A| (default: `null`).
+    pub target_entropy: Option<f32>,
+    /// Threads of the tensor library's pool in the learner process (default: `1`; on small
+    /// shared machines more threads are often slower).
+    pub threads: usize,
+    /// Publish the policy's weights every this many updates (default: `10`).
+    pub publish_weights_every: u64,
+    /// Publish learner statistics every this many updates (default: `50`).
+    pub stats_every: u64,
+    /// Write a checkpoint every this many updates; one is always written at the end
+    /// (default: `10000`).
+    pub checkpoint_every: u64,
+    /// Checkpoints kept on disk, newest first (default: `3`).
+    pub keep_checkpoints: usize,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Self {
+            hidden: vec![256, 256],
+            batch_size: 256,
+            gamma: 0.99,
+            tau: 0.005,
+            actor_lr: 3e-4,
+            critic_lr: 3e-4,
+            alpha_lr: 3e-4,
+            init_alpha: 1.0,
+            target_entropy: None,
+            threads: 1,
+            publish_weights_every: 10,
+            stats_every: 50,
+            checkpoint_every: 10_000,
+            keep_checkpoints: 3,
+        }
+    }
+}
+
+impl Config {
+    /// The SAC hyper-parameters for an action space of `action_dim`.
+    pub fn sac_params(&self, action_dim: usize) -> sac::SacParams {
+        sac::SacParams {
+            gamma: self.gamma,
+            tau: self.tau,
+            actor_lr: self.actor_lr,
+            critic_lr: self.critic_lr,
+            alpha_lr: self.alpha_lr,
+            init_alpha: self.init_alpha,
+            target_entropy: self.target_entropy.unwrap_or(-(action_dim as f32)),
+        }
+    }
+}

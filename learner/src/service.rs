@@ -1,0 +1,419 @@
+//! The learner process loop: sample requests in flight, one SAC update per batch, weights
+//! and statistics out, checkpoints on disk.
+
+use crate::Config;
+use crate::network::Policy;
+use crate::params::{self, ParamsError};
+use crate::sac::{Batch, Sac, UpdateInfo};
+use armrl_proto::ipc::{self, IpcError, MAX_SAMPLE_REQUESTS_IN_FLIGHT};
+use armrl_proto::{BatchLayout, LearnerStats, PROTOCOL_VERSION, RunContext, SampleRequest, WeightsHeader};
+use iceoryx2::port::update_connections::UpdateConnections;
+use serde::Serialize;
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+/// Why the learner stopped with an error.
+#[derive(Debug, thiserror::Error)]
+pub enum LearnerError {
+    /// Shared-memory setup failed.
+    #[error(transparent)]
+    Ipc(#[from] IpcError),
+    /// A port operation failed while running.
+    #[error("learner: {what} failed: {reason}")]
+    Port {
+        /// The operation.
+        what: &'static str,
+        /// iceoryx2's error.
+        reason: String,
+    },
+    /// Replay sent a batch of another shape.
+    #[error("learner: replay sent a batch of {got:?}, expected {expected:?}")]
+    BatchShape {
+        /// What arrived.
+        got: BatchLayout,
+        /// What the run's shapes say.
+        expected: BatchLayout,
+    },
+    /// A loss became NaN or infinite.
+    #[error("learner: update {update} produced a non-finite loss ({info:?}); lower the learning rates or check the rewards")]
+    Diverged {
+        /// Update index.
+        update: u64,
+        /// The update's scalars.
+        info: UpdateInfo,
+    },
+    /// A checkpoint could not be written or read.
+    #[error(transparent)]
+    Checkpoint(#[from] ParamsError),
+    /// The checkpoint directory could not be created.
+    #[error("cannot create checkpoint directory {path}: {reason}")]
+    Io {
+        /// Directory.
+        path: String,
+        /// OS error.
+        reason: String,
+    },
+}
+
+fn port_err(what: &'static str, e: impl std::fmt::Debug) -> LearnerError {
+    LearnerError::Port {
+        what,
+        reason: format!("{e:?}"),
+    }
+}
+
+/// What the learner did, written to the run directory at the end.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct LearnerSummary {
+    /// SAC updates.
+    pub updates: u64,
+    /// Transitions sampled.
+    pub samples_total: u64,
+    /// Newest published weights version.
+    pub weights_version: u64,
+    /// Mean updates per second from the first update to the last.
+    pub updates_per_s: f64,
+    /// The newest checkpoint.
+    pub checkpoint: Option<PathBuf>,
+    /// Scalars of the last update.
+    pub critic_loss: f32,
+    /// See `critic_loss`.
+    pub actor_loss: f32,
+    /// α at the end.
+    pub alpha: f32,
+}
+
+/// The path of the checkpoint written after `updates` updates.
+pub fn checkpoint_path(run_dir: &Path, updates: u64) -> PathBuf {
+    run_dir
+        .join("checkpoints")
+        .join(format!("sac-{updates:010}.safetensors"))
+}
+
+fn write_checkpoint(
+    run_dir: &Path,
+    sac: &Sac,
+    config: &Config,
+    ctx: &RunContext,
+    updates: u64,
+    weights_version: u64,
+    keep: usize,
+) -> Result<PathBuf, LearnerError> {
+    let dir = run_dir.join("checkpoints");
+    std::fs::create_dir_all(&dir).map_err(|e| LearnerError::Io {
+        path: dir.display().to_string(),
+        reason: e.to_string(),
+    })?;
+    let mut tensors = BTreeMap::new();
+    params::named_tensors("actor", sac.actor(), &mut tensors);
+    params::named_tensors("critics", sac.critics(), &mut tensors);
+    params::named_tensors("target", sac.target(), &mut tensors);
+    tensors.insert("log_alpha".into(), (vec![1], vec![sac.log_alpha()]));
+    let meta: HashMap<String, String> = [
+        ("format", "armrl-sac".to_string()),
+        ("protocol_version", PROTOCOL_VERSION.to_string()),
+        ("updates", updates.to_string()),
+        ("weights_version", weights_version.to_string()),
+        ("obs_dim", ctx.spec.obs_dim.to_string()),
+        ("action_dim", ctx.spec.action_dim.to_string()),
+        (
+            "hidden",
+            config
+                .hidden
+                .iter()
+                .map(|h| h.to_string())
+                .collect::<Vec<_>>()
+                .join(","),
+        ),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_string(), v))
+    .collect();
+    let path = checkpoint_path(run_dir, updates);
+    params::write_safetensors(&path, &tensors, meta)?;
+
+    // Keep the newest `keep`.
+    if let Ok(entries) = std::fs::read_dir(&dir) {
+        let mut files: Vec<PathBuf> = entries
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| {
+                p.file_name()
+                    .and_then(|n| n.to_str())
+                    .is_some_and(|n| n.starts_with("sac-") && n.ends_with(".safetensors"))
+            })
+            .collect();
+        files.sort();
+        let n = files.len();
+        for old in files.into_iter().take(n.saturating_sub(keep.max(1))) {
+            let _ = std::fs::remove_file(old);
+        }
+    }
+    Ok(path)
+}
+
+/// Loads the policy of a checkpoint (for evaluation), checking its shapes.
+pub fn load_policy_checkpoint(
+    path: &Path,
+    obs_dim: usize,
+    hidden: &[usize],
+    action_dim: usize,
+) -> Result<Vec<f32>, ParamsError> {
+    let (tensors, _) = params::read_safetensors(path)?;
+    let device = burn::tensor::Device::flex();
+    let policy = params::load_group(
+        "actor",
+        Policy::new(obs_dim, hidden, action_dim, &device),
+        &tensors,
+        path,
+    )?;
+    Ok(params::flatten(&policy))
+}
+
+/// Runs the learner until `shutdown` is set; writes a final checkpoint.
+pub fn run(
+    config: &Config,
+    ctx: &RunContext,
+    seed: u64,
+    run_dir: &Path,
+    shutdown: &AtomicBool,
+) -> Result<LearnerSummary, LearnerError> {
+    let (obs_dim, action_dim) = (ctx.spec.obs_dim, ctx.spec.action_dim);
+    let mut sac = Sac::new(
+        config.sac_params(action_dim),
+        obs_dim,
+        action_dim,
+        &config.hidden,
+        seed,
+    );
+    let device = sac.device().clone();
+    let layout = params::layout(sac.actor());
+    let layout_hash = params::layout_hash(&layout);
+    let param_count: usize = layout.iter().map(|p| p.numel()).sum();
+
+    let node = ipc::node(&format!("armrl-learner-{}", ctx.run_id))?;
+    let sample_svc = ipc::sample_service(&node, &ctx.run_id, &ctx.shape)?;
+    let weights_svc = ipc::weights_service(&node, &ctx.run_id, &ctx.shape)?;
+    let stats_svc = ipc::learner_stats_service(&node, &ctx.run_id, &ctx.shape)?;
+    let client = sample_svc
+        .client_builder()
+        .max_active_requests(MAX_SAMPLE_REQUESTS_IN_FLIGHT)
+        .create()
+        .map_err(|e| IpcError::port("client", "sample", e))?;
+    let weights_pub = weights_svc
+        .publisher_builder()
+        .initial_max_slice_len(param_count)
+        .max_loaned_samples(1)
+        .create()
+        .map_err(|e| IpcError::port("publisher", "weights", e))?;
+    let stats_pub = stats_svc
+        .publisher_builder()
+        .create()
+        .map_err(|e| IpcError::port("publisher", "learner-stats", e))?;
+
+    let expected = BatchLayout {
+        batch_size: config.batch_size,
+        obs_dim,
+        action_dim,
+    };
+    let mut weights_version = 0u64;
+    let mut updates = 0u64;
+    let mut samples_total = 0u64;
+    let mut seq = 0u64;
+    let mut last = UpdateInfo::default();
+    let mut first_update: Option<Instant> = None;
+    let mut stats_clock = (Instant::now(), 0u64);
+
+    let publish_weights = |sac: &Sac, version: u64, updates: u64| -> Result<(), LearnerError> {
+        let flat = params::flatten(sac.actor());
+        let mut sample = weights_pub
+            .loan_slice_uninit(flat.len())
+            .map_err(|e| port_err("loan weights", e))?;
+        *sample.user_header_mut() = WeightsHeader {
+            version,
+            layout_hash,
+            updates,
+            param_count: flat.len() as u32,
+            reserved: 0,
+        };
+        sample
+            .write_from_slice(&flat)
+            .send()
+            .map_err(|e| port_err("publish weights", e))?;
+        Ok(())
+    };
+    // Version 1 is the initial policy, so actors past `learning_starts` act with the same
+    // untrained policy SAC starts from rather than waiting for the first update.
+    weights_version += 1;
+    publish_weights(&sac, weights_version, 0)?;
+
+    let mut in_flight = Vec::with_capacity(MAX_SAMPLE_REQUESTS_IN_FLIGHT);
+    let mut last_weights_refresh = Instant::now();
+    while !shutdown.load(Ordering::Relaxed) {
+        // Keep the pipeline full so replay prepares the next batch during an update.
+        while in_flight.len() < MAX_SAMPLE_REQUESTS_IN_FLIGHT {
+            let pending = client
+                .send_copy(SampleRequest {
+                    seq,
+                    batch_size: config.batch_size as u32,
+                    reserved: 0,
+                })
+                .map_err(|e| port_err("send sample request", e))?;
+            seq += 1;
+            if pending.number_of_server_connections() == 0 {
+                break; // replay not connected yet: the request went nowhere
+            }
+            in_flight.push(pending);
+        }
+
+        let mut batch = None;
+        let mut i = 0;
+        while i < in_flight.len() {
+            match in_flight[i].receive().map_err(|e| port_err("receive batch", e))? {
+                Some(response) => {
+                    let h = *response.user_header();
+                    let got = BatchLayout {
+                        batch_size: h.batch_size as usize,
+                        obs_dim: h.obs_dim as usize,
+                        action_dim: h.action_dim as usize,
+                    };
+                    if got != expected || response.payload().len() != expected.len() {
+                        return Err(LearnerError::BatchShape { got, expected });
+                    }
+                    let payload = response.payload();
+                    let r = expected.ranges();
+                    batch = Some(Batch::from_slices(
+                        r.map(|range| &payload[range]),
+                        config.batch_size,
+                        obs_dim,
+                        action_dim,
+                        &device,
+                    ));
+                    drop(response);
+                    in_flight.swap_remove(i);
+                    break;
+                }
+                None if !in_flight[i].is_connected() => {
+                    in_flight.swap_remove(i);
+                }
+                None => i += 1,
+            }
+        }
+
+        let Some(batch) = batch else {
+            // Keep a rarely-updated weights service delivering its history to late actors.
+            if last_weights_refresh.elapsed() > Duration::from_millis(100) {
+                weights_pub
+                    .update_connections()
+                    .map_err(|e| port_err("update connections", e))?;
+                last_weights_refresh = Instant::now();
+            }
+            std::thread::sleep(Duration::from_micros(200));
+            continue;
+        };
+
+        // Ask for the next batch before computing on this one.
+        if in_flight.len() < MAX_SAMPLE_REQUESTS_IN_FLIGHT {
+            let pending = client
+                .send_copy(SampleRequest {
+                    seq,
+                    batch_size: config.batch_size as u32,
+                    reserved: 0,
+                })
+                .map_err(|e| port_err("send sample request", e))?;
+            seq += 1;
+            in_flight.push(pending);
+        }
+
+        first_update.get_or_insert_with(Instant::now);
+        last = sac.update(&batch);
+        updates += 1;
+        samples_total += config.batch_size as u64;
+        if !(last.critic_loss.is_finite() && last.actor_loss.is_finite() && last.alpha.is_finite()) {
+            return Err(LearnerError::Diverged {
+                update: updates,
+                info: last,
+            });
+        }
+
+        if updates % config.publish_weights_every == 0 {
+            weights_version += 1;
+            publish_weights(&sac, weights_version, updates)?;
+            last_weights_refresh = Instant::now();
+        }
+        if updates % config.stats_every == 0 {
+            let (t0, u0) = stats_clock;
+            let dt = t0.elapsed().as_secs_f64().max(1e-9);
+            stats_pub
+                .send_copy(LearnerStats {
+                    updates,
+                    samples_total,
+                    weights_version,
+                    critic_loss: last.critic_loss,
+                    actor_loss: last.actor_loss,
+                    alpha_loss: last.alpha_loss,
+                    alpha: last.alpha,
+                    q_mean: last.q_mean,
+                    log_pi_mean: last.log_pi_mean,
+                    updates_per_s: ((updates - u0) as f64 / dt) as f32,
+                    reserved: 0,
+                })
+                .map_err(|e| port_err("publish stats", e))?;
+            stats_clock = (Instant::now(), updates);
+        }
+        if updates % config.checkpoint_every == 0 {
+            write_checkpoint(
+                run_dir,
+                &sac,
+                config,
+                ctx,
+                updates,
+                weights_version,
+                config.keep_checkpoints,
+            )?;
+        }
+    }
+
+    let checkpoint = Some(write_checkpoint(
+        run_dir,
+        &sac,
+        config,
+        ctx,
+        updates,
+        weights_version,
+        config.keep_checkpoints,
+    )?);
+    let updates_per_s = first_update.map_or(0.0, |t| updates as f64 / t.elapsed().as_secs_f64().max(1e-9));
+    Ok(LearnerSummary {
+        updates,
+        samples_total,
+        weights_version,
+        updates_per_s,
+        checkpoint,
+        critic_loss: last.critic_loss,
+        actor_loss: last.actor_loss,
+        alpha: last.alpha,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn checkpoint_names_sort_by_update() {
+        let d = Path::new("/r");
+        let a = checkpoint_path(d, 99);
+        let b = checkpoint_path(d, 100);
+        assert!(a < b);
+    }
+
+    #[test]
+    fn checkpoint_groups_cover_every_network() {
+        let device = burn::tensor::Device::flex();
+        let q = crate::network::TwinQ::new(2, &[3], 1, &device);
+        let names: Vec<_> = params::layout(&q).into_iter().map(|p| p.name).collect();
+        assert!(names.iter().any(|n| n.starts_with("q1.")) && names.iter().any(|n| n.starts_with("q2.")));
+    }
+}
