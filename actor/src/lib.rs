@@ -1,1 +1,7 @@
-//! placeholder
+//! armrl actors: robot models (URDF), environments, controllers, and the actor loop that
+//! steps an environment, streams every step to replay and picks up new policy weights
+//! without ever blocking the control loop.
+
+pub mod control;
+pub mod env;
+pub mod robot;

@@ -1,0 +1,54 @@
+//! The environment interface (dm_env's shape) and the tasks.
+//!
+//! A transition carries `discount` (0 at a terminal state, 1 otherwise, including at
+//! truncation by the time limit), never a bare `done`.
+
+pub mod pusher;
+
+use armrl_proto::EnvSpec;
+
+/// Where a time step is in its episode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StepType {
+    /// The first step: observation only.
+    First,
+    /// A step inside the episode.
+    Mid,
+    /// The last step (terminal if discount is 0, truncated if 1).
+    Last,
+}
+
+/// What `reset` and `step` return.
+#[derive(Debug, Clone, Copy)]
+pub struct TimeStep<'a> {
+    /// Position in the episode.
+    pub step_type: StepType,
+    /// Reward for the action that led here (0 on the first step).
+    pub reward: f32,
+    /// Discount of this step.
+    pub discount: f32,
+    /// The observation.
+    pub observation: &'a [f32],
+}
+
+/// Task metrics of the episode so far.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct EpisodeMetrics {
+    /// Distance of the object to the goal, metres (NaN if the task has none).
+    pub object_goal_distance_m: f32,
+}
+
+/// An episodic environment with actions in [-1, 1].
+pub trait Env {
+    /// Shapes.
+    fn spec(&self) -> EnvSpec;
+    /// Starts an episode whose randomness is fixed by `seed`.
+    fn reset(&mut self, seed: u64) -> TimeStep<'_>;
+    /// Applies `action` (each component in [-1, 1]; values outside are clipped) for one
+    /// control period.
+    fn step(&mut self, action: &[f32]) -> TimeStep<'_>;
+    /// Metrics of the current episode.
+    fn metrics(&self) -> EpisodeMetrics;
+    /// Control period, seconds.
+    fn control_dt_s(&self) -> f32;
+}

@@ -1,0 +1,540 @@
+//! The pusher task of seed 001: a 6-DoF arm with a thin stick pushes a cube on a table from a
+//! random start to a fixed goal.
+//!
+//! Scene: the table top is the plane z = 0, the arm's base stands on it at `base_xyz_m`, the
+//! object starts uniformly in radius r ∈ [0, `object_start_radius_m`] and angle θ ∈ [0, 2π)
+//! around the origin, the goal is fixed at `goal_xy_m`. Reward (eq. 17), with distances in
+//! centimetres so that the paper's decay d = 0.01 keeps its meaning:
+//! r = c (exp(−d ‖x_obj − x_ee‖²) − 1) + c (exp(−d ‖x_goal − x_obj‖²) − 1).
+
+use crate::control::JointVelocity;
+use crate::env::{Env, EpisodeMetrics, StepType, TimeStep};
+use crate::robot::{RobotError, RobotInstance, RobotModel};
+use armrl_proto::EnvSpec;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rapier3d::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
+
+/// The object to push.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ObjectKind {
+    /// A cube of `cube_side_m`.
+    Cube,
+}
+
+/// How actions drive the arm.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ControlMode {
+    /// Target joint velocities through rapier's joint motors.
+    JointVelocity,
+}
+
+/// The arm's configuration at reset.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StartConfig {
+    /// Every joint at the middle of its range.
+    Far,
+    /// The end-effector `near_height_m` above the origin, pointing down.
+    Near,
+}
+
+/// Observation features.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Features {
+    /// Object position (3), joint positions normalised to [-1, 1], their sines and cosines.
+    Simple,
+}
+
+/// The pusher task's configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PusherConfig {
+    /// URDF of the arm; relative paths are resolved against the experiment file; `null`
+    /// means the built-in UR5-class arm with a stick (default: `null`).
+    pub urdf: Option<PathBuf>,
+    /// Link whose origin is the end-effector point (default: `"stick"`, the stick's tip).
+    pub end_effector_link: String,
+    /// Object (default: `cube`).
+    pub object: ObjectKind,
+    /// Control mode (default: `joint_velocity`).
+    pub control: ControlMode,
+    /// Start configuration (default: `near`).
+    pub start: StartConfig,
+    /// Observation features (default: `simple`).
+    pub features: Features,
+    /// Control steps per episode (default: `300`).
+    pub episode_steps: u32,
+    /// Control frequency, Hz (default: `50.0`).
+    pub control_hz: f32,
+    /// Physics steps per control step (default: `4`, i.e. 5 ms at 50 Hz: the cube rests and
+    /// slides without jitter; see `armrl bench env`).
+    pub physics_substeps: u32,
+    /// Position of the arm's base on the table, m (default: `[-0.45, 0.0, 0.0]`).
+    pub base_xyz_m: [f32; 3],
+    /// Goal of the object's centre on the table, m (default: `[0.0, 0.15]`).
+    pub goal_xy_m: [f32; 2],
+    /// Radius of the object's start circle around the origin, m (default: `0.075`).
+    pub object_start_radius_m: f32,
+    /// Side of the cube, m (default: `0.04`).
+    pub cube_side_m: f32,
+    /// Sliding friction of object and table (default: `1.0`).
+    pub friction: f32,
+    /// Height of the end-effector above the origin in the near start, m (default: `0.06`).
+    pub near_height_m: f32,
+    /// Reward scale c of eq. 17 (default: `1.0`).
+    pub reward_scale_c: f32,
+    /// Reward decay d of eq. 17, per cm² (default: `0.01`).
+    pub reward_decay_d_per_cm2: f32,
+    /// Joint speed at action ±1, rad/s, capped by the URDF velocity limits (default: `1.0`).
+    pub max_joint_speed_rad_s: f32,
+    /// Gain of the joint velocity motors, 1/s (default: `50000.0`: stiff tracking, so a
+    /// joint commanded to rest drifts less than 0.02 rad in 2 s under gravity; the effort
+    /// limits still cap the torque).
+    pub motor_gain_per_s: f32,
+}
+
+impl Default for PusherConfig {
+    fn default() -> Self {
+        Self {
+            urdf: None,
+            end_effector_link: "stick".into(),
+            object: ObjectKind::Cube,
+            control: ControlMode::JointVelocity,
+            start: StartConfig::Near,
+            features: Features::Simple,
+            episode_steps: 300,
+            control_hz: 50.0,
+            physics_substeps: 4,
+            base_xyz_m: [-0.45, 0.0, 0.0],
+            goal_xy_m: [0.0, 0.15],
+            object_start_radius_m: 0.075,
+            cube_side_m: 0.04,
+            friction: 1.0,
+            near_height_m: 0.06,
+            reward_scale_c: 1.0,
+            reward_decay_d_per_cm2: 0.01,
+            max_joint_speed_rad_s: 1.0,
+            motor_gain_per_s: 50000.0,
+        }
+    }
+}
+
+/// A configuration value out of range.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{key} = {value}: {expected}")]
+pub struct InvalidValue {
+    /// Dotted key below the pusher section, e.g. `control_hz`.
+    pub key: &'static str,
+    /// The value given.
+    pub value: String,
+    /// What is allowed.
+    pub expected: String,
+}
+
+impl PusherConfig {
+    /// Checks the ranges of every numeric field.
+    pub fn validate(&self) -> Result<(), InvalidValue> {
+        let positive: [(&'static str, f32); 7] = [
+            ("control_hz", self.control_hz),
+            ("cube_side_m", self.cube_side_m),
+            ("friction", self.friction),
+            ("reward_scale_c", self.reward_scale_c),
+            ("reward_decay_d_per_cm2", self.reward_decay_d_per_cm2),
+            ("max_joint_speed_rad_s", self.max_joint_speed_rad_s),
+            ("motor_gain_per_s", self.motor_gain_per_s),
+        ];
+        for (key, value) in positive {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(InvalidValue {
+                    key,
+                    value: value.to_string(),
+                    expected: "must be a finite number > 0".into(),
+                });
+            }
+        }
+        let counts: [(&'static str, u32, u32); 2] = [
+            ("episode_steps", self.episode_steps, 100_000),
+            ("physics_substeps", self.physics_substeps, 100),
+        ];
+        for (key, value, max) in counts {
+            if value == 0 || value > max {
+                return Err(InvalidValue {
+                    key,
+                    value: value.to_string(),
+                    expected: format!("must be in 1..={max}"),
+                });
+            }
+        }
+        if !(self.object_start_radius_m >= 0.0 && self.object_start_radius_m < 0.5) {
+            return Err(InvalidValue {
+                key: "object_start_radius_m",
+                value: self.object_start_radius_m.to_string(),
+                expected: "must be in [0, 0.5)".into(),
+            });
+        }
+        if !(self.near_height_m > 0.0 && self.near_height_m < 0.5) {
+            return Err(InvalidValue {
+                key: "near_height_m",
+                value: self.near_height_m.to_string(),
+                expected: "must be in (0, 0.5)".into(),
+            });
+        }
+        Ok(())
+    }
+
+    /// Length of the observation vector for `dof` joints.
+    pub fn obs_dim(&self, dof: usize) -> usize {
+        match self.features {
+            Features::Simple => 3 + 3 * dof,
+        }
+    }
+}
+
+/// Errors of building the task.
+#[derive(Debug, thiserror::Error)]
+pub enum PusherError {
+    /// The robot could not be loaded.
+    #[error(transparent)]
+    Robot(#[from] RobotError),
+    /// A value is out of range.
+    #[error("pusher: {0}")]
+    Invalid(#[from] InvalidValue),
+    /// The near start could not be reached.
+    #[error("pusher: the near start ({near_height_m} m above the origin) is out of reach of {robot}: inverse kinematics ended {error_m:.3} m away")]
+    Unreachable {
+        /// Height asked.
+        near_height_m: f32,
+        /// Robot.
+        robot: String,
+        /// Remaining distance.
+        error_m: f32,
+    },
+}
+
+/// The pusher environment.
+pub struct Pusher {
+    cfg: PusherConfig,
+    model: RobotModel,
+    world: PhysicsWorld,
+    robot: RobotInstance,
+    object: RigidBodyHandle,
+    controller: JointVelocity,
+    q_start: Vec<f32>,
+    t: u32,
+    obs: Vec<f32>,
+    q: Vec<f32>,
+}
+
+impl Pusher {
+    /// Builds the task (loads the robot, solves the start configuration).
+    pub fn new(cfg: &PusherConfig) -> Result<Self, PusherError> {
+        cfg.validate()?;
+        let model = RobotModel::load(cfg.urdf.as_deref(), &cfg.end_effector_link)?;
+        let controller = JointVelocity::new(&model, cfg.max_joint_speed_rad_s, cfg.motor_gain_per_s);
+        let far: Vec<f32> = model.joints.iter().map(|j| j.mid()).collect();
+        let (world, robot, object) = build_world(cfg, &model, [0.0, 0.0]);
+        let q_start = match cfg.start {
+            StartConfig::Far => far,
+            StartConfig::Near => near_start(cfg, &model, &world, &robot, &far)?,
+        };
+        let dof = model.dof();
+        let mut env = Self {
+            obs: vec![0.0; cfg.obs_dim(dof)],
+            q: vec![0.0; dof],
+            cfg: cfg.clone(),
+            model,
+            world,
+            robot,
+            object,
+            controller,
+            q_start,
+            t: 0,
+        };
+        env.reset(0);
+        Ok(env)
+    }
+
+    /// The robot model.
+    pub fn model(&self) -> &RobotModel {
+        &self.model
+    }
+
+    /// The arm's joint positions at reset.
+    pub fn start_positions(&self) -> &[f32] {
+        &self.q_start
+    }
+
+    /// The rapier world (for inspection and rendering).
+    pub fn world(&self) -> &PhysicsWorld {
+        &self.world
+    }
+
+    /// The end-effector position, m.
+    pub fn ee_position(&self) -> Vector {
+        self.robot.ee_pose(&self.world).translation
+    }
+
+    /// The object's centre, m.
+    pub fn object_position(&self) -> Vector {
+        self.world.bodies[self.object].translation()
+    }
+
+    /// The goal, m (at the object's resting height).
+    pub fn goal_position(&self) -> Vector {
+        Vector::new(self.cfg.goal_xy_m[0], self.cfg.goal_xy_m[1], 0.5 * self.cfg.cube_side_m)
+    }
+
+    /// Eq. 17 for both terms.
+    fn reward(&self) -> f32 {
+        let (c, d) = (self.cfg.reward_scale_c, self.cfg.reward_decay_d_per_cm2);
+        let term = |a: Vector, b: Vector| {
+            let dist_cm = (a - b).length() * 100.0;
+            c * ((-d * dist_cm * dist_cm).exp() - 1.0)
+        };
+        let x = self.object_position();
+        term(x, self.ee_position()) + term(self.goal_position(), x)
+    }
+
+    fn observe(&mut self) {
+        self.robot.positions(&self.world, &mut self.q);
+        let x = self.object_position();
+        let n = self.q.len();
+        let o = &mut self.obs;
+        o[..3].copy_from_slice(&[x.x, x.y, x.z]);
+        for (i, (q, j)) in self.q.iter().zip(&self.model.joints).enumerate() {
+            o[3 + i] = j.normalise(*q);
+            o[3 + n + i] = q.sin();
+            o[3 + 2 * n + i] = q.cos();
+        }
+    }
+}
+
+/// A fresh world: table, arm at rest in its zero configuration, object at `object_xy`.
+fn build_world(
+    cfg: &PusherConfig,
+    model: &RobotModel,
+    object_xy: [f32; 2],
+) -> (PhysicsWorld, RobotInstance, RigidBodyHandle) {
+    let mut world = PhysicsWorld::new();
+    world.gravity = Vector::new(0.0, 0.0, -9.81);
+    world.integration_parameters.dt = 1.0 / (cfg.control_hz * cfg.physics_substeps as f32);
+    // The table: a slab whose top is z = 0.
+    world.insert(
+        RigidBodyBuilder::fixed().translation(Vector::new(0.0, 0.0, -0.05)),
+        ColliderBuilder::cuboid(1.0, 1.0, 0.05).friction(cfg.friction),
+    );
+    let [bx, by, bz] = cfg.base_xyz_m;
+    let robot = model.insert(&mut world, Pose::from_translation(Vector::new(bx, by, bz)));
+    // Rapier's default multibody joint damping would fight the motors; the motors alone
+    // shape the joint dynamics.
+    if let Some((mb, _)) = world.multibody_joints.get_mut(robot.joints[0]) {
+        mb.damping_mut().fill(0.0);
+    }
+    let h = 0.5 * cfg.cube_side_m;
+    let (object, _) = world.insert(
+        RigidBodyBuilder::dynamic().translation(Vector::new(object_xy[0], object_xy[1], h)),
+        ColliderBuilder::cuboid(h, h, h).friction(cfg.friction).density(1000.0),
+    );
+    (world, robot, object)
+}
+
+/// Joint positions that put the end-effector `near_height_m` above the origin, pointing down.
+fn near_start(
+    cfg: &PusherConfig,
+    model: &RobotModel,
+    world: &PhysicsWorld,
+    robot: &RobotInstance,
+    far: &[f32],
+) -> Result<Vec<f32>, PusherError> {
+    // The stick points along its link's +y: turn +y to world −z.
+    let rotation = Rotation::from_rotation_arc(Vector::Y, -Vector::Z);
+    let target = Pose::from_parts(Vector::new(0.0, 0.0, cfg.near_height_m), rotation);
+    // Start from an elbow-up pose leaning toward the table.
+    let mut q0 = far.to_vec();
+    if q0.len() >= 3 {
+        q0[1] = far[1] + 0.6;
+        q0[2] = 1.2;
+    }
+    let q = robot.inverse_kinematics(world, model, &q0, &target);
+    let mut probe = PhysicsWorld::new();
+    let r = model.insert(&mut probe, *world.bodies[robot.link_bodies[0]].position());
+    r.set_positions(&mut probe, &q);
+    let error_m = (r.ee_pose(&probe).translation - target.translation).length();
+    let within_limits = q
+        .iter()
+        .zip(&model.joints)
+        .all(|(q, j)| *q >= j.lower && *q <= j.upper);
+    if error_m > 0.005 || !within_limits {
+        return Err(PusherError::Unreachable {
+            near_height_m: cfg.near_height_m,
+            robot: model.source_name.clone(),
+            error_m,
+        });
+    }
+    Ok(q)
+}
+
+/// SplitMix64: a well-mixed 64-bit hash, for deriving seeds.
+pub fn mix_seed(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9e37_79b9_7f4a_7c15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
+}
+
+impl Env for Pusher {
+    fn spec(&self) -> EnvSpec {
+        EnvSpec {
+            obs_dim: self.obs.len(),
+            action_dim: self.model.dof(),
+        }
+    }
+
+    fn reset(&mut self, seed: u64) -> TimeStep<'_> {
+        let mut rng = ChaCha8Rng::seed_from_u64(mix_seed(seed));
+        let r = rng.random_range(0.0..=self.cfg.object_start_radius_m);
+        let theta = rng.random_range(0.0..std::f32::consts::TAU);
+        let (world, robot, object) =
+            build_world(&self.cfg, &self.model, [r * theta.cos(), r * theta.sin()]);
+        self.world = world;
+        self.robot = robot;
+        self.object = object;
+        self.robot.set_positions(&mut self.world, &self.q_start);
+        self.controller
+            .apply(&vec![0.0; self.model.dof()], &self.robot, &self.model, &mut self.world);
+        self.t = 0;
+        self.observe();
+        TimeStep {
+            step_type: StepType::First,
+            reward: 0.0,
+            discount: 1.0,
+            observation: &self.obs,
+        }
+    }
+
+    fn step(&mut self, action: &[f32]) -> TimeStep<'_> {
+        self.controller.apply(action, &self.robot, &self.model, &mut self.world);
+        for _ in 0..self.cfg.physics_substeps {
+            self.world.step();
+        }
+        self.t += 1;
+        self.observe();
+        let reward = self.reward();
+        TimeStep {
+            step_type: if self.t >= self.cfg.episode_steps { StepType::Last } else { StepType::Mid },
+            reward,
+            discount: 1.0,
+            observation: &self.obs,
+        }
+    }
+
+    fn metrics(&self) -> EpisodeMetrics {
+        EpisodeMetrics {
+            object_goal_distance_m: (self.object_position() - self.goal_position()).length(),
+        }
+    }
+
+    fn control_dt_s(&self) -> f32 {
+        1.0 / self.cfg.control_hz
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn run(env: &mut Pusher, seed: u64, steps: usize) -> Vec<u32> {
+        let mut bits: Vec<u32> = env.reset(seed).observation.iter().map(|x| x.to_bits()).collect();
+        for t in 0..steps {
+            let a: Vec<f32> = (0..6).map(|i| ((t * 7 + i * 3) % 11) as f32 / 5.0 - 1.0).collect();
+            let ts = env.step(&a);
+            bits.extend(ts.observation.iter().map(|x| x.to_bits()));
+            bits.push(ts.reward.to_bits());
+        }
+        bits
+    }
+
+    #[test]
+    fn same_seed_and_actions_give_bit_identical_states() {
+        let cfg = PusherConfig::default();
+        let mut a = Pusher::new(&cfg).unwrap();
+        let mut b = Pusher::new(&cfg).unwrap();
+        let ra = run(&mut a, 42, 60);
+        assert_eq!(ra, run(&mut b, 42, 60));
+        // The same env object, reset again, replays the episode too.
+        assert_eq!(ra, run(&mut a, 42, 60));
+        assert_ne!(ra, run(&mut b, 43, 60));
+    }
+
+    #[test]
+    fn near_start_puts_the_stick_tip_above_the_origin() {
+        let env = Pusher::new(&PusherConfig::default()).unwrap();
+        let ee = env.ee_position();
+        assert!(ee.x.abs() < 0.005 && ee.y.abs() < 0.005, "{ee:?}");
+        assert!((ee.z - 0.06).abs() < 0.005, "{ee:?}");
+    }
+
+    #[test]
+    fn episodes_last_300_steps_and_objects_start_in_the_circle() {
+        let mut env = Pusher::new(&PusherConfig::default()).unwrap();
+        for seed in 0..20 {
+            env.reset(seed);
+            let p = env.object_position();
+            assert!((p.x * p.x + p.y * p.y).sqrt() <= 0.075 + 1e-6);
+        }
+        env.reset(0);
+        let zero = [0.0; 6];
+        for t in 1..=300 {
+            let ts = env.step(&zero);
+            assert_eq!(ts.step_type == StepType::Last, t == 300);
+            assert_eq!(ts.discount, 1.0);
+            assert!(ts.reward <= 0.0 && ts.reward >= -2.0);
+        }
+    }
+
+    #[test]
+    fn the_arm_holds_still_and_the_cube_rests_under_zero_velocity_commands() {
+        let mut env = Pusher::new(&PusherConfig::default()).unwrap();
+        env.reset(5);
+        let (q0, x0) = (env.start_positions().to_vec(), env.object_position());
+        for _ in 0..100 {
+            env.step(&[0.0; 6]);
+        }
+        let mut q = vec![0.0; 6];
+        env.robot.positions(&env.world, &mut q);
+        for (a, b) in q.iter().zip(&q0) {
+            assert!((a - b).abs() < 0.02, "joint drifted: {q:?} vs {q0:?}");
+        }
+        assert!((env.object_position() - x0).length() < 0.002);
+    }
+
+    #[test]
+    fn full_speed_on_the_base_joint_turns_it_at_the_commanded_rate() {
+        let mut env = Pusher::new(&PusherConfig { start: StartConfig::Far, ..Default::default() }).unwrap();
+        env.reset(0);
+        let q0 = env.start_positions()[0];
+        for _ in 0..50 {
+            env.step(&[1.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+        }
+        let mut q = vec![0.0; 6];
+        env.robot.positions(&env.world, &mut q);
+        // 1 s at 1 rad/s, minus the spin-up.
+        assert!((q[0] - q0 - 1.0).abs() < 0.1, "turned {}", q[0] - q0);
+    }
+
+    #[test]
+    fn bad_values_are_named() {
+        let cfg = PusherConfig { control_hz: 0.0, ..Default::default() };
+        let e = Pusher::new(&cfg).err().unwrap().to_string();
+        assert!(e.contains("control_hz") && e.contains("> 0"), "{e}");
+        let cfg = PusherConfig { near_height_m: 0.49, base_xyz_m: [-2.0, 0.0, 0.0], ..Default::default() };
+        let e = Pusher::new(&cfg).err().unwrap().to_string();
+        assert!(e.contains("out of reach"), "{e}");
+    }
+}

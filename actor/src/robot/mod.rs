@@ -1,0 +1,386 @@
+//! Robot models: a URDF read once (urdf-rs for what rapier3d-urdf ignores — effort and
+//! velocity limits), inserted into a rapier world as one multibody (reduced coordinates, as
+//! robots are usually modelled).
+
+use rapier3d::prelude::*;
+use rapier3d_urdf::{UrdfLoaderOptions, UrdfMultibodyOptions, UrdfRobot};
+use std::path::{Path, PathBuf};
+
+/// The UR5-class arm with a stick end-effector that ships with armrl.
+pub const UR5_STICK_URDF: &str = include_str!("../../assets/ur5_stick.urdf");
+
+/// Errors of loading a robot.
+#[derive(Debug, thiserror::Error)]
+pub enum RobotError {
+    /// The URDF file could not be read.
+    #[error("cannot read URDF {path}: {reason}")]
+    Read {
+        /// File.
+        path: PathBuf,
+        /// OS error.
+        reason: String,
+    },
+    /// The URDF could not be parsed.
+    #[error("URDF {source_name} does not parse: {reason}")]
+    Parse {
+        /// File, or `built-in`.
+        source_name: String,
+        /// Parser message.
+        reason: String,
+    },
+    /// The end-effector link is missing, or has no chain of joints to the base.
+    #[error("URDF {source_name}: {reason}")]
+    Structure {
+        /// File, or `built-in`.
+        source_name: String,
+        /// What is wrong.
+        reason: String,
+    },
+}
+
+/// One actuated (revolute) joint.
+#[derive(Debug, Clone)]
+pub struct JointInfo {
+    /// URDF name.
+    pub name: String,
+    /// Lower position limit, rad.
+    pub lower: f32,
+    /// Upper position limit, rad.
+    pub upper: f32,
+    /// Velocity limit, rad/s.
+    pub velocity: f32,
+    /// Effort limit, N·m.
+    pub effort: f32,
+}
+
+impl JointInfo {
+    /// Centre of the joint range.
+    pub fn mid(&self) -> f32 {
+        0.5 * (self.lower + self.upper)
+    }
+
+    /// Position normalised to [-1, 1] over the joint range.
+    pub fn normalise(&self, q: f32) -> f32 {
+        let half = 0.5 * (self.upper - self.lower);
+        if half > 0.0 { (q - self.mid()) / half } else { 0.0 }
+    }
+}
+
+/// A parsed robot: the rapier description (to clone into each new world) and what the
+/// controllers need.
+#[derive(Debug, Clone)]
+pub struct RobotModel {
+    /// Where the model came from (a path, or `built-in`).
+    pub source_name: String,
+    urdf: UrdfRobot,
+    /// Index in `urdf.links` of the end-effector link.
+    ee_link: usize,
+    /// For each entry of `urdf.joints`, the actuated-joint index (or None for fixed joints).
+    joint_slots: Vec<Option<usize>>,
+    /// The actuated joints, base to tip.
+    pub joints: Vec<JointInfo>,
+}
+
+impl RobotModel {
+    /// Loads `path`, or the built-in UR5-stick model if `path` is `None`.
+    pub fn load(path: Option<&Path>, ee_link: &str) -> Result<Self, RobotError> {
+        match path {
+            Some(p) => {
+                let text = std::fs::read_to_string(p).map_err(|e| RobotError::Read {
+                    path: p.to_path_buf(),
+                    reason: e.to_string(),
+                })?;
+                let dir = p.parent().unwrap_or(Path::new("."));
+                Self::from_str(&text, &p.display().to_string(), dir, ee_link)
+            }
+            None => Self::from_str(UR5_STICK_URDF, "built-in ur5_stick.urdf", Path::new("."), ee_link),
+        }
+    }
+
+    /// Parses URDF text.
+    pub fn from_str(
+        text: &str,
+        source_name: &str,
+        mesh_dir: &Path,
+        ee_link: &str,
+    ) -> Result<Self, RobotError> {
+        let structure = |reason: String| RobotError::Structure {
+            source_name: source_name.to_owned(),
+            reason,
+        };
+        let options = UrdfLoaderOptions {
+            make_roots_fixed: true,
+            // A sleeping arm would ignore new motor targets: links never sleep.
+            rigid_body_blueprint: RigidBodyBuilder::dynamic().can_sleep(false),
+            ..Default::default()
+        };
+        let (urdf, robot) =
+            UrdfRobot::from_str(text, options, mesh_dir).map_err(|e| RobotError::Parse {
+                source_name: source_name.to_owned(),
+                reason: format!("{e:#}"),
+            })?;
+        let ee = urdf
+            .links
+            .iter()
+            .position(|l| robot.links[l.urdf_link_index].name == ee_link)
+            .ok_or_else(|| {
+                let names: Vec<&str> = robot.links.iter().map(|l| l.name.as_str()).collect();
+                structure(format!(
+                    "end-effector link {ee_link:?} not found (links with a body: {names:?})"
+                ))
+            })?;
+
+        // The chain from the end-effector back to a root, which must hold every actuated joint.
+        let mut chain = Vec::new();
+        let mut link = ee;
+        while let Some(j) = urdf.joints.iter().position(|j| j.link2 == link) {
+            chain.push(j);
+            link = urdf.joints[j].link1;
+            if chain.len() > urdf.joints.len() {
+                return Err(structure("the joint graph has a cycle".into()));
+            }
+        }
+        chain.reverse();
+
+        let mut joints = Vec::new();
+        let mut joint_slots = vec![None; urdf.joints.len()];
+        for (ji, uj) in urdf.joints.iter().enumerate() {
+            let j = &robot.joints[uj.urdf_joint_index];
+            match &j.joint_type {
+                urdf_rs::JointType::Fixed => {}
+                urdf_rs::JointType::Revolute => {
+                    if !chain.contains(&ji) {
+                        return Err(structure(format!(
+                            "joint {:?} is not on the path from the base to {ee_link:?}",
+                            j.name
+                        )));
+                    }
+                    let (lower, upper) = (j.limit.lower as f32, j.limit.upper as f32);
+                    if !(lower < upper) {
+                        return Err(structure(format!(
+                            "joint {:?} has limits [{lower}, {upper}]: lower must be below upper",
+                            j.name
+                        )));
+                    }
+                    if !(j.limit.velocity > 0.0 && j.limit.effort > 0.0) {
+                        return Err(structure(format!(
+                            "joint {:?} needs positive velocity and effort limits (has {} rad/s, {} N·m)",
+                            j.name, j.limit.velocity, j.limit.effort
+                        )));
+                    }
+                    joint_slots[ji] = Some(joints.len());
+                    joints.push(JointInfo {
+                        name: j.name.clone(),
+                        lower,
+                        upper,
+                        velocity: j.limit.velocity as f32,
+                        effort: j.limit.effort as f32,
+                    });
+                }
+                other => {
+                    return Err(structure(format!(
+                        "joint {:?} is {other:?}; armrl supports revolute and fixed joints",
+                        j.name
+                    )));
+                }
+            }
+        }
+        if joints.is_empty() {
+            return Err(structure(format!("no revolute joint between the base and {ee_link:?}")));
+        }
+        Ok(Self {
+            source_name: source_name.to_owned(),
+            urdf,
+            ee_link: ee,
+            joint_slots,
+            joints,
+        })
+    }
+
+    /// Number of actuated joints.
+    pub fn dof(&self) -> usize {
+        self.joints.len()
+    }
+
+    /// Inserts the robot, with its base at `base`, as one multibody. Self-contacts are off
+    /// (neighbouring link shapes overlap by design).
+    pub fn insert(&self, world: &mut PhysicsWorld, base: Pose) -> RobotInstance {
+        let mut urdf = self.urdf.clone();
+        urdf.append_transform(&base);
+        let handles = urdf.insert_using_multibody_joints(
+            &mut world.bodies,
+            &mut world.colliders,
+            &mut world.multibody_joints,
+            UrdfMultibodyOptions::DISABLE_SELF_CONTACTS,
+        );
+        let mut joint_handles = vec![None; self.dof()];
+        for (ji, h) in handles.joints.iter().enumerate() {
+            if let (Some(slot), Some(handle)) = (self.joint_slots[ji], h.joint) {
+                joint_handles[slot] = Some(handle);
+            }
+        }
+        let joints: Vec<MultibodyJointHandle> = joint_handles
+            .into_iter()
+            .map(|h| h.expect("every revolute joint of the chain is a multibody joint"))
+            .collect();
+        let link_ids = joints
+            .iter()
+            .map(|h| world.multibody_joints.get(*h).expect("inserted").1)
+            .collect();
+        RobotInstance {
+            joints,
+            link_ids,
+            ee_body: handles.links[self.ee_link].body,
+            link_bodies: handles.links.iter().map(|l| l.body).collect(),
+        }
+    }
+}
+
+/// A robot inside one rapier world.
+#[derive(Debug, Clone)]
+pub struct RobotInstance {
+    /// Multibody joint of each actuated joint.
+    pub joints: Vec<MultibodyJointHandle>,
+    /// Multibody link id of each actuated joint's child link.
+    pub link_ids: Vec<usize>,
+    /// The end-effector's body.
+    pub ee_body: RigidBodyHandle,
+    /// Every link's body.
+    pub link_bodies: Vec<RigidBodyHandle>,
+}
+
+impl RobotInstance {
+    fn multibody<'a>(&self, world: &'a PhysicsWorld) -> &'a Multibody {
+        world.multibody_joints.get(self.joints[0]).expect("robot in world").0
+    }
+
+    /// Joint positions, rad.
+    pub fn positions(&self, world: &PhysicsWorld, out: &mut [f32]) {
+        let mb = self.multibody(world);
+        for (o, &l) in out.iter_mut().zip(&self.link_ids) {
+            *o = mb.link(l).expect("link").joint().coords()[3];
+        }
+    }
+
+    /// Joint velocities, rad/s.
+    pub fn velocities(&self, world: &PhysicsWorld, out: &mut [f32]) {
+        let mb = self.multibody(world);
+        for (o, &l) in out.iter_mut().zip(&self.link_ids) {
+            *o = mb.joint_velocity(mb.link(l).expect("link"))[0];
+        }
+    }
+
+    /// Moves the joints to `q` (rad) at rest, and the bodies with them.
+    pub fn set_positions(&self, world: &mut PhysicsWorld, q: &[f32]) {
+        let mut current = vec![0.0; q.len()];
+        self.positions(world, &mut current);
+        let (mb, _) = world.multibody_joints.get_mut(self.joints[0]).expect("robot in world");
+        let mut disp = vec![0.0; mb.ndofs()];
+        for ((&l, &target), &now) in self.link_ids.iter().zip(q).zip(&current) {
+            let id = mb.link(l).expect("link").assembly_id();
+            disp[id] = target - now;
+        }
+        mb.apply_displacements(&disp);
+        mb.generalized_velocity_mut().fill(0.0);
+        mb.forward_kinematics(&world.bodies, true);
+        mb.update_rigid_bodies(&mut world.bodies, true);
+    }
+
+    /// Sets a velocity motor on every joint: target `qd` (rad/s), acceleration gain `gain`
+    /// (1/s), torque capped at each joint's effort limit.
+    pub fn drive_velocities(&self, world: &mut PhysicsWorld, model: &RobotModel, qd: &[f32], gain: f32) {
+        for ((h, &v), info) in self.joints.iter().zip(qd).zip(&model.joints) {
+            let (mb, link) = world.multibody_joints.get_mut(*h).expect("robot in world");
+            let data = &mut mb.link_mut(link).expect("link").joint.data;
+            data.set_motor_velocity(JointAxis::AngX, v, gain);
+            data.set_motor_max_force(JointAxis::AngX, info.effort);
+        }
+    }
+
+    /// The end-effector's pose.
+    pub fn ee_pose(&self, world: &PhysicsWorld) -> Pose {
+        *world.bodies[self.ee_body].position()
+    }
+
+    /// Solves for joint positions that put the end-effector at `target` (rapier's damped
+    /// least-squares IK), starting from `q0`; returns them without moving the robot.
+    pub fn inverse_kinematics(
+        &self,
+        world: &PhysicsWorld,
+        model: &RobotModel,
+        q0: &[f32],
+        target: &Pose,
+    ) -> Vec<f32> {
+        let mut probe = PhysicsWorld::new();
+        let robot = model.insert(&mut probe, *world.bodies[self.link_bodies[0]].position());
+        robot.set_positions(&mut probe, q0);
+        let (mb, ee_link) = {
+            let link = probe
+                .multibody_joints
+                .rigid_body_link(robot.ee_body)
+                .expect("end-effector is a multibody link");
+            let mb = probe.multibody_joints.get_multibody(link.multibody).expect("multibody");
+            (mb, link.id)
+        };
+        let options = InverseKinematicsOption {
+            damping: 0.05,
+            max_iters: 500,
+            epsilon_linear: 1e-4,
+            epsilon_angular: 1e-3,
+            ..Default::default()
+        };
+        let mut disp = nalgebra::DVector::zeros(mb.ndofs());
+        mb.inverse_kinematics(&probe.bodies, ee_link, &options, target, |_| true, &mut disp);
+        robot
+            .link_ids
+            .iter()
+            .zip(q0)
+            .map(|(&l, &q)| q + disp[mb.link(l).expect("link").assembly_id()])
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_built_in_arm_has_six_limited_joints_and_a_stick() {
+        let m = RobotModel::load(None, "stick").unwrap();
+        assert_eq!(m.dof(), 6);
+        assert_eq!(m.joints[0].name, "shoulder_pan_joint");
+        for j in &m.joints {
+            assert!(j.lower < j.upper && j.velocity > 0.0 && j.effort > 0.0);
+        }
+    }
+
+    #[test]
+    fn a_missing_end_effector_or_file_is_named() {
+        let e = RobotModel::load(None, "gripper").unwrap_err().to_string();
+        assert!(e.contains("\"gripper\"") && e.contains("stick"), "{e}");
+        let e = RobotModel::load(Some(Path::new("/nonexistent/arm.urdf")), "stick")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("/nonexistent/arm.urdf"), "{e}");
+        let e = RobotModel::from_str("<robot name='x'><link", "bad.urdf", Path::new("."), "a")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("bad.urdf"), "{e}");
+    }
+
+    #[test]
+    fn set_positions_moves_the_joints_and_the_bodies() {
+        let m = RobotModel::load(None, "stick").unwrap();
+        let mut w = PhysicsWorld::new();
+        let r = m.insert(&mut w, Pose::IDENTITY);
+        let before = r.ee_pose(&w).translation;
+        let q = [0.3, -1.2, 0.5, -0.4, 0.2, 0.1];
+        r.set_positions(&mut w, &q);
+        let mut got = [0.0; 6];
+        r.positions(&w, &mut got);
+        for (a, b) in got.iter().zip(&q) {
+            assert!((a - b).abs() < 1e-5, "{got:?}");
+        }
+        assert!((r.ee_pose(&w).translation - before).length() > 0.05);
+    }
+}
