@@ -5,3 +5,6 @@
 pub mod control;
 pub mod env;
 pub mod robot;
+pub mod runner;
+
+pub use runner::{ActorError, ActorSummary, Config, EnvConfig, Mode, Task, make_env, run};

@@ -1,2 +1,119 @@
-//! armrl
-fn main() {}
+//! `armrl`: the command line of the armrl training service.
+
+mod config;
+mod roles;
+mod rundir;
+mod signals;
+mod supervisor;
+
+use clap::{Parser, Subcommand};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+/// Distributed actor-learner SAC training for robot arms: actor processes simulate robot
+/// episodes with rapier, stream every step through an iceoryx2 shared-memory replay service
+/// to a SAC learner, and get its policy weights back.
+#[derive(Parser)]
+#[command(name = "armrl", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    command: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Train: start replay, learner and the actors of EXPERIMENT and watch them until the
+    /// step budget is done (Ctrl-C stops cleanly; a second Ctrl-C kills).
+    Train {
+        /// Experiment file (YAML), e.g. deploy/experiments/pusher-cube-jointvel.yaml.
+        experiment: PathBuf,
+        /// Where run directories are created: <RUNS_DIR>/<experiment>/<timestamp>/.
+        #[arg(long, default_value = "runs")]
+        runs_dir: PathBuf,
+    },
+    /// Check an experiment file and print it with every default filled in.
+    Check {
+        /// Experiment file (YAML).
+        experiment: PathBuf,
+    },
+    /// Run one role of a run (the supervisor starts these; useful for debugging).
+    Role {
+        #[command(subcommand)]
+        role: RoleCmd,
+    },
+}
+
+#[derive(Subcommand)]
+enum RoleCmd {
+    /// The replay service.
+    Replay {
+        /// Run directory created by `armrl train`.
+        #[arg(long)]
+        run_dir: PathBuf,
+    },
+    /// The SAC learner.
+    Learner {
+        /// Run directory created by `armrl train`.
+        #[arg(long)]
+        run_dir: PathBuf,
+    },
+    /// One actor.
+    Actor {
+        /// Actor id, 0-based.
+        #[arg(long)]
+        id: u32,
+        /// Run directory created by `armrl train`.
+        #[arg(long)]
+        run_dir: PathBuf,
+    },
+}
+
+fn main() -> ExitCode {
+    // iceoryx2 logs to stderr; keep it to real problems unless IOX2_LOG_LEVEL says otherwise.
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Cmd::Train {
+            experiment,
+            runs_dir,
+        } => supervisor::train(&supervisor::TrainArgs {
+            experiment,
+            runs_dir,
+        }),
+        Cmd::Check { experiment } => check(&experiment),
+        Cmd::Role { role } => {
+            let shutdown = signals::install();
+            let (name, r) = match role {
+                RoleCmd::Replay { run_dir } => ("replay", roles::replay(&rundir::RunDir(run_dir), shutdown)),
+                RoleCmd::Learner { run_dir } => ("learner", roles::learner(&rundir::RunDir(run_dir), shutdown)),
+                RoleCmd::Actor { id, run_dir } => ("actor", roles::actor(&rundir::RunDir(run_dir), id, shutdown)),
+            };
+            r.map(|()| 0).map_err(|e| e.context(format!("role {name}")))
+        }
+    };
+    match result {
+        Ok(code) => ExitCode::from(code as u8),
+        Err(e) => {
+            eprintln!("armrl: {e:#}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+fn check(path: &std::path::Path) -> anyhow::Result<i32> {
+    match config::Experiment::load(path) {
+        Ok(exp) => {
+            if let Err(e) = armrl_actor::make_env(&exp.env) {
+                eprintln!("armrl: {}: {e}", path.display());
+                return Ok(2);
+            }
+            print!("{}", serde_saphyr::to_string(&exp)?);
+            eprintln!("armrl: {} is valid", path.display());
+            Ok(0)
+        }
+        Err(e) => {
+            eprintln!("armrl: {e}");
+            Ok(2)
+        }
+    }
+}

@@ -83,6 +83,8 @@ pub struct RunContext {
     pub spec: EnvSpec,
     /// Transitions per sampled batch.
     pub batch_size: usize,
+    /// Hidden layer widths of the policy network (actors build the same network).
+    pub policy_hidden: Vec<usize>,
 }
 
 /// Bits of [`Step::flags`].
@@ -289,9 +291,8 @@ pub struct EpisodeStats {
     pub final_distance_m: f32,
     /// Newest weights version used in the episode.
     pub weights_version: u32,
-    /// Policy lag at the end of the episode: weights versions published by the learner but
-    /// not yet used (as far as the actor knows).
-    pub policy_lag_max: u32,
+    /// Steps of the episode whose action was drawn uniformly at random.
+    pub random_steps: u32,
     /// Mean wall-clock time of one control cycle (policy + env step + publish), microseconds.
     pub cycle_time_mean_us: f32,
     /// Longest control cycle of the episode, microseconds.

@@ -1,0 +1,428 @@
+//! The actor loop: step the environment, publish every step to replay, publish episode
+//! statistics, and pick up the newest policy weights without ever blocking the control loop.
+//!
+//! In `simulation` mode the actor runs as fast as it can but waits while replay's rate
+//! limiter has no insert credit (so the learner keeps its samples-per-insert ratio) and
+//! while replay's buffer for it is full (nothing is dropped). In `realtime` mode it keeps the
+//! control period, never waits for replay, and counts the steps replay could not take.
+
+use crate::env::{Env, StepType};
+use crate::env::pusher::{Pusher, PusherConfig, PusherError, mix_seed};
+use armrl_learner::network::PolicyInference;
+use armrl_proto::ipc::{self, IpcError};
+use armrl_proto::{EpisodeStats, MAX_ACTION_DIM, MAX_OBS_DIM, RunContext, Step, step_flags};
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::BackpressureStrategy;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+/// How actors pace themselves.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Mode {
+    /// As fast as possible, held back by replay's rate limiter; nothing is dropped.
+    Simulation,
+    /// One step per control period of wall-clock time, never held back (a real robot
+    /// cannot wait); steps replay cannot take are dropped and counted.
+    Realtime,
+}
+
+/// The actors section of an experiment.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    /// Actor processes (default: `2`).
+    pub count: usize,
+    /// Pacing (default: `simulation`).
+    pub mode: Mode,
+    /// Env steps, summed over all actors, taken with uniformly random actions before the
+    /// policy is used (default: `5000`).
+    pub learning_starts: u64,
+    /// How long an actor waits for replay to appear at start and to acknowledge its last
+    /// step at the end, seconds (default: `30.0`).
+    pub replay_timeout_s: f64,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Self {
+            count: 2,
+            mode: Mode::Simulation,
+            learning_starts: 5000,
+            replay_timeout_s: 30.0,
+        }
+    }
+}
+
+/// Which task to run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Task {
+    /// Seed 001's pusher.
+    Pusher,
+}
+
+/// The env section of an experiment.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EnvConfig {
+    /// The task (default: `pusher`).
+    pub task: Task,
+    /// Settings of the pusher task.
+    pub pusher: PusherConfig,
+}
+
+impl Default for EnvConfig {
+    fn default() -> Self {
+        Self {
+            task: Task::Pusher,
+            pusher: PusherConfig::default(),
+        }
+    }
+}
+
+/// Builds the configured environment.
+pub fn make_env(cfg: &EnvConfig) -> Result<Box<dyn Env>, PusherError> {
+    match cfg.task {
+        Task::Pusher => Ok(Box::new(Pusher::new(&cfg.pusher)?)),
+    }
+}
+
+/// Why an actor stopped with an error.
+#[derive(Debug, thiserror::Error)]
+pub enum ActorError {
+    /// The environment could not be built.
+    #[error(transparent)]
+    Env(#[from] PusherError),
+    /// Shared-memory setup failed.
+    #[error(transparent)]
+    Ipc(#[from] IpcError),
+    /// A port operation failed.
+    #[error("actor {actor_id}: {what} failed: {reason}")]
+    Port {
+        /// Actor.
+        actor_id: u32,
+        /// Operation.
+        what: &'static str,
+        /// iceoryx2's error.
+        reason: String,
+    },
+    /// Replay did not appear, or did not acknowledge the actor's steps in time.
+    #[error("actor {actor_id}: {what} within {timeout_s} s")]
+    ReplayTimeout {
+        /// Actor.
+        actor_id: u32,
+        /// What did not happen.
+        what: String,
+        /// The timeout.
+        timeout_s: f64,
+    },
+    /// The environment's shapes exceed what a step message carries.
+    #[error("actor: observation {obs_dim} / action {action_dim} exceed the protocol's {MAX_OBS_DIM} / {MAX_ACTION_DIM}")]
+    Shape {
+        /// Observation length.
+        obs_dim: usize,
+        /// Action length.
+        action_dim: usize,
+    },
+}
+
+/// What an actor did, written to the run directory at the end.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct ActorSummary {
+    /// Actor id.
+    pub actor_id: u32,
+    /// Steps published (first steps of episodes included).
+    pub steps_sent: u64,
+    /// Env steps taken (actions applied).
+    pub env_steps: u64,
+    /// Steps replay acknowledged.
+    pub steps_acknowledged: u64,
+    /// Steps replay could not take (realtime mode only).
+    pub steps_dropped: u64,
+    /// Finished episodes.
+    pub episodes: u64,
+    /// Weights versions loaded.
+    pub weights_loaded: u64,
+    /// Weights messages refused (layout of another network).
+    pub weights_refused: u64,
+    /// Newest weights version an action was chosen with.
+    pub max_weights_version_used: u64,
+    /// Env steps whose action came from the policy.
+    pub policy_steps: u64,
+    /// Time spent waiting for the rate limiter, seconds.
+    pub rate_limited_s: f64,
+    /// Mean return of finished episodes.
+    pub mean_return: f64,
+}
+
+fn gaussian(rng: &mut ChaCha8Rng) -> f32 {
+    // Box–Muller; u1 in (0, 1] keeps the log finite.
+    let u1: f32 = 1.0 - rng.random::<f32>();
+    let u2: f32 = rng.random::<f32>();
+    (-2.0 * u1.ln()).sqrt() * (std::f32::consts::TAU * u2).cos()
+}
+
+/// Runs actor `actor_id` for `env_steps_budget` env steps, or until `shutdown` is set.
+pub fn run(
+    config: &Config,
+    env_config: &EnvConfig,
+    ctx: &RunContext,
+    actor_id: u32,
+    env_steps_budget: u64,
+    seed: u64,
+    shutdown: &AtomicBool,
+) -> Result<ActorSummary, ActorError> {
+    let port = |what: &'static str| {
+        move |e: &dyn std::fmt::Debug| ActorError::Port {
+            actor_id,
+            what,
+            reason: format!("{e:?}"),
+        }
+    };
+    let mut env = make_env(env_config)?;
+    let spec = env.spec();
+    if spec.obs_dim > MAX_OBS_DIM || spec.action_dim > MAX_ACTION_DIM {
+        return Err(ActorError::Shape {
+            obs_dim: spec.obs_dim,
+            action_dim: spec.action_dim,
+        });
+    }
+    let mut policy = PolicyInference::new(spec.obs_dim, &ctx.policy_hidden, spec.action_dim);
+
+    let node = ipc::node(&format!("armrl-actor-{actor_id}-{}", ctx.run_id))?;
+    let steps_svc = ipc::steps_service(&node, &ctx.run_id, &ctx.shape)?;
+    let episodes_svc = ipc::episodes_service(&node, &ctx.run_id, &ctx.shape)?;
+    let status_svc = ipc::replay_status_service(&node, &ctx.run_id, &ctx.shape)?;
+    let weights_svc = ipc::weights_service(&node, &ctx.run_id, &ctx.shape)?;
+    let backpressure = match config.mode {
+        Mode::Simulation => BackpressureStrategy::RetryUntilDelivered,
+        Mode::Realtime => BackpressureStrategy::DiscardData,
+    };
+    let steps_pub = steps_svc
+        .publisher_builder()
+        .backpressure_strategy(backpressure)
+        .create()
+        .map_err(|e| IpcError::port("publisher", "steps", e))?;
+    let episodes_pub = episodes_svc
+        .publisher_builder()
+        .backpressure_strategy(BackpressureStrategy::DiscardData)
+        .create()
+        .map_err(|e| IpcError::port("publisher", "episodes", e))?;
+    let status_sub = status_svc
+        .subscriber_builder()
+        .create()
+        .map_err(|e| IpcError::port("subscriber", "replay-status", e))?;
+    let weights_sub = weights_svc
+        .subscriber_builder()
+        .create()
+        .map_err(|e| IpcError::port("subscriber", "weights", e))?;
+
+    // Replay must be listening before the first step: iceoryx2 delivers nothing to a
+    // subscriber that connects later. Replay creates its step subscriber before it
+    // publishes any status, so a status proves the subscriber exists.
+    let timeout = Duration::from_secs_f64(config.replay_timeout_s);
+    let t0 = Instant::now();
+    let mut status = loop {
+        if let Some(s) = status_sub.receive().map_err(|e| port("receive status")(&e))? {
+            break *s;
+        }
+        if shutdown.load(Ordering::Relaxed) {
+            return Ok(ActorSummary {
+                actor_id,
+                ..Default::default()
+            });
+        }
+        if t0.elapsed() > timeout {
+            return Err(ActorError::ReplayTimeout {
+                actor_id,
+                what: "replay did not start".into(),
+                timeout_s: config.replay_timeout_s,
+            });
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    };
+    steps_pub
+        .update_connections()
+        .map_err(|e| port("connect steps")(&e))?;
+
+    let mut rng = ChaCha8Rng::seed_from_u64(mix_seed(seed ^ 0xac70_0000));
+    let random_budget = config.learning_starts.div_ceil(ctx.shape.n_actors.max(1) as u64);
+    let mut summary = ActorSummary {
+        actor_id,
+        ..Default::default()
+    };
+    let mut weights_version = 0u64;
+    let (mut mean, mut log_std) = (vec![0.0; spec.action_dim], vec![0.0; spec.action_dim]);
+    let mut action = vec![0.0f32; spec.action_dim];
+    // Inserts this actor may still make on the newest status's credit.
+    let mut credit = status.insert_credit;
+    let mut episode_id = 0u64;
+    let mut returns_sum = 0.0f64;
+    let period = Duration::from_secs_f64(f64::from(env.control_dt_s()));
+    let mut next_tick = Instant::now();
+
+    let publish = |step: &Step, summary: &mut ActorSummary| -> Result<(), ActorError> {
+        let n = steps_pub.send_copy(*step).map_err(|e| port("publish step")(&e))?;
+        summary.steps_sent += 1;
+        if n == 0 {
+            summary.steps_dropped += 1;
+        }
+        Ok(())
+    };
+
+    'episodes: while summary.env_steps < env_steps_budget && !shutdown.load(Ordering::Relaxed) {
+        let episode_seed = mix_seed(seed.wrapping_add(episode_id.wrapping_mul(0x9e37_79b9)));
+        let ts = env.reset(episode_seed);
+        let mut step = Step::zeroed();
+        step.actor_id = actor_id;
+        step.episode_id = episode_id;
+        step.obs_dim = spec.obs_dim as u16;
+        step.action_dim = spec.action_dim as u16;
+        step.flags = step_flags::FIRST;
+        step.discount = ts.discount;
+        step.observation[..spec.obs_dim].copy_from_slice(ts.observation);
+        publish(&step, &mut summary)?;
+        credit -= 1;
+        let mut obs = ts.observation.to_vec();
+        let (mut ep_return, mut ep_len, mut random_steps) = (0.0f64, 0u32, 0u32);
+        let (mut cycle_sum, mut cycle_max) = (0.0f64, 0.0f64);
+        let mut ep_version = 0u64;
+
+        loop {
+            if shutdown.load(Ordering::Relaxed) || summary.env_steps >= env_steps_budget {
+                break 'episodes;
+            }
+            // Newest weights and status; never blocks.
+            while let Some(w) = weights_sub.receive().map_err(|e| port("receive weights")(&e))? {
+                let h = *w.user_header();
+                if h.layout_hash != policy.layout_hash() || w.payload().len() != policy.param_count() {
+                    summary.weights_refused += 1;
+                    continue;
+                }
+                if h.version > weights_version && policy.load_flat(w.payload()).is_ok() {
+                    weights_version = h.version;
+                    summary.weights_loaded += 1;
+                }
+            }
+            while let Some(s) = status_sub.receive().map_err(|e| port("receive status")(&e))? {
+                status = *s;
+                let unacked = summary.steps_sent.saturating_sub(status.inserts_per_actor[actor_id as usize]);
+                credit = status.insert_credit - unacked as i64;
+            }
+            if config.mode == Mode::Simulation && credit <= 0 {
+                let wait = Instant::now();
+                while credit <= 0 && !shutdown.load(Ordering::Relaxed) {
+                    std::thread::sleep(Duration::from_micros(200));
+                    if let Some(s) = status_sub.receive().map_err(|e| port("receive status")(&e))? {
+                        status = *s;
+                        let unacked = summary.steps_sent.saturating_sub(status.inserts_per_actor[actor_id as usize]);
+                        credit = status.insert_credit - unacked as i64;
+                    }
+                }
+                summary.rate_limited_s += wait.elapsed().as_secs_f64();
+                continue;
+            }
+
+            let cycle = Instant::now();
+            let use_policy = weights_version > 0 && summary.env_steps >= random_budget;
+            if use_policy {
+                policy.distribution(&obs, &mut mean, &mut log_std);
+                for ((a, m), s) in action.iter_mut().zip(&mean).zip(&log_std) {
+                    *a = (m + s.exp() * gaussian(&mut rng)).tanh();
+                }
+                summary.policy_steps += 1;
+                summary.max_weights_version_used = summary.max_weights_version_used.max(weights_version);
+                ep_version = ep_version.max(weights_version);
+            } else {
+                for a in action.iter_mut() {
+                    *a = rng.random_range(-1.0..=1.0);
+                }
+                random_steps += 1;
+            }
+            let ts = env.step(&action);
+            summary.env_steps += 1;
+            ep_len += 1;
+            ep_return += f64::from(ts.reward);
+            let last = ts.step_type == StepType::Last;
+
+            step.t = ep_len;
+            step.flags = if last { step_flags::LAST } else { 0 }
+                | if use_policy { 0 } else { step_flags::RANDOM_ACTION };
+            step.weights_version = if use_policy { weights_version as u32 } else { 0 };
+            step.reward = ts.reward;
+            step.discount = ts.discount;
+            step.action[..spec.action_dim].copy_from_slice(&action);
+            step.observation[..spec.obs_dim].copy_from_slice(ts.observation);
+            obs.copy_from_slice(ts.observation);
+            publish(&step, &mut summary)?;
+            credit -= 1;
+
+            let dt = cycle.elapsed().as_secs_f64() * 1e6;
+            cycle_sum += dt;
+            cycle_max = cycle_max.max(dt);
+            if config.mode == Mode::Realtime {
+                next_tick += period;
+                let now = Instant::now();
+                if next_tick > now {
+                    std::thread::sleep(next_tick - now);
+                } else {
+                    next_tick = now;
+                }
+            }
+
+            if last {
+                let stats = EpisodeStats {
+                    episode_id,
+                    actor_steps_total: summary.env_steps,
+                    actor_id,
+                    length: ep_len,
+                    episode_return: ep_return as f32,
+                    final_distance_m: env.metrics().object_goal_distance_m,
+                    weights_version: ep_version as u32,
+                    random_steps,
+                    cycle_time_mean_us: (cycle_sum / f64::from(ep_len.max(1))) as f32,
+                    cycle_time_max_us: cycle_max as f32,
+                };
+                episodes_pub
+                    .send_copy(stats)
+                    .map_err(|e| port("publish episode")(&e))?;
+                summary.episodes += 1;
+                returns_sum += ep_return;
+                episode_id += 1;
+                break;
+            }
+        }
+    }
+    if summary.episodes > 0 {
+        summary.mean_return = returns_sum / summary.episodes as f64;
+    }
+
+    // Nothing lost: wait until replay has taken every step sent (or said it dropped them).
+    let t0 = Instant::now();
+    let expected = summary.steps_sent - summary.steps_dropped;
+    loop {
+        while let Some(s) = status_sub.receive().map_err(|e| port("receive status")(&e))? {
+            status = *s;
+        }
+        summary.steps_acknowledged = status.inserts_per_actor[actor_id as usize];
+        if summary.steps_acknowledged >= expected {
+            break;
+        }
+        if t0.elapsed() > timeout {
+            return Err(ActorError::ReplayTimeout {
+                actor_id,
+                what: format!(
+                    "replay acknowledged {} of {} steps",
+                    summary.steps_acknowledged, expected
+                ),
+                timeout_s: config.replay_timeout_s,
+            });
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    Ok(summary)
+}

@@ -1,0 +1,370 @@
+//! The experiment file: each crate's config section composed into one tree, parsed once
+//! (unknown keys refused), validated once, and resolved (relative paths made absolute) into
+//! the form every role reads from the run directory.
+
+use serde::{Deserialize, Serialize};
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+/// Supervisor settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SupervisorConfig {
+    /// Seconds between progress lines (default: `1.0`).
+    pub progress_interval_s: f64,
+    /// Seconds each role gets to stop cleanly before it is killed (default: `10.0`).
+    pub stop_timeout_s: f64,
+    /// Seconds to wait for replay to come up (default: `30.0`).
+    pub start_timeout_s: f64,
+}
+
+impl Default for SupervisorConfig {
+    fn default() -> Self {
+        Self {
+            progress_interval_s: 1.0,
+            stop_timeout_s: 10.0,
+            start_timeout_s: 30.0,
+        }
+    }
+}
+
+/// One experiment: what `armrl train` reads.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Experiment {
+    /// Name; the run directory is `<runs-dir>/<experiment>/<timestamp>/`.
+    pub experiment: String,
+    /// Seed of everything random in the run (default: `0`).
+    #[serde(default)]
+    pub seed: u64,
+    /// Env steps to take, summed over all actors; the run stops when they are done.
+    pub total_env_steps: u64,
+    /// Actor processes.
+    #[serde(default)]
+    pub actors: armrl_actor::Config,
+    /// The task.
+    #[serde(default)]
+    pub env: armrl_actor::EnvConfig,
+    /// The replay service.
+    #[serde(default)]
+    pub replay: armrl_replay::Config,
+    /// The learner.
+    #[serde(default)]
+    pub learner: armrl_learner::Config,
+    /// The supervisor.
+    #[serde(default)]
+    pub supervisor: SupervisorConfig,
+}
+
+/// A refused experiment file: names the file, the line (when known) and the key.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ConfigError {
+    /// The file.
+    pub file: PathBuf,
+    /// 1-based line of the offending key, when it could be found.
+    pub line: Option<usize>,
+    /// Dotted key, e.g. `replay.capacity` (empty for a syntax error).
+    pub key: String,
+    /// What is wrong and what is allowed.
+    pub message: String,
+}
+
+impl fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}", self.file.display())?;
+        if let Some(line) = self.line {
+            write!(f, ":{line}")?;
+        }
+        if self.key.is_empty() {
+            write!(f, ": {}", self.message)
+        } else {
+            write!(f, ": {}: {}", self.key, self.message)
+        }
+    }
+}
+
+impl std::error::Error for ConfigError {}
+
+/// The 1-based line where the dotted `key` is defined in a block-style YAML text.
+pub fn locate_key(text: &str, key: &str) -> Option<usize> {
+    let path: Vec<&str> = key.split('.').collect();
+    let mut stack: Vec<(usize, String)> = Vec::new();
+    for (n, raw) in text.lines().enumerate() {
+        let line = raw.split(" #").next().unwrap_or("");
+        let trimmed = line.trim_start();
+        if trimmed.is_empty() || trimmed.starts_with('#') || trimmed.starts_with('-') {
+            continue;
+        }
+        let Some((k, _)) = trimmed.split_once(':') else {
+            continue;
+        };
+        let indent = line.len() - trimmed.len();
+        while stack.last().is_some_and(|(i, _)| *i >= indent) {
+            stack.pop();
+        }
+        stack.push((indent, k.trim().trim_matches(['"', '\'']).to_string()));
+        if stack.len() == path.len() && stack.iter().zip(&path).all(|((_, a), b)| a == b) {
+            return Some(n + 1);
+        }
+    }
+    None
+}
+
+impl Experiment {
+    /// Parses and validates `path`; relative paths inside are resolved against its folder.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError {
+            file: path.to_path_buf(),
+            line: None,
+            key: String::new(),
+            message: format!("cannot read: {e}"),
+        })?;
+        Self::from_text(&text, path)
+    }
+
+    /// Parses and validates YAML text that came from `path`.
+    pub fn from_text(text: &str, path: &Path) -> Result<Self, ConfigError> {
+        let mut exp: Experiment = serde_saphyr::from_str(text).map_err(|e| ConfigError {
+            file: path.to_path_buf(),
+            line: None,
+            key: String::new(),
+            message: e.to_string(),
+        })?;
+        exp.validate().map_err(|(key, message)| ConfigError {
+            file: path.to_path_buf(),
+            line: locate_key(text, &key).or_else(|| {
+                // A default that conflicts: point at the section that would set it.
+                key.rsplit_once('.').and_then(|(section, _)| locate_key(text, section))
+            }),
+            key,
+            message,
+        })?;
+        if let Some(urdf) = &exp.env.pusher.urdf
+            && urdf.is_relative()
+        {
+            let base = path.parent().unwrap_or(Path::new("."));
+            exp.env.pusher.urdf = Some(base.join(urdf));
+        }
+        Ok(exp)
+    }
+
+    /// Range and consistency checks; the error is (dotted key, message).
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        fn fail<T>(key: &str, message: String) -> Result<T, (String, String)> {
+            Err((key.to_string(), message))
+        }
+        let name_ok = !self.experiment.is_empty()
+            && self.experiment.len() <= 64
+            && self
+                .experiment
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
+        if !name_ok {
+            return fail(
+                "experiment",
+                format!(
+                    "{:?} must be 1 to 64 letters, digits, '-' or '_' (it names the run directory)",
+                    self.experiment
+                ),
+            );
+        }
+        if self.total_env_steps == 0 {
+            return fail("total_env_steps", "must be at least 1".into());
+        }
+        let a = &self.actors;
+        if a.count == 0 || a.count > armrl_proto::MAX_ACTORS {
+            return fail(
+                "actors.count",
+                format!("{} is out of range 1..={}", a.count, armrl_proto::MAX_ACTORS),
+            );
+        }
+        if !(a.replay_timeout_s.is_finite() && a.replay_timeout_s > 0.0) {
+            return fail("actors.replay_timeout_s", format!("{} must be > 0", a.replay_timeout_s));
+        }
+
+        let l = &self.learner;
+        if l.batch_size == 0 || l.batch_size > 65_536 {
+            return fail("learner.batch_size", format!("{} is out of range 1..=65536", l.batch_size));
+        }
+        if l.hidden.is_empty() || l.hidden.iter().any(|&h| h == 0 || h > 65_536) {
+            return fail(
+                "learner.hidden",
+                format!("{:?} must list 1 or more layer widths in 1..=65536", l.hidden),
+            );
+        }
+        if !(0.0..=1.0).contains(&l.gamma) {
+            return fail("learner.gamma", format!("{} is out of range [0, 1]", l.gamma));
+        }
+        if !(l.tau > 0.0 && l.tau <= 1.0) {
+            return fail("learner.tau", format!("{} is out of range (0, 1]", l.tau));
+        }
+        for (key, lr) in [
+            ("learner.actor_lr", l.actor_lr),
+            ("learner.critic_lr", l.critic_lr),
+            ("learner.alpha_lr", l.alpha_lr),
+        ] {
+            if !(lr.is_finite() && lr > 0.0 && lr < 1.0) {
+                return fail(key, format!("{lr} is out of range (0, 1)"));
+            }
+        }
+        if !(l.init_alpha.is_finite() && l.init_alpha > 0.0) {
+            return fail("learner.init_alpha", format!("{} must be > 0", l.init_alpha));
+        }
+        if l.target_entropy.is_some_and(|h| !h.is_finite()) {
+            return fail("learner.target_entropy", "must be a finite number or null".into());
+        }
+        if l.threads == 0 || l.threads > 256 {
+            return fail("learner.threads", format!("{} is out of range 1..=256", l.threads));
+        }
+        for (key, n) in [
+            ("learner.publish_weights_every", l.publish_weights_every),
+            ("learner.stats_every", l.stats_every),
+            ("learner.checkpoint_every", l.checkpoint_every),
+        ] {
+            if n == 0 {
+                return fail(key, "must be at least 1".into());
+            }
+        }
+
+        let r = &self.replay;
+        if r.capacity < l.batch_size.max(2) || r.capacity > 100_000_000 {
+            return fail(
+                "replay.capacity",
+                format!(
+                    "{} must be at least learner.batch_size ({}) and at most 100000000",
+                    r.capacity, l.batch_size
+                ),
+            );
+        }
+        if r.min_size_to_sample == 0 || r.min_size_to_sample > r.capacity as u64 {
+            return fail(
+                "replay.min_size_to_sample",
+                format!("{} must be in 1..=replay.capacity ({})", r.min_size_to_sample, r.capacity),
+            );
+        }
+        if r.min_size_to_sample > self.total_env_steps {
+            return fail(
+                "replay.min_size_to_sample",
+                format!(
+                    "{} exceeds total_env_steps ({}): the learner would never start",
+                    r.min_size_to_sample, self.total_env_steps
+                ),
+            );
+        }
+        if !(r.samples_per_insert.is_finite() && r.samples_per_insert > 0.0) {
+            return fail("replay.samples_per_insert", format!("{} must be > 0", r.samples_per_insert));
+        }
+        let band = l.batch_size as f64 + r.samples_per_insert;
+        if !(r.error_buffer.is_finite() && r.error_buffer >= band) {
+            return fail(
+                "replay.error_buffer",
+                format!(
+                    "{} must be at least learner.batch_size + replay.samples_per_insert ({band}), or the rate limiter can block both actors and learner",
+                    r.error_buffer
+                ),
+            );
+        }
+        if r.step_buffer == 0 || r.step_buffer > 1 << 20 {
+            return fail("replay.step_buffer", format!("{} is out of range 1..=1048576", r.step_buffer));
+        }
+
+        self.env
+            .pusher
+            .validate()
+            .map_err(|e| (format!("env.pusher.{}", e.key), format!("{} {}", e.value, e.expected)))?;
+
+        let s = &self.supervisor;
+        for (key, v) in [
+            ("supervisor.progress_interval_s", s.progress_interval_s),
+            ("supervisor.stop_timeout_s", s.stop_timeout_s),
+            ("supervisor.start_timeout_s", s.start_timeout_s),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return fail(key, format!("{v} must be > 0"));
+            }
+        }
+        Ok(())
+    }
+
+    /// Env steps actor `id` takes: the budget split as evenly as possible.
+    pub fn actor_budget(&self, id: usize) -> u64 {
+        let n = self.actors.count as u64;
+        self.total_env_steps / n + u64::from((id as u64) < self.total_env_steps % n)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MINIMAL: &str = "experiment: t\ntotal_env_steps: 1000\nreplay:\n  min_size_to_sample: 100\n";
+
+    fn parse(text: &str) -> Result<Experiment, ConfigError> {
+        Experiment::from_text(text, Path::new("exp.yaml"))
+    }
+
+    #[test]
+    fn a_minimal_file_takes_the_documented_defaults() {
+        let e = parse(MINIMAL).unwrap();
+        assert_eq!(e.learner.batch_size, 256);
+        assert_eq!(e.actors.count, 2);
+        assert_eq!(e.actor_budget(0) + e.actor_budget(1), 1000);
+    }
+
+    #[test]
+    fn budgets_split_the_total_exactly() {
+        let mut e = parse(MINIMAL).unwrap();
+        e.actors.count = 3;
+        e.total_env_steps = 1001;
+        assert_eq!((0..3).map(|i| e.actor_budget(i)).sum::<u64>(), 1001);
+    }
+
+    #[test]
+    fn an_unknown_key_is_refused_with_its_name_and_line() {
+        let err = parse("experiment: t\ntotal_env_steps: 10\nreplay:\n  capacty: 5\n").unwrap_err();
+        let msg = err.to_string();
+        assert!(msg.starts_with("exp.yaml"), "{msg}");
+        assert!(msg.contains("capacty"), "{msg}");
+        assert!(msg.contains('4'), "{msg}");
+    }
+
+    #[test]
+    fn a_wrong_type_is_refused() {
+        let msg = parse("experiment: t\ntotal_env_steps: many\n").unwrap_err().to_string();
+        assert!(msg.contains("exp.yaml") && msg.contains("total_env_steps"), "{msg}");
+    }
+
+    #[test]
+    fn out_of_range_values_name_file_line_and_key() {
+        let text = "experiment: t\ntotal_env_steps: 1000\nactors:\n  count: 0\n";
+        let err = parse(text).unwrap_err();
+        assert_eq!(err.key, "actors.count");
+        assert_eq!(err.line, Some(4));
+        assert!(err.to_string().starts_with("exp.yaml:4: actors.count:"), "{err}");
+
+        let text = "experiment: t\ntotal_env_steps: 1000\nreplay:\n  capacity: 10\n  min_size_to_sample: 5\n";
+        let err = parse(text).unwrap_err();
+        assert_eq!((err.key.as_str(), err.line), ("replay.capacity", Some(4)));
+        assert!(err.message.contains("batch_size"), "{err}");
+
+        let text = "experiment: t\ntotal_env_steps: 1000\nreplay:\n  min_size_to_sample: 10\nenv:\n  pusher:\n    control_hz: -5\n";
+        let err = parse(text).unwrap_err();
+        assert_eq!((err.key.as_str(), err.line), ("env.pusher.control_hz", Some(7)));
+    }
+
+    #[test]
+    fn an_unknown_enum_value_lists_the_choices() {
+        let text = "experiment: t\ntotal_env_steps: 10\nenv:\n  pusher:\n    control: telepathy\n";
+        let msg = parse(text).unwrap_err().to_string();
+        assert!(msg.contains("telepathy") && msg.contains("joint_velocity"), "{msg}");
+    }
+
+    #[test]
+    fn locate_key_follows_nesting() {
+        let text = "a: 1\nb:\n  c: 2\n  d:\n    c: 3\nc: 4\n";
+        assert_eq!(locate_key(text, "b.c"), Some(3));
+        assert_eq!(locate_key(text, "b.d.c"), Some(5));
+        assert_eq!(locate_key(text, "c"), Some(6));
+        assert_eq!(locate_key(text, "b.x"), None);
+    }
+}

@@ -1,0 +1,55 @@
+//! Role entry points: what `armrl role <replay|learner|actor>` runs in a child process. Each
+//! reads the run directory, sizes its thread pool, and calls its crate's `run`, then writes
+//! its summary to `roles/<role>.json`.
+
+use crate::rundir::{RunDir, context, write_json};
+use anyhow::{Context, Result};
+use std::sync::atomic::AtomicBool;
+
+/// Sizes the global thread pool of the tensor library (rayon). Actors and replay use one
+/// thread: on a small machine every process shares the same cores.
+fn threads(n: usize) -> Result<()> {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(n)
+        .build_global()
+        .context("cannot size the thread pool")
+}
+
+/// Runs the replay service of the run in `run_dir`.
+pub fn replay(run_dir: &RunDir, shutdown: &AtomicBool) -> Result<()> {
+    threads(1)?;
+    let (exp, info) = run_dir.read()?;
+    let ctx = context(&exp, &info);
+    let summary = armrl_replay::run(&exp.replay, &ctx, exp.seed ^ 0x5eed_0001, shutdown)?;
+    write_json(&run_dir.role_summary("replay"), &summary)
+}
+
+/// Runs the learner of the run in `run_dir`.
+pub fn learner(run_dir: &RunDir, shutdown: &AtomicBool) -> Result<()> {
+    let (exp, info) = run_dir.read()?;
+    threads(exp.learner.threads)?;
+    let ctx = context(&exp, &info);
+    let summary = armrl_learner::run(&exp.learner, &ctx, exp.seed ^ 0x5eed_0002, &run_dir.0, shutdown)?;
+    write_json(&run_dir.role_summary("learner"), &summary)
+}
+
+/// Runs actor `id` of the run in `run_dir`.
+pub fn actor(run_dir: &RunDir, id: u32, shutdown: &AtomicBool) -> Result<()> {
+    threads(1)?;
+    let (exp, info) = run_dir.read()?;
+    if id as usize >= exp.actors.count {
+        anyhow::bail!("actor id {id} is out of range: the run has {} actors", exp.actors.count);
+    }
+    let ctx = context(&exp, &info);
+    let seed = armrl_actor::env::pusher::mix_seed(exp.seed ^ (u64::from(id) << 32) ^ 0xac70);
+    let summary = armrl_actor::run(
+        &exp.actors,
+        &exp.env,
+        &ctx,
+        id,
+        exp.actor_budget(id as usize),
+        seed,
+        shutdown,
+    )?;
+    write_json(&run_dir.role_summary(&format!("actor-{id}")), &summary)
+}

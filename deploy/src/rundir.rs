@@ -1,0 +1,155 @@
+//! The run directory: `runs/<experiment>/<timestamp>/` with the resolved `config.yaml`,
+//! `run.json` (what all roles must agree on), `logs/`, `roles/` (each role's summary),
+//! `checkpoints/`, the episode and learner curves as CSV, and `summary.json` at the end.
+
+use crate::config::Experiment;
+use anyhow::{Context, Result};
+use armrl_proto::ipc::RunShape;
+use armrl_proto::{EnvSpec, RunContext};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// Facts of a run fixed at its start.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct RunInfo {
+    /// Scopes the iceoryx2 service names.
+    pub run_id: String,
+    /// Protocol of the binary that started the run.
+    pub protocol_version: u32,
+    /// Observation length.
+    pub obs_dim: usize,
+    /// Action length.
+    pub action_dim: usize,
+}
+
+/// Paths inside a run directory.
+#[derive(Debug, Clone)]
+pub struct RunDir(pub PathBuf);
+
+impl RunDir {
+    /// The resolved experiment.
+    pub fn config(&self) -> PathBuf {
+        self.0.join("config.yaml")
+    }
+    /// [`RunInfo`].
+    pub fn info(&self) -> PathBuf {
+        self.0.join("run.json")
+    }
+    /// Log of a role.
+    pub fn log(&self, role: &str) -> PathBuf {
+        self.0.join("logs").join(format!("{role}.log"))
+    }
+    /// Summary of a role.
+    pub fn role_summary(&self, role: &str) -> PathBuf {
+        self.0.join("roles").join(format!("{role}.json"))
+    }
+    /// The run's summary.
+    pub fn summary(&self) -> PathBuf {
+        self.0.join("summary.json")
+    }
+
+    /// Creates a fresh run directory under `runs_dir`.
+    pub fn create(runs_dir: &Path, exp: &Experiment, stamp: &str) -> Result<Self> {
+        let base = runs_dir.join(&exp.experiment);
+        let mut dir = base.join(stamp);
+        let mut n = 1;
+        while dir.exists() {
+            n += 1;
+            dir = base.join(format!("{stamp}-{n}"));
+        }
+        for sub in ["logs", "roles", "checkpoints"] {
+            std::fs::create_dir_all(dir.join(sub))
+                .with_context(|| format!("cannot create run directory {}", dir.display()))?;
+        }
+        Ok(Self(dir))
+    }
+
+    /// Writes the resolved experiment and the run facts.
+    pub fn write_start(&self, exp: &Experiment, info: &RunInfo) -> Result<()> {
+        let yaml = serde_saphyr::to_string(exp).context("cannot serialise the experiment")?;
+        let header = "# Fully resolved experiment of this run (every default filled in).\n";
+        std::fs::write(self.config(), format!("{header}{yaml}"))
+            .with_context(|| format!("cannot write {}", self.config().display()))?;
+        write_json(&self.info(), info)
+    }
+
+    /// Reads what a role needs.
+    pub fn read(&self) -> Result<(Experiment, RunInfo)> {
+        let exp = Experiment::load(&self.config()).map_err(anyhow::Error::from)?;
+        let text = std::fs::read_to_string(self.info())
+            .with_context(|| format!("cannot read {}", self.info().display()))?;
+        let info: RunInfo = serde_json::from_str(&text)
+            .with_context(|| format!("{} is not a run description", self.info().display()))?;
+        if info.protocol_version != armrl_proto::PROTOCOL_VERSION {
+            anyhow::bail!(
+                "run {} was started by armrl protocol v{}, this binary speaks v{}",
+                self.0.display(),
+                info.protocol_version,
+                armrl_proto::PROTOCOL_VERSION
+            );
+        }
+        Ok((exp, info))
+    }
+}
+
+/// The context every role is started with.
+pub fn context(exp: &Experiment, info: &RunInfo) -> RunContext {
+    RunContext {
+        run_id: info.run_id.clone(),
+        shape: RunShape {
+            n_actors: exp.actors.count,
+            step_buffer: exp.replay.step_buffer,
+        },
+        spec: EnvSpec {
+            obs_dim: info.obs_dim,
+            action_dim: info.action_dim,
+        },
+        batch_size: exp.learner.batch_size,
+        policy_hidden: exp.learner.hidden.clone(),
+    }
+}
+
+/// Writes `value` as pretty JSON, atomically.
+pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
+    let tmp = path.with_extension("json.tmp");
+    let text = serde_json::to_string_pretty(value)?;
+    std::fs::write(&tmp, text + "\n").with_context(|| format!("cannot write {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(())
+}
+
+/// A UTC timestamp `YYYYMMDDTHHMMSSZ` for directory names.
+pub fn utc_stamp() -> String {
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs()) as i64;
+    let (days, rem) = (secs.div_euclid(86_400), secs.rem_euclid(86_400));
+    // Civil date from days since 1970-01-01 (H. Hinnant's algorithm).
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z.rem_euclid(146_097);
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    format!(
+        "{y:04}{m:02}{d:02}T{:02}{:02}{:02}Z",
+        rem / 3600,
+        rem % 3600 / 60,
+        rem % 60
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn stamps_have_a_fixed_shape() {
+        let s = utc_stamp();
+        assert_eq!(s.len(), 16, "{s}");
+        assert!(s.starts_with("20") && s.ends_with('Z') && s.as_bytes()[8] == b'T');
+    }
+}

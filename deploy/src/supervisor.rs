@@ -1,0 +1,492 @@
+//! `armrl train`: creates the run directory, cleans stale shared memory of dead processes,
+//! starts replay, learner and the actors as child processes (this binary re-executed with a
+//! role subcommand), shows live progress, stops everything cleanly at the step budget or on
+//! SIGINT/SIGTERM, and writes `summary.json`.
+
+use crate::config::Experiment;
+use crate::rundir::{RunDir, RunInfo, utc_stamp, write_json};
+use crate::signals;
+use anyhow::{Context, Result};
+use armrl_proto::ipc;
+use armrl_proto::{EpisodeStats, LearnerStats, ReplayStatus};
+use iceoryx2::prelude::*;
+use serde::Serialize;
+use std::fs::File;
+use std::io::{BufWriter, IsTerminal, Write};
+use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+/// What `armrl train` was asked.
+#[derive(Debug, Clone)]
+pub struct TrainArgs {
+    /// The experiment file.
+    pub experiment: PathBuf,
+    /// Parent of the run directories.
+    pub runs_dir: PathBuf,
+}
+
+/// How a run ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RunStatus {
+    /// Every actor finished its budget.
+    Completed,
+    /// Stopped by SIGINT/SIGTERM.
+    Interrupted,
+    /// A role failed.
+    Failed,
+}
+
+struct Role {
+    name: String,
+    child: Child,
+    status: Option<ExitStatus>,
+}
+
+impl Role {
+    fn poll(&mut self) -> Option<ExitStatus> {
+        if self.status.is_none() {
+            self.status = self.child.try_wait().ok().flatten();
+        }
+        self.status
+    }
+
+    fn signal(&self, sig: libc::c_int) {
+        if self.status.is_none() {
+            // SAFETY: plain syscall on our own child's pid.
+            unsafe {
+                libc::kill(self.child.id() as libc::pid_t, sig);
+            }
+        }
+    }
+}
+
+fn describe(status: ExitStatus) -> String {
+    use std::os::unix::process::ExitStatusExt;
+    match (status.code(), status.signal()) {
+        (Some(c), _) => format!("exit code {c}"),
+        (None, Some(s)) => format!("signal {s}"),
+        _ => "unknown status".into(),
+    }
+}
+
+fn spawn(run_dir: &RunDir, name: &str, role_args: &[String]) -> Result<Role> {
+    let exe = std::env::current_exe().context("cannot find the armrl executable")?;
+    let log = File::create(run_dir.log(name))
+        .with_context(|| format!("cannot create {}", run_dir.log(name).display()))?;
+    let mut cmd = Command::new(exe);
+    cmd.arg("role")
+        .args(role_args)
+        .arg("--run-dir")
+        .arg(&run_dir.0)
+        .stdin(Stdio::null())
+        .stdout(log.try_clone()?)
+        .stderr(log)
+        // Own process group: a Ctrl-C in the terminal reaches only the supervisor, which
+        // then stops the roles in order (actors, learner, replay).
+        .process_group(0);
+    // SAFETY: prctl is async-signal-safe; it makes the child get SIGTERM if the
+    // supervisor dies, so no role outlives its run.
+    unsafe {
+        cmd.pre_exec(|| {
+            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+            Ok(())
+        });
+    }
+    let child = cmd
+        .spawn()
+        .with_context(|| format!("cannot start role {name}"))?;
+    Ok(Role {
+        name: name.to_owned(),
+        child,
+        status: None,
+    })
+}
+
+/// Removes the shared-memory resources of iceoryx2 nodes whose process is gone.
+fn clean_stale_resources() -> usize {
+    let mut cleaned = 0;
+    let _ = Node::<ipc::Ipc>::list(&ipc::config(), |state| {
+        if let NodeState::Dead(view) = state
+            && view.try_remove_stale_resources().is_ok()
+        {
+            cleaned += 1;
+        }
+        CallbackProgression::Continue
+    });
+    cleaned
+}
+
+fn last_lines(path: &Path, n: usize) -> String {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    let lines: Vec<&str> = text.lines().collect();
+    lines[lines.len().saturating_sub(n)..].join("\n")
+}
+
+/// Stops the given roles: SIGTERM, wait up to `timeout`, then SIGKILL.
+fn stop(roles: &mut [&mut Role], timeout: Duration) {
+    for r in roles.iter() {
+        r.signal(libc::SIGTERM);
+    }
+    let t0 = Instant::now();
+    while roles.iter_mut().any(|r| r.poll().is_none()) {
+        if t0.elapsed() > timeout || signals::count() >= 2 {
+            for r in roles.iter_mut() {
+                if r.poll().is_none() {
+                    eprintln!("armrl: {} did not stop within {:.0?}; killing it", r.name, timeout);
+                    r.signal(libc::SIGKILL);
+                    let _ = r.child.wait().map(|s| r.status = Some(s));
+                }
+            }
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+#[derive(Default)]
+struct Progress {
+    episodes: Vec<EpisodeStats>,
+    learner: Option<LearnerStats>,
+    replay: Option<ReplayStatus>,
+    /// Policy lag of each episode: learner's version when the episode arrived minus the
+    /// version it acted with.
+    lags: Vec<u64>,
+}
+
+impl Progress {
+    fn recent<T>(v: &[T], n: usize) -> &[T] {
+        &v[v.len().saturating_sub(n)..]
+    }
+
+    fn mean_return(&self, n: usize) -> Option<f64> {
+        let r = Self::recent(&self.episodes, n);
+        (!r.is_empty()).then(|| r.iter().map(|e| f64::from(e.episode_return)).sum::<f64>() / r.len() as f64)
+    }
+
+    fn mean_distance(&self, n: usize) -> Option<f64> {
+        let r = Self::recent(&self.episodes, n);
+        (!r.is_empty()).then(|| r.iter().map(|e| f64::from(e.final_distance_m)).sum::<f64>() / r.len() as f64)
+    }
+}
+
+/// Runs an experiment; returns the exit code of the run.
+pub fn train(args: &TrainArgs) -> Result<i32> {
+    let exp = match Experiment::load(&args.experiment) {
+        Ok(e) => e,
+        Err(e) => {
+            eprintln!("armrl: {e}");
+            return Ok(2);
+        }
+    };
+    // Build the environment once here: a bad URDF or an unreachable start is reported
+    // before any process starts, and the shapes of the run follow from it.
+    let spec = match armrl_actor::make_env(&exp.env) {
+        Ok(env) => env.spec(),
+        Err(e) => {
+            eprintln!("armrl: {}: {e}", args.experiment.display());
+            return Ok(2);
+        }
+    };
+    let shutdown = signals::install();
+    let stamp = utc_stamp();
+    let run_dir = RunDir::create(&args.runs_dir, &exp, &stamp)?;
+    let run_id = format!("{stamp}-{:x}", std::process::id());
+    let info = RunInfo {
+        run_id: run_id.clone(),
+        protocol_version: armrl_proto::PROTOCOL_VERSION,
+        obs_dim: spec.obs_dim,
+        action_dim: spec.action_dim,
+    };
+    run_dir.write_start(&exp, &info)?;
+    let cleaned = clean_stale_resources();
+    eprintln!(
+        "armrl: run {} in {} ({} actors, {} env steps, obs {} / action {}){}",
+        run_id,
+        run_dir.0.display(),
+        exp.actors.count,
+        exp.total_env_steps,
+        spec.obs_dim,
+        spec.action_dim,
+        if cleaned > 0 { format!("; removed stale resources of {cleaned} dead processes") } else { String::new() }
+    );
+
+    let ctx = crate::rundir::context(&exp, &info);
+    let node = ipc::node(&format!("armrl-supervisor-{run_id}"))?;
+    let episodes_sub = ipc::episodes_service(&node, &run_id, &ctx.shape)?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("episodes subscriber: {e:?}"))?;
+    let learner_sub = ipc::learner_stats_service(&node, &run_id, &ctx.shape)?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("learner-stats subscriber: {e:?}"))?;
+    let status_sub = ipc::replay_status_service(&node, &run_id, &ctx.shape)?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("replay-status subscriber: {e:?}"))?;
+
+    let started = Instant::now();
+    let mut progress = Progress::default();
+    let mut episodes_csv = BufWriter::new(File::create(run_dir.0.join("episodes.csv"))?);
+    writeln!(
+        episodes_csv,
+        "wall_time_s,actor_id,episode_id,actor_env_steps,length,return,final_distance_m,weights_version,random_steps,policy_lag,cycle_time_mean_us,cycle_time_max_us"
+    )?;
+    let mut learner_csv = BufWriter::new(File::create(run_dir.0.join("learner.csv"))?);
+    writeln!(
+        learner_csv,
+        "wall_time_s,updates,samples_total,weights_version,critic_loss,actor_loss,alpha_loss,alpha,q_mean,log_pi_mean,updates_per_s"
+    )?;
+
+    let mut replay = spawn(&run_dir, "replay", &["replay".into()])?;
+    let mut failure: Option<String> = None;
+    // Replay first, and up, before anyone sends to it.
+    let t0 = Instant::now();
+    loop {
+        if let Ok(Some(s)) = status_sub.receive() {
+            progress.replay = Some(*s);
+            break;
+        }
+        if let Some(st) = replay.poll() {
+            failure = Some(format!("replay exited during start-up ({})", describe(st)));
+            break;
+        }
+        if t0.elapsed().as_secs_f64() > exp.supervisor.start_timeout_s || shutdown.load(std::sync::atomic::Ordering::Relaxed) {
+            failure = Some("replay did not come up".into());
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let mut learner = None;
+    let mut actors = Vec::new();
+    if failure.is_none() {
+        learner = Some(spawn(&run_dir, "learner", &["learner".into()])?);
+        for id in 0..exp.actors.count {
+            actors.push(spawn(
+                &run_dir,
+                &format!("actor-{id}"),
+                &["actor".into(), "--id".into(), id.to_string()],
+            )?);
+        }
+    }
+
+    let tty = std::io::stderr().is_terminal();
+    let interval = Duration::from_secs_f64(exp.supervisor.progress_interval_s);
+    let mut last_print = Instant::now();
+    let mut last_inserts = (Instant::now(), 0u64);
+    let mut status = RunStatus::Completed;
+    while failure.is_none() {
+        while let Ok(Some(e)) = episodes_sub.receive() {
+            let e = *e;
+            let learner_version = progress.learner.map_or(0, |l| l.weights_version);
+            let lag = learner_version.saturating_sub(u64::from(e.weights_version));
+            writeln!(
+                episodes_csv,
+                "{:.3},{},{},{},{},{},{},{},{},{},{},{}",
+                started.elapsed().as_secs_f64(),
+                e.actor_id,
+                e.episode_id,
+                e.actor_steps_total,
+                e.length,
+                e.episode_return,
+                e.final_distance_m,
+                e.weights_version,
+                e.random_steps,
+                lag,
+                e.cycle_time_mean_us,
+                e.cycle_time_max_us
+            )?;
+            progress.lags.push(lag);
+            progress.episodes.push(e);
+        }
+        while let Ok(Some(l)) = learner_sub.receive() {
+            let l = *l;
+            writeln!(
+                learner_csv,
+                "{:.3},{},{},{},{},{},{},{},{},{},{}",
+                started.elapsed().as_secs_f64(),
+                l.updates,
+                l.samples_total,
+                l.weights_version,
+                l.critic_loss,
+                l.actor_loss,
+                l.alpha_loss,
+                l.alpha,
+                l.q_mean,
+                l.log_pi_mean,
+                l.updates_per_s
+            )?;
+            progress.learner = Some(l);
+        }
+        while let Ok(Some(s)) = status_sub.receive() {
+            progress.replay = Some(*s);
+        }
+
+        // Children: an actor may finish; anything else ending is a failure.
+        for a in actors.iter_mut() {
+            if let Some(st) = a.poll()
+                && !st.success()
+            {
+                failure = Some(format!("{} failed ({})", a.name, describe(st)));
+            }
+        }
+        for r in [Some(&mut replay), learner.as_mut()].into_iter().flatten() {
+            if let Some(st) = r.poll() {
+                failure = Some(format!("{} exited while the run was going ({})", r.name, describe(st)));
+            }
+        }
+        if failure.is_some() {
+            break;
+        }
+        if actors.iter_mut().all(|a| a.poll().is_some()) {
+            break;
+        }
+        if shutdown.load(std::sync::atomic::Ordering::Relaxed) {
+            status = RunStatus::Interrupted;
+            eprintln!("\narmrl: stopping (a second Ctrl-C kills every role at once)");
+            break;
+        }
+
+        if last_print.elapsed() >= interval {
+            let inserts = progress.replay.map_or(0, |s| s.inserts_total);
+            let steps_per_s = (inserts - last_inserts.1) as f64 / last_inserts.0.elapsed().as_secs_f64().max(1e-9);
+            last_inserts = (Instant::now(), inserts);
+            let recent_lags = Progress::recent(&progress.lags, 20);
+            let lag = if recent_lags.is_empty() {
+                "-".to_string()
+            } else {
+                let (mn, mx) = (recent_lags.iter().min().unwrap_or(&0), recent_lags.iter().max().unwrap_or(&0));
+                let mean = recent_lags.iter().sum::<u64>() as f64 / recent_lags.len() as f64;
+                format!("{mn}/{mean:.1}/{mx}")
+            };
+            let line = format!(
+                "[{:>6.0}s] steps {:>9} ({:>6.0}/s) | updates {:>8} ({:>5.1}/s) | episodes {:>5} return {} dist {} | replay {:>8} | weights v{} lag {}",
+                started.elapsed().as_secs_f64(),
+                inserts,
+                steps_per_s,
+                progress.learner.map_or(0, |l| l.updates),
+                progress.learner.map_or(0.0, |l| l.updates_per_s),
+                progress.episodes.len(),
+                progress.mean_return(20).map_or("-".into(), |r| format!("{r:>8.1}")),
+                progress.mean_distance(20).map_or("-".into(), |d| format!("{:>5.1} cm", d * 100.0)),
+                progress.replay.map_or(0, |s| s.size),
+                progress.learner.map_or(0, |l| l.weights_version),
+                lag,
+            );
+            if tty {
+                eprint!("\r\x1b[2K{line}");
+            } else {
+                eprintln!("{line}");
+            }
+            episodes_csv.flush()?;
+            learner_csv.flush()?;
+            last_print = Instant::now();
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    if tty {
+        eprintln!();
+    }
+
+    // Stop in dependency order: actors (nothing more to insert), then the learner (final
+    // checkpoint), then replay (which drains what is left).
+    let timeout = Duration::from_secs_f64(exp.supervisor.stop_timeout_s);
+    let mut actor_refs: Vec<&mut Role> = actors.iter_mut().collect();
+    stop(&mut actor_refs, timeout);
+    if let Some(l) = learner.as_mut() {
+        stop(&mut [l], timeout);
+    }
+    stop(&mut [&mut replay], timeout);
+    episodes_csv.flush()?;
+    learner_csv.flush()?;
+
+    // Every role that ended badly is a failure, even during the stop.
+    let mut all: Vec<&mut Role> = actors.iter_mut().collect();
+    all.extend(learner.as_mut());
+    all.push(&mut replay);
+    for r in all {
+        if let Some(st) = r.poll()
+            && !st.success()
+            && failure.is_none()
+            && !(status == RunStatus::Interrupted && st.code().is_none())
+        {
+            failure = Some(format!("{} failed ({})", r.name, describe(st)));
+        }
+    }
+    if failure.is_some() {
+        status = RunStatus::Failed;
+    }
+
+    let read_role = |name: &str| -> serde_json::Value {
+        std::fs::read_to_string(run_dir.role_summary(name))
+            .ok()
+            .and_then(|t| serde_json::from_str(&t).ok())
+            .unwrap_or(serde_json::Value::Null)
+    };
+    let actor_summaries: Vec<serde_json::Value> =
+        (0..exp.actors.count).map(|i| read_role(&format!("actor-{i}"))).collect();
+    let sum_field = |field: &str| -> u64 {
+        actor_summaries
+            .iter()
+            .filter_map(|a| a.get(field).and_then(|v| v.as_u64()))
+            .sum()
+    };
+    let wall = started.elapsed().as_secs_f64();
+    let env_steps = sum_field("env_steps");
+    let learner_summary = read_role("learner");
+    let summary = serde_json::json!({
+        "experiment": exp.experiment,
+        "run_id": run_id,
+        "run_dir": run_dir.0,
+        "status": status,
+        "failure": failure,
+        "wall_time_s": wall,
+        "env_steps": env_steps,
+        "env_steps_per_s": env_steps as f64 / wall.max(1e-9),
+        "steps_sent": sum_field("steps_sent"),
+        "steps_acknowledged": sum_field("steps_acknowledged"),
+        "episodes": progress.episodes.len(),
+        "mean_return_last_20": progress.mean_return(20),
+        "mean_final_distance_m_last_20": progress.mean_distance(20),
+        "policy_lag_max": progress.lags.iter().max(),
+        "updates": learner_summary.get("updates"),
+        "updates_per_s": learner_summary.get("updates_per_s"),
+        "learner": learner_summary,
+        "replay": read_role("replay"),
+        "actors": actor_summaries,
+    });
+    write_json(&run_dir.summary(), &summary)?;
+
+    match (&failure, status) {
+        (Some(why), _) => {
+            eprintln!("armrl: run failed: {why}");
+            // Point at the log of the role that failed.
+            if let Some(name) = why.split_whitespace().next() {
+                let log = run_dir.log(name);
+                if log.exists() {
+                    eprintln!("armrl: last lines of {}:\n{}", log.display(), last_lines(&log, 15));
+                }
+            }
+            eprintln!("armrl: summary in {}", run_dir.summary().display());
+            Ok(1)
+        }
+        (None, RunStatus::Interrupted) => {
+            eprintln!("armrl: interrupted; summary in {}", run_dir.summary().display());
+            Ok(130)
+        }
+        (None, _) => {
+            eprintln!(
+                "armrl: done: {} env steps in {:.0} s ({:.0}/s), {} updates; summary in {}",
+                env_steps,
+                wall,
+                env_steps as f64 / wall.max(1e-9),
+                learner_summary.get("updates").and_then(|u| u.as_u64()).unwrap_or(0),
+                run_dir.summary().display()
+            );
+            Ok(0)
+        }
+    }
+}
