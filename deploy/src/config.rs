@@ -142,7 +142,8 @@ impl Experiment {
         if let Some(urdf) = &exp.env.pusher.urdf
             && urdf.is_relative()
         {
-            let base = path.parent().unwrap_or(Path::new("."));
+            let file = std::path::absolute(path).unwrap_or_else(|_| path.to_path_buf());
+            let base = file.parent().unwrap_or(Path::new("/"));
             exp.env.pusher.urdf = Some(base.join(urdf));
         }
         Ok(exp)

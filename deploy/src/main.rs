@@ -1,5 +1,6 @@
 //! `armrl`: the command line of the armrl training service.
 
+mod bench;
 mod config;
 mod roles;
 mod rundir;
@@ -36,10 +37,50 @@ enum Cmd {
         /// Experiment file (YAML).
         experiment: PathBuf,
     },
+    /// Measure speed against a baseline run beside it.
+    Bench {
+        #[command(subcommand)]
+        which: BenchCmd,
+    },
     /// Run one role of a run (the supervisor starts these; useful for debugging).
     Role {
         #[command(subcommand)]
         role: RoleCmd,
+    },
+}
+
+#[derive(Subcommand)]
+enum BenchCmd {
+    /// SAC updates per second of the learner (state task), as a fraction of the FP32 peak
+    /// measured in the same run, and beside PyTorch with --torch.
+    Sac {
+        /// Transitions per update.
+        #[arg(long, default_value_t = 256)]
+        batch: usize,
+        /// Threads of the tensor library.
+        #[arg(long, default_value_t = 1)]
+        threads: usize,
+        /// Width of the two hidden layers.
+        #[arg(long, default_value_t = 256)]
+        hidden: usize,
+        /// Observation length (21: the pusher's simple features).
+        #[arg(long, default_value_t = 21)]
+        obs: usize,
+        /// Action length.
+        #[arg(long, default_value_t = 6)]
+        act: usize,
+        /// Updates per timed repetition.
+        #[arg(long, default_value_t = 50)]
+        updates: usize,
+        /// A Python interpreter with torch: runs the PyTorch reference in the same run.
+        #[arg(long)]
+        torch: Option<PathBuf>,
+        /// The PyTorch reference script.
+        #[arg(long, default_value = "../shared/bench/torch_sac_reference.py")]
+        torch_script: PathBuf,
+        /// Print one JSON object only.
+        #[arg(long)]
+        json: bool,
     },
 }
 
@@ -81,6 +122,30 @@ fn main() -> ExitCode {
             runs_dir,
         }),
         Cmd::Check { experiment } => check(&experiment),
+        Cmd::Bench { which } => match which {
+            BenchCmd::Sac {
+                batch,
+                threads,
+                hidden,
+                obs,
+                act,
+                updates,
+                torch,
+                torch_script,
+                json,
+            } => bench::sac::run(&bench::sac::SacBenchArgs {
+                batch,
+                threads,
+                hidden,
+                obs,
+                act,
+                updates,
+                torch,
+                torch_script,
+                json,
+            })
+            .map(|()| 0),
+        },
         Cmd::Role { role } => {
             let shutdown = signals::install();
             let (name, r) = match role {

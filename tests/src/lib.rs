@@ -1,1 +1,91 @@
-//! placeholder
+//! Helpers of the end-to-end tests: find the real `armrl` binary, make scratch directories,
+//! run experiments and read what they leave behind.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+/// The `armrl` binary built by `cargo test --workspace` (or `ARMRL_BIN`).
+pub fn armrl_bin() -> PathBuf {
+    if let Some(p) = std::env::var_os("ARMRL_BIN") {
+        return PathBuf::from(p);
+    }
+    // target/<profile>/deps/<test binary> → target/<profile>/armrl
+    let exe = std::env::current_exe().expect("test executable path");
+    let bin = exe
+        .parent()
+        .and_then(Path::parent)
+        .map(|d| d.join("armrl"))
+        .expect("target directory");
+    assert!(
+        bin.exists(),
+        "{} is missing: run the end-to-end tests with `cargo test --workspace`, which builds it",
+        bin.display()
+    );
+    bin
+}
+
+/// The workspace root.
+pub fn workspace() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("workspace root")
+        .to_path_buf()
+}
+
+/// A fresh, empty scratch directory unique to `name` and this process.
+pub fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("armrl-e2e-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("scratch directory");
+    dir
+}
+
+/// Runs `armrl train <experiment> --runs-dir <runs>` to completion.
+pub fn train(experiment: &Path, runs: &Path) -> Output {
+    Command::new(armrl_bin())
+        .arg("train")
+        .arg(experiment)
+        .arg("--runs-dir")
+        .arg(runs)
+        .output()
+        .expect("armrl runs")
+}
+
+/// The single run directory below `runs/<experiment>/`.
+pub fn only_run_dir(runs: &Path, experiment: &str) -> PathBuf {
+    let dir = runs.join(experiment);
+    let mut entries: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
+        .map(|e| e.expect("entry").path())
+        .collect();
+    assert_eq!(entries.len(), 1, "{entries:?}");
+    entries.pop().expect("one run")
+}
+
+/// Parses a JSON file.
+pub fn read_json(path: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// Text of a process's stderr.
+pub fn stderr(out: &Output) -> String {
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+/// Pids of live processes whose command line contains `needle`.
+pub fn pids_with(needle: &str) -> Vec<u32> {
+    let mut pids = Vec::new();
+    for entry in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
+        let Some(pid) = entry.file_name().to_str().and_then(|s| s.parse::<u32>().ok()) else {
+            continue;
+        };
+        if let Ok(cmd) = std::fs::read(entry.path().join("cmdline")) {
+            let cmd = String::from_utf8_lossy(&cmd).replace('\0', " ");
+            if cmd.contains(needle) {
+                pids.push(pid);
+            }
+        }
+    }
+    pids
+}

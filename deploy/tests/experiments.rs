@@ -1,0 +1,39 @@
+//! Every experiment shipped in `deploy/experiments/` is accepted by `armrl check` (which
+//! parses, validates and builds the environment once), so a shipped file never rots.
+
+use std::process::Command;
+
+#[test]
+fn every_shipped_experiment_is_valid() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("experiments");
+    let mut n = 0;
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().and_then(|e| e.to_str()) != Some("yaml") {
+            continue;
+        }
+        let out = Command::new(env!("CARGO_BIN_EXE_armrl"))
+            .arg("check")
+            .arg(&path)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{} was refused:\n{}",
+            path.display(),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        n += 1;
+    }
+    assert!(n >= 2, "expected the main job and the smoke experiment in {}", dir.display());
+}
+
+#[test]
+fn help_explains_the_commands() {
+    let out = Command::new(env!("CARGO_BIN_EXE_armrl")).arg("--help").output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success());
+    for word in ["train", "check", "role"] {
+        assert!(text.contains(word), "{text}");
+    }
+}

@@ -1,0 +1,241 @@
+//! End-to-end: the real `armrl train` on tiny experiments, with real processes, iceoryx2
+//! shared memory, rapier and the burn learner. Checks nothing is lost, the rate limiter
+//! holds its band, weights reach the actors, and stops and failures are clean.
+
+use armrl_tests::{only_run_dir, pids_with, read_json, scratch, stderr, train, workspace};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn smoke() -> PathBuf {
+    workspace().join("deploy/experiments/smoke.yaml")
+}
+
+fn u(v: &serde_json::Value, key: &str) -> u64 {
+    v.get(key)
+        .and_then(|x| x.as_u64())
+        .unwrap_or_else(|| panic!("{key} missing in {v}"))
+}
+
+#[test]
+fn smoke_run_loses_nothing_keeps_the_ratio_and_delivers_weights() {
+    let runs = scratch("smoke");
+    let out = train(&smoke(), &runs);
+    let log = stderr(&out);
+    assert!(out.status.success(), "armrl train failed:\n{log}");
+    let dir = only_run_dir(&runs, "smoke");
+    let summary = read_json(&dir.join("summary.json"));
+    assert_eq!(summary["status"], "completed", "{summary}");
+
+    // Nothing lost: every step each actor sent was inserted, and replay refused none.
+    let replay = &summary["replay"];
+    let per_actor = replay["inserts_per_actor"].as_array().unwrap();
+    let actors = summary["actors"].as_array().unwrap();
+    assert_eq!(actors.len(), 2);
+    assert_eq!(per_actor.len(), 2);
+    let mut sent_total = 0;
+    for (i, a) in actors.iter().enumerate() {
+        let sent = u(a, "steps_sent");
+        assert!(sent > 0);
+        assert_eq!(per_actor[i].as_u64(), Some(sent), "actor {i}: {a}");
+        assert_eq!(u(a, "steps_acknowledged"), sent);
+        assert_eq!(u(a, "steps_dropped"), 0);
+        sent_total += sent;
+    }
+    assert_eq!(u(replay, "inserts_total"), sent_total);
+    assert_eq!(u(replay, "rejected_total"), 0);
+    assert_eq!(u(&summary, "env_steps"), 3000);
+
+    // Samples per insert within the limiter's band (smoke.yaml: 16 per insert, min size
+    // 200, error buffer 512). Sampling is enforced exactly; inserts may overshoot by what
+    // the actors sent before they saw the credit run out.
+    let (spi, min_size, error) = (16.0, 200.0, 512.0);
+    let learner = &summary["learner"];
+    let updates = u(learner, "updates");
+    assert!(updates > 0);
+    assert_eq!(u(learner, "samples_total"), updates * 32);
+    let diff = u(replay, "inserts_total") as f64 * spi - u(replay, "samples_total") as f64;
+    let target = spi * min_size;
+    assert!(diff >= target - error, "sampled ahead of the band: diff {diff}");
+    assert!(diff <= target + error + 64.0 * spi, "sampling fell behind the band: diff {diff}");
+
+    // Weights flowed: every actor acted with weights produced by updates (v1 is the
+    // initial policy, so > 1).
+    for a in actors {
+        assert!(u(a, "max_weights_version_used") > 1, "{a}");
+        assert!(u(a, "policy_steps") > 0, "{a}");
+    }
+
+    // What the run leaves behind.
+    let ckpt = PathBuf::from(learner["checkpoint"].as_str().expect("checkpoint path"));
+    assert!(ckpt.exists() && ckpt.starts_with(&dir), "{}", ckpt.display());
+    for f in ["config.yaml", "run.json", "episodes.csv", "learner.csv", "logs/replay.log"] {
+        assert!(dir.join(f).exists(), "{f} missing");
+    }
+    let episodes = std::fs::read_to_string(dir.join("episodes.csv")).unwrap();
+    assert!(episodes.lines().count() > 10, "{episodes}");
+    // The resolved config is itself a valid experiment.
+    let check = Command::new(armrl_tests::armrl_bin())
+        .arg("check")
+        .arg(dir.join("config.yaml"))
+        .output()
+        .unwrap();
+    assert!(check.status.success(), "{}", stderr(&check));
+    std::fs::remove_dir_all(runs).unwrap();
+}
+
+fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
+    let p = dir.join(name);
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+#[test]
+fn bad_experiments_are_refused_before_any_process_starts() {
+    let dir = scratch("bad");
+    let runs = dir.join("runs");
+    let cases = [
+        (
+            "unknown.yaml",
+            "experiment: x\ntotal_env_steps: 100\nreplay:\n  capacty: 5\n",
+            vec!["unknown.yaml", "line 4", "capacty"],
+        ),
+        (
+            "zero.yaml",
+            "experiment: x\ntotal_env_steps: 100\nreplay:\n  min_size_to_sample: 10\nactors:\n  count: 0\n",
+            vec!["zero.yaml:6", "actors.count", "1..=64"],
+        ),
+        (
+            "small.yaml",
+            "experiment: x\ntotal_env_steps: 1000\nreplay:\n  capacity: 64\n  min_size_to_sample: 10\n",
+            vec!["small.yaml:4", "replay.capacity", "batch_size (256)"],
+        ),
+        (
+            "type.yaml",
+            "experiment: x\ntotal_env_steps: lots\n",
+            vec!["type.yaml", "total_env_steps"],
+        ),
+        (
+            "urdf.yaml",
+            "experiment: x\ntotal_env_steps: 100\nreplay:\n  min_size_to_sample: 10\nenv:\n  pusher:\n    urdf: missing/arm.urdf\n",
+            vec!["missing/arm.urdf", "No such file"],
+        ),
+    ];
+    for (name, text, expected) in cases {
+        let path = write(&dir, name, text);
+        let out = train(&path, &runs);
+        let err = stderr(&out);
+        assert_eq!(out.status.code(), Some(2), "{name}: {err}");
+        for e in expected {
+            assert!(err.contains(e), "{name}: {e:?} not in:\n{err}");
+        }
+        assert!(!err.contains("panicked"), "{err}");
+    }
+    assert!(!runs.exists(), "a refused experiment must not create a run directory");
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
+/// A smoke experiment long enough to be stopped in the middle.
+fn long_smoke(dir: &Path) -> PathBuf {
+    let text = std::fs::read_to_string(smoke())
+        .unwrap()
+        .replace("experiment: smoke", "experiment: long")
+        .replace("total_env_steps: 3000", "total_env_steps: 10000000");
+    write(dir, "long.yaml", &text)
+}
+
+fn spawn_train(experiment: &Path, runs: &Path) -> std::process::Child {
+    Command::new(armrl_tests::armrl_bin())
+        .arg("train")
+        .arg(experiment)
+        .arg("--runs-dir")
+        .arg(runs)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+/// Waits until some learner updates have happened in the run under `runs/long`.
+fn wait_for_training(runs: &Path, child: &mut std::process::Child) -> PathBuf {
+    let t0 = Instant::now();
+    loop {
+        if let Ok(dir) = std::panic::catch_unwind(|| only_run_dir(runs, "long")) {
+            let learner_csv = std::fs::read_to_string(dir.join("learner.csv")).unwrap_or_default();
+            if learner_csv.lines().count() > 3 {
+                return dir;
+            }
+        }
+        assert!(child.try_wait().unwrap().is_none(), "armrl train ended early");
+        assert!(t0.elapsed() < Duration::from_secs(120), "no training progress within 120 s");
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
+
+fn wait_exit(child: &mut std::process::Child, limit: Duration) -> std::process::ExitStatus {
+    let t0 = Instant::now();
+    loop {
+        if let Some(st) = child.try_wait().unwrap() {
+            return st;
+        }
+        assert!(t0.elapsed() < limit, "armrl train did not exit within {limit:?}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+#[test]
+fn sigint_stops_every_role_cleanly_and_keeps_a_checkpoint() {
+    let dir = scratch("sigint");
+    let runs = dir.join("runs");
+    let mut child = spawn_train(&long_smoke(&dir), &runs);
+    let run_dir = wait_for_training(&runs, &mut child);
+    // SAFETY: signalling our own child.
+    unsafe {
+        libc::kill(child.id() as i32, libc::SIGINT);
+    }
+    let status = wait_exit(&mut child, Duration::from_secs(30));
+    let mut err = String::new();
+    std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
+    assert_eq!(status.code(), Some(130), "{err}");
+    let summary = read_json(&run_dir.join("summary.json"));
+    assert_eq!(summary["status"], "interrupted", "{summary}");
+    assert!(summary["learner"]["checkpoint"].is_string(), "{summary}");
+    // Even interrupted, every step sent was inserted.
+    for (i, a) in summary["actors"].as_array().unwrap().iter().enumerate() {
+        assert_eq!(
+            summary["replay"]["inserts_per_actor"][i].as_u64(),
+            Some(u(a, "steps_sent")),
+            "{summary}"
+        );
+    }
+    assert!(
+        pids_with(&run_dir.display().to_string()).is_empty(),
+        "roles still running after the stop"
+    );
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
+#[test]
+fn a_failing_role_fails_the_run_and_is_named() {
+    let dir = scratch("fail");
+    let runs = dir.join("runs");
+    let mut child = spawn_train(&long_smoke(&dir), &runs);
+    let run_dir = wait_for_training(&runs, &mut child);
+    let needle = format!("role actor --id 1 --run-dir {}", run_dir.display());
+    let pids = pids_with(&needle);
+    assert_eq!(pids.len(), 1, "{needle}: {pids:?}");
+    // SAFETY: killing a process this test started (through armrl).
+    unsafe {
+        libc::kill(pids[0] as i32, libc::SIGKILL);
+    }
+    let status = wait_exit(&mut child, Duration::from_secs(60));
+    let mut err = String::new();
+    std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
+    assert_eq!(status.code(), Some(1), "{err}");
+    assert!(err.contains("actor-1 failed (signal 9)"), "{err}");
+    let summary = read_json(&run_dir.join("summary.json"));
+    assert_eq!(summary["status"], "failed");
+    assert!(pids_with(&run_dir.display().to_string()).is_empty());
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
