@@ -6,8 +6,8 @@
 //! while replay's buffer for it is full (nothing is dropped). In `realtime` mode it keeps the
 //! control period, never waits for replay, and counts the steps replay could not take.
 
-use crate::env::{Env, StepType};
 use crate::env::pusher::{Pusher, PusherConfig, PusherError, mix_seed};
+use crate::env::{Env, StepType};
 use armrl_learner::network::PolicyInference;
 use armrl_proto::ipc::{self, IpcError};
 use armrl_proto::{EpisodeStats, MAX_ACTION_DIM, MAX_OBS_DIM, RunContext, Step, step_flags};
@@ -121,7 +121,9 @@ pub enum ActorError {
         timeout_s: f64,
     },
     /// The environment's shapes exceed what a step message carries.
-    #[error("actor: observation {obs_dim} / action {action_dim} exceed the protocol's {MAX_OBS_DIM} / {MAX_ACTION_DIM}")]
+    #[error(
+        "actor: observation {obs_dim} / action {action_dim} exceed the protocol's {MAX_OBS_DIM} / {MAX_ACTION_DIM}"
+    )]
     Shape {
         /// Observation length.
         obs_dim: usize,
@@ -227,7 +229,10 @@ pub fn run(
     let timeout = Duration::from_secs_f64(config.replay_timeout_s);
     let t0 = Instant::now();
     let mut status = loop {
-        if let Some(s) = status_sub.receive().map_err(|e| port("receive status")(&e))? {
+        if let Some(s) = status_sub
+            .receive()
+            .map_err(|e| port("receive status")(&e))?
+        {
             break *s;
         }
         if shutdown.load(Ordering::Relaxed) {
@@ -250,7 +255,9 @@ pub fn run(
         .map_err(|e| port("connect steps")(&e))?;
 
     let mut rng = ChaCha8Rng::seed_from_u64(mix_seed(seed ^ 0xac70_0000));
-    let random_budget = config.learning_starts.div_ceil(ctx.shape.n_actors.max(1) as u64);
+    let random_budget = config
+        .learning_starts
+        .div_ceil(ctx.shape.n_actors.max(1) as u64);
     let mut summary = ActorSummary {
         actor_id,
         ..Default::default()
@@ -266,7 +273,9 @@ pub fn run(
     let mut next_tick = Instant::now();
 
     let publish = |step: &Step, summary: &mut ActorSummary| -> Result<(), ActorError> {
-        let n = steps_pub.send_copy(*step).map_err(|e| port("publish step")(&e))?;
+        let n = steps_pub
+            .send_copy(*step)
+            .map_err(|e| port("publish step")(&e))?;
         summary.steps_sent += 1;
         if n == 0 {
             summary.steps_dropped += 1;
@@ -297,9 +306,14 @@ pub fn run(
                 break 'episodes;
             }
             // Newest weights and status; never blocks.
-            while let Some(w) = weights_sub.receive().map_err(|e| port("receive weights")(&e))? {
+            while let Some(w) = weights_sub
+                .receive()
+                .map_err(|e| port("receive weights")(&e))?
+            {
                 let h = *w.user_header();
-                if h.layout_hash != policy.layout_hash() || w.payload().len() != policy.param_count() {
+                if h.layout_hash != policy.layout_hash()
+                    || w.payload().len() != policy.param_count()
+                {
                     summary.weights_refused += 1;
                     continue;
                 }
@@ -308,18 +322,28 @@ pub fn run(
                     summary.weights_loaded += 1;
                 }
             }
-            while let Some(s) = status_sub.receive().map_err(|e| port("receive status")(&e))? {
+            while let Some(s) = status_sub
+                .receive()
+                .map_err(|e| port("receive status")(&e))?
+            {
                 status = *s;
-                let unacked = summary.steps_sent.saturating_sub(status.inserts_per_actor[actor_id as usize]);
+                let unacked = summary
+                    .steps_sent
+                    .saturating_sub(status.inserts_per_actor[actor_id as usize]);
                 credit = status.insert_credit - unacked as i64;
             }
             if config.mode == Mode::Simulation && credit <= 0 {
                 let wait = Instant::now();
                 while credit <= 0 && !shutdown.load(Ordering::Relaxed) {
                     std::thread::sleep(Duration::from_micros(200));
-                    if let Some(s) = status_sub.receive().map_err(|e| port("receive status")(&e))? {
+                    if let Some(s) = status_sub
+                        .receive()
+                        .map_err(|e| port("receive status")(&e))?
+                    {
                         status = *s;
-                        let unacked = summary.steps_sent.saturating_sub(status.inserts_per_actor[actor_id as usize]);
+                        let unacked = summary
+                            .steps_sent
+                            .saturating_sub(status.inserts_per_actor[actor_id as usize]);
                         credit = status.insert_credit - unacked as i64;
                     }
                 }
@@ -335,7 +359,8 @@ pub fn run(
                     *a = (m + s.exp() * gaussian(&mut rng)).tanh();
                 }
                 summary.policy_steps += 1;
-                summary.max_weights_version_used = summary.max_weights_version_used.max(weights_version);
+                summary.max_weights_version_used =
+                    summary.max_weights_version_used.max(weights_version);
                 ep_version = ep_version.max(weights_version);
             } else {
                 for a in action.iter_mut() {
@@ -351,8 +376,16 @@ pub fn run(
 
             step.t = ep_len;
             step.flags = if last { step_flags::LAST } else { 0 }
-                | if use_policy { 0 } else { step_flags::RANDOM_ACTION };
-            step.weights_version = if use_policy { weights_version as u32 } else { 0 };
+                | if use_policy {
+                    0
+                } else {
+                    step_flags::RANDOM_ACTION
+                };
+            step.weights_version = if use_policy {
+                weights_version as u32
+            } else {
+                0
+            };
             step.reward = ts.reward;
             step.discount = ts.discount;
             step.action[..spec.action_dim].copy_from_slice(&action);
@@ -405,7 +438,10 @@ pub fn run(
     let t0 = Instant::now();
     let expected = summary.steps_sent - summary.steps_dropped;
     loop {
-        while let Some(s) = status_sub.receive().map_err(|e| port("receive status")(&e))? {
+        while let Some(s) = status_sub
+            .receive()
+            .map_err(|e| port("receive status")(&e))?
+        {
             status = *s;
         }
         summary.steps_acknowledged = status.inserts_per_actor[actor_id as usize];

@@ -134,7 +134,8 @@ impl Experiment {
             file: path.to_path_buf(),
             line: locate_key(text, &key).or_else(|| {
                 // A default that conflicts: point at the section that would set it.
-                key.rsplit_once('.').and_then(|(section, _)| locate_key(text, section))
+                key.rsplit_once('.')
+                    .and_then(|(section, _)| locate_key(text, section))
             }),
             key,
             message,
@@ -176,25 +177,41 @@ impl Experiment {
         if a.count == 0 || a.count > armrl_proto::MAX_ACTORS {
             return fail(
                 "actors.count",
-                format!("{} is out of range 1..={}", a.count, armrl_proto::MAX_ACTORS),
+                format!(
+                    "{} is out of range 1..={}",
+                    a.count,
+                    armrl_proto::MAX_ACTORS
+                ),
             );
         }
         if !(a.replay_timeout_s.is_finite() && a.replay_timeout_s > 0.0) {
-            return fail("actors.replay_timeout_s", format!("{} must be > 0", a.replay_timeout_s));
+            return fail(
+                "actors.replay_timeout_s",
+                format!("{} must be > 0", a.replay_timeout_s),
+            );
         }
 
         let l = &self.learner;
         if l.batch_size == 0 || l.batch_size > 65_536 {
-            return fail("learner.batch_size", format!("{} is out of range 1..=65536", l.batch_size));
+            return fail(
+                "learner.batch_size",
+                format!("{} is out of range 1..=65536", l.batch_size),
+            );
         }
         if l.hidden.is_empty() || l.hidden.iter().any(|&h| h == 0 || h > 65_536) {
             return fail(
                 "learner.hidden",
-                format!("{:?} must list 1 or more layer widths in 1..=65536", l.hidden),
+                format!(
+                    "{:?} must list 1 or more layer widths in 1..=65536",
+                    l.hidden
+                ),
             );
         }
         if !(0.0..=1.0).contains(&l.gamma) {
-            return fail("learner.gamma", format!("{} is out of range [0, 1]", l.gamma));
+            return fail(
+                "learner.gamma",
+                format!("{} is out of range [0, 1]", l.gamma),
+            );
         }
         if !(l.tau > 0.0 && l.tau <= 1.0) {
             return fail("learner.tau", format!("{} is out of range (0, 1]", l.tau));
@@ -209,13 +226,22 @@ impl Experiment {
             }
         }
         if !(l.init_alpha.is_finite() && l.init_alpha > 0.0) {
-            return fail("learner.init_alpha", format!("{} must be > 0", l.init_alpha));
+            return fail(
+                "learner.init_alpha",
+                format!("{} must be > 0", l.init_alpha),
+            );
         }
         if l.target_entropy.is_some_and(|h| !h.is_finite()) {
-            return fail("learner.target_entropy", "must be a finite number or null".into());
+            return fail(
+                "learner.target_entropy",
+                "must be a finite number or null".into(),
+            );
         }
         if l.threads == 0 || l.threads > 256 {
-            return fail("learner.threads", format!("{} is out of range 1..=256", l.threads));
+            return fail(
+                "learner.threads",
+                format!("{} is out of range 1..=256", l.threads),
+            );
         }
         for (key, n) in [
             ("learner.publish_weights_every", l.publish_weights_every),
@@ -240,7 +266,10 @@ impl Experiment {
         if r.min_size_to_sample == 0 || r.min_size_to_sample > r.capacity as u64 {
             return fail(
                 "replay.min_size_to_sample",
-                format!("{} must be in 1..=replay.capacity ({})", r.min_size_to_sample, r.capacity),
+                format!(
+                    "{} must be in 1..=replay.capacity ({})",
+                    r.min_size_to_sample, r.capacity
+                ),
             );
         }
         if r.min_size_to_sample > self.total_env_steps {
@@ -253,7 +282,10 @@ impl Experiment {
             );
         }
         if !(r.samples_per_insert.is_finite() && r.samples_per_insert > 0.0) {
-            return fail("replay.samples_per_insert", format!("{} must be > 0", r.samples_per_insert));
+            return fail(
+                "replay.samples_per_insert",
+                format!("{} must be > 0", r.samples_per_insert),
+            );
         }
         let band = l.batch_size as f64 + r.samples_per_insert;
         if !(r.error_buffer.is_finite() && r.error_buffer >= band) {
@@ -266,13 +298,18 @@ impl Experiment {
             );
         }
         if r.step_buffer == 0 || r.step_buffer > 1 << 20 {
-            return fail("replay.step_buffer", format!("{} is out of range 1..=1048576", r.step_buffer));
+            return fail(
+                "replay.step_buffer",
+                format!("{} is out of range 1..=1048576", r.step_buffer),
+            );
         }
 
-        self.env
-            .pusher
-            .validate()
-            .map_err(|e| (format!("env.pusher.{}", e.key), format!("{} {}", e.value, e.expected)))?;
+        self.env.pusher.validate().map_err(|e| {
+            (
+                format!("env.pusher.{}", e.key),
+                format!("{} {}", e.value, e.expected),
+            )
+        })?;
 
         let s = &self.supervisor;
         for (key, v) in [
@@ -298,7 +335,8 @@ impl Experiment {
 mod tests {
     use super::*;
 
-    const MINIMAL: &str = "experiment: t\ntotal_env_steps: 1000\nreplay:\n  min_size_to_sample: 100\n";
+    const MINIMAL: &str =
+        "experiment: t\ntotal_env_steps: 1000\nreplay:\n  min_size_to_sample: 100\n";
 
     fn parse(text: &str) -> Result<Experiment, ConfigError> {
         Experiment::from_text(text, Path::new("exp.yaml"))
@@ -331,8 +369,13 @@ mod tests {
 
     #[test]
     fn a_wrong_type_is_refused() {
-        let msg = parse("experiment: t\ntotal_env_steps: many\n").unwrap_err().to_string();
-        assert!(msg.contains("exp.yaml") && msg.contains("total_env_steps"), "{msg}");
+        let msg = parse("experiment: t\ntotal_env_steps: many\n")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            msg.contains("exp.yaml") && msg.contains("total_env_steps"),
+            "{msg}"
+        );
     }
 
     #[test]
@@ -341,7 +384,10 @@ mod tests {
         let err = parse(text).unwrap_err();
         assert_eq!(err.key, "actors.count");
         assert_eq!(err.line, Some(4));
-        assert!(err.to_string().starts_with("exp.yaml:4: actors.count:"), "{err}");
+        assert!(
+            err.to_string().starts_with("exp.yaml:4: actors.count:"),
+            "{err}"
+        );
 
         let text = "experiment: t\ntotal_env_steps: 1000\nreplay:\n  capacity: 10\n  min_size_to_sample: 5\n";
         let err = parse(text).unwrap_err();
@@ -350,14 +396,20 @@ mod tests {
 
         let text = "experiment: t\ntotal_env_steps: 1000\nreplay:\n  min_size_to_sample: 10\nenv:\n  pusher:\n    control_hz: -5\n";
         let err = parse(text).unwrap_err();
-        assert_eq!((err.key.as_str(), err.line), ("env.pusher.control_hz", Some(7)));
+        assert_eq!(
+            (err.key.as_str(), err.line),
+            ("env.pusher.control_hz", Some(7))
+        );
     }
 
     #[test]
     fn an_unknown_enum_value_lists_the_choices() {
         let text = "experiment: t\ntotal_env_steps: 10\nenv:\n  pusher:\n    control: telepathy\n";
         let msg = parse(text).unwrap_err().to_string();
-        assert!(msg.contains("telepathy") && msg.contains("joint_velocity"), "{msg}");
+        assert!(
+            msg.contains("telepathy") && msg.contains("joint_velocity"),
+            "{msg}"
+        );
     }
 
     #[test]

@@ -149,9 +149,17 @@ fn main() -> ExitCode {
         Cmd::Role { role } => {
             let shutdown = signals::install();
             let (name, r) = match role {
-                RoleCmd::Replay { run_dir } => ("replay", roles::replay(&rundir::RunDir(run_dir), shutdown)),
-                RoleCmd::Learner { run_dir } => ("learner", roles::learner(&rundir::RunDir(run_dir), shutdown)),
-                RoleCmd::Actor { id, run_dir } => ("actor", roles::actor(&rundir::RunDir(run_dir), id, shutdown)),
+                RoleCmd::Replay { run_dir } => {
+                    ("replay", roles::replay(&rundir::RunDir(run_dir), shutdown))
+                }
+                RoleCmd::Learner { run_dir } => (
+                    "learner",
+                    roles::learner(&rundir::RunDir(run_dir), shutdown),
+                ),
+                RoleCmd::Actor { id, run_dir } => (
+                    "actor",
+                    roles::actor(&rundir::RunDir(run_dir), id, shutdown),
+                ),
             };
             r.map(|()| 0).map_err(|e| e.context(format!("role {name}")))
         }

@@ -29,7 +29,13 @@ pub fn learner(run_dir: &RunDir, shutdown: &AtomicBool) -> Result<()> {
     let (exp, info) = run_dir.read()?;
     threads(exp.learner.threads)?;
     let ctx = context(&exp, &info);
-    let summary = armrl_learner::run(&exp.learner, &ctx, exp.seed ^ 0x5eed_0002, &run_dir.0, shutdown)?;
+    let summary = armrl_learner::run(
+        &exp.learner,
+        &ctx,
+        exp.seed ^ 0x5eed_0002,
+        &run_dir.0,
+        shutdown,
+    )?;
     write_json(&run_dir.role_summary("learner"), &summary)
 }
 
@@ -38,7 +44,10 @@ pub fn actor(run_dir: &RunDir, id: u32, shutdown: &AtomicBool) -> Result<()> {
     threads(1)?;
     let (exp, info) = run_dir.read()?;
     if id as usize >= exp.actors.count {
-        anyhow::bail!("actor id {id} is out of range: the run has {} actors", exp.actors.count);
+        anyhow::bail!(
+            "actor id {id} is out of range: the run has {} actors",
+            exp.actors.count
+        );
     }
     let ctx = context(&exp, &info);
     let seed = armrl_actor::env::pusher::mix_seed(exp.seed ^ (u64::from(id) << 32) ^ 0xac70);

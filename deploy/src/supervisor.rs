@@ -135,7 +135,10 @@ fn stop(roles: &mut [&mut Role], timeout: Duration) {
         if t0.elapsed() > timeout || signals::count() >= 2 {
             for r in roles.iter_mut() {
                 if r.poll().is_none() {
-                    eprintln!("armrl: {} did not stop within {:.0?}; killing it", r.name, timeout);
+                    eprintln!(
+                        "armrl: {} did not stop within {:.0?}; killing it",
+                        r.name, timeout
+                    );
                     r.signal(libc::SIGKILL);
                     let _ = r.child.wait().map(|s| r.status = Some(s));
                 }
@@ -163,12 +166,14 @@ impl Progress {
 
     fn mean_return(&self, n: usize) -> Option<f64> {
         let r = Self::recent(&self.episodes, n);
-        (!r.is_empty()).then(|| r.iter().map(|e| f64::from(e.episode_return)).sum::<f64>() / r.len() as f64)
+        (!r.is_empty())
+            .then(|| r.iter().map(|e| f64::from(e.episode_return)).sum::<f64>() / r.len() as f64)
     }
 
     fn mean_distance(&self, n: usize) -> Option<f64> {
         let r = Self::recent(&self.episodes, n);
-        (!r.is_empty()).then(|| r.iter().map(|e| f64::from(e.final_distance_m)).sum::<f64>() / r.len() as f64)
+        (!r.is_empty())
+            .then(|| r.iter().map(|e| f64::from(e.final_distance_m)).sum::<f64>() / r.len() as f64)
     }
 }
 
@@ -210,7 +215,11 @@ pub fn train(args: &TrainArgs) -> Result<i32> {
         exp.total_env_steps,
         spec.obs_dim,
         spec.action_dim,
-        if cleaned > 0 { format!("; removed stale resources of {cleaned} dead processes") } else { String::new() }
+        if cleaned > 0 {
+            format!("; removed stale resources of {cleaned} dead processes")
+        } else {
+            String::new()
+        }
     );
 
     let ctx = crate::rundir::context(&exp, &info);
@@ -254,7 +263,9 @@ pub fn train(args: &TrainArgs) -> Result<i32> {
             failure = Some(format!("replay exited during start-up ({})", describe(st)));
             break;
         }
-        if t0.elapsed().as_secs_f64() > exp.supervisor.start_timeout_s || shutdown.load(std::sync::atomic::Ordering::Relaxed) {
+        if t0.elapsed().as_secs_f64() > exp.supervisor.start_timeout_s
+            || shutdown.load(std::sync::atomic::Ordering::Relaxed)
+        {
             failure = Some("replay did not come up".into());
             break;
         }
@@ -335,7 +346,11 @@ pub fn train(args: &TrainArgs) -> Result<i32> {
         }
         for r in [Some(&mut replay), learner.as_mut()].into_iter().flatten() {
             if let Some(st) = r.poll() {
-                failure = Some(format!("{} exited while the run was going ({})", r.name, describe(st)));
+                failure = Some(format!(
+                    "{} exited while the run was going ({})",
+                    r.name,
+                    describe(st)
+                ));
             }
         }
         if failure.is_some() {
@@ -352,13 +367,17 @@ pub fn train(args: &TrainArgs) -> Result<i32> {
 
         if last_print.elapsed() >= interval {
             let inserts = progress.replay.map_or(0, |s| s.inserts_total);
-            let steps_per_s = (inserts - last_inserts.1) as f64 / last_inserts.0.elapsed().as_secs_f64().max(1e-9);
+            let steps_per_s = (inserts - last_inserts.1) as f64
+                / last_inserts.0.elapsed().as_secs_f64().max(1e-9);
             last_inserts = (Instant::now(), inserts);
             let recent_lags = Progress::recent(&progress.lags, 20);
             let lag = if recent_lags.is_empty() {
                 "-".to_string()
             } else {
-                let (mn, mx) = (recent_lags.iter().min().unwrap_or(&0), recent_lags.iter().max().unwrap_or(&0));
+                let (mn, mx) = (
+                    recent_lags.iter().min().unwrap_or(&0),
+                    recent_lags.iter().max().unwrap_or(&0),
+                );
                 let mean = recent_lags.iter().sum::<u64>() as f64 / recent_lags.len() as f64;
                 format!("{mn}/{mean:.1}/{mx}")
             };
@@ -370,8 +389,12 @@ pub fn train(args: &TrainArgs) -> Result<i32> {
                 progress.learner.map_or(0, |l| l.updates),
                 progress.learner.map_or(0.0, |l| l.updates_per_s),
                 progress.episodes.len(),
-                progress.mean_return(20).map_or("-".into(), |r| format!("{r:>8.1}")),
-                progress.mean_distance(20).map_or("-".into(), |d| format!("{:>5.1} cm", d * 100.0)),
+                progress
+                    .mean_return(20)
+                    .map_or("-".into(), |r| format!("{r:>8.1}")),
+                progress
+                    .mean_distance(20)
+                    .map_or("-".into(), |d| format!("{:>5.1} cm", d * 100.0)),
                 progress.replay.map_or(0, |s| s.size),
                 progress.learner.map_or(0, |l| l.weights_version),
                 lag,
@@ -426,8 +449,9 @@ pub fn train(args: &TrainArgs) -> Result<i32> {
             .and_then(|t| serde_json::from_str(&t).ok())
             .unwrap_or(serde_json::Value::Null)
     };
-    let actor_summaries: Vec<serde_json::Value> =
-        (0..exp.actors.count).map(|i| read_role(&format!("actor-{i}"))).collect();
+    let actor_summaries: Vec<serde_json::Value> = (0..exp.actors.count)
+        .map(|i| read_role(&format!("actor-{i}")))
+        .collect();
     let sum_field = |field: &str| -> u64 {
         actor_summaries
             .iter()
@@ -467,14 +491,21 @@ pub fn train(args: &TrainArgs) -> Result<i32> {
             if let Some(name) = why.split_whitespace().next() {
                 let log = run_dir.log(name);
                 if log.exists() {
-                    eprintln!("armrl: last lines of {}:\n{}", log.display(), last_lines(&log, 15));
+                    eprintln!(
+                        "armrl: last lines of {}:\n{}",
+                        log.display(),
+                        last_lines(&log, 15)
+                    );
                 }
             }
             eprintln!("armrl: summary in {}", run_dir.summary().display());
             Ok(1)
         }
         (None, RunStatus::Interrupted) => {
-            eprintln!("armrl: interrupted; summary in {}", run_dir.summary().display());
+            eprintln!(
+                "armrl: interrupted; summary in {}",
+                run_dir.summary().display()
+            );
             Ok(130)
         }
         (None, _) => {
@@ -483,7 +514,10 @@ pub fn train(args: &TrainArgs) -> Result<i32> {
                 env_steps,
                 wall,
                 env_steps as f64 / wall.max(1e-9),
-                learner_summary.get("updates").and_then(|u| u.as_u64()).unwrap_or(0),
+                learner_summary
+                    .get("updates")
+                    .and_then(|u| u.as_u64())
+                    .unwrap_or(0),
                 run_dir.summary().display()
             );
             Ok(0)

@@ -25,12 +25,19 @@ fn every_shipped_experiment_is_valid() {
         );
         n += 1;
     }
-    assert!(n >= 2, "expected the main job and the smoke experiment in {}", dir.display());
+    assert!(
+        n >= 2,
+        "expected the main job and the smoke experiment in {}",
+        dir.display()
+    );
 }
 
 #[test]
 fn help_explains_the_commands() {
-    let out = Command::new(env!("CARGO_BIN_EXE_armrl")).arg("--help").output().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_armrl"))
+        .arg("--help")
+        .output()
+        .unwrap();
     let text = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success());
     for word in ["train", "check", "role"] {

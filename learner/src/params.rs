@@ -152,7 +152,11 @@ impl ModuleMapper for LoadFlat<'_> {
             values.resize(n, 0.0);
             *offset += n;
             let new = Tensor::<D>::from_data(TensorData::new(values, shape), &device);
-            if require_grad { new.require_grad() } else { new }
+            if require_grad {
+                new.require_grad()
+            } else {
+                new
+            }
         })
     }
 }
@@ -190,7 +194,10 @@ struct Polyak {
 
 impl ModuleMapper for Polyak {
     fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
-        let source = self.source.next().expect("source and target share a layout");
+        let source = self
+            .source
+            .next()
+            .expect("source and target share a layout");
         let tau = self.tau;
         param.map(|target| {
             let source: Tensor<D> = source.reshape(target.dims());
@@ -211,7 +218,11 @@ pub fn polyak_update<M: Module>(source: &M, target: M, tau: f32) -> M {
 }
 
 /// Named parameter groups to store in one safetensors file (`<group>.<param name>`).
-pub fn named_tensors<M: Module>(group: &str, m: &M, out: &mut BTreeMap<String, (Vec<usize>, Vec<f32>)>) {
+pub fn named_tensors<M: Module>(
+    group: &str,
+    m: &M,
+    out: &mut BTreeMap<String, (Vec<usize>, Vec<f32>)>,
+) {
     for (info, data) in collect(m, true) {
         out.insert(format!("{group}.{}", info.name), (info.shape, data));
     }
@@ -254,18 +265,28 @@ pub fn write_safetensors(
 #[allow(clippy::type_complexity)]
 pub fn read_safetensors(
     path: &Path,
-) -> Result<(BTreeMap<String, (Vec<usize>, Vec<f32>)>, std::collections::HashMap<String, String>), ParamsError> {
+) -> Result<
+    (
+        BTreeMap<String, (Vec<usize>, Vec<f32>)>,
+        std::collections::HashMap<String, String>,
+    ),
+    ParamsError,
+> {
     let err = |reason: String| ParamsError::Checkpoint {
         path: path.display().to_string(),
         reason,
     };
     let buf = std::fs::read(path).map_err(|e| err(e.to_string()))?;
-    let (_, meta) = safetensors::SafeTensors::read_metadata(&buf).map_err(|e| err(e.to_string()))?;
+    let (_, meta) =
+        safetensors::SafeTensors::read_metadata(&buf).map_err(|e| err(e.to_string()))?;
     let st = safetensors::SafeTensors::deserialize(&buf).map_err(|e| err(e.to_string()))?;
     let mut out = BTreeMap::new();
     for (name, view) in st.tensors() {
         if view.dtype() != safetensors::Dtype::F32 {
-            return Err(err(format!("tensor {name} is {:?}, expected F32", view.dtype())));
+            return Err(err(format!(
+                "tensor {name} is {:?}, expected F32",
+                view.dtype()
+            )));
         }
         let data = view
             .data()
@@ -296,7 +317,10 @@ pub fn load_group<M: Module>(
         if *shape != info.shape {
             return Err(ParamsError::Checkpoint {
                 path: path.display().to_string(),
-                reason: format!("tensor {key} has shape {shape:?}, the network needs {:?}", info.shape),
+                reason: format!(
+                    "tensor {key} has shape {shape:?}, the network needs {:?}",
+                    info.shape
+                ),
             });
         }
         flat.extend_from_slice(data);
@@ -367,7 +391,9 @@ mod tests {
         let dir = std::env::temp_dir().join(format!("armrl-params-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("t.safetensors");
-        let meta = [("version".to_string(), "3".to_string())].into_iter().collect();
+        let meta = [("version".to_string(), "3".to_string())]
+            .into_iter()
+            .collect();
         write_safetensors(&path, &tensors, meta).unwrap();
         let (read, meta) = read_safetensors(&path).unwrap();
         assert_eq!(meta["version"], "3");

@@ -90,8 +90,10 @@ pub fn sample_action(policy: &Policy, obs: Tensor<2>) -> (Tensor<2>, Tensor<2>) 
     let eps = mu.random_like(Distribution::Normal(0.0, 1.0));
     let u = mu + log_sigma.clone().exp() * eps.clone();
     let a = u.clone().tanh();
-    let log_gauss = (eps.square() * -0.5 - log_sigma - 0.5 * (2.0 * std::f32::consts::PI).ln()).sum_dim(1);
-    let log_det = ((u.clone() * -1.0 - softplus(u * -2.0, 1.0) + std::f32::consts::LN_2) * 2.0).sum_dim(1);
+    let log_gauss =
+        (eps.square() * -0.5 - log_sigma - 0.5 * (2.0 * std::f32::consts::PI).ln()).sum_dim(1);
+    let log_det =
+        ((u.clone() * -1.0 - softplus(u * -2.0, 1.0) + std::f32::consts::LN_2) * 2.0).sum_dim(1);
     (a, log_gauss - log_det)
 }
 
@@ -212,8 +214,16 @@ impl Sac {
         let alpha = self.log_alpha().exp();
 
         // Critics.
-        let y = td_target(&self.actor.valid(), &self.target, &plain(batch), alpha, p.gamma);
-        let (q1, q2) = self.critics.forward(batch.obs.clone(), batch.action.clone());
+        let y = td_target(
+            &self.actor.valid(),
+            &self.target,
+            &plain(batch),
+            alpha,
+            p.gamma,
+        );
+        let (q1, q2) = self
+            .critics
+            .forward(batch.obs.clone(), batch.action.clone());
         let q_mean = q1.clone().mean().into_scalar::<f32>();
         let l_q = critic_loss(q1, q2, y);
         let critic_loss_value = l_q.clone().into_scalar::<f32>();
@@ -294,7 +304,9 @@ mod tests {
         let (a, lp) = (a.into_scalar::<f32>(), log_pi.into_scalar::<f32>());
         let u = a.atanh();
         let sigma = ls.exp();
-        let expected = -0.5 * ((u - mu) / sigma).powi(2) - ls - 0.5 * (2.0 * std::f32::consts::PI).ln()
+        let expected = -0.5 * ((u - mu) / sigma).powi(2)
+            - ls
+            - 0.5 * (2.0 * std::f32::consts::PI).ln()
             - (1.0 - a * a).ln();
         assert!((lp - expected).abs() < 1e-3, "{lp} vs {expected}");
     }
@@ -305,7 +317,9 @@ mod tests {
         let mut sac = Sac::new(params(), 3, 1, &[32, 32], 1);
         let device = sac.device().clone();
         let b = 64;
-        let obs: Vec<f32> = (0..b * 3).map(|i| ((i * 37 % 101) as f32 / 50.0) - 1.0).collect();
+        let obs: Vec<f32> = (0..b * 3)
+            .map(|i| ((i * 37 % 101) as f32 / 50.0) - 1.0)
+            .collect();
         let act: Vec<f32> = (0..b).map(|i| ((i * 13 % 17) as f32 / 8.5) - 1.0).collect();
         let rew = vec![1.0; b];
         let disc = vec![0.0; b];
@@ -315,7 +329,10 @@ mod tests {
         for _ in 0..300 {
             last = sac.update(&batch).critic_loss;
         }
-        assert!(last < 0.05 * first && last < 0.05, "critic loss {first} -> {last}");
+        assert!(
+            last < 0.05 * first && last < 0.05,
+            "critic loss {first} -> {last}"
+        );
     }
 
     #[test]
@@ -324,7 +341,9 @@ mod tests {
         let mut sac = Sac::new(params(), 2, 1, &[32, 32], 2);
         let device = sac.device().clone();
         let b = 128;
-        let obs: Vec<f32> = (0..b * 2).map(|i| ((i * 7 % 29) as f32 / 14.5) - 1.0).collect();
+        let obs: Vec<f32> = (0..b * 2)
+            .map(|i| ((i * 7 % 29) as f32 / 14.5) - 1.0)
+            .collect();
         let act: Vec<f32> = (0..b).map(|i| (i as f32 / b as f32) * 2.0 - 1.0).collect();
         let rew = act.clone();
         let disc = vec![0.0; b];

@@ -6,7 +6,9 @@ use crate::network::Policy;
 use crate::params::{self, ParamsError};
 use crate::sac::{Batch, Sac, UpdateInfo};
 use armrl_proto::ipc::{self, IpcError, MAX_SAMPLE_REQUESTS_IN_FLIGHT};
-use armrl_proto::{BatchLayout, LearnerStats, PROTOCOL_VERSION, RunContext, SampleRequest, WeightsHeader};
+use armrl_proto::{
+    BatchLayout, LearnerStats, PROTOCOL_VERSION, RunContext, SampleRequest, WeightsHeader,
+};
 use iceoryx2::port::update_connections::UpdateConnections;
 use serde::Serialize;
 use std::collections::{BTreeMap, HashMap};
@@ -37,7 +39,9 @@ pub enum LearnerError {
         expected: BatchLayout,
     },
     /// A loss became NaN or infinite.
-    #[error("learner: update {update} produced a non-finite loss ({info:?}); lower the learning rates or check the rewards")]
+    #[error(
+        "learner: update {update} produced a non-finite loss ({info:?}); lower the learning rates or check the rewards"
+    )]
     Diverged {
         /// Update index.
         update: u64,
@@ -270,7 +274,10 @@ pub fn run(
         let mut batch = None;
         let mut i = 0;
         while i < in_flight.len() {
-            match in_flight[i].receive().map_err(|e| port_err("receive batch", e))? {
+            match in_flight[i]
+                .receive()
+                .map_err(|e| port_err("receive batch", e))?
+            {
                 Some(response) => {
                     let h = *response.user_header();
                     let got = BatchLayout {
@@ -330,7 +337,8 @@ pub fn run(
         last = sac.update(&batch);
         updates += 1;
         samples_total += config.batch_size as u64;
-        if !(last.critic_loss.is_finite() && last.actor_loss.is_finite() && last.alpha.is_finite()) {
+        if !(last.critic_loss.is_finite() && last.actor_loss.is_finite() && last.alpha.is_finite())
+        {
             return Err(LearnerError::Diverged {
                 update: updates,
                 info: last,
@@ -384,7 +392,9 @@ pub fn run(
         weights_version,
         config.keep_checkpoints,
     )?);
-    let updates_per_s = first_update.map_or(0.0, |t| updates as f64 / t.elapsed().as_secs_f64().max(1e-9));
+    let updates_per_s = first_update.map_or(0.0, |t| {
+        updates as f64 / t.elapsed().as_secs_f64().max(1e-9)
+    });
     Ok(LearnerSummary {
         updates,
         samples_total,
@@ -414,6 +424,9 @@ mod tests {
         let device = burn::tensor::Device::flex();
         let q = crate::network::TwinQ::new(2, &[3], 1, &device);
         let names: Vec<_> = params::layout(&q).into_iter().map(|p| p.name).collect();
-        assert!(names.iter().any(|n| n.starts_with("q1.")) && names.iter().any(|n| n.starts_with("q2.")));
+        assert!(
+            names.iter().any(|n| n.starts_with("q1."))
+                && names.iter().any(|n| n.starts_with("q2."))
+        );
     }
 }

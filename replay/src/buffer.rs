@@ -17,7 +17,9 @@ const NONE: u32 = u32::MAX;
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum InsertError {
     /// The step's shape is not the buffer's.
-    #[error("step from actor {actor_id} has obs_dim {obs_dim} / action_dim {action_dim}, replay expects {expected_obs} / {expected_action}")]
+    #[error(
+        "step from actor {actor_id} has obs_dim {obs_dim} / action_dim {action_dim}, replay expects {expected_obs} / {expected_action}"
+    )]
     Shape {
         /// Sender.
         actor_id: u32,
@@ -79,7 +81,10 @@ pub struct StepRing {
 impl StepRing {
     /// A ring of `capacity` steps of the given shape; all memory is allocated here.
     pub fn new(capacity: usize, obs_dim: usize, action_dim: usize) -> Self {
-        assert!(capacity >= 2 && capacity < NONE as usize, "capacity {capacity} out of range");
+        assert!(
+            capacity >= 2 && capacity < NONE as usize,
+            "capacity {capacity} out of range"
+        );
         Self {
             capacity,
             obs_dim,
@@ -309,7 +314,8 @@ mod tests {
         s.t = t;
         s.obs_dim = 2;
         s.action_dim = 1;
-        s.flags = if t == 0 { step_flags::FIRST } else { 0 } | if last { step_flags::LAST } else { 0 };
+        s.flags =
+            if t == 0 { step_flags::FIRST } else { 0 } | if last { step_flags::LAST } else { 0 };
         s.reward = tag;
         s.discount = 1.0;
         s.observation[..2].fill(tag);
@@ -340,7 +346,8 @@ mod tests {
         // Actors 0 and 1 interleave; tags are actor*100 + t.
         for t in 0..3 {
             ring.insert(&step(0, 0, t, t == 2, t as f32)).unwrap();
-            ring.insert(&step(1, 0, t, false, 100.0 + t as f32)).unwrap();
+            ring.insert(&step(1, 0, t, false, 100.0 + t as f32))
+                .unwrap();
         }
         assert_eq!(ring.len(), 6);
         // (s tag, a tag): s from step t-1, a from step t.
@@ -402,7 +409,10 @@ mod tests {
         s.reward = f32::NAN;
         assert!(matches!(
             ring.insert(&s),
-            Err(InsertError::NonFinite { field: "reward", .. })
+            Err(InsertError::NonFinite {
+                field: "reward",
+                ..
+            })
         ));
         let mut s = step(0, 0, 1, false, 1.0);
         s.observation[1] = f32::INFINITY;

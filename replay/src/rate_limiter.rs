@@ -155,7 +155,11 @@ mod tests {
             } else if l.can_insert() {
                 l.on_insert();
             } else {
-                panic!("deadlock at inserts {} samples {}", l.inserts(), l.samples());
+                panic!(
+                    "deadlock at inserts {} samples {}",
+                    l.inserts(),
+                    l.samples()
+                );
             }
             if l.inserts() >= 100 {
                 let target = spi * 100.0;

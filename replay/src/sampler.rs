@@ -21,7 +21,12 @@ impl UniformSampler {
 
     /// Fills `payload` (laid out as [`BatchLayout`]) with `layout.batch_size` transitions.
     /// Returns `false`, leaving `payload` untouched, if the ring holds no transition.
-    pub fn sample_into(&mut self, ring: &StepRing, layout: &BatchLayout, payload: &mut [f32]) -> bool {
+    pub fn sample_into(
+        &mut self,
+        ring: &StepRing,
+        layout: &BatchLayout,
+        payload: &mut [f32],
+    ) -> bool {
         let n = ring.num_transitions();
         if n == 0 {
             return false;
@@ -53,7 +58,11 @@ mod tests {
             ring.insert(&s).unwrap();
         }
         assert_eq!(ring.num_transitions(), 10);
-        let layout = BatchLayout { batch_size: 1000, obs_dim: 1, action_dim: 1 };
+        let layout = BatchLayout {
+            batch_size: 1000,
+            obs_dim: 1,
+            action_dim: 1,
+        };
         let mut payload = vec![0.0; layout.len()];
         let mut counts = [0usize; 10];
         let mut sampler = UniformSampler::new(7);
@@ -74,7 +83,11 @@ mod tests {
     #[test]
     fn an_empty_ring_yields_no_batch() {
         let ring = StepRing::new(4, 1, 1);
-        let layout = BatchLayout { batch_size: 2, obs_dim: 1, action_dim: 1 };
+        let layout = BatchLayout {
+            batch_size: 2,
+            obs_dim: 1,
+            action_dim: 1,
+        };
         let mut payload = vec![0.0; layout.len()];
         assert!(!UniformSampler::new(0).sample_into(&ring, &layout, &mut payload));
     }

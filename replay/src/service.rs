@@ -115,7 +115,9 @@ pub fn run(
 
         // Steps: copy out of shared memory at once, so the actors' buffers stay free.
         for _ in 0..4096 {
-            let Some(sample) = subscriber.receive().map_err(|e| port_err("receive step", e))?
+            let Some(sample) = subscriber
+                .receive()
+                .map_err(|e| port_err("receive step", e))?
             else {
                 break;
             };
@@ -141,7 +143,10 @@ pub fn run(
         }
 
         // Sample requests, served in arrival order as the limiter allows.
-        while let Some(request) = server.receive().map_err(|e| port_err("receive request", e))? {
+        while let Some(request) = server
+            .receive()
+            .map_err(|e| port_err("receive request", e))?
+        {
             pending.push_back(request);
             busy = true;
         }

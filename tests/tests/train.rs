@@ -56,8 +56,14 @@ fn smoke_run_loses_nothing_keeps_the_ratio_and_delivers_weights() {
     assert_eq!(u(learner, "samples_total"), updates * 32);
     let diff = u(replay, "inserts_total") as f64 * spi - u(replay, "samples_total") as f64;
     let target = spi * min_size;
-    assert!(diff >= target - error, "sampled ahead of the band: diff {diff}");
-    assert!(diff <= target + error + 64.0 * spi, "sampling fell behind the band: diff {diff}");
+    assert!(
+        diff >= target - error,
+        "sampled ahead of the band: diff {diff}"
+    );
+    assert!(
+        diff <= target + error + 64.0 * spi,
+        "sampling fell behind the band: diff {diff}"
+    );
 
     // Weights flowed: every actor acted with weights produced by updates (v1 is the
     // initial policy, so > 1).
@@ -68,8 +74,18 @@ fn smoke_run_loses_nothing_keeps_the_ratio_and_delivers_weights() {
 
     // What the run leaves behind.
     let ckpt = PathBuf::from(learner["checkpoint"].as_str().expect("checkpoint path"));
-    assert!(ckpt.exists() && ckpt.starts_with(&dir), "{}", ckpt.display());
-    for f in ["config.yaml", "run.json", "episodes.csv", "learner.csv", "logs/replay.log"] {
+    assert!(
+        ckpt.exists() && ckpt.starts_with(&dir),
+        "{}",
+        ckpt.display()
+    );
+    for f in [
+        "config.yaml",
+        "run.json",
+        "episodes.csv",
+        "learner.csv",
+        "logs/replay.log",
+    ] {
         assert!(dir.join(f).exists(), "{f} missing");
     }
     let episodes = std::fs::read_to_string(dir.join("episodes.csv")).unwrap();
@@ -131,7 +147,10 @@ fn bad_experiments_are_refused_before_any_process_starts() {
         }
         assert!(!err.contains("panicked"), "{err}");
     }
-    assert!(!runs.exists(), "a refused experiment must not create a run directory");
+    assert!(
+        !runs.exists(),
+        "a refused experiment must not create a run directory"
+    );
     std::fs::remove_dir_all(dir).unwrap();
 }
 
@@ -166,8 +185,14 @@ fn wait_for_training(runs: &Path, child: &mut std::process::Child) -> PathBuf {
                 return dir;
             }
         }
-        assert!(child.try_wait().unwrap().is_none(), "armrl train ended early");
-        assert!(t0.elapsed() < Duration::from_secs(120), "no training progress within 120 s");
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "armrl train ended early"
+        );
+        assert!(
+            t0.elapsed() < Duration::from_secs(120),
+            "no training progress within 120 s"
+        );
         std::thread::sleep(Duration::from_millis(200));
     }
 }
@@ -178,7 +203,10 @@ fn wait_exit(child: &mut std::process::Child, limit: Duration) -> std::process::
         if let Some(st) = child.try_wait().unwrap() {
             return st;
         }
-        assert!(t0.elapsed() < limit, "armrl train did not exit within {limit:?}");
+        assert!(
+            t0.elapsed() < limit,
+            "armrl train did not exit within {limit:?}"
+        );
         std::thread::sleep(Duration::from_millis(50));
     }
 }
@@ -238,4 +266,3 @@ fn a_failing_role_fails_the_run_and_is_named() {
     assert!(pids_with(&run_dir.display().to_string()).is_empty());
     std::fs::remove_dir_all(dir).unwrap();
 }
-

@@ -30,7 +30,13 @@ impl JointVelocity {
     }
 
     /// Sets the motors from a normalised action (clipped to [-1, 1]).
-    pub fn apply(&mut self, action: &[f32], robot: &RobotInstance, model: &RobotModel, world: &mut PhysicsWorld) {
+    pub fn apply(
+        &mut self,
+        action: &[f32],
+        robot: &RobotInstance,
+        model: &RobotModel,
+        world: &mut PhysicsWorld,
+    ) {
         for ((t, &a), s) in self.target.iter_mut().zip(action).zip(&self.scale_rad_s) {
             *t = a.clamp(-1.0, 1.0) * s;
         }

@@ -206,7 +206,9 @@ pub enum PusherError {
     #[error("pusher: {0}")]
     Invalid(#[from] InvalidValue),
     /// The near start could not be reached.
-    #[error("pusher: the near start ({near_height_m} m above the origin) is out of reach of {robot}: inverse kinematics ended {error_m:.3} m away")]
+    #[error(
+        "pusher: the near start ({near_height_m} m above the origin) is out of reach of {robot}: inverse kinematics ended {error_m:.3} m away"
+    )]
     Unreachable {
         /// Height asked.
         near_height_m: f32,
@@ -236,7 +238,8 @@ impl Pusher {
     pub fn new(cfg: &PusherConfig) -> Result<Self, PusherError> {
         cfg.validate()?;
         let model = RobotModel::load(cfg.urdf.as_deref(), &cfg.end_effector_link)?;
-        let controller = JointVelocity::new(&model, cfg.max_joint_speed_rad_s, cfg.motor_gain_per_s);
+        let controller =
+            JointVelocity::new(&model, cfg.max_joint_speed_rad_s, cfg.motor_gain_per_s);
         let far: Vec<f32> = model.joints.iter().map(|j| j.mid()).collect();
         let (world, robot, object) = build_world(cfg, &model, [0.0, 0.0]);
         let q_start = match cfg.start {
@@ -287,7 +290,11 @@ impl Pusher {
 
     /// The goal, m (at the object's resting height).
     pub fn goal_position(&self) -> Vector {
-        Vector::new(self.cfg.goal_xy_m[0], self.cfg.goal_xy_m[1], 0.5 * self.cfg.cube_side_m)
+        Vector::new(
+            self.cfg.goal_xy_m[0],
+            self.cfg.goal_xy_m[1],
+            0.5 * self.cfg.cube_side_m,
+        )
     }
 
     /// Eq. 17 for both terms.
@@ -339,7 +346,9 @@ fn build_world(
     let h = 0.5 * cfg.cube_side_m;
     let (object, _) = world.insert(
         RigidBodyBuilder::dynamic().translation(Vector::new(object_xy[0], object_xy[1], h)),
-        ColliderBuilder::cuboid(h, h, h).friction(cfg.friction).density(1000.0),
+        ColliderBuilder::cuboid(h, h, h)
+            .friction(cfg.friction)
+            .density(1000.0),
     );
     (world, robot, object)
 }
@@ -406,8 +415,12 @@ impl Env for Pusher {
         self.robot = robot;
         self.object = object;
         self.robot.set_positions(&mut self.world, &self.q_start);
-        self.controller
-            .apply(&vec![0.0; self.model.dof()], &self.robot, &self.model, &mut self.world);
+        self.controller.apply(
+            &vec![0.0; self.model.dof()],
+            &self.robot,
+            &self.model,
+            &mut self.world,
+        );
         self.t = 0;
         self.observe();
         TimeStep {
@@ -419,7 +432,8 @@ impl Env for Pusher {
     }
 
     fn step(&mut self, action: &[f32]) -> TimeStep<'_> {
-        self.controller.apply(action, &self.robot, &self.model, &mut self.world);
+        self.controller
+            .apply(action, &self.robot, &self.model, &mut self.world);
         for _ in 0..self.cfg.physics_substeps {
             self.world.step();
         }
@@ -427,7 +441,11 @@ impl Env for Pusher {
         self.observe();
         let reward = self.reward();
         TimeStep {
-            step_type: if self.t >= self.cfg.episode_steps { StepType::Last } else { StepType::Mid },
+            step_type: if self.t >= self.cfg.episode_steps {
+                StepType::Last
+            } else {
+                StepType::Mid
+            },
             reward,
             discount: 1.0,
             observation: &self.obs,
@@ -450,9 +468,16 @@ mod tests {
     use super::*;
 
     fn run(env: &mut Pusher, seed: u64, steps: usize) -> Vec<u32> {
-        let mut bits: Vec<u32> = env.reset(seed).observation.iter().map(|x| x.to_bits()).collect();
+        let mut bits: Vec<u32> = env
+            .reset(seed)
+            .observation
+            .iter()
+            .map(|x| x.to_bits())
+            .collect();
         for t in 0..steps {
-            let a: Vec<f32> = (0..6).map(|i| ((t * 7 + i * 3) % 11) as f32 / 5.0 - 1.0).collect();
+            let a: Vec<f32> = (0..6)
+                .map(|i| ((t * 7 + i * 3) % 11) as f32 / 5.0 - 1.0)
+                .collect();
             let ts = env.step(&a);
             bits.extend(ts.observation.iter().map(|x| x.to_bits()));
             bits.push(ts.reward.to_bits());
@@ -516,7 +541,11 @@ mod tests {
 
     #[test]
     fn full_speed_on_the_base_joint_turns_it_at_the_commanded_rate() {
-        let mut env = Pusher::new(&PusherConfig { start: StartConfig::Far, ..Default::default() }).unwrap();
+        let mut env = Pusher::new(&PusherConfig {
+            start: StartConfig::Far,
+            ..Default::default()
+        })
+        .unwrap();
         env.reset(0);
         let q0 = env.start_positions()[0];
         for _ in 0..50 {
@@ -530,10 +559,17 @@ mod tests {
 
     #[test]
     fn bad_values_are_named() {
-        let cfg = PusherConfig { control_hz: 0.0, ..Default::default() };
+        let cfg = PusherConfig {
+            control_hz: 0.0,
+            ..Default::default()
+        };
         let e = Pusher::new(&cfg).err().unwrap().to_string();
         assert!(e.contains("control_hz") && e.contains("> 0"), "{e}");
-        let cfg = PusherConfig { near_height_m: 0.49, base_xyz_m: [-2.0, 0.0, 0.0], ..Default::default() };
+        let cfg = PusherConfig {
+            near_height_m: 0.49,
+            base_xyz_m: [-2.0, 0.0, 0.0],
+            ..Default::default()
+        };
         let e = Pusher::new(&cfg).err().unwrap().to_string();
         assert!(e.contains("out of reach"), "{e}");
     }

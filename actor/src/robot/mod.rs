@@ -62,7 +62,11 @@ impl JointInfo {
     /// Position normalised to [-1, 1] over the joint range.
     pub fn normalise(&self, q: f32) -> f32 {
         let half = 0.5 * (self.upper - self.lower);
-        if half > 0.0 { (q - self.mid()) / half } else { 0.0 }
+        if half > 0.0 {
+            (q - self.mid()) / half
+        } else {
+            0.0
+        }
     }
 }
 
@@ -93,7 +97,12 @@ impl RobotModel {
                 let dir = p.parent().unwrap_or(Path::new("."));
                 Self::from_str(&text, &p.display().to_string(), dir, ee_link)
             }
-            None => Self::from_str(UR5_STICK_URDF, "built-in ur5_stick.urdf", Path::new("."), ee_link),
+            None => Self::from_str(
+                UR5_STICK_URDF,
+                "built-in ur5_stick.urdf",
+                Path::new("."),
+                ee_link,
+            ),
         }
     }
 
@@ -186,7 +195,9 @@ impl RobotModel {
             }
         }
         if joints.is_empty() {
-            return Err(structure(format!("no revolute joint between the base and {ee_link:?}")));
+            return Err(structure(format!(
+                "no revolute joint between the base and {ee_link:?}"
+            )));
         }
         Ok(Self {
             source_name: source_name.to_owned(),
@@ -251,7 +262,11 @@ pub struct RobotInstance {
 
 impl RobotInstance {
     fn multibody<'a>(&self, world: &'a PhysicsWorld) -> &'a Multibody {
-        world.multibody_joints.get(self.joints[0]).expect("robot in world").0
+        world
+            .multibody_joints
+            .get(self.joints[0])
+            .expect("robot in world")
+            .0
     }
 
     /// Joint positions, rad.
@@ -274,7 +289,10 @@ impl RobotInstance {
     pub fn set_positions(&self, world: &mut PhysicsWorld, q: &[f32]) {
         let mut current = vec![0.0; q.len()];
         self.positions(world, &mut current);
-        let (mb, _) = world.multibody_joints.get_mut(self.joints[0]).expect("robot in world");
+        let (mb, _) = world
+            .multibody_joints
+            .get_mut(self.joints[0])
+            .expect("robot in world");
         let mut disp = vec![0.0; mb.ndofs()];
         for ((&l, &target), &now) in self.link_ids.iter().zip(q).zip(&current) {
             let id = mb.link(l).expect("link").assembly_id();
@@ -288,7 +306,13 @@ impl RobotInstance {
 
     /// Sets a velocity motor on every joint: target `qd` (rad/s), acceleration gain `gain`
     /// (1/s), torque capped at each joint's effort limit.
-    pub fn drive_velocities(&self, world: &mut PhysicsWorld, model: &RobotModel, qd: &[f32], gain: f32) {
+    pub fn drive_velocities(
+        &self,
+        world: &mut PhysicsWorld,
+        model: &RobotModel,
+        qd: &[f32],
+        gain: f32,
+    ) {
         for ((h, &v), info) in self.joints.iter().zip(qd).zip(&model.joints) {
             let (mb, link) = world.multibody_joints.get_mut(*h).expect("robot in world");
             let data = &mut mb.link_mut(link).expect("link").joint.data;
@@ -319,7 +343,10 @@ impl RobotInstance {
                 .multibody_joints
                 .rigid_body_link(robot.ee_body)
                 .expect("end-effector is a multibody link");
-            let mb = probe.multibody_joints.get_multibody(link.multibody).expect("multibody");
+            let mb = probe
+                .multibody_joints
+                .get_multibody(link.multibody)
+                .expect("multibody");
             (mb, link.id)
         };
         let options = InverseKinematicsOption {
@@ -330,7 +357,14 @@ impl RobotInstance {
             ..Default::default()
         };
         let mut disp = nalgebra::DVector::zeros(mb.ndofs());
-        mb.inverse_kinematics(&probe.bodies, ee_link, &options, target, |_| true, &mut disp);
+        mb.inverse_kinematics(
+            &probe.bodies,
+            ee_link,
+            &options,
+            target,
+            |_| true,
+            &mut disp,
+        );
         robot
             .link_ids
             .iter()

@@ -60,7 +60,11 @@ pub fn fp32_peak_gflops(threads: usize) -> f64 {
     for _ in 0..3 {
         let t0 = Instant::now();
         let handles: Vec<_> = (0..threads.max(1))
-            .map(|_| std::thread::spawn(move || std::hint::black_box(kernel(std::hint::black_box(iters)))))
+            .map(|_| {
+                std::thread::spawn(move || {
+                    std::hint::black_box(kernel(std::hint::black_box(iters)))
+                })
+            })
             .collect();
         for h in handles {
             let _ = h.join();

@@ -38,7 +38,9 @@ pub struct SacBenchArgs {
 /// (policy forward + backward, critics forward + input-gradient backward).
 pub fn update_flops(b: usize, obs: usize, act: usize, hidden: &[usize]) -> f64 {
     let linear = |dims: &[usize]| -> f64 {
-        dims.windows(2).map(|w| 2.0 * b as f64 * w[0] as f64 * w[1] as f64).sum()
+        dims.windows(2)
+            .map(|w| 2.0 * b as f64 * w[0] as f64 * w[1] as f64)
+            .sum()
     };
     let mut pi = vec![obs];
     pi.extend_from_slice(hidden);
@@ -79,7 +81,13 @@ pub fn run(args: &SacBenchArgs) -> Result<()> {
     let mut sac = Sac::new(params, args.obs, args.act, &hidden, 0);
     let [o, a, r, d, o2] = random_batch(args.batch, args.obs, args.act);
     let device = sac.device().clone();
-    let batch = Batch::from_slices([&o, &a, &r, &d, &o2], args.batch, args.obs, args.act, &device);
+    let batch = Batch::from_slices(
+        [&o, &a, &r, &d, &o2],
+        args.batch,
+        args.obs,
+        args.act,
+        &device,
+    );
     for _ in 0..5 {
         sac.update(&batch);
     }
@@ -101,8 +109,18 @@ pub fn run(args: &SacBenchArgs) -> Result<()> {
             let out = std::process::Command::new(python)
                 .arg(&args.torch_script)
                 .args(["--task", "state", "--threads", &args.threads.to_string()])
-                .args(["--batch", &args.batch.to_string(), "--hidden", &args.hidden.to_string()])
-                .args(["--obs", &args.obs.to_string(), "--act", &args.act.to_string()])
+                .args([
+                    "--batch",
+                    &args.batch.to_string(),
+                    "--hidden",
+                    &args.hidden.to_string(),
+                ])
+                .args([
+                    "--obs",
+                    &args.obs.to_string(),
+                    "--act",
+                    &args.act.to_string(),
+                ])
                 .output()
                 .with_context(|| format!("cannot run {}", python.display()))?;
             if !out.status.success() {
@@ -146,14 +164,21 @@ pub fn run(args: &SacBenchArgs) -> Result<()> {
         "armrl SAC update (obs {}, action {}, MLP {}-{}, batch {}, {} thread(s)):",
         args.obs, args.act, args.hidden, args.hidden, args.batch, args.threads
     );
-    println!("  {ms:.3} ms per update (median of 5 × {}), {:.1} updates/s", args.updates, 1e3 / ms);
+    println!(
+        "  {ms:.3} ms per update (median of 5 × {}), {:.1} updates/s",
+        args.updates,
+        1e3 / ms
+    );
     println!(
         "  {:.3} GFLOP per update, {gflops:.1} GFLOP/s = {:.1}% of the {peak:.1} GFLOP/s FP32 peak measured now",
         flops / 1e9,
         100.0 * gflops / peak
     );
     match torch_ms {
-        Some(t) => println!("  PyTorch reference: {t:.3} ms per update; armrl is {:.2}× its speed", t / ms),
+        Some(t) => println!(
+            "  PyTorch reference: {t:.3} ms per update; armrl is {:.2}× its speed",
+            t / ms
+        ),
         None => println!(
             "  PyTorch beside it: armrl bench sac --torch .venv/bin/python  (or run: python3 {} --task state --threads {} --batch {})",
             args.torch_script.display(),
