@@ -24,15 +24,18 @@ env:
     reward_scale_c: 1.0
     reward_decay_d_per_cm2: 0.01
 
+# One SAC update of 128 transitions per env step. On 2 cores the learner is the
+# bottleneck: a 128-128 network updates about 4x faster than 256-256 (armrl bench sac),
+# which for this 21-dimensional task buys far more updates in 15 minutes than it costs.
 replay:
   capacity: 1000000
   min_size_to_sample: 5000
-  samples_per_insert: 128.0   # batch 256: one update per 2 env steps
-  error_buffer: 25600.0
+  samples_per_insert: 128.0
+  error_buffer: 12800.0
 
 learner:
-  hidden: [256, 256]
-  batch_size: 256
+  hidden: [128, 128]
+  batch_size: 128
   gamma: 0.99
   tau: 0.005
   actor_lr: 3.0e-4

@@ -51,6 +51,41 @@ enum Cmd {
 
 #[derive(Subcommand)]
 enum BenchCmd {
+    /// Steps/s and GB/s from 2 publisher processes into replay through iceoryx2 (polling
+    /// and sleeping receiver), beside loopback TCP and a plain memory copy, for a state
+    /// step and an image-sized step.
+    Transport {
+        /// State steps per publisher.
+        #[arg(long, default_value_t = 200_000)]
+        state_count: u64,
+        /// Image-sized steps per publisher.
+        #[arg(long, default_value_t = 20_000)]
+        image_count: u64,
+        /// Repetitions of each case (the median is reported).
+        #[arg(long, default_value_t = 3)]
+        reps: usize,
+        /// Print JSON only.
+        #[arg(long)]
+        json: bool,
+    },
+    /// A publisher process of `bench transport` (started by it).
+    #[command(hide = true)]
+    TransportPeer {
+        #[arg(long)]
+        transport: String,
+        #[arg(long)]
+        target: String,
+        #[arg(long, value_enum)]
+        kind: bench::transport::Kind,
+        #[arg(long)]
+        count: u64,
+        #[arg(long)]
+        id: u32,
+        #[arg(long)]
+        start_ns: u128,
+        #[arg(long)]
+        notify: bool,
+    },
     /// SAC updates per second of the learner (state task), as a fraction of the FP32 peak
     /// measured in the same run, and beside PyTorch with --torch.
     Sac {
@@ -123,6 +158,36 @@ fn main() -> ExitCode {
         }),
         Cmd::Check { experiment } => check(&experiment),
         Cmd::Bench { which } => match which {
+            BenchCmd::Transport {
+                state_count,
+                image_count,
+                reps,
+                json,
+            } => bench::transport::run(&bench::transport::TransportArgs {
+                state_count,
+                image_count,
+                reps,
+                json,
+            })
+            .map(|()| 0),
+            BenchCmd::TransportPeer {
+                transport,
+                target,
+                kind,
+                count,
+                id,
+                start_ns,
+                notify,
+            } => bench::transport::peer(&bench::transport::PeerArgs {
+                transport,
+                target,
+                kind,
+                count,
+                id,
+                start_ns,
+                notify,
+            })
+            .map(|()| 0),
             BenchCmd::Sac {
                 batch,
                 threads,

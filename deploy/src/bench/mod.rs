@@ -4,6 +4,7 @@
 
 pub mod peak;
 pub mod sac;
+pub mod transport;
 
 /// Median of a non-empty list.
 pub fn median(v: &mut [f64]) -> f64 {
