@@ -269,3 +269,38 @@ fn type_name<T: ZeroCopySend>() -> &'static str {
     // SAFETY: `type_name` of a derived type only returns the literal given to the derive.
     unsafe { <T as ZeroCopySend>::type_name() }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The same layout under the previous protocol's name, as an old binary would send it.
+    #[repr(C)]
+    #[derive(Debug, Clone, Copy, ZeroCopySend)]
+    #[type_name("armrl.v0.Step")]
+    struct OldStep {
+        payload: [u8; 264],
+    }
+
+    #[test]
+    fn a_peer_of_another_protocol_version_is_refused_with_both_versions_named() {
+        let node = node("armrl-proto-test").unwrap();
+        let run_id = format!("proto-test-{}", std::process::id());
+        let shape = RunShape {
+            n_actors: 1,
+            step_buffer: 4,
+        };
+        let _ours = steps_service(&node, &run_id, &shape).unwrap();
+        let (s, name) = name_of(&run_id, Topic::Steps).unwrap();
+        let err = node
+            .service_builder(&name)
+            .publish_subscribe::<OldStep>()
+            .open_or_create()
+            .map_err(|e| service_error(&s, type_name::<OldStep>(), e))
+            .err()
+            .expect("an old peer must not connect");
+        assert!(matches!(err, IpcError::IncompatibleProtocol { .. }), "{err}");
+        let msg = err.to_string();
+        assert!(msg.contains("protocol v1") && msg.contains("armrl.v0.Step"), "{msg}");
+    }
+}
