@@ -10,7 +10,9 @@ use crate::env::pusher::{Pusher, PusherConfig, PusherError, mix_seed};
 use crate::env::{Env, StepType};
 use armrl_learner::network::PolicyInference;
 use armrl_proto::ipc::{self, IpcError};
-use armrl_proto::{EpisodeStats, MAX_ACTION_DIM, MAX_OBS_DIM, RunContext, Step, step_flags};
+use armrl_proto::{
+    EpisodeStats, MAX_ACTION_DIM, MAX_OBS_DIM, ReplayStatus, RunContext, Step, step_flags,
+};
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::BackpressureStrategy;
 use rand::{Rng, SeedableRng};
@@ -322,30 +324,29 @@ pub fn run(
                     summary.weights_loaded += 1;
                 }
             }
-            while let Some(s) = status_sub
-                .receive()
-                .map_err(|e| port("receive status")(&e))?
-            {
-                status = *s;
-                let unacked = summary
-                    .steps_sent
-                    .saturating_sub(status.inserts_per_actor[actor_id as usize]);
-                credit = status.insert_credit - unacked as i64;
-            }
+            // The newest status, with the credit left after this actor's steps that replay
+            // had not yet counted when it published.
+            let refresh = |status: &mut ReplayStatus,
+                           credit: &mut i64,
+                           steps_sent: u64|
+             -> Result<(), ActorError> {
+                while let Some(s) = status_sub
+                    .receive()
+                    .map_err(|e| port("receive status")(&e))?
+                {
+                    *status = *s;
+                    let unacked =
+                        steps_sent.saturating_sub(status.inserts_per_actor[actor_id as usize]);
+                    *credit = status.insert_credit - unacked as i64;
+                }
+                Ok(())
+            };
+            refresh(&mut status, &mut credit, summary.steps_sent)?;
             if config.mode == Mode::Simulation && credit <= 0 {
                 let wait = Instant::now();
                 while credit <= 0 && !shutdown.load(Ordering::Relaxed) {
                     std::thread::sleep(Duration::from_micros(200));
-                    if let Some(s) = status_sub
-                        .receive()
-                        .map_err(|e| port("receive status")(&e))?
-                    {
-                        status = *s;
-                        let unacked = summary
-                            .steps_sent
-                            .saturating_sub(status.inserts_per_actor[actor_id as usize]);
-                        credit = status.insert_credit - unacked as i64;
-                    }
+                    refresh(&mut status, &mut credit, summary.steps_sent)?;
                 }
                 summary.rate_limited_s += wait.elapsed().as_secs_f64();
                 continue;

@@ -3,7 +3,7 @@
 # machine. `armrl train deploy/experiments/pusher-cube-jointvel.yaml`
 experiment: pusher-cube-jointvel
 seed: 1
-total_env_steps: 200000
+total_env_steps: 170000   # about 15 minutes at ~190 steps/s on 2 cores
 
 actors:
   count: 2

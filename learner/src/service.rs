@@ -252,19 +252,23 @@ pub fn run(
     weights_version += 1;
     publish_weights(&sac, weights_version, 0)?;
 
+    let request = |seq: &mut u64| {
+        let pending = client
+            .send_copy(SampleRequest {
+                seq: *seq,
+                batch_size: config.batch_size as u32,
+                reserved: 0,
+            })
+            .map_err(|e| port_err("send sample request", e));
+        *seq += 1;
+        pending
+    };
     let mut in_flight = Vec::with_capacity(MAX_SAMPLE_REQUESTS_IN_FLIGHT);
     let mut last_weights_refresh = Instant::now();
     while !shutdown.load(Ordering::Relaxed) {
         // Keep the pipeline full so replay prepares the next batch during an update.
         while in_flight.len() < MAX_SAMPLE_REQUESTS_IN_FLIGHT {
-            let pending = client
-                .send_copy(SampleRequest {
-                    seq,
-                    batch_size: config.batch_size as u32,
-                    reserved: 0,
-                })
-                .map_err(|e| port_err("send sample request", e))?;
-            seq += 1;
+            let pending = request(&mut seq)?;
             if pending.number_of_server_connections() == 0 {
                 break; // replay not connected yet: the request went nowhere
             }
@@ -322,15 +326,7 @@ pub fn run(
 
         // Ask for the next batch before computing on this one.
         if in_flight.len() < MAX_SAMPLE_REQUESTS_IN_FLIGHT {
-            let pending = client
-                .send_copy(SampleRequest {
-                    seq,
-                    batch_size: config.batch_size as u32,
-                    reserved: 0,
-                })
-                .map_err(|e| port_err("send sample request", e))?;
-            seq += 1;
-            in_flight.push(pending);
+            in_flight.push(request(&mut seq)?);
         }
 
         first_update.get_or_insert_with(Instant::now);

@@ -299,8 +299,14 @@ mod tests {
             .map_err(|e| service_error(&s, type_name::<OldStep>(), e))
             .err()
             .expect("an old peer must not connect");
-        assert!(matches!(err, IpcError::IncompatibleProtocol { .. }), "{err}");
+        assert!(
+            matches!(err, IpcError::IncompatibleProtocol { .. }),
+            "{err}"
+        );
         let msg = err.to_string();
-        assert!(msg.contains("protocol v1") && msg.contains("armrl.v0.Step"), "{msg}");
+        assert!(
+            msg.contains("protocol v1") && msg.contains("armrl.v0.Step"),
+            "{msg}"
+        );
     }
 }

@@ -34,7 +34,10 @@ fn every_rust_file_opens_with_a_module_doc_and_no_test_is_disabled() {
             problems.push(format!("{}: does not start with a //! line", f.display()));
         }
         if text.contains(ignore) || text.contains(should_panic) {
-            problems.push(format!("{}: has a disabled or should_panic test", f.display()));
+            problems.push(format!(
+                "{}: has a disabled or should_panic test",
+                f.display()
+            ));
         }
     }
     assert!(problems.is_empty(), "{}", problems.join("\n"));

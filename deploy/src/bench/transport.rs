@@ -97,7 +97,9 @@ fn wait_until(start_ns: u128) {
         if now >= start_ns {
             return;
         }
-        std::thread::sleep(Duration::from_nanos(((start_ns - now) as u64).min(1_000_000)));
+        std::thread::sleep(Duration::from_nanos(
+            ((start_ns - now) as u64).min(1_000_000),
+        ));
     }
 }
 
@@ -125,7 +127,8 @@ const SHAPE: RunShape = RunShape {
 fn frame_service(
     node: &Node<ipc::Ipc>,
     name: &str,
-) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Ipc, FrameStep, ()>> {
+) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Ipc, FrameStep, ()>>
+{
     let n: ServiceName = name.try_into().map_err(|e| anyhow::anyhow!("{e:?}"))?;
     node.service_builder(&n)
         .publish_subscribe::<FrameStep>()
@@ -142,7 +145,10 @@ fn event_service(
     node: &Node<ipc::Ipc>,
     name: &str,
 ) -> Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Ipc>> {
-    let n: ServiceName = format!("{name}/ev").as_str().try_into().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let n: ServiceName = format!("{name}/ev")
+        .as_str()
+        .try_into()
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
     node.service_builder(&n)
         .event()
         .open_or_create()
@@ -159,7 +165,9 @@ pub fn peer(args: &PeerArgs) -> Result<()> {
         for i in 0..args.count {
             let s = step(args.id, i);
             // SAFETY: Step is repr(C) plain data; its bytes are its wire form here.
-            let head = unsafe { std::slice::from_raw_parts((&s as *const Step).cast::<u8>(), size_of::<Step>()) };
+            let head = unsafe {
+                std::slice::from_raw_parts((&s as *const Step).cast::<u8>(), size_of::<Step>())
+            };
             buf[..head.len()].copy_from_slice(head);
             stream.write_all(&buf)?;
         }
@@ -180,10 +188,14 @@ pub fn peer(args: &PeerArgs) -> Result<()> {
                 .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
                 .create()
                 .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-            publisher.update_connections().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+            publisher
+                .update_connections()
+                .map_err(|e| anyhow::anyhow!("{e:?}"))?;
             wait_until(args.start_ns);
             for i in 0..args.count {
-                publisher.send_copy(step(args.id, i)).map_err(|e| anyhow::anyhow!("{e:?}"))?;
+                publisher
+                    .send_copy(step(args.id, i))
+                    .map_err(|e| anyhow::anyhow!("{e:?}"))?;
                 if args.notify {
                     notifier.notify().map_err(|e| anyhow::anyhow!("{e:?}"))?;
                 }
@@ -196,16 +208,22 @@ pub fn peer(args: &PeerArgs) -> Result<()> {
                 .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
                 .create()
                 .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-            publisher.update_connections().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+            publisher
+                .update_connections()
+                .map_err(|e| anyhow::anyhow!("{e:?}"))?;
             wait_until(args.start_ns);
             for i in 0..args.count {
-                let mut sample = publisher.loan_uninit().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+                let mut sample = publisher
+                    .loan_uninit()
+                    .map_err(|e| anyhow::anyhow!("{e:?}"))?;
                 let p = sample.payload_mut().as_mut_ptr();
                 // SAFETY: both fields are written in place (the 43 KB value never sits on the
                 // stack) before `assume_init`.
                 let sample = unsafe {
                     std::ptr::addr_of_mut!((*p).step).write(step(args.id, i));
-                    std::ptr::addr_of_mut!((*p).frame).cast::<u8>().write_bytes((i % 251) as u8, FRAME_BYTES);
+                    std::ptr::addr_of_mut!((*p).frame)
+                        .cast::<u8>()
+                        .write_bytes((i % 251) as u8, FRAME_BYTES);
                     sample.assume_init()
                 };
                 sample.send().map_err(|e| anyhow::anyhow!("{e:?}"))?;
@@ -235,7 +253,14 @@ impl Sink {
         Self {
             kind,
             ring: StepRing::new(if kind == Kind::State { 1 << 20 } else { 2 }, 21, 6),
-            bytes: vec![0; if kind == Kind::Image { Self::SLOTS * FRAME_BYTES } else { 0 }],
+            bytes: vec![
+                0;
+                if kind == Kind::Image {
+                    Self::SLOTS * FRAME_BYTES
+                } else {
+                    0
+                }
+            ],
             slot: 0,
         }
     }
@@ -262,14 +287,35 @@ impl Sink {
     }
 }
 
-fn spawn_peers(transport: &str, target: &str, kind: Kind, count: u64, notify: bool, start_ns: u128) -> Result<Vec<std::process::Child>> {
+fn spawn_peers(
+    transport: &str,
+    target: &str,
+    kind: Kind,
+    count: u64,
+    notify: bool,
+    start_ns: u128,
+) -> Result<Vec<std::process::Child>> {
     let exe = std::env::current_exe()?;
     (0..2u32)
         .map(|id| {
             let mut cmd = std::process::Command::new(&exe);
-            cmd.args(["bench", "transport-peer", "--transport", transport, "--target", target])
-                .args(["--kind", kind.name(), "--count", &count.to_string(), "--id", &id.to_string()])
-                .args(["--start-ns", &start_ns.to_string()]);
+            cmd.args([
+                "bench",
+                "transport-peer",
+                "--transport",
+                transport,
+                "--target",
+                target,
+            ])
+            .args([
+                "--kind",
+                kind.name(),
+                "--count",
+                &count.to_string(),
+                "--id",
+                &id.to_string(),
+            ])
+            .args(["--start-ns", &start_ns.to_string()]);
             if notify {
                 cmd.arg("--notify");
             }
@@ -290,7 +336,10 @@ fn finish(peers: Vec<std::process::Child>) -> Result<()> {
 fn run_iceoryx2(kind: Kind, count: u64, receiver: Receiver, tag: &str) -> Result<f64> {
     let node = ipc::node(&format!("armrl-bench-recv-{tag}"))?;
     let event = event_service(&node, tag)?;
-    let listener = event.listener_builder().create().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let listener = event
+        .listener_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
     let mut sink = Sink::new(kind);
     let total = 2 * count;
     let mut got = 0u64;
@@ -311,7 +360,11 @@ fn run_iceoryx2(kind: Kind, count: u64, receiver: Receiver, tag: &str) -> Result
     match kind {
         Kind::State => {
             let svc = ipc::steps_service(&node, tag, &SHAPE)?;
-            let sub = svc.subscriber_builder().buffer_size(SHAPE.step_buffer).create().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+            let sub = svc
+                .subscriber_builder()
+                .buffer_size(SHAPE.step_buffer)
+                .create()
+                .map_err(|e| anyhow::anyhow!("{e:?}"))?;
             peers = spawn_peers("iceoryx2", tag, kind, count, notify, start_ns)?;
             while got < total {
                 let mut any = false;
@@ -327,7 +380,11 @@ fn run_iceoryx2(kind: Kind, count: u64, receiver: Receiver, tag: &str) -> Result
         }
         Kind::Image => {
             let svc = frame_service(&node, &format!("armrl/{tag}/frames"))?;
-            let sub = svc.subscriber_builder().buffer_size(SHAPE.step_buffer).create().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+            let sub = svc
+                .subscriber_builder()
+                .buffer_size(SHAPE.step_buffer)
+                .create()
+                .map_err(|e| anyhow::anyhow!("{e:?}"))?;
             peers = spawn_peers("iceoryx2", tag, kind, count, notify, start_ns)?;
             while got < total {
                 let mut any = false;
@@ -367,7 +424,8 @@ fn run_tcp(kind: Kind, count: u64) -> Result<f64> {
         }));
     }
     for r in readers {
-        r.join().map_err(|_| anyhow::anyhow!("a TCP reader panicked"))??;
+        r.join()
+            .map_err(|_| anyhow::anyhow!("a TCP reader panicked"))??;
     }
     let secs = (unix_ns() - start_ns) as f64 / 1e9;
     finish(peers)?;
@@ -407,7 +465,11 @@ pub fn run(args: &TransportArgs) -> Result<()> {
     let mut report = Vec::new();
     let pid = std::process::id();
     for kind in [Kind::State, Kind::Image] {
-        let count = if kind == Kind::State { args.state_count } else { args.image_count };
+        let count = if kind == Kind::State {
+            args.state_count
+        } else {
+            args.image_count
+        };
         let msgs = 2.0 * count as f64;
         let gb = msgs * kind.bytes() as f64 / 1e9;
         let measure = |label: &str, f: &mut dyn FnMut(usize) -> Result<f64>| -> Result<f64> {
@@ -418,10 +480,20 @@ pub fn run(args: &TransportArgs) -> Result<()> {
             Ok(median(&mut secs))
         };
         let poll = measure("iceoryx2 polling", &mut |rep| {
-            run_iceoryx2(kind, count, Receiver::Polling, &format!("bench-{pid}-{}-p{rep}", kind.name()))
+            run_iceoryx2(
+                kind,
+                count,
+                Receiver::Polling,
+                &format!("bench-{pid}-{}-p{rep}", kind.name()),
+            )
         })?;
         let sleep = measure("iceoryx2 sleeping", &mut |rep| {
-            run_iceoryx2(kind, count, Receiver::Sleeping, &format!("bench-{pid}-{}-s{rep}", kind.name()))
+            run_iceoryx2(
+                kind,
+                count,
+                Receiver::Sleeping,
+                &format!("bench-{pid}-{}-s{rep}", kind.name()),
+            )
         })?;
         let tcp = measure("tcp", &mut |_| run_tcp(kind, count))?;
         let copy = measure("memcpy", &mut |_| Ok(run_memcpy(kind, count)))?;
@@ -441,8 +513,14 @@ pub fn run(args: &TransportArgs) -> Result<()> {
         println!("{}", serde_json::Value::Array(report));
         return Ok(());
     }
-    println!("2 publisher processes → 1 receiver writing into the replay-side ring ({} repetitions, median):", args.reps);
-    println!("{:<6} {:>8}  {:<18} {:>12} {:>8} {:>8} {:>10}", "kind", "bytes", "path", "steps/s", "GB/s", "× TCP", "× memcpy");
+    println!(
+        "2 publisher processes → 1 receiver writing into the replay-side ring ({} repetitions, median):",
+        args.reps
+    );
+    println!(
+        "{:<6} {:>8}  {:<18} {:>12} {:>8} {:>8} {:>10}",
+        "kind", "bytes", "path", "steps/s", "GB/s", "× TCP", "× memcpy"
+    );
     for r in &report {
         println!(
             "{:<6} {:>8}  {:<18} {:>12.0} {:>8.2} {:>8.2} {:>10.2}",
@@ -455,6 +533,8 @@ pub fn run(args: &TransportArgs) -> Result<()> {
             r["vs_memcpy"].as_f64().unwrap_or(0.0),
         );
     }
-    println!("replay uses the polling receiver with a short sleep when idle (see replay/src/service.rs).");
+    println!(
+        "replay uses the polling receiver with a short sleep when idle (see replay/src/service.rs)."
+    );
     Ok(())
 }
