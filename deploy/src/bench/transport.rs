@@ -404,28 +404,97 @@ fn run_iceoryx2(kind: Kind, count: u64, receiver: Receiver, tag: &str) -> Result
     Ok(secs)
 }
 
-/// The same messages over two loopback TCP streams, one receiving thread each.
+/// One TCP stream's receive state: where the message in progress lands.
+struct TcpInbox {
+    stream: TcpStream,
+    received: u64,
+    /// Bytes of the message in progress received so far.
+    pos: usize,
+    /// State steps: a staging buffer that whole messages are parsed from. Image steps: the
+    /// header only (the frame is read straight into its ring slot).
+    buf: Vec<u8>,
+    filled: usize,
+    slot: usize,
+}
+
+/// The same messages over two loopback TCP streams into one receiving thread, as a replay
+/// service built on sockets would do it: non-blocking reads of whichever stream has data,
+/// each byte copied once from the kernel into the ring (frames) or a staging buffer (state
+/// steps, which arrive many per read).
 fn run_tcp(kind: Kind, count: u64) -> Result<f64> {
     let listener = TcpListener::bind("127.0.0.1:0")?;
     let addr = listener.local_addr()?.to_string();
     let start_ns = unix_ns() + 400_000_000;
     let peers = spawn_peers("tcp", &addr, kind, count, false, start_ns)?;
-    let mut readers = Vec::new();
+    let mut sink = Sink::new(kind);
+    let mut inboxes = Vec::new();
     for _ in 0..2 {
-        let (mut stream, _) = listener.accept()?;
-        readers.push(std::thread::spawn(move || -> std::io::Result<()> {
-            let mut sink = Sink::new(kind);
-            let mut msg = vec![0u8; kind.bytes()];
-            for _ in 0..count {
-                stream.read_exact(&mut msg)?;
-                sink.raw(&msg);
-            }
-            Ok(())
-        }));
+        let (stream, _) = listener.accept()?;
+        stream.set_nonblocking(true)?;
+        inboxes.push(TcpInbox {
+            stream,
+            received: 0,
+            pos: 0,
+            buf: vec![
+                0;
+                if kind == Kind::State {
+                    1 << 16
+                } else {
+                    size_of::<Step>()
+                }
+            ],
+            filled: 0,
+            slot: 0,
+        });
     }
-    for r in readers {
-        r.join()
-            .map_err(|_| anyhow::anyhow!("a TCP reader panicked"))??;
+    let msg = kind.bytes();
+    let head = size_of::<Step>();
+    while inboxes.iter().any(|b| b.received < count) {
+        let mut progress = false;
+        for b in inboxes.iter_mut().filter(|b| b.received < count) {
+            let r = match kind {
+                Kind::State => b.stream.read(&mut b.buf[b.filled..]),
+                Kind::Image if b.pos < head => b.stream.read(&mut b.buf[b.pos..head]),
+                Kind::Image => {
+                    let o = b.slot * FRAME_BYTES + (b.pos - head);
+                    let end = b.slot * FRAME_BYTES + FRAME_BYTES;
+                    b.stream.read(&mut sink.bytes[o..end])
+                }
+            };
+            let n = match r {
+                Ok(0) => anyhow::bail!("a TCP publisher closed its stream early"),
+                Ok(n) => n,
+                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => continue,
+                Err(e) => return Err(e.into()),
+            };
+            progress = true;
+            match kind {
+                Kind::State => {
+                    b.filled += n;
+                    let whole = b.filled / msg * msg;
+                    for m in b.buf[..whole].chunks_exact(msg) {
+                        sink.raw(m);
+                        b.received += 1;
+                    }
+                    b.buf.copy_within(whole..b.filled, 0);
+                    b.filled -= whole;
+                }
+                Kind::Image => {
+                    if b.pos == 0 {
+                        b.slot = sink.slot;
+                        sink.slot = (sink.slot + 1) % Sink::SLOTS;
+                    }
+                    b.pos += n;
+                    if b.pos == msg {
+                        b.pos = 0;
+                        b.received += 1;
+                    }
+                }
+            }
+        }
+        if !progress {
+            std::thread::yield_now();
+        }
     }
     let secs = (unix_ns() - start_ns) as f64 / 1e9;
     finish(peers)?;
