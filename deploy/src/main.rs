@@ -241,6 +241,9 @@ fn main() -> ExitCode {
 fn check(path: &std::path::Path) -> anyhow::Result<i32> {
     match config::Experiment::load(path) {
         Ok(exp) => {
+            if let Some(w) = exp.env.pusher.warning() {
+                eprintln!("armrl: warning: {w}");
+            }
             if let Err(e) = armrl_actor::make_env(&exp.env) {
                 eprintln!("armrl: {}: {e}", path.display());
                 return Ok(2);

@@ -186,6 +186,9 @@ pub fn train(args: &TrainArgs) -> Result<i32> {
             return Ok(2);
         }
     };
+    if let Some(w) = exp.env.pusher.warning() {
+        eprintln!("armrl: warning: {w}");
+    }
     // Build the environment once here: a bad URDF or an unreachable start is reported
     // before any process starts, and the shapes of the run follow from it.
     let spec = match armrl_actor::make_env(&exp.env) {

@@ -7,7 +7,7 @@
 //! centimetres so that the paper's decay d = 0.01 keeps its meaning:
 //! r = c (exp(−d ‖x_obj − x_ee‖²) − 1) + c (exp(−d ‖x_goal − x_obj‖²) − 1).
 
-use crate::control::JointVelocity;
+use crate::control::{Controller, EeVelocity, JointPosition, JointVelocity};
 use crate::env::{Env, EpisodeMetrics, StepType, TimeStep};
 use crate::robot::{RobotError, RobotInstance, RobotModel};
 use armrl_proto::EnvSpec;
@@ -31,6 +31,17 @@ pub enum ObjectKind {
 pub enum ControlMode {
     /// Target joint velocities through rapier's joint motors.
     JointVelocity,
+    /// Target joint positions through rapier's joint motors as PD controllers.
+    JointPosition,
+    /// Target end-effector twist, mapped to joint velocities by damped least squares.
+    EeVelocity,
+}
+
+impl ControlMode {
+    /// Is the action an end-effector command?
+    pub fn is_end_effector(self) -> bool {
+        matches!(self, ControlMode::EeVelocity)
+    }
 }
 
 /// The arm's configuration at reset.
@@ -49,6 +60,9 @@ pub enum StartConfig {
 pub enum Features {
     /// Object position (3), joint positions normalised to [-1, 1], their sines and cosines.
     Simple,
+    /// Simple, plus the end-effector position (3), its rotation (roll, pitch, yaw), and the
+    /// sines and cosines of its position (3 + 3): what the paper's end-effector modes need.
+    Full,
 }
 
 /// The pusher task's configuration.
@@ -93,6 +107,19 @@ pub struct PusherConfig {
     pub reward_decay_d_per_cm2: f32,
     /// Joint speed at action ±1, rad/s, capped by the URDF velocity limits (default: `1.0`).
     pub max_joint_speed_rad_s: f32,
+    /// Stiffness of the joint position motors, 1/s² (default: `400.0`).
+    pub joint_stiffness: f32,
+    /// Damping of the joint position motors, 1/s (default: `40.0`).
+    pub joint_damping: f32,
+    /// End-effector speed at action ±1, m/s (default: `0.2`).
+    pub ee_max_linear_m_s: f32,
+    /// End-effector angular speed at action ±1, rad/s (default: `1.0`).
+    pub ee_max_angular_rad_s: f32,
+    /// Damping λ of the least-squares inverse Jacobian (default: `0.01`, the paper's).
+    pub dls_lambda: f32,
+    /// Add eq. 18's penalty on large inverse-Jacobian joint velocities in end-effector
+    /// modes (default: `true`).
+    pub singularity_penalty: bool,
     /// Gain of the joint velocity motors, 1/s (default: `50000.0`: stiff tracking, so a
     /// joint commanded to rest drifts less than 0.02 rad in 2 s under gravity; the effort
     /// limits still cap the torque).
@@ -121,6 +148,12 @@ impl Default for PusherConfig {
             reward_decay_d_per_cm2: 0.01,
             max_joint_speed_rad_s: 1.0,
             motor_gain_per_s: 50000.0,
+            joint_stiffness: 400.0,
+            joint_damping: 40.0,
+            ee_max_linear_m_s: 0.2,
+            ee_max_angular_rad_s: 1.0,
+            dls_lambda: 0.01,
+            singularity_penalty: true,
         }
     }
 }
@@ -140,7 +173,12 @@ pub struct InvalidValue {
 impl PusherConfig {
     /// Checks the ranges of every numeric field.
     pub fn validate(&self) -> Result<(), InvalidValue> {
-        let positive: [(&'static str, f32); 7] = [
+        let positive: [(&'static str, f32); 12] = [
+            ("joint_stiffness", self.joint_stiffness),
+            ("joint_damping", self.joint_damping),
+            ("ee_max_linear_m_s", self.ee_max_linear_m_s),
+            ("ee_max_angular_rad_s", self.ee_max_angular_rad_s),
+            ("dls_lambda", self.dls_lambda),
             ("control_hz", self.control_hz),
             ("cube_side_m", self.cube_side_m),
             ("friction", self.friction),
@@ -192,7 +230,15 @@ impl PusherConfig {
     pub fn obs_dim(&self, dof: usize) -> usize {
         match self.features {
             Features::Simple => 3 + 3 * dof,
+            Features::Full => 3 + 3 * dof + 12,
         }
+    }
+
+    /// A warning for a combination the paper found not to learn, if any.
+    pub fn warning(&self) -> Option<String> {
+        (self.control.is_end_effector() && self.features == Features::Simple).then(|| {
+            "env.pusher: end-effector control with `features: simple` did not learn in the paper (seed 001, III-F); consider `features: full`".to_string()
+        })
     }
 }
 
@@ -226,7 +272,7 @@ pub struct Pusher {
     world: PhysicsWorld,
     robot: RobotInstance,
     object: RigidBodyHandle,
-    controller: JointVelocity,
+    controller: Controller,
     q_start: Vec<f32>,
     t: u32,
     obs: Vec<f32>,
@@ -238,8 +284,26 @@ impl Pusher {
     pub fn new(cfg: &PusherConfig) -> Result<Self, PusherError> {
         cfg.validate()?;
         let model = RobotModel::load(cfg.urdf.as_deref(), &cfg.end_effector_link)?;
-        let controller =
-            JointVelocity::new(&model, cfg.max_joint_speed_rad_s, cfg.motor_gain_per_s);
+        let controller = match cfg.control {
+            ControlMode::JointVelocity => Controller::JointVelocity(JointVelocity::new(
+                &model,
+                cfg.max_joint_speed_rad_s,
+                cfg.motor_gain_per_s,
+            )),
+            ControlMode::JointPosition => Controller::JointPosition(JointPosition::new(
+                &model,
+                cfg.joint_stiffness,
+                cfg.joint_damping,
+            )),
+            ControlMode::EeVelocity => Controller::EeVelocity(EeVelocity::new(
+                &model,
+                cfg.ee_max_linear_m_s,
+                cfg.ee_max_angular_rad_s,
+                cfg.dls_lambda,
+                cfg.max_joint_speed_rad_s,
+                cfg.motor_gain_per_s,
+            )),
+        };
         let far: Vec<f32> = model.joints.iter().map(|j| j.mid()).collect();
         let (world, robot, object) = build_world(cfg, &model, [0.0, 0.0]);
         let q_start = match cfg.start {
@@ -305,7 +369,15 @@ impl Pusher {
             c * ((-d * dist_cm * dist_cm).exp() - 1.0)
         };
         let x = self.object_position();
-        term(x, self.ee_position()) + term(self.goal_position(), x)
+        let mut r = term(x, self.ee_position()) + term(self.goal_position(), x);
+        // Eq. 18: r_singularity = c (exp(−E[θ̇²]) − 1) over the joint velocities the inverse
+        // Jacobian asked for, before normalisation.
+        if self.cfg.singularity_penalty
+            && let Some(ms) = self.controller.raw_joint_speed_mean_square()
+        {
+            r += c * ((-ms).exp() - 1.0);
+        }
+        r
     }
 
     fn observe(&mut self) {
@@ -318,6 +390,32 @@ impl Pusher {
             o[3 + i] = j.normalise(*q);
             o[3 + n + i] = q.sin();
             o[3 + 2 * n + i] = q.cos();
+        }
+        if self.cfg.features == Features::Full {
+            let ee = self.robot.ee_pose(&self.world);
+            let p = ee.translation;
+            let (roll, pitch, yaw) = {
+                let r = ee.rotation;
+                nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+                    r.w, r.x, r.y, r.z,
+                ))
+                .euler_angles()
+            };
+            let k = 3 + 3 * n;
+            o[k..k + 12].copy_from_slice(&[
+                p.x,
+                p.y,
+                p.z,
+                roll,
+                pitch,
+                yaw,
+                p.x.sin(),
+                p.y.sin(),
+                p.z.sin(),
+                p.x.cos(),
+                p.y.cos(),
+                p.z.cos(),
+            ]);
         }
     }
 }
@@ -401,7 +499,7 @@ impl Env for Pusher {
     fn spec(&self) -> EnvSpec {
         EnvSpec {
             obs_dim: self.obs.len(),
-            action_dim: self.model.dof(),
+            action_dim: self.controller.action_dim(self.model.dof()),
         }
     }
 
@@ -415,12 +513,8 @@ impl Env for Pusher {
         self.robot = robot;
         self.object = object;
         self.robot.set_positions(&mut self.world, &self.q_start);
-        self.controller.apply(
-            &vec![0.0; self.model.dof()],
-            &self.robot,
-            &self.model,
-            &mut self.world,
-        );
+        self.controller
+            .hold(&self.q_start, &self.robot, &self.model, &mut self.world);
         self.t = 0;
         self.observe();
         TimeStep {
@@ -555,6 +649,64 @@ mod tests {
         env.robot.positions(&env.world, &mut q);
         // 1 s at 1 rad/s, minus the spin-up.
         assert!((q[0] - q0 - 1.0).abs() < 0.1, "turned {}", q[0] - q0);
+    }
+
+    #[test]
+    fn joint_position_control_reaches_its_targets() {
+        let cfg = PusherConfig {
+            control: ControlMode::JointPosition,
+            start: StartConfig::Far,
+            ..Default::default()
+        };
+        let mut env = Pusher::new(&cfg).unwrap();
+        env.reset(0);
+        // Far is every joint at mid-range, i.e. action 0; move the base joint to +0.1 of
+        // its range (0.1 π rad) and hold the rest.
+        let a = [0.1, 0.0, 0.0, 0.0, 0.0, 0.0];
+        for _ in 0..100 {
+            env.step(&a);
+        }
+        let mut q = vec![0.0; 6];
+        env.robot.positions(&env.world, &mut q);
+        let target = 0.1 * std::f32::consts::PI;
+        assert!((q[0] - target).abs() < 0.02, "q0 {} vs {target}", q[0]);
+        assert!((q[1] - env.start_positions()[1]).abs() < 0.05, "{q:?}");
+    }
+
+    #[test]
+    fn ee_velocity_control_moves_the_tip_and_is_penalised_near_singular_requests() {
+        let cfg = PusherConfig {
+            control: ControlMode::EeVelocity,
+            features: Features::Full,
+            ..Default::default()
+        };
+        assert!(cfg.warning().is_none());
+        assert!(
+            PusherConfig {
+                features: Features::Simple,
+                ..cfg.clone()
+            }
+            .warning()
+            .is_some()
+        );
+        let mut env = Pusher::new(&cfg).unwrap();
+        assert_eq!(env.spec().action_dim, 6);
+        assert_eq!(env.spec().obs_dim, 33);
+        env.reset(3);
+        let z0 = env.ee_position().z;
+        // +y: sideways, away from the table, well inside the workspace.
+        for _ in 0..10 {
+            env.step(&[0.0, 1.0, 0.0, 0.0, 0.0, 0.0]);
+        }
+        let p = env.ee_position();
+        assert!(p.y > 0.02 && (p.z - z0).abs() < 0.02, "{p:?}");
+        // The full observation carries the end-effector position.
+        let obs = env.step(&[0.0; 6]).observation.to_vec();
+        let k = 3 + 18;
+        let p = env.ee_position();
+        assert_eq!(&obs[k..k + 3], &[p.x, p.y, p.z]);
+        // With a zero command the penalty is zero, so the reward is eq. 17 alone.
+        assert_eq!(env.controller.raw_joint_speed_mean_square(), Some(0.0));
     }
 
     #[test]

@@ -2,6 +2,9 @@
 //! velocity limits), inserted into a rapier world as one multibody (reduced coordinates, as
 //! robots are usually modelled).
 
+pub mod kinematics;
+
+use kinematics::Chain;
 use rapier3d::prelude::*;
 use rapier3d_urdf::{UrdfLoaderOptions, UrdfMultibodyOptions, UrdfRobot};
 use std::path::{Path, PathBuf};
@@ -83,6 +86,8 @@ pub struct RobotModel {
     joint_slots: Vec<Option<usize>>,
     /// The actuated joints, base to tip.
     pub joints: Vec<JointInfo>,
+    /// Kinematics of the chain base → end-effector, computed from the URDF alone.
+    pub chain: Chain,
 }
 
 impl RobotModel {
@@ -199,7 +204,16 @@ impl RobotModel {
                 "no revolute joint between the base and {ee_link:?}"
             )));
         }
+        let chain = Chain::from_urdf(&robot, ee_link).map_err(structure)?;
+        if chain.dof() != joints.len() {
+            return Err(structure(format!(
+                "{} revolute joints lie on the path to {ee_link:?} but the robot has {}",
+                chain.dof(),
+                joints.len()
+            )));
+        }
         Ok(Self {
+            chain,
             source_name: source_name.to_owned(),
             urdf,
             ee_link: ee,
@@ -319,6 +333,13 @@ impl RobotInstance {
             data.set_motor_velocity(JointAxis::AngX, v, gain);
             data.set_motor_max_force(JointAxis::AngX, info.effort);
         }
+    }
+
+    /// Orientation of the robot's base (the root link) in the world.
+    pub fn base_rotation(&self, world: &PhysicsWorld) -> nalgebra::UnitQuaternion<f32> {
+        let root = self.multibody(world).root().rigid_body_handle();
+        let r = world.bodies[root].position().rotation;
+        nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(r.w, r.x, r.y, r.z))
     }
 
     /// The end-effector's pose.

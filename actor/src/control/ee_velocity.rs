@@ -1,0 +1,158 @@
+//! End-effector velocity control (seed 001, II-D and III-C): the action is a twist of the
+//! end-effector (linear, angular), mapped to joint velocities by damped least squares
+//! `dθ = Jᵀ (J Jᵀ + λ² I)⁻¹ de` (eq. 9), then normalised so the largest joint velocity is
+//! `max_joint_speed_rad_s` (eq. 10–11), and tracked by the joint velocity motors.
+//!
+//! The mean square of dθ *before* normalisation is kept: it grows near singularities and
+//! joint limits and feeds the singularity penalty of eq. 18.
+
+use crate::robot::{RobotInstance, RobotModel};
+use nalgebra::{DVector, Matrix6, Matrix6xX, Vector6};
+use rapier3d::prelude::PhysicsWorld;
+
+/// eq. 9: dθ = Jᵀ (J Jᵀ + λ² I)⁻¹ de. `J J^T + λ² I` is symmetric positive definite for
+/// λ > 0, so a Cholesky solve always succeeds.
+pub fn damped_least_squares(jac: &Matrix6xX<f32>, de: &Vector6<f32>, lambda: f32) -> DVector<f32> {
+    let a: Matrix6<f32> = jac * jac.transpose() + Matrix6::identity() * (lambda * lambda);
+    let y = a.cholesky().map_or_else(Vector6::zeros, |c| c.solve(de));
+    jac.transpose() * y
+}
+
+/// eq. 11: scales dθ so that its largest element is `max_speed` (a zero dθ stays zero).
+pub fn normalise_largest(dtheta: &mut DVector<f32>, max_speed: f32) {
+    let m = dtheta.amax();
+    if m > 0.0 {
+        *dtheta *= max_speed / m;
+    }
+}
+
+/// The end-effector velocity controller.
+#[derive(Debug, Clone)]
+pub struct EeVelocity {
+    /// Linear speed at action ±1, m/s.
+    pub max_linear_m_s: f32,
+    /// Angular speed at action ±1, rad/s.
+    pub max_angular_rad_s: f32,
+    /// Damping λ of the least squares.
+    pub lambda: f32,
+    /// Largest joint speed after normalisation, rad/s.
+    pub max_joint_speed_rad_s: f32,
+    /// Gain of the joint velocity motors, 1/s.
+    pub motor_gain_per_s: f32,
+    /// Mean square of the last dθ before normalisation, (rad/s)².
+    pub raw_mean_square: f32,
+    q: Vec<f32>,
+}
+
+impl EeVelocity {
+    /// A controller for `model`.
+    pub fn new(
+        model: &RobotModel,
+        max_linear_m_s: f32,
+        max_angular_rad_s: f32,
+        lambda: f32,
+        max_joint_speed_rad_s: f32,
+        motor_gain_per_s: f32,
+    ) -> Self {
+        Self {
+            max_linear_m_s,
+            max_angular_rad_s,
+            lambda,
+            max_joint_speed_rad_s,
+            motor_gain_per_s,
+            raw_mean_square: 0.0,
+            q: vec![0.0; model.dof()],
+        }
+    }
+
+    /// Joint velocities for a twist `de` (world frame) at the robot's current joints.
+    pub fn joint_velocities(
+        &mut self,
+        de: &Vector6<f32>,
+        robot: &RobotInstance,
+        model: &RobotModel,
+        world: &PhysicsWorld,
+    ) -> DVector<f32> {
+        robot.positions(world, &mut self.q);
+        let (jac, _) = model.chain.jacobian(&self.q);
+        // The chain's Jacobian is in the base frame: express the twist there.
+        let r = robot.base_rotation(world);
+        let lin = r.inverse_transform_vector(&de.fixed_rows::<3>(0).into_owned());
+        let ang = r.inverse_transform_vector(&de.fixed_rows::<3>(3).into_owned());
+        let de_base = Vector6::new(lin.x, lin.y, lin.z, ang.x, ang.y, ang.z);
+        let mut dtheta = damped_least_squares(&jac, &de_base, self.lambda);
+        self.raw_mean_square = dtheta.norm_squared() / dtheta.len().max(1) as f32;
+        normalise_largest(&mut dtheta, self.max_joint_speed_rad_s);
+        dtheta
+    }
+
+    /// Sets the motors from a normalised action (6 components, clipped to [-1, 1]).
+    pub fn apply(
+        &mut self,
+        action: &[f32],
+        robot: &RobotInstance,
+        model: &RobotModel,
+        world: &mut PhysicsWorld,
+    ) {
+        let c = |i: usize| action.get(i).copied().unwrap_or(0.0).clamp(-1.0, 1.0);
+        let (v, w) = (self.max_linear_m_s, self.max_angular_rad_s);
+        let de = Vector6::new(c(0) * v, c(1) * v, c(2) * v, c(3) * w, c(4) * w, c(5) * w);
+        let dtheta = self.joint_velocities(&de, robot, model, world);
+        robot.drive_velocities(world, model, dtheta.as_slice(), self.motor_gain_per_s);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::DMatrix;
+
+    #[test]
+    fn dls_inverts_a_well_conditioned_jacobian_and_damps_a_singular_one() {
+        // Well conditioned: J = I (6×6) gives dθ ≈ de.
+        let jac = Matrix6xX::from_column_slice(DMatrix::<f32>::identity(6, 6).as_slice());
+        let de = Vector6::new(0.1, -0.2, 0.3, 0.0, 0.5, -0.1);
+        let d = damped_least_squares(&jac, &de, 0.01);
+        for i in 0..6 {
+            assert!((d[i] - de[i]).abs() < 1e-3);
+        }
+        // Singular: two identical columns and the rest zero; the solution stays bounded.
+        let mut jac = Matrix6xX::zeros(2);
+        jac[(0, 0)] = 1.0;
+        jac[(0, 1)] = 1.0;
+        let d = damped_least_squares(&jac, &Vector6::new(0.0, 1.0, 0.0, 0.0, 0.0, 0.0), 0.01);
+        assert!(d.iter().all(|x| x.is_finite() && x.abs() < 1e-3));
+    }
+
+    #[test]
+    fn normalisation_sets_the_largest_joint_speed() {
+        let mut d = DVector::from_vec(vec![0.2, -0.8, 0.4]);
+        normalise_largest(&mut d, 1.0);
+        assert!((d[1] + 1.0).abs() < 1e-6 && (d[0] - 0.25).abs() < 1e-6);
+        let mut z = DVector::from_vec(vec![0.0, 0.0]);
+        normalise_largest(&mut z, 1.0);
+        assert_eq!(z.as_slice(), &[0.0, 0.0]);
+    }
+
+    #[test]
+    fn a_twist_moves_the_end_effector_in_its_direction() {
+        let model = RobotModel::load(None, "stick").unwrap();
+        let mut world = PhysicsWorld::new();
+        let robot = model.insert(&mut world, rapier3d::prelude::Pose::IDENTITY);
+        robot.set_positions(&mut world, &[0.3, -1.2, 1.2, -1.5, -1.5, 0.1]);
+        let mut c = EeVelocity::new(&model, 0.1, 1.0, 0.01, 1.0, 50_000.0);
+        let de = Vector6::new(0.0, 0.0, -0.1, 0.0, 0.0, 0.0);
+        let dtheta = c.joint_velocities(&de, &robot, &model, &world);
+        let mut q = vec![0.0; 6];
+        robot.positions(&world, &mut q);
+        let (jac, _) = model.chain.jacobian(&q);
+        let v = &jac * &dtheta;
+        // Mostly downward, after normalisation.
+        assert!(
+            v[2] < 0.0 && v[2].abs() > 5.0 * v[0].abs().max(v[1].abs()),
+            "{v}"
+        );
+        assert!((dtheta.amax() - 1.0).abs() < 1e-5);
+        assert!(c.raw_mean_square > 0.0);
+    }
+}
