@@ -23,6 +23,8 @@ use std::path::PathBuf;
 pub enum ObjectKind {
     /// A cube of `cube_side_m`.
     Cube,
+    /// A sphere of `sphere_radius_m`, with emulated rolling resistance.
+    Sphere,
 }
 
 /// How actions drive the arm.
@@ -97,6 +99,12 @@ pub struct PusherConfig {
     pub object_start_radius_m: f32,
     /// Side of the cube, m (default: `0.04`).
     pub cube_side_m: f32,
+    /// Radius of the sphere, m (default: `0.02`).
+    pub sphere_radius_m: f32,
+    /// Rolling resistance coefficient of the sphere on the table (default: `0.1`, the
+    /// paper's rotational friction). Rapier has no rolling friction; see
+    /// [`rolling_resistance_torque`] for the model.
+    pub rolling_friction: f32,
     /// Sliding friction of object and table (default: `1.0`).
     pub friction: f32,
     /// Height of the end-effector above the origin in the near start, m (default: `0.06`).
@@ -142,6 +150,8 @@ impl Default for PusherConfig {
             goal_xy_m: [0.0, 0.15],
             object_start_radius_m: 0.075,
             cube_side_m: 0.04,
+            sphere_radius_m: 0.02,
+            rolling_friction: 0.1,
             friction: 1.0,
             near_height_m: 0.06,
             reward_scale_c: 1.0,
@@ -173,7 +183,7 @@ pub struct InvalidValue {
 impl PusherConfig {
     /// Checks the ranges of every numeric field.
     pub fn validate(&self) -> Result<(), InvalidValue> {
-        let positive: [(&'static str, f32); 12] = [
+        let positive: [(&'static str, f32); 13] = [
             ("joint_stiffness", self.joint_stiffness),
             ("joint_damping", self.joint_damping),
             ("ee_max_linear_m_s", self.ee_max_linear_m_s),
@@ -181,6 +191,7 @@ impl PusherConfig {
             ("dls_lambda", self.dls_lambda),
             ("control_hz", self.control_hz),
             ("cube_side_m", self.cube_side_m),
+            ("sphere_radius_m", self.sphere_radius_m),
             ("friction", self.friction),
             ("reward_scale_c", self.reward_scale_c),
             ("reward_decay_d_per_cm2", self.reward_decay_d_per_cm2),
@@ -216,6 +227,13 @@ impl PusherConfig {
                 expected: "must be in [0, 0.5)".into(),
             });
         }
+        if !(self.rolling_friction >= 0.0 && self.rolling_friction.is_finite()) {
+            return Err(InvalidValue {
+                key: "rolling_friction",
+                value: self.rolling_friction.to_string(),
+                expected: "must be a finite number >= 0".into(),
+            });
+        }
         if !(self.near_height_m > 0.0 && self.near_height_m < 0.5) {
             return Err(InvalidValue {
                 key: "near_height_m",
@@ -224,6 +242,14 @@ impl PusherConfig {
             });
         }
         Ok(())
+    }
+
+    /// Height of the object's centre when it rests on the table, m.
+    pub fn object_rest_height_m(&self) -> f32 {
+        match self.object {
+            ObjectKind::Cube => 0.5 * self.cube_side_m,
+            ObjectKind::Sphere => self.sphere_radius_m,
+        }
     }
 
     /// Length of the observation vector for `dof` joints.
@@ -357,7 +383,7 @@ impl Pusher {
         Vector::new(
             self.cfg.goal_xy_m[0],
             self.cfg.goal_xy_m[1],
-            0.5 * self.cfg.cube_side_m,
+            self.cfg.object_rest_height_m(),
         )
     }
 
@@ -441,14 +467,71 @@ fn build_world(
     if let Some((mb, _)) = world.multibody_joints.get_mut(robot.joints[0]) {
         mb.damping_mut().fill(0.0);
     }
-    let h = 0.5 * cfg.cube_side_m;
+    let h = cfg.object_rest_height_m();
+    let shape = match cfg.object {
+        ObjectKind::Cube => ColliderBuilder::cuboid(h, h, h),
+        ObjectKind::Sphere => ColliderBuilder::ball(h),
+    };
     let (object, _) = world.insert(
         RigidBodyBuilder::dynamic().translation(Vector::new(object_xy[0], object_xy[1], h)),
-        ColliderBuilder::cuboid(h, h, h)
-            .friction(cfg.friction)
-            .density(1000.0),
+        shape.friction(cfg.friction).density(1000.0),
     );
     (world, robot, object)
+}
+
+/// Rolling resistance, which rapier lacks, as a torque on a sphere resting on the table:
+/// the contact resists rolling (and spinning) with a moment of magnitude μ_r · N · r, where
+/// N = m g on the flat table, opposing the angular velocity ω — a Coulomb-like resistance, so
+/// a rolling sphere decelerates at a constant rate and comes to rest, as with MuJoCo's
+/// rolling friction. The torque is capped so that one physics step can at most stop the
+/// rotation, never reverse it. Zero when the sphere is off the table (more than 1 mm above).
+pub fn rolling_resistance_torque(
+    mu_r: f32,
+    mass: f32,
+    inertia: f32,
+    radius: f32,
+    height: f32,
+    omega: Vector,
+    gravity: f32,
+    dt: f32,
+) -> Vector {
+    let w = omega.length();
+    if mu_r <= 0.0 || w < 1e-9 || height > radius + 1e-3 {
+        return Vector::ZERO;
+    }
+    let coulomb = mu_r * mass * gravity * radius;
+    let stop = inertia * w / dt;
+    -omega / w * coulomb.min(stop)
+}
+
+impl Pusher {
+    /// Applies the emulated rolling resistance for the next physics step (sphere only).
+    fn apply_rolling_resistance(&mut self) {
+        if self.cfg.object != ObjectKind::Sphere {
+            return;
+        }
+        let r = self.cfg.sphere_radius_m;
+        let dt = self.world.integration_parameters.dt;
+        let g = -self.world.gravity.z;
+        let body = &mut self.world.bodies[self.object];
+        let mass = body.mass();
+        // Solid sphere: I = 2/5 m r².
+        let inertia = 0.4 * mass * r * r;
+        let tau = rolling_resistance_torque(
+            self.cfg.rolling_friction,
+            mass,
+            inertia,
+            r,
+            body.translation().z,
+            body.angvel(),
+            g,
+            dt,
+        );
+        body.reset_torques(false);
+        if tau != Vector::ZERO {
+            body.add_torque(tau, true);
+        }
+    }
 }
 
 /// Joint positions that put the end-effector `near_height_m` above the origin, pointing down.
@@ -529,6 +612,7 @@ impl Env for Pusher {
         self.controller
             .apply(action, &self.robot, &self.model, &mut self.world);
         for _ in 0..self.cfg.physics_substeps {
+            self.apply_rolling_resistance();
             self.world.step();
         }
         self.t += 1;
@@ -707,6 +791,53 @@ mod tests {
         assert_eq!(&obs[k..k + 3], &[p.x, p.y, p.z]);
         // With a zero command the penalty is zero, so the reward is eq. 17 alone.
         assert_eq!(env.controller.raw_joint_speed_mean_square(), Some(0.0));
+    }
+
+    /// Rolls the sphere at `speed` m/s along +x (far from the arm) and returns its speed
+    /// after `seconds`.
+    fn roll(rolling_friction: f32, speed: f32, seconds: f32) -> f32 {
+        let cfg = PusherConfig {
+            object: ObjectKind::Sphere,
+            rolling_friction,
+            goal_xy_m: [0.3, 0.3],
+            ..Default::default()
+        };
+        let mut env = Pusher::new(&cfg).unwrap();
+        env.reset(0);
+        let r = cfg.sphere_radius_m;
+        {
+            let body = &mut env.world.bodies[env.object];
+            body.set_translation(Vector::new(0.2, -0.3, r), true);
+            body.set_linvel(Vector::new(speed, 0.0, 0.0), true);
+            // Rolling without slipping: ω = v / r about +y.
+            body.set_angvel(Vector::new(0.0, speed / r, 0.0), true);
+        }
+        let steps = (seconds * cfg.control_hz) as usize;
+        for _ in 0..steps {
+            env.step(&[0.0; 6]);
+        }
+        env.world.bodies[env.object].linvel().length()
+    }
+
+    #[test]
+    fn a_rolling_sphere_comes_to_rest_with_rolling_friction_and_keeps_rolling_without() {
+        // μ_r = 0.1: deceleration μ_r g / (1 + 2/5) = 0.70 m/s², so 0.5 m/s stops in 0.7 s.
+        assert!(roll(0.1, 0.5, 1.5) < 1e-3, "still moving with rolling friction");
+        assert!(roll(0.0, 0.5, 1.5) > 0.3, "rapier alone barely slows a rolling ball");
+    }
+
+    #[test]
+    fn rolling_resistance_never_reverses_the_rotation() {
+        let w = Vector::new(0.0, 1e-4, 0.0);
+        let tau = rolling_resistance_torque(0.1, 0.03, 5e-6, 0.02, 0.02, w, 9.81, 0.005);
+        // Applied for one step it brings ω to zero at most.
+        let w_next = w + tau / 5e-6 * 0.005;
+        assert!(w_next.y >= -1e-9 && w_next.y <= w.y, "{w_next:?}");
+        assert_eq!(
+            rolling_resistance_torque(0.1, 0.03, 5e-6, 0.02, 0.05, w, 9.81, 0.005),
+            Vector::ZERO,
+            "no resistance off the table"
+        );
     }
 
     #[test]
