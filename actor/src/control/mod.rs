@@ -1,10 +1,12 @@
 //! Controllers: how a normalised action in [-1, 1] becomes joint commands. One file per
 //! controller.
 
+pub mod ee_position;
 pub mod ee_velocity;
 pub mod joint_position;
 pub mod joint_velocity;
 
+pub use ee_position::EePosition;
 pub use ee_velocity::EeVelocity;
 pub use joint_position::JointPosition;
 pub use joint_velocity::JointVelocity;
@@ -21,6 +23,8 @@ pub enum Controller {
     JointPosition(JointPosition),
     /// End-effector twist through damped least squares.
     EeVelocity(EeVelocity),
+    /// End-effector pose targets through a proportional controller and damped least squares.
+    EePosition(EePosition),
 }
 
 impl Controller {
@@ -29,6 +33,7 @@ impl Controller {
         match self {
             Controller::JointVelocity(_) | Controller::JointPosition(_) => dof,
             Controller::EeVelocity(_) => 6,
+            Controller::EePosition(_) => 7,
         }
     }
 
@@ -44,6 +49,7 @@ impl Controller {
             Controller::JointVelocity(c) => c.apply(action, robot, model, world),
             Controller::JointPosition(c) => c.apply(action, robot, model, world),
             Controller::EeVelocity(c) => c.apply(action, robot, model, world),
+            Controller::EePosition(c) => c.apply(action, robot, model, world),
         }
     }
 
@@ -58,7 +64,7 @@ impl Controller {
         match self {
             Controller::JointPosition(c) => c.hold(q, robot, model, world),
             Controller::JointVelocity(c) => c.apply(&vec![0.0; q.len()], robot, model, world),
-            Controller::EeVelocity(c) => {
+            Controller::EeVelocity(c) | Controller::EePosition(EePosition { inner: c, .. }) => {
                 robot.drive_velocities(world, model, &vec![0.0; q.len()], c.motor_gain_per_s);
                 c.raw_mean_square = 0.0;
             }
@@ -69,7 +75,9 @@ impl Controller {
     /// normalisation (end-effector modes only): large near singularities and joint limits.
     pub fn raw_joint_speed_mean_square(&self) -> Option<f32> {
         match self {
-            Controller::EeVelocity(c) => Some(c.raw_mean_square),
+            Controller::EeVelocity(c) | Controller::EePosition(EePosition { inner: c, .. }) => {
+                Some(c.raw_mean_square)
+            }
             _ => None,
         }
     }

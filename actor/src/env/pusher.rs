@@ -7,7 +7,7 @@
 //! centimetres so that the paper's decay d = 0.01 keeps its meaning:
 //! r = c (exp(−d ‖x_obj − x_ee‖²) − 1) + c (exp(−d ‖x_goal − x_obj‖²) − 1).
 
-use crate::control::{Controller, EeVelocity, JointPosition, JointVelocity};
+use crate::control::{Controller, EePosition, EeVelocity, JointPosition, JointVelocity};
 use crate::env::{Env, EpisodeMetrics, StepType, TimeStep};
 use crate::robot::{RobotError, RobotInstance, RobotModel};
 use armrl_proto::EnvSpec;
@@ -37,12 +37,15 @@ pub enum ControlMode {
     JointPosition,
     /// Target end-effector twist, mapped to joint velocities by damped least squares.
     EeVelocity,
+    /// Target end-effector position and orientation (quaternion), through a proportional
+    /// controller to a twist, then as `ee_velocity`.
+    EePosition,
 }
 
 impl ControlMode {
     /// Is the action an end-effector command?
     pub fn is_end_effector(self) -> bool {
-        matches!(self, ControlMode::EeVelocity)
+        matches!(self, ControlMode::EeVelocity | ControlMode::EePosition)
     }
 }
 
@@ -123,6 +126,11 @@ pub struct PusherConfig {
     pub ee_max_linear_m_s: f32,
     /// End-effector angular speed at action ±1, rad/s (default: `1.0`).
     pub ee_max_angular_rad_s: f32,
+    /// Lower corner of the end-effector target box of `ee_position` control, m
+    /// (default: `[-0.15, -0.15, 0.005]`).
+    pub ee_workspace_min_m: [f32; 3],
+    /// Upper corner of that box, m (default: `[0.15, 0.3, 0.25]`).
+    pub ee_workspace_max_m: [f32; 3],
     /// Damping λ of the least-squares inverse Jacobian (default: `0.01`, the paper's).
     pub dls_lambda: f32,
     /// Add eq. 18's penalty on large inverse-Jacobian joint velocities in end-effector
@@ -164,6 +172,8 @@ impl Default for PusherConfig {
             ee_max_angular_rad_s: 1.0,
             dls_lambda: 0.01,
             singularity_penalty: true,
+            ee_workspace_min_m: [-0.15, -0.15, 0.005],
+            ee_workspace_max_m: [0.15, 0.3, 0.25],
         }
     }
 }
@@ -226,6 +236,19 @@ impl PusherConfig {
                 value: self.object_start_radius_m.to_string(),
                 expected: "must be in [0, 0.5)".into(),
             });
+        }
+        for i in 0..3 {
+            let (lo, hi) = (self.ee_workspace_min_m[i], self.ee_workspace_max_m[i]);
+            if !(lo.is_finite() && hi.is_finite() && lo < hi) {
+                return Err(InvalidValue {
+                    key: "ee_workspace_max_m",
+                    value: format!("{:?}", self.ee_workspace_max_m),
+                    expected: format!(
+                        "must exceed ee_workspace_min_m {:?} in every coordinate",
+                        self.ee_workspace_min_m
+                    ),
+                });
+            }
         }
         if !(self.rolling_friction >= 0.0 && self.rolling_friction.is_finite()) {
             return Err(InvalidValue {
@@ -329,7 +352,44 @@ impl Pusher {
                 cfg.max_joint_speed_rad_s,
                 cfg.motor_gain_per_s,
             )),
+            ControlMode::EePosition => Controller::EePosition(EePosition {
+                workspace_min_m: cfg.ee_workspace_min_m,
+                workspace_max_m: cfg.ee_workspace_max_m,
+                dt_s: 1.0 / cfg.control_hz,
+                inner: EeVelocity::new(
+                    &model,
+                    cfg.ee_max_linear_m_s,
+                    cfg.ee_max_angular_rad_s,
+                    cfg.dls_lambda,
+                    cfg.max_joint_speed_rad_s,
+                    cfg.motor_gain_per_s,
+                ),
+            }),
         };
+        // The goal must lie within the arm's reach from its base (the sum of its link
+        // offsets bounds it).
+        let reach: f32 = model
+            .chain
+            .joints
+            .iter()
+            .map(|j| j.origin.translation.vector.norm())
+            .sum();
+        let [bx, by, bz] = cfg.base_xyz_m;
+        let goal = Vector::new(
+            cfg.goal_xy_m[0],
+            cfg.goal_xy_m[1],
+            cfg.object_rest_height_m(),
+        );
+        let goal_distance = (goal - Vector::new(bx, by, bz)).length();
+        if goal_distance > reach {
+            return Err(PusherError::Invalid(InvalidValue {
+                key: "goal_xy_m",
+                value: format!("{:?}", cfg.goal_xy_m),
+                expected: format!(
+                    "is {goal_distance:.2} m from the arm's base, beyond its reach of {reach:.2} m"
+                ),
+            }));
+        }
         let far: Vec<f32> = model.joints.iter().map(|j| j.mid()).collect();
         let (world, robot, object) = build_world(cfg, &model, [0.0, 0.0]);
         let q_start = match cfg.start {
@@ -822,8 +882,14 @@ mod tests {
     #[test]
     fn a_rolling_sphere_comes_to_rest_with_rolling_friction_and_keeps_rolling_without() {
         // μ_r = 0.1: deceleration μ_r g / (1 + 2/5) = 0.70 m/s², so 0.5 m/s stops in 0.7 s.
-        assert!(roll(0.1, 0.5, 1.5) < 1e-3, "still moving with rolling friction");
-        assert!(roll(0.0, 0.5, 1.5) > 0.3, "rapier alone barely slows a rolling ball");
+        assert!(
+            roll(0.1, 0.5, 1.5) < 1e-3,
+            "still moving with rolling friction"
+        );
+        assert!(
+            roll(0.0, 0.5, 1.5) > 0.3,
+            "rapier alone barely slows a rolling ball"
+        );
     }
 
     #[test]
@@ -841,6 +907,37 @@ mod tests {
     }
 
     #[test]
+    fn ee_position_control_moves_the_tip_toward_its_target() {
+        let cfg = PusherConfig {
+            control: ControlMode::EePosition,
+            features: Features::Full,
+            ..Default::default()
+        };
+        let mut env = Pusher::new(&cfg).unwrap();
+        assert_eq!(env.spec().action_dim, 7);
+        env.reset(1);
+        // Target: the box centre in x, +0.25 of the y range, 12.75 cm up; orientation kept.
+        let a = [0.0, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0];
+        let target = Vector::new(0.0, 0.1875, 0.1275);
+        let d0 = (env.ee_position() - target).length();
+        for _ in 0..100 {
+            env.step(&a);
+        }
+        let d1 = (env.ee_position() - target).length();
+        assert!(d1 < 0.02 && d1 < 0.2 * d0, "distance {d0} -> {d1}");
+    }
+
+    #[test]
+    fn a_goal_out_of_reach_is_refused() {
+        let cfg = PusherConfig {
+            goal_xy_m: [2.0, 0.0],
+            ..Default::default()
+        };
+        let e = Pusher::new(&cfg).err().unwrap().to_string();
+        assert!(e.contains("goal_xy_m") && e.contains("reach"), "{e}");
+    }
+
+    #[test]
     fn bad_values_are_named() {
         let cfg = PusherConfig {
             control_hz: 0.0,
@@ -850,7 +947,7 @@ mod tests {
         assert!(e.contains("control_hz") && e.contains("> 0"), "{e}");
         let cfg = PusherConfig {
             near_height_m: 0.49,
-            base_xyz_m: [-2.0, 0.0, 0.0],
+            base_xyz_m: [-1.2, 0.0, 0.0],
             ..Default::default()
         };
         let e = Pusher::new(&cfg).err().unwrap().to_string();
