@@ -68,6 +68,25 @@ enum BenchCmd {
         #[arg(long)]
         json: bool,
     },
+    /// Pusher env steps/s on one core for every control mode and object, beside Gymnasium's
+    /// MuJoCo Pusher-v5 with --python.
+    Env {
+        /// Env steps per case.
+        #[arg(long, default_value_t = 5000)]
+        steps: u64,
+        /// Physics steps per 20 ms control step.
+        #[arg(long, default_value_t = 4)]
+        substeps: u32,
+        /// A Python interpreter with gymnasium[mujoco]: runs Pusher-v5 in the same run.
+        #[arg(long)]
+        python: Option<PathBuf>,
+        /// The baseline script.
+        #[arg(long, default_value = "deploy/bench/gym_pusher_baseline.py")]
+        script: PathBuf,
+        /// Print one JSON object only.
+        #[arg(long)]
+        json: bool,
+    },
     /// A publisher process of `bench transport` (started by it).
     #[command(hide = true)]
     TransportPeer {
@@ -158,6 +177,20 @@ fn main() -> ExitCode {
         }),
         Cmd::Check { experiment } => check(&experiment),
         Cmd::Bench { which } => match which {
+            BenchCmd::Env {
+                steps,
+                substeps,
+                python,
+                script,
+                json,
+            } => bench::env::run(&bench::env::EnvBenchArgs {
+                steps,
+                substeps,
+                python,
+                script,
+                json,
+            })
+            .map(|()| 0),
             BenchCmd::Transport {
                 state_count,
                 image_count,
