@@ -2,6 +2,7 @@
 
 mod bench;
 mod config;
+mod eval;
 mod roles;
 mod rundir;
 mod signals;
@@ -36,6 +37,18 @@ enum Cmd {
     Check {
         /// Experiment file (YAML).
         experiment: PathBuf,
+    },
+    /// Evaluate a run's policy (deterministic) on fresh episodes: final object-goal distance
+    /// (median, p90) and success within 1 and 2 cm; also written as JSON into the run.
+    Eval {
+        /// Run directory created by `armrl train`.
+        run_dir: PathBuf,
+        /// Episodes to run.
+        #[arg(long, default_value_t = 20)]
+        episodes: u64,
+        /// A checkpoint file (default: the run's newest).
+        #[arg(long)]
+        checkpoint: Option<PathBuf>,
     },
     /// Measure speed against a baseline run beside it.
     Bench {
@@ -176,6 +189,15 @@ fn main() -> ExitCode {
             runs_dir,
         }),
         Cmd::Check { experiment } => check(&experiment),
+        Cmd::Eval {
+            run_dir,
+            episodes,
+            checkpoint,
+        } => eval::run(&eval::EvalArgs {
+            run_dir,
+            episodes,
+            checkpoint,
+        }),
         Cmd::Bench { which } => match which {
             BenchCmd::Env {
                 steps,

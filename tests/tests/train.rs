@@ -97,6 +97,21 @@ fn smoke_run_loses_nothing_keeps_the_ratio_and_delivers_weights() {
         .output()
         .unwrap();
     assert!(check.status.success(), "{}", stderr(&check));
+
+    // The newest checkpoint evaluates on fresh episodes and the report is written.
+    let eval = Command::new(armrl_tests::armrl_bin())
+        .arg("eval")
+        .arg(&dir)
+        .args(["--episodes", "2"])
+        .output()
+        .unwrap();
+    assert!(eval.status.success(), "{}", stderr(&eval));
+    let stem = ckpt.file_stem().unwrap().to_str().unwrap();
+    let report = read_json(&dir.join(format!("eval-{stem}.json")));
+    assert_eq!(report["episodes"], 2);
+    assert_eq!(report["distances_m"].as_array().unwrap().len(), 2);
+    let median = report["final_distance_m"]["median"].as_f64().unwrap();
+    assert!(median.is_finite() && median >= 0.0, "{report}");
     std::fs::remove_dir_all(runs).unwrap();
 }
 

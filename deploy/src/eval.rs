@@ -1,0 +1,143 @@
+//! `armrl eval RUN_DIR`: the deterministic policy (the mean action, squashed) of a run's
+//! newest or a named checkpoint on fresh episode seeds; reports the task metric the way the
+//! pusher paper does — final object-to-goal distance — as median, p90 and success rates.
+
+use crate::rundir::{RunDir, write_json};
+use anyhow::{Context, Result};
+use armrl_actor::env::StepType;
+use armrl_actor::env::pusher::mix_seed;
+use armrl_learner::network::PolicyInference;
+use std::path::{Path, PathBuf};
+
+/// Options of `armrl eval`.
+#[derive(Debug, Clone)]
+pub struct EvalArgs {
+    /// The run directory.
+    pub run_dir: PathBuf,
+    /// Episodes to run.
+    pub episodes: u64,
+    /// A checkpoint file; the run's newest if `None`.
+    pub checkpoint: Option<PathBuf>,
+}
+
+/// The newest `checkpoints/sac-*.safetensors` of a run.
+pub fn newest_checkpoint(run_dir: &Path) -> Result<PathBuf> {
+    let dir = run_dir.join("checkpoints");
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .with_context(|| format!("{} has no checkpoints folder", run_dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "safetensors"))
+        .collect();
+    files.sort();
+    files
+        .pop()
+        .with_context(|| format!("no checkpoint in {}", dir.display()))
+}
+
+/// The q-quantile (0..=1) of sorted values, by linear interpolation.
+pub fn quantile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let x = q * (sorted.len() - 1) as f64;
+    let (i, f) = (x.floor() as usize, x - x.floor());
+    let j = (i + 1).min(sorted.len() - 1);
+    sorted[i] * (1.0 - f) + sorted[j] * f
+}
+
+/// Runs the evaluation and prints and writes its report.
+pub fn run(args: &EvalArgs) -> Result<i32> {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build_global()
+        .ok();
+    anyhow::ensure!(args.episodes > 0, "--episodes must be at least 1");
+    let run_dir = RunDir(args.run_dir.clone());
+    let (exp, info) = run_dir.read()?;
+    let ckpt = match &args.checkpoint {
+        Some(p) => p.clone(),
+        None => newest_checkpoint(&run_dir.0)?,
+    };
+    let hidden = &exp.learner.hidden;
+    let flat = armrl_learner::load_policy_checkpoint(&ckpt, info.obs_dim, hidden, info.action_dim)?;
+    let mut policy = PolicyInference::new(info.obs_dim, hidden, info.action_dim);
+    policy.load_flat(&flat)?;
+    let mut env = armrl_actor::make_env(&exp.env).map_err(|e| anyhow::anyhow!("{e}"))?;
+
+    let (mut mean, mut log_std) = (vec![0.0; info.action_dim], vec![0.0; info.action_dim]);
+    let mut action = vec![0.0; info.action_dim];
+    let mut distances = Vec::new();
+    let mut returns = Vec::new();
+    for ep in 0..args.episodes {
+        // Evaluation seeds: a stream of their own, apart from the actors' training seeds.
+        let mut obs = env
+            .reset(mix_seed(0xe7a1_0000_0000 + ep))
+            .observation
+            .to_vec();
+        let mut ret = 0.0f64;
+        loop {
+            policy.distribution(&obs, &mut mean, &mut log_std);
+            for (a, m) in action.iter_mut().zip(&mean) {
+                *a = m.tanh();
+            }
+            let ts = env.step(&action);
+            ret += f64::from(ts.reward);
+            obs.copy_from_slice(ts.observation);
+            if ts.step_type == StepType::Last {
+                break;
+            }
+        }
+        distances.push(f64::from(env.metrics().object_goal_distance_m));
+        returns.push(ret);
+    }
+    let mut sorted = distances.clone();
+    sorted.sort_by(f64::total_cmp);
+    let n = distances.len() as f64;
+    let within = |m: f64| distances.iter().filter(|d| **d <= m).count() as f64 / n;
+    let report = serde_json::json!({
+        "run_dir": run_dir.0,
+        "checkpoint": ckpt,
+        "episodes": args.episodes,
+        "final_distance_m": {
+            "median": quantile(&sorted, 0.5),
+            "p90": quantile(&sorted, 0.9),
+            "mean": distances.iter().sum::<f64>() / n,
+        },
+        "success_rate": { "within_1cm": within(0.01), "within_2cm": within(0.02) },
+        "mean_return": returns.iter().sum::<f64>() / n,
+        "distances_m": distances,
+    });
+    let stem = ckpt
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .unwrap_or("checkpoint");
+    let out = run_dir.0.join(format!("eval-{stem}.json"));
+    write_json(&out, &report)?;
+    println!(
+        "{} episodes of {} (deterministic policy):\n  final object-goal distance: median {:.1} cm, p90 {:.1} cm\n  success: {:.0}% within 1 cm, {:.0}% within 2 cm; mean return {:.1}\n  written to {}",
+        args.episodes,
+        ckpt.display(),
+        100.0 * quantile(&sorted, 0.5),
+        100.0 * quantile(&sorted, 0.9),
+        100.0 * within(0.01),
+        100.0 * within(0.02),
+        returns.iter().sum::<f64>() / n,
+        out.display()
+    );
+    Ok(0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn quantiles_interpolate() {
+        let v = [1.0, 2.0, 3.0, 4.0, 5.0];
+        assert_eq!(quantile(&v, 0.5), 3.0);
+        assert_eq!(quantile(&v, 0.0), 1.0);
+        assert_eq!(quantile(&v, 1.0), 5.0);
+        assert!((quantile(&v, 0.9) - 4.6).abs() < 1e-12);
+        assert!(quantile(&[], 0.5).is_nan());
+    }
+}
