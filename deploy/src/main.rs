@@ -7,6 +7,7 @@ mod roles;
 mod rundir;
 mod signals;
 mod supervisor;
+mod sweep;
 
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -30,6 +31,21 @@ enum Cmd {
         /// Experiment file (YAML), e.g. deploy/experiments/pusher-cube-jointvel.yaml.
         experiment: PathBuf,
         /// Where run directories are created: <RUNS_DIR>/<experiment>/<timestamp>/.
+        #[arg(long, default_value = "runs")]
+        runs_dir: PathBuf,
+        /// Replace the experiment's seed.
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Replace the experiment's total_env_steps.
+        #[arg(long)]
+        total_env_steps: Option<u64>,
+    },
+    /// Run a list of experiments × seeds one after another, evaluate each, and write one
+    /// results table (CSV and Markdown) under <RUNS_DIR>/sweeps/.
+    Sweep {
+        /// Sweep file (YAML): sweep, experiments, seeds, total_env_steps, eval_episodes.
+        sweep: PathBuf,
+        /// Where run directories are created.
         #[arg(long, default_value = "runs")]
         runs_dir: PathBuf,
     },
@@ -184,10 +200,16 @@ fn main() -> ExitCode {
         Cmd::Train {
             experiment,
             runs_dir,
+            seed,
+            total_env_steps,
         } => supervisor::train(&supervisor::TrainArgs {
             experiment,
             runs_dir,
-        }),
+            seed,
+            total_env_steps,
+        })
+        .map(|o| o.code),
+        Cmd::Sweep { sweep, runs_dir } => sweep::run(&sweep, &runs_dir),
         Cmd::Check { experiment } => check(&experiment),
         Cmd::Eval {
             run_dir,

@@ -25,6 +25,19 @@ pub struct TrainArgs {
     pub experiment: PathBuf,
     /// Parent of the run directories.
     pub runs_dir: PathBuf,
+    /// Replaces the file's `seed`.
+    pub seed: Option<u64>,
+    /// Replaces the file's `total_env_steps`.
+    pub total_env_steps: Option<u64>,
+}
+
+/// How `train` ended: the exit code and the run directory, once one was created.
+#[derive(Debug, Clone)]
+pub struct TrainOutcome {
+    /// 0 completed, 1 failed, 2 refused input, 130 interrupted.
+    pub code: i32,
+    /// The run directory.
+    pub run_dir: Option<PathBuf>,
 }
 
 /// How a run ended.
@@ -178,14 +191,27 @@ impl Progress {
 }
 
 /// Runs an experiment; returns the exit code of the run.
-pub fn train(args: &TrainArgs) -> Result<i32> {
-    let exp = match Experiment::load(&args.experiment) {
+pub fn train(args: &TrainArgs) -> Result<TrainOutcome> {
+    let refused = TrainOutcome {
+        code: 2,
+        run_dir: None,
+    };
+    let mut exp = match Experiment::load(&args.experiment) {
         Ok(e) => e,
         Err(e) => {
             eprintln!("armrl: {e}");
-            return Ok(2);
+            return Ok(refused);
         }
     };
+    exp.seed = args.seed.unwrap_or(exp.seed);
+    exp.total_env_steps = args.total_env_steps.unwrap_or(exp.total_env_steps);
+    if let Err((key, message)) = exp.validate() {
+        eprintln!(
+            "armrl: {} (with the command-line overrides): {key}: {message}",
+            args.experiment.display()
+        );
+        return Ok(refused);
+    }
     if let Some(w) = exp.env.pusher.warning() {
         eprintln!("armrl: warning: {w}");
     }
@@ -195,7 +221,7 @@ pub fn train(args: &TrainArgs) -> Result<i32> {
         Ok(env) => env.spec(),
         Err(e) => {
             eprintln!("armrl: {}: {e}", args.experiment.display());
-            return Ok(2);
+            return Ok(refused);
         }
     };
     let shutdown = signals::install();
@@ -502,14 +528,20 @@ pub fn train(args: &TrainArgs) -> Result<i32> {
                 }
             }
             eprintln!("armrl: summary in {}", run_dir.summary().display());
-            Ok(1)
+            Ok(TrainOutcome {
+                code: 1,
+                run_dir: Some(run_dir.0),
+            })
         }
         (None, RunStatus::Interrupted) => {
             eprintln!(
                 "armrl: interrupted; summary in {}",
                 run_dir.summary().display()
             );
-            Ok(130)
+            Ok(TrainOutcome {
+                code: 130,
+                run_dir: Some(run_dir.0),
+            })
         }
         (None, _) => {
             eprintln!(
@@ -523,7 +555,10 @@ pub fn train(args: &TrainArgs) -> Result<i32> {
                     .unwrap_or(0),
                 run_dir.summary().display()
             );
-            Ok(0)
+            Ok(TrainOutcome {
+                code: 0,
+                run_dir: Some(run_dir.0),
+            })
         }
     }
 }

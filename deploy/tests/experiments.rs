@@ -3,13 +3,30 @@
 
 use std::process::Command;
 
+fn yaml_files(dir: &std::path::Path, out: &mut Vec<std::path::PathBuf>) {
+    for entry in std::fs::read_dir(dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.is_dir() {
+            yaml_files(&path, out);
+        } else if path.extension().and_then(|e| e.to_str()) == Some("yaml") {
+            out.push(path);
+        }
+    }
+}
+
 #[test]
 fn every_shipped_experiment_is_valid() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("experiments");
+    let mut files = Vec::new();
+    yaml_files(&dir, &mut files);
     let mut n = 0;
-    for entry in std::fs::read_dir(&dir).unwrap() {
-        let path = entry.unwrap().path();
-        if path.extension().and_then(|e| e.to_str()) != Some("yaml") {
+    for path in files {
+        // Sweep files list experiments; they are not experiments themselves.
+        if std::fs::read_to_string(&path)
+            .unwrap()
+            .lines()
+            .any(|l| l.starts_with("sweep:"))
+        {
             continue;
         }
         let out = Command::new(env!("CARGO_BIN_EXE_armrl"))

@@ -115,6 +115,46 @@ fn smoke_run_loses_nothing_keeps_the_ratio_and_delivers_weights() {
     std::fs::remove_dir_all(runs).unwrap();
 }
 
+#[test]
+fn a_sweep_runs_experiments_times_seeds_and_tabulates_them() {
+    let dir = scratch("sweep");
+    let runs = dir.join("runs");
+    let smoke = smoke();
+    let sweep = write(
+        &dir,
+        "sweep.yaml",
+        &format!(
+            "sweep: tiny\nexperiments: [{}]\nseeds: [3, 4]\ntotal_env_steps: 1200\neval_episodes: 1\n",
+            smoke.display()
+        ),
+    );
+    let out = Command::new(armrl_tests::armrl_bin())
+        .arg("sweep")
+        .arg(&sweep)
+        .arg("--runs-dir")
+        .arg(&runs)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    let results = only_run_dir(&runs.join("sweeps"), "tiny");
+    let rows = read_json(&results.join("results.json"));
+    let rows = rows.as_array().unwrap();
+    assert_eq!(rows.len(), 2);
+    for (row, seed) in rows.iter().zip([3, 4]) {
+        assert_eq!(row["seed"], seed);
+        assert_eq!(row["status"], "completed", "{row}");
+        assert_eq!(row["env_steps"], 1200);
+        assert!(
+            row["eval_median_distance_m"].as_f64().unwrap().is_finite(),
+            "{row}"
+        );
+    }
+    let md = std::fs::read_to_string(results.join("results.md")).unwrap();
+    assert_eq!(md.lines().count(), 4, "{md}");
+    assert!(results.join("results.csv").exists());
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
 fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
     let p = dir.join(name);
     std::fs::write(&p, text).unwrap();
