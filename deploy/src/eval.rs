@@ -68,6 +68,7 @@ pub fn run(args: &EvalArgs) -> Result<i32> {
     let mut action = vec![0.0; info.action_dim];
     let mut distances = Vec::new();
     let mut returns = Vec::new();
+    let (mut steps, mut limit_steps, mut singular_steps) = (0u64, 0u64, 0u64);
     for ep in 0..args.episodes {
         // Evaluation seeds: a stream of their own, apart from the actors' training seeds.
         let mut obs = env
@@ -87,8 +88,12 @@ pub fn run(args: &EvalArgs) -> Result<i32> {
                 break;
             }
         }
-        distances.push(f64::from(env.metrics().object_goal_distance_m));
+        let m = env.metrics();
+        distances.push(f64::from(m.object_goal_distance_m));
         returns.push(ret);
+        steps += u64::from(m.steps);
+        limit_steps += u64::from(m.joint_limit_steps);
+        singular_steps += u64::from(m.near_singular_steps);
     }
     let mut sorted = distances.clone();
     sorted.sort_by(f64::total_cmp);
@@ -105,6 +110,8 @@ pub fn run(args: &EvalArgs) -> Result<i32> {
         },
         "success_rate": { "within_1cm": within(0.01), "within_2cm": within(0.02) },
         "mean_return": returns.iter().sum::<f64>() / n,
+        "joint_limit_step_fraction": limit_steps as f64 / steps.max(1) as f64,
+        "near_singular_step_fraction": singular_steps as f64 / steps.max(1) as f64,
         "distances_m": distances,
     });
     let stem = ckpt
@@ -114,7 +121,7 @@ pub fn run(args: &EvalArgs) -> Result<i32> {
     let out = run_dir.0.join(format!("eval-{stem}.json"));
     write_json(&out, &report)?;
     println!(
-        "{} episodes of {} (deterministic policy):\n  final object-goal distance: median {:.1} cm, p90 {:.1} cm\n  success: {:.0}% within 1 cm, {:.0}% within 2 cm; mean return {:.1}\n  written to {}",
+        "{} episodes of {} (deterministic policy):\n  final object-goal distance: median {:.1} cm, p90 {:.1} cm\n  success: {:.0}% within 1 cm, {:.0}% within 2 cm; mean return {:.1}\n  steps at a joint limit {:.1}%, near a singularity {:.1}%\n  written to {}",
         args.episodes,
         ckpt.display(),
         100.0 * quantile(&sorted, 0.5),
@@ -122,6 +129,8 @@ pub fn run(args: &EvalArgs) -> Result<i32> {
         100.0 * within(0.01),
         100.0 * within(0.02),
         returns.iter().sum::<f64>() / n,
+        100.0 * limit_steps as f64 / steps.max(1) as f64,
+        100.0 * singular_steps as f64 / steps.max(1) as f64,
         out.display()
     );
     Ok(0)

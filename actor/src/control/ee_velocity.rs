@@ -6,6 +6,7 @@
 //! The mean square of dθ *before* normalisation is kept: it grows near singularities and
 //! joint limits and feeds the singularity penalty of eq. 18.
 
+use super::qp_ik::{JointBounds, QpIk};
 use crate::robot::{RobotInstance, RobotModel};
 use nalgebra::{DVector, Matrix6, Matrix6xX, Vector6};
 use rapier3d::prelude::PhysicsWorld;
@@ -41,6 +42,8 @@ pub struct EeVelocity {
     pub motor_gain_per_s: f32,
     /// Mean square of the last dθ before normalisation, (rad/s)².
     pub raw_mean_square: f32,
+    /// The constrained QP that replaces DLS + normalisation, when chosen (`ik: qp`).
+    pub qp: Option<QpIk>,
     q: Vec<f32>,
 }
 
@@ -61,8 +64,15 @@ impl EeVelocity {
             max_joint_speed_rad_s,
             motor_gain_per_s,
             raw_mean_square: 0.0,
+            qp: None,
             q: vec![0.0; model.dof()],
         }
+    }
+
+    /// Uses the constrained QP (position and velocity limits) instead of DLS + normalisation.
+    pub fn with_qp(mut self, qp: QpIk) -> Self {
+        self.qp = Some(qp);
+        self
     }
 
     /// Joint velocities for a twist `de` (world frame) at the robot's current joints.
@@ -81,8 +91,24 @@ impl EeVelocity {
         let ang = r.inverse_transform_vector(&de.fixed_rows::<3>(3).into_owned());
         let de_base = Vector6::new(lin.x, lin.y, lin.z, ang.x, ang.y, ang.z);
         let mut dtheta = damped_least_squares(&jac, &de_base, self.lambda);
+        // Eq. 18 penalises the unconstrained inverse-Jacobian solution in both variants: it is
+        // what grows near singularities, whatever the limits then make of it.
         self.raw_mean_square = dtheta.norm_squared() / dtheta.len().max(1) as f32;
-        normalise_largest(&mut dtheta, self.max_joint_speed_rad_s);
+        match &mut self.qp {
+            None => normalise_largest(&mut dtheta, self.max_joint_speed_rad_s),
+            Some(qp) => {
+                let bounds: Vec<JointBounds> = model
+                    .joints
+                    .iter()
+                    .map(|j| JointBounds {
+                        lower: j.lower,
+                        upper: j.upper,
+                        speed: self.max_joint_speed_rad_s.min(j.velocity),
+                    })
+                    .collect();
+                dtheta = qp.solve(&jac, &de_base, &self.q, &bounds);
+            }
+        }
         dtheta
     }
 

@@ -5,6 +5,7 @@ pub mod ee_position;
 pub mod ee_velocity;
 pub mod joint_position;
 pub mod joint_velocity;
+pub mod qp_ik;
 
 pub use ee_position::EePosition;
 pub use ee_velocity::EeVelocity;

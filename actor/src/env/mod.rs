@@ -36,6 +36,14 @@ pub struct TimeStep<'a> {
 pub struct EpisodeMetrics {
     /// Distance of the object to the goal, metres (NaN if the task has none).
     pub object_goal_distance_m: f32,
+    /// Steps of the episode so far that ended with a joint at (within the margin of) a
+    /// position limit.
+    pub joint_limit_steps: u32,
+    /// Steps that ended near a singular configuration (smallest singular value of the
+    /// end-effector Jacobian below 0.02).
+    pub near_singular_steps: u32,
+    /// Steps of the episode so far.
+    pub steps: u32,
 }
 
 /// An episodic environment with actions in [-1, 1].

@@ -7,6 +7,7 @@
 //! centimetres so that the paper's decay d = 0.01 keeps its meaning:
 //! r = c (exp(−d ‖x_obj − x_ee‖²) − 1) + c (exp(−d ‖x_goal − x_obj‖²) − 1).
 
+use crate::control::qp_ik::QpIk;
 use crate::control::{Controller, EePosition, EeVelocity, JointPosition, JointVelocity};
 use crate::env::{Env, EpisodeMetrics, StepType, TimeStep};
 use crate::robot::{RobotError, RobotInstance, RobotModel};
@@ -47,6 +48,16 @@ impl ControlMode {
     pub fn is_end_effector(self) -> bool {
         matches!(self, ControlMode::EeVelocity | ControlMode::EePosition)
     }
+}
+
+/// How end-effector commands become joint velocities.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum IkMethod {
+    /// The paper's damped least squares, normalised to the largest joint speed (eqs. 9–11).
+    Dls,
+    /// A QP (clarabel) that tracks the twist within joint position and velocity limits.
+    Qp,
 }
 
 /// The arm's configuration at reset.
@@ -131,6 +142,11 @@ pub struct PusherConfig {
     pub ee_workspace_min_m: [f32; 3],
     /// Upper corner of that box, m (default: `[0.15, 0.3, 0.25]`).
     pub ee_workspace_max_m: [f32; 3],
+    /// Inverse kinematics of the end-effector modes (default: `dls`).
+    pub ik: IkMethod,
+    /// Distance the `qp` inverse kinematics keeps from each joint limit, rad; also the
+    /// distance at which a joint counts as at its limit in the metrics (default: `0.05`).
+    pub ik_limit_margin_rad: f32,
     /// Damping λ of the least-squares inverse Jacobian (default: `0.01`, the paper's).
     pub dls_lambda: f32,
     /// Add eq. 18's penalty on large inverse-Jacobian joint velocities in end-effector
@@ -171,6 +187,8 @@ impl Default for PusherConfig {
             ee_max_linear_m_s: 0.2,
             ee_max_angular_rad_s: 1.0,
             dls_lambda: 0.01,
+            ik: IkMethod::Dls,
+            ik_limit_margin_rad: 0.05,
             singularity_penalty: true,
             ee_workspace_min_m: [-0.15, -0.15, 0.005],
             ee_workspace_max_m: [0.15, 0.3, 0.25],
@@ -193,7 +211,8 @@ pub struct InvalidValue {
 impl PusherConfig {
     /// Checks the ranges of every numeric field.
     pub fn validate(&self) -> Result<(), InvalidValue> {
-        let positive: [(&'static str, f32); 13] = [
+        let positive: [(&'static str, f32); 14] = [
+            ("ik_limit_margin_rad", self.ik_limit_margin_rad),
             ("joint_stiffness", self.joint_stiffness),
             ("joint_damping", self.joint_damping),
             ("ee_max_linear_m_s", self.ee_max_linear_m_s),
@@ -326,7 +345,12 @@ pub struct Pusher {
     t: u32,
     obs: Vec<f32>,
     q: Vec<f32>,
+    joint_limit_steps: u32,
+    near_singular_steps: u32,
 }
+
+/// Below this smallest singular value of the Jacobian a configuration counts as near-singular.
+pub const NEAR_SINGULAR_SIGMA: f32 = 0.02;
 
 impl Pusher {
     /// Builds the task (loads the robot, solves the start configuration).
@@ -344,26 +368,12 @@ impl Pusher {
                 cfg.joint_stiffness,
                 cfg.joint_damping,
             )),
-            ControlMode::EeVelocity => Controller::EeVelocity(EeVelocity::new(
-                &model,
-                cfg.ee_max_linear_m_s,
-                cfg.ee_max_angular_rad_s,
-                cfg.dls_lambda,
-                cfg.max_joint_speed_rad_s,
-                cfg.motor_gain_per_s,
-            )),
+            ControlMode::EeVelocity => Controller::EeVelocity(ee_velocity(cfg, &model)),
             ControlMode::EePosition => Controller::EePosition(EePosition {
                 workspace_min_m: cfg.ee_workspace_min_m,
                 workspace_max_m: cfg.ee_workspace_max_m,
                 dt_s: 1.0 / cfg.control_hz,
-                inner: EeVelocity::new(
-                    &model,
-                    cfg.ee_max_linear_m_s,
-                    cfg.ee_max_angular_rad_s,
-                    cfg.dls_lambda,
-                    cfg.max_joint_speed_rad_s,
-                    cfg.motor_gain_per_s,
-                ),
+                inner: ee_velocity(cfg, &model),
             }),
         };
         // The goal must lie within the arm's reach from its base (the sum of its link
@@ -408,6 +418,8 @@ impl Pusher {
             controller,
             q_start,
             t: 0,
+            joint_limit_steps: 0,
+            near_singular_steps: 0,
         };
         env.reset(0);
         Ok(env)
@@ -506,6 +518,22 @@ impl Pusher {
     }
 }
 
+/// The velocity stage of both end-effector modes.
+fn ee_velocity(cfg: &PusherConfig, model: &RobotModel) -> EeVelocity {
+    let c = EeVelocity::new(
+        model,
+        cfg.ee_max_linear_m_s,
+        cfg.ee_max_angular_rad_s,
+        cfg.dls_lambda,
+        cfg.max_joint_speed_rad_s,
+        cfg.motor_gain_per_s,
+    );
+    match cfg.ik {
+        IkMethod::Dls => c,
+        IkMethod::Qp => c.with_qp(QpIk::new(1.0 / cfg.control_hz, cfg.ik_limit_margin_rad)),
+    }
+}
+
 /// A fresh world: table, arm at rest in its zero configuration, object at `object_xy`.
 fn build_world(
     cfg: &PusherConfig,
@@ -565,6 +593,24 @@ pub fn rolling_resistance_torque(
 }
 
 impl Pusher {
+    /// Counts this step toward the joint-limit and near-singular metrics.
+    fn count_limits(&mut self) {
+        let m = self.cfg.ik_limit_margin_rad;
+        if self
+            .q
+            .iter()
+            .zip(&self.model.joints)
+            .any(|(q, j)| *q < j.lower + m || *q > j.upper - m)
+        {
+            self.joint_limit_steps += 1;
+        }
+        let (jac, _) = self.model.chain.jacobian(&self.q);
+        let sigma_min = jac.svd(false, false).singular_values.min();
+        if sigma_min < NEAR_SINGULAR_SIGMA {
+            self.near_singular_steps += 1;
+        }
+    }
+
     /// Applies the emulated rolling resistance for the next physics step (sphere only).
     fn apply_rolling_resistance(&mut self) {
         if self.cfg.object != ObjectKind::Sphere {
@@ -659,6 +705,8 @@ impl Env for Pusher {
         self.controller
             .hold(&self.q_start, &self.robot, &self.model, &mut self.world);
         self.t = 0;
+        self.joint_limit_steps = 0;
+        self.near_singular_steps = 0;
         self.observe();
         TimeStep {
             step_type: StepType::First,
@@ -677,6 +725,7 @@ impl Env for Pusher {
         }
         self.t += 1;
         self.observe();
+        self.count_limits();
         let reward = self.reward();
         TimeStep {
             step_type: if self.t >= self.cfg.episode_steps {
@@ -693,6 +742,9 @@ impl Env for Pusher {
     fn metrics(&self) -> EpisodeMetrics {
         EpisodeMetrics {
             object_goal_distance_m: (self.object_position() - self.goal_position()).length(),
+            joint_limit_steps: self.joint_limit_steps,
+            near_singular_steps: self.near_singular_steps,
+            steps: self.t,
         }
     }
 
@@ -704,6 +756,7 @@ impl Env for Pusher {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rand::{Rng, SeedableRng};
 
     fn run(env: &mut Pusher, seed: u64, steps: usize) -> Vec<u32> {
         let mut bits: Vec<u32> = env
@@ -925,6 +978,42 @@ mod tests {
         }
         let d1 = (env.ee_position() - target).length();
         assert!(d1 < 0.02 && d1 < 0.2 * d0, "distance {d0} -> {d1}");
+    }
+
+    /// Random end-effector velocity commands for `steps`; returns (closest approach to any
+    /// joint limit in rad (negative: beyond it), steps counted at a limit).
+    fn random_ee_episode(ik: IkMethod, steps: usize) -> (f32, u32) {
+        let cfg = PusherConfig {
+            control: ControlMode::EeVelocity,
+            features: Features::Full,
+            ik,
+            ..Default::default()
+        };
+        let mut env = Pusher::new(&cfg).unwrap();
+        env.reset(7);
+        let mut rng = rand::rngs::StdRng::seed_from_u64(11);
+        let mut closest = f32::INFINITY;
+        // A persistent random direction, so the arm travels far enough to meet its limits.
+        let mut a: Vec<f32> = (0..6).map(|_| rng.random_range(-1.0..=1.0)).collect();
+        for t in 0..steps {
+            if t % 50 == 0 {
+                a = (0..6).map(|_| rng.random_range(-1.0..=1.0)).collect();
+            }
+            env.step(&a);
+            for (q, j) in env.q.iter().zip(&env.model.joints) {
+                closest = closest.min(q - j.lower).min(j.upper - q);
+            }
+        }
+        (closest, env.metrics().joint_limit_steps)
+    }
+
+    #[test]
+    fn qp_inverse_kinematics_keeps_every_joint_off_its_limits() {
+        let (closest, _) = random_ee_episode(IkMethod::Qp, 300);
+        assert!(
+            closest > 0.025,
+            "the QP let a joint come within {closest} rad of a limit"
+        );
     }
 
     #[test]
