@@ -103,8 +103,8 @@ fn write_checkpoint(
     ctx: &RunContext,
     updates: u64,
     weights_version: u64,
-    keep: usize,
 ) -> Result<PathBuf, LearnerError> {
+    let keep = config.keep_checkpoints;
     let dir = run_dir.join("checkpoints");
     std::fs::create_dir_all(&dir).map_err(|e| LearnerError::Io {
         path: dir.display().to_string(),
@@ -367,15 +367,7 @@ pub fn run(
             stats_clock = (Instant::now(), updates);
         }
         if updates % config.checkpoint_every == 0 {
-            write_checkpoint(
-                run_dir,
-                &sac,
-                config,
-                ctx,
-                updates,
-                weights_version,
-                config.keep_checkpoints,
-            )?;
+            write_checkpoint(run_dir, &sac, config, ctx, updates, weights_version)?;
         }
     }
 
@@ -386,7 +378,6 @@ pub fn run(
         ctx,
         updates,
         weights_version,
-        config.keep_checkpoints,
     )?);
     let updates_per_s = first_update.map_or(0.0, |t| {
         updates as f64 / t.elapsed().as_secs_f64().max(1e-9)

@@ -346,7 +346,8 @@ pub struct ReplayStatus {
     /// How many more inserts the rate limiter allows right now (may be ≤ 0: actors in
     /// simulation mode wait while it is).
     pub insert_credit: i64,
-    /// Steps inserted from each actor id.
+    /// Steps received from each actor id, stored or refused: an actor's acknowledgement
+    /// (refusals are counted in `rejected_total`).
     pub inserts_per_actor: [u64; MAX_ACTORS],
 }
 const _: () = assert!(size_of::<ReplayStatus>() == 40 + 8 * MAX_ACTORS);
