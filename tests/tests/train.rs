@@ -155,6 +155,33 @@ fn a_sweep_runs_experiments_times_seeds_and_tabulates_them() {
     std::fs::remove_dir_all(dir).unwrap();
 }
 
+#[test]
+fn realtime_actors_keep_the_control_period_and_never_wait_for_the_learner() {
+    let dir = scratch("realtime");
+    let runs = dir.join("runs");
+    let text = std::fs::read_to_string(smoke())
+        .unwrap()
+        .replace("experiment: smoke", "experiment: realtime")
+        .replace("total_env_steps: 3000", "total_env_steps: 300")
+        .replace("mode: simulation", "mode: realtime")
+        .replace("learning_starts: 400", "learning_starts: 100")
+        .replace("min_size_to_sample: 200", "min_size_to_sample: 100")
+        .replace("episode_steps: 100", "episode_steps: 50");
+    let out = train(&write(&dir, "realtime.yaml", &text), &runs);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let summary = read_json(&only_run_dir(&runs, "realtime").join("summary.json"));
+    // 150 steps per actor at 50 Hz cannot take less than 3 s of wall time.
+    assert!(summary["wall_time_s"].as_f64().unwrap() >= 2.9, "{summary}");
+    for a in summary["actors"].as_array().unwrap() {
+        assert_eq!(u(a, "env_steps"), 150);
+        assert_eq!(a["rate_limited_s"].as_f64(), Some(0.0), "{a}");
+        // Replay keeps up with 2 × 50 steps/s: nothing dropped, everything acknowledged.
+        assert_eq!(u(a, "steps_dropped"), 0);
+        assert_eq!(u(a, "steps_acknowledged"), u(a, "steps_sent"));
+    }
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
 fn write(dir: &Path, name: &str, text: &str) -> PathBuf {
     let p = dir.join(name);
     std::fs::write(&p, text).unwrap();
