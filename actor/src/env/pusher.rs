@@ -105,6 +105,8 @@ pub struct PusherConfig {
     /// Physics steps per control step (default: `4`, i.e. 5 ms at 50 Hz: the cube rests and
     /// slides without jitter; see `armrl bench env`).
     pub physics_substeps: u32,
+    /// Solver iterations of each physics step (default: `4`, rapier's).
+    pub physics_solver_iterations: u32,
     /// Position of the arm's base on the table, m (default: `[-0.45, 0.0, 0.0]`).
     pub base_xyz_m: [f32; 3],
     /// Goal of the object's centre on the table, m (default: `[0.0, 0.15]`).
@@ -170,6 +172,7 @@ impl Default for PusherConfig {
             episode_steps: 300,
             control_hz: 50.0,
             physics_substeps: 4,
+            physics_solver_iterations: 4,
             base_xyz_m: [-0.45, 0.0, 0.0],
             goal_xy_m: [0.0, 0.15],
             object_start_radius_m: 0.075,
@@ -236,9 +239,14 @@ impl PusherConfig {
                 });
             }
         }
-        let counts: [(&'static str, u32, u32); 2] = [
+        let counts: [(&'static str, u32, u32); 3] = [
             ("episode_steps", self.episode_steps, 100_000),
             ("physics_substeps", self.physics_substeps, 100),
+            (
+                "physics_solver_iterations",
+                self.physics_solver_iterations,
+                100,
+            ),
         ];
         for (key, value, max) in counts {
             if value == 0 || value > max {
@@ -543,6 +551,7 @@ fn build_world(
     let mut world = PhysicsWorld::new();
     world.gravity = Vector::new(0.0, 0.0, -9.81);
     world.integration_parameters.dt = 1.0 / (cfg.control_hz * cfg.physics_substeps as f32);
+    world.integration_parameters.num_solver_iterations = cfg.physics_solver_iterations as usize;
     // The table: a slab whose top is z = 0.
     world.insert(
         RigidBodyBuilder::fixed().translation(Vector::new(0.0, 0.0, -0.05)),
