@@ -74,7 +74,7 @@ impl EePosition {
         let pose = robot.ee_pose(world);
         let (t, r) = (pose.translation, pose.rotation);
         let p = Vector3::new(t.x, t.y, t.z);
-        let q = UnitQuaternion::from_quaternion(Quaternion::new(r.w, r.x, r.y, r.z));
+        let q = crate::robot::to_nalgebra(r);
         let (p_target, q_target) = self.target(action, q);
         let de = pose_error_twist(p, q, p_target, q_target, self.dt_s);
         let dtheta = self.inner.joint_velocities(&de, robot, model, world);

@@ -502,10 +502,7 @@ impl Pusher {
             let p = ee.translation;
             let (roll, pitch, yaw) = {
                 let r = ee.rotation;
-                nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
-                    r.w, r.x, r.y, r.z,
-                ))
-                .euler_angles()
+                crate::robot::to_nalgebra(r).euler_angles()
             };
             let k = 3 + 3 * n;
             o[k..k + 12].copy_from_slice(&[

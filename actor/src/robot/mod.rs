@@ -41,6 +41,11 @@ pub enum RobotError {
     },
 }
 
+/// A rapier (glam) rotation as the nalgebra quaternion the kinematics use.
+pub fn to_nalgebra(r: Rotation) -> nalgebra::UnitQuaternion<f32> {
+    nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(r.w, r.x, r.y, r.z))
+}
+
 /// One actuated (revolute) joint.
 #[derive(Debug, Clone)]
 pub struct JointInfo {
@@ -339,7 +344,7 @@ impl RobotInstance {
     pub fn base_rotation(&self, world: &PhysicsWorld) -> nalgebra::UnitQuaternion<f32> {
         let root = self.multibody(world).root().rigid_body_handle();
         let r = world.bodies[root].position().rotation;
-        nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(r.w, r.x, r.y, r.z))
+        to_nalgebra(r)
     }
 
     /// The end-effector's pose.
