@@ -4,7 +4,7 @@
 //! joint's effort limit).
 
 use crate::robot::{RobotInstance, RobotModel};
-use rapier3d::prelude::{JointAxis, PhysicsWorld};
+use rapier3d::prelude::PhysicsWorld;
 
 /// The joint position controller.
 #[derive(Debug, Clone)]
@@ -58,12 +58,7 @@ impl JointPosition {
     }
 
     fn drive(&self, robot: &RobotInstance, model: &RobotModel, world: &mut PhysicsWorld) {
-        for ((h, &t), j) in robot.joints.iter().zip(&self.target).zip(&model.joints) {
-            let (mb, link) = world.multibody_joints.get_mut(*h).expect("robot in world");
-            let data = &mut mb.link_mut(link).expect("link").joint.data;
-            data.set_motor_position(JointAxis::AngX, t, self.stiffness, self.damping);
-            data.set_motor_max_force(JointAxis::AngX, j.effort);
-        }
+        robot.drive_positions(world, model, &self.target, self.stiffness, self.damping);
     }
 }
 

@@ -340,6 +340,24 @@ impl RobotInstance {
         }
     }
 
+    /// Sets a position motor (PD) on every joint: target `q` (rad), `stiffness` (1/s²) and
+    /// `damping` (1/s), torque capped at each joint's effort limit.
+    pub fn drive_positions(
+        &self,
+        world: &mut PhysicsWorld,
+        model: &RobotModel,
+        q: &[f32],
+        stiffness: f32,
+        damping: f32,
+    ) {
+        for ((h, &t), info) in self.joints.iter().zip(q).zip(&model.joints) {
+            let (mb, link) = world.multibody_joints.get_mut(*h).expect("robot in world");
+            let data = &mut mb.link_mut(link).expect("link").joint.data;
+            data.set_motor_position(JointAxis::AngX, t, stiffness, damping);
+            data.set_motor_max_force(JointAxis::AngX, info.effort);
+        }
+    }
+
     /// Orientation of the robot's base (the root link) in the world.
     pub fn base_rotation(&self, world: &PhysicsWorld) -> nalgebra::UnitQuaternion<f32> {
         let root = self.multibody(world).root().rigid_body_handle();
