@@ -98,14 +98,11 @@ enum BenchCmd {
         json: bool,
     },
     /// Pusher env steps/s on one core for every control mode and object, beside Gymnasium's
-    /// MuJoCo Pusher-v5 with --python.
+    /// MuJoCo Pusher-v5 with --python, and the contact fidelity of the physics settings.
     Env {
         /// Env steps per case.
         #[arg(long, default_value_t = 5000)]
         steps: u64,
-        /// Physics steps per 20 ms control step.
-        #[arg(long, default_value_t = 4)]
-        substeps: u32,
         /// A Python interpreter with gymnasium[mujoco]: runs Pusher-v5 in the same run.
         #[arg(long)]
         python: Option<PathBuf>,
@@ -223,13 +220,11 @@ fn main() -> ExitCode {
         Cmd::Bench { which } => match which {
             BenchCmd::Env {
                 steps,
-                substeps,
                 python,
                 script,
                 json,
             } => bench::env::run(&bench::env::EnvBenchArgs {
                 steps,
-                substeps,
                 python,
                 script,
                 json,

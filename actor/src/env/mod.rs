@@ -3,6 +3,7 @@
 //! A transition carries `discount` (0 at a terminal state, 1 otherwise, including at
 //! truncation by the time limit), never a bare `done`.
 
+pub mod probe;
 pub mod pusher;
 
 use armrl_proto::EnvSpec;

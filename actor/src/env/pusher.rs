@@ -102,11 +102,16 @@ pub struct PusherConfig {
     pub episode_steps: u32,
     /// Control frequency, Hz (default: `50.0`).
     pub control_hz: f32,
-    /// Physics steps per control step (default: `4`, i.e. 5 ms at 50 Hz: the cube rests and
-    /// slides without jitter; see `armrl bench env`).
+    /// Physics steps (collision detection and solve) per control step (default: `1`).
     pub physics_substeps: u32,
-    /// Solver iterations of each physics step (default: `4`, rapier's).
+    /// Solver substeps of each physics step, rapier's `num_solver_iterations` (default: `2`).
+    /// Each one re-assembles the arm's mass matrix, the dominant cost of a step.
     pub physics_solver_iterations: u32,
+    /// Constraint (PGS) iterations inside each solver substep, rapier's
+    /// `num_internal_pgs_iterations` (default: `8`): cheap, and what keeps the stick from
+    /// sinking into the object. With the defaults a scripted 7 cm push ends within 1 mm of
+    /// a 20 × 8-substep reference with under 0.5 mm of penetration (`armrl bench env`).
+    pub physics_pgs_iterations: u32,
     /// Position of the arm's base on the table, m (default: `[-0.45, 0.0, 0.0]`).
     pub base_xyz_m: [f32; 3],
     /// Goal of the object's centre on the table, m (default: `[0.0, 0.15]`).
@@ -129,7 +134,9 @@ pub struct PusherConfig {
     pub reward_scale_c: f32,
     /// Reward decay d of eq. 17, per cm² (default: `0.01`).
     pub reward_decay_d_per_cm2: f32,
-    /// Joint speed at action ±1, rad/s, capped by the URDF velocity limits (default: `1.0`).
+    /// Joint speed at action ±1 in `joint_velocity` control, and the fastest the PD
+    /// reference moves toward its target in `joint_position` control, rad/s; capped by the
+    /// URDF velocity limits (default: `1.0`).
     pub max_joint_speed_rad_s: f32,
     /// Stiffness of the joint position motors, 1/s² (default: `400.0`).
     pub joint_stiffness: f32,
@@ -171,8 +178,9 @@ impl Default for PusherConfig {
             features: Features::Simple,
             episode_steps: 300,
             control_hz: 50.0,
-            physics_substeps: 4,
-            physics_solver_iterations: 4,
+            physics_substeps: 1,
+            physics_solver_iterations: 2,
+            physics_pgs_iterations: 8,
             base_xyz_m: [-0.45, 0.0, 0.0],
             goal_xy_m: [0.0, 0.15],
             object_start_radius_m: 0.075,
@@ -239,7 +247,7 @@ impl PusherConfig {
                 });
             }
         }
-        let counts: [(&'static str, u32, u32); 3] = [
+        let counts: [(&'static str, u32, u32); 4] = [
             ("episode_steps", self.episode_steps, 100_000),
             ("physics_substeps", self.physics_substeps, 100),
             (
@@ -247,6 +255,7 @@ impl PusherConfig {
                 self.physics_solver_iterations,
                 100,
             ),
+            ("physics_pgs_iterations", self.physics_pgs_iterations, 100),
         ];
         for (key, value, max) in counts {
             if value == 0 || value > max {
@@ -375,6 +384,8 @@ impl Pusher {
                 &model,
                 cfg.joint_stiffness,
                 cfg.joint_damping,
+                cfg.max_joint_speed_rad_s,
+                1.0 / cfg.control_hz,
             )),
             ControlMode::EeVelocity => Controller::EeVelocity(ee_velocity(cfg, &model)),
             ControlMode::EePosition => Controller::EePosition(EePosition {
@@ -456,6 +467,48 @@ impl Pusher {
     /// The object's centre, m.
     pub fn object_position(&self) -> Vector {
         self.world.bodies[self.object].translation()
+    }
+
+    /// The arm's joint positions after the last reset or step, rad.
+    pub fn joint_positions(&self) -> &[f32] {
+        &self.q
+    }
+
+    /// Puts the object, at rest, at `xy` on the table (for scripted probes of the physics).
+    pub fn place_object(&mut self, xy: [f32; 2]) {
+        let h = self.cfg.object_rest_height_m();
+        let body = &mut self.world.bodies[self.object];
+        body.set_translation(Vector::new(xy[0], xy[1], h), true);
+        body.set_rotation(Rotation::IDENTITY, true);
+        body.set_linvel(Vector::ZERO, true);
+        body.set_angvel(Vector::ZERO, true);
+    }
+
+    /// The deepest overlap of the object with anything else (table or arm) right now, m,
+    /// computed exactly from the shapes' poses (0 when nothing overlaps). Soft or stale
+    /// contacts show here as millimetres of penetration.
+    pub fn object_penetration_m(&self) -> f32 {
+        let body = &self.world.bodies[self.object];
+        let Some(&handle) = body.colliders().first() else {
+            return 0.0;
+        };
+        let object = &self.world.colliders[handle];
+        let mut deepest = 0.0f32;
+        for (h, other) in self.world.colliders.iter() {
+            if h == handle {
+                continue;
+            }
+            if let Ok(Some(c)) = rapier3d::parry::query::contact(
+                object.position(),
+                object.shape(),
+                other.position(),
+                other.shape(),
+                0.0,
+            ) {
+                deepest = deepest.max(-c.dist);
+            }
+        }
+        deepest
     }
 
     /// The goal, m (at the object's resting height).
@@ -549,6 +602,11 @@ fn build_world(
     world.gravity = Vector::new(0.0, 0.0, -9.81);
     world.integration_parameters.dt = 1.0 / (cfg.control_hz * cfg.physics_substeps as f32);
     world.integration_parameters.num_solver_iterations = cfg.physics_solver_iterations as usize;
+    world.integration_parameters.num_internal_pgs_iterations = cfg.physics_pgs_iterations as usize;
+    // Rapier reuses a contact pair's points until the pair has moved 5 cm (at its default
+    // length unit of 1 m): more than the cube's side. Stale points let the stick sink into
+    // the object, so every pair is updated every step.
+    world.integration_parameters.contact_recycling = false;
     // The table: a slab whose top is z = 0.
     world.insert(
         RigidBodyBuilder::fixed().translation(Vector::new(0.0, 0.0, -0.05)),

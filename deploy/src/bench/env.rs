@@ -1,10 +1,13 @@
 //! `armrl bench env`: env steps per second on one core for each pusher control mode and
 //! object, with uniformly random actions (resets included), beside Gymnasium's MuJoCo
 //! `Pusher-v5` measured in the same run when `--python` names an interpreter that has
-//! `gymnasium[mujoco]`.
+//! `gymnasium[mujoco]`; and a contact-fidelity table that shows why the default physics
+//! settings were chosen: the same scripted push under several settings, each against a
+//! fine-stepped reference run in the same invocation.
 
 use anyhow::{Context, Result};
 use armrl_actor::env::Env;
+use armrl_actor::env::probe::{Physics, push_probe};
 use armrl_actor::env::pusher::{ControlMode, Features, ObjectKind, Pusher, PusherConfig};
 use rand::{Rng, SeedableRng};
 use std::path::PathBuf;
@@ -15,8 +18,6 @@ use std::time::Instant;
 pub struct EnvBenchArgs {
     /// Env steps per case.
     pub steps: u64,
-    /// Physics steps per control step.
-    pub substeps: u32,
     /// A Python with gymnasium[mujoco], for the baseline.
     pub python: Option<PathBuf>,
     /// The baseline script.
@@ -45,7 +46,92 @@ fn steps_per_s(cfg: &PusherConfig, steps: u64) -> Result<f64> {
     Ok(steps as f64 / t0.elapsed().as_secs_f64())
 }
 
-/// Runs every case and prints the table.
+/// The fine-stepped reference of the contact table: 1 ms solver substeps.
+const REFERENCE: Physics = Physics {
+    substeps: 20,
+    solver_iterations: 8,
+    pgs_iterations: 1,
+};
+
+/// The contact table: the default physics beside the reference, rapier's own defaults at
+/// one and four physics steps, and cheaper and dearer neighbours of the default.
+fn contact_table(steps: u64, baseline: Option<f64>) -> Result<Vec<serde_json::Value>> {
+    let default = Physics::of(&PusherConfig::default());
+    let candidates = [
+        (REFERENCE, "reference"),
+        (
+            Physics {
+                substeps: 4,
+                solver_iterations: 4,
+                pgs_iterations: 1,
+            },
+            "rapier defaults, 4 steps",
+        ),
+        (
+            Physics {
+                substeps: 1,
+                solver_iterations: 4,
+                pgs_iterations: 1,
+            },
+            "rapier defaults, 1 step",
+        ),
+        (
+            Physics {
+                solver_iterations: 1,
+                ..default
+            },
+            "",
+        ),
+        (default, "default"),
+        (
+            Physics {
+                solver_iterations: 4,
+                ..default
+            },
+            "",
+        ),
+    ];
+    let reference = push_probe(REFERENCE).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut rows = Vec::new();
+    for (physics, note) in candidates {
+        let probe = push_probe(physics).map_err(|e| anyhow::anyhow!("{e}"))?;
+        // The reference costs ~30× a step: time it on fewer steps.
+        let n = if note == "reference" {
+            steps / 20
+        } else {
+            steps
+        };
+        let sps = steps_per_s(&physics.apply(PusherConfig::default()), n.max(300))?;
+        let label = format!(
+            "{}×{}×{}{}",
+            physics.substeps,
+            physics.solver_iterations,
+            physics.pgs_iterations,
+            if note.is_empty() {
+                String::new()
+            } else {
+                format!(" ({note})")
+            }
+        );
+        let error = ((probe.final_xy[0] - reference.final_xy[0]).powi(2)
+            + (probe.final_xy[1] - reference.final_xy[1]).powi(2))
+        .sqrt();
+        rows.push(serde_json::json!({
+            "physics": label,
+            "substeps": physics.substeps,
+            "solver_iterations": physics.solver_iterations,
+            "pgs_iterations": physics.pgs_iterations,
+            "steps_per_s": sps,
+            "vs_gym_pusher_v5": baseline.map(|b| sps / b),
+            "max_penetration_mm": probe.max_penetration_m * 1e3,
+            "push_error_mm": error * 1e3,
+            "max_lift_mm": probe.max_lift_m * 1e3,
+        }));
+    }
+    Ok(rows)
+}
+
+/// Runs every case and prints the tables.
 pub fn run(args: &EnvBenchArgs) -> Result<()> {
     let baseline = match &args.python {
         Some(py) => {
@@ -83,29 +169,33 @@ pub fn run(args: &EnvBenchArgs) -> Result<()> {
                 } else {
                     Features::Simple
                 },
-                physics_substeps: args.substeps,
                 ..Default::default()
             };
             let sps = steps_per_s(&cfg, args.steps)?;
             rows.push(serde_json::json!({
                 "object": format!("{object:?}").to_lowercase(),
                 "control": serde_json::to_value(control)?,
-                "substeps": args.substeps,
                 "steps_per_s": sps,
                 "vs_gym_pusher_v5": baseline.map(|b| sps / b),
             }));
         }
     }
+    let contacts = contact_table(args.steps, baseline)?;
     if args.json {
         println!(
             "{}",
-            serde_json::json!({"gym_pusher_v5_steps_per_s": baseline, "cases": rows})
+            serde_json::json!({
+                "gym_pusher_v5_steps_per_s": baseline,
+                "cases": rows,
+                "contacts": contacts,
+            })
         );
         return Ok(());
     }
+    let d = Physics::of(&PusherConfig::default());
     println!(
-        "pusher env steps/s on one core, random actions, {} physics substeps per 20 ms step:",
-        args.substeps
+        "pusher env steps/s on one core, random actions, default physics ({} step × {} solver substeps × {} PGS iterations per 20 ms):",
+        d.substeps, d.solver_iterations, d.pgs_iterations
     );
     println!(
         "{:<8} {:<16} {:>12} {:>14}",
@@ -120,6 +210,28 @@ pub fn run(args: &EnvBenchArgs) -> Result<()> {
             r["vs_gym_pusher_v5"]
                 .as_f64()
                 .map_or("-".into(), |x| format!("{x:.2}")),
+        );
+    }
+    println!();
+    println!(
+        "contacts: a scripted 7 cm push of the cube (joint velocity control), against the reference {}×{}×{}:",
+        REFERENCE.substeps, REFERENCE.solver_iterations, REFERENCE.pgs_iterations
+    );
+    println!(
+        "{:<34} {:>10} {:>12} {:>16} {:>14} {:>8}",
+        "physics", "steps/s", "× Pusher-v5", "penetration mm", "push error mm", "lift mm"
+    );
+    for r in &contacts {
+        println!(
+            "{:<34} {:>10.0} {:>12} {:>16.2} {:>14.2} {:>8.2}",
+            r["physics"].as_str().unwrap_or(""),
+            r["steps_per_s"].as_f64().unwrap_or(0.0),
+            r["vs_gym_pusher_v5"]
+                .as_f64()
+                .map_or("-".into(), |x| format!("{x:.2}")),
+            r["max_penetration_mm"].as_f64().unwrap_or(0.0),
+            r["push_error_mm"].as_f64().unwrap_or(0.0),
+            r["max_lift_mm"].as_f64().unwrap_or(0.0),
         );
     }
     match baseline {
