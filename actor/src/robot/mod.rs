@@ -340,20 +340,22 @@ impl RobotInstance {
         }
     }
 
-    /// Sets a position motor (PD) on every joint: target `q` (rad), `stiffness` (1/s²) and
-    /// `damping` (1/s), torque capped at each joint's effort limit.
+    /// Sets a position motor (PD) on every joint: target `q` (rad) and velocity `qd`
+    /// (rad/s), `stiffness` (1/s²) and `damping` (1/s), torque capped at each joint's
+    /// effort limit.
     pub fn drive_positions(
         &self,
         world: &mut PhysicsWorld,
         model: &RobotModel,
         q: &[f32],
+        qd: &[f32],
         stiffness: f32,
         damping: f32,
     ) {
-        for ((h, &t), info) in self.joints.iter().zip(q).zip(&model.joints) {
+        for (((h, &t), &v), info) in self.joints.iter().zip(q).zip(qd).zip(&model.joints) {
             let (mb, link) = world.multibody_joints.get_mut(*h).expect("robot in world");
             let data = &mut mb.link_mut(link).expect("link").joint.data;
-            data.set_motor_position(JointAxis::AngX, t, stiffness, damping);
+            data.set_motor(JointAxis::AngX, t, v, stiffness, damping);
             data.set_motor_max_force(JointAxis::AngX, info.effort);
         }
     }
