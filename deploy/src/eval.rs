@@ -5,7 +5,7 @@
 use crate::rundir::{RunDir, write_json};
 use anyhow::{Context, Result};
 use armrl_actor::env::StepType;
-use armrl_actor::env::pusher::mix_seed;
+use armrl_actor::env::pusher::{IkMethod, mix_seed};
 use armrl_learner::network::PolicyInference;
 use std::path::{Path, PathBuf};
 
@@ -18,6 +18,10 @@ pub struct EvalArgs {
     pub episodes: u64,
     /// A checkpoint file; the run's newest if `None`.
     pub checkpoint: Option<PathBuf>,
+    /// Evaluate an end-effector policy under this inverse kinematics instead of the one it
+    /// was trained with: the same policy's joint-limit and singularity figures under `dls`
+    /// and `qp`.
+    pub ik: Option<IkMethod>,
 }
 
 /// The newest `checkpoints/sac-*.safetensors` of a run.
@@ -53,7 +57,23 @@ pub fn run(args: &EvalArgs) -> Result<i32> {
         .ok();
     anyhow::ensure!(args.episodes > 0, "--episodes must be at least 1");
     let run_dir = RunDir(args.run_dir.clone());
-    let (exp, info) = run_dir.read()?;
+    let (mut exp, info) = run_dir.read()?;
+    let trained_ik = exp.env.pusher.ik;
+    if let Some(ik) = args.ik {
+        anyhow::ensure!(
+            exp.env.pusher.control.is_end_effector(),
+            "--ik applies to end-effector control only; {} uses {}",
+            run_dir.0.display(),
+            serde_json::to_value(exp.env.pusher.control)?
+                .as_str()
+                .unwrap_or("?")
+        );
+        exp.env.pusher.ik = ik;
+    }
+    let ik_name = |ik: IkMethod| match ik {
+        IkMethod::Dls => "dls",
+        IkMethod::Qp => "qp",
+    };
     let ckpt = match &args.checkpoint {
         Some(p) => p.clone(),
         None => newest_checkpoint(&run_dir.0)?,
@@ -103,6 +123,9 @@ pub fn run(args: &EvalArgs) -> Result<i32> {
         "run_dir": run_dir.0,
         "checkpoint": ckpt,
         "episodes": args.episodes,
+        "control": exp.env.pusher.control,
+        "ik": exp.env.pusher.control.is_end_effector().then(|| ik_name(exp.env.pusher.ik)),
+        "trained_with_ik": exp.env.pusher.control.is_end_effector().then(|| ik_name(trained_ik)),
         "final_distance_m": {
             "median": quantile(&sorted, 0.5),
             "p90": quantile(&sorted, 0.9),
@@ -118,12 +141,21 @@ pub fn run(args: &EvalArgs) -> Result<i32> {
         .file_stem()
         .and_then(|s| s.to_str())
         .unwrap_or("checkpoint");
-    let out = run_dir.0.join(format!("eval-{stem}.json"));
+    let suffix = match args.ik {
+        Some(ik) if ik != trained_ik => format!("-{}", ik_name(ik)),
+        _ => String::new(),
+    };
+    let out = run_dir.0.join(format!("eval-{stem}{suffix}.json"));
     write_json(&out, &report)?;
     println!(
-        "{} episodes of {} (deterministic policy):\n  final object-goal distance: median {:.1} cm, p90 {:.1} cm\n  success: {:.0}% within 1 cm, {:.0}% within 2 cm; mean return {:.1}\n  steps at a joint limit {:.1}%, near a singularity {:.1}%\n  written to {}",
+        "{} episodes of {} (deterministic policy{}):\n  final object-goal distance: median {:.1} cm, p90 {:.1} cm\n  success: {:.0}% within 1 cm, {:.0}% within 2 cm; mean return {:.1}\n  steps at a joint limit {:.1}%, near a singularity {:.1}%\n  written to {}",
         args.episodes,
         ckpt.display(),
+        if exp.env.pusher.control.is_end_effector() {
+            format!(", {} inverse kinematics", ik_name(exp.env.pusher.ik))
+        } else {
+            String::new()
+        },
         100.0 * quantile(&sorted, 0.5),
         100.0 * quantile(&sorted, 0.9),
         100.0 * within(0.01),

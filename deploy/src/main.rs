@@ -9,6 +9,7 @@ mod signals;
 mod supervisor;
 mod sweep;
 
+use armrl_actor::env::pusher::IkMethod;
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -65,6 +66,10 @@ enum Cmd {
         /// A checkpoint file (default: the run's newest).
         #[arg(long)]
         checkpoint: Option<PathBuf>,
+        /// End-effector runs only: evaluate under this inverse kinematics (dls or qp)
+        /// instead of the one the policy was trained with.
+        #[arg(long, value_parser = parse_ik)]
+        ik: Option<IkMethod>,
     },
     /// Measure speed against a baseline run beside it.
     Bench {
@@ -212,10 +217,12 @@ fn main() -> ExitCode {
             run_dir,
             episodes,
             checkpoint,
+            ik,
         } => eval::run(&eval::EvalArgs {
             run_dir,
             episodes,
             checkpoint,
+            ik,
         }),
         Cmd::Bench { which } => match which {
             BenchCmd::Env {
@@ -307,6 +314,15 @@ fn main() -> ExitCode {
             eprintln!("armrl: {e:#}");
             ExitCode::from(1)
         }
+    }
+}
+
+/// `--ik dls|qp`.
+fn parse_ik(s: &str) -> Result<IkMethod, String> {
+    match s {
+        "dls" => Ok(IkMethod::Dls),
+        "qp" => Ok(IkMethod::Qp),
+        _ => Err(format!("`{s}` is not an inverse kinematics: use dls or qp")),
     }
 }
 

@@ -142,6 +142,7 @@ pub fn run(path: &Path, runs_dir: &Path) -> Result<i32> {
                         run_dir: dir.clone(),
                         episodes: sweep.eval_episodes,
                         checkpoint: Some(ckpt.clone()),
+                        ik: None,
                     })?;
                     let stem = ckpt.file_stem().and_then(|s| s.to_str()).unwrap_or("");
                     let report: serde_json::Value =

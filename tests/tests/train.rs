@@ -112,6 +112,20 @@ fn smoke_run_loses_nothing_keeps_the_ratio_and_delivers_weights() {
     assert_eq!(report["distances_m"].as_array().unwrap().len(), 2);
     let median = report["final_distance_m"]["median"].as_f64().unwrap();
     assert!(median.is_finite() && median >= 0.0, "{report}");
+    // Another inverse kinematics is for end-effector policies only: a joint velocity run
+    // says so.
+    let ik = Command::new(armrl_tests::armrl_bin())
+        .arg("eval")
+        .arg(&dir)
+        .args(["--episodes", "1", "--ik", "qp"])
+        .output()
+        .unwrap();
+    assert_eq!(ik.status.code(), Some(1), "{}", stderr(&ik));
+    assert!(
+        stderr(&ik).contains("--ik applies to end-effector control only"),
+        "{}",
+        stderr(&ik)
+    );
     std::fs::remove_dir_all(runs).unwrap();
 }
 
