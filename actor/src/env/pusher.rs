@@ -614,11 +614,6 @@ fn build_world(
     );
     let [bx, by, bz] = cfg.base_xyz_m;
     let robot = model.insert(&mut world, Pose::from_translation(Vector::new(bx, by, bz)));
-    // Rapier's default multibody joint damping would fight the motors; the motors alone
-    // shape the joint dynamics.
-    if let Some((mb, _)) = world.multibody_joints.get_mut(robot.joints[0]) {
-        mb.damping_mut().fill(0.0);
-    }
     let h = cfg.object_rest_height_m();
     let shape = match cfg.object {
         ObjectKind::Cube => ColliderBuilder::cuboid(h, h, h),

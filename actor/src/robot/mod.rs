@@ -2,8 +2,11 @@
 //! velocity limits), inserted into a rapier world as one multibody (reduced coordinates, as
 //! robots are usually modelled).
 
+pub mod dynamics;
 pub mod kinematics;
+pub mod panda;
 
+use dynamics::Dynamics;
 use kinematics::Chain;
 use rapier3d::prelude::*;
 use rapier3d_urdf::{UrdfLoaderOptions, UrdfMultibodyOptions, UrdfRobot};
@@ -11,6 +14,34 @@ use std::path::{Path, PathBuf};
 
 /// The UR5-class arm with a stick end-effector that ships with armrl.
 pub const UR5_STICK_URDF: &str = include_str!("../../assets/ur5_stick.urdf");
+
+/// The Franka Emika Panda (7 DoF, hand and wrist camera) that ships with armrl.
+pub const PANDA_URDF: &str = include_str!("../../assets/panda.urdf");
+
+/// The robots that ship with armrl.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Builtin {
+    /// UR5-class arm with a stick end-effector (the pusher's).
+    Ur5Stick,
+    /// Franka Emika Panda (the visual reacher's).
+    Panda,
+}
+
+impl Builtin {
+    fn text(self) -> &'static str {
+        match self {
+            Builtin::Ur5Stick => UR5_STICK_URDF,
+            Builtin::Panda => PANDA_URDF,
+        }
+    }
+
+    fn name(self) -> &'static str {
+        match self {
+            Builtin::Ur5Stick => "built-in ur5_stick.urdf",
+            Builtin::Panda => "built-in panda.urdf",
+        }
+    }
+}
 
 /// Errors of loading a robot.
 #[derive(Debug, thiserror::Error)]
@@ -93,11 +124,22 @@ pub struct RobotModel {
     pub joints: Vec<JointInfo>,
     /// Kinematics of the chain base → end-effector, computed from the URDF alone.
     pub chain: Chain,
+    /// Dynamics of the same chain (gravity torques, mass matrix), from the URDF alone.
+    pub dynamics: Dynamics,
 }
 
 impl RobotModel {
     /// Loads `path`, or the built-in UR5-stick model if `path` is `None`.
     pub fn load(path: Option<&Path>, ee_link: &str) -> Result<Self, RobotError> {
+        Self::load_or(path, Builtin::Ur5Stick, ee_link)
+    }
+
+    /// Loads `path`, or the built-in `default` model if `path` is `None`.
+    pub fn load_or(
+        path: Option<&Path>,
+        default: Builtin,
+        ee_link: &str,
+    ) -> Result<Self, RobotError> {
         match path {
             Some(p) => {
                 let text = std::fs::read_to_string(p).map_err(|e| RobotError::Read {
@@ -107,12 +149,7 @@ impl RobotModel {
                 let dir = p.parent().unwrap_or(Path::new("."));
                 Self::from_str(&text, &p.display().to_string(), dir, ee_link)
             }
-            None => Self::from_str(
-                UR5_STICK_URDF,
-                "built-in ur5_stick.urdf",
-                Path::new("."),
-                ee_link,
-            ),
+            None => Self::from_str(default.text(), default.name(), Path::new("."), ee_link),
         }
     }
 
@@ -187,14 +224,26 @@ impl RobotModel {
                             j.name, j.limit.velocity, j.limit.effort
                         )));
                     }
-                    joint_slots[ji] = Some(joints.len());
-                    joints.push(JointInfo {
-                        name: j.name.clone(),
-                        lower,
-                        upper,
-                        velocity: j.limit.velocity as f32,
-                        effort: j.limit.effort as f32,
-                    });
+                    // Actuated joints are numbered base to tip, whatever the file's order.
+                    let slot = chain
+                        .iter()
+                        .take_while(|&&c| c != ji)
+                        .filter(|&&c| {
+                            robot.joints[urdf.joints[c].urdf_joint_index].joint_type
+                                != urdf_rs::JointType::Fixed
+                        })
+                        .count();
+                    joint_slots[ji] = Some(slot);
+                    joints.push((
+                        slot,
+                        JointInfo {
+                            name: j.name.clone(),
+                            lower,
+                            upper,
+                            velocity: j.limit.velocity as f32,
+                            effort: j.limit.effort as f32,
+                        },
+                    ));
                 }
                 other => {
                     return Err(structure(format!(
@@ -209,7 +258,10 @@ impl RobotModel {
                 "no revolute joint between the base and {ee_link:?}"
             )));
         }
+        joints.sort_by_key(|(slot, _)| *slot);
+        let joints: Vec<JointInfo> = joints.into_iter().map(|(_, j)| j).collect();
         let chain = Chain::from_urdf(&robot, ee_link).map_err(structure)?;
+        let dynamics = Dynamics::from_urdf(&robot, ee_link).map_err(structure)?;
         if chain.dof() != joints.len() {
             return Err(structure(format!(
                 "{} revolute joints lie on the path to {ee_link:?} but the robot has {}",
@@ -219,6 +271,7 @@ impl RobotModel {
         }
         Ok(Self {
             chain,
+            dynamics,
             source_name: source_name.to_owned(),
             urdf,
             ee_link: ee,
@@ -257,6 +310,11 @@ impl RobotModel {
             .iter()
             .map(|h| world.multibody_joints.get(*h).expect("inserted").1)
             .collect();
+        // Rapier's default multibody joint damping would act as a hidden friction: the motors
+        // or the commanded torques alone shape the joint dynamics.
+        if let Some((mb, _)) = world.multibody_joints.get_mut(joints[0]) {
+            mb.damping_mut().fill(0.0);
+        }
         RobotInstance {
             joints,
             link_ids,
@@ -357,6 +415,52 @@ impl RobotInstance {
             let data = &mut mb.link_mut(link).expect("link").joint.data;
             data.set_motor(JointAxis::AngX, t, v, stiffness, damping);
             data.set_motor_max_force(JointAxis::AngX, info.effort);
+        }
+    }
+
+    /// Applies joint torques `tau` (N·m) for the next steps, in place of earlier ones. A
+    /// multibody has no generalised-force input: each torque is applied as equal and opposite
+    /// torques about the joint's world axis on its child and its parent link (a couple that
+    /// moves no other joint). Clears any other user torque on the links; user forces stay.
+    pub fn apply_joint_torques(&self, world: &mut PhysicsWorld, model: &RobotModel, tau: &[f32]) {
+        for &b in &self.link_bodies {
+            world.bodies[b].reset_torques(false);
+        }
+        let pairs: Vec<(RigidBodyHandle, RigidBodyHandle)> = {
+            let mb = self.multibody(world);
+            self.link_ids
+                .iter()
+                .map(|&l| {
+                    let link = mb.link(l).expect("link");
+                    let parent = mb.link(link.parent_id().expect("a joint has a parent"));
+                    (
+                        link.rigid_body_handle(),
+                        parent.expect("parent link").rigid_body_handle(),
+                    )
+                })
+                .collect()
+        };
+        for (((child, parent), &t), d) in pairs.iter().zip(tau).zip(&model.dynamics.links) {
+            let a = d.axis;
+            let axis =
+                world.bodies[*child].rotation() * Vector::new(a.x as f32, a.y as f32, a.z as f32);
+            world.bodies[*child].add_torque(axis * t, true);
+            world.bodies[*parent].add_torque(-axis * t, true);
+        }
+    }
+
+    /// Sets rapier's viscous joint damping (N·m·s/rad per actuated joint), which rapier
+    /// integrates implicitly.
+    pub fn set_joint_damping(&self, world: &mut PhysicsWorld, damping: &[f32]) {
+        let (mb, _) = world
+            .multibody_joints
+            .get_mut(self.joints[0])
+            .expect("robot in world");
+        // Degrees of freedom are numbered in link order, one per revolute joint (the root
+        // is fixed, fixed joints have none): joint k's is the rank of its link.
+        for (&l, &d) in self.link_ids.iter().zip(damping) {
+            let dof = self.link_ids.iter().filter(|&&o| o < l).count();
+            mb.damping_mut()[dof] = d;
         }
     }
 
@@ -462,5 +566,89 @@ mod tests {
             assert!((a - b).abs() < 1e-5, "{got:?}");
         }
         assert!((r.ee_pose(&w).translation - before).length() > 0.05);
+    }
+
+    const PANDA_Q: [f32; 7] = [0.3, -0.5, 0.2, -2.0, 0.4, 1.8, 0.7];
+
+    fn panda_world(dt: f32) -> (RobotModel, PhysicsWorld, RobotInstance) {
+        let m = RobotModel::load_or(None, Builtin::Panda, "panda_tcp").unwrap();
+        let mut w = PhysicsWorld::new();
+        w.gravity = Vector::new(0.0, 0.0, -9.81);
+        w.integration_parameters.dt = dt;
+        let r = m.insert(&mut w, Pose::IDENTITY);
+        r.set_positions(&mut w, &PANDA_Q);
+        (m, w, r)
+    }
+
+    fn gravity_torques(m: &RobotModel, q: &[f32]) -> Vec<f64> {
+        let q: Vec<f64> = q.iter().map(|&x| f64::from(x)).collect();
+        m.dynamics
+            .gravity_torques(&q, nalgebra::Vector3::new(0.0, 0.0, -9.81))
+    }
+
+    #[test]
+    fn gravity_torques_and_the_mass_matrix_predict_rapiers_accelerations() {
+        let dt = 1e-4;
+        let (m, mut w, r) = panda_world(dt);
+        assert_eq!(m.dof(), 7);
+        let g = gravity_torques(&m, &PANDA_Q);
+        let q64: Vec<f64> = PANDA_Q.iter().map(|&x| f64::from(x)).collect();
+        let mass = m.dynamics.mass_matrix(&q64);
+        let want = [0.5, -0.3, 0.4, 0.2, -0.6, 0.3, 1.0];
+        let extra = &mass * nalgebra::DVector::from_column_slice(&want);
+        let tau: Vec<f32> = (0..7).map(|i| (g[i] + extra[i]) as f32).collect();
+        r.apply_joint_torques(&mut w, &m, &tau);
+        w.step();
+        let mut qd = [0.0; 7];
+        r.velocities(&w, &mut qd);
+        for i in 0..7 {
+            let got = f64::from(qd[i]) / f64::from(dt);
+            assert!(
+                (got - want[i]).abs() < 0.02 + 0.02 * want[i].abs(),
+                "joint {}: {got} rad/s² vs {} (all: {qd:?})",
+                i + 1,
+                want[i]
+            );
+        }
+    }
+
+    /// Holds the Panda for `seconds` with gravity compensation recomputed every 10 ms physics
+    /// step (as the robot's own controller does, far faster than the 25 Hz policy), with
+    /// the identified joint friction or none; returns the largest joint drift, rad.
+    fn hold(seconds: f32, friction: bool) -> f32 {
+        let (m, mut w, r) = panda_world(0.01);
+        if friction {
+            r.set_joint_damping(&mut w, &panda::viscous_friction());
+        }
+        let mut q = PANDA_Q;
+        for _ in 0..(seconds / 0.01) as usize {
+            let tau: Vec<f32> = gravity_torques(&m, &q).iter().map(|&t| t as f32).collect();
+            r.apply_joint_torques(&mut w, &m, &tau);
+            w.step();
+            r.positions(&w, &mut q);
+        }
+        q.iter()
+            .zip(&PANDA_Q)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f32::max)
+    }
+
+    #[test]
+    fn gravity_compensation_holds_the_panda_still_for_ten_seconds() {
+        let drift = hold(10.0, true);
+        assert!(drift < 1e-4, "drifted {drift} rad");
+        // Without friction the residual is rapier's f32 arithmetic (about 1e-5 rad/s² of
+        // acceleration), integrated twice: a few mrad in 10 s, still far from falling.
+        let drift = hold(10.0, false);
+        assert!(drift < 1e-2, "drifted {drift} rad");
+        // Without compensation it falls.
+        let (m, mut w, r) = panda_world(0.01);
+        r.apply_joint_torques(&mut w, &m, &[0.0; 7]);
+        for _ in 0..100 {
+            w.step();
+        }
+        let mut q = PANDA_Q;
+        r.positions(&w, &mut q);
+        assert!((q[1] - PANDA_Q[1]).abs() > 0.05, "{q:?}");
     }
 }
