@@ -50,6 +50,11 @@ enum Cmd {
         #[arg(long, default_value = "runs")]
         runs_dir: PathBuf,
     },
+    /// Inspect a robot model.
+    Robot {
+        #[command(subcommand)]
+        which: RobotCmd,
+    },
     /// Check an experiment file and print it with every default filled in.
     Check {
         /// Experiment file (YAML).
@@ -80,6 +85,37 @@ enum Cmd {
     Role {
         #[command(subcommand)]
         role: RoleCmd,
+    },
+}
+
+#[derive(Subcommand)]
+enum RobotCmd {
+    /// Print, as JSON, what a URDF means at joint positions Q: every link's pose as rapier
+    /// places it, the end-effector pose from armrl's kinematics beside rapier's, the
+    /// end-effector Jacobian, the gravity torques g(q) and the mass matrix M(q).
+    Inspect {
+        /// A URDF file, or a built-in robot: `panda` or `ur5_stick`.
+        urdf: String,
+        /// Joint positions, rad, comma-separated, base to tip, e.g. 0,-0.3,0,-2.2,0,2,0.8.
+        #[arg(
+            long,
+            value_delimiter = ',',
+            allow_negative_numbers = true,
+            required = true
+        )]
+        q: Vec<f32>,
+        /// End-effector link (default: `panda_tcp` / `stick` for the built-ins, else the
+        /// URDF's only leaf link).
+        #[arg(long)]
+        ee: Option<String>,
+        /// Gravity in the base frame, m/s², comma-separated.
+        #[arg(
+            long,
+            value_delimiter = ',',
+            allow_negative_numbers = true,
+            default_value = "0,0,-9.81"
+        )]
+        gravity: Vec<f32>,
     },
 }
 
@@ -213,6 +249,15 @@ fn main() -> ExitCode {
         .map(|o| o.code),
         Cmd::Sweep { sweep, runs_dir } => sweep::run(&sweep, &runs_dir),
         Cmd::Check { experiment } => check(&experiment),
+        Cmd::Robot {
+            which:
+                RobotCmd::Inspect {
+                    urdf,
+                    q,
+                    ee,
+                    gravity,
+                },
+        } => robot_inspect(&urdf, &q, ee.as_deref(), &gravity),
         Cmd::Eval {
             run_dir,
             episodes,
@@ -315,6 +360,30 @@ fn main() -> ExitCode {
             ExitCode::from(1)
         }
     }
+}
+
+/// `armrl robot inspect`.
+fn robot_inspect(urdf: &str, q: &[f32], ee: Option<&str>, gravity: &[f32]) -> anyhow::Result<i32> {
+    use armrl_actor::robot::{Builtin, RobotModel};
+    let gravity: [f32; 3] = gravity
+        .try_into()
+        .map_err(|_| anyhow::anyhow!("--gravity needs 3 numbers, got {}", gravity.len()))?;
+    let model = match urdf {
+        "panda" => RobotModel::load_or(None, Builtin::Panda, ee.unwrap_or("panda_tcp"))?,
+        "ur5_stick" => RobotModel::load_or(None, Builtin::Ur5Stick, ee.unwrap_or("stick"))?,
+        path => {
+            let path = std::path::Path::new(path);
+            let ee = match ee {
+                Some(e) => e.to_owned(),
+                None => armrl_actor::robot::only_leaf_link(path)?,
+            };
+            RobotModel::load(Some(path), &ee)?
+        }
+    };
+    let report = armrl_actor::robot::inspect::inspect(&model, q, gravity)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", model.source_name))?;
+    println!("{}", serde_json::to_string_pretty(&report)?);
+    Ok(0)
 }
 
 /// `--ik dls|qp`.

@@ -3,6 +3,7 @@
 //! robots are usually modelled).
 
 pub mod dynamics;
+pub mod inspect;
 pub mod kinematics;
 pub mod panda;
 
@@ -72,6 +73,32 @@ pub enum RobotError {
     },
 }
 
+/// The one leaf link of the URDF at `path` (a link no joint has as parent), the natural
+/// end-effector of a serial arm; an error naming the leaves if there are several.
+pub fn only_leaf_link(path: &Path) -> Result<String, RobotError> {
+    let text = std::fs::read_to_string(path).map_err(|e| RobotError::Read {
+        path: path.to_path_buf(),
+        reason: e.to_string(),
+    })?;
+    let robot = urdf_rs::read_from_string(&text).map_err(|e| RobotError::Parse {
+        source_name: path.display().to_string(),
+        reason: e.to_string(),
+    })?;
+    let leaves: Vec<&str> = robot
+        .links
+        .iter()
+        .filter(|l| !robot.joints.iter().any(|j| j.parent.link == l.name))
+        .map(|l| l.name.as_str())
+        .collect();
+    match leaves.as_slice() {
+        [one] => Ok((*one).to_owned()),
+        _ => Err(RobotError::Structure {
+            source_name: path.display().to_string(),
+            reason: format!("several leaf links {leaves:?}: name the end-effector with --ee"),
+        }),
+    }
+}
+
 /// A rapier (glam) rotation as the nalgebra quaternion the kinematics use.
 pub fn to_nalgebra(r: Rotation) -> nalgebra::UnitQuaternion<f32> {
     nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(r.w, r.x, r.y, r.z))
@@ -126,6 +153,8 @@ pub struct RobotModel {
     pub chain: Chain,
     /// Dynamics of the same chain (gravity torques, mass matrix), from the URDF alone.
     pub dynamics: Dynamics,
+    /// Name of each link that has a body, in the order of [`RobotInstance::link_bodies`].
+    pub link_names: Vec<String>,
 }
 
 impl RobotModel {
@@ -269,9 +298,15 @@ impl RobotModel {
                 joints.len()
             )));
         }
+        let link_names = urdf
+            .links
+            .iter()
+            .map(|l| robot.links[l.urdf_link_index].name.clone())
+            .collect();
         Ok(Self {
             chain,
             dynamics,
+            link_names,
             source_name: source_name.to_owned(),
             urdf,
             ee_link: ee,
