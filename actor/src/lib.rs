@@ -2,6 +2,7 @@
 //! steps an environment, streams every step to replay and picks up new policy weights
 //! without ever blocking the control loop.
 
+pub mod camera;
 pub mod control;
 pub mod env;
 pub mod robot;
