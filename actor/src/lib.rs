@@ -8,4 +8,6 @@ pub mod env;
 pub mod robot;
 pub mod runner;
 
-pub use runner::{ActorError, ActorSummary, Config, EnvConfig, Mode, Task, make_env, run};
+pub use runner::{
+    ActorError, ActorSummary, Config, EnvConfig, EnvError, Mode, Task, make_env, run,
+};

@@ -7,6 +7,7 @@
 //! control period, never waits for replay, and counts the steps replay could not take.
 
 use crate::env::pusher::{Pusher, PusherConfig, PusherError, mix_seed};
+use crate::env::reacher::{Reacher, ReacherConfig, ReacherError};
 use crate::env::{Env, StepType};
 use armrl_learner::network::PolicyInference;
 use armrl_proto::ipc::{self, IpcError};
@@ -65,6 +66,8 @@ impl Default for Config {
 pub enum Task {
     /// Seed 001's pusher.
     Pusher,
+    /// Seed 000's visual reacher.
+    Reacher,
 }
 
 /// The env section of an experiment.
@@ -75,6 +78,8 @@ pub struct EnvConfig {
     pub task: Task,
     /// Settings of the pusher task.
     pub pusher: PusherConfig,
+    /// Settings of the reacher task.
+    pub reacher: ReacherConfig,
 }
 
 impl Default for EnvConfig {
@@ -82,15 +87,28 @@ impl Default for EnvConfig {
         Self {
             task: Task::Pusher,
             pusher: PusherConfig::default(),
+            reacher: ReacherConfig::default(),
         }
     }
 }
 
 /// Builds the configured environment.
-pub fn make_env(cfg: &EnvConfig) -> Result<Box<dyn Env>, PusherError> {
+pub fn make_env(cfg: &EnvConfig) -> Result<Box<dyn Env>, EnvError> {
     match cfg.task {
         Task::Pusher => Ok(Box::new(Pusher::new(&cfg.pusher)?)),
+        Task::Reacher => Ok(Box::new(Reacher::new(&cfg.reacher)?)),
     }
+}
+
+/// Why an environment could not be built.
+#[derive(Debug, thiserror::Error)]
+pub enum EnvError {
+    /// The pusher's.
+    #[error(transparent)]
+    Pusher(#[from] PusherError),
+    /// The reacher's.
+    #[error(transparent)]
+    Reacher(#[from] ReacherError),
 }
 
 /// Why an actor stopped with an error.
@@ -98,7 +116,7 @@ pub fn make_env(cfg: &EnvConfig) -> Result<Box<dyn Env>, PusherError> {
 pub enum ActorError {
     /// The environment could not be built.
     #[error(transparent)]
-    Env(#[from] PusherError),
+    Env(#[from] EnvError),
     /// Shared-memory setup failed.
     #[error(transparent)]
     Ipc(#[from] IpcError),

@@ -6,6 +6,7 @@ pub mod ee_velocity;
 pub mod joint_position;
 pub mod joint_velocity;
 pub mod qp_ik;
+pub mod safety;
 
 pub use ee_position::EePosition;
 pub use ee_velocity::EeVelocity;

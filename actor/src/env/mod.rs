@@ -5,6 +5,7 @@
 
 pub mod probe;
 pub mod pusher;
+pub mod reacher;
 
 use armrl_proto::EnvSpec;
 
@@ -35,7 +36,8 @@ pub struct TimeStep<'a> {
 /// Task metrics of the episode so far.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct EpisodeMetrics {
-    /// Distance of the object to the goal, metres (NaN if the task has none).
+    /// The task's distance, metres: object to goal (pusher), end-effector to target
+    /// (reacher).
     pub object_goal_distance_m: f32,
     /// Steps of the episode so far that ended with a joint at (within the margin of) a
     /// position limit.
@@ -45,6 +47,8 @@ pub struct EpisodeMetrics {
     pub near_singular_steps: u32,
     /// Steps of the episode so far.
     pub steps: u32,
+    /// Times the end-effector left its safety box (tasks with one).
+    pub box_exits: u32,
 }
 
 /// An episodic environment with actions in [-1, 1].
@@ -60,4 +64,8 @@ pub trait Env {
     fn metrics(&self) -> EpisodeMetrics;
     /// Control period, seconds.
     fn control_dt_s(&self) -> f32;
+    /// The camera frame of the last observation (RGB, row-major), for visual tasks.
+    fn image(&self) -> Option<&[u8]> {
+        None
+    }
 }

@@ -804,6 +804,7 @@ impl Env for Pusher {
             joint_limit_steps: self.joint_limit_steps,
             near_singular_steps: self.near_singular_steps,
             steps: self.t,
+            box_exits: 0,
         }
     }
 

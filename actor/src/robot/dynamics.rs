@@ -33,6 +33,8 @@ pub struct DynamicsLink {
 pub struct Dynamics {
     /// The moving bodies, base to tip.
     pub links: Vec<DynamicsLink>,
+    /// Pose of the end-effector link in the last joint's moving frame.
+    pub tip: Isometry3<f64>,
 }
 
 fn isometry(origin: &urdf_rs::Pose) -> Isometry3<f64> {
@@ -88,6 +90,7 @@ impl Dynamics {
             }
         }
 
+        let tip = origin;
         // Lump every link into the revolute joint nearest above it.
         let mut parts: Vec<Vec<(f64, Vector3<f64>, Matrix3<f64>)>> = vec![Vec::new(); links.len()];
         for l in &robot.links {
@@ -152,7 +155,7 @@ impl Dynamics {
             link.com = com;
             link.inertia = inertia;
         }
-        Ok(Self { links })
+        Ok(Self { links, tip })
     }
 
     /// Number of joints.
@@ -210,6 +213,28 @@ impl Dynamics {
             (f, m) = (f_i, m_i);
         }
         tau
+    }
+
+    /// The end-effector's linear acceleration (base frame) at positions `q` and velocities
+    /// `qd` with no joint acceleration: the J̇ q̇ term of ẍ = J q̈ + J̇ q̇, m/s².
+    pub fn tip_bias_acceleration(&self, q: &[f64], qd: &[f64]) -> Vector3<f64> {
+        // Outward recursion as in inverse_dynamics, without gravity and with q̈ = 0, all
+        // quantities carried in the base frame.
+        let mut pose = Isometry3::identity();
+        let (mut w, mut dw, mut a) = (Vector3::zeros(), Vector3::zeros(), Vector3::zeros());
+        let mut origin = Vector3::zeros();
+        for (i, l) in self.links.iter().enumerate() {
+            let next = pose * l.origin * UnitQuaternion::from_axis_angle(&l.axis, q[i]);
+            let p = next.translation.vector - origin;
+            a += dw.cross(&p) + w.cross(&w.cross(&p));
+            let z = next.rotation * l.axis.into_inner();
+            dw += w.cross(&(z * qd[i]));
+            w += z * qd[i];
+            pose = next;
+            origin = next.translation.vector;
+        }
+        let p = (pose * self.tip).translation.vector - origin;
+        a + dw.cross(&p) + w.cross(&w.cross(&p))
     }
 
     /// g(q): the torques that hold the arm still at `q` against `gravity` (base frame).
@@ -312,6 +337,29 @@ mod tests {
         assert!(
             (power - expected).abs() < 1e-4 * expected.abs().max(1.0),
             "{power} vs {expected}"
+        );
+    }
+
+    #[test]
+    fn the_tip_bias_acceleration_is_the_derivative_of_the_jacobian() {
+        let model =
+            crate::robot::RobotModel::load_or(None, crate::robot::Builtin::Panda, "panda_tcp")
+                .unwrap();
+        let d = &model.dynamics;
+        let q = [0.3f64, -0.5, 0.2, -2.0, 0.4, 1.8, 0.7];
+        let qd = [0.5f64, -0.3, 0.2, 0.4, -0.4, 0.6, 0.2];
+        // x(t) along q(t) = q + t qd: ẍ(0) = J̇ q̇ by central differences of the position.
+        let x = |t: f64| {
+            let qt: Vec<f32> = q.iter().zip(&qd).map(|(q, v)| (q + t * v) as f32).collect();
+            let p = model.chain.forward(&qt).translation.vector;
+            Vector3::new(f64::from(p.x), f64::from(p.y), f64::from(p.z))
+        };
+        let h = 1e-2;
+        let fd = (x(h) - x(0.0) * 2.0 + x(-h)) / (h * h);
+        let bias = d.tip_bias_acceleration(&q, &qd);
+        assert!(
+            (fd - bias).norm() < 1e-2 * bias.norm().max(0.1),
+            "{fd} vs {bias}"
         );
     }
 

@@ -345,9 +345,13 @@ impl RobotModel {
             .iter()
             .map(|h| world.multibody_joints.get(*h).expect("inserted").1)
             .collect();
-        // Rapier's default multibody joint damping would act as a hidden friction: the motors
-        // or the commanded torques alone shape the joint dynamics.
         if let Some((mb, _)) = world.multibody_joints.get_mut(joints[0]) {
+            // A fixed root stays a 6-DoF free joint until the multibody's next forward
+            // kinematics: settle it now, so that per-DoF vectors (damping, velocities) have
+            // their final layout, one entry per revolute joint.
+            mb.forward_kinematics(&world.bodies, true);
+            // Rapier's default multibody joint damping would act as a hidden friction: the
+            // motors or the commanded torques alone shape the joint dynamics.
             mb.damping_mut().fill(0.0);
         }
         RobotInstance {
@@ -493,6 +497,7 @@ impl RobotInstance {
             .expect("robot in world");
         // Degrees of freedom are numbered in link order, one per revolute joint (the root
         // is fixed, fixed joints have none): joint k's is the rank of its link.
+        debug_assert_eq!(mb.ndofs(), self.link_ids.len());
         for (&l, &d) in self.link_ids.iter().zip(damping) {
             let dof = self.link_ids.iter().filter(|&&o| o < l).count();
             mb.damping_mut()[dof] = d;
@@ -644,6 +649,37 @@ mod tests {
                 i + 1,
                 want[i]
             );
+        }
+    }
+
+    #[test]
+    fn velocity_torques_predict_rapiers_accelerations_at_speed() {
+        let dt = 1e-4;
+        let (m, mut w, r) = panda_world(dt);
+        let qd0 = [0.8f32, 0.1, -0.9, 0.05, 0.3, -0.05, -1.5];
+        {
+            let (mb, _) = w.multibody_joints.get_mut(r.joints[0]).unwrap();
+            assert_eq!(mb.ndofs(), 7, "the fixed root has no degrees of freedom");
+            mb.generalized_velocity_mut().copy_from_slice(&qd0);
+        }
+        let mut qd = [0.0; 7];
+        r.velocities(&w, &mut qd);
+        assert_eq!(qd, qd0);
+        let q64: Vec<f64> = PANDA_Q.iter().map(|&x| f64::from(x)).collect();
+        let qd64: Vec<f64> = qd.iter().map(|&x| f64::from(x)).collect();
+        let g = gravity_torques(&m, &PANDA_Q);
+        let c = m
+            .dynamics
+            .inverse_dynamics(&q64, &qd64, &[0.0; 7], nalgebra::Vector3::zeros());
+        // τ = g + c(q, q̇): no acceleration, where gravity alone would give tenths of rad/s².
+        let tau: Vec<f32> = (0..7).map(|i| (g[i] + c[i]) as f32).collect();
+        r.apply_joint_torques(&mut w, &m, &tau);
+        w.step();
+        let mut qd1 = [0.0; 7];
+        r.velocities(&w, &mut qd1);
+        for i in 0..7 {
+            let acc = (qd1[i] - qd[i]) / dt;
+            assert!(acc.abs() < 0.02, "joint {}: {acc} rad/s²", i + 1);
         }
     }
 
