@@ -5,7 +5,7 @@
 //! reward needs).
 //!
 //! Speed comes from doing little per pixel: the table is one plane test; every other object
-//! is tested only inside the screen rectangle its bounding sphere projects to, so a frame
+//! is tested only inside the screen rectangle its bounding box projects to, so a frame
 //! costs about one plane test per pixel plus the pixels of the few objects in view. All
 //! arithmetic is f32 in a fixed order: the same scene gives the same bytes.
 //!
@@ -43,14 +43,15 @@ pub enum Shape {
 }
 
 impl Shape {
-    fn bounding_radius(&self) -> f32 {
+    /// Half extents of the shape's bounding box in its own frame.
+    fn half_extents(&self) -> Vector3<f32> {
         match *self {
-            Shape::Cuboid(h) => h.norm(),
+            Shape::Cuboid(h) => h,
             Shape::Cylinder {
                 radius,
                 half_height,
-            } => (radius * radius + half_height * half_height).sqrt(),
-            Shape::Ellipsoid(r) => r.x.max(r.y).max(r.z),
+            } => Vector3::new(radius, radius, half_height),
+            Shape::Ellipsoid(r) => r,
         }
     }
 
@@ -185,10 +186,13 @@ pub struct Camera {
     pub focal: f32,
     /// Ray direction through each pixel centre, camera frame, unit length, row-major.
     rays: Vec<Vector3<f32>>,
+    /// Length of (x, y, 1) through each pixel centre.
+    ray_norm: Vec<f32>,
     depth: Vec<f32>,
-    normal: Vec<Vector3<f32>>,
-    color: Vec<[f32; 3]>,
 }
+
+/// Colour of what lies beyond the table.
+const BACKGROUND: [f32; 3] = [0.45, 0.5, 0.56];
 
 /// Objects closer than this to the camera are not drawn, m.
 const NEAR: f32 = 0.01;
@@ -198,10 +202,23 @@ fn light() -> Vector3<f32> {
     Vector3::new(0.3, -0.2, 1.0).normalize()
 }
 
-fn shade(color: [f32; 3], normal_world: Vector3<f32>) -> [f32; 3] {
-    let lambert = normal_world.dot(&light()).max(0.0);
+fn shade(color: [f32; 3], normal_world: Vector3<f32>, light: &Vector3<f32>) -> [f32; 3] {
+    let lambert = normal_world.dot(light).max(0.0);
     let k = 0.35 + 0.65 * lambert;
     color.map(|c| c * k)
+}
+
+/// ⌊x⌋ for |x| < 2³¹ without a libm call (the x86-64 baseline has no rounding instruction).
+#[inline]
+fn floor_i64(x: f32) -> i64 {
+    let t = x as i64;
+    if (t as f32) > x { t - 1 } else { t }
+}
+
+/// A colour channel in [0, 1] as a byte, rounded.
+#[inline]
+fn to_byte(x: f32) -> u8 {
+    (x.clamp(0.0, 1.0) * 255.0 + 0.5) as u8
 }
 
 impl Camera {
@@ -211,22 +228,23 @@ impl Camera {
         let focal = 0.5 * width as f32 / (0.5 * hfov_rad).tan();
         let (cx, cy) = (0.5 * width as f32, 0.5 * height as f32);
         let mut rays = Vec::with_capacity(width * height);
+        let mut ray_norm = Vec::with_capacity(width * height);
         for v in 0..height {
             for u in 0..width {
                 let x = (u as f32 + 0.5 - cx) / focal;
                 let y = (v as f32 + 0.5 - cy) / focal;
-                rays.push(Vector3::new(x, y, 1.0).normalize());
+                let r = Vector3::new(x, y, 1.0);
+                ray_norm.push(r.norm());
+                rays.push(r.normalize());
             }
         }
-        let n = width * height;
         Self {
             width,
             height,
             focal,
             rays,
-            depth: vec![0.0; n],
-            normal: vec![Vector3::zeros(); n],
-            color: vec![[0.0; 3]; n],
+            ray_norm,
+            depth: vec![0.0; width * height],
         }
     }
 
@@ -243,67 +261,108 @@ impl Camera {
         let n = self.width * self.height;
         assert!(rgb.len() == 3 * n && mask.len() == n, "buffer sizes");
         let rot = pose.rotation.to_rotation_matrix();
+        let r = rot.matrix();
         let origin = pose.translation.vector;
-        let background = [0.55f32, 0.6, 0.68];
+        let light = light();
+        let bytes = |c: [f32; 3]| c.map(to_byte);
+        let background = bytes(BACKGROUND);
+        // The table's normal is +z everywhere: its two tile colours are shaded once.
+        let tiles = table.colors.map(|c| bytes(shade(c, Vector3::z(), &light)));
+        let inv_tile = 1.0 / table.tile;
+        let (fx, cx, cy) = (
+            1.0 / self.focal,
+            0.5 * self.width as f32,
+            0.5 * self.height as f32,
+        );
 
-        // The table: one plane test per pixel.
-        for (k, ray) in self.rays.iter().enumerate() {
-            let d = rot * ray;
-            self.depth[k] = f32::INFINITY;
-            mask[k] = id::BACKGROUND;
-            // Sky-to-floor gradient behind everything.
-            let g = 0.5 + 0.5 * d.z;
-            self.color[k] = background.map(|c| c * (0.6 + 0.4 * g));
-            self.normal[k] = Vector3::z();
-            if d.z < -1e-6 {
-                let t = (table.height - origin.z) / d.z;
-                if t > NEAR {
-                    let x = origin.x + t * d.x;
-                    let y = origin.y + t * d.y;
-                    if (x - table.centre[0]).abs() <= table.half_extents[0]
-                        && (y - table.centre[1]).abs() <= table.half_extents[1]
-                    {
-                        let tx = ((x - table.centre[0]) / table.tile).floor() as i64;
-                        let ty = ((y - table.centre[1]) / table.tile).floor() as i64;
-                        self.depth[k] = t;
-                        self.color[k] = table.colors[((tx + ty) & 1) as usize];
+        // The table: per pixel, one plane test along the unnormalised ray
+        // R (x, y, 1), stepped across each row by adding R's first column.
+        let step = Vector3::new(r[(0, 0)], r[(1, 0)], r[(2, 0)]) * fx;
+        for v in 0..self.height {
+            let y = (v as f32 + 0.5 - cy) * fx;
+            let x0 = (0.5 - cx) * fx;
+            let mut d = r * Vector3::new(x0, y, 1.0);
+            for u in 0..self.width {
+                let k = v * self.width + u;
+                let mut hit = false;
+                if d.z < -1e-6 {
+                    let t = (table.height - origin.z) / d.z;
+                    let px = origin.x + t * d.x - table.centre[0];
+                    let py = origin.y + t * d.y - table.centre[1];
+                    if px.abs() <= table.half_extents[0] && py.abs() <= table.half_extents[1] {
+                        let tile = (floor_i64(px * inv_tile) + floor_i64(py * inv_tile)) & 1;
+                        // Depth along the unit ray, comparable with the objects'.
+                        self.depth[k] = t * self.ray_norm[k];
+                        rgb[3 * k..3 * k + 3].copy_from_slice(&tiles[tile as usize]);
                         mask[k] = id::TABLE;
+                        hit = true;
                     }
                 }
+                if !hit {
+                    self.depth[k] = f32::INFINITY;
+                    rgb[3 * k..3 * k + 3].copy_from_slice(&background);
+                    mask[k] = id::BACKGROUND;
+                }
+                d += step;
             }
         }
 
-        // Every other object, inside the rectangle its bounding sphere covers.
+        // Every other object, inside the rectangle its bounding box covers.
         let to_camera = pose.inverse();
         for obj in objects {
             let local = to_camera * obj.pose; // object frame → camera frame
-            let c = local.translation.vector;
-            let r = obj.shape.bounding_radius();
-            if c.z + r <= NEAR {
+            // The shape's bounding box in the camera frame, clipped by the near plane: the
+            // rectangle its corners in front and its edges' crossings of the plane project
+            // to (nothing when it is all behind the camera).
+            let h = obj.shape.half_extents();
+            let corners: [Point3<f32>; 8] = std::array::from_fn(|i| {
+                local
+                    * Point3::new(
+                        if i & 1 == 0 { -h.x } else { h.x },
+                        if i & 2 == 0 { -h.y } else { h.y },
+                        if i & 4 == 0 { -h.z } else { h.z },
+                    )
+            });
+            let (mut xl, mut xh, mut yl, mut yh) = (
+                f32::INFINITY,
+                f32::NEG_INFINITY,
+                f32::INFINITY,
+                f32::NEG_INFINITY,
+            );
+            let mut include = |p: Point3<f32>| {
+                let z = p.z.max(NEAR);
+                xl = xl.min(p.x / z);
+                xh = xh.max(p.x / z);
+                yl = yl.min(p.y / z);
+                yh = yh.max(p.y / z);
+            };
+            for (i, &a) in corners.iter().enumerate() {
+                if a.z > NEAR {
+                    include(a);
+                }
+                for bit in [1, 2, 4] {
+                    let j = i | bit;
+                    if j == i {
+                        continue;
+                    }
+                    let b = corners[j];
+                    if (a.z > NEAR) != (b.z > NEAR) {
+                        let t = (NEAR - a.z) / (b.z - a.z);
+                        include(a + (b - a) * t);
+                    }
+                }
+            }
+            if xl > xh {
                 continue; // behind the camera
             }
-            let (u0, u1, v0, v1) = if c.z - r > NEAR {
-                let (zn, zf) = (c.z - r, c.z + r);
-                let span = |a: f32| {
-                    let vals = [(a - r) / zn, (a - r) / zf, (a + r) / zn, (a + r) / zf];
-                    (
-                        vals.iter().copied().fold(f32::INFINITY, f32::min),
-                        vals.iter().copied().fold(f32::NEG_INFINITY, f32::max),
-                    )
-                };
-                let (xl, xh) = span(c.x);
-                let (yl, yh) = span(c.y);
-                let px = |x: f32, size: usize| x * self.focal + 0.5 * size as f32;
-                let clamp = |p: f32, size: usize| p.floor().clamp(0.0, size as f32) as usize;
-                (
-                    clamp(px(xl, self.width), self.width),
-                    clamp(px(xh, self.width) + 1.0, self.width),
-                    clamp(px(yl, self.height), self.height),
-                    clamp(px(yh, self.height) + 1.0, self.height),
-                )
-            } else {
-                (0, self.width, 0, self.height) // around the camera: test every pixel
-            };
+            let px = |x: f32, size: usize| x * self.focal + 0.5 * size as f32;
+            let clamp = |p: f32, size: usize| p.floor().clamp(0.0, size as f32) as usize;
+            let (u0, u1, v0, v1) = (
+                clamp(px(xl, self.width), self.width),
+                clamp(px(xh, self.width) + 1.0, self.width),
+                clamp(px(yl, self.height), self.height),
+                clamp(px(yh, self.height) + 1.0, self.height),
+            );
             let inv = local.inverse(); // camera frame → object frame
             let o = inv.translation.vector; // the camera's origin in the object frame
             let r_inv = inv.rotation;
@@ -316,22 +375,11 @@ impl Camera {
                         && t < self.depth[k]
                     {
                         self.depth[k] = t;
-                        self.normal[k] = r_obj_world * normal;
-                        self.color[k] = obj.color;
+                        let c = bytes(shade(obj.color, r_obj_world * normal, &light));
+                        rgb[3 * k..3 * k + 3].copy_from_slice(&c);
                         mask[k] = obj.id;
                     }
                 }
-            }
-        }
-
-        for k in 0..n {
-            let c = if mask[k] == id::BACKGROUND {
-                self.color[k]
-            } else {
-                shade(self.color[k], self.normal[k])
-            };
-            for (ch, x) in c.iter().enumerate() {
-                rgb[3 * k + ch] = (x.clamp(0.0, 1.0) * 255.0 + 0.5) as u8;
             }
         }
     }

@@ -3,12 +3,16 @@
 //! `Pusher-v5` measured in the same run when `--python` names an interpreter that has
 //! `gymnasium[mujoco]`; and a contact-fidelity table that shows why the default physics
 //! settings were chosen: the same scripted push under several settings, each against a
-//! fine-stepped reference run in the same invocation.
+//! fine-stepped reference run in the same invocation. The visual reacher follows: env steps/s
+//! with its 160×90 wrist camera rendered every step, for each safety filter, beside
+//! Gymnasium's `Reacher-v5` rendering 160×90 `rgb_array` frames (software OpenGL).
 
 use anyhow::{Context, Result};
+use armrl_actor::control::safety::SafetyMode;
 use armrl_actor::env::Env;
 use armrl_actor::env::probe::{Physics, push_probe};
 use armrl_actor::env::pusher::{ControlMode, Features, ObjectKind, Pusher, PusherConfig};
+use armrl_actor::env::reacher::{Observation, Reacher, ReacherConfig};
 use rand::{Rng, SeedableRng};
 use std::path::PathBuf;
 use std::time::Instant;
@@ -28,6 +32,11 @@ pub struct EnvBenchArgs {
 
 fn steps_per_s(cfg: &PusherConfig, steps: u64) -> Result<f64> {
     let mut env = Pusher::new(cfg).map_err(|e| anyhow::anyhow!("{e}"))?;
+    Ok(time_env(&mut env, steps))
+}
+
+/// Steps/s of `env` over `steps` uniformly random actions, resets included.
+fn time_env(env: &mut dyn Env, steps: u64) -> f64 {
     let dim = env.spec().action_dim;
     let mut rng = rand::rngs::StdRng::seed_from_u64(0);
     let actions: Vec<f32> = (0..1024 * dim)
@@ -43,7 +52,58 @@ fn steps_per_s(cfg: &PusherConfig, steps: u64) -> Result<f64> {
             env.reset(episode);
         }
     }
-    Ok(steps as f64 / t0.elapsed().as_secs_f64())
+    steps as f64 / t0.elapsed().as_secs_f64()
+}
+
+/// Runs the Gymnasium baseline script, returning its steps/s.
+fn gym_baseline(args: &EnvBenchArgs, extra: &[&str], steps: u64) -> Result<Option<f64>> {
+    let Some(py) = &args.python else {
+        return Ok(None);
+    };
+    let out = std::process::Command::new(py)
+        .arg(&args.script)
+        .args(["--steps", &steps.to_string()])
+        .args(extra)
+        .output()
+        .with_context(|| format!("cannot run {}", py.display()))?;
+    anyhow::ensure!(
+        out.status.success(),
+        "the Gymnasium baseline {extra:?} failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    let v: serde_json::Value = serde_json::from_str(text.trim().lines().last().unwrap_or(""))
+        .context("the Gymnasium baseline printed no JSON")?;
+    Ok(v["steps_per_s"].as_f64())
+}
+
+/// The reacher rows: the image task under each safety filter, and the state variant.
+fn reacher_rows(steps: u64, baseline: Option<f64>) -> Result<Vec<serde_json::Value>> {
+    let mut rows = Vec::new();
+    for (observation, safety) in [
+        (Observation::Image, SafetyMode::None),
+        (Observation::Image, SafetyMode::Reactive),
+        (Observation::Image, SafetyMode::Qp),
+        (Observation::State, SafetyMode::Reactive),
+    ] {
+        let cfg = ReacherConfig {
+            observation,
+            safety,
+            ..Default::default()
+        };
+        let mut env = Reacher::new(&cfg).map_err(|e| anyhow::anyhow!("{e}"))?;
+        let sps = time_env(&mut env, steps);
+        let qp = env.safety_stats();
+        rows.push(serde_json::json!({
+            "observation": serde_json::to_value(observation)?,
+            "safety": serde_json::to_value(safety)?,
+            "steps_per_s": sps,
+            "vs_gym_reacher_v5_rendering": baseline.map(|b| sps / b),
+            "qp_solve_us": (qp.qp_solves > 0).then(|| qp.qp_time_us / qp.qp_solves as f64),
+            "qp_failures": qp.qp_failures,
+        }));
+    }
+    Ok(rows)
 }
 
 /// The fine-stepped reference of the contact table: 1 ms solver substeps.
@@ -133,26 +193,14 @@ fn contact_table(steps: u64, baseline: Option<f64>) -> Result<Vec<serde_json::Va
 
 /// Runs every case and prints the tables.
 pub fn run(args: &EnvBenchArgs) -> Result<()> {
-    let baseline = match &args.python {
-        Some(py) => {
-            let out = std::process::Command::new(py)
-                .arg(&args.script)
-                .args(["--steps", &args.steps.to_string()])
-                .output()
-                .with_context(|| format!("cannot run {}", py.display()))?;
-            anyhow::ensure!(
-                out.status.success(),
-                "the Gymnasium baseline failed:\n{}",
-                String::from_utf8_lossy(&out.stderr)
-            );
-            let text = String::from_utf8_lossy(&out.stdout);
-            let v: serde_json::Value =
-                serde_json::from_str(text.trim().lines().last().unwrap_or(""))
-                    .context("the Gymnasium baseline printed no JSON")?;
-            v["steps_per_s"].as_f64()
-        }
-        None => None,
-    };
+    let baseline = gym_baseline(args, &[], args.steps)?;
+    // Rendering makes the reacher baseline ~100× slower: fewer steps.
+    let reacher_steps = (args.steps / 10).max(200);
+    let reacher_baseline = gym_baseline(
+        args,
+        &["--env", "Reacher-v5", "--render", "160", "90"],
+        (reacher_steps / 4).max(200),
+    )?;
     let mut rows = Vec::new();
     for object in [ObjectKind::Cube, ObjectKind::Sphere] {
         for control in [
@@ -181,13 +229,16 @@ pub fn run(args: &EnvBenchArgs) -> Result<()> {
         }
     }
     let contacts = contact_table(args.steps, baseline)?;
+    let reacher = reacher_rows(reacher_steps, reacher_baseline)?;
     if args.json {
         println!(
             "{}",
             serde_json::json!({
                 "gym_pusher_v5_steps_per_s": baseline,
+                "gym_reacher_v5_rendering_steps_per_s": reacher_baseline,
                 "cases": rows,
                 "contacts": contacts,
+                "reacher": reacher,
             })
         );
         return Ok(());
@@ -232,6 +283,33 @@ pub fn run(args: &EnvBenchArgs) -> Result<()> {
             r["max_penetration_mm"].as_f64().unwrap_or(0.0),
             r["push_error_mm"].as_f64().unwrap_or(0.0),
             r["max_lift_mm"].as_f64().unwrap_or(0.0),
+        );
+    }
+    println!();
+    println!(
+        "visual reacher env steps/s on one core, random torques, 160×90 camera rendered every step:"
+    );
+    println!(
+        "{:<12} {:<10} {:>10} {:>22} {:>14}",
+        "observation", "safety", "steps/s", "× Reacher-v5 + render", "QP solve µs"
+    );
+    for r in &reacher {
+        println!(
+            "{:<12} {:<10} {:>10.0} {:>22} {:>14}",
+            r["observation"].as_str().unwrap_or(""),
+            r["safety"].as_str().unwrap_or(""),
+            r["steps_per_s"].as_f64().unwrap_or(0.0),
+            r["vs_gym_reacher_v5_rendering"]
+                .as_f64()
+                .map_or("-".into(), |x| format!("{x:.1}")),
+            r["qp_solve_us"]
+                .as_f64()
+                .map_or("-".into(), |x| format!("{x:.0}")),
+        );
+    }
+    if let Some(b) = reacher_baseline {
+        println!(
+            "Gymnasium MuJoCo Reacher-v5 rendering 160×90 rgb_array (MUJOCO_GL=egl), same run: {b:.0} steps/s"
         );
     }
     match baseline {
