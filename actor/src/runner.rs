@@ -438,6 +438,8 @@ pub fn run(
                     random_steps,
                     cycle_time_mean_us: (cycle_sum / f64::from(ep_len.max(1))) as f32,
                     cycle_time_max_us: cycle_max as f32,
+                    box_exits: env.metrics().box_exits,
+                    joint_limit_steps: env.metrics().joint_limit_steps,
                 };
                 episodes_pub
                     .send_copy(stats)

@@ -140,12 +140,14 @@ impl Experiment {
             key,
             message,
         })?;
-        if let Some(urdf) = &exp.env.pusher.urdf
-            && urdf.is_relative()
-        {
-            let file = std::path::absolute(path).unwrap_or_else(|_| path.to_path_buf());
-            let base = file.parent().unwrap_or(Path::new("/"));
-            exp.env.pusher.urdf = Some(base.join(urdf));
+        let file = std::path::absolute(path).unwrap_or_else(|_| path.to_path_buf());
+        let base = file.parent().unwrap_or(Path::new("/")).to_path_buf();
+        for urdf in [&mut exp.env.pusher.urdf, &mut exp.env.reacher.urdf] {
+            if let Some(u) = urdf.as_ref()
+                && u.is_relative()
+            {
+                *urdf = Some(base.join(u));
+            }
         }
         Ok(exp)
     }
@@ -310,6 +312,20 @@ impl Experiment {
                 format!("{} {}", e.value, e.expected),
             )
         })?;
+        self.env.reacher.validate().map_err(|e| {
+            (
+                format!("env.reacher.{}", e.key),
+                format!("{} {}", e.value, e.expected),
+            )
+        })?;
+        if self.env.task == armrl_actor::Task::Reacher
+            && self.env.reacher.observation == armrl_actor::env::reacher::Observation::Image
+        {
+            return fail(
+                "env.reacher.observation",
+                "image: the image path through replay and the conv-encoder learner are not in this version yet; use `observation: state`".into(),
+            );
+        }
 
         let s = &self.supervisor;
         for (key, v) in [

@@ -59,14 +59,21 @@ pub fn run(args: &EvalArgs) -> Result<i32> {
     let run_dir = RunDir(args.run_dir.clone());
     let (mut exp, info) = run_dir.read()?;
     let trained_ik = exp.env.pusher.ik;
+    let ee = exp.env.task == armrl_actor::Task::Pusher && exp.env.pusher.control.is_end_effector();
     if let Some(ik) = args.ik {
         anyhow::ensure!(
-            exp.env.pusher.control.is_end_effector(),
-            "--ik applies to end-effector control only; {} uses {}",
+            ee,
+            "--ik applies to the pusher's end-effector control only; {} is {}",
             run_dir.0.display(),
-            serde_json::to_value(exp.env.pusher.control)?
-                .as_str()
-                .unwrap_or("?")
+            match exp.env.task {
+                armrl_actor::Task::Pusher => format!(
+                    "{} control",
+                    serde_json::to_value(exp.env.pusher.control)?
+                        .as_str()
+                        .unwrap_or("?")
+                ),
+                armrl_actor::Task::Reacher => "the reacher".into(),
+            }
         );
         exp.env.pusher.ik = ik;
     }
@@ -88,7 +95,7 @@ pub fn run(args: &EvalArgs) -> Result<i32> {
     let mut action = vec![0.0; info.action_dim];
     let mut distances = Vec::new();
     let mut returns = Vec::new();
-    let (mut steps, mut limit_steps, mut singular_steps) = (0u64, 0u64, 0u64);
+    let (mut steps, mut limit_steps, mut singular_steps, mut box_exits) = (0u64, 0u64, 0u64, 0u64);
     for ep in 0..args.episodes {
         // Evaluation seeds: a stream of their own, apart from the actors' training seeds.
         let mut obs = env
@@ -114,7 +121,12 @@ pub fn run(args: &EvalArgs) -> Result<i32> {
         steps += u64::from(m.steps);
         limit_steps += u64::from(m.joint_limit_steps);
         singular_steps += u64::from(m.near_singular_steps);
+        box_exits += u64::from(m.box_exits);
     }
+    let distance_name = match exp.env.task {
+        armrl_actor::Task::Pusher => "object to goal",
+        armrl_actor::Task::Reacher => "end-effector to target",
+    };
     let mut sorted = distances.clone();
     sorted.sort_by(f64::total_cmp);
     let n = distances.len() as f64;
@@ -123,9 +135,10 @@ pub fn run(args: &EvalArgs) -> Result<i32> {
         "run_dir": run_dir.0,
         "checkpoint": ckpt,
         "episodes": args.episodes,
-        "control": exp.env.pusher.control,
-        "ik": exp.env.pusher.control.is_end_effector().then(|| ik_name(exp.env.pusher.ik)),
-        "trained_with_ik": exp.env.pusher.control.is_end_effector().then(|| ik_name(trained_ik)),
+        "task": exp.env.task,
+        "control": (exp.env.task == armrl_actor::Task::Pusher).then_some(exp.env.pusher.control),
+        "ik": ee.then(|| ik_name(exp.env.pusher.ik)),
+        "trained_with_ik": ee.then(|| ik_name(trained_ik)),
         "final_distance_m": {
             "median": quantile(&sorted, 0.5),
             "p90": quantile(&sorted, 0.9),
@@ -135,6 +148,8 @@ pub fn run(args: &EvalArgs) -> Result<i32> {
         "mean_return": returns.iter().sum::<f64>() / n,
         "joint_limit_step_fraction": limit_steps as f64 / steps.max(1) as f64,
         "near_singular_step_fraction": singular_steps as f64 / steps.max(1) as f64,
+        "box_exits_per_episode": box_exits as f64 / n,
+        "distance": distance_name,
         "distances_m": distances,
     });
     let stem = ckpt
@@ -148,14 +163,15 @@ pub fn run(args: &EvalArgs) -> Result<i32> {
     let out = run_dir.0.join(format!("eval-{stem}{suffix}.json"));
     write_json(&out, &report)?;
     println!(
-        "{} episodes of {} (deterministic policy{}):\n  final object-goal distance: median {:.1} cm, p90 {:.1} cm\n  success: {:.0}% within 1 cm, {:.0}% within 2 cm; mean return {:.1}\n  steps at a joint limit {:.1}%, near a singularity {:.1}%\n  written to {}",
+        "{} episodes of {} (deterministic policy{}):\n  final {} distance: median {:.1} cm, p90 {:.1} cm\n  success: {:.0}% within 1 cm, {:.0}% within 2 cm; mean return {:.1}\n  steps at a joint limit {:.1}%, near a singularity {:.1}%; safety box exits per episode {:.2}\n  written to {}",
         args.episodes,
         ckpt.display(),
-        if exp.env.pusher.control.is_end_effector() {
+        if ee {
             format!(", {} inverse kinematics", ik_name(exp.env.pusher.ik))
         } else {
             String::new()
         },
+        distance_name,
         100.0 * quantile(&sorted, 0.5),
         100.0 * quantile(&sorted, 0.9),
         100.0 * within(0.01),
@@ -163,6 +179,7 @@ pub fn run(args: &EvalArgs) -> Result<i32> {
         returns.iter().sum::<f64>() / n,
         100.0 * limit_steps as f64 / steps.max(1) as f64,
         100.0 * singular_steps as f64 / steps.max(1) as f64,
+        box_exits as f64 / n,
         out.display()
     );
     Ok(0)

@@ -271,7 +271,7 @@ pub fn train(args: &TrainArgs) -> Result<TrainOutcome> {
     let mut episodes_csv = BufWriter::new(File::create(run_dir.0.join("episodes.csv"))?);
     writeln!(
         episodes_csv,
-        "wall_time_s,actor_id,episode_id,actor_env_steps,length,return,final_distance_m,weights_version,random_steps,policy_lag,cycle_time_mean_us,cycle_time_max_us"
+        "wall_time_s,actor_id,episode_id,actor_env_steps,length,return,final_distance_m,weights_version,random_steps,policy_lag,cycle_time_mean_us,cycle_time_max_us,box_exits,joint_limit_steps"
     )?;
     let mut learner_csv = BufWriter::new(File::create(run_dir.0.join("learner.csv"))?);
     writeln!(
@@ -325,7 +325,7 @@ pub fn train(args: &TrainArgs) -> Result<TrainOutcome> {
             let lag = learner_version.saturating_sub(u64::from(e.weights_version));
             writeln!(
                 episodes_csv,
-                "{:.3},{},{},{},{},{},{},{},{},{},{},{}",
+                "{:.3},{},{},{},{},{},{},{},{},{},{},{},{},{}",
                 started.elapsed().as_secs_f64(),
                 e.actor_id,
                 e.episode_id,
@@ -337,7 +337,9 @@ pub fn train(args: &TrainArgs) -> Result<TrainOutcome> {
                 e.random_steps,
                 lag,
                 e.cycle_time_mean_us,
-                e.cycle_time_max_us
+                e.cycle_time_max_us,
+                e.box_exits,
+                e.joint_limit_steps
             )?;
             progress.lags.push(lag);
             progress.episodes.push(e);

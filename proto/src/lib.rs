@@ -286,8 +286,8 @@ pub struct EpisodeStats {
     pub length: u32,
     /// Undiscounted return.
     pub episode_return: f32,
-    /// Task metric: final distance of the object to the goal, in metres (NaN if the task has
-    /// none).
+    /// Task metric, metres: final distance of the object to the goal (pusher), of the
+    /// end-effector to the target (reacher).
     pub final_distance_m: f32,
     /// Newest weights version used in the episode.
     pub weights_version: u32,
@@ -297,8 +297,12 @@ pub struct EpisodeStats {
     pub cycle_time_mean_us: f32,
     /// Longest control cycle of the episode, microseconds.
     pub cycle_time_max_us: f32,
+    /// Times the end-effector left its safety box (tasks with one).
+    pub box_exits: u32,
+    /// Steps that ended with a joint within its limit margin.
+    pub joint_limit_steps: u32,
 }
-const _: () = assert!(size_of::<EpisodeStats>() == 48);
+const _: () = assert!(size_of::<EpisodeStats>() == 56);
 
 /// Learner progress, published every few updates.
 #[repr(C)]

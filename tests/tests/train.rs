@@ -122,7 +122,7 @@ fn smoke_run_loses_nothing_keeps_the_ratio_and_delivers_weights() {
         .unwrap();
     assert_eq!(ik.status.code(), Some(1), "{}", stderr(&ik));
     assert!(
-        stderr(&ik).contains("--ik applies to end-effector control only"),
+        stderr(&ik).contains("--ik applies to the pusher's end-effector control only"),
         "{}",
         stderr(&ik)
     );
