@@ -24,12 +24,14 @@ pub fn armrl_bin() -> PathBuf {
     bin
 }
 
-/// The workspace root.
+/// The workspace root: read from the environment cargo gives the running test (a build
+/// directory shared between checkouts must not point a test at another checkout's files),
+/// else the one this crate was compiled in.
 pub fn workspace() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .expect("workspace root")
-        .to_path_buf()
+    let manifest = std::env::var_os("CARGO_MANIFEST_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")));
+    manifest.parent().expect("workspace root").to_path_buf()
 }
 
 /// A fresh, empty scratch directory unique to `name` and this process.
