@@ -49,8 +49,11 @@ pub enum SafetyMode {
 pub struct SafetyStats {
     /// Physics steps the reactive push-back acted in.
     pub pushes: u64,
-    /// QPs solved.
+    /// Physics steps the QP filter ran (including those where the policy's torque was
+    /// already safe and no solve was needed).
     pub qp_solves: u64,
+    /// Of those, the steps that needed clarabel.
+    pub qp_active: u64,
     /// QPs without a solution (the push-back was used).
     pub qp_failures: u64,
     /// Total QP solve time, microseconds.
@@ -186,7 +189,7 @@ impl SafetyFilter {
 
     #[allow(clippy::too_many_arguments)]
     fn solve_qp(
-        &self,
+        &mut self,
         model: &RobotModel,
         q: &[f32],
         qd: &[f32],
@@ -300,6 +303,17 @@ impl SafetyFilter {
             a_rows.push(row);
             b.push(limit[j] + g[j]);
         }
+        // When the policy's torque already satisfies every constraint it is the QP's optimum:
+        // no solve needed (most steps, away from the walls).
+        let slack =
+            |row: &Vec<f64>, bound: f64| row.iter().zip(u).map(|(a, x)| a * x).sum::<f64>() - bound;
+        if a_rows
+            .iter()
+            .zip(&b)
+            .all(|(row, &bound)| slack(row, bound) <= 0.0)
+        {
+            return Some(u.to_vec());
+        }
         let a_csc = CscMatrix::from(&a_rows);
         let settings = DefaultSettingsBuilder::default()
             .verbose(false)
@@ -309,6 +323,7 @@ impl SafetyFilter {
             DefaultSolver::new(&p, &lin, &a_csc, &b, &[NonnegativeConeT(b.len())], settings)
                 .ok()?;
         solver.solve();
+        self.stats.qp_active += 1;
         matches!(
             solver.solution.status,
             SolverStatus::Solved | SolverStatus::AlmostSolved

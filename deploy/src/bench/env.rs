@@ -99,8 +99,10 @@ fn reacher_rows(steps: u64, baseline: Option<f64>) -> Result<Vec<serde_json::Val
             "safety": serde_json::to_value(safety)?,
             "steps_per_s": sps,
             "vs_gym_reacher_v5_rendering": baseline.map(|b| sps / b),
+            // Per physics step of the filter: model, constraints, and clarabel when needed.
             "qp_solve_us": (qp.qp_solves > 0).then(|| qp.qp_time_us / qp.qp_solves as f64),
             "qp_failures": qp.qp_failures,
+            "qp_active_fraction": (qp.qp_solves > 0).then(|| qp.qp_active as f64 / qp.qp_solves as f64),
         }));
     }
     Ok(rows)
@@ -290,12 +292,17 @@ pub fn run(args: &EnvBenchArgs) -> Result<()> {
         "visual reacher env steps/s on one core, random torques, 160×90 camera rendered every step:"
     );
     println!(
-        "{:<12} {:<10} {:>10} {:>22} {:>14}",
-        "observation", "safety", "steps/s", "× Reacher-v5 + render", "QP solve µs"
+        "{:<12} {:<10} {:>10} {:>22} {:>18} {:>12}",
+        "observation",
+        "safety",
+        "steps/s",
+        "× Reacher-v5 + render",
+        "QP µs/physics step",
+        "QP solved %"
     );
     for r in &reacher {
         println!(
-            "{:<12} {:<10} {:>10.0} {:>22} {:>14}",
+            "{:<12} {:<10} {:>10.0} {:>22} {:>18} {:>12}",
             r["observation"].as_str().unwrap_or(""),
             r["safety"].as_str().unwrap_or(""),
             r["steps_per_s"].as_f64().unwrap_or(0.0),
@@ -305,6 +312,9 @@ pub fn run(args: &EnvBenchArgs) -> Result<()> {
             r["qp_solve_us"]
                 .as_f64()
                 .map_or("-".into(), |x| format!("{x:.0}")),
+            r["qp_active_fraction"]
+                .as_f64()
+                .map_or("-".into(), |x| format!("{:.0}", 100.0 * x)),
         );
     }
     if let Some(b) = reacher_baseline {
