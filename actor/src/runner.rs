@@ -100,6 +100,19 @@ pub fn make_env(cfg: &EnvConfig) -> Result<Box<dyn Env>, EnvError> {
     }
 }
 
+/// Refuses an environment whose frames do not match its spec (a bug in the task, caught
+/// before replay sees a single step).
+fn check_frame(frame: Option<&[u8]>, frame_bytes: usize) -> Result<(), ActorError> {
+    let got = frame.map_or(0, <[u8]>::len);
+    if got != frame_bytes {
+        return Err(ActorError::Frame {
+            got,
+            expected: frame_bytes,
+        });
+    }
+    Ok(())
+}
+
 /// Why an environment could not be built.
 #[derive(Debug, thiserror::Error)]
 pub enum EnvError {
@@ -139,6 +152,14 @@ pub enum ActorError {
         what: String,
         /// The timeout.
         timeout_s: f64,
+    },
+    /// The environment's frames are not the size its spec says.
+    #[error("actor: the environment renders frames of {got} bytes but its spec says {expected}")]
+    Frame {
+        /// Bytes rendered.
+        got: usize,
+        /// Bytes of the spec's frame shape.
+        expected: usize,
     },
     /// The environment's shapes exceed what a step message carries.
     #[error(
@@ -224,9 +245,11 @@ pub fn run(
         Mode::Simulation => BackpressureStrategy::RetryUntilDelivered,
         Mode::Realtime => BackpressureStrategy::DiscardData,
     };
+    let frame_bytes = spec.frame.bytes();
     let steps_pub = steps_svc
         .publisher_builder()
         .backpressure_strategy(backpressure)
+        .initial_max_slice_len(frame_bytes.max(1))
         .create()
         .map_err(|e| IpcError::port("publisher", "steps", e))?;
     let episodes_pub = episodes_svc
@@ -292,16 +315,24 @@ pub fn run(
     let period = Duration::from_secs_f64(f64::from(env.control_dt_s()));
     let mut next_tick = Instant::now();
 
-    let publish = |step: &Step, summary: &mut ActorSummary| -> Result<(), ActorError> {
-        let n = steps_pub
-            .send_copy(*step)
-            .map_err(|e| port("publish step")(&e))?;
-        summary.steps_sent += 1;
-        if n == 0 {
-            summary.steps_dropped += 1;
-        }
-        Ok(())
-    };
+    // One message per step: the step as header, its frame (if any) as payload, written
+    // straight into shared memory.
+    let publish =
+        |step: &Step, frame: &[u8], summary: &mut ActorSummary| -> Result<(), ActorError> {
+            let mut sample = steps_pub
+                .loan_slice_uninit(frame.len())
+                .map_err(|e| port("loan step")(&e))?;
+            *sample.user_header_mut() = *step;
+            let n = sample
+                .write_from_slice(frame)
+                .send()
+                .map_err(|e| port("publish step")(&e))?;
+            summary.steps_sent += 1;
+            if n == 0 {
+                summary.steps_dropped += 1;
+            }
+            Ok(())
+        };
 
     'episodes: while summary.env_steps < env_steps_budget && !shutdown.load(Ordering::Relaxed) {
         let episode_seed = mix_seed(seed.wrapping_add(episode_id.wrapping_mul(0x9e37_79b9)));
@@ -314,9 +345,10 @@ pub fn run(
         step.flags = step_flags::FIRST;
         step.discount = ts.discount;
         step.observation[..spec.obs_dim].copy_from_slice(ts.observation);
-        publish(&step, &mut summary)?;
-        credit -= 1;
         let mut obs = ts.observation.to_vec();
+        check_frame(env.image(), frame_bytes)?;
+        publish(&step, env.image().unwrap_or(&[]), &mut summary)?;
+        credit -= 1;
         let (mut ep_return, mut ep_len, mut random_steps) = (0.0f64, 0u32, 0u32);
         let (mut cycle_sum, mut cycle_max) = (0.0f64, 0.0f64);
         let mut ep_version = 0u64;
@@ -410,7 +442,7 @@ pub fn run(
             step.action[..spec.action_dim].copy_from_slice(&action);
             step.observation[..spec.obs_dim].copy_from_slice(ts.observation);
             obs.copy_from_slice(ts.observation);
-            publish(&step, &mut summary)?;
+            publish(&step, env.image().unwrap_or(&[]), &mut summary)?;
             credit -= 1;
 
             let dt = cycle.elapsed().as_secs_f64() * 1e6;

@@ -299,6 +299,12 @@ impl Experiment {
                 ),
             );
         }
+        if r.frame_stack == 0 || r.frame_stack > 16 {
+            return fail(
+                "replay.frame_stack",
+                format!("{} is out of range 1..=16", r.frame_stack),
+            );
+        }
         if r.step_buffer == 0 || r.step_buffer > 1 << 20 {
             return fail(
                 "replay.step_buffer",

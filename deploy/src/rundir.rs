@@ -5,7 +5,7 @@
 use crate::config::Experiment;
 use anyhow::{Context, Result};
 use armrl_proto::ipc::RunShape;
-use armrl_proto::{EnvSpec, RunContext};
+use armrl_proto::{EnvSpec, FrameShape, RunContext};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -20,6 +20,9 @@ pub struct RunInfo {
     pub obs_dim: usize,
     /// Action length.
     pub action_dim: usize,
+    /// Camera frame each step carries, `[width, height, channels]` (zeros: none).
+    #[serde(default)]
+    pub frame: [usize; 3],
 }
 
 /// Paths inside a run directory.
@@ -103,8 +106,14 @@ pub fn context(exp: &Experiment, info: &RunInfo) -> RunContext {
         spec: EnvSpec {
             obs_dim: info.obs_dim,
             action_dim: info.action_dim,
+            frame: FrameShape {
+                width: info.frame[0],
+                height: info.frame[1],
+                channels: info.frame[2],
+            },
         },
         batch_size: exp.learner.batch_size,
+        frame_stack: exp.replay.frame_stack,
         policy_hidden: exp.learner.hidden.clone(),
     }
 }

@@ -233,6 +233,7 @@ pub fn train(args: &TrainArgs) -> Result<TrainOutcome> {
         protocol_version: armrl_proto::PROTOCOL_VERSION,
         obs_dim: spec.obs_dim,
         action_dim: spec.action_dim,
+        frame: [spec.frame.width, spec.frame.height, spec.frame.channels],
     };
     run_dir.write_start(&exp, &info)?;
     let cleaned = clean_stale_resources();

@@ -217,9 +217,9 @@ pub fn run(
         .map_err(|e| IpcError::port("publisher", "learner-stats", e))?;
 
     let expected = BatchLayout {
-        batch_size: config.batch_size,
-        obs_dim,
-        action_dim,
+        frame_bytes: ctx.spec.frame.bytes(),
+        frame_stack: ctx.frame_stack,
+        ..BatchLayout::state(config.batch_size, obs_dim, action_dim)
     };
     let mut weights_version = 0u64;
     let mut updates = 0u64;
@@ -284,11 +284,7 @@ pub fn run(
             {
                 Some(response) => {
                     let h = *response.user_header();
-                    let got = BatchLayout {
-                        batch_size: h.batch_size as usize,
-                        obs_dim: h.obs_dim as usize,
-                        action_dim: h.action_dim as usize,
-                    };
+                    let got = BatchLayout::of(&h);
                     if got != expected || response.payload().len() != expected.len() {
                         return Err(LearnerError::BatchShape { got, expected });
                     }

@@ -135,17 +135,20 @@ impl RunShape {
     }
 }
 
-/// The steps service: N actors publish, replay subscribes. Overflow is unsafe (off) so a full
-/// buffer makes the publisher wait or drop, as its backpressure strategy says, and no step is
-/// overwritten silently.
+/// The steps service: N actors publish, replay subscribes. Each sample is one step: the
+/// [`Step`] as its header and the step's camera frame as its byte payload (empty for
+/// state-only tasks), so a frame travels once, in the same message as its step. Overflow is
+/// unsafe (off) so a full buffer makes the publisher wait or drop, as its backpressure
+/// strategy says, and no step is overwritten silently.
 pub fn steps_service(
     node: &Node<Ipc>,
     run_id: &str,
     shape: &RunShape,
-) -> Result<publish_subscribe::PortFactory<Ipc, Step, ()>, IpcError> {
+) -> Result<publish_subscribe::PortFactory<Ipc, [u8], Step>, IpcError> {
     let (s, name) = name_of(run_id, Topic::Steps)?;
     node.service_builder(&name)
-        .publish_subscribe::<Step>()
+        .publish_subscribe::<[u8]>()
+        .user_header::<Step>()
         .max_publishers(shape.n_actors + RunShape::OBSERVERS)
         .max_subscribers(1 + RunShape::OBSERVERS)
         .max_nodes(shape.nodes())
@@ -277,7 +280,7 @@ mod tests {
     /// The same layout under the previous protocol's name, as an old binary would send it.
     #[repr(C)]
     #[derive(Debug, Clone, Copy, ZeroCopySend)]
-    #[type_name("armrl.v0.Step")]
+    #[type_name("armrl.v1.Step")]
     struct OldStep {
         payload: [u8; 264],
     }
@@ -305,7 +308,7 @@ mod tests {
         );
         let msg = err.to_string();
         assert!(
-            msg.contains("protocol v1") && msg.contains("armrl.v0.Step"),
+            msg.contains("protocol v2") && msg.contains("armrl.v1.Step"),
             "{msg}"
         );
     }

@@ -14,7 +14,7 @@ use iceoryx2::prelude::ZeroCopySend;
 pub mod ipc;
 
 /// Version of the message layouts below. Bump it with any layout change.
-pub const PROTOCOL_VERSION: u32 = 1;
+pub const PROTOCOL_VERSION: u32 = 2;
 
 /// Largest observation vector a [`Step`] can carry.
 pub const MAX_OBS_DIM: usize = 48;
@@ -63,6 +63,32 @@ pub fn service_name(run_id: &str, topic: Topic) -> String {
     format!("armrl/{run_id}/{}", topic.as_str())
 }
 
+/// The shape of a camera frame: `height × width × channels` bytes, row-major, channels
+/// last (RGB). All zero for tasks without a camera.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct FrameShape {
+    /// Pixels per row.
+    pub width: usize,
+    /// Rows.
+    pub height: usize,
+    /// Bytes per pixel (3 for RGB).
+    pub channels: usize,
+}
+
+impl FrameShape {
+    /// No camera.
+    pub const NONE: Self = Self {
+        width: 0,
+        height: 0,
+        channels: 0,
+    };
+
+    /// Bytes of one frame.
+    pub const fn bytes(&self) -> usize {
+        self.width * self.height * self.channels
+    }
+}
+
 /// The shapes an environment produces and consumes; fixed for a run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct EnvSpec {
@@ -70,6 +96,9 @@ pub struct EnvSpec {
     pub obs_dim: usize,
     /// Length of the action vector; every component lies in [-1, 1].
     pub action_dim: usize,
+    /// The camera frame each step carries beside the state vector ([`FrameShape::NONE`]
+    /// for state-only tasks).
+    pub frame: FrameShape,
 }
 
 /// What every role of a run is told at start, beside its own config section.
@@ -83,6 +112,8 @@ pub struct RunContext {
     pub spec: EnvSpec,
     /// Transitions per sampled batch.
     pub batch_size: usize,
+    /// Frames stacked per observation in a batch (1: the newest only).
+    pub frame_stack: usize,
     /// Hidden layer widths of the policy network (actors build the same network).
     pub policy_hidden: Vec<usize>,
 }
@@ -105,7 +136,7 @@ pub mod step_flags {
 /// observation travels and is stored once.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("armrl.v1.Step")]
+#[type_name("armrl.v2.Step")]
 pub struct Step {
     /// Episode counter of this actor, from 0.
     pub episode_id: u64,
@@ -174,10 +205,16 @@ impl Step {
     }
 }
 
+impl Default for Step {
+    fn default() -> Self {
+        Self::zeroed()
+    }
+}
+
 /// The learner's request for one batch of transitions.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("armrl.v1.SampleRequest")]
+#[type_name("armrl.v2.SampleRequest")]
 pub struct SampleRequest {
     /// Sequence number chosen by the learner; echoed in the [`BatchHeader`].
     pub seq: u64,
@@ -192,7 +229,7 @@ const _: () = assert!(size_of::<SampleRequest>() == 16);
 /// [`BatchLayout`].
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
-#[type_name("armrl.v1.BatchHeader")]
+#[type_name("armrl.v2.BatchHeader")]
 pub struct BatchHeader {
     /// The request's [`SampleRequest::seq`].
     pub seq: u64,
@@ -202,17 +239,23 @@ pub struct BatchHeader {
     pub obs_dim: u32,
     /// Action length.
     pub action_dim: u32,
-    /// Always 0.
-    pub reserved: u32,
+    /// Frames stacked per observation (1 without frames).
+    pub frame_stack: u32,
     /// Steps in replay when the batch was drawn.
     pub replay_size: u64,
     /// Steps inserted into replay so far.
     pub inserts_total: u64,
+    /// Bytes of one frame (0 without frames).
+    pub frame_bytes: u32,
+    /// Always 0.
+    pub reserved: u32,
 }
-const _: () = assert!(size_of::<BatchHeader>() == 40);
+const _: () = assert!(size_of::<BatchHeader>() == 48);
 
 /// The layout of a batch's flat `[f32]` payload: `obs[B×O] | action[B×A] | reward[B] |
-/// discount[B] | next_obs[B×O]`, row-major.
+/// discount[B] | next_obs[B×O]`, row-major; then, for visual tasks, the frames as bytes
+/// (see [`as_bytes_mut`]): `obs_frames[B×K×F] | next_frames[B×K×F]`, K stacked frames of F
+/// bytes per transition, oldest first, padded to whole f32s.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct BatchLayout {
     /// Transitions B.
@@ -221,12 +264,48 @@ pub struct BatchLayout {
     pub obs_dim: usize,
     /// Action length A.
     pub action_dim: usize,
+    /// Bytes F of one frame (0: no frames).
+    pub frame_bytes: usize,
+    /// Frames K stacked per observation (1: the newest only).
+    pub frame_stack: usize,
 }
 
 impl BatchLayout {
+    /// The layout a [`BatchHeader`] describes.
+    pub const fn of(h: &BatchHeader) -> Self {
+        Self {
+            batch_size: h.batch_size as usize,
+            obs_dim: h.obs_dim as usize,
+            action_dim: h.action_dim as usize,
+            frame_bytes: h.frame_bytes as usize,
+            frame_stack: h.frame_stack as usize,
+        }
+    }
+
+    /// A layout without frames.
+    pub const fn state(batch_size: usize, obs_dim: usize, action_dim: usize) -> Self {
+        Self {
+            batch_size,
+            obs_dim,
+            action_dim,
+            frame_bytes: 0,
+            frame_stack: 1,
+        }
+    }
+
+    /// f32 count of the state part (the five blocks of [`Self::ranges`]).
+    pub const fn state_len(&self) -> usize {
+        self.batch_size * (2 * self.obs_dim + self.action_dim + 2)
+    }
+
+    /// Bytes of one block of stacked frames (`obs_frames` or `next_frames`).
+    pub const fn frames_block_bytes(&self) -> usize {
+        self.batch_size * self.frame_stack * self.frame_bytes
+    }
+
     /// Total f32 count of the payload.
     pub const fn len(&self) -> usize {
-        self.batch_size * (2 * self.obs_dim + self.action_dim + 2)
+        self.state_len() + (2 * self.frames_block_bytes()).div_ceil(4)
     }
 
     /// Is the payload empty?
@@ -252,10 +331,24 @@ impl BatchLayout {
     }
 }
 
+/// The bytes of an f32 buffer, to carry frames inside an `[f32]` payload (every byte
+/// pattern is a valid f32 and u8 needs no alignment, so the view is sound both ways).
+pub fn as_bytes_mut(values: &mut [f32]) -> &mut [u8] {
+    // SAFETY: the pointer and length describe exactly the memory of `values`, which stays
+    // borrowed mutably for the returned lifetime; u8 has alignment 1 and no invalid values.
+    unsafe { std::slice::from_raw_parts_mut(values.as_mut_ptr().cast::<u8>(), size_of_val(values)) }
+}
+
+/// The bytes of an f32 buffer, read-only (see [`as_bytes_mut`]).
+pub fn as_bytes(values: &[f32]) -> &[u8] {
+    // SAFETY: as in `as_bytes_mut`, for a shared borrow.
+    unsafe { std::slice::from_raw_parts(values.as_ptr().cast::<u8>(), size_of_val(values)) }
+}
+
 /// Header of a weights message; the payload is the policy's parameters as flat `[f32]`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
-#[type_name("armrl.v1.WeightsHeader")]
+#[type_name("armrl.v2.WeightsHeader")]
 pub struct WeightsHeader {
     /// Monotonic version, from 1; an actor that has none acts with version 0.
     pub version: u64,
@@ -274,7 +367,7 @@ const _: () = assert!(size_of::<WeightsHeader>() == 32);
 /// Statistics of one finished episode.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("armrl.v1.EpisodeStats")]
+#[type_name("armrl.v2.EpisodeStats")]
 pub struct EpisodeStats {
     /// The actor's episode counter.
     pub episode_id: u64,
@@ -307,7 +400,7 @@ const _: () = assert!(size_of::<EpisodeStats>() == 56);
 /// Learner progress, published every few updates.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("armrl.v1.LearnerStats")]
+#[type_name("armrl.v2.LearnerStats")]
 pub struct LearnerStats {
     /// SAC updates done.
     pub updates: u64,
@@ -337,7 +430,7 @@ const _: () = assert!(size_of::<LearnerStats>() == 56);
 /// Replay's state as the actors and the supervisor need it; history 1, newest wins.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("armrl.v1.ReplayStatus")]
+#[type_name("armrl.v2.ReplayStatus")]
 pub struct ReplayStatus {
     /// Steps currently stored.
     pub size: u64,
@@ -406,11 +499,7 @@ mod tests {
 
     #[test]
     fn batch_layout_ranges_tile_the_payload() {
-        let l = BatchLayout {
-            batch_size: 4,
-            obs_dim: 3,
-            action_dim: 2,
-        };
+        let l = BatchLayout::state(4, 3, 2);
         let r = l.ranges();
         assert_eq!(r[0].start, 0);
         for w in r.windows(2) {
@@ -418,5 +507,15 @@ mod tests {
         }
         assert_eq!(r[4].end, l.len());
         assert_eq!(l.len(), 4 * (3 + 2 + 1 + 1 + 3));
+        // Frames follow the state part, as bytes rounded up to whole f32s.
+        let f = BatchLayout {
+            frame_bytes: 5,
+            frame_stack: 3,
+            ..l
+        };
+        assert_eq!(f.frames_block_bytes(), 4 * 3 * 5);
+        assert_eq!(f.len(), l.len() + (2 * 60usize).div_ceil(4));
+        let mut payload = vec![0.0f32; f.len()];
+        assert!(as_bytes_mut(&mut payload[f.state_len()..]).len() >= 2 * f.frames_block_bytes());
     }
 }

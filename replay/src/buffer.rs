@@ -7,6 +7,12 @@
 //! observation of `prev[j]`, and `a`, `r`, `discount`, `s'` are those of `j`. The set of valid
 //! transitions is kept dense (`items`, with each slot's position in it), so that uniform
 //! sampling is exact and insertion and FIFO removal are O(1).
+//!
+//! Visual tasks add one camera frame per step, kept in a byte ring beside the steps: each
+//! frame is stored once, and a stack of the last K frames of an observation is gathered by
+//! following the predecessor links when a batch is written (an index gather, no copies at
+//! insertion). A stack that reaches back past the start of its episode, or past the oldest
+//! step still stored, repeats the earliest frame it has.
 
 use armrl_proto::{MAX_ACTORS, Step};
 
@@ -50,6 +56,16 @@ pub enum InsertError {
         /// Sender.
         actor_id: u32,
     },
+    /// The step's frame has the wrong size.
+    #[error("step from actor {actor_id} carries a frame of {got} bytes, replay expects {expected}")]
+    Frame {
+        /// Sender.
+        actor_id: u32,
+        /// Bytes received.
+        got: usize,
+        /// Bytes of the run's frame shape.
+        expected: usize,
+    },
 }
 
 /// The ring of steps and the index of the transitions it holds.
@@ -57,6 +73,9 @@ pub struct StepRing {
     capacity: usize,
     obs_dim: usize,
     action_dim: usize,
+    frame_bytes: usize,
+    /// One frame per slot (empty for state-only tasks).
+    frames: Vec<u8>,
     /// Next slot to write; also the oldest slot once the ring is full.
     head: usize,
     len: usize,
@@ -79,8 +98,19 @@ pub struct StepRing {
 }
 
 impl StepRing {
-    /// A ring of `capacity` steps of the given shape; all memory is allocated here.
+    /// A ring of `capacity` steps of the given shape without frames; all memory is
+    /// allocated here.
     pub fn new(capacity: usize, obs_dim: usize, action_dim: usize) -> Self {
+        Self::with_frames(capacity, obs_dim, action_dim, 0)
+    }
+
+    /// A ring of `capacity` steps that each carry a frame of `frame_bytes` bytes.
+    pub fn with_frames(
+        capacity: usize,
+        obs_dim: usize,
+        action_dim: usize,
+        frame_bytes: usize,
+    ) -> Self {
         assert!(
             capacity >= 2 && capacity < NONE as usize,
             "capacity {capacity} out of range"
@@ -89,6 +119,8 @@ impl StepRing {
             capacity,
             obs_dim,
             action_dim,
+            frame_bytes,
+            frames: vec![0; capacity * frame_bytes],
             head: 0,
             len: 0,
             obs: vec![0.0; capacity * obs_dim],
@@ -134,6 +166,18 @@ impl StepRing {
         self.action_dim
     }
 
+    /// Bytes of one frame (0 without frames).
+    pub fn frame_bytes(&self) -> usize {
+        self.frame_bytes
+    }
+
+    /// Bytes of memory the ring holds (its preallocated arrays).
+    pub fn memory_bytes(&self) -> usize {
+        let f32s = self.obs.len() + self.action.len() + self.reward.len() + self.discount.len();
+        let u32s = self.prev.len() + self.next.len() + self.item_pos.len() + self.items.capacity();
+        self.frames.len() + 4 * (f32s + u32s) + self.open_tail.len() * (4 + 16)
+    }
+
     /// Checks a step without storing it.
     pub fn validate(&self, step: &Step) -> Result<(), InsertError> {
         if step.actor_id as usize >= MAX_ACTORS {
@@ -173,13 +217,28 @@ impl StepRing {
         Ok(())
     }
 
-    /// Stores a step, evicting the oldest one if the ring is full (FIFO removal).
+    /// Stores a step without a frame (state-only rings), evicting the oldest one if the
+    /// ring is full (FIFO removal).
     pub fn insert(&mut self, step: &Step) -> Result<(), InsertError> {
+        self.insert_with_frame(step, &[])
+    }
+
+    /// Stores a step and its frame, evicting the oldest step if the ring is full.
+    pub fn insert_with_frame(&mut self, step: &Step, frame: &[u8]) -> Result<(), InsertError> {
         self.validate(step)?;
+        if frame.len() != self.frame_bytes {
+            return Err(InsertError::Frame {
+                actor_id: step.actor_id,
+                got: frame.len(),
+                expected: self.frame_bytes,
+            });
+        }
         if self.len == self.capacity {
             self.evict_oldest();
         }
         let j = self.head;
+        let f = self.frame_bytes;
+        self.frames[j * f..(j + 1) * f].copy_from_slice(frame);
         let actor = step.actor_id as usize;
         let (o, a) = (self.obs_dim, self.action_dim);
         self.obs[j * o..(j + 1) * o].copy_from_slice(step.observation());
@@ -265,11 +324,36 @@ impl StepRing {
         batch.reward[row] = self.reward[j];
         batch.discount[row] = self.discount[j];
         batch.next_obs[row * o..(row + 1) * o].copy_from_slice(&self.obs[j * o..(j + 1) * o]);
+        if self.frame_bytes > 0 {
+            self.write_stack(i, row, &mut batch.obs_frames, batch.frame_stack);
+            self.write_stack(j, row, &mut batch.next_frames, batch.frame_stack);
+        }
+    }
+
+    /// Writes the `k` frames ending at `slot` (oldest first) into row `row` of `out`.
+    fn write_stack(&self, slot: usize, row: usize, out: &mut [u8], k: usize) {
+        let f = self.frame_bytes;
+        let base = row * k * f;
+        let mut s = slot;
+        for pos in (0..k).rev() {
+            out[base + pos * f..base + (pos + 1) * f]
+                .copy_from_slice(&self.frames[s * f..(s + 1) * f]);
+            let p = self.prev[s];
+            if p != NONE {
+                s = p as usize;
+            }
+        }
     }
 }
 
-/// Mutable views of the five blocks of a batch.
+/// Mutable views of the blocks of a batch.
 pub struct BatchView<'a> {
+    /// Stacked frames of s, B×K×F bytes (empty without frames).
+    pub obs_frames: &'a mut [u8],
+    /// Stacked frames of s', B×K×F bytes.
+    pub next_frames: &'a mut [u8],
+    /// Frames K per stack.
+    pub frame_stack: usize,
     /// s, B×O.
     pub obs: &'a mut [f32],
     /// a, B×A.
@@ -286,12 +370,20 @@ impl<'a> BatchView<'a> {
     /// Splits a flat payload into its blocks.
     pub fn split(payload: &'a mut [f32], layout: &armrl_proto::BatchLayout) -> Self {
         let [r_obs, r_act, r_rew, r_disc, r_next] = layout.ranges();
-        let (obs, rest) = payload[..layout.len()].split_at_mut(r_obs.end);
+        let (state, frames) = payload[..layout.len()].split_at_mut(layout.state_len());
+        let frames = armrl_proto::as_bytes_mut(frames);
+        let block = layout.frames_block_bytes();
+        let (obs_frames, rest) = frames.split_at_mut(block);
+        let next_frames = &mut rest[..block];
+        let (obs, rest) = state.split_at_mut(r_obs.end);
         let (action, rest) = rest.split_at_mut(r_act.len());
         let (reward, rest) = rest.split_at_mut(r_rew.len());
         let (discount, next_obs) = rest.split_at_mut(r_disc.len());
         debug_assert_eq!(next_obs.len(), r_next.len());
         Self {
+            obs_frames,
+            next_frames,
+            frame_stack: layout.frame_stack,
             obs,
             action,
             reward,
@@ -324,11 +416,7 @@ mod tests {
     }
 
     fn transitions(ring: &StepRing) -> Vec<(f32, f32)> {
-        let layout = BatchLayout {
-            batch_size: 1,
-            obs_dim: 2,
-            action_dim: 1,
-        };
+        let layout = BatchLayout::state(1, 2, 1);
         let mut v: Vec<_> = (0..ring.num_transitions())
             .map(|k| {
                 let mut buf = vec![0.0; layout.len()];
@@ -427,5 +515,60 @@ mod tests {
         s.obs_dim = 3;
         assert!(matches!(ring.insert(&s), Err(InsertError::Shape { .. })));
         assert_eq!(ring.len(), 0);
+    }
+
+    /// Step `t` of actor 0 with a 4-byte frame `[tag; 4]`.
+    fn framed(episode: u64, t: u32, tag: u8) -> (Step, [u8; 4]) {
+        (step(0, episode, t, false, f32::from(tag)), [tag; 4])
+    }
+
+    #[test]
+    fn frame_stacks_are_gathered_from_the_episode_and_repeat_its_first_frame() {
+        let mut ring = StepRing::with_frames(16, 2, 1, 4);
+        for t in 0..4u32 {
+            let (s, f) = framed(0, t, 10 + t as u8);
+            ring.insert_with_frame(&s, &f).unwrap();
+        }
+        let layout = BatchLayout {
+            frame_bytes: 4,
+            frame_stack: 3,
+            ..BatchLayout::state(1, 2, 1)
+        };
+        let mut rows = Vec::new();
+        for k in 0..ring.num_transitions() {
+            let mut buf = vec![0.0; layout.len()];
+            ring.write_transition(k, 0, &mut BatchView::split(&mut buf, &layout));
+            let bytes = armrl_proto::as_bytes(&buf[layout.state_len()..]);
+            let firsts = |block: &[u8]| [block[0], block[4], block[8]];
+            rows.push((firsts(&bytes[..12]), firsts(&bytes[12..24])));
+        }
+        rows.sort();
+        assert_eq!(
+            rows,
+            vec![
+                // s = step 0 (stack padded with it), s' = step 1.
+                ([10, 10, 10], [10, 10, 11]),
+                ([10, 10, 11], [10, 11, 12]),
+                ([10, 11, 12], [11, 12, 13]),
+            ]
+        );
+        // A frame of the wrong size is refused, naming both sizes.
+        let (s, _) = framed(0, 4, 0);
+        let e = ring.insert_with_frame(&s, &[0; 3]).unwrap_err().to_string();
+        assert!(e.contains('3') && e.contains('4'), "{e}");
+    }
+
+    #[test]
+    fn a_ring_of_camera_steps_costs_little_more_than_its_frames() {
+        // 160 × 90 RGB frames with the reacher's 21 state values and 7 actions.
+        let frame = 160 * 90 * 3;
+        let ring = StepRing::with_frames(1000, 21, 7, frame);
+        let raw = 1000 * frame;
+        let overhead = ring.memory_bytes() as f64 / raw as f64 - 1.0;
+        assert!(
+            overhead < 0.05,
+            "{:.1}% over the raw frames",
+            100.0 * overhead
+        );
     }
 }

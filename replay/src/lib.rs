@@ -34,6 +34,9 @@ pub struct Config {
     /// How long the service sleeps when a poll found nothing to do, in microseconds
     /// (default: `200`).
     pub idle_sleep_us: u64,
+    /// Camera frames stacked per observation in a sampled batch, gathered from each
+    /// step's predecessors in its episode (default: `1`; visual tasks only).
+    pub frame_stack: usize,
 }
 
 impl Default for Config {
@@ -45,6 +48,7 @@ impl Default for Config {
             error_buffer: 25_600.0,
             step_buffer: 1024,
             idle_sleep_us: 200,
+            frame_stack: 1,
         }
     }
 }

@@ -58,11 +58,7 @@ mod tests {
             ring.insert(&s).unwrap();
         }
         assert_eq!(ring.num_transitions(), 10);
-        let layout = BatchLayout {
-            batch_size: 1000,
-            obs_dim: 1,
-            action_dim: 1,
-        };
+        let layout = BatchLayout::state(1000, 1, 1);
         let mut payload = vec![0.0; layout.len()];
         let mut counts = [0usize; 10];
         let mut sampler = UniformSampler::new(7);
@@ -83,11 +79,7 @@ mod tests {
     #[test]
     fn an_empty_ring_yields_no_batch() {
         let ring = StepRing::new(4, 1, 1);
-        let layout = BatchLayout {
-            batch_size: 2,
-            obs_dim: 1,
-            action_dim: 1,
-        };
+        let layout = BatchLayout::state(2, 1, 1);
         let mut payload = vec![0.0; layout.len()];
         assert!(!UniformSampler::new(0).sample_into(&ring, &layout, &mut payload));
     }

@@ -88,9 +88,9 @@ pub fn run(
         .create()
         .map_err(|e| IpcError::port("publisher", "replay-status", e))?;
     let max_layout = BatchLayout {
-        batch_size: ctx.batch_size,
-        obs_dim: ctx.spec.obs_dim,
-        action_dim: ctx.spec.action_dim,
+        frame_bytes: ctx.spec.frame.bytes(),
+        frame_stack: ctx.frame_stack,
+        ..BatchLayout::state(ctx.batch_size, ctx.spec.obs_dim, ctx.spec.action_dim)
     };
     let server = sample_svc
         .server_builder()
@@ -99,7 +99,12 @@ pub fn run(
         .create()
         .map_err(|e| IpcError::port("server", "sample", e))?;
 
-    let mut ring = StepRing::new(config.capacity, ctx.spec.obs_dim, ctx.spec.action_dim);
+    let mut ring = StepRing::with_frames(
+        config.capacity,
+        ctx.spec.obs_dim,
+        ctx.spec.action_dim,
+        ctx.spec.frame.bytes(),
+    );
     let mut limiter = SampleToInsertRatio::new(config.rate_limiter());
     let mut sampler = UniformSampler::new(seed);
     let mut summary = ReplaySummary::default();
@@ -122,10 +127,11 @@ pub fn run(
                 break;
             };
             busy = true;
-            match ring.insert(&*sample) {
+            let step = *sample.user_header();
+            match ring.insert_with_frame(&step, sample.payload()) {
                 Ok(()) => {
                     limiter.on_insert();
-                    per_actor[sample.actor_id as usize] += 1;
+                    per_actor[step.actor_id as usize] += 1;
                 }
                 Err(e) => {
                     summary.rejected_total += 1;
@@ -135,7 +141,7 @@ pub fn run(
                     // A misshapen step from a valid actor id still counts as received, so the
                     // actor's wait for its acknowledgement ends.
                     if !matches!(e, InsertError::ActorId { .. }) {
-                        per_actor[sample.actor_id as usize] += 1;
+                        per_actor[step.actor_id as usize] += 1;
                     }
                 }
             }
@@ -175,9 +181,11 @@ pub fn run(
                 batch_size: n as u32,
                 obs_dim: layout.obs_dim as u32,
                 action_dim: layout.action_dim as u32,
-                reserved: 0,
+                frame_stack: layout.frame_stack as u32,
                 replay_size: ring.len() as u64,
                 inserts_total: limiter.inserts(),
+                frame_bytes: layout.frame_bytes as u32,
+                reserved: 0,
             };
             response.send().map_err(|e| port_err("send batch", e))?;
             summary.batches_served += 1;

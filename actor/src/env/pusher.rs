@@ -748,6 +748,7 @@ impl Env for Pusher {
         EnvSpec {
             obs_dim: self.obs.len(),
             action_dim: self.controller.action_dim(self.model.dof()),
+            frame: armrl_proto::FrameShape::NONE,
         }
     }
 

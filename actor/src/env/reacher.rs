@@ -618,6 +618,14 @@ impl Env for Reacher {
         EnvSpec {
             obs_dim: self.obs.len(),
             action_dim: self.model.dof(),
+            frame: match self.cfg.observation {
+                Observation::Image => armrl_proto::FrameShape {
+                    width: self.camera.width,
+                    height: self.camera.height,
+                    channels: 3,
+                },
+                Observation::State => armrl_proto::FrameShape::NONE,
+            },
         }
     }
 

@@ -186,6 +186,7 @@ pub fn peer(args: &PeerArgs) -> Result<()> {
             let publisher = svc
                 .publisher_builder()
                 .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+                .initial_max_slice_len(1)
                 .create()
                 .map_err(|e| anyhow::anyhow!("{e:?}"))?;
             publisher
@@ -193,8 +194,14 @@ pub fn peer(args: &PeerArgs) -> Result<()> {
                 .map_err(|e| anyhow::anyhow!("{e:?}"))?;
             wait_until(args.start_ns);
             for i in 0..args.count {
-                publisher
-                    .send_copy(step(args.id, i))
+                // As an actor of a state task sends: the step as header, no frame.
+                let mut sample = publisher
+                    .loan_slice_uninit(0)
+                    .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+                *sample.user_header_mut() = step(args.id, i);
+                sample
+                    .write_from_slice(&[])
+                    .send()
                     .map_err(|e| anyhow::anyhow!("{e:?}"))?;
                 if args.notify {
                     notifier.notify().map_err(|e| anyhow::anyhow!("{e:?}"))?;
@@ -369,7 +376,7 @@ fn run_iceoryx2(kind: Kind, count: u64, receiver: Receiver, tag: &str) -> Result
             while got < total {
                 let mut any = false;
                 while let Some(s) = sub.receive().map_err(|e| anyhow::anyhow!("{e:?}"))? {
-                    sink.state(&s);
+                    sink.state(s.user_header());
                     got += 1;
                     any = true;
                 }
