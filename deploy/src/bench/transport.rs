@@ -1,7 +1,7 @@
 //! `armrl bench transport`: steps per second and GB/s from 2 publisher processes into the
 //! replay side, for a state step (the real 264-byte [`Step`] into the real [`StepRing`]) and
-//! an image-sized step (a 43,200-byte 160×90 RGB frame with its step header, into a byte
-//! ring), beside two baselines measured in the same run: a loopback TCP stream of the same
+//! an image step (a 43,200-byte 160×90 RGB frame as the payload of its step message on the
+//! real steps service, into a byte ring), beside two baselines measured in the same run: a loopback TCP stream of the same
 //! messages, and a plain memory copy of the same bytes (the physical limit).
 //!
 //! iceoryx2 is measured with a polling receiver (drain, then yield) and with a sleeping one
@@ -124,23 +124,6 @@ const SHAPE: RunShape = RunShape {
     step_buffer: 256,
 };
 
-fn frame_service(
-    node: &Node<ipc::Ipc>,
-    name: &str,
-) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Ipc, FrameStep, ()>>
-{
-    let n: ServiceName = name.try_into().map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    node.service_builder(&n)
-        .publish_subscribe::<FrameStep>()
-        .max_publishers(4)
-        .max_subscribers(2)
-        .subscriber_max_buffer_size(SHAPE.step_buffer)
-        .subscriber_max_borrowed_samples(2)
-        .enable_safe_overflow(false)
-        .open_or_create()
-        .map_err(|e| anyhow::anyhow!("frame service: {e:?}"))
-}
-
 fn event_service(
     node: &Node<ipc::Ipc>,
     name: &str,
@@ -209,31 +192,30 @@ pub fn peer(args: &PeerArgs) -> Result<()> {
             }
         }
         Kind::Image => {
-            let svc = frame_service(&node, &format!("armrl/{}/frames", args.target))?;
+            // The real steps service, as an actor of the visual task sends: the step as the
+            // header and the env's frame copied into the loaned payload.
+            let svc = ipc::steps_service(&node, &format!("{}-img", args.target), &SHAPE)?;
             let publisher = svc
                 .publisher_builder()
                 .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+                .initial_max_slice_len(FRAME_BYTES)
                 .create()
                 .map_err(|e| anyhow::anyhow!("{e:?}"))?;
             publisher
                 .update_connections()
                 .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+            let mut frame = vec![0u8; FRAME_BYTES];
             wait_until(args.start_ns);
             for i in 0..args.count {
+                frame.fill((i % 251) as u8);
                 let mut sample = publisher
-                    .loan_uninit()
+                    .loan_slice_uninit(FRAME_BYTES)
                     .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-                let p = sample.payload_mut().as_mut_ptr();
-                // SAFETY: both fields are written in place (the 43 KB value never sits on the
-                // stack) before `assume_init`.
-                let sample = unsafe {
-                    std::ptr::addr_of_mut!((*p).step).write(step(args.id, i));
-                    std::ptr::addr_of_mut!((*p).frame)
-                        .cast::<u8>()
-                        .write_bytes((i % 251) as u8, FRAME_BYTES);
-                    sample.assume_init()
-                };
-                sample.send().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+                *sample.user_header_mut() = step(args.id, i);
+                sample
+                    .write_from_slice(&frame)
+                    .send()
+                    .map_err(|e| anyhow::anyhow!("{e:?}"))?;
                 if args.notify {
                     notifier.notify().map_err(|e| anyhow::anyhow!("{e:?}"))?;
                 }
@@ -386,7 +368,7 @@ fn run_iceoryx2(kind: Kind, count: u64, receiver: Receiver, tag: &str) -> Result
             }
         }
         Kind::Image => {
-            let svc = frame_service(&node, &format!("armrl/{tag}/frames"))?;
+            let svc = ipc::steps_service(&node, &format!("{tag}-img"), &SHAPE)?;
             let sub = svc
                 .subscriber_builder()
                 .buffer_size(SHAPE.step_buffer)
@@ -396,7 +378,7 @@ fn run_iceoryx2(kind: Kind, count: u64, receiver: Receiver, tag: &str) -> Result
             while got < total {
                 let mut any = false;
                 while let Some(s) = sub.receive().map_err(|e| anyhow::anyhow!("{e:?}"))? {
-                    sink.frame(&s.frame);
+                    sink.frame(s.payload());
                     got += 1;
                     any = true;
                 }
