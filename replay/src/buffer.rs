@@ -325,8 +325,8 @@ impl StepRing {
         batch.discount[row] = self.discount[j];
         batch.next_obs[row * o..(row + 1) * o].copy_from_slice(&self.obs[j * o..(j + 1) * o]);
         if self.frame_bytes > 0 {
-            self.write_stack(i, row, &mut batch.obs_frames, batch.frame_stack);
-            self.write_stack(j, row, &mut batch.next_frames, batch.frame_stack);
+            self.write_stack(i, row, batch.obs_frames, batch.frame_stack);
+            self.write_stack(j, row, batch.next_frames, batch.frame_stack);
         }
     }
 

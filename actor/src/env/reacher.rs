@@ -630,7 +630,7 @@ impl Env for Reacher {
     }
 
     fn reset(&mut self, seed: u64) -> TimeStep<'_> {
-        let mut rng = ChaCha8Rng::seed_from_u64(mix_seed(seed ^ 0x7265_6163_6865_72));
+        let mut rng = ChaCha8Rng::seed_from_u64(mix_seed(seed ^ 0x0072_6561_6368_6572));
         let (lo, hi) = (self.cfg.target_region_min_m, self.cfg.target_region_max_m);
         let x = if lo[0] < hi[0] {
             rng.random_range(lo[0]..hi[0])

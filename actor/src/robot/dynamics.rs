@@ -92,7 +92,10 @@ impl Dynamics {
 
         let tip = origin;
         // Lump every link into the revolute joint nearest above it.
-        let mut parts: Vec<Vec<(f64, Vector3<f64>, Matrix3<f64>)>> = vec![Vec::new(); links.len()];
+        // Per moving body: (mass, centre of mass, inertia about the link frame's axes) of
+        // each link lumped into it.
+        type Part = (f64, Vector3<f64>, Matrix3<f64>);
+        let mut parts: Vec<Vec<Part>> = vec![Vec::new(); links.len()];
         for l in &robot.links {
             let inertial = &l.inertial;
             if inertial.mass.value == 0.0 {
