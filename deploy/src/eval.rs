@@ -57,7 +57,9 @@ pub fn run(args: &EvalArgs) -> Result<i32> {
         .ok();
     anyhow::ensure!(args.episodes > 0, "--episodes must be at least 1");
     let run_dir = RunDir(args.run_dir.clone());
-    let (mut exp, info) = run_dir.read()?;
+    // Evaluation reads the config and a checkpoint and runs the env in this process: the
+    // message protocol of the run does not matter.
+    let (mut exp, info) = run_dir.read_any_protocol()?;
     let trained_ik = exp.env.pusher.ik;
     let ee = exp.env.task == armrl_actor::Task::Pusher && exp.env.pusher.control.is_end_effector();
     if let Some(ik) = args.ik {

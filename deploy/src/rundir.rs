@@ -76,13 +76,10 @@ impl RunDir {
         write_json(&self.info(), info)
     }
 
-    /// Reads what a role needs.
+    /// Reads what a role needs; refuses a run of another protocol version (its roles could
+    /// not talk to this binary's).
     pub fn read(&self) -> Result<(Experiment, RunInfo)> {
-        let exp = Experiment::load(&self.config()).map_err(anyhow::Error::from)?;
-        let text = std::fs::read_to_string(self.info())
-            .with_context(|| format!("cannot read {}", self.info().display()))?;
-        let info: RunInfo = serde_json::from_str(&text)
-            .with_context(|| format!("{} is not a run description", self.info().display()))?;
+        let (exp, info) = self.read_any_protocol()?;
         if info.protocol_version != armrl_proto::PROTOCOL_VERSION {
             anyhow::bail!(
                 "run {} was started by armrl protocol v{}, this binary speaks v{}",
@@ -91,6 +88,17 @@ impl RunDir {
                 armrl_proto::PROTOCOL_VERSION
             );
         }
+        Ok((exp, info))
+    }
+
+    /// Reads the experiment and the run facts whatever protocol started the run: what
+    /// commands that use no shared memory (evaluation) need.
+    pub fn read_any_protocol(&self) -> Result<(Experiment, RunInfo)> {
+        let exp = Experiment::load(&self.config()).map_err(anyhow::Error::from)?;
+        let text = std::fs::read_to_string(self.info())
+            .with_context(|| format!("cannot read {}", self.info().display()))?;
+        let info: RunInfo = serde_json::from_str(&text)
+            .with_context(|| format!("{} is not a run description", self.info().display()))?;
         Ok((exp, info))
     }
 }
