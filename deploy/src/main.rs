@@ -60,8 +60,9 @@ enum Cmd {
         /// Experiment file (YAML).
         experiment: PathBuf,
     },
-    /// Evaluate a run's policy (deterministic) on fresh episodes: final object-goal distance
-    /// (median, p90) and success within 1 and 2 cm; also written as JSON into the run.
+    /// Evaluate a run's policy (deterministic) on fresh episodes: the task's final distance
+    /// (object to goal, or end-effector to target; median, p90), success within 1 and 2 cm,
+    /// joint-limit, singularity and safety-box figures; also written as JSON into the run.
     Eval {
         /// Run directory created by `armrl train`.
         run_dir: PathBuf,
