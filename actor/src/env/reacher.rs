@@ -306,8 +306,14 @@ pub struct Reacher {
     outside: bool,
     box_exits: u32,
     steps_outside: u32,
+    joint_limit_steps: u32,
+    near_singular_steps: u32,
     last_target_reward: f32,
 }
+
+/// A joint within this of a position limit counts as at the limit in the metrics, rad (as
+/// the pusher's default `ik_limit_margin_rad`).
+const LIMIT_MARGIN_RAD: f32 = 0.05;
 
 impl Reacher {
     /// Builds the task (loads the robot, solves the start configuration).
@@ -399,6 +405,8 @@ impl Reacher {
             outside: false,
             box_exits: 0,
             steps_outside: 0,
+            joint_limit_steps: 0,
+            near_singular_steps: 0,
             last_target_reward: 0.0,
         };
         env.reset(0);
@@ -655,6 +663,8 @@ impl Env for Reacher {
         self.outside = false;
         self.box_exits = 0;
         self.steps_outside = 0;
+        self.joint_limit_steps = 0;
+        self.near_singular_steps = 0;
         self.observe();
         TimeStep {
             step_type: StepType::First,
@@ -707,6 +717,19 @@ impl Env for Reacher {
         }
         self.t += 1;
         self.observe();
+        // The same joint-limit and near-singular counts as the pusher's.
+        if self
+            .q
+            .iter()
+            .zip(&self.model.joints)
+            .any(|(q, j)| *q < j.lower + LIMIT_MARGIN_RAD || *q > j.upper - LIMIT_MARGIN_RAD)
+        {
+            self.joint_limit_steps += 1;
+        }
+        let (jac, _) = self.model.chain.jacobian(&self.q);
+        if jac.svd(false, false).singular_values.min() < crate::env::pusher::NEAR_SINGULAR_SIGMA {
+            self.near_singular_steps += 1;
+        }
         let r_torque: f32 = policy.iter().map(|t| (t * t) as f32).sum();
         let reward = self.cfg.reward_target_weight * self.last_target_reward
             - self.cfg.reward_torque_weight * r_torque;
@@ -725,8 +748,8 @@ impl Env for Reacher {
     fn metrics(&self) -> EpisodeMetrics {
         EpisodeMetrics {
             object_goal_distance_m: (self.ee_position() - self.target).norm(),
-            joint_limit_steps: 0,
-            near_singular_steps: 0,
+            joint_limit_steps: self.joint_limit_steps,
+            near_singular_steps: self.near_singular_steps,
             steps: self.t,
             box_exits: self.box_exits,
         }
