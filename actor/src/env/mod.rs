@@ -7,7 +7,39 @@ pub mod probe;
 pub mod pusher;
 pub mod reacher;
 
+use crate::robot::RobotModel;
 use armrl_proto::EnvSpec;
+
+/// Below this smallest singular value of the end-effector Jacobian a configuration counts as
+/// near-singular in the metrics.
+pub const NEAR_SINGULAR_SIGMA: f32 = 0.02;
+
+/// An episode's counts of steps that ended with a joint within a margin of a position
+/// limit, or near a singular configuration: the metrics every arm task reports.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct LimitCounts {
+    /// Steps with some joint within the margin of a limit.
+    pub joint_limit_steps: u32,
+    /// Steps with the Jacobian's smallest singular value below [`NEAR_SINGULAR_SIGMA`].
+    pub near_singular_steps: u32,
+}
+
+impl LimitCounts {
+    /// Counts joint positions `q` of `model`, a joint counting as at a limit within
+    /// `margin_rad` of it.
+    pub fn count(&mut self, model: &RobotModel, q: &[f32], margin_rad: f32) {
+        if q.iter()
+            .zip(&model.joints)
+            .any(|(q, j)| *q < j.lower + margin_rad || *q > j.upper - margin_rad)
+        {
+            self.joint_limit_steps += 1;
+        }
+        let (jac, _) = model.chain.jacobian(q);
+        if jac.svd(false, false).singular_values.min() < NEAR_SINGULAR_SIGMA {
+            self.near_singular_steps += 1;
+        }
+    }
+}
 
 /// Where a time step is in its episode.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

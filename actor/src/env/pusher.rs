@@ -9,7 +9,7 @@
 
 use crate::control::qp_ik::QpIk;
 use crate::control::{Controller, EePosition, EeVelocity, JointPosition, JointVelocity};
-use crate::env::{Env, EpisodeMetrics, StepType, TimeStep};
+use crate::env::{Env, EpisodeMetrics, LimitCounts, StepType, TimeStep};
 use crate::robot::{RobotError, RobotInstance, RobotModel};
 use armrl_proto::EnvSpec;
 use rand::{Rng, SeedableRng};
@@ -362,12 +362,10 @@ pub struct Pusher {
     t: u32,
     obs: Vec<f32>,
     q: Vec<f32>,
-    joint_limit_steps: u32,
-    near_singular_steps: u32,
+    limits: LimitCounts,
 }
 
-/// Below this smallest singular value of the Jacobian a configuration counts as near-singular.
-pub const NEAR_SINGULAR_SIGMA: f32 = 0.02;
+pub use crate::env::NEAR_SINGULAR_SIGMA;
 
 impl Pusher {
     /// Builds the task (loads the robot, solves the start configuration).
@@ -437,8 +435,7 @@ impl Pusher {
             controller,
             q_start,
             t: 0,
-            joint_limit_steps: 0,
-            near_singular_steps: 0,
+            limits: LimitCounts::default(),
         };
         env.reset(0);
         Ok(env)
@@ -652,24 +649,6 @@ pub fn rolling_resistance_torque(
 }
 
 impl Pusher {
-    /// Counts this step toward the joint-limit and near-singular metrics.
-    fn count_limits(&mut self) {
-        let m = self.cfg.ik_limit_margin_rad;
-        if self
-            .q
-            .iter()
-            .zip(&self.model.joints)
-            .any(|(q, j)| *q < j.lower + m || *q > j.upper - m)
-        {
-            self.joint_limit_steps += 1;
-        }
-        let (jac, _) = self.model.chain.jacobian(&self.q);
-        let sigma_min = jac.svd(false, false).singular_values.min();
-        if sigma_min < NEAR_SINGULAR_SIGMA {
-            self.near_singular_steps += 1;
-        }
-    }
-
     /// Applies the emulated rolling resistance for the next physics step (sphere only).
     fn apply_rolling_resistance(&mut self) {
         if self.cfg.object != ObjectKind::Sphere {
@@ -765,8 +744,7 @@ impl Env for Pusher {
         self.controller
             .hold(&self.q_start, &self.robot, &self.model, &mut self.world);
         self.t = 0;
-        self.joint_limit_steps = 0;
-        self.near_singular_steps = 0;
+        self.limits = LimitCounts::default();
         self.observe();
         TimeStep {
             step_type: StepType::First,
@@ -785,7 +763,8 @@ impl Env for Pusher {
         }
         self.t += 1;
         self.observe();
-        self.count_limits();
+        self.limits
+            .count(&self.model, &self.q, self.cfg.ik_limit_margin_rad);
         let reward = self.reward();
         TimeStep {
             step_type: if self.t >= self.cfg.episode_steps {
@@ -802,8 +781,8 @@ impl Env for Pusher {
     fn metrics(&self) -> EpisodeMetrics {
         EpisodeMetrics {
             object_goal_distance_m: (self.object_position() - self.goal_position()).length(),
-            joint_limit_steps: self.joint_limit_steps,
-            near_singular_steps: self.near_singular_steps,
+            joint_limit_steps: self.limits.joint_limit_steps,
+            near_singular_steps: self.limits.near_singular_steps,
             steps: self.t,
             box_exits: 0,
         }

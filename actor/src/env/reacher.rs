@@ -23,7 +23,7 @@
 use crate::camera::{self, Camera, Object, Shape, Table};
 use crate::control::safety::{SafetyFilter, SafetyMode, SafetyStats};
 use crate::env::pusher::{InvalidValue, mix_seed};
-use crate::env::{Env, EpisodeMetrics, StepType, TimeStep};
+use crate::env::{Env, EpisodeMetrics, LimitCounts, StepType, TimeStep};
 use crate::robot::{Builtin, RobotError, RobotInstance, RobotModel, panda, to_nalgebra};
 use armrl_proto::EnvSpec;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
@@ -306,8 +306,7 @@ pub struct Reacher {
     outside: bool,
     box_exits: u32,
     steps_outside: u32,
-    joint_limit_steps: u32,
-    near_singular_steps: u32,
+    limits: LimitCounts,
     last_target_reward: f32,
 }
 
@@ -405,8 +404,7 @@ impl Reacher {
             outside: false,
             box_exits: 0,
             steps_outside: 0,
-            joint_limit_steps: 0,
-            near_singular_steps: 0,
+            limits: LimitCounts::default(),
             last_target_reward: 0.0,
         };
         env.reset(0);
@@ -663,8 +661,7 @@ impl Env for Reacher {
         self.outside = false;
         self.box_exits = 0;
         self.steps_outside = 0;
-        self.joint_limit_steps = 0;
-        self.near_singular_steps = 0;
+        self.limits = LimitCounts::default();
         self.observe();
         TimeStep {
             step_type: StepType::First,
@@ -717,19 +714,7 @@ impl Env for Reacher {
         }
         self.t += 1;
         self.observe();
-        // The same joint-limit and near-singular counts as the pusher's.
-        if self
-            .q
-            .iter()
-            .zip(&self.model.joints)
-            .any(|(q, j)| *q < j.lower + LIMIT_MARGIN_RAD || *q > j.upper - LIMIT_MARGIN_RAD)
-        {
-            self.joint_limit_steps += 1;
-        }
-        let (jac, _) = self.model.chain.jacobian(&self.q);
-        if jac.svd(false, false).singular_values.min() < crate::env::pusher::NEAR_SINGULAR_SIGMA {
-            self.near_singular_steps += 1;
-        }
+        self.limits.count(&self.model, &self.q, LIMIT_MARGIN_RAD);
         let r_torque: f32 = policy.iter().map(|t| (t * t) as f32).sum();
         let reward = self.cfg.reward_target_weight * self.last_target_reward
             - self.cfg.reward_torque_weight * r_torque;
@@ -748,8 +733,8 @@ impl Env for Reacher {
     fn metrics(&self) -> EpisodeMetrics {
         EpisodeMetrics {
             object_goal_distance_m: (self.ee_position() - self.target).norm(),
-            joint_limit_steps: self.joint_limit_steps,
-            near_singular_steps: self.near_singular_steps,
+            joint_limit_steps: self.limits.joint_limit_steps,
+            near_singular_steps: self.limits.near_singular_steps,
             steps: self.t,
             box_exits: self.box_exits,
         }
