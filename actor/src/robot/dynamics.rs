@@ -37,7 +37,8 @@ pub struct Dynamics {
     pub tip: Isometry3<f64>,
 }
 
-fn isometry(origin: &urdf_rs::Pose) -> Isometry3<f64> {
+/// A URDF `<origin>`: translation, then fixed-axis roll about x, pitch about y, yaw about z.
+pub(crate) fn urdf_isometry(origin: &urdf_rs::Pose) -> Isometry3<f64> {
     let [x, y, z] = *origin.xyz;
     let [r, p, yaw] = *origin.rpy;
     Isometry3::from_parts(
@@ -73,7 +74,7 @@ impl Dynamics {
         let mut links = Vec::new();
         let mut origin = Isometry3::identity();
         for j in &chain {
-            origin *= isometry(&j.origin);
+            origin *= urdf_isometry(&j.origin);
             if is_revolute(j) {
                 let [x, y, z] = *j.axis.xyz;
                 let axis = Unit::try_new(Vector3::new(x, y, z), 1e-12)
@@ -117,7 +118,7 @@ impl Dynamics {
                 if is_revolute(j) {
                     break Some(j);
                 }
-                pose = isometry(&j.origin) * pose;
+                pose = urdf_isometry(&j.origin) * pose;
                 cur = j.parent.link.clone();
             };
             let Some(owner) = owner else {

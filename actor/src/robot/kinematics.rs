@@ -2,7 +2,7 @@
 //! geometric Jacobian of the end-effector, independent of the simulator (so controllers and
 //! tests can check one against the other).
 
-use nalgebra::{Isometry3, Matrix6xX, Point3, Translation3, Unit, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Matrix6xX, Point3, Unit, UnitQuaternion, Vector3};
 
 /// One joint of the chain from the base link to the end-effector link.
 #[derive(Debug, Clone)]
@@ -22,14 +22,9 @@ pub struct Chain {
     pub joints: Vec<ChainJoint>,
 }
 
+/// A URDF `<origin>` as an f32 isometry (computed in f64, then rounded once).
 fn isometry(origin: &urdf_rs::Pose) -> Isometry3<f32> {
-    let [x, y, z] = *origin.xyz;
-    let [r, p, yaw] = *origin.rpy;
-    Isometry3::from_parts(
-        Translation3::new(x as f32, y as f32, z as f32),
-        // URDF rpy: fixed-axis roll about x, then pitch about y, then yaw about z.
-        UnitQuaternion::from_euler_angles(r as f32, p as f32, yaw as f32),
-    )
+    super::dynamics::urdf_isometry(origin).cast::<f32>()
 }
 
 impl Chain {
