@@ -53,6 +53,16 @@ pub fn train(experiment: &Path, runs: &Path) -> Output {
         .expect("armrl runs")
 }
 
+/// Runs `armrl eval <run_dir> <args…>` to completion.
+pub fn eval(run_dir: &Path, args: &[&str]) -> Output {
+    Command::new(armrl_bin())
+        .arg("eval")
+        .arg(run_dir)
+        .args(args)
+        .output()
+        .expect("armrl runs")
+}
+
 /// The single run directory below `runs/<experiment>/`.
 pub fn only_run_dir(runs: &Path, experiment: &str) -> PathBuf {
     let dir = runs.join(experiment);

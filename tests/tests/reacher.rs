@@ -2,8 +2,7 @@
 //! actor processes stepping the Panda in rapier and rendering its wrist camera for the
 //! reward, replay, the burn learner — and its evaluation.
 
-use armrl_tests::{only_run_dir, read_json, scratch, stderr, train, workspace};
-use std::process::Command;
+use armrl_tests::{eval, only_run_dir, read_json, scratch, stderr, train, workspace};
 
 #[test]
 fn a_reacher_run_trains_evaluates_and_reports_its_safety_box() {
@@ -41,12 +40,7 @@ fn a_reacher_run_trains_evaluates_and_reports_its_safety_box() {
         assert!(g.is_finite() && g < 50.0, "{r:?}");
     }
 
-    let eval = Command::new(armrl_tests::armrl_bin())
-        .arg("eval")
-        .arg(&dir)
-        .args(["--episodes", "2"])
-        .output()
-        .unwrap();
+    let eval = eval(&dir, &["--episodes", "2"]);
     assert!(eval.status.success(), "{}", stderr(&eval));
     let text = String::from_utf8_lossy(&eval.stdout);
     assert!(text.contains("end-effector to target"), "{text}");

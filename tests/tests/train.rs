@@ -99,12 +99,7 @@ fn smoke_run_loses_nothing_keeps_the_ratio_and_delivers_weights() {
     assert!(check.status.success(), "{}", stderr(&check));
 
     // The newest checkpoint evaluates on fresh episodes and the report is written.
-    let eval = Command::new(armrl_tests::armrl_bin())
-        .arg("eval")
-        .arg(&dir)
-        .args(["--episodes", "2"])
-        .output()
-        .unwrap();
+    let eval = armrl_tests::eval(&dir, &["--episodes", "2"]);
     assert!(eval.status.success(), "{}", stderr(&eval));
     let stem = ckpt.file_stem().unwrap().to_str().unwrap();
     let report = read_json(&dir.join(format!("eval-{stem}.json")));
@@ -114,12 +109,7 @@ fn smoke_run_loses_nothing_keeps_the_ratio_and_delivers_weights() {
     assert!(median.is_finite() && median >= 0.0, "{report}");
     // Another inverse kinematics is for end-effector policies only: a joint velocity run
     // says so.
-    let ik = Command::new(armrl_tests::armrl_bin())
-        .arg("eval")
-        .arg(&dir)
-        .args(["--episodes", "1", "--ik", "qp"])
-        .output()
-        .unwrap();
+    let ik = armrl_tests::eval(&dir, &["--episodes", "1", "--ik", "qp"]);
     assert_eq!(ik.status.code(), Some(1), "{}", stderr(&ik));
     assert!(
         stderr(&ik).contains("--ik applies to the pusher's end-effector control only"),
