@@ -161,6 +161,9 @@ pub enum ActorError {
         /// Bytes of the spec's frame shape.
         expected: usize,
     },
+    /// The policy network cannot be built for the run's shapes.
+    #[error("actor: {0}")]
+    Network(#[from] armrl_learner::network::ShapeError),
     /// The environment's shapes exceed what a step message carries.
     #[error(
         "actor: observation {obs_dim} / action {action_dim} exceed the protocol's {MAX_OBS_DIM} / {MAX_ACTION_DIM}"
@@ -202,6 +205,47 @@ pub struct ActorSummary {
     pub mean_return: f64,
 }
 
+/// The last K frames of an episode, oldest first, as the policy reads them — the same
+/// stack replay gathers for the step (an episode's first frame repeated until K exist).
+#[derive(Debug)]
+pub struct FrameStack {
+    bytes: Vec<u8>,
+    frame: usize,
+}
+
+impl FrameStack {
+    /// Room for `k` frames of `frame_bytes` (0: a task without frames).
+    pub fn new(frame_bytes: usize, k: usize) -> Self {
+        Self {
+            bytes: vec![0; frame_bytes * k],
+            frame: frame_bytes,
+        }
+    }
+
+    /// Starts an episode: every slot holds its first frame.
+    pub fn reset(&mut self, first: &[u8]) {
+        if self.frame > 0 {
+            for slot in self.bytes.chunks_exact_mut(self.frame) {
+                slot.copy_from_slice(first);
+            }
+        }
+    }
+
+    /// The newest frame in, the oldest out.
+    pub fn push(&mut self, frame: &[u8]) {
+        let n = self.bytes.len();
+        if self.frame > 0 {
+            self.bytes.copy_within(self.frame.., 0);
+            self.bytes[n - self.frame..].copy_from_slice(frame);
+        }
+    }
+
+    /// The stack, oldest frame first.
+    pub fn as_slice(&self) -> &[u8] {
+        &self.bytes
+    }
+}
+
 fn gaussian(rng: &mut ChaCha8Rng) -> f32 {
     // Box–Muller; u1 in (0, 1] keeps the log finite.
     let u1: f32 = 1.0 - rng.random::<f32>();
@@ -234,7 +278,18 @@ pub fn run(
             action_dim: spec.action_dim,
         });
     }
-    let mut policy = PolicyInference::new(spec.obs_dim, &ctx.policy_hidden, spec.action_dim);
+    let shape = armrl_learner::network::PolicyShape::of_run(ctx)?;
+    let mut policy = PolicyInference::new(&shape)?;
+    // The policy reads frames only if it has an encoder (a state policy of a task that
+    // renders anyway ignores them).
+    let mut frames = FrameStack::new(
+        if shape.conv.is_some() {
+            shape.frame.bytes()
+        } else {
+            0
+        },
+        shape.frame_stack,
+    );
 
     let node = ipc::node(&format!("armrl-actor-{actor_id}-{}", ctx.run_id))?;
     let steps_svc = ipc::steps_service(&node, &ctx.run_id, &ctx.shape)?;
@@ -348,6 +403,7 @@ pub fn run(
         let mut obs = ts.observation.to_vec();
         check_frame(env.image(), frame_bytes)?;
         publish(&step, env.image().unwrap_or(&[]), &mut summary)?;
+        frames.reset(env.image().unwrap_or(&[]));
         credit -= 1;
         let (mut ep_return, mut ep_len, mut random_steps) = (0.0f64, 0u32, 0u32);
         let (mut cycle_sum, mut cycle_max) = (0.0f64, 0.0f64);
@@ -405,7 +461,7 @@ pub fn run(
             let cycle = Instant::now();
             let use_policy = weights_version > 0 && summary.env_steps >= random_budget;
             if use_policy {
-                policy.distribution(&obs, &mut mean, &mut log_std);
+                policy.distribution(&obs, frames.as_slice(), &mut mean, &mut log_std);
                 for ((a, m), s) in action.iter_mut().zip(&mean).zip(&log_std) {
                     *a = (m + s.exp() * gaussian(&mut rng)).tanh();
                 }
@@ -443,6 +499,7 @@ pub fn run(
             step.observation[..spec.obs_dim].copy_from_slice(ts.observation);
             obs.copy_from_slice(ts.observation);
             publish(&step, env.image().unwrap_or(&[]), &mut summary)?;
+            frames.push(env.image().unwrap_or(&[]));
             credit -= 1;
 
             let dt = cycle.elapsed().as_secs_f64() * 1e6;
@@ -514,4 +571,26 @@ pub fn run(
         std::thread::sleep(Duration::from_millis(2));
     }
     Ok(summary)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_frame_stack_repeats_the_first_frame_then_slides_oldest_first() {
+        let mut s = FrameStack::new(2, 3);
+        s.reset(&[1, 1]);
+        assert_eq!(s.as_slice(), [1, 1, 1, 1, 1, 1]);
+        s.push(&[2, 2]);
+        assert_eq!(s.as_slice(), [1, 1, 1, 1, 2, 2]);
+        s.push(&[3, 3]);
+        s.push(&[4, 4]);
+        assert_eq!(s.as_slice(), [2, 2, 3, 3, 4, 4]);
+        // Without frames it holds nothing.
+        let mut none = FrameStack::new(0, 3);
+        none.reset(&[]);
+        none.push(&[]);
+        assert!(none.as_slice().is_empty());
+    }
 }

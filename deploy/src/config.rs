@@ -239,6 +239,37 @@ impl Experiment {
                 "must be a finite number or null".into(),
             );
         }
+        let e = &l.encoder;
+        if e.channels == 0 || e.channels > 1024 {
+            return fail(
+                "learner.encoder.channels",
+                format!("{} is out of range 1..=1024", e.channels),
+            );
+        }
+        if e.kernel == 0 || e.kernel > 15 {
+            return fail(
+                "learner.encoder.kernel",
+                format!("{} is out of range 1..=15", e.kernel),
+            );
+        }
+        if e.strides.is_empty()
+            || e.strides.len() > 16
+            || e.strides.iter().any(|&s| s == 0 || s > 8)
+        {
+            return fail(
+                "learner.encoder.strides",
+                format!("{:?} must list 1 to 16 strides in 1..=8", e.strides),
+            );
+        }
+        if e.tau.is_some_and(|t| !(t > 0.0 && t <= 1.0)) {
+            return fail(
+                "learner.encoder.tau",
+                format!(
+                    "{:?} is out of range (0, 1] (or null for learner.tau)",
+                    e.tau
+                ),
+            );
+        }
         if l.threads == 0 || l.threads > 256 {
             return fail(
                 "learner.threads",
@@ -327,10 +358,30 @@ impl Experiment {
         if self.env.task == armrl_actor::Task::Reacher
             && self.env.reacher.observation == armrl_actor::env::reacher::Observation::Image
         {
-            return fail(
-                "env.reacher.observation",
-                "image: the image path through replay and the conv-encoder learner are not in this version yet; use `observation: state`".into(),
+            // The encoder must leave pixels of the image the reacher renders.
+            let r = &self.env.reacher;
+            let shape = armrl_learner::network::EncoderShape::new(
+                &l.encoder.conv(),
+                armrl_proto::FrameShape {
+                    width: r.image_width as usize,
+                    height: r.image_height as usize,
+                    channels: 3,
+                },
+                self.replay.frame_stack,
             );
+            if shape.output_size().is_none() {
+                return fail(
+                    "learner.encoder.strides",
+                    format!(
+                        "{:?} with {}x{} kernels leave no pixels of the {}x{} image (env.reacher.image_width/image_height); use fewer layers, smaller strides or a larger image",
+                        l.encoder.strides,
+                        l.encoder.kernel,
+                        l.encoder.kernel,
+                        r.image_width,
+                        r.image_height
+                    ),
+                );
+            }
         }
 
         let s = &self.supervisor;

@@ -6,7 +6,8 @@ use crate::rundir::{RunDir, write_json};
 use anyhow::{Context, Result};
 use armrl_actor::env::StepType;
 use armrl_actor::env::pusher::{IkMethod, mix_seed};
-use armrl_learner::network::PolicyInference;
+use armrl_actor::runner::FrameStack;
+use armrl_learner::network::{PolicyInference, PolicyShape};
 use std::path::{Path, PathBuf};
 
 /// Options of `armrl eval`.
@@ -87,11 +88,17 @@ pub fn run(args: &EvalArgs) -> Result<i32> {
         Some(p) => p.clone(),
         None => newest_checkpoint(&run_dir.0)?,
     };
-    let hidden = &exp.learner.hidden;
-    let flat = armrl_learner::load_policy_checkpoint(&ckpt, info.obs_dim, hidden, info.action_dim)?;
-    let mut policy = PolicyInference::new(info.obs_dim, hidden, info.action_dim);
+    let shape = PolicyShape::of_run(&crate::rundir::context(&exp, &info))?;
+    let flat = armrl_learner::load_policy_checkpoint(&ckpt, &shape)?;
+    let mut policy = PolicyInference::new(&shape)?;
     policy.load_flat(&flat)?;
     let mut env = armrl_actor::make_env(&exp.env).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let stacked = if shape.conv.is_some() {
+        shape.frame.bytes()
+    } else {
+        0
+    };
+    let mut frames = FrameStack::new(stacked, shape.frame_stack);
 
     let (mut mean, mut log_std) = (vec![0.0; info.action_dim], vec![0.0; info.action_dim]);
     let mut action = vec![0.0; info.action_dim];
@@ -104,16 +111,19 @@ pub fn run(args: &EvalArgs) -> Result<i32> {
             .reset(mix_seed(0xe7a1_0000_0000 + ep))
             .observation
             .to_vec();
+        frames.reset(env.image().unwrap_or(&[]));
         let mut ret = 0.0f64;
         loop {
-            policy.distribution(&obs, &mut mean, &mut log_std);
+            policy.distribution(&obs, frames.as_slice(), &mut mean, &mut log_std);
             for (a, m) in action.iter_mut().zip(&mean) {
                 *a = m.tanh();
             }
             let ts = env.step(&action);
             ret += f64::from(ts.reward);
             obs.copy_from_slice(ts.observation);
-            if ts.step_type == StepType::Last {
+            let last = ts.step_type == StepType::Last;
+            frames.push(env.image().unwrap_or(&[]));
+            if last {
                 break;
             }
         }

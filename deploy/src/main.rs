@@ -173,27 +173,49 @@ enum BenchCmd {
         #[arg(long)]
         notify: bool,
     },
-    /// SAC updates per second of the learner (state task), as a fraction of the FP32 peak
-    /// measured in the same run, and beside PyTorch with --torch.
+    /// SAC updates per second of the learner, as a fraction of the FP32 peak measured in the
+    /// same run, and beside PyTorch with --torch (same shapes as its reference script).
     Sac {
+        /// `state` (the pusher's features) or `visual` (the torque reacher's images).
+        #[arg(long, value_enum, default_value_t = SacTask::State)]
+        task: SacTask,
         /// Transitions per update.
         #[arg(long, default_value_t = 256)]
         batch: usize,
         /// Threads of the tensor library.
         #[arg(long, default_value_t = 1)]
         threads: usize,
-        /// Width of the two hidden layers.
-        #[arg(long, default_value_t = 256)]
-        hidden: usize,
-        /// Observation length (21: the pusher's simple features).
+        /// Width of the two hidden layers [default: 256 state, 1024 visual].
+        #[arg(long)]
+        hidden: Option<usize>,
+        /// State vector length (21: the pusher's simple features, the reacher's joints).
         #[arg(long, default_value_t = 21)]
         obs: usize,
-        /// Action length.
-        #[arg(long, default_value_t = 6)]
-        act: usize,
-        /// Updates per timed repetition.
-        #[arg(long, default_value_t = 50)]
-        updates: usize,
+        /// Action length [default: 6 state, 7 visual].
+        #[arg(long)]
+        act: Option<usize>,
+        /// Image width (visual).
+        #[arg(long, default_value_t = 160)]
+        width: usize,
+        /// Image height (visual).
+        #[arg(long, default_value_t = 90)]
+        height: usize,
+        /// Frames stacked per observation (visual).
+        #[arg(long, default_value_t = 1)]
+        frames: usize,
+        /// Filters per convolution (visual).
+        #[arg(long, default_value_t = 32)]
+        channels: usize,
+        /// Strides of the convolutions, comma-separated (visual).
+        #[arg(long, value_delimiter = ',', default_value = "2,2,2,1")]
+        strides: Vec<usize>,
+        /// One encoder shared by policy and critics, as armrl trains by default (the
+        /// PyTorch reference has one each).
+        #[arg(long)]
+        shared_encoder: bool,
+        /// Updates per timed repetition [default: 50 state, 2 visual].
+        #[arg(long)]
+        updates: Option<usize>,
         /// A Python interpreter with torch: runs the PyTorch reference in the same run.
         #[arg(long)]
         torch: Option<PathBuf>,
@@ -204,6 +226,15 @@ enum BenchCmd {
         #[arg(long)]
         json: bool,
     },
+}
+
+/// The networks `armrl bench sac` times.
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum SacTask {
+    /// A state vector in, MLPs only.
+    State,
+    /// Images through a conv encoder, then the MLPs.
+    Visual,
 }
 
 #[derive(Subcommand)]
@@ -314,27 +345,47 @@ fn main() -> ExitCode {
             })
             .map(|()| 0),
             BenchCmd::Sac {
+                task,
                 batch,
                 threads,
                 hidden,
                 obs,
                 act,
+                width,
+                height,
+                frames,
+                channels,
+                strides,
+                shared_encoder,
                 updates,
                 torch,
                 torch_script,
                 json,
-            } => bench::sac::run(&bench::sac::SacBenchArgs {
-                batch,
-                threads,
-                hidden,
-                obs,
-                act,
-                updates,
-                torch,
-                torch_script,
-                json,
-            })
-            .map(|()| 0),
+            } => {
+                let visual = task == SacTask::Visual;
+                let pick = |state: usize, vis: usize| if visual { vis } else { state };
+                bench::sac::run(&bench::sac::SacBenchArgs {
+                    visual,
+                    batch,
+                    threads,
+                    hidden: hidden.unwrap_or(pick(256, 1024)),
+                    obs,
+                    act: act.unwrap_or(pick(6, 7)),
+                    image: (width, height),
+                    frames,
+                    conv: armrl_learner::network::ConvSpec {
+                        channels,
+                        kernel: 3,
+                        strides,
+                    },
+                    shared_encoder,
+                    updates: updates.unwrap_or(pick(50, 2)),
+                    torch,
+                    torch_script,
+                    json,
+                })
+                .map(|()| 0)
+            }
         },
         Cmd::Role { role } => {
             let shutdown = signals::install();

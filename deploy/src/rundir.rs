@@ -123,6 +123,7 @@ pub fn context(exp: &Experiment, info: &RunInfo) -> RunContext {
         batch_size: exp.learner.batch_size,
         frame_stack: exp.replay.frame_stack,
         policy_hidden: exp.learner.hidden.clone(),
+        policy_encoder: Some(exp.learner.encoder.conv()),
     }
 }
 

@@ -9,6 +9,49 @@ mod service;
 
 pub use service::{LearnerError, LearnerSummary, checkpoint_path, load_policy_checkpoint, run};
 
+/// The image encoder of visual tasks (ignored by state-only tasks).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EncoderConfig {
+    /// Filters per convolution (default: `32`, the published code's).
+    pub channels: usize,
+    /// Kernel side of every convolution (default: `3`).
+    pub kernel: usize,
+    /// One convolution per stride, "valid" padding, ReLU between, then a spatial softmax to
+    /// 2 features per filter (default: `[2, 2, 2, 1]`).
+    pub strides: Vec<usize>,
+    /// One encoder trained by the critic loss and read by the policy without gradient, as
+    /// the published code (after SAC-AE) does; `false` gives the policy a second encoder
+    /// trained by the policy loss (default: `true`).
+    pub shared: bool,
+    /// Polyak coefficient of the target critics' encoder; `null` means the learner's `tau`
+    /// (default: `null`).
+    pub tau: Option<f32>,
+}
+
+impl Default for EncoderConfig {
+    fn default() -> Self {
+        Self {
+            channels: 32,
+            kernel: 3,
+            strides: vec![2, 2, 2, 1],
+            shared: true,
+            tau: None,
+        }
+    }
+}
+
+impl EncoderConfig {
+    /// The layers, as every role is told them.
+    pub fn conv(&self) -> network::ConvSpec {
+        network::ConvSpec {
+            channels: self.channels,
+            kernel: self.kernel,
+            strides: self.strides.clone(),
+        }
+    }
+}
+
 use serde::{Deserialize, Serialize};
 
 /// The learner section of an experiment.
@@ -17,6 +60,8 @@ use serde::{Deserialize, Serialize};
 pub struct Config {
     /// Hidden layer widths of the policy and of each critic (default: `[256, 256]`).
     pub hidden: Vec<usize>,
+    /// The image encoder of visual tasks, in front of both MLPs.
+    pub encoder: EncoderConfig,
     /// Transitions per update (default: `256`).
     pub batch_size: usize,
     /// Discount γ (default: `0.99`).
@@ -51,6 +96,7 @@ impl Default for Config {
     fn default() -> Self {
         Self {
             hidden: vec![256, 256],
+            encoder: EncoderConfig::default(),
             batch_size: 256,
             gamma: 0.99,
             tau: 0.005,
@@ -79,6 +125,8 @@ impl Config {
             alpha_lr: self.alpha_lr,
             init_alpha: self.init_alpha,
             target_entropy: self.target_entropy.unwrap_or(-(action_dim as f32)),
+            encoder_tau: self.encoder.tau.unwrap_or(self.tau),
+            shared_encoder: self.encoder.shared,
         }
     }
 }

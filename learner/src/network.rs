@@ -5,6 +5,8 @@
 //! This file and [`crate::params`] are the only ones that name the tensor library (burn 0.22,
 //! CPU `flex` backend); swapping it means changing these two.
 
+pub use armrl_proto::ConvSpec;
+use armrl_proto::FrameShape;
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{Linear, LinearConfig};
@@ -67,6 +69,18 @@ pub struct EncoderShape {
 }
 
 impl EncoderShape {
+    /// The encoder `conv` over stacks of `frame_stack` frames of shape `frame`.
+    pub fn new(conv: &ConvSpec, frame: FrameShape, frame_stack: usize) -> Self {
+        Self {
+            in_channels: frame.channels * frame_stack,
+            height: frame.height,
+            width: frame.width,
+            channels: conv.channels,
+            kernel: conv.kernel,
+            strides: conv.strides.clone(),
+        }
+    }
+
     /// Height and width of the last feature map ("valid" convolutions).
     pub fn output_size(&self) -> Option<(usize, usize)> {
         let (mut h, mut w) = (self.height, self.width);
@@ -230,6 +244,205 @@ impl TwinQ {
     }
 }
 
+/// Everything that fixes the policy network's parameters; the learner and the actors build
+/// the same from the run's shapes.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct PolicyShape {
+    /// Length of the state vector.
+    pub obs_dim: usize,
+    /// Length of the action.
+    pub action_dim: usize,
+    /// Hidden widths of the policy's (and each critic's) MLP.
+    pub hidden: Vec<usize>,
+    /// The image encoder's layers (`None` for state-only tasks).
+    pub conv: Option<ConvSpec>,
+    /// The frames the encoder reads.
+    pub frame: FrameShape,
+    /// Frames per stacked observation.
+    pub frame_stack: usize,
+}
+
+/// Why a network cannot be built.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ShapeError {
+    /// The encoder's convolutions leave no pixels.
+    #[error(
+        "an image of {width}x{height} is too small for {layers} convolutions of {kernel}x{kernel} with strides {strides:?}; use a larger image, fewer layers or smaller strides"
+    )]
+    ImageTooSmall {
+        /// Image width.
+        width: usize,
+        /// Image height.
+        height: usize,
+        /// Conv layers.
+        layers: usize,
+        /// Kernel side.
+        kernel: usize,
+        /// Strides.
+        strides: Vec<usize>,
+    },
+}
+
+impl PolicyShape {
+    /// A state-only network.
+    pub fn state(obs_dim: usize, hidden: &[usize], action_dim: usize) -> Self {
+        Self {
+            obs_dim,
+            action_dim,
+            hidden: hidden.to_vec(),
+            conv: None,
+            frame: FrameShape::NONE,
+            frame_stack: 1,
+        }
+    }
+
+    /// The shapes of a run: an encoder when its steps carry frames.
+    pub fn of_run(ctx: &armrl_proto::RunContext) -> Result<Self, ShapeError> {
+        let has_frames = ctx.spec.frame.bytes() > 0;
+        let shape = Self {
+            obs_dim: ctx.spec.obs_dim,
+            action_dim: ctx.spec.action_dim,
+            hidden: ctx.policy_hidden.clone(),
+            conv: ctx.policy_encoder.clone().filter(|_| has_frames),
+            frame: ctx.spec.frame,
+            frame_stack: ctx.frame_stack.max(1),
+        };
+        shape.check()?;
+        Ok(shape)
+    }
+
+    /// The encoder's shape, if the network has one.
+    pub fn encoder(&self) -> Option<EncoderShape> {
+        self.conv
+            .as_ref()
+            .map(|c| EncoderShape::new(c, self.frame, self.frame_stack))
+    }
+
+    /// Refuses an encoder whose convolutions do not fit the image.
+    pub fn check(&self) -> Result<(), ShapeError> {
+        match self.encoder() {
+            Some(e) if e.output_size().is_none() => Err(ShapeError::ImageTooSmall {
+                width: e.width,
+                height: e.height,
+                layers: e.strides.len(),
+                kernel: e.kernel,
+                strides: e.strides,
+            }),
+            _ => Ok(()),
+        }
+    }
+
+    /// Length of the MLPs' input: the encoder's features, then the state vector.
+    pub fn features(&self) -> usize {
+        self.obs_dim + self.encoder().map_or(0, |e| e.features())
+    }
+
+    /// Bytes of one stack of frames the policy reads (0 without an encoder).
+    pub fn stack_bytes(&self) -> usize {
+        if self.conv.is_some() {
+            self.frame_stack * self.frame.bytes()
+        } else {
+            0
+        }
+    }
+}
+
+fn encoder(shape: &PolicyShape, device: &Device) -> Option<ImageEncoder> {
+    shape
+        .encoder()
+        .map(|e| ImageEncoder::new(&e, device).expect("PolicyShape::check accepted the encoder"))
+}
+
+/// The MLPs' input: the encoder's features of `images` (if any), then `obs` — the order of
+/// the published code.
+pub fn features(
+    encoder: Option<&ImageEncoder>,
+    images: Option<&Tensor<4>>,
+    obs: Tensor<2>,
+) -> Tensor<2> {
+    match (encoder, images) {
+        (Some(e), Some(x)) => Tensor::cat(vec![e.forward(x.clone()), obs], 1),
+        _ => obs,
+    }
+}
+
+/// The acting network: an optional image encoder, then the policy MLP. Its flattened
+/// parameters (encoder first) are what the learner publishes to the actors.
+#[derive(Module, Debug)]
+pub struct Actor {
+    /// Image encoder (visual tasks).
+    pub encoder: Option<ImageEncoder>,
+    /// π over the encoder's features and the state vector.
+    pub policy: Policy,
+}
+
+impl Actor {
+    /// A fresh network of the given shape (the shape must have passed [`PolicyShape::check`]).
+    pub fn new(shape: &PolicyShape, device: &Device) -> Self {
+        Self {
+            encoder: encoder(shape, device),
+            policy: Policy::new(shape.features(), &shape.hidden, shape.action_dim, device),
+        }
+    }
+
+    /// (mean, log σ) of u for states `obs` [B, O] and images [B, C, H, W] in [0, 1].
+    pub fn forward(&self, obs: Tensor<2>, images: Option<&Tensor<4>>) -> (Tensor<2>, Tensor<2>) {
+        self.policy
+            .forward(features(self.encoder.as_ref(), images, obs))
+    }
+}
+
+/// The twin critics behind an optional image encoder of their own.
+#[derive(Module, Debug)]
+pub struct Critic {
+    /// Image encoder (visual tasks), trained by the critic loss.
+    pub encoder: Option<ImageEncoder>,
+    /// Q1, Q2 over the encoder's features, the state vector and the action.
+    pub twin: TwinQ,
+}
+
+impl Critic {
+    /// Fresh critics of the given shape (the shape must have passed [`PolicyShape::check`]).
+    pub fn new(shape: &PolicyShape, device: &Device) -> Self {
+        Self {
+            encoder: encoder(shape, device),
+            twin: TwinQ::new(shape.features(), &shape.hidden, shape.action_dim, device),
+        }
+    }
+
+    /// The encoder's features of `images`, then `obs`.
+    pub fn features(&self, obs: Tensor<2>, images: Option<&Tensor<4>>) -> Tensor<2> {
+        features(self.encoder.as_ref(), images, obs)
+    }
+}
+
+/// Images [N, 3K, H, W] in [0, 1] from N stacks of K frames of `frame` bytes each
+/// (row-major RGB, oldest frame first): channel 3k + c is colour c of frame k.
+pub fn images_from_frames(
+    frames: &[u8],
+    n: usize,
+    frame_stack: usize,
+    frame: FrameShape,
+    device: &Device,
+) -> Tensor<4> {
+    let (h, w, c) = (frame.height, frame.width, frame.channels);
+    let plane = h * w;
+    debug_assert_eq!(frames.len(), n * frame_stack * plane * c);
+    let mut out = vec![0.0f32; frames.len()];
+    // One pass over the source, in its order; each frame is transposed HWC -> CHW.
+    for (src, dst) in frames
+        .chunks_exact(plane * c)
+        .zip(out.chunks_exact_mut(plane * c))
+    {
+        for (p, px) in src.chunks_exact(c).enumerate() {
+            for (ch, &v) in px.iter().enumerate() {
+                dst[ch * plane + p] = f32::from(v) * (1.0 / 255.0);
+            }
+        }
+    }
+    Tensor::from_data(TensorData::new(out, [n, frame_stack * c, h, w]), device)
+}
+
 /// A row-major [rows, cols] tensor from a slice.
 pub fn matrix(data: &[f32], rows: usize, cols: usize, device: &Device) -> Tensor<2> {
     Tensor::from_data(TensorData::new(data.to_vec(), [rows, cols]), device)
@@ -239,26 +452,27 @@ pub fn matrix(data: &[f32], rows: usize, cols: usize, device: &Device) -> Tensor
 /// with the Gaussian sampled on the host from the actor's own RNG (so an actor's actions
 /// depend only on its seed and its weights).
 pub struct PolicyInference {
-    policy: Policy,
+    actor: Actor,
+    shape: PolicyShape,
     device: Device,
-    obs_dim: usize,
     layout_hash: u64,
     param_count: usize,
 }
 
 impl PolicyInference {
     /// An untrained policy of the given shape (weights arrive with [`Self::load_flat`]).
-    pub fn new(obs_dim: usize, hidden: &[usize], action_dim: usize) -> Self {
+    pub fn new(shape: &PolicyShape) -> Result<Self, ShapeError> {
+        shape.check()?;
         let device = Device::flex();
-        let policy = Policy::new(obs_dim, hidden, action_dim, &device);
-        let layout = crate::params::layout(&policy);
-        Self {
+        let actor = Actor::new(shape, &device);
+        let layout = crate::params::layout(&actor);
+        Ok(Self {
             layout_hash: crate::params::layout_hash(&layout),
             param_count: layout.iter().map(|p| p.numel()).sum(),
-            policy,
+            actor,
+            shape: shape.clone(),
             device,
-            obs_dim,
-        }
+        })
     }
 
     /// Hash of the parameter layout, as carried by weights messages.
@@ -271,18 +485,30 @@ impl PolicyInference {
         self.param_count
     }
 
+    /// The network's shape.
+    pub fn shape(&self) -> &PolicyShape {
+        &self.shape
+    }
+
     /// Replaces the weights by a flat vector in [`crate::params::flatten`] order.
     pub fn load_flat(&mut self, flat: &[f32]) -> Result<(), crate::params::ParamsError> {
-        let policy = self.policy.clone();
-        self.policy = crate::params::load_flat(policy, flat)?;
+        let actor = self.actor.clone();
+        self.actor = crate::params::load_flat(actor, flat)?;
         Ok(())
     }
 
-    /// (mean, log σ) of u for one observation, written to the two slices.
-    pub fn distribution(&self, obs: &[f32], mean: &mut [f32], log_std: &mut [f32]) {
-        debug_assert_eq!(obs.len(), self.obs_dim);
-        let x = matrix(obs, 1, self.obs_dim, &self.device);
-        let (m, s) = self.policy.forward(x);
+    /// (mean, log σ) of u for one observation — the state vector and, for visual tasks,
+    /// its stack of frames (oldest first, [`PolicyShape::stack_bytes`] bytes) — written to
+    /// the two slices.
+    pub fn distribution(&self, obs: &[f32], frames: &[u8], mean: &mut [f32], log_std: &mut [f32]) {
+        debug_assert_eq!(obs.len(), self.shape.obs_dim);
+        let x = matrix(obs, 1, self.shape.obs_dim, &self.device);
+        let images = self.shape.conv.as_ref().map(|_| {
+            debug_assert_eq!(frames.len(), self.shape.stack_bytes());
+            let (k, frame) = (self.shape.frame_stack, self.shape.frame);
+            images_from_frames(frames, 1, k, frame, &self.device)
+        });
+        let (m, s) = self.actor.forward(x, images.as_ref());
         let m = m.into_data().try_into_vec::<f32>().expect("f32 tensor");
         let s = s.into_data().try_into_vec::<f32>().expect("f32 tensor");
         mean.copy_from_slice(&m);

@@ -5,8 +5,9 @@
 //! One function per equation, paper symbols as names; `detach` (or a plain-device copy, which
 //! records no graph) exactly where the paper holds a quantity fixed.
 
-use crate::network::{Policy, TwinQ, matrix};
+use crate::network::{Actor, Critic, Policy, PolicyShape, ShapeError, images_from_frames, matrix};
 use crate::params::polyak_update;
+use armrl_proto::FrameShape;
 use burn::module::{Module, Param};
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::activation::softplus;
@@ -29,6 +30,13 @@ pub struct SacParams {
     pub init_alpha: f32,
     /// Target entropy H̄ (SAC's default is −|A|).
     pub target_entropy: f32,
+    /// Polyak coefficient of the target critics' image encoder (SAC-AE uses a larger one
+    /// than the critics').
+    pub encoder_tau: f32,
+    /// One image encoder, trained by the critic loss and read by the policy without
+    /// gradient (the published code, after SAC-AE); `false` gives the policy its own encoder
+    /// trained by the policy loss.
+    pub shared_encoder: bool,
 }
 
 /// A batch of transitions on the training device.
@@ -43,6 +51,10 @@ pub struct Batch {
     pub discount: Tensor<2>,
     /// s', [B, O].
     pub next_obs: Tensor<2>,
+    /// The frames of s as images [B, 3K, H, W] in [0, 1] (visual tasks).
+    pub obs_images: Option<Tensor<4>>,
+    /// The frames of s'.
+    pub next_images: Option<Tensor<4>>,
 }
 
 impl Batch {
@@ -61,7 +73,36 @@ impl Batch {
             reward: matrix(reward, batch_size, 1, device),
             discount: matrix(discount, batch_size, 1, device),
             next_obs: matrix(next_obs, batch_size, obs_dim, device),
+            obs_images: None,
+            next_images: None,
         }
+    }
+
+    /// Adds the stacked frames of s and s' (B stacks of K frames each, oldest first).
+    pub fn with_frames(
+        mut self,
+        obs_frames: &[u8],
+        next_frames: &[u8],
+        frame_stack: usize,
+        frame: FrameShape,
+    ) -> Self {
+        let device = self.obs.device();
+        let b = self.obs.dims()[0];
+        self.obs_images = Some(images_from_frames(
+            obs_frames,
+            b,
+            frame_stack,
+            frame,
+            &device,
+        ));
+        self.next_images = Some(images_from_frames(
+            next_frames,
+            b,
+            frame_stack,
+            frame,
+            &device,
+        ));
+        self
     }
 }
 
@@ -97,17 +138,21 @@ pub fn sample_action(policy: &Policy, obs: Tensor<2>) -> (Tensor<2>, Tensor<2>) 
     (a, log_gauss - log_det)
 }
 
-/// Eq. (SAC 3): y = r + γ d (min_i Q̄_i(s', a') − α log π(a'|s')), a' ~ π(·|s').
-/// Everything here is computed on plain-device copies, so y is a constant for L_Q.
+/// Eq. (SAC 3): y = r + γ d (min_i Q̄_i(s', a') − α log π(a'|s')), a' ~ π(·|s'), with
+/// `pi_next` the policy's input features of s' and the target critics reading s' through
+/// their own (Polyak-averaged) encoder. Everything here is computed on plain-device copies,
+/// so y is a constant for L_Q.
 pub fn td_target(
     policy: &Policy,
-    target: &TwinQ,
+    pi_next: Tensor<2>,
+    target: &Critic,
     batch: &Batch,
     alpha: f32,
     gamma: f32,
 ) -> Tensor<2> {
-    let (a_next, log_pi_next) = sample_action(policy, batch.next_obs.clone());
-    let (q1_bar, q2_bar) = target.forward(batch.next_obs.clone(), a_next);
+    let (a_next, log_pi_next) = sample_action(policy, pi_next);
+    let q_next = target.features(batch.next_obs.clone(), batch.next_images.as_ref());
+    let (q1_bar, q2_bar) = target.twin.forward(q_next, a_next);
     let v_next = q1_bar.min_pair(q2_bar) - log_pi_next * alpha;
     (batch.reward.clone() + batch.discount.clone() * v_next * gamma).detach()
 }
@@ -132,10 +177,12 @@ pub fn alpha_loss(log_alpha: Tensor<1>, log_pi: Tensor<2>, target_entropy: f32) 
 pub struct Sac {
     params: SacParams,
     device: Device,
-    actor: Policy,
-    critics: TwinQ,
+    /// π, with its own encoder unless the encoder is shared.
+    actor: Actor,
+    /// Q1, Q2 and their encoder.
+    critic: Critic,
     /// Q̄: plain device, updated only by Polyak averaging.
-    target: TwinQ,
+    target: Critic,
     log_alpha: Param<Tensor<1>>,
     actor_opt: ModuleOptimizer,
     critic_opt: ModuleOptimizer,
@@ -143,36 +190,34 @@ pub struct Sac {
 }
 
 impl Sac {
-    /// Fresh networks of the given shapes. The whole process shares burn's RNG, seeded here.
-    pub fn new(
-        params: SacParams,
-        obs_dim: usize,
-        action_dim: usize,
-        hidden: &[usize],
-        seed: u64,
-    ) -> Self {
+    /// Fresh networks of the given shape. The whole process shares burn's RNG, seeded here.
+    pub fn new(params: SacParams, shape: &PolicyShape, seed: u64) -> Result<Self, ShapeError> {
+        shape.check()?;
         let device = Device::flex().autodiff();
         device.seed(seed);
-        let actor = Policy::new(obs_dim, hidden, action_dim, &device);
-        let critics = TwinQ::new(obs_dim, hidden, action_dim, &device);
+        let mut actor = Actor::new(shape, &device);
+        if params.shared_encoder {
+            actor.encoder = None;
+        }
+        let critic = Critic::new(shape, &device);
         // Touch the lazily initialised parameters in a fixed order (for reproducibility),
         // then start the targets equal to the critics.
         let _ = crate::params::flatten(&actor);
-        let target = critics.valid();
+        let target = critic.valid();
         let log_alpha = Param::from_tensor(Tensor::from_floats([params.init_alpha.ln()], &device));
         // Adam with PyTorch's ε (burn's default is 1e-5); learning rates are given per step.
         let adam = || AdamConfig::new().with_epsilon(1e-8).init();
-        Self {
+        Ok(Self {
             actor_opt: adam(),
             critic_opt: adam(),
             alpha_opt: adam(),
             params,
             device,
             actor,
-            critics,
+            critic,
             target,
             log_alpha,
-        }
+        })
     }
 
     /// The training device (CPU with autodiff).
@@ -180,18 +225,27 @@ impl Sac {
         &self.device
     }
 
-    /// The current policy.
-    pub fn actor(&self) -> &Policy {
-        &self.actor
+    /// The acting network as the actors run it (on the plain device): the policy behind
+    /// its encoder — the critic's, when shared.
+    pub fn acting(&self) -> Actor {
+        let encoder = if self.params.shared_encoder {
+            &self.critic.encoder
+        } else {
+            &self.actor.encoder
+        };
+        Actor {
+            encoder: encoder.valid(),
+            policy: self.actor.policy.valid(),
+        }
     }
 
-    /// The critics.
-    pub fn critics(&self) -> &TwinQ {
-        &self.critics
+    /// The critics and their encoder.
+    pub fn critic(&self) -> &Critic {
+        &self.critic
     }
 
-    /// The target critics.
-    pub fn target(&self) -> &TwinQ {
+    /// The target critics and their encoder.
+    pub fn target(&self) -> &Critic {
         &self.target
     }
 
@@ -200,41 +254,63 @@ impl Sac {
         self.log_alpha.val().into_scalar::<f32>()
     }
 
-    /// Replaces every network and log α (when resuming from a checkpoint).
-    pub fn restore(&mut self, actor: Policy, critics: TwinQ, target: TwinQ, log_alpha: f32) {
-        self.actor = actor;
-        self.critics = critics;
-        self.target = target;
-        self.log_alpha = Param::from_tensor(Tensor::from_floats([log_alpha], &self.device));
-    }
-
     /// One SAC update on `batch`: critics, then policy and temperature, then targets.
+    ///
+    /// The image encoder runs four times per update (three with a shared encoder): the
+    /// policy's and the target critics' on s' (no gradient), the critics' on s (with
+    /// gradient) and, unless shared, the policy's on s (with gradient). Q(s, ã) in L_π
+    /// reuses the critics' features of s from their step, held fixed — the critic MLPs are
+    /// the updated ones, their encoder one Adam step older — rather than running the
+    /// encoder again.
     pub fn update(&mut self, batch: &Batch) -> UpdateInfo {
         let p = self.params;
         let alpha = self.log_alpha().exp();
 
         // Critics.
+        let fixed = plain(batch);
+        let pi_next = if p.shared_encoder {
+            self.critic
+                .valid()
+                .features(fixed.next_obs.clone(), fixed.next_images.as_ref())
+        } else {
+            crate::network::features(
+                self.actor.encoder.valid().as_ref(),
+                fixed.next_images.as_ref(),
+                fixed.next_obs.clone(),
+            )
+        };
         let y = td_target(
-            &self.actor.valid(),
+            &self.actor.policy.valid(),
+            pi_next,
             &self.target,
-            &plain(batch),
+            &fixed,
             alpha,
             p.gamma,
         );
-        let (q1, q2) = self
-            .critics
-            .forward(batch.obs.clone(), batch.action.clone());
+        let phi = self
+            .critic
+            .features(batch.obs.clone(), batch.obs_images.as_ref());
+        let (q1, q2) = self.critic.twin.forward(phi.clone(), batch.action.clone());
         let q_mean = q1.clone().mean().into_scalar::<f32>();
         let l_q = critic_loss(q1, q2, y);
         let critic_loss_value = l_q.clone().into_scalar::<f32>();
-        let grads = GradientsParams::from_grads(l_q.backward(), &self.critics);
-        let critics = self.critics.clone();
-        self.critics = self.critic_opt.step(p.critic_lr, critics, grads);
+        let grads = GradientsParams::from_grads(l_q.backward(), &self.critic);
+        let critic = self.critic.clone();
+        self.critic = self.critic_opt.step(p.critic_lr, critic, grads);
 
         // Policy and temperature, against the updated critics held fixed.
-        let critics_fixed = self.critics.valid();
-        let (a_tilde, log_pi) = sample_action(&self.actor, batch.obs.clone());
-        let (q1_pi, q2_pi) = critics_fixed.forward(batch.obs.clone(), a_tilde);
+        let phi = phi.without_autodiff();
+        let pi_in = match (&self.actor.encoder, p.shared_encoder) {
+            (Some(encoder), false) => crate::network::features(
+                Some(encoder),
+                batch.obs_images.as_ref(),
+                batch.obs.clone(),
+            ),
+            // A shared encoder is read without gradient (state tasks: phi = s).
+            _ => phi.clone(),
+        };
+        let (a_tilde, log_pi) = sample_action(&self.actor.policy, pi_in);
+        let (q1_pi, q2_pi) = self.critic.twin.valid().forward(phi, a_tilde);
         let l_pi = actor_loss(log_pi.clone(), q1_pi.min_pair(q2_pi), alpha);
         let l_alpha = alpha_loss(self.log_alpha.val(), log_pi.clone(), p.target_entropy);
         let info_actor = l_pi.clone().into_scalar::<f32>();
@@ -250,7 +326,11 @@ impl Sac {
 
         // Targets: θ̄ ← τ θ + (1 − τ) θ̄.
         let target = self.target.clone();
-        self.target = polyak_update(&self.critics.valid(), target, p.tau);
+        let source = self.critic.valid();
+        self.target = Critic {
+            twin: polyak_update(&source.twin, target.twin, p.tau),
+            encoder: polyak_update(&source.encoder, target.encoder, p.encoder_tau),
+        };
 
         UpdateInfo {
             critic_loss: critic_loss_value,
@@ -271,6 +351,8 @@ fn plain(batch: &Batch) -> Batch {
         reward: batch.reward.clone().without_autodiff(),
         discount: batch.discount.clone().without_autodiff(),
         next_obs: batch.next_obs.clone().without_autodiff(),
+        obs_images: batch.obs_images.clone().map(Tensor::without_autodiff),
+        next_images: batch.next_images.clone().map(Tensor::without_autodiff),
     }
 }
 
@@ -287,6 +369,8 @@ mod tests {
             alpha_lr: 3e-3,
             init_alpha: 0.2,
             target_entropy: -1.0,
+            encoder_tau: 0.005,
+            shared_encoder: true,
         }
     }
 
@@ -314,7 +398,7 @@ mod tests {
     #[test]
     fn critics_fit_a_constant_reward_of_a_terminal_transition() {
         // With discount 0, y = r: the critic loss must fall toward zero.
-        let mut sac = Sac::new(params(), 3, 1, &[32, 32], 1);
+        let mut sac = Sac::new(params(), &PolicyShape::state(3, &[32, 32], 1), 1).unwrap();
         let device = sac.device().clone();
         let b = 64;
         let obs: Vec<f32> = (0..b * 3)
@@ -338,7 +422,7 @@ mod tests {
     #[test]
     fn the_policy_moves_toward_higher_q_and_alpha_adapts() {
         // Reward = a (one-dimensional, terminal): the optimal action is +1.
-        let mut sac = Sac::new(params(), 2, 1, &[32, 32], 2);
+        let mut sac = Sac::new(params(), &PolicyShape::state(2, &[32, 32], 1), 2).unwrap();
         let device = sac.device().clone();
         let b = 128;
         let obs: Vec<f32> = (0..b * 2)
@@ -352,10 +436,155 @@ mod tests {
         for _ in 0..400 {
             sac.update(&batch);
         }
-        let policy = sac.actor().valid();
-        let (mu, _) = policy.forward(matrix(&obs[..2], 1, 2, &Device::flex()));
+        let policy = sac.acting();
+        let (mu, _) = policy.forward(matrix(&obs[..2], 1, 2, &Device::flex()), None);
         let mean_action = mu.into_scalar::<f32>().tanh();
         assert!(mean_action > 0.5, "policy mean action {mean_action}");
         assert_ne!(sac.log_alpha().exp(), alpha0);
+    }
+}
+
+#[cfg(test)]
+mod visual_tests {
+    use super::*;
+    use crate::network::{ConvSpec, PolicyInference};
+    use crate::params;
+
+    const SIDE: usize = 12;
+
+    fn shape() -> PolicyShape {
+        PolicyShape {
+            obs_dim: 1,
+            action_dim: 1,
+            hidden: vec![32, 32],
+            conv: Some(ConvSpec {
+                channels: 8,
+                kernel: 3,
+                strides: vec![1, 1],
+            }),
+            frame: FrameShape {
+                width: SIDE,
+                height: SIDE,
+                channels: 3,
+            },
+            frame_stack: 1,
+        }
+    }
+
+    /// B frames with a bright 3×3 square, left half or right half at random rows; the
+    /// state vector carries nothing (0).
+    fn frames(b: usize) -> (Vec<u8>, Vec<f32>) {
+        let mut bytes = vec![20u8; b * SIDE * SIDE * 3];
+        let mut side = Vec::with_capacity(b);
+        for i in 0..b {
+            let right = i % 2 == 1;
+            let col = if right { 7 + (i / 2) % 3 } else { (i / 2) % 3 };
+            let row = (i * 5) % (SIDE - 3);
+            for r in row..row + 3 {
+                for c in col..col + 3 {
+                    let px = (i * SIDE * SIDE + r * SIDE + c) * 3;
+                    bytes[px..px + 3].fill(230);
+                }
+            }
+            side.push(if right { 1.0 } else { -1.0 });
+        }
+        (bytes, side)
+    }
+
+    fn learns_from_pixels(shared: bool) {
+        // Terminal transitions with r = a · side: the best action is the square's side,
+        // which only the image tells.
+        let params = SacParams {
+            gamma: 0.99,
+            tau: 0.01,
+            actor_lr: 3e-3,
+            critic_lr: 3e-3,
+            alpha_lr: 3e-3,
+            init_alpha: 0.1,
+            target_entropy: -1.0,
+            encoder_tau: 0.05,
+            shared_encoder: shared,
+        };
+        let mut sac = Sac::new(params, &shape(), 5).unwrap();
+        let device = sac.device().clone();
+        let b = 64;
+        let (img, side) = frames(b);
+        let obs = vec![0.0; b];
+        let act: Vec<f32> = (0..b)
+            .map(|i| ((i * 37 % 64) as f32 / 32.0) - 1.0)
+            .collect();
+        let rew: Vec<f32> = act.iter().zip(&side).map(|(a, s)| a * s).collect();
+        let disc = vec![0.0; b];
+        let frame = shape().frame;
+        let batch = Batch::from_slices([&obs, &act, &rew, &disc, &obs], b, 1, 1, &device)
+            .with_frames(&img, &img, 1, frame);
+        for _ in 0..300 {
+            sac.update(&batch);
+        }
+        // The actors' network with the published weights picks the side from pixels.
+        let mut inference = PolicyInference::new(&shape()).unwrap();
+        assert_eq!(
+            inference.layout_hash(),
+            params::layout_hash(&params::layout(&sac.acting()))
+        );
+        inference
+            .load_flat(&params::flatten(&sac.acting()))
+            .unwrap();
+        let stack = SIDE * SIDE * 3;
+        let (mut mean, mut log_std) = ([0.0f32], [0.0f32]);
+        let mut right = 0;
+        for i in 0..b {
+            inference.distribution(
+                &[0.0],
+                &img[i * stack..(i + 1) * stack],
+                &mut mean,
+                &mut log_std,
+            );
+            if (mean[0].tanh() > 0.0) == (side[i] > 0.0) {
+                right += 1;
+            }
+        }
+        assert!(
+            right >= b * 9 / 10,
+            "shared {shared}: {right}/{b} sides right"
+        );
+    }
+
+    #[test]
+    fn a_visual_policy_learns_the_action_its_image_asks_for_with_a_shared_encoder() {
+        learns_from_pixels(true);
+    }
+
+    #[test]
+    fn a_visual_policy_learns_the_action_its_image_asks_for_with_its_own_encoder() {
+        learns_from_pixels(false);
+    }
+
+    #[test]
+    fn frames_become_channel_first_images_in_zero_one() {
+        let device = Device::flex();
+        // One stack of 2 frames of 2×1 pixels: frame k, pixel p, colour c = 100k + 10p + c.
+        let bytes: Vec<u8> = (0..2)
+            .flat_map(|k| {
+                (0..2).flat_map(move |p| (0..3).map(move |c| (100 * k + 10 * p + c) as u8))
+            })
+            .collect();
+        let frame = FrameShape {
+            width: 2,
+            height: 1,
+            channels: 3,
+        };
+        let x = images_from_frames(&bytes, 1, 2, frame, &device);
+        assert_eq!(x.dims(), [1, 6, 1, 2]);
+        let v = x.into_data().try_into_vec::<f32>().unwrap();
+        // Channel 3k + c holds colour c of frame k, pixels in row-major order.
+        for k in 0..2 {
+            for c in 0..3 {
+                for p in 0..2 {
+                    let want = (100 * k + 10 * p + c) as f32 / 255.0;
+                    assert!((v[(3 * k + c) * 2 + p] - want).abs() < 1e-6);
+                }
+            }
+        }
     }
 }

@@ -2,7 +2,7 @@
 //! and statistics out, checkpoints on disk.
 
 use crate::Config;
-use crate::network::Policy;
+use crate::network::{Actor, ImageEncoder, Policy, PolicyShape, ShapeError};
 use crate::params::{self, ParamsError};
 use crate::sac::{Batch, Sac, UpdateInfo};
 use armrl_proto::ipc::{self, IpcError, MAX_SAMPLE_REQUESTS_IN_FLIGHT};
@@ -48,6 +48,9 @@ pub enum LearnerError {
         /// The update's scalars.
         info: UpdateInfo,
     },
+    /// The run's networks cannot be built.
+    #[error("learner: {0}")]
+    Shape(#[from] ShapeError),
     /// A checkpoint could not be written or read.
     #[error(transparent)]
     Checkpoint(#[from] ParamsError),
@@ -110,10 +113,16 @@ fn write_checkpoint(
         path: dir.display().to_string(),
         reason: e.to_string(),
     })?;
+    // Groups: the policy MLP as `actor` (the layout of state-only runs since protocol v1),
+    // the encoders beside it.
     let mut tensors = BTreeMap::new();
-    params::named_tensors("actor", sac.actor(), &mut tensors);
-    params::named_tensors("critics", sac.critics(), &mut tensors);
-    params::named_tensors("target", sac.target(), &mut tensors);
+    let acting = sac.acting();
+    params::named_tensors("actor", &acting.policy, &mut tensors);
+    params::named_tensors("actor_encoder", &acting.encoder, &mut tensors);
+    params::named_tensors("critics", &sac.critic().twin, &mut tensors);
+    params::named_tensors("critic_encoder", &sac.critic().encoder, &mut tensors);
+    params::named_tensors("target", &sac.target().twin, &mut tensors);
+    params::named_tensors("target_encoder", &sac.target().encoder, &mut tensors);
     tensors.insert("log_alpha".into(), (vec![1], vec![sac.log_alpha()]));
     let meta: HashMap<String, String> = [
         ("format", "armrl-sac".to_string()),
@@ -157,22 +166,18 @@ fn write_checkpoint(
     Ok(path)
 }
 
-/// Loads the policy of a checkpoint (for evaluation), checking its shapes.
-pub fn load_policy_checkpoint(
-    path: &Path,
-    obs_dim: usize,
-    hidden: &[usize],
-    action_dim: usize,
-) -> Result<Vec<f32>, ParamsError> {
+/// Loads the acting network of a checkpoint (for evaluation), checking its shapes; the
+/// flat vector is in the order weights messages carry.
+pub fn load_policy_checkpoint(path: &Path, shape: &PolicyShape) -> Result<Vec<f32>, ParamsError> {
     let (tensors, _) = params::read_safetensors(path)?;
     let device = burn::tensor::Device::flex();
-    let policy = params::load_group(
-        "actor",
-        Policy::new(obs_dim, hidden, action_dim, &device),
-        &tensors,
-        path,
-    )?;
-    Ok(params::flatten(&policy))
+    let fresh = Actor::new(shape, &device);
+    let encoder: Option<ImageEncoder> = match fresh.encoder {
+        Some(e) => Some(params::load_group("actor_encoder", e, &tensors, path)?),
+        None => None,
+    };
+    let policy: Policy = params::load_group("actor", fresh.policy, &tensors, path)?;
+    Ok(params::flatten(&Actor { encoder, policy }))
 }
 
 /// Runs the learner until `shutdown` is set; writes a final checkpoint.
@@ -184,15 +189,10 @@ pub fn run(
     shutdown: &AtomicBool,
 ) -> Result<LearnerSummary, LearnerError> {
     let (obs_dim, action_dim) = (ctx.spec.obs_dim, ctx.spec.action_dim);
-    let mut sac = Sac::new(
-        config.sac_params(action_dim),
-        obs_dim,
-        action_dim,
-        &config.hidden,
-        seed,
-    );
+    let shape = PolicyShape::of_run(ctx)?;
+    let mut sac = Sac::new(config.sac_params(action_dim), &shape, seed)?;
     let device = sac.device().clone();
-    let layout = params::layout(sac.actor());
+    let layout = params::layout(&sac.acting());
     let layout_hash = params::layout_hash(&layout);
     let param_count: usize = layout.iter().map(|p| p.numel()).sum();
 
@@ -230,7 +230,7 @@ pub fn run(
     let mut stats_clock = (Instant::now(), 0u64);
 
     let publish_weights = |sac: &Sac, version: u64, updates: u64| -> Result<(), LearnerError> {
-        let flat = params::flatten(sac.actor());
+        let flat = params::flatten(&sac.acting());
         let mut sample = weights_pub
             .loan_slice_uninit(flat.len())
             .map_err(|e| port_err("loan weights", e))?;
@@ -290,13 +290,24 @@ pub fn run(
                     }
                     let payload = response.payload();
                     let r = expected.ranges();
-                    batch = Some(Batch::from_slices(
+                    let mut b = Batch::from_slices(
                         r.map(|range| &payload[range]),
                         config.batch_size,
                         obs_dim,
                         action_dim,
                         &device,
-                    ));
+                    );
+                    if shape.conv.is_some() {
+                        let bytes = armrl_proto::as_bytes(&payload[expected.state_len()..]);
+                        let n = expected.frames_block_bytes();
+                        b = b.with_frames(
+                            &bytes[..n],
+                            &bytes[n..2 * n],
+                            shape.frame_stack,
+                            shape.frame,
+                        );
+                    }
+                    batch = Some(b);
                     drop(response);
                     in_flight.swap_remove(i);
                     break;

@@ -116,6 +116,20 @@ pub struct RunContext {
     pub frame_stack: usize,
     /// Hidden layer widths of the policy network (actors build the same network).
     pub policy_hidden: Vec<usize>,
+    /// The image encoder in front of the policy, for tasks with frames (`None` otherwise).
+    pub policy_encoder: Option<ConvSpec>,
+}
+
+/// Layers of a convolutional image encoder: `channels` filters of `kernel × kernel` per
+/// layer, one layer per stride, "valid" padding.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ConvSpec {
+    /// Filters per layer.
+    pub channels: usize,
+    /// Kernel side, pixels.
+    pub kernel: usize,
+    /// Stride of each layer.
+    pub strides: Vec<usize>,
 }
 
 /// Bits of [`Step::flags`].

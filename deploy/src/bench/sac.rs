@@ -5,7 +5,9 @@
 
 use super::{median, peak};
 use anyhow::{Context, Result};
+use armrl_learner::network::{ConvSpec, EncoderShape, PolicyShape};
 use armrl_learner::sac::{Batch, Sac, SacParams};
+use armrl_proto::FrameShape;
 use rand::{Rng, SeedableRng};
 use std::path::PathBuf;
 use std::time::Instant;
@@ -13,16 +15,26 @@ use std::time::Instant;
 /// Options of `armrl bench sac`.
 #[derive(Debug, Clone)]
 pub struct SacBenchArgs {
+    /// `state` or `visual`.
+    pub visual: bool,
     /// Transitions per update.
     pub batch: usize,
     /// Threads of the tensor library.
     pub threads: usize,
     /// Hidden width (two layers).
     pub hidden: usize,
-    /// Observation length.
+    /// Observation (state vector) length.
     pub obs: usize,
     /// Action length.
     pub act: usize,
+    /// Image width and height (visual).
+    pub image: (usize, usize),
+    /// Frames stacked per observation (visual).
+    pub frames: usize,
+    /// The encoder's layers (visual).
+    pub conv: ConvSpec,
+    /// One encoder shared by policy and critics (visual; the reference has two).
+    pub shared_encoder: bool,
     /// Updates per timed repetition.
     pub updates: usize,
     /// A Python with torch, to run the reference beside.
@@ -33,19 +45,20 @@ pub struct SacBenchArgs {
     pub json: bool,
 }
 
-/// FLOPs of one SAC update, counted as 2·B·in·out per linear layer forward and twice that
-/// backward: target (policy + 2 target critics forward), critics (forward + backward), policy
-/// (policy forward + backward, critics forward + input-gradient backward).
-pub fn update_flops(b: usize, obs: usize, act: usize, hidden: &[usize]) -> f64 {
+/// FLOPs of one SAC update's MLPs, counted as 2·B·in·out per linear layer forward and twice
+/// that backward: target (policy + 2 target critics forward), critics (forward + backward),
+/// policy (policy forward + backward, critics forward + input-gradient backward). `features`
+/// is the MLPs' input before the action (state vector, plus image features).
+pub fn update_flops(b: usize, features: usize, act: usize, hidden: &[usize]) -> f64 {
     let linear = |dims: &[usize]| -> f64 {
         dims.windows(2)
             .map(|w| 2.0 * b as f64 * w[0] as f64 * w[1] as f64)
             .sum()
     };
-    let mut pi = vec![obs];
+    let mut pi = vec![features];
     pi.extend_from_slice(hidden);
     pi.push(2 * act);
-    let mut q = vec![obs + act];
+    let mut q = vec![features + act];
     q.extend_from_slice(hidden);
     q.push(1);
     let (f_pi, f_q) = (linear(&pi), linear(&q));
@@ -53,6 +66,27 @@ pub fn update_flops(b: usize, obs: usize, act: usize, hidden: &[usize]) -> f64 {
     let critics = 2.0 * 3.0 * f_q;
     let policy = 3.0 * f_pi + 2.0 * 2.0 * f_q;
     target + critics + policy
+}
+
+/// FLOPs of the image encoder in one update, 2·C_in·C_out·k²·H_out·W_out per convolution
+/// and image, as [`Sac::update`] runs it: forward on s' for the policy and the target
+/// critics, forward and backward on s for the critics and (own encoder) the policy. A
+/// backward pass is twice its forward but for the first layer's input gradient, which
+/// nothing needs.
+pub fn encoder_flops(b: usize, shape: &EncoderShape, shared: bool) -> f64 {
+    let (mut h, mut w, mut c_in) = (shape.height, shape.width, shape.in_channels);
+    let mut layers = Vec::new();
+    for &s in &shape.strides {
+        h = (h - shape.kernel) / s + 1;
+        w = (w - shape.kernel) / s + 1;
+        let k2 = (shape.kernel * shape.kernel) as f64;
+        layers.push(2.0 * b as f64 * c_in as f64 * shape.channels as f64 * k2 * (h * w) as f64);
+        c_in = shape.channels;
+    }
+    let forward: f64 = layers.iter().sum();
+    let backward = 2.0 * forward - layers.first().copied().unwrap_or(0.0);
+    let trained = if shared { 1.0 } else { 2.0 };
+    (2.0 + trained) * forward + trained * backward
 }
 
 /// A random batch: obs, action, reward, discount (1), next obs.
@@ -77,38 +111,67 @@ pub fn run(args: &SacBenchArgs) -> Result<()> {
         alpha_lr: 3e-4,
         init_alpha: 1.0,
         target_entropy: -(args.act as f32),
+        encoder_tau: 0.005,
+        shared_encoder: args.shared_encoder,
     };
-    let mut sac = Sac::new(params, args.obs, args.act, &hidden, 0);
+    let frame = FrameShape {
+        width: args.image.0,
+        height: args.image.1,
+        channels: 3,
+    };
+    let shape = PolicyShape {
+        conv: args.visual.then(|| args.conv.clone()),
+        frame: if args.visual { frame } else { FrameShape::NONE },
+        frame_stack: args.frames,
+        ..PolicyShape::state(args.obs, &hidden, args.act)
+    };
+    let mut sac = Sac::new(params, &shape, 0)?;
     let [o, a, r, d, o2] = random_batch(args.batch, args.obs, args.act);
+    let stack = shape.stack_bytes() * args.batch;
+    let mut rng = rand::rngs::StdRng::seed_from_u64(1);
+    let frames: Vec<u8> = (0..2 * stack).map(|_| rng.random()).collect();
     let device = sac.device().clone();
-    let batch = Batch::from_slices(
-        [&o, &a, &r, &d, &o2],
-        args.batch,
-        args.obs,
-        args.act,
-        &device,
-    );
-    for _ in 0..5 {
-        sac.update(&batch);
+    // As the learner does per sampled batch: the blocks to tensors, frames to images.
+    let batch = || {
+        let b = Batch::from_slices(
+            [&o, &a, &r, &d, &o2],
+            args.batch,
+            args.obs,
+            args.act,
+            &device,
+        );
+        if args.visual {
+            b.with_frames(&frames[..stack], &frames[stack..], args.frames, frame)
+        } else {
+            b
+        }
+    };
+    let warmup = if args.visual { 1 } else { 5 };
+    for _ in 0..warmup {
+        sac.update(&batch());
     }
     let mut reps = Vec::new();
     for _ in 0..5 {
         let t0 = Instant::now();
         for _ in 0..args.updates {
-            sac.update(&batch);
+            sac.update(&batch());
         }
         reps.push(t0.elapsed().as_secs_f64() * 1e3 / args.updates as f64);
     }
     let ms = median(&mut reps);
-    let flops = update_flops(args.batch, args.obs, args.act, &hidden);
+    let flops = update_flops(args.batch, shape.features(), args.act, &hidden)
+        + shape
+            .encoder()
+            .map_or(0.0, |e| encoder_flops(args.batch, &e, args.shared_encoder));
     let gflops = flops / (ms * 1e-3) / 1e9;
     let peak = peak::fp32_peak_gflops(args.threads);
+    let task = if args.visual { "visual" } else { "state" };
 
     let torch = match &args.torch {
         Some(python) => {
             let out = std::process::Command::new(python)
                 .arg(&args.torch_script)
-                .args(["--task", "state", "--threads", &args.threads.to_string()])
+                .args(["--task", task, "--threads", &args.threads.to_string()])
                 .args([
                     "--batch",
                     &args.batch.to_string(),
@@ -121,6 +184,9 @@ pub fn run(args: &SacBenchArgs) -> Result<()> {
                     "--act",
                     &args.act.to_string(),
                 ])
+                .args(["--frames", &args.frames.to_string()])
+                .args(["--width", &args.image.0.to_string()])
+                .args(["--height", &args.image.1.to_string()])
                 .output()
                 .with_context(|| format!("cannot run {}", python.display()))?;
             if !out.status.success() {
@@ -141,8 +207,16 @@ pub fn run(args: &SacBenchArgs) -> Result<()> {
         .as_ref()
         .and_then(|t| t["ms_per_update_median"].as_f64());
     let report = serde_json::json!({
-        "task": "state",
+        "task": task,
         "batch": args.batch,
+        "image": args.visual.then_some([args.image.0, args.image.1]),
+        "frames": args.frames,
+        "encoder": args.visual.then(|| serde_json::json!({
+            "channels": args.conv.channels,
+            "kernel": args.conv.kernel,
+            "strides": args.conv.strides,
+            "shared": args.shared_encoder,
+        })),
         "threads": args.threads,
         "hidden": hidden,
         "obs": args.obs,
@@ -160,8 +234,27 @@ pub fn run(args: &SacBenchArgs) -> Result<()> {
         println!("{report}");
         return Ok(());
     }
+    let encoder = if args.visual {
+        format!(
+            ", {}x{}x{} image, encoder {}ch {}x{} strides {:?} ({})",
+            args.image.0,
+            args.image.1,
+            3 * args.frames,
+            args.conv.channels,
+            args.conv.kernel,
+            args.conv.kernel,
+            args.conv.strides,
+            if args.shared_encoder {
+                "shared"
+            } else {
+                "policy and critics each"
+            }
+        )
+    } else {
+        String::new()
+    };
     println!(
-        "armrl SAC update (obs {}, action {}, MLP {}-{}, batch {}, {} thread(s)):",
+        "armrl SAC update, {task} (obs {}, action {}, MLP {}-{}{encoder}, batch {}, {} thread(s)):",
         args.obs, args.act, args.hidden, args.hidden, args.batch, args.threads
     );
     println!(
@@ -180,7 +273,7 @@ pub fn run(args: &SacBenchArgs) -> Result<()> {
             t / ms
         ),
         None => println!(
-            "  PyTorch beside it: armrl bench sac --torch .venv/bin/python  (or run: python3 {} --task state --threads {} --batch {})",
+            "  PyTorch beside it: armrl bench sac --task {task} --torch .venv/bin/python  (or run: python3 {} --task {task} --threads {} --batch {})",
             args.torch_script.display(),
             args.threads,
             args.batch
@@ -200,5 +293,31 @@ mod tests {
         // 256×256 layers: 4 passes of the policy-sized and 12 of the critic-sized networks.
         let hidden_only = 2.0 * 256.0 * 256.0 * 256.0 * 16.0;
         assert!(f > hidden_only && f < 1.5 * hidden_only, "{f}");
+    }
+
+    #[test]
+    fn encoder_flops_count_the_published_layers() {
+        let shape = EncoderShape {
+            in_channels: 3,
+            height: 90,
+            width: 160,
+            channels: 32,
+            kernel: 3,
+            strides: vec![2, 2, 2, 1],
+        };
+        // 44×79, 21×39, 10×19, 8×17 outputs; 3 then 32 input channels; 9 taps.
+        let layers = [
+            2.0 * 3.0 * 32.0 * 9.0 * (44.0 * 79.0),
+            2.0 * 32.0 * 32.0 * 9.0 * (21.0 * 39.0),
+            2.0 * 32.0 * 32.0 * 9.0 * (10.0 * 19.0),
+            2.0 * 32.0 * 32.0 * 9.0 * (8.0 * 17.0),
+        ];
+        let fwd: f64 = layers.iter().sum();
+        let bwd = 2.0 * fwd - layers[0];
+        assert_eq!(encoder_flops(1, &shape, true), 3.0 * fwd + bwd);
+        assert_eq!(
+            encoder_flops(2, &shape, false),
+            2.0 * (4.0 * fwd + 2.0 * bwd)
+        );
     }
 }
