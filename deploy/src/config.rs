@@ -433,11 +433,28 @@ mod tests {
 
     #[test]
     fn an_unknown_key_is_refused_with_its_name_and_line() {
-        let err = parse("experiment: t\ntotal_env_steps: 10\nreplay:\n  capacty: 5\n").unwrap_err();
+        let err =
+            parse("experiment: t\ntotal_env_steps: 100000\nreplay:\n  capacty: 5\n").unwrap_err();
         let msg = err.to_string();
         assert!(msg.starts_with("exp.yaml"), "{msg}");
         assert!(msg.contains("capacty"), "{msg}");
         assert!(msg.contains('4'), "{msg}");
+    }
+
+    #[test]
+    fn an_encoder_too_deep_for_the_image_is_refused_with_both_keys() {
+        let yaml = "experiment: t\ntotal_env_steps: 100000\nenv:\n  task: reacher\n  reacher:\n    observation: image\n    image_width: 16\n    image_height: 9\nlearner:\n  encoder:\n    strides: [2, 2, 2, 1]\n";
+        let msg = parse(yaml).unwrap_err().to_string();
+        assert!(
+            msg.contains("learner.encoder.strides") && msg.contains("16x9"),
+            "{msg}"
+        );
+        let msg = parse(
+            "experiment: t\ntotal_env_steps: 100000\nlearner:\n  encoder:\n    strides: []\n",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(msg.contains("learner.encoder.strides"), "{msg}");
     }
 
     #[test]
@@ -477,7 +494,8 @@ mod tests {
 
     #[test]
     fn an_unknown_enum_value_lists_the_choices() {
-        let text = "experiment: t\ntotal_env_steps: 10\nenv:\n  pusher:\n    control: telepathy\n";
+        let text =
+            "experiment: t\ntotal_env_steps: 100000\nenv:\n  pusher:\n    control: telepathy\n";
         let msg = parse(text).unwrap_err().to_string();
         assert!(
             msg.contains("telepathy") && msg.contains("joint_velocity"),

@@ -100,20 +100,25 @@ impl EncoderShape {
     }
 }
 
-/// Convolutions with ReLU, then a spatial softmax: for each channel, the softmax over its
+/// Convolutions with ReLU between them, then a spatial softmax: for each channel, the softmax over its
 /// feature map read as a distribution over pixel positions, and that distribution's
 /// expected (x, y) in [-1, 1]² — 2 features per channel, "where" each filter fires.
+///
+/// Images are channels-last, [B, H, W, C] (the camera's own byte order), and each
+/// convolution is an im2col — k² strided slices side by side — then one matrix product, so
+/// forward and backward are the tensor library's GEMM. The weights keep PyTorch's
+/// [C_out, C_in, k, k] layout.
 #[derive(Module, Debug)]
 pub struct ImageEncoder {
     convs: Vec<Conv2d>,
-    out_height: usize,
-    out_width: usize,
+    kernel: usize,
+    strides: Vec<usize>,
 }
 
 impl ImageEncoder {
     /// An encoder of the given shape; `None` if the image is too small for it.
     pub fn new(shape: &EncoderShape, device: &Device) -> Option<Self> {
-        let (out_height, out_width) = shape.output_size()?;
+        shape.output_size()?;
         let mut c_in = shape.in_channels;
         let convs = shape
             .strides
@@ -128,24 +133,64 @@ impl ImageEncoder {
             .collect();
         Some(Self {
             convs,
-            out_height,
-            out_width,
+            kernel: shape.kernel,
+            strides: shape.strides.clone(),
         })
     }
 
-    /// Features [B, 2C] of images [B, C_in, H, W] with values in [0, 1].
+    /// Features [B, 2C] of images [B, H, W, C_in] with values in [0, 1]. ReLU between
+    /// convolutions, none after the last (the spatial softmax reads its raw scores), as in
+    /// the published code.
     pub fn forward(&self, mut x: Tensor<4>) -> Tensor<2> {
-        for conv in &self.convs {
-            x = relu(conv.forward(x));
+        for (i, (conv, &s)) in self.convs.iter().zip(&self.strides).enumerate() {
+            if i > 0 {
+                x = relu(x);
+            }
+            x = conv_nhwc(conv, x, self.kernel, s);
         }
         spatial_softmax(x)
     }
 }
 
-/// The expected (x, y) ∈ [-1, 1]² of each channel's softmax over positions: [B, C, H, W] →
+/// A "valid" convolution of channels-last images [B, H, W, C] by `conv`'s weights, as im2col
+/// and one matrix product: [B·H_o·W_o, k²·C] × [k²·C, C_out].
+pub fn conv_nhwc(conv: &Conv2d, x: Tensor<4>, k: usize, stride: usize) -> Tensor<4> {
+    use burn::tensor::Slice;
+    let [b, h, w, c] = x.dims();
+    let (ho, wo) = ((h - k) / stride + 1, (w - k) / stride + 1);
+    let step = stride as isize;
+    let mut cols = Vec::with_capacity(k * k);
+    for i in 0..k {
+        for j in 0..k {
+            let rows = Slice::new(i as isize, Some((i + stride * (ho - 1) + 1) as isize), step);
+            let columns = Slice::new(j as isize, Some((j + stride * (wo - 1) + 1) as isize), step);
+            cols.push(
+                x.clone()
+                    .slice([Slice::full(), rows, columns, Slice::full()]),
+            );
+        }
+    }
+    // Column (i·k + j)·C + c holds pixel (i, j) of the window, channel c.
+    let cols = if cols.len() == 1 {
+        cols.pop().expect("one column block")
+    } else {
+        Tensor::cat(cols, 3)
+    }
+    .reshape([b * ho * wo, k * k * c]);
+    let weight = conv.weight.val();
+    let c_out = weight.dims()[0];
+    let weight = weight.permute([2, 3, 1, 0]).reshape([k * k * c, c_out]);
+    let mut y = cols.matmul(weight);
+    if let Some(bias) = &conv.bias {
+        y = y + bias.val().unsqueeze::<2>();
+    }
+    y.reshape([b, ho, wo, c_out])
+}
+
+/// The expected (x, y) ∈ [-1, 1]² of each channel's softmax over positions: [B, H, W, C] →
 /// [B, 2C], all x first, then all y.
 pub fn spatial_softmax(x: Tensor<4>) -> Tensor<2> {
-    let [b, c, h, w] = x.dims();
+    let [b, h, w, c] = x.dims();
     let device = x.device();
     let coord = |n: usize, i: usize| {
         if n == 1 {
@@ -156,9 +201,9 @@ pub fn spatial_softmax(x: Tensor<4>) -> Tensor<2> {
     };
     let xs: Vec<f32> = (0..h * w).map(|k| coord(w, k % w)).collect();
     let ys: Vec<f32> = (0..h * w).map(|k| coord(h, k / w)).collect();
-    let pos_x = Tensor::<2>::from_data(TensorData::new(xs, [1, h * w]), &device);
-    let pos_y = Tensor::<2>::from_data(TensorData::new(ys, [1, h * w]), &device);
-    let p = softmax(x.reshape([b * c, h * w]), 1);
+    let pos_x = Tensor::<3>::from_data(TensorData::new(xs, [1, h * w, 1]), &device);
+    let pos_y = Tensor::<3>::from_data(TensorData::new(ys, [1, h * w, 1]), &device);
+    let p = softmax(x.reshape([b, h * w, c]), 1);
     let ex = (p.clone() * pos_x).sum_dim(1).reshape([b, c]);
     let ey = (p * pos_y).sum_dim(1).reshape([b, c]);
     Tensor::cat(vec![ex, ey], 1)
@@ -385,7 +430,7 @@ impl Actor {
         }
     }
 
-    /// (mean, log σ) of u for states `obs` [B, O] and images [B, C, H, W] in [0, 1].
+    /// (mean, log σ) of u for states `obs` [B, O] and channels-last images [B, H, W, C] in [0, 1].
     pub fn forward(&self, obs: Tensor<2>, images: Option<&Tensor<4>>) -> (Tensor<2>, Tensor<2>) {
         self.policy
             .forward(features(self.encoder.as_ref(), images, obs))
@@ -416,8 +461,8 @@ impl Critic {
     }
 }
 
-/// Images [N, 3K, H, W] in [0, 1] from N stacks of K frames of `frame` bytes each
-/// (row-major RGB, oldest frame first): channel 3k + c is colour c of frame k.
+/// Channels-last images [N, H, W, 3K] in [0, 1] from N stacks of K frames of `frame` bytes
+/// each (row-major RGB, oldest frame first): channel 3k + c is colour c of frame k.
 pub fn images_from_frames(
     frames: &[u8],
     n: usize,
@@ -425,22 +470,26 @@ pub fn images_from_frames(
     frame: FrameShape,
     device: &Device,
 ) -> Tensor<4> {
-    let (h, w, c) = (frame.height, frame.width, frame.channels);
+    let (h, w, c, k) = (frame.height, frame.width, frame.channels, frame_stack);
     let plane = h * w;
-    debug_assert_eq!(frames.len(), n * frame_stack * plane * c);
+    debug_assert_eq!(frames.len(), n * k * plane * c);
     let mut out = vec![0.0f32; frames.len()];
-    // One pass over the source, in its order; each frame is transposed HWC -> CHW.
-    for (src, dst) in frames
-        .chunks_exact(plane * c)
-        .zip(out.chunks_exact_mut(plane * c))
+    // One pass over the source in its order: frame f of a stack fills channels 3f..3f+3
+    // of every pixel.
+    for (stack, dst) in frames
+        .chunks_exact(k * plane * c)
+        .zip(out.chunks_exact_mut(k * plane * c))
     {
-        for (p, px) in src.chunks_exact(c).enumerate() {
-            for (ch, &v) in px.iter().enumerate() {
-                dst[ch * plane + p] = f32::from(v) * (1.0 / 255.0);
+        for (f, src) in stack.chunks_exact(plane * c).enumerate() {
+            for (p, px) in src.chunks_exact(c).enumerate() {
+                let base = p * k * c + f * c;
+                for (ch, &v) in px.iter().enumerate() {
+                    dst[base + ch] = f32::from(v) * (1.0 / 255.0);
+                }
             }
         }
     }
-    Tensor::from_data(TensorData::new(out, [n, frame_stack * c, h, w]), device)
+    Tensor::from_data(TensorData::new(out, [n, h, w, k * c]), device)
 }
 
 /// A row-major [rows, cols] tensor from a slice.
@@ -531,7 +580,7 @@ mod tests {
         // One 5 × 9 map that is 0 but for a spike at row 1, column 6.
         let mut map = vec![0.0f32; 5 * 9];
         map[9 + 6] = 50.0;
-        let f = spatial_softmax(images(map, [1, 1, 5, 9], &device));
+        let f = spatial_softmax(images(map, [1, 5, 9, 1], &device));
         let v = f.into_data().try_into_vec::<f32>().unwrap();
         // x of column 6 of 9: -1 + 2·6/8 = 0.5; y of row 1 of 5: -1 + 2·1/4 = -0.5.
         assert!(
@@ -539,7 +588,7 @@ mod tests {
             "{v:?}"
         );
         // A flat map has its expectation in the middle.
-        let f = spatial_softmax(images(vec![1.0; 5 * 9], [1, 1, 5, 9], &device));
+        let f = spatial_softmax(images(vec![1.0; 5 * 9], [1, 5, 9, 1], &device));
         let v = f.into_data().try_into_vec::<f32>().unwrap();
         assert!(v[0].abs() < 1e-5 && v[1].abs() < 1e-5, "{v:?}");
     }
@@ -558,7 +607,7 @@ mod tests {
         assert_eq!(shape.output_size(), Some((8, 17)));
         let device = Device::flex();
         let enc = ImageEncoder::new(&shape, &device).unwrap();
-        let x = images(vec![0.5; 2 * 3 * 90 * 160], [2, 3, 90, 160], &device);
+        let x = images(vec![0.5; 2 * 3 * 90 * 160], [2, 90, 160, 3], &device);
         assert_eq!(enc.forward(x).dims(), [2, 64]);
         let tiny = EncoderShape {
             height: 9,
@@ -566,6 +615,42 @@ mod tests {
             ..shape
         };
         assert!(tiny.output_size().is_none(), "too small for four layers");
+    }
+
+    #[test]
+    fn the_im2col_convolution_is_burns_conv2d_forward_and_backward() {
+        // Same weights, same images (one channels-last, one channels-first): same outputs
+        // and same weight gradients, for strides 1 and 2 and an odd image size.
+        let device = Device::flex().autodiff();
+        device.seed(7);
+        let (b, h, w, c, k) = (2, 9, 11, 3, 3);
+        for stride in [1, 2] {
+            let conv = Conv2dConfig::new([c, 4], [k, k])
+                .with_stride([stride, stride])
+                .init(&device);
+            let data: Vec<f32> = (0..b * h * w * c)
+                .map(|i| ((i * 37) % 17) as f32 / 17.0)
+                .collect();
+            let nhwc = images(data, [b, h, w, c], &device);
+            let nchw = nhwc.clone().permute([0, 3, 1, 2]);
+            let ours = conv_nhwc(&conv, nhwc, k, stride);
+            let theirs = conv.forward(nchw).permute([0, 2, 3, 1]);
+            assert_eq!(ours.dims(), theirs.dims());
+            let diff = (ours.clone() - theirs.clone())
+                .abs()
+                .max()
+                .into_scalar::<f32>();
+            assert!(diff < 1e-5, "stride {stride}: forward differs by {diff}");
+            let g1 = ours.square().sum().backward();
+            let g2 = theirs.square().sum().backward();
+            let gw1 = conv.weight.val().grad(&g1).unwrap();
+            let gw2 = conv.weight.val().grad(&g2).unwrap();
+            let diff = (gw1 - gw2).abs().max().into_scalar::<f32>();
+            assert!(
+                diff < 1e-3,
+                "stride {stride}: weight gradient differs by {diff}"
+            );
+        }
     }
 
     #[test]
@@ -604,7 +689,7 @@ mod tests {
             }
             target[i] = (col as f32 + 1.0) / 8.0 - 1.0;
         }
-        let x = images(data, [b, 1, 16, 16], &device);
+        let x = images(data, [b, 16, 16, 1], &device);
         let y = matrix(&target, b, 1, &device);
         let mut opt = AdamConfig::new().init();
         let loss = |m: &Head| {

@@ -51,7 +51,7 @@ pub struct Batch {
     pub discount: Tensor<2>,
     /// s', [B, O].
     pub next_obs: Tensor<2>,
-    /// The frames of s as images [B, 3K, H, W] in [0, 1] (visual tasks).
+    /// The frames of s as channels-last images [B, H, W, 3K] in [0, 1] (visual tasks).
     pub obs_images: Option<Tensor<4>>,
     /// The frames of s'.
     pub next_images: Option<Tensor<4>>,
@@ -561,7 +561,7 @@ mod visual_tests {
     }
 
     #[test]
-    fn frames_become_channel_first_images_in_zero_one() {
+    fn frames_become_channels_last_images_in_zero_one() {
         let device = Device::flex();
         // One stack of 2 frames of 2×1 pixels: frame k, pixel p, colour c = 100k + 10p + c.
         let bytes: Vec<u8> = (0..2)
@@ -575,14 +575,14 @@ mod visual_tests {
             channels: 3,
         };
         let x = images_from_frames(&bytes, 1, 2, frame, &device);
-        assert_eq!(x.dims(), [1, 6, 1, 2]);
+        assert_eq!(x.dims(), [1, 1, 2, 6]);
         let v = x.into_data().try_into_vec::<f32>().unwrap();
-        // Channel 3k + c holds colour c of frame k, pixels in row-major order.
+        // Pixels in row-major order; channel 3k + c holds colour c of frame k.
         for k in 0..2 {
             for c in 0..3 {
                 for p in 0..2 {
                     let want = (100 * k + 10 * p + c) as f32 / 255.0;
-                    assert!((v[(3 * k + c) * 2 + p] - want).abs() < 1e-6);
+                    assert!((v[p * 6 + 3 * k + c] - want).abs() < 1e-6);
                 }
             }
         }

@@ -1,6 +1,7 @@
 //! End-to-end: the torque-controlled reacher (state variant) through the real pipeline —
 //! actor processes stepping the Panda in rapier and rendering its wrist camera for the
-//! reward, replay, the burn learner — and its evaluation.
+//! reward, replay, the burn learner — and its evaluation; and the visual variant, whose
+//! frames travel through replay to a conv-encoder learner and back as weights.
 
 use armrl_tests::{eval, only_run_dir, read_json, scratch, stderr, train, workspace};
 
@@ -44,5 +45,61 @@ fn a_reacher_run_trains_evaluates_and_reports_its_safety_box() {
     assert!(eval.status.success(), "{}", stderr(&eval));
     let text = String::from_utf8_lossy(&eval.stdout);
     assert!(text.contains("end-effector to target"), "{text}");
+    std::fs::remove_dir_all(runs).unwrap();
+}
+
+#[test]
+fn a_visual_reacher_run_trains_a_conv_encoder_the_actors_run_on_their_frames() {
+    let runs = scratch("reacher-visual");
+    let out = train(
+        &workspace().join("deploy/experiments/smoke-reacher-visual.yaml"),
+        &runs,
+    );
+    assert!(
+        out.status.success(),
+        "armrl train failed:\n{}",
+        stderr(&out)
+    );
+    let dir = only_run_dir(&runs, "smoke-reacher-visual");
+    let summary = read_json(&dir.join("summary.json"));
+    assert_eq!(summary["status"], "completed", "{summary}");
+    assert_eq!(summary["env_steps"], 600);
+    assert_eq!(summary["replay"]["rejected_total"], 0);
+    assert!(
+        summary["learner"]["updates"].as_u64().unwrap() > 0,
+        "{summary}"
+    );
+
+    // The actors took the learner's encoder + policy weights (the same layout) and acted
+    // with them on their own frame stacks.
+    for id in 0..2 {
+        let actor = read_json(&dir.join(format!("roles/actor-{id}.json")));
+        assert_eq!(actor["weights_refused"], 0, "{actor}");
+        assert!(actor["weights_loaded"].as_u64().unwrap() > 0, "{actor}");
+        assert!(actor["policy_steps"].as_u64().unwrap() > 0, "{actor}");
+    }
+
+    // The checkpoint holds the encoders beside the MLPs, and evaluation runs the encoder.
+    let ckpt = std::fs::read_dir(dir.join("checkpoints"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .max()
+        .unwrap();
+    let bytes = std::fs::read(&ckpt).unwrap();
+    let header = String::from_utf8_lossy(&bytes[8..8 + 4096.min(bytes.len() - 8)]);
+    for group in [
+        "actor_encoder.",
+        "critic_encoder.",
+        "target_encoder.",
+        "actor.mlp.",
+    ] {
+        assert!(
+            header.contains(group),
+            "{group} missing from {}",
+            ckpt.display()
+        );
+    }
+    let eval = eval(&dir, &["--episodes", "1"]);
+    assert!(eval.status.success(), "{}", stderr(&eval));
     std::fs::remove_dir_all(runs).unwrap();
 }
