@@ -2,6 +2,7 @@
 //! one SAC update per batch, publishes the policy's parameters (only the policy's) to the
 //! actors every few updates with a version number, and writes safetensors checkpoints.
 
+pub mod conv;
 pub mod network;
 pub mod params;
 pub mod sac;

@@ -10,8 +10,9 @@ use armrl_proto::FrameShape;
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{Linear, LinearConfig};
-use burn::tensor::activation::{relu, softmax};
+use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor, TensorData};
+use std::sync::Arc;
 
 /// log σ is squashed into [LOG_STD_MIN, LOG_STD_MAX] (CleanRL's bounds).
 pub const LOG_STD_MIN: f32 = -5.0;
@@ -100,19 +101,46 @@ impl EncoderShape {
     }
 }
 
-/// Convolutions with ReLU between them, then a spatial softmax: for each channel, the softmax over its
-/// feature map read as a distribution over pixel positions, and that distribution's
+/// Channels-last images on the host, [N, H, W, C] with values in [0, 1]; shared, so a batch
+/// and its plain-device copy hold one buffer.
+#[derive(Debug, Clone)]
+pub struct Images {
+    /// The pixels.
+    pub data: Arc<[f32]>,
+    /// Images.
+    pub n: usize,
+    /// Rows.
+    pub height: usize,
+    /// Columns.
+    pub width: usize,
+    /// Channels (3 per stacked frame).
+    pub channels: usize,
+}
+
+/// Convolutions with ReLU between them, then a spatial softmax: for each channel, the softmax
+/// over its feature map read as a distribution over pixel positions, and that distribution's
 /// expected (x, y) in [-1, 1]² — 2 features per channel, "where" each filter fires.
 ///
-/// Images are channels-last, [B, H, W, C] (the camera's own byte order), and each
-/// convolution is an im2col — k² strided slices side by side — then one matrix product, so
-/// forward and backward are the tensor library's GEMM. The weights keep PyTorch's
-/// [C_out, C_in, k, k] layout.
+/// The parameters live here as the tensor library's modules (so they flatten, average and
+/// checkpoint like every other network's, in PyTorch's [C_out, C_in, k, k] layout); the
+/// arithmetic is [`crate::conv`]'s, which takes channels-last images (the camera's byte
+/// order) and hands back features and, for training, weight gradients.
 #[derive(Module, Debug)]
 pub struct ImageEncoder {
     convs: Vec<Conv2d>,
+    channels: usize,
     kernel: usize,
     strides: Vec<usize>,
+}
+
+/// What training needs of an encoder's forward pass (see [`ImageEncoder::encode_train`]).
+pub struct EncoderTape {
+    layers: Vec<crate::conv::Layer>,
+    weights: Vec<(Vec<f32>, Vec<f32>)>,
+    tape: crate::conv::Tape,
+    /// The features, a leaf of the autodiff graph whose gradient
+    /// [`ImageEncoder::gradients`] reads.
+    pub features: Tensor<2>,
 }
 
 impl ImageEncoder {
@@ -133,80 +161,109 @@ impl ImageEncoder {
             .collect();
         Some(Self {
             convs,
+            channels: shape.channels,
             kernel: shape.kernel,
             strides: shape.strides.clone(),
         })
     }
 
-    /// Features [B, 2C] of images [B, H, W, C_in] with values in [0, 1]. ReLU between
-    /// convolutions, none after the last (the spatial softmax reads its raw scores), as in
-    /// the published code.
-    pub fn forward(&self, mut x: Tensor<4>) -> Tensor<2> {
-        for (i, (conv, &s)) in self.convs.iter().zip(&self.strides).enumerate() {
-            if i > 0 {
-                x = relu(x);
+    fn layers(&self, images: &Images) -> Vec<crate::conv::Layer> {
+        crate::conv::layers(
+            images.height,
+            images.width,
+            images.channels,
+            self.channels,
+            self.kernel,
+            &self.strides,
+        )
+    }
+
+    /// Each layer's weights in the GEMM's layout, and its biases.
+    fn gemm_weights(&self) -> Vec<(Vec<f32>, Vec<f32>)> {
+        self.convs
+            .iter()
+            .map(|conv| {
+                let w = conv.weight.val();
+                let [c_out, c_in, k, _] = w.dims();
+                let w = w.into_data().try_into_vec::<f32>().expect("f32 weights");
+                let b = conv.bias.as_ref().map_or_else(
+                    || vec![0.0; c_out],
+                    |b| b.val().into_data().try_into_vec::<f32>().expect("f32 biases"),
+                );
+                (crate::conv::to_gemm_layout(&w, c_out, c_in, k), b)
+            })
+            .collect()
+    }
+
+    /// Features [N, 2C] of `images`, as constants on `device`.
+    pub fn encode(&self, images: &Images, device: &Device) -> Tensor<2> {
+        let f = crate::conv::forward(
+            &self.layers(images),
+            &self.gemm_weights(),
+            &images.data,
+            images.n,
+            rayon::current_num_threads(),
+            None,
+        );
+        Tensor::from_data(TensorData::new(f, [images.n, 2 * self.channels]), device)
+    }
+
+    /// Features of `images` as a leaf on the autodiff `device` that records its gradient,
+    /// with the tape [`Self::gradients`] turns that gradient into the weights' with.
+    pub fn encode_train(&self, images: &Images, device: &Device) -> EncoderTape {
+        let layers = self.layers(images);
+        let weights = self.gemm_weights();
+        let mut tape = crate::conv::Tape::default();
+        let f = crate::conv::forward(
+            &layers,
+            &weights,
+            &images.data,
+            images.n,
+            rayon::current_num_threads(),
+            Some(&mut tape),
+        );
+        let features =
+            Tensor::from_data(TensorData::new(f, [images.n, 2 * self.channels]), device)
+                .require_grad();
+        EncoderTape {
+            layers,
+            weights,
+            tape,
+            features,
+        }
+    }
+
+    /// Adds the gradients of every weight and bias to `grads`, given the backward pass
+    /// `autodiff` of a loss that read `tape.features`. Nothing is added if the loss did not
+    /// depend on them.
+    pub fn gradients(
+        &self,
+        tape: &EncoderTape,
+        autodiff: &burn::tensor::Gradients,
+        grads: &mut burn::optim::GradientsParams,
+    ) {
+        let Some(d) = tape.features.grad(autodiff) else {
+            return;
+        };
+        let device = d.device();
+        let d = d.into_data().try_into_vec::<f32>().expect("f32 gradient");
+        let layer_grads = crate::conv::backward(
+            &tape.layers,
+            &tape.weights,
+            &tape.tape,
+            &d,
+            rayon::current_num_threads(),
+        );
+        for ((conv, l), g) in self.convs.iter().zip(&tape.layers).zip(layer_grads) {
+            let dw = crate::conv::from_gemm_layout(&g.dwm, l.c_out, l.c_in, l.k);
+            let dw = Tensor::<4>::from_data(TensorData::new(dw, [l.c_out, l.c_in, l.k, l.k]), &device);
+            grads.register(conv.weight.id, dw);
+            if let Some(b) = &conv.bias {
+                let db = Tensor::<1>::from_data(TensorData::new(g.db, [l.c_out]), &device);
+                grads.register(b.id, db);
             }
-            x = conv_nhwc(conv, x, self.kernel, s);
-        }
-        spatial_softmax(x)
-    }
-}
-
-/// A "valid" convolution of channels-last images [B, H, W, C] by `conv`'s weights, as im2col
-/// and one matrix product: [B·H_o·W_o, k²·C] × [k²·C, C_out].
-pub fn conv_nhwc(conv: &Conv2d, x: Tensor<4>, k: usize, stride: usize) -> Tensor<4> {
-    use burn::tensor::Slice;
-    let [b, h, w, c] = x.dims();
-    let (ho, wo) = ((h - k) / stride + 1, (w - k) / stride + 1);
-    let step = stride as isize;
-    let mut cols = Vec::with_capacity(k * k);
-    for i in 0..k {
-        for j in 0..k {
-            let rows = Slice::new(i as isize, Some((i + stride * (ho - 1) + 1) as isize), step);
-            let columns = Slice::new(j as isize, Some((j + stride * (wo - 1) + 1) as isize), step);
-            cols.push(
-                x.clone()
-                    .slice([Slice::full(), rows, columns, Slice::full()]),
-            );
         }
     }
-    // Column (i·k + j)·C + c holds pixel (i, j) of the window, channel c.
-    let cols = if cols.len() == 1 {
-        cols.pop().expect("one column block")
-    } else {
-        Tensor::cat(cols, 3)
-    }
-    .reshape([b * ho * wo, k * k * c]);
-    let weight = conv.weight.val();
-    let c_out = weight.dims()[0];
-    let weight = weight.permute([2, 3, 1, 0]).reshape([k * k * c, c_out]);
-    let mut y = cols.matmul(weight);
-    if let Some(bias) = &conv.bias {
-        y = y + bias.val().unsqueeze::<2>();
-    }
-    y.reshape([b, ho, wo, c_out])
-}
-
-/// The expected (x, y) ∈ [-1, 1]² of each channel's softmax over positions: [B, H, W, C] →
-/// [B, 2C], all x first, then all y.
-pub fn spatial_softmax(x: Tensor<4>) -> Tensor<2> {
-    let [b, h, w, c] = x.dims();
-    let device = x.device();
-    let coord = |n: usize, i: usize| {
-        if n == 1 {
-            0.0
-        } else {
-            -1.0 + 2.0 * i as f32 / (n - 1) as f32
-        }
-    };
-    let xs: Vec<f32> = (0..h * w).map(|k| coord(w, k % w)).collect();
-    let ys: Vec<f32> = (0..h * w).map(|k| coord(h, k / w)).collect();
-    let pos_x = Tensor::<3>::from_data(TensorData::new(xs, [1, h * w, 1]), &device);
-    let pos_y = Tensor::<3>::from_data(TensorData::new(ys, [1, h * w, 1]), &device);
-    let p = softmax(x.reshape([b, h * w, c]), 1);
-    let ex = (p.clone() * pos_x).sum_dim(1).reshape([b, c]);
-    let ey = (p * pos_y).sum_dim(1).reshape([b, c]);
-    Tensor::cat(vec![ex, ey], 1)
 }
 
 /// π(a|s): an MLP to the mean and log σ of a Gaussian over pre-squash actions u, with
@@ -398,15 +455,15 @@ fn encoder(shape: &PolicyShape, device: &Device) -> Option<ImageEncoder> {
         .map(|e| ImageEncoder::new(&e, device).expect("PolicyShape::check accepted the encoder"))
 }
 
-/// The MLPs' input: the encoder's features of `images` (if any), then `obs` — the order of
-/// the published code.
+/// The MLPs' input: the encoder's features of `images` (if any, as constants), then `obs` —
+/// the order of the published code.
 pub fn features(
     encoder: Option<&ImageEncoder>,
-    images: Option<&Tensor<4>>,
+    images: Option<&Images>,
     obs: Tensor<2>,
 ) -> Tensor<2> {
     match (encoder, images) {
-        (Some(e), Some(x)) => Tensor::cat(vec![e.forward(x.clone()), obs], 1),
+        (Some(e), Some(x)) => Tensor::cat(vec![e.encode(x, &obs.device()), obs], 1),
         _ => obs,
     }
 }
@@ -431,7 +488,7 @@ impl Actor {
     }
 
     /// (mean, log σ) of u for states `obs` [B, O] and channels-last images [B, H, W, C] in [0, 1].
-    pub fn forward(&self, obs: Tensor<2>, images: Option<&Tensor<4>>) -> (Tensor<2>, Tensor<2>) {
+    pub fn forward(&self, obs: Tensor<2>, images: Option<&Images>) -> (Tensor<2>, Tensor<2>) {
         self.policy
             .forward(features(self.encoder.as_ref(), images, obs))
     }
@@ -456,7 +513,7 @@ impl Critic {
     }
 
     /// The encoder's features of `images`, then `obs`.
-    pub fn features(&self, obs: Tensor<2>, images: Option<&Tensor<4>>) -> Tensor<2> {
+    pub fn features(&self, obs: Tensor<2>, images: Option<&Images>) -> Tensor<2> {
         features(self.encoder.as_ref(), images, obs)
     }
 }
@@ -468,8 +525,7 @@ pub fn images_from_frames(
     n: usize,
     frame_stack: usize,
     frame: FrameShape,
-    device: &Device,
-) -> Tensor<4> {
+) -> Images {
     let (h, w, c, k) = (frame.height, frame.width, frame.channels, frame_stack);
     let plane = h * w;
     debug_assert_eq!(frames.len(), n * k * plane * c);
@@ -489,7 +545,13 @@ pub fn images_from_frames(
             }
         }
     }
-    Tensor::from_data(TensorData::new(out, [n, h, w, k * c]), device)
+    Images {
+        data: out.into(),
+        n,
+        height: h,
+        width: w,
+        channels: k * c,
+    }
 }
 
 /// A row-major [rows, cols] tensor from a slice.
@@ -555,7 +617,7 @@ impl PolicyInference {
         let images = self.shape.conv.as_ref().map(|_| {
             debug_assert_eq!(frames.len(), self.shape.stack_bytes());
             let (k, frame) = (self.shape.frame_stack, self.shape.frame);
-            images_from_frames(frames, 1, k, frame, &self.device)
+            images_from_frames(frames, 1, k, frame)
         });
         let (m, s) = self.actor.forward(x, images.as_ref());
         let m = m.into_data().try_into_vec::<f32>().expect("f32 tensor");
@@ -569,27 +631,49 @@ impl PolicyInference {
 mod tests {
     use super::*;
     use burn::optim::{AdamConfig, GradientsParams};
+    use burn::tensor::activation::softmax;
 
-    fn images(data: Vec<f32>, shape: [usize; 4], device: &Device) -> Tensor<4> {
-        Tensor::from_data(TensorData::new(data, shape), device)
+    fn host(data: Vec<f32>, n: usize, height: usize, width: usize, channels: usize) -> Images {
+        Images {
+            data: data.into(),
+            n,
+            height,
+            width,
+            channels,
+        }
+    }
+
+    /// The tensor library's own spatial softmax of NCHW maps, for reference.
+    fn spatial_softmax_nchw(x: Tensor<4>) -> Tensor<2> {
+        let [b, c, h, w] = x.dims();
+        let device = x.device();
+        let coord = |n: usize, i: usize| -1.0 + 2.0 * i as f32 / (n - 1) as f32;
+        let xs: Vec<f32> = (0..h * w).map(|k| coord(w, k % w)).collect();
+        let ys: Vec<f32> = (0..h * w).map(|k| coord(h, k / w)).collect();
+        let pos_x = Tensor::<2>::from_data(TensorData::new(xs, [1, h * w]), &device);
+        let pos_y = Tensor::<2>::from_data(TensorData::new(ys, [1, h * w]), &device);
+        let p = softmax(x.reshape([b * c, h * w]), 1);
+        let ex = (p.clone() * pos_x).sum_dim(1).reshape([b, c]);
+        let ey = (p * pos_y).sum_dim(1).reshape([b, c]);
+        Tensor::cat(vec![ex, ey], 1)
     }
 
     #[test]
     fn the_spatial_softmax_finds_where_a_channel_fires() {
-        let device = Device::flex();
+        // A 1×1 identity convolution, so the features are the spatial softmax of the image.
+        let l = crate::conv::layers(5, 9, 1, 1, 1, &[1]);
+        let identity = vec![(vec![1.0], vec![0.0])];
         // One 5 × 9 map that is 0 but for a spike at row 1, column 6.
         let mut map = vec![0.0f32; 5 * 9];
         map[9 + 6] = 50.0;
-        let f = spatial_softmax(images(map, [1, 5, 9, 1], &device));
-        let v = f.into_data().try_into_vec::<f32>().unwrap();
+        let v = crate::conv::forward(&l, &identity, &map, 1, 1, None);
         // x of column 6 of 9: -1 + 2·6/8 = 0.5; y of row 1 of 5: -1 + 2·1/4 = -0.5.
         assert!(
             (v[0] - 0.5).abs() < 1e-4 && (v[1] + 0.5).abs() < 1e-4,
             "{v:?}"
         );
         // A flat map has its expectation in the middle.
-        let f = spatial_softmax(images(vec![1.0; 5 * 9], [1, 5, 9, 1], &device));
-        let v = f.into_data().try_into_vec::<f32>().unwrap();
+        let v = crate::conv::forward(&l, &identity, &[1.0; 45], 1, 1, None);
         assert!(v[0].abs() < 1e-5 && v[1].abs() < 1e-5, "{v:?}");
     }
 
@@ -607,8 +691,8 @@ mod tests {
         assert_eq!(shape.output_size(), Some((8, 17)));
         let device = Device::flex();
         let enc = ImageEncoder::new(&shape, &device).unwrap();
-        let x = images(vec![0.5; 2 * 3 * 90 * 160], [2, 90, 160, 3], &device);
-        assert_eq!(enc.forward(x).dims(), [2, 64]);
+        let x = host(vec![0.5; 2 * 3 * 90 * 160], 2, 90, 160, 3);
+        assert_eq!(enc.encode(&x, &device).dims(), [2, 64]);
         let tiny = EncoderShape {
             height: 9,
             width: 9,
@@ -618,38 +702,60 @@ mod tests {
     }
 
     #[test]
-    fn the_im2col_convolution_is_burns_conv2d_forward_and_backward() {
-        // Same weights, same images (one channels-last, one channels-first): same outputs
-        // and same weight gradients, for strides 1 and 2 and an odd image size.
+    fn the_encoder_is_the_tensor_librarys_convolutions_forward_and_backward() {
+        // Same weights, same images: the features and every weight's gradient of a loss
+        // Σ f ⊙ r equal those of burn's conv2d (NCHW), ReLU and autodiff.
         let device = Device::flex().autodiff();
         device.seed(7);
-        let (b, h, w, c, k) = (2, 9, 11, 3, 3);
-        for stride in [1, 2] {
-            let conv = Conv2dConfig::new([c, 4], [k, k])
-                .with_stride([stride, stride])
-                .init(&device);
-            let data: Vec<f32> = (0..b * h * w * c)
-                .map(|i| ((i * 37) % 17) as f32 / 17.0)
-                .collect();
-            let nhwc = images(data, [b, h, w, c], &device);
-            let nchw = nhwc.clone().permute([0, 3, 1, 2]);
-            let ours = conv_nhwc(&conv, nhwc, k, stride);
-            let theirs = conv.forward(nchw).permute([0, 2, 3, 1]);
-            assert_eq!(ours.dims(), theirs.dims());
-            let diff = (ours.clone() - theirs.clone())
-                .abs()
-                .max()
-                .into_scalar::<f32>();
-            assert!(diff < 1e-5, "stride {stride}: forward differs by {diff}");
-            let g1 = ours.square().sum().backward();
-            let g2 = theirs.square().sum().backward();
-            let gw1 = conv.weight.val().grad(&g1).unwrap();
-            let gw2 = conv.weight.val().grad(&g2).unwrap();
-            let diff = (gw1 - gw2).abs().max().into_scalar::<f32>();
-            assert!(
-                diff < 1e-3,
-                "stride {stride}: weight gradient differs by {diff}"
-            );
+        let shape = EncoderShape {
+            in_channels: 3,
+            height: 13,
+            width: 17,
+            channels: 4,
+            kernel: 3,
+            strides: vec![2, 1],
+        };
+        let enc = ImageEncoder::new(&shape, &device).unwrap();
+        let (b, h, w, c) = (2, 13, 17, 3);
+        let data: Vec<f32> = (0..b * h * w * c)
+            .map(|i| ((i * 37) % 17) as f32 / 17.0)
+            .collect();
+        let r: Vec<f32> = (0..b * 8).map(|i| ((i * 5) % 7) as f32 - 3.0).collect();
+        let r = matrix(&r, b, 8, &device);
+
+        let theirs = {
+            let mut x = Tensor::<4>::from_data(TensorData::new(data.clone(), [b, h, w, c]), &device)
+                .permute([0, 3, 1, 2]);
+            for (i, conv) in enc.convs.iter().enumerate() {
+                if i > 0 {
+                    x = relu(x);
+                }
+                x = conv.forward(x);
+            }
+            spatial_softmax_nchw(x)
+        };
+        let tape = enc.encode_train(&host(data, b, h, w, c), &device);
+        let diff = (tape.features.clone() - theirs.clone())
+            .abs()
+            .max()
+            .into_scalar::<f32>();
+        assert!(diff < 1e-5, "features differ by {diff}");
+
+        let g_theirs = (theirs * r.clone()).sum().backward();
+        let g_ours = (tape.features.clone() * r).sum().backward();
+        let mut ours = GradientsParams::new();
+        enc.gradients(&tape, &g_ours, &mut ours);
+        for conv in &enc.convs {
+            let want = conv.weight.val().grad(&g_theirs).unwrap();
+            let got = ours.get::<4>(conv.weight.id).unwrap();
+            let scale = want.clone().abs().max().into_scalar::<f32>();
+            let diff = (got - want).abs().max().into_scalar::<f32>();
+            assert!(diff < 1e-4 * scale.max(1.0), "weight gradient differs by {diff}");
+            let b = conv.bias.as_ref().unwrap();
+            let want = b.val().grad(&g_theirs).unwrap();
+            let got = ours.get::<1>(b.id).unwrap();
+            let diff = (got - want).abs().max().into_scalar::<f32>();
+            assert!(diff < 1e-4, "bias gradient differs by {diff}");
         }
     }
 
@@ -689,21 +795,22 @@ mod tests {
             }
             target[i] = (col as f32 + 1.0) / 8.0 - 1.0;
         }
-        let x = images(data, [b, 16, 16, 1], &device);
+        let x = host(data, b, 16, 16, 1);
         let y = matrix(&target, b, 1, &device);
         let mut opt = AdamConfig::new().init();
-        let loss = |m: &Head| {
-            (m.out.forward(m.enc.forward(x.clone())) - y.clone())
-                .powi_scalar(2)
-                .mean()
-        };
-        let first = loss(&model).into_scalar::<f32>();
+        let loss_of = |m: &Head| (m.out.forward(m.enc.encode(&x, &device)) - y.clone()).powi_scalar(2).mean();
+        let first = loss_of(&model).into_scalar::<f32>();
         for _ in 0..200 {
-            let l = loss(&model);
-            let grads = GradientsParams::from_grads(l.backward(), &model);
+            let tape = model.enc.encode_train(&x, &device);
+            let l = (model.out.forward(tape.features.clone()) - y.clone())
+                .powi_scalar(2)
+                .mean();
+            let mut autodiff = l.backward();
+            let mut grads = GradientsParams::from_module(&mut autodiff, &model);
+            model.enc.gradients(&tape, &autodiff, &mut grads);
             model = opt.step(3e-3, model, grads);
         }
-        let last = loss(&model).into_scalar::<f32>();
+        let last = loss_of(&model).into_scalar::<f32>();
         assert!(last < 0.2 * first, "loss {first} -> {last}");
     }
 }

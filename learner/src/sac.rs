@@ -5,7 +5,9 @@
 //! One function per equation, paper symbols as names; `detach` (or a plain-device copy, which
 //! records no graph) exactly where the paper holds a quantity fixed.
 
-use crate::network::{Actor, Critic, Policy, PolicyShape, ShapeError, images_from_frames, matrix};
+use crate::network::{
+    Actor, Critic, Images, Policy, PolicyShape, ShapeError, images_from_frames, matrix,
+};
 use crate::params::polyak_update;
 use armrl_proto::FrameShape;
 use burn::module::{Module, Param};
@@ -52,9 +54,9 @@ pub struct Batch {
     /// s', [B, O].
     pub next_obs: Tensor<2>,
     /// The frames of s as channels-last images [B, H, W, 3K] in [0, 1] (visual tasks).
-    pub obs_images: Option<Tensor<4>>,
+    pub obs_images: Option<Images>,
     /// The frames of s'.
-    pub next_images: Option<Tensor<4>>,
+    pub next_images: Option<Images>,
 }
 
 impl Batch {
@@ -86,22 +88,9 @@ impl Batch {
         frame_stack: usize,
         frame: FrameShape,
     ) -> Self {
-        let device = self.obs.device();
         let b = self.obs.dims()[0];
-        self.obs_images = Some(images_from_frames(
-            obs_frames,
-            b,
-            frame_stack,
-            frame,
-            &device,
-        ));
-        self.next_images = Some(images_from_frames(
-            next_frames,
-            b,
-            frame_stack,
-            frame,
-            &device,
-        ));
+        self.obs_images = Some(images_from_frames(obs_frames, b, frame_stack, frame));
+        self.next_images = Some(images_from_frames(next_frames, b, frame_stack, frame));
         self
     }
 }
@@ -287,27 +276,40 @@ impl Sac {
             alpha,
             p.gamma,
         );
-        let phi = self
+        // φ(s): the critics' encoder with gradient, the state vector beside it.
+        let device = self.device.clone();
+        let critic_tape = self
             .critic
-            .features(batch.obs.clone(), batch.obs_images.as_ref());
+            .encoder
+            .as_ref()
+            .zip(batch.obs_images.as_ref())
+            .map(|(e, x)| e.encode_train(x, &device));
+        let phi = match &critic_tape {
+            Some(t) => Tensor::cat(vec![t.features.clone(), batch.obs.clone()], 1),
+            None => batch.obs.clone(),
+        };
         let (q1, q2) = self.critic.twin.forward(phi.clone(), batch.action.clone());
         let q_mean = q1.clone().mean().into_scalar::<f32>();
         let l_q = critic_loss(q1, q2, y);
         let critic_loss_value = l_q.clone().into_scalar::<f32>();
-        let grads = GradientsParams::from_grads(l_q.backward(), &self.critic);
+        let mut autodiff = l_q.backward();
+        let mut grads = GradientsParams::from_module(&mut autodiff, &self.critic);
+        if let (Some(e), Some(t)) = (&self.critic.encoder, &critic_tape) {
+            e.gradients(t, &autodiff, &mut grads);
+        }
         let critic = self.critic.clone();
         self.critic = self.critic_opt.step(p.critic_lr, critic, grads);
 
         // Policy and temperature, against the updated critics held fixed.
         let phi = phi.without_autodiff();
-        let pi_in = match (&self.actor.encoder, p.shared_encoder) {
-            (Some(encoder), false) => crate::network::features(
-                Some(encoder),
-                batch.obs_images.as_ref(),
-                batch.obs.clone(),
-            ),
+        let actor_tape = match (&self.actor.encoder, &batch.obs_images) {
+            (Some(e), Some(x)) if !p.shared_encoder => Some(e.encode_train(x, &device)),
+            _ => None,
+        };
+        let pi_in = match &actor_tape {
+            Some(t) => Tensor::cat(vec![t.features.clone(), batch.obs.clone()], 1),
             // A shared encoder is read without gradient (state tasks: phi = s).
-            _ => phi.clone(),
+            None => phi.clone(),
         };
         let (a_tilde, log_pi) = sample_action(&self.actor.policy, pi_in);
         let (q1_pi, q2_pi) = self.critic.twin.valid().forward(phi, a_tilde);
@@ -316,9 +318,12 @@ impl Sac {
         let info_actor = l_pi.clone().into_scalar::<f32>();
         let info_alpha = l_alpha.clone().into_scalar::<f32>();
         let log_pi_mean = log_pi.mean().into_scalar::<f32>();
-        let mut grads = (l_pi + l_alpha).backward();
-        let g_actor = GradientsParams::from_module(&mut grads, &self.actor);
-        let g_alpha = GradientsParams::from_module(&mut grads, &self.log_alpha);
+        let mut autodiff = (l_pi + l_alpha).backward();
+        let mut g_actor = GradientsParams::from_module(&mut autodiff, &self.actor);
+        if let (Some(e), Some(t)) = (&self.actor.encoder, &actor_tape) {
+            e.gradients(t, &autodiff, &mut g_actor);
+        }
+        let g_alpha = GradientsParams::from_module(&mut autodiff, &self.log_alpha);
         let actor = self.actor.clone();
         self.actor = self.actor_opt.step(p.actor_lr, actor, g_actor);
         let log_alpha = self.log_alpha.clone();
@@ -351,8 +356,8 @@ fn plain(batch: &Batch) -> Batch {
         reward: batch.reward.clone().without_autodiff(),
         discount: batch.discount.clone().without_autodiff(),
         next_obs: batch.next_obs.clone().without_autodiff(),
-        obs_images: batch.obs_images.clone().map(Tensor::without_autodiff),
-        next_images: batch.next_images.clone().map(Tensor::without_autodiff),
+        obs_images: batch.obs_images.clone(),
+        next_images: batch.next_images.clone(),
     }
 }
 
@@ -562,7 +567,6 @@ mod visual_tests {
 
     #[test]
     fn frames_become_channels_last_images_in_zero_one() {
-        let device = Device::flex();
         // One stack of 2 frames of 2×1 pixels: frame k, pixel p, colour c = 100k + 10p + c.
         let bytes: Vec<u8> = (0..2)
             .flat_map(|k| {
@@ -574,9 +578,9 @@ mod visual_tests {
             height: 1,
             channels: 3,
         };
-        let x = images_from_frames(&bytes, 1, 2, frame, &device);
-        assert_eq!(x.dims(), [1, 1, 2, 6]);
-        let v = x.into_data().try_into_vec::<f32>().unwrap();
+        let x = images_from_frames(&bytes, 1, 2, frame);
+        assert_eq!((x.n, x.height, x.width, x.channels), (1, 1, 2, 6));
+        let v = &x.data;
         // Pixels in row-major order; channel 3k + c holds colour c of frame k.
         for k in 0..2 {
             for c in 0..3 {

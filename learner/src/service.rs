@@ -132,6 +132,27 @@ fn write_checkpoint(
         ("obs_dim", ctx.spec.obs_dim.to_string()),
         ("action_dim", ctx.spec.action_dim.to_string()),
         (
+            "encoder",
+            match PolicyShape::of_run(ctx).ok().and_then(|s| s.conv) {
+                Some(c) => format!(
+                    "channels={},kernel={},strides={},shared={},frame={}x{}x{},frame_stack={}",
+                    c.channels,
+                    c.kernel,
+                    c.strides
+                        .iter()
+                        .map(|s| s.to_string())
+                        .collect::<Vec<_>>()
+                        .join(":"),
+                    config.encoder.shared,
+                    ctx.spec.frame.width,
+                    ctx.spec.frame.height,
+                    ctx.spec.frame.channels,
+                    ctx.frame_stack
+                ),
+                None => "none".into(),
+            },
+        ),
+        (
             "hidden",
             config
                 .hidden

@@ -102,6 +102,10 @@ pub fn run(args: &SacBenchArgs) -> Result<()> {
         .num_threads(args.threads)
         .build_global()
         .context("cannot size the thread pool")?;
+    anyhow::ensure!(
+        args.frames >= 1 && args.batch >= 1 && args.updates >= 1,
+        "--frames, --batch and --updates must be at least 1"
+    );
     let hidden = [args.hidden, args.hidden];
     let params = SacParams {
         gamma: 0.99,

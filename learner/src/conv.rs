@@ -1,0 +1,549 @@
+//! The image encoder's arithmetic on plain f32 slices: "valid" convolutions of channels-last
+//! images as im2col + one GEMM each, ReLU between them, a spatial softmax at the end — the
+//! forward pass with a tape, and the backward pass from the features' gradient to every
+//! weight's. The tensor library's own convolution (and its autodiff of one) costs several
+//! times this on a CPU; the networks around it stay in the tensor library, which hands in
+//! the features' gradient and takes back the weights'.
+//!
+//! Layouts: images [B, H, W, C]; a layer's weights as the GEMM reads them, `wm` [k·k·C_in,
+//! C_out] with row (i·k + j)·C_in + c for kernel tap (i, j) and input channel c (see
+//! [`to_gemm_layout`] for PyTorch's [C_out, C_in, k, k]).
+
+use gemm::Parallelism;
+
+/// One convolution's shape.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Layer {
+    /// Input height, width and channels.
+    pub h: usize,
+    /// See `h`.
+    pub w: usize,
+    /// See `h`.
+    pub c_in: usize,
+    /// Filters.
+    pub c_out: usize,
+    /// Kernel side.
+    pub k: usize,
+    /// Stride.
+    pub stride: usize,
+}
+
+impl Layer {
+    /// Output height and width.
+    pub fn out(&self) -> (usize, usize) {
+        (
+            (self.h - self.k) / self.stride + 1,
+            (self.w - self.k) / self.stride + 1,
+        )
+    }
+
+    /// im2col row length.
+    fn taps(&self) -> usize {
+        self.k * self.k * self.c_in
+    }
+}
+
+/// The layers of an encoder over images of `h × w × c` ("valid" convolutions; the caller
+/// has checked they fit).
+pub fn layers(h: usize, w: usize, c: usize, filters: usize, k: usize, strides: &[usize]) -> Vec<Layer> {
+    let (mut h, mut w, mut c_in) = (h, w, c);
+    strides
+        .iter()
+        .map(|&stride| {
+            let l = Layer {
+                h,
+                w,
+                c_in,
+                c_out: filters,
+                k,
+                stride,
+            };
+            (h, w) = l.out();
+            c_in = filters;
+            l
+        })
+        .collect()
+}
+
+/// PyTorch's [C_out, C_in, k, k] weights as `wm` [k·k·C_in, C_out].
+pub fn to_gemm_layout(w: &[f32], c_out: usize, c_in: usize, k: usize) -> Vec<f32> {
+    let mut out = vec![0.0; w.len()];
+    for o in 0..c_out {
+        for c in 0..c_in {
+            for i in 0..k {
+                for j in 0..k {
+                    out[((i * k + j) * c_in + c) * c_out + o] = w[((o * c_in + c) * k + i) * k + j];
+                }
+            }
+        }
+    }
+    out
+}
+
+/// `wm` [k·k·C_in, C_out] back to PyTorch's [C_out, C_in, k, k].
+pub fn from_gemm_layout(wm: &[f32], c_out: usize, c_in: usize, k: usize) -> Vec<f32> {
+    let mut out = vec![0.0; wm.len()];
+    for o in 0..c_out {
+        for c in 0..c_in {
+            for i in 0..k {
+                for j in 0..k {
+                    out[((o * c_in + c) * k + i) * k + j] = wm[((i * k + j) * c_in + c) * c_out + o];
+                }
+            }
+        }
+    }
+    out
+}
+
+/// What the backward pass needs of a forward pass.
+#[derive(Debug, Default)]
+pub struct Tape {
+    /// Per layer, its im2col matrix [B·H_o·W_o, k·k·C_in].
+    cols: Vec<Vec<f32>>,
+    /// Per layer but the first, its input (the previous layer's output after ReLU): the
+    /// ReLU's mask.
+    inputs: Vec<Vec<f32>>,
+    /// The spatial softmax's probabilities [B, H·W, C] and expectations [B, 2C].
+    probs: Vec<f32>,
+    features: Vec<f32>,
+    batch: usize,
+}
+
+/// Gradients of one layer: `dwm` in the GEMM layout, `db` per filter.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LayerGrad {
+    /// d loss / d wm, [k·k·C_in, C_out].
+    pub dwm: Vec<f32>,
+    /// d loss / d bias, [C_out].
+    pub db: Vec<f32>,
+}
+
+fn parallelism(threads: usize) -> Parallelism {
+    if threads > 1 {
+        Parallelism::Rayon(threads)
+    } else {
+        Parallelism::None
+    }
+}
+
+/// dst [m, n] (row stride `dst_rs`) = (dst if `accumulate`) + lhs [m, k] × rhs [k, n], each
+/// operand given by its row and column strides.
+#[allow(clippy::too_many_arguments)]
+fn matmul(
+    m: usize,
+    n: usize,
+    k: usize,
+    dst: &mut [f32],
+    accumulate: bool,
+    lhs: (&[f32], usize, usize),
+    rhs: (&[f32], usize, usize),
+    threads: usize,
+) {
+    let (a, a_rs, a_cs) = lhs;
+    let (b, b_rs, b_cs) = rhs;
+    if m == 0 || n == 0 {
+        return;
+    }
+    // Every index the GEMM touches is inside its slice.
+    assert!(dst.len() >= m * n);
+    assert!(k == 0 || a.len() > (m - 1) * a_rs + (k - 1) * a_cs);
+    assert!(k == 0 || b.len() > (k - 1) * b_rs + (n - 1) * b_cs);
+    // SAFETY: the asserts above bound every element the GEMM reads or writes; `dst` is
+    // exclusively borrowed and does not alias the shared `a` and `b`.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            n as isize,
+            accumulate,
+            a.as_ptr(),
+            a_cs as isize,
+            a_rs as isize,
+            b.as_ptr(),
+            b_cs as isize,
+            b_rs as isize,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            parallelism(threads),
+        );
+    }
+}
+
+/// The im2col matrix of `x` [B, H, W, C] for `l`: row (b, oy, ox), column (i·k + j)·C + c.
+fn im2col(l: &Layer, x: &[f32], batch: usize) -> Vec<f32> {
+    let (ho, wo) = l.out();
+    let (k, c, s) = (l.k, l.c_in, l.stride);
+    let taps = l.taps();
+    let mut cols = vec![0.0f32; batch * ho * wo * taps];
+    let mut row = 0;
+    for b in 0..batch {
+        for oy in 0..ho {
+            for ox in 0..wo {
+                let out = &mut cols[row * taps..(row + 1) * taps];
+                for i in 0..k {
+                    // Kernel row i of the window: k neighbouring pixels, contiguous in x.
+                    let start = ((b * l.h + oy * s + i) * l.w + ox * s) * c;
+                    out[i * k * c..(i + 1) * k * c].copy_from_slice(&x[start..start + k * c]);
+                }
+                row += 1;
+            }
+        }
+    }
+    cols
+}
+
+/// The adjoint of [`im2col`]: sums each column entry back into the pixel it came from.
+fn col2im(l: &Layer, dcols: &[f32], batch: usize) -> Vec<f32> {
+    let (ho, wo) = l.out();
+    let (k, c, s) = (l.k, l.c_in, l.stride);
+    let taps = l.taps();
+    let mut dx = vec![0.0f32; batch * l.h * l.w * c];
+    let mut row = 0;
+    for b in 0..batch {
+        for oy in 0..ho {
+            for ox in 0..wo {
+                let src = &dcols[row * taps..(row + 1) * taps];
+                for i in 0..k {
+                    let start = ((b * l.h + oy * s + i) * l.w + ox * s) * c;
+                    for (d, v) in dx[start..start + k * c]
+                        .iter_mut()
+                        .zip(&src[i * k * c..(i + 1) * k * c])
+                    {
+                        *d += v;
+                    }
+                }
+                row += 1;
+            }
+        }
+    }
+    dx
+}
+
+/// Coordinate of cell `i` of `n` in [-1, 1].
+fn coord(n: usize, i: usize) -> f32 {
+    if n == 1 {
+        0.0
+    } else {
+        -1.0 + 2.0 * i as f32 / (n - 1) as f32
+    }
+}
+
+/// The encoder's features [B, 2C] of `x` [B, H, W, C_in]: all expected x first, then all y.
+/// With `tape`, also what [`backward`] needs.
+pub fn forward(
+    layers: &[Layer],
+    weights: &[(Vec<f32>, Vec<f32>)],
+    x: &[f32],
+    batch: usize,
+    threads: usize,
+    tape: Option<&mut Tape>,
+) -> Vec<f32> {
+    let mut tape = tape;
+    if let Some(t) = tape.as_deref_mut() {
+        t.cols.clear();
+        t.inputs.clear();
+        t.batch = batch;
+    }
+    let mut input: Vec<f32> = Vec::new();
+    let mut y = Vec::new();
+    for (n, (l, (wm, bias))) in layers.iter().zip(weights).enumerate() {
+        let x_l: &[f32] = if n == 0 { x } else { &input };
+        let cols = im2col(l, x_l, batch);
+        let (ho, wo) = l.out();
+        let rows = batch * ho * wo;
+        y = Vec::with_capacity(rows * l.c_out);
+        for _ in 0..rows {
+            y.extend_from_slice(bias);
+        }
+        matmul(
+            rows,
+            l.c_out,
+            l.taps(),
+            &mut y,
+            true,
+            (&cols, l.taps(), 1),
+            (wm, l.c_out, 1),
+            threads,
+        );
+        if let Some(t) = tape.as_deref_mut() {
+            t.cols.push(cols);
+            if n > 0 {
+                t.inputs.push(std::mem::take(&mut input));
+            }
+        }
+        if n + 1 < layers.len() {
+            input = y.iter().map(|&v| v.max(0.0)).collect();
+        }
+    }
+
+    // Spatial softmax over the last map.
+    let last = layers.last().expect("an encoder has a layer");
+    let (h, w) = last.out();
+    let (hw, c) = (h * w, last.c_out);
+    let mut features = vec![0.0f32; batch * 2 * c];
+    let mut probs = y;
+    for b in 0..batch {
+        let map = &mut probs[b * hw * c..(b + 1) * hw * c];
+        let mut max = vec![f32::NEG_INFINITY; c];
+        for px in map.chunks_exact(c) {
+            for (m, &v) in max.iter_mut().zip(px) {
+                *m = m.max(v);
+            }
+        }
+        let mut sum = vec![0.0f32; c];
+        for px in map.chunks_exact_mut(c) {
+            for ((v, m), s) in px.iter_mut().zip(&max).zip(sum.iter_mut()) {
+                *v = (*v - m).exp();
+                *s += *v;
+            }
+        }
+        let (ex, ey) = features[b * 2 * c..(b + 1) * 2 * c].split_at_mut(c);
+        for (i, px) in map.chunks_exact_mut(c).enumerate() {
+            let (xi, yi) = (coord(w, i % w), coord(h, i / w));
+            for ch in 0..c {
+                px[ch] /= sum[ch];
+                ex[ch] += px[ch] * xi;
+                ey[ch] += px[ch] * yi;
+            }
+        }
+    }
+    if let Some(t) = tape {
+        t.probs = probs;
+        t.features = features.clone();
+    }
+    features
+}
+
+/// The weights' gradients from the features' gradient `d_features` [B, 2C], for the
+/// forward pass recorded in `tape`. The images' own gradient is never needed, so the first
+/// layer's is not computed.
+pub fn backward(
+    layers: &[Layer],
+    weights: &[(Vec<f32>, Vec<f32>)],
+    tape: &Tape,
+    d_features: &[f32],
+    threads: usize,
+) -> Vec<LayerGrad> {
+    let batch = tape.batch;
+    let last = layers.last().expect("an encoder has a layer");
+    let (h, w) = last.out();
+    let (hw, c) = (h * w, last.c_out);
+    assert_eq!(d_features.len(), batch * 2 * c);
+
+    // d e / d z_i = p_i (pos_i − e) for an expectation e = Σ p_i pos_i of a softmax p(z).
+    let mut dy = vec![0.0f32; batch * hw * c];
+    for b in 0..batch {
+        let f = &tape.features[b * 2 * c..(b + 1) * 2 * c];
+        let df = &d_features[b * 2 * c..(b + 1) * 2 * c];
+        let p = &tape.probs[b * hw * c..(b + 1) * hw * c];
+        let out = &mut dy[b * hw * c..(b + 1) * hw * c];
+        for i in 0..hw {
+            let (xi, yi) = (coord(w, i % w), coord(h, i / w));
+            for ch in 0..c {
+                let g = df[ch] * (xi - f[ch]) + df[c + ch] * (yi - f[c + ch]);
+                out[i * c + ch] = p[i * c + ch] * g;
+            }
+        }
+    }
+
+    let mut grads = vec![
+        LayerGrad {
+            dwm: Vec::new(),
+            db: Vec::new()
+        };
+        layers.len()
+    ];
+    for n in (0..layers.len()).rev() {
+        let l = &layers[n];
+        let (ho, wo) = l.out();
+        let rows = batch * ho * wo;
+        let taps = l.taps();
+        // dwm = colsᵀ · dy; db = Σ_rows dy.
+        let mut dwm = vec![0.0f32; taps * l.c_out];
+        matmul(
+            taps,
+            l.c_out,
+            rows,
+            &mut dwm,
+            false,
+            (&tape.cols[n], 1, taps),
+            (&dy, l.c_out, 1),
+            threads,
+        );
+        let mut db = vec![0.0f32; l.c_out];
+        for r in dy.chunks_exact(l.c_out) {
+            for (d, v) in db.iter_mut().zip(r) {
+                *d += v;
+            }
+        }
+        grads[n] = LayerGrad { dwm, db };
+        if n == 0 {
+            break;
+        }
+        // dcols = dy · wmᵀ, back to the input's pixels, through the ReLU.
+        let mut dcols = vec![0.0f32; rows * taps];
+        matmul(
+            rows,
+            taps,
+            l.c_out,
+            &mut dcols,
+            false,
+            (&dy, l.c_out, 1),
+            (&weights[n].0, 1, l.c_out),
+            threads,
+        );
+        let mut dx = col2im(l, &dcols, batch);
+        for (d, &x) in dx.iter_mut().zip(&tape.inputs[n - 1]) {
+            if x <= 0.0 {
+                *d = 0.0;
+            }
+        }
+        dy = dx;
+    }
+    grads
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pseudo(n: usize, seed: usize) -> Vec<f32> {
+        (0..n)
+            .map(|i| (((i * 7919 + seed * 104_729) % 2003) as f32 / 1001.5) - 1.0)
+            .collect()
+    }
+
+    /// A direct (seven-loop) convolution, for reference.
+    fn direct(l: &Layer, x: &[f32], w: &[f32], bias: &[f32], batch: usize) -> Vec<f32> {
+        let (ho, wo) = l.out();
+        let mut y = vec![0.0; batch * ho * wo * l.c_out];
+        for b in 0..batch {
+            for oy in 0..ho {
+                for ox in 0..wo {
+                    for o in 0..l.c_out {
+                        let mut acc = bias[o];
+                        for c in 0..l.c_in {
+                            for i in 0..l.k {
+                                for j in 0..l.k {
+                                    let px = ((b * l.h + oy * l.stride + i) * l.w
+                                        + ox * l.stride
+                                        + j)
+                                        * l.c_in
+                                        + c;
+                                    acc += x[px] * w[((o * l.c_in + c) * l.k + i) * l.k + j];
+                                }
+                            }
+                        }
+                        y[((b * ho + oy) * wo + ox) * l.c_out + o] = acc;
+                    }
+                }
+            }
+        }
+        y
+    }
+
+    #[test]
+    fn the_weight_layouts_round_trip() {
+        let w = pseudo(4 * 3 * 3 * 3, 1);
+        assert_eq!(from_gemm_layout(&to_gemm_layout(&w, 4, 3, 3), 4, 3, 3), w);
+    }
+
+    #[test]
+    fn one_layer_im2col_gemm_is_the_direct_convolution() {
+        for stride in [1, 2, 3] {
+            let l = Layer {
+                h: 9,
+                w: 11,
+                c_in: 3,
+                c_out: 5,
+                k: 3,
+                stride,
+            };
+            let (x, w, bias) = (pseudo(2 * 9 * 11 * 3, 2), pseudo(5 * 3 * 9, 3), pseudo(5, 4));
+            let want = direct(&l, &x, &w, &bias, 2);
+            let cols = im2col(&l, &x, 2);
+            let (ho, wo) = l.out();
+            let rows = 2 * ho * wo;
+            let mut y: Vec<f32> = (0..rows).flat_map(|_| bias.clone()).collect();
+            let wm = to_gemm_layout(&w, 5, 3, 3);
+            matmul(rows, 5, 27, &mut y, true, (&cols, 27, 1), (&wm, 5, 1), 1);
+            for (a, b) in y.iter().zip(&want) {
+                assert!((a - b).abs() < 1e-4, "stride {stride}: {a} vs {b}");
+            }
+        }
+    }
+
+    #[test]
+    fn col2im_is_the_adjoint_of_im2col() {
+        // <im2col(x), g> = <x, col2im(g)> for any x, g.
+        let l = Layer {
+            h: 8,
+            w: 7,
+            c_in: 2,
+            c_out: 1,
+            k: 3,
+            stride: 2,
+        };
+        let x = pseudo(8 * 7 * 2, 5);
+        let cols = im2col(&l, &x, 1);
+        let g = pseudo(cols.len(), 6);
+        let lhs: f64 = cols.iter().zip(&g).map(|(a, b)| f64::from(a * b)).sum();
+        let back = col2im(&l, &g, 1);
+        let rhs: f64 = x.iter().zip(&back).map(|(a, b)| f64::from(a * b)).sum();
+        assert!((lhs - rhs).abs() < 1e-3, "{lhs} vs {rhs}");
+    }
+
+    #[test]
+    fn gradients_match_finite_differences() {
+        // Loss = Σ features ⊙ r for a fixed r; central differences on a few weights of
+        // every layer, and on biases (to 5%: a ReLU kink within ε of a weight's
+        // perturbation bends the difference quotient).
+        let ls = layers(10, 12, 3, 4, 3, &[2, 1]);
+        let weights: Vec<(Vec<f32>, Vec<f32>)> = ls
+            .iter()
+            .enumerate()
+            .map(|(n, l)| {
+                let w: Vec<f32> = pseudo(l.c_out * l.taps(), 10 + n).iter().map(|v| 0.5 * v).collect();
+                (w, pseudo(l.c_out, 20 + n))
+            })
+            .collect();
+        let batch = 2;
+        let x: Vec<f32> = pseudo(batch * 10 * 12 * 3, 7).iter().map(|v| 0.5 + 0.5 * v).collect();
+        let r = pseudo(batch * 8, 8);
+        let loss = |ws: &[(Vec<f32>, Vec<f32>)]| -> f64 {
+            forward(&ls, ws, &x, batch, 1, None)
+                .iter()
+                .zip(&r)
+                .map(|(f, r)| f64::from(f * r))
+                .sum()
+        };
+        let mut tape = Tape::default();
+        forward(&ls, &weights, &x, batch, 1, Some(&mut tape));
+        let grads = backward(&ls, &weights, &tape, &r, 1);
+        let eps = 1e-3f32;
+        for n in 0..ls.len() {
+            for idx in [0, 7, 33, weights[n].0.len() - 1] {
+                let mut plus = weights.clone();
+                plus[n].0[idx] += eps;
+                let mut minus = weights.clone();
+                minus[n].0[idx] -= eps;
+                let fd = (loss(&plus) - loss(&minus)) / (2.0 * f64::from(eps));
+                let an = f64::from(grads[n].dwm[idx]);
+                assert!((fd - an).abs() < 2e-3 + 5e-2 * an.abs(), "layer {n} w[{idx}]: {fd} vs {an}");
+            }
+            let mut plus = weights.clone();
+            plus[n].1[1] += eps;
+            let mut minus = weights.clone();
+            minus[n].1[1] -= eps;
+            let fd = (loss(&plus) - loss(&minus)) / (2.0 * f64::from(eps));
+            let an = f64::from(grads[n].db[1]);
+            assert!((fd - an).abs() < 2e-3 + 5e-2 * an.abs(), "layer {n} b[1]: {fd} vs {an}");
+        }
+    }
+}
