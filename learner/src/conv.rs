@@ -45,7 +45,14 @@ impl Layer {
 
 /// The layers of an encoder over images of `h × w × c` ("valid" convolutions; the caller
 /// has checked they fit).
-pub fn layers(h: usize, w: usize, c: usize, filters: usize, k: usize, strides: &[usize]) -> Vec<Layer> {
+pub fn layers(
+    h: usize,
+    w: usize,
+    c: usize,
+    filters: usize,
+    k: usize,
+    strides: &[usize],
+) -> Vec<Layer> {
     let (mut h, mut w, mut c_in) = (h, w, c);
     strides
         .iter()
@@ -87,7 +94,8 @@ pub fn from_gemm_layout(wm: &[f32], c_out: usize, c_in: usize, k: usize) -> Vec<
         for c in 0..c_in {
             for i in 0..k {
                 for j in 0..k {
-                    out[((o * c_in + c) * k + i) * k + j] = wm[((i * k + j) * c_in + c) * c_out + o];
+                    out[((o * c_in + c) * k + i) * k + j] =
+                        wm[((i * k + j) * c_in + c) * c_out + o];
                 }
             }
         }
@@ -126,26 +134,28 @@ fn parallelism(threads: usize) -> Parallelism {
     }
 }
 
-/// dst [m, n] (row stride `dst_rs`) = (dst if `accumulate`) + lhs [m, k] × rhs [k, n], each
-/// operand given by its row and column strides.
+/// dst [m, n] = (dst if `accumulate`) + lhs [m, k] × rhs [k, n], each operand given by its
+/// row and column strides. The GEMM vectorises along a column-major destination's rows, so
+/// the long dimension should be m with `dst` column-major.
 #[allow(clippy::too_many_arguments)]
 fn matmul(
     m: usize,
     n: usize,
     k: usize,
-    dst: &mut [f32],
+    dst: (&mut [f32], usize, usize),
     accumulate: bool,
     lhs: (&[f32], usize, usize),
     rhs: (&[f32], usize, usize),
     threads: usize,
 ) {
+    let (dst, d_rs, d_cs) = dst;
     let (a, a_rs, a_cs) = lhs;
     let (b, b_rs, b_cs) = rhs;
     if m == 0 || n == 0 {
         return;
     }
     // Every index the GEMM touches is inside its slice.
-    assert!(dst.len() >= m * n);
+    assert!(dst.len() > (m - 1) * d_rs + (n - 1) * d_cs);
     assert!(k == 0 || a.len() > (m - 1) * a_rs + (k - 1) * a_cs);
     assert!(k == 0 || b.len() > (k - 1) * b_rs + (n - 1) * b_cs);
     // SAFETY: the asserts above bound every element the GEMM reads or writes; `dst` is
@@ -156,8 +166,8 @@ fn matmul(
             n,
             k,
             dst.as_mut_ptr(),
-            1,
-            n as isize,
+            d_cs as isize,
+            d_rs as isize,
             accumulate,
             a.as_ptr(),
             a_cs as isize,
@@ -265,7 +275,7 @@ pub fn forward(
             rows,
             l.c_out,
             l.taps(),
-            &mut y,
+            (&mut y, l.c_out, 1),
             true,
             (&cols, l.taps(), 1),
             (wm, l.c_out, 1),
@@ -364,18 +374,24 @@ pub fn backward(
         let (ho, wo) = l.out();
         let rows = batch * ho * wo;
         let taps = l.taps();
-        // dwm = colsᵀ · dy; db = Σ_rows dy.
-        let mut dwm = vec![0.0f32; taps * l.c_out];
+        // dwm = colsᵀ · dy (computed column-major, then row-major); db = Σ_rows dy.
+        let mut dwm_cm = vec![0.0f32; taps * l.c_out];
         matmul(
             taps,
             l.c_out,
             rows,
-            &mut dwm,
+            (&mut dwm_cm, 1, taps),
             false,
             (&tape.cols[n], 1, taps),
             (&dy, l.c_out, 1),
             threads,
         );
+        let mut dwm = vec![0.0f32; taps * l.c_out];
+        for (o, col) in dwm_cm.chunks_exact(taps).enumerate() {
+            for (a, &v) in col.iter().enumerate() {
+                dwm[a * l.c_out + o] = v;
+            }
+        }
         let mut db = vec![0.0f32; l.c_out];
         for r in dy.chunks_exact(l.c_out) {
             for (d, v) in db.iter_mut().zip(r) {
@@ -392,7 +408,7 @@ pub fn backward(
             rows,
             taps,
             l.c_out,
-            &mut dcols,
+            (&mut dcols, taps, 1),
             false,
             (&dy, l.c_out, 1),
             (&weights[n].0, 1, l.c_out),
@@ -431,11 +447,10 @@ mod tests {
                         for c in 0..l.c_in {
                             for i in 0..l.k {
                                 for j in 0..l.k {
-                                    let px = ((b * l.h + oy * l.stride + i) * l.w
-                                        + ox * l.stride
-                                        + j)
-                                        * l.c_in
-                                        + c;
+                                    let px =
+                                        ((b * l.h + oy * l.stride + i) * l.w + ox * l.stride + j)
+                                            * l.c_in
+                                            + c;
                                     acc += x[px] * w[((o * l.c_in + c) * l.k + i) * l.k + j];
                                 }
                             }
@@ -465,14 +480,27 @@ mod tests {
                 k: 3,
                 stride,
             };
-            let (x, w, bias) = (pseudo(2 * 9 * 11 * 3, 2), pseudo(5 * 3 * 9, 3), pseudo(5, 4));
+            let (x, w, bias) = (
+                pseudo(2 * 9 * 11 * 3, 2),
+                pseudo(5 * 3 * 9, 3),
+                pseudo(5, 4),
+            );
             let want = direct(&l, &x, &w, &bias, 2);
             let cols = im2col(&l, &x, 2);
             let (ho, wo) = l.out();
             let rows = 2 * ho * wo;
             let mut y: Vec<f32> = (0..rows).flat_map(|_| bias.clone()).collect();
             let wm = to_gemm_layout(&w, 5, 3, 3);
-            matmul(rows, 5, 27, &mut y, true, (&cols, 27, 1), (&wm, 5, 1), 1);
+            matmul(
+                rows,
+                5,
+                27,
+                (&mut y, 5, 1),
+                true,
+                (&cols, 27, 1),
+                (&wm, 5, 1),
+                1,
+            );
             for (a, b) in y.iter().zip(&want) {
                 assert!((a - b).abs() < 1e-4, "stride {stride}: {a} vs {b}");
             }
@@ -509,12 +537,18 @@ mod tests {
             .iter()
             .enumerate()
             .map(|(n, l)| {
-                let w: Vec<f32> = pseudo(l.c_out * l.taps(), 10 + n).iter().map(|v| 0.5 * v).collect();
+                let w: Vec<f32> = pseudo(l.c_out * l.taps(), 10 + n)
+                    .iter()
+                    .map(|v| 0.5 * v)
+                    .collect();
                 (w, pseudo(l.c_out, 20 + n))
             })
             .collect();
         let batch = 2;
-        let x: Vec<f32> = pseudo(batch * 10 * 12 * 3, 7).iter().map(|v| 0.5 + 0.5 * v).collect();
+        let x: Vec<f32> = pseudo(batch * 10 * 12 * 3, 7)
+            .iter()
+            .map(|v| 0.5 + 0.5 * v)
+            .collect();
         let r = pseudo(batch * 8, 8);
         let loss = |ws: &[(Vec<f32>, Vec<f32>)]| -> f64 {
             forward(&ls, ws, &x, batch, 1, None)
@@ -535,7 +569,10 @@ mod tests {
                 minus[n].0[idx] -= eps;
                 let fd = (loss(&plus) - loss(&minus)) / (2.0 * f64::from(eps));
                 let an = f64::from(grads[n].dwm[idx]);
-                assert!((fd - an).abs() < 2e-3 + 5e-2 * an.abs(), "layer {n} w[{idx}]: {fd} vs {an}");
+                assert!(
+                    (fd - an).abs() < 2e-3 + 5e-2 * an.abs(),
+                    "layer {n} w[{idx}]: {fd} vs {an}"
+                );
             }
             let mut plus = weights.clone();
             plus[n].1[1] += eps;
@@ -543,7 +580,10 @@ mod tests {
             minus[n].1[1] -= eps;
             let fd = (loss(&plus) - loss(&minus)) / (2.0 * f64::from(eps));
             let an = f64::from(grads[n].db[1]);
-            assert!((fd - an).abs() < 2e-3 + 5e-2 * an.abs(), "layer {n} b[1]: {fd} vs {an}");
+            assert!(
+                (fd - an).abs() < 2e-3 + 5e-2 * an.abs(),
+                "layer {n} b[1]: {fd} vs {an}"
+            );
         }
     }
 }

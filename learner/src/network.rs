@@ -188,7 +188,12 @@ impl ImageEncoder {
                 let w = w.into_data().try_into_vec::<f32>().expect("f32 weights");
                 let b = conv.bias.as_ref().map_or_else(
                     || vec![0.0; c_out],
-                    |b| b.val().into_data().try_into_vec::<f32>().expect("f32 biases"),
+                    |b| {
+                        b.val()
+                            .into_data()
+                            .try_into_vec::<f32>()
+                            .expect("f32 biases")
+                    },
                 );
                 (crate::conv::to_gemm_layout(&w, c_out, c_in, k), b)
             })
@@ -222,9 +227,8 @@ impl ImageEncoder {
             rayon::current_num_threads(),
             Some(&mut tape),
         );
-        let features =
-            Tensor::from_data(TensorData::new(f, [images.n, 2 * self.channels]), device)
-                .require_grad();
+        let features = Tensor::from_data(TensorData::new(f, [images.n, 2 * self.channels]), device)
+            .require_grad();
         EncoderTape {
             layers,
             weights,
@@ -256,7 +260,8 @@ impl ImageEncoder {
         );
         for ((conv, l), g) in self.convs.iter().zip(&tape.layers).zip(layer_grads) {
             let dw = crate::conv::from_gemm_layout(&g.dwm, l.c_out, l.c_in, l.k);
-            let dw = Tensor::<4>::from_data(TensorData::new(dw, [l.c_out, l.c_in, l.k, l.k]), &device);
+            let dw =
+                Tensor::<4>::from_data(TensorData::new(dw, [l.c_out, l.c_in, l.k, l.k]), &device);
             grads.register(conv.weight.id, dw);
             if let Some(b) = &conv.bias {
                 let db = Tensor::<1>::from_data(TensorData::new(g.db, [l.c_out]), &device);
@@ -724,8 +729,9 @@ mod tests {
         let r = matrix(&r, b, 8, &device);
 
         let theirs = {
-            let mut x = Tensor::<4>::from_data(TensorData::new(data.clone(), [b, h, w, c]), &device)
-                .permute([0, 3, 1, 2]);
+            let mut x =
+                Tensor::<4>::from_data(TensorData::new(data.clone(), [b, h, w, c]), &device)
+                    .permute([0, 3, 1, 2]);
             for (i, conv) in enc.convs.iter().enumerate() {
                 if i > 0 {
                     x = relu(x);
@@ -750,7 +756,10 @@ mod tests {
             let got = ours.get::<4>(conv.weight.id).unwrap();
             let scale = want.clone().abs().max().into_scalar::<f32>();
             let diff = (got - want).abs().max().into_scalar::<f32>();
-            assert!(diff < 1e-4 * scale.max(1.0), "weight gradient differs by {diff}");
+            assert!(
+                diff < 1e-4 * scale.max(1.0),
+                "weight gradient differs by {diff}"
+            );
             let b = conv.bias.as_ref().unwrap();
             let want = b.val().grad(&g_theirs).unwrap();
             let got = ours.get::<1>(b.id).unwrap();
@@ -798,7 +807,11 @@ mod tests {
         let x = host(data, b, 16, 16, 1);
         let y = matrix(&target, b, 1, &device);
         let mut opt = AdamConfig::new().init();
-        let loss_of = |m: &Head| (m.out.forward(m.enc.encode(&x, &device)) - y.clone()).powi_scalar(2).mean();
+        let loss_of = |m: &Head| {
+            (m.out.forward(m.enc.encode(&x, &device)) - y.clone())
+                .powi_scalar(2)
+                .mean()
+        };
         let first = loss_of(&model).into_scalar::<f32>();
         for _ in 0..200 {
             let tape = model.enc.encode_train(&x, &device);

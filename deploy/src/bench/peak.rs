@@ -1,5 +1,6 @@
 //! The processor's FP32 peak as this process sees it: independent fused multiply-adds on
-//! registers, no memory traffic, one thread per requested core.
+//! registers at the widest vector width it has (AVX-512 where present, as the GEMM
+//! kernels use), no memory traffic, one thread per requested core.
 
 use std::time::Instant;
 
@@ -29,6 +30,25 @@ unsafe fn fma_kernel_avx2(iters: u64) -> f32 {
     out.iter().sum()
 }
 
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn fma_kernel_avx512(iters: u64) -> f32 {
+    use std::arch::x86_64::*;
+    let a = _mm512_set1_ps(0.999_99);
+    let b = _mm512_set1_ps(1.0e-6);
+    let mut acc = [_mm512_set1_ps(1.0); CHAINS];
+    for _ in 0..iters {
+        for x in acc.iter_mut() {
+            *x = _mm512_fmadd_ps(*x, a, b);
+        }
+    }
+    let mut s = _mm512_setzero_ps();
+    for x in acc {
+        s = _mm512_add_ps(s, x);
+    }
+    _mm512_reduce_add_ps(s)
+}
+
 fn fma_kernel_portable(iters: u64) -> f32 {
     let mut acc = [[1.0f32; 8]; CHAINS];
     for _ in 0..iters {
@@ -41,16 +61,34 @@ fn fma_kernel_portable(iters: u64) -> f32 {
     acc.iter().flatten().sum()
 }
 
-/// FLOPs one kernel call performs per iteration (2 per FMA lane).
-const FLOPS_PER_ITER: f64 = (CHAINS * 8 * 2) as f64;
-
-fn kernel(iters: u64) -> f32 {
+/// The widest FMA the processor has, and its FP32 lanes.
+fn kernel(iters: u64) -> (f32, usize) {
     #[cfg(target_arch = "x86_64")]
-    if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
-        // SAFETY: the features were detected at run time.
-        return unsafe { fma_kernel_avx2(iters) };
+    {
+        if is_x86_feature_detected!("avx512f") {
+            // SAFETY: the feature was detected at run time.
+            return (unsafe { fma_kernel_avx512(iters) }, 16);
+        }
+        if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
+            // SAFETY: the features were detected at run time.
+            return (unsafe { fma_kernel_avx2(iters) }, 8);
+        }
     }
-    fma_kernel_portable(iters)
+    (fma_kernel_portable(iters), 8)
+}
+
+/// The vector width the peak is measured with (the one the GEMM kernels use).
+pub fn simd_name() -> &'static str {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if is_x86_feature_detected!("avx512f") {
+            return "AVX-512";
+        }
+        if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
+            return "AVX2";
+        }
+    }
+    "scalar"
 }
 
 /// Measured FP32 peak of `threads` cores, GFLOP/s (best of a few short runs).
@@ -62,15 +100,19 @@ pub fn fp32_peak_gflops(threads: usize) -> f64 {
         let handles: Vec<_> = (0..threads.max(1))
             .map(|_| {
                 std::thread::spawn(move || {
-                    std::hint::black_box(kernel(std::hint::black_box(iters)))
+                    std::hint::black_box(kernel(std::hint::black_box(iters))).1
                 })
             })
             .collect();
-        for h in handles {
-            let _ = h.join();
-        }
+        let lanes = handles
+            .into_iter()
+            .map(|h| h.join().unwrap_or(8))
+            .max()
+            .unwrap_or(8);
         let dt = t0.elapsed().as_secs_f64();
-        best = best.max(FLOPS_PER_ITER * iters as f64 * threads.max(1) as f64 / dt / 1e9);
+        // 2 FLOPs per FMA lane, CHAINS FMAs per iteration.
+        let flops = (CHAINS * lanes * 2) as f64 * iters as f64 * threads.max(1) as f64;
+        best = best.max(flops / dt / 1e9);
     }
     best
 }

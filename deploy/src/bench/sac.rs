@@ -230,6 +230,7 @@ pub fn run(args: &SacBenchArgs) -> Result<()> {
         "gflop_per_update": flops / 1e9,
         "achieved_gflops": gflops,
         "fp32_peak_gflops": peak,
+        "peak_simd": peak::simd_name(),
         "fraction_of_peak": gflops / peak,
         "torch": torch,
         "speedup_vs_torch": torch_ms.map(|t| t / ms),
@@ -267,9 +268,10 @@ pub fn run(args: &SacBenchArgs) -> Result<()> {
         1e3 / ms
     );
     println!(
-        "  {:.3} GFLOP per update, {gflops:.1} GFLOP/s = {:.1}% of the {peak:.1} GFLOP/s FP32 peak measured now",
+        "  {:.3} GFLOP per update, {gflops:.1} GFLOP/s = {:.1}% of the {peak:.1} GFLOP/s FP32 peak ({} FMA) measured now",
         flops / 1e9,
-        100.0 * gflops / peak
+        100.0 * gflops / peak,
+        peak::simd_name()
     );
     match torch_ms {
         Some(t) => println!(
