@@ -222,6 +222,17 @@ impl FrameStack {
         }
     }
 
+    /// The stack `shape`'s policy reads: empty unless it has an image encoder (a state
+    /// policy of a task that renders anyway ignores the frames).
+    pub fn for_policy(shape: &armrl_learner::network::PolicyShape) -> Self {
+        let frame = if shape.conv.is_some() {
+            shape.frame.bytes()
+        } else {
+            0
+        };
+        Self::new(frame, shape.frame_stack)
+    }
+
     /// Starts an episode: every slot holds its first frame.
     pub fn reset(&mut self, first: &[u8]) {
         if self.frame > 0 {
@@ -280,16 +291,7 @@ pub fn run(
     }
     let shape = armrl_learner::network::PolicyShape::of_run(ctx)?;
     let mut policy = PolicyInference::new(&shape)?;
-    // The policy reads frames only if it has an encoder (a state policy of a task that
-    // renders anyway ignores them).
-    let mut frames = FrameStack::new(
-        if shape.conv.is_some() {
-            shape.frame.bytes()
-        } else {
-            0
-        },
-        shape.frame_stack,
-    );
+    let mut frames = FrameStack::for_policy(&shape);
 
     let node = ipc::node(&format!("armrl-actor-{actor_id}-{}", ctx.run_id))?;
     let steps_svc = ipc::steps_service(&node, &ctx.run_id, &ctx.shape)?;

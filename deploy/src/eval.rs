@@ -93,12 +93,7 @@ pub fn run(args: &EvalArgs) -> Result<i32> {
     let mut policy = PolicyInference::new(&shape)?;
     policy.load_flat(&flat)?;
     let mut env = armrl_actor::make_env(&exp.env).map_err(|e| anyhow::anyhow!("{e}"))?;
-    let stacked = if shape.conv.is_some() {
-        shape.frame.bytes()
-    } else {
-        0
-    };
-    let mut frames = FrameStack::new(stacked, shape.frame_stack);
+    let mut frames = FrameStack::for_policy(&shape);
 
     let (mut mean, mut log_std) = (vec![0.0; info.action_dim], vec![0.0; info.action_dim]);
     let mut action = vec![0.0; info.action_dim];

@@ -369,12 +369,12 @@ pub fn run(
             });
         }
 
-        if updates % config.publish_weights_every == 0 {
+        if updates.is_multiple_of(config.publish_weights_every) {
             weights_version += 1;
             publish_weights(&sac, weights_version, updates)?;
             last_weights_refresh = Instant::now();
         }
-        if updates % config.stats_every == 0 {
+        if updates.is_multiple_of(config.stats_every) {
             let (t0, u0) = stats_clock;
             let dt = t0.elapsed().as_secs_f64().max(1e-9);
             stats_pub
@@ -394,7 +394,7 @@ pub fn run(
                 .map_err(|e| port_err("publish stats", e))?;
             stats_clock = (Instant::now(), updates);
         }
-        if updates % config.checkpoint_every == 0 {
+        if updates.is_multiple_of(config.checkpoint_every) {
             write_checkpoint(run_dir, &sac, config, ctx, updates, weights_version)?;
         }
     }
