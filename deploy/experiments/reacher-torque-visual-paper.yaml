@@ -3,7 +3,8 @@
 # wrist camera, 3 stacked frames, 4 convolutions of 32 3x3 filters with strides 2, 2, 2, 1
 # and a spatial softmax, shared by the critics and the policy (the policy reads it without
 # gradient), MLPs of 1024-1024, batch 256, learning rates 3e-4, tau 0.005 for critics and
-# encoder, initial temperature 0.1, 5000 random steps, at most 0.6 updates per env step.
+# encoder, initial temperature 0.1, log sigma in [-10, 2], 5000 random steps, at most 0.6
+# updates per env step.
 # Not reproduced: RAD's 1% random-crop augmentation.
 #
 # On 2 CPU cores one update of this network takes seconds (`armrl bench sac --task visual
@@ -57,6 +58,7 @@ learner:
   critic_lr: 3.0e-4
   alpha_lr: 3.0e-4
   init_alpha: 0.1
+  log_std_bounds: [-10.0, 2.0]
   threads: 1
   publish_weights_every: 1
   checkpoint_every: 2000

@@ -239,6 +239,13 @@ impl Experiment {
                 "must be a finite number or null".into(),
             );
         }
+        let [lo, hi] = l.log_std_bounds;
+        if !(lo.is_finite() && hi.is_finite() && lo < hi && hi <= 10.0 && lo >= -30.0) {
+            return fail(
+                "learner.log_std_bounds",
+                format!("[{lo}, {hi}] must be finite with -30 <= min < max <= 10"),
+            );
+        }
         let e = &l.encoder;
         if e.channels == 0 || e.channels > 1024 {
             return fail(

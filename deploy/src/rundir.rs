@@ -124,6 +124,7 @@ pub fn context(exp: &Experiment, info: &RunInfo) -> RunContext {
         frame_stack: exp.replay.frame_stack,
         policy_hidden: exp.learner.hidden.clone(),
         policy_encoder: Some(exp.learner.encoder.conv()),
+        policy_log_std_bounds: exp.learner.log_std_bounds,
     }
 }
 

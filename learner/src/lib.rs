@@ -63,6 +63,9 @@ pub struct Config {
     pub hidden: Vec<usize>,
     /// The image encoder of visual tasks, in front of both MLPs.
     pub encoder: EncoderConfig,
+    /// The policy's log σ is squashed into this range (default: `[-5.0, 2.0]`, CleanRL's;
+    /// the published visual-reacher code uses `[-10.0, 2.0]`).
+    pub log_std_bounds: [f32; 2],
     /// Transitions per update (default: `256`).
     pub batch_size: usize,
     /// Discount γ (default: `0.99`).
@@ -98,6 +101,7 @@ impl Default for Config {
         Self {
             hidden: vec![256, 256],
             encoder: EncoderConfig::default(),
+            log_std_bounds: [network::LOG_STD_MIN, network::LOG_STD_MAX],
             batch_size: 256,
             gamma: 0.99,
             tau: 0.005,

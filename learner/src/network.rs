@@ -14,7 +14,8 @@ use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor, TensorData};
 use std::sync::Arc;
 
-/// log σ is squashed into [LOG_STD_MIN, LOG_STD_MAX] (CleanRL's bounds).
+/// log σ is squashed into [LOG_STD_MIN, LOG_STD_MAX] by default (CleanRL's bounds; the
+/// published visual-reacher code and the PyTorch reference use [-10, 2]).
 pub const LOG_STD_MIN: f32 = -5.0;
 /// See [`LOG_STD_MIN`].
 pub const LOG_STD_MAX: f32 = 2.0;
@@ -277,15 +278,27 @@ impl ImageEncoder {
 pub struct Policy {
     mlp: Mlp,
     action_dim: usize,
+    log_std_min: f32,
+    log_std_max: f32,
 }
 
 impl Policy {
-    /// A policy for `obs_dim` observations and `action_dim` actions.
+    /// A policy for `obs_dim` observations and `action_dim` actions, log σ in
+    /// [[`LOG_STD_MIN`], [`LOG_STD_MAX`]].
     pub fn new(obs_dim: usize, hidden: &[usize], action_dim: usize, device: &Device) -> Self {
         Self {
             mlp: Mlp::new(obs_dim, hidden, 2 * action_dim, device),
             action_dim,
+            log_std_min: LOG_STD_MIN,
+            log_std_max: LOG_STD_MAX,
         }
+    }
+
+    /// The same policy with log σ squashed into [min, max].
+    pub fn with_log_std_bounds(mut self, [min, max]: [f32; 2]) -> Self {
+        self.log_std_min = min;
+        self.log_std_max = max;
+        self
     }
 
     /// Action dimension.
@@ -293,13 +306,14 @@ impl Policy {
         self.action_dim
     }
 
-    /// (mean, log σ) of u, each [B, A]; log σ squashed into [LOG_STD_MIN, LOG_STD_MAX].
+    /// (mean, log σ) of u, each [B, A]; log σ squashed into the policy's bounds.
     pub fn forward(&self, obs: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
         let out = self.mlp.forward(obs);
         let a = self.action_dim;
         let mean = out.clone().narrow(1, 0, a);
         let log_std = out.narrow(1, a, a).tanh();
-        let log_std = (log_std + 1.0) * (0.5 * (LOG_STD_MAX - LOG_STD_MIN)) + LOG_STD_MIN;
+        let (lo, hi) = (self.log_std_min, self.log_std_max);
+        let log_std = (log_std + 1.0) * (0.5 * (hi - lo)) + lo;
         (mean, log_std)
     }
 }
@@ -353,7 +367,7 @@ impl TwinQ {
 
 /// Everything that fixes the policy network's parameters; the learner and the actors build
 /// the same from the run's shapes.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct PolicyShape {
     /// Length of the state vector.
     pub obs_dim: usize,
@@ -367,6 +381,8 @@ pub struct PolicyShape {
     pub frame: FrameShape,
     /// Frames per stacked observation.
     pub frame_stack: usize,
+    /// The policy's log σ range.
+    pub log_std_bounds: [f32; 2],
 }
 
 /// Why a network cannot be built.
@@ -400,6 +416,7 @@ impl PolicyShape {
             conv: None,
             frame: FrameShape::NONE,
             frame_stack: 1,
+            log_std_bounds: [LOG_STD_MIN, LOG_STD_MAX],
         }
     }
 
@@ -413,6 +430,7 @@ impl PolicyShape {
             conv: ctx.policy_encoder.clone().filter(|_| has_frames),
             frame: ctx.spec.frame,
             frame_stack: ctx.frame_stack.max(1),
+            log_std_bounds: ctx.policy_log_std_bounds,
         };
         shape.check()?;
         Ok(shape)
@@ -488,7 +506,8 @@ impl Actor {
     pub fn new(shape: &PolicyShape, device: &Device) -> Self {
         Self {
             encoder: encoder(shape, device),
-            policy: Policy::new(shape.features(), &shape.hidden, shape.action_dim, device),
+            policy: Policy::new(shape.features(), &shape.hidden, shape.action_dim, device)
+                .with_log_std_bounds(shape.log_std_bounds),
         }
     }
 

@@ -116,8 +116,17 @@ pub struct UpdateInfo {
 /// log π(ã|s) = Σ_i [log N(u_i; μ_i, σ_i) − log(1 − tanh²(u_i))],
 /// using log(1 − tanh² u) = 2 (log 2 − u − softplus(−2u)) for stability.
 pub fn sample_action(policy: &Policy, obs: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
+    sample_action_with(policy, obs, None)
+}
+
+/// [`sample_action`] with ε given (drawn from burn's RNG when `None`).
+pub fn sample_action_with(
+    policy: &Policy,
+    obs: Tensor<2>,
+    eps: Option<Tensor<2>>,
+) -> (Tensor<2>, Tensor<2>) {
     let (mu, log_sigma) = policy.forward(obs);
-    let eps = mu.random_like(Distribution::Normal(0.0, 1.0));
+    let eps = eps.unwrap_or_else(|| mu.random_like(Distribution::Normal(0.0, 1.0)));
     let u = mu + log_sigma.clone().exp() * eps.clone();
     let a = u.clone().tanh();
     let log_gauss =
@@ -138,8 +147,9 @@ pub fn td_target(
     batch: &Batch,
     alpha: f32,
     gamma: f32,
+    eps: Option<Tensor<2>>,
 ) -> Tensor<2> {
-    let (a_next, log_pi_next) = sample_action(policy, pi_next);
+    let (a_next, log_pi_next) = sample_action_with(policy, pi_next, eps);
     let q_next = target.features(batch.next_obs.clone(), batch.next_images.as_ref());
     let (q1_bar, q2_bar) = target.twin.forward(q_next, a_next);
     let v_next = q1_bar.min_pair(q2_bar) - log_pi_next * alpha;
@@ -228,6 +238,21 @@ impl Sac {
         }
     }
 
+    /// Replaces the weights of the policy (with its encoder, unless shared), the critics
+    /// (with theirs) and the target critics, each a flat vector in
+    /// [`crate::params::flatten`] order of [`Actor`] and [`Critic`].
+    pub fn load_flat(
+        &mut self,
+        actor: &[f32],
+        critic: &[f32],
+        target: &[f32],
+    ) -> Result<(), crate::params::ParamsError> {
+        self.actor = crate::params::load_flat(self.actor.clone(), actor)?;
+        self.critic = crate::params::load_flat(self.critic.clone(), critic)?;
+        self.target = crate::params::load_flat(self.target.clone(), target)?;
+        Ok(())
+    }
+
     /// The critics and their encoder.
     pub fn critic(&self) -> &Critic {
         &self.critic
@@ -252,6 +277,20 @@ impl Sac {
     /// the updated ones, their encoder one Adam step older — rather than running the
     /// encoder again.
     pub fn update(&mut self, batch: &Batch) -> UpdateInfo {
+        self.update_with_noise(batch, None)
+    }
+
+    /// [`Self::update`] with the two Gaussian draws given, (ε of a' ~ π(·|s'), ε of
+    /// ã ~ π(·|s)), each [B, A] — for comparing one update with another implementation.
+    pub fn update_with_noise(
+        &mut self,
+        batch: &Batch,
+        noise: Option<(Tensor<2>, Tensor<2>)>,
+    ) -> UpdateInfo {
+        let (eps_next, eps_now) = match noise {
+            Some((a, b)) => (Some(a.without_autodiff()), Some(b)),
+            None => (None, None),
+        };
         let p = self.params;
         let alpha = self.log_alpha().exp();
 
@@ -275,6 +314,7 @@ impl Sac {
             &fixed,
             alpha,
             p.gamma,
+            eps_next,
         );
         // φ(s): the critics' encoder with gradient, the state vector beside it.
         let device = self.device.clone();
@@ -311,7 +351,7 @@ impl Sac {
             // A shared encoder is read without gradient (state tasks: phi = s).
             None => phi.clone(),
         };
-        let (a_tilde, log_pi) = sample_action(&self.actor.policy, pi_in);
+        let (a_tilde, log_pi) = sample_action_with(&self.actor.policy, pi_in, eps_now);
         let (q1_pi, q2_pi) = self.critic.twin.valid().forward(phi, a_tilde);
         let l_pi = actor_loss(log_pi.clone(), q1_pi.min_pair(q2_pi), alpha);
         let l_alpha = alpha_loss(self.log_alpha.val(), log_pi.clone(), p.target_entropy);
@@ -473,6 +513,7 @@ mod visual_tests {
                 channels: 3,
             },
             frame_stack: 1,
+            log_std_bounds: [-5.0, 2.0],
         }
     }
 

@@ -118,6 +118,8 @@ pub struct RunContext {
     pub policy_hidden: Vec<usize>,
     /// The image encoder in front of the policy, for tasks with frames (`None` otherwise).
     pub policy_encoder: Option<ConvSpec>,
+    /// The policy's log σ range.
+    pub policy_log_std_bounds: [f32; 2],
 }
 
 /// Layers of a convolutional image encoder: `channels` filters of `kernel × kernel` per
