@@ -1,6 +1,7 @@
 # Seed 000's visual reacher, sized to learn in hours on 2 CPU cores. The same arm, torques,
 # gravity compensation, safety box and reward as reacher-torque-visual-paper.yaml; the
-# learner is about 25x cheaper per update (`armrl bench sac --task visual`):
+# learner is 30-50x cheaper per update (`armrl bench sac --task visual --shared-encoder`:
+# 3.3 s for the paper's network on one 160x90 frame, 65-110 ms for this one, on 2 vCPUs):
 # - 80x45 image (a quarter of the pixels): the target is a large blob, and R_target is a
 #   fraction of the image, so it is the same reward at either size;
 # - 1 frame, not 3: the target does not move and the joint velocities are in the state
