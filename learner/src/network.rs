@@ -683,6 +683,53 @@ mod tests {
     }
 
     #[test]
+    fn a_run_gets_an_encoder_only_when_its_steps_carry_frames_that_fit_it() {
+        let ctx = |frame: FrameShape| armrl_proto::RunContext {
+            run_id: "t".into(),
+            shape: armrl_proto::ipc::RunShape {
+                n_actors: 1,
+                step_buffer: 8,
+            },
+            spec: armrl_proto::EnvSpec {
+                obs_dim: 21,
+                action_dim: 7,
+                frame,
+            },
+            batch_size: 4,
+            frame_stack: 3,
+            policy_hidden: vec![8],
+            policy_encoder: Some(ConvSpec {
+                channels: 32,
+                kernel: 3,
+                strides: vec![2, 2, 2, 1],
+            }),
+            policy_log_std_bounds: [-10.0, 2.0],
+        };
+        // A state task ignores the configured encoder.
+        let state = PolicyShape::of_run(&ctx(FrameShape::NONE)).unwrap();
+        assert!(state.conv.is_none() && state.stack_bytes() == 0);
+        assert_eq!(state.features(), 21);
+        // 160×90 frames, 3 stacked: 9 input channels, 64 features beside the state.
+        let rgb = |width, height| FrameShape {
+            width,
+            height,
+            channels: 3,
+        };
+        let visual = PolicyShape::of_run(&ctx(rgb(160, 90))).unwrap();
+        assert_eq!(visual.encoder().unwrap().in_channels, 9);
+        assert_eq!(visual.features(), 21 + 64);
+        assert_eq!(visual.stack_bytes(), 3 * 160 * 90 * 3);
+        // Too small for four layers: refused with the sizes named.
+        let err = PolicyShape::of_run(&ctx(rgb(16, 9)))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("16x9") && err.contains("[2, 2, 2, 1]"),
+            "{err}"
+        );
+    }
+
+    #[test]
     fn the_spatial_softmax_finds_where_a_channel_fires() {
         // A 1×1 identity convolution, so the features are the spatial softmax of the image.
         let l = crate::conv::layers(5, 9, 1, 1, 1, &[1]);
