@@ -1,6 +1,7 @@
 //! armrl learner: SAC on the CPU. It keeps a few sample requests in flight to replay, runs
-//! one SAC update per batch, publishes the policy's parameters (only the policy's) to the
-//! actors every few updates with a version number, and writes safetensors checkpoints.
+//! one SAC update per batch, publishes the acting network's parameters (the policy and, for
+//! visual tasks, its image encoder) to the actors every few updates with a version number,
+//! and writes safetensors checkpoints.
 
 pub mod conv;
 pub mod network;

@@ -2,8 +2,9 @@
 //! for training and by the actors for inference), the twin Q critics, and the image encoder
 //! of visual tasks (convolutions, then a spatial softmax).
 //!
-//! This file and [`crate::params`] are the only ones that name the tensor library (burn 0.22,
-//! CPU `flex` backend); swapping it means changing these two.
+//! The tensor library (burn 0.22, CPU `flex` backend) is named here, in [`crate::params`],
+//! in [`crate::sac`] and for its CPU device in the learner loop; the encoder's arithmetic in
+//! [`crate::conv`] is plain slices and a GEMM.
 
 pub use armrl_proto::ConvSpec;
 use armrl_proto::FrameShape;
