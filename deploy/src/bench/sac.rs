@@ -74,15 +74,21 @@ pub fn update_flops(b: usize, features: usize, act: usize, hidden: &[usize]) -> 
 /// backward pass is twice its forward but for the first layer's input gradient, which
 /// nothing needs.
 pub fn encoder_flops(b: usize, shape: &EncoderShape, shared: bool) -> f64 {
-    let (mut h, mut w, mut c_in) = (shape.height, shape.width, shape.in_channels);
-    let mut layers = Vec::new();
-    for &s in &shape.strides {
-        h = (h - shape.kernel) / s + 1;
-        w = (w - shape.kernel) / s + 1;
-        let k2 = (shape.kernel * shape.kernel) as f64;
-        layers.push(2.0 * b as f64 * c_in as f64 * shape.channels as f64 * k2 * (h * w) as f64);
-        c_in = shape.channels;
-    }
+    // The layer shapes the learner's convolutions run with.
+    let layers: Vec<f64> = armrl_learner::conv::layers(
+        shape.height,
+        shape.width,
+        shape.in_channels,
+        shape.channels,
+        shape.kernel,
+        &shape.strides,
+    )
+    .iter()
+    .map(|l| {
+        let (h, w) = l.out();
+        2.0 * b as f64 * (l.c_in * l.c_out * l.k * l.k * h * w) as f64
+    })
+    .collect();
     let forward: f64 = layers.iter().sum();
     let backward = 2.0 * forward - layers.first().copied().unwrap_or(0.0);
     let trained = if shared { 1.0 } else { 2.0 };
