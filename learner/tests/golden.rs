@@ -10,7 +10,15 @@
 use armrl_learner::network::{PolicyShape, matrix};
 use armrl_learner::params::flatten;
 use armrl_learner::sac::{Batch, Sac, SacParams};
+use burn::tensor::{Device, Tensor};
 use serde_json::Value;
+
+fn golden(file: &str) -> Value {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/golden")
+        .join(file);
+    serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap()
+}
 
 fn floats(v: &Value) -> Vec<f32> {
     v.as_array()
@@ -35,121 +43,18 @@ fn mlp_flat(layers: &Value, out: &mut Vec<f32>) {
     }
 }
 
-fn networks(snapshot: &Value) -> [Vec<f32>; 3] {
-    let (mut actor, mut critic, mut target) = (Vec::new(), Vec::new(), Vec::new());
-    mlp_flat(&snapshot["actor"], &mut actor);
-    mlp_flat(&snapshot["q1"], &mut critic);
-    mlp_flat(&snapshot["q2"], &mut critic);
-    mlp_flat(&snapshot["target_q1"], &mut target);
-    mlp_flat(&snapshot["target_q2"], &mut target);
-    [actor, critic, target]
-}
-
-fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
-    assert_eq!(a.len(), b.len());
-    a.iter()
-        .zip(b)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0, f32::max)
-}
-
-#[test]
-fn one_state_update_matches_the_pytorch_reference() {
-    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/golden/sac_state.json");
-    let g: Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
-    let s = &g["shapes"];
-    let (obs, act, hidden, b) = (
-        s["obs"].as_u64().unwrap() as usize,
-        s["act"].as_u64().unwrap() as usize,
-        s["hidden"].as_u64().unwrap() as usize,
-        s["batch"].as_u64().unwrap() as usize,
-    );
-    let h = &g["hyper"];
-    let lr = h["lr"].as_f64().unwrap();
-    let params = SacParams {
-        gamma: h["gamma"].as_f64().unwrap() as f32,
-        tau: h["tau"].as_f64().unwrap() as f32,
-        actor_lr: lr,
-        critic_lr: lr,
-        alpha_lr: lr,
-        init_alpha: 1.0, // log α = 0, as the reference starts
-        target_entropy: h["target_entropy"].as_f64().unwrap() as f32,
-        encoder_tau: 0.005,
-        shared_encoder: true,
-    };
-    // The reference's policy squashes log σ into [-10, 2].
-    let shape = PolicyShape {
-        log_std_bounds: [-10.0, 2.0],
-        ..PolicyShape::state(obs, &[hidden, hidden], act)
-    };
-    let mut sac = Sac::new(params, &shape, 0).unwrap();
-    let [a0, c0, t0] = networks(&g["before"]);
-    sac.load_flat(&a0, &c0, &t0).unwrap();
-
-    let device = sac.device().clone();
-    let bt = &g["batch"];
-    let blocks = ["obs", "act", "rew", "disc", "next_obs"].map(|k| floats(&bt[k]));
-    let batch = Batch::from_slices(
-        [&blocks[0], &blocks[1], &blocks[2], &blocks[3], &blocks[4]],
-        b,
-        obs,
-        act,
-        &device,
-    );
-    let noise = (
-        matrix(&floats(&g["noise"]["next"]), b, act, &device),
-        matrix(&floats(&g["noise"]["current"]), b, act, &device),
-    );
-    let info = sac.update_with_noise(&batch, Some(noise));
-
-    let l = &g["losses"];
-    for (name, got, want) in [
-        ("critic", info.critic_loss, &l["critic"]),
-        ("actor", info.actor_loss, &l["actor"]),
-        (
-            "alpha (α-weighted)",
-            info.alpha_loss,
-            &l["alpha_exp_weighted"],
-        ),
-        ("mean Q1", info.q_mean, &l["q1_mean"]),
-        ("mean log π", info.log_pi_mean, &l["log_pi_mean"]),
-    ] {
-        let want = want.as_f64().unwrap() as f32;
-        eprintln!("{name}: armrl {got}, PyTorch {want}");
-        assert!(
-            (got - want).abs() <= 1e-4 * want.abs().max(1.0),
-            "{name} loss: armrl {got}, PyTorch {want}"
-        );
-    }
-
-    let [a1, c1, t1] = networks(&g["after"]);
-    for (name, got, want) in [
-        ("policy", flatten(&sac.acting()), a1),
-        ("critics", flatten(sac.critic()), c1),
-        ("target critics", flatten(sac.target()), t1),
-    ] {
-        let d = max_abs_diff(&got, &want);
-        eprintln!("{name}: largest parameter difference {d:e}");
-        assert!(d <= 2e-6, "{name}: parameters differ by up to {d}");
-    }
-    let want = g["after"]["log_alpha"].as_f64().unwrap() as f32;
-    assert!(
-        (sac.log_alpha() - want).abs() <= 2e-6,
-        "log α: armrl {}, PyTorch {want}",
-        sac.log_alpha()
-    );
-}
-
 /// An encoder's convolutions as armrl flattens them: per layer the weight in PyTorch's own
-/// [C_out, C_in, k, k] order, then the bias.
+/// [C_out, C_in, k, k] order, then the bias. Nothing for a network without one.
 fn conv_flat(layers: &Value, out: &mut Vec<f32>) {
-    for layer in layers.as_array().expect("layers") {
+    for layer in layers.as_array().into_iter().flatten() {
         out.extend(floats(&layer[0]));
         out.extend(floats(&layer[1]));
     }
 }
 
-fn visual_networks(snapshot: &Value) -> [Vec<f32>; 3] {
+/// Policy, critics and target critics of a snapshot, each in armrl's flattening order
+/// (its encoder, if any, first).
+fn networks(snapshot: &Value) -> [Vec<f32>; 3] {
     let (mut actor, mut critic, mut target) = (Vec::new(), Vec::new(), Vec::new());
     conv_flat(&snapshot["actor_encoder"], &mut actor);
     mlp_flat(&snapshot["actor"], &mut actor);
@@ -162,6 +67,109 @@ fn visual_networks(snapshot: &Value) -> [Vec<f32>; 3] {
     [actor, critic, target]
 }
 
+fn dim(g: &Value, key: &str) -> usize {
+    g["shapes"][key].as_u64().unwrap() as usize
+}
+
+/// The reference's hyper-parameters; log α starts at 0, as the reference's does.
+fn sac_params(g: &Value, shared_encoder: bool) -> SacParams {
+    let h = &g["hyper"];
+    let lr = h["lr"].as_f64().unwrap();
+    let tau = h["tau"].as_f64().unwrap() as f32;
+    SacParams {
+        gamma: h["gamma"].as_f64().unwrap() as f32,
+        tau,
+        actor_lr: lr,
+        critic_lr: lr,
+        alpha_lr: lr,
+        init_alpha: 1.0,
+        target_entropy: h["target_entropy"].as_f64().unwrap() as f32,
+        encoder_tau: tau,
+        shared_encoder,
+    }
+}
+
+/// The reference's state blocks of the batch, and its two noise draws (a' first, then ã).
+fn batch_and_noise(g: &Value, device: &Device) -> (Batch, (Tensor<2>, Tensor<2>)) {
+    let (obs, act, b) = (dim(g, "obs"), dim(g, "act"), dim(g, "batch"));
+    let bt = &g["batch"];
+    let blocks = ["obs", "act", "rew", "disc", "next_obs"].map(|k| floats(&bt[k]));
+    let batch = Batch::from_slices(
+        [&blocks[0], &blocks[1], &blocks[2], &blocks[3], &blocks[4]],
+        b,
+        obs,
+        act,
+        device,
+    );
+    let noise = (
+        matrix(&floats(&g["noise"]["next"]), b, act, device),
+        matrix(&floats(&g["noise"]["current"]), b, act, device),
+    );
+    (batch, noise)
+}
+
+fn assert_loss(name: &str, got: f32, want: &Value, tol: f32) {
+    let want = want.as_f64().unwrap() as f32;
+    eprintln!("{name}: armrl {got}, PyTorch {want}");
+    assert!(
+        (got - want).abs() <= tol * want.abs().max(1.0),
+        "{name} loss: armrl {got}, PyTorch {want}"
+    );
+}
+
+fn assert_params(name: &str, got: &[f32], want: &[f32], tol: f32) {
+    assert_eq!(got.len(), want.len());
+    let d = got
+        .iter()
+        .zip(want)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f32::max);
+    eprintln!("{name}: largest parameter difference {d:e}");
+    assert!(d <= tol, "{name}: parameters differ by up to {d}");
+}
+
+#[test]
+fn one_state_update_matches_the_pytorch_reference() {
+    let g = golden("sac_state.json");
+    // The reference's policy squashes log σ into [-10, 2].
+    let shape = PolicyShape {
+        log_std_bounds: [-10.0, 2.0],
+        ..PolicyShape::state(
+            dim(&g, "obs"),
+            &[dim(&g, "hidden"), dim(&g, "hidden")],
+            dim(&g, "act"),
+        )
+    };
+    let mut sac = Sac::new(sac_params(&g, true), &shape, 0).unwrap();
+    let [a0, c0, t0] = networks(&g["before"]);
+    sac.load_flat(&a0, &c0, &t0).unwrap();
+    let (batch, noise) = batch_and_noise(&g, &sac.device().clone());
+    let info = sac.update_with_noise(&batch, Some(noise));
+
+    let l = &g["losses"];
+    assert_loss("critic", info.critic_loss, &l["critic"], 1e-4);
+    assert_loss("actor", info.actor_loss, &l["actor"], 1e-4);
+    assert_loss(
+        "alpha (α-weighted)",
+        info.alpha_loss,
+        &l["alpha_exp_weighted"],
+        1e-4,
+    );
+    assert_loss("mean Q1", info.q_mean, &l["q1_mean"], 1e-4);
+    assert_loss("mean log π", info.log_pi_mean, &l["log_pi_mean"], 1e-4);
+
+    let [a1, c1, t1] = networks(&g["after"]);
+    assert_params("policy", &flatten(&sac.acting()), &a1, 2e-6);
+    assert_params("critics", &flatten(sac.critic()), &c1, 2e-6);
+    assert_params("target critics", &flatten(sac.target()), &t1, 2e-6);
+    let want = g["after"]["log_alpha"].as_f64().unwrap() as f32;
+    assert!(
+        (sac.log_alpha() - want).abs() <= 2e-6,
+        "log α: armrl {}, PyTorch {want}",
+        sac.log_alpha()
+    );
+}
+
 #[test]
 fn one_visual_update_matches_the_pytorch_reference() {
     // The reference's visual networks with an encoder each for policy, critics and target
@@ -170,35 +178,10 @@ fn one_visual_update_matches_the_pytorch_reference() {
     // critics' features of s from their step (encoder one Adam step older), where the
     // reference runs the updated encoder again; so its loss is held to 1e-3 and its
     // parameters to a tenth of one Adam step (3e-5).
-    let path =
-        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/golden/sac_visual.json");
-    let g: Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
-    let s = &g["shapes"];
-    let n = |k: &str| s[k].as_u64().unwrap() as usize;
-    let (obs, act, hidden, b, h, w) = (
-        n("obs"),
-        n("act"),
-        n("hidden"),
-        n("batch"),
-        n("height"),
-        n("width"),
-    );
-    let hy = &g["hyper"];
-    let lr = hy["lr"].as_f64().unwrap();
-    let params = SacParams {
-        gamma: hy["gamma"].as_f64().unwrap() as f32,
-        tau: hy["tau"].as_f64().unwrap() as f32,
-        actor_lr: lr,
-        critic_lr: lr,
-        alpha_lr: lr,
-        init_alpha: 1.0,
-        target_entropy: hy["target_entropy"].as_f64().unwrap() as f32,
-        encoder_tau: hy["tau"].as_f64().unwrap() as f32,
-        shared_encoder: false,
-    };
+    let g = golden("sac_visual.json");
     let frame = armrl_proto::FrameShape {
-        width: w,
-        height: h,
+        width: dim(&g, "width"),
+        height: dim(&g, "height"),
         channels: 3,
     };
     let shape = PolicyShape {
@@ -210,48 +193,31 @@ fn one_visual_update_matches_the_pytorch_reference() {
         frame,
         frame_stack: 1,
         log_std_bounds: [-10.0, 2.0],
-        ..PolicyShape::state(obs, &[hidden, hidden], act)
+        ..PolicyShape::state(
+            dim(&g, "obs"),
+            &[dim(&g, "hidden"), dim(&g, "hidden")],
+            dim(&g, "act"),
+        )
     };
-    let mut sac = Sac::new(params, &shape, 0).unwrap();
-    let [a0, c0, t0] = visual_networks(&g["before"]);
+    let mut sac = Sac::new(sac_params(&g, false), &shape, 0).unwrap();
+    let [a0, c0, t0] = networks(&g["before"]);
     sac.load_flat(&a0, &c0, &t0).unwrap();
-
-    let device = sac.device().clone();
-    let bt = &g["batch"];
-    let blocks = ["obs", "act", "rew", "disc", "next_obs"].map(|k| floats(&bt[k]));
-    let bytes = |k: &str| -> Vec<u8> { floats(&bt[k]).iter().map(|&v| v as u8).collect() };
-    let batch = Batch::from_slices(
-        [&blocks[0], &blocks[1], &blocks[2], &blocks[3], &blocks[4]],
-        b,
-        obs,
-        act,
-        &device,
-    )
-    .with_frames(&bytes("frames"), &bytes("next_frames"), 1, frame);
-    let noise = (
-        matrix(&floats(&g["noise"]["next"]), b, act, &device),
-        matrix(&floats(&g["noise"]["current"]), b, act, &device),
-    );
+    let (batch, noise) = batch_and_noise(&g, &sac.device().clone());
+    let bytes = |k: &str| -> Vec<u8> { floats(&g["batch"][k]).iter().map(|&v| v as u8).collect() };
+    let batch = batch.with_frames(&bytes("frames"), &bytes("next_frames"), 1, frame);
     let info = sac.update_with_noise(&batch, Some(noise));
 
     let l = &g["losses"];
-    for (name, got, want, tol) in [
-        ("critic", info.critic_loss, &l["critic"], 1e-4),
-        ("mean Q1", info.q_mean, &l["q1_mean"], 1e-4),
-        ("actor", info.actor_loss, &l["actor"], 1e-3),
-        ("mean log π", info.log_pi_mean, &l["log_pi_mean"], 1e-4),
-    ] {
-        let want = want.as_f64().unwrap() as f32;
-        eprintln!("{name}: armrl {got}, PyTorch {want}");
-        assert!(
-            (got - want).abs() <= tol * want.abs().max(1.0),
-            "{name} loss: armrl {got}, PyTorch {want}"
-        );
-    }
-    let [a1, c1, t1] = visual_networks(&g["after"]);
+    assert_loss("critic", info.critic_loss, &l["critic"], 1e-4);
+    assert_loss("mean Q1", info.q_mean, &l["q1_mean"], 1e-4);
+    assert_loss("actor", info.actor_loss, &l["actor"], 1e-3);
+    assert_loss("mean log π", info.log_pi_mean, &l["log_pi_mean"], 1e-4);
+
+    let [a1, c1, t1] = networks(&g["after"]);
     // Parameters whose reference gradient is numerically zero (below 1e-7: dead ReLUs, and
     // the last convolution's bias, to which the spatial softmax is invariant) take an Adam
-    // step of arbitrary sign in any implementation; the others are compared.
+    // step of arbitrary sign in any implementation; the others are compared. The critics'
+    // gradients mask the target critics too (Polyak-averaged from them).
     let ga = &g["grad_abs"];
     let mut critic_g = Vec::new();
     conv_flat(&ga["critic_encoder"], &mut critic_g);
@@ -299,8 +265,6 @@ fn one_visual_update_matches_the_pytorch_reference() {
             3e-5,
         ),
     ] {
-        let d = max_abs_diff(&conditioned(grad, got), &conditioned(grad, want));
-        eprintln!("{name}: largest parameter difference {d:e}");
-        assert!(d <= tol, "{name}: parameters differ by up to {d}");
+        assert_params(name, &conditioned(grad, got), &conditioned(grad, want), tol);
     }
 }
