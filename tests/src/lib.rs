@@ -53,6 +53,29 @@ pub fn train(experiment: &Path, runs: &Path) -> Output {
         .expect("armrl runs")
 }
 
+/// Trains `deploy/experiments/<experiment>.yaml` into a fresh scratch directory named
+/// `scratch_name`, asserting that it exits 0 and that its summary says `completed`; gives
+/// the runs directory, the run directory and the summary.
+pub fn train_completed(
+    experiment: &str,
+    scratch_name: &str,
+) -> (PathBuf, PathBuf, serde_json::Value) {
+    let runs = scratch(scratch_name);
+    let path = workspace()
+        .join("deploy/experiments")
+        .join(format!("{experiment}.yaml"));
+    let out = train(&path, &runs);
+    assert!(
+        out.status.success(),
+        "armrl train failed:\n{}",
+        stderr(&out)
+    );
+    let dir = only_run_dir(&runs, experiment);
+    let summary = read_json(&dir.join("summary.json"));
+    assert_eq!(summary["status"], "completed", "{summary}");
+    (runs, dir, summary)
+}
+
 /// Runs `armrl eval <run_dir> <args…>` to completion.
 pub fn eval(run_dir: &Path, args: &[&str]) -> Output {
     Command::new(armrl_bin())

@@ -3,23 +3,11 @@
 //! reward, replay, the burn learner — and its evaluation; and the visual variant, whose
 //! frames travel through replay to a conv-encoder learner and back as weights.
 
-use armrl_tests::{eval, only_run_dir, read_json, scratch, stderr, train, workspace};
+use armrl_tests::{eval, read_json, stderr, train_completed};
 
 #[test]
 fn a_reacher_run_trains_evaluates_and_reports_its_safety_box() {
-    let runs = scratch("reacher");
-    let out = train(
-        &workspace().join("deploy/experiments/smoke-reacher.yaml"),
-        &runs,
-    );
-    assert!(
-        out.status.success(),
-        "armrl train failed:\n{}",
-        stderr(&out)
-    );
-    let dir = only_run_dir(&runs, "smoke-reacher");
-    let summary = read_json(&dir.join("summary.json"));
-    assert_eq!(summary["status"], "completed", "{summary}");
+    let (runs, dir, summary) = train_completed("smoke-reacher", "reacher");
     assert_eq!(summary["env_steps"], 1500);
     assert_eq!(summary["replay"]["rejected_total"], 0);
 
@@ -50,19 +38,7 @@ fn a_reacher_run_trains_evaluates_and_reports_its_safety_box() {
 
 #[test]
 fn a_visual_reacher_run_trains_a_conv_encoder_the_actors_run_on_their_frames() {
-    let runs = scratch("reacher-visual");
-    let out = train(
-        &workspace().join("deploy/experiments/smoke-reacher-visual.yaml"),
-        &runs,
-    );
-    assert!(
-        out.status.success(),
-        "armrl train failed:\n{}",
-        stderr(&out)
-    );
-    let dir = only_run_dir(&runs, "smoke-reacher-visual");
-    let summary = read_json(&dir.join("summary.json"));
-    assert_eq!(summary["status"], "completed", "{summary}");
+    let (runs, dir, summary) = train_completed("smoke-reacher-visual", "reacher-visual");
     assert_eq!(summary["env_steps"], 600);
     assert_eq!(summary["replay"]["rejected_total"], 0);
     assert!(

@@ -2,7 +2,9 @@
 //! shared memory, rapier and the burn learner. Checks nothing is lost, the rate limiter
 //! holds its band, weights reach the actors, and stops and failures are clean.
 
-use armrl_tests::{only_run_dir, pids_with, read_json, scratch, stderr, train, workspace};
+use armrl_tests::{
+    only_run_dir, pids_with, read_json, scratch, stderr, train, train_completed, workspace,
+};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -19,13 +21,7 @@ fn u(v: &serde_json::Value, key: &str) -> u64 {
 
 #[test]
 fn smoke_run_loses_nothing_keeps_the_ratio_and_delivers_weights() {
-    let runs = scratch("smoke");
-    let out = train(&smoke(), &runs);
-    let log = stderr(&out);
-    assert!(out.status.success(), "armrl train failed:\n{log}");
-    let dir = only_run_dir(&runs, "smoke");
-    let summary = read_json(&dir.join("summary.json"));
-    assert_eq!(summary["status"], "completed", "{summary}");
+    let (runs, dir, summary) = train_completed("smoke", "smoke");
 
     // Nothing lost: every step each actor sent was inserted, and replay refused none.
     let replay = &summary["replay"];
