@@ -4,6 +4,8 @@
 //! and writes safetensors checkpoints.
 
 pub mod conv;
+pub mod dense;
+pub mod gemm;
 pub mod network;
 pub mod params;
 pub mod sac;

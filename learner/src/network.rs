@@ -40,6 +40,48 @@ impl Mlp {
         Self { layers }
     }
 
+    /// The layers' weights and biases on the host, for [`crate::dense`].
+    pub fn linears(&self) -> Vec<crate::dense::Linear> {
+        self.layers
+            .iter()
+            .map(|l| {
+                let [_, out] = l.weight.dims();
+                let w = l.weight.val().into_data().try_into_vec::<f32>();
+                let b = l.bias.as_ref().map_or_else(
+                    || vec![0.0; out],
+                    |b| {
+                        b.val()
+                            .into_data()
+                            .try_into_vec::<f32>()
+                            .expect("f32 biases")
+                    },
+                );
+                crate::dense::Linear {
+                    w: w.expect("f32 weights"),
+                    b,
+                }
+            })
+            .collect()
+    }
+
+    /// Adds the weight and bias gradients of a [`crate::dense::backward`] pass to `grads`.
+    pub fn register(
+        &self,
+        g: crate::dense::Grads,
+        device: &Device,
+        grads: &mut burn::optim::GradientsParams,
+    ) {
+        for ((l, dw), db) in self.layers.iter().zip(g.dw).zip(g.db) {
+            let [inp, out] = l.weight.dims();
+            let dw = Tensor::<2>::from_data(TensorData::new(dw, [inp, out]), device);
+            grads.register(l.weight.id, dw);
+            if let Some(b) = &l.bias {
+                let db = Tensor::<1>::from_data(TensorData::new(db, [out]), device);
+                grads.register(b.id, db);
+            }
+        }
+    }
+
     /// Applies the layers.
     pub fn forward(&self, mut x: Tensor<2>) -> Tensor<2> {
         let last = self.layers.len() - 1;
@@ -253,11 +295,23 @@ impl ImageEncoder {
         };
         let device = d.device();
         let d = d.into_data().try_into_vec::<f32>().expect("f32 gradient");
+        self.gradients_of(tape, &d, &device, grads);
+    }
+
+    /// [`Self::gradients`] given the features' gradient `d` [N, 2C] itself.
+    pub fn gradients_of(
+        &self,
+        tape: &EncoderTape,
+        d: &[f32],
+        device: &Device,
+        grads: &mut burn::optim::GradientsParams,
+    ) {
+        let device = device.clone();
         let layer_grads = crate::conv::backward(
             &tape.layers,
             &tape.weights,
             &tape.tape,
-            &d,
+            d,
             rayon::current_num_threads(),
         );
         for ((conv, l), g) in self.convs.iter().zip(&tape.layers).zip(layer_grads) {
@@ -309,7 +363,16 @@ impl Policy {
 
     /// (mean, log σ) of u, each [B, A]; log σ squashed into the policy's bounds.
     pub fn forward(&self, obs: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
-        let out = self.mlp.forward(obs);
+        self.head(self.mlp.forward(obs))
+    }
+
+    /// The MLP (its output is [mean, raw log σ], [B, 2A]).
+    pub fn mlp(&self) -> &Mlp {
+        &self.mlp
+    }
+
+    /// (mean, log σ) from the MLP's output [B, 2A].
+    pub fn head(&self, out: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
         let a = self.action_dim;
         let mean = out.clone().narrow(1, 0, a);
         let log_std = out.narrow(1, a, a).tanh();
@@ -331,6 +394,11 @@ impl QNetwork {
         Self {
             mlp: Mlp::new(obs_dim + action_dim, hidden, 1, device),
         }
+    }
+
+    /// The MLP over [obs, action].
+    pub fn mlp(&self) -> &Mlp {
+        &self.mlp
     }
 
     /// Q values, [B, 1].

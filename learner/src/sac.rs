@@ -5,8 +5,10 @@
 //! One function per equation, paper symbols as names; `detach` (or a plain-device copy, which
 //! records no graph) exactly where the paper holds a quantity fixed.
 
+use crate::dense::{self, Linear};
 use crate::network::{
-    Actor, Critic, Images, Policy, PolicyShape, ShapeError, images_from_frames, matrix,
+    Actor, Critic, EncoderTape, Images, Policy, PolicyShape, ShapeError, TwinQ, images_from_frames,
+    matrix,
 };
 use crate::params::polyak_update;
 use armrl_proto::FrameShape;
@@ -126,6 +128,15 @@ pub fn sample_action_with(
     eps: Option<Tensor<2>>,
 ) -> (Tensor<2>, Tensor<2>) {
     let (mu, log_sigma) = policy.forward(obs);
+    squashed_sample(mu, log_sigma, eps)
+}
+
+/// ã = tanh(μ + σ ⊙ ε) and log π(ã|s), given μ and log σ (see [`sample_action`]).
+pub fn squashed_sample(
+    mu: Tensor<2>,
+    log_sigma: Tensor<2>,
+    eps: Option<Tensor<2>>,
+) -> (Tensor<2>, Tensor<2>) {
     let eps = eps.unwrap_or_else(|| mu.random_like(Distribution::Normal(0.0, 1.0)));
     let u = mu + log_sigma.clone().exp() * eps.clone();
     let a = u.clone().tanh();
@@ -137,23 +148,31 @@ pub fn sample_action_with(
 }
 
 /// Eq. (SAC 3): y = r + γ d (min_i Q̄_i(s', a') − α log π(a'|s')), a' ~ π(·|s'), with
-/// `pi_next` the policy's input features of s' and the target critics reading s' through
-/// their own (Polyak-averaged) encoder. Everything here is computed on plain-device copies,
-/// so y is a constant for L_Q.
-pub fn td_target(
+/// `pi_next` the policy's input features of s' and `q_next` the target critics' (read
+/// through their own, Polyak-averaged, encoder). Everything here is a constant for L_Q.
+#[allow(clippy::too_many_arguments)]
+fn td_target(
     policy: &Policy,
-    pi_next: Tensor<2>,
-    target: &Critic,
+    pi: &[Linear],
+    pi_next: &[f32],
+    target: &[Vec<Linear>; 2],
+    q_next: &[f32],
     batch: &Batch,
     alpha: f32,
     gamma: f32,
     eps: Option<Tensor<2>>,
+    threads: usize,
 ) -> Tensor<2> {
-    let (a_next, log_pi_next) = sample_action_with(policy, pi_next, eps);
-    let q_next = target.features(batch.next_obs.clone(), batch.next_images.as_ref());
-    let (q1_bar, q2_bar) = target.twin.forward(q_next, a_next);
-    let v_next = q1_bar.min_pair(q2_bar) - log_pi_next * alpha;
-    (batch.reward.clone() + batch.discount.clone() * v_next * gamma).detach()
+    let device = batch.reward.device();
+    let b = batch.reward.dims()[0];
+    let a = policy.action_dim();
+    let out = dense::forward(pi, pi_next, b, threads, None);
+    let (mu, log_sigma) = policy.head(matrix(&out, b, 2 * a, &device));
+    let (a_next, log_pi_next) = squashed_sample(mu, log_sigma, eps);
+    let x = dense::concat(q_next, q_next.len() / b, &host(&a_next), a);
+    let q = |net: &[Linear]| matrix(&dense::forward(net, &x, b, threads, None), b, 1, &device);
+    let v_next = q(&target[0]).min_pair(q(&target[1])) - log_pi_next * alpha;
+    batch.reward.clone() + batch.discount.clone() * v_next * gamma
 }
 
 /// Eq. (SAC 5): L_Q = E[(Q1(s, a) − y)²] + E[(Q2(s, a) − y)²].
@@ -293,9 +312,15 @@ impl Sac {
         };
         let p = self.params;
         let alpha = self.log_alpha().exp();
-
-        // Critics.
+        let threads = rayon::current_num_threads();
+        let device = self.device.clone();
         let fixed = plain(batch);
+        // Gradients live on the plain device (as burn's own backward returns them).
+        let plain_device = fixed.obs.device();
+        let [b, obs_dim] = batch.obs.dims();
+        let a_dim = self.actor.policy.action_dim();
+
+        // Critics, against y (Eq. SAC 3) from the policy and the target critics on s'.
         let pi_next = if p.shared_encoder {
             self.critic
                 .valid()
@@ -307,62 +332,119 @@ impl Sac {
                 fixed.next_obs.clone(),
             )
         };
+        let q_next = self
+            .target
+            .features(fixed.next_obs.clone(), fixed.next_images.as_ref());
+        let policy = self.actor.policy.mlp().linears();
         let y = td_target(
-            &self.actor.policy.valid(),
-            pi_next,
-            &self.target,
+            &self.actor.policy,
+            &policy,
+            &host(&pi_next),
+            &twin_linears(&self.target.twin),
+            &host(&q_next),
             &fixed,
             alpha,
             p.gamma,
             eps_next,
+            threads,
         );
         // φ(s): the critics' encoder with gradient, the state vector beside it.
-        let device = self.device.clone();
         let critic_tape = self
             .critic
             .encoder
             .as_ref()
             .zip(batch.obs_images.as_ref())
             .map(|(e, x)| e.encode_train(x, &device));
-        let phi = match &critic_tape {
-            Some(t) => Tensor::cat(vec![t.features.clone(), batch.obs.clone()], 1),
-            None => batch.obs.clone(),
-        };
-        let (q1, q2) = self.critic.twin.forward(phi.clone(), batch.action.clone());
+        let obs = host(&fixed.obs);
+        let phi = with_features(critic_tape.as_ref(), &obs, obs_dim);
+        let f_phi = phi.len() / b;
+        let twin = twin_linears(&self.critic.twin);
+        let x = dense::concat(&phi, f_phi, &host(&fixed.action), a_dim);
+        let mut tapes = [dense::Tape::default(), dense::Tape::default()];
+        let [q1, q2] = [0, 1].map(|i| {
+            let q = dense::forward(&twin[i], &x, b, threads, Some(&mut tapes[i]));
+            matrix(&q, b, 1, &device).require_grad()
+        });
         let q_mean = q1.clone().mean().into_scalar::<f32>();
-        let l_q = critic_loss(q1, q2, y);
+        let l_q = critic_loss(q1.clone(), q2.clone(), y);
         let critic_loss_value = l_q.clone().into_scalar::<f32>();
-        let mut autodiff = l_q.backward();
-        let mut grads = GradientsParams::from_module(&mut autodiff, &self.critic);
+        let autodiff = l_q.backward();
+        let train_encoder = critic_tape.is_some();
+        let [g1, g2] = [(0, q1), (1, q2)].map(|(i, q)| {
+            let dq = host(&q.grad(&autodiff).expect("L_Q reads both critics"));
+            dense::backward(&twin[i], &tapes[i], &dq, true, train_encoder, threads)
+        });
+        let mut grads = GradientsParams::new();
         if let (Some(e), Some(t)) = (&self.critic.encoder, &critic_tape) {
-            e.gradients(t, &autodiff, &mut grads);
+            let d = columns(&[&g1, &g2], f_phi + a_dim, 0, f_phi - obs_dim);
+            e.gradients_of(t, &d, &plain_device, &mut grads);
         }
+        let nets = &self.critic.twin;
+        nets.q1.mlp().register(g1, &plain_device, &mut grads);
+        nets.q2.mlp().register(g2, &plain_device, &mut grads);
         let critic = self.critic.clone();
         self.critic = self.critic_opt.step(p.critic_lr, critic, grads);
 
         // Policy and temperature, against the updated critics held fixed.
-        let phi = phi.without_autodiff();
         let actor_tape = match (&self.actor.encoder, &batch.obs_images) {
             (Some(e), Some(x)) if !p.shared_encoder => Some(e.encode_train(x, &device)),
             _ => None,
         };
+        // A shared encoder is read without gradient (state tasks: the input is s).
         let pi_in = match &actor_tape {
-            Some(t) => Tensor::cat(vec![t.features.clone(), batch.obs.clone()], 1),
-            // A shared encoder is read without gradient (state tasks: phi = s).
+            Some(_) => with_features(actor_tape.as_ref(), &obs, obs_dim),
             None => phi.clone(),
         };
-        let (a_tilde, log_pi) = sample_action_with(&self.actor.policy, pi_in, eps_now);
-        let (q1_pi, q2_pi) = self.critic.twin.valid().forward(phi, a_tilde);
-        let l_pi = actor_loss(log_pi.clone(), q1_pi.min_pair(q2_pi), alpha);
+        let mut pi_tape = dense::Tape::default();
+        let out = dense::forward(&policy, &pi_in, b, threads, Some(&mut pi_tape));
+        let out = matrix(&out, b, 2 * a_dim, &device).require_grad();
+        let (mu, log_sigma) = self.actor.policy.head(out.clone());
+        let (a_tilde, log_pi) = squashed_sample(mu, log_sigma, eps_now);
+        // min_i Q_i(s, ã) and its derivative in ã, through the updated critics.
+        let twin = twin_linears(&self.critic.twin);
+        let x = dense::concat(&phi, f_phi, &host(&a_tilde), a_dim);
+        let mut tapes = [dense::Tape::default(), dense::Tape::default()];
+        let [q1, q2] =
+            [0, 1].map(|i| dense::forward(&twin[i], &x, b, threads, Some(&mut tapes[i])));
+        let q_min: Vec<f32> = q1.iter().zip(&q2).map(|(a, c)| a.min(*c)).collect();
+        // d L_π / d Q_i(s_j, ã_j) is −1/B for the smaller of the two, 0 for the other.
+        let dq = |i: usize| -> Vec<f32> {
+            let first = |(a, c): (&f32, &f32)| a <= c;
+            q1.iter()
+                .zip(&q2)
+                .map(|pair| {
+                    if first(pair) == (i == 0) {
+                        -1.0 / b as f32
+                    } else {
+                        0.0
+                    }
+                })
+                .collect()
+        };
+        let [g1, g2] =
+            [0, 1].map(|i| dense::backward(&twin[i], &tapes[i], &dq(i), false, true, threads));
+        let d_a = columns(&[&g1, &g2], f_phi + a_dim, f_phi, a_dim);
+        let q_min = matrix(&q_min, b, 1, &plain_device);
+        let info_actor =
+            actor_loss(log_pi.clone().without_autodiff(), q_min, alpha).into_scalar::<f32>();
+        // L_π (Eq. SAC 7) as autodiff sees it: α log π, plus ã against its Q derivative
+        // held fixed, which has L_π's gradient.
+        let l_pi = (log_pi.clone() * alpha).mean()
+            + (a_tilde * matrix(&d_a, b, a_dim, &plain_device)).sum();
         let l_alpha = alpha_loss(self.log_alpha.val(), log_pi.clone(), p.target_entropy);
-        let info_actor = l_pi.clone().into_scalar::<f32>();
         let info_alpha = l_alpha.clone().into_scalar::<f32>();
         let log_pi_mean = log_pi.mean().into_scalar::<f32>();
         let mut autodiff = (l_pi + l_alpha).backward();
-        let mut g_actor = GradientsParams::from_module(&mut autodiff, &self.actor);
+        let d_out = host(&out.grad(&autodiff).expect("L_π reads the policy"));
+        let train_encoder = actor_tape.is_some();
+        let g = dense::backward(&policy, &pi_tape, &d_out, true, train_encoder, threads);
+        let mut g_actor = GradientsParams::new();
         if let (Some(e), Some(t)) = (&self.actor.encoder, &actor_tape) {
-            e.gradients(t, &autodiff, &mut g_actor);
+            let d = columns(&[&g], pi_in.len() / b, 0, pi_in.len() / b - obs_dim);
+            e.gradients_of(t, &d, &plain_device, &mut g_actor);
         }
+        let policy_mlp = self.actor.policy.mlp();
+        policy_mlp.register(g, &plain_device, &mut g_actor);
         let g_alpha = GradientsParams::from_module(&mut autodiff, &self.log_alpha);
         let actor = self.actor.clone();
         self.actor = self.actor_opt.step(p.actor_lr, actor, g_actor);
@@ -386,6 +468,48 @@ impl Sac {
             log_pi_mean,
         }
     }
+}
+
+/// A tensor's elements on the host.
+fn host(t: &Tensor<2>) -> Vec<f32> {
+    t.clone()
+        .into_data()
+        .try_into_vec::<f32>()
+        .expect("f32 tensor")
+}
+
+/// The MLPs of both critics on the host.
+fn twin_linears(twin: &TwinQ) -> [Vec<Linear>; 2] {
+    [twin.q1.mlp().linears(), twin.q2.mlp().linears()]
+}
+
+/// [features, s] rows: an encoder's features beside the state vector `obs` [B, O].
+fn with_features(tape: Option<&EncoderTape>, obs: &[f32], obs_dim: usize) -> Vec<f32> {
+    match tape {
+        Some(t) => {
+            let f = host(&t.features);
+            dense::concat(&f, t.features.dims()[1], obs, obs_dim)
+        }
+        None => obs.to_vec(),
+    }
+}
+
+/// Columns [from, from + n) of the summed input gradients of `grads` (rows of `width`).
+fn columns(grads: &[&dense::Grads], width: usize, from: usize, n: usize) -> Vec<f32> {
+    let dx: Vec<&Vec<f32>> = grads
+        .iter()
+        .map(|g| g.dx.as_ref().expect("input gradient asked for"))
+        .collect();
+    let rows = dx[0].len() / width;
+    let mut out = vec![0.0f32; rows * n];
+    for d in dx {
+        for (o, row) in out.chunks_exact_mut(n).zip(d.chunks_exact(width)) {
+            for (a, v) in o.iter_mut().zip(&row[from..from + n]) {
+                *a += v;
+            }
+        }
+    }
+    out
 }
 
 /// The batch on the plain device (for quantities the paper holds fixed).

@@ -1,0 +1,458 @@
+//! Single-precision matrix products for the learner's hand-written layers (the image
+//! encoder in [`crate::conv`], the MLPs in [`crate::dense`]).
+//!
+//! On CPUs with AVX-512 this is a packed GEMM in the BLIS style (Goto & van de Geijn,
+//! "Anatomy of high-performance matrix multiplication", 2008): B is packed in panels of
+//! [`NR`] columns that stay in L1, A in blocks of [`MC`] rows in micro-panels of [`MR`],
+//! and an [`MR`]×[`NR`] micro-kernel keeps its tile of C in 24 vector registers. Elsewhere
+//! it calls the `gemm` crate (the GEMM burn's CPU backend uses), whose AVX-512 kernels are
+//! not enabled in this build because they slowed burn's own small matmuls.
+
+use gemm::Parallelism;
+use std::cell::RefCell;
+
+/// Rows of the micro-kernel's tile.
+pub const MR: usize = 12;
+/// Columns of the micro-kernel's tile (two AVX-512 vectors).
+pub const NR: usize = 32;
+/// Depth of one packed block (a B panel of KC × NR f32 is 32 KiB, in L1).
+pub const KC: usize = 256;
+/// Rows of one packed block of A (MC × KC f32 is 144 KiB, in L2).
+pub const MC: usize = 144;
+/// Columns of one packed block of B.
+pub const NC: usize = 2048;
+
+/// Fewer result columns than this are left to the `gemm` crate (see [`matmul`]).
+const SKINNY: usize = 16;
+
+/// A matrix operand: its elements and the strides between rows and between columns.
+#[derive(Debug, Clone, Copy)]
+pub struct Mat<'a> {
+    /// The elements.
+    pub data: &'a [f32],
+    /// Row stride.
+    pub rs: usize,
+    /// Column stride.
+    pub cs: usize,
+}
+
+impl<'a> Mat<'a> {
+    /// Row-major with `cols` columns.
+    pub fn rows(data: &'a [f32], cols: usize) -> Self {
+        Self {
+            data,
+            rs: cols,
+            cs: 1,
+        }
+    }
+
+    /// The transpose of a row-major matrix of `cols` columns.
+    pub fn transposed(data: &'a [f32], cols: usize) -> Self {
+        Self {
+            data,
+            rs: 1,
+            cs: cols,
+        }
+    }
+
+    fn t(self) -> Self {
+        Self {
+            data: self.data,
+            rs: self.cs,
+            cs: self.rs,
+        }
+    }
+}
+
+/// Whether this CPU runs the AVX-512 path.
+pub fn uses_avx512() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx512f")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// dst [m, n] = (dst if `accumulate`) + lhs [m, k] × rhs [k, n]; `dst` given by its row and
+/// column strides, which must not make two elements overlap.
+///
+/// # Panics
+/// If a stride would reach outside its slice.
+#[allow(clippy::too_many_arguments)]
+pub fn matmul(
+    m: usize,
+    n: usize,
+    k: usize,
+    dst: (&mut [f32], usize, usize),
+    accumulate: bool,
+    lhs: Mat,
+    rhs: Mat,
+    threads: usize,
+) {
+    let (c, c_rs, c_cs) = dst;
+    if m == 0 || n == 0 {
+        return;
+    }
+    assert!(
+        c.len() > (m - 1) * c_rs + (n - 1) * c_cs,
+        "dst out of bounds"
+    );
+    assert!(
+        k == 0 || lhs.data.len() > (m - 1) * lhs.rs + (k - 1) * lhs.cs,
+        "lhs out of bounds"
+    );
+    assert!(
+        k == 0 || rhs.data.len() > (k - 1) * rhs.rs + (n - 1) * rhs.cs,
+        "rhs out of bounds"
+    );
+    if k == 0 {
+        if !accumulate {
+            for i in 0..m {
+                for j in 0..n {
+                    c[i * c_rs + j * c_cs] = 0.0;
+                }
+            }
+        }
+        return;
+    }
+    #[cfg(target_arch = "x86_64")]
+    if uses_avx512() {
+        // The kernel writes rows of C; a column-major C is the row-major C^T = B^T A^T.
+        // Products of fewer than SKINNY columns are memory-bound dot products, where
+        // packing costs more than it saves: they go to the `gemm` crate.
+        if c_cs == 1 && n >= SKINNY {
+            // SAFETY: AVX-512F is present; the bounds were checked above.
+            unsafe { avx512::gemm(m, n, k, c, c_rs, accumulate, lhs, rhs, threads) };
+            return;
+        }
+        if c_rs == 1 && m >= SKINNY {
+            // SAFETY: as above, for the transposed problem.
+            unsafe { avx512::gemm(n, m, k, c, c_cs, accumulate, rhs.t(), lhs.t(), threads) };
+            return;
+        }
+    }
+    // SAFETY: the asserts above bound every element the GEMM reads or writes; `c` is
+    // exclusively borrowed and does not alias the shared operands.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            c.as_mut_ptr(),
+            c_cs as isize,
+            c_rs as isize,
+            accumulate,
+            lhs.data.as_ptr(),
+            lhs.cs as isize,
+            lhs.rs as isize,
+            rhs.data.as_ptr(),
+            rhs.cs as isize,
+            rhs.rs as isize,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            if threads > 1 {
+                Parallelism::Rayon(threads)
+            } else {
+                Parallelism::None
+            },
+        );
+    }
+}
+
+thread_local! {
+    /// Packing buffers, reused across calls on one thread.
+    static PACK_A: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
+    static PACK_B: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use super::{KC, MC, MR, Mat, NC, NR, PACK_A, PACK_B};
+    use std::arch::x86_64::*;
+
+    /// A raw destination shared by the threads of one call, each writing its own rows.
+    #[derive(Clone, Copy)]
+    struct Dst(*mut f32);
+    // SAFETY: threads write disjoint rows (see `gemm`).
+    unsafe impl Send for Dst {}
+    unsafe impl Sync for Dst {}
+
+    impl Dst {
+        fn at(&self, offset: usize) -> *mut f32 {
+            self.0.wrapping_add(offset)
+        }
+    }
+
+    /// Row-major C (row stride `ldc`) ← (C if `accumulate`) + A B.
+    ///
+    /// # Safety
+    /// AVX-512F must be present; the operands must be in bounds of their slices.
+    #[allow(clippy::too_many_arguments)]
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn gemm(
+        m: usize,
+        n: usize,
+        k: usize,
+        c: &mut [f32],
+        ldc: usize,
+        accumulate: bool,
+        a: Mat,
+        b: Mat,
+        threads: usize,
+    ) {
+        let dst = Dst(c.as_mut_ptr());
+        for jc in (0..n).step_by(NC) {
+            let nc = NC.min(n - jc);
+            let panels = nc.div_ceil(NR);
+            for pc in (0..k).step_by(KC) {
+                let kc = KC.min(k - pc);
+                let acc = accumulate || pc > 0;
+                PACK_B.with_borrow_mut(|bpack| {
+                    // Every element is written by the packing (zeros included).
+                    if bpack.len() < panels * kc * NR {
+                        bpack.resize(panels * kc * NR, 0.0);
+                    }
+                    let bpack = &mut bpack[..panels * kc * NR];
+                    pack_b(bpack, b, pc, kc, jc, nc);
+                    let bpack: &[f32] = bpack;
+                    let blocks = m.div_ceil(MC);
+                    let block = |ib: usize| {
+                        let ic = ib * MC;
+                        let mc = MC.min(m - ic);
+                        PACK_A.with_borrow_mut(|apack| {
+                            let len = mc.div_ceil(MR) * MR * kc;
+                            if apack.len() < len {
+                                apack.resize(len, 0.0);
+                            }
+                            let apack = &mut apack[..len];
+                            pack_a(apack, a, ic, mc, pc, kc);
+                            for jr in 0..panels {
+                                let cols = NR.min(nc - jr * NR);
+                                let bp = &bpack[jr * kc * NR..(jr + 1) * kc * NR];
+                                for ir in (0..mc).step_by(MR) {
+                                    let rows = MR.min(mc - ir);
+                                    let ap = &apack[ir * kc..(ir + MR) * kc];
+                                    // SAFETY: tile (ic + ir.., jc + jr·NR..) of C is in
+                                    // bounds (checked by the caller) and written by this
+                                    // block only.
+                                    unsafe {
+                                        let ct = dst.at((ic + ir) * ldc + jc + jr * NR);
+                                        kernel(kc, ap, bp, ct, ldc, rows, cols, acc);
+                                    }
+                                }
+                            }
+                        });
+                    };
+                    if threads > 1 && blocks > 1 {
+                        use rayon::prelude::*;
+                        (0..blocks).into_par_iter().for_each(block);
+                    } else {
+                        (0..blocks).for_each(block);
+                    }
+                });
+            }
+        }
+    }
+
+    /// B[pc.., jc..] as panels of NR columns, each KC-deep row by row; zeros past `nc`.
+    fn pack_b(out: &mut [f32], b: Mat, pc: usize, kc: usize, jc: usize, nc: usize) {
+        for (jr, panel) in out.chunks_exact_mut(kc * NR).enumerate() {
+            let j0 = jc + jr * NR;
+            let cols = NR.min(jc + nc - j0);
+            for (p, row) in panel.chunks_exact_mut(NR).enumerate() {
+                let base = (pc + p) * b.rs + j0 * b.cs;
+                if b.cs == 1 {
+                    row[..cols].copy_from_slice(&b.data[base..base + cols]);
+                } else {
+                    for (j, v) in row[..cols].iter_mut().enumerate() {
+                        *v = b.data[base + j * b.cs];
+                    }
+                }
+                row[cols..].fill(0.0);
+            }
+        }
+    }
+
+    /// A[ic.., pc..] as micro-panels of MR rows, each column by column; zeros past `mc`.
+    fn pack_a(out: &mut [f32], a: Mat, ic: usize, mc: usize, pc: usize, kc: usize) {
+        for (ir, panel) in out.chunks_exact_mut(kc * MR).enumerate() {
+            let i0 = ic + ir * MR;
+            let rows = MR.min(ic + mc - i0);
+            if a.rs == 1 {
+                // Columns of A are contiguous: copy MR at a time.
+                for (p, col) in panel.chunks_exact_mut(MR).enumerate() {
+                    let base = i0 + (pc + p) * a.cs;
+                    col[..rows].copy_from_slice(&a.data[base..base + rows]);
+                    col[rows..].fill(0.0);
+                }
+            } else {
+                // Rows of A are contiguous (or strided): gather MR rows per column, all
+                // reads in bounds (the caller checked the last element of A).
+                let last = (i0 + rows - 1) * a.rs + (pc + kc - 1) * a.cs;
+                assert!(last < a.data.len());
+                let src = a.data.as_ptr();
+                let mut starts = [0usize; MR];
+                for (i, s) in starts.iter_mut().enumerate().take(rows) {
+                    *s = (i0 + i) * a.rs + pc * a.cs;
+                }
+                for (p, col) in panel.chunks_exact_mut(MR).enumerate() {
+                    let off = p * a.cs;
+                    for (v, s) in col.iter_mut().zip(&starts).take(rows) {
+                        // SAFETY: s + off ≤ `last`, asserted above.
+                        *v = unsafe { *src.add(s + off) };
+                    }
+                    col[rows..].fill(0.0);
+                }
+            }
+        }
+    }
+
+    /// C tile [rows ≤ MR, cols ≤ NR] at `c` (row stride `ldc`) ← (C if `accumulate`) +
+    /// Σ_p a[p] ⊗ b[p], with a packed [kc][MR] and b packed [kc][NR].
+    ///
+    /// # Safety
+    /// AVX-512F; `c` valid for the tile.
+    #[allow(clippy::too_many_arguments)]
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    unsafe fn kernel(
+        kc: usize,
+        a: &[f32],
+        b: &[f32],
+        c: *mut f32,
+        ldc: usize,
+        rows: usize,
+        cols: usize,
+        accumulate: bool,
+    ) {
+        debug_assert!(a.len() >= kc * MR && b.len() >= kc * NR);
+        let mut acc = [[_mm512_setzero_ps(); 2]; MR];
+        let (ap, bp) = (a.as_ptr(), b.as_ptr());
+        for p in 0..kc {
+            // SAFETY: p < kc, within the packed panels (debug-asserted above).
+            unsafe {
+                let b0 = _mm512_loadu_ps(bp.add(p * NR));
+                let b1 = _mm512_loadu_ps(bp.add(p * NR + 16));
+                for (i, acc) in acc.iter_mut().enumerate() {
+                    let ai = _mm512_set1_ps(*ap.add(p * MR + i));
+                    acc[0] = _mm512_fmadd_ps(ai, b0, acc[0]);
+                    acc[1] = _mm512_fmadd_ps(ai, b1, acc[1]);
+                }
+            }
+        }
+        let m0: __mmask16 = if cols >= 16 {
+            0xffff
+        } else {
+            (1u32 << cols) as u16 - 1
+        };
+        let m1: __mmask16 = if cols >= 32 {
+            0xffff
+        } else if cols > 16 {
+            (1u32 << (cols - 16)) as u16 - 1
+        } else {
+            0
+        };
+        for (i, acc) in acc.iter().enumerate().take(rows) {
+            // SAFETY: row i < rows and the masked columns are inside the tile.
+            unsafe {
+                let row = c.add(i * ldc);
+                let (mut v0, mut v1) = (acc[0], acc[1]);
+                if accumulate {
+                    v0 = _mm512_add_ps(v0, _mm512_maskz_loadu_ps(m0, row));
+                    v1 = _mm512_add_ps(v1, _mm512_maskz_loadu_ps(m1, row.add(16)));
+                }
+                _mm512_mask_storeu_ps(row, m0, v0);
+                _mm512_mask_storeu_ps(row.add(16), m1, v1);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn naive(m: usize, n: usize, k: usize, a: Mat, b: Mat) -> Vec<f64> {
+        let mut c = vec![0.0f64; m * n];
+        for i in 0..m {
+            for j in 0..n {
+                for p in 0..k {
+                    c[i * n + j] +=
+                        a.data[i * a.rs + p * a.cs] as f64 * b.data[p * b.rs + j * b.cs] as f64;
+                }
+            }
+        }
+        c
+    }
+
+    fn values(len: usize, seed: usize) -> Vec<f32> {
+        (0..len)
+            .map(|i| (((i * 7919 + seed * 104_729) % 2003) as f32 / 1001.0) - 1.0)
+            .collect()
+    }
+
+    #[test]
+    fn products_equal_the_naive_sum_for_every_layout_and_edge() {
+        // Sizes around the tile and block edges; every combination of transposed operands
+        // and destinations; with and without accumulation; one and two threads.
+        for &(m, n, k) in &[
+            (1, 1, 1),
+            (13, 33, 7),
+            (12, 32, 256),
+            (145, 65, 300),
+            (256, 12, 256),
+            (27, 256, 256),
+            (300, 1, 513),
+        ] {
+            for (ta, tb, tc) in [
+                (false, false, false),
+                (true, false, false),
+                (false, true, false),
+                (true, true, true),
+                (false, false, true),
+            ] {
+                for (accumulate, threads) in [(false, 1), (true, 2)] {
+                    let av = values(m * k, 1);
+                    let bv = values(k * n, 2);
+                    let a = if ta {
+                        Mat::transposed(&av, m)
+                    } else {
+                        Mat::rows(&av, k)
+                    };
+                    let b = if tb {
+                        Mat::transposed(&bv, k)
+                    } else {
+                        Mat::rows(&bv, n)
+                    };
+                    let start = values(m * n, 3);
+                    let mut c = start.clone();
+                    let (rs, cs) = if tc { (1, m) } else { (n, 1) };
+                    matmul(m, n, k, (&mut c, rs, cs), accumulate, a, b, threads);
+                    let want = naive(m, n, k, a, b);
+                    for i in 0..m {
+                        for j in 0..n {
+                            let base = if accumulate {
+                                start[i * rs + j * cs] as f64
+                            } else {
+                                0.0
+                            };
+                            let w = base + want[i * n + j];
+                            let got = c[i * rs + j * cs] as f64;
+                            assert!(
+                                (got - w).abs() < 1e-4 * (1.0 + w.abs()),
+                                "{m}x{n}x{k} ta {ta} tb {tb} tc {tc} acc {accumulate}: \
+                                 ({i}, {j}) {got} vs {w}"
+                            );
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
