@@ -31,10 +31,15 @@ impl Linear {
     }
 }
 
-/// What [`backward`] needs of a forward pass: the input of every layer.
+/// A forward pass's activations, kept for [`backward`]; its buffers are reused by the next
+/// pass through the same tape.
 #[derive(Debug, Default)]
 pub struct Tape {
+    /// The input of every layer (the previous layer's ReLU output after the first).
     inputs: Vec<Vec<f32>>,
+    output: Vec<f32>,
+    /// Gradient buffers of the backward pass.
+    scratch: [Vec<f32>; 2],
     batch: usize,
 }
 
@@ -49,55 +54,60 @@ pub struct Grads {
     pub dx: Option<Vec<f32>>,
 }
 
-/// The MLP's output [B, out] of `x` [B, in]: ReLU after every layer but the last. With
-/// `tape`, also what [`backward`] needs.
-pub fn forward(
+/// `buf` with `len` elements, its contents unspecified (reused, not cleared).
+fn sized(buf: &mut Vec<f32>, len: usize) -> &mut [f32] {
+    if buf.len() != len {
+        buf.resize(len, 0.0);
+    }
+    buf
+}
+
+/// The MLP's output [B, out] of `x` [B, in]: ReLU after every layer but the last; the
+/// activations stay in `tape` for [`backward`].
+pub fn forward<'t>(
     layers: &[Linear],
     x: &[f32],
     batch: usize,
     threads: usize,
-    mut tape: Option<&mut Tape>,
-) -> Vec<f32> {
-    if let Some(t) = tape.as_deref_mut() {
-        t.inputs.clear();
-        t.batch = batch;
-    }
-    let mut input = x.to_vec();
+    tape: &'t mut Tape,
+) -> &'t [f32] {
+    tape.batch = batch;
+    tape.inputs.resize_with(layers.len(), Vec::new);
+    sized(&mut tape.inputs[0], x.len()).copy_from_slice(x);
     for (n, l) in layers.iter().enumerate() {
         let (inp, out) = (l.inp(), l.out());
-        debug_assert_eq!(input.len(), batch * inp);
-        let mut y = Vec::with_capacity(batch * out);
-        for _ in 0..batch {
-            y.extend_from_slice(&l.b);
-        }
+        let (done, rest) = tape.inputs.split_at_mut(n + 1);
+        let input = &done[n];
+        assert_eq!(input.len(), batch * inp, "layer {n} has {inp} inputs");
+        let last = n + 1 == layers.len();
+        let y = sized(
+            if last { &mut tape.output } else { &mut rest[0] },
+            batch * out,
+        );
         matmul(
             batch,
             out,
             inp,
-            (&mut y, out, 1),
-            true,
-            Mat::rows(&input, inp),
+            (y, out, 1),
+            false,
+            Mat::rows(input, inp),
             Mat::rows(&l.w, out),
             threads,
         );
-        if n + 1 < layers.len() {
-            for v in &mut y {
-                *v = v.max(0.0);
+        for row in y.chunks_exact_mut(out) {
+            for (v, b) in row.iter_mut().zip(&l.b) {
+                *v = if last { *v + b } else { (*v + b).max(0.0) };
             }
         }
-        let x_n = std::mem::replace(&mut input, y);
-        if let Some(t) = tape.as_deref_mut() {
-            t.inputs.push(x_n);
-        }
     }
-    input
+    &tape.output
 }
 
 /// Gradients given `dy` = d loss / d output [B, out] of the forward pass recorded in
 /// `tape`: every layer's weights and biases if `params`, the input's if `input`.
 pub fn backward(
     layers: &[Linear],
-    tape: &Tape,
+    tape: &mut Tape,
     dy: &[f32],
     params: bool,
     input: bool,
@@ -110,7 +120,8 @@ pub fn backward(
         "the tape is of another MLP"
     );
     let mut grads = Grads::default();
-    let mut g = dy.to_vec();
+    let [g, dx] = &mut tape.scratch;
+    sized(g, dy.len()).copy_from_slice(dy);
     for (n, (l, x)) in layers.iter().zip(&tape.inputs).enumerate().rev() {
         let (inp, out) = (l.inp(), l.out());
         if params {
@@ -122,7 +133,7 @@ pub fn backward(
                 (&mut dw, out, 1),
                 false,
                 Mat::transposed(x, inp),
-                Mat::rows(&g, out),
+                Mat::rows(g, out),
                 threads,
             );
             let mut db = vec![0.0f32; out];
@@ -137,32 +148,32 @@ pub fn backward(
         if n == 0 && !input {
             break;
         }
-        let mut dx = vec![0.0f32; batch * inp];
+        let d = sized(dx, batch * inp);
         matmul(
             batch,
             inp,
             out,
-            (&mut dx, inp, 1),
+            (d, inp, 1),
             false,
-            Mat::rows(&g, out),
+            Mat::rows(g, out),
             Mat::transposed(&l.w, out),
             threads,
         );
         if n > 0 {
             // x is the previous layer's ReLU output: its derivative is 1 where x > 0.
             // (A select, not a branch, so that it vectorises.)
-            for (d, &v) in dx.iter_mut().zip(x) {
+            for (d, &v) in d.iter_mut().zip(x) {
                 *d = if v > 0.0 { *d } else { 0.0 };
             }
         }
-        g = dx;
+        std::mem::swap(g, dx);
     }
     if params {
         grads.dw.reverse();
         grads.db.reverse();
     }
     if input {
-        grads.dx = Some(g);
+        grads.dx = Some(g.clone());
     }
     grads
 }
@@ -196,7 +207,8 @@ mod tests {
 
     /// Σ_ij c_ij y_ij of the MLP's output, in f64.
     fn loss(layers: &[Linear], x: &[f32], batch: usize, c: &[f32]) -> f64 {
-        let y = forward(layers, x, batch, 1, None);
+        let mut tape = Tape::default();
+        let y = forward(layers, x, batch, 1, &mut tape);
         y.iter().zip(c).map(|(a, b)| *a as f64 * *b as f64).sum()
     }
 
@@ -214,8 +226,8 @@ mod tests {
             .map(|i| ((i % 7) as f32 - 3.0) / 3.0)
             .collect();
         let mut tape = Tape::default();
-        forward(&net, &x, batch, 1, Some(&mut tape));
-        let g = backward(&net, &tape, &c, true, true, 1);
+        forward(&net, &x, batch, 1, &mut tape);
+        let g = backward(&net, &mut tape, &c, true, true, 1);
         let h = 1e-2f32;
         let check = |analytic: f32, plus: f64, minus: f64, what: &str| {
             let numeric = (plus - minus) / (2.0 * h as f64);
@@ -269,12 +281,12 @@ mod tests {
         let net = layers(&[4, 8, 2]);
         let x = vec![0.5f32; 3 * 4];
         let mut tape = Tape::default();
-        forward(&net, &x, 3, 1, Some(&mut tape));
-        let all = backward(&net, &tape, &[1.0; 6], true, true, 1);
-        let input = backward(&net, &tape, &[1.0; 6], false, true, 1);
+        forward(&net, &x, 3, 1, &mut tape);
+        let all = backward(&net, &mut tape, &[1.0; 6], true, true, 1);
+        let input = backward(&net, &mut tape, &[1.0; 6], false, true, 1);
         assert!(input.dw.is_empty() && input.db.is_empty());
         assert_eq!(all.dx, input.dx);
-        let params = backward(&net, &tape, &[1.0; 6], true, false, 1);
+        let params = backward(&net, &mut tape, &[1.0; 6], true, false, 1);
         assert!(params.dx.is_none());
         assert_eq!(params.dw, all.dw);
     }

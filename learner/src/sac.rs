@@ -161,17 +161,30 @@ fn td_target(
     alpha: f32,
     gamma: f32,
     eps: Option<Tensor<2>>,
+    tapes: &mut Tapes,
     threads: usize,
 ) -> Tensor<2> {
     let device = batch.reward.device();
     let b = batch.reward.dims()[0];
     let a = policy.action_dim();
-    let out = dense::forward(pi, pi_next, b, threads, None);
-    let (mu, log_sigma) = policy.head(matrix(&out, b, 2 * a, &device));
+    let out = dense::forward(pi, pi_next, b, threads, &mut tapes.policy);
+    let (mu, log_sigma) = policy.head(matrix(out, b, 2 * a, &device));
     let (a_next, log_pi_next) = squashed_sample(mu, log_sigma, eps);
     let x = dense::concat(q_next, q_next.len() / b, &host(&a_next), a);
-    let q = |net: &[Linear]| matrix(&dense::forward(net, &x, b, threads, None), b, 1, &device);
-    let v_next = q(&target[0]).min_pair(q(&target[1])) - log_pi_next * alpha;
+    let [t1, t2] = &mut tapes.q;
+    let q1 = matrix(
+        dense::forward(&target[0], &x, b, threads, t1),
+        b,
+        1,
+        &device,
+    );
+    let q2 = matrix(
+        dense::forward(&target[1], &x, b, threads, t2),
+        b,
+        1,
+        &device,
+    );
+    let v_next = q1.min_pair(q2) - log_pi_next * alpha;
     batch.reward.clone() + batch.discount.clone() * v_next * gamma
 }
 
@@ -205,6 +218,15 @@ pub struct Sac {
     actor_opt: ModuleOptimizer,
     critic_opt: ModuleOptimizer,
     alpha_opt: ModuleOptimizer,
+    tapes: Tapes,
+}
+
+/// The MLPs' activations, reused by every update: one tape for the policy, one per critic
+/// (the target critics' pass is over before the critics' begins).
+#[derive(Default)]
+struct Tapes {
+    policy: dense::Tape,
+    q: [dense::Tape; 2],
 }
 
 impl Sac {
@@ -235,6 +257,7 @@ impl Sac {
             critic,
             target,
             log_alpha,
+            tapes: Tapes::default(),
         })
     }
 
@@ -346,6 +369,7 @@ impl Sac {
             alpha,
             p.gamma,
             eps_next,
+            &mut self.tapes,
             threads,
         );
         // φ(s): the critics' encoder with gradient, the state vector beside it.
@@ -360,20 +384,18 @@ impl Sac {
         let f_phi = phi.len() / b;
         let twin = twin_linears(&self.critic.twin);
         let x = dense::concat(&phi, f_phi, &host(&fixed.action), a_dim);
-        let mut tapes = [dense::Tape::default(), dense::Tape::default()];
-        let [q1, q2] = [0, 1].map(|i| {
-            let q = dense::forward(&twin[i], &x, b, threads, Some(&mut tapes[i]));
-            matrix(&q, b, 1, &device).require_grad()
-        });
+        let [t1, t2] = &mut self.tapes.q;
+        let q1 = matrix(dense::forward(&twin[0], &x, b, threads, t1), b, 1, &device);
+        let q2 = matrix(dense::forward(&twin[1], &x, b, threads, t2), b, 1, &device);
+        let (q1, q2) = (q1.require_grad(), q2.require_grad());
         let q_mean = q1.clone().mean().into_scalar::<f32>();
         let l_q = critic_loss(q1.clone(), q2.clone(), y);
         let critic_loss_value = l_q.clone().into_scalar::<f32>();
         let autodiff = l_q.backward();
         let train_encoder = critic_tape.is_some();
-        let [g1, g2] = [(0, q1), (1, q2)].map(|(i, q)| {
-            let dq = host(&q.grad(&autodiff).expect("L_Q reads both critics"));
-            dense::backward(&twin[i], &tapes[i], &dq, true, train_encoder, threads)
-        });
+        let [dq1, dq2] = [q1, q2].map(|q| host(&q.grad(&autodiff).expect("L_Q reads both")));
+        let g1 = dense::backward(&twin[0], t1, &dq1, true, train_encoder, threads);
+        let g2 = dense::backward(&twin[1], t2, &dq2, true, train_encoder, threads);
         let mut grads = GradientsParams::new();
         if let (Some(e), Some(t)) = (&self.critic.encoder, &critic_tape) {
             let d = columns(&[&g1, &g2], f_phi + a_dim, 0, f_phi - obs_dim);
@@ -395,17 +417,17 @@ impl Sac {
             Some(_) => with_features(actor_tape.as_ref(), &obs, obs_dim),
             None => phi.clone(),
         };
-        let mut pi_tape = dense::Tape::default();
-        let out = dense::forward(&policy, &pi_in, b, threads, Some(&mut pi_tape));
-        let out = matrix(&out, b, 2 * a_dim, &device).require_grad();
+        let pi_tape = &mut self.tapes.policy;
+        let out = dense::forward(&policy, &pi_in, b, threads, pi_tape);
+        let out = matrix(out, b, 2 * a_dim, &device).require_grad();
         let (mu, log_sigma) = self.actor.policy.head(out.clone());
         let (a_tilde, log_pi) = squashed_sample(mu, log_sigma, eps_now);
         // min_i Q_i(s, ã) and its derivative in ã, through the updated critics.
         let twin = twin_linears(&self.critic.twin);
         let x = dense::concat(&phi, f_phi, &host(&a_tilde), a_dim);
-        let mut tapes = [dense::Tape::default(), dense::Tape::default()];
-        let [q1, q2] =
-            [0, 1].map(|i| dense::forward(&twin[i], &x, b, threads, Some(&mut tapes[i])));
+        let [t1, t2] = &mut self.tapes.q;
+        let q1 = dense::forward(&twin[0], &x, b, threads, t1).to_vec();
+        let q2 = dense::forward(&twin[1], &x, b, threads, t2).to_vec();
         let q_min: Vec<f32> = q1.iter().zip(&q2).map(|(a, c)| a.min(*c)).collect();
         // d L_π / d Q_i(s_j, ã_j) is −1/B for the smaller of the two, 0 for the other.
         let dq = |i: usize| -> Vec<f32> {
@@ -421,8 +443,8 @@ impl Sac {
                 })
                 .collect()
         };
-        let [g1, g2] =
-            [0, 1].map(|i| dense::backward(&twin[i], &tapes[i], &dq(i), false, true, threads));
+        let g1 = dense::backward(&twin[0], t1, &dq(0), false, true, threads);
+        let g2 = dense::backward(&twin[1], t2, &dq(1), false, true, threads);
         let d_a = columns(&[&g1, &g2], f_phi + a_dim, f_phi, a_dim);
         let q_min = matrix(&q_min, b, 1, &plain_device);
         let info_actor =
@@ -437,7 +459,7 @@ impl Sac {
         let mut autodiff = (l_pi + l_alpha).backward();
         let d_out = host(&out.grad(&autodiff).expect("L_π reads the policy"));
         let train_encoder = actor_tape.is_some();
-        let g = dense::backward(&policy, &pi_tape, &d_out, true, train_encoder, threads);
+        let g = dense::backward(&policy, pi_tape, &d_out, true, train_encoder, threads);
         let mut g_actor = GradientsParams::new();
         if let (Some(e), Some(t)) = (&self.actor.encoder, &actor_tape) {
             let d = columns(&[&g], pi_in.len() / b, 0, pi_in.len() / b - obs_dim);
