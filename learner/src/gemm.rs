@@ -219,7 +219,8 @@ mod avx512 {
                         bpack.resize(panels * kc * NR, 0.0);
                     }
                     let bpack = &mut bpack[..panels * kc * NR];
-                    pack_b(bpack, b, pc, kc, jc, nc);
+                    // SAFETY: AVX-512F (this function's).
+                    unsafe { pack_b(bpack, b, pc, kc, jc, nc) };
                     let bpack: &[f32] = bpack;
                     let blocks = m.div_ceil(MC);
                     let block = |ib: usize| {
@@ -231,7 +232,8 @@ mod avx512 {
                                 apack.resize(len, 0.0);
                             }
                             let apack = &mut apack[..len];
-                            pack_a(apack, a, ic, mc, pc, kc);
+                            // SAFETY: as above.
+                            unsafe { pack_a(apack, a, ic, mc, pc, kc) };
                             for jr in 0..panels {
                                 let cols = NR.min(nc - jr * NR);
                                 let bp = &bpack[jr * kc * NR..(jr + 1) * kc * NR];
@@ -260,52 +262,173 @@ mod avx512 {
         }
     }
 
+    /// The mask of the first `n` (≤ 16) lanes.
+    fn lanes(n: usize) -> __mmask16 {
+        if n >= 16 {
+            0xffff
+        } else {
+            ((1u32 << n) - 1) as u16
+        }
+    }
+
+    /// Transposes a block of up to 16 × 16: line i (i < `lines`) is the `len` contiguous
+    /// elements at `src + i·stride`, lines past `lines` are zeros; element q of every line
+    /// goes to `out + q·out_stride`, lanes `mask` (lane i from line i).
+    ///
+    /// # Safety
+    /// AVX-512F; the lines' elements readable, the masked outputs writable.
+    #[target_feature(enable = "avx512f")]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn transpose16(
+        src: *const f32,
+        stride: usize,
+        lines: usize,
+        len: usize,
+        out: *mut f32,
+        out_stride: usize,
+        mask: __mmask16,
+    ) {
+        let load = lanes(len);
+        let mut r = [_mm512_setzero_ps(); 16];
+        for (i, r) in r.iter_mut().enumerate().take(lines) {
+            // SAFETY: the caller's bounds.
+            *r = unsafe { _mm512_maskz_loadu_ps(load, src.add(i * stride)) };
+        }
+        // Elements 0, 1 then 2, 3 of each 128-bit lane of line pairs; then 4-element
+        // columns of line quads; then 128-bit lanes across quads (the usual 16 × 16
+        // butterfly).
+        let mut t = [_mm512_setzero_ps(); 16];
+        for i in 0..8 {
+            t[2 * i] = _mm512_unpacklo_ps(r[2 * i], r[2 * i + 1]);
+            t[2 * i + 1] = _mm512_unpackhi_ps(r[2 * i], r[2 * i + 1]);
+        }
+        for q in 0..4 {
+            let (lo, hi) = (4 * q, 4 * q + 2);
+            r[4 * q] = _mm512_shuffle_ps::<0x44>(t[lo], t[hi]);
+            r[4 * q + 1] = _mm512_shuffle_ps::<0xee>(t[lo], t[hi]);
+            r[4 * q + 2] = _mm512_shuffle_ps::<0x44>(t[lo + 1], t[hi + 1]);
+            r[4 * q + 3] = _mm512_shuffle_ps::<0xee>(t[lo + 1], t[hi + 1]);
+        }
+        for h in 0..2 {
+            for j in 0..4 {
+                let (a, b) = (r[8 * h + j], r[8 * h + 4 + j]);
+                t[8 * h + j] = _mm512_shuffle_f32x4::<0x88>(a, b);
+                t[8 * h + 4 + j] = _mm512_shuffle_f32x4::<0xdd>(a, b);
+            }
+        }
+        for j in 0..8 {
+            r[j] = _mm512_shuffle_f32x4::<0x88>(t[j], t[8 + j]);
+            r[8 + j] = _mm512_shuffle_f32x4::<0xdd>(t[j], t[8 + j]);
+        }
+        for (q, v) in r.iter().enumerate().take(len) {
+            // SAFETY: the caller's bounds.
+            unsafe { _mm512_mask_storeu_ps(out.add(q * out_stride), mask, *v) };
+        }
+    }
+
     /// B[pc.., jc..] as panels of NR columns, each KC-deep row by row; zeros past `nc`.
-    fn pack_b(out: &mut [f32], b: Mat, pc: usize, kc: usize, jc: usize, nc: usize) {
+    ///
+    /// # Safety
+    /// AVX-512F.
+    #[target_feature(enable = "avx512f")]
+    unsafe fn pack_b(out: &mut [f32], b: Mat, pc: usize, kc: usize, jc: usize, nc: usize) {
+        let last = (pc + kc - 1) * b.rs + (jc + nc - 1) * b.cs;
+        assert!(last < b.data.len() && out.len() >= nc.div_ceil(NR) * kc * NR);
+        let src = b.data.as_ptr();
         for (jr, panel) in out.chunks_exact_mut(kc * NR).enumerate() {
             let j0 = jc + jr * NR;
             let cols = NR.min(jc + nc - j0);
-            for (p, row) in panel.chunks_exact_mut(NR).enumerate() {
-                let base = (pc + p) * b.rs + j0 * b.cs;
-                if b.cs == 1 {
-                    row[..cols].copy_from_slice(&b.data[base..base + cols]);
-                } else {
+            let dst = panel.as_mut_ptr();
+            if b.cs == 1 {
+                let (m0, m1) = (lanes(cols), lanes(cols.saturating_sub(16)));
+                for p in 0..kc {
+                    // SAFETY: row pc + p, columns j0..j0 + cols of B (≤ `last`); row p of
+                    // the panel.
+                    unsafe {
+                        let s = src.add((pc + p) * b.rs + j0);
+                        let d = dst.add(p * NR);
+                        _mm512_storeu_ps(d, _mm512_maskz_loadu_ps(m0, s));
+                        _mm512_storeu_ps(d.add(16), _mm512_maskz_loadu_ps(m1, s.add(16)));
+                    }
+                }
+            } else if b.rs == 1 {
+                // Columns of B are contiguous: transpose 16 × 16 blocks into the rows.
+                for h in 0..2 {
+                    let lines = cols.saturating_sub(16 * h).min(16);
+                    for p0 in (0..kc).step_by(16) {
+                        // SAFETY: columns j0 + 16h.. (< jc + nc), rows pc + p0.. (< pc +
+                        // kc) of B; rows p0.. of the panel, 16 lanes from 16h.
+                        unsafe {
+                            transpose16(
+                                src.add(pc + p0 + (j0 + 16 * h) * b.cs),
+                                b.cs,
+                                lines,
+                                16.min(kc - p0),
+                                dst.add(p0 * NR + 16 * h),
+                                NR,
+                                0xffff,
+                            );
+                        }
+                    }
+                }
+            } else {
+                for (p, row) in panel.chunks_exact_mut(NR).enumerate() {
+                    let base = (pc + p) * b.rs + j0 * b.cs;
                     for (j, v) in row[..cols].iter_mut().enumerate() {
                         *v = b.data[base + j * b.cs];
                     }
+                    row[cols..].fill(0.0);
                 }
-                row[cols..].fill(0.0);
             }
         }
     }
 
     /// A[ic.., pc..] as micro-panels of MR rows, each column by column; zeros past `mc`.
-    fn pack_a(out: &mut [f32], a: Mat, ic: usize, mc: usize, pc: usize, kc: usize) {
+    ///
+    /// # Safety
+    /// AVX-512F.
+    #[target_feature(enable = "avx512f")]
+    unsafe fn pack_a(out: &mut [f32], a: Mat, ic: usize, mc: usize, pc: usize, kc: usize) {
+        let last = (ic + mc - 1) * a.rs + (pc + kc - 1) * a.cs;
+        assert!(last < a.data.len() && out.len() >= mc.div_ceil(MR) * MR * kc);
+        let src = a.data.as_ptr();
+        let panel_mask = lanes(MR);
         for (ir, panel) in out.chunks_exact_mut(kc * MR).enumerate() {
             let i0 = ic + ir * MR;
             let rows = MR.min(ic + mc - i0);
+            let dst = panel.as_mut_ptr();
             if a.rs == 1 {
-                // Columns of A are contiguous: copy MR at a time.
-                for (p, col) in panel.chunks_exact_mut(MR).enumerate() {
-                    let base = i0 + (pc + p) * a.cs;
-                    col[..rows].copy_from_slice(&a.data[base..base + rows]);
-                    col[rows..].fill(0.0);
+                // Columns of A are contiguous: MR at a time.
+                let m = lanes(rows);
+                for p in 0..kc {
+                    // SAFETY: rows i0..i0 + rows of column pc + p (≤ `last`); column p
+                    // of the panel.
+                    unsafe {
+                        let v = _mm512_maskz_loadu_ps(m, src.add(i0 + (pc + p) * a.cs));
+                        _mm512_mask_storeu_ps(dst.add(p * MR), panel_mask, v);
+                    }
+                }
+            } else if a.cs == 1 {
+                // Rows of A are contiguous: transpose 16 columns of MR rows at a time.
+                for p0 in (0..kc).step_by(16) {
+                    // SAFETY: rows i0..i0 + rows, columns pc + p0.. (< pc + kc) of A;
+                    // columns p0.. of the panel, MR lanes each.
+                    unsafe {
+                        transpose16(
+                            src.add(i0 * a.rs + pc + p0),
+                            a.rs,
+                            rows,
+                            16.min(kc - p0),
+                            dst.add(p0 * MR),
+                            MR,
+                            panel_mask,
+                        );
+                    }
                 }
             } else {
-                // Rows of A are contiguous (or strided): gather MR rows per column, all
-                // reads in bounds (the caller checked the last element of A).
-                let last = (i0 + rows - 1) * a.rs + (pc + kc - 1) * a.cs;
-                assert!(last < a.data.len());
-                let src = a.data.as_ptr();
-                let mut starts = [0usize; MR];
-                for (i, s) in starts.iter_mut().enumerate().take(rows) {
-                    *s = (i0 + i) * a.rs + pc * a.cs;
-                }
                 for (p, col) in panel.chunks_exact_mut(MR).enumerate() {
-                    let off = p * a.cs;
-                    for (v, s) in col.iter_mut().zip(&starts).take(rows) {
-                        // SAFETY: s + off ≤ `last`, asserted above.
-                        *v = unsafe { *src.add(s + off) };
+                    for (i, v) in col[..rows].iter_mut().enumerate() {
+                        *v = a.data[(i0 + i) * a.rs + (pc + p) * a.cs];
                     }
                     col[rows..].fill(0.0);
                 }
