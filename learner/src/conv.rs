@@ -9,7 +9,7 @@
 //! C_out] with row (i·k + j)·C_in + c for kernel tap (i, j) and input channel c (see
 //! [`to_gemm_layout`] for PyTorch's [C_out, C_in, k, k]).
 
-use gemm::Parallelism;
+use crate::gemm::Mat;
 
 /// One convolution's shape.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -126,17 +126,8 @@ pub struct LayerGrad {
     pub db: Vec<f32>,
 }
 
-fn parallelism(threads: usize) -> Parallelism {
-    if threads > 1 {
-        Parallelism::Rayon(threads)
-    } else {
-        Parallelism::None
-    }
-}
-
 /// dst [m, n] = (dst if `accumulate`) + lhs [m, k] × rhs [k, n], each operand given by its
-/// row and column strides. The GEMM vectorises along a column-major destination's rows, so
-/// the long dimension should be m with `dst` column-major.
+/// row and column strides (see [`crate::gemm::matmul`]).
 #[allow(clippy::too_many_arguments)]
 fn matmul(
     m: usize,
@@ -148,41 +139,26 @@ fn matmul(
     rhs: (&[f32], usize, usize),
     threads: usize,
 ) {
-    let (dst, d_rs, d_cs) = dst;
     let (a, a_rs, a_cs) = lhs;
     let (b, b_rs, b_cs) = rhs;
-    if m == 0 || n == 0 {
-        return;
-    }
-    // Every index the GEMM touches is inside its slice.
-    assert!(dst.len() > (m - 1) * d_rs + (n - 1) * d_cs);
-    assert!(k == 0 || a.len() > (m - 1) * a_rs + (k - 1) * a_cs);
-    assert!(k == 0 || b.len() > (k - 1) * b_rs + (n - 1) * b_cs);
-    // SAFETY: the asserts above bound every element the GEMM reads or writes; `dst` is
-    // exclusively borrowed and does not alias the shared `a` and `b`.
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            dst.as_mut_ptr(),
-            d_cs as isize,
-            d_rs as isize,
-            accumulate,
-            a.as_ptr(),
-            a_cs as isize,
-            a_rs as isize,
-            b.as_ptr(),
-            b_cs as isize,
-            b_rs as isize,
-            1.0,
-            1.0,
-            false,
-            false,
-            false,
-            parallelism(threads),
-        );
-    }
+    crate::gemm::matmul(
+        m,
+        n,
+        k,
+        dst,
+        accumulate,
+        Mat {
+            data: a,
+            rs: a_rs,
+            cs: a_cs,
+        },
+        Mat {
+            data: b,
+            rs: b_rs,
+            cs: b_cs,
+        },
+        threads,
+    );
 }
 
 /// The im2col matrix of `x` [B, H, W, C] for `l`: row (b, oy, ox), column (i·k + j)·C + c.
