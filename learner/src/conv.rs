@@ -10,6 +10,7 @@
 //! [`to_gemm_layout`] for PyTorch's [C_out, C_in, k, k]).
 
 use crate::gemm::Mat;
+use std::cell::RefCell;
 
 /// One convolution's shape.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -103,6 +104,48 @@ pub fn from_gemm_layout(wm: &[f32], c_out: usize, c_in: usize, k: usize) -> Vec<
     out
 }
 
+thread_local! {
+    /// Buffers of earlier passes. The im2col matrices of a visual batch are hundreds of
+    /// megabytes; allocating them afresh each update costs a page fault per 4 KiB, which
+    /// was a third of an update's time at batch 256.
+    static POOL: RefCell<Vec<Vec<f32>>> = const { RefCell::new(Vec::new()) };
+}
+
+/// Buffers the pool keeps at most (a visual update has about a dozen live).
+const POOL_SIZE: usize = 24;
+
+/// A buffer of `len` elements from the pool (the smallest that fits), contents
+/// unspecified: the caller writes every element.
+fn take(len: usize) -> Vec<f32> {
+    let mut v = POOL.with_borrow_mut(|pool| {
+        let best = (0..pool.len())
+            .filter(|&i| pool[i].capacity() >= len)
+            .min_by_key(|&i| pool[i].capacity());
+        match best {
+            Some(i) => pool.swap_remove(i),
+            None => Vec::with_capacity(len),
+        }
+    });
+    if v.len() > len {
+        v.truncate(len);
+    } else {
+        v.resize(len, 0.0);
+    }
+    v
+}
+
+/// Returns a buffer to the pool.
+fn give(v: Vec<f32>) {
+    if v.capacity() == 0 {
+        return;
+    }
+    POOL.with_borrow_mut(|pool| {
+        if pool.len() < POOL_SIZE {
+            pool.push(v);
+        }
+    });
+}
+
 /// What the backward pass needs of a forward pass.
 #[derive(Debug, Default)]
 pub struct Tape {
@@ -115,6 +158,15 @@ pub struct Tape {
     probs: Vec<f32>,
     features: Vec<f32>,
     batch: usize,
+}
+
+impl Drop for Tape {
+    fn drop(&mut self) {
+        for v in self.cols.drain(..).chain(self.inputs.drain(..)) {
+            give(v);
+        }
+        give(std::mem::take(&mut self.probs));
+    }
 }
 
 /// Gradients of one layer: `dwm` in the GEMM layout, `db` per filter.
@@ -166,7 +218,8 @@ fn im2col(l: &Layer, x: &[f32], batch: usize) -> Vec<f32> {
     let (ho, wo) = l.out();
     let (k, c, s) = (l.k, l.c_in, l.stride);
     let taps = l.taps();
-    let mut cols = vec![0.0f32; batch * ho * wo * taps];
+    // Every element is written below.
+    let mut cols = take(batch * ho * wo * taps);
     let mut row = 0;
     for b in 0..batch {
         for oy in 0..ho {
@@ -189,7 +242,8 @@ fn col2im(l: &Layer, dcols: &[f32], batch: usize) -> Vec<f32> {
     let (ho, wo) = l.out();
     let (k, c, s) = (l.k, l.c_in, l.stride);
     let taps = l.taps();
-    let mut dx = vec![0.0f32; batch * l.h * l.w * c];
+    let mut dx = take(batch * l.h * l.w * c);
+    dx.fill(0.0);
     let mut row = 0;
     for b in 0..batch {
         for oy in 0..ho {
@@ -232,8 +286,9 @@ pub fn forward(
 ) -> Vec<f32> {
     let mut tape = tape;
     if let Some(t) = tape.as_deref_mut() {
-        t.cols.clear();
-        t.inputs.clear();
+        for v in t.cols.drain(..).chain(t.inputs.drain(..)) {
+            give(v);
+        }
         t.batch = batch;
     }
     let mut input: Vec<f32> = Vec::new();
@@ -243,9 +298,10 @@ pub fn forward(
         let cols = im2col(l, x_l, batch);
         let (ho, wo) = l.out();
         let rows = batch * ho * wo;
-        y = Vec::with_capacity(rows * l.c_out);
-        for _ in 0..rows {
-            y.extend_from_slice(bias);
+        give(std::mem::take(&mut y));
+        y = take(rows * l.c_out);
+        for row in y.chunks_exact_mut(l.c_out) {
+            row.copy_from_slice(bias);
         }
         matmul(
             rows,
@@ -257,14 +313,24 @@ pub fn forward(
             (wm, l.c_out, 1),
             threads,
         );
-        if let Some(t) = tape.as_deref_mut() {
-            t.cols.push(cols);
-            if n > 0 {
-                t.inputs.push(std::mem::take(&mut input));
+        let used = std::mem::take(&mut input);
+        match tape.as_deref_mut() {
+            Some(t) => {
+                t.cols.push(cols);
+                if n > 0 {
+                    t.inputs.push(used);
+                }
+            }
+            None => {
+                give(cols);
+                give(used);
             }
         }
         if n + 1 < layers.len() {
-            input = y.iter().map(|&v| v.max(0.0)).collect();
+            input = take(y.len());
+            for (i, &v) in input.iter_mut().zip(&y) {
+                *i = v.max(0.0);
+            }
         }
     }
 
@@ -299,9 +365,12 @@ pub fn forward(
             }
         }
     }
-    if let Some(t) = tape {
-        t.probs = probs;
-        t.features = features.clone();
+    match tape {
+        Some(t) => {
+            give(std::mem::replace(&mut t.probs, probs));
+            t.features = features.clone();
+        }
+        None => give(probs),
     }
     features
 }
@@ -323,7 +392,7 @@ pub fn backward(
     assert_eq!(d_features.len(), batch * 2 * c);
 
     // d e / d z_i = p_i (pos_i − e) for an expectation e = Σ p_i pos_i of a softmax p(z).
-    let mut dy = vec![0.0f32; batch * hw * c];
+    let mut dy = take(batch * hw * c);
     for b in 0..batch {
         let f = &tape.features[b * 2 * c..(b + 1) * 2 * c];
         let df = &d_features[b * 2 * c..(b + 1) * 2 * c];
@@ -379,7 +448,7 @@ pub fn backward(
             break;
         }
         // dcols = dy · wmᵀ, back to the input's pixels, through the ReLU.
-        let mut dcols = vec![0.0f32; rows * taps];
+        let mut dcols = take(rows * taps);
         matmul(
             rows,
             taps,
@@ -391,13 +460,13 @@ pub fn backward(
             threads,
         );
         let mut dx = col2im(l, &dcols, batch);
+        give(dcols);
         for (d, &x) in dx.iter_mut().zip(&tape.inputs[n - 1]) {
-            if x <= 0.0 {
-                *d = 0.0;
-            }
+            *d = if x > 0.0 { *d } else { 0.0 };
         }
-        dy = dx;
+        give(std::mem::replace(&mut dy, dx));
     }
+    give(dy);
     grads
 }
 
