@@ -7,6 +7,7 @@ pub mod conv;
 pub mod dense;
 pub mod gemm;
 pub mod network;
+pub mod optim;
 pub mod params;
 pub mod sac;
 mod service;

@@ -10,10 +10,11 @@ use crate::network::{
     Actor, Critic, EncoderTape, Images, Policy, PolicyShape, ShapeError, TwinQ, images_from_frames,
     matrix,
 };
+use crate::optim::Adam;
 use crate::params::polyak_update;
 use armrl_proto::FrameShape;
 use burn::module::{Module, Param};
-use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::optim::GradientsParams;
 use burn::tensor::activation::softplus;
 use burn::tensor::{Device, Distribution, Tensor};
 
@@ -215,9 +216,9 @@ pub struct Sac {
     /// Q̄: plain device, updated only by Polyak averaging.
     target: Critic,
     log_alpha: Param<Tensor<1>>,
-    actor_opt: ModuleOptimizer,
-    critic_opt: ModuleOptimizer,
-    alpha_opt: ModuleOptimizer,
+    actor_opt: Adam,
+    critic_opt: Adam,
+    alpha_opt: Adam,
     tapes: Tapes,
 }
 
@@ -245,12 +246,11 @@ impl Sac {
         let _ = crate::params::flatten(&actor);
         let target = critic.valid();
         let log_alpha = Param::from_tensor(Tensor::from_floats([params.init_alpha.ln()], &device));
-        // Adam with PyTorch's ε (burn's default is 1e-5); learning rates are given per step.
-        let adam = || AdamConfig::new().with_epsilon(1e-8).init();
+        // Adam with PyTorch's defaults; learning rates are given per step.
         Ok(Self {
-            actor_opt: adam(),
-            critic_opt: adam(),
-            alpha_opt: adam(),
+            actor_opt: Adam::new(),
+            critic_opt: Adam::new(),
+            alpha_opt: Adam::new(),
             params,
             device,
             actor,

@@ -1,0 +1,154 @@
+//! Adam (Kingma & Ba 2015), fused into one pass over each parameter's elements.
+//!
+//! burn's own Adam computes the same update as a dozen tensor operations per parameter,
+//! each a pass over memory with its own allocation: about 1 ms of a 7 ms state update
+//! (`armrl bench sac`). This one walks a module's parameters with burn's `ModuleMapper`,
+//! takes each gradient from burn's `GradientsParams` and keeps its moments on the host.
+
+use burn::module::{Module, ModuleMapper, Param, ParamId};
+use burn::optim::GradientsParams;
+use burn::tensor::{Tensor, TensorData};
+use std::collections::HashMap;
+
+/// Adam's state: the moments of every parameter it has stepped.
+#[derive(Debug, Clone)]
+pub struct Adam {
+    beta1: f32,
+    beta2: f32,
+    eps: f32,
+    moments: HashMap<ParamId, Moments>,
+}
+
+#[derive(Debug, Clone)]
+struct Moments {
+    m: Vec<f32>,
+    v: Vec<f32>,
+    t: i32,
+}
+
+impl Adam {
+    /// Adam with β = (0.9, 0.999) and ε = 1e-8 (PyTorch's defaults).
+    pub fn new() -> Self {
+        Self {
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+            moments: HashMap::new(),
+        }
+    }
+
+    /// One step of learning rate `lr` for every parameter of `module` that has a gradient
+    /// in `grads`; the others are left as they are.
+    pub fn step<M: Module>(&mut self, lr: f64, module: M, grads: GradientsParams) -> M {
+        module.map(&mut Step {
+            adam: self,
+            grads,
+            lr: lr as f32,
+        })
+    }
+
+    /// θ ← θ − lr · m̂ / (√v̂ + ε) for one parameter, with the bias-corrected moments
+    /// m̂ = m / (1 − β1^t), v̂ = v / (1 − β2^t) (folded into two scalars, as burn and
+    /// PyTorch do).
+    fn update(&mut self, id: ParamId, theta: &mut [f32], g: &[f32], lr: f32) {
+        let (b1, b2) = (self.beta1, self.beta2);
+        let s = self.moments.entry(id).or_insert_with(|| Moments {
+            m: vec![0.0; g.len()],
+            v: vec![0.0; g.len()],
+            t: 0,
+        });
+        assert_eq!(s.m.len(), g.len(), "a parameter changed its shape");
+        s.t += 1;
+        let bc2 = (1.0 - b2.powi(s.t)).sqrt();
+        let factor = lr * bc2 / (1.0 - b1.powi(s.t));
+        let eps = self.eps * bc2;
+        for (((p, &g), m), v) in theta.iter_mut().zip(g).zip(&mut s.m).zip(&mut s.v) {
+            *m = b1 * *m + (1.0 - b1) * g;
+            *v = b2 * *v + (1.0 - b2) * g * g;
+            *p -= factor * *m / (v.sqrt() + eps);
+        }
+    }
+}
+
+impl Default for Adam {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+struct Step<'a> {
+    adam: &'a mut Adam,
+    grads: GradientsParams,
+    lr: f32,
+}
+
+impl ModuleMapper for Step<'_> {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let id = param.id;
+        let Some(grad) = self.grads.remove::<D>(id) else {
+            return param;
+        };
+        let g = grad
+            .into_data()
+            .try_into_vec::<f32>()
+            .expect("f32 gradient");
+        let (adam, lr) = (&mut *self.adam, self.lr);
+        param.map(|old| {
+            let shape = old.shape();
+            let device = old.device();
+            let require_grad = old.is_require_grad();
+            let mut theta = old
+                .into_data()
+                .try_into_vec::<f32>()
+                .expect("f32 parameter");
+            adam.update(id, &mut theta, &g, lr);
+            let new = Tensor::<D>::from_data(TensorData::new(theta, shape), &device);
+            if require_grad {
+                new.require_grad()
+            } else {
+                new
+            }
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::nn::{Linear, LinearConfig};
+    use burn::optim::AdamConfig;
+    use burn::tensor::Device;
+
+    #[test]
+    fn three_steps_equal_burns_adam() {
+        // The same module, gradients of one loss at each step, stepped by burn's Adam and
+        // by this one.
+        let device = Device::flex().autodiff();
+        device.seed(7);
+        let start: Linear = LinearConfig::new(5, 3).init(&device);
+        let x = Tensor::<2>::from_data(
+            TensorData::new((0..20).map(|i| (i as f32 - 9.5) / 7.0).collect(), [4, 5]),
+            &device,
+        );
+        let before = crate::params::flatten(&start);
+        let mut theirs = start.clone();
+        let mut burn_adam = AdamConfig::new().with_epsilon(1e-8).init();
+        let mut ours = start;
+        let mut adam = Adam::new();
+        for _ in 0..3 {
+            let loss = |m: &Linear| m.forward(x.clone()).square().mean();
+            let g = loss(&theirs).backward();
+            let g = GradientsParams::from_grads(g, &theirs);
+            theirs = burn_adam.step(1e-2, theirs, g);
+            let g = loss(&ours).backward();
+            let g = GradientsParams::from_grads(g, &ours);
+            ours = adam.step(1e-2, ours, g);
+        }
+        let flat = |m: &Linear| crate::params::flatten(m);
+        let (a, b) = (flat(&theirs), flat(&ours));
+        assert!(a.iter().zip(&before).all(|(x, y)| x != y), "every parameter moved");
+        for (x, y) in a.iter().zip(&b) {
+            assert!((x - y).abs() < 1e-6, "{x} vs {y}");
+        }
+    }
+}
