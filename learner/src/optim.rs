@@ -62,12 +62,36 @@ impl Adam {
         let bc2 = (1.0 - b2.powi(s.t)).sqrt();
         let factor = lr * bc2 / (1.0 - b1.powi(s.t));
         let eps = self.eps * bc2;
-        for (((p, &g), m), v) in theta.iter_mut().zip(g).zip(&mut s.m).zip(&mut s.v) {
-            *m = b1 * *m + (1.0 - b1) * g;
-            *v = b2 * *v + (1.0 - b2) * g * g;
-            *p -= factor * *m / (v.sqrt() + eps);
+        let c = [b1, b2, factor, eps];
+        #[cfg(target_arch = "x86_64")]
+        if crate::gemm::uses_avx512() {
+            // SAFETY: AVX-512F is present.
+            unsafe { adam_avx512(theta, g, &mut s.m, &mut s.v, c) };
+            return;
         }
+        adam(theta, g, &mut s.m, &mut s.v, c);
     }
+}
+
+/// The update's loop, [β1, β2, step factor, ε'] (see [`Adam::update`]).
+#[inline(always)]
+fn adam(theta: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], c: [f32; 4]) {
+    let [b1, b2, factor, eps] = c;
+    for (((p, &g), m), v) in theta.iter_mut().zip(g).zip(m).zip(v) {
+        *m = b1 * *m + (1.0 - b1) * g;
+        *v = b2 * *v + (1.0 - b2) * g * g;
+        *p -= factor * *m / (v.sqrt() + eps);
+    }
+}
+
+/// [`adam`] compiled for AVX-512 (16 lanes of square roots and divisions).
+///
+/// # Safety
+/// AVX-512F must be present.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn adam_avx512(theta: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], c: [f32; 4]) {
+    adam(theta, g, m, v, c);
 }
 
 impl Default for Adam {
@@ -146,7 +170,10 @@ mod tests {
         }
         let flat = |m: &Linear| crate::params::flatten(m);
         let (a, b) = (flat(&theirs), flat(&ours));
-        assert!(a.iter().zip(&before).all(|(x, y)| x != y), "every parameter moved");
+        assert!(
+            a.iter().zip(&before).all(|(x, y)| x != y),
+            "every parameter moved"
+        );
         for (x, y) in a.iter().zip(&b) {
             assert!((x - y).abs() < 1e-6, "{x} vs {y}");
         }

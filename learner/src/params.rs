@@ -199,9 +199,17 @@ impl ModuleMapper for Polyak {
             .next()
             .expect("source and target share a layout");
         let tau = self.tau;
+        // One pass on the host (three tensor operations, each a pass and an allocation,
+        // cost twice as much).
         param.map(|target| {
-            let source: Tensor<D> = source.reshape(target.dims());
-            (target * (1.0 - tau) + source * tau).detach()
+            let (shape, device) = (target.shape(), target.device());
+            let source = source.into_data().try_into_vec::<f32>().expect("f32");
+            let mut out = target.into_data().try_into_vec::<f32>().expect("f32");
+            assert_eq!(out.len(), source.len(), "source and target share a layout");
+            for (t, s) in out.iter_mut().zip(&source) {
+                *t = *t * (1.0 - tau) + s * tau;
+            }
+            Tensor::<D>::from_data(TensorData::new(out, shape), &device)
         })
     }
 }
