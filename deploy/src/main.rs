@@ -219,6 +219,11 @@ enum BenchCmd {
         /// A Python interpreter with torch: runs the PyTorch reference in the same run.
         #[arg(long)]
         torch: Option<PathBuf>,
+        /// With --torch: alternate this many armrl and PyTorch measurements, so that a
+        /// shared machine's slow spells fall on both; the speed-up is the median of the
+        /// rounds' ratios.
+        #[arg(long, default_value_t = 1)]
+        rounds: usize,
         /// The PyTorch reference script.
         #[arg(long, default_value = "../shared/bench/torch_sac_reference.py")]
         torch_script: PathBuf,
@@ -358,6 +363,7 @@ fn main() -> ExitCode {
                 strides,
                 shared_encoder,
                 updates,
+                rounds,
                 torch,
                 torch_script,
                 json,
@@ -380,6 +386,7 @@ fn main() -> ExitCode {
                     },
                     shared_encoder,
                     updates: updates.unwrap_or(pick(50, 2)),
+                    rounds,
                     torch,
                     torch_script,
                     json,

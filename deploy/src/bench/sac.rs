@@ -37,6 +37,8 @@ pub struct SacBenchArgs {
     pub shared_encoder: bool,
     /// Updates per timed repetition.
     pub updates: usize,
+    /// Alternating armrl / PyTorch measurements (with `torch`).
+    pub rounds: usize,
     /// A Python with torch, to run the reference beside.
     pub torch: Option<PathBuf>,
     /// The reference script.
@@ -160,62 +162,86 @@ pub fn run(args: &SacBenchArgs) -> Result<()> {
     for _ in 0..warmup {
         sac.update(&batch());
     }
-    let mut reps = Vec::new();
-    for _ in 0..5 {
-        let t0 = Instant::now();
-        for _ in 0..args.updates {
-            sac.update(&batch());
+    let measure = |sac: &mut Sac| {
+        let mut reps = Vec::new();
+        for _ in 0..5 {
+            let t0 = Instant::now();
+            for _ in 0..args.updates {
+                sac.update(&batch());
+            }
+            reps.push(t0.elapsed().as_secs_f64() * 1e3 / args.updates as f64);
         }
-        reps.push(t0.elapsed().as_secs_f64() * 1e3 / args.updates as f64);
+        median(&mut reps)
+    };
+    let task = if args.visual { "visual" } else { "state" };
+    let reference = |python: &PathBuf| -> Result<serde_json::Value> {
+        let out = std::process::Command::new(python)
+            .arg(&args.torch_script)
+            .args(["--task", task, "--threads", &args.threads.to_string()])
+            .args([
+                "--batch",
+                &args.batch.to_string(),
+                "--hidden",
+                &args.hidden.to_string(),
+            ])
+            .args([
+                "--obs",
+                &args.obs.to_string(),
+                "--act",
+                &args.act.to_string(),
+            ])
+            .args(["--frames", &args.frames.to_string()])
+            .args(["--width", &args.image.0.to_string()])
+            .args(["--height", &args.image.1.to_string()])
+            .output()
+            .with_context(|| format!("cannot run {}", python.display()))?;
+        if !out.status.success() {
+            anyhow::bail!(
+                "the PyTorch reference failed:\n{}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+        }
+        let line = String::from_utf8_lossy(&out.stdout);
+        serde_json::from_str::<serde_json::Value>(line.trim().lines().last().unwrap_or(""))
+            .context("the PyTorch reference printed no JSON")
+    };
+    let rounds = if args.torch.is_some() {
+        args.rounds.max(1)
+    } else {
+        1
+    };
+    let (mut ours, mut theirs, mut torch) = (Vec::new(), Vec::new(), None);
+    for r in 0..rounds {
+        if rounds > 1 {
+            eprintln!("round {} of {rounds}", r + 1);
+        }
+        ours.push(measure(&mut sac));
+        if let Some(python) = &args.torch {
+            let t = reference(python)?;
+            theirs.push(
+                t["ms_per_update_median"]
+                    .as_f64()
+                    .context("the PyTorch reference gave no ms_per_update_median")?,
+            );
+            torch = Some(t);
+        }
     }
-    let ms = median(&mut reps);
+    let ratios: Vec<f64> = theirs.iter().zip(&ours).map(|(t, o)| t / o).collect();
+    let ms = median(&mut ours.clone());
     let flops = update_flops(args.batch, shape.features(), args.act, &hidden)
         + shape
             .encoder()
             .map_or(0.0, |e| encoder_flops(args.batch, &e, args.shared_encoder));
     let gflops = flops / (ms * 1e-3) / 1e9;
     let peak = peak::fp32_peak_gflops(args.threads);
-    let task = if args.visual { "visual" } else { "state" };
 
-    let torch = match &args.torch {
-        Some(python) => {
-            let out = std::process::Command::new(python)
-                .arg(&args.torch_script)
-                .args(["--task", task, "--threads", &args.threads.to_string()])
-                .args([
-                    "--batch",
-                    &args.batch.to_string(),
-                    "--hidden",
-                    &args.hidden.to_string(),
-                ])
-                .args([
-                    "--obs",
-                    &args.obs.to_string(),
-                    "--act",
-                    &args.act.to_string(),
-                ])
-                .args(["--frames", &args.frames.to_string()])
-                .args(["--width", &args.image.0.to_string()])
-                .args(["--height", &args.image.1.to_string()])
-                .output()
-                .with_context(|| format!("cannot run {}", python.display()))?;
-            if !out.status.success() {
-                anyhow::bail!(
-                    "the PyTorch reference failed:\n{}",
-                    String::from_utf8_lossy(&out.stderr)
-                );
-            }
-            let line = String::from_utf8_lossy(&out.stdout);
-            Some(
-                serde_json::from_str::<serde_json::Value>(line.trim().lines().last().unwrap_or(""))
-                    .context("the PyTorch reference printed no JSON")?,
-            )
-        }
-        None => None,
+    let torch_ms = (!theirs.is_empty()).then(|| median(&mut theirs.clone()));
+    let speedup = (!ratios.is_empty()).then(|| median(&mut ratios.clone()));
+    let kernel = if armrl_learner::gemm::uses_avx512() {
+        "armrl's AVX-512 GEMM"
+    } else {
+        "the gemm crate (no AVX-512 on this CPU)"
     };
-    let torch_ms = torch
-        .as_ref()
-        .and_then(|t| t["ms_per_update_median"].as_f64());
     let report = serde_json::json!({
         "task": task,
         "batch": args.batch,
@@ -238,8 +264,14 @@ pub fn run(args: &SacBenchArgs) -> Result<()> {
         "fp32_peak_gflops": peak,
         "peak_simd": peak::simd_name(),
         "fraction_of_peak": gflops / peak,
+        "gemm": kernel,
+        "rounds": rounds,
+        "ms_per_update_rounds": ours,
         "torch": torch,
-        "speedup_vs_torch": torch_ms.map(|t| t / ms),
+        "torch_ms_per_update_rounds": theirs,
+        "torch_ms_per_update_median": torch_ms,
+        "speedup_vs_torch_rounds": ratios,
+        "speedup_vs_torch": speedup,
     });
     if args.json {
         println!("{report}");
@@ -269,8 +301,13 @@ pub fn run(args: &SacBenchArgs) -> Result<()> {
         args.obs, args.act, args.hidden, args.hidden, args.batch, args.threads
     );
     println!(
-        "  {ms:.3} ms per update (median of 5 × {}), {:.1} updates/s",
+        "  {ms:.3} ms per update (median of 5 × {}{}), {:.1} updates/s, on {kernel}",
         args.updates,
+        if rounds > 1 {
+            format!(", median of {rounds} rounds")
+        } else {
+            String::new()
+        },
         1e3 / ms
     );
     println!(
@@ -279,12 +316,17 @@ pub fn run(args: &SacBenchArgs) -> Result<()> {
         100.0 * gflops / peak,
         peak::simd_name()
     );
-    match torch_ms {
-        Some(t) => println!(
-            "  PyTorch reference: {t:.3} ms per update; armrl is {:.2}× its speed",
-            t / ms
+    match (torch_ms, speedup) {
+        (Some(t), Some(x)) => println!(
+            "  PyTorch reference: {t:.3} ms per update; armrl is {x:.2}× its speed{}",
+            if rounds > 1 {
+                let r: Vec<String> = ratios.iter().map(|r| format!("{r:.2}")).collect();
+                format!(" (median of the rounds' {})", r.join(", "))
+            } else {
+                String::new()
+            }
         ),
-        None => println!(
+        _ => println!(
             "  PyTorch beside it: armrl bench sac --task {task} --torch .venv/bin/python  (or run: python3 {} --task {task} --threads {} --batch {})",
             args.torch_script.display(),
             args.threads,
