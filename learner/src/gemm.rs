@@ -92,6 +92,22 @@ pub fn matmul(
     rhs: Mat,
     threads: usize,
 ) {
+    product(m, n, k, dst, accumulate, lhs, rhs, threads, uses_avx512());
+}
+
+/// [`matmul`], on the AVX-512 kernel only if `avx512` (and the CPU has it).
+#[allow(clippy::too_many_arguments)]
+fn product(
+    m: usize,
+    n: usize,
+    k: usize,
+    dst: (&mut [f32], usize, usize),
+    accumulate: bool,
+    lhs: Mat,
+    rhs: Mat,
+    threads: usize,
+    avx512: bool,
+) {
     let (c, c_rs, c_cs) = dst;
     if m == 0 || n == 0 {
         return;
@@ -119,7 +135,7 @@ pub fn matmul(
         return;
     }
     #[cfg(target_arch = "x86_64")]
-    if uses_avx512() {
+    if avx512 && uses_avx512() {
         // The kernel writes rows of C; a column-major C is the row-major C^T = B^T A^T.
         // Products of fewer than SKINNY columns are memory-bound dot products, where
         // packing costs more than it saves: they go to the `gemm` crate.
@@ -523,7 +539,8 @@ mod tests {
     #[test]
     fn products_equal_the_naive_sum_for_every_layout_and_edge() {
         // Sizes around the tile and block edges; every combination of transposed operands
-        // and destinations; with and without accumulation; one and two threads.
+        // and destinations; with and without accumulation; one and two threads; the
+        // AVX-512 kernel (where the CPU has it) and the `gemm` crate's.
         for &(m, n, k) in &[
             (1, 1, 1),
             (13, 33, 7),
@@ -540,7 +557,9 @@ mod tests {
                 (true, true, true),
                 (false, false, true),
             ] {
-                for (accumulate, threads) in [(false, 1), (true, 2)] {
+                for (accumulate, threads, avx512) in
+                    [(false, 1, true), (true, 2, true), (true, 1, false)]
+                {
                     let av = values(m * k, 1);
                     let bv = values(k * n, 2);
                     let a = if ta {
@@ -556,7 +575,7 @@ mod tests {
                     let start = values(m * n, 3);
                     let mut c = start.clone();
                     let (rs, cs) = if tc { (1, m) } else { (n, 1) };
-                    matmul(m, n, k, (&mut c, rs, cs), accumulate, a, b, threads);
+                    product(m, n, k, (&mut c, rs, cs), accumulate, a, b, threads, avx512);
                     let want = naive(m, n, k, a, b);
                     for i in 0..m {
                         for j in 0..n {

@@ -3,8 +3,11 @@
 //! of visual tasks (convolutions, then a spatial softmax).
 //!
 //! The tensor library (burn 0.22, CPU `flex` backend) is named here, in [`crate::params`],
-//! in [`crate::sac`] and for its CPU device in the learner loop; the encoder's arithmetic in
-//! [`crate::conv`] is plain slices and a GEMM.
+//! [`crate::optim`], [`crate::sac`] and for its CPU device in the learner loop. It holds
+//! the parameters (initialisation, checkpoints, the actors' copies) and differentiates the
+//! SAC losses; the arithmetic of the networks themselves — the encoder's in [`crate::conv`],
+//! the MLPs' in [`crate::dense`] — is plain slices and the GEMM of [`crate::gemm`], with
+//! hand-written backward passes that hand their gradients to burn's `GradientsParams`.
 
 pub use armrl_proto::ConvSpec;
 use armrl_proto::FrameShape;
