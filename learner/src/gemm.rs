@@ -137,14 +137,15 @@ fn product(
     #[cfg(target_arch = "x86_64")]
     if avx512 && uses_avx512() {
         // The kernel writes rows of C; a column-major C is the row-major C^T = B^T A^T.
-        // Products of fewer than SKINNY columns are memory-bound dot products, where
-        // packing costs more than it saves: they go to the `gemm` crate.
-        if c_cs == 1 && n >= SKINNY {
+        // Products with fewer than SKINNY rows or columns are memory-bound dot products,
+        // where packing costs more than it saves: they go to the `gemm` crate.
+        let skinny = m < SKINNY || n < SKINNY;
+        if c_cs == 1 && !skinny {
             // SAFETY: AVX-512F is present; the bounds were checked above.
             unsafe { avx512::gemm(m, n, k, c, c_rs, accumulate, lhs, rhs, threads) };
             return;
         }
-        if c_rs == 1 && m >= SKINNY {
+        if c_rs == 1 && !skinny {
             // SAFETY: as above, for the transposed problem.
             unsafe { avx512::gemm(n, m, k, c, c_cs, accumulate, rhs.t(), lhs.t(), threads) };
             return;

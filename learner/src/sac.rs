@@ -344,26 +344,26 @@ impl Sac {
         let a_dim = self.actor.policy.action_dim();
 
         // Critics, against y (Eq. SAC 3) from the policy and the target critics on s'.
-        let pi_next = if p.shared_encoder {
-            self.critic
-                .valid()
-                .features(fixed.next_obs.clone(), fixed.next_images.as_ref())
+        let pi_encoder = if p.shared_encoder {
+            &self.critic.encoder
         } else {
-            crate::network::features(
-                self.actor.encoder.valid().as_ref(),
-                fixed.next_images.as_ref(),
-                fixed.next_obs.clone(),
-            )
+            &self.actor.encoder
         };
+        let pi_next = crate::network::features(
+            pi_encoder.valid().as_ref(),
+            fixed.next_images.as_ref(),
+            fixed.next_obs.clone(),
+        );
         let q_next = self
             .target
             .features(fixed.next_obs.clone(), fixed.next_images.as_ref());
         let policy = self.actor.policy.mlp().linears();
+        let target_twin = twin_linears(&self.target.twin);
         let y = td_target(
             &self.actor.policy,
             &policy,
             &host(&pi_next),
-            &twin_linears(&self.target.twin),
+            &target_twin,
             &host(&q_next),
             &fixed,
             alpha,
@@ -473,12 +473,21 @@ impl Sac {
         let log_alpha = self.log_alpha.clone();
         self.log_alpha = self.alpha_opt.step(p.alpha_lr, log_alpha, g_alpha);
 
-        // Targets: θ̄ ← τ θ + (1 − τ) θ̄.
+        // Targets: θ̄ ← τ θ + (1 − τ) θ̄, the critics' MLPs from the host copies above (the
+        // targets' from before this update, the critics' after their step).
+        let mut flat = Vec::with_capacity(self.target.twin.num_params());
+        for (target, source) in target_twin.iter().zip(&twin) {
+            for (t, s) in target.iter().zip(source) {
+                for (t, s) in [(&t.w, &s.w), (&t.b, &s.b)] {
+                    flat.extend(t.iter().zip(s).map(|(t, s)| t * (1.0 - p.tau) + s * p.tau));
+                }
+            }
+        }
         let target = self.target.clone();
-        let source = self.critic.valid();
         self.target = Critic {
-            twin: polyak_update(&source.twin, target.twin, p.tau),
-            encoder: polyak_update(&source.encoder, target.encoder, p.encoder_tau),
+            twin: crate::params::load_flat(target.twin, &flat)
+                .expect("the target critics have the critics' layout"),
+            encoder: polyak_update(&self.critic.encoder.valid(), target.encoder, p.encoder_tau),
         };
 
         UpdateInfo {
