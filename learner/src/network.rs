@@ -67,22 +67,37 @@ impl Mlp {
             .collect()
     }
 
-    /// Adds the weight and bias gradients of a [`crate::dense::backward`] pass to `grads`.
-    pub fn register(
+    /// One Adam step of the layers' host copies `host` by the gradients `g` (moments kept
+    /// in `adam` under the parameters' ids); [`Self::with_host`] then hands the values to
+    /// the layers.
+    pub fn adam_host(
         &self,
-        g: crate::dense::Grads,
-        device: &Device,
-        grads: &mut burn::optim::GradientsParams,
+        host: &mut [crate::dense::Linear],
+        g: &crate::dense::Grads,
+        adam: &mut crate::optim::Adam,
+        lr: f32,
     ) {
-        for ((l, dw), db) in self.layers.iter().zip(g.dw).zip(g.db) {
-            let [inp, out] = l.weight.dims();
-            let dw = Tensor::<2>::from_data(TensorData::new(dw, [inp, out]), device);
-            grads.register(l.weight.id, dw);
+        for (((l, h), dw), db) in self.layers.iter().zip(host).zip(&g.dw).zip(&g.db) {
+            adam.update(l.weight.id, &mut h.w, dw, lr);
             if let Some(b) = &l.bias {
-                let db = Tensor::<1>::from_data(TensorData::new(db, [out]), device);
-                grads.register(b.id, db);
+                adam.update(b.id, &mut h.b, db, lr);
             }
         }
+    }
+
+    /// The same layers (same parameter ids) with the weights and biases of `host`.
+    pub fn with_host(self, host: &[crate::dense::Linear]) -> Self {
+        let layers = self
+            .layers
+            .into_iter()
+            .zip(host)
+            .map(|(mut l, h)| {
+                l.weight = l.weight.map(|old| replaced(old, &h.w));
+                l.bias = l.bias.map(|b| b.map(|old| replaced(old, &h.b)));
+                l
+            })
+            .collect();
+        Self { layers }
     }
 
     /// Applies the layers.
@@ -95,6 +110,18 @@ impl Mlp {
             }
         }
         x
+    }
+}
+
+/// A tensor of `old`'s shape, device and gradient tracking holding `values`.
+fn replaced<const D: usize>(old: Tensor<D>, values: &[f32]) -> Tensor<D> {
+    let (shape, device) = (old.shape(), old.device());
+    let require_grad = old.is_require_grad();
+    let new = Tensor::<D>::from_data(TensorData::new(values.to_vec(), shape), &device);
+    if require_grad {
+        new.require_grad()
+    } else {
+        new
     }
 }
 
@@ -374,6 +401,12 @@ impl Policy {
         &self.mlp
     }
 
+    /// The same policy with its MLP's values from `host` (see [`Mlp::with_host`]).
+    pub fn with_host(mut self, host: &[crate::dense::Linear]) -> Self {
+        self.mlp = self.mlp.with_host(host);
+        self
+    }
+
     /// (mean, log σ) from the MLP's output [B, 2A].
     pub fn head(&self, out: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
         let a = self.action_dim;
@@ -426,6 +459,23 @@ impl TwinQ {
             q1: QNetwork::new(obs_dim, hidden, action_dim, device),
             q2: QNetwork::new(obs_dim, hidden, action_dim, device),
         }
+    }
+
+    /// The same critics with their MLPs' values from `host` (see [`Mlp::with_host`]).
+    pub fn with_host(self, host: &[Vec<crate::dense::Linear>; 2]) -> Self {
+        Self {
+            q1: QNetwork {
+                mlp: self.q1.mlp.with_host(&host[0]),
+            },
+            q2: QNetwork {
+                mlp: self.q2.mlp.with_host(&host[1]),
+            },
+        }
+    }
+
+    /// Both critics' MLPs on the host.
+    pub fn linears(&self) -> [Vec<crate::dense::Linear>; 2] {
+        [self.q1.mlp.linears(), self.q2.mlp.linears()]
     }
 
     /// (Q1, Q2), each [B, 1].

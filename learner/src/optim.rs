@@ -50,7 +50,7 @@ impl Adam {
     /// θ ← θ − lr · m̂ / (√v̂ + ε) for one parameter, with the bias-corrected moments
     /// m̂ = m / (1 − β1^t), v̂ = v / (1 − β2^t) (folded into two scalars, as burn and
     /// PyTorch do).
-    fn update(&mut self, id: ParamId, theta: &mut [f32], g: &[f32], lr: f32) {
+    pub fn update(&mut self, id: ParamId, theta: &mut [f32], g: &[f32], lr: f32) {
         let (b1, b2) = (self.beta1, self.beta2);
         let s = self.moments.entry(id).or_insert_with(|| Moments {
             m: vec![0.0; g.len()],

@@ -7,8 +7,7 @@
 
 use crate::dense::{self, Linear};
 use crate::network::{
-    Actor, Critic, EncoderTape, Images, Policy, PolicyShape, ShapeError, TwinQ, images_from_frames,
-    matrix,
+    Actor, Critic, EncoderTape, Images, Policy, PolicyShape, ShapeError, images_from_frames, matrix,
 };
 use crate::optim::Adam;
 use crate::params::polyak_update;
@@ -220,6 +219,26 @@ pub struct Sac {
     critic_opt: Adam,
     alpha_opt: Adam,
     tapes: Tapes,
+    /// The MLPs' weights on the host, where the update reads and steps them; the modules
+    /// above receive the new values after each step.
+    host: HostWeights,
+}
+
+/// Host copies of the policy's, the critics' and the target critics' MLPs.
+struct HostWeights {
+    policy: Vec<Linear>,
+    critic: [Vec<Linear>; 2],
+    target: [Vec<Linear>; 2],
+}
+
+impl HostWeights {
+    fn of(actor: &Actor, critic: &Critic, target: &Critic) -> Self {
+        Self {
+            policy: actor.policy.mlp().linears(),
+            critic: critic.twin.linears(),
+            target: target.twin.linears(),
+        }
+    }
 }
 
 /// The MLPs' activations, reused by every update: one tape for the policy, one per critic
@@ -248,6 +267,7 @@ impl Sac {
         let log_alpha = Param::from_tensor(Tensor::from_floats([params.init_alpha.ln()], &device));
         // Adam with PyTorch's defaults; learning rates are given per step.
         Ok(Self {
+            host: HostWeights::of(&actor, &critic, &target),
             actor_opt: Adam::new(),
             critic_opt: Adam::new(),
             alpha_opt: Adam::new(),
@@ -292,6 +312,7 @@ impl Sac {
         self.actor = crate::params::load_flat(self.actor.clone(), actor)?;
         self.critic = crate::params::load_flat(self.critic.clone(), critic)?;
         self.target = crate::params::load_flat(self.target.clone(), target)?;
+        self.host = HostWeights::of(&self.actor, &self.critic, &self.target);
         Ok(())
     }
 
@@ -357,13 +378,11 @@ impl Sac {
         let q_next = self
             .target
             .features(fixed.next_obs.clone(), fixed.next_images.as_ref());
-        let policy = self.actor.policy.mlp().linears();
-        let target_twin = twin_linears(&self.target.twin);
         let y = td_target(
             &self.actor.policy,
-            &policy,
+            &self.host.policy,
             &host(&pi_next),
-            &target_twin,
+            &self.host.target,
             &host(&q_next),
             &fixed,
             alpha,
@@ -382,7 +401,7 @@ impl Sac {
         let obs = host(&fixed.obs);
         let phi = with_features(critic_tape.as_ref(), &obs, obs_dim);
         let f_phi = phi.len() / b;
-        let twin = twin_linears(&self.critic.twin);
+        let twin = &self.host.critic;
         let x = dense::concat(&phi, f_phi, &host(&fixed.action), a_dim);
         let [t1, t2] = &mut self.tapes.q;
         let q1 = matrix(dense::forward(&twin[0], &x, b, threads, t1), b, 1, &device);
@@ -401,11 +420,20 @@ impl Sac {
             let d = columns(&[&g1, &g2], f_phi + a_dim, 0, f_phi - obs_dim);
             e.gradients_of(t, &d, &plain_device, &mut grads);
         }
-        let nets = &self.critic.twin;
-        nets.q1.mlp().register(g1, &plain_device, &mut grads);
-        nets.q2.mlp().register(g2, &plain_device, &mut grads);
-        let critic = self.critic.clone();
-        self.critic = self.critic_opt.step(p.critic_lr, critic, grads);
+        let mut critic = self.critic.clone();
+        if !grads.is_empty() {
+            critic = self.critic_opt.step(p.critic_lr, critic, grads);
+        }
+        let lr = p.critic_lr as f32;
+        let (nets, opt) = (&critic.twin, &mut self.critic_opt);
+        nets.q1
+            .mlp()
+            .adam_host(&mut self.host.critic[0], &g1, opt, lr);
+        nets.q2
+            .mlp()
+            .adam_host(&mut self.host.critic[1], &g2, opt, lr);
+        critic.twin = critic.twin.with_host(&self.host.critic);
+        self.critic = critic;
 
         // Policy and temperature, against the updated critics held fixed.
         let actor_tape = match (&self.actor.encoder, &batch.obs_images) {
@@ -418,12 +446,12 @@ impl Sac {
             None => phi.clone(),
         };
         let pi_tape = &mut self.tapes.policy;
-        let out = dense::forward(&policy, &pi_in, b, threads, pi_tape);
+        let out = dense::forward(&self.host.policy, &pi_in, b, threads, pi_tape);
         let out = matrix(out, b, 2 * a_dim, &device).require_grad();
         let (mu, log_sigma) = self.actor.policy.head(out.clone());
         let (a_tilde, log_pi) = squashed_sample(mu, log_sigma, eps_now);
         // min_i Q_i(s, ã) and its derivative in ã, through the updated critics.
-        let twin = twin_linears(&self.critic.twin);
+        let twin = &self.host.critic;
         let x = dense::concat(&phi, f_phi, &host(&a_tilde), a_dim);
         let [t1, t2] = &mut self.tapes.q;
         let q1 = dense::forward(&twin[0], &x, b, threads, t1).to_vec();
@@ -459,34 +487,39 @@ impl Sac {
         let mut autodiff = (l_pi + l_alpha).backward();
         let d_out = host(&out.grad(&autodiff).expect("L_π reads the policy"));
         let train_encoder = actor_tape.is_some();
-        let g = dense::backward(&policy, pi_tape, &d_out, true, train_encoder, threads);
+        let policy = &self.host.policy;
+        let g = dense::backward(policy, pi_tape, &d_out, true, train_encoder, threads);
         let mut g_actor = GradientsParams::new();
         if let (Some(e), Some(t)) = (&self.actor.encoder, &actor_tape) {
             let d = columns(&[&g], pi_in.len() / b, 0, pi_in.len() / b - obs_dim);
             e.gradients_of(t, &d, &plain_device, &mut g_actor);
         }
-        let policy_mlp = self.actor.policy.mlp();
-        policy_mlp.register(g, &plain_device, &mut g_actor);
         let g_alpha = GradientsParams::from_module(&mut autodiff, &self.log_alpha);
-        let actor = self.actor.clone();
-        self.actor = self.actor_opt.step(p.actor_lr, actor, g_actor);
+        let mut actor = self.actor.clone();
+        if !g_actor.is_empty() {
+            actor = self.actor_opt.step(p.actor_lr, actor, g_actor);
+        }
+        let lr = p.actor_lr as f32;
+        let mlp = actor.policy.mlp();
+        mlp.adam_host(&mut self.host.policy, &g, &mut self.actor_opt, lr);
+        actor.policy = actor.policy.with_host(&self.host.policy);
+        self.actor = actor;
         let log_alpha = self.log_alpha.clone();
         self.log_alpha = self.alpha_opt.step(p.alpha_lr, log_alpha, g_alpha);
 
-        // Targets: θ̄ ← τ θ + (1 − τ) θ̄, the critics' MLPs from the host copies above (the
-        // targets' from before this update, the critics' after their step).
-        let mut flat = Vec::with_capacity(self.target.twin.num_params());
-        for (target, source) in target_twin.iter().zip(&twin) {
-            for (t, s) in target.iter().zip(source) {
-                for (t, s) in [(&t.w, &s.w), (&t.b, &s.b)] {
-                    flat.extend(t.iter().zip(s).map(|(t, s)| t * (1.0 - p.tau) + s * p.tau));
+        // Targets: θ̄ ← τ θ + (1 − τ) θ̄ (the MLPs on their host copies).
+        for (target, source) in self.host.target.iter_mut().zip(&self.host.critic) {
+            for (t, s) in target.iter_mut().zip(source) {
+                for (t, s) in [(&mut t.w, &s.w), (&mut t.b, &s.b)] {
+                    for (t, s) in t.iter_mut().zip(s) {
+                        *t = *t * (1.0 - p.tau) + s * p.tau;
+                    }
                 }
             }
         }
         let target = self.target.clone();
         self.target = Critic {
-            twin: crate::params::load_flat(target.twin, &flat)
-                .expect("the target critics have the critics' layout"),
+            twin: target.twin.with_host(&self.host.target),
             encoder: polyak_update(&self.critic.encoder.valid(), target.encoder, p.encoder_tau),
         };
 
@@ -507,11 +540,6 @@ fn host(t: &Tensor<2>) -> Vec<f32> {
         .into_data()
         .try_into_vec::<f32>()
         .expect("f32 tensor")
-}
-
-/// The MLPs of both critics on the host.
-fn twin_linears(twin: &TwinQ) -> [Vec<Linear>; 2] {
-    [twin.q1.mlp().linears(), twin.q2.mlp().linears()]
 }
 
 /// [features, s] rows: an encoder's features beside the state vector `obs` [B, O].
