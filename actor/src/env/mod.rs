@@ -6,6 +6,7 @@
 pub mod probe;
 pub mod pusher;
 pub mod reacher;
+pub mod scene;
 
 use crate::robot::RobotModel;
 use armrl_proto::EnvSpec;
@@ -99,5 +100,11 @@ pub trait Env {
     /// The camera frame of the last observation (RGB, row-major), for visual tasks.
     fn image(&self) -> Option<&[u8]> {
         None
+    }
+    /// Everything a viewer draws of the current instant (see [`scene::Scene`]).
+    fn scene(&self) -> scene::Scene;
+    /// The terms of the last step's reward, by name (they sum to the reward).
+    fn reward_terms(&self) -> Vec<(&'static str, f32)> {
+        Vec::new()
     }
 }

@@ -723,6 +723,48 @@ pub fn mix_seed(mut z: u64) -> u64 {
 }
 
 impl Env for Pusher {
+    fn scene(&self) -> crate::env::scene::Scene {
+        use crate::env::scene::{self, Joints, Primitive, Scene};
+        let mut names: Vec<(RigidBodyHandle, String)> = self
+            .robot
+            .link_bodies
+            .iter()
+            .copied()
+            .zip(self.model.link_names.iter().cloned())
+            .collect();
+        names.push((self.object, "object".into()));
+        let (frames, mut shapes) = scene::bodies(&self.world, &names, |name| {
+            if name == "object" {
+                [0.95, 0.55, 0.1, 1.0]
+            } else {
+                scene::ARM
+            }
+        });
+        let g = self.goal_position();
+        let size = 2.0 * self.cfg.object_rest_height_m();
+        shapes.push(scene::marker(
+            "goal",
+            [g.x, g.y, g.z],
+            match self.cfg.object {
+                ObjectKind::Cube => Primitive::Box([size; 3]),
+                ObjectKind::Sphere => Primitive::Sphere(size),
+            },
+            [0.1, 0.8, 0.2, 0.4],
+        ));
+        let mut velocity = vec![0.0; self.model.dof()];
+        self.robot.velocities(&self.world, &mut velocity);
+        Scene {
+            frames,
+            shapes,
+            joints: Joints {
+                names: self.model.joints.iter().map(|j| j.name.clone()).collect(),
+                position: self.q.clone(),
+                velocity,
+                effort: None,
+            },
+        }
+    }
+
     fn spec(&self) -> EnvSpec {
         EnvSpec {
             obs_dim: self.obs.len(),

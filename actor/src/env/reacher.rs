@@ -308,6 +308,10 @@ pub struct Reacher {
     steps_outside: u32,
     limits: LimitCounts,
     last_target_reward: f32,
+    /// The last control step's applied torque (the physics steps' last), N·m.
+    tau: Vec<f32>,
+    /// The last reward's terms: target, torque (weighted).
+    reward_terms: [f32; 2],
 }
 
 /// A joint within this of a position limit counts as at the limit in the metrics, rad (as
@@ -406,6 +410,8 @@ impl Reacher {
             steps_outside: 0,
             limits: LimitCounts::default(),
             last_target_reward: 0.0,
+            tau: vec![0.0; n],
+            reward_terms: [0.0; 2],
         };
         env.reset(0);
         Ok(env)
@@ -620,6 +626,61 @@ fn start_in_box(
 }
 
 impl Env for Reacher {
+    fn scene(&self) -> crate::env::scene::Scene {
+        use crate::env::scene::{self, Joints, Primitive, Scene};
+        let mut names: Vec<(RigidBodyHandle, String)> = self
+            .robot
+            .link_bodies
+            .iter()
+            .copied()
+            .zip(self.model.link_names.iter().cloned())
+            .collect();
+        names.push((self.camera_body, "camera".into()));
+        let (frames, mut shapes) = scene::bodies(&self.world, &names, |_| scene::ARM);
+        let t = self.target;
+        let r = self.cfg.target_radii_m;
+        shapes.push(scene::marker(
+            "target",
+            [t.x, t.y, t.z],
+            Primitive::Box([2.0 * r[0], 2.0 * r[1], 2.0 * r[2]]),
+            [0.8, 0.12, 0.1, 1.0],
+        ));
+        let (lo, hi) = (self.cfg.safety_box_min_m, self.cfg.safety_box_max_m);
+        shapes.push(scene::marker(
+            "safety_box",
+            std::array::from_fn(|k| 0.5 * (lo[k] + hi[k])),
+            Primitive::Box(std::array::from_fn(|k| hi[k] - lo[k])),
+            [0.2, 0.5, 1.0, 0.12],
+        ));
+        shapes.push(scene::marker(
+            "table",
+            [TABLE.centre[0], TABLE.centre[1], TABLE.height - 0.01],
+            Primitive::Box([
+                2.0 * TABLE.half_extents[0],
+                2.0 * TABLE.half_extents[1],
+                0.02,
+            ]),
+            [0.55, 0.45, 0.35, 1.0],
+        ));
+        Scene {
+            frames,
+            shapes,
+            joints: Joints {
+                names: self.model.joints.iter().map(|j| j.name.clone()).collect(),
+                position: self.q.clone(),
+                velocity: self.qd.clone(),
+                effort: Some(self.tau.clone()),
+            },
+        }
+    }
+
+    fn reward_terms(&self) -> Vec<(&'static str, f32)> {
+        vec![
+            ("target", self.reward_terms[0]),
+            ("torque", self.reward_terms[1]),
+        ]
+    }
+
     fn spec(&self) -> EnvSpec {
         EnvSpec {
             obs_dim: self.obs.len(),
@@ -636,6 +697,8 @@ impl Env for Reacher {
     }
 
     fn reset(&mut self, seed: u64) -> TimeStep<'_> {
+        self.tau.fill(0.0);
+        self.reward_terms = [0.0; 2];
         let mut rng = ChaCha8Rng::seed_from_u64(mix_seed(seed ^ 0x0072_6561_6368_6572));
         let (lo, hi) = (self.cfg.target_region_min_m, self.cfg.target_region_max_m);
         let x = if lo[0] < hi[0] {
@@ -716,8 +779,12 @@ impl Env for Reacher {
         self.observe();
         self.limits.count(&self.model, &self.q, LIMIT_MARGIN_RAD);
         let r_torque: f32 = policy.iter().map(|t| (t * t) as f32).sum();
-        let reward = self.cfg.reward_target_weight * self.last_target_reward
-            - self.cfg.reward_torque_weight * r_torque;
+        self.reward_terms = [
+            self.cfg.reward_target_weight * self.last_target_reward,
+            -self.cfg.reward_torque_weight * r_torque,
+        ];
+        let reward = self.reward_terms[0] + self.reward_terms[1];
+        self.tau = tau;
         TimeStep {
             step_type: if self.t >= self.cfg.episode_steps {
                 StepType::Last

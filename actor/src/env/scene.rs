@@ -1,0 +1,217 @@
+//! What a viewer needs to draw an environment at one instant: the pose of every body in the
+//! world frame, a primitive for each of their collision shapes, the task's markers (goal,
+//! target, safety box) and the arm's joint states. `deploy` turns it into Foxglove messages.
+
+use rapier3d::parry::shape::TypedShape;
+use rapier3d::prelude::{PhysicsWorld, Pose, RigidBodyHandle};
+
+/// A named frame's pose in the world (metres; rotation as a unit quaternion x, y, z, w).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Frame {
+    /// Frame name (`world` is the root).
+    pub name: String,
+    /// Position, m.
+    pub position: [f32; 3],
+    /// Orientation (x, y, z, w).
+    pub rotation: [f32; 4],
+}
+
+/// A primitive solid, centred on its pose; cylinders run along their local z.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Primitive {
+    /// A box of the given edge lengths.
+    Box([f32; 3]),
+    /// A sphere of the given diameter.
+    Sphere(f32),
+    /// A cylinder of the given diameter and height.
+    Cylinder(f32, f32),
+}
+
+/// A primitive placed in a frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Shape {
+    /// Frame the pose is given in.
+    pub frame: String,
+    /// A stable name (the same shape keeps it from step to step).
+    pub id: String,
+    /// Position in `frame`, m.
+    pub position: [f32; 3],
+    /// Orientation in `frame` (x, y, z, w).
+    pub rotation: [f32; 4],
+    /// The solid.
+    pub primitive: Primitive,
+    /// Linear RGBA in [0, 1].
+    pub color: [f32; 4],
+}
+
+/// The arm's joints.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Joints {
+    /// Joint names, base to tip.
+    pub names: Vec<String>,
+    /// Positions, rad.
+    pub position: Vec<f32>,
+    /// Velocities, rad/s.
+    pub velocity: Vec<f32>,
+    /// Applied effort (N·m), for torque-controlled arms.
+    pub effort: Option<Vec<f32>>,
+}
+
+/// One instant of an environment.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Scene {
+    /// Every body's frame (children of `world`).
+    pub frames: Vec<Frame>,
+    /// Solids: collision shapes in their bodies' frames, markers in `world`.
+    pub shapes: Vec<Shape>,
+    /// The arm's joint states.
+    pub joints: Joints,
+}
+
+/// Colour of the arm's links.
+pub const ARM: [f32; 4] = [0.8, 0.8, 0.85, 1.0];
+/// Colour of the table and fixed geometry.
+pub const FIXED: [f32; 4] = [0.55, 0.45, 0.35, 1.0];
+
+fn rotation(p: &Pose) -> [f32; 4] {
+    [p.rotation.x, p.rotation.y, p.rotation.z, p.rotation.w]
+}
+
+/// The frames of the bodies in `names` and a primitive for every collider of the world:
+/// a body's colliders in its frame, colour `color(name)`; fixed colliders (no body) in
+/// `world`, coloured [`FIXED`]. Shapes with no primitive counterpart (meshes, height
+/// fields) are drawn as their bounding box.
+pub fn bodies(
+    world: &PhysicsWorld,
+    names: &[(RigidBodyHandle, String)],
+    color: impl Fn(&str) -> [f32; 4],
+) -> (Vec<Frame>, Vec<Shape>) {
+    let frames = names
+        .iter()
+        .map(|(h, name)| {
+            let p = world.bodies[*h].position();
+            Frame {
+                name: name.clone(),
+                position: p.translation.into(),
+                rotation: rotation(p),
+            }
+        })
+        .collect();
+    let mut shapes = Vec::new();
+    for (i, (_, c)) in world.colliders.iter().enumerate() {
+        let (frame, local, color) = match c.parent() {
+            Some(h) => match names.iter().find(|(b, _)| *b == h) {
+                Some((_, name)) => (
+                    name.clone(),
+                    c.position_wrt_parent().copied().unwrap_or(Pose::IDENTITY),
+                    color(name),
+                ),
+                None => continue,
+            },
+            None => ("world".to_string(), *c.position(), FIXED),
+        };
+        // A cylinder of the collision library runs along its local y; the viewer's along z:
+        // turn it by −90° about x.
+        let along_y = Pose::rotation(rapier3d::math::Vector::new(
+            -std::f32::consts::FRAC_PI_2,
+            0.0,
+            0.0,
+        ));
+        let (pose, primitive) = match c.shape().as_typed_shape() {
+            TypedShape::Cuboid(b) => (local, Primitive::Box((b.half_extents * 2.0).into())),
+            TypedShape::Ball(b) => (local, Primitive::Sphere(2.0 * b.radius)),
+            TypedShape::Cylinder(cy) => (
+                local * along_y,
+                Primitive::Cylinder(2.0 * cy.radius, 2.0 * cy.half_height),
+            ),
+            TypedShape::Capsule(cp) => (
+                local * along_y,
+                Primitive::Cylinder(2.0 * cp.radius, cp.height() + 2.0 * cp.radius),
+            ),
+            _ => {
+                let aabb = c.shape().compute_local_aabb();
+                let centre = aabb.center();
+                let offset = Pose::from_translation(centre);
+                (
+                    local * offset,
+                    Primitive::Box((aabb.half_extents() * 2.0).into()),
+                )
+            }
+        };
+        shapes.push(Shape {
+            id: format!("{frame}/{i}"),
+            frame,
+            position: pose.translation.into(),
+            rotation: rotation(&pose),
+            primitive,
+            color,
+        });
+    }
+    (frames, shapes)
+}
+
+/// A marker in the world frame.
+pub fn marker(id: &str, position: [f32; 3], primitive: Primitive, color: [f32; 4]) -> Shape {
+    Shape {
+        frame: "world".into(),
+        id: id.into(),
+        position,
+        rotation: [0.0, 0.0, 0.0, 1.0],
+        primitive,
+        color,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::Env;
+    use rapier3d::prelude::{ColliderBuilder, RigidBodyBuilder};
+
+    #[test]
+    fn bodies_get_frames_and_their_colliders_primitives() {
+        let mut world = PhysicsWorld::new();
+        let body = world.insert_body(
+            RigidBodyBuilder::dynamic().translation(rapier3d::math::Vector::new(1.0, 2.0, 3.0)),
+        );
+        world.insert_collider(ColliderBuilder::cylinder(0.5, 0.1), Some(body));
+        world.insert_collider(ColliderBuilder::cuboid(1.0, 2.0, 0.5), None);
+        let (frames, shapes) = bodies(&world, &[(body, "link".into())], |_| ARM);
+        assert_eq!(frames.len(), 1);
+        assert_eq!(frames[0].position, [1.0, 2.0, 3.0]);
+        let cyl = shapes
+            .iter()
+            .find(|s| s.frame == "link")
+            .expect("the body's cylinder");
+        assert_eq!(cyl.primitive, Primitive::Cylinder(0.2, 1.0));
+        // Turned so that its z axis is the collision cylinder's y.
+        let h = std::f32::consts::FRAC_1_SQRT_2;
+        for (a, b) in cyl.rotation.iter().zip([-h, 0.0, 0.0, h]) {
+            assert!((a - b).abs() < 1e-6, "{:?}", cyl.rotation);
+        }
+        let table = shapes
+            .iter()
+            .find(|s| s.frame == "world")
+            .expect("the fixed box");
+        assert_eq!(table.primitive, Primitive::Box([2.0, 4.0, 1.0]));
+        assert_eq!(table.color, FIXED);
+    }
+
+    #[test]
+    fn the_pushers_scene_has_every_link_the_object_and_the_goal() {
+        let env = crate::env::pusher::Pusher::new(&Default::default()).unwrap();
+        let s = env.scene();
+        for name in env
+            .model()
+            .link_names
+            .iter()
+            .chain(["object".to_string()].iter())
+        {
+            assert!(s.frames.iter().any(|f| &f.name == name), "frame {name}");
+        }
+        assert!(s.shapes.iter().any(|s| s.id == "goal"));
+        assert!(s.shapes.iter().filter(|s| s.frame != "world").count() >= env.model().dof());
+        assert_eq!(s.joints.names.len(), env.model().dof());
+        assert_eq!(s.joints.position, env.joint_positions());
+    }
+}
