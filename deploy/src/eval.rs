@@ -23,6 +23,8 @@ pub struct EvalArgs {
     /// was trained with: the same policy's joint-limit and singularity figures under `dls`
     /// and `qp`.
     pub ik: Option<IkMethod>,
+    /// Record every episode as MCAP beside the report.
+    pub mcap: bool,
 }
 
 /// The newest `checkpoints/sac-*.safetensors` of a run.
@@ -94,6 +96,50 @@ pub fn run(args: &EvalArgs) -> Result<i32> {
     policy.load_flat(&flat)?;
     let mut env = armrl_actor::make_env(&exp.env).map_err(|e| anyhow::anyhow!("{e}"))?;
     let mut frames = FrameStack::for_policy(&shape);
+    let stem = ckpt
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .unwrap_or("checkpoint")
+        .to_string();
+    let suffix = match args.ik {
+        Some(ik) if ik != trained_ik => format!("-{}", ik_name(ik)),
+        _ => String::new(),
+    };
+    let mut recorder = if args.mcap {
+        Some(crate::record::Recorder::create(
+            &run_dir.0.join(format!("eval-{stem}{suffix}.mcap")),
+        )?)
+    } else {
+        None
+    };
+    // Recorded time: simulated time, episodes one after another, from now.
+    let (t0_ns, dt_ns) = (
+        crate::record::now_ns(),
+        (f64::from(env.control_dt_s()) * 1e9) as u64,
+    );
+    let mut t_ns = t0_ns;
+    let (width, height) = (shape.frame.width as u32, shape.frame.height as u32);
+    let record_step = |rec: &mut crate::record::Recorder,
+                       env: &dyn armrl_actor::env::Env,
+                       t_ns: u64,
+                       ep: u64,
+                       step: u32,
+                       reward: f32|
+     -> Result<()> {
+        let mut stats = serde_json::json!({
+            "episode": ep,
+            "step": step,
+            "reward": reward,
+            "distance_m": env.metrics().object_goal_distance_m,
+        });
+        for (name, v) in env.reward_terms() {
+            stats[format!("reward_{name}")] = serde_json::json!(v);
+        }
+        let image = env
+            .image()
+            .map(|rgb| crate::record::Image { rgb, width, height });
+        rec.step(t_ns, &env.scene(), image, &stats)
+    };
 
     let (mut mean, mut log_std) = (vec![0.0; info.action_dim], vec![0.0; info.action_dim]);
     let mut action = vec![0.0; info.action_dim];
@@ -107,22 +153,48 @@ pub fn run(args: &EvalArgs) -> Result<i32> {
             .observation
             .to_vec();
         frames.reset(env.image().unwrap_or(&[]));
+        if let Some(rec) = recorder.as_mut() {
+            record_step(rec, env.as_ref(), t_ns, ep, 0, 0.0)?;
+        }
         let mut ret = 0.0f64;
+        let mut step = 0u32;
         loop {
             policy.distribution(&obs, frames.as_slice(), &mut mean, &mut log_std);
             for (a, m) in action.iter_mut().zip(&mean) {
                 *a = m.tanh();
             }
             let ts = env.step(&action);
-            ret += f64::from(ts.reward);
+            let reward = ts.reward;
+            ret += f64::from(reward);
             obs.copy_from_slice(ts.observation);
             let last = ts.step_type == StepType::Last;
             frames.push(env.image().unwrap_or(&[]));
+            step += 1;
+            t_ns += dt_ns;
+            if let Some(rec) = recorder.as_mut() {
+                record_step(rec, env.as_ref(), t_ns, ep, step, reward)?;
+            }
             if last {
                 break;
             }
         }
         let m = env.metrics();
+        if let Some(rec) = recorder.as_mut() {
+            rec.episode(
+                t_ns,
+                &serde_json::json!({
+                    "episode": ep,
+                    "return": ret,
+                    "final_distance_m": m.object_goal_distance_m,
+                    "steps": m.steps,
+                    "joint_limit_steps": m.joint_limit_steps,
+                    "near_singular_steps": m.near_singular_steps,
+                    "box_exits": m.box_exits,
+                }),
+            )?;
+        }
+        // A gap of one second between episodes on the recording's time line.
+        t_ns += 1_000_000_000;
         distances.push(f64::from(m.object_goal_distance_m));
         returns.push(ret);
         steps += u64::from(m.steps);
@@ -159,18 +231,17 @@ pub fn run(args: &EvalArgs) -> Result<i32> {
         "distance": distance_name,
         "distances_m": distances,
     });
-    let stem = ckpt
-        .file_stem()
-        .and_then(|s| s.to_str())
-        .unwrap_or("checkpoint");
-    let suffix = match args.ik {
-        Some(ik) if ik != trained_ik => format!("-{}", ik_name(ik)),
-        _ => String::new(),
-    };
     let out = run_dir.0.join(format!("eval-{stem}{suffix}.json"));
     write_json(&out, &report)?;
+    let recording = match recorder {
+        Some(rec) => format!(
+            "\n  episodes recorded in {} (open it in Foxglove)",
+            rec.finish()?.display()
+        ),
+        None => String::new(),
+    };
     println!(
-        "{} episodes of {} (deterministic policy{}):\n  final {} distance: median {:.1} cm, p90 {:.1} cm\n  success: {:.0}% within 1 cm, {:.0}% within 2 cm; mean return {:.1}\n  steps at a joint limit {:.1}%, near a singularity {:.1}%; safety box exits per episode {:.2}\n  written to {}",
+        "{} episodes of {} (deterministic policy{}):\n  final {} distance: median {:.1} cm, p90 {:.1} cm\n  success: {:.0}% within 1 cm, {:.0}% within 2 cm; mean return {:.1}\n  steps at a joint limit {:.1}%, near a singularity {:.1}%; safety box exits per episode {:.2}\n  written to {}{recording}",
         args.episodes,
         ckpt.display(),
         if ee {

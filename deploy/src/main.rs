@@ -3,6 +3,7 @@
 mod bench;
 mod config;
 mod eval;
+mod record;
 mod roles;
 mod rundir;
 mod signals;
@@ -62,7 +63,8 @@ enum Cmd {
     },
     /// Evaluate a run's policy (deterministic) on fresh episodes: the task's final distance
     /// (object to goal, or end-effector to target; median, p90), success within 1 and 2 cm,
-    /// joint-limit, singularity and safety-box figures; also written as JSON into the run.
+    /// joint-limit, singularity and safety-box figures; also written as JSON into the run,
+    /// with every episode recorded in full as MCAP for Foxglove (RUN_DIR/eval-*.mcap).
     Eval {
         /// Run directory created by `armrl train`.
         run_dir: PathBuf,
@@ -76,6 +78,9 @@ enum Cmd {
         /// instead of the one the policy was trained with.
         #[arg(long, value_parser = parse_ik)]
         ik: Option<IkMethod>,
+        /// Do not record the episodes as MCAP.
+        #[arg(long)]
+        no_mcap: bool,
     },
     /// Measure speed against a baseline run beside it.
     Bench {
@@ -300,11 +305,13 @@ fn main() -> ExitCode {
             episodes,
             checkpoint,
             ik,
+            no_mcap,
         } => eval::run(&eval::EvalArgs {
             run_dir,
             episodes,
             checkpoint,
             ik,
+            mcap: !no_mcap,
         }),
         Cmd::Bench { which } => match which {
             BenchCmd::Env {

@@ -143,6 +143,7 @@ pub fn run(path: &Path, runs_dir: &Path) -> Result<i32> {
                         episodes: sweep.eval_episodes,
                         checkpoint: Some(ckpt.clone()),
                         ik: None,
+                        mcap: true,
                     })?;
                     let stem = ckpt.file_stem().and_then(|s| s.to_str()).unwrap_or("");
                     let report: serde_json::Value =

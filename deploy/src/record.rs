@@ -1,0 +1,284 @@
+//! MCAP recordings that open in Foxglove with no conversion: the arm and the task's objects
+//! in 3D, the wrist camera, joint states, and per-step and per-episode statistics as JSON
+//! channels the Plot panel charts. Written with the `foxglove` SDK (its own context, no
+//! network sink) in zstd chunks, flushed every few seconds so that a killed process leaves
+//! a file that reads back up to its last finished chunk.
+//!
+//! Topics (the layout in `deploy/foxglove/armrl.json` is wired to them):
+//! - `/tf` (`foxglove.FrameTransforms`): every body's frame under `world`;
+//! - `/scene` (`foxglove.SceneUpdate`): a primitive per collision shape, locked to its body's
+//!   frame, and the markers (goal, target, safety box, table) in `world`;
+//! - `/camera/image` (`foxglove.RawImage`, rgb8, frame `camera`): visual tasks;
+//! - `/joint_states` (`foxglove.JointStates`);
+//! - `/step` (JSON): episode, step, reward and its terms, the task distance;
+//! - `/episode` (JSON): one message per finished episode.
+
+use anyhow::{Context as _, Result};
+use armrl_actor::env::scene::{Primitive, Scene};
+use foxglove::messages::{
+    Color, CubePrimitive, CylinderPrimitive, FrameTransform, FrameTransforms, JointState,
+    JointStates, Pose, Quaternion, RawImage, SceneEntity, SceneUpdate, SpherePrimitive, Timestamp,
+    Vector3,
+};
+use foxglove::{
+    Channel, Context, McapCompression, McapWriteOptions, McapWriterHandle, PartialMetadata,
+    RawChannel, Schema,
+};
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+/// Finished chunks reach the disk at least this often.
+const FLUSH_EVERY: Duration = Duration::from_secs(2);
+
+/// An open recording.
+pub struct Recorder {
+    path: PathBuf,
+    // Channels hold only a weak reference to their context: it lives as long as they do.
+    _context: Arc<Context>,
+    writer: Option<McapWriterHandle<BufWriter<File>>>,
+    tf: Channel<FrameTransforms>,
+    scene: Channel<SceneUpdate>,
+    image: Channel<RawImage>,
+    joints: Channel<JointStates>,
+    step: Arc<RawChannel>,
+    episode: Arc<RawChannel>,
+    last_flush: Instant,
+}
+
+/// An image to record with a step.
+pub struct Image<'a> {
+    /// RGB bytes, row-major.
+    pub rgb: &'a [u8],
+    /// Width, pixels.
+    pub width: u32,
+    /// Height, pixels.
+    pub height: u32,
+}
+
+fn timestamp(t_ns: u64) -> Option<Timestamp> {
+    Some(Timestamp::new(
+        (t_ns / 1_000_000_000) as u32,
+        (t_ns % 1_000_000_000) as u32,
+    ))
+}
+
+fn vector(v: [f32; 3]) -> Option<Vector3> {
+    Some(Vector3 {
+        x: v[0].into(),
+        y: v[1].into(),
+        z: v[2].into(),
+    })
+}
+
+fn quaternion(q: [f32; 4]) -> Option<Quaternion> {
+    Some(Quaternion {
+        x: q[0].into(),
+        y: q[1].into(),
+        z: q[2].into(),
+        w: q[3].into(),
+    })
+}
+
+fn json_channel(ctx: &Arc<Context>, topic: &str, name: &str) -> Result<Arc<RawChannel>> {
+    // An open object schema: the fields are numbers and named in each message.
+    let schema = Schema::new(
+        name,
+        "jsonschema",
+        br#"{"type":"object","additionalProperties":true}"#.as_slice(),
+    );
+    ctx.channel_builder(topic)
+        .message_encoding("json")
+        .schema(schema)
+        .build_raw()
+        .with_context(|| format!("cannot create the MCAP channel {topic}"))
+}
+
+impl Recorder {
+    /// A new recording at `path` (an existing file there is replaced).
+    pub fn create(path: &Path) -> Result<Self> {
+        if path.exists() {
+            std::fs::remove_file(path)
+                .with_context(|| format!("cannot replace {}", path.display()))?;
+        }
+        let ctx = Context::new();
+        let options = McapWriteOptions::new()
+            .compression(Some(McapCompression::Zstd))
+            .chunk_size(Some(1 << 20))
+            // No zstd worker pool: roles have one thread each.
+            .compression_threads(0);
+        let writer = ctx
+            .mcap_writer_with_options(options)
+            .create_new_buffered_file(path)
+            .with_context(|| format!("cannot create {}", path.display()))?;
+        Ok(Self {
+            path: path.to_path_buf(),
+            tf: ctx.channel_builder("/tf").build(),
+            scene: ctx.channel_builder("/scene").build(),
+            image: ctx.channel_builder("/camera/image").build(),
+            joints: ctx.channel_builder("/joint_states").build(),
+            step: json_channel(&ctx, "/step", "armrl.Step")?,
+            episode: json_channel(&ctx, "/episode", "armrl.Episode")?,
+            _context: ctx,
+            writer: Some(writer),
+            last_flush: Instant::now(),
+        })
+    }
+
+    /// One instant of an episode at time `t_ns` (ns since the Unix epoch): its scene, the
+    /// camera image, and `stats` (a JSON object of numbers) on `/step`.
+    pub fn step(
+        &mut self,
+        t_ns: u64,
+        scene: &Scene,
+        image: Option<Image<'_>>,
+        stats: &serde_json::Value,
+    ) -> Result<()> {
+        let ts = timestamp(t_ns);
+        let transforms = scene
+            .frames
+            .iter()
+            .map(|f| FrameTransform {
+                timestamp: ts,
+                parent_frame_id: "world".into(),
+                child_frame_id: f.name.clone(),
+                translation: vector(f.position),
+                rotation: quaternion(f.rotation),
+            })
+            .collect();
+        self.tf.log_with_time(&FrameTransforms { transforms }, t_ns);
+        let entities = scene
+            .shapes
+            .iter()
+            .map(|s| {
+                let pose = Some(Pose {
+                    position: vector(s.position),
+                    orientation: quaternion(s.rotation),
+                });
+                let color = Some(Color {
+                    r: s.color[0].into(),
+                    g: s.color[1].into(),
+                    b: s.color[2].into(),
+                    a: s.color[3].into(),
+                });
+                let mut e = SceneEntity {
+                    timestamp: ts,
+                    frame_id: s.frame.clone(),
+                    id: s.id.clone(),
+                    frame_locked: true,
+                    ..Default::default()
+                };
+                match s.primitive {
+                    Primitive::Box(size) => e.cubes.push(CubePrimitive {
+                        pose,
+                        size: vector(size),
+                        color,
+                    }),
+                    Primitive::Sphere(d) => e.spheres.push(SpherePrimitive {
+                        pose,
+                        size: vector([d; 3]),
+                        color,
+                    }),
+                    Primitive::Cylinder(d, h) => e.cylinders.push(CylinderPrimitive {
+                        pose,
+                        size: vector([d, d, h]),
+                        bottom_scale: 1.0,
+                        top_scale: 1.0,
+                        color,
+                    }),
+                }
+                e
+            })
+            .collect();
+        self.scene.log_with_time(
+            &SceneUpdate {
+                entities,
+                ..Default::default()
+            },
+            t_ns,
+        );
+        let j = &scene.joints;
+        let joints = j
+            .names
+            .iter()
+            .enumerate()
+            .map(|(i, name)| JointState {
+                name: name.clone(),
+                position: j.position.get(i).map(|&v| v.into()),
+                velocity: j.velocity.get(i).map(|&v| v.into()),
+                acceleration: None,
+                effort: j.effort.as_ref().and_then(|e| e.get(i)).map(|&v| v.into()),
+            })
+            .collect();
+        self.joints.log_with_time(
+            &JointStates {
+                timestamp: ts,
+                joints,
+            },
+            t_ns,
+        );
+        if let Some(img) = image {
+            self.image.log_with_time(
+                &RawImage {
+                    timestamp: ts,
+                    frame_id: "camera".into(),
+                    width: img.width,
+                    height: img.height,
+                    encoding: "rgb8".into(),
+                    step: 3 * img.width,
+                    data: foxglove::bytes::Bytes::copy_from_slice(img.rgb),
+                },
+                t_ns,
+            );
+        }
+        self.json(&self.step, t_ns, stats)?;
+        self.maybe_flush()
+    }
+
+    /// A finished episode's statistics (a JSON object) on `/episode`.
+    pub fn episode(&mut self, t_ns: u64, stats: &serde_json::Value) -> Result<()> {
+        self.json(&self.episode, t_ns, stats)?;
+        self.maybe_flush()
+    }
+
+    fn json(&self, channel: &RawChannel, t_ns: u64, v: &serde_json::Value) -> Result<()> {
+        let body = serde_json::to_vec(v)?;
+        channel.log_with_meta(&body, PartialMetadata::with_log_time(t_ns));
+        Ok(())
+    }
+
+    fn maybe_flush(&mut self) -> Result<()> {
+        if self.last_flush.elapsed() >= FLUSH_EVERY {
+            self.flush()?;
+        }
+        Ok(())
+    }
+
+    /// Ends the current chunk and writes it out.
+    pub fn flush(&mut self) -> Result<()> {
+        self.last_flush = Instant::now();
+        if let Some(w) = &self.writer {
+            w.flush()
+                .with_context(|| format!("cannot write {}", self.path.display()))?;
+        }
+        Ok(())
+    }
+
+    /// Writes the index and footer and closes the file.
+    pub fn finish(mut self) -> Result<PathBuf> {
+        if let Some(w) = self.writer.take() {
+            w.close()
+                .with_context(|| format!("cannot finish {}", self.path.display()))?;
+        }
+        Ok(self.path.clone())
+    }
+}
+
+/// Now, ns since the Unix epoch.
+pub fn now_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
