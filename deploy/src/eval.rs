@@ -118,7 +118,6 @@ pub fn run(args: &EvalArgs) -> Result<i32> {
         (f64::from(env.control_dt_s()) * 1e9) as u64,
     );
     let mut t_ns = t0_ns;
-    let (width, height) = (shape.frame.width as u32, shape.frame.height as u32);
     let record_step = |rec: &mut crate::record::Recorder,
                        env: &dyn armrl_actor::env::Env,
                        t_ns: u64,
@@ -136,8 +135,8 @@ pub fn run(args: &EvalArgs) -> Result<i32> {
             stats[format!("reward_{name}")] = serde_json::json!(v);
         }
         let image = env
-            .image()
-            .map(|rgb| crate::record::Image { rgb, width, height });
+            .camera()
+            .map(|(rgb, width, height)| crate::record::Image { rgb, width, height });
         rec.step(t_ns, &env.scene(), image, &stats)
     };
 

@@ -101,6 +101,11 @@ pub trait Env {
     fn image(&self) -> Option<&[u8]> {
         None
     }
+    /// The last camera frame (RGB, row-major) with its width and height, whether or not
+    /// the policy sees it (the reacher renders it for its reward either way).
+    fn camera(&self) -> Option<(&[u8], u32, u32)> {
+        None
+    }
     /// Everything a viewer draws of the current instant (see [`scene::Scene`]).
     fn scene(&self) -> scene::Scene;
     /// The terms of the last step's reward, by name (they sum to the reward).

@@ -674,6 +674,11 @@ impl Env for Reacher {
         }
     }
 
+    fn camera(&self) -> Option<(&[u8], u32, u32)> {
+        let (w, h) = (self.camera.width as u32, self.camera.height as u32);
+        Some((self.rgb.as_slice(), w, h))
+    }
+
     fn reward_terms(&self) -> Vec<(&'static str, f32)> {
         vec![
             ("target", self.reward_terms[0]),
