@@ -128,3 +128,86 @@ pub fn pids_with(needle: &str) -> Vec<u32> {
     }
     pids
 }
+
+/// The fields of one protobuf message, by field number: varints and fixed-width integers
+/// as `u64`, length-delimited fields as bytes. Enough to read Foxglove's messages and
+/// their schemas without the writer's code.
+pub fn protobuf_fields(mut b: &[u8]) -> Vec<(u64, Result<u64, Vec<u8>>)> {
+    fn varint(b: &mut &[u8]) -> u64 {
+        let mut v = 0u64;
+        for shift in (0..64).step_by(7) {
+            let byte = b[0];
+            *b = &b[1..];
+            v |= u64::from(byte & 0x7f) << shift;
+            if byte & 0x80 == 0 {
+                break;
+            }
+        }
+        v
+    }
+    let mut out = Vec::new();
+    while !b.is_empty() {
+        let key = varint(&mut b);
+        let (field, wire) = (key >> 3, key & 7);
+        match wire {
+            0 => out.push((field, Ok(varint(&mut b)))),
+            1 => {
+                out.push((field, Ok(u64::from_le_bytes(b[..8].try_into().unwrap()))));
+                b = &b[8..];
+            }
+            2 => {
+                let n = varint(&mut b) as usize;
+                out.push((field, Err(b[..n].to_vec())));
+                b = &b[n..];
+            }
+            5 => {
+                let v = u32::from_le_bytes(b[..4].try_into().unwrap());
+                out.push((field, Ok(u64::from(v))));
+                b = &b[4..];
+            }
+            w => panic!("protobuf wire type {w} not expected here"),
+        }
+    }
+    out
+}
+
+/// Field name → number of message `name` in a protobuf schema (a `FileDescriptorSet`, as
+/// MCAP stores it).
+pub fn protobuf_field_numbers(descriptor_set: &[u8], name: &str) -> Vec<(String, u64)> {
+    let bytes = |v: &Result<u64, Vec<u8>>| v.clone().err().unwrap_or_default();
+    for (f, file) in protobuf_fields(descriptor_set) {
+        if f != 1 {
+            continue;
+        }
+        for (f, msg) in protobuf_fields(&bytes(&file)) {
+            if f != 4 {
+                continue;
+            }
+            let msg = protobuf_fields(&bytes(&msg));
+            let msg_name = msg
+                .iter()
+                .find(|(f, _)| *f == 1)
+                .map(|(_, v)| String::from_utf8_lossy(&bytes(v)).into_owned());
+            if msg_name.as_deref() != Some(name) {
+                continue;
+            }
+            return msg
+                .iter()
+                .filter(|(f, _)| *f == 2)
+                .map(|(_, field)| {
+                    let field = protobuf_fields(&bytes(field));
+                    let n = field.iter().find(|(f, _)| *f == 1).map(|(_, v)| bytes(v));
+                    let number = field
+                        .iter()
+                        .find(|(f, _)| *f == 3)
+                        .and_then(|(_, v)| v.clone().ok());
+                    (
+                        String::from_utf8_lossy(&n.unwrap_or_default()).into_owned(),
+                        number.unwrap_or(0),
+                    )
+                })
+                .collect();
+        }
+    }
+    Vec::new()
+}

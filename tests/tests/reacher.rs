@@ -79,3 +79,126 @@ fn a_visual_reacher_run_trains_a_conv_encoder_the_actors_run_on_their_frames() {
     assert!(eval.status.success(), "{}", stderr(&eval));
     std::fs::remove_dir_all(runs).unwrap();
 }
+
+/// The `eval-*.mcap` of a run directory.
+fn eval_recording(dir: &std::path::Path) -> std::path::PathBuf {
+    std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| {
+            let name = p.file_name().unwrap().to_string_lossy();
+            name.starts_with("eval-") && name.ends_with(".mcap")
+        })
+        .expect("armrl eval wrote a recording")
+}
+
+#[test]
+fn evaluation_episodes_are_recorded_as_mcap_that_foxglove_reads_even_when_killed() {
+    let (runs, dir, _) = train_completed("smoke-reacher", "reacher-mcap");
+    let out = eval(&dir, &["--episodes", "2"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let path = eval_recording(&dir);
+    let buf = std::fs::read(&path).unwrap();
+
+    // Read with the plain mcap reader: schemas and topics, then every message.
+    let summary = mcap::Summary::read(&buf)
+        .unwrap()
+        .expect("a finished file has a summary");
+    let mut topics: Vec<(String, String, String)> = summary
+        .channels
+        .values()
+        .map(|c| {
+            let s = c.schema.as_ref().expect("every channel has a schema");
+            (c.topic.clone(), s.name.clone(), c.message_encoding.clone())
+        })
+        .collect();
+    topics.sort();
+    let want = [
+        ("/camera/image", "foxglove.RawImage", "protobuf"),
+        ("/episode", "armrl.Episode", "json"),
+        ("/joint_states", "foxglove.JointStates", "protobuf"),
+        ("/scene", "foxglove.SceneUpdate", "protobuf"),
+        ("/step", "armrl.Step", "json"),
+        ("/tf", "foxglove.FrameTransforms", "protobuf"),
+    ];
+    let want: Vec<(String, String, String)> = want
+        .iter()
+        .map(|(a, b, c)| (a.to_string(), b.to_string(), c.to_string()))
+        .collect();
+    assert_eq!(topics, want);
+    let mut counts = std::collections::BTreeMap::<String, usize>::new();
+    let mut image = None;
+    let mut last_step = None;
+    for m in mcap::MessageStream::new(&buf).unwrap() {
+        let m = m.unwrap();
+        *counts.entry(m.channel.topic.clone()).or_default() += 1;
+        match m.channel.topic.as_str() {
+            "/camera/image" if image.is_none() => {
+                let schema = m.channel.schema.as_ref().unwrap();
+                image = Some((schema.data.to_vec(), m.data.to_vec()));
+            }
+            "/step" => last_step = Some(m.data.to_vec()),
+            _ => {}
+        }
+    }
+    // Two 75-step episodes: the first observation and every step, on every per-step topic.
+    for topic in ["/tf", "/scene", "/joint_states", "/camera/image", "/step"] {
+        assert_eq!(counts.get(topic), Some(&152), "{topic}: {counts:?}");
+    }
+    assert_eq!(counts.get("/episode"), Some(&2));
+    let step: serde_json::Value = serde_json::from_slice(&last_step.unwrap()).unwrap();
+    for key in ["reward", "reward_target", "reward_torque", "distance_m"] {
+        assert!(step[key].as_f64().unwrap().is_finite(), "{key}: {step}");
+    }
+
+    // The wrist camera's frame decodes to 160 x 90 rgb8 by the schema's own field numbers.
+    let (schema, data) = image.unwrap();
+    let numbers = armrl_tests::protobuf_field_numbers(&schema, "RawImage");
+    let number = |name: &str| {
+        numbers
+            .iter()
+            .find(|(n, _)| n == name)
+            .unwrap_or_else(|| panic!("RawImage has no {name}: {numbers:?}"))
+            .1
+    };
+    let fields = armrl_tests::protobuf_fields(&data);
+    let get = |name: &str| {
+        fields
+            .iter()
+            .find(|(f, _)| *f == number(name))
+            .unwrap_or_else(|| panic!("no {name} in the image"))
+            .1
+            .clone()
+    };
+    assert_eq!(get("width"), Ok(160));
+    assert_eq!(get("height"), Ok(90));
+    assert_eq!(get("encoding"), Err(b"rgb8".to_vec()));
+    assert_eq!(get("data").unwrap_err().len(), 160 * 90 * 3);
+
+    // An evaluation killed mid-way leaves a file whose finished chunks read back.
+    std::fs::remove_file(&path).unwrap();
+    let mut child = std::process::Command::new(armrl_tests::armrl_bin())
+        .arg("eval")
+        .arg(&dir)
+        .args(["--episodes", "100000"])
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(4500));
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let buf = std::fs::read(eval_recording(&dir)).unwrap();
+    let mut read = 0usize;
+    for m in mcap::MessageStream::new(&buf).unwrap() {
+        match m {
+            Ok(_) => read += 1,
+            // The unfinished chunk ends the data.
+            Err(_) => break,
+        }
+    }
+    assert!(
+        read > 152,
+        "only {read} messages read back from the killed recording"
+    );
+    std::fs::remove_dir_all(runs).unwrap();
+}
