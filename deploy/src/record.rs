@@ -30,6 +30,16 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+/// Every topic a recording has (the layout may name only these).
+pub const TOPICS: [&str; 6] = [
+    "/tf",
+    "/scene",
+    "/camera/image",
+    "/joint_states",
+    "/step",
+    "/episode",
+];
+
 /// Finished chunks reach the disk at least this often.
 const FLUSH_EVERY: Duration = Duration::from_secs(2);
 
@@ -281,4 +291,45 @@ pub fn now_ns() -> u64 {
     std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |d| d.as_nanos() as u64)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every string of a JSON document.
+    fn strings(v: &serde_json::Value, out: &mut Vec<String>) {
+        match v {
+            serde_json::Value::String(s) => out.push(s.clone()),
+            serde_json::Value::Array(a) => a.iter().for_each(|v| strings(v, out)),
+            serde_json::Value::Object(o) => o.iter().for_each(|(k, v)| {
+                out.push(k.clone());
+                strings(v, out);
+            }),
+            _ => {}
+        }
+    }
+
+    #[test]
+    fn the_foxglove_layout_reads_only_topics_recordings_have() {
+        let layout: serde_json::Value =
+            serde_json::from_str(include_str!("../foxglove/armrl.json")).unwrap();
+        let mut all = Vec::new();
+        strings(&layout, &mut all);
+        let named: Vec<&String> = all.iter().filter(|s| s.starts_with('/')).collect();
+        assert!(named.len() >= 6, "{named:?}");
+        for path in named {
+            let topic = path.split('.').next().unwrap();
+            assert!(
+                TOPICS.contains(&topic),
+                "the layout names {path}, not a recorded topic"
+            );
+        }
+        // Every panel the layout places is configured.
+        let mut placed = Vec::new();
+        strings(&layout["layout"], &mut placed);
+        for panel in placed.iter().filter(|p| p.contains('!')) {
+            assert!(layout["configById"].get(panel).is_some(), "{panel}");
+        }
+    }
 }
