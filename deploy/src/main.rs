@@ -41,6 +41,10 @@ enum Cmd {
         /// Replace the experiment's total_env_steps.
         #[arg(long)]
         total_env_steps: Option<u64>,
+        /// No progress lines: only the run's start, its end and errors. (On a terminal
+        /// progress is one line rewritten in place; otherwise a plain line per interval.)
+        #[arg(long, short)]
+        quiet: bool,
     },
     /// Run a list of experiments × seeds one after another, evaluate each, and write one
     /// results table (CSV and Markdown) under <RUNS_DIR>/sweeps/.
@@ -282,11 +286,13 @@ fn main() -> ExitCode {
             runs_dir,
             seed,
             total_env_steps,
+            quiet,
         } => supervisor::train(&supervisor::TrainArgs {
             experiment,
             runs_dir,
             seed,
             total_env_steps,
+            quiet,
         })
         .map(|o| o.code),
         Cmd::Sweep { sweep, runs_dir } => sweep::run(&sweep, &runs_dir),

@@ -30,15 +30,15 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+const TF: &str = "/tf";
+const SCENE: &str = "/scene";
+const IMAGE: &str = "/camera/image";
+const JOINTS: &str = "/joint_states";
+const STEP: &str = "/step";
+const EPISODE: &str = "/episode";
 /// Every topic a recording has (the layout may name only these).
-pub const TOPICS: [&str; 6] = [
-    "/tf",
-    "/scene",
-    "/camera/image",
-    "/joint_states",
-    "/step",
-    "/episode",
-];
+#[cfg_attr(not(test), allow(dead_code))]
+pub const TOPICS: [&str; 6] = [TF, SCENE, IMAGE, JOINTS, STEP, EPISODE];
 
 /// Finished chunks reach the disk at least this often.
 const FLUSH_EVERY: Duration = Duration::from_secs(2);
@@ -125,12 +125,12 @@ impl Recorder {
             .with_context(|| format!("cannot create {}", path.display()))?;
         Ok(Self {
             path: path.to_path_buf(),
-            tf: ctx.channel_builder("/tf").build(),
-            scene: ctx.channel_builder("/scene").build(),
-            image: ctx.channel_builder("/camera/image").build(),
-            joints: ctx.channel_builder("/joint_states").build(),
-            step: json_channel(&ctx, "/step", "armrl.Step")?,
-            episode: json_channel(&ctx, "/episode", "armrl.Episode")?,
+            tf: ctx.channel_builder(TF).build(),
+            scene: ctx.channel_builder(SCENE).build(),
+            image: ctx.channel_builder(IMAGE).build(),
+            joints: ctx.channel_builder(JOINTS).build(),
+            step: json_channel(&ctx, STEP, "armrl.Step")?,
+            episode: json_channel(&ctx, EPISODE, "armrl.Episode")?,
             _context: ctx,
             writer: Some(writer),
             last_flush: Instant::now(),

@@ -29,6 +29,8 @@ pub struct TrainArgs {
     pub seed: Option<u64>,
     /// Replaces the file's `total_env_steps`.
     pub total_env_steps: Option<u64>,
+    /// No progress lines (the start, the end and errors are still printed).
+    pub quiet: bool,
 }
 
 /// How `train` ended: the exit code and the run directory, once one was created.
@@ -431,10 +433,10 @@ pub fn train(args: &TrainArgs) -> Result<TrainOutcome> {
                 progress.learner.map_or(0, |l| l.weights_version),
                 lag,
             );
-            if tty {
-                eprint!("\r\x1b[2K{line}");
-            } else {
-                eprintln!("{line}");
+            match (args.quiet, tty) {
+                (true, _) => {}
+                (false, true) => eprint!("\r\x1b[2K{line}"),
+                (false, false) => eprintln!("{line}"),
             }
             episodes_csv.flush()?;
             learner_csv.flush()?;
@@ -442,7 +444,7 @@ pub fn train(args: &TrainArgs) -> Result<TrainOutcome> {
         }
         std::thread::sleep(Duration::from_millis(50));
     }
-    if tty {
+    if tty && !args.quiet {
         eprintln!();
     }
 

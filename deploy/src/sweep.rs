@@ -121,6 +121,7 @@ pub fn run(path: &Path, runs_dir: &Path) -> Result<i32> {
                 runs_dir: runs_dir.to_path_buf(),
                 seed: Some(seed),
                 total_env_steps: sweep.total_env_steps,
+                quiet: false,
             })?;
             let mut row = Row {
                 experiment: name.clone(),

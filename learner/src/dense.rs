@@ -180,7 +180,7 @@ pub fn backward(
 
 /// Row-wise concatenation of `a` [B, p] and `b` [B, q] into [B, p + q].
 pub fn concat(a: &[f32], p: usize, b: &[f32], q: usize) -> Vec<f32> {
-    let batch = if p > 0 { a.len() / p } else { b.len() / q };
+    let batch = a.len().checked_div(p).unwrap_or_else(|| b.len() / q);
     let mut out = Vec::with_capacity(batch * (p + q));
     for i in 0..batch {
         out.extend_from_slice(&a[i * p..(i + 1) * p]);
