@@ -3,6 +3,7 @@
 mod bench;
 mod config;
 mod eval;
+mod plot;
 mod record;
 mod roles;
 mod rundir;
@@ -85,6 +86,23 @@ enum Cmd {
         /// Do not record the episodes as MCAP.
         #[arg(long)]
         no_mcap: bool,
+    },
+    /// Learning curves of runs against env steps, from their episodes.csv: one curve per
+    /// experiment (runs under one runs/<experiment>/ are its seeds), the mean across seeds
+    /// with a 95% confidence band; PNG or SVG, the numbers beside it as CSV.
+    Plot {
+        /// Run directories created by `armrl train`.
+        #[arg(required = true)]
+        runs: Vec<PathBuf>,
+        /// A column of episodes.csv: return, final_distance, length, box_exits, ...
+        #[arg(long, default_value = "return")]
+        metric: String,
+        /// Points along the env-step axis.
+        #[arg(long, default_value_t = 40)]
+        bins: usize,
+        /// Output image (.png or .svg).
+        #[arg(short, long, default_value = "curves.png")]
+        output: PathBuf,
     },
     /// Measure speed against a baseline run beside it.
     Bench {
@@ -319,6 +337,18 @@ fn main() -> ExitCode {
             ik,
             mcap: !no_mcap,
         }),
+        Cmd::Plot {
+            runs,
+            metric,
+            bins,
+            output,
+        } => plot::run(&plot::PlotArgs {
+            runs,
+            metric,
+            bins,
+            output,
+        })
+        .map(|()| 0),
         Cmd::Bench { which } => match which {
             BenchCmd::Env {
                 steps,

@@ -1,0 +1,278 @@
+//! `armrl plot RUN_DIR…`: learning curves against env steps from the runs' `episodes.csv`,
+//! as the papers draw them — one curve per experiment (runs under the same
+//! `runs/<experiment>/` are its seeds), the mean across seeds with a 95% confidence band
+//! (Student's t) — as PNG or SVG, with the numbers beside it as CSV.
+
+use anyhow::{Context, Result, bail};
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// Options of `armrl plot`.
+#[derive(Debug, Clone)]
+pub struct PlotArgs {
+    /// Run directories.
+    pub runs: Vec<PathBuf>,
+    /// A numeric column of `episodes.csv` (`final_distance` means `final_distance_m`).
+    pub metric: String,
+    /// Points along the env-step axis.
+    pub bins: usize,
+    /// Output image, `.png` or `.svg`.
+    pub output: PathBuf,
+}
+
+/// One run's episodes: (env steps summed over actors when the episode ended, metric).
+fn episodes(run: &Path, metric: &str) -> Result<Vec<(f64, f64)>> {
+    let path = run.join("episodes.csv");
+    let text = std::fs::read_to_string(&path)
+        .with_context(|| format!("{} is not a run directory (no episodes.csv)", run.display()))?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name);
+    let length = col("length").with_context(|| format!("{}: no length column", path.display()))?;
+    let Some(m) = col(metric) else {
+        bail!(
+            "{}: no column {metric:?}; the columns are {}",
+            path.display(),
+            header.join(", ")
+        );
+    };
+    let mut steps = 0.0;
+    let mut out = Vec::new();
+    for (i, line) in lines.enumerate() {
+        let f: Vec<&str> = line.split(',').collect();
+        let num = |k: usize| -> Result<f64> {
+            f.get(k)
+                .and_then(|v| v.parse::<f64>().ok())
+                .with_context(|| {
+                    format!("{}:{}: not a number in column {k}", path.display(), i + 2)
+                })
+        };
+        steps += num(length)?;
+        out.push((steps, num(m)?));
+    }
+    Ok(out)
+}
+
+/// The mean of each of `bins` equal spans of [0, x_max] over the points in it.
+fn binned(points: &[(f64, f64)], x_max: f64, bins: usize) -> Vec<Option<f64>> {
+    let mut sum = vec![(0.0, 0usize); bins];
+    for &(x, y) in points {
+        let b = ((x / x_max * bins as f64).ceil() as usize).clamp(1, bins) - 1;
+        sum[b].0 += y;
+        sum[b].1 += 1;
+    }
+    sum.iter()
+        .map(|&(s, n)| (n > 0).then(|| s / n as f64))
+        .collect()
+}
+
+/// Two-sided 97.5% quantile of Student's t with `df` degrees of freedom.
+fn t975(df: usize) -> f64 {
+    const T: [f64; 30] = [
+        12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160,
+        2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056,
+        2.052, 2.048, 2.045, 2.042,
+    ];
+    T.get(df.wrapping_sub(1)).copied().unwrap_or(1.96)
+}
+
+/// Mean and 95% half-width across seeds (half-width 0 for one seed).
+fn mean_ci(values: &[f64]) -> (f64, f64) {
+    let n = values.len() as f64;
+    let mean = values.iter().sum::<f64>() / n;
+    if values.len() < 2 {
+        return (mean, 0.0);
+    }
+    let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0);
+    (mean, t975(values.len() - 1) * (var / n).sqrt())
+}
+
+/// One curve: experiment name, seeds, and per bin (x, mean, half-width).
+struct Curve {
+    name: String,
+    seeds: usize,
+    points: Vec<(f64, f64, f64)>,
+}
+
+/// Draws the curves.
+fn draw<DB: DrawingBackend>(
+    root: DrawingArea<DB, Shift>,
+    curves: &[Curve],
+    metric: &str,
+    x_max: f64,
+) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow::anyhow!("cannot draw: {e}");
+    root.fill(&WHITE).map_err(err)?;
+    let (lo, hi) = curves
+        .iter()
+        .flat_map(|c| c.points.iter().flat_map(|p| [p.1 - p.2, p.1 + p.2]))
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
+            (a.min(v), b.max(v))
+        });
+    let pad = ((hi - lo) * 0.05).max(1e-9);
+    let mut chart = ChartBuilder::on(&root)
+        .caption(format!("{metric} against env steps"), ("sans-serif", 22))
+        .margin(16)
+        .x_label_area_size(42)
+        .y_label_area_size(64)
+        .build_cartesian_2d(0.0..x_max, (lo - pad)..(hi + pad))
+        .map_err(err)?;
+    chart
+        .configure_mesh()
+        .x_desc("env steps")
+        .y_desc(metric)
+        .draw()
+        .map_err(err)?;
+    for (i, c) in curves.iter().enumerate() {
+        let color = Palette99::pick(i).to_rgba();
+        if c.seeds > 1 {
+            let upper = c.points.iter().map(|p| (p.0, p.1 + p.2));
+            let lower = c.points.iter().rev().map(|p| (p.0, p.1 - p.2));
+            let band: Vec<(f64, f64)> = upper.chain(lower).collect();
+            chart
+                .draw_series(std::iter::once(Polygon::new(band, color.mix(0.2).filled())))
+                .map_err(err)?;
+        }
+        let label = format!(
+            "{} ({} seed{})",
+            c.name,
+            c.seeds,
+            if c.seeds == 1 { "" } else { "s" }
+        );
+        chart
+            .draw_series(LineSeries::new(
+                c.points.iter().map(|p| (p.0, p.1)),
+                color.stroke_width(2),
+            ))
+            .map_err(err)?
+            .label(label)
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+            });
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::LowerRight)
+        .draw()
+        .map_err(err)?;
+    root.present().map_err(err)?;
+    Ok(())
+}
+
+/// Reads the runs, draws the figure and writes the numbers.
+pub fn run(args: &PlotArgs) -> Result<()> {
+    anyhow::ensure!(!args.runs.is_empty(), "give at least one run directory");
+    anyhow::ensure!(args.bins >= 2, "--bins must be at least 2");
+    let metric = match args.metric.as_str() {
+        "final_distance" => "final_distance_m",
+        m => m,
+    };
+    // Experiment → its runs' episodes.
+    let mut groups: BTreeMap<String, Vec<Vec<(f64, f64)>>> = BTreeMap::new();
+    for run in &args.runs {
+        let dir = run.canonicalize().unwrap_or_else(|_| run.clone());
+        let name = dir.parent().and_then(|p| p.file_name()).map_or_else(
+            || dir.display().to_string(),
+            |n| n.to_string_lossy().into_owned(),
+        );
+        let eps = episodes(run, metric)?;
+        anyhow::ensure!(!eps.is_empty(), "{} has no finished episode", run.display());
+        groups.entry(name).or_default().push(eps);
+    }
+    let x_max = groups
+        .values()
+        .flatten()
+        .filter_map(|e| e.last().map(|p| p.0))
+        .fold(0.0, f64::max);
+    let curves: Vec<Curve> = groups
+        .iter()
+        .map(|(name, runs)| {
+            let per_run: Vec<Vec<Option<f64>>> =
+                runs.iter().map(|e| binned(e, x_max, args.bins)).collect();
+            let points = (0..args.bins)
+                .filter_map(|b| {
+                    let v: Vec<f64> = per_run.iter().filter_map(|r| r[b]).collect();
+                    (!v.is_empty()).then(|| {
+                        let (m, h) = mean_ci(&v);
+                        ((b + 1) as f64 * x_max / args.bins as f64, m, h)
+                    })
+                })
+                .collect();
+            Curve {
+                name: name.clone(),
+                seeds: runs.len(),
+                points,
+            }
+        })
+        .collect();
+
+    let size = (1000, 620);
+    match args.output.extension().and_then(|e| e.to_str()) {
+        Some("png") => draw(
+            BitMapBackend::new(&args.output, size).into_drawing_area(),
+            &curves,
+            metric,
+            x_max,
+        )?,
+        Some("svg") => draw(
+            SVGBackend::new(&args.output, size).into_drawing_area(),
+            &curves,
+            metric,
+            x_max,
+        )?,
+        _ => bail!(
+            "{}: the output must end in .png or .svg",
+            args.output.display()
+        ),
+    }
+    let csv = args.output.with_extension("csv");
+    let mut text = String::from("experiment,seeds,env_steps,mean,ci95_half_width\n");
+    for c in &curves {
+        for p in &c.points {
+            text.push_str(&format!("{},{},{},{},{}\n", c.name, c.seeds, p.0, p.1, p.2));
+        }
+    }
+    std::fs::write(&csv, text).with_context(|| format!("cannot write {}", csv.display()))?;
+    println!(
+        "{} curve(s) of {metric} ({} runs) drawn in {}; the numbers in {}",
+        curves.len(),
+        args.runs.len(),
+        args.output.display(),
+        csv.display()
+    );
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn episodes_fall_in_the_bin_of_their_end() {
+        let pts = [(10.0, 1.0), (50.0, 3.0), (51.0, 5.0), (100.0, 7.0)];
+        assert_eq!(
+            binned(&pts, 100.0, 2),
+            vec![Some(2.0), Some(6.0)],
+            "50 is the end of the first half"
+        );
+        assert_eq!(binned(&pts, 100.0, 4)[1], Some(3.0));
+        assert_eq!(binned(&[(10.0, 1.0)], 100.0, 4)[3], None);
+    }
+
+    #[test]
+    fn the_interval_is_students() {
+        let (m, h) = mean_ci(&[1.0, 2.0, 3.0]);
+        assert_eq!(m, 2.0);
+        // sd 1, n 3: t(2) = 4.303.
+        assert!((h - 4.303 / 3f64.sqrt()).abs() < 1e-9);
+        assert_eq!(mean_ci(&[5.0]), (5.0, 0.0));
+        assert_eq!(t975(100), 1.96);
+    }
+}
