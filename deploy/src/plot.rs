@@ -166,6 +166,27 @@ where
     Ok(())
 }
 
+/// Runs `f`, turning a panic of the font library (plotters lays text out through
+/// fontconfig, loaded at run time) into an error that says what to install.
+fn guarded(csv: &Path, f: impl FnOnce() -> Result<()>) -> Result<()> {
+    let hook = std::panic::take_hook();
+    std::panic::set_hook(Box::new(|_| {}));
+    let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(f));
+    std::panic::set_hook(hook);
+    r.unwrap_or_else(|p| {
+        let why = p
+            .downcast_ref::<String>()
+            .cloned()
+            .or_else(|| p.downcast_ref::<&str>().map(|s| s.to_string()))
+            .unwrap_or_default();
+        bail!(
+            "cannot lay out the figure's text ({why}): armrl plot needs fontconfig and a font \
+             (Debian: apt install fontconfig fonts-dejavu-core); the numbers are in {}",
+            csv.display()
+        )
+    })
+}
+
 /// Reads the runs, draws the figure and writes the numbers.
 pub fn run(args: &PlotArgs) -> Result<()> {
     anyhow::ensure!(!args.runs.is_empty(), "give at least one run directory");
@@ -213,25 +234,7 @@ pub fn run(args: &PlotArgs) -> Result<()> {
         })
         .collect();
 
-    let size = (1000, 620);
-    match args.output.extension().and_then(|e| e.to_str()) {
-        Some("png") => draw(
-            BitMapBackend::new(&args.output, size).into_drawing_area(),
-            &curves,
-            metric,
-            x_max,
-        )?,
-        Some("svg") => draw(
-            SVGBackend::new(&args.output, size).into_drawing_area(),
-            &curves,
-            metric,
-            x_max,
-        )?,
-        _ => bail!(
-            "{}: the output must end in .png or .svg",
-            args.output.display()
-        ),
-    }
+    // The numbers first: they survive a figure that cannot be drawn.
     let csv = args.output.with_extension("csv");
     let mut text = String::from("experiment,seeds,env_steps,mean,ci95_half_width\n");
     for c in &curves {
@@ -240,6 +243,32 @@ pub fn run(args: &PlotArgs) -> Result<()> {
         }
     }
     std::fs::write(&csv, text).with_context(|| format!("cannot write {}", csv.display()))?;
+    let size = (1000, 620);
+    let svg = match args.output.extension().and_then(|e| e.to_str()) {
+        Some("png") => false,
+        Some("svg") => true,
+        _ => bail!(
+            "{}: the output must end in .png or .svg",
+            args.output.display()
+        ),
+    };
+    guarded(&csv, || {
+        if svg {
+            draw(
+                SVGBackend::new(&args.output, size).into_drawing_area(),
+                &curves,
+                metric,
+                x_max,
+            )
+        } else {
+            draw(
+                BitMapBackend::new(&args.output, size).into_drawing_area(),
+                &curves,
+                metric,
+                x_max,
+            )
+        }
+    })?;
     println!(
         "{} curve(s) of {metric} ({} runs) drawn in {}; the numbers in {}",
         curves.len(),
