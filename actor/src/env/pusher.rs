@@ -363,6 +363,8 @@ pub struct Pusher {
     obs: Vec<f32>,
     q: Vec<f32>,
     limits: LimitCounts,
+    /// The last reward's terms (see `reward_terms_now`).
+    terms: [f32; 3],
 }
 
 pub use crate::env::NEAR_SINGULAR_SIGMA;
@@ -436,6 +438,7 @@ impl Pusher {
             q_start,
             t: 0,
             limits: LimitCounts::default(),
+            terms: [0.0; 3],
         };
         env.reset(0);
         Ok(env)
@@ -517,23 +520,26 @@ impl Pusher {
         )
     }
 
-    /// Eq. 17 for both terms.
-    fn reward(&self) -> f32 {
+    /// The reward's terms: eq. 17 for reaching (object to end-effector) and for the goal
+    /// (goal to object), and eq. 18's singularity penalty (0 when off).
+    fn reward_terms_now(&self) -> [f32; 3] {
         let (c, d) = (self.cfg.reward_scale_c, self.cfg.reward_decay_d_per_cm2);
         let term = |a: Vector, b: Vector| {
             let dist_cm = (a - b).length() * 100.0;
             c * ((-d * dist_cm * dist_cm).exp() - 1.0)
         };
         let x = self.object_position();
-        let mut r = term(x, self.ee_position()) + term(self.goal_position(), x);
         // Eq. 18: r_singularity = c (exp(−E[θ̇²]) − 1) over the joint velocities the inverse
         // Jacobian asked for, before normalisation.
-        if self.cfg.singularity_penalty
-            && let Some(ms) = self.controller.raw_joint_speed_mean_square()
-        {
-            r += c * ((-ms).exp() - 1.0);
-        }
-        r
+        let singularity = match self.controller.raw_joint_speed_mean_square() {
+            Some(ms) if self.cfg.singularity_penalty => c * ((-ms).exp() - 1.0),
+            _ => 0.0,
+        };
+        [
+            term(x, self.ee_position()),
+            term(self.goal_position(), x),
+            singularity,
+        ]
     }
 
     fn observe(&mut self) {
@@ -765,6 +771,14 @@ impl Env for Pusher {
         }
     }
 
+    fn reward_terms(&self) -> Vec<(&'static str, f32)> {
+        vec![
+            ("reach", self.terms[0]),
+            ("goal", self.terms[1]),
+            ("singularity", self.terms[2]),
+        ]
+    }
+
     fn spec(&self) -> EnvSpec {
         EnvSpec {
             obs_dim: self.obs.len(),
@@ -787,6 +801,7 @@ impl Env for Pusher {
             .hold(&self.q_start, &self.robot, &self.model, &mut self.world);
         self.t = 0;
         self.limits = LimitCounts::default();
+        self.terms = [0.0; 3];
         self.observe();
         TimeStep {
             step_type: StepType::First,
@@ -807,7 +822,8 @@ impl Env for Pusher {
         self.observe();
         self.limits
             .count(&self.model, &self.q, self.cfg.ik_limit_margin_rad);
-        let reward = self.reward();
+        self.terms = self.reward_terms_now();
+        let reward = self.terms[0] + self.terms[1] + self.terms[2];
         TimeStep {
             step_type: if self.t >= self.cfg.episode_steps {
                 StepType::Last

@@ -214,4 +214,18 @@ mod tests {
         assert_eq!(s.joints.names.len(), env.model().dof());
         assert_eq!(s.joints.position, env.joint_positions());
     }
+
+    #[test]
+    fn the_pushers_reward_terms_sum_to_its_reward() {
+        let mut env = crate::env::pusher::Pusher::new(&Default::default()).unwrap();
+        env.reset(3);
+        for k in 0..5 {
+            let action = vec![0.3 - 0.2 * k as f32; env.spec().action_dim];
+            let reward = env.step(&action).reward;
+            let terms = env.reward_terms();
+            let names: Vec<&str> = terms.iter().map(|t| t.0).collect();
+            assert_eq!(names, ["reach", "goal", "singularity"]);
+            assert_eq!(terms.iter().map(|t| t.1).sum::<f32>(), reward);
+        }
+    }
 }
