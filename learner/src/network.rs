@@ -49,19 +49,9 @@ impl Mlp {
             .iter()
             .map(|l| {
                 let [_, out] = l.weight.dims();
-                let w = l.weight.val().into_data().try_into_vec::<f32>();
-                let b = l.bias.as_ref().map_or_else(
-                    || vec![0.0; out],
-                    |b| {
-                        b.val()
-                            .into_data()
-                            .try_into_vec::<f32>()
-                            .expect("f32 biases")
-                    },
-                );
                 crate::dense::Linear {
-                    w: w.expect("f32 weights"),
-                    b,
+                    w: host_values(l.weight.val()),
+                    b: biases(l.bias.as_ref(), out),
                 }
             })
             .collect()
@@ -111,6 +101,16 @@ impl Mlp {
         }
         x
     }
+}
+
+/// A tensor's elements on the host.
+fn host_values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data().try_into_vec::<f32>().expect("f32 parameters")
+}
+
+/// A layer's biases on the host (zeros for a layer without them).
+fn biases(bias: Option<&burn::module::Param<Tensor<1>>>, n: usize) -> Vec<f32> {
+    bias.map_or_else(|| vec![0.0; n], |b| host_values(b.val()))
 }
 
 /// A tensor of `old`'s shape, device and gradient tracking holding `values`.
@@ -257,18 +257,9 @@ impl ImageEncoder {
         self.convs
             .iter()
             .map(|conv| {
-                let w = conv.weight.val();
-                let [c_out, c_in, k, _] = w.dims();
-                let w = w.into_data().try_into_vec::<f32>().expect("f32 weights");
-                let b = conv.bias.as_ref().map_or_else(
-                    || vec![0.0; c_out],
-                    |b| {
-                        b.val()
-                            .into_data()
-                            .try_into_vec::<f32>()
-                            .expect("f32 biases")
-                    },
-                );
+                let [c_out, c_in, k, _] = conv.weight.dims();
+                let w = host_values(conv.weight.val());
+                let b = biases(conv.bias.as_ref(), c_out);
                 (crate::conv::to_gemm_layout(&w, c_out, c_in, k), b)
             })
             .collect()

@@ -731,13 +731,7 @@ pub fn mix_seed(mut z: u64) -> u64 {
 impl Env for Pusher {
     fn scene(&self) -> crate::env::scene::Scene {
         use crate::env::scene::{self, Joints, Primitive, Scene};
-        let mut names: Vec<(RigidBodyHandle, String)> = self
-            .robot
-            .link_bodies
-            .iter()
-            .copied()
-            .zip(self.model.link_names.iter().cloned())
-            .collect();
+        let mut names = scene::arm_bodies(&self.robot, &self.model);
         names.push((self.object, "object".into()));
         let (frames, mut shapes) = scene::bodies(&self.world, &names, |name| {
             if name == "object" {

@@ -628,13 +628,7 @@ fn start_in_box(
 impl Env for Reacher {
     fn scene(&self) -> crate::env::scene::Scene {
         use crate::env::scene::{self, Joints, Primitive, Scene};
-        let mut names: Vec<(RigidBodyHandle, String)> = self
-            .robot
-            .link_bodies
-            .iter()
-            .copied()
-            .zip(self.model.link_names.iter().cloned())
-            .collect();
+        let mut names = scene::arm_bodies(&self.robot, &self.model);
         names.push((self.camera_body, "camera".into()));
         let (frames, mut shapes) = scene::bodies(&self.world, &names, |_| scene::ARM);
         let t = self.target;

@@ -150,6 +150,19 @@ pub fn bodies(
     (frames, shapes)
 }
 
+/// The arm's link bodies with their link names, the first argument of [`bodies`].
+pub fn arm_bodies(
+    robot: &crate::robot::RobotInstance,
+    model: &crate::robot::RobotModel,
+) -> Vec<(RigidBodyHandle, String)> {
+    robot
+        .link_bodies
+        .iter()
+        .copied()
+        .zip(model.link_names.iter().cloned())
+        .collect()
+}
+
 /// A marker in the world frame.
 pub fn marker(id: &str, position: [f32; 3], primitive: Primitive, color: [f32; 4]) -> Shape {
     Shape {
