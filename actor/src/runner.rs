@@ -8,14 +8,16 @@
 
 use crate::env::pusher::{Pusher, PusherConfig, PusherError, mix_seed};
 use crate::env::reacher::{Reacher, ReacherConfig, ReacherError};
+use crate::env::scene::{Record, step_stats};
 use crate::env::{Env, StepType};
 use armrl_learner::network::PolicyInference;
 use armrl_proto::ipc::{self, IpcError};
 use armrl_proto::{
-    EpisodeStats, MAX_ACTION_DIM, MAX_OBS_DIM, ReplayStatus, RunContext, Step, step_flags,
+    EpisodeStats, FrameHeader, MAX_ACTION_DIM, MAX_OBS_DIM, ReplayStatus, RunContext, Step,
+    step_flags,
 };
 use iceoryx2::port::update_connections::UpdateConnections;
-use iceoryx2::prelude::BackpressureStrategy;
+use iceoryx2::prelude::{AllocationStrategy, BackpressureStrategy};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -57,6 +59,43 @@ impl Default for Config {
             learning_starts: 5000,
             replay_timeout_s: 30.0,
         }
+    }
+}
+
+/// Which episodes actors record in full for `run.mcap` (the `record` section of an
+/// experiment). Episode and learner statistics are recorded whenever `enabled`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RecordConfig {
+    /// Write `run.mcap` (default: `true`).
+    pub enabled: bool,
+    /// Every k-th episode of each recording actor is recorded in full, starting with its
+    /// first: every body's pose, the shapes, joint states, the camera and the reward terms
+    /// of every step (default: `10`; `0`: none).
+    pub every_episodes: u64,
+    /// How many actors record episodes: actors `0..actors` (default: `1`).
+    pub actors: usize,
+}
+
+impl Default for RecordConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            every_episodes: 10,
+            actors: 1,
+        }
+    }
+}
+
+impl RecordConfig {
+    /// Whether `actor_id` records any episode.
+    pub fn records(&self, actor_id: u32) -> bool {
+        self.enabled && self.every_episodes > 0 && (actor_id as usize) < self.actors
+    }
+
+    /// Whether `actor_id` records its episode `episode_id` in full.
+    pub fn records_episode(&self, actor_id: u32, episode_id: u64) -> bool {
+        self.records(actor_id) && episode_id.is_multiple_of(self.every_episodes)
     }
 }
 
@@ -203,6 +242,12 @@ pub struct ActorSummary {
     pub rate_limited_s: f64,
     /// Mean return of finished episodes.
     pub mean_return: f64,
+    /// Episodes recorded in full (sent to the recorder).
+    pub episodes_recorded: u64,
+    /// Recorded instants sent to the recorder.
+    pub frames_sent: u64,
+    /// Recorded instants the recorder could not take (not running, or its buffer full).
+    pub frames_dropped: u64,
 }
 
 /// The last K frames of an episode, oldest first, as the policy reads them — the same
@@ -264,10 +309,50 @@ fn gaussian(rng: &mut ChaCha8Rng) -> f32 {
     (-2.0 * u1.ln()).sqrt() * (std::f32::consts::TAU * u2).cos()
 }
 
+/// Sends the instant of `env` to the recorder: the header, then the scene and statistics as
+/// JSON, then the camera image.
+fn send_frame(
+    publisher: &iceoryx2::port::publisher::Publisher<ipc::Ipc, [u8], FrameHeader>,
+    env: &dyn Env,
+    mut header: FrameHeader,
+    reward: f32,
+    buffer: &mut Vec<u8>,
+    summary: &mut ActorSummary,
+) -> Result<(), String> {
+    let record = Record {
+        scene: env.scene(),
+        stats: step_stats(env, header.episode_id, header.t, reward),
+    };
+    buffer.clear();
+    serde_json::to_writer(&mut *buffer, &record).map_err(|e| e.to_string())?;
+    header.scene_bytes = buffer.len() as u32;
+    if let Some((rgb, w, h)) = env.camera() {
+        header.image_width = w;
+        header.image_height = h;
+        buffer.extend_from_slice(rgb);
+    }
+    let mut sample = publisher
+        .loan_slice_uninit(buffer.len())
+        .map_err(|e| format!("{e:?}"))?;
+    *sample.user_header_mut() = header;
+    let delivered = sample
+        .write_from_slice(buffer)
+        .send()
+        .map_err(|e| format!("{e:?}"))?;
+    summary.frames_sent += 1;
+    if delivered == 0 {
+        summary.frames_dropped += 1;
+    }
+    Ok(())
+}
+
 /// Runs actor `actor_id` for `env_steps_budget` env steps, or until `shutdown` is set.
+/// Episodes `record` names are also sent, instant by instant, to the recorder.
+#[allow(clippy::too_many_arguments)]
 pub fn run(
     config: &Config,
     env_config: &EnvConfig,
+    record: &RecordConfig,
     ctx: &RunContext,
     actor_id: u32,
     env_steps_budget: u64,
@@ -322,6 +407,24 @@ pub fn run(
         .subscriber_builder()
         .create()
         .map_err(|e| IpcError::port("subscriber", "weights", e))?;
+    // Only actors that record have a frames publisher (and its shared memory). It never
+    // waits: a recorder that falls behind loses frames, counted, never training time.
+    let frames_pub = if record.records(actor_id) {
+        let image = env.camera().map_or(0, |(rgb, _, _)| rgb.len());
+        Some(
+            ipc::frames_service(&node, &ctx.run_id, &ctx.shape)?
+                .publisher_builder()
+                .backpressure_strategy(BackpressureStrategy::DiscardData)
+                .initial_max_slice_len(image + (64 << 10))
+                .allocation_strategy(AllocationStrategy::PowerOfTwo)
+                .create()
+                .map_err(|e| IpcError::port("publisher", "frames", e))?,
+        )
+    } else {
+        None
+    };
+    let mut frame_buffer = Vec::new();
+    let dt_ns = (f64::from(env.control_dt_s()) * 1e9) as u64;
 
     // Replay must be listening before the first step: iceoryx2 delivers nothing to a
     // subscriber that connects later. Replay creates its step subscriber before it
@@ -407,6 +510,29 @@ pub fn run(
         publish(&step, env.image().unwrap_or(&[]), &mut summary)?;
         frames.reset(env.image().unwrap_or(&[]));
         credit -= 1;
+        let recorder = frames_pub
+            .as_ref()
+            .filter(|_| record.records_episode(actor_id, episode_id));
+        let frame_header = move |t: u32, flags: u32| FrameHeader {
+            episode_id,
+            sim_time_ns: u64::from(t) * dt_ns,
+            actor_id,
+            t,
+            flags,
+            ..Default::default()
+        };
+        if let Some(p) = recorder {
+            send_frame(
+                p,
+                env.as_ref(),
+                frame_header(0, step_flags::FIRST),
+                0.0,
+                &mut frame_buffer,
+                &mut summary,
+            )
+            .map_err(|e| port("publish frame")(&e))?;
+            summary.episodes_recorded += 1;
+        }
         let (mut ep_return, mut ep_len, mut random_steps) = (0.0f64, 0u32, 0u32);
         let (mut cycle_sum, mut cycle_max) = (0.0f64, 0.0f64);
         let mut ep_version = 0u64;
@@ -503,6 +629,17 @@ pub fn run(
             publish(&step, env.image().unwrap_or(&[]), &mut summary)?;
             frames.push(env.image().unwrap_or(&[]));
             credit -= 1;
+            if let Some(p) = recorder {
+                send_frame(
+                    p,
+                    env.as_ref(),
+                    frame_header(ep_len, step.flags),
+                    step.reward,
+                    &mut frame_buffer,
+                    &mut summary,
+                )
+                .map_err(|e| port("publish frame")(&e))?;
+            }
 
             let dt = cycle.elapsed().as_secs_f64() * 1e6;
             cycle_sum += dt;

@@ -54,6 +54,9 @@ pub struct Experiment {
     /// The supervisor.
     #[serde(default)]
     pub supervisor: SupervisorConfig,
+    /// What `run.mcap` records.
+    #[serde(default)]
+    pub record: armrl_actor::RecordConfig,
 }
 
 /// A refused experiment file: names the file, the line (when known) and the key.
@@ -190,6 +193,16 @@ impl Experiment {
             return fail(
                 "actors.replay_timeout_s",
                 format!("{} must be > 0", a.replay_timeout_s),
+            );
+        }
+
+        if self.record.actors > a.count {
+            return fail(
+                "record.actors",
+                format!(
+                    "{} is more than the run's {} actors (actors.count)",
+                    self.record.actors, a.count
+                ),
             );
         }
 
@@ -497,6 +510,11 @@ mod tests {
             (err.key.as_str(), err.line),
             ("env.pusher.control_hz", Some(7))
         );
+
+        let text = "experiment: t\ntotal_env_steps: 1000\nrecord:\n  actors: 3\n";
+        let err = parse(text).unwrap_err();
+        assert_eq!((err.key.as_str(), err.line), ("record.actors", Some(4)));
+        assert!(err.message.contains("actors.count"), "{err}");
     }
 
     #[test]

@@ -125,19 +125,11 @@ pub fn run(args: &EvalArgs) -> Result<i32> {
                        step: u32,
                        reward: f32|
      -> Result<()> {
-        let mut stats = serde_json::json!({
-            "episode": ep,
-            "step": step,
-            "reward": reward,
-            "distance_m": env.metrics().object_goal_distance_m,
-        });
-        for (name, v) in env.reward_terms() {
-            stats[format!("reward_{name}")] = serde_json::json!(v);
-        }
+        let stats = armrl_actor::env::scene::step_stats(env, ep, step, reward);
         let image = env
             .camera()
             .map(|(rgb, width, height)| crate::record::Image { rgb, width, height });
-        rec.step(t_ns, &env.scene(), image, &stats)
+        rec.step(0, t_ns, &env.scene(), image, &stats)
     };
 
     let (mut mean, mut log_std) = (vec![0.0; info.action_dim], vec![0.0; info.action_dim]);

@@ -5,6 +5,7 @@ mod config;
 mod eval;
 mod plot;
 mod record;
+mod recorder;
 mod roles;
 mod rundir;
 mod signals;
@@ -283,6 +284,12 @@ enum RoleCmd {
         #[arg(long)]
         run_dir: PathBuf,
     },
+    /// The recorder: writes the run's `run.mcap`.
+    Recorder {
+        /// Run directory created by `armrl train`.
+        #[arg(long)]
+        run_dir: PathBuf,
+    },
     /// One actor.
     Actor {
         /// Actor id, 0-based.
@@ -446,6 +453,10 @@ fn main() -> ExitCode {
                 RoleCmd::Learner { run_dir } => (
                     "learner",
                     roles::learner(&rundir::RunDir(run_dir), shutdown),
+                ),
+                RoleCmd::Recorder { run_dir } => (
+                    "recorder",
+                    roles::recorder(&rundir::RunDir(run_dir), shutdown),
                 ),
                 RoleCmd::Actor { id, run_dir } => (
                     "actor",

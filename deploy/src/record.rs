@@ -11,7 +11,12 @@
 //! - `/camera/image` (`foxglove.RawImage`, rgb8, frame `camera`): visual tasks;
 //! - `/joint_states` (`foxglove.JointStates`);
 //! - `/step` (JSON): episode, step, reward and its terms, the task distance;
-//! - `/episode` (JSON): one message per finished episode.
+//! - `/episode` (JSON): one message per finished episode;
+//! - `/learner` (JSON, training runs): the learner's losses, alpha, Q, updates/s, and
+//!   replay's size, with the policy lag.
+//!
+//! In a training run, actor `n > 0` records under `/actor<n>/…` (its frames `actor<n>/…`,
+//! drawn 1.5 m beside actor 0 along y).
 
 use anyhow::{Context as _, Result};
 use armrl_actor::env::scene::{Primitive, Scene};
@@ -24,6 +29,7 @@ use foxglove::{
     Channel, Context, McapCompression, McapWriteOptions, McapWriterHandle, PartialMetadata,
     RawChannel, Schema,
 };
+use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
@@ -36,25 +42,63 @@ const IMAGE: &str = "/camera/image";
 const JOINTS: &str = "/joint_states";
 const STEP: &str = "/step";
 const EPISODE: &str = "/episode";
-/// Every topic a recording has (the layout may name only these).
+const LEARNER: &str = "/learner";
+/// Every topic of actor 0 or an evaluation, and the run's (the layout may name only these).
 #[cfg_attr(not(test), allow(dead_code))]
-pub const TOPICS: [&str; 6] = [TF, SCENE, IMAGE, JOINTS, STEP, EPISODE];
+pub const TOPICS: [&str; 7] = [TF, SCENE, IMAGE, JOINTS, STEP, EPISODE, LEARNER];
 
 /// Finished chunks reach the disk at least this often.
 const FLUSH_EVERY: Duration = Duration::from_secs(2);
 
-/// An open recording.
-pub struct Recorder {
-    path: PathBuf,
-    // Channels hold only a weak reference to their context: it lives as long as they do.
-    _context: Arc<Context>,
-    writer: Option<McapWriterHandle<BufWriter<File>>>,
+/// Actor `n > 0` is drawn this far from actor 0 along the world's y axis, m.
+const ACTOR_SPACING_M: f32 = 1.5;
+
+/// The channels of one arm: actor 0's (or an evaluation's) are the plain topics; actor `n`'s
+/// are under `/actor<n>`, its frames named `actor<n>/…` under a root `actor<n>/world` placed
+/// beside actor 0's.
+struct Arm {
+    prefix: String,
+    offset: [f32; 3],
     tf: Channel<FrameTransforms>,
     scene: Channel<SceneUpdate>,
     image: Channel<RawImage>,
     joints: Channel<JointStates>,
     step: Arc<RawChannel>,
+}
+
+impl Arm {
+    fn new(ctx: &Arc<Context>, actor: u32) -> Result<Self> {
+        let (topic, prefix) = if actor == 0 {
+            (String::new(), String::new())
+        } else {
+            (format!("/actor{actor}"), format!("actor{actor}/"))
+        };
+        Ok(Self {
+            offset: [0.0, ACTOR_SPACING_M * actor as f32, 0.0],
+            tf: ctx.channel_builder(format!("{topic}{TF}")).build(),
+            scene: ctx.channel_builder(format!("{topic}{SCENE}")).build(),
+            image: ctx.channel_builder(format!("{topic}{IMAGE}")).build(),
+            joints: ctx.channel_builder(format!("{topic}{JOINTS}")).build(),
+            step: json_channel(ctx, &format!("{topic}{STEP}"), "armrl.Step")?,
+            prefix,
+        })
+    }
+
+    fn frame(&self, name: &str) -> String {
+        format!("{}{name}", self.prefix)
+    }
+}
+
+/// An open recording.
+pub struct Recorder {
+    path: PathBuf,
+    // Channels hold only a weak reference to their context: it lives as long as they do.
+    context: Arc<Context>,
+    writer: Option<McapWriterHandle<BufWriter<File>>>,
+    arms: BTreeMap<u32, Arm>,
     episode: Arc<RawChannel>,
+    /// Made at the first learner message (evaluations have none).
+    learner: Option<Arc<RawChannel>>,
     last_flush: Instant,
 }
 
@@ -123,42 +167,56 @@ impl Recorder {
             .mcap_writer_with_options(options)
             .create_new_buffered_file(path)
             .with_context(|| format!("cannot create {}", path.display()))?;
+        let mut arms = BTreeMap::new();
+        arms.insert(0, Arm::new(&ctx, 0)?);
         Ok(Self {
             path: path.to_path_buf(),
-            tf: ctx.channel_builder(TF).build(),
-            scene: ctx.channel_builder(SCENE).build(),
-            image: ctx.channel_builder(IMAGE).build(),
-            joints: ctx.channel_builder(JOINTS).build(),
-            step: json_channel(&ctx, STEP, "armrl.Step")?,
             episode: json_channel(&ctx, EPISODE, "armrl.Episode")?,
-            _context: ctx,
+            learner: None,
+            arms,
+            context: ctx,
             writer: Some(writer),
             last_flush: Instant::now(),
         })
     }
 
-    /// One instant of an episode at time `t_ns` (ns since the Unix epoch): its scene, the
-    /// camera image, and `stats` (a JSON object of numbers) on `/step`.
+    /// One instant of an episode of `actor` at time `t_ns` (ns since the Unix epoch): its
+    /// scene, the camera image, and `stats` (numbers by name) on `/step`.
     pub fn step(
         &mut self,
+        actor: u32,
         t_ns: u64,
         scene: &Scene,
         image: Option<Image<'_>>,
-        stats: &serde_json::Value,
+        stats: &serde_json::Map<String, serde_json::Value>,
     ) -> Result<()> {
+        if !self.arms.contains_key(&actor) {
+            let arm = Arm::new(&self.context, actor)?;
+            self.arms.insert(actor, arm);
+        }
+        let arm = &self.arms[&actor];
         let ts = timestamp(t_ns);
-        let transforms = scene
+        let mut transforms: Vec<FrameTransform> = scene
             .frames
             .iter()
             .map(|f| FrameTransform {
                 timestamp: ts,
-                parent_frame_id: "world".into(),
-                child_frame_id: f.name.clone(),
+                parent_frame_id: arm.frame("world"),
+                child_frame_id: arm.frame(&f.name),
                 translation: vector(f.position),
                 rotation: quaternion(f.rotation),
             })
             .collect();
-        self.tf.log_with_time(&FrameTransforms { transforms }, t_ns);
+        if !arm.prefix.is_empty() {
+            transforms.push(FrameTransform {
+                timestamp: ts,
+                parent_frame_id: "world".into(),
+                child_frame_id: arm.frame("world"),
+                translation: vector(arm.offset),
+                rotation: quaternion([0.0, 0.0, 0.0, 1.0]),
+            });
+        }
+        arm.tf.log_with_time(&FrameTransforms { transforms }, t_ns);
         let entities = scene
             .shapes
             .iter()
@@ -175,8 +233,8 @@ impl Recorder {
                 });
                 let mut e = SceneEntity {
                     timestamp: ts,
-                    frame_id: s.frame.clone(),
-                    id: s.id.clone(),
+                    frame_id: arm.frame(&s.frame),
+                    id: arm.frame(&s.id),
                     frame_locked: true,
                     ..Default::default()
                 };
@@ -202,7 +260,7 @@ impl Recorder {
                 e
             })
             .collect();
-        self.scene.log_with_time(
+        arm.scene.log_with_time(
             &SceneUpdate {
                 entities,
                 ..Default::default()
@@ -222,7 +280,7 @@ impl Recorder {
                 effort: j.effort.as_ref().and_then(|e| e.get(i)).map(|&v| v.into()),
             })
             .collect();
-        self.joints.log_with_time(
+        arm.joints.log_with_time(
             &JointStates {
                 timestamp: ts,
                 joints,
@@ -230,10 +288,10 @@ impl Recorder {
             t_ns,
         );
         if let Some(img) = image {
-            self.image.log_with_time(
+            arm.image.log_with_time(
                 &RawImage {
                     timestamp: ts,
-                    frame_id: "camera".into(),
+                    frame_id: arm.frame("camera"),
                     width: img.width,
                     height: img.height,
                     encoding: "rgb8".into(),
@@ -243,23 +301,38 @@ impl Recorder {
                 t_ns,
             );
         }
-        self.json(&self.step, t_ns, stats)?;
-        self.maybe_flush()
+        let body = serde_json::to_vec(stats)?;
+        arm.step
+            .log_with_meta(&body, PartialMetadata::with_log_time(t_ns));
+        self.flush_if_due()
     }
 
     /// A finished episode's statistics (a JSON object) on `/episode`.
     pub fn episode(&mut self, t_ns: u64, stats: &serde_json::Value) -> Result<()> {
-        self.json(&self.episode, t_ns, stats)?;
-        self.maybe_flush()
+        Self::json(&self.episode, t_ns, stats)?;
+        self.flush_if_due()
     }
 
-    fn json(&self, channel: &RawChannel, t_ns: u64, v: &serde_json::Value) -> Result<()> {
+    /// The learner's and replay's statistics (a JSON object) on `/learner`.
+    pub fn learner(&mut self, t_ns: u64, stats: &serde_json::Value) -> Result<()> {
+        if self.learner.is_none() {
+            self.learner = Some(json_channel(&self.context, LEARNER, "armrl.Learner")?);
+        }
+        if let Some(channel) = &self.learner {
+            Self::json(channel, t_ns, stats)?;
+        }
+        self.flush_if_due()
+    }
+
+    fn json(channel: &RawChannel, t_ns: u64, v: &serde_json::Value) -> Result<()> {
         let body = serde_json::to_vec(v)?;
         channel.log_with_meta(&body, PartialMetadata::with_log_time(t_ns));
         Ok(())
     }
 
-    fn maybe_flush(&mut self) -> Result<()> {
+    /// Writes out the current chunk if the last flush is [`FLUSH_EVERY`] ago (an idle
+    /// recorder still puts what it has on disk).
+    pub fn flush_if_due(&mut self) -> Result<()> {
         if self.last_flush.elapsed() >= FLUSH_EVERY {
             self.flush()?;
         }

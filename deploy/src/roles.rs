@@ -1,4 +1,4 @@
-//! Role entry points: what `armrl role <replay|learner|actor>` runs in a child process. Each
+//! Role entry points: what `armrl role <replay|learner|recorder|actor>` runs in a child process. Each
 //! reads the run directory, sizes its thread pool, and calls its crate's `run`, then writes
 //! its summary to `roles/<role>.json`.
 
@@ -39,6 +39,15 @@ pub fn learner(run_dir: &RunDir, shutdown: &AtomicBool) -> Result<()> {
     write_json(&run_dir.role_summary("learner"), &summary)
 }
 
+/// Runs the recorder of the run in `run_dir`.
+pub fn recorder(run_dir: &RunDir, shutdown: &AtomicBool) -> Result<()> {
+    threads(1)?;
+    let (exp, info) = run_dir.read()?;
+    let ctx = context(&exp, &info);
+    let summary = crate::recorder::run(&ctx, &run_dir.0.join("run.mcap"), shutdown)?;
+    write_json(&run_dir.role_summary("recorder"), &summary)
+}
+
 /// Runs actor `id` of the run in `run_dir`.
 pub fn actor(run_dir: &RunDir, id: u32, shutdown: &AtomicBool) -> Result<()> {
     threads(1)?;
@@ -54,6 +63,7 @@ pub fn actor(run_dir: &RunDir, id: u32, shutdown: &AtomicBool) -> Result<()> {
     let summary = armrl_actor::run(
         &exp.actors,
         &exp.env,
+        &exp.record,
         &ctx,
         id,
         exp.actor_budget(id as usize),

@@ -1,5 +1,5 @@
 //! `armrl train`: creates the run directory, cleans stale shared memory of dead processes,
-//! starts replay, learner and the actors as child processes (this binary re-executed with a
+//! starts replay, the recorder, learner and the actors as child processes (this binary re-executed with a
 //! role subcommand), shows live progress, stops everything cleanly at the step budget or on
 //! SIGINT/SIGTERM, and writes `summary.json`.
 
@@ -303,6 +303,30 @@ pub fn train(args: &TrainArgs) -> Result<TrainOutcome> {
         }
         std::thread::sleep(Duration::from_millis(10));
     }
+    // The recorder next, subscribed before any actor sends it a frame (iceoryx2 delivers
+    // nothing to a subscriber that connects later).
+    let mut recorder = None;
+    if failure.is_none() && exp.record.enabled {
+        let r = recorder.insert(spawn(&run_dir, "recorder", &["recorder".into()])?);
+        let frames = ipc::frames_service(&node, &run_id, &ctx.shape)?;
+        let t0 = Instant::now();
+        while frames.dynamic_config().number_of_subscribers() == 0 {
+            if let Some(st) = r.poll() {
+                failure = Some(format!(
+                    "recorder exited during start-up ({})",
+                    describe(st)
+                ));
+                break;
+            }
+            if t0.elapsed().as_secs_f64() > exp.supervisor.start_timeout_s
+                || shutdown.load(std::sync::atomic::Ordering::Relaxed)
+            {
+                failure = Some("recorder did not come up".into());
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
     let mut learner = None;
     let mut actors = Vec::new();
     if failure.is_none() {
@@ -317,6 +341,7 @@ pub fn train(args: &TrainArgs) -> Result<TrainOutcome> {
     }
 
     let tty = std::io::stderr().is_terminal();
+    let mut recorder_failure: Option<String> = None;
     let interval = Duration::from_secs_f64(exp.supervisor.progress_interval_s);
     let mut last_print = Instant::now();
     let mut last_inserts = (Instant::now(), 0u64);
@@ -386,6 +411,19 @@ pub fn train(args: &TrainArgs) -> Result<TrainOutcome> {
                     describe(st)
                 ));
             }
+        }
+        // A recorder that dies does not stop training: the run goes on, and its recording
+        // ends at the recorder's last finished chunk.
+        if recorder_failure.is_none()
+            && let Some(st) = recorder.as_mut().and_then(Role::poll)
+        {
+            let why = format!("recorder exited while the run was going ({})", describe(st));
+            eprintln!(
+                "{}armrl: warning: {why}; training goes on, run.mcap ends at its last finished chunk (see {})",
+                if tty && !args.quiet { "\n" } else { "" },
+                run_dir.log("recorder").display()
+            );
+            recorder_failure = Some(why);
         }
         if failure.is_some() {
             break;
@@ -457,6 +495,10 @@ pub fn train(args: &TrainArgs) -> Result<TrainOutcome> {
         stop(&mut [l], timeout);
     }
     stop(&mut [&mut replay], timeout);
+    // The recorder last: it writes what the others sent up to their end.
+    if let Some(r) = recorder.as_mut() {
+        stop(&mut [r], timeout);
+    }
     episodes_csv.flush()?;
     learner_csv.flush()?;
 
@@ -475,6 +517,17 @@ pub fn train(args: &TrainArgs) -> Result<TrainOutcome> {
     }
     if failure.is_some() {
         status = RunStatus::Failed;
+    }
+    if recorder_failure.is_none()
+        && let Some(st) = recorder.as_mut().and_then(Role::poll)
+        && !st.success()
+    {
+        let why = format!("recorder failed ({})", describe(st));
+        eprintln!(
+            "armrl: warning: {why}; see {}",
+            run_dir.log("recorder").display()
+        );
+        recorder_failure = Some(why);
     }
 
     let read_role = |name: &str| -> serde_json::Value {
@@ -514,6 +567,8 @@ pub fn train(args: &TrainArgs) -> Result<TrainOutcome> {
         "updates_per_s": learner_summary.get("updates_per_s"),
         "learner": learner_summary,
         "replay": read_role("replay"),
+        "recorder": read_role("recorder"),
+        "recorder_failure": recorder_failure,
         "actors": actor_summaries,
     });
     write_json(&run_dir.summary(), &summary)?;

@@ -6,8 +6,8 @@
 //! (which allow only 2 publishers and 2 buffered samples per subscriber).
 
 use crate::{
-    BatchHeader, EpisodeStats, LearnerStats, PROTOCOL_VERSION, ReplayStatus, SampleRequest, Step,
-    Topic, WeightsHeader, service_name,
+    BatchHeader, EpisodeStats, FrameHeader, LearnerStats, PROTOCOL_VERSION, ReplayStatus,
+    SampleRequest, Step, Topic, WeightsHeader, service_name,
 };
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::{publish_subscribe, request_response};
@@ -130,8 +130,9 @@ impl RunShape {
     /// Extra ports kept free for observers (the supervisor, benchmarks, tests).
     const OBSERVERS: usize = 4;
 
+    /// Actors, supervisor, replay, learner, recorder, and the observers.
     fn nodes(&self) -> usize {
-        self.n_actors + 3 + Self::OBSERVERS
+        self.n_actors + 4 + Self::OBSERVERS
     }
 }
 
@@ -240,6 +241,33 @@ pub fn weights_service(
         .map_err(|e| service_error(&s, type_name::<WeightsHeader>(), e))
 }
 
+/// Frames a recorder may buffer per recording actor: a few episodes' worth. The actors
+/// never wait for the recorder (recording must not slow training); what does not fit is
+/// discarded and counted by the actor.
+pub const FRAME_BUFFER: usize = 256;
+
+/// The frames service: recording actors publish the episodes they record in full, the
+/// recorder subscribes.
+pub fn frames_service(
+    node: &Node<Ipc>,
+    run_id: &str,
+    shape: &RunShape,
+) -> Result<publish_subscribe::PortFactory<Ipc, [u8], FrameHeader>, IpcError> {
+    let (s, name) = name_of(run_id, Topic::Frames)?;
+    node.service_builder(&name)
+        .publish_subscribe::<[u8]>()
+        .user_header::<FrameHeader>()
+        .max_publishers(shape.n_actors + RunShape::OBSERVERS)
+        .max_subscribers(1 + RunShape::OBSERVERS)
+        .max_nodes(shape.nodes())
+        .subscriber_max_buffer_size(FRAME_BUFFER)
+        .subscriber_max_borrowed_samples(2)
+        .history_size(0)
+        .enable_safe_overflow(false)
+        .open_or_create()
+        .map_err(|e| service_error(&s, type_name::<FrameHeader>(), e))
+}
+
 /// Sample requests in flight per learner.
 pub const MAX_SAMPLE_REQUESTS_IN_FLIGHT: usize = 4;
 
@@ -300,8 +328,8 @@ mod tests {
             .publish_subscribe::<OldStep>()
             .open_or_create()
             .map_err(|e| service_error(&s, type_name::<OldStep>(), e))
-            .err()
-            .expect("an old peer must not connect");
+            .map(|_| ())
+            .expect_err("an old peer must not connect");
         assert!(
             matches!(err, IpcError::IncompatibleProtocol { .. }),
             "{err}"

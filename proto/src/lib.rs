@@ -41,6 +41,8 @@ pub enum Topic {
     /// Publish-subscribe, replay → actors and supervisor: [`ReplayStatus`] (insert permits of
     /// the rate limiter, per-actor insert counts); history 1.
     ReplayStatus,
+    /// Recorded episodes, step by step, for the recorder ([`FrameHeader`] + bytes).
+    Frames,
 }
 
 impl Topic {
@@ -53,6 +55,7 @@ impl Topic {
             Topic::Episodes => "episodes",
             Topic::LearnerStats => "learner-stats",
             Topic::ReplayStatus => "replay-status",
+            Topic::Frames => "frames",
         }
     }
 }
@@ -413,6 +416,40 @@ pub struct EpisodeStats {
 }
 const _: () = assert!(size_of::<EpisodeStats>() == 56);
 
+/// One instant of an episode an actor records in full, for the recorder. The payload is
+/// `scene_bytes` of JSON (the scene: every body's pose, the shapes, the joint states, and the
+/// step's statistics) followed by the camera image, `image_width * image_height * 3` bytes of
+/// rgb8 (none when both are 0).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[type_name("armrl.v2.FrameHeader")]
+pub struct FrameHeader {
+    /// Episode of the actor.
+    pub episode_id: u64,
+    /// Simulated time since the episode's reset, ns.
+    pub sim_time_ns: u64,
+    /// Actor.
+    pub actor_id: u32,
+    /// Step in the episode (0: the reset).
+    pub t: u32,
+    /// [`step_flags`].
+    pub flags: u32,
+    /// Length of the JSON part of the payload.
+    pub scene_bytes: u32,
+    /// Camera image width, pixels (0: no image).
+    pub image_width: u32,
+    /// Camera image height, pixels.
+    pub image_height: u32,
+}
+const _: () = assert!(size_of::<FrameHeader>() == 40);
+
+impl FrameHeader {
+    /// Bytes of the image part of the payload.
+    pub const fn image_bytes(&self) -> usize {
+        self.image_width as usize * self.image_height as usize * 3
+    }
+}
+
 /// Learner progress, published every few updates.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
@@ -506,6 +543,7 @@ mod tests {
                 <EpisodeStats as ZeroCopySend>::type_name(),
                 <LearnerStats as ZeroCopySend>::type_name(),
                 <ReplayStatus as ZeroCopySend>::type_name(),
+                <FrameHeader as ZeroCopySend>::type_name(),
             ]
         };
         for name in names {

@@ -211,3 +211,111 @@ pub fn protobuf_field_numbers(descriptor_set: &[u8], name: &str) -> Vec<(String,
     }
     Vec::new()
 }
+
+/// What the plain `mcap` reader finds in a recording.
+#[derive(Debug, Default)]
+pub struct McapRead {
+    /// Channels from the summary (topic, schema name, message encoding), sorted; empty when
+    /// the file has no summary (its writer was killed).
+    pub channels: Vec<(String, String, String)>,
+    /// Messages per topic that read back.
+    pub counts: std::collections::BTreeMap<String, usize>,
+    /// Each topic's first message: its schema's data and the message's.
+    pub first: std::collections::BTreeMap<String, (Vec<u8>, Vec<u8>)>,
+    /// Each topic's last message's data.
+    pub last: std::collections::BTreeMap<String, Vec<u8>>,
+    /// Every message read back; false when an unfinished chunk ended the stream.
+    pub complete: bool,
+}
+
+impl McapRead {
+    /// Messages on `topic`.
+    pub fn count(&self, topic: &str) -> usize {
+        self.counts.get(topic).copied().unwrap_or(0)
+    }
+
+    /// The last message on `topic`, as JSON.
+    pub fn last_json(&self, topic: &str) -> serde_json::Value {
+        let data = self
+            .last
+            .get(topic)
+            .unwrap_or_else(|| panic!("no message on {topic}"));
+        serde_json::from_slice(data).unwrap_or_else(|e| panic!("{topic}: {e}"))
+    }
+}
+
+/// Reads the MCAP file at `path` with the plain `mcap` crate (not the writer's code).
+pub fn read_mcap(path: &Path) -> McapRead {
+    let buf = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut read = McapRead {
+        complete: true,
+        ..Default::default()
+    };
+    if let Ok(Some(summary)) = mcap::Summary::read(&buf) {
+        read.channels = summary
+            .channels
+            .values()
+            .map(|c| {
+                let s = c
+                    .schema
+                    .as_ref()
+                    .map(|s| s.name.clone())
+                    .unwrap_or_default();
+                (c.topic.clone(), s, c.message_encoding.clone())
+            })
+            .collect();
+        read.channels.sort();
+    }
+    let Ok(stream) = mcap::MessageStream::new(&buf) else {
+        read.complete = false;
+        return read;
+    };
+    for m in stream {
+        let Ok(m) = m else {
+            read.complete = false;
+            break;
+        };
+        let topic = m.channel.topic.clone();
+        *read.counts.entry(topic.clone()).or_default() += 1;
+        read.first.entry(topic.clone()).or_insert_with(|| {
+            let schema = m.channel.schema.as_ref().map(|s| s.data.to_vec());
+            (schema.unwrap_or_default(), m.data.to_vec())
+        });
+        read.last.insert(topic, m.data.to_vec());
+    }
+    read
+}
+
+/// A `foxglove.RawImage` decoded by the field numbers of the schema stored with it:
+/// width, height, encoding and the length of its data.
+pub fn raw_image(schema: &[u8], data: &[u8]) -> (u64, u64, String, usize) {
+    let numbers = protobuf_field_numbers(schema, "RawImage");
+    let number = |name: &str| {
+        numbers
+            .iter()
+            .find(|(n, _)| n == name)
+            .unwrap_or_else(|| panic!("RawImage has no {name}: {numbers:?}"))
+            .1
+    };
+    let fields = protobuf_fields(data);
+    let get = |name: &str| {
+        fields
+            .iter()
+            .find(|(f, _)| *f == number(name))
+            .unwrap_or_else(|| panic!("no {name} in the image"))
+            .1
+            .clone()
+    };
+    let int = |name: &str| get(name).unwrap_or_else(|_| panic!("{name} is not a number"));
+    let bytes = |name: &str| {
+        get(name)
+            .err()
+            .unwrap_or_else(|| panic!("{name} is not bytes"))
+    };
+    (
+        int("width"),
+        int("height"),
+        String::from_utf8_lossy(&bytes("encoding")).into_owned(),
+        bytes("data").len(),
+    )
+}

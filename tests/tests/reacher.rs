@@ -98,21 +98,10 @@ fn evaluation_episodes_are_recorded_as_mcap_that_foxglove_reads_even_when_killed
     let out = eval(&dir, &["--episodes", "2"]);
     assert!(out.status.success(), "{}", stderr(&out));
     let path = eval_recording(&dir);
-    let buf = std::fs::read(&path).unwrap();
 
     // Read with the plain mcap reader: schemas and topics, then every message.
-    let summary = mcap::Summary::read(&buf)
-        .unwrap()
-        .expect("a finished file has a summary");
-    let mut topics: Vec<(String, String, String)> = summary
-        .channels
-        .values()
-        .map(|c| {
-            let s = c.schema.as_ref().expect("every channel has a schema");
-            (c.topic.clone(), s.name.clone(), c.message_encoding.clone())
-        })
-        .collect();
-    topics.sort();
+    let read = armrl_tests::read_mcap(&path);
+    assert!(read.complete);
     let want = [
         ("/camera/image", "foxglove.RawImage", "protobuf"),
         ("/episode", "armrl.Episode", "json"),
@@ -125,55 +114,23 @@ fn evaluation_episodes_are_recorded_as_mcap_that_foxglove_reads_even_when_killed
         .iter()
         .map(|(a, b, c)| (a.to_string(), b.to_string(), c.to_string()))
         .collect();
-    assert_eq!(topics, want);
-    let mut counts = std::collections::BTreeMap::<String, usize>::new();
-    let mut image = None;
-    let mut last_step = None;
-    for m in mcap::MessageStream::new(&buf).unwrap() {
-        let m = m.unwrap();
-        *counts.entry(m.channel.topic.clone()).or_default() += 1;
-        match m.channel.topic.as_str() {
-            "/camera/image" if image.is_none() => {
-                let schema = m.channel.schema.as_ref().unwrap();
-                image = Some((schema.data.to_vec(), m.data.to_vec()));
-            }
-            "/step" => last_step = Some(m.data.to_vec()),
-            _ => {}
-        }
-    }
+    assert_eq!(read.channels, want);
     // Two 75-step episodes: the first observation and every step, on every per-step topic.
     for topic in ["/tf", "/scene", "/joint_states", "/camera/image", "/step"] {
-        assert_eq!(counts.get(topic), Some(&152), "{topic}: {counts:?}");
+        assert_eq!(read.count(topic), 152, "{topic}: {:?}", read.counts);
     }
-    assert_eq!(counts.get("/episode"), Some(&2));
-    let step: serde_json::Value = serde_json::from_slice(&last_step.unwrap()).unwrap();
+    assert_eq!(read.count("/episode"), 2);
+    let step = read.last_json("/step");
     for key in ["reward", "reward_target", "reward_torque", "distance_m"] {
         assert!(step[key].as_f64().unwrap().is_finite(), "{key}: {step}");
     }
 
     // The wrist camera's frame decodes to 160 x 90 rgb8 by the schema's own field numbers.
-    let (schema, data) = image.unwrap();
-    let numbers = armrl_tests::protobuf_field_numbers(&schema, "RawImage");
-    let number = |name: &str| {
-        numbers
-            .iter()
-            .find(|(n, _)| n == name)
-            .unwrap_or_else(|| panic!("RawImage has no {name}: {numbers:?}"))
-            .1
-    };
-    let fields = armrl_tests::protobuf_fields(&data);
-    let get = |name: &str| {
-        fields
-            .iter()
-            .find(|(f, _)| *f == number(name))
-            .unwrap_or_else(|| panic!("no {name} in the image"))
-            .1
-            .clone()
-    };
-    assert_eq!(get("width"), Ok(160));
-    assert_eq!(get("height"), Ok(90));
-    assert_eq!(get("encoding"), Err(b"rgb8".to_vec()));
-    assert_eq!(get("data").unwrap_err().len(), 160 * 90 * 3);
+    let (schema, data) = &read.first["/camera/image"];
+    assert_eq!(
+        armrl_tests::raw_image(schema, data),
+        (160, 90, "rgb8".into(), 160 * 90 * 3)
+    );
 
     // An evaluation killed mid-way leaves a file whose finished chunks read back.
     std::fs::remove_file(&path).unwrap();
@@ -187,18 +144,114 @@ fn evaluation_episodes_are_recorded_as_mcap_that_foxglove_reads_even_when_killed
     std::thread::sleep(std::time::Duration::from_millis(4500));
     child.kill().unwrap();
     child.wait().unwrap();
-    let buf = std::fs::read(eval_recording(&dir)).unwrap();
-    let mut read = 0usize;
-    for m in mcap::MessageStream::new(&buf).unwrap() {
-        match m {
-            Ok(_) => read += 1,
-            // The unfinished chunk ends the data.
-            Err(_) => break,
-        }
-    }
+    let killed = armrl_tests::read_mcap(&eval_recording(&dir));
+    let read: usize = killed.counts.values().sum();
     assert!(
         read > 152,
         "only {read} messages read back from the killed recording"
     );
+    std::fs::remove_dir_all(runs).unwrap();
+}
+
+#[test]
+fn a_training_run_leaves_a_run_mcap_with_the_arms_the_camera_and_learner_statistics() {
+    // Both actors record every third episode: episodes 0, 3, 6 and 9 of 10 each.
+    let runs = armrl_tests::scratch("run-mcap");
+    let text = std::fs::read_to_string(
+        armrl_tests::workspace().join("deploy/experiments/smoke-reacher.yaml"),
+    )
+    .unwrap()
+        + "\nrecord:\n  every_episodes: 3\n  actors: 2\n";
+    let experiment = runs.join("smoke-reacher.yaml");
+    std::fs::write(&experiment, text).unwrap();
+    let out = armrl_tests::train(&experiment, &runs.join("runs"));
+    assert!(out.status.success(), "{}", stderr(&out));
+    let dir = armrl_tests::only_run_dir(&runs.join("runs"), "smoke-reacher");
+    let summary = read_json(&dir.join("summary.json"));
+    let recorder = &summary["recorder"];
+    assert!(summary["recorder_failure"].is_null(), "{summary}");
+
+    let read = armrl_tests::read_mcap(&dir.join("run.mcap"));
+    assert!(read.complete, "the recorder finished its file");
+    let mut want = Vec::new();
+    for prefix in ["", "/actor1"] {
+        for (topic, schema, encoding) in [
+            ("/camera/image", "foxglove.RawImage", "protobuf"),
+            ("/joint_states", "foxglove.JointStates", "protobuf"),
+            ("/scene", "foxglove.SceneUpdate", "protobuf"),
+            ("/step", "armrl.Step", "json"),
+            ("/tf", "foxglove.FrameTransforms", "protobuf"),
+        ] {
+            want.push((format!("{prefix}{topic}"), schema.into(), encoding.into()));
+        }
+    }
+    want.push(("/episode".into(), "armrl.Episode".into(), "json".into()));
+    want.push(("/learner".into(), "armrl.Learner".into(), "json".into()));
+    want.sort();
+    assert_eq!(read.channels, want);
+
+    // Every recorded instant the actors delivered is in the file, on every per-step topic;
+    // with none dropped, that is 4 episodes of 76 instants per actor.
+    let actors = summary["actors"].as_array().unwrap();
+    let field = |a: &serde_json::Value, k: &str| a[k].as_u64().unwrap();
+    let delivered: u64 = actors
+        .iter()
+        .map(|a| field(a, "frames_sent") - field(a, "frames_dropped"))
+        .sum();
+    assert_eq!(field(recorder, "frames"), delivered, "{summary}");
+    assert_eq!(field(recorder, "frames_rejected"), 0);
+    for (i, prefix) in ["", "/actor1"].iter().enumerate() {
+        let a = &actors[i];
+        assert_eq!(field(a, "episodes_recorded"), 4, "{a}");
+        assert_eq!(field(a, "frames_sent"), 4 * 76, "{a}");
+        let n = (field(a, "frames_sent") - field(a, "frames_dropped")) as usize;
+        for topic in ["/tf", "/scene", "/joint_states", "/camera/image", "/step"] {
+            assert_eq!(
+                read.count(&format!("{prefix}{topic}")),
+                n,
+                "{:?}",
+                read.counts
+            );
+        }
+        let (schema, data) = &read.first[&format!("{prefix}/camera/image")];
+        assert_eq!(
+            armrl_tests::raw_image(schema, data),
+            (160, 90, "rgb8".into(), 160 * 90 * 3)
+        );
+    }
+    // Actor 1's arm is drawn beside actor 0's, under a root of its own.
+    let tf1 = &read.first["/actor1/tf"].1;
+    assert!(tf1.windows(12).any(|w| w == b"actor1/world"));
+
+    // Every episode, and the learner's statistics with replay's size and the policy lag.
+    assert_eq!(read.count("/episode"), 20);
+    assert_eq!(field(recorder, "episodes"), 20);
+    assert!(read.count("/learner") >= 3, "{:?}", read.counts);
+    assert_eq!(
+        read.count("/learner") as u64,
+        field(recorder, "learner_stats")
+    );
+    let learner = read.last_json("/learner");
+    for key in [
+        "critic_loss",
+        "actor_loss",
+        "alpha",
+        "q_mean",
+        "updates_per_s",
+        "replay_size",
+        "policy_lag",
+    ] {
+        assert!(
+            learner[key].as_f64().is_some_and(f64::is_finite),
+            "{key}: {learner}"
+        );
+    }
+    let episode = read.last_json("/episode");
+    for key in ["return", "final_distance_m", "policy_lag", "actor_id"] {
+        assert!(
+            episode[key].as_f64().is_some_and(f64::is_finite),
+            "{key}: {episode}"
+        );
+    }
     std::fs::remove_dir_all(runs).unwrap();
 }

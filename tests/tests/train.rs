@@ -348,3 +348,66 @@ fn a_failing_role_fails_the_run_and_is_named() {
     assert!(pids_with(&run_dir.display().to_string()).is_empty());
     std::fs::remove_dir_all(dir).unwrap();
 }
+
+#[test]
+fn a_killed_recorder_leaves_a_readable_recording_and_training_goes_on() {
+    let dir = scratch("recorder-kill");
+    let runs = dir.join("runs");
+    let text =
+        std::fs::read_to_string(long_smoke(&dir)).unwrap() + "\nrecord:\n  every_episodes: 1\n";
+    let mut child = spawn_train(&write(&dir, "long.yaml", &text), &runs);
+    let run_dir = wait_for_training(&runs, &mut child);
+    // Past the recorder's first flush (every 2 s).
+    std::thread::sleep(Duration::from_millis(2500));
+    let needle = format!("role recorder --run-dir {}", run_dir.display());
+    let pids = pids_with(&needle);
+    assert_eq!(pids.len(), 1, "{needle}: {pids:?}");
+    // SAFETY: killing a process this test started (through armrl).
+    unsafe {
+        libc::kill(pids[0] as i32, libc::SIGKILL);
+    }
+    // The file's finished chunks read back with the plain reader; it has no summary.
+    std::thread::sleep(Duration::from_millis(300));
+    let killed = armrl_tests::read_mcap(&run_dir.join("run.mcap"));
+    assert!(killed.channels.is_empty() && !killed.complete, "{killed:?}");
+    assert!(
+        killed.count("/tf") > 100 && killed.count("/episode") > 0,
+        "{:?}",
+        killed.counts
+    );
+    // Training goes on without it.
+    let updates = |d: &Path| {
+        std::fs::read_to_string(d.join("learner.csv"))
+            .unwrap()
+            .lines()
+            .count()
+    };
+    let before = updates(&run_dir);
+    let t0 = Instant::now();
+    while updates(&run_dir) <= before + 2 {
+        assert!(child.try_wait().unwrap().is_none(), "the run ended");
+        assert!(t0.elapsed() < Duration::from_secs(60), "no progress");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    // SAFETY: signalling our own child.
+    unsafe {
+        libc::kill(child.id() as i32, libc::SIGINT);
+    }
+    let status = wait_exit(&mut child, Duration::from_secs(30));
+    let mut err = String::new();
+    std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
+    assert_eq!(status.code(), Some(130), "{err}");
+    assert!(
+        err.contains("warning: recorder exited while the run was going (signal 9)"),
+        "{err}"
+    );
+    let summary = read_json(&run_dir.join("summary.json"));
+    assert_eq!(summary["status"], "interrupted", "{summary}");
+    assert!(
+        summary["recorder_failure"]
+            .as_str()
+            .is_some_and(|s| s.contains("signal 9")),
+        "{summary}"
+    );
+    std::fs::remove_dir_all(dir).unwrap();
+}

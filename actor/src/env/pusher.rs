@@ -635,6 +635,7 @@ fn build_world(
 /// a rolling sphere decelerates at a constant rate and comes to rest, as with MuJoCo's
 /// rolling friction. The torque is capped so that one physics step can at most stop the
 /// rotation, never reverse it. Zero when the sphere is off the table (more than 1 mm above).
+#[allow(clippy::too_many_arguments)] // the formula's quantities, each named
 pub fn rolling_resistance_torque(
     mu_r: f32,
     mass: f32,

@@ -160,7 +160,7 @@ impl ReacherConfig {
                 return Err(invalid(key, v, "must be a finite number > 0"));
             }
         }
-        if !(self.camera_hfov_deg < 170.0) {
+        if self.camera_hfov_deg.is_nan() || self.camera_hfov_deg >= 170.0 {
             return Err(invalid(
                 "camera_hfov_deg",
                 self.camera_hfov_deg,

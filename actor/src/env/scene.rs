@@ -4,9 +4,10 @@
 
 use rapier3d::parry::shape::TypedShape;
 use rapier3d::prelude::{PhysicsWorld, Pose, RigidBodyHandle};
+use serde::{Deserialize, Serialize};
 
 /// A named frame's pose in the world (metres; rotation as a unit quaternion x, y, z, w).
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Frame {
     /// Frame name (`world` is the root).
     pub name: String,
@@ -17,7 +18,7 @@ pub struct Frame {
 }
 
 /// A primitive solid, centred on its pose; cylinders run along their local z.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub enum Primitive {
     /// A box of the given edge lengths.
     Box([f32; 3]),
@@ -28,7 +29,7 @@ pub enum Primitive {
 }
 
 /// A primitive placed in a frame.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Shape {
     /// Frame the pose is given in.
     pub frame: String,
@@ -45,7 +46,7 @@ pub struct Shape {
 }
 
 /// The arm's joints.
-#[derive(Debug, Clone, Default, PartialEq)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct Joints {
     /// Joint names, base to tip.
     pub names: Vec<String>,
@@ -58,7 +59,7 @@ pub struct Joints {
 }
 
 /// One instant of an environment.
-#[derive(Debug, Clone, Default, PartialEq)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct Scene {
     /// Every body's frame (children of `world`).
     pub frames: Vec<Frame>,
@@ -66,6 +67,38 @@ pub struct Scene {
     pub shapes: Vec<Shape>,
     /// The arm's joint states.
     pub joints: Joints,
+}
+
+/// One recorded instant as a recording actor sends it to the recorder: the scene and the
+/// step's statistics (numbers by name, see [`step_stats`]).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Record {
+    /// The scene.
+    pub scene: Scene,
+    /// The step's statistics.
+    pub stats: serde_json::Map<String, serde_json::Value>,
+}
+
+/// The statistics a recording shows of a step: its episode and index, the reward and its
+/// terms (`reward_<term>`), and the task's distance.
+pub fn step_stats(
+    env: &dyn crate::env::Env,
+    episode: u64,
+    step: u32,
+    reward: f32,
+) -> serde_json::Map<String, serde_json::Value> {
+    let mut stats = serde_json::Map::new();
+    stats.insert("episode".into(), episode.into());
+    stats.insert("step".into(), step.into());
+    stats.insert("reward".into(), reward.into());
+    stats.insert(
+        "distance_m".into(),
+        env.metrics().object_goal_distance_m.into(),
+    );
+    for (name, v) in env.reward_terms() {
+        stats.insert(format!("reward_{name}"), v.into());
+    }
+    stats
 }
 
 /// Colour of the arm's links.

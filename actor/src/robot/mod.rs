@@ -241,7 +241,7 @@ impl RobotModel {
                         )));
                     }
                     let (lower, upper) = (j.limit.lower as f32, j.limit.upper as f32);
-                    if !(lower < upper) {
+                    if lower.is_nan() || upper.is_nan() || lower >= upper {
                         return Err(structure(format!(
                             "joint {:?} has limits [{lower}, {upper}]: lower must be below upper",
                             j.name
