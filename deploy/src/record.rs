@@ -5,7 +5,8 @@
 //! a file that reads back up to its last finished chunk.
 //!
 //! Topics (the layout in `deploy/foxglove/armrl.json` is wired to them):
-//! - `/tf` (`foxglove.FrameTransforms`): every body's frame under `world`;
+//! - `/tf` (`foxglove.FrameTransforms`): under `world`, every link, the end-effector, the
+//!   camera, the object, and the goal or target;
 //! - `/scene` (`foxglove.SceneUpdate`): a primitive per collision shape, locked to its body's
 //!   frame, and the markers (goal, target, safety box, table) in `world`;
 //! - `/camera/image` (`foxglove.RawImage`, rgb8, frame `camera`): visual tasks;

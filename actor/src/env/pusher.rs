@@ -734,16 +734,17 @@ impl Env for Pusher {
         use crate::env::scene::{self, Joints, Primitive, Scene};
         let mut names = scene::arm_bodies(&self.robot, &self.model);
         names.push((self.object, "object".into()));
-        let (frames, mut shapes) = scene::bodies(&self.world, &names, |name| {
+        let (mut frames, mut shapes) = scene::bodies(&self.world, &names, |name| {
             if name == "object" {
                 [0.95, 0.55, 0.1, 1.0]
             } else {
                 scene::ARM
             }
         });
+        frames.push(scene::end_effector(&self.robot, &self.world));
         let g = self.goal_position();
         let size = 2.0 * self.cfg.object_rest_height_m();
-        shapes.push(scene::marker(
+        let (goal, goal_shape) = scene::marker_frame(
             "goal",
             [g.x, g.y, g.z],
             match self.cfg.object {
@@ -751,7 +752,9 @@ impl Env for Pusher {
                 ObjectKind::Sphere => Primitive::Sphere(size),
             },
             [0.1, 0.8, 0.2, 0.4],
-        ));
+        );
+        frames.push(goal);
+        shapes.push(goal_shape);
         let mut velocity = vec![0.0; self.model.dof()];
         self.robot.velocities(&self.world, &mut velocity);
         Scene {

@@ -630,15 +630,18 @@ impl Env for Reacher {
         use crate::env::scene::{self, Joints, Primitive, Scene};
         let mut names = scene::arm_bodies(&self.robot, &self.model);
         names.push((self.camera_body, "camera".into()));
-        let (frames, mut shapes) = scene::bodies(&self.world, &names, |_| scene::ARM);
+        let (mut frames, mut shapes) = scene::bodies(&self.world, &names, |_| scene::ARM);
+        frames.push(scene::end_effector(&self.robot, &self.world));
         let t = self.target;
         let r = self.cfg.target_radii_m;
-        shapes.push(scene::marker(
+        let (target, target_shape) = scene::marker_frame(
             "target",
             [t.x, t.y, t.z],
             Primitive::Box([2.0 * r[0], 2.0 * r[1], 2.0 * r[2]]),
             [0.8, 0.12, 0.1, 1.0],
-        ));
+        );
+        frames.push(target);
+        shapes.push(target_shape);
         let (lo, hi) = (self.cfg.safety_box_min_m, self.cfg.safety_box_max_m);
         shapes.push(scene::marker(
             "safety_box",
@@ -818,6 +821,28 @@ impl Env for Reacher {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_reachers_scene_has_every_link_the_camera_the_end_effector_and_the_target() {
+        let mut env = Reacher::new(&state_cfg()).unwrap();
+        env.reset(3);
+        let s = env.scene();
+        let names: Vec<&str> = s.frames.iter().map(|f| f.name.as_str()).collect();
+        for name in env.model.link_names.iter().map(String::as_str) {
+            assert!(names.contains(&name), "frame {name} in {names:?}");
+        }
+        for name in ["camera", "end_effector", "target"] {
+            assert!(names.contains(&name), "frame {name} in {names:?}");
+        }
+        let t = env.target_position();
+        let target = s.frames.iter().find(|f| f.name == "target").unwrap();
+        assert_eq!(target.position, [t.x, t.y, t.z]);
+        assert!(s.shapes.iter().any(|s| s.id == "target" && s.frame == "target"));
+        let x = env.ee_position();
+        let ee = s.frames.iter().find(|f| f.name == "end_effector").unwrap();
+        assert_eq!(ee.position, [x.x, x.y, x.z]);
+        assert_eq!(s.joints.effort.as_ref().map(Vec::len), Some(7));
+    }
 
     fn state_cfg() -> ReacherConfig {
         ReacherConfig {

@@ -196,6 +196,37 @@ pub fn arm_bodies(
         .collect()
 }
 
+/// The arm's end-effector frame, `end_effector` (the point the tasks measure).
+pub fn end_effector(robot: &crate::robot::RobotInstance, world: &PhysicsWorld) -> Frame {
+    let p = robot.ee_pose(world);
+    Frame {
+        name: "end_effector".into(),
+        position: p.translation.into(),
+        rotation: rotation(&p),
+    }
+}
+
+/// A marker with a frame of its own named `id` (the goal, the target): the frame at
+/// `position` in the world, the primitive at its origin.
+pub fn marker_frame(
+    id: &str,
+    position: [f32; 3],
+    primitive: Primitive,
+    color: [f32; 4],
+) -> (Frame, Shape) {
+    let frame = Frame {
+        name: id.into(),
+        position,
+        rotation: [0.0, 0.0, 0.0, 1.0],
+    };
+    let shape = Shape {
+        frame: id.into(),
+        position: [0.0; 3],
+        ..marker(id, position, primitive, color)
+    };
+    (frame, shape)
+}
+
 /// A marker in the world frame.
 pub fn marker(id: &str, position: [f32; 3], primitive: Primitive, color: [f32; 4]) -> Shape {
     Shape {
@@ -255,7 +286,13 @@ mod tests {
         {
             assert!(s.frames.iter().any(|f| &f.name == name), "frame {name}");
         }
-        assert!(s.shapes.iter().any(|s| s.id == "goal"));
+        assert!(s.shapes.iter().any(|s| s.id == "goal" && s.frame == "goal"));
+        for name in ["goal", "end_effector"] {
+            assert!(s.frames.iter().any(|f| f.name == name), "frame {name}");
+        }
+        let goal = s.frames.iter().find(|f| f.name == "goal").unwrap();
+        let g = env.goal_position();
+        assert_eq!(goal.position, [g.x, g.y, g.z]);
         assert!(s.shapes.iter().filter(|s| s.frame != "world").count() >= env.model().dof());
         assert_eq!(s.joints.names.len(), env.model().dof());
         assert_eq!(s.joints.position, env.joint_positions());
