@@ -14,7 +14,7 @@ use armrl_learner::network::PolicyInference;
 use armrl_proto::ipc::{self, IpcError};
 use armrl_proto::{
     EpisodeStats, FrameHeader, MAX_ACTION_DIM, MAX_OBS_DIM, ReplayStatus, RunContext, Step,
-    step_flags,
+    role_kind, step_flags,
 };
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::{AllocationStrategy, BackpressureStrategy};
@@ -97,6 +97,18 @@ impl RecordConfig {
     pub fn records_episode(&self, actor_id: u32, episode_id: u64) -> bool {
         self.records(actor_id) && episode_id.is_multiple_of(self.every_episodes)
     }
+}
+
+/// Which start of an actor process this is: its first, or a restart after it died.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Incarnation {
+    /// Starts before this one (0: the first).
+    pub number: u32,
+    /// Env steps its predecessors took in episodes they finished (they count toward the
+    /// actor's budget; the steps of the episode a predecessor died in are not counted).
+    pub env_steps_done: u64,
+    /// Its first episode id: ids below it were its predecessors'.
+    pub first_episode: u64,
 }
 
 /// Which task to run.
@@ -220,7 +232,8 @@ pub enum ActorError {
 pub struct ActorSummary {
     /// Actor id.
     pub actor_id: u32,
-    /// Steps published (first steps of episodes included).
+    /// Steps published (first steps of episodes included), counting those of predecessors
+    /// (earlier processes of this actor id) that replay took.
     pub steps_sent: u64,
     /// Env steps taken (actions applied).
     pub env_steps: u64,
@@ -355,6 +368,7 @@ pub fn run(
     record: &RecordConfig,
     ctx: &RunContext,
     actor_id: u32,
+    incarnation: Incarnation,
     env_steps_budget: u64,
     seed: u64,
     shutdown: &AtomicBool,
@@ -429,9 +443,11 @@ pub fn run(
     // Replay must be listening before the first step: iceoryx2 delivers nothing to a
     // subscriber that connects later. Replay creates its step subscriber before it
     // publishes any status, so a status proves the subscriber exists.
+    let mut heart = ipc::Heart::new(&node, &ctx.run_id, &ctx.shape, role_kind::ACTOR, actor_id)?;
     let timeout = Duration::from_secs_f64(config.replay_timeout_s);
     let t0 = Instant::now();
     let mut status = loop {
+        heart.beat();
         if let Some(s) = status_sub
             .receive()
             .map_err(|e| port("receive status")(&e))?
@@ -457,12 +473,20 @@ pub fn run(
         .update_connections()
         .map_err(|e| port("connect steps")(&e))?;
 
-    let mut rng = ChaCha8Rng::seed_from_u64(mix_seed(seed ^ 0xac70_0000));
+    // A restarted actor draws other actions; its episodes (new ids) get other seeds.
+    let mut rng = ChaCha8Rng::seed_from_u64(mix_seed(
+        seed ^ 0xac70_0000 ^ (u64::from(incarnation.number) << 48),
+    ));
     let random_budget = config
         .learning_starts
         .div_ceil(ctx.shape.n_actors.max(1) as u64);
+    // Counts go on from the predecessors': the budget, the random steps, and the steps
+    // replay has taken from this actor id (so the insert credit and the final
+    // acknowledgement stay right after a restart).
     let mut summary = ActorSummary {
         actor_id,
+        env_steps: incarnation.env_steps_done,
+        steps_sent: status.inserts_per_actor[actor_id as usize],
         ..Default::default()
     };
     let mut weights_version = 0u64;
@@ -470,7 +494,7 @@ pub fn run(
     let mut action = vec![0.0f32; spec.action_dim];
     // Inserts this actor may still make on the newest status's credit.
     let mut credit = status.insert_credit;
-    let mut episode_id = 0u64;
+    let mut episode_id = incarnation.first_episode;
     let mut returns_sum = 0.0f64;
     let period = Duration::from_secs_f64(f64::from(env.control_dt_s()));
     let mut next_tick = Instant::now();
@@ -538,6 +562,7 @@ pub fn run(
         let mut ep_version = 0u64;
 
         loop {
+            heart.beat();
             if shutdown.load(Ordering::Relaxed) || summary.env_steps >= env_steps_budget {
                 break 'episodes;
             }
@@ -579,6 +604,7 @@ pub fn run(
             if config.mode == Mode::Simulation && credit <= 0 {
                 let wait = Instant::now();
                 while credit <= 0 && !shutdown.load(Ordering::Relaxed) {
+                    heart.beat();
                     std::thread::sleep(Duration::from_micros(200));
                     refresh(&mut status, &mut credit, summary.steps_sent)?;
                 }
@@ -687,6 +713,7 @@ pub fn run(
     let t0 = Instant::now();
     let expected = summary.steps_sent - summary.steps_dropped;
     loop {
+        heart.beat();
         while let Some(s) = status_sub
             .receive()
             .map_err(|e| port("receive status")(&e))?

@@ -6,6 +6,69 @@ use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::path::{Path, PathBuf};
 
+/// How the supervisor restarts a role that dies (exits with an error, is killed by a
+/// signal, or stops sending heartbeats).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RestartPolicy {
+    /// Restarts of each process of the role over the run; one more death fails the run
+    /// (`0`: the first death does).
+    pub max_restarts: u32,
+    /// Wait before the first restart, s; each further restart of the same process waits
+    /// twice as long as the one before.
+    pub backoff_s: f64,
+    /// Longest wait, s.
+    pub backoff_max_s: f64,
+}
+
+impl RestartPolicy {
+    const fn new(max_restarts: u32) -> Self {
+        Self {
+            max_restarts,
+            backoff_s: 1.0,
+            backoff_max_s: 30.0,
+        }
+    }
+
+    /// The wait before restart number `n` (1-based).
+    pub fn backoff(&self, n: u32) -> std::time::Duration {
+        let s = self.backoff_s * 2f64.powi(n.saturating_sub(1).min(30) as i32);
+        std::time::Duration::from_secs_f64(s.min(self.backoff_max_s))
+    }
+}
+
+impl Default for RestartPolicy {
+    fn default() -> Self {
+        Self::new(3)
+    }
+}
+
+/// Restart policies per role.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RestartConfig {
+    /// Each actor: restarted with its id, new episode seeds, the rest of its budget
+    /// (default: `max_restarts: 3`).
+    pub actor: RestartPolicy,
+    /// The learner: restarted from its newest checkpoint, weights versions going on from
+    /// the newest published (default: `max_restarts: 3`).
+    pub learner: RestartPolicy,
+    /// The recorder: restarted into a new segment, `run-<k>.mcap` (default:
+    /// `max_restarts: 3`; a recorder that dies past its limit ends the recording, not the
+    /// run).
+    pub recorder: RestartPolicy,
+}
+
+impl Default for RestartConfig {
+    fn default() -> Self {
+        Self {
+            actor: RestartPolicy::new(3),
+            learner: RestartPolicy::new(3),
+            recorder: RestartPolicy::new(3),
+        }
+    }
+}
+
 /// Supervisor settings.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -14,8 +77,13 @@ pub struct SupervisorConfig {
     pub progress_interval_s: f64,
     /// Seconds each role gets to stop cleanly before it is killed (default: `10.0`).
     pub stop_timeout_s: f64,
-    /// Seconds to wait for replay to come up (default: `30.0`).
+    /// Seconds to wait for replay (and the recorder) to come up (default: `30.0`).
     pub start_timeout_s: f64,
+    /// A role whose heartbeats stop for this long is hung: it is killed and treated as
+    /// dead (default: `30.0`; `0`: never). Longer than one learner update must take.
+    pub heartbeat_timeout_s: f64,
+    /// What happens when a role dies.
+    pub restart: RestartConfig,
 }
 
 impl Default for SupervisorConfig {
@@ -24,6 +92,8 @@ impl Default for SupervisorConfig {
             progress_interval_s: 1.0,
             stop_timeout_s: 10.0,
             start_timeout_s: 30.0,
+            heartbeat_timeout_s: 30.0,
+            restart: RestartConfig::default(),
         }
     }
 }
@@ -196,6 +266,21 @@ impl Experiment {
             );
         }
 
+        let r = &self.supervisor.restart;
+        for (role, p) in [
+            ("actor", &r.actor),
+            ("learner", &r.learner),
+            ("recorder", &r.recorder),
+        ] {
+            for (key, v) in [("backoff_s", p.backoff_s), ("backoff_max_s", p.backoff_max_s)] {
+                if !(v.is_finite() && (0.0..=3600.0).contains(&v)) {
+                    return fail(
+                        &format!("supervisor.restart.{role}.{key}"),
+                        format!("{v} is out of range 0..=3600"),
+                    );
+                }
+            }
+        }
         if self.record.actors > a.count {
             return fail(
                 "record.actors",
@@ -413,6 +498,12 @@ impl Experiment {
             if !(v.is_finite() && v > 0.0) {
                 return fail(key, format!("{v} must be > 0"));
             }
+        }
+        if !(s.heartbeat_timeout_s.is_finite() && s.heartbeat_timeout_s >= 0.0) {
+            return fail(
+                "supervisor.heartbeat_timeout_s",
+                format!("{} must be >= 0 (0: no hang detection)", s.heartbeat_timeout_s),
+            );
         }
         Ok(())
     }

@@ -283,12 +283,25 @@ enum RoleCmd {
         /// Run directory created by `armrl train`.
         #[arg(long)]
         run_dir: PathBuf,
+        /// Go on from this checkpoint (networks, optimiser state, counts).
+        #[arg(long)]
+        resume_from: Option<PathBuf>,
+        /// Weights versions up to this one were published already (by a learner that died):
+        /// the first this one publishes is newer.
+        #[arg(long, default_value_t = 0)]
+        weights_version_floor: u64,
+        /// How many times this role was started before in this run.
+        #[arg(long, default_value_t = 0)]
+        incarnation: u32,
     },
     /// The recorder: writes the run's `run.mcap`.
     Recorder {
         /// Run directory created by `armrl train`.
         #[arg(long)]
         run_dir: PathBuf,
+        /// Segment of the recording (a restarted recorder writes `run-<k>.mcap`).
+        #[arg(long, default_value_t = 0)]
+        segment: u32,
     },
     /// One actor.
     Actor {
@@ -298,6 +311,15 @@ enum RoleCmd {
         /// Run directory created by `armrl train`.
         #[arg(long)]
         run_dir: PathBuf,
+        /// How many times this actor was started before in this run.
+        #[arg(long, default_value_t = 0)]
+        incarnation: u32,
+        /// Env steps its predecessors took in finished episodes.
+        #[arg(long, default_value_t = 0)]
+        env_steps_done: u64,
+        /// Its first episode id.
+        #[arg(long, default_value_t = 0)]
+        first_episode: u64,
     },
 }
 
@@ -450,17 +472,45 @@ fn main() -> ExitCode {
                 RoleCmd::Replay { run_dir } => {
                     ("replay", roles::replay(&rundir::RunDir(run_dir), shutdown))
                 }
-                RoleCmd::Learner { run_dir } => (
+                RoleCmd::Learner {
+                    run_dir,
+                    resume_from,
+                    weights_version_floor,
+                    incarnation,
+                } => (
                     "learner",
-                    roles::learner(&rundir::RunDir(run_dir), shutdown),
+                    roles::learner(
+                        &rundir::RunDir(run_dir),
+                        armrl_learner::Resume {
+                            checkpoint: resume_from,
+                            weights_version_floor,
+                        },
+                        incarnation,
+                        shutdown,
+                    ),
                 ),
-                RoleCmd::Recorder { run_dir } => (
+                RoleCmd::Recorder { run_dir, segment } => (
                     "recorder",
-                    roles::recorder(&rundir::RunDir(run_dir), shutdown),
+                    roles::recorder(&rundir::RunDir(run_dir), segment, shutdown),
                 ),
-                RoleCmd::Actor { id, run_dir } => (
+                RoleCmd::Actor {
+                    id,
+                    run_dir,
+                    incarnation,
+                    env_steps_done,
+                    first_episode,
+                } => (
                     "actor",
-                    roles::actor(&rundir::RunDir(run_dir), id, shutdown),
+                    roles::actor(
+                        &rundir::RunDir(run_dir),
+                        id,
+                        armrl_actor::Incarnation {
+                            number: incarnation,
+                            env_steps_done,
+                            first_episode,
+                        },
+                        shutdown,
+                    ),
                 ),
             };
             r.map(|()| 0).map_err(|e| e.context(format!("role {name}")))

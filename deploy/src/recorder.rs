@@ -12,7 +12,7 @@ use crate::record::{Image, Recorder, now_ns};
 use anyhow::{Context as _, Result};
 use armrl_actor::env::scene::Record;
 use armrl_proto::ipc;
-use armrl_proto::{FrameHeader, LearnerStats, ReplayStatus, RunContext};
+use armrl_proto::{FrameHeader, LearnerStats, ReplayStatus, RunContext, role_kind};
 use serde::Serialize;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -157,7 +157,9 @@ pub fn run(ctx: &RunContext, path: &Path, shutdown: &AtomicBool) -> Result<Recor
     let mut learner_version = 0u64;
     let mut last_lag: Option<u64> = None;
     let mut first_error = true;
+    let mut heart = ipc::Heart::new(&node, &ctx.run_id, &ctx.shape, role_kind::RECORDER, 0)?;
     loop {
+        heart.beat();
         // Read the flag first: what was sent before it was set is still drained below.
         let stopping = shutdown.load(Ordering::Relaxed);
         let mut busy = false;

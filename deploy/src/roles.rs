@@ -24,32 +24,47 @@ pub fn replay(run_dir: &RunDir, shutdown: &AtomicBool) -> Result<()> {
     write_json(&run_dir.role_summary("replay"), &summary)
 }
 
-/// Runs the learner of the run in `run_dir`.
-pub fn learner(run_dir: &RunDir, shutdown: &AtomicBool) -> Result<()> {
+/// Runs the learner of the run in `run_dir`; `resume` may continue from a checkpoint (a
+/// restart, start `incarnation` of the role, or a resumed run).
+pub fn learner(
+    run_dir: &RunDir,
+    resume: armrl_learner::Resume,
+    incarnation: u32,
+    shutdown: &AtomicBool,
+) -> Result<()> {
     let (exp, info) = run_dir.read()?;
     threads(exp.learner.threads)?;
     let ctx = context(&exp, &info);
+    // A restarted learner draws other noise than the one that died.
+    let seed = exp.seed ^ 0x5eed_0002 ^ (u64::from(incarnation) << 40);
     let summary = armrl_learner::run(
         &exp.learner,
         &ctx,
-        exp.seed ^ 0x5eed_0002,
+        seed,
         &run_dir.0,
+        &resume,
         shutdown,
     )?;
     write_json(&run_dir.role_summary("learner"), &summary)
 }
 
-/// Runs the recorder of the run in `run_dir`.
-pub fn recorder(run_dir: &RunDir, shutdown: &AtomicBool) -> Result<()> {
+/// Runs the recorder of the run in `run_dir`, writing segment `segment` of its recording.
+/// Segment `k > 0` (a restarted recorder's) is `run-<k>.mcap`.
+pub fn recorder(run_dir: &RunDir, segment: u32, shutdown: &AtomicBool) -> Result<()> {
     threads(1)?;
     let (exp, info) = run_dir.read()?;
     let ctx = context(&exp, &info);
-    let summary = crate::recorder::run(&ctx, &run_dir.0.join("run.mcap"), shutdown)?;
+    let summary = crate::recorder::run(&ctx, &run_dir.mcap_segment(segment), shutdown)?;
     write_json(&run_dir.role_summary("recorder"), &summary)
 }
 
-/// Runs actor `id` of the run in `run_dir`.
-pub fn actor(run_dir: &RunDir, id: u32, shutdown: &AtomicBool) -> Result<()> {
+/// Runs actor `id` of the run in `run_dir`, its start `incarnation`.
+pub fn actor(
+    run_dir: &RunDir,
+    id: u32,
+    incarnation: armrl_actor::Incarnation,
+    shutdown: &AtomicBool,
+) -> Result<()> {
     threads(1)?;
     let (exp, info) = run_dir.read()?;
     if id as usize >= exp.actors.count {
@@ -66,6 +81,7 @@ pub fn actor(run_dir: &RunDir, id: u32, shutdown: &AtomicBool) -> Result<()> {
         &exp.record,
         &ctx,
         id,
+        incarnation,
         exp.actor_budget(id as usize),
         seed,
         shutdown,

@@ -46,6 +46,15 @@ impl RunDir {
     pub fn role_summary(&self, role: &str) -> PathBuf {
         self.0.join("roles").join(format!("{role}.json"))
     }
+    /// Segment `k` of the run's recording: `run.mcap`, then `run-1.mcap`, … (a restarted
+    /// recorder starts a new one).
+    pub fn mcap_segment(&self, k: u32) -> PathBuf {
+        if k == 0 {
+            self.0.join("run.mcap")
+        } else {
+            self.0.join(format!("run-{k}.mcap"))
+        }
+    }
     /// The run's summary.
     pub fn summary(&self) -> PathBuf {
         self.0.join("summary.json")

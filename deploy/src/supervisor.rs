@@ -8,7 +8,7 @@ use crate::rundir::{RunDir, RunInfo, utc_stamp, write_json};
 use crate::signals;
 use anyhow::{Context, Result};
 use armrl_proto::ipc;
-use armrl_proto::{EpisodeStats, LearnerStats, ReplayStatus};
+use armrl_proto::{EpisodeStats, LearnerStats, ReplayStatus, role_kind};
 use iceoryx2::prelude::*;
 use serde::Serialize;
 use std::fs::File;
@@ -56,8 +56,20 @@ pub enum RunStatus {
 
 struct Role {
     name: String,
+    /// The role subcommand and its fixed arguments.
+    args: Vec<String>,
     child: Child,
     status: Option<ExitStatus>,
+    /// Earlier processes of this role in the run (0: the first is running).
+    incarnation: u32,
+    /// The process died and a new one starts at this time.
+    restart_at: Option<Instant>,
+    /// The first episode id of an actor's current process.
+    first_episode: u64,
+    /// The current process's newest heartbeat (its start, before the first).
+    last_beat: Instant,
+    /// Why the supervisor killed the current process, if it did (it hung).
+    killed_because: Option<String>,
 }
 
 impl Role {
@@ -66,6 +78,46 @@ impl Role {
             self.status = self.child.try_wait().ok().flatten();
         }
         self.status
+    }
+
+    /// The process ended badly, and no restart is scheduled yet.
+    fn newly_dead(&mut self) -> Option<ExitStatus> {
+        if self.restart_at.is_some() {
+            return None;
+        }
+        self.poll().filter(|s| !s.success())
+    }
+
+    /// The process ended well (and is not waiting for a restart).
+    fn finished(&mut self) -> bool {
+        self.restart_at.is_none() && self.poll().is_some_and(|s| s.success())
+    }
+
+    /// What ended the process: what the supervisor killed it for, or its exit status.
+    fn cause(&mut self, status: ExitStatus) -> String {
+        self.killed_because
+            .take()
+            .unwrap_or_else(|| describe(status))
+    }
+
+    /// Kills a process whose heartbeats stopped more than `timeout` ago.
+    fn kill_if_hung(&mut self, timeout: Duration) {
+        if timeout.is_zero() || self.restart_at.is_some() || self.poll().is_some() {
+            return;
+        }
+        let silent = self.last_beat.elapsed();
+        if silent > timeout {
+            self.killed_because = Some(format!(
+                "hung: no heartbeat for {:.1} s; killed",
+                silent.as_secs_f64()
+            ));
+            self.signal(libc::SIGKILL);
+        }
+    }
+
+    /// A restart is scheduled and due.
+    fn restart_due(&self) -> bool {
+        self.restart_at.is_some_and(|t| Instant::now() >= t)
     }
 
     fn signal(&self, sig: libc::c_int) {
@@ -87,10 +139,16 @@ fn describe(status: ExitStatus) -> String {
     }
 }
 
-fn spawn(run_dir: &RunDir, name: &str, role_args: &[String]) -> Result<Role> {
+fn start(run_dir: &RunDir, name: &str, role_args: &[String], append: bool) -> Result<Child> {
     let exe = std::env::current_exe().context("cannot find the armrl executable")?;
-    let log = File::create(run_dir.log(name))
-        .with_context(|| format!("cannot create {}", run_dir.log(name).display()))?;
+    let path = run_dir.log(name);
+    let log = std::fs::OpenOptions::new()
+        .create(true)
+        .write(true)
+        .append(append)
+        .truncate(!append)
+        .open(&path)
+        .with_context(|| format!("cannot create {}", path.display()))?;
     let mut cmd = Command::new(exe);
     cmd.arg("role")
         .args(role_args)
@@ -110,14 +168,134 @@ fn spawn(run_dir: &RunDir, name: &str, role_args: &[String]) -> Result<Role> {
             Ok(())
         });
     }
-    let child = cmd
-        .spawn()
-        .with_context(|| format!("cannot start role {name}"))?;
+    cmd.spawn()
+        .with_context(|| format!("cannot start role {name}"))
+}
+
+fn spawn(run_dir: &RunDir, name: &str, role_args: &[String]) -> Result<Role> {
     Ok(Role {
         name: name.to_owned(),
-        child,
+        args: role_args.to_vec(),
+        child: start(run_dir, name, role_args, false)?,
         status: None,
+        incarnation: 0,
+        restart_at: None,
+        first_episode: 0,
+        last_beat: Instant::now(),
+        killed_because: None,
     })
+}
+
+/// Starts the next process of `role`, with `extra` arguments after its fixed ones; its log
+/// goes on in the same file, after a line saying why.
+fn respawn(run_dir: &RunDir, role: &mut Role, extra: &[String], why: &str) -> Result<()> {
+    {
+        let mut log = std::fs::OpenOptions::new()
+            .append(true)
+            .create(true)
+            .open(run_dir.log(&role.name))?;
+        writeln!(
+            log,
+            "--- armrl: restart {} of {} ({why}) ---",
+            role.incarnation + 1,
+            role.name
+        )?;
+    }
+    // The dead process's ports still hold places in the services: free them first.
+    clean_stale_resources();
+    let mut args = role.args.clone();
+    args.extend_from_slice(extra);
+    role.child = start(run_dir, &role.name, &args, true)?;
+    role.status = None;
+    role.restart_at = None;
+    role.incarnation += 1;
+    role.last_beat = Instant::now();
+    role.killed_because = None;
+    Ok(())
+}
+
+/// One death of a role, for `summary.json`.
+#[derive(Debug, Clone, Serialize)]
+struct Death {
+    role: String,
+    /// Seconds since the run started.
+    at_s: f64,
+    cause: String,
+    /// Whether it was restarted.
+    restarted: bool,
+}
+
+/// The supervisor's record of deaths and restarts, printed as they happen.
+struct Deaths {
+    events: Vec<Death>,
+    started: Instant,
+    /// Leave a progress line being rewritten in place before printing.
+    newline_first: bool,
+}
+
+impl Deaths {
+    /// `role` ended with `status`: schedules its restart under `policy`, or returns the
+    /// failure when its restarts are spent.
+    fn on_death(
+        &mut self,
+        role: &mut Role,
+        status: ExitStatus,
+        policy: &crate::config::RestartPolicy,
+    ) -> Option<String> {
+        let cause = role.cause(status);
+        let restart = role.incarnation < policy.max_restarts;
+        self.events.push(Death {
+            role: role.name.clone(),
+            at_s: self.started.elapsed().as_secs_f64(),
+            cause: cause.clone(),
+            restarted: restart,
+        });
+        let nl = if self.newline_first { "\n" } else { "" };
+        if restart {
+            let wait = policy.backoff(role.incarnation + 1);
+            eprintln!(
+                "{nl}armrl: {} died ({cause}); restarting it in {:.1} s (restart {} of {})",
+                role.name,
+                wait.as_secs_f64(),
+                role.incarnation + 1,
+                policy.max_restarts
+            );
+            role.restart_at = Some(Instant::now() + wait);
+            None
+        } else {
+            Some(format!(
+                "{} failed ({cause}){}",
+                role.name,
+                if policy.max_restarts > 0 {
+                    format!(" after {} restarts", role.incarnation)
+                } else {
+                    String::new()
+                }
+            ))
+        }
+    }
+
+    fn restarts(&self, role_prefix: &str) -> usize {
+        self.events
+            .iter()
+            .filter(|d| d.restarted && d.role.starts_with(role_prefix))
+            .count()
+    }
+}
+
+/// The newest checkpoint of a run, if any.
+fn newest_checkpoint(run_dir: &RunDir) -> Option<PathBuf> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(run_dir.0.join("checkpoints"))
+        .ok()?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.file_name()
+                .and_then(|n| n.to_str())
+                .is_some_and(|n| n.starts_with("sac-") && n.ends_with(".safetensors"))
+        })
+        .collect();
+    files.sort();
+    files.pop()
 }
 
 /// Removes the shared-memory resources of iceoryx2 nodes whose process is gone.
@@ -264,6 +442,14 @@ pub fn train(args: &TrainArgs) -> Result<TrainOutcome> {
         .subscriber_builder()
         .create()
         .map_err(|e| anyhow::anyhow!("learner-stats subscriber: {e:?}"))?;
+    let weights_sub = ipc::weights_service(&node, &run_id, &ctx.shape)?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("weights subscriber: {e:?}"))?;
+    let heartbeats_sub = ipc::heartbeats_service(&node, &run_id, &ctx.shape)?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("heartbeats subscriber: {e:?}"))?;
     let status_sub = ipc::replay_status_service(&node, &run_id, &ctx.shape)?
         .subscriber_builder()
         .create()
@@ -342,6 +528,15 @@ pub fn train(args: &TrainArgs) -> Result<TrainOutcome> {
 
     let tty = std::io::stderr().is_terminal();
     let mut recorder_failure: Option<String> = None;
+    let mut deaths = Deaths {
+        events: Vec::new(),
+        started,
+        newline_first: false,
+    };
+    // Each actor's newest finished episode: (id, its env steps so far).
+    let mut last_episode: Vec<Option<(u64, u64)>> = vec![None; exp.actors.count];
+    // The newest weights version published: a restarted learner goes on above it.
+    let mut newest_weights = 0u64;
     let interval = Duration::from_secs_f64(exp.supervisor.progress_interval_s);
     let mut last_print = Instant::now();
     let mut last_inserts = (Instant::now(), 0u64);
@@ -370,6 +565,9 @@ pub fn train(args: &TrainArgs) -> Result<TrainOutcome> {
                 e.joint_limit_steps
             )?;
             progress.lags.push(lag);
+            if let Some(slot) = last_episode.get_mut(e.actor_id as usize) {
+                *slot = Some((e.episode_id, e.actor_steps_total));
+            }
             progress.episodes.push(e);
         }
         while let Ok(Some(l)) = learner_sub.receive() {
@@ -395,40 +593,110 @@ pub fn train(args: &TrainArgs) -> Result<TrainOutcome> {
             progress.replay = Some(*s);
         }
 
-        // Children: an actor may finish; anything else ending is a failure.
-        for a in actors.iter_mut() {
-            if let Some(st) = a.poll()
-                && !st.success()
+        while let Ok(Some(w)) = weights_sub.receive() {
+            newest_weights = newest_weights.max(w.user_header().version);
+        }
+        // Heartbeats: each from the process a role runs now (a beat of a dead predecessor
+        // still in the queue must not keep its successor alive).
+        while let Ok(Some(b)) = heartbeats_sub.receive() {
+            let role = match b.kind {
+                role_kind::REPLAY => Some(&mut replay),
+                role_kind::LEARNER => learner.as_mut(),
+                role_kind::RECORDER => recorder.as_mut(),
+                role_kind::ACTOR => actors.get_mut(b.id as usize),
+                _ => None,
+            };
+            if let Some(r) = role
+                && r.child.id() == b.pid
             {
-                failure = Some(format!("{} failed ({})", a.name, describe(st)));
+                r.last_beat = Instant::now();
             }
         }
-        for r in [Some(&mut replay), learner.as_mut()].into_iter().flatten() {
-            if let Some(st) = r.poll() {
-                failure = Some(format!(
-                    "{} exited while the run was going ({})",
-                    r.name,
-                    describe(st)
-                ));
-            }
-        }
-        // A recorder that dies does not stop training: the run goes on, and its recording
-        // ends at the recorder's last finished chunk.
-        if recorder_failure.is_none()
-            && let Some(st) = recorder.as_mut().and_then(Role::poll)
+        let hang = Duration::from_secs_f64(exp.supervisor.heartbeat_timeout_s);
+        for r in actors
+            .iter_mut()
+            .chain([Some(&mut replay), learner.as_mut(), recorder.as_mut()].into_iter().flatten())
         {
-            let why = format!("recorder exited while the run was going ({})", describe(st));
-            eprintln!(
-                "{}armrl: warning: {why}; training goes on, run.mcap ends at its last finished chunk (see {})",
-                if tty && !args.quiet { "\n" } else { "" },
-                run_dir.log("recorder").display()
-            );
-            recorder_failure = Some(why);
+            r.kill_if_hung(hang);
+        }
+
+        // Children: an actor may finish; a role that dies is restarted under its policy,
+        // and fails the run once its restarts are spent (the recorder only ends the
+        // recording).
+        deaths.newline_first = tty && !args.quiet;
+        let policy = &exp.supervisor.restart;
+        for (id, a) in actors.iter_mut().enumerate() {
+            if let Some(st) = a.newly_dead()
+                && let Some(f) = deaths.on_death(a, st, &policy.actor)
+            {
+                failure = Some(f);
+            }
+            if a.restart_due() {
+                // It goes on after the episodes it finished; ids stay unique.
+                let (steps_done, first) = match last_episode[id] {
+                    Some((e, steps)) => (steps, (e + 1).max(a.first_episode) + 1),
+                    None => (0, a.first_episode + 1),
+                };
+                let extra = [
+                    "--incarnation".to_string(),
+                    (a.incarnation + 1).to_string(),
+                    "--env-steps-done".into(),
+                    steps_done.to_string(),
+                    "--first-episode".into(),
+                    first.to_string(),
+                ];
+                respawn(&run_dir, a, &extra, "it died")?;
+                a.first_episode = first;
+            }
+        }
+        if let Some(l) = learner.as_mut() {
+            if let Some(st) = l.newly_dead()
+                && let Some(f) = deaths.on_death(l, st, &policy.learner)
+            {
+                failure = Some(f);
+            }
+            if l.restart_due() {
+                let mut extra = vec![
+                    "--incarnation".to_string(),
+                    (l.incarnation + 1).to_string(),
+                    "--weights-version-floor".into(),
+                    newest_weights.to_string(),
+                ];
+                if let Some(c) = newest_checkpoint(&run_dir) {
+                    extra.push("--resume-from".into());
+                    extra.push(c.display().to_string());
+                }
+                respawn(&run_dir, l, &extra, "it died")?;
+            }
+        }
+        if let Some(st) = replay.poll() {
+            failure = Some(format!(
+                "replay exited while the run was going ({})",
+                replay.cause(st)
+            ));
+        }
+        if let Some(r) = recorder.as_mut()
+            && recorder_failure.is_none()
+        {
+            if let Some(st) = r.newly_dead()
+                && let Some(why) = deaths.on_death(r, st, &policy.recorder)
+            {
+                eprintln!(
+                    "{}armrl: warning: {why}; training goes on without a recording (see {})",
+                    if tty && !args.quiet { "\n" } else { "" },
+                    run_dir.log("recorder").display()
+                );
+                recorder_failure = Some(why);
+            }
+            if r.restart_due() {
+                let extra = ["--segment".to_string(), (r.incarnation + 1).to_string()];
+                respawn(&run_dir, r, &extra, "it died; a new segment")?;
+            }
         }
         if failure.is_some() {
             break;
         }
-        if actors.iter_mut().all(|a| a.poll().is_some()) {
+        if actors.iter_mut().all(Role::finished) {
             break;
         }
         if shutdown.load(std::sync::atomic::Ordering::Relaxed) {
@@ -502,25 +770,25 @@ pub fn train(args: &TrainArgs) -> Result<TrainOutcome> {
     episodes_csv.flush()?;
     learner_csv.flush()?;
 
-    // Every role that ended badly is a failure, even during the stop.
+    // Every role that ended badly is a failure, even during the stop (a death already
+    // handled, waiting for its restart, is not).
     let mut all: Vec<&mut Role> = actors.iter_mut().collect();
     all.extend(learner.as_mut());
     all.push(&mut replay);
     for r in all {
-        if let Some(st) = r.poll()
-            && !st.success()
+        if let Some(st) = r.newly_dead()
             && failure.is_none()
             && !(status == RunStatus::Interrupted && st.code().is_none())
         {
-            failure = Some(format!("{} failed ({})", r.name, describe(st)));
+            let cause = r.cause(st);
+            failure = Some(format!("{} failed ({cause})", r.name));
         }
     }
     if failure.is_some() {
         status = RunStatus::Failed;
     }
     if recorder_failure.is_none()
-        && let Some(st) = recorder.as_mut().and_then(Role::poll)
-        && !st.success()
+        && let Some(st) = recorder.as_mut().and_then(Role::newly_dead)
     {
         let why = format!("recorder failed ({})", describe(st));
         eprintln!(
@@ -569,6 +837,16 @@ pub fn train(args: &TrainArgs) -> Result<TrainOutcome> {
         "replay": read_role("replay"),
         "recorder": read_role("recorder"),
         "recorder_failure": recorder_failure,
+        "recording": (0..=recorder.as_ref().map_or(0, |r| r.incarnation))
+            .map(|k| run_dir.mcap_segment(k))
+            .filter(|p| p.exists())
+            .collect::<Vec<_>>(),
+        "restarts": {
+            "actors": deaths.restarts("actor-"),
+            "learner": deaths.restarts("learner"),
+            "recorder": deaths.restarts("recorder"),
+        },
+        "deaths": deaths.events,
         "actors": actor_summaries,
     });
     write_json(&run_dir.summary(), &summary)?;

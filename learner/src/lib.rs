@@ -12,7 +12,9 @@ pub mod params;
 pub mod sac;
 mod service;
 
-pub use service::{LearnerError, LearnerSummary, checkpoint_path, load_policy_checkpoint, run};
+pub use service::{
+    LearnerError, LearnerSummary, Resume, checkpoint_path, load_policy_checkpoint, run,
+};
 
 /// The image encoder of visual tasks (ignored by state-only tasks).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

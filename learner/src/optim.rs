@@ -73,6 +73,20 @@ impl Adam {
     }
 }
 
+impl Adam {
+    /// The moments (m, v) and step count of parameter `id`; `None` if never stepped.
+    pub fn moments(&self, id: ParamId) -> Option<(&[f32], &[f32], i32)> {
+        self.moments
+            .get(&id)
+            .map(|s| (s.m.as_slice(), s.v.as_slice(), s.t))
+    }
+
+    /// Sets the moments of parameter `id` (a checkpoint's, on resuming).
+    pub fn set_moments(&mut self, id: ParamId, m: Vec<f32>, v: Vec<f32>, t: i32) {
+        self.moments.insert(id, Moments { m, v, t });
+    }
+}
+
 /// The update's loop, [β1, β2, step factor, ε'] (see [`Adam::update`]).
 #[inline(always)]
 fn adam(theta: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], c: [f32; 4]) {

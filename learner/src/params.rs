@@ -104,6 +104,21 @@ fn collect<M: Module>(m: &M, with_data: bool) -> Vec<(ParamInfo, Vec<f32>)> {
     c.out
 }
 
+struct Ids(Vec<burn::module::ParamId>);
+
+impl ModuleVisitor for Ids {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        self.0.push(param.id);
+    }
+}
+
+/// The ids of `m`'s float parameters, in flattening order (the order of [`layout`]).
+pub fn param_ids<M: Module>(m: &M) -> Vec<burn::module::ParamId> {
+    let mut ids = Ids(Vec::new());
+    m.visit(&mut ids);
+    ids.0
+}
+
 /// Names and shapes of `m`'s float parameters, in flattening order.
 pub fn layout<M: Module>(m: &M) -> Vec<ParamInfo> {
     collect(m, false).into_iter().map(|(i, _)| i).collect()

@@ -224,6 +224,62 @@ pub struct Sac {
     host: HostWeights,
 }
 
+/// Named tensors, as a checkpoint holds them: name → (shape, values).
+pub type Tensors = std::collections::BTreeMap<String, (Vec<usize>, Vec<f32>)>;
+
+fn moment_key(group: &str, param: &str) -> String {
+    if param.is_empty() {
+        format!("adam.{group}")
+    } else {
+        format!("adam.{group}.{param}")
+    }
+}
+
+fn export_moments<M: Module>(opt: &Adam, group: &str, m: &M, out: &mut Tensors) {
+    let layout = crate::params::layout(m);
+    for (info, id) in layout.iter().zip(crate::params::param_ids(m)) {
+        if let Some((mm, v, t)) = opt.moments(id) {
+            let key = moment_key(group, &info.name);
+            out.insert(format!("{key}.m"), (info.shape.clone(), mm.to_vec()));
+            out.insert(format!("{key}.v"), (info.shape.clone(), v.to_vec()));
+            out.insert(format!("{key}.t"), (vec![1], vec![t as f32]));
+        }
+    }
+}
+
+fn import_moments<M: Module>(
+    opt: &mut Adam,
+    group: &str,
+    m: &M,
+    tensors: &Tensors,
+    path: &std::path::Path,
+) -> Result<(), crate::params::ParamsError> {
+    let bad = |reason: String| crate::params::ParamsError::Checkpoint {
+        path: path.display().to_string(),
+        reason,
+    };
+    let layout = crate::params::layout(m);
+    for (info, id) in layout.iter().zip(crate::params::param_ids(m)) {
+        let key = moment_key(group, &info.name);
+        let get = |part: &str| tensors.get(&format!("{key}.{part}"));
+        match (get("m"), get("v"), get("t")) {
+            (Some((sm, m)), Some((sv, v)), Some((_, t))) => {
+                if *sm != info.shape || *sv != info.shape || t.len() != 1 {
+                    return Err(bad(format!(
+                        "optimiser state {key} has shape {sm:?}, the network needs {:?}",
+                        info.shape
+                    )));
+                }
+                opt.set_moments(id, m.clone(), v.clone(), t[0] as i32);
+            }
+            // A parameter never stepped has no state.
+            (None, None, None) => {}
+            _ => return Err(bad(format!("optimiser state {key} is incomplete"))),
+        }
+    }
+    Ok(())
+}
+
 /// Host copies of the policy's, the critics' and the target critics' MLPs.
 struct HostWeights {
     policy: Vec<Linear>,
@@ -313,6 +369,69 @@ impl Sac {
         self.critic = crate::params::load_flat(self.critic.clone(), critic)?;
         self.target = crate::params::load_flat(self.target.clone(), target)?;
         self.host = HostWeights::of(&self.actor, &self.critic, &self.target);
+        Ok(())
+    }
+
+    /// Everything training needs to go on, as checkpoint tensors: the acting network
+    /// (groups `actor` and `actor_encoder`, what evaluation reads), `critics`,
+    /// `critic_encoder`, `target`, `target_encoder`, `log_alpha`, and Adam's state (see
+    /// [`Self::optimiser_tensors`]).
+    pub fn checkpoint_tensors(&self) -> Tensors {
+        use crate::params::named_tensors;
+        let mut tensors = Tensors::new();
+        let acting = self.acting();
+        named_tensors("actor", &acting.policy, &mut tensors);
+        named_tensors("actor_encoder", &acting.encoder, &mut tensors);
+        named_tensors("critics", &self.critic.twin, &mut tensors);
+        named_tensors("critic_encoder", &self.critic.encoder, &mut tensors);
+        named_tensors("target", &self.target.twin, &mut tensors);
+        named_tensors("target_encoder", &self.target.encoder, &mut tensors);
+        tensors.insert("log_alpha".into(), (vec![1], vec![self.log_alpha()]));
+        self.optimiser_tensors(&mut tensors);
+        tensors
+    }
+
+    /// Adam's state of every optimiser as checkpoint tensors: `adam.<group>.<param>.m`, `.v`
+    /// and `.t` (its step count) for each parameter stepped so far; the groups are `actor`
+    /// (the policy and its encoder), `critic` (the critics and their encoder) and
+    /// `log_alpha`.
+    pub fn optimiser_tensors(&self, out: &mut Tensors) {
+        export_moments(&self.actor_opt, "actor", &self.actor, out);
+        export_moments(&self.critic_opt, "critic", &self.critic, out);
+        export_moments(&self.alpha_opt, "log_alpha", &self.log_alpha, out);
+    }
+
+    /// Restores every network, log α and Adam's state from a checkpoint's tensors (as
+    /// `armrl-learner` writes them), so that training goes on where the checkpoint was
+    /// taken. Shapes are checked; `path` names the file in errors.
+    pub fn load_checkpoint(
+        &mut self,
+        tensors: &Tensors,
+        path: &std::path::Path,
+    ) -> Result<(), crate::params::ParamsError> {
+        use crate::params::{ParamsError, load_flat, load_group};
+        self.actor.policy = load_group("actor", self.actor.policy.clone(), tensors, path)?;
+        if !self.params.shared_encoder {
+            self.actor.encoder =
+                load_group("actor_encoder", self.actor.encoder.clone(), tensors, path)?;
+        }
+        self.critic.twin = load_group("critics", self.critic.twin.clone(), tensors, path)?;
+        self.critic.encoder =
+            load_group("critic_encoder", self.critic.encoder.clone(), tensors, path)?;
+        self.target.twin = load_group("target", self.target.twin.clone(), tensors, path)?;
+        self.target.encoder =
+            load_group("target_encoder", self.target.encoder.clone(), tensors, path)?;
+        let Some((_, log_alpha)) = tensors.get("log_alpha").filter(|(s, _)| *s == [1]) else {
+            return Err(ParamsError::Checkpoint {
+                path: path.display().to_string(),
+                reason: "tensor log_alpha of shape [1] is missing".into(),
+            });
+        };
+        self.log_alpha = load_flat(self.log_alpha.clone(), log_alpha)?;
+        self.host = HostWeights::of(&self.actor, &self.critic, &self.target);
+        import_moments(&mut self.actor_opt, "actor", &self.actor, tensors, path)?;
+        import_moments(&mut self.critic_opt, "critic", &self.critic, tensors, path)?;
+        import_moments(&mut self.alpha_opt, "log_alpha", &self.log_alpha, tensors, path)?;
         Ok(())
     }
 
@@ -787,6 +906,75 @@ mod visual_tests {
     #[test]
     fn a_visual_policy_learns_the_action_its_image_asks_for_with_its_own_encoder() {
         learns_from_pixels(false);
+    }
+
+    fn resumes_from_its_checkpoint_exactly(shared: bool) {
+        let params = SacParams {
+            gamma: 0.99,
+            tau: 0.01,
+            actor_lr: 3e-3,
+            critic_lr: 3e-3,
+            alpha_lr: 3e-3,
+            init_alpha: 0.1,
+            target_entropy: -1.0,
+            encoder_tau: 0.05,
+            shared_encoder: shared,
+        };
+        let mut a = Sac::new(params, &shape(), 5).unwrap();
+        let device = a.device().clone();
+        let b = 8;
+        let (img, side) = frames(b);
+        let obs = vec![0.5; b];
+        let act: Vec<f32> = (0..b).map(|i| i as f32 / 8.0 - 0.5).collect();
+        let rew: Vec<f32> = act.iter().zip(&side).map(|(a, s)| a * s).collect();
+        let disc = vec![0.9; b];
+        let batch = Batch::from_slices([&obs, &act, &rew, &disc, &obs], b, 1, 1, &device)
+            .with_frames(&img, &img, 1, shape().frame);
+        for _ in 0..3 {
+            a.update(&batch);
+        }
+        // A learner started afresh (another seed) from the checkpoint's tensors...
+        let tensors = a.checkpoint_tensors();
+        assert!(tensors.keys().any(|k| k.starts_with("adam.critic.")));
+        let mut r = Sac::new(params, &shape(), 99).unwrap();
+        r.load_checkpoint(&tensors, std::path::Path::new("ckpt")).unwrap();
+        // ...makes the same next update: networks, α and Adam's moments all carried over.
+        let noise = || {
+            (
+                Tensor::<2>::from_data(burn::tensor::TensorData::new(vec![0.3f32; b], [b, 1]), &device),
+                Tensor::<2>::from_data(burn::tensor::TensorData::new(vec![-0.2f32; b], [b, 1]), &device),
+            )
+        };
+        let ia = a.update_with_noise(&batch, Some(noise()));
+        let ir = r.update_with_noise(&batch, Some(noise()));
+        assert_eq!(ia.critic_loss, ir.critic_loss);
+        assert_eq!(params::flatten(&a.acting()), params::flatten(&r.acting()));
+        assert_eq!(params::flatten(a.critic()), params::flatten(r.critic()));
+        assert_eq!(params::flatten(a.target()), params::flatten(r.target()));
+        assert_eq!(a.log_alpha(), r.log_alpha());
+        // A checkpoint that lacks part of the optimiser state is refused, naming it.
+        let mut partial = tensors.clone();
+        let key = partial
+            .keys()
+            .find(|k| k.starts_with("adam.actor.") && k.ends_with(".v"))
+            .cloned()
+            .unwrap();
+        partial.remove(&key);
+        let err = r
+            .load_checkpoint(&partial, std::path::Path::new("ckpt"))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("ckpt") && err.contains("incomplete"), "{err}");
+    }
+
+    #[test]
+    fn a_learner_resumes_from_its_checkpoint_exactly_with_a_shared_encoder() {
+        resumes_from_its_checkpoint_exactly(true);
+    }
+
+    #[test]
+    fn a_learner_resumes_from_its_checkpoint_exactly_with_its_own_encoder() {
+        resumes_from_its_checkpoint_exactly(false);
     }
 
     #[test]

@@ -7,11 +7,12 @@ use crate::params::{self, ParamsError};
 use crate::sac::{Batch, Sac, UpdateInfo};
 use armrl_proto::ipc::{self, IpcError, MAX_SAMPLE_REQUESTS_IN_FLIGHT};
 use armrl_proto::{
+    role_kind,
     BatchLayout, LearnerStats, PROTOCOL_VERSION, RunContext, SampleRequest, WeightsHeader,
 };
 use iceoryx2::port::update_connections::UpdateConnections;
 use serde::Serialize;
-use std::collections::{BTreeMap, HashMap};
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -106,6 +107,7 @@ fn write_checkpoint(
     ctx: &RunContext,
     updates: u64,
     weights_version: u64,
+    samples_total: u64,
 ) -> Result<PathBuf, LearnerError> {
     let keep = config.keep_checkpoints;
     let dir = run_dir.join("checkpoints");
@@ -114,21 +116,14 @@ fn write_checkpoint(
         reason: e.to_string(),
     })?;
     // Groups: the policy MLP as `actor` (the layout of state-only runs since protocol v1),
-    // the encoders beside it.
-    let mut tensors = BTreeMap::new();
-    let acting = sac.acting();
-    params::named_tensors("actor", &acting.policy, &mut tensors);
-    params::named_tensors("actor_encoder", &acting.encoder, &mut tensors);
-    params::named_tensors("critics", &sac.critic().twin, &mut tensors);
-    params::named_tensors("critic_encoder", &sac.critic().encoder, &mut tensors);
-    params::named_tensors("target", &sac.target().twin, &mut tensors);
-    params::named_tensors("target_encoder", &sac.target().encoder, &mut tensors);
-    tensors.insert("log_alpha".into(), (vec![1], vec![sac.log_alpha()]));
+    // the encoders beside it, and everything else training needs to go on.
+    let tensors = sac.checkpoint_tensors();
     let meta: HashMap<String, String> = [
         ("format", "armrl-sac".to_string()),
         ("protocol_version", PROTOCOL_VERSION.to_string()),
         ("updates", updates.to_string()),
         ("weights_version", weights_version.to_string()),
+        ("samples_total", samples_total.to_string()),
         ("obs_dim", ctx.spec.obs_dim.to_string()),
         ("action_dim", ctx.spec.action_dim.to_string()),
         (
@@ -201,17 +196,71 @@ pub fn load_policy_checkpoint(path: &Path, shape: &PolicyShape) -> Result<Vec<f3
     Ok(params::flatten(&Actor { encoder, policy }))
 }
 
-/// Runs the learner until `shutdown` is set; writes a final checkpoint.
+/// Where a learner starts from: afresh, or (restarted) from a checkpoint.
+#[derive(Debug, Clone, Default)]
+pub struct Resume {
+    /// The checkpoint: networks, log α, Adam's state and the counts (`None`: fresh
+    /// networks).
+    pub checkpoint: Option<PathBuf>,
+    /// Weights versions up to this one were published already (by the learner that
+    /// died): the next one is newer, so no actor ever sees the version go backwards.
+    pub weights_version_floor: u64,
+}
+
+/// The counts a checkpoint was taken at: (updates, weights version, samples).
+fn checkpoint_counts(
+    meta: &HashMap<String, String>,
+    path: &Path,
+) -> Result<(u64, u64, u64), LearnerError> {
+    let get = |key: &str| -> Result<u64, LearnerError> {
+        meta.get(key)
+            .and_then(|v| v.parse().ok())
+            .ok_or_else(|| {
+                LearnerError::Checkpoint(ParamsError::Checkpoint {
+                    path: path.display().to_string(),
+                    reason: format!("metadata {key} is missing or not a number"),
+                })
+            })
+    };
+    if meta.get("format").map(String::as_str) != Some("armrl-sac") {
+        return Err(LearnerError::Checkpoint(ParamsError::Checkpoint {
+            path: path.display().to_string(),
+            reason: "not an armrl-sac checkpoint (metadata format)".into(),
+        }));
+    }
+    Ok((
+        get("updates")?,
+        get("weights_version")?,
+        get("samples_total").unwrap_or(0),
+    ))
+}
+
+/// Runs the learner until `shutdown` is set; writes a final checkpoint. With a checkpoint
+/// in `resume`, it first loads it and goes on from its counts.
 pub fn run(
     config: &Config,
     ctx: &RunContext,
     seed: u64,
     run_dir: &Path,
+    resume: &Resume,
     shutdown: &AtomicBool,
 ) -> Result<LearnerSummary, LearnerError> {
     let (obs_dim, action_dim) = (ctx.spec.obs_dim, ctx.spec.action_dim);
     let shape = PolicyShape::of_run(ctx)?;
     let mut sac = Sac::new(config.sac_params(action_dim), &shape, seed)?;
+    let mut resumed_at = (0u64, 0u64, 0u64);
+    if let Some(path) = &resume.checkpoint {
+        let (tensors, meta) = params::read_safetensors(path)?;
+        resumed_at = checkpoint_counts(&meta, path)?;
+        sac.load_checkpoint(&tensors, path)?;
+        eprintln!(
+            "armrl learner: resuming from {} ({} updates, weights v{})",
+            path.display(),
+            resumed_at.0,
+            resumed_at.1
+        );
+    }
+    resumed_at.1 = resumed_at.1.max(resume.weights_version_floor);
     let device = sac.device().clone();
     let layout = params::layout(&sac.acting());
     let layout_hash = params::layout_hash(&layout);
@@ -242,9 +291,7 @@ pub fn run(
         frame_stack: ctx.frame_stack,
         ..BatchLayout::state(config.batch_size, obs_dim, action_dim)
     };
-    let mut weights_version = 0u64;
-    let mut updates = 0u64;
-    let mut samples_total = 0u64;
+    let (mut updates, mut weights_version, mut samples_total) = resumed_at;
     let mut seq = 0u64;
     let mut last = UpdateInfo::default();
     let mut first_update: Option<Instant> = None;
@@ -286,7 +333,9 @@ pub fn run(
     };
     let mut in_flight = Vec::with_capacity(MAX_SAMPLE_REQUESTS_IN_FLIGHT);
     let mut last_weights_refresh = Instant::now();
+    let mut heart = ipc::Heart::new(&node, &ctx.run_id, &ctx.shape, role_kind::LEARNER, 0)?;
     while !shutdown.load(Ordering::Relaxed) {
+        heart.beat();
         // Keep the pipeline full so replay prepares the next batch during an update.
         while in_flight.len() < MAX_SAMPLE_REQUESTS_IN_FLIGHT {
             let pending = request(&mut seq)?;
@@ -395,7 +444,15 @@ pub fn run(
             stats_clock = (Instant::now(), updates);
         }
         if updates.is_multiple_of(config.checkpoint_every) {
-            write_checkpoint(run_dir, &sac, config, ctx, updates, weights_version)?;
+            write_checkpoint(
+                run_dir,
+                &sac,
+                config,
+                ctx,
+                updates,
+                weights_version,
+                samples_total,
+            )?;
         }
     }
 
@@ -406,6 +463,7 @@ pub fn run(
         ctx,
         updates,
         weights_version,
+        samples_total,
     )?);
     let updates_per_s = first_update.map_or(0.0, |t| {
         updates as f64 / t.elapsed().as_secs_f64().max(1e-9)

@@ -6,7 +6,7 @@
 //! (which allow only 2 publishers and 2 buffered samples per subscriber).
 
 use crate::{
-    BatchHeader, EpisodeStats, FrameHeader, LearnerStats, PROTOCOL_VERSION, ReplayStatus,
+    BatchHeader, EpisodeStats, FrameHeader, Heartbeat, LearnerStats, PROTOCOL_VERSION, ReplayStatus,
     SampleRequest, Step, Topic, WeightsHeader, service_name,
 };
 use iceoryx2::prelude::*;
@@ -266,6 +266,77 @@ pub fn frames_service(
         .enable_safe_overflow(false)
         .open_or_create()
         .map_err(|e| service_error(&s, type_name::<FrameHeader>(), e))
+}
+
+/// The heartbeats service: every role publishes, the supervisor subscribes.
+pub fn heartbeats_service(
+    node: &Node<Ipc>,
+    run_id: &str,
+    shape: &RunShape,
+) -> Result<publish_subscribe::PortFactory<Ipc, Heartbeat, ()>, IpcError> {
+    let (s, name) = name_of(run_id, Topic::Heartbeats)?;
+    node.service_builder(&name)
+        .publish_subscribe::<Heartbeat>()
+        .max_publishers(shape.n_actors + 3 + RunShape::OBSERVERS)
+        .max_subscribers(RunShape::OBSERVERS)
+        .max_nodes(shape.nodes())
+        .subscriber_max_buffer_size(4 * (shape.n_actors + 3))
+        .history_size(0)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| service_error(&s, type_name::<Heartbeat>(), e))
+}
+
+/// Sends a role's heartbeats, at most every [`Heart::PERIOD`] however often it is called.
+pub struct Heart {
+    publisher: iceoryx2::port::publisher::Publisher<Ipc, Heartbeat, ()>,
+    beat: Heartbeat,
+    last: std::time::Instant,
+}
+
+impl Heart {
+    /// Time between two beats.
+    pub const PERIOD: std::time::Duration = std::time::Duration::from_millis(250);
+
+    /// A heart for role `kind` (id `id`) of the run, beating once at once.
+    pub fn new(
+        node: &Node<Ipc>,
+        run_id: &str,
+        shape: &RunShape,
+        kind: u32,
+        id: u32,
+    ) -> Result<Self, IpcError> {
+        let publisher = heartbeats_service(node, run_id, shape)?
+            .publisher_builder()
+            .create()
+            .map_err(|e| IpcError::port("publisher", "heartbeats", e))?;
+        let mut heart = Self {
+            publisher,
+            beat: Heartbeat {
+                kind,
+                id,
+                pid: std::process::id(),
+                ..Default::default()
+            },
+            last: std::time::Instant::now(),
+        };
+        heart.send();
+        Ok(heart)
+    }
+
+    /// A beat, if the last was [`Self::PERIOD`] ago. A beat that cannot be sent is skipped:
+    /// the supervisor notices missing beats, which is the point.
+    pub fn beat(&mut self) {
+        if self.last.elapsed() >= Self::PERIOD {
+            self.send();
+        }
+    }
+
+    fn send(&mut self) {
+        self.beat.seq += 1;
+        let _ = self.publisher.send_copy(self.beat);
+        self.last = std::time::Instant::now();
+    }
 }
 
 /// Sample requests in flight per learner.

@@ -43,6 +43,8 @@ pub enum Topic {
     ReplayStatus,
     /// Recorded episodes, step by step, for the recorder ([`FrameHeader`] + bytes).
     Frames,
+    /// Every role's [`Heartbeat`], for the supervisor.
+    Heartbeats,
 }
 
 impl Topic {
@@ -56,6 +58,7 @@ impl Topic {
             Topic::LearnerStats => "learner-stats",
             Topic::ReplayStatus => "replay-status",
             Topic::Frames => "frames",
+            Topic::Heartbeats => "heartbeats",
         }
     }
 }
@@ -450,6 +453,37 @@ impl FrameHeader {
     }
 }
 
+/// The kinds of role a [`Heartbeat`] comes from.
+pub mod role_kind {
+    /// The replay service.
+    pub const REPLAY: u32 = 0;
+    /// The learner.
+    pub const LEARNER: u32 = 1;
+    /// The recorder.
+    pub const RECORDER: u32 = 2;
+    /// An actor (its id in [`super::Heartbeat::id`]).
+    pub const ACTOR: u32 = 3;
+}
+
+/// A role's sign of life, sent from its main loop a few times a second: a role whose
+/// heartbeats stop is hung, and the supervisor treats it as dead.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[type_name("armrl.v2.Heartbeat")]
+pub struct Heartbeat {
+    /// Beats sent by this process.
+    pub seq: u64,
+    /// [`role_kind`].
+    pub kind: u32,
+    /// Actor id (0 for the other roles).
+    pub id: u32,
+    /// The process.
+    pub pid: u32,
+    /// Zero.
+    pub reserved: u32,
+}
+const _: () = assert!(size_of::<Heartbeat>() == 24);
+
 /// Learner progress, published every few updates.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
@@ -544,6 +578,7 @@ mod tests {
                 <LearnerStats as ZeroCopySend>::type_name(),
                 <ReplayStatus as ZeroCopySend>::type_name(),
                 <FrameHeader as ZeroCopySend>::type_name(),
+                <Heartbeat as ZeroCopySend>::type_name(),
             ]
         };
         for name in names {

@@ -11,7 +11,7 @@ use crate::buffer::{InsertError, StepRing};
 use crate::rate_limiter::SampleToInsertRatio;
 use crate::sampler::UniformSampler;
 use armrl_proto::ipc::{self, IpcError};
-use armrl_proto::{BatchHeader, BatchLayout, MAX_ACTORS, ReplayStatus, RunContext};
+use armrl_proto::{BatchHeader, BatchLayout, MAX_ACTORS, ReplayStatus, RunContext, role_kind};
 use iceoryx2::active_request::ActiveRequest;
 use iceoryx2::port::update_connections::UpdateConnections;
 use serde::Serialize;
@@ -59,6 +59,8 @@ pub struct ReplaySummary {
     pub samples_total: u64,
     /// Batches sent to the learner.
     pub batches_served: u64,
+    /// Sample requests dropped unanswered because their learner had gone (it died).
+    pub requests_abandoned: u64,
     /// Valid transitions in the ring at the end.
     pub transitions: u64,
 }
@@ -115,7 +117,9 @@ pub fn run(
     let mut status_dirty = true;
     let mut draining_since: Option<Instant> = None;
 
+    let mut heart = ipc::Heart::new(&node, &ctx.run_id, &ctx.shape, role_kind::REPLAY, 0)?;
     loop {
+        heart.beat();
         let mut busy = false;
 
         // Steps: copy out of shared memory at once, so the actors' buffers stay free.
@@ -163,6 +167,12 @@ pub fn run(
                 pending.pop_front();
                 continue;
             }
+            if !request.is_connected() {
+                // Its learner is gone (it died and is being restarted): nobody to answer.
+                pending.pop_front();
+                summary.requests_abandoned += 1;
+                continue;
+            }
             if !limiter.can_sample(n as u64) || ring.num_transitions() == 0 {
                 break;
             }
@@ -171,11 +181,16 @@ pub fn run(
                 batch_size: n,
                 ..max_layout
             };
-            let mut response = request
-                .loan_slice(layout.len())
-                .map_err(|e| port_err("loan batch", e))?;
+            let mut response = match request.loan_slice(layout.len()) {
+                Ok(r) => r,
+                // The learner went away between the check and the loan.
+                Err(_) if !request.is_connected() => {
+                    summary.requests_abandoned += 1;
+                    continue;
+                }
+                Err(e) => return Err(port_err("loan batch", e)),
+            };
             sampler.sample_into(&ring, &layout, response.payload_mut());
-            limiter.on_sample(n as u64);
             *response.user_header_mut() = BatchHeader {
                 seq: request.seq,
                 batch_size: n as u32,
@@ -187,7 +202,15 @@ pub fn run(
                 frame_bytes: layout.frame_bytes as u32,
                 reserved: 0,
             };
-            response.send().map_err(|e| port_err("send batch", e))?;
+            if let Err(e) = response.send() {
+                if request.is_connected() {
+                    return Err(port_err("send batch", e));
+                }
+                summary.requests_abandoned += 1;
+                continue;
+            }
+            // Counted once delivered: a batch its learner never got is not a sample.
+            limiter.on_sample(n as u64);
             summary.batches_served += 1;
             busy = true;
             status_dirty = true;
