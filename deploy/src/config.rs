@@ -272,7 +272,10 @@ impl Experiment {
             ("learner", &r.learner),
             ("recorder", &r.recorder),
         ] {
-            for (key, v) in [("backoff_s", p.backoff_s), ("backoff_max_s", p.backoff_max_s)] {
+            for (key, v) in [
+                ("backoff_s", p.backoff_s),
+                ("backoff_max_s", p.backoff_max_s),
+            ] {
                 if !(v.is_finite() && (0.0..=3600.0).contains(&v)) {
                     return fail(
                         &format!("supervisor.restart.{role}.{key}"),
@@ -502,7 +505,10 @@ impl Experiment {
         if !(s.heartbeat_timeout_s.is_finite() && s.heartbeat_timeout_s >= 0.0) {
             return fail(
                 "supervisor.heartbeat_timeout_s",
-                format!("{} must be >= 0 (0: no hang detection)", s.heartbeat_timeout_s),
+                format!(
+                    "{} must be >= 0 (0: no hang detection)",
+                    s.heartbeat_timeout_s
+                ),
             );
         }
         Ok(())

@@ -613,10 +613,11 @@ pub fn train(args: &TrainArgs) -> Result<TrainOutcome> {
             }
         }
         let hang = Duration::from_secs_f64(exp.supervisor.heartbeat_timeout_s);
-        for r in actors
-            .iter_mut()
-            .chain([Some(&mut replay), learner.as_mut(), recorder.as_mut()].into_iter().flatten())
-        {
+        for r in actors.iter_mut().chain(
+            [Some(&mut replay), learner.as_mut(), recorder.as_mut()]
+                .into_iter()
+                .flatten(),
+        ) {
             r.kill_if_hung(hang);
         }
 

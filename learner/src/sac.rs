@@ -431,7 +431,13 @@ impl Sac {
         self.host = HostWeights::of(&self.actor, &self.critic, &self.target);
         import_moments(&mut self.actor_opt, "actor", &self.actor, tensors, path)?;
         import_moments(&mut self.critic_opt, "critic", &self.critic, tensors, path)?;
-        import_moments(&mut self.alpha_opt, "log_alpha", &self.log_alpha, tensors, path)?;
+        import_moments(
+            &mut self.alpha_opt,
+            "log_alpha",
+            &self.log_alpha,
+            tensors,
+            path,
+        )?;
         Ok(())
     }
 
@@ -937,12 +943,19 @@ mod visual_tests {
         let tensors = a.checkpoint_tensors();
         assert!(tensors.keys().any(|k| k.starts_with("adam.critic.")));
         let mut r = Sac::new(params, &shape(), 99).unwrap();
-        r.load_checkpoint(&tensors, std::path::Path::new("ckpt")).unwrap();
+        r.load_checkpoint(&tensors, std::path::Path::new("ckpt"))
+            .unwrap();
         // ...makes the same next update: networks, α and Adam's moments all carried over.
         let noise = || {
             (
-                Tensor::<2>::from_data(burn::tensor::TensorData::new(vec![0.3f32; b], [b, 1]), &device),
-                Tensor::<2>::from_data(burn::tensor::TensorData::new(vec![-0.2f32; b], [b, 1]), &device),
+                Tensor::<2>::from_data(
+                    burn::tensor::TensorData::new(vec![0.3f32; b], [b, 1]),
+                    &device,
+                ),
+                Tensor::<2>::from_data(
+                    burn::tensor::TensorData::new(vec![-0.2f32; b], [b, 1]),
+                    &device,
+                ),
             )
         };
         let ia = a.update_with_noise(&batch, Some(noise()));

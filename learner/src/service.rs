@@ -7,8 +7,8 @@ use crate::params::{self, ParamsError};
 use crate::sac::{Batch, Sac, UpdateInfo};
 use armrl_proto::ipc::{self, IpcError, MAX_SAMPLE_REQUESTS_IN_FLIGHT};
 use armrl_proto::{
-    role_kind,
     BatchLayout, LearnerStats, PROTOCOL_VERSION, RunContext, SampleRequest, WeightsHeader,
+    role_kind,
 };
 use iceoryx2::port::update_connections::UpdateConnections;
 use serde::Serialize;
@@ -213,14 +213,12 @@ fn checkpoint_counts(
     path: &Path,
 ) -> Result<(u64, u64, u64), LearnerError> {
     let get = |key: &str| -> Result<u64, LearnerError> {
-        meta.get(key)
-            .and_then(|v| v.parse().ok())
-            .ok_or_else(|| {
-                LearnerError::Checkpoint(ParamsError::Checkpoint {
-                    path: path.display().to_string(),
-                    reason: format!("metadata {key} is missing or not a number"),
-                })
+        meta.get(key).and_then(|v| v.parse().ok()).ok_or_else(|| {
+            LearnerError::Checkpoint(ParamsError::Checkpoint {
+                path: path.display().to_string(),
+                reason: format!("metadata {key} is missing or not a number"),
             })
+        })
     };
     if meta.get("format").map(String::as_str) != Some("armrl-sac") {
         return Err(LearnerError::Checkpoint(ParamsError::Checkpoint {

@@ -6,8 +6,8 @@
 //! (which allow only 2 publishers and 2 buffered samples per subscriber).
 
 use crate::{
-    BatchHeader, EpisodeStats, FrameHeader, Heartbeat, LearnerStats, PROTOCOL_VERSION, ReplayStatus,
-    SampleRequest, Step, Topic, WeightsHeader, service_name,
+    BatchHeader, EpisodeStats, FrameHeader, Heartbeat, LearnerStats, PROTOCOL_VERSION,
+    ReplayStatus, SampleRequest, Step, Topic, WeightsHeader, service_name,
 };
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::{publish_subscribe, request_response};

@@ -326,10 +326,13 @@ fn sigint_stops_every_role_cleanly_and_keeps_a_checkpoint() {
 }
 
 #[test]
-fn a_failing_role_fails_the_run_and_is_named() {
+fn a_failing_role_past_its_restarts_fails_the_run_and_is_named() {
     let dir = scratch("fail");
     let runs = dir.join("runs");
-    let mut child = spawn_train(&long_smoke(&dir), &runs);
+    // No restarts for actors: the first death is final.
+    let text = std::fs::read_to_string(long_smoke(&dir)).unwrap()
+        + "  restart:\n    actor:\n      max_restarts: 0\n";
+    let mut child = spawn_train(&write(&dir, "long.yaml", &text), &runs);
     let run_dir = wait_for_training(&runs, &mut child);
     let needle = format!("role actor --id 1 --run-dir {}", run_dir.display());
     let pids = pids_with(&needle);
@@ -409,5 +412,164 @@ fn a_killed_recorder_leaves_a_readable_recording_and_training_goes_on() {
             .is_some_and(|s| s.contains("signal 9")),
         "{summary}"
     );
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
+/// Kills the one process whose command line has `role --run-dir <run_dir>` with `signal`.
+fn signal_role(run_dir: &Path, role: &str, signal: i32) {
+    let needle = format!("role {role} --run-dir {}", run_dir.display());
+    let pids = pids_with(&needle);
+    assert_eq!(pids.len(), 1, "{needle}: {pids:?}");
+    // SAFETY: signalling a process this test started (through armrl).
+    unsafe {
+        libc::kill(pids[0] as i32, signal);
+    }
+}
+
+/// Column `name` of a CSV file, as numbers.
+fn csv_column(path: &Path, name: &str) -> Vec<f64> {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let k = header.iter().position(|h| *h == name).unwrap();
+    lines
+        .map(|l| l.split(',').nth(k).unwrap().parse().unwrap())
+        .collect()
+}
+
+#[test]
+fn a_run_survives_an_actor_the_learner_and_the_recorder_killed_in_turn() {
+    let dir = scratch("kill-each");
+    let runs = dir.join("runs");
+    let text = std::fs::read_to_string(smoke())
+        .unwrap()
+        .replace("experiment: smoke", "experiment: long")
+        .replace("total_env_steps: 3000", "total_env_steps: 60000")
+        + "  restart:\n    actor:\n      backoff_s: 0.2\n    learner:\n      backoff_s: 0.2\n    recorder:\n      backoff_s: 0.2\n";
+    let mut child = spawn_train(&write(&dir, "long.yaml", &text), &runs);
+    let run_dir = wait_for_training(&runs, &mut child);
+    let has_checkpoint = || {
+        std::fs::read_dir(run_dir.join("checkpoints"))
+            .unwrap()
+            .any(|e| {
+                e.unwrap()
+                    .path()
+                    .extension()
+                    .is_some_and(|x| x == "safetensors")
+            })
+    };
+    for role in ["actor --id 1", "learner", "recorder"] {
+        let t0 = Instant::now();
+        while role == "learner" && !has_checkpoint() {
+            assert!(t0.elapsed() < Duration::from_secs(60), "no checkpoint");
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        signal_role(&run_dir, role, libc::SIGKILL);
+        // Past the restart's backoff, with the new process at work.
+        std::thread::sleep(Duration::from_millis(1500));
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "the run ended after {role} was killed"
+        );
+    }
+    let status = wait_exit(&mut child, Duration::from_secs(180));
+    let mut err = String::new();
+    std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
+    assert_eq!(status.code(), Some(0), "{err}");
+    for role in ["actor-1", "learner", "recorder"] {
+        assert!(
+            err.contains(&format!(
+                "armrl: {role} died (signal 9); restarting it in 0.2 s"
+            )),
+            "{err}"
+        );
+    }
+    let summary = read_json(&run_dir.join("summary.json"));
+    assert_eq!(summary["status"], "completed", "{summary}");
+    assert_eq!(summary["restarts"]["actors"], 1, "{summary}");
+    assert_eq!(summary["restarts"]["learner"], 1, "{summary}");
+    assert_eq!(summary["restarts"]["recorder"], 1, "{summary}");
+    assert_eq!(summary["deaths"].as_array().unwrap().len(), 3, "{summary}");
+    // The whole budget was taken, and replay holds exactly what each actor id sent: the
+    // restarted actor's count goes on from what replay had taken of its predecessor's.
+    assert_eq!(u(&summary, "env_steps"), 60000, "{summary}");
+    for (i, a) in summary["actors"].as_array().unwrap().iter().enumerate() {
+        assert_eq!(
+            summary["replay"]["inserts_per_actor"][i].as_u64(),
+            Some(u(a, "steps_sent")),
+            "{summary}"
+        );
+        assert_eq!(u(a, "steps_acknowledged"), u(a, "steps_sent"), "{a}");
+    }
+    // No episode id of an actor twice, and weights versions never went backwards, even
+    // across the learner's restart from an older checkpoint.
+    let episodes = run_dir.join("episodes.csv");
+    let mut seen = std::collections::HashSet::new();
+    for (a, e) in csv_column(&episodes, "actor_id")
+        .into_iter()
+        .zip(csv_column(&episodes, "episode_id"))
+    {
+        assert!(
+            seen.insert((a as u64, e as u64)),
+            "episode {e} of actor {a} twice"
+        );
+    }
+    let versions = csv_column(&run_dir.join("learner.csv"), "weights_version");
+    assert!(versions.windows(2).all(|w| w[0] <= w[1]), "{versions:?}");
+    let log = std::fs::read_to_string(run_dir.join("logs/learner.log")).unwrap();
+    assert!(log.contains("resuming from"), "{log}");
+    // The recording goes on in a second segment; both read back.
+    assert_eq!(
+        summary["recording"].as_array().unwrap().len(),
+        2,
+        "{summary}"
+    );
+    let second = armrl_tests::read_mcap(&run_dir.join("run-1.mcap"));
+    assert!(
+        second.complete && second.count("/episode") > 0,
+        "{:?}",
+        second.counts
+    );
+    assert!(pids_with(&run_dir.display().to_string()).is_empty());
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
+#[test]
+fn a_hung_actor_is_killed_and_restarted() {
+    let dir = scratch("hang");
+    let runs = dir.join("runs");
+    let text = std::fs::read_to_string(long_smoke(&dir)).unwrap()
+        + "  heartbeat_timeout_s: 1.5\n  restart:\n    actor:\n      backoff_s: 0.2\n";
+    let mut child = spawn_train(&write(&dir, "long.yaml", &text), &runs);
+    let run_dir = wait_for_training(&runs, &mut child);
+    // A stopped process sends no heartbeats: it looks hung.
+    signal_role(&run_dir, "actor --id 0", libc::SIGSTOP);
+    let t0 = Instant::now();
+    loop {
+        let log = std::fs::read_to_string(run_dir.join("logs/actor-0.log")).unwrap();
+        if log.contains("restart 1 of actor-0") {
+            break;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "not restarted: {log}"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    std::thread::sleep(Duration::from_millis(500));
+    // SAFETY: signalling our own child.
+    unsafe {
+        libc::kill(child.id() as i32, libc::SIGINT);
+    }
+    let status = wait_exit(&mut child, Duration::from_secs(30));
+    let mut err = String::new();
+    std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
+    assert_eq!(status.code(), Some(130), "{err}");
+    assert!(
+        err.contains("actor-0 died (hung: no heartbeat for"),
+        "{err}"
+    );
+    let summary = read_json(&run_dir.join("summary.json"));
+    assert_eq!(summary["restarts"]["actors"], 1, "{summary}");
     std::fs::remove_dir_all(dir).unwrap();
 }

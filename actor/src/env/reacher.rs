@@ -837,7 +837,11 @@ mod tests {
         let t = env.target_position();
         let target = s.frames.iter().find(|f| f.name == "target").unwrap();
         assert_eq!(target.position, [t.x, t.y, t.z]);
-        assert!(s.shapes.iter().any(|s| s.id == "target" && s.frame == "target"));
+        assert!(
+            s.shapes
+                .iter()
+                .any(|s| s.id == "target" && s.frame == "target")
+        );
         let x = env.ee_position();
         let ee = s.frames.iter().find(|f| f.name == "end_effector").unwrap();
         assert_eq!(ee.position, [x.x, x.y, x.z]);
