@@ -17,6 +17,7 @@ use armrl_proto::{
     role_kind, step_flags,
 };
 use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::port::{BackpressureAction, BackpressureInfo};
 use iceoryx2::prelude::{AllocationStrategy, BackpressureStrategy};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -233,11 +234,12 @@ pub struct ActorSummary {
     /// Actor id.
     pub actor_id: u32,
     /// Steps published (first steps of episodes included), counting those of predecessors
-    /// (earlier processes of this actor id) that replay took.
+    /// (earlier processes of this actor id) that replay accounted for: the actor id's step
+    /// counter.
     pub steps_sent: u64,
     /// Env steps taken (actions applied).
     pub env_steps: u64,
-    /// Steps replay acknowledged.
+    /// Steps replay accounted for at the end (stored, refused or lost; its counter).
     pub steps_acknowledged: u64,
     /// Steps replay could not take (realtime mode only).
     pub steps_dropped: u64,
@@ -312,6 +314,36 @@ impl FrameStack {
     /// The stack, oldest frame first.
     pub fn as_slice(&self) -> &[u8] {
         &self.bytes
+    }
+}
+
+/// Which of an actor's steps replay has accounted for, across replay restarts.
+///
+/// Replay's status says, per actor id, the step counter it expects next. A restarted replay
+/// (a new epoch) starts from its snapshot and never sees the steps sent to the process that
+/// died: they are lost, and will never be acknowledged. So, once an actor sees a new epoch,
+/// every step it sent before counts as settled (lost, or on its way to the new process).
+#[derive(Debug, Clone, Copy)]
+struct Acks {
+    epoch: u64,
+    base: u64,
+}
+
+impl Acks {
+    fn new(status: &ReplayStatus) -> Self {
+        Self {
+            epoch: status.epoch,
+            base: 0,
+        }
+    }
+
+    /// Steps of `actor_id` settled by `status`, with `steps_sent` sent so far.
+    fn settled(&mut self, status: &ReplayStatus, actor_id: u32, steps_sent: u64) -> u64 {
+        if status.epoch != self.epoch {
+            self.epoch = status.epoch;
+            self.base = steps_sent;
+        }
+        status.next_seq_per_actor[actor_id as usize].max(self.base)
     }
 }
 
@@ -402,9 +434,19 @@ pub fn run(
         Mode::Realtime => BackpressureStrategy::DiscardData,
     };
     let frame_bytes = spec.frame.bytes();
+    // A replay that takes nothing for this long is gone (it died and is being restarted):
+    // the step is discarded (replay counts it lost) rather than the actor blocked for good.
+    let give_up = Duration::from_secs(5);
     let steps_pub = steps_svc
         .publisher_builder()
         .backpressure_strategy(backpressure)
+        .set_backpressure_handler(move |info: &BackpressureInfo| {
+            if info.elapsed_time > give_up {
+                BackpressureAction::DiscardData
+            } else {
+                BackpressureAction::FollowBackpressureyStrategy
+            }
+        })
         .initial_max_slice_len(frame_bytes.max(1))
         .create()
         .map_err(|e| IpcError::port("publisher", "steps", e))?;
@@ -486,9 +528,10 @@ pub fn run(
     let mut summary = ActorSummary {
         actor_id,
         env_steps: incarnation.env_steps_done,
-        steps_sent: status.inserts_per_actor[actor_id as usize],
+        steps_sent: status.next_seq_per_actor[actor_id as usize],
         ..Default::default()
     };
+    let mut acks = Acks::new(&status);
     let mut weights_version = 0u64;
     let (mut mean, mut log_std) = (vec![0.0; spec.action_dim], vec![0.0; spec.action_dim]);
     let mut action = vec![0.0f32; spec.action_dim];
@@ -506,7 +549,10 @@ pub fn run(
             let mut sample = steps_pub
                 .loan_slice_uninit(frame.len())
                 .map_err(|e| port("loan step")(&e))?;
-            *sample.user_header_mut() = *step;
+            *sample.user_header_mut() = Step {
+                seq: summary.steps_sent as u32,
+                ..*step
+            };
             let n = sample
                 .write_from_slice(frame)
                 .send()
@@ -587,6 +633,7 @@ pub fn run(
             // had not yet counted when it published.
             let refresh = |status: &mut ReplayStatus,
                            credit: &mut i64,
+                           acks: &mut Acks,
                            steps_sent: u64|
              -> Result<(), ActorError> {
                 while let Some(s) = status_sub
@@ -595,18 +642,18 @@ pub fn run(
                 {
                     *status = *s;
                     let unacked =
-                        steps_sent.saturating_sub(status.inserts_per_actor[actor_id as usize]);
+                        steps_sent.saturating_sub(acks.settled(status, actor_id, steps_sent));
                     *credit = status.insert_credit - unacked as i64;
                 }
                 Ok(())
             };
-            refresh(&mut status, &mut credit, summary.steps_sent)?;
+            refresh(&mut status, &mut credit, &mut acks, summary.steps_sent)?;
             if config.mode == Mode::Simulation && credit <= 0 {
                 let wait = Instant::now();
                 while credit <= 0 && !shutdown.load(Ordering::Relaxed) {
                     heart.beat();
                     std::thread::sleep(Duration::from_micros(200));
-                    refresh(&mut status, &mut credit, summary.steps_sent)?;
+                    refresh(&mut status, &mut credit, &mut acks, summary.steps_sent)?;
                 }
                 summary.rate_limited_s += wait.elapsed().as_secs_f64();
                 continue;
@@ -709,7 +756,8 @@ pub fn run(
         summary.mean_return = returns_sum / summary.episodes as f64;
     }
 
-    // Nothing lost: wait until replay has taken every step sent (or said it dropped them).
+    // Nothing lost: wait until replay has accounted for every step sent (or the actor
+    // knows it dropped them).
     let t0 = Instant::now();
     let expected = summary.steps_sent - summary.steps_dropped;
     loop {
@@ -720,8 +768,8 @@ pub fn run(
         {
             status = *s;
         }
-        summary.steps_acknowledged = status.inserts_per_actor[actor_id as usize];
-        if summary.steps_acknowledged >= expected {
+        summary.steps_acknowledged = status.next_seq_per_actor[actor_id as usize];
+        if acks.settled(&status, actor_id, summary.steps_sent) >= expected {
             break;
         }
         if t0.elapsed() > timeout {
@@ -742,6 +790,23 @@ pub fn run(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn after_a_replay_restart_steps_sent_before_it_count_as_settled() {
+        let mut status = ReplayStatus::zeroed();
+        status.epoch = 7;
+        let mut acks = Acks::new(&status);
+        status.next_seq_per_actor[2] = 40;
+        assert_eq!(acks.settled(&status, 2, 50), 40);
+        // A new replay process, restored from a snapshot that had 30 of this actor's steps:
+        // the 20 sent since are lost or on their way, never waited for.
+        status.epoch = 8;
+        status.next_seq_per_actor[2] = 30;
+        assert_eq!(acks.settled(&status, 2, 50), 50);
+        // Later steps are acknowledged by the new process as usual.
+        status.next_seq_per_actor[2] = 58;
+        assert_eq!(acks.settled(&status, 2, 60), 58);
+    }
 
     #[test]
     fn the_frame_stack_repeats_the_first_frame_then_slides_oldest_first() {

@@ -53,6 +53,9 @@ pub struct RestartConfig {
     /// The learner: restarted from its newest checkpoint, weights versions going on from
     /// the newest published (default: `max_restarts: 3`).
     pub learner: RestartPolicy,
+    /// Replay: restarted from its newest snapshot (`replay.snapshot_every_s`); the steps
+    /// inserted since are lost and counted (default: `max_restarts: 3`).
+    pub replay: RestartPolicy,
     /// The recorder: restarted into a new segment, `run-<k>.mcap` (default:
     /// `max_restarts: 3`; a recorder that dies past its limit ends the recording, not the
     /// run).
@@ -64,6 +67,7 @@ impl Default for RestartConfig {
         Self {
             actor: RestartPolicy::new(3),
             learner: RestartPolicy::new(3),
+            replay: RestartPolicy::new(3),
             recorder: RestartPolicy::new(3),
         }
     }
@@ -270,6 +274,7 @@ impl Experiment {
         for (role, p) in [
             ("actor", &r.actor),
             ("learner", &r.learner),
+            ("replay", &r.replay),
             ("recorder", &r.recorder),
         ] {
             for (key, v) in [

@@ -277,6 +277,12 @@ enum RoleCmd {
         /// Run directory created by `armrl train`.
         #[arg(long)]
         run_dir: PathBuf,
+        /// Start from the run's replay snapshot (replay/snapshot.bin), if there is one.
+        #[arg(long)]
+        restore: bool,
+        /// How many times this role was started before in this run.
+        #[arg(long, default_value_t = 0)]
+        incarnation: u32,
     },
     /// The SAC learner.
     Learner {
@@ -469,9 +475,14 @@ fn main() -> ExitCode {
         Cmd::Role { role } => {
             let shutdown = signals::install();
             let (name, r) = match role {
-                RoleCmd::Replay { run_dir } => {
-                    ("replay", roles::replay(&rundir::RunDir(run_dir), shutdown))
-                }
+                RoleCmd::Replay {
+                    run_dir,
+                    restore,
+                    incarnation,
+                } => (
+                    "replay",
+                    roles::replay(&rundir::RunDir(run_dir), restore, incarnation, shutdown),
+                ),
                 RoleCmd::Learner {
                     run_dir,
                     resume_from,

@@ -15,12 +15,23 @@ fn threads(n: usize) -> Result<()> {
         .context("cannot size the thread pool")
 }
 
-/// Runs the replay service of the run in `run_dir`.
-pub fn replay(run_dir: &RunDir, shutdown: &AtomicBool) -> Result<()> {
+/// Runs the replay service of the run in `run_dir`; with `restore`, from its newest
+/// snapshot (a restart, start `incarnation` of the role, or a resumed run).
+pub fn replay(
+    run_dir: &RunDir,
+    restore: bool,
+    incarnation: u32,
+    shutdown: &AtomicBool,
+) -> Result<()> {
     threads(1)?;
     let (exp, info) = run_dir.read()?;
     let ctx = context(&exp, &info);
-    let summary = armrl_replay::run(&exp.replay, &ctx, exp.seed ^ 0x5eed_0001, shutdown)?;
+    let persist = armrl_replay::Persist {
+        snapshot: Some(run_dir.replay_snapshot()),
+        restore,
+    };
+    let seed = exp.seed ^ 0x5eed_0001 ^ (u64::from(incarnation) << 40);
+    let summary = armrl_replay::run(&exp.replay, &ctx, seed, &persist, shutdown)?;
     write_json(&run_dir.role_summary("replay"), &summary)
 }
 

@@ -55,6 +55,10 @@ impl RunDir {
             self.0.join(format!("run-{k}.mcap"))
         }
     }
+    /// Replay's snapshot.
+    pub fn replay_snapshot(&self) -> PathBuf {
+        self.0.join("replay").join("snapshot.bin")
+    }
     /// The run's summary.
     pub fn summary(&self) -> PathBuf {
         self.0.join("summary.json")

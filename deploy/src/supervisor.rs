@@ -670,11 +670,25 @@ pub fn train(args: &TrainArgs) -> Result<TrainOutcome> {
                 respawn(&run_dir, l, &extra, "it died")?;
             }
         }
-        if let Some(st) = replay.poll() {
-            failure = Some(format!(
-                "replay exited while the run was going ({})",
-                replay.cause(st)
-            ));
+        if let Some(st) = replay.newly_dead()
+            && let Some(f) = deaths.on_death(&mut replay, st, &policy.replay)
+        {
+            failure = Some(f);
+        }
+        if replay.restart_due() {
+            let extra = [
+                "--restore".to_string(),
+                "--incarnation".into(),
+                (replay.incarnation + 1).to_string(),
+            ];
+            respawn(&run_dir, &mut replay, &extra, "it died; from its snapshot")?;
+        }
+        // Replay ending well while the run goes on is a failure too.
+        if replay.restart_at.is_none()
+            && let Some(st) = replay.poll()
+            && st.success()
+        {
+            failure = Some("replay exited while the run was going (exit code 0)".into());
         }
         if let Some(r) = recorder.as_mut()
             && recorder_failure.is_none()
@@ -845,6 +859,7 @@ pub fn train(args: &TrainArgs) -> Result<TrainOutcome> {
         "restarts": {
             "actors": deaths.restarts("actor-"),
             "learner": deaths.restarts("learner"),
+            "replay": deaths.restarts("replay"),
             "recorder": deaths.restarts("recorder"),
         },
         "deaths": deaths.events,

@@ -379,7 +379,7 @@ mod tests {
     /// The same layout under the previous protocol's name, as an old binary would send it.
     #[repr(C)]
     #[derive(Debug, Clone, Copy, ZeroCopySend)]
-    #[type_name("armrl.v1.Step")]
+    #[type_name("armrl.v2.Step")]
     struct OldStep {
         payload: [u8; 264],
     }
@@ -407,7 +407,7 @@ mod tests {
         );
         let msg = err.to_string();
         assert!(
-            msg.contains("protocol v2") && msg.contains("armrl.v1.Step"),
+            msg.contains("protocol v3") && msg.contains("armrl.v2.Step"),
             "{msg}"
         );
     }

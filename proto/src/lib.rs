@@ -14,7 +14,7 @@ use iceoryx2::prelude::ZeroCopySend;
 pub mod ipc;
 
 /// Version of the message layouts below. Bump it with any layout change.
-pub const PROTOCOL_VERSION: u32 = 2;
+pub const PROTOCOL_VERSION: u32 = 3;
 
 /// Largest observation vector a [`Step`] can carry.
 pub const MAX_OBS_DIM: usize = 48;
@@ -158,7 +158,7 @@ pub mod step_flags {
 /// observation travels and is stored once.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("armrl.v2.Step")]
+#[type_name("armrl.v3.Step")]
 pub struct Step {
     /// Episode counter of this actor, from 0.
     pub episode_id: u64,
@@ -178,8 +178,9 @@ pub struct Step {
     pub obs_dim: u16,
     /// Valid length of [`Self::action`].
     pub action_dim: u16,
-    /// Keeps the arrays 8-byte aligned; always 0.
-    pub reserved: u32,
+    /// The actor id's step counter (0, 1, 2, … over all its processes, mod 2³²): replay
+    /// counts a gap as steps lost and a repeat as a duplicate, refused.
+    pub seq: u32,
     /// The action that led to this step, in [-1, 1].
     pub action: [f32; MAX_ACTION_DIM],
     /// The observation after the action.
@@ -200,7 +201,7 @@ impl Step {
             discount: 0.0,
             obs_dim: 0,
             action_dim: 0,
-            reserved: 0,
+            seq: 0,
             action: [0.0; MAX_ACTION_DIM],
             observation: [0.0; MAX_OBS_DIM],
         }
@@ -236,7 +237,7 @@ impl Default for Step {
 /// The learner's request for one batch of transitions.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("armrl.v2.SampleRequest")]
+#[type_name("armrl.v3.SampleRequest")]
 pub struct SampleRequest {
     /// Sequence number chosen by the learner; echoed in the [`BatchHeader`].
     pub seq: u64,
@@ -251,7 +252,7 @@ const _: () = assert!(size_of::<SampleRequest>() == 16);
 /// [`BatchLayout`].
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
-#[type_name("armrl.v2.BatchHeader")]
+#[type_name("armrl.v3.BatchHeader")]
 pub struct BatchHeader {
     /// The request's [`SampleRequest::seq`].
     pub seq: u64,
@@ -370,7 +371,7 @@ pub fn as_bytes(values: &[f32]) -> &[u8] {
 /// Header of a weights message; the payload is the policy's parameters as flat `[f32]`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
-#[type_name("armrl.v2.WeightsHeader")]
+#[type_name("armrl.v3.WeightsHeader")]
 pub struct WeightsHeader {
     /// Monotonic version, from 1; an actor that has none acts with version 0.
     pub version: u64,
@@ -389,7 +390,7 @@ const _: () = assert!(size_of::<WeightsHeader>() == 32);
 /// Statistics of one finished episode.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("armrl.v2.EpisodeStats")]
+#[type_name("armrl.v3.EpisodeStats")]
 pub struct EpisodeStats {
     /// The actor's episode counter.
     pub episode_id: u64,
@@ -425,7 +426,7 @@ const _: () = assert!(size_of::<EpisodeStats>() == 56);
 /// rgb8 (none when both are 0).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
-#[type_name("armrl.v2.FrameHeader")]
+#[type_name("armrl.v3.FrameHeader")]
 pub struct FrameHeader {
     /// Episode of the actor.
     pub episode_id: u64,
@@ -469,7 +470,7 @@ pub mod role_kind {
 /// heartbeats stop is hung, and the supervisor treats it as dead.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
-#[type_name("armrl.v2.Heartbeat")]
+#[type_name("armrl.v3.Heartbeat")]
 pub struct Heartbeat {
     /// Beats sent by this process.
     pub seq: u64,
@@ -487,7 +488,7 @@ const _: () = assert!(size_of::<Heartbeat>() == 24);
 /// Learner progress, published every few updates.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("armrl.v2.LearnerStats")]
+#[type_name("armrl.v3.LearnerStats")]
 pub struct LearnerStats {
     /// SAC updates done.
     pub updates: u64,
@@ -517,7 +518,7 @@ const _: () = assert!(size_of::<LearnerStats>() == 56);
 /// Replay's state as the actors and the supervisor need it; history 1, newest wins.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("armrl.v2.ReplayStatus")]
+#[type_name("armrl.v3.ReplayStatus")]
 pub struct ReplayStatus {
     /// Steps currently stored.
     pub size: u64,
@@ -530,11 +531,20 @@ pub struct ReplayStatus {
     /// How many more inserts the rate limiter allows right now (may be ≤ 0: actors in
     /// simulation mode wait while it is).
     pub insert_credit: i64,
-    /// Steps received from each actor id, stored or refused: an actor's acknowledgement
-    /// (refusals are counted in `rejected_total`).
+    /// Steps received from each actor id, stored or refused (refusals are counted in
+    /// `rejected_total`).
     pub inserts_per_actor: [u64; MAX_ACTORS],
+    /// The [`Step::seq`] replay expects next from each actor id: every step before it is
+    /// accounted for (stored, refused, or lost). An actor's acknowledgement.
+    pub next_seq_per_actor: [u64; MAX_ACTORS],
+    /// Steps lost: gaps in an actor's [`Step::seq`] (steps sent to a replay process that
+    /// died after its last snapshot, or dropped by a realtime actor).
+    pub lost_total: u64,
+    /// Changes whenever a replay process starts (a restart): actors then know that steps
+    /// they sent before are either accounted for or lost.
+    pub epoch: u64,
 }
-const _: () = assert!(size_of::<ReplayStatus>() == 40 + 8 * MAX_ACTORS);
+const _: () = assert!(size_of::<ReplayStatus>() == 56 + 16 * MAX_ACTORS);
 
 impl ReplayStatus {
     /// A zeroed status.
@@ -546,6 +556,9 @@ impl ReplayStatus {
             rejected_total: 0,
             insert_credit: 0,
             inserts_per_actor: [0; MAX_ACTORS],
+            next_seq_per_actor: [0; MAX_ACTORS],
+            lost_total: 0,
+            epoch: 0,
         }
     }
 }

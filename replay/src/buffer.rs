@@ -308,6 +308,117 @@ impl StepRing {
         self.item_pos[slot] = NONE;
     }
 
+    /// Writes the whole ring (steps, frames and the transition index) to `w`, as
+    /// [`Self::read_from`] reads it back.
+    pub fn write_to(&self, w: &mut impl std::io::Write) -> std::io::Result<()> {
+        use crate::snapshot::{put_f32s, put_u32s, put_u64};
+        for v in [
+            self.capacity,
+            self.obs_dim,
+            self.action_dim,
+            self.frame_bytes,
+            self.head,
+            self.len,
+            self.items.len(),
+        ] {
+            put_u64(w, v as u64)?;
+        }
+        w.write_all(&self.frames)?;
+        for v in [&self.obs, &self.action, &self.reward, &self.discount] {
+            put_f32s(w, v)?;
+        }
+        for v in [
+            &self.prev,
+            &self.next,
+            &self.item_pos,
+            &self.items,
+            &self.open_tail,
+        ] {
+            put_u32s(w, v)?;
+        }
+        for &(episode, t) in &self.open_tail_key {
+            put_u64(w, episode)?;
+            put_u32s(w, &[t])?;
+        }
+        Ok(())
+    }
+
+    /// Reads a ring written by [`Self::write_to`], refusing one of another shape than
+    /// (`capacity`, `obs_dim`, `action_dim`, `frame_bytes`) or whose index is not
+    /// consistent.
+    pub fn read_from(
+        r: &mut impl std::io::Read,
+        capacity: usize,
+        obs_dim: usize,
+        action_dim: usize,
+        frame_bytes: usize,
+    ) -> Result<Self, String> {
+        use crate::snapshot::{get_f32s, get_u32s, get_u64};
+        let io = |e: std::io::Error| format!("truncated or unreadable ({e})");
+        let mut head = [0usize; 7];
+        for h in head.iter_mut() {
+            *h = get_u64(r).map_err(io)? as usize;
+        }
+        let [cap, o, a, f, head, len, n_items] = head;
+        if (cap, o, a, f) != (capacity, obs_dim, action_dim, frame_bytes) {
+            return Err(format!(
+                "it holds a ring of {cap} steps of obs {o} / action {a} / frame {f} bytes, the run has {capacity} / {obs_dim} / {action_dim} / {frame_bytes}"
+            ));
+        }
+        if head >= cap || len > cap || n_items > len {
+            return Err(format!(
+                "inconsistent ring (head {head}, {len} steps, {n_items} transitions)"
+            ));
+        }
+        let mut ring = Self::with_frames(capacity, obs_dim, action_dim, frame_bytes);
+        r.read_exact(&mut ring.frames).map_err(io)?;
+        for v in [
+            &mut ring.obs,
+            &mut ring.action,
+            &mut ring.reward,
+            &mut ring.discount,
+        ] {
+            get_f32s(r, v).map_err(io)?;
+        }
+        ring.items = vec![0; n_items];
+        for v in [
+            &mut ring.prev,
+            &mut ring.next,
+            &mut ring.item_pos,
+            &mut ring.items,
+            &mut ring.open_tail,
+        ] {
+            get_u32s(r, v).map_err(io)?;
+        }
+        for key in ring.open_tail_key.iter_mut() {
+            let episode = get_u64(r).map_err(io)?;
+            let mut t = [0u32];
+            get_u32s(r, &mut t).map_err(io)?;
+            *key = (episode, t[0]);
+        }
+        ring.head = head;
+        ring.len = len;
+        // Every link points at a slot or nowhere, and the index agrees with itself.
+        let slot_ok = |v: u32| v == NONE || (v as usize) < cap;
+        let links_ok = ring
+            .prev
+            .iter()
+            .chain(&ring.next)
+            .chain(&ring.open_tail)
+            .all(|&v| slot_ok(v));
+        let index_ok =
+            ring.items.iter().enumerate().all(|(k, &slot)| {
+                (slot as usize) < cap && ring.item_pos[slot as usize] as usize == k
+            }) && ring
+                .item_pos
+                .iter()
+                .all(|&p| p == NONE || (p as usize) < n_items);
+        if !(links_ok && index_ok) {
+            return Err("inconsistent transition index".into());
+        }
+        Ok(ring)
+    }
+
     /// The slot that ends the `k`-th valid transition, `k < num_transitions()`.
     pub fn transition_end(&self, k: usize) -> usize {
         self.items[k] as usize

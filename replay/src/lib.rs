@@ -9,8 +9,9 @@ pub mod buffer;
 pub mod rate_limiter;
 pub mod sampler;
 mod service;
+pub mod snapshot;
 
-pub use service::{ReplayError, ReplaySummary, run};
+pub use service::{Persist, ReplayError, ReplaySummary, run};
 
 use serde::{Deserialize, Serialize};
 
@@ -37,6 +38,11 @@ pub struct Config {
     /// Camera frames stacked per observation in a sampled batch, gathered from each
     /// step's predecessors in its episode (default: `1`; visual tasks only).
     pub frame_stack: usize,
+    /// Seconds between snapshots of the buffer to `replay/snapshot.bin` in the run
+    /// directory; a restarted replay goes on from the newest, and one is also written when
+    /// the run stops, for `armrl train --resume` (default: `60.0`; `0`: only at the stop).
+    /// Actors wait while one is written (the time is in `roles/replay.json`).
+    pub snapshot_every_s: f64,
 }
 
 impl Default for Config {
@@ -49,6 +55,7 @@ impl Default for Config {
             step_buffer: 1024,
             idle_sleep_us: 200,
             frame_stack: 1,
+            snapshot_every_s: 60.0,
         }
     }
 }

@@ -42,6 +42,15 @@ impl SampleToInsertRatio {
         }
     }
 
+    /// A limiter that goes on from `inserts` and `samples` (a restored replay).
+    pub fn resume(params: RateLimiterParams, inserts: u64, samples: u64) -> Self {
+        Self {
+            params,
+            inserts,
+            samples,
+        }
+    }
+
     /// The parameters.
     pub fn params(&self) -> &RateLimiterParams {
         &self.params

@@ -10,12 +10,14 @@ use crate::Config;
 use crate::buffer::{InsertError, StepRing};
 use crate::rate_limiter::SampleToInsertRatio;
 use crate::sampler::UniformSampler;
+use crate::snapshot;
 use armrl_proto::ipc::{self, IpcError};
 use armrl_proto::{BatchHeader, BatchLayout, MAX_ACTORS, ReplayStatus, RunContext, role_kind};
 use iceoryx2::active_request::ActiveRequest;
 use iceoryx2::port::update_connections::UpdateConnections;
 use serde::Serialize;
 use std::collections::VecDeque;
+use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
@@ -25,6 +27,9 @@ pub enum ReplayError {
     /// Shared-memory setup failed.
     #[error(transparent)]
     Ipc(#[from] IpcError),
+    /// A snapshot could not be written or read.
+    #[error("{0}")]
+    Snapshot(String),
     /// A port operation failed while running.
     #[error("replay: {what} failed: {reason}")]
     Port {
@@ -63,16 +68,72 @@ pub struct ReplaySummary {
     pub requests_abandoned: u64,
     /// Valid transitions in the ring at the end.
     pub transitions: u64,
+    /// Steps lost: gaps in the actors' step counters (sent to a replay process that died
+    /// after its last snapshot, or dropped by realtime actors), over the run.
+    pub lost_total: u64,
+    /// Steps refused as repeats of a step already accounted for, over the run.
+    pub duplicates_total: u64,
+    /// The snapshot this process started from.
+    pub restored_from: Option<PathBuf>,
+    /// Snapshots written by this process.
+    pub snapshots: u64,
+    /// Seconds the last snapshot took (the actors wait meanwhile).
+    pub snapshot_s: f64,
+}
+
+/// Where replay keeps its snapshots.
+#[derive(Debug, Clone, Default)]
+pub struct Persist {
+    /// The snapshot file (`None`: no snapshots).
+    pub snapshot: Option<PathBuf>,
+    /// Start from the snapshot there, if there is one (a restart or a resumed run).
+    pub restore: bool,
+}
+
+/// Accounts for each actor id's steps by their counter: a gap is lost steps, a repeat a
+/// duplicate.
+fn account(counts: &mut snapshot::Counts, actor: usize, seq: u32) -> bool {
+    let expected = counts.next_seq[actor];
+    let ahead = seq.wrapping_sub(expected as u32) as i32;
+    if ahead < 0 {
+        counts.duplicates += 1;
+        return false;
+    }
+    counts.lost += ahead as u64;
+    counts.next_seq[actor] = expected + ahead as u64 + 1;
+    true
 }
 
 type PendingRequest = ActiveRequest<ipc::Ipc, armrl_proto::SampleRequest, (), [f32], BatchHeader>;
 
-/// Runs the replay service until `shutdown` is set, then drains what the actors already sent
-/// and returns the counts.
+/// Writes a snapshot of the ring and the counts, if `persist` names a file.
+fn write_snapshot(
+    persist: &Persist,
+    ring: &StepRing,
+    counts: &mut snapshot::Counts,
+    limiter: &SampleToInsertRatio,
+    summary: &mut ReplaySummary,
+) -> Result<(), ReplayError> {
+    if let Some(path) = &persist.snapshot {
+        let t0 = Instant::now();
+        counts.inserts = limiter.inserts();
+        counts.samples = limiter.samples();
+        counts.rejected = summary.rejected_total;
+        snapshot::write(path, ring, counts).map_err(ReplayError::Snapshot)?;
+        summary.snapshots += 1;
+        summary.snapshot_s = t0.elapsed().as_secs_f64();
+    }
+    Ok(())
+}
+
+/// Runs the replay service until `shutdown` is set, then drains what the actors already sent,
+/// writes a last snapshot, and returns the counts. With `persist.restore` it starts from the
+/// snapshot.
 pub fn run(
     config: &Config,
     ctx: &RunContext,
     seed: u64,
+    persist: &Persist,
     shutdown: &AtomicBool,
 ) -> Result<ReplaySummary, ReplayError> {
     let node = ipc::node(&format!("armrl-replay-{}", ctx.run_id))?;
@@ -101,16 +162,52 @@ pub fn run(
         .create()
         .map_err(|e| IpcError::port("server", "sample", e))?;
 
-    let mut ring = StepRing::with_frames(
-        config.capacity,
-        ctx.spec.obs_dim,
-        ctx.spec.action_dim,
-        ctx.spec.frame.bytes(),
-    );
-    let mut limiter = SampleToInsertRatio::new(config.rate_limiter());
-    let mut sampler = UniformSampler::new(seed);
     let mut summary = ReplaySummary::default();
-    let mut per_actor = [0u64; MAX_ACTORS];
+    let restore = persist
+        .snapshot
+        .as_ref()
+        .filter(|p| persist.restore && p.exists());
+    let (mut ring, mut counts) = match restore {
+        Some(path) => {
+            let (ring, counts) = snapshot::read(
+                path,
+                config.capacity,
+                ctx.spec.obs_dim,
+                ctx.spec.action_dim,
+                ctx.spec.frame.bytes(),
+            )
+            .map_err(ReplayError::Snapshot)?;
+            eprintln!(
+                "armrl replay: restored {} steps ({} inserted so far) from {}",
+                ring.len(),
+                counts.inserts,
+                path.display()
+            );
+            summary.restored_from = Some(path.clone());
+            (ring, counts)
+        }
+        None => (
+            StepRing::with_frames(
+                config.capacity,
+                ctx.spec.obs_dim,
+                ctx.spec.action_dim,
+                ctx.spec.frame.bytes(),
+            ),
+            snapshot::Counts::default(),
+        ),
+    };
+    let mut limiter =
+        SampleToInsertRatio::resume(config.rate_limiter(), counts.inserts, counts.samples);
+    let mut sampler = UniformSampler::new(seed);
+    summary.rejected_total = counts.rejected;
+    // A new value per process: actors learn from it that replay restarted.
+    let epoch = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(1, |d| d.as_nanos() as u64)
+        ^ u64::from(std::process::id());
+    let mut last_snapshot = Instant::now();
+    let snapshot_every =
+        (config.snapshot_every_s > 0.0).then(|| Duration::from_secs_f64(config.snapshot_every_s));
     let mut pending: VecDeque<PendingRequest> = VecDeque::new();
     let idle = Duration::from_micros(config.idle_sleep_us);
     let mut last_status = Instant::now();
@@ -132,10 +229,23 @@ pub fn run(
             };
             busy = true;
             let step = *sample.user_header();
+            let actor = step.actor_id as usize;
+            if actor < MAX_ACTORS && !account(&mut counts, actor, step.seq) {
+                // A repeat of a step already accounted for: refused, not stored twice.
+                summary.rejected_total += 1;
+                if summary.first_rejection.is_none() {
+                    summary.first_rejection = Some(format!(
+                        "step {} of actor {actor} (counter {}) arrived again",
+                        step.t, step.seq
+                    ));
+                }
+                status_dirty = true;
+                continue;
+            }
             match ring.insert_with_frame(&step, sample.payload()) {
                 Ok(()) => {
                     limiter.on_insert();
-                    per_actor[step.actor_id as usize] += 1;
+                    counts.per_actor[actor] += 1;
                 }
                 Err(e) => {
                     summary.rejected_total += 1;
@@ -145,7 +255,7 @@ pub fn run(
                     // A misshapen step from a valid actor id still counts as received, so the
                     // actor's wait for its acknowledgement ends.
                     if !matches!(e, InsertError::ActorId { .. }) {
-                        per_actor[step.actor_id as usize] += 1;
+                        counts.per_actor[actor] += 1;
                     }
                 }
             }
@@ -228,7 +338,10 @@ pub fn run(
             status.samples_total = limiter.samples();
             status.rejected_total = summary.rejected_total;
             status.insert_credit = limiter.insert_credit();
-            status.inserts_per_actor = per_actor;
+            status.inserts_per_actor = counts.per_actor;
+            status.next_seq_per_actor = counts.next_seq;
+            status.lost_total = counts.lost;
+            status.epoch = epoch;
             status_pub
                 .send_copy(status)
                 .map_err(|e| port_err("publish status", e))?;
@@ -237,6 +350,11 @@ pub fn run(
                 .map_err(|e| port_err("update connections", e))?;
             last_status = Instant::now();
             status_dirty = false;
+        }
+
+        if snapshot_every.is_some_and(|every| last_snapshot.elapsed() >= every) {
+            write_snapshot(persist, &ring, &mut counts, &limiter, &mut summary)?;
+            last_snapshot = Instant::now();
         }
 
         if shutdown.load(Ordering::Relaxed) {
@@ -253,11 +371,43 @@ pub fn run(
         }
     }
 
+    // The stop's snapshot: a resumed run goes on from here, nothing lost.
+    write_snapshot(persist, &ring, &mut counts, &limiter, &mut summary)?;
     summary.size = ring.len() as u64;
     summary.inserts_total = limiter.inserts();
     summary.samples_total = limiter.samples();
     summary.transitions = ring.num_transitions() as u64;
-    let used = per_actor.iter().rposition(|&n| n > 0).map_or(0, |i| i + 1);
-    summary.inserts_per_actor = per_actor[..used].to_vec();
+    summary.lost_total = counts.lost;
+    summary.duplicates_total = counts.duplicates;
+    let used = counts
+        .per_actor
+        .iter()
+        .rposition(|&n| n > 0)
+        .map_or(0, |i| i + 1);
+    summary.inserts_per_actor = counts.per_actor[..used].to_vec();
     Ok(summary)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn step_counters_account_for_gaps_as_lost_and_repeats_as_duplicates() {
+        let mut c = snapshot::Counts::default();
+        assert!(account(&mut c, 3, 0));
+        assert!(account(&mut c, 3, 1));
+        // Steps 2..5 never arrived (a replay that died after its snapshot had them).
+        assert!(account(&mut c, 3, 5));
+        assert_eq!((c.lost, c.next_seq[3]), (3, 6));
+        // A repeat is refused and changes nothing else.
+        assert!(!account(&mut c, 3, 4));
+        assert_eq!((c.duplicates, c.next_seq[3], c.lost), (1, 6, 3));
+        // Other actors are apart; the counter may wrap around.
+        c.next_seq[0] = u64::from(u32::MAX);
+        assert!(account(&mut c, 0, u32::MAX));
+        assert!(account(&mut c, 0, 0));
+        assert_eq!(c.next_seq[0], u64::from(u32::MAX) + 2);
+        assert_eq!(c.lost, 3);
+    }
 }

@@ -62,12 +62,15 @@ fn a_visual_reacher_run_trains_a_conv_encoder_the_actors_run_on_their_frames() {
         .max()
         .unwrap();
     let bytes = std::fs::read(&ckpt).unwrap();
-    let header = String::from_utf8_lossy(&bytes[8..8 + 4096.min(bytes.len() - 8)]);
+    // safetensors: an 8-byte length, then the JSON header naming every tensor.
+    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    let header = String::from_utf8_lossy(&bytes[8..8 + n]);
     for group in [
         "actor_encoder.",
         "critic_encoder.",
         "target_encoder.",
         "actor.mlp.",
+        "adam.critic.encoder.",
     ] {
         assert!(
             header.contains(group),

@@ -353,7 +353,7 @@ fn a_failing_role_past_its_restarts_fails_the_run_and_is_named() {
 }
 
 #[test]
-fn a_killed_recorder_leaves_a_readable_recording_and_training_goes_on() {
+fn a_killed_recorder_leaves_a_readable_recording_and_goes_on_in_a_new_segment() {
     let dir = scratch("recorder-kill");
     let runs = dir.join("runs");
     let text =
@@ -378,7 +378,7 @@ fn a_killed_recorder_leaves_a_readable_recording_and_training_goes_on() {
         "{:?}",
         killed.counts
     );
-    // Training goes on without it.
+    // Training goes on, and the restarted recorder writes a new segment.
     let updates = |d: &Path| {
         std::fs::read_to_string(d.join("learner.csv"))
             .unwrap()
@@ -387,7 +387,7 @@ fn a_killed_recorder_leaves_a_readable_recording_and_training_goes_on() {
     };
     let before = updates(&run_dir);
     let t0 = Instant::now();
-    while updates(&run_dir) <= before + 2 {
+    while updates(&run_dir) <= before + 2 || !run_dir.join("run-1.mcap").exists() {
         assert!(child.try_wait().unwrap().is_none(), "the run ended");
         assert!(t0.elapsed() < Duration::from_secs(60), "no progress");
         std::thread::sleep(Duration::from_millis(100));
@@ -401,17 +401,16 @@ fn a_killed_recorder_leaves_a_readable_recording_and_training_goes_on() {
     std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
     assert_eq!(status.code(), Some(130), "{err}");
     assert!(
-        err.contains("warning: recorder exited while the run was going (signal 9)"),
+        err.contains("armrl: recorder died (signal 9); restarting it"),
         "{err}"
     );
     let summary = read_json(&run_dir.join("summary.json"));
     assert_eq!(summary["status"], "interrupted", "{summary}");
-    assert!(
-        summary["recorder_failure"]
-            .as_str()
-            .is_some_and(|s| s.contains("signal 9")),
-        "{summary}"
-    );
+    assert_eq!(summary["restarts"]["recorder"], 1, "{summary}");
+    assert!(summary["recorder_failure"].is_null(), "{summary}");
+    // The restarted recorder wrote a second segment, finished at the stop.
+    let second = armrl_tests::read_mcap(&run_dir.join("run-1.mcap"));
+    assert!(second.complete && second.count("/tf") > 0, "{:?}", second.counts);
     std::fs::remove_dir_all(dir).unwrap();
 }
 
@@ -438,14 +437,18 @@ fn csv_column(path: &Path, name: &str) -> Vec<f64> {
 }
 
 #[test]
-fn a_run_survives_an_actor_the_learner_and_the_recorder_killed_in_turn() {
+fn a_run_survives_an_actor_the_learner_replay_and_the_recorder_killed_in_turn() {
     let dir = scratch("kill-each");
     let runs = dir.join("runs");
     let text = std::fs::read_to_string(smoke())
         .unwrap()
         .replace("experiment: smoke", "experiment: long")
         .replace("total_env_steps: 3000", "total_env_steps: 60000")
-        + "  restart:\n    actor:\n      backoff_s: 0.2\n    learner:\n      backoff_s: 0.2\n    recorder:\n      backoff_s: 0.2\n";
+        .replace(
+            "  error_buffer: 512.0",
+            "  error_buffer: 512.0\n  snapshot_every_s: 0.5",
+        )
+        + "  restart:\n    actor:\n      backoff_s: 0.2\n    learner:\n      backoff_s: 0.2\n    replay:\n      backoff_s: 0.2\n    recorder:\n      backoff_s: 0.2\n";
     let mut child = spawn_train(&write(&dir, "long.yaml", &text), &runs);
     let run_dir = wait_for_training(&runs, &mut child);
     let has_checkpoint = || {
@@ -458,7 +461,7 @@ fn a_run_survives_an_actor_the_learner_and_the_recorder_killed_in_turn() {
                     .is_some_and(|x| x == "safetensors")
             })
     };
-    for role in ["actor --id 1", "learner", "recorder"] {
+    for role in ["actor --id 1", "learner", "replay", "recorder"] {
         let t0 = Instant::now();
         while role == "learner" && !has_checkpoint() {
             assert!(t0.elapsed() < Duration::from_secs(60), "no checkpoint");
@@ -476,7 +479,7 @@ fn a_run_survives_an_actor_the_learner_and_the_recorder_killed_in_turn() {
     let mut err = String::new();
     std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
     assert_eq!(status.code(), Some(0), "{err}");
-    for role in ["actor-1", "learner", "recorder"] {
+    for role in ["actor-1", "learner", "replay", "recorder"] {
         assert!(
             err.contains(&format!(
                 "armrl: {role} died (signal 9); restarting it in 0.2 s"
@@ -489,16 +492,26 @@ fn a_run_survives_an_actor_the_learner_and_the_recorder_killed_in_turn() {
     assert_eq!(summary["restarts"]["actors"], 1, "{summary}");
     assert_eq!(summary["restarts"]["learner"], 1, "{summary}");
     assert_eq!(summary["restarts"]["recorder"], 1, "{summary}");
-    assert_eq!(summary["deaths"].as_array().unwrap().len(), 3, "{summary}");
-    // The whole budget was taken, and replay holds exactly what each actor id sent: the
-    // restarted actor's count goes on from what replay had taken of its predecessor's.
+    assert_eq!(summary["restarts"]["replay"], 1, "{summary}");
+    assert_eq!(summary["deaths"].as_array().unwrap().len(), 4, "{summary}");
+    // The whole budget was taken. Every step sent is accounted for once: inserted, or lost
+    // with the replay process that died after its last snapshot (the documented window);
+    // none twice. The restarted actor's counter goes on from its predecessor's.
     assert_eq!(u(&summary, "env_steps"), 60000, "{summary}");
-    for (i, a) in summary["actors"].as_array().unwrap().iter().enumerate() {
-        assert_eq!(
-            summary["replay"]["inserts_per_actor"][i].as_u64(),
-            Some(u(a, "steps_sent")),
-            "{summary}"
-        );
+    let replay = &summary["replay"];
+    let actors = summary["actors"].as_array().unwrap();
+    let sent: u64 = actors.iter().map(|a| u(a, "steps_sent")).sum();
+    let inserted: u64 = replay["inserts_per_actor"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_u64().unwrap())
+        .sum();
+    assert_eq!(inserted + u(replay, "lost_total"), sent, "{summary}");
+    assert_eq!(u(replay, "duplicates_total"), 0, "{summary}");
+    assert_eq!(u(replay, "rejected_total"), 0, "{summary}");
+    assert!(replay["restored_from"].is_string(), "{summary}");
+    for a in actors {
         assert_eq!(u(a, "steps_acknowledged"), u(a, "steps_sent"), "{a}");
     }
     // No episode id of an actor twice, and weights versions never went backwards, even

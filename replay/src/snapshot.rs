@@ -1,0 +1,238 @@
+//! Replay snapshots: the ring with its transition index, the rate limiter's counts and
+//! each actor's step accounting, in one file written atomically (a temporary file, then a
+//! rename), so a replay process that dies is restarted from the newest snapshot and a
+//! stopped run resumes from the one written at its stop.
+//!
+//! Steps inserted after the newest snapshot are lost with the process that held them;
+//! the actors' step counters ([`armrl_proto::Step::seq`]) let the restarted replay count
+//! them (`lost_total`). That is the documented window.
+
+use crate::buffer::StepRing;
+use armrl_proto::{MAX_ACTORS, PROTOCOL_VERSION};
+use std::io::{BufReader, BufWriter, Read, Write};
+use std::path::Path;
+
+const MAGIC: &[u8; 8] = b"ARMRLRPL";
+/// Layout of the file; bump on any change.
+const FORMAT: u32 = 1;
+
+pub(crate) fn put_u64(w: &mut impl Write, v: u64) -> std::io::Result<()> {
+    w.write_all(&v.to_le_bytes())
+}
+
+pub(crate) fn put_f32s(w: &mut impl Write, v: &[f32]) -> std::io::Result<()> {
+    w.write_all(armrl_proto::as_bytes(v))
+}
+
+pub(crate) fn put_u32s(w: &mut impl Write, v: &[u32]) -> std::io::Result<()> {
+    for x in v {
+        w.write_all(&x.to_le_bytes())?;
+    }
+    Ok(())
+}
+
+pub(crate) fn get_u64(r: &mut impl Read) -> std::io::Result<u64> {
+    let mut b = [0; 8];
+    r.read_exact(&mut b)?;
+    Ok(u64::from_le_bytes(b))
+}
+
+pub(crate) fn get_f32s(r: &mut impl Read, v: &mut [f32]) -> std::io::Result<()> {
+    r.read_exact(armrl_proto::as_bytes_mut(v))?;
+    // Stored little-endian, as this machine is: nothing to swap on x86-64 and aarch64.
+    Ok(())
+}
+
+pub(crate) fn get_u32s(r: &mut impl Read, v: &mut [u32]) -> std::io::Result<()> {
+    let mut b = [0; 4];
+    for x in v.iter_mut() {
+        r.read_exact(&mut b)?;
+        *x = u32::from_le_bytes(b);
+    }
+    Ok(())
+}
+
+/// Replay's counts, beside the ring.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Counts {
+    /// Steps inserted (the rate limiter's).
+    pub inserts: u64,
+    /// Transitions sampled (the rate limiter's).
+    pub samples: u64,
+    /// Steps refused.
+    pub rejected: u64,
+    /// Steps lost (gaps in the actors' counters).
+    pub lost: u64,
+    /// Steps refused as repeats of one already accounted for.
+    pub duplicates: u64,
+    /// Steps received per actor id.
+    pub per_actor: [u64; MAX_ACTORS],
+    /// The step counter expected next per actor id.
+    pub next_seq: [u64; MAX_ACTORS],
+}
+
+impl Default for Counts {
+    fn default() -> Self {
+        Self {
+            inserts: 0,
+            samples: 0,
+            rejected: 0,
+            lost: 0,
+            duplicates: 0,
+            per_actor: [0; MAX_ACTORS],
+            next_seq: [0; MAX_ACTORS],
+        }
+    }
+}
+
+/// Writes `ring` and `counts` to `path` atomically.
+pub fn write(path: &Path, ring: &StepRing, counts: &Counts) -> Result<(), String> {
+    let err = |e: std::io::Error| format!("cannot write replay snapshot {}: {e}", path.display());
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir).map_err(err)?;
+    }
+    let tmp = path.with_extension("tmp");
+    {
+        let mut w = BufWriter::with_capacity(1 << 20, std::fs::File::create(&tmp).map_err(err)?);
+        w.write_all(MAGIC).map_err(err)?;
+        w.write_all(&FORMAT.to_le_bytes()).map_err(err)?;
+        w.write_all(&PROTOCOL_VERSION.to_le_bytes()).map_err(err)?;
+        for v in [
+            counts.inserts,
+            counts.samples,
+            counts.rejected,
+            counts.lost,
+            counts.duplicates,
+        ] {
+            put_u64(&mut w, v).map_err(err)?;
+        }
+        for v in counts.per_actor.iter().chain(&counts.next_seq) {
+            put_u64(&mut w, *v).map_err(err)?;
+        }
+        ring.write_to(&mut w).map_err(err)?;
+        w.write_all(MAGIC).map_err(err)?;
+        w.into_inner()
+            .map_err(|e| err(e.into_error()))?
+            .sync_all()
+            .map_err(err)?;
+    }
+    std::fs::rename(&tmp, path).map_err(err)
+}
+
+/// Reads a snapshot for a ring of the given shape.
+pub fn read(
+    path: &Path,
+    capacity: usize,
+    obs_dim: usize,
+    action_dim: usize,
+    frame_bytes: usize,
+) -> Result<(StepRing, Counts), String> {
+    let bad = |why: String| format!("replay snapshot {}: {why}", path.display());
+    let io = |e: std::io::Error| bad(format!("truncated or unreadable ({e})"));
+    let mut r = BufReader::with_capacity(
+        1 << 20,
+        std::fs::File::open(path).map_err(|e| bad(format!("cannot open ({e})")))?,
+    );
+    let mut magic = [0; 8];
+    r.read_exact(&mut magic).map_err(io)?;
+    if &magic != MAGIC {
+        return Err(bad("not a replay snapshot".into()));
+    }
+    let mut b = [0; 4];
+    r.read_exact(&mut b).map_err(io)?;
+    let format = u32::from_le_bytes(b);
+    r.read_exact(&mut b).map_err(io)?;
+    let protocol = u32::from_le_bytes(b);
+    if format != FORMAT || protocol != PROTOCOL_VERSION {
+        return Err(bad(format!(
+            "format {format} of protocol v{protocol}; this build reads format {FORMAT} of v{PROTOCOL_VERSION}"
+        )));
+    }
+    let mut counts = Counts::default();
+    for v in [
+        &mut counts.inserts,
+        &mut counts.samples,
+        &mut counts.rejected,
+        &mut counts.lost,
+        &mut counts.duplicates,
+    ] {
+        *v = get_u64(&mut r).map_err(io)?;
+    }
+    for v in counts
+        .per_actor
+        .iter_mut()
+        .chain(counts.next_seq.iter_mut())
+    {
+        *v = get_u64(&mut r).map_err(io)?;
+    }
+    let ring =
+        StepRing::read_from(&mut r, capacity, obs_dim, action_dim, frame_bytes).map_err(bad)?;
+    r.read_exact(&mut magic).map_err(io)?;
+    if &magic != MAGIC {
+        return Err(bad("the end marker is missing".into()));
+    }
+    Ok((ring, counts))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use armrl_proto::{Step, step_flags};
+
+    fn step(actor: u32, episode: u64, t: u32, x: f32) -> Step {
+        let mut s = Step::zeroed();
+        s.actor_id = actor;
+        s.episode_id = episode;
+        s.t = t;
+        s.flags = if t == 0 { step_flags::FIRST } else { 0 };
+        s.obs_dim = 2;
+        s.action_dim = 1;
+        s.observation[..2].copy_from_slice(&[x, -x]);
+        s.action[0] = x / 10.0;
+        s.reward = x;
+        s.discount = 1.0;
+        s
+    }
+
+    #[test]
+    fn a_snapshot_reads_back_the_same_ring_and_counts_and_refuses_damage() {
+        let dir = std::env::temp_dir().join(format!("armrl-snapshot-{}", std::process::id()));
+        let path = dir.join("snapshot.bin");
+        // A ring that has wrapped, with two actors' episodes interleaved.
+        let mut ring = StepRing::with_frames(8, 2, 1, 3);
+        for i in 0..11u32 {
+            let s = step(i % 2, 0, i / 2, i as f32);
+            ring.insert_with_frame(&s, &[i as u8; 3]).unwrap();
+        }
+        let mut counts = Counts {
+            inserts: 11,
+            samples: 40,
+            lost: 2,
+            ..Default::default()
+        };
+        counts.next_seq[1] = 6;
+        write(&path, &ring, &counts).unwrap();
+        let (back, c) = read(&path, 8, 2, 1, 3).unwrap();
+        assert_eq!(c, counts);
+        let mut a = Vec::new();
+        let mut b = Vec::new();
+        ring.write_to(&mut a).unwrap();
+        back.write_to(&mut b).unwrap();
+        assert_eq!(a, b);
+        assert_eq!(back.num_transitions(), ring.num_transitions());
+
+        // Another shape, a truncated file and a foreign file are refused with the path.
+        let err = read(&path, 16, 2, 1, 3).err().unwrap();
+        assert!(err.contains("snapshot.bin") && err.contains("16"), "{err}");
+        let bytes = std::fs::read(&path).unwrap();
+        std::fs::write(&path, &bytes[..bytes.len() - 20]).unwrap();
+        let err = read(&path, 8, 2, 1, 3).err().unwrap();
+        assert!(err.contains("truncated"), "{err}");
+        std::fs::write(&path, b"hello").unwrap();
+        assert!(read(&path, 8, 2, 1, 3).is_err());
+        std::fs::write(&path, [MAGIC.as_slice(), &[0; 64]].concat()).unwrap();
+        let err = read(&path, 8, 2, 1, 3).err().unwrap();
+        assert!(err.contains("format 0"), "{err}");
+        std::fs::remove_dir_all(dir).unwrap();
+    }
+}
