@@ -79,7 +79,8 @@ impl Default for RestartConfig {
 pub struct SupervisorConfig {
     /// Seconds between progress lines (default: `1.0`).
     pub progress_interval_s: f64,
-    /// Seconds each role gets to stop cleanly before it is killed (default: `10.0`).
+    /// Seconds all roles together get to stop cleanly (final checkpoint, replay snapshot,
+    /// recording finished) before what is left is killed (default: `10.0`).
     pub stop_timeout_s: f64,
     /// Seconds to wait for replay (and the recorder) to come up (default: `30.0`).
     pub start_timeout_s: f64,

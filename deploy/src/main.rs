@@ -33,7 +33,13 @@ enum Cmd {
     /// step budget is done (Ctrl-C stops cleanly; a second Ctrl-C kills).
     Train {
         /// Experiment file (YAML), e.g. deploy/experiments/pusher-cube-jointvel.yaml.
-        experiment: PathBuf,
+        #[arg(required_unless_present = "resume")]
+        experiment: Option<PathBuf>,
+        /// Go on with a stopped or crashed run: RUN_DIR's experiment, replay's snapshot,
+        /// the learner's newest checkpoint and each actor's steps; the run directory's CSVs,
+        /// logs and summary go on too. With --total-env-steps, a finished run goes further.
+        #[arg(long, value_name = "RUN_DIR", conflicts_with_all = ["experiment", "seed"])]
+        resume: Option<PathBuf>,
         /// Where run directories are created: <RUNS_DIR>/<experiment>/<timestamp>/.
         #[arg(long, default_value = "runs")]
         runs_dir: PathBuf,
@@ -336,12 +342,14 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Cmd::Train {
             experiment,
+            resume,
             runs_dir,
             seed,
             total_env_steps,
             quiet,
         } => supervisor::train(&supervisor::TrainArgs {
-            experiment,
+            experiment: experiment.unwrap_or_default(),
+            resume,
             runs_dir,
             seed,
             total_env_steps,

@@ -23,6 +23,9 @@ pub struct RunInfo {
     /// Camera frame each step carries, `[width, height, channels]` (zeros: none).
     #[serde(default)]
     pub frame: [usize; 3],
+    /// Times the run was resumed (`armrl train --resume`).
+    #[serde(default)]
+    pub resumes: u64,
 }
 
 /// Paths inside a run directory.

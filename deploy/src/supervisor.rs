@@ -21,8 +21,10 @@ use std::time::{Duration, Instant};
 /// What `armrl train` was asked.
 #[derive(Debug, Clone)]
 pub struct TrainArgs {
-    /// The experiment file.
+    /// The experiment file (a new run).
     pub experiment: PathBuf,
+    /// A stopped or crashed run to go on with (`experiment` is then its `config.yaml`).
+    pub resume: Option<PathBuf>,
     /// Parent of the run directories.
     pub runs_dir: PathBuf,
     /// Replaces the file's `seed`.
@@ -66,6 +68,9 @@ struct Role {
     restart_at: Option<Instant>,
     /// The first episode id of an actor's current process.
     first_episode: u64,
+    /// Added to the incarnation a process is told (a resumed run's processes draw other
+    /// noise than the first run's; a resumed recording's segments follow the old ones).
+    salt: u32,
     /// The current process's newest heartbeat (its start, before the first).
     last_beat: Instant,
     /// Why the supervisor killed the current process, if it did (it hung).
@@ -172,15 +177,24 @@ fn start(run_dir: &RunDir, name: &str, role_args: &[String], append: bool) -> Re
         .with_context(|| format!("cannot start role {name}"))
 }
 
-fn spawn(run_dir: &RunDir, name: &str, role_args: &[String]) -> Result<Role> {
+/// Starts role `name` with its fixed `role_args` and, this first time only, `extra`.
+fn spawn_with(
+    run_dir: &RunDir,
+    name: &str,
+    role_args: &[String],
+    extra: &[String],
+    salt: u32,
+) -> Result<Role> {
+    let all: Vec<String> = role_args.iter().chain(extra).cloned().collect();
     Ok(Role {
         name: name.to_owned(),
         args: role_args.to_vec(),
-        child: start(run_dir, name, role_args, false)?,
+        child: start(run_dir, name, &all, salt > 0)?,
         status: None,
         incarnation: 0,
         restart_at: None,
         first_episode: 0,
+        salt,
         last_beat: Instant::now(),
         killed_because: None,
     })
@@ -329,7 +343,7 @@ fn stop(roles: &mut [&mut Role], timeout: Duration) {
             for r in roles.iter_mut() {
                 if r.poll().is_none() {
                     eprintln!(
-                        "armrl: {} did not stop within {:.0?}; killing it",
+                        "armrl: {} did not stop within {:.1?}; killing it",
                         r.name, timeout
                     );
                     r.signal(libc::SIGKILL);
@@ -370,13 +384,127 @@ impl Progress {
     }
 }
 
+/// Where a resumed run goes on from, read from its directory.
+#[derive(Debug, Default)]
+struct Resumed {
+    /// Per actor: env steps taken, and the first episode id of its new process.
+    actors: Vec<(u64, u64)>,
+    /// The learner's newest checkpoint.
+    checkpoint: Option<PathBuf>,
+    /// The recording's next segment.
+    segment: u32,
+    /// Wall time of the run before, s.
+    wall_s: f64,
+    /// Episodes finished before.
+    episodes: u64,
+    /// Times it was resumed before.
+    resumes: u64,
+}
+
+/// Per actor id: (newest episode id, its actor_env_steps) in an `episodes.csv`.
+fn last_episodes(path: &Path, n_actors: usize) -> Vec<Option<(u64, u64)>> {
+    let mut last = vec![None; n_actors];
+    let Ok(text) = std::fs::read_to_string(path) else {
+        return last;
+    };
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name);
+    let (Some(a), Some(e), Some(steps)) =
+        (col("actor_id"), col("episode_id"), col("actor_env_steps"))
+    else {
+        return last;
+    };
+    for line in lines {
+        let f: Vec<&str> = line.split(',').collect();
+        let num = |k: usize| f.get(k).and_then(|v| v.parse::<u64>().ok());
+        if let (Some(a), Some(e), Some(steps)) = (num(a), num(e), num(steps))
+            && let Some(slot) = last.get_mut(a as usize)
+            && slot.is_none_or(|(e0, _)| e >= e0)
+        {
+            *slot = Some((e, steps));
+        }
+    }
+    last
+}
+
+/// Reads what `run_dir` goes on from, refusing a run that is still going or has nothing
+/// left to do.
+fn resume_state(run_dir: &RunDir, exp: &Experiment) -> Result<Resumed, String> {
+    let dir = run_dir.0.display();
+    if let Ok(pid) = std::fs::read_to_string(run_dir.0.join("supervisor.pid"))
+        && let Ok(pid) = pid.trim().parse::<i32>()
+        && pid != std::process::id() as i32
+        && std::fs::read(format!("/proc/{pid}/cmdline"))
+            .is_ok_and(|c| String::from_utf8_lossy(&c).contains("armrl"))
+    {
+        return Err(format!(
+            "{dir} is still being trained (armrl process {pid})"
+        ));
+    }
+    let previous = std::fs::read_to_string(run_dir.summary())
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok());
+    let episodes_csv = last_episodes(&run_dir.0.join("episodes.csv"), exp.actors.count);
+    let mut r = Resumed {
+        checkpoint: newest_checkpoint(run_dir),
+        wall_s: previous
+            .as_ref()
+            .and_then(|s| s["wall_time_s"].as_f64())
+            .unwrap_or(0.0),
+        episodes: previous
+            .as_ref()
+            .and_then(|s| s["episodes"].as_u64())
+            .unwrap_or(0),
+        resumes: run_dir.read().map_or(0, |(_, info)| info.resumes),
+        ..Default::default()
+    };
+    while run_dir.mcap_segment(r.segment).exists() {
+        r.segment += 1;
+    }
+    let mut left = false;
+    for (id, last) in episodes_csv.iter().enumerate() {
+        // An actor that stopped cleanly reported every step it took, the unfinished
+        // episode's too; one that crashed, those of its finished episodes.
+        let reported = std::fs::read_to_string(run_dir.role_summary(&format!("actor-{id}")))
+            .ok()
+            .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+            .and_then(|v| v["env_steps"].as_u64());
+        let steps = reported.unwrap_or(0).max(last.map_or(0, |(_, s)| s));
+        let first = last.map_or(0, |(e, _)| e + 2);
+        left |= steps < exp.actor_budget(id);
+        r.actors.push((steps, first));
+    }
+    if !left {
+        let done: u64 = r.actors.iter().map(|a| a.0).sum();
+        return Err(format!(
+            "{dir} has taken its whole budget ({done} of total_env_steps {}); --total-env-steps N with a larger N goes on further",
+            exp.total_env_steps
+        ));
+    }
+    Ok(r)
+}
+
 /// Runs an experiment; returns the exit code of the run.
 pub fn train(args: &TrainArgs) -> Result<TrainOutcome> {
     let refused = TrainOutcome {
         code: 2,
         run_dir: None,
     };
-    let mut exp = match Experiment::load(&args.experiment) {
+    let resume_dir = args.resume.as_ref().map(|d| RunDir(d.clone()));
+    if let Some(d) = &resume_dir
+        && !(d.config().exists() && d.info().exists())
+    {
+        eprintln!(
+            "armrl: {} is not a run directory (no config.yaml and run.json); --resume takes the directory armrl train created",
+            d.0.display()
+        );
+        return Ok(refused);
+    }
+    let experiment_path = resume_dir
+        .as_ref()
+        .map_or(args.experiment.clone(), RunDir::config);
+    let mut exp = match Experiment::load(&experiment_path) {
         Ok(e) => e,
         Err(e) => {
             eprintln!("armrl: {e}");
@@ -388,7 +516,7 @@ pub fn train(args: &TrainArgs) -> Result<TrainOutcome> {
     if let Err((key, message)) = exp.validate() {
         eprintln!(
             "armrl: {} (with the command-line overrides): {key}: {message}",
-            args.experiment.display()
+            experiment_path.display()
         );
         return Ok(refused);
     }
@@ -400,13 +528,31 @@ pub fn train(args: &TrainArgs) -> Result<TrainOutcome> {
     let spec = match armrl_actor::make_env(&exp.env) {
         Ok(env) => env.spec(),
         Err(e) => {
-            eprintln!("armrl: {}: {e}", args.experiment.display());
+            eprintln!("armrl: {}: {e}", experiment_path.display());
             return Ok(refused);
         }
     };
+    let resumed = match &resume_dir {
+        Some(d) => match resume_state(d, &exp) {
+            Ok(r) => Some(r),
+            Err(e) => {
+                eprintln!("armrl: cannot resume: {e}");
+                return Ok(refused);
+            }
+        },
+        None => None,
+    };
     let shutdown = signals::install();
     let stamp = utc_stamp();
-    let run_dir = RunDir::create(&args.runs_dir, &exp, &stamp)?;
+    let run_dir = match resume_dir {
+        Some(d) => d,
+        None => RunDir::create(&args.runs_dir, &exp, &stamp)?,
+    };
+    // Marks the run as being trained: `--resume` refuses it while this process lives.
+    std::fs::write(
+        run_dir.0.join("supervisor.pid"),
+        std::process::id().to_string(),
+    )?;
     let run_id = format!("{stamp}-{:x}", std::process::id());
     let info = RunInfo {
         run_id: run_id.clone(),
@@ -414,6 +560,7 @@ pub fn train(args: &TrainArgs) -> Result<TrainOutcome> {
         obs_dim: spec.obs_dim,
         action_dim: spec.action_dim,
         frame: [spec.frame.width, spec.frame.height, spec.frame.channels],
+        resumes: resumed.as_ref().map_or(0, |r| r.resumes + 1),
     };
     run_dir.write_start(&exp, &info)?;
     let cleaned = clean_stale_resources();
@@ -456,19 +603,56 @@ pub fn train(args: &TrainArgs) -> Result<TrainOutcome> {
         .map_err(|e| anyhow::anyhow!("replay-status subscriber: {e:?}"))?;
 
     let started = Instant::now();
+    // A resumed run's clock goes on from where it stopped.
+    let wall0 = resumed.as_ref().map_or(0.0, |r| r.wall_s);
+    let wall = || wall0 + started.elapsed().as_secs_f64();
     let mut progress = Progress::default();
-    let mut episodes_csv = BufWriter::new(File::create(run_dir.0.join("episodes.csv"))?);
-    writeln!(
-        episodes_csv,
-        "wall_time_s,actor_id,episode_id,actor_env_steps,length,return,final_distance_m,weights_version,random_steps,policy_lag,cycle_time_mean_us,cycle_time_max_us,box_exits,joint_limit_steps"
+    // A resumed run appends to its CSVs.
+    let csv = |name: &str, header: &str| -> Result<BufWriter<File>> {
+        let path = run_dir.0.join(name);
+        let append = resumed.is_some() && path.exists();
+        let mut f = BufWriter::new(
+            std::fs::OpenOptions::new()
+                .create(true)
+                .write(true)
+                .append(append)
+                .truncate(!append)
+                .open(&path)
+                .with_context(|| format!("cannot create {}", path.display()))?,
+        );
+        if !append {
+            writeln!(f, "{header}")?;
+        }
+        Ok(f)
+    };
+    let mut episodes_csv = csv(
+        "episodes.csv",
+        "wall_time_s,actor_id,episode_id,actor_env_steps,length,return,final_distance_m,weights_version,random_steps,policy_lag,cycle_time_mean_us,cycle_time_max_us,box_exits,joint_limit_steps",
     )?;
-    let mut learner_csv = BufWriter::new(File::create(run_dir.0.join("learner.csv"))?);
-    writeln!(
-        learner_csv,
-        "wall_time_s,updates,samples_total,weights_version,critic_loss,actor_loss,alpha_loss,alpha,q_mean,log_pi_mean,updates_per_s"
+    let mut learner_csv = csv(
+        "learner.csv",
+        "wall_time_s,updates,samples_total,weights_version,critic_loss,actor_loss,alpha_loss,alpha,q_mean,log_pi_mean,updates_per_s",
     )?;
+    // Resumed: every role goes on from what the run left (replay's snapshot, the newest
+    // checkpoint, each actor's steps), under a salt so that it draws other noise.
+    let salt = resumed
+        .as_ref()
+        .map_or(0, |r| 1000 * (r.resumes as u32 + 1));
+    let extra_of = |args: &[&str]| -> Vec<String> {
+        if resumed.is_some() {
+            args.iter().map(|a| a.to_string()).collect()
+        } else {
+            Vec::new()
+        }
+    };
 
-    let mut replay = spawn(&run_dir, "replay", &["replay".into()])?;
+    let mut replay = spawn_with(
+        &run_dir,
+        "replay",
+        &["replay".into()],
+        &extra_of(&["--restore", "--incarnation", &salt.to_string()]),
+        salt,
+    )?;
     let mut failure: Option<String> = None;
     // Replay first, and up, before anyone sends to it.
     let t0 = Instant::now();
@@ -493,7 +677,14 @@ pub fn train(args: &TrainArgs) -> Result<TrainOutcome> {
     // nothing to a subscriber that connects later).
     let mut recorder = None;
     if failure.is_none() && exp.record.enabled {
-        let r = recorder.insert(spawn(&run_dir, "recorder", &["recorder".into()])?);
+        let segment = resumed.as_ref().map_or(0, |r| r.segment);
+        let r = recorder.insert(spawn_with(
+            &run_dir,
+            "recorder",
+            &["recorder".into()],
+            &extra_of(&["--segment", &segment.to_string()]),
+            segment,
+        )?);
         let frames = ipc::frames_service(&node, &run_id, &ctx.shape)?;
         let t0 = Instant::now();
         while frames.dynamic_config().number_of_subscribers() == 0 {
@@ -516,13 +707,35 @@ pub fn train(args: &TrainArgs) -> Result<TrainOutcome> {
     let mut learner = None;
     let mut actors = Vec::new();
     if failure.is_none() {
-        learner = Some(spawn(&run_dir, "learner", &["learner".into()])?);
+        let mut learner_extra = extra_of(&["--incarnation", &salt.to_string()]);
+        if let Some(c) = resumed.as_ref().and_then(|r| r.checkpoint.as_ref()) {
+            learner_extra.extend(["--resume-from".to_string(), c.display().to_string()]);
+        }
+        learner = Some(spawn_with(
+            &run_dir,
+            "learner",
+            &["learner".into()],
+            &learner_extra,
+            salt,
+        )?);
         for id in 0..exp.actors.count {
-            actors.push(spawn(
+            let (steps, first) = resumed.as_ref().map_or((0, 0), |r| r.actors[id]);
+            let mut a = spawn_with(
                 &run_dir,
                 &format!("actor-{id}"),
                 &["actor".into(), "--id".into(), id.to_string()],
-            )?);
+                &extra_of(&[
+                    "--incarnation",
+                    &salt.to_string(),
+                    "--env-steps-done",
+                    &steps.to_string(),
+                    "--first-episode",
+                    &first.to_string(),
+                ]),
+                salt,
+            )?;
+            a.first_episode = first;
+            actors.push(a);
         }
     }
 
@@ -549,7 +762,7 @@ pub fn train(args: &TrainArgs) -> Result<TrainOutcome> {
             writeln!(
                 episodes_csv,
                 "{:.3},{},{},{},{},{},{},{},{},{},{},{},{},{}",
-                started.elapsed().as_secs_f64(),
+                wall(),
                 e.actor_id,
                 e.episode_id,
                 e.actor_steps_total,
@@ -575,7 +788,7 @@ pub fn train(args: &TrainArgs) -> Result<TrainOutcome> {
             writeln!(
                 learner_csv,
                 "{:.3},{},{},{},{},{},{},{},{},{},{}",
-                started.elapsed().as_secs_f64(),
+                wall(),
                 l.updates,
                 l.samples_total,
                 l.weights_version,
@@ -640,7 +853,7 @@ pub fn train(args: &TrainArgs) -> Result<TrainOutcome> {
                 };
                 let extra = [
                     "--incarnation".to_string(),
-                    (a.incarnation + 1).to_string(),
+                    (a.salt + a.incarnation + 1).to_string(),
                     "--env-steps-done".into(),
                     steps_done.to_string(),
                     "--first-episode".into(),
@@ -659,7 +872,7 @@ pub fn train(args: &TrainArgs) -> Result<TrainOutcome> {
             if l.restart_due() {
                 let mut extra = vec![
                     "--incarnation".to_string(),
-                    (l.incarnation + 1).to_string(),
+                    (l.salt + l.incarnation + 1).to_string(),
                     "--weights-version-floor".into(),
                     newest_weights.to_string(),
                 ];
@@ -679,7 +892,7 @@ pub fn train(args: &TrainArgs) -> Result<TrainOutcome> {
             let extra = [
                 "--restore".to_string(),
                 "--incarnation".into(),
-                (replay.incarnation + 1).to_string(),
+                (replay.salt + replay.incarnation + 1).to_string(),
             ];
             respawn(&run_dir, &mut replay, &extra, "it died; from its snapshot")?;
         }
@@ -704,7 +917,10 @@ pub fn train(args: &TrainArgs) -> Result<TrainOutcome> {
                 recorder_failure = Some(why);
             }
             if r.restart_due() {
-                let extra = ["--segment".to_string(), (r.incarnation + 1).to_string()];
+                let extra = [
+                    "--segment".to_string(),
+                    (r.salt + r.incarnation + 1).to_string(),
+                ];
                 respawn(&run_dir, r, &extra, "it died; a new segment")?;
             }
         }
@@ -770,17 +986,25 @@ pub fn train(args: &TrainArgs) -> Result<TrainOutcome> {
     }
 
     // Stop in dependency order: actors (nothing more to insert), then the learner (final
-    // checkpoint), then replay (which drains what is left).
-    let timeout = Duration::from_secs_f64(exp.supervisor.stop_timeout_s);
+    // checkpoint), then replay (which drains what is left and writes its snapshot). Every
+    // role is gone within supervisor.stop_timeout_s in all (a stage always gets half a
+    // second): what has not stopped by then is killed, and a resumed run goes on from the
+    // newest snapshot and checkpoint instead.
+    let deadline = Instant::now() + Duration::from_secs_f64(exp.supervisor.stop_timeout_s);
+    let left = || {
+        deadline
+            .saturating_duration_since(Instant::now())
+            .max(Duration::from_millis(500))
+    };
     let mut actor_refs: Vec<&mut Role> = actors.iter_mut().collect();
-    stop(&mut actor_refs, timeout);
+    stop(&mut actor_refs, left());
     if let Some(l) = learner.as_mut() {
-        stop(&mut [l], timeout);
+        stop(&mut [l], left());
     }
-    stop(&mut [&mut replay], timeout);
+    stop(&mut [&mut replay], left());
     // The recorder last: it writes what the others sent up to their end.
     if let Some(r) = recorder.as_mut() {
-        stop(&mut [r], timeout);
+        stop(&mut [r], left());
     }
     episodes_csv.flush()?;
     learner_csv.flush()?;
@@ -828,8 +1052,9 @@ pub fn train(args: &TrainArgs) -> Result<TrainOutcome> {
             .filter_map(|a| a.get(field).and_then(|v| v.as_u64()))
             .sum()
     };
-    let wall = started.elapsed().as_secs_f64();
+    let wall = wall();
     let env_steps = sum_field("env_steps");
+    let _ = std::fs::remove_file(run_dir.0.join("supervisor.pid"));
     let learner_summary = read_role("learner");
     let summary = serde_json::json!({
         "experiment": exp.experiment,
@@ -842,7 +1067,8 @@ pub fn train(args: &TrainArgs) -> Result<TrainOutcome> {
         "env_steps_per_s": env_steps as f64 / wall.max(1e-9),
         "steps_sent": sum_field("steps_sent"),
         "steps_acknowledged": sum_field("steps_acknowledged"),
-        "episodes": progress.episodes.len(),
+        "episodes": progress.episodes.len() as u64 + resumed.as_ref().map_or(0, |r| r.episodes),
+        "resumes": info.resumes,
         "mean_return_last_20": progress.mean_return(20),
         "mean_final_distance_m_last_20": progress.mean_distance(20),
         "policy_lag_max": progress.lags.iter().max(),
@@ -852,9 +1078,9 @@ pub fn train(args: &TrainArgs) -> Result<TrainOutcome> {
         "replay": read_role("replay"),
         "recorder": read_role("recorder"),
         "recorder_failure": recorder_failure,
-        "recording": (0..=recorder.as_ref().map_or(0, |r| r.incarnation))
+        "recording": (0..)
             .map(|k| run_dir.mcap_segment(k))
-            .filter(|p| p.exists())
+            .take_while(|p| p.exists())
             .collect::<Vec<_>>(),
         "restarts": {
             "actors": deaths.restarts("actor-"),

@@ -118,6 +118,7 @@ pub fn run(path: &Path, runs_dir: &Path) -> Result<i32> {
             );
             let outcome = train(&TrainArgs {
                 experiment: file.clone(),
+                resume: None,
                 runs_dir: runs_dir.to_path_buf(),
                 seed: Some(seed),
                 total_env_steps: sweep.total_env_steps,

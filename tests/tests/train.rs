@@ -310,6 +310,10 @@ fn sigint_stops_every_role_cleanly_and_keeps_a_checkpoint() {
     let summary = read_json(&run_dir.join("summary.json"));
     assert_eq!(summary["status"], "interrupted", "{summary}");
     assert!(summary["learner"]["checkpoint"].is_string(), "{summary}");
+    // Replay's snapshot of the stop and a finished recording: a resume loses nothing.
+    assert!(run_dir.join("replay/snapshot.bin").exists());
+    assert!(u(&summary["replay"], "snapshots") >= 1, "{summary}");
+    assert!(armrl_tests::read_mcap(&run_dir.join("run.mcap")).complete);
     // Even interrupted, every step sent was inserted.
     for (i, a) in summary["actors"].as_array().unwrap().iter().enumerate() {
         assert_eq!(
@@ -392,6 +396,7 @@ fn a_killed_recorder_leaves_a_readable_recording_and_goes_on_in_a_new_segment() 
         assert!(t0.elapsed() < Duration::from_secs(60), "no progress");
         std::thread::sleep(Duration::from_millis(100));
     }
+    std::thread::sleep(Duration::from_millis(1000));
     // SAFETY: signalling our own child.
     unsafe {
         libc::kill(child.id() as i32, libc::SIGINT);
@@ -410,7 +415,11 @@ fn a_killed_recorder_leaves_a_readable_recording_and_goes_on_in_a_new_segment() 
     assert!(summary["recorder_failure"].is_null(), "{summary}");
     // The restarted recorder wrote a second segment, finished at the stop.
     let second = armrl_tests::read_mcap(&run_dir.join("run-1.mcap"));
-    assert!(second.complete && second.count("/tf") > 0, "{:?}", second.counts);
+    assert!(
+        second.complete && second.count("/learner") > 0,
+        "{:?}",
+        second.counts
+    );
     std::fs::remove_dir_all(dir).unwrap();
 }
 
@@ -584,5 +593,143 @@ fn a_hung_actor_is_killed_and_restarted() {
     );
     let summary = read_json(&run_dir.join("summary.json"));
     assert_eq!(summary["restarts"]["actors"], 1, "{summary}");
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
+fn resume(run_dir: &Path) -> std::process::Child {
+    Command::new(armrl_tests::armrl_bin())
+        .arg("train")
+        .arg("--resume")
+        .arg(run_dir)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+fn stderr_of(child: &mut std::process::Child) -> String {
+    let mut err = String::new();
+    std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
+    err
+}
+
+#[test]
+fn a_stopped_and_then_a_crashed_run_resume_to_the_end_of_its_budget() {
+    let dir = scratch("resume");
+    let runs = dir.join("runs");
+    let text = std::fs::read_to_string(smoke())
+        .unwrap()
+        .replace("experiment: smoke", "experiment: long")
+        .replace("total_env_steps: 3000", "total_env_steps: 40000")
+        .replace(
+            "  error_buffer: 512.0",
+            "  error_buffer: 512.0\n  snapshot_every_s: 0.5",
+        );
+    let mut child = spawn_train(&write(&dir, "long.yaml", &text), &runs);
+    let run_dir = wait_for_training(&runs, &mut child);
+    // SAFETY: signalling our own child.
+    unsafe {
+        libc::kill(child.id() as i32, libc::SIGINT);
+    }
+    let status = wait_exit(&mut child, Duration::from_secs(30));
+    assert_eq!(status.code(), Some(130), "{}", stderr_of(&mut child));
+    let stopped = read_json(&run_dir.join("summary.json"));
+    assert!(u(&stopped, "env_steps") < 40000, "{stopped}");
+
+    // Resumed; while it runs, a second resume is refused.
+    let mut child = resume(&run_dir);
+    let lines = |d: &Path| {
+        std::fs::read_to_string(d.join("learner.csv"))
+            .unwrap()
+            .lines()
+            .count()
+    };
+    let before = lines(&run_dir);
+    let t0 = Instant::now();
+    while lines(&run_dir) < before + 5 {
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "{}",
+            stderr_of(&mut child)
+        );
+        assert!(
+            t0.elapsed() < Duration::from_secs(60),
+            "no progress after resuming"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let out = Command::new(armrl_tests::armrl_bin())
+        .arg("train")
+        .arg("--resume")
+        .arg(&run_dir)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        stderr(&out).contains("is still being trained"),
+        "{}",
+        stderr(&out)
+    );
+
+    // Then the machine "crashes": every process of the run killed at once, no clean stop.
+    let pids = pids_with(&run_dir.display().to_string());
+    assert!(pids.len() >= 5, "{pids:?}");
+    for pid in pids {
+        // SAFETY: killing processes this test started (through armrl).
+        unsafe {
+            libc::kill(pid as i32, libc::SIGKILL);
+        }
+    }
+    let _ = child.wait();
+
+    // Resumed again, from the periodic snapshot and checkpoint: the run completes.
+    let mut child = resume(&run_dir);
+    let status = wait_exit(&mut child, Duration::from_secs(120));
+    let err = stderr_of(&mut child);
+    assert_eq!(status.code(), Some(0), "{err}");
+    let summary = read_json(&run_dir.join("summary.json"));
+    assert_eq!(summary["status"], "completed", "{summary}");
+    assert_eq!(u(&summary, "env_steps"), 40000, "{summary}");
+    assert_eq!(u(&summary, "resumes"), 2, "{summary}");
+    let replay = &summary["replay"];
+    assert!(replay["restored_from"].is_string(), "{summary}");
+    let sent: u64 = summary["actors"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|a| u(a, "steps_sent"))
+        .sum();
+    let inserted: u64 = replay["inserts_per_actor"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_u64().unwrap())
+        .sum();
+    // Steps lost only in the crash's window (after the last snapshot), none twice.
+    assert_eq!(inserted + u(replay, "lost_total"), sent, "{summary}");
+    assert_eq!(u(replay, "duplicates_total"), 0, "{summary}");
+    let log = std::fs::read_to_string(run_dir.join("logs/learner.log")).unwrap();
+    assert_eq!(log.matches("resuming from").count(), 2, "{log}");
+    let episodes = run_dir.join("episodes.csv");
+    let mut seen = std::collections::HashSet::new();
+    for (a, e) in csv_column(&episodes, "actor_id")
+        .into_iter()
+        .zip(csv_column(&episodes, "episode_id"))
+    {
+        assert!(
+            seen.insert((a as u64, e as u64)),
+            "episode {e} of actor {a} twice"
+        );
+    }
+
+    // A finished run has nothing to resume, unless given a larger budget.
+    let out = Command::new(armrl_tests::armrl_bin())
+        .arg("train")
+        .arg("--resume")
+        .arg(&run_dir)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(stderr(&out).contains("whole budget"), "{}", stderr(&out));
     std::fs::remove_dir_all(dir).unwrap();
 }
