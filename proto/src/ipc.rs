@@ -86,10 +86,43 @@ fn service_error(service: &str, type_name: &'static str, e: impl std::fmt::Debug
     }
 }
 
-/// iceoryx2 configuration shared by every process of every run: defaults, without looking
-/// for a config file.
+/// iceoryx2 configuration shared by every process of every run: iceoryx2's defaults
+/// (without looking for a config file) in a domain of the user's own: files prefixed
+/// `armrl<uid>_`, service and node records under `/tmp/armrl-<uid>/iceoryx2/`. Two users'
+/// runs never meet, and the data segments iceoryx2 creates are the owner's alone (mode
+/// 0600); [`node`] narrows the one file it makes for everybody (the domain's node counter).
 pub fn config() -> Config {
-    Config::default()
+    use iceoryx2_bb_system_types::{file_name::FileName, path::Path};
+    let mut c = Config::default();
+    // SAFETY: getuid cannot fail.
+    let uid = unsafe { libc::getuid() };
+    if let Ok(prefix) = FileName::new(format!("armrl{uid}_").as_bytes()) {
+        c.global.prefix = prefix;
+    }
+    if let Ok(root) = Path::new(format!("/tmp/armrl-{uid}/iceoryx2/").as_bytes()) {
+        c.global.set_root_path(&root);
+    }
+    c
+}
+
+/// Makes the domain's global management file (iceoryx2 creates it readable and writable
+/// by all) the owner's alone. It lives in `/dev/shm` on Linux.
+fn narrow_global_segment(config: &Config) {
+    use std::os::unix::fs::PermissionsExt;
+    let prefix = config.global.prefix.to_string();
+    let Ok(entries) = std::fs::read_dir("/dev/shm") else {
+        return;
+    };
+    for entry in entries.flatten() {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        if name.starts_with(&prefix)
+            && name.ends_with(".global_mgmt")
+            && let Ok(meta) = entry.metadata()
+            && meta.permissions().mode() & 0o077 != 0
+        {
+            let _ = std::fs::set_permissions(entry.path(), std::fs::Permissions::from_mode(0o600));
+        }
+    }
 }
 
 /// A node named `name`. iceoryx2's own signal handling is disabled: each role is told to
@@ -100,12 +133,15 @@ pub fn node(name: &str) -> Result<Node<Ipc>, IpcError> {
         reason: format!("{e:?}"),
     };
     let node_name: NodeName = name.try_into().map_err(|e| err(&e))?;
-    NodeBuilder::new()
+    let config = config();
+    let node = NodeBuilder::new()
         .name(&node_name)
-        .config(&config())
+        .config(&config)
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<Ipc>()
-        .map_err(|e| err(&e))
+        .map_err(|e| err(&e))?;
+    narrow_global_segment(&config);
+    Ok(node)
 }
 
 fn name_of(run_id: &str, topic: Topic) -> Result<(String, ServiceName), IpcError> {

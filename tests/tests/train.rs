@@ -682,11 +682,13 @@ fn a_stopped_and_then_a_crashed_run_resume_to_the_end_of_its_budget() {
     }
     let _ = child.wait();
 
-    // Resumed again, from the periodic snapshot and checkpoint: the run completes.
+    // Resumed again, from the periodic snapshot and checkpoint: the run completes, after
+    // removing the shared memory the killed processes left.
     let mut child = resume(&run_dir);
     let status = wait_exit(&mut child, Duration::from_secs(120));
     let err = stderr_of(&mut child);
     assert_eq!(status.code(), Some(0), "{err}");
+    assert!(err.contains("removed stale resources of"), "{err}");
     let summary = read_json(&run_dir.join("summary.json"));
     assert_eq!(summary["status"], "completed", "{summary}");
     assert_eq!(u(&summary, "env_steps"), 40000, "{summary}");
@@ -731,5 +733,79 @@ fn a_stopped_and_then_a_crashed_run_resume_to_the_end_of_its_budget() {
         .unwrap();
     assert_eq!(out.status.code(), Some(2));
     assert!(stderr(&out).contains("whole budget"), "{}", stderr(&out));
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
+/// Whether process `pid` holds a socket (a network listener or any other).
+fn has_socket(pid: u32) -> bool {
+    std::fs::read_dir(format!("/proc/{pid}/fd"))
+        .into_iter()
+        .flatten()
+        .flatten()
+        .any(|fd| {
+            std::fs::read_link(fd.path()).is_ok_and(|t| t.to_string_lossy().starts_with("socket:"))
+        })
+}
+
+#[test]
+fn two_runs_on_one_host_keep_apart_with_private_shared_memory_and_no_sockets() {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = scratch("two-runs");
+    let (runs_a, runs_b) = (dir.join("a"), dir.join("b"));
+    let exp = long_smoke(&dir);
+    let mut a = spawn_train(&exp, &runs_a);
+    let mut b = spawn_train(&exp, &runs_b);
+    let (dir_a, dir_b) = (
+        wait_for_training(&runs_a, &mut a),
+        wait_for_training(&runs_b, &mut b),
+    );
+    // Shared memory is the owner's alone (in a domain named after the user), and no role
+    // opened a socket.
+    // SAFETY: getuid cannot fail.
+    let prefix = format!("armrl{}_", unsafe { libc::getuid() });
+    let mut files = 0;
+    for entry in std::fs::read_dir("/dev/shm").unwrap().flatten() {
+        if entry.file_name().to_string_lossy().starts_with(&prefix) {
+            let mode = entry.metadata().unwrap().permissions().mode();
+            assert_eq!(mode & 0o077, 0, "{:?} is mode {mode:o}", entry.path());
+            files += 1;
+        }
+    }
+    assert!(files > 0);
+    for d in [&dir_a, &dir_b] {
+        let pids = pids_with(&d.display().to_string());
+        assert!(pids.len() >= 5, "{pids:?}");
+        for pid in pids {
+            assert!(
+                !has_socket(pid),
+                "process {pid} of {} has a socket",
+                d.display()
+            );
+        }
+    }
+    for c in [&mut a, &mut b] {
+        // SAFETY: signalling our own child.
+        unsafe {
+            libc::kill(c.id() as i32, libc::SIGINT);
+        }
+    }
+    // Each run's counts are its own: replay took exactly what its own actors sent.
+    for (c, d) in [(&mut a, &dir_a), (&mut b, &dir_b)] {
+        let status = wait_exit(c, Duration::from_secs(30));
+        assert_eq!(status.code(), Some(130), "{}", stderr_of(c));
+        let summary = read_json(&d.join("summary.json"));
+        for (i, actor) in summary["actors"].as_array().unwrap().iter().enumerate() {
+            assert_eq!(
+                summary["replay"]["inserts_per_actor"][i].as_u64(),
+                Some(u(actor, "steps_sent")),
+                "{summary}"
+            );
+        }
+    }
+    let (ia, ib) = (
+        read_json(&dir_a.join("run.json")),
+        read_json(&dir_b.join("run.json")),
+    );
+    assert_ne!(ia["run_id"], ib["run_id"]);
     std::fs::remove_dir_all(dir).unwrap();
 }
