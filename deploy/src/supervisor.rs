@@ -938,7 +938,8 @@ pub fn train(args: &TrainArgs) -> Result<TrainOutcome> {
 
         if last_print.elapsed() >= interval {
             let inserts = progress.replay.map_or(0, |s| s.inserts_total);
-            let steps_per_s = (inserts - last_inserts.1) as f64
+            // A replay restored from a snapshot may report fewer inserts than before.
+            let steps_per_s = inserts.saturating_sub(last_inserts.1) as f64
                 / last_inserts.0.elapsed().as_secs_f64().max(1e-9);
             last_inserts = (Instant::now(), inserts);
             let recent_lags = Progress::recent(&progress.lags, 20);
