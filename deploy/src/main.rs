@@ -1,7 +1,7 @@
 //! `armrl`: the command line of the armrl training service.
 
 mod bench;
-mod config;
+use armrl::config;
 mod eval;
 mod plot;
 mod record;

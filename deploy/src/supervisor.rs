@@ -154,7 +154,16 @@ fn start(run_dir: &RunDir, name: &str, role_args: &[String], append: bool) -> Re
         .truncate(!append)
         .open(&path)
         .with_context(|| format!("cannot create {}", path.display()))?;
-    let mut cmd = Command::new(exe);
+    // The running binary itself, even once its file is replaced (a rebuild during a long
+    // run): every process of a run, restarts too, runs one build and speaks one protocol.
+    let this = Path::new("/proc/self/exe");
+    let mut cmd = if this.exists() {
+        let mut c = Command::new(this);
+        c.arg0(&exe);
+        c
+    } else {
+        Command::new(&exe)
+    };
     cmd.arg("role")
         .args(role_args)
         .arg("--run-dir")
