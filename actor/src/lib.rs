@@ -5,6 +5,7 @@
 pub mod camera;
 pub mod control;
 pub mod env;
+pub mod mutate;
 pub mod robot;
 pub mod runner;
 

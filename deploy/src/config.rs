@@ -538,6 +538,42 @@ mod tests {
         Experiment::from_text(text, Path::new("exp.yaml"))
     }
 
+    /// Every experiment file of the repository, mutated: each is accepted or refused with
+    /// an error naming the file, never a panic.
+    #[test]
+    fn mutated_experiment_files_are_refused_or_accepted_never_a_panic() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("experiments");
+        let mut files: Vec<_> = std::fs::read_dir(&dir)
+            .unwrap()
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| p.extension().is_some_and(|x| x == "yaml"))
+            .collect();
+        files.sort();
+        assert!(files.len() >= 5, "{files:?}");
+        let (mut ok, mut refused) = (0, 0);
+        for (i, file) in files.iter().enumerate() {
+            let text = std::fs::read_to_string(file).unwrap();
+            assert!(parse(&text).is_ok(), "{} must be valid", file.display());
+            for (k, m) in armrl_actor::mutate::mutations(&text, i as u64, 200)
+                .iter()
+                .enumerate()
+            {
+                match std::panic::catch_unwind(|| parse(m)) {
+                    Ok(Ok(_)) => ok += 1,
+                    Ok(Err(e)) => {
+                        refused += 1;
+                        assert!(e.to_string().starts_with("exp.yaml"), "{e}");
+                    }
+                    Err(_) => panic!(
+                        "{}: mutation {k} made the loader panic:\n{m}",
+                        file.display()
+                    ),
+                }
+            }
+        }
+        assert!(ok > 0 && refused > 0, "{ok} accepted, {refused} refused");
+    }
+
     #[test]
     fn a_minimal_file_takes_the_documented_defaults() {
         let e = parse(MINIMAL).unwrap();

@@ -809,3 +809,66 @@ fn two_runs_on_one_host_keep_apart_with_private_shared_memory_and_no_sockets() {
     assert_ne!(ia["run_id"], ib["run_id"]);
     std::fs::remove_dir_all(dir).unwrap();
 }
+
+#[test]
+fn a_step_with_a_nan_is_refused_and_counted_by_replay_never_stored() {
+    use armrl_proto::ipc;
+    let dir = scratch("nan");
+    let runs = dir.join("runs");
+    let mut child = spawn_train(&long_smoke(&dir), &runs);
+    let run_dir = wait_for_training(&runs, &mut child);
+    // A foreign publisher on the run's steps service (as a buggy actor would be): its step
+    // holds a NaN observation.
+    let run_id = read_json(&run_dir.join("run.json"))["run_id"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    let shape = ipc::RunShape {
+        n_actors: 2,
+        step_buffer: 1024,
+    };
+    let node = ipc::node("armrl-test-nan").unwrap();
+    let publisher = ipc::steps_service(&node, &run_id, &shape)
+        .unwrap()
+        .publisher_builder()
+        .initial_max_slice_len(1)
+        .create()
+        .unwrap();
+    let mut step = armrl_proto::Step::zeroed();
+    step.actor_id = 40;
+    step.obs_dim = 21;
+    step.action_dim = 6;
+    step.flags = armrl_proto::step_flags::FIRST;
+    step.observation[3] = f32::NAN;
+    let mut sample = publisher.loan_slice_uninit(0).unwrap();
+    *sample.user_header_mut() = step;
+    let delivered = sample.write_from_slice(&[]).send().unwrap();
+    assert_eq!(delivered, 1, "replay is subscribed");
+    std::thread::sleep(Duration::from_millis(500));
+    // SAFETY: signalling our own child.
+    unsafe {
+        libc::kill(child.id() as i32, libc::SIGINT);
+    }
+    let status = wait_exit(&mut child, Duration::from_secs(30));
+    assert_eq!(status.code(), Some(130), "{}", stderr_of(&mut child));
+    let summary = read_json(&run_dir.join("summary.json"));
+    let replay = &summary["replay"];
+    assert_eq!(u(replay, "rejected_total"), 1, "{summary}");
+    let why = replay["first_rejection"].as_str().unwrap();
+    assert!(
+        why.contains("actor 40") && why.contains("non-finite observation"),
+        "{why}"
+    );
+    // Nothing of actor 40 was stored, and the real actors' steps all were.
+    let actors = summary["actors"].as_array().unwrap();
+    let sent: u64 = actors.iter().map(|a| u(a, "steps_sent")).sum();
+    assert_eq!(u(replay, "inserts_total"), sent, "{summary}");
+    for (i, a) in actors.iter().enumerate() {
+        assert_eq!(
+            replay["inserts_per_actor"][i].as_u64(),
+            Some(u(a, "steps_sent")),
+            "{summary}"
+        );
+    }
+    std::fs::remove_dir_all(dir).unwrap();
+}

@@ -199,11 +199,42 @@ impl RobotModel {
             rigid_body_blueprint: RigidBodyBuilder::dynamic().can_sleep(false),
             ..Default::default()
         };
-        let (urdf, robot) =
-            UrdfRobot::from_str(text, options, mesh_dir).map_err(|e| RobotError::Parse {
-                source_name: source_name.to_owned(),
-                reason: format!("{e:#}"),
-            })?;
+        let parse = |reason: String| RobotError::Parse {
+            source_name: source_name.to_owned(),
+            reason,
+        };
+        // What rapier's loader assumes and does not check (it panics): every joint joins
+        // two links the file defines, and link names are unique.
+        let parsed = urdf_rs::read_from_string(text).map_err(|e| parse(format!("{e:#}")))?;
+        let mut names = std::collections::HashSet::new();
+        for l in &parsed.links {
+            if !names.insert(l.name.as_str()) {
+                return Err(structure(format!("link {:?} is defined twice", l.name)));
+            }
+        }
+        for j in &parsed.joints {
+            for (end, link) in [("parent", &j.parent.link), ("child", &j.child.link)] {
+                if !names.contains(link.as_str()) {
+                    return Err(structure(format!(
+                        "joint {:?} names {end} link {link:?}, which the file does not define",
+                        j.name
+                    )));
+                }
+            }
+        }
+        // Anything else rapier's loader trips on is an error too, not a crash.
+        let (urdf, robot) = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            UrdfRobot::from_str(text, options, mesh_dir)
+        }))
+        .map_err(|p| {
+            let why = p
+                .downcast_ref::<&str>()
+                .map(|s| s.to_string())
+                .or_else(|| p.downcast_ref::<String>().cloned())
+                .unwrap_or_default();
+            parse(format!("the URDF loader failed ({why})"))
+        })?
+        .map_err(|e| parse(format!("{e:#}")))?;
         let ee = urdf
             .links
             .iter()
