@@ -37,6 +37,9 @@ env:
 # 0.5 updates of 64 transitions per env step.
 replay:
   capacity: 100000
+  # A snapshot holds every frame (about 4 GB here) and actors wait while it is written:
+  # rarely. A restarted replay loses the steps since the last one.
+  snapshot_every_s: 1800.0
   min_size_to_sample: 5000
   samples_per_insert: 32.0
   error_buffer: 6400.0
