@@ -308,17 +308,7 @@ impl Deaths {
 
 /// The newest checkpoint of a run, if any.
 fn newest_checkpoint(run_dir: &RunDir) -> Option<PathBuf> {
-    let mut files: Vec<PathBuf> = std::fs::read_dir(run_dir.0.join("checkpoints"))
-        .ok()?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| {
-            p.file_name()
-                .and_then(|n| n.to_str())
-                .is_some_and(|n| n.starts_with("sac-") && n.ends_with(".safetensors"))
-        })
-        .collect();
-    files.sort();
-    files.pop()
+    armrl_learner::checkpoints(&run_dir.0).pop()
 }
 
 /// Removes the shared-memory resources of iceoryx2 nodes whose process is gone.

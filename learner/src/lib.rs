@@ -13,7 +13,7 @@ pub mod sac;
 mod service;
 
 pub use service::{
-    LearnerError, LearnerSummary, Resume, checkpoint_path, load_policy_checkpoint, run,
+    LearnerError, LearnerSummary, Resume, checkpoint_path, checkpoints, load_policy_checkpoint, run,
 };
 
 /// The image encoder of visual tasks (ignored by state-only tasks).

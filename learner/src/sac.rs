@@ -845,10 +845,9 @@ mod visual_tests {
         (bytes, side)
     }
 
-    fn learns_from_pixels(shared: bool) {
-        // Terminal transitions with r = a · side: the best action is the square's side,
-        // which only the image tells.
-        let params = SacParams {
+    /// The settings of the pixel tests: fast learning rates, a small initial α.
+    fn pixel_params(shared: bool) -> SacParams {
+        SacParams {
             gamma: 0.99,
             tau: 0.01,
             actor_lr: 3e-3,
@@ -858,7 +857,13 @@ mod visual_tests {
             target_entropy: -1.0,
             encoder_tau: 0.05,
             shared_encoder: shared,
-        };
+        }
+    }
+
+    fn learns_from_pixels(shared: bool) {
+        // Terminal transitions with r = a · side: the best action is the square's side,
+        // which only the image tells.
+        let params = pixel_params(shared);
         let mut sac = Sac::new(params, &shape(), 5).unwrap();
         let device = sac.device().clone();
         let b = 64;
@@ -915,17 +920,7 @@ mod visual_tests {
     }
 
     fn resumes_from_its_checkpoint_exactly(shared: bool) {
-        let params = SacParams {
-            gamma: 0.99,
-            tau: 0.01,
-            actor_lr: 3e-3,
-            critic_lr: 3e-3,
-            alpha_lr: 3e-3,
-            init_alpha: 0.1,
-            target_entropy: -1.0,
-            encoder_tau: 0.05,
-            shared_encoder: shared,
-        };
+        let params = pixel_params(shared);
         let mut a = Sac::new(params, &shape(), 5).unwrap();
         let device = a.device().clone();
         let b = 8;

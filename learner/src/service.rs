@@ -100,6 +100,23 @@ pub fn checkpoint_path(run_dir: &Path, updates: u64) -> PathBuf {
         .join(format!("sac-{updates:010}.safetensors"))
 }
 
+/// The checkpoints of a run directory, oldest first (an unfinished write's temporary file
+/// is not one).
+pub fn checkpoints(run_dir: &Path) -> Vec<PathBuf> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(run_dir.join("checkpoints"))
+        .into_iter()
+        .flatten()
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.file_name()
+                .and_then(|n| n.to_str())
+                .is_some_and(|n| n.starts_with("sac-") && n.ends_with(".safetensors"))
+        })
+        .collect();
+    files.sort();
+    files
+}
+
 fn write_checkpoint(
     run_dir: &Path,
     sac: &Sac,
@@ -164,20 +181,10 @@ fn write_checkpoint(
     params::write_safetensors(&path, &tensors, meta)?;
 
     // Keep the newest `keep`.
-    if let Ok(entries) = std::fs::read_dir(&dir) {
-        let mut files: Vec<PathBuf> = entries
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| {
-                p.file_name()
-                    .and_then(|n| n.to_str())
-                    .is_some_and(|n| n.starts_with("sac-") && n.ends_with(".safetensors"))
-            })
-            .collect();
-        files.sort();
-        let n = files.len();
-        for old in files.into_iter().take(n.saturating_sub(keep.max(1))) {
-            let _ = std::fs::remove_file(old);
-        }
+    let files = checkpoints(run_dir);
+    let n = files.len();
+    for old in files.into_iter().take(n.saturating_sub(keep.max(1))) {
+        let _ = std::fs::remove_file(old);
     }
     Ok(path)
 }

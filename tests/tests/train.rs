@@ -279,6 +279,19 @@ fn wait_for_training(runs: &Path, child: &mut std::process::Child) -> PathBuf {
     }
 }
 
+/// Ctrl-C to a run: it must stop as interrupted (exit 130); gives its stderr.
+fn interrupt(child: &mut std::process::Child) -> String {
+    // SAFETY: signalling our own child.
+    unsafe {
+        libc::kill(child.id() as i32, libc::SIGINT);
+    }
+    let status = wait_exit(child, Duration::from_secs(30));
+    let mut err = String::new();
+    std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
+    assert_eq!(status.code(), Some(130), "{err}");
+    err
+}
+
 fn wait_exit(child: &mut std::process::Child, limit: Duration) -> std::process::ExitStatus {
     let t0 = Instant::now();
     loop {
@@ -299,14 +312,7 @@ fn sigint_stops_every_role_cleanly_and_keeps_a_checkpoint() {
     let runs = dir.join("runs");
     let mut child = spawn_train(&long_smoke(&dir), &runs);
     let run_dir = wait_for_training(&runs, &mut child);
-    // SAFETY: signalling our own child.
-    unsafe {
-        libc::kill(child.id() as i32, libc::SIGINT);
-    }
-    let status = wait_exit(&mut child, Duration::from_secs(30));
-    let mut err = String::new();
-    std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
-    assert_eq!(status.code(), Some(130), "{err}");
+    interrupt(&mut child);
     let summary = read_json(&run_dir.join("summary.json"));
     assert_eq!(summary["status"], "interrupted", "{summary}");
     assert!(summary["learner"]["checkpoint"].is_string(), "{summary}");
@@ -397,14 +403,7 @@ fn a_killed_recorder_leaves_a_readable_recording_and_goes_on_in_a_new_segment() 
         std::thread::sleep(Duration::from_millis(100));
     }
     std::thread::sleep(Duration::from_millis(1000));
-    // SAFETY: signalling our own child.
-    unsafe {
-        libc::kill(child.id() as i32, libc::SIGINT);
-    }
-    let status = wait_exit(&mut child, Duration::from_secs(30));
-    let mut err = String::new();
-    std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
-    assert_eq!(status.code(), Some(130), "{err}");
+    let err = interrupt(&mut child);
     assert!(
         err.contains("armrl: recorder died (signal 9); restarting it"),
         "{err}"
@@ -579,14 +578,7 @@ fn a_hung_actor_is_killed_and_restarted() {
         std::thread::sleep(Duration::from_millis(100));
     }
     std::thread::sleep(Duration::from_millis(500));
-    // SAFETY: signalling our own child.
-    unsafe {
-        libc::kill(child.id() as i32, libc::SIGINT);
-    }
-    let status = wait_exit(&mut child, Duration::from_secs(30));
-    let mut err = String::new();
-    std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
-    assert_eq!(status.code(), Some(130), "{err}");
+    let err = interrupt(&mut child);
     assert!(
         err.contains("actor-0 died (hung: no heartbeat for"),
         "{err}"
@@ -627,12 +619,7 @@ fn a_stopped_and_then_a_crashed_run_resume_to_the_end_of_its_budget() {
         );
     let mut child = spawn_train(&write(&dir, "long.yaml", &text), &runs);
     let run_dir = wait_for_training(&runs, &mut child);
-    // SAFETY: signalling our own child.
-    unsafe {
-        libc::kill(child.id() as i32, libc::SIGINT);
-    }
-    let status = wait_exit(&mut child, Duration::from_secs(30));
-    assert_eq!(status.code(), Some(130), "{}", stderr_of(&mut child));
+    interrupt(&mut child);
     let stopped = read_json(&run_dir.join("summary.json"));
     assert!(u(&stopped, "env_steps") < 40000, "{stopped}");
 
@@ -845,12 +832,7 @@ fn a_step_with_a_nan_is_refused_and_counted_by_replay_never_stored() {
     let delivered = sample.write_from_slice(&[]).send().unwrap();
     assert_eq!(delivered, 1, "replay is subscribed");
     std::thread::sleep(Duration::from_millis(500));
-    // SAFETY: signalling our own child.
-    unsafe {
-        libc::kill(child.id() as i32, libc::SIGINT);
-    }
-    let status = wait_exit(&mut child, Duration::from_secs(30));
-    assert_eq!(status.code(), Some(130), "{}", stderr_of(&mut child));
+    interrupt(&mut child);
     let summary = read_json(&run_dir.join("summary.json"));
     let replay = &summary["replay"];
     assert_eq!(u(replay, "rejected_total"), 1, "{summary}");
