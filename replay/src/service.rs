@@ -137,6 +137,8 @@ pub fn run(
     shutdown: &AtomicBool,
 ) -> Result<ReplaySummary, ReplayError> {
     let node = ipc::node(&format!("armrl-replay-{}", ctx.run_id))?;
+    // Alive from the start: restoring a large snapshot takes a while.
+    let mut heart = ipc::Heart::new(&node, &ctx.run_id, &ctx.shape, role_kind::REPLAY, 0)?;
     let steps = ipc::steps_service(&node, &ctx.run_id, &ctx.shape)?;
     let status_svc = ipc::replay_status_service(&node, &ctx.run_id, &ctx.shape)?;
     let sample_svc = ipc::sample_service(&node, &ctx.run_id, &ctx.shape)?;
@@ -214,7 +216,6 @@ pub fn run(
     let mut status_dirty = true;
     let mut draining_since: Option<Instant> = None;
 
-    let mut heart = ipc::Heart::new(&node, &ctx.run_id, &ctx.shape, role_kind::REPLAY, 0)?;
     loop {
         heart.beat();
         let mut busy = false;
