@@ -29,8 +29,9 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Cmd {
-    /// Train: start replay, learner and the actors of EXPERIMENT and watch them until the
-    /// step budget is done (Ctrl-C stops cleanly; a second Ctrl-C kills).
+    /// Train: start replay, the recorder, the learner and the actors of EXPERIMENT (or go on
+    /// with a run: --resume) and watch them until the step budget is done, restarting a
+    /// role that dies (Ctrl-C stops cleanly; a second Ctrl-C kills).
     Train {
         /// Experiment file (YAML), e.g. deploy/experiments/pusher-cube-jointvel.yaml.
         #[arg(required_unless_present = "resume")]
