@@ -218,7 +218,25 @@ fn bad_experiments_are_refused_before_any_process_starts() {
             "experiment: x\ntotal_env_steps: 100\nreplay:\n  min_size_to_sample: 10\nenv:\n  pusher:\n    urdf: missing/arm.urdf\n",
             vec!["missing/arm.urdf", "No such file"],
         ),
+        (
+            "garbage.yaml",
+            "experiment: x\ntotal_env_steps: 100\nreplay:\n  min_size_to_sample: 10\nenv:\n  pusher:\n    urdf: garbage.urdf\n",
+            vec!["garbage.urdf"],
+        ),
+        (
+            "dangling.yaml",
+            "experiment: x\ntotal_env_steps: 100\nreplay:\n  min_size_to_sample: 10\nenv:\n  pusher:\n    urdf: dangling.urdf\n",
+            vec!["dangling.urdf", "joint \"j1\" names child link \"ghost\""],
+        ),
     ];
+    // A file that is not URDF at all, and one whose joint leads to a link it lacks (the
+    // physics library's loader panicked on that).
+    write(&dir, "garbage.urdf", "<robot name=\"g\"><link name=");
+    write(
+        &dir,
+        "dangling.urdf",
+        r#"<robot name="d"><link name="base"/><joint name="j1" type="revolute"><parent link="base"/><child link="ghost"/><limit lower="-1" upper="1" effort="1" velocity="1"/></joint></robot>"#,
+    );
     for (name, text, expected) in cases {
         let path = write(&dir, name, text);
         let out = train(&path, &runs);
