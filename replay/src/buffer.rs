@@ -308,8 +308,8 @@ impl StepRing {
         self.item_pos[slot] = NONE;
     }
 
-    /// Writes the whole ring (steps, frames and the transition index) to `w`, as
-    /// [`Self::read_from`] reads it back.
+    /// Writes the ring's steps, frames and transition index to `w`, as [`Self::read_from`]
+    /// reads them back (a ring not yet full writes only its filled slots).
     pub fn write_to(&self, w: &mut impl std::io::Write) -> std::io::Result<()> {
         use crate::snapshot::{put_f32s, put_u32s, put_u64};
         for v in [
@@ -323,16 +323,25 @@ impl StepRing {
         ] {
             put_u64(w, v as u64)?;
         }
-        w.write_all(&self.frames)?;
-        for v in [&self.obs, &self.action, &self.reward, &self.discount] {
+        // Until the ring is full its steps are slots 0..len (the head is at len): only those
+        // are written.
+        let n = self.len;
+        let (o, a, f) = (self.obs_dim, self.action_dim, self.frame_bytes);
+        w.write_all(&self.frames[..n * f])?;
+        for v in [
+            &self.obs[..n * o],
+            &self.action[..n * a],
+            &self.reward[..n],
+            &self.discount[..n],
+        ] {
             put_f32s(w, v)?;
         }
         for v in [
-            &self.prev,
-            &self.next,
-            &self.item_pos,
-            &self.items,
-            &self.open_tail,
+            &self.prev[..n],
+            &self.next[..n],
+            &self.item_pos[..n],
+            &self.items[..],
+            &self.open_tail[..],
         ] {
             put_u32s(w, v)?;
         }
@@ -365,28 +374,30 @@ impl StepRing {
                 "it holds a ring of {cap} steps of obs {o} / action {a} / frame {f} bytes, the run has {capacity} / {obs_dim} / {action_dim} / {frame_bytes}"
             ));
         }
-        if head >= cap || len > cap || n_items > len {
+        if head >= cap || len > cap || n_items > len || (len < cap && head != len) {
             return Err(format!(
                 "inconsistent ring (head {head}, {len} steps, {n_items} transitions)"
             ));
         }
         let mut ring = Self::with_frames(capacity, obs_dim, action_dim, frame_bytes);
-        r.read_exact(&mut ring.frames).map_err(io)?;
+        let n = len;
+        let (o, a, f) = (obs_dim, action_dim, frame_bytes);
+        r.read_exact(&mut ring.frames[..n * f]).map_err(io)?;
         for v in [
-            &mut ring.obs,
-            &mut ring.action,
-            &mut ring.reward,
-            &mut ring.discount,
+            &mut ring.obs[..n * o],
+            &mut ring.action[..n * a],
+            &mut ring.reward[..n],
+            &mut ring.discount[..n],
         ] {
             get_f32s(r, v).map_err(io)?;
         }
         ring.items = vec![0; n_items];
         for v in [
-            &mut ring.prev,
-            &mut ring.next,
-            &mut ring.item_pos,
-            &mut ring.items,
-            &mut ring.open_tail,
+            &mut ring.prev[..n],
+            &mut ring.next[..n],
+            &mut ring.item_pos[..n],
+            &mut ring.items[..],
+            &mut ring.open_tail[..],
         ] {
             get_u32s(r, v).map_err(io)?;
         }

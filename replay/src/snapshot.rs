@@ -14,7 +14,7 @@ use std::path::Path;
 
 const MAGIC: &[u8; 8] = b"ARMRLRPL";
 /// Layout of the file; bump on any change.
-const FORMAT: u32 = 1;
+const FORMAT: u32 = 2;
 
 pub(crate) fn put_u64(w: &mut impl Write, v: u64) -> std::io::Result<()> {
     w.write_all(&v.to_le_bytes())
@@ -220,6 +220,22 @@ mod tests {
         back.write_to(&mut b).unwrap();
         assert_eq!(a, b);
         assert_eq!(back.num_transitions(), ring.num_transitions());
+
+        // A ring not yet full writes only its steps, and reads back the same.
+        let mut part = StepRing::with_frames(1000, 2, 1, 3);
+        for i in 0..5u32 {
+            part.insert_with_frame(&step(0, 0, i, i as f32), &[i as u8; 3])
+                .unwrap();
+        }
+        let part_path = dir.join("part.bin");
+        write(&part_path, &part, &Counts::default()).unwrap();
+        assert!(std::fs::metadata(&part_path).unwrap().len() < 4096);
+        let (back, _) = read(&part_path, 1000, 2, 1, 3).unwrap();
+        let (mut a, mut b) = (Vec::new(), Vec::new());
+        part.write_to(&mut a).unwrap();
+        back.write_to(&mut b).unwrap();
+        assert_eq!(a, b);
+        assert_eq!(back.num_transitions(), 4);
 
         // Another shape, a truncated file and a foreign file are refused with the path.
         let err = read(&path, 16, 2, 1, 3).err().unwrap();
