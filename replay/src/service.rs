@@ -71,6 +71,8 @@ pub struct ReplaySummary {
     /// Steps lost: gaps in the actors' step counters (sent to a replay process that died
     /// after its last snapshot, or dropped by realtime actors), over the run.
     pub lost_total: u64,
+    /// Steps lost per actor id (only ids that sent anything are listed).
+    pub lost_per_actor: Vec<u64>,
     /// Steps refused as repeats of a step already accounted for, over the run.
     pub duplicates_total: u64,
     /// The snapshot this process started from.
@@ -100,6 +102,7 @@ fn account(counts: &mut snapshot::Counts, actor: usize, seq: u32) -> bool {
         return false;
     }
     counts.lost += ahead as u64;
+    counts.lost_per_actor[actor] += ahead as u64;
     counts.next_seq[actor] = expected + ahead as u64 + 1;
     true
 }
@@ -386,6 +389,7 @@ pub fn run(
         .rposition(|&n| n > 0)
         .map_or(0, |i| i + 1);
     summary.inserts_per_actor = counts.per_actor[..used].to_vec();
+    summary.lost_per_actor = counts.lost_per_actor[..used].to_vec();
     Ok(summary)
 }
 
@@ -400,7 +404,7 @@ mod tests {
         assert!(account(&mut c, 3, 1));
         // Steps 2..5 never arrived (a replay that died after its snapshot had them).
         assert!(account(&mut c, 3, 5));
-        assert_eq!((c.lost, c.next_seq[3]), (3, 6));
+        assert_eq!((c.lost, c.next_seq[3], c.lost_per_actor[3]), (3, 6, 3));
         // A repeat is refused and changes nothing else.
         assert!(!account(&mut c, 3, 4));
         assert_eq!((c.duplicates, c.next_seq[3], c.lost), (1, 6, 3));

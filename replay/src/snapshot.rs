@@ -14,7 +14,7 @@ use std::path::Path;
 
 const MAGIC: &[u8; 8] = b"ARMRLRPL";
 /// Layout of the file; bump on any change.
-const FORMAT: u32 = 2;
+const FORMAT: u32 = 3;
 
 pub(crate) fn put_u64(w: &mut impl Write, v: u64) -> std::io::Result<()> {
     w.write_all(&v.to_le_bytes())
@@ -69,6 +69,8 @@ pub struct Counts {
     pub per_actor: [u64; MAX_ACTORS],
     /// The step counter expected next per actor id.
     pub next_seq: [u64; MAX_ACTORS],
+    /// Steps lost per actor id.
+    pub lost_per_actor: [u64; MAX_ACTORS],
 }
 
 impl Default for Counts {
@@ -81,6 +83,7 @@ impl Default for Counts {
             duplicates: 0,
             per_actor: [0; MAX_ACTORS],
             next_seq: [0; MAX_ACTORS],
+            lost_per_actor: [0; MAX_ACTORS],
         }
     }
 }
@@ -106,7 +109,12 @@ pub fn write(path: &Path, ring: &StepRing, counts: &Counts) -> Result<(), String
         ] {
             put_u64(&mut w, v).map_err(err)?;
         }
-        for v in counts.per_actor.iter().chain(&counts.next_seq) {
+        for v in counts
+            .per_actor
+            .iter()
+            .chain(&counts.next_seq)
+            .chain(&counts.lost_per_actor)
+        {
             put_u64(&mut w, *v).map_err(err)?;
         }
         ring.write_to(&mut w).map_err(err)?;
@@ -162,6 +170,7 @@ pub fn read(
         .per_actor
         .iter_mut()
         .chain(counts.next_seq.iter_mut())
+        .chain(counts.lost_per_actor.iter_mut())
     {
         *v = get_u64(&mut r).map_err(io)?;
     }
@@ -211,6 +220,7 @@ mod tests {
             ..Default::default()
         };
         counts.next_seq[1] = 6;
+        counts.lost_per_actor[1] = 2;
         write(&path, &ring, &counts).unwrap();
         let (back, c) = read(&path, 8, 2, 1, 3).unwrap();
         assert_eq!(c, counts);

@@ -537,8 +537,15 @@ fn a_run_survives_an_actor_the_learner_replay_and_the_recorder_killed_in_turn() 
     assert_eq!(u(replay, "duplicates_total"), 0, "{summary}");
     assert_eq!(u(replay, "rejected_total"), 0, "{summary}");
     assert!(replay["restored_from"].is_string(), "{summary}");
-    for a in actors {
+    for (i, a) in actors.iter().enumerate() {
         assert_eq!(u(a, "steps_acknowledged"), u(a, "steps_sent"), "{a}");
+        // Per actor id too: each step it sent is stored or lost, once.
+        assert_eq!(
+            replay["inserts_per_actor"][i].as_u64().unwrap()
+                + replay["lost_per_actor"][i].as_u64().unwrap(),
+            u(a, "steps_sent"),
+            "{summary}"
+        );
     }
     // No episode id of an actor twice, and weights versions never went backwards, even
     // across the learner's restart from an older checkpoint.
