@@ -145,6 +145,8 @@ fn describe(status: ExitStatus) -> String {
 }
 
 fn start(run_dir: &RunDir, name: &str, role_args: &[String], append: bool) -> Result<Child> {
+    // A summary left by an earlier process of the role would pass for this one's.
+    let _ = std::fs::remove_file(run_dir.role_summary(name));
     let exe = std::env::current_exe().context("cannot find the armrl executable")?;
     let path = run_dir.log(name);
     let log = std::fs::OpenOptions::new()
@@ -745,8 +747,12 @@ pub fn train(args: &TrainArgs) -> Result<TrainOutcome> {
         started,
         newline_first: false,
     };
-    // Each actor's newest finished episode: (id, its env steps so far).
+    // Each actor's newest finished episode: (id, its env steps so far); and its env steps
+    // before this session (a resumed run's).
     let mut last_episode: Vec<Option<(u64, u64)>> = vec![None; exp.actors.count];
+    let steps_before: Vec<u64> = (0..exp.actors.count)
+        .map(|i| resumed.as_ref().map_or(0, |r| r.actors[i].0))
+        .collect();
     // The newest weights version published: a restarted learner goes on above it.
     let mut newest_weights = 0u64;
     let interval = Duration::from_secs_f64(exp.supervisor.progress_interval_s);
@@ -848,7 +854,7 @@ pub fn train(args: &TrainArgs) -> Result<TrainOutcome> {
                 // It goes on after the episodes it finished; ids stay unique.
                 let (steps_done, first) = match last_episode[id] {
                     Some((e, steps)) => (steps, (e + 1).max(a.first_episode) + 1),
-                    None => (0, a.first_episode + 1),
+                    None => (steps_before[id], a.first_episode + 1),
                 };
                 let extra = [
                     "--incarnation".to_string(),
@@ -1043,8 +1049,17 @@ pub fn train(args: &TrainArgs) -> Result<TrainOutcome> {
             .and_then(|t| serde_json::from_str(&t).ok())
             .unwrap_or(serde_json::Value::Null)
     };
+    // An actor whose process had died, its restart not yet due, when the run stopped has
+    // no summary: what the supervisor knows of it stands in.
     let actor_summaries: Vec<serde_json::Value> = (0..exp.actors.count)
-        .map(|i| read_role(&format!("actor-{i}")))
+        .map(|i| match read_role(&format!("actor-{i}")) {
+            serde_json::Value::Null => serde_json::json!({
+                "actor_id": i,
+                "env_steps": last_episode[i].map_or(steps_before[i], |(_, steps)| steps),
+                "note": "no summary: the process had died and was waiting for its restart when the run stopped; env_steps is that of its last finished episode",
+            }),
+            v => v,
+        })
         .collect();
     let sum_field = |field: &str| -> u64 {
         actor_summaries
