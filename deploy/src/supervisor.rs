@@ -308,6 +308,33 @@ impl Deaths {
     }
 }
 
+/// Waits until `up` says `role` is ready; the failure if it exits first, takes longer than
+/// `timeout`, or the run is interrupted meanwhile.
+fn wait_until_up(
+    role: &mut Role,
+    timeout: Duration,
+    shutdown: &std::sync::atomic::AtomicBool,
+    mut up: impl FnMut() -> bool,
+) -> Option<String> {
+    let t0 = Instant::now();
+    loop {
+        if up() {
+            return None;
+        }
+        if let Some(st) = role.poll() {
+            return Some(format!(
+                "{} exited during start-up ({})",
+                role.name,
+                describe(st)
+            ));
+        }
+        if t0.elapsed() > timeout || shutdown.load(std::sync::atomic::Ordering::Relaxed) {
+            return Some(format!("{} did not come up", role.name));
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
 /// The newest checkpoint of a run, if any.
 fn newest_checkpoint(run_dir: &RunDir) -> Option<PathBuf> {
     armrl_learner::checkpoints(&run_dir.0).pop()
@@ -654,26 +681,17 @@ pub fn train(args: &TrainArgs) -> Result<TrainOutcome> {
         &extra_of(&["--restore", "--incarnation", &salt.to_string()]),
         salt,
     )?;
-    let mut failure: Option<String> = None;
     // Replay first, and up, before anyone sends to it.
-    let t0 = Instant::now();
-    loop {
-        if let Ok(Some(s)) = status_sub.receive() {
-            progress.replay = Some(*s);
-            break;
+    let start_timeout = Duration::from_secs_f64(exp.supervisor.start_timeout_s);
+    let mut failure = wait_until_up(&mut replay, start_timeout, shutdown, || {
+        match status_sub.receive() {
+            Ok(Some(s)) => {
+                progress.replay = Some(*s);
+                true
+            }
+            _ => false,
         }
-        if let Some(st) = replay.poll() {
-            failure = Some(format!("replay exited during start-up ({})", describe(st)));
-            break;
-        }
-        if t0.elapsed().as_secs_f64() > exp.supervisor.start_timeout_s
-            || shutdown.load(std::sync::atomic::Ordering::Relaxed)
-        {
-            failure = Some("replay did not come up".into());
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(10));
-    }
+    });
     // The recorder next, subscribed before any actor sends it a frame (iceoryx2 delivers
     // nothing to a subscriber that connects later).
     let mut recorder = None;
@@ -687,23 +705,9 @@ pub fn train(args: &TrainArgs) -> Result<TrainOutcome> {
             segment,
         )?);
         let frames = ipc::frames_service(&node, &run_id, &ctx.shape)?;
-        let t0 = Instant::now();
-        while frames.dynamic_config().number_of_subscribers() == 0 {
-            if let Some(st) = r.poll() {
-                failure = Some(format!(
-                    "recorder exited during start-up ({})",
-                    describe(st)
-                ));
-                break;
-            }
-            if t0.elapsed().as_secs_f64() > exp.supervisor.start_timeout_s
-                || shutdown.load(std::sync::atomic::Ordering::Relaxed)
-            {
-                failure = Some("recorder did not come up".into());
-                break;
-            }
-            std::thread::sleep(Duration::from_millis(10));
-        }
+        failure = wait_until_up(r, start_timeout, shutdown, || {
+            frames.dynamic_config().number_of_subscribers() > 0
+        });
     }
     let mut learner = None;
     let mut actors = Vec::new();

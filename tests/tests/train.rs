@@ -362,13 +362,7 @@ fn a_failing_role_past_its_restarts_fails_the_run_and_is_named() {
         + "  restart:\n    actor:\n      max_restarts: 0\n";
     let mut child = spawn_train(&write(&dir, "long.yaml", &text), &runs);
     let run_dir = wait_for_training(&runs, &mut child);
-    let needle = format!("role actor --id 1 --run-dir {}", run_dir.display());
-    let pids = pids_with(&needle);
-    assert_eq!(pids.len(), 1, "{needle}: {pids:?}");
-    // SAFETY: killing a process this test started (through armrl).
-    unsafe {
-        libc::kill(pids[0] as i32, libc::SIGKILL);
-    }
+    signal_role(&run_dir, "actor --id 1", libc::SIGKILL);
     let status = wait_exit(&mut child, Duration::from_secs(60));
     let mut err = String::new();
     std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
@@ -390,13 +384,7 @@ fn a_killed_recorder_leaves_a_readable_recording_and_goes_on_in_a_new_segment() 
     let run_dir = wait_for_training(&runs, &mut child);
     // Past the recorder's first flush (every 2 s).
     std::thread::sleep(Duration::from_millis(2500));
-    let needle = format!("role recorder --run-dir {}", run_dir.display());
-    let pids = pids_with(&needle);
-    assert_eq!(pids.len(), 1, "{needle}: {pids:?}");
-    // SAFETY: killing a process this test started (through armrl).
-    unsafe {
-        libc::kill(pids[0] as i32, libc::SIGKILL);
-    }
+    signal_role(&run_dir, "recorder", libc::SIGKILL);
     // The file's finished chunks read back with the plain reader; it has no summary.
     std::thread::sleep(Duration::from_millis(300));
     let killed = armrl_tests::read_mcap(&run_dir.join("run.mcap"));
