@@ -1,19 +1,33 @@
 //! `armrl eval RUN_DIR`: the deterministic policy (the mean action, squashed) of a run's
 //! newest or a named checkpoint on fresh episode seeds; reports the task metric the way the
 //! pusher paper does — final object-to-goal distance — as median, p90 and success rates.
+//! `--policy scripted` runs the scripted pusher instead, on a run's or an experiment
+//! file's task: what this physics and action space allow, apart from any learner.
 
+use crate::config::Experiment;
 use crate::rundir::{RunDir, write_json};
 use anyhow::{Context, Result};
-use armrl_actor::env::StepType;
-use armrl_actor::env::pusher::{IkMethod, mix_seed};
+use armrl_actor::env::pusher::{IkMethod, Pusher, mix_seed};
+use armrl_actor::env::scripted::ScriptedPush;
+use armrl_actor::env::{Env, StepType};
 use armrl_actor::runner::FrameStack;
 use armrl_learner::network::{PolicyInference, PolicyShape};
 use std::path::{Path, PathBuf};
 
+/// Which policy `armrl eval` runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum PolicyKind {
+    /// The run's trained policy (its mean action, squashed).
+    Learned,
+    /// The scripted pusher (`armrl_actor::env::scripted`): the simulator's true state,
+    /// stick behind the object on the goal line, push, stop. Pusher only.
+    Scripted,
+}
+
 /// Options of `armrl eval`.
 #[derive(Debug, Clone)]
 pub struct EvalArgs {
-    /// The run directory.
+    /// The run directory; for the scripted policy, a run directory or an experiment file.
     pub run_dir: PathBuf,
     /// Episodes to run.
     pub episodes: u64,
@@ -25,6 +39,60 @@ pub struct EvalArgs {
     pub ik: Option<IkMethod>,
     /// Record every episode as MCAP beside the report.
     pub mcap: bool,
+    /// The policy to evaluate.
+    pub policy: PolicyKind,
+}
+
+/// What acts in an evaluation episode: the trained policy, or the scripted one.
+trait Acting<E: Env + ?Sized> {
+    /// A new episode has started in `env`.
+    fn reset(&mut self, env: &E);
+    /// The action for observation `obs` of `env`.
+    fn act(&mut self, env: &E, obs: &[f32], action: &mut [f32]);
+    /// `env` has stepped.
+    fn observe(&mut self, env: &E);
+}
+
+/// The trained policy, deterministic: the squashed mean.
+struct Learned {
+    policy: PolicyInference,
+    frames: FrameStack,
+    mean: Vec<f32>,
+    log_std: Vec<f32>,
+}
+
+impl Acting<dyn Env> for Learned {
+    fn reset(&mut self, env: &dyn Env) {
+        self.frames.reset(env.image().unwrap_or(&[]));
+    }
+
+    fn act(&mut self, _env: &dyn Env, obs: &[f32], action: &mut [f32]) {
+        self.policy.distribution(
+            obs,
+            self.frames.as_slice(),
+            &mut self.mean,
+            &mut self.log_std,
+        );
+        for (a, m) in action.iter_mut().zip(&self.mean) {
+            *a = m.tanh();
+        }
+    }
+
+    fn observe(&mut self, env: &dyn Env) {
+        self.frames.push(env.image().unwrap_or(&[]));
+    }
+}
+
+impl Acting<Pusher> for ScriptedPush {
+    fn reset(&mut self, env: &Pusher) {
+        ScriptedPush::reset(self, env);
+    }
+
+    fn act(&mut self, env: &Pusher, _obs: &[f32], action: &mut [f32]) {
+        ScriptedPush::act(self, env, action);
+    }
+
+    fn observe(&mut self, _env: &Pusher) {}
 }
 
 /// The newest `checkpoints/sac-*.safetensors` of a run.
@@ -52,74 +120,31 @@ pub fn quantile(sorted: &[f64], q: f64) -> f64 {
     sorted[i] * (1.0 - f) + sorted[j] * f
 }
 
-/// Runs the evaluation and prints and writes its report.
-pub fn run(args: &EvalArgs) -> Result<i32> {
-    rayon::ThreadPoolBuilder::new()
-        .num_threads(1)
-        .build_global()
-        .ok();
-    anyhow::ensure!(args.episodes > 0, "--episodes must be at least 1");
-    let run_dir = RunDir(args.run_dir.clone());
-    // Evaluation reads the config and a checkpoint and runs the env in this process: the
-    // message protocol of the run does not matter.
-    let (mut exp, info) = run_dir.read_any_protocol()?;
-    let trained_ik = exp.env.pusher.ik;
-    let ee = exp.env.task == armrl_actor::Task::Pusher && exp.env.pusher.control.is_end_effector();
-    if let Some(ik) = args.ik {
-        anyhow::ensure!(
-            ee,
-            "--ik applies to the pusher's end-effector control only; {} is {}",
-            run_dir.0.display(),
-            match exp.env.task {
-                armrl_actor::Task::Pusher => format!(
-                    "{} control",
-                    serde_json::to_value(exp.env.pusher.control)?
-                        .as_str()
-                        .unwrap_or("?")
-                ),
-                armrl_actor::Task::Reacher => "the reacher".into(),
-            }
-        );
-        exp.env.pusher.ik = ik;
-    }
-    let ik_name = |ik: IkMethod| match ik {
-        IkMethod::Dls => "dls",
-        IkMethod::Qp => "qp",
-    };
-    let ckpt = match &args.checkpoint {
-        Some(p) => p.clone(),
-        None => newest_checkpoint(&run_dir.0)?,
-    };
-    let shape = PolicyShape::of_run(&crate::rundir::context(&exp, &info))?;
-    let flat = armrl_learner::load_policy_checkpoint(&ckpt, &shape)?;
-    let mut policy = PolicyInference::new(&shape)?;
-    policy.load_flat(&flat)?;
-    let mut env = armrl_actor::make_env(&exp.env).map_err(|e| anyhow::anyhow!("{e}"))?;
-    let mut frames = FrameStack::for_policy(&shape);
-    let stem = ckpt
-        .file_stem()
-        .and_then(|s| s.to_str())
-        .unwrap_or("checkpoint")
-        .to_string();
-    let suffix = match args.ik {
-        Some(ik) if ik != trained_ik => format!("-{}", ik_name(ik)),
-        _ => String::new(),
-    };
-    let mut recorder = if args.mcap {
-        Some(crate::record::Recorder::create(
-            &run_dir.0.join(format!("eval-{stem}{suffix}.mcap")),
-        )?)
-    } else {
-        None
-    };
+/// What the episodes of an evaluation came to.
+#[derive(Debug, Default)]
+struct Outcome {
+    distances: Vec<f64>,
+    returns: Vec<f64>,
+    steps: u64,
+    limit_steps: u64,
+    singular_steps: u64,
+    box_exits: u64,
+}
+
+/// Runs `episodes` episodes of `env` on the evaluation seeds with `actor` choosing the
+/// actions, recording each step when `recorder` is given.
+fn evaluate<E: Env + ?Sized>(
+    env: &mut E,
+    actor: &mut impl Acting<E>,
+    action_dim: usize,
+    episodes: u64,
+    mut recorder: Option<&mut crate::record::Recorder>,
+) -> Result<Outcome> {
     // Recorded time: simulated time, episodes one after another, from now.
-    let (t0_ns, dt_ns) = (
-        crate::record::now_ns(),
-        (f64::from(env.control_dt_s()) * 1e9) as u64,
-    );
-    let mut t_ns = t0_ns;
+    let dt_ns = (f64::from(env.control_dt_s()) * 1e9) as u64;
+    let mut t_ns = crate::record::now_ns();
     let record_step = |rec: &mut crate::record::Recorder,
-                       env: &dyn armrl_actor::env::Env,
+                       env: &E,
                        t_ns: u64,
                        ep: u64,
                        step: u32,
@@ -131,46 +156,39 @@ pub fn run(args: &EvalArgs) -> Result<i32> {
             .map(|(rgb, width, height)| crate::record::Image { rgb, width, height });
         rec.step(0, t_ns, &env.scene(), image, &stats)
     };
-
-    let (mut mean, mut log_std) = (vec![0.0; info.action_dim], vec![0.0; info.action_dim]);
-    let mut action = vec![0.0; info.action_dim];
-    let mut distances = Vec::new();
-    let mut returns = Vec::new();
-    let (mut steps, mut limit_steps, mut singular_steps, mut box_exits) = (0u64, 0u64, 0u64, 0u64);
-    for ep in 0..args.episodes {
+    let mut action = vec![0.0; action_dim];
+    let mut out = Outcome::default();
+    for ep in 0..episodes {
         // Evaluation seeds: a stream of their own, apart from the actors' training seeds.
         let mut obs = env
             .reset(mix_seed(0xe7a1_0000_0000 + ep))
             .observation
             .to_vec();
-        frames.reset(env.image().unwrap_or(&[]));
-        if let Some(rec) = recorder.as_mut() {
-            record_step(rec, env.as_ref(), t_ns, ep, 0, 0.0)?;
+        actor.reset(env);
+        if let Some(rec) = recorder.as_deref_mut() {
+            record_step(rec, env, t_ns, ep, 0, 0.0)?;
         }
         let mut ret = 0.0f64;
         let mut step = 0u32;
         loop {
-            policy.distribution(&obs, frames.as_slice(), &mut mean, &mut log_std);
-            for (a, m) in action.iter_mut().zip(&mean) {
-                *a = m.tanh();
-            }
+            actor.act(env, &obs, &mut action);
             let ts = env.step(&action);
             let reward = ts.reward;
             ret += f64::from(reward);
             obs.copy_from_slice(ts.observation);
             let last = ts.step_type == StepType::Last;
-            frames.push(env.image().unwrap_or(&[]));
+            actor.observe(env);
             step += 1;
             t_ns += dt_ns;
-            if let Some(rec) = recorder.as_mut() {
-                record_step(rec, env.as_ref(), t_ns, ep, step, reward)?;
+            if let Some(rec) = recorder.as_deref_mut() {
+                record_step(rec, env, t_ns, ep, step, reward)?;
             }
             if last {
                 break;
             }
         }
         let m = env.metrics();
-        if let Some(rec) = recorder.as_mut() {
+        if let Some(rec) = recorder.as_deref_mut() {
             rec.episode(
                 t_ns,
                 &serde_json::json!({
@@ -186,44 +204,248 @@ pub fn run(args: &EvalArgs) -> Result<i32> {
         }
         // A gap of one second between episodes on the recording's time line.
         t_ns += 1_000_000_000;
-        distances.push(f64::from(m.object_goal_distance_m));
-        returns.push(ret);
-        steps += u64::from(m.steps);
-        limit_steps += u64::from(m.joint_limit_steps);
-        singular_steps += u64::from(m.near_singular_steps);
-        box_exits += u64::from(m.box_exits);
+        out.distances.push(f64::from(m.object_goal_distance_m));
+        out.returns.push(ret);
+        out.steps += u64::from(m.steps);
+        out.limit_steps += u64::from(m.joint_limit_steps);
+        out.singular_steps += u64::from(m.near_singular_steps);
+        out.box_exits += u64::from(m.box_exits);
     }
+    Ok(out)
+}
+
+/// Runs the evaluation and prints and writes its report.
+pub fn run(args: &EvalArgs) -> Result<i32> {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build_global()
+        .ok();
+    anyhow::ensure!(args.episodes > 0, "--episodes must be at least 1");
+    match args.policy {
+        PolicyKind::Learned => run_learned(args),
+        PolicyKind::Scripted => run_scripted(args),
+    }
+}
+
+fn ik_name(ik: IkMethod) -> &'static str {
+    match ik {
+        IkMethod::Dls => "dls",
+        IkMethod::Qp => "qp",
+    }
+}
+
+fn control_name(exp: &Experiment) -> String {
+    serde_json::to_value(exp.env.pusher.control)
+        .ok()
+        .and_then(|v| v.as_str().map(str::to_string))
+        .unwrap_or_else(|| "?".into())
+}
+
+fn recorder_at(args: &EvalArgs, path: PathBuf) -> Result<Option<crate::record::Recorder>> {
+    args.mcap
+        .then(|| crate::record::Recorder::create(&path))
+        .transpose()
+}
+
+fn run_learned(args: &EvalArgs) -> Result<i32> {
+    let run_dir = RunDir(args.run_dir.clone());
+    // Evaluation reads the config and a checkpoint and runs the env in this process: the
+    // message protocol of the run does not matter.
+    let (mut exp, info) = run_dir.read_any_protocol()?;
+    let trained_ik = exp.env.pusher.ik;
+    let ee = exp.env.task == armrl_actor::Task::Pusher && exp.env.pusher.control.is_end_effector();
+    if let Some(ik) = args.ik {
+        anyhow::ensure!(
+            ee,
+            "--ik applies to the pusher's end-effector control only; {} is {}",
+            run_dir.0.display(),
+            match exp.env.task {
+                armrl_actor::Task::Pusher => format!("{} control", control_name(&exp)),
+                armrl_actor::Task::Reacher => "the reacher".into(),
+            }
+        );
+        exp.env.pusher.ik = ik;
+    }
+    let ckpt = match &args.checkpoint {
+        Some(p) => p.clone(),
+        None => newest_checkpoint(&run_dir.0)?,
+    };
+    let shape = PolicyShape::of_run(&crate::rundir::context(&exp, &info))?;
+    let flat = armrl_learner::load_policy_checkpoint(&ckpt, &shape)?;
+    let mut policy = PolicyInference::new(&shape)?;
+    policy.load_flat(&flat)?;
+    let mut env = armrl_actor::make_env(&exp.env).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut learned = Learned {
+        policy,
+        frames: FrameStack::for_policy(&shape),
+        mean: vec![0.0; info.action_dim],
+        log_std: vec![0.0; info.action_dim],
+    };
+    let stem = ckpt
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .unwrap_or("checkpoint")
+        .to_string();
+    let suffix = match args.ik {
+        Some(ik) if ik != trained_ik => format!("-{}", ik_name(ik)),
+        _ => String::new(),
+    };
+    let name = format!("eval-{stem}{suffix}");
+    let mut recorder = recorder_at(args, run_dir.0.join(format!("{name}.mcap")))?;
+    let outcome = evaluate(
+        env.as_mut(),
+        &mut learned,
+        info.action_dim,
+        args.episodes,
+        recorder.as_mut(),
+    )?;
+    let what = format!(
+        "{} (deterministic policy{})",
+        ckpt.display(),
+        if ee {
+            format!(", {} inverse kinematics", ik_name(exp.env.pusher.ik))
+        } else {
+            String::new()
+        }
+    );
+    let extra = serde_json::json!({
+        "run_dir": run_dir.0,
+        "checkpoint": ckpt,
+        "policy": "learned",
+        "ik": ee.then(|| ik_name(exp.env.pusher.ik)),
+        "trained_with_ik": ee.then(|| ik_name(trained_ik)),
+    });
+    report(
+        args,
+        &exp,
+        &outcome,
+        extra,
+        &what,
+        &run_dir.0.join(format!("{name}.json")),
+        recorder,
+    )
+}
+
+/// The scripted pusher on a run's or an experiment file's task. Reports go into the run
+/// directory, or for an experiment file into `runs/<experiment>/`.
+fn run_scripted(args: &EvalArgs) -> Result<i32> {
+    anyhow::ensure!(
+        args.checkpoint.is_none(),
+        "--checkpoint applies to --policy learned only: the scripted policy has no weights"
+    );
+    let (exp, out_dir) = if args.run_dir.is_dir() {
+        (
+            RunDir(args.run_dir.clone()).read_any_protocol()?.0,
+            args.run_dir.clone(),
+        )
+    } else {
+        let exp = Experiment::load(&args.run_dir).map_err(|e| anyhow::anyhow!("{e}"))?;
+        let dir = PathBuf::from("runs").join(&exp.experiment);
+        (exp, dir)
+    };
+    anyhow::ensure!(
+        exp.env.task == armrl_actor::Task::Pusher,
+        "--policy scripted drives the pusher task only; {} is the {:?} task",
+        args.run_dir.display(),
+        exp.env.task
+    );
+    let mut cfg = exp.env.pusher.clone();
+    if let Some(ik) = args.ik {
+        anyhow::ensure!(
+            cfg.control.is_end_effector(),
+            "--ik applies to the pusher's end-effector control only; {} is {} control",
+            args.run_dir.display(),
+            control_name(&exp)
+        );
+        cfg.ik = ik;
+    }
+    let mut env = Pusher::new(&cfg).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let action_dim = env.spec().action_dim;
+    std::fs::create_dir_all(&out_dir)
+        .with_context(|| format!("cannot create {}", out_dir.display()))?;
+    let name = "eval-scripted";
+    let mut recorder = recorder_at(args, out_dir.join(format!("{name}.mcap")))?;
+    let mut scripted = ScriptedPush::for_env(&env).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let outcome = evaluate(
+        &mut env,
+        &mut scripted,
+        action_dim,
+        args.episodes,
+        recorder.as_mut(),
+    )?;
+    let ee = cfg.control.is_end_effector();
+    let what = format!(
+        "the scripted pusher on {} ({} control{}, {:?} start, {:?})",
+        args.run_dir.display(),
+        control_name(&exp),
+        if ee {
+            format!(", {} inverse kinematics", ik_name(cfg.ik))
+        } else {
+            String::new()
+        },
+        cfg.start,
+        cfg.object,
+    );
+    let extra = serde_json::json!({
+        "source": args.run_dir,
+        "policy": "scripted",
+        "object": cfg.object,
+        "start": cfg.start,
+        "ik": ee.then(|| ik_name(cfg.ik)),
+    });
+    report(
+        args,
+        &exp,
+        &outcome,
+        extra,
+        &what,
+        &out_dir.join(format!("{name}.json")),
+        recorder,
+    )
+}
+
+/// Writes the report (JSON, with `extra`'s fields) and prints its summary.
+fn report(
+    args: &EvalArgs,
+    exp: &Experiment,
+    o: &Outcome,
+    extra: serde_json::Value,
+    what: &str,
+    out: &Path,
+    recorder: Option<crate::record::Recorder>,
+) -> Result<i32> {
     let distance_name = match exp.env.task {
         armrl_actor::Task::Pusher => "object to goal",
         armrl_actor::Task::Reacher => "end-effector to target",
     };
-    let mut sorted = distances.clone();
+    let mut sorted = o.distances.clone();
     sorted.sort_by(f64::total_cmp);
-    let n = distances.len() as f64;
-    let within = |m: f64| distances.iter().filter(|d| **d <= m).count() as f64 / n;
-    let report = serde_json::json!({
-        "run_dir": run_dir.0,
-        "checkpoint": ckpt,
+    let n = o.distances.len() as f64;
+    let within = |m: f64| o.distances.iter().filter(|d| **d <= m).count() as f64 / n;
+    let mean_return = o.returns.iter().sum::<f64>() / n;
+    let limit = o.limit_steps as f64 / o.steps.max(1) as f64;
+    let singular = o.singular_steps as f64 / o.steps.max(1) as f64;
+    let mut report = serde_json::json!({
         "episodes": args.episodes,
         "task": exp.env.task,
         "control": (exp.env.task == armrl_actor::Task::Pusher).then_some(exp.env.pusher.control),
-        "ik": ee.then(|| ik_name(exp.env.pusher.ik)),
-        "trained_with_ik": ee.then(|| ik_name(trained_ik)),
         "final_distance_m": {
             "median": quantile(&sorted, 0.5),
             "p90": quantile(&sorted, 0.9),
-            "mean": distances.iter().sum::<f64>() / n,
+            "mean": o.distances.iter().sum::<f64>() / n,
         },
         "success_rate": { "within_1cm": within(0.01), "within_2cm": within(0.02) },
-        "mean_return": returns.iter().sum::<f64>() / n,
-        "joint_limit_step_fraction": limit_steps as f64 / steps.max(1) as f64,
-        "near_singular_step_fraction": singular_steps as f64 / steps.max(1) as f64,
-        "box_exits_per_episode": box_exits as f64 / n,
+        "mean_return": mean_return,
+        "joint_limit_step_fraction": limit,
+        "near_singular_step_fraction": singular,
+        "box_exits_per_episode": o.box_exits as f64 / n,
         "distance": distance_name,
-        "distances_m": distances,
+        "distances_m": o.distances,
     });
-    let out = run_dir.0.join(format!("eval-{stem}{suffix}.json"));
-    write_json(&out, &report)?;
+    if let (Some(r), serde_json::Value::Object(extra)) = (report.as_object_mut(), extra) {
+        r.extend(extra);
+    }
+    write_json(out, &report)?;
     let recording = match recorder {
         Some(rec) => format!(
             "\n  episodes recorded in {} (open it in Foxglove)",
@@ -232,23 +454,17 @@ pub fn run(args: &EvalArgs) -> Result<i32> {
         None => String::new(),
     };
     println!(
-        "{} episodes of {} (deterministic policy{}):\n  final {} distance: median {:.1} cm, p90 {:.1} cm\n  success: {:.0}% within 1 cm, {:.0}% within 2 cm; mean return {:.1}\n  steps at a joint limit {:.1}%, near a singularity {:.1}%; safety box exits per episode {:.2}\n  written to {}{recording}",
+        "{} episodes of {what}:\n  final {} distance: median {:.1} cm, p90 {:.1} cm\n  success: {:.0}% within 1 cm, {:.0}% within 2 cm; mean return {:.1}\n  steps at a joint limit {:.1}%, near a singularity {:.1}%; safety box exits per episode {:.2}\n  written to {}{recording}",
         args.episodes,
-        ckpt.display(),
-        if ee {
-            format!(", {} inverse kinematics", ik_name(exp.env.pusher.ik))
-        } else {
-            String::new()
-        },
         distance_name,
         100.0 * quantile(&sorted, 0.5),
         100.0 * quantile(&sorted, 0.9),
         100.0 * within(0.01),
         100.0 * within(0.02),
-        returns.iter().sum::<f64>() / n,
-        100.0 * limit_steps as f64 / steps.max(1) as f64,
-        100.0 * singular_steps as f64 / steps.max(1) as f64,
-        box_exits as f64 / n,
+        mean_return,
+        100.0 * limit,
+        100.0 * singular,
+        o.box_exits as f64 / n,
         out.display()
     );
     Ok(0)

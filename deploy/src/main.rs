@@ -78,9 +78,19 @@ enum Cmd {
     /// (object to goal, or end-effector to target; median, p90), success within 1 and 2 cm,
     /// joint-limit, singularity and safety-box figures; also written as JSON into the run,
     /// with every episode recorded in full as MCAP for Foxglove (RUN_DIR/eval-*.mcap).
+    ///
+    /// `--policy scripted` runs the scripted pusher (the simulator's true state: stick behind
+    /// the object on the goal line, push, stop) through the task's own control mode instead:
+    /// what the physics and action space allow, apart from any learner. It takes a run
+    /// directory or an experiment file (reports then go to runs/<experiment>/).
     Eval {
-        /// Run directory created by `armrl train`.
+        /// Run directory created by `armrl train` (or, with --policy scripted, an
+        /// experiment file).
+        #[arg(value_name = "RUN_DIR")]
         run_dir: PathBuf,
+        /// The policy: the run's trained one, or the scripted pusher.
+        #[arg(long, value_enum, default_value = "learned")]
+        policy: eval::PolicyKind,
         /// Episodes to run.
         #[arg(long, default_value_t = 20)]
         episodes: u64,
@@ -370,6 +380,7 @@ fn main() -> ExitCode {
         } => robot_inspect(&urdf, &q, ee.as_deref(), &gravity),
         Cmd::Eval {
             run_dir,
+            policy,
             episodes,
             checkpoint,
             ik,
@@ -380,6 +391,7 @@ fn main() -> ExitCode {
             checkpoint,
             ik,
             mcap: !no_mcap,
+            policy,
         }),
         Cmd::Plot {
             runs,

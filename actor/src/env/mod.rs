@@ -7,6 +7,7 @@ pub mod probe;
 pub mod pusher;
 pub mod reacher;
 pub mod scene;
+pub mod scripted;
 
 use crate::robot::RobotModel;
 use armrl_proto::EnvSpec;

@@ -444,6 +444,16 @@ impl Pusher {
         Ok(env)
     }
 
+    /// The task's configuration.
+    pub fn config(&self) -> &PusherConfig {
+        &self.cfg
+    }
+
+    /// The end-effector's pose (the stick tip; the stick along the pose's +y).
+    pub fn ee_pose(&self) -> Pose {
+        self.robot.ee_pose(&self.world)
+    }
+
     /// The robot model.
     pub fn model(&self) -> &RobotModel {
         &self.model

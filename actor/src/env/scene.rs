@@ -81,8 +81,8 @@ pub struct Record {
 
 /// The statistics a recording shows of a step: its episode and index, the reward and its
 /// terms (`reward_<term>`), and the task's distance.
-pub fn step_stats(
-    env: &dyn crate::env::Env,
+pub fn step_stats<E: crate::env::Env + ?Sized>(
+    env: &E,
     episode: u64,
     step: u32,
     reward: f32,
