@@ -450,6 +450,12 @@ impl Experiment {
                 format!("{} is out of range 1..=16", r.frame_stack),
             );
         }
+        if r.n_step == 0 || r.n_step > 100 {
+            return fail(
+                "replay.n_step",
+                format!("{} is out of range 1..=100", r.n_step),
+            );
+        }
         if r.step_buffer == 0 || r.step_buffer > 1 << 20 {
             return fail(
                 "replay.step_buffer",

@@ -54,6 +54,11 @@ enum Cmd {
         /// progress is one line rewritten in place; otherwise a plain line per interval.)
         #[arg(long, short)]
         quiet: bool,
+        /// When the run completes, evaluate its final policy on this many fresh episodes,
+        /// as `armrl eval RUN_DIR --episodes N` does (report and MCAP in the run
+        /// directory); 0 skips it.
+        #[arg(long, default_value_t = 50, value_name = "N")]
+        eval_episodes: u64,
     },
     /// Run a list of experiments × seeds one after another, evaluate each, and write one
     /// results table (CSV and Markdown) under <RUNS_DIR>/sweeps/.
@@ -358,6 +363,7 @@ fn main() -> ExitCode {
             seed,
             total_env_steps,
             quiet,
+            eval_episodes,
         } => supervisor::train(&supervisor::TrainArgs {
             experiment: experiment.unwrap_or_default(),
             resume,
@@ -366,7 +372,25 @@ fn main() -> ExitCode {
             total_env_steps,
             quiet,
         })
-        .map(|o| o.code),
+        .and_then(|outcome| {
+            match outcome.run_dir {
+                Some(run_dir) if outcome.code == 0 && eval_episodes > 0 => {
+                    println!(
+                        "armrl: evaluating the final policy (armrl eval {} --episodes {eval_episodes}):",
+                        run_dir.display()
+                    );
+                    eval::run(&eval::EvalArgs {
+                        run_dir,
+                        episodes: eval_episodes,
+                        checkpoint: None,
+                        ik: None,
+                        mcap: true,
+                        policy: eval::PolicyKind::Learned,
+                    })
+                }
+                _ => Ok(outcome.code),
+            }
+        }),
         Cmd::Sweep { sweep, runs_dir } => sweep::run(&sweep, &runs_dir),
         Cmd::Check { experiment } => check(&experiment),
         Cmd::Robot {

@@ -89,6 +89,15 @@ fn mean_ci(values: &[f64]) -> (f64, f64) {
     (mean, t975(values.len() - 1) * (var / n).sqrt())
 }
 
+/// How a metric is drawn: the factor from its column's unit to the axis's, and the axis's
+/// name (distances in centimetres, as the papers give them).
+fn axis_of(metric: &str) -> (f64, String) {
+    match metric.strip_suffix("_m") {
+        Some(stem) => (100.0, format!("{} (cm)", stem.replace('_', " "))),
+        None => (1.0, metric.replace('_', " ")),
+    }
+}
+
 /// One curve: experiment name, seeds, and per bin (x, mean, half-width).
 struct Curve {
     name: String,
@@ -115,17 +124,23 @@ where
             (a.min(v), b.max(v))
         });
     let pad = ((hi - lo) * 0.05).max(1e-9);
+    let (_, y_desc) = axis_of(metric);
     let mut chart = ChartBuilder::on(&root)
-        .caption(format!("{metric} against env steps"), ("sans-serif", 22))
+        .caption(format!("{y_desc} against env steps"), ("sans-serif", 24))
         .margin(16)
-        .x_label_area_size(42)
-        .y_label_area_size(64)
+        .x_label_area_size(48)
+        .y_label_area_size(72)
         .build_cartesian_2d(0.0..x_max, (lo - pad)..(hi + pad))
         .map_err(err)?;
     chart
         .configure_mesh()
         .x_desc("env steps")
-        .y_desc(metric)
+        .y_desc(y_desc)
+        // Whole steps (never 1.7e5) and one decimal on the metric.
+        .x_label_formatter(&|x| format!("{x:.0}"))
+        .y_label_formatter(&|y| format!("{y:.1}"))
+        .axis_desc_style(("sans-serif", 18))
+        .label_style(("sans-serif", 15))
         .draw()
         .map_err(err)?;
     for (i, c) in curves.iter().enumerate() {
@@ -159,7 +174,13 @@ where
         .configure_series_labels()
         .background_style(WHITE.mix(0.85))
         .border_style(BLACK)
-        .position(SeriesLabelPosition::LowerRight)
+        .label_font(("sans-serif", 16))
+        // Distances fall as training goes on, returns rise: keep the legend off the end.
+        .position(if metric.ends_with("_m") {
+            SeriesLabelPosition::UpperRight
+        } else {
+            SeriesLabelPosition::LowerRight
+        })
         .draw()
         .map_err(err)?;
     root.present().map_err(err)?;
@@ -203,7 +224,11 @@ pub fn run(args: &PlotArgs) -> Result<()> {
             || dir.display().to_string(),
             |n| n.to_string_lossy().into_owned(),
         );
-        let eps = episodes(run, metric)?;
+        let (factor, _) = axis_of(metric);
+        let eps: Vec<(f64, f64)> = episodes(run, metric)?
+            .into_iter()
+            .map(|(x, y)| (x, y * factor))
+            .collect();
         anyhow::ensure!(!eps.is_empty(), "{} has no finished episode", run.display());
         groups.entry(name).or_default().push(eps);
     }
@@ -236,10 +261,14 @@ pub fn run(args: &PlotArgs) -> Result<()> {
 
     // The numbers first: they survive a figure that cannot be drawn.
     let csv = args.output.with_extension("csv");
-    let mut text = String::from("experiment,seeds,env_steps,mean,ci95_half_width\n");
+    let (_, axis) = axis_of(metric);
+    let mut text = String::from("experiment,seeds,env_steps,mean,ci95_half_width,axis\n");
     for c in &curves {
         for p in &c.points {
-            text.push_str(&format!("{},{},{},{},{}\n", c.name, c.seeds, p.0, p.1, p.2));
+            text.push_str(&format!(
+                "{},{},{},{},{},{axis}\n",
+                c.name, c.seeds, p.0, p.1, p.2
+            ));
         }
     }
     std::fs::write(&csv, text).with_context(|| format!("cannot write {}", csv.display()))?;
@@ -293,6 +322,15 @@ mod tests {
         );
         assert_eq!(binned(&pts, 100.0, 4)[1], Some(3.0));
         assert_eq!(binned(&[(10.0, 1.0)], 100.0, 4)[3], None);
+    }
+
+    #[test]
+    fn distances_are_drawn_in_centimetres() {
+        assert_eq!(
+            axis_of("final_distance_m"),
+            (100.0, "final distance (cm)".into())
+        );
+        assert_eq!(axis_of("return"), (1.0, "return".into()));
     }
 
     #[test]

@@ -31,7 +31,15 @@ pub fn replay(
         restore,
     };
     let seed = exp.seed ^ 0x5eed_0001 ^ (u64::from(incarnation) << 40);
-    let summary = armrl_replay::run(&exp.replay, &ctx, seed, &persist, shutdown)?;
+    // n-step returns discount with the learner's γ.
+    let summary = armrl_replay::run(
+        &exp.replay,
+        &ctx,
+        seed,
+        exp.learner.gamma,
+        &persist,
+        shutdown,
+    )?;
     write_json(&run_dir.role_summary("replay"), &summary)
 }
 

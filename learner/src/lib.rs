@@ -7,8 +7,10 @@ pub mod conv;
 pub mod dense;
 pub mod gemm;
 pub mod network;
+pub mod normalise;
 pub mod optim;
 pub mod params;
+pub mod ppo;
 pub mod sac;
 mod service;
 
@@ -88,6 +90,10 @@ pub struct Config {
     pub init_alpha: f32,
     /// Target entropy H̄; `null` means SAC's −|A| (default: `null`).
     pub target_entropy: Option<f32>,
+    /// Normalise observations, x̂ = (x − μ) / σ per feature, with μ and σ fixed from the
+    /// first 4,096 sampled observations (those batches train nothing); the actors receive
+    /// the policy with the normaliser folded into its first layer (default: `false`).
+    pub normalise_observations: bool,
     /// Threads of the tensor library's pool in the learner process (default: `1`; on small
     /// shared machines more threads are often slower).
     pub threads: usize,
@@ -116,6 +122,7 @@ impl Default for Config {
             alpha_lr: 3e-4,
             init_alpha: 1.0,
             target_entropy: None,
+            normalise_observations: false,
             threads: 1,
             publish_weights_every: 10,
             stats_every: 50,

@@ -3,6 +3,7 @@
 
 use crate::Config;
 use crate::network::{Actor, ImageEncoder, Policy, PolicyShape, ShapeError};
+use crate::normalise::{self, ObsNorm, Warmup};
 use crate::params::{self, ParamsError};
 use crate::sac::{Batch, Sac, UpdateInfo};
 use armrl_proto::ipc::{self, IpcError, MAX_SAMPLE_REQUESTS_IN_FLIGHT};
@@ -119,7 +120,7 @@ pub fn checkpoints(run_dir: &Path) -> Vec<PathBuf> {
 
 fn write_checkpoint(
     run_dir: &Path,
-    sac: &Sac,
+    tensors: &crate::sac::Tensors,
     config: &Config,
     ctx: &RunContext,
     updates: u64,
@@ -134,7 +135,6 @@ fn write_checkpoint(
     })?;
     // Groups: the policy MLP as `actor` (the layout of state-only runs since protocol v1),
     // the encoders beside it, and everything else training needs to go on.
-    let tensors = sac.checkpoint_tensors();
     let meta: HashMap<String, String> = [
         ("format", "armrl-sac".to_string()),
         ("protocol_version", PROTOCOL_VERSION.to_string()),
@@ -178,7 +178,7 @@ fn write_checkpoint(
     .map(|(k, v)| (k.to_string(), v))
     .collect();
     let path = checkpoint_path(run_dir, updates);
-    params::write_safetensors(&path, &tensors, meta)?;
+    params::write_safetensors(&path, tensors, meta)?;
 
     // Keep the newest `keep`.
     let files = checkpoints(run_dir);
@@ -200,7 +200,33 @@ pub fn load_policy_checkpoint(path: &Path, shape: &PolicyShape) -> Result<Vec<f3
         None => None,
     };
     let policy: Policy = params::load_group("actor", fresh.policy, &tensors, path)?;
-    Ok(params::flatten(&Actor { encoder, policy }))
+    let actor = Actor { encoder, policy };
+    // A policy trained on normalised observations acts on raw ones with the normaliser
+    // folded into its first layer, as the actors receive it.
+    let norm = ObsNorm::from_tensors(&tensors, shape.obs_dim).map_err(|reason| {
+        ParamsError::Checkpoint {
+            path: path.display().to_string(),
+            reason,
+        }
+    })?;
+    Ok(params::flatten(&acting_on_raw(actor, norm.as_ref())))
+}
+
+/// The acting network as the actors run it, on raw observations.
+fn acting_on_raw(actor: Actor, norm: Option<&ObsNorm>) -> Actor {
+    match norm {
+        Some(n) => n.fold(actor),
+        None => actor,
+    }
+}
+
+/// Everything a checkpoint holds: SAC's state and the observation normaliser.
+fn checkpoint_tensors(sac: &Sac, norm: Option<&ObsNorm>) -> crate::sac::Tensors {
+    let mut tensors = sac.checkpoint_tensors();
+    if let Some(n) = norm {
+        n.to_tensors(&mut tensors);
+    }
+    tensors
 }
 
 /// Where a learner starts from: afresh, or (restarted) from a checkpoint.
@@ -254,10 +280,18 @@ pub fn run(
     let shape = PolicyShape::of_run(ctx)?;
     let mut sac = Sac::new(config.sac_params(action_dim), &shape, seed)?;
     let mut resumed_at = (0u64, 0u64, 0u64);
+    // The observation normaliser: from the checkpoint, or estimated from the first batches
+    // (which are then not trained on).
+    let mut norm: Option<ObsNorm> = None;
     if let Some(path) = &resume.checkpoint {
         let (tensors, meta) = params::read_safetensors(path)?;
         resumed_at = checkpoint_counts(&meta, path)?;
         sac.load_checkpoint(&tensors, path)?;
+        norm =
+            ObsNorm::from_tensors(&tensors, obs_dim).map_err(|reason| ParamsError::Checkpoint {
+                path: path.display().to_string(),
+                reason,
+            })?;
         eprintln!(
             "armrl learner: resuming from {} ({} updates, weights v{})",
             path.display(),
@@ -266,6 +300,8 @@ pub fn run(
         );
     }
     resumed_at.1 = resumed_at.1.max(resume.weights_version_floor);
+    let mut warmup =
+        (config.normalise_observations && norm.is_none()).then(|| Warmup::new(obs_dim));
     let device = sac.device().clone();
     let layout = params::layout(&sac.acting());
     let layout_hash = params::layout_hash(&layout);
@@ -302,8 +338,12 @@ pub fn run(
     let mut first_update: Option<Instant> = None;
     let mut stats_clock = (Instant::now(), 0u64);
 
-    let publish_weights = |sac: &Sac, version: u64, updates: u64| -> Result<(), LearnerError> {
-        let flat = params::flatten(&sac.acting());
+    let publish_weights = |sac: &Sac,
+                           norm: Option<&ObsNorm>,
+                           version: u64,
+                           updates: u64|
+     -> Result<(), LearnerError> {
+        let flat = params::flatten(&acting_on_raw(sac.acting(), norm));
         let mut sample = weights_pub
             .loan_slice_uninit(flat.len())
             .map_err(|e| port_err("loan weights", e))?;
@@ -323,7 +363,7 @@ pub fn run(
     // Version 1 is the initial policy, so actors past `learning_starts` act with the same
     // untrained policy SAC starts from rather than waiting for the first update.
     weights_version += 1;
-    publish_weights(&sac, weights_version, 0)?;
+    publish_weights(&sac, norm.as_ref(), weights_version, 0)?;
 
     let request = |seq: &mut u64| {
         let pending = client
@@ -364,9 +404,39 @@ pub fn run(
                         return Err(LearnerError::BatchShape { got, expected });
                     }
                     let payload = response.payload();
-                    let r = expected.ranges();
+                    let [obs_r, act_r, rew_r, disc_r, next_r] = expected.ranges();
+                    let (mut obs, mut next_obs) =
+                        (payload[obs_r].to_vec(), payload[next_r].to_vec());
+                    if let Some(w) = warmup.as_mut() {
+                        // Warm-up: the batch only feeds the normaliser's statistics.
+                        w.add(&obs);
+                        w.add(&next_obs);
+                        if let Some(n) = w.finish(normalise::WARMUP_ROWS) {
+                            eprintln!(
+                                "armrl learner: observation normaliser fixed from {} rows: mean {:?}, std {:?}",
+                                normalise::WARMUP_ROWS,
+                                n.mean,
+                                n.std
+                            );
+                            norm = Some(n);
+                            warmup = None;
+                        }
+                        drop(response);
+                        in_flight.swap_remove(i);
+                        continue;
+                    }
+                    if let Some(n) = &norm {
+                        n.apply(&mut obs);
+                        n.apply(&mut next_obs);
+                    }
                     let mut b = Batch::from_slices(
-                        r.map(|range| &payload[range]),
+                        [
+                            &obs[..],
+                            &payload[act_r],
+                            &payload[rew_r],
+                            &payload[disc_r],
+                            &next_obs[..],
+                        ],
                         config.batch_size,
                         obs_dim,
                         action_dim,
@@ -425,7 +495,7 @@ pub fn run(
 
         if updates.is_multiple_of(config.publish_weights_every) {
             weights_version += 1;
-            publish_weights(&sac, weights_version, updates)?;
+            publish_weights(&sac, norm.as_ref(), weights_version, updates)?;
             last_weights_refresh = Instant::now();
         }
         if updates.is_multiple_of(config.stats_every) {
@@ -451,7 +521,7 @@ pub fn run(
         if updates.is_multiple_of(config.checkpoint_every) {
             write_checkpoint(
                 run_dir,
-                &sac,
+                &checkpoint_tensors(&sac, norm.as_ref()),
                 config,
                 ctx,
                 updates,
@@ -463,7 +533,7 @@ pub fn run(
 
     let checkpoint = Some(write_checkpoint(
         run_dir,
-        &sac,
+        &checkpoint_tensors(&sac, norm.as_ref()),
         config,
         ctx,
         updates,

@@ -19,6 +19,25 @@ use armrl_proto::{MAX_ACTORS, Step};
 /// Marks "no slot".
 const NONE: u32 = u32::MAX;
 
+/// n-step returns: a sampled transition sums the rewards of up to `steps` consecutive steps
+/// of its episode, discounted by `gamma` (the learner's), and bootstraps from the state
+/// after the last of them.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NStep {
+    /// Steps summed, at least 1 (1: the plain transition).
+    pub steps: usize,
+    /// Discount γ between them.
+    pub gamma: f32,
+}
+
+impl NStep {
+    /// One step: (s, a, r, discount, s') as stored.
+    pub const ONE: Self = Self {
+        steps: 1,
+        gamma: 1.0,
+    };
+}
+
 /// Why a step was refused.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum InsertError {
@@ -438,17 +457,35 @@ impl StepRing {
     /// Writes transition `k` into row `row` of a batch laid out as
     /// [`armrl_proto::BatchLayout`].
     pub fn write_transition(&self, k: usize, row: usize, batch: &mut BatchView<'_>) {
+        self.write_transition_n(k, row, batch, NStep::ONE);
+    }
+
+    /// Writes transition `k` as an n-step transition (see [`NStep`]) into row `row`.
+    pub fn write_transition_n(&self, k: usize, row: usize, batch: &mut BatchView<'_>, n: NStep) {
         let j = self.items[k] as usize;
         let i = self.prev[j] as usize;
         let (o, a) = (self.obs_dim, self.action_dim);
         batch.obs[row * o..(row + 1) * o].copy_from_slice(&self.obs[i * o..(i + 1) * o]);
         batch.action[row * a..(row + 1) * a].copy_from_slice(&self.action[j * a..(j + 1) * a]);
-        batch.reward[row] = self.reward[j];
-        batch.discount[row] = self.discount[j];
-        batch.next_obs[row * o..(row + 1) * o].copy_from_slice(&self.obs[j * o..(j + 1) * o]);
+        // r = Σ_{k<m} γ^k d_0…d_{k−1} r_k, discount = γ^{m−1} d_0…d_{m−1}: the learner's γ
+        // times it discounts V(s') by γ^m. The sum stops early at a terminal step (d = 0),
+        // at the episode's last step, and at a step still to arrive.
+        let (mut last, mut reward, mut scale) = (j, self.reward[j], 1.0f32);
+        for _ in 1..n.steps {
+            let next = self.next[last];
+            if next == NONE || self.discount[last] == 0.0 {
+                break;
+            }
+            scale *= n.gamma * self.discount[last];
+            last = next as usize;
+            reward += scale * self.reward[last];
+        }
+        batch.reward[row] = reward;
+        batch.discount[row] = scale * self.discount[last];
+        batch.next_obs[row * o..(row + 1) * o].copy_from_slice(&self.obs[last * o..(last + 1) * o]);
         if self.frame_bytes > 0 {
             self.write_stack(i, row, batch.obs_frames, batch.frame_stack);
-            self.write_stack(j, row, batch.next_frames, batch.frame_stack);
+            self.write_stack(last, row, batch.next_frames, batch.frame_stack);
         }
     }
 
@@ -548,6 +585,62 @@ mod tests {
             .collect();
         v.sort_by(|a, b| a.partial_cmp(b).unwrap());
         v
+    }
+
+    #[test]
+    fn n_step_transitions_sum_discounted_rewards_and_stop_at_the_episode_end() {
+        let mut ring = StepRing::new(16, 2, 1);
+        // One episode: rewards 1, 2, 3, 4 on steps t = 1..4 (t = 0 is the first obs).
+        for t in 0..5 {
+            let mut s = step(0, 0, t, t == 4, t as f32);
+            s.reward = t as f32;
+            ring.insert(&s).unwrap();
+        }
+        let layout = BatchLayout::state(1, 2, 1);
+        let n = NStep {
+            steps: 3,
+            gamma: 0.5,
+        };
+        let mut rows: Vec<(f32, f32, f32, f32)> = (0..ring.num_transitions())
+            .map(|k| {
+                let mut buf = vec![0.0; layout.len()];
+                ring.write_transition_n(k, 0, &mut BatchView::split(&mut buf, &layout), n);
+                // (s, r, discount, s')
+                (buf[0], buf[3], buf[4], buf[5])
+            })
+            .collect();
+        rows.sort_by(|a, b| a.partial_cmp(b).unwrap());
+        assert_eq!(
+            rows,
+            vec![
+                // s0: r1 + ½ r2 + ¼ r3, bootstrap γ² (× the learner's γ) from s3.
+                (0.0, 1.0 + 1.0 + 0.75, 0.25, 3.0),
+                (1.0, 2.0 + 1.5 + 1.0, 0.25, 4.0),
+                // Cut by the episode's end: two steps, then one.
+                (2.0, 3.0 + 2.0, 0.5, 4.0),
+                (3.0, 4.0, 1.0, 4.0),
+            ]
+        );
+        // A terminal step (discount 0) ends the sum and the bootstrap.
+        let mut ring = StepRing::new(16, 2, 1);
+        for t in 0..4 {
+            let mut s = step(0, 0, t, t == 3, t as f32);
+            s.reward = 1.0;
+            s.discount = if t == 2 { 0.0 } else { 1.0 };
+            ring.insert(&s).unwrap();
+        }
+        let mut buf = vec![0.0; layout.len()];
+        let k = (0..ring.num_transitions())
+            .find(|&k| {
+                ring.write_transition_n(k, 0, &mut BatchView::split(&mut buf, &layout), n);
+                buf[0] == 0.0
+            })
+            .unwrap();
+        ring.write_transition_n(k, 0, &mut BatchView::split(&mut buf, &layout), n);
+        assert_eq!((buf[3], buf[4], buf[5]), (1.0 + 0.5, 0.0, 2.0));
+        // n = 1 is the plain transition.
+        ring.write_transition_n(k, 0, &mut BatchView::split(&mut buf, &layout), NStep::ONE);
+        assert_eq!((buf[3], buf[4], buf[5]), (1.0, 1.0, 1.0));
     }
 
     #[test]

@@ -11,6 +11,7 @@ pub mod sampler;
 mod service;
 pub mod snapshot;
 
+pub use buffer::NStep;
 pub use service::{Persist, ReplayError, ReplaySummary, run};
 
 use serde::{Deserialize, Serialize};
@@ -43,6 +44,10 @@ pub struct Config {
     /// the run stops, for `armrl train --resume` (default: `60.0`; `0`: only at the stop).
     /// Actors wait while one is written (the time is in `roles/replay.json`).
     pub snapshot_every_s: f64,
+    /// n-step returns: each sampled transition sums the discounted rewards of up to this
+    /// many consecutive steps of its episode (γ is the learner's) and bootstraps from the
+    /// state after them (default: `1`, the plain transition).
+    pub n_step: usize,
 }
 
 impl Default for Config {
@@ -56,6 +61,7 @@ impl Default for Config {
             idle_sleep_us: 200,
             frame_stack: 1,
             snapshot_every_s: 60.0,
+            n_step: 1,
         }
     }
 }

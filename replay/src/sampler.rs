@@ -1,7 +1,7 @@
 //! The uniform sampler: each valid transition in the ring is equally likely, drawn with
 //! replacement (as Reverb's `Uniform` selector).
 
-use crate::buffer::{BatchView, StepRing};
+use crate::buffer::{BatchView, NStep, StepRing};
 use armrl_proto::BatchLayout;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -9,14 +9,22 @@ use rand_chacha::ChaCha8Rng;
 /// Draws batches uniformly from a [`StepRing`].
 pub struct UniformSampler {
     rng: ChaCha8Rng,
+    n_step: NStep,
 }
 
 impl UniformSampler {
-    /// A sampler whose draws are fixed by `seed`.
+    /// A sampler whose draws are fixed by `seed`, of one-step transitions.
     pub fn new(seed: u64) -> Self {
         Self {
             rng: ChaCha8Rng::seed_from_u64(seed),
+            n_step: NStep::ONE,
         }
+    }
+
+    /// The same sampler writing n-step transitions.
+    pub fn with_n_step(mut self, n_step: NStep) -> Self {
+        self.n_step = n_step;
+        self
     }
 
     /// Fills `payload` (laid out as [`BatchLayout`]) with `layout.batch_size` transitions.
@@ -34,7 +42,7 @@ impl UniformSampler {
         let mut view = BatchView::split(payload, layout);
         for row in 0..layout.batch_size {
             let k = self.rng.random_range(0..n);
-            ring.write_transition(k, row, &mut view);
+            ring.write_transition_n(k, row, &mut view, self.n_step);
         }
         true
     }

@@ -136,6 +136,7 @@ pub fn run(
     config: &Config,
     ctx: &RunContext,
     seed: u64,
+    gamma: f32,
     persist: &Persist,
     shutdown: &AtomicBool,
 ) -> Result<ReplaySummary, ReplayError> {
@@ -203,7 +204,10 @@ pub fn run(
     };
     let mut limiter =
         SampleToInsertRatio::resume(config.rate_limiter(), counts.inserts, counts.samples);
-    let mut sampler = UniformSampler::new(seed);
+    let mut sampler = UniformSampler::new(seed).with_n_step(crate::NStep {
+        steps: config.n_step.max(1),
+        gamma,
+    });
     summary.rejected_total = counts.rejected;
     // A new value per process: actors learn from it that replay restarted.
     let epoch = std::time::SystemTime::now()

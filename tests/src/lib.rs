@@ -42,13 +42,15 @@ pub fn scratch(name: &str) -> PathBuf {
     dir
 }
 
-/// Runs `armrl train <experiment> --runs-dir <runs>` to completion.
+/// Runs `armrl train <experiment> --runs-dir <runs>` to completion (its final evaluation
+/// on 2 episodes, to keep the visual smoke runs short).
 pub fn train(experiment: &Path, runs: &Path) -> Output {
     Command::new(armrl_bin())
         .arg("train")
         .arg(experiment)
         .arg("--runs-dir")
         .arg(runs)
+        .args(["--eval-episodes", "2"])
         .output()
         .expect("armrl runs")
 }

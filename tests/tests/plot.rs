@@ -60,6 +60,15 @@ fn two_seeds_of_one_experiment_become_one_curve_with_a_band() {
         "{}",
         &svg[..200]
     );
+    // Distances as the papers give them: in centimetres.
+    assert!(svg.contains("final distance (cm)"), "{}", &svg[..400]);
+    let csv = std::fs::read_to_string(runs.join("curves.csv")).unwrap();
+    assert!(
+        csv.lines()
+            .skip(1)
+            .all(|l| l.ends_with(",final distance (cm)")),
+        "{csv}"
+    );
 
     let out = plot("nope", "x.png");
     assert!(!out.status.success());

@@ -94,10 +94,14 @@ fn smoke_run_loses_nothing_keeps_the_ratio_and_delivers_weights() {
         .unwrap();
     assert!(check.status.success(), "{}", stderr(&check));
 
+    // `armrl train` evaluated its final policy (2 episodes in the tests) as it ended.
+    let stem = ckpt.file_stem().unwrap().to_str().unwrap();
+    let report = read_json(&dir.join(format!("eval-{stem}.json")));
+    assert_eq!(report["episodes"], 2, "{report}");
+    assert_eq!(report["policy"], "learned", "{report}");
     // The newest checkpoint evaluates on fresh episodes and the report is written.
     let eval = armrl_tests::eval(&dir, &["--episodes", "2"]);
     assert!(eval.status.success(), "{}", stderr(&eval));
-    let stem = ckpt.file_stem().unwrap().to_str().unwrap();
     let report = read_json(&dir.join(format!("eval-{stem}.json")));
     assert_eq!(report["episodes"], 2);
     assert_eq!(report["distances_m"].as_array().unwrap().len(), 2);

@@ -150,10 +150,8 @@ impl ScriptedPush {
     fn command(&mut self, env: &Pusher) -> Command {
         if self.phase == Phase::Unfold {
             let q = env.joint_positions();
-            let error = DVector::from_iterator(
-                q.len(),
-                q.iter().zip(&self.ready).map(|(q, r)| r - q),
-            );
+            let error =
+                DVector::from_iterator(q.len(), q.iter().zip(&self.ready).map(|(q, r)| r - q));
             if error.amax() > UNFOLDED_RAD {
                 return Command::Joints(error * self.params.unfold_gain_per_s);
             }
@@ -202,8 +200,7 @@ impl ScriptedPush {
                         Vector3::new(behind.x, behind.y, safe_z)
                     }
                 } else {
-                    if tip.z < p.push_height_m + 0.003 && xy_error < 0.004 && dist > p.tolerance_m
-                    {
+                    if tip.z < p.push_height_m + 0.003 && xy_error < 0.004 && dist > p.tolerance_m {
                         self.phase = Phase::Push;
                     }
                     Vector3::new(behind.x, behind.y, p.push_height_m)
@@ -243,7 +240,8 @@ impl ScriptedPush {
             Command::Twist(t) => (t, None),
             Command::Joints(qd) => (&jac * &qd, Some(qd)),
         };
-        let joint_velocities = || joints.unwrap_or_else(|| damped_least_squares(&jac, &twist, 0.01));
+        let joint_velocities =
+            || joints.unwrap_or_else(|| damped_least_squares(&jac, &twist, 0.01));
         // The largest joint speed the controller can command at action ±1.
         let scale: Vec<f32> = model
             .joints
@@ -273,7 +271,9 @@ impl ScriptedPush {
                         .zip(&mut self.position_target)
                     {
                         // Within a tenth of a radian of the joint: no wind-up when blocked.
-                        *t = (*t + v * dt).clamp(q - 0.1, q + 0.1).clamp(j.lower, j.upper);
+                        *t = (*t + v * dt)
+                            .clamp(q - 0.1, q + 0.1)
+                            .clamp(j.lower, j.upper);
                         *a = ((*t - j.mid()) / (0.5 * (j.upper - j.lower))).clamp(-1.0, 1.0);
                     }
                 }
