@@ -1,9 +1,10 @@
 # The main job: seed 001's pusher (UR5-class arm, stick end-effector, 4 cm cube, joint
 # velocity control, near start) learned with SAC by 2 actors and one learner on a 2-core
-# machine. `armrl train deploy/experiments/pusher-cube-jointvel.yaml`
+# machine. `armrl train deploy/experiments/pusher-cube-jointvel.yaml`; it ends with
+# `armrl eval` of the final policy on 50 fresh episodes.
 experiment: pusher-cube-jointvel
 seed: 1
-total_env_steps: 170000   # about 15 minutes at ~190 steps/s on 2 cores
+total_env_steps: 600000   # about 16 minutes at ~620 steps/s on 2 cores
 
 actors:
   count: 2
@@ -32,8 +33,17 @@ replay:
   min_size_to_sample: 5000
   samples_per_insert: 128.0
   error_buffer: 12800.0
+  # n-step returns: 3 steps of reward before the bootstrap (deploy/results/sac-ablation.md).
+  n_step: 3
 
 learner:
+  # The object's position is in metres beside joint features in [-1, 1]: normalised, a
+  # centimetre of the object is visible to the networks. This is what made SAC learn the
+  # push at all (deploy/results/sac-ablation.md: 15 cm -> 2-3 cm median at 170k steps).
+  normalise_observations: true
+  # Evaluate a moving average of the policy over its last ~5000 updates: the newest swings
+  # from one checkpoint to the next (1.4, 0.7, 1.5 cm median, 10k updates apart).
+  policy_average_updates: 5000
   hidden: [128, 128]
   batch_size: 128
   gamma: 0.99

@@ -41,6 +41,9 @@ pub struct EvalArgs {
     pub mcap: bool,
     /// The policy to evaluate.
     pub policy: PolicyKind,
+    /// Evaluate the checkpoint's newest policy even when it carries an averaged one
+    /// (`learner.policy_average_updates`).
+    pub newest: bool,
 }
 
 /// What acts in an evaluation episode: the trained policy, or the scripted one.
@@ -271,7 +274,7 @@ fn run_learned(args: &EvalArgs) -> Result<i32> {
         None => newest_checkpoint(&run_dir.0)?,
     };
     let shape = PolicyShape::of_run(&crate::rundir::context(&exp, &info))?;
-    let flat = armrl_learner::load_policy_checkpoint(&ckpt, &shape)?;
+    let (flat, averaged) = armrl_learner::load_policy_checkpoint_as(&ckpt, &shape, !args.newest)?;
     let mut policy = PolicyInference::new(&shape)?;
     policy.load_flat(&flat)?;
     let mut env = armrl_actor::make_env(&exp.env).map_err(|e| anyhow::anyhow!("{e}"))?;
@@ -290,7 +293,10 @@ fn run_learned(args: &EvalArgs) -> Result<i32> {
         Some(ik) if ik != trained_ik => format!("-{}", ik_name(ik)),
         _ => String::new(),
     };
-    let name = format!("eval-{stem}{suffix}");
+    let name = format!(
+        "eval-{stem}{suffix}{}",
+        if args.newest { "-newest" } else { "" }
+    );
     let mut recorder = recorder_at(args, run_dir.0.join(format!("{name}.mcap")))?;
     let outcome = evaluate(
         env.as_mut(),
@@ -300,8 +306,9 @@ fn run_learned(args: &EvalArgs) -> Result<i32> {
         recorder.as_mut(),
     )?;
     let what = format!(
-        "{} (deterministic policy{})",
+        "{} (deterministic {}policy{})",
         ckpt.display(),
+        if averaged { "averaged " } else { "" },
         if ee {
             format!(", {} inverse kinematics", ik_name(exp.env.pusher.ik))
         } else {
@@ -312,6 +319,7 @@ fn run_learned(args: &EvalArgs) -> Result<i32> {
         "run_dir": run_dir.0,
         "checkpoint": ckpt,
         "policy": "learned",
+        "weights": if averaged { "average" } else { "newest" },
         "ik": ee.then(|| ik_name(exp.env.pusher.ik)),
         "trained_with_ik": ee.then(|| ik_name(trained_ik)),
     });

@@ -109,6 +109,10 @@ enum Cmd {
         /// Do not record the episodes as MCAP.
         #[arg(long)]
         no_mcap: bool,
+        /// Evaluate the checkpoint's newest policy, not the averaged one it carries
+        /// (learner.policy_average_updates); the report is named eval-<checkpoint>-newest.
+        #[arg(long)]
+        newest: bool,
     },
     /// Learning curves of runs against env steps, from their episodes.csv: one curve per
     /// experiment (runs under one runs/<experiment>/ are its seeds), the mean across seeds
@@ -120,9 +124,12 @@ enum Cmd {
         /// A column of episodes.csv: return, final_distance, length, box_exits, ...
         #[arg(long, default_value = "return")]
         metric: String,
-        /// Points along the env-step axis.
+        /// Points along the horizontal axis.
         #[arg(long, default_value_t = 40)]
         bins: usize,
+        /// The horizontal axis: env steps (summed over actors) or wall-clock time.
+        #[arg(long, value_enum, default_value = "env-steps")]
+        x: plot::XAxis,
         /// Output image (.png or .svg).
         #[arg(short, long, default_value = "curves.png")]
         output: PathBuf,
@@ -386,6 +393,7 @@ fn main() -> ExitCode {
                         ik: None,
                         mcap: true,
                         policy: eval::PolicyKind::Learned,
+                        newest: false,
                     })
                 }
                 _ => Ok(outcome.code),
@@ -409,6 +417,7 @@ fn main() -> ExitCode {
             checkpoint,
             ik,
             no_mcap,
+            newest,
         } => eval::run(&eval::EvalArgs {
             run_dir,
             episodes,
@@ -416,16 +425,19 @@ fn main() -> ExitCode {
             ik,
             mcap: !no_mcap,
             policy,
+            newest,
         }),
         Cmd::Plot {
             runs,
             metric,
             bins,
+            x,
             output,
         } => plot::run(&plot::PlotArgs {
             runs,
             metric,
             bins,
+            x,
             output,
         })
         .map(|()| 0),

@@ -9,6 +9,24 @@ use plotters::prelude::*;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+/// What the horizontal axis counts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum XAxis {
+    /// Env steps summed over the run's actors when each episode ended.
+    EnvSteps,
+    /// Wall-clock seconds since the run started (`wall_time_s` of episodes.csv).
+    WallTime,
+}
+
+impl XAxis {
+    fn label(self) -> &'static str {
+        match self {
+            XAxis::EnvSteps => "env steps",
+            XAxis::WallTime => "wall-clock time (s)",
+        }
+    }
+}
+
 /// Options of `armrl plot`.
 #[derive(Debug, Clone)]
 pub struct PlotArgs {
@@ -16,14 +34,17 @@ pub struct PlotArgs {
     pub runs: Vec<PathBuf>,
     /// A numeric column of `episodes.csv` (`final_distance` means `final_distance_m`).
     pub metric: String,
-    /// Points along the env-step axis.
+    /// Points along the horizontal axis.
     pub bins: usize,
+    /// The horizontal axis.
+    pub x: XAxis,
     /// Output image, `.png` or `.svg`.
     pub output: PathBuf,
 }
 
-/// One run's episodes: (env steps summed over actors when the episode ended, metric).
-fn episodes(run: &Path, metric: &str) -> Result<Vec<(f64, f64)>> {
+/// One run's episodes: (env steps summed over actors when the episode ended, or its wall
+/// time, metric).
+fn episodes(run: &Path, metric: &str, x: XAxis) -> Result<Vec<(f64, f64)>> {
     let path = run.join("episodes.csv");
     let text = std::fs::read_to_string(&path)
         .with_context(|| format!("{} is not a run directory (no episodes.csv)", run.display()))?;
@@ -31,6 +52,8 @@ fn episodes(run: &Path, metric: &str) -> Result<Vec<(f64, f64)>> {
     let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
     let col = |name: &str| header.iter().position(|h| *h == name);
     let length = col("length").with_context(|| format!("{}: no length column", path.display()))?;
+    let wall =
+        col("wall_time_s").with_context(|| format!("{}: no wall_time_s column", path.display()))?;
     let Some(m) = col(metric) else {
         bail!(
             "{}: no column {metric:?}; the columns are {}",
@@ -50,7 +73,11 @@ fn episodes(run: &Path, metric: &str) -> Result<Vec<(f64, f64)>> {
                 })
         };
         steps += num(length)?;
-        out.push((steps, num(m)?));
+        let x = match x {
+            XAxis::EnvSteps => steps,
+            XAxis::WallTime => num(wall)?,
+        };
+        out.push((x, num(m)?));
     }
     Ok(out)
 }
@@ -110,6 +137,7 @@ fn draw<DB: DrawingBackend>(
     root: DrawingArea<DB, Shift>,
     curves: &[Curve],
     metric: &str,
+    x_axis: XAxis,
     x_max: f64,
 ) -> Result<()>
 where
@@ -126,7 +154,10 @@ where
     let pad = ((hi - lo) * 0.05).max(1e-9);
     let (_, y_desc) = axis_of(metric);
     let mut chart = ChartBuilder::on(&root)
-        .caption(format!("{y_desc} against env steps"), ("sans-serif", 24))
+        .caption(
+            format!("{y_desc} against {}", x_axis.label()),
+            ("sans-serif", 24),
+        )
         .margin(16)
         .x_label_area_size(48)
         .y_label_area_size(72)
@@ -134,7 +165,7 @@ where
         .map_err(err)?;
     chart
         .configure_mesh()
-        .x_desc("env steps")
+        .x_desc(x_axis.label())
         .y_desc(y_desc)
         // Whole steps (never 1.7e5) and one decimal on the metric.
         .x_label_formatter(&|x| format!("{x:.0}"))
@@ -225,7 +256,7 @@ pub fn run(args: &PlotArgs) -> Result<()> {
             |n| n.to_string_lossy().into_owned(),
         );
         let (factor, _) = axis_of(metric);
-        let eps: Vec<(f64, f64)> = episodes(run, metric)?
+        let eps: Vec<(f64, f64)> = episodes(run, metric, args.x)?
             .into_iter()
             .map(|(x, y)| (x, y * factor))
             .collect();
@@ -262,7 +293,11 @@ pub fn run(args: &PlotArgs) -> Result<()> {
     // The numbers first: they survive a figure that cannot be drawn.
     let csv = args.output.with_extension("csv");
     let (_, axis) = axis_of(metric);
-    let mut text = String::from("experiment,seeds,env_steps,mean,ci95_half_width,axis\n");
+    let x_name = match args.x {
+        XAxis::EnvSteps => "env_steps",
+        XAxis::WallTime => "wall_time_s",
+    };
+    let mut text = format!("experiment,seeds,{x_name},mean,ci95_half_width,axis\n");
     for c in &curves {
         for p in &c.points {
             text.push_str(&format!(
@@ -287,6 +322,7 @@ pub fn run(args: &PlotArgs) -> Result<()> {
                 SVGBackend::new(&args.output, size).into_drawing_area(),
                 &curves,
                 metric,
+                args.x,
                 x_max,
             )
         } else {
@@ -294,6 +330,7 @@ pub fn run(args: &PlotArgs) -> Result<()> {
                 BitMapBackend::new(&args.output, size).into_drawing_area(),
                 &curves,
                 metric,
+                args.x,
                 x_max,
             )
         }

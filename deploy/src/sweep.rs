@@ -147,6 +147,7 @@ pub fn run(path: &Path, runs_dir: &Path) -> Result<i32> {
                         ik: None,
                         mcap: true,
                         policy: crate::eval::PolicyKind::Learned,
+                        newest: false,
                     })?;
                     let stem = ckpt.file_stem().and_then(|s| s.to_str()).unwrap_or("");
                     let report: serde_json::Value =

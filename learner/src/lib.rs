@@ -15,7 +15,8 @@ pub mod sac;
 mod service;
 
 pub use service::{
-    LearnerError, LearnerSummary, Resume, checkpoint_path, checkpoints, load_policy_checkpoint, run,
+    LearnerError, LearnerSummary, PolicyAverage, Resume, checkpoint_path, checkpoints,
+    load_policy_checkpoint, load_policy_checkpoint_as, run,
 };
 
 /// The image encoder of visual tasks (ignored by state-only tasks).
@@ -94,6 +95,10 @@ pub struct Config {
     /// first 4,096 sampled observations (those batches train nothing); the actors receive
     /// the policy with the normaliser folded into its first layer (default: `false`).
     pub normalise_observations: bool,
+    /// Checkpoints also carry an exponential moving average of the acting network over
+    /// about this many updates, which `armrl eval` evaluates (actors act with the newest
+    /// weights); 0: none, evaluation reads the newest (default: `0`).
+    pub policy_average_updates: u64,
     /// Threads of the tensor library's pool in the learner process (default: `1`; on small
     /// shared machines more threads are often slower).
     pub threads: usize,
@@ -123,6 +128,7 @@ impl Default for Config {
             init_alpha: 1.0,
             target_entropy: None,
             normalise_observations: false,
+            policy_average_updates: 0,
             threads: 1,
             publish_weights_every: 10,
             stats_every: 50,

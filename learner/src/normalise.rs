@@ -1,6 +1,10 @@
-//! Observation normalisation: x̂ = (x − μ) / σ per feature, with μ and σ estimated once from
-//! the first observations the learner samples (replay's warm-up, before any update) and then
-//! held fixed, so the critics' inputs never drift under them.
+//! Observation normalisation: x̂ = (x − μ) / σ per feature, with μ and σ the running mean and
+//! standard deviation of every observation the learner samples. Training starts once the
+//! first [`WARMUP_ROWS`] have been seen; after that the statistics move only as slowly as a
+//! mean over millions of rows does. (Statistics fixed from the random warm-up alone were
+//! tried first: the warm-up barely moves the joints, their σ came out at 0.02–0.2, and a
+//! policy that later turned a joint by a radian fed the critics inputs of 50 and made one
+//! of two seeds diverge.)
 //!
 //! The pusher's state mixes scales: the object's position in metres (a centimetre is 0.01)
 //! beside joint features in [−1, 1]. Normalised, a centimetre of the object becomes a
@@ -15,12 +19,11 @@ use crate::dense::Linear;
 use crate::network::Actor;
 use crate::sac::Tensors;
 
-/// Rows of observations the statistics are estimated from (obs and next obs of the first
-/// batches).
-pub const WARMUP_ROWS: usize = 4096;
+/// Observations seen before the first update (the batches that bring them train nothing).
+pub const WARMUP_ROWS: u64 = 4096;
 
-/// The smallest σ a feature gets: features that hardly vary during warm-up (the object's
-/// height, a joint the random policy barely moves) are not blown up.
+/// The smallest σ a feature gets: features that hardly vary (the object's height, a joint the
+/// policy barely moves) are not blown up.
 pub const MIN_STD: f32 = 1e-2;
 
 /// Fixed per-feature mean and standard deviation.
@@ -32,53 +35,77 @@ pub struct ObsNorm {
     pub std: Vec<f32>,
 }
 
-/// Collects warm-up rows until there are enough to fix the statistics.
+/// The running statistics: count, mean and sum of squared deviations per feature, merged a
+/// batch at a time (Chan et al.'s parallel form of Welford's update, in f64).
 #[derive(Debug, Clone)]
-pub struct Warmup {
-    dim: usize,
-    n: usize,
-    sum: Vec<f64>,
-    sum_sq: Vec<f64>,
+pub struct Running {
+    n: u64,
+    mean: Vec<f64>,
+    m2: Vec<f64>,
 }
 
-impl Warmup {
+impl Running {
     /// No rows yet, for `dim` features.
     pub fn new(dim: usize) -> Self {
         Self {
-            dim,
             n: 0,
-            sum: vec![0.0; dim],
-            sum_sq: vec![0.0; dim],
+            mean: vec![0.0; dim],
+            m2: vec![0.0; dim],
         }
     }
 
-    /// Adds rows (row-major, `dim` each).
+    /// Goes on from `norm` over `count` rows (a checkpoint's).
+    pub fn resume(norm: &ObsNorm, count: u64) -> Self {
+        let n = count as f64;
+        Self {
+            n: count,
+            mean: norm.mean.iter().map(|&m| f64::from(m)).collect(),
+            m2: norm
+                .std
+                .iter()
+                .map(|&s| f64::from(s) * f64::from(s) * n)
+                .collect(),
+        }
+    }
+
+    /// Rows seen.
+    pub fn count(&self) -> u64 {
+        self.n
+    }
+
+    /// Adds rows (row-major, one feature per column).
     pub fn add(&mut self, rows: &[f32]) {
-        for row in rows.chunks_exact(self.dim) {
-            for ((s, q), &x) in self.sum.iter_mut().zip(&mut self.sum_sq).zip(row) {
-                *s += f64::from(x);
-                *q += f64::from(x) * f64::from(x);
-            }
-            self.n += 1;
+        let dim = self.mean.len();
+        let nb = (rows.len() / dim) as f64;
+        if nb == 0.0 {
+            return;
         }
+        let n = self.n as f64;
+        for f in 0..dim {
+            let column = rows.chunks_exact(dim).map(|r| f64::from(r[f]));
+            let mean_b = column.clone().sum::<f64>() / nb;
+            let m2_b: f64 = column.map(|x| (x - mean_b) * (x - mean_b)).sum();
+            let delta = mean_b - self.mean[f];
+            let total = n + nb;
+            self.mean[f] += delta * nb / total;
+            self.m2[f] += m2_b + delta * delta * n * nb / total;
+        }
+        self.n += nb as u64;
     }
 
-    /// The statistics, once at least `rows` rows have been added.
-    pub fn finish(&self, rows: usize) -> Option<ObsNorm> {
+    /// The statistics now, once at least `rows` rows have been added.
+    pub fn current(&self, rows: u64) -> Option<ObsNorm> {
         if self.n < rows.max(1) {
             return None;
         }
         let n = self.n as f64;
-        let mean: Vec<f64> = self.sum.iter().map(|s| s / n).collect();
-        let std = self
-            .sum_sq
-            .iter()
-            .zip(&mean)
-            .map(|(q, m)| ((q / n - m * m).max(0.0).sqrt() as f32).max(MIN_STD))
-            .collect();
         Some(ObsNorm {
-            mean: mean.iter().map(|m| *m as f32).collect(),
-            std,
+            mean: self.mean.iter().map(|m| *m as f32).collect(),
+            std: self
+                .m2
+                .iter()
+                .map(|m2| ((m2 / n).sqrt() as f32).max(MIN_STD))
+                .collect(),
         })
     }
 }
@@ -121,11 +148,21 @@ impl ObsNorm {
         }
     }
 
-    /// As checkpoint tensors: `obs_norm.mean`, `obs_norm.std`.
-    pub fn to_tensors(&self, out: &mut Tensors) {
+    /// As checkpoint tensors: `obs_norm.mean`, `obs_norm.std` and `obs_norm.count` (the
+    /// rows they are over, so that a restarted learner goes on with them).
+    pub fn to_tensors(&self, count: u64, out: &mut Tensors) {
         let n = vec![self.mean.len()];
         out.insert("obs_norm.mean".into(), (n.clone(), self.mean.clone()));
         out.insert("obs_norm.std".into(), (n, self.std.clone()));
+        out.insert("obs_norm.count".into(), (vec![1], vec![count as f32]));
+    }
+
+    /// The rows a checkpoint's statistics are over (0 if it does not say).
+    pub fn count_in(tensors: &Tensors) -> u64 {
+        tensors
+            .get("obs_norm.count")
+            .and_then(|(_, v)| v.first())
+            .map_or(0, |c| c.max(0.0) as u64)
     }
 
     /// From checkpoint tensors; `None` when the checkpoint has none (a run without
@@ -159,12 +196,12 @@ mod tests {
     use burn::tensor::Device;
 
     #[test]
-    fn warmup_statistics_are_the_sample_mean_and_std_with_a_floor() {
-        let mut w = Warmup::new(2);
+    fn running_statistics_are_the_sample_mean_and_std_with_a_floor() {
+        let mut w = Running::new(2);
         w.add(&[1.0, 5.0, 3.0, 5.0]);
-        assert!(w.finish(3).is_none());
+        assert!(w.current(3).is_none());
         w.add(&[5.0, 5.0]);
-        let n = w.finish(3).unwrap();
+        let n = w.current(3).unwrap();
         assert_eq!(n.mean, vec![3.0, 5.0]);
         // Population std of 1, 3, 5; the constant feature gets the floor.
         assert!((n.std[0] - (8.0f32 / 3.0).sqrt()).abs() < 1e-6);
@@ -172,6 +209,26 @@ mod tests {
         let mut rows = vec![5.0, 5.0];
         n.apply(&mut rows);
         assert!((rows[0] - 2.0 / n.std[0]).abs() < 1e-6 && rows[1] == 0.0);
+        // Batches merged one at a time give the statistics of all rows at once, and a
+        // resumed accumulator goes on as the original does.
+        let rows: Vec<f32> = (0..40).map(|i| ((i * 7) % 13) as f32 * 0.3).collect();
+        let mut whole = Running::new(2);
+        whole.add(&rows);
+        let mut parts = Running::new(2);
+        for chunk in rows.chunks(6) {
+            parts.add(chunk);
+        }
+        let (a, b) = (whole.current(1).unwrap(), parts.current(1).unwrap());
+        for (x, y) in a.mean.iter().zip(&b.mean).chain(a.std.iter().zip(&b.std)) {
+            assert!((x - y).abs() < 1e-5, "{a:?} vs {b:?}");
+        }
+        let mut resumed = Running::resume(&a, whole.count());
+        resumed.add(&[100.0, -100.0]);
+        whole.add(&[100.0, -100.0]);
+        let (a, b) = (whole.current(1).unwrap(), resumed.current(1).unwrap());
+        for (x, y) in a.mean.iter().zip(&b.mean).chain(a.std.iter().zip(&b.std)) {
+            assert!((x - y).abs() < 1e-3 * (1.0 + x.abs()), "{a:?} vs {b:?}");
+        }
     }
 
     #[test]
@@ -208,8 +265,9 @@ mod tests {
         };
         let mut t = Tensors::new();
         assert_eq!(ObsNorm::from_tensors(&t, 2), Ok(None));
-        norm.to_tensors(&mut t);
+        norm.to_tensors(12_288, &mut t);
         assert_eq!(ObsNorm::from_tensors(&t, 2), Ok(Some(norm)));
+        assert_eq!(ObsNorm::count_in(&t), 12_288);
         assert!(ObsNorm::from_tensors(&t, 3).unwrap_err().contains("3"));
         t.get_mut("obs_norm.std").unwrap().1[0] = 0.0;
         assert!(ObsNorm::from_tensors(&t, 2).is_err());

@@ -3,7 +3,7 @@
 
 use crate::Config;
 use crate::network::{Actor, ImageEncoder, Policy, PolicyShape, ShapeError};
-use crate::normalise::{self, ObsNorm, Warmup};
+use crate::normalise::{self, ObsNorm, Running};
 use crate::params::{self, ParamsError};
 use crate::sac::{Batch, Sac, UpdateInfo};
 use armrl_proto::ipc::{self, IpcError, MAX_SAMPLE_REQUESTS_IN_FLIGHT};
@@ -192,6 +192,16 @@ fn write_checkpoint(
 /// Loads the acting network of a checkpoint (for evaluation), checking its shapes; the
 /// flat vector is in the order weights messages carry.
 pub fn load_policy_checkpoint(path: &Path, shape: &PolicyShape) -> Result<Vec<f32>, ParamsError> {
+    load_policy_checkpoint_as(path, shape, true).map(|(flat, _)| flat)
+}
+
+/// [`load_policy_checkpoint`], choosing: the averaged policy when the checkpoint has one
+/// and `averaged` is asked for (the second value says which was loaded), else the newest.
+pub fn load_policy_checkpoint_as(
+    path: &Path,
+    shape: &PolicyShape,
+    averaged: bool,
+) -> Result<(Vec<f32>, bool), ParamsError> {
     let (tensors, _) = params::read_safetensors(path)?;
     let device = burn::tensor::Device::flex();
     let fresh = Actor::new(shape, &device);
@@ -209,7 +219,23 @@ pub fn load_policy_checkpoint(path: &Path, shape: &PolicyShape) -> Result<Vec<f3
             reason,
         }
     })?;
-    Ok(params::flatten(&acting_on_raw(actor, norm.as_ref())))
+    let flat = params::flatten(&acting_on_raw(actor, norm.as_ref()));
+    match tensors.get(POLICY_AVERAGE) {
+        Some((_, average)) if averaged => {
+            if average.len() != flat.len() {
+                return Err(ParamsError::Checkpoint {
+                    path: path.display().to_string(),
+                    reason: format!(
+                        "{POLICY_AVERAGE} has {} parameters, the policy {}",
+                        average.len(),
+                        flat.len()
+                    ),
+                });
+            }
+            Ok((average.clone(), true))
+        }
+        _ => Ok((flat, false)),
+    }
 }
 
 /// The acting network as the actors run it, on raw observations.
@@ -220,13 +246,56 @@ fn acting_on_raw(actor: Actor, norm: Option<&ObsNorm>) -> Actor {
     }
 }
 
-/// Everything a checkpoint holds: SAC's state and the observation normaliser.
-fn checkpoint_tensors(sac: &Sac, norm: Option<&ObsNorm>) -> crate::sac::Tensors {
+/// Everything a checkpoint holds: SAC's state, the observation normaliser over `norm_rows`
+/// rows, and the averaged acting network (flat, on raw observations), if any.
+fn checkpoint_tensors(
+    sac: &Sac,
+    norm: Option<&ObsNorm>,
+    norm_rows: u64,
+    average: Option<&[f32]>,
+) -> crate::sac::Tensors {
     let mut tensors = sac.checkpoint_tensors();
     if let Some(n) = norm {
-        n.to_tensors(&mut tensors);
+        n.to_tensors(norm_rows, &mut tensors);
+    }
+    if let Some(a) = average {
+        tensors.insert(POLICY_AVERAGE.into(), (vec![a.len()], a.to_vec()));
     }
     tensors
+}
+
+/// Checkpoint tensor of the averaged acting network, flat in weights-message order.
+const POLICY_AVERAGE: &str = "policy_average";
+
+/// An exponential moving average of the published acting network's parameters (Polyak
+/// averaging of the iterates): evaluation reads it, since a SAC policy's quality swings
+/// from one checkpoint to the next (the main job's, 10k updates apart: 1.4, 0.7 and
+/// 1.5 cm median final distance).
+pub struct PolicyAverage {
+    values: Vec<f32>,
+    rate: f32,
+}
+
+impl PolicyAverage {
+    /// Starts at `first`; each [`Self::add`] moves `rate` of the way to its argument.
+    pub fn new(first: Vec<f32>, rate: f32) -> Self {
+        Self {
+            values: first,
+            rate: rate.clamp(0.0, 1.0),
+        }
+    }
+
+    /// θ̄ ← (1 − rate) θ̄ + rate θ.
+    pub fn add(&mut self, theta: &[f32]) {
+        for (a, t) in self.values.iter_mut().zip(theta) {
+            *a += self.rate * (t - *a);
+        }
+    }
+
+    /// The averaged parameters.
+    pub fn values(&self) -> &[f32] {
+        &self.values
+    }
 }
 
 /// Where a learner starts from: afresh, or (restarted) from a checkpoint.
@@ -280,9 +349,11 @@ pub fn run(
     let shape = PolicyShape::of_run(ctx)?;
     let mut sac = Sac::new(config.sac_params(action_dim), &shape, seed)?;
     let mut resumed_at = (0u64, 0u64, 0u64);
-    // The observation normaliser: from the checkpoint, or estimated from the first batches
-    // (which are then not trained on).
+    // The observation normaliser: the running statistics of every sampled observation, from
+    // the checkpoint on, or from the first batches (which are then not trained on).
     let mut norm: Option<ObsNorm> = None;
+    let mut norm_rows = 0u64;
+    let mut resumed_average: Option<Vec<f32>> = None;
     if let Some(path) = &resume.checkpoint {
         let (tensors, meta) = params::read_safetensors(path)?;
         resumed_at = checkpoint_counts(&meta, path)?;
@@ -292,6 +363,10 @@ pub fn run(
                 path: path.display().to_string(),
                 reason,
             })?;
+        norm_rows = ObsNorm::count_in(&tensors);
+        resumed_average = tensors
+            .get(POLICY_AVERAGE)
+            .map(|(_, values)| values.clone());
         eprintln!(
             "armrl learner: resuming from {} ({} updates, weights v{})",
             path.display(),
@@ -300,8 +375,10 @@ pub fn run(
         );
     }
     resumed_at.1 = resumed_at.1.max(resume.weights_version_floor);
-    let mut warmup =
-        (config.normalise_observations && norm.is_none()).then(|| Warmup::new(obs_dim));
+    let mut running = config.normalise_observations.then(|| match &norm {
+        Some(n) => Running::resume(n, norm_rows),
+        None => Running::new(obs_dim),
+    });
     let device = sac.device().clone();
     let layout = params::layout(&sac.acting());
     let layout_hash = params::layout_hash(&layout);
@@ -342,7 +419,7 @@ pub fn run(
                            norm: Option<&ObsNorm>,
                            version: u64,
                            updates: u64|
-     -> Result<(), LearnerError> {
+     -> Result<Vec<f32>, LearnerError> {
         let flat = params::flatten(&acting_on_raw(sac.acting(), norm));
         let mut sample = weights_pub
             .loan_slice_uninit(flat.len())
@@ -358,12 +435,19 @@ pub fn run(
             .write_from_slice(&flat)
             .send()
             .map_err(|e| port_err("publish weights", e))?;
-        Ok(())
+        Ok(flat)
     };
     // Version 1 is the initial policy, so actors past `learning_starts` act with the same
     // untrained policy SAC starts from rather than waiting for the first update.
     weights_version += 1;
-    publish_weights(&sac, norm.as_ref(), weights_version, 0)?;
+    let initial = publish_weights(&sac, norm.as_ref(), weights_version, 0)?;
+    // The averaged policy that checkpoints carry for evaluation (actors act with the newest).
+    let mut average = (config.policy_average_updates > 0).then(|| {
+        PolicyAverage::new(
+            resumed_average.filter(|a| a.len() == initial.len()).unwrap_or(initial),
+            config.publish_weights_every as f32 / config.policy_average_updates as f32,
+        )
+    });
 
     let request = |seq: &mut u64| {
         let pending = client
@@ -407,23 +491,24 @@ pub fn run(
                     let [obs_r, act_r, rew_r, disc_r, next_r] = expected.ranges();
                     let (mut obs, mut next_obs) =
                         (payload[obs_r].to_vec(), payload[next_r].to_vec());
-                    if let Some(w) = warmup.as_mut() {
-                        // Warm-up: the batch only feeds the normaliser's statistics.
-                        w.add(&obs);
-                        w.add(&next_obs);
-                        if let Some(n) = w.finish(normalise::WARMUP_ROWS) {
-                            eprintln!(
-                                "armrl learner: observation normaliser fixed from {} rows: mean {:?}, std {:?}",
-                                normalise::WARMUP_ROWS,
-                                n.mean,
-                                n.std
-                            );
-                            norm = Some(n);
-                            warmup = None;
+                    if let Some(r) = running.as_mut() {
+                        r.add(&obs);
+                        norm_rows = r.count();
+                        let warming = norm.is_none();
+                        norm = r.current(normalise::WARMUP_ROWS);
+                        match &norm {
+                            // Warm-up: the batch only feeds the statistics.
+                            None => {
+                                drop(response);
+                                in_flight.swap_remove(i);
+                                continue;
+                            }
+                            Some(n) if warming => eprintln!(
+                                "armrl learner: observation normaliser from {} rows: mean {:?}, std {:?}",
+                                norm_rows, n.mean, n.std
+                            ),
+                            Some(_) => {}
                         }
-                        drop(response);
-                        in_flight.swap_remove(i);
-                        continue;
                     }
                     if let Some(n) = &norm {
                         n.apply(&mut obs);
@@ -495,7 +580,10 @@ pub fn run(
 
         if updates.is_multiple_of(config.publish_weights_every) {
             weights_version += 1;
-            publish_weights(&sac, norm.as_ref(), weights_version, updates)?;
+            let flat = publish_weights(&sac, norm.as_ref(), weights_version, updates)?;
+            if let Some(avg) = average.as_mut() {
+                avg.add(&flat);
+            }
             last_weights_refresh = Instant::now();
         }
         if updates.is_multiple_of(config.stats_every) {
@@ -521,7 +609,12 @@ pub fn run(
         if updates.is_multiple_of(config.checkpoint_every) {
             write_checkpoint(
                 run_dir,
-                &checkpoint_tensors(&sac, norm.as_ref()),
+                &checkpoint_tensors(
+                    &sac,
+                    norm.as_ref(),
+                    norm_rows,
+                    average.as_ref().map(PolicyAverage::values),
+                ),
                 config,
                 ctx,
                 updates,
@@ -533,7 +626,12 @@ pub fn run(
 
     let checkpoint = Some(write_checkpoint(
         run_dir,
-        &checkpoint_tensors(&sac, norm.as_ref()),
+        &checkpoint_tensors(
+                    &sac,
+                    norm.as_ref(),
+                    norm_rows,
+                    average.as_ref().map(PolicyAverage::values),
+                ),
         config,
         ctx,
         updates,
@@ -558,6 +656,16 @@ pub fn run(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_policy_average_is_an_exponential_moving_average() {
+        let mut a = PolicyAverage::new(vec![0.0, 10.0], 0.25);
+        a.add(&[4.0, 10.0]);
+        assert_eq!(a.values(), &[1.0, 10.0]);
+        a.add(&[4.0, 2.0]);
+        assert_eq!(a.values(), &[1.75, 8.0]);
+        assert_eq!(PolicyAverage::new(vec![1.0], 7.0).rate, 1.0, "rate capped at 1");
+    }
 
     #[test]
     fn checkpoint_names_sort_by_update() {

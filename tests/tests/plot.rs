@@ -70,6 +70,20 @@ fn two_seeds_of_one_experiment_become_one_curve_with_a_band() {
         "{csv}"
     );
 
+    // Against wall-clock time, as the issue compares learners.
+    let out = Command::new(armrl_bin())
+        .arg("plot")
+        .args(&dirs)
+        .args(["--metric", "final_distance", "--x", "wall-time", "-o"])
+        .arg(runs.join("wall.svg"))
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    let svg = std::fs::read_to_string(runs.join("wall.svg")).unwrap();
+    assert!(svg.contains("wall-clock time (s)"), "{}", &svg[..400]);
+    let csv = std::fs::read_to_string(runs.join("wall.csv")).unwrap();
+    assert!(csv.starts_with("experiment,seeds,wall_time_s,"), "{csv}");
+
     let out = plot("nope", "x.png");
     assert!(!out.status.success());
     let err = stderr(&out);
