@@ -25,6 +25,10 @@ replay:
   error_buffer: 512.0
 
 learner:
+  # As the main job: running observation statistics (folded into the published policy)
+  # and an averaged policy in the checkpoints.
+  normalise_observations: true
+  policy_average_updates: 100
   hidden: [32, 32]
   batch_size: 32
   publish_weights_every: 5

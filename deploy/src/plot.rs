@@ -1,7 +1,8 @@
 //! `armrl plot RUN_DIR…`: learning curves against env steps from the runs' `episodes.csv`,
 //! as the papers draw them — one curve per experiment (runs under the same
-//! `runs/<experiment>/` are its seeds), the mean across seeds with a 95% confidence band
-//! (Student's t) — as PNG or SVG, with the numbers beside it as CSV.
+//! `runs/<experiment>/` are its seeds), each run's median episode per span of steps, then
+//! the mean across seeds with a 95% confidence band (Student's t) — as PNG or SVG, with the
+//! numbers beside it as CSV.
 
 use anyhow::{Context, Result, bail};
 use plotters::coord::Shift;
@@ -82,16 +83,28 @@ fn episodes(run: &Path, metric: &str, x: XAxis) -> Result<Vec<(f64, f64)>> {
     Ok(out)
 }
 
-/// The mean of each of `bins` equal spans of [0, x_max] over the points in it.
+/// The median of each of `bins` equal spans of [0, x_max] over the points in it. A median,
+/// not a mean: one pusher episode that knocks the object off the table ends with it metres
+/// below (it falls for the rest of the episode) and would set a mean on its own.
 fn binned(points: &[(f64, f64)], x_max: f64, bins: usize) -> Vec<Option<f64>> {
-    let mut sum = vec![(0.0, 0usize); bins];
+    let mut spans = vec![Vec::new(); bins];
     for &(x, y) in points {
         let b = ((x / x_max * bins as f64).ceil() as usize).clamp(1, bins) - 1;
-        sum[b].0 += y;
-        sum[b].1 += 1;
+        spans[b].push(y);
     }
-    sum.iter()
-        .map(|&(s, n)| (n > 0).then(|| s / n as f64))
+    spans
+        .iter_mut()
+        .map(|v| {
+            v.sort_by(f64::total_cmp);
+            let n = v.len();
+            (n > 0).then(|| {
+                if n % 2 == 1 {
+                    v[n / 2]
+                } else {
+                    0.5 * (v[n / 2 - 1] + v[n / 2])
+                }
+            })
+        })
         .collect()
 }
 
@@ -358,6 +371,9 @@ mod tests {
             "50 is the end of the first half"
         );
         assert_eq!(binned(&pts, 100.0, 4)[1], Some(3.0));
+        // A median: one episode far off does not move it.
+        let pts = [(10.0, 1.0), (20.0, 2.0), (30.0, 1e4)];
+        assert_eq!(binned(&pts, 100.0, 1), vec![Some(2.0)]);
         assert_eq!(binned(&[(10.0, 1.0)], 100.0, 4)[3], None);
     }
 

@@ -444,7 +444,9 @@ pub fn run(
     // The averaged policy that checkpoints carry for evaluation (actors act with the newest).
     let mut average = (config.policy_average_updates > 0).then(|| {
         PolicyAverage::new(
-            resumed_average.filter(|a| a.len() == initial.len()).unwrap_or(initial),
+            resumed_average
+                .filter(|a| a.len() == initial.len())
+                .unwrap_or(initial),
             config.publish_weights_every as f32 / config.policy_average_updates as f32,
         )
     });
@@ -627,11 +629,11 @@ pub fn run(
     let checkpoint = Some(write_checkpoint(
         run_dir,
         &checkpoint_tensors(
-                    &sac,
-                    norm.as_ref(),
-                    norm_rows,
-                    average.as_ref().map(PolicyAverage::values),
-                ),
+            &sac,
+            norm.as_ref(),
+            norm_rows,
+            average.as_ref().map(PolicyAverage::values),
+        ),
         config,
         ctx,
         updates,
@@ -664,7 +666,11 @@ mod tests {
         assert_eq!(a.values(), &[1.0, 10.0]);
         a.add(&[4.0, 2.0]);
         assert_eq!(a.values(), &[1.75, 8.0]);
-        assert_eq!(PolicyAverage::new(vec![1.0], 7.0).rate, 1.0, "rate capped at 1");
+        assert_eq!(
+            PolicyAverage::new(vec![1.0], 7.0).rate,
+            1.0,
+            "rate capped at 1"
+        );
     }
 
     #[test]

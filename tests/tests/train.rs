@@ -99,6 +99,14 @@ fn smoke_run_loses_nothing_keeps_the_ratio_and_delivers_weights() {
     let report = read_json(&dir.join(format!("eval-{stem}.json")));
     assert_eq!(report["episodes"], 2, "{report}");
     assert_eq!(report["policy"], "learned", "{report}");
+    // smoke.yaml normalises observations and averages the policy: the learner estimated
+    // the statistics before its first update, and evaluation read the average.
+    assert_eq!(report["weights"], "average", "{report}");
+    let log = std::fs::read_to_string(dir.join("logs/learner.log")).unwrap();
+    assert!(
+        log.contains("observation normaliser from 4096 rows"),
+        "{log}"
+    );
     // The newest checkpoint evaluates on fresh episodes and the report is written.
     let eval = armrl_tests::eval(&dir, &["--episodes", "2"]);
     assert!(eval.status.success(), "{}", stderr(&eval));
