@@ -21,7 +21,8 @@ const NONE: u32 = u32::MAX;
 
 /// n-step returns: a sampled transition sums the rewards of up to `steps` consecutive steps
 /// of its episode, discounted by `gamma` (the learner's), and bootstraps from the state
-/// after the last of them.
+/// after the last of them. For SAC the entropy terms of the intermediate steps are left
+/// out, as n-step SAC implementations commonly do (the bias of using behaviour steps).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct NStep {
     /// Steps summed, at least 1 (1: the plain transition).
