@@ -7,4 +7,4 @@ eval_episodes: 50
 experiments:
   - norm.yaml
   - norm-nstep3.yaml
-  # - norm-utd2.yaml (not run yet)
+  # norm-utd2.yaml ran in a sweep of its own (deploy/results/sac-ablation/utd2-results.md)
