@@ -491,10 +491,8 @@ pub fn run(
                     }
                     let payload = response.payload();
                     let [obs_r, act_r, rew_r, disc_r, next_r] = expected.ranges();
-                    let (mut obs, mut next_obs) =
-                        (payload[obs_r].to_vec(), payload[next_r].to_vec());
                     if let Some(r) = running.as_mut() {
-                        r.add(&obs);
+                        r.add(&payload[obs_r.clone()]);
                         norm_rows = r.count();
                         let warming = norm.is_none();
                         norm = r.current(normalise::WARMUP_ROWS);
@@ -512,17 +510,27 @@ pub fn run(
                             Some(_) => {}
                         }
                     }
-                    if let Some(n) = &norm {
+                    // Normalised copies of s and s'; the payload as it is otherwise.
+                    let normalised = norm.as_ref().map(|n| {
+                        let (mut obs, mut next) = (
+                            payload[obs_r.clone()].to_vec(),
+                            payload[next_r.clone()].to_vec(),
+                        );
                         n.apply(&mut obs);
-                        n.apply(&mut next_obs);
-                    }
+                        n.apply(&mut next);
+                        (obs, next)
+                    });
+                    let (obs, next_obs) = match &normalised {
+                        Some((obs, next)) => (&obs[..], &next[..]),
+                        None => (&payload[obs_r], &payload[next_r]),
+                    };
                     let mut b = Batch::from_slices(
                         [
-                            &obs[..],
+                            obs,
                             &payload[act_r],
                             &payload[rew_r],
                             &payload[disc_r],
-                            &next_obs[..],
+                            next_obs,
                         ],
                         config.batch_size,
                         obs_dim,
