@@ -19,6 +19,7 @@
 
 use crate::control::ee_velocity::damped_least_squares;
 use crate::env::pusher::{ControlMode, ObjectKind, Pusher, PusherConfig, PusherError, StartConfig};
+use crate::robot::to_nalgebra;
 use nalgebra::{DVector, Quaternion, UnitQuaternion, Vector3, Vector6};
 
 /// Gains and limits of the scripted push (all SI units).
@@ -222,7 +223,7 @@ impl ScriptedPush {
             },
         };
         // Keep the stick vertical, tip down: the stick points along its link's +y.
-        let axis = to_na_rot(env.ee_pose().rotation) * Vector3::y();
+        let axis = to_nalgebra(env.ee_pose().rotation) * Vector3::y();
         let w = axis.cross(&-Vector3::z()) * p.tilt_gain_per_s;
         Vector6::new(v.x, v.y, v.z, w.x, w.y, w.z)
     }
@@ -274,7 +275,7 @@ impl ScriptedPush {
                         *t = (*t + v * dt)
                             .clamp(q - 0.1, q + 0.1)
                             .clamp(j.lower, j.upper);
-                        *a = ((*t - j.mid()) / (0.5 * (j.upper - j.lower))).clamp(-1.0, 1.0);
+                        *a = j.normalise(*t).clamp(-1.0, 1.0);
                     }
                 }
             }
@@ -294,7 +295,7 @@ impl ScriptedPush {
                     action[i] = ((target - lo[i]) / (hi[i] - lo[i]) * 2.0 - 1.0).clamp(-1.0, 1.0);
                 }
                 // The orientation after turning by ω dt.
-                let r = to_na_rot(env.ee_pose().rotation);
+                let r = to_nalgebra(env.ee_pose().rotation);
                 let w = Vector3::new(twist[3], twist[4], twist[5]) * dt;
                 let target = UnitQuaternion::from_scaled_axis(w) * r;
                 let Quaternion { coords } = target.into_inner();
@@ -315,10 +316,6 @@ fn clamp_norm(v: Vector3<f32>, max: f32) -> Vector3<f32> {
 
 fn to_na(v: rapier3d::prelude::Vector) -> Vector3<f32> {
     Vector3::new(v.x, v.y, v.z)
-}
-
-fn to_na_rot(r: rapier3d::prelude::Rotation) -> UnitQuaternion<f32> {
-    crate::robot::to_nalgebra(r)
 }
 
 /// Final object–goal distances, m, of `episodes` scripted episodes of `env` on the seeds
