@@ -11,10 +11,11 @@ use crate::env::reacher::{Reacher, ReacherConfig, ReacherError};
 use crate::env::scene::{Record, step_stats};
 use crate::env::{Env, StepType};
 use armrl_learner::network::PolicyInference;
+use armrl_learner::ppo::GaussianPolicy;
 use armrl_proto::ipc::{self, IpcError};
 use armrl_proto::{
-    EpisodeStats, FrameHeader, MAX_ACTION_DIM, MAX_OBS_DIM, ReplayStatus, RunContext, Step,
-    role_kind, step_flags,
+    Algorithm, EpisodeStats, FrameHeader, MAX_ACTION_DIM, MAX_OBS_DIM, ReplayStatus, RunContext,
+    Step, role_kind, step_flags,
 };
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::port::{BackpressureAction, BackpressureInfo};
@@ -24,6 +25,36 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
+
+/// The policy an actor acts with: SAC's tanh-squashed Gaussian (an MLP to μ and log σ,
+/// behind the image encoder of visual tasks), or PPO's Gaussian with free log σ.
+enum Acting {
+    Sac(PolicyInference),
+    Ppo(GaussianPolicy),
+}
+
+impl Acting {
+    fn layout_hash(&self) -> u64 {
+        match self {
+            Acting::Sac(p) => p.layout_hash(),
+            Acting::Ppo(p) => p.layout_hash(),
+        }
+    }
+
+    fn param_count(&self) -> usize {
+        match self {
+            Acting::Sac(p) => p.param_count(),
+            Acting::Ppo(p) => p.param_count(),
+        }
+    }
+
+    fn load_flat(&mut self, flat: &[f32]) -> Result<(), armrl_learner::params::ParamsError> {
+        match self {
+            Acting::Sac(p) => p.load_flat(flat),
+            Acting::Ppo(p) => p.load_flat(flat),
+        }
+    }
+}
 
 /// How actors pace themselves.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -421,7 +452,14 @@ pub fn run(
         });
     }
     let shape = armrl_learner::network::PolicyShape::of_run(ctx)?;
-    let mut policy = PolicyInference::new(&shape)?;
+    let mut policy = match ctx.algorithm {
+        Algorithm::Sac => Acting::Sac(PolicyInference::new(&shape)?),
+        Algorithm::Ppo => Acting::Ppo(GaussianPolicy::new(
+            spec.obs_dim,
+            &ctx.policy_hidden,
+            spec.action_dim,
+        )),
+    };
     let mut frames = FrameStack::for_policy(&shape);
 
     let node = ipc::node(&format!("armrl-actor-{actor_id}-{}", ctx.run_id))?;
@@ -535,6 +573,7 @@ pub fn run(
     let mut weights_version = 0u64;
     let (mut mean, mut log_std) = (vec![0.0; spec.action_dim], vec![0.0; spec.action_dim]);
     let mut action = vec![0.0f32; spec.action_dim];
+    let mut clipped = vec![0.0f32; spec.action_dim];
     // Inserts this actor may still make on the newest status's credit.
     let mut credit = status.insert_credit;
     let mut episode_id = incarnation.first_episode;
@@ -659,12 +698,33 @@ pub fn run(
                 continue;
             }
 
+            // PPO acts with its policy only (each step carries the policy's log-probability):
+            // it waits for the learner's first weights rather than act at random.
+            if weights_version == 0 && matches!(policy, Acting::Ppo(_)) {
+                std::thread::sleep(Duration::from_millis(1));
+                continue;
+            }
             let cycle = Instant::now();
             let use_policy = weights_version > 0 && summary.env_steps >= random_budget;
+            // What the environment gets: SAC's squashed sample, PPO's sample clipped.
+            let mut clip = false;
+            step.log_prob = 0.0;
             if use_policy {
-                policy.distribution(&obs, frames.as_slice(), &mut mean, &mut log_std);
-                for ((a, m), s) in action.iter_mut().zip(&mean).zip(&log_std) {
-                    *a = (m + s.exp() * gaussian(&mut rng)).tanh();
+                match &mut policy {
+                    Acting::Sac(p) => {
+                        p.distribution(&obs, frames.as_slice(), &mut mean, &mut log_std);
+                        for ((a, m), s) in action.iter_mut().zip(&mean).zip(&log_std) {
+                            *a = (m + s.exp() * gaussian(&mut rng)).tanh();
+                        }
+                    }
+                    Acting::Ppo(p) => {
+                        p.distribution(&obs, &mut mean, &mut log_std);
+                        for ((a, m), s) in action.iter_mut().zip(&mean).zip(&log_std) {
+                            *a = m + s.exp() * gaussian(&mut rng);
+                        }
+                        step.log_prob = armrl_learner::ppo::log_prob(&action, &mean, &log_std);
+                        clip = true;
+                    }
                 }
                 summary.policy_steps += 1;
                 summary.max_weights_version_used =
@@ -676,7 +736,15 @@ pub fn run(
                 }
                 random_steps += 1;
             }
-            let ts = env.step(&action);
+            let env_action = if clip {
+                for (c, a) in clipped.iter_mut().zip(&action) {
+                    *c = a.clamp(-1.0, 1.0);
+                }
+                &clipped
+            } else {
+                &action
+            };
+            let ts = env.step(env_action);
             summary.env_steps += 1;
             ep_len += 1;
             ep_return += f64::from(ts.reward);

@@ -2,6 +2,7 @@
 //! (unknown keys refused), validated once, and resolved (relative paths made absolute) into
 //! the form every role reads from the run directory.
 
+use armrl_proto::Algorithm;
 use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::path::{Path, PathBuf};
@@ -218,6 +219,10 @@ impl Experiment {
             key,
             message,
         })?;
+        // A PPO run's resolved config lists every PPO setting.
+        if exp.learner.algorithm == Algorithm::Ppo && exp.learner.ppo.is_none() {
+            exp.learner.ppo = Some(Default::default());
+        }
         let file = std::path::absolute(path).unwrap_or_else(|_| path.to_path_buf());
         let base = file.parent().unwrap_or(Path::new("/")).to_path_buf();
         for urdf in [&mut exp.env.pusher.urdf, &mut exp.env.reacher.urdf] {
@@ -300,6 +305,7 @@ impl Experiment {
             );
         }
 
+        self.validate_algorithm()?;
         let l = &self.learner;
         if l.batch_size == 0 || l.batch_size > 65_536 {
             return fail(
@@ -419,7 +425,7 @@ impl Experiment {
                 ),
             );
         }
-        if r.min_size_to_sample > self.total_env_steps {
+        if r.min_size_to_sample > self.total_env_steps && l.algorithm == Algorithm::Sac {
             return fail(
                 "replay.min_size_to_sample",
                 format!(
@@ -520,6 +526,228 @@ impl Experiment {
                 format!(
                     "{} must be >= 0 (0: no hang detection)",
                     s.heartbeat_timeout_s
+                ),
+            );
+        }
+        Ok(())
+    }
+
+    /// Transitions per batch the learner asks replay for: SAC's `batch_size`, PPO's whole
+    /// batch of fragments.
+    pub fn learner_batch(&self) -> usize {
+        match self.learner.algorithm {
+            Algorithm::Sac => self.learner.batch_size,
+            Algorithm::Ppo => {
+                let p = self.learner.ppo();
+                p.fragment_steps * p.fragments_per_batch
+            }
+        }
+    }
+
+    /// The learner's updates over the run. SAC: replay's rate limiter lets it sample
+    /// `samples_per_insert` transitions per step inserted past `min_size_to_sample`. PPO:
+    /// every batch's epochs of minibatches.
+    pub fn planned_updates(&self) -> u64 {
+        if self.learner.algorithm == Algorithm::Ppo {
+            return armrl_learner::ppo_service::planned_updates(
+                &self.learner.ppo(),
+                self.total_env_steps,
+            );
+        }
+        let steps = self
+            .total_env_steps
+            .saturating_sub(self.replay.min_size_to_sample);
+        (steps as f64 * self.replay.samples_per_insert / self.learner.batch_size as f64) as u64
+    }
+
+    /// Checks of `learner.algorithm` and its settings: each algorithm's keys in its own
+    /// place, PPO's ranges, and the fragment sizes against the episode and the queue.
+    fn validate_algorithm(&self) -> Result<(), (String, String)> {
+        let fail = |key: &str, message: String| Err((key.to_string(), message));
+        let l = &self.learner;
+        match l.algorithm {
+            Algorithm::Sac => {
+                if l.ppo.is_some() {
+                    return fail(
+                        "learner.ppo",
+                        "is PPO's section, and learner.algorithm is sac: set `algorithm: ppo` or remove the section".into(),
+                    );
+                }
+                return Ok(());
+            }
+            Algorithm::Ppo => {}
+        }
+        // SAC's settings mean nothing to PPO: refuse them rather than ignore them.
+        let sac = armrl_learner::Config::default();
+        let sac_keys: [(&str, bool); 10] = [
+            ("hidden", l.hidden != sac.hidden),
+            ("batch_size", l.batch_size != sac.batch_size),
+            ("tau", l.tau != sac.tau),
+            ("actor_lr", l.actor_lr != sac.actor_lr),
+            ("critic_lr", l.critic_lr != sac.critic_lr),
+            ("alpha_lr", l.alpha_lr != sac.alpha_lr),
+            ("init_alpha", l.init_alpha != sac.init_alpha),
+            ("target_entropy", l.target_entropy.is_some()),
+            ("log_std_bounds", l.log_std_bounds != sac.log_std_bounds),
+            (
+                "policy_average_updates",
+                l.policy_average_updates != sac.policy_average_updates,
+            ),
+        ];
+        if let Some((key, _)) = sac_keys.iter().find(|(_, set)| *set) {
+            return fail(
+                &format!("learner.{key}"),
+                "is a SAC setting, and learner.algorithm is ppo: PPO's settings are under learner.ppo".into(),
+            );
+        }
+        let replay = armrl_replay::Config::default();
+        for (key, set) in [
+            ("n_step", self.replay.n_step != replay.n_step),
+            (
+                "samples_per_insert",
+                self.replay.samples_per_insert != replay.samples_per_insert,
+            ),
+        ] {
+            if set {
+                return fail(
+                    &format!("replay.{key}"),
+                    "is a setting of SAC's uniform table, and learner.algorithm is ppo (its queue table is sized by replay.queue_fragments)".into(),
+                );
+            }
+        }
+        if self.actors.learning_starts != 0 {
+            return fail(
+                "actors.learning_starts",
+                format!(
+                    "{} must be 0 with learner.algorithm ppo: PPO acts with its policy from the first step (each step carries the policy's log-probability)",
+                    self.actors.learning_starts
+                ),
+            );
+        }
+        let visual = self.env.task == armrl_actor::Task::Reacher
+            && self.env.reacher.observation == armrl_actor::env::reacher::Observation::Image;
+        if visual {
+            return fail(
+                "learner.algorithm",
+                "ppo learns from state observations; env.reacher.observation is image (use sac, or observation: state)".into(),
+            );
+        }
+        let p = l.ppo();
+        let key = |k: &str| format!("learner.ppo.{k}");
+        if p.hidden.is_empty() || p.hidden.iter().any(|&h| h == 0 || h > 65_536) {
+            return fail(
+                &key("hidden"),
+                format!(
+                    "{:?} must list 1 or more layer widths in 1..=65536",
+                    p.hidden
+                ),
+            );
+        }
+        let unit = |v: f32| v.is_finite() && (0.0..=1.0).contains(&v);
+        if !(p.clip_epsilon.is_finite() && p.clip_epsilon > 0.0 && p.clip_epsilon < 1.0) {
+            return fail(
+                &key("clip_epsilon"),
+                format!("{} is out of range (0, 1)", p.clip_epsilon),
+            );
+        }
+        if !(p.kl_beta.is_finite() && (0.0..=100.0).contains(&p.kl_beta)) {
+            return fail(
+                &key("kl_beta"),
+                format!("{} is out of range [0, 100]", p.kl_beta),
+            );
+        }
+        for (k, v) in [
+            ("gae_lambda", p.gae_lambda),
+            ("entropy_coef", p.entropy_coef),
+        ] {
+            if !unit(v) {
+                return fail(&key(k), format!("{v} is out of range [0, 1]"));
+            }
+        }
+        if !(p.value_coef.is_finite() && p.value_coef > 0.0 && p.value_coef <= 100.0) {
+            return fail(
+                &key("value_coef"),
+                format!("{} is out of range (0, 100]", p.value_coef),
+            );
+        }
+        if !(p.lr.is_finite() && p.lr > 0.0 && p.lr <= 1.0) {
+            return fail(&key("lr"), format!("{} is out of range (0, 1]", p.lr));
+        }
+        if !(p.init_log_std.is_finite() && (-5.0..=2.0).contains(&p.init_log_std)) {
+            return fail(
+                &key("init_log_std"),
+                format!("{} is out of range [-5, 2]", p.init_log_std),
+            );
+        }
+        for (k, v) in [
+            ("epochs", p.epochs),
+            ("fragments_per_batch", p.fragments_per_batch),
+            ("fragment_steps", p.fragment_steps),
+            ("minibatch_size", p.minibatch_size),
+        ] {
+            if v == 0 {
+                return fail(&key(k), "must be at least 1".into());
+            }
+        }
+        if p.max_policy_lag == 0 {
+            return fail(
+                &key("max_policy_lag"),
+                "must be at least 1 (actors act with the weights the learner published last)"
+                    .into(),
+            );
+        }
+        let episode = match self.env.task {
+            armrl_actor::Task::Pusher => self.env.pusher.episode_steps,
+            armrl_actor::Task::Reacher => self.env.reacher.episode_steps,
+        } as usize;
+        if p.fragment_steps > episode {
+            return fail(
+                &key("fragment_steps"),
+                format!(
+                    "{} is longer than an episode ({episode} steps, env.{}.episode_steps)",
+                    p.fragment_steps,
+                    match self.env.task {
+                        armrl_actor::Task::Pusher => "pusher",
+                        armrl_actor::Task::Reacher => "reacher",
+                    }
+                ),
+            );
+        }
+        let batch = p.fragment_steps * p.fragments_per_batch;
+        if batch > 1_000_000 {
+            return fail(
+                &key("fragments_per_batch"),
+                format!(
+                    "{} fragments of {} steps make a batch of {batch} transitions, more than 1000000",
+                    p.fragments_per_batch, p.fragment_steps
+                ),
+            );
+        }
+        if p.minibatch_size > batch {
+            return fail(
+                &key("minibatch_size"),
+                format!(
+                    "{} is larger than a batch ({batch} transitions: fragments_per_batch × fragment_steps)",
+                    p.minibatch_size
+                ),
+            );
+        }
+        let need = p.fragments_per_batch + self.actors.count;
+        if self.replay.queue_fragments < need {
+            return fail(
+                "replay.queue_fragments",
+                format!(
+                    "{} is smaller than learner.ppo.fragments_per_batch + actors.count ({need}): a full queue must hold a whole batch beside one open fragment per actor",
+                    self.replay.queue_fragments
+                ),
+            );
+        }
+        if self.total_env_steps < batch as u64 {
+            return fail(
+                "total_env_steps",
+                format!(
+                    "{} is less than one PPO batch ({batch} transitions): the learner would never update",
+                    self.total_env_steps
                 ),
             );
         }
@@ -680,5 +908,47 @@ mod tests {
         assert_eq!(locate_key(text, "b.d.c"), Some(5));
         assert_eq!(locate_key(text, "c"), Some(6));
         assert_eq!(locate_key(text, "b.x"), None);
+    }
+
+    #[test]
+    fn each_algorithms_settings_are_refused_in_the_others_place_and_ppos_ranges_checked() {
+        let ppo = "experiment: t\ntotal_env_steps: 100000\nactors:\n  learning_starts: 0\nlearner:\n  algorithm: ppo\n";
+        let ok = parse(ppo).unwrap();
+        assert_eq!(ok.learner.ppo, Some(armrl_learner::PpoConfig::default()));
+        assert_eq!(ok.learner_batch(), 128 * 16);
+        let key = |text: String| parse(&text).unwrap_err().key;
+        // SAC's keys under PPO, PPO's section under SAC.
+        assert_eq!(key(format!("{ppo}  tau: 0.01\n")), "learner.tau");
+        assert_eq!(
+            key(format!("{ppo}  batch_size: 64\n")),
+            "learner.batch_size"
+        );
+        assert_eq!(key(format!("{ppo}replay:\n  n_step: 3\n")), "replay.n_step");
+        let sac = format!("{MINIMAL}learner:\n  ppo:\n    epochs: 3\n");
+        assert_eq!(key(sac), "learner.ppo");
+        // PPO needs its policy's log-probabilities from the first step.
+        let random = ppo.replace("learning_starts: 0", "learning_starts: 100");
+        assert_eq!(key(random), "actors.learning_starts");
+        // A fragment longer than an episode; a queue smaller than a batch and the actors'
+        // open fragments; a minibatch larger than the batch.
+        let ppo_key = |setting: &str| key(format!("{ppo}  ppo:\n    {setting}\n"));
+        assert_eq!(ppo_key("fragment_steps: 301"), "learner.ppo.fragment_steps");
+        assert_eq!(
+            key(format!("{ppo}replay:\n  queue_fragments: 16\n")),
+            "replay.queue_fragments"
+        );
+        assert_eq!(
+            ppo_key("minibatch_size: 5000"),
+            "learner.ppo.minibatch_size"
+        );
+        // β and ε out of range.
+        assert_eq!(ppo_key("clip_epsilon: 1.5"), "learner.ppo.clip_epsilon");
+        assert_eq!(ppo_key("clip_epsilon: 0.0"), "learner.ppo.clip_epsilon");
+        assert_eq!(ppo_key("kl_beta: -0.1"), "learner.ppo.kl_beta");
+        assert_eq!(ppo_key("kl_beta: .nan"), "learner.ppo.kl_beta");
+        assert_eq!(ppo_key("epochs: 0"), "learner.ppo.epochs");
+        // An unknown PPO key is named by the parser.
+        let err = parse(&format!("{ppo}  ppo:\n    epoch: 3\n")).unwrap_err();
+        assert!(err.to_string().contains("epoch"), "{err}");
     }
 }

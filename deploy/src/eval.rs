@@ -12,6 +12,8 @@ use armrl_actor::env::scripted::ScriptedPush;
 use armrl_actor::env::{Env, StepType};
 use armrl_actor::runner::FrameStack;
 use armrl_learner::network::{PolicyInference, PolicyShape};
+use armrl_learner::ppo::GaussianPolicy;
+use armrl_proto::Algorithm;
 use std::path::{Path, PathBuf};
 
 /// Which policy `armrl eval` runs.
@@ -56,12 +58,19 @@ trait Acting<E: Env + ?Sized> {
     fn observe(&mut self, env: &E);
 }
 
-/// The trained policy, deterministic: the squashed mean.
+/// The trained policy, deterministic: SAC's squashed mean, PPO's mean clipped to [−1, 1]
+/// (as the environment clips its samples).
 struct Learned {
-    policy: PolicyInference,
+    policy: Policy,
     frames: FrameStack,
     mean: Vec<f32>,
     log_std: Vec<f32>,
+}
+
+/// The acting network of either algorithm.
+enum Policy {
+    Sac(PolicyInference),
+    Ppo(GaussianPolicy),
 }
 
 impl Acting<dyn Env> for Learned {
@@ -70,14 +79,24 @@ impl Acting<dyn Env> for Learned {
     }
 
     fn act(&mut self, _env: &dyn Env, obs: &[f32], action: &mut [f32]) {
-        self.policy.distribution(
-            obs,
-            self.frames.as_slice(),
-            &mut self.mean,
-            &mut self.log_std,
-        );
-        for (a, m) in action.iter_mut().zip(&self.mean) {
-            *a = m.tanh();
+        match &mut self.policy {
+            Policy::Sac(p) => {
+                p.distribution(
+                    obs,
+                    self.frames.as_slice(),
+                    &mut self.mean,
+                    &mut self.log_std,
+                );
+                for (a, m) in action.iter_mut().zip(&self.mean) {
+                    *a = m.tanh();
+                }
+            }
+            Policy::Ppo(p) => {
+                p.distribution(obs, &mut self.mean, &mut self.log_std);
+                for (a, m) in action.iter_mut().zip(&self.mean) {
+                    *a = m.clamp(-1.0, 1.0);
+                }
+            }
         }
     }
 
@@ -274,9 +293,27 @@ fn run_learned(args: &EvalArgs) -> Result<i32> {
         None => newest_checkpoint(&run_dir.0)?,
     };
     let shape = PolicyShape::of_run(&crate::rundir::context(&exp, &info))?;
-    let (flat, averaged) = armrl_learner::load_policy_checkpoint_as(&ckpt, &shape, !args.newest)?;
-    let mut policy = PolicyInference::new(&shape)?;
-    policy.load_flat(&flat)?;
+    let (policy, averaged) = match exp.learner.algorithm {
+        Algorithm::Sac => {
+            let (flat, averaged) =
+                armrl_learner::load_policy_checkpoint_as(&ckpt, &shape, !args.newest)?;
+            let mut policy = PolicyInference::new(&shape)?;
+            policy.load_flat(&flat)?;
+            (Policy::Sac(policy), averaged)
+        }
+        Algorithm::Ppo => {
+            let hidden = exp.learner.ppo().hidden;
+            let flat = armrl_learner::ppo_service::load_acting(
+                &ckpt,
+                info.obs_dim,
+                &hidden,
+                info.action_dim,
+            )?;
+            let mut policy = GaussianPolicy::new(info.obs_dim, &hidden, info.action_dim);
+            policy.load_flat(&flat)?;
+            (Policy::Ppo(policy), false)
+        }
+    };
     let mut env = armrl_actor::make_env(&exp.env).map_err(|e| anyhow::anyhow!("{e}"))?;
     let mut learned = Learned {
         policy,

@@ -56,7 +56,15 @@ pub fn learner(
     let ctx = context(&exp, &info);
     // A restarted learner draws other noise than the one that died.
     let seed = exp.seed ^ 0x5eed_0002 ^ (u64::from(incarnation) << 40);
-    let summary = armrl_learner::run(&exp.learner, &ctx, seed, &run_dir.0, &resume, shutdown)?;
+    let summary = armrl_learner::run(
+        &exp.learner,
+        &ctx,
+        seed,
+        &run_dir.0,
+        &resume,
+        exp.planned_updates(),
+        shutdown,
+    )?;
     write_json(&run_dir.role_summary("learner"), &summary)
 }
 

@@ -5,7 +5,7 @@
 use crate::config::Experiment;
 use anyhow::{Context, Result};
 use armrl_proto::ipc::RunShape;
-use armrl_proto::{EnvSpec, FrameShape, RunContext};
+use armrl_proto::{Algorithm, EnvSpec, FrameShape, RunContext};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -136,11 +136,19 @@ pub fn context(exp: &Experiment, info: &RunInfo) -> RunContext {
                 channels: info.frame[2],
             },
         },
-        batch_size: exp.learner.batch_size,
+        batch_size: exp.learner_batch(),
         frame_stack: exp.replay.frame_stack,
-        policy_hidden: exp.learner.hidden.clone(),
+        policy_hidden: match exp.learner.algorithm {
+            Algorithm::Sac => exp.learner.hidden.clone(),
+            Algorithm::Ppo => exp.learner.ppo().hidden,
+        },
         policy_encoder: Some(exp.learner.encoder.conv()),
         policy_log_std_bounds: exp.learner.log_std_bounds,
+        algorithm: exp.learner.algorithm,
+        fragment_steps: match exp.learner.algorithm {
+            Algorithm::Sac => 0,
+            Algorithm::Ppo => exp.learner.ppo().fragment_steps,
+        },
     }
 }
 

@@ -657,9 +657,17 @@ pub fn train(args: &TrainArgs) -> Result<TrainOutcome> {
         "episodes.csv",
         "wall_time_s,actor_id,episode_id,actor_env_steps,length,return,final_distance_m,weights_version,random_steps,policy_lag,cycle_time_mean_us,cycle_time_max_us,box_exits,joint_limit_steps",
     )?;
+    // The learner's scalars under its algorithm's names (see `LearnerStats::algorithm`).
     let mut learner_csv = csv(
         "learner.csv",
-        "wall_time_s,updates,samples_total,weights_version,critic_loss,actor_loss,alpha_loss,alpha,q_mean,log_pi_mean,updates_per_s",
+        match exp.learner.algorithm {
+            armrl_proto::Algorithm::Sac => {
+                "wall_time_s,updates,samples_total,weights_version,critic_loss,actor_loss,alpha_loss,alpha,q_mean,log_pi_mean,updates_per_s"
+            }
+            armrl_proto::Algorithm::Ppo => {
+                "wall_time_s,updates,samples_total,weights_version,value_loss,l_clip,kl,entropy,v_mean,behaviour_gap,updates_per_s"
+            }
+        },
     )?;
     // Resumed: every role goes on from what the run left (replay's snapshot, the newest
     // checkpoint, each actor's steps), under a salt so that it draws other noise.

@@ -11,6 +11,7 @@ pub mod normalise;
 pub mod optim;
 pub mod params;
 pub mod ppo;
+pub mod ppo_service;
 pub mod sac;
 mod service;
 
@@ -64,10 +65,100 @@ impl EncoderConfig {
 
 use serde::{Deserialize, Serialize};
 
+/// The learning-rate schedule of the learner section (`learner.lr_schedule`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LrSchedule {
+    /// The configured rates throughout.
+    #[default]
+    Constant,
+    /// The configured rates times 1 − u / U after u of the run's U planned updates.
+    Linear,
+}
+
+impl LrSchedule {
+    /// The factor on every learning rate after `updates` of `planned` updates (a resumed
+    /// run goes on from its checkpoint's count; past the plan the factor stays 0).
+    pub fn factor(self, updates: u64, planned: u64) -> f64 {
+        match self {
+            LrSchedule::Constant => 1.0,
+            LrSchedule::Linear => (1.0 - updates as f64 / planned.max(1) as f64).max(0.0),
+        }
+    }
+}
+
+/// PPO's settings (`learner.ppo`), with seed 001's values where the paper gives them
+/// (ε, β, the entropy coefficient, 64-64 networks) and baselines' `pposgd_simple` MuJoCo
+/// settings otherwise (2048 steps per batch, 10 epochs of minibatches of 64, λ = 0.95,
+/// Adam 3e-4).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PpoConfig {
+    /// Hidden layer widths of the policy MLP and of the separate value MLP (default:
+    /// `[64, 64]`).
+    pub hidden: Vec<usize>,
+    /// Transitions T of one actor per fragment of the queue table; GAE runs over each
+    /// (default: `128`).
+    pub fragment_steps: usize,
+    /// Fragments per batch: one batch is `fragments_per_batch × fragment_steps`
+    /// transitions (default: `16`).
+    pub fragments_per_batch: usize,
+    /// Passes over each batch (default: `10`).
+    pub epochs: usize,
+    /// Transitions per Adam step (default: `64`).
+    pub minibatch_size: usize,
+    /// Adam's learning rate over both networks (default: `3e-4`).
+    pub lr: f64,
+    /// GAE's λ (default: `0.95`).
+    pub gae_lambda: f32,
+    /// Clip range ε of L^CLIP (default: `0.2`).
+    pub clip_epsilon: f32,
+    /// Fixed KL coefficient β (default: `0.01`).
+    pub kl_beta: f32,
+    /// Entropy bonus coefficient (default: `0.001`).
+    pub entropy_coef: f32,
+    /// Value loss coefficient (default: `0.5`).
+    pub value_coef: f32,
+    /// The policy's initial log σ (default: `0.0`).
+    pub init_log_std: f32,
+    /// Fragments acted by weights more than this many versions older than the learner's
+    /// newest are dropped by replay, and counted (default: `2`).
+    pub max_policy_lag: u64,
+    /// Normalise advantages over each batch (default: `true`).
+    pub normalise_advantages: bool,
+}
+
+impl Default for PpoConfig {
+    fn default() -> Self {
+        let p = ppo::PpoParams::default();
+        Self {
+            hidden: vec![64, 64],
+            fragment_steps: 128,
+            fragments_per_batch: 16,
+            epochs: 10,
+            minibatch_size: 64,
+            lr: 3e-4,
+            gae_lambda: p.lambda,
+            clip_epsilon: p.clip_epsilon,
+            kl_beta: p.kl_beta,
+            entropy_coef: p.entropy_coef,
+            value_coef: p.value_coef,
+            init_log_std: 0.0,
+            max_policy_lag: 2,
+            normalise_advantages: true,
+        }
+    }
+}
+
 /// The learner section of an experiment.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Config {
+    /// The learning algorithm: `sac` (off-policy, replay's uniform table) or `ppo`
+    /// (on-policy, replay's queue table; its settings under `ppo`) (default: `sac`).
+    pub algorithm: armrl_proto::Algorithm,
+    /// PPO's settings (`algorithm: ppo` only).
+    pub ppo: Option<PpoConfig>,
     /// Hidden layer widths of the policy and of each critic (default: `[256, 256]`).
     pub hidden: Vec<usize>,
     /// The image encoder of visual tasks, in front of both MLPs.
@@ -89,6 +180,11 @@ pub struct Config {
     pub alpha_lr: f64,
     /// Initial entropy temperature α (default: `1.0`).
     pub init_alpha: f32,
+    /// How the learning rates change over the run: `constant`, or `linear`, from the
+    /// rates above down to 0 at the run's last planned update (CleanRL's `anneal_lr`), so
+    /// the final policy is where the iterates settled rather than wherever they swung to
+    /// (default: `constant`).
+    pub lr_schedule: LrSchedule,
     /// Target entropy H̄; `null` means SAC's −|A| (default: `null`).
     pub target_entropy: Option<f32>,
     /// Normalise observations, x̂ = (x − μ) / σ per feature, with μ and σ fixed from the
@@ -116,6 +212,8 @@ pub struct Config {
 impl Default for Config {
     fn default() -> Self {
         Self {
+            algorithm: armrl_proto::Algorithm::Sac,
+            ppo: None,
             hidden: vec![256, 256],
             encoder: EncoderConfig::default(),
             log_std_bounds: [network::LOG_STD_MIN, network::LOG_STD_MAX],
@@ -126,6 +224,7 @@ impl Default for Config {
             critic_lr: 3e-4,
             alpha_lr: 3e-4,
             init_alpha: 1.0,
+            lr_schedule: LrSchedule::Constant,
             target_entropy: None,
             normalise_observations: false,
             policy_average_updates: 0,
@@ -139,6 +238,24 @@ impl Default for Config {
 }
 
 impl Config {
+    /// PPO's settings: the section's, or the defaults.
+    pub fn ppo(&self) -> PpoConfig {
+        self.ppo.clone().unwrap_or_default()
+    }
+
+    /// The PPO hyper-parameters (γ is the learner's).
+    pub fn ppo_params(&self) -> ppo::PpoParams {
+        let p = self.ppo();
+        ppo::PpoParams {
+            gamma: self.gamma,
+            lambda: p.gae_lambda,
+            clip_epsilon: p.clip_epsilon,
+            kl_beta: p.kl_beta,
+            entropy_coef: p.entropy_coef,
+            value_coef: p.value_coef,
+        }
+    }
+
     /// The SAC hyper-parameters for an action space of `action_dim`.
     pub fn sac_params(&self, action_dim: usize) -> sac::SacParams {
         sac::SacParams {
@@ -152,5 +269,21 @@ impl Config {
             encoder_tau: self.encoder.tau.unwrap_or(self.tau),
             shared_encoder: self.encoder.shared,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::LrSchedule;
+
+    #[test]
+    fn linear_schedule_falls_from_one_to_zero_over_the_plan_and_stays_there() {
+        assert_eq!(LrSchedule::Constant.factor(500, 100), 1.0);
+        assert_eq!(LrSchedule::Linear.factor(0, 100), 1.0);
+        assert!((LrSchedule::Linear.factor(25, 100) - 0.75).abs() < 1e-12);
+        assert_eq!(LrSchedule::Linear.factor(100, 100), 0.0);
+        assert_eq!(LrSchedule::Linear.factor(150, 100), 0.0);
+        // A plan of 0 updates (a run that cannot sample) does not divide by zero.
+        assert_eq!(LrSchedule::Linear.factor(0, 0), 1.0);
     }
 }

@@ -817,6 +817,8 @@ mod tests {
                 strides: vec![2, 2, 2, 1],
             }),
             policy_log_std_bounds: [-10.0, 2.0],
+            algorithm: armrl_proto::Algorithm::Sac,
+            fragment_steps: 0,
         };
         // A state task ignores the configured encoder.
         let state = PolicyShape::of_run(&ctx(FrameShape::NONE)).unwrap();

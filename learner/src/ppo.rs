@@ -8,7 +8,13 @@
 //! quantity fixed (π_old, Â, the value targets). The learner loop and the on-policy queue
 //! table that feed these are built on top of them.
 
-use burn::tensor::Tensor;
+use crate::dense::{self, Linear, Tape};
+use crate::network::{Mlp, matrix};
+use crate::normalise::ObsNorm;
+use crate::optim::Adam;
+use crate::params::{ParamInfo, ParamsError};
+use burn::module::ParamId;
+use burn::tensor::{Device, Tensor};
 
 /// PPO's hyper-parameters, with the paper's values as defaults.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -131,11 +137,382 @@ pub fn ppo_loss(
     l_klpen.neg() + l_value * params.value_coef - entropy.mean() * params.entropy_coef
 }
 
+/// PPO's networks on the host, as [`crate::dense`] runs them: the policy's mean MLP μ(s),
+/// its free log σ (one per action component, apart from the network), and the value MLP
+/// V(s) — separate networks, as in the paper's file.
+#[derive(Debug, Clone)]
+pub struct PpoNets {
+    /// μ(s): obs → hidden → A, ReLU between layers.
+    pub policy: Vec<Linear>,
+    /// log σ, [A].
+    pub log_std: Vec<f32>,
+    /// V(s): obs → hidden → 1.
+    pub value: Vec<Linear>,
+}
+
+impl PpoNets {
+    /// Fresh networks (the tensor library's initialisation, from its seeded RNG) with
+    /// log σ = `init_log_std`.
+    pub fn new(
+        obs_dim: usize,
+        hidden: &[usize],
+        action_dim: usize,
+        init_log_std: f32,
+        device: &Device,
+    ) -> Self {
+        Self {
+            policy: Mlp::new(obs_dim, hidden, action_dim, device).linears(),
+            log_std: vec![init_log_std; action_dim],
+            value: Mlp::new(obs_dim, hidden, 1, device).linears(),
+        }
+    }
+
+    /// Observation width.
+    pub fn obs_dim(&self) -> usize {
+        self.policy[0].inp()
+    }
+
+    /// Action width.
+    pub fn action_dim(&self) -> usize {
+        self.log_std.len()
+    }
+}
+
+/// One minibatch of B steps, host slices: what a PPO step minimises over.
+#[derive(Debug, Clone, Copy)]
+pub struct Minibatch<'a> {
+    /// s, [B, O] (normalised, if the learner normalises).
+    pub obs: &'a [f32],
+    /// a, [B, A]: the Gaussian's sample, before the environment clips it.
+    pub action: &'a [f32],
+    /// log π_old(a|s), [B].
+    pub log_pi_old: &'a [f32],
+    /// μ_old(s), [B, A].
+    pub mu_old: &'a [f32],
+    /// log σ_old, [A].
+    pub log_sigma_old: &'a [f32],
+    /// Â, [B].
+    pub advantage: &'a [f32],
+    /// V^target = Â + V_old, [B].
+    pub v_target: &'a [f32],
+}
+
+/// What one PPO step computed (before its parameter update).
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct PpoInfo {
+    /// The minimised loss −L^KLPEN + c_V L_V − c_H H.
+    pub loss: f32,
+    /// L^CLIP.
+    pub l_clip: f32,
+    /// Ê[KL[π_old, π_new]].
+    pub kl: f32,
+    /// Ê[H[π_new]].
+    pub entropy: f32,
+    /// L_V.
+    pub value_loss: f32,
+    /// Fraction of steps with |r − 1| > ε.
+    pub clip_fraction: f32,
+}
+
+/// PPO's learner state: the networks, Adam over all of them, and the tapes.
+pub struct Ppo {
+    params: PpoParams,
+    nets: PpoNets,
+    /// One id per parameter array for Adam's moments: policy layers (w, b), log σ, value
+    /// layers (w, b).
+    ids: Vec<ParamId>,
+    adam: Adam,
+    lr: f64,
+    tapes: [Tape; 2],
+    device: Device,
+}
+
+impl Ppo {
+    /// PPO over `nets` with Adam of learning rate `lr` (PyTorch's β and ε).
+    pub fn new(params: PpoParams, nets: PpoNets, lr: f64) -> Self {
+        let arrays = 2 * nets.policy.len() + 1 + 2 * nets.value.len();
+        Self {
+            params,
+            nets,
+            ids: (0..arrays).map(|_| ParamId::new()).collect(),
+            adam: Adam::new(),
+            lr,
+            tapes: Default::default(),
+            device: Device::flex().autodiff(),
+        }
+    }
+
+    /// The networks.
+    pub fn nets(&self) -> &PpoNets {
+        &self.nets
+    }
+
+    /// The hyper-parameters.
+    pub fn params(&self) -> &PpoParams {
+        &self.params
+    }
+
+    /// Sets the learning rate from the next step on (a schedule's value).
+    pub fn set_lr(&mut self, lr: f64) {
+        self.lr = lr;
+    }
+
+    /// μ(s) of `n` observations, [n, A].
+    pub fn means(&mut self, obs: &[f32], n: usize) -> Vec<f32> {
+        let threads = rayon::current_num_threads();
+        dense::forward(&self.nets.policy, obs, n, threads, &mut self.tapes[0]).to_vec()
+    }
+
+    /// V(s) of `n` observations, [n].
+    pub fn values(&mut self, obs: &[f32], n: usize) -> Vec<f32> {
+        let threads = rayon::current_num_threads();
+        dense::forward(&self.nets.value, obs, n, threads, &mut self.tapes[1]).to_vec()
+    }
+
+    /// One Adam step on one minibatch's loss (eqs. 1–3 with the value loss and the entropy
+    /// bonus); returns the loss's terms before the step.
+    pub fn step(&mut self, mb: &Minibatch<'_>) -> PpoInfo {
+        let (info, g) = self.gradients(mb);
+        let lr = self.lr as f32;
+        let mut ids = self.ids.iter().copied();
+        let mut next = || ids.next().expect("one id per parameter array");
+        for ((l, dw), db) in self
+            .nets
+            .policy
+            .iter_mut()
+            .zip(&g.policy.dw)
+            .zip(&g.policy.db)
+        {
+            self.adam.update(next(), &mut l.w, dw, lr);
+            self.adam.update(next(), &mut l.b, db, lr);
+        }
+        self.adam
+            .update(next(), &mut self.nets.log_std, &g.log_std, lr);
+        for ((l, dw), db) in self.nets.value.iter_mut().zip(&g.value.dw).zip(&g.value.db) {
+            self.adam.update(next(), &mut l.w, dw, lr);
+            self.adam.update(next(), &mut l.b, db, lr);
+        }
+        info
+    }
+
+    /// The loss's terms on one minibatch and its gradient in every parameter. The MLPs run
+    /// on the host; their outputs μ and V, and log σ, go into the tensor library, which
+    /// differentiates the loss functions above to them; the gradients go back through the
+    /// MLPs on the host.
+    pub fn gradients(&mut self, mb: &Minibatch<'_>) -> (PpoInfo, PpoGrads) {
+        let (o, a) = (self.nets.obs_dim(), self.nets.action_dim());
+        let b = mb.obs.len() / o;
+        assert!(
+            b > 0
+                && mb.obs.len() == b * o
+                && mb.action.len() == b * a
+                && mb.mu_old.len() == b * a
+                && [mb.log_pi_old, mb.advantage, mb.v_target]
+                    .iter()
+                    .all(|v| v.len() == b)
+                && mb.log_sigma_old.len() == a,
+            "ppo: a minibatch of {b} steps has inconsistent widths"
+        );
+        let threads = rayon::current_num_threads();
+        let device = self.device.clone();
+        let p = self.params;
+        let [policy_tape, value_tape] = &mut self.tapes;
+        let mu = dense::forward(&self.nets.policy, mb.obs, b, threads, policy_tape);
+        let mu = matrix(mu, b, a, &device).require_grad();
+        let v = dense::forward(&self.nets.value, mb.obs, b, threads, value_tape);
+        let v = matrix(v, b, 1, &device).require_grad();
+        let log_std = matrix(&self.nets.log_std, 1, a, &device).require_grad();
+        let log_sigma = log_std.clone().repeat_dim(0, b);
+
+        let fixed = |x: &[f32], cols: usize| matrix(x, x.len() / cols, cols, &device);
+        let log_pi = gaussian_log_prob(fixed(mb.action, a), mu.clone(), log_sigma.clone());
+        let r = ratio(log_pi, fixed(mb.log_pi_old, 1));
+        let adv = fixed(mb.advantage, 1);
+        let l_clip = clip_objective(r.clone(), adv, p.clip_epsilon);
+        let log_sigma_old = fixed(mb.log_sigma_old, a).repeat_dim(0, b);
+        let kl = kl_diag_gaussian(
+            fixed(mb.mu_old, a),
+            log_sigma_old,
+            mu.clone(),
+            log_sigma.clone(),
+        );
+        let entropy = gaussian_entropy(log_sigma);
+        let l_value = value_loss(v.clone(), fixed(mb.v_target, 1));
+        let info = PpoInfo {
+            loss: 0.0,
+            l_clip: l_clip.clone().into_scalar::<f32>(),
+            kl: kl.clone().mean().into_scalar::<f32>(),
+            entropy: entropy.clone().mean().into_scalar::<f32>(),
+            value_loss: l_value.clone().into_scalar::<f32>(),
+            clip_fraction: host(&r)
+                .iter()
+                .filter(|r| (**r - 1.0).abs() > p.clip_epsilon)
+                .count() as f32
+                / b as f32,
+        };
+        let loss = ppo_loss(
+            kl_penalised_objective(l_clip, kl, p.kl_beta),
+            l_value,
+            entropy,
+            &p,
+        );
+        let info = PpoInfo {
+            loss: loss.clone().into_scalar::<f32>(),
+            ..info
+        };
+        let grads = loss.backward();
+        let d_mu = host(&mu.grad(&grads).expect("the loss reads μ"));
+        let d_v = host(&v.grad(&grads).expect("the loss reads V"));
+        let d_log_std = host(&log_std.grad(&grads).expect("the loss reads log σ"));
+        let policy = dense::backward(&self.nets.policy, policy_tape, &d_mu, true, false, threads);
+        let value = dense::backward(&self.nets.value, value_tape, &d_v, true, false, threads);
+        let g = PpoGrads {
+            policy,
+            log_std: d_log_std,
+            value,
+        };
+        (info, g)
+    }
+}
+
+/// d loss / d θ of every parameter of [`PpoNets`].
+#[derive(Debug)]
+pub struct PpoGrads {
+    /// The policy MLP's.
+    pub policy: dense::Grads,
+    /// log σ's, [A].
+    pub log_std: Vec<f32>,
+    /// The value MLP's.
+    pub value: dense::Grads,
+}
+
+/// The acting side of PPO's policy, as actors and evaluation run it: μ(s) on the host and
+/// the free log σ. Weights messages carry, per layer, the weights [in, out] then the
+/// biases, then log σ ([`Self::flatten`]).
+pub struct GaussianPolicy {
+    layout: Vec<ParamInfo>,
+    layers: Vec<Linear>,
+    log_std: Vec<f32>,
+    tape: Tape,
+}
+
+impl GaussianPolicy {
+    /// A policy of `obs_dim → hidden → action_dim`, all zero until weights arrive.
+    pub fn new(obs_dim: usize, hidden: &[usize], action_dim: usize) -> Self {
+        let mut dims = vec![obs_dim];
+        dims.extend_from_slice(hidden);
+        dims.push(action_dim);
+        let mut layout = Vec::new();
+        let layers = dims
+            .windows(2)
+            .enumerate()
+            .map(|(n, w)| {
+                layout.push(ParamInfo {
+                    name: format!("ppo.policy.{n}.weight"),
+                    shape: vec![w[0], w[1]],
+                });
+                layout.push(ParamInfo {
+                    name: format!("ppo.policy.{n}.bias"),
+                    shape: vec![w[1]],
+                });
+                Linear {
+                    w: vec![0.0; w[0] * w[1]],
+                    b: vec![0.0; w[1]],
+                }
+            })
+            .collect();
+        layout.push(ParamInfo {
+            name: "ppo.log_std".into(),
+            shape: vec![action_dim],
+        });
+        Self {
+            layout,
+            layers,
+            log_std: vec![0.0; action_dim],
+            tape: Tape::default(),
+        }
+    }
+
+    /// Hash of the parameter layout, as weights messages carry it.
+    pub fn layout_hash(&self) -> u64 {
+        crate::params::layout_hash(&self.layout)
+    }
+
+    /// Number of parameters.
+    pub fn param_count(&self) -> usize {
+        self.layout.iter().map(ParamInfo::numel).sum()
+    }
+
+    /// The acting parameters of `nets` in weights-message order, with the observation
+    /// normaliser (if any) folded into the first layer so that they act on raw
+    /// observations.
+    pub fn flatten(nets: &PpoNets, norm: Option<&ObsNorm>) -> Vec<f32> {
+        let mut layers = nets.policy.clone();
+        if let (Some(n), Some(first)) = (norm, layers.first_mut()) {
+            n.fold_into(first, 0);
+        }
+        let mut flat = Vec::new();
+        for l in &layers {
+            flat.extend_from_slice(&l.w);
+            flat.extend_from_slice(&l.b);
+        }
+        flat.extend_from_slice(&nets.log_std);
+        flat
+    }
+
+    /// Replaces the parameters by a flat vector in [`Self::flatten`] order.
+    pub fn load_flat(&mut self, flat: &[f32]) -> Result<(), ParamsError> {
+        let expected = self.param_count();
+        if flat.len() != expected {
+            return Err(ParamsError::Length {
+                got: flat.len(),
+                expected,
+            });
+        }
+        let mut at = 0;
+        let mut take = |dst: &mut [f32]| {
+            dst.copy_from_slice(&flat[at..at + dst.len()]);
+            at += dst.len();
+        };
+        for l in &mut self.layers {
+            take(&mut l.w);
+            take(&mut l.b);
+        }
+        take(&mut self.log_std);
+        Ok(())
+    }
+
+    /// (μ, log σ) for one observation, written to the two slices.
+    pub fn distribution(&mut self, obs: &[f32], mean: &mut [f32], log_std: &mut [f32]) {
+        mean.copy_from_slice(dense::forward(&self.layers, obs, 1, 1, &mut self.tape));
+        log_std.copy_from_slice(&self.log_std);
+    }
+}
+
+/// log N(u; μ, σ²) summed over the components, on the host (the actors' log π_b).
+pub fn log_prob(u: &[f32], mean: &[f32], log_std: &[f32]) -> f32 {
+    let half_log_2pi = 0.5 * (2.0 * std::f32::consts::PI).ln();
+    u.iter()
+        .zip(mean)
+        .zip(log_std)
+        .map(|((u, m), l)| {
+            let z = (u - m) / l.exp();
+            -0.5 * z * z - l - half_log_2pi
+        })
+        .sum()
+}
+
+/// A tensor's elements on the host.
+fn host<const D: usize>(t: &Tensor<D>) -> Vec<f32> {
+    t.clone()
+        .into_data()
+        .try_into_vec::<f32>()
+        .expect("f32 tensor")
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::network::matrix;
-    use burn::tensor::Device;
 
     fn values(t: Tensor<2>) -> Vec<f32> {
         t.into_data().try_into_vec::<f32>().unwrap()
@@ -229,5 +606,167 @@ mod tests {
             0.01,
         ));
         assert!((pen - (1.0 - 0.03)).abs() < 1e-6, "{pen}");
+    }
+
+    /// A minibatch of `b` steps for `nets`: π_old near the current policy, with log π_old
+    /// offsets that put half the ratios inside the clip range and half outside.
+    fn minibatch(nets: &PpoNets, b: usize) -> [Vec<f32>; 7] {
+        let (o, a) = (nets.obs_dim(), nets.action_dim());
+        let wave = |n: usize, k: f32| (0..n).map(|i| ((i as f32 + 1.0) * k).sin()).collect();
+        let obs: Vec<f32> = wave(b * o, 0.7);
+        let mut ppo = Ppo::new(PpoParams::default(), nets.clone(), 1e-3);
+        let mu = ppo.means(&obs, b);
+        let action: Vec<f32> = mu
+            .iter()
+            .zip(wave(b * a, 1.3))
+            .map(|(m, n): (&f32, f32)| m + 0.8 * n)
+            .collect();
+        let mu_old: Vec<f32> = mu
+            .iter()
+            .zip(wave(b * a, 2.1))
+            .map(|(m, n)| m + 0.1 * n)
+            .collect();
+        let log_sigma_old: Vec<f32> = nets.log_std.iter().map(|l| l + 0.05).collect();
+        let log_pi_old = (0..b)
+            .map(|i| {
+                let lp: f32 = (0..a)
+                    .map(|j| {
+                        let z = (action[i * a + j] - mu[i * a + j]) / nets.log_std[j].exp();
+                        -0.5 * z * z - nets.log_std[j] - 0.5 * (2.0 * std::f32::consts::PI).ln()
+                    })
+                    .sum();
+                lp + if i % 2 == 0 { 0.03 } else { -0.6 }
+            })
+            .collect();
+        let advantage: Vec<f32> = wave(b, 0.9);
+        let v_target: Vec<f32> = wave(b, 0.4).iter().map(|v| 2.0 * v).collect();
+        [
+            obs,
+            action,
+            log_pi_old,
+            mu_old,
+            log_sigma_old,
+            advantage,
+            v_target,
+        ]
+    }
+
+    fn view(d: &[Vec<f32>; 7]) -> Minibatch<'_> {
+        Minibatch {
+            obs: &d[0],
+            action: &d[1],
+            log_pi_old: &d[2],
+            mu_old: &d[3],
+            log_sigma_old: &d[4],
+            advantage: &d[5],
+            v_target: &d[6],
+        }
+    }
+
+    #[test]
+    fn ppo_gradients_are_the_losss_finite_differences() {
+        let device = Device::flex();
+        device.seed(3);
+        let nets = PpoNets::new(3, &[8, 8], 2, -0.3, &device);
+        let data = minibatch(&nets, 6);
+        let loss = |nets: &PpoNets| {
+            let mut ppo = Ppo::new(PpoParams::default(), nets.clone(), 1e-3);
+            f64::from(ppo.gradients(&view(&data)).0.loss)
+        };
+        let (info, g) = Ppo::new(PpoParams::default(), nets.clone(), 1e-3).gradients(&view(&data));
+        assert!(
+            info.clip_fraction > 0.0 && info.clip_fraction < 1.0,
+            "{info:?}"
+        );
+        assert!(info.kl > 0.0, "{info:?}");
+        // Central differences on a sample of every kind of parameter.
+        let h = 1e-3f32;
+        let check = |analytic: f32, mut bump: Box<dyn FnMut(&mut PpoNets, f32)>, what: &str| {
+            let (mut up, mut down) = (nets.clone(), nets.clone());
+            bump(&mut up, h);
+            bump(&mut down, -h);
+            let numeric = (loss(&up) - loss(&down)) / (2.0 * f64::from(h));
+            let tol = 2e-3 + 0.02 * numeric.abs();
+            assert!(
+                (f64::from(analytic) - numeric).abs() < tol,
+                "{what}: analytic {analytic}, finite differences {numeric}"
+            );
+        };
+        for k in [0, 5, 13] {
+            check(
+                g.policy.dw[0][k],
+                Box::new(move |n, d| n.policy[0].w[k] += d),
+                "policy w0",
+            );
+            check(
+                g.value.dw[1][k],
+                Box::new(move |n, d| n.value[1].w[k] += d),
+                "value w1",
+            );
+        }
+        for k in 0..2 {
+            check(
+                g.policy.db[2][k],
+                Box::new(move |n, d| n.policy[2].b[k] += d),
+                "policy b2",
+            );
+            check(
+                g.log_std[k],
+                Box::new(move |n, d| n.log_std[k] += d),
+                "log σ",
+            );
+        }
+        check(
+            g.value.db[2][0],
+            Box::new(|n, d| n.value[2].b[0] += d),
+            "value b2",
+        );
+    }
+
+    #[test]
+    fn a_ppo_step_lowers_the_minibatchs_loss() {
+        let device = Device::flex();
+        device.seed(4);
+        let nets = PpoNets::new(3, &[16, 16], 2, 0.0, &device);
+        let data = minibatch(&nets, 32);
+        let mut ppo = Ppo::new(PpoParams::default(), nets, 1e-3);
+        let first = ppo.step(&view(&data)).loss;
+        for _ in 0..20 {
+            ppo.step(&view(&data));
+        }
+        let later = ppo.gradients(&view(&data)).0.loss;
+        assert!(later < first, "{first} -> {later}");
+    }
+
+    #[test]
+    fn the_acting_policy_is_the_trained_mean_on_raw_observations() {
+        let device = Device::flex();
+        device.seed(5);
+        let nets = PpoNets::new(3, &[8], 2, -0.7, &device);
+        let norm = ObsNorm {
+            mean: vec![1.0, -2.0, 0.5],
+            std: vec![2.0, 0.5, 1.0],
+        };
+        let raw = [3.0f32, -1.0, 0.25];
+        let mut normalised = raw.to_vec();
+        norm.apply(&mut normalised);
+        let mut ppo = Ppo::new(PpoParams::default(), nets.clone(), 1e-3);
+        let want = ppo.means(&normalised, 1);
+        let mut acting = GaussianPolicy::new(3, &[8], 2);
+        assert!(acting.load_flat(&[0.0; 3]).is_err());
+        acting
+            .load_flat(&GaussianPolicy::flatten(&nets, Some(&norm)))
+            .unwrap();
+        let (mut mean, mut log_std) = ([0.0; 2], [0.0; 2]);
+        acting.distribution(&raw, &mut mean, &mut log_std);
+        for (m, w) in mean.iter().zip(&want) {
+            assert!((m - w).abs() < 1e-5, "{mean:?} vs {want:?}");
+        }
+        assert_eq!(log_std, [-0.7, -0.7]);
+        // The host log-probability is the tensor one.
+        let lp = log_prob(&[0.1, -0.3], &mean, &log_std);
+        let t = |v: &[f32]| matrix(v, 1, 2, &device);
+        let want = values(gaussian_log_prob(t(&[0.1, -0.3]), t(&mean), t(&log_std)))[0];
+        assert!((lp - want).abs() < 1e-5, "{lp} vs {want}");
     }
 }

@@ -207,6 +207,8 @@ pub fn alpha_loss(log_alpha: Tensor<1>, log_pi: Tensor<2>, target_entropy: f32) 
 /// The learner's SAC state: networks, targets, temperature and optimisers.
 pub struct Sac {
     params: SacParams,
+    /// The factor on every learning rate of `params` (a schedule's).
+    lr_factor: f64,
     device: Device,
     /// π, with its own encoder unless the encoder is shared.
     actor: Actor,
@@ -328,6 +330,7 @@ impl Sac {
             critic_opt: Adam::new(),
             alpha_opt: Adam::new(),
             params,
+            lr_factor: 1.0,
             device,
             actor,
             critic,
@@ -335,6 +338,12 @@ impl Sac {
             log_alpha,
             tapes: Tapes::default(),
         })
+    }
+
+    /// Scales every learning rate of the parameters by `factor` from the next update on
+    /// (a learning-rate schedule's value).
+    pub fn set_lr_factor(&mut self, factor: f64) {
+        self.lr_factor = factor;
     }
 
     /// The training device (CPU with autodiff).
@@ -479,7 +488,12 @@ impl Sac {
             Some((a, b)) => (Some(a.without_autodiff()), Some(b)),
             None => (None, None),
         };
-        let p = self.params;
+        let p = SacParams {
+            actor_lr: self.params.actor_lr * self.lr_factor,
+            critic_lr: self.params.critic_lr * self.lr_factor,
+            alpha_lr: self.params.alpha_lr * self.lr_factor,
+            ..self.params
+        };
         let alpha = self.log_alpha().exp();
         let threads = rayon::current_num_threads();
         let device = self.device.clone();

@@ -66,7 +66,7 @@ pub enum LearnerError {
     },
 }
 
-fn port_err(what: &'static str, e: impl std::fmt::Debug) -> LearnerError {
+pub(crate) fn port_err(what: &'static str, e: impl std::fmt::Debug) -> LearnerError {
     LearnerError::Port {
         what,
         reason: format!("{e:?}"),
@@ -94,24 +94,30 @@ pub struct LearnerSummary {
     pub alpha: f32,
 }
 
-/// The path of the checkpoint written after `updates` updates.
+/// The path of the SAC checkpoint written after `updates` updates.
 pub fn checkpoint_path(run_dir: &Path, updates: u64) -> PathBuf {
-    run_dir
-        .join("checkpoints")
-        .join(format!("sac-{updates:010}.safetensors"))
+    checkpoint_path_of(run_dir, "sac", updates)
 }
 
-/// The checkpoints of a run directory, oldest first (an unfinished write's temporary file
-/// is not one).
+/// The path of the checkpoint of `algorithm` (`sac`, `ppo`) written after `updates`
+/// updates.
+pub fn checkpoint_path_of(run_dir: &Path, algorithm: &str, updates: u64) -> PathBuf {
+    run_dir
+        .join("checkpoints")
+        .join(format!("{algorithm}-{updates:010}.safetensors"))
+}
+
+/// The checkpoints of a run directory (`sac-*` or `ppo-*`: a run has one algorithm),
+/// oldest first (an unfinished write's temporary file is not one).
 pub fn checkpoints(run_dir: &Path) -> Vec<PathBuf> {
     let mut files: Vec<PathBuf> = std::fs::read_dir(run_dir.join("checkpoints"))
         .into_iter()
         .flatten()
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| {
-            p.file_name()
-                .and_then(|n| n.to_str())
-                .is_some_and(|n| n.starts_with("sac-") && n.ends_with(".safetensors"))
+            p.file_name().and_then(|n| n.to_str()).is_some_and(|n| {
+                (n.starts_with("sac-") || n.starts_with("ppo-")) && n.ends_with(".safetensors")
+            })
         })
         .collect();
     files.sort();
@@ -127,6 +133,35 @@ fn write_checkpoint(
     weights_version: u64,
     samples_total: u64,
 ) -> Result<PathBuf, LearnerError> {
+    let hidden = config
+        .hidden
+        .iter()
+        .map(|h| h.to_string())
+        .collect::<Vec<_>>()
+        .join(",");
+    write_checkpoint_as(
+        run_dir,
+        "armrl-sac",
+        tensors,
+        config,
+        ctx,
+        (updates, weights_version, samples_total),
+        [("hidden".to_string(), hidden)].into(),
+    )
+}
+
+/// Writes a checkpoint of format `format` (`armrl-sac`, `armrl-ppo`) with the counts
+/// (updates, weights version, samples) and the run's shapes in its metadata, beside
+/// `extra`; keeps the newest `keep_checkpoints`.
+pub(crate) fn write_checkpoint_as(
+    run_dir: &Path,
+    format: &str,
+    tensors: &crate::sac::Tensors,
+    config: &Config,
+    ctx: &RunContext,
+    (updates, weights_version, samples_total): (u64, u64, u64),
+    extra: HashMap<String, String>,
+) -> Result<PathBuf, LearnerError> {
     let keep = config.keep_checkpoints;
     let dir = run_dir.join("checkpoints");
     std::fs::create_dir_all(&dir).map_err(|e| LearnerError::Io {
@@ -136,7 +171,7 @@ fn write_checkpoint(
     // Groups: the policy MLP as `actor` (the layout of state-only runs since protocol v1),
     // the encoders beside it, and everything else training needs to go on.
     let meta: HashMap<String, String> = [
-        ("format", "armrl-sac".to_string()),
+        ("format", format.to_string()),
         ("protocol_version", PROTOCOL_VERSION.to_string()),
         ("updates", updates.to_string()),
         ("weights_version", weights_version.to_string()),
@@ -164,20 +199,13 @@ fn write_checkpoint(
                 None => "none".into(),
             },
         ),
-        (
-            "hidden",
-            config
-                .hidden
-                .iter()
-                .map(|h| h.to_string())
-                .collect::<Vec<_>>()
-                .join(","),
-        ),
     ]
     .into_iter()
     .map(|(k, v)| (k.to_string(), v))
+    .chain(extra)
     .collect();
-    let path = checkpoint_path(run_dir, updates);
+    let algorithm = format.trim_start_matches("armrl-");
+    let path = checkpoint_path_of(run_dir, algorithm, updates);
     params::write_safetensors(&path, tensors, meta)?;
 
     // Keep the newest `keep`.
@@ -309,10 +337,11 @@ pub struct Resume {
     pub weights_version_floor: u64,
 }
 
-/// The counts a checkpoint was taken at: (updates, weights version, samples).
-fn checkpoint_counts(
+/// The counts a checkpoint of `format` was taken at: (updates, weights version, samples).
+pub(crate) fn checkpoint_counts(
     meta: &HashMap<String, String>,
     path: &Path,
+    format: &str,
 ) -> Result<(u64, u64, u64), LearnerError> {
     let get = |key: &str| -> Result<u64, LearnerError> {
         meta.get(key).and_then(|v| v.parse().ok()).ok_or_else(|| {
@@ -322,10 +351,13 @@ fn checkpoint_counts(
             })
         })
     };
-    if meta.get("format").map(String::as_str) != Some("armrl-sac") {
+    let found = meta.get("format").map_or("none", String::as_str);
+    if found != format {
         return Err(LearnerError::Checkpoint(ParamsError::Checkpoint {
             path: path.display().to_string(),
-            reason: "not an armrl-sac checkpoint (metadata format)".into(),
+            reason: format!(
+                "its metadata format is {found}; this learner (learner.algorithm) needs {format}"
+            ),
         }));
     }
     Ok((
@@ -336,15 +368,28 @@ fn checkpoint_counts(
 }
 
 /// Runs the learner until `shutdown` is set; writes a final checkpoint. With a checkpoint
-/// in `resume`, it first loads it and goes on from its counts.
+/// in `resume`, it first loads it and goes on from its counts. `planned_updates` is the
+/// run's number of updates, which the learning-rate schedule spans.
 pub fn run(
     config: &Config,
     ctx: &RunContext,
     seed: u64,
     run_dir: &Path,
     resume: &Resume,
+    planned_updates: u64,
     shutdown: &AtomicBool,
 ) -> Result<LearnerSummary, LearnerError> {
+    if config.algorithm == armrl_proto::Algorithm::Ppo {
+        return crate::ppo_service::run(
+            config,
+            ctx,
+            seed,
+            run_dir,
+            resume,
+            planned_updates,
+            shutdown,
+        );
+    }
     let (obs_dim, action_dim) = (ctx.spec.obs_dim, ctx.spec.action_dim);
     let shape = PolicyShape::of_run(ctx)?;
     let mut sac = Sac::new(config.sac_params(action_dim), &shape, seed)?;
@@ -356,7 +401,7 @@ pub fn run(
     let mut resumed_average: Option<Vec<f32>> = None;
     if let Some(path) = &resume.checkpoint {
         let (tensors, meta) = params::read_safetensors(path)?;
-        resumed_at = checkpoint_counts(&meta, path)?;
+        resumed_at = checkpoint_counts(&meta, path, "armrl-sac")?;
         sac.load_checkpoint(&tensors, path)?;
         norm =
             ObsNorm::from_tensors(&tensors, obs_dim).map_err(|reason| ParamsError::Checkpoint {
@@ -375,6 +420,12 @@ pub fn run(
         );
     }
     resumed_at.1 = resumed_at.1.max(resume.weights_version_floor);
+    if config.lr_schedule != crate::LrSchedule::Constant {
+        eprintln!(
+            "armrl learner: learning rates {:?} over {planned_updates} planned updates",
+            config.lr_schedule
+        );
+    }
     let mut running = config.normalise_observations.then(|| match &norm {
         Some(n) => Running::resume(n, norm_rows),
         None => Running::new(obs_dim),
@@ -385,7 +436,7 @@ pub fn run(
     let param_count: usize = layout.iter().map(|p| p.numel()).sum();
 
     let node = ipc::node(&format!("armrl-learner-{}", ctx.run_id))?;
-    let sample_svc = ipc::sample_service(&node, &ctx.run_id, &ctx.shape)?;
+    let sample_svc = ipc::sample_service(&node, &ctx.run_id, &ctx.shape, ctx.algorithm)?;
     let weights_svc = ipc::weights_service(&node, &ctx.run_id, &ctx.shape)?;
     let stats_svc = ipc::learner_stats_service(&node, &ctx.run_id, &ctx.shape)?;
     let client = sample_svc
@@ -456,7 +507,7 @@ pub fn run(
             .send_copy(SampleRequest {
                 seq: *seq,
                 batch_size: config.batch_size as u32,
-                reserved: 0,
+                min_weights_version: 0,
             })
             .map_err(|e| port_err("send sample request", e));
         *seq += 1;
@@ -577,6 +628,7 @@ pub fn run(
         }
 
         first_update.get_or_insert_with(Instant::now);
+        sac.set_lr_factor(config.lr_schedule.factor(updates, planned_updates));
         last = sac.update(&batch);
         updates += 1;
         samples_total += config.batch_size as u64;
@@ -611,7 +663,7 @@ pub fn run(
                     q_mean: last.q_mean,
                     log_pi_mean: last.log_pi_mean,
                     updates_per_s: ((updates - u0) as f64 / dt) as f32,
-                    reserved: 0,
+                    algorithm: armrl_proto::algorithm::SAC,
                 })
                 .map_err(|e| port_err("publish stats", e))?;
             stats_clock = (Instant::now(), updates);

@@ -3,12 +3,16 @@
 //! its networks and update unchanged) gives — for the state networks and for the visual
 //! ones (image encoders included). The expected numbers are `golden/sac_state.json` and
 //! `golden/sac_visual.json`, written by the scripts of the same names beside this file.
+//! Likewise two PPO steps (`golden/ppo.json`, from `golden/ppo.py`, a PyTorch PPO written
+//! for this test: the paper's loss, separate MLPs, a free log σ, one Adam).
 //!
 //! Tolerances: losses to 1e-4 relative; parameters to 2e-6 absolute (a first Adam step
 //! moves each by at most the learning rate, 3e-4, so this is within 1% of a step).
 
+use armrl_learner::dense::Linear;
 use armrl_learner::network::{PolicyShape, matrix};
 use armrl_learner::params::flatten;
+use armrl_learner::ppo::{Minibatch, Ppo, PpoNets, PpoParams};
 use armrl_learner::sac::{Batch, Sac, SacParams};
 use burn::tensor::{Device, Tensor};
 use serde_json::Value;
@@ -267,4 +271,96 @@ fn one_visual_update_matches_the_pytorch_reference() {
     ] {
         assert_params(name, &conditioned(grad, got), &conditioned(grad, want), tol);
     }
+}
+
+/// An MLP's layers from the JSON (PyTorch's [out, in] weights into armrl's [in, out]).
+fn host_layers(layers: &Value) -> Vec<Linear> {
+    layers
+        .as_array()
+        .expect("layers")
+        .iter()
+        .map(|layer| {
+            let mut flat = Vec::new();
+            mlp_flat(&Value::Array(vec![layer.clone()]), &mut flat);
+            let b = floats(&layer[1]);
+            Linear {
+                w: flat[..flat.len() - b.len()].to_vec(),
+                b,
+            }
+        })
+        .collect()
+}
+
+fn ppo_nets(snapshot: &Value) -> PpoNets {
+    PpoNets {
+        policy: host_layers(&snapshot["policy"]),
+        log_std: floats(&snapshot["log_std"]),
+        value: host_layers(&snapshot["value"]),
+    }
+}
+
+fn assert_layers(name: &str, got: &[Linear], want: &[Linear], tol: f32) {
+    for (n, (g, w)) in got.iter().zip(want).enumerate() {
+        assert_params(&format!("{name} layer {n} weights"), &g.w, &w.w, tol);
+        assert_params(&format!("{name} layer {n} biases"), &g.b, &w.b, tol);
+    }
+}
+
+#[test]
+fn two_ppo_steps_match_the_pytorch_reference() {
+    let g = golden("ppo.json");
+    let h = &g["hyper"];
+    let f = |k: &str| h[k].as_f64().unwrap() as f32;
+    let params = PpoParams {
+        clip_epsilon: f("clip_epsilon"),
+        kl_beta: f("kl_beta"),
+        entropy_coef: f("entropy_coef"),
+        value_coef: f("value_coef"),
+        ..PpoParams::default()
+    };
+    let mut ppo = Ppo::new(params, ppo_nets(&g["before"]), h["lr"].as_f64().unwrap());
+    let steps = g["steps"].as_array().unwrap();
+    for (k, (mb, want)) in g["minibatches"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .zip(steps)
+        .enumerate()
+    {
+        let d = [
+            "obs",
+            "action",
+            "log_pi_old",
+            "mu_old",
+            "log_sigma_old",
+            "advantage",
+            "v_target",
+        ]
+        .map(|key| floats(&mb[key]));
+        let info = ppo.step(&Minibatch {
+            obs: &d[0],
+            action: &d[1],
+            log_pi_old: &d[2],
+            mu_old: &d[3],
+            log_sigma_old: &d[4],
+            advantage: &d[5],
+            v_target: &d[6],
+        });
+        for (key, got) in [
+            ("loss", info.loss),
+            ("l_clip", info.l_clip),
+            ("kl", info.kl),
+            ("entropy", info.entropy),
+            ("value_loss", info.value_loss),
+            ("clip_fraction", info.clip_fraction),
+        ] {
+            assert_loss(&format!("step {k} {key}"), got, &want[key], 1e-4);
+        }
+    }
+    // Two Adam steps of 3e-4 move a parameter by at most 6e-4: 2e-6 is within 1 % of them.
+    let want = ppo_nets(&g["after"]);
+    let got = ppo.nets();
+    assert_layers("policy", &got.policy, &want.policy, 2e-6);
+    assert_params("log σ", &got.log_std, &want.log_std, 2e-6);
+    assert_layers("value", &got.value, &want.value, 2e-6);
 }

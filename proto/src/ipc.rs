@@ -6,7 +6,7 @@
 //! (which allow only 2 publishers and 2 buffered samples per subscriber).
 
 use crate::{
-    BatchHeader, EpisodeStats, FrameHeader, Heartbeat, LearnerStats, PROTOCOL_VERSION,
+    Algorithm, BatchHeader, EpisodeStats, FrameHeader, Heartbeat, LearnerStats, PROTOCOL_VERSION,
     ReplayStatus, SampleRequest, Step, Topic, WeightsHeader, service_name,
 };
 use iceoryx2::prelude::*;
@@ -36,6 +36,25 @@ pub enum IpcError {
         service: String,
         /// Our payload type name.
         type_name: &'static str,
+        /// iceoryx2's error.
+        reason: String,
+    },
+    /// The sample service was created for the other algorithm's table: a PPO learner facing
+    /// a SAC run's replay, or the reverse.
+    #[error(
+        "service {service} serves the {theirs} table of a {theirs_algo} run, and this process runs {ours_algo} (learner.algorithm), which needs the {ours} table; start the learner and replay of one run from one experiment file ({reason})"
+    )]
+    OtherAlgorithm {
+        /// Service name.
+        service: String,
+        /// This process's algorithm.
+        ours_algo: &'static str,
+        /// Its table.
+        ours: &'static str,
+        /// The service's algorithm.
+        theirs_algo: &'static str,
+        /// Its table.
+        theirs: &'static str,
         /// iceoryx2's error.
         reason: String,
     },
@@ -378,14 +397,35 @@ impl Heart {
 /// Sample requests in flight per learner.
 pub const MAX_SAMPLE_REQUESTS_IN_FLIGHT: usize = 4;
 
+/// The table replay keeps for `algorithm`: SAC samples a uniform table, PPO takes whole
+/// fragments from a queue.
+pub const fn table_of(algorithm: Algorithm) -> &'static str {
+    match algorithm {
+        Algorithm::Sac => "uniform",
+        Algorithm::Ppo => "queue",
+    }
+}
+
 /// The sample service: the learner asks, replay answers with a [`BatchHeader`] and a flat
-/// `[f32]` batch.
+/// `[f32]` batch. The service carries the attribute `table` (`uniform` for SAC, `queue` for
+/// PPO): a process of the other algorithm is refused when it opens it.
 pub fn sample_service(
     node: &Node<Ipc>,
     run_id: &str,
     shape: &RunShape,
+    algorithm: Algorithm,
 ) -> Result<request_response::PortFactory<Ipc, SampleRequest, (), [f32], BatchHeader>, IpcError> {
     let (s, name) = name_of(run_id, Topic::Sample)?;
+    let table = table_of(algorithm);
+    let attribute_error = |e: &dyn std::fmt::Debug| IpcError::Service {
+        service: s.clone(),
+        reason: format!("attribute table={table}: {e:?}"),
+    };
+    let key = "table".try_into().map_err(|e| attribute_error(&e))?;
+    let value = table.try_into().map_err(|e| attribute_error(&e))?;
+    let verifier = AttributeVerifier::new()
+        .require(&key, &value)
+        .map_err(|e| attribute_error(&e))?;
     node.service_builder(&name)
         .request_response::<SampleRequest, [f32]>()
         .response_user_header::<BatchHeader>()
@@ -399,8 +439,26 @@ pub fn sample_service(
         .enable_fire_and_forget_requests(false)
         .enable_safe_overflow_for_requests(false)
         .enable_safe_overflow_for_responses(false)
-        .open_or_create()
-        .map_err(|e| service_error(&s, type_name::<SampleRequest>(), e))
+        .open_or_create_with_attributes(&verifier)
+        .map_err(|e| {
+            let reason = format!("{e:?}");
+            if reason.contains("IncompatibleAttributes") {
+                let other = match algorithm {
+                    Algorithm::Sac => Algorithm::Ppo,
+                    Algorithm::Ppo => Algorithm::Sac,
+                };
+                IpcError::OtherAlgorithm {
+                    service: s.clone(),
+                    ours_algo: algorithm.as_str(),
+                    ours: table,
+                    theirs_algo: other.as_str(),
+                    theirs: table_of(other),
+                    reason,
+                }
+            } else {
+                service_error(&s, type_name::<SampleRequest>(), e)
+            }
+        })
 }
 
 fn type_name<T: ZeroCopySend>() -> &'static str {
@@ -417,7 +475,7 @@ mod tests {
     #[derive(Debug, Clone, Copy, ZeroCopySend)]
     #[type_name("armrl.v2.Step")]
     struct OldStep {
-        payload: [u8; 264],
+        payload: [u8; 272],
     }
 
     #[test]
@@ -443,7 +501,29 @@ mod tests {
         );
         let msg = err.to_string();
         assert!(
-            msg.contains("protocol v3") && msg.contains("armrl.v2.Step"),
+            msg.contains("protocol v4") && msg.contains("armrl.v2.Step"),
+            "{msg}"
+        );
+    }
+
+    #[test]
+    fn a_ppo_learner_facing_a_sac_runs_replay_is_refused_with_both_named() {
+        let node = node("armrl-proto-test-algo").unwrap();
+        let run_id = format!("proto-test-algo-{}", std::process::id());
+        let shape = RunShape {
+            n_actors: 1,
+            step_buffer: 4,
+        };
+        let _sac = sample_service(&node, &run_id, &shape, Algorithm::Sac).unwrap();
+        // The same algorithm opens it; the other is refused, both named.
+        assert!(sample_service(&node, &run_id, &shape, Algorithm::Sac).is_ok());
+        let err = sample_service(&node, &run_id, &shape, Algorithm::Ppo)
+            .map(|_| ())
+            .expect_err("a PPO learner must not use a SAC replay");
+        assert!(matches!(err, IpcError::OtherAlgorithm { .. }), "{err}");
+        let msg = err.to_string();
+        assert!(
+            msg.contains("uniform table of a sac run") && msg.contains("runs ppo"),
             "{msg}"
         );
     }

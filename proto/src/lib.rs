@@ -14,7 +14,7 @@ use iceoryx2::prelude::ZeroCopySend;
 pub mod ipc;
 
 /// Version of the message layouts below. Bump it with any layout change.
-pub const PROTOCOL_VERSION: u32 = 3;
+pub const PROTOCOL_VERSION: u32 = 4;
 
 /// Largest observation vector a [`Step`] can carry.
 pub const MAX_OBS_DIM: usize = 48;
@@ -95,6 +95,28 @@ impl FrameShape {
     }
 }
 
+/// The learner's algorithm, which decides replay's table and the actors' policy.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Algorithm {
+    /// Soft Actor-Critic: a tanh-squashed Gaussian policy, replay's uniform table.
+    #[default]
+    Sac,
+    /// PPO with a fixed KL penalty: a Gaussian policy with free log σ whose samples the
+    /// environment clips, replay's queue table of trajectory fragments.
+    Ppo,
+}
+
+impl Algorithm {
+    /// The name experiment files use.
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            Algorithm::Sac => "sac",
+            Algorithm::Ppo => "ppo",
+        }
+    }
+}
+
 /// The shapes an environment produces and consumes; fixed for a run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct EnvSpec {
@@ -126,6 +148,10 @@ pub struct RunContext {
     pub policy_encoder: Option<ConvSpec>,
     /// The policy's log σ range.
     pub policy_log_std_bounds: [f32; 2],
+    /// The learner's algorithm: which policy the actors run and which table replay keeps.
+    pub algorithm: Algorithm,
+    /// Transitions per trajectory fragment of replay's queue table (PPO; 0 for SAC).
+    pub fragment_steps: usize,
 }
 
 /// Layers of a convolutional image encoder: `channels` filters of `kernel × kernel` per
@@ -158,7 +184,7 @@ pub mod step_flags {
 /// observation travels and is stored once.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("armrl.v3.Step")]
+#[type_name("armrl.v4.Step")]
 pub struct Step {
     /// Episode counter of this actor, from 0.
     pub episode_id: u64,
@@ -181,12 +207,18 @@ pub struct Step {
     /// The actor id's step counter (0, 1, 2, … over all its processes, mod 2³²): replay
     /// counts a gap as steps lost and a repeat as a duplicate, refused.
     pub seq: u32,
-    /// The action that led to this step, in [-1, 1].
+    /// log π_b(a|s) of the action that led here under the policy that chose it (PPO's
+    /// Gaussian, before the environment clipped the sample); 0 for SAC and random actions.
+    pub log_prob: f32,
+    /// Always 0.
+    pub reserved: u32,
+    /// The action that led to this step: in [-1, 1] for SAC; for PPO the Gaussian's sample,
+    /// which the environment clips to [-1, 1].
     pub action: [f32; MAX_ACTION_DIM],
     /// The observation after the action.
     pub observation: [f32; MAX_OBS_DIM],
 }
-const _: () = assert!(size_of::<Step>() == 264);
+const _: () = assert!(size_of::<Step>() == 272);
 
 impl Step {
     /// A zeroed step with the given shape.
@@ -202,6 +234,8 @@ impl Step {
             obs_dim: 0,
             action_dim: 0,
             seq: 0,
+            log_prob: 0.0,
+            reserved: 0,
             action: [0.0; MAX_ACTION_DIM],
             observation: [0.0; MAX_OBS_DIM],
         }
@@ -237,14 +271,15 @@ impl Default for Step {
 /// The learner's request for one batch of transitions.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("armrl.v3.SampleRequest")]
+#[type_name("armrl.v4.SampleRequest")]
 pub struct SampleRequest {
     /// Sequence number chosen by the learner; echoed in the [`BatchHeader`].
     pub seq: u64,
     /// Number of transitions wanted.
     pub batch_size: u32,
-    /// Always 0.
-    pub reserved: u32,
+    /// Queue table (PPO): fragments acted by weights older than this version are dropped
+    /// and counted, not handed out. 0 for the uniform table.
+    pub min_weights_version: u32,
 }
 const _: () = assert!(size_of::<SampleRequest>() == 16);
 
@@ -252,7 +287,7 @@ const _: () = assert!(size_of::<SampleRequest>() == 16);
 /// [`BatchLayout`].
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
-#[type_name("armrl.v3.BatchHeader")]
+#[type_name("armrl.v4.BatchHeader")]
 pub struct BatchHeader {
     /// The request's [`SampleRequest::seq`].
     pub seq: u64,
@@ -270,13 +305,17 @@ pub struct BatchHeader {
     pub inserts_total: u64,
     /// Bytes of one frame (0 without frames).
     pub frame_bytes: u32,
-    /// Always 0.
-    pub reserved: u32,
+    /// 1 if the batch carries the behaviour's columns (log π_b and the episode-end flag:
+    /// batches of the queue table), 0 otherwise.
+    pub behaviour: u32,
 }
 const _: () = assert!(size_of::<BatchHeader>() == 48);
 
 /// The layout of a batch's flat `[f32]` payload: `obs[B×O] | action[B×A] | reward[B] |
-/// discount[B] | next_obs[B×O]`, row-major; then, for visual tasks, the frames as bytes
+/// discount[B] | next_obs[B×O]`, row-major; for the queue table's batches (PPO) then
+/// `log_prob[B] | end[B]` (log π_b(a|s), and 1 at an episode's last transition), B being
+/// whole fragments of T consecutive transitions of one actor each, in time order; then,
+/// for visual tasks, the frames as bytes
 /// (see [`as_bytes_mut`]): `obs_frames[B×K×F] | next_frames[B×K×F]`, K stacked frames of F
 /// bytes per transition, oldest first, padded to whole f32s.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -291,6 +330,8 @@ pub struct BatchLayout {
     pub frame_bytes: usize,
     /// Frames K stacked per observation (1: the newest only).
     pub frame_stack: usize,
+    /// The behaviour's columns follow the state blocks (queue-table batches).
+    pub behaviour: bool,
 }
 
 impl BatchLayout {
@@ -302,6 +343,7 @@ impl BatchLayout {
             action_dim: h.action_dim as usize,
             frame_bytes: h.frame_bytes as usize,
             frame_stack: h.frame_stack as usize,
+            behaviour: h.behaviour != 0,
         }
     }
 
@@ -313,12 +355,23 @@ impl BatchLayout {
             action_dim,
             frame_bytes: 0,
             frame_stack: 1,
+            behaviour: false,
         }
     }
 
-    /// f32 count of the state part (the five blocks of [`Self::ranges`]).
+    /// A layout of the queue table's batches: state blocks and the behaviour's columns.
+    pub const fn on_policy(batch_size: usize, obs_dim: usize, action_dim: usize) -> Self {
+        Self {
+            behaviour: true,
+            ..Self::state(batch_size, obs_dim, action_dim)
+        }
+    }
+
+    /// f32 count of the state part (the five blocks of [`Self::ranges`], and the two of
+    /// [`Self::behaviour_ranges`] if the layout has them).
     pub const fn state_len(&self) -> usize {
-        self.batch_size * (2 * self.obs_dim + self.action_dim + 2)
+        let extra = if self.behaviour { 2 } else { 0 };
+        self.batch_size * (2 * self.obs_dim + self.action_dim + 2 + extra)
     }
 
     /// Bytes of one block of stacked frames (`obs_frames` or `next_frames`).
@@ -352,6 +405,13 @@ impl BatchLayout {
             disc_end..next_end,
         ]
     }
+
+    /// Ranges of the behaviour's columns, log π_b then end (empty without them).
+    pub const fn behaviour_ranges(&self) -> [std::ops::Range<usize>; 2] {
+        let next_end = self.batch_size * (2 * self.obs_dim + self.action_dim + 2);
+        let b = if self.behaviour { self.batch_size } else { 0 };
+        [next_end..next_end + b, next_end + b..next_end + 2 * b]
+    }
 }
 
 /// The bytes of an f32 buffer, to carry frames inside an `[f32]` payload (every byte
@@ -371,7 +431,7 @@ pub fn as_bytes(values: &[f32]) -> &[u8] {
 /// Header of a weights message; the payload is the policy's parameters as flat `[f32]`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
-#[type_name("armrl.v3.WeightsHeader")]
+#[type_name("armrl.v4.WeightsHeader")]
 pub struct WeightsHeader {
     /// Monotonic version, from 1; an actor that has none acts with version 0.
     pub version: u64,
@@ -390,7 +450,7 @@ const _: () = assert!(size_of::<WeightsHeader>() == 32);
 /// Statistics of one finished episode.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("armrl.v3.EpisodeStats")]
+#[type_name("armrl.v4.EpisodeStats")]
 pub struct EpisodeStats {
     /// The actor's episode counter.
     pub episode_id: u64,
@@ -426,7 +486,7 @@ const _: () = assert!(size_of::<EpisodeStats>() == 56);
 /// rgb8 (none when both are 0).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
-#[type_name("armrl.v3.FrameHeader")]
+#[type_name("armrl.v4.FrameHeader")]
 pub struct FrameHeader {
     /// Episode of the actor.
     pub episode_id: u64,
@@ -470,7 +530,7 @@ pub mod role_kind {
 /// heartbeats stop is hung, and the supervisor treats it as dead.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
-#[type_name("armrl.v3.Heartbeat")]
+#[type_name("armrl.v4.Heartbeat")]
 pub struct Heartbeat {
     /// Beats sent by this process.
     pub seq: u64,
@@ -488,7 +548,7 @@ const _: () = assert!(size_of::<Heartbeat>() == 24);
 /// Learner progress, published every few updates.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("armrl.v3.LearnerStats")]
+#[type_name("armrl.v4.LearnerStats")]
 pub struct LearnerStats {
     /// SAC updates done.
     pub updates: u64,
@@ -510,15 +570,25 @@ pub struct LearnerStats {
     pub log_pi_mean: f32,
     /// Updates per second since the previous stats message.
     pub updates_per_s: f32,
-    /// Always 0.
-    pub reserved: u32,
+    /// [`algorithm`]: how to read the fields above. For PPO: `critic_loss` is the value
+    /// loss, `actor_loss` L^CLIP, `alpha_loss` the KL term, `alpha` the policy's entropy,
+    /// `q_mean` the mean V, `log_pi_mean` the mean |log π_old − log π_b| of the batch.
+    pub algorithm: u32,
 }
 const _: () = assert!(size_of::<LearnerStats>() == 56);
+
+/// Codes of [`LearnerStats::algorithm`].
+pub mod algorithm {
+    /// SAC.
+    pub const SAC: u32 = 0;
+    /// PPO.
+    pub const PPO: u32 = 1;
+}
 
 /// Replay's state as the actors and the supervisor need it; history 1, newest wins.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("armrl.v3.ReplayStatus")]
+#[type_name("armrl.v4.ReplayStatus")]
 pub struct ReplayStatus {
     /// Steps currently stored.
     pub size: u64,

@@ -6,6 +6,7 @@
 //! without shared memory; [`service`] is the process loop.
 
 pub mod buffer;
+pub mod queue;
 pub mod rate_limiter;
 pub mod sampler;
 mod service;
@@ -48,6 +49,11 @@ pub struct Config {
     /// many consecutive steps of its episode (γ is the learner's) and bootstraps from the
     /// state after them (default: `1`, the plain transition).
     pub n_step: usize,
+    /// The queue table's size limit (PPO runs), in fragments queued or being filled: the
+    /// actors wait while it is reached. At least the learner's `fragments_per_batch` plus
+    /// the number of actors, so that a full queue always holds a whole batch (default:
+    /// `32`).
+    pub queue_fragments: usize,
 }
 
 impl Default for Config {
@@ -62,6 +68,7 @@ impl Default for Config {
             frame_stack: 1,
             snapshot_every_s: 60.0,
             n_step: 1,
+            queue_fragments: 32,
         }
     }
 }

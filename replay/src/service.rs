@@ -8,11 +8,14 @@
 
 use crate::Config;
 use crate::buffer::{InsertError, StepRing};
+use crate::queue::{FragmentQueue, QueueCounts, write_batch};
 use crate::rate_limiter::SampleToInsertRatio;
 use crate::sampler::UniformSampler;
 use crate::snapshot;
 use armrl_proto::ipc::{self, IpcError};
-use armrl_proto::{BatchHeader, BatchLayout, MAX_ACTORS, ReplayStatus, RunContext, role_kind};
+use armrl_proto::{
+    Algorithm, BatchHeader, BatchLayout, MAX_ACTORS, ReplayStatus, RunContext, role_kind,
+};
 use iceoryx2::active_request::ActiveRequest;
 use iceoryx2::port::update_connections::UpdateConnections;
 use serde::Serialize;
@@ -81,6 +84,12 @@ pub struct ReplaySummary {
     pub snapshots: u64,
     /// Seconds the last snapshot took (the actors wait meanwhile).
     pub snapshot_s: f64,
+    /// The queue table's counts (PPO runs): transitions built, fragments in and out,
+    /// fragments dropped as too old for the learner, breaks in the actors' streams.
+    pub queue: Option<QueueCounts>,
+    /// Fragments still queued or being filled at the end (PPO runs; on-policy data is not
+    /// kept in snapshots: a resumed PPO run starts from an empty queue).
+    pub queue_left: Option<u64>,
 }
 
 /// Where replay keeps its snapshots.
@@ -145,7 +154,7 @@ pub fn run(
     let mut heart = ipc::Heart::new(&node, &ctx.run_id, &ctx.shape, role_kind::REPLAY, 0)?;
     let steps = ipc::steps_service(&node, &ctx.run_id, &ctx.shape)?;
     let status_svc = ipc::replay_status_service(&node, &ctx.run_id, &ctx.shape)?;
-    let sample_svc = ipc::sample_service(&node, &ctx.run_id, &ctx.shape)?;
+    let sample_svc = ipc::sample_service(&node, &ctx.run_id, &ctx.shape, ctx.algorithm)?;
 
     let subscriber = steps
         .subscriber_builder()
@@ -156,10 +165,22 @@ pub fn run(
         .publisher_builder()
         .create()
         .map_err(|e| IpcError::port("publisher", "replay-status", e))?;
-    let max_layout = BatchLayout {
-        frame_bytes: ctx.spec.frame.bytes(),
-        frame_stack: ctx.frame_stack,
-        ..BatchLayout::state(ctx.batch_size, ctx.spec.obs_dim, ctx.spec.action_dim)
+    // PPO's queue of trajectory fragments in place of the uniform table's ring.
+    let mut queue = (ctx.algorithm == Algorithm::Ppo).then(|| {
+        FragmentQueue::new(
+            ctx.fragment_steps,
+            config.queue_fragments,
+            ctx.spec.obs_dim,
+            ctx.spec.action_dim,
+        )
+    });
+    let max_layout = match queue {
+        Some(_) => BatchLayout::on_policy(ctx.batch_size, ctx.spec.obs_dim, ctx.spec.action_dim),
+        None => BatchLayout {
+            frame_bytes: ctx.spec.frame.bytes(),
+            frame_stack: ctx.frame_stack,
+            ..BatchLayout::state(ctx.batch_size, ctx.spec.obs_dim, ctx.spec.action_dim)
+        },
     };
     let server = sample_svc
         .server_builder()
@@ -250,7 +271,11 @@ pub fn run(
                 status_dirty = true;
                 continue;
             }
-            match ring.insert_with_frame(&step, sample.payload()) {
+            let inserted = match queue.as_mut() {
+                Some(q) => q.insert(&step),
+                None => ring.insert_with_frame(&step, sample.payload()),
+            };
+            match inserted {
                 Ok(()) => {
                     limiter.on_insert();
                     counts.per_actor[actor] += 1;
@@ -291,14 +316,32 @@ pub fn run(
                 summary.requests_abandoned += 1;
                 continue;
             }
-            if !limiter.can_sample(n as u64) || ring.num_transitions() == 0 {
-                break;
-            }
-            let request = pending.pop_front().expect("front exists");
             let layout = BatchLayout {
                 batch_size: n,
                 ..max_layout
             };
+            // The queue hands out whole fragments, once each; the uniform table samples as
+            // its rate limiter allows.
+            let fragments = match queue.as_mut() {
+                Some(q) => {
+                    let t = q.fragment_steps();
+                    if !n.is_multiple_of(t) {
+                        pending.pop_front();
+                        continue;
+                    }
+                    match q.pop(n / t, request.min_weights_version) {
+                        Some(f) => Some(f),
+                        None => break,
+                    }
+                }
+                None => {
+                    if !limiter.can_sample(n as u64) || ring.num_transitions() == 0 {
+                        break;
+                    }
+                    None
+                }
+            };
+            let request = pending.pop_front().expect("front exists");
             let mut response = match request.loan_slice(layout.len()) {
                 Ok(r) => r,
                 // The learner went away between the check and the loan.
@@ -308,17 +351,40 @@ pub fn run(
                 }
                 Err(e) => return Err(port_err("loan batch", e)),
             };
-            sampler.sample_into(&ring, &layout, response.payload_mut());
+            match &fragments {
+                Some(f) => {
+                    let payload = response.payload_mut();
+                    let [o, a, r, d, x] = layout.ranges();
+                    let [l, e] = layout.behaviour_ranges();
+                    let (head, rest) = payload.split_at_mut(l.start);
+                    let (logp, rest) = rest.split_at_mut(l.len());
+                    let end = &mut rest[..e.len()];
+                    let (obs, head) = head.split_at_mut(o.end);
+                    let (act, head) = head.split_at_mut(a.len());
+                    let (rew, head) = head.split_at_mut(r.len());
+                    let (disc, head) = head.split_at_mut(d.len());
+                    let next = &mut head[..x.len()];
+                    write_batch(f, [obs, act, rew, disc, next, logp, end]);
+                }
+                None => {
+                    // The ring holds a transition (checked above): the batch is filled.
+                    sampler.sample_into(&ring, &layout, response.payload_mut());
+                }
+            }
+            let size = match &queue {
+                Some(q) => (q.ready() * q.fragment_steps()) as u64,
+                None => ring.len() as u64,
+            };
             *response.user_header_mut() = BatchHeader {
                 seq: request.seq,
                 batch_size: n as u32,
                 obs_dim: layout.obs_dim as u32,
                 action_dim: layout.action_dim as u32,
                 frame_stack: layout.frame_stack as u32,
-                replay_size: ring.len() as u64,
+                replay_size: size,
                 inserts_total: limiter.inserts(),
                 frame_bytes: layout.frame_bytes as u32,
-                reserved: 0,
+                behaviour: u32::from(layout.behaviour),
             };
             if let Err(e) = response.send() {
                 if request.is_connected() {
@@ -341,11 +407,17 @@ pub fn run(
             || since_status >= Duration::from_millis(100)
         {
             let mut status = ReplayStatus::zeroed();
-            status.size = ring.len() as u64;
+            status.size = match &queue {
+                Some(q) => (q.ready() * q.fragment_steps()) as u64,
+                None => ring.len() as u64,
+            };
             status.inserts_total = limiter.inserts();
             status.samples_total = limiter.samples();
             status.rejected_total = summary.rejected_total;
-            status.insert_credit = limiter.insert_credit();
+            status.insert_credit = match &queue {
+                Some(q) => q.insert_credit(),
+                None => limiter.insert_credit(),
+            };
             status.inserts_per_actor = counts.per_actor;
             status.next_seq_per_actor = counts.next_seq;
             status.lost_total = counts.lost;
@@ -393,6 +465,10 @@ pub fn run(
         .rposition(|&n| n > 0)
         .map_or(0, |i| i + 1);
     summary.inserts_per_actor = counts.per_actor[..used].to_vec();
+    if let Some(q) = &queue {
+        summary.queue = Some(q.counts());
+        summary.queue_left = Some((q.ready() + q.open()) as u64);
+    }
     summary.lost_per_actor = counts.lost_per_actor[..used].to_vec();
     Ok(summary)
 }

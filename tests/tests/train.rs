@@ -128,6 +128,62 @@ fn smoke_run_loses_nothing_keeps_the_ratio_and_delivers_weights() {
 }
 
 #[test]
+fn a_ppo_smoke_run_takes_every_fragment_once_through_the_queue_table() {
+    let (_runs, dir, summary) = train_completed("smoke-ppo", "smoke-ppo");
+    let replay = &summary["replay"];
+    let queue = &replay["queue"];
+    // Every step inserted; every transition in a fragment handed out once, dropped as too
+    // old (counted), or still queued or open at the stop: none lost.
+    let actors = summary["actors"].as_array().unwrap();
+    let sent: u64 = actors.iter().map(|a| u(a, "steps_sent")).sum();
+    assert_eq!(u(replay, "inserts_total"), sent);
+    assert_eq!(u(replay, "rejected_total"), 0);
+    assert_eq!(u(&summary, "env_steps"), 4000);
+    // 2 actors × 40 episodes of 100 steps: 4000 transitions, 80 fragments of 50.
+    assert_eq!(u(queue, "transitions"), 4000, "{queue}");
+    assert_eq!(u(queue, "fragments_in"), 80, "{queue}");
+    let (out, stale) = (u(queue, "fragments_out"), u(queue, "fragments_stale"));
+    let left = u(replay, "queue_left");
+    assert!(left <= 8, "{replay}");
+    assert!(out + stale <= 80 && out + stale + left >= 80, "{replay}");
+    assert!(
+        out >= 60,
+        "the learner took only {out} of 80 fragments: {replay}"
+    );
+    // Whole batches of 4 fragments × 50 steps, 4 epochs of 4 minibatches each (the batch
+    // in flight at the stop may have been sent and not trained on).
+    let learner = &summary["learner"];
+    let (trained, served) = (
+        u(learner, "samples_total") / 200,
+        u(replay, "batches_served"),
+    );
+    assert_eq!(u(learner, "samples_total") % 200, 0, "{learner}");
+    assert!(
+        trained == served || trained + 1 == served,
+        "{learner} {replay}"
+    );
+    assert_eq!(u(learner, "updates"), 16 * trained);
+    // PPO acts with its policy from the first step: no random actions, new weights used.
+    for a in actors {
+        assert_eq!(u(a, "policy_steps"), u(a, "env_steps"), "{a}");
+        assert!(u(a, "max_weights_version_used") > 2, "{a}");
+    }
+    // The learner's scalars under PPO's names; a PPO checkpoint, evaluated at the end.
+    let csv = std::fs::read_to_string(dir.join("learner.csv")).unwrap();
+    assert!(
+        csv.starts_with(
+            "wall_time_s,updates,samples_total,weights_version,value_loss,l_clip,kl,entropy"
+        ),
+        "{csv}"
+    );
+    let ckpt = learner["checkpoint"].as_str().unwrap();
+    assert!(ckpt.contains("/checkpoints/ppo-"), "{ckpt}");
+    let stem = Path::new(ckpt).file_stem().unwrap().to_str().unwrap();
+    let report = read_json(&dir.join(format!("eval-{stem}.json")));
+    assert_eq!(report["episodes"], 2, "{report}");
+}
+
+#[test]
 fn a_sweep_runs_experiments_times_seeds_and_tabulates_them() {
     let dir = scratch("sweep");
     let runs = dir.join("runs");

@@ -1,0 +1,606 @@
+//! The PPO learner loop: whole batches of trajectory fragments from replay's queue table,
+//! GAE over each fragment, epochs of minibatch steps over the batch, then the new policy
+//! out to the actors.
+//!
+//! π_old is the policy the batch's epochs start from, as in the paper's file (baselines'
+//! `pposgd_simple` assigns it before each optimisation round): the ratio and the KL term
+//! are taken against it, both from the learner's own networks. The behaviour policy's
+//! log-probabilities that the steps carry measure how far the data is off-policy (the lag
+//! the queue's limit bounds), reported as `behaviour_gap`; fragments beyond
+//! `max_policy_lag` versions are dropped by replay and counted there.
+
+use crate::normalise::{ObsNorm, Running};
+use crate::params::{self, ParamsError};
+use crate::ppo::{GaussianPolicy, Minibatch, Ppo, PpoInfo, PpoNets, gae, log_prob};
+use crate::service::{LearnerError, LearnerSummary, Resume, checkpoint_counts, port_err};
+use crate::{Config, PpoConfig};
+use armrl_proto::ipc::{self, IpcError};
+use armrl_proto::{
+    BatchLayout, LearnerStats, RunContext, SampleRequest, WeightsHeader, algorithm, role_kind,
+};
+use iceoryx2::port::update_connections::UpdateConnections;
+use std::collections::HashMap;
+use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+/// The checkpoint format of PPO runs (metadata `format`).
+pub const FORMAT: &str = "armrl-ppo";
+
+/// PPO's checkpoint tensors: every layer of both MLPs ([in, out] weights), log σ, and the
+/// observation normaliser over `norm_rows` rows.
+pub fn checkpoint_tensors(
+    nets: &PpoNets,
+    norm: Option<&ObsNorm>,
+    norm_rows: u64,
+) -> crate::sac::Tensors {
+    let mut t = crate::sac::Tensors::new();
+    for (group, layers) in [("ppo.policy", &nets.policy), ("ppo.value", &nets.value)] {
+        for (n, l) in layers.iter().enumerate() {
+            t.insert(
+                format!("{group}.{n}.weight"),
+                (vec![l.inp(), l.out()], l.w.clone()),
+            );
+            t.insert(format!("{group}.{n}.bias"), (vec![l.out()], l.b.clone()));
+        }
+    }
+    t.insert(
+        "ppo.log_std".into(),
+        (vec![nets.log_std.len()], nets.log_std.clone()),
+    );
+    if let Some(n) = norm {
+        n.to_tensors(norm_rows, &mut t);
+    }
+    t
+}
+
+/// The networks of a PPO checkpoint, checked against the shapes `fresh` has.
+pub fn nets_from_tensors(
+    tensors: &crate::sac::Tensors,
+    fresh: PpoNets,
+    path: &Path,
+) -> Result<PpoNets, ParamsError> {
+    let bad = |reason: String| ParamsError::Checkpoint {
+        path: path.display().to_string(),
+        reason,
+    };
+    let take = |name: String, dst: &mut Vec<f32>| -> Result<(), ParamsError> {
+        match tensors.get(&name) {
+            Some((_, v)) if v.len() == dst.len() => {
+                dst.clone_from(v);
+                Ok(())
+            }
+            Some((shape, _)) => Err(bad(format!(
+                "{name} has shape {shape:?}, this run's network needs {} values",
+                dst.len()
+            ))),
+            None => Err(bad(format!("{name} is missing"))),
+        }
+    };
+    let mut nets = fresh;
+    for (group, layers) in [
+        ("ppo.policy", &mut nets.policy),
+        ("ppo.value", &mut nets.value),
+    ] {
+        for (n, l) in layers.iter_mut().enumerate() {
+            take(format!("{group}.{n}.weight"), &mut l.w)?;
+            take(format!("{group}.{n}.bias"), &mut l.b)?;
+        }
+    }
+    take("ppo.log_std".into(), &mut nets.log_std)?;
+    Ok(nets)
+}
+
+/// The acting parameters of a PPO checkpoint, on raw observations (weights-message order).
+pub fn load_acting(
+    path: &Path,
+    obs_dim: usize,
+    hidden: &[usize],
+    action_dim: usize,
+) -> Result<Vec<f32>, ParamsError> {
+    let (tensors, _) = params::read_safetensors(path)?;
+    let fresh = PpoNets::new(
+        obs_dim,
+        hidden,
+        action_dim,
+        0.0,
+        &burn::tensor::Device::flex(),
+    );
+    let nets = nets_from_tensors(&tensors, fresh, path)?;
+    let norm =
+        ObsNorm::from_tensors(&tensors, obs_dim).map_err(|reason| ParamsError::Checkpoint {
+            path: path.display().to_string(),
+            reason,
+        })?;
+    Ok(GaussianPolicy::flatten(&nets, norm.as_ref()))
+}
+
+/// The updates (minibatch steps) of a run of `total_env_steps`.
+pub fn planned_updates(ppo: &PpoConfig, total_env_steps: u64) -> u64 {
+    let batch = (ppo.fragment_steps * ppo.fragments_per_batch) as u64;
+    let per_batch = ppo.epochs as u64 * batch.div_ceil(ppo.minibatch_size as u64);
+    total_env_steps / batch.max(1) * per_batch
+}
+
+/// A batch of fragments as the learner trains on it, observations normalised.
+struct Rollout {
+    obs: Vec<f32>,
+    action: Vec<f32>,
+    log_pi_old: Vec<f32>,
+    mu_old: Vec<f32>,
+    log_sigma_old: Vec<f32>,
+    advantage: Vec<f32>,
+    v_target: Vec<f32>,
+}
+
+/// Runs the PPO learner until `shutdown` is set; writes a final checkpoint.
+pub fn run(
+    config: &Config,
+    ctx: &RunContext,
+    seed: u64,
+    run_dir: &Path,
+    resume: &Resume,
+    planned: u64,
+    shutdown: &AtomicBool,
+) -> Result<LearnerSummary, LearnerError> {
+    let p = &config.ppo();
+    let (obs_dim, action_dim) = (ctx.spec.obs_dim, ctx.spec.action_dim);
+    let device = burn::tensor::Device::flex();
+    device.seed(seed);
+    let mut nets = PpoNets::new(obs_dim, &p.hidden, action_dim, p.init_log_std, &device);
+    let mut resumed_at = (0u64, 0u64, 0u64);
+    let mut norm: Option<ObsNorm> = None;
+    let mut norm_rows = 0u64;
+    if let Some(path) = &resume.checkpoint {
+        let (tensors, meta) = params::read_safetensors(path)?;
+        resumed_at = checkpoint_counts(&meta, path, FORMAT)?;
+        nets = nets_from_tensors(&tensors, nets, path)?;
+        norm =
+            ObsNorm::from_tensors(&tensors, obs_dim).map_err(|reason| ParamsError::Checkpoint {
+                path: path.display().to_string(),
+                reason,
+            })?;
+        norm_rows = ObsNorm::count_in(&tensors);
+        eprintln!(
+            "armrl learner: resuming PPO from {} ({} updates, weights v{}; Adam starts afresh)",
+            path.display(),
+            resumed_at.0,
+            resumed_at.1
+        );
+    }
+    resumed_at.1 = resumed_at.1.max(resume.weights_version_floor);
+    let mut running = config.normalise_observations.then(|| match &norm {
+        Some(n) => Running::resume(n, norm_rows),
+        None => Running::new(obs_dim),
+    });
+    let mut ppo = Ppo::new(config.ppo_params(), nets, p.lr);
+    let acting = GaussianPolicy::new(obs_dim, &p.hidden, action_dim);
+    let (layout_hash, param_count) = (acting.layout_hash(), acting.param_count());
+
+    let node = ipc::node(&format!("armrl-learner-{}", ctx.run_id))?;
+    let sample_svc = ipc::sample_service(&node, &ctx.run_id, &ctx.shape, ctx.algorithm)?;
+    let weights_svc = ipc::weights_service(&node, &ctx.run_id, &ctx.shape)?;
+    let stats_svc = ipc::learner_stats_service(&node, &ctx.run_id, &ctx.shape)?;
+    let client = sample_svc
+        .client_builder()
+        .max_active_requests(ipc::MAX_SAMPLE_REQUESTS_IN_FLIGHT)
+        .create()
+        .map_err(|e| IpcError::port("client", "sample", e))?;
+    let weights_pub = weights_svc
+        .publisher_builder()
+        .initial_max_slice_len(param_count)
+        .max_loaned_samples(1)
+        .create()
+        .map_err(|e| IpcError::port("publisher", "weights", e))?;
+    let stats_pub = stats_svc
+        .publisher_builder()
+        .create()
+        .map_err(|e| IpcError::port("publisher", "learner-stats", e))?;
+
+    let batch = p.fragment_steps * p.fragments_per_batch;
+    let expected = BatchLayout::on_policy(batch, obs_dim, action_dim);
+    let (mut updates, mut weights_version, mut samples_total) = resumed_at;
+    let mut last = PpoInfo::default();
+    let mut first_update: Option<Instant> = None;
+    let mut stats_clock = (Instant::now(), 0u64);
+    let mut rng = Rng(seed ^ 0x9e37_79b9_7f4a_7c15);
+
+    let publish = |nets: &PpoNets, norm: Option<&ObsNorm>, version: u64, updates: u64| {
+        let flat = GaussianPolicy::flatten(nets, norm);
+        let mut sample = weights_pub
+            .loan_slice_uninit(flat.len())
+            .map_err(|e| port_err("loan weights", e))?;
+        *sample.user_header_mut() = WeightsHeader {
+            version,
+            layout_hash,
+            updates,
+            param_count: flat.len() as u32,
+            reserved: 0,
+        };
+        sample
+            .write_from_slice(&flat)
+            .send()
+            .map_err(|e| port_err("publish weights", e))?;
+        Ok::<(), LearnerError>(())
+    };
+    weights_version += 1;
+    publish(ppo.nets(), norm.as_ref(), weights_version, updates)?;
+
+    let mut seq = 0u64;
+    let mut in_flight = None;
+    let mut last_refresh = Instant::now();
+    let mut heart = ipc::Heart::new(&node, &ctx.run_id, &ctx.shape, role_kind::LEARNER, 0)?;
+    while !shutdown.load(Ordering::Relaxed) {
+        heart.beat();
+        if in_flight.is_none() {
+            // Fragments acted by weights older than this are dropped by replay.
+            let min_version = weights_version.saturating_sub(p.max_policy_lag) as u32;
+            let pending = client
+                .send_copy(SampleRequest {
+                    seq,
+                    batch_size: batch as u32,
+                    min_weights_version: min_version,
+                })
+                .map_err(|e| port_err("send sample request", e))?;
+            seq += 1;
+            if pending.number_of_server_connections() > 0 {
+                in_flight = Some(pending);
+            }
+        }
+        let Some(pending) = in_flight.as_ref() else {
+            std::thread::sleep(Duration::from_millis(1));
+            continue;
+        };
+        let Some(response) = pending
+            .receive()
+            .map_err(|e| port_err("receive batch", e))?
+        else {
+            if !pending.is_connected() {
+                in_flight = None;
+            }
+            if last_refresh.elapsed() > Duration::from_millis(100) {
+                weights_pub
+                    .update_connections()
+                    .map_err(|e| port_err("update connections", e))?;
+                last_refresh = Instant::now();
+            }
+            std::thread::sleep(Duration::from_micros(200));
+            continue;
+        };
+        let got = BatchLayout::of(response.user_header());
+        if got != expected || response.payload().len() != expected.len() {
+            return Err(LearnerError::BatchShape { got, expected });
+        }
+        let payload = response.payload();
+        let [obs_r, act_r, rew_r, disc_r, next_r] = expected.ranges();
+        let [logp_r, end_r] = expected.behaviour_ranges();
+        let (mut obs, mut next) = (payload[obs_r].to_vec(), payload[next_r].to_vec());
+        if let Some(r) = running.as_mut() {
+            r.add(&obs);
+            norm_rows = r.count();
+            norm = r.current(1);
+        }
+        if let Some(n) = &norm {
+            n.apply(&mut obs);
+            n.apply(&mut next);
+        }
+        let rollout = rollout(
+            &mut ppo,
+            p,
+            config.gamma,
+            obs,
+            &next,
+            &payload[act_r],
+            &payload[rew_r],
+            &payload[disc_r],
+            &payload[end_r],
+        );
+        let log_pi_b = &payload[logp_r];
+        let behaviour_gap = rollout
+            .log_pi_old
+            .iter()
+            .zip(log_pi_b)
+            .map(|(a, b)| (a - b).abs())
+            .sum::<f32>()
+            / batch as f32;
+        let value_mean = (rollout.v_target.iter().sum::<f32>()
+            - rollout.advantage.iter().sum::<f32>())
+            / batch as f32;
+        drop(response);
+        in_flight = None;
+        samples_total += batch as u64;
+
+        // Epochs of shuffled minibatches over the batch.
+        first_update.get_or_insert_with(Instant::now);
+        let (o, a, m) = (obs_dim, action_dim, p.minibatch_size.min(batch));
+        let mut order: Vec<usize> = (0..batch).collect();
+        let mut mb = MinibatchBuffers::default();
+        for _ in 0..p.epochs {
+            rng.shuffle(&mut order);
+            for rows in order.chunks(m) {
+                mb.gather(&rollout, rows, o, a);
+                let factor = config.lr_schedule.factor(updates, planned);
+                ppo.set_lr(p.lr * factor);
+                last = ppo.step(&mb.view(&rollout.log_sigma_old));
+                updates += 1;
+                if !last.loss.is_finite() {
+                    return Err(LearnerError::Diverged {
+                        update: updates,
+                        info: crate::sac::UpdateInfo {
+                            critic_loss: last.value_loss,
+                            actor_loss: last.loss,
+                            ..Default::default()
+                        },
+                    });
+                }
+                if updates.is_multiple_of(config.checkpoint_every) {
+                    write(
+                        run_dir,
+                        &ppo,
+                        norm.as_ref(),
+                        norm_rows,
+                        config,
+                        ctx,
+                        (updates, weights_version, samples_total),
+                    )?;
+                }
+            }
+        }
+        weights_version += 1;
+        publish(ppo.nets(), norm.as_ref(), weights_version, updates)?;
+        last_refresh = Instant::now();
+
+        let (t0, u0) = stats_clock;
+        let dt = t0.elapsed().as_secs_f64().max(1e-9);
+        stats_pub
+            .send_copy(LearnerStats {
+                updates,
+                samples_total,
+                weights_version,
+                critic_loss: last.value_loss,
+                actor_loss: last.l_clip,
+                alpha_loss: last.kl,
+                alpha: last.entropy,
+                q_mean: value_mean,
+                log_pi_mean: behaviour_gap,
+                updates_per_s: ((updates - u0) as f64 / dt) as f32,
+                algorithm: algorithm::PPO,
+            })
+            .map_err(|e| port_err("publish stats", e))?;
+        stats_clock = (Instant::now(), updates);
+    }
+
+    let checkpoint = Some(write(
+        run_dir,
+        &ppo,
+        norm.as_ref(),
+        norm_rows,
+        config,
+        ctx,
+        (updates, weights_version, samples_total),
+    )?);
+    let updates_per_s = first_update.map_or(0.0, |t| {
+        updates as f64 / t.elapsed().as_secs_f64().max(1e-9)
+    });
+    Ok(LearnerSummary {
+        updates,
+        samples_total,
+        weights_version,
+        updates_per_s,
+        checkpoint,
+        critic_loss: last.value_loss,
+        actor_loss: last.loss,
+        alpha: 0.0,
+    })
+}
+
+fn write(
+    run_dir: &Path,
+    ppo: &Ppo,
+    norm: Option<&ObsNorm>,
+    norm_rows: u64,
+    config: &Config,
+    ctx: &RunContext,
+    counts: (u64, u64, u64),
+) -> Result<std::path::PathBuf, LearnerError> {
+    let extra: HashMap<String, String> = [(
+        "hidden".to_string(),
+        config
+            .ppo()
+            .hidden
+            .iter()
+            .map(|h| h.to_string())
+            .collect::<Vec<_>>()
+            .join(","),
+    )]
+    .into();
+    crate::service::write_checkpoint_as(
+        run_dir,
+        FORMAT,
+        &checkpoint_tensors(ppo.nets(), norm, norm_rows),
+        config,
+        ctx,
+        counts,
+        extra,
+    )
+}
+
+/// GAE over each fragment of the batch (T consecutive steps of one actor), with V of the
+/// networks as they are; π_old is the policy as it is. Advantages are normalised over the
+/// batch when the config says so.
+#[allow(clippy::too_many_arguments)]
+fn rollout(
+    ppo: &mut Ppo,
+    p: &PpoConfig,
+    gamma: f32,
+    obs: Vec<f32>,
+    next: &[f32],
+    action: &[f32],
+    reward: &[f32],
+    discount: &[f32],
+    end: &[f32],
+) -> Rollout {
+    let a = ppo.nets().action_dim();
+    let n = reward.len();
+    let value = ppo.values(&obs, n);
+    let next_value = ppo.values(next, n);
+    let t = p.fragment_steps;
+    let (mut advantage, mut v_target) = (Vec::with_capacity(n), Vec::with_capacity(n));
+    for f in 0..n / t {
+        let r = f * t..(f + 1) * t;
+        let ends: Vec<bool> = end[r.clone()].iter().map(|e| *e > 0.5).collect();
+        let (adv, ret) = gae(
+            &reward[r.clone()],
+            &discount[r.clone()],
+            &ends,
+            &value[r.clone()],
+            &next_value[r],
+            gamma,
+            p.gae_lambda,
+        );
+        advantage.extend(adv);
+        v_target.extend(ret);
+    }
+    if p.normalise_advantages {
+        normalise_in_place(&mut advantage);
+    }
+    let mu_old = ppo.means(&obs, n);
+    let log_sigma_old = ppo.nets().log_std.clone();
+    let log_pi_old = (0..n)
+        .map(|i| {
+            log_prob(
+                &action[i * a..(i + 1) * a],
+                &mu_old[i * a..(i + 1) * a],
+                &log_sigma_old,
+            )
+        })
+        .collect();
+    Rollout {
+        obs,
+        action: action.to_vec(),
+        log_pi_old,
+        mu_old,
+        log_sigma_old,
+        advantage,
+        v_target,
+    }
+}
+
+/// (x − mean) / (std + 1e-8), as baselines and CleanRL normalise advantages.
+fn normalise_in_place(x: &mut [f32]) {
+    let n = x.len().max(1) as f64;
+    let mean = x.iter().map(|v| f64::from(*v)).sum::<f64>() / n;
+    let var = x
+        .iter()
+        .map(|v| (f64::from(*v) - mean).powi(2))
+        .sum::<f64>()
+        / n;
+    let std = var.sqrt() + 1e-8;
+    for v in x.iter_mut() {
+        *v = ((f64::from(*v) - mean) / std) as f32;
+    }
+}
+
+/// The rows of one minibatch, gathered from the rollout.
+#[derive(Default)]
+struct MinibatchBuffers {
+    obs: Vec<f32>,
+    action: Vec<f32>,
+    log_pi_old: Vec<f32>,
+    mu_old: Vec<f32>,
+    advantage: Vec<f32>,
+    v_target: Vec<f32>,
+}
+
+impl MinibatchBuffers {
+    fn gather(&mut self, r: &Rollout, rows: &[usize], o: usize, a: usize) {
+        for v in [
+            &mut self.obs,
+            &mut self.action,
+            &mut self.log_pi_old,
+            &mut self.mu_old,
+            &mut self.advantage,
+            &mut self.v_target,
+        ] {
+            v.clear();
+        }
+        for &i in rows {
+            self.obs.extend_from_slice(&r.obs[i * o..(i + 1) * o]);
+            self.action.extend_from_slice(&r.action[i * a..(i + 1) * a]);
+            self.mu_old.extend_from_slice(&r.mu_old[i * a..(i + 1) * a]);
+            self.log_pi_old.push(r.log_pi_old[i]);
+            self.advantage.push(r.advantage[i]);
+            self.v_target.push(r.v_target[i]);
+        }
+    }
+
+    fn view<'a>(&'a self, log_sigma_old: &'a [f32]) -> Minibatch<'a> {
+        Minibatch {
+            obs: &self.obs,
+            action: &self.action,
+            log_pi_old: &self.log_pi_old,
+            mu_old: &self.mu_old,
+            log_sigma_old,
+            advantage: &self.advantage,
+            v_target: &self.v_target,
+        }
+    }
+}
+
+/// SplitMix64, for the minibatch order.
+struct Rng(u64);
+
+impl Rng {
+    fn next(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        z ^ (z >> 31)
+    }
+
+    /// Fisher–Yates.
+    fn shuffle(&mut self, v: &mut [usize]) {
+        for i in (1..v.len()).rev() {
+            let j = (self.next() % (i as u64 + 1)) as usize;
+            v.swap(i, j);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn advantages_are_normalised_to_zero_mean_and_unit_spread() {
+        let mut x = vec![1.0, 2.0, 3.0, 6.0];
+        normalise_in_place(&mut x);
+        let mean: f32 = x.iter().sum::<f32>() / 4.0;
+        let var: f32 = x.iter().map(|v| (v - mean).powi(2)).sum::<f32>() / 4.0;
+        assert!(mean.abs() < 1e-6 && (var - 1.0).abs() < 1e-4, "{x:?}");
+    }
+
+    #[test]
+    fn a_shuffle_is_a_permutation() {
+        let mut v: Vec<usize> = (0..100).collect();
+        Rng(3).shuffle(&mut v);
+        let mut sorted = v.clone();
+        sorted.sort();
+        assert_eq!(sorted, (0..100).collect::<Vec<_>>());
+        assert_ne!(v, sorted);
+    }
+
+    #[test]
+    fn planned_updates_count_every_epochs_minibatches() {
+        let p = PpoConfig {
+            fragment_steps: 100,
+            fragments_per_batch: 10,
+            epochs: 4,
+            minibatch_size: 250,
+            ..PpoConfig::default()
+        };
+        // 10 batches of 1000 steps, 4 epochs of 4 minibatches each.
+        assert_eq!(planned_updates(&p, 10_000), 160);
+    }
+}

@@ -1,0 +1,415 @@
+//! The queue table of on-policy learning (PPO), after Reverb's `Queue`: a FIFO of whole
+//! trajectory fragments — T consecutive transitions of one actor, so that GAE runs over
+//! time — each handed out exactly once, and a size limit that holds the actors back.
+//!
+//! Transitions are rebuilt from consecutive steps of one actor's episode, as the step ring
+//! does (s from the earlier step, a, log π_b(a|s), r, discount, s' from the later). A
+//! fragment may span episodes: `end` marks each episode's last transition, so GAE never
+//! carries across it. A break in an actor's stream (a lost step, a restarted actor) ends
+//! the open fragment's last transition the same way: it bootstraps from its own s', as a
+//! truncated episode does, rather than linking to a step that does not follow it.
+//!
+//! The limit: actors may add while `queued + open < capacity` fragments (open: fragments
+//! being filled, at most one per actor). With `capacity ≥ fragments per batch + actors`
+//! (which `armrl check` requires), a full queue always holds a whole batch, so the learner
+//! can always take one and nobody waits forever. Fragments whose oldest step was acted by
+//! weights older than the learner's limit are dropped when they come up, and counted.
+
+use crate::buffer::InsertError;
+use armrl_proto::{MAX_ACTORS, Step};
+use std::collections::VecDeque;
+
+/// T transitions of one actor, column by column.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Fragment {
+    /// The actor.
+    pub actor: u32,
+    /// s, [T, O].
+    pub obs: Vec<f32>,
+    /// a, [T, A]: the behaviour's sample before the environment clipped it.
+    pub action: Vec<f32>,
+    /// r, [T].
+    pub reward: Vec<f32>,
+    /// discount, [T]: 0 at a terminal step.
+    pub discount: Vec<f32>,
+    /// s', [T, O].
+    pub next_obs: Vec<f32>,
+    /// log π_b(a|s), [T].
+    pub log_prob: Vec<f32>,
+    /// 1 at the last transition of an episode (or before a break in the stream), [T].
+    pub end: Vec<f32>,
+    /// Oldest weights version that acted in the fragment.
+    pub oldest_version: u32,
+}
+
+impl Fragment {
+    fn len(&self) -> usize {
+        self.reward.len()
+    }
+}
+
+/// An actor's newest step, while the next may follow it.
+#[derive(Debug, Clone)]
+struct Tail {
+    episode: u64,
+    t: u32,
+    obs: Vec<f32>,
+}
+
+/// What the queue has seen, for the summary.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct QueueCounts {
+    /// Transitions built from the steps received.
+    pub transitions: u64,
+    /// Fragments completed.
+    pub fragments_in: u64,
+    /// Fragments handed to the learner.
+    pub fragments_out: u64,
+    /// Fragments dropped as too old for the learner (policy lag beyond its limit).
+    pub fragments_stale: u64,
+    /// Breaks in an actor's stream that ended a fragment's episode early.
+    pub breaks: u64,
+}
+
+/// The queue of fragments.
+pub struct FragmentQueue {
+    steps: usize,
+    capacity: usize,
+    obs_dim: usize,
+    action_dim: usize,
+    tails: Vec<Option<Tail>>,
+    open: Vec<Fragment>,
+    ready: VecDeque<Fragment>,
+    counts: QueueCounts,
+}
+
+impl FragmentQueue {
+    /// A queue of fragments of `steps` transitions, at most `capacity` fragments queued or
+    /// being filled.
+    pub fn new(steps: usize, capacity: usize, obs_dim: usize, action_dim: usize) -> Self {
+        assert!(steps > 0 && capacity > 0, "a queue of fragments of 0 steps");
+        Self {
+            steps,
+            capacity,
+            obs_dim,
+            action_dim,
+            tails: vec![None; MAX_ACTORS],
+            open: vec![Fragment::default(); MAX_ACTORS],
+            ready: VecDeque::new(),
+            counts: QueueCounts::default(),
+        }
+    }
+
+    /// Transitions per fragment, T.
+    pub fn fragment_steps(&self) -> usize {
+        self.steps
+    }
+
+    /// Fragments ready to hand out.
+    pub fn ready(&self) -> usize {
+        self.ready.len()
+    }
+
+    /// Fragments being filled.
+    pub fn open(&self) -> usize {
+        self.open.iter().filter(|f| f.len() > 0).count()
+    }
+
+    /// The counts so far.
+    pub fn counts(&self) -> QueueCounts {
+        self.counts
+    }
+
+    /// Transitions the actors may still add before they wait (≤ 0: wait): the free
+    /// fragment places times T.
+    pub fn insert_credit(&self) -> i64 {
+        let used = (self.ready.len() + self.open()) as i64;
+        (self.capacity as i64 - used) * self.steps as i64
+    }
+
+    /// Takes in one step (checked as the step ring checks it: shape, finite values; and a
+    /// finite log-probability).
+    pub fn insert(&mut self, step: &Step) -> Result<(), InsertError> {
+        let actor = step.actor_id as usize;
+        if actor >= MAX_ACTORS {
+            return Err(InsertError::ActorId {
+                actor_id: step.actor_id,
+            });
+        }
+        if step.obs_dim as usize != self.obs_dim || step.action_dim as usize != self.action_dim {
+            return Err(InsertError::Shape {
+                actor_id: step.actor_id,
+                obs_dim: step.obs_dim as usize,
+                action_dim: step.action_dim as usize,
+                expected_obs: self.obs_dim,
+                expected_action: self.action_dim,
+            });
+        }
+        let non_finite = |field| InsertError::NonFinite {
+            actor_id: step.actor_id,
+            episode_id: step.episode_id,
+            t: step.t,
+            field,
+        };
+        if !step.observation().iter().all(|x| x.is_finite()) {
+            return Err(non_finite("observation"));
+        }
+        if !step.is_first() {
+            if !step.action().iter().all(|x| x.is_finite()) {
+                return Err(non_finite("action"));
+            }
+            if !step.reward.is_finite() {
+                return Err(non_finite("reward"));
+            }
+            if !step.discount.is_finite() {
+                return Err(non_finite("discount"));
+            }
+            if !step.log_prob.is_finite() {
+                return Err(non_finite("log_prob"));
+            }
+        }
+
+        let follows = match &self.tails[actor] {
+            Some(tail) => {
+                !step.is_first()
+                    && tail.episode == step.episode_id
+                    && tail.t.wrapping_add(1) == step.t
+            }
+            None => false,
+        };
+        if !follows {
+            // A new episode, or a break: the open fragment's last transition bootstraps from
+            // its own s' and GAE stops there.
+            let open = &mut self.open[actor];
+            if let Some(last) = open.end.last_mut()
+                && *last == 0.0
+            {
+                *last = 1.0;
+                if !step.is_first() {
+                    self.counts.breaks += 1;
+                }
+            }
+        }
+        if follows {
+            let tail = self.tails[actor].take().expect("a tail to follow");
+            let open = &mut self.open[actor];
+            if open.len() == 0 {
+                open.actor = step.actor_id;
+                open.oldest_version = step.weights_version;
+            }
+            open.oldest_version = open.oldest_version.min(step.weights_version);
+            open.obs.extend_from_slice(&tail.obs);
+            open.action.extend_from_slice(step.action());
+            open.reward.push(step.reward);
+            open.discount.push(step.discount);
+            open.next_obs.extend_from_slice(step.observation());
+            open.log_prob.push(step.log_prob);
+            open.end.push(if step.is_last() { 1.0 } else { 0.0 });
+            self.counts.transitions += 1;
+            if open.len() == self.steps {
+                self.ready.push_back(std::mem::take(open));
+                self.counts.fragments_in += 1;
+            }
+        }
+        self.tails[actor] = (!step.is_last()).then(|| Tail {
+            episode: step.episode_id,
+            t: step.t,
+            obs: step.observation().to_vec(),
+        });
+        Ok(())
+    }
+
+    /// Drops the fragments at the front acted by weights older than `min_version`
+    /// (counted), then hands out the next `n` if that many are ready.
+    pub fn pop(&mut self, n: usize, min_version: u32) -> Option<Vec<Fragment>> {
+        let before = self.ready.len();
+        self.ready.retain(|f| f.oldest_version >= min_version);
+        self.counts.fragments_stale += (before - self.ready.len()) as u64;
+        if self.ready.len() < n {
+            return None;
+        }
+        self.counts.fragments_out += n as u64;
+        Some(self.ready.drain(..n).collect())
+    }
+}
+
+/// Writes `fragments` into a batch payload of layout `obs | action | reward | discount |
+/// next_obs | log_prob | end` (each block [B × width], B = fragments × T, fragment by
+/// fragment, each in time order).
+pub fn write_batch(fragments: &[Fragment], blocks: [&mut [f32]; 7]) {
+    let [obs, action, reward, discount, next_obs, log_prob, end] = blocks;
+    let mut at = [0usize; 7];
+    for f in fragments {
+        for (k, (dst, src)) in [
+            (&mut *obs, &f.obs),
+            (&mut *action, &f.action),
+            (&mut *reward, &f.reward),
+            (&mut *discount, &f.discount),
+            (&mut *next_obs, &f.next_obs),
+            (&mut *log_prob, &f.log_prob),
+            (&mut *end, &f.end),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            dst[at[k]..at[k] + src.len()].copy_from_slice(src);
+            at[k] += src.len();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use armrl_proto::step_flags;
+
+    /// Step `t` of `episode` of `actor`; its observation and reward carry `tag`.
+    fn step(actor: u32, episode: u64, t: u32, last: bool, tag: f32) -> Step {
+        let mut s = Step::zeroed();
+        s.actor_id = actor;
+        s.episode_id = episode;
+        s.t = t;
+        s.obs_dim = 2;
+        s.action_dim = 1;
+        s.flags =
+            if t == 0 { step_flags::FIRST } else { 0 } | if last { step_flags::LAST } else { 0 };
+        s.observation[..2].copy_from_slice(&[tag, -tag]);
+        s.action[0] = tag / 10.0;
+        s.reward = tag;
+        s.discount = 1.0;
+        s.log_prob = -tag;
+        s.weights_version = 7;
+        s
+    }
+
+    /// Episodes of `len` steps from `actors` actors, interleaved step by step; tag =
+    /// 1000 · actor + 100 · episode + t.
+    fn feed(q: &mut FragmentQueue, actors: u32, episodes: u64, len: u32) {
+        for e in 0..episodes {
+            for t in 0..=len {
+                for a in 0..actors {
+                    let tag = (1000 * a + 100 * e as u32 + t) as f32;
+                    q.insert(&step(a, e, t, t == len, tag)).unwrap();
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn fragments_hold_consecutive_transitions_of_one_actor_and_mark_episode_ends() {
+        let mut q = FragmentQueue::new(4, 100, 2, 1);
+        // Two actors, two episodes of 3 transitions each: 6 transitions per actor, one
+        // whole fragment each (the rest open).
+        feed(&mut q, 2, 2, 3);
+        assert_eq!(q.ready(), 2);
+        assert_eq!(q.open(), 2);
+        let f = q.pop(2, 0).unwrap();
+        for (k, frag) in f.iter().enumerate() {
+            let a = frag.actor as f32 * 1000.0;
+            // Rewards: t = 1, 2, 3 of episode 0, then t = 1 of episode 1.
+            assert_eq!(
+                frag.reward,
+                vec![a + 1.0, a + 2.0, a + 3.0, a + 101.0],
+                "{k}"
+            );
+            // s is the previous step's observation, s' this one's.
+            assert_eq!(frag.obs[0], a);
+            assert_eq!(frag.next_obs[0], a + 1.0);
+            assert_eq!(frag.obs[6], a + 100.0, "episode 1 starts from its reset");
+            assert_eq!(frag.end, vec![0.0, 0.0, 1.0, 0.0]);
+            assert_eq!(frag.log_prob[0], -(a + 1.0));
+        }
+    }
+
+    #[test]
+    fn the_queue_never_hands_out_a_transition_twice_nor_loses_one() {
+        let mut q = FragmentQueue::new(5, 1000, 2, 1);
+        feed(&mut q, 3, 4, 12); // 3 actors × 4 episodes × 12 transitions = 144
+        let mut seen = std::collections::HashSet::new();
+        while let Some(f) = q.pop(1, 0) {
+            for r in &f[0].reward {
+                assert!(seen.insert(r.to_bits()), "transition {r} handed out twice");
+            }
+        }
+        let c = q.counts();
+        assert_eq!(c.transitions, 144);
+        // Each actor has 48 transitions: 9 whole fragments and 3 left open.
+        assert_eq!(c.fragments_out, 27);
+        assert_eq!(seen.len(), 135);
+        let open: usize = q.open.iter().map(Fragment::len).sum();
+        assert_eq!(seen.len() + open, 144);
+    }
+
+    #[test]
+    fn a_break_in_the_stream_ends_the_open_episode_without_linking_across_it() {
+        let mut q = FragmentQueue::new(3, 10, 2, 1);
+        q.insert(&step(0, 0, 0, false, 0.0)).unwrap();
+        q.insert(&step(0, 0, 1, false, 1.0)).unwrap();
+        // Step 2 is lost; step 3 cannot follow step 1.
+        q.insert(&step(0, 0, 3, false, 3.0)).unwrap();
+        q.insert(&step(0, 0, 4, false, 4.0)).unwrap();
+        q.insert(&step(0, 0, 5, false, 5.0)).unwrap();
+        let f = q.pop(1, 0).unwrap().remove(0);
+        assert_eq!(f.reward, vec![1.0, 4.0, 5.0]);
+        assert_eq!(f.end, vec![1.0, 0.0, 0.0]);
+        assert_eq!(q.counts().breaks, 1);
+    }
+
+    #[test]
+    fn fragments_older_than_the_learners_limit_are_dropped_and_counted() {
+        let mut q = FragmentQueue::new(2, 10, 2, 1);
+        feed(&mut q, 1, 1, 4); // versions 7: two fragments
+        assert!(q.pop(1, 8).is_none());
+        assert_eq!(q.counts().fragments_stale, 2);
+        assert_eq!(q.ready(), 0);
+    }
+
+    #[test]
+    fn a_full_queue_stops_the_actors_and_always_holds_a_batch_for_the_learner() {
+        // Capacity = batch (2) + actors (3): fill with the actors' steps interleaved
+        // while the credit allows, as the actors do; the learner can then always take a
+        // batch, and taking it frees the actors.
+        let (t, batch, actors) = (4usize, 2usize, 3u32);
+        let mut q = FragmentQueue::new(t, batch + actors as usize, 2, 1);
+        let mut clock = [0u32; 3];
+        let mut taken = 0;
+        for _round in 0..50 {
+            let mut moved = false;
+            for a in 0..actors {
+                if q.insert_credit() > 0 {
+                    let s = clock[a as usize];
+                    q.insert(&step(a, 0, s, false, s as f32)).unwrap();
+                    clock[a as usize] += 1;
+                    moved = true;
+                }
+            }
+            if !moved {
+                // Everybody waits: the learner must be able to go on.
+                let f = q.pop(batch, 0).expect("a full queue holds a batch");
+                taken += f.len();
+            }
+        }
+        assert!(taken >= 4, "the learner took {taken} fragments");
+        assert!(q.ready() + q.open() <= batch + actors as usize);
+    }
+
+    #[test]
+    fn a_batch_is_written_fragment_by_fragment_in_time_order() {
+        let mut q = FragmentQueue::new(2, 10, 2, 1);
+        feed(&mut q, 2, 1, 2);
+        let f = q.pop(2, 0).unwrap();
+        let (mut o, mut a, mut r, mut d, mut n, mut l, mut e) = (
+            vec![0.0; 8],
+            vec![0.0; 4],
+            vec![0.0; 4],
+            vec![0.0; 4],
+            vec![0.0; 8],
+            vec![0.0; 4],
+            vec![0.0; 4],
+        );
+        write_batch(&f, [&mut o, &mut a, &mut r, &mut d, &mut n, &mut l, &mut e]);
+        assert_eq!(r, vec![1.0, 2.0, 1001.0, 1002.0]);
+        assert_eq!(e, vec![0.0, 1.0, 0.0, 1.0]);
+        assert_eq!(&o[..4], &[0.0, -0.0, 1.0, -1.0]);
+    }
+}
