@@ -288,7 +288,47 @@ enum BenchCmd {
         #[arg(long)]
         json: bool,
     },
+    /// PPO: the learner's minibatch step beside PyTorch with --torch (the golden test's
+    /// reference, same shapes and loss), and the whole loop (`armrl train` of
+    /// deploy/experiments/ppo-pusher-cube-jointvel.yaml: actors, queue table, learner) in
+    /// env steps/s beside the bare env on one core, with where the time goes.
+    Ppo {
+        /// State vector length.
+        #[arg(long, default_value_t = 21)]
+        obs: usize,
+        /// Action length.
+        #[arg(long, default_value_t = 6)]
+        act: usize,
+        /// Width of the two hidden layers of each network.
+        #[arg(long, default_value_t = 64)]
+        hidden: usize,
+        /// Transitions per minibatch step.
+        #[arg(long, default_value_t = 64)]
+        batch: usize,
+        /// Steps per timed repetition.
+        #[arg(long, default_value_t = 200)]
+        updates: usize,
+        /// A Python interpreter with torch: runs the PyTorch reference in the same run.
+        #[arg(long)]
+        torch: Option<PathBuf>,
+        /// With --torch: alternate this many armrl and PyTorch measurements; the speed-up
+        /// is the median of the rounds' ratios.
+        #[arg(long, default_value_t = 3)]
+        rounds: usize,
+        /// The PyTorch reference script.
+        #[arg(long, default_value = PPO_REFERENCE)]
+        torch_script: PathBuf,
+        /// Env steps of the whole-loop run (0 skips it).
+        #[arg(long, default_value_t = 300_000)]
+        loop_steps: u64,
+        /// Print one JSON object only.
+        #[arg(long)]
+        json: bool,
+    },
 }
+
+/// The PyTorch PPO reference `armrl bench ppo --torch` runs.
+const PPO_REFERENCE: &str = "learner/tests/golden/ppo.py";
 
 /// The networks `armrl bench sac` times.
 #[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -482,6 +522,30 @@ fn main() -> ExitCode {
                 id,
                 start_ns,
                 notify,
+            })
+            .map(|()| 0),
+            BenchCmd::Ppo {
+                obs,
+                act,
+                hidden,
+                batch,
+                updates,
+                torch,
+                rounds,
+                torch_script,
+                loop_steps,
+                json,
+            } => bench::ppo::run(&bench::ppo::PpoBenchArgs {
+                obs,
+                act,
+                hidden,
+                batch,
+                updates,
+                rounds,
+                torch,
+                torch_script,
+                loop_steps,
+                json,
             })
             .map(|()| 0),
             BenchCmd::Sac {

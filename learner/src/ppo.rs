@@ -104,10 +104,17 @@ pub fn kl_diag_gaussian(
         .sum_dim(1)
 }
 
-/// Eq. 2: r_t(θ) = π_new(a_t|s_t) / π_old(a_t|s_t), from log-probabilities.
+/// Eq. 2: r_t(θ) = π_new(a_t|s_t) / π_old(a_t|s_t), from log-probabilities. The log-ratio
+/// is clamped to ±[`MAX_LOG_RATIO`] so that an action π_old found all but impossible
+/// cannot overflow the loss (its gradient is then 0, as the clipped branch's is).
 pub fn ratio(log_pi_new: Tensor<2>, log_pi_old: Tensor<2>) -> Tensor<2> {
-    (log_pi_new - log_pi_old.detach()).exp()
+    (log_pi_new - log_pi_old.detach())
+        .clamp(-MAX_LOG_RATIO, MAX_LOG_RATIO)
+        .exp()
 }
+
+/// The largest |log r| [`ratio`] lets through (r within e^±20).
+pub const MAX_LOG_RATIO: f32 = 20.0;
 
 /// Eq. 1: L^CLIP = Ê[min(r Â, clip(r, 1 − ε, 1 + ε) Â)] (to be maximised).
 pub fn clip_objective(r: Tensor<2>, advantage: Tensor<2>, epsilon: f32) -> Tensor<1> {
@@ -165,6 +172,19 @@ impl PpoNets {
             log_std: vec![init_log_std; action_dim],
             value: Mlp::new(obs_dim, hidden, 1, device).linears(),
         }
+    }
+
+    /// [`Self::new`] from the tensor library's RNG seeded with `seed`.
+    pub fn seeded(
+        obs_dim: usize,
+        hidden: &[usize],
+        action_dim: usize,
+        init_log_std: f32,
+        seed: u64,
+    ) -> Self {
+        let device = Device::flex();
+        device.seed(seed);
+        Self::new(obs_dim, hidden, action_dim, init_log_std, &device)
     }
 
     /// Observation width.
@@ -768,5 +788,15 @@ mod tests {
         let t = |v: &[f32]| matrix(v, 1, 2, &device);
         let want = values(gaussian_log_prob(t(&[0.1, -0.3]), t(&mean), t(&log_std)))[0];
         assert!((lp - want).abs() < 1e-5, "{lp} vs {want}");
+    }
+
+    #[test]
+    fn the_ratio_of_an_action_pi_old_found_all_but_impossible_stays_finite() {
+        let device = Device::flex();
+        let col = |v: &[f32]| matrix(v, v.len(), 1, &device);
+        let r = values(ratio(col(&[0.0, -5.0, 3.0]), col(&[-200.0, 200.0, 3.0])));
+        assert_eq!(r[0], MAX_LOG_RATIO.exp());
+        assert_eq!(r[1], (-MAX_LOG_RATIO).exp());
+        assert_eq!(r[2], 1.0);
     }
 }

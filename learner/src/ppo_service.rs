@@ -2,12 +2,16 @@
 //! GAE over each fragment, epochs of minibatch steps over the batch, then the new policy
 //! out to the actors.
 //!
-//! π_old is the policy the batch's epochs start from, as in the paper's file (baselines'
-//! `pposgd_simple` assigns it before each optimisation round): the ratio and the KL term
-//! are taken against it, both from the learner's own networks. The behaviour policy's
-//! log-probabilities that the steps carry measure how far the data is off-policy (the lag
-//! the queue's limit bounds), reported as `behaviour_gap`; fragments beyond
-//! `max_policy_lag` versions are dropped by replay and counted there.
+//! π_old, in the paper's synchronous PPO, is both the policy that acted and the one the
+//! batch's epochs start from. Here actors may be a version or two behind the learner, so
+//! the two are kept apart: the ratio r = π_new(a|s) / π_b(a|s) is taken against the
+//! behaviour's log-probability the step carries (the importance weight of the data as it
+//! was collected, as Acme's and Sample Factory's PPO do; recomputing it under the newer
+//! policy made r overflow on actions that policy finds unlikely), and the KL penalty
+//! against the policy the epochs start from, in closed form. With no lag they are the
+//! paper's π_old. How far the two are apart is reported as `behaviour_gap` (mean
+//! |log π_old − log π_b|); fragments beyond `max_policy_lag` versions are dropped by replay
+//! and counted there.
 
 use crate::normalise::{ObsNorm, Running};
 use crate::params::{self, ParamsError};
@@ -203,6 +207,7 @@ pub fn run(
     let mut last = PpoInfo::default();
     let mut first_update: Option<Instant> = None;
     let mut stats_clock = (Instant::now(), 0u64);
+    let mut waiting_s = 0.0f64;
     let mut rng = Rng(seed ^ 0x9e37_79b9_7f4a_7c15);
 
     let publish = |nets: &PpoNets, norm: Option<&ObsNorm>, version: u64, updates: u64| {
@@ -248,7 +253,9 @@ pub fn run(
             }
         }
         let Some(pending) = in_flight.as_ref() else {
+            let idle = Instant::now();
             std::thread::sleep(Duration::from_millis(1));
+            waiting_s += idle.elapsed().as_secs_f64();
             continue;
         };
         let Some(response) = pending
@@ -264,7 +271,9 @@ pub fn run(
                     .map_err(|e| port_err("update connections", e))?;
                 last_refresh = Instant::now();
             }
+            let idle = Instant::now();
             std::thread::sleep(Duration::from_micros(200));
+            waiting_s += idle.elapsed().as_secs_f64();
             continue;
         };
         let got = BatchLayout::of(response.user_header());
@@ -295,6 +304,7 @@ pub fn run(
             &payload[disc_r],
             &payload[end_r],
         );
+        let mut rollout = rollout;
         let log_pi_b = &payload[logp_r];
         let behaviour_gap = rollout
             .log_pi_old
@@ -303,6 +313,8 @@ pub fn run(
             .map(|(a, b)| (a - b).abs())
             .sum::<f32>()
             / batch as f32;
+        // The ratio's denominator: the behaviour's probability of the action it took.
+        rollout.log_pi_old.copy_from_slice(log_pi_b);
         let value_mean = (rollout.v_target.iter().sum::<f32>()
             - rollout.advantage.iter().sum::<f32>())
             / batch as f32;
@@ -391,6 +403,7 @@ pub fn run(
         critic_loss: last.value_loss,
         actor_loss: last.loss,
         alpha: 0.0,
+        waiting_s,
     })
 }
 

@@ -92,6 +92,8 @@ pub struct LearnerSummary {
     pub actor_loss: f32,
     /// α at the end.
     pub alpha: f32,
+    /// Seconds spent waiting for a batch from replay.
+    pub waiting_s: f64,
 }
 
 /// The path of the SAC checkpoint written after `updates` updates.
@@ -465,6 +467,7 @@ pub fn run(
     let mut last = UpdateInfo::default();
     let mut first_update: Option<Instant> = None;
     let mut stats_clock = (Instant::now(), 0u64);
+    let mut waiting_s = 0.0f64;
 
     let publish_weights = |sac: &Sac,
                            norm: Option<&ObsNorm>,
@@ -618,7 +621,9 @@ pub fn run(
                     .map_err(|e| port_err("update connections", e))?;
                 last_weights_refresh = Instant::now();
             }
+            let idle = Instant::now();
             std::thread::sleep(Duration::from_micros(200));
+            waiting_s += idle.elapsed().as_secs_f64();
             continue;
         };
 
@@ -712,6 +717,7 @@ pub fn run(
         critic_loss: last.critic_loss,
         actor_loss: last.actor_loss,
         alpha: last.alpha,
+        waiting_s,
     })
 }
 

@@ -30,7 +30,8 @@ pub struct EnvBenchArgs {
     pub json: bool,
 }
 
-fn steps_per_s(cfg: &PusherConfig, steps: u64) -> Result<f64> {
+/// Steps/s of a pusher of `cfg` over `steps` random actions, on this thread.
+pub(crate) fn steps_per_s(cfg: &PusherConfig, steps: u64) -> Result<f64> {
     let mut env = Pusher::new(cfg).map_err(|e| anyhow::anyhow!("{e}"))?;
     Ok(time_env(&mut env, steps))
 }

@@ -4,6 +4,7 @@
 
 pub mod env;
 pub mod peak;
+pub mod ppo;
 pub mod sac;
 pub mod transport;
 

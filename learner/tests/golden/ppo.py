@@ -9,8 +9,11 @@ weights before, each minibatch, the loss terms of each step, and the weights aft
 `ppo.json` beside this file.
 
     python3 -m venv .venv && .venv/bin/pip install torch && .venv/bin/python ppo.py
+
+With --bench it times instead one minibatch step (loss, backward, Adam) of the given shapes
+and prints JSON, for `armrl bench ppo --torch PYTHON`.
 """
-import json, math, pathlib
+import argparse, json, math, pathlib, time
 import torch
 import torch.nn as nn
 from torch.distributions import Normal, kl_divergence
@@ -96,5 +99,50 @@ def main():
     print(f"wrote {path}: {steps}")
 
 
+def bench(args):
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+    hidden = [args.hidden, args.hidden]
+    policy, value = mlp(args.obs, hidden, args.act), mlp(args.obs, hidden, 1)
+    log_std = nn.Parameter(torch.zeros(args.act))
+    b = args.batch
+    with torch.no_grad():
+        obs = torch.randn(b, args.obs)
+        mu_old = policy(obs)
+        action = mu_old + torch.randn(b, args.act)
+        old = Normal(mu_old, log_std.exp().expand_as(mu_old))
+        mb = dict(obs=obs, action=action, log_pi_old=old.log_prob(action).sum(-1),
+                  mu_old=mu_old, log_sigma_old=log_std.detach().clone(),
+                  advantage=torch.randn(b), v_target=torch.randn(b))
+    opt = torch.optim.Adam([*policy.parameters(), log_std, *value.parameters()], lr=HYPER["lr"])
+
+    def step():
+        loss, _ = loss_terms(policy, log_std, value, mb)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+
+    for _ in range(20):
+        step()
+    times = []
+    for _ in range(5):
+        t0 = time.perf_counter()
+        for _ in range(args.updates):
+            step()
+        times.append((time.perf_counter() - t0) * 1e3 / args.updates)
+    times.sort()
+    print(json.dumps(dict(ms_per_update_median=times[2], ms_per_update=times,
+                          torch=torch.__version__, threads=args.threads, batch=b)))
+
+
 if __name__ == "__main__":
-    main()
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--bench", action="store_true")
+    ap.add_argument("--obs", type=int, default=21)
+    ap.add_argument("--act", type=int, default=6)
+    ap.add_argument("--hidden", type=int, default=64)
+    ap.add_argument("--batch", type=int, default=64)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--updates", type=int, default=200)
+    a = ap.parse_args()
+    bench(a) if a.bench else main()
