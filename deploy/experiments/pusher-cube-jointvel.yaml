@@ -1,15 +1,18 @@
 # The main job: seed 001's pusher (UR5-class arm, stick end-effector, 4 cm cube, joint
-# velocity control, near start) learned with SAC by 2 actors and one learner on a 2-core
-# machine. `armrl train deploy/experiments/pusher-cube-jointvel.yaml`; it ends with
-# `armrl eval` of the final policy on 50 fresh episodes.
+# velocity control, near start) learned with the paper's learner, PPO with a fixed KL
+# penalty (ε 0.2, β 0.01, entropy 0.001, separate 64-64 policy and value MLPs, free log σ),
+# on-policy data through replay's queue table, 2 actors and the learner on a 2-core
+# machine (about 15k env steps/s). `armrl train deploy/experiments/pusher-cube-jointvel.yaml`
+# ends with `armrl eval` of the final policy on 50 fresh episodes. The same task with SAC:
+# sac-pusher-cube-jointvel.yaml.
 experiment: pusher-cube-jointvel
 seed: 1
-total_env_steps: 600000   # about 16 minutes at ~620 steps/s on 2 cores
+total_env_steps: 12000000   # about 14 minutes here
 
 actors:
   count: 2
   mode: simulation
-  learning_starts: 5000
+  learning_starts: 0
 
 env:
   task: pusher
@@ -25,33 +28,27 @@ env:
     reward_scale_c: 1.0
     reward_decay_d_per_cm2: 0.01
 
-# One SAC update of 128 transitions per env step. On 2 cores the learner is the
-# bottleneck: a 128-128 network updates about 4x faster than 256-256 (armrl bench sac),
-# which for this 21-dimensional task buys far more updates in 15 minutes than it costs.
 replay:
-  capacity: 1000000
-  min_size_to_sample: 5000
-  samples_per_insert: 128.0
-  error_buffer: 12800.0
-  # n-step returns: 3 steps of reward before the bootstrap (deploy/results/sac-ablation.md).
-  n_step: 3
+  queue_fragments: 32
 
 learner:
-  # The object's position is in metres beside joint features in [-1, 1]: normalised, a
-  # centimetre of the object is visible to the networks. This is what made SAC learn the
-  # push at all (deploy/results/sac-ablation.md: 15 cm -> 2-3 cm median at 170k steps).
+  algorithm: ppo
   normalise_observations: true
-  # Evaluate a moving average of the policy over its last ~5000 updates: the newest swings
-  # from one checkpoint to the next (1.4, 0.7, 1.5 cm median, 10k updates apart).
-  policy_average_updates: 5000
-  hidden: [128, 128]
-  batch_size: 128
   gamma: 0.99
-  tau: 0.005
-  actor_lr: 3.0e-4
-  critic_lr: 3.0e-4
-  alpha_lr: 3.0e-4
-  init_alpha: 1.0
+  # baselines' pposgd_simple anneals the learning rate linearly to 0.
+  lr_schedule: linear
   threads: 1
-  publish_weights_every: 10
-  checkpoint_every: 10000
+  checkpoint_every: 50000
+  ppo:
+    hidden: [64, 64]
+    fragment_steps: 128
+    fragments_per_batch: 16
+    epochs: 10
+    minibatch_size: 64
+    lr: 3.0e-4
+    gae_lambda: 0.95
+    clip_epsilon: 0.2
+    kl_beta: 0.01
+    entropy_coef: 0.001
+    init_log_std: 0.0
+    max_policy_lag: 2

@@ -290,7 +290,7 @@ enum BenchCmd {
     },
     /// PPO: the learner's minibatch step beside PyTorch with --torch (the golden test's
     /// reference, same shapes and loss), and the whole loop (`armrl train` of
-    /// deploy/experiments/ppo-pusher-cube-jointvel.yaml: actors, queue table, learner) in
+    /// deploy/experiments/pusher-cube-jointvel.yaml, the main job: actors, queue table, learner) in
     /// env steps/s beside the bare env on one core, with where the time goes.
     Ppo {
         /// State vector length.

@@ -616,4 +616,32 @@ mod tests {
         // 10 batches of 1000 steps, 4 epochs of 4 minibatches each.
         assert_eq!(planned_updates(&p, 10_000), 160);
     }
+
+    #[test]
+    fn a_checkpoint_gives_back_the_networks_and_refuses_another_shape() {
+        let nets = PpoNets::seeded(4, &[8, 8], 2, -0.5, 9);
+        let norm = ObsNorm {
+            mean: vec![0.5; 4],
+            std: vec![2.0; 4],
+        };
+        let t = checkpoint_tensors(&nets, Some(&norm), 77);
+        let path = Path::new("ckpt.safetensors");
+        let back = nets_from_tensors(&t, PpoNets::seeded(4, &[8, 8], 2, 0.0, 1), path).unwrap();
+        assert_eq!(back.log_std, nets.log_std);
+        for (a, b) in back
+            .policy
+            .iter()
+            .chain(&back.value)
+            .zip(nets.policy.iter().chain(&nets.value))
+        {
+            assert_eq!((&a.w, &a.b), (&b.w, &b.b));
+        }
+        assert_eq!(ObsNorm::count_in(&t), 77);
+        let other = nets_from_tensors(&t, PpoNets::seeded(4, &[16, 8], 2, 0.0, 1), path);
+        let err = other.unwrap_err().to_string();
+        assert!(
+            err.contains("ppo.policy.0.weight") && err.contains("ckpt.safetensors"),
+            "{err}"
+        );
+    }
 }

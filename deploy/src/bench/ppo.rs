@@ -1,7 +1,7 @@
 //! `armrl bench ppo`: the PPO learner's minibatch step beside the PyTorch reference written
 //! for the golden test (`learner/tests/golden/ppo.py --bench`, same shapes, same loss), and
 //! the whole loop — the real `armrl train` of the PPO pusher file, actors, queue table and
-//! learner as separate processes — in env steps/s beside the bare environment on one core
+//! learner as separate processes, the main job's file — in env steps/s beside the bare environment on one core
 //! measured in the same run, with where the time goes (actors held back by the queue,
 //! learner waiting for fragments).
 
@@ -38,7 +38,7 @@ pub struct PpoBenchArgs {
 }
 
 /// The PPO pusher experiment the loop runs (its budget replaced).
-const LOOP_EXPERIMENT: &str = include_str!("../../experiments/ppo-pusher-cube-jointvel.yaml");
+const LOOP_EXPERIMENT: &str = include_str!("../../experiments/pusher-cube-jointvel.yaml");
 
 fn minibatch_step_ms(args: &PpoBenchArgs) -> impl FnMut() -> f64 {
     let nets = PpoNets::seeded(args.obs, &[args.hidden, args.hidden], args.act, 0.0, 0);
@@ -52,7 +52,11 @@ fn minibatch_step_ms(args: &PpoBenchArgs) -> impl FnMut() -> f64 {
     };
     let obs = normal(b * o);
     let mu_old = ppo.means(&obs, b);
-    let action: Vec<f32> = mu_old.iter().zip(normal(b * a)).map(|(m, n)| m + n).collect();
+    let action: Vec<f32> = mu_old
+        .iter()
+        .zip(normal(b * a))
+        .map(|(m, n)| m + n)
+        .collect();
     let log_sigma_old = vec![0.0f32; a];
     let log_pi_old: Vec<f32> = (0..b)
         .map(|i| {
@@ -95,7 +99,12 @@ fn reference(args: &PpoBenchArgs, python: &PathBuf) -> Result<serde_json::Value>
     let out = std::process::Command::new(python)
         .arg(&args.torch_script)
         .arg("--bench")
-        .args(["--obs", &args.obs.to_string(), "--act", &args.act.to_string()])
+        .args([
+            "--obs",
+            &args.obs.to_string(),
+            "--act",
+            &args.act.to_string(),
+        ])
         .args(["--hidden", &args.hidden.to_string()])
         .args(["--batch", &args.batch.to_string(), "--threads", "1"])
         .args(["--updates", &args.updates.to_string()])
@@ -118,7 +127,7 @@ fn whole_loop(steps: u64) -> Result<serde_json::Value> {
     let dir = std::env::temp_dir().join(format!("armrl-bench-ppo-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
     let text = LOOP_EXPERIMENT.replace(
-        "total_env_steps: 4000000",
+        "total_env_steps: 12000000",
         &format!("total_env_steps: {steps}"),
     );
     anyhow::ensure!(
@@ -136,7 +145,7 @@ fn whole_loop(steps: u64) -> Result<serde_json::Value> {
         .status()
         .context("cannot start armrl train")?;
     anyhow::ensure!(status.success(), "the whole-loop run failed ({status})");
-    let runs = dir.join("ppo-pusher-cube-jointvel");
+    let runs = dir.join("pusher-cube-jointvel");
     let run = std::fs::read_dir(&runs)?
         .filter_map(|e| e.ok().map(|e| e.path()))
         .max()
@@ -180,7 +189,7 @@ pub fn run(args: &PpoBenchArgs) -> Result<()> {
     if args.loop_steps > 0 {
         let exp = crate::config::Experiment::from_text(
             LOOP_EXPERIMENT,
-            std::path::Path::new("ppo-pusher-cube-jointvel.yaml"),
+            std::path::Path::new("pusher-cube-jointvel.yaml"),
         )
         .map_err(|e| anyhow::anyhow!("{e}"))?;
         let env_one_core = super::env::steps_per_s(&exp.env.pusher, 20_000)?;
@@ -255,7 +264,8 @@ pub fn run(args: &PpoBenchArgs) -> Result<()> {
         let f = |k: &str| w[k].as_f64().unwrap_or(f64::NAN);
         println!(
             "whole loop (2 actors, queue table, learner; {} env steps in {:.1} s):",
-            w["env_steps"], f("wall_time_s")
+            w["env_steps"],
+            f("wall_time_s")
         );
         println!(
             "  {:.0} env steps/s = {:.2}× the bare env on one core ({:.0} steps/s); {:.0} learner steps/s",

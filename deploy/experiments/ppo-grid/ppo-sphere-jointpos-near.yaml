@@ -1,10 +1,10 @@
-# Seed 001's learner on the main job's task: PPO with a fixed KL penalty (ε 0.2, β 0.01,
-# entropy 0.001, separate 64-64 policy and value MLPs, free log σ), on-policy data through
-# replay's queue table, 2 actors and the learner on a 2-core machine. Same env section as
-# pusher-cube-jointvel.yaml (near 4 cm cube, joint velocity, simple features, eq. 17).
-experiment: ppo-pusher-cube-jointvel
+# Seed 001's comparison (section IV) with PPO, the paper's learner: sphere, joint_position control,
+# near start, simple features (end-effector modes get the "full" features, without which
+# the paper found they do not learn). Same learner and budget in every file of this folder.
+# armrl sweep deploy/experiments/ppo-grid/sweep.yaml
+experiment: ppo-sphere-jointpos-near
 seed: 1
-total_env_steps: 4000000
+total_env_steps: 2500000
 
 actors:
   count: 2
@@ -14,8 +14,8 @@ actors:
 env:
   task: pusher
   pusher:
-    object: cube
-    control: joint_velocity
+    object: sphere
+    control: joint_position
     start: near
     features: simple
     episode_steps: 300
