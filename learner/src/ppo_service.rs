@@ -135,6 +135,8 @@ struct Rollout {
     log_sigma_old: Vec<f32>,
     advantage: Vec<f32>,
     v_target: Vec<f32>,
+    /// Mean V(s) over the batch, before the epochs.
+    value_mean: f32,
 }
 
 /// Runs the PPO learner until `shutdown` is set; writes a final checkpoint.
@@ -293,7 +295,7 @@ pub fn run(
             n.apply(&mut obs);
             n.apply(&mut next);
         }
-        let rollout = rollout(
+        let mut rollout = rollout(
             &mut ppo,
             p,
             config.gamma,
@@ -304,7 +306,6 @@ pub fn run(
             &payload[disc_r],
             &payload[end_r],
         );
-        let mut rollout = rollout;
         let log_pi_b = &payload[logp_r];
         let behaviour_gap = rollout
             .log_pi_old
@@ -315,9 +316,7 @@ pub fn run(
             / batch as f32;
         // The ratio's denominator: the behaviour's probability of the action it took.
         rollout.log_pi_old.copy_from_slice(log_pi_b);
-        let value_mean = (rollout.v_target.iter().sum::<f32>()
-            - rollout.advantage.iter().sum::<f32>())
-            / batch as f32;
+        let value_mean = rollout.value_mean;
         drop(response);
         in_flight = None;
         samples_total += batch as u64;
@@ -336,13 +335,9 @@ pub fn run(
                 last = ppo.step(&mb.view(&rollout.log_sigma_old));
                 updates += 1;
                 if !last.loss.is_finite() {
-                    return Err(LearnerError::Diverged {
+                    return Err(LearnerError::PpoDiverged {
                         update: updates,
-                        info: crate::sac::UpdateInfo {
-                            critic_loss: last.value_loss,
-                            actor_loss: last.loss,
-                            ..Default::default()
-                        },
+                        info: last,
                     });
                 }
                 if updates.is_multiple_of(config.checkpoint_every) {
@@ -456,6 +451,7 @@ fn rollout(
     let a = ppo.nets().action_dim();
     let n = reward.len();
     let value = ppo.values(&obs, n);
+    let value_mean = value.iter().sum::<f32>() / n.max(1) as f32;
     let next_value = ppo.values(next, n);
     let t = p.fragment_steps;
     let (mut advantage, mut v_target) = (Vec::with_capacity(n), Vec::with_capacity(n));
@@ -496,6 +492,7 @@ fn rollout(
         log_sigma_old,
         advantage,
         v_target,
+        value_mean,
     }
 }
 

@@ -50,6 +50,16 @@ pub enum LearnerError {
         /// The update's scalars.
         info: UpdateInfo,
     },
+    /// A PPO loss became NaN or infinite.
+    #[error(
+        "learner: PPO step {update} produced a non-finite loss ({info:?}); lower learner.ppo.lr or check the rewards"
+    )]
+    PpoDiverged {
+        /// Minibatch step index.
+        update: u64,
+        /// The step's loss terms.
+        info: crate::ppo::PpoInfo,
+    },
     /// The run's networks cannot be built.
     #[error("learner: {0}")]
     Shape(#[from] ShapeError),

@@ -233,6 +233,17 @@ impl FragmentQueue {
     }
 }
 
+impl FragmentQueue {
+    /// Puts fragments handed out by [`Self::pop`] back at the front, in their order (their
+    /// learner went away before it got them).
+    pub fn give_back(&mut self, fragments: Vec<Fragment>) {
+        self.counts.fragments_out -= fragments.len() as u64;
+        for f in fragments.into_iter().rev() {
+            self.ready.push_front(f);
+        }
+    }
+}
+
 /// Writes `fragments` into a batch payload of layout `obs | action | reward | discount |
 /// next_obs | log_prob | end` (each block [B × width], B = fragments × T, fragment by
 /// fragment, each in time order).
@@ -411,5 +422,17 @@ mod tests {
         assert_eq!(r, vec![1.0, 2.0, 1001.0, 1002.0]);
         assert_eq!(e, vec![0.0, 1.0, 0.0, 1.0]);
         assert_eq!(&o[..4], &[0.0, -0.0, 1.0, -1.0]);
+    }
+
+    #[test]
+    fn fragments_given_back_come_out_again_first_and_are_counted_once() {
+        let mut q = FragmentQueue::new(2, 10, 2, 1);
+        feed(&mut q, 1, 1, 6); // three fragments
+        let first = q.pop(2, 0).unwrap();
+        q.give_back(first.clone());
+        assert_eq!(q.counts().fragments_out, 0);
+        assert_eq!(q.pop(2, 0).unwrap(), first);
+        assert_eq!(q.counts().fragments_out, 2);
+        assert_eq!(q.ready(), 1);
     }
 }

@@ -8,7 +8,7 @@
 
 use crate::Config;
 use crate::buffer::{InsertError, StepRing};
-use crate::queue::{FragmentQueue, QueueCounts, write_batch};
+use crate::queue::{Fragment, FragmentQueue, QueueCounts, write_batch};
 use crate::rate_limiter::SampleToInsertRatio;
 use crate::sampler::UniformSampler;
 use crate::snapshot;
@@ -90,6 +90,14 @@ pub struct ReplaySummary {
     /// Fragments still queued or being filled at the end (PPO runs; on-policy data is not
     /// kept in snapshots: a resumed PPO run starts from an empty queue).
     pub queue_left: Option<u64>,
+}
+
+/// Fragments taken for a learner that went away go back to the front of the queue, for the
+/// next one: none is lost.
+fn give_back(queue: &mut Option<FragmentQueue>, fragments: Option<Vec<Fragment>>) {
+    if let (Some(q), Some(f)) = (queue.as_mut(), fragments) {
+        q.give_back(f);
+    }
 }
 
 /// Where replay keeps its snapshots.
@@ -347,6 +355,7 @@ pub fn run(
                 // The learner went away between the check and the loan.
                 Err(_) if !request.is_connected() => {
                     summary.requests_abandoned += 1;
+                    give_back(&mut queue, fragments);
                     continue;
                 }
                 Err(e) => return Err(port_err("loan batch", e)),
@@ -391,6 +400,7 @@ pub fn run(
                     return Err(port_err("send batch", e));
                 }
                 summary.requests_abandoned += 1;
+                give_back(&mut queue, fragments);
                 continue;
             }
             // Counted once delivered: a batch its learner never got is not a sample.
