@@ -158,12 +158,27 @@ where
 {
     let err = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow::anyhow!("cannot draw: {e}");
     root.fill(&WHITE).map_err(err)?;
-    let (lo, hi) = curves
-        .iter()
-        .flat_map(|c| c.points.iter().flat_map(|p| [p.1 - p.2, p.1 + p.2]))
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
+    let range = |values: &mut dyn Iterator<Item = f64>| {
+        values.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
             (a.min(v), b.max(v))
-        });
+        })
+    };
+    // The axis follows the means; a band wider than half their span again (2 seeds give
+    // t = 12.7) is cut at the edge rather than squeezing the curves flat, and a metric
+    // that is never negative (a distance, a count) gets no band below 0.
+    let (mean_lo, mean_hi) = range(&mut curves.iter().flat_map(|c| c.points.iter().map(|p| p.1)));
+    let (band_lo, band_hi) = range(
+        &mut curves
+            .iter()
+            .flat_map(|c| c.points.iter().flat_map(|p| [p.1 - p.2, p.1 + p.2])),
+    );
+    let non_negative = mean_lo >= 0.0;
+    let span = (mean_hi - mean_lo).max(1e-9);
+    let hi = band_hi.min(mean_hi + 0.5 * span);
+    let mut lo = band_lo.max(mean_lo - 0.5 * span);
+    if non_negative {
+        lo = lo.max(0.0);
+    }
     let pad = ((hi - lo) * 0.05).max(1e-9);
     let (_, y_desc) = axis_of(metric);
     let mut chart = ChartBuilder::on(&root)
@@ -190,8 +205,9 @@ where
     for (i, c) in curves.iter().enumerate() {
         let color = Palette99::pick(i).to_rgba();
         if c.seeds > 1 {
-            let upper = c.points.iter().map(|p| (p.0, p.1 + p.2));
-            let lower = c.points.iter().rev().map(|p| (p.0, p.1 - p.2));
+            let cut = |y: f64| y.clamp(lo, hi);
+            let upper = c.points.iter().map(|p| (p.0, cut(p.1 + p.2)));
+            let lower = c.points.iter().rev().map(|p| (p.0, cut(p.1 - p.2)));
             let band: Vec<(f64, f64)> = upper.chain(lower).collect();
             chart
                 .draw_series(std::iter::once(Polygon::new(band, color.mix(0.2).filled())))

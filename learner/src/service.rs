@@ -86,7 +86,7 @@ pub(crate) fn port_err(what: &'static str, e: impl std::fmt::Debug) -> LearnerEr
 /// What the learner did, written to the run directory at the end.
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct LearnerSummary {
-    /// SAC updates.
+    /// Updates (SAC's updates, PPO's minibatch steps).
     pub updates: u64,
     /// Transitions sampled.
     pub samples_total: u64,

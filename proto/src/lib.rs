@@ -550,7 +550,7 @@ const _: () = assert!(size_of::<Heartbeat>() == 24);
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[type_name("armrl.v4.LearnerStats")]
 pub struct LearnerStats {
-    /// SAC updates done.
+    /// Updates done (SAC's updates, PPO's minibatch steps).
     pub updates: u64,
     /// Transitions sampled so far.
     pub samples_total: u64,
