@@ -16,12 +16,12 @@
 use crate::normalise::{ObsNorm, Running};
 use crate::params::{self, ParamsError};
 use crate::ppo::{GaussianPolicy, Minibatch, Ppo, PpoInfo, PpoNets, gae, log_prob};
-use crate::service::{LearnerError, LearnerSummary, Resume, checkpoint_counts, port_err};
+use crate::service::{
+    LearnerError, LearnerSummary, Resume, checkpoint_counts, port_err, send_weights,
+};
 use crate::{Config, PpoConfig};
 use armrl_proto::ipc::{self, IpcError};
-use armrl_proto::{
-    BatchLayout, LearnerStats, RunContext, SampleRequest, WeightsHeader, algorithm, role_kind,
-};
+use armrl_proto::{BatchLayout, LearnerStats, RunContext, SampleRequest, algorithm, role_kind};
 use iceoryx2::port::update_connections::UpdateConnections;
 use std::collections::HashMap;
 use std::path::Path;
@@ -214,21 +214,7 @@ pub fn run(
 
     let publish = |nets: &PpoNets, norm: Option<&ObsNorm>, version: u64, updates: u64| {
         let flat = GaussianPolicy::flatten(nets, norm);
-        let mut sample = weights_pub
-            .loan_slice_uninit(flat.len())
-            .map_err(|e| port_err("loan weights", e))?;
-        *sample.user_header_mut() = WeightsHeader {
-            version,
-            layout_hash,
-            updates,
-            param_count: flat.len() as u32,
-            reserved: 0,
-        };
-        sample
-            .write_from_slice(&flat)
-            .send()
-            .map_err(|e| port_err("publish weights", e))?;
-        Ok::<(), LearnerError>(())
+        send_weights(&weights_pub, &flat, version, layout_hash, updates)
     };
     weights_version += 1;
     publish(ppo.nets(), norm.as_ref(), weights_version, updates)?;

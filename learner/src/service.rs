@@ -338,6 +338,31 @@ impl PolicyAverage {
     }
 }
 
+/// Publishes the acting network `flat` as weights `version` (after `updates` updates).
+pub(crate) fn send_weights(
+    publisher: &iceoryx2::port::publisher::Publisher<ipc::Ipc, [f32], WeightsHeader>,
+    flat: &[f32],
+    version: u64,
+    layout_hash: u64,
+    updates: u64,
+) -> Result<(), LearnerError> {
+    let mut sample = publisher
+        .loan_slice_uninit(flat.len())
+        .map_err(|e| port_err("loan weights", e))?;
+    *sample.user_header_mut() = WeightsHeader {
+        version,
+        layout_hash,
+        updates,
+        param_count: flat.len() as u32,
+        reserved: 0,
+    };
+    sample
+        .write_from_slice(flat)
+        .send()
+        .map_err(|e| port_err("publish weights", e))?;
+    Ok(())
+}
+
 /// Where a learner starts from: afresh, or (restarted) from a checkpoint.
 #[derive(Debug, Clone, Default)]
 pub struct Resume {
@@ -485,20 +510,7 @@ pub fn run(
                            updates: u64|
      -> Result<Vec<f32>, LearnerError> {
         let flat = params::flatten(&acting_on_raw(sac.acting(), norm));
-        let mut sample = weights_pub
-            .loan_slice_uninit(flat.len())
-            .map_err(|e| port_err("loan weights", e))?;
-        *sample.user_header_mut() = WeightsHeader {
-            version,
-            layout_hash,
-            updates,
-            param_count: flat.len() as u32,
-            reserved: 0,
-        };
-        sample
-            .write_from_slice(&flat)
-            .send()
-            .map_err(|e| port_err("publish weights", e))?;
+        send_weights(&weights_pub, &flat, version, layout_hash, updates)?;
         Ok(flat)
     };
     // Version 1 is the initial policy, so actors past `learning_starts` act with the same

@@ -67,7 +67,7 @@ pub enum InsertError {
         episode_id: u64,
         /// Index of the step.
         t: u32,
-        /// Which field: "observation", "action", "reward" or "discount".
+        /// Which field: "observation", "action", "reward", "discount" or "log_prob".
         field: &'static str,
     },
     /// The actor id is outside 0..MAX_ACTORS.
@@ -86,6 +86,51 @@ pub enum InsertError {
         /// Bytes of the run's frame shape.
         expected: usize,
     },
+}
+
+/// Checks a step against a table's shape: the actor id, the observation and action
+/// lengths, and finite values (the action, reward and discount of every step but an
+/// episode's first).
+pub fn validate_step(step: &Step, obs_dim: usize, action_dim: usize) -> Result<(), InsertError> {
+    if step.actor_id as usize >= MAX_ACTORS {
+        return Err(InsertError::ActorId {
+            actor_id: step.actor_id,
+        });
+    }
+    if step.obs_dim as usize != obs_dim || step.action_dim as usize != action_dim {
+        return Err(InsertError::Shape {
+            actor_id: step.actor_id,
+            obs_dim: step.obs_dim as usize,
+            action_dim: step.action_dim as usize,
+            expected_obs: obs_dim,
+            expected_action: action_dim,
+        });
+    }
+    if !step.observation().iter().all(|x| x.is_finite()) {
+        return Err(non_finite(step, "observation"));
+    }
+    if !step.is_first() {
+        if !step.action().iter().all(|x| x.is_finite()) {
+            return Err(non_finite(step, "action"));
+        }
+        if !step.reward.is_finite() {
+            return Err(non_finite(step, "reward"));
+        }
+        if !step.discount.is_finite() {
+            return Err(non_finite(step, "discount"));
+        }
+    }
+    Ok(())
+}
+
+/// The refusal of `step` for a non-finite `field`.
+pub fn non_finite(step: &Step, field: &'static str) -> InsertError {
+    InsertError::NonFinite {
+        actor_id: step.actor_id,
+        episode_id: step.episode_id,
+        t: step.t,
+        field,
+    }
 }
 
 /// The ring of steps and the index of the transitions it holds.
@@ -200,41 +245,7 @@ impl StepRing {
 
     /// Checks a step without storing it.
     pub fn validate(&self, step: &Step) -> Result<(), InsertError> {
-        if step.actor_id as usize >= MAX_ACTORS {
-            return Err(InsertError::ActorId {
-                actor_id: step.actor_id,
-            });
-        }
-        if step.obs_dim as usize != self.obs_dim || step.action_dim as usize != self.action_dim {
-            return Err(InsertError::Shape {
-                actor_id: step.actor_id,
-                obs_dim: step.obs_dim as usize,
-                action_dim: step.action_dim as usize,
-                expected_obs: self.obs_dim,
-                expected_action: self.action_dim,
-            });
-        }
-        let non_finite = |field| InsertError::NonFinite {
-            actor_id: step.actor_id,
-            episode_id: step.episode_id,
-            t: step.t,
-            field,
-        };
-        if !step.observation().iter().all(|x| x.is_finite()) {
-            return Err(non_finite("observation"));
-        }
-        if !step.is_first() {
-            if !step.action().iter().all(|x| x.is_finite()) {
-                return Err(non_finite("action"));
-            }
-            if !step.reward.is_finite() {
-                return Err(non_finite("reward"));
-            }
-            if !step.discount.is_finite() {
-                return Err(non_finite("discount"));
-            }
-        }
-        Ok(())
+        validate_step(step, self.obs_dim, self.action_dim)
     }
 
     /// Stores a step without a frame (state-only rings), evicting the oldest one if the

@@ -15,7 +15,7 @@
 //! can always take one and nobody waits forever. Fragments whose oldest step was acted by
 //! weights older than the learner's limit are dropped when they come up, and counted.
 
-use crate::buffer::InsertError;
+use crate::buffer::{InsertError, non_finite, validate_step};
 use armrl_proto::{MAX_ACTORS, Step};
 use std::collections::VecDeque;
 
@@ -130,44 +130,11 @@ impl FragmentQueue {
     /// Takes in one step (checked as the step ring checks it: shape, finite values; and a
     /// finite log-probability).
     pub fn insert(&mut self, step: &Step) -> Result<(), InsertError> {
+        validate_step(step, self.obs_dim, self.action_dim)?;
+        if !step.is_first() && !step.log_prob.is_finite() {
+            return Err(non_finite(step, "log_prob"));
+        }
         let actor = step.actor_id as usize;
-        if actor >= MAX_ACTORS {
-            return Err(InsertError::ActorId {
-                actor_id: step.actor_id,
-            });
-        }
-        if step.obs_dim as usize != self.obs_dim || step.action_dim as usize != self.action_dim {
-            return Err(InsertError::Shape {
-                actor_id: step.actor_id,
-                obs_dim: step.obs_dim as usize,
-                action_dim: step.action_dim as usize,
-                expected_obs: self.obs_dim,
-                expected_action: self.action_dim,
-            });
-        }
-        let non_finite = |field| InsertError::NonFinite {
-            actor_id: step.actor_id,
-            episode_id: step.episode_id,
-            t: step.t,
-            field,
-        };
-        if !step.observation().iter().all(|x| x.is_finite()) {
-            return Err(non_finite("observation"));
-        }
-        if !step.is_first() {
-            if !step.action().iter().all(|x| x.is_finite()) {
-                return Err(non_finite("action"));
-            }
-            if !step.reward.is_finite() {
-                return Err(non_finite("reward"));
-            }
-            if !step.discount.is_finite() {
-                return Err(non_finite("discount"));
-            }
-            if !step.log_prob.is_finite() {
-                return Err(non_finite("log_prob"));
-            }
-        }
 
         let follows = match &self.tails[actor] {
             Some(tail) => {
