@@ -15,13 +15,16 @@ use armrl_learner::ppo::GaussianPolicy;
 use armrl_proto::ipc::{self, IpcError};
 use armrl_proto::{
     Algorithm, EpisodeStats, FrameHeader, MAX_ACTION_DIM, MAX_OBS_DIM, ReplayStatus, RunContext,
-    Step, role_kind, step_flags,
+    Step, WeightsHeader, role_kind, step_flags,
 };
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::port::{BackpressureAction, BackpressureInfo};
 use iceoryx2::prelude::{AllocationStrategy, BackpressureStrategy};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -378,13 +381,6 @@ impl Acks {
     }
 }
 
-fn gaussian(rng: &mut ChaCha8Rng) -> f32 {
-    // Box–Muller; u1 in (0, 1] keeps the log finite.
-    let u1: f32 = 1.0 - rng.random::<f32>();
-    let u2: f32 = rng.random::<f32>();
-    (-2.0 * u1.ln()).sqrt() * (std::f32::consts::TAU * u2).cos()
-}
-
 /// Sends the instant of `env` to the recorder: the header, then the scene and statistics as
 /// JSON, then the camera image.
 fn send_frame(
@@ -422,6 +418,312 @@ fn send_frame(
     Ok(())
 }
 
+/// The actor's ports on the run's services.
+struct Ports {
+    actor_id: u32,
+    steps: Publisher<ipc::Ipc, [u8], Step>,
+    episodes: Publisher<ipc::Ipc, EpisodeStats, ()>,
+    status: Subscriber<ipc::Ipc, ReplayStatus, ()>,
+    weights: Subscriber<ipc::Ipc, [f32], WeightsHeader>,
+    /// Only actors that record have a frames publisher (and its shared memory).
+    frames: Option<Publisher<ipc::Ipc, [u8], FrameHeader>>,
+}
+
+impl Ports {
+    /// Opens the ports of actor `actor_id`: steps of `frame_bytes` frames, published as
+    /// `mode` wants; a frames publisher with room for images of `recording` bytes if the
+    /// actor records.
+    fn open(
+        node: &iceoryx2::node::Node<ipc::Ipc>,
+        ctx: &RunContext,
+        actor_id: u32,
+        mode: Mode,
+        frame_bytes: usize,
+        recording: Option<usize>,
+    ) -> Result<Self, ActorError> {
+        let backpressure = match mode {
+            Mode::Simulation => BackpressureStrategy::RetryUntilDelivered,
+            Mode::Realtime => BackpressureStrategy::DiscardData,
+        };
+        // A replay that takes nothing for this long is gone (it died and is being
+        // restarted): the step is discarded (replay counts it lost) rather than the actor
+        // blocked for good.
+        let give_up = Duration::from_secs(5);
+        let steps = ipc::steps_service(node, &ctx.run_id, &ctx.shape)?
+            .publisher_builder()
+            .backpressure_strategy(backpressure)
+            .set_backpressure_handler(move |info: &BackpressureInfo| {
+                if info.elapsed_time > give_up {
+                    BackpressureAction::DiscardData
+                } else {
+                    BackpressureAction::FollowBackpressureyStrategy
+                }
+            })
+            .initial_max_slice_len(frame_bytes.max(1))
+            .create()
+            .map_err(|e| IpcError::port("publisher", "steps", e))?;
+        let episodes = ipc::episodes_service(node, &ctx.run_id, &ctx.shape)?
+            .publisher_builder()
+            .backpressure_strategy(BackpressureStrategy::DiscardData)
+            .create()
+            .map_err(|e| IpcError::port("publisher", "episodes", e))?;
+        let status = ipc::replay_status_service(node, &ctx.run_id, &ctx.shape)?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| IpcError::port("subscriber", "replay-status", e))?;
+        let weights = ipc::weights_service(node, &ctx.run_id, &ctx.shape)?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| IpcError::port("subscriber", "weights", e))?;
+        // The frames publisher never waits: a recorder that falls behind loses frames,
+        // counted, never training time.
+        let frames = match recording {
+            Some(image) => Some(
+                ipc::frames_service(node, &ctx.run_id, &ctx.shape)?
+                    .publisher_builder()
+                    .backpressure_strategy(BackpressureStrategy::DiscardData)
+                    .initial_max_slice_len(image + (64 << 10))
+                    .allocation_strategy(AllocationStrategy::PowerOfTwo)
+                    .create()
+                    .map_err(|e| IpcError::port("publisher", "frames", e))?,
+            ),
+            None => None,
+        };
+        Ok(Self {
+            actor_id,
+            steps,
+            episodes,
+            status,
+            weights,
+            frames,
+        })
+    }
+
+    fn error(&self, what: &'static str, e: &dyn std::fmt::Debug) -> ActorError {
+        ActorError::Port {
+            actor_id: self.actor_id,
+            what,
+            reason: format!("{e:?}"),
+        }
+    }
+
+    /// Waits for replay's first status (None if `shutdown` comes first).
+    ///
+    /// Replay must be listening before the first step: iceoryx2 delivers nothing to a
+    /// subscriber that connects later. Replay creates its step subscriber before it
+    /// publishes any status, so a status proves the subscriber exists.
+    fn wait_for_replay(
+        &self,
+        heart: &mut ipc::Heart,
+        timeout_s: f64,
+        shutdown: &AtomicBool,
+    ) -> Result<Option<ReplayStatus>, ActorError> {
+        let t0 = Instant::now();
+        let status = loop {
+            heart.beat();
+            if let Some(s) = self
+                .status
+                .receive()
+                .map_err(|e| self.error("receive status", &e))?
+            {
+                break *s;
+            }
+            if shutdown.load(Ordering::Relaxed) {
+                return Ok(None);
+            }
+            if t0.elapsed().as_secs_f64() > timeout_s {
+                return Err(ActorError::ReplayTimeout {
+                    actor_id: self.actor_id,
+                    what: "replay did not start".into(),
+                    timeout_s,
+                });
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        };
+        self.steps
+            .update_connections()
+            .map_err(|e| self.error("connect steps", &e))?;
+        Ok(Some(status))
+    }
+
+    /// Publishes `step` (numbered with the actor id's step counter) with its `frame` as
+    /// payload, written straight into shared memory.
+    fn publish(
+        &self,
+        step: &Step,
+        frame: &[u8],
+        summary: &mut ActorSummary,
+    ) -> Result<(), ActorError> {
+        let mut sample = self
+            .steps
+            .loan_slice_uninit(frame.len())
+            .map_err(|e| self.error("loan step", &e))?;
+        *sample.user_header_mut() = Step {
+            seq: summary.steps_sent as u32,
+            ..*step
+        };
+        let n = sample
+            .write_from_slice(frame)
+            .send()
+            .map_err(|e| self.error("publish step", &e))?;
+        summary.steps_sent += 1;
+        if n == 0 {
+            summary.steps_dropped += 1;
+        }
+        Ok(())
+    }
+
+    /// Loads the newest weights that arrived into `policy` (never blocks); refuses, and
+    /// counts, weights of another network.
+    fn take_weights(
+        &self,
+        policy: &mut Acting,
+        version: &mut u64,
+        summary: &mut ActorSummary,
+    ) -> Result<(), ActorError> {
+        while let Some(w) = self
+            .weights
+            .receive()
+            .map_err(|e| self.error("receive weights", &e))?
+        {
+            let h = *w.user_header();
+            if h.layout_hash != policy.layout_hash() || w.payload().len() != policy.param_count() {
+                summary.weights_refused += 1;
+                continue;
+            }
+            if h.version > *version && policy.load_flat(w.payload()).is_ok() {
+                *version = h.version;
+                summary.weights_loaded += 1;
+            }
+        }
+        Ok(())
+    }
+
+    /// Waits until replay has accounted for every step sent (or the actor knows it
+    /// dropped them): nothing lost. Fills in the summary's acknowledged steps.
+    fn wait_for_acks(
+        &self,
+        credit: &mut Credit,
+        heart: &mut ipc::Heart,
+        summary: &mut ActorSummary,
+        timeout_s: f64,
+    ) -> Result<(), ActorError> {
+        let t0 = Instant::now();
+        let expected = summary.steps_sent - summary.steps_dropped;
+        loop {
+            heart.beat();
+            credit.refresh(self, summary.steps_sent)?;
+            summary.steps_acknowledged = credit.status.next_seq_per_actor[self.actor_id as usize];
+            if credit.settled(self.actor_id, summary.steps_sent) >= expected {
+                return Ok(());
+            }
+            if t0.elapsed().as_secs_f64() > timeout_s {
+                return Err(ActorError::ReplayTimeout {
+                    actor_id: self.actor_id,
+                    what: format!(
+                        "replay acknowledged {} of {} steps",
+                        summary.steps_acknowledged, expected
+                    ),
+                    timeout_s,
+                });
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    }
+}
+
+/// The inserts an actor may still make: the newest status's credit (replay's rate
+/// limiter) less this actor's steps that replay had not counted when it published it.
+struct Credit {
+    status: ReplayStatus,
+    left: i64,
+    acks: Acks,
+}
+
+impl Credit {
+    fn new(status: ReplayStatus) -> Self {
+        Self {
+            left: status.insert_credit,
+            acks: Acks::new(&status),
+            status,
+        }
+    }
+
+    /// Takes the newest status, with `steps_sent` sent so far.
+    fn refresh(&mut self, ports: &Ports, steps_sent: u64) -> Result<(), ActorError> {
+        while let Some(s) = ports
+            .status
+            .receive()
+            .map_err(|e| ports.error("receive status", &e))?
+        {
+            self.status = *s;
+            let settled = self.acks.settled(&self.status, ports.actor_id, steps_sent);
+            self.left = self.status.insert_credit - steps_sent.saturating_sub(settled) as i64;
+        }
+        Ok(())
+    }
+
+    /// Steps of `actor_id` replay has settled.
+    fn settled(&mut self, actor_id: u32, steps_sent: u64) -> u64 {
+        self.acks.settled(&self.status, actor_id, steps_sent)
+    }
+
+    /// One step sent.
+    fn spend(&mut self) {
+        self.left -= 1;
+    }
+
+    fn exhausted(&self) -> bool {
+        self.left <= 0
+    }
+}
+
+/// One episode's statistics while it runs.
+#[derive(Debug, Default)]
+struct EpisodeTally {
+    ret: f64,
+    len: u32,
+    random_steps: u32,
+    cycle_sum_us: f64,
+    cycle_max_us: f64,
+    /// Newest weights version an action of it was chosen with.
+    version: u64,
+}
+
+impl EpisodeTally {
+    fn step(&mut self, reward: f32, cycle_us: f64) {
+        self.len += 1;
+        self.ret += f64::from(reward);
+        self.cycle_sum_us += cycle_us;
+        self.cycle_max_us = self.cycle_max_us.max(cycle_us);
+    }
+
+    /// The message of the finished episode.
+    fn stats(
+        &self,
+        episode_id: u64,
+        actor_id: u32,
+        actor_steps: u64,
+        env: &dyn Env,
+    ) -> EpisodeStats {
+        let metrics = env.metrics();
+        EpisodeStats {
+            episode_id,
+            actor_steps_total: actor_steps,
+            actor_id,
+            length: self.len,
+            episode_return: self.ret as f32,
+            final_distance_m: metrics.task_distance_m,
+            weights_version: self.version as u32,
+            random_steps: self.random_steps,
+            cycle_time_mean_us: (self.cycle_sum_us / f64::from(self.len.max(1))) as f32,
+            cycle_time_max_us: self.cycle_max_us as f32,
+            box_exits: metrics.box_exits,
+            joint_limit_steps: metrics.joint_limit_steps,
+        }
+    }
+}
+
 /// Runs actor `actor_id` for `env_steps_budget` env steps, or until `shutdown` is set.
 /// Episodes `record` names are also sent, instant by instant, to the recorder.
 #[allow(clippy::too_many_arguments)]
@@ -436,13 +738,6 @@ pub fn run(
     seed: u64,
     shutdown: &AtomicBool,
 ) -> Result<ActorSummary, ActorError> {
-    let port = |what: &'static str| {
-        move |e: &dyn std::fmt::Debug| ActorError::Port {
-            actor_id,
-            what,
-            reason: format!("{e:?}"),
-        }
-    };
     let mut env = make_env(env_config)?;
     let spec = env.spec();
     if spec.obs_dim > MAX_OBS_DIM || spec.action_dim > MAX_ACTION_DIM {
@@ -461,97 +756,21 @@ pub fn run(
         )),
     };
     let mut frames = FrameStack::for_policy(&shape);
-
     let node = ipc::node(&format!("armrl-actor-{actor_id}-{}", ctx.run_id))?;
-    let steps_svc = ipc::steps_service(&node, &ctx.run_id, &ctx.shape)?;
-    let episodes_svc = ipc::episodes_service(&node, &ctx.run_id, &ctx.shape)?;
-    let status_svc = ipc::replay_status_service(&node, &ctx.run_id, &ctx.shape)?;
-    let weights_svc = ipc::weights_service(&node, &ctx.run_id, &ctx.shape)?;
-    let backpressure = match config.mode {
-        Mode::Simulation => BackpressureStrategy::RetryUntilDelivered,
-        Mode::Realtime => BackpressureStrategy::DiscardData,
-    };
     let frame_bytes = spec.frame.bytes();
-    // A replay that takes nothing for this long is gone (it died and is being restarted):
-    // the step is discarded (replay counts it lost) rather than the actor blocked for good.
-    let give_up = Duration::from_secs(5);
-    let steps_pub = steps_svc
-        .publisher_builder()
-        .backpressure_strategy(backpressure)
-        .set_backpressure_handler(move |info: &BackpressureInfo| {
-            if info.elapsed_time > give_up {
-                BackpressureAction::DiscardData
-            } else {
-                BackpressureAction::FollowBackpressureyStrategy
-            }
-        })
-        .initial_max_slice_len(frame_bytes.max(1))
-        .create()
-        .map_err(|e| IpcError::port("publisher", "steps", e))?;
-    let episodes_pub = episodes_svc
-        .publisher_builder()
-        .backpressure_strategy(BackpressureStrategy::DiscardData)
-        .create()
-        .map_err(|e| IpcError::port("publisher", "episodes", e))?;
-    let status_sub = status_svc
-        .subscriber_builder()
-        .create()
-        .map_err(|e| IpcError::port("subscriber", "replay-status", e))?;
-    let weights_sub = weights_svc
-        .subscriber_builder()
-        .create()
-        .map_err(|e| IpcError::port("subscriber", "weights", e))?;
-    // Only actors that record have a frames publisher (and its shared memory). It never
-    // waits: a recorder that falls behind loses frames, counted, never training time.
-    let frames_pub = if record.records(actor_id) {
-        let image = env.camera().map_or(0, |(rgb, _, _)| rgb.len());
-        Some(
-            ipc::frames_service(&node, &ctx.run_id, &ctx.shape)?
-                .publisher_builder()
-                .backpressure_strategy(BackpressureStrategy::DiscardData)
-                .initial_max_slice_len(image + (64 << 10))
-                .allocation_strategy(AllocationStrategy::PowerOfTwo)
-                .create()
-                .map_err(|e| IpcError::port("publisher", "frames", e))?,
-        )
-    } else {
-        None
-    };
+    let recording = record
+        .records(actor_id)
+        .then(|| env.camera().map_or(0, |(rgb, _, _)| rgb.len()));
+    let ports = Ports::open(&node, ctx, actor_id, config.mode, frame_bytes, recording)?;
     let mut frame_buffer = Vec::new();
     let dt_ns = (f64::from(env.control_dt_s()) * 1e9) as u64;
-
-    // Replay must be listening before the first step: iceoryx2 delivers nothing to a
-    // subscriber that connects later. Replay creates its step subscriber before it
-    // publishes any status, so a status proves the subscriber exists.
     let mut heart = ipc::Heart::new(&node, &ctx.run_id, &ctx.shape, role_kind::ACTOR, actor_id)?;
-    let timeout = Duration::from_secs_f64(config.replay_timeout_s);
-    let t0 = Instant::now();
-    let mut status = loop {
-        heart.beat();
-        if let Some(s) = status_sub
-            .receive()
-            .map_err(|e| port("receive status")(&e))?
-        {
-            break *s;
-        }
-        if shutdown.load(Ordering::Relaxed) {
-            return Ok(ActorSummary {
-                actor_id,
-                ..Default::default()
-            });
-        }
-        if t0.elapsed() > timeout {
-            return Err(ActorError::ReplayTimeout {
-                actor_id,
-                what: "replay did not start".into(),
-                timeout_s: config.replay_timeout_s,
-            });
-        }
-        std::thread::sleep(Duration::from_millis(5));
+    let Some(status) = ports.wait_for_replay(&mut heart, config.replay_timeout_s, shutdown)? else {
+        return Ok(ActorSummary {
+            actor_id,
+            ..Default::default()
+        });
     };
-    steps_pub
-        .update_connections()
-        .map_err(|e| port("connect steps")(&e))?;
 
     // A restarted actor draws other actions; its episodes (new ids) get other seeds.
     let mut rng = ChaCha8Rng::seed_from_u64(mix_seed(
@@ -569,39 +788,15 @@ pub fn run(
         steps_sent: status.next_seq_per_actor[actor_id as usize],
         ..Default::default()
     };
-    let mut acks = Acks::new(&status);
+    let mut credit = Credit::new(status);
     let mut weights_version = 0u64;
     let (mut mean, mut log_std) = (vec![0.0; spec.action_dim], vec![0.0; spec.action_dim]);
     let mut action = vec![0.0f32; spec.action_dim];
     let mut clipped = vec![0.0f32; spec.action_dim];
-    // Inserts this actor may still make on the newest status's credit.
-    let mut credit = status.insert_credit;
     let mut episode_id = incarnation.first_episode;
     let mut returns_sum = 0.0f64;
     let period = Duration::from_secs_f64(f64::from(env.control_dt_s()));
     let mut next_tick = Instant::now();
-
-    // One message per step: the step as header, its frame (if any) as payload, written
-    // straight into shared memory.
-    let publish =
-        |step: &Step, frame: &[u8], summary: &mut ActorSummary| -> Result<(), ActorError> {
-            let mut sample = steps_pub
-                .loan_slice_uninit(frame.len())
-                .map_err(|e| port("loan step")(&e))?;
-            *sample.user_header_mut() = Step {
-                seq: summary.steps_sent as u32,
-                ..*step
-            };
-            let n = sample
-                .write_from_slice(frame)
-                .send()
-                .map_err(|e| port("publish step")(&e))?;
-            summary.steps_sent += 1;
-            if n == 0 {
-                summary.steps_dropped += 1;
-            }
-            Ok(())
-        };
 
     'episodes: while summary.env_steps < env_steps_budget && !shutdown.load(Ordering::Relaxed) {
         let episode_seed = mix_seed(seed.wrapping_add(episode_id.wrapping_mul(0x9e37_79b9)));
@@ -616,10 +811,11 @@ pub fn run(
         step.observation[..spec.obs_dim].copy_from_slice(ts.observation);
         let mut obs = ts.observation.to_vec();
         check_frame(env.image(), frame_bytes)?;
-        publish(&step, env.image().unwrap_or(&[]), &mut summary)?;
+        ports.publish(&step, env.image().unwrap_or(&[]), &mut summary)?;
         frames.reset(env.image().unwrap_or(&[]));
-        credit -= 1;
-        let recorder = frames_pub
+        credit.spend();
+        let recorder = ports
+            .frames
             .as_ref()
             .filter(|_| record.records_episode(actor_id, episode_id));
         let frame_header = move |t: u32, flags: u32| FrameHeader {
@@ -639,60 +835,24 @@ pub fn run(
                 &mut frame_buffer,
                 &mut summary,
             )
-            .map_err(|e| port("publish frame")(&e))?;
+            .map_err(|e| ports.error("publish frame", &e))?;
             summary.episodes_recorded += 1;
         }
-        let (mut ep_return, mut ep_len, mut random_steps) = (0.0f64, 0u32, 0u32);
-        let (mut cycle_sum, mut cycle_max) = (0.0f64, 0.0f64);
-        let mut ep_version = 0u64;
+        let mut episode = EpisodeTally::default();
 
         loop {
             heart.beat();
             if shutdown.load(Ordering::Relaxed) || summary.env_steps >= env_steps_budget {
                 break 'episodes;
             }
-            // Newest weights and status; never blocks.
-            while let Some(w) = weights_sub
-                .receive()
-                .map_err(|e| port("receive weights")(&e))?
-            {
-                let h = *w.user_header();
-                if h.layout_hash != policy.layout_hash()
-                    || w.payload().len() != policy.param_count()
-                {
-                    summary.weights_refused += 1;
-                    continue;
-                }
-                if h.version > weights_version && policy.load_flat(w.payload()).is_ok() {
-                    weights_version = h.version;
-                    summary.weights_loaded += 1;
-                }
-            }
-            // The newest status, with the credit left after this actor's steps that replay
-            // had not yet counted when it published.
-            let refresh = |status: &mut ReplayStatus,
-                           credit: &mut i64,
-                           acks: &mut Acks,
-                           steps_sent: u64|
-             -> Result<(), ActorError> {
-                while let Some(s) = status_sub
-                    .receive()
-                    .map_err(|e| port("receive status")(&e))?
-                {
-                    *status = *s;
-                    let unacked =
-                        steps_sent.saturating_sub(acks.settled(status, actor_id, steps_sent));
-                    *credit = status.insert_credit - unacked as i64;
-                }
-                Ok(())
-            };
-            refresh(&mut status, &mut credit, &mut acks, summary.steps_sent)?;
-            if config.mode == Mode::Simulation && credit <= 0 {
+            ports.take_weights(&mut policy, &mut weights_version, &mut summary)?;
+            credit.refresh(&ports, summary.steps_sent)?;
+            if config.mode == Mode::Simulation && credit.exhausted() {
                 let wait = Instant::now();
-                while credit <= 0 && !shutdown.load(Ordering::Relaxed) {
+                while credit.exhausted() && !shutdown.load(Ordering::Relaxed) {
                     heart.beat();
                     std::thread::sleep(Duration::from_micros(200));
-                    refresh(&mut status, &mut credit, &mut acks, summary.steps_sent)?;
+                    credit.refresh(&ports, summary.steps_sent)?;
                 }
                 summary.rate_limited_s += wait.elapsed().as_secs_f64();
                 continue;
@@ -714,13 +874,15 @@ pub fn run(
                     Acting::Sac(p) => {
                         p.distribution(&obs, frames.as_slice(), &mut mean, &mut log_std);
                         for ((a, m), s) in action.iter_mut().zip(&mean).zip(&log_std) {
-                            *a = (m + s.exp() * gaussian(&mut rng)).tanh();
+                            let noise: f32 = rng.sample(StandardNormal);
+                            *a = (m + s.exp() * noise).tanh();
                         }
                     }
                     Acting::Ppo(p) => {
                         p.distribution(&obs, &mut mean, &mut log_std);
                         for ((a, m), s) in action.iter_mut().zip(&mean).zip(&log_std) {
-                            *a = m + s.exp() * gaussian(&mut rng);
+                            let noise: f32 = rng.sample(StandardNormal);
+                            *a = m + s.exp() * noise;
                         }
                         step.log_prob = armrl_learner::ppo::log_prob(&action, &mean, &log_std);
                         clip = true;
@@ -729,12 +891,12 @@ pub fn run(
                 summary.policy_steps += 1;
                 summary.max_weights_version_used =
                     summary.max_weights_version_used.max(weights_version);
-                ep_version = ep_version.max(weights_version);
+                episode.version = episode.version.max(weights_version);
             } else {
                 for a in action.iter_mut() {
                     *a = rng.random_range(-1.0..=1.0);
                 }
-                random_steps += 1;
+                episode.random_steps += 1;
             }
             let env_action = if clip {
                 for (c, a) in clipped.iter_mut().zip(&action) {
@@ -746,11 +908,9 @@ pub fn run(
             };
             let ts = env.step(env_action);
             summary.env_steps += 1;
-            ep_len += 1;
-            ep_return += f64::from(ts.reward);
             let last = ts.step_type == StepType::Last;
 
-            step.t = ep_len;
+            step.t = episode.len + 1;
             step.flags = if last { step_flags::LAST } else { 0 }
                 | if use_policy {
                     0
@@ -767,24 +927,21 @@ pub fn run(
             step.action[..spec.action_dim].copy_from_slice(&action);
             step.observation[..spec.obs_dim].copy_from_slice(ts.observation);
             obs.copy_from_slice(ts.observation);
-            publish(&step, env.image().unwrap_or(&[]), &mut summary)?;
+            ports.publish(&step, env.image().unwrap_or(&[]), &mut summary)?;
             frames.push(env.image().unwrap_or(&[]));
-            credit -= 1;
+            credit.spend();
             if let Some(p) = recorder {
                 send_frame(
                     p,
                     env.as_ref(),
-                    frame_header(ep_len, step.flags),
+                    frame_header(step.t, step.flags),
                     step.reward,
                     &mut frame_buffer,
                     &mut summary,
                 )
-                .map_err(|e| port("publish frame")(&e))?;
+                .map_err(|e| ports.error("publish frame", &e))?;
             }
-
-            let dt = cycle.elapsed().as_secs_f64() * 1e6;
-            cycle_sum += dt;
-            cycle_max = cycle_max.max(dt);
+            episode.step(step.reward, cycle.elapsed().as_secs_f64() * 1e6);
             if config.mode == Mode::Realtime {
                 next_tick += period;
                 let now = Instant::now();
@@ -796,25 +953,13 @@ pub fn run(
             }
 
             if last {
-                let stats = EpisodeStats {
-                    episode_id,
-                    actor_steps_total: summary.env_steps,
-                    actor_id,
-                    length: ep_len,
-                    episode_return: ep_return as f32,
-                    final_distance_m: env.metrics().object_goal_distance_m,
-                    weights_version: ep_version as u32,
-                    random_steps,
-                    cycle_time_mean_us: (cycle_sum / f64::from(ep_len.max(1))) as f32,
-                    cycle_time_max_us: cycle_max as f32,
-                    box_exits: env.metrics().box_exits,
-                    joint_limit_steps: env.metrics().joint_limit_steps,
-                };
-                episodes_pub
+                let stats = episode.stats(episode_id, actor_id, summary.env_steps, env.as_ref());
+                ports
+                    .episodes
                     .send_copy(stats)
-                    .map_err(|e| port("publish episode")(&e))?;
+                    .map_err(|e| ports.error("publish episode", &e))?;
                 summary.episodes += 1;
-                returns_sum += ep_return;
+                returns_sum += episode.ret;
                 episode_id += 1;
                 break;
             }
@@ -823,35 +968,12 @@ pub fn run(
     if summary.episodes > 0 {
         summary.mean_return = returns_sum / summary.episodes as f64;
     }
-
-    // Nothing lost: wait until replay has accounted for every step sent (or the actor
-    // knows it dropped them).
-    let t0 = Instant::now();
-    let expected = summary.steps_sent - summary.steps_dropped;
-    loop {
-        heart.beat();
-        while let Some(s) = status_sub
-            .receive()
-            .map_err(|e| port("receive status")(&e))?
-        {
-            status = *s;
-        }
-        summary.steps_acknowledged = status.next_seq_per_actor[actor_id as usize];
-        if acks.settled(&status, actor_id, summary.steps_sent) >= expected {
-            break;
-        }
-        if t0.elapsed() > timeout {
-            return Err(ActorError::ReplayTimeout {
-                actor_id,
-                what: format!(
-                    "replay acknowledged {} of {} steps",
-                    summary.steps_acknowledged, expected
-                ),
-                timeout_s: config.replay_timeout_s,
-            });
-        }
-        std::thread::sleep(Duration::from_millis(2));
-    }
+    ports.wait_for_acks(
+        &mut credit,
+        &mut heart,
+        &mut summary,
+        config.replay_timeout_s,
+    )?;
     Ok(summary)
 }
 

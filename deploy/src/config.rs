@@ -305,126 +305,14 @@ impl Experiment {
             );
         }
 
-        self.validate_algorithm()?;
         let l = &self.learner;
-        if l.batch_size == 0 || l.batch_size > 65_536 {
-            return fail(
-                "learner.batch_size",
-                format!("{} is out of range 1..=65536", l.batch_size),
-            );
-        }
-        if l.hidden.is_empty() || l.hidden.iter().any(|&h| h == 0 || h > 65_536) {
-            return fail(
-                "learner.hidden",
-                format!(
-                    "{:?} must list 1 or more layer widths in 1..=65536",
-                    l.hidden
-                ),
-            );
-        }
-        if !(0.0..=1.0).contains(&l.gamma) {
-            return fail(
-                "learner.gamma",
-                format!("{} is out of range [0, 1]", l.gamma),
-            );
-        }
-        if !(l.tau > 0.0 && l.tau <= 1.0) {
-            return fail("learner.tau", format!("{} is out of range (0, 1]", l.tau));
-        }
-        for (key, lr) in [
-            ("learner.actor_lr", l.actor_lr),
-            ("learner.critic_lr", l.critic_lr),
-            ("learner.alpha_lr", l.alpha_lr),
-        ] {
-            if !(lr.is_finite() && lr > 0.0 && lr < 1.0) {
-                return fail(key, format!("{lr} is out of range (0, 1)"));
-            }
-        }
-        if !(l.init_alpha.is_finite() && l.init_alpha > 0.0) {
-            return fail(
-                "learner.init_alpha",
-                format!("{} must be > 0", l.init_alpha),
-            );
-        }
-        if l.target_entropy.is_some_and(|h| !h.is_finite()) {
-            return fail(
-                "learner.target_entropy",
-                "must be a finite number or null".into(),
-            );
-        }
-        let [lo, hi] = l.log_std_bounds;
-        if !(lo.is_finite() && hi.is_finite() && lo < hi && hi <= 10.0 && lo >= -30.0) {
-            return fail(
-                "learner.log_std_bounds",
-                format!("[{lo}, {hi}] must be finite with -30 <= min < max <= 10"),
-            );
-        }
-        let e = &l.encoder;
-        if e.channels == 0 || e.channels > 1024 {
-            return fail(
-                "learner.encoder.channels",
-                format!("{} is out of range 1..=1024", e.channels),
-            );
-        }
-        if e.kernel == 0 || e.kernel > 15 {
-            return fail(
-                "learner.encoder.kernel",
-                format!("{} is out of range 1..=15", e.kernel),
-            );
-        }
-        if e.strides.is_empty()
-            || e.strides.len() > 16
-            || e.strides.iter().any(|&s| s == 0 || s > 8)
-        {
-            return fail(
-                "learner.encoder.strides",
-                format!("{:?} must list 1 to 16 strides in 1..=8", e.strides),
-            );
-        }
-        if e.tau.is_some_and(|t| !(t > 0.0 && t <= 1.0)) {
-            return fail(
-                "learner.encoder.tau",
-                format!(
-                    "{:?} is out of range (0, 1] (or null for learner.tau)",
-                    e.tau
-                ),
-            );
-        }
-        if l.threads == 0 || l.threads > 256 {
-            return fail(
-                "learner.threads",
-                format!("{} is out of range 1..=256", l.threads),
-            );
-        }
-        for (key, n) in [
-            ("learner.publish_weights_every", l.publish_weights_every),
-            ("learner.stats_every", l.stats_every),
-            ("learner.checkpoint_every", l.checkpoint_every),
-        ] {
-            if n == 0 {
-                return fail(key, "must be at least 1".into());
-            }
-        }
-
+        l.validate()
+            .map_err(|e| (format!("learner.{}", e.key), e.message))?;
+        self.validate_algorithm()?;
+        self.replay
+            .validate(l.batch_size)
+            .map_err(|e| (format!("replay.{}", e.key), e.message))?;
         let r = &self.replay;
-        if r.capacity < l.batch_size.max(2) || r.capacity > 100_000_000 {
-            return fail(
-                "replay.capacity",
-                format!(
-                    "{} must be at least learner.batch_size ({}) and at most 100000000",
-                    r.capacity, l.batch_size
-                ),
-            );
-        }
-        if r.min_size_to_sample == 0 || r.min_size_to_sample > r.capacity as u64 {
-            return fail(
-                "replay.min_size_to_sample",
-                format!(
-                    "{} must be in 1..=replay.capacity ({})",
-                    r.min_size_to_sample, r.capacity
-                ),
-            );
-        }
         if r.min_size_to_sample > self.total_env_steps && l.algorithm == Algorithm::Sac {
             return fail(
                 "replay.min_size_to_sample",
@@ -432,40 +320,6 @@ impl Experiment {
                     "{} exceeds total_env_steps ({}): the learner would never start",
                     r.min_size_to_sample, self.total_env_steps
                 ),
-            );
-        }
-        if !(r.samples_per_insert.is_finite() && r.samples_per_insert > 0.0) {
-            return fail(
-                "replay.samples_per_insert",
-                format!("{} must be > 0", r.samples_per_insert),
-            );
-        }
-        let band = l.batch_size as f64 + r.samples_per_insert;
-        if !(r.error_buffer.is_finite() && r.error_buffer >= band) {
-            return fail(
-                "replay.error_buffer",
-                format!(
-                    "{} must be at least learner.batch_size + replay.samples_per_insert ({band}), or the rate limiter can block both actors and learner",
-                    r.error_buffer
-                ),
-            );
-        }
-        if r.frame_stack == 0 || r.frame_stack > 16 {
-            return fail(
-                "replay.frame_stack",
-                format!("{} is out of range 1..=16", r.frame_stack),
-            );
-        }
-        if r.n_step == 0 || r.n_step > 100 {
-            return fail(
-                "replay.n_step",
-                format!("{} is out of range 1..=100", r.n_step),
-            );
-        }
-        if r.step_buffer == 0 || r.step_buffer > 1 << 20 {
-            return fail(
-                "replay.step_buffer",
-                format!("{} is out of range 1..=1048576", r.step_buffer),
             );
         }
 
@@ -537,10 +391,7 @@ impl Experiment {
     pub fn learner_batch(&self) -> usize {
         match self.learner.algorithm {
             Algorithm::Sac => self.learner.batch_size,
-            Algorithm::Ppo => {
-                let p = self.learner.ppo();
-                p.fragment_steps * p.fragments_per_batch
-            }
+            Algorithm::Ppo => self.learner.ppo().batch(),
         }
     }
 
@@ -560,45 +411,13 @@ impl Experiment {
         (steps as f64 * self.replay.samples_per_insert / self.learner.batch_size as f64) as u64
     }
 
-    /// Checks of `learner.algorithm` and its settings: each algorithm's keys in its own
-    /// place, PPO's ranges, and the fragment sizes against the episode and the queue.
+    /// What PPO needs of the other sections: SAC's replay settings unset, no random
+    /// actions, state observations, fragments that fit in an episode and a queue that
+    /// holds a batch.
     fn validate_algorithm(&self) -> Result<(), (String, String)> {
         let fail = |key: &str, message: String| Err((key.to_string(), message));
-        let l = &self.learner;
-        match l.algorithm {
-            Algorithm::Sac => {
-                if l.ppo.is_some() {
-                    return fail(
-                        "learner.ppo",
-                        "is PPO's section, and learner.algorithm is sac: set `algorithm: ppo` or remove the section".into(),
-                    );
-                }
-                return Ok(());
-            }
-            Algorithm::Ppo => {}
-        }
-        // SAC's settings mean nothing to PPO: refuse them rather than ignore them.
-        let sac = armrl_learner::Config::default();
-        let sac_keys: [(&str, bool); 10] = [
-            ("hidden", l.hidden != sac.hidden),
-            ("batch_size", l.batch_size != sac.batch_size),
-            ("tau", l.tau != sac.tau),
-            ("actor_lr", l.actor_lr != sac.actor_lr),
-            ("critic_lr", l.critic_lr != sac.critic_lr),
-            ("alpha_lr", l.alpha_lr != sac.alpha_lr),
-            ("init_alpha", l.init_alpha != sac.init_alpha),
-            ("target_entropy", l.target_entropy.is_some()),
-            ("log_std_bounds", l.log_std_bounds != sac.log_std_bounds),
-            (
-                "policy_average_updates",
-                l.policy_average_updates != sac.policy_average_updates,
-            ),
-        ];
-        if let Some((key, _)) = sac_keys.iter().find(|(_, set)| *set) {
-            return fail(
-                &format!("learner.{key}"),
-                "is a SAC setting, and learner.algorithm is ppo: PPO's settings are under learner.ppo".into(),
-            );
+        if self.learner.algorithm == Algorithm::Sac {
+            return Ok(());
         }
         let replay = armrl_replay::Config::default();
         for (key, set) in [
@@ -632,103 +451,17 @@ impl Experiment {
                 "ppo learns from state observations; env.reacher.observation is image (use sac, or observation: state)".into(),
             );
         }
-        let p = l.ppo();
-        let key = |k: &str| format!("learner.ppo.{k}");
-        if p.hidden.is_empty() || p.hidden.iter().any(|&h| h == 0 || h > 65_536) {
+        let p = self.learner.ppo();
+        let (episode, task) = match self.env.task {
+            armrl_actor::Task::Pusher => (self.env.pusher.episode_steps, "pusher"),
+            armrl_actor::Task::Reacher => (self.env.reacher.episode_steps, "reacher"),
+        };
+        if p.fragment_steps > episode as usize {
             return fail(
-                &key("hidden"),
+                "learner.ppo.fragment_steps",
                 format!(
-                    "{:?} must list 1 or more layer widths in 1..=65536",
-                    p.hidden
-                ),
-            );
-        }
-        let unit = |v: f32| v.is_finite() && (0.0..=1.0).contains(&v);
-        if !(p.clip_epsilon.is_finite() && p.clip_epsilon > 0.0 && p.clip_epsilon < 1.0) {
-            return fail(
-                &key("clip_epsilon"),
-                format!("{} is out of range (0, 1)", p.clip_epsilon),
-            );
-        }
-        if !(p.kl_beta.is_finite() && (0.0..=100.0).contains(&p.kl_beta)) {
-            return fail(
-                &key("kl_beta"),
-                format!("{} is out of range [0, 100]", p.kl_beta),
-            );
-        }
-        for (k, v) in [
-            ("gae_lambda", p.gae_lambda),
-            ("entropy_coef", p.entropy_coef),
-        ] {
-            if !unit(v) {
-                return fail(&key(k), format!("{v} is out of range [0, 1]"));
-            }
-        }
-        if !(p.value_coef.is_finite() && p.value_coef > 0.0 && p.value_coef <= 100.0) {
-            return fail(
-                &key("value_coef"),
-                format!("{} is out of range (0, 100]", p.value_coef),
-            );
-        }
-        if !(p.lr.is_finite() && p.lr > 0.0 && p.lr <= 1.0) {
-            return fail(&key("lr"), format!("{} is out of range (0, 1]", p.lr));
-        }
-        if !(p.init_log_std.is_finite() && (-5.0..=2.0).contains(&p.init_log_std)) {
-            return fail(
-                &key("init_log_std"),
-                format!("{} is out of range [-5, 2]", p.init_log_std),
-            );
-        }
-        for (k, v) in [
-            ("epochs", p.epochs),
-            ("fragments_per_batch", p.fragments_per_batch),
-            ("fragment_steps", p.fragment_steps),
-            ("minibatch_size", p.minibatch_size),
-        ] {
-            if v == 0 {
-                return fail(&key(k), "must be at least 1".into());
-            }
-        }
-        if p.max_policy_lag == 0 {
-            return fail(
-                &key("max_policy_lag"),
-                "must be at least 1 (actors act with the weights the learner published last)"
-                    .into(),
-            );
-        }
-        let episode = match self.env.task {
-            armrl_actor::Task::Pusher => self.env.pusher.episode_steps,
-            armrl_actor::Task::Reacher => self.env.reacher.episode_steps,
-        } as usize;
-        if p.fragment_steps > episode {
-            return fail(
-                &key("fragment_steps"),
-                format!(
-                    "{} is longer than an episode ({episode} steps, env.{}.episode_steps)",
-                    p.fragment_steps,
-                    match self.env.task {
-                        armrl_actor::Task::Pusher => "pusher",
-                        armrl_actor::Task::Reacher => "reacher",
-                    }
-                ),
-            );
-        }
-        let batch = p.fragment_steps * p.fragments_per_batch;
-        if batch > 1_000_000 {
-            return fail(
-                &key("fragments_per_batch"),
-                format!(
-                    "{} fragments of {} steps make a batch of {batch} transitions, more than 1000000",
-                    p.fragments_per_batch, p.fragment_steps
-                ),
-            );
-        }
-        if p.minibatch_size > batch {
-            return fail(
-                &key("minibatch_size"),
-                format!(
-                    "{} is larger than a batch ({batch} transitions: fragments_per_batch × fragment_steps)",
-                    p.minibatch_size
+                    "{} is longer than an episode ({episode} steps, env.{task}.episode_steps)",
+                    p.fragment_steps
                 ),
             );
         }
@@ -742,6 +475,7 @@ impl Experiment {
                 ),
             );
         }
+        let batch = p.batch();
         if self.total_env_steps < batch as u64 {
             return fail(
                 "total_env_steps",

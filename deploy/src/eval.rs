@@ -117,18 +117,14 @@ impl Acting<Pusher> for ScriptedPush {
     fn observe(&mut self, _env: &Pusher) {}
 }
 
-/// The newest `checkpoints/sac-*.safetensors` of a run.
+/// The newest checkpoint of a run, or an error naming the run directory.
 pub fn newest_checkpoint(run_dir: &Path) -> Result<PathBuf> {
-    let dir = run_dir.join("checkpoints");
-    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
-        .with_context(|| format!("{} has no checkpoints folder", run_dir.display()))?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|x| x == "safetensors"))
-        .collect();
-    files.sort();
-    files
-        .pop()
-        .with_context(|| format!("no checkpoint in {}", dir.display()))
+    armrl_learner::newest_checkpoint(run_dir).with_context(|| {
+        format!(
+            "no checkpoint in {} (the learner writes them every learner.checkpoint_every updates and at its end)",
+            run_dir.join("checkpoints").display()
+        )
+    })
 }
 
 /// The q-quantile (0..=1) of sorted values, by linear interpolation.
@@ -216,7 +212,7 @@ fn evaluate<E: Env + ?Sized>(
                 &serde_json::json!({
                     "episode": ep,
                     "return": ret,
-                    "final_distance_m": m.object_goal_distance_m,
+                    "final_distance_m": m.task_distance_m,
                     "steps": m.steps,
                     "joint_limit_steps": m.joint_limit_steps,
                     "near_singular_steps": m.near_singular_steps,
@@ -226,7 +222,7 @@ fn evaluate<E: Env + ?Sized>(
         }
         // A gap of one second between episodes on the recording's time line.
         t_ns += 1_000_000_000;
-        out.distances.push(f64::from(m.object_goal_distance_m));
+        out.distances.push(f64::from(m.task_distance_m));
         out.returns.push(ret);
         out.steps += u64::from(m.steps);
         out.limit_steps += u64::from(m.joint_limit_steps);

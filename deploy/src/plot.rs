@@ -5,6 +5,7 @@
 //! numbers beside it as CSV.
 
 use anyhow::{Context, Result, bail};
+use armrl::records::{self, EpisodeRow};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use std::collections::BTreeMap;
@@ -47,38 +48,25 @@ pub struct PlotArgs {
 /// time, metric).
 fn episodes(run: &Path, metric: &str, x: XAxis) -> Result<Vec<(f64, f64)>> {
     let path = run.join("episodes.csv");
-    let text = std::fs::read_to_string(&path)
-        .with_context(|| format!("{} is not a run directory (no episodes.csv)", run.display()))?;
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap_or("").split(',').collect();
-    let col = |name: &str| header.iter().position(|h| *h == name);
-    let length = col("length").with_context(|| format!("{}: no length column", path.display()))?;
-    let wall =
-        col("wall_time_s").with_context(|| format!("{}: no wall_time_s column", path.display()))?;
-    let Some(m) = col(metric) else {
+    if !path.exists() {
+        bail!("{} is not a run directory (no episodes.csv)", run.display());
+    }
+    if !EpisodeRow::COLUMNS.contains(&metric) {
         bail!(
             "{}: no column {metric:?}; the columns are {}",
             path.display(),
-            header.join(", ")
+            EpisodeRow::COLUMNS.join(", ")
         );
-    };
+    }
     let mut steps = 0.0;
     let mut out = Vec::new();
-    for (i, line) in lines.enumerate() {
-        let f: Vec<&str> = line.split(',').collect();
-        let num = |k: usize| -> Result<f64> {
-            f.get(k)
-                .and_then(|v| v.parse::<f64>().ok())
-                .with_context(|| {
-                    format!("{}:{}: not a number in column {k}", path.display(), i + 2)
-                })
-        };
-        steps += num(length)?;
+    for row in records::episodes(run)? {
+        steps += f64::from(row.length);
         let x = match x {
             XAxis::EnvSteps => steps,
-            XAxis::WallTime => num(wall)?,
+            XAxis::WallTime => row.wall_time_s,
         };
-        out.push((x, num(m)?));
+        out.push((x, row.column(metric).unwrap_or(f64::NAN)));
     }
     Ok(out)
 }

@@ -4,11 +4,14 @@
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 static SHUTDOWN: AtomicBool = AtomicBool::new(false);
+static FORCE: AtomicBool = AtomicBool::new(false);
 static SIGNALS: AtomicUsize = AtomicUsize::new(0);
 
 extern "C" fn on_signal(_: libc::c_int) {
-    // Only async-signal-safe work here: two atomic stores.
-    SIGNALS.fetch_add(1, Ordering::SeqCst);
+    // Only async-signal-safe work here: atomic operations.
+    if SIGNALS.fetch_add(1, Ordering::SeqCst) >= 1 {
+        FORCE.store(true, Ordering::SeqCst);
+    }
     SHUTDOWN.store(true, Ordering::SeqCst);
 }
 
@@ -23,7 +26,11 @@ pub fn install() -> &'static AtomicBool {
     &SHUTDOWN
 }
 
-/// Signals received so far.
-pub fn count() -> usize {
-    SIGNALS.load(Ordering::SeqCst)
+/// Installs the handler (see [`install`]) and returns the supervisor's shutdown request:
+/// stop cleanly on the first signal, kill what is left on the second.
+pub fn install_shutdown() -> crate::supervisor::Shutdown<'static> {
+    crate::supervisor::Shutdown {
+        stop: install(),
+        force: &FORCE,
+    }
 }

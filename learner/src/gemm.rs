@@ -80,7 +80,8 @@ pub fn uses_avx512() -> bool {
 /// column strides, which must not make two elements overlap.
 ///
 /// # Panics
-/// If a stride would reach outside its slice.
+/// If a stride would reach outside its slice, or if the destination's strides make two of
+/// its elements share memory (threads writing their own rows would then race).
 #[allow(clippy::too_many_arguments)]
 pub fn matmul(
     m: usize,
@@ -113,6 +114,11 @@ fn product(
         return;
     }
     assert!(
+        disjoint(m, c_rs, n, c_cs),
+        "dst strides overlap: {m}x{n} with row stride {c_rs} and column stride {c_cs} \
+         puts two elements at one place"
+    );
+    assert!(
         c.len() > (m - 1) * c_rs + (n - 1) * c_cs,
         "dst out of bounds"
     );
@@ -141,7 +147,8 @@ fn product(
         // where packing costs more than it saves: they go to the `gemm` crate.
         let skinny = m < SKINNY || n < SKINNY;
         if c_cs == 1 && !skinny {
-            // SAFETY: AVX-512F is present; the bounds were checked above.
+            // SAFETY: AVX-512F is present; the bounds and the destination's disjoint rows
+            // were checked above.
             unsafe { avx512::gemm(m, n, k, c, c_rs, accumulate, lhs, rhs, threads) };
             return;
         }
@@ -182,6 +189,22 @@ fn product(
     }
 }
 
+/// Whether an `m` × `n` matrix with row stride `rs` and column stride `cs` gives every
+/// element its own place: the smaller stride steps over distinct elements and the larger
+/// one over whole runs of the smaller (true of row- and column-major layouts and their
+/// padded forms; a layout that interleaves the two is refused though it might not overlap).
+fn disjoint(m: usize, rs: usize, n: usize, cs: usize) -> bool {
+    // (stride, extent) of each axis; an axis of extent 1 never steps.
+    let (inner, outer) = if (cs, n) <= (rs, m) {
+        ((cs, n), (rs, m))
+    } else {
+        ((rs, m), (cs, n))
+    };
+    let inner_ok = inner.1 <= 1 || inner.0 >= 1;
+    let outer_ok = outer.1 <= 1 || outer.0 >= inner.0.max(1) * inner.1;
+    inner_ok && outer_ok
+}
+
 thread_local! {
     /// Packing buffers, reused across calls on one thread.
     static PACK_A: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
@@ -196,8 +219,10 @@ mod avx512 {
     /// A raw destination shared by the threads of one call, each writing its own rows.
     #[derive(Clone, Copy)]
     struct Dst(*mut f32);
-    // SAFETY: threads write disjoint rows (see `gemm`).
+    // SAFETY: the threads of one `gemm` call write disjoint row blocks of C, and
+    // `product` refuses destination strides that would make two rows share memory.
     unsafe impl Send for Dst {}
+    // SAFETY: as for `Send`: no two threads write one element.
     unsafe impl Sync for Dst {}
 
     impl Dst {
@@ -359,13 +384,17 @@ mod avx512 {
             if b.cs == 1 {
                 let (m0, m1) = (lanes(cols), lanes(cols.saturating_sub(16)));
                 for p in 0..kc {
-                    // SAFETY: row pc + p, columns j0..j0 + cols of B (≤ `last`); row p of
-                    // the panel.
+                    // SAFETY: row pc + p, columns j0..j0 + cols of B (≤ `last`), read
+                    // through the masks; row p of the panel (NR elements) written whole.
+                    // With cols ≤ 16 the second half's mask is empty and its address may
+                    // lie past the end of B: it is formed with `wrapping_add` and never
+                    // dereferenced.
                     unsafe {
                         let s = src.add((pc + p) * b.rs + j0);
                         let d = dst.add(p * NR);
                         _mm512_storeu_ps(d, _mm512_maskz_loadu_ps(m0, s));
-                        _mm512_storeu_ps(d.add(16), _mm512_maskz_loadu_ps(m1, s.add(16)));
+                        let s1 = s.wrapping_add(16);
+                        _mm512_storeu_ps(d.add(16), _mm512_maskz_loadu_ps(m1, s1));
                     }
                 }
             } else if b.rs == 1 {
@@ -373,11 +402,14 @@ mod avx512 {
                 for h in 0..2 {
                     let lines = cols.saturating_sub(16 * h).min(16);
                     for p0 in (0..kc).step_by(16) {
-                        // SAFETY: columns j0 + 16h.. (< jc + nc), rows pc + p0.. (< pc +
-                        // kc) of B; rows p0.. of the panel, 16 lanes from 16h.
+                        // SAFETY: `lines` columns j0 + 16h.. (< jc + nc), rows pc + p0..
+                        // (< pc + kc) of B are read; rows p0.. of the panel, 16 lanes from
+                        // 16h, are written (zeros for missing columns). With cols ≤ 16 the
+                        // second half has no lines and its source address may lie past the
+                        // end of B: it is formed with `wrapping_add` and never read.
                         unsafe {
                             transpose16(
-                                src.add(pc + p0 + (j0 + 16 * h) * b.cs),
+                                src.wrapping_add(pc + p0 + (j0 + 16 * h) * b.cs),
                                 b.cs,
                                 lines,
                                 16.min(kc - p0),
@@ -499,16 +531,20 @@ mod avx512 {
             0
         };
         for (i, acc) in acc.iter().enumerate().take(rows) {
-            // SAFETY: row i < rows and the masked columns are inside the tile.
+            // SAFETY: row i < rows of the tile; only the masked columns (< cols) are read
+            // and written. With cols ≤ 16 the second half's mask is empty and its address
+            // may lie past the end of C: it is formed with `wrapping_add` and never
+            // dereferenced.
             unsafe {
                 let row = c.add(i * ldc);
+                let row1 = row.wrapping_add(16);
                 let (mut v0, mut v1) = (acc[0], acc[1]);
                 if accumulate {
                     v0 = _mm512_add_ps(v0, _mm512_maskz_loadu_ps(m0, row));
-                    v1 = _mm512_add_ps(v1, _mm512_maskz_loadu_ps(m1, row.add(16)));
+                    v1 = _mm512_add_ps(v1, _mm512_maskz_loadu_ps(m1, row1));
                 }
                 _mm512_mask_storeu_ps(row, m0, v0);
-                _mm512_mask_storeu_ps(row.add(16), m1, v1);
+                _mm512_mask_storeu_ps(row1, m1, v1);
             }
         }
     }
@@ -535,6 +571,45 @@ mod tests {
         (0..len)
             .map(|i| (((i * 7919 + seed * 104_729) % 2003) as f32 / 1001.0) - 1.0)
             .collect()
+    }
+
+    #[test]
+    fn overlapping_destination_strides_are_refused_before_any_thread_writes() {
+        // Row stride 1 and column stride 1: elements (0, 1) and (1, 0) are one place,
+        // which two threads would write at once.
+        let (a, b) = (values(64 * 8, 1), values(8 * 64, 2));
+        let mut c = vec![0.0; 64 * 64];
+        let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            matmul(
+                64,
+                64,
+                8,
+                (&mut c, 1, 1),
+                false,
+                Mat::rows(&a, 8),
+                Mat::rows(&b, 64),
+                2,
+            );
+        }));
+        let message = result.expect_err("overlapping strides must panic");
+        let message = message
+            .downcast_ref::<String>()
+            .cloned()
+            .unwrap_or_default();
+        assert!(message.contains("dst strides overlap"), "{message}");
+        assert!(c.iter().all(|&v| v == 0.0), "nothing was written");
+    }
+
+    #[test]
+    fn destination_layouts_with_their_own_places_are_accepted() {
+        assert!(disjoint(3, 4, 4, 1)); // row-major
+        assert!(disjoint(3, 1, 4, 3)); // column-major
+        assert!(disjoint(3, 9, 4, 2)); // padded, strided columns
+        assert!(disjoint(1, 0, 4, 1)); // one row: its stride never steps
+        assert!(disjoint(5, 1, 1, 0)); // one column
+        assert!(!disjoint(3, 1, 4, 1));
+        assert!(!disjoint(3, 3, 4, 1)); // rows of 4 three apart
+        assert!(!disjoint(5, 0, 1, 1));
     }
 
     #[test]

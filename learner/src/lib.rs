@@ -17,7 +17,7 @@ mod service;
 
 pub use service::{
     LearnerError, LearnerSummary, PolicyAverage, Resume, checkpoint_path, checkpoints,
-    load_policy_checkpoint, load_policy_checkpoint_as, run,
+    load_policy_checkpoint, load_policy_checkpoint_as, newest_checkpoint, run,
 };
 
 /// The image encoder of visual tasks (ignored by state-only tasks).
@@ -53,6 +53,41 @@ impl Default for EncoderConfig {
 }
 
 impl EncoderConfig {
+    /// Checks every value is in range (keys under `encoder.`).
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        if self.channels == 0 || self.channels > 1024 {
+            return refuse(
+                "encoder.channels",
+                format!("{} is out of range 1..=1024", self.channels),
+            );
+        }
+        if self.kernel == 0 || self.kernel > 15 {
+            return refuse(
+                "encoder.kernel",
+                format!("{} is out of range 1..=15", self.kernel),
+            );
+        }
+        if self.strides.is_empty()
+            || self.strides.len() > 16
+            || self.strides.iter().any(|&s| s == 0 || s > 8)
+        {
+            return refuse(
+                "encoder.strides",
+                format!("{:?} must list 1 to 16 strides in 1..=8", self.strides),
+            );
+        }
+        if self.tau.is_some_and(|t| !(t > 0.0 && t <= 1.0)) {
+            return refuse(
+                "encoder.tau",
+                format!(
+                    "{:?} is out of range (0, 1] (or null for learner.tau)",
+                    self.tau
+                ),
+            );
+        }
+        Ok(())
+    }
+
     /// The layers, as every role is told them.
     pub fn conv(&self) -> network::ConvSpec {
         network::ConvSpec {
@@ -126,6 +161,99 @@ pub struct PpoConfig {
     pub max_policy_lag: u64,
     /// Normalise advantages over each batch (default: `true`).
     pub normalise_advantages: bool,
+}
+
+impl PpoConfig {
+    /// Checks every value is in range (keys under `ppo.`).
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let key = |k: &str| format!("ppo.{k}");
+        if self.hidden.is_empty() || self.hidden.iter().any(|&h| h == 0 || h > 65_536) {
+            return refuse(
+                &key("hidden"),
+                format!(
+                    "{:?} must list 1 or more layer widths in 1..=65536",
+                    self.hidden
+                ),
+            );
+        }
+        let unit = |v: f32| v.is_finite() && (0.0..=1.0).contains(&v);
+        if !(self.clip_epsilon.is_finite() && self.clip_epsilon > 0.0 && self.clip_epsilon < 1.0) {
+            return refuse(
+                &key("clip_epsilon"),
+                format!("{} is out of range (0, 1)", self.clip_epsilon),
+            );
+        }
+        if !(self.kl_beta.is_finite() && (0.0..=100.0).contains(&self.kl_beta)) {
+            return refuse(
+                &key("kl_beta"),
+                format!("{} is out of range [0, 100]", self.kl_beta),
+            );
+        }
+        for (k, v) in [
+            ("gae_lambda", self.gae_lambda),
+            ("entropy_coef", self.entropy_coef),
+        ] {
+            if !unit(v) {
+                return refuse(&key(k), format!("{v} is out of range [0, 1]"));
+            }
+        }
+        if !(self.value_coef.is_finite() && self.value_coef > 0.0 && self.value_coef <= 100.0) {
+            return refuse(
+                &key("value_coef"),
+                format!("{} is out of range (0, 100]", self.value_coef),
+            );
+        }
+        if !(self.lr.is_finite() && self.lr > 0.0 && self.lr <= 1.0) {
+            return refuse(&key("lr"), format!("{} is out of range (0, 1]", self.lr));
+        }
+        if !(self.init_log_std.is_finite() && (-5.0..=2.0).contains(&self.init_log_std)) {
+            return refuse(
+                &key("init_log_std"),
+                format!("{} is out of range [-5, 2]", self.init_log_std),
+            );
+        }
+        for (k, v) in [
+            ("epochs", self.epochs),
+            ("fragments_per_batch", self.fragments_per_batch),
+            ("fragment_steps", self.fragment_steps),
+            ("minibatch_size", self.minibatch_size),
+        ] {
+            if v == 0 {
+                return refuse(&key(k), "must be at least 1");
+            }
+        }
+        if self.max_policy_lag == 0 {
+            return refuse(
+                &key("max_policy_lag"),
+                "must be at least 1 (actors act with the weights the learner published last)",
+            );
+        }
+        let batch = self.batch();
+        if batch > 1_000_000 {
+            return refuse(
+                &key("fragments_per_batch"),
+                format!(
+                    "{} fragments of {} steps make a batch of {batch} transitions, more than 1000000",
+                    self.fragments_per_batch, self.fragment_steps
+                ),
+            );
+        }
+        if self.minibatch_size > batch {
+            return refuse(
+                &key("minibatch_size"),
+                format!(
+                    "{} is larger than a batch ({batch} transitions: fragments_per_batch × fragment_steps)",
+                    self.minibatch_size
+                ),
+            );
+        }
+        Ok(())
+    }
+
+    /// Transitions per batch: `fragments_per_batch × fragment_steps`.
+    pub fn batch(&self) -> usize {
+        self.fragment_steps.saturating_mul(self.fragments_per_batch)
+    }
 }
 
 impl Default for PpoConfig {
@@ -237,7 +365,132 @@ impl Default for Config {
     }
 }
 
+/// A setting of the learner's section that is out of range or belongs to the other
+/// algorithm: its key within the section and why.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{key}: {message}")]
+pub struct ConfigError {
+    /// The key, relative to the learner section (`batch_size`, `ppo.clip_epsilon`).
+    pub key: String,
+    /// What is wrong with its value.
+    pub message: String,
+}
+
+fn refuse<T>(key: &str, message: impl Into<String>) -> Result<T, ConfigError> {
+    Err(ConfigError {
+        key: key.to_string(),
+        message: message.into(),
+    })
+}
+
 impl Config {
+    /// Checks the section on its own: every value in range, and no setting of the other
+    /// algorithm. What depends on other sections (the replay table's size, the episode
+    /// length) the experiment checks.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        match self.algorithm {
+            armrl_proto::Algorithm::Sac => {
+                if self.ppo.is_some() {
+                    return refuse(
+                        "ppo",
+                        "is PPO's section, and learner.algorithm is sac: set `algorithm: ppo` or remove the section",
+                    );
+                }
+            }
+            armrl_proto::Algorithm::Ppo => {
+                self.refuse_sac_settings()?;
+                self.ppo().validate()?;
+            }
+        }
+        if self.batch_size == 0 || self.batch_size > 65_536 {
+            return refuse(
+                "batch_size",
+                format!("{} is out of range 1..=65536", self.batch_size),
+            );
+        }
+        if self.hidden.is_empty() || self.hidden.iter().any(|&h| h == 0 || h > 65_536) {
+            return refuse(
+                "hidden",
+                format!(
+                    "{:?} must list 1 or more layer widths in 1..=65536",
+                    self.hidden
+                ),
+            );
+        }
+        if !(0.0..=1.0).contains(&self.gamma) {
+            return refuse("gamma", format!("{} is out of range [0, 1]", self.gamma));
+        }
+        if !(self.tau > 0.0 && self.tau <= 1.0) {
+            return refuse("tau", format!("{} is out of range (0, 1]", self.tau));
+        }
+        for (key, lr) in [
+            ("actor_lr", self.actor_lr),
+            ("critic_lr", self.critic_lr),
+            ("alpha_lr", self.alpha_lr),
+        ] {
+            if !(lr.is_finite() && lr > 0.0 && lr < 1.0) {
+                return refuse(key, format!("{lr} is out of range (0, 1)"));
+            }
+        }
+        if !(self.init_alpha.is_finite() && self.init_alpha > 0.0) {
+            return refuse("init_alpha", format!("{} must be > 0", self.init_alpha));
+        }
+        if self.target_entropy.is_some_and(|h| !h.is_finite()) {
+            return refuse("target_entropy", "must be a finite number or null");
+        }
+        let [lo, hi] = self.log_std_bounds;
+        if !(lo.is_finite() && hi.is_finite() && lo < hi && hi <= 10.0 && lo >= -30.0) {
+            return refuse(
+                "log_std_bounds",
+                format!("[{lo}, {hi}] must be finite with -30 <= min < max <= 10"),
+            );
+        }
+        self.encoder.validate()?;
+        if self.threads == 0 || self.threads > 256 {
+            return refuse(
+                "threads",
+                format!("{} is out of range 1..=256", self.threads),
+            );
+        }
+        for (key, n) in [
+            ("publish_weights_every", self.publish_weights_every),
+            ("stats_every", self.stats_every),
+            ("checkpoint_every", self.checkpoint_every),
+        ] {
+            if n == 0 {
+                return refuse(key, "must be at least 1");
+            }
+        }
+        Ok(())
+    }
+
+    /// SAC's settings mean nothing to PPO: refused rather than ignored.
+    fn refuse_sac_settings(&self) -> Result<(), ConfigError> {
+        let sac = Config::default();
+        let sac_keys: [(&str, bool); 10] = [
+            ("hidden", self.hidden != sac.hidden),
+            ("batch_size", self.batch_size != sac.batch_size),
+            ("tau", self.tau != sac.tau),
+            ("actor_lr", self.actor_lr != sac.actor_lr),
+            ("critic_lr", self.critic_lr != sac.critic_lr),
+            ("alpha_lr", self.alpha_lr != sac.alpha_lr),
+            ("init_alpha", self.init_alpha != sac.init_alpha),
+            ("target_entropy", self.target_entropy.is_some()),
+            ("log_std_bounds", self.log_std_bounds != sac.log_std_bounds),
+            (
+                "policy_average_updates",
+                self.policy_average_updates != sac.policy_average_updates,
+            ),
+        ];
+        match sac_keys.iter().find(|(_, set)| *set) {
+            Some((key, _)) => refuse(
+                key,
+                "is a SAC setting, and learner.algorithm is ppo: PPO's settings are under learner.ppo",
+            ),
+            None => Ok(()),
+        }
+    }
+
     /// PPO's settings: the section's, or the defaults.
     pub fn ppo(&self) -> PpoConfig {
         self.ppo.clone().unwrap_or_default()

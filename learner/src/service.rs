@@ -136,6 +136,12 @@ pub fn checkpoints(run_dir: &Path) -> Vec<PathBuf> {
     files
 }
 
+/// The newest checkpoint of a run directory (see [`checkpoints`]), if it has one: what a
+/// restarted or resumed learner goes on from and what `armrl eval` evaluates.
+pub fn newest_checkpoint(run_dir: &Path) -> Option<PathBuf> {
+    checkpoints(run_dir).pop()
+}
+
 fn write_checkpoint(
     run_dir: &Path,
     tensors: &crate::sac::Tensors,
@@ -614,7 +620,8 @@ pub fn run(
                         &device,
                     );
                     if shape.conv.is_some() {
-                        let bytes = armrl_proto::as_bytes(&payload[expected.state_len()..]);
+                        let bytes =
+                            bytemuck::cast_slice::<f32, u8>(&payload[expected.state_len()..]);
                         let n = expected.frames_block_bytes();
                         b = b.with_frames(
                             &bytes[..n],

@@ -1,7 +1,8 @@
 //! The armrl wire protocol: every message that crosses a process boundary, and the names of
 //! the iceoryx2 services that carry them.
 //!
-//! Every type here is `#[repr(C)]`, `ZeroCopySend` and has a `type_name` that carries
+//! Every type here is `#[repr(C)]`, `ZeroCopySend`, `Pod` (so the compiler checks it has no
+//! padding and any byte pattern is valid) and has a `type_name` that carries
 //! [`PROTOCOL_VERSION`], so a process built from another protocol version fails to open a
 //! service with iceoryx2's `IncompatibleTypes` instead of misreading shared memory. The size of
 //! each type is pinned by a compile-time assertion: changing a layout without bumping the
@@ -9,6 +10,7 @@
 //!
 //! This crate is data only: constructors and accessors, no logic.
 
+use bytemuck::{Pod, Zeroable};
 use iceoryx2::prelude::ZeroCopySend;
 
 pub mod ipc;
@@ -183,7 +185,7 @@ pub mod step_flags {
 /// consecutive steps of one episode (s from the earlier, the rest from the later), so each
 /// observation travels and is stored once.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, ZeroCopySend, Pod, Zeroable)]
 #[type_name("armrl.v4.Step")]
 pub struct Step {
     /// Episode counter of this actor, from 0.
@@ -270,7 +272,7 @@ impl Default for Step {
 
 /// The learner's request for one batch of transitions.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, ZeroCopySend, Pod, Zeroable)]
 #[type_name("armrl.v4.SampleRequest")]
 pub struct SampleRequest {
     /// Sequence number chosen by the learner; echoed in the [`BatchHeader`].
@@ -286,7 +288,7 @@ const _: () = assert!(size_of::<SampleRequest>() == 16);
 /// Header of a sampled batch; the payload is a flat `[f32]` in the layout of
 /// [`BatchLayout`].
 #[repr(C)]
-#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend, Pod, Zeroable)]
 #[type_name("armrl.v4.BatchHeader")]
 pub struct BatchHeader {
     /// The request's [`SampleRequest::seq`].
@@ -315,9 +317,9 @@ const _: () = assert!(size_of::<BatchHeader>() == 48);
 /// discount[B] | next_obs[B×O]`, row-major; for the queue table's batches (PPO) then
 /// `log_prob[B] | end[B]` (log π_b(a|s), and 1 at an episode's last transition), B being
 /// whole fragments of T consecutive transitions of one actor each, in time order; then,
-/// for visual tasks, the frames as bytes
-/// (see [`as_bytes_mut`]): `obs_frames[B×K×F] | next_frames[B×K×F]`, K stacked frames of F
-/// bytes per transition, oldest first, padded to whole f32s.
+/// for visual tasks, the frames as bytes (the f32s viewed with `bytemuck::cast_slice`):
+/// `obs_frames[B×K×F] | next_frames[B×K×F]`, K stacked frames of F bytes per transition,
+/// oldest first, padded to whole f32s.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct BatchLayout {
     /// Transitions B.
@@ -414,23 +416,8 @@ impl BatchLayout {
     }
 }
 
-/// The bytes of an f32 buffer, to carry frames inside an `[f32]` payload (every byte
-/// pattern is a valid f32 and u8 needs no alignment, so the view is sound both ways).
-pub fn as_bytes_mut(values: &mut [f32]) -> &mut [u8] {
-    // SAFETY: the pointer and length describe exactly the memory of `values`, which stays
-    // borrowed mutably for the returned lifetime; u8 has alignment 1 and no invalid values.
-    unsafe { std::slice::from_raw_parts_mut(values.as_mut_ptr().cast::<u8>(), size_of_val(values)) }
-}
-
-/// The bytes of an f32 buffer, read-only (see [`as_bytes_mut`]).
-pub fn as_bytes(values: &[f32]) -> &[u8] {
-    // SAFETY: as in `as_bytes_mut`, for a shared borrow.
-    unsafe { std::slice::from_raw_parts(values.as_ptr().cast::<u8>(), size_of_val(values)) }
-}
-
-/// Header of a weights message; the payload is the policy's parameters as flat `[f32]`.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend, Pod, Zeroable)]
 #[type_name("armrl.v4.WeightsHeader")]
 pub struct WeightsHeader {
     /// Monotonic version, from 1; an actor that has none acts with version 0.
@@ -449,7 +436,7 @@ const _: () = assert!(size_of::<WeightsHeader>() == 32);
 
 /// Statistics of one finished episode.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, ZeroCopySend, Pod, Zeroable)]
 #[type_name("armrl.v4.EpisodeStats")]
 pub struct EpisodeStats {
     /// The actor's episode counter.
@@ -485,7 +472,7 @@ const _: () = assert!(size_of::<EpisodeStats>() == 56);
 /// step's statistics) followed by the camera image, `image_width * image_height * 3` bytes of
 /// rgb8 (none when both are 0).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend, Pod, Zeroable)]
 #[type_name("armrl.v4.FrameHeader")]
 pub struct FrameHeader {
     /// Episode of the actor.
@@ -529,7 +516,7 @@ pub mod role_kind {
 /// A role's sign of life, sent from its main loop a few times a second: a role whose
 /// heartbeats stop is hung, and the supervisor treats it as dead.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, ZeroCopySend, Pod, Zeroable)]
 #[type_name("armrl.v4.Heartbeat")]
 pub struct Heartbeat {
     /// Beats sent by this process.
@@ -547,7 +534,7 @@ const _: () = assert!(size_of::<Heartbeat>() == 24);
 
 /// Learner progress, published every few updates.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, ZeroCopySend, Pod, Zeroable)]
 #[type_name("armrl.v4.LearnerStats")]
 pub struct LearnerStats {
     /// Updates done (SAC's updates, PPO's minibatch steps).
@@ -587,7 +574,7 @@ pub mod algorithm {
 
 /// Replay's state as the actors and the supervisor need it; history 1, newest wins.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, ZeroCopySend, Pod, Zeroable)]
 #[type_name("armrl.v4.ReplayStatus")]
 pub struct ReplayStatus {
     /// Steps currently stored.
@@ -688,6 +675,9 @@ mod tests {
         assert_eq!(f.frames_block_bytes(), 4 * 3 * 5);
         assert_eq!(f.len(), l.len() + (2 * 60usize).div_ceil(4));
         let mut payload = vec![0.0f32; f.len()];
-        assert!(as_bytes_mut(&mut payload[f.state_len()..]).len() >= 2 * f.frames_block_bytes());
+        assert!(
+            bytemuck::cast_slice_mut::<f32, u8>(&mut payload[f.state_len()..]).len()
+                >= 2 * f.frames_block_bytes()
+        );
     }
 }

@@ -542,7 +542,7 @@ impl<'a> BatchView<'a> {
     pub fn split(payload: &'a mut [f32], layout: &armrl_proto::BatchLayout) -> Self {
         let [r_obs, r_act, r_rew, r_disc, r_next] = layout.ranges();
         let (state, frames) = payload[..layout.len()].split_at_mut(layout.state_len());
-        let frames = armrl_proto::as_bytes_mut(frames);
+        let frames = bytemuck::cast_slice_mut::<f32, u8>(frames);
         let block = layout.frames_block_bytes();
         let (obs_frames, rest) = frames.split_at_mut(block);
         let next_frames = &mut rest[..block];
@@ -765,7 +765,7 @@ mod tests {
         for k in 0..ring.num_transitions() {
             let mut buf = vec![0.0; layout.len()];
             ring.write_transition(k, 0, &mut BatchView::split(&mut buf, &layout));
-            let bytes = armrl_proto::as_bytes(&buf[layout.state_len()..]);
+            let bytes = bytemuck::cast_slice::<f32, u8>(&buf[layout.state_len()..]);
             let firsts = |block: &[u8]| [block[0], block[4], block[8]];
             rows.push((firsts(&bytes[..12]), firsts(&bytes[12..24])));
         }

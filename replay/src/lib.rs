@@ -73,7 +73,80 @@ impl Default for Config {
     }
 }
 
+/// A setting of the replay section that is out of range: its key within the section and
+/// why.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{key}: {message}")]
+pub struct ConfigError {
+    /// The key, relative to the replay section (`capacity`).
+    pub key: String,
+    /// What is wrong with its value.
+    pub message: String,
+}
+
 impl Config {
+    /// Checks the section for a learner that samples batches of `batch_size` (SAC's):
+    /// every value in range, the table large enough for a batch, the rate limiter's band
+    /// wide enough that one of sampling and inserting is always allowed.
+    pub fn validate(&self, batch_size: usize) -> Result<(), ConfigError> {
+        let refuse = |key: &str, message: String| {
+            Err(ConfigError {
+                key: key.to_string(),
+                message,
+            })
+        };
+        if self.capacity < batch_size.max(2) || self.capacity > 100_000_000 {
+            return refuse(
+                "capacity",
+                format!(
+                    "{} must be at least learner.batch_size ({batch_size}) and at most 100000000",
+                    self.capacity
+                ),
+            );
+        }
+        if self.min_size_to_sample == 0 || self.min_size_to_sample > self.capacity as u64 {
+            return refuse(
+                "min_size_to_sample",
+                format!(
+                    "{} must be in 1..=replay.capacity ({})",
+                    self.min_size_to_sample, self.capacity
+                ),
+            );
+        }
+        if !(self.samples_per_insert.is_finite() && self.samples_per_insert > 0.0) {
+            return refuse(
+                "samples_per_insert",
+                format!("{} must be > 0", self.samples_per_insert),
+            );
+        }
+        let band = batch_size as f64 + self.samples_per_insert;
+        if !(self.error_buffer.is_finite() && self.error_buffer >= band) {
+            return refuse(
+                "error_buffer",
+                format!(
+                    "{} must be at least learner.batch_size + replay.samples_per_insert ({band}), or the rate limiter can block both actors and learner",
+                    self.error_buffer
+                ),
+            );
+        }
+        if self.frame_stack == 0 || self.frame_stack > 16 {
+            return refuse(
+                "frame_stack",
+                format!("{} is out of range 1..=16", self.frame_stack),
+            );
+        }
+        if self.n_step == 0 || self.n_step > 100 {
+            return refuse("n_step", format!("{} is out of range 1..=100", self.n_step));
+        }
+        if self.step_buffer == 0 || self.step_buffer > 1 << 20 {
+            return refuse(
+                "step_buffer",
+                format!("{} is out of range 1..=1048576", self.step_buffer),
+            );
+        }
+        Ok(())
+    }
+
     /// The rate limiter's parameters.
     pub fn rate_limiter(&self) -> rate_limiter::RateLimiterParams {
         rate_limiter::RateLimiterParams {

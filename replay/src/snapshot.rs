@@ -21,7 +21,7 @@ pub(crate) fn put_u64(w: &mut impl Write, v: u64) -> std::io::Result<()> {
 }
 
 pub(crate) fn put_f32s(w: &mut impl Write, v: &[f32]) -> std::io::Result<()> {
-    w.write_all(armrl_proto::as_bytes(v))
+    w.write_all(bytemuck::cast_slice::<f32, u8>(v))
 }
 
 pub(crate) fn put_u32s(w: &mut impl Write, v: &[u32]) -> std::io::Result<()> {
@@ -38,7 +38,7 @@ pub(crate) fn get_u64(r: &mut impl Read) -> std::io::Result<u64> {
 }
 
 pub(crate) fn get_f32s(r: &mut impl Read, v: &mut [f32]) -> std::io::Result<()> {
-    r.read_exact(armrl_proto::as_bytes_mut(v))?;
+    r.read_exact(bytemuck::cast_slice_mut::<f32, u8>(v))?;
     // Stored little-endian, as this machine is: nothing to swap on x86-64 and aarch64.
     Ok(())
 }

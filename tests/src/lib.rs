@@ -1,6 +1,7 @@
 //! Helpers of the end-to-end tests: find the real `armrl` binary, make scratch directories,
 //! run experiments and read what they leave behind.
 
+pub use armrl::records::{RunStatus, Summary};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -58,10 +59,7 @@ pub fn train(experiment: &Path, runs: &Path) -> Output {
 /// Trains `deploy/experiments/<experiment>.yaml` into a fresh scratch directory named
 /// `scratch_name`, asserting that it exits 0 and that its summary says `completed`; gives
 /// the runs directory, the run directory and the summary.
-pub fn train_completed(
-    experiment: &str,
-    scratch_name: &str,
-) -> (PathBuf, PathBuf, serde_json::Value) {
+pub fn train_completed(experiment: &str, scratch_name: &str) -> (PathBuf, PathBuf, Summary) {
     let runs = scratch(scratch_name);
     let path = workspace()
         .join("deploy/experiments")
@@ -73,8 +71,8 @@ pub fn train_completed(
         stderr(&out)
     );
     let dir = only_run_dir(&runs, experiment);
-    let summary = read_json(&dir.join("summary.json"));
-    assert_eq!(summary["status"], "completed", "{summary}");
+    let summary = read_summary(&dir);
+    assert_eq!(summary.status, RunStatus::Completed, "{summary:?}");
     (runs, dir, summary)
 }
 
@@ -99,10 +97,44 @@ pub fn only_run_dir(runs: &Path, experiment: &str) -> PathBuf {
     entries.pop().expect("one run")
 }
 
+/// The `summary.json` of the run in `run_dir`, read through the type that wrote it.
+pub fn read_summary(run_dir: &Path) -> Summary {
+    Summary::read(&run_dir.join("summary.json")).unwrap_or_else(|e| panic!("{e:#}"))
+}
+
 /// Parses a JSON file.
 pub fn read_json(path: &Path) -> serde_json::Value {
     let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// A child process killed (and reaped) when dropped, so a failing test leaves none
+/// behind (a leftover would hold the test's output pipe open).
+pub struct KillOnDrop(pub std::process::Child);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// Polls `done` every 50 ms until it holds; panics naming `what` after `limit`.
+pub fn wait_until(what: &str, limit: std::time::Duration, mut done: impl FnMut() -> bool) {
+    let t0 = std::time::Instant::now();
+    while !done() {
+        assert!(t0.elapsed() < limit, "{what}: not within {limit:?}");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+}
+
+/// Whether process `pid` has ended (gone, or a zombie waiting to be reaped).
+pub fn ended(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat")).map_or(true, |stat| {
+        stat.rsplit(')')
+            .next()
+            .is_some_and(|rest| rest.trim_start().starts_with('Z'))
+    })
 }
 
 /// Text of a process's stderr.

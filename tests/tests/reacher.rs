@@ -3,30 +3,23 @@
 //! reward, replay, the burn learner — and its evaluation; and the visual variant, whose
 //! frames travel through replay to a conv-encoder learner and back as weights.
 
-use armrl_tests::{eval, read_json, stderr, train_completed};
+use armrl_tests::{eval, read_json, read_summary, stderr, train_completed};
 
 #[test]
 fn a_reacher_run_trains_evaluates_and_reports_its_safety_box() {
     let (runs, dir, summary) = train_completed("smoke-reacher", "reacher");
-    assert_eq!(summary["env_steps"], 1500);
-    assert_eq!(summary["replay"]["rejected_total"], 0);
+    assert_eq!(summary.env_steps, 1500);
+    assert_eq!(summary.replay["rejected_total"], 0);
 
     // Every episode is in the CSV with its box exits; the return is the paper's reward
     // (negative early on: the torque penalty dominates a random policy).
-    let csv = std::fs::read_to_string(dir.join("episodes.csv")).unwrap();
-    let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
-    let exits = header.iter().position(|h| *h == "box_exits").unwrap();
-    let ret = header.iter().position(|h| *h == "return").unwrap();
-    let rows: Vec<Vec<&str>> = csv
-        .lines()
-        .skip(1)
-        .map(|l| l.split(',').collect())
-        .collect();
+    let rows = armrl::records::episodes(&dir).unwrap();
     assert_eq!(rows.len(), 20, "1500 steps of 75-step episodes");
     for r in &rows {
-        let _: u32 = r[exits].parse().unwrap();
-        let g: f64 = r[ret].parse().unwrap();
-        assert!(g.is_finite() && g < 50.0, "{r:?}");
+        assert!(
+            r.episode_return.is_finite() && r.episode_return < 50.0,
+            "{r:?}"
+        );
     }
 
     let eval = eval(&dir, &["--episodes", "2"]);
@@ -39,11 +32,11 @@ fn a_reacher_run_trains_evaluates_and_reports_its_safety_box() {
 #[test]
 fn a_visual_reacher_run_trains_a_conv_encoder_the_actors_run_on_their_frames() {
     let (runs, dir, summary) = train_completed("smoke-reacher-visual", "reacher-visual");
-    assert_eq!(summary["env_steps"], 600);
-    assert_eq!(summary["replay"]["rejected_total"], 0);
+    assert_eq!(summary.env_steps, 600);
+    assert_eq!(summary.replay["rejected_total"], 0);
     assert!(
-        summary["learner"]["updates"].as_u64().unwrap() > 0,
-        "{summary}"
+        summary.learner["updates"].as_u64().unwrap() > 0,
+        "{summary:?}"
     );
 
     // The actors took the learner's encoder + policy weights (the same layout) and acted
@@ -137,17 +130,26 @@ fn evaluation_episodes_are_recorded_as_mcap_that_foxglove_reads_even_when_killed
 
     // An evaluation killed mid-way leaves a file whose finished chunks read back.
     std::fs::remove_file(&path).unwrap();
-    let mut child = std::process::Command::new(armrl_tests::armrl_bin())
-        .arg("eval")
-        .arg(&dir)
-        .args(["--episodes", "100000"])
-        .stdout(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
-    std::thread::sleep(std::time::Duration::from_millis(4500));
-    child.kill().unwrap();
-    child.wait().unwrap();
-    let killed = armrl_tests::read_mcap(&eval_recording(&dir));
+    let mut child = armrl_tests::KillOnDrop(
+        std::process::Command::new(armrl_tests::armrl_bin())
+            .arg("eval")
+            .arg(&dir)
+            .args(["--episodes", "100000"])
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    // Killed once more than the two episodes above are in finished chunks of the file
+    // (the same name: the same checkpoint).
+    armrl_tests::wait_until(
+        "the evaluation's recording holds more than 152 messages",
+        std::time::Duration::from_secs(120),
+        || path.exists() && armrl_tests::read_mcap(&path).counts.values().sum::<usize>() > 152,
+    );
+    child.0.kill().unwrap();
+    child.0.wait().unwrap();
+    let killed = armrl_tests::read_mcap(&path);
     let read: usize = killed.counts.values().sum();
     assert!(
         read > 152,
@@ -170,9 +172,9 @@ fn a_training_run_leaves_a_run_mcap_with_the_arms_the_camera_and_learner_statist
     let out = armrl_tests::train(&experiment, &runs.join("runs"));
     assert!(out.status.success(), "{}", stderr(&out));
     let dir = armrl_tests::only_run_dir(&runs.join("runs"), "smoke-reacher");
-    let summary = read_json(&dir.join("summary.json"));
-    let recorder = &summary["recorder"];
-    assert!(summary["recorder_failure"].is_null(), "{summary}");
+    let summary = read_summary(&dir);
+    let recorder = &summary.recorder;
+    assert!(summary.recorder_failure.is_none(), "{summary:?}");
 
     let read = armrl_tests::read_mcap(&dir.join("run.mcap"));
     assert!(read.complete, "the recorder finished its file");
@@ -195,13 +197,13 @@ fn a_training_run_leaves_a_run_mcap_with_the_arms_the_camera_and_learner_statist
 
     // Every recorded instant the actors delivered is in the file, on every per-step topic;
     // with none dropped, that is 4 episodes of 76 instants per actor.
-    let actors = summary["actors"].as_array().unwrap();
+    let actors = &summary.actors;
     let field = |a: &serde_json::Value, k: &str| a[k].as_u64().unwrap();
     let delivered: u64 = actors
         .iter()
         .map(|a| field(a, "frames_sent") - field(a, "frames_dropped"))
         .sum();
-    assert_eq!(field(recorder, "frames"), delivered, "{summary}");
+    assert_eq!(field(recorder, "frames"), delivered, "{summary:?}");
     assert_eq!(field(recorder, "frames_rejected"), 0);
     for (i, prefix) in ["", "/actor1"].iter().enumerate() {
         let a = &actors[i];

@@ -2,8 +2,10 @@
 //! shared memory, rapier and the burn learner. Checks nothing is lost, the rate limiter
 //! holds its band, weights reach the actors, and stops and failures are clean.
 
+use armrl::records;
 use armrl_tests::{
-    only_run_dir, pids_with, read_json, scratch, stderr, train, train_completed, workspace,
+    RunStatus, only_run_dir, pids_with, read_json, read_summary, scratch, stderr, train,
+    train_completed, workspace,
 };
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -24,9 +26,9 @@ fn smoke_run_loses_nothing_keeps_the_ratio_and_delivers_weights() {
     let (runs, dir, summary) = train_completed("smoke", "smoke");
 
     // Nothing lost: every step each actor sent was inserted, and replay refused none.
-    let replay = &summary["replay"];
+    let replay = &summary.replay;
     let per_actor = replay["inserts_per_actor"].as_array().unwrap();
-    let actors = summary["actors"].as_array().unwrap();
+    let actors = &summary.actors;
     assert_eq!(actors.len(), 2);
     assert_eq!(per_actor.len(), 2);
     let mut sent_total = 0;
@@ -40,13 +42,13 @@ fn smoke_run_loses_nothing_keeps_the_ratio_and_delivers_weights() {
     }
     assert_eq!(u(replay, "inserts_total"), sent_total);
     assert_eq!(u(replay, "rejected_total"), 0);
-    assert_eq!(u(&summary, "env_steps"), 3000);
+    assert_eq!(summary.env_steps, 3000);
 
     // Samples per insert within the limiter's band (smoke.yaml: 16 per insert, min size
     // 200, error buffer 512). Sampling is enforced exactly; inserts may overshoot by what
     // the actors sent before they saw the credit run out.
     let (spi, min_size, error) = (16.0, 200.0, 512.0);
-    let learner = &summary["learner"];
+    let learner = &summary.learner;
     let updates = u(learner, "updates");
     assert!(updates > 0);
     assert_eq!(u(learner, "samples_total"), updates * 32);
@@ -130,15 +132,15 @@ fn smoke_run_loses_nothing_keeps_the_ratio_and_delivers_weights() {
 #[test]
 fn a_ppo_smoke_run_takes_every_fragment_once_through_the_queue_table() {
     let (_runs, dir, summary) = train_completed("smoke-ppo", "smoke-ppo");
-    let replay = &summary["replay"];
+    let replay = &summary.replay;
     let queue = &replay["queue"];
     // Every step inserted; every transition in a fragment handed out once, dropped as too
     // old (counted), or still queued or open at the stop: none lost.
-    let actors = summary["actors"].as_array().unwrap();
+    let actors = &summary.actors;
     let sent: u64 = actors.iter().map(|a| u(a, "steps_sent")).sum();
     assert_eq!(u(replay, "inserts_total"), sent);
     assert_eq!(u(replay, "rejected_total"), 0);
-    assert_eq!(u(&summary, "env_steps"), 4000);
+    assert_eq!(summary.env_steps, 4000);
     // 2 actors × 40 episodes of 100 steps: 4000 transitions, 80 fragments of 50.
     assert_eq!(u(queue, "transitions"), 4000, "{queue}");
     assert_eq!(u(queue, "fragments_in"), 80, "{queue}");
@@ -152,7 +154,7 @@ fn a_ppo_smoke_run_takes_every_fragment_once_through_the_queue_table() {
     );
     // Whole batches of 4 fragments × 50 steps, 4 epochs of 4 minibatches each (the batch
     // in flight at the stop may have been sent and not trained on).
-    let learner = &summary["learner"];
+    let learner = &summary.learner;
     let (trained, served) = (
         u(learner, "samples_total") / 200,
         u(replay, "batches_served"),
@@ -237,10 +239,10 @@ fn realtime_actors_keep_the_control_period_and_never_wait_for_the_learner() {
         .replace("episode_steps: 100", "episode_steps: 50");
     let out = train(&write(&dir, "realtime.yaml", &text), &runs);
     assert!(out.status.success(), "{}", stderr(&out));
-    let summary = read_json(&only_run_dir(&runs, "realtime").join("summary.json"));
+    let summary = read_summary(&only_run_dir(&runs, "realtime"));
     // 150 steps per actor at 50 Hz cannot take less than 3 s of wall time.
-    assert!(summary["wall_time_s"].as_f64().unwrap() >= 2.9, "{summary}");
-    for a in summary["actors"].as_array().unwrap() {
+    assert!(summary.wall_time_s >= 2.9, "{summary:?}");
+    for a in &summary.actors {
         assert_eq!(u(a, "env_steps"), 150);
         assert_eq!(a["rate_limited_s"].as_f64(), Some(0.0), "{a}");
         // Replay keeps up with 2 × 50 steps/s: nothing dropped, everything acknowledged.
@@ -399,19 +401,19 @@ fn sigint_stops_every_role_cleanly_and_keeps_a_checkpoint() {
     let mut child = spawn_train(&long_smoke(&dir), &runs);
     let run_dir = wait_for_training(&runs, &mut child);
     interrupt(&mut child);
-    let summary = read_json(&run_dir.join("summary.json"));
-    assert_eq!(summary["status"], "interrupted", "{summary}");
-    assert!(summary["learner"]["checkpoint"].is_string(), "{summary}");
+    let summary = read_summary(&run_dir);
+    assert_eq!(summary.status, RunStatus::Interrupted, "{summary:?}");
+    assert!(summary.learner["checkpoint"].is_string(), "{summary:?}");
     // Replay's snapshot of the stop and a finished recording: a resume loses nothing.
     assert!(run_dir.join("replay/snapshot.bin").exists());
-    assert!(u(&summary["replay"], "snapshots") >= 1, "{summary}");
+    assert!(u(&summary.replay, "snapshots") >= 1, "{summary:?}");
     assert!(armrl_tests::read_mcap(&run_dir.join("run.mcap")).complete);
     // Even interrupted, every step sent was inserted.
-    for (i, a) in summary["actors"].as_array().unwrap().iter().enumerate() {
+    for (i, a) in summary.actors.iter().enumerate() {
         assert_eq!(
-            summary["replay"]["inserts_per_actor"][i].as_u64(),
+            summary.replay["inserts_per_actor"][i].as_u64(),
             Some(u(a, "steps_sent")),
-            "{summary}"
+            "{summary:?}"
         );
     }
     assert!(
@@ -436,8 +438,8 @@ fn a_failing_role_past_its_restarts_fails_the_run_and_is_named() {
     std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
     assert_eq!(status.code(), Some(1), "{err}");
     assert!(err.contains("actor-1 failed (signal 9)"), "{err}");
-    let summary = read_json(&run_dir.join("summary.json"));
-    assert_eq!(summary["status"], "failed");
+    let summary = read_summary(&run_dir);
+    assert_eq!(summary.status, RunStatus::Failed);
     assert!(pids_with(&run_dir.display().to_string()).is_empty());
     std::fs::remove_dir_all(dir).unwrap();
 }
@@ -450,12 +452,23 @@ fn a_killed_recorder_leaves_a_readable_recording_and_goes_on_in_a_new_segment() 
         std::fs::read_to_string(long_smoke(&dir)).unwrap() + "\nrecord:\n  every_episodes: 1\n";
     let mut child = spawn_train(&write(&dir, "long.yaml", &text), &runs);
     let run_dir = wait_for_training(&runs, &mut child);
-    // Past the recorder's first flush (every 2 s).
-    std::thread::sleep(Duration::from_millis(2500));
-    signal_role(&run_dir, "recorder", libc::SIGKILL);
+    // Past the recorder's first flushes (every 2 s): the finished chunks hold steps and an
+    // episode.
+    let mcap = run_dir.join("run.mcap");
+    armrl_tests::wait_until(
+        "a first episode in run.mcap",
+        Duration::from_secs(60),
+        || {
+            let read = armrl_tests::read_mcap(&mcap);
+            read.count("/tf") > 100 && read.count("/episode") > 0
+        },
+    );
+    let pid = signal_role(&run_dir, "recorder", libc::SIGKILL);
+    armrl_tests::wait_until("the killed recorder's end", Duration::from_secs(10), || {
+        armrl_tests::ended(pid)
+    });
     // The file's finished chunks read back with the plain reader; it has no summary.
-    std::thread::sleep(Duration::from_millis(300));
-    let killed = armrl_tests::read_mcap(&run_dir.join("run.mcap"));
+    let killed = armrl_tests::read_mcap(&mcap);
     assert!(killed.channels.is_empty() && !killed.complete, "{killed:?}");
     assert!(
         killed.count("/tf") > 100 && killed.count("/episode") > 0,
@@ -476,16 +489,23 @@ fn a_killed_recorder_leaves_a_readable_recording_and_goes_on_in_a_new_segment() 
         assert!(t0.elapsed() < Duration::from_secs(60), "no progress");
         std::thread::sleep(Duration::from_millis(100));
     }
-    std::thread::sleep(Duration::from_millis(1000));
+    // The new recorder is subscribed once its file exists: learner statistics published
+    // after that reach it.
+    let since = updates(&run_dir);
+    armrl_tests::wait_until(
+        "learner statistics after the new segment",
+        Duration::from_secs(60),
+        || updates(&run_dir) >= since + 2,
+    );
     let err = interrupt(&mut child);
     assert!(
         err.contains("armrl: recorder died (signal 9); restarting it"),
         "{err}"
     );
-    let summary = read_json(&run_dir.join("summary.json"));
-    assert_eq!(summary["status"], "interrupted", "{summary}");
-    assert_eq!(summary["restarts"]["recorder"], 1, "{summary}");
-    assert!(summary["recorder_failure"].is_null(), "{summary}");
+    let summary = read_summary(&run_dir);
+    assert_eq!(summary.status, RunStatus::Interrupted, "{summary:?}");
+    assert_eq!(summary.restarts.recorder, 1, "{summary:?}");
+    assert!(summary.recorder_failure.is_none(), "{summary:?}");
     // The restarted recorder wrote a second segment, finished at the stop.
     let second = armrl_tests::read_mcap(&run_dir.join("run-1.mcap"));
     assert!(
@@ -496,26 +516,63 @@ fn a_killed_recorder_leaves_a_readable_recording_and_goes_on_in_a_new_segment() 
     std::fs::remove_dir_all(dir).unwrap();
 }
 
-/// Kills the one process whose command line has `role --run-dir <run_dir>` with `signal`.
-fn signal_role(run_dir: &Path, role: &str, signal: i32) {
-    let needle = format!("role {role} --run-dir {}", run_dir.display());
-    let pids = pids_with(&needle);
-    assert_eq!(pids.len(), 1, "{needle}: {pids:?}");
+/// Sends `signal` to the one process whose command line has `role --run-dir <run_dir>`;
+/// its pid.
+fn signal_role(run_dir: &Path, role: &str, signal: i32) -> u32 {
+    let pids = role_pids(run_dir, role);
+    assert_eq!(pids.len(), 1, "{role}: {pids:?}");
     // SAFETY: signalling a process this test started (through armrl).
     unsafe {
         libc::kill(pids[0] as i32, signal);
     }
+    pids[0]
 }
 
-/// Column `name` of a CSV file, as numbers.
-fn csv_column(path: &Path, name: &str) -> Vec<f64> {
-    let text = std::fs::read_to_string(path).unwrap();
-    let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let k = header.iter().position(|h| *h == name).unwrap();
-    lines
-        .map(|l| l.split(',').nth(k).unwrap().parse().unwrap())
+/// The running processes of `role` (`actor --id 1`, `learner`, …) of the run in `run_dir`
+/// (a restarted one has more arguments before `--run-dir`).
+fn role_pids(run_dir: &Path, role: &str) -> Vec<u32> {
+    let role = format!("role {role} ");
+    pids_with(&format!("--run-dir {}", run_dir.display()))
+        .into_iter()
+        .filter(|&p| {
+            std::fs::read(format!("/proc/{p}/cmdline")).is_ok_and(|c| {
+                String::from_utf8_lossy(&c)
+                    .replace('\0', " ")
+                    .contains(&role)
+            }) && !armrl_tests::ended(p)
+        })
         .collect()
+}
+
+/// Waits until `role` runs in a process other than `old` and the learner has published
+/// statistics `lines` more times since (the run is at work again).
+fn wait_for_restart(run_dir: &Path, role: &str, old: u32, lines: usize) {
+    let learner_lines =
+        || std::fs::read_to_string(run_dir.join("learner.csv")).map_or(0, |t| t.lines().count());
+    armrl_tests::wait_until(
+        &format!("a new process of {role}"),
+        Duration::from_secs(60),
+        || role_pids(run_dir, role).iter().any(|&p| p != old),
+    );
+    let since = learner_lines();
+    armrl_tests::wait_until(
+        &format!("learner statistics after {role}'s restart"),
+        Duration::from_secs(60),
+        || learner_lines() >= since + lines,
+    );
+}
+
+/// No episode id of an actor twice in the run's `episodes.csv`.
+fn assert_unique_episodes(run_dir: &Path) {
+    let mut seen = std::collections::HashSet::new();
+    for row in records::episodes(run_dir).unwrap() {
+        assert!(
+            seen.insert((row.actor_id, row.episode_id)),
+            "episode {} of actor {} twice",
+            row.episode_id,
+            row.actor_id
+        );
+    }
 }
 
 #[test]
@@ -549,9 +606,9 @@ fn a_run_survives_an_actor_the_learner_replay_and_the_recorder_killed_in_turn() 
             assert!(t0.elapsed() < Duration::from_secs(60), "no checkpoint");
             std::thread::sleep(Duration::from_millis(100));
         }
-        signal_role(&run_dir, role, libc::SIGKILL);
+        let pid = signal_role(&run_dir, role, libc::SIGKILL);
         // Past the restart's backoff, with the new process at work.
-        std::thread::sleep(Duration::from_millis(1500));
+        wait_for_restart(&run_dir, role, pid, 1);
         assert!(
             child.try_wait().unwrap().is_none(),
             "the run ended after {role} was killed"
@@ -569,19 +626,19 @@ fn a_run_survives_an_actor_the_learner_replay_and_the_recorder_killed_in_turn() 
             "{err}"
         );
     }
-    let summary = read_json(&run_dir.join("summary.json"));
-    assert_eq!(summary["status"], "completed", "{summary}");
-    assert_eq!(summary["restarts"]["actors"], 1, "{summary}");
-    assert_eq!(summary["restarts"]["learner"], 1, "{summary}");
-    assert_eq!(summary["restarts"]["recorder"], 1, "{summary}");
-    assert_eq!(summary["restarts"]["replay"], 1, "{summary}");
-    assert_eq!(summary["deaths"].as_array().unwrap().len(), 4, "{summary}");
+    let summary = read_summary(&run_dir);
+    assert_eq!(summary.status, RunStatus::Completed, "{summary:?}");
+    assert_eq!(summary.restarts.actors, 1, "{summary:?}");
+    assert_eq!(summary.restarts.learner, 1, "{summary:?}");
+    assert_eq!(summary.restarts.recorder, 1, "{summary:?}");
+    assert_eq!(summary.restarts.replay, 1, "{summary:?}");
+    assert_eq!(summary.deaths.len(), 4, "{summary:?}");
     // The whole budget was taken. Every step sent is accounted for once: inserted, or lost
     // with the replay process that died after its last snapshot (the documented window);
     // none twice. The restarted actor's counter goes on from its predecessor's.
-    assert_eq!(u(&summary, "env_steps"), 60000, "{summary}");
-    let replay = &summary["replay"];
-    let actors = summary["actors"].as_array().unwrap();
+    assert_eq!(summary.env_steps, 60000, "{summary:?}");
+    let replay = &summary.replay;
+    let actors = &summary.actors;
     let sent: u64 = actors.iter().map(|a| u(a, "steps_sent")).sum();
     let inserted: u64 = replay["inserts_per_actor"]
         .as_array()
@@ -589,10 +646,10 @@ fn a_run_survives_an_actor_the_learner_replay_and_the_recorder_killed_in_turn() 
         .iter()
         .map(|v| v.as_u64().unwrap())
         .sum();
-    assert_eq!(inserted + u(replay, "lost_total"), sent, "{summary}");
-    assert_eq!(u(replay, "duplicates_total"), 0, "{summary}");
-    assert_eq!(u(replay, "rejected_total"), 0, "{summary}");
-    assert!(replay["restored_from"].is_string(), "{summary}");
+    assert_eq!(inserted + u(replay, "lost_total"), sent, "{summary:?}");
+    assert_eq!(u(replay, "duplicates_total"), 0, "{summary:?}");
+    assert_eq!(u(replay, "rejected_total"), 0, "{summary:?}");
+    assert!(replay["restored_from"].is_string(), "{summary:?}");
     for (i, a) in actors.iter().enumerate() {
         assert_eq!(u(a, "steps_acknowledged"), u(a, "steps_sent"), "{a}");
         // Per actor id too: each step it sent is stored or lost, once.
@@ -600,32 +657,23 @@ fn a_run_survives_an_actor_the_learner_replay_and_the_recorder_killed_in_turn() 
             replay["inserts_per_actor"][i].as_u64().unwrap()
                 + replay["lost_per_actor"][i].as_u64().unwrap(),
             u(a, "steps_sent"),
-            "{summary}"
+            "{summary:?}"
         );
     }
     // No episode id of an actor twice, and weights versions never went backwards, even
     // across the learner's restart from an older checkpoint.
-    let episodes = run_dir.join("episodes.csv");
-    let mut seen = std::collections::HashSet::new();
-    for (a, e) in csv_column(&episodes, "actor_id")
-        .into_iter()
-        .zip(csv_column(&episodes, "episode_id"))
-    {
-        assert!(
-            seen.insert((a as u64, e as u64)),
-            "episode {e} of actor {a} twice"
-        );
-    }
-    let versions = csv_column(&run_dir.join("learner.csv"), "weights_version");
+    assert_unique_episodes(&run_dir);
+    let versions: Vec<u64> =
+        records::read_rows::<records::SacLearnerRow>(&run_dir.join("learner.csv"))
+            .unwrap()
+            .iter()
+            .map(|r| r.weights_version)
+            .collect();
     assert!(versions.windows(2).all(|w| w[0] <= w[1]), "{versions:?}");
     let log = std::fs::read_to_string(run_dir.join("logs/learner.log")).unwrap();
     assert!(log.contains("resuming from"), "{log}");
     // The recording goes on in a second segment; both read back.
-    assert_eq!(
-        summary["recording"].as_array().unwrap().len(),
-        2,
-        "{summary}"
-    );
+    assert_eq!(summary.recording.len(), 2, "{summary:?}");
     let second = armrl_tests::read_mcap(&run_dir.join("run-1.mcap"));
     assert!(
         second.complete && second.count("/episode") > 0,
@@ -645,7 +693,7 @@ fn a_hung_actor_is_killed_and_restarted() {
     let mut child = spawn_train(&write(&dir, "long.yaml", &text), &runs);
     let run_dir = wait_for_training(&runs, &mut child);
     // A stopped process sends no heartbeats: it looks hung.
-    signal_role(&run_dir, "actor --id 0", libc::SIGSTOP);
+    let stopped = signal_role(&run_dir, "actor --id 0", libc::SIGSTOP);
     let t0 = Instant::now();
     loop {
         let log = std::fs::read_to_string(run_dir.join("logs/actor-0.log")).unwrap();
@@ -658,14 +706,14 @@ fn a_hung_actor_is_killed_and_restarted() {
         );
         std::thread::sleep(Duration::from_millis(100));
     }
-    std::thread::sleep(Duration::from_millis(500));
+    wait_for_restart(&run_dir, "actor --id 0", stopped, 1);
     let err = interrupt(&mut child);
     assert!(
         err.contains("actor-0 died (hung: no heartbeat for"),
         "{err}"
     );
-    let summary = read_json(&run_dir.join("summary.json"));
-    assert_eq!(summary["restarts"]["actors"], 1, "{summary}");
+    let summary = read_summary(&run_dir);
+    assert_eq!(summary.restarts.actors, 1, "{summary:?}");
     std::fs::remove_dir_all(dir).unwrap();
 }
 
@@ -701,8 +749,8 @@ fn a_stopped_and_then_a_crashed_run_resume_to_the_end_of_its_budget() {
     let mut child = spawn_train(&write(&dir, "long.yaml", &text), &runs);
     let run_dir = wait_for_training(&runs, &mut child);
     interrupt(&mut child);
-    let stopped = read_json(&run_dir.join("summary.json"));
-    assert!(u(&stopped, "env_steps") < 40000, "{stopped}");
+    let stopped = read_summary(&run_dir);
+    assert!(stopped.env_steps < 40000, "{stopped:?}");
 
     // Resumed; while it runs, a second resume is refused.
     let mut child = resume(&run_dir);
@@ -757,18 +805,13 @@ fn a_stopped_and_then_a_crashed_run_resume_to_the_end_of_its_budget() {
     let err = stderr_of(&mut child);
     assert_eq!(status.code(), Some(0), "{err}");
     assert!(err.contains("removed stale resources of"), "{err}");
-    let summary = read_json(&run_dir.join("summary.json"));
-    assert_eq!(summary["status"], "completed", "{summary}");
-    assert_eq!(u(&summary, "env_steps"), 40000, "{summary}");
-    assert_eq!(u(&summary, "resumes"), 2, "{summary}");
-    let replay = &summary["replay"];
-    assert!(replay["restored_from"].is_string(), "{summary}");
-    let sent: u64 = summary["actors"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|a| u(a, "steps_sent"))
-        .sum();
+    let summary = read_summary(&run_dir);
+    assert_eq!(summary.status, RunStatus::Completed, "{summary:?}");
+    assert_eq!(summary.env_steps, 40000, "{summary:?}");
+    assert_eq!(summary.resumes, 2, "{summary:?}");
+    let replay = &summary.replay;
+    assert!(replay["restored_from"].is_string(), "{summary:?}");
+    let sent: u64 = summary.actors.iter().map(|a| u(a, "steps_sent")).sum();
     let inserted: u64 = replay["inserts_per_actor"]
         .as_array()
         .unwrap()
@@ -776,21 +819,11 @@ fn a_stopped_and_then_a_crashed_run_resume_to_the_end_of_its_budget() {
         .map(|v| v.as_u64().unwrap())
         .sum();
     // Steps lost only in the crash's window (after the last snapshot), none twice.
-    assert_eq!(inserted + u(replay, "lost_total"), sent, "{summary}");
-    assert_eq!(u(replay, "duplicates_total"), 0, "{summary}");
+    assert_eq!(inserted + u(replay, "lost_total"), sent, "{summary:?}");
+    assert_eq!(u(replay, "duplicates_total"), 0, "{summary:?}");
     let log = std::fs::read_to_string(run_dir.join("logs/learner.log")).unwrap();
     assert_eq!(log.matches("resuming from").count(), 2, "{log}");
-    let episodes = run_dir.join("episodes.csv");
-    let mut seen = std::collections::HashSet::new();
-    for (a, e) in csv_column(&episodes, "actor_id")
-        .into_iter()
-        .zip(csv_column(&episodes, "episode_id"))
-    {
-        assert!(
-            seen.insert((a as u64, e as u64)),
-            "episode {e} of actor {a} twice"
-        );
-    }
+    assert_unique_episodes(&run_dir);
 
     // A finished run has nothing to resume, unless given a larger budget.
     let out = Command::new(armrl_tests::armrl_bin())
@@ -861,12 +894,12 @@ fn two_runs_on_one_host_keep_apart_with_private_shared_memory_and_no_sockets() {
     for (c, d) in [(&mut a, &dir_a), (&mut b, &dir_b)] {
         let status = wait_exit(c, Duration::from_secs(30));
         assert_eq!(status.code(), Some(130), "{}", stderr_of(c));
-        let summary = read_json(&d.join("summary.json"));
-        for (i, actor) in summary["actors"].as_array().unwrap().iter().enumerate() {
+        let summary = read_summary(&d);
+        for (i, actor) in summary.actors.iter().enumerate() {
             assert_eq!(
-                summary["replay"]["inserts_per_actor"][i].as_u64(),
+                summary.replay["inserts_per_actor"][i].as_u64(),
                 Some(u(actor, "steps_sent")),
-                "{summary}"
+                "{summary:?}"
             );
         }
     }
@@ -912,25 +945,37 @@ fn a_step_with_a_nan_is_refused_and_counted_by_replay_never_stored() {
     *sample.user_header_mut() = step;
     let delivered = sample.write_from_slice(&[]).send().unwrap();
     assert_eq!(delivered, 1, "replay is subscribed");
-    std::thread::sleep(Duration::from_millis(500));
+    // Replay's status says when it has refused the step.
+    let status = ipc::replay_status_service(&node, &run_id, &shape)
+        .unwrap()
+        .subscriber_builder()
+        .create()
+        .unwrap();
+    let mut rejected = 0;
+    armrl_tests::wait_until("replay's refusal", Duration::from_secs(30), || {
+        while let Ok(Some(s)) = status.receive() {
+            rejected = s.rejected_total;
+        }
+        rejected >= 1
+    });
     interrupt(&mut child);
-    let summary = read_json(&run_dir.join("summary.json"));
-    let replay = &summary["replay"];
-    assert_eq!(u(replay, "rejected_total"), 1, "{summary}");
+    let summary = read_summary(&run_dir);
+    let replay = &summary.replay;
+    assert_eq!(u(replay, "rejected_total"), 1, "{summary:?}");
     let why = replay["first_rejection"].as_str().unwrap();
     assert!(
         why.contains("actor 40") && why.contains("non-finite observation"),
         "{why}"
     );
     // Nothing of actor 40 was stored, and the real actors' steps all were.
-    let actors = summary["actors"].as_array().unwrap();
+    let actors = &summary.actors;
     let sent: u64 = actors.iter().map(|a| u(a, "steps_sent")).sum();
-    assert_eq!(u(replay, "inserts_total"), sent, "{summary}");
+    assert_eq!(u(replay, "inserts_total"), sent, "{summary:?}");
     for (i, a) in actors.iter().enumerate() {
         assert_eq!(
             replay["inserts_per_actor"][i].as_u64(),
             Some(u(a, "steps_sent")),
-            "{summary}"
+            "{summary:?}"
         );
     }
     std::fs::remove_dir_all(dir).unwrap();

@@ -72,7 +72,7 @@ pub struct TimeStep<'a> {
 pub struct EpisodeMetrics {
     /// The task's distance, metres: object to goal (pusher), end-effector to target
     /// (reacher).
-    pub object_goal_distance_m: f32,
+    pub task_distance_m: f32,
     /// Steps of the episode so far that ended with a joint at (within the margin of) a
     /// position limit.
     pub joint_limit_steps: u32,

@@ -846,7 +846,7 @@ impl Env for Pusher {
 
     fn metrics(&self) -> EpisodeMetrics {
         EpisodeMetrics {
-            object_goal_distance_m: (self.object_position() - self.goal_position()).length(),
+            task_distance_m: (self.object_position() - self.goal_position()).length(),
             joint_limit_steps: self.limits.joint_limit_steps,
             near_singular_steps: self.limits.near_singular_steps,
             steps: self.t,

@@ -801,7 +801,7 @@ impl Env for Reacher {
 
     fn metrics(&self) -> EpisodeMetrics {
         EpisodeMetrics {
-            object_goal_distance_m: (self.ee_position() - self.target).norm(),
+            task_distance_m: (self.ee_position() - self.target).norm(),
             joint_limit_steps: self.limits.joint_limit_steps,
             near_singular_steps: self.limits.near_singular_steps,
             steps: self.t,

@@ -91,10 +91,7 @@ pub fn step_stats<E: crate::env::Env + ?Sized>(
     stats.insert("episode".into(), episode.into());
     stats.insert("step".into(), step.into());
     stats.insert("reward".into(), reward.into());
-    stats.insert(
-        "distance_m".into(),
-        env.metrics().object_goal_distance_m.into(),
-    );
+    stats.insert("distance_m".into(), env.metrics().task_distance_m.into());
     for (name, v) in env.reward_terms() {
         stats.insert(format!("reward_{name}"), v.into());
     }

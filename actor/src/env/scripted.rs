@@ -338,7 +338,7 @@ pub fn final_distances(
                     break;
                 }
             }
-            env.metrics().object_goal_distance_m
+            env.metrics().task_distance_m
         })
         .collect())
 }

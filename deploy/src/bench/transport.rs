@@ -147,10 +147,7 @@ pub fn peer(args: &PeerArgs) -> Result<()> {
         wait_until(args.start_ns);
         for i in 0..args.count {
             let s = step(args.id, i);
-            // SAFETY: Step is repr(C) plain data; its bytes are its wire form here.
-            let head = unsafe {
-                std::slice::from_raw_parts((&s as *const Step).cast::<u8>(), size_of::<Step>())
-            };
+            let head = bytemuck::bytes_of(&s);
             buf[..head.len()].copy_from_slice(head);
             stream.write_all(&buf)?;
         }
@@ -267,8 +264,7 @@ impl Sink {
     fn raw(&mut self, msg: &[u8]) {
         match self.kind {
             Kind::State => {
-                // SAFETY: `msg` holds a Step's bytes as the TCP peer wrote them.
-                let s: Step = unsafe { std::ptr::read_unaligned(msg.as_ptr().cast::<Step>()) };
+                let s: Step = bytemuck::pod_read_unaligned(&msg[..size_of::<Step>()]);
                 self.state(&s);
             }
             Kind::Image => self.frame(&msg[size_of::<Step>()..]),

@@ -1,0 +1,689 @@
+//! `armrl train`: creates the run directory, cleans stale shared memory of dead processes,
+//! starts replay, the recorder, learner and the actors as child processes (this binary
+//! re-executed with a role subcommand), shows live progress, restarts roles that die, stops
+//! everything cleanly at the step budget or on a shutdown request, and writes
+//! `summary.json`.
+//!
+//! [`train`] reads the command line's request into a [`Plan`] (refusing bad input before
+//! anything starts) and hands it to [`run`] with the SIGINT/SIGTERM flag; `run` prepares
+//! the run directory, starts the roles, supervises them in one loop where each kind of
+//! role ([`process::Kind`]) supplies only what differs (its restart arguments, what its
+//! death costs), stops them in order and writes the summary.
+
+mod process;
+mod resume;
+mod topics;
+
+use crate::config::Experiment;
+use crate::rundir::{RunDir, RunInfo, utc_stamp, write_json};
+use crate::signals;
+use anyhow::Result;
+use armrl::records::{self, Restarts, RunStatus, Summary};
+use armrl_proto::{EnvSpec, ipc};
+use iceoryx2::service::port_factory::PortFactory as _;
+use process::{Deaths, Kind, Role, Verdict, clean_stale_resources, describe};
+use resume::Resumed;
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+use topics::{Rate, Tally, Topics};
+
+/// What `armrl train` was asked.
+#[derive(Debug, Clone)]
+pub struct TrainArgs {
+    /// The experiment file (a new run).
+    pub experiment: PathBuf,
+    /// A stopped or crashed run to go on with (`experiment` is then its `config.yaml`).
+    pub resume: Option<PathBuf>,
+    /// Parent of the run directories.
+    pub runs_dir: PathBuf,
+    /// Replaces the file's `seed`.
+    pub seed: Option<u64>,
+    /// Replaces the file's `total_env_steps`.
+    pub total_env_steps: Option<u64>,
+    /// No progress lines (the start, the end and errors are still printed).
+    pub quiet: bool,
+}
+
+/// How `train` ended: the exit code and the run directory, once one was created.
+#[derive(Debug, Clone)]
+pub struct TrainOutcome {
+    /// 0 completed, 1 failed, 2 refused input, 130 interrupted.
+    pub code: i32,
+    /// The run directory.
+    pub run_dir: Option<PathBuf>,
+}
+
+/// What stops a run early: `stop` asks for a clean stop (the first Ctrl-C), `force` for
+/// killing whatever has not stopped yet (the second).
+#[derive(Debug, Clone, Copy)]
+pub struct Shutdown<'a> {
+    /// Stop cleanly.
+    pub stop: &'a AtomicBool,
+    /// Stop now.
+    pub force: &'a AtomicBool,
+}
+
+impl Shutdown<'_> {
+    fn requested(&self) -> bool {
+        self.stop.load(Ordering::Relaxed)
+    }
+
+    fn forced(&self) -> bool {
+        self.force.load(Ordering::Relaxed)
+    }
+}
+
+/// A run, checked and ready to start: the experiment with the command line's overrides,
+/// the environment's shapes, and for a resumed run where it goes on from.
+pub struct Plan {
+    exp: Experiment,
+    spec: EnvSpec,
+    /// A new run's parent directory, or the resumed run's own directory.
+    dir: RunPlace,
+    quiet: bool,
+}
+
+enum RunPlace {
+    New(PathBuf),
+    Resumed(RunDir, Resumed),
+}
+
+/// Runs an experiment; returns the exit code of the run (2 and no run directory for
+/// refused input, which is printed).
+pub fn train(args: &TrainArgs) -> Result<TrainOutcome> {
+    match Plan::new(args) {
+        Ok(plan) => run(plan, signals::install_shutdown()),
+        Err(refusal) => {
+            eprintln!("armrl: {refusal}");
+            Ok(TrainOutcome {
+                code: 2,
+                run_dir: None,
+            })
+        }
+    }
+}
+
+impl Plan {
+    /// Reads and checks what `args` ask for; the refusal, to print, if anything is wrong.
+    pub fn new(args: &TrainArgs) -> Result<Self, String> {
+        let resume_dir = args.resume.as_ref().map(|d| RunDir(d.clone()));
+        if let Some(d) = &resume_dir
+            && !(d.config().exists() && d.info().exists())
+        {
+            return Err(format!(
+                "{} is not a run directory (no config.yaml and run.json); --resume takes the directory armrl train created",
+                d.0.display()
+            ));
+        }
+        let path = resume_dir
+            .as_ref()
+            .map_or(args.experiment.clone(), RunDir::config);
+        let mut exp = Experiment::load(&path).map_err(|e| e.to_string())?;
+        exp.seed = args.seed.unwrap_or(exp.seed);
+        exp.total_env_steps = args.total_env_steps.unwrap_or(exp.total_env_steps);
+        exp.validate().map_err(|(key, message)| {
+            format!(
+                "{} (with the command-line overrides): {key}: {message}",
+                path.display()
+            )
+        })?;
+        if let Some(w) = exp.env.pusher.warning() {
+            eprintln!("armrl: warning: {w}");
+        }
+        // Build the environment once here: a bad URDF or an unreachable start is reported
+        // before any process starts, and the shapes of the run follow from it.
+        let spec = armrl_actor::make_env(&exp.env)
+            .map_err(|e| format!("{}: {e}", path.display()))?
+            .spec();
+        let dir = match resume_dir {
+            Some(d) => {
+                let r =
+                    resume::resume_state(&d, &exp).map_err(|e| format!("cannot resume: {e}"))?;
+                RunPlace::Resumed(d, r)
+            }
+            None => RunPlace::New(args.runs_dir.clone()),
+        };
+        Ok(Self {
+            exp,
+            spec,
+            dir,
+            quiet: args.quiet,
+        })
+    }
+}
+
+/// Runs `plan` until its actors finish their budget, a role fails, or `shutdown` asks.
+pub fn run(plan: Plan, shutdown: Shutdown) -> Result<TrainOutcome> {
+    let Plan {
+        exp,
+        spec,
+        dir,
+        quiet,
+    } = plan;
+    let stamp = utc_stamp();
+    let (run_dir, resumed) = match dir {
+        RunPlace::New(runs_dir) => (RunDir::create(&runs_dir, &exp, &stamp)?, None),
+        RunPlace::Resumed(d, r) => (d, Some(r)),
+    };
+    let run = Run::open(&exp, &spec, run_dir, &stamp, resumed)?;
+    let started = Instant::now();
+    let mut tally = Tally::new(exp.actors.count);
+    let mut topics = Topics::open(
+        &run.node,
+        &run.info.run_id,
+        &run.ctx.shape,
+        &run.dir.0,
+        exp.learner.algorithm,
+        run.resumed.is_some(),
+    )?;
+    let mut sup = Supervision {
+        roles: Vec::new(),
+        deaths: Deaths::new(started),
+        failure: None,
+        recorder_failure: None,
+        status: RunStatus::Completed,
+        progress_lines: !quiet,
+        tty: std::io::stderr().is_terminal(),
+    };
+    sup.failure = start_roles(&exp, &run, &mut sup.roles, &topics, &mut tally, shutdown)?;
+    if sup.failure.is_none() {
+        sup.supervise(&exp, &run, &mut topics, &mut tally, shutdown, started)?;
+    }
+    sup.stop(&exp, shutdown);
+    topics.flush()?;
+    sup.verdict(&run.dir);
+    let summary = summary(&exp, &run, &sup, &tally, started);
+    write_json(&run.dir.summary(), &summary)?;
+    let _ = std::fs::remove_file(run.dir.0.join("supervisor.pid"));
+    Ok(report(&run.dir, &summary))
+}
+
+/// A run's directory, identity and shared-memory node, once it is under way.
+struct Run {
+    dir: RunDir,
+    info: RunInfo,
+    ctx: armrl_proto::RunContext,
+    node: iceoryx2::node::Node<ipc::Ipc>,
+    resumed: Option<Resumed>,
+}
+
+impl Run {
+    /// Marks `dir` as being trained, writes its resolved experiment and `run.json`, and
+    /// clears the shared memory dead processes left.
+    fn open(
+        exp: &Experiment,
+        spec: &EnvSpec,
+        dir: RunDir,
+        stamp: &str,
+        resumed: Option<Resumed>,
+    ) -> Result<Self> {
+        // `--resume` refuses the run while this process lives.
+        std::fs::write(dir.0.join("supervisor.pid"), std::process::id().to_string())?;
+        let run_id = format!("{stamp}-{:x}", std::process::id());
+        let info = RunInfo {
+            run_id: run_id.clone(),
+            protocol_version: armrl_proto::PROTOCOL_VERSION,
+            obs_dim: spec.obs_dim,
+            action_dim: spec.action_dim,
+            frame: [spec.frame.width, spec.frame.height, spec.frame.channels],
+            resumes: resumed.as_ref().map_or(0, |r| r.resumes + 1),
+        };
+        dir.write_start(exp, &info)?;
+        let cleaned = clean_stale_resources();
+        eprintln!(
+            "armrl: run {} in {} ({} actors, {} env steps, obs {} / action {}){}",
+            run_id,
+            dir.0.display(),
+            exp.actors.count,
+            exp.total_env_steps,
+            spec.obs_dim,
+            spec.action_dim,
+            if cleaned > 0 {
+                format!("; removed stale resources of {cleaned} dead processes")
+            } else {
+                String::new()
+            }
+        );
+        let ctx = crate::rundir::context(exp, &info);
+        let node = ipc::node(&format!("armrl-supervisor-{run_id}"))?;
+        Ok(Self {
+            dir,
+            info,
+            ctx,
+            node,
+            resumed,
+        })
+    }
+
+    /// Wall-clock seconds of the run: a resumed run's clock goes on from where it stopped.
+    fn wall(&self, started: Instant) -> f64 {
+        self.resumed.as_ref().map_or(0.0, |r| r.wall_s) + started.elapsed().as_secs_f64()
+    }
+
+    /// Each actor's env steps before this session (a resumed run's).
+    fn steps_before(&self, id: usize) -> u64 {
+        self.resumed.as_ref().map_or(0, |r| r.actors[id].0)
+    }
+
+    /// The number this session's first processes are given (see [`Role::number_base`]).
+    fn number_base(&self) -> u32 {
+        self.resumed.as_ref().map_or(0, Resumed::number_base)
+    }
+}
+
+/// The first process of each role, in order: replay (up before anyone sends to it), the
+/// recorder (subscribed before any actor sends it a frame: iceoryx2 delivers nothing to a
+/// subscriber that connects later), the learner and the actors. A resumed run's go on from
+/// what it left (replay's snapshot, the newest checkpoint, each actor's steps, the next
+/// recording segment). Returns why the start failed, if it did.
+fn start_roles(
+    exp: &Experiment,
+    run: &Run,
+    roles: &mut Vec<Role>,
+    topics: &Topics,
+    tally: &mut Tally,
+    shutdown: Shutdown,
+) -> Result<Option<String>> {
+    let base = run.number_base();
+    let resumed = run.resumed.as_ref();
+    let on_resume = |args: &[String]| -> Vec<String> {
+        if resumed.is_some() {
+            args.to_vec()
+        } else {
+            Vec::new()
+        }
+    };
+    let incarnation = ["--incarnation".to_string(), base.to_string()];
+    let timeout = Duration::from_secs_f64(exp.supervisor.start_timeout_s);
+    let stop = || shutdown.requested();
+
+    let replay_args = on_resume(&[&["--restore".to_string()][..], &incarnation[..]].concat());
+    let replay = push(
+        roles,
+        Role::spawn(&run.dir, Kind::Replay, &replay_args, base)?,
+    );
+    if let Some(why) = replay.wait_until_up(timeout, stop, || {
+        topics
+            .replay_status()
+            .map(|s| tally.replay = Some(s))
+            .is_some()
+    }) {
+        return Ok(Some(why));
+    }
+    if exp.record.enabled {
+        let segment = resumed.map_or(0, |r| r.segment);
+        let args = on_resume(&["--segment".to_string(), segment.to_string()]);
+        let recorder = push(
+            roles,
+            Role::spawn(&run.dir, Kind::Recorder, &args, segment)?,
+        );
+        let frames = ipc::frames_service(&run.node, &run.info.run_id, &run.ctx.shape)?;
+        if let Some(why) = recorder.wait_until_up(timeout, stop, || {
+            frames.dynamic_config().number_of_subscribers() > 0
+        }) {
+            return Ok(Some(why));
+        }
+    }
+    let mut learner_args = on_resume(&incarnation);
+    if let Some(c) = resumed.and_then(|r| r.checkpoint.as_ref()) {
+        learner_args.extend(["--resume-from".to_string(), c.display().to_string()]);
+    }
+    push(
+        roles,
+        Role::spawn(&run.dir, Kind::Learner, &learner_args, base)?,
+    );
+    for id in 0..exp.actors.count {
+        let (steps, first) = resumed.map_or((0, 0), |r| r.actors[id]);
+        let args = on_resume(
+            &[
+                &incarnation[..],
+                &[
+                    "--env-steps-done".to_string(),
+                    steps.to_string(),
+                    "--first-episode".to_string(),
+                    first.to_string(),
+                ],
+            ]
+            .concat(),
+        );
+        push(roles, Role::spawn(&run.dir, Kind::Actor(id), &args, base)?).first_episode = first;
+    }
+    Ok(None)
+}
+
+fn push(roles: &mut Vec<Role>, role: Role) -> &mut Role {
+    roles.push(role);
+    roles.last_mut().expect("just pushed")
+}
+
+/// The supervision of a run's roles and what came of it.
+struct Supervision {
+    roles: Vec<Role>,
+    deaths: Deaths,
+    /// Why the run failed.
+    failure: Option<String>,
+    /// Why the recording ended early.
+    recorder_failure: Option<String>,
+    status: RunStatus,
+    progress_lines: bool,
+    tty: bool,
+}
+
+impl Supervision {
+    /// Watches the roles until the actors finish, one fails, or `shutdown` asks: drains the
+    /// topics into the CSVs, kills roles whose heartbeats stopped, restarts the dead ones
+    /// under their policies, and prints progress.
+    fn supervise(
+        &mut self,
+        exp: &Experiment,
+        run: &Run,
+        topics: &mut Topics,
+        tally: &mut Tally,
+        shutdown: Shutdown,
+        started: Instant,
+    ) -> Result<()> {
+        let interval = Duration::from_secs_f64(exp.supervisor.progress_interval_s);
+        let hang = Duration::from_secs_f64(exp.supervisor.heartbeat_timeout_s);
+        let mut last_print = Instant::now();
+        let mut rate = Rate::new();
+        // A line being rewritten in place needs a newline before anything else is printed.
+        let in_place = self.tty && self.progress_lines;
+        self.deaths.newline_first = in_place;
+        loop {
+            topics.drain(tally, &mut self.roles, run.wall(started))?;
+            for r in &mut self.roles {
+                r.kill_if_hung(hang);
+            }
+            // In the order whose failure, of several at once, the run reports: the last.
+            for i in death_order(&self.roles) {
+                self.on_death(i, exp, run, tally)?;
+            }
+            if self.failure.is_some() {
+                break;
+            }
+            let mut actors = self
+                .roles
+                .iter_mut()
+                .filter(|r| matches!(r.kind, Kind::Actor(_)));
+            if actors.all(Role::finished) {
+                break;
+            }
+            if shutdown.requested() {
+                self.status = RunStatus::Interrupted;
+                eprintln!("\narmrl: stopping (a second Ctrl-C kills every role at once)");
+                break;
+            }
+            if last_print.elapsed() >= interval {
+                let steps_per_s = rate.per_s(tally.replay.map_or(0, |s| s.inserts_total));
+                let line = tally.line(started.elapsed().as_secs_f64(), steps_per_s);
+                match (self.progress_lines, self.tty) {
+                    (false, _) => {}
+                    (true, true) => eprint!("\r\x1b[2K{line}"),
+                    (true, false) => eprintln!("{line}"),
+                }
+                topics.flush()?;
+                last_print = Instant::now();
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        if in_place {
+            eprintln!();
+        }
+        Ok(())
+    }
+
+    /// Role `i` may have died: schedules its restart, or fails the run (or, for the
+    /// recorder, ends the recording) once its restarts are spent; starts a restart that is
+    /// due with what its kind goes on from.
+    fn on_death(&mut self, i: usize, exp: &Experiment, run: &Run, tally: &Tally) -> Result<()> {
+        let role = &mut self.roles[i];
+        if let Some(st) = role.newly_dead()
+            && let Verdict::Spent(why) =
+                self.deaths
+                    .record(role, st, role.kind.policy(&exp.supervisor.restart))
+        {
+            if role.kind.fatal() {
+                self.failure = Some(why);
+            } else {
+                eprintln!(
+                    "{}armrl: warning: {why}; training goes on without a recording (see {})",
+                    if self.deaths.newline_first { "\n" } else { "" },
+                    run.dir.log(&role.name).display()
+                );
+                role.given_up = true;
+                self.recorder_failure = Some(why);
+            }
+        }
+        if role.restart_due() {
+            let extra = restart_args(role, run, tally);
+            role.respawn(&run.dir, &extra)?;
+        }
+        // Replay ending well while the run goes on is a failure too.
+        if role.kind == Kind::Replay && role.finished() {
+            self.failure = Some("replay exited while the run was going (exit code 0)".into());
+        }
+        Ok(())
+    }
+
+    /// Stops every role in dependency order: actors (nothing more to insert), the learner
+    /// (final checkpoint), replay (which drains what is left and writes its snapshot), the
+    /// recorder last (it writes what the others sent up to their end). Every role is gone
+    /// within `supervisor.stop_timeout_s` in all (a stage always gets half a second): what
+    /// has not stopped by then is killed, and a resumed run goes on from the newest
+    /// snapshot and checkpoint instead.
+    fn stop(&mut self, exp: &Experiment, shutdown: Shutdown) {
+        let deadline = Instant::now() + Duration::from_secs_f64(exp.supervisor.stop_timeout_s);
+        let left = || {
+            deadline
+                .saturating_duration_since(Instant::now())
+                .max(Duration::from_millis(500))
+        };
+        let stages: [fn(Kind) -> bool; 4] = [
+            |k| matches!(k, Kind::Actor(_)),
+            |k| k == Kind::Learner,
+            |k| k == Kind::Replay,
+            |k| k == Kind::Recorder,
+        ];
+        for stage in stages {
+            let mut group: Vec<&mut Role> =
+                self.roles.iter_mut().filter(|r| stage(r.kind)).collect();
+            if !group.is_empty() {
+                process::stop(&mut group, left(), || shutdown.forced());
+            }
+        }
+    }
+
+    /// Every role that ended badly is a failure, even during the stop (a death already
+    /// handled, waiting for its restart, is not; nor a kill by signal after Ctrl-C); a
+    /// recorder that did, the end of the recording.
+    fn verdict(&mut self, run_dir: &RunDir) {
+        let interrupted = self.status == RunStatus::Interrupted;
+        for r in &mut self.roles {
+            let Some(st) = r.newly_dead() else { continue };
+            if r.kind.fatal() {
+                if self.failure.is_none() && !(interrupted && st.code().is_none()) {
+                    let cause = r.cause(st);
+                    self.failure = Some(format!("{} failed ({cause})", r.name));
+                }
+            } else if self.recorder_failure.is_none() {
+                let why = format!("recorder failed ({})", describe(st));
+                eprintln!(
+                    "armrl: warning: {why}; see {}",
+                    run_dir.log(&r.name).display()
+                );
+                self.recorder_failure = Some(why);
+            }
+        }
+        if self.failure.is_some() {
+            self.status = RunStatus::Failed;
+        }
+    }
+}
+
+/// The roles' indices: actors, the learner, replay, the recorder.
+fn death_order(roles: &[Role]) -> Vec<usize> {
+    let rank = |k: Kind| match k {
+        Kind::Actor(id) => id,
+        Kind::Learner => usize::MAX - 2,
+        Kind::Replay => usize::MAX - 1,
+        Kind::Recorder => usize::MAX,
+    };
+    let mut order: Vec<usize> = (0..roles.len()).collect();
+    order.sort_by_key(|&i| rank(roles[i].kind));
+    order
+}
+
+/// The arguments a role's next process goes on with, beyond its fixed ones.
+fn restart_args(role: &mut Role, run: &Run, tally: &Tally) -> Vec<String> {
+    let number = role.next_number().to_string();
+    match role.kind {
+        Kind::Actor(id) => {
+            // It goes on after the episodes it finished; ids stay unique.
+            let (steps_done, first) = match tally.last_episode[id] {
+                Some((e, steps)) => (steps, (e + 1).max(role.first_episode) + 1),
+                None => (run.steps_before(id), role.first_episode + 1),
+            };
+            role.first_episode = first;
+            vec![
+                "--incarnation".into(),
+                number,
+                "--env-steps-done".into(),
+                steps_done.to_string(),
+                "--first-episode".into(),
+                first.to_string(),
+            ]
+        }
+        Kind::Learner => {
+            let mut args = vec![
+                "--incarnation".into(),
+                number,
+                "--weights-version-floor".into(),
+                tally.newest_weights.to_string(),
+            ];
+            if let Some(c) = armrl_learner::newest_checkpoint(&run.dir.0) {
+                args.extend(["--resume-from".into(), c.display().to_string()]);
+            }
+            args
+        }
+        Kind::Replay => vec!["--restore".into(), "--incarnation".into(), number],
+        Kind::Recorder => vec!["--segment".into(), number],
+    }
+}
+
+/// `summary.json` of the run.
+fn summary(
+    exp: &Experiment,
+    run: &Run,
+    sup: &Supervision,
+    tally: &Tally,
+    started: Instant,
+) -> Summary {
+    let read_role = |name: &str| -> serde_json::Value {
+        std::fs::read_to_string(run.dir.role_summary(name))
+            .ok()
+            .and_then(|t| serde_json::from_str(&t).ok())
+            .unwrap_or(serde_json::Value::Null)
+    };
+    // An actor whose process had died, its restart not yet due, when the run stopped has
+    // no summary: what the supervisor knows of it stands in.
+    let actors: Vec<serde_json::Value> = (0..exp.actors.count)
+        .map(|i| match read_role(&Kind::Actor(i).name()) {
+            serde_json::Value::Null => serde_json::json!({
+                "actor_id": i,
+                "env_steps": tally.last_episode[i].map_or(run.steps_before(i), |(_, steps)| steps),
+                "note": "no summary: the process had died and was waiting for its restart when the run stopped; env_steps is that of its last finished episode",
+            }),
+            v => v,
+        })
+        .collect();
+    let wall = run.wall(started);
+    let env_steps = records::sum_field(&actors, "env_steps");
+    let learner = read_role("learner");
+    Summary {
+        experiment: exp.experiment.clone(),
+        run_id: run.info.run_id.clone(),
+        run_dir: run.dir.0.clone(),
+        status: sup.status,
+        failure: sup.failure.clone(),
+        wall_time_s: wall,
+        env_steps,
+        env_steps_per_s: env_steps as f64 / wall.max(1e-9),
+        steps_sent: records::sum_field(&actors, "steps_sent"),
+        steps_acknowledged: records::sum_field(&actors, "steps_acknowledged"),
+        episodes: tally.episodes.len() as u64 + run.resumed.as_ref().map_or(0, |r| r.episodes),
+        resumes: run.info.resumes,
+        mean_return_last_20: tally.mean_return(20),
+        mean_final_distance_m_last_20: tally.mean_distance(20),
+        policy_lag_max: tally.lags.iter().max().copied(),
+        updates: learner.get("updates").cloned(),
+        updates_per_s: learner.get("updates_per_s").cloned(),
+        learner,
+        replay: read_role("replay"),
+        recorder: read_role("recorder"),
+        recorder_failure: sup.recorder_failure.clone(),
+        recording: (0..)
+            .map(|k| run.dir.mcap_segment(k))
+            .take_while(|p| p.exists())
+            .collect(),
+        restarts: Restarts {
+            actors: sup.deaths.restarts("actor-"),
+            learner: sup.deaths.restarts("learner"),
+            replay: sup.deaths.restarts("replay"),
+            recorder: sup.deaths.restarts("recorder"),
+        },
+        deaths: sup.deaths.events.clone(),
+        actors,
+    }
+}
+
+/// Prints how the run ended; its exit code.
+fn report(run_dir: &RunDir, s: &Summary) -> TrainOutcome {
+    let code = match (&s.failure, s.status) {
+        (Some(why), _) => {
+            eprintln!("armrl: run failed: {why}");
+            // Point at the log of the role that failed.
+            if let Some(name) = why.split_whitespace().next() {
+                let log = run_dir.log(name);
+                if log.exists() {
+                    eprintln!(
+                        "armrl: last lines of {}:\n{}",
+                        log.display(),
+                        last_lines(&log, 15)
+                    );
+                }
+            }
+            eprintln!("armrl: summary in {}", run_dir.summary().display());
+            1
+        }
+        (None, RunStatus::Interrupted) => {
+            eprintln!(
+                "armrl: interrupted; summary in {}",
+                run_dir.summary().display()
+            );
+            130
+        }
+        (None, _) => {
+            eprintln!(
+                "armrl: done: {} env steps in {:.0} s ({:.0}/s), {} updates; summary in {}",
+                s.env_steps,
+                s.wall_time_s,
+                s.env_steps_per_s,
+                s.updates.as_ref().and_then(|u| u.as_u64()).unwrap_or(0),
+                run_dir.summary().display()
+            );
+            0
+        }
+    };
+    TrainOutcome {
+        code,
+        run_dir: Some(run_dir.0.clone()),
+    }
+}
+
+fn last_lines(path: &Path, n: usize) -> String {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    let lines: Vec<&str> = text.lines().collect();
+    lines[lines.len().saturating_sub(n)..].join("\n")
+}

@@ -1,0 +1,95 @@
+//! Where a resumed run goes on from, read from its directory.
+
+use crate::config::Experiment;
+use crate::rundir::RunDir;
+use armrl::records::{self, Summary};
+use std::path::{Path, PathBuf};
+
+/// Where a resumed run goes on from.
+#[derive(Debug, Default)]
+pub(super) struct Resumed {
+    /// Per actor: env steps taken, and the first episode id of its new process.
+    pub(super) actors: Vec<(u64, u64)>,
+    /// The learner's newest checkpoint.
+    pub(super) checkpoint: Option<PathBuf>,
+    /// The recording's next segment.
+    pub(super) segment: u32,
+    /// Wall time of the run before, s.
+    pub(super) wall_s: f64,
+    /// Episodes finished before.
+    pub(super) episodes: u64,
+    /// Times it was resumed before.
+    pub(super) resumes: u64,
+}
+
+impl Resumed {
+    /// The number a resumed run's first processes are given (their incarnation, from
+    /// which they draw their noise): other than every earlier session's.
+    pub(super) fn number_base(&self) -> u32 {
+        1000 * (self.resumes as u32 + 1)
+    }
+}
+
+/// Per actor id: (newest episode id, its actor_env_steps) in an `episodes.csv`.
+fn last_episodes(path: &Path, n_actors: usize) -> Vec<Option<(u64, u64)>> {
+    let mut last = vec![None; n_actors];
+    for row in records::episodes_readable(path) {
+        if let Some(slot) = last.get_mut(row.actor_id as usize)
+            && slot.is_none_or(|(e0, _)| row.episode_id >= e0)
+        {
+            *slot = Some((row.episode_id, row.actor_env_steps));
+        }
+    }
+    last
+}
+
+/// Reads what `run_dir` goes on from, refusing a run that is still going or has nothing
+/// left to do.
+pub(super) fn resume_state(run_dir: &RunDir, exp: &Experiment) -> Result<Resumed, String> {
+    let dir = run_dir.0.display();
+    if let Ok(pid) = std::fs::read_to_string(run_dir.0.join("supervisor.pid"))
+        && let Ok(pid) = pid.trim().parse::<i32>()
+        && pid != std::process::id() as i32
+        && std::fs::read(format!("/proc/{pid}/cmdline"))
+            .is_ok_and(|c| String::from_utf8_lossy(&c).contains("armrl"))
+    {
+        return Err(format!(
+            "{dir} is still being trained (armrl process {pid})"
+        ));
+    }
+    // A run whose supervisor was killed has no summary: its clock and episodes start
+    // from what the CSV says.
+    let previous = Summary::read(&run_dir.summary()).ok();
+    let episodes_csv = last_episodes(&run_dir.0.join("episodes.csv"), exp.actors.count);
+    let mut r = Resumed {
+        checkpoint: armrl_learner::newest_checkpoint(&run_dir.0),
+        wall_s: previous.as_ref().map_or(0.0, |s| s.wall_time_s),
+        episodes: previous.as_ref().map_or(0, |s| s.episodes),
+        resumes: run_dir.read().map_or(0, |(_, info)| info.resumes),
+        ..Default::default()
+    };
+    while run_dir.mcap_segment(r.segment).exists() {
+        r.segment += 1;
+    }
+    let mut left = false;
+    for (id, last) in episodes_csv.iter().enumerate() {
+        // An actor that stopped cleanly reported every step it took, the unfinished
+        // episode's too; one that crashed, those of its finished episodes.
+        let reported = std::fs::read_to_string(run_dir.role_summary(&format!("actor-{id}")))
+            .ok()
+            .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+            .and_then(|v| v["env_steps"].as_u64());
+        let steps = reported.unwrap_or(0).max(last.map_or(0, |(_, s)| s));
+        let first = last.map_or(0, |(e, _)| e + 2);
+        left |= steps < exp.actor_budget(id);
+        r.actors.push((steps, first));
+    }
+    if !left {
+        let done: u64 = r.actors.iter().map(|a| a.0).sum();
+        return Err(format!(
+            "{dir} has taken its whole budget ({done} of total_env_steps {}); --total-env-steps N with a larger N goes on further",
+            exp.total_env_steps
+        ));
+    }
+    Ok(r)
+}
