@@ -6,7 +6,8 @@
 //! while replay's buffer for it is full (nothing is dropped). In `realtime` mode it keeps the
 //! control period, never waits for replay, and counts the steps replay could not take.
 
-use crate::env::pusher::{Pusher, PusherConfig, PusherError, mix_seed};
+use crate::env::mix_seed;
+use crate::env::pusher::{Pusher, PusherConfig, PusherError};
 use crate::env::reacher::{Reacher, ReacherConfig, ReacherError};
 use crate::env::scene::{Record, step_stats};
 use crate::env::{Env, StepType};

@@ -7,7 +7,8 @@
 use crate::config::Experiment;
 use crate::rundir::{RunDir, write_json};
 use anyhow::{Context, Result};
-use armrl_actor::env::pusher::{IkMethod, Pusher, mix_seed};
+use armrl_actor::env::mix_seed;
+use armrl_actor::env::pusher::{IkMethod, Pusher};
 use armrl_actor::env::scripted::ScriptedPush;
 use armrl_actor::env::{Env, StepType};
 use armrl_actor::runner::FrameStack;

@@ -282,7 +282,7 @@ enum BenchCmd {
         #[arg(long, default_value_t = 1)]
         rounds: usize,
         /// The PyTorch reference script.
-        #[arg(long, default_value = "../shared/bench/torch_sac_reference.py")]
+        #[arg(long, default_value = "learner/tests/golden/torch_sac_reference.py")]
         torch_script: PathBuf,
         /// Print one JSON object only.
         #[arg(long)]

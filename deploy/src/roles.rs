@@ -94,7 +94,7 @@ pub fn actor(
         );
     }
     let ctx = context(&exp, &info);
-    let seed = armrl_actor::env::pusher::mix_seed(exp.seed ^ (u64::from(id) << 32) ^ 0xac70);
+    let seed = armrl_actor::env::mix_seed(exp.seed ^ (u64::from(id) << 32) ^ 0xac70);
     let summary = armrl_actor::run(
         &exp.actors,
         &exp.env,

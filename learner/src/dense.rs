@@ -2,24 +2,25 @@
 //! forward pass with a tape and the backward pass to every weight's gradient and, when asked,
 //! the input's. As with the image encoder ([`crate::conv`]), the tensor library keeps the
 //! parameters, the optimiser and the losses around them; it hands in the output's gradient
-//! and takes back the weights'. Its own matmuls and their autodiff cost about twice this on
-//! a CPU (`armrl bench sac`).
+//! and takes back the weights', faster than its own matmuls and their autodiff on a CPU
+//! (`armrl bench sac` measures both).
 //!
 //! Layouts: activations row-major [B, features]; a layer's weights [in, out] row-major (the
 //! tensor library's `Linear` layout, y = x W + b).
 
 use crate::gemm::{Mat, matmul};
 
-/// One linear layer's parameters: weights [in, out] row-major and biases [out].
+/// One linear layer's parameters on the host (beside the tensor library's `Linear`, which holds
+/// them for training and checkpoints): weights [in, out] row-major and biases [out].
 #[derive(Debug, Clone)]
-pub struct Linear {
+pub struct HostLinear {
     /// Weights, [in, out].
     pub w: Vec<f32>,
     /// Biases, [out].
     pub b: Vec<f32>,
 }
 
-impl Linear {
+impl HostLinear {
     /// Output width.
     pub fn out(&self) -> usize {
         self.b.len()
@@ -65,7 +66,7 @@ fn sized(buf: &mut Vec<f32>, len: usize) -> &mut [f32] {
 /// The MLP's output [B, out] of `x` [B, in]: ReLU after every layer but the last; the
 /// activations stay in `tape` for [`backward`].
 pub fn forward<'t>(
-    layers: &[Linear],
+    layers: &[HostLinear],
     x: &[f32],
     batch: usize,
     threads: usize,
@@ -106,7 +107,7 @@ pub fn forward<'t>(
 /// Gradients given `dy` = d loss / d output [B, out] of the forward pass recorded in
 /// `tape`: every layer's weights and biases if `params`, the input's if `input`.
 pub fn backward(
-    layers: &[Linear],
+    layers: &[HostLinear],
     tape: &mut Tape,
     dy: &[f32],
     params: bool,
@@ -193,10 +194,10 @@ pub fn concat(a: &[f32], p: usize, b: &[f32], q: usize) -> Vec<f32> {
 mod tests {
     use super::*;
 
-    fn layers(dims: &[usize]) -> Vec<Linear> {
+    fn layers(dims: &[usize]) -> Vec<HostLinear> {
         dims.windows(2)
             .enumerate()
-            .map(|(n, d)| Linear {
+            .map(|(n, d)| HostLinear {
                 w: (0..d[0] * d[1])
                     .map(|i| (((i * 31 + n * 7) % 17) as f32 - 8.0) / 10.0)
                     .collect(),
@@ -206,7 +207,7 @@ mod tests {
     }
 
     /// Σ_ij c_ij y_ij of the MLP's output, in f64.
-    fn loss(layers: &[Linear], x: &[f32], batch: usize, c: &[f32]) -> f64 {
+    fn loss(layers: &[HostLinear], x: &[f32], batch: usize, c: &[f32]) -> f64 {
         let mut tape = Tape::default();
         let y = forward(layers, x, batch, 1, &mut tape);
         y.iter().zip(c).map(|(a, b)| *a as f64 * *b as f64).sum()

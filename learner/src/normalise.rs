@@ -15,7 +15,7 @@
 //! layer on raw x equals the trained layer on x̂. Weights messages and the actors' inference
 //! stay as they are.
 
-use crate::dense::Linear;
+use crate::dense::HostLinear;
 use crate::network::Actor;
 use crate::sac::Tensors;
 
@@ -122,7 +122,7 @@ impl ObsNorm {
 
     /// Folds the normaliser into `first`, a layer whose inputs `offset..offset + dim` are the
     /// normalised observation (weights [in, out], row-major): afterwards it takes raw ones.
-    pub fn fold_into(&self, first: &mut Linear, offset: usize) {
+    pub fn fold_into(&self, first: &mut HostLinear, offset: usize) {
         let out = first.out();
         for (i, (m, s)) in self.mean.iter().zip(&self.std).enumerate() {
             let row = &mut first.w[(offset + i) * out..(offset + i + 1) * out];

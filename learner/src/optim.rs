@@ -1,8 +1,8 @@
 //! Adam (Kingma & Ba 2015), fused into one pass over each parameter's elements.
 //!
 //! burn's own Adam computes the same update as a dozen tensor operations per parameter,
-//! each a pass over memory with its own allocation: about 1 ms of a 7 ms state update
-//! (`armrl bench sac`). This one walks a module's parameters with burn's `ModuleMapper`,
+//! each a pass over memory with its own allocation (`armrl bench sac` shows what that
+//! costs). This one walks a module's parameters with burn's `ModuleMapper`,
 //! takes each gradient from burn's `GradientsParams` and keeps its moments on the host.
 
 use burn::module::{Module, ModuleMapper, Param, ParamId};

@@ -8,7 +8,7 @@
 //! quantity fixed (π_old, Â, the value targets). The learner loop and the on-policy queue
 //! table that feed these are built on top of them.
 
-use crate::dense::{self, Linear, Tape};
+use crate::dense::{self, HostLinear, Tape};
 use crate::network::{Mlp, matrix};
 use crate::normalise::ObsNorm;
 use crate::optim::Adam;
@@ -150,11 +150,11 @@ pub fn ppo_loss(
 #[derive(Debug, Clone)]
 pub struct PpoNets {
     /// μ(s): obs → hidden → A, ReLU between layers.
-    pub policy: Vec<Linear>,
+    pub policy: Vec<HostLinear>,
     /// log σ, [A].
     pub log_std: Vec<f32>,
     /// V(s): obs → hidden → 1.
-    pub value: Vec<Linear>,
+    pub value: Vec<HostLinear>,
 }
 
 impl PpoNets {
@@ -411,7 +411,7 @@ pub struct PpoGrads {
 /// biases, then log σ ([`Self::flatten`]).
 pub struct GaussianPolicy {
     layout: Vec<ParamInfo>,
-    layers: Vec<Linear>,
+    layers: Vec<HostLinear>,
     log_std: Vec<f32>,
     tape: Tape,
 }
@@ -435,7 +435,7 @@ impl GaussianPolicy {
                     name: format!("ppo.policy.{n}.bias"),
                     shape: vec![w[1]],
                 });
-                Linear {
+                HostLinear {
                     w: vec![0.0; w[0] * w[1]],
                     b: vec![0.0; w[1]],
                 }
@@ -701,7 +701,8 @@ mod tests {
         assert!(info.kl > 0.0, "{info:?}");
         // Central differences on a sample of every kind of parameter.
         let h = 1e-3f32;
-        let check = |analytic: f32, mut bump: Box<dyn FnMut(&mut PpoNets, f32)>, what: &str| {
+        type Bump = Box<dyn FnMut(&mut PpoNets, f32)>;
+        let check = |analytic: f32, mut bump: Bump, what: &str| {
             let (mut up, mut down) = (nets.clone(), nets.clone());
             bump(&mut up, h);
             bump(&mut down, -h);

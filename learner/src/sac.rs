@@ -5,7 +5,7 @@
 //! One function per equation, paper symbols as names; `detach` (or a plain-device copy, which
 //! records no graph) exactly where the paper holds a quantity fixed.
 
-use crate::dense::{self, Linear};
+use crate::dense::{self, HostLinear};
 use crate::network::{
     Actor, Critic, EncoderTape, Images, Policy, PolicyShape, ShapeError, images_from_frames, matrix,
 };
@@ -153,9 +153,9 @@ pub fn squashed_sample(
 #[allow(clippy::too_many_arguments)]
 fn td_target(
     policy: &Policy,
-    pi: &[Linear],
+    pi: &[HostLinear],
     pi_next: &[f32],
-    target: &[Vec<Linear>; 2],
+    target: &[Vec<HostLinear>; 2],
     q_next: &[f32],
     batch: &Batch,
     alpha: f32,
@@ -284,9 +284,9 @@ fn import_moments<M: Module>(
 
 /// Host copies of the policy's, the critics' and the target critics' MLPs.
 struct HostWeights {
-    policy: Vec<Linear>,
-    critic: [Vec<Linear>; 2],
-    target: [Vec<Linear>; 2],
+    policy: Vec<HostLinear>,
+    critic: [Vec<HostLinear>; 2],
+    target: [Vec<HostLinear>; 2],
 }
 
 impl HostWeights {
@@ -787,7 +787,7 @@ mod tests {
     }
 
     #[test]
-    fn the_policy_moves_toward_higher_q_and_alpha_adapts() {
+    fn the_policy_moves_toward_higher_q_and_alpha_follows_the_entropy_target() {
         // Reward = a (one-dimensional, terminal): the optimal action is +1.
         let mut sac = Sac::new(params(), &PolicyShape::state(2, &[32, 32], 1), 2).unwrap();
         let device = sac.device().clone();
@@ -799,15 +799,49 @@ mod tests {
         let rew = act.clone();
         let disc = vec![0.0; b];
         let batch = Batch::from_slices([&obs, &act, &rew, &disc, &obs], b, 2, 1, &device);
-        let alpha0 = sac.log_alpha().exp();
+        // Eq. (SAC 18)'s gradient: α rises while the policy's entropy −log π is below the
+        // target H̄ (log π + H̄ > 0) and falls while it is above. Checked on the first update
+        // (Adam's first step follows the gradient's sign) and on every window of 50 updates
+        // whose batches all lie on one side of the target.
+        let target = params().target_entropy;
+        let mut alpha = vec![sac.log_alpha().exp()];
+        let mut side = Vec::new();
         for _ in 0..400 {
-            sac.update(&batch);
+            let info = sac.update(&batch);
+            side.push(info.log_pi_mean + target > 0.0);
+            alpha.push(sac.log_alpha().exp());
         }
+        let direction_ok = |from: usize, to: usize, below_target: bool| {
+            if below_target {
+                alpha[to] > alpha[from]
+            } else {
+                alpha[to] < alpha[from]
+            }
+        };
+        assert!(direction_ok(0, 1, side[0]), "first update: α {alpha:?}");
+        let mut windows = 0;
+        for w in (0..400).step_by(50) {
+            let window = &side[w..w + 50];
+            if window.iter().all(|&s| s == window[0]) {
+                windows += 1;
+                assert!(
+                    direction_ok(w, w + 50, window[0]),
+                    "updates {w}..{}: entropy {} the target, α {} -> {}",
+                    w + 50,
+                    if window[0] { "below" } else { "above" },
+                    alpha[w],
+                    alpha[w + 50]
+                );
+            }
+        }
+        assert!(
+            windows > 0,
+            "no window of batches on one side of the target"
+        );
         let policy = sac.acting();
         let (mu, _) = policy.forward(matrix(&obs[..2], 1, 2, &Device::flex()), None);
         let mean_action = mu.into_scalar::<f32>().tanh();
         assert!(mean_action > 0.5, "policy mean action {mean_action}");
-        assert_ne!(sac.log_alpha().exp(), alpha0);
     }
 }
 

@@ -1,5 +1,5 @@
 //! Golden tests: one SAC update from fixed weights, batch and noise gives the losses and the
-//! updated parameters that the PyTorch reference (`../shared/bench/torch_sac_reference.py`,
+//! updated parameters that the PyTorch reference (`learner/tests/golden/torch_sac_reference.py`,
 //! its networks and update unchanged) gives — for the state networks and for the visual
 //! ones (image encoders included). The expected numbers are `golden/sac_state.json` and
 //! `golden/sac_visual.json`, written by the scripts of the same names beside this file.
@@ -9,7 +9,7 @@
 //! Tolerances: losses to 1e-4 relative; parameters to 2e-6 absolute (a first Adam step
 //! moves each by at most the learning rate, 3e-4, so this is within 1% of a step).
 
-use armrl_learner::dense::Linear;
+use armrl_learner::dense::HostLinear;
 use armrl_learner::network::{PolicyShape, matrix};
 use armrl_learner::params::flatten;
 use armrl_learner::ppo::{Minibatch, Ppo, PpoNets, PpoParams};
@@ -274,7 +274,7 @@ fn one_visual_update_matches_the_pytorch_reference() {
 }
 
 /// An MLP's layers from the JSON (PyTorch's [out, in] weights into armrl's [in, out]).
-fn host_layers(layers: &Value) -> Vec<Linear> {
+fn host_layers(layers: &Value) -> Vec<HostLinear> {
     layers
         .as_array()
         .expect("layers")
@@ -283,7 +283,7 @@ fn host_layers(layers: &Value) -> Vec<Linear> {
             let mut flat = Vec::new();
             mlp_flat(&Value::Array(vec![layer.clone()]), &mut flat);
             let b = floats(&layer[1]);
-            Linear {
+            HostLinear {
                 w: flat[..flat.len() - b.len()].to_vec(),
                 b,
             }
@@ -299,7 +299,7 @@ fn ppo_nets(snapshot: &Value) -> PpoNets {
     }
 }
 
-fn assert_layers(name: &str, got: &[Linear], want: &[Linear], tol: f32) {
+fn assert_layers(name: &str, got: &[HostLinear], want: &[HostLinear], tol: f32) {
     for (n, (g, w)) in got.iter().zip(want).enumerate() {
         assert_params(&format!("{name} layer {n} weights"), &g.w, &w.w, tol);
         assert_params(&format!("{name} layer {n} biases"), &g.b, &w.b, tol);

@@ -3,7 +3,7 @@
 //!
 //! The receiver polls and sleeps `idle_sleep_us` only when a whole pass found nothing to do.
 //! A purely event-driven receiver would sleep on every message and pay the wake-up of an idle
-//! core (about 45 µs on these VMs) per step; a pure spin would take a core from the actors
+//! core per step; a pure spin would take a core from the actors
 //! and the learner on a 2-core machine. `armrl bench transport` measures both.
 
 use crate::Config;

@@ -894,7 +894,7 @@ fn two_runs_on_one_host_keep_apart_with_private_shared_memory_and_no_sockets() {
     for (c, d) in [(&mut a, &dir_a), (&mut b, &dir_b)] {
         let status = wait_exit(c, Duration::from_secs(30));
         assert_eq!(status.code(), Some(130), "{}", stderr_of(c));
-        let summary = read_summary(&d);
+        let summary = read_summary(d);
         for (i, actor) in summary.actors.iter().enumerate() {
             assert_eq!(
                 summary.replay["inserts_per_actor"][i].as_u64(),

@@ -8,9 +8,30 @@ pub mod pusher;
 pub mod reacher;
 pub mod scene;
 pub mod scripted;
+pub mod world;
 
 use crate::robot::RobotModel;
 use armrl_proto::EnvSpec;
+
+/// A configuration value out of range, named by its key below the task's section.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{key} = {value}: {expected}")]
+pub struct InvalidValue {
+    /// Dotted key below the task's section, e.g. `control_hz`.
+    pub key: &'static str,
+    /// The value given.
+    pub value: String,
+    /// What is allowed.
+    pub expected: String,
+}
+
+/// SplitMix64: a well-mixed 64-bit hash, for deriving seeds.
+pub fn mix_seed(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9e37_79b9_7f4a_7c15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
+}
 
 /// Below this smallest singular value of the end-effector Jacobian a configuration counts as
 /// near-singular in the metrics.

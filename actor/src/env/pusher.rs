@@ -9,7 +9,8 @@
 
 use crate::control::qp_ik::QpIk;
 use crate::control::{Controller, EePosition, EeVelocity, JointPosition, JointVelocity};
-use crate::env::{Env, EpisodeMetrics, LimitCounts, StepType, TimeStep};
+use crate::env::world::{new_world, start_by_ik};
+use crate::env::{Env, EpisodeMetrics, InvalidValue, LimitCounts, StepType, TimeStep, mix_seed};
 use crate::robot::{RobotError, RobotInstance, RobotModel};
 use armrl_proto::EnvSpec;
 use rand::{Rng, SeedableRng};
@@ -205,18 +206,6 @@ impl Default for PusherConfig {
             ee_workspace_max_m: [0.15, 0.3, 0.25],
         }
     }
-}
-
-/// A configuration value out of range.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("{key} = {value}: {expected}")]
-pub struct InvalidValue {
-    /// Dotted key below the pusher section, e.g. `control_hz`.
-    pub key: &'static str,
-    /// The value given.
-    pub value: String,
-    /// What is allowed.
-    pub expected: String,
 }
 
 impl PusherConfig {
@@ -611,10 +600,11 @@ fn build_world(
     model: &RobotModel,
     object_xy: [f32; 2],
 ) -> (PhysicsWorld, RobotInstance, RigidBodyHandle) {
-    let mut world = PhysicsWorld::new();
-    world.gravity = Vector::new(0.0, 0.0, -9.81);
-    world.integration_parameters.dt = 1.0 / (cfg.control_hz * cfg.physics_substeps as f32);
-    world.integration_parameters.num_solver_iterations = cfg.physics_solver_iterations as usize;
+    let mut world = new_world(
+        cfg.control_hz,
+        cfg.physics_substeps,
+        cfg.physics_solver_iterations,
+    );
     world.integration_parameters.num_internal_pgs_iterations = cfg.physics_pgs_iterations as usize;
     // Rapier reuses a contact pair's points until the pair has moved 5 cm (at its default
     // length unit of 1 m): more than the cube's side. Stale points let the stick sink into
@@ -712,31 +702,11 @@ fn near_start(
         q0[1] = far[1] + 0.6;
         q0[2] = 1.2;
     }
-    let q = robot.inverse_kinematics(world, model, &q0, &target);
-    let mut probe = PhysicsWorld::new();
-    let r = model.insert(&mut probe, *world.bodies[robot.link_bodies[0]].position());
-    r.set_positions(&mut probe, &q);
-    let error_m = (r.ee_pose(&probe).translation - target.translation).length();
-    let within_limits = q
-        .iter()
-        .zip(&model.joints)
-        .all(|(q, j)| *q >= j.lower && *q <= j.upper);
-    if error_m > 0.005 || !within_limits {
-        return Err(PusherError::Unreachable {
-            near_height_m: cfg.near_height_m,
-            robot: model.source_name.clone(),
-            error_m,
-        });
-    }
-    Ok(q)
-}
-
-/// SplitMix64: a well-mixed 64-bit hash, for deriving seeds.
-pub fn mix_seed(mut z: u64) -> u64 {
-    z = z.wrapping_add(0x9e37_79b9_7f4a_7c15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-    z ^ (z >> 31)
+    start_by_ik(model, world, robot, &q0, &target).map_err(|error_m| PusherError::Unreachable {
+        near_height_m: cfg.near_height_m,
+        robot: model.source_name.clone(),
+        error_m,
+    })
 }
 
 impl Env for Pusher {
@@ -977,7 +947,7 @@ mod tests {
     }
 
     #[test]
-    fn ee_velocity_control_moves_the_tip_and_is_penalised_near_singular_requests() {
+    fn ee_velocity_control_moves_the_tip_and_penalises_requests_near_a_singularity() {
         let cfg = PusherConfig {
             control: ControlMode::EeVelocity,
             features: Features::Full,
@@ -1010,6 +980,67 @@ mod tests {
         assert_eq!(&obs[k..k + 3], &[p.x, p.y, p.z]);
         // With a zero command the penalty is zero, so the reward is eq. 17 alone.
         assert_eq!(env.controller.raw_joint_speed_mean_square(), Some(0.0));
+
+        // Near a singularity: the elbow turned until the Jacobian's smallest singular value
+        // lies between the damping λ and the metrics' near-singular bound. A request along
+        // the direction the arm is losing asks for joint speeds far above those of the same
+        // request at the start pose, and eq. 18 penalises it accordingly.
+        let model = &env.model;
+        let sigma_min = |q: &[f32]| {
+            model
+                .chain
+                .jacobian(q)
+                .0
+                .svd(false, false)
+                .singular_values
+                .min()
+        };
+        let start = env.start_positions().to_vec();
+        let elbow = &model.joints[2];
+        let mut near = start.clone();
+        let mut best = f32::INFINITY;
+        for k in 0..=4000 {
+            let mut q = start.clone();
+            q[2] = elbow.lower + (elbow.upper - elbow.lower) * k as f32 / 4000.0;
+            let gap = (sigma_min(&q) - 0.015).abs();
+            if gap < best {
+                (best, near) = (gap, q);
+            }
+        }
+        let s_near = sigma_min(&near);
+        assert!(
+            s_near > cfg.dls_lambda && s_near < crate::env::NEAR_SINGULAR_SIGMA,
+            "elbow scan found σ_min {s_near}"
+        );
+        assert!(
+            sigma_min(&start) > 0.1,
+            "the start pose is well conditioned"
+        );
+        let (jac, _) = model.chain.jacobian(&near);
+        let svd = jac.svd(true, false);
+        let weakest = svd.singular_values.imin();
+        let u = svd.u.expect("asked for U").column(weakest).into_owned();
+        let twist = nalgebra::Vector6::from_iterator(u.iter().map(|v| 0.05 * v));
+        let raw_ms = |q: &[f32]| {
+            let mut world = PhysicsWorld::new();
+            let robot = model.insert(&mut world, Pose::IDENTITY);
+            robot.set_positions(&mut world, q);
+            let mut c = ee_velocity(&cfg, model);
+            c.joint_velocities(&twist, &robot, model, &world);
+            c.raw_mean_square
+        };
+        let (ms_start, ms_near) = (raw_ms(&start), raw_ms(&near));
+        assert!(
+            ms_near > 100.0 * ms_start,
+            "{ms_near} vs {ms_start} at the start"
+        );
+        let penalty = |ms: f32| cfg.reward_scale_c * ((-ms).exp() - 1.0);
+        assert!(
+            penalty(ms_near) < penalty(ms_start) - 0.01,
+            "{} vs {}",
+            penalty(ms_near),
+            penalty(ms_start)
+        );
     }
 
     /// Rolls the sphere at `speed` m/s along +x (far from the arm) and returns its speed

@@ -22,8 +22,8 @@
 
 use crate::camera::{self, Camera, Object, Shape, Table};
 use crate::control::safety::{SafetyFilter, SafetyMode, SafetyStats};
-use crate::env::pusher::{InvalidValue, mix_seed};
-use crate::env::{Env, EpisodeMetrics, LimitCounts, StepType, TimeStep};
+use crate::env::world::{new_world, start_by_ik};
+use crate::env::{Env, EpisodeMetrics, InvalidValue, LimitCounts, StepType, TimeStep, mix_seed};
 use crate::robot::{Builtin, RobotError, RobotInstance, RobotModel, panda, to_nalgebra};
 use armrl_proto::EnvSpec;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
@@ -567,10 +567,11 @@ impl Reacher {
 
 /// A fresh world: table, arm at the origin.
 fn build_world(cfg: &ReacherConfig, model: &RobotModel) -> (PhysicsWorld, RobotInstance) {
-    let mut world = PhysicsWorld::new();
-    world.gravity = Vector::new(0.0, 0.0, -9.81);
-    world.integration_parameters.dt = 1.0 / (cfg.control_hz * cfg.physics_substeps as f32);
-    world.integration_parameters.num_solver_iterations = cfg.physics_solver_iterations as usize;
+    let mut world = new_world(
+        cfg.control_hz,
+        cfg.physics_substeps,
+        cfg.physics_solver_iterations,
+    );
     world.insert(
         RigidBodyBuilder::fixed().translation(Vector::new(
             TABLE.centre[0],
@@ -608,21 +609,11 @@ fn start_in_box(
     if q0.len() == 7 {
         q0.copy_from_slice(&[0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.785]);
     }
-    let q = robot.inverse_kinematics(world, model, &q0, &target);
-    let reached = model.chain.forward(&q).translation.vector;
-    let error_m = (reached - nalgebra::Vector3::new(c[0], c[1], c[2])).norm();
-    let within = q
-        .iter()
-        .zip(&model.joints)
-        .all(|(q, j)| *q >= j.lower && *q <= j.upper);
-    if error_m > 0.005 || !within {
-        return Err(ReacherError::Unreachable {
-            robot: model.source_name.clone(),
-            centre: c,
-            error_m,
-        });
-    }
-    Ok(q)
+    start_by_ik(model, world, robot, &q0, &target).map_err(|error_m| ReacherError::Unreachable {
+        robot: model.source_name.clone(),
+        centre: c,
+        error_m,
+    })
 }
 
 impl Env for Reacher {

@@ -1,5 +1,5 @@
 //! `armrl bench sac`: the learner's SAC update on a random batch already in memory (as
-//! `../shared/bench/torch_sac_reference.py` measures PyTorch), with the update's arithmetic
+//! `learner/tests/golden/torch_sac_reference.py` measures PyTorch), with the update's arithmetic
 //! counted from the network shapes and set against the FP32 peak measured in the same run.
 //! Given `--torch PYTHON`, runs the PyTorch reference beside it and reports the ratio.
 

@@ -1,5 +1,7 @@
-"""What the golden scripts share: the PyTorch reference (../shared/bench/
-torch_sac_reference.py: its networks, imported unchanged, and a copy of its `update`,
+"""What the golden scripts share: the PyTorch reference (torch_sac_reference.py beside
+this file, a copy of the project's ../shared/bench/torch_sac_reference.py kept here so the
+repository regenerates its own golden files: its networks, imported unchanged, and a copy
+of its `update`,
 which is a closure inside its main), with the Gaussian noise injected, and the JSON layout
 armrl's golden tests read."""
 import importlib.util, pathlib
@@ -7,7 +9,7 @@ import torch
 import torch.nn.functional as F
 
 here = pathlib.Path(__file__).resolve().parent
-_path = here.parents[2] / ".." / "shared" / "bench" / "torch_sac_reference.py"
+_path = here / "torch_sac_reference.py"
 _spec = importlib.util.spec_from_file_location("ref", _path)
 ref = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(ref)

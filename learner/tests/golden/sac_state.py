@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Expected numbers for armrl's golden SAC test (learner/tests/golden.rs).
 
-One SAC update of ../shared/bench/torch_sac_reference.py's state networks (see
+One SAC update of torch_sac_reference.py's state networks (see
 reference.py), from seeded weights on a fixed batch, with the two Gaussian draws
 (a' ~ pi(.|s') and a~ ~ pi(.|s)) fixed. Writes sac_state.json beside this file: the shapes,
 the initial weights, batch and noise, then the losses and every parameter after the update.

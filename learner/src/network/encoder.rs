@@ -1,0 +1,268 @@
+//! The image encoder of visual tasks: convolutions, then a spatial softmax; and the images
+//! it reads, built from the actors' stacked camera frames.
+
+use super::mlp::{biases, host_values};
+use armrl_proto::{ConvSpec, FrameShape};
+use burn::module::Module;
+use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::tensor::{Device, Tensor, TensorData};
+use std::sync::Arc;
+
+/// The image encoder's shape: `channels` filters of `kernel × kernel` per layer, one layer
+/// per stride. Seed 000's published code: 32 channels, 3×3, strides 2, 2, 2, 1.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct EncoderShape {
+    /// Input channels (3 × stacked frames).
+    pub in_channels: usize,
+    /// Input height, pixels.
+    pub height: usize,
+    /// Input width, pixels.
+    pub width: usize,
+    /// Filters per layer.
+    pub channels: usize,
+    /// Kernel side.
+    pub kernel: usize,
+    /// Stride of each layer.
+    pub strides: Vec<usize>,
+}
+
+impl EncoderShape {
+    /// The encoder `conv` over stacks of `frame_stack` frames of shape `frame`.
+    pub fn new(conv: &ConvSpec, frame: FrameShape, frame_stack: usize) -> Self {
+        Self {
+            in_channels: frame.channels * frame_stack,
+            height: frame.height,
+            width: frame.width,
+            channels: conv.channels,
+            kernel: conv.kernel,
+            strides: conv.strides.clone(),
+        }
+    }
+
+    /// Height and width of the last feature map ("valid" convolutions).
+    pub fn output_size(&self) -> Option<(usize, usize)> {
+        let (mut h, mut w) = (self.height, self.width);
+        for &s in &self.strides {
+            if h < self.kernel || w < self.kernel || s == 0 {
+                return None;
+            }
+            h = (h - self.kernel) / s + 1;
+            w = (w - self.kernel) / s + 1;
+        }
+        Some((h, w))
+    }
+
+    /// Length of the feature vector: an (x, y) expectation per channel.
+    pub fn features(&self) -> usize {
+        2 * self.channels
+    }
+}
+
+/// Channels-last images on the host, [N, H, W, C] with values in [0, 1]; shared, so a batch
+/// and its plain-device copy hold one buffer.
+#[derive(Debug, Clone)]
+pub struct Images {
+    /// The pixels.
+    pub data: Arc<[f32]>,
+    /// Images.
+    pub n: usize,
+    /// Rows.
+    pub height: usize,
+    /// Columns.
+    pub width: usize,
+    /// Channels (3 per stacked frame).
+    pub channels: usize,
+}
+
+/// Convolutions with ReLU between them, then a spatial softmax: for each channel, the softmax
+/// over its feature map read as a distribution over pixel positions, and that distribution's
+/// expected (x, y) in [-1, 1]² — 2 features per channel, "where" each filter fires.
+///
+/// The parameters live here as the tensor library's modules (so they flatten, average and
+/// checkpoint like every other network's, in PyTorch's [C_out, C_in, k, k] layout); the
+/// arithmetic is [`crate::conv`]'s, which takes channels-last images (the camera's byte
+/// order) and hands back features and, for training, weight gradients.
+#[derive(Module, Debug)]
+pub struct ImageEncoder {
+    pub(super) convs: Vec<Conv2d>,
+    channels: usize,
+    kernel: usize,
+    strides: Vec<usize>,
+}
+
+/// What training needs of an encoder's forward pass (see [`ImageEncoder::encode_train`]).
+pub struct EncoderTape {
+    layers: Vec<crate::conv::Layer>,
+    weights: Vec<(Vec<f32>, Vec<f32>)>,
+    tape: crate::conv::Tape,
+    /// The features, a leaf of the autodiff graph whose gradient
+    /// [`ImageEncoder::gradients`] reads.
+    pub features: Tensor<2>,
+}
+
+impl ImageEncoder {
+    /// An encoder of the given shape; `None` if the image is too small for it.
+    pub fn new(shape: &EncoderShape, device: &Device) -> Option<Self> {
+        shape.output_size()?;
+        let mut c_in = shape.in_channels;
+        let convs = shape
+            .strides
+            .iter()
+            .map(|&s| {
+                let conv = Conv2dConfig::new([c_in, shape.channels], [shape.kernel, shape.kernel])
+                    .with_stride([s, s])
+                    .init(device);
+                c_in = shape.channels;
+                conv
+            })
+            .collect();
+        Some(Self {
+            convs,
+            channels: shape.channels,
+            kernel: shape.kernel,
+            strides: shape.strides.clone(),
+        })
+    }
+
+    fn layers(&self, images: &Images) -> Vec<crate::conv::Layer> {
+        crate::conv::layers(
+            images.height,
+            images.width,
+            images.channels,
+            self.channels,
+            self.kernel,
+            &self.strides,
+        )
+    }
+
+    /// Each layer's weights in the GEMM's layout, and its biases.
+    fn gemm_weights(&self) -> Vec<(Vec<f32>, Vec<f32>)> {
+        self.convs
+            .iter()
+            .map(|conv| {
+                let [c_out, c_in, k, _] = conv.weight.dims();
+                let w = host_values(conv.weight.val());
+                let b = biases(conv.bias.as_ref(), c_out);
+                (crate::conv::to_gemm_layout(&w, c_out, c_in, k), b)
+            })
+            .collect()
+    }
+
+    /// Features [N, 2C] of `images`, as constants on `device`.
+    pub fn encode(&self, images: &Images, device: &Device) -> Tensor<2> {
+        let f = crate::conv::forward(
+            &self.layers(images),
+            &self.gemm_weights(),
+            &images.data,
+            images.n,
+            rayon::current_num_threads(),
+            None,
+        );
+        Tensor::from_data(TensorData::new(f, [images.n, 2 * self.channels]), device)
+    }
+
+    /// Features of `images` as a leaf on the autodiff `device` that records its gradient,
+    /// with the tape [`Self::gradients`] turns that gradient into the weights' with.
+    pub fn encode_train(&self, images: &Images, device: &Device) -> EncoderTape {
+        let layers = self.layers(images);
+        let weights = self.gemm_weights();
+        let mut tape = crate::conv::Tape::default();
+        let f = crate::conv::forward(
+            &layers,
+            &weights,
+            &images.data,
+            images.n,
+            rayon::current_num_threads(),
+            Some(&mut tape),
+        );
+        let features = Tensor::from_data(TensorData::new(f, [images.n, 2 * self.channels]), device)
+            .require_grad();
+        EncoderTape {
+            layers,
+            weights,
+            tape,
+            features,
+        }
+    }
+
+    /// Adds the gradients of every weight and bias to `grads`, given the backward pass
+    /// `autodiff` of a loss that read `tape.features`. Nothing is added if the loss did not
+    /// depend on them.
+    pub fn gradients(
+        &self,
+        tape: &EncoderTape,
+        autodiff: &burn::tensor::Gradients,
+        grads: &mut burn::optim::GradientsParams,
+    ) {
+        let Some(d) = tape.features.grad(autodiff) else {
+            return;
+        };
+        let device = d.device();
+        let d = d.into_data().try_into_vec::<f32>().expect("f32 gradient");
+        self.gradients_of(tape, &d, &device, grads);
+    }
+
+    /// [`Self::gradients`] given the features' gradient `d` [N, 2C] itself.
+    pub fn gradients_of(
+        &self,
+        tape: &EncoderTape,
+        d: &[f32],
+        device: &Device,
+        grads: &mut burn::optim::GradientsParams,
+    ) {
+        let device = device.clone();
+        let layer_grads = crate::conv::backward(
+            &tape.layers,
+            &tape.weights,
+            &tape.tape,
+            d,
+            rayon::current_num_threads(),
+        );
+        for ((conv, l), g) in self.convs.iter().zip(&tape.layers).zip(layer_grads) {
+            let dw = crate::conv::from_gemm_layout(&g.dwm, l.c_out, l.c_in, l.k);
+            let dw =
+                Tensor::<4>::from_data(TensorData::new(dw, [l.c_out, l.c_in, l.k, l.k]), &device);
+            grads.register(conv.weight.id, dw);
+            if let Some(b) = &conv.bias {
+                let db = Tensor::<1>::from_data(TensorData::new(g.db, [l.c_out]), &device);
+                grads.register(b.id, db);
+            }
+        }
+    }
+}
+
+/// Channels-last images [N, H, W, 3K] in [0, 1] from N stacks of K frames of `frame` bytes
+/// each (row-major RGB, oldest frame first): channel 3k + c is colour c of frame k.
+pub fn images_from_frames(
+    frames: &[u8],
+    n: usize,
+    frame_stack: usize,
+    frame: FrameShape,
+) -> Images {
+    let (h, w, c, k) = (frame.height, frame.width, frame.channels, frame_stack);
+    let plane = h * w;
+    debug_assert_eq!(frames.len(), n * k * plane * c);
+    let mut out = vec![0.0f32; frames.len()];
+    // One pass over the source in its order: frame f of a stack fills channels 3f..3f+3
+    // of every pixel.
+    for (stack, dst) in frames
+        .chunks_exact(k * plane * c)
+        .zip(out.chunks_exact_mut(k * plane * c))
+    {
+        for (f, src) in stack.chunks_exact(plane * c).enumerate() {
+            for (p, px) in src.chunks_exact(c).enumerate() {
+                let base = p * k * c + f * c;
+                for (ch, &v) in px.iter().enumerate() {
+                    dst[base + ch] = f32::from(v) * (1.0 / 255.0);
+                }
+            }
+        }
+    }
+    Images {
+        data: out.into(),
+        n,
+        height: h,
+        width: w,
+        channels: k * c,
+    }
+}
