@@ -7,7 +7,7 @@
 # sac-pusher-cube-jointvel.yaml.
 experiment: pusher-cube-jointvel
 seed: 1
-total_env_steps: 15000000   # about 18 minutes here
+total_env_steps: 14000000   # about 18 minutes here
 
 actors:
   count: 2

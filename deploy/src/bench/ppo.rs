@@ -127,7 +127,7 @@ fn whole_loop(steps: u64) -> Result<serde_json::Value> {
     let dir = std::env::temp_dir().join(format!("armrl-bench-ppo-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
     let text = LOOP_EXPERIMENT.replace(
-        "total_env_steps: 15000000",
+        "total_env_steps: 14000000",
         &format!("total_env_steps: {steps}"),
     );
     anyhow::ensure!(
