@@ -6,11 +6,11 @@
 //! while replay's buffer for it is full (nothing is dropped). In `realtime` mode it keeps the
 //! control period, never waits for replay, and counts the steps replay could not take.
 
-use crate::env::mix_seed;
 use crate::env::pusher::{Pusher, PusherConfig, PusherError};
 use crate::env::reacher::{Reacher, ReacherConfig, ReacherError};
 use crate::env::scene::{Record, step_stats};
 use crate::env::{Env, StepType};
+use crate::env::{InvalidValue, mix_seed};
 use armrl_learner::network::PolicyInference;
 use armrl_learner::ppo::GaussianPolicy;
 use armrl_proto::ipc::{self, IpcError};
@@ -95,6 +95,28 @@ impl Default for Config {
             learning_starts: 5000,
             replay_timeout_s: 30.0,
         }
+    }
+}
+
+impl Config {
+    /// Checks the section's values: the number of actors within what replay's per-actor
+    /// tables hold, a positive replay timeout.
+    pub fn validate(&self) -> Result<(), InvalidValue> {
+        if self.count == 0 || self.count > armrl_proto::MAX_ACTORS {
+            return Err(InvalidValue {
+                key: "count",
+                value: self.count.to_string(),
+                expected: format!("is out of range 1..={}", armrl_proto::MAX_ACTORS),
+            });
+        }
+        if !(self.replay_timeout_s.is_finite() && self.replay_timeout_s > 0.0) {
+            return Err(InvalidValue {
+                key: "replay_timeout_s",
+                value: self.replay_timeout_s.to_string(),
+                expected: "must be > 0".into(),
+            });
+        }
+        Ok(())
     }
 }
 

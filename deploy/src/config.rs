@@ -259,22 +259,12 @@ impl Experiment {
             return fail("total_env_steps", "must be at least 1".into());
         }
         let a = &self.actors;
-        if a.count == 0 || a.count > armrl_proto::MAX_ACTORS {
-            return fail(
-                "actors.count",
-                format!(
-                    "{} is out of range 1..={}",
-                    a.count,
-                    armrl_proto::MAX_ACTORS
-                ),
-            );
-        }
-        if !(a.replay_timeout_s.is_finite() && a.replay_timeout_s > 0.0) {
-            return fail(
-                "actors.replay_timeout_s",
-                format!("{} must be > 0", a.replay_timeout_s),
-            );
-        }
+        a.validate().map_err(|e| {
+            (
+                format!("actors.{}", e.key),
+                format!("{} {}", e.value, e.expected),
+            )
+        })?;
 
         let r = &self.supervisor.restart;
         for (role, p) in [
