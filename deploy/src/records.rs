@@ -372,11 +372,6 @@ impl Summary {
         serde_json::from_str(&text)
             .with_context(|| format!("{}: not a run summary", path.display()))
     }
-
-    /// The sum of the unsigned field `field` over the actors' summaries.
-    pub fn actors_sum(&self, field: &str) -> u64 {
-        sum_field(&self.actors, field)
-    }
 }
 
 /// The sum of the unsigned field `field` over `summaries`.

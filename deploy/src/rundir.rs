@@ -49,6 +49,14 @@ impl RunDir {
     pub fn role_summary(&self, role: &str) -> PathBuf {
         self.0.join("roles").join(format!("{role}.json"))
     }
+
+    /// The summary a role's process wrote, as JSON; null if it wrote none (or not whole).
+    pub fn read_role_summary(&self, role: &str) -> serde_json::Value {
+        std::fs::read_to_string(self.role_summary(role))
+            .ok()
+            .and_then(|t| serde_json::from_str(&t).ok())
+            .unwrap_or(serde_json::Value::Null)
+    }
     /// Segment `k` of the run's recording: `run.mcap`, then `run-1.mcap`, … (a restarted
     /// recorder starts a new one).
     pub fn mcap_segment(&self, k: u32) -> PathBuf {

@@ -121,7 +121,7 @@ pub fn load_acting(
 
 /// The updates (minibatch steps) of a run of `total_env_steps`.
 pub fn planned_updates(ppo: &PpoConfig, total_env_steps: u64) -> u64 {
-    let batch = (ppo.fragment_steps * ppo.fragments_per_batch) as u64;
+    let batch = ppo.batch() as u64;
     let per_batch = ppo.epochs as u64 * batch.div_ceil(ppo.minibatch_size as u64);
     total_env_steps / batch.max(1) * per_batch
 }
@@ -203,7 +203,7 @@ pub fn run(
         .create()
         .map_err(|e| IpcError::port("publisher", "learner-stats", e))?;
 
-    let batch = p.fragment_steps * p.fragments_per_batch;
+    let batch = p.batch();
     let expected = BatchLayout::on_policy(batch, obs_dim, action_dim);
     let (mut updates, mut weights_version, mut samples_total) = resumed_at;
     let mut last = PpoInfo::default();

@@ -476,12 +476,7 @@ fn a_killed_recorder_leaves_a_readable_recording_and_goes_on_in_a_new_segment() 
         killed.counts
     );
     // Training goes on, and the restarted recorder writes a new segment.
-    let updates = |d: &Path| {
-        std::fs::read_to_string(d.join("learner.csv"))
-            .unwrap()
-            .lines()
-            .count()
-    };
+    let updates = learner_lines;
     let before = updates(&run_dir);
     let t0 = Instant::now();
     while updates(&run_dir) <= before + 2 || !run_dir.join("run-1.mcap").exists() {
@@ -544,11 +539,19 @@ fn role_pids(run_dir: &Path, role: &str) -> Vec<u32> {
         .collect()
 }
 
+/// Lines of the run's `learner.csv` so far (its header and one per statistics message).
+fn learner_lines(run_dir: &Path) -> usize {
+    let path = run_dir.join("learner.csv");
+    std::fs::read_to_string(&path)
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+        .lines()
+        .count()
+}
+
 /// Waits until `role` runs in a process other than `old` and the learner has published
 /// statistics `lines` more times since (the run is at work again).
 fn wait_for_restart(run_dir: &Path, role: &str, old: u32, lines: usize) {
-    let learner_lines =
-        || std::fs::read_to_string(run_dir.join("learner.csv")).map_or(0, |t| t.lines().count());
+    let learner_lines = || learner_lines(run_dir);
     armrl_tests::wait_until(
         &format!("a new process of {role}"),
         Duration::from_secs(60),
@@ -754,12 +757,7 @@ fn a_stopped_and_then_a_crashed_run_resume_to_the_end_of_its_budget() {
 
     // Resumed; while it runs, a second resume is refused.
     let mut child = resume(&run_dir);
-    let lines = |d: &Path| {
-        std::fs::read_to_string(d.join("learner.csv"))
-            .unwrap()
-            .lines()
-            .count()
-    };
+    let lines = learner_lines;
     let before = lines(&run_dir);
     let t0 = Instant::now();
     while lines(&run_dir) < before + 5 {

@@ -580,12 +580,7 @@ fn summary(
     tally: &Tally,
     started: Instant,
 ) -> Summary {
-    let read_role = |name: &str| -> serde_json::Value {
-        std::fs::read_to_string(run.dir.role_summary(name))
-            .ok()
-            .and_then(|t| serde_json::from_str(&t).ok())
-            .unwrap_or(serde_json::Value::Null)
-    };
+    let read_role = |name: &str| run.dir.read_role_summary(name);
     // An actor whose process had died, its restart not yet due, when the run stopped has
     // no summary: what the supervisor knows of it stands in.
     let actors: Vec<serde_json::Value> = (0..exp.actors.count)

@@ -75,10 +75,7 @@ pub(super) fn resume_state(run_dir: &RunDir, exp: &Experiment) -> Result<Resumed
     for (id, last) in episodes_csv.iter().enumerate() {
         // An actor that stopped cleanly reported every step it took, the unfinished
         // episode's too; one that crashed, those of its finished episodes.
-        let reported = std::fs::read_to_string(run_dir.role_summary(&format!("actor-{id}")))
-            .ok()
-            .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
-            .and_then(|v| v["env_steps"].as_u64());
+        let reported = run_dir.read_role_summary(&format!("actor-{id}"))["env_steps"].as_u64();
         let steps = reported.unwrap_or(0).max(last.map_or(0, |(_, s)| s));
         let first = last.map_or(0, |(e, _)| e + 2);
         left |= steps < exp.actor_budget(id);
