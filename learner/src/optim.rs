@@ -88,13 +88,40 @@ impl Adam {
 }
 
 /// The update's loop, [β1, β2, step factor, ε'] (see [`Adam::update`]).
+///
+/// Gradients below [`TINY_GRAD`] count as 0 and moments below [`TINY_MOMENT`] become 0, so
+/// that no operand of the loop is ever subnormal. A parameter whose gradient has become 0 (a
+/// ReLU unit that no longer fires) otherwise sees its moments decay through the subnormal
+/// range over thousands of steps, and on x86 every multiply, square root and division that
+/// touches a subnormal takes a microcode assist of a hundred cycles or more: late in the
+/// main job's run this loop took a fifth of the learner's time (`perf` of the learner).
+/// What the flush changes is below any step that matters: with |g| < 2.8e-17 the update is
+/// lr·m̂/(√v̂ + ε) < lr·3e-9.
 #[inline(always)]
 fn adam(theta: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], c: [f32; 4]) {
     let [b1, b2, factor, eps] = c;
     for (((p, &g), m), v) in theta.iter_mut().zip(g).zip(m).zip(v) {
-        *m = b1 * *m + (1.0 - b1) * g;
-        *v = b2 * *v + (1.0 - b2) * g * g;
+        let g = flush(g, TINY_GRAD);
+        *m = flush(b1 * *m + (1.0 - b1) * g, TINY_MOMENT);
+        *v = flush(b2 * *v + (1.0 - b2) * g * g, TINY_MOMENT);
         *p -= factor * *m / (v.sqrt() + eps);
+    }
+}
+
+/// |g| below 2⁻⁵⁵ counts as 0: then (1 − β2)·g² ≥ 2⁻¹²⁰ is a normal number.
+const TINY_GRAD: f32 = f32::from_bits((127 - 55) << 23);
+
+/// Moments below 2⁻¹⁰⁰ become 0: then β·m is a normal number.
+const TINY_MOMENT: f32 = f32::from_bits((127 - 100) << 23);
+
+/// `x`, or 0 if |x| < `tiny` — compared as bits (for non-negative floats their order), so
+/// that the test itself is integer work that never meets a subnormal in a float unit.
+#[inline(always)]
+fn flush(x: f32, tiny: f32) -> f32 {
+    if x.to_bits() & 0x7fff_ffff < tiny.to_bits() {
+        0.0
+    } else {
+        x
     }
 }
 
@@ -156,6 +183,27 @@ mod tests {
     use burn::nn::{Linear, LinearConfig};
     use burn::optim::AdamConfig;
     use burn::tensor::Device;
+
+    #[test]
+    fn subnormal_operands_are_flushed_and_normal_ones_kept() {
+        assert_eq!(TINY_GRAD, 2f32.powi(-55));
+        assert_eq!(TINY_MOMENT, 2f32.powi(-100));
+        assert_eq!(flush(1e-40, TINY_MOMENT), 0.0);
+        assert_eq!(flush(-1e-20, TINY_GRAD), 0.0);
+        assert_eq!(flush(-3e-17, TINY_GRAD), -3e-17);
+        assert_eq!(flush(1e-30, TINY_MOMENT), 1e-30);
+        // A parameter whose gradient stopped: its moments reach 0 without ever being
+        // subnormal, and the parameter stays where it is once they have.
+        let (mut p, mut m, mut v) = ([1.0f32], [0.0f32], [0.0f32]);
+        adam(&mut p, &[0.5], &mut m, &mut v, [0.9, 0.999, 1e-3, 1e-8]);
+        for _ in 0..200_000 {
+            adam(&mut p, &[0.0], &mut m, &mut v, [0.9, 0.999, 1e-3, 1e-8]);
+            for x in [m[0], v[0]] {
+                assert!(x == 0.0 || x.is_normal(), "subnormal moment {x:e}");
+            }
+        }
+        assert_eq!((m[0], v[0]), (0.0, 0.0));
+    }
 
     #[test]
     fn three_steps_equal_burns_adam() {

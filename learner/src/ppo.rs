@@ -4,17 +4,20 @@
 //! The policy is a Gaussian N(μ(s), σ²) whose log σ are free parameters, apart from the
 //! network (§III-F); its actions are clipped to [−1, 1] by the environment.
 //!
-//! One function per equation, paper symbols as names; `detach` where the paper holds a
-//! quantity fixed (π_old, Â, the value targets). The learner loop and the on-policy queue
-//! table that feed these are built on top of them.
+//! One function per equation, paper symbols as names, each with its derivative beside it;
+//! [`loss_head`] chains them by hand into the gradient in the networks' outputs, holding
+//! fixed what the paper holds fixed (π_old, Â, the value targets). At PPO's sizes (64-wide
+//! MLPs, minibatches of 64) the tensor library's autodiff of these few elementwise terms
+//! cost more than the MLPs themselves: a graph node and an allocation per operation. The
+//! learner loop and the on-policy queue table that feed these are built on top of them.
 
 use crate::dense::{self, HostLinear, Tape};
-use crate::network::{Mlp, matrix};
+use crate::network::Mlp;
 use crate::normalise::ObsNorm;
 use crate::optim::Adam;
 use crate::params::{ParamInfo, ParamsError};
 use burn::module::ParamId;
-use burn::tensor::{Device, Tensor};
+use burn::tensor::Device;
 
 /// PPO's hyper-parameters, with the paper's values as defaults.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -79,69 +82,78 @@ pub fn gae(
     (advantage, returns)
 }
 
-/// log N(a; μ, σ²) summed over the action's components, [B, 1].
-pub fn gaussian_log_prob(a: Tensor<2>, mu: Tensor<2>, log_sigma: Tensor<2>) -> Tensor<2> {
-    let z = (a - mu) / log_sigma.clone().exp();
-    (z.square() * -0.5 - log_sigma - 0.5 * (2.0 * std::f32::consts::PI).ln()).sum_dim(1)
+/// Entropy of N(μ, σ²) summed over the components: Σ (log σ + ½ log 2πe). (∂H/∂log σ_j = 1.)
+pub fn gaussian_entropy(log_sigma: &[f32]) -> f32 {
+    let half_log_2pi_e = 0.5 * (2.0 * std::f32::consts::PI * std::f32::consts::E).ln();
+    log_sigma.iter().map(|l| l + half_log_2pi_e).sum()
 }
 
-/// Entropy of N(μ, σ²) summed over the components, [B, 1]: Σ (log σ + ½ log 2πe).
-pub fn gaussian_entropy(log_sigma: Tensor<2>) -> Tensor<2> {
-    (log_sigma + 0.5 * (2.0 * std::f32::consts::PI * std::f32::consts::E).ln()).sum_dim(1)
-}
-
-/// KL[π_old, π_new] of two diagonal Gaussians, closed form, [B, 1]:
-/// Σ_i log(σ_new / σ_old) + (σ_old² + (μ_old − μ_new)²) / (2 σ_new²) − ½.
+/// KL[π_old, π_new] of two diagonal Gaussians, closed form:
+/// Σ_j log(σ_new / σ_old) + (σ_old² + (μ_old − μ_new)²) / (2 σ_new²) − ½.
+/// (∂/∂μ_new = (μ_new − μ_old) / σ_new², ∂/∂log σ_new = 1 − (σ_old² + (μ_old − μ_new)²) / σ_new².)
 pub fn kl_diag_gaussian(
-    mu_old: Tensor<2>,
-    log_sigma_old: Tensor<2>,
-    mu_new: Tensor<2>,
-    log_sigma_new: Tensor<2>,
-) -> Tensor<2> {
-    let var_old = (log_sigma_old.clone() * 2.0).exp();
-    let var_new = (log_sigma_new.clone() * 2.0).exp();
-    (log_sigma_new - log_sigma_old + (var_old + (mu_old - mu_new).square()) / (var_new * 2.0) - 0.5)
-        .sum_dim(1)
+    mu_old: &[f32],
+    log_sigma_old: &[f32],
+    mu_new: &[f32],
+    log_sigma_new: &[f32],
+) -> f32 {
+    mu_old
+        .iter()
+        .zip(log_sigma_old)
+        .zip(mu_new.iter().zip(log_sigma_new))
+        .map(|((m0, l0), (m1, l1))| {
+            let (var_old, var_new) = ((2.0 * l0).exp(), (2.0 * l1).exp());
+            l1 - l0 + (var_old + (m0 - m1) * (m0 - m1)) / (2.0 * var_new) - 0.5
+        })
+        .sum()
 }
 
 /// Eq. 2: r_t(θ) = π_new(a_t|s_t) / π_old(a_t|s_t), from log-probabilities. The log-ratio
 /// is clamped to ±[`MAX_LOG_RATIO`] so that an action π_old found all but impossible
 /// cannot overflow the loss (its gradient is then 0, as the clipped branch's is).
-pub fn ratio(log_pi_new: Tensor<2>, log_pi_old: Tensor<2>) -> Tensor<2> {
-    (log_pi_new - log_pi_old.detach())
+/// (∂r/∂log π_new = r inside the clamp, 0 outside: [`d_ratio`].)
+pub fn ratio(log_pi_new: f32, log_pi_old: f32) -> f32 {
+    (log_pi_new - log_pi_old)
         .clamp(-MAX_LOG_RATIO, MAX_LOG_RATIO)
         .exp()
+}
+
+/// ∂r/∂log π_new of [`ratio`]`(log_pi_new, log_pi_old) = r`.
+fn d_ratio(log_pi_new: f32, log_pi_old: f32, r: f32) -> f32 {
+    if (log_pi_new - log_pi_old).abs() <= MAX_LOG_RATIO {
+        r
+    } else {
+        0.0
+    }
 }
 
 /// The largest |log r| [`ratio`] lets through (r within e^±20).
 pub const MAX_LOG_RATIO: f32 = 20.0;
 
-/// Eq. 1: L^CLIP = Ê[min(r Â, clip(r, 1 − ε, 1 + ε) Â)] (to be maximised).
-pub fn clip_objective(r: Tensor<2>, advantage: Tensor<2>, epsilon: f32) -> Tensor<1> {
-    let advantage = advantage.detach();
-    let unclipped = r.clone() * advantage.clone();
-    let clipped = r.clamp(1.0 - epsilon, 1.0 + epsilon) * advantage;
-    unclipped.min_pair(clipped).mean()
+/// Eq. 1's term of one step: min(r Â, clip(r, 1 − ε, 1 + ε) Â); L^CLIP is its mean.
+pub fn clipped_surrogate(r: f32, advantage: f32, epsilon: f32) -> f32 {
+    (r * advantage).min(r.clamp(1.0 - epsilon, 1.0 + epsilon) * advantage)
+}
+
+/// ∂/∂r of [`clipped_surrogate`]: Â where the unclipped term is the smaller (or they are
+/// equal, r inside the clip range), 0 where the clipped one is (r outside it: constant).
+fn d_clipped_surrogate(r: f32, advantage: f32, epsilon: f32) -> f32 {
+    if r * advantage <= r.clamp(1.0 - epsilon, 1.0 + epsilon) * advantage {
+        advantage
+    } else {
+        0.0
+    }
 }
 
 /// Eq. 3: L^KLPEN = L^CLIP − β Ê[KL[π_old, π_new]] (to be maximised).
-pub fn kl_penalised_objective(l_clip: Tensor<1>, kl: Tensor<2>, beta: f32) -> Tensor<1> {
-    l_clip - kl.mean() * beta
+pub fn kl_penalised_objective(l_clip: f32, kl: f32, beta: f32) -> f32 {
+    l_clip - beta * kl
 }
 
-/// The critic's loss: Ê[(V(s) − V^target)²], the targets held fixed.
-pub fn value_loss(v: Tensor<2>, v_target: Tensor<2>) -> Tensor<1> {
-    (v - v_target.detach()).square().mean()
-}
-
-/// What one minibatch step minimises: −L^KLPEN + c_V L_V − c_H Ê[H[π_new]].
-pub fn ppo_loss(
-    l_klpen: Tensor<1>,
-    l_value: Tensor<1>,
-    entropy: Tensor<2>,
-    params: &PpoParams,
-) -> Tensor<1> {
-    l_klpen.neg() + l_value * params.value_coef - entropy.mean() * params.entropy_coef
+/// What one minibatch step minimises: −L^KLPEN + c_V L_V − c_H Ê[H[π_new]], with the
+/// critic's loss L_V = Ê[(V(s) − V^target)²] (the targets held fixed).
+pub fn ppo_loss(l_klpen: f32, l_value: f32, entropy: f32, params: &PpoParams) -> f32 {
+    -l_klpen + params.value_coef * l_value - params.entropy_coef * entropy
 }
 
 /// PPO's networks on the host, as [`crate::dense`] runs them: the policy's mean MLP μ(s),
@@ -244,7 +256,6 @@ pub struct Ppo {
     adam: Adam,
     lr: f64,
     tapes: [Tape; 2],
-    device: Device,
 }
 
 impl Ppo {
@@ -258,7 +269,6 @@ impl Ppo {
             adam: Adam::new(),
             lr,
             tapes: Default::default(),
-            device: Device::flex().autodiff(),
         }
     }
 
@@ -315,10 +325,9 @@ impl Ppo {
         info
     }
 
-    /// The loss's terms on one minibatch and its gradient in every parameter. The MLPs run
-    /// on the host; their outputs μ and V, and log σ, go into the tensor library, which
-    /// differentiates the loss functions above to them; the gradients go back through the
-    /// MLPs on the host.
+    /// The loss's terms on one minibatch and its gradient in every parameter: the MLPs'
+    /// forward passes, [`loss_head`] (the loss from their outputs and its gradient in
+    /// them), and the MLPs' backward passes, all on the host.
     pub fn gradients(&mut self, mb: &Minibatch<'_>) -> (PpoInfo, PpoGrads) {
         let (o, a) = (self.nets.obs_dim(), self.nets.action_dim());
         let b = mb.obs.len() / o;
@@ -334,65 +343,103 @@ impl Ppo {
             "ppo: a minibatch of {b} steps has inconsistent widths"
         );
         let threads = rayon::current_num_threads();
-        let device = self.device.clone();
-        let p = self.params;
         let [policy_tape, value_tape] = &mut self.tapes;
         let mu = dense::forward(&self.nets.policy, mb.obs, b, threads, policy_tape);
-        let mu = matrix(mu, b, a, &device).require_grad();
         let v = dense::forward(&self.nets.value, mb.obs, b, threads, value_tape);
-        let v = matrix(v, b, 1, &device).require_grad();
-        let log_std = matrix(&self.nets.log_std, 1, a, &device).require_grad();
-        let log_sigma = log_std.clone().repeat_dim(0, b);
-
-        let fixed = |x: &[f32], cols: usize| matrix(x, x.len() / cols, cols, &device);
-        let log_pi = gaussian_log_prob(fixed(mb.action, a), mu.clone(), log_sigma.clone());
-        let r = ratio(log_pi, fixed(mb.log_pi_old, 1));
-        let adv = fixed(mb.advantage, 1);
-        let l_clip = clip_objective(r.clone(), adv, p.clip_epsilon);
-        let log_sigma_old = fixed(mb.log_sigma_old, a).repeat_dim(0, b);
-        let kl = kl_diag_gaussian(
-            fixed(mb.mu_old, a),
-            log_sigma_old,
-            mu.clone(),
-            log_sigma.clone(),
+        let (info, head) = loss_head(&self.params, mb, mu, v, &self.nets.log_std);
+        let policy = dense::backward(
+            &self.nets.policy,
+            policy_tape,
+            &head.mu,
+            true,
+            false,
+            threads,
         );
-        let entropy = gaussian_entropy(log_sigma);
-        let l_value = value_loss(v.clone(), fixed(mb.v_target, 1));
-        let info = PpoInfo {
-            loss: 0.0,
-            l_clip: l_clip.clone().into_scalar::<f32>(),
-            kl: kl.clone().mean().into_scalar::<f32>(),
-            entropy: entropy.clone().mean().into_scalar::<f32>(),
-            value_loss: l_value.clone().into_scalar::<f32>(),
-            clip_fraction: host(&r)
-                .iter()
-                .filter(|r| (**r - 1.0).abs() > p.clip_epsilon)
-                .count() as f32
-                / b as f32,
-        };
-        let loss = ppo_loss(
-            kl_penalised_objective(l_clip, kl, p.kl_beta),
-            l_value,
-            entropy,
-            &p,
-        );
-        let info = PpoInfo {
-            loss: loss.clone().into_scalar::<f32>(),
-            ..info
-        };
-        let grads = loss.backward();
-        let d_mu = host(&mu.grad(&grads).expect("the loss reads μ"));
-        let d_v = host(&v.grad(&grads).expect("the loss reads V"));
-        let d_log_std = host(&log_std.grad(&grads).expect("the loss reads log σ"));
-        let policy = dense::backward(&self.nets.policy, policy_tape, &d_mu, true, false, threads);
-        let value = dense::backward(&self.nets.value, value_tape, &d_v, true, false, threads);
+        let value = dense::backward(&self.nets.value, value_tape, &head.v, true, false, threads);
         let g = PpoGrads {
             policy,
-            log_std: d_log_std,
+            log_std: head.log_sigma,
             value,
         };
         (info, g)
     }
+}
+
+/// d loss / d of the networks' outputs: μ [B, A], log σ [A], V [B].
+struct HeadGrads {
+    mu: Vec<f32>,
+    log_sigma: Vec<f32>,
+    v: Vec<f32>,
+}
+
+/// The loss of one minibatch ([`ppo_loss`] of the equations above) from the networks'
+/// outputs μ [B, A] and V [B] and the free log σ [A], and its gradient in each: the chain
+/// rule through each equation's derivative (named in its documentation), written out.
+/// `ppo_gradients_are_the_losss_finite_differences` and the PyTorch golden test check it.
+fn loss_head(
+    p: &PpoParams,
+    mb: &Minibatch<'_>,
+    mu: &[f32],
+    v: &[f32],
+    log_sigma: &[f32],
+) -> (PpoInfo, HeadGrads) {
+    let (b, a) = (v.len(), log_sigma.len());
+    let inv_b = 1.0 / b as f32;
+    let sigma: Vec<f32> = log_sigma.iter().map(|l| l.exp()).collect();
+    let var_old: Vec<f32> = mb.log_sigma_old.iter().map(|l| (2.0 * l).exp()).collect();
+    let entropy = gaussian_entropy(log_sigma);
+    let mut g = HeadGrads {
+        mu: vec![0.0; b * a],
+        // −c_H Ê[H]: ∂H/∂log σ_j = 1 for every step.
+        log_sigma: vec![-p.entropy_coef; a],
+        v: vec![0.0; b],
+    };
+    let (mut l_clip, mut kl, mut l_value, mut clipped) = (0.0f32, 0.0f32, 0.0f32, 0usize);
+    // β Ê[KL] in the loss: each step's KL weighs β / B.
+    let g_kl = p.kl_beta * inv_b;
+    for (i, v_i) in v.iter().enumerate() {
+        let row = i * a..(i + 1) * a;
+        let (act, mu_i, mu_old) = (&mb.action[row.clone()], &mu[row.clone()], &mb.mu_old[row]);
+        let log_pi = log_prob(act, mu_i, log_sigma);
+        let r = ratio(log_pi, mb.log_pi_old[i]);
+        let adv = mb.advantage[i];
+        l_clip += clipped_surrogate(r, adv, p.clip_epsilon);
+        kl += kl_diag_gaussian(mu_old, mb.log_sigma_old, mu_i, log_sigma);
+        clipped += usize::from((r - 1.0).abs() > p.clip_epsilon);
+        let dv = v_i - mb.v_target[i];
+        l_value += dv * dv;
+        // −L^CLIP in the loss: ∂/∂log π_i = −(1/B) ∂surrogate/∂r · ∂r/∂log π.
+        let g_log_pi = -inv_b
+            * d_clipped_surrogate(r, adv, p.clip_epsilon)
+            * d_ratio(log_pi, mb.log_pi_old[i], r);
+        for j in 0..a {
+            let z = (act[j] - mu_i[j]) / sigma[j];
+            let diff = mu_i[j] - mu_old[j];
+            let inv_var = 1.0 / (sigma[j] * sigma[j]);
+            // ∂log π/∂μ = z / σ; ∂KL/∂μ = (μ − μ_old) / σ².
+            g.mu[i * a + j] = g_log_pi * z / sigma[j] + g_kl * diff * inv_var;
+            // ∂log π/∂log σ = z² − 1; ∂KL/∂log σ = 1 − (σ_old² + (μ_old − μ)²) / σ².
+            g.log_sigma[j] +=
+                g_log_pi * (z * z - 1.0) + g_kl * (1.0 - (var_old[j] + diff * diff) * inv_var);
+        }
+        // c_V Ê[(V − V^target)²]: ∂/∂V_i = 2 c_V (V_i − V^target_i) / B.
+        g.v[i] = 2.0 * p.value_coef * inv_b * dv;
+    }
+    let (l_clip, kl, l_value) = (l_clip * inv_b, kl * inv_b, l_value * inv_b);
+    let info = PpoInfo {
+        loss: ppo_loss(
+            kl_penalised_objective(l_clip, kl, p.kl_beta),
+            l_value,
+            entropy,
+            p,
+        ),
+        l_clip,
+        kl,
+        entropy,
+        value_loss: l_value,
+        clip_fraction: clipped as f32 * inv_b,
+    };
+    (info, g)
 }
 
 /// d loss / d θ of every parameter of [`PpoNets`].
@@ -522,25 +569,9 @@ pub fn log_prob(u: &[f32], mean: &[f32], log_std: &[f32]) -> f32 {
         .sum()
 }
 
-/// A tensor's elements on the host.
-fn host<const D: usize>(t: &Tensor<D>) -> Vec<f32> {
-    t.clone()
-        .into_data()
-        .try_into_vec::<f32>()
-        .expect("f32 tensor")
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    fn values(t: Tensor<2>) -> Vec<f32> {
-        t.into_data().try_into_vec::<f32>().unwrap()
-    }
-
-    fn scalar(t: Tensor<1>) -> f32 {
-        t.into_scalar::<f32>()
-    }
 
     #[test]
     fn gae_matches_a_hand_computed_fragment_with_a_truncation_and_a_termination() {
@@ -571,11 +602,9 @@ mod tests {
 
     #[test]
     fn the_kl_term_is_the_closed_form_for_two_diagonal_gaussians() {
-        let device = Device::flex();
         let (mu0, ls0) = ([0.3f32, -1.0, 0.0], [-0.5f32, 0.2, 0.0]);
         let (mu1, ls1) = ([0.1f32, -0.4, 0.0], [-0.2f32, 0.0, 0.0]);
-        let t = |v: &[f32]| matrix(v, 1, 3, &device);
-        let kl = values(kl_diag_gaussian(t(&mu0), t(&ls0), t(&mu1), t(&ls1)))[0];
+        let kl = kl_diag_gaussian(&mu0, &ls0, &mu1, &ls1);
         // Per component: log(σ1/σ0) + (σ0² + (μ0 − μ1)²) / (2 σ1²) − ½, in f64.
         let want: f64 = (0..3)
             .map(|i| {
@@ -586,45 +615,36 @@ mod tests {
             .sum();
         assert!((f64::from(kl) - want).abs() < 1e-5, "{kl} vs {want}");
         // KL of a distribution to itself is 0, and KL is not symmetric.
-        let same = values(kl_diag_gaussian(t(&mu0), t(&ls0), t(&mu0), t(&ls0)))[0];
+        let same = kl_diag_gaussian(&mu0, &ls0, &mu0, &ls0);
         assert!(same.abs() < 1e-6, "{same}");
-        let back = values(kl_diag_gaussian(t(&mu1), t(&ls1), t(&mu0), t(&ls0)))[0];
+        let back = kl_diag_gaussian(&mu1, &ls1, &mu0, &ls0);
         assert!((back - kl).abs() > 1e-3);
     }
 
     #[test]
     fn log_probabilities_and_entropy_are_the_gaussians() {
-        let device = Device::flex();
-        let t = |v: &[f32]| matrix(v, 1, 2, &device);
-        let lp = values(gaussian_log_prob(
-            t(&[0.5, -1.0]),
-            t(&[0.0, 0.0]),
-            t(&[0.0, 1.0f32.ln()]),
-        ))[0];
+        let lp = log_prob(&[0.5, -1.0], &[0.0, 0.0], &[0.0, 1.0f32.ln()]);
         let want = -0.5 * 0.25 - 0.5 * 1.0 - (2.0 * std::f32::consts::PI).ln();
         assert!((lp - want).abs() < 1e-5, "{lp} vs {want}");
-        let h = values(gaussian_entropy(t(&[0.0, 0.5])))[0];
+        let h = gaussian_entropy(&[0.0, 0.5]);
         let want = 0.5 + (2.0 * std::f32::consts::PI * std::f32::consts::E).ln();
         assert!((h - want).abs() < 1e-5, "{h} vs {want}");
     }
 
     #[test]
     fn the_clipped_objective_takes_the_pessimistic_term() {
-        let device = Device::flex();
-        let col = |v: &[f32]| matrix(v, v.len(), 1, &device);
         // r = 1.5 with Â > 0 is clipped to 1.2; r = 0.5 with Â < 0 is clipped to 0.8 (the
         // smaller, i.e. more negative, of −0.5 and −0.8 is taken); r = 0.5 with Â > 0 and
         // r = 1.5 with Â < 0 are kept.
-        let r = col(&[1.5, 0.5, 0.5, 1.5]);
-        let adv = col(&[1.0, -1.0, 1.0, -1.0]);
-        let l = scalar(clip_objective(r, adv, 0.2));
-        let want = (1.2 - 0.8 + 0.5 - 1.5) / 4.0;
-        assert!((l - want).abs() < 1e-6, "{l} vs {want}");
-        let pen = scalar(kl_penalised_objective(
-            Tensor::from_floats([1.0f32], &device),
-            col(&[2.0, 4.0]),
-            0.01,
-        ));
+        let terms = [(1.5, 1.0), (0.5, -1.0), (0.5, 1.0), (1.5, -1.0)];
+        let got = terms.map(|(r, adv)| clipped_surrogate(r, adv, 0.2));
+        assert_eq!(got, [1.2, -0.8, 0.5, -1.5]);
+        // Only the kept terms move with r.
+        let slope = terms.map(|(r, adv)| d_clipped_surrogate(r, adv, 0.2));
+        assert_eq!(slope, [0.0, 0.0, 1.0, -1.0]);
+        // Inside the clip range both terms are one: the slope is Â.
+        assert_eq!(d_clipped_surrogate(1.1, -2.0, 0.2), -2.0);
+        let pen = kl_penalised_objective(1.0, 3.0, 0.01);
         assert!((pen - (1.0 - 0.03)).abs() < 1e-6, "{pen}");
     }
 
@@ -784,20 +804,15 @@ mod tests {
             assert!((m - w).abs() < 1e-5, "{mean:?} vs {want:?}");
         }
         assert_eq!(log_std, [-0.7, -0.7]);
-        // The host log-probability is the tensor one.
-        let lp = log_prob(&[0.1, -0.3], &mean, &log_std);
-        let t = |v: &[f32]| matrix(v, 1, 2, &device);
-        let want = values(gaussian_log_prob(t(&[0.1, -0.3]), t(&mean), t(&log_std)))[0];
-        assert!((lp - want).abs() < 1e-5, "{lp} vs {want}");
     }
 
     #[test]
     fn the_ratio_of_an_action_pi_old_found_all_but_impossible_stays_finite() {
-        let device = Device::flex();
-        let col = |v: &[f32]| matrix(v, v.len(), 1, &device);
-        let r = values(ratio(col(&[0.0, -5.0, 3.0]), col(&[-200.0, 200.0, 3.0])));
-        assert_eq!(r[0], MAX_LOG_RATIO.exp());
-        assert_eq!(r[1], (-MAX_LOG_RATIO).exp());
-        assert_eq!(r[2], 1.0);
+        assert_eq!(ratio(0.0, -200.0), MAX_LOG_RATIO.exp());
+        assert_eq!(ratio(-5.0, 200.0), (-MAX_LOG_RATIO).exp());
+        assert_eq!(ratio(3.0, 3.0), 1.0);
+        // Past the clamp the ratio no longer moves with log π.
+        assert_eq!(d_ratio(0.0, -200.0, ratio(0.0, -200.0)), 0.0);
+        assert_eq!(d_ratio(0.5, 0.0, ratio(0.5, 0.0)), 0.5f32.exp());
     }
 }
