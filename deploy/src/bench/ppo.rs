@@ -126,21 +126,14 @@ fn reference(args: &PpoBenchArgs, python: &PathBuf) -> Result<serde_json::Value>
 fn whole_loop(steps: u64) -> Result<serde_json::Value> {
     let dir = std::env::temp_dir().join(format!("armrl-bench-ppo-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
-    let text = LOOP_EXPERIMENT.replace(
-        "total_env_steps: 14000000",
-        &format!("total_env_steps: {steps}"),
-    );
-    anyhow::ensure!(
-        text != LOOP_EXPERIMENT,
-        "the PPO pusher file no longer has the budget line the bench replaces"
-    );
     let file = dir.join("ppo-bench.yaml");
-    std::fs::write(&file, text)?;
+    std::fs::write(&file, LOOP_EXPERIMENT)?;
     let status = std::process::Command::new(std::env::current_exe()?)
         .arg("train")
         .arg(&file)
         .arg("--runs-dir")
         .arg(&dir)
+        .args(["--total-env-steps", &steps.to_string()])
         .args(["--quiet", "--eval-episodes", "0"])
         .status()
         .context("cannot start armrl train")?;
