@@ -22,7 +22,9 @@ fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {
 fn every_rust_file_opens_with_a_module_doc_and_no_test_is_disabled() {
     let root = armrl_tests::workspace();
     let mut files = Vec::new();
-    for krate in ["proto", "actor", "replay", "learner", "deploy", "tests"] {
+    for krate in [
+        "proto", "actor", "replay", "learner", "gateway", "deploy", "tests",
+    ] {
         rust_files(&root.join(krate), &mut files);
     }
     assert!(files.len() > 20, "{files:?}");

@@ -1,0 +1,284 @@
+//! The hand-over of a run to a joining actor host. The learner host answers queries on
+//! [`HELLO_KEY`] with its protocol version, the run's id and what an actor host needs to
+//! take part (the resolved experiment and the run context, opaque here); the joining host
+//! sends its own protocol version with the query, and a host of another version is refused
+//! on both sides, naming both versions.
+
+use crate::session::Endpoint;
+use armrl_proto::PROTOCOL_VERSION;
+use serde::{Deserialize, Serialize};
+use std::time::Duration;
+use zenoh::Wait;
+
+/// The key the learner host answers hellos on.
+pub const HELLO_KEY: &str = "armrl/hello";
+
+/// What a joining host asks with.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+struct Ask {
+    protocol_version: u32,
+    host: String,
+}
+
+/// What the learner host offers: the run, for actor hosts to join.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct RunOffer {
+    /// The run's id (its iceoryx2 service names and Zenoh keys are made from it).
+    pub run_id: String,
+    /// The experiment, fully resolved, as the run directory's `config.yaml` has it.
+    pub experiment_yaml: String,
+    /// The run context actors start from (the learner host's own format).
+    pub context: serde_json::Value,
+}
+
+/// The learner host's answer.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct Hello {
+    /// The learner host's protocol version.
+    pub protocol_version: u32,
+    /// The run.
+    pub offer: RunOffer,
+}
+
+/// A hello that failed.
+#[derive(Debug, thiserror::Error)]
+pub enum HelloError {
+    /// The two hosts run different protocol versions.
+    #[error(
+        "the learner host at {endpoint} speaks armrl protocol v{theirs} and this host v{ours}: install one armrl version on every host"
+    )]
+    OtherVersion {
+        /// The learner host.
+        endpoint: Endpoint,
+        /// Its version.
+        theirs: u32,
+        /// Ours.
+        ours: u32,
+    },
+    /// No answer in time: connected, but no run is offered.
+    #[error(
+        "the learner host at {endpoint} did not offer a run within {timeout:?}: is `armrl train … --listen` running there (and not just starting)?"
+    )]
+    NoAnswer {
+        /// The learner host.
+        endpoint: Endpoint,
+        /// How long was waited.
+        timeout: Duration,
+    },
+    /// The answer could not be read, or Zenoh failed.
+    #[error("the hello with the learner host at {endpoint} failed: {reason}")]
+    Broken {
+        /// The learner host.
+        endpoint: Endpoint,
+        /// What happened.
+        reason: String,
+    },
+}
+
+/// The learner host's side: answers every hello on `session` with `offer` until the
+/// returned queryable is dropped. `refused` hears of every host turned away for its version
+/// (for the learner host's log).
+pub fn serve(
+    session: &zenoh::Session,
+    offer: RunOffer,
+    refused: impl Fn(String) + Send + Sync + 'static,
+) -> zenoh::Result<zenoh::query::Queryable<()>> {
+    let hello = serde_json::to_vec(&Hello {
+        protocol_version: PROTOCOL_VERSION,
+        offer,
+    })
+    .expect("a hello serialises");
+    session
+        .declare_queryable(HELLO_KEY)
+        .callback(move |query| {
+            let ask: Option<Ask> = query
+                .payload()
+                .and_then(|p| serde_json::from_slice(&p.to_bytes()).ok());
+            let result = match ask {
+                Some(ask) if ask.protocol_version == PROTOCOL_VERSION => {
+                    query.reply(HELLO_KEY, hello.clone()).wait()
+                }
+                other => {
+                    let (theirs, host) = other
+                        .map(|a| (a.protocol_version.to_string(), a.host))
+                        .unwrap_or_else(|| ("unknown".into(), "a host".into()));
+                    refused(format!(
+                        "{host} asked to join speaking armrl protocol v{theirs}; this host speaks v{PROTOCOL_VERSION}: refused"
+                    ));
+                    query
+                        .reply_err(
+                            serde_json::json!({ "protocol_version": PROTOCOL_VERSION })
+                                .to_string(),
+                        )
+                        .wait()
+                }
+            };
+            // A querier that went away before the reply is no concern of the run's.
+            drop(result);
+        })
+        .wait()
+}
+
+/// The joining host's side: asks the learner host at `endpoint` (through `session`) for
+/// its run.
+pub fn ask(
+    session: &zenoh::Session,
+    endpoint: &Endpoint,
+    host: &str,
+    timeout: Duration,
+) -> Result<Hello, HelloError> {
+    ask_as(session, endpoint, host, timeout, PROTOCOL_VERSION)
+}
+
+fn ask_as(
+    session: &zenoh::Session,
+    endpoint: &Endpoint,
+    host: &str,
+    timeout: Duration,
+    ours: u32,
+) -> Result<Hello, HelloError> {
+    let broken = |reason: String| HelloError::Broken {
+        endpoint: endpoint.clone(),
+        reason,
+    };
+    let ask = serde_json::to_vec(&Ask {
+        protocol_version: ours,
+        host: host.to_owned(),
+    })
+    .expect("an ask serialises");
+    let replies = session
+        .get(HELLO_KEY)
+        .payload(ask)
+        .timeout(timeout)
+        .wait()
+        .map_err(|e| broken(e.to_string()))?;
+    let Ok(reply) = replies.recv() else {
+        return Err(HelloError::NoAnswer {
+            endpoint: endpoint.clone(),
+            timeout,
+        });
+    };
+    match reply.result() {
+        Ok(sample) => {
+            let hello: Hello = serde_json::from_slice(&sample.payload().to_bytes())
+                .map_err(|e| broken(format!("its answer is not a hello: {e}")))?;
+            if hello.protocol_version != ours {
+                return Err(HelloError::OtherVersion {
+                    endpoint: endpoint.clone(),
+                    theirs: hello.protocol_version,
+                    ours,
+                });
+            }
+            Ok(hello)
+        }
+        Err(refusal) => {
+            let theirs = serde_json::from_slice::<serde_json::Value>(&refusal.payload().to_bytes())
+                .ok()
+                .and_then(|v| v["protocol_version"].as_u64())
+                .ok_or_else(|| broken("the learner host refused the hello".into()))?;
+            Err(HelloError::OtherVersion {
+                endpoint: endpoint.clone(),
+                theirs: theirs as u32,
+                ours,
+            })
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::secret::Secret;
+    use crate::session::{LinkError, connect, listen};
+    use std::os::unix::fs::PermissionsExt;
+    use std::sync::{Arc, Mutex};
+
+    /// A secret file of `contents` in a fresh directory.
+    fn secret_file(name: &str, contents: &str) -> Secret {
+        let dir = std::env::temp_dir().join(format!("armrl-hello-{}-{name}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("run.secret");
+        std::fs::write(&path, contents).unwrap();
+        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600)).unwrap();
+        Secret::read(&path).unwrap()
+    }
+
+    /// A free TCP port on the loopback interface.
+    fn free_port() -> u16 {
+        std::net::TcpListener::bind("127.0.0.1:0")
+            .unwrap()
+            .local_addr()
+            .unwrap()
+            .port()
+    }
+
+    #[test]
+    fn a_host_with_the_secret_gets_the_run_and_others_are_refused() {
+        let port = free_port();
+        let endpoint: Endpoint = format!("tcp/127.0.0.1:{port}").parse().unwrap();
+        let secret = secret_file("server", "lab:correct-horse-battery\n");
+        let server = listen(&endpoint, &secret).unwrap();
+        let offer = RunOffer {
+            run_id: "20261216T180000Z-abcd".into(),
+            experiment_yaml: "experiment: e\n".into(),
+            context: serde_json::json!({ "obs_dim": 21 }),
+        };
+        let refusals = Arc::new(Mutex::new(Vec::new()));
+        let log = refusals.clone();
+        let _queryable =
+            serve(&server, offer.clone(), move |m| log.lock().unwrap().push(m)).unwrap();
+        let wait = Duration::from_secs(5);
+
+        // The right credentials: the run, as offered.
+        let client = connect(
+            &endpoint,
+            &secret_file("good", "lab:correct-horse-battery"),
+            wait,
+        )
+        .unwrap();
+        let hello = ask(&client, &endpoint, "actor-host-1", wait).unwrap();
+        assert_eq!(
+            (hello.protocol_version, &hello.offer),
+            (PROTOCOL_VERSION, &offer)
+        );
+
+        // Another protocol version: refused on both sides, naming both versions.
+        let e = ask_as(&client, &endpoint, "old-host", wait, PROTOCOL_VERSION + 1).unwrap_err();
+        let text = e.to_string();
+        assert!(
+            matches!(e, HelloError::OtherVersion { theirs, ours, .. } if theirs == PROTOCOL_VERSION && ours == PROTOCOL_VERSION + 1),
+            "{text}"
+        );
+        let seen = refusals.lock().unwrap().clone();
+        assert!(
+            seen.len() == 1
+                && seen[0].contains("old-host")
+                && seen[0].contains(&format!("v{}", PROTOCOL_VERSION + 1)),
+            "{seen:?}"
+        );
+        client.close().wait().unwrap();
+
+        // A wrong password, an unknown user: refused, naming the secret file presented.
+        for (name, contents) in [
+            ("password", "lab:wrong-password"),
+            ("user", "intruder:correct-horse-battery"),
+        ] {
+            let bad = secret_file(name, contents);
+            // (Zenoh retries a refused handshake until the timeout: a short one.)
+            let e = connect(&endpoint, &bad, Duration::from_secs(1)).unwrap_err();
+            assert!(
+                matches!(e, LinkError::Refused { .. })
+                    && e.to_string().contains(&bad.path.display().to_string()),
+                "{name}: {e}"
+            );
+        }
+
+        // Nothing listening: said so, with the command to start it.
+        server.close().wait().unwrap();
+        let e = connect(&endpoint, &secret, Duration::from_millis(500)).unwrap_err();
+        assert!(
+            matches!(e, LinkError::NotListening { .. }) && e.to_string().contains("--listen"),
+            "{e}"
+        );
+    }
+}

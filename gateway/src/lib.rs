@@ -1,0 +1,14 @@
+//! armrl across hosts: the Zenoh link between the learner host (`armrl train … --listen`)
+//! and its actor hosts (`armrl join`). Inside each host everything stays iceoryx2; this
+//! crate owns what crosses the network: who may connect ([`secret`]), the Zenoh sessions
+//! of both sides with explicit TCP endpoints and no multicast scouting ([`session`]), and
+//! the hand-over of the run to a joining host — the protocol version, the run's identity
+//! and its resolved experiment ([`hello`]).
+
+pub mod hello;
+pub mod secret;
+pub mod session;
+
+pub use hello::{Hello, HelloError, RunOffer};
+pub use secret::{Secret, SecretError};
+pub use session::{Endpoint, EndpointError, LinkError};
