@@ -264,8 +264,14 @@ mod tests {
             ("user", "intruder:correct-horse-battery"),
         ] {
             let bad = secret_file(name, contents);
-            // (Zenoh retries a refused handshake until the timeout: a short one.)
-            let e = connect(&endpoint, &bad, Duration::from_secs(1)).unwrap_err();
+            // Told at the first attempt, not after the whole patience.
+            let started = std::time::Instant::now();
+            let e = connect(&endpoint, &bad, Duration::from_secs(60)).unwrap_err();
+            assert!(
+                started.elapsed() < Duration::from_secs(10),
+                "{:?}",
+                started.elapsed()
+            );
             assert!(
                 matches!(e, LinkError::Refused { .. })
                     && e.to_string().contains(&bad.path.display().to_string()),
@@ -273,9 +279,16 @@ mod tests {
             );
         }
 
-        // Nothing listening: said so, with the command to start it.
+        // Nothing listening: tried again for the patience given, then said so, with the
+        // command to start it.
         server.close().wait().unwrap();
-        let e = connect(&endpoint, &secret, Duration::from_millis(500)).unwrap_err();
+        let started = std::time::Instant::now();
+        let e = connect(&endpoint, &secret, Duration::from_secs(1)).unwrap_err();
+        assert!(
+            started.elapsed() >= Duration::from_millis(900),
+            "{:?}",
+            started.elapsed()
+        );
         assert!(
             matches!(e, LinkError::NotListening { .. }) && e.to_string().contains("--listen"),
             "{e}"

@@ -157,13 +157,42 @@ pub fn listen(endpoint: &Endpoint, secret: &Secret) -> Result<zenoh::Session, Li
     })
 }
 
-/// An actor host's session to the learner host at `endpoint`, presenting `secret`; gives
-/// up after `timeout` if nothing answers.
+/// How long one connection attempt may take: Zenoh retries a refused handshake until its
+/// timeout, so attempts are short and a refusal is told at the first one.
+const ATTEMPT: Duration = Duration::from_secs(2);
+
+/// An actor host's session to the learner host at `endpoint`, presenting `secret`. While
+/// nothing listens there (the learner host is still starting) it tries again for up to
+/// `patience`; a learner host that listens and refuses the credentials is reported at once.
 pub fn connect(
     endpoint: &Endpoint,
     secret: &Secret,
-    timeout: Duration,
+    patience: Duration,
 ) -> Result<zenoh::Session, LinkError> {
+    let deadline = std::time::Instant::now() + patience;
+    loop {
+        let left = deadline.saturating_duration_since(std::time::Instant::now());
+        let attempt = left.min(ATTEMPT).max(Duration::from_millis(100));
+        match zenoh::open(client_config(endpoint, secret, attempt)?).wait() {
+            Ok(session) => return Ok(session),
+            Err(e) => {
+                let err = classify(endpoint, secret, e.to_string(), attempt);
+                let give_up = matches!(err, LinkError::Refused { .. })
+                    || std::time::Instant::now() + Duration::from_millis(100) >= deadline;
+                if give_up {
+                    return Err(err);
+                }
+                std::thread::sleep(Duration::from_millis(100));
+            }
+        }
+    }
+}
+
+fn client_config(
+    endpoint: &Endpoint,
+    secret: &Secret,
+    attempt: Duration,
+) -> Result<zenoh::Config, LinkError> {
     let mut c = base("client")?;
     set(
         &mut c,
@@ -173,7 +202,7 @@ pub fn connect(
     set(
         &mut c,
         "connect/timeout_ms",
-        (timeout.as_millis() as u64).into(),
+        (attempt.as_millis() as u64).into(),
     )?;
     set(
         &mut c,
@@ -185,9 +214,7 @@ pub fn connect(
         "transport/auth/usrpwd/password",
         secret.password.clone().into(),
     )?;
-    zenoh::open(c)
-        .wait()
-        .map_err(|e| classify(endpoint, secret, e.to_string(), timeout))
+    Ok(c)
 }
 
 /// Zenoh says only that it could not connect: a plain TCP connection tells "nothing
