@@ -258,7 +258,11 @@ mod tests {
         );
         client.close().wait().unwrap();
 
-        // A wrong password, an unknown user: refused, naming the secret file presented.
+        // A wrong password, an unknown user: refused, naming the secret file presented, and
+        // the learner host hears of each.
+        let turned_away = Arc::new(Mutex::new(Vec::new()));
+        let log = turned_away.clone();
+        crate::refusals::install(move |m| log.lock().unwrap().push(m)).unwrap();
         for (name, contents) in [
             ("password", "lab:wrong-password"),
             ("user", "intruder:correct-horse-battery"),
@@ -278,6 +282,21 @@ mod tests {
                 "{name}: {e}"
             );
         }
+
+        let heard = |n: usize| {
+            let deadline = std::time::Instant::now() + Duration::from_secs(10);
+            while turned_away.lock().unwrap().len() < n && std::time::Instant::now() < deadline {
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            turned_away.lock().unwrap().clone()
+        };
+        let heard = heard(2);
+        assert!(
+            heard.len() == 2
+                && heard.iter().any(|m| m.contains("invalid password"))
+                && heard.iter().any(|m| m.contains("invalid user")),
+            "{heard:?}"
+        );
 
         // Nothing listening: tried again for the patience given, then said so, with the
         // command to start it.

@@ -3,9 +3,11 @@
 //! crate owns what crosses the network: who may connect ([`secret`]), the Zenoh sessions
 //! of both sides with explicit TCP endpoints and no multicast scouting ([`session`]), and
 //! the hand-over of the run to a joining host — the protocol version, the run's identity
-//! and its resolved experiment ([`hello`]).
+//! and its resolved experiment ([`hello`]) — and what the learner host says of a host it
+//! turned away ([`refusals`]).
 
 pub mod hello;
+pub mod refusals;
 pub mod secret;
 pub mod session;
 
