@@ -4,13 +4,16 @@
 //! of both sides with explicit TCP endpoints and no multicast scouting ([`session`]), and
 //! the hand-over of the run to a joining host — the protocol version, the run's identity
 //! and its resolved experiment ([`hello`]) — and what the learner host says of a host it
-//! turned away ([`refusals`]).
+//! turned away ([`refusals`]), and what an actor host keeps until replay acknowledges it
+//! ([`resend`]).
 
 pub mod hello;
 pub mod refusals;
+pub mod resend;
 pub mod secret;
 pub mod session;
 
 pub use hello::{Hello, HelloError, RunOffer};
+pub use resend::{KeepError, Unacked};
 pub use secret::{Secret, SecretError};
 pub use session::{Endpoint, EndpointError, LinkError};
