@@ -5,15 +5,17 @@
 //! the hand-over of the run to a joining host — the protocol version, the run's identity
 //! and its resolved experiment ([`hello`]) — and what the learner host says of a host it
 //! turned away ([`refusals`]), and what an actor host keeps until replay acknowledges it
-//! ([`resend`]).
+//! ([`resend`]); steps cross in version-headed batches ([`wire`]).
 
 pub mod hello;
 pub mod refusals;
 pub mod resend;
 pub mod secret;
 pub mod session;
+pub mod wire;
 
 pub use hello::{Hello, HelloError, RunOffer};
 pub use resend::{KeepError, Unacked};
 pub use secret::{Secret, SecretError};
 pub use session::{Endpoint, EndpointError, LinkError};
+pub use wire::{StepBatch, WireError};

@@ -1,0 +1,163 @@
+//! What crosses the link, as bytes: steps travel in batches (one Zenoh message carries
+//! many steps of one actor, in sequence), each batch headed by the protocol version, so a
+//! host of another version is refused at its first message rather than misread. Keys are
+//! the iceoryx2 service names (`armrl/<run-id>/<topic>`, [`armrl_proto::service_name`]), so
+//! two runs on one Zenoh network never meet.
+
+use armrl_proto::PROTOCOL_VERSION;
+
+/// A batch of consecutive steps of one actor: `steps[i]` has sequence number
+/// `first_seq + i`. Each step is its bytes as the actor published them (a `Step`, and the
+/// frames that follow it, if any).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct StepBatch {
+    /// The actor.
+    pub actor_id: u32,
+    /// The first step's sequence number.
+    pub first_seq: u64,
+    /// The steps, in sequence.
+    pub steps: Vec<Vec<u8>>,
+}
+
+/// A message that cannot be read.
+#[derive(Debug, PartialEq, Eq, thiserror::Error)]
+pub enum WireError {
+    /// It was sent by a host of another protocol version.
+    #[error(
+        "a message of armrl protocol v{theirs} arrived; this host speaks v{ours}: install one armrl version on every host"
+    )]
+    OtherVersion {
+        /// The sender's.
+        theirs: u32,
+        /// Ours.
+        ours: u32,
+    },
+    /// It is cut short or its lengths do not add up.
+    #[error("a malformed steps message ({0})")]
+    Malformed(&'static str),
+}
+
+/// Header: version u32, actor u32, first seq u64, count u32, reserved u32 (little endian).
+const HEADER: usize = 24;
+
+impl StepBatch {
+    /// The batch as one message.
+    pub fn encode(&self) -> Vec<u8> {
+        let body: usize = self.steps.iter().map(|s| 4 + s.len()).sum();
+        let mut out = Vec::with_capacity(HEADER + body);
+        out.extend_from_slice(&PROTOCOL_VERSION.to_le_bytes());
+        out.extend_from_slice(&self.actor_id.to_le_bytes());
+        out.extend_from_slice(&self.first_seq.to_le_bytes());
+        out.extend_from_slice(&(self.steps.len() as u32).to_le_bytes());
+        out.extend_from_slice(&0u32.to_le_bytes());
+        for s in &self.steps {
+            out.extend_from_slice(&(s.len() as u32).to_le_bytes());
+            out.extend_from_slice(s);
+        }
+        out
+    }
+
+    /// Reads a message made by [`Self::encode`].
+    pub fn decode(bytes: &[u8]) -> Result<Self, WireError> {
+        let mut at = 0;
+        let mut take = |n: usize| -> Result<&[u8], WireError> {
+            let part = bytes
+                .get(at..at + n)
+                .ok_or(WireError::Malformed("cut short"))?;
+            at += n;
+            Ok(part)
+        };
+        let u32_of = |b: &[u8]| u32::from_le_bytes(b.try_into().expect("4 bytes"));
+        let theirs = u32_of(take(4)?);
+        if theirs != PROTOCOL_VERSION {
+            return Err(WireError::OtherVersion {
+                theirs,
+                ours: PROTOCOL_VERSION,
+            });
+        }
+        let actor_id = u32_of(take(4)?);
+        let first_seq = u64::from_le_bytes(take(8)?.try_into().expect("8 bytes"));
+        let count = u32_of(take(4)?) as usize;
+        take(4)?;
+        // Every step needs at least its length: a count larger than that is a lie.
+        if count > bytes.len() / 4 {
+            return Err(WireError::Malformed("more steps than bytes"));
+        }
+        let mut steps = Vec::with_capacity(count);
+        for _ in 0..count {
+            let len = u32_of(take(4)?) as usize;
+            steps.push(take(len)?.to_vec());
+        }
+        if at != bytes.len() {
+            return Err(WireError::Malformed("bytes after the last step"));
+        }
+        Ok(Self {
+            actor_id,
+            first_seq,
+            steps,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn batch() -> StepBatch {
+        StepBatch {
+            actor_id: 3,
+            first_seq: (1 << 33) + 5,
+            steps: vec![vec![1; 272], vec![], vec![9; 272 + 14400]],
+        }
+    }
+
+    #[test]
+    fn a_batch_reads_back_as_it_was_sent() {
+        let b = batch();
+        assert_eq!(StepBatch::decode(&b.encode()), Ok(b));
+        let empty = StepBatch {
+            steps: vec![],
+            ..batch()
+        };
+        assert_eq!(StepBatch::decode(&empty.encode()), Ok(empty));
+    }
+
+    #[test]
+    fn another_version_and_damaged_messages_are_refused() {
+        let mut m = batch().encode();
+        m[..4].copy_from_slice(&(PROTOCOL_VERSION + 1).to_le_bytes());
+        let e = StepBatch::decode(&m).unwrap_err();
+        assert_eq!(
+            e,
+            WireError::OtherVersion {
+                theirs: PROTOCOL_VERSION + 1,
+                ours: PROTOCOL_VERSION
+            }
+        );
+        assert!(
+            e.to_string()
+                .contains(&format!("v{}", PROTOCOL_VERSION + 1))
+        );
+        let m = batch().encode();
+        assert_eq!(
+            StepBatch::decode(&m[..m.len() - 1]),
+            Err(WireError::Malformed("cut short"))
+        );
+        let mut longer = m.clone();
+        longer.push(0);
+        assert_eq!(
+            StepBatch::decode(&longer),
+            Err(WireError::Malformed("bytes after the last step"))
+        );
+        let mut lying = m.clone();
+        lying[16..20].copy_from_slice(&u32::MAX.to_le_bytes());
+        assert_eq!(
+            StepBatch::decode(&lying),
+            Err(WireError::Malformed("more steps than bytes"))
+        );
+        assert_eq!(
+            StepBatch::decode(&m[..10]),
+            Err(WireError::Malformed("cut short"))
+        );
+    }
+}
