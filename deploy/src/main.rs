@@ -59,6 +59,50 @@ enum Cmd {
         /// directory); 0 skips it.
         #[arg(long, default_value_t = 50, value_name = "N")]
         eval_episodes: u64,
+        /// Serve the run to actor hosts (`armrl join`) on this Zenoh TCP endpoint, e.g.
+        /// tcp/0.0.0.0:7447; needs --secret-file. The step budget then counts every host's
+        /// steps, and `actors.count` may be 0. Without it nothing listens.
+        #[arg(long, value_name = "tcp/HOST:PORT", requires = "secret_file")]
+        listen: Option<armrl_gateway::Endpoint>,
+        /// With --listen: the credentials actor hosts must present, one `user:password` line
+        /// (password of 8 characters or more), readable by its owner only (chmod 600).
+        #[arg(long, value_name = "FILE", requires = "listen")]
+        secret_file: Option<PathBuf>,
+    },
+    /// Join a run served by `armrl train … --listen` on another host: receive its experiment,
+    /// run N actors here under this host's supervision (restarts, heartbeats) and stream
+    /// their steps to the learner host, keeping each until replay there acknowledges it (a
+    /// link that drops loses nothing). Ctrl-C stops this host's actors only; the learner
+    /// host's end of the run stops them too.
+    Join {
+        /// The learner host's endpoint, e.g. tcp/learner.local:7447.
+        #[arg(value_name = "tcp/HOST:PORT")]
+        endpoint: armrl_gateway::Endpoint,
+        /// The credentials, the same file contents as the learner host's --secret-file
+        /// (one `user:password` line, chmod 600).
+        #[arg(long, value_name = "FILE")]
+        secret_file: PathBuf,
+        /// Actor processes to run on this host.
+        #[arg(long, default_value_t = 1, value_name = "N")]
+        actors: u32,
+        /// This host's name for the learner host's log (default: the system's host name).
+        #[arg(long)]
+        host: Option<String>,
+        /// Where this host's part of the run is kept (logs, actor summaries):
+        /// <RUNS_DIR>/<experiment>/<run-id>-<host>-<first actor id>/.
+        #[arg(long, default_value = "runs")]
+        runs_dir: PathBuf,
+        /// Unacknowledged steps kept per actor, MiB: past it, actors in simulation mode
+        /// wait, real-time ones drop their oldest kept step (counted).
+        #[arg(long, default_value_t = 256, value_name = "MIB")]
+        max_unacked_mib: usize,
+        /// How long to wait for the learner host: to connect at the start, and for its
+        /// return when it is gone during the run (then this host's actors are stopped).
+        #[arg(long, default_value_t = 60.0, value_name = "SECONDS")]
+        patience_s: f64,
+        /// No progress lines.
+        #[arg(long, short)]
+        quiet: bool,
     },
     /// Run a list of experiments × seeds one after another, evaluate each, and write one
     /// results table (CSV and Markdown) under <RUNS_DIR>/sweeps/.
@@ -411,6 +455,8 @@ fn main() -> ExitCode {
             total_env_steps,
             quiet,
             eval_episodes,
+            listen,
+            secret_file,
         } => supervisor::train(&supervisor::TrainArgs {
             experiment: experiment.unwrap_or_default(),
             resume,
@@ -418,6 +464,7 @@ fn main() -> ExitCode {
             seed,
             total_env_steps,
             quiet,
+            listen: listen.zip(secret_file),
         })
         .and_then(|outcome| {
             match outcome.run_dir {
@@ -438,6 +485,25 @@ fn main() -> ExitCode {
                 }
                 _ => Ok(outcome.code),
             }
+        }),
+        Cmd::Join {
+            endpoint,
+            secret_file,
+            actors,
+            host,
+            runs_dir,
+            max_unacked_mib,
+            patience_s,
+            quiet,
+        } => supervisor::join(&supervisor::JoinArgs {
+            endpoint,
+            secret_file,
+            actors,
+            host,
+            runs_dir,
+            max_unacked_bytes: max_unacked_mib << 20,
+            patience: std::time::Duration::from_secs_f64(patience_s.max(0.0)),
+            quiet,
         }),
         Cmd::Sweep { sweep, runs_dir } => sweep::run(&sweep, &runs_dir),
         Cmd::Check { experiment } => check(&experiment),

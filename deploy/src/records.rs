@@ -360,8 +360,12 @@ pub struct Summary {
     pub restarts: Restarts,
     /// Every death, in order.
     pub deaths: Vec<Death>,
-    /// Each actor's own summary (or what the supervisor knew of an actor that had none).
+    /// Each actor's own summary (or what the supervisor knew of an actor that had none),
+    /// remote actors' too.
     pub actors: Vec<serde_json::Value>,
+    /// With `--listen`: the actor hosts that joined and what crossed the link.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub actor_hosts: Option<serde_json::Value>,
 }
 
 impl Summary {

@@ -87,6 +87,7 @@ pub fn actor(
 ) -> Result<()> {
     threads(1)?;
     let (exp, info) = run_dir.read()?;
+    // An actor host's run directory counts its ids up to its last (`armrl join`).
     if id as usize >= exp.actors.count {
         anyhow::bail!(
             "actor id {id} is out of range: the run has {} actors",
@@ -102,7 +103,11 @@ pub fn actor(
         &ctx,
         id,
         incarnation,
-        exp.actor_budget(id as usize),
+        if info.shared_budget {
+            u64::MAX
+        } else {
+            exp.actor_budget(id as usize)
+        },
         seed,
         shutdown,
     )?;

@@ -26,6 +26,11 @@ pub struct RunInfo {
     /// Times the run was resumed (`armrl train --resume`).
     #[serde(default)]
     pub resumes: u64,
+    /// The run serves actor hosts (`armrl train --listen`): its budget is counted over every
+    /// host's actors, so each actor runs until the supervisor stops it rather than for its
+    /// share of `total_env_steps`.
+    #[serde(default)]
+    pub shared_budget: bool,
 }
 
 /// Paths inside a run directory.

@@ -18,6 +18,8 @@ pub const HELLO_KEY: &str = "armrl/hello";
 struct Ask {
     protocol_version: u32,
     host: String,
+    /// Actor processes the host will run.
+    actors: u32,
 }
 
 /// What the learner host offers: the run, for actor hosts to join.
@@ -29,6 +31,11 @@ pub struct RunOffer {
     pub experiment_yaml: String,
     /// The run context actors start from (the learner host's own format).
     pub context: serde_json::Value,
+    /// The first actor id given to the joining host: its actors are
+    /// `first_actor_id .. first_actor_id + actors` (ids are never given twice in a run).
+    pub first_actor_id: u32,
+    /// Actor ids given.
+    pub actors: u32,
 }
 
 /// The learner host's answer.
@@ -55,6 +62,14 @@ pub enum HelloError {
         /// Ours.
         ours: u32,
     },
+    /// The learner host will not take this host (the run has no actor ids left).
+    #[error("the learner host at {endpoint} turned this host away: {reason}")]
+    Refused {
+        /// The learner host.
+        endpoint: Endpoint,
+        /// Its reason.
+        reason: String,
+    },
     /// No answer in time: connected, but no run is offered.
     #[error(
         "the learner host at {endpoint} did not offer a run within {timeout:?}: is `armrl train … --listen` running there (and not just starting)?"
@@ -75,36 +90,52 @@ pub enum HelloError {
     },
 }
 
-/// The learner host's side: answers every hello on `session` with `offer` until the
-/// returned queryable is dropped. `refused` hears of every host turned away for its version
-/// (for the learner host's log).
+/// The learner host's side: answers every hello on `session` until the returned
+/// queryable is dropped. `offer(host, actors)` makes the offer for a host asking to run
+/// `actors` actors (giving it its actor ids), or says why the host cannot join; `refused`
+/// hears of every host turned away (for the learner host's log).
 pub fn serve(
     session: &zenoh::Session,
-    offer: RunOffer,
+    offer: impl Fn(&str, u32) -> Result<RunOffer, String> + Send + Sync + 'static,
     refused: impl Fn(String) + Send + Sync + 'static,
 ) -> zenoh::Result<zenoh::query::Queryable<()>> {
-    let hello = serde_json::to_vec(&Hello {
-        protocol_version: PROTOCOL_VERSION,
-        offer,
-    })
-    .expect("a hello serialises");
     session
         .declare_queryable(HELLO_KEY)
         .callback(move |query| {
             let ask: Option<Ask> = query
                 .payload()
                 .and_then(|p| serde_json::from_slice(&p.to_bytes()).ok());
+            let refuse = |reason: String| {
+                refused(reason.clone());
+                query
+                    .reply_err(
+                        serde_json::json!({ "protocol_version": PROTOCOL_VERSION, "refused": reason })
+                            .to_string(),
+                    )
+                    .wait()
+            };
             let result = match ask {
                 Some(ask) if ask.protocol_version == PROTOCOL_VERSION => {
-                    query.reply(HELLO_KEY, hello.clone()).wait()
+                    match offer(&ask.host, ask.actors) {
+                        Ok(offer) => {
+                            let hello = serde_json::to_vec(&Hello {
+                                protocol_version: PROTOCOL_VERSION,
+                                offer,
+                            })
+                            .expect("a hello serialises");
+                            query.reply(HELLO_KEY, hello).wait()
+                        }
+                        Err(why) => refuse(format!("{} asked to join: {why}", ask.host)),
+                    }
                 }
                 other => {
                     let (theirs, host) = other
                         .map(|a| (a.protocol_version.to_string(), a.host))
                         .unwrap_or_else(|| ("unknown".into(), "a host".into()));
-                    refused(format!(
+                    let reason = format!(
                         "{host} asked to join speaking armrl protocol v{theirs}; this host speaks v{PROTOCOL_VERSION}: refused"
-                    ));
+                    );
+                    refused(reason);
                     query
                         .reply_err(
                             serde_json::json!({ "protocol_version": PROTOCOL_VERSION })
@@ -120,20 +151,22 @@ pub fn serve(
 }
 
 /// The joining host's side: asks the learner host at `endpoint` (through `session`) for
-/// its run.
+/// its run, for `actors` actors of this host named `host`.
 pub fn ask(
     session: &zenoh::Session,
     endpoint: &Endpoint,
     host: &str,
+    actors: u32,
     timeout: Duration,
 ) -> Result<Hello, HelloError> {
-    ask_as(session, endpoint, host, timeout, PROTOCOL_VERSION)
+    ask_as(session, endpoint, host, actors, timeout, PROTOCOL_VERSION)
 }
 
 fn ask_as(
     session: &zenoh::Session,
     endpoint: &Endpoint,
     host: &str,
+    actors: u32,
     timeout: Duration,
     ours: u32,
 ) -> Result<Hello, HelloError> {
@@ -144,6 +177,7 @@ fn ask_as(
     let ask = serde_json::to_vec(&Ask {
         protocol_version: ours,
         host: host.to_owned(),
+        actors,
     })
     .expect("an ask serialises");
     let replies = session
@@ -172,9 +206,16 @@ fn ask_as(
             Ok(hello)
         }
         Err(refusal) => {
-            let theirs = serde_json::from_slice::<serde_json::Value>(&refusal.payload().to_bytes())
-                .ok()
-                .and_then(|v| v["protocol_version"].as_u64())
+            let answer = serde_json::from_slice::<serde_json::Value>(&refusal.payload().to_bytes())
+                .unwrap_or_default();
+            if let Some(reason) = answer["refused"].as_str() {
+                return Err(HelloError::Refused {
+                    endpoint: endpoint.clone(),
+                    reason: reason.to_owned(),
+                });
+            }
+            let theirs = answer["protocol_version"]
+                .as_u64()
                 .ok_or_else(|| broken("the learner host refused the hello".into()))?;
             Err(HelloError::OtherVersion {
                 endpoint: endpoint.clone(),
@@ -222,11 +263,31 @@ mod tests {
             run_id: "20261216T180000Z-abcd".into(),
             experiment_yaml: "experiment: e\n".into(),
             context: serde_json::json!({ "obs_dim": 21 }),
+            first_actor_id: 0,
+            actors: 0,
         };
         let refusals = Arc::new(Mutex::new(Vec::new()));
         let log = refusals.clone();
-        let _queryable =
-            serve(&server, offer.clone(), move |m| log.lock().unwrap().push(m)).unwrap();
+        // Ids 2.. are free, up to 5; a host asking for more than are left is turned away.
+        let next = Arc::new(Mutex::new(2u32));
+        let base = offer.clone();
+        let _queryable = serve(
+            &server,
+            move |_host, n| {
+                let mut next = next.lock().unwrap();
+                if *next + n > 5 {
+                    return Err(format!("{n} actors asked, {} ids left", 5 - *next));
+                }
+                *next += n;
+                Ok(RunOffer {
+                    first_actor_id: *next - n,
+                    actors: n,
+                    ..base.clone()
+                })
+            },
+            move |m| log.lock().unwrap().push(m),
+        )
+        .unwrap();
         let wait = Duration::from_secs(5);
 
         // The right credentials: the run, as offered.
@@ -236,14 +297,41 @@ mod tests {
             wait,
         )
         .unwrap();
-        let hello = ask(&client, &endpoint, "actor-host-1", wait).unwrap();
+        let hello = ask(&client, &endpoint, "actor-host-1", 2, wait).unwrap();
+        let given = RunOffer {
+            first_actor_id: 2,
+            actors: 2,
+            ..offer.clone()
+        };
         assert_eq!(
             (hello.protocol_version, &hello.offer),
-            (PROTOCOL_VERSION, &offer)
+            (PROTOCOL_VERSION, &given)
         );
+        // The next host gets the next ids; one asking for more than are left is told why.
+        assert_eq!(
+            ask(&client, &endpoint, "actor-host-2", 1, wait)
+                .unwrap()
+                .offer
+                .first_actor_id,
+            4
+        );
+        let e = ask(&client, &endpoint, "actor-host-3", 2, wait).unwrap_err();
+        assert!(
+            matches!(e, HelloError::Refused { .. }) && e.to_string().contains("1 ids left"),
+            "{e}"
+        );
+        refusals.lock().unwrap().clear();
 
         // Another protocol version: refused on both sides, naming both versions.
-        let e = ask_as(&client, &endpoint, "old-host", wait, PROTOCOL_VERSION + 1).unwrap_err();
+        let e = ask_as(
+            &client,
+            &endpoint,
+            "old-host",
+            1,
+            wait,
+            PROTOCOL_VERSION + 1,
+        )
+        .unwrap_err();
         let text = e.to_string();
         assert!(
             matches!(e, HelloError::OtherVersion { theirs, ours, .. } if theirs == PROTOCOL_VERSION && ours == PROTOCOL_VERSION + 1),

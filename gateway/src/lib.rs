@@ -5,8 +5,10 @@
 //! the hand-over of the run to a joining host — the protocol version, the run's identity
 //! and its resolved experiment ([`hello`]) — and what the learner host says of a host it
 //! turned away ([`refusals`]), and what an actor host keeps until replay acknowledges it
-//! ([`resend`]); steps cross in version-headed batches ([`wire`]).
+//! ([`resend`]); steps cross in version-headed batches ([`wire`]); the threads that carry a
+//! run's messages between each host's iceoryx2 services and the link ([`forward`]).
 
+pub mod forward;
 pub mod hello;
 pub mod refusals;
 pub mod resend;
@@ -14,6 +16,10 @@ pub mod secret;
 pub mod session;
 pub mod wire;
 
+pub use forward::{
+    ActorCounts, ActorLink, ActorOptions, GatewayError, LearnerCounts, LearnerLink, RemoteHost,
+    RunFacts,
+};
 pub use hello::{Hello, HelloError, RunOffer};
 pub use resend::{KeepError, Unacked};
 pub use secret::{Secret, SecretError};

@@ -91,6 +91,22 @@ impl Unacked {
         released
     }
 
+    /// The actor's process was restarted and numbers its steps again from `seq` (replay's
+    /// acknowledgement when it started): the kept steps from `seq` on were its
+    /// predecessor's, which replay has, or will refuse as repeats; they are let go.
+    pub fn rewind(&mut self, seq: u64) -> usize {
+        let mut let_go = 0;
+        while let Some((s, step)) = self.steps.back() {
+            if *s < seq {
+                break;
+            }
+            self.bytes -= step.len();
+            self.steps.pop_back();
+            let_go += 1;
+        }
+        let_go
+    }
+
     /// Drops the oldest kept step to make room (a real-time actor that cannot wait); its
     /// sequence number, and the drop is counted.
     pub fn drop_oldest(&mut self) -> Option<u64> {
@@ -178,6 +194,20 @@ mod tests {
         let mut tiny = Unacked::new(4);
         tiny.keep(0, step(0)).unwrap();
         assert_eq!(tiny.len(), 1);
+    }
+
+    #[test]
+    fn a_restarted_actor_numbering_again_lets_its_predecessor_s_steps_go() {
+        let mut u = Unacked::new(1000);
+        for seq in 0..6 {
+            u.keep(seq, step(seq)).unwrap();
+        }
+        u.acknowledge(2);
+        // The successor starts at 2 (replay's acknowledgement when it started).
+        assert_eq!(u.rewind(2), 4);
+        assert!(u.is_empty() && u.bytes() == 0);
+        u.keep(2, step(2)).unwrap();
+        assert_eq!(u.pending().map(|(s, _)| s).collect::<Vec<_>>(), [2]);
     }
 
     #[test]

@@ -157,6 +157,11 @@ pub fn listen(endpoint: &Endpoint, secret: &Secret) -> Result<zenoh::Session, Li
     })
 }
 
+/// Closes `session`, sending what it holds first.
+pub fn close(session: zenoh::Session) {
+    let _ = session.close().wait();
+}
+
 /// How long one connection attempt may take: Zenoh retries a refused handshake until its
 /// timeout, so attempts are short and a refusal is told at the first one.
 const ATTEMPT: Duration = Duration::from_secs(2);

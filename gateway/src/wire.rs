@@ -99,9 +99,95 @@ impl StepBatch {
     }
 }
 
+/// Bytes of the envelope [`seal`] puts before a message other than steps.
+const ENVELOPE: usize = 8;
+
+/// A message other than steps (an episode's statistics, a heartbeat, weights, replay's
+/// status, a frame) as it crosses: the protocol version and a reserved word, then the
+/// message's bytes.
+pub fn seal(parts: &[&[u8]]) -> Vec<u8> {
+    let len: usize = parts.iter().map(|p| p.len()).sum();
+    let mut out = Vec::with_capacity(ENVELOPE + len);
+    out.extend_from_slice(&PROTOCOL_VERSION.to_le_bytes());
+    out.extend_from_slice(&0u32.to_le_bytes());
+    for p in parts {
+        out.extend_from_slice(p);
+    }
+    out
+}
+
+/// The message inside an envelope made by [`seal`].
+pub fn open(bytes: &[u8]) -> Result<&[u8], WireError> {
+    let version = bytes
+        .get(..4)
+        .ok_or(WireError::Malformed("cut short"))?
+        .try_into()
+        .expect("4 bytes");
+    let theirs = u32::from_le_bytes(version);
+    if theirs != PROTOCOL_VERSION {
+        return Err(WireError::OtherVersion {
+            theirs,
+            ours: PROTOCOL_VERSION,
+        });
+    }
+    bytes
+        .get(ENVELOPE..)
+        .ok_or(WireError::Malformed("cut short"))
+}
+
+/// A plain-data message (`T` a protocol type) inside an envelope made by [`seal`]; refused
+/// unless its length is `T`'s.
+pub fn open_pod<T: bytemuck::Pod>(bytes: &[u8]) -> Result<T, WireError> {
+    let body = open(bytes)?;
+    if body.len() != size_of::<T>() {
+        return Err(WireError::Malformed("not the length of its type"));
+    }
+    Ok(bytemuck::pod_read_unaligned(body))
+}
+
+/// A message with a plain-data header (`H` a protocol type) and a payload of bytes after
+/// it, inside an envelope made by [`seal`].
+pub fn open_headed<H: bytemuck::Pod>(bytes: &[u8]) -> Result<(H, &[u8]), WireError> {
+    let body = open(bytes)?;
+    if body.len() < size_of::<H>() {
+        return Err(WireError::Malformed("shorter than its header"));
+    }
+    let (head, rest) = body.split_at(size_of::<H>());
+    Ok((bytemuck::pod_read_unaligned(head), rest))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn envelopes_carry_the_version_and_their_type_s_length() {
+        let beat = armrl_proto::Heartbeat {
+            seq: 7,
+            kind: 3,
+            id: 2,
+            pid: 99,
+            reserved: 0,
+        };
+        let sealed = seal(&[bytemuck::bytes_of(&beat)]);
+        let back: armrl_proto::Heartbeat = open_pod(&sealed).unwrap();
+        assert_eq!((back.seq, back.id, back.pid), (7, 2, 99));
+        assert_eq!(
+            open_pod::<armrl_proto::EpisodeStats>(&sealed).err(),
+            Some(WireError::Malformed("not the length of its type"))
+        );
+        let (h, rest) =
+            open_headed::<armrl_proto::Heartbeat>(&seal(&[bytemuck::bytes_of(&beat), b"abc"]))
+                .unwrap();
+        assert_eq!((h.seq, rest), (7, &b"abc"[..]));
+        let mut other = sealed.clone();
+        other[..4].copy_from_slice(&(PROTOCOL_VERSION + 1).to_le_bytes());
+        assert!(matches!(open(&other), Err(WireError::OtherVersion { .. })));
+        assert_eq!(
+            open(&sealed[..3]).err(),
+            Some(WireError::Malformed("cut short"))
+        );
+    }
 
     fn batch() -> StepBatch {
         StepBatch {

@@ -10,9 +10,13 @@
 //! role ([`process::Kind`]) supplies only what differs (its restart arguments, what its
 //! death costs), stops them in order and writes the summary.
 
+mod join;
 mod process;
+mod remote;
 mod resume;
 mod topics;
+
+pub use join::{JoinArgs, join};
 
 use crate::config::Experiment;
 use crate::rundir::{RunDir, RunInfo, utc_stamp, write_json};
@@ -44,6 +48,8 @@ pub struct TrainArgs {
     pub total_env_steps: Option<u64>,
     /// No progress lines (the start, the end and errors are still printed).
     pub quiet: bool,
+    /// Serve the run to actor hosts on this endpoint, with these credentials.
+    pub listen: Option<(armrl_gateway::Endpoint, PathBuf)>,
 }
 
 /// How `train` ended: the exit code and the run directory, once one was created.
@@ -83,6 +89,7 @@ pub struct Plan {
     /// A new run's parent directory, or the resumed run's own directory.
     dir: RunPlace,
     quiet: bool,
+    listen: Option<(armrl_gateway::Endpoint, armrl_gateway::Secret)>,
 }
 
 enum RunPlace {
@@ -137,6 +144,13 @@ impl Plan {
         let spec = armrl_actor::make_env(&exp.env)
             .map_err(|e| format!("{}: {e}", path.display()))?
             .spec();
+        let listen = match &args.listen {
+            Some((endpoint, file)) => Some((
+                endpoint.clone(),
+                armrl_gateway::Secret::read(file).map_err(|e| e.to_string())?,
+            )),
+            None => None,
+        };
         let dir = match resume_dir {
             Some(d) => {
                 let r =
@@ -150,6 +164,7 @@ impl Plan {
             spec,
             dir,
             quiet: args.quiet,
+            listen,
         })
     }
 }
@@ -161,15 +176,21 @@ pub fn run(plan: Plan, shutdown: Shutdown) -> Result<TrainOutcome> {
         spec,
         dir,
         quiet,
+        listen,
     } = plan;
     let stamp = utc_stamp();
     let (run_dir, resumed) = match dir {
         RunPlace::New(runs_dir) => (RunDir::create(&runs_dir, &exp, &stamp)?, None),
         RunPlace::Resumed(d, r) => (d, Some(r)),
     };
-    let run = Run::open(&exp, &spec, run_dir, &stamp, resumed)?;
+    let run = Run::open(&exp, &spec, run_dir, &stamp, resumed, listen.is_some())?;
     let started = Instant::now();
-    let mut tally = Tally::new(exp.actors.count);
+    // Remote actors have ids past the local ones.
+    let mut tally = Tally::new(if listen.is_some() {
+        armrl_proto::MAX_ACTORS
+    } else {
+        exp.actors.count
+    });
     let mut topics = Topics::open(
         &run.node,
         &run.info.run_id,
@@ -186,15 +207,25 @@ pub fn run(plan: Plan, shutdown: Shutdown) -> Result<TrainOutcome> {
         status: RunStatus::Completed,
         progress_lines: !quiet,
         tty: std::io::stderr().is_terminal(),
+        serving: None,
     };
     sup.failure = start_roles(&exp, &run, &mut sup.roles, &topics, &mut tally, shutdown)?;
+    if sup.failure.is_none()
+        && let Some((endpoint, secret)) = &listen
+    {
+        match remote::Serving::start(endpoint, secret, &exp, &run) {
+            Ok(s) => sup.serving = Some(s),
+            Err(why) => sup.failure = Some(why),
+        }
+    }
     if sup.failure.is_none() {
         sup.supervise(&exp, &run, &mut topics, &mut tally, shutdown, started)?;
     }
-    sup.stop(&exp, shutdown);
+    sup.stop(&exp, shutdown, &mut topics, &mut tally, run.wall(started))?;
     topics.flush()?;
     sup.verdict(&run.dir);
-    let summary = summary(&exp, &run, &sup, &tally, started);
+    let mut summary = summary(&exp, &run, &sup, &tally, started);
+    summary.actor_hosts = sup.serving.take().map(remote::Serving::close);
     write_json(&run.dir.summary(), &summary)?;
     let _ = std::fs::remove_file(run.dir.0.join("supervisor.pid"));
     Ok(report(&run.dir, &summary))
@@ -218,6 +249,7 @@ impl Run {
         dir: RunDir,
         stamp: &str,
         resumed: Option<Resumed>,
+        shared_budget: bool,
     ) -> Result<Self> {
         // `--resume` refuses the run while this process lives.
         std::fs::write(dir.0.join("supervisor.pid"), std::process::id().to_string())?;
@@ -229,6 +261,7 @@ impl Run {
             action_dim: spec.action_dim,
             frame: [spec.frame.width, spec.frame.height, spec.frame.channels],
             resumes: resumed.as_ref().map_or(0, |r| r.resumes + 1),
+            shared_budget,
         };
         dir.write_start(exp, &info)?;
         let cleaned = clean_stale_resources();
@@ -264,7 +297,10 @@ impl Run {
 
     /// Each actor's env steps before this session (a resumed run's).
     fn steps_before(&self, id: usize) -> u64 {
-        self.resumed.as_ref().map_or(0, |r| r.actors[id].0)
+        self.resumed
+            .as_ref()
+            .and_then(|r| r.actors.get(id))
+            .map_or(0, |a| a.0)
     }
 
     /// The number this session's first processes are given (see [`Role::number_base`]).
@@ -369,6 +405,8 @@ struct Supervision {
     status: RunStatus,
     progress_lines: bool,
     tty: bool,
+    /// The run's gateway to actor hosts (`--listen`).
+    serving: Option<remote::Serving>,
 }
 
 impl Supervision {
@@ -400,15 +438,34 @@ impl Supervision {
             for i in death_order(&self.roles) {
                 self.on_death(i, exp, run, tally)?;
             }
+            if let Some(s) = &mut self.serving {
+                let notices = s.notices();
+                if !notices.is_empty() && in_place {
+                    eprintln!();
+                }
+                for n in notices {
+                    eprintln!("armrl: {n}");
+                }
+                if let Some(why) = s.failure() {
+                    self.failure = Some(why);
+                }
+            }
             if self.failure.is_some() {
                 break;
             }
-            let mut actors = self
-                .roles
-                .iter_mut()
-                .filter(|r| matches!(r.kind, Kind::Actor(_)));
-            if actors.all(Role::finished) {
-                break;
+            if self.serving.is_some() {
+                // Every host's actors count towards the budget; they run until stopped.
+                if tally.env_steps() >= exp.total_env_steps {
+                    break;
+                }
+            } else {
+                let mut actors = self
+                    .roles
+                    .iter_mut()
+                    .filter(|r| matches!(r.kind, Kind::Actor(_)));
+                if actors.all(Role::finished) {
+                    break;
+                }
             }
             if shutdown.requested() {
                 self.status = RunStatus::Interrupted;
@@ -417,7 +474,10 @@ impl Supervision {
             }
             if last_print.elapsed() >= interval {
                 let steps_per_s = rate.per_s(tally.replay.map_or(0, |s| s.inserts_total));
-                let line = tally.line(started.elapsed().as_secs_f64(), steps_per_s);
+                let mut line = tally.line(started.elapsed().as_secs_f64(), steps_per_s);
+                if let Some(s) = &self.serving {
+                    line.push_str(&s.progress());
+                }
                 match (self.progress_lines, self.tty) {
                     (false, _) => {}
                     (true, true) => eprint!("\r\x1b[2K{line}"),
@@ -473,7 +533,14 @@ impl Supervision {
     /// within `supervisor.stop_timeout_s` in all (a stage always gets half a second): what
     /// has not stopped by then is killed, and a resumed run goes on from the newest
     /// snapshot and checkpoint instead.
-    fn stop(&mut self, exp: &Experiment, shutdown: Shutdown) {
+    fn stop(
+        &mut self,
+        exp: &Experiment,
+        shutdown: Shutdown,
+        topics: &mut Topics,
+        tally: &mut Tally,
+        wall_s: f64,
+    ) -> Result<()> {
         let deadline = Instant::now() + Duration::from_secs_f64(exp.supervisor.stop_timeout_s);
         let left = || {
             deadline
@@ -486,13 +553,39 @@ impl Supervision {
             |k| k == Kind::Replay,
             |k| k == Kind::Recorder,
         ];
-        for stage in stages {
+        for (i, stage) in stages.into_iter().enumerate() {
             let mut group: Vec<&mut Role> =
                 self.roles.iter_mut().filter(|r| stage(r.kind)).collect();
+            if i == 0
+                && let Some(s) = &self.serving
+            {
+                // The actor hosts stop theirs too, send what they kept and say goodbye
+                // while replay and the learner still run.
+                s.stop_remote_actors();
+                if !group.is_empty() {
+                    process::stop(&mut group, left(), || shutdown.forced());
+                }
+                let until = Instant::now() + left();
+                while s.hosts_staying() > 0 && Instant::now() < until && !shutdown.forced() {
+                    topics.drain(tally, &mut self.roles, wall_s)?;
+                    std::thread::sleep(Duration::from_millis(20));
+                }
+                for n in s.notices() {
+                    eprintln!("armrl: {n}");
+                }
+                if s.hosts_staying() > 0 {
+                    eprintln!(
+                        "armrl: {} actor hosts did not say goodbye in time; their actors' summaries are missing",
+                        s.hosts_staying()
+                    );
+                }
+                continue;
+            }
             if !group.is_empty() {
                 process::stop(&mut group, left(), || shutdown.forced());
             }
         }
+        Ok(())
     }
 
     /// Every role that ended badly is a failure, even during the stop (a death already
@@ -539,22 +632,7 @@ fn death_order(roles: &[Role]) -> Vec<usize> {
 fn restart_args(role: &mut Role, run: &Run, tally: &Tally) -> Vec<String> {
     let number = role.next_number().to_string();
     match role.kind {
-        Kind::Actor(id) => {
-            // It goes on after the episodes it finished; ids stay unique.
-            let (steps_done, first) = match tally.last_episode[id] {
-                Some((e, steps)) => (steps, (e + 1).max(role.first_episode) + 1),
-                None => (run.steps_before(id), role.first_episode + 1),
-            };
-            role.first_episode = first;
-            vec![
-                "--incarnation".into(),
-                number,
-                "--env-steps-done".into(),
-                steps_done.to_string(),
-                "--first-episode".into(),
-                first.to_string(),
-            ]
-        }
+        Kind::Actor(id) => actor_restart_args(role, tally.last_episode[id], run.steps_before(id)),
         Kind::Learner => {
             let mut args = vec![
                 "--incarnation".into(),
@@ -572,6 +650,26 @@ fn restart_args(role: &mut Role, run: &Run, tally: &Tally) -> Vec<String> {
     }
 }
 
+/// The arguments actor `role`'s next process goes on with: after the episodes it finished
+/// (`last`: its newest finished episode and its env steps then; `steps_before` if none), so
+/// its counts go on and episode ids stay unique.
+fn actor_restart_args(role: &mut Role, last: Option<(u64, u64)>, steps_before: u64) -> Vec<String> {
+    let number = role.next_number().to_string();
+    let (steps_done, first) = match last {
+        Some((e, steps)) => (steps, (e + 1).max(role.first_episode) + 1),
+        None => (steps_before, role.first_episode + 1),
+    };
+    role.first_episode = first;
+    vec![
+        "--incarnation".into(),
+        number,
+        "--env-steps-done".into(),
+        steps_done.to_string(),
+        "--first-episode".into(),
+        first.to_string(),
+    ]
+}
+
 /// `summary.json` of the run.
 fn summary(
     exp: &Experiment,
@@ -583,8 +681,19 @@ fn summary(
     let read_role = |name: &str| run.dir.read_role_summary(name);
     // An actor whose process had died, its restart not yet due, when the run stopped has
     // no summary: what the supervisor knows of it stands in.
+    let remote_ids = sup
+        .serving
+        .as_ref()
+        .map(remote::Serving::actor_ids)
+        .unwrap_or_default();
     let actors: Vec<serde_json::Value> = (0..exp.actors.count)
+        .chain(remote_ids)
         .map(|i| match read_role(&Kind::Actor(i).name()) {
+            serde_json::Value::Null if i >= exp.actors.count => serde_json::json!({
+                "actor_id": i,
+                "env_steps": tally.last_episode[i].map_or(0, |(_, steps)| steps),
+                "note": "no summary: this remote actor's host did not send one (it was killed, or lost its link, before the run ended); env_steps is that of its last finished episode",
+            }),
             serde_json::Value::Null => serde_json::json!({
                 "actor_id": i,
                 "env_steps": tally.last_episode[i].map_or(run.steps_before(i), |(_, steps)| steps),
@@ -630,6 +739,7 @@ fn summary(
         },
         deaths: sup.deaths.events.clone(),
         actors,
+        actor_hosts: None,
     }
 }
 

@@ -70,6 +70,11 @@ impl Tally {
             .then(|| r.iter().map(|e| f64::from(e.final_distance_m)).sum::<f64>() / r.len() as f64)
     }
 
+    /// Env steps of every actor's finished episodes.
+    pub(super) fn env_steps(&self) -> u64 {
+        self.last_episode.iter().flatten().map(|(_, s)| s).sum()
+    }
+
     /// The progress line: `steps_per_s` measured by the caller, the rest from the tally.
     pub(super) fn line(&self, elapsed_s: f64, steps_per_s: f64) -> String {
         let recent_lags = Self::recent(&self.lags, 20);

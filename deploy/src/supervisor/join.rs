@@ -1,0 +1,372 @@
+//! `armrl join`: an actor host's part of a run served by `armrl train … --listen`. It
+//! connects to the learner host with the run's credentials, receives the resolved
+//! experiment and the run's facts (no copy of the YAML, no shared file system), makes a
+//! run directory of its own for its actors' logs and summaries, starts its actors as child
+//! processes under the same supervision as the learner host's (heartbeats, restarts, clean
+//! stop) and forwards their steps through the gateway. It stops when the learner host ends
+//! the run (or has been gone for longer than the patience), or on Ctrl-C (its own actors
+//! only); it then sends its actors' summaries to the learner host and says goodbye.
+
+use super::Shutdown;
+use super::process::{self, Deaths, Kind, Role, Verdict, clean_stale_resources};
+use crate::config::Experiment;
+use crate::rundir::{RunDir, RunInfo, write_json};
+use crate::signals;
+use anyhow::{Context, Result};
+use armrl_gateway::{ActorLink, ActorOptions, Endpoint, HelloError, RunFacts, Secret};
+use armrl_proto::{EpisodeStats, Heartbeat, ipc};
+use std::io::IsTerminal;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+/// What `armrl join` was asked.
+#[derive(Debug, Clone)]
+pub struct JoinArgs {
+    /// The learner host's endpoint.
+    pub endpoint: Endpoint,
+    /// The credentials.
+    pub secret_file: PathBuf,
+    /// Actor processes to run here.
+    pub actors: u32,
+    /// This host's name (default: the system's).
+    pub host: Option<String>,
+    /// Parent of this host's run directories.
+    pub runs_dir: PathBuf,
+    /// Unacknowledged steps kept per actor, bytes.
+    pub max_unacked_bytes: usize,
+    /// How long to wait for the learner host.
+    pub patience: Duration,
+    /// No progress lines.
+    pub quiet: bool,
+}
+
+/// Joins the run at `args.endpoint`; the exit code (0: the learner host ended the run,
+/// 130: stopped here, 1: failed, 2: refused input).
+pub fn join(args: &JoinArgs) -> Result<i32> {
+    let shutdown = signals::install_shutdown();
+    let secret = match Secret::read(&args.secret_file) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("armrl: {e}");
+            return Ok(2);
+        }
+    };
+    if args.actors == 0 || args.actors as usize > armrl_proto::MAX_ACTORS {
+        eprintln!(
+            "armrl: --actors {}: a host runs 1 to {} actors",
+            args.actors,
+            armrl_proto::MAX_ACTORS
+        );
+        return Ok(2);
+    }
+    let host = args.host.clone().unwrap_or_else(host_name);
+    eprintln!("armrl: connecting to {} as {host} …", args.endpoint);
+    let session = match armrl_gateway::session::connect(&args.endpoint, &secret, args.patience) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("armrl: {e}");
+            return Ok(1);
+        }
+    };
+    let hello = match armrl_gateway::hello::ask(
+        &session,
+        &args.endpoint,
+        &host,
+        args.actors,
+        Duration::from_secs(10),
+    ) {
+        Ok(h) => h,
+        Err(e) => {
+            eprintln!("armrl: {e}");
+            armrl_gateway::session::close(session);
+            return Ok(match e {
+                HelloError::Refused { .. } | HelloError::OtherVersion { .. } => 2,
+                _ => 1,
+            });
+        }
+    };
+    let offer = hello.offer;
+    let (dir, exp, info) = match prepare(&args.runs_dir, &host, &offer) {
+        Ok(x) => x,
+        Err(e) => {
+            eprintln!("armrl: cannot take part in run {}: {e:#}", offer.run_id);
+            armrl_gateway::session::close(session);
+            return Ok(1);
+        }
+    };
+    let first = offer.first_actor_id as usize;
+    let ids: Vec<usize> = (first..first + offer.actors as usize).collect();
+    eprintln!(
+        "armrl: joined run {} ({}, {} env steps over every host): actors {}..{} here, logs in {}",
+        info.run_id,
+        exp.experiment,
+        exp.total_env_steps,
+        ids[0],
+        ids[ids.len() - 1],
+        dir.0.display()
+    );
+    clean_stale_resources();
+    let ctx = crate::rundir::context(&exp, &info);
+    let facts = RunFacts {
+        run_id: info.run_id.clone(),
+        shape: ctx.shape,
+        frame_bytes: ctx.spec.frame.bytes(),
+    };
+    let options = ActorOptions {
+        realtime: exp.actors.mode == armrl_actor::Mode::Realtime,
+        max_unacked_bytes: args.max_unacked_bytes,
+        resend_after: Duration::from_secs(1),
+    };
+    let link = ActorLink::start(session, facts, &host, offer.first_actor_id, options)
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let outcome = supervise(&exp, &dir, &ctx, &ids, link, args, shutdown);
+    outcome.map(|o| o.code)
+}
+
+/// The system's host name.
+fn host_name() -> String {
+    let mut buf = [0u8; 256];
+    // SAFETY: gethostname writes at most `buf.len()` bytes into `buf`.
+    let ok = unsafe { libc::gethostname(buf.as_mut_ptr().cast(), buf.len()) } == 0;
+    let end = buf.iter().position(|&b| b == 0).unwrap_or(0);
+    match std::str::from_utf8(&buf[..end]) {
+        Ok(name) if ok && !name.is_empty() => name.to_owned(),
+        _ => "actor-host".to_owned(),
+    }
+}
+
+/// This host's run directory for `offer`, with the experiment as offered (its actor count
+/// reaching this host's last id, so each actor's id is in range) and the run's facts.
+fn prepare(
+    runs_dir: &std::path::Path,
+    host: &str,
+    offer: &armrl_gateway::RunOffer,
+) -> Result<(RunDir, Experiment, RunInfo)> {
+    let mut info: RunInfo = serde_json::from_value(offer.context.clone())
+        .context("the learner host's run facts cannot be read")?;
+    info.shared_budget = true;
+    let name: String = host
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || "._-".contains(c) {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect();
+    let dir = RunDir(
+        runs_dir
+            .join("joined")
+            .join(format!("{}-{name}-{}", info.run_id, offer.first_actor_id)),
+    );
+    for sub in ["logs", "roles"] {
+        std::fs::create_dir_all(dir.0.join(sub))
+            .with_context(|| format!("cannot create {}", dir.0.display()))?;
+    }
+    let offered = dir.0.join("offered.yaml");
+    std::fs::write(&offered, &offer.experiment_yaml)
+        .with_context(|| format!("cannot write {}", offered.display()))?;
+    let mut exp = Experiment::load(&offered).map_err(anyhow::Error::from)?;
+    exp.actors.count = (offer.first_actor_id + offer.actors) as usize;
+    // The robot and the task must load here too (a URDF this host lacks is said now).
+    armrl_actor::make_env(&exp.env).map_err(|e| anyhow::anyhow!("{e}"))?;
+    dir.write_start(&exp, &info)?;
+    Ok((dir, exp, info))
+}
+
+/// How the join ended.
+struct Outcome {
+    code: i32,
+}
+
+/// Runs this host's actors until the run ends, this host is stopped, or the learner host
+/// is gone for longer than the patience; stops them and says goodbye.
+fn supervise(
+    exp: &Experiment,
+    dir: &RunDir,
+    ctx: &armrl_proto::RunContext,
+    ids: &[usize],
+    mut link: ActorLink,
+    args: &JoinArgs,
+    shutdown: Shutdown,
+) -> Result<Outcome> {
+    let started = Instant::now();
+    let node = ipc::node(&format!("armrl-join-{}", ctx.run_id))?;
+    let episodes = ipc::episodes_service(&node, &ctx.run_id, &ctx.shape)?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("episodes subscriber: {e:?}"))?;
+    let heartbeats = ipc::heartbeats_service(&node, &ctx.run_id, &ctx.shape)?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("heartbeats subscriber: {e:?}"))?;
+    let mut roles = Vec::new();
+    for &id in ids {
+        roles.push(Role::spawn(dir, Kind::Actor(id), &[], 0)?);
+    }
+    let mut deaths = Deaths::new(started);
+    let mut last_episode: Vec<Option<(u64, u64)>> = vec![None; armrl_proto::MAX_ACTORS];
+    let mut n_episodes = 0u64;
+    let mut last_return = None;
+    let hang = Duration::from_secs_f64(exp.supervisor.heartbeat_timeout_s);
+    let interval = Duration::from_secs_f64(exp.supervisor.progress_interval_s);
+    let tty = std::io::stderr().is_terminal();
+    let in_place = tty && !args.quiet;
+    deaths.newline_first = in_place;
+    let mut last_print = Instant::now();
+    let mut forwarded_before = 0;
+    let (code, why) = loop {
+        while let Ok(Some(e)) = episodes.receive() {
+            let e: EpisodeStats = *e;
+            if let Some(slot) = last_episode.get_mut(e.actor_id as usize) {
+                *slot = Some((e.episode_id, e.actor_steps_total));
+            }
+            n_episodes += 1;
+            last_return = Some(e.episode_return);
+        }
+        while let Ok(Some(b)) = heartbeats.receive() {
+            let b: Heartbeat = *b;
+            for r in roles.iter_mut() {
+                r.heard(b.kind, b.id, b.pid);
+            }
+        }
+        let mut failure = None;
+        for r in roles.iter_mut() {
+            r.kill_if_hung(hang);
+            if let Some(st) = r.newly_dead()
+                && let Verdict::Spent(why) =
+                    deaths.record(r, st, r.kind.policy(&exp.supervisor.restart))
+            {
+                failure = Some(why);
+            }
+            if r.restart_due() {
+                let extra = match r.kind {
+                    Kind::Actor(id) => super::actor_restart_args(r, last_episode[id], 0),
+                    _ => Vec::new(),
+                };
+                r.respawn(dir, &extra)?;
+            }
+        }
+        if let Some(why) = failure.or_else(|| link.failure()) {
+            break (1, Some(why));
+        }
+        if link.learner_says_stop() {
+            break (0, None);
+        }
+        if let Some(gone) = link.learner_gone_for()
+            && gone > args.patience
+        {
+            break (
+                1,
+                Some(format!(
+                    "the learner host at {} has been gone for {:.0} s (--patience-s {})",
+                    args.endpoint,
+                    gone.as_secs_f64(),
+                    args.patience.as_secs_f64()
+                )),
+            );
+        }
+        if shutdown.requested() {
+            if in_place {
+                eprintln!();
+            }
+            eprintln!(
+                "armrl: stopping this host's actors (the run goes on on the other hosts; a second Ctrl-C kills them at once)"
+            );
+            break (130, None);
+        }
+        if roles.iter_mut().all(Role::finished) {
+            break (0, None);
+        }
+        if !args.quiet && last_print.elapsed() >= interval {
+            let c = link.counts();
+            let rate = (c.steps_forwarded - forwarded_before) as f64
+                / last_print.elapsed().as_secs_f64().max(1e-9);
+            forwarded_before = c.steps_forwarded;
+            let line = format!(
+                "[{:>6.0}s] steps sent {:>9} ({:>6.0}/s) unacknowledged {:>6} resent {:>6} | episodes {:>5} return {} | weights received {}{}",
+                started.elapsed().as_secs_f64(),
+                c.steps_forwarded,
+                rate,
+                c.steps_unacknowledged,
+                c.steps_resent,
+                n_episodes,
+                last_return.map_or("-".into(), |r| format!("{r:>8.1}")),
+                c.weights_received,
+                if link.replay_heard() {
+                    ""
+                } else {
+                    " | waiting for the learner host's replay"
+                },
+            );
+            if in_place {
+                eprint!("\r\x1b[2K{line}");
+            } else {
+                eprintln!("{line}");
+            }
+            last_print = Instant::now();
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    if in_place && code != 130 {
+        eprintln!();
+    }
+    if code == 0 {
+        eprintln!("armrl: the learner host ended the run; stopping this host's actors");
+    }
+    // The actors send what they have and wait for replay's acknowledgement, the gateway
+    // still forwarding, then the gateway says goodbye with their summaries.
+    let mut group: Vec<&mut Role> = roles.iter_mut().collect();
+    process::stop(
+        &mut group,
+        Duration::from_secs_f64(exp.supervisor.stop_timeout_s),
+        || shutdown.forced(),
+    );
+    let summaries: Vec<serde_json::Value> = ids
+        .iter()
+        .map(|&id| dir.read_role_summary(&Kind::Actor(id).name()))
+        .filter(|v| !v.is_null())
+        .collect();
+    let sent: u64 = summaries
+        .iter()
+        .filter_map(|s| s["steps_sent"].as_u64())
+        .sum();
+    let acknowledged: u64 = summaries
+        .iter()
+        .filter_map(|s| s["steps_acknowledged"].as_u64())
+        .sum();
+    let counts = link.close(summaries.clone());
+    let status = match (code, &why) {
+        (_, Some(_)) => "failed",
+        (130, _) => "interrupted",
+        _ => "completed",
+    };
+    write_json(
+        &dir.summary(),
+        &serde_json::json!({
+            "run_id": ctx.run_id,
+            "status": status,
+            "failure": why,
+            "endpoint": args.endpoint.to_string(),
+            "wall_time_s": started.elapsed().as_secs_f64(),
+            "actor_ids": ids,
+            "steps_sent": sent,
+            "steps_acknowledged": acknowledged,
+            "link": counts,
+            "deaths": deaths.events,
+            "actors": summaries,
+        }),
+    )?;
+    if let Some(why) = &why {
+        eprintln!("armrl: {why}");
+    }
+    eprintln!(
+        "armrl: {status}: {} steps sent by this host's actors, {} acknowledged by replay, {} sent again after link faults; summary in {}",
+        sent,
+        acknowledged,
+        counts.steps_resent,
+        dir.summary().display()
+    );
+    Ok(Outcome { code })
+}

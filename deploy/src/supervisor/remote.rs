@@ -1,0 +1,126 @@
+//! The learner host's side of a run with actor hosts (`armrl train … --listen`): the
+//! Zenoh router with the run's credentials and the gateway that serves the run to the
+//! hosts that join (their steps into replay, weights and replay's status back). What it
+//! hears of the hosts goes into the log, the progress line and `summary.json`.
+
+use super::Run;
+use crate::config::Experiment;
+use armrl_gateway::{Endpoint, LearnerLink, RunFacts, RunOffer, Secret};
+use std::time::Duration;
+
+/// A run being served to actor hosts.
+pub(super) struct Serving {
+    link: LearnerLink,
+    endpoint: Endpoint,
+}
+
+impl Serving {
+    /// Listens on `endpoint` for hosts presenting `secret` and serves `run` to them; why
+    /// not, if it cannot.
+    pub(super) fn start(
+        endpoint: &Endpoint,
+        secret: &Secret,
+        exp: &Experiment,
+        run: &Run,
+    ) -> Result<Self, String> {
+        let session =
+            armrl_gateway::session::listen(endpoint, secret).map_err(|e| e.to_string())?;
+        // The learner host's log names every host Zenoh turns away for its credentials.
+        let _ = armrl_gateway::refusals::install(|m| eprintln!("\narmrl: {m}"));
+        let experiment_yaml = std::fs::read_to_string(run.dir.config())
+            .map_err(|e| format!("cannot read {}: {e}", run.dir.config().display()))?;
+        let offer = RunOffer {
+            run_id: run.info.run_id.clone(),
+            experiment_yaml,
+            context: serde_json::to_value(&run.info).map_err(|e| e.to_string())?,
+            first_actor_id: 0,
+            actors: 0,
+        };
+        let facts = RunFacts {
+            run_id: run.info.run_id.clone(),
+            shape: run.ctx.shape,
+            frame_bytes: run.ctx.spec.frame.bytes(),
+        };
+        let link = LearnerLink::start(
+            session,
+            facts,
+            offer,
+            exp.actors.count as u32,
+            run.dir.0.join("roles"),
+        )
+        .map_err(|e| e.to_string())?;
+        eprintln!(
+            "armrl: serving the run to actor hosts at {endpoint}: on each, `armrl join tcp/<this host>:{} --secret-file FILE --actors N`",
+            endpoint.port()
+        );
+        Ok(Self {
+            link,
+            endpoint: endpoint.clone(),
+        })
+    }
+
+    /// What happened since the last call, a sentence each.
+    pub(super) fn notices(&self) -> Vec<String> {
+        self.link.take_notices()
+    }
+
+    /// The gateway's failure, if it failed.
+    pub(super) fn failure(&mut self) -> Option<String> {
+        self.link.failure()
+    }
+
+    /// The progress line's part for the hosts.
+    pub(super) fn progress(&self) -> String {
+        let hosts = self.link.hosts();
+        let connected = hosts.iter().filter(|h| h.connected && !h.left).count();
+        let alive = self.link.actors_alive(Duration::from_secs(2));
+        format!(" | hosts {connected} ({alive} remote actors)")
+    }
+
+    /// Asks every actor host to stop its actors.
+    pub(super) fn stop_remote_actors(&self) {
+        self.link.stop_remote_actors();
+    }
+
+    /// Hosts still connected that have not said goodbye.
+    pub(super) fn hosts_staying(&self) -> usize {
+        self.link.hosts_staying()
+    }
+
+    /// Every actor id given to a host.
+    pub(super) fn actor_ids(&self) -> Vec<usize> {
+        self.link
+            .hosts()
+            .iter()
+            .flat_map(|h| h.first_actor_id..h.first_actor_id + h.actors)
+            .map(|id| id as usize)
+            .collect()
+    }
+
+    /// Closes the link; what `summary.json` says of the hosts.
+    pub(super) fn close(self) -> serde_json::Value {
+        let hosts: Vec<serde_json::Value> = self
+            .link
+            .hosts()
+            .iter()
+            .map(|h| {
+                serde_json::json!({
+                    "name": h.name,
+                    "first_actor_id": h.first_actor_id,
+                    "actors": h.actors,
+                    "said_goodbye": h.left,
+                })
+            })
+            .collect();
+        let c = self.link.close();
+        serde_json::json!({
+            "endpoint": self.endpoint.to_string(),
+            "hosts": hosts,
+            "steps_in": c.steps_in,
+            "repeats_skipped": c.repeats_skipped,
+            "batches_out_of_order": c.batches_out_of_order,
+            "messages_refused": c.messages_refused,
+            "weights_sent": c.weights_sent,
+        })
+    }
+}
