@@ -100,13 +100,14 @@ impl Default for Config {
 
 impl Config {
     /// Checks the section's values: the number of actors within what replay's per-actor
-    /// tables hold, a positive replay timeout.
+    /// tables hold (0 only for a learner host whose actors all join from other hosts, which
+    /// the supervisor checks), a positive replay timeout.
     pub fn validate(&self) -> Result<(), InvalidValue> {
-        if self.count == 0 || self.count > armrl_proto::MAX_ACTORS {
+        if self.count > armrl_proto::MAX_ACTORS {
             return Err(InvalidValue {
                 key: "count",
                 value: self.count.to_string(),
-                expected: format!("is out of range 1..={}", armrl_proto::MAX_ACTORS),
+                expected: format!("is out of range 0..={}", armrl_proto::MAX_ACTORS),
             });
         }
         if !(self.replay_timeout_s.is_finite() && self.replay_timeout_s > 0.0) {

@@ -285,7 +285,9 @@ impl Experiment {
                 }
             }
         }
-        if self.record.actors > a.count {
+        // With no local actors (a learner host served to actor hosts), the first remote
+        // ids record.
+        if a.count > 0 && self.record.actors > a.count {
             return fail(
                 "record.actors",
                 format!(
@@ -480,7 +482,7 @@ impl Experiment {
 
     /// Env steps actor `id` takes: the budget split as evenly as possible.
     pub fn actor_budget(&self, id: usize) -> u64 {
-        let n = self.actors.count as u64;
+        let n = (self.actors.count as u64).max(1);
         self.total_env_steps / n + u64::from((id as u64) < self.total_env_steps % n)
     }
 }
@@ -587,7 +589,7 @@ mod tests {
 
     #[test]
     fn out_of_range_values_name_file_line_and_key() {
-        let text = "experiment: t\ntotal_env_steps: 1000\nactors:\n  count: 0\n";
+        let text = "experiment: t\ntotal_env_steps: 1000\nactors:\n  count: 65\n";
         let err = parse(text).unwrap_err();
         assert_eq!(err.key, "actors.count");
         assert_eq!(err.line, Some(4));

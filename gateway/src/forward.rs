@@ -175,6 +175,8 @@ pub struct RemoteHost {
     /// It said goodbye with its actors' summaries.
     pub left: bool,
     token: String,
+    /// Its link went down at this time, not yet said (a goodbye may still be on its way).
+    lost_at: Option<Instant>,
 }
 
 /// What the learner host's gateway has done, for the supervisor.
@@ -297,11 +299,14 @@ impl LearnerLink {
                         connected: false,
                         left: false,
                         token: keys.host(host, first),
+                        lost_at: None,
                     });
-                    st.notice(format!(
-                        "actor host {host} joined with {n} actors (ids {first}..{})",
-                        first + n - 1
-                    ));
+                    let ids = if n == 1 {
+                        format!("1 actor (id {first})")
+                    } else {
+                        format!("{n} actors (ids {first}..{})", first + n - 1)
+                    };
+                    st.notice(format!("actor host {host} joined with {ids}"));
                     Ok(crate::RunOffer {
                         first_actor_id: first,
                         actors: n,
@@ -327,16 +332,17 @@ impl LearnerLink {
                     };
                     let was = st.hosts[i].connected;
                     st.hosts[i].connected = up;
-                    let (name, left) = (st.hosts[i].name.clone(), st.hosts[i].left);
-                    if was && !up && !left {
-                        st.notice(format!(
-                            "actor host {name}: link lost (its kept steps come again when it is back)"
-                        ));
-                    } else if !was && up && st.said.contains(&key) {
-                        st.notice(format!("actor host {name}: link back"));
-                    }
-                    if up {
-                        st.said.push(key);
+                    let name = st.hosts[i].name.clone();
+                    if was && !up {
+                        // Said later, unless its goodbye comes meanwhile.
+                        st.hosts[i].lost_at = Some(Instant::now());
+                    } else if !was && up {
+                        if st.hosts[i].lost_at.take().is_none() && st.said.contains(&key) {
+                            st.notice(format!("actor host {name}: link back"));
+                        }
+                        if !st.said.contains(&key) {
+                            st.said.push(key);
+                        }
                     }
                 })
                 .wait()
@@ -444,7 +450,25 @@ impl LearnerLink {
     /// What happened since the last call (hosts joining, leaving, refused), one sentence
     /// each, for the log.
     pub fn take_notices(&self) -> Vec<String> {
-        std::mem::take(&mut self.shared.state().notices)
+        let mut st = self.shared.state();
+        let mut lost = Vec::new();
+        for h in &mut st.hosts {
+            if let Some(t) = h.lost_at
+                && t.elapsed() > Duration::from_secs(1)
+            {
+                h.lost_at = None;
+                if !h.left {
+                    lost.push(format!(
+                        "actor host {}: link lost (what it kept comes again once it is back)",
+                        h.name
+                    ));
+                }
+            }
+        }
+        for l in lost {
+            st.notice(l);
+        }
+        std::mem::take(&mut st.notices)
     }
 
     /// The counts so far.

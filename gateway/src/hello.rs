@@ -180,17 +180,27 @@ fn ask_as(
         actors,
     })
     .expect("an ask serialises");
-    let replies = session
-        .get(HELLO_KEY)
-        .payload(ask)
-        .timeout(timeout)
-        .wait()
-        .map_err(|e| broken(e.to_string()))?;
-    let Ok(reply) = replies.recv() else {
-        return Err(HelloError::NoAnswer {
-            endpoint: endpoint.clone(),
-            timeout,
-        });
+    // Asked again until the timeout: a learner host that has just opened its link may not
+    // answer hellos yet.
+    let deadline = std::time::Instant::now() + timeout;
+    let reply = loop {
+        let left = deadline.saturating_duration_since(std::time::Instant::now());
+        let replies = session
+            .get(HELLO_KEY)
+            .payload(ask.clone())
+            .timeout(left.max(Duration::from_millis(100)))
+            .wait()
+            .map_err(|e| broken(e.to_string()))?;
+        if let Ok(reply) = replies.recv() {
+            break reply;
+        }
+        if std::time::Instant::now() >= deadline {
+            return Err(HelloError::NoAnswer {
+                endpoint: endpoint.clone(),
+                timeout,
+            });
+        }
+        std::thread::sleep(Duration::from_millis(100));
     };
     match reply.result() {
         Ok(sample) => {

@@ -271,7 +271,7 @@ fn bad_experiments_are_refused_before_any_process_starts() {
         (
             "zero.yaml",
             "experiment: x\ntotal_env_steps: 100\nreplay:\n  min_size_to_sample: 10\nactors:\n  count: 0\n",
-            vec!["zero.yaml:6", "actors.count", "1..=64"],
+            vec!["zero.yaml", "actors.count: 0", "--listen"],
         ),
         (
             "small.yaml",

@@ -65,7 +65,9 @@ pub fn join(args: &JoinArgs) -> Result<i32> {
         Ok(s) => s,
         Err(e) => {
             eprintln!("armrl: {e}");
-            return Ok(1);
+            // Credentials the learner host refuses are the user's to fix, like bad input.
+            let refused = matches!(e, armrl_gateway::LinkError::Refused { .. });
+            return Ok(if refused { 2 } else { 1 });
         }
     };
     let hello = match armrl_gateway::hello::ask(

@@ -136,6 +136,12 @@ impl Plan {
                 path.display()
             )
         })?;
+        if exp.actors.count == 0 && args.listen.is_none() {
+            return Err(format!(
+                "{}: actors.count: 0 runs no actor on this host, and without --listen none can join from another: give it 1 or more, or serve the run to actor hosts (armrl train … --listen tcp/0.0.0.0:7447 --secret-file FILE)",
+                path.display()
+            ));
+        }
         if let Some(w) = exp.env.pusher.warning() {
             eprintln!("armrl: warning: {w}");
         }

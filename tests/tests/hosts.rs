@@ -1,0 +1,375 @@
+//! Across hosts: a learner host and actor hosts as network namespaces with private shared
+//! memory (see `armrl_tests::hosts`), the real binary on each (`armrl train --listen`,
+//! `armrl join`), the only path between them Zenoh over TCP. Faults: a link down for 5 s,
+//! 5 % packet loss, an actor host killed outright, a late joiner, wrong credentials.
+//!
+//! Root, iproute2, util-linux and nftables are needed; `ARMRL_SKIP_HOST_TESTS=1` skips.
+
+use armrl_tests::hosts::Hosts;
+use armrl_tests::{
+    KillOnDrop, RunStatus, only_run_dir, read_json, read_summary, scratch, wait_until,
+};
+use std::path::{Path, PathBuf};
+use std::process::ExitStatus;
+use std::time::{Duration, Instant};
+
+/// The PPO smoke experiment with `local` actors on the learner host and `total` env steps.
+fn experiment(dir: &Path, local: usize, total: u64) -> PathBuf {
+    let text = format!(
+        "experiment: hosts\nseed: 1\ntotal_env_steps: {total}\nactors:\n  count: {local}\n  mode: simulation\n  learning_starts: 0\nenv:\n  task: pusher\n  pusher:\n    episode_steps: 100\nreplay:\n  queue_fragments: 8\nlearner:\n  algorithm: ppo\n  ppo:\n    hidden: [32, 32]\n    fragment_steps: 50\n    fragments_per_batch: 4\n    epochs: 2\n    minibatch_size: 100\nsupervisor:\n  progress_interval_s: 0.5\n  stop_timeout_s: 30\n"
+    );
+    let path = dir.join("hosts.yaml");
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+/// A secret file of `contents`, private to its owner.
+fn secret(dir: &Path, name: &str, contents: &str) -> PathBuf {
+    use std::os::unix::fs::PermissionsExt;
+    let path = dir.join(name);
+    std::fs::write(&path, format!("{contents}\n")).unwrap();
+    std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600)).unwrap();
+    path
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+/// `armrl train EXPERIMENT --listen tcp/0.0.0.0:7447` on the learner host.
+fn learner(hosts: &Hosts, dir: &Path, exp: &Path, secret: &Path, extra: &[&str]) -> KillOnDrop {
+    let runs = dir.join("runs-learner");
+    let mut args = vec![
+        "train",
+        s(exp),
+        "--runs-dir",
+        s(&runs),
+        "--listen",
+        "tcp/0.0.0.0:7447",
+        "--secret-file",
+        s(secret),
+        "--eval-episodes",
+        "0",
+    ];
+    args.extend_from_slice(extra);
+    KillOnDrop(
+        hosts
+            .armrl(&hosts.learner, &args, &dir.join("learner.log"))
+            .spawn()
+            .expect("armrl train"),
+    )
+}
+
+/// `armrl join` on actor host `k` with `actors` actors.
+fn join(hosts: &Hosts, dir: &Path, k: usize, actors: u32, secret: &Path) -> KillOnDrop {
+    let runs = dir.join(format!("runs-host{k}"));
+    let endpoint = format!("tcp/{}:7447", hosts.learner_address(k));
+    let n = actors.to_string();
+    let name = format!("host{k}");
+    let args = [
+        "join",
+        endpoint.as_str(),
+        "--secret-file",
+        s(secret),
+        "--actors",
+        &n,
+        "--host",
+        &name,
+        "--runs-dir",
+        s(&runs),
+    ];
+    KillOnDrop(
+        hosts
+            .armrl(
+                &hosts.actors[k - 1],
+                &args,
+                &dir.join(format!("host{k}.log")),
+            )
+            .spawn()
+            .expect("armrl join"),
+    )
+}
+
+fn log(dir: &Path, name: &str) -> String {
+    std::fs::read_to_string(dir.join(format!("{name}.log"))).unwrap_or_default()
+}
+
+/// Waits for `child` to exit within `limit`; panics with `dir`'s logs otherwise.
+fn wait_exit(child: &mut KillOnDrop, limit: Duration, dir: &Path, name: &str) -> ExitStatus {
+    let t0 = Instant::now();
+    loop {
+        if let Some(st) = child.0.try_wait().unwrap() {
+            return st;
+        }
+        assert!(
+            t0.elapsed() < limit,
+            "{name} did not exit within {limit:?}; its log:\n{}",
+            log(dir, name)
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// The summary an actor host's `armrl join` left.
+fn host_summary(dir: &Path, k: usize) -> serde_json::Value {
+    let joined = dir.join(format!("runs-host{k}")).join("joined");
+    let run = std::fs::read_dir(&joined)
+        .unwrap_or_else(|e| panic!("{}: {e}", joined.display()))
+        .next()
+        .expect("a joined run directory")
+        .unwrap()
+        .path();
+    read_json(&run.join("summary.json"))
+}
+
+fn u(v: &serde_json::Value, key: &str) -> u64 {
+    v[key]
+        .as_u64()
+        .unwrap_or_else(|| panic!("{key} missing in {v}"))
+}
+
+/// Steps sent by the host's actors: the run's ids as `[first, first + n)`.
+fn host_ids(v: &serde_json::Value) -> Vec<u64> {
+    v["actor_ids"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|i| i.as_u64().unwrap())
+        .collect()
+}
+
+/// Lines of progress an actor host printed (each says its steps sent so far).
+fn progress_lines(dir: &Path, k: usize) -> usize {
+    log(dir, &format!("host{k}"))
+        .lines()
+        .filter(|l| l.contains("steps sent") && !l.contains("steps sent         0"))
+        .count()
+}
+
+#[test]
+fn a_learner_host_and_two_actor_hosts_complete_the_budget_with_every_count_matching() {
+    let Some(hosts) = Hosts::new("two", 31, 2) else {
+        return;
+    };
+    let dir = scratch("hosts-two");
+    let exp = experiment(&dir, 0, 120_000);
+    let key = secret(&dir, "run.secret", "lab:correct-horse-battery");
+    let mut l = learner(&hosts, &dir, &exp, &key, &[]);
+    let mut a1 = join(&hosts, &dir, 1, 2, &key);
+    let mut a2 = join(&hosts, &dir, 2, 1, &key);
+    let limit = Duration::from_secs(180);
+    assert!(
+        wait_exit(&mut l, limit, &dir, "learner").success(),
+        "{}",
+        log(&dir, "learner")
+    );
+    for (k, a) in [(1, &mut a1), (2, &mut a2)] {
+        let name = format!("host{k}");
+        assert!(
+            wait_exit(a, limit, &dir, &name).success(),
+            "{}",
+            log(&dir, &name)
+        );
+    }
+
+    let summary = read_summary(&only_run_dir(&dir.join("runs-learner"), "hosts"));
+    assert_eq!(summary.status, RunStatus::Completed, "{summary:?}");
+    assert!(summary.env_steps >= 120_000, "{}", summary.env_steps);
+    // Every step every remote actor sent is in replay, once; nothing lost.
+    assert_eq!(u(&summary.replay, "inserts_total"), summary.steps_sent);
+    assert_eq!(summary.steps_acknowledged, summary.steps_sent);
+    assert_eq!(u(&summary.replay, "lost_total"), 0);
+    assert_eq!(u(&summary.replay, "rejected_total"), 0);
+    let ids: Vec<u64> = summary.actors.iter().map(|a| u(a, "actor_id")).collect();
+    assert_eq!(ids, [0, 1, 2], "{:?}", summary.actors);
+    assert!(
+        summary.actors.iter().all(|a| a.get("note").is_none()),
+        "{:?}",
+        summary.actors
+    );
+    let remote = summary
+        .actor_hosts
+        .as_ref()
+        .expect("actor hosts in the summary");
+    let told: Vec<bool> = remote["hosts"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|h| h["said_goodbye"].as_bool().unwrap())
+        .collect();
+    assert_eq!(told, [true, true], "{remote}");
+    assert_eq!(u(remote, "steps_in"), summary.steps_sent);
+    // Each host's own account matches replay's per actor.
+    let per_actor = summary.replay["inserts_per_actor"].as_array().unwrap();
+    for k in [1, 2] {
+        let h = host_summary(&dir, k);
+        assert_eq!(h["status"], "completed", "{h}");
+        assert_eq!(u(&h, "steps_sent"), u(&h, "steps_acknowledged"), "{h}");
+        let replay_has: u64 = host_ids(&h)
+            .iter()
+            .map(|&i| per_actor[i as usize].as_u64().unwrap())
+            .sum();
+        assert_eq!(replay_has, u(&h, "steps_sent"), "host {k}: {h}");
+    }
+    // Episodes of every remote actor are in the learner host's episodes.csv.
+    let csv = std::fs::read_to_string(summary.run_dir.join("episodes.csv")).unwrap();
+    for id in ["0", "1", "2"] {
+        assert!(
+            csv.lines().skip(1).any(|l| l.split(',').nth(1) == Some(id)),
+            "no episode of actor {id}"
+        );
+    }
+}
+
+#[test]
+fn nothing_is_lost_when_the_link_drops_for_5_s_or_loses_5_percent_of_its_packets() {
+    let Some(hosts) = Hosts::new("fault", 32, 1) else {
+        return;
+    };
+    let dir = scratch("hosts-fault");
+    // No local actors: the run waits for the host while its link is down.
+    let exp = experiment(&dir, 0, 250_000);
+    let key = secret(&dir, "run.secret", "lab:correct-horse-battery");
+    hosts.loss(1, 5);
+    let mut l = learner(&hosts, &dir, &exp, &key, &[]);
+    let mut a1 = join(&hosts, &dir, 1, 2, &key);
+    wait_until(
+        "the actor host's steps flowing",
+        Duration::from_secs(60),
+        || progress_lines(&dir, 1) >= 2,
+    );
+    hosts.link(1, false);
+    std::thread::sleep(Duration::from_secs(5));
+    hosts.link(1, true);
+    let limit = Duration::from_secs(240);
+    assert!(
+        wait_exit(&mut l, limit, &dir, "learner").success(),
+        "{}",
+        log(&dir, "learner")
+    );
+    assert!(
+        wait_exit(&mut a1, limit, &dir, "host1").success(),
+        "{}",
+        log(&dir, "host1")
+    );
+
+    let summary = read_summary(&only_run_dir(&dir.join("runs-learner"), "hosts"));
+    assert_eq!(summary.status, RunStatus::Completed, "{summary:?}");
+    let h = host_summary(&dir, 1);
+    // The link's fault was felt: kept steps were sent again.
+    assert!(u(&h["link"], "steps_resent") > 0, "{h}");
+    // inserted + lost == sent, lost == 0.
+    assert_eq!(u(&summary.replay, "lost_total"), 0, "{:?}", summary.replay);
+    assert_eq!(u(&summary.replay, "inserts_total"), u(&h, "steps_sent"));
+    assert_eq!(u(&h, "steps_sent"), u(&h, "steps_acknowledged"), "{h}");
+    assert_eq!(summary.steps_sent, u(&h, "steps_sent"));
+}
+
+#[test]
+fn an_actor_host_killed_leaves_the_run_going_and_a_late_joiner_takes_part() {
+    let Some(hosts) = Hosts::new("kill", 33, 2) else {
+        return;
+    };
+    let dir = scratch("hosts-kill");
+    let exp = experiment(&dir, 1, 250_000);
+    let key = secret(&dir, "run.secret", "lab:correct-horse-battery");
+    let mut l = learner(&hosts, &dir, &exp, &key, &[]);
+    let _a1 = join(&hosts, &dir, 1, 2, &key);
+    wait_until(
+        "the first actor host's steps flowing",
+        Duration::from_secs(60),
+        || progress_lines(&dir, 1) >= 2,
+    );
+    hosts.kill_host(1);
+    let mut a2 = join(&hosts, &dir, 2, 1, &key);
+    let limit = Duration::from_secs(240);
+    assert!(
+        wait_exit(&mut l, limit, &dir, "learner").success(),
+        "{}",
+        log(&dir, "learner")
+    );
+    assert!(
+        wait_exit(&mut a2, limit, &dir, "host2").success(),
+        "{}",
+        log(&dir, "host2")
+    );
+
+    let summary = read_summary(&only_run_dir(&dir.join("runs-learner"), "hosts"));
+    assert_eq!(summary.status, RunStatus::Completed, "{summary:?}");
+    assert!(summary.env_steps >= 250_000);
+    let remote = summary.actor_hosts.as_ref().unwrap();
+    let hosts_seen: Vec<(String, u64, bool)> = remote["hosts"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|h| {
+            (
+                h["name"].as_str().unwrap().to_owned(),
+                u(h, "first_actor_id"),
+                h["said_goodbye"].as_bool().unwrap(),
+            )
+        })
+        .collect();
+    // The killed host's ids are not given again: the late joiner gets the next.
+    assert_eq!(
+        hosts_seen,
+        [("host1".into(), 1, false), ("host2".into(), 3, true)],
+        "{remote}"
+    );
+    let h2 = host_summary(&dir, 2);
+    assert_eq!(host_ids(&h2), [3]);
+    assert_eq!(u(&h2, "steps_sent"), u(&h2, "steps_acknowledged"), "{h2}");
+    let per_actor = summary.replay["inserts_per_actor"].as_array().unwrap();
+    assert_eq!(per_actor[3].as_u64().unwrap(), u(&h2, "steps_sent"));
+    // The killed host's actors took part, and are said to have sent no summary.
+    for id in [1, 2] {
+        assert!(per_actor[id].as_u64().unwrap() > 0, "actor {id}");
+        let a = &summary.actors[id];
+        assert!(
+            a["note"]
+                .as_str()
+                .is_some_and(|n| n.contains("did not send one")),
+            "{a}"
+        );
+    }
+    assert_eq!(u(&summary.replay, "lost_total"), 0, "{:?}", summary.replay);
+    assert!(
+        log(&dir, "learner").contains("host1: link lost"),
+        "{}",
+        log(&dir, "learner")
+    );
+}
+
+#[test]
+fn wrong_credentials_are_refused_on_both_sides_and_a_ctrl_c_stops_the_run() {
+    let Some(hosts) = Hosts::new("cred", 34, 1) else {
+        return;
+    };
+    let dir = scratch("hosts-cred");
+    let exp = experiment(&dir, 1, 50_000_000);
+    let key = secret(&dir, "run.secret", "lab:correct-horse-battery");
+    let mut l = learner(&hosts, &dir, &exp, &key, &["--quiet"]);
+    wait_until("the learner host serving", Duration::from_secs(60), || {
+        log(&dir, "learner").contains("serving the run")
+    });
+    let wrong = secret(&dir, "wrong.secret", "lab:not-the-password");
+    let mut a = join(&hosts, &dir, 1, 1, &wrong);
+    let st = wait_exit(&mut a, Duration::from_secs(60), &dir, "host1");
+    let said = log(&dir, "host1");
+    assert_eq!(st.code(), Some(2), "{said}");
+    assert!(
+        said.contains("refused this host") && said.contains("wrong.secret"),
+        "{said}"
+    );
+    wait_until(
+        "the learner host saying it refused a host",
+        Duration::from_secs(20),
+        || log(&dir, "learner").contains("refused a host that asked to join with credentials"),
+    );
+    // SAFETY: kill(2) on the learner host's supervisor, a child of this test.
+    unsafe {
+        libc::kill(l.0.id() as i32, libc::SIGINT);
+    }
+    let st = wait_exit(&mut l, Duration::from_secs(60), &dir, "learner");
+    assert_eq!(st.code(), Some(130), "{}", log(&dir, "learner"));
+}
