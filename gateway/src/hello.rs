@@ -278,15 +278,15 @@ mod tests {
         };
         let refusals = Arc::new(Mutex::new(Vec::new()));
         let log = refusals.clone();
-        // Ids 2.. are free, up to 5; a host asking for more than are left is turned away.
+        // Ids 2 to 5 are free; a host asking for more than are left is turned away.
         let next = Arc::new(Mutex::new(2u32));
         let base = offer.clone();
         let _queryable = serve(
             &server,
             move |_host, n| {
                 let mut next = next.lock().unwrap();
-                if *next + n > 5 {
-                    return Err(format!("{n} actors asked, {} ids left", 5 - *next));
+                if *next + n > 6 {
+                    return Err(format!("{n} actors asked, {} ids left", 6 - *next));
                 }
                 *next += n;
                 Ok(RunOffer {

@@ -176,9 +176,8 @@ mod tests {
             open_pod::<armrl_proto::EpisodeStats>(&sealed).err(),
             Some(WireError::Malformed("not the length of its type"))
         );
-        let (h, rest) =
-            open_headed::<armrl_proto::Heartbeat>(&seal(&[bytemuck::bytes_of(&beat), b"abc"]))
-                .unwrap();
+        let headed = seal(&[bytemuck::bytes_of(&beat), b"abc"]);
+        let (h, rest) = open_headed::<armrl_proto::Heartbeat>(&headed).unwrap();
         assert_eq!((h.seq, rest), (7, &b"abc"[..]));
         let mut other = sealed.clone();
         other[..4].copy_from_slice(&(PROTOCOL_VERSION + 1).to_le_bytes());
