@@ -321,6 +321,13 @@ pub struct ActorSummary {
     pub frames_sent: u64,
     /// Recorded instants the recorder could not take (not running, or its buffer full).
     pub frames_dropped: u64,
+    /// Median control cycle (policy, env step, publish) of this process, µs.
+    pub cycle_time_p50_us: f64,
+    /// 99th percentile of the control cycle, µs.
+    pub cycle_time_p99_us: f64,
+    /// Real-time mode: cycles that ended past their control period's deadline (the next
+    /// step then started late).
+    pub deadline_misses: u64,
 }
 
 /// The last K frames of an episode, oldest first, as the policy reads them — the same
@@ -702,6 +709,52 @@ impl Credit {
     }
 }
 
+/// Durations on a log scale, 16 buckets per octave of microseconds (4.4 % apart): the
+/// quantiles of an actor's control cycles without keeping each.
+#[derive(Debug, Clone)]
+pub struct CycleHistogram {
+    counts: Vec<u64>,
+    total: u64,
+}
+
+impl Default for CycleHistogram {
+    fn default() -> Self {
+        Self {
+            counts: vec![0; Self::BUCKETS],
+            total: 0,
+        }
+    }
+}
+
+impl CycleHistogram {
+    const PER_OCTAVE: f64 = 16.0;
+    /// Up to 2²⁴ µs (17 s); longer cycles go into the last bucket.
+    const BUCKETS: usize = 24 * 16;
+
+    /// Counts a cycle of `us` microseconds.
+    pub fn add(&mut self, us: f64) {
+        let i = (us.max(1.0).log2() * Self::PER_OCTAVE) as usize;
+        self.counts[i.min(Self::BUCKETS - 1)] += 1;
+        self.total += 1;
+    }
+
+    /// The `q` quantile (0..=1), µs: the middle of its bucket (0 if nothing was counted).
+    pub fn quantile(&self, q: f64) -> f64 {
+        if self.total == 0 {
+            return 0.0;
+        }
+        let rank = ((q.clamp(0.0, 1.0) * self.total as f64).ceil() as u64).max(1);
+        let mut seen = 0;
+        for (i, &c) in self.counts.iter().enumerate() {
+            seen += c;
+            if seen >= rank {
+                return ((i as f64 + 0.5) / Self::PER_OCTAVE).exp2();
+            }
+        }
+        ((Self::BUCKETS as f64 - 0.5) / Self::PER_OCTAVE).exp2()
+    }
+}
+
 /// One episode's statistics while it runs.
 #[derive(Debug, Default)]
 struct EpisodeTally {
@@ -821,6 +874,7 @@ pub fn run(
     let mut returns_sum = 0.0f64;
     let period = Duration::from_secs_f64(f64::from(env.control_dt_s()));
     let mut next_tick = Instant::now();
+    let mut cycles = CycleHistogram::default();
 
     'episodes: while summary.env_steps < env_steps_budget && !shutdown.load(Ordering::Relaxed) {
         let episode_seed = mix_seed(seed.wrapping_add(episode_id.wrapping_mul(0x9e37_79b9)));
@@ -886,6 +940,8 @@ pub fn run(
             // it waits for the learner's first weights rather than act at random.
             if weights_version == 0 && matches!(policy, Acting::Ppo(_)) {
                 std::thread::sleep(Duration::from_millis(1));
+                // The control period starts with the first action.
+                next_tick = Instant::now();
                 continue;
             }
             let cycle = Instant::now();
@@ -965,13 +1021,16 @@ pub fn run(
                 )
                 .map_err(|e| ports.error("publish frame", &e))?;
             }
-            episode.step(step.reward, cycle.elapsed().as_secs_f64() * 1e6);
+            let cycle_us = cycle.elapsed().as_secs_f64() * 1e6;
+            episode.step(step.reward, cycle_us);
+            cycles.add(cycle_us);
             if config.mode == Mode::Realtime {
                 next_tick += period;
                 let now = Instant::now();
                 if next_tick > now {
                     std::thread::sleep(next_tick - now);
                 } else {
+                    summary.deadline_misses += 1;
                     next_tick = now;
                 }
             }
@@ -992,6 +1051,8 @@ pub fn run(
     if summary.episodes > 0 {
         summary.mean_return = returns_sum / summary.episodes as f64;
     }
+    summary.cycle_time_p50_us = cycles.quantile(0.5);
+    summary.cycle_time_p99_us = cycles.quantile(0.99);
     ports.wait_for_acks(
         &mut credit,
         &mut heart,
@@ -1004,6 +1065,23 @@ pub fn run(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn cycle_quantiles_are_within_a_bucket_of_the_true_ones() {
+        let mut h = CycleHistogram::default();
+        assert_eq!(h.quantile(0.5), 0.0);
+        // 1..=1000 µs, one each: the median is 500, the 99th percentile 990.
+        for us in 1..=1000 {
+            h.add(f64::from(us));
+        }
+        for (q, truth) in [(0.5, 500.0), (0.99, 990.0)] {
+            let got = h.quantile(q);
+            assert!((got / truth - 1.0).abs() < 0.05, "q{q}: {got} vs {truth}");
+        }
+        // A cycle past the last bucket still counts, in the last.
+        h.add(1e9);
+        assert!(h.quantile(1.0) > 1e6);
+    }
 
     #[test]
     fn after_a_replay_restart_steps_sent_before_it_count_as_settled() {

@@ -256,6 +256,20 @@ enum BenchCmd {
         #[arg(long)]
         json: bool,
     },
+    /// A TCP forwarder adding DELAY_MS each way (link delay without the kernel's netem; used
+    /// by the across-hosts tests).
+    #[command(hide = true)]
+    DelayProxy {
+        /// Address to accept on, e.g. 10.0.1.1:7448.
+        #[arg(long)]
+        listen: String,
+        /// Address to forward to, e.g. 127.0.0.1:7447.
+        #[arg(long)]
+        to: String,
+        /// Delay each way, ms.
+        #[arg(long)]
+        delay_ms: u64,
+    },
     /// A publisher process of `bench transport` (started by it).
     #[command(hide = true)]
     TransportPeer {
@@ -548,6 +562,12 @@ fn main() -> ExitCode {
         })
         .map(|()| 0),
         Cmd::Bench { which } => match which {
+            BenchCmd::DelayProxy {
+                listen,
+                to,
+                delay_ms,
+            } => bench::delay::run(&listen, &to, std::time::Duration::from_millis(delay_ms))
+                .map(|()| 0),
             BenchCmd::Env {
                 steps,
                 python,

@@ -373,3 +373,99 @@ fn wrong_credentials_are_refused_on_both_sides_and_a_ctrl_c_stops_the_run() {
     let st = wait_exit(&mut l, Duration::from_secs(60), &dir, "learner");
     assert_eq!(st.code(), Some(130), "{}", log(&dir, "learner"));
 }
+
+#[test]
+fn real_time_actors_keep_their_deadline_behind_20_ms_of_link_delay_each_way() {
+    let Some(hosts) = Hosts::new("delay", 35, 1) else {
+        return;
+    };
+    let dir = scratch("hosts-delay");
+    let text = std::fs::read_to_string(experiment(&dir, 0, 600))
+        .unwrap()
+        .replace("mode: simulation", "mode: realtime");
+    let exp = dir.join("realtime.yaml");
+    std::fs::write(&exp, text).unwrap();
+    let key = secret(&dir, "run.secret", "lab:correct-horse-battery");
+    let mut l = learner(&hosts, &dir, &exp, &key, &[]);
+    // The actor host reaches the learner host through a forwarder that holds every byte
+    // 20 ms each way (this kernel may have no netem).
+    let listen = format!("{}:7448", hosts.learner_address(1));
+    let _proxy = KillOnDrop(
+        hosts
+            .armrl(
+                &hosts.learner,
+                &[
+                    "bench",
+                    "delay-proxy",
+                    "--listen",
+                    &listen,
+                    "--to",
+                    "127.0.0.1:7447",
+                    "--delay-ms",
+                    "20",
+                ],
+                &dir.join("proxy.log"),
+            )
+            .spawn()
+            .expect("delay proxy"),
+    );
+    wait_until("the delay proxy listening", Duration::from_secs(30), || {
+        log(&dir, "proxy").contains("delaying")
+    });
+    let endpoint = format!("tcp/{listen}");
+    let runs = dir.join("runs-host1");
+    let mut a = KillOnDrop(
+        hosts
+            .armrl(
+                &hosts.actors[0],
+                &[
+                    "join",
+                    &endpoint,
+                    "--secret-file",
+                    s(&key),
+                    "--actors",
+                    "2",
+                    "--host",
+                    "robot",
+                    "--runs-dir",
+                    s(&runs),
+                ],
+                &dir.join("host1.log"),
+            )
+            .spawn()
+            .expect("armrl join"),
+    );
+    let limit = Duration::from_secs(120);
+    assert!(
+        wait_exit(&mut l, limit, &dir, "learner").success(),
+        "{}",
+        log(&dir, "learner")
+    );
+    assert!(
+        wait_exit(&mut a, limit, &dir, "host1").success(),
+        "{}",
+        log(&dir, "host1")
+    );
+
+    let summary = read_summary(&only_run_dir(&dir.join("runs-learner"), "hosts"));
+    assert_eq!(summary.status, RunStatus::Completed, "{summary:?}");
+    assert_eq!(u(&summary.replay, "lost_total"), 0, "{:?}", summary.replay);
+    for actor in &summary.actors {
+        let steps = u(actor, "env_steps");
+        let p99 = actor["cycle_time_p99_us"].as_f64().unwrap();
+        let misses = u(actor, "deadline_misses");
+        // The 20 ms control period (50 Hz) holds: the cycle never waits for the network.
+        assert!(steps >= 250, "{actor}");
+        assert!(p99 < 20_000.0, "p99 cycle {p99} µs: {actor}");
+        assert!(
+            misses * 50 <= steps,
+            "{misses} deadline misses in {steps} steps: {actor}"
+        );
+        assert_eq!(u(actor, "steps_dropped"), 0, "{actor}");
+        assert_eq!(
+            u(actor, "steps_acknowledged"),
+            u(actor, "steps_sent"),
+            "{actor}"
+        );
+    }
+}

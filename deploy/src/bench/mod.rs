@@ -2,6 +2,7 @@
 //! baseline measured in the same run (these machines are shared and noisy; a bare time means
 //! little).
 
+pub mod delay;
 pub mod env;
 pub mod peak;
 pub mod ppo;

@@ -364,7 +364,7 @@ fn supervise(
         eprintln!("armrl: {why}");
     }
     eprintln!(
-        "armrl: {status}: {} steps sent by this host's actors, {} acknowledged by replay, {} sent again after link faults; summary in {}",
+        "armrl: {status}: {} steps sent by this host's actors, {} acknowledged by replay, {} sent again (unacknowledged for a second); summary in {}",
         sent,
         acknowledged,
         counts.steps_resent,
