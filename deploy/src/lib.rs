@@ -4,4 +4,5 @@
 //! tests that read them.
 
 pub mod config;
+pub mod hosts;
 pub mod records;

@@ -50,6 +50,10 @@ enum Cmd {
         /// Replace the experiment's total_env_steps.
         #[arg(long)]
         total_env_steps: Option<u64>,
+        /// Replace the experiment's actors.count: actor processes on this host (0 with
+        /// --listen: every actor joins from other hosts).
+        #[arg(long, value_name = "N", conflicts_with = "resume")]
+        actors: Option<usize>,
         /// No progress lines: only the run's start, its end and errors. (On a terminal
         /// progress is one line rewritten in place; otherwise a plain line per interval.)
         #[arg(long, short)]
@@ -253,6 +257,20 @@ enum BenchCmd {
         #[arg(long, default_value = "deploy/bench/gym_pusher_baseline.py")]
         script: PathBuf,
         /// Print one JSON object only.
+        #[arg(long)]
+        json: bool,
+    },
+    /// The main job split across two simulated hosts (network namespaces joined by a veth
+    /// pair, private shared memory each; needs root): the learner host without actors and
+    /// an actor host with them, over Zenoh, beside the same job on one host, in env steps/s.
+    Hosts {
+        /// Env steps of each run.
+        #[arg(long, default_value_t = 2_000_000)]
+        steps: u64,
+        /// Delay added on the link each way, ms (through a forwarder; 0: none).
+        #[arg(long, default_value_t = 0)]
+        delay_ms: u64,
+        /// Print JSON only.
         #[arg(long)]
         json: bool,
     },
@@ -471,6 +489,7 @@ fn main() -> ExitCode {
             eval_episodes,
             listen,
             secret_file,
+            actors,
         } => supervisor::train(&supervisor::TrainArgs {
             experiment: experiment.unwrap_or_default(),
             resume,
@@ -478,6 +497,7 @@ fn main() -> ExitCode {
             seed,
             total_env_steps,
             quiet,
+            actors,
             listen: listen.zip(secret_file),
         })
         .and_then(|outcome| {
@@ -562,6 +582,16 @@ fn main() -> ExitCode {
         })
         .map(|()| 0),
         Cmd::Bench { which } => match which {
+            BenchCmd::Hosts {
+                steps,
+                delay_ms,
+                json,
+            } => bench::hosts::run(&bench::hosts::HostsBenchArgs {
+                steps,
+                delay_ms,
+                json,
+            })
+            .map(|()| 0),
             BenchCmd::DelayProxy {
                 listen,
                 to,

@@ -123,6 +123,7 @@ pub fn run(path: &Path, runs_dir: &Path) -> Result<i32> {
                 seed: Some(seed),
                 total_env_steps: sweep.total_env_steps,
                 quiet: false,
+                actors: None,
                 listen: None,
             })?;
             let mut row = Row {

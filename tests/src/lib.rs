@@ -1,8 +1,6 @@
 //! Helpers of the end-to-end tests: find the real `armrl` binary, make scratch directories,
 //! run experiments and read what they leave behind.
 
-pub mod hosts;
-
 pub use armrl::records::{RunStatus, Summary};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};

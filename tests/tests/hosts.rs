@@ -5,7 +5,7 @@
 //!
 //! Root, iproute2, util-linux and nftables are needed; `ARMRL_SKIP_HOST_TESTS=1` skips.
 
-use armrl_tests::hosts::Hosts;
+use armrl::hosts::Hosts;
 use armrl_tests::{
     KillOnDrop, RunStatus, only_run_dir, read_json, read_summary, scratch, wait_until,
 };
@@ -54,7 +54,12 @@ fn learner(hosts: &Hosts, dir: &Path, exp: &Path, secret: &Path, extra: &[&str])
     args.extend_from_slice(extra);
     KillOnDrop(
         hosts
-            .armrl(&hosts.learner, &args, &dir.join("learner.log"))
+            .armrl(
+                &armrl_bin(),
+                &hosts.learner,
+                &args,
+                &dir.join("learner.log"),
+            )
             .spawn()
             .expect("armrl train"),
     )
@@ -81,6 +86,7 @@ fn join(hosts: &Hosts, dir: &Path, k: usize, actors: u32, secret: &Path) -> Kill
     KillOnDrop(
         hosts
             .armrl(
+                &armrl_bin(),
                 &hosts.actors[k - 1],
                 &args,
                 &dir.join(format!("host{k}.log")),
@@ -393,6 +399,7 @@ fn real_time_actors_keep_their_deadline_behind_20_ms_of_link_delay_each_way() {
     let _proxy = KillOnDrop(
         hosts
             .armrl(
+                &armrl_bin(),
                 &hosts.learner,
                 &[
                     "bench",
@@ -417,6 +424,7 @@ fn real_time_actors_keep_their_deadline_behind_20_ms_of_link_delay_each_way() {
     let mut a = KillOnDrop(
         hosts
             .armrl(
+                &armrl_bin(),
                 &hosts.actors[0],
                 &[
                     "join",

@@ -4,6 +4,7 @@
 
 pub mod delay;
 pub mod env;
+pub mod hosts;
 pub mod peak;
 pub mod ppo;
 pub mod sac;

@@ -48,6 +48,8 @@ pub struct TrainArgs {
     pub total_env_steps: Option<u64>,
     /// No progress lines (the start, the end and errors are still printed).
     pub quiet: bool,
+    /// Replaces the file's `actors.count`.
+    pub actors: Option<usize>,
     /// Serve the run to actor hosts on this endpoint, with these credentials.
     pub listen: Option<(armrl_gateway::Endpoint, PathBuf)>,
 }
@@ -130,6 +132,7 @@ impl Plan {
         let mut exp = Experiment::load(&path).map_err(|e| e.to_string())?;
         exp.seed = args.seed.unwrap_or(exp.seed);
         exp.total_env_steps = args.total_env_steps.unwrap_or(exp.total_env_steps);
+        exp.actors.count = args.actors.unwrap_or(exp.actors.count);
         exp.validate().map_err(|(key, message)| {
             format!(
                 "{} (with the command-line overrides): {key}: {message}",

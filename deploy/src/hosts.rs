@@ -1,4 +1,4 @@
-//! Simulated hosts for the across-hosts tests: Linux network namespaces joined by veth
+//! Simulated hosts for the across-hosts tests and benchmarks: Linux network namespaces joined by veth
 //! pairs, each process started in its own mount namespace with a private `/dev/shm` and
 //! iceoryx2 root (`/tmp/armrl-<uid>`), so no host reaches another's shared memory and the
 //! only path between them is the network. Faults: a link set down, random packet loss with
@@ -76,6 +76,18 @@ impl Hosts {
             }
             panic!("{why}; or set {SKIP}=1 to skip the across-hosts tests");
         }
+        Some(Self::make(tag, net, n).unwrap_or_else(|e| panic!("{e}")))
+    }
+
+    /// [`Self::new`] for a command: what is missing, or what failed, as an error.
+    pub fn try_new(tag: &str, net: u8, n: usize) -> Result<Self, String> {
+        if let Some(why) = missing() {
+            return Err(why);
+        }
+        Self::make(tag, net, n)
+    }
+
+    fn make(tag: &str, net: u8, n: usize) -> Result<Self, String> {
         let pid = std::process::id() % 100_000;
         let learner = format!("armrl-{tag}-{pid}-l");
         let actors: Vec<String> = (1..=n).map(|k| format!("armrl-{tag}-{pid}-a{k}")).collect();
@@ -103,10 +115,8 @@ impl Hosts {
             }
             Ok(())
         };
-        if let Err(e) = setup() {
-            panic!("cannot make the simulated hosts: {e}");
-        }
-        Some(hosts)
+        setup().map_err(|e| format!("cannot make the simulated hosts: {e}"))?;
+        Ok(hosts)
     }
 
     /// The learner host's address as actor host `k` (1-based) reaches it.
@@ -119,9 +129,10 @@ impl Hosts {
         format!("armrl{}a{k}", self.net)
     }
 
-    /// A command that runs `armrl ARGS…` in namespace `ns`, with its own shared memory,
-    /// in its own process group (so the test can signal that "host" as a whole).
-    pub fn armrl(&self, ns: &str, args: &[&str], log: &Path) -> Command {
+    /// A command that runs `armrl ARGS…` (the binary `bin`) in namespace `ns`, with its
+    /// own shared memory, in its own process group (so the "host" can be signalled as a
+    /// whole), its output into `log`.
+    pub fn armrl(&self, bin: &Path, ns: &str, args: &[&str], log: &Path) -> Command {
         use std::os::unix::process::CommandExt;
         let script = "mount -t tmpfs tmpfs /dev/shm && d=/tmp/armrl-$(id -u) && mkdir -p $d && mount -t tmpfs tmpfs $d && exec \"$@\"";
         let log = std::fs::File::create(log).expect("log file");
@@ -129,7 +140,7 @@ impl Hosts {
         c.args([
             "netns", "exec", ns, "unshare", "-m", "sh", "-c", script, "sh",
         ])
-        .arg(crate::armrl_bin())
+        .arg(bin)
         .args(args)
         .stdin(Stdio::null())
         .stdout(log.try_clone().expect("log file"))

@@ -1,0 +1,230 @@
+//! `armrl bench hosts`: the main job split across two simulated hosts — the learner host
+//! (replay, learner, recorder; no local actors) and an actor host running the actors,
+//! joined by Zenoh over a veth pair — beside the same job on one host, in env steps/s, in
+//! one run. Both cases run in the same network namespace setup with private shared memory
+//! (see [`crate::hosts`]), so they differ only in where the actors are.
+
+use anyhow::{Context, Result};
+use armrl::hosts::Hosts;
+use std::path::{Path, PathBuf};
+use std::process::Child;
+use std::time::{Duration, Instant};
+
+/// What `armrl bench hosts` was asked.
+pub struct HostsBenchArgs {
+    /// Env steps of each run.
+    pub steps: u64,
+    /// Milliseconds added each way on the link (0: none).
+    pub delay_ms: u64,
+    /// Print JSON only.
+    pub json: bool,
+}
+
+const EXPERIMENT: &str = include_str!("../../experiments/pusher-cube-jointvel.yaml");
+
+fn wait(mut child: Child, what: &str, limit: Duration) -> Result<()> {
+    let t0 = Instant::now();
+    loop {
+        if let Some(st) = child.try_wait()? {
+            anyhow::ensure!(st.success(), "{what} failed ({st})");
+            return Ok(());
+        }
+        if t0.elapsed() > limit {
+            let _ = child.kill();
+            anyhow::bail!("{what} did not finish within {limit:?}");
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+fn summary_of(runs: &Path) -> Result<serde_json::Value> {
+    let dir = runs.join("pusher-cube-jointvel");
+    let run = std::fs::read_dir(&dir)
+        .with_context(|| format!("{} has no run", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .max()
+        .context("no run directory")?;
+    let text = std::fs::read_to_string(run.join("summary.json"))?;
+    Ok(serde_json::from_str(&text)?)
+}
+
+/// Runs the benchmark and prints its report.
+pub fn run(args: &HostsBenchArgs) -> Result<()> {
+    let hosts = Hosts::try_new("bench", 40, 1).map_err(|e| {
+        anyhow::anyhow!("{e}; `armrl bench hosts` simulates two hosts with network namespaces")
+    })?;
+    let bin = std::env::current_exe()?;
+    let dir = std::env::temp_dir().join(format!("armrl-bench-hosts-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir)?;
+    let file = dir.join("pusher-cube-jointvel.yaml");
+    std::fs::write(&file, EXPERIMENT)?;
+    let secret = dir.join("run.secret");
+    {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::write(&secret, "bench:bench-secret-0123\n")?;
+        std::fs::set_permissions(&secret, std::fs::Permissions::from_mode(0o600))?;
+    }
+    let exp = crate::config::Experiment::from_text(EXPERIMENT, &file)
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let actors = exp.actors.count.to_string();
+    let steps = args.steps.to_string();
+    let s = |p: &PathBuf| p.display().to_string();
+    let limit = Duration::from_secs(3600);
+    let common = [
+        "--total-env-steps",
+        steps.as_str(),
+        "--quiet",
+        "--eval-episodes",
+        "0",
+    ];
+
+    // One host: everything in the learner's namespace.
+    if !args.json {
+        eprintln!("one host: the main job for {} env steps…", args.steps);
+    }
+    let one = dir.join("one-host");
+    let mut a = vec!["train", &*file.to_str().unwrap_or_default(), "--runs-dir"];
+    let one_s = s(&one);
+    a.push(&one_s);
+    a.extend_from_slice(&common);
+    let child = hosts
+        .armrl(&bin, &hosts.learner, &a, &dir.join("one-host.log"))
+        .spawn()?;
+    wait(child, "the one-host run", limit)?;
+    let one_summary = summary_of(&one)?;
+
+    // Two hosts: no actor on the learner host; the actors join from the other.
+    if !args.json {
+        eprintln!(
+            "two hosts: the learner host and an actor host with {actors} actors{}…",
+            if args.delay_ms > 0 {
+                format!(", {} ms added each way", args.delay_ms)
+            } else {
+                String::new()
+            }
+        );
+    }
+    let split = dir.join("two-hosts");
+    let split_s = s(&split);
+    let secret_s = s(&secret);
+    let file_s = s(&file);
+    let mut a = vec![
+        "train",
+        &file_s,
+        "--runs-dir",
+        &split_s,
+        "--actors",
+        "0",
+        "--listen",
+        "tcp/0.0.0.0:7447",
+        "--secret-file",
+        &secret_s,
+    ];
+    a.extend_from_slice(&common);
+    let learner = hosts
+        .armrl(&bin, &hosts.learner, &a, &dir.join("learner-host.log"))
+        .spawn()?;
+    let mut proxy = None;
+    let endpoint = if args.delay_ms > 0 {
+        let listen = format!("{}:7448", hosts.learner_address(1));
+        let ms = args.delay_ms.to_string();
+        proxy = Some(
+            hosts
+                .armrl(
+                    &bin,
+                    &hosts.learner,
+                    &[
+                        "bench",
+                        "delay-proxy",
+                        "--listen",
+                        &listen,
+                        "--to",
+                        "127.0.0.1:7447",
+                        "--delay-ms",
+                        &ms,
+                    ],
+                    &dir.join("proxy.log"),
+                )
+                .spawn()?,
+        );
+        format!("tcp/{listen}")
+    } else {
+        format!("tcp/{}:7447", hosts.learner_address(1))
+    };
+    let host_runs = s(&dir.join("actor-host"));
+    let joiner = hosts
+        .armrl(
+            &bin,
+            &hosts.actors[0],
+            &[
+                "join",
+                &endpoint,
+                "--secret-file",
+                &secret_s,
+                "--actors",
+                &actors,
+                "--runs-dir",
+                &host_runs,
+                "--quiet",
+            ],
+            &dir.join("actor-host.log"),
+        )
+        .spawn()?;
+    wait(learner, "the learner host", limit)?;
+    wait(joiner, "the actor host", Duration::from_secs(120))?;
+    if let Some(mut p) = proxy {
+        let _ = p.kill();
+        let _ = p.wait();
+    }
+    let split_summary = summary_of(&split)?;
+
+    let rate = |v: &serde_json::Value| v["env_steps_per_s"].as_f64().unwrap_or(f64::NAN);
+    let updates = |v: &serde_json::Value| v["updates_per_s"].as_f64().unwrap_or(f64::NAN);
+    let link = &split_summary["actor_hosts"];
+    let steps_in = link["steps_in"].as_u64().unwrap_or(0);
+    let report = serde_json::json!({
+        "experiment": "deploy/experiments/pusher-cube-jointvel.yaml",
+        "env_steps": args.steps,
+        "actors": exp.actors.count,
+        "delay_ms_each_way": args.delay_ms,
+        "one_host": {
+            "env_steps_per_s": rate(&one_summary),
+            "updates_per_s": updates(&one_summary),
+            "wall_time_s": one_summary["wall_time_s"],
+        },
+        "two_hosts": {
+            "env_steps_per_s": rate(&split_summary),
+            "updates_per_s": updates(&split_summary),
+            "wall_time_s": split_summary["wall_time_s"],
+            "steps_over_the_link": steps_in,
+            "lost": split_summary["replay"]["lost_total"],
+            "link": link,
+        },
+        "two_hosts_over_one_host": rate(&split_summary) / rate(&one_summary),
+    });
+    if args.json {
+        println!("{report}");
+    } else {
+        println!(
+            "main job, {} env steps, {} actors{}:\n  one host:  {:>8.0} env steps/s, {:>7.1} updates/s\n  two hosts: {:>8.0} env steps/s, {:>7.1} updates/s  ({:.2}× one host; {} steps over the link, {} lost)",
+            args.steps,
+            exp.actors.count,
+            if args.delay_ms > 0 {
+                format!(", {} ms added each way", args.delay_ms)
+            } else {
+                String::new()
+            },
+            rate(&one_summary),
+            updates(&one_summary),
+            rate(&split_summary),
+            updates(&split_summary),
+            rate(&split_summary) / rate(&one_summary),
+            steps_in,
+            split_summary["replay"]["lost_total"],
+        );
+        println!("{report}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(())
+}
