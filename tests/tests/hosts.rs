@@ -1,5 +1,5 @@
 //! Across hosts: a learner host and actor hosts as network namespaces with private shared
-//! memory (see `armrl_tests::hosts`), the real binary on each (`armrl train --listen`,
+//! memory (see `armrl::hosts`), the real binary on each (`armrl train --listen`,
 //! `armrl join`), the only path between them Zenoh over TCP. Faults: a link down for 5 s,
 //! 5 % packet loss, an actor host killed outright, a late joiner, wrong credentials.
 //!
@@ -7,7 +7,7 @@
 
 use armrl::hosts::Hosts;
 use armrl_tests::{
-    KillOnDrop, RunStatus, only_run_dir, read_json, read_summary, scratch, wait_until,
+    KillOnDrop, RunStatus, armrl_bin, only_run_dir, read_json, read_summary, scratch, wait_until,
 };
 use std::path::{Path, PathBuf};
 use std::process::ExitStatus;

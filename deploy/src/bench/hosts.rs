@@ -84,9 +84,8 @@ pub fn run(args: &HostsBenchArgs) -> Result<()> {
         eprintln!("one host: the main job for {} env steps…", args.steps);
     }
     let one = dir.join("one-host");
-    let mut a = vec!["train", &*file.to_str().unwrap_or_default(), "--runs-dir"];
-    let one_s = s(&one);
-    a.push(&one_s);
+    let (file_s, one_s) = (s(&file), s(&one));
+    let mut a = vec!["train", &file_s, "--runs-dir", &one_s];
     a.extend_from_slice(&common);
     let child = hosts
         .armrl(&bin, &hosts.learner, &a, &dir.join("one-host.log"))
@@ -108,7 +107,6 @@ pub fn run(args: &HostsBenchArgs) -> Result<()> {
     let split = dir.join("two-hosts");
     let split_s = s(&split);
     let secret_s = s(&secret);
-    let file_s = s(&file);
     let mut a = vec![
         "train",
         &file_s,
