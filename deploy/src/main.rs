@@ -240,9 +240,32 @@ enum BenchCmd {
         /// Repetitions of each case (the median is reported).
         #[arg(long, default_value_t = 3)]
         reps: usize,
+        /// Between two simulated hosts instead (network namespaces, root): through the
+        /// gateways and Zenoh beside plain TCP on the same link, with weights delivery
+        /// latency for the state and the visual policy.
+        #[arg(long)]
+        across_hosts: bool,
         /// Print JSON only.
         #[arg(long)]
         json: bool,
+    },
+    /// One side of `bench transport --across-hosts` (started by it).
+    #[command(hide = true)]
+    AcrossSide {
+        #[arg(long)]
+        side: String,
+        #[arg(long)]
+        transport: String,
+        #[arg(long)]
+        address: String,
+        #[arg(long)]
+        secret_file: Option<PathBuf>,
+        #[arg(long, value_enum)]
+        kind: bench::transport::Kind,
+        #[arg(long)]
+        count: u64,
+        #[arg(long, default_value_t = 0)]
+        weights_floats: usize,
     },
     /// Pusher env steps/s on one core for every control mode and object, beside Gymnasium's
     /// MuJoCo Pusher-v5 with --python, and the contact fidelity of the physics settings.
@@ -613,8 +636,21 @@ fn main() -> ExitCode {
             BenchCmd::Transport {
                 state_count,
                 image_count,
+                across_hosts: true,
+                json,
+                ..
+            } => bench::across::run(&bench::across::AcrossArgs {
+                state_count,
+                image_count,
+                json,
+            })
+            .map(|()| 0),
+            BenchCmd::Transport {
+                state_count,
+                image_count,
                 reps,
                 json,
+                ..
             } => bench::transport::run(&bench::transport::TransportArgs {
                 state_count,
                 image_count,
@@ -622,6 +658,30 @@ fn main() -> ExitCode {
                 json,
             })
             .map(|()| 0),
+            BenchCmd::AcrossSide {
+                side,
+                transport,
+                address,
+                secret_file,
+                kind,
+                count,
+                weights_floats,
+            } => {
+                let args = bench::across::SideArgs {
+                    transport,
+                    address,
+                    secret_file,
+                    kind,
+                    count,
+                    weights_floats,
+                };
+                if side == "sink" {
+                    bench::across::sink(&args)
+                } else {
+                    bench::across::source(&args)
+                }
+                .map(|()| 0)
+            }
             BenchCmd::TransportPeer {
                 transport,
                 target,

@@ -17,7 +17,7 @@
 //! lost that a resend brings back.
 
 use crate::resend::{KeepError, Unacked};
-use crate::wire::{self, StepBatch, WireError};
+use crate::wire::{self, WireError};
 use armrl_proto::ipc::{self, Ipc, IpcError, RunShape};
 use armrl_proto::{
     EpisodeStats, FrameHeader, Heartbeat, MAX_ACTORS, ReplayStatus, Step, Topic, WeightsHeader,
@@ -133,8 +133,9 @@ fn port(what: &'static str, service: &str) -> impl Fn(&dyn std::fmt::Debug) -> I
     move |e| IpcError::port(what, &service, e)
 }
 
-/// Largest message of steps: a batch is cut here (several image steps, many state steps).
-const MAX_BATCH_BYTES: usize = 256 << 10;
+/// Largest message of steps: a batch is cut before it passes this (many state steps, one
+/// image step), so that a message fits one Zenoh transport batch (64 KiB) unfragmented.
+const MAX_BATCH_BYTES: usize = 60 << 10;
 
 /// How long a steps publisher waits for a replay that takes nothing before it discards
 /// (replay died and is being restarted): as the actors' own publishers do.
@@ -597,7 +598,7 @@ fn learner_uplink(
             };
             idle = false;
             let bytes = sample.payload().to_bytes();
-            let batch = match StepBatch::decode(&bytes) {
+            let batch = match wire::StepsView::parse(&bytes) {
                 Ok(b) => b,
                 Err(e) => {
                     refuse(shared, &e);
@@ -613,13 +614,13 @@ fn learner_uplink(
                 ));
                 continue;
             }
-            if batch.first_seq > expected[id] {
+            if batch.first_seq - u64::from(batch.lead).min(batch.first_seq) > expected[id] {
                 // Steps before it were lost on the link: it comes again, after them.
                 shared.state().counts.batches_out_of_order += 1;
                 continue;
             }
             let (mut published, mut skipped) = (0, 0);
-            for (i, bytes) in batch.steps.iter().enumerate() {
+            for (i, bytes) in batch.steps.iter().copied().enumerate() {
                 let seq = batch.first_seq + i as u64;
                 if seq < expected[id] {
                     skipped += 1;
@@ -1056,51 +1057,55 @@ fn extend(next: u64, seq: u32) -> u64 {
 /// One actor's steps at the actor host's gateway.
 struct Outbox {
     unacked: Unacked,
-    /// The counter its next step should have.
-    next: u64,
     acknowledged: u64,
     ack_moved: Instant,
     resent: Instant,
-    /// Steps taken this round, to send.
-    fresh: Vec<(u64, Vec<u8>)>,
+    /// The first step taken this round (all kept from it on are to send).
+    fresh_from: Option<u64>,
+    /// The counter the next step should have when the box opened (replay's
+    /// acknowledgement then).
+    start: u64,
 }
 
-/// Sends `steps` (consecutive, from `first`) of `actor` in batches of at most
-/// [`MAX_BATCH_BYTES`]; the number of messages.
+/// Sends `steps` (in order) of `actor` in messages of consecutive steps of at most
+/// [`MAX_BATCH_BYTES`] (a larger step alone), each with its lead: the kept step `before`
+/// the first (if any) and replay's acknowledgement `acknowledged` say which steps before it
+/// will never come. The number of messages.
 fn send_steps<'a>(
     publisher: &zenoh::pubsub::Publisher<'_>,
     actor: u32,
+    before: Option<u64>,
+    acknowledged: u64,
     steps: impl Iterator<Item = (u64, &'a [u8])>,
 ) -> Result<u64, String> {
-    let mut batch = StepBatch {
-        actor_id: actor,
-        first_seq: 0,
-        steps: Vec::new(),
-    };
-    let (mut bytes, mut messages) = (0, 0);
-    let mut flush = |batch: &mut StepBatch| -> Result<(), String> {
-        if !batch.steps.is_empty() {
+    let (mut batch, mut first, mut lead, mut bytes, mut messages) = (Vec::new(), 0, 0, 0, 0);
+    let mut flush = |batch: &mut Vec<&[u8]>, first: u64, lead: u32| -> Result<(), String> {
+        if !batch.is_empty() {
             publisher
-                .put(batch.encode())
+                .put(wire::encode_steps(actor, first, lead, batch))
                 .wait()
                 .map_err(|e| e.to_string())?;
-            batch.steps.clear();
+            batch.clear();
             messages += 1;
         }
         Ok(())
     };
+    let mut last = before;
     for (seq, step) in steps {
-        if batch.steps.is_empty() {
-            batch.first_seq = seq;
-        }
-        batch.steps.push(step.to_vec());
-        bytes += step.len();
-        if bytes >= MAX_BATCH_BYTES {
-            flush(&mut batch)?;
+        let follows = last.is_some_and(|l| seq == l + 1);
+        if !batch.is_empty() && (!follows || bytes + step.len() > MAX_BATCH_BYTES) {
+            flush(&mut batch, first, lead)?;
             bytes = 0;
         }
+        if batch.is_empty() {
+            first = seq;
+            lead = crate::resend::lead(seq, last, acknowledged);
+        }
+        batch.push(step);
+        bytes += step.len() + 4;
+        last = Some(seq);
     }
-    flush(&mut batch)?;
+    flush(&mut batch, first, lead)?;
     Ok(messages)
 }
 
@@ -1184,9 +1189,11 @@ fn actor_uplink(
         let mut room = true;
         if let Some((id, seq, bytes)) = held.take() {
             let b = boxes[id].as_mut().expect("held steps have a box");
-            match b.unacked.keep(seq, bytes.clone()) {
-                Ok(()) => b.fresh.push((seq, bytes)),
-                Err(_) => {
+            match b.unacked.keep(seq, &bytes) {
+                Ok(()) => {
+                    b.fresh_from.get_or_insert(seq);
+                }
+                Err(KeepError::Full { .. }) => {
                     held = Some((id, seq, bytes));
                     room = false;
                 }
@@ -1202,42 +1209,39 @@ fn actor_uplink(
             if id >= MAX_ACTORS {
                 continue;
             }
-            let mut bytes = Vec::with_capacity(size_of::<Step>() + sample.payload().len());
-            bytes.extend_from_slice(bytemuck::bytes_of(&head));
-            bytes.extend_from_slice(sample.payload());
             let b = boxes[id].get_or_insert_with(|| {
                 let start = newest.map_or(0, |s| s.next_seq_per_actor[id]);
                 Outbox {
                     unacked: Unacked::new(options.max_unacked_bytes),
-                    next: start,
                     acknowledged: start,
                     ack_moved: Instant::now(),
                     resent: Instant::now(),
-                    fresh: Vec::new(),
+                    fresh_from: None,
+                    start,
                 }
             });
-            let seq = extend(b.next, head.seq);
-            if seq < b.next {
-                // A restarted actor numbers again from replay's acknowledgement.
-                b.unacked.rewind(seq);
-                b.fresh.retain(|(s, _)| *s < seq);
+            let seq = extend(b.unacked.next().unwrap_or(b.start), head.seq);
+            let mut bytes = Vec::with_capacity(size_of::<Step>() + sample.payload().len());
+            bytes.extend_from_slice(bytemuck::bytes_of(&head));
+            bytes.extend_from_slice(sample.payload());
+            drop(sample);
+            let mut kept = b.unacked.keep(seq, &bytes);
+            if kept.is_err() && options.realtime {
+                // Real time never waits: the oldest kept step makes room, counted (replay
+                // counts it lost unless it arrived already).
+                b.unacked.drop_oldest();
+                shared.counts().steps_dropped += 1;
+                kept = b.unacked.keep(seq, &bytes);
             }
-            b.next = seq + 1;
-            match b.unacked.keep(seq, bytes.clone()) {
-                Ok(()) => b.fresh.push((seq, bytes)),
-                Err(KeepError::Full { .. }) if options.realtime => {
-                    b.unacked.drop_oldest();
-                    shared.counts().steps_dropped += 1;
-                    let _ = b.unacked.keep(seq, bytes.clone());
-                    b.fresh.push((seq, bytes));
+            match kept {
+                Ok(()) => {
+                    if b.fresh_from.is_none_or(|f| seq < f) {
+                        b.fresh_from = Some(seq);
+                    }
                 }
                 Err(KeepError::Full { .. }) => {
                     held = Some((id, seq, bytes));
                     room = false;
-                }
-                Err(KeepError::OutOfOrder { .. }) => {
-                    // Cannot happen after the rewind above; sent, not kept.
-                    b.fresh.push((seq, bytes));
                 }
             }
         }
@@ -1245,19 +1249,28 @@ fn actor_uplink(
         let (mut kept, mut max_kept) = (0u64, 0u64);
         for (id, b) in boxes.iter_mut().enumerate() {
             let Some(b) = b else { continue };
-            if !b.fresh.is_empty() {
-                forwarded += b.fresh.len() as u64;
+            if let Some(from) = b.fresh_from.take() {
+                let (before, fresh) = b.unacked.pending_from(from);
+                let fresh: Vec<(u64, &[u8])> = fresh.collect();
+                forwarded += fresh.len() as u64;
                 messages += send_steps(
                     &z_steps,
                     id as u32,
-                    b.fresh.iter().map(|(s, v)| (*s, v.as_slice())),
+                    before,
+                    b.unacked.acknowledged(),
+                    fresh.into_iter(),
                 )?;
-                b.fresh.clear();
             }
             let quiet = b.ack_moved.elapsed().min(b.resent.elapsed());
             if !b.unacked.is_empty() && quiet > options.resend_after {
                 resent += b.unacked.len() as u64;
-                messages += send_steps(&z_steps, id as u32, b.unacked.pending())?;
+                messages += send_steps(
+                    &z_steps,
+                    id as u32,
+                    None,
+                    b.unacked.acknowledged(),
+                    b.unacked.pending(),
+                )?;
                 b.resent = Instant::now();
             }
             kept += b.unacked.len() as u64;

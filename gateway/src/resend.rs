@@ -16,6 +16,8 @@ pub struct Unacked {
     max_bytes: usize,
     bytes: usize,
     steps: VecDeque<(u64, Vec<u8>)>,
+    /// The sequence number the actor's next step should have.
+    next: Option<u64>,
     acknowledged: u64,
     dropped: u64,
 }
@@ -23,14 +25,6 @@ pub struct Unacked {
 /// A step that cannot be kept.
 #[derive(Debug, PartialEq, Eq, thiserror::Error)]
 pub enum KeepError {
-    /// Its sequence number does not follow the last kept one.
-    #[error("step {seq} does not follow step {last} of this actor")]
-    OutOfOrder {
-        /// The step's.
-        seq: u64,
-        /// The last kept.
-        last: u64,
-    },
     /// Keeping it would pass the bound: wait for acknowledgements, or drop the oldest.
     #[error("{bytes} bytes of unacknowledged steps are kept already (at most {max_bytes})")]
     Full {
@@ -48,31 +42,38 @@ impl Unacked {
             max_bytes,
             bytes: 0,
             steps: VecDeque::new(),
+            next: None,
             acknowledged: 0,
             dropped: 0,
         }
     }
 
-    /// Keeps step `seq` (its bytes as sent). Steps come in sequence; a step that replay has
-    /// acknowledged already is not kept.
-    pub fn keep(&mut self, seq: u64, step: Vec<u8>) -> Result<(), KeepError> {
-        if let Some(&(last, _)) = self.steps.back()
-            && seq != last + 1
-        {
-            return Err(KeepError::OutOfOrder { seq, last });
+    /// Keeps a copy of step `seq` (its bytes as sent). A step before the one expected is
+    /// from a restarted actor numbering again from replay's acknowledgement: the kept steps
+    /// from `seq` on were its predecessor's, which replay has or will refuse as repeats,
+    /// and are let go. A step after the one expected leaves a gap (steps the actor dropped
+    /// before this store saw them). A step replay has acknowledged already is not kept.
+    pub fn keep(&mut self, seq: u64, step: &[u8]) -> Result<(), KeepError> {
+        if self.next.is_some_and(|n| seq < n) {
+            self.rewind(seq);
         }
-        if seq < self.acknowledged {
-            return Ok(());
+        if seq >= self.acknowledged {
+            if !self.steps.is_empty() && self.bytes + step.len() > self.max_bytes {
+                return Err(KeepError::Full {
+                    bytes: self.bytes,
+                    max_bytes: self.max_bytes,
+                });
+            }
+            self.bytes += step.len();
+            self.steps.push_back((seq, step.to_vec()));
         }
-        if !self.steps.is_empty() && self.bytes + step.len() > self.max_bytes {
-            return Err(KeepError::Full {
-                bytes: self.bytes,
-                max_bytes: self.max_bytes,
-            });
-        }
-        self.bytes += step.len();
-        self.steps.push_back((seq, step));
+        self.next = Some(seq + 1);
         Ok(())
+    }
+
+    /// The sequence number the actor's next step should have (`None` before its first).
+    pub fn next(&self) -> Option<u64> {
+        self.next
     }
 
     /// Replay expects step `next` next: every kept step before it is released. An older
@@ -91,10 +92,12 @@ impl Unacked {
         released
     }
 
-    /// The actor's process was restarted and numbers its steps again from `seq` (replay's
-    /// acknowledgement when it started): the kept steps from `seq` on were its
-    /// predecessor's, which replay has, or will refuse as repeats; they are let go.
-    pub fn rewind(&mut self, seq: u64) -> usize {
+    /// The newest acknowledgement.
+    pub fn acknowledged(&self) -> u64 {
+        self.acknowledged
+    }
+
+    fn rewind(&mut self, seq: u64) -> usize {
         let mut let_go = 0;
         while let Some((s, step)) = self.steps.back() {
             if *s < seq {
@@ -121,6 +124,19 @@ impl Unacked {
         self.steps.iter().map(|(seq, step)| (*seq, step.as_slice()))
     }
 
+    /// The kept steps from `seq` on, and the sequence number of the kept step before them
+    /// (`None` if there is none): what to send of the steps taken since `seq`.
+    pub fn pending_from(&self, seq: u64) -> (Option<u64>, impl Iterator<Item = (u64, &[u8])>) {
+        let i = self.steps.partition_point(|(s, _)| *s < seq);
+        let before = i.checked_sub(1).map(|j| self.steps[j].0);
+        (
+            before,
+            self.steps
+                .range(i..)
+                .map(|(seq, step)| (*seq, step.as_slice())),
+        )
+    }
+
     /// Steps kept.
     pub fn len(&self) -> usize {
         self.steps.len()
@@ -142,6 +158,14 @@ impl Unacked {
     }
 }
 
+/// How many steps just before `first` the sender will never send (see
+/// [`crate::wire::StepBatch::lead`]): those after the kept step `before`, or, with none
+/// kept before it, those from replay's acknowledgement `acknowledged` on.
+pub fn lead(first: u64, before: Option<u64>, acknowledged: u64) -> u32 {
+    let from = before.map_or(acknowledged, |b| b + 1);
+    first.saturating_sub(from).min(u64::from(u32::MAX)) as u32
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -154,7 +178,7 @@ mod tests {
     fn kept_steps_are_released_by_replays_acknowledgement_and_the_rest_sent_again() {
         let mut u = Unacked::new(1000);
         for seq in 0..5 {
-            u.keep(seq, step(seq)).unwrap();
+            u.keep(seq, &step(seq)).unwrap();
         }
         assert_eq!((u.len(), u.bytes()), (5, 50));
         // Replay has 0, 1 and 2: they go; 3 and 4 are what a reconnect sends again.
@@ -168,19 +192,19 @@ mod tests {
         assert_eq!(u.acknowledge(5), 2);
         assert!(u.is_empty() && u.bytes() == 0);
         // A step replay already acknowledged (sent again by a restarted actor) is not kept.
-        u.keep(5, step(5)).unwrap();
+        u.keep(5, &step(5)).unwrap();
         assert_eq!(u.acknowledge(9), 1);
-        u.keep(6, step(6)).unwrap();
+        u.keep(6, &step(6)).unwrap();
         assert!(u.is_empty());
     }
 
     #[test]
     fn the_bound_holds_and_making_room_is_counted() {
         let mut u = Unacked::new(25);
-        u.keep(0, step(0)).unwrap();
-        u.keep(1, step(1)).unwrap();
+        u.keep(0, &step(0)).unwrap();
+        u.keep(1, &step(1)).unwrap();
         assert_eq!(
-            u.keep(2, step(2)),
+            u.keep(2, &step(2)),
             Err(KeepError::Full {
                 bytes: 20,
                 max_bytes: 25
@@ -188,11 +212,11 @@ mod tests {
         );
         // A real-time actor makes room; a simulation actor would wait for an acknowledgement.
         assert_eq!(u.drop_oldest(), Some(0));
-        u.keep(2, step(2)).unwrap();
+        u.keep(2, &step(2)).unwrap();
         assert_eq!((u.dropped(), u.len(), u.bytes()), (1, 2, 20));
         // One step larger than the bound still fits alone, so nothing ever sticks.
         let mut tiny = Unacked::new(4);
-        tiny.keep(0, step(0)).unwrap();
+        tiny.keep(0, &step(0)).unwrap();
         assert_eq!(tiny.len(), 1);
     }
 
@@ -200,27 +224,28 @@ mod tests {
     fn a_restarted_actor_numbering_again_lets_its_predecessor_s_steps_go() {
         let mut u = Unacked::new(1000);
         for seq in 0..6 {
-            u.keep(seq, step(seq)).unwrap();
+            u.keep(seq, &step(seq)).unwrap();
         }
         u.acknowledge(2);
         // The successor starts at 2 (replay's acknowledgement when it started).
-        assert_eq!(u.rewind(2), 4);
-        assert!(u.is_empty() && u.bytes() == 0);
-        u.keep(2, step(2)).unwrap();
+        u.keep(2, &step(2)).unwrap();
         assert_eq!(u.pending().map(|(s, _)| s).collect::<Vec<_>>(), [2]);
+        assert_eq!(u.next(), Some(3));
     }
 
     #[test]
-    fn steps_out_of_sequence_are_refused() {
+    fn a_gap_in_the_actor_s_numbering_is_kept_as_a_lead() {
         let mut u = Unacked::new(1000);
-        u.keep(7, step(7)).unwrap();
-        assert_eq!(
-            u.keep(9, step(9)),
-            Err(KeepError::OutOfOrder { seq: 9, last: 7 })
-        );
-        assert_eq!(
-            u.keep(7, step(7)),
-            Err(KeepError::OutOfOrder { seq: 7, last: 7 })
-        );
+        u.keep(3, &step(3)).unwrap();
+        u.keep(4, &step(4)).unwrap();
+        // The actor dropped 5 and 6.
+        u.keep(7, &step(7)).unwrap();
+        let (before, from) = u.pending_from(7);
+        assert_eq!(before, Some(4));
+        assert_eq!(from.map(|(s, _)| s).collect::<Vec<_>>(), [7]);
+        assert_eq!(lead(7, before, 0), 2);
+        // Nothing kept before: everything from replay's acknowledgement on is gone.
+        assert_eq!(lead(9, None, 6), 3);
+        assert_eq!(lead(6, None, 6), 0);
     }
 }

@@ -15,6 +15,10 @@ pub struct StepBatch {
     pub actor_id: u32,
     /// The first step's sequence number.
     pub first_seq: u64,
+    /// Steps just before the first that the sending host never had (its actor dropped
+    /// them, or it dropped them from its full store): replay counts them lost, and a batch
+    /// that starts past what replay has is taken when its lead covers the gap.
+    pub lead: u32,
     /// The steps, in sequence.
     pub steps: Vec<Vec<u8>>,
 }
@@ -37,30 +41,63 @@ pub enum WireError {
     Malformed(&'static str),
 }
 
-/// Header: version u32, actor u32, first seq u64, count u32, reserved u32 (little endian).
+/// Header: version u32, actor u32, first seq u64, count u32, lead u32 (little endian).
 const HEADER: usize = 24;
 
 impl StepBatch {
     /// The batch as one message.
     pub fn encode(&self) -> Vec<u8> {
-        let body: usize = self.steps.iter().map(|s| 4 + s.len()).sum();
-        let mut out = Vec::with_capacity(HEADER + body);
-        out.extend_from_slice(&PROTOCOL_VERSION.to_le_bytes());
-        out.extend_from_slice(&self.actor_id.to_le_bytes());
-        out.extend_from_slice(&self.first_seq.to_le_bytes());
-        out.extend_from_slice(&(self.steps.len() as u32).to_le_bytes());
-        out.extend_from_slice(&0u32.to_le_bytes());
-        for s in &self.steps {
-            out.extend_from_slice(&(s.len() as u32).to_le_bytes());
-            out.extend_from_slice(s);
-        }
-        out
+        let steps: Vec<&[u8]> = self.steps.iter().map(Vec::as_slice).collect();
+        encode_steps(self.actor_id, self.first_seq, self.lead, &steps)
     }
 
     /// Reads a message made by [`Self::encode`].
     pub fn decode(bytes: &[u8]) -> Result<Self, WireError> {
+        let v = StepsView::parse(bytes)?;
+        Ok(Self {
+            actor_id: v.actor_id,
+            first_seq: v.first_seq,
+            lead: v.lead,
+            steps: v.steps.iter().map(|s| s.to_vec()).collect(),
+        })
+    }
+}
+
+/// One message of consecutive steps of `actor_id` from `first_seq` (`lead` steps before it
+/// never sent: see [`StepBatch::lead`]), written straight from the steps' bytes.
+pub fn encode_steps(actor_id: u32, first_seq: u64, lead: u32, steps: &[&[u8]]) -> Vec<u8> {
+    let body: usize = steps.iter().map(|s| 4 + s.len()).sum();
+    let mut out = Vec::with_capacity(HEADER + body);
+    out.extend_from_slice(&PROTOCOL_VERSION.to_le_bytes());
+    out.extend_from_slice(&actor_id.to_le_bytes());
+    out.extend_from_slice(&first_seq.to_le_bytes());
+    out.extend_from_slice(&(steps.len() as u32).to_le_bytes());
+    out.extend_from_slice(&lead.to_le_bytes());
+    for s in steps {
+        out.extend_from_slice(&(s.len() as u32).to_le_bytes());
+        out.extend_from_slice(s);
+    }
+    out
+}
+
+/// A message of steps read in place: the steps are slices of the message.
+#[derive(Debug)]
+pub struct StepsView<'a> {
+    /// The actor.
+    pub actor_id: u32,
+    /// The first step's sequence number.
+    pub first_seq: u64,
+    /// [`StepBatch::lead`].
+    pub lead: u32,
+    /// The steps, in sequence.
+    pub steps: Vec<&'a [u8]>,
+}
+
+impl<'a> StepsView<'a> {
+    /// Reads a message made by [`encode_steps`] (or [`StepBatch::encode`]).
+    pub fn parse(bytes: &'a [u8]) -> Result<Self, WireError> {
         let mut at = 0;
-        let mut take = |n: usize| -> Result<&[u8], WireError> {
+        let mut take = |n: usize| -> Result<&'a [u8], WireError> {
             let part = bytes
                 .get(at..at + n)
                 .ok_or(WireError::Malformed("cut short"))?;
@@ -78,7 +115,7 @@ impl StepBatch {
         let actor_id = u32_of(take(4)?);
         let first_seq = u64::from_le_bytes(take(8)?.try_into().expect("8 bytes"));
         let count = u32_of(take(4)?) as usize;
-        take(4)?;
+        let lead = u32_of(take(4)?);
         // Every step needs at least its length: a count larger than that is a lie.
         if count > bytes.len() / 4 {
             return Err(WireError::Malformed("more steps than bytes"));
@@ -86,7 +123,7 @@ impl StepBatch {
         let mut steps = Vec::with_capacity(count);
         for _ in 0..count {
             let len = u32_of(take(4)?) as usize;
-            steps.push(take(len)?.to_vec());
+            steps.push(take(len)?);
         }
         if at != bytes.len() {
             return Err(WireError::Malformed("bytes after the last step"));
@@ -94,6 +131,7 @@ impl StepBatch {
         Ok(Self {
             actor_id,
             first_seq,
+            lead,
             steps,
         })
     }
@@ -192,6 +230,7 @@ mod tests {
         StepBatch {
             actor_id: 3,
             first_seq: (1 << 33) + 5,
+            lead: 2,
             steps: vec![vec![1; 272], vec![], vec![9; 272 + 14400]],
         }
     }

@@ -2,6 +2,7 @@
 //! baseline measured in the same run (these machines are shared and noisy; a bare time means
 //! little).
 
+pub mod across;
 pub mod delay;
 pub mod env;
 pub mod hosts;

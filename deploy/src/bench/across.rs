@@ -1,0 +1,588 @@
+//! `armrl bench transport --across-hosts`: steps per second and GB/s from an actor host into
+//! the learner host through the gateways (iceoryx2 → Zenoh over TCP → iceoryx2), beside a
+//! plain TCP stream of the same messages between the same two simulated hosts (network
+//! namespaces joined by a veth pair, see [`armrl::hosts`]), for state and image steps; and
+//! how long the newest weights take from the learner host's weights service to the actor
+//! host's, for the state policy and the visual policy, while the steps flow.
+//!
+//! The learner host's side is a sink in place of replay: it counts the steps it receives
+//! and acknowledges them in replay's status, as replay does, so the actor host's gateway
+//! lets its kept steps go.
+
+use super::transport::{FRAME_BYTES, Kind};
+use anyhow::{Context, Result};
+use armrl::hosts::Hosts;
+use armrl_gateway::{ActorLink, ActorOptions, Endpoint, LearnerLink, RunFacts, RunOffer, Secret};
+use armrl_proto::ipc::{self, RunShape};
+use armrl_proto::{ReplayStatus, Step, WeightsHeader};
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::*;
+use std::io::Read;
+use std::net::TcpListener;
+use std::path::{Path, PathBuf};
+
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+/// What the bench was asked.
+pub struct AcrossArgs {
+    /// State steps per case.
+    pub state_count: u64,
+    /// Image steps per case.
+    pub image_count: u64,
+    /// Print JSON only.
+    pub json: bool,
+}
+
+/// What a sink or source process of the bench is asked (hidden subcommands).
+pub struct SideArgs {
+    /// `tcp` or `zenoh`.
+    pub transport: String,
+    /// Where to listen (sink) or connect (source).
+    pub address: String,
+    /// The credentials (zenoh).
+    pub secret_file: Option<PathBuf>,
+    /// Message kind.
+    pub kind: Kind,
+    /// Messages.
+    pub count: u64,
+    /// f32s of the weights the sink publishes (zenoh).
+    pub weights_floats: usize,
+}
+
+fn unix_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
+fn frame_bytes(kind: Kind) -> usize {
+    match kind {
+        Kind::State => 0,
+        Kind::Image => FRAME_BYTES,
+    }
+}
+
+const RUN_ID: &str = "bench-across";
+
+fn shape() -> RunShape {
+    RunShape {
+        n_actors: 1,
+        step_buffer: 1024,
+    }
+}
+
+/// The learner host's side: receives `count` steps and prints, as JSON, the time from the
+/// first to the last.
+pub fn sink(args: &SideArgs) -> Result<()> {
+    let bytes_per = size_of::<Step>() + frame_bytes(args.kind);
+    if args.transport == "tcp" {
+        let listener = TcpListener::bind(&args.address)?;
+        eprintln!("listening");
+        let (mut stream, _) = listener.accept()?;
+        let total = bytes_per as u64 * args.count;
+        let mut buf = vec![0u8; 1 << 20];
+        let (mut got, mut first) = (0u64, None);
+        while got < total {
+            let n = stream.read(&mut buf)?;
+            anyhow::ensure!(n > 0, "the TCP source closed after {got} of {total} bytes");
+            first.get_or_insert_with(Instant::now);
+            got += n as u64;
+        }
+        let elapsed = first.map_or(0.0, |t| t.elapsed().as_secs_f64());
+        println!(
+            "{}",
+            serde_json::json!({ "received": args.count, "elapsed_s": elapsed })
+        );
+        return Ok(());
+    }
+    let endpoint: Endpoint = args.address.parse()?;
+    let secret = Secret::read(args.secret_file.as_deref().context("--secret-file")?)?;
+    let session = armrl_gateway::session::listen(&endpoint, &secret)?;
+    let facts = RunFacts {
+        run_id: RUN_ID.into(),
+        shape: shape(),
+        frame_bytes: frame_bytes(args.kind),
+    };
+    let offer = RunOffer {
+        run_id: RUN_ID.into(),
+        experiment_yaml: String::new(),
+        context: serde_json::json!({ "frame_bytes": facts.frame_bytes }),
+        first_actor_id: 0,
+        actors: 0,
+    };
+    let dir = std::env::temp_dir().join(format!("armrl-bench-sink-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    let link = LearnerLink::start(session, facts.clone(), offer, 0, dir.clone())?;
+    let node = ipc::node("armrl-bench-sink")?;
+    let steps = ipc::steps_service(&node, RUN_ID, &facts.shape)?
+        .subscriber_builder()
+        .buffer_size(facts.shape.step_buffer)
+        .create()
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let status = ipc::replay_status_service(&node, RUN_ID, &facts.shape)?
+        .publisher_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let weights = ipc::weights_service(&node, RUN_ID, &facts.shape)?
+        .publisher_builder()
+        .initial_max_slice_len(args.weights_floats.max(1))
+        .create()
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    eprintln!("listening");
+    let values = vec![0.5f32; args.weights_floats];
+    let mut st = ReplayStatus::zeroed();
+    st.epoch = 1;
+    st.insert_credit = i64::MAX / 2;
+    let (mut received, mut first, mut last) = (0u64, None, None);
+    let (mut version, mut weights_at, mut status_at) = (0u64, Instant::now(), Instant::now());
+    let mut done_at: Option<Instant> = None;
+    loop {
+        while let Some(s) = steps.receive().map_err(|e| anyhow::anyhow!("{e:?}"))? {
+            let h = *s.user_header();
+            first.get_or_insert_with(Instant::now);
+            received += 1;
+            st.next_seq_per_actor[h.actor_id as usize % armrl_proto::MAX_ACTORS] =
+                u64::from(h.seq) + 1;
+            st.inserts_total = received;
+            if received == args.count {
+                last = Some(Instant::now());
+                done_at = Some(Instant::now());
+            }
+        }
+        if status_at.elapsed() >= Duration::from_millis(1) {
+            status.send_copy(st).map_err(|e| anyhow::anyhow!("{e:?}"))?;
+            status_at = Instant::now();
+        }
+        if weights_at.elapsed() >= Duration::from_millis(20) && args.weights_floats > 0 {
+            version += 1;
+            let mut w = weights
+                .loan_slice_uninit(values.len())
+                .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+            *w.user_header_mut() = WeightsHeader {
+                version,
+                layout_hash: 0,
+                // The bench's stamp: when the weights left the learner host.
+                updates: unix_ns(),
+                param_count: values.len() as u32,
+                reserved: 0,
+            };
+            w.write_from_slice(&values)
+                .send()
+                .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+            weights_at = Instant::now();
+        }
+        // Acknowledged and the source told, then out.
+        if done_at.is_some_and(|t| t.elapsed() > Duration::from_secs(2)) {
+            break;
+        }
+        std::thread::sleep(Duration::from_micros(100));
+    }
+    let elapsed = match (first, last) {
+        (Some(f), Some(l)) => (l - f).as_secs_f64(),
+        _ => f64::NAN,
+    };
+    let counts = link.close();
+    let _ = std::fs::remove_dir_all(&dir);
+    println!(
+        "{}",
+        serde_json::json!({
+            "received": received,
+            "elapsed_s": elapsed,
+            "repeats_skipped": counts.repeats_skipped,
+            "batches_out_of_order": counts.batches_out_of_order,
+        })
+    );
+    Ok(())
+}
+
+/// The actor host's side (zenoh): publishes `count` steps into its gateway as fast as it
+/// takes them, measures each weights version's delivery, and prints them as JSON.
+pub fn source(args: &SideArgs) -> Result<()> {
+    let endpoint: Endpoint = args.address.parse()?;
+    let secret = Secret::read(args.secret_file.as_deref().context("--secret-file")?)?;
+    let session = armrl_gateway::session::connect(&endpoint, &secret, Duration::from_secs(30))?;
+    let hello = armrl_gateway::hello::ask(
+        &session,
+        &endpoint,
+        "bench-source",
+        1,
+        Duration::from_secs(30),
+    )?;
+    let facts = RunFacts {
+        run_id: hello.offer.run_id.clone(),
+        shape: shape(),
+        frame_bytes: frame_bytes(args.kind),
+    };
+    let link = ActorLink::start(
+        session,
+        facts.clone(),
+        "bench-source",
+        hello.offer.first_actor_id,
+        ActorOptions {
+            realtime: false,
+            max_unacked_bytes: 256 << 20,
+            resend_after: Duration::from_secs(1),
+        },
+    )?;
+    let node = ipc::node("armrl-bench-source")?;
+    let publisher = ipc::steps_service(&node, &facts.run_id, &facts.shape)?
+        .publisher_builder()
+        .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+        .initial_max_slice_len(facts.frame_bytes.max(1))
+        .create()
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let weights = ipc::weights_service(&node, &facts.run_id, &facts.shape)?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let t0 = Instant::now();
+    while !link.replay_heard() {
+        anyhow::ensure!(
+            t0.elapsed() < Duration::from_secs(30),
+            "no status from the sink"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    // The gateway's steps subscriber exists once a status came through.
+    std::thread::sleep(Duration::from_millis(50));
+    publisher
+        .update_connections()
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let mut latencies_ms = Vec::new();
+    let take_weights = |latencies_ms: &mut Vec<f64>| -> Result<()> {
+        while let Some(w) = weights.receive().map_err(|e| anyhow::anyhow!("{e:?}"))? {
+            let sent = w.user_header().updates;
+            latencies_ms.push(unix_ns().saturating_sub(sent) as f64 * 1e-6);
+        }
+        Ok(())
+    };
+    let frame = vec![7u8; facts.frame_bytes];
+    for i in 0..args.count {
+        let mut step = Step::zeroed();
+        step.actor_id = hello.offer.first_actor_id;
+        step.seq = i as u32;
+        step.t = (i % 300) as u32;
+        step.obs_dim = 21;
+        step.action_dim = 6;
+        let mut sample = publisher
+            .loan_slice_uninit(frame.len())
+            .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+        *sample.user_header_mut() = step;
+        sample
+            .write_from_slice(&frame)
+            .send()
+            .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+        if i % 64 == 0 {
+            take_weights(&mut latencies_ms)?;
+        }
+    }
+    let t1 = Instant::now();
+    loop {
+        take_weights(&mut latencies_ms)?;
+        let c = link.counts();
+        if c.steps_forwarded >= args.count && c.steps_unacknowledged == 0 {
+            break;
+        }
+        anyhow::ensure!(
+            t1.elapsed() < Duration::from_secs(120),
+            "the sink acknowledged {} of {} steps",
+            c.steps_forwarded - c.steps_unacknowledged,
+            args.count
+        );
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let counts = link.close(Vec::new());
+    let n = latencies_ms.len();
+    let (p50, p99) = if n == 0 {
+        (f64::NAN, f64::NAN)
+    } else {
+        latencies_ms.sort_by(f64::total_cmp);
+        (
+            latencies_ms[n / 2],
+            latencies_ms[((n as f64 * 0.99) as usize).min(n - 1)],
+        )
+    };
+    println!(
+        "{}",
+        serde_json::json!({
+            "weights_received": n,
+            "weights_latency_p50_ms": p50,
+            "weights_latency_p99_ms": p99,
+            "batches": counts.batches,
+            "steps_resent": counts.steps_resent,
+        })
+    );
+    Ok(())
+}
+
+/// The last line of `path` as JSON.
+fn last_json(path: &Path) -> Result<serde_json::Value> {
+    let text = std::fs::read_to_string(path)?;
+    let line = text
+        .lines()
+        .rev()
+        .find(|l| l.starts_with('{'))
+        .with_context(|| format!("{} has no result:\n{text}", path.display()))?;
+    Ok(serde_json::from_str(line)?)
+}
+
+fn wait(mut child: std::process::Child, what: &str, log: &Path) -> Result<()> {
+    let t0 = Instant::now();
+    loop {
+        if let Some(st) = child.try_wait()? {
+            anyhow::ensure!(
+                st.success(),
+                "{what} failed ({st}):\n{}",
+                std::fs::read_to_string(log).unwrap_or_default()
+            );
+            return Ok(());
+        }
+        if t0.elapsed() > Duration::from_secs(600) {
+            let _ = child.kill();
+            anyhow::bail!("{what} did not finish in 10 minutes");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn wait_listening(log: &Path) -> Result<()> {
+    let t0 = Instant::now();
+    while !std::fs::read_to_string(log)
+        .unwrap_or_default()
+        .contains("listening")
+    {
+        anyhow::ensure!(
+            t0.elapsed() < Duration::from_secs(30),
+            "{} never listened",
+            log.display()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    Ok(())
+}
+
+/// f32s of the main job's policy (PPO, 64-64) and of the visual reacher's (SAC, the
+/// published encoder and 1024-wide MLPs).
+fn policy_sizes() -> Result<(usize, usize)> {
+    let state = armrl_learner::ppo::GaussianPolicy::new(21, &[64, 64], 6).param_count();
+    let text = include_str!("../../experiments/reacher-torque-visual.yaml");
+    let path = Path::new("reacher-torque-visual.yaml");
+    let exp =
+        crate::config::Experiment::from_text(text, path).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let spec = armrl_actor::make_env(&exp.env)?.spec();
+    let info = crate::rundir::RunInfo {
+        run_id: "size".into(),
+        protocol_version: armrl_proto::PROTOCOL_VERSION,
+        obs_dim: spec.obs_dim,
+        action_dim: spec.action_dim,
+        frame: [spec.frame.width, spec.frame.height, spec.frame.channels],
+        resumes: 0,
+        shared_budget: false,
+    };
+    let ctx = crate::rundir::context(&exp, &info);
+    let shape = armrl_learner::network::PolicyShape::of_run(&ctx)?;
+    let visual = armrl_learner::network::PolicyInference::new(&shape)?.param_count();
+    Ok((state, visual))
+}
+
+/// Runs the benchmark and prints its table.
+pub fn run(args: &AcrossArgs) -> Result<()> {
+    let hosts = Hosts::try_new("xport", 41, 1).map_err(|e| {
+        anyhow::anyhow!("{e}; `armrl bench transport --across-hosts` simulates two hosts with network namespaces")
+    })?;
+    let bin = std::env::current_exe()?;
+    let dir = std::env::temp_dir().join(format!("armrl-bench-across-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir)?;
+    let secret = dir.join("run.secret");
+    {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::write(&secret, "bench:bench-secret-0123\n")?;
+        std::fs::set_permissions(&secret, std::fs::Permissions::from_mode(0o600))?;
+    }
+    let secret_s = secret.display().to_string();
+    let (state_floats, visual_floats) = policy_sizes()?;
+    let learner_ip = hosts.learner_address(1);
+    let mut rows = Vec::new();
+    for kind in [Kind::State, Kind::Image] {
+        let count = match kind {
+            Kind::State => args.state_count,
+            Kind::Image => args.image_count,
+        };
+        let bytes = (size_of::<Step>() + frame_bytes(kind)) as f64;
+        let n = count.to_string();
+        let kind_s = match kind {
+            Kind::State => "state",
+            Kind::Image => "image",
+        };
+        if !args.json {
+            eprintln!("{kind_s} steps: plain TCP between the hosts…");
+        }
+        // The baseline: the same messages, one TCP stream, the same veth pair.
+        let tcp_addr = format!("{learner_ip}:7500");
+        let log = dir.join(format!("tcp-sink-{kind_s}.log"));
+        let sink = hosts
+            .armrl(
+                &bin,
+                &hosts.learner,
+                &[
+                    "bench",
+                    "across-side",
+                    "--side",
+                    "sink",
+                    "--transport",
+                    "tcp",
+                    "--address",
+                    &tcp_addr,
+                    "--kind",
+                    kind_s,
+                    "--count",
+                    &n,
+                ],
+                &log,
+            )
+            .spawn()?;
+        wait_listening(&log)?;
+        let start = (SystemTime::now() + Duration::from_millis(200))
+            .duration_since(UNIX_EPOCH)?
+            .as_nanos()
+            .to_string();
+        let slog = dir.join(format!("tcp-source-{kind_s}.log"));
+        let source = hosts
+            .armrl(
+                &bin,
+                &hosts.actors[0],
+                &[
+                    "bench",
+                    "transport-peer",
+                    "--transport",
+                    "tcp",
+                    "--target",
+                    &tcp_addr,
+                    "--kind",
+                    kind_s,
+                    "--count",
+                    &n,
+                    "--id",
+                    "0",
+                    "--start-ns",
+                    &start,
+                ],
+                &slog,
+            )
+            .spawn()?;
+        wait(source, "the TCP source", &slog)?;
+        wait(sink, "the TCP sink", &log)?;
+        let tcp_s = last_json(&log)?["elapsed_s"].as_f64().unwrap_or(f64::NAN);
+
+        if !args.json {
+            eprintln!("{kind_s} steps: through the gateways (iceoryx2, Zenoh, iceoryx2)…");
+        }
+        let floats = match kind {
+            Kind::State => state_floats,
+            Kind::Image => visual_floats,
+        };
+        let fl = floats.to_string();
+        let log = dir.join(format!("zenoh-sink-{kind_s}.log"));
+        let sink = hosts
+            .armrl(
+                &bin,
+                &hosts.learner,
+                &[
+                    "bench",
+                    "across-side",
+                    "--side",
+                    "sink",
+                    "--transport",
+                    "zenoh",
+                    "--address",
+                    "tcp/0.0.0.0:7447",
+                    "--secret-file",
+                    &secret_s,
+                    "--kind",
+                    kind_s,
+                    "--count",
+                    &n,
+                    "--weights-floats",
+                    &fl,
+                ],
+                &log,
+            )
+            .spawn()?;
+        wait_listening(&log)?;
+        let endpoint = format!("tcp/{learner_ip}:7447");
+        let slog = dir.join(format!("zenoh-source-{kind_s}.log"));
+        let source = hosts
+            .armrl(
+                &bin,
+                &hosts.actors[0],
+                &[
+                    "bench",
+                    "across-side",
+                    "--side",
+                    "source",
+                    "--transport",
+                    "zenoh",
+                    "--address",
+                    &endpoint,
+                    "--secret-file",
+                    &secret_s,
+                    "--kind",
+                    kind_s,
+                    "--count",
+                    &n,
+                ],
+                &slog,
+            )
+            .spawn()?;
+        wait(source, "the gateway source", &slog)?;
+        wait(sink, "the gateway sink", &log)?;
+        let sink_r = last_json(&log)?;
+        let source_r = last_json(&slog)?;
+        let gw_s = sink_r["elapsed_s"].as_f64().unwrap_or(f64::NAN);
+        let row = serde_json::json!({
+            "kind": kind_s,
+            "steps": count,
+            "bytes_per_step": bytes,
+            "tcp_steps_per_s": count as f64 / tcp_s,
+            "tcp_gb_per_s": count as f64 * bytes / tcp_s / 1e9,
+            "gateway_steps_per_s": count as f64 / gw_s,
+            "gateway_gb_per_s": count as f64 * bytes / gw_s / 1e9,
+            "gateway_over_tcp": tcp_s / gw_s,
+            "steps_per_message": count as f64 / source_r["batches"].as_f64().unwrap_or(f64::NAN),
+            "weights_floats": floats,
+            "weights_latency_p50_ms": source_r["weights_latency_p50_ms"],
+            "weights_latency_p99_ms": source_r["weights_latency_p99_ms"],
+            "weights_received": source_r["weights_received"],
+            "sink": sink_r,
+        });
+        rows.push(row);
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    let report = serde_json::json!({ "across_hosts": rows });
+    if !args.json {
+        println!(
+            "| step | bytes | plain TCP | gateway | gateway / TCP | steps per message | weights (f32s) | weights p50 / p99 |"
+        );
+        println!("|---|---|---|---|---|---|---|---|");
+        for r in &rows {
+            let f = |k: &str| r[k].as_f64().unwrap_or(f64::NAN);
+            println!(
+                "| {} | {} | {:.0}/s, {:.3} GB/s | {:.0}/s, {:.3} GB/s | {:.2}× | {:.1} | {} | {:.2} / {:.2} ms |",
+                r["kind"].as_str().unwrap_or(""),
+                f("bytes_per_step"),
+                f("tcp_steps_per_s"),
+                f("tcp_gb_per_s"),
+                f("gateway_steps_per_s"),
+                f("gateway_gb_per_s"),
+                f("gateway_over_tcp"),
+                f("steps_per_message"),
+                r["weights_floats"],
+                f("weights_latency_p50_ms"),
+                f("weights_latency_p99_ms"),
+            );
+        }
+    }
+    println!("{report}");
+    Ok(())
+}
