@@ -579,6 +579,7 @@ fn learner_uplink(
     // replay said, or past what this gateway published since.
     let mut expected = [0u64; MAX_ACTORS];
     let mut epoch = None;
+    let mut waiting = None;
     while !shared.stop.load(Ordering::Relaxed) {
         while let Ok(Some(s)) = status.receive() {
             let s = *s;
@@ -593,7 +594,7 @@ fn learner_uplink(
         }
         let mut idle = true;
         for _ in 0..64 {
-            let Ok(Some(sample)) = z_steps.try_recv() else {
+            let Some(sample) = waiting.take().or_else(|| z_steps.try_recv().ok().flatten()) else {
                 break;
             };
             idle = false;
@@ -687,7 +688,11 @@ fn learner_uplink(
             }
         }
         if idle {
-            std::thread::sleep(Duration::from_micros(500));
+            // Woken by the next message of steps rather than a timer.
+            waiting = z_steps
+                .recv_timeout(Duration::from_micros(500))
+                .ok()
+                .flatten();
         }
     }
     Ok(())
@@ -1221,17 +1226,14 @@ fn actor_uplink(
                 }
             });
             let seq = extend(b.unacked.next().unwrap_or(b.start), head.seq);
-            let mut bytes = Vec::with_capacity(size_of::<Step>() + sample.payload().len());
-            bytes.extend_from_slice(bytemuck::bytes_of(&head));
-            bytes.extend_from_slice(sample.payload());
-            drop(sample);
-            let mut kept = b.unacked.keep(seq, &bytes);
+            let parts = [bytemuck::bytes_of(&head), sample.payload()];
+            let mut kept = b.unacked.keep_parts(seq, &parts);
             if kept.is_err() && options.realtime {
                 // Real time never waits: the oldest kept step makes room, counted (replay
                 // counts it lost unless it arrived already).
                 b.unacked.drop_oldest();
                 shared.counts().steps_dropped += 1;
-                kept = b.unacked.keep(seq, &bytes);
+                kept = b.unacked.keep_parts(seq, &parts);
             }
             match kept {
                 Ok(()) => {
@@ -1240,7 +1242,7 @@ fn actor_uplink(
                     }
                 }
                 Err(KeepError::Full { .. }) => {
-                    held = Some((id, seq, bytes));
+                    held = Some((id, seq, parts.concat()));
                     room = false;
                 }
             }

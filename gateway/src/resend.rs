@@ -54,18 +54,25 @@ impl Unacked {
     /// and are let go. A step after the one expected leaves a gap (steps the actor dropped
     /// before this store saw them). A step replay has acknowledged already is not kept.
     pub fn keep(&mut self, seq: u64, step: &[u8]) -> Result<(), KeepError> {
+        self.keep_parts(seq, &[step])
+    }
+
+    /// [`Self::keep`] of a step whose bytes are `parts` one after the other (its header and
+    /// its frame, copied once, straight from shared memory).
+    pub fn keep_parts(&mut self, seq: u64, parts: &[&[u8]]) -> Result<(), KeepError> {
         if self.next.is_some_and(|n| seq < n) {
             self.rewind(seq);
         }
         if seq >= self.acknowledged {
-            if !self.steps.is_empty() && self.bytes + step.len() > self.max_bytes {
+            let len: usize = parts.iter().map(|p| p.len()).sum();
+            if !self.steps.is_empty() && self.bytes + len > self.max_bytes {
                 return Err(KeepError::Full {
                     bytes: self.bytes,
                     max_bytes: self.max_bytes,
                 });
             }
-            self.bytes += step.len();
-            self.steps.push_back((seq, step.to_vec()));
+            self.bytes += len;
+            self.steps.push_back((seq, parts.concat()));
         }
         self.next = Some(seq + 1);
         Ok(())
