@@ -387,9 +387,10 @@ impl LearnerLink {
                     if let Some(h) = st.hosts.iter_mut().find(|h| h.token == bye.token) {
                         h.left = true;
                         let name = h.name.clone();
+                        let n = bye.summaries.len();
                         st.notice(format!(
-                            "actor host {name} left ({} actor summaries)",
-                            bye.summaries.len()
+                            "actor host {name} left ({n} actor {})",
+                            if n == 1 { "summary" } else { "summaries" }
                         ));
                     }
                 })

@@ -315,7 +315,7 @@ fn supervise(
         eprintln!();
     }
     if code == 0 {
-        eprintln!("armrl: the learner host ended the run; stopping this host's actors");
+        eprintln!("armrl: the learner host is ending the run; stopping this host's actors");
     }
     // The actors send what they have and wait for replay's acknowledgement, the gateway
     // still forwarding, then the gateway says goodbye with their summaries.
