@@ -1162,7 +1162,8 @@ fn actor_uplink(
     };
     let z_episodes = z_small(&keys.episodes, CongestionControl::Block)?;
     let z_beats = z_small(&keys.heartbeats, CongestionControl::Drop)?;
-    let z_frames = z_small(&keys.frames, CongestionControl::Drop)?;
+    // Recorded episodes are whole or useless: their frames wait for the link as steps do.
+    let z_frames = z_small(&keys.frames, CongestionControl::Block)?;
 
     let mut boxes: Vec<Option<Outbox>> = (0..MAX_ACTORS).map(|_| None).collect();
     let mut status_seen = 0;

@@ -217,6 +217,16 @@ fn a_learner_host_and_two_actor_hosts_complete_the_budget_with_every_count_match
             .sum();
         assert_eq!(replay_has, u(&h, "steps_sent"), "host {k}: {h}");
     }
+    // The remote actor 0 records its episodes: every frame reached the learner host's
+    // recorder.
+    let frames_sent = u(&summary.actors[0], "frames_sent");
+    assert!(frames_sent > 0, "{:?}", summary.actors[0]);
+    assert_eq!(
+        u(&summary.recorder, "frames"),
+        frames_sent,
+        "{:?}",
+        summary.recorder
+    );
     // Episodes of every remote actor are in the learner host's episodes.csv.
     let csv = std::fs::read_to_string(summary.run_dir.join("episodes.csv")).unwrap();
     for id in ["0", "1", "2"] {
