@@ -80,17 +80,7 @@ impl Keys {
 
     /// The liveliness key of the actor host `host` whose ids start at `first_actor_id`.
     pub fn host(&self, host: &str, first_actor_id: u32) -> String {
-        let name: String = host
-            .chars()
-            .map(|c| {
-                if c.is_ascii_alphanumeric() || "._-".contains(c) {
-                    c
-                } else {
-                    '_'
-                }
-            })
-            .collect();
-        format!("{}/{name}-{first_actor_id}", self.hosts)
+        format!("{}/{}-{first_actor_id}", self.hosts, plain_name(host))
     }
 }
 
@@ -160,6 +150,61 @@ fn steps_publisher(
         .initial_max_slice_len(facts.frame_bytes.max(1))
         .create()
         .map_err(|e| port("publisher", "steps")(&e))
+}
+
+/// A gateway's threads, each named for what it carries. They run until the gateway closes,
+/// or fail.
+#[derive(Default)]
+struct Threads(Vec<(&'static str, JoinHandle<Result<(), String>>)>);
+
+impl Threads {
+    fn spawn(
+        &mut self,
+        name: &'static str,
+        f: impl FnOnce() -> Result<(), String> + Send + 'static,
+    ) -> Result<(), GatewayError> {
+        let handle = std::thread::Builder::new()
+            .name(format!("gateway-{name}"))
+            .spawn(f)
+            .map_err(|e| GatewayError::Zenoh {
+                what: "a gateway thread",
+                reason: e.to_string(),
+            })?;
+        self.0.push((name, handle));
+        Ok(())
+    }
+
+    /// Why a thread ended, if one did (before the gateway closes, only a failure ends one).
+    fn failure(&mut self) -> Option<String> {
+        let i = self.0.iter().position(|(_, h)| h.is_finished())?;
+        let (name, h) = self.0.remove(i);
+        let why = match h.join() {
+            Ok(Ok(())) => "ended".to_string(),
+            Ok(Err(e)) => e,
+            Err(_) => "panicked".to_string(),
+        };
+        Some(format!("gateway {name}: {why}"))
+    }
+
+    fn join(self) {
+        for (_, h) in self.0 {
+            let _ = h.join();
+        }
+    }
+}
+
+/// `host` as a plain name: letters, digits, `.`, `_` and `-`, anything else `_` (a Zenoh
+/// key chunk, a directory name).
+pub fn plain_name(host: &str) -> String {
+    host.chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || "._-".contains(c) {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect()
 }
 
 /// A remote actor host, as the learner host knows it.
@@ -243,7 +288,7 @@ impl LearnerShared {
 pub struct LearnerLink {
     session: zenoh::Session,
     shared: Arc<LearnerShared>,
-    threads: Vec<(&'static str, JoinHandle<Result<(), String>>)>,
+    threads: Threads,
     _declared: (
         zenoh::query::Queryable<()>,
         zenoh::pubsub::Subscriber<()>,
@@ -403,7 +448,7 @@ impl LearnerLink {
             .wait()
             .map_err(zenoh_err("the learner host's liveliness token"))?;
 
-        let mut threads = Vec::new();
+        let mut threads = Threads::default();
         for (name, f) in [
             ("uplink", learner_uplink as LearnerThread),
             ("weights", learner_weights),
@@ -411,20 +456,13 @@ impl LearnerLink {
         ] {
             let (session, facts, keys, shared) =
                 (session.clone(), facts.clone(), keys.clone(), shared.clone());
-            let handle = std::thread::Builder::new()
-                .name(format!("gateway-{name}"))
-                .spawn(move || {
-                    let r = f(&session, &facts, &keys, &shared);
-                    if r.is_err() {
-                        shared.stop.store(true, Ordering::Relaxed);
-                    }
-                    r
-                })
-                .map_err(|e| GatewayError::Zenoh {
-                    what: "a gateway thread",
-                    reason: e.to_string(),
-                })?;
-            threads.push((name, handle));
+            threads.spawn(name, move || {
+                let r = f(&session, &facts, &keys, &shared);
+                if r.is_err() {
+                    shared.stop.store(true, Ordering::Relaxed);
+                }
+                r
+            })?;
         }
         Ok(Self {
             session,
@@ -480,14 +518,7 @@ impl LearnerLink {
 
     /// The gateway failed: the reason (its threads stopped).
     pub fn failure(&mut self) -> Option<String> {
-        let i = self.threads.iter().position(|(_, h)| h.is_finished())?;
-        let (name, h) = self.threads.remove(i);
-        let why = match h.join() {
-            Ok(Ok(())) => "ended".to_string(),
-            Ok(Err(e)) => e,
-            Err(_) => "panicked".to_string(),
-        };
-        Some(format!("gateway {name}: {why}"))
+        self.threads.failure()
     }
 
     /// Asks every actor host to stop its actors (they send what they kept, then their
@@ -509,9 +540,7 @@ impl LearnerLink {
     /// Stops the gateway's threads and closes the link; the final counts.
     pub fn close(self) -> LearnerCounts {
         self.shared.stop.store(true, Ordering::Relaxed);
-        for (_, h) in self.threads {
-            let _ = h.join();
-        }
+        self.threads.join();
         let counts = self.shared.state().counts.clone();
         drop(self._declared);
         let _ = self.session.close().wait();
@@ -865,7 +894,7 @@ pub struct ActorLink {
     keys: Keys,
     token_key: String,
     shared: Arc<ActorShared>,
-    threads: Vec<(&'static str, JoinHandle<Result<(), String>>)>,
+    threads: Threads,
     _declared: (
         zenoh::pubsub::Subscriber<()>,
         zenoh::pubsub::Subscriber<()>,
@@ -953,29 +982,17 @@ impl ActorLink {
             .declare_token(&token_key)
             .wait()
             .map_err(zenoh_err("this host's liveliness token"))?;
-        let mut threads = Vec::new();
+        let mut threads = Threads::default();
         {
             let (session, facts, keys, shared) =
                 (session.clone(), facts.clone(), keys.clone(), shared.clone());
-            let handle = std::thread::Builder::new()
-                .name("gateway-uplink".into())
-                .spawn(move || actor_uplink(&session, &facts, &keys, &shared, &options))
-                .map_err(|e| GatewayError::Zenoh {
-                    what: "a gateway thread",
-                    reason: e.to_string(),
-                })?;
-            threads.push(("uplink", handle));
+            threads.spawn("uplink", move || {
+                actor_uplink(&session, &facts, &keys, &shared, &options)
+            })?;
         }
         {
             let (facts, shared) = (facts.clone(), shared.clone());
-            let handle = std::thread::Builder::new()
-                .name("gateway-downlink".into())
-                .spawn(move || actor_downlink(&facts, &shared))
-                .map_err(|e| GatewayError::Zenoh {
-                    what: "a gateway thread",
-                    reason: e.to_string(),
-                })?;
-            threads.push(("downlink", handle));
+            threads.spawn("downlink", move || actor_downlink(&facts, &shared))?;
         }
         Ok(Self {
             session,
@@ -1019,23 +1036,14 @@ impl ActorLink {
 
     /// The gateway failed: the reason.
     pub fn failure(&mut self) -> Option<String> {
-        let i = self.threads.iter().position(|(_, h)| h.is_finished())?;
-        let (name, h) = self.threads.remove(i);
-        let why = match h.join() {
-            Ok(Ok(())) => "ended".to_string(),
-            Ok(Err(e)) => e,
-            Err(_) => "panicked".to_string(),
-        };
-        Some(format!("gateway {name}: {why}"))
+        self.threads.failure()
     }
 
     /// Sends what is left, then the actors' `summaries` to the learner host, and closes the
     /// link; the final counts.
     pub fn close(self, summaries: Vec<serde_json::Value>) -> ActorCounts {
         self.shared.stop.store(true, Ordering::Relaxed);
-        for (_, h) in self.threads {
-            let _ = h.join();
-        }
+        self.threads.join();
         let bye = Goodbye {
             token: self.token_key.clone(),
             summaries,

@@ -147,16 +147,7 @@ fn prepare(
     let mut info: RunInfo = serde_json::from_value(offer.context.clone())
         .context("the learner host's run facts cannot be read")?;
     info.shared_budget = true;
-    let name: String = host
-        .chars()
-        .map(|c| {
-            if c.is_ascii_alphanumeric() || "._-".contains(c) {
-                c
-            } else {
-                '_'
-            }
-        })
-        .collect();
+    let name = armrl_gateway::forward::plain_name(host);
     let dir = RunDir(
         runs_dir
             .join("joined")
