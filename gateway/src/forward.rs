@@ -240,6 +240,9 @@ pub struct LearnerCounts {
     pub messages_refused: u64,
     /// Weights versions sent out.
     pub weights_sent: u64,
+    /// Recorded frames from actor hosts that no recorder took (none running, or it fell
+    /// more than a second behind).
+    pub frames_dropped: u64,
 }
 
 #[derive(Default)]
@@ -574,10 +577,19 @@ fn learner_uplink(
         .backpressure_strategy(BackpressureStrategy::DiscardData)
         .create()
         .map_err(|e| format!("episodes publisher: {e:?}"))?;
+    // A recorder that falls behind a burst of frames (a recorded episode arrives at once)
+    // is waited for a little, then its frames are dropped and counted.
     let frames = ipc::frames_service(&node, &facts.run_id, &facts.shape)
         .map_err(|e| text(&e))?
         .publisher_builder()
-        .backpressure_strategy(BackpressureStrategy::DiscardData)
+        .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+        .set_backpressure_handler(|info: &BackpressureInfo| {
+            if info.elapsed_time > Duration::from_secs(1) {
+                BackpressureAction::DiscardData
+            } else {
+                BackpressureAction::FollowBackpressureyStrategy
+            }
+        })
         .initial_max_slice_len(64 << 10)
         .allocation_strategy(AllocationStrategy::PowerOfTwo)
         .create()
@@ -608,6 +620,10 @@ fn learner_uplink(
     // The step replay expects next of each actor, as far as this gateway knows: what
     // replay said, or past what this gateway published since.
     let mut expected = [0u64; MAX_ACTORS];
+    // After a replay restart, each actor's next batch is taken wherever it starts: the
+    // steps the dead replay had acknowledged and its snapshot lacks are gone (replay counts
+    // the gap lost), and the actor hosts no longer keep them.
+    let mut resync = [false; MAX_ACTORS];
     let mut epoch = None;
     let mut waiting = None;
     while !shared.stop.load(Ordering::Relaxed) {
@@ -615,6 +631,9 @@ fn learner_uplink(
             let s = *s;
             if epoch != Some(s.epoch) {
                 // A replay (re)started from its snapshot: it knows what it knows.
+                if epoch.is_some() {
+                    resync = [true; MAX_ACTORS];
+                }
                 epoch = Some(s.epoch);
                 expected = s.next_seq_per_actor;
             }
@@ -645,7 +664,9 @@ fn learner_uplink(
                 ));
                 continue;
             }
-            if batch.first_seq - u64::from(batch.lead).min(batch.first_seq) > expected[id] {
+            let starts = batch.first_seq - u64::from(batch.lead).min(batch.first_seq);
+            let resynced = std::mem::take(&mut resync[id]);
+            if starts > expected[id] && !resynced {
                 // Steps before it were lost on the link: it comes again, after them.
                 shared.state().counts.batches_out_of_order += 1;
                 continue;
@@ -708,10 +729,13 @@ fn learner_uplink(
             let bytes = sample.payload().to_bytes();
             match wire::open_headed::<FrameHeader>(&bytes) {
                 Ok((h, body)) => {
-                    if let Ok(s) = frames.loan_slice_uninit(body.len()) {
+                    let delivered = frames.loan_slice_uninit(body.len()).ok().and_then(|s| {
                         let mut s = s;
                         *s.user_header_mut() = h;
-                        let _ = s.write_from_slice(body).send();
+                        s.write_from_slice(body).send().ok()
+                    });
+                    if delivered.unwrap_or(0) == 0 {
+                        shared.state().counts.frames_dropped += 1;
                     }
                 }
                 Err(e) => refuse(shared, &e),

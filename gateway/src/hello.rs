@@ -366,7 +366,7 @@ mod tests {
             ("user", "intruder:correct-horse-battery"),
         ] {
             let bad = secret_file(name, contents);
-            // Told at the first attempt, not after the whole patience.
+            // Told after a few attempts, not after the whole patience.
             let started = std::time::Instant::now();
             let e = connect(&endpoint, &bad, Duration::from_secs(60)).unwrap_err();
             assert!(
@@ -389,8 +389,10 @@ mod tests {
             turned_away.lock().unwrap().clone()
         };
         let heard = heard(2);
+        // One sentence per refused host, or two if its attempts spread past the 5 s in
+        // which a repeat is not said again.
         assert!(
-            heard.len() == 2
+            (2..=4).contains(&heard.len())
                 && heard.iter().any(|m| m.contains("invalid password"))
                 && heard.iter().any(|m| m.contains("invalid user")),
             "{heard:?}"

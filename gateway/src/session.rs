@@ -163,18 +163,23 @@ pub fn close(session: zenoh::Session) {
 }
 
 /// How long one connection attempt may take: Zenoh retries a refused handshake until its
-/// timeout, so attempts are short and a refusal is told at the first one.
+/// timeout, so attempts are short and a refusal is told after a few.
 const ATTEMPT: Duration = Duration::from_secs(2);
+
+/// Attempts that end in the handshake before a refusal is reported (about 6 s).
+const REFUSALS: u32 = 3;
 
 /// An actor host's session to the learner host at `endpoint`, presenting `secret`. While
 /// nothing listens there (the learner host is still starting) it tries again for up to
-/// `patience`; a learner host that listens and refuses the credentials is reported at once.
+/// `patience`; a learner host that listens and refuses the credentials is reported after a
+/// few attempts, not the whole patience.
 pub fn connect(
     endpoint: &Endpoint,
     secret: &Secret,
     patience: Duration,
 ) -> Result<zenoh::Session, LinkError> {
     let deadline = std::time::Instant::now() + patience;
+    let mut refused = 0;
     loop {
         let left = deadline.saturating_duration_since(std::time::Instant::now());
         let attempt = left.min(ATTEMPT).max(Duration::from_millis(100));
@@ -182,7 +187,12 @@ pub fn connect(
             Ok(session) => return Ok(session),
             Err(e) => {
                 let err = classify(endpoint, secret, e.to_string(), attempt);
-                let give_up = matches!(err, LinkError::Refused { .. })
+                // A handshake slowed past the attempt by a lossy link looks like a refusal
+                // too: only a few in a row are one.
+                if matches!(err, LinkError::Refused { .. }) {
+                    refused += 1;
+                }
+                let give_up = refused >= REFUSALS
                     || std::time::Instant::now() + Duration::from_millis(100) >= deadline;
                 if give_up {
                     return Err(err);

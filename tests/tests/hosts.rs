@@ -218,13 +218,13 @@ fn a_learner_host_and_two_actor_hosts_complete_the_budget_with_every_count_match
         assert_eq!(replay_has, u(&h, "steps_sent"), "host {k}: {h}");
     }
     // The remote actor 0 records its episodes: every frame reached the learner host's
-    // recorder.
+    // recorder, or was dropped there (counted) when the recorder fell behind.
     let frames_sent = u(&summary.actors[0], "frames_sent");
     assert!(frames_sent > 0, "{:?}", summary.actors[0]);
     assert_eq!(
-        u(&summary.recorder, "frames"),
+        u(&summary.recorder, "frames") + u(remote, "frames_dropped"),
         frames_sent,
-        "{:?}",
+        "{:?} {remote}",
         summary.recorder
     );
     // Episodes of every remote actor are in the learner host's episodes.csv.
@@ -486,4 +486,55 @@ fn real_time_actors_keep_their_deadline_behind_20_ms_of_link_delay_each_way() {
             "{actor}"
         );
     }
+}
+
+#[test]
+fn a_replay_restart_on_the_learner_host_keeps_remote_actors_going_and_every_step_accounted() {
+    let Some(hosts) = Hosts::new("replay", 36, 1) else {
+        return;
+    };
+    let dir = scratch("hosts-replay");
+    let exp = experiment(&dir, 0, 200_000);
+    let key = secret(&dir, "run.secret", "lab:correct-horse-battery");
+    let mut l = learner(&hosts, &dir, &exp, &key, &[]);
+    let mut a = join(&hosts, &dir, 1, 2, &key);
+    wait_until(
+        "the actor host's steps flowing",
+        Duration::from_secs(60),
+        || progress_lines(&dir, 1) >= 2,
+    );
+    // Replay dies; the supervisor restarts it from its snapshot (a new epoch).
+    // This test's replay only (other tests' learner hosts run beside it).
+    let runs = dir.join("runs-learner");
+    let replay = armrl_tests::pids_with(&format!("role replay --run-dir {}", runs.display()));
+    assert!(!replay.is_empty(), "no replay process");
+    for pid in replay {
+        // SAFETY: kill(2) on the test's own run's replay process.
+        unsafe {
+            libc::kill(pid as i32, libc::SIGKILL);
+        }
+    }
+    let limit = Duration::from_secs(240);
+    assert!(
+        wait_exit(&mut l, limit, &dir, "learner").success(),
+        "{}",
+        log(&dir, "learner")
+    );
+    assert!(
+        wait_exit(&mut a, limit, &dir, "host1").success(),
+        "{}",
+        log(&dir, "host1")
+    );
+    let summary = read_summary(&only_run_dir(&runs, "hosts"));
+    assert_eq!(summary.status, RunStatus::Completed, "{summary:?}");
+    assert_eq!(summary.restarts.replay, 1, "{summary:?}");
+    assert!(summary.env_steps >= 200_000);
+    // What the restarted replay lacks (sent after the dead one's last snapshot) is counted
+    // lost, the rest inserted: inserted + lost == sent.
+    let (inserted, lost) = (
+        u(&summary.replay, "inserts_total"),
+        u(&summary.replay, "lost_total"),
+    );
+    assert_eq!(inserted + lost, summary.steps_sent, "{:?}", summary.replay);
+    assert_eq!(summary.steps_acknowledged, summary.steps_sent);
 }

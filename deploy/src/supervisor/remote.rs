@@ -121,6 +121,7 @@ impl Serving {
             "batches_out_of_order": c.batches_out_of_order,
             "messages_refused": c.messages_refused,
             "weights_sent": c.weights_sent,
+            "frames_dropped": c.frames_dropped,
         })
     }
 }
