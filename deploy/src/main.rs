@@ -93,7 +93,7 @@ enum Cmd {
         #[arg(long)]
         host: Option<String>,
         /// Where this host's part of the run is kept (logs, actor summaries):
-        /// <RUNS_DIR>/<experiment>/<run-id>-<host>-<first actor id>/.
+        /// <RUNS_DIR>/joined/<run-id>-<host>-<first actor id>/.
         #[arg(long, default_value = "runs")]
         runs_dir: PathBuf,
         /// Unacknowledged steps kept per actor, MiB: past it, actors in simulation mode
@@ -102,7 +102,7 @@ enum Cmd {
         max_unacked_mib: usize,
         /// How long to wait for the learner host: to connect at the start, and for its
         /// return when it is gone during the run (then this host's actors are stopped).
-        #[arg(long, default_value_t = 60.0, value_name = "SECONDS")]
+        #[arg(long, default_value_t = 60.0, value_name = "SECONDS", value_parser = parse_seconds)]
         patience_s: f64,
         /// No progress lines.
         #[arg(long, short)]
@@ -497,6 +497,18 @@ enum RoleCmd {
     },
 }
 
+/// A number of seconds: finite, 0 or more, at most a day.
+fn parse_seconds(text: &str) -> Result<f64, String> {
+    let v: f64 = text
+        .parse()
+        .map_err(|_| format!("{text:?} is not a number of seconds"))?;
+    if (0.0..=86_400.0).contains(&v) {
+        Ok(v)
+    } else {
+        Err(format!("{text} is out of range 0..=86400 seconds"))
+    }
+}
+
 fn main() -> ExitCode {
     // iceoryx2 logs to stderr; keep it to real problems unless IOX2_LOG_LEVEL says otherwise.
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
@@ -559,7 +571,7 @@ fn main() -> ExitCode {
             host,
             runs_dir,
             max_unacked_bytes: max_unacked_mib << 20,
-            patience: std::time::Duration::from_secs_f64(patience_s.max(0.0)),
+            patience: std::time::Duration::from_secs_f64(patience_s),
             quiet,
         }),
         Cmd::Sweep { sweep, runs_dir } => sweep::run(&sweep, &runs_dir),
