@@ -67,11 +67,23 @@ fn learner(hosts: &Hosts, dir: &Path, exp: &Path, secret: &Path, extra: &[&str])
 
 /// `armrl join` on actor host `k` with `actors` actors.
 fn join(hosts: &Hosts, dir: &Path, k: usize, actors: u32, secret: &Path) -> KillOnDrop {
+    join_with(hosts, dir, k, actors, secret, &[])
+}
+
+/// [`join`] with `extra` arguments.
+fn join_with(
+    hosts: &Hosts,
+    dir: &Path,
+    k: usize,
+    actors: u32,
+    secret: &Path,
+    extra: &[&str],
+) -> KillOnDrop {
     let runs = dir.join(format!("runs-host{k}"));
     let endpoint = format!("tcp/{}:7447", hosts.learner_address(k));
     let n = actors.to_string();
     let name = format!("host{k}");
-    let args = [
+    let mut args = vec![
         "join",
         endpoint.as_str(),
         "--secret-file",
@@ -83,6 +95,7 @@ fn join(hosts: &Hosts, dir: &Path, k: usize, actors: u32, secret: &Path) -> Kill
         "--runs-dir",
         s(&runs),
     ];
+    args.extend_from_slice(extra);
     KillOnDrop(
         hosts
             .armrl(
@@ -144,12 +157,16 @@ fn host_ids(v: &serde_json::Value) -> Vec<u64> {
         .collect()
 }
 
-/// Lines of progress an actor host printed (each says its steps sent so far).
-fn progress_lines(dir: &Path, k: usize) -> usize {
+/// Steps actor host `k` has sent so far, from its newest progress line.
+fn steps_sent(dir: &Path, k: usize) -> u64 {
     log(dir, &format!("host{k}"))
         .lines()
-        .filter(|l| l.contains("steps sent") && !l.contains("steps sent         0"))
-        .count()
+        .rev()
+        .find_map(|l| {
+            let rest = l.split("steps sent").nth(1)?;
+            rest.split_whitespace().next()?.parse().ok()
+        })
+        .unwrap_or(0)
 }
 
 #[test]
@@ -252,7 +269,7 @@ fn nothing_is_lost_when_the_link_drops_for_5_s_or_loses_5_percent_of_its_packets
     wait_until(
         "the actor host's steps flowing",
         Duration::from_secs(60),
-        || progress_lines(&dir, 1) >= 2,
+        || steps_sent(&dir, 1) >= 500,
     );
     hosts.link(1, false);
     std::thread::sleep(Duration::from_secs(5));
@@ -294,7 +311,7 @@ fn an_actor_host_killed_leaves_the_run_going_and_a_late_joiner_takes_part() {
     wait_until(
         "the first actor host's steps flowing",
         Duration::from_secs(60),
-        || progress_lines(&dir, 1) >= 2,
+        || steps_sent(&dir, 1) >= 500,
     );
     hosts.kill_host(1);
     let mut a2 = join(&hosts, &dir, 2, 1, &key);
@@ -501,7 +518,7 @@ fn a_replay_restart_on_the_learner_host_keeps_remote_actors_going_and_every_step
     wait_until(
         "the actor host's steps flowing",
         Duration::from_secs(60),
-        || progress_lines(&dir, 1) >= 2,
+        || steps_sent(&dir, 1) >= 500,
     );
     // Replay dies; the supervisor restarts it from its snapshot (a new epoch).
     // This test's replay only (other tests' learner hosts run beside it).
@@ -537,4 +554,62 @@ fn a_replay_restart_on_the_learner_host_keeps_remote_actors_going_and_every_step
     );
     assert_eq!(inserted + lost, summary.steps_sent, "{:?}", summary.replay);
     assert_eq!(summary.steps_acknowledged, summary.steps_sent);
+}
+
+#[test]
+fn past_the_bound_real_time_actors_drop_their_oldest_kept_steps_and_count_them() {
+    let Some(hosts) = Hosts::new("bound", 37, 1) else {
+        return;
+    };
+    let dir = scratch("hosts-bound");
+    let text = std::fs::read_to_string(experiment(&dir, 0, 1200))
+        .unwrap()
+        .replace("mode: simulation", "mode: realtime");
+    let exp = dir.join("realtime.yaml");
+    std::fs::write(&exp, text).unwrap();
+    let key = secret(&dir, "run.secret", "lab:correct-horse-battery");
+    let mut l = learner(&hosts, &dir, &exp, &key, &[]);
+    // A store of one step per actor: a link down for 2 s overflows it at once.
+    let mut a = join_with(&hosts, &dir, 1, 2, &key, &["--max-unacked-mib", "0"]);
+    wait_until(
+        "the actor host's steps flowing",
+        Duration::from_secs(60),
+        || steps_sent(&dir, 1) >= 500,
+    );
+    hosts.link(1, false);
+    std::thread::sleep(Duration::from_secs(2));
+    hosts.link(1, true);
+    let limit = Duration::from_secs(120);
+    assert!(
+        wait_exit(&mut l, limit, &dir, "learner").success(),
+        "{}",
+        log(&dir, "learner")
+    );
+    assert!(
+        wait_exit(&mut a, limit, &dir, "host1").success(),
+        "{}",
+        log(&dir, "host1")
+    );
+
+    let summary = read_summary(&only_run_dir(&dir.join("runs-learner"), "hosts"));
+    assert_eq!(summary.status, RunStatus::Completed, "{summary:?}");
+    let h = host_summary(&dir, 1);
+    let dropped = u(&h["link"], "steps_dropped");
+    // The actors kept their period: they never waited for the link.
+    for actor in &summary.actors {
+        assert!(
+            u(actor, "deadline_misses") * 50 <= u(actor, "env_steps"),
+            "{actor}"
+        );
+    }
+    // Dropped at the bound and counted, never silently: replay counts what never came as
+    // lost, and inserted + lost == sent.
+    assert!(dropped > 0, "{h}");
+    let (inserted, lost) = (
+        u(&summary.replay, "inserts_total"),
+        u(&summary.replay, "lost_total"),
+    );
+    // (A dropped step may have crossed already: replay then has it.)
+    assert!(lost <= dropped, "lost {lost}, dropped {dropped}");
+    assert_eq!(inserted + lost, summary.steps_sent, "{:?}", summary.replay);
 }
