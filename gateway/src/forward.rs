@@ -220,6 +220,9 @@ pub struct RemoteHost {
     pub connected: bool,
     /// It said goodbye with its actors' summaries.
     pub left: bool,
+    /// Its link was up at some time (a host given ids that never came, because it failed
+    /// before it started its actors, has not).
+    pub came: bool,
     token: String,
     /// Its link went down at this time, not yet said (a goodbye may still be on its way).
     lost_at: Option<Instant>,
@@ -347,15 +350,10 @@ impl LearnerLink {
                         actors: n,
                         connected: false,
                         left: false,
+                        came: false,
                         token: keys.host(host, first),
                         lost_at: None,
                     });
-                    let ids = if n == 1 {
-                        format!("1 actor (id {first})")
-                    } else {
-                        format!("{n} actors (ids {first}..{})", first + n - 1)
-                    };
-                    st.notice(format!("actor host {host} joined with {ids}"));
                     Ok(crate::RunOffer {
                         first_actor_id: first,
                         actors: n,
@@ -386,7 +384,16 @@ impl LearnerLink {
                         // Said later, unless its goodbye comes meanwhile.
                         st.hosts[i].lost_at = Some(Instant::now());
                     } else if !was && up {
-                        if st.hosts[i].lost_at.take().is_none() && st.said.contains(&key) {
+                        if !st.hosts[i].came {
+                            st.hosts[i].came = true;
+                            let (first, n) = (st.hosts[i].first_actor_id, st.hosts[i].actors);
+                            let ids = if n == 1 {
+                                format!("1 actor (id {first})")
+                            } else {
+                                format!("{n} actors (ids {first}..{})", first + n - 1)
+                            };
+                            st.notice(format!("actor host {name} joined with {ids}"));
+                        } else if st.hosts[i].lost_at.take().is_none() && st.said.contains(&key) {
                             st.notice(format!("actor host {name}: link back"));
                         }
                         if !st.said.contains(&key) {

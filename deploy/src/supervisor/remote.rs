@@ -87,11 +87,13 @@ impl Serving {
         self.link.hosts_staying()
     }
 
-    /// Every actor id given to a host.
+    /// Every actor id of a host that came (one given ids that failed before its link was up
+    /// ran no actor).
     pub(super) fn actor_ids(&self) -> Vec<usize> {
         self.link
             .hosts()
             .iter()
+            .filter(|h| h.came)
             .flat_map(|h| h.first_actor_id..h.first_actor_id + h.actors)
             .map(|id| id as usize)
             .collect()
@@ -103,6 +105,7 @@ impl Serving {
             .link
             .hosts()
             .iter()
+            .filter(|h| h.came)
             .map(|h| {
                 serde_json::json!({
                     "name": h.name,
