@@ -149,6 +149,34 @@ impl Hosts {
         c
     }
 
+    /// A forwarder in the learner host's namespace that adds `delay_ms` each way between
+    /// actor host `k` and a learner host listening on port 7447 (`armrl bench delay-proxy`,
+    /// where the kernel has no netem), and the endpoint host `k` joins through it.
+    pub fn delay_proxy(
+        &self,
+        bin: &Path,
+        k: usize,
+        delay_ms: u64,
+        log: &Path,
+    ) -> (Command, String) {
+        let listen = format!("{}:7448", self.learner_address(k));
+        let ms = delay_ms.to_string();
+        let args = [
+            "bench",
+            "delay-proxy",
+            "--listen",
+            &listen,
+            "--to",
+            "127.0.0.1:7447",
+            "--delay-ms",
+            &ms,
+        ];
+        (
+            self.armrl(bin, &self.learner, &args, log),
+            format!("tcp/{listen}"),
+        )
+    }
+
     /// Sets actor host `k`'s link down or up.
     pub fn link(&self, k: usize, up: bool) {
         run(&[

@@ -129,6 +129,38 @@ fn wait_exit(child: &mut KillOnDrop, limit: Duration, dir: &Path, name: &str) ->
     }
 }
 
+/// [`experiment`] with real-time actors.
+fn realtime_experiment(dir: &Path, total: u64) -> PathBuf {
+    let text = std::fs::read_to_string(experiment(dir, 0, total))
+        .unwrap()
+        .replace("mode: simulation", "mode: realtime");
+    let path = dir.join("realtime.yaml");
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+/// Waits for `child` (`name`, logging to `dir/<name>.log`) to exit, and asserts it succeeded.
+fn exit_ok(child: &mut KillOnDrop, limit: Duration, dir: &Path, name: &str) {
+    let st = wait_exit(child, limit, dir, name);
+    assert!(st.success(), "{name}: {st}\n{}", log(dir, name));
+}
+
+/// The learner host's summary, of a run that completed.
+fn completed_run(dir: &Path) -> armrl_tests::Summary {
+    let summary = read_summary(&only_run_dir(&dir.join("runs-learner"), "hosts"));
+    assert_eq!(summary.status, RunStatus::Completed, "{summary:?}");
+    summary
+}
+
+/// Waits until actor host `k` has sent 500 steps (a fault then hits a run under way).
+fn wait_for_steps(dir: &Path, k: usize) {
+    wait_until(
+        "the actor host's steps flowing",
+        Duration::from_secs(60),
+        || steps_sent(dir, k) >= 500,
+    );
+}
+
 /// The summary an actor host's `armrl join` left.
 fn host_summary(dir: &Path, k: usize) -> serde_json::Value {
     let joined = dir.join(format!("runs-host{k}")).join("joined");
@@ -181,22 +213,13 @@ fn a_learner_host_and_two_actor_hosts_complete_the_budget_with_every_count_match
     let mut a1 = join(&hosts, &dir, 1, 2, &key);
     let mut a2 = join(&hosts, &dir, 2, 1, &key);
     let limit = Duration::from_secs(180);
-    assert!(
-        wait_exit(&mut l, limit, &dir, "learner").success(),
-        "{}",
-        log(&dir, "learner")
-    );
+    exit_ok(&mut l, limit, &dir, "learner");
     for (k, a) in [(1, &mut a1), (2, &mut a2)] {
         let name = format!("host{k}");
-        assert!(
-            wait_exit(a, limit, &dir, &name).success(),
-            "{}",
-            log(&dir, &name)
-        );
+        exit_ok(a, limit, &dir, &name);
     }
 
-    let summary = read_summary(&only_run_dir(&dir.join("runs-learner"), "hosts"));
-    assert_eq!(summary.status, RunStatus::Completed, "{summary:?}");
+    let summary = completed_run(&dir);
     assert!(summary.env_steps >= 120_000, "{}", summary.env_steps);
     // Every step every remote actor sent is in replay, once; nothing lost.
     assert_eq!(u(&summary.replay, "inserts_total"), summary.steps_sent);
@@ -266,28 +289,15 @@ fn nothing_is_lost_when_the_link_drops_for_5_s_or_loses_5_percent_of_its_packets
     hosts.loss(1, 5);
     let mut l = learner(&hosts, &dir, &exp, &key, &[]);
     let mut a1 = join(&hosts, &dir, 1, 2, &key);
-    wait_until(
-        "the actor host's steps flowing",
-        Duration::from_secs(60),
-        || steps_sent(&dir, 1) >= 500,
-    );
+    wait_for_steps(&dir, 1);
     hosts.link(1, false);
     std::thread::sleep(Duration::from_secs(5));
     hosts.link(1, true);
     let limit = Duration::from_secs(240);
-    assert!(
-        wait_exit(&mut l, limit, &dir, "learner").success(),
-        "{}",
-        log(&dir, "learner")
-    );
-    assert!(
-        wait_exit(&mut a1, limit, &dir, "host1").success(),
-        "{}",
-        log(&dir, "host1")
-    );
+    exit_ok(&mut l, limit, &dir, "learner");
+    exit_ok(&mut a1, limit, &dir, "host1");
 
-    let summary = read_summary(&only_run_dir(&dir.join("runs-learner"), "hosts"));
-    assert_eq!(summary.status, RunStatus::Completed, "{summary:?}");
+    let summary = completed_run(&dir);
     let h = host_summary(&dir, 1);
     // The link's fault was felt: kept steps were sent again.
     assert!(u(&h["link"], "steps_resent") > 0, "{h}");
@@ -308,27 +318,14 @@ fn an_actor_host_killed_leaves_the_run_going_and_a_late_joiner_takes_part() {
     let key = secret(&dir, "run.secret", "lab:correct-horse-battery");
     let mut l = learner(&hosts, &dir, &exp, &key, &[]);
     let _a1 = join(&hosts, &dir, 1, 2, &key);
-    wait_until(
-        "the first actor host's steps flowing",
-        Duration::from_secs(60),
-        || steps_sent(&dir, 1) >= 500,
-    );
+    wait_for_steps(&dir, 1);
     hosts.kill_host(1);
     let mut a2 = join(&hosts, &dir, 2, 1, &key);
     let limit = Duration::from_secs(240);
-    assert!(
-        wait_exit(&mut l, limit, &dir, "learner").success(),
-        "{}",
-        log(&dir, "learner")
-    );
-    assert!(
-        wait_exit(&mut a2, limit, &dir, "host2").success(),
-        "{}",
-        log(&dir, "host2")
-    );
+    exit_ok(&mut l, limit, &dir, "learner");
+    exit_ok(&mut a2, limit, &dir, "host2");
 
-    let summary = read_summary(&only_run_dir(&dir.join("runs-learner"), "hosts"));
-    assert_eq!(summary.status, RunStatus::Completed, "{summary:?}");
+    let summary = completed_run(&dir);
     assert!(summary.env_steps >= 250_000);
     let remote = summary.actor_hosts.as_ref().unwrap();
     let hosts_seen: Vec<(String, u64, bool)> = remote["hosts"]
@@ -413,40 +410,16 @@ fn real_time_actors_keep_their_deadline_behind_20_ms_of_link_delay_each_way() {
         return;
     };
     let dir = scratch("hosts-delay");
-    let text = std::fs::read_to_string(experiment(&dir, 0, 600))
-        .unwrap()
-        .replace("mode: simulation", "mode: realtime");
-    let exp = dir.join("realtime.yaml");
-    std::fs::write(&exp, text).unwrap();
+    let exp = realtime_experiment(&dir, 600);
     let key = secret(&dir, "run.secret", "lab:correct-horse-battery");
     let mut l = learner(&hosts, &dir, &exp, &key, &[]);
     // The actor host reaches the learner host through a forwarder that holds every byte
     // 20 ms each way (this kernel may have no netem).
-    let listen = format!("{}:7448", hosts.learner_address(1));
-    let _proxy = KillOnDrop(
-        hosts
-            .armrl(
-                &armrl_bin(),
-                &hosts.learner,
-                &[
-                    "bench",
-                    "delay-proxy",
-                    "--listen",
-                    &listen,
-                    "--to",
-                    "127.0.0.1:7447",
-                    "--delay-ms",
-                    "20",
-                ],
-                &dir.join("proxy.log"),
-            )
-            .spawn()
-            .expect("delay proxy"),
-    );
+    let (mut forwarder, endpoint) = hosts.delay_proxy(&armrl_bin(), 1, 20, &dir.join("proxy.log"));
+    let _proxy = KillOnDrop(forwarder.spawn().expect("delay proxy"));
     wait_until("the delay proxy listening", Duration::from_secs(30), || {
         log(&dir, "proxy").contains("delaying")
     });
-    let endpoint = format!("tcp/{listen}");
     let runs = dir.join("runs-host1");
     let mut a = KillOnDrop(
         hosts
@@ -471,19 +444,10 @@ fn real_time_actors_keep_their_deadline_behind_20_ms_of_link_delay_each_way() {
             .expect("armrl join"),
     );
     let limit = Duration::from_secs(120);
-    assert!(
-        wait_exit(&mut l, limit, &dir, "learner").success(),
-        "{}",
-        log(&dir, "learner")
-    );
-    assert!(
-        wait_exit(&mut a, limit, &dir, "host1").success(),
-        "{}",
-        log(&dir, "host1")
-    );
+    exit_ok(&mut l, limit, &dir, "learner");
+    exit_ok(&mut a, limit, &dir, "host1");
 
-    let summary = read_summary(&only_run_dir(&dir.join("runs-learner"), "hosts"));
-    assert_eq!(summary.status, RunStatus::Completed, "{summary:?}");
+    let summary = completed_run(&dir);
     assert_eq!(u(&summary.replay, "lost_total"), 0, "{:?}", summary.replay);
     for actor in &summary.actors {
         let steps = u(actor, "env_steps");
@@ -515,11 +479,7 @@ fn a_replay_restart_on_the_learner_host_keeps_remote_actors_going_and_every_step
     let key = secret(&dir, "run.secret", "lab:correct-horse-battery");
     let mut l = learner(&hosts, &dir, &exp, &key, &[]);
     let mut a = join(&hosts, &dir, 1, 2, &key);
-    wait_until(
-        "the actor host's steps flowing",
-        Duration::from_secs(60),
-        || steps_sent(&dir, 1) >= 500,
-    );
+    wait_for_steps(&dir, 1);
     // Replay dies; the supervisor restarts it from its snapshot (a new epoch).
     // This test's replay only (other tests' learner hosts run beside it).
     let runs = dir.join("runs-learner");
@@ -532,18 +492,9 @@ fn a_replay_restart_on_the_learner_host_keeps_remote_actors_going_and_every_step
         }
     }
     let limit = Duration::from_secs(240);
-    assert!(
-        wait_exit(&mut l, limit, &dir, "learner").success(),
-        "{}",
-        log(&dir, "learner")
-    );
-    assert!(
-        wait_exit(&mut a, limit, &dir, "host1").success(),
-        "{}",
-        log(&dir, "host1")
-    );
-    let summary = read_summary(&only_run_dir(&runs, "hosts"));
-    assert_eq!(summary.status, RunStatus::Completed, "{summary:?}");
+    exit_ok(&mut l, limit, &dir, "learner");
+    exit_ok(&mut a, limit, &dir, "host1");
+    let summary = completed_run(&dir);
     assert_eq!(summary.restarts.replay, 1, "{summary:?}");
     assert!(summary.env_steps >= 200_000);
     // What the restarted replay lacks (sent after the dead one's last snapshot) is counted
@@ -562,37 +513,20 @@ fn past_the_bound_real_time_actors_drop_their_oldest_kept_steps_and_count_them()
         return;
     };
     let dir = scratch("hosts-bound");
-    let text = std::fs::read_to_string(experiment(&dir, 0, 1200))
-        .unwrap()
-        .replace("mode: simulation", "mode: realtime");
-    let exp = dir.join("realtime.yaml");
-    std::fs::write(&exp, text).unwrap();
+    let exp = realtime_experiment(&dir, 1200);
     let key = secret(&dir, "run.secret", "lab:correct-horse-battery");
     let mut l = learner(&hosts, &dir, &exp, &key, &[]);
     // A store of one step per actor: a link down for 2 s overflows it at once.
     let mut a = join_with(&hosts, &dir, 1, 2, &key, &["--max-unacked-mib", "0"]);
-    wait_until(
-        "the actor host's steps flowing",
-        Duration::from_secs(60),
-        || steps_sent(&dir, 1) >= 500,
-    );
+    wait_for_steps(&dir, 1);
     hosts.link(1, false);
     std::thread::sleep(Duration::from_secs(2));
     hosts.link(1, true);
     let limit = Duration::from_secs(120);
-    assert!(
-        wait_exit(&mut l, limit, &dir, "learner").success(),
-        "{}",
-        log(&dir, "learner")
-    );
-    assert!(
-        wait_exit(&mut a, limit, &dir, "host1").success(),
-        "{}",
-        log(&dir, "host1")
-    );
+    exit_ok(&mut l, limit, &dir, "learner");
+    exit_ok(&mut a, limit, &dir, "host1");
 
-    let summary = read_summary(&only_run_dir(&dir.join("runs-learner"), "hosts"));
-    assert_eq!(summary.status, RunStatus::Completed, "{summary:?}");
+    let summary = completed_run(&dir);
     let h = host_summary(&dir, 1);
     let dropped = u(&h["link"], "steps_dropped");
     // The actors kept their period: they never waited for the link.

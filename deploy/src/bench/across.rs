@@ -11,7 +11,6 @@
 
 use super::transport::{FRAME_BYTES, Kind};
 use anyhow::{Context, Result};
-use armrl::hosts::Hosts;
 use armrl_gateway::{ActorLink, ActorOptions, Endpoint, LearnerLink, RunFacts, RunOffer, Secret};
 use armrl_proto::ipc::{self, RunShape};
 use armrl_proto::{ReplayStatus, Step, WeightsHeader};
@@ -326,23 +325,9 @@ fn last_json(path: &Path) -> Result<serde_json::Value> {
     Ok(serde_json::from_str(line)?)
 }
 
-fn wait(mut child: std::process::Child, what: &str, log: &Path) -> Result<()> {
-    let t0 = Instant::now();
-    loop {
-        if let Some(st) = child.try_wait()? {
-            anyhow::ensure!(
-                st.success(),
-                "{what} failed ({st}):\n{}",
-                std::fs::read_to_string(log).unwrap_or_default()
-            );
-            return Ok(());
-        }
-        if t0.elapsed() > Duration::from_secs(600) {
-            let _ = child.kill();
-            anyhow::bail!("{what} did not finish in 10 minutes");
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
+/// Waits for a side of the bench (`what`, logging to `log`).
+fn wait(child: std::process::Child, what: &str, log: &Path) -> Result<()> {
+    super::wait_child(child, what, Duration::from_secs(600), Some(log))
 }
 
 fn wait_listening(log: &Path) -> Result<()> {
@@ -387,19 +372,9 @@ fn policy_sizes() -> Result<(usize, usize)> {
 
 /// Runs the benchmark and prints its table.
 pub fn run(args: &AcrossArgs) -> Result<()> {
-    let hosts = Hosts::try_new("xport", 41, 1).map_err(|e| {
-        anyhow::anyhow!("{e}; `armrl bench transport --across-hosts` simulates two hosts with network namespaces")
-    })?;
+    let (hosts, dir, secret) =
+        super::across_hosts("across", 41, "armrl bench transport --across-hosts")?;
     let bin = std::env::current_exe()?;
-    let dir = std::env::temp_dir().join(format!("armrl-bench-across-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir)?;
-    let secret = dir.join("run.secret");
-    {
-        use std::os::unix::fs::PermissionsExt;
-        std::fs::write(&secret, "bench:bench-secret-0123\n")?;
-        std::fs::set_permissions(&secret, std::fs::Permissions::from_mode(0o600))?;
-    }
     let secret_s = secret.display().to_string();
     let (state_floats, visual_floats) = policy_sizes()?;
     let learner_ip = hosts.learner_address(1);

@@ -5,10 +5,8 @@
 //! (see [`crate::hosts`]), so they differ only in where the actors are.
 
 use anyhow::{Context, Result};
-use armrl::hosts::Hosts;
 use std::path::{Path, PathBuf};
-use std::process::Child;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 /// What `armrl bench hosts` was asked.
 pub struct HostsBenchArgs {
@@ -21,21 +19,6 @@ pub struct HostsBenchArgs {
 }
 
 const EXPERIMENT: &str = include_str!("../../experiments/pusher-cube-jointvel.yaml");
-
-fn wait(mut child: Child, what: &str, limit: Duration) -> Result<()> {
-    let t0 = Instant::now();
-    loop {
-        if let Some(st) = child.try_wait()? {
-            anyhow::ensure!(st.success(), "{what} failed ({st})");
-            return Ok(());
-        }
-        if t0.elapsed() > limit {
-            let _ = child.kill();
-            anyhow::bail!("{what} did not finish within {limit:?}");
-        }
-        std::thread::sleep(Duration::from_millis(100));
-    }
-}
 
 fn summary_of(runs: &Path) -> Result<serde_json::Value> {
     let dir = runs.join("pusher-cube-jointvel");
@@ -50,21 +33,10 @@ fn summary_of(runs: &Path) -> Result<serde_json::Value> {
 
 /// Runs the benchmark and prints its report.
 pub fn run(args: &HostsBenchArgs) -> Result<()> {
-    let hosts = Hosts::try_new("bench", 40, 1).map_err(|e| {
-        anyhow::anyhow!("{e}; `armrl bench hosts` simulates two hosts with network namespaces")
-    })?;
+    let (hosts, dir, secret) = super::across_hosts("hosts", 40, "armrl bench hosts")?;
     let bin = std::env::current_exe()?;
-    let dir = std::env::temp_dir().join(format!("armrl-bench-hosts-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir)?;
     let file = dir.join("pusher-cube-jointvel.yaml");
     std::fs::write(&file, EXPERIMENT)?;
-    let secret = dir.join("run.secret");
-    {
-        use std::os::unix::fs::PermissionsExt;
-        std::fs::write(&secret, "bench:bench-secret-0123\n")?;
-        std::fs::set_permissions(&secret, std::fs::Permissions::from_mode(0o600))?;
-    }
     let exp = crate::config::Experiment::from_text(EXPERIMENT, &file)
         .map_err(|e| anyhow::anyhow!("{e}"))?;
     let actors = exp.actors.count.to_string();
@@ -90,7 +62,7 @@ pub fn run(args: &HostsBenchArgs) -> Result<()> {
     let child = hosts
         .armrl(&bin, &hosts.learner, &a, &dir.join("one-host.log"))
         .spawn()?;
-    wait(child, "the one-host run", limit)?;
+    super::wait_child(child, "the one-host run", limit, None)?;
     let one_summary = summary_of(&one)?;
 
     // Two hosts: no actor on the learner host; the actors join from the other.
@@ -125,28 +97,10 @@ pub fn run(args: &HostsBenchArgs) -> Result<()> {
         .spawn()?;
     let mut proxy = None;
     let endpoint = if args.delay_ms > 0 {
-        let listen = format!("{}:7448", hosts.learner_address(1));
-        let ms = args.delay_ms.to_string();
-        proxy = Some(
-            hosts
-                .armrl(
-                    &bin,
-                    &hosts.learner,
-                    &[
-                        "bench",
-                        "delay-proxy",
-                        "--listen",
-                        &listen,
-                        "--to",
-                        "127.0.0.1:7447",
-                        "--delay-ms",
-                        &ms,
-                    ],
-                    &dir.join("proxy.log"),
-                )
-                .spawn()?,
-        );
-        format!("tcp/{listen}")
+        let (mut forwarder, endpoint) =
+            hosts.delay_proxy(&bin, 1, args.delay_ms, &dir.join("proxy.log"));
+        proxy = Some(forwarder.spawn()?);
+        endpoint
     } else {
         format!("tcp/{}:7447", hosts.learner_address(1))
     };
@@ -169,8 +123,8 @@ pub fn run(args: &HostsBenchArgs) -> Result<()> {
             &dir.join("actor-host.log"),
         )
         .spawn()?;
-    wait(learner, "the learner host", limit)?;
-    wait(joiner, "the actor host", Duration::from_secs(120))?;
+    super::wait_child(learner, "the learner host", limit, None)?;
+    super::wait_child(joiner, "the actor host", Duration::from_secs(120), None)?;
     if let Some(mut p) = proxy {
         let _ = p.kill();
         let _ = p.wait();

@@ -11,6 +11,52 @@ pub mod ppo;
 pub mod sac;
 pub mod transport;
 
+/// Simulated hosts for a benchmark across hosts (network namespaces, see
+/// [`armrl::hosts`]), a fresh scratch directory `armrl-bench-<tag>-<pid>` and a secret file
+/// in it for both hosts; `what` names the command in the error when the hosts cannot be made.
+pub fn across_hosts(
+    tag: &str,
+    net: u8,
+    what: &str,
+) -> anyhow::Result<(armrl::hosts::Hosts, std::path::PathBuf, std::path::PathBuf)> {
+    use std::os::unix::fs::PermissionsExt;
+    let hosts = armrl::hosts::Hosts::try_new(tag, net, 1).map_err(|e| {
+        anyhow::anyhow!("{e}; `{what}` simulates two hosts with network namespaces")
+    })?;
+    let dir = std::env::temp_dir().join(format!("armrl-bench-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir)?;
+    let secret = dir.join("run.secret");
+    std::fs::write(&secret, "bench:bench-secret-0123\n")?;
+    std::fs::set_permissions(&secret, std::fs::Permissions::from_mode(0o600))?;
+    Ok((hosts, dir, secret))
+}
+
+/// Waits up to `limit` for `child` (`what`) to exit, and fails unless it succeeded; its
+/// `log`, if given, is quoted in the failure.
+pub fn wait_child(
+    mut child: std::process::Child,
+    what: &str,
+    limit: std::time::Duration,
+    log: Option<&std::path::Path>,
+) -> anyhow::Result<()> {
+    let t0 = std::time::Instant::now();
+    loop {
+        if let Some(st) = child.try_wait()? {
+            let said = log.map_or(String::new(), |l| {
+                format!(":\n{}", std::fs::read_to_string(l).unwrap_or_default())
+            });
+            anyhow::ensure!(st.success(), "{what} failed ({st}){said}");
+            return Ok(());
+        }
+        if t0.elapsed() > limit {
+            let _ = child.kill();
+            anyhow::bail!("{what} did not finish within {limit:?}");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+}
+
 /// Median of a non-empty list.
 pub fn median(v: &mut [f64]) -> f64 {
     v.sort_by(|a, b| a.total_cmp(b));
