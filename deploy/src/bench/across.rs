@@ -292,15 +292,11 @@ pub fn source(args: &SideArgs) -> Result<()> {
     }
     let counts = link.close(Vec::new());
     let n = latencies_ms.len();
-    let (p50, p99) = if n == 0 {
-        (f64::NAN, f64::NAN)
-    } else {
-        latencies_ms.sort_by(f64::total_cmp);
-        (
-            latencies_ms[n / 2],
-            latencies_ms[((n as f64 * 0.99) as usize).min(n - 1)],
-        )
-    };
+    latencies_ms.sort_by(f64::total_cmp);
+    let (p50, p99) = (
+        crate::eval::quantile(&latencies_ms, 0.5),
+        crate::eval::quantile(&latencies_ms, 0.99),
+    );
     println!(
         "{}",
         serde_json::json!({
