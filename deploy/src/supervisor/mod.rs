@@ -194,12 +194,7 @@ pub fn run(plan: Plan, shutdown: Shutdown) -> Result<TrainOutcome> {
     };
     let run = Run::open(&exp, &spec, run_dir, &stamp, resumed, listen.is_some())?;
     let started = Instant::now();
-    // Remote actors have ids past the local ones.
-    let mut tally = Tally::new(if listen.is_some() {
-        armrl_proto::MAX_ACTORS
-    } else {
-        exp.actors.count
-    });
+    let mut tally = Tally::new();
     let mut topics = Topics::open(
         &run.node,
         &run.info.run_id,

@@ -45,9 +45,10 @@ pub(super) struct Tally {
 }
 
 impl Tally {
-    pub(super) fn new(n_actors: usize) -> Self {
+    /// A tally with room for every actor id (remote actors' ids follow the local ones).
+    pub(super) fn new() -> Self {
         Self {
-            last_episode: vec![None; n_actors],
+            last_episode: vec![None; armrl_proto::MAX_ACTORS],
             ..Default::default()
         }
     }
