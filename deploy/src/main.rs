@@ -187,6 +187,24 @@ enum Cmd {
         #[command(subcommand)]
         which: BenchCmd,
     },
+    /// Print, as JSON, a fingerprint of one seeded episode of a task under a fixed action
+    /// pattern (FNV-1a over its observations, frames and rewards): what the Python
+    /// package's tests compare its Gymnasium envs with.
+    #[command(hide = true)]
+    EnvDigest {
+        /// `pusher` or `reacher`.
+        #[arg(long)]
+        task: String,
+        /// The task's section (as in the experiment file's env.<task>) as a JSON object.
+        #[arg(long, default_value = "{}")]
+        config: String,
+        /// The episode's seed.
+        #[arg(long)]
+        seed: u64,
+        /// At most this many steps.
+        #[arg(long, default_value_t = 1000)]
+        max_steps: u32,
+    },
     /// Run one role of a run (the supervisor starts these; useful for debugging).
     Role {
         #[command(subcommand)]
@@ -576,6 +594,12 @@ fn main() -> ExitCode {
         }),
         Cmd::Sweep { sweep, runs_dir } => sweep::run(&sweep, &runs_dir),
         Cmd::Check { experiment } => check(&experiment),
+        Cmd::EnvDigest {
+            task,
+            config,
+            seed,
+            max_steps,
+        } => env_digest(&task, &config, seed, max_steps).map(|()| 0),
         Cmd::Robot {
             which:
                 RobotCmd::Inspect {
@@ -897,4 +921,22 @@ fn check(path: &std::path::Path) -> anyhow::Result<i32> {
             Ok(2)
         }
     }
+}
+
+/// `armrl env-digest`: one seeded episode's fingerprint (see
+/// [`armrl_actor::env::rollout_digest`]).
+fn env_digest(task: &str, config: &str, seed: u64, max_steps: u32) -> anyhow::Result<()> {
+    use armrl_actor::env::{pusher::Pusher, reacher::Reacher};
+    let what = |e: serde_json::Error| anyhow::anyhow!("--config: {e}");
+    let mut env: Box<dyn armrl_actor::env::Env> = match task {
+        "pusher" => Box::new(Pusher::new(&serde_json::from_str(config).map_err(what)?)?),
+        "reacher" => Box::new(Reacher::new(&serde_json::from_str(config).map_err(what)?)?),
+        other => anyhow::bail!("--task {other}: armrl has pusher and reacher"),
+    };
+    let (hash, steps) = armrl_actor::env::rollout_digest(env.as_mut(), seed, max_steps);
+    println!(
+        "{}",
+        serde_json::json!({ "digest": hash.to_string(), "steps": steps })
+    );
+    Ok(())
 }

@@ -8,6 +8,7 @@ pub mod pusher;
 pub mod reacher;
 pub mod scene;
 pub mod scripted;
+pub mod view;
 pub mod world;
 
 use crate::robot::RobotModel;
@@ -133,5 +134,89 @@ pub trait Env {
     /// The terms of the last step's reward, by name (they sum to the reward).
     fn reward_terms(&self) -> Vec<(&'static str, f32)> {
         Vec::new()
+    }
+}
+
+/// The action [`rollout_digest`] applies at step `t` (0 the first) to component `i`: a
+/// fixed pattern over k/5 − 1 for k in 0..=10, computed in f32 so that any language
+/// computing it with IEEE arithmetic gets the same bits (the Python package's test does).
+pub fn digest_action(t: u32, i: usize) -> f32 {
+    ((t as usize * 7 + i * 3) % 11) as f32 / 5.0 - 1.0
+}
+
+/// FNV-1a, 64 bits, over `bytes`, continuing from `hash` (start from [`FNV_OFFSET`]).
+pub fn fnv1a(mut hash: u64, bytes: &[u8]) -> u64 {
+    for &b in bytes {
+        hash = (hash ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3);
+    }
+    hash
+}
+
+/// The start of an FNV-1a hash.
+pub const FNV_OFFSET: u64 = 0xcbf2_9ce4_8422_2325;
+
+/// A fingerprint of one episode: `env` reset with `seed`, then stepped with
+/// [`digest_action`] until the episode ends or `max_steps` steps were taken; FNV-1a over
+/// every observation (f32, little-endian), camera frame (if the task has one) and reward.
+/// Returns the hash and the steps taken: the same seed gives the same episode, bit for bit,
+/// through any binding of the env.
+pub fn rollout_digest(env: &mut dyn Env, seed: u64, max_steps: u32) -> (u64, u32) {
+    fn absorb(mut h: u64, observation: &[f32], image: Option<&[u8]>, reward: f32) -> u64 {
+        for x in observation {
+            h = fnv1a(h, &x.to_le_bytes());
+        }
+        h = fnv1a(h, image.unwrap_or_default());
+        fnv1a(h, &reward.to_le_bytes())
+    }
+    let action_dim = env.spec().action_dim;
+    let (observation, reward) = {
+        let ts = env.reset(seed);
+        (ts.observation.to_vec(), ts.reward)
+    };
+    let mut hash = absorb(FNV_OFFSET, &observation, env.image(), reward);
+    let mut action = vec![0.0; action_dim];
+    let mut steps = 0;
+    while steps < max_steps {
+        for (i, a) in action.iter_mut().enumerate() {
+            *a = digest_action(steps, i);
+        }
+        let (observation, reward, last) = {
+            let ts = env.step(&action);
+            (
+                ts.observation.to_vec(),
+                ts.reward,
+                ts.step_type == StepType::Last,
+            )
+        };
+        hash = absorb(hash, &observation, env.image(), reward);
+        steps += 1;
+        if last {
+            break;
+        }
+    }
+    (hash, steps)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_digest_pattern_stays_in_the_action_range_and_varies() {
+        let values: Vec<f32> = (0..40).map(|t| digest_action(t, 1)).collect();
+        assert!(values.iter().all(|a| (-1.0..=1.0).contains(a)));
+        assert!(values.contains(&-1.0) && values.contains(&1.0));
+        assert_ne!(digest_action(0, 0), digest_action(0, 1));
+    }
+
+    #[test]
+    fn a_digest_repeats_for_a_seed_and_changes_with_it() {
+        let mut env = pusher::Pusher::new(&pusher::PusherConfig::default()).unwrap();
+        let a = rollout_digest(&mut env, 5, 30);
+        assert_eq!(a.1, 30);
+        assert_eq!(rollout_digest(&mut env, 5, 30), a);
+        assert_ne!(rollout_digest(&mut env, 6, 30).0, a.0);
+        // FNV-1a's published test vector.
+        assert_eq!(fnv1a(FNV_OFFSET, b"a"), 0xaf63_dc4c_8601_ec8c);
     }
 }
