@@ -10,6 +10,6 @@ pub mod robot;
 pub mod runner;
 
 pub use runner::{
-    ActorError, ActorSummary, Config, EnvConfig, EnvError, Incarnation, Mode, RecordConfig, Task,
-    make_env, run,
+    ActorError, ActorSummary, Config, EnvConfig, EnvError, GymnasiumConfig, Incarnation, Mode,
+    RecordConfig, Task, make_env, run, run_env,
 };

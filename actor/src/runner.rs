@@ -27,6 +27,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
@@ -178,6 +179,34 @@ pub enum Task {
     Pusher,
     /// Seed 000's visual reacher.
     Reacher,
+    /// Any Gymnasium environment with Box spaces, stepped by Python actor processes (the
+    /// `armrl` Python package); see [`GymnasiumConfig`].
+    Gymnasium,
+}
+
+/// The `env.gymnasium` section: a Gymnasium environment stepped by Python actors.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GymnasiumConfig {
+    /// The environment's id, as `gymnasium.make` takes it (e.g. `Pusher-v5`, or
+    /// `module:Id` to import a module that registers it first) (default: `""`).
+    pub id: String,
+    /// Keyword arguments of `gymnasium.make` (default: none).
+    pub kwargs: serde_json::Map<String, serde_json::Value>,
+    /// The Python interpreter that has `gymnasium` and the `armrl` package; relative paths
+    /// are resolved against the experiment file, a bare name through `PATH` (default:
+    /// `python3`).
+    pub python: PathBuf,
+}
+
+impl Default for GymnasiumConfig {
+    fn default() -> Self {
+        Self {
+            id: String::new(),
+            kwargs: serde_json::Map::new(),
+            python: PathBuf::from("python3"),
+        }
+    }
 }
 
 /// The env section of an experiment.
@@ -190,6 +219,8 @@ pub struct EnvConfig {
     pub pusher: PusherConfig,
     /// Settings of the reacher task.
     pub reacher: ReacherConfig,
+    /// The Gymnasium environment of the `gymnasium` task.
+    pub gymnasium: GymnasiumConfig,
 }
 
 impl Default for EnvConfig {
@@ -198,6 +229,7 @@ impl Default for EnvConfig {
             task: Task::Pusher,
             pusher: PusherConfig::default(),
             reacher: ReacherConfig::default(),
+            gymnasium: GymnasiumConfig::default(),
         }
     }
 }
@@ -207,6 +239,7 @@ pub fn make_env(cfg: &EnvConfig) -> Result<Box<dyn Env>, EnvError> {
     match cfg.task {
         Task::Pusher => Ok(Box::new(Pusher::new(&cfg.pusher)?)),
         Task::Reacher => Ok(Box::new(Reacher::new(&cfg.reacher)?)),
+        Task::Gymnasium => Err(EnvError::Python(cfg.gymnasium.id.clone())),
     }
 }
 
@@ -232,6 +265,11 @@ pub enum EnvError {
     /// The reacher's.
     #[error(transparent)]
     Reacher(#[from] ReacherError),
+    /// A Gymnasium environment, which only a Python actor builds.
+    #[error(
+        "the gymnasium task's environment ({0}) is built by a Python actor (the armrl Python package), not here"
+    )]
+    Python(String),
 }
 
 /// Why an actor stopped with an error.
@@ -815,7 +853,33 @@ pub fn run(
     seed: u64,
     shutdown: &AtomicBool,
 ) -> Result<ActorSummary, ActorError> {
-    let mut env = make_env(env_config)?;
+    run_env(
+        make_env(env_config)?,
+        config,
+        record,
+        ctx,
+        actor_id,
+        incarnation,
+        env_steps_budget,
+        seed,
+        shutdown,
+    )
+}
+
+/// [`run`] with an environment built elsewhere (a Python actor's Gymnasium env, through
+/// the `armrl` Python package).
+#[allow(clippy::too_many_arguments)]
+pub fn run_env(
+    mut env: Box<dyn Env + '_>,
+    config: &Config,
+    record: &RecordConfig,
+    ctx: &RunContext,
+    actor_id: u32,
+    incarnation: Incarnation,
+    env_steps_budget: u64,
+    seed: u64,
+    shutdown: &AtomicBool,
+) -> Result<ActorSummary, ActorError> {
     let spec = env.spec();
     if spec.obs_dim > MAX_OBS_DIM || spec.action_dim > MAX_ACTION_DIM {
         return Err(ActorError::Shape {

@@ -232,6 +232,11 @@ impl Experiment {
                 *urdf = Some(base.join(u));
             }
         }
+        // A Python named by a path (not a bare name for PATH) is the experiment file's.
+        let python = &mut exp.env.gymnasium.python;
+        if python.is_relative() && python.components().count() > 1 {
+            *python = base.join(&*python);
+        }
         Ok(exp)
     }
 
@@ -447,6 +452,8 @@ impl Experiment {
         let (episode, task) = match self.env.task {
             armrl_actor::Task::Pusher => (self.env.pusher.episode_steps, "pusher"),
             armrl_actor::Task::Reacher => (self.env.reacher.episode_steps, "reacher"),
+            // A Gymnasium env's episodes are its own (fragments cross their ends).
+            armrl_actor::Task::Gymnasium => (u32::MAX, "gymnasium"),
         };
         if p.fragment_steps > episode as usize {
             return fail(

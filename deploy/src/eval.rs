@@ -281,6 +281,7 @@ fn run_learned(args: &EvalArgs) -> Result<i32> {
             match exp.env.task {
                 armrl_actor::Task::Pusher => format!("{} control", control_name(&exp)),
                 armrl_actor::Task::Reacher => "the reacher".into(),
+                armrl_actor::Task::Gymnasium => format!("Gymnasium's {}", exp.env.gymnasium.id),
             }
         );
         exp.env.pusher.ik = ik;
@@ -459,6 +460,7 @@ fn report(
     let distance_name = match exp.env.task {
         armrl_actor::Task::Pusher => "object to goal",
         armrl_actor::Task::Reacher => "end-effector to target",
+        armrl_actor::Task::Gymnasium => "the env's task distance",
     };
     let mut sorted = o.distances.clone();
     sorted.sort_by(f64::total_cmp);

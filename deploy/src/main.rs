@@ -1,14 +1,12 @@
 //! `armrl`: the command line of the armrl training service.
 
 mod bench;
-use armrl::config;
+use armrl::{config, rundir, signals};
 mod eval;
 mod plot;
 mod record;
 mod recorder;
 mod roles;
-mod rundir;
-mod signals;
 mod supervisor;
 mod sweep;
 
@@ -908,7 +906,7 @@ fn check(path: &std::path::Path) -> anyhow::Result<i32> {
             if let Some(w) = exp.env.pusher.warning() {
                 eprintln!("armrl: warning: {w}");
             }
-            if let Err(e) = armrl_actor::make_env(&exp.env) {
+            if let Err(e) = armrl::acting::env_spec(&exp.env) {
                 eprintln!("armrl: {}: {e}", path.display());
                 return Ok(2);
             }

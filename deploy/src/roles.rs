@@ -78,38 +78,33 @@ pub fn recorder(run_dir: &RunDir, segment: u32, shutdown: &AtomicBool) -> Result
     write_json(&run_dir.role_summary("recorder"), &summary)
 }
 
-/// Runs actor `id` of the run in `run_dir`, its start `incarnation`.
+/// Runs actor `id` of the run in `run_dir`, its start `incarnation`. An actor of the
+/// `gymnasium` task becomes a Python process in place (exec: the same process, its log and
+/// its supervision), which runs the same actor role through the Python package.
 pub fn actor(
     run_dir: &RunDir,
     id: u32,
     incarnation: armrl_actor::Incarnation,
     shutdown: &AtomicBool,
 ) -> Result<()> {
-    threads(1)?;
-    let (exp, info) = run_dir.read()?;
-    // An actor host's run directory counts its ids up to its last (`armrl join`).
-    if id as usize >= exp.actors.count {
-        anyhow::bail!(
-            "actor id {id} is out of range: the run has {} actors",
-            exp.actors.count
-        );
+    let (exp, _) = run_dir.read()?;
+    if exp.env.task == armrl_actor::Task::Gymnasium {
+        use std::os::unix::process::CommandExt;
+        let error = armrl::acting::python_command(&exp.env.gymnasium)
+            .arg("run")
+            .arg("--run-dir")
+            .arg(&run_dir.0)
+            .args(["--id", &id.to_string()])
+            .args(["--incarnation", &incarnation.number.to_string()])
+            .args(["--env-steps-done", &incarnation.env_steps_done.to_string()])
+            .args(["--first-episode", &incarnation.first_episode.to_string()])
+            .exec();
+        return Err(error).with_context(|| {
+            format!(
+                "cannot start the Python actor with {} (env.gymnasium.python)",
+                exp.env.gymnasium.python.display()
+            )
+        });
     }
-    let ctx = context(&exp, &info);
-    let seed = armrl_actor::env::mix_seed(exp.seed ^ (u64::from(id) << 32) ^ 0xac70);
-    let summary = armrl_actor::run(
-        &exp.actors,
-        &exp.env,
-        &exp.record,
-        &ctx,
-        id,
-        incarnation,
-        if info.shared_budget {
-            u64::MAX
-        } else {
-            exp.actor_budget(id as usize)
-        },
-        seed,
-        shutdown,
-    )?;
-    write_json(&run_dir.role_summary(&format!("actor-{id}")), &summary)
+    armrl::acting::actor(run_dir, id, incarnation, shutdown, None)
 }

@@ -26,11 +26,7 @@ pub fn install() -> &'static AtomicBool {
     &SHUTDOWN
 }
 
-/// Installs the handler (see [`install`]) and returns the supervisor's shutdown request:
-/// stop cleanly on the first signal, kill what is left on the second.
-pub fn install_shutdown() -> crate::supervisor::Shutdown<'static> {
-    crate::supervisor::Shutdown {
-        stop: install(),
-        force: &FORCE,
-    }
+/// The flag the second signal sets: stop now (kill what is left).
+pub fn force() -> &'static AtomicBool {
+    &FORCE
 }

@@ -3,6 +3,8 @@
 //! Gymnasium-shaped (spaces, seeding, terminated/truncated) lives in Python; everything the
 //! task computes stays here, so there is one implementation of each task.
 
+mod gym;
+
 use armrl_actor::env::pusher::{Pusher, PusherConfig, PusherError};
 use armrl_actor::env::reacher::{Reacher, ReacherConfig, ReacherError};
 use armrl_actor::env::view::{self, SceneView};
@@ -291,6 +293,8 @@ impl NativeEnv {
 #[pymodule]
 fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<NativeEnv>()?;
+    m.add_function(wrap_pyfunction!(gym::run_gymnasium_actor, m)?)?;
+    m.add_function(wrap_pyfunction!(gym::gymnasium_section, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

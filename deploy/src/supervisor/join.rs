@@ -11,7 +11,7 @@ use super::Shutdown;
 use super::process::{self, Deaths, Kind, Role, Verdict, clean_stale_resources};
 use crate::config::Experiment;
 use crate::rundir::{RunDir, RunInfo, write_json};
-use crate::signals;
+
 use anyhow::{Context, Result};
 use armrl_gateway::{ActorLink, ActorOptions, Endpoint, HelloError, RunFacts, Secret};
 use armrl_proto::{EpisodeStats, Heartbeat, ipc};
@@ -43,7 +43,7 @@ pub struct JoinArgs {
 /// Joins the run at `args.endpoint`; the exit code (0: the learner host ended the run,
 /// 130: stopped here, 1: failed, 2: refused input).
 pub fn join(args: &JoinArgs) -> Result<i32> {
-    let shutdown = signals::install_shutdown();
+    let shutdown = crate::supervisor::Shutdown::on_signals();
     let secret = match Secret::read(&args.secret_file) {
         Ok(s) => s,
         Err(e) => {

@@ -20,7 +20,7 @@ pub use join::{JoinArgs, join};
 
 use crate::config::Experiment;
 use crate::rundir::{RunDir, RunInfo, utc_stamp, write_json};
-use crate::signals;
+
 use anyhow::Result;
 use armrl::records::{self, Restarts, RunStatus, Summary};
 use armrl_proto::{EnvSpec, ipc};
@@ -73,6 +73,17 @@ pub struct Shutdown<'a> {
     pub force: &'a AtomicBool,
 }
 
+impl Shutdown<'static> {
+    /// Installs the SIGINT/SIGTERM handler: stop cleanly on the first signal, kill what is
+    /// left on the second.
+    pub fn on_signals() -> Self {
+        Self {
+            stop: crate::signals::install(),
+            force: crate::signals::force(),
+        }
+    }
+}
+
 impl Shutdown<'_> {
     fn requested(&self) -> bool {
         self.stop.load(Ordering::Relaxed)
@@ -103,7 +114,7 @@ enum RunPlace {
 /// refused input, which is printed).
 pub fn train(args: &TrainArgs) -> Result<TrainOutcome> {
     match Plan::new(args) {
-        Ok(plan) => run(plan, signals::install_shutdown()),
+        Ok(plan) => run(plan, Shutdown::on_signals()),
         Err(refusal) => {
             eprintln!("armrl: {refusal}");
             Ok(TrainOutcome {
@@ -150,9 +161,8 @@ impl Plan {
         }
         // Build the environment once here: a bad URDF or an unreachable start is reported
         // before any process starts, and the shapes of the run follow from it.
-        let spec = armrl_actor::make_env(&exp.env)
-            .map_err(|e| format!("{}: {e}", path.display()))?
-            .spec();
+        let spec =
+            armrl::acting::env_spec(&exp.env).map_err(|e| format!("{}: {e}", path.display()))?;
         let listen = match &args.listen {
             Some((endpoint, file)) => Some((
                 endpoint.clone(),
