@@ -7,14 +7,10 @@
 use crate::config::Experiment;
 use crate::rundir::{RunDir, write_json};
 use anyhow::{Context, Result};
-use armrl_actor::env::mix_seed;
 use armrl_actor::env::pusher::{IkMethod, Pusher};
 use armrl_actor::env::scripted::ScriptedPush;
 use armrl_actor::env::{Env, StepType};
 use armrl_actor::runner::FrameStack;
-use armrl_learner::network::{PolicyInference, PolicyShape};
-use armrl_learner::ppo::GaussianPolicy;
-use armrl_proto::Algorithm;
 use std::path::{Path, PathBuf};
 
 /// Which policy `armrl eval` runs.
@@ -59,19 +55,10 @@ trait Acting<E: Env + ?Sized> {
     fn observe(&mut self, env: &E);
 }
 
-/// The trained policy, deterministic: SAC's squashed mean, PPO's mean clipped to [−1, 1]
-/// (as the environment clips its samples).
+/// The trained policy (deterministic) and the frames it reads.
 struct Learned {
-    policy: Policy,
+    policy: armrl::policy::Policy,
     frames: FrameStack,
-    mean: Vec<f32>,
-    log_std: Vec<f32>,
-}
-
-/// The acting network of either algorithm.
-enum Policy {
-    Sac(PolicyInference),
-    Ppo(GaussianPolicy),
 }
 
 impl Acting<dyn Env> for Learned {
@@ -80,25 +67,7 @@ impl Acting<dyn Env> for Learned {
     }
 
     fn act(&mut self, _env: &dyn Env, obs: &[f32], action: &mut [f32]) {
-        match &mut self.policy {
-            Policy::Sac(p) => {
-                p.distribution(
-                    obs,
-                    self.frames.as_slice(),
-                    &mut self.mean,
-                    &mut self.log_std,
-                );
-                for (a, m) in action.iter_mut().zip(&self.mean) {
-                    *a = m.tanh();
-                }
-            }
-            Policy::Ppo(p) => {
-                p.distribution(obs, &mut self.mean, &mut self.log_std);
-                for (a, m) in action.iter_mut().zip(&self.mean) {
-                    *a = m.clamp(-1.0, 1.0);
-                }
-            }
-        }
+        self.policy.act(obs, self.frames.as_slice(), action);
     }
 
     fn observe(&mut self, env: &dyn Env) {
@@ -118,15 +87,7 @@ impl Acting<Pusher> for ScriptedPush {
     fn observe(&mut self, _env: &Pusher) {}
 }
 
-/// The newest checkpoint of a run, or an error naming the run directory.
-pub fn newest_checkpoint(run_dir: &Path) -> Result<PathBuf> {
-    armrl_learner::newest_checkpoint(run_dir).with_context(|| {
-        format!(
-            "no checkpoint in {} (the learner writes them every learner.checkpoint_every updates and at its end)",
-            run_dir.join("checkpoints").display()
-        )
-    })
-}
+pub use armrl::policy::newest_checkpoint;
 
 /// The q-quantile (0..=1) of sorted values, by linear interpolation.
 pub fn quantile(sorted: &[f64], q: f64) -> f64 {
@@ -179,10 +140,7 @@ fn evaluate<E: Env + ?Sized>(
     let mut out = Outcome::default();
     for ep in 0..episodes {
         // Evaluation seeds: a stream of their own, apart from the actors' training seeds.
-        let mut obs = env
-            .reset(mix_seed(0xe7a1_0000_0000 + ep))
-            .observation
-            .to_vec();
+        let mut obs = env.reset(armrl::policy::eval_seed(ep)).observation.to_vec();
         actor.reset(env);
         if let Some(rec) = recorder.as_deref_mut() {
             record_step(rec, env, t_ns, ep, 0, 0.0)?;
@@ -271,6 +229,13 @@ fn run_learned(args: &EvalArgs) -> Result<i32> {
     // Evaluation reads the config and a checkpoint and runs the env in this process: the
     // message protocol of the run does not matter.
     let (mut exp, info) = run_dir.read_any_protocol()?;
+    anyhow::ensure!(
+        exp.env.task != armrl_actor::Task::Gymnasium,
+        "{} trained on Gymnasium's {}, which only Python builds: evaluate it from the Python package, armrl.eval({:?}) (README, From Python)",
+        run_dir.0.display(),
+        exp.env.gymnasium.id,
+        run_dir.0.display().to_string()
+    );
     let trained_ik = exp.env.pusher.ik;
     let ee = exp.env.task == armrl_actor::Task::Pusher && exp.env.pusher.control.is_end_effector();
     if let Some(ik) = args.ik {
@@ -286,38 +251,12 @@ fn run_learned(args: &EvalArgs) -> Result<i32> {
         );
         exp.env.pusher.ik = ik;
     }
-    let ckpt = match &args.checkpoint {
-        Some(p) => p.clone(),
-        None => newest_checkpoint(&run_dir.0)?,
-    };
-    let shape = PolicyShape::of_run(&crate::rundir::context(&exp, &info))?;
-    let (policy, averaged) = match exp.learner.algorithm {
-        Algorithm::Sac => {
-            let (flat, averaged) =
-                armrl_learner::load_policy_checkpoint_as(&ckpt, &shape, !args.newest)?;
-            let mut policy = PolicyInference::new(&shape)?;
-            policy.load_flat(&flat)?;
-            (Policy::Sac(policy), averaged)
-        }
-        Algorithm::Ppo => {
-            let hidden = exp.learner.ppo().hidden;
-            let flat = armrl_learner::ppo_service::load_acting(
-                &ckpt,
-                info.obs_dim,
-                &hidden,
-                info.action_dim,
-            )?;
-            let mut policy = GaussianPolicy::new(info.obs_dim, &hidden, info.action_dim);
-            policy.load_flat(&flat)?;
-            (Policy::Ppo(policy), false)
-        }
-    };
+    let policy = armrl::policy::Policy::load(&run_dir, args.checkpoint.as_deref(), args.newest)?;
+    let (ckpt, averaged) = (policy.checkpoint.clone(), policy.averaged);
     let mut env = armrl_actor::make_env(&exp.env).map_err(|e| anyhow::anyhow!("{e}"))?;
     let mut learned = Learned {
+        frames: FrameStack::for_policy(&policy.shape),
         policy,
-        frames: FrameStack::for_policy(&shape),
-        mean: vec![0.0; info.action_dim],
-        log_std: vec![0.0; info.action_dim],
     };
     let stem = ckpt
         .file_stem()

@@ -7,6 +7,7 @@
 pub mod acting;
 pub mod config;
 pub mod hosts;
+pub mod policy;
 pub mod records;
 pub mod rundir;
 pub mod signals;

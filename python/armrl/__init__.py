@@ -10,14 +10,20 @@ Importing the package registers:
   e.g. ``observation="image", safety="reactive"``, and ``frame_stack``.
 
 ``gymnasium.make("armrl:armrl/Pusher-v0")`` imports the package on its own.
+
+``armrl.load_policy(RUN_DIR or checkpoint)`` returns a trained policy as a callable
+``obs -> action``; ``armrl.eval(RUN_DIR)`` mirrors ``armrl eval``.
 """
 
 import gymnasium
 
 from ._native import __version__
 from .envs import ArmrlEnv, PusherEnv, TorqueReacherEnv
+from .policy import Policy, eval, load_policy
 
-__all__ = ["ArmrlEnv", "PusherEnv", "TorqueReacherEnv", "__version__", "register_envs"]
+__all__ = [
+    "ArmrlEnv", "Policy", "PusherEnv", "TorqueReacherEnv", "__version__", "eval", "load_policy", "register_envs",
+]
 
 #: The environments this package registers with Gymnasium, by id.
 ENV_IDS = {

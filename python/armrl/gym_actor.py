@@ -54,6 +54,16 @@ def check_spaces(env_id: str, env) -> tuple[int, int]:
     return int(np.prod(obs.shape)), int(act.shape[0])
 
 
+def task_distance(info: dict) -> float:
+    """An episode's task distance from a step's `info`: `task_distance_m` (armrl's envs),
+    else `-reward_dist` (Gymnasium's MuJoCo Pusher and Reacher), else NaN."""
+    if "task_distance_m" in info:
+        return float(info["task_distance_m"])
+    if "reward_dist" in info:
+        return -float(info["reward_dist"])
+    return math.nan
+
+
 class Stepper:
     """The environment as the extension steps it: flat float32 observations, actions in
     [-1, 1] scaled to the action space's bounds (where they are finite), and the task's
@@ -70,26 +80,18 @@ class Stepper:
         self.dtype = env.action_space.dtype
 
     @staticmethod
-    def _distance(info) -> float:
-        if "task_distance_m" in info:
-            return float(info["task_distance_m"])
-        if "reward_dist" in info:
-            return -float(info["reward_dist"])
-        return math.nan
-
-    @staticmethod
     def _flat(obs) -> bytes:
         return np.asarray(obs, dtype=np.float32).reshape(-1).astype("<f4").tobytes()
 
     def reset(self, seed: int):
         # Gymnasium seeds are below 2**63 in some envs' generators.
         obs, info = self.env.reset(seed=int(seed) % (1 << 63))
-        return self._flat(obs), self._distance(info)
+        return self._flat(obs), task_distance(info)
 
     def step(self, action: bytes):
         a = np.frombuffer(action, dtype="<f4").astype(np.float64)
         obs, reward, terminated, truncated, info = self.env.step((self.centre + self.half * a).astype(self.dtype))
-        return self._flat(obs), float(reward), bool(terminated), bool(truncated), self._distance(info)
+        return self._flat(obs), float(reward), bool(terminated), bool(truncated), task_distance(info)
 
 
 def _control_dt(env) -> float:

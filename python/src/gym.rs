@@ -219,3 +219,137 @@ pub fn gymnasium_section(run_dir: PathBuf) -> PyResult<String> {
         .map_err(|e| PyRuntimeError::new_err(format!("{e:#}")))?;
     serde_json::to_string(&exp.env.gymnasium).map_err(|e| PyRuntimeError::new_err(e.to_string()))
 }
+
+/// A run's trained policy (deterministic), for `armrl.load_policy`.
+#[pyclass(module = "armrl._native")]
+pub struct NativePolicy {
+    /// Boxed: the networks hold 64-byte-aligned buffers, more than a Python object's
+    /// allocation guarantees.
+    policy: std::sync::Mutex<Box<armrl::policy::Policy>>,
+    /// The run's env section, as JSON.
+    env: String,
+    algorithm: &'static str,
+}
+
+#[pymethods]
+impl NativePolicy {
+    /// The policy of `path`, a run directory or one of its checkpoint files
+    /// (`RUN_DIR/checkpoints/*.safetensors`); its averaged weights unless `newest`.
+    #[new]
+    #[pyo3(signature = (path, newest = false))]
+    fn new(path: PathBuf, newest: bool) -> PyResult<Self> {
+        let (run_dir, checkpoint) = if path.is_file() {
+            let run = path
+                .parent()
+                .and_then(std::path::Path::parent)
+                .map(std::path::Path::to_path_buf)
+                .unwrap_or_default();
+            (run, Some(path.clone()))
+        } else {
+            (path.clone(), None)
+        };
+        if !run_dir.join("run.json").exists() {
+            return Err(pyo3::exceptions::PyFileNotFoundError::new_err(format!(
+                "{}: not a run directory of armrl train (no run.json) nor a checkpoint in one",
+                path.display()
+            )));
+        }
+        let run_dir = armrl::rundir::RunDir(run_dir);
+        let failed = |e: anyhow::Error| PyRuntimeError::new_err(format!("{e:#}"));
+        let (exp, _) = run_dir.read_any_protocol().map_err(failed)?;
+        let policy =
+            armrl::policy::Policy::load(&run_dir, checkpoint.as_deref(), newest).map_err(failed)?;
+        Ok(Self {
+            policy: std::sync::Mutex::new(Box::new(policy)),
+            env: serde_json::to_string(&exp.env).unwrap_or_default(),
+            algorithm: match exp.learner.algorithm {
+                armrl_proto::Algorithm::Sac => "sac",
+                armrl_proto::Algorithm::Ppo => "ppo",
+            },
+        })
+    }
+
+    /// The deterministic action (f32 bytes, in [-1, 1]) for observation `obs` (f32 bytes)
+    /// and the frame stack `frames` (K × H × W × 3 bytes, oldest first; empty for a policy
+    /// without an image encoder).
+    #[pyo3(signature = (obs, frames = None))]
+    fn act<'py>(
+        &self,
+        py: Python<'py>,
+        obs: &[u8],
+        frames: Option<&[u8]>,
+    ) -> PyResult<Bound<'py, PyBytes>> {
+        let mut p = self.policy.lock().unwrap_or_else(|e| e.into_inner());
+        let n = p.shape.obs_dim;
+        if obs.len() != 4 * n {
+            return Err(pyo3::exceptions::PyValueError::new_err(format!(
+                "the observation has {} values; this policy reads {n}",
+                obs.len() / 4
+            )));
+        }
+        let obs: Vec<f32> = obs
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect();
+        let want = if p.shape.conv.is_some() {
+            p.shape.frame_stack * p.shape.frame.bytes()
+        } else {
+            0
+        };
+        let frames = frames.unwrap_or_default();
+        if frames.len() != want {
+            return Err(pyo3::exceptions::PyValueError::new_err(format!(
+                "the image stack has {} bytes; this policy reads {want}",
+                frames.len()
+            )));
+        }
+        let mut action = vec![0.0f32; p.action_dim];
+        p.act(&obs, frames, &mut action);
+        let bytes: Vec<u8> = action.iter().flat_map(|a| a.to_le_bytes()).collect();
+        Ok(PyBytes::new(py, &bytes))
+    }
+
+    /// The run's env section (task, and its settings), as JSON.
+    #[getter]
+    fn env(&self) -> &str {
+        &self.env
+    }
+
+    /// `sac` or `ppo`.
+    #[getter]
+    fn algorithm(&self) -> &str {
+        self.algorithm
+    }
+
+    /// The checkpoint file.
+    #[getter]
+    fn checkpoint(&self) -> String {
+        let p = self.policy.lock().unwrap_or_else(|e| e.into_inner());
+        p.checkpoint.display().to_string()
+    }
+
+    /// Frames stacked in an image observation (1 for a policy without images).
+    #[getter]
+    fn frame_stack(&self) -> usize {
+        self.policy
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .shape
+            .frame_stack
+    }
+
+    /// Whether the weights are the checkpoint's averaged ones.
+    #[getter]
+    fn averaged(&self) -> bool {
+        self.policy
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .averaged
+    }
+}
+
+/// The seed of evaluation episode `episode`, as `armrl eval` draws it.
+#[pyfunction]
+pub fn eval_seed(episode: u64) -> u64 {
+    armrl::policy::eval_seed(episode)
+}

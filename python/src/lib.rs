@@ -295,6 +295,8 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<NativeEnv>()?;
     m.add_function(wrap_pyfunction!(gym::run_gymnasium_actor, m)?)?;
     m.add_function(wrap_pyfunction!(gym::gymnasium_section, m)?)?;
+    m.add_function(wrap_pyfunction!(gym::eval_seed, m)?)?;
+    m.add_class::<gym::NativePolicy>()?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

@@ -47,19 +47,6 @@ def experiment(tmp_path: pathlib.Path, env_id: str = "Pusher-v5", python: str = 
     return path
 
 
-@pytest.fixture(scope="module")
-def trained_run(tmp_path_factory) -> pathlib.Path:
-    """A 3000-step SAC run whose two actors step Pusher-v5 from Python."""
-    tmp = tmp_path_factory.mktemp("gym-run")
-    runs = tmp / "runs"
-    subprocess.run(
-        [armrl_bin(), "train", experiment(tmp), "--runs-dir", runs, "--quiet", "--eval-episodes", "0"],
-        check=True, timeout=300,
-    )
-    (run,) = (runs / "gymnasium-pusher").iterdir()
-    return run
-
-
 def test_python_actors_step_a_gymnasium_env_and_every_count_matches(trained_run):
     summary = json.loads((trained_run / "summary.json").read_text())
     assert summary["status"] == "completed", summary.get("failure")
