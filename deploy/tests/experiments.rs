@@ -1,5 +1,6 @@
 //! Every experiment shipped in `deploy/experiments/` is accepted by `armrl check` (which
-//! parses, validates and builds the environment once), so a shipped file never rots.
+//! parses, validates and builds the environment once), so a shipped file never rots; the
+//! Gymnasium ones by the Python package's tests.
 
 use std::process::Command;
 
@@ -21,11 +22,12 @@ fn every_shipped_experiment_is_valid() {
     yaml_files(&dir, &mut files);
     let mut n = 0;
     for path in files {
-        // Sweep files list experiments; they are not experiments themselves.
-        if std::fs::read_to_string(&path)
-            .unwrap()
-            .lines()
-            .any(|l| l.starts_with("sweep:"))
+        let text = std::fs::read_to_string(&path).unwrap();
+        // Sweep files list experiments; they are not experiments themselves. A Gymnasium
+        // task's check builds its env in the Python it names, which the Python package's
+        // tests provide (python/tests/test_gym_actor.py checks those files).
+        if text.lines().any(|l| l.starts_with("sweep:"))
+            || text.lines().any(|l| l.trim() == "task: gymnasium")
         {
             continue;
         }

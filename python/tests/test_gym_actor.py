@@ -79,6 +79,8 @@ def test_check_refuses_what_the_learner_cannot_take_naming_it(tmp_path):
     assert code == 0, err
     code, err = check(env_id="CartPole-v1")
     assert code == 2 and "action space Discrete(2)" in err
+    code, err = check(env_id="FrozenLake-v1")
+    assert code == 2 and "observation space Discrete(16)" in err
     code, err = check(env_id="NoSuchEnv-v0")
     assert code == 2 and "NoSuchEnv" in err
     code, err = check(python="/nonexistent/python3")
@@ -94,3 +96,20 @@ def test_a_python_without_the_package_is_named(tmp_path):
     )
     assert out.returncode == 2
     assert "lacks the armrl package" in out.stderr and str(bare) in out.stderr
+
+
+def test_every_shipped_gymnasium_experiment_is_valid(tmp_path):
+    """deploy/experiments/ files of the gymnasium task, with this test's Python."""
+    from test_envs import ROOT
+
+    shipped = [p for p in (ROOT / "deploy" / "experiments").rglob("*.yaml") if "task: gymnasium" in p.read_text()]
+    assert shipped
+    for path in shipped:
+        lines = [
+            f"    python: {sys.executable}" if line.strip().startswith("python:") else line
+            for line in path.read_text().splitlines()
+        ]
+        copy = tmp_path / path.name
+        copy.write_text("\n".join(lines) + "\n")
+        out = subprocess.run([armrl_bin(), "check", copy], capture_output=True, text=True)
+        assert out.returncode == 0, f"{path}: {out.stderr}"
