@@ -95,7 +95,7 @@ impl armrl_actor::env::Env for PyEnv<'_> {
     }
 
     fn step(&mut self, action: &[f32]) -> TimeStep<'_> {
-        let bytes: Vec<u8> = action.iter().flat_map(|a| a.to_le_bytes()).collect();
+        let bytes = crate::f32_bytes(action);
         let got = Python::attach(|py| -> PyResult<(Vec<u8>, f32, bool, bool, f32)> {
             let r = self
                 .stepper
@@ -280,17 +280,7 @@ impl NativePolicy {
         frames: Option<&[u8]>,
     ) -> PyResult<Bound<'py, PyBytes>> {
         let mut p = self.policy.lock().unwrap_or_else(|e| e.into_inner());
-        let n = p.shape.obs_dim;
-        if obs.len() != 4 * n {
-            return Err(pyo3::exceptions::PyValueError::new_err(format!(
-                "the observation has {} values; this policy reads {n}",
-                obs.len() / 4
-            )));
-        }
-        let obs: Vec<f32> = obs
-            .chunks_exact(4)
-            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-            .collect();
+        let obs = crate::f32s(obs, p.shape.obs_dim, "the observation", "this policy reads")?;
         let want = if p.shape.conv.is_some() {
             p.shape.frame_stack * p.shape.frame.bytes()
         } else {
@@ -305,8 +295,7 @@ impl NativePolicy {
         }
         let mut action = vec![0.0f32; p.action_dim];
         p.act(&obs, frames, &mut action);
-        let bytes: Vec<u8> = action.iter().flat_map(|a| a.to_le_bytes()).collect();
-        Ok(PyBytes::new(py, &bytes))
+        Ok(PyBytes::new(py, &crate::f32_bytes(&action)))
     }
 
     /// The run's env section (task, and its settings), as JSON.

@@ -81,6 +81,21 @@ fn f32_bytes(values: &[f32]) -> Vec<u8> {
     values.iter().flat_map(|x| x.to_le_bytes()).collect()
 }
 
+/// `n` little-endian f32s from `bytes`, or a `ValueError` saying that `what` has another
+/// length than `taker` takes.
+fn f32s(bytes: &[u8], n: usize, what: &str, taker: &str) -> PyResult<Vec<f32>> {
+    if bytes.len() != 4 * n {
+        return Err(PyValueError::new_err(format!(
+            "{what} has {} values; {taker} {n}",
+            bytes.len() / 4
+        )));
+    }
+    Ok(bytes
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect())
+}
+
 impl NativeEnv {
     /// The frame stack laid out as (H, W, 3·K).
     fn restack(&mut self) {
@@ -225,17 +240,12 @@ impl NativeEnv {
         f32,
         bool,
     )> {
-        let n = self.env.spec().action_dim;
-        if action.len() != 4 * n {
-            return Err(PyValueError::new_err(format!(
-                "the action has {} values; this env takes {n}",
-                action.len() / 4
-            )));
-        }
-        let action: Vec<f32> = action
-            .chunks_exact(4)
-            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-            .collect();
+        let action = f32s(
+            action,
+            self.env.spec().action_dim,
+            "the action",
+            "this env takes",
+        )?;
         if let Some(i) = action.iter().position(|a| !a.is_finite()) {
             return Err(PyValueError::new_err(format!(
                 "the action's component {i} is {}: actions must be finite (values outside [-1, 1] are clipped)",
