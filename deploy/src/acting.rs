@@ -61,13 +61,11 @@ pub fn actor(
 /// What the Python package reports of a Gymnasium environment's spaces
 /// (`python -m armrl.gym_actor inspect`).
 #[derive(Debug, Clone, serde::Deserialize)]
-pub struct GymnasiumSpaces {
+struct GymnasiumSpaces {
     /// Length of the flattened observation.
-    pub obs_dim: usize,
+    obs_dim: usize,
     /// Length of the action.
-    pub action_dim: usize,
-    /// The `TimeLimit` of its registration, if any.
-    pub max_episode_steps: Option<u32>,
+    action_dim: usize,
 }
 
 /// The command that runs the Python package's actor module with `cfg.python`.
@@ -80,7 +78,7 @@ pub fn python_command(cfg: &GymnasiumConfig) -> Command {
 /// Builds `cfg`'s environment once in its Python (as the actors will) and reads its spaces;
 /// an environment armrl's learner cannot take (discrete or nested spaces), a Python without
 /// Gymnasium or the `armrl` package, or an id Gymnasium does not know is refused naming it.
-pub fn inspect_gymnasium(cfg: &GymnasiumConfig) -> Result<(EnvSpec, GymnasiumSpaces), String> {
+pub fn inspect_gymnasium(cfg: &GymnasiumConfig) -> Result<EnvSpec, String> {
     if cfg.id.is_empty() {
         return Err(
             "env.gymnasium.id: empty; name the Gymnasium environment, e.g. Pusher-v5".into(),
@@ -137,19 +135,18 @@ pub fn inspect_gymnasium(cfg: &GymnasiumConfig) -> Result<(EnvSpec, GymnasiumSpa
             cfg.id, spaces.action_dim
         ));
     }
-    let spec = EnvSpec {
+    Ok(EnvSpec {
         obs_dim: spaces.obs_dim,
         action_dim: spaces.action_dim,
         frame: FrameShape::NONE,
-    };
-    Ok((spec, spaces))
+    })
 }
 
 /// The shapes of `env`'s environment: built here for the Rust tasks, asked of its Python
 /// for a Gymnasium one.
 pub fn env_spec(env: &armrl_actor::EnvConfig) -> Result<EnvSpec, String> {
     match env.task {
-        armrl_actor::Task::Gymnasium => inspect_gymnasium(&env.gymnasium).map(|(s, _)| s),
+        armrl_actor::Task::Gymnasium => inspect_gymnasium(&env.gymnasium),
         _ => armrl_actor::make_env(env)
             .map(|e| e.spec())
             .map_err(|e| e.to_string()),

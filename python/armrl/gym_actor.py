@@ -64,33 +64,47 @@ def task_distance(info: dict) -> float:
     return math.nan
 
 
-class Stepper:
-    """The environment as the extension steps it: flat float32 observations, actions in
-    [-1, 1] scaled to the action space's bounds (where they are finite), and the task's
-    distance of each step (`info["task_distance_m"]`, else `-info["reward_dist"]` as
-    Gymnasium's MuJoCo Pusher and Reacher report it, else NaN)."""
+def gymnasium_seed(seed: int) -> int:
+    """An armrl episode seed (64 bits) as a Gymnasium env takes it: some envs' generators
+    take seeds below 2**63 only."""
+    return int(seed) % (1 << 63)
 
-    def __init__(self, env):
-        self.env = env
-        low = np.asarray(env.action_space.low, dtype=np.float64)
-        high = np.asarray(env.action_space.high, dtype=np.float64)
+
+class ActionScale:
+    """Actions in [-1, 1] (the learner's) to `space`'s bounds, where they are finite."""
+
+    def __init__(self, space):
+        low = np.asarray(space.low, dtype=np.float64)
+        high = np.asarray(space.high, dtype=np.float64)
         finite = np.isfinite(low) & np.isfinite(high)
         self.centre = np.where(finite, (low + high) / 2, 0.0)
         self.half = np.where(finite, (high - low) / 2, 1.0)
-        self.dtype = env.action_space.dtype
+        self.dtype = space.dtype
+
+    def __call__(self, action) -> np.ndarray:
+        return (self.centre + self.half * np.asarray(action, dtype=np.float64)).astype(self.dtype)
+
+
+class Stepper:
+    """The environment as the extension steps it: flat float32 observations, actions in
+    [-1, 1] scaled to the action space's bounds (`ActionScale`), and the task's distance of
+    each step (`task_distance`)."""
+
+    def __init__(self, env):
+        self.env = env
+        self.scale = ActionScale(env.action_space)
 
     @staticmethod
     def _flat(obs) -> bytes:
         return np.asarray(obs, dtype=np.float32).reshape(-1).astype("<f4").tobytes()
 
     def reset(self, seed: int):
-        # Gymnasium seeds are below 2**63 in some envs' generators.
-        obs, info = self.env.reset(seed=int(seed) % (1 << 63))
+        obs, info = self.env.reset(seed=gymnasium_seed(seed))
         return self._flat(obs), task_distance(info)
 
     def step(self, action: bytes):
-        a = np.frombuffer(action, dtype="<f4").astype(np.float64)
-        obs, reward, terminated, truncated, info = self.env.step((self.centre + self.half * a).astype(self.dtype))
+        a = np.frombuffer(action, dtype="<f4")
+        obs, reward, terminated, truncated, info = self.env.step(self.scale(a))
         return self._flat(obs), float(reward), bool(terminated), bool(truncated), task_distance(info)
 
 

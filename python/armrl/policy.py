@@ -13,7 +13,7 @@ import gymnasium as gym
 import numpy as np
 
 from . import _native
-from .gym_actor import task_distance
+from .gym_actor import ActionScale, gymnasium_seed, task_distance
 
 
 class Policy:
@@ -30,16 +30,11 @@ class Policy:
         self.algorithm = native.algorithm
         self.checkpoint = native.checkpoint
         self.averaged = native.averaged
-        self._centre = self._half = None
+        self._scale = None
         if self.task == "gymnasium":
             env = self.make_env()
-            low = np.asarray(env.action_space.low, dtype=np.float64)
-            high = np.asarray(env.action_space.high, dtype=np.float64)
-            self._dtype = env.action_space.dtype
+            self._scale = ActionScale(env.action_space)
             env.close()
-            finite = np.isfinite(low) & np.isfinite(high)
-            self._centre = np.where(finite, (low + high) / 2, 0.0)
-            self._half = np.where(finite, (high - low) / 2, 1.0)
 
     def make_env(self, **kwargs: Any) -> gym.Env:
         """The run's environment, as its actors built it (`kwargs` go to `gymnasium.make`)."""
@@ -64,9 +59,7 @@ class Policy:
             frames, state = None, obs
         flat = np.asarray(state, dtype="<f4").reshape(-1).tobytes()
         a = np.frombuffer(self._native.act(flat, frames), dtype="<f4")
-        if self._centre is not None:
-            return (self._centre + self._half * a).astype(self._dtype)
-        return a.copy()
+        return self._scale(a) if self._scale is not None else a.copy()
 
 
 def load_policy(path: str | os.PathLike, *, newest: bool = False) -> Policy:
@@ -87,7 +80,7 @@ def eval(path: str | os.PathLike, episodes: int = 20, *, newest: bool = False) -
     for ep in range(episodes):
         seed = _native.eval_seed(ep)
         if policy.task == "gymnasium":
-            seed %= 1 << 63
+            seed = gymnasium_seed(seed)
         seeds.append(seed)
         obs, info = env.reset(seed=seed)
         total, done = 0.0, False

@@ -54,19 +54,14 @@ fn parse_section<T: Serialize + DeserializeOwned + Default>(
         .map_err(|e| PyValueError::new_err(format!("{env_id}: {e}")))
 }
 
-/// Which task, with its section as resolved.
-enum Section {
-    Pusher(PusherConfig),
-    Reacher(ReacherConfig),
-}
-
 /// One environment of either task.
 #[pyclass(module = "armrl._native")]
 struct NativeEnv {
     env: Box<dyn Env + Send + Sync>,
     /// The resolved section, as JSON.
     config: String,
-    /// The task has no camera of its own: `render` draws the scene from beside the table.
+    /// For a task without a camera of its own: `render` draws the scene from beside the
+    /// table (made at the first `render`).
     view: Option<SceneView>,
     /// The policy's stack of the last frames (empty for a task without images).
     stack: FrameStack,
@@ -137,40 +132,42 @@ impl NativeEnv {
                 "{env_id}: frame_stack=0: must be at least 1"
             )));
         }
-        let section = match task {
-            "pusher" => Section::Pusher(parse_section(env_id, config_json)?),
-            "reacher" => Section::Reacher(parse_section(env_id, config_json)?),
+        let invalid = |e: String| PyValueError::new_err(format!("{env_id}: {e}"));
+        let failed = |e: String| PyRuntimeError::new_err(format!("{env_id}: {e}"));
+        let (env, config): (Box<dyn Env + Send + Sync>, String) = match task {
+            "pusher" => {
+                let cfg: PusherConfig = parse_section(env_id, config_json)?;
+                let env = Pusher::new(&cfg).map_err(|e| match e {
+                    PusherError::Invalid(_) => invalid(e.to_string()),
+                    _ => failed(e.to_string()),
+                })?;
+                (
+                    Box::new(env),
+                    serde_json::to_string(&cfg).unwrap_or_default(),
+                )
+            }
+            "reacher" => {
+                let cfg: ReacherConfig = parse_section(env_id, config_json)?;
+                let env = Reacher::new(&cfg).map_err(|e| match e {
+                    ReacherError::Invalid(_) => invalid(e.to_string()),
+                    _ => failed(e.to_string()),
+                })?;
+                (
+                    Box::new(env),
+                    serde_json::to_string(&cfg).unwrap_or_default(),
+                )
+            }
             other => {
                 return Err(PyValueError::new_err(format!(
                     "unknown task {other:?}: armrl has \"pusher\" and \"reacher\""
                 )));
             }
         };
-        let invalid = |e: String| PyValueError::new_err(format!("{env_id}: {e}"));
-        let failed = |e: String| PyRuntimeError::new_err(format!("{env_id}: {e}"));
-        let (env, config, view): (Box<dyn Env + Send + Sync>, String, _) = match section {
-            Section::Pusher(cfg) => {
-                let env = Pusher::new(&cfg).map_err(|e| match e {
-                    PusherError::Invalid(_) => invalid(e.to_string()),
-                    _ => failed(e.to_string()),
-                })?;
-                let json = serde_json::to_string(&cfg).unwrap_or_default();
-                (Box::new(env), json, Some(SceneView::new()))
-            }
-            Section::Reacher(cfg) => {
-                let env = Reacher::new(&cfg).map_err(|e| match e {
-                    ReacherError::Invalid(_) => invalid(e.to_string()),
-                    _ => failed(e.to_string()),
-                })?;
-                let json = serde_json::to_string(&cfg).unwrap_or_default();
-                (Box::new(env), json, None)
-            }
-        };
         let spec = env.spec();
         Ok(Self {
             env,
             config,
-            view,
+            view: None,
             stack: FrameStack::new(spec.frame.bytes(), frame_stack),
             frame_stack,
             stacked: Vec::new(),
