@@ -529,6 +529,11 @@ fn main() -> ExitCode {
     // iceoryx2 logs to stderr; keep it to real problems unless IOX2_LOG_LEVEL says otherwise.
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
     let cli = Cli::parse();
+    // A GEMM path this CPU cannot run (or a misspelt one) is refused before any work.
+    if let Err(e) = armrl_learner::gemm::requested() {
+        eprintln!("armrl: {e}");
+        return ExitCode::from(2);
+    }
     let result = match cli.command {
         Cmd::Train {
             experiment,

@@ -1,29 +1,135 @@
 //! Single-precision matrix products for the learner's hand-written layers (the image
 //! encoder in [`crate::conv`], the MLPs in [`crate::dense`]).
 //!
-//! On CPUs with AVX-512 this is a packed GEMM in the BLIS style (Goto & van de Geijn,
-//! "Anatomy of high-performance matrix multiplication", 2008): B is packed in panels of
-//! [`NR`] columns that stay in L1, A in blocks of [`MC`] rows in micro-panels of [`MR`],
-//! and an [`MR`]×[`NR`] micro-kernel keeps its tile of C in 24 vector registers. Elsewhere
-//! it calls the `gemm` crate (the GEMM burn's CPU backend uses), whose AVX-512 kernels are
-//! not enabled in this build because they slowed burn's own small matmuls.
+//! On x86-64 this is a packed GEMM in the BLIS style (Goto & van de Geijn, "Anatomy of
+//! high-performance matrix multiplication", 2008): B is packed in panels of `NR` columns
+//! that stay in L1, A in blocks of `MC` rows in micro-panels of `MR`, and an `MR`×`NR`
+//! micro-kernel keeps its tile of C in vector registers. Two micro-kernels share the
+//! blocking ([`blocked`]): AVX-512 (12 × 32, 24 of 32 registers) and AVX2 + FMA (6 × 16, 12
+//! of 16 registers). Elsewhere, and for the skinny products where packing costs more than
+//! it saves, it calls the `gemm` crate (the GEMM burn's CPU backend uses), whose AVX-512
+//! kernels are not enabled in this build because they slowed burn's own small matmuls.
+//!
+//! The path is chosen once per process ([`kernel`]): the fastest this CPU runs, or the one
+//! named by the environment variable `ARMRL_GEMM` (`avx512`, `avx2` or `portable`, the
+//! `gemm` crate), to measure one CPU's paths against each other.
 
 use gemm::Parallelism;
 use std::cell::RefCell;
+use std::sync::OnceLock;
 
-/// Rows of the micro-kernel's tile.
-pub const MR: usize = 12;
-/// Columns of the micro-kernel's tile (two AVX-512 vectors).
-pub const NR: usize = 32;
-/// Depth of one packed block (a B panel of KC × NR f32 is 32 KiB, in L1).
+/// Depth of one packed block (an AVX-512 B panel of KC × 32 f32 is 32 KiB, in L1).
 pub const KC: usize = 256;
-/// Rows of one packed block of A (MC × KC f32 is 144 KiB, in L2).
-pub const MC: usize = 144;
 /// Columns of one packed block of B.
 pub const NC: usize = 2048;
 
 /// Fewer result columns than this are left to the `gemm` crate (see [`matmul`]).
 const SKINNY: usize = 16;
+
+/// The environment variable that names the GEMM path (see [`kernel`]).
+pub const KERNEL_ENV: &str = "ARMRL_GEMM";
+
+/// A GEMM path of [`matmul`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Kernel {
+    /// armrl's packed GEMM on its AVX-512 micro-kernel.
+    Avx512,
+    /// armrl's packed GEMM on its AVX2 + FMA micro-kernel.
+    Avx2,
+    /// The `gemm` crate throughout.
+    Portable,
+}
+
+impl Kernel {
+    /// Every path, fastest first.
+    pub const ALL: [Kernel; 3] = [Kernel::Avx512, Kernel::Avx2, Kernel::Portable];
+
+    /// Its name as `ARMRL_GEMM` takes it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Kernel::Avx512 => "avx512",
+            Kernel::Avx2 => "avx2",
+            Kernel::Portable => "portable",
+        }
+    }
+
+    /// What it is, for reports.
+    pub fn describe(self) -> &'static str {
+        match self {
+            Kernel::Avx512 => "armrl's AVX-512 GEMM",
+            Kernel::Avx2 => "armrl's AVX2+FMA GEMM",
+            Kernel::Portable => "the gemm crate (portable)",
+        }
+    }
+
+    /// Whether this CPU runs it.
+    pub fn available(self) -> bool {
+        #[cfg(target_arch = "x86_64")]
+        {
+            match self {
+                Kernel::Avx512 => std::arch::is_x86_feature_detected!("avx512f"),
+                Kernel::Avx2 => {
+                    std::arch::is_x86_feature_detected!("avx2")
+                        && std::arch::is_x86_feature_detected!("fma")
+                }
+                Kernel::Portable => true,
+            }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            self == Kernel::Portable
+        }
+    }
+
+    /// The fastest path this CPU runs.
+    pub fn best() -> Kernel {
+        Kernel::ALL
+            .into_iter()
+            .find(|k| k.available())
+            .unwrap_or(Kernel::Portable)
+    }
+}
+
+/// The path `ARMRL_GEMM` asks for: `None` when unset or empty; an error naming the value
+/// when it is not a path's name or this CPU lacks the instructions ([`parse_kernel`]).
+pub fn requested() -> Result<Option<Kernel>, String> {
+    match std::env::var_os(KERNEL_ENV) {
+        None => Ok(None),
+        Some(v) if v.is_empty() => Ok(None),
+        Some(v) => parse_kernel(&v.to_string_lossy()).map(Some),
+    }
+}
+
+/// The path named `value`, if this CPU runs it; else an error naming the value and the
+/// choices.
+pub fn parse_kernel(value: &str) -> Result<Kernel, String> {
+    let names = |available_only: bool| {
+        Kernel::ALL
+            .into_iter()
+            .filter(|k| !available_only || k.available())
+            .map(Kernel::name)
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    let kernel = Kernel::ALL
+        .into_iter()
+        .find(|k| k.name() == value)
+        .ok_or_else(|| format!("{KERNEL_ENV}={value:?}: expected one of {}", names(false)))?;
+    if !kernel.available() {
+        return Err(format!(
+            "{KERNEL_ENV}={value}: this CPU lacks its instructions (it runs {})",
+            names(true)
+        ));
+    }
+    Ok(kernel)
+}
+
+/// The path every [`matmul`] of this process takes: `ARMRL_GEMM`'s, else [`Kernel::best`]
+/// (a value [`requested`] refuses falls back to the best; the binary refuses it at start).
+pub fn kernel() -> Kernel {
+    static KERNEL: OnceLock<Kernel> = OnceLock::new();
+    *KERNEL.get_or_init(|| requested().ok().flatten().unwrap_or_else(Kernel::best))
+}
 
 /// A matrix operand: its elements and the strides between rows and between columns.
 #[derive(Debug, Clone, Copy)]
@@ -64,16 +170,9 @@ impl<'a> Mat<'a> {
     }
 }
 
-/// Whether this CPU runs the AVX-512 path.
+/// Whether this process's GEMM path is AVX-512 (then the other loops use it too).
 pub fn uses_avx512() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::arch::is_x86_feature_detected!("avx512f")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
+    kernel() == Kernel::Avx512
 }
 
 /// dst [m, n] = (dst if `accumulate`) + lhs [m, k] × rhs [k, n]; `dst` given by its row and
@@ -93,10 +192,10 @@ pub fn matmul(
     rhs: Mat,
     threads: usize,
 ) {
-    product(m, n, k, dst, accumulate, lhs, rhs, threads, uses_avx512());
+    product(m, n, k, dst, accumulate, lhs, rhs, threads, kernel());
 }
 
-/// [`matmul`], on the AVX-512 kernel only if `avx512` (and the CPU has it).
+/// [`matmul`] on the path `kernel` (the `gemm` crate's if this CPU lacks it).
 #[allow(clippy::too_many_arguments)]
 fn product(
     m: usize,
@@ -107,7 +206,7 @@ fn product(
     lhs: Mat,
     rhs: Mat,
     threads: usize,
-    avx512: bool,
+    kernel: Kernel,
 ) {
     let (c, c_rs, c_cs) = dst;
     if m == 0 || n == 0 {
@@ -141,20 +240,28 @@ fn product(
         return;
     }
     #[cfg(target_arch = "x86_64")]
-    if avx512 && uses_avx512() {
-        // The kernel writes rows of C; a column-major C is the row-major C^T = B^T A^T.
+    if kernel != Kernel::Portable && kernel.available() {
+        // The kernels write rows of C; a column-major C is the row-major C^T = B^T A^T.
         // Products with fewer than SKINNY rows or columns are memory-bound dot products,
         // where packing costs more than it saves: they go to the `gemm` crate.
         let skinny = m < SKINNY || n < SKINNY;
-        if c_cs == 1 && !skinny {
-            // SAFETY: AVX-512F is present; the bounds and the destination's disjoint rows
-            // were checked above.
-            unsafe { avx512::gemm(m, n, k, c, c_rs, accumulate, lhs, rhs, threads) };
-            return;
-        }
-        if c_rs == 1 && !skinny {
-            // SAFETY: as above, for the transposed problem.
-            unsafe { avx512::gemm(n, m, k, c, c_cs, accumulate, rhs.t(), lhs.t(), threads) };
+        let transposed = c_cs != 1;
+        if !skinny && (c_cs == 1 || c_rs == 1) {
+            let (m, n, ld, a, b) = if transposed {
+                (n, m, c_cs, rhs.t(), lhs.t())
+            } else {
+                (m, n, c_rs, lhs, rhs)
+            };
+            // SAFETY: the CPU has the kernel's instructions (`available`); the bounds and
+            // the destination's disjoint rows were checked above, and the transposed
+            // problem has the same elements.
+            unsafe {
+                if kernel == Kernel::Avx512 {
+                    blocked::gemm::<avx512::Tile>(m, n, k, c, ld, accumulate, a, b, threads);
+                } else {
+                    blocked::gemm::<avx2::Tile>(m, n, k, c, ld, accumulate, a, b, threads);
+                }
+            }
             return;
         }
     }
@@ -211,10 +318,53 @@ thread_local! {
     static PACK_B: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
 }
 
+/// The blocking shared by the micro-kernels: loops over NC-wide blocks of B, KC-deep
+/// slices of both operands and MC-high blocks of A (these in parallel), packing each as its
+/// micro-kernel reads it.
 #[cfg(target_arch = "x86_64")]
-mod avx512 {
-    use super::{KC, MC, MR, Mat, NC, NR, PACK_A, PACK_B};
-    use std::arch::x86_64::*;
+mod blocked {
+    use super::{KC, Mat, NC, PACK_A, PACK_B};
+
+    /// A micro-kernel and its packing.
+    pub trait Micro {
+        /// Rows of the kernel's tile.
+        const MR: usize;
+        /// Columns of the kernel's tile.
+        const NR: usize;
+        /// Rows of one packed block of A (a multiple of MR; MC × KC f32 in L2).
+        const MC: usize;
+
+        /// B[pc.., jc..] as panels of NR columns, each `kc` deep, row by row; zeros past
+        /// `nc`. `out` holds `nc.div_ceil(NR) · kc · NR` elements.
+        ///
+        /// # Safety
+        /// The CPU has the kernel's instructions.
+        unsafe fn pack_b(out: &mut [f32], b: Mat, pc: usize, kc: usize, jc: usize, nc: usize);
+
+        /// A[ic.., pc..] as micro-panels of MR rows, each column by column; zeros past
+        /// `mc`. `out` holds `mc.div_ceil(MR) · MR · kc` elements.
+        ///
+        /// # Safety
+        /// The CPU has the kernel's instructions.
+        unsafe fn pack_a(out: &mut [f32], a: Mat, ic: usize, mc: usize, pc: usize, kc: usize);
+
+        /// C tile [rows ≤ MR, cols ≤ NR] at `c` (row stride `ldc`) ← (C if `accumulate`)
+        /// + Σ_p a[p] ⊗ b[p], with `a` packed [kc][MR] and `b` packed [kc][NR].
+        ///
+        /// # Safety
+        /// The CPU has the kernel's instructions; `c` is valid for the tile.
+        #[allow(clippy::too_many_arguments)]
+        unsafe fn kernel(
+            kc: usize,
+            a: &[f32],
+            b: &[f32],
+            c: *mut f32,
+            ldc: usize,
+            rows: usize,
+            cols: usize,
+            accumulate: bool,
+        );
+    }
 
     /// A raw destination shared by the threads of one call, each writing its own rows.
     #[derive(Clone, Copy)]
@@ -234,10 +384,9 @@ mod avx512 {
     /// Row-major C (row stride `ldc`) ← (C if `accumulate`) + A B.
     ///
     /// # Safety
-    /// AVX-512F must be present; the operands must be in bounds of their slices.
+    /// The CPU has `K`'s instructions; the operands must be in bounds of their slices.
     #[allow(clippy::too_many_arguments)]
-    #[target_feature(enable = "avx512f")]
-    pub unsafe fn gemm(
+    pub unsafe fn gemm<K: Micro>(
         m: usize,
         n: usize,
         k: usize,
@@ -248,46 +397,47 @@ mod avx512 {
         b: Mat,
         threads: usize,
     ) {
+        let (mr, nr) = (K::MR, K::NR);
         let dst = Dst(c.as_mut_ptr());
         for jc in (0..n).step_by(NC) {
             let nc = NC.min(n - jc);
-            let panels = nc.div_ceil(NR);
+            let panels = nc.div_ceil(nr);
             for pc in (0..k).step_by(KC) {
                 let kc = KC.min(k - pc);
                 let acc = accumulate || pc > 0;
                 PACK_B.with_borrow_mut(|bpack| {
                     // Every element is written by the packing (zeros included).
-                    if bpack.len() < panels * kc * NR {
-                        bpack.resize(panels * kc * NR, 0.0);
+                    if bpack.len() < panels * kc * nr {
+                        bpack.resize(panels * kc * nr, 0.0);
                     }
-                    let bpack = &mut bpack[..panels * kc * NR];
-                    // SAFETY: AVX-512F (this function's).
-                    unsafe { pack_b(bpack, b, pc, kc, jc, nc) };
+                    let bpack = &mut bpack[..panels * kc * nr];
+                    // SAFETY: the CPU has K's instructions (the caller's).
+                    unsafe { K::pack_b(bpack, b, pc, kc, jc, nc) };
                     let bpack: &[f32] = bpack;
-                    let blocks = m.div_ceil(MC);
+                    let blocks = m.div_ceil(K::MC);
                     let block = |ib: usize| {
-                        let ic = ib * MC;
-                        let mc = MC.min(m - ic);
+                        let ic = ib * K::MC;
+                        let mc = K::MC.min(m - ic);
                         PACK_A.with_borrow_mut(|apack| {
-                            let len = mc.div_ceil(MR) * MR * kc;
+                            let len = mc.div_ceil(mr) * mr * kc;
                             if apack.len() < len {
                                 apack.resize(len, 0.0);
                             }
                             let apack = &mut apack[..len];
                             // SAFETY: as above.
-                            unsafe { pack_a(apack, a, ic, mc, pc, kc) };
+                            unsafe { K::pack_a(apack, a, ic, mc, pc, kc) };
                             for jr in 0..panels {
-                                let cols = NR.min(nc - jr * NR);
-                                let bp = &bpack[jr * kc * NR..(jr + 1) * kc * NR];
-                                for ir in (0..mc).step_by(MR) {
-                                    let rows = MR.min(mc - ir);
-                                    let ap = &apack[ir * kc..(ir + MR) * kc];
+                                let cols = nr.min(nc - jr * nr);
+                                let bp = &bpack[jr * kc * nr..(jr + 1) * kc * nr];
+                                for ir in (0..mc).step_by(mr) {
+                                    let rows = mr.min(mc - ir);
+                                    let ap = &apack[ir * kc..(ir + mr) * kc];
                                     // SAFETY: tile (ic + ir.., jc + jr·NR..) of C is in
                                     // bounds (checked by the caller) and written by this
                                     // block only.
                                     unsafe {
-                                        let ct = dst.at((ic + ir) * ldc + jc + jr * NR);
-                                        kernel(kc, ap, bp, ct, ldc, rows, cols, acc);
+                                        let ct = dst.at((ic + ir) * ldc + jc + jr * nr);
+                                        K::kernel(kc, ap, bp, ct, ldc, rows, cols, acc);
                                     }
                                 }
                             }
@@ -301,6 +451,51 @@ mod avx512 {
                     }
                 });
             }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use super::Mat;
+    use super::blocked::Micro;
+    use std::arch::x86_64::*;
+
+    /// Rows of the micro-kernel's tile.
+    const MR: usize = 12;
+    /// Columns of the micro-kernel's tile (two AVX-512 vectors).
+    const NR: usize = 32;
+
+    /// The 12 × 32 AVX-512 micro-kernel and its packing.
+    pub struct Tile;
+
+    impl Micro for Tile {
+        const MR: usize = MR;
+        const NR: usize = NR;
+        const MC: usize = 144;
+
+        unsafe fn pack_b(out: &mut [f32], b: Mat, pc: usize, kc: usize, jc: usize, nc: usize) {
+            // SAFETY: AVX-512F (the caller's).
+            unsafe { pack_b(out, b, pc, kc, jc, nc) }
+        }
+
+        unsafe fn pack_a(out: &mut [f32], a: Mat, ic: usize, mc: usize, pc: usize, kc: usize) {
+            // SAFETY: AVX-512F (the caller's).
+            unsafe { pack_a(out, a, ic, mc, pc, kc) }
+        }
+
+        unsafe fn kernel(
+            kc: usize,
+            a: &[f32],
+            b: &[f32],
+            c: *mut f32,
+            ldc: usize,
+            rows: usize,
+            cols: usize,
+            accumulate: bool,
+        ) {
+            // SAFETY: AVX-512F and the tile (the caller's).
+            unsafe { kernel(kc, a, b, c, ldc, rows, cols, accumulate) }
         }
     }
 
@@ -550,6 +745,197 @@ mod avx512 {
     }
 }
 
+/// The AVX2 + FMA path: a 6 × 16 micro-kernel (12 accumulators, two B vectors and a
+/// broadcast of A in the 16 YMM registers), for x86-64 CPUs without AVX-512.
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use super::Mat;
+    use super::blocked::Micro;
+    use std::arch::x86_64::*;
+
+    /// Rows of the micro-kernel's tile.
+    const MR: usize = 6;
+    /// Columns of the micro-kernel's tile (two AVX vectors).
+    const NR: usize = 16;
+
+    /// The 6 × 16 AVX2 micro-kernel and its packing.
+    pub struct Tile;
+
+    impl Micro for Tile {
+        const MR: usize = MR;
+        const NR: usize = NR;
+        // 120 × KC f32 is 120 KiB, in L2 beside the B panels.
+        const MC: usize = 120;
+
+        unsafe fn pack_b(out: &mut [f32], b: Mat, pc: usize, kc: usize, jc: usize, nc: usize) {
+            // SAFETY: AVX2 (the caller's).
+            unsafe { pack_b(out, b, pc, kc, jc, nc) }
+        }
+
+        unsafe fn pack_a(out: &mut [f32], a: Mat, ic: usize, mc: usize, pc: usize, kc: usize) {
+            // SAFETY: AVX2 (the caller's).
+            unsafe { pack_a(out, a, ic, mc, pc, kc) }
+        }
+
+        unsafe fn kernel(
+            kc: usize,
+            a: &[f32],
+            b: &[f32],
+            c: *mut f32,
+            ldc: usize,
+            rows: usize,
+            cols: usize,
+            accumulate: bool,
+        ) {
+            // SAFETY: AVX2 + FMA and the tile (the caller's).
+            unsafe { kernel(kc, a, b, c, ldc, rows, cols, accumulate) }
+        }
+    }
+
+    /// B[pc.., jc..] as panels of NR columns, each KC-deep row by row; zeros past `nc`.
+    ///
+    /// # Safety
+    /// AVX2 (the loops are compiled for it).
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn pack_b(out: &mut [f32], b: Mat, pc: usize, kc: usize, jc: usize, nc: usize) {
+        let last = (pc + kc - 1) * b.rs + (jc + nc - 1) * b.cs;
+        assert!(last < b.data.len() && out.len() >= nc.div_ceil(NR) * kc * NR);
+        let src = b.data.as_ptr();
+        for (jr, panel) in out.chunks_exact_mut(kc * NR).enumerate() {
+            let j0 = jc + jr * NR;
+            let cols = NR.min(jc + nc - j0);
+            if b.cs == 1 {
+                // Rows of B are contiguous: a row of the panel at a time.
+                for (p, row) in panel.chunks_exact_mut(NR).enumerate() {
+                    let s = (pc + p) * b.rs + j0;
+                    row[..cols].copy_from_slice(&b.data[s..s + cols]);
+                    row[cols..].fill(0.0);
+                }
+            } else {
+                // Strided rows (contiguous columns when b.rs == 1): a column at a time.
+                if cols < NR {
+                    panel.fill(0.0);
+                }
+                let dst = panel.as_mut_ptr();
+                for j in 0..cols {
+                    let base = pc * b.rs + (j0 + j) * b.cs;
+                    for p in 0..kc {
+                        // SAFETY: row pc + p < pc + kc and column j0 + j < jc + nc of B
+                        // (≤ `last`, asserted); element (p, j) of the panel.
+                        unsafe { *dst.add(p * NR + j) = *src.add(base + p * b.rs) };
+                    }
+                }
+            }
+        }
+    }
+
+    /// A[ic.., pc..] as micro-panels of MR rows, each column by column; zeros past `mc`.
+    ///
+    /// # Safety
+    /// AVX2 (the loops are compiled for it).
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn pack_a(out: &mut [f32], a: Mat, ic: usize, mc: usize, pc: usize, kc: usize) {
+        let last = (ic + mc - 1) * a.rs + (pc + kc - 1) * a.cs;
+        assert!(last < a.data.len() && out.len() >= mc.div_ceil(MR) * MR * kc);
+        let src = a.data.as_ptr();
+        for (ir, panel) in out.chunks_exact_mut(kc * MR).enumerate() {
+            let i0 = ic + ir * MR;
+            let rows = MR.min(ic + mc - i0);
+            if a.rs == 1 {
+                // Columns of A are contiguous: a column of the micro-panel at a time.
+                for (p, col) in panel.chunks_exact_mut(MR).enumerate() {
+                    let s = i0 + (pc + p) * a.cs;
+                    col[..rows].copy_from_slice(&a.data[s..s + rows]);
+                    col[rows..].fill(0.0);
+                }
+            } else {
+                // Strided columns (contiguous rows when a.cs == 1): a row at a time.
+                if rows < MR {
+                    panel.fill(0.0);
+                }
+                let dst = panel.as_mut_ptr();
+                for i in 0..rows {
+                    let base = (i0 + i) * a.rs + pc * a.cs;
+                    for p in 0..kc {
+                        // SAFETY: row i0 + i < ic + mc and column pc + p < pc + kc of A
+                        // (≤ `last`, asserted); element (i, p) of the micro-panel.
+                        unsafe { *dst.add(p * MR + i) = *src.add(base + p * a.cs) };
+                    }
+                }
+            }
+        }
+    }
+
+    /// C tile [rows ≤ MR, cols ≤ NR] at `c` (row stride `ldc`) ← (C if `accumulate`) +
+    /// Σ_p a[p] ⊗ b[p], with a packed [kc][MR] and b packed [kc][NR].
+    ///
+    /// # Safety
+    /// AVX2 + FMA; `c` valid for the tile.
+    #[allow(clippy::too_many_arguments)]
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    unsafe fn kernel(
+        kc: usize,
+        a: &[f32],
+        b: &[f32],
+        c: *mut f32,
+        ldc: usize,
+        rows: usize,
+        cols: usize,
+        accumulate: bool,
+    ) {
+        assert!(a.len() >= kc * MR && b.len() >= kc * NR);
+        let mut acc = [[_mm256_setzero_ps(); 2]; MR];
+        let (ap, bp) = (a.as_ptr(), b.as_ptr());
+        for p in 0..kc {
+            // SAFETY: p < kc, within the packed panels (asserted above).
+            unsafe {
+                let b0 = _mm256_loadu_ps(bp.add(p * NR));
+                let b1 = _mm256_loadu_ps(bp.add(p * NR + 8));
+                for (i, acc) in acc.iter_mut().enumerate() {
+                    let ai = _mm256_broadcast_ss(&*ap.add(p * MR + i));
+                    acc[0] = _mm256_fmadd_ps(ai, b0, acc[0]);
+                    acc[1] = _mm256_fmadd_ps(ai, b1, acc[1]);
+                }
+            }
+        }
+        if rows == MR && cols == NR {
+            for (i, acc) in acc.iter().enumerate() {
+                // SAFETY: row i of the whole tile, 16 columns.
+                unsafe {
+                    let row = c.add(i * ldc);
+                    let (mut v0, mut v1) = (acc[0], acc[1]);
+                    if accumulate {
+                        v0 = _mm256_add_ps(v0, _mm256_loadu_ps(row));
+                        v1 = _mm256_add_ps(v1, _mm256_loadu_ps(row.add(8)));
+                    }
+                    _mm256_storeu_ps(row, v0);
+                    _mm256_storeu_ps(row.add(8), v1);
+                }
+            }
+            return;
+        }
+        // An edge tile: through a buffer, only its rows and columns written.
+        let mut tile = [[0.0f32; NR]; MR];
+        for (t, acc) in tile.iter_mut().zip(&acc) {
+            // SAFETY: a row of the buffer holds 16 floats.
+            unsafe {
+                _mm256_storeu_ps(t.as_mut_ptr(), acc[0]);
+                _mm256_storeu_ps(t.as_mut_ptr().add(8), acc[1]);
+            }
+        }
+        for (i, t) in tile.iter().enumerate().take(rows) {
+            for (j, &v) in t.iter().enumerate().take(cols) {
+                // SAFETY: element (i, j) of the tile, i < rows, j < cols.
+                unsafe {
+                    let d = c.add(i * ldc + j);
+                    *d = if accumulate { v + *d } else { v };
+                }
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -601,6 +987,20 @@ mod tests {
     }
 
     #[test]
+    fn kernel_names_are_parsed_and_unknown_or_missing_ones_named() {
+        assert_eq!(parse_kernel("portable"), Ok(Kernel::Portable));
+        let err = parse_kernel("avx3").unwrap_err();
+        assert!(err.contains("ARMRL_GEMM=\"avx3\"") && err.contains("avx512, avx2, portable"), "{err}");
+        for k in Kernel::ALL {
+            match parse_kernel(k.name()) {
+                Ok(parsed) => assert!(parsed == k && k.available()),
+                Err(e) => assert!(!k.available() && e.contains("lacks its instructions"), "{e}"),
+            }
+        }
+        assert!(Kernel::best().available());
+    }
+
+    #[test]
     fn destination_layouts_with_their_own_places_are_accepted() {
         assert!(disjoint(3, 4, 4, 1)); // row-major
         assert!(disjoint(3, 1, 4, 3)); // column-major
@@ -615,11 +1015,13 @@ mod tests {
     #[test]
     fn products_equal_the_naive_sum_for_every_layout_and_edge() {
         // Sizes around the tile and block edges; every combination of transposed operands
-        // and destinations; with and without accumulation; one and two threads; the
-        // AVX-512 kernel (where the CPU has it) and the `gemm` crate's.
+        // and destinations; with and without accumulation; one and two threads; every
+        // path this CPU runs (AVX-512, AVX2, the `gemm` crate's).
         for &(m, n, k) in &[
             (1, 1, 1),
+            (16, 16, 3),
             (13, 33, 7),
+            (121, 47, 257),
             (12, 32, 256),
             (145, 65, 300),
             (256, 12, 256),
@@ -633,8 +1035,10 @@ mod tests {
                 (true, true, true),
                 (false, false, true),
             ] {
-                for (accumulate, threads, avx512) in
-                    [(false, 1, true), (true, 2, true), (true, 1, false)]
+                for (accumulate, threads, kernel) in Kernel::ALL
+                    .into_iter()
+                    .filter(|k| k.available())
+                    .flat_map(|k| [(false, 1, k), (true, 2, k)])
                 {
                     let av = values(m * k, 1);
                     let bv = values(k * n, 2);
@@ -651,7 +1055,7 @@ mod tests {
                     let start = values(m * n, 3);
                     let mut c = start.clone();
                     let (rs, cs) = if tc { (1, m) } else { (n, 1) };
-                    product(m, n, k, (&mut c, rs, cs), accumulate, a, b, threads, avx512);
+                    product(m, n, k, (&mut c, rs, cs), accumulate, a, b, threads, kernel);
                     let want = naive(m, n, k, a, b);
                     for i in 0..m {
                         for j in 0..n {
@@ -664,8 +1068,8 @@ mod tests {
                             let got = c[i * rs + j * cs] as f64;
                             assert!(
                                 (got - w).abs() < 1e-4 * (1.0 + w.abs()),
-                                "{m}x{n}x{k} ta {ta} tb {tb} tc {tc} acc {accumulate}: \
-                                 ({i}, {j}) {got} vs {w}"
+                                "{kernel:?} {m}x{n}x{k} ta {ta} tb {tb} tc {tc} acc \
+                                 {accumulate}: ({i}, {j}) {got} vs {w}"
                             );
                         }
                     }

@@ -64,10 +64,16 @@ impl Adam {
         let eps = self.eps * bc2;
         let c = [b1, b2, factor, eps];
         #[cfg(target_arch = "x86_64")]
-        if crate::gemm::uses_avx512() {
-            // SAFETY: AVX-512F is present.
-            unsafe { adam_avx512(theta, g, &mut s.m, &mut s.v, c) };
-            return;
+        match crate::gemm::kernel() {
+            crate::gemm::Kernel::Avx512 => {
+                // SAFETY: the GEMM path is one the CPU runs (`gemm::kernel`).
+                return unsafe { adam_avx512(theta, g, &mut s.m, &mut s.v, c) };
+            }
+            crate::gemm::Kernel::Avx2 => {
+                // SAFETY: as above.
+                return unsafe { adam_avx2(theta, g, &mut s.m, &mut s.v, c) };
+            }
+            crate::gemm::Kernel::Portable => {}
         }
         adam(theta, g, &mut s.m, &mut s.v, c);
     }
@@ -132,6 +138,16 @@ fn flush(x: f32, tiny: f32) -> f32 {
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 unsafe fn adam_avx512(theta: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], c: [f32; 4]) {
+    adam(theta, g, m, v, c);
+}
+
+/// [`adam`] compiled for AVX2 (8 lanes).
+///
+/// # Safety
+/// AVX2 and FMA must be present.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn adam_avx2(theta: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], c: [f32; 4]) {
     adam(theta, g, m, v, c);
 }
 

@@ -1,6 +1,6 @@
 //! The processor's FP32 peak as this process sees it: independent fused multiply-adds on
-//! registers at the widest vector width it has (AVX-512 where present, as the GEMM
-//! kernels use), no memory traffic, one thread per requested core.
+//! registers at the vector width the learner's GEMM path uses (AVX-512 where present, unless
+//! `ARMRL_GEMM` holds it to AVX2), no memory traffic, one thread per requested core.
 
 use std::time::Instant;
 
@@ -61,34 +61,46 @@ fn fma_kernel_portable(iters: u64) -> f32 {
     acc.iter().flatten().sum()
 }
 
-/// The widest FMA the processor has, and its FP32 lanes.
+/// The vector width of the learner's GEMM path (`armrl_learner::gemm::kernel`, which
+/// `ARMRL_GEMM` may hold below the CPU's widest): AVX-512 for its AVX-512 kernel, AVX2 for
+/// its AVX2 kernel and for the `gemm` crate (whose AVX-512 kernels this build leaves off),
+/// else scalar.
+#[derive(Clone, Copy, PartialEq)]
+enum Simd {
+    Avx512,
+    Avx2,
+    Scalar,
+}
+
+fn simd() -> Simd {
+    use armrl_learner::gemm::{Kernel, kernel};
+    match kernel() {
+        Kernel::Avx512 => Simd::Avx512,
+        _ if Kernel::Avx2.available() => Simd::Avx2,
+        _ => Simd::Scalar,
+    }
+}
+
+/// The FMA loop at the GEMM path's width, and its FP32 lanes.
 fn kernel(iters: u64) -> (f32, usize) {
     #[cfg(target_arch = "x86_64")]
-    {
-        if is_x86_feature_detected!("avx512f") {
-            // SAFETY: the feature was detected at run time.
-            return (unsafe { fma_kernel_avx512(iters) }, 16);
-        }
-        if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
-            // SAFETY: the features were detected at run time.
-            return (unsafe { fma_kernel_avx2(iters) }, 8);
-        }
+    match simd() {
+        // SAFETY: `simd` names a width only where the CPU has it.
+        Simd::Avx512 => return (unsafe { fma_kernel_avx512(iters) }, 16),
+        // SAFETY: as above.
+        Simd::Avx2 => return (unsafe { fma_kernel_avx2(iters) }, 8),
+        Simd::Scalar => {}
     }
     (fma_kernel_portable(iters), 8)
 }
 
-/// The vector width the peak is measured with (the one the GEMM kernels use).
+/// The vector width the peak is measured with (the one the GEMM path uses).
 pub fn simd_name() -> &'static str {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if is_x86_feature_detected!("avx512f") {
-            return "AVX-512";
-        }
-        if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
-            return "AVX2";
-        }
+    match simd() {
+        Simd::Avx512 => "AVX-512",
+        Simd::Avx2 => "AVX2",
+        Simd::Scalar => "scalar",
     }
-    "scalar"
 }
 
 /// Measured FP32 peak of `threads` cores, GFLOP/s (best of a few short runs).

@@ -174,8 +174,15 @@ pub fn run(args: &SacBenchArgs) -> Result<()> {
         median(&mut reps)
     };
     let task = if args.visual { "visual" } else { "state" };
+    let gemm = armrl_learner::gemm::kernel();
     let reference = |python: &PathBuf| -> Result<serde_json::Value> {
-        let out = std::process::Command::new(python)
+        let mut cmd = std::process::Command::new(python);
+        if gemm != armrl_learner::gemm::Kernel::Avx512 {
+            // PyTorch held to the same instructions: ATen's kernels and oneDNN's to AVX2.
+            cmd.env("ATEN_CPU_CAPABILITY", "avx2")
+                .env("ONEDNN_MAX_CPU_ISA", "AVX2");
+        }
+        let out = cmd
             .arg(&args.torch_script)
             .args(["--task", task, "--threads", &args.threads.to_string()])
             .args([
@@ -237,11 +244,17 @@ pub fn run(args: &SacBenchArgs) -> Result<()> {
 
     let torch_ms = (!theirs.is_empty()).then(|| median(&mut theirs.clone()));
     let speedup = (!ratios.is_empty()).then(|| median(&mut ratios.clone()));
-    let kernel = if armrl_learner::gemm::uses_avx512() {
-        "armrl's AVX-512 GEMM"
-    } else {
-        "the gemm crate (no AVX-512 on this CPU)"
-    };
+    let kernel = format!(
+        "{} ({}={}{})",
+        gemm.describe(),
+        armrl_learner::gemm::KERNEL_ENV,
+        gemm.name(),
+        if armrl_learner::gemm::requested().ok().flatten().is_some() {
+            ""
+        } else {
+            ", the best this CPU runs"
+        }
+    );
     let report = serde_json::json!({
         "task": task,
         "batch": args.batch,
