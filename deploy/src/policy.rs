@@ -1,7 +1,7 @@
 //! A run's trained policy, loaded from a checkpoint for acting outside training: what
 //! `armrl eval` runs and what the Python package's `armrl.load_policy` returns.
-//! Deterministic: SAC's squashed mean, PPO's mean clipped to [−1, 1] (as the environment
-//! clips its samples).
+//! Deterministic (SAC's squashed mean, PPO's mean clipped to [−1, 1], as the environment
+//! clips its samples), or sampled as the actors sample with the caller's noise.
 
 use crate::rundir::{RunDir, context};
 use anyhow::{Context, Result};
@@ -97,19 +97,27 @@ impl Policy {
     /// The deterministic action for observation `obs` and frame stack `frames` (empty for a
     /// policy without an image encoder), into `action`.
     pub fn act(&mut self, obs: &[f32], frames: &[u8], action: &mut [f32]) {
+        self.sample(obs, frames, None, action);
+    }
+
+    /// The action as the actors sample it, with `noise` (standard normal, one per action
+    /// element; `None`: the deterministic action): SAC's tanh(μ + σ·noise), PPO's
+    /// μ + σ·noise clipped to [−1, 1] as the environment clips it.
+    ///
+    /// # Panics
+    /// If `noise` is shorter than the action.
+    pub fn sample(&mut self, obs: &[f32], frames: &[u8], noise: Option<&[f32]>, action: &mut [f32]) {
+        let (mean, log_std) = (&mut self.mean, &mut self.log_std);
         match &mut self.network {
-            Network::Sac(p) => {
-                p.distribution(obs, frames, &mut self.mean, &mut self.log_std);
-                for (a, m) in action.iter_mut().zip(&self.mean) {
-                    *a = m.tanh();
-                }
-            }
-            Network::Ppo(p) => {
-                p.distribution(obs, &mut self.mean, &mut self.log_std);
-                for (a, m) in action.iter_mut().zip(&self.mean) {
-                    *a = m.clamp(-1.0, 1.0);
-                }
-            }
+            Network::Sac(p) => p.distribution(obs, frames, mean, log_std),
+            Network::Ppo(p) => p.distribution(obs, mean, log_std),
+        }
+        for (i, (a, m)) in action.iter_mut().zip(mean.iter()).enumerate() {
+            let x = m + noise.map_or(0.0, |n| log_std[i].exp() * n[i]);
+            *a = match self.network {
+                Network::Sac(_) => x.tanh(),
+                Network::Ppo(_) => x.clamp(-1.0, 1.0),
+            };
         }
     }
 }

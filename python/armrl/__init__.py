@@ -12,17 +12,18 @@ Importing the package registers:
 ``gymnasium.make("armrl:armrl/Pusher-v0")`` imports the package on its own.
 
 ``armrl.load_policy(RUN_DIR or checkpoint)`` returns a trained policy as a callable
-``obs -> action``; ``armrl.eval(RUN_DIR)`` mirrors ``armrl eval``.
+``obs -> action``; ``armrl.eval(RUN_DIR)`` mirrors ``armrl eval``;
+``armrl.evaluate(act, env)`` runs any policy on the same evaluation seeds.
 """
 
 import gymnasium
 
 from ._native import __version__
 from .envs import ArmrlEnv, PusherEnv, TorqueReacherEnv
-from .policy import Policy, eval, load_policy
+from .policy import Policy, eval, evaluate, load_policy
 
 __all__ = [
-    "ArmrlEnv", "Policy", "PusherEnv", "TorqueReacherEnv", "__version__", "eval", "load_policy", "register_envs",
+    "ArmrlEnv", "Policy", "PusherEnv", "TorqueReacherEnv", "__version__", "eval", "evaluate", "load_policy", "register_envs",
 ]
 
 #: The environments this package registers with Gymnasium, by id.

@@ -7,7 +7,7 @@ from __future__ import annotations
 import json
 import math
 import os
-from typing import Any
+from typing import Any, Callable
 
 import gymnasium as gym
 import numpy as np
@@ -17,14 +17,18 @@ from .gym_actor import ActionScale, gymnasium_seed, task_distance
 
 
 class Policy:
-    """`obs -> action` with a run's trained policy, deterministic (SAC's squashed mean,
-    PPO's mean clipped): the same Rust inference the actors run. Takes the observations of
-    the run's environment (`make_env()`): a float vector, or for an image policy the Dict of
+    """`obs -> action` with a run's trained policy: the same Rust inference the actors run.
+    Deterministic by default (SAC's squashed mean, PPO's mean clipped); with
+    `deterministic=False`, sampled as the actors sample (SAC's squashed Gaussian, PPO's
+    Gaussian clipped), from a generator seeded by `seed`. Takes the observations of the
+    run's environment (`make_env()`): a float vector, or for an image policy the Dict of
     `image` (H, W, 3·K) and `proprioception`; returns the env's action (for a Gymnasium
     task, scaled to its action space's bounds as the actors scaled it)."""
 
-    def __init__(self, native: Any):
+    def __init__(self, native: Any, *, deterministic: bool = True, seed: int | None = None):
         self._native = native
+        self.deterministic = deterministic
+        self._rng = np.random.default_rng(seed)
         self.env_config = json.loads(native.env)
         self.task = self.env_config["task"]
         self.algorithm = native.algorithm
@@ -58,45 +62,52 @@ class Policy:
         else:
             frames, state = None, obs
         flat = np.asarray(state, dtype="<f4").reshape(-1).tobytes()
-        a = np.frombuffer(self._native.act(flat, frames), dtype="<f4")
+        noise = None
+        if not self.deterministic:
+            noise = self._rng.standard_normal(self._native.action_dim, dtype=np.float32).astype("<f4").tobytes()
+        a = np.frombuffer(self._native.act(flat, frames, noise), dtype="<f4")
         return self._scale(a) if self._scale is not None else a.copy()
 
 
-def load_policy(path: str | os.PathLike, *, newest: bool = False) -> Policy:
+def load_policy(path: str | os.PathLike, *, newest: bool = False, deterministic: bool = True,
+                seed: int | None = None) -> Policy:
     """The trained policy of `path`: a run directory of `armrl train` (its newest
     checkpoint) or a checkpoint file in one. With `newest`, the checkpoint's newest weights
-    rather than the averaged ones it carries (`learner.policy_average_updates`)."""
-    return Policy(_native.NativePolicy(os.fspath(path), newest))
+    rather than the averaged ones it carries (`learner.policy_average_updates`). With
+    `deterministic=False` it samples its actions as the actors do, from a generator seeded
+    by `seed`."""
+    return Policy(_native.NativePolicy(os.fspath(path), newest), deterministic=deterministic, seed=seed)
 
 
-def eval(path: str | os.PathLike, episodes: int = 20, *, newest: bool = False) -> dict[str, Any]:  # noqa: A001
-    """Mirrors `armrl eval RUN_DIR`: the run's deterministic policy on `episodes` fresh
-    episodes (the same evaluation seeds), in the run's environment built from Python. Returns
-    the final task distance (median, p90, metres), the success rates within 1 and 2 cm, the
-    mean return, and the seeds and checkpoint used."""
-    policy = load_policy(path, newest=newest)
-    env = policy.make_env()
+def evaluate(act: Callable[[Any], Any], env: gym.Env, episodes: int = 20) -> dict[str, Any]:
+    """`act` (any `obs -> action`: an armrl `Policy`, a Stable-Baselines3 model's
+    deterministic `predict`, a script) on `episodes` episodes of `env` with `armrl eval`'s
+    evaluation seeds, so that policies from different learners meet the same episodes.
+    armrl's own envs take the seed as is (the Rust env's episode with that seed); other
+    Gymnasium envs take it reduced by `gymnasium_seed`, as the `gymnasium` task's actors
+    do. Returns the final task distance (median, p90, metres), the success rates within 1
+    and 2 cm, the mean return, and every episode's distance, return and seed."""
+    from .envs import ArmrlEnv
+
+    native_seeds = isinstance(env.unwrapped, ArmrlEnv)
     distances, returns, seeds = [], [], []
     for ep in range(episodes):
         seed = _native.eval_seed(ep)
-        if policy.task == "gymnasium":
+        if not native_seeds:
             seed = gymnasium_seed(seed)
         seeds.append(seed)
         obs, info = env.reset(seed=seed)
         total, done = 0.0, False
         while not done:
-            obs, reward, terminated, truncated, info = env.step(policy(obs))
+            obs, reward, terminated, truncated, info = env.step(act(obs))
             total += float(reward)
             done = terminated or truncated
         distances.append(task_distance(info))
         returns.append(total)
-    env.close()
     d = np.array(distances, dtype=np.float64)
     known = d[~np.isnan(d)]
     return {
         "episodes": episodes,
-        "checkpoint": policy.checkpoint,
-        "averaged": policy.averaged,
         "final_distance_m": {
             "median": float(np.median(known)) if known.size else math.nan,
             "p90": float(np.quantile(known, 0.9)) if known.size else math.nan,
@@ -110,3 +121,16 @@ def eval(path: str | os.PathLike, episodes: int = 20, *, newest: bool = False) -
         "returns": returns,
         "seeds": seeds,
     }
+
+
+def eval(path: str | os.PathLike, episodes: int = 20, *, newest: bool = False) -> dict[str, Any]:  # noqa: A001
+    """Mirrors `armrl eval RUN_DIR`: the run's deterministic policy on `episodes` fresh
+    episodes (the same evaluation seeds, `evaluate`), in the run's environment built from
+    Python, with the checkpoint used."""
+    policy = load_policy(path, newest=newest)
+    env = policy.make_env()
+    try:
+        report = evaluate(policy, env, episodes)
+    finally:
+        env.close()
+    return {"checkpoint": policy.checkpoint, "averaged": policy.averaged, **report}

@@ -269,15 +269,17 @@ impl NativePolicy {
         })
     }
 
-    /// The deterministic action (f32 bytes, in [-1, 1]) for observation `obs` (f32 bytes)
-    /// and the frame stack `frames` (K × H × W × 3 bytes, oldest first; empty for a policy
-    /// without an image encoder).
-    #[pyo3(signature = (obs, frames = None))]
+    /// The action (f32 bytes, in [-1, 1]) for observation `obs` (f32 bytes) and the frame
+    /// stack `frames` (K × H × W × 3 bytes, oldest first; empty for a policy without an
+    /// image encoder): deterministic, or sampled as the actors sample with `noise` (f32
+    /// bytes, standard normal, one per action element).
+    #[pyo3(signature = (obs, frames = None, noise = None))]
     fn act<'py>(
         &self,
         py: Python<'py>,
         obs: &[u8],
         frames: Option<&[u8]>,
+        noise: Option<&[u8]>,
     ) -> PyResult<Bound<'py, PyBytes>> {
         let mut p = self.policy.lock().unwrap_or_else(|e| e.into_inner());
         let obs = crate::f32s(obs, p.shape.obs_dim, "the observation", "this policy reads")?;
@@ -293,8 +295,11 @@ impl NativePolicy {
                 frames.len()
             )));
         }
+        let noise = noise
+            .map(|n| crate::f32s(n, p.action_dim, "the noise", "this policy's actions take"))
+            .transpose()?;
         let mut action = vec![0.0f32; p.action_dim];
-        p.act(&obs, frames, &mut action);
+        p.sample(&obs, frames, noise.as_deref(), &mut action);
         Ok(PyBytes::new(py, &crate::f32_bytes(&action)))
     }
 
@@ -325,6 +330,15 @@ impl NativePolicy {
             .unwrap_or_else(|e| e.into_inner())
             .shape
             .frame_stack
+    }
+
+    /// Length of its actions.
+    #[getter]
+    fn action_dim(&self) -> usize {
+        self.policy
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .action_dim
     }
 
     /// Whether the weights are the checkpoint's averaged ones.

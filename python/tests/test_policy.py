@@ -39,6 +39,15 @@ def test_load_policy_acts_in_a_plain_gymnasium_loop(trained_run):
         # Deterministic.
         np.testing.assert_array_equal(action, policy(obs))
         obs, *_ = env.step(action)
+    # Sampled as the actors sample: seeded, within the bounds, not the deterministic action.
+    noisy = armrl.load_policy(checkpoint, deterministic=False, seed=3)
+    again = armrl.load_policy(checkpoint, deterministic=False, seed=3)
+    samples = [noisy(obs) for _ in range(3)]
+    for a, b in zip(samples, (again(obs) for _ in range(3))):
+        np.testing.assert_array_equal(a, b)
+        assert env.action_space.contains(a)
+    assert not np.array_equal(samples[0], samples[1])
+    assert not np.array_equal(samples[0], policy(obs))
     # The run directory gives its newest checkpoint.
     assert armrl.load_policy(trained_run).checkpoint == str(checkpoint)
 
@@ -54,6 +63,21 @@ def test_eval_from_python_mirrors_armrl_eval(pusher_run):
     assert py["final_distance_m"]["median"] == pytest.approx(rust["final_distance_m"]["median"])
     assert py["success_rate"] == pytest.approx(rust["success_rate"])
     assert py["mean_return"] == pytest.approx(rust["mean_return"], rel=1e-6)
+
+
+def test_evaluate_runs_any_callable_on_the_evaluation_seeds(pusher_run):
+    # A policy from outside armrl (here a wrapper, as a Stable-Baselines3 model's predict
+    # would be) meets the same episodes as armrl's own evaluation.
+    policy = armrl.load_policy(pusher_run)
+    env = policy.make_env()
+    outside = armrl.evaluate(lambda obs: policy(obs), env, episodes=2)
+    assert outside["distances_m"] == armrl.eval(pusher_run, episodes=2)["distances_m"]
+    assert outside["seeds"] == [armrl._native.eval_seed(i) for i in range(2)]
+    # A Gymnasium env (not armrl's) takes the seeds as the gymnasium task's actors do.
+    zero = armrl.evaluate(lambda obs: np.zeros(7, np.float32), armrl.gym_actor.make("Pusher-v5", {}), 2)
+    assert zero["seeds"] == [armrl.gym_actor.gymnasium_seed(s) for s in outside["seeds"]]
+    assert zero["returns"] == armrl.evaluate(lambda obs: np.zeros(7, np.float32),
+                                             armrl.gym_actor.make("Pusher-v5", {}), 2)["returns"]
 
 
 def test_load_policy_names_what_is_not_a_run(tmp_path):
