@@ -403,6 +403,25 @@ enum BenchCmd {
         #[arg(long)]
         json: bool,
     },
+    /// What recording episodes costs the actors: the real `armrl train` of the task's file
+    /// (pusher: the main job; reacher: the paper's visual reacher, within its random steps)
+    /// with no episode recorded, the default (every 10th of actor 0) and every episode,
+    /// in alternating rounds; actor steps/s from episodes.csv and the loss against none.
+    Record {
+        /// `pusher` or `reacher`.
+        #[arg(long, default_value = "pusher")]
+        task: String,
+        /// Env steps of each run [default: 200000 pusher, 3000 reacher].
+        #[arg(long, default_value_t = 0)]
+        steps: u64,
+        /// Alternating rounds of the three settings (the cost is the median of the
+        /// rounds').
+        #[arg(long, default_value_t = 3)]
+        rounds: usize,
+        /// Print one JSON object only.
+        #[arg(long)]
+        json: bool,
+    },
     /// PPO: the learner's minibatch step beside PyTorch with --torch (the golden test's
     /// reference, same shapes and loss), and the whole loop (`armrl train` of
     /// deploy/experiments/pusher-cube-jointvel.yaml, the main job: actors, queue table, learner) in
@@ -737,6 +756,18 @@ fn main() -> ExitCode {
                 id,
                 start_ns,
                 notify,
+            })
+            .map(|()| 0),
+            BenchCmd::Record {
+                task,
+                steps,
+                rounds,
+                json,
+            } => bench::record::run(&bench::record::RecordBenchArgs {
+                task,
+                steps,
+                rounds,
+                json,
             })
             .map(|()| 0),
             BenchCmd::Ppo {

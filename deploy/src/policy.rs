@@ -106,7 +106,13 @@ impl Policy {
     ///
     /// # Panics
     /// If `noise` is shorter than the action.
-    pub fn sample(&mut self, obs: &[f32], frames: &[u8], noise: Option<&[f32]>, action: &mut [f32]) {
+    pub fn sample(
+        &mut self,
+        obs: &[f32],
+        frames: &[u8],
+        noise: Option<&[f32]>,
+        action: &mut [f32],
+    ) {
         let (mean, log_std) = (&mut self.mean, &mut self.log_std);
         match &mut self.network {
             Network::Sac(p) => p.distribution(obs, frames, mean, log_std),

@@ -990,11 +990,17 @@ mod tests {
     fn kernel_names_are_parsed_and_unknown_or_missing_ones_named() {
         assert_eq!(parse_kernel("portable"), Ok(Kernel::Portable));
         let err = parse_kernel("avx3").unwrap_err();
-        assert!(err.contains("ARMRL_GEMM=\"avx3\"") && err.contains("avx512, avx2, portable"), "{err}");
+        assert!(
+            err.contains("ARMRL_GEMM=\"avx3\"") && err.contains("avx512, avx2, portable"),
+            "{err}"
+        );
         for k in Kernel::ALL {
             match parse_kernel(k.name()) {
                 Ok(parsed) => assert!(parsed == k && k.available()),
-                Err(e) => assert!(!k.available() && e.contains("lacks its instructions"), "{e}"),
+                Err(e) => assert!(
+                    !k.available() && e.contains("lacks its instructions"),
+                    "{e}"
+                ),
             }
         }
         assert!(Kernel::best().available());

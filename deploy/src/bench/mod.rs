@@ -8,6 +8,7 @@ pub mod env;
 pub mod hosts;
 pub mod peak;
 pub mod ppo;
+pub mod record;
 pub mod sac;
 pub mod transport;
 
@@ -66,4 +67,43 @@ pub fn median(v: &mut [f64]) -> f64 {
     } else {
         0.5 * (v[n / 2 - 1] + v[n / 2])
     }
+}
+
+/// `armrl train` of the experiment `text` (named `name` inside, as its file names it) for
+/// `steps` env steps in a fresh scratch directory `armrl-bench-<tag>-<pid>`; `read` gets
+/// the run directory, and the scratch directory is removed afterwards.
+pub fn train_scratch<T>(
+    tag: &str,
+    name: &str,
+    text: &str,
+    steps: u64,
+    read: impl FnOnce(&std::path::Path) -> anyhow::Result<T>,
+) -> anyhow::Result<T> {
+    use anyhow::Context;
+    let dir = std::env::temp_dir().join(format!("armrl-bench-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir)?;
+    let file = dir.join(format!("{name}.yaml"));
+    std::fs::write(&file, text)?;
+    let result = (|| {
+        let status = std::process::Command::new(std::env::current_exe()?)
+            .arg("train")
+            .arg(&file)
+            .arg("--runs-dir")
+            .arg(&dir)
+            .args(["--total-env-steps", &steps.to_string()])
+            .args(["--quiet", "--eval-episodes", "0"])
+            // Its run and done lines are not the benchmark's; its errors are (stderr).
+            .stdout(std::process::Stdio::null())
+            .status()
+            .context("cannot start armrl train")?;
+        anyhow::ensure!(status.success(), "the {name} run failed ({status})");
+        let run = std::fs::read_dir(dir.join(name))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .max()
+            .with_context(|| format!("the {name} run left no run directory"))?;
+        read(&run)
+    })();
+    let _ = std::fs::remove_dir_all(&dir);
+    result
 }

@@ -124,29 +124,17 @@ fn reference(args: &PpoBenchArgs, python: &PathBuf) -> Result<serde_json::Value>
 /// The whole loop: `armrl train` of the PPO pusher file for `steps` env steps in a scratch
 /// directory; its summary.
 fn whole_loop(steps: u64) -> Result<serde_json::Value> {
-    let dir = std::env::temp_dir().join(format!("armrl-bench-ppo-{}", std::process::id()));
-    std::fs::create_dir_all(&dir)?;
-    let file = dir.join("ppo-bench.yaml");
-    std::fs::write(&file, LOOP_EXPERIMENT)?;
-    let status = std::process::Command::new(std::env::current_exe()?)
-        .arg("train")
-        .arg(&file)
-        .arg("--runs-dir")
-        .arg(&dir)
-        .args(["--total-env-steps", &steps.to_string()])
-        .args(["--quiet", "--eval-episodes", "0"])
-        .status()
-        .context("cannot start armrl train")?;
-    anyhow::ensure!(status.success(), "the whole-loop run failed ({status})");
-    let runs = dir.join("pusher-cube-jointvel");
-    let run = std::fs::read_dir(&runs)?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .max()
-        .context("the whole-loop run left no run directory")?;
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(run.join("summary.json"))?)?;
-    let _ = std::fs::remove_dir_all(&dir);
-    Ok(summary)
+    super::train_scratch(
+        "ppo",
+        "pusher-cube-jointvel",
+        LOOP_EXPERIMENT,
+        steps,
+        |run| {
+            Ok(serde_json::from_str(&std::fs::read_to_string(
+                run.join("summary.json"),
+            )?)?)
+        },
+    )
 }
 
 /// Runs the benchmark and prints its report.

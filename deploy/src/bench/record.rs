@@ -1,0 +1,206 @@
+//! `armrl bench record`: what recording episodes into `run.mcap` costs the actors. The real
+//! `armrl train` of a task's experiment file runs with no episode recorded, with the
+//! default (every 10th episode of actor 0) and with every episode of every actor, in
+//! alternating rounds; each actor's step time (policy, env step, publishing, and the
+//! recording's frame when it records) comes from `episodes.csv`, and the cost is the loss
+//! of actor steps/s against no recording in the same round.
+
+use super::median;
+use anyhow::{Context, Result};
+use std::path::Path;
+
+/// The pusher: the main job's file (PPO, 2 actors).
+const PUSHER: &str = include_str!("../../experiments/pusher-cube-jointvel.yaml");
+/// The visual reacher with the paper's settings (160 × 90 images, 1 actor). Its runs stay
+/// within `actors.learning_starts` (5000), so the learner's seconds-long updates never hold
+/// the actor back.
+const REACHER: &str = include_str!("../../experiments/reacher-torque-visual-paper.yaml");
+
+/// Options of `armrl bench record`.
+#[derive(Debug, Clone)]
+pub struct RecordBenchArgs {
+    /// `pusher` or `reacher`.
+    pub task: String,
+    /// Env steps of each run (0: the task's default).
+    pub steps: u64,
+    /// Alternating rounds of the three settings.
+    pub rounds: usize,
+    /// Print JSON only.
+    pub json: bool,
+}
+
+/// The recording settings compared, as `record` sections.
+const SETTINGS: [(&str, &str); 3] = [
+    ("none", "record: { every_episodes: 0 }"),
+    ("default", ""),
+    ("every", "record: { every_episodes: 1, actors: ACTORS }"),
+];
+
+/// One run's figures.
+struct Run {
+    step_us: f64,
+    env_steps_per_s: f64,
+    episodes_recorded: u64,
+    mcap_bytes: u64,
+}
+
+/// Mean actor step time over every step of the run (episodes weighted by length), µs.
+fn mean_step_us(run: &Path) -> Result<f64> {
+    let path = run.join("episodes.csv");
+    let text = std::fs::read_to_string(&path)
+        .with_context(|| format!("cannot read {}", path.display()))?;
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
+    let col = |name: &str| {
+        header
+            .iter()
+            .position(|h| *h == name)
+            .with_context(|| format!("{} has no column {name}", path.display()))
+    };
+    let (len_col, cycle_col) = (col("length")?, col("cycle_time_mean_us")?);
+    let (mut steps, mut us) = (0.0, 0.0);
+    for line in lines {
+        let f: Vec<&str> = line.split(',').collect();
+        let (Some(n), Some(c)) = (f.get(len_col), f.get(cycle_col)) else {
+            continue;
+        };
+        let (n, c): (f64, f64) = (n.parse()?, c.parse()?);
+        steps += n;
+        us += n * c;
+    }
+    anyhow::ensure!(steps > 0.0, "{} has no episodes", path.display());
+    Ok(us / steps)
+}
+
+fn run_once(task: &str, text: &str, name: &str, steps: u64) -> Result<Run> {
+    super::train_scratch(&format!("record-{task}"), name, text, steps, |run| {
+        let s: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(run.join("summary.json"))?)?;
+        Ok(Run {
+            step_us: mean_step_us(run)?,
+            env_steps_per_s: s["env_steps_per_s"].as_f64().unwrap_or(f64::NAN),
+            episodes_recorded: s["recorder"]["episodes_recorded"].as_u64().unwrap_or(0),
+            mcap_bytes: s["recorder"]["bytes"].as_u64().unwrap_or(0),
+        })
+    })
+}
+
+/// Runs the benchmark and prints its report.
+pub fn run(args: &RecordBenchArgs) -> Result<()> {
+    let (base, name, default_steps) = match args.task.as_str() {
+        "pusher" => (PUSHER, "pusher-cube-jointvel", 200_000),
+        "reacher" => (REACHER, "reacher-torque-visual-paper", 3_000),
+        other => anyhow::bail!("--task {other:?}: expected pusher or reacher"),
+    };
+    let exp = crate::config::Experiment::from_text(base, Path::new(name))
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let steps = if args.steps > 0 {
+        args.steps
+    } else {
+        default_steps
+    };
+    if args.task == "reacher" && steps > exp.actors.learning_starts {
+        anyhow::bail!(
+            "--steps {steps}: the reacher's runs must stay within actors.learning_starts ({}), \
+             or its learner's updates hold the actor back",
+            exp.actors.learning_starts
+        );
+    }
+    let rounds = args.rounds.max(1);
+    let mut runs: Vec<Vec<Run>> = SETTINGS.iter().map(|_| Vec::new()).collect();
+    for r in 0..rounds {
+        for (i, (setting, section)) in SETTINGS.iter().enumerate() {
+            if !args.json {
+                eprintln!(
+                    "round {} of {rounds}: {} with recording {setting} ({steps} env steps)",
+                    r + 1,
+                    args.task
+                );
+            }
+            let text = format!(
+                "{base}\n{}\n",
+                section.replace("ACTORS", &exp.actors.count.to_string())
+            );
+            runs[i].push(run_once(&args.task, &text, name, steps)?);
+        }
+    }
+    // The cost of a setting: 1 − its actor steps/s over no recording's, per round.
+    let rows: Vec<serde_json::Value> = SETTINGS
+        .iter()
+        .zip(&runs)
+        .map(|((setting, _), rs)| {
+            let costs: Vec<f64> = rs
+                .iter()
+                .zip(&runs[0])
+                .map(|(r, none)| 1.0 - none.step_us / r.step_us)
+                .collect();
+            let step_us = median(&mut rs.iter().map(|r| r.step_us).collect::<Vec<_>>());
+            serde_json::json!({
+                "recording": setting,
+                "actor_step_us_median": step_us,
+                "actor_steps_per_s": 1e6 / step_us,
+                "cost_vs_none_rounds": costs,
+                "cost_vs_none": median(&mut costs.clone()),
+                "run_env_steps_per_s": median(&mut rs.iter().map(|r| r.env_steps_per_s).collect::<Vec<_>>()),
+                "episodes_recorded": rs.last().map_or(0, |r| r.episodes_recorded),
+                "mcap_bytes": rs.last().map_or(0, |r| r.mcap_bytes),
+            })
+        })
+        .collect();
+    let report = serde_json::json!({
+        "task": args.task,
+        "experiment": name,
+        "actors": exp.actors.count,
+        "env_steps_per_run": steps,
+        "rounds": rounds,
+        "settings": rows,
+    });
+    if args.json {
+        println!("{report}");
+        return Ok(());
+    }
+    println!(
+        "recording cost, {} ({name}, {} actor(s), {steps} env steps per run, median of {rounds} round(s)):",
+        args.task, exp.actors.count
+    );
+    for row in &rows {
+        let f = |k: &str| row[k].as_f64().unwrap_or(f64::NAN);
+        println!(
+            "  {:<8} actor step {:>8.1} µs = {:>7.0} steps/s per actor, cost {:>5.1}% vs none; run {:.0} env steps/s; {} episodes in {:.1} MB",
+            row["recording"].as_str().unwrap_or(""),
+            f("actor_step_us_median"),
+            f("actor_steps_per_s"),
+            100.0 * f("cost_vs_none"),
+            f("run_env_steps_per_s"),
+            row["episodes_recorded"],
+            f("mcap_bytes") / 1e6
+        );
+    }
+    println!(
+        "  (default: every 10th episode of actor 0; every: every episode of every actor; the step \
+         time is the actor's own work per step, waits excluded)"
+    );
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_step_time_weighs_episodes_by_their_length() {
+        let dir = std::env::temp_dir().join(format!("armrl-record-test-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(
+            dir.join("episodes.csv"),
+            "wall_time_s,actor_id,length,cycle_time_mean_us\n1,0,100,10.0\n2,1,300,30.0\n",
+        )
+        .unwrap();
+        // (100·10 + 300·30) / 400.
+        assert_eq!(mean_step_us(&dir).unwrap(), 25.0);
+        std::fs::write(dir.join("episodes.csv"), "wall_time_s,length\n").unwrap();
+        let err = mean_step_us(&dir).unwrap_err().to_string();
+        assert!(err.contains("no column cycle_time_mean_us"), "{err}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
