@@ -460,8 +460,11 @@ fn send_frame(
     buffer: &mut Vec<u8>,
     summary: &mut ActorSummary,
 ) -> Result<(), String> {
+    // The shapes do not change within an episode: they go with its first frame only, and
+    // the recorder writes the scene's primitives then (see `deploy/src/record.rs`).
+    let first = header.flags & step_flags::FIRST != 0;
     let record = Record {
-        scene: env.scene(),
+        scene: env.scene_with(first),
         stats: step_stats(env, header.episode_id, header.t, reward),
     };
     buffer.clear();

@@ -134,7 +134,8 @@ fn evaluate<E: Env + ?Sized>(
         let image = env
             .camera()
             .map(|(rgb, width, height)| crate::record::Image { rgb, width, height });
-        rec.step(0, t_ns, &env.scene(), image, &stats)
+        // The shapes with an episode's first frame only, as the actors send them.
+        rec.step(0, t_ns, &env.scene_with(step == 0), image, &stats)
     };
     let mut action = vec![0.0; action_dim];
     let mut out = Outcome::default();

@@ -8,7 +8,8 @@
 //! - `/tf` (`foxglove.FrameTransforms`): under `world`, every link, the end-effector, the
 //!   camera, the object, and the goal or target;
 //! - `/scene` (`foxglove.SceneUpdate`): a primitive per collision shape, locked to its body's
-//!   frame, and the markers (goal, target, safety box, table) in `world`;
+//!   frame, and the markers (goal, target, safety box, table) in `world`; once per episode,
+//!   with its first frame (the primitives follow their frames through `/tf`);
 //! - `/camera/image` (`foxglove.RawImage`, rgb8, frame `camera`): visual tasks;
 //! - `/joint_states` (`foxglove.JointStates`);
 //! - `/step` (JSON): episode, step, reward and its terms, the task distance;
@@ -181,43 +182,8 @@ impl Recorder {
         })
     }
 
-    /// One instant of an episode of `actor` at time `t_ns` (ns since the Unix epoch): its
-    /// scene, the camera image, and `stats` (numbers by name) on `/step`.
-    pub fn step(
-        &mut self,
-        actor: u32,
-        t_ns: u64,
-        scene: &Scene,
-        image: Option<Image<'_>>,
-        stats: &serde_json::Map<String, serde_json::Value>,
-    ) -> Result<()> {
-        if !self.arms.contains_key(&actor) {
-            let arm = Arm::new(&self.context, actor)?;
-            self.arms.insert(actor, arm);
-        }
-        let arm = &self.arms[&actor];
-        let ts = timestamp(t_ns);
-        let mut transforms: Vec<FrameTransform> = scene
-            .frames
-            .iter()
-            .map(|f| FrameTransform {
-                timestamp: ts,
-                parent_frame_id: arm.frame("world"),
-                child_frame_id: arm.frame(&f.name),
-                translation: vector(f.position),
-                rotation: quaternion(f.rotation),
-            })
-            .collect();
-        if !arm.prefix.is_empty() {
-            transforms.push(FrameTransform {
-                timestamp: ts,
-                parent_frame_id: "world".into(),
-                child_frame_id: arm.frame("world"),
-                translation: vector(arm.offset),
-                rotation: quaternion([0.0, 0.0, 0.0, 1.0]),
-            });
-        }
-        arm.tf.log_with_time(&FrameTransforms { transforms }, t_ns);
+    /// `/scene`: a primitive per shape of `scene`, locked to its frame.
+    fn scene_update(arm: &Arm, scene: &Scene, ts: Option<Timestamp>, t_ns: u64) {
         let entities = scene
             .shapes
             .iter()
@@ -268,6 +234,52 @@ impl Recorder {
             },
             t_ns,
         );
+    }
+
+    /// One instant of an episode of `actor` at time `t_ns` (ns since the Unix epoch): its
+    /// scene, the camera image, and `stats` (numbers by name) on `/step`.
+    pub fn step(
+        &mut self,
+        actor: u32,
+        t_ns: u64,
+        scene: &Scene,
+        image: Option<Image<'_>>,
+        stats: &serde_json::Map<String, serde_json::Value>,
+    ) -> Result<()> {
+        if !self.arms.contains_key(&actor) {
+            let arm = Arm::new(&self.context, actor)?;
+            self.arms.insert(actor, arm);
+        }
+        let arm = &self.arms[&actor];
+        let ts = timestamp(t_ns);
+        let mut transforms: Vec<FrameTransform> = scene
+            .frames
+            .iter()
+            .map(|f| FrameTransform {
+                timestamp: ts,
+                parent_frame_id: arm.frame("world"),
+                child_frame_id: arm.frame(&f.name),
+                translation: vector(f.position),
+                rotation: quaternion(f.rotation),
+            })
+            .collect();
+        if !arm.prefix.is_empty() {
+            transforms.push(FrameTransform {
+                timestamp: ts,
+                parent_frame_id: "world".into(),
+                child_frame_id: arm.frame("world"),
+                translation: vector(arm.offset),
+                rotation: quaternion([0.0, 0.0, 0.0, 1.0]),
+            });
+        }
+        arm.tf.log_with_time(&FrameTransforms { transforms }, t_ns);
+        // The primitives come with an episode's first frame only (they are locked to
+        // frames whose poses `/tf` carries at every step): written then, they stay in
+        // Foxglove's scene until the next episode's replace them, and a seek shows the
+        // last ones before it.
+        if !scene.shapes.is_empty() {
+            Self::scene_update(arm, scene, ts, t_ns);
+        }
         let j = &scene.joints;
         let joints = j
             .names

@@ -152,7 +152,7 @@ impl armrl_actor::env::Env for PyEnv<'_> {
         self.control_dt_s
     }
 
-    fn scene(&self) -> Scene {
+    fn scene_with(&self, _shapes: bool) -> Scene {
         Scene::default()
     }
 }

@@ -111,10 +111,12 @@ fn evaluation_episodes_are_recorded_as_mcap_that_foxglove_reads_even_when_killed
         .map(|(a, b, c)| (a.to_string(), b.to_string(), c.to_string()))
         .collect();
     assert_eq!(read.channels, want);
-    // Two 75-step episodes: the first observation and every step, on every per-step topic.
-    for topic in ["/tf", "/scene", "/joint_states", "/camera/image", "/step"] {
+    // Two 75-step episodes: the first observation and every step, on every per-step topic;
+    // the scene's primitives once per episode.
+    for topic in ["/tf", "/joint_states", "/camera/image", "/step"] {
         assert_eq!(read.count(topic), 152, "{topic}: {:?}", read.counts);
     }
+    assert_eq!(read.count("/scene"), 2, "{:?}", read.counts);
     assert_eq!(read.count("/episode"), 2);
     let step = read.last_json("/step");
     for key in ["reward", "reward_target", "reward_torque", "distance_m"] {
@@ -210,13 +212,21 @@ fn a_training_run_leaves_a_run_mcap_with_the_arms_the_camera_and_learner_statist
         assert_eq!(field(a, "episodes_recorded"), 4, "{a}");
         assert_eq!(field(a, "frames_sent"), 4 * 76, "{a}");
         let n = (field(a, "frames_sent") - field(a, "frames_dropped")) as usize;
-        for topic in ["/tf", "/scene", "/joint_states", "/camera/image", "/step"] {
+        for topic in ["/tf", "/joint_states", "/camera/image", "/step"] {
             assert_eq!(
                 read.count(&format!("{prefix}{topic}")),
                 n,
                 "{:?}",
                 read.counts
             );
+        }
+        // The primitives with each episode's first frame (one per episode, unless a first
+        // frame was among the dropped).
+        let scenes = read.count(&format!("{prefix}/scene"));
+        if field(a, "frames_dropped") == 0 {
+            assert_eq!(scenes, 4, "{:?}", read.counts);
+        } else {
+            assert!(scenes <= 4, "{:?}", read.counts);
         }
         let (schema, data) = &read.first[&format!("{prefix}/camera/image")];
         assert_eq!(

@@ -130,7 +130,12 @@ pub trait Env {
         None
     }
     /// Everything a viewer draws of the current instant (see [`scene::Scene`]).
-    fn scene(&self) -> scene::Scene;
+    fn scene(&self) -> scene::Scene {
+        self.scene_with(true)
+    }
+    /// The scene; without `shapes`, only what moves from step to step: the frames' poses
+    /// and the joint states (a recording sends the shapes with an episode's first frame).
+    fn scene_with(&self, shapes: bool) -> scene::Scene;
     /// The terms of the last step's reward, by name (they sum to the reward).
     fn reward_terms(&self) -> Vec<(&'static str, f32)> {
         Vec::new()

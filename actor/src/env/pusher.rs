@@ -710,17 +710,21 @@ fn near_start(
 }
 
 impl Env for Pusher {
-    fn scene(&self) -> crate::env::scene::Scene {
+    fn scene_with(&self, with_shapes: bool) -> crate::env::scene::Scene {
         use crate::env::scene::{self, Joints, Primitive, Scene};
         let mut names = scene::arm_bodies(&self.robot, &self.model);
         names.push((self.object, "object".into()));
-        let (mut frames, mut shapes) = scene::bodies(&self.world, &names, |name| {
-            if name == "object" {
-                [0.95, 0.55, 0.1, 1.0]
-            } else {
-                scene::ARM
-            }
-        });
+        let mut frames = scene::frames(&self.world, &names);
+        let mut shapes = Vec::new();
+        if with_shapes {
+            shapes = scene::shapes(&self.world, &names, |name| {
+                if name == "object" {
+                    [0.95, 0.55, 0.1, 1.0]
+                } else {
+                    scene::ARM
+                }
+            });
+        }
         frames.push(scene::end_effector(&self.robot, &self.world));
         let g = self.goal_position();
         let size = 2.0 * self.cfg.object_rest_height_m();
@@ -734,7 +738,9 @@ impl Env for Pusher {
             [0.1, 0.8, 0.2, 0.4],
         );
         frames.push(goal);
-        shapes.push(goal_shape);
+        if with_shapes {
+            shapes.push(goal_shape);
+        }
         let mut velocity = vec![0.0; self.model.dof()];
         self.robot.velocities(&self.world, &mut velocity);
         Scene {

@@ -617,11 +617,11 @@ fn start_in_box(
 }
 
 impl Env for Reacher {
-    fn scene(&self) -> crate::env::scene::Scene {
+    fn scene_with(&self, with_shapes: bool) -> crate::env::scene::Scene {
         use crate::env::scene::{self, Joints, Primitive, Scene};
         let mut names = scene::arm_bodies(&self.robot, &self.model);
         names.push((self.camera_body, "camera".into()));
-        let (mut frames, mut shapes) = scene::bodies(&self.world, &names, |_| scene::ARM);
+        let mut frames = scene::frames(&self.world, &names);
         frames.push(scene::end_effector(&self.robot, &self.world));
         let t = self.target;
         let r = self.cfg.target_radii_m;
@@ -632,24 +632,28 @@ impl Env for Reacher {
             [0.8, 0.12, 0.1, 1.0],
         );
         frames.push(target);
-        shapes.push(target_shape);
-        let (lo, hi) = (self.cfg.safety_box_min_m, self.cfg.safety_box_max_m);
-        shapes.push(scene::marker(
-            "safety_box",
-            std::array::from_fn(|k| 0.5 * (lo[k] + hi[k])),
-            Primitive::Box(std::array::from_fn(|k| hi[k] - lo[k])),
-            [0.2, 0.5, 1.0, 0.12],
-        ));
-        shapes.push(scene::marker(
-            "table",
-            [TABLE.centre[0], TABLE.centre[1], TABLE.height - 0.01],
-            Primitive::Box([
-                2.0 * TABLE.half_extents[0],
-                2.0 * TABLE.half_extents[1],
-                0.02,
-            ]),
-            [0.55, 0.45, 0.35, 1.0],
-        ));
+        let mut shapes = Vec::new();
+        if with_shapes {
+            shapes = scene::shapes(&self.world, &names, |_| scene::ARM);
+            shapes.push(target_shape);
+            let (lo, hi) = (self.cfg.safety_box_min_m, self.cfg.safety_box_max_m);
+            shapes.push(scene::marker(
+                "safety_box",
+                std::array::from_fn(|k| 0.5 * (lo[k] + hi[k])),
+                Primitive::Box(std::array::from_fn(|k| hi[k] - lo[k])),
+                [0.2, 0.5, 1.0, 0.12],
+            ));
+            shapes.push(scene::marker(
+                "table",
+                [TABLE.centre[0], TABLE.centre[1], TABLE.height - 0.01],
+                Primitive::Box([
+                    2.0 * TABLE.half_extents[0],
+                    2.0 * TABLE.half_extents[1],
+                    0.02,
+                ]),
+                [0.55, 0.45, 0.35, 1.0],
+            ));
+        }
         Scene {
             frames,
             shapes,

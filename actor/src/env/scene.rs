@@ -116,7 +116,12 @@ pub fn bodies(
     names: &[(RigidBodyHandle, String)],
     color: impl Fn(&str) -> [f32; 4],
 ) -> (Vec<Frame>, Vec<Shape>) {
-    let frames = names
+    (frames(world, names), shapes(world, names, color))
+}
+
+/// The frames of the bodies in `names` (the first half of [`bodies`]).
+pub fn frames(world: &PhysicsWorld, names: &[(RigidBodyHandle, String)]) -> Vec<Frame> {
+    names
         .iter()
         .map(|(h, name)| {
             let p = world.bodies[*h].position();
@@ -126,7 +131,15 @@ pub fn bodies(
                 rotation: rotation(p),
             }
         })
-        .collect();
+        .collect()
+}
+
+/// A primitive for every collider of the world (the second half of [`bodies`]).
+pub fn shapes(
+    world: &PhysicsWorld,
+    names: &[(RigidBodyHandle, String)],
+    color: impl Fn(&str) -> [f32; 4],
+) -> Vec<Shape> {
     let mut shapes = Vec::new();
     for (i, (_, c)) in world.colliders.iter().enumerate() {
         let (frame, local, color) = match c.parent() {
@@ -177,7 +190,7 @@ pub fn bodies(
             color,
         });
     }
-    (frames, shapes)
+    shapes
 }
 
 /// The arm's link bodies with their link names, the first argument of [`bodies`].
@@ -269,6 +282,14 @@ mod tests {
             .expect("the fixed box");
         assert_eq!(table.primitive, Primitive::Box([2.0, 4.0, 1.0]));
         assert_eq!(table.color, FIXED);
+    }
+
+    #[test]
+    fn the_moving_part_of_a_scene_is_the_scene_without_its_shapes() {
+        let env = crate::env::pusher::Pusher::new(&Default::default()).unwrap();
+        let (full, moving) = (env.scene(), env.scene_with(false));
+        assert!(!full.shapes.is_empty() && moving.shapes.is_empty());
+        assert_eq!((full.frames, full.joints), (moving.frames, moving.joints));
     }
 
     #[test]

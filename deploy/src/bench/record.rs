@@ -106,6 +106,15 @@ pub fn run(args: &RecordBenchArgs) -> Result<()> {
             exp.actors.learning_starts
         );
     }
+    // The reacher's learner must not start within the run (a run shorter than replay's
+    // minimum is refused): its minimum becomes the run's length.
+    let base = if args.task == "reacher" {
+        let from = format!("min_size_to_sample: {}", exp.replay.min_size_to_sample);
+        anyhow::ensure!(base.contains(&from), "{name}: no `{from}` to shorten");
+        base.replace(&from, &format!("min_size_to_sample: {steps}"))
+    } else {
+        base.to_string()
+    };
     let rounds = args.rounds.max(1);
     let mut runs: Vec<Vec<Run>> = SETTINGS.iter().map(|_| Vec::new()).collect();
     for r in 0..rounds {
