@@ -156,7 +156,7 @@ def main() -> int:
     ap.add_argument("--like", required=True, choices=["pusher-v5-sac", "pusher-sac", "pusher-ppo"])
     ap.add_argument("--steps", type=int, required=True, help="env steps to train")
     ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--eval-episodes", type=int, default=50)
+    ap.add_argument("--eval-episodes", type=int, default=50, help="0: no evaluation (speed only)")
     ap.add_argument("--eval-at", type=int, nargs="*", default=[], help="env steps of the intermediate evaluations")
     ap.add_argument("-o", "--out", required=True, help="the JSON report")
     a = ap.parse_args()
@@ -175,10 +175,10 @@ def main() -> int:
     train_s = progress.train_wall_s()
     if vecnorm is not None:
         vecnorm.training = False
-    final = evaluate(model, a.like, a.eval_episodes, vecnorm)
+    final = evaluate(model, a.like, a.eval_episodes, vecnorm) if a.eval_episodes > 0 else None
     report = {
         "like": a.like, "env_steps": a.steps, "seed": a.seed, "train_wall_s": train_s,
-        "env_steps_per_s": a.steps / train_s,
+        "env_steps_per_s": a.steps / train_s, "updates": int(model._n_updates),
         "versions": {"stable_baselines3": sb3.__version__, "torch": torch.__version__,
                      "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
                      "gymnasium": gym.__version__, "armrl": armrl.__version__, "python": platform.python_version()},
@@ -186,8 +186,10 @@ def main() -> int:
     }
     with open(a.out, "w") as f:
         json.dump(report, f)
-    print(f"done: {a.steps} env steps in {train_s:.0f} s ({a.steps / train_s:.1f}/s); eval {a.eval_episodes} episodes: "
-          f"mean return {final['mean_return']:.2f}, median final distance {100 * final['final_distance_m']['median']:.2f} cm")
+    print(f"done: {a.steps} env steps in {train_s:.0f} s ({a.steps / train_s:.1f}/s)", flush=True)
+    if final is not None:
+        print(f"eval {a.eval_episodes} episodes: mean return {final['mean_return']:.2f}, median final distance "
+              f"{100 * final['final_distance_m']['median']:.2f} cm")
     return 0
 
 

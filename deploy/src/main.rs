@@ -403,6 +403,28 @@ enum BenchCmd {
         #[arg(long)]
         json: bool,
     },
+    /// The whole SAC loop (`armrl train` of deploy/experiments/sac-pusher-cube-jointvel.yaml)
+    /// in env steps/s and updates/s, beside Stable-Baselines3's SAC `learn()` with the same
+    /// network, batch and update ratio on the same env with --python (through
+    /// deploy/bench/sb3_baseline.py), in alternating rounds.
+    E2e {
+        /// Env steps of each run (5000 of them random, as the experiment's learning_starts).
+        #[arg(long, default_value_t = 20_000)]
+        steps: u64,
+        /// A Python with torch, stable-baselines3 and this package (`pip install torch
+        /// stable-baselines3 ./python`): runs Stable-Baselines3 beside armrl.
+        #[arg(long)]
+        python: Option<PathBuf>,
+        /// The Stable-Baselines3 script.
+        #[arg(long, default_value = "deploy/bench/sb3_baseline.py")]
+        script: PathBuf,
+        /// Alternating rounds (the speed-up is the median of the rounds').
+        #[arg(long, default_value_t = 1)]
+        rounds: usize,
+        /// Print one JSON object only.
+        #[arg(long)]
+        json: bool,
+    },
     /// What recording episodes costs the actors: the real `armrl train` of the task's file
     /// (pusher: the main job; reacher: the paper's visual reacher, within its random steps)
     /// with no episode recorded, the default (every 10th of actor 0) and every episode,
@@ -756,6 +778,20 @@ fn main() -> ExitCode {
                 id,
                 start_ns,
                 notify,
+            })
+            .map(|()| 0),
+            BenchCmd::E2e {
+                steps,
+                python,
+                script,
+                rounds,
+                json,
+            } => bench::e2e::run(&bench::e2e::E2eBenchArgs {
+                steps,
+                python,
+                script,
+                rounds,
+                json,
             })
             .map(|()| 0),
             BenchCmd::Record {
