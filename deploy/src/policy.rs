@@ -119,7 +119,7 @@ impl Policy {
             Network::Ppo(p) => p.distribution(obs, mean, log_std),
         }
         for (i, (a, m)) in action.iter_mut().zip(mean.iter()).enumerate() {
-            let x = m + noise.map_or(0.0, |n| log_std[i].exp() * n[i]);
+            let x = noise.map_or(*m, |n| m + log_std[i].exp() * n[i]);
             *a = match self.network {
                 Network::Sac(_) => x.tanh(),
                 Network::Ppo(_) => x.clamp(-1.0, 1.0),
