@@ -170,11 +170,6 @@ impl<'a> Mat<'a> {
     }
 }
 
-/// Whether this process's GEMM path is AVX-512 (then the other loops use it too).
-pub fn uses_avx512() -> bool {
-    kernel() == Kernel::Avx512
-}
-
 /// dst [m, n] = (dst if `accumulate`) + lhs [m, k] × rhs [k, n]; `dst` given by its row and
 /// column strides, which must not make two elements overlap.
 ///

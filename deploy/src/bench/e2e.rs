@@ -40,8 +40,7 @@ fn armrl_loop(steps: u64) -> Result<Rates> {
         EXPERIMENT,
         steps,
         |run| {
-            let s: serde_json::Value =
-                serde_json::from_str(&std::fs::read_to_string(run.join("summary.json"))?)?;
+            let s = super::read_summary(run)?;
             let wall = s["wall_time_s"].as_f64().unwrap_or(f64::NAN);
             Ok(Rates {
                 env_steps_per_s: s["env_steps"].as_f64().unwrap_or(f64::NAN) / wall,

@@ -27,8 +27,7 @@ fn summary_of(runs: &Path) -> Result<serde_json::Value> {
         .filter_map(|e| e.ok().map(|e| e.path()))
         .max()
         .context("no run directory")?;
-    let text = std::fs::read_to_string(run.join("summary.json"))?;
-    Ok(serde_json::from_str(&text)?)
+    super::read_summary(&run)
 }
 
 /// Runs the benchmark and prints its report.

@@ -108,3 +108,12 @@ pub fn train_scratch<T>(
     let _ = std::fs::remove_dir_all(&dir);
     result
 }
+
+/// The `summary.json` of the run in `run`, parsed, or an error naming the file.
+pub fn read_summary(run: &std::path::Path) -> anyhow::Result<serde_json::Value> {
+    use anyhow::Context;
+    let path = run.join("summary.json");
+    let text = std::fs::read_to_string(&path)
+        .with_context(|| format!("cannot read {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{} does not parse", path.display()))
+}

@@ -129,11 +129,7 @@ fn whole_loop(steps: u64) -> Result<serde_json::Value> {
         "pusher-cube-jointvel",
         LOOP_EXPERIMENT,
         steps,
-        |run| {
-            Ok(serde_json::from_str(&std::fs::read_to_string(
-                run.join("summary.json"),
-            )?)?)
-        },
+        super::read_summary,
     )
 }
 

@@ -74,8 +74,7 @@ fn mean_step_us(run: &Path) -> Result<f64> {
 
 fn run_once(task: &str, text: &str, name: &str, steps: u64) -> Result<Run> {
     super::train_scratch(&format!("record-{task}"), name, text, steps, |run| {
-        let s: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(run.join("summary.json"))?)?;
+        let s = super::read_summary(run)?;
         Ok(Run {
             step_us: mean_step_us(run)?,
             env_steps_per_s: s["env_steps_per_s"].as_f64().unwrap_or(f64::NAN),
