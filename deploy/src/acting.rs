@@ -3,7 +3,7 @@
 //! Python package's extension), which hands in the environment it built. And what the
 //! supervisor and `armrl check` learn of a Gymnasium environment before any process starts.
 
-use crate::rundir::{RunDir, context, write_json};
+use crate::rundir::{RunDir, context};
 use anyhow::{Context, Result};
 use armrl_actor::GymnasiumConfig;
 use armrl_actor::env::Env;
@@ -55,7 +55,7 @@ pub fn actor(
         seed,
         shutdown,
     )?;
-    write_json(&run_dir.role_summary(&format!("actor-{id}")), &summary)
+    run_dir.write_role_summary(&format!("actor-{id}"), &summary)
 }
 
 /// What the Python package reports of a Gymnasium environment's spaces

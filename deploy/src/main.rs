@@ -933,8 +933,11 @@ fn main() -> ExitCode {
     match result {
         Ok(code) => ExitCode::from(code as u8),
         Err(e) => {
-            eprintln!("armrl: {e:#}");
-            ExitCode::from(1)
+            armrl_proto::log_line!("armrl: {e:#}");
+            match e.downcast_ref::<armrl::rundir::SummaryUnwritten>() {
+                Some(_) => ExitCode::from(armrl::rundir::SummaryUnwritten::EXIT_CODE as u8),
+                None => ExitCode::from(1),
+            }
         }
     }
 }

@@ -33,9 +33,9 @@ use foxglove::{
 };
 use std::collections::BTreeMap;
 use std::fs::File;
-use std::io::BufWriter;
+use std::io::{BufWriter, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 const TF: &str = "/tf";
@@ -96,7 +96,9 @@ pub struct Recorder {
     path: PathBuf,
     // Channels hold only a weak reference to their context: it lives as long as they do.
     context: Arc<Context>,
-    writer: Option<McapWriterHandle<BufWriter<File>>>,
+    writer: Option<McapWriterHandle<BufWriter<Guarded>>>,
+    /// The first write error of the file, if any.
+    failure: Arc<Mutex<Option<String>>>,
     arms: BTreeMap<u32, Arm>,
     episode: Arc<RawChannel>,
     /// Made at the first learner message (evaluations have none).
@@ -165,9 +167,15 @@ impl Recorder {
             .chunk_size(Some(1 << 20))
             // No zstd worker pool: roles have one thread each.
             .compression_threads(0);
+        let failure = Arc::new(Mutex::new(None));
+        let file = Guarded {
+            file: File::create_new(path)
+                .with_context(|| format!("cannot create {}", path.display()))?,
+            failure: failure.clone(),
+        };
         let writer = ctx
             .mcap_writer_with_options(options)
-            .create_new_buffered_file(path)
+            .create(BufWriter::with_capacity(1 << 16, file))
             .with_context(|| format!("cannot create {}", path.display()))?;
         let mut arms = BTreeMap::new();
         arms.insert(0, Arm::new(&ctx, 0)?);
@@ -178,6 +186,7 @@ impl Recorder {
             arms,
             context: ctx,
             writer: Some(writer),
+            failure,
             last_flush: Instant::now(),
         })
     }
@@ -362,6 +371,23 @@ impl Recorder {
         Ok(())
     }
 
+    /// Why the file could not be written (a full disk), if it could not: the recording then
+    /// ends at its last whole chunk, and [`Self::stop`] ends it for good.
+    pub fn failure(&self) -> Option<String> {
+        self.failure
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .clone()
+            .map(|e| format!("cannot write {}: {e}", self.path.display()))
+    }
+
+    /// Stops recording (after a [`Self::failure`]): what follows is not written, and the
+    /// file keeps what was written before the failure.
+    pub fn stop(&mut self) {
+        // Its close writes nothing more: the file refuses every write after the failure.
+        self.writer = None;
+    }
+
     /// Writes the index and footer and closes the file.
     pub fn finish(mut self) -> Result<PathBuf> {
         if let Some(w) = self.writer.take() {
@@ -369,6 +395,42 @@ impl Recorder {
                 .with_context(|| format!("cannot finish {}", self.path.display()))?;
         }
         Ok(self.path.clone())
+    }
+}
+
+/// The recording's file: it keeps its first write error and refuses every write after it,
+/// so that a recording that meets a full disk ends at its last whole chunk rather than
+/// going on after a chunk cut short.
+struct Guarded {
+    file: File,
+    failure: Arc<Mutex<Option<String>>>,
+}
+
+impl Guarded {
+    fn guard<T>(&mut self, op: impl FnOnce(&mut File) -> std::io::Result<T>) -> std::io::Result<T> {
+        let mut failure = self.failure.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(e) = failure.as_ref() {
+            return Err(std::io::Error::other(format!(
+                "an earlier write failed: {e}"
+            )));
+        }
+        op(&mut self.file).inspect_err(|e| *failure = Some(e.to_string()))
+    }
+}
+
+impl Write for Guarded {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.guard(|f| f.write(buf))
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.guard(|f| f.flush())
+    }
+}
+
+impl Seek for Guarded {
+    fn seek(&mut self, pos: SeekFrom) -> std::io::Result<u64> {
+        self.guard(|f| f.seek(pos))
     }
 }
 

@@ -37,6 +37,12 @@ pub struct RecorderSummary {
     pub episodes: u64,
     /// Learner statistics written.
     pub learner_stats: u64,
+    /// Why the recording stopped before the run's end (its file could not be written: a full
+    /// disk); the file keeps what was written before, and the run went on.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub write_error: Option<String>,
+    /// Recorded instants received after the recording stopped, not written.
+    pub frames_dropped: u64,
 }
 
 /// Where one actor's recorded episodes go on the time line.
@@ -122,6 +128,13 @@ fn learner_json(
     v
 }
 
+/// Keeps the first error of a write.
+fn failed(error: &mut Option<String>, r: Result<()>) {
+    if let Err(e) = r {
+        error.get_or_insert(format!("{e:#}"));
+    }
+}
+
 /// Records the run `ctx` to `path` until `shutdown` is set.
 pub fn run(ctx: &RunContext, path: &Path, shutdown: &AtomicBool) -> Result<RecorderSummary> {
     let mut rec = Recorder::create(path)?;
@@ -157,6 +170,9 @@ pub fn run(ctx: &RunContext, path: &Path, shutdown: &AtomicBool) -> Result<Recor
     let mut learner_version = 0u64;
     let mut last_lag: Option<u64> = None;
     let mut first_error = true;
+    // Until the file cannot be written.
+    let mut recording = true;
+    let mut error: Option<String> = None;
     let mut heart = ipc::Heart::new(&node, &ctx.run_id, &ctx.shape, role_kind::RECORDER, 0)?;
     loop {
         heart.beat();
@@ -170,6 +186,7 @@ pub fn run(ctx: &RunContext, path: &Path, shutdown: &AtomicBool) -> Result<Recor
             busy = true;
             let h = *f.user_header();
             match decode(&h, f.payload()) {
+                Ok(_) if !recording => summary.frames_dropped += 1,
                 Ok((record, image)) => {
                     if h.t == 0 {
                         summary.episodes_recorded += 1;
@@ -179,13 +196,14 @@ pub fn run(ctx: &RunContext, path: &Path, shutdown: &AtomicBool) -> Result<Recor
                         h.sim_time_ns,
                         now_ns(),
                     );
-                    rec.step(h.actor_id, t_ns, &record.scene, image, &record.stats)?;
+                    let r = rec.step(h.actor_id, t_ns, &record.scene, image, &record.stats);
+                    failed(&mut error, r);
                     summary.frames += 1;
                 }
                 Err(e) => {
                     summary.frames_rejected += 1;
                     if first_error {
-                        eprintln!("armrl recorder: frame refused: {e:#}");
+                        armrl_proto::log_line!("armrl recorder: frame refused: {e:#}");
                         first_error = false;
                     }
                 }
@@ -204,8 +222,11 @@ pub fn run(ctx: &RunContext, path: &Path, shutdown: &AtomicBool) -> Result<Recor
             busy = true;
             let l = *l;
             learner_version = l.weights_version;
-            rec.learner(now_ns(), &learner_json(&l, replay.as_ref(), last_lag))?;
-            summary.learner_stats += 1;
+            if recording {
+                let r = rec.learner(now_ns(), &learner_json(&l, replay.as_ref(), last_lag));
+                failed(&mut error, r);
+                summary.learner_stats += 1;
+            }
         }
         while let Some(e) = episodes
             .receive()
@@ -215,7 +236,10 @@ pub fn run(ctx: &RunContext, path: &Path, shutdown: &AtomicBool) -> Result<Recor
             let e = *e;
             let lag = learner_version.saturating_sub(u64::from(e.weights_version));
             last_lag = Some(lag);
-            rec.episode(
+            if !recording {
+                continue;
+            }
+            let r = rec.episode(
                 now_ns(),
                 &serde_json::json!({
                     "actor_id": e.actor_id,
@@ -232,19 +256,37 @@ pub fn run(ctx: &RunContext, path: &Path, shutdown: &AtomicBool) -> Result<Recor
                     "box_exits": e.box_exits,
                     "joint_limit_steps": e.joint_limit_steps,
                 }),
-            )?;
+            );
+            failed(&mut error, r);
             summary.episodes += 1;
+        }
+        if recording && !busy {
+            let r = rec.flush_if_due();
+            failed(&mut error, r);
+        }
+        if recording && let Some(why) = rec.failure().or(error.take()) {
+            // A full disk: the file keeps its whole chunks; the run goes on unrecorded.
+            heart.write_failed();
+            armrl_proto::log_line!(
+                "armrl recorder: {why}; recording stopped, the run goes on (the file keeps what was written before)"
+            );
+            rec.stop();
+            recording = false;
+            summary.write_error = Some(why);
         }
         if stopping {
             break;
         }
         if !busy {
-            rec.flush_if_due()?;
             std::thread::sleep(Duration::from_millis(5));
         }
     }
-    let path = rec.finish()?;
-    summary.bytes = std::fs::metadata(&path).map_or(0, |m| m.len());
+    if recording && let Err(e) = rec.finish() {
+        heart.write_failed();
+        armrl_proto::log_line!("armrl recorder: {e:#}; the file keeps its whole chunks");
+        summary.write_error = Some(format!("{e:#}"));
+    }
+    summary.bytes = std::fs::metadata(path).map_or(0, |m| m.len());
     Ok(summary)
 }
 

@@ -202,14 +202,53 @@ fn millis(s: f64) -> f64 {
 }
 
 /// A CSV file written a row at a time; a new file gets the header of `R`, an appended one
-/// (a resumed run's) goes on after its rows.
+/// (a resumed run's) goes on after its rows. Rows reach the file at [`Self::flush`]; a
+/// flush that cannot write them (a full disk) cuts the file back to its last whole row and
+/// keeps them for the next flush, up to [`Self::MAX_PENDING`] bytes (rows past that are
+/// dropped and counted).
 pub struct CsvLog<R> {
-    writer: csv::Writer<std::fs::File>,
+    writer: csv::Writer<Spool>,
     path: PathBuf,
+    dropped: u64,
     _row: std::marker::PhantomData<R>,
 }
 
+/// The rows not yet in the file, and the file.
+struct Spool {
+    file: std::fs::File,
+    pending: Vec<u8>,
+}
+
+impl std::io::Write for Spool {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.pending.extend_from_slice(buf);
+        Ok(buf.len())
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        use std::io::Seek;
+        if self.pending.is_empty() {
+            return Ok(());
+        }
+        let len = self.file.seek(std::io::SeekFrom::End(0))?;
+        match self.file.write_all(&self.pending) {
+            Ok(()) => {
+                self.pending.clear();
+                Ok(())
+            }
+            Err(e) => {
+                // No half row stays in the file: the whole of `pending` goes again next time.
+                let _ = self.file.set_len(len);
+                Err(e)
+            }
+        }
+    }
+}
+
 impl<R: Serialize> CsvLog<R> {
+    /// Rows kept for a file that cannot be written, bytes.
+    pub const MAX_PENDING: usize = 16 << 20;
+
     /// Creates `path`, or appends to it if `append` and it exists.
     pub fn open(path: &Path, append: bool) -> Result<Self> {
         let append = append && path.exists();
@@ -222,26 +261,40 @@ impl<R: Serialize> CsvLog<R> {
             .with_context(|| format!("cannot create {}", path.display()))?;
         let writer = csv::WriterBuilder::new()
             .has_headers(!append)
-            .from_writer(file);
+            .from_writer(Spool {
+                file,
+                pending: Vec::new(),
+            });
         Ok(Self {
             writer,
             path: path.to_owned(),
+            dropped: 0,
             _row: std::marker::PhantomData,
         })
     }
 
-    /// Appends `row`.
+    /// Appends `row` (dropped, and counted, if [`Self::MAX_PENDING`] bytes already wait).
     pub fn write(&mut self, row: &R) -> Result<()> {
+        if self.writer.get_ref().pending.len() >= Self::MAX_PENDING {
+            self.dropped += 1;
+            return Ok(());
+        }
         self.writer
             .serialize(row)
             .with_context(|| format!("cannot write {}", self.path.display()))
     }
 
-    /// Writes what is buffered to the file.
+    /// Writes the rows not yet in the file; an error (naming the file) keeps them for the
+    /// next call.
     pub fn flush(&mut self) -> Result<()> {
         self.writer
             .flush()
             .with_context(|| format!("cannot write {}", self.path.display()))
+    }
+
+    /// Rows dropped because the file could not be written for too long.
+    pub fn dropped(&self) -> u64 {
+        self.dropped
     }
 }
 
@@ -293,6 +346,31 @@ pub struct Restarts {
     pub replay: usize,
     /// Of the recorder.
     pub recorder: usize,
+}
+
+/// Files that could not be written during the run (a full disk), by whom; each was
+/// reported as it happened, left the previous file intact, and the run went on.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct WriteFailures {
+    /// Checkpoints the learner could not write.
+    pub learner: u64,
+    /// Snapshots replay could not write.
+    pub replay: u64,
+    /// The recording (it stopped at its last whole chunk).
+    pub recorder: u64,
+    /// Of all actors together.
+    pub actors: u64,
+    /// Times the run's CSVs could not be written (their rows waited for room).
+    pub csv: u64,
+    /// CSV rows dropped after waiting too long.
+    pub csv_rows_dropped: u64,
+}
+
+impl WriteFailures {
+    /// Every failure together.
+    pub fn total(&self) -> u64 {
+        self.learner + self.replay + self.recorder + self.actors + self.csv
+    }
 }
 
 /// One death of a role.
@@ -360,6 +438,9 @@ pub struct Summary {
     pub restarts: Restarts,
     /// Every death, in order.
     pub deaths: Vec<Death>,
+    /// Files that could not be written (a full disk).
+    #[serde(default)]
+    pub write_failures: WriteFailures,
     /// Each actor's own summary (or what the supervisor knew of an actor that had none),
     /// remote actors' too.
     pub actors: Vec<serde_json::Value>,
@@ -389,6 +470,32 @@ pub fn sum_field(summaries: &[serde_json::Value], field: &str) -> u64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn rows_that_cannot_be_written_wait_for_the_next_flush() {
+        #[derive(Serialize)]
+        struct Row {
+            a: u32,
+        }
+        // /dev/full: every write fails with "No space left on device".
+        let path = Path::new("/dev/full");
+        let mut log = CsvLog::<Row>::open(path, false).unwrap();
+        log.write(&Row { a: 1 }).unwrap();
+        let e = format!("{:#}", log.flush().unwrap_err());
+        assert!(
+            e.contains("/dev/full") && e.contains("No space left"),
+            "{e}"
+        );
+        assert_eq!(
+            log.writer.get_ref().pending,
+            b"a\n1\n",
+            "kept, header and row"
+        );
+        log.write(&Row { a: 2 }).unwrap();
+        assert!(log.flush().is_err());
+        assert_eq!(log.writer.get_ref().pending, b"a\n1\n2\n");
+        assert_eq!(log.dropped(), 0);
+    }
 
     #[test]
     fn an_episode_row_reads_back_as_written_under_the_files_header() {

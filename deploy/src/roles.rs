@@ -2,7 +2,7 @@
 //! reads the run directory, sizes its thread pool, and calls its crate's `run`, then writes
 //! its summary to `roles/<role>.json`.
 
-use crate::rundir::{RunDir, context, write_json};
+use crate::rundir::{RunDir, context};
 use anyhow::{Context, Result};
 use std::sync::atomic::AtomicBool;
 
@@ -40,7 +40,7 @@ pub fn replay(
         &persist,
         shutdown,
     )?;
-    write_json(&run_dir.role_summary("replay"), &summary)
+    run_dir.write_role_summary("replay", &summary)
 }
 
 /// Runs the learner of the run in `run_dir`; `resume` may continue from a checkpoint (a
@@ -65,7 +65,7 @@ pub fn learner(
         exp.planned_updates(),
         shutdown,
     )?;
-    write_json(&run_dir.role_summary("learner"), &summary)
+    run_dir.write_role_summary("learner", &summary)
 }
 
 /// Runs the recorder of the run in `run_dir`, writing segment `segment` of its recording.
@@ -75,7 +75,7 @@ pub fn recorder(run_dir: &RunDir, segment: u32, shutdown: &AtomicBool) -> Result
     let (exp, info) = run_dir.read()?;
     let ctx = context(&exp, &info);
     let summary = crate::recorder::run(&ctx, &run_dir.mcap_segment(segment), shutdown)?;
-    write_json(&run_dir.role_summary("recorder"), &summary)
+    run_dir.write_role_summary("recorder", &summary)
 }
 
 /// Runs actor `id` of the run in `run_dir`, its start `incarnation`. An actor of the

@@ -55,6 +55,14 @@ impl RunDir {
         self.0.join("roles").join(format!("{role}.json"))
     }
 
+    /// Writes a role's summary; a summary that cannot be written (a full disk) is a
+    /// [`SummaryUnwritten`] error: the role did its work, and exits with
+    /// [`SummaryUnwritten::EXIT_CODE`] so that the supervisor does not restart it.
+    pub fn write_role_summary<T: Serialize>(&self, role: &str, summary: &T) -> Result<()> {
+        write_json(&self.role_summary(role), summary)
+            .map_err(|e| anyhow::Error::new(SummaryUnwritten(format!("{e:#}"))))
+    }
+
     /// The summary a role's process wrote, as JSON; null if it wrote none (or not whole).
     pub fn read_role_summary(&self, role: &str) -> serde_json::Value {
         std::fs::read_to_string(self.role_summary(role))
@@ -169,9 +177,22 @@ pub fn context(exp: &Experiment, info: &RunInfo) -> RunContext {
 pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
     let tmp = path.with_extension("json.tmp");
     let text = serde_json::to_string_pretty(value)?;
-    std::fs::write(&tmp, text + "\n").with_context(|| format!("cannot write {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))?;
-    Ok(())
+    let written = std::fs::write(&tmp, text + "\n").and_then(|()| std::fs::rename(&tmp, path));
+    if written.is_err() {
+        // A full disk: no half-written file stays, the previous one is intact.
+        let _ = std::fs::remove_file(&tmp);
+    }
+    written.with_context(|| format!("cannot write {}", path.display()))
+}
+
+/// A role finished its work but could not write its summary (a full disk).
+#[derive(Debug, thiserror::Error)]
+#[error("{0}; the role's work is done (its checkpoint, snapshot or steps as they were reported)")]
+pub struct SummaryUnwritten(pub String);
+
+impl SummaryUnwritten {
+    /// The exit code of a role that ended so: not a death, nothing to restart.
+    pub const EXIT_CODE: i32 = 3;
 }
 
 /// A UTC timestamp `YYYYMMDDTHHMMSSZ` for directory names.

@@ -205,7 +205,7 @@ mod tests {
             kind: 3,
             id: 2,
             pid: 99,
-            reserved: 0,
+            write_failures: 0,
         };
         let sealed = seal(&[bytemuck::bytes_of(&beat)]);
         let back: armrl_proto::Heartbeat = open_pod(&sealed).unwrap();

@@ -279,9 +279,18 @@ pub fn write_safetensors(
         .collect::<Result<_, _>>()?;
     let buf = safetensors::serialize(views, Some(metadata)).map_err(|e| err(e.to_string()))?;
     let tmp = path.with_extension("safetensors.tmp");
-    std::fs::write(&tmp, buf).map_err(|e| err(e.to_string()))?;
-    std::fs::rename(&tmp, path).map_err(|e| err(e.to_string()))?;
-    Ok(())
+    // On the disk before the rename makes it the checkpoint: a crash leaves the old one or
+    // the new one, whole. A write that fails (a full disk) leaves no temporary file behind.
+    let written = (|| -> std::io::Result<()> {
+        let mut f = std::fs::File::create(&tmp)?;
+        std::io::Write::write_all(&mut f, &buf)?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)
+    })();
+    written.map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        err(e.to_string())
+    })
 }
 
 /// Reads every f32 tensor of a safetensors file, with its metadata.

@@ -167,7 +167,7 @@ pub fn run(
                 reason,
             })?;
         norm_rows = ObsNorm::count_in(&tensors);
-        eprintln!(
+        armrl_proto::log_line!(
             "armrl learner: resuming PPO from {} ({} updates, weights v{}; Adam starts afresh)",
             path.display(),
             resumed_at.0,
@@ -223,6 +223,7 @@ pub fn run(
     let mut in_flight = None;
     let mut last_refresh = Instant::now();
     let mut heart = ipc::Heart::new(&node, &ctx.run_id, &ctx.shape, role_kind::LEARNER, 0)?;
+    let mut checkpoints = crate::service::Checkpoints::new(resume.checkpoint.as_deref());
     while !shutdown.load(Ordering::Relaxed) {
         heart.beat();
         if in_flight.is_none() {
@@ -327,7 +328,7 @@ pub fn run(
                     });
                 }
                 if updates.is_multiple_of(config.checkpoint_every) {
-                    write(
+                    let written = write(
                         run_dir,
                         &ppo,
                         norm.as_ref(),
@@ -335,7 +336,8 @@ pub fn run(
                         config,
                         ctx,
                         (updates, weights_version, samples_total),
-                    )?;
+                    );
+                    checkpoints.record(written, &mut heart);
                 }
             }
         }
@@ -363,7 +365,7 @@ pub fn run(
         stats_clock = (Instant::now(), updates);
     }
 
-    let checkpoint = Some(write(
+    let written = write(
         run_dir,
         &ppo,
         norm.as_ref(),
@@ -371,7 +373,8 @@ pub fn run(
         config,
         ctx,
         (updates, weights_version, samples_total),
-    )?);
+    );
+    checkpoints.record(written, &mut heart);
     let updates_per_s = first_update.map_or(0.0, |t| {
         updates as f64 / t.elapsed().as_secs_f64().max(1e-9)
     });
@@ -380,7 +383,9 @@ pub fn run(
         samples_total,
         weights_version,
         updates_per_s,
-        checkpoint,
+        checkpoint: checkpoints.newest,
+        checkpoint_failures: checkpoints.failures,
+        checkpoint_error: checkpoints.error,
         critic_loss: last.value_loss,
         actor_loss: last.loss,
         alpha: 0.0,

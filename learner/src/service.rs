@@ -94,8 +94,14 @@ pub struct LearnerSummary {
     pub weights_version: u64,
     /// Mean updates per second from the first update to the last.
     pub updates_per_s: f64,
-    /// The newest checkpoint.
+    /// The newest checkpoint written (the one resumed from if none could be written).
     pub checkpoint: Option<PathBuf>,
+    /// Checkpoints that could not be written (a full disk): each left the previous ones
+    /// intact and training went on.
+    pub checkpoint_failures: u64,
+    /// Why the last of them failed.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub checkpoint_error: Option<String>,
     /// Scalars of the last update.
     pub critic_loss: f32,
     /// See `critic_loss`.
@@ -140,6 +146,48 @@ pub fn checkpoints(run_dir: &Path) -> Vec<PathBuf> {
 /// restarted or resumed learner goes on from and what `armrl eval` evaluates.
 pub fn newest_checkpoint(run_dir: &Path) -> Option<PathBuf> {
     checkpoints(run_dir).pop()
+}
+
+/// The learner's checkpoints as they are written: a checkpoint that cannot be written (a
+/// full disk) is reported in the log and to the supervisor (the heartbeat's count), leaves
+/// the previous ones intact, and training goes on.
+#[derive(Debug, Default)]
+pub(crate) struct Checkpoints {
+    /// The newest checkpoint written.
+    pub newest: Option<PathBuf>,
+    /// Writes that failed.
+    pub failures: u64,
+    /// Why the last failed.
+    pub error: Option<String>,
+}
+
+impl Checkpoints {
+    /// Starting from `resumed` (the checkpoint a restarted or resumed learner loaded).
+    pub fn new(resumed: Option<&Path>) -> Self {
+        Self {
+            newest: resumed.map(Path::to_path_buf),
+            ..Self::default()
+        }
+    }
+
+    /// Accounts for one write.
+    pub fn record(&mut self, written: Result<PathBuf, LearnerError>, heart: &mut ipc::Heart) {
+        match written {
+            Ok(path) => self.newest = Some(path),
+            Err(e) => {
+                self.failures += 1;
+                heart.write_failed();
+                armrl_proto::log_line!(
+                    "armrl learner: {e}; training goes on (newest checkpoint: {}; {} failed so far)",
+                    self.newest
+                        .as_ref()
+                        .map_or("none".into(), |p| p.display().to_string()),
+                    self.failures
+                );
+                self.error = Some(e.to_string());
+            }
+        }
+    }
 }
 
 fn write_checkpoint(
@@ -455,7 +503,7 @@ pub fn run(
         resumed_average = tensors
             .get(POLICY_AVERAGE)
             .map(|(_, values)| values.clone());
-        eprintln!(
+        armrl_proto::log_line!(
             "armrl learner: resuming from {} ({} updates, weights v{})",
             path.display(),
             resumed_at.0,
@@ -464,7 +512,7 @@ pub fn run(
     }
     resumed_at.1 = resumed_at.1.max(resume.weights_version_floor);
     if config.lr_schedule != crate::LrSchedule::Constant {
-        eprintln!(
+        armrl_proto::log_line!(
             "armrl learner: learning rates {:?} over {planned_updates} planned updates",
             config.lr_schedule
         );
@@ -547,6 +595,7 @@ pub fn run(
     let mut in_flight = Vec::with_capacity(MAX_SAMPLE_REQUESTS_IN_FLIGHT);
     let mut last_weights_refresh = Instant::now();
     let mut heart = ipc::Heart::new(&node, &ctx.run_id, &ctx.shape, role_kind::LEARNER, 0)?;
+    let mut checkpoints = Checkpoints::new(resume.checkpoint.as_deref());
     while !shutdown.load(Ordering::Relaxed) {
         heart.beat();
         // Keep the pipeline full so replay prepares the next batch during an update.
@@ -585,9 +634,11 @@ pub fn run(
                                 in_flight.swap_remove(i);
                                 continue;
                             }
-                            Some(n) if warming => eprintln!(
+                            Some(n) if warming => armrl_proto::log_line!(
                                 "armrl learner: observation normaliser from {} rows: mean {:?}, std {:?}",
-                                norm_rows, n.mean, n.std
+                                norm_rows,
+                                n.mean,
+                                n.std
                             ),
                             Some(_) => {}
                         }
@@ -703,7 +754,7 @@ pub fn run(
             stats_clock = (Instant::now(), updates);
         }
         if updates.is_multiple_of(config.checkpoint_every) {
-            write_checkpoint(
+            let written = write_checkpoint(
                 run_dir,
                 &checkpoint_tensors(
                     &sac,
@@ -716,11 +767,12 @@ pub fn run(
                 updates,
                 weights_version,
                 samples_total,
-            )?;
+            );
+            checkpoints.record(written, &mut heart);
         }
     }
 
-    let checkpoint = Some(write_checkpoint(
+    let written = write_checkpoint(
         run_dir,
         &checkpoint_tensors(
             &sac,
@@ -733,7 +785,8 @@ pub fn run(
         updates,
         weights_version,
         samples_total,
-    )?);
+    );
+    checkpoints.record(written, &mut heart);
     let updates_per_s = first_update.map_or(0.0, |t| {
         updates as f64 / t.elapsed().as_secs_f64().max(1e-9)
     });
@@ -742,7 +795,9 @@ pub fn run(
         samples_total,
         weights_version,
         updates_per_s,
-        checkpoint,
+        checkpoint: checkpoints.newest,
+        checkpoint_failures: checkpoints.failures,
+        checkpoint_error: checkpoints.error,
         critic_loss: last.critic_loss,
         actor_loss: last.actor_loss,
         alpha: last.alpha,

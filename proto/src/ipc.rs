@@ -387,6 +387,13 @@ impl Heart {
         }
     }
 
+    /// Counts a file this process could not write, and tells the supervisor with a beat at
+    /// once.
+    pub fn write_failed(&mut self) {
+        self.beat.write_failures = self.beat.write_failures.saturating_add(1);
+        self.send();
+    }
+
     fn send(&mut self) {
         self.beat.seq += 1;
         let _ = self.publisher.send_copy(self.beat);

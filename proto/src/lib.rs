@@ -15,6 +15,26 @@ use iceoryx2::prelude::ZeroCopySend;
 
 pub mod ipc;
 
+/// `eprintln!` that never panics: a line to stderr, dropped if stderr cannot be written (a
+/// role's stderr is its log file in the run directory, which may be on a full disk; the
+/// standard macro panics then). Roles and the supervisor report through it.
+#[macro_export]
+macro_rules! log_line {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = writeln!(std::io::stderr(), $($arg)*);
+    }};
+}
+
+/// [`log_line!`] without the newline (a progress line rewritten in place).
+#[macro_export]
+macro_rules! log_part {
+    ($($arg:tt)*) => {{
+        use std::io::Write as _;
+        let _ = write!(std::io::stderr(), $($arg)*);
+    }};
+}
+
 /// Version of the message layouts below. Bump it with any layout change.
 pub const PROTOCOL_VERSION: u32 = 4;
 
@@ -527,8 +547,10 @@ pub struct Heartbeat {
     pub id: u32,
     /// The process.
     pub pid: u32,
-    /// Zero.
-    pub reserved: u32,
+    /// Files this process could not write so far (a checkpoint, a snapshot, its recording:
+    /// a full disk), each reported in its log and summary, the run going on. Zero from a
+    /// process of an older build (the word was reserved).
+    pub write_failures: u32,
 }
 const _: () = assert!(size_of::<Heartbeat>() == 24);
 

@@ -84,6 +84,12 @@ pub struct ReplaySummary {
     pub snapshots: u64,
     /// Seconds the last snapshot took (the actors wait meanwhile).
     pub snapshot_s: f64,
+    /// Snapshots that could not be written (a full disk): each left the previous snapshot
+    /// intact, and replay went on.
+    pub snapshot_failures: u64,
+    /// Why the last of them failed.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub snapshot_error: Option<String>,
     /// The queue table's counts (PPO runs): transitions built, fragments in and out,
     /// fragments dropped as too old for the learner, breaks in the actors' streams.
     pub queue: Option<QueueCounts>,
@@ -126,24 +132,38 @@ fn account(counts: &mut snapshot::Counts, actor: usize, seq: u32) -> bool {
 
 type PendingRequest = ActiveRequest<ipc::Ipc, armrl_proto::SampleRequest, (), [f32], BatchHeader>;
 
-/// Writes a snapshot of the ring and the counts, if `persist` names a file.
+/// Writes a snapshot of the ring and the counts, if `persist` names a file. A snapshot that
+/// cannot be written (a full disk) leaves the previous one intact; it is reported in the log,
+/// the summary and to the supervisor (the heartbeat's count), and replay goes on.
 fn write_snapshot(
     persist: &Persist,
     ring: &StepRing,
     counts: &mut snapshot::Counts,
     limiter: &SampleToInsertRatio,
     summary: &mut ReplaySummary,
-) -> Result<(), ReplayError> {
+    heart: &mut ipc::Heart,
+) {
     if let Some(path) = &persist.snapshot {
         let t0 = Instant::now();
         counts.inserts = limiter.inserts();
         counts.samples = limiter.samples();
         counts.rejected = summary.rejected_total;
-        snapshot::write(path, ring, counts).map_err(ReplayError::Snapshot)?;
-        summary.snapshots += 1;
-        summary.snapshot_s = t0.elapsed().as_secs_f64();
+        match snapshot::write(path, ring, counts) {
+            Ok(()) => {
+                summary.snapshots += 1;
+                summary.snapshot_s = t0.elapsed().as_secs_f64();
+            }
+            Err(e) => {
+                summary.snapshot_failures += 1;
+                heart.write_failed();
+                armrl_proto::log_line!(
+                    "armrl replay: {e}; replay goes on, the previous snapshot stays ({} failed so far)",
+                    summary.snapshot_failures
+                );
+                summary.snapshot_error = Some(e);
+            }
+        }
     }
-    Ok(())
 }
 
 /// Runs the replay service until `shutdown` is set, then drains what the actors already sent,
@@ -212,7 +232,7 @@ pub fn run(
                 ctx.spec.frame.bytes(),
             )
             .map_err(ReplayError::Snapshot)?;
-            eprintln!(
+            armrl_proto::log_line!(
                 "armrl replay: restored {} steps ({} inserted so far) from {}",
                 ring.len(),
                 counts.inserts,
@@ -443,7 +463,14 @@ pub fn run(
         }
 
         if snapshot_every.is_some_and(|every| last_snapshot.elapsed() >= every) {
-            write_snapshot(persist, &ring, &mut counts, &limiter, &mut summary)?;
+            write_snapshot(
+                persist,
+                &ring,
+                &mut counts,
+                &limiter,
+                &mut summary,
+                &mut heart,
+            );
             last_snapshot = Instant::now();
         }
 
@@ -462,7 +489,14 @@ pub fn run(
     }
 
     // The stop's snapshot: a resumed run goes on from here, nothing lost.
-    write_snapshot(persist, &ring, &mut counts, &limiter, &mut summary)?;
+    write_snapshot(
+        persist,
+        &ring,
+        &mut counts,
+        &limiter,
+        &mut summary,
+        &mut heart,
+    );
     summary.size = ring.len() as u64;
     summary.inserts_total = limiter.inserts();
     summary.samples_total = limiter.samples();

@@ -95,36 +95,42 @@ pub fn write(path: &Path, ring: &StepRing, counts: &Counts) -> Result<(), String
         std::fs::create_dir_all(dir).map_err(err)?;
     }
     let tmp = path.with_extension("tmp");
-    {
-        let mut w = BufWriter::with_capacity(1 << 20, std::fs::File::create(&tmp).map_err(err)?);
-        w.write_all(MAGIC).map_err(err)?;
-        w.write_all(&FORMAT.to_le_bytes()).map_err(err)?;
-        w.write_all(&PROTOCOL_VERSION.to_le_bytes()).map_err(err)?;
-        for v in [
-            counts.inserts,
-            counts.samples,
-            counts.rejected,
-            counts.lost,
-            counts.duplicates,
-        ] {
-            put_u64(&mut w, v).map_err(err)?;
-        }
-        for v in counts
-            .per_actor
-            .iter()
-            .chain(&counts.next_seq)
-            .chain(&counts.lost_per_actor)
-        {
-            put_u64(&mut w, *v).map_err(err)?;
-        }
-        ring.write_to(&mut w).map_err(err)?;
-        w.write_all(MAGIC).map_err(err)?;
-        w.into_inner()
-            .map_err(|e| err(e.into_error()))?
-            .sync_all()
-            .map_err(err)?;
+    let written = write_to(&tmp, ring, counts)
+        .and_then(|()| std::fs::rename(&tmp, path))
+        .map_err(err);
+    if written.is_err() {
+        // A full disk: nothing half-written stays behind, the previous snapshot is intact.
+        let _ = std::fs::remove_file(&tmp);
     }
-    std::fs::rename(&tmp, path).map_err(err)
+    written
+}
+
+fn write_to(tmp: &Path, ring: &StepRing, counts: &Counts) -> std::io::Result<()> {
+    let mut w = BufWriter::with_capacity(1 << 20, std::fs::File::create(tmp)?);
+    w.write_all(MAGIC)?;
+    w.write_all(&FORMAT.to_le_bytes())?;
+    w.write_all(&PROTOCOL_VERSION.to_le_bytes())?;
+    for v in [
+        counts.inserts,
+        counts.samples,
+        counts.rejected,
+        counts.lost,
+        counts.duplicates,
+    ] {
+        put_u64(&mut w, v)?;
+    }
+    for v in counts
+        .per_actor
+        .iter()
+        .chain(&counts.next_seq)
+        .chain(&counts.lost_per_actor)
+    {
+        put_u64(&mut w, *v)?;
+    }
+    ring.write_to(&mut w)?;
+    w.write_all(MAGIC)?;
+    // On the disk before the rename makes it the snapshot.
+    w.into_inner().map_err(|e| e.into_error())?.sync_all()
 }
 
 /// Reads a snapshot for a ring of the given shape.

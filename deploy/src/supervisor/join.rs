@@ -47,12 +47,12 @@ pub fn join(args: &JoinArgs) -> Result<i32> {
     let secret = match Secret::read(&args.secret_file) {
         Ok(s) => s,
         Err(e) => {
-            eprintln!("armrl: {e}");
+            armrl_proto::log_line!("armrl: {e}");
             return Ok(2);
         }
     };
     if args.actors == 0 || args.actors as usize > armrl_proto::MAX_ACTORS {
-        eprintln!(
+        armrl_proto::log_line!(
             "armrl: --actors {}: a host runs 1 to {} actors",
             args.actors,
             armrl_proto::MAX_ACTORS
@@ -60,11 +60,11 @@ pub fn join(args: &JoinArgs) -> Result<i32> {
         return Ok(2);
     }
     let host = args.host.clone().unwrap_or_else(host_name);
-    eprintln!("armrl: connecting to {} as {host} …", args.endpoint);
+    armrl_proto::log_line!("armrl: connecting to {} as {host} …", args.endpoint);
     let session = match armrl_gateway::session::connect(&args.endpoint, &secret, args.patience) {
         Ok(s) => s,
         Err(e) => {
-            eprintln!("armrl: {e}");
+            armrl_proto::log_line!("armrl: {e}");
             // Credentials the learner host refuses are the user's to fix, like bad input.
             let refused = matches!(e, armrl_gateway::LinkError::Refused { .. });
             return Ok(if refused { 2 } else { 1 });
@@ -79,7 +79,7 @@ pub fn join(args: &JoinArgs) -> Result<i32> {
     ) {
         Ok(h) => h,
         Err(e) => {
-            eprintln!("armrl: {e}");
+            armrl_proto::log_line!("armrl: {e}");
             armrl_gateway::session::close(session);
             return Ok(match e {
                 HelloError::Refused { .. } | HelloError::OtherVersion { .. } => 2,
@@ -91,14 +91,14 @@ pub fn join(args: &JoinArgs) -> Result<i32> {
     let (dir, exp, info) = match prepare(&args.runs_dir, &host, &offer) {
         Ok(x) => x,
         Err(e) => {
-            eprintln!("armrl: cannot take part in run {}: {e:#}", offer.run_id);
+            armrl_proto::log_line!("armrl: cannot take part in run {}: {e:#}", offer.run_id);
             armrl_gateway::session::close(session);
             return Ok(1);
         }
     };
     let first = offer.first_actor_id as usize;
     let ids: Vec<usize> = (first..first + offer.actors as usize).collect();
-    eprintln!(
+    armrl_proto::log_line!(
         "armrl: joined run {} ({}, {} env steps over every host): actors {}..{} here, logs in {}",
         info.run_id,
         exp.experiment,
@@ -221,7 +221,7 @@ fn supervise(
         while let Ok(Some(b)) = heartbeats.receive() {
             let b: Heartbeat = *b;
             for r in roles.iter_mut() {
-                r.heard(b.kind, b.id, b.pid);
+                r.heard(&b);
             }
         }
         let mut failure = None;
@@ -262,9 +262,9 @@ fn supervise(
         }
         if shutdown.requested() {
             if in_place {
-                eprintln!();
+                armrl_proto::log_line!();
             }
-            eprintln!(
+            armrl_proto::log_line!(
                 "armrl: stopping this host's actors (the run goes on on the other hosts; a second Ctrl-C kills them at once)"
             );
             break (130, None);
@@ -294,19 +294,21 @@ fn supervise(
                 },
             );
             if in_place {
-                eprint!("\r\x1b[2K{line}");
+                armrl_proto::log_part!("\r\x1b[2K{line}");
             } else {
-                eprintln!("{line}");
+                armrl_proto::log_line!("{line}");
             }
             last_print = Instant::now();
         }
         std::thread::sleep(Duration::from_millis(50));
     };
     if in_place && code != 130 {
-        eprintln!();
+        armrl_proto::log_line!();
     }
     if code == 0 {
-        eprintln!("armrl: the learner host is ending the run; stopping this host's actors");
+        armrl_proto::log_line!(
+            "armrl: the learner host is ending the run; stopping this host's actors"
+        );
     }
     // The actors send what they have and wait for replay's acknowledgement, the gateway
     // still forwarding, then the gateway says goodbye with their summaries.
@@ -352,9 +354,9 @@ fn supervise(
         }),
     )?;
     if let Some(why) = &why {
-        eprintln!("armrl: {why}");
+        armrl_proto::log_line!("armrl: {why}");
     }
-    eprintln!(
+    armrl_proto::log_line!(
         "armrl: {status}: {} steps sent by this host's actors, {} acknowledged by replay, {} sent again (unacknowledged for a second); summary in {}",
         sent,
         acknowledged,

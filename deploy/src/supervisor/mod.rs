@@ -22,7 +22,7 @@ use crate::config::Experiment;
 use crate::rundir::{RunDir, RunInfo, utc_stamp, write_json};
 
 use anyhow::Result;
-use armrl::records::{self, Restarts, RunStatus, Summary};
+use armrl::records::{self, Restarts, RunStatus, Summary, WriteFailures};
 use armrl_proto::{EnvSpec, ipc};
 use iceoryx2::service::port_factory::PortFactory as _;
 use process::{Deaths, Kind, Role, Verdict, clean_stale_resources, describe};
@@ -116,7 +116,7 @@ pub fn train(args: &TrainArgs) -> Result<TrainOutcome> {
     match Plan::new(args) {
         Ok(plan) => run(plan, Shutdown::on_signals()),
         Err(refusal) => {
-            eprintln!("armrl: {refusal}");
+            armrl_proto::log_line!("armrl: {refusal}");
             Ok(TrainOutcome {
                 code: 2,
                 run_dir: None,
@@ -157,7 +157,7 @@ impl Plan {
             ));
         }
         if let Some(w) = exp.env.pusher.warning() {
-            eprintln!("armrl: warning: {w}");
+            armrl_proto::log_line!("armrl: warning: {w}");
         }
         // Build the environment once here: a bad URDF or an unreachable start is reported
         // before any process starts, and the shapes of the run follow from it.
@@ -236,13 +236,21 @@ pub fn run(plan: Plan, shutdown: Shutdown) -> Result<TrainOutcome> {
         sup.supervise(&exp, &run, &mut topics, &mut tally, shutdown, started)?;
     }
     sup.stop(&exp, shutdown, &mut topics, &mut tally, run.wall(started))?;
-    topics.flush()?;
+    topics.flush(false);
     sup.verdict(&run.dir);
-    let mut summary = summary(&exp, &run, &sup, &tally, started);
+    let mut summary = summary(&exp, &run, &sup, &tally, &topics, started);
     summary.actor_hosts = sup.serving.take().map(remote::Serving::close);
-    write_json(&run.dir.summary(), &summary)?;
+    let written = write_json(&run.dir.summary(), &summary);
+    if let Err(e) = &written {
+        // A full disk to the end: the summary goes to the terminal instead.
+        armrl_proto::log_line!(
+            "armrl: {e:#}; the summary:\n{}",
+            serde_json::to_string_pretty(&summary).unwrap_or_default()
+        );
+        summary.failure.get_or_insert_with(|| format!("{e:#}"));
+    }
     let _ = std::fs::remove_file(run.dir.0.join("supervisor.pid"));
-    Ok(report(&run.dir, &summary))
+    Ok(report(&run.dir, &summary, written.is_ok()))
 }
 
 /// A run's directory, identity and shared-memory node, once it is under way.
@@ -279,7 +287,7 @@ impl Run {
         };
         dir.write_start(exp, &info)?;
         let cleaned = clean_stale_resources();
-        eprintln!(
+        armrl_proto::log_line!(
             "armrl: run {} in {} ({} actors, {} env steps, obs {} / action {}){}",
             run_id,
             dir.0.display(),
@@ -424,6 +432,25 @@ struct Supervision {
 }
 
 impl Supervision {
+    /// Files that could not be written so far, by whom.
+    fn write_failures(&self, topics: &Topics) -> WriteFailures {
+        let mut w = WriteFailures {
+            csv: topics.csv_failures,
+            csv_rows_dropped: topics.csv_rows_dropped(),
+            ..WriteFailures::default()
+        };
+        for r in &self.roles {
+            let n = r.write_failures();
+            match r.kind {
+                Kind::Learner => w.learner += n,
+                Kind::Replay => w.replay += n,
+                Kind::Recorder => w.recorder += n,
+                Kind::Actor(_) => w.actors += n,
+            }
+        }
+        w
+    }
+
     /// Watches the roles until the actors finish, one fails, or `shutdown` asks: drains the
     /// topics into the CSVs, kills roles whose heartbeats stopped, restarts the dead ones
     /// under their policies, and prints progress.
@@ -447,6 +474,20 @@ impl Supervision {
             topics.drain(tally, &mut self.roles, run.wall(started))?;
             for r in &mut self.roles {
                 r.kill_if_hung(hang);
+                if let Some(n) = r.new_write_failures() {
+                    let (what, kept) = r.kind.what_it_writes();
+                    armrl_proto::log_line!(
+                        "{}armrl: warning: {} could not write {what}, {n} so far{}; {kept}, training goes on (see {})",
+                        if in_place { "\n" } else { "" },
+                        r.name,
+                        free_space(&run.dir.0).map_or(String::new(), |b| format!(
+                            " ({:.1} MB free in {})",
+                            b as f64 / 1e6,
+                            run.dir.0.display()
+                        )),
+                        run.dir.log(&r.name).display()
+                    );
+                }
             }
             // In the order whose failure, of several at once, the run reports: the last.
             for i in death_order(&self.roles) {
@@ -455,10 +496,10 @@ impl Supervision {
             if let Some(s) = &mut self.serving {
                 let notices = s.notices();
                 if !notices.is_empty() && in_place {
-                    eprintln!();
+                    armrl_proto::log_line!();
                 }
                 for n in notices {
-                    eprintln!("armrl: {n}");
+                    armrl_proto::log_line!("armrl: {n}");
                 }
                 if let Some(why) = s.failure() {
                     self.failure = Some(why);
@@ -483,7 +524,9 @@ impl Supervision {
             }
             if shutdown.requested() {
                 self.status = RunStatus::Interrupted;
-                eprintln!("\narmrl: stopping (a second Ctrl-C kills every role at once)");
+                armrl_proto::log_line!(
+                    "\narmrl: stopping (a second Ctrl-C kills every role at once)"
+                );
                 break;
             }
             if last_print.elapsed() >= interval {
@@ -492,18 +535,22 @@ impl Supervision {
                 if let Some(s) = &self.serving {
                     line.push_str(&s.progress());
                 }
+                let failed = self.write_failures(topics).total();
+                if failed > 0 {
+                    line.push_str(&format!(" | write failures {failed}"));
+                }
                 match (self.progress_lines, self.tty) {
                     (false, _) => {}
-                    (true, true) => eprint!("\r\x1b[2K{line}"),
-                    (true, false) => eprintln!("{line}"),
+                    (true, true) => armrl_proto::log_part!("\r\x1b[2K{line}"),
+                    (true, false) => armrl_proto::log_line!("{line}"),
                 }
-                topics.flush()?;
+                topics.flush(in_place);
                 last_print = Instant::now();
             }
             std::thread::sleep(Duration::from_millis(50));
         }
         if in_place {
-            eprintln!();
+            armrl_proto::log_line!();
         }
         Ok(())
     }
@@ -521,7 +568,7 @@ impl Supervision {
             if role.kind.fatal() {
                 self.failure = Some(why);
             } else {
-                eprintln!(
+                armrl_proto::log_line!(
                     "{}armrl: warning: {why}; training goes on without a recording (see {})",
                     if self.deaths.newline_first { "\n" } else { "" },
                     run.dir.log(&role.name).display()
@@ -585,10 +632,10 @@ impl Supervision {
                     std::thread::sleep(Duration::from_millis(20));
                 }
                 for n in s.notices() {
-                    eprintln!("armrl: {n}");
+                    armrl_proto::log_line!("armrl: {n}");
                 }
                 if s.hosts_staying() > 0 {
-                    eprintln!(
+                    armrl_proto::log_line!(
                         "armrl: {} actor hosts did not say goodbye in time; their actors' summaries are missing",
                         s.hosts_staying()
                     );
@@ -616,7 +663,7 @@ impl Supervision {
                 }
             } else if self.recorder_failure.is_none() {
                 let why = format!("recorder failed ({})", describe(st));
-                eprintln!(
+                armrl_proto::log_line!(
                     "armrl: warning: {why}; see {}",
                     run_dir.log(&r.name).display()
                 );
@@ -627,6 +674,17 @@ impl Supervision {
             self.status = RunStatus::Failed;
         }
     }
+}
+
+/// Bytes free for this user on the filesystem of `path`.
+fn free_space(path: &Path) -> Option<u64> {
+    use std::os::unix::ffi::OsStrExt;
+    let c = std::ffi::CString::new(path.as_os_str().as_bytes()).ok()?;
+    // SAFETY: statvfs is plain data, for which all zeroes is a valid value.
+    let mut st: libc::statvfs = unsafe { std::mem::zeroed() };
+    // SAFETY: `c` is a valid C string and `st` a valid out-parameter.
+    (unsafe { libc::statvfs(c.as_ptr(), &mut st) } == 0)
+        .then(|| st.f_bavail as u64 * st.f_frsize as u64)
 }
 
 /// The roles' indices: actors, the learner, replay, the recorder.
@@ -690,6 +748,7 @@ fn summary(
     run: &Run,
     sup: &Supervision,
     tally: &Tally,
+    topics: &Topics,
     started: Instant,
 ) -> Summary {
     let read_role = |name: &str| run.dir.read_role_summary(name);
@@ -711,7 +770,7 @@ fn summary(
             serde_json::Value::Null => serde_json::json!({
                 "actor_id": i,
                 "env_steps": tally.last_episode[i].map_or(run.steps_before(i), |(_, steps)| steps),
-                "note": "no summary: the process had died and was waiting for its restart when the run stopped; env_steps is that of its last finished episode",
+                "note": "no summary: the process had died and was waiting for its restart when the run stopped, or could not write its summary (see write_failures); env_steps is that of its last finished episode",
             }),
             v => v,
         })
@@ -752,49 +811,63 @@ fn summary(
             recorder: sup.deaths.restarts("recorder"),
         },
         deaths: sup.deaths.events.clone(),
+        write_failures: sup.write_failures(topics),
         actors,
         actor_hosts: None,
     }
 }
 
 /// Prints how the run ended; its exit code.
-fn report(run_dir: &RunDir, s: &Summary) -> TrainOutcome {
+fn report(run_dir: &RunDir, s: &Summary, written: bool) -> TrainOutcome {
+    let where_ = match written {
+        true => format!("summary in {}", run_dir.summary().display()),
+        false => "summary above (it could not be written)".to_string(),
+    };
     let code = match (&s.failure, s.status) {
         (Some(why), _) => {
-            eprintln!("armrl: run failed: {why}");
+            armrl_proto::log_line!("armrl: run failed: {why}");
             // Point at the log of the role that failed.
             if let Some(name) = why.split_whitespace().next() {
                 let log = run_dir.log(name);
                 if log.exists() {
-                    eprintln!(
+                    armrl_proto::log_line!(
                         "armrl: last lines of {}:\n{}",
                         log.display(),
                         last_lines(&log, 15)
                     );
                 }
             }
-            eprintln!("armrl: summary in {}", run_dir.summary().display());
+            armrl_proto::log_line!("armrl: {where_}");
             1
         }
         (None, RunStatus::Interrupted) => {
-            eprintln!(
-                "armrl: interrupted; summary in {}",
-                run_dir.summary().display()
-            );
+            armrl_proto::log_line!("armrl: interrupted; {where_}");
             130
         }
         (None, _) => {
-            eprintln!(
-                "armrl: done: {} env steps in {:.0} s ({:.0}/s), {} updates; summary in {}",
+            armrl_proto::log_line!(
+                "armrl: done: {} env steps in {:.0} s ({:.0}/s), {} updates; {where_}",
                 s.env_steps,
                 s.wall_time_s,
                 s.env_steps_per_s,
                 s.updates.as_ref().and_then(|u| u.as_u64()).unwrap_or(0),
-                run_dir.summary().display()
             );
             0
         }
     };
+    let w = &s.write_failures;
+    if w.total() > 0 {
+        armrl_proto::log_line!(
+            "armrl: warning: {} files could not be written during the run (checkpoints {}, replay snapshots {}, recording {}, actors {}, CSVs {} with {} rows dropped): each left the previous file intact; see `write_failures` in the summary",
+            w.total(),
+            w.learner,
+            w.replay,
+            w.recorder,
+            w.actors,
+            w.csv,
+            w.csv_rows_dropped
+        );
+    }
     TrainOutcome {
         code,
         run_dir: Some(run_dir.0.clone()),

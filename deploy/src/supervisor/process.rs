@@ -2,7 +2,7 @@
 //! with, and the supervisor's handle on one process (start, heartbeat, death, stop).
 
 use crate::config::{RestartConfig, RestartPolicy};
-use crate::rundir::RunDir;
+use crate::rundir::{RunDir, SummaryUnwritten};
 use anyhow::{Context, Result};
 use armrl::records::Death;
 use armrl_proto::ipc;
@@ -72,6 +72,19 @@ impl Kind {
         }
     }
 
+    /// What a write failure of this role's was, and what it kept (the warning's words).
+    pub(super) fn what_it_writes(self) -> (&'static str, &'static str) {
+        match self {
+            Kind::Learner => ("a checkpoint", "the previous ones are intact"),
+            Kind::Replay => ("its snapshot", "the previous one is intact"),
+            Kind::Recorder => (
+                "the recording",
+                "it stopped, the file keeps what was written before",
+            ),
+            Kind::Actor(_) => ("a file", "nothing else is lost"),
+        }
+    }
+
     /// What a restarted process's log says it starts from.
     pub(super) fn restart_note(self) -> &'static str {
         match self {
@@ -80,6 +93,12 @@ impl Kind {
             Kind::Learner | Kind::Actor(_) => "it died",
         }
     }
+}
+
+/// A process that did its work: it exited 0, or could not write its summary only
+/// ([`SummaryUnwritten`]).
+fn ended_well(s: &ExitStatus) -> bool {
+    s.success() || s.code() == Some(SummaryUnwritten::EXIT_CODE)
 }
 
 /// The supervisor's handle on one role: its current process and what it knows of it.
@@ -107,6 +126,13 @@ pub(super) struct Role {
     /// Its restarts are spent and its death did not fail the run (the recorder): no
     /// longer supervised.
     pub(super) given_up: bool,
+    /// Files the current process could not write (its heartbeats say).
+    write_failures: u32,
+    /// Files its earlier processes could not write.
+    write_failures_before: u64,
+    /// [`Self::write_failures`] when last reported, and when.
+    write_failures_reported: u64,
+    write_warned_at: Option<Instant>,
 }
 
 impl Role {
@@ -133,6 +159,10 @@ impl Role {
             last_beat: Instant::now(),
             killed_because: None,
             given_up: false,
+            write_failures: 0,
+            write_failures_before: 0,
+            write_failures_reported: 0,
+            write_warned_at: None,
         })
     }
 
@@ -144,18 +174,19 @@ impl Role {
     /// Starts the role's next process, with `extra` arguments after its fixed ones; its
     /// log goes on in the same file, after a line saying why.
     pub(super) fn respawn(&mut self, run_dir: &RunDir, extra: &[String]) -> Result<()> {
+        // A log that cannot be written (a full disk) does not stop the restart.
+        if let Ok(mut log) = std::fs::OpenOptions::new()
+            .append(true)
+            .create(true)
+            .open(run_dir.log(&self.name))
         {
-            let mut log = std::fs::OpenOptions::new()
-                .append(true)
-                .create(true)
-                .open(run_dir.log(&self.name))?;
-            writeln!(
+            let _ = writeln!(
                 log,
                 "--- armrl: restart {} of {} ({}) ---",
                 self.incarnation + 1,
                 self.name,
                 self.kind.restart_note()
-            )?;
+            );
         }
         // The dead process's ports still hold places in the services: free them first.
         clean_stale_resources();
@@ -167,6 +198,8 @@ impl Role {
         self.incarnation += 1;
         self.last_beat = Instant::now();
         self.killed_because = None;
+        self.write_failures_before += u64::from(self.write_failures);
+        self.write_failures = 0;
         Ok(())
     }
 
@@ -182,12 +215,12 @@ impl Role {
         if self.restart_at.is_some() || self.given_up {
             return None;
         }
-        self.poll().filter(|s| !s.success())
+        self.poll().filter(|s| !ended_well(s))
     }
 
     /// The process ended well (and is not waiting for a restart).
     pub(super) fn finished(&mut self) -> bool {
-        self.restart_at.is_none() && self.poll().is_some_and(|s| s.success())
+        self.restart_at.is_none() && self.poll().is_some_and(|s| ended_well(&s))
     }
 
     /// What ended the process: what the supervisor killed it for, or its exit status.
@@ -204,10 +237,37 @@ impl Role {
 
     /// Notes a heartbeat of `kind`, `id`, `pid` if it is from this role's current process
     /// (a beat of a dead predecessor still in the queue must not keep its successor alive).
-    pub(super) fn heard(&mut self, kind: u32, id: u32, pid: u32) {
-        if self.kind.beats_as(kind, id) && self.child.id() == pid {
+    pub(super) fn heard(&mut self, beat: &armrl_proto::Heartbeat) {
+        if self.kind.beats_as(beat.kind, beat.id) && self.child.id() == beat.pid {
             self.last_beat = Instant::now();
+            self.write_failures = self.write_failures.max(beat.write_failures);
         }
+    }
+
+    /// The count of [`Self::write_failures`] to report: at the first failure, then when it
+    /// grew at most every [`Self::WRITE_WARNING_EVERY`].
+    pub(super) fn new_write_failures(&mut self) -> Option<u64> {
+        let n = self.write_failures();
+        let due = self
+            .write_warned_at
+            .is_none_or(|t| t.elapsed() >= Self::WRITE_WARNING_EVERY);
+        (n > self.write_failures_reported && due).then(|| {
+            self.write_failures_reported = n;
+            self.write_warned_at = Some(Instant::now());
+            n
+        })
+    }
+
+    /// Write failures after the first are reported at most this often.
+    const WRITE_WARNING_EVERY: Duration = Duration::from_secs(30);
+
+    /// Files this role's processes could not write so far (a full disk), its summary
+    /// included.
+    pub(super) fn write_failures(&self) -> u64 {
+        let summary = self
+            .status
+            .is_some_and(|s| s.code() == Some(SummaryUnwritten::EXIT_CODE));
+        self.write_failures_before + u64::from(self.write_failures) + u64::from(summary)
     }
 
     /// Kills a process whose heartbeats stopped more than `timeout` ago.
@@ -337,9 +397,10 @@ pub(super) fn stop(roles: &mut [&mut Role], timeout: Duration, forced: impl Fn()
         if t0.elapsed() > timeout || forced() {
             for r in roles.iter_mut() {
                 if r.poll().is_none() {
-                    eprintln!(
+                    armrl_proto::log_line!(
                         "armrl: {} did not stop within {:.1?}; killing it",
-                        r.name, timeout
+                        r.name,
+                        timeout
                     );
                     r.signal(libc::SIGKILL);
                     let _ = r.child.wait().map(|s| r.status = Some(s));
@@ -409,7 +470,7 @@ impl Deaths {
         });
         if restart {
             let wait = policy.backoff(role.incarnation + 1);
-            eprintln!(
+            armrl_proto::log_line!(
                 "{}armrl: {} died ({cause}); restarting it in {:.1} s (restart {} of {})",
                 if self.newline_first { "\n" } else { "" },
                 role.name,

@@ -26,7 +26,7 @@ impl Serving {
         let session =
             armrl_gateway::session::listen(endpoint, secret).map_err(|e| e.to_string())?;
         // The learner host's log names every host Zenoh turns away for its credentials.
-        let _ = armrl_gateway::refusals::install(|m| eprintln!("\narmrl: {m}"));
+        let _ = armrl_gateway::refusals::install(|m| armrl_proto::log_line!("\narmrl: {m}"));
         let experiment_yaml = std::fs::read_to_string(run.dir.config())
             .map_err(|e| format!("cannot read {}: {e}", run.dir.config().display()))?;
         let offer = RunOffer {
@@ -49,7 +49,7 @@ impl Serving {
             run.dir.0.join("roles"),
         )
         .map_err(|e| e.to_string())?;
-        eprintln!(
+        armrl_proto::log_line!(
             "armrl: serving the run to actor hosts at {endpoint}: on each, `armrl join tcp/<this host>:{} --secret-file FILE --actors N`",
             endpoint.port()
         );

@@ -27,6 +27,10 @@ pub(super) struct Topics {
     status: Subscriber<Ipc, ReplayStatus, ()>,
     episodes_csv: CsvLog<EpisodeRow>,
     learner_csv: LearnerLog,
+    /// Why the CSVs cannot be written now (a full disk), if they cannot.
+    csv_error: Option<String>,
+    /// Times the CSVs stopped being writable.
+    pub(super) csv_failures: u64,
 }
 
 /// What the topics said so far.
@@ -136,6 +140,8 @@ impl Topics {
                 Algorithm::Sac => LearnerLog::Sac(CsvLog::open(&learner_path, append)?),
                 Algorithm::Ppo => LearnerLog::Ppo(CsvLog::open(&learner_path, append)?),
             },
+            csv_error: None,
+            csv_failures: 0,
         })
     }
 
@@ -183,19 +189,51 @@ impl Topics {
         }
         while let Ok(Some(b)) = self.heartbeats.receive() {
             for r in roles.iter_mut() {
-                r.heard(b.kind, b.id, b.pid);
+                r.heard(&b);
             }
         }
         Ok(())
     }
 
-    /// Writes what the CSVs buffer to their files.
-    pub(super) fn flush(&mut self) -> Result<()> {
-        self.episodes_csv.flush()?;
-        match &mut self.learner_csv {
-            LearnerLog::Sac(csv) => csv.flush(),
-            LearnerLog::Ppo(csv) => csv.flush(),
+    /// Writes what the CSVs buffer to their files. A file that cannot be written (a full
+    /// disk) keeps its rows for the next time; the first failure and the recovery are
+    /// reported, and the run goes on.
+    pub(super) fn flush(&mut self, newline_first: bool) {
+        let written = self
+            .episodes_csv
+            .flush()
+            .and_then(|()| match &mut self.learner_csv {
+                LearnerLog::Sac(csv) => csv.flush(),
+                LearnerLog::Ppo(csv) => csv.flush(),
+            });
+        match (written, &self.csv_error) {
+            (Err(e), None) => {
+                self.csv_failures += 1;
+                let why = format!("{e:#}");
+                armrl_proto::log_line!(
+                    "{}armrl: warning: {why}; its rows are kept until they can be written, training goes on",
+                    if newline_first { "\n" } else { "" }
+                );
+                self.csv_error = Some(why);
+            }
+            (Ok(()), Some(_)) => {
+                armrl_proto::log_line!(
+                    "{}armrl: the run's CSVs are written again",
+                    if newline_first { "\n" } else { "" }
+                );
+                self.csv_error = None;
+            }
+            _ => {}
         }
+    }
+
+    /// CSV rows dropped because their file could not be written for too long.
+    pub(super) fn csv_rows_dropped(&self) -> u64 {
+        self.episodes_csv.dropped()
+            + match &self.learner_csv {
+                LearnerLog::Sac(csv) => csv.dropped(),
+                LearnerLog::Ppo(csv) => csv.dropped(),
+            }
     }
 }
 
