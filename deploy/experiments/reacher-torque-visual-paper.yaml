@@ -38,9 +38,10 @@ env:
 # 0.6 updates of 256 transitions per env step: 153.6 samples per insert.
 replay:
   capacity: 100000
-  # A snapshot holds every frame (about 4 GB here) and actors wait while it is written:
-  # rarely. A restarted replay loses the steps since the last one.
-  snapshot_every_s: 1800.0
+  # A snapshot holds every frame (about 4 GB here, some 10 s of disk writes); it is written
+  # in the background (actors wait ~2 ms, deploy/results/snapshot.md). A restarted replay
+  # loses the steps since the last one.
+  snapshot_every_s: 300.0
   min_size_to_sample: 5000
   samples_per_insert: 153.6
   error_buffer: 15360.0

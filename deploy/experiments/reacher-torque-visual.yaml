@@ -37,9 +37,10 @@ env:
 # 0.5 updates of 64 transitions per env step.
 replay:
   capacity: 100000
-  # A snapshot holds every frame (about 4 GB here) and actors wait while it is written:
-  # rarely. A restarted replay loses the steps since the last one.
-  snapshot_every_s: 1800.0
+  # A snapshot holds every frame (about 4 GB here, some 10 s of disk writes); it is written
+  # in the background (actors wait ~2 ms, deploy/results/snapshot.md). A restarted replay
+  # loses the steps since the last one.
+  snapshot_every_s: 300.0
   min_size_to_sample: 5000
   samples_per_insert: 32.0
   error_buffer: 6400.0

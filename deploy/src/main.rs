@@ -444,6 +444,31 @@ enum BenchCmd {
         #[arg(long)]
         json: bool,
     },
+    /// The longest pause a replay snapshot makes an actor see: the real replay service
+    /// restored from a full ring of the visual reacher's camera steps, snapshotting every
+    /// --every-s, while an actor publishes at --rate; replay waiting for each snapshot (the
+    /// baseline) and writing it in the background (the default), in one run. Needs twice
+    /// the ring's size free in --dir and in memory.
+    Snapshot {
+        /// Camera steps (160 × 90 RGB, 43.2 kB each) in the ring.
+        #[arg(long, default_value_t = 100_000)]
+        frames: usize,
+        /// Steps per second the actor publishes.
+        #[arg(long, default_value_t = 500.0)]
+        rate: f64,
+        /// Seconds between snapshots.
+        #[arg(long, default_value_t = 3.0)]
+        every_s: f64,
+        /// Seconds the actor publishes in each round (long enough for a whole snapshot).
+        #[arg(long, default_value_t = 25.0)]
+        window_s: f64,
+        /// Where the snapshot files go [default: a directory in the system's temp dir].
+        #[arg(long)]
+        dir: Option<PathBuf>,
+        /// Print one JSON object only.
+        #[arg(long)]
+        json: bool,
+    },
     /// PPO: the learner's minibatch step beside PyTorch with --torch (the golden test's
     /// reference, same shapes and loss), and the whole loop (`armrl train` of
     /// deploy/experiments/pusher-cube-jointvel.yaml, the main job: actors, queue table, learner) in
@@ -803,6 +828,22 @@ fn main() -> ExitCode {
                 task,
                 steps,
                 rounds,
+                json,
+            })
+            .map(|()| 0),
+            BenchCmd::Snapshot {
+                frames,
+                rate,
+                every_s,
+                window_s,
+                dir,
+                json,
+            } => bench::snapshot::run(&bench::snapshot::SnapshotBenchArgs {
+                frames,
+                rate,
+                every_s,
+                window_s,
+                dir,
                 json,
             })
             .map(|()| 0),

@@ -29,6 +29,7 @@ pub fn replay(
     let persist = armrl_replay::Persist {
         snapshot: Some(run_dir.replay_snapshot()),
         restore,
+        background: true,
     };
     let seed = exp.seed ^ 0x5eed_0001 ^ (u64::from(incarnation) << 40);
     // n-step returns discount with the learner's γ.

@@ -133,14 +133,77 @@ pub fn non_finite(step: &Step, field: &'static str) -> InsertError {
     }
 }
 
+/// Slots per segment of the frame store. A segment is what a write copies while a snapshot
+/// still holds it: 64 frames of 160×90 RGB are 2.8 MB, well under a millisecond.
+const SEGMENT_SLOTS: usize = 64;
+
+/// The frames of a ring, in segments of [`SEGMENT_SLOTS`] slots shared copy-on-write: a
+/// clone (a snapshot's copy) shares every segment, and the ring copies a segment only when
+/// it writes into one the clone still holds.
+#[derive(Clone, Default)]
+struct Frames {
+    frame_bytes: usize,
+    segments: Vec<std::sync::Arc<Vec<u8>>>,
+}
+
+impl Frames {
+    fn new(capacity: usize, frame_bytes: usize) -> Self {
+        let segments = match frame_bytes {
+            0 => Vec::new(),
+            f => (0..capacity.div_ceil(SEGMENT_SLOTS))
+                .map(|i| {
+                    let slots = SEGMENT_SLOTS.min(capacity - i * SEGMENT_SLOTS);
+                    std::sync::Arc::new(vec![0; slots * f])
+                })
+                .collect(),
+        };
+        Self {
+            frame_bytes,
+            segments,
+        }
+    }
+
+    fn bytes(&self) -> usize {
+        self.segments.iter().map(|s| s.len()).sum()
+    }
+
+    fn get(&self, slot: usize) -> &[u8] {
+        let f = self.frame_bytes;
+        let at = (slot % SEGMENT_SLOTS) * f;
+        &self.segments[slot / SEGMENT_SLOTS][at..at + f]
+    }
+
+    /// The frame of `slot` to write, its segment copied first if a snapshot holds it.
+    fn get_mut(&mut self, slot: usize) -> &mut [u8] {
+        let f = self.frame_bytes;
+        let at = (slot % SEGMENT_SLOTS) * f;
+        &mut std::sync::Arc::make_mut(&mut self.segments[slot / SEGMENT_SLOTS])[at..at + f]
+    }
+
+    /// The frames of slots `0..n`, as segments' byte runs in slot order.
+    fn runs(&self, n: usize) -> impl Iterator<Item = &[u8]> {
+        let f = self.frame_bytes;
+        self.segments
+            .iter()
+            .enumerate()
+            .take_while(move |(i, _)| f > 0 && i * SEGMENT_SLOTS < n)
+            .map(move |(i, s)| &s[..(n - i * SEGMENT_SLOTS).min(SEGMENT_SLOTS) * f])
+    }
+}
+
 /// The ring of steps and the index of the transitions it holds.
+///
+/// A clone is what a snapshot writes from while the ring goes on: the steps and the index
+/// are copied (tens of MB at most), the frames shared copy-on-write (see [`Frames`]), so a
+/// 4 GB ring of camera steps clones in milliseconds.
+#[derive(Clone)]
 pub struct StepRing {
     capacity: usize,
     obs_dim: usize,
     action_dim: usize,
     frame_bytes: usize,
-    /// One frame per slot (empty for state-only tasks).
-    frames: Vec<u8>,
+    /// One frame per slot (none for state-only tasks).
+    frames: Frames,
     /// Next slot to write; also the oldest slot once the ring is full.
     head: usize,
     len: usize,
@@ -185,7 +248,7 @@ impl StepRing {
             obs_dim,
             action_dim,
             frame_bytes,
-            frames: vec![0; capacity * frame_bytes],
+            frames: Frames::new(capacity, frame_bytes),
             head: 0,
             len: 0,
             obs: vec![0.0; capacity * obs_dim],
@@ -240,7 +303,7 @@ impl StepRing {
     pub fn memory_bytes(&self) -> usize {
         let f32s = self.obs.len() + self.action.len() + self.reward.len() + self.discount.len();
         let u32s = self.prev.len() + self.next.len() + self.item_pos.len() + self.items.capacity();
-        self.frames.len() + 4 * (f32s + u32s) + self.open_tail.len() * (4 + 16)
+        self.frames.bytes() + 4 * (f32s + u32s) + self.open_tail.len() * (4 + 16)
     }
 
     /// Checks a step without storing it.
@@ -268,8 +331,9 @@ impl StepRing {
             self.evict_oldest();
         }
         let j = self.head;
-        let f = self.frame_bytes;
-        self.frames[j * f..(j + 1) * f].copy_from_slice(frame);
+        if !frame.is_empty() {
+            self.frames.get_mut(j).copy_from_slice(frame);
+        }
         let actor = step.actor_id as usize;
         let (o, a) = (self.obs_dim, self.action_dim);
         self.obs[j * o..(j + 1) * o].copy_from_slice(step.observation());
@@ -357,8 +421,10 @@ impl StepRing {
         // Until the ring is full its steps are slots 0..len (the head is at len): only those
         // are written.
         let n = self.len;
-        let (o, a, f) = (self.obs_dim, self.action_dim, self.frame_bytes);
-        w.write_all(&self.frames[..n * f])?;
+        let (o, a) = (self.obs_dim, self.action_dim);
+        for run in self.frames.runs(n) {
+            w.write_all(run)?;
+        }
         for v in [
             &self.obs[..n * o],
             &self.action[..n * a],
@@ -412,8 +478,15 @@ impl StepRing {
         }
         let mut ring = Self::with_frames(capacity, obs_dim, action_dim, frame_bytes);
         let n = len;
-        let (o, a, f) = (obs_dim, action_dim, frame_bytes);
-        r.read_exact(&mut ring.frames[..n * f]).map_err(io)?;
+        let (o, a) = (obs_dim, action_dim);
+        if frame_bytes > 0 {
+            for slot in (0..n).step_by(SEGMENT_SLOTS) {
+                // A segment at a time, as [`Frames::runs`] wrote them.
+                let k = (n - slot).min(SEGMENT_SLOTS);
+                let seg = std::sync::Arc::make_mut(&mut ring.frames.segments[slot / SEGMENT_SLOTS]);
+                r.read_exact(&mut seg[..k * frame_bytes]).map_err(io)?;
+            }
+        }
         for v in [
             &mut ring.obs[..n * o],
             &mut ring.action[..n * a],
@@ -507,8 +580,7 @@ impl StepRing {
         let base = row * k * f;
         let mut s = slot;
         for pos in (0..k).rev() {
-            out[base + pos * f..base + (pos + 1) * f]
-                .copy_from_slice(&self.frames[s * f..(s + 1) * f]);
+            out[base + pos * f..base + (pos + 1) * f].copy_from_slice(self.frames.get(s));
             let p = self.prev[s];
             if p != NONE {
                 s = p as usize;
@@ -747,6 +819,36 @@ mod tests {
     /// Step `t` of actor 0 with a 4-byte frame `[tag; 4]`.
     fn framed(episode: u64, t: u32, tag: u8) -> (Step, [u8; 4]) {
         (step(0, episode, t, false, f32::from(tag)), [tag; 4])
+    }
+
+    #[test]
+    fn a_clone_keeps_its_frames_while_the_ring_overwrites_them() {
+        // 200 slots: three whole segments and a part one.
+        let mut ring = StepRing::with_frames(200, 2, 1, 4);
+        for t in 0..150u32 {
+            let (s, f) = framed(0, t, t as u8);
+            ring.insert_with_frame(&s, &f).unwrap();
+        }
+        let mut before = Vec::new();
+        ring.write_to(&mut before).unwrap();
+        let copy = ring.clone();
+        // The ring wraps over every segment the copy shares.
+        for t in 150..400u32 {
+            let (s, f) = framed(0, t, (t % 251) as u8);
+            ring.insert_with_frame(&s, &f).unwrap();
+        }
+        let mut of_copy = Vec::new();
+        copy.write_to(&mut of_copy).unwrap();
+        assert_eq!(of_copy, before, "the copy is the ring as it was");
+        assert_eq!(ring.frames.get(0), &[200; 4], "slot 0 holds step 200 now");
+        assert_eq!(copy.frames.get(0), &[0; 4]);
+        // Many segments write and read back whole.
+        let mut now = Vec::new();
+        ring.write_to(&mut now).unwrap();
+        let back = StepRing::read_from(&mut now.as_slice(), 200, 2, 1, 4).unwrap();
+        let mut again = Vec::new();
+        back.write_to(&mut again).unwrap();
+        assert_eq!(again, now);
     }
 
     #[test]

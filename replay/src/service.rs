@@ -82,8 +82,14 @@ pub struct ReplaySummary {
     pub restored_from: Option<PathBuf>,
     /// Snapshots written by this process.
     pub snapshots: u64,
-    /// Seconds the last snapshot took (the actors wait meanwhile).
+    /// Seconds the last snapshot took to write (on its own thread while replay goes on, but
+    /// for the stop's).
     pub snapshot_s: f64,
+    /// The longest replay stopped for a periodic snapshot, s: the copy of the ring (its
+    /// steps and index; the frames are shared copy-on-write), or the whole write with
+    /// [`Persist::background`] off. (The stop's snapshot, written once the actors are
+    /// stopped, is not counted.)
+    pub snapshot_pause_s: f64,
     /// Snapshots that could not be written (a full disk): each left the previous snapshot
     /// intact, and replay went on.
     pub snapshot_failures: u64,
@@ -106,13 +112,17 @@ fn give_back(queue: &mut Option<FragmentQueue>, fragments: Option<Vec<Fragment>>
     }
 }
 
-/// Where replay keeps its snapshots.
-#[derive(Debug, Clone, Default)]
+/// Where replay keeps its snapshots, and how it writes them.
+#[derive(Debug, Clone)]
 pub struct Persist {
     /// The snapshot file (`None`: no snapshots).
     pub snapshot: Option<PathBuf>,
     /// Start from the snapshot there, if there is one (a restart or a resumed run).
     pub restore: bool,
+    /// Write the periodic snapshots on a thread of their own from a copy of the ring, replay
+    /// going on meanwhile (the default); off, replay waits for each (the baseline of
+    /// `armrl bench snapshot`).
+    pub background: bool,
 }
 
 /// Accounts for each actor id's steps by their counter: a gap is lost steps, a repeat a
@@ -132,9 +142,47 @@ fn account(counts: &mut snapshot::Counts, actor: usize, seq: u32) -> bool {
 
 type PendingRequest = ActiveRequest<ipc::Ipc, armrl_proto::SampleRequest, (), [f32], BatchHeader>;
 
-/// Writes a snapshot of the ring and the counts, if `persist` names a file. A snapshot that
-/// cannot be written (a full disk) leaves the previous one intact; it is reported in the log,
-/// the summary and to the supervisor (the heartbeat's count), and replay goes on.
+/// The ring's counts as a snapshot stores them.
+fn snapshot_counts(
+    counts: &mut snapshot::Counts,
+    limiter: &SampleToInsertRatio,
+    summary: &ReplaySummary,
+) -> snapshot::Counts {
+    counts.inserts = limiter.inserts();
+    counts.samples = limiter.samples();
+    counts.rejected = summary.rejected_total;
+    counts.clone()
+}
+
+/// Accounts for a snapshot written (or not: a full disk) in `took`. A snapshot that cannot
+/// be written leaves the previous one intact; it is reported in the log, the summary and to
+/// the supervisor (the heartbeat's count), and replay goes on.
+fn snapshot_written(
+    written: Result<(), String>,
+    took: Duration,
+    summary: &mut ReplaySummary,
+    heart: &mut ipc::Heart,
+) {
+    match written {
+        Ok(()) => {
+            summary.snapshots += 1;
+            summary.snapshot_s = took.as_secs_f64();
+        }
+        Err(e) => {
+            summary.snapshot_failures += 1;
+            heart.write_failed();
+            armrl_proto::log_line!(
+                "armrl replay: {e}; replay goes on, the previous snapshot stays ({} failed so far)",
+                summary.snapshot_failures
+            );
+            summary.snapshot_error = Some(e);
+        }
+    }
+}
+
+/// Writes a snapshot of the ring and the counts now, if `persist` names a file; replay
+/// waits meanwhile (the stop's snapshot, or [`Persist::background`] off). Gives how long
+/// it took.
 fn write_snapshot(
     persist: &Persist,
     ring: &StepRing,
@@ -142,27 +190,63 @@ fn write_snapshot(
     limiter: &SampleToInsertRatio,
     summary: &mut ReplaySummary,
     heart: &mut ipc::Heart,
-) {
-    if let Some(path) = &persist.snapshot {
-        let t0 = Instant::now();
-        counts.inserts = limiter.inserts();
-        counts.samples = limiter.samples();
-        counts.rejected = summary.rejected_total;
-        match snapshot::write(path, ring, counts) {
-            Ok(()) => {
-                summary.snapshots += 1;
-                summary.snapshot_s = t0.elapsed().as_secs_f64();
-            }
+) -> Duration {
+    let Some(path) = &persist.snapshot else {
+        return Duration::ZERO;
+    };
+    let t0 = Instant::now();
+    let counts = snapshot_counts(counts, limiter, summary);
+    let written = snapshot::write(path, ring, &counts);
+    let took = t0.elapsed();
+    snapshot_written(written, took, summary, heart);
+    took
+}
+
+/// A snapshot being written on its own thread from a copy of the ring (its frames shared
+/// copy-on-write), while replay goes on.
+struct Writing {
+    thread: std::thread::JoinHandle<Result<(), String>>,
+    started: Instant,
+}
+
+impl Writing {
+    /// Starts writing a snapshot of the ring as it is now, if `persist` names a file;
+    /// replay waits only for the copy.
+    fn start(
+        persist: &Persist,
+        ring: &StepRing,
+        counts: &mut snapshot::Counts,
+        limiter: &SampleToInsertRatio,
+        summary: &mut ReplaySummary,
+    ) -> Option<Self> {
+        let path = persist.snapshot.clone()?;
+        let started = Instant::now();
+        let counts = snapshot_counts(counts, limiter, summary);
+        let copy = ring.clone();
+        summary.snapshot_pause_s = summary
+            .snapshot_pause_s
+            .max(started.elapsed().as_secs_f64());
+        let thread = std::thread::Builder::new()
+            .name("armrl-snapshot".into())
+            .spawn(move || snapshot::write(&path, &copy, &counts));
+        match thread {
+            Ok(thread) => Some(Self { thread, started }),
             Err(e) => {
-                summary.snapshot_failures += 1;
-                heart.write_failed();
                 armrl_proto::log_line!(
-                    "armrl replay: {e}; replay goes on, the previous snapshot stays ({} failed so far)",
-                    summary.snapshot_failures
+                    "armrl replay: cannot start the snapshot thread ({e}); this snapshot is skipped"
                 );
-                summary.snapshot_error = Some(e);
+                None
             }
         }
+    }
+
+    /// Waits for the snapshot to be written and accounts for it.
+    fn finish(self, summary: &mut ReplaySummary, heart: &mut ipc::Heart) {
+        let written = self
+            .thread
+            .join()
+            .unwrap_or_else(|_| Err("the snapshot thread panicked".into()));
+        snapshot_written(written, self.started.elapsed(), summary, heart);
     }
 }
 
@@ -264,6 +348,7 @@ pub fn run(
         .map_or(1, |d| d.as_nanos() as u64)
         ^ u64::from(std::process::id());
     let mut last_snapshot = Instant::now();
+    let mut writing: Option<Writing> = None;
     let snapshot_every =
         (config.snapshot_every_s > 0.0).then(|| Duration::from_secs_f64(config.snapshot_every_s));
     let mut pending: VecDeque<PendingRequest> = VecDeque::new();
@@ -462,15 +547,28 @@ pub fn run(
             status_dirty = false;
         }
 
-        if snapshot_every.is_some_and(|every| last_snapshot.elapsed() >= every) {
-            write_snapshot(
-                persist,
-                &ring,
-                &mut counts,
-                &limiter,
-                &mut summary,
-                &mut heart,
-            );
+        if writing.as_ref().is_some_and(|w| w.thread.is_finished()) {
+            let w = writing.take().expect("checked");
+            w.finish(&mut summary, &mut heart);
+        }
+        if writing.is_none() && snapshot_every.is_some_and(|every| last_snapshot.elapsed() >= every)
+        {
+            match persist.background {
+                true => {
+                    writing = Writing::start(persist, &ring, &mut counts, &limiter, &mut summary)
+                }
+                false => {
+                    let took = write_snapshot(
+                        persist,
+                        &ring,
+                        &mut counts,
+                        &limiter,
+                        &mut summary,
+                        &mut heart,
+                    );
+                    summary.snapshot_pause_s = summary.snapshot_pause_s.max(took.as_secs_f64());
+                }
+            }
             last_snapshot = Instant::now();
         }
 
@@ -489,6 +587,9 @@ pub fn run(
     }
 
     // The stop's snapshot: a resumed run goes on from here, nothing lost.
+    if let Some(w) = writing.take() {
+        w.finish(&mut summary, &mut heart);
+    }
     write_snapshot(
         persist,
         &ring,

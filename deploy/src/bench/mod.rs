@@ -11,6 +11,7 @@ pub mod peak;
 pub mod ppo;
 pub mod record;
 pub mod sac;
+pub mod snapshot;
 pub mod transport;
 
 /// Simulated hosts for a benchmark across hosts (network namespaces, see
