@@ -494,6 +494,10 @@ fn send_frame(
 struct Ports {
     actor_id: u32,
     steps: Publisher<ipc::Ipc, [u8], Step>,
+    /// State steps not yet sent (see [`ipc::StepBatch`]); a real-time actor sends each at
+    /// once.
+    batch: std::cell::RefCell<ipc::StepBatch>,
+    realtime: bool,
     episodes: Publisher<ipc::Ipc, EpisodeStats, ()>,
     status: Subscriber<ipc::Ipc, ReplayStatus, ()>,
     weights: Subscriber<ipc::Ipc, [f32], WeightsHeader>,
@@ -531,7 +535,7 @@ impl Ports {
                     BackpressureAction::FollowBackpressureyStrategy
                 }
             })
-            .initial_max_slice_len(frame_bytes.max(1))
+            .initial_max_slice_len(frame_bytes.max(ipc::StepBatch::PAYLOAD_BYTES))
             .create()
             .map_err(|e| IpcError::port("publisher", "steps", e))?;
         let episodes = ipc::episodes_service(node, &ctx.run_id, &ctx.shape)?
@@ -564,6 +568,8 @@ impl Ports {
         Ok(Self {
             actor_id,
             steps,
+            batch: Default::default(),
+            realtime: mode == Mode::Realtime,
             episodes,
             status,
             weights,
@@ -619,28 +625,53 @@ impl Ports {
     }
 
     /// Publishes `step` (numbered with the actor id's step counter) with its `frame` as
-    /// payload, written straight into shared memory.
+    /// payload, written straight into shared memory. A state step (no frame) of a
+    /// simulation actor joins the batch, which goes out when due (see [`ipc::StepBatch`]);
+    /// [`Self::flush`] sends it before the actor waits for anything.
     fn publish(
         &self,
         step: &Step,
         frame: &[u8],
         summary: &mut ActorSummary,
     ) -> Result<(), ActorError> {
+        let step = Step {
+            seq: summary.steps_sent as u32,
+            ..*step
+        };
+        summary.steps_sent += 1;
+        if frame.is_empty() {
+            let due = self.batch.borrow_mut().push(step);
+            // An episode's last step goes at once: a reset may take a while.
+            if due || self.realtime || step.flags & step_flags::LAST != 0 {
+                self.flush(summary)?;
+            }
+            return Ok(());
+        }
+        self.flush(summary)?;
         let mut sample = self
             .steps
             .loan_slice_uninit(frame.len())
             .map_err(|e| self.error("loan step", &e))?;
-        *sample.user_header_mut() = Step {
-            seq: summary.steps_sent as u32,
-            ..*step
-        };
+        *sample.user_header_mut() = step;
         let n = sample
             .write_from_slice(frame)
             .send()
             .map_err(|e| self.error("publish step", &e))?;
-        summary.steps_sent += 1;
         if n == 0 {
             summary.steps_dropped += 1;
+        }
+        Ok(())
+    }
+
+    /// Sends the batched steps now.
+    fn flush(&self, summary: &mut ActorSummary) -> Result<(), ActorError> {
+        let (n, delivered) = self
+            .batch
+            .borrow_mut()
+            .send(&self.steps)
+            .map_err(|e| self.error("publish steps", &e))?;
+        if delivered == 0 {
+            summary.steps_dropped += n as u64;
         }
         Ok(())
     }
@@ -680,6 +711,7 @@ impl Ports {
         summary: &mut ActorSummary,
         timeout_s: f64,
     ) -> Result<(), ActorError> {
+        self.flush(summary)?;
         let t0 = Instant::now();
         let expected = summary.steps_sent - summary.steps_dropped;
         loop {
@@ -993,6 +1025,8 @@ pub fn run_env(
             ports.take_weights(&mut policy, &mut weights_version, &mut summary)?;
             credit.refresh(&ports, summary.steps_sent)?;
             if config.mode == Mode::Simulation && credit.exhausted() {
+                // Replay's credit grows with the steps it has: send them first.
+                ports.flush(&mut summary)?;
                 let wait = Instant::now();
                 while credit.exhausted() && !shutdown.load(Ordering::Relaxed) {
                     heart.beat();
@@ -1006,6 +1040,7 @@ pub fn run_env(
             // PPO acts with its policy only (each step carries the policy's log-probability):
             // it waits for the learner's first weights rather than act at random.
             if weights_version == 0 && matches!(policy, Acting::Ppo(_)) {
+                ports.flush(&mut summary)?;
                 std::thread::sleep(Duration::from_millis(1));
                 // The control period starts with the first action.
                 next_tick = Instant::now();

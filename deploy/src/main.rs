@@ -344,6 +344,8 @@ enum BenchCmd {
         start_ns: u128,
         #[arg(long)]
         notify: bool,
+        #[arg(long)]
+        batched: bool,
     },
     /// SAC updates per second of the learner, as a fraction of the FP32 peak measured in the
     /// same run, and beside PyTorch with --torch (same shapes as its reference script).
@@ -795,6 +797,7 @@ fn main() -> ExitCode {
                 id,
                 start_ns,
                 notify,
+                batched,
             } => bench::transport::peer(&bench::transport::PeerArgs {
                 transport,
                 target,
@@ -803,6 +806,7 @@ fn main() -> ExitCode {
                 id,
                 start_ns,
                 notify,
+                batched,
             })
             .map(|()| 0),
             BenchCmd::E2e {

@@ -894,6 +894,9 @@ pub struct ActorCounts {
     pub steps_dropped: u64,
     /// Messages of steps sent.
     pub batches: u64,
+    /// Samples of the host's actors that were not whole steps (refused; replay counts
+    /// their steps lost).
+    pub samples_refused: u64,
     /// Steps kept, not yet acknowledged.
     pub steps_unacknowledged: u64,
     /// Most bytes kept at once by one actor.
@@ -1207,8 +1210,9 @@ fn actor_uplink(
     let mut boxes: Vec<Option<Outbox>> = (0..MAX_ACTORS).map(|_| None).collect();
     let mut status_seen = 0;
     let mut newest: Option<ReplayStatus> = None;
-    // A step taken from shared memory that did not fit (simulation mode waits for room).
-    let mut held: Option<(usize, u64, Vec<u8>)> = None;
+    // Steps taken from shared memory that did not fit, in order (simulation mode waits for
+    // room).
+    let mut held: std::collections::VecDeque<(usize, u64, Vec<u8>)> = Default::default();
     loop {
         let stopping = shared.stop.load(Ordering::Relaxed);
         let mut idle = true;
@@ -1233,15 +1237,16 @@ fn actor_uplink(
         }
         // Steps, unless one waits for room.
         let mut room = true;
-        if let Some((id, seq, bytes)) = held.take() {
+        while let Some((id, seq, bytes)) = held.pop_front() {
             let b = boxes[id].as_mut().expect("held steps have a box");
             match b.unacked.keep(seq, &bytes) {
                 Ok(()) => {
                     b.fresh_from.get_or_insert(seq);
                 }
                 Err(KeepError::Full { .. }) => {
-                    held = Some((id, seq, bytes));
+                    held.push_front((id, seq, bytes));
                     room = false;
+                    break;
                 }
             }
         }
@@ -1250,41 +1255,59 @@ fn actor_uplink(
                 break;
             };
             idle = false;
-            let head = *sample.user_header();
-            let id = head.actor_id as usize;
-            if id >= MAX_ACTORS {
+            // One step, or a batch of state steps: each is kept (and acknowledged) alone.
+            let Ok(steps) = armrl_proto::steps_of(sample.user_header(), sample.payload()) else {
+                shared.counts().samples_refused += 1;
                 continue;
-            }
-            let b = boxes[id].get_or_insert_with(|| {
-                let start = newest.map_or(0, |s| s.next_seq_per_actor[id]);
-                Outbox {
-                    unacked: Unacked::new(options.max_unacked_bytes),
-                    acknowledged: start,
-                    ack_moved: Instant::now(),
-                    resent: Instant::now(),
-                    fresh_from: None,
-                    start,
+            };
+            for (head, frame) in steps {
+                let id = head.actor_id as usize;
+                if id >= MAX_ACTORS {
+                    continue;
                 }
-            });
-            let seq = extend(b.unacked.next().unwrap_or(b.start), head.seq);
-            let parts = [bytemuck::bytes_of(&head), sample.payload()];
-            let mut kept = b.unacked.keep_parts(seq, &parts);
-            if kept.is_err() && options.realtime {
-                // Real time never waits: the oldest kept step makes room, counted (replay
-                // counts it lost unless it arrived already).
-                b.unacked.drop_oldest();
-                shared.counts().steps_dropped += 1;
-                kept = b.unacked.keep_parts(seq, &parts);
-            }
-            match kept {
-                Ok(()) => {
-                    if b.fresh_from.is_none_or(|f| seq < f) {
-                        b.fresh_from = Some(seq);
+                let b = boxes[id].get_or_insert_with(|| {
+                    let start = newest.map_or(0, |s| s.next_seq_per_actor[id]);
+                    Outbox {
+                        unacked: Unacked::new(options.max_unacked_bytes),
+                        acknowledged: start,
+                        ack_moved: Instant::now(),
+                        resent: Instant::now(),
+                        fresh_from: None,
+                        start,
                     }
+                });
+                let next = held
+                    .iter()
+                    .rev()
+                    .find(|(i, _, _)| *i == id)
+                    .map(|(_, seq, _)| seq + 1)
+                    .or_else(|| b.unacked.next())
+                    .unwrap_or(b.start);
+                let seq = extend(next, head.seq);
+                let parts = [bytemuck::bytes_of(&head), frame];
+                if !room {
+                    // An earlier step of the sample waits for room: this one after it.
+                    held.push_back((id, seq, parts.concat()));
+                    continue;
                 }
-                Err(KeepError::Full { .. }) => {
-                    held = Some((id, seq, parts.concat()));
-                    room = false;
+                let mut kept = b.unacked.keep_parts(seq, &parts);
+                if kept.is_err() && options.realtime {
+                    // Real time never waits: the oldest kept step makes room, counted (replay
+                    // counts it lost unless it arrived already).
+                    b.unacked.drop_oldest();
+                    shared.counts().steps_dropped += 1;
+                    kept = b.unacked.keep_parts(seq, &parts);
+                }
+                match kept {
+                    Ok(()) => {
+                        if b.fresh_from.is_none_or(|f| seq < f) {
+                            b.fresh_from = Some(seq);
+                        }
+                    }
+                    Err(KeepError::Full { .. }) => {
+                        held.push_back((id, seq, parts.concat()));
+                        room = false;
+                    }
                 }
             }
         }
@@ -1346,7 +1369,7 @@ fn actor_uplink(
                 ]))
                 .wait();
         }
-        if stopping && idle && held.is_none() {
+        if stopping && idle && held.is_empty() {
             return Ok(());
         }
         if idle {

@@ -535,3 +535,70 @@ mod tests {
         );
     }
 }
+
+/// An actor's state steps gathered into one sample of the steps service: iceoryx2's cost
+/// is per sample, so a 264-byte step costs about as much alone as in a batch of
+/// [`crate::MAX_STEPS_PER_SAMPLE`]. A batch goes out when it is full, when its oldest step
+/// has waited [`StepBatch::MAX_DELAY`] (checked at each push; the actor sends what it has
+/// before it waits for anything), or when the actor says so.
+#[derive(Debug, Default)]
+pub struct StepBatch {
+    steps: Vec<Step>,
+    oldest: Option<std::time::Instant>,
+}
+
+impl StepBatch {
+    /// The longest a step waits in a batch while the actor keeps stepping.
+    pub const MAX_DELAY: std::time::Duration = std::time::Duration::from_millis(1);
+
+    /// The payload room a publisher of batches needs, bytes.
+    pub const PAYLOAD_BYTES: usize = (crate::MAX_STEPS_PER_SAMPLE - 1) * size_of::<Step>();
+
+    /// Adds `step`; true if the batch is due to be sent (full, or its oldest step waited
+    /// [`Self::MAX_DELAY`]).
+    pub fn push(&mut self, step: Step) -> bool {
+        let now = std::time::Instant::now();
+        let oldest = *self.oldest.get_or_insert(now);
+        self.steps.push(step);
+        self.steps.len() >= crate::MAX_STEPS_PER_SAMPLE || now - oldest >= Self::MAX_DELAY
+    }
+
+    /// Steps waiting.
+    pub fn len(&self) -> usize {
+        self.steps.len()
+    }
+
+    /// Nothing waiting?
+    pub fn is_empty(&self) -> bool {
+        self.steps.is_empty()
+    }
+
+    /// Sends the steps waiting as one sample (the first as its header, flagged
+    /// [`crate::step_flags::MORE`] if others follow in the payload); gives how many were
+    /// sent and to how many subscribers (0: the publisher gave them up).
+    pub fn send(
+        &mut self,
+        publisher: &iceoryx2::port::publisher::Publisher<Ipc, [u8], Step>,
+    ) -> Result<(usize, usize), String> {
+        let n = self.steps.len();
+        if n == 0 {
+            return Ok((0, 0));
+        }
+        let mut head = self.steps[0];
+        if n > 1 {
+            head.flags |= crate::step_flags::MORE;
+        }
+        let rest: &[u8] = bytemuck::cast_slice(&self.steps[1..]);
+        let mut sample = publisher
+            .loan_slice_uninit(rest.len())
+            .map_err(|e| format!("loan steps: {e:?}"))?;
+        *sample.user_header_mut() = head;
+        let delivered = sample
+            .write_from_slice(rest)
+            .send()
+            .map_err(|e| format!("publish steps: {e:?}"))?;
+        self.steps.clear();
+        self.oldest = None;
+        Ok((n, delivered))
+    }
+}

@@ -197,6 +197,59 @@ pub mod step_flags {
     pub const LAST: u32 = 2;
     /// The action that led here was drawn uniformly at random, not from the policy.
     pub const RANDOM_ACTION: u32 = 4;
+    /// Set on a sample's header only: its payload holds the actor's next steps, whole
+    /// [`crate::Step`]s in order (state-only steps are batched, up to
+    /// [`crate::MAX_STEPS_PER_SAMPLE`] per sample; see [`crate::steps_of`]).
+    pub const MORE: u32 = 8;
+}
+
+/// The most steps one sample of the steps service carries (its header and the payload's).
+pub const MAX_STEPS_PER_SAMPLE: usize = 32;
+
+/// A sample of the steps service whose payload is not what its header says: a batch that
+/// is not a whole number of steps, or more of them than [`MAX_STEPS_PER_SAMPLE`].
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error(
+    "a batch from actor {actor_id} of {bytes} bytes is not 1 to {} whole steps of {} bytes",
+    MAX_STEPS_PER_SAMPLE - 1,
+    size_of::<Step>()
+)]
+pub struct BadBatch {
+    /// The sender.
+    pub actor_id: u32,
+    /// Bytes of its payload.
+    pub bytes: usize,
+}
+
+/// The steps one sample of the steps service carries, each with its frame: the header and
+/// its payload as the frame; or, when the header has [`step_flags::MORE`], the header and
+/// then each step of the payload, none with a frame. No step keeps the `MORE` flag.
+pub fn steps_of<'a>(
+    header: &Step,
+    payload: &'a [u8],
+) -> Result<impl Iterator<Item = (Step, &'a [u8])> + 'a, BadBatch> {
+    let mut first = *header;
+    first.flags &= !step_flags::MORE;
+    let size = size_of::<Step>();
+    let (frame, rest): (&[u8], &[u8]) = if header.flags & step_flags::MORE != 0 {
+        let n = payload.len() / size;
+        if !payload.len().is_multiple_of(size) || n == 0 || n >= MAX_STEPS_PER_SAMPLE {
+            return Err(BadBatch {
+                actor_id: header.actor_id,
+                bytes: payload.len(),
+            });
+        }
+        (&[], payload)
+    } else {
+        (payload, &[])
+    };
+    // The payload need not be aligned for a `Step`: each is read unaligned.
+    let more = rest.chunks_exact(size).map(|c| {
+        let mut s: Step = bytemuck::pod_read_unaligned(c);
+        s.flags &= !step_flags::MORE;
+        (s, &[][..])
+    });
+    Ok(std::iter::once((first, frame)).chain(more))
 }
 
 /// One environment step as an actor publishes it (dm_env `TimeStep` shape).
@@ -645,6 +698,56 @@ impl ReplayStatus {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn numbered(seq: u32) -> Step {
+        let mut s = Step::zeroed();
+        s.seq = seq;
+        s.actor_id = 3;
+        s
+    }
+
+    #[test]
+    fn a_sample_carries_one_step_with_its_frame_or_a_batch_of_state_steps() {
+        // One step: the payload is its frame.
+        let one: Vec<_> = steps_of(&numbered(7), &[1, 2, 3]).unwrap().collect();
+        assert_eq!(one.len(), 1);
+        assert_eq!((one[0].0.seq, one[0].1), (7, &[1u8, 2, 3][..]));
+        // A batch: the header, then the payload's steps (read unaligned), none flagged MORE.
+        let mut head = numbered(10);
+        head.flags = step_flags::MORE | step_flags::FIRST;
+        let rest = [numbered(11), numbered(12)];
+        let mut bytes = vec![0u8];
+        bytes.extend_from_slice(bytemuck::cast_slice(&rest));
+        let steps: Vec<_> = steps_of(&head, &bytes[1..]).unwrap().collect();
+        let seqs: Vec<u32> = steps.iter().map(|(s, _)| s.seq).collect();
+        assert_eq!(seqs, [10, 11, 12]);
+        assert!(
+            steps
+                .iter()
+                .all(|(s, f)| s.flags & step_flags::MORE == 0 && f.is_empty())
+        );
+        assert_eq!(steps[0].0.flags, step_flags::FIRST);
+        // A batch that is not whole steps, or too long, is refused with its size.
+        let e = steps_of(&head, &bytes[1..bytes.len() - 1]).err().unwrap();
+        assert_eq!((e.actor_id, e.bytes), (3, bytes.len() - 2));
+        assert!(steps_of(&head, &[]).is_err());
+        let long = vec![0u8; MAX_STEPS_PER_SAMPLE * size_of::<Step>()];
+        assert!(steps_of(&head, &long).is_err());
+    }
+
+    #[test]
+    fn a_batch_is_due_when_full_or_when_its_oldest_step_waited() {
+        let mut b = ipc::StepBatch::default();
+        for i in 0..MAX_STEPS_PER_SAMPLE as u32 - 1 {
+            assert!(!b.push(numbered(i)), "step {i}");
+        }
+        assert!(b.push(numbered(99)), "full");
+        let mut b = ipc::StepBatch::default();
+        assert!(!b.push(numbered(0)));
+        std::thread::sleep(ipc::StepBatch::MAX_DELAY);
+        assert!(b.push(numbered(1)), "its oldest step waited");
+        assert_eq!(b.len(), 2);
+    }
 
     #[test]
     fn service_names_are_scoped_by_run() {

@@ -370,42 +370,53 @@ pub fn run(
                 break;
             };
             busy = true;
-            let step = *sample.user_header();
-            let actor = step.actor_id as usize;
-            if actor < MAX_ACTORS && !account(&mut counts, actor, step.seq) {
-                // A repeat of a step already accounted for: refused, not stored twice.
-                summary.rejected_total += 1;
-                if summary.first_rejection.is_none() {
-                    summary.first_rejection = Some(format!(
-                        "step {} of actor {actor} (counter {}) arrived again",
-                        step.t, step.seq
-                    ));
-                }
-                status_dirty = true;
-                continue;
-            }
-            let inserted = match queue.as_mut() {
-                Some(q) => q.insert(&step),
-                None => ring.insert_with_frame(&step, sample.payload()),
-            };
-            match inserted {
-                Ok(()) => {
-                    limiter.on_insert();
-                    counts.per_actor[actor] += 1;
-                }
+            status_dirty = true;
+            // One step, or a batch of state steps (see `armrl_proto::steps_of`).
+            let steps = match armrl_proto::steps_of(sample.user_header(), sample.payload()) {
+                Ok(steps) => steps,
                 Err(e) => {
+                    // Its steps' counters are not readable: they count as lost when the
+                    // actor's next step arrives.
+                    summary.rejected_total += 1;
+                    summary.first_rejection.get_or_insert_with(|| e.to_string());
+                    continue;
+                }
+            };
+            for (step, frame) in steps {
+                let actor = step.actor_id as usize;
+                if actor < MAX_ACTORS && !account(&mut counts, actor, step.seq) {
+                    // A repeat of a step already accounted for: refused, not stored twice.
                     summary.rejected_total += 1;
                     if summary.first_rejection.is_none() {
-                        summary.first_rejection = Some(e.to_string());
+                        summary.first_rejection = Some(format!(
+                            "step {} of actor {actor} (counter {}) arrived again",
+                            step.t, step.seq
+                        ));
                     }
-                    // A misshapen step from a valid actor id still counts as received, so the
-                    // actor's wait for its acknowledgement ends.
-                    if !matches!(e, InsertError::ActorId { .. }) {
+                    continue;
+                }
+                let inserted = match queue.as_mut() {
+                    Some(q) => q.insert(&step),
+                    None => ring.insert_with_frame(&step, frame),
+                };
+                match inserted {
+                    Ok(()) => {
+                        limiter.on_insert();
                         counts.per_actor[actor] += 1;
+                    }
+                    Err(e) => {
+                        summary.rejected_total += 1;
+                        if summary.first_rejection.is_none() {
+                            summary.first_rejection = Some(e.to_string());
+                        }
+                        // A misshapen step from a valid actor id still counts as received, so
+                        // the actor's wait for its acknowledgement ends.
+                        if !matches!(e, InsertError::ActorId { .. }) {
+                            counts.per_actor[actor] += 1;
+                        }
                     }
                 }
             }
-            status_dirty = true;
         }
 
         // Sample requests, served in arrival order as the limiter allows.

@@ -83,6 +83,8 @@ pub struct PeerArgs {
     pub start_ns: u128,
     /// Raise an event after each send.
     pub notify: bool,
+    /// State steps batched as actors send them ([`ipc::StepBatch`]).
+    pub batched: bool,
 }
 
 fn unix_ns() -> u128 {
@@ -166,25 +168,24 @@ pub fn peer(args: &PeerArgs) -> Result<()> {
             let publisher = svc
                 .publisher_builder()
                 .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
-                .initial_max_slice_len(1)
+                .initial_max_slice_len(ipc::StepBatch::PAYLOAD_BYTES)
                 .create()
                 .map_err(|e| anyhow::anyhow!("{e:?}"))?;
             publisher
                 .update_connections()
                 .map_err(|e| anyhow::anyhow!("{e:?}"))?;
             wait_until(args.start_ns);
+            // As an actor of a state task sends now: batches of up to 32 steps, each sent
+            // when full or when its oldest step waited 1 ms; or, the baseline, one step per
+            // sample (the step as header, no frame).
+            let mut batch = ipc::StepBatch::default();
             for i in 0..args.count {
-                // As an actor of a state task sends: the step as header, no frame.
-                let mut sample = publisher
-                    .loan_slice_uninit(0)
-                    .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-                *sample.user_header_mut() = step(args.id, i);
-                sample
-                    .write_from_slice(&[])
-                    .send()
-                    .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-                if args.notify {
-                    notifier.notify().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+                let due = batch.push(step(args.id, i));
+                if !args.batched || due || i + 1 == args.count {
+                    batch.send(&publisher).map_err(|e| anyhow::anyhow!(e))?;
+                    if args.notify {
+                        notifier.notify().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+                    }
                 }
             }
         }
@@ -277,7 +278,7 @@ fn spawn_peers(
     target: &str,
     kind: Kind,
     count: u64,
-    notify: bool,
+    (notify, batched): (bool, bool),
     start_ns: u128,
 ) -> Result<Vec<std::process::Child>> {
     let exe = std::env::current_exe()?;
@@ -304,6 +305,9 @@ fn spawn_peers(
             if notify {
                 cmd.arg("--notify");
             }
+            if batched {
+                cmd.arg("--batched");
+            }
             cmd.spawn().context("cannot start a publisher process")
         })
         .collect()
@@ -317,8 +321,15 @@ fn finish(peers: Vec<std::process::Child>) -> Result<()> {
     Ok(())
 }
 
-/// Receives 2 × `count` messages over iceoryx2; returns seconds from the start signal.
-fn run_iceoryx2(kind: Kind, count: u64, receiver: Receiver, tag: &str) -> Result<f64> {
+/// Receives 2 × `count` messages over iceoryx2 (state steps `batched` as actors send them);
+/// returns seconds from the start signal.
+fn run_iceoryx2(
+    kind: Kind,
+    count: u64,
+    receiver: Receiver,
+    batched: bool,
+    tag: &str,
+) -> Result<f64> {
     let node = ipc::node(&format!("armrl-bench-recv-{tag}"))?;
     let event = event_service(&node, tag)?;
     let listener = event
@@ -350,12 +361,16 @@ fn run_iceoryx2(kind: Kind, count: u64, receiver: Receiver, tag: &str) -> Result
                 .buffer_size(SHAPE.step_buffer)
                 .create()
                 .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-            peers = spawn_peers("iceoryx2", tag, kind, count, notify, start_ns)?;
+            peers = spawn_peers("iceoryx2", tag, kind, count, (notify, batched), start_ns)?;
             while got < total {
                 let mut any = false;
                 while let Some(s) = sub.receive().map_err(|e| anyhow::anyhow!("{e:?}"))? {
-                    sink.state(s.user_header());
-                    got += 1;
+                    // As replay takes them: one step, or a batch.
+                    let steps = armrl_proto::steps_of(s.user_header(), s.payload())?;
+                    for (step, _) in steps {
+                        sink.state(&step);
+                        got += 1;
+                    }
                     any = true;
                 }
                 if !any {
@@ -370,7 +385,7 @@ fn run_iceoryx2(kind: Kind, count: u64, receiver: Receiver, tag: &str) -> Result
                 .buffer_size(SHAPE.step_buffer)
                 .create()
                 .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-            peers = spawn_peers("iceoryx2", tag, kind, count, notify, start_ns)?;
+            peers = spawn_peers("iceoryx2", tag, kind, count, (notify, false), start_ns)?;
             while got < total {
                 let mut any = false;
                 while let Some(s) = sub.receive().map_err(|e| anyhow::anyhow!("{e:?}"))? {
@@ -410,7 +425,7 @@ fn run_tcp(kind: Kind, count: u64) -> Result<f64> {
     let listener = TcpListener::bind("127.0.0.1:0")?;
     let addr = listener.local_addr()?.to_string();
     let start_ns = unix_ns() + 400_000_000;
-    let peers = spawn_peers("tcp", &addr, kind, count, false, start_ns)?;
+    let peers = spawn_peers("tcp", &addr, kind, count, (false, false), start_ns)?;
     let mut sink = Sink::new(kind);
     let mut inboxes = Vec::new();
     for _ in 0..2 {
@@ -538,14 +553,29 @@ pub fn run(args: &TransportArgs) -> Result<()> {
                 kind,
                 count,
                 Receiver::Polling,
+                false,
                 &format!("bench-{pid}-{}-p{rep}", kind.name()),
             )
         })?;
+        // State steps as actors send them now: batched (see `ipc::StepBatch`).
+        let batched = match kind {
+            Kind::State => Some(measure("iceoryx2 batched", &mut |rep| {
+                run_iceoryx2(
+                    kind,
+                    count,
+                    Receiver::Polling,
+                    true,
+                    &format!("bench-{pid}-{}-b{rep}", kind.name()),
+                )
+            })?),
+            Kind::Image => None,
+        };
         let sleep = measure("iceoryx2 sleeping", &mut |rep| {
             run_iceoryx2(
                 kind,
                 count,
                 Receiver::Sleeping,
+                false,
                 &format!("bench-{pid}-{}-s{rep}", kind.name()),
             )
         })?;
@@ -559,6 +589,9 @@ pub fn run(args: &TransportArgs) -> Result<()> {
             })
         };
         report.push(row("iceoryx2-polling", poll));
+        if let Some(b) = batched {
+            report.push(row("iceoryx2-batched", b));
+        }
         report.push(row("iceoryx2-sleeping", sleep));
         report.push(row("tcp-loopback", tcp));
         report.push(row("memcpy", copy));
