@@ -21,7 +21,6 @@ use armrl_proto::{
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
-use iceoryx2::port::{BackpressureAction, BackpressureInfo};
 use iceoryx2::prelude::{AllocationStrategy, BackpressureStrategy};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -528,13 +527,7 @@ impl Ports {
         let steps = ipc::steps_service(node, &ctx.run_id, &ctx.shape)?
             .publisher_builder()
             .backpressure_strategy(backpressure)
-            .set_backpressure_handler(move |info: &BackpressureInfo| {
-                if info.elapsed_time > give_up {
-                    BackpressureAction::DiscardData
-                } else {
-                    BackpressureAction::FollowBackpressureyStrategy
-                }
-            })
+            .set_backpressure_handler(ipc::give_up_after(backpressure, give_up))
             .initial_max_slice_len(frame_bytes.max(ipc::StepBatch::PAYLOAD_BYTES))
             .create()
             .map_err(|e| IpcError::port("publisher", "steps", e))?;

@@ -23,7 +23,6 @@ use armrl_proto::{
     EpisodeStats, FrameHeader, Heartbeat, MAX_ACTORS, ReplayStatus, Step, Topic, WeightsHeader,
     service_name,
 };
-use iceoryx2::port::{BackpressureAction, BackpressureInfo};
 use iceoryx2::prelude::{AllocationStrategy, BackpressureStrategy};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -140,13 +139,7 @@ fn steps_publisher(
     ipc::steps_service(node, &facts.run_id, &facts.shape)?
         .publisher_builder()
         .backpressure_strategy(strategy)
-        .set_backpressure_handler(|info: &BackpressureInfo| {
-            if info.elapsed_time > GIVE_UP {
-                BackpressureAction::DiscardData
-            } else {
-                BackpressureAction::FollowBackpressureyStrategy
-            }
-        })
+        .set_backpressure_handler(ipc::give_up_after(strategy, GIVE_UP))
         .initial_max_slice_len(facts.frame_bytes.max(1))
         .create()
         .map_err(|e| port("publisher", "steps")(&e))
@@ -590,13 +583,10 @@ fn learner_uplink(
         .map_err(|e| text(&e))?
         .publisher_builder()
         .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
-        .set_backpressure_handler(|info: &BackpressureInfo| {
-            if info.elapsed_time > Duration::from_secs(1) {
-                BackpressureAction::DiscardData
-            } else {
-                BackpressureAction::FollowBackpressureyStrategy
-            }
-        })
+        .set_backpressure_handler(ipc::give_up_after(
+            BackpressureStrategy::RetryUntilDelivered,
+            Duration::from_secs(1),
+        ))
         .initial_max_slice_len(64 << 10)
         .allocation_strategy(AllocationStrategy::PowerOfTwo)
         .create()

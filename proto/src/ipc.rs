@@ -602,3 +602,26 @@ impl StepBatch {
         Ok((n, delivered))
     }
 }
+
+/// The backpressure handler of a steps publisher: with
+/// [`BackpressureStrategy::RetryUntilDelivered`], it waits for room for up to `give_up`,
+/// then discards the data for that subscriber (the sender sees it undelivered, and replay
+/// counts the step lost); with [`BackpressureStrategy::DiscardData`], it discards at once.
+///
+/// iceoryx2 consults the handler at each retry only while it answers `Retry`: an answer of
+/// `FollowBackpressureyStrategy` under `RetryUntilDelivered` makes it wait for good without
+/// asking again, so a handler that answers so until `give_up` never gives up.
+pub fn give_up_after(
+    strategy: BackpressureStrategy,
+    give_up: std::time::Duration,
+) -> impl Fn(&iceoryx2::port::BackpressureInfo) -> iceoryx2::port::BackpressureAction + Send + 'static
+{
+    use iceoryx2::port::BackpressureAction;
+    move |info| match strategy {
+        BackpressureStrategy::RetryUntilDelivered if info.elapsed_time < give_up => {
+            BackpressureAction::Retry
+        }
+        BackpressureStrategy::RetryUntilDelivered => BackpressureAction::DiscardData,
+        BackpressureStrategy::DiscardData => BackpressureAction::DiscardData,
+    }
+}

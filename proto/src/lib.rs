@@ -736,6 +736,30 @@ mod tests {
     }
 
     #[test]
+    fn a_waiting_steps_publisher_is_asked_again_until_it_gives_up() {
+        use iceoryx2::port::{BackpressureAction, BackpressureInfo};
+        use iceoryx2::prelude::BackpressureStrategy;
+        use std::time::Duration;
+        let info = |ms| BackpressureInfo {
+            service_id: 0,
+            sender_port_id: 0,
+            receiver_port_id: 0,
+            retries: 1,
+            elapsed_time: Duration::from_millis(ms),
+        };
+        let wait = ipc::give_up_after(
+            BackpressureStrategy::RetryUntilDelivered,
+            Duration::from_secs(5),
+        );
+        // `Retry`, not `FollowBackpressureyStrategy`: iceoryx2 asks again only after `Retry`.
+        assert_eq!(wait(&info(0)), BackpressureAction::Retry);
+        assert_eq!(wait(&info(4999)), BackpressureAction::Retry);
+        assert_eq!(wait(&info(5000)), BackpressureAction::DiscardData);
+        let never = ipc::give_up_after(BackpressureStrategy::DiscardData, Duration::from_secs(5));
+        assert_eq!(never(&info(0)), BackpressureAction::DiscardData);
+    }
+
+    #[test]
     fn a_batch_is_due_when_full_or_when_its_oldest_step_waited() {
         let mut b = ipc::StepBatch::default();
         for i in 0..MAX_STEPS_PER_SAMPLE as u32 - 1 {

@@ -12,7 +12,6 @@ use armrl_proto::ipc;
 use armrl_proto::{Step, step_flags};
 use armrl_replay::buffer::StepRing;
 use iceoryx2::port::update_connections::UpdateConnections;
-use iceoryx2::port::{BackpressureAction, BackpressureInfo};
 use iceoryx2::prelude::*;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -134,13 +133,10 @@ fn round(
             let publisher = ipc::steps_service(&node, &ctx.run_id, &ctx.shape)?
                 .publisher_builder()
                 .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
-                .set_backpressure_handler(move |info: &BackpressureInfo| {
-                    if info.elapsed_time > give_up {
-                        BackpressureAction::DiscardData
-                    } else {
-                        BackpressureAction::FollowBackpressureyStrategy
-                    }
-                })
+                .set_backpressure_handler(ipc::give_up_after(
+                    BackpressureStrategy::RetryUntilDelivered,
+                    give_up,
+                ))
                 .initial_max_slice_len(fb)
                 .create()
                 .map_err(|e| anyhow::anyhow!("steps publisher: {e:?}"))?;
