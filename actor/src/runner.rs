@@ -467,7 +467,7 @@ fn send_frame(
         stats: step_stats(env, header.episode_id, header.t, reward),
     };
     buffer.clear();
-    serde_json::to_writer(&mut *buffer, &record).map_err(|e| e.to_string())?;
+    record.encode(buffer)?;
     header.scene_bytes = buffer.len() as u32;
     if let Some((rgb, w, h)) = env.camera() {
         header.image_width = w;

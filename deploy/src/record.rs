@@ -164,6 +164,7 @@ impl Recorder {
         let ctx = Context::new();
         let options = McapWriteOptions::new()
             .compression(Some(McapCompression::Zstd))
+            .compression_level(1)
             .chunk_size(Some(1 << 20))
             // No zstd worker pool: roles have one thread each.
             .compression_threads(0);

@@ -9,7 +9,7 @@
 //! Foxglove plays them back as the robot moved. Statistics are at wall-clock time.
 
 use crate::record::{Image, Recorder, now_ns};
-use anyhow::{Context as _, Result};
+use anyhow::Result;
 use armrl_actor::env::scene::Record;
 use armrl_proto::ipc;
 use armrl_proto::{FrameHeader, LearnerStats, ReplayStatus, RunContext, role_kind};
@@ -77,25 +77,27 @@ impl Timeline {
 
 /// Splits a frames payload into the scene record and the image.
 fn decode<'a>(h: &FrameHeader, payload: &'a [u8]) -> Result<(Record, Option<Image<'a>>)> {
-    let json = h.scene_bytes as usize;
+    let scene = h.scene_bytes as usize;
     let image = h.image_bytes();
-    if payload.len() != json + image {
+    if payload.len() != scene + image {
         anyhow::bail!(
-            "actor {} episode {} step {}: payload of {} bytes, the header says {json} of scene and {image} of image",
+            "actor {} episode {} step {}: payload of {} bytes, the header says {scene} of scene and {image} of image",
             h.actor_id,
             h.episode_id,
             h.t,
             payload.len()
         );
     }
-    let record: Record = serde_json::from_slice(&payload[..json]).with_context(|| {
-        format!(
-            "actor {} episode {} step {}: the scene does not decode",
-            h.actor_id, h.episode_id, h.t
+    let record = Record::decode(&payload[..scene]).map_err(|e| {
+        anyhow::anyhow!(
+            "actor {} episode {} step {}: the scene does not decode ({e})",
+            h.actor_id,
+            h.episode_id,
+            h.t
         )
     })?;
     let image = (image > 0).then(|| Image {
-        rgb: &payload[json..],
+        rgb: &payload[scene..],
         width: h.image_width,
         height: h.image_height,
     });
@@ -313,7 +315,7 @@ mod tests {
     }
 
     #[test]
-    fn a_payload_of_the_wrong_size_or_bad_json_is_refused_with_its_origin() {
+    fn a_payload_of_the_wrong_size_or_a_bad_scene_is_refused_with_its_origin() {
         let h = FrameHeader {
             actor_id: 3,
             episode_id: 7,
@@ -328,16 +330,25 @@ mod tests {
             err.contains("actor 3 episode 7 step 2") && err.contains("3 of image"),
             "{err}"
         );
-        let err = decode(&h, b"{]abc").err().expect("bad json");
+        let err = decode(&h, b"\xff\xffabc").err().expect("bad scene");
         assert!(format!("{err:#}").contains("does not decode"), "{err:#}");
-        let json = serde_json::to_vec(&Record::default()).unwrap();
+        let mut record = Record::default();
+        record.scene.frames.push(armrl_actor::env::scene::Frame {
+            name: "tool".into(),
+            position: [0.1, 0.2, 0.3],
+            rotation: [0.0, 0.0, 0.0, 1.0],
+        });
+        record.stats.insert("episode".into(), 7.into());
+        record.stats.insert("reward".into(), (-0.25f32).into());
+        let mut scene = Vec::new();
+        record.encode(&mut scene).unwrap();
         let h = FrameHeader {
-            scene_bytes: json.len() as u32,
+            scene_bytes: scene.len() as u32,
             ..h
         };
-        let payload = [json.as_slice(), &[1, 2, 3]].concat();
+        let payload = [scene.as_slice(), &[1, 2, 3]].concat();
         let (r, img) = decode(&h, &payload).unwrap();
-        assert_eq!(r, Record::default());
+        assert_eq!(r, record, "integers stay integers, floats floats");
         assert_eq!(img.map(|i| i.rgb.to_vec()), Some(vec![1, 2, 3]));
     }
 }

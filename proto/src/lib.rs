@@ -541,8 +541,9 @@ pub struct EpisodeStats {
 const _: () = assert!(size_of::<EpisodeStats>() == 56);
 
 /// One instant of an episode an actor records in full, for the recorder. The payload is
-/// `scene_bytes` of JSON (the scene: every body's pose, the shapes, the joint states, and the
-/// step's statistics) followed by the camera image, `image_width * image_height * 3` bytes of
+/// `scene_bytes` of the scene record (every body's pose, the shapes, the joint states, and
+/// the step's statistics, postcard-encoded: `armrl_actor::env::scene::Record::encode`)
+/// followed by the camera image, `image_width * image_height * 3` bytes of
 /// rgb8 (none when both are 0).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, ZeroCopySend, Pod, Zeroable)]
@@ -558,7 +559,7 @@ pub struct FrameHeader {
     pub t: u32,
     /// [`step_flags`].
     pub flags: u32,
-    /// Length of the JSON part of the payload.
+    /// Length of the scene record at the start of the payload.
     pub scene_bytes: u32,
     /// Camera image width, pixels (0: no image).
     pub image_width: u32,

@@ -70,13 +70,87 @@ pub struct Scene {
 }
 
 /// One recorded instant as a recording actor sends it to the recorder: the scene and the
-/// step's statistics (numbers by name, see [`step_stats`]).
+/// step's statistics (numbers by name, see [`step_stats`]); on the wire as
+/// [`Record::encode`] writes it.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct Record {
     /// The scene.
     pub scene: Scene,
     /// The step's statistics.
     pub stats: serde_json::Map<String, serde_json::Value>,
+}
+
+/// A statistic on the wire: postcard, unlike JSON, is not self-describing, so a number says
+/// which kind it is.
+#[derive(Serialize, Deserialize)]
+enum Stat {
+    Int(i64),
+    Float(f64),
+}
+
+/// [`Record`] as it travels (the statistics as name and number pairs).
+#[derive(Serialize)]
+struct WireOut<'a> {
+    scene: &'a Scene,
+    stats: Vec<(&'a str, Stat)>,
+}
+
+#[derive(Deserialize)]
+struct WireIn {
+    scene: Scene,
+    stats: Vec<(String, Stat)>,
+}
+
+impl Record {
+    /// Appends the record's bytes to `out` (postcard: a compact binary encoding, several
+    /// times cheaper to write and read than JSON at every recorded step). A statistic that
+    /// is not a number is refused, named.
+    pub fn encode(&self, out: &mut Vec<u8>) -> Result<(), String> {
+        let stats = self
+            .stats
+            .iter()
+            .map(|(k, v)| {
+                let n = match v {
+                    serde_json::Value::Number(n) => n,
+                    other => return Err(format!("statistic {k} is not a number: {other}")),
+                };
+                Ok((
+                    k.as_str(),
+                    match n.as_i64() {
+                        Some(i) => Stat::Int(i),
+                        None => Stat::Float(n.as_f64().unwrap_or(f64::NAN)),
+                    },
+                ))
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        let wire = WireOut {
+            scene: &self.scene,
+            stats,
+        };
+        let bytes = postcard::to_allocvec(&wire).map_err(|e| e.to_string())?;
+        out.extend_from_slice(&bytes);
+        Ok(())
+    }
+
+    /// A record from the bytes [`Self::encode`] wrote.
+    pub fn decode(bytes: &[u8]) -> Result<Self, String> {
+        let wire: WireIn = postcard::from_bytes(bytes).map_err(|e| e.to_string())?;
+        let stats = wire
+            .stats
+            .into_iter()
+            .map(|(k, v)| {
+                let v = match v {
+                    Stat::Int(i) => serde_json::Value::from(i),
+                    Stat::Float(f) => serde_json::Value::from(f),
+                };
+                (k, v)
+            })
+            .collect();
+        Ok(Self {
+            scene: wire.scene,
+            stats,
+        })
+    }
 }
 
 /// The statistics a recording shows of a step: its episode and index, the reward and its
