@@ -340,6 +340,8 @@ mod tests {
         });
         record.stats.insert("episode".into(), 7.into());
         record.stats.insert("reward".into(), (-0.25f32).into());
+        // A NaN distance (a Gymnasium env's) is JSON's null.
+        record.stats.insert("distance_m".into(), f32::NAN.into());
         let mut scene = Vec::new();
         record.encode(&mut scene).unwrap();
         let h = FrameHeader {

@@ -80,12 +80,15 @@ pub struct Record {
     pub stats: serde_json::Map<String, serde_json::Value>,
 }
 
-/// A statistic on the wire: postcard, unlike JSON, is not self-describing, so a number says
-/// which kind it is.
+/// A statistic on the wire: postcard, unlike JSON, is not self-describing, so a value says
+/// which kind it is. `Null` is a number that has no value (a NaN: JSON's null).
 #[derive(Serialize, Deserialize)]
 enum Stat {
+    Null,
+    Bool(bool),
     Int(i64),
     Float(f64),
+    Text(String),
 }
 
 /// [`Record`] as it travels (the statistics as name and number pairs).
@@ -104,23 +107,24 @@ struct WireIn {
 impl Record {
     /// Appends the record's bytes to `out` (postcard: a compact binary encoding, several
     /// times cheaper to write and read than JSON at every recorded step). A statistic that
-    /// is not a number is refused, named.
+    /// is not a scalar (an array, an object) is refused, named.
     pub fn encode(&self, out: &mut Vec<u8>) -> Result<(), String> {
+        use serde_json::Value;
         let stats = self
             .stats
             .iter()
             .map(|(k, v)| {
-                let n = match v {
-                    serde_json::Value::Number(n) => n,
-                    other => return Err(format!("statistic {k} is not a number: {other}")),
-                };
-                Ok((
-                    k.as_str(),
-                    match n.as_i64() {
+                let stat = match v {
+                    Value::Null => Stat::Null,
+                    Value::Bool(b) => Stat::Bool(*b),
+                    Value::Number(n) => match n.as_i64() {
                         Some(i) => Stat::Int(i),
                         None => Stat::Float(n.as_f64().unwrap_or(f64::NAN)),
                     },
-                ))
+                    Value::String(s) => Stat::Text(s.clone()),
+                    other => return Err(format!("statistic {k} is not a scalar: {other}")),
+                };
+                Ok((k.as_str(), stat))
             })
             .collect::<Result<Vec<_>, _>>()?;
         let wire = WireOut {
@@ -140,8 +144,11 @@ impl Record {
             .into_iter()
             .map(|(k, v)| {
                 let v = match v {
+                    Stat::Null => serde_json::Value::Null,
+                    Stat::Bool(b) => serde_json::Value::from(b),
                     Stat::Int(i) => serde_json::Value::from(i),
                     Stat::Float(f) => serde_json::Value::from(f),
+                    Stat::Text(s) => serde_json::Value::from(s),
                 };
                 (k, v)
             })
