@@ -140,7 +140,7 @@ fn steps_publisher(
         .publisher_builder()
         .backpressure_strategy(strategy)
         .set_backpressure_handler(ipc::give_up_after(strategy, GIVE_UP))
-        .initial_max_slice_len(facts.frame_bytes.max(1))
+        .initial_max_slice_len(facts.frame_bytes.max(ipc::StepBatch::PAYLOAD_BYTES))
         .create()
         .map_err(|e| port("publisher", "steps")(&e))
 }
@@ -669,6 +669,8 @@ fn learner_uplink(
                 continue;
             }
             let (mut published, mut skipped) = (0, 0);
+            // State steps go into replay batched, as local actors send theirs.
+            let mut out = ipc::StepBatch::default();
             for (i, bytes) in batch.steps.iter().copied().enumerate() {
                 let seq = batch.first_seq + i as u64;
                 if seq < expected[id] {
@@ -696,6 +698,15 @@ fn learner_uplink(
                     // Replay refuses (and counts) a step of the wrong shape.
                     frame = &[];
                 }
+                expected[id] = seq + 1;
+                published += 1;
+                if frame.is_empty() {
+                    if out.push(step) {
+                        out.send(&steps)?;
+                    }
+                    continue;
+                }
+                out.send(&steps)?;
                 let mut sample = steps
                     .loan_slice_uninit(frame.len())
                     .map_err(|e| format!("loan step: {e:?}"))?;
@@ -704,9 +715,8 @@ fn learner_uplink(
                     .write_from_slice(frame)
                     .send()
                     .map_err(|e| format!("publish step: {e:?}"))?;
-                expected[id] = seq + 1;
-                published += 1;
             }
+            out.send(&steps)?;
             let mut st = shared.state();
             st.counts.steps_in += published;
             st.counts.repeats_skipped += skipped;

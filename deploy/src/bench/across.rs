@@ -137,15 +137,17 @@ pub fn sink(args: &SideArgs) -> Result<()> {
     let mut done_at: Option<Instant> = None;
     loop {
         while let Some(s) = steps.receive().map_err(|e| anyhow::anyhow!("{e:?}"))? {
-            let h = *s.user_header();
-            first.get_or_insert_with(Instant::now);
-            received += 1;
-            st.next_seq_per_actor[h.actor_id as usize % armrl_proto::MAX_ACTORS] =
-                u64::from(h.seq) + 1;
-            st.inserts_total = received;
-            if received == args.count {
-                last = Some(Instant::now());
-                done_at = Some(Instant::now());
+            // As replay takes them: one step, or a batch of state steps.
+            for (h, _) in armrl_proto::steps_of(s.user_header(), s.payload())? {
+                first.get_or_insert_with(Instant::now);
+                received += 1;
+                st.next_seq_per_actor[h.actor_id as usize % armrl_proto::MAX_ACTORS] =
+                    u64::from(h.seq) + 1;
+                st.inserts_total = received;
+                if received == args.count {
+                    last = Some(Instant::now());
+                    done_at = Some(Instant::now());
+                }
             }
         }
         if status_at.elapsed() >= Duration::from_millis(1) {
@@ -227,7 +229,7 @@ pub fn source(args: &SideArgs) -> Result<()> {
     let publisher = ipc::steps_service(&node, &facts.run_id, &facts.shape)?
         .publisher_builder()
         .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
-        .initial_max_slice_len(facts.frame_bytes.max(1))
+        .initial_max_slice_len(facts.frame_bytes.max(ipc::StepBatch::PAYLOAD_BYTES))
         .create()
         .map_err(|e| anyhow::anyhow!("{e:?}"))?;
     let weights = ipc::weights_service(&node, &facts.run_id, &facts.shape)?
@@ -256,6 +258,7 @@ pub fn source(args: &SideArgs) -> Result<()> {
         Ok(())
     };
     let frame = vec![7u8; facts.frame_bytes];
+    let mut batch = ipc::StepBatch::default();
     for i in 0..args.count {
         let mut step = Step::zeroed();
         step.actor_id = hello.offer.first_actor_id;
@@ -263,6 +266,16 @@ pub fn source(args: &SideArgs) -> Result<()> {
         step.t = (i % 300) as u32;
         step.obs_dim = 21;
         step.action_dim = 6;
+        if frame.is_empty() {
+            // State steps batched, as a simulation actor sends them.
+            if batch.push(step) || i + 1 == args.count {
+                batch.send(&publisher).map_err(|e| anyhow::anyhow!(e))?;
+            }
+            if i % 64 == 0 {
+                take_weights(&mut latencies_ms)?;
+            }
+            continue;
+        }
         let mut sample = publisher
             .loan_slice_uninit(frame.len())
             .map_err(|e| anyhow::anyhow!("{e:?}"))?;
