@@ -244,8 +244,9 @@ enum RobotCmd {
 #[derive(Subcommand)]
 enum BenchCmd {
     /// Steps/s and GB/s from 2 publisher processes into replay through iceoryx2 (polling
-    /// and sleeping receiver), beside loopback TCP and a plain memory copy, for a state
-    /// step and an image-sized step.
+    /// and sleeping receiver; state steps one per sample and batched as actors send them),
+    /// beside loopback TCP and a plain memory copy, for a state step and an image-sized
+    /// step.
     Transport {
         /// State steps per publisher.
         #[arg(long, default_value_t = 200_000)]
