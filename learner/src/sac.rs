@@ -221,8 +221,10 @@ pub struct Sac {
     critic_opt: Adam,
     alpha_opt: Adam,
     tapes: Tapes,
-    /// The MLPs' weights on the host, where the update reads and steps them; the modules
-    /// above receive the new values after each step.
+    /// The MLPs' weights on the host, where the update reads and steps them. The modules
+    /// above hold their ids and shapes (and the encoders' values); their MLPs receive the
+    /// host values when read ([`Self::acting`], [`Self::critic`], [`Self::target`], the
+    /// checkpoints), not after every update.
     host: HostWeights,
 }
 
@@ -361,7 +363,7 @@ impl Sac {
         };
         Actor {
             encoder: encoder.valid(),
-            policy: self.actor.policy.valid(),
+            policy: self.actor.policy.valid().with_host(&self.host.policy),
         }
     }
 
@@ -391,10 +393,11 @@ impl Sac {
         let acting = self.acting();
         named_tensors("actor", &acting.policy, &mut tensors);
         named_tensors("actor_encoder", &acting.encoder, &mut tensors);
-        named_tensors("critics", &self.critic.twin, &mut tensors);
-        named_tensors("critic_encoder", &self.critic.encoder, &mut tensors);
-        named_tensors("target", &self.target.twin, &mut tensors);
-        named_tensors("target_encoder", &self.target.encoder, &mut tensors);
+        let (critic, target) = (self.critic(), self.target());
+        named_tensors("critics", &critic.twin, &mut tensors);
+        named_tensors("critic_encoder", &critic.encoder, &mut tensors);
+        named_tensors("target", &target.twin, &mut tensors);
+        named_tensors("target_encoder", &target.encoder, &mut tensors);
         tensors.insert("log_alpha".into(), (vec![1], vec![self.log_alpha()]));
         self.optimiser_tensors(&mut tensors);
         tensors
@@ -450,14 +453,20 @@ impl Sac {
         Ok(())
     }
 
-    /// The critics and their encoder.
-    pub fn critic(&self) -> &Critic {
-        &self.critic
+    /// The critics and their encoder, with the current values.
+    pub fn critic(&self) -> Critic {
+        Critic {
+            encoder: self.critic.encoder.clone(),
+            twin: self.critic.twin.clone().with_host(&self.host.critic),
+        }
     }
 
-    /// The target critics and their encoder.
-    pub fn target(&self) -> &Critic {
-        &self.target
+    /// The target critics and their encoder, with the current values.
+    pub fn target(&self) -> Critic {
+        Critic {
+            encoder: self.target.encoder.clone(),
+            twin: self.target.twin.clone().with_host(&self.host.target),
+        }
     }
 
     /// log α.
@@ -571,7 +580,6 @@ impl Sac {
         nets.q2
             .mlp()
             .adam_host(&mut self.host.critic[1], &g2, opt, lr);
-        critic.twin = critic.twin.with_host(&self.host.critic);
         self.critic = critic;
 
         // Policy and temperature, against the updated critics held fixed.
@@ -641,7 +649,6 @@ impl Sac {
         let lr = p.actor_lr as f32;
         let mlp = actor.policy.mlp();
         mlp.adam_host(&mut self.host.policy, &g, &mut self.actor_opt, lr);
-        actor.policy = actor.policy.with_host(&self.host.policy);
         self.actor = actor;
         let log_alpha = self.log_alpha.clone();
         self.log_alpha = self.alpha_opt.step(p.alpha_lr, log_alpha, g_alpha);
@@ -658,7 +665,7 @@ impl Sac {
         }
         let target = self.target.clone();
         self.target = Critic {
-            twin: target.twin.with_host(&self.host.target),
+            twin: target.twin,
             encoder: polyak_update(&self.critic.encoder.valid(), target.encoder, p.encoder_tau),
         };
 
@@ -1005,8 +1012,8 @@ mod visual_tests {
         let ir = r.update_with_noise(&batch, Some(noise()));
         assert_eq!(ia.critic_loss, ir.critic_loss);
         assert_eq!(params::flatten(&a.acting()), params::flatten(&r.acting()));
-        assert_eq!(params::flatten(a.critic()), params::flatten(r.critic()));
-        assert_eq!(params::flatten(a.target()), params::flatten(r.target()));
+        assert_eq!(params::flatten(&a.critic()), params::flatten(&r.critic()));
+        assert_eq!(params::flatten(&a.target()), params::flatten(&r.target()));
         assert_eq!(a.log_alpha(), r.log_alpha());
         // A checkpoint that lacks part of the optimiser state is refused, naming it.
         let mut partial = tensors.clone();

@@ -164,8 +164,8 @@ fn one_state_update_matches_the_pytorch_reference() {
 
     let [a1, c1, t1] = networks(&g["after"]);
     assert_params("policy", &flatten(&sac.acting()), &a1, 2e-6);
-    assert_params("critics", &flatten(sac.critic()), &c1, 2e-6);
-    assert_params("target critics", &flatten(sac.target()), &t1, 2e-6);
+    assert_params("critics", &flatten(&sac.critic()), &c1, 2e-6);
+    assert_params("target critics", &flatten(&sac.target()), &t1, 2e-6);
     let want = g["after"]["log_alpha"].as_f64().unwrap() as f32;
     assert!(
         (sac.log_alpha() - want).abs() <= 2e-6,
@@ -249,14 +249,14 @@ fn one_visual_update_matches_the_pytorch_reference() {
     for (name, got, want, grad, tol) in [
         (
             "critics and their encoder",
-            flatten(sac.critic()),
+            flatten(&sac.critic()),
             c1,
             &critic_g,
             2e-6,
         ),
         (
             "target critics and their encoder",
-            flatten(sac.target()),
+            flatten(&sac.target()),
             t1,
             &critic_g,
             2e-6,
