@@ -520,17 +520,9 @@ impl Ports {
             Mode::Simulation => BackpressureStrategy::RetryUntilDelivered,
             Mode::Realtime => BackpressureStrategy::DiscardData,
         };
-        // A replay that takes nothing for this long is gone (it died and is being
-        // restarted): the step is discarded (replay counts it lost) rather than the actor
-        // blocked for good.
-        let give_up = Duration::from_secs(5);
-        let steps = ipc::steps_service(node, &ctx.run_id, &ctx.shape)?
-            .publisher_builder()
-            .backpressure_strategy(backpressure)
-            .set_backpressure_handler(ipc::give_up_after(backpressure, give_up))
-            .initial_max_slice_len(frame_bytes.max(ipc::StepBatch::PAYLOAD_BYTES))
-            .create()
-            .map_err(|e| IpcError::port("publisher", "steps", e))?;
+        // A replay that takes nothing for 5 s is gone (it died and is being restarted): the
+        // step is discarded (replay counts it lost) rather than the actor blocked for good.
+        let steps = ipc::steps_publisher(node, &ctx.run_id, &ctx.shape, frame_bytes, backpressure)?;
         let episodes = ipc::episodes_service(node, &ctx.run_id, &ctx.shape)?
             .publisher_builder()
             .backpressure_strategy(BackpressureStrategy::DiscardData)

@@ -186,9 +186,12 @@ pub fn run(ctx: &RunContext, path: &Path, shutdown: &AtomicBool) -> Result<Recor
             .map_err(|e| anyhow::anyhow!("receive frame: {e:?}"))?
         {
             busy = true;
+            if !recording {
+                summary.frames_dropped += 1;
+                continue;
+            }
             let h = *f.user_header();
             match decode(&h, f.payload()) {
-                Ok(_) if !recording => summary.frames_dropped += 1,
                 Ok((record, image)) => {
                     if h.t == 0 {
                         summary.episodes_recorded += 1;

@@ -117,32 +117,24 @@ fn zenoh_err(what: &'static str) -> impl Fn(zenoh::Error) -> GatewayError {
     }
 }
 
-fn port(what: &'static str, service: &str) -> impl Fn(&dyn std::fmt::Debug) -> IpcError {
-    let service = service.to_owned();
-    move |e| IpcError::port(what, &service, e)
-}
-
 /// Largest message of steps: a batch is cut before it passes this (many state steps, one
 /// image step), so that a message fits one Zenoh transport batch (64 KiB) unfragmented.
 const MAX_BATCH_BYTES: usize = 60 << 10;
 
-/// How long a steps publisher waits for a replay that takes nothing before it discards
-/// (replay died and is being restarted): as the actors' own publishers do.
-const GIVE_UP: Duration = Duration::from_secs(5);
-
-/// A published step that waits for replay, up to [`GIVE_UP`].
+/// A published step that waits for replay, up to [`ipc::STEPS_GIVE_UP`] (as the actors'
+/// own publishers do).
 fn steps_publisher(
     node: &iceoryx2::node::Node<Ipc>,
     facts: &RunFacts,
     strategy: BackpressureStrategy,
 ) -> Result<iceoryx2::port::publisher::Publisher<Ipc, [u8], Step>, IpcError> {
-    ipc::steps_service(node, &facts.run_id, &facts.shape)?
-        .publisher_builder()
-        .backpressure_strategy(strategy)
-        .set_backpressure_handler(ipc::give_up_after(strategy, GIVE_UP))
-        .initial_max_slice_len(facts.frame_bytes.max(ipc::StepBatch::PAYLOAD_BYTES))
-        .create()
-        .map_err(|e| port("publisher", "steps")(&e))
+    ipc::steps_publisher(
+        node,
+        &facts.run_id,
+        &facts.shape,
+        facts.frame_bytes,
+        strategy,
+    )
 }
 
 /// A gateway's threads, each named for what it carries. They run until the gateway closes,

@@ -603,6 +603,30 @@ impl StepBatch {
     }
 }
 
+/// How long a steps publisher waits for a replay that takes nothing before it gives the
+/// step up (replay died and is being restarted: it counts the step lost), rather than
+/// block its sender for good.
+pub const STEPS_GIVE_UP: std::time::Duration = std::time::Duration::from_secs(5);
+
+/// A publisher of the steps service as actors and gateways send: `strategy` with the
+/// [`STEPS_GIVE_UP`] handler of [`give_up_after`], and room for a step's `frame_bytes` or
+/// a [`StepBatch`].
+pub fn steps_publisher(
+    node: &Node<Ipc>,
+    run_id: &str,
+    shape: &RunShape,
+    frame_bytes: usize,
+    strategy: BackpressureStrategy,
+) -> Result<iceoryx2::port::publisher::Publisher<Ipc, [u8], Step>, IpcError> {
+    steps_service(node, run_id, shape)?
+        .publisher_builder()
+        .backpressure_strategy(strategy)
+        .set_backpressure_handler(give_up_after(strategy, STEPS_GIVE_UP))
+        .initial_max_slice_len(frame_bytes.max(StepBatch::PAYLOAD_BYTES))
+        .create()
+        .map_err(|e| IpcError::port("publisher", "steps", e))
+}
+
 /// The backpressure handler of a steps publisher: with
 /// [`BackpressureStrategy::RetryUntilDelivered`], it waits for room for up to `give_up`,
 /// then discards the data for that subscriber (the sender sees it undelivered, and replay

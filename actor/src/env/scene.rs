@@ -131,8 +131,7 @@ impl Record {
             scene: &self.scene,
             stats,
         };
-        let bytes = postcard::to_allocvec(&wire).map_err(|e| e.to_string())?;
-        out.extend_from_slice(&bytes);
+        *out = postcard::to_extend(&wire, std::mem::take(out)).map_err(|e| e.to_string())?;
         Ok(())
     }
 

@@ -129,17 +129,14 @@ fn round(
             armrl_replay::run(&exp.replay, &ctx, 7, exp.learner.gamma, &persist, &shutdown)
         });
         let result = (|| -> Result<(u64, f64, u64, u64)> {
-            let give_up = Duration::from_secs(5);
-            let publisher = ipc::steps_service(&node, &ctx.run_id, &ctx.shape)?
-                .publisher_builder()
-                .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
-                .set_backpressure_handler(ipc::give_up_after(
-                    BackpressureStrategy::RetryUntilDelivered,
-                    give_up,
-                ))
-                .initial_max_slice_len(fb)
-                .create()
-                .map_err(|e| anyhow::anyhow!("steps publisher: {e:?}"))?;
+            // As a simulation actor's.
+            let publisher = ipc::steps_publisher(
+                &node,
+                &ctx.run_id,
+                &ctx.shape,
+                fb,
+                BackpressureStrategy::RetryUntilDelivered,
+            )?;
             let status = ipc::replay_status_service(&node, &ctx.run_id, &ctx.shape)?
                 .subscriber_builder()
                 .create()
