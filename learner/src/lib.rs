@@ -6,6 +6,7 @@
 pub mod conv;
 pub mod dense;
 pub mod gemm;
+pub mod head;
 pub mod network;
 pub mod normalise;
 pub mod optim;

@@ -6,6 +6,7 @@
 //! records no graph) exactly where the paper holds a quantity fixed.
 
 use crate::dense::{self, HostLinear};
+use crate::head::{self, Squashed};
 use crate::network::{
     Actor, Critic, EncoderTape, Images, Policy, PolicyShape, ShapeError, images_from_frames, matrix,
 };
@@ -147,9 +148,10 @@ pub fn squashed_sample(
     (a, log_gauss - log_det)
 }
 
-/// Eq. (SAC 3): y = r + γ d (min_i Q̄_i(s', a') − α log π(a'|s')), a' ~ π(·|s'), with
-/// `pi_next` the policy's input features of s' and `q_next` the target critics' (read
-/// through their own, Polyak-averaged, encoder). Everything here is a constant for L_Q.
+/// Eq. (SAC 3): y = r + γ d (min_i Q̄_i(s', a') − α log π(a'|s')), a' ~ π(·|s') drawn with
+/// `eps`, with `pi_next` the policy's input features of s' and `q_next` the target
+/// critics' (read through their own, Polyak-averaged, encoder). Everything here is a
+/// constant for L_Q.
 #[allow(clippy::too_many_arguments)]
 fn td_target(
     policy: &Policy,
@@ -157,51 +159,24 @@ fn td_target(
     pi_next: &[f32],
     target: &[Vec<HostLinear>; 2],
     q_next: &[f32],
-    batch: &Batch,
+    (reward, discount): (&[f32], &[f32]),
     alpha: f32,
     gamma: f32,
-    eps: Option<Tensor<2>>,
+    eps: &[f32],
     tapes: &mut Tapes,
     threads: usize,
-) -> Tensor<2> {
-    let device = batch.reward.device();
-    let b = batch.reward.dims()[0];
+) -> Vec<f32> {
+    let b = reward.len();
     let a = policy.action_dim();
     let out = dense::forward(pi, pi_next, b, threads, &mut tapes.policy);
-    let (mu, log_sigma) = policy.head(matrix(out, b, 2 * a, &device));
-    let (a_next, log_pi_next) = squashed_sample(mu, log_sigma, eps);
-    let x = dense::concat(q_next, q_next.len() / b, &host(&a_next), a);
+    let next = Squashed::new(out, eps, a, policy.log_std_bounds());
+    let x = dense::concat(q_next, q_next.len() / b, &next.action, a);
     let [t1, t2] = &mut tapes.q;
-    let q1 = matrix(
-        dense::forward(&target[0], &x, b, threads, t1),
-        b,
-        1,
-        &device,
-    );
-    let q2 = matrix(
-        dense::forward(&target[1], &x, b, threads, t2),
-        b,
-        1,
-        &device,
-    );
-    let v_next = q1.min_pair(q2) - log_pi_next * alpha;
-    batch.reward.clone() + batch.discount.clone() * v_next * gamma
-}
-
-/// Eq. (SAC 5): L_Q = E[(Q1(s, a) − y)²] + E[(Q2(s, a) − y)²].
-pub fn critic_loss(q1: Tensor<2>, q2: Tensor<2>, y: Tensor<2>) -> Tensor<1> {
-    (q1 - y.clone()).square().mean() + (q2 - y).square().mean()
-}
-
-/// Eq. (SAC 7): L_π = E[α log π(ã|s) − min_i Q_i(s, ã)], α held fixed.
-pub fn actor_loss(log_pi: Tensor<2>, q_min: Tensor<2>, alpha: f32) -> Tensor<1> {
-    (log_pi * alpha - q_min).mean()
-}
-
-/// Eq. (SAC 18): L_α = E[−α (log π(ã|s) + H̄)], log π held fixed; α = exp(log α) keeps α > 0.
-pub fn alpha_loss(log_alpha: Tensor<1>, log_pi: Tensor<2>, target_entropy: f32) -> Tensor<1> {
-    let alpha = log_alpha.exp().unsqueeze::<2>();
-    (alpha * (log_pi.detach() + target_entropy)).mean().neg()
+    let q1 = dense::forward(&target[0], &x, b, threads, t1).to_vec();
+    let q2 = dense::forward(&target[1], &x, b, threads, t2);
+    (0..b)
+        .map(|j| reward[j] + gamma * discount[j] * (q1[j].min(q2[j]) - alpha * next.log_pi[j]))
+        .collect()
 }
 
 /// The learner's SAC state: networks, targets, temperature and optimisers.
@@ -503,7 +478,8 @@ impl Sac {
             alpha_lr: self.params.alpha_lr * self.lr_factor,
             ..self.params
         };
-        let alpha = self.log_alpha().exp();
+        let log_alpha = self.log_alpha();
+        let alpha = log_alpha.exp();
         let threads = rayon::current_num_threads();
         let device = self.device.clone();
         let fixed = plain(batch);
@@ -526,16 +502,23 @@ impl Sac {
         let q_next = self
             .target
             .features(fixed.next_obs.clone(), fixed.next_images.as_ref());
+        let draw = |given: Option<Tensor<2>>| {
+            host(&given.unwrap_or_else(|| {
+                Tensor::random([b, a_dim], Distribution::Normal(0.0, 1.0), &plain_device)
+            }))
+        };
+        let reward = host(&fixed.reward);
+        let discount = host(&fixed.discount);
         let y = td_target(
             &self.actor.policy,
             &self.host.policy,
             &host(&pi_next),
             &self.host.target,
             &host(&q_next),
-            &fixed,
+            (&reward, &discount),
             alpha,
             p.gamma,
-            eps_next,
+            &draw(eps_next),
             &mut self.tapes,
             threads,
         );
@@ -552,15 +535,11 @@ impl Sac {
         let twin = &self.host.critic;
         let x = dense::concat(&phi, f_phi, &host(&fixed.action), a_dim);
         let [t1, t2] = &mut self.tapes.q;
-        let q1 = matrix(dense::forward(&twin[0], &x, b, threads, t1), b, 1, &device);
-        let q2 = matrix(dense::forward(&twin[1], &x, b, threads, t2), b, 1, &device);
-        let (q1, q2) = (q1.require_grad(), q2.require_grad());
-        let q_mean = q1.clone().mean().into_scalar::<f32>();
-        let l_q = critic_loss(q1.clone(), q2.clone(), y);
-        let critic_loss_value = l_q.clone().into_scalar::<f32>();
-        let autodiff = l_q.backward();
+        let q1 = dense::forward(&twin[0], &x, b, threads, t1).to_vec();
+        let q2 = dense::forward(&twin[1], &x, b, threads, t2);
+        let q_mean = head::mean(&q1);
+        let (critic_loss_value, dq1, dq2) = head::critic_loss(&q1, q2, &y);
         let train_encoder = critic_tape.is_some();
-        let [dq1, dq2] = [q1, q2].map(|q| host(&q.grad(&autodiff).expect("L_Q reads both")));
         let g1 = dense::backward(&twin[0], t1, &dq1, true, train_encoder, threads);
         let g2 = dense::backward(&twin[1], t2, &dq2, true, train_encoder, threads);
         let mut grads = GradientsParams::new();
@@ -594,12 +573,11 @@ impl Sac {
         };
         let pi_tape = &mut self.tapes.policy;
         let out = dense::forward(&self.host.policy, &pi_in, b, threads, pi_tape);
-        let out = matrix(out, b, 2 * a_dim, &device).require_grad();
-        let (mu, log_sigma) = self.actor.policy.head(out.clone());
-        let (a_tilde, log_pi) = squashed_sample(mu, log_sigma, eps_now);
+        let bounds = self.actor.policy.log_std_bounds();
+        let now = Squashed::new(out, &draw(eps_now), a_dim, bounds);
         // min_i Q_i(s, ã) and its derivative in ã, through the updated critics.
         let twin = &self.host.critic;
-        let x = dense::concat(&phi, f_phi, &host(&a_tilde), a_dim);
+        let x = dense::concat(&phi, f_phi, &now.action, a_dim);
         let [t1, t2] = &mut self.tapes.q;
         let q1 = dense::forward(&twin[0], &x, b, threads, t1).to_vec();
         let q2 = dense::forward(&twin[1], &x, b, threads, t2).to_vec();
@@ -621,18 +599,18 @@ impl Sac {
         let g1 = dense::backward(&twin[0], t1, &dq(0), false, true, threads);
         let g2 = dense::backward(&twin[1], t2, &dq(1), false, true, threads);
         let d_a = columns(&[&g1, &g2], f_phi + a_dim, f_phi, a_dim);
-        let q_min = matrix(&q_min, b, 1, &plain_device);
-        let info_actor =
-            actor_loss(log_pi.clone().without_autodiff(), q_min, alpha).into_scalar::<f32>();
-        // L_π (Eq. SAC 7) as autodiff sees it: α log π, plus ã against its Q derivative
-        // held fixed, which has L_π's gradient.
-        let l_pi = (log_pi.clone() * alpha).mean()
-            + (a_tilde * matrix(&d_a, b, a_dim, &plain_device)).sum();
-        let l_alpha = alpha_loss(self.log_alpha.val(), log_pi.clone(), p.target_entropy);
-        let info_alpha = l_alpha.clone().into_scalar::<f32>();
-        let log_pi_mean = log_pi.mean().into_scalar::<f32>();
-        let mut autodiff = (l_pi + l_alpha).backward();
-        let d_out = host(&out.grad(&autodiff).expect("L_π reads the policy"));
+        // Eq. (SAC 7), L_π = E[α log π(ã|s) − min_i Q_i(s, ã)]: its derivative in the
+        // policy's output through ã (the critics' d_a) and log π (α/B in every row).
+        let info_actor = head::mean(
+            &now.log_pi
+                .iter()
+                .zip(&q_min)
+                .map(|(l, q)| alpha * l - q)
+                .collect::<Vec<_>>(),
+        );
+        let d_out = now.backward(&d_a, alpha / b as f32);
+        let (info_alpha, d_log_alpha) = head::alpha_loss(log_alpha, &now.log_pi, p.target_entropy);
+        let log_pi_mean = head::mean(&now.log_pi);
         let train_encoder = actor_tape.is_some();
         let policy = &self.host.policy;
         let g = dense::backward(policy, pi_tape, &d_out, true, train_encoder, threads);
@@ -641,7 +619,6 @@ impl Sac {
             let d = columns(&[&g], pi_in.len() / b, 0, pi_in.len() / b - obs_dim);
             e.gradients_of(t, &d, &plain_device, &mut g_actor);
         }
-        let g_alpha = GradientsParams::from_module(&mut autodiff, &self.log_alpha);
         let mut actor = self.actor.clone();
         if !g_actor.is_empty() {
             actor = self.actor_opt.step(p.actor_lr, actor, g_actor);
@@ -650,8 +627,18 @@ impl Sac {
         let mlp = actor.policy.mlp();
         mlp.adam_host(&mut self.host.policy, &g, &mut self.actor_opt, lr);
         self.actor = actor;
-        let log_alpha = self.log_alpha.clone();
-        self.log_alpha = self.alpha_opt.step(p.alpha_lr, log_alpha, g_alpha);
+        let (id, opt, lr) = (self.log_alpha.id, &mut self.alpha_opt, p.alpha_lr as f32);
+        self.log_alpha = self.log_alpha.clone().map(|old| {
+            let (device, require_grad) = (old.device(), old.is_require_grad());
+            let mut theta = [log_alpha];
+            opt.update(id, &mut theta, &[d_log_alpha], lr);
+            let new = Tensor::<1>::from_floats(theta, &device);
+            if require_grad {
+                new.require_grad()
+            } else {
+                new
+            }
+        });
 
         // Targets: θ̄ ← τ θ + (1 − τ) θ̄ (the MLPs on their host copies).
         for (target, source) in self.host.target.iter_mut().zip(&self.host.critic) {
@@ -733,6 +720,112 @@ fn plain(batch: &Batch) -> Batch {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    // The losses as tensor operations, for autodiff to check `crate::head` against.
+
+    /// Eq. (SAC 5): L_Q = E[(Q1(s, a) − y)²] + E[(Q2(s, a) − y)²].
+    fn critic_loss(q1: Tensor<2>, q2: Tensor<2>, y: Tensor<2>) -> Tensor<1> {
+        (q1 - y.clone()).square().mean() + (q2 - y).square().mean()
+    }
+
+    /// Eq. (SAC 7): L_π = E[α log π(ã|s) − min_i Q_i(s, ã)], α held fixed.
+    fn actor_loss(log_pi: Tensor<2>, q_min: Tensor<2>, alpha: f32) -> Tensor<1> {
+        (log_pi * alpha - q_min).mean()
+    }
+
+    /// Eq. (SAC 18): L_α = E[−α (log π(ã|s) + H̄)], log π held fixed; α = exp(log α) keeps α > 0.
+    fn alpha_loss(log_alpha: Tensor<1>, log_pi: Tensor<2>, target_entropy: f32) -> Tensor<1> {
+        let alpha = log_alpha.exp().unsqueeze::<2>();
+        (alpha * (log_pi.detach() + target_entropy)).mean().neg()
+    }
+
+    #[test]
+    fn the_host_head_and_losses_match_autodiff() {
+        let device = Device::flex().autodiff();
+        device.seed(11);
+        let (b, a) = (5, 3);
+        let bounds = [-5.0, 2.0];
+        let policy = Policy::new(4, &[8], a, &device).with_log_std_bounds(bounds);
+        let out: Vec<f32> = (0..b * 2 * a)
+            .map(|i| ((i * 29 % 23) as f32 / 5.0) - 2.3)
+            .collect();
+        let eps: Vec<f32> = (0..b * a)
+            .map(|i| ((i * 17 % 13) as f32 / 4.0) - 1.5)
+            .collect();
+        let q_min: Vec<f32> = (0..b).map(|i| i as f32 * 0.7 - 1.0).collect();
+        let d_a: Vec<f32> = (0..b * a)
+            .map(|i| ((i * 7 % 11) as f32 - 5.0) / 20.0)
+            .collect();
+        let (alpha, log_alpha, entropy) = (0.3f32, 0.3f32.ln(), -3.0);
+
+        // Autodiff: L = α mean(log π) + Σ ã ⊙ d_a (L_π's gradient through ã held as d_a)
+        // and L_α, as the update had them.
+        let out_t = matrix(&out, b, 2 * a, &device).require_grad();
+        let (mu, log_sigma) = policy.head(out_t.clone());
+        let eps_t = matrix(&eps, b, a, &device.clone().without_autodiff());
+        let (a_t, log_pi_t) = squashed_sample(mu, log_sigma, Some(eps_t));
+        let log_alpha_t = Param::from_tensor(Tensor::<1>::from_floats([log_alpha], &device));
+        let l_alpha = alpha_loss(log_alpha_t.val(), log_pi_t.clone(), entropy);
+        let l_actor = actor_loss(
+            log_pi_t.clone().without_autodiff(),
+            matrix(&q_min, b, 1, &device.clone().without_autodiff()),
+            alpha,
+        );
+        let l = (log_pi_t.clone() * alpha).mean()
+            + (a_t.clone() * matrix(&d_a, b, a, &device)).sum()
+            + l_alpha.clone();
+        let mut grads = l.backward();
+        let want_out = host(&out_t.grad(&grads).unwrap());
+        let want_alpha = GradientsParams::from_module(&mut grads, &log_alpha_t)
+            .remove::<1>(log_alpha_t.id)
+            .unwrap()
+            .into_data()
+            .to_vec::<f32>()
+            .unwrap()[0];
+
+        let s = Squashed::new(&out, &eps, a, bounds);
+        let close = |x: f32, y: f32| (x - y).abs() <= 1e-5 + 1e-4 * y.abs();
+        for (x, y) in s.action.iter().zip(host(&a_t)) {
+            assert!(close(*x, y), "ã {x} vs {y}");
+        }
+        for (x, y) in s.log_pi.iter().zip(host(&log_pi_t.reshape([b, 1]))) {
+            assert!(close(*x, y), "log π {x} vs {y}");
+        }
+        for (x, y) in s.backward(&d_a, alpha / b as f32).iter().zip(&want_out) {
+            assert!(close(*x, *y), "dL/d out {x} vs {y}");
+        }
+        let (la, d_la) = head::alpha_loss(log_alpha, &s.log_pi, entropy);
+        assert!(close(la, l_alpha.into_scalar::<f32>()), "L_α");
+        assert!(
+            close(d_la, want_alpha),
+            "dL_α/d log α {d_la} vs {want_alpha}"
+        );
+        let lp: Vec<f32> = s
+            .log_pi
+            .iter()
+            .zip(&q_min)
+            .map(|(l, q)| alpha * l - q)
+            .collect();
+        assert!(close(head::mean(&lp), l_actor.into_scalar::<f32>()), "L_π");
+
+        // L_Q and its derivatives in Q1 and Q2.
+        let (q1, q2, y) = (
+            vec![0.5, -1.0, 2.0],
+            vec![0.0, 1.5, 2.5],
+            vec![1.0, 0.0, 2.0],
+        );
+        let q1_t = matrix(&q1, 3, 1, &device).require_grad();
+        let q2_t = matrix(&q2, 3, 1, &device).require_grad();
+        let l_q = critic_loss(q1_t.clone(), q2_t.clone(), matrix(&y, 3, 1, &device));
+        let (loss, d1, d2) = head::critic_loss(&q1, &q2, &y);
+        assert!(close(loss, l_q.clone().into_scalar::<f32>()), "L_Q");
+        let g = l_q.backward();
+        for (mine, q) in [(d1, q1_t), (d2, q2_t)] {
+            for (x, y) in mine.iter().zip(host(&q.grad(&g).unwrap())) {
+                assert!(close(*x, y), "dL_Q/dQ {x} vs {y}");
+            }
+        }
+    }
 
     fn params() -> SacParams {
         SacParams {

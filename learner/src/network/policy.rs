@@ -58,6 +58,11 @@ impl Policy {
         self
     }
 
+    /// The bounds of log σ, [min, max].
+    pub fn log_std_bounds(&self) -> [f32; 2] {
+        [self.log_std_min, self.log_std_max]
+    }
+
     /// (mean, log σ) from the MLP's output [B, 2A].
     pub fn head(&self, out: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
         let a = self.action_dim;
