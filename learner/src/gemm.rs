@@ -359,6 +359,26 @@ mod blocked {
             cols: usize,
             accumulate: bool,
         );
+
+        /// [`Self::kernel`] reading A[i0 .. i0 + rows, pc .. pc + kc] where it lies, unpacked
+        /// (for a product of one B panel, where a packed A would be read only once).
+        ///
+        /// # Safety
+        /// The CPU has the kernel's instructions; those elements of A are in its slice;
+        /// `c` is valid for the tile.
+        #[allow(clippy::too_many_arguments)]
+        unsafe fn kernel_direct(
+            kc: usize,
+            a: Mat,
+            i0: usize,
+            pc: usize,
+            b: &[f32],
+            c: *mut f32,
+            ldc: usize,
+            rows: usize,
+            cols: usize,
+            accumulate: bool,
+        );
     }
 
     /// A raw destination shared by the threads of one call, each writing its own rows.
@@ -413,6 +433,31 @@ mod blocked {
                     let block = |ib: usize| {
                         let ic = ib * K::MC;
                         let mc = K::MC.min(m - ic);
+                        if panels == 1 {
+                            // One B panel: each element of A is read once, so it is read
+                            // where it lies (packing it would copy it to read it once).
+                            for ir in (0..mc).step_by(mr) {
+                                let rows = mr.min(mc - ir);
+                                // SAFETY: as below; A's elements are in bounds (the
+                                // caller's).
+                                unsafe {
+                                    let ct = dst.at((ic + ir) * ldc + jc);
+                                    K::kernel_direct(
+                                        kc,
+                                        a,
+                                        ic + ir,
+                                        pc,
+                                        bpack,
+                                        ct,
+                                        ldc,
+                                        rows,
+                                        nc,
+                                        acc,
+                                    );
+                                }
+                            }
+                            return;
+                        }
                         PACK_A.with_borrow_mut(|apack| {
                             let len = mc.div_ceil(mr) * mr * kc;
                             if apack.len() < len {
@@ -491,6 +536,22 @@ mod avx512 {
         ) {
             // SAFETY: AVX-512F and the tile (the caller's).
             unsafe { kernel(kc, a, b, c, ldc, rows, cols, accumulate) }
+        }
+
+        unsafe fn kernel_direct(
+            kc: usize,
+            a: Mat,
+            i0: usize,
+            pc: usize,
+            b: &[f32],
+            c: *mut f32,
+            ldc: usize,
+            rows: usize,
+            cols: usize,
+            accumulate: bool,
+        ) {
+            // SAFETY: AVX-512F, A's elements and the tile (the caller's).
+            unsafe { kernel_direct(kc, a, i0, pc, b, c, ldc, rows, cols, accumulate) }
         }
     }
 
@@ -708,6 +769,72 @@ mod avx512 {
                 }
             }
         }
+        // SAFETY: the tile (the caller's).
+        unsafe { store(&acc, c, ldc, rows, cols, accumulate) }
+    }
+
+    /// A[i0 .. i0 + rows, pc .. pc + kc] read where it lies, times b packed [kc][NR], into
+    /// the tile at `c` as [`kernel`] does. Rows past `rows` repeat the last one (and are not
+    /// stored), so that nothing outside A is read.
+    ///
+    /// # Safety
+    /// AVX-512F; those elements of A in its slice; `c` valid for the tile.
+    #[allow(clippy::too_many_arguments)]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn kernel_direct(
+        kc: usize,
+        a: Mat,
+        i0: usize,
+        pc: usize,
+        b: &[f32],
+        c: *mut f32,
+        ldc: usize,
+        rows: usize,
+        cols: usize,
+        accumulate: bool,
+    ) {
+        assert!(rows >= 1 && b.len() >= kc * NR);
+        assert!((i0 + rows - 1) * a.rs + (pc + kc - 1) * a.cs < a.data.len());
+        let row = |i: usize| {
+            a.data
+                .as_ptr()
+                .wrapping_add((i0 + i.min(rows - 1)) * a.rs + pc * a.cs)
+        };
+        let at: [*const f32; MR] = std::array::from_fn(row);
+        let mut acc = [[_mm512_setzero_ps(); 2]; MR];
+        let (bp, cs) = (b.as_ptr(), a.cs);
+        for p in 0..kc {
+            // SAFETY: p < kc; row i's element p is A[i0 + min(i, rows − 1), pc + p], in
+            // bounds (asserted above); b within its panel (asserted above).
+            unsafe {
+                let b0 = _mm512_loadu_ps(bp.add(p * NR));
+                let b1 = _mm512_loadu_ps(bp.add(p * NR + 16));
+                for (acc, at) in acc.iter_mut().zip(&at) {
+                    let ai = _mm512_set1_ps(*at.add(p * cs));
+                    acc[0] = _mm512_fmadd_ps(ai, b0, acc[0]);
+                    acc[1] = _mm512_fmadd_ps(ai, b1, acc[1]);
+                }
+            }
+        }
+        // SAFETY: the tile (the caller's).
+        unsafe { store(&acc, c, ldc, rows, cols, accumulate) }
+    }
+
+    /// The tile [rows ≤ MR, cols ≤ NR] at `c` (row stride `ldc`) ← (C if `accumulate`) +
+    /// `acc`.
+    ///
+    /// # Safety
+    /// AVX-512F; `c` valid for the tile.
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    unsafe fn store(
+        acc: &[[__m512; 2]; MR],
+        c: *mut f32,
+        ldc: usize,
+        rows: usize,
+        cols: usize,
+        accumulate: bool,
+    ) {
         let m0: __mmask16 = if cols >= 16 {
             0xffff
         } else {
@@ -784,6 +911,22 @@ mod avx2 {
         ) {
             // SAFETY: AVX2 + FMA and the tile (the caller's).
             unsafe { kernel(kc, a, b, c, ldc, rows, cols, accumulate) }
+        }
+
+        unsafe fn kernel_direct(
+            kc: usize,
+            a: Mat,
+            i0: usize,
+            pc: usize,
+            b: &[f32],
+            c: *mut f32,
+            ldc: usize,
+            rows: usize,
+            cols: usize,
+            accumulate: bool,
+        ) {
+            // SAFETY: AVX2 + FMA, A's elements and the tile (the caller's).
+            unsafe { kernel_direct(kc, a, i0, pc, b, c, ldc, rows, cols, accumulate) }
         }
     }
 
@@ -894,6 +1037,72 @@ mod avx2 {
                 }
             }
         }
+        // SAFETY: the tile (the caller's).
+        unsafe { store(&acc, c, ldc, rows, cols, accumulate) }
+    }
+
+    /// A[i0 .. i0 + rows, pc .. pc + kc] read where it lies, times b packed [kc][NR], into
+    /// the tile at `c` as [`kernel`] does. Rows past `rows` repeat the last one (and are not
+    /// stored), so that nothing outside A is read.
+    ///
+    /// # Safety
+    /// AVX2 + FMA; those elements of A in its slice; `c` valid for the tile.
+    #[allow(clippy::too_many_arguments)]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn kernel_direct(
+        kc: usize,
+        a: Mat,
+        i0: usize,
+        pc: usize,
+        b: &[f32],
+        c: *mut f32,
+        ldc: usize,
+        rows: usize,
+        cols: usize,
+        accumulate: bool,
+    ) {
+        assert!(rows >= 1 && b.len() >= kc * NR);
+        assert!((i0 + rows - 1) * a.rs + (pc + kc - 1) * a.cs < a.data.len());
+        let row = |i: usize| {
+            a.data
+                .as_ptr()
+                .wrapping_add((i0 + i.min(rows - 1)) * a.rs + pc * a.cs)
+        };
+        let at: [*const f32; MR] = std::array::from_fn(row);
+        let mut acc = [[_mm256_setzero_ps(); 2]; MR];
+        let (bp, cs) = (b.as_ptr(), a.cs);
+        for p in 0..kc {
+            // SAFETY: p < kc; row i's element p is A[i0 + min(i, rows − 1), pc + p], in
+            // bounds (asserted above); b within its panel (asserted above).
+            unsafe {
+                let b0 = _mm256_loadu_ps(bp.add(p * NR));
+                let b1 = _mm256_loadu_ps(bp.add(p * NR + 8));
+                for (acc, at) in acc.iter_mut().zip(&at) {
+                    let ai = _mm256_broadcast_ss(&*at.add(p * cs));
+                    acc[0] = _mm256_fmadd_ps(ai, b0, acc[0]);
+                    acc[1] = _mm256_fmadd_ps(ai, b1, acc[1]);
+                }
+            }
+        }
+        // SAFETY: the tile (the caller's).
+        unsafe { store(&acc, c, ldc, rows, cols, accumulate) }
+    }
+
+    /// The tile [rows ≤ MR, cols ≤ NR] at `c` (row stride `ldc`) ← (C if `accumulate`) +
+    /// `acc`.
+    ///
+    /// # Safety
+    /// AVX2; `c` valid for the tile.
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    unsafe fn store(
+        acc: &[[__m256; 2]; MR],
+        c: *mut f32,
+        ldc: usize,
+        rows: usize,
+        cols: usize,
+        accumulate: bool,
+    ) {
         if rows == MR && cols == NR {
             for (i, acc) in acc.iter().enumerate() {
                 // SAFETY: row i of the whole tile, 16 columns.
@@ -912,7 +1121,7 @@ mod avx2 {
         }
         // An edge tile: through a buffer, only its rows and columns written.
         let mut tile = [[0.0f32; NR]; MR];
-        for (t, acc) in tile.iter_mut().zip(&acc) {
+        for (t, acc) in tile.iter_mut().zip(acc) {
             // SAFETY: a row of the buffer holds 16 floats.
             unsafe {
                 _mm256_storeu_ps(t.as_mut_ptr(), acc[0]);
@@ -1017,7 +1226,8 @@ mod tests {
     fn products_equal_the_naive_sum_for_every_layout_and_edge() {
         // Sizes around the tile and block edges; every combination of transposed operands
         // and destinations; with and without accumulation; one and two threads; every
-        // path this CPU runs (AVX-512, AVX2, the `gemm` crate's).
+        // path this CPU runs (AVX-512, AVX2, the `gemm` crate's), products of one B panel
+        // (A unpacked) and of several.
         for &(m, n, k) in &[
             (1, 1, 1),
             (16, 16, 3),
@@ -1028,6 +1238,9 @@ mod tests {
             (256, 12, 256),
             (27, 256, 256),
             (300, 1, 513),
+            // One B panel (A read unpacked): row edges, depth past KC.
+            (145, 32, 300),
+            (29, 16, 513),
         ] {
             for (ta, tb, tc) in [
                 (false, false, false),
