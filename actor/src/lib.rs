@@ -11,5 +11,5 @@ pub mod runner;
 
 pub use runner::{
     ActorError, ActorSummary, Config, EnvConfig, EnvError, GymnasiumConfig, Incarnation, Mode,
-    RecordConfig, Task, make_env, run, run_env,
+    RecordConfig, RecordPriority, Task, make_env, run, run_env,
 };

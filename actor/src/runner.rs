@@ -134,6 +134,24 @@ pub struct RecordConfig {
     pub every_episodes: u64,
     /// How many actors record episodes: actors `0..actors` (default: `1`).
     pub actors: usize,
+    /// The CPU priority of the recorder's writing (decoding, encoding for Foxglove,
+    /// compressing) (default: `idle`).
+    pub priority: RecordPriority,
+}
+
+/// The CPU priority of the recorder's writing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RecordPriority {
+    /// Only CPU time training leaves over (Linux `SCHED_IDLE`; elsewhere the lowest
+    /// niceness): recording never slows training, and when training leaves too little,
+    /// whole recorded episodes are skipped and counted (`episodes_skipped` in
+    /// `roles/recorder.json`).
+    #[default]
+    Idle,
+    /// The same priority as training: every recorded episode the recorder receives is
+    /// written, at training's expense.
+    Normal,
 }
 
 impl Default for RecordConfig {
@@ -142,6 +160,7 @@ impl Default for RecordConfig {
             enabled: true,
             every_episodes: 10,
             actors: 1,
+            priority: RecordPriority::Idle,
         }
     }
 }

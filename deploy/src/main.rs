@@ -430,8 +430,9 @@ enum BenchCmd {
     },
     /// What recording episodes costs the actors: the real `armrl train` of the task's file
     /// (pusher: the main job; reacher: the paper's visual reacher, within its random steps)
-    /// with no episode recorded, the default (every 10th of actor 0) and every episode,
-    /// in alternating rounds; actor steps/s from episodes.csv and the loss against none.
+    /// with no episode recorded, the default (every 10th of actor 0) and every episode (the
+    /// recorder's writer at idle priority, then at normal), in alternating rounds; actor
+    /// steps/s from episodes.csv, the loss against none, and the episodes written.
     Record {
         /// `pusher` or `reacher`.
         #[arg(long, default_value = "pusher")]

@@ -9,14 +9,16 @@
 //! Foxglove plays them back as the robot moved. Statistics are at wall-clock time.
 
 use crate::record::{Image, Recorder, now_ns};
-use anyhow::Result;
+use anyhow::{Context, Result};
+use armrl_actor::RecordPriority as Priority;
 use armrl_actor::env::scene::Record;
 use armrl_proto::ipc;
 use armrl_proto::{FrameHeader, LearnerStats, ReplayStatus, RunContext, role_kind};
 use serde::Serialize;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::mpsc;
 use std::time::Duration;
 
 /// What the recorder wrote, in `roles/recorder.json`.
@@ -43,6 +45,14 @@ pub struct RecorderSummary {
     pub write_error: Option<String>,
     /// Recorded instants received after the recording stopped, not written.
     pub frames_dropped: u64,
+    /// Recorded episodes not written because the writer was behind when they began (see
+    /// [`BACKLOG_BYTES`]).
+    pub episodes_skipped: u64,
+    /// Recorded instants not written: those of skipped episodes, and of episodes cut short
+    /// by a full backlog.
+    pub frames_skipped: u64,
+    /// The most bytes of recorded instants that waited for the writer.
+    pub backlog_peak_bytes: u64,
 }
 
 /// Where one actor's recorded episodes go on the time line.
@@ -137,9 +147,282 @@ fn failed(error: &mut Option<String>, r: Result<()>) {
     }
 }
 
-/// Records the run `ctx` to `path` until `shutdown` is set.
-pub fn run(ctx: &RunContext, path: &Path, shutdown: &AtomicBool) -> Result<RecorderSummary> {
-    let mut rec = Recorder::create(path)?;
+/// Bytes of recorded instants the recorder keeps waiting for its writer, at most. A writer
+/// that falls behind (it runs only on CPU time training leaves over, see
+/// [`Priority::Idle`]) makes the recorder skip whole episodes until it has caught up to
+/// half of this; an episode already being recorded is cut only past the whole of it.
+pub const BACKLOG_BYTES: usize = 64 << 20;
+
+/// What the writer thread is given, in arrival order.
+enum Item {
+    /// A recorded instant at its place on the time line.
+    Frame {
+        t_ns: u64,
+        header: FrameHeader,
+        payload: Vec<u8>,
+    },
+    /// A finished episode's statistics, at its arrival.
+    Episode { t_ns: u64, stats: serde_json::Value },
+    /// The learner's and replay's statistics, at their arrival.
+    Learner { t_ns: u64, stats: serde_json::Value },
+}
+
+/// Which recorded episodes the recorder takes, per actor.
+#[derive(Debug, Default, Clone, Copy)]
+struct Admission {
+    /// The actor's episode last seen and whether it is being recorded.
+    current: Option<(u64, bool)>,
+}
+
+/// What [`Admission::admit`] says of an instant.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Verdict {
+    /// Write it.
+    Take,
+    /// Its episode is skipped (the writer was behind when it began): drop it.
+    Skip,
+    /// Its episode was being recorded but the backlog is full: drop it (the episode is cut).
+    Cut,
+}
+
+impl Admission {
+    /// Whether an instant of `episode_id` is taken with `backlog` bytes waiting; the first
+    /// instant seen of an episode decides for the whole of it.
+    fn admit(&mut self, episode_id: u64, backlog: usize, limit: usize) -> (Verdict, bool) {
+        let (taken, new) = match self.current {
+            Some((e, taken)) if e == episode_id => (taken, false),
+            _ => {
+                let taken = backlog <= limit / 2;
+                self.current = Some((episode_id, taken));
+                (taken, true)
+            }
+        };
+        let verdict = if !taken {
+            Verdict::Skip
+        } else if backlog > limit {
+            Verdict::Cut
+        } else {
+            Verdict::Take
+        };
+        (verdict, new)
+    }
+}
+
+/// What the writer counted.
+#[derive(Debug, Default)]
+struct Written {
+    frames: u64,
+    frames_rejected: u64,
+    episodes_recorded: u64,
+    episodes: u64,
+    learner_stats: u64,
+    /// Instants it was given after its file failed.
+    frames_dropped: u64,
+    error: Option<String>,
+}
+
+/// Whether the writer's file failed (the writer logs why), for the receiving thread to
+/// report in its heartbeat and to stop taking frames.
+#[derive(Default)]
+struct Failure {
+    failed: AtomicBool,
+}
+
+/// The calling thread's id, for [`restore_priority`] (0 where there is none).
+fn thread_id() -> i32 {
+    #[cfg(target_os = "linux")]
+    {
+        // SAFETY: gettid(2) has no preconditions.
+        unsafe { libc::gettid() }
+    }
+    #[cfg(not(target_os = "linux"))]
+    {
+        0
+    }
+}
+
+/// Puts thread `tid` (of [`thread_id`]) back at training's priority where the system
+/// allows it (Linux asks for CAP_SYS_NICE to leave `SCHED_IDLE`; root has it): the writer
+/// then finishes what it is doing at the stop without waiting for CPU time others leave.
+fn restore_priority(tid: i32) {
+    #[cfg(target_os = "linux")]
+    if tid > 0 {
+        let param = libc::sched_param { sched_priority: 0 };
+        // SAFETY: sched_setscheduler(2) on a thread of this process with a valid
+        // parameter; a refusal changes nothing (it is ignored: the writer then finishes at
+        // idle priority).
+        let _ = unsafe { libc::sched_setscheduler(tid, libc::SCHED_OTHER, &param) };
+    }
+    #[cfg(not(target_os = "linux"))]
+    let _ = tid;
+}
+
+/// Puts the calling thread at the CPU priority `priority` says; a system that refuses
+/// (or has no such class) leaves it as it is, and says so.
+fn lower_priority(priority: Priority) {
+    if priority != Priority::Idle {
+        return;
+    }
+    #[cfg(target_os = "linux")]
+    {
+        let param = libc::sched_param { sched_priority: 0 };
+        // SAFETY: sched_setscheduler(2) on the calling thread (pid 0) with a valid
+        // parameter; lowering one's own priority needs no privilege.
+        if unsafe { libc::sched_setscheduler(0, libc::SCHED_IDLE, &param) } != 0 {
+            armrl_proto::log_line!(
+                "armrl recorder: cannot lower the writer's priority ({}); it competes with training",
+                std::io::Error::last_os_error()
+            );
+        }
+    }
+    #[cfg(not(target_os = "linux"))]
+    {
+        // SAFETY: setpriority(2) on the calling process with a valid niceness.
+        if unsafe { libc::setpriority(libc::PRIO_PROCESS, 0, 19) } != 0 {
+            armrl_proto::log_line!(
+                "armrl recorder: cannot lower the writer's priority ({}); it competes with training",
+                std::io::Error::last_os_error()
+            );
+        }
+    }
+}
+
+/// The writing: decodes what it is given, writes it to the recording, and counts.
+struct Writer {
+    rec: Recorder,
+    /// Until the file cannot be written.
+    recording: bool,
+    first_error: bool,
+    error: Option<String>,
+    written: Written,
+}
+
+impl Writer {
+    fn new(rec: Recorder) -> Self {
+        Self {
+            rec,
+            recording: true,
+            first_error: true,
+            error: None,
+            written: Written::default(),
+        }
+    }
+
+    fn handle(&mut self, item: Item, backlog: &AtomicUsize, failure: &Failure) {
+        let w = &mut self.written;
+        match item {
+            Item::Frame {
+                t_ns,
+                header: h,
+                payload,
+            } => {
+                backlog.fetch_sub(payload.len(), Ordering::Relaxed);
+                if !self.recording {
+                    w.frames_dropped += 1;
+                    return;
+                }
+                match decode(&h, &payload) {
+                    Ok((record, image)) => {
+                        if h.t == 0 {
+                            w.episodes_recorded += 1;
+                        }
+                        let r =
+                            self.rec
+                                .step(h.actor_id, t_ns, &record.scene, image, &record.stats);
+                        failed(&mut self.error, r);
+                        w.frames += 1;
+                    }
+                    Err(e) => {
+                        w.frames_rejected += 1;
+                        if self.first_error {
+                            armrl_proto::log_line!("armrl recorder: frame refused: {e:#}");
+                            self.first_error = false;
+                        }
+                    }
+                }
+            }
+            Item::Episode { .. } | Item::Learner { .. } if !self.recording => {}
+            Item::Episode { t_ns, stats } => {
+                failed(&mut self.error, self.rec.episode(t_ns, &stats));
+                w.episodes += 1;
+            }
+            Item::Learner { t_ns, stats } => {
+                failed(&mut self.error, self.rec.learner(t_ns, &stats));
+                w.learner_stats += 1;
+            }
+        }
+        self.check(failure);
+    }
+
+    /// Puts what it has on disk if it is due (an idle recorder's too).
+    fn tick(&mut self, failure: &Failure) {
+        if self.recording {
+            failed(&mut self.error, self.rec.flush_if_due());
+            self.check(failure);
+        }
+    }
+
+    fn check(&mut self, failure: &Failure) {
+        if self.recording
+            && let Some(why) = self.rec.failure().or(self.error.take())
+        {
+            // A full disk: the file keeps its whole chunks; the run goes on unrecorded.
+            armrl_proto::log_line!(
+                "armrl recorder: {why}; recording stopped, the run goes on (the file keeps what was written before)"
+            );
+            self.rec.stop();
+            self.recording = false;
+            failure.failed.store(true, Ordering::Release);
+            self.written.error = Some(why);
+        }
+    }
+
+    /// Writes the file's index and footer.
+    fn finish(self) -> Written {
+        let mut w = self.written;
+        if self.recording
+            && let Err(e) = self.rec.finish()
+        {
+            armrl_proto::log_line!("armrl recorder: {e:#}; the file keeps its whole chunks");
+            w.error = Some(format!("{e:#}"));
+        }
+        w
+    }
+}
+
+/// The writer thread: writes what it is given at `priority` until `handover` is set (or
+/// every sender is gone), and hands the writing and what is left back.
+fn write_until(
+    mut writer: Writer,
+    items: mpsc::Receiver<Item>,
+    backlog: &AtomicUsize,
+    failure: &Failure,
+    handover: &AtomicBool,
+    priority: Priority,
+    tid: &std::sync::atomic::AtomicI32,
+) -> (Writer, mpsc::Receiver<Item>) {
+    tid.store(thread_id(), Ordering::Release);
+    lower_priority(priority);
+    while !handover.load(Ordering::Acquire) {
+        match items.recv_timeout(Duration::from_millis(100)) {
+            Ok(item) => writer.handle(item, backlog, failure),
+            Err(mpsc::RecvTimeoutError::Timeout) => writer.tick(failure),
+            Err(mpsc::RecvTimeoutError::Disconnected) => break,
+        }
+    }
+    (writer, items)
+}
+
+/// Records the run `ctx` to `path` until `shutdown` is set. This thread takes what the
+/// roles send as it comes (it must keep up, or the actors' frames are lost); a writer
+/// thread at `priority` encodes and writes it, and after `shutdown` writes what is left.
+pub fn run(
+    ctx: &RunContext,
+    path: &Path,
+    priority: Priority,
+    shutdown: &AtomicBool,
+) -> Result<RecorderSummary> {
+    let rec = Recorder::create(path)?;
     let node = ipc::node(&format!("armrl-recorder-{}", ctx.run_id))?;
     let sub_err = |what: &'static str| {
         move |e: &dyn std::fmt::Debug| anyhow::anyhow!("{what} subscriber: {e:?}")
@@ -168,131 +451,188 @@ pub fn run(ctx: &RunContext, path: &Path, shutdown: &AtomicBool) -> Result<Recor
         ..Default::default()
     };
     let mut timelines: HashMap<u32, Timeline> = HashMap::new();
+    let mut admissions: HashMap<u32, Admission> = HashMap::new();
     let mut replay: Option<ReplayStatus> = None;
     let mut learner_version = 0u64;
     let mut last_lag: Option<u64> = None;
-    let mut first_error = true;
-    // Until the file cannot be written.
-    let mut recording = true;
-    let mut error: Option<String> = None;
     let mut heart = ipc::Heart::new(&node, &ctx.run_id, &ctx.shape, role_kind::RECORDER, 0)?;
-    loop {
-        heart.beat();
-        // Read the flag first: what was sent before it was set is still drained below.
-        let stopping = shutdown.load(Ordering::Relaxed);
-        let mut busy = false;
-        while let Some(f) = frames
-            .receive()
-            .map_err(|e| anyhow::anyhow!("receive frame: {e:?}"))?
-        {
-            busy = true;
-            if !recording {
-                summary.frames_dropped += 1;
-                continue;
+    let backlog = AtomicUsize::new(0);
+    let failure = Failure::default();
+    let handover = AtomicBool::new(false);
+    let writer_tid = std::sync::atomic::AtomicI32::new(0);
+    let mut reported = false;
+    let written = std::thread::scope(|s| -> Result<Written> {
+        let (send, items) = mpsc::channel();
+        let writer = Writer::new(rec);
+        let thread = std::thread::Builder::new()
+            .name("armrl-recorder-writer".into())
+            .spawn_scoped(s, || {
+                write_until(
+                    writer,
+                    items,
+                    &backlog,
+                    &failure,
+                    &handover,
+                    priority,
+                    &writer_tid,
+                )
+            })
+            .context("cannot start the recorder's writer thread")?;
+        let give = |item: Item| {
+            // The writer only ends after this sender is gone.
+            let _ = send.send(item);
+        };
+        loop {
+            heart.beat();
+            if !reported && failure.failed.load(Ordering::Acquire) {
+                heart.write_failed();
+                reported = true;
             }
-            let h = *f.user_header();
-            match decode(&h, f.payload()) {
-                Ok((record, image)) => {
-                    if h.t == 0 {
-                        summary.episodes_recorded += 1;
-                    }
-                    let t_ns = timelines.entry(h.actor_id).or_default().place(
-                        h.episode_id,
-                        h.sim_time_ns,
-                        now_ns(),
-                    );
-                    let r = rec.step(h.actor_id, t_ns, &record.scene, image, &record.stats);
-                    failed(&mut error, r);
-                    summary.frames += 1;
+            // Read the flag first: what was sent before it was set is still drained below.
+            let stopping = shutdown.load(Ordering::Relaxed);
+            let mut busy = false;
+            while let Some(f) = frames
+                .receive()
+                .map_err(|e| anyhow::anyhow!("receive frame: {e:?}"))?
+            {
+                busy = true;
+                let h = *f.user_header();
+                if reported {
+                    summary.frames_dropped += 1;
+                    continue;
                 }
-                Err(e) => {
-                    summary.frames_rejected += 1;
-                    if first_error {
-                        armrl_proto::log_line!("armrl recorder: frame refused: {e:#}");
-                        first_error = false;
+                let waiting = backlog.load(Ordering::Relaxed);
+                let (verdict, new) = admissions.entry(h.actor_id).or_default().admit(
+                    h.episode_id,
+                    waiting,
+                    BACKLOG_BYTES,
+                );
+                match verdict {
+                    Verdict::Take => {}
+                    Verdict::Skip => {
+                        summary.episodes_skipped += u64::from(new);
+                        summary.frames_skipped += 1;
+                        continue;
+                    }
+                    Verdict::Cut => {
+                        summary.frames_skipped += 1;
+                        continue;
                     }
                 }
+                let t_ns = timelines.entry(h.actor_id).or_default().place(
+                    h.episode_id,
+                    h.sim_time_ns,
+                    now_ns(),
+                );
+                let payload = f.payload().to_vec();
+                backlog.fetch_add(payload.len(), Ordering::Relaxed);
+                summary.backlog_peak_bytes = summary
+                    .backlog_peak_bytes
+                    .max((waiting + payload.len()) as u64);
+                give(Item::Frame {
+                    t_ns,
+                    header: h,
+                    payload,
+                });
+            }
+            while let Some(s) = status
+                .receive()
+                .map_err(|e| anyhow::anyhow!("receive status: {e:?}"))?
+            {
+                replay = Some(*s);
+            }
+            while let Some(l) = learner
+                .receive()
+                .map_err(|e| anyhow::anyhow!("receive learner stats: {e:?}"))?
+            {
+                busy = true;
+                let l = *l;
+                learner_version = l.weights_version;
+                give(Item::Learner {
+                    t_ns: now_ns(),
+                    stats: learner_json(&l, replay.as_ref(), last_lag),
+                });
+            }
+            while let Some(e) = episodes
+                .receive()
+                .map_err(|e| anyhow::anyhow!("receive episode: {e:?}"))?
+            {
+                busy = true;
+                let e = *e;
+                let lag = learner_version.saturating_sub(u64::from(e.weights_version));
+                last_lag = Some(lag);
+                give(Item::Episode {
+                    t_ns: now_ns(),
+                    stats: episode_json(&e, lag),
+                });
+            }
+            if stopping {
+                break;
+            }
+            if !busy {
+                std::thread::sleep(Duration::from_millis(5));
             }
         }
-        while let Some(s) = status
-            .receive()
-            .map_err(|e| anyhow::anyhow!("receive status: {e:?}"))?
-        {
-            replay = Some(*s);
+        // What the writer has not written yet, this thread writes (at training's priority:
+        // a writer left at idle priority could starve on a machine kept busy by others),
+        // its heart beating meanwhile.
+        handover.store(true, Ordering::Release);
+        if priority == Priority::Idle {
+            restore_priority(writer_tid.load(Ordering::Acquire));
         }
-        while let Some(l) = learner
-            .receive()
-            .map_err(|e| anyhow::anyhow!("receive learner stats: {e:?}"))?
-        {
-            busy = true;
-            let l = *l;
-            learner_version = l.weights_version;
-            if recording {
-                let r = rec.learner(now_ns(), &learner_json(&l, replay.as_ref(), last_lag));
-                failed(&mut error, r);
-                summary.learner_stats += 1;
-            }
-        }
-        while let Some(e) = episodes
-            .receive()
-            .map_err(|e| anyhow::anyhow!("receive episode: {e:?}"))?
-        {
-            busy = true;
-            let e = *e;
-            let lag = learner_version.saturating_sub(u64::from(e.weights_version));
-            last_lag = Some(lag);
-            if !recording {
-                continue;
-            }
-            let r = rec.episode(
-                now_ns(),
-                &serde_json::json!({
-                    "actor_id": e.actor_id,
-                    "episode_id": e.episode_id,
-                    "actor_env_steps": e.actor_steps_total,
-                    "length": e.length,
-                    "return": e.episode_return,
-                    "final_distance_m": e.final_distance_m,
-                    "weights_version": e.weights_version,
-                    "policy_lag": lag,
-                    "random_steps": e.random_steps,
-                    "cycle_time_mean_us": e.cycle_time_mean_us,
-                    "cycle_time_max_us": e.cycle_time_max_us,
-                    "box_exits": e.box_exits,
-                    "joint_limit_steps": e.joint_limit_steps,
-                }),
-            );
-            failed(&mut error, r);
-            summary.episodes += 1;
-        }
-        if recording && !busy {
-            let r = rec.flush_if_due();
-            failed(&mut error, r);
-        }
-        if recording && let Some(why) = rec.failure().or(error.take()) {
-            // A full disk: the file keeps its whole chunks; the run goes on unrecorded.
-            heart.write_failed();
-            armrl_proto::log_line!(
-                "armrl recorder: {why}; recording stopped, the run goes on (the file keeps what was written before)"
-            );
-            rec.stop();
-            recording = false;
-            summary.write_error = Some(why);
-        }
-        if stopping {
-            break;
-        }
-        if !busy {
+        drop(send);
+        while !thread.is_finished() {
+            heart.beat();
             std::thread::sleep(Duration::from_millis(5));
         }
-    }
-    if recording && let Err(e) = rec.finish() {
+        let (mut writer, items) = thread
+            .join()
+            .map_err(|_| anyhow::anyhow!("the recorder's writer thread panicked"))?;
+        let left = backlog.load(Ordering::Relaxed);
+        if left > 1 << 20 {
+            armrl_proto::log_line!(
+                "armrl recorder: writing the last {:.1} MB of recorded episodes",
+                left as f64 / 1e6
+            );
+        }
+        for (i, item) in items.try_iter().enumerate() {
+            writer.handle(item, &backlog, &failure);
+            if i % 256 == 0 {
+                heart.beat();
+            }
+        }
+        Ok(writer.finish())
+    })?;
+    if written.error.is_some() && !reported {
         heart.write_failed();
-        armrl_proto::log_line!("armrl recorder: {e:#}; the file keeps its whole chunks");
-        summary.write_error = Some(format!("{e:#}"));
     }
+    summary.frames = written.frames;
+    summary.frames_rejected = written.frames_rejected;
+    summary.episodes_recorded = written.episodes_recorded;
+    summary.episodes = written.episodes;
+    summary.learner_stats = written.learner_stats;
+    summary.frames_dropped += written.frames_dropped;
+    summary.write_error = written.error;
     summary.bytes = std::fs::metadata(path).map_or(0, |m| m.len());
     Ok(summary)
+}
+
+fn episode_json(e: &armrl_proto::EpisodeStats, lag: u64) -> serde_json::Value {
+    serde_json::json!({
+        "actor_id": e.actor_id,
+        "episode_id": e.episode_id,
+        "actor_env_steps": e.actor_steps_total,
+        "length": e.length,
+        "return": e.episode_return,
+        "final_distance_m": e.final_distance_m,
+        "weights_version": e.weights_version,
+        "policy_lag": lag,
+        "random_steps": e.random_steps,
+        "cycle_time_mean_us": e.cycle_time_mean_us,
+        "cycle_time_max_us": e.cycle_time_max_us,
+        "box_exits": e.box_exits,
+        "joint_limit_steps": e.joint_limit_steps,
+    })
 }
 
 #[cfg(test)]
@@ -315,6 +655,24 @@ mod tests {
         // 3 s in is placed at its arrival, and the next one a second later.
         assert_eq!(t.place(3, 3 * s, 300 * s), 300 * s);
         assert_eq!(t.place(3, 4 * s, 300 * s + 5), 301 * s);
+    }
+
+    #[test]
+    fn an_episode_is_taken_whole_or_skipped_whole_and_cut_only_past_the_limit() {
+        let mut a = Admission::default();
+        // Episode 0 begins with little waiting: taken, even as the backlog grows to the limit.
+        assert_eq!(a.admit(0, 10, 100), (Verdict::Take, true));
+        assert_eq!(a.admit(0, 90, 100), (Verdict::Take, false));
+        assert_eq!(a.admit(0, 100, 100), (Verdict::Take, false));
+        // Past it, its instants are dropped (the episode is cut) until there is room again.
+        assert_eq!(a.admit(0, 101, 100), (Verdict::Cut, false));
+        assert_eq!(a.admit(0, 99, 100), (Verdict::Take, false));
+        // Episode 1 begins with more than half the limit waiting: skipped whole, even once
+        // the writer has caught up.
+        assert_eq!(a.admit(1, 51, 100), (Verdict::Skip, true));
+        assert_eq!(a.admit(1, 0, 100), (Verdict::Skip, false));
+        // Episode 2 begins at half: taken.
+        assert_eq!(a.admit(2, 50, 100), (Verdict::Take, true));
     }
 
     #[test]

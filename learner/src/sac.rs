@@ -2,8 +2,9 @@
 //! critics with Polyak-averaged targets, a tanh-squashed Gaussian policy and an automatically
 //! tuned entropy temperature α.
 //!
-//! One function per equation, paper symbols as names; `detach` (or a plain-device copy, which
-//! records no graph) exactly where the paper holds a quantity fixed.
+//! One function per equation, paper symbols as names (the losses and the policy head with
+//! their derivatives in [`crate::head`]), each holding fixed exactly what the paper holds
+//! fixed.
 
 use crate::dense::{self, HostLinear};
 use crate::head::{self, Squashed};
@@ -780,7 +781,7 @@ mod tests {
             .remove::<1>(log_alpha_t.id)
             .unwrap()
             .into_data()
-            .to_vec::<f32>()
+            .try_into_vec::<f32>()
             .unwrap()[0];
 
         let s = Squashed::new(&out, &eps, a, bounds);

@@ -78,6 +78,9 @@ fn a_full_disk_loses_no_whole_file_and_training_goes_on() {
             "  error_buffer: 512.0",
             "  error_buffer: 512.0\n  snapshot_every_s: 0.3",
         );
+    // The recording's writer at training's priority: at idle priority, on a machine kept
+    // busy by other tests, it may not have written its first chunk before the disk fills.
+    let text = format!("{text}\nrecord:\n  priority: normal\n");
     std::fs::write(&experiment, text).unwrap();
 
     let mut child = Command::new(armrl_tests::armrl_bin())
@@ -118,7 +121,7 @@ fn a_full_disk_loses_no_whole_file_and_training_goes_on() {
         }
     };
 
-    // The disk fills once the run has a checkpoint and a snapshot.
+    // The disk fills once the run has a checkpoint and a snapshot ...
     let has = |sub: &str, prefix: &str| {
         std::fs::read_dir(runs.join("full"))
             .into_iter()
@@ -129,8 +132,18 @@ fn a_full_disk_loses_no_whole_file_and_training_goes_on() {
             .flatten()
             .any(|f| f.file_name().to_string_lossy().starts_with(prefix))
     };
-    wait("a first checkpoint and snapshot", &|| {
-        has("checkpoints", "sac-") && has("replay", "snapshot.bin")
+    // ... and its recording holds a first whole chunk (written every 2 s): what a full disk
+    // must leave readable.
+    let recorded = || {
+        std::fs::read_dir(runs.join("full"))
+            .into_iter()
+            .flatten()
+            .flatten()
+            .map(|d| d.path().join("run.mcap"))
+            .any(|p| p.exists() && read_mcap(&p).counts.values().sum::<usize>() > 0)
+    };
+    wait("a first checkpoint, snapshot and recorded chunk", &|| {
+        has("checkpoints", "sac-") && has("replay", "snapshot.bin") && recorded()
     });
     let filler = disk.0.join("filler");
     fill(&filler);

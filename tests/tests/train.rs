@@ -450,6 +450,9 @@ fn a_killed_recorder_leaves_a_readable_recording_and_goes_on_in_a_new_segment() 
     let runs = dir.join("runs");
     let text =
         std::fs::read_to_string(long_smoke(&dir)).unwrap() + "\nrecord:\n  every_episodes: 1\n";
+    // The writer at training's priority: at idle priority, on a machine kept busy by the
+    // other tests, its first chunks could come later than this test waits.
+    let text = text + "  priority: normal\n";
     let mut child = spawn_train(&write(&dir, "long.yaml", &text), &runs);
     let run_dir = wait_for_training(&runs, &mut child);
     // Past the recorder's first flushes (every 2 s): the finished chunks hold steps and an

@@ -1,7 +1,7 @@
 //! `armrl bench record`: what recording episodes into `run.mcap` costs the actors. The real
 //! `armrl train` of a task's experiment file runs with no episode recorded, with the
-//! default (every 10th episode of actor 0) and with every episode of every actor, in
-//! alternating rounds; each actor's step time (policy, env step, publishing, and the
+//! default (every 10th episode of actor 0) and with every episode of every actor (the
+//! recorder's writer at idle priority, then at normal), in alternating rounds; each actor's step time (policy, env step, publishing, and the
 //! recording's frame when it records) comes from `episodes.csv`, and the cost is the loss
 //! of actor steps/s against no recording in the same round.
 
@@ -30,17 +30,29 @@ pub struct RecordBenchArgs {
 }
 
 /// The recording settings compared, as `record` sections.
-const SETTINGS: [(&str, &str); 3] = [
+const SETTINGS: [(&str, &str); 4] = [
     ("none", "record: { every_episodes: 0 }"),
     ("default", ""),
     ("every", "record: { every_episodes: 1, actors: ACTORS }"),
+    (
+        "every-normal",
+        "record: { every_episodes: 1, actors: ACTORS, priority: normal }",
+    ),
 ];
 
 /// One run's figures.
 struct Run {
     step_us: f64,
     env_steps_per_s: f64,
+    /// The run's wall time, its stop included (the recorder writes what is left then).
+    wall_s: f64,
     episodes_recorded: u64,
+    /// Recorded episodes the recorder skipped (its writer behind) and instants it dropped.
+    episodes_skipped: u64,
+    frames_skipped: u64,
+    /// Instants written, and sent by the actors.
+    frames: u64,
+    frames_sent: u64,
     mcap_bytes: u64,
 }
 
@@ -78,7 +90,14 @@ fn run_once(task: &str, text: &str, name: &str, steps: u64) -> Result<Run> {
         Ok(Run {
             step_us: mean_step_us(run)?,
             env_steps_per_s: s["env_steps_per_s"].as_f64().unwrap_or(f64::NAN),
+            wall_s: s["wall_time_s"].as_f64().unwrap_or(f64::NAN),
             episodes_recorded: s["recorder"]["episodes_recorded"].as_u64().unwrap_or(0),
+            episodes_skipped: s["recorder"]["episodes_skipped"].as_u64().unwrap_or(0),
+            frames_skipped: s["recorder"]["frames_skipped"].as_u64().unwrap_or(0),
+            frames: s["recorder"]["frames"].as_u64().unwrap_or(0),
+            frames_sent: s["actors"].as_array().map_or(0, |a| {
+                a.iter().filter_map(|a| a["frames_sent"].as_u64()).sum()
+            }),
             mcap_bytes: s["recorder"]["bytes"].as_u64().unwrap_or(0),
         })
     })
@@ -150,6 +169,12 @@ pub fn run(args: &RecordBenchArgs) -> Result<()> {
                 "cost_vs_none_rounds": costs,
                 "cost_vs_none": median(&mut costs.clone()),
                 "run_env_steps_per_s": median(&mut rs.iter().map(|r| r.env_steps_per_s).collect::<Vec<_>>()),
+                "run_wall_s": median(&mut rs.iter().map(|r| r.wall_s).collect::<Vec<_>>()),
+                "episodes_recorded_rounds": rs.iter().map(|r| r.episodes_recorded).collect::<Vec<_>>(),
+                "episodes_skipped_rounds": rs.iter().map(|r| r.episodes_skipped).collect::<Vec<_>>(),
+                "frames_written_rounds": rs.iter().map(|r| r.frames).collect::<Vec<_>>(),
+                "frames_sent_rounds": rs.iter().map(|r| r.frames_sent).collect::<Vec<_>>(),
+                "frames_skipped_rounds": rs.iter().map(|r| r.frames_skipped).collect::<Vec<_>>(),
                 "episodes_recorded": rs.last().map_or(0, |r| r.episodes_recorded),
                 "mcap_bytes": rs.last().map_or(0, |r| r.mcap_bytes),
             })
@@ -173,20 +198,25 @@ pub fn run(args: &RecordBenchArgs) -> Result<()> {
     );
     for row in &rows {
         let f = |k: &str| row[k].as_f64().unwrap_or(f64::NAN);
+        let last = |k: &str| row[k].as_array().and_then(|a| a.last()).cloned();
         println!(
-            "  {:<8} actor step {:>8.1} µs = {:>7.0} steps/s per actor, cost {:>5.1}% vs none; run {:.0} env steps/s; {} episodes in {:.1} MB",
+            "  {:<12} actor step {:>8.1} µs = {:>7.0} steps/s per actor, cost {:>5.1}% vs none; run {:.0} env steps/s, {:.1} s; {} episodes in {:.1} MB ({} skipped; {} of {} instants written)",
             row["recording"].as_str().unwrap_or(""),
             f("actor_step_us_median"),
             f("actor_steps_per_s"),
             100.0 * f("cost_vs_none"),
             f("run_env_steps_per_s"),
+            f("run_wall_s"),
             row["episodes_recorded"],
-            f("mcap_bytes") / 1e6
+            f("mcap_bytes") / 1e6,
+            last("episodes_skipped_rounds").unwrap_or_default(),
+            last("frames_written_rounds").unwrap_or_default(),
+            last("frames_sent_rounds").unwrap_or_default(),
         );
     }
     println!(
-        "  (default: every 10th episode of actor 0; every: every episode of every actor; the step \
-         time is the actor's own work per step, waits excluded)"
+        "  (default: every 10th episode of actor 0; every: every episode of every actor; \
+         every-normal: the same with the recorder's writer at training's priority; the step time is the actor's own work per step, waits excluded; the last round's episodes and instants)"
     );
     Ok(())
 }

@@ -855,6 +855,13 @@ fn report(run_dir: &RunDir, s: &Summary, written: bool) -> TrainOutcome {
             0
         }
     };
+    let skipped = s.recorder["episodes_skipped"].as_u64().unwrap_or(0);
+    if skipped > 0 {
+        armrl_proto::log_line!(
+            "armrl: note: the recorder skipped {skipped} of the {} episodes the `record` section names: training left its writer too little CPU (`record.priority: normal` writes them all, at training's expense)",
+            skipped + s.recorder["episodes_recorded"].as_u64().unwrap_or(0)
+        );
+    }
     let w = &s.write_failures;
     if w.total() > 0 {
         armrl_proto::log_line!(
