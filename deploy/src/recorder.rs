@@ -1,7 +1,10 @@
 //! The recorder role: writes a training run's `run.mcap`. It subscribes to the frames the
 //! recording actors send (every instant of the episodes the experiment's `record` section
 //! names), to every episode's statistics, to the learner's statistics and to replay's
-//! status, and writes them with [`Recorder`] until it is told to stop.
+//! status, and writes them with [`Recorder`] until it is told to stop. One thread takes
+//! what arrives (it must keep up, or the actors' frames are lost); another writes it at the
+//! experiment's `record.priority`, by default only on CPU time training leaves over, with
+//! at most [`BACKLOG_BYTES`] waiting between them.
 //!
 //! Recorded episodes are placed on the recording's time line at simulated speed: an episode
 //! starts when its first frame arrives (or when the same actor's previous recorded episode
