@@ -166,7 +166,8 @@ impl Recorder {
             .compression(Some(McapCompression::Zstd))
             .compression_level(1)
             .chunk_size(Some(1 << 20))
-            // No zstd worker pool: roles have one thread each.
+            // No zstd worker pool: the recorder compresses on its writer thread, at the
+            // priority the experiment gives it (see `crate::recorder`).
             .compression_threads(0);
         let failure = Arc::new(Mutex::new(None));
         let file = Guarded {
