@@ -55,16 +55,53 @@ const FLUSH_EVERY: Duration = Duration::from_secs(2);
 /// Actor `n > 0` is drawn this far from actor 0 along the world's y axis, m.
 const ACTOR_SPACING_M: f32 = 1.5;
 
+/// A channel of Foxglove's message type `T` whose messages are encoded into a buffer kept
+/// from one message to the next. The SDK's own `Channel<T>` encodes into a 256 KiB stack
+/// buffer whose byte-by-byte writes (protobuf's varints) took a fifth of the writer's time
+/// for the per-step `/tf` (`perf` of the recorder); the channel, its schema and its
+/// encoding are the same.
+struct Encoded<T> {
+    channel: Arc<RawChannel>,
+    buf: std::cell::RefCell<Vec<u8>>,
+    message: std::marker::PhantomData<fn(&T)>,
+}
+
+impl<T: foxglove::Encode> Encoded<T> {
+    fn new(ctx: &Arc<Context>, topic: String) -> Result<Self> {
+        let channel = ctx
+            .channel_builder(&topic)
+            .message_encoding(T::get_message_encoding())
+            .schema(T::get_schema())
+            .build_raw()
+            .with_context(|| format!("cannot create the MCAP channel {topic}"))?;
+        Ok(Self {
+            channel,
+            buf: Default::default(),
+            message: std::marker::PhantomData,
+        })
+    }
+
+    fn log_with_time(&self, msg: &T, t_ns: u64) {
+        let mut buf = self.buf.borrow_mut();
+        buf.clear();
+        // A Vec grows as it is written: the encoding cannot run out of room.
+        if msg.encode(&mut *buf).is_ok() {
+            self.channel
+                .log_with_meta(&buf, PartialMetadata::with_log_time(t_ns));
+        }
+    }
+}
+
 /// The channels of one arm: actor 0's (or an evaluation's) are the plain topics; actor `n`'s
 /// are under `/actor<n>`, its frames named `actor<n>/…` under a root `actor<n>/world` placed
 /// beside actor 0's.
 struct Arm {
     prefix: String,
     offset: [f32; 3],
-    tf: Channel<FrameTransforms>,
+    tf: Encoded<FrameTransforms>,
     scene: Channel<SceneUpdate>,
     image: Channel<RawImage>,
-    joints: Channel<JointStates>,
+    joints: Encoded<JointStates>,
     step: Arc<RawChannel>,
 }
 
@@ -77,10 +114,10 @@ impl Arm {
         };
         Ok(Self {
             offset: [0.0, ACTOR_SPACING_M * actor as f32, 0.0],
-            tf: ctx.channel_builder(format!("{topic}{TF}")).build(),
+            tf: Encoded::new(ctx, format!("{topic}{TF}"))?,
             scene: ctx.channel_builder(format!("{topic}{SCENE}")).build(),
             image: ctx.channel_builder(format!("{topic}{IMAGE}")).build(),
-            joints: ctx.channel_builder(format!("{topic}{JOINTS}")).build(),
+            joints: Encoded::new(ctx, format!("{topic}{JOINTS}"))?,
             step: json_channel(ctx, &format!("{topic}{STEP}"), "armrl.Step")?,
             prefix,
         })
