@@ -143,9 +143,9 @@ pub struct RecordConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum RecordPriority {
-    /// Only CPU time training leaves over (Linux `SCHED_IDLE`; elsewhere the lowest
-    /// niceness): recording never slows training, and when training leaves too little,
-    /// whole recorded episodes are skipped and counted (`episodes_skipped` in
+    /// Only CPU time training leaves over (Linux `SCHED_IDLE`; elsewhere the writer keeps
+    /// training's priority): recording never slows training, and when training leaves too
+    /// little, whole recorded episodes are skipped and counted (`episodes_skipped` in
     /// `roles/recorder.json`).
     #[default]
     Idle,

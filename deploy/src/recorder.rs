@@ -279,15 +279,9 @@ fn lower_priority(priority: Priority) {
         }
     }
     #[cfg(not(target_os = "linux"))]
-    {
-        // SAFETY: setpriority(2) on the calling process with a valid niceness.
-        if unsafe { libc::setpriority(libc::PRIO_PROCESS, 0, 19) } != 0 {
-            armrl_proto::log_line!(
-                "armrl recorder: cannot lower the writer's priority ({}); it competes with training",
-                std::io::Error::last_os_error()
-            );
-        }
-    }
+    armrl_proto::log_line!(
+        "armrl recorder: idle CPU priority is Linux's (SCHED_IDLE); here the writer competes with training"
+    );
 }
 
 /// The writing: decodes what it is given, writes it to the recording, and counts.
