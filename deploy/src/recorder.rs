@@ -226,10 +226,7 @@ struct Written {
 
 /// Whether the writer's file failed (the writer logs why), for the receiving thread to
 /// report in its heartbeat and to stop taking frames.
-#[derive(Default)]
-struct Failure {
-    failed: AtomicBool,
-}
+type Failure = AtomicBool;
 
 /// The calling thread's id, for [`restore_priority`] (0 where there is none).
 fn thread_id() -> i32 {
@@ -369,7 +366,7 @@ impl Writer {
             );
             self.rec.stop();
             self.recording = false;
-            failure.failed.store(true, Ordering::Release);
+            failure.store(true, Ordering::Release);
             self.written.error = Some(why);
         }
     }
@@ -481,7 +478,7 @@ pub fn run(
         };
         loop {
             heart.beat();
-            if !reported && failure.failed.load(Ordering::Acquire) {
+            if !reported && failure.load(Ordering::Acquire) {
                 heart.write_failed();
                 reported = true;
             }

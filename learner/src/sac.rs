@@ -628,18 +628,13 @@ impl Sac {
         let mlp = actor.policy.mlp();
         mlp.adam_host(&mut self.host.policy, &g, &mut self.actor_opt, lr);
         self.actor = actor;
-        let (id, opt, lr) = (self.log_alpha.id, &mut self.alpha_opt, p.alpha_lr as f32);
-        self.log_alpha = self.log_alpha.clone().map(|old| {
-            let (device, require_grad) = (old.device(), old.is_require_grad());
-            let mut theta = [log_alpha];
-            opt.update(id, &mut theta, &[d_log_alpha], lr);
-            let new = Tensor::<1>::from_floats(theta, &device);
-            if require_grad {
-                new.require_grad()
-            } else {
-                new
-            }
-        });
+        let mut g_alpha = GradientsParams::new();
+        g_alpha.register(
+            self.log_alpha.id,
+            Tensor::<1>::from_floats([d_log_alpha], &plain_device),
+        );
+        let log_alpha = self.log_alpha.clone();
+        self.log_alpha = self.alpha_opt.step(p.alpha_lr, log_alpha, g_alpha);
 
         // Targets: θ̄ ← τ θ + (1 − τ) θ̄ (the MLPs on their host copies).
         for (target, source) in self.host.target.iter_mut().zip(&self.host.critic) {
