@@ -8,7 +8,7 @@
 
 use crate::env::pusher::{Pusher, PusherConfig, PusherError};
 use crate::env::reacher::{Reacher, ReacherConfig, ReacherError};
-use crate::env::scene::{Record, step_stats};
+use crate::env::scene::RecordEncoder;
 use crate::env::{Env, StepType};
 use crate::env::{InvalidValue, mix_seed};
 use armrl_learner::network::PolicyInference;
@@ -137,6 +137,13 @@ pub struct RecordConfig {
     /// The CPU priority of the recorder's writing (decoding, encoding for Foxglove,
     /// compressing) (default: `idle`).
     pub priority: RecordPriority,
+    /// MB of recorded instants kept in memory for the recorder's writer when it is behind
+    /// (default: `64`).
+    pub memory_mb: u64,
+    /// MB more kept on disk, in a spool file beside the recording (`run.mcap.spool`, removed
+    /// at the end), when the memory is full (default: `4096`; `0`: none). Only with both
+    /// half full are whole episodes skipped.
+    pub spool_mb: u64,
 }
 
 /// The CPU priority of the recorder's writing.
@@ -144,9 +151,10 @@ pub struct RecordConfig {
 #[serde(rename_all = "snake_case")]
 pub enum RecordPriority {
     /// Only CPU time training leaves over (Linux `SCHED_IDLE`; elsewhere the writer keeps
-    /// training's priority): recording never slows training, and when training leaves too
-    /// little, whole recorded episodes are skipped and counted (`episodes_skipped` in
-    /// `roles/recorder.json`).
+    /// training's priority): recording never slows training; when training leaves too
+    /// little, what waits for the writer goes to memory, then to the spool file, and is
+    /// written later (at the latest when the run stops); only past both are whole episodes
+    /// skipped and counted (`episodes_skipped` in `roles/recorder.json`).
     #[default]
     Idle,
     /// The same priority as training: every recorded episode the recorder receives is
@@ -161,6 +169,8 @@ impl Default for RecordConfig {
             every_episodes: 10,
             actors: 1,
             priority: RecordPriority::Idle,
+            memory_mb: 64,
+            spool_mb: 4096,
         }
     }
 }
@@ -377,6 +387,9 @@ pub struct ActorSummary {
     pub frames_sent: u64,
     /// Recorded instants the recorder could not take (not running, or its buffer full).
     pub frames_dropped: u64,
+    /// Seconds this process spent building and sending recorded instants (part of its
+    /// control cycles).
+    pub record_time_s: f64,
     /// Median control cycle (policy, env step, publish) of this process, µs.
     pub cycle_time_p50_us: f64,
     /// 99th percentile of the control cycle, µs.
@@ -468,44 +481,145 @@ impl Acks {
     }
 }
 
-/// Sends the instant of `env` to the recorder: the header, then the scene and statistics as
-/// JSON, then the camera image.
+/// What a recording actor keeps from one recorded instant to the next.
+#[derive(Debug, Default)]
+struct FrameState {
+    encoder: RecordEncoder,
+    buffer: Vec<u8>,
+    /// Instants without an image not yet sent (see [`armrl_proto::frames_of`]): the first's
+    /// header, and the payload.
+    pending: Option<FrameHeader>,
+    pending_payload: Vec<u8>,
+    pending_count: usize,
+    /// Whether an instant of them is sent in full.
+    pending_full: bool,
+    /// The last instant sent in full did not reach the recorder: send the next in full too.
+    resend_full: bool,
+}
+
+/// Pending instants are sent once they are this many bytes (or
+/// [`armrl_proto::MAX_FRAMES_PER_SAMPLE`] instants, or the episode's last).
+const FRAMES_SAMPLE_BYTES: usize = 8 << 10;
+
+/// Sends the instant of `env` to the recorder: the header, then the scene and statistics
+/// (an episode's first instant in full, the others as their values, see
+/// [`RecordEncoder`]), then the camera image. Instants without an image go several to a
+/// sample, until the episode's last.
 fn send_frame(
+    publisher: &iceoryx2::port::publisher::Publisher<ipc::Ipc, [u8], FrameHeader>,
+    env: &dyn Env,
+    header: FrameHeader,
+    reward: f32,
+    state: &mut FrameState,
+    summary: &mut ActorSummary,
+) -> Result<(), String> {
+    let t0 = Instant::now();
+    let r = build_and_send_frame(publisher, env, header, reward, state, summary);
+    summary.record_time_s += t0.elapsed().as_secs_f64();
+    r
+}
+
+fn build_and_send_frame(
     publisher: &iceoryx2::port::publisher::Publisher<ipc::Ipc, [u8], FrameHeader>,
     env: &dyn Env,
     mut header: FrameHeader,
     reward: f32,
-    buffer: &mut Vec<u8>,
+    state: &mut FrameState,
     summary: &mut ActorSummary,
 ) -> Result<(), String> {
     // The shapes do not change within an episode: they go with its first frame only, and
     // the recorder writes the scene's primitives then (see `deploy/src/record.rs`).
     let first = header.flags & step_flags::FIRST != 0;
-    let record = Record {
-        scene: env.scene_with(first),
-        stats: step_stats(env, header.episode_id, header.t, reward),
+    let full = first || state.resend_full;
+    state.buffer.clear();
+    state.encoder.encode(
+        env,
+        full,
+        header.episode_id,
+        header.t,
+        reward,
+        &mut state.buffer,
+    )?;
+    header.scene_bytes = state.buffer.len() as u32;
+    let Some((rgb, w, h)) = env.camera() else {
+        match state.pending {
+            None => state.pending = Some(header),
+            Some(_) => state
+                .pending_payload
+                .extend_from_slice(bytemuck::bytes_of(&header)),
+        }
+        state.pending_payload.extend_from_slice(&state.buffer);
+        state.pending_count += 1;
+        state.pending_full |= full;
+        if header.flags & step_flags::LAST != 0
+            || state.pending_count >= armrl_proto::MAX_FRAMES_PER_SAMPLE
+            || state.pending_payload.len() >= FRAMES_SAMPLE_BYTES
+        {
+            send_pending(publisher, state, summary)?;
+        }
+        return Ok(());
     };
-    buffer.clear();
-    record.encode(buffer)?;
-    header.scene_bytes = buffer.len() as u32;
-    if let Some((rgb, w, h)) = env.camera() {
-        header.image_width = w;
-        header.image_height = h;
-        buffer.extend_from_slice(rgb);
+    send_pending(publisher, state, summary)?;
+    header.image_width = w;
+    header.image_height = h;
+    state.buffer.extend_from_slice(rgb);
+    let delivered = send_sample(publisher, header, &state.buffer)?;
+    count_sent(state, summary, 1, full, delivered);
+    Ok(())
+}
+
+/// Sends the pending instants without an image, if any.
+fn send_pending(
+    publisher: &iceoryx2::port::publisher::Publisher<ipc::Ipc, [u8], FrameHeader>,
+    state: &mut FrameState,
+    summary: &mut ActorSummary,
+) -> Result<(), String> {
+    let Some(mut header) = state.pending.take() else {
+        return Ok(());
+    };
+    if state.pending_count > 1 {
+        header.flags |= step_flags::MORE;
     }
+    let delivered = send_sample(publisher, header, &state.pending_payload)?;
+    let (n, full) = (state.pending_count, state.pending_full);
+    count_sent(state, summary, n as u64, full, delivered);
+    state.pending_payload.clear();
+    state.pending_count = 0;
+    state.pending_full = false;
+    Ok(())
+}
+
+fn send_sample(
+    publisher: &iceoryx2::port::publisher::Publisher<ipc::Ipc, [u8], FrameHeader>,
+    header: FrameHeader,
+    payload: &[u8],
+) -> Result<usize, String> {
     let mut sample = publisher
-        .loan_slice_uninit(buffer.len())
+        .loan_slice_uninit(payload.len())
         .map_err(|e| format!("{e:?}"))?;
     *sample.user_header_mut() = header;
-    let delivered = sample
-        .write_from_slice(buffer)
+    sample
+        .write_from_slice(payload)
         .send()
-        .map_err(|e| format!("{e:?}"))?;
-    summary.frames_sent += 1;
+        .map_err(|e| format!("{e:?}"))
+}
+
+/// Counts `n` instants sent; a sample no recorder took is `n` dropped (and an instant in
+/// full among them is sent again with the next).
+fn count_sent(
+    state: &mut FrameState,
+    summary: &mut ActorSummary,
+    n: u64,
+    full: bool,
+    delivered: usize,
+) {
+    summary.frames_sent += n;
     if delivered == 0 {
-        summary.frames_dropped += 1;
+        summary.frames_dropped += n;
     }
-    Ok(())
+    if full {
+        state.resend_full = delivered == 0;
+    }
 }
 
 /// The actor's ports on the run's services.
@@ -562,7 +676,8 @@ impl Ports {
                 ipc::frames_service(node, &ctx.run_id, &ctx.shape)?
                     .publisher_builder()
                     .backpressure_strategy(BackpressureStrategy::DiscardData)
-                    .initial_max_slice_len(image + (64 << 10))
+                    // The image and the scene (a few KB; a larger one grows the slots).
+                    .initial_max_slice_len(image + (16 << 10))
                     .allocation_strategy(AllocationStrategy::PowerOfTwo)
                     .create()
                     .map_err(|e| IpcError::port("publisher", "frames", e))?,
@@ -942,7 +1057,7 @@ pub fn run_env(
         .records(actor_id)
         .then(|| env.camera().map_or(0, |(rgb, _, _)| rgb.len()));
     let ports = Ports::open(&node, ctx, actor_id, config.mode, frame_bytes, recording)?;
-    let mut frame_buffer = Vec::new();
+    let mut frame_state = FrameState::default();
     let dt_ns = (f64::from(env.control_dt_s()) * 1e9) as u64;
     let mut heart = ipc::Heart::new(&node, &ctx.run_id, &ctx.shape, role_kind::ACTOR, actor_id)?;
     let Some(status) = ports.wait_for_replay(&mut heart, config.replay_timeout_s, shutdown)? else {
@@ -1013,7 +1128,7 @@ pub fn run_env(
                 env.as_ref(),
                 frame_header(0, step_flags::FIRST),
                 0.0,
-                &mut frame_buffer,
+                &mut frame_state,
                 &mut summary,
             )
             .map_err(|e| ports.error("publish frame", &e))?;
@@ -1122,7 +1237,7 @@ pub fn run_env(
                     env.as_ref(),
                     frame_header(step.t, step.flags),
                     step.reward,
-                    &mut frame_buffer,
+                    &mut frame_state,
                     &mut summary,
                 )
                 .map_err(|e| ports.error("publish frame", &e))?;
@@ -1153,6 +1268,11 @@ pub fn run_env(
                 break;
             }
         }
+    }
+    // The instants of an episode the stop cut short.
+    if let Some(p) = ports.frames.as_ref() {
+        send_pending(p, &mut frame_state, &mut summary)
+            .map_err(|e| ports.error("publish frame", &e))?;
     }
     if summary.episodes > 0 {
         summary.mean_return = returns_sum / summary.episodes as f64;

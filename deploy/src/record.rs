@@ -21,11 +21,10 @@
 //! drawn 1.5 m beside actor 0 along y).
 
 use anyhow::{Context as _, Result};
-use armrl_actor::env::scene::{Primitive, Scene};
+use armrl_actor::env::scene::{Primitive, Refill, Scene, set_name};
 use foxglove::messages::{
-    Color, CubePrimitive, CylinderPrimitive, FrameTransform, FrameTransforms, JointState,
-    JointStates, Pose, Quaternion, RawImage, SceneEntity, SceneUpdate, SpherePrimitive, Timestamp,
-    Vector3,
+    Color, CubePrimitive, CylinderPrimitive, FrameTransforms, JointStates, Pose, Quaternion,
+    RawImage, SceneEntity, SceneUpdate, SpherePrimitive, Timestamp, Vector3,
 };
 use foxglove::{
     Channel, Context, McapCompression, McapWriteOptions, McapWriterHandle, PartialMetadata,
@@ -98,6 +97,10 @@ impl<T: foxglove::Encode> Encoded<T> {
 struct Arm {
     prefix: String,
     offset: [f32; 3],
+    /// The last instant's `/tf` and `/joint_states` messages, refilled in place (their
+    /// names kept while they stay the same).
+    tf_message: std::cell::RefCell<FrameTransforms>,
+    joints_message: std::cell::RefCell<JointStates>,
     tf: Encoded<FrameTransforms>,
     scene: Channel<SceneUpdate>,
     image: Channel<RawImage>,
@@ -114,6 +117,8 @@ impl Arm {
         };
         Ok(Self {
             offset: [0.0, ACTOR_SPACING_M * actor as f32, 0.0],
+            tf_message: Default::default(),
+            joints_message: Default::default(),
             tf: Encoded::new(ctx, format!("{topic}{TF}"))?,
             scene: ctx.channel_builder(format!("{topic}{SCENE}")).build(),
             image: ctx.channel_builder(format!("{topic}{IMAGE}")).build(),
@@ -300,27 +305,27 @@ impl Recorder {
         }
         let arm = &self.arms[&actor];
         let ts = timestamp(t_ns);
-        let mut transforms: Vec<FrameTransform> = scene
-            .frames
-            .iter()
-            .map(|f| FrameTransform {
-                timestamp: ts,
-                parent_frame_id: arm.frame("world"),
-                child_frame_id: arm.frame(&f.name),
-                translation: vector(f.position),
-                rotation: quaternion(f.rotation),
-            })
-            .collect();
-        if !arm.prefix.is_empty() {
-            transforms.push(FrameTransform {
-                timestamp: ts,
-                parent_frame_id: "world".into(),
-                child_frame_id: arm.frame("world"),
-                translation: vector(arm.offset),
-                rotation: quaternion([0.0, 0.0, 0.0, 1.0]),
-            });
+        let mut tf = arm.tf_message.borrow_mut();
+        let mut transforms = Refill::new(&mut tf.transforms);
+        for f in &scene.frames {
+            let t = transforms.slot();
+            t.timestamp = ts;
+            set_name(&mut t.parent_frame_id, &[&arm.prefix, "world"]);
+            set_name(&mut t.child_frame_id, &[&arm.prefix, &f.name]);
+            t.translation = vector(f.position);
+            t.rotation = quaternion(f.rotation);
         }
-        arm.tf.log_with_time(&FrameTransforms { transforms }, t_ns);
+        if !arm.prefix.is_empty() {
+            let t = transforms.slot();
+            t.timestamp = ts;
+            set_name(&mut t.parent_frame_id, &["world"]);
+            set_name(&mut t.child_frame_id, &[&arm.prefix, "world"]);
+            t.translation = vector(arm.offset);
+            t.rotation = quaternion([0.0, 0.0, 0.0, 1.0]);
+        }
+        transforms.done();
+        arm.tf.log_with_time(&tf, t_ns);
+        drop(tf);
         // The primitives come with an episode's first frame only (they are locked to
         // frames whose poses `/tf` carries at every step): written then, they stay in
         // Foxglove's scene until the next episode's replace them, and a seek shows the
@@ -329,25 +334,20 @@ impl Recorder {
             Self::scene_update(arm, scene, ts, t_ns);
         }
         let j = &scene.joints;
-        let joints = j
-            .names
-            .iter()
-            .enumerate()
-            .map(|(i, name)| JointState {
-                name: name.clone(),
-                position: j.position.get(i).map(|&v| v.into()),
-                velocity: j.velocity.get(i).map(|&v| v.into()),
-                acceleration: None,
-                effort: j.effort.as_ref().and_then(|e| e.get(i)).map(|&v| v.into()),
-            })
-            .collect();
-        arm.joints.log_with_time(
-            &JointStates {
-                timestamp: ts,
-                joints,
-            },
-            t_ns,
-        );
+        let mut joints = arm.joints_message.borrow_mut();
+        joints.timestamp = ts;
+        let mut states = Refill::new(&mut joints.joints);
+        for (i, name) in j.names.iter().enumerate() {
+            let s = states.slot();
+            set_name(&mut s.name, &[name]);
+            s.position = j.position.get(i).map(|&v| v.into());
+            s.velocity = j.velocity.get(i).map(|&v| v.into());
+            s.acceleration = None;
+            s.effort = j.effort.as_ref().and_then(|e| e.get(i)).map(|&v| v.into());
+        }
+        states.done();
+        arm.joints.log_with_time(&joints, t_ns);
+        drop(joints);
         if let Some(img) = image {
             arm.image.log_with_time(
                 &RawImage {

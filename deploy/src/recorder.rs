@@ -3,8 +3,11 @@
 //! names), to every episode's statistics, to the learner's statistics and to replay's
 //! status, and writes them with [`Recorder`] until it is told to stop. One thread takes
 //! what arrives (it must keep up, or the actors' frames are lost); another writes it at the
-//! experiment's `record.priority`, by default only on CPU time training leaves over, with
-//! at most [`BACKLOG_BYTES`] waiting between them.
+//! experiment's `record.priority`, by default only on CPU time training leaves over. What
+//! waits for the writer is kept in memory up to `record.memory_mb`, and past that in a spool
+//! file beside the recording up to `record.spool_mb` (see [`Spool`]): every recorded
+//! episode is written, late if need be (at the latest when the run stops), and only past
+//! both are whole episodes skipped.
 //!
 //! Recorded episodes are placed on the recording's time line at simulated speed: an episode
 //! starts when its first frame arrives (or when the same actor's previous recorded episode
@@ -13,15 +16,17 @@
 
 use crate::record::{Image, Recorder, now_ns};
 use anyhow::{Context, Result};
+use armrl_actor::RecordConfig;
 use armrl_actor::RecordPriority as Priority;
-use armrl_actor::env::scene::Record;
+use armrl_actor::env::scene::{Record, RecordDecoder};
 use armrl_proto::ipc;
 use armrl_proto::{FrameHeader, LearnerStats, ReplayStatus, RunContext, role_kind};
 use serde::Serialize;
 use std::collections::HashMap;
+use std::fs::File;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use std::sync::mpsc;
+use std::sync::{Arc, mpsc};
 use std::time::Duration;
 
 /// What the recorder wrote, in `roles/recorder.json`.
@@ -48,14 +53,39 @@ pub struct RecorderSummary {
     pub write_error: Option<String>,
     /// Recorded instants received after the recording stopped, not written.
     pub frames_dropped: u64,
-    /// Recorded episodes not written because the writer was behind when they began (see
-    /// [`BACKLOG_BYTES`]).
+    /// Recorded episodes not written because the writer was so far behind when they began
+    /// that its memory and spool were half full (`record.memory_mb`, `record.spool_mb`).
     pub episodes_skipped: u64,
-    /// Recorded instants not written: those of skipped episodes, and of episodes cut short
-    /// by a full backlog.
+    /// Recorded instants not written: those of skipped episodes, of episodes cut short by
+    /// a full memory and spool, and those lost with a spool that could not be written or
+    /// read (`spool_error`).
     pub frames_skipped: u64,
-    /// The most bytes of recorded instants that waited for the writer.
+    /// The most bytes of recorded instants that waited for the writer in memory.
     pub backlog_peak_bytes: u64,
+    /// Bytes of recorded instants that waited for the writer in the spool file, in all.
+    pub spooled_bytes: u64,
+    /// The most bytes that waited in the spool file at once.
+    pub spool_peak_bytes: u64,
+    /// Why the spool stopped being used (it could not be written or read: a full disk).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub spool_error: Option<String>,
+    /// CPU seconds of the receiving thread until the stop.
+    pub receiver_cpu_s: f64,
+    /// CPU seconds of the writer thread until the stop (what it wrote while training ran).
+    pub writer_cpu_s: f64,
+}
+
+/// CPU seconds the calling thread has run.
+fn thread_cpu_s() -> f64 {
+    let mut t = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime(2) with a valid clock id and out-parameter.
+    if unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut t) } != 0 {
+        return 0.0;
+    }
+    t.tv_sec as f64 + t.tv_nsec as f64 * 1e-9
 }
 
 /// Where one actor's recorded episodes go on the time line.
@@ -88,8 +118,13 @@ impl Timeline {
     }
 }
 
-/// Splits a frames payload into the scene record and the image.
-fn decode<'a>(h: &FrameHeader, payload: &'a [u8]) -> Result<(Record, Option<Image<'a>>)> {
+/// Splits a frames payload into the scene record (decoded by the actor's `decoder`) and
+/// the image.
+fn decode<'a, 'd>(
+    h: &FrameHeader,
+    payload: &'a [u8],
+    decoder: &'d mut RecordDecoder,
+) -> Result<(&'d Record, Option<Image<'a>>)> {
     let scene = h.scene_bytes as usize;
     let image = h.image_bytes();
     if payload.len() != scene + image {
@@ -101,7 +136,7 @@ fn decode<'a>(h: &FrameHeader, payload: &'a [u8]) -> Result<(Record, Option<Imag
             payload.len()
         );
     }
-    let record = Record::decode(&payload[..scene]).map_err(|e| {
+    let record = decoder.decode(&payload[..scene]).map_err(|e| {
         anyhow::anyhow!(
             "actor {} episode {} step {}: the scene does not decode ({e})",
             h.actor_id,
@@ -150,11 +185,13 @@ fn failed(error: &mut Option<String>, r: Result<()>) {
     }
 }
 
-/// Bytes of recorded instants the recorder keeps waiting for its writer, at most. A writer
-/// that falls behind (it runs only on CPU time training leaves over, see
-/// [`Priority::Idle`]) makes the recorder skip whole episodes until it has caught up to
-/// half of this; an episode already being recorded is cut only past the whole of it.
-pub const BACKLOG_BYTES: usize = 64 << 20;
+/// Bytes of recorded instants waiting for the writer: in memory, and in the spool file
+/// (counted from when they are appended until the writer has read them).
+#[derive(Debug, Default)]
+struct Waiting {
+    memory: AtomicUsize,
+    spooled: AtomicUsize,
+}
 
 /// What the writer thread is given, in arrival order.
 enum Item {
@@ -163,6 +200,14 @@ enum Item {
         t_ns: u64,
         header: FrameHeader,
         payload: Vec<u8>,
+    },
+    /// `frames` recorded instants in the spool: `len` bytes at `offset` of `file` (see
+    /// [`Spool`]).
+    Spooled {
+        file: Arc<File>,
+        offset: u64,
+        len: usize,
+        frames: u64,
     },
     /// A finished episode's statistics, at its arrival.
     Episode { t_ns: u64, stats: serde_json::Value },
@@ -211,6 +256,200 @@ impl Admission {
     }
 }
 
+/// Recorded instants the writer is too far behind to keep in memory wait in a spool file
+/// beside the recording (`<recording>.spool`) until it reads them: the receiving thread
+/// appends them in blocks of about [`Spool::BLOCK`] bytes and hands the writer each block's
+/// place, in order with what it hands over in memory. The file is emptied whenever the
+/// writer has read all of it, and removed at the end.
+struct Spool {
+    path: PathBuf,
+    file: Option<Arc<File>>,
+    /// Instants not yet in the file.
+    block: Vec<u8>,
+    frames: u64,
+    /// End of what is in the file.
+    end: u64,
+    /// Bytes put in the file, in all.
+    total: u64,
+    /// Bytes it may hold unread, at most.
+    limit: usize,
+    /// Whether instants go here (from when the memory backlog is full until it is down to
+    /// half).
+    active: bool,
+    /// Why it cannot be used (a write failed: a full disk).
+    broken: Option<String>,
+}
+
+impl Spool {
+    /// Bytes appended to the file at once.
+    const BLOCK: usize = 1 << 20;
+
+    fn new(recording: &Path, limit_bytes: usize) -> Self {
+        let mut name = recording.as_os_str().to_owned();
+        name.push(".spool");
+        Self {
+            path: PathBuf::from(name),
+            file: None,
+            block: Vec::new(),
+            frames: 0,
+            end: 0,
+            total: 0,
+            limit: limit_bytes,
+            active: false,
+            broken: None,
+        }
+    }
+
+    /// Bytes it can take now (none once broken or with no room).
+    fn room(&self) -> usize {
+        if self.broken.is_some() { 0 } else { self.limit }
+    }
+
+    /// Appends an instant; `unread` counts its bytes until the writer has read them.
+    fn push(&mut self, t_ns: u64, h: &FrameHeader, payload: &[u8], unread: &AtomicUsize) {
+        let start = self.block.len();
+        encode_spooled(&mut self.block, t_ns, h, payload);
+        unread.fetch_add(self.block.len() - start, Ordering::Relaxed);
+        self.frames += 1;
+    }
+
+    /// Puts the instants not yet in the file into it and hands the writer their place;
+    /// when it cannot (the disk is full) they are lost, counted in `lost`, and the spool is
+    /// not used again.
+    fn flush(&mut self, give: &impl Fn(Item), unread: &AtomicUsize, lost: &mut u64) {
+        if self.block.is_empty() {
+            return;
+        }
+        let len = self.block.len();
+        match self.write() {
+            Ok(file) => {
+                give(Item::Spooled {
+                    file,
+                    offset: self.end,
+                    len,
+                    frames: self.frames,
+                });
+                self.end += len as u64;
+                self.total += len as u64;
+            }
+            Err(e) => {
+                let why = format!("cannot write {}: {e}", self.path.display());
+                armrl_proto::log_line!(
+                    "armrl recorder: {why}; {} recorded instants lost, episodes are skipped from now on when the writer is behind",
+                    self.frames
+                );
+                unread.fetch_sub(len, Ordering::Relaxed);
+                *lost += self.frames;
+                self.broken = Some(why);
+                self.active = false;
+            }
+        }
+        self.block.clear();
+        self.frames = 0;
+    }
+
+    fn write(&mut self) -> std::io::Result<Arc<File>> {
+        use std::os::unix::fs::FileExt;
+        let file = match &self.file {
+            Some(f) => f.clone(),
+            None => {
+                let f = Arc::new(
+                    std::fs::OpenOptions::new()
+                        .read(true)
+                        .write(true)
+                        .create(true)
+                        .truncate(true)
+                        .open(&self.path)?,
+                );
+                self.file = Some(f.clone());
+                f
+            }
+        };
+        file.write_all_at(&self.block, self.end)?;
+        Ok(file)
+    }
+
+    /// Empties the file once the writer has read all of it.
+    fn recycle(&mut self, unread: &AtomicUsize) {
+        if self.end > 0
+            && self.block.is_empty()
+            && unread.load(Ordering::Acquire) == 0
+            && let Some(f) = &self.file
+        {
+            // What the writer was handed it has read (its bytes are no longer unread).
+            if f.set_len(0).is_ok() {
+                self.end = 0;
+            }
+        }
+    }
+
+    /// Removes the file (at the end: the writer has read it all, or the run is over).
+    fn remove(self) {
+        if self.file.is_some() {
+            let _ = std::fs::remove_file(&self.path);
+        }
+    }
+}
+
+/// Removes what a recorder of the run killed before its end left in spool files beside
+/// `recording` (the instants in them were never written: they are lost with it).
+pub(crate) fn remove_stale_spools(recording: &Path) {
+    let dir = match recording.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for e in entries.flatten() {
+        if e.file_name().to_string_lossy().ends_with(".mcap.spool") {
+            armrl_proto::log_line!(
+                "armrl: removing {} (what a recorder that did not finish had not written)",
+                e.path().display()
+            );
+            let _ = std::fs::remove_file(e.path());
+        }
+    }
+}
+
+/// Bytes of a spooled instant before its payload: its length, its place on the time line
+/// and its header.
+const SPOOLED_HEAD: usize = 4 + 8 + size_of::<FrameHeader>();
+
+/// Appends a spooled instant to `out`.
+fn encode_spooled(out: &mut Vec<u8>, t_ns: u64, h: &FrameHeader, payload: &[u8]) {
+    out.extend_from_slice(&(payload.len() as u32).to_le_bytes());
+    out.extend_from_slice(&t_ns.to_le_bytes());
+    out.extend_from_slice(bytemuck::bytes_of(h));
+    out.extend_from_slice(payload);
+}
+
+/// The spooled instants of a block, in order; `None` past its end, an error for a block that
+/// does not parse (a spool file changed under the recorder).
+fn next_spooled<'a>(block: &mut &'a [u8]) -> Option<Result<(u64, FrameHeader, &'a [u8])>> {
+    if block.is_empty() {
+        return None;
+    }
+    let b = *block;
+    if b.len() < SPOOLED_HEAD {
+        return Some(Err(anyhow::anyhow!(
+            "spooled instant cut short: {} bytes",
+            b.len()
+        )));
+    }
+    let len = u32::from_le_bytes(b[..4].try_into().unwrap()) as usize;
+    let t_ns = u64::from_le_bytes(b[4..12].try_into().unwrap());
+    let h: FrameHeader = bytemuck::pod_read_unaligned(&b[12..SPOOLED_HEAD]);
+    let Some(payload) = b.get(SPOOLED_HEAD..SPOOLED_HEAD + len) else {
+        return Some(Err(anyhow::anyhow!(
+            "spooled instant of {len} bytes cut short at {}",
+            b.len() - SPOOLED_HEAD
+        )));
+    };
+    *block = &b[SPOOLED_HEAD + len..];
+    Some(Ok((t_ns, h, payload)))
+}
+
 /// What the writer counted.
 #[derive(Debug, Default)]
 struct Written {
@@ -221,6 +460,9 @@ struct Written {
     learner_stats: u64,
     /// Instants it was given after its file failed.
     frames_dropped: u64,
+    /// Spooled instants it could not read back, and why.
+    frames_lost: u64,
+    spool_error: Option<String>,
     error: Option<String>,
 }
 
@@ -289,6 +531,10 @@ struct Writer {
     first_error: bool,
     error: Option<String>,
     written: Written,
+    /// The spool block being written, kept from one to the next.
+    block: Vec<u8>,
+    /// Each actor's instants' decoder.
+    decoders: HashMap<u32, RecordDecoder>,
 }
 
 impl Writer {
@@ -299,53 +545,103 @@ impl Writer {
             first_error: true,
             error: None,
             written: Written::default(),
+            block: Vec::new(),
+            decoders: HashMap::new(),
         }
     }
 
-    fn handle(&mut self, item: Item, backlog: &AtomicUsize, failure: &Failure) {
-        let w = &mut self.written;
+    fn handle(&mut self, item: Item, waiting: &Waiting, failure: &Failure) {
         match item {
             Item::Frame {
                 t_ns,
-                header: h,
+                header,
                 payload,
             } => {
-                backlog.fetch_sub(payload.len(), Ordering::Relaxed);
-                if !self.recording {
-                    w.frames_dropped += 1;
-                    return;
-                }
-                match decode(&h, &payload) {
-                    Ok((record, image)) => {
-                        if h.t == 0 {
-                            w.episodes_recorded += 1;
-                        }
-                        let r =
-                            self.rec
-                                .step(h.actor_id, t_ns, &record.scene, image, &record.stats);
-                        failed(&mut self.error, r);
-                        w.frames += 1;
-                    }
-                    Err(e) => {
-                        w.frames_rejected += 1;
-                        if self.first_error {
-                            armrl_proto::log_line!("armrl recorder: frame refused: {e:#}");
-                            self.first_error = false;
-                        }
-                    }
-                }
+                waiting.memory.fetch_sub(payload.len(), Ordering::Relaxed);
+                self.frame(t_ns, &header, &payload);
+            }
+            Item::Spooled {
+                file,
+                offset,
+                len,
+                frames,
+            } => {
+                self.spooled(&file, offset, len, frames);
+                waiting.spooled.fetch_sub(len, Ordering::Release);
             }
             Item::Episode { .. } | Item::Learner { .. } if !self.recording => {}
             Item::Episode { t_ns, stats } => {
                 failed(&mut self.error, self.rec.episode(t_ns, &stats));
-                w.episodes += 1;
+                self.written.episodes += 1;
             }
             Item::Learner { t_ns, stats } => {
                 failed(&mut self.error, self.rec.learner(t_ns, &stats));
-                w.learner_stats += 1;
+                self.written.learner_stats += 1;
             }
         }
         self.check(failure);
+    }
+
+    /// Writes a recorded instant placed at `t_ns` on the time line.
+    fn frame(&mut self, t_ns: u64, h: &FrameHeader, payload: &[u8]) {
+        let w = &mut self.written;
+        if !self.recording {
+            w.frames_dropped += 1;
+            return;
+        }
+        let decoder = self.decoders.entry(h.actor_id).or_default();
+        match decode(h, payload, decoder) {
+            Ok((record, image)) => {
+                if h.t == 0 {
+                    w.episodes_recorded += 1;
+                }
+                let r = self
+                    .rec
+                    .step(h.actor_id, t_ns, &record.scene, image, &record.stats);
+                failed(&mut self.error, r);
+                w.frames += 1;
+            }
+            Err(e) => {
+                w.frames_rejected += 1;
+                if self.first_error {
+                    armrl_proto::log_line!("armrl recorder: frame refused: {e:#}");
+                    self.first_error = false;
+                }
+            }
+        }
+    }
+
+    /// Reads a block of `frames` spooled instants back and writes them.
+    fn spooled(&mut self, file: &File, offset: u64, len: usize, frames: u64) {
+        use std::os::unix::fs::FileExt;
+        let mut block = std::mem::take(&mut self.block);
+        block.resize(len, 0);
+        let mut done = 0;
+        let why = match file.read_exact_at(&mut block, offset) {
+            Ok(()) => {
+                let mut rest = &block[..];
+                loop {
+                    match next_spooled(&mut rest) {
+                        None => break None,
+                        Some(Ok((t_ns, h, payload))) => {
+                            self.frame(t_ns, &h, payload);
+                            done += 1;
+                        }
+                        Some(Err(e)) => break Some(format!("{e:#}")),
+                    }
+                }
+            }
+            Err(e) => Some(format!("cannot read the spool file: {e}")),
+        };
+        if let Some(why) = why {
+            let lost = frames.saturating_sub(done);
+            if self.written.spool_error.is_none() {
+                armrl_proto::log_line!("armrl recorder: {why}; {lost} recorded instants lost");
+                self.written.spool_error = Some(why);
+            }
+            self.written.frames_lost += lost;
+        }
+        self.block = block;
     }
 
     /// Puts what it has on disk if it is due (an idle recorder's too).
@@ -389,33 +685,39 @@ impl Writer {
 fn write_until(
     mut writer: Writer,
     items: mpsc::Receiver<Item>,
-    backlog: &AtomicUsize,
+    waiting: &Waiting,
     failure: &Failure,
     handover: &AtomicBool,
     priority: Priority,
     tid: &std::sync::atomic::AtomicI32,
-) -> (Writer, mpsc::Receiver<Item>) {
+) -> (Writer, mpsc::Receiver<Item>, f64) {
     tid.store(thread_id(), Ordering::Release);
     lower_priority(priority);
     while !handover.load(Ordering::Acquire) {
         match items.recv_timeout(Duration::from_millis(100)) {
-            Ok(item) => writer.handle(item, backlog, failure),
+            Ok(item) => writer.handle(item, waiting, failure),
             Err(mpsc::RecvTimeoutError::Timeout) => writer.tick(failure),
             Err(mpsc::RecvTimeoutError::Disconnected) => break,
         }
     }
-    (writer, items)
+    (writer, items, thread_cpu_s())
 }
 
 /// Records the run `ctx` to `path` until `shutdown` is set. This thread takes what the
 /// roles send as it comes (it must keep up, or the actors' frames are lost); a writer
-/// thread at `priority` encodes and writes it, and after `shutdown` writes what is left.
+/// thread at `config.priority` encodes and writes it, and after `shutdown` writes what is
+/// left.
 pub fn run(
     ctx: &RunContext,
     path: &Path,
-    priority: Priority,
+    config: &RecordConfig,
     shutdown: &AtomicBool,
 ) -> Result<RecorderSummary> {
+    let priority = config.priority;
+    let mb = |n: u64| usize::try_from(n.saturating_mul(1 << 20)).unwrap_or(usize::MAX);
+    let memory_limit = mb(config.memory_mb);
+    remove_stale_spools(path);
+    let mut spool = Spool::new(path, mb(config.spool_mb));
     let rec = Recorder::create(path)?;
     let node = ipc::node(&format!("armrl-recorder-{}", ctx.run_id))?;
     let sub_err = |what: &'static str| {
@@ -450,11 +752,13 @@ pub fn run(
     let mut learner_version = 0u64;
     let mut last_lag: Option<u64> = None;
     let mut heart = ipc::Heart::new(&node, &ctx.run_id, &ctx.shape, role_kind::RECORDER, 0)?;
-    let backlog = AtomicUsize::new(0);
+    let waiting = Waiting::default();
     let failure = Failure::default();
     let handover = AtomicBool::new(false);
     let writer_tid = std::sync::atomic::AtomicI32::new(0);
     let mut reported = false;
+    let mut spool_reported = false;
+    let mut bad_sample_logged = false;
     let written = std::thread::scope(|s| -> Result<Written> {
         let (send, items) = mpsc::channel();
         let writer = Writer::new(rec);
@@ -464,7 +768,7 @@ pub fn run(
                 write_until(
                     writer,
                     items,
-                    &backlog,
+                    &waiting,
                     &failure,
                     &handover,
                     priority,
@@ -482,6 +786,11 @@ pub fn run(
                 heart.write_failed();
                 reported = true;
             }
+            if !spool_reported && spool.broken.is_some() {
+                // A spool that cannot be written (a full disk) is a file not written too.
+                heart.write_failed();
+                spool_reported = true;
+            }
             // Read the flag first: what was sent before it was set is still drained below.
             let stopping = shutdown.load(Ordering::Relaxed);
             let mut busy = false;
@@ -490,44 +799,77 @@ pub fn run(
                 .map_err(|e| anyhow::anyhow!("receive frame: {e:?}"))?
             {
                 busy = true;
-                let h = *f.user_header();
-                if reported {
-                    summary.frames_dropped += 1;
-                    continue;
-                }
-                let waiting = backlog.load(Ordering::Relaxed);
-                let (verdict, new) = admissions.entry(h.actor_id).or_default().admit(
-                    h.episode_id,
-                    waiting,
-                    BACKLOG_BYTES,
-                );
-                match verdict {
-                    Verdict::Take => {}
-                    Verdict::Skip => {
-                        summary.episodes_skipped += u64::from(new);
-                        summary.frames_skipped += 1;
+                let instants = match armrl_proto::frames_of(f.user_header(), f.payload()) {
+                    Ok(i) => i,
+                    Err(e) => {
+                        summary.frames_rejected += 1;
+                        if !bad_sample_logged {
+                            armrl_proto::log_line!("armrl recorder: frames refused: {e}");
+                            bad_sample_logged = true;
+                        }
                         continue;
                     }
-                    Verdict::Cut => {
-                        summary.frames_skipped += 1;
+                };
+                for (h, payload) in instants {
+                    if reported {
+                        summary.frames_dropped += 1;
                         continue;
                     }
+                    let in_memory = waiting.memory.load(Ordering::Relaxed);
+                    let spooled = waiting.spooled.load(Ordering::Relaxed);
+                    let (verdict, new) = admissions.entry(h.actor_id).or_default().admit(
+                        h.episode_id,
+                        in_memory + spooled,
+                        memory_limit.saturating_add(spool.room()),
+                    );
+                    match verdict {
+                        Verdict::Take => {}
+                        Verdict::Skip => {
+                            summary.episodes_skipped += u64::from(new);
+                            summary.frames_skipped += 1;
+                            continue;
+                        }
+                        Verdict::Cut => {
+                            summary.frames_skipped += 1;
+                            continue;
+                        }
+                    }
+                    let t_ns = timelines.entry(h.actor_id).or_default().place(
+                        h.episode_id,
+                        h.sim_time_ns,
+                        now_ns(),
+                    );
+                    // Past the memory's limit instants go to the spool, until the memory is
+                    // down to half (the writer reads what is in memory first: the spool's
+                    // blocks follow in order).
+                    if in_memory <= memory_limit / 2 {
+                        spool.active = false;
+                    }
+                    if spool.room() > 0
+                        && (spool.active || in_memory + payload.len() > memory_limit)
+                    {
+                        spool.active = true;
+                        spool.push(t_ns, &h, payload, &waiting.spooled);
+                        if spool.block.len() >= Spool::BLOCK {
+                            spool.flush(&give, &waiting.spooled, &mut summary.frames_skipped);
+                        }
+                        summary.spool_peak_bytes = summary
+                            .spool_peak_bytes
+                            .max(waiting.spooled.load(Ordering::Relaxed) as u64);
+                        continue;
+                    }
+                    spool.flush(&give, &waiting.spooled, &mut summary.frames_skipped);
+                    let payload = payload.to_vec();
+                    waiting.memory.fetch_add(payload.len(), Ordering::Relaxed);
+                    summary.backlog_peak_bytes = summary
+                        .backlog_peak_bytes
+                        .max((in_memory + payload.len()) as u64);
+                    give(Item::Frame {
+                        t_ns,
+                        header: h,
+                        payload,
+                    });
                 }
-                let t_ns = timelines.entry(h.actor_id).or_default().place(
-                    h.episode_id,
-                    h.sim_time_ns,
-                    now_ns(),
-                );
-                let payload = f.payload().to_vec();
-                backlog.fetch_add(payload.len(), Ordering::Relaxed);
-                summary.backlog_peak_bytes = summary
-                    .backlog_peak_bytes
-                    .max((waiting + payload.len()) as u64);
-                give(Item::Frame {
-                    t_ns,
-                    header: h,
-                    payload,
-                });
             }
             while let Some(s) = status
                 .receive()
@@ -564,9 +906,13 @@ pub fn run(
                 break;
             }
             if !busy {
+                spool.flush(&give, &waiting.spooled, &mut summary.frames_skipped);
+                spool.recycle(&waiting.spooled);
                 std::thread::sleep(Duration::from_millis(5));
             }
         }
+        spool.flush(&give, &waiting.spooled, &mut summary.frames_skipped);
+        summary.receiver_cpu_s = thread_cpu_s();
         // What the writer has not written yet, this thread writes (at training's priority:
         // a writer left at idle priority could starve on a machine kept busy by others),
         // its heart beating meanwhile.
@@ -579,10 +925,11 @@ pub fn run(
             heart.beat();
             std::thread::sleep(Duration::from_millis(5));
         }
-        let (mut writer, items) = thread
+        let (mut writer, items, writer_cpu_s) = thread
             .join()
             .map_err(|_| anyhow::anyhow!("the recorder's writer thread panicked"))?;
-        let left = backlog.load(Ordering::Relaxed);
+        summary.writer_cpu_s = writer_cpu_s;
+        let left = waiting.memory.load(Ordering::Relaxed) + waiting.spooled.load(Ordering::Relaxed);
         if left > 1 << 20 {
             armrl_proto::log_line!(
                 "armrl recorder: writing the last {:.1} MB of recorded episodes",
@@ -590,22 +937,26 @@ pub fn run(
             );
         }
         for (i, item) in items.try_iter().enumerate() {
-            writer.handle(item, &backlog, &failure);
+            writer.handle(item, &waiting, &failure);
             if i % 256 == 0 {
                 heart.beat();
             }
         }
         Ok(writer.finish())
     })?;
+    summary.spooled_bytes = spool.total;
+    summary.spool_error = spool.broken.take().or(written.spool_error);
+    spool.remove();
     if written.error.is_some() && !reported {
         heart.write_failed();
     }
     summary.frames = written.frames;
-    summary.frames_rejected = written.frames_rejected;
+    summary.frames_rejected += written.frames_rejected;
     summary.episodes_recorded = written.episodes_recorded;
     summary.episodes = written.episodes;
     summary.learner_stats = written.learner_stats;
     summary.frames_dropped += written.frames_dropped;
+    summary.frames_skipped += written.frames_lost;
     summary.write_error = written.error;
     summary.bytes = std::fs::metadata(path).map_or(0, |m| m.len());
     Ok(summary)
@@ -680,12 +1031,17 @@ mod tests {
             image_height: 1,
             ..Default::default()
         };
-        let err = decode(&h, b"{}").err().expect("short").to_string();
+        let err = decode(&h, b"{}", &mut RecordDecoder::default())
+            .err()
+            .expect("short")
+            .to_string();
         assert!(
             err.contains("actor 3 episode 7 step 2") && err.contains("3 of image"),
             "{err}"
         );
-        let err = decode(&h, b"\xff\xffabc").err().expect("bad scene");
+        let err = decode(&h, b"\xff\xffabc", &mut RecordDecoder::default())
+            .err()
+            .expect("bad scene");
         assert!(format!("{err:#}").contains("does not decode"), "{err:#}");
         let mut record = Record::default();
         record.scene.frames.push(armrl_actor::env::scene::Frame {
@@ -704,8 +1060,128 @@ mod tests {
             ..h
         };
         let payload = [scene.as_slice(), &[1, 2, 3]].concat();
-        let (r, img) = decode(&h, &payload).unwrap();
-        assert_eq!(r, record, "integers stay integers, floats floats");
+        let mut decoder = RecordDecoder::default();
+        let (r, img) = decode(&h, &payload, &mut decoder).unwrap();
+        assert_eq!(r, &record, "integers stay integers, floats floats");
         assert_eq!(img.map(|i| i.rgb.to_vec()), Some(vec![1, 2, 3]));
+    }
+
+    /// A scratch directory of its own for a test.
+    fn scratch(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("armrl-recorder-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).unwrap();
+        d
+    }
+
+    #[test]
+    fn spooled_instants_come_back_in_order_and_the_file_is_emptied_once_read() {
+        use std::os::unix::fs::FileExt;
+        let dir = scratch("spool");
+        let mut spool = Spool::new(&dir.join("run.mcap"), 1 << 30);
+        let unread = AtomicUsize::new(0);
+        let items = std::cell::RefCell::new(Vec::new());
+        let give = |i: Item| items.borrow_mut().push(i);
+        let mut lost = 0;
+        let header = |t: u32| FrameHeader {
+            episode_id: 3,
+            actor_id: 1,
+            t,
+            scene_bytes: t,
+            ..Default::default()
+        };
+        for t in 0..5u32 {
+            spool.push(
+                100 + u64::from(t),
+                &header(t),
+                &vec![t as u8; t as usize],
+                &unread,
+            );
+        }
+        spool.flush(&give, &unread, &mut lost);
+        spool.push(200, &header(9), &[9; 9], &unread);
+        spool.flush(&give, &unread, &mut lost);
+        assert_eq!(lost, 0);
+        assert!(
+            spool.path.ends_with("run.mcap.spool"),
+            "{}",
+            spool.path.display()
+        );
+        let mut seen = Vec::new();
+        let mut frames = 0;
+        for item in items.borrow_mut().drain(..) {
+            let Item::Spooled {
+                file,
+                offset,
+                len,
+                frames: n,
+            } = item
+            else {
+                panic!("only spool blocks were given");
+            };
+            frames += n;
+            let mut block = vec![0; len];
+            file.read_exact_at(&mut block, offset).unwrap();
+            let mut rest = &block[..];
+            while let Some(r) = next_spooled(&mut rest) {
+                let (t_ns, h, payload) = r.unwrap();
+                assert_eq!(payload, vec![h.t as u8; h.t as usize]);
+                seen.push((t_ns, h.t, h.episode_id, h.actor_id));
+            }
+            // The writer has read the block.
+            unread.fetch_sub(len, Ordering::Release);
+        }
+        assert_eq!(frames, 6);
+        assert_eq!(
+            seen,
+            [(100, 0), (101, 1), (102, 2), (103, 3), (104, 4), (200, 9)].map(|(a, t)| (a, t, 3, 1))
+        );
+        assert_eq!(unread.load(Ordering::Relaxed), 0);
+        assert!(spool.total > 0 && spool.end == spool.total);
+        spool.recycle(&unread);
+        assert_eq!(
+            (spool.end, std::fs::metadata(&spool.path).unwrap().len()),
+            (0, 0)
+        );
+        // A block cut short is an error, not a panic.
+        let mut block = Vec::new();
+        encode_spooled(&mut block, 1, &header(4), &[4; 4]);
+        let mut cut = &block[..block.len() - 1];
+        assert!(next_spooled(&mut cut).unwrap().is_err());
+        let path = spool.path.clone();
+        spool.remove();
+        assert!(!path.exists());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_spool_that_cannot_be_written_counts_its_instants_lost_and_is_not_used_again() {
+        let dir = scratch("spool-broken");
+        // A directory where the spool file should be: it cannot be opened as a file.
+        std::fs::create_dir_all(dir.join("run.mcap.spool")).unwrap();
+        let mut spool = Spool::new(&dir.join("run.mcap"), 1 << 30);
+        let unread = AtomicUsize::new(0);
+        let mut lost = 0;
+        let h = FrameHeader::default();
+        spool.active = true;
+        spool.push(1, &h, &[1; 10], &unread);
+        spool.push(2, &h, &[2; 10], &unread);
+        spool.flush(&|_| panic!("nothing is handed over"), &unread, &mut lost);
+        assert_eq!((lost, unread.load(Ordering::Relaxed)), (2, 0));
+        assert_eq!(spool.room(), 0);
+        assert!(!spool.active);
+        assert!(spool.broken.as_deref().unwrap().contains("run.mcap.spool"));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn stale_spools_beside_the_recording_are_removed() {
+        let dir = scratch("stale");
+        std::fs::write(dir.join("run.mcap.spool"), b"old").unwrap();
+        std::fs::write(dir.join("run.mcap"), b"kept").unwrap();
+        remove_stale_spools(&dir.join("run-1.mcap"));
+        assert!(!dir.join("run.mcap.spool").exists());
+        assert!(dir.join("run.mcap").exists());
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -75,12 +75,8 @@ pub fn recorder(run_dir: &RunDir, segment: u32, shutdown: &AtomicBool) -> Result
     threads(1)?;
     let (exp, info) = run_dir.read()?;
     let ctx = context(&exp, &info);
-    let summary = crate::recorder::run(
-        &ctx,
-        &run_dir.mcap_segment(segment),
-        exp.record.priority,
-        shutdown,
-    )?;
+    let summary =
+        crate::recorder::run(&ctx, &run_dir.mcap_segment(segment), &exp.record, shutdown)?;
     run_dir.write_role_summary("recorder", &summary)
 }
 

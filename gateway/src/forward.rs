@@ -734,7 +734,9 @@ fn learner_uplink(
                         s.write_from_slice(body).send().ok()
                     });
                     if delivered.unwrap_or(0) == 0 {
-                        shared.state().counts.frames_dropped += 1;
+                        // Counted in instants, as the actors count theirs.
+                        let n = armrl_proto::frames_of(&h, body).map_or(1, |i| i.count());
+                        shared.state().counts.frames_dropped += n as u64;
                     }
                 }
                 Err(e) => refuse(shared, &e),

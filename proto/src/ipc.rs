@@ -296,10 +296,13 @@ pub fn weights_service(
         .map_err(|e| service_error(&s, type_name::<WeightsHeader>(), e))
 }
 
-/// Frames a recorder may buffer per recording actor: a few episodes' worth. The actors
-/// never wait for the recorder (recording must not slow training); what does not fit is
-/// discarded and counted by the actor.
-pub const FRAME_BUFFER: usize = 256;
+/// Frames a recorder may buffer per recording actor: a few episodes' worth, so that its
+/// receiving thread may wait some 50 ms for a core on a machine kept busy by training
+/// (pusher actors record some 15k instants per second each). The actors never wait for the
+/// recorder (recording must not slow training); what does not fit is discarded and counted
+/// by the actor. Shared memory is only backed where it is used: the slots of a recorder
+/// that keeps up are few.
+pub const FRAME_BUFFER: usize = 1024;
 
 /// The frames service: recording actors publish the episodes they record in full, the
 /// recorder subscribes.
@@ -508,7 +511,7 @@ mod tests {
         );
         let msg = err.to_string();
         assert!(
-            msg.contains("protocol v4") && msg.contains("armrl.v2.Step"),
+            msg.contains(&format!("protocol v{PROTOCOL_VERSION}")) && msg.contains("armrl.v2.Step"),
             "{msg}"
         );
     }

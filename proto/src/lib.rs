@@ -35,8 +35,9 @@ macro_rules! log_part {
     }};
 }
 
-/// Version of the message layouts below. Bump it with any layout change.
-pub const PROTOCOL_VERSION: u32 = 4;
+/// Version of the message layouts below. Bump it with any layout change (and any change of
+/// a payload's encoding: v5, recorded instants sent as their values after an episode's first).
+pub const PROTOCOL_VERSION: u32 = 5;
 
 /// Largest observation vector a [`Step`] can carry.
 pub const MAX_OBS_DIM: usize = 48;
@@ -199,7 +200,8 @@ pub mod step_flags {
     pub const RANDOM_ACTION: u32 = 4;
     /// Set on a sample's header only: its payload holds the actor's next steps, whole
     /// [`crate::Step`]s in order (state-only steps are batched, up to
-    /// [`crate::MAX_STEPS_PER_SAMPLE`] per sample; see [`crate::steps_of`]).
+    /// [`crate::MAX_STEPS_PER_SAMPLE`] per sample; see [`crate::steps_of`]); on a frames
+    /// sample's, its next recorded instants (see [`crate::frames_of`]).
     pub const MORE: u32 = 8;
 }
 
@@ -259,7 +261,7 @@ pub fn steps_of<'a>(
 /// observation travels and is stored once.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend, Pod, Zeroable)]
-#[type_name("armrl.v4.Step")]
+#[type_name("armrl.v5.Step")]
 pub struct Step {
     /// Episode counter of this actor, from 0.
     pub episode_id: u64,
@@ -346,7 +348,7 @@ impl Default for Step {
 /// The learner's request for one batch of transitions.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend, Pod, Zeroable)]
-#[type_name("armrl.v4.SampleRequest")]
+#[type_name("armrl.v5.SampleRequest")]
 pub struct SampleRequest {
     /// Sequence number chosen by the learner; echoed in the [`BatchHeader`].
     pub seq: u64,
@@ -362,7 +364,7 @@ const _: () = assert!(size_of::<SampleRequest>() == 16);
 /// [`BatchLayout`].
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, ZeroCopySend, Pod, Zeroable)]
-#[type_name("armrl.v4.BatchHeader")]
+#[type_name("armrl.v5.BatchHeader")]
 pub struct BatchHeader {
     /// The request's [`SampleRequest::seq`].
     pub seq: u64,
@@ -491,7 +493,7 @@ impl BatchLayout {
 
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, ZeroCopySend, Pod, Zeroable)]
-#[type_name("armrl.v4.WeightsHeader")]
+#[type_name("armrl.v5.WeightsHeader")]
 pub struct WeightsHeader {
     /// Monotonic version, from 1; an actor that has none acts with version 0.
     pub version: u64,
@@ -510,7 +512,7 @@ const _: () = assert!(size_of::<WeightsHeader>() == 32);
 /// Statistics of one finished episode.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend, Pod, Zeroable)]
-#[type_name("armrl.v4.EpisodeStats")]
+#[type_name("armrl.v5.EpisodeStats")]
 pub struct EpisodeStats {
     /// The actor's episode counter.
     pub episode_id: u64,
@@ -547,7 +549,7 @@ const _: () = assert!(size_of::<EpisodeStats>() == 56);
 /// rgb8 (none when both are 0).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, ZeroCopySend, Pod, Zeroable)]
-#[type_name("armrl.v4.FrameHeader")]
+#[type_name("armrl.v5.FrameHeader")]
 pub struct FrameHeader {
     /// Episode of the actor.
     pub episode_id: u64,
@@ -575,6 +577,71 @@ impl FrameHeader {
     }
 }
 
+/// A frames sample whose payload does not hold the instants its header says.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("a frames sample of actor {actor_id} of {bytes} bytes does not hold whole instants")]
+pub struct BadFrames {
+    /// The sender.
+    pub actor_id: u32,
+    /// Bytes of its payload.
+    pub bytes: usize,
+}
+
+/// Recorded instants without an image a sample of the frames service carries at most (a
+/// recording actor sends them several at a time, as it sends state steps).
+pub const MAX_FRAMES_PER_SAMPLE: usize = 64;
+
+/// The recorded instants one sample of the frames service carries, each with its payload
+/// (its scene record and its image): the header and the payload; or, when the header has
+/// [`step_flags::MORE`], the header's instant (its `scene_bytes` at the payload's start, no
+/// image) and then each instant after it as its [`FrameHeader`] (unaligned) followed by its
+/// scene record, none with an image. No instant keeps the `MORE` flag.
+pub fn frames_of<'a>(
+    header: &FrameHeader,
+    payload: &'a [u8],
+) -> Result<impl Iterator<Item = (FrameHeader, &'a [u8])> + 'a, BadFrames> {
+    let bad = || BadFrames {
+        actor_id: header.actor_id,
+        bytes: payload.len(),
+    };
+    let mut first = *header;
+    first.flags &= !step_flags::MORE;
+    let batch = header.flags & step_flags::MORE != 0;
+    let (own, rest) = if batch {
+        let n = header.scene_bytes as usize;
+        if header.image_bytes() != 0 || n > payload.len() {
+            return Err(bad());
+        }
+        payload.split_at(n)
+    } else {
+        (payload, &[][..])
+    };
+    // Every instant after the first whole, before any is given.
+    let size = size_of::<FrameHeader>();
+    let (mut at, mut n) = (0, 1);
+    while at < rest.len() {
+        let h: FrameHeader = rest
+            .get(at..at + size)
+            .map(bytemuck::pod_read_unaligned)
+            .ok_or_else(bad)?;
+        at += size + h.scene_bytes as usize;
+        n += 1;
+        if h.image_bytes() != 0 || at > rest.len() || n > MAX_FRAMES_PER_SAMPLE {
+            return Err(bad());
+        }
+    }
+    let mut at = 0;
+    let more = std::iter::from_fn(move || {
+        let h = rest.get(at..at + size)?;
+        let mut h: FrameHeader = bytemuck::pod_read_unaligned(h);
+        h.flags &= !step_flags::MORE;
+        let scene = &rest[at + size..at + size + h.scene_bytes as usize];
+        at += size + h.scene_bytes as usize;
+        Some((h, scene))
+    });
+    Ok(std::iter::once((first, own)).chain(more))
+}
+
 /// The kinds of role a [`Heartbeat`] comes from.
 pub mod role_kind {
     /// The replay service.
@@ -591,7 +658,7 @@ pub mod role_kind {
 /// heartbeats stop is hung, and the supervisor treats it as dead.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, ZeroCopySend, Pod, Zeroable)]
-#[type_name("armrl.v4.Heartbeat")]
+#[type_name("armrl.v5.Heartbeat")]
 pub struct Heartbeat {
     /// Beats sent by this process.
     pub seq: u64,
@@ -611,7 +678,7 @@ const _: () = assert!(size_of::<Heartbeat>() == 24);
 /// Learner progress, published every few updates.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend, Pod, Zeroable)]
-#[type_name("armrl.v4.LearnerStats")]
+#[type_name("armrl.v5.LearnerStats")]
 pub struct LearnerStats {
     /// Updates done (SAC's updates, PPO's minibatch steps).
     pub updates: u64,
@@ -651,7 +718,7 @@ pub mod algorithm {
 /// Replay's state as the actors and the supervisor need it; history 1, newest wins.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend, Pod, Zeroable)]
-#[type_name("armrl.v4.ReplayStatus")]
+#[type_name("armrl.v5.ReplayStatus")]
 pub struct ReplayStatus {
     /// Steps currently stored.
     pub size: u64,
@@ -829,5 +896,69 @@ mod tests {
             bytemuck::cast_slice_mut::<f32, u8>(&mut payload[f.state_len()..]).len()
                 >= 2 * f.frames_block_bytes()
         );
+    }
+
+    #[test]
+    fn a_frames_sample_carries_one_instant_with_its_image_or_several_without() {
+        let h = |t: u32, scene: u32| FrameHeader {
+            episode_id: 2,
+            actor_id: 1,
+            t,
+            scene_bytes: scene,
+            ..Default::default()
+        };
+        // One instant: the header and the whole payload.
+        let one = FrameHeader {
+            image_width: 2,
+            image_height: 1,
+            ..h(0, 3)
+        };
+        let got: Vec<_> = frames_of(&one, b"abc123456").unwrap().collect();
+        assert_eq!(got.len(), 1);
+        assert_eq!((got[0].0.t, got[0].1), (0, &b"abc123456"[..]));
+        // Several: the header's scene, then header and scene of each after it.
+        let mut head = h(5, 2);
+        head.flags = step_flags::MORE | step_flags::LAST;
+        let mut payload = b"ab".to_vec();
+        payload.extend_from_slice(bytemuck::bytes_of(&h(6, 3)));
+        payload.extend_from_slice(b"cde");
+        payload.extend_from_slice(bytemuck::bytes_of(&h(7, 0)));
+        let got: Vec<_> = frames_of(&head, &payload)
+            .unwrap()
+            .map(|(h, s)| (h.t, h.flags, s.to_vec()))
+            .collect();
+        assert_eq!(
+            got,
+            [
+                (5, step_flags::LAST, b"ab".to_vec()),
+                (6, 0, b"cde".to_vec()),
+                (7, 0, Vec::new())
+            ]
+        );
+        // A payload cut short, an image in a batch, a scene past its end: refused whole.
+        for cut in [payload.len() - 1, payload.len() - 10, 1] {
+            let err = frames_of(&head, &payload[..cut]).err();
+            assert_eq!(
+                err,
+                Some(BadFrames {
+                    actor_id: 1,
+                    bytes: cut
+                }),
+                "cut at {cut}"
+            );
+        }
+        let mut imaged = payload.clone();
+        let mut with_image = h(6, 3);
+        with_image.image_width = 1;
+        with_image.image_height = 1;
+        imaged[2..2 + size_of::<FrameHeader>()].copy_from_slice(bytemuck::bytes_of(&with_image));
+        assert!(frames_of(&head, &imaged).is_err());
+        assert!(
+            frames_of(&h(0, 99), b"").is_ok(),
+            "one instant is checked by its reader"
+        );
+        let mut too_far = head;
+        too_far.scene_bytes = 1000;
+        assert!(frames_of(&too_far, &payload).is_err());
     }
 }

@@ -152,8 +152,8 @@ impl armrl_actor::env::Env for PyEnv<'_> {
         self.control_dt_s
     }
 
-    fn scene_with(&self, _shapes: bool) -> Scene {
-        Scene::default()
+    fn scene_into(&self, scene: &mut Scene, _shapes: bool) {
+        *scene = Scene::default();
     }
 }
 

@@ -162,13 +162,14 @@ fn evaluation_episodes_are_recorded_as_mcap_that_foxglove_reads_even_when_killed
 
 #[test]
 fn a_training_run_leaves_a_run_mcap_with_the_arms_the_camera_and_learner_statistics() {
-    // Both actors record every third episode: episodes 0, 3, 6 and 9 of 10 each.
+    // Both actors record every third episode: episodes 0, 3, 6 and 9 of 10 each; the
+    // recorder keeps nothing in memory, so that every instant goes through its spool file.
     let runs = armrl_tests::scratch("run-mcap");
     let text = std::fs::read_to_string(
         armrl_tests::workspace().join("deploy/experiments/smoke-reacher.yaml"),
     )
     .unwrap()
-        + "\nrecord:\n  every_episodes: 3\n  actors: 2\n";
+        + "\nrecord:\n  every_episodes: 3\n  actors: 2\n  memory_mb: 0\n";
     let experiment = runs.join("smoke-reacher.yaml");
     std::fs::write(&experiment, text).unwrap();
     let out = armrl_tests::train(&experiment, &runs.join("runs"));
@@ -207,6 +208,15 @@ fn a_training_run_leaves_a_run_mcap_with_the_arms_the_camera_and_learner_statist
         .sum();
     assert_eq!(field(recorder, "frames"), delivered, "{summary:?}");
     assert_eq!(field(recorder, "frames_rejected"), 0);
+    assert_eq!(field(recorder, "episodes_skipped"), 0, "{recorder}");
+    assert_eq!(field(recorder, "frames_skipped"), 0, "{recorder}");
+    // Through the spool, which is gone at the end: each instant's image and more.
+    assert!(
+        field(recorder, "spooled_bytes") >= delivered * 160 * 90 * 3,
+        "{recorder}"
+    );
+    assert_eq!(field(recorder, "backlog_peak_bytes"), 0, "{recorder}");
+    assert!(!dir.join("run.mcap.spool").exists());
     for (i, prefix) in ["", "/actor1"].iter().enumerate() {
         let a = &actors[i];
         assert_eq!(field(a, "episodes_recorded"), 4, "{a}");

@@ -135,7 +135,15 @@ pub trait Env {
     }
     /// The scene; without `shapes`, only what moves from step to step: the frames' poses
     /// and the joint states (a recording sends the shapes with an episode's first frame).
-    fn scene_with(&self, shapes: bool) -> scene::Scene;
+    fn scene_with(&self, shapes: bool) -> scene::Scene {
+        let mut scene = scene::Scene::default();
+        self.scene_into(&mut scene, shapes);
+        scene
+    }
+    /// [`Self::scene_with`] into `scene`, in place: the frames and joints kept from the
+    /// last instant are filled without allocating (a recording actor calls it at every
+    /// step).
+    fn scene_into(&self, scene: &mut scene::Scene, shapes: bool);
     /// The terms of the last step's reward, by name (they sum to the reward).
     fn reward_terms(&self) -> Vec<(&'static str, f32)> {
         Vec::new()

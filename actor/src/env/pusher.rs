@@ -710,49 +710,50 @@ fn near_start(
 }
 
 impl Env for Pusher {
-    fn scene_with(&self, with_shapes: bool) -> crate::env::scene::Scene {
-        use crate::env::scene::{self, Joints, Primitive, Scene};
-        let mut names = scene::arm_bodies(&self.robot, &self.model);
-        names.push((self.object, "object".into()));
-        let mut frames = scene::frames(&self.world, &names);
-        let mut shapes = Vec::new();
+    fn scene_into(&self, scene: &mut crate::env::scene::Scene, with_shapes: bool) {
+        use crate::env::scene::{self, FrameFill, Primitive};
+        let mut frames = FrameFill::new(&mut scene.frames);
+        frames.arm(&self.world, &self.robot, &self.model);
+        frames.body(&self.world, self.object, "object");
+        frames.end_effector(&self.robot, &self.world);
+        let g = self.goal_position();
+        let g = [g.x, g.y, g.z];
+        frames.push("goal", g, [0.0, 0.0, 0.0, 1.0]);
+        frames.done();
+        scene.shapes.clear();
         if with_shapes {
-            shapes = scene::shapes(&self.world, &names, |name| {
+            let size = 2.0 * self.cfg.object_rest_height_m();
+            let (_, goal_shape) = scene::marker_frame(
+                "goal",
+                g,
+                match self.cfg.object {
+                    ObjectKind::Cube => Primitive::Box([size; 3]),
+                    ObjectKind::Sphere => Primitive::Sphere(size),
+                },
+                [0.1, 0.8, 0.2, 0.4],
+            );
+            let mut names = scene::arm_bodies(&self.robot, &self.model);
+            names.push((self.object, "object".into()));
+            scene.shapes = scene::shapes(&self.world, &names, |name| {
                 if name == "object" {
                     [0.95, 0.55, 0.1, 1.0]
                 } else {
                     scene::ARM
                 }
             });
+            scene.shapes.push(goal_shape);
         }
-        frames.push(scene::end_effector(&self.robot, &self.world));
-        let g = self.goal_position();
-        let size = 2.0 * self.cfg.object_rest_height_m();
-        let (goal, goal_shape) = scene::marker_frame(
-            "goal",
-            [g.x, g.y, g.z],
-            match self.cfg.object {
-                ObjectKind::Cube => Primitive::Box([size; 3]),
-                ObjectKind::Sphere => Primitive::Sphere(size),
+        let dof = self.model.dof();
+        scene::set_joints(
+            &mut scene.joints,
+            &self.model,
+            &self.q,
+            |v| {
+                v.resize(dof, 0.0);
+                self.robot.velocities(&self.world, v);
             },
-            [0.1, 0.8, 0.2, 0.4],
+            None,
         );
-        frames.push(goal);
-        if with_shapes {
-            shapes.push(goal_shape);
-        }
-        let mut velocity = vec![0.0; self.model.dof()];
-        self.robot.velocities(&self.world, &mut velocity);
-        Scene {
-            frames,
-            shapes,
-            joints: Joints {
-                names: self.model.joints.iter().map(|j| j.name.clone()).collect(),
-                position: self.q.clone(),
-                velocity,
-                effort: None,
-            },
-        }
     }
 
     fn reward_terms(&self) -> Vec<(&'static str, f32)> {

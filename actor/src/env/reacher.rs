@@ -617,33 +617,36 @@ fn start_in_box(
 }
 
 impl Env for Reacher {
-    fn scene_with(&self, with_shapes: bool) -> crate::env::scene::Scene {
-        use crate::env::scene::{self, Joints, Primitive, Scene};
-        let mut names = scene::arm_bodies(&self.robot, &self.model);
-        names.push((self.camera_body, "camera".into()));
-        let mut frames = scene::frames(&self.world, &names);
-        frames.push(scene::end_effector(&self.robot, &self.world));
-        let t = self.target;
-        let r = self.cfg.target_radii_m;
-        let (target, target_shape) = scene::marker_frame(
-            "target",
-            [t.x, t.y, t.z],
-            Primitive::Box([2.0 * r[0], 2.0 * r[1], 2.0 * r[2]]),
-            [0.8, 0.12, 0.1, 1.0],
-        );
-        frames.push(target);
-        let mut shapes = Vec::new();
+    fn scene_into(&self, scene: &mut crate::env::scene::Scene, with_shapes: bool) {
+        use crate::env::scene::{self, FrameFill, Primitive};
+        let mut frames = FrameFill::new(&mut scene.frames);
+        frames.arm(&self.world, &self.robot, &self.model);
+        frames.body(&self.world, self.camera_body, "camera");
+        frames.end_effector(&self.robot, &self.world);
+        let t = [self.target.x, self.target.y, self.target.z];
+        frames.push("target", t, [0.0, 0.0, 0.0, 1.0]);
+        frames.done();
+        scene.shapes.clear();
         if with_shapes {
-            shapes = scene::shapes(&self.world, &names, |_| scene::ARM);
-            shapes.push(target_shape);
+            let r = self.cfg.target_radii_m;
+            let (_, target_shape) = scene::marker_frame(
+                "target",
+                t,
+                Primitive::Box([2.0 * r[0], 2.0 * r[1], 2.0 * r[2]]),
+                [0.8, 0.12, 0.1, 1.0],
+            );
+            let mut names = scene::arm_bodies(&self.robot, &self.model);
+            names.push((self.camera_body, "camera".into()));
+            scene.shapes = scene::shapes(&self.world, &names, |_| scene::ARM);
+            scene.shapes.push(target_shape);
             let (lo, hi) = (self.cfg.safety_box_min_m, self.cfg.safety_box_max_m);
-            shapes.push(scene::marker(
+            scene.shapes.push(scene::marker(
                 "safety_box",
                 std::array::from_fn(|k| 0.5 * (lo[k] + hi[k])),
                 Primitive::Box(std::array::from_fn(|k| hi[k] - lo[k])),
                 [0.2, 0.5, 1.0, 0.12],
             ));
-            shapes.push(scene::marker(
+            scene.shapes.push(scene::marker(
                 "table",
                 [TABLE.centre[0], TABLE.centre[1], TABLE.height - 0.01],
                 Primitive::Box([
@@ -654,16 +657,13 @@ impl Env for Reacher {
                 [0.55, 0.45, 0.35, 1.0],
             ));
         }
-        Scene {
-            frames,
-            shapes,
-            joints: Joints {
-                names: self.model.joints.iter().map(|j| j.name.clone()).collect(),
-                position: self.q.clone(),
-                velocity: self.qd.clone(),
-                effort: Some(self.tau.clone()),
-            },
-        }
+        scene::set_joints(
+            &mut scene.joints,
+            &self.model,
+            &self.q,
+            |v| v.extend_from_slice(&self.qd),
+            Some(&self.tau),
+        );
     }
 
     fn camera(&self) -> Option<(&[u8], u32, u32)> {

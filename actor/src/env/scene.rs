@@ -7,7 +7,7 @@ use rapier3d::prelude::{PhysicsWorld, Pose, RigidBodyHandle};
 use serde::{Deserialize, Serialize};
 
 /// A named frame's pose in the world (metres; rotation as a unit quaternion x, y, z, w).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct Frame {
     /// Frame name (`world` is the root).
     pub name: String,
@@ -82,8 +82,9 @@ pub struct Record {
 
 /// A statistic on the wire: postcard, unlike JSON, is not self-describing, so a value says
 /// which kind it is. `Null` is a number that has no value (a NaN: JSON's null).
-#[derive(Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
 enum Stat {
+    #[default]
     Null,
     Bool(bool),
     Int(i64),
@@ -91,71 +92,280 @@ enum Stat {
     Text(String),
 }
 
-/// [`Record`] as it travels (the statistics as name and number pairs).
-#[derive(Serialize)]
-struct WireOut<'a> {
-    scene: &'a Scene,
-    stats: Vec<(&'a str, Stat)>,
+impl Stat {
+    /// A number as JSON has it: a NaN or an infinity has no value.
+    fn number(v: f64) -> Self {
+        if v.is_finite() {
+            Self::Float(v)
+        } else {
+            Self::Null
+        }
+    }
+
+    fn from_json(name: &str, v: &serde_json::Value) -> Result<Self, String> {
+        use serde_json::Value;
+        Ok(match v {
+            Value::Null => Self::Null,
+            Value::Bool(b) => Self::Bool(*b),
+            Value::Number(n) => match n.as_i64() {
+                Some(i) => Self::Int(i),
+                None => Self::Float(n.as_f64().unwrap_or(f64::NAN)),
+            },
+            Value::String(s) => Self::Text(s.clone()),
+            other => return Err(format!("statistic {name} is not a scalar: {other}")),
+        })
+    }
+
+    fn to_json(&self) -> serde_json::Value {
+        match self {
+            Self::Null => serde_json::Value::Null,
+            Self::Bool(b) => (*b).into(),
+            Self::Int(i) => (*i).into(),
+            Self::Float(f) => (*f).into(),
+            Self::Text(s) => s.as_str().into(),
+        }
+    }
 }
 
+/// A recorded instant as it travels: an episode's first instant in full (the frames' and
+/// joints' names, the shapes, the statistics by name), every other as its values only, in
+/// the order of its episode's first (the names are the same from step to step: sending
+/// them once makes an instant a few hundred bytes of numbers, with nothing to allocate on
+/// either side).
+#[derive(Serialize)]
+enum WireOut<'a> {
+    Full {
+        scene: &'a Scene,
+        stats: &'a [(String, Stat)],
+    },
+    Values {
+        poses: Poses<'a>,
+        position: &'a [f32],
+        velocity: &'a [f32],
+        effort: Option<&'a [f32]>,
+        stats: StatValues<'a>,
+    },
+}
+
+/// [`WireOut`] as it is read.
 #[derive(Deserialize)]
-struct WireIn {
+enum WireIn {
+    Full {
+        scene: Scene,
+        stats: Vec<(String, Stat)>,
+    },
+    Values {
+        poses: Vec<([f32; 3], [f32; 4])>,
+        position: Vec<f32>,
+        velocity: Vec<f32>,
+        effort: Option<Vec<f32>>,
+        stats: Vec<Stat>,
+    },
+}
+
+/// The frames' poses, without their names.
+struct Poses<'a>(&'a [Frame]);
+
+impl Serialize for Poses<'_> {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_seq(self.0.iter().map(|f| (f.position, f.rotation)))
+    }
+}
+
+/// The statistics' values, without their names.
+struct StatValues<'a>(&'a [(String, Stat)]);
+
+impl Serialize for StatValues<'_> {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_seq(self.0.iter().map(|(_, v)| v))
+    }
+}
+
+fn encode_wire(wire: &WireOut<'_>, out: &mut Vec<u8>) -> Result<(), String> {
+    *out = postcard::to_extend(wire, std::mem::take(out)).map_err(|e| e.to_string())?;
+    Ok(())
+}
+
+impl Record {
+    /// Appends the record's bytes to `out` in full, as an episode's first instant travels
+    /// (postcard: a compact binary encoding). A statistic that is not a scalar (an array,
+    /// an object) is refused, named. A recording actor uses [`RecordEncoder`].
+    pub fn encode(&self, out: &mut Vec<u8>) -> Result<(), String> {
+        let stats = self
+            .stats
+            .iter()
+            .map(|(k, v)| Ok((k.clone(), Stat::from_json(k, v)?)))
+            .collect::<Result<Vec<_>, String>>()?;
+        encode_wire(
+            &WireOut::Full {
+                scene: &self.scene,
+                stats: &stats,
+            },
+            out,
+        )
+    }
+
+    /// A record from the bytes [`Self::encode`] wrote (an instant in full).
+    pub fn decode(bytes: &[u8]) -> Result<Self, String> {
+        RecordDecoder::default().decode(bytes).cloned()
+    }
+}
+
+/// A recording actor's side: encodes its instants (see [`WireOut`]) from a scene and
+/// statistics kept from one instant to the next, filled in place.
+#[derive(Debug, Default)]
+pub struct RecordEncoder {
     scene: Scene,
     stats: Vec<(String, Stat)>,
 }
 
-impl Record {
-    /// Appends the record's bytes to `out` (postcard: a compact binary encoding, several
-    /// times cheaper to write and read than JSON at every recorded step). A statistic that
-    /// is not a scalar (an array, an object) is refused, named.
-    pub fn encode(&self, out: &mut Vec<u8>) -> Result<(), String> {
-        use serde_json::Value;
-        let stats = self
-            .stats
-            .iter()
-            .map(|(k, v)| {
-                let stat = match v {
-                    Value::Null => Stat::Null,
-                    Value::Bool(b) => Stat::Bool(*b),
-                    Value::Number(n) => match n.as_i64() {
-                        Some(i) => Stat::Int(i),
-                        None => Stat::Float(n.as_f64().unwrap_or(f64::NAN)),
-                    },
-                    Value::String(s) => Stat::Text(s.clone()),
-                    other => return Err(format!("statistic {k} is not a scalar: {other}")),
-                };
-                Ok((k.as_str(), stat))
-            })
-            .collect::<Result<Vec<_>, _>>()?;
-        let wire = WireOut {
-            scene: &self.scene,
-            stats,
+impl RecordEncoder {
+    /// Appends the bytes of `env`'s current instant, step `step` of episode `episode` with
+    /// reward `reward`, to `out`: in full if it is its episode's `first`, else its values.
+    pub fn encode<E: crate::env::Env + ?Sized>(
+        &mut self,
+        env: &E,
+        first: bool,
+        episode: u64,
+        step: u32,
+        reward: f32,
+        out: &mut Vec<u8>,
+    ) -> Result<(), String> {
+        env.scene_into(&mut self.scene, first);
+        stats_into(env, episode, step, reward, &mut self.stats);
+        let j = &self.scene.joints;
+        let wire = if first {
+            WireOut::Full {
+                scene: &self.scene,
+                stats: &self.stats,
+            }
+        } else {
+            WireOut::Values {
+                poses: Poses(&self.scene.frames),
+                position: &j.position,
+                velocity: &j.velocity,
+                effort: j.effort.as_deref(),
+                stats: StatValues(&self.stats),
+            }
         };
-        *out = postcard::to_extend(&wire, std::mem::take(out)).map_err(|e| e.to_string())?;
-        Ok(())
+        encode_wire(&wire, out)
+    }
+}
+
+/// Refills a kept list in place: its elements, and what they own, are reused from the last
+/// time; [`Self::done`] drops those past the last one given.
+pub struct Refill<'a, T> {
+    list: &'a mut Vec<T>,
+    n: usize,
+}
+
+impl<'a, T: Default> Refill<'a, T> {
+    /// Refills `list` from its start.
+    pub fn new(list: &'a mut Vec<T>) -> Self {
+        Self { list, n: 0 }
     }
 
-    /// A record from the bytes [`Self::encode`] wrote.
-    pub fn decode(bytes: &[u8]) -> Result<Self, String> {
+    /// The next element: the last time's, or a new default one.
+    pub fn slot(&mut self) -> &mut T {
+        if self.list.len() == self.n {
+            self.list.push(T::default());
+        }
+        self.n += 1;
+        &mut self.list[self.n - 1]
+    }
+
+    /// Drops the elements past the last one given.
+    pub fn done(self) {
+        self.list.truncate(self.n);
+    }
+}
+
+/// Sets `s` to `parts` one after the other, keeping its allocation (and writing nothing
+/// when it is that already).
+pub fn set_name(s: &mut String, parts: &[&str]) {
+    let mut rest = s.as_str();
+    let same = parts.iter().all(|p| match rest.strip_prefix(p) {
+        Some(r) => {
+            rest = r;
+            true
+        }
+        None => false,
+    }) && rest.is_empty();
+    if !same {
+        s.clear();
+        parts.iter().for_each(|p| s.push_str(p));
+    }
+}
+
+/// The recorder's side: decodes one actor's instants into a record kept from one to the
+/// next (an instant sent as its values takes its names, in order, from its episode's
+/// first).
+#[derive(Debug, Default)]
+pub struct RecordDecoder {
+    record: Option<Record>,
+    /// The statistics' names in the order they travel.
+    stat_names: Vec<String>,
+}
+
+impl RecordDecoder {
+    /// The record of the instant in `bytes`. An instant sent as its values with no first
+    /// instant before it (lost), or with another count of values than it, is refused.
+    pub fn decode(&mut self, bytes: &[u8]) -> Result<&Record, String> {
         let wire: WireIn = postcard::from_bytes(bytes).map_err(|e| e.to_string())?;
-        let stats = wire
-            .stats
-            .into_iter()
-            .map(|(k, v)| {
-                let v = match v {
-                    Stat::Null => serde_json::Value::Null,
-                    Stat::Bool(b) => serde_json::Value::from(b),
-                    Stat::Int(i) => serde_json::Value::from(i),
-                    Stat::Float(f) => serde_json::Value::from(f),
-                    Stat::Text(s) => serde_json::Value::from(s),
+        match wire {
+            WireIn::Full { scene, stats } => {
+                self.stat_names.clear();
+                let mut map = serde_json::Map::new();
+                for (k, v) in stats {
+                    self.stat_names.push(k.clone());
+                    map.insert(k, v.to_json());
+                }
+                Ok(self.record.insert(Record { scene, stats: map }))
+            }
+            WireIn::Values {
+                poses,
+                position,
+                velocity,
+                effort,
+                stats,
+            } => {
+                let Some(r) = self.record.as_mut() else {
+                    return Err(
+                        "an instant sent as its values, with no instant in full before it (its episode's first was lost)"
+                            .into(),
+                    );
                 };
-                (k, v)
-            })
-            .collect();
-        Ok(Self {
-            scene: wire.scene,
-            stats,
-        })
+                let scene = &mut r.scene;
+                if poses.len() != scene.frames.len()
+                    || stats.len() != self.stat_names.len()
+                    || position.len() != scene.joints.names.len()
+                {
+                    return Err(format!(
+                        "an instant of {} poses, {} joints and {} statistics where its episode's first had {}, {} and {}",
+                        poses.len(),
+                        position.len(),
+                        stats.len(),
+                        scene.frames.len(),
+                        scene.joints.names.len(),
+                        self.stat_names.len()
+                    ));
+                }
+                for (f, (p, q)) in scene.frames.iter_mut().zip(poses) {
+                    f.position = p;
+                    f.rotation = q;
+                }
+                scene.shapes.clear();
+                scene.joints.position = position;
+                scene.joints.velocity = velocity;
+                scene.joints.effort = effort;
+                for (name, v) in self.stat_names.iter().zip(&stats) {
+                    if let Some(slot) = r.stats.get_mut(name) {
+                        *slot = v.to_json();
+                    }
+                }
+                Ok(r)
+            }
+        }
     }
 }
 
@@ -167,15 +377,36 @@ pub fn step_stats<E: crate::env::Env + ?Sized>(
     step: u32,
     reward: f32,
 ) -> serde_json::Map<String, serde_json::Value> {
-    let mut stats = serde_json::Map::new();
-    stats.insert("episode".into(), episode.into());
-    stats.insert("step".into(), step.into());
-    stats.insert("reward".into(), reward.into());
-    stats.insert("distance_m".into(), env.metrics().task_distance_m.into());
+    let mut list = Vec::new();
+    stats_into(env, episode, step, reward, &mut list);
+    list.into_iter().map(|(k, v)| (k, v.to_json())).collect()
+}
+
+/// [`step_stats`] into a kept list, in place.
+fn stats_into<E: crate::env::Env + ?Sized>(
+    env: &E,
+    episode: u64,
+    step: u32,
+    reward: f32,
+    list: &mut Vec<(String, Stat)>,
+) {
+    let mut fill = Refill::new(list);
+    let mut set = |parts: &[&str], v: Stat| {
+        let (name, value) = fill.slot();
+        set_name(name, parts);
+        *value = v;
+    };
+    set(&["episode"], Stat::Int(episode as i64));
+    set(&["step"], Stat::Int(i64::from(step)));
+    set(&["reward"], Stat::number(f64::from(reward)));
+    set(
+        &["distance_m"],
+        Stat::number(f64::from(env.metrics().task_distance_m)),
+    );
     for (name, v) in env.reward_terms() {
-        stats.insert(format!("reward_{name}"), v.into());
+        set(&["reward_", name], Stat::number(f64::from(v)));
     }
-    stats
+    fill.done();
 }
 
 /// Colour of the arm's links.
@@ -212,6 +443,86 @@ pub fn frames(world: &PhysicsWorld, names: &[(RigidBodyHandle, String)]) -> Vec<
             }
         })
         .collect()
+}
+
+/// Fills a kept list of frames in place: the names stay (and their allocations) when they
+/// are the same as the last time. [`Self::done`] drops what is left of the last time.
+pub struct FrameFill<'a>(Refill<'a, Frame>);
+
+impl<'a> FrameFill<'a> {
+    /// Fills `frames` from its start.
+    pub fn new(frames: &'a mut Vec<Frame>) -> Self {
+        Self(Refill::new(frames))
+    }
+
+    /// The next frame.
+    pub fn push(&mut self, name: &str, position: [f32; 3], rotation: [f32; 4]) {
+        let f = self.0.slot();
+        set_name(&mut f.name, &[name]);
+        f.position = position;
+        f.rotation = rotation;
+    }
+
+    /// The next frame: a body's.
+    pub fn body(&mut self, world: &PhysicsWorld, body: RigidBodyHandle, name: &str) {
+        let p = world.bodies[body].position();
+        self.push(name, p.translation.into(), rotation(p));
+    }
+
+    /// The next frames: the arm's links, base to tip.
+    pub fn arm(
+        &mut self,
+        world: &PhysicsWorld,
+        robot: &crate::robot::RobotInstance,
+        model: &crate::robot::RobotModel,
+    ) {
+        for (&body, name) in robot.link_bodies.iter().zip(&model.link_names) {
+            self.body(world, body, name);
+        }
+    }
+
+    /// The next frame: the arm's end effector, `end_effector` (the point the tasks
+    /// measure).
+    pub fn end_effector(&mut self, robot: &crate::robot::RobotInstance, world: &PhysicsWorld) {
+        let p = robot.ee_pose(world);
+        self.push("end_effector", p.translation.into(), rotation(&p));
+    }
+
+    /// Drops the frames past the last pushed.
+    pub fn done(self) {
+        self.0.done();
+    }
+}
+
+/// Sets `joints` in place to the arm's: `model`'s names (kept when they are the same), the
+/// positions and velocities, and `effort` if any.
+pub fn set_joints(
+    joints: &mut Joints,
+    model: &crate::robot::RobotModel,
+    position: &[f32],
+    velocity: impl FnOnce(&mut Vec<f32>),
+    effort: Option<&[f32]>,
+) {
+    let same = joints.names.len() == model.joints.len()
+        && joints
+            .names
+            .iter()
+            .zip(&model.joints)
+            .all(|(a, j)| *a == j.name);
+    if !same {
+        joints.names = model.joints.iter().map(|j| j.name.clone()).collect();
+    }
+    joints.position.clear();
+    joints.position.extend_from_slice(position);
+    joints.velocity.clear();
+    velocity(&mut joints.velocity);
+    match (effort, &mut joints.effort) {
+        (Some(e), Some(kept)) => {
+            kept.clear();
+            kept.extend_from_slice(e);
+        }
+        (e, kept) => *kept = e.map(<[f32]>::to_vec),
+    }
 }
 
 /// A primitive for every collider of the world (the second half of [`bodies`]).
@@ -284,16 +595,6 @@ pub fn arm_bodies(
         .copied()
         .zip(model.link_names.iter().cloned())
         .collect()
-}
-
-/// The arm's end-effector frame, `end_effector` (the point the tasks measure).
-pub fn end_effector(robot: &crate::robot::RobotInstance, world: &PhysicsWorld) -> Frame {
-    let p = robot.ee_pose(world);
-    Frame {
-        name: "end_effector".into(),
-        position: p.translation.into(),
-        rotation: rotation(&p),
-    }
 }
 
 /// A marker with a frame of its own named `id` (the goal, the target): the frame at
@@ -407,6 +708,93 @@ mod tests {
             let names: Vec<&str> = terms.iter().map(|t| t.0).collect();
             assert_eq!(names, ["reach", "goal", "singularity"]);
             assert_eq!(terms.iter().map(|t| t.1).sum::<f32>(), reward);
+        }
+    }
+
+    #[test]
+    fn instants_after_an_episodes_first_travel_as_values_and_decode_to_the_same_record() {
+        let mut env = crate::env::pusher::Pusher::new(&Default::default()).unwrap();
+        let mut encoder = RecordEncoder::default();
+        let mut decoder = RecordDecoder::default();
+        let mut sizes = Vec::new();
+        for episode in 0..2u64 {
+            env.reset(episode);
+            for t in 0..6u32 {
+                let reward = if t == 0 {
+                    0.0
+                } else {
+                    env.step(&vec![0.4 - 0.1 * t as f32; env.spec().action_dim])
+                        .reward
+                };
+                let first = t == 0;
+                let mut bytes = Vec::new();
+                encoder
+                    .encode(&env, first, episode, t, reward, &mut bytes)
+                    .unwrap();
+                sizes.push((first, bytes.len()));
+                let want = Record {
+                    scene: env.scene_with(first),
+                    stats: step_stats(&env, episode, t, reward),
+                };
+                assert_eq!(
+                    decoder.decode(&bytes).unwrap(),
+                    &want,
+                    "episode {episode} step {t}"
+                );
+                // The in-place scene is the scene.
+                let mut kept = Scene::default();
+                env.scene_into(&mut kept, first);
+                env.scene_into(&mut kept, first);
+                assert_eq!(kept, want.scene);
+            }
+        }
+        // Values only: a fraction of a first instant (names, shapes).
+        let full = sizes.iter().filter(|s| s.0).map(|s| s.1).min().unwrap();
+        let values = sizes.iter().filter(|s| !s.0).map(|s| s.1).max().unwrap();
+        assert!(3 * values < full, "{sizes:?}");
+        // A first instant in full decodes alone; values with nothing before are refused.
+        let mut bytes = Vec::new();
+        encoder.encode(&env, false, 9, 9, 0.0, &mut bytes).unwrap();
+        let err = RecordDecoder::default().decode(&bytes).unwrap_err();
+        assert!(err.contains("no instant in full before it"), "{err}");
+        // Values of another layout than the episode's first are refused, counted.
+        let mut other = RecordDecoder::default();
+        let mut first = Vec::new();
+        Record {
+            scene: Scene {
+                frames: vec![Frame {
+                    name: "only".into(),
+                    position: [0.0; 3],
+                    rotation: [0.0, 0.0, 0.0, 1.0],
+                }],
+                ..Default::default()
+            },
+            stats: Default::default(),
+        }
+        .encode(&mut first)
+        .unwrap();
+        other.decode(&first).unwrap();
+        let err = other.decode(&bytes).unwrap_err();
+        assert!(
+            err.contains("where its episode's first had 1, 0 and 0"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn a_refilled_list_keeps_its_names_and_drops_what_is_past_the_last() {
+        let mut list: Vec<String> = vec!["reward_goal".into(), "x".into(), "y".into()];
+        let kept = list[0].as_ptr();
+        let mut fill = Refill::new(&mut list);
+        set_name(fill.slot(), &["reward_", "goal"]);
+        set_name(fill.slot(), &["reward_", "go"]);
+        fill.done();
+        assert_eq!(list, ["reward_goal", "reward_go"]);
+        assert_eq!(list[0].as_ptr(), kept, "the same name is not rewritten");
+        for (s, parts) in [("ab", &["a", "bc"][..]), ("abc", &["a", "b"]), ("", &["a"])] {
+            let mut s = s.to_string();
+            set_name(&mut s, parts);
+            assert_eq!(s, parts.concat());
         }
     }
 }

@@ -54,6 +54,26 @@ struct Run {
     frames: u64,
     frames_sent: u64,
     mcap_bytes: u64,
+    /// Bytes that waited for the writer in the recorder's spool file.
+    spooled_bytes: u64,
+    /// The actors' seconds building and sending recorded instants, in all; the recorder's
+    /// receiving and writing threads' CPU seconds until the stop; the actors' steps.
+    record_time_s: f64,
+    recorder_cpu_s: f64,
+    env_steps: u64,
+}
+
+impl Run {
+    /// Shares of the actors' step time while training ran: what the actors spent recording
+    /// (part of their step time), and the recorder's CPU time beside it (time the 2 cores
+    /// gave the recorder rather than training, at most).
+    fn shares(&self) -> (f64, f64) {
+        let actors_s = self.step_us * self.env_steps as f64 * 1e-6;
+        (
+            self.record_time_s / actors_s,
+            self.recorder_cpu_s / actors_s,
+        )
+    }
 }
 
 /// Mean actor step time over every step of the run (episodes weighted by length), µs.
@@ -99,6 +119,13 @@ fn run_once(task: &str, text: &str, name: &str, steps: u64) -> Result<Run> {
                 a.iter().filter_map(|a| a["frames_sent"].as_u64()).sum()
             }),
             mcap_bytes: s["recorder"]["bytes"].as_u64().unwrap_or(0),
+            spooled_bytes: s["recorder"]["spooled_bytes"].as_u64().unwrap_or(0),
+            record_time_s: s["actors"].as_array().map_or(0.0, |a| {
+                a.iter().filter_map(|a| a["record_time_s"].as_f64()).sum()
+            }),
+            recorder_cpu_s: s["recorder"]["receiver_cpu_s"].as_f64().unwrap_or(0.0)
+                + s["recorder"]["writer_cpu_s"].as_f64().unwrap_or(0.0),
+            env_steps: s["env_steps"].as_u64().unwrap_or(0),
         })
     })
 }
@@ -177,6 +204,9 @@ pub fn run(args: &RecordBenchArgs) -> Result<()> {
                 "frames_skipped_rounds": rs.iter().map(|r| r.frames_skipped).collect::<Vec<_>>(),
                 "episodes_recorded": rs.last().map_or(0, |r| r.episodes_recorded),
                 "mcap_bytes": rs.last().map_or(0, |r| r.mcap_bytes),
+                "spooled_bytes_rounds": rs.iter().map(|r| r.spooled_bytes).collect::<Vec<_>>(),
+                "actor_record_share": median(&mut rs.iter().map(|r| r.shares().0).collect::<Vec<_>>()),
+                "recorder_cpu_share": median(&mut rs.iter().map(|r| r.shares().1).collect::<Vec<_>>()),
             })
         })
         .collect();
@@ -200,11 +230,20 @@ pub fn run(args: &RecordBenchArgs) -> Result<()> {
         let f = |k: &str| row[k].as_f64().unwrap_or(f64::NAN);
         let last = |k: &str| row[k].as_array().and_then(|a| a.last()).cloned();
         println!(
-            "  {:<12} actor step {:>8.1} µs = {:>7.0} steps/s per actor, cost {:>5.1}% vs none; run {:.0} env steps/s, {:.1} s; {} episodes in {:.1} MB ({} skipped; {} of {} instants written)",
+            "  {:<12} actor step {:>8.1} µs = {:>7.0} steps/s per actor, cost {:>5.1}% vs none (rounds {}); run {:.0} env steps/s, {:.1} s; {} episodes in {:.1} MB ({} skipped; {} of {} instants written; {:.1} MB through the spool); recording in the actors {:.1}% of their step time, recorder CPU while training {:.1}% of it",
             row["recording"].as_str().unwrap_or(""),
             f("actor_step_us_median"),
             f("actor_steps_per_s"),
             100.0 * f("cost_vs_none"),
+            row["cost_vs_none_rounds"]
+                .as_array()
+                .map(|a| {
+                    a.iter()
+                        .map(|c| format!("{:.1}", 100.0 * c.as_f64().unwrap_or(f64::NAN)))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                })
+                .unwrap_or_default(),
             f("run_env_steps_per_s"),
             f("run_wall_s"),
             row["episodes_recorded"],
@@ -212,11 +251,17 @@ pub fn run(args: &RecordBenchArgs) -> Result<()> {
             last("episodes_skipped_rounds").unwrap_or_default(),
             last("frames_written_rounds").unwrap_or_default(),
             last("frames_sent_rounds").unwrap_or_default(),
+            last("spooled_bytes_rounds")
+                .and_then(|v| v.as_f64())
+                .unwrap_or(0.0)
+                / 1e6,
+            100.0 * f("actor_record_share"),
+            100.0 * f("recorder_cpu_share"),
         );
     }
     println!(
         "  (default: every 10th episode of actor 0; every: every episode of every actor; \
-         every-normal: the same with the recorder's writer at training's priority; the step time is the actor's own work per step, waits excluded; the last round's episodes and instants)"
+         the writer at idle priority, what it cannot write yet waiting in memory and its spool file; every-normal: the same with the writer at training's priority; the run's time includes the recorder's finish; the shares are of the same run, medians; the step time is the actor's own work per step, waits excluded; the last round's episodes and instants)"
     );
     Ok(())
 }

@@ -25,7 +25,7 @@ use anyhow::Result;
 use armrl::records::{self, Restarts, RunStatus, Summary, WriteFailures};
 use armrl_proto::{EnvSpec, ipc};
 use iceoryx2::service::port_factory::PortFactory as _;
-use process::{Deaths, Kind, Role, Verdict, clean_stale_resources, describe};
+use process::{Deaths, Kind, Role, Verdict, clean_stale_resources};
 use resume::Resumed;
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
@@ -590,10 +590,13 @@ impl Supervision {
 
     /// Stops every role in dependency order: actors (nothing more to insert), the learner
     /// (final checkpoint), replay (which drains what is left and writes its snapshot), the
-    /// recorder last (it writes what the others sent up to their end). Every role is gone
-    /// within `supervisor.stop_timeout_s` in all (a stage always gets half a second): what
-    /// has not stopped by then is killed, and a resumed run goes on from the newest
-    /// snapshot and checkpoint instead.
+    /// recorder last (it writes what the others sent up to their end). Every role but the
+    /// recorder is gone within `supervisor.stop_timeout_s` in all (a stage always gets half
+    /// a second): what has not stopped by then is killed, and a resumed run goes on from
+    /// the newest snapshot and checkpoint instead. The recorder may take longer, as long as
+    /// its heart beats (`supervisor.heartbeat_timeout_s`): it writes the recorded episodes
+    /// still waiting for it (in memory and in its spool file); a second Ctrl-C stops it at
+    /// once, its file keeping its whole chunks.
     fn stop(
         &mut self,
         exp: &Experiment,
@@ -608,11 +611,10 @@ impl Supervision {
                 .saturating_duration_since(Instant::now())
                 .max(Duration::from_millis(500))
         };
-        let stages: [fn(Kind) -> bool; 4] = [
+        let stages: [fn(Kind) -> bool; 3] = [
             |k| matches!(k, Kind::Actor(_)),
             |k| k == Kind::Learner,
             |k| k == Kind::Replay,
-            |k| k == Kind::Recorder,
         ];
         for (i, stage) in stages.into_iter().enumerate() {
             let mut group: Vec<&mut Role> =
@@ -646,6 +648,59 @@ impl Supervision {
                 process::stop(&mut group, left(), || shutdown.forced());
             }
         }
+        self.stop_recorder(exp, shutdown, topics, tally, wall_s, left())
+    }
+
+    /// Stops the recorder: it has at least `timeout`, and beyond it as long as its heart
+    /// beats, to write what is left.
+    fn stop_recorder(
+        &mut self,
+        exp: &Experiment,
+        shutdown: Shutdown,
+        topics: &mut Topics,
+        tally: &mut Tally,
+        wall_s: f64,
+        timeout: Duration,
+    ) -> Result<()> {
+        let Some(i) = self.roles.iter().position(|r| r.kind == Kind::Recorder) else {
+            return Ok(());
+        };
+        let hang = Duration::from_secs_f64(exp.supervisor.heartbeat_timeout_s);
+        let t0 = Instant::now();
+        self.roles[i].heard_now();
+        self.roles[i].terminate();
+        let mut said = false;
+        while self.roles[i].poll().is_none() {
+            topics.drain(tally, &mut self.roles, wall_s)?;
+            let r = &mut self.roles[i];
+            let silent = r.silent_for();
+            let why = if shutdown.forced() {
+                Some("stopped by a second interrupt".to_string())
+            } else if t0.elapsed() > timeout && (hang.is_zero() || silent > hang) {
+                Some(format!(
+                    "did not stop within {:.1?} and has not beaten for {:.1?}",
+                    t0.elapsed(),
+                    silent
+                ))
+            } else {
+                None
+            };
+            if let Some(why) = why {
+                armrl_proto::log_line!(
+                    "armrl: {} {why}; killing it (its recording keeps its whole chunks)",
+                    r.name
+                );
+                r.kill_and_reap(format!("{why}; killed"));
+                break;
+            }
+            if !said && t0.elapsed() > Duration::from_secs(2) {
+                armrl_proto::log_line!(
+                    "armrl: the recorder is writing the recorded episodes still waiting for it (Ctrl-C again to stop it; its file keeps what is written)"
+                );
+                said = true;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
         Ok(())
     }
 
@@ -662,7 +717,7 @@ impl Supervision {
                     self.failure = Some(format!("{} failed ({cause})", r.name));
                 }
             } else if self.recorder_failure.is_none() {
-                let why = format!("recorder failed ({})", describe(st));
+                let why = format!("recorder failed ({})", r.cause(st));
                 armrl_proto::log_line!(
                     "armrl: warning: {why}; see {}",
                     run_dir.log(&r.name).display()
@@ -670,6 +725,8 @@ impl Supervision {
                 self.recorder_failure = Some(why);
             }
         }
+        // A recorder that did not finish leaves what it had not written in its spool.
+        crate::recorder::remove_stale_spools(&run_dir.mcap_segment(0));
         if self.failure.is_some() {
             self.status = RunStatus::Failed;
         }
@@ -858,7 +915,7 @@ fn report(run_dir: &RunDir, s: &Summary, written: bool) -> TrainOutcome {
     let skipped = s.recorder["episodes_skipped"].as_u64().unwrap_or(0);
     if skipped > 0 {
         armrl_proto::log_line!(
-            "armrl: note: the recorder skipped {skipped} of the {} episodes the `record` section names: training left its writer too little CPU (`record.priority: normal` writes them all, at training's expense)",
+            "armrl: note: the recorder skipped {skipped} of the {} episodes the `record` section names: its writer was so far behind that its memory and spool were half full (`record.spool_mb` lets it keep more on disk; `record.priority: normal` writes them all, at training's expense)",
             skipped + s.recorder["episodes_recorded"].as_u64().unwrap_or(0)
         );
     }

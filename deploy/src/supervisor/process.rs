@@ -270,6 +270,30 @@ impl Role {
         self.write_failures_before + u64::from(self.write_failures) + u64::from(summary)
     }
 
+    /// Counts the role as heard from now (its silence is measured from here).
+    pub(super) fn heard_now(&mut self) {
+        self.last_beat = Instant::now();
+    }
+
+    /// How long since the role's last heartbeat.
+    pub(super) fn silent_for(&self) -> Duration {
+        self.last_beat.elapsed()
+    }
+
+    /// Asks the process to stop (SIGTERM).
+    pub(super) fn terminate(&self) {
+        self.signal(libc::SIGTERM);
+    }
+
+    /// Kills the process, for `why`, and reaps it.
+    pub(super) fn kill_and_reap(&mut self, why: String) {
+        if self.poll().is_none() {
+            self.killed_because = Some(why);
+            self.signal(libc::SIGKILL);
+            let _ = self.child.wait().map(|s| self.status = Some(s));
+        }
+    }
+
     /// Kills a process whose heartbeats stopped more than `timeout` ago.
     pub(super) fn kill_if_hung(&mut self, timeout: Duration) {
         if timeout.is_zero() || self.restart_at.is_some() || self.poll().is_some() {
