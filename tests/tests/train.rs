@@ -514,6 +514,104 @@ fn a_killed_recorder_leaves_a_readable_recording_and_goes_on_in_a_new_segment() 
     std::fs::remove_dir_all(dir).unwrap();
 }
 
+/// A run's stderr as it comes, read by a thread (the run's end closes it).
+fn stderr_so_far(child: &mut std::process::Child) -> std::sync::Arc<std::sync::Mutex<String>> {
+    let text = std::sync::Arc::new(std::sync::Mutex::new(String::new()));
+    let mut pipe = std::io::BufReader::new(child.stderr.take().unwrap());
+    let out = text.clone();
+    std::thread::spawn(move || {
+        let mut line = String::new();
+        while std::io::BufRead::read_line(&mut pipe, &mut line).is_ok_and(|n| n > 0) {
+            out.lock().unwrap().push_str(&line);
+            line.clear();
+        }
+    });
+    text
+}
+
+#[test]
+fn at_the_stop_a_recorder_gets_past_the_stop_timeout_while_it_beats_and_a_hung_one_does_not() {
+    let dir = scratch("recorder-stop");
+    // Two runs, each stopped while its recorder is frozen (SIGSTOP), as a recorder busy
+    // writing what waits for it would hold the stop up: with a long heartbeat timeout the
+    // supervisor waits for it past `stop_timeout_s` until a second Ctrl-C kills it; with a
+    // short one it is killed as hung once it has been silent that long.
+    for (case, heartbeat_s) in [("second-interrupt", 60.0), ("hung", 2.0)] {
+        let runs = dir.join(case);
+        let text = std::fs::read_to_string(long_smoke(&dir)).unwrap()
+            + &format!("  stop_timeout_s: 1.0\n  heartbeat_timeout_s: {heartbeat_s}\n")
+            + "record:\n  every_episodes: 1\n";
+        let mut child = spawn_train(&write(&dir, "long.yaml", &text), &runs);
+        let run_dir = wait_for_training(&runs, &mut child);
+        let err = stderr_so_far(&mut child);
+        let recorder = signal_role(&run_dir, "recorder", libc::SIGSTOP);
+        let t0 = Instant::now();
+        // SAFETY: signalling our own child.
+        unsafe {
+            libc::kill(child.id() as i32, libc::SIGINT);
+        }
+        let said = |what: &str| err.lock().unwrap().contains(what);
+        if case == "second-interrupt" {
+            armrl_tests::wait_until(
+                "the supervisor waiting for the recorder",
+                Duration::from_secs(60),
+                || {
+                    said(
+                        "armrl: the recorder is writing the recorded episodes still waiting for it (Ctrl-C again",
+                    )
+                },
+            );
+            assert!(
+                t0.elapsed() > Duration::from_secs(1),
+                "before the stop timeout"
+            );
+            assert!(
+                child.try_wait().unwrap().is_none(),
+                "{}",
+                err.lock().unwrap()
+            );
+            assert!(
+                !armrl_tests::ended(recorder),
+                "the recorder was not waited for"
+            );
+            // SAFETY: as above.
+            unsafe {
+                libc::kill(child.id() as i32, libc::SIGINT);
+            }
+        }
+        let status = wait_exit(&mut child, Duration::from_secs(60));
+        armrl_tests::wait_until("stderr's end", Duration::from_secs(10), || {
+            said("armrl: interrupted; summary in")
+        });
+        let err = err.lock().unwrap().clone();
+        assert_eq!(status.code(), Some(130), "{err}");
+        let why = if case == "hung" {
+            // Killed once silent for its heartbeat timeout, not before.
+            assert!(t0.elapsed() > Duration::from_secs(2), "{err}");
+            "armrl: recorder did not stop within"
+        } else {
+            "armrl: recorder stopped by a second interrupt; killing it (its recording keeps its whole chunks)"
+        };
+        assert!(err.contains(why), "{err}");
+        assert!(armrl_tests::ended(recorder), "{err}");
+        let summary = read_summary(&run_dir);
+        assert_eq!(summary.status, RunStatus::Interrupted, "{summary:?}");
+        assert!(
+            summary
+                .recorder_failure
+                .as_deref()
+                .is_some_and(|f| f.contains("killed")),
+            "{summary:?}"
+        );
+        // What the recorder had not written is not left behind; its file has no summary
+        // (it was killed) but is there.
+        assert!(!run_dir.join("run.mcap.spool").exists());
+        assert!(!armrl_tests::read_mcap(&run_dir.join("run.mcap")).complete);
+        assert!(pids_with(&run_dir.display().to_string()).is_empty());
+    }
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
 /// Sends `signal` to the one process whose command line has `role --run-dir <run_dir>`;
 /// its pid.
 fn signal_role(run_dir: &Path, role: &str, signal: i32) -> u32 {
