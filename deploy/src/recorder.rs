@@ -300,7 +300,7 @@ impl Spool {
         }
     }
 
-    /// Bytes it can take now (none once broken or with no room).
+    /// Bytes it may hold unread (none once broken, or with `record.spool_mb: 0`).
     fn room(&self) -> usize {
         if self.broken.is_some() { 0 } else { self.limit }
     }

@@ -418,33 +418,6 @@ fn rotation(p: &Pose) -> [f32; 4] {
     [p.rotation.x, p.rotation.y, p.rotation.z, p.rotation.w]
 }
 
-/// The frames of the bodies in `names` and a primitive for every collider of the world:
-/// a body's colliders in its frame, colour `color(name)`; fixed colliders (no body) in
-/// `world`, coloured [`FIXED`]. Shapes with no primitive counterpart (meshes, height
-/// fields) are drawn as their bounding box.
-pub fn bodies(
-    world: &PhysicsWorld,
-    names: &[(RigidBodyHandle, String)],
-    color: impl Fn(&str) -> [f32; 4],
-) -> (Vec<Frame>, Vec<Shape>) {
-    (frames(world, names), shapes(world, names, color))
-}
-
-/// The frames of the bodies in `names` (the first half of [`bodies`]).
-pub fn frames(world: &PhysicsWorld, names: &[(RigidBodyHandle, String)]) -> Vec<Frame> {
-    names
-        .iter()
-        .map(|(h, name)| {
-            let p = world.bodies[*h].position();
-            Frame {
-                name: name.clone(),
-                position: p.translation.into(),
-                rotation: rotation(p),
-            }
-        })
-        .collect()
-}
-
 /// Fills a kept list of frames in place: the names stay (and their allocations) when they
 /// are the same as the last time. [`Self::done`] drops what is left of the last time.
 pub struct FrameFill<'a>(Refill<'a, Frame>);
@@ -525,7 +498,10 @@ pub fn set_joints(
     }
 }
 
-/// A primitive for every collider of the world (the second half of [`bodies`]).
+/// A primitive for every collider of the world: a body's colliders in its frame (named in
+/// `names`), colour `color(name)`; fixed colliders (no body) in `world`, coloured
+/// [`FIXED`]. Shapes with no primitive counterpart (meshes, height fields) are drawn as
+/// their bounding box.
 pub fn shapes(
     world: &PhysicsWorld,
     names: &[(RigidBodyHandle, String)],
@@ -644,7 +620,11 @@ mod tests {
         );
         world.insert_collider(ColliderBuilder::cylinder(0.5, 0.1), Some(body));
         world.insert_collider(ColliderBuilder::cuboid(1.0, 2.0, 0.5), None);
-        let (frames, shapes) = bodies(&world, &[(body, "link".into())], |_| ARM);
+        let mut frames = Vec::new();
+        let mut fill = FrameFill::new(&mut frames);
+        fill.body(&world, body, "link");
+        fill.done();
+        let shapes = shapes(&world, &[(body, "link".into())], |_| ARM);
         assert_eq!(frames.len(), 1);
         assert_eq!(frames[0].position, [1.0, 2.0, 3.0]);
         let cyl = shapes

@@ -289,9 +289,14 @@ impl Role {
     pub(super) fn kill_and_reap(&mut self, why: String) {
         if self.poll().is_none() {
             self.killed_because = Some(why);
-            self.signal(libc::SIGKILL);
-            let _ = self.child.wait().map(|s| self.status = Some(s));
+            self.kill_now();
         }
+    }
+
+    /// SIGKILL, then waits for the process's end.
+    fn kill_now(&mut self) {
+        self.signal(libc::SIGKILL);
+        let _ = self.child.wait().map(|s| self.status = Some(s));
     }
 
     /// Kills a process whose heartbeats stopped more than `timeout` ago.
@@ -299,7 +304,7 @@ impl Role {
         if timeout.is_zero() || self.restart_at.is_some() || self.poll().is_some() {
             return;
         }
-        let silent = self.last_beat.elapsed();
+        let silent = self.silent_for();
         if silent > timeout {
             self.killed_because = Some(format!(
                 "hung: no heartbeat for {:.1} s; killed",
@@ -414,7 +419,7 @@ fn start(run_dir: &RunDir, name: &str, role_args: &[String], append: bool) -> Re
 /// now), then SIGKILL.
 pub(super) fn stop(roles: &mut [&mut Role], timeout: Duration, forced: impl Fn() -> bool) {
     for r in roles.iter() {
-        r.signal(libc::SIGTERM);
+        r.terminate();
     }
     let t0 = Instant::now();
     while roles.iter_mut().any(|r| r.poll().is_none()) {
@@ -426,8 +431,7 @@ pub(super) fn stop(roles: &mut [&mut Role], timeout: Duration, forced: impl Fn()
                         r.name,
                         timeout
                     );
-                    r.signal(libc::SIGKILL);
-                    let _ = r.child.wait().map(|s| r.status = Some(s));
+                    r.kill_now();
                 }
             }
             break;
