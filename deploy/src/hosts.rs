@@ -1,18 +1,53 @@
 //! Simulated hosts for the across-hosts tests and benchmarks: Linux network namespaces joined by veth
 //! pairs, each process started in its own mount namespace with a private `/dev/shm` and
 //! iceoryx2 root (`/tmp/armrl-<uid>`), so no host reaches another's shared memory and the
-//! only path between them is the network. Faults: a link set down, random packet loss with
-//! nftables.
+//! only path between them is the network. Faults: a link set down, and delay and stalls
+//! through armrl's own forwarder (`armrl bench delay-proxy`: this kernel has no netem, and a
+//! fresh machine no nftables).
 //!
-//! Needs root, `ip` (iproute2), `unshare` (util-linux) and `nft` (nftables). Missing any,
-//! [`Hosts::new`] fails the test saying what to install, unless `ARMRL_SKIP_HOST_TESTS=1`
-//! is set, when it returns `None` and the test passes without running.
+//! Needs root, `ip` (iproute2) and `unshare` (util-linux); [`missing`] says what a machine
+//! lacks of them, so that a test can say it skips and why.
 
 use std::path::Path;
 use std::process::{Command, Stdio};
 
-/// The environment variable that skips the across-hosts tests.
-pub const SKIP: &str = "ARMRL_SKIP_HOST_TESTS";
+/// What a forwarder between two hosts does to the bytes it carries, each way.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Link {
+    /// Every byte is held this long, ms.
+    pub delay_ms: u64,
+    /// The share of the forwarder's reads (up to 64 KiB each) that stall, %.
+    pub stall_percent: f64,
+    /// How long a stalled read is held more, and everything behind it, ms.
+    pub stall_ms: u64,
+}
+
+impl Link {
+    /// Refuses a share of stalls outside [0, 100], named.
+    pub fn check(&self) -> Result<(), String> {
+        if !(0.0..=100.0).contains(&self.stall_percent) {
+            return Err(format!(
+                "--stall-percent {}: expected a share between 0 and 100",
+                self.stall_percent
+            ));
+        }
+        Ok(())
+    }
+}
+
+impl std::fmt::Display for Link {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{} ms delay each way", self.delay_ms)?;
+        if self.stall_percent > 0.0 {
+            write!(
+                f,
+                ", {} % of reads stalled {} ms",
+                self.stall_percent, self.stall_ms
+            )?;
+        }
+        Ok(())
+    }
+}
 
 /// A learner host and actor hosts, each actor host joined to the learner host by its own
 /// veth pair (`10.<net>.<k>.1` on the learner's side, `10.<net>.<k>.2` on host k's).
@@ -40,16 +75,14 @@ fn run(args: &[&str]) -> Result<(), String> {
     }
 }
 
-fn missing() -> Option<String> {
+/// What this machine lacks to simulate hosts (root, `ip`, `unshare`), with what to install;
+/// `None` if nothing.
+pub fn missing() -> Option<String> {
     // SAFETY: geteuid cannot fail.
     if unsafe { libc::geteuid() } != 0 {
         return Some("these tests make network namespaces and must run as root".into());
     }
-    for (tool, package) in [
-        ("ip", "iproute2"),
-        ("unshare", "util-linux"),
-        ("nft", "nftables"),
-    ] {
+    for (tool, package) in [("ip", "iproute2"), ("unshare", "util-linux")] {
         let found = Command::new(tool)
             .arg(if tool == "unshare" { "--help" } else { "-V" })
             .stdout(Stdio::null())
@@ -67,27 +100,11 @@ fn missing() -> Option<String> {
 
 impl Hosts {
     /// A learner host and `n` actor hosts, named after `tag` (unique per test) on network
-    /// `10.<net>.0.0/16`; `None` if the prerequisites are missing and [`SKIP`] is set.
-    pub fn new(tag: &str, net: u8, n: usize) -> Option<Self> {
-        if let Some(why) = missing() {
-            if std::env::var_os(SKIP).is_some_and(|v| v == "1") {
-                eprintln!("skipped ({SKIP}=1): {why}");
-                return None;
-            }
-            panic!("{why}; or set {SKIP}=1 to skip the across-hosts tests");
-        }
-        Some(Self::make(tag, net, n).unwrap_or_else(|e| panic!("{e}")))
-    }
-
-    /// [`Self::new`] for a command: what is missing, or what failed, as an error.
-    pub fn try_new(tag: &str, net: u8, n: usize) -> Result<Self, String> {
+    /// `10.<net>.0.0/16`; what is [`missing`], or what failed, as an error.
+    pub fn new(tag: &str, net: u8, n: usize) -> Result<Self, String> {
         if let Some(why) = missing() {
             return Err(why);
         }
-        Self::make(tag, net, n)
-    }
-
-    fn make(tag: &str, net: u8, n: usize) -> Result<Self, String> {
         let pid = std::process::id() % 100_000;
         let learner = format!("armrl-{tag}-{pid}-l");
         let actors: Vec<String> = (1..=n).map(|k| format!("armrl-{tag}-{pid}-a{k}")).collect();
@@ -149,18 +166,16 @@ impl Hosts {
         c
     }
 
-    /// A forwarder in the learner host's namespace that adds `delay_ms` each way between
-    /// actor host `k` and a learner host listening on port 7447 (`armrl bench delay-proxy`,
-    /// where the kernel has no netem), and the endpoint host `k` joins through it.
-    pub fn delay_proxy(
-        &self,
-        bin: &Path,
-        k: usize,
-        delay_ms: u64,
-        log: &Path,
-    ) -> (Command, String) {
+    /// A forwarder in the learner host's namespace that carries actor host `k`'s link to a
+    /// learner host listening on port 7447 through `link` (`armrl bench delay-proxy`, where
+    /// the kernel has no netem), and the endpoint host `k` joins through it.
+    pub fn forwarder(&self, bin: &Path, k: usize, link: &Link, log: &Path) -> (Command, String) {
         let listen = format!("{}:7448", self.learner_address(k));
-        let ms = delay_ms.to_string();
+        let (ms, percent, stall) = (
+            link.delay_ms.to_string(),
+            link.stall_percent.to_string(),
+            link.stall_ms.to_string(),
+        );
         let args = [
             "bench",
             "delay-proxy",
@@ -170,6 +185,10 @@ impl Hosts {
             "127.0.0.1:7447",
             "--delay-ms",
             &ms,
+            "--stall-percent",
+            &percent,
+            "--stall-ms",
+            &stall,
         ];
         (
             self.armrl(bin, &self.learner, &args, log),
@@ -189,27 +208,6 @@ impl Hosts {
             if up { "up" } else { "down" },
         ])
         .expect("link set");
-    }
-
-    /// Drops `percent` % of actor host `k`'s packets, both ways, at random.
-    pub fn loss(&self, k: usize, percent: u32) {
-        let ns = &self.actors[k - 1];
-        let dev = self.actor_link(k);
-        let rules = format!(
-            "table inet armrl_loss {{\n chain out {{ type filter hook output priority 0; oifname \"{dev}\" numgen random mod 100 < {percent} drop; }}\n chain in {{ type filter hook input priority 0; iifname \"{dev}\" numgen random mod 100 < {percent} drop; }}\n}}\n"
-        );
-        let path = std::env::temp_dir().join(format!("{ns}.nft"));
-        std::fs::write(&path, rules).expect("rules file");
-        run(&[
-            "ip",
-            "netns",
-            "exec",
-            ns,
-            "nft",
-            "-f",
-            &path.display().to_string(),
-        ])
-        .expect("nft rules");
     }
 
     /// Kills every process of actor host `k` at once (SIGKILL), as a host that dies.

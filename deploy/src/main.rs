@@ -314,8 +314,9 @@ enum BenchCmd {
         #[arg(long)]
         json: bool,
     },
-    /// A TCP forwarder adding DELAY_MS each way (link delay without the kernel's netem; used
-    /// by the across-hosts tests).
+    /// A TCP forwarder adding DELAY_MS each way and, at random, stalls (link delay and a
+    /// lossy link's stalls without the kernel's netem or nftables; used by the across-hosts
+    /// tests).
     #[command(hide = true)]
     DelayProxy {
         /// Address to accept on, e.g. 10.0.1.1:7448.
@@ -325,8 +326,18 @@ enum BenchCmd {
         #[arg(long)]
         to: String,
         /// Delay each way, ms.
-        #[arg(long)]
+        #[arg(long, default_value_t = 0)]
         delay_ms: u64,
+        /// The share of reads (up to 64 KiB each) held STALL_MS more, with everything
+        /// behind them, each way, %.
+        #[arg(long, default_value_t = 0.0)]
+        stall_percent: f64,
+        /// How long a stalled read is held, ms.
+        #[arg(long, default_value_t = 200)]
+        stall_ms: u64,
+        /// Seed of the stalls.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
     },
     /// A publisher process of `bench transport` (started by it).
     #[command(hide = true)]
@@ -728,8 +739,17 @@ fn main() -> ExitCode {
                 listen,
                 to,
                 delay_ms,
-            } => bench::delay::run(&listen, &to, std::time::Duration::from_millis(delay_ms))
-                .map(|()| 0),
+                stall_percent,
+                stall_ms,
+                seed,
+            } => {
+                let link = armrl::hosts::Link {
+                    delay_ms,
+                    stall_percent,
+                    stall_ms,
+                };
+                bench::delay::run(&listen, &to, &link, seed).map(|()| 0)
+            }
             BenchCmd::Env {
                 steps,
                 python,

@@ -25,6 +25,25 @@ pub fn armrl_bin() -> PathBuf {
     bin
 }
 
+/// The environment variable that turns every skip into a failure (`.ci/run` sets it to 1, so
+/// CI always runs every test).
+pub const REQUIRE_ALL_TESTS: &str = "ARMRL_REQUIRE_ALL_TESTS";
+
+/// Says that the running test is skipped because this machine lacks `why`, where the user
+/// sees it: straight to the terminal's stderr, past the test harness's capture of a passing
+/// test's output (`SKIPPED <test>: <why>`). With [`REQUIRE_ALL_TESTS`]`=1` it fails the test
+/// instead. The test returns after calling it.
+pub fn skip(why: &str) {
+    use std::io::Write;
+    let thread = std::thread::current();
+    let test = thread.name().filter(|n| *n != "main").unwrap_or("a test");
+    if std::env::var_os(REQUIRE_ALL_TESTS).is_some_and(|v| v == "1") {
+        panic!("{test} cannot run: {why} ({REQUIRE_ALL_TESTS}=1 refuses skips)");
+    }
+    // `eprintln!` would be captured and shown only if the test failed.
+    let _ = writeln!(std::io::stderr().lock(), "SKIPPED {test}: {why}");
+}
+
 /// The workspace root: read from the environment cargo gives the running test (a build
 /// directory shared between checkouts must not point a test at another checkout's files),
 /// else the one this crate was compiled in.

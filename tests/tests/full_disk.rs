@@ -2,9 +2,10 @@
 //! the run trains, then freed): checkpoints, replay snapshots, the recording and the CSVs
 //! that cannot be written are reported, leave the previous files intact, and training
 //! goes on to the end of its budget; nothing half-written stays, and the run resumes
-//! from its newest whole checkpoint. Needs root (it mounts the tmpfs); skipped otherwise.
+//! from its newest whole checkpoint. Needs root (it mounts the tmpfs); skipped otherwise, saying
+//! so (a failure under `ARMRL_REQUIRE_ALL_TESTS=1`).
 
-use armrl_tests::{RunStatus, only_run_dir, read_json, read_mcap, read_summary, workspace};
+use armrl_tests::{RunStatus, only_run_dir, read_json, read_mcap, read_summary, skip, workspace};
 use std::io::{BufRead, Write};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -60,7 +61,7 @@ fn files_under(dir: &Path) -> Vec<PathBuf> {
 fn a_full_disk_loses_no_whole_file_and_training_goes_on() {
     // SAFETY: geteuid has no preconditions.
     if unsafe { libc::geteuid() } != 0 {
-        eprintln!("skipped: mounting a tmpfs needs root");
+        skip("mounting the small tmpfs it fills needs root");
         return;
     }
     let disk = Tmpfs::mount(

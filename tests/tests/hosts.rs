@@ -1,13 +1,16 @@
 //! Across hosts: a learner host and actor hosts as network namespaces with private shared
 //! memory (see `armrl::hosts`), the real binary on each (`armrl train --listen`,
 //! `armrl join`), the only path between them Zenoh over TCP. Faults: a link down for 5 s,
-//! 5 % packet loss, an actor host killed outright, a late joiner, wrong credentials.
+//! a link that stalls at random (through armrl's own forwarder, `armrl bench delay-proxy`),
+//! 20 ms of delay each way, an actor host killed outright, a late joiner, wrong credentials.
 //!
-//! Root, iproute2, util-linux and nftables are needed; `ARMRL_SKIP_HOST_TESTS=1` skips.
+//! Root, iproute2 and util-linux are needed; without them each test says it is skipped and
+//! why (`SKIPPED <test>: …` on stderr), and fails instead under `ARMRL_REQUIRE_ALL_TESTS=1`.
 
-use armrl::hosts::Hosts;
+use armrl::hosts::{Hosts, Link};
 use armrl_tests::{
-    KillOnDrop, RunStatus, armrl_bin, only_run_dir, read_json, read_summary, scratch, wait_until,
+    KillOnDrop, RunStatus, armrl_bin, only_run_dir, read_json, read_summary, scratch, skip,
+    wait_until,
 };
 use std::path::{Path, PathBuf};
 use std::process::ExitStatus;
@@ -21,6 +24,16 @@ fn experiment(dir: &Path, local: usize, total: u64) -> PathBuf {
     let path = dir.join("hosts.yaml");
     std::fs::write(&path, text).unwrap();
     path
+}
+
+/// A learner host and `n` actor hosts (see [`Hosts::new`]); `None`, the test skipped and
+/// saying why, where this machine cannot simulate hosts.
+fn simulated_hosts(tag: &str, net: u8, n: usize) -> Option<Hosts> {
+    if let Some(why) = armrl::hosts::missing() {
+        skip(&why);
+        return None;
+    }
+    Some(Hosts::new(tag, net, n).unwrap_or_else(|e| panic!("{e}")))
 }
 
 /// A secret file of `contents`, private to its owner.
@@ -79,13 +92,26 @@ fn join_with(
     secret: &Path,
     extra: &[&str],
 ) -> KillOnDrop {
-    let runs = dir.join(format!("runs-host{k}"));
     let endpoint = format!("tcp/{}:7447", hosts.learner_address(k));
+    join_via(hosts, dir, k, actors, secret, &endpoint, extra)
+}
+
+/// [`join_with`] through `endpoint` (a forwarder's) instead of the learner host's own.
+fn join_via(
+    hosts: &Hosts,
+    dir: &Path,
+    k: usize,
+    actors: u32,
+    secret: &Path,
+    endpoint: &str,
+    extra: &[&str],
+) -> KillOnDrop {
+    let runs = dir.join(format!("runs-host{k}"));
     let n = actors.to_string();
     let name = format!("host{k}");
     let mut args = vec![
         "join",
-        endpoint.as_str(),
+        endpoint,
         "--secret-file",
         s(secret),
         "--actors",
@@ -203,7 +229,7 @@ fn steps_sent(dir: &Path, k: usize) -> u64 {
 
 #[test]
 fn a_learner_host_and_two_actor_hosts_complete_the_budget_with_every_count_matching() {
-    let Some(hosts) = Hosts::new("two", 31, 2) else {
+    let Some(hosts) = simulated_hosts("two", 31, 2) else {
         return;
     };
     let dir = scratch("hosts-two");
@@ -277,18 +303,36 @@ fn a_learner_host_and_two_actor_hosts_complete_the_budget_with_every_count_match
     }
 }
 
+/// Starts a forwarder of `link` in front of the learner host for actor host `k`, waits until
+/// it listens, and gives it (killed when dropped) with the endpoint to join through.
+fn forwarder(hosts: &Hosts, dir: &Path, k: usize, link: &Link) -> (KillOnDrop, String) {
+    let (mut command, endpoint) = hosts.forwarder(&armrl_bin(), k, link, &dir.join("proxy.log"));
+    let proxy = KillOnDrop(command.spawn().expect("armrl bench delay-proxy"));
+    wait_until("the forwarder listening", Duration::from_secs(30), || {
+        log(dir, "proxy").contains("forwarding")
+    });
+    (proxy, endpoint)
+}
+
 #[test]
-fn nothing_is_lost_when_the_link_drops_for_5_s_or_loses_5_percent_of_its_packets() {
-    let Some(hosts) = Hosts::new("fault", 32, 1) else {
+fn nothing_is_lost_when_the_link_drops_for_5_s_or_stalls_at_random() {
+    let Some(hosts) = simulated_hosts("fault", 32, 1) else {
         return;
     };
     let dir = scratch("hosts-fault");
     // No local actors: the run waits for the host while its link is down.
     let exp = experiment(&dir, 0, 250_000);
     let key = secret(&dir, "run.secret", "lab:correct-horse-battery");
-    hosts.loss(1, 5);
     let mut l = learner(&hosts, &dir, &exp, &key, &[]);
-    let mut a1 = join(&hosts, &dir, 1, 2, &key);
+    // One read in 20 is held 200 ms, and the stream behind it, each way: what a lost
+    // segment does to a TCP stream until it is sent again (this kernel has no netem).
+    let stalls = Link {
+        delay_ms: 0,
+        stall_percent: 5.0,
+        stall_ms: 200,
+    };
+    let (_proxy, endpoint) = forwarder(&hosts, &dir, 1, &stalls);
+    let mut a1 = join_via(&hosts, &dir, 1, 2, &key, &endpoint, &[]);
     wait_for_steps(&dir, 1);
     hosts.link(1, false);
     std::thread::sleep(Duration::from_secs(5));
@@ -310,7 +354,7 @@ fn nothing_is_lost_when_the_link_drops_for_5_s_or_loses_5_percent_of_its_packets
 
 #[test]
 fn an_actor_host_killed_leaves_the_run_going_and_a_late_joiner_takes_part() {
-    let Some(hosts) = Hosts::new("kill", 33, 2) else {
+    let Some(hosts) = simulated_hosts("kill", 33, 2) else {
         return;
     };
     let dir = scratch("hosts-kill");
@@ -372,7 +416,7 @@ fn an_actor_host_killed_leaves_the_run_going_and_a_late_joiner_takes_part() {
 
 #[test]
 fn wrong_credentials_are_refused_on_both_sides_and_a_ctrl_c_stops_the_run() {
-    let Some(hosts) = Hosts::new("cred", 34, 1) else {
+    let Some(hosts) = simulated_hosts("cred", 34, 1) else {
         return;
     };
     let dir = scratch("hosts-cred");
@@ -406,7 +450,7 @@ fn wrong_credentials_are_refused_on_both_sides_and_a_ctrl_c_stops_the_run() {
 
 #[test]
 fn real_time_actors_keep_their_deadline_behind_20_ms_of_link_delay_each_way() {
-    let Some(hosts) = Hosts::new("delay", 35, 1) else {
+    let Some(hosts) = simulated_hosts("delay", 35, 1) else {
         return;
     };
     let dir = scratch("hosts-delay");
@@ -415,11 +459,11 @@ fn real_time_actors_keep_their_deadline_behind_20_ms_of_link_delay_each_way() {
     let mut l = learner(&hosts, &dir, &exp, &key, &[]);
     // The actor host reaches the learner host through a forwarder that holds every byte
     // 20 ms each way (this kernel may have no netem).
-    let (mut forwarder, endpoint) = hosts.delay_proxy(&armrl_bin(), 1, 20, &dir.join("proxy.log"));
-    let _proxy = KillOnDrop(forwarder.spawn().expect("delay proxy"));
-    wait_until("the delay proxy listening", Duration::from_secs(30), || {
-        log(&dir, "proxy").contains("delaying")
-    });
+    let delay = Link {
+        delay_ms: 20,
+        ..Link::default()
+    };
+    let (_proxy, endpoint) = forwarder(&hosts, &dir, 1, &delay);
     let runs = dir.join("runs-host1");
     let mut a = KillOnDrop(
         hosts
@@ -471,7 +515,7 @@ fn real_time_actors_keep_their_deadline_behind_20_ms_of_link_delay_each_way() {
 
 #[test]
 fn a_replay_restart_on_the_learner_host_keeps_remote_actors_going_and_every_step_accounted() {
-    let Some(hosts) = Hosts::new("replay", 36, 1) else {
+    let Some(hosts) = simulated_hosts("replay", 36, 1) else {
         return;
     };
     let dir = scratch("hosts-replay");
@@ -509,7 +553,7 @@ fn a_replay_restart_on_the_learner_host_keeps_remote_actors_going_and_every_step
 
 #[test]
 fn past_the_bound_real_time_actors_drop_their_oldest_kept_steps_and_count_them() {
-    let Some(hosts) = Hosts::new("bound", 37, 1) else {
+    let Some(hosts) = simulated_hosts("bound", 37, 1) else {
         return;
     };
     let dir = scratch("hosts-bound");

@@ -1,20 +1,26 @@
-//! A TCP forwarder that delays every byte by a fixed time in each direction: added link
-//! delay where the kernel has no `netem` (the across-hosts tests and benchmarks). Each
-//! connection accepted on the listening address is joined to a new connection to the
-//! target; a reader thread per direction stamps what it reads, a writer thread sends it
-//! when its time comes, so the delay holds at any rate the link carries.
+//! A TCP forwarder that delays every byte by a fixed time in each direction and, at random,
+//! stalls a direction for a while: added link delay and the stalls of a lossy link where the
+//! kernel has no `netem` (the across-hosts tests and benchmarks). Each connection accepted on
+//! the listening address is joined to a new connection to the target; a reader thread per
+//! direction stamps what it reads, a writer thread sends it when its time comes, so the delay
+//! holds at any rate the link carries.
 
 use anyhow::{Context, Result};
+use armrl::hosts::Link;
+use rand::{Rng, SeedableRng};
 use std::io::{Read, Write};
 use std::net::{Shutdown, TcpListener, TcpStream};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-/// Forwards connections to `listen` to `target`, `delay` later each way, until killed.
-pub fn run(listen: &str, target: &str, delay: Duration) -> Result<()> {
+/// Forwards connections to `listen` to `target` through `link`, until killed; `seed` draws
+/// the stalls (each direction of each connection its own stream).
+pub fn run(listen: &str, target: &str, link: &Link, seed: u64) -> Result<()> {
+    link.check().map_err(anyhow::Error::msg)?;
     let listener =
         TcpListener::bind(listen).with_context(|| format!("cannot listen on {listen}"))?;
-    eprintln!("armrl: delaying {listen} -> {target} by {delay:?} each way");
+    eprintln!("armrl: forwarding {listen} -> {target}: {link}");
+    let mut stream = seed;
     for conn in listener.incoming() {
         let Ok(inbound) = conn else { continue };
         let Ok(outbound) = TcpStream::connect(target) else {
@@ -25,14 +31,19 @@ pub fn run(listen: &str, target: &str, delay: Duration) -> Result<()> {
             let _ = s.set_nodelay(true);
         }
         let (a, b) = (inbound.try_clone()?, outbound.try_clone()?);
-        std::thread::spawn(move || pipe(inbound, outbound, delay));
-        std::thread::spawn(move || pipe(b, a, delay));
+        let (up, down) = (link.clone(), link.clone());
+        let (s_up, s_down) = (stream, stream + 1);
+        stream += 2;
+        std::thread::spawn(move || pipe(inbound, outbound, &up, s_up));
+        std::thread::spawn(move || pipe(b, a, &down, s_down));
     }
     Ok(())
 }
 
-/// Copies `from` to `to`, each chunk `delay` after it was read.
-fn pipe(mut from: TcpStream, mut to: TcpStream, delay: Duration) {
+/// Copies `from` to `to`, each chunk `link.delay_ms` after it was read; a chunk that stalls
+/// (`link.stall_percent` of them) is held `link.stall_ms` more, and every later chunk
+/// behind it, as a lost segment holds a TCP stream until it is sent again.
+fn pipe(mut from: TcpStream, mut to: TcpStream, link: &Link, seed: u64) {
     let (tx, rx) = mpsc::channel::<(Instant, Vec<u8>)>();
     let writer = std::thread::spawn(move || {
         for (due, chunk) in rx {
@@ -46,13 +57,22 @@ fn pipe(mut from: TcpStream, mut to: TcpStream, delay: Duration) {
         }
         let _ = to.shutdown(Shutdown::Write);
     });
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+    let delay = Duration::from_millis(link.delay_ms);
+    let stall = Duration::from_millis(link.stall_ms);
+    // Chunks leave in order: a stalled chunk's due time holds back the ones after it.
+    let mut last_due = Instant::now();
     let mut buf = vec![0u8; 64 << 10];
     while let Ok(n) = from.read(&mut buf) {
-        if n == 0
-            || tx
-                .send((Instant::now() + delay, buf[..n].to_vec()))
-                .is_err()
-        {
+        if n == 0 {
+            break;
+        }
+        let mut due = Instant::now() + delay;
+        if link.stall_percent > 0.0 && rng.random_bool(link.stall_percent / 100.0) {
+            due += stall;
+        }
+        last_due = last_due.max(due);
+        if tx.send((last_due, buf[..n].to_vec())).is_err() {
             break;
         }
     }

@@ -96,8 +96,11 @@ pub fn run(args: &HostsBenchArgs) -> Result<()> {
         .spawn()?;
     let mut proxy = None;
     let endpoint = if args.delay_ms > 0 {
-        let (mut forwarder, endpoint) =
-            hosts.delay_proxy(&bin, 1, args.delay_ms, &dir.join("proxy.log"));
+        let link = armrl::hosts::Link {
+            delay_ms: args.delay_ms,
+            ..Default::default()
+        };
+        let (mut forwarder, endpoint) = hosts.forwarder(&bin, 1, &link, &dir.join("proxy.log"));
         proxy = Some(forwarder.spawn()?);
         endpoint
     } else {

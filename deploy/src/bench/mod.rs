@@ -23,7 +23,7 @@ pub fn across_hosts(
     what: &str,
 ) -> anyhow::Result<(armrl::hosts::Hosts, std::path::PathBuf, std::path::PathBuf)> {
     use std::os::unix::fs::PermissionsExt;
-    let hosts = armrl::hosts::Hosts::try_new(tag, net, 1).map_err(|e| {
+    let hosts = armrl::hosts::Hosts::new(tag, net, 1).map_err(|e| {
         anyhow::anyhow!("{e}; `{what}` simulates two hosts with network namespaces")
     })?;
     let dir = std::env::temp_dir().join(format!("armrl-bench-{tag}-{}", std::process::id()));
