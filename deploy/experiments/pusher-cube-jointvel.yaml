@@ -2,12 +2,13 @@
 # velocity control, near start) learned with the paper's learner, PPO with a fixed KL
 # penalty (ε 0.2, β 0.01, entropy 0.001, separate 64-64 policy and value MLPs, free log σ),
 # on-policy data through replay's queue table, 2 actors and the learner on a 2-core
-# machine (about 25k env steps/s). `armrl train deploy/experiments/pusher-cube-jointvel.yaml`
+# machine (16–25k env steps/s on the AMD EPYC and AVX-512 VMs of the README).
+# `armrl train deploy/experiments/pusher-cube-jointvel.yaml`
 # ends with `armrl eval` of the final policy on 50 fresh episodes. The same task with SAC:
 # sac-pusher-cube-jointvel.yaml.
 experiment: pusher-cube-jointvel
 seed: 1
-total_env_steps: 20000000   # about 13 minutes here
+total_env_steps: 20000000   # 13–21 minutes on 2 cores (README, deploy/results/main-job.md)
 
 actors:
   count: 2
