@@ -966,7 +966,13 @@ fn two_runs_on_one_host_keep_apart_with_private_shared_memory_and_no_sockets() {
     let mut files = 0;
     for entry in std::fs::read_dir("/dev/shm").unwrap().flatten() {
         if entry.file_name().to_string_lossy().starts_with(&prefix) {
-            let mode = entry.metadata().unwrap().permissions().mode();
+            // Other tests' runs end meanwhile and remove their files: a file gone between
+            // the listing and its metadata is not one of these runs'.
+            let mode = match entry.metadata() {
+                Ok(m) => m.permissions().mode(),
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => continue,
+                Err(e) => panic!("{:?}: {e}", entry.path()),
+            };
             assert_eq!(mode & 0o077, 0, "{:?} is mode {mode:o}", entry.path());
             files += 1;
         }
