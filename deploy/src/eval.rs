@@ -59,7 +59,15 @@ trait Acting<E: Env + ?Sized> {
 struct Learned {
     policy: armrl::policy::Policy,
     frames: FrameStack,
+    /// Per action element: steps whose mean lay beyond the action bound (|μ| > 1 before
+    /// PPO's clip; |μ| > [`SAC_SATURATED_MEAN`] before SAC's tanh), where the action
+    /// saturates and a small change of the mean changes nothing the env sees.
+    beyond_bound: Vec<u64>,
+    acted: u64,
 }
+
+/// A pre-tanh mean beyond which SAC's squashed action is within 0.036 of its bound.
+const SAC_SATURATED_MEAN: f32 = 2.0;
 
 impl Acting<dyn Env> for Learned {
     fn reset(&mut self, env: &dyn Env) {
@@ -68,6 +76,15 @@ impl Acting<dyn Env> for Learned {
 
     fn act(&mut self, _env: &dyn Env, obs: &[f32], action: &mut [f32]) {
         self.policy.act(obs, self.frames.as_slice(), action);
+        let bound = match self.policy.network {
+            armrl::policy::Network::Sac(_) => SAC_SATURATED_MEAN,
+            armrl::policy::Network::Ppo(_) => 1.0,
+        };
+        let (mean, _) = self.policy.last_distribution();
+        for (n, m) in self.beyond_bound.iter_mut().zip(mean) {
+            *n += u64::from(m.abs() > bound);
+        }
+        self.acted += 1;
     }
 
     fn observe(&mut self, env: &dyn Env) {
@@ -107,6 +124,9 @@ struct Outcome {
     returns: Vec<f64>,
     steps: u64,
     limit_steps: u64,
+    /// Per joint of `joints`: steps at its lower and at its upper limit.
+    per_joint: Vec<[u64; 2]>,
+    joints: Vec<armrl_actor::env::JointLimit>,
     singular_steps: u64,
     box_exits: u64,
 }
@@ -138,7 +158,12 @@ fn evaluate<E: Env + ?Sized>(
         rec.step(0, t_ns, &env.scene_with(step == 0), image, &stats)
     };
     let mut action = vec![0.0; action_dim];
-    let mut out = Outcome::default();
+    let joints = env.joint_limits();
+    let mut out = Outcome {
+        per_joint: vec![[0; 2]; joints.len().min(armrl_actor::env::MAX_ARM_JOINTS)],
+        joints,
+        ..Outcome::default()
+    };
     for ep in 0..episodes {
         // Evaluation seeds: a stream of their own, apart from the actors' training seeds.
         let mut obs = env.reset(armrl::policy::eval_seed(ep)).observation.to_vec();
@@ -186,6 +211,10 @@ fn evaluate<E: Env + ?Sized>(
         out.returns.push(ret);
         out.steps += u64::from(m.steps);
         out.limit_steps += u64::from(m.joint_limit_steps);
+        for (total, episode) in out.per_joint.iter_mut().zip(m.joint_limit_steps_per_joint) {
+            total[0] += u64::from(episode[0]);
+            total[1] += u64::from(episode[1]);
+        }
         out.singular_steps += u64::from(m.near_singular_steps);
         out.box_exits += u64::from(m.box_exits);
     }
@@ -257,6 +286,8 @@ fn run_learned(args: &EvalArgs) -> Result<i32> {
     let mut env = armrl_actor::make_env(&exp.env).map_err(|e| anyhow::anyhow!("{e}"))?;
     let mut learned = Learned {
         frames: FrameStack::for_policy(&policy.shape),
+        beyond_bound: vec![0; policy.action_dim],
+        acted: 0,
         policy,
     };
     let stem = ckpt
@@ -290,7 +321,14 @@ fn run_learned(args: &EvalArgs) -> Result<i32> {
             String::new()
         }
     );
+    let acted = learned.acted.max(1) as f64;
+    let beyond: Vec<f64> = learned
+        .beyond_bound
+        .iter()
+        .map(|n| *n as f64 / acted)
+        .collect();
     let extra = serde_json::json!({
+        "action_mean_beyond_bound_fraction": beyond,
         "run_dir": run_dir.0,
         "checkpoint": ckpt,
         "policy": "learned",
@@ -298,7 +336,7 @@ fn run_learned(args: &EvalArgs) -> Result<i32> {
         "ik": ee.then(|| ik_name(exp.env.pusher.ik)),
         "trained_with_ik": ee.then(|| ik_name(trained_ik)),
     });
-    report(
+    let code = report(
         args,
         &exp,
         &outcome,
@@ -306,7 +344,20 @@ fn run_learned(args: &EvalArgs) -> Result<i32> {
         &what,
         &run_dir.0.join(format!("{name}.json")),
         recorder,
-    )
+    )?;
+    let saturated: Vec<String> = beyond
+        .iter()
+        .enumerate()
+        .filter(|(_, f)| **f > 0.0)
+        .map(|(i, f)| format!("action[{i}] in {:.1}%", 100.0 * f))
+        .collect();
+    if !saturated.is_empty() {
+        println!(
+            "  the policy's mean beyond the action bound (the action saturated): {}",
+            saturated.join(", ")
+        );
+    }
+    Ok(code)
 }
 
 /// The scripted pusher on a run's or an experiment file's task. Reports go into the run
@@ -409,6 +460,22 @@ fn report(
     let mean_return = o.returns.iter().sum::<f64>() / n;
     let limit = o.limit_steps as f64 / o.steps.max(1) as f64;
     let singular = o.singular_steps as f64 / o.steps.max(1) as f64;
+    let steps = o.steps.max(1) as f64;
+    let per_joint: Vec<serde_json::Value> = o
+        .joints
+        .iter()
+        .zip(&o.per_joint)
+        .map(|(j, [lower, upper])| {
+            serde_json::json!({
+                "joint": j.name,
+                "lower_rad": j.lower,
+                "upper_rad": j.upper,
+                "at_lower_fraction": *lower as f64 / steps,
+                "at_upper_fraction": *upper as f64 / steps,
+            })
+        })
+        .collect();
+    let at_limits = limit_occupancy_line(&o.joints, &o.per_joint, steps);
     let mut report = serde_json::json!({
         "episodes": args.episodes,
         "task": exp.env.task,
@@ -421,6 +488,7 @@ fn report(
         "success_rate": { "within_1cm": within(0.01), "within_2cm": within(0.02) },
         "mean_return": mean_return,
         "joint_limit_step_fraction": limit,
+        "joint_limits": per_joint,
         "near_singular_step_fraction": singular,
         "box_exits_per_episode": o.box_exits as f64 / n,
         "distance": distance_name,
@@ -438,7 +506,7 @@ fn report(
         None => String::new(),
     };
     println!(
-        "{} episodes of {what}:\n  final {} distance: median {:.1} cm, p90 {:.1} cm\n  success: {:.0}% within 1 cm, {:.0}% within 2 cm; mean return {:.1}\n  steps at a joint limit {:.1}%, near a singularity {:.1}%; safety box exits per episode {:.2}\n  written to {}{recording}",
+        "{} episodes of {what}:\n  final {} distance: median {:.1} cm, p90 {:.1} cm\n  success: {:.0}% within 1 cm, {:.0}% within 2 cm; mean return {:.1}\n  steps at a joint limit {:.1}%{at_limits}, near a singularity {:.1}%; safety box exits per episode {:.2}\n  written to {}{recording}",
         args.episodes,
         distance_name,
         100.0 * quantile(&sorted, 0.5),
@@ -454,9 +522,55 @@ fn report(
     Ok(0)
 }
 
+/// " (wrist_1_joint at its lower limit −3.14 rad in 93.0 %, …)": the joints that spent
+/// any step at a limit, most occupied first; empty if none did.
+fn limit_occupancy_line(
+    joints: &[armrl_actor::env::JointLimit],
+    per_joint: &[[u64; 2]],
+    steps: f64,
+) -> String {
+    let mut at: Vec<(f64, String)> = Vec::new();
+    for (j, counts) in joints.iter().zip(per_joint) {
+        for (n, side, limit) in [(counts[0], "lower", j.lower), (counts[1], "upper", j.upper)] {
+            if n > 0 {
+                let fraction = n as f64 / steps;
+                at.push((
+                    fraction,
+                    format!(
+                        "{} at its {side} limit {limit:.2} rad in {:.1}%",
+                        j.name,
+                        100.0 * fraction
+                    ),
+                ));
+            }
+        }
+    }
+    if at.is_empty() {
+        return String::new();
+    }
+    at.sort_by(|a, b| b.0.total_cmp(&a.0));
+    let parts: Vec<String> = at.into_iter().map(|(_, s)| s).collect();
+    format!(" ({})", parts.join(", "))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn limit_occupancy_names_the_joints_at_a_limit_most_occupied_first() {
+        let joint = |name: &str| armrl_actor::env::JointLimit {
+            name: name.into(),
+            lower: -std::f32::consts::PI,
+            upper: std::f32::consts::PI,
+        };
+        let joints = [joint("shoulder"), joint("wrist_1_joint"), joint("wrist_2")];
+        assert_eq!(limit_occupancy_line(&joints, &[[0, 0]; 3], 100.0), "");
+        assert_eq!(
+            limit_occupancy_line(&joints, &[[0, 2], [93, 0], [0, 0]], 100.0),
+            " (wrist_1_joint at its lower limit -3.14 rad in 93.0%, shoulder at its upper limit 3.14 rad in 2.0%)"
+        );
+    }
 
     #[test]
     fn quantiles_interpolate() {

@@ -100,6 +100,12 @@ impl Policy {
         self.sample(obs, frames, None, action);
     }
 
+    /// The distribution's mean and log σ for the last observation acted on, before SAC's
+    /// squash or PPO's clip.
+    pub fn last_distribution(&self) -> (&[f32], &[f32]) {
+        (&self.mean, &self.log_std)
+    }
+
     /// The action as the actors sample it, with `noise` (standard normal, one per action
     /// element; `None`: the deterministic action): SAC's tanh(μ + σ·noise), PPO's
     /// μ + σ·noise clipped to [−1, 1] as the environment clips it.

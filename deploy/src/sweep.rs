@@ -59,6 +59,8 @@ pub struct Row {
     pub eval_success_1cm: f64,
     /// Evaluation episodes within 2 cm.
     pub eval_success_2cm: f64,
+    /// Evaluation steps with a joint within the margin of a position limit.
+    pub eval_joint_limit_fraction: f64,
     /// The run directory.
     pub run_dir: String,
 }
@@ -161,6 +163,7 @@ pub fn run(path: &Path, runs_dir: &Path) -> Result<i32> {
                     row.eval_p90_distance_m = f(&report, &["final_distance_m", "p90"]);
                     row.eval_success_1cm = f(&report, &["success_rate", "within_1cm"]);
                     row.eval_success_2cm = f(&report, &["success_rate", "within_2cm"]);
+                    row.eval_joint_limit_fraction = f(&report, &["joint_limit_step_fraction"]);
                 }
             } else {
                 row.status = "refused".into();
@@ -186,15 +189,15 @@ pub fn run(path: &Path, runs_dir: &Path) -> Result<i32> {
 /// Writes `results.csv`, `results.md` and `results.json`; returns the Markdown.
 fn write_tables(dir: &Path, rows: &[Row]) -> Result<String> {
     let mut csv = String::from(
-        "experiment,seed,status,env_steps,wall_time_s,updates,eval_median_distance_m,eval_p90_distance_m,eval_success_1cm,eval_success_2cm,run_dir\n",
+        "experiment,seed,status,env_steps,wall_time_s,updates,eval_median_distance_m,eval_p90_distance_m,eval_success_1cm,eval_success_2cm,eval_joint_limit_fraction,run_dir\n",
     );
     let mut md = String::from(
-        "| experiment | seed | status | env steps | wall s | updates | final distance median (cm) | p90 (cm) | success ≤1 cm | ≤2 cm |\n|---|---|---|---|---|---|---|---|---|---|\n",
+        "| experiment | seed | status | env steps | wall s | updates | final distance median (cm) | p90 (cm) | success ≤1 cm | ≤2 cm | steps at a joint limit |\n|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for r in rows {
         writeln!(
             csv,
-            "{},{},{},{},{:.1},{},{:.4},{:.4},{:.3},{:.3},{}",
+            "{},{},{},{},{:.1},{},{:.4},{:.4},{:.3},{:.3},{:.4},{}",
             r.experiment,
             r.seed,
             r.status,
@@ -205,11 +208,12 @@ fn write_tables(dir: &Path, rows: &[Row]) -> Result<String> {
             r.eval_p90_distance_m,
             r.eval_success_1cm,
             r.eval_success_2cm,
+            r.eval_joint_limit_fraction,
             r.run_dir
         )?;
         writeln!(
             md,
-            "| {} | {} | {} | {} | {:.0} | {} | {:.1} | {:.1} | {:.0}% | {:.0}% |",
+            "| {} | {} | {} | {} | {:.0} | {} | {:.1} | {:.1} | {:.0}% | {:.0}% | {:.1}% |",
             r.experiment,
             r.seed,
             r.status,
@@ -219,7 +223,8 @@ fn write_tables(dir: &Path, rows: &[Row]) -> Result<String> {
             100.0 * r.eval_median_distance_m,
             100.0 * r.eval_p90_distance_m,
             100.0 * r.eval_success_1cm,
-            100.0 * r.eval_success_2cm
+            100.0 * r.eval_success_2cm,
+            100.0 * r.eval_joint_limit_fraction
         )?;
     }
     std::fs::write(dir.join("results.csv"), csv)?;

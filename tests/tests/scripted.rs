@@ -24,6 +24,29 @@ fn the_scripted_pusher_brings_the_main_jobs_cube_within_a_centimetre() {
     let median = report["final_distance_m"]["median"].as_f64().unwrap();
     assert!(median < 0.005, "{report}");
     assert_eq!(report["success_rate"]["within_1cm"], 1.0, "{report}");
+    // Limit occupancy per joint, named from the URDF: the scripted push rests on none.
+    let joints = report["joint_limits"].as_array().unwrap();
+    let names: Vec<&str> = joints
+        .iter()
+        .map(|j| j["joint"].as_str().unwrap())
+        .collect();
+    assert_eq!(
+        names,
+        [
+            "shoulder_pan_joint",
+            "shoulder_lift_joint",
+            "elbow_joint",
+            "wrist_1_joint",
+            "wrist_2_joint",
+            "wrist_3_joint"
+        ],
+        "{report}"
+    );
+    for j in joints {
+        assert_eq!(j["at_lower_fraction"], 0.0, "{report}");
+        assert_eq!(j["at_upper_fraction"], 0.0, "{report}");
+        assert!(j["lower_rad"].as_f64().unwrap() < j["upper_rad"].as_f64().unwrap());
+    }
     // Every evaluation episode recorded, as for a trained policy.
     assert!(
         dir.join("runs/pusher-cube-jointvel/eval-scripted.mcap")

@@ -183,6 +183,17 @@ fn a_ppo_smoke_run_takes_every_fragment_once_through_the_queue_table() {
     let stem = Path::new(ckpt).file_stem().unwrap().to_str().unwrap();
     let report = read_json(&dir.join(format!("eval-{stem}.json")));
     assert_eq!(report["episodes"], 2, "{report}");
+    // Where the policy's mean saturated the action: a fraction per action element.
+    let beyond = report["action_mean_beyond_bound_fraction"]
+        .as_array()
+        .unwrap();
+    assert_eq!(beyond.len(), 6, "{report}");
+    assert!(
+        beyond
+            .iter()
+            .all(|f| (0.0..=1.0).contains(&f.as_f64().unwrap())),
+        "{report}"
+    );
 }
 
 #[test]
@@ -218,6 +229,8 @@ fn a_sweep_runs_experiments_times_seeds_and_tabulates_them() {
             row["eval_median_distance_m"].as_f64().unwrap().is_finite(),
             "{row}"
         );
+        let limit = row["eval_joint_limit_fraction"].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&limit), "{row}");
     }
     let md = std::fs::read_to_string(results.join("results.md")).unwrap();
     assert_eq!(md.lines().count(), 4, "{md}");

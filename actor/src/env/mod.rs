@@ -38,6 +38,9 @@ pub fn mix_seed(mut z: u64) -> u64 {
 /// near-singular in the metrics.
 pub const NEAR_SINGULAR_SIGMA: f32 = 0.02;
 
+/// The most joints an arm task counts limit steps of one by one (the Panda has 7).
+pub const MAX_ARM_JOINTS: usize = 8;
+
 /// An episode's counts of steps that ended with a joint within a margin of a position
 /// limit, or near a singular configuration: the metrics every arm task reports.
 #[derive(Debug, Clone, Copy, Default)]
@@ -46,22 +49,55 @@ pub struct LimitCounts {
     pub joint_limit_steps: u32,
     /// Steps with the Jacobian's smallest singular value below [`NEAR_SINGULAR_SIGMA`].
     pub near_singular_steps: u32,
+    /// Per joint (the model's order, first [`MAX_ARM_JOINTS`]): steps within the margin of
+    /// its lower and of its upper limit.
+    pub per_joint: [[u32; 2]; MAX_ARM_JOINTS],
 }
 
 impl LimitCounts {
     /// Counts joint positions `q` of `model`, a joint counting as at a limit within
     /// `margin_rad` of it.
     pub fn count(&mut self, model: &RobotModel, q: &[f32], margin_rad: f32) {
-        if q.iter()
-            .zip(&model.joints)
-            .any(|(q, j)| *q < j.lower + margin_rad || *q > j.upper - margin_rad)
-        {
-            self.joint_limit_steps += 1;
+        let mut any = false;
+        for (i, (q, j)) in q.iter().zip(&model.joints).enumerate() {
+            let (lower, upper) = (*q < j.lower + margin_rad, *q > j.upper - margin_rad);
+            any |= lower || upper;
+            if let Some(counts) = self.per_joint.get_mut(i) {
+                counts[0] += u32::from(lower);
+                counts[1] += u32::from(upper);
+            }
         }
+        self.joint_limit_steps += u32::from(any);
         let (jac, _) = model.chain.jacobian(q);
         if jac.svd(false, false).singular_values.min() < NEAR_SINGULAR_SIGMA {
             self.near_singular_steps += 1;
         }
+    }
+}
+
+/// A joint's position limits, as the URDF gives them.
+#[derive(Debug, Clone, PartialEq)]
+pub struct JointLimit {
+    /// The joint's name in the URDF.
+    pub name: String,
+    /// Lower position limit, rad.
+    pub lower: f32,
+    /// Upper position limit, rad.
+    pub upper: f32,
+}
+
+impl JointLimit {
+    /// The joints of `model`.
+    pub fn of(model: &RobotModel) -> Vec<JointLimit> {
+        model
+            .joints
+            .iter()
+            .map(|j| JointLimit {
+                name: j.name.clone(),
+                lower: j.lower,
+                upper: j.upper,
+            })
+            .collect()
     }
 }
 
@@ -98,6 +134,9 @@ pub struct EpisodeMetrics {
     /// Steps of the episode so far that ended with a joint at (within the margin of) a
     /// position limit.
     pub joint_limit_steps: u32,
+    /// The same per joint and limit: steps at the lower and at the upper limit of the
+    /// task's joints (their order in [`Env::joint_limits`], first [`MAX_ARM_JOINTS`]).
+    pub joint_limit_steps_per_joint: [[u32; 2]; MAX_ARM_JOINTS],
     /// Steps that ended near a singular configuration (smallest singular value of the
     /// end-effector Jacobian below 0.02).
     pub near_singular_steps: u32,
@@ -120,6 +159,11 @@ pub trait Env {
     fn metrics(&self) -> EpisodeMetrics;
     /// Control period, seconds.
     fn control_dt_s(&self) -> f32;
+    /// The arm's joints whose limits [`EpisodeMetrics`] counts, in its order: name, lower
+    /// and upper position limit (rad). Empty for an env without an arm model.
+    fn joint_limits(&self) -> Vec<JointLimit> {
+        Vec::new()
+    }
     /// The camera frame of the last observation (RGB, row-major), for visual tasks.
     fn image(&self) -> Option<&[u8]> {
         None

@@ -825,10 +825,15 @@ impl Env for Pusher {
         EpisodeMetrics {
             task_distance_m: (self.object_position() - self.goal_position()).length(),
             joint_limit_steps: self.limits.joint_limit_steps,
+            joint_limit_steps_per_joint: self.limits.per_joint,
             near_singular_steps: self.limits.near_singular_steps,
             steps: self.t,
             box_exits: 0,
         }
+    }
+
+    fn joint_limits(&self) -> Vec<crate::env::JointLimit> {
+        crate::env::JointLimit::of(&self.model)
     }
 
     fn control_dt_s(&self) -> f32 {
@@ -1149,6 +1154,37 @@ mod tests {
             }
         }
         (closest, env.metrics().joint_limit_steps)
+    }
+
+    #[test]
+    fn limit_steps_are_counted_per_joint_and_side() {
+        // Joint velocity control, wrist_1 driven down at full speed, the rest held: wrist_1
+        // reaches its lower limit and stays there, and no other joint or side is counted.
+        let mut env = Pusher::new(&PusherConfig::default()).unwrap();
+        env.reset(3);
+        let joints = env.joint_limits();
+        assert_eq!(joints[3].name, "wrist_1_joint");
+        let mut a = [0.0; 6];
+        a[3] = -1.0;
+        for _ in 0..300 {
+            env.step(&a);
+        }
+        let m = env.metrics();
+        let per_joint = m.joint_limit_steps_per_joint;
+        assert!(per_joint[3][0] > 100, "{per_joint:?}");
+        assert_eq!(per_joint[3][0], m.joint_limit_steps, "{per_joint:?}");
+        for (i, counts) in per_joint.iter().enumerate() {
+            assert_eq!(
+                counts[1], 0,
+                "joint {i} counted at its upper limit: {per_joint:?}"
+            );
+            if i != 3 {
+                assert_eq!(
+                    counts[0], 0,
+                    "joint {i} counted at its lower limit: {per_joint:?}"
+                );
+            }
+        }
     }
 
     #[test]

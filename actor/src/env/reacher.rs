@@ -798,10 +798,15 @@ impl Env for Reacher {
         EpisodeMetrics {
             task_distance_m: (self.ee_position() - self.target).norm(),
             joint_limit_steps: self.limits.joint_limit_steps,
+            joint_limit_steps_per_joint: self.limits.per_joint,
             near_singular_steps: self.limits.near_singular_steps,
             steps: self.t,
             box_exits: self.box_exits,
         }
+    }
+
+    fn joint_limits(&self) -> Vec<crate::env::JointLimit> {
+        crate::env::JointLimit::of(&self.model)
     }
 
     fn control_dt_s(&self) -> f32 {
