@@ -162,6 +162,10 @@ pub struct PpoConfig {
     pub max_policy_lag: u64,
     /// Normalise advantages over each batch (default: `true`).
     pub normalise_advantages: bool,
+    /// Coefficient of the bounds loss, Ê[Σ_j max(|μ_j| − 1, 0)²]: keeps the policy's mean
+    /// within the [−1, 1] the environment clips actions to, where a mean past the bound
+    /// gets no gradient back from the clipped surrogate (default: `0.0`, none).
+    pub bounds_loss_coef: f32,
 }
 
 impl PpoConfig {
@@ -197,6 +201,12 @@ impl PpoConfig {
             if !unit(v) {
                 return refuse(&key(k), format!("{v} is out of range [0, 1]"));
             }
+        }
+        if !(self.bounds_loss_coef.is_finite() && (0.0..=100.0).contains(&self.bounds_loss_coef)) {
+            return refuse(
+                &key("bounds_loss_coef"),
+                format!("{} is out of range [0, 100]", self.bounds_loss_coef),
+            );
         }
         if !(self.value_coef.is_finite() && self.value_coef > 0.0 && self.value_coef <= 100.0) {
             return refuse(
@@ -275,6 +285,7 @@ impl Default for PpoConfig {
             init_log_std: 0.0,
             max_policy_lag: 2,
             normalise_advantages: true,
+            bounds_loss_coef: 0.0,
         }
     }
 }
@@ -507,6 +518,8 @@ impl Config {
             kl_beta: p.kl_beta,
             entropy_coef: p.entropy_coef,
             value_coef: p.value_coef,
+            bounds_coef: p.bounds_loss_coef,
+            mean_bound: 1.0,
         }
     }
 

@@ -34,6 +34,12 @@ pub struct PpoParams {
     pub entropy_coef: f32,
     /// Value loss coefficient.
     pub value_coef: f32,
+    /// Coefficient c_B of the bounds loss Ê[Σ_j max(|μ_j| − m, 0)²], which keeps the
+    /// policy's mean within the bound m the environment clips actions to (0: none; rl_games'
+    /// `bounds_loss_coef`).
+    pub bounds_coef: f32,
+    /// The bound m of the bounds loss (the action space's: 1).
+    pub mean_bound: f32,
 }
 
 impl Default for PpoParams {
@@ -45,6 +51,8 @@ impl Default for PpoParams {
             kl_beta: 0.01,
             entropy_coef: 0.001,
             value_coef: 0.5,
+            bounds_coef: 0.0,
+            mean_bound: 1.0,
         }
     }
 }
@@ -150,10 +158,32 @@ pub fn kl_penalised_objective(l_clip: f32, kl: f32, beta: f32) -> f32 {
     l_clip - beta * kl
 }
 
-/// What one minibatch step minimises: −L^KLPEN + c_V L_V − c_H Ê[H[π_new]], with the
-/// critic's loss L_V = Ê[(V(s) − V^target)²] (the targets held fixed).
-pub fn ppo_loss(l_klpen: f32, l_value: f32, entropy: f32, params: &PpoParams) -> f32 {
+/// What one minibatch step minimises: −L^KLPEN + c_V L_V − c_H Ê[H[π_new]] + c_B L_B, with
+/// the critic's loss L_V = Ê[(V(s) − V^target)²] (the targets held fixed) and the bounds
+/// loss L_B = Ê[Σ_j max(|μ_j| − m, 0)²] ([`bounds_loss`]).
+pub fn ppo_loss(
+    l_klpen: f32,
+    l_value: f32,
+    entropy: f32,
+    l_bounds: f32,
+    params: &PpoParams,
+) -> f32 {
     -l_klpen + params.value_coef * l_value - params.entropy_coef * entropy
+        + params.bounds_coef * l_bounds
+}
+
+/// One step's term of the bounds loss: Σ_j max(|μ_j| − m, 0)², zero while the mean stays
+/// within the bound m. Past the bound the clipped action no longer moves with μ, so the
+/// surrogate cannot pull the mean back, and the mean can drift until no sample leaves the
+/// bound (the action, and a joint driven by it, parked there).
+/// (∂/∂μ_j = 2 sign(μ_j) max(|μ_j| − m, 0).)
+pub fn bounds_loss(mu: &[f32], m: f32) -> f32 {
+    mu.iter()
+        .map(|u| {
+            let e = (u.abs() - m).max(0.0);
+            e * e
+        })
+        .sum()
 }
 
 /// PPO's networks on the host, as [`crate::dense`] runs them: the policy's mean MLP μ(s),
@@ -244,6 +274,8 @@ pub struct PpoInfo {
     pub value_loss: f32,
     /// Fraction of steps with |r − 1| > ε.
     pub clip_fraction: f32,
+    /// The bounds loss L_B (0 unless its coefficient is set).
+    pub bounds_loss: f32,
 }
 
 /// PPO's learner state: the networks, Adam over all of them, and the tapes.
@@ -395,6 +427,9 @@ fn loss_head(
         v: vec![0.0; b],
     };
     let (mut l_clip, mut kl, mut l_value, mut clipped) = (0.0f32, 0.0f32, 0.0f32, 0usize);
+    let mut l_bounds = 0.0f32;
+    // c_B Ê[Σ_j max(|μ_j| − m, 0)²]: each step's term weighs c_B / B.
+    let g_bounds = p.bounds_coef * inv_b;
     // β Ê[KL] in the loss: each step's KL weighs β / B.
     let g_kl = p.kl_beta * inv_b;
     for (i, v_i) in v.iter().enumerate() {
@@ -406,6 +441,9 @@ fn loss_head(
         l_clip += clipped_surrogate(r, adv, p.clip_epsilon);
         kl += kl_diag_gaussian(mu_old, mb.log_sigma_old, mu_i, log_sigma);
         clipped += usize::from((r - 1.0).abs() > p.clip_epsilon);
+        if p.bounds_coef > 0.0 {
+            l_bounds += bounds_loss(mu_i, p.mean_bound);
+        }
         let dv = v_i - mb.v_target[i];
         l_value += dv * dv;
         // −L^CLIP in the loss: ∂/∂log π_i = −(1/B) ∂surrogate/∂r · ∂r/∂log π.
@@ -418,6 +456,10 @@ fn loss_head(
             let inv_var = 1.0 / (sigma[j] * sigma[j]);
             // ∂log π/∂μ = z / σ; ∂KL/∂μ = (μ − μ_old) / σ².
             g.mu[i * a + j] = g_log_pi * z / sigma[j] + g_kl * diff * inv_var;
+            let excess = (mu_i[j].abs() - p.mean_bound).max(0.0);
+            if excess > 0.0 && g_bounds > 0.0 {
+                g.mu[i * a + j] += g_bounds * 2.0 * excess * mu_i[j].signum();
+            }
             // ∂log π/∂log σ = z² − 1; ∂KL/∂log σ = 1 − (σ_old² + (μ_old − μ)²) / σ².
             g.log_sigma[j] +=
                 g_log_pi * (z * z - 1.0) + g_kl * (1.0 - (var_old[j] + diff * diff) * inv_var);
@@ -425,12 +467,18 @@ fn loss_head(
         // c_V Ê[(V − V^target)²]: ∂/∂V_i = 2 c_V (V_i − V^target_i) / B.
         g.v[i] = 2.0 * p.value_coef * inv_b * dv;
     }
-    let (l_clip, kl, l_value) = (l_clip * inv_b, kl * inv_b, l_value * inv_b);
+    let (l_clip, kl, l_value, l_bounds) = (
+        l_clip * inv_b,
+        kl * inv_b,
+        l_value * inv_b,
+        l_bounds * inv_b,
+    );
     let info = PpoInfo {
         loss: ppo_loss(
             kl_penalised_objective(l_clip, kl, p.kl_beta),
             l_value,
             entropy,
+            l_bounds,
             p,
         ),
         l_clip,
@@ -438,6 +486,7 @@ fn loss_head(
         entropy,
         value_loss: l_value,
         clip_fraction: clipped as f32 * inv_b,
+        bounds_loss: l_bounds,
     };
     (info, g)
 }
@@ -762,6 +811,41 @@ mod tests {
             Box::new(|n, d| n.value[2].b[0] += d),
             "value b2",
         );
+    }
+
+    #[test]
+    fn the_bounds_loss_gradient_is_its_finite_differences() {
+        // A bound of 0.05, so that the small means of a fresh policy pass it.
+        let params = PpoParams {
+            bounds_coef: 3.0,
+            mean_bound: 0.05,
+            ..PpoParams::default()
+        };
+        let device = Device::flex();
+        device.seed(6);
+        let nets = PpoNets::new(3, &[8, 8], 2, -0.3, &device);
+        let data = minibatch(&nets, 6);
+        let loss = |nets: &PpoNets| {
+            let mut ppo = Ppo::new(params, nets.clone(), 1e-3);
+            f64::from(ppo.gradients(&view(&data)).0.loss)
+        };
+        let (info, g) = Ppo::new(params, nets.clone(), 1e-3).gradients(&view(&data));
+        assert!(info.bounds_loss > 0.0, "{info:?}");
+        let h = 1e-3f32;
+        for k in 0..2 {
+            let (mut up, mut down) = (nets.clone(), nets.clone());
+            up.policy[2].b[k] += h;
+            down.policy[2].b[k] -= h;
+            let numeric = (loss(&up) - loss(&down)) / (2.0 * f64::from(h));
+            let analytic = f64::from(g.policy.db[2][k]);
+            assert!(
+                (analytic - numeric).abs() < 2e-3 + 0.02 * numeric.abs(),
+                "policy b2[{k}]: analytic {analytic}, finite differences {numeric}"
+            );
+        }
+        // Within the bound it adds nothing.
+        assert_eq!(bounds_loss(&[0.9, -1.0, 0.0], 1.0), 0.0);
+        assert!((bounds_loss(&[1.5, -3.0], 1.0) - (0.25 + 4.0)).abs() < 1e-6);
     }
 
     #[test]
