@@ -966,11 +966,13 @@ fn two_runs_on_one_host_keep_apart_with_private_shared_memory_and_no_sockets() {
     let dir = scratch("two-runs");
     let (runs_a, runs_b) = (dir.join("a"), dir.join("b"));
     let exp = long_smoke(&dir);
-    let mut a = spawn_train(&exp, &runs_a);
-    let mut b = spawn_train(&exp, &runs_b);
+    // Killed (and their roles with them) if the test fails: two long runs left behind
+    // would take the machine's cores from every later test and run.
+    let mut a = armrl_tests::KillOnDrop(spawn_train(&exp, &runs_a));
+    let mut b = armrl_tests::KillOnDrop(spawn_train(&exp, &runs_b));
     let (dir_a, dir_b) = (
-        wait_for_training(&runs_a, &mut a),
-        wait_for_training(&runs_b, &mut b),
+        wait_for_training(&runs_a, &mut a.0),
+        wait_for_training(&runs_b, &mut b.0),
     );
     // Shared memory is the owner's alone (in a domain named after the user), and no role
     // opened a socket.
@@ -1002,14 +1004,14 @@ fn two_runs_on_one_host_keep_apart_with_private_shared_memory_and_no_sockets() {
             );
         }
     }
-    for c in [&mut a, &mut b] {
+    for c in [&mut a.0, &mut b.0] {
         // SAFETY: signalling our own child.
         unsafe {
             libc::kill(c.id() as i32, libc::SIGINT);
         }
     }
     // Each run's counts are its own: replay took exactly what its own actors sent.
-    for (c, d) in [(&mut a, &dir_a), (&mut b, &dir_b)] {
+    for (c, d) in [(&mut a.0, &dir_a), (&mut b.0, &dir_b)] {
         let status = wait_exit(c, Duration::from_secs(30));
         assert_eq!(status.code(), Some(130), "{}", stderr_of(c));
         let summary = read_summary(d);
