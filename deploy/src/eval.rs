@@ -126,7 +126,7 @@ struct Outcome {
     limit_steps: u64,
     /// Per joint of `joints`: steps at its lower and at its upper limit.
     per_joint: Vec<[u64; 2]>,
-    joints: Vec<armrl_actor::env::JointLimit>,
+    joints: Vec<armrl_actor::robot::JointInfo>,
     singular_steps: u64,
     box_exits: u64,
 }
@@ -158,7 +158,7 @@ fn evaluate<E: Env + ?Sized>(
         rec.step(0, t_ns, &env.scene_with(step == 0), image, &stats)
     };
     let mut action = vec![0.0; action_dim];
-    let joints = env.joint_limits();
+    let joints = env.joints().to_vec();
     let mut out = Outcome {
         per_joint: vec![[0; 2]; joints.len().min(armrl_actor::env::MAX_ARM_JOINTS)],
         joints,
@@ -525,7 +525,7 @@ fn report(
 /// " (wrist_1_joint at its lower limit −3.14 rad in 93.0 %, …)": the joints that spent
 /// any step at a limit, most occupied first; empty if none did.
 fn limit_occupancy_line(
-    joints: &[armrl_actor::env::JointLimit],
+    joints: &[armrl_actor::robot::JointInfo],
     per_joint: &[[u64; 2]],
     steps: f64,
 ) -> String {
@@ -559,10 +559,12 @@ mod tests {
 
     #[test]
     fn limit_occupancy_names_the_joints_at_a_limit_most_occupied_first() {
-        let joint = |name: &str| armrl_actor::env::JointLimit {
+        let joint = |name: &str| armrl_actor::robot::JointInfo {
             name: name.into(),
             lower: -std::f32::consts::PI,
             upper: std::f32::consts::PI,
+            velocity: 3.2,
+            effort: 28.0,
         };
         let joints = [joint("shoulder"), joint("wrist_1_joint"), joint("wrist_2")];
         assert_eq!(limit_occupancy_line(&joints, &[[0, 0]; 3], 100.0), "");

@@ -75,32 +75,6 @@ impl LimitCounts {
     }
 }
 
-/// A joint's position limits, as the URDF gives them.
-#[derive(Debug, Clone, PartialEq)]
-pub struct JointLimit {
-    /// The joint's name in the URDF.
-    pub name: String,
-    /// Lower position limit, rad.
-    pub lower: f32,
-    /// Upper position limit, rad.
-    pub upper: f32,
-}
-
-impl JointLimit {
-    /// The joints of `model`.
-    pub fn of(model: &RobotModel) -> Vec<JointLimit> {
-        model
-            .joints
-            .iter()
-            .map(|j| JointLimit {
-                name: j.name.clone(),
-                lower: j.lower,
-                upper: j.upper,
-            })
-            .collect()
-    }
-}
-
 /// Where a time step is in its episode.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum StepType {
@@ -135,7 +109,7 @@ pub struct EpisodeMetrics {
     /// position limit.
     pub joint_limit_steps: u32,
     /// The same per joint and limit: steps at the lower and at the upper limit of the
-    /// task's joints (their order in [`Env::joint_limits`], first [`MAX_ARM_JOINTS`]).
+    /// task's joints (their order in [`Env::joints`], first [`MAX_ARM_JOINTS`]).
     pub joint_limit_steps_per_joint: [[u32; 2]; MAX_ARM_JOINTS],
     /// Steps that ended near a singular configuration (smallest singular value of the
     /// end-effector Jacobian below 0.02).
@@ -159,10 +133,10 @@ pub trait Env {
     fn metrics(&self) -> EpisodeMetrics;
     /// Control period, seconds.
     fn control_dt_s(&self) -> f32;
-    /// The arm's joints whose limits [`EpisodeMetrics`] counts, in its order: name, lower
-    /// and upper position limit (rad). Empty for an env without an arm model.
-    fn joint_limits(&self) -> Vec<JointLimit> {
-        Vec::new()
+    /// The arm's joints whose limits [`EpisodeMetrics`] counts, in its order (names and
+    /// limits from the URDF). Empty for an env without an arm model.
+    fn joints(&self) -> &[crate::robot::JointInfo] {
+        &[]
     }
     /// The camera frame of the last observation (RGB, row-major), for visual tasks.
     fn image(&self) -> Option<&[u8]> {

@@ -832,8 +832,8 @@ impl Env for Pusher {
         }
     }
 
-    fn joint_limits(&self) -> Vec<crate::env::JointLimit> {
-        crate::env::JointLimit::of(&self.model)
+    fn joints(&self) -> &[crate::robot::JointInfo] {
+        &self.model.joints
     }
 
     fn control_dt_s(&self) -> f32 {
@@ -1162,7 +1162,7 @@ mod tests {
         // reaches its lower limit and stays there, and no other joint or side is counted.
         let mut env = Pusher::new(&PusherConfig::default()).unwrap();
         env.reset(3);
-        let joints = env.joint_limits();
+        let joints = env.joints();
         assert_eq!(joints[3].name, "wrist_1_joint");
         let mut a = [0.0; 6];
         a[3] = -1.0;

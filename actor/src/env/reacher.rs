@@ -805,8 +805,8 @@ impl Env for Reacher {
         }
     }
 
-    fn joint_limits(&self) -> Vec<crate::env::JointLimit> {
-        crate::env::JointLimit::of(&self.model)
+    fn joints(&self) -> &[crate::robot::JointInfo] {
+        &self.model.joints
     }
 
     fn control_dt_s(&self) -> f32 {
