@@ -45,7 +45,7 @@ pub struct Tape {
 }
 
 /// The gradients of one backward pass.
-#[derive(Debug, Default)]
+#[derive(Debug, Default, Clone)]
 pub struct Grads {
     /// d loss / d W per layer, [in, out] (empty unless parameters were asked for).
     pub dw: Vec<Vec<f32>>,

@@ -166,6 +166,19 @@ pub struct PpoConfig {
     /// within the [−1, 1] the environment clips actions to, where a mean past the bound
     /// gets no gradient back from the clipped surrogate (default: `0.0`, none).
     pub bounds_loss_coef: f32,
+    /// Early stopping of a batch's epochs: when a minibatch's Ê[KL[π_old, π_new]] (π_old the
+    /// policy the epochs started from) exceeds 1.5 × this, the batch's remaining minibatch
+    /// steps are skipped and the next batch is fetched (Stable-Baselines3's and Spinning Up's
+    /// `target_kl`). The fixed penalty β KL of eq. 3 alone does not bound the step once σ is
+    /// small: KL grows as (Δμ/σ)², and without a stop single batches moved the policy by a
+    /// KL of 1 to 100 (default: none).
+    pub target_kl: Option<f32>,
+    /// Each network's gradient (the policy's with log σ, the value's) is scaled down to
+    /// this L2 norm before its step when longer (PyTorch's `clip_grad_norm_`, per network;
+    /// Stable-Baselines3 and CleanRL clip at 0.5) (default: none).
+    pub max_grad_norm: Option<f32>,
+    /// A floor under the policy's free log σ, applied after every step (default: none).
+    pub min_log_std: Option<f32>,
 }
 
 impl PpoConfig {
@@ -206,6 +219,29 @@ impl PpoConfig {
             return refuse(
                 &key("bounds_loss_coef"),
                 format!("{} is out of range [0, 100]", self.bounds_loss_coef),
+            );
+        }
+        if let Some(t) = self.target_kl
+            && !(t.is_finite() && t > 0.0 && t <= 100.0)
+        {
+            return refuse(&key("target_kl"), format!("{t} is out of range (0, 100]"));
+        }
+        if let Some(g) = self.max_grad_norm
+            && !(g.is_finite() && g > 0.0 && g <= 1e6)
+        {
+            return refuse(&key("max_grad_norm"), format!("{g} is out of range (0, 1e6]"));
+        }
+        if let Some(l) = self.min_log_std
+            && !(l.is_finite() && (-10.0..=2.0).contains(&l))
+        {
+            return refuse(&key("min_log_std"), format!("{l} is out of range [-10, 2]"));
+        }
+        if let (Some(l), true) = (self.min_log_std, self.init_log_std.is_finite())
+            && self.init_log_std < l
+        {
+            return refuse(
+                &key("min_log_std"),
+                format!("{l} is above init_log_std {}", self.init_log_std),
             );
         }
         if !(self.value_coef.is_finite() && self.value_coef > 0.0 && self.value_coef <= 100.0) {
@@ -286,6 +322,9 @@ impl Default for PpoConfig {
             max_policy_lag: 2,
             normalise_advantages: true,
             bounds_loss_coef: 0.0,
+            target_kl: None,
+            max_grad_norm: None,
+            min_log_std: None,
         }
     }
 }
@@ -342,8 +381,8 @@ pub struct Config {
     pub publish_weights_every: u64,
     /// Publish learner statistics every this many updates (default: `50`).
     pub stats_every: u64,
-    /// Write a checkpoint every this many updates; one is always written at the end
-    /// (default: `10000`).
+    /// Write a checkpoint every this many updates (PPO: at the end of the batch that passes
+    /// each multiple); one is always written at the end (default: `10000`).
     pub checkpoint_every: u64,
     /// Checkpoints kept on disk, newest first (default: `3`).
     pub keep_checkpoints: usize,
@@ -520,6 +559,8 @@ impl Config {
             value_coef: p.value_coef,
             bounds_coef: p.bounds_loss_coef,
             mean_bound: 1.0,
+            max_grad_norm: p.max_grad_norm.unwrap_or(0.0),
+            min_log_std: p.min_log_std.unwrap_or(f32::NEG_INFINITY),
         }
     }
 

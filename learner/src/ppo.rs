@@ -40,6 +40,11 @@ pub struct PpoParams {
     pub bounds_coef: f32,
     /// The bound m of the bounds loss (the action space's: 1).
     pub mean_bound: f32,
+    /// Each network's gradient (the policy's with log σ, and the value's) is scaled down to
+    /// this global L2 norm before its Adam step when it is longer (0: no clipping).
+    pub max_grad_norm: f32,
+    /// log σ is held at or above this after every step (−∞: no floor).
+    pub min_log_std: f32,
 }
 
 impl Default for PpoParams {
@@ -53,6 +58,8 @@ impl Default for PpoParams {
             value_coef: 0.5,
             bounds_coef: 0.0,
             mean_bound: 1.0,
+            max_grad_norm: 0.0,
+            min_log_std: f32::NEG_INFINITY,
         }
     }
 }
@@ -335,6 +342,23 @@ impl Ppo {
     /// bonus); returns the loss's terms before the step.
     pub fn step(&mut self, mb: &Minibatch<'_>) -> PpoInfo {
         let (info, g) = self.gradients(mb);
+        self.apply(&g);
+        info
+    }
+
+    /// One Adam step along `g` (from [`Self::gradients`]): what [`Self::step`] does after
+    /// computing the gradients, for a caller that looks at the loss's terms in between (the
+    /// KL of an early stop).
+    pub fn apply(&mut self, g: &PpoGrads) {
+        let clipped;
+        let g = if self.params.max_grad_norm > 0.0 {
+            let mut c = g.clone();
+            c.clip_norms(self.params.max_grad_norm);
+            clipped = c;
+            &clipped
+        } else {
+            g
+        };
         let lr = self.lr as f32;
         let mut ids = self.ids.iter().copied();
         let mut next = || ids.next().expect("one id per parameter array");
@@ -350,11 +374,13 @@ impl Ppo {
         }
         self.adam
             .update(next(), &mut self.nets.log_std, &g.log_std, lr);
+        for l in &mut self.nets.log_std {
+            *l = l.max(self.params.min_log_std);
+        }
         for ((l, dw), db) in self.nets.value.iter_mut().zip(&g.value.dw).zip(&g.value.db) {
             self.adam.update(next(), &mut l.w, dw, lr);
             self.adam.update(next(), &mut l.b, db, lr);
         }
-        info
     }
 
     /// The loss's terms on one minibatch and its gradient in every parameter: the MLPs'
@@ -492,7 +518,7 @@ fn loss_head(
 }
 
 /// d loss / d θ of every parameter of [`PpoNets`].
-#[derive(Debug)]
+#[derive(Debug, Clone)]
 pub struct PpoGrads {
     /// The policy MLP's.
     pub policy: dense::Grads,
@@ -500,6 +526,35 @@ pub struct PpoGrads {
     pub log_std: Vec<f32>,
     /// The value MLP's.
     pub value: dense::Grads,
+}
+
+impl PpoGrads {
+    /// The global L2 norms of the policy's gradient (its MLP and log σ) and of the value's.
+    pub fn norms(&self) -> (f32, f32) {
+        let sq = |v: &[f32]| v.iter().map(|x| x * x).sum::<f32>();
+        let mlp = |g: &dense::Grads| g.dw.iter().chain(&g.db).map(|v| sq(v)).sum::<f32>();
+        (
+            (mlp(&self.policy) + sq(&self.log_std)).sqrt(),
+            mlp(&self.value).sqrt(),
+        )
+    }
+
+    /// Scales each network's gradient down to L2 norm `max` where it is longer (PyTorch's
+    /// `clip_grad_norm_`, per network: the value's loss spikes do not shrink the policy's
+    /// step, as they would under one norm over both).
+    pub fn clip_norms(&mut self, max: f32) {
+        let (p, v) = self.norms();
+        let scale = |norm: f32| if norm > max { max / (norm + 1e-6) } else { 1.0 };
+        let (sp, sv) = (scale(p), scale(v));
+        let mul = |v: &mut Vec<f32>, s: f32| v.iter_mut().for_each(|x| *x *= s);
+        if sp < 1.0 {
+            self.policy.dw.iter_mut().chain(&mut self.policy.db).for_each(|v| mul(v, sp));
+            mul(&mut self.log_std, sp);
+        }
+        if sv < 1.0 {
+            self.value.dw.iter_mut().chain(&mut self.value.db).for_each(|v| mul(v, sv));
+        }
+    }
 }
 
 /// The acting side of PPO's policy, as actors and evaluation run it: μ(s) on the host and
@@ -811,6 +866,42 @@ mod tests {
             Box::new(|n, d| n.value[2].b[0] += d),
             "value b2",
         );
+    }
+
+    #[test]
+    fn clipping_scales_each_networks_gradient_to_the_norm_and_leaves_short_ones() {
+        let nets = PpoNets::seeded(3, &[8, 8], 2, -0.3, 5);
+        let data = minibatch(&nets, 6);
+        let (_, g) = Ppo::new(PpoParams::default(), nets.clone(), 1e-3).gradients(&view(&data));
+        let (p, v) = g.norms();
+        assert!(p > 0.0 && v > 0.0);
+        let max = 0.5 * p.min(v);
+        let mut c = g.clone();
+        c.clip_norms(max);
+        let (cp, cv) = c.norms();
+        assert!((cp - max).abs() < 1e-4 * max && (cv - max).abs() < 1e-4 * max, "{cp} {cv}");
+        // The direction is kept.
+        let ratio = c.log_std[0] / g.log_std[0];
+        assert!((ratio - max / p).abs() < 1e-4, "{ratio}");
+        let mut long = g.clone();
+        long.clip_norms(2.0 * p.max(v));
+        assert_eq!(long.log_std, g.log_std);
+        assert_eq!(long.value.dw, g.value.dw);
+    }
+
+    #[test]
+    fn log_sigma_is_held_at_its_floor() {
+        let params = PpoParams {
+            min_log_std: -0.2,
+            ..PpoParams::default()
+        };
+        let nets = PpoNets::seeded(3, &[8], 2, -0.2, 5);
+        let data = minibatch(&nets, 6);
+        let mut ppo = Ppo::new(params, nets, 0.5);
+        for _ in 0..20 {
+            ppo.step(&view(&data));
+        }
+        assert!(ppo.nets().log_std.iter().all(|l| *l >= -0.2), "{:?}", ppo.nets().log_std);
     }
 
     #[test]

@@ -139,6 +139,10 @@ struct Rollout {
     value_mean: f32,
 }
 
+/// A batch's epochs stop at the first minibatch whose KL from the epochs' starting policy
+/// exceeds this times `target_kl` (Stable-Baselines3's rule).
+pub const KL_STOP_FACTOR: f32 = 1.5;
+
 /// Runs the PPO learner until `shutdown` is set; writes a final checkpoint.
 pub fn run(
     config: &Config,
@@ -204,8 +208,11 @@ pub fn run(
         .map_err(|e| IpcError::port("publisher", "learner-stats", e))?;
 
     let batch = p.batch();
+    let per_batch = (p.epochs * batch.div_ceil(p.minibatch_size.min(batch))) as u64;
+    let mut early_stops = 0u64;
     let expected = BatchLayout::on_policy(batch, obs_dim, action_dim);
     let (mut updates, mut weights_version, mut samples_total) = resumed_at;
+    let resumed_samples = samples_total;
     let mut last = PpoInfo::default();
     let mut first_update: Option<Instant> = None;
     let mut stats_clock = (Instant::now(), 0u64);
@@ -308,38 +315,34 @@ pub fn run(
         in_flight = None;
         samples_total += batch as u64;
 
-        // Epochs of shuffled minibatches over the batch.
+        // Epochs of shuffled minibatches over the batch. The schedule's position counts
+        // every minibatch step the plan has for the batches taken so far, done or skipped by
+        // an early stop, so that stopping early does not stretch the schedule.
         first_update.get_or_insert_with(Instant::now);
-        let (o, a, m) = (obs_dim, action_dim, p.minibatch_size.min(batch));
-        let mut order: Vec<usize> = (0..batch).collect();
-        let mut mb = MinibatchBuffers::default();
-        for _ in 0..p.epochs {
-            rng.shuffle(&mut order);
-            for rows in order.chunks(m) {
-                mb.gather(&rollout, rows, o, a);
-                let factor = config.lr_schedule.factor(updates, planned);
-                ppo.set_lr(p.lr * factor);
-                last = ppo.step(&mb.view(&rollout.log_sigma_old));
-                updates += 1;
-                if !last.loss.is_finite() {
-                    return Err(LearnerError::PpoDiverged {
-                        update: updates,
-                        info: last,
-                    });
-                }
-                if updates.is_multiple_of(config.checkpoint_every) {
-                    let written = write(
-                        run_dir,
-                        &ppo,
-                        norm.as_ref(),
-                        norm_rows,
-                        config,
-                        ctx,
-                        (updates, weights_version, samples_total),
-                    );
-                    checkpoints.record(written, &mut heart);
-                }
-            }
+        let schedule = Schedule {
+            kind: config.lr_schedule,
+            at: (samples_total / batch as u64).saturating_sub(1) * per_batch,
+            planned,
+        };
+        let before = updates;
+        let done = epochs(&mut ppo, &rollout, p, schedule, &mut rng, updates)?;
+        updates += done.steps;
+        early_stops += u64::from(done.stopped_early);
+        if let Some(info) = done.last {
+            last = info;
+        }
+        // A checkpoint at the end of each batch that crossed a multiple of checkpoint_every.
+        if before / config.checkpoint_every != updates / config.checkpoint_every {
+            let written = write(
+                run_dir,
+                &ppo,
+                norm.as_ref(),
+                norm_rows,
+                config,
+                ctx,
+                (updates, weights_version, samples_total),
+            );
+            checkpoints.record(written, &mut heart);
         }
         weights_version += 1;
         publish(ppo.nets(), norm.as_ref(), weights_version, updates)?;
@@ -375,6 +378,13 @@ pub fn run(
         (updates, weights_version, samples_total),
     );
     checkpoints.record(written, &mut heart);
+    if p.target_kl.is_some() {
+        let batches = samples_total.saturating_sub(resumed_samples) / batch as u64;
+        armrl_proto::log_line!(
+            "armrl learner: {early_stops} of {batches} batches stopped their epochs early on the KL (target_kl {})",
+            p.target_kl.unwrap_or_default()
+        );
+    }
     let updates_per_s = first_update.map_or(0.0, |t| {
         updates as f64 / t.elapsed().as_secs_f64().max(1e-9)
     });
@@ -390,6 +400,7 @@ pub fn run(
         actor_loss: last.loss,
         alpha: 0.0,
         waiting_s,
+        early_stops: p.target_kl.map(|_| early_stops),
     })
 }
 
@@ -422,6 +433,75 @@ fn write(
         counts,
         extra,
     )
+}
+
+/// Where a batch's minibatch steps sit on the learning-rate schedule.
+#[derive(Debug, Clone, Copy)]
+struct Schedule {
+    kind: crate::LrSchedule,
+    /// The plan's position at the batch's first minibatch step.
+    at: u64,
+    /// The plan's minibatch steps over the whole run.
+    planned: u64,
+}
+
+/// What one batch's epochs did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Epochs {
+    /// Minibatch steps taken.
+    steps: u64,
+    /// The epochs stopped on the KL before their last step.
+    stopped_early: bool,
+    /// The loss's terms of the last step taken.
+    last: Option<PpoInfo>,
+}
+
+/// `epochs` passes of shuffled minibatches over the rollout, one Adam step each, until a
+/// minibatch's KL from the epochs' starting policy passes [`KL_STOP_FACTOR`] × `target_kl`
+/// (that minibatch not stepped). `updates` (the run's steps so far) names the step that
+/// diverged, if one does.
+fn epochs(
+    ppo: &mut Ppo,
+    rollout: &Rollout,
+    p: &PpoConfig,
+    schedule: Schedule,
+    rng: &mut Rng,
+    updates: u64,
+) -> Result<Epochs, LearnerError> {
+    let (o, a) = (ppo.nets().obs_dim(), ppo.nets().action_dim());
+    let batch = rollout.advantage.len();
+    let m = p.minibatch_size.min(batch);
+    let mut order: Vec<usize> = (0..batch).collect();
+    let mut mb = MinibatchBuffers::default();
+    let mut out = Epochs {
+        steps: 0,
+        stopped_early: false,
+        last: None,
+    };
+    let mut at = schedule.at;
+    for _ in 0..p.epochs {
+        rng.shuffle(&mut order);
+        for rows in order.chunks(m) {
+            mb.gather(rollout, rows, o, a);
+            ppo.set_lr(p.lr * schedule.kind.factor(at, schedule.planned));
+            at += 1;
+            let (info, g) = ppo.gradients(&mb.view(&rollout.log_sigma_old));
+            if !info.loss.is_finite() {
+                return Err(LearnerError::PpoDiverged {
+                    update: updates + out.steps + 1,
+                    info,
+                });
+            }
+            if p.target_kl.is_some_and(|t| info.kl > KL_STOP_FACTOR * t) {
+                out.stopped_early = true;
+                return Ok(out);
+            }
+            ppo.apply(&g);
+            out.steps += 1;
+            out.last = Some(info);
+        }
+    }
+    Ok(out)
 }
 
 /// GAE over each fragment of the batch (T consecutive steps of one actor), with V of the
@@ -572,6 +652,7 @@ impl Rng {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::ppo::PpoParams;
 
     #[test]
     fn advantages_are_normalised_to_zero_mean_and_unit_spread() {
@@ -580,6 +661,77 @@ mod tests {
         let mean: f32 = x.iter().sum::<f32>() / 4.0;
         let var: f32 = x.iter().map(|v| (v - mean).powi(2)).sum::<f32>() / 4.0;
         assert!(mean.abs() < 1e-6 && (var - 1.0).abs() < 1e-4, "{x:?}");
+    }
+
+    /// A rollout of `n` random steps for `nets`, as [`rollout`] would leave it.
+    fn random_rollout(ppo: &mut Ppo, n: usize, seed: u64) -> Rollout {
+        let (o, a) = (ppo.nets().obs_dim(), ppo.nets().action_dim());
+        let mut rng = Rng(seed);
+        let mut uniform = |k: usize| -> Vec<f32> {
+            (0..k)
+                .map(|_| (rng.next() >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0)
+                .collect()
+        };
+        let obs = uniform(n * o);
+        let action = uniform(n * a);
+        let advantage = uniform(n);
+        let v_target = uniform(n);
+        let mu_old = ppo.means(&obs, n);
+        let log_sigma_old = ppo.nets().log_std.clone();
+        let log_pi_old = (0..n)
+            .map(|i| {
+                log_prob(
+                    &action[i * a..(i + 1) * a],
+                    &mu_old[i * a..(i + 1) * a],
+                    &log_sigma_old,
+                )
+            })
+            .collect();
+        Rollout {
+            obs,
+            action,
+            log_pi_old,
+            mu_old,
+            log_sigma_old,
+            advantage,
+            v_target,
+            value_mean: 0.0,
+        }
+    }
+
+    #[test]
+    fn epochs_stop_at_the_first_minibatch_past_the_kl_and_keep_the_schedule() {
+        let p = PpoConfig {
+            epochs: 3,
+            minibatch_size: 16,
+            lr: 1e-2,
+            ..PpoConfig::default()
+        };
+        let schedule = Schedule {
+            kind: crate::LrSchedule::Linear,
+            at: 0,
+            planned: 1000,
+        };
+        let nets = PpoNets::seeded(5, &[8], 2, -1.0, 4);
+        let run = |target_kl: Option<f32>| {
+            let mut ppo = Ppo::new(PpoParams::default(), nets.clone(), p.lr);
+            let rollout = random_rollout(&mut ppo, 64, 7);
+            let p = PpoConfig { target_kl, ..p.clone() };
+            let done = epochs(&mut ppo, &rollout, &p, schedule, &mut Rng(1), 0).unwrap();
+            (done, ppo.nets().log_std.clone())
+        };
+        // No target: every epoch's every minibatch (3 × 64 / 16).
+        let (all, _) = run(None);
+        assert_eq!((all.steps, all.stopped_early), (12, false));
+        // A target no step can stay under: the first step (KL 0, the policy the epochs
+        // start from) is taken, the second minibatch's KL stops the epochs.
+        let (tiny, log_std) = run(Some(1e-12));
+        assert_eq!((tiny.steps, tiny.stopped_early), (1, true));
+        assert_ne!(log_std, nets.log_std, "the first step was applied");
+        // A target no step reaches changes nothing.
+        let (loose, _) = run(Some(100.0));
+        assert_eq!((loose.steps, loose.stopped_early), (12, false));
+        assert_eq!(loose.last, all.last);
     }
 
     #[test]

@@ -110,6 +110,9 @@ pub struct LearnerSummary {
     pub alpha: f32,
     /// Seconds spent waiting for a batch from replay.
     pub waiting_s: f64,
+    /// PPO with a `target_kl`: the batches whose epochs stopped early on the KL.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub early_stops: Option<u64>,
 }
 
 /// The path of the SAC checkpoint written after `updates` updates.
@@ -802,6 +805,7 @@ pub fn run(
         actor_loss: last.actor_loss,
         alpha: last.alpha,
         waiting_s,
+        early_stops: None,
     })
 }
 
