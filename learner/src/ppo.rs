@@ -350,6 +350,16 @@ impl Ppo {
     /// computing the gradients, for a caller that looks at the loss's terms in between (the
     /// KL of an early stop).
     pub fn apply(&mut self, g: &PpoGrads) {
+        self.apply_to(g, true);
+    }
+
+    /// One Adam step of the value network alone along `g`'s value part: the critic's
+    /// epochs going on after the policy's stopped early on the KL.
+    pub fn apply_value(&mut self, g: &PpoGrads) {
+        self.apply_to(g, false);
+    }
+
+    fn apply_to(&mut self, g: &PpoGrads, policy: bool) {
         let clipped;
         let g = if self.params.max_grad_norm > 0.0 {
             let mut c = g.clone();
@@ -362,20 +372,27 @@ impl Ppo {
         let lr = self.lr as f32;
         let mut ids = self.ids.iter().copied();
         let mut next = || ids.next().expect("one id per parameter array");
-        for ((l, dw), db) in self
-            .nets
-            .policy
-            .iter_mut()
-            .zip(&g.policy.dw)
-            .zip(&g.policy.db)
-        {
-            self.adam.update(next(), &mut l.w, dw, lr);
-            self.adam.update(next(), &mut l.b, db, lr);
-        }
-        self.adam
-            .update(next(), &mut self.nets.log_std, &g.log_std, lr);
-        for l in &mut self.nets.log_std {
-            *l = l.max(self.params.min_log_std);
+        if policy {
+            for ((l, dw), db) in self
+                .nets
+                .policy
+                .iter_mut()
+                .zip(&g.policy.dw)
+                .zip(&g.policy.db)
+            {
+                self.adam.update(next(), &mut l.w, dw, lr);
+                self.adam.update(next(), &mut l.b, db, lr);
+            }
+            self.adam
+                .update(next(), &mut self.nets.log_std, &g.log_std, lr);
+            for l in &mut self.nets.log_std {
+                *l = l.max(self.params.min_log_std);
+            }
+        } else {
+            // Past the policy's arrays: its layers' (w, b) and log σ.
+            for _ in 0..2 * self.nets.policy.len() + 1 {
+                next();
+            }
         }
         for ((l, dw), db) in self.nets.value.iter_mut().zip(&g.value.dw).zip(&g.value.db) {
             self.adam.update(next(), &mut l.w, dw, lr);

@@ -448,17 +448,23 @@ struct Schedule {
 /// What one batch's epochs did.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Epochs {
-    /// Minibatch steps taken.
+    /// Minibatch steps taken (the value network's: every one the epochs have).
     steps: u64,
-    /// The epochs stopped on the KL before their last step.
+    /// Of them, the steps that moved the policy too.
+    policy_steps: u64,
+    /// The policy's epochs stopped on the KL before their last step.
     stopped_early: bool,
     /// The loss's terms of the last step taken.
     last: Option<PpoInfo>,
 }
 
-/// `epochs` passes of shuffled minibatches over the rollout, one Adam step each, until a
-/// minibatch's KL from the epochs' starting policy passes [`KL_STOP_FACTOR`] × `target_kl`
-/// (that minibatch not stepped). `updates` (the run's steps so far) names the step that
+/// `epochs` passes of shuffled minibatches over the rollout, one Adam step each. Once a
+/// minibatch's KL from the epochs' starting policy passes [`KL_STOP_FACTOR`] × `target_kl`,
+/// the policy stops (that minibatch's step moves only the critic) and the value network
+/// goes on through every remaining minibatch: stopping the critic with the policy (a
+/// shared optimiser's early stop) left it a few steps per batch once σ was small, its
+/// loss grew a thousandfold within 0.3M steps and the policy collapsed on the advantages
+/// it gave (seed-study run 1). `updates` (the run's steps so far) names the step that
 /// diverged, if one does.
 fn epochs(
     ppo: &mut Ppo,
@@ -475,6 +481,7 @@ fn epochs(
     let mut mb = MinibatchBuffers::default();
     let mut out = Epochs {
         steps: 0,
+        policy_steps: 0,
         stopped_early: false,
         last: None,
     };
@@ -492,11 +499,15 @@ fn epochs(
                     info,
                 });
             }
-            if p.target_kl.is_some_and(|t| info.kl > KL_STOP_FACTOR * t) {
+            if !out.stopped_early && p.target_kl.is_some_and(|t| info.kl > KL_STOP_FACTOR * t) {
                 out.stopped_early = true;
-                return Ok(out);
             }
-            ppo.apply(&g);
+            if out.stopped_early {
+                ppo.apply_value(&g);
+            } else {
+                ppo.apply(&g);
+                out.policy_steps += 1;
+            }
             out.steps += 1;
             out.last = Some(info);
         }
@@ -713,24 +724,37 @@ mod tests {
             planned: 1000,
         };
         let nets = PpoNets::seeded(5, &[8], 2, -1.0, 4);
-        let run = |target_kl: Option<f32>| {
+        let run_with = |target_kl: Option<f32>, epochs_n: usize| {
             let mut ppo = Ppo::new(PpoParams::default(), nets.clone(), p.lr);
             let rollout = random_rollout(&mut ppo, 64, 7);
-            let p = PpoConfig { target_kl, ..p.clone() };
+            let p = PpoConfig {
+                target_kl,
+                epochs: epochs_n,
+                ..p.clone()
+            };
             let done = epochs(&mut ppo, &rollout, &p, schedule, &mut Rng(1), 0).unwrap();
-            (done, ppo.nets().log_std.clone())
+            let value: Vec<Vec<f32>> = ppo.nets().value.iter().map(|l| l.w.clone()).collect();
+            (done, ppo.nets().log_std.clone(), value)
         };
+        let run = |target_kl| run_with(target_kl, 3);
+        // The policy after one epoch that stops at its second minibatch: its first step.
+        let first_step_only = || run_with(Some(1e-12), 1);
         // No target: every epoch's every minibatch (3 × 64 / 16).
-        let (all, _) = run(None);
-        assert_eq!((all.steps, all.stopped_early), (12, false));
+        let (all, _, _) = run(None);
+        assert_eq!((all.steps, all.policy_steps, all.stopped_early), (12, 12, false));
         // A target no step can stay under: the first step (KL 0, the policy the epochs
-        // start from) is taken, the second minibatch's KL stops the epochs.
-        let (tiny, log_std) = run(Some(1e-12));
-        assert_eq!((tiny.steps, tiny.stopped_early), (1, true));
+        // start from) moves the policy, the second minibatch's KL stops it; the critic
+        // goes on through all 12.
+        let (tiny, log_std, value) = run(Some(1e-12));
+        assert_eq!((tiny.steps, tiny.policy_steps, tiny.stopped_early), (12, 1, true));
         assert_ne!(log_std, nets.log_std, "the first step was applied");
+        let (_, one_step_log_std, _) = first_step_only();
+        assert_eq!(log_std, one_step_log_std, "the policy moved once only");
+        let (_, _, all_value) = run(None);
+        assert_eq!(value, all_value, "the critic's steps do not depend on the stop");
         // A target no step reaches changes nothing.
-        let (loose, _) = run(Some(100.0));
-        assert_eq!((loose.steps, loose.stopped_early), (12, false));
+        let (loose, _, _) = run(Some(100.0));
+        assert_eq!((loose.steps, loose.policy_steps, loose.stopped_early), (12, 12, false));
         assert_eq!(loose.last, all.last);
     }
 
