@@ -189,9 +189,139 @@ impl ObsNorm {
     }
 }
 
+/// Value-target normalisation (MAPPO's `ValueNorm`, without PopArt's output rescaling): the
+/// critic learns (V^target − m) / s, with m and s² a debiased exponential moving average of
+/// the targets' mean and second moment, one update per batch; GAE takes the critic's
+/// outputs back to returns, V = m + s·v̂. The returns of the pusher fall from about −60 to
+/// −5 over a run; normalised, the critic's targets keep a unit scale throughout.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ValueNorm {
+    decay: f64,
+    mean: f64,
+    mean_sq: f64,
+    /// 1 − decay^batches: the moving averages' weight, which debiases them.
+    weight: f64,
+}
+
+/// The smallest s [`ValueNorm`] divides by.
+pub const VALUE_MIN_STD: f64 = 1e-2;
+
+impl ValueNorm {
+    /// No batches yet: the identity until the first [`Self::update`].
+    pub fn new(decay: f64) -> Self {
+        Self {
+            decay,
+            mean: 0.0,
+            mean_sq: 0.0,
+            weight: 0.0,
+        }
+    }
+
+    /// The same averages, going on with `decay` (a resumed run's configured one).
+    pub fn with_decay(self, decay: f64) -> Self {
+        Self { decay, ..self }
+    }
+
+    /// Folds one batch of value targets (returns) into the averages.
+    pub fn update(&mut self, targets: &[f32]) {
+        if targets.is_empty() {
+            return;
+        }
+        let n = targets.len() as f64;
+        let mean_b = targets.iter().map(|x| f64::from(*x)).sum::<f64>() / n;
+        let sq_b = targets.iter().map(|x| f64::from(*x).powi(2)).sum::<f64>() / n;
+        let d = self.decay;
+        self.mean = d * self.mean + (1.0 - d) * mean_b;
+        self.mean_sq = d * self.mean_sq + (1.0 - d) * sq_b;
+        self.weight = d * self.weight + (1.0 - d);
+    }
+
+    /// (m, s) now; (0, 1) before the first batch.
+    pub fn stats(&self) -> (f64, f64) {
+        if self.weight <= 0.0 {
+            return (0.0, 1.0);
+        }
+        let mean = self.mean / self.weight;
+        let var = (self.mean_sq / self.weight - mean * mean).max(0.0);
+        (mean, var.sqrt().max(VALUE_MIN_STD))
+    }
+
+    /// Returns to the critic's scale, in place: (x − m) / s.
+    pub fn normalise(&self, x: &mut [f32]) {
+        let (m, s) = self.stats();
+        for v in x {
+            *v = ((f64::from(*v) - m) / s) as f32;
+        }
+    }
+
+    /// The critic's outputs to returns, in place: m + s·x.
+    pub fn denormalise(&self, x: &mut [f32]) {
+        let (m, s) = self.stats();
+        for v in x {
+            *v = (m + s * f64::from(*v)) as f32;
+        }
+    }
+
+    /// Into checkpoint tensors (`value_norm`: decay, mean, mean², weight).
+    pub fn to_tensors(&self, out: &mut Tensors) {
+        let v = [self.decay, self.mean, self.mean_sq, self.weight];
+        out.insert(
+            "value_norm".into(),
+            (vec![4], v.iter().map(|x| *x as f32).collect()),
+        );
+    }
+
+    /// From checkpoint tensors; `None` when the checkpoint has none.
+    pub fn from_tensors(tensors: &Tensors) -> Result<Option<Self>, String> {
+        match tensors.get("value_norm") {
+            None => Ok(None),
+            Some((shape, v)) if *shape == [4] && v.iter().all(|x| x.is_finite()) => {
+                let [decay, mean, mean_sq, weight] = [v[0], v[1], v[2], v[3]].map(f64::from);
+                Ok(Some(Self {
+                    decay,
+                    mean,
+                    mean_sq,
+                    weight,
+                }))
+            }
+            Some((shape, _)) => Err(format!(
+                "value_norm has shape {shape:?} or a non-finite value; it needs 4 finite values"
+            )),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn value_norm_is_the_identity_first_then_the_targets_moments() {
+        let mut vn = ValueNorm::new(0.9);
+        let mut x = vec![-3.0, 5.0];
+        vn.normalise(&mut x);
+        assert_eq!(x, vec![-3.0, 5.0]);
+        // One batch: debiased, its own mean and spread.
+        vn.update(&[-10.0, -20.0, -30.0]);
+        let (m, s) = vn.stats();
+        assert!((m + 20.0).abs() < 1e-9 && (s - (200.0f64 / 3.0).sqrt()).abs() < 1e-9);
+        let mut y = vec![-20.0, -30.0];
+        vn.normalise(&mut y);
+        vn.denormalise(&mut y);
+        assert!((y[0] + 20.0).abs() < 1e-4 && (y[1] + 30.0).abs() < 1e-4, "{y:?}");
+        // Later batches move it at the decay's rate.
+        vn.update(&[0.0, 0.0, 0.0]);
+        let (m2, _) = vn.stats();
+        // (0.9·0.1·(−20) + 0.1·0) / (1 − 0.81)
+        assert!((m2 - (-1.8 / 0.19)).abs() < 1e-9, "{m2}");
+        let mut t = Tensors::new();
+        vn.to_tensors(&mut t);
+        let back = ValueNorm::from_tensors(&t).unwrap().unwrap();
+        let (mb, sb) = back.stats();
+        let (ma, sa) = vn.stats();
+        assert!((mb - ma).abs() < 1e-4 && (sb - sa).abs() < 1e-4);
+        assert_eq!(ValueNorm::from_tensors(&Tensors::new()).unwrap(), None);
+    }
     use crate::network::{PolicyShape, matrix};
     use burn::tensor::Device;
 

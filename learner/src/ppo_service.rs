@@ -13,7 +13,7 @@
 //! |log π_old − log π_b|); fragments beyond `max_policy_lag` versions are dropped by replay
 //! and counted there.
 
-use crate::normalise::{ObsNorm, Running};
+use crate::normalise::{ObsNorm, Running, ValueNorm};
 use crate::params::{self, ParamsError};
 use crate::ppo::{GaussianPolicy, Minibatch, Ppo, PpoInfo, PpoNets, gae, log_prob};
 use crate::service::{
@@ -37,6 +37,7 @@ pub fn checkpoint_tensors(
     nets: &PpoNets,
     norm: Option<&ObsNorm>,
     norm_rows: u64,
+    value_norm: Option<&ValueNorm>,
 ) -> crate::sac::Tensors {
     let mut t = crate::sac::Tensors::new();
     for (group, layers) in [("ppo.policy", &nets.policy), ("ppo.value", &nets.value)] {
@@ -54,6 +55,9 @@ pub fn checkpoint_tensors(
     );
     if let Some(n) = norm {
         n.to_tensors(norm_rows, &mut t);
+    }
+    if let Some(v) = value_norm {
+        v.to_tensors(&mut t);
     }
     t
 }
@@ -159,6 +163,7 @@ pub fn run(
     device.seed(seed);
     let mut nets = PpoNets::new(obs_dim, &p.hidden, action_dim, p.init_log_std, &device);
     let mut resumed_at = (0u64, 0u64, 0u64);
+    let mut value_norm = p.value_norm_decay.map(ValueNorm::new);
     let mut norm: Option<ObsNorm> = None;
     let mut norm_rows = 0u64;
     if let Some(path) = &resume.checkpoint {
@@ -171,6 +176,13 @@ pub fn run(
                 reason,
             })?;
         norm_rows = ObsNorm::count_in(&tensors);
+        let saved = ValueNorm::from_tensors(&tensors).map_err(|reason| ParamsError::Checkpoint {
+            path: path.display().to_string(),
+            reason,
+        })?;
+        if let (Some(decay), Some(saved)) = (p.value_norm_decay, saved) {
+            value_norm = Some(saved.with_decay(decay));
+        }
         armrl_proto::log_line!(
             "armrl learner: resuming PPO from {} ({} updates, weights v{}; Adam starts afresh)",
             path.display(),
@@ -292,6 +304,7 @@ pub fn run(
         let mut rollout = rollout(
             &mut ppo,
             p,
+            value_norm.as_mut(),
             config.gamma,
             obs,
             &next,
@@ -336,8 +349,7 @@ pub fn run(
             let written = write(
                 run_dir,
                 &ppo,
-                norm.as_ref(),
-                norm_rows,
+                (norm.as_ref(), norm_rows, value_norm.as_ref()),
                 config,
                 ctx,
                 (updates, weights_version, samples_total),
@@ -371,8 +383,7 @@ pub fn run(
     let written = write(
         run_dir,
         &ppo,
-        norm.as_ref(),
-        norm_rows,
+        (norm.as_ref(), norm_rows, value_norm.as_ref()),
         config,
         ctx,
         (updates, weights_version, samples_total),
@@ -407,8 +418,7 @@ pub fn run(
 fn write(
     run_dir: &Path,
     ppo: &Ppo,
-    norm: Option<&ObsNorm>,
-    norm_rows: u64,
+    (norm, norm_rows, value_norm): (Option<&ObsNorm>, u64, Option<&ValueNorm>),
     config: &Config,
     ctx: &RunContext,
     counts: (u64, u64, u64),
@@ -427,7 +437,7 @@ fn write(
     crate::service::write_checkpoint_as(
         run_dir,
         FORMAT,
-        &checkpoint_tensors(ppo.nets(), norm, norm_rows),
+        &checkpoint_tensors(ppo.nets(), norm, norm_rows, value_norm),
         config,
         ctx,
         counts,
@@ -516,12 +526,14 @@ fn epochs(
 }
 
 /// GAE over each fragment of the batch (T consecutive steps of one actor), with V of the
-/// networks as they are; π_old is the policy as it is. Advantages are normalised over the
-/// batch when the config says so.
+/// networks as they are (back on the returns' scale when the critic learns normalised
+/// targets, whose statistics the batch's targets then update); π_old is the policy as it
+/// is. Advantages are normalised over the batch when the config says so.
 #[allow(clippy::too_many_arguments)]
 fn rollout(
     ppo: &mut Ppo,
     p: &PpoConfig,
+    value_norm: Option<&mut ValueNorm>,
     gamma: f32,
     obs: Vec<f32>,
     next: &[f32],
@@ -532,9 +544,13 @@ fn rollout(
 ) -> Rollout {
     let a = ppo.nets().action_dim();
     let n = reward.len();
-    let value = ppo.values(&obs, n);
+    let mut value = ppo.values(&obs, n);
+    let mut next_value = ppo.values(next, n);
+    if let Some(vn) = value_norm.as_deref() {
+        vn.denormalise(&mut value);
+        vn.denormalise(&mut next_value);
+    }
     let value_mean = value.iter().sum::<f32>() / n.max(1) as f32;
-    let next_value = ppo.values(next, n);
     let t = p.fragment_steps;
     let (mut advantage, mut v_target) = (Vec::with_capacity(n), Vec::with_capacity(n));
     for f in 0..n / t {
@@ -554,6 +570,11 @@ fn rollout(
     }
     if p.normalise_advantages {
         normalise_in_place(&mut advantage);
+    }
+    // The critic's targets on its own scale, by statistics that include this batch's.
+    if let Some(vn) = value_norm {
+        vn.update(&v_target);
+        vn.normalise(&mut v_target);
     }
     let mu_old = ppo.means(&obs, n);
     let log_sigma_old = ppo.nets().log_std.clone();
@@ -788,7 +809,7 @@ mod tests {
             mean: vec![0.5; 4],
             std: vec![2.0; 4],
         };
-        let t = checkpoint_tensors(&nets, Some(&norm), 77);
+        let t = checkpoint_tensors(&nets, Some(&norm), 77, None);
         let path = Path::new("ckpt.safetensors");
         let back = nets_from_tensors(&t, PpoNets::seeded(4, &[8, 8], 2, 0.0, 1), path).unwrap();
         assert_eq!(back.log_std, nets.log_std);

@@ -1,7 +1,8 @@
 //! The pusher task of seed 001: a 6-DoF arm with a thin stick pushes a cube on a table from a
 //! random start to a fixed goal.
 //!
-//! Scene: the table top is the plane z = 0, the arm's base stands on it at `base_xyz_m`, the
+//! Scene: the table top is the plane z = 0, 10 m square ([`TABLE_HALF_SIDE_M`]: no push
+//! sends the object over an edge), the arm's base stands on it at `base_xyz_m`, the
 //! object starts uniformly in radius r ∈ [0, `object_start_radius_m`] and angle θ ∈ [0, 2π)
 //! around the origin, the goal is fixed at `goal_xy_m`. Reward (eq. 17), with distances in
 //! centimetres so that the paper's decay d = 0.01 keeps its meaning:
@@ -594,6 +595,17 @@ fn ee_velocity(cfg: &PusherConfig, model: &RobotModel) -> EeVelocity {
     }
 }
 
+/// Half the side of the square table, m. Wide enough that no push sends the object over an
+/// edge: the stick reaches about 1.1 m from the base and moves at most about 2.5 m/s (joint
+/// speeds of 1 rad/s), and fired at 2.5 m/s from 1.2 m beside the base a cube slides
+/// 0.31 m on, a sphere rolls 0.55 m (`no_push_sends_the_object_off_the_table`).
+/// The table was 2 m across until issue 31: a cube swept off it fell, with no floor below,
+/// 100–150 m in the rest of its episode (0.1–0.3 % of training episodes), and every fall
+/// inflated the observation normaliser's σ of the object's height a hundredfold (0.01 to
+/// 1–1.6 m) and of its y position up to 4× — in one batch, for every state the policy had
+/// learnt, which collapsed runs where it happened (training episodes from 2 to 17 cm).
+pub const TABLE_HALF_SIDE_M: f32 = 5.0;
+
 /// A fresh world: table, arm at rest in its zero configuration, object at `object_xy`.
 fn build_world(
     cfg: &PusherConfig,
@@ -613,7 +625,7 @@ fn build_world(
     // The table: a slab whose top is z = 0.
     world.insert(
         RigidBodyBuilder::fixed().translation(Vector::new(0.0, 0.0, -0.05)),
-        ColliderBuilder::cuboid(1.0, 1.0, 0.05).friction(cfg.friction),
+        ColliderBuilder::cuboid(TABLE_HALF_SIDE_M, TABLE_HALF_SIDE_M, 0.05).friction(cfg.friction),
     );
     let [bx, by, bz] = cfg.base_xyz_m;
     let robot = model.insert(&mut world, Pose::from_translation(Vector::new(bx, by, bz)));
@@ -1079,6 +1091,47 @@ mod tests {
             env.step(&[0.0; 6]);
         }
         env.world.bodies[env.object].linvel().length()
+    }
+
+    /// Where the object is after `seconds` of the arm at rest, fired at `speed` straight away
+    /// from the arm's base toward the nearest table edge from the farthest point the stick
+    /// reaches.
+    fn fired(object: ObjectKind, speed: f32, seconds: f32) -> Vector {
+        let cfg = PusherConfig {
+            object,
+            ..Default::default()
+        };
+        let mut env = Pusher::new(&cfg).unwrap();
+        env.reset(0);
+        let [bx, by, _] = cfg.base_xyz_m;
+        // The nearest edge from the base is the +x one (base at x = −0.45) or ±y; fire along
+        // +y from 1.2 m beside the base (beyond the stick's reach of about 1.1 m).
+        let start = Vector::new(bx, by + 1.2, cfg.object_rest_height_m());
+        {
+            let body = &mut env.world.bodies[env.object];
+            body.set_translation(start, true);
+            body.set_linvel(Vector::new(0.0, speed, 0.0), true);
+            if object == ObjectKind::Sphere {
+                body.set_angvel(Vector::new(-speed / cfg.sphere_radius_m, 0.0, 0.0), true);
+            }
+        }
+        for _ in 0..(seconds * cfg.control_hz) as usize {
+            env.step(&[0.0; 6]);
+        }
+        env.object_position()
+    }
+
+    #[test]
+    fn no_push_sends_the_object_off_the_table() {
+        for object in [ObjectKind::Cube, ObjectKind::Sphere] {
+            let x = fired(object, 2.5, 6.0);
+            // With a metre to spare (on the table of 2 m before issue 31 both fell off).
+            let edge = TABLE_HALF_SIDE_M - 1.0;
+            assert!(
+                x.z > 0.0 && x.y.abs() < edge && x.x.abs() < edge,
+                "{object:?} fired at 2.5 m/s ended at {x:?}, within a metre of the edge or off the table"
+            );
+        }
     }
 
     #[test]
