@@ -72,8 +72,9 @@ fn episodes(run: &Path, metric: &str, x: XAxis) -> Result<Vec<(f64, f64)>> {
 }
 
 /// The median of each of `bins` equal spans of [0, x_max] over the points in it. A median,
-/// not a mean: one pusher episode that knocks the object off the table ends with it metres
-/// below (it falls for the rest of the episode) and would set a mean on its own.
+/// not a mean: one pusher episode that sweeps the object a metre away would set a mean on
+/// its own (and runs from before issue 31's wider table hold episodes whose object fell off
+/// the table, 100–150 m below).
 fn binned(points: &[(f64, f64)], x_max: f64, bins: usize) -> Vec<Option<f64>> {
     let mut spans = vec![Vec::new(); bins];
     for &(x, y) in points {
