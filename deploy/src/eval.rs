@@ -1,6 +1,7 @@
-//! `armrl eval RUN_DIR`: the deterministic policy (the mean action, squashed) of a run's
-//! newest or a named checkpoint on fresh episode seeds; reports the task metric the way the
-//! pusher paper does — final object-to-goal distance — as median, p90 and success rates.
+//! `armrl eval RUN_DIR`: the deterministic policy (the mean action, squashed; sampled with
+//! `--noise-scale`) of a run's newest or a named checkpoint on fresh episode seeds; reports
+//! the task metric the way the pusher paper does — final object-to-goal distance — as
+//! median, p90 and success rates.
 //! `--policy scripted` runs the scripted pusher instead, on a run's or an experiment
 //! file's task: what this physics and action space allow, apart from any learner.
 
@@ -43,6 +44,9 @@ pub struct EvalArgs {
     /// Evaluate the checkpoint's newest policy even when it carries an averaged one
     /// (`learner.policy_average_updates`).
     pub newest: bool,
+    /// Sample actions with the policy's σ times this, as the actors sample them (0: the
+    /// deterministic mean).
+    pub noise_scale: f32,
 }
 
 /// What acts in an evaluation episode: the trained policy, or the scripted one.
@@ -64,6 +68,10 @@ struct Learned {
     /// saturates and a small change of the mean changes nothing the env sees.
     beyond_bound: Vec<u64>,
     acted: u64,
+    /// Sampled actions: the scale on σ, the generator (reseeded per episode from the
+    /// evaluation seed stream) and its draws.
+    noise: Option<(f32, rand_chacha::ChaCha8Rng, Vec<f32>)>,
+    episodes: u64,
 }
 
 /// A pre-tanh mean beyond which SAC's squashed action is within 0.036 of its bound.
@@ -72,10 +80,27 @@ const SAC_SATURATED_MEAN: f32 = 2.0;
 impl Acting<dyn Env> for Learned {
     fn reset(&mut self, env: &dyn Env) {
         self.frames.reset(env.image().unwrap_or(&[]));
+        if let Some((_, rng, _)) = &mut self.noise {
+            use rand::SeedableRng;
+            *rng = rand_chacha::ChaCha8Rng::seed_from_u64(
+                armrl::policy::eval_seed(self.episodes) ^ 0x6e6f_6973_65,
+            );
+        }
+        self.episodes += 1;
     }
 
     fn act(&mut self, _env: &dyn Env, obs: &[f32], action: &mut [f32]) {
-        self.policy.act(obs, self.frames.as_slice(), action);
+        match &mut self.noise {
+            Some((scale, rng, draws)) => {
+                use rand::Rng;
+                for d in draws.iter_mut() {
+                    *d = *scale * rng.sample::<f32, _>(rand_distr::StandardNormal);
+                }
+                self.policy
+                    .sample(obs, self.frames.as_slice(), Some(draws), action);
+            }
+            None => self.policy.act(obs, self.frames.as_slice(), action),
+        }
         let bound = match self.policy.network {
             armrl::policy::Network::Sac(_) => SAC_SATURATED_MEAN,
             armrl::policy::Network::Ppo(_) => 1.0,
@@ -288,6 +313,15 @@ fn run_learned(args: &EvalArgs) -> Result<i32> {
         frames: FrameStack::for_policy(&policy.shape),
         beyond_bound: vec![0; policy.action_dim],
         acted: 0,
+        noise: (args.noise_scale > 0.0).then(|| {
+            use rand::SeedableRng;
+            (
+                args.noise_scale,
+                rand_chacha::ChaCha8Rng::seed_from_u64(0),
+                vec![0.0; policy.action_dim],
+            )
+        }),
+        episodes: 0,
         policy,
     };
     let stem = ckpt
@@ -300,8 +334,13 @@ fn run_learned(args: &EvalArgs) -> Result<i32> {
         _ => String::new(),
     };
     let name = format!(
-        "eval-{stem}{suffix}{}",
-        if args.newest { "-newest" } else { "" }
+        "eval-{stem}{suffix}{}{}",
+        if args.newest { "-newest" } else { "" },
+        if args.noise_scale > 0.0 {
+            format!("-noise{}", args.noise_scale)
+        } else {
+            String::new()
+        }
     );
     let mut recorder = recorder_at(args, run_dir.0.join(format!("{name}.mcap")))?;
     let outcome = evaluate(
@@ -312,8 +351,13 @@ fn run_learned(args: &EvalArgs) -> Result<i32> {
         recorder.as_mut(),
     )?;
     let what = format!(
-        "{} (deterministic {}policy{})",
+        "{} ({} {}policy{})",
         ckpt.display(),
+        if args.noise_scale > 0.0 {
+            format!("sampled, σ × {},", args.noise_scale)
+        } else {
+            "deterministic".to_string()
+        },
         if averaged { "averaged " } else { "" },
         if ee {
             format!(", {} inverse kinematics", ik_name(exp.env.pusher.ik))
@@ -333,6 +377,7 @@ fn run_learned(args: &EvalArgs) -> Result<i32> {
         "checkpoint": ckpt,
         "policy": "learned",
         "weights": if averaged { "average" } else { "newest" },
+        "noise_scale": args.noise_scale,
         "ik": ee.then(|| ik_name(exp.env.pusher.ik)),
         "trained_with_ik": ee.then(|| ik_name(trained_ik)),
     });

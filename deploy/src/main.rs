@@ -159,6 +159,12 @@ enum Cmd {
         /// (learner.policy_average_updates); the report is named eval-<checkpoint>-newest.
         #[arg(long)]
         newest: bool,
+        /// Sample the actions as the actors do, with the policy's σ times this (0: the
+        /// deterministic mean, what every learning figure uses; 1: the training noise): how
+        /// much of a result comes from the noise. The report is named
+        /// eval-<checkpoint>-noise<K>.
+        #[arg(long, default_value_t = 0.0, value_parser = parse_noise_scale)]
+        noise_scale: f32,
     },
     /// Learning curves of runs against env steps, from their episodes.csv: one curve per
     /// experiment (runs under one runs/<experiment>/ are its seeds), the mean across seeds
@@ -652,6 +658,7 @@ fn main() -> ExitCode {
                         mcap: true,
                         policy: eval::PolicyKind::Learned,
                         newest: false,
+                        noise_scale: 0.0,
                     })
                 }
                 _ => Ok(outcome.code),
@@ -701,6 +708,7 @@ fn main() -> ExitCode {
             ik,
             no_mcap,
             newest,
+            noise_scale,
         } => eval::run(&eval::EvalArgs {
             run_dir,
             episodes,
@@ -709,6 +717,7 @@ fn main() -> ExitCode {
             mcap: !no_mcap,
             policy,
             newest,
+            noise_scale,
         }),
         Cmd::Plot {
             runs,
@@ -1034,6 +1043,13 @@ fn robot_inspect(urdf: &str, q: &[f32], ee: Option<&str>, gravity: &[f32]) -> an
 }
 
 /// `--ik dls|qp`.
+fn parse_noise_scale(s: &str) -> Result<f32, String> {
+    match s.parse::<f32>() {
+        Ok(k) if k.is_finite() && (0.0..=10.0).contains(&k) => Ok(k),
+        _ => Err(format!("`{s}` is not a noise scale: use a number from 0 to 10")),
+    }
+}
+
 fn parse_ik(s: &str) -> Result<IkMethod, String> {
     match s {
         "dls" => Ok(IkMethod::Dls),

@@ -152,6 +152,7 @@ pub fn run(path: &Path, runs_dir: &Path) -> Result<i32> {
                         mcap: true,
                         policy: crate::eval::PolicyKind::Learned,
                         newest: false,
+                        noise_scale: 0.0,
                     })?;
                     let stem = ckpt.file_stem().and_then(|s| s.to_str()).unwrap_or("");
                     let report: serde_json::Value =
