@@ -598,7 +598,10 @@ fn ee_velocity(cfg: &PusherConfig, model: &RobotModel) -> EeVelocity {
 /// Half the side of the square table, m. Wide enough that no push sends the object over an
 /// edge: the stick reaches about 1.1 m from the base and moves at most about 2.5 m/s (joint
 /// speeds of 1 rad/s), and fired at 2.5 m/s from 1.2 m beside the base a cube slides
-/// 0.31 m on, a sphere rolls 0.55 m (`no_push_sends_the_object_off_the_table`).
+/// 0.31 m on, a sphere rolls 0.55 m (`no_push_sends_the_object_off_the_table`). Contacts
+/// can fling it further: an arm swung into a joint limit against the cube sent it up to
+/// 4.4 m from the goal in training (0.1 % of the episodes of a 20M-step run ended beyond
+/// 1 m), still on this table.
 /// The table was 2 m across until issue 31: a cube swept off it fell, with no floor below,
 /// 100–150 m in the rest of its episode (0.1–0.3 % of training episodes), and every fall
 /// inflated the observation normaliser's σ of the object's height a hundredfold (0.01 to
