@@ -83,7 +83,7 @@ impl Acting<dyn Env> for Learned {
         if let Some((_, rng, _)) = &mut self.noise {
             use rand::SeedableRng;
             *rng = rand_chacha::ChaCha8Rng::seed_from_u64(
-                armrl::policy::eval_seed(self.episodes) ^ 0x6e6f_6973_65,
+                armrl::policy::eval_seed(self.episodes) ^ 0x006e_6f69_7365,
             );
         }
         self.episodes += 1;
@@ -253,6 +253,10 @@ pub fn run(args: &EvalArgs) -> Result<i32> {
         .build_global()
         .ok();
     anyhow::ensure!(args.episodes > 0, "--episodes must be at least 1");
+    anyhow::ensure!(
+        args.noise_scale == 0.0 || args.policy == PolicyKind::Learned,
+        "--noise-scale samples a trained policy's actions; the scripted pusher has no noise"
+    );
     match args.policy {
         PolicyKind::Learned => run_learned(args),
         PolicyKind::Scripted => run_scripted(args),
@@ -351,12 +355,12 @@ fn run_learned(args: &EvalArgs) -> Result<i32> {
         recorder.as_mut(),
     )?;
     let what = format!(
-        "{} ({} {}policy{})",
+        "{} ({}{}policy{})",
         ckpt.display(),
         if args.noise_scale > 0.0 {
-            format!("sampled, σ × {},", args.noise_scale)
+            format!("sampled with σ × {}, ", args.noise_scale)
         } else {
-            "deterministic".to_string()
+            "deterministic ".to_string()
         },
         if averaged { "averaged " } else { "" },
         if ee {

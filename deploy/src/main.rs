@@ -1046,7 +1046,9 @@ fn robot_inspect(urdf: &str, q: &[f32], ee: Option<&str>, gravity: &[f32]) -> an
 fn parse_noise_scale(s: &str) -> Result<f32, String> {
     match s.parse::<f32>() {
         Ok(k) if k.is_finite() && (0.0..=10.0).contains(&k) => Ok(k),
-        _ => Err(format!("`{s}` is not a noise scale: use a number from 0 to 10")),
+        _ => Err(format!(
+            "`{s}` is not a noise scale: use a number from 0 to 10"
+        )),
     }
 }
 

@@ -179,6 +179,10 @@ pub struct PpoConfig {
     pub max_grad_norm: Option<f32>,
     /// A floor under the policy's free log σ, applied after every step (default: none).
     pub min_log_std: Option<f32>,
+    /// A ceiling on the policy's free log σ that falls linearly along the run's plan from
+    /// `init_log_std` to this at its end, so that the noise the mean is trained under is
+    /// brought down by then (default: none).
+    pub final_log_std: Option<f32>,
     /// Value normalisation: the critic learns its targets standardised by a debiased moving
     /// average of their mean and variance with this decay per batch (MAPPO's `ValueNorm`;
     /// e.g. 0.999) (default: none, raw returns).
@@ -233,12 +237,29 @@ impl PpoConfig {
         if let Some(g) = self.max_grad_norm
             && !(g.is_finite() && g > 0.0 && g <= 1e6)
         {
-            return refuse(&key("max_grad_norm"), format!("{g} is out of range (0, 1e6]"));
+            return refuse(
+                &key("max_grad_norm"),
+                format!("{g} is out of range (0, 1e6]"),
+            );
+        }
+        if let Some(l) = self.final_log_std
+            && !(l.is_finite() && (-10.0..=2.0).contains(&l) && l <= self.init_log_std)
+        {
+            return refuse(
+                &key("final_log_std"),
+                format!(
+                    "{l} must be in [-10, 2] and at most init_log_std ({})",
+                    self.init_log_std
+                ),
+            );
         }
         if let Some(d) = self.value_norm_decay
             && !(d.is_finite() && (0.0..1.0).contains(&d))
         {
-            return refuse(&key("value_norm_decay"), format!("{d} is out of range [0, 1)"));
+            return refuse(
+                &key("value_norm_decay"),
+                format!("{d} is out of range [0, 1)"),
+            );
         }
         if let Some(l) = self.min_log_std
             && !(l.is_finite() && (-10.0..=2.0).contains(&l))
@@ -334,6 +355,7 @@ impl Default for PpoConfig {
             target_kl: None,
             max_grad_norm: None,
             min_log_std: None,
+            final_log_std: None,
             value_norm_decay: None,
         }
     }

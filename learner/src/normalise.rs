@@ -308,7 +308,10 @@ mod tests {
         let mut y = vec![-20.0, -30.0];
         vn.normalise(&mut y);
         vn.denormalise(&mut y);
-        assert!((y[0] + 20.0).abs() < 1e-4 && (y[1] + 30.0).abs() < 1e-4, "{y:?}");
+        assert!(
+            (y[0] + 20.0).abs() < 1e-4 && (y[1] + 30.0).abs() < 1e-4,
+            "{y:?}"
+        );
         // Later batches move it at the decay's rate.
         vn.update(&[0.0, 0.0, 0.0]);
         let (m2, _) = vn.stats();

@@ -47,6 +47,25 @@ pub struct PpoParams {
     pub min_log_std: f32,
 }
 
+/// A ceiling on log σ that falls linearly along the run's plan, from `start` at its first
+/// step to `end` at its last (`learner.ppo.final_log_std`): the policy's noise brought down
+/// by the end of training, so that its mean is trained for the little noise left.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LogStdCeiling {
+    /// The ceiling at the start.
+    pub start: f32,
+    /// The ceiling at the end of the plan (and past it).
+    pub end: f32,
+}
+
+impl LogStdCeiling {
+    /// The ceiling after `at` of `planned` steps.
+    pub fn at(&self, at: u64, planned: u64) -> f32 {
+        let t = (at as f64 / planned.max(1) as f64).min(1.0) as f32;
+        self.start + t * (self.end - self.start)
+    }
+}
+
 impl Default for PpoParams {
     fn default() -> Self {
         Self {
@@ -294,6 +313,8 @@ pub struct Ppo {
     ids: Vec<ParamId>,
     adam: Adam,
     lr: f64,
+    /// log σ is held at or below this after every step.
+    log_std_ceiling: f32,
     tapes: [Tape; 2],
 }
 
@@ -307,8 +328,14 @@ impl Ppo {
             ids: (0..arrays).map(|_| ParamId::new()).collect(),
             adam: Adam::new(),
             lr,
+            log_std_ceiling: f32::INFINITY,
             tapes: Default::default(),
         }
+    }
+
+    /// Holds log σ at or below `ceiling` from the next step on (a [`LogStdCeiling`]'s value).
+    pub fn set_log_std_ceiling(&mut self, ceiling: f32) {
+        self.log_std_ceiling = ceiling;
     }
 
     /// The networks.
@@ -386,7 +413,7 @@ impl Ppo {
             self.adam
                 .update(next(), &mut self.nets.log_std, &g.log_std, lr);
             for l in &mut self.nets.log_std {
-                *l = l.max(self.params.min_log_std);
+                *l = l.min(self.log_std_ceiling).max(self.params.min_log_std);
             }
         } else {
             // Past the policy's arrays: its layers' (w, b) and log σ.
@@ -565,11 +592,19 @@ impl PpoGrads {
         let (sp, sv) = (scale(p), scale(v));
         let mul = |v: &mut Vec<f32>, s: f32| v.iter_mut().for_each(|x| *x *= s);
         if sp < 1.0 {
-            self.policy.dw.iter_mut().chain(&mut self.policy.db).for_each(|v| mul(v, sp));
+            self.policy
+                .dw
+                .iter_mut()
+                .chain(&mut self.policy.db)
+                .for_each(|v| mul(v, sp));
             mul(&mut self.log_std, sp);
         }
         if sv < 1.0 {
-            self.value.dw.iter_mut().chain(&mut self.value.db).for_each(|v| mul(v, sv));
+            self.value
+                .dw
+                .iter_mut()
+                .chain(&mut self.value.db)
+                .for_each(|v| mul(v, sv));
         }
     }
 }
@@ -896,7 +931,10 @@ mod tests {
         let mut c = g.clone();
         c.clip_norms(max);
         let (cp, cv) = c.norms();
-        assert!((cp - max).abs() < 1e-4 * max && (cv - max).abs() < 1e-4 * max, "{cp} {cv}");
+        assert!(
+            (cp - max).abs() < 1e-4 * max && (cv - max).abs() < 1e-4 * max,
+            "{cp} {cv}"
+        );
         // The direction is kept.
         let ratio = c.log_std[0] / g.log_std[0];
         assert!((ratio - max / p).abs() < 1e-4, "{ratio}");
@@ -904,6 +942,28 @@ mod tests {
         long.clip_norms(2.0 * p.max(v));
         assert_eq!(long.log_std, g.log_std);
         assert_eq!(long.value.dw, g.value.dw);
+    }
+
+    #[test]
+    fn the_log_sigma_ceiling_falls_linearly_and_holds_log_sigma_under_it() {
+        let c = LogStdCeiling {
+            start: 0.0,
+            end: -4.0,
+        };
+        assert_eq!(c.at(0, 100), 0.0);
+        assert_eq!(c.at(25, 100), -1.0);
+        assert_eq!(c.at(100, 100), -4.0);
+        assert_eq!(c.at(500, 100), -4.0);
+        let nets = PpoNets::seeded(3, &[8], 2, 0.0, 5);
+        let data = minibatch(&nets, 6);
+        let mut ppo = Ppo::new(PpoParams::default(), nets, 1e-3);
+        ppo.set_log_std_ceiling(-1.5);
+        ppo.step(&view(&data));
+        assert!(
+            ppo.nets().log_std.iter().all(|l| *l <= -1.5),
+            "{:?}",
+            ppo.nets().log_std
+        );
     }
 
     #[test]
@@ -918,7 +978,11 @@ mod tests {
         for _ in 0..20 {
             ppo.step(&view(&data));
         }
-        assert!(ppo.nets().log_std.iter().all(|l| *l >= -0.2), "{:?}", ppo.nets().log_std);
+        assert!(
+            ppo.nets().log_std.iter().all(|l| *l >= -0.2),
+            "{:?}",
+            ppo.nets().log_std
+        );
     }
 
     #[test]

@@ -176,10 +176,11 @@ pub fn run(
                 reason,
             })?;
         norm_rows = ObsNorm::count_in(&tensors);
-        let saved = ValueNorm::from_tensors(&tensors).map_err(|reason| ParamsError::Checkpoint {
-            path: path.display().to_string(),
-            reason,
-        })?;
+        let saved =
+            ValueNorm::from_tensors(&tensors).map_err(|reason| ParamsError::Checkpoint {
+                path: path.display().to_string(),
+                reason,
+            })?;
         if let (Some(decay), Some(saved)) = (p.value_norm_decay, saved) {
             value_norm = Some(saved.with_decay(decay));
         }
@@ -501,6 +502,13 @@ fn epochs(
         for rows in order.chunks(m) {
             mb.gather(rollout, rows, o, a);
             ppo.set_lr(p.lr * schedule.kind.factor(at, schedule.planned));
+            if let Some(end) = p.final_log_std {
+                let ceiling = crate::ppo::LogStdCeiling {
+                    start: p.init_log_std,
+                    end,
+                };
+                ppo.set_log_std_ceiling(ceiling.at(at, schedule.planned));
+            }
             at += 1;
             let (info, g) = ppo.gradients(&mb.view(&rollout.log_sigma_old));
             if !info.loss.is_finite() {
@@ -762,20 +770,32 @@ mod tests {
         let first_step_only = || run_with(Some(1e-12), 1);
         // No target: every epoch's every minibatch (3 × 64 / 16).
         let (all, _, _) = run(None);
-        assert_eq!((all.steps, all.policy_steps, all.stopped_early), (12, 12, false));
+        assert_eq!(
+            (all.steps, all.policy_steps, all.stopped_early),
+            (12, 12, false)
+        );
         // A target no step can stay under: the first step (KL 0, the policy the epochs
         // start from) moves the policy, the second minibatch's KL stops it; the critic
         // goes on through all 12.
         let (tiny, log_std, value) = run(Some(1e-12));
-        assert_eq!((tiny.steps, tiny.policy_steps, tiny.stopped_early), (12, 1, true));
+        assert_eq!(
+            (tiny.steps, tiny.policy_steps, tiny.stopped_early),
+            (12, 1, true)
+        );
         assert_ne!(log_std, nets.log_std, "the first step was applied");
         let (_, one_step_log_std, _) = first_step_only();
         assert_eq!(log_std, one_step_log_std, "the policy moved once only");
         let (_, _, all_value) = run(None);
-        assert_eq!(value, all_value, "the critic's steps do not depend on the stop");
+        assert_eq!(
+            value, all_value,
+            "the critic's steps do not depend on the stop"
+        );
         // A target no step reaches changes nothing.
         let (loose, _, _) = run(Some(100.0));
-        assert_eq!((loose.steps, loose.policy_steps, loose.stopped_early), (12, 12, false));
+        assert_eq!(
+            (loose.steps, loose.policy_steps, loose.stopped_early),
+            (12, 12, false)
+        );
         assert_eq!(loose.last, all.last);
     }
 

@@ -194,6 +194,25 @@ fn a_ppo_smoke_run_takes_every_fragment_once_through_the_queue_table() {
             .all(|f| (0.0..=1.0).contains(&f.as_f64().unwrap())),
         "{report}"
     );
+    // Sampled as the actors act: a report of its own, other episodes than the mean's.
+    let sampled = armrl_tests::eval(
+        &dir,
+        &["--episodes", "2", "--no-mcap", "--noise-scale", "1"],
+    );
+    assert!(sampled.status.success(), "{}", stderr(&sampled));
+    let noisy = read_json(&dir.join(format!("eval-{stem}-noise1.json")));
+    assert_eq!(noisy["noise_scale"], 1.0, "{noisy}");
+    assert_ne!(
+        noisy["distances_m"], report["distances_m"],
+        "{noisy} {report}"
+    );
+    let bad = armrl_tests::eval(&dir, &["--noise-scale", "nan"]);
+    assert!(!bad.status.success());
+    assert!(
+        stderr(&bad).contains("not a noise scale"),
+        "{}",
+        stderr(&bad)
+    );
 }
 
 #[test]

@@ -1,7 +1,7 @@
 //! The pusher task of seed 001: a 6-DoF arm with a thin stick pushes a cube on a table from a
 //! random start to a fixed goal.
 //!
-//! Scene: the table top is the plane z = 0, 10 m square ([`TABLE_HALF_SIDE_M`]: no push
+//! Scene: the table top is the plane z = 0, 100 m square ([`TABLE_HALF_SIDE_M`]: no push
 //! sends the object over an edge), the arm's base stands on it at `base_xyz_m`, the
 //! object starts uniformly in radius r ∈ [0, `object_start_radius_m`] and angle θ ∈ [0, 2π)
 //! around the origin, the goal is fixed at `goal_xy_m`. Reward (eq. 17), with distances in
@@ -599,15 +599,16 @@ fn ee_velocity(cfg: &PusherConfig, model: &RobotModel) -> EeVelocity {
 /// edge: the stick reaches about 1.1 m from the base and moves at most about 2.5 m/s (joint
 /// speeds of 1 rad/s), and fired at 2.5 m/s from 1.2 m beside the base a cube slides
 /// 0.31 m on, a sphere rolls 0.55 m (`no_push_sends_the_object_off_the_table`). Contacts
-/// can fling it further: an arm swung into a joint limit against the cube sent it up to
-/// 4.4 m from the goal in training (0.1 % of the episodes of a 20M-step run ended beyond
-/// 1 m), still on this table.
+/// fling it further: an arm swung into a joint limit against the cube sent it up to 4.8 m
+/// from the goal in training (0.1 % of the episodes of a 20M-step run end beyond 1 m), too
+/// near the edge of the 10 m table of the seed study's first runs: the table is 100 m
+/// across. Near the arm it is the same plane z = 0.
 /// The table was 2 m across until issue 31: a cube swept off it fell, with no floor below,
 /// 100–150 m in the rest of its episode (0.1–0.3 % of training episodes), and every fall
 /// inflated the observation normaliser's σ of the object's height a hundredfold (0.01 to
 /// 1–1.6 m) and of its y position up to 4× — in one batch, for every state the policy had
 /// learnt, which collapsed runs where it happened (training episodes from 2 to 17 cm).
-pub const TABLE_HALF_SIDE_M: f32 = 5.0;
+pub const TABLE_HALF_SIDE_M: f32 = 50.0;
 
 /// A fresh world: table, arm at rest in its zero configuration, object at `object_xy`.
 fn build_world(
