@@ -340,6 +340,21 @@ pub enum ActorError {
     /// The policy network cannot be built for the run's shapes.
     #[error("actor: {0}")]
     Network(#[from] armrl_learner::network::ShapeError),
+    /// The policy gave a NaN or infinite action (finite weights whose activations
+    /// overflowed): the environment is not stepped with it.
+    #[error(
+        "actor {actor_id}: weights v{version} gave a non-finite action {action:?} (mean {mean:?}); the learner has diverged"
+    )]
+    NonFiniteAction {
+        /// Actor.
+        actor_id: u32,
+        /// The weights that acted.
+        version: u64,
+        /// The action.
+        action: Vec<f32>,
+        /// The policy's mean.
+        mean: Vec<f32>,
+    },
     /// The environment's shapes exceed what a step message carries.
     #[error(
         "actor: observation {obs_dim} / action {action_dim} exceed the protocol's {MAX_OBS_DIM} / {MAX_ACTION_DIM}"
@@ -809,7 +824,10 @@ impl Ports {
             .map_err(|e| self.error("receive weights", &e))?
         {
             let h = *w.user_header();
-            if h.layout_hash != policy.layout_hash() || w.payload().len() != policy.param_count() {
+            if h.layout_hash != policy.layout_hash()
+                || w.payload().len() != policy.param_count()
+                || w.payload().iter().any(|v| !v.is_finite())
+            {
                 summary.weights_refused += 1;
                 continue;
             }
@@ -1188,6 +1206,14 @@ pub fn run_env(
                         step.log_prob = armrl_learner::ppo::log_prob(&action, &mean, &log_std);
                         clip = true;
                     }
+                }
+                if action.iter().any(|a| !a.is_finite()) {
+                    return Err(ActorError::NonFiniteAction {
+                        actor_id,
+                        version: weights_version,
+                        action: action.clone(),
+                        mean: mean.clone(),
+                    });
                 }
                 summary.policy_steps += 1;
                 summary.max_weights_version_used =

@@ -345,7 +345,10 @@ pub fn run(
         if let Some(info) = done.last {
             last = info;
         }
-        // A checkpoint at the end of each batch that crossed a multiple of checkpoint_every.
+        weights_version += 1;
+        publish(ppo.nets(), norm.as_ref(), weights_version, updates)?;
+        // A checkpoint at the end of each batch that crossed a multiple of checkpoint_every,
+        // after the weights were published (so never of weights refused as non-finite).
         if before / config.checkpoint_every != updates / config.checkpoint_every {
             let written = write(
                 run_dir,
@@ -357,8 +360,6 @@ pub fn run(
             );
             checkpoints.record(written, &mut heart);
         }
-        weights_version += 1;
-        publish(ppo.nets(), norm.as_ref(), weights_version, updates)?;
         last_refresh = Instant::now();
 
         let (t0, u0) = stats_clock;

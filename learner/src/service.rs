@@ -60,6 +60,18 @@ pub enum LearnerError {
         /// The step's loss terms.
         info: crate::ppo::PpoInfo,
     },
+    /// The acting network to publish holds a NaN or an infinity: the learner diverged.
+    #[error(
+        "learner: weights v{version} hold a non-finite value (parameter {index} is {value}); not published — lower the learning rate"
+    )]
+    NonFiniteWeights {
+        /// The version that would have been published.
+        version: u64,
+        /// The first non-finite parameter, in the weights message's order.
+        index: usize,
+        /// Its value.
+        value: f32,
+    },
     /// The run's networks cannot be built.
     #[error("learner: {0}")]
     Shape(#[from] ShapeError),
@@ -395,7 +407,21 @@ impl PolicyAverage {
     }
 }
 
-/// Publishes the acting network `flat` as weights `version` (after `updates` updates).
+/// `Ok` if every value of the acting network `flat` (weights `version`) is finite, else the
+/// error naming the first that is not.
+fn all_finite(flat: &[f32], version: u64) -> Result<(), LearnerError> {
+    match flat.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+        Some((index, &value)) => Err(LearnerError::NonFiniteWeights {
+            version,
+            index,
+            value,
+        }),
+        None => Ok(()),
+    }
+}
+
+/// Publishes the acting network `flat` as weights `version` (after `updates` updates),
+/// refusing one that holds a non-finite value.
 pub(crate) fn send_weights(
     publisher: &iceoryx2::port::publisher::Publisher<ipc::Ipc, [f32], WeightsHeader>,
     flat: &[f32],
@@ -403,6 +429,8 @@ pub(crate) fn send_weights(
     layout_hash: u64,
     updates: u64,
 ) -> Result<(), LearnerError> {
+    // Actors never get weights they cannot act with.
+    all_finite(flat, version)?;
     let mut sample = publisher
         .loan_slice_uninit(flat.len())
         .map_err(|e| port_err("loan weights", e))?;
@@ -812,6 +840,20 @@ pub fn run(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn weights_with_a_nan_or_an_infinity_are_not_published() {
+        assert!(all_finite(&[0.0, -1.5, 3.0], 7).is_ok());
+        let err = all_finite(&[0.0, f32::NAN, f32::INFINITY], 7)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("v7") && err.contains("parameter 1 is NaN"),
+            "{err}"
+        );
+        let err = all_finite(&[f32::NEG_INFINITY], 2).unwrap_err().to_string();
+        assert!(err.contains("parameter 0 is -inf"), "{err}");
+    }
 
     #[test]
     fn the_policy_average_is_an_exponential_moving_average() {
