@@ -369,33 +369,27 @@ impl Ppo {
     /// bonus); returns the loss's terms before the step.
     pub fn step(&mut self, mb: &Minibatch<'_>) -> PpoInfo {
         let (info, g) = self.gradients(mb);
-        self.apply(&g);
+        self.apply(g);
         info
     }
 
     /// One Adam step along `g` (from [`Self::gradients`]): what [`Self::step`] does after
     /// computing the gradients, for a caller that looks at the loss's terms in between (the
     /// KL of an early stop).
-    pub fn apply(&mut self, g: &PpoGrads) {
+    pub fn apply(&mut self, g: PpoGrads) {
         self.apply_to(g, true);
     }
 
     /// One Adam step of the value network alone along `g`'s value part: the critic's
     /// epochs going on after the policy's stopped early on the KL.
-    pub fn apply_value(&mut self, g: &PpoGrads) {
+    pub fn apply_value(&mut self, g: PpoGrads) {
         self.apply_to(g, false);
     }
 
-    fn apply_to(&mut self, g: &PpoGrads, policy: bool) {
-        let clipped;
-        let g = if self.params.max_grad_norm > 0.0 {
-            let mut c = g.clone();
-            c.clip_norms(self.params.max_grad_norm);
-            clipped = c;
-            &clipped
-        } else {
-            g
-        };
+    fn apply_to(&mut self, mut g: PpoGrads, policy: bool) {
+        if self.params.max_grad_norm > 0.0 {
+            g.clip_norms(self.params.max_grad_norm);
+        }
         let lr = self.lr as f32;
         let mut ids = self.ids.iter().copied();
         let mut next = || ids.next().expect("one id per parameter array");
@@ -590,21 +584,16 @@ impl PpoGrads {
         let (p, v) = self.norms();
         let scale = |norm: f32| if norm > max { max / (norm + 1e-6) } else { 1.0 };
         let (sp, sv) = (scale(p), scale(v));
-        let mul = |v: &mut Vec<f32>, s: f32| v.iter_mut().for_each(|x| *x *= s);
+        let mul = |v: &mut [f32], s: f32| v.iter_mut().for_each(|x| *x *= s);
+        let mul_mlp = |g: &mut dense::Grads, s: f32| {
+            g.dw.iter_mut().chain(&mut g.db).for_each(|v| mul(v, s));
+        };
         if sp < 1.0 {
-            self.policy
-                .dw
-                .iter_mut()
-                .chain(&mut self.policy.db)
-                .for_each(|v| mul(v, sp));
+            mul_mlp(&mut self.policy, sp);
             mul(&mut self.log_std, sp);
         }
         if sv < 1.0 {
-            self.value
-                .dw
-                .iter_mut()
-                .chain(&mut self.value.db)
-                .for_each(|v| mul(v, sv));
+            mul_mlp(&mut self.value, sv);
         }
     }
 }
@@ -710,6 +699,17 @@ impl GaussianPolicy {
         mean.copy_from_slice(dense::forward(&self.layers, obs, 1, 1, &mut self.tape));
         log_std.copy_from_slice(&self.log_std);
     }
+}
+
+/// [`log_prob`] of each of the rows of `actions` and `means` ([n, A], row-major) under the
+/// shared `log_std` [A].
+pub fn log_probs(actions: &[f32], means: &[f32], log_std: &[f32]) -> Vec<f32> {
+    let a = log_std.len();
+    actions
+        .chunks_exact(a)
+        .zip(means.chunks_exact(a))
+        .map(|(u, m)| log_prob(u, m, log_std))
+        .collect()
 }
 
 /// log N(u; μ, σ²) summed over the components, on the host (the actors' log π_b).

@@ -15,7 +15,7 @@
 
 use crate::normalise::{ObsNorm, Running, ValueNorm};
 use crate::params::{self, ParamsError};
-use crate::ppo::{GaussianPolicy, Minibatch, Ppo, PpoInfo, PpoNets, gae, log_prob};
+use crate::ppo::{GaussianPolicy, Minibatch, Ppo, PpoInfo, PpoNets, gae, log_probs};
 use crate::service::{
     LearnerError, LearnerSummary, Resume, checkpoint_counts, port_err, send_weights,
 };
@@ -522,9 +522,9 @@ fn epochs(
                 out.stopped_early = true;
             }
             if out.stopped_early {
-                ppo.apply_value(&g);
+                ppo.apply_value(g);
             } else {
-                ppo.apply(&g);
+                ppo.apply(g);
                 out.policy_steps += 1;
             }
             out.steps += 1;
@@ -551,7 +551,6 @@ fn rollout(
     discount: &[f32],
     end: &[f32],
 ) -> Rollout {
-    let a = ppo.nets().action_dim();
     let n = reward.len();
     let mut value = ppo.values(&obs, n);
     let mut next_value = ppo.values(next, n);
@@ -587,15 +586,7 @@ fn rollout(
     }
     let mu_old = ppo.means(&obs, n);
     let log_sigma_old = ppo.nets().log_std.clone();
-    let log_pi_old = (0..n)
-        .map(|i| {
-            log_prob(
-                &action[i * a..(i + 1) * a],
-                &mu_old[i * a..(i + 1) * a],
-                &log_sigma_old,
-            )
-        })
-        .collect();
+    let log_pi_old = log_probs(action, &mu_old, &log_sigma_old);
     Rollout {
         obs,
         action: action.to_vec(),
@@ -719,15 +710,7 @@ mod tests {
         let v_target = uniform(n);
         let mu_old = ppo.means(&obs, n);
         let log_sigma_old = ppo.nets().log_std.clone();
-        let log_pi_old = (0..n)
-            .map(|i| {
-                log_prob(
-                    &action[i * a..(i + 1) * a],
-                    &mu_old[i * a..(i + 1) * a],
-                    &log_sigma_old,
-                )
-            })
-            .collect();
+        let log_pi_old = log_probs(&action, &mu_old, &log_sigma_old);
         Rollout {
             obs,
             action,
