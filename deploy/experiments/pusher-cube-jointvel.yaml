@@ -1,6 +1,7 @@
 # The main job: seed 001's pusher (UR5-class arm, stick end-effector, 4 cm cube, joint
 # velocity control, near start) learned with the paper's learner, PPO with a fixed KL
-# penalty (ε 0.2, β 0.01, entropy 0.001, separate 64-64 policy and value MLPs, free log σ),
+# penalty (ε 0.2, β 0.01, entropy 0.001, separate 64-64 policy and value MLPs, free log σ)
+# and an early stop of the policy's epochs at a KL target (below),
 # on-policy data through replay's queue table, 2 actors and the learner on a 2-core
 # machine (16–25k env steps/s on the AMD EPYC and AVX-512 VMs of the README).
 # `armrl train deploy/experiments/pusher-cube-jointvel.yaml`
@@ -53,3 +54,10 @@ learner:
     entropy_coef: 0.001
     init_log_std: 0.0
     max_policy_lag: 2
+    # Two guards the paper's learner did not have (the seed study of issue 31,
+    # deploy/results/seed-study.md): a batch's policy epochs stop at the first minibatch
+    # whose KL from the batch's start passes 1.5 × 0.05 (the critic's go on) — without it
+    # single batches moved the policy by a KL of 3-7 (p99) and up to 100 once σ was small —
+    # and a bounds loss holds the policy's mean within the [-1, 1] actions are clipped to.
+    target_kl: 0.05
+    bounds_loss_coef: 0.1

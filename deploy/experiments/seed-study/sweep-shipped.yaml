@@ -5,4 +5,4 @@ sweep: seed-study-shipped
 seeds: [1, 2, 3, 4, 5]
 eval_episodes: 100
 experiments:
-  - ../pusher-cube-jointvel.yaml
+  - shipped-2026-12-22.yaml
