@@ -18,7 +18,10 @@ The settings mirror an armrl experiment file (`--like`):
   armrl/Pusher-v0: separate 64-64 ReLU policy and value MLPs, 2048 steps per batch, 10
   epochs of minibatch 64, lr 3e-4 annealed linearly to 0, GAE 0.95, gamma 0.99, clip 0.2,
   entropy 0.001, log sigma from 0, observations normalised. (armrl's PPO adds the pusher
-  paper's fixed KL penalty, beta 0.01, to the clipped loss; SB3's PPO has no KL penalty.)
+  paper's fixed KL penalty, beta 0.01, to the clipped loss; SB3's PPO has no KL penalty.
+  Since 2026-12-23 the main job also stops its policy's epochs at a KL of 1.5 x 0.05 and
+  adds a bounds loss on the mean; SB3's target_kl would stop its value epochs too, so it
+  is left unset here.)
 
   python3 -m venv sb3 && sb3/bin/pip install torch stable-baselines3 "gymnasium[mujoco]" ./python
   sb3/bin/python deploy/bench/sb3_baseline.py --like pusher-v5-sac --steps 100000 -o sb3.json

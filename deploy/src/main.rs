@@ -114,6 +114,15 @@ enum Cmd {
         /// Where run directories are created.
         #[arg(long, default_value = "runs")]
         runs_dir: PathBuf,
+        /// Go on with a sweep stopped part-way: a run that an earlier table of the same
+        /// sweep under RUNS_DIR lists as completed, with its full budget and an evaluation
+        /// of as many episodes, is not run again; its row is carried into the new table.
+        #[arg(long = "continue")]
+        continue_: bool,
+        /// Check the sweep file and every experiment it lists, print the runs it would
+        /// make (and, with --continue, the ones it would carry over), and exit.
+        #[arg(long)]
+        dry_run: bool,
     },
     /// Inspect a robot model.
     Robot {
@@ -683,7 +692,19 @@ fn main() -> ExitCode {
             patience: std::time::Duration::from_secs_f64(patience_s),
             quiet,
         }),
-        Cmd::Sweep { sweep, runs_dir } => sweep::run(&sweep, &runs_dir),
+        Cmd::Sweep {
+            sweep,
+            runs_dir,
+            continue_,
+            dry_run,
+        } => sweep::run(
+            &sweep,
+            &runs_dir,
+            sweep::Options {
+                continue_,
+                dry_run,
+            },
+        ),
         Cmd::Check { experiment } => check(&experiment),
         Cmd::EnvDigest {
             task,

@@ -95,25 +95,148 @@ fn f(v: &serde_json::Value, path: &[&str]) -> f64 {
         .unwrap_or(f64::NAN)
 }
 
+/// How `armrl sweep` goes about its runs.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Options {
+    /// Carry over the runs an earlier table of the same sweep lists as done.
+    pub continue_: bool,
+    /// Check and list the plan; run nothing.
+    pub dry_run: bool,
+}
+
+/// One row of an earlier `results.json`, read leniently: a table written by another
+/// version may lack a column (and NaN figures are written as null).
+fn row_from_json(v: &serde_json::Value) -> Row {
+    let n = |k: &str| v[k].as_f64().unwrap_or(f64::NAN);
+    let s = |k: &str| v[k].as_str().unwrap_or("").to_string();
+    Row {
+        experiment: s("experiment"),
+        seed: v["seed"].as_u64().unwrap_or(u64::MAX),
+        status: s("status"),
+        env_steps: v["env_steps"].as_u64().unwrap_or(0),
+        wall_time_s: n("wall_time_s"),
+        updates: v["updates"].as_u64().unwrap_or(0),
+        eval_median_distance_m: n("eval_median_distance_m"),
+        eval_p90_distance_m: n("eval_p90_distance_m"),
+        eval_success_1cm: n("eval_success_1cm"),
+        eval_success_2cm: n("eval_success_2cm"),
+        eval_joint_limit_fraction: n("eval_joint_limit_fraction"),
+        run_dir: s("run_dir"),
+    }
+}
+
+/// Every row of the earlier tables of sweep `name` under `runs_dir`, oldest table first.
+fn earlier_rows(runs_dir: &Path, name: &str) -> Vec<Row> {
+    let dir = runs_dir.join("sweeps").join(name);
+    let mut tables: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .map(|it| {
+            it.flatten()
+                .map(|e| e.path().join("results.json"))
+                .collect()
+        })
+        .unwrap_or_default();
+    tables.sort();
+    let mut rows = Vec::new();
+    for t in tables {
+        let Some(list) = std::fs::read_to_string(&t)
+            .ok()
+            .and_then(|text| serde_json::from_str::<Vec<serde_json::Value>>(&text).ok())
+        else {
+            continue;
+        };
+        rows.extend(list.iter().map(row_from_json));
+    }
+    rows
+}
+
+/// Whether an earlier row stands for the run (experiment `name`, `seed`) this sweep plans:
+/// completed with at least `steps` env steps, and its run directory's final checkpoint
+/// evaluated on `episodes` episodes.
+fn is_done(row: &Row, name: &str, seed: u64, steps: u64, episodes: u64) -> bool {
+    if row.experiment != name || row.seed != seed || row.status != "completed" {
+        return false;
+    }
+    if row.env_steps < steps || !row.eval_median_distance_m.is_finite() {
+        return false;
+    }
+    let dir = Path::new(&row.run_dir);
+    let Ok(ckpt) = newest_checkpoint(dir) else {
+        return false;
+    };
+    let stem = ckpt.file_stem().and_then(|s| s.to_str()).unwrap_or("");
+    std::fs::read_to_string(dir.join(format!("eval-{stem}.json")))
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        .is_some_and(|r| r["episodes"].as_u64() == Some(episodes))
+}
+
 /// Runs the sweep; returns the exit code.
-pub fn run(path: &Path, runs_dir: &Path) -> Result<i32> {
+pub fn run(path: &Path, runs_dir: &Path, opts: Options) -> Result<i32> {
     let sweep = load(path)?;
     let base = path.parent().unwrap_or(Path::new("."));
     let files: Vec<PathBuf> = sweep.experiments.iter().map(|e| base.join(e)).collect();
     // Refuse a bad experiment before the first run starts, not hours into the sweep.
-    let mut names = Vec::new();
+    let mut plan = Vec::new();
     for f in &files {
-        let exp = crate::config::Experiment::load(f).map_err(anyhow::Error::from)?;
-        names.push(exp.experiment);
+        let exp = crate::config::Experiment::load(f).map_err(|e| {
+            anyhow::anyhow!(
+                "{}: experiments: {} is refused: {e}",
+                path.display(),
+                f.display()
+            )
+        })?;
+        let steps = sweep.total_env_steps.unwrap_or(exp.total_env_steps);
+        plan.push((exp.experiment, steps));
+    }
+    let earlier = if opts.continue_ {
+        earlier_rows(runs_dir, &sweep.sweep)
+    } else {
+        Vec::new()
+    };
+    let done = |name: &str, seed: u64, steps: u64| {
+        earlier
+            .iter()
+            .rev()
+            .find(|r| is_done(r, name, seed, steps, sweep.eval_episodes))
+            .cloned()
+    };
+    let total = files.len() * sweep.seeds.len();
+    if opts.dry_run {
+        let mut k = 0;
+        for (name, steps) in &plan {
+            for &seed in &sweep.seeds {
+                k += 1;
+                match done(name, seed, *steps) {
+                    Some(r) => println!(
+                        "run {k} of {total}: {name}, seed {seed}: done in {}",
+                        r.run_dir
+                    ),
+                    None => println!(
+                        "run {k} of {total}: {name}, seed {seed}: {steps} env steps, then {} evaluation episodes",
+                        sweep.eval_episodes
+                    ),
+                }
+            }
+        }
+        return Ok(0);
     }
     let out_dir = runs_dir.join("sweeps").join(&sweep.sweep).join(utc_stamp());
     std::fs::create_dir_all(&out_dir)
         .with_context(|| format!("cannot create {}", out_dir.display()))?;
-    let total = files.len() * sweep.seeds.len();
     let mut rows = Vec::new();
     let mut code = 0;
-    'all: for (file, name) in files.iter().zip(&names) {
+    'all: for (file, (name, steps)) in files.iter().zip(&plan) {
         for &seed in &sweep.seeds {
+            if let Some(row) = done(name, seed, *steps) {
+                eprintln!(
+                    "armrl sweep: run {} of {total}: {name}, seed {seed}: done in {}, carried over",
+                    rows.len() + 1,
+                    row.run_dir
+                );
+                rows.push(row);
+                write_tables(&out_dir, &rows)?;
+                continue;
+            }
             eprintln!(
                 "armrl sweep: run {} of {total}: {name}, seed {seed}",
                 rows.len() + 1
@@ -232,4 +355,95 @@ fn write_tables(dir: &Path, rows: &[Row]) -> Result<String> {
     std::fs::write(dir.join("results.md"), &md)?;
     write_json(&dir.join("results.json"), &rows)?;
     Ok(md)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scratch(name: &str) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!("armrl-sweep-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        dir
+    }
+
+    fn run_dir_with_eval(root: &Path, episodes: u64) -> PathBuf {
+        let run = root.join("exp").join("20261223T000000Z");
+        std::fs::create_dir_all(run.join("checkpoints")).unwrap();
+        std::fs::write(run.join("checkpoints/ppo-0000000010.safetensors"), b"").unwrap();
+        std::fs::write(
+            run.join("eval-ppo-0000000010.json"),
+            format!("{{\"episodes\": {episodes}}}"),
+        )
+        .unwrap();
+        run
+    }
+
+    fn completed(run: &Path) -> Row {
+        Row {
+            experiment: "exp".into(),
+            seed: 3,
+            status: "completed".into(),
+            env_steps: 1000,
+            eval_median_distance_m: 0.01,
+            run_dir: run.display().to_string(),
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn a_run_is_done_only_when_complete_at_its_budget_and_evaluated_as_planned() {
+        let root = scratch("done");
+        let run = run_dir_with_eval(&root, 100);
+        let row = completed(&run);
+        assert!(is_done(&row, "exp", 3, 1000, 100));
+        assert!(
+            !is_done(&row, "exp", 3, 1000, 50),
+            "evaluated on other episodes"
+        );
+        assert!(!is_done(&row, "exp", 3, 2000, 100), "a smaller budget");
+        assert!(!is_done(&row, "exp", 4, 1000, 100), "another seed");
+        assert!(!is_done(&row, "other", 3, 1000, 100), "another experiment");
+        let stopped = Row {
+            status: "interrupted".into(),
+            ..row.clone()
+        };
+        assert!(!is_done(&stopped, "exp", 3, 1000, 100));
+        std::fs::remove_file(run.join("eval-ppo-0000000010.json")).unwrap();
+        assert!(!is_done(&row, "exp", 3, 1000, 100), "no evaluation report");
+        std::fs::remove_dir_all(&root).unwrap();
+    }
+
+    #[test]
+    fn earlier_tables_are_read_oldest_first_with_missing_figures_as_nan() {
+        let root = scratch("earlier");
+        let run = run_dir_with_eval(&root, 100);
+        for (stamp, status) in [
+            ("20261222T000000Z", "interrupted"),
+            ("20261223T000000Z", "completed"),
+        ] {
+            let dir = root.join("sweeps/s").join(stamp);
+            std::fs::create_dir_all(&dir).unwrap();
+            let mut row = completed(&run);
+            row.status = status.into();
+            write_tables(&dir, &[row]).unwrap();
+        }
+        // A table of another version: a figure written as null, a column missing.
+        let odd = root.join("sweeps/s/20261221T000000Z");
+        std::fs::create_dir_all(&odd).unwrap();
+        std::fs::write(
+            odd.join("results.json"),
+            r#"[{"experiment": "exp", "seed": 3, "status": "completed", "env_steps": 1000, "eval_median_distance_m": null}]"#,
+        )
+        .unwrap();
+        let rows = earlier_rows(&root, "s");
+        let status: Vec<&str> = rows.iter().map(|r| r.status.as_str()).collect();
+        assert_eq!(status, ["completed", "interrupted", "completed"]);
+        assert!(rows[0].eval_median_distance_m.is_nan() && rows[0].run_dir.is_empty());
+        assert!(!is_done(&rows[0], "exp", 3, 1000, 100));
+        assert!(is_done(&rows[2], "exp", 3, 1000, 100));
+        assert!(earlier_rows(&root, "none").is_empty());
+        std::fs::remove_dir_all(&root).unwrap();
+    }
 }

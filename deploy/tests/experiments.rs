@@ -1,6 +1,7 @@
 //! Every experiment shipped in `deploy/experiments/` is accepted by `armrl check` (which
-//! parses, validates and builds the environment once), so a shipped file never rots; the
-//! Gymnasium ones by the Python package's tests.
+//! parses, validates and builds the environment once), and every sweep by `armrl sweep
+//! --dry-run`, so a shipped file never rots; the Gymnasium ones by the Python package's
+//! tests.
 
 use std::process::Command;
 
@@ -20,15 +21,36 @@ fn every_shipped_experiment_is_valid() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("experiments");
     let mut files = Vec::new();
     yaml_files(&dir, &mut files);
-    let mut n = 0;
+    let (mut n, mut sweeps) = (0, 0);
     for path in files {
         let text = std::fs::read_to_string(&path).unwrap();
         // Sweep files list experiments; they are not experiments themselves. A Gymnasium
         // task's check builds its env in the Python it names, which the Python package's
         // tests provide (python/tests/test_gym_actor.py checks those files).
-        if text.lines().any(|l| l.starts_with("sweep:"))
-            || text.lines().any(|l| l.trim() == "task: gymnasium")
-        {
+        if text.lines().any(|l| l.starts_with("sweep:")) {
+            // A sweep file is checked with every experiment it lists, as a sweep does
+            // before its first run.
+            let runs =
+                std::env::temp_dir().join(format!("armrl-sweep-check-{}", std::process::id()));
+            let out = Command::new(env!("CARGO_BIN_EXE_armrl"))
+                .arg("sweep")
+                .arg(&path)
+                .arg("--dry-run")
+                .arg("--runs-dir")
+                .arg(&runs)
+                .output()
+                .unwrap();
+            assert!(
+                out.status.success() && String::from_utf8_lossy(&out.stdout).contains("run 1 of"),
+                "{} was refused:\n{}",
+                path.display(),
+                String::from_utf8_lossy(&out.stderr)
+            );
+            assert!(!runs.exists(), "a dry run made {}", runs.display());
+            sweeps += 1;
+            continue;
+        }
+        if text.lines().any(|l| l.trim() == "task: gymnasium") {
             continue;
         }
         let out = Command::new(env!("CARGO_BIN_EXE_armrl"))
@@ -45,8 +67,8 @@ fn every_shipped_experiment_is_valid() {
         n += 1;
     }
     assert!(
-        n >= 2,
-        "expected the main job and the smoke experiment in {}",
+        n >= 2 && sweeps >= 1,
+        "expected the main job, the smoke experiment and a sweep in {}",
         dir.display()
     );
 }

@@ -254,6 +254,49 @@ fn a_sweep_runs_experiments_times_seeds_and_tabulates_them() {
     let md = std::fs::read_to_string(results.join("results.md")).unwrap();
     assert_eq!(md.lines().count(), 4, "{md}");
     assert!(results.join("results.csv").exists());
+
+    // Going on with it: both runs are done, so --continue carries them over and runs
+    // nothing (no new run directory), in a table of its own.
+    let sweep_again = |extra: &[&str]| {
+        Command::new(armrl_tests::armrl_bin())
+            .arg("sweep")
+            .arg(&sweep)
+            .arg("--runs-dir")
+            .arg(&runs)
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let dry = sweep_again(&["--continue", "--dry-run"]);
+    assert!(dry.status.success(), "{}", stderr(&dry));
+    let plan = String::from_utf8_lossy(&dry.stdout).to_string();
+    assert_eq!(plan.matches(": done in ").count(), 2, "{plan}");
+    let again = sweep_again(&["--continue"]);
+    assert!(again.status.success(), "{}", stderr(&again));
+    assert_eq!(
+        stderr(&again).matches("carried over").count(),
+        2,
+        "{}",
+        stderr(&again)
+    );
+    let runs_of_tiny = std::fs::read_dir(runs.join("smoke")).unwrap().count();
+    assert_eq!(runs_of_tiny, 2, "no run was made again");
+    let mut tables: Vec<_> = std::fs::read_dir(runs.join("sweeps/tiny"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    tables.sort();
+    assert_eq!(tables.len(), 2);
+    let carried = read_json(&tables[1].join("results.json"));
+    assert_eq!(carried, read_json(&results.join("results.json")));
+    // Without --continue the plan is to run both again.
+    let fresh = sweep_again(&["--dry-run"]);
+    assert_eq!(
+        String::from_utf8_lossy(&fresh.stdout)
+            .matches("1200 env steps")
+            .count(),
+        2
+    );
     std::fs::remove_dir_all(dir).unwrap();
 }
 
