@@ -1,5 +1,5 @@
 # Issue 31 part 2: the near sphere under joint velocity control (the paper's < 1 cm row),
-# the main job's learner at the budget 30 minutes allow on a 2-core VM (30M env steps:
+# the main job's learner (grid-main/) at the budget 30 minutes allow on a 2-core VM (30M env steps:
 # about 23 minutes at the 21-22k env steps/s of the AMD EPYC VM), 3 seeds, 100 evaluation
 # episodes each. The bar: median ≤ 1 cm and ≥ 80 % within 2 cm on every seed.
 # armrl sweep deploy/experiments/harder-rows/sweep-sphere.yaml --runs-dir runs
@@ -8,4 +8,4 @@ seeds: [1, 2, 3]
 total_env_steps: 30000000
 eval_episodes: 100
 experiments:
-  - ../ppo-grid/ppo-sphere-jointvel-near.yaml
+  - ../grid-main/main-sphere-jointvel-near.yaml
