@@ -220,9 +220,7 @@ pub fn run(path: &Path, runs_dir: &Path, opts: Options) -> Result<i32> {
         }
         return Ok(0);
     }
-    let out_dir = runs_dir.join("sweeps").join(&sweep.sweep).join(utc_stamp());
-    std::fs::create_dir_all(&out_dir)
-        .with_context(|| format!("cannot create {}", out_dir.display()))?;
+    let out_dir = new_table_dir(&runs_dir.join("sweeps").join(&sweep.sweep))?;
     let mut rows = Vec::new();
     let mut code = 0;
     'all: for (file, (name, steps)) in files.iter().zip(&plan) {
@@ -308,6 +306,28 @@ pub fn run(path: &Path, runs_dir: &Path, opts: Options) -> Result<i32> {
     println!("{md}");
     eprintln!("armrl sweep: results in {}", out_dir.display());
     Ok(code)
+}
+
+/// A new directory for this sweep's table under `parent`, named by the time: two sweeps
+/// started in the same second (a `--continue` with nothing left to run takes less) get
+/// `<stamp>`, `<stamp>-2`, …, which sort in the order they were made.
+fn new_table_dir(parent: &Path) -> Result<PathBuf> {
+    std::fs::create_dir_all(parent)
+        .with_context(|| format!("cannot create {}", parent.display()))?;
+    let stamp = utc_stamp();
+    for k in 1.. {
+        let dir = if k == 1 {
+            parent.join(&stamp)
+        } else {
+            parent.join(format!("{stamp}-{k}"))
+        };
+        match std::fs::create_dir(&dir) {
+            Ok(()) => return Ok(dir),
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
+            Err(e) => return Err(e).with_context(|| format!("cannot create {}", dir.display())),
+        }
+    }
+    unreachable!("an unbounded range ends only by returning")
 }
 
 /// Writes `results.csv`, `results.md` and `results.json`; returns the Markdown.
@@ -412,6 +432,20 @@ mod tests {
         assert!(!is_done(&stopped, "exp", 3, 1000, 100));
         std::fs::remove_file(run.join("eval-ppo-0000000010.json")).unwrap();
         assert!(!is_done(&row, "exp", 3, 1000, 100), "no evaluation report");
+        std::fs::remove_dir_all(&root).unwrap();
+    }
+
+    #[test]
+    fn tables_made_in_the_same_second_do_not_share_a_directory() {
+        let root = scratch("same-second");
+        let dirs: Vec<PathBuf> = (0..3).map(|_| new_table_dir(&root).unwrap()).collect();
+        let mut sorted = dirs.clone();
+        sorted.sort();
+        sorted.dedup();
+        assert_eq!(
+            sorted, dirs,
+            "three directories, in the order they were made"
+        );
         std::fs::remove_dir_all(&root).unwrap();
     }
 
