@@ -160,14 +160,25 @@ fn is_done(row: &Row, name: &str, seed: u64, steps: u64, episodes: u64) -> bool 
         return false;
     }
     let dir = Path::new(&row.run_dir);
-    let Ok(ckpt) = newest_checkpoint(dir) else {
-        return false;
-    };
-    let stem = ckpt.file_stem().and_then(|s| s.to_str()).unwrap_or("");
-    std::fs::read_to_string(dir.join(format!("eval-{stem}.json")))
+    newest_checkpoint(dir).is_ok_and(|ckpt| {
+        read_json(&eval_report_path(dir, &ckpt))["episodes"].as_u64() == Some(episodes)
+    })
+}
+
+/// A JSON file's contents; `Null` where it is missing or unreadable (its figures then read
+/// as NaN in the table).
+fn read_json(path: &Path) -> serde_json::Value {
+    std::fs::read_to_string(path)
         .ok()
-        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
-        .is_some_and(|r| r["episodes"].as_u64() == Some(episodes))
+        .and_then(|t| serde_json::from_str(&t).ok())
+        .unwrap_or_default()
+}
+
+/// Where `armrl eval` writes its report on checkpoint `ckpt` of run `dir` (deterministic
+/// policy, the IK it was trained with).
+fn eval_report_path(dir: &Path, ckpt: &Path) -> PathBuf {
+    let stem = ckpt.file_stem().and_then(|s| s.to_str()).unwrap_or("");
+    dir.join(format!("eval-{stem}.json"))
 }
 
 /// Runs the sweep; returns the exit code.
@@ -256,10 +267,7 @@ pub fn run(path: &Path, runs_dir: &Path, opts: Options) -> Result<i32> {
             };
             if let Some(dir) = &outcome.run_dir {
                 row.run_dir = dir.display().to_string();
-                let summary: serde_json::Value = std::fs::read_to_string(dir.join("summary.json"))
-                    .ok()
-                    .and_then(|t| serde_json::from_str(&t).ok())
-                    .unwrap_or_default();
+                let summary = read_json(&dir.join("summary.json"));
                 row.status = summary["status"].as_str().unwrap_or("unknown").to_string();
                 row.env_steps = summary["env_steps"].as_u64().unwrap_or(0);
                 row.wall_time_s = f(&summary, &["wall_time_s"]);
@@ -275,12 +283,7 @@ pub fn run(path: &Path, runs_dir: &Path, opts: Options) -> Result<i32> {
                         newest: false,
                         noise_scale: 0.0,
                     })?;
-                    let stem = ckpt.file_stem().and_then(|s| s.to_str()).unwrap_or("");
-                    let report: serde_json::Value =
-                        std::fs::read_to_string(dir.join(format!("eval-{stem}.json")))
-                            .ok()
-                            .and_then(|t| serde_json::from_str(&t).ok())
-                            .unwrap_or_default();
+                    let report = read_json(&eval_report_path(dir, &ckpt));
                     row.eval_median_distance_m = f(&report, &["final_distance_m", "median"]);
                     row.eval_p90_distance_m = f(&report, &["final_distance_m", "p90"]);
                     row.eval_success_1cm = f(&report, &["success_rate", "within_1cm"]);
