@@ -398,9 +398,10 @@ pub struct Config {
     pub lr_schedule: LrSchedule,
     /// Target entropy H̄; `null` means SAC's −|A| (default: `null`).
     pub target_entropy: Option<f32>,
-    /// Normalise observations, x̂ = (x − μ) / σ per feature, with μ and σ fixed from the
-    /// first 4,096 sampled observations (those batches train nothing); the actors receive
-    /// the policy with the normaliser folded into its first layer (default: `false`).
+    /// Normalise observations, x̂ = (x − μ) / σ per feature, with μ and σ the running
+    /// statistics of every observation the learner has sampled (the batches of the first
+    /// 4,096 train nothing); the actors receive the policy with the normaliser of its
+    /// publication folded into its first layer (default: `false`).
     pub normalise_observations: bool,
     /// Checkpoints also carry an exponential moving average of the acting network over
     /// about this many updates, which `armrl eval` evaluates (actors act with the newest
