@@ -15,9 +15,10 @@ The settings mirror an armrl experiment file (`--like`):
   normalised (VecNormalize, running mean/std; armrl's normaliser also runs), 5000 random
   steps. (armrl also evaluates an average of the policy's last 5000 updates; SB3 has none.)
 - `pusher-ppo`: deploy/experiments/pusher-cube-jointvel.yaml (the main job) on
-  armrl/Pusher-v0: separate 64-64 ReLU policy and value MLPs, 2048 steps per batch, 10
-  epochs of minibatch 64, lr 3e-4 annealed linearly to 0, GAE 0.95, gamma 0.99, clip 0.2,
-  entropy 0.001, log sigma from 0, observations normalised. (armrl's PPO adds the pusher
+  armrl/Pusher-v0: separate 64-64 ReLU policy and value MLPs, 8192 steps per batch, 10
+  epochs of minibatch 256 (until 2026-12-23: 2048 and 64, the paper's; the SB3 rows of
+  deploy/results/python.md were measured so), lr 3e-4 annealed linearly to 0, GAE 0.95,
+  gamma 0.99, clip 0.2, entropy 0.001, log sigma from 0, observations normalised. (armrl's PPO adds the pusher
   paper's fixed KL penalty, beta 0.01, to the clipped loss; SB3's PPO has no KL penalty.
   Since 2026-12-23 the main job also stops its policy's epochs at a KL of 1.5 x 0.05 and
   adds a bounds loss on the mean; SB3's target_kl would stop its value epochs too, so it
@@ -79,8 +80,8 @@ def build(like: str, env: VecNormalize | DummyVecEnv, seed: int):
                    gradient_steps=1, ent_coef="auto_1.0", n_steps=3,
                    policy_kwargs=dict(net_arch=[128, 128]), seed=seed, device="cpu")
     if like == "pusher-ppo":
-        return PPO("MlpPolicy", env, learning_rate=lambda left: 3e-4 * left, n_steps=2048,
-                   batch_size=64, n_epochs=10, gamma=0.99, gae_lambda=0.95, clip_range=0.2,
+        return PPO("MlpPolicy", env, learning_rate=lambda left: 3e-4 * left, n_steps=8192,
+                   batch_size=256, n_epochs=10, gamma=0.99, gae_lambda=0.95, clip_range=0.2,
                    ent_coef=0.001, policy_kwargs=dict(net_arch=dict(pi=[64, 64], vf=[64, 64]),
                                                       activation_fn=torch.nn.ReLU, log_std_init=0.0),
                    seed=seed, device="cpu")

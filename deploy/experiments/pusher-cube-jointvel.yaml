@@ -1,9 +1,9 @@
 # The main job: seed 001's pusher (UR5-class arm, stick end-effector, 4 cm cube, joint
 # velocity control, near start) learned with the paper's learner, PPO with a fixed KL
 # penalty (ε 0.2, β 0.01, entropy 0.001, separate 64-64 policy and value MLPs, free log σ)
-# and an early stop of the policy's epochs at a KL target (below),
-# on-policy data through replay's queue table, 2 actors and the learner on a 2-core
-# machine (16–25k env steps/s on the AMD EPYC and AVX-512 VMs of the README).
+# and an early stop of the policy's epochs at a KL target and batches four times the
+# paper's (below), on-policy data through replay's queue table, 2 actors and the learner
+# on a 2-core machine (16–25k env steps/s on the AMD EPYC and AVX-512 VMs of the README).
 # `armrl train deploy/experiments/pusher-cube-jointvel.yaml`
 # ends with `armrl eval` of the final policy on 50 fresh episodes. The same task with SAC:
 # sac-pusher-cube-jointvel.yaml.
@@ -31,7 +31,8 @@ env:
     reward_decay_d_per_cm2: 0.01
 
 replay:
-  queue_fragments: 32
+  # Two batches of fragments (below).
+  queue_fragments: 128
 
 learner:
   algorithm: ppo
@@ -44,9 +45,13 @@ learner:
   ppo:
     hidden: [64, 64]
     fragment_steps: 128
-    fragments_per_batch: 16
+    # 8,192 transitions per batch (the paper's learner: 2,048), about 27 episodes' starts
+    # from the two actors: with 7 (2,048), the starts on the base's side went unseen in a
+    # quarter of the batches and some seeds unlearnt them (seed study of issue 31); 10
+    # epochs of 32 minibatches of 256 per batch, as the paper's 10 of 32 of 64.
+    fragments_per_batch: 64
     epochs: 10
-    minibatch_size: 64
+    minibatch_size: 256
     lr: 3.0e-4
     gae_lambda: 0.95
     clip_epsilon: 0.2

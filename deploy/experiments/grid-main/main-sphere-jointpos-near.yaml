@@ -1,5 +1,6 @@
 # Seed 001's comparison at the main job's budget and with its learner (issue 31 part 4): the
-# row of ppo-grid/ppo-sphere-jointpos-near.yaml with the main job's KL stop and bounds loss, 20M env steps.
+# row of ppo-grid/ppo-sphere-jointpos-near.yaml with the main job's KL stop, bounds loss and
+# batches of 8,192 transitions, 20M env steps.
 # armrl sweep deploy/experiments/grid-main/sweep.yaml --runs-dir runs
 experiment: main-sphere-jointpos-near
 seed: 1
@@ -25,7 +26,7 @@ env:
     reward_decay_d_per_cm2: 0.01
 
 replay:
-  queue_fragments: 32
+  queue_fragments: 128
 
 learner:
   algorithm: ppo
@@ -38,9 +39,9 @@ learner:
   ppo:
     hidden: [64, 64]
     fragment_steps: 128
-    fragments_per_batch: 16
+    fragments_per_batch: 64
     epochs: 10
-    minibatch_size: 64
+    minibatch_size: 256
     lr: 3.0e-4
     gae_lambda: 0.95
     clip_epsilon: 0.2

@@ -12,17 +12,18 @@ run = sys.argv[1]
 chunks = int(sys.argv[2]) if len(sys.argv) > 2 else 5
 span = float(sys.argv[3]) if len(sys.argv) > 3 else 66.0
 r_min = float(sys.argv[4]) if len(sys.argv) > 4 else 4.0
+EPISODE_STEPS = 300  # the main job's episode_steps
 r = make_reader(open(f'{run}/run.mcap', 'rb'))
 # The recorder keeps every step of one episode in about twenty (/step, /tf): the start is
 # the object's first pose, the final distance the last step's.
 eps, episode = [], None
 for _, ch, m in r.iter_messages(topics=['/step', '/tf']):
     if ch.topic == '/step':
-        d = json.loads(m.data)
-        if d['step'] == 0:
+        # Only the first and the last step of an episode are read (JSON ends with "step":N}).
+        if m.data.endswith(b'"step":0}'):
             eps.append([None, None])
-        if eps:
-            eps[-1][1] = d['distance_m'] * 100
+        elif eps and m.data.endswith(b'"step":%d}' % EPISODE_STEPS):
+            eps[-1][1] = json.loads(m.data)['distance_m'] * 100
     elif eps and eps[-1][0] is None:
         p = FrameTransforms()
         p.ParseFromString(m.data)

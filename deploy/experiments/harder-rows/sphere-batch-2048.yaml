@@ -1,0 +1,54 @@
+# Issue 31 part 2 as it was measured (deploy/results/seed-study.md, seeds 1-3): the near
+# sphere with the main job's learner of 2026-12-23 (KL stop, bounds loss, batches of 2,048
+# transitions; the main job's batches are 8,192 since). grid-main/main-sphere-jointvel-near.yaml
+# is the same row with the main job's learner as it now is.
+# armrl sweep deploy/experiments/harder-rows/sweep-sphere.yaml --runs-dir runs
+experiment: main-sphere-jointvel-near
+seed: 1
+total_env_steps: 20000000
+
+actors:
+  count: 2
+  mode: simulation
+  learning_starts: 0
+
+env:
+  task: pusher
+  pusher:
+    object: sphere
+    control: joint_velocity
+    start: near
+    features: simple
+    episode_steps: 300
+    control_hz: 50.0
+    goal_xy_m: [0.0, 0.15]
+    object_start_radius_m: 0.075
+    reward_scale_c: 1.0
+    reward_decay_d_per_cm2: 0.01
+
+replay:
+  queue_fragments: 32
+
+learner:
+  algorithm: ppo
+  normalise_observations: true
+  gamma: 0.99
+  # baselines' pposgd_simple anneals the learning rate linearly to 0.
+  lr_schedule: linear
+  threads: 1
+  checkpoint_every: 50000
+  ppo:
+    hidden: [64, 64]
+    fragment_steps: 128
+    fragments_per_batch: 16
+    epochs: 10
+    minibatch_size: 64
+    lr: 3.0e-4
+    gae_lambda: 0.95
+    clip_epsilon: 0.2
+    kl_beta: 0.01
+    entropy_coef: 0.001
+    init_log_std: 0.0
+    max_policy_lag: 2
+    target_kl: 0.05
+    bounds_loss_coef: 0.1
