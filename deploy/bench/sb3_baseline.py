@@ -18,8 +18,9 @@ The settings mirror an armrl experiment file (`--like`):
   armrl/Pusher-v0: separate 64-64 ReLU policy and value MLPs, 8192 steps per batch, 10
   epochs of minibatch 256 (until 2026-12-23: 2048 and 64, the paper's; the SB3 rows of
   deploy/results/python.md were measured so), lr 3e-4 annealed linearly to 0, GAE 0.95,
-  gamma 0.99, clip 0.2, entropy 0.001, log sigma from 0, observations normalised. (armrl's PPO adds the pusher
-  paper's fixed KL penalty, beta 0.01, to the clipped loss; SB3's PPO has no KL penalty.
+  gamma 0.99, clip 0.2, entropy 0.001, log sigma from 0, observations normalised. (armrl's
+  PPO adds the pusher paper's fixed KL penalty, beta 0.01, to the clipped loss; SB3's PPO
+  has no KL penalty.
   Since 2026-12-23 the main job also stops its policy's epochs at a KL of 1.5 x 0.05 and
   adds a bounds loss on the mean; SB3's target_kl would stop its value epochs too, so it
   is left unset here.)

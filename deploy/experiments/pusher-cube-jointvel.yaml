@@ -9,7 +9,7 @@
 # sac-pusher-cube-jointvel.yaml.
 experiment: pusher-cube-jointvel
 seed: 1
-total_env_steps: 20000000   # 13–21 minutes on 2 cores (README, deploy/results/main-job.md)
+total_env_steps: 20000000   # 13–24 minutes on 2 cores (README, deploy/results/main-job.md)
 
 actors:
   count: 2
