@@ -9,10 +9,12 @@
   are solid-cylinder approximations (I = m(3r^2 + l^2)/12 across, m r^2/2 along the axis)
   about the centre of each link, with the collision cylinders' radii and lengths.
 
-  Joint position limits are narrowed from the real arm's +-2 pi to ranges that suit a
-  tabletop pushing task, so that "far" (every joint at mid-range) is the arm standing
-  straight up, and the normalised joint position of the observation uses the whole of
-  [-1, 1].
+  Joint position limits: the three wrist joints have the real arm's +-2 pi; the base, the
+  shoulder and the elbow are narrowed to ranges that suit a tabletop pushing task
+  (shoulder_pan and elbow +-pi, shoulder_lift [-pi, 0], the upper arm above the table), so
+  that "far" (every joint at mid-range) is the arm standing straight up. The wrists had
+  +-pi too until issue 31: a policy learnt to rest wrist_1 against that stop after its push
+  (in 78 % of its steps), a stop the real arm does not have there.
 
   The stick is 8 cm x 0.5 cm x 0.5 cm along the flange's +y axis. The `stick` link's
   frame sits at the stick's tip, so the end-effector position is that link's origin.
@@ -95,7 +97,7 @@
     <child link="wrist_1_link"/>
     <origin xyz="0 0 0.39225" rpy="0 1.57079633 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-3.14159265" upper="3.14159265" effort="28.0" velocity="3.2"/>
+    <limit lower="-6.28318531" upper="6.28318531" effort="28.0" velocity="3.2"/>
   </joint>
 
   <link name="wrist_1_link">
@@ -115,7 +117,7 @@
     <child link="wrist_2_link"/>
     <origin xyz="0 0.093 0" rpy="0 0 0"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-3.14159265" upper="3.14159265" effort="28.0" velocity="3.2"/>
+    <limit lower="-6.28318531" upper="6.28318531" effort="28.0" velocity="3.2"/>
   </joint>
 
   <link name="wrist_2_link">
@@ -135,7 +137,7 @@
     <child link="wrist_3_link"/>
     <origin xyz="0 0 0.09465" rpy="0 0 0"/>
     <axis xyz="0 1 0"/>
-    <limit lower="-3.14159265" upper="3.14159265" effort="28.0" velocity="3.2"/>
+    <limit lower="-6.28318531" upper="6.28318531" effort="28.0" velocity="3.2"/>
   </joint>
 
   <link name="wrist_3_link">

@@ -1215,12 +1215,15 @@ mod tests {
 
     #[test]
     fn limit_steps_are_counted_per_joint_and_side() {
-        // Joint velocity control, wrist_1 driven down at full speed, the rest held: wrist_1
-        // reaches its lower limit and stays there, and no other joint or side is counted.
+        // Joint velocity control, wrist_1 driven down at full speed (1 rad/s), the rest
+        // held: wrist_1 reaches its lower limit (−2π, about 3.9 rad below the near start's
+        // −2.39, so after about 195 steps) and stays there, and no other joint or side is
+        // counted.
         let mut env = Pusher::new(&PusherConfig::default()).unwrap();
         env.reset(3);
         let joints = env.joints();
         assert_eq!(joints[3].name, "wrist_1_joint");
+        let lower = joints[3].lower;
         let mut a = [0.0; 6];
         a[3] = -1.0;
         for _ in 0..300 {
@@ -1228,7 +1231,15 @@ mod tests {
         }
         let m = env.metrics();
         let per_joint = m.joint_limit_steps_per_joint;
-        assert!(per_joint[3][0] > 100, "{per_joint:?}");
+        assert!(per_joint[3][0] > 80, "{per_joint:?}");
+        // The simulated arm stops at the URDF's limit, past ±π (the multibody's joint
+        // coordinate does not wrap).
+        assert!(lower < -6.0, "{lower}");
+        assert!(
+            (env.q[3] - lower).abs() < 0.02,
+            "wrist_1 at {} rad, its limit {lower}",
+            env.q[3]
+        );
         assert_eq!(per_joint[3][0], m.joint_limit_steps, "{per_joint:?}");
         for (i, counts) in per_joint.iter().enumerate() {
             assert_eq!(
