@@ -1,8 +1,9 @@
 """Joint-limit occupancy of the recorded actor's training episodes over a run (run.mcap's
 /joint_states, every step of about one episode in twenty), per stretch of the run: the
 share of steps with a joint within MARGIN rad of a limit, per joint and side, as `armrl
-eval` counts it. Limits are the built-in ur5_stick.urdf's unless given as lower:upper,... .
-usage: limits.py RUN_DIR [chunks] [margin_rad] [limits]
+eval` counts it. Limits are the built-in ur5_stick.urdf's (wrists ±2π since 2026-12-24)
+unless given as lower:upper,... per joint, or `old` for the ±π wrists of the runs before.
+usage: limits.py RUN_DIR|FILE.mcap [chunks] [margin_rad] [limits|old]
 (needs: pip install mcap foxglove-schemas-protobuf)."""
 import math, os, sys
 from mcap.reader import make_reader
@@ -12,8 +13,10 @@ run = sys.argv[1]
 chunks = int(sys.argv[2]) if len(sys.argv) > 2 else 5
 margin = float(sys.argv[3]) if len(sys.argv) > 3 else 0.05
 PI = math.pi
-limits = ([tuple(float(v) for v in p.split(':')) for p in sys.argv[4].split(',')] if len(sys.argv) > 4
-          else [(-PI, PI), (-PI, 0.0), (-PI, PI), (-PI, PI), (-PI, PI), (-PI, PI)])
+arg = sys.argv[4] if len(sys.argv) > 4 else ''
+wrist = PI if arg == 'old' else 2 * PI
+limits = ([tuple(float(v) for v in p.split(':')) for p in arg.split(',')] if arg not in ('', 'old')
+          else [(-PI, PI), (-PI, 0.0), (-PI, PI)] + [(-wrist, wrist)] * 3)
 path = os.path.join(run, 'run.mcap') if os.path.isdir(run) else run
 steps, names = [], None
 for _, ch, m in make_reader(open(path, 'rb')).iter_messages(topics=['/joint_states']):

@@ -30,11 +30,13 @@ for _, ch, m in make_reader(open(path, 'rb')).iter_messages(topics=['/step']):
     if s['step'] == 0 or not eps:
         eps.append([None, float('inf'), None, None, None, 0])
     e = eps[-1]
-    d = reach_cm(s['reach'])
-    if e[2] is None:
-        e[2] = d
     if e[3] is None:
         e[3] = 100 * s['distance_m']
+    if s['step'] == 0:
+        continue  # the reset's step carries no reward terms
+    d = reach_cm(s['reward_reach'])
+    if e[2] is None:
+        e[2] = d
     e[1] = min(e[1], d)
     if e[0] is None and d <= near_cm:
         e[0] = s['step']
