@@ -355,7 +355,20 @@ pub struct Pusher {
     limits: LimitCounts,
     /// The last reward's terms (see `reward_terms_now`).
     terms: [f32; 3],
+    /// Physics faults over this environment's life (see [`Pusher::physics_fault`]).
+    faults: u64,
+    /// Scratch for the joint velocities the fault check reads.
+    qd: Vec<f32>,
 }
+
+/// An object moving faster than this is a fault of the physics, not a push: the stick's tip
+/// moves at most about 2.5 m/s, and a contact without restitution cannot send the object off
+/// faster than what hits it. Seen (issue 31): cubes fired 24–127 m across the table, at
+/// about 20–50 m/s, by the contact resolution of one step.
+pub const MAX_OBJECT_SPEED_M_S: f32 = 10.0;
+/// A joint moving faster than this many times its URDF velocity limit is a fault of the
+/// physics (the motors cap the commanded speed at the limit).
+const MAX_JOINT_SPEED_FACTOR: f32 = 10.0;
 
 pub use crate::env::NEAR_SINGULAR_SIGMA;
 
@@ -429,6 +442,8 @@ impl Pusher {
             t: 0,
             limits: LimitCounts::default(),
             terms: [0.0; 3],
+            faults: 0,
+            qd: vec![0.0; dof],
         };
         env.reset(0);
         Ok(env)
@@ -673,6 +688,45 @@ pub fn rolling_resistance_torque(
 
 impl Pusher {
     /// Applies the emulated rolling resistance for the next physics step (sphere only).
+    /// Physics faults so far: steps after which the simulated state could not be a physical
+    /// one (a non-finite value, an object or a joint far faster than anything in the scene
+    /// can drive it) or in which the physics step panicked. Each ends its episode at that
+    /// step (see [`Env::step`] for `Pusher`).
+    pub fn physics_faults(&self) -> u64 {
+        self.faults
+    }
+
+    /// What is unphysical about the state after a step, if anything.
+    fn physics_fault(&mut self) -> Option<String> {
+        let body = &self.world.bodies[self.object];
+        let (x, v) = (body.translation(), body.linvel());
+        if !(x.is_finite() && v.is_finite()) {
+            return Some(format!(
+                "the object's state is not finite (at {x:?}, velocity {v:?})"
+            ));
+        }
+        if v.length() > MAX_OBJECT_SPEED_M_S {
+            return Some(format!(
+                "the object moves at {:.1} m/s (more than {MAX_OBJECT_SPEED_M_S} m/s; at {x:?})",
+                v.length()
+            ));
+        }
+        self.robot.positions(&self.world, &mut self.q);
+        self.robot.velocities(&self.world, &mut self.qd);
+        for ((j, q), qd) in self.model.joints.iter().zip(&self.q).zip(&self.qd) {
+            if !(q.is_finite() && qd.is_finite()) {
+                return Some(format!("{} is not finite ({q} rad, {qd} rad/s)", j.name));
+            }
+            if qd.abs() > MAX_JOINT_SPEED_FACTOR * j.velocity {
+                return Some(format!(
+                    "{} moves at {qd:.1} rad/s ({MAX_JOINT_SPEED_FACTOR}× its limit {})",
+                    j.name, j.velocity
+                ));
+            }
+        }
+        None
+    }
+
     fn apply_rolling_resistance(&mut self) {
         if self.cfg.object != ObjectKind::Sphere {
             return;
@@ -815,11 +869,37 @@ impl Env for Pusher {
     fn step(&mut self, action: &[f32]) -> TimeStep<'_> {
         self.controller
             .apply(action, &self.robot, &self.model, &mut self.world);
-        for _ in 0..self.cfg.physics_substeps {
-            self.apply_rolling_resistance();
-            self.world.step();
-        }
+        // A step that panics inside rapier (seen: a joint motor built from a non-finite
+        // state) or leaves an unphysical state is a physics fault: the episode ends at this
+        // step with the last sound observation and reward, and the next reset builds a new
+        // world. Nothing unphysical reaches the learner, and the actor goes on.
+        let stepped = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            for _ in 0..self.cfg.physics_substeps {
+                self.apply_rolling_resistance();
+                self.world.step();
+            }
+        }));
         self.t += 1;
+        let fault = match stepped {
+            Err(_) => Some("the physics step panicked (its message is above)".to_string()),
+            Ok(()) => self.physics_fault(),
+        };
+        if let Some(why) = fault {
+            self.faults += 1;
+            // Rare (a few per run at most): every one is told until there are many.
+            if self.faults <= 20 || self.faults.is_power_of_two() {
+                eprintln!(
+                    "armrl: pusher: physics fault at step {} of an episode: {why}; the episode ends here and the next one gets a new world ({} faults in this process)",
+                    self.t, self.faults
+                );
+            }
+            return TimeStep {
+                step_type: StepType::Last,
+                reward: self.terms[0] + self.terms[1] + self.terms[2],
+                discount: 1.0,
+                observation: &self.obs,
+            };
+        }
         self.observe();
         self.limits
             .count(&self.model, &self.q, self.cfg.ik_limit_margin_rad);
@@ -1211,6 +1291,52 @@ mod tests {
             }
         }
         (closest, env.metrics().joint_limit_steps)
+    }
+
+    #[test]
+    fn a_physics_fault_ends_the_episode_with_the_last_sound_observation() {
+        let mut env = Pusher::new(&PusherConfig::default()).unwrap();
+        env.reset(1);
+        let a = [0.0; 6];
+        env.step(&a);
+        let mut before = env.obs.clone();
+        // Faults as seen in training runs: an object fired off faster than anything in the
+        // scene moves, and a state gone non-finite (rapier then panics building a joint
+        // motor, or carries the NaN on).
+        for n in 1..=3 {
+            let body = &mut env.world.bodies[env.object];
+            match n {
+                1 => body.set_linvel(Vector::new(30.0, 0.0, 0.0), true),
+                2 => body.set_translation(Vector::new(f32::NAN, 0.0, 0.02), true),
+                // The arm's joints non-finite: rapier panics in the step (the min > max of a
+                // clamp building the joint motors, as in the training run that found this).
+                _ => env.robot.set_positions(&mut env.world, &[f32::NAN; 6]),
+            }
+            let (step_type, reward, obs) = {
+                let ts = env.step(&a);
+                (ts.step_type, ts.reward, ts.observation.to_vec())
+            };
+            assert_eq!(step_type, StepType::Last, "fault {n}");
+            assert!(reward.is_finite() && reward <= 0.0, "fault {n}: {reward}");
+            assert_eq!(obs, before, "fault {n}: the last sound observation");
+            assert_eq!(env.physics_faults(), n);
+            // The next episode gets a new world and runs as any other.
+            env.reset(2);
+            env.step(&a);
+            assert!(env.obs.iter().all(|x| x.is_finite()));
+            assert_eq!(env.step(&a).step_type, StepType::Mid);
+            before.clone_from(&env.obs);
+        }
+        // A sound episode has none.
+        let mut env = Pusher::new(&PusherConfig::default()).unwrap();
+        env.reset(3);
+        for t in 0..300 {
+            let a: Vec<f32> = (0..6)
+                .map(|i| if (t / 40 + i) % 2 == 0 { 1.0 } else { -1.0 })
+                .collect();
+            env.step(&a);
+        }
+        assert_eq!(env.physics_faults(), 0);
     }
 
     #[test]
