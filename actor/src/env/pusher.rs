@@ -366,9 +366,6 @@ pub struct Pusher {
 /// faster than what hits it. Seen (issue 31): cubes fired 24–127 m across the table, at
 /// about 20–50 m/s, by the contact resolution of one step.
 pub const MAX_OBJECT_SPEED_M_S: f32 = 10.0;
-/// A joint moving faster than this many times its URDF velocity limit is a fault of the
-/// physics (the motors cap the commanded speed at the limit).
-const MAX_JOINT_SPEED_FACTOR: f32 = 10.0;
 
 pub use crate::env::NEAR_SINGULAR_SIGMA;
 
@@ -689,8 +686,8 @@ pub fn rolling_resistance_torque(
 impl Pusher {
     /// Applies the emulated rolling resistance for the next physics step (sphere only).
     /// Physics faults so far: steps after which the simulated state could not be a physical
-    /// one (a non-finite value, an object or a joint far faster than anything in the scene
-    /// can drive it) or in which the physics step panicked. Each ends its episode at that
+    /// one (a non-finite value, an object far faster than anything in the scene can drive
+    /// it) or in which the physics step panicked. Each ends its episode at that
     /// step (see [`Env::step`] for `Pusher`).
     pub fn physics_faults(&self) -> u64 {
         self.faults
@@ -714,14 +711,12 @@ impl Pusher {
         self.robot.positions(&self.world, &mut self.q);
         self.robot.velocities(&self.world, &mut self.qd);
         for ((j, q), qd) in self.model.joints.iter().zip(&self.q).zip(&self.qd) {
+            // Not its speed: from the far start, the stick striking the table spins the
+            // light last joint at 30–60 rad/s (10–20 × its limit) in over 1 % of the
+            // early episodes (a contact artefact, counted by no one yet); cutting those
+            // episodes would change the task.
             if !(q.is_finite() && qd.is_finite()) {
                 return Some(format!("{} is not finite ({q} rad, {qd} rad/s)", j.name));
-            }
-            if qd.abs() > MAX_JOINT_SPEED_FACTOR * j.velocity {
-                return Some(format!(
-                    "{} moves at {qd:.1} rad/s ({MAX_JOINT_SPEED_FACTOR}× its limit {})",
-                    j.name, j.velocity
-                ));
             }
         }
         None
