@@ -359,6 +359,9 @@ pub struct Pusher {
     faults: u64,
     /// Scratch for the joint velocities the fault check reads.
     qd: Vec<f32>,
+    /// The object's position after the last sound step: an episode cut by a non-finite
+    /// state reports its final distance from here.
+    sound_object: Vector,
 }
 
 /// An object moving faster than this is a fault of the physics, not a push: the stick's tip
@@ -366,6 +369,9 @@ pub struct Pusher {
 /// faster than what hits it. Seen (issue 31): cubes fired 24–127 m across the table, at
 /// about 20–50 m/s, by the contact resolution of one step.
 pub const MAX_OBJECT_SPEED_M_S: f32 = 10.0;
+/// A joint this far past one of its limits is a runaway of the physics: the limit
+/// constraint holds a sound joint within a few hundredths of a radian of it.
+const JOINT_RUNAWAY_RAD: f32 = 0.5;
 
 pub use crate::env::NEAR_SINGULAR_SIGMA;
 
@@ -441,6 +447,7 @@ impl Pusher {
             terms: [0.0; 3],
             faults: 0,
             qd: vec![0.0; dof],
+            sound_object: Vector::ZERO,
         };
         env.reset(0);
         Ok(env)
@@ -557,6 +564,7 @@ impl Pusher {
     fn observe(&mut self) {
         self.robot.positions(&self.world, &mut self.q);
         let x = self.object_position();
+        self.sound_object = x;
         let n = self.q.len();
         let o = &mut self.obs;
         o[..3].copy_from_slice(&[x.x, x.y, x.z]);
@@ -684,7 +692,6 @@ pub fn rolling_resistance_torque(
 }
 
 impl Pusher {
-    /// Applies the emulated rolling resistance for the next physics step (sphere only).
     /// Physics faults so far: steps after which the simulated state could not be a physical
     /// one (a non-finite value, an object far faster than anything in the scene can drive
     /// it) or in which the physics step panicked. Each ends its episode at that
@@ -718,10 +725,20 @@ impl Pusher {
             if !(q.is_finite() && qd.is_finite()) {
                 return Some(format!("{} is not finite ({q} rad, {qd} rad/s)", j.name));
             }
+            // Its position far past a limit the physics holds it to is a runaway (seen: a
+            // base at −1.3 × 10²¹ rad one step before it went non-finite; the step before
+            // that was observed and sent, and stopped the learner on a non-finite loss).
+            if *q < j.lower - JOINT_RUNAWAY_RAD || *q > j.upper + JOINT_RUNAWAY_RAD {
+                return Some(format!(
+                    "{} is at {q:.3e} rad, past its limits [{}, {}] by more than {JOINT_RUNAWAY_RAD} rad",
+                    j.name, j.lower, j.upper
+                ));
+            }
         }
         None
     }
 
+    /// Applies the emulated rolling resistance for the next physics step (sphere only).
     fn apply_rolling_resistance(&mut self) {
         if self.cfg.object != ObjectKind::Sphere {
             return;
@@ -913,8 +930,10 @@ impl Env for Pusher {
     }
 
     fn metrics(&self) -> EpisodeMetrics {
+        let x = self.object_position();
+        let x = if x.is_finite() { x } else { self.sound_object };
         EpisodeMetrics {
-            task_distance_m: (self.object_position() - self.goal_position()).length(),
+            task_distance_m: (x - self.goal_position()).length(),
             joint_limit_steps: self.limits.joint_limit_steps,
             joint_limit_steps_per_joint: self.limits.per_joint,
             near_singular_steps: self.limits.near_singular_steps,
@@ -1298,14 +1317,18 @@ mod tests {
         // Faults as seen in training runs: an object fired off faster than anything in the
         // scene moves, and a state gone non-finite (rapier then panics building a joint
         // motor, or carries the NaN on).
-        for n in 1..=3 {
+        for n in 1..=4 {
             let body = &mut env.world.bodies[env.object];
             match n {
                 1 => body.set_linvel(Vector::new(30.0, 0.0, 0.0), true),
                 2 => body.set_translation(Vector::new(f32::NAN, 0.0, 0.02), true),
-                // The arm's joints non-finite: rapier panics in the step (the min > max of a
-                // clamp building the joint motors, as in the training run that found this).
-                _ => env.robot.set_positions(&mut env.world, &[f32::NAN; 6]),
+                // The arm's joints non-finite (in the training run that found this, rapier
+                // panicked building the joint motors from such a state).
+                3 => env.robot.set_positions(&mut env.world, &[f32::NAN; 6]),
+                // A joint run away far past its limit, still finite.
+                _ => env
+                    .robot
+                    .set_positions(&mut env.world, &[0.0, -1.5, 0.0, 0.0, 40.0, 0.0]),
             }
             let (step_type, reward, obs) = {
                 let ts = env.step(&a);
@@ -1315,6 +1338,8 @@ mod tests {
             assert!(reward.is_finite() && reward <= 0.0, "fault {n}: {reward}");
             assert_eq!(obs, before, "fault {n}: the last sound observation");
             assert_eq!(env.physics_faults(), n);
+            let d = env.metrics().task_distance_m;
+            assert!(d.is_finite(), "fault {n}: final distance {d}");
             // The next episode gets a new world and runs as any other.
             env.reset(2);
             env.step(&a);
