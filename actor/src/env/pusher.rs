@@ -726,8 +726,9 @@ impl Pusher {
                 return Some(format!("{} is not finite ({q} rad, {qd} rad/s)", j.name));
             }
             // Its position far past a limit the physics holds it to is a runaway (seen: a
-            // base at −1.3 × 10²¹ rad one step before it went non-finite; the step before
-            // that was observed and sent, and stopped the learner on a non-finite loss).
+            // base at −1.3 × 10²¹ rad when its speed went non-finite; the steps on the way
+            // there were observed and sent, most likely what stopped a far-start learner
+            // on a non-finite loss).
             if *q < j.lower - JOINT_RUNAWAY_RAD || *q > j.upper + JOINT_RUNAWAY_RAD {
                 return Some(format!(
                     "{} is at {q:.3e} rad, past its limits [{}, {}] by more than {JOINT_RUNAWAY_RAD} rad",
