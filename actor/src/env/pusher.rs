@@ -359,9 +359,6 @@ pub struct Pusher {
     faults: u64,
     /// Scratch for the joint velocities the fault check reads.
     qd: Vec<f32>,
-    /// The object's position after the last sound step: an episode cut by a non-finite
-    /// state reports its final distance from here.
-    sound_object: Vector,
 }
 
 /// An object moving faster than this is a fault of the physics, not a push: the stick's tip
@@ -447,7 +444,6 @@ impl Pusher {
             terms: [0.0; 3],
             faults: 0,
             qd: vec![0.0; dof],
-            sound_object: Vector::ZERO,
         };
         env.reset(0);
         Ok(env)
@@ -563,8 +559,12 @@ impl Pusher {
 
     fn observe(&mut self) {
         self.robot.positions(&self.world, &mut self.q);
+        self.observe_from_q();
+    }
+
+    /// The observation from the joint positions already read into `q`.
+    fn observe_from_q(&mut self) {
         let x = self.object_position();
-        self.sound_object = x;
         let n = self.q.len();
         let o = &mut self.obs;
         o[..3].copy_from_slice(&[x.x, x.y, x.z]);
@@ -700,7 +700,8 @@ impl Pusher {
         self.faults
     }
 
-    /// What is unphysical about the state after a step, if anything.
+    /// What is unphysical about the state after a step, if anything. Reads the joint
+    /// positions into `q`.
     fn physics_fault(&mut self) -> Option<String> {
         let body = &self.world.bodies[self.object];
         let (x, v) = (body.translation(), body.linvel());
@@ -913,7 +914,8 @@ impl Env for Pusher {
                 observation: &self.obs,
             };
         }
-        self.observe();
+        // `physics_fault` read the joint positions.
+        self.observe_from_q();
         self.limits
             .count(&self.model, &self.q, self.cfg.ik_limit_margin_rad);
         self.terms = self.reward_terms_now();
@@ -931,8 +933,14 @@ impl Env for Pusher {
     }
 
     fn metrics(&self) -> EpisodeMetrics {
+        // An episode cut by a non-finite state ends where its last sound observation put
+        // the object (the observation's first three features).
         let x = self.object_position();
-        let x = if x.is_finite() { x } else { self.sound_object };
+        let x = if x.is_finite() {
+            x
+        } else {
+            Vector::new(self.obs[0], self.obs[1], self.obs[2])
+        };
         EpisodeMetrics {
             task_distance_m: (x - self.goal_position()).length(),
             joint_limit_steps: self.limits.joint_limit_steps,
