@@ -3,7 +3,7 @@
 # transitions; the main job's batches are 8,192 since). grid-main/main-sphere-jointvel-near.yaml
 # is the same row with the main job's learner as it now is.
 # armrl sweep deploy/experiments/harder-rows/sweep-sphere.yaml --runs-dir runs
-experiment: main-sphere-jointvel-near
+experiment: sphere-batch-2048
 seed: 1
 total_env_steps: 20000000
 
