@@ -30,10 +30,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("runs", nargs="+")
     ap.add_argument("--out", required=True)
+    ap.add_argument("--experiment", help="the curve's name (default: the run's parent directory)")
     a = ap.parse_args()
     for run in a.runs:
         run = os.path.normpath(run)
-        exp, stamp = os.path.basename(os.path.dirname(run)), os.path.basename(run)
+        exp = a.experiment or os.path.basename(os.path.dirname(run))
+        stamp = os.path.basename(run)
         with open(os.path.join(run, "episodes.csv"), newline="") as f:
             rows = list(csv.reader(f))
         head = rows[0]
