@@ -14,7 +14,7 @@ def row(name, reports):
     med = [100 * r["final_distance_m"]["median"] for r in reports]
     p90 = [100 * r["final_distance_m"]["p90"] for r in reports]
     w2 = [100 * r["success_rate"]["within_2cm"] for r in reports]
-    return (f"| {name} | " + " / ".join(f"{m:.1f}" for m in med) + f" cm | **{statistics.median(med):.1f} cm** | "
+    return (f"| {name} | " + " / ".join(f"{m:.2f}" for m in med) + f" cm | **{statistics.median(med):.2f} cm** | "
             + " / ".join(f"{p:.1f}" for p in p90) + " cm | " + " / ".join(f"{w:.0f}" for w in w2) + " % |")
 
 
@@ -30,7 +30,7 @@ for budget, label in (("100k", "100k"), ("200k", "200k")):
     if all(sb3):
         reps = [r["evals"][0] if budget == "100k" else r["final_eval"] for r in sb3]
         print(row(f"SB3 SAC, {label}", reps))
-    for variant in ("base", "log-std-5-5", "one-actor"):
+    for variant in ("base", "log-std-5-5", "one-actor", "one-actor-log-std"):
         for kind, suffix in (("averaged", ""), ("newest", "-newest")):
             reps = [load(f"{variant}-seed{s}-{budget}{suffix}.json") for s in (1, 2, 3)]
             if all(reps):
