@@ -25,13 +25,13 @@ def load(name):
 
 print("| learner | median per seed (1 / 2 / 3) | median over seeds | p90 per seed | within 2 cm per seed |")
 print("|---|---|---|---|---|")
-for budget, label in (("100k", "100k"), ("200k", "200k")):
+for budget in ("100k", "200k"):
     sb3 = [load(f"sb3-pusher-sac-200k-seed{s}.json") for s in (1, 2, 3)]
     if all(sb3):
         reps = [r["evals"][0] if budget == "100k" else r["final_eval"] for r in sb3]
-        print(row(f"SB3 SAC, {label}", reps))
+        print(row(f"SB3 SAC, {budget}", reps))
     for variant in ("base", "log-std-5-5", "one-actor", "one-actor-log-std"):
         for kind, suffix in (("averaged", ""), ("newest", "-newest")):
             reps = [load(f"{variant}-seed{s}-{budget}{suffix}.json") for s in (1, 2, 3)]
             if all(reps):
-                print(row(f"armrl `{variant}`, {label}, {kind} policy", reps))
+                print(row(f"armrl `{variant}`, {budget}, {kind} policy", reps))
