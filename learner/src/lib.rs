@@ -123,6 +123,23 @@ impl LrSchedule {
     }
 }
 
+/// Which observations the normaliser's running statistics count
+/// (`learner.observation_statistics`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ObservationStatistics {
+    /// Every row of every batch the learner samples: a step is counted as often as it is
+    /// drawn, so under uniform replay the early steps weigh most (a step inserted at i
+    /// about ln(T / i) times by step T).
+    #[default]
+    Sampled,
+    /// Every observation inserted into replay, once each, as replay counts them and sends
+    /// them with each batch (Stable-Baselines3's `VecNormalize` counts every observation
+    /// the env returns once). The same as `sampled` for PPO, whose queue hands each step
+    /// out once.
+    Inserted,
+}
+
 /// PPO's settings (`learner.ppo`), with seed 001's values where the paper gives them
 /// (ε, β, the entropy coefficient, 64-64 networks) and baselines' `pposgd_simple` MuJoCo
 /// settings otherwise (2048 steps per batch, 10 epochs of minibatches of 64, λ = 0.95,
@@ -403,6 +420,10 @@ pub struct Config {
     /// 4,096 train nothing); the actors receive the policy with the normaliser of its
     /// publication folded into its first layer (default: `false`).
     pub normalise_observations: bool,
+    /// What the normaliser's statistics count: `sampled`, the rows of the batches the
+    /// learner samples, or `inserted`, every observation inserted into replay once
+    /// (default: `sampled`).
+    pub observation_statistics: ObservationStatistics,
     /// Checkpoints also carry an exponential moving average of the acting network over
     /// about this many updates, which `armrl eval` evaluates (actors act with the newest
     /// weights); 0: none, evaluation reads the newest (default: `0`).
@@ -439,6 +460,7 @@ impl Default for Config {
             lr_schedule: LrSchedule::Constant,
             target_entropy: None,
             normalise_observations: false,
+            observation_statistics: ObservationStatistics::Sampled,
             policy_average_updates: 0,
             threads: 1,
             publish_weights_every: 10,

@@ -1,6 +1,7 @@
 //! Observation normalisation: x̂ = (x − μ) / σ per feature, with μ and σ the running mean and
-//! standard deviation of every observation the learner samples. Training starts once the
-//! first [`WARMUP_ROWS`] have been seen; after that the statistics move only as slowly as a
+//! standard deviation of every observation the learner samples, or of every observation
+//! inserted into replay (`learner.observation_statistics`: replay counts them and sends
+//! them with each batch). Training starts once the first [`WARMUP_ROWS`] have been seen; after that the statistics move only as slowly as a
 //! mean over millions of rows does. (Statistics fixed from the random warm-up alone were
 //! tried first: the warm-up barely moves the joints, their σ came out at 0.02–0.2, and a
 //! policy that later turned a joint by a radian fed the critics inputs of 50 and made one
@@ -111,6 +112,15 @@ impl Running {
 }
 
 impl ObsNorm {
+    /// The statistics replay sends with a batch (the mean and σ of the `count` observations
+    /// inserted so far), once `count` reaches `rows`; σ at least [`MIN_STD`].
+    pub fn of_inserted(mean: &[f32], std: &[f32], count: u64, rows: u64) -> Option<Self> {
+        (count >= rows.max(1)).then(|| Self {
+            mean: mean.to_vec(),
+            std: std.iter().map(|s| s.max(MIN_STD)).collect(),
+        })
+    }
+
     /// Normalises rows of observations (row-major, one feature per column) in place.
     pub fn apply(&self, rows: &mut [f32]) {
         for row in rows.chunks_exact_mut(self.mean.len()) {
@@ -327,6 +337,13 @@ mod tests {
     }
     use crate::network::{PolicyShape, matrix};
     use burn::tensor::Device;
+
+    #[test]
+    fn inserted_statistics_wait_for_the_warm_up_and_keep_the_floor() {
+        assert_eq!(ObsNorm::of_inserted(&[1.0], &[2.0], 10, 11), None);
+        let n = ObsNorm::of_inserted(&[1.0, -2.0], &[2.0, 0.0], 11, 11).unwrap();
+        assert_eq!((n.mean, n.std), (vec![1.0, -2.0], vec![2.0, MIN_STD]));
+    }
 
     #[test]
     fn running_statistics_are_the_sample_mean_and_std_with_a_floor() {

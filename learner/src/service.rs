@@ -516,8 +516,9 @@ pub fn run(
     let shape = PolicyShape::of_run(ctx)?;
     let mut sac = Sac::new(config.sac_params(action_dim), &shape, seed)?;
     let mut resumed_at = (0u64, 0u64, 0u64);
-    // The observation normaliser: the running statistics of every sampled observation, from
-    // the checkpoint on, or from the first batches (which are then not trained on).
+    // The observation normaliser: the running statistics of every sampled (or inserted)
+    // observation, from the checkpoint on, or from the first batches (which are then not
+    // trained on until the statistics cover `WARMUP_ROWS`).
     let mut norm: Option<ObsNorm> = None;
     let mut norm_rows = 0u64;
     let mut resumed_average: Option<Vec<f32>> = None;
@@ -548,7 +549,10 @@ pub fn run(
             config.lr_schedule
         );
     }
-    let mut running = config.normalise_observations.then(|| match &norm {
+    // Sampled statistics are the learner's own; inserted ones come with each batch.
+    let inserted_stats = config.normalise_observations
+        && config.observation_statistics == crate::ObservationStatistics::Inserted;
+    let mut running = (config.normalise_observations && !inserted_stats).then(|| match &norm {
         Some(n) => Running::resume(n, norm_rows),
         None => Running::new(obs_dim),
     });
@@ -580,7 +584,7 @@ pub fn run(
     let expected = BatchLayout {
         frame_bytes: ctx.spec.frame.bytes(),
         frame_stack: ctx.frame_stack,
-        ..BatchLayout::state(config.batch_size, obs_dim, action_dim)
+        ..BatchLayout::uniform(config.batch_size, obs_dim, action_dim)
     };
     let (mut updates, mut weights_version, mut samples_total) = resumed_at;
     let mut seq = 0u64;
@@ -653,11 +657,25 @@ pub fn run(
                     }
                     let payload = response.payload();
                     let [obs_r, act_r, rew_r, disc_r, next_r] = expected.ranges();
-                    if let Some(r) = running.as_mut() {
+                    let fresh = if let Some(r) = running.as_mut() {
                         r.add(&payload[obs_r.clone()]);
                         norm_rows = r.count();
+                        Some(r.current(normalise::WARMUP_ROWS))
+                    } else if inserted_stats {
+                        let [mean, std] = expected.obs_stats_ranges();
+                        norm_rows = h.inserts_total;
+                        Some(ObsNorm::of_inserted(
+                            &payload[mean],
+                            &payload[std],
+                            norm_rows,
+                            normalise::WARMUP_ROWS,
+                        ))
+                    } else {
+                        None
+                    };
+                    if let Some(fresh) = fresh {
                         let warming = norm.is_none();
-                        norm = r.current(normalise::WARMUP_ROWS);
+                        norm = fresh;
                         match &norm {
                             // Warm-up: the batch only feeds the statistics.
                             None => {

@@ -36,8 +36,9 @@ macro_rules! log_part {
 }
 
 /// Version of the message layouts below. Bump it with any layout change (and any change of
-/// a payload's encoding: v5, recorded instants sent as their values after an episode's first).
-pub const PROTOCOL_VERSION: u32 = 5;
+/// a payload's encoding: v5, recorded instants sent as their values after an episode's first;
+/// v6, the uniform table's batches carry the statistics of every observation inserted).
+pub const PROTOCOL_VERSION: u32 = 6;
 
 /// Largest observation vector a [`Step`] can carry.
 pub const MAX_OBS_DIM: usize = 48;
@@ -261,7 +262,7 @@ pub fn steps_of<'a>(
 /// observation travels and is stored once.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend, Pod, Zeroable)]
-#[type_name("armrl.v5.Step")]
+#[type_name("armrl.v6.Step")]
 pub struct Step {
     /// Episode counter of this actor, from 0.
     pub episode_id: u64,
@@ -348,7 +349,7 @@ impl Default for Step {
 /// The learner's request for one batch of transitions.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend, Pod, Zeroable)]
-#[type_name("armrl.v5.SampleRequest")]
+#[type_name("armrl.v6.SampleRequest")]
 pub struct SampleRequest {
     /// Sequence number chosen by the learner; echoed in the [`BatchHeader`].
     pub seq: u64,
@@ -364,7 +365,7 @@ const _: () = assert!(size_of::<SampleRequest>() == 16);
 /// [`BatchLayout`].
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, ZeroCopySend, Pod, Zeroable)]
-#[type_name("armrl.v5.BatchHeader")]
+#[type_name("armrl.v6.BatchHeader")]
 pub struct BatchHeader {
     /// The request's [`SampleRequest::seq`].
     pub seq: u64,
@@ -385,13 +386,23 @@ pub struct BatchHeader {
     /// 1 if the batch carries the behaviour's columns (log π_b and the episode-end flag:
     /// batches of the queue table), 0 otherwise.
     pub behaviour: u32,
+    /// 1 if the batch carries the statistics of the observations inserted so far (the
+    /// uniform table's batches: [`BatchLayout::obs_stats_ranges`]), 0 otherwise.
+    pub obs_stats: u32,
+    /// Always 0.
+    pub reserved: u32,
 }
-const _: () = assert!(size_of::<BatchHeader>() == 48);
+const _: () = assert!(size_of::<BatchHeader>() == 56);
 
 /// The layout of a batch's flat `[f32]` payload: `obs[B×O] | action[B×A] | reward[B] |
 /// discount[B] | next_obs[B×O]`, row-major; for the queue table's batches (PPO) then
 /// `log_prob[B] | end[B]` (log π_b(a|s), and 1 at an episode's last transition), B being
-/// whole fragments of T consecutive transitions of one actor each, in time order; then,
+/// whole fragments of T consecutive transitions of one actor each, in time order; for the
+/// uniform table's batches `obs_mean[O] | obs_std[O]` (the mean and standard deviation of
+/// every observation inserted into the table so far, evicted ones included, over
+/// [`BatchHeader::inserts_total`] steps: what an observation normaliser counts once per env
+/// step, as Stable-Baselines3's `VecNormalize` does, where a batch's own rows over-count old
+/// steps by how often they are drawn); then,
 /// for visual tasks, the frames as bytes (the f32s viewed with `bytemuck::cast_slice`):
 /// `obs_frames[B×K×F] | next_frames[B×K×F]`, K stacked frames of F bytes per transition,
 /// oldest first, padded to whole f32s.
@@ -409,6 +420,8 @@ pub struct BatchLayout {
     pub frame_stack: usize,
     /// The behaviour's columns follow the state blocks (queue-table batches).
     pub behaviour: bool,
+    /// The inserted observations' mean and σ follow (uniform-table batches).
+    pub obs_stats: bool,
 }
 
 impl BatchLayout {
@@ -421,6 +434,7 @@ impl BatchLayout {
             frame_bytes: h.frame_bytes as usize,
             frame_stack: h.frame_stack as usize,
             behaviour: h.behaviour != 0,
+            obs_stats: h.obs_stats != 0,
         }
     }
 
@@ -433,6 +447,16 @@ impl BatchLayout {
             frame_bytes: 0,
             frame_stack: 1,
             behaviour: false,
+            obs_stats: false,
+        }
+    }
+
+    /// A layout of the uniform table's batches: state blocks and the inserted observations'
+    /// statistics.
+    pub const fn uniform(batch_size: usize, obs_dim: usize, action_dim: usize) -> Self {
+        Self {
+            obs_stats: true,
+            ..Self::state(batch_size, obs_dim, action_dim)
         }
     }
 
@@ -445,10 +469,11 @@ impl BatchLayout {
     }
 
     /// f32 count of the state part (the five blocks of [`Self::ranges`], and the two of
-    /// [`Self::behaviour_ranges`] if the layout has them).
+    /// [`Self::behaviour_ranges`] and of [`Self::obs_stats_ranges`] if the layout has them).
     pub const fn state_len(&self) -> usize {
         let extra = if self.behaviour { 2 } else { 0 };
-        self.batch_size * (2 * self.obs_dim + self.action_dim + 2 + extra)
+        let stats = if self.obs_stats { 2 * self.obs_dim } else { 0 };
+        self.batch_size * (2 * self.obs_dim + self.action_dim + 2 + extra) + stats
     }
 
     /// Bytes of one block of stacked frames (`obs_frames` or `next_frames`).
@@ -489,11 +514,18 @@ impl BatchLayout {
         let b = if self.behaviour { self.batch_size } else { 0 };
         [next_end..next_end + b, next_end + b..next_end + 2 * b]
     }
+
+    /// Ranges of the inserted observations' statistics, mean then σ (empty without them).
+    pub const fn obs_stats_ranges(&self) -> [std::ops::Range<usize>; 2] {
+        let start = self.behaviour_ranges()[1].end;
+        let o = if self.obs_stats { self.obs_dim } else { 0 };
+        [start..start + o, start + o..start + 2 * o]
+    }
 }
 
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, ZeroCopySend, Pod, Zeroable)]
-#[type_name("armrl.v5.WeightsHeader")]
+#[type_name("armrl.v6.WeightsHeader")]
 pub struct WeightsHeader {
     /// Monotonic version, from 1; an actor that has none acts with version 0.
     pub version: u64,
@@ -512,7 +544,7 @@ const _: () = assert!(size_of::<WeightsHeader>() == 32);
 /// Statistics of one finished episode.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend, Pod, Zeroable)]
-#[type_name("armrl.v5.EpisodeStats")]
+#[type_name("armrl.v6.EpisodeStats")]
 pub struct EpisodeStats {
     /// The actor's episode counter.
     pub episode_id: u64,
@@ -549,7 +581,7 @@ const _: () = assert!(size_of::<EpisodeStats>() == 56);
 /// rgb8 (none when both are 0).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, ZeroCopySend, Pod, Zeroable)]
-#[type_name("armrl.v5.FrameHeader")]
+#[type_name("armrl.v6.FrameHeader")]
 pub struct FrameHeader {
     /// Episode of the actor.
     pub episode_id: u64,
@@ -658,7 +690,7 @@ pub mod role_kind {
 /// heartbeats stop is hung, and the supervisor treats it as dead.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, ZeroCopySend, Pod, Zeroable)]
-#[type_name("armrl.v5.Heartbeat")]
+#[type_name("armrl.v6.Heartbeat")]
 pub struct Heartbeat {
     /// Beats sent by this process.
     pub seq: u64,
@@ -678,7 +710,7 @@ const _: () = assert!(size_of::<Heartbeat>() == 24);
 /// Learner progress, published every few updates.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend, Pod, Zeroable)]
-#[type_name("armrl.v5.LearnerStats")]
+#[type_name("armrl.v6.LearnerStats")]
 pub struct LearnerStats {
     /// Updates done (SAC's updates, PPO's minibatch steps).
     pub updates: u64,
@@ -718,7 +750,7 @@ pub mod algorithm {
 /// Replay's state as the actors and the supervisor need it; history 1, newest wins.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend, Pod, Zeroable)]
-#[type_name("armrl.v5.ReplayStatus")]
+#[type_name("armrl.v6.ReplayStatus")]
 pub struct ReplayStatus {
     /// Steps currently stored.
     pub size: u64,
@@ -896,6 +928,27 @@ mod tests {
             bytemuck::cast_slice_mut::<f32, u8>(&mut payload[f.state_len()..]).len()
                 >= 2 * f.frames_block_bytes()
         );
+    }
+
+    #[test]
+    fn the_uniform_tables_statistics_follow_the_state_blocks() {
+        let l = BatchLayout::uniform(4, 3, 2);
+        let [mean, std] = l.obs_stats_ranges();
+        assert_eq!(mean.start, l.ranges()[4].end);
+        assert_eq!((mean.len(), mean.end, std.len()), (3, std.start, 3));
+        assert_eq!(std.end, l.state_len());
+        assert_eq!(l.len(), BatchLayout::state(4, 3, 2).len() + 6);
+        // The header says so, and a layout without them has empty ranges.
+        let h = BatchHeader {
+            batch_size: 4,
+            obs_dim: 3,
+            action_dim: 2,
+            frame_stack: 1,
+            obs_stats: 1,
+            ..Default::default()
+        };
+        assert_eq!(BatchLayout::of(&h), l);
+        assert!(BatchLayout::state(4, 3, 2).obs_stats_ranges()[1].is_empty());
     }
 
     #[test]

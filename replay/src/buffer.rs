@@ -223,6 +223,57 @@ pub struct StepRing {
     open_tail: Vec<u32>,
     /// Per actor: (episode id, t) of that newest step.
     open_tail_key: Vec<(u64, u32)>,
+    /// The statistics of every observation inserted, evicted ones included.
+    inserted: InsertedStats,
+}
+
+/// The running mean and spread of every observation inserted into a ring, each counted once
+/// (Welford's update, in f64): what an observation normaliser wants, where the rows of
+/// uniformly drawn batches weigh a step inserted at i about ln(T / i) times by step T, so
+/// that the first, random steps outweigh the policy's latest ones.
+#[derive(Debug, Clone, PartialEq)]
+pub struct InsertedStats {
+    n: u64,
+    mean: Vec<f64>,
+    m2: Vec<f64>,
+}
+
+impl InsertedStats {
+    /// None yet, of `dim` features.
+    pub fn new(dim: usize) -> Self {
+        Self {
+            n: 0,
+            mean: vec![0.0; dim],
+            m2: vec![0.0; dim],
+        }
+    }
+
+    /// Observations counted.
+    pub fn count(&self) -> u64 {
+        self.n
+    }
+
+    /// Counts one observation.
+    pub fn add(&mut self, x: &[f32]) {
+        self.n += 1;
+        let n = self.n as f64;
+        for ((m, m2), &x) in self.mean.iter_mut().zip(&mut self.m2).zip(x) {
+            let x = f64::from(x);
+            let delta = x - *m;
+            *m += delta / n;
+            *m2 += delta * (x - *m);
+        }
+    }
+
+    /// Writes the mean and the (population) standard deviation per feature; zeros before
+    /// the first observation.
+    pub fn write(&self, mean: &mut [f32], std: &mut [f32]) {
+        let n = self.n.max(1) as f64;
+        for (((out_m, out_s), m), m2) in mean.iter_mut().zip(std).zip(&self.mean).zip(&self.m2) {
+            *out_m = *m as f32;
+            *out_s = (m2 / n).max(0.0).sqrt() as f32;
+        }
+    }
 }
 
 impl StepRing {
@@ -261,6 +312,7 @@ impl StepRing {
             items: Vec::with_capacity(capacity),
             open_tail: vec![NONE; MAX_ACTORS],
             open_tail_key: vec![(0, 0); MAX_ACTORS],
+            inserted: InsertedStats::new(obs_dim),
         }
     }
 
@@ -297,6 +349,11 @@ impl StepRing {
     /// Bytes of one frame (0 without frames).
     pub fn frame_bytes(&self) -> usize {
         self.frame_bytes
+    }
+
+    /// The statistics of every observation inserted so far.
+    pub fn inserted(&self) -> &InsertedStats {
+        &self.inserted
     }
 
     /// Bytes of memory the ring holds (its preallocated arrays).
@@ -337,6 +394,7 @@ impl StepRing {
         let actor = step.actor_id as usize;
         let (o, a) = (self.obs_dim, self.action_dim);
         self.obs[j * o..(j + 1) * o].copy_from_slice(step.observation());
+        self.inserted.add(step.observation());
         self.action[j * a..(j + 1) * a].copy_from_slice(step.action());
         self.reward[j] = step.reward;
         self.discount[j] = step.discount;
@@ -446,6 +504,10 @@ impl StepRing {
             put_u64(w, episode)?;
             put_u32s(w, &[t])?;
         }
+        put_u64(w, self.inserted.n)?;
+        for v in self.inserted.mean.iter().chain(&self.inserted.m2) {
+            put_u64(w, v.to_bits())?;
+        }
         Ok(())
     }
 
@@ -510,6 +572,19 @@ impl StepRing {
             let mut t = [0u32];
             get_u32s(r, &mut t).map_err(io)?;
             *key = (episode, t[0]);
+        }
+        ring.inserted.n = get_u64(r).map_err(io)?;
+        for v in ring.inserted.mean.iter_mut().chain(&mut ring.inserted.m2) {
+            *v = f64::from_bits(get_u64(r).map_err(io)?);
+        }
+        if !ring
+            .inserted
+            .mean
+            .iter()
+            .chain(&ring.inserted.m2)
+            .all(|v| v.is_finite())
+        {
+            return Err("non-finite observation statistics".into());
         }
         ring.head = head;
         ring.len = len;
@@ -621,8 +696,9 @@ impl<'a> BatchView<'a> {
         let (obs, rest) = state.split_at_mut(r_obs.end);
         let (action, rest) = rest.split_at_mut(r_act.len());
         let (reward, rest) = rest.split_at_mut(r_rew.len());
-        let (discount, next_obs) = rest.split_at_mut(r_disc.len());
-        debug_assert_eq!(next_obs.len(), r_next.len());
+        let (discount, rest) = rest.split_at_mut(r_disc.len());
+        // The behaviour's columns and the statistics, if any, follow s'.
+        let next_obs = &mut rest[..r_next.len()];
         Self {
             obs_frames,
             next_frames,

@@ -27,8 +27,8 @@ impl UniformSampler {
         self
     }
 
-    /// Fills `payload` (laid out as [`BatchLayout`]) with `layout.batch_size` transitions.
-    /// Returns `false`, leaving `payload` untouched, if the ring holds no transition.
+    /// Fills `payload` (laid out as [`BatchLayout`]) with `layout.batch_size` transitions,
+    /// and with the statistics of the inserted observations if the layout has them. Returns `false`, leaving `payload` untouched, if the ring holds no transition.
     pub fn sample_into(
         &mut self,
         ring: &StepRing,
@@ -43,6 +43,12 @@ impl UniformSampler {
         for row in 0..layout.batch_size {
             let k = self.rng.random_range(0..n);
             ring.write_transition_n(k, row, &mut view, self.n_step);
+        }
+        if layout.obs_stats {
+            let [mean, std] = layout.obs_stats_ranges();
+            let (head, std) = payload.split_at_mut(std.start);
+            ring.inserted()
+                .write(&mut head[mean], &mut std[..layout.obs_dim]);
         }
         true
     }
@@ -82,6 +88,43 @@ mod tests {
         for c in counts {
             assert!((1800..2200).contains(&c), "{counts:?}");
         }
+    }
+
+    #[test]
+    fn a_uniform_batch_carries_the_statistics_of_every_inserted_observation() {
+        // 4 slots, 10 steps: 6 evicted, all counted once, whichever rows are drawn.
+        let mut ring = StepRing::new(4, 2, 1);
+        let xs: Vec<f32> = (0..10).map(|t| (t * t) as f32).collect();
+        for (t, &x) in xs.iter().enumerate() {
+            let mut s = Step::zeroed();
+            s.t = t as u32;
+            s.obs_dim = 2;
+            s.action_dim = 1;
+            s.flags = if t == 0 { step_flags::FIRST } else { 0 };
+            s.observation[..2].copy_from_slice(&[x, 3.0]);
+            ring.insert(&s).unwrap();
+        }
+        let layout = BatchLayout::uniform(5, 2, 1);
+        let mut payload = vec![f32::NAN; layout.len()];
+        assert!(UniformSampler::new(1).sample_into(&ring, &layout, &mut payload));
+        let mean = xs.iter().sum::<f32>() / 10.0;
+        let var = xs.iter().map(|x| (x - mean) * (x - mean)).sum::<f32>() / 10.0;
+        let [m, s] = layout.obs_stats_ranges();
+        assert!((payload[m.start] - mean).abs() < 1e-4 && payload[m.start + 1] == 3.0);
+        assert!(
+            (payload[s.start] - var.sqrt()).abs() < 1e-4,
+            "{:?}",
+            &payload[s.clone()]
+        );
+        assert_eq!(payload[s.start + 1], 0.0);
+        // The rows are whole: every s' follows its s.
+        let [obs, .., next] = layout.ranges();
+        assert!(
+            payload[obs]
+                .iter()
+                .chain(&payload[next])
+                .all(|x| x.is_finite())
+        );
     }
 
     #[test]

@@ -291,7 +291,7 @@ pub fn run(
         None => BatchLayout {
             frame_bytes: ctx.spec.frame.bytes(),
             frame_stack: ctx.frame_stack,
-            ..BatchLayout::state(ctx.batch_size, ctx.spec.obs_dim, ctx.spec.action_dim)
+            ..BatchLayout::uniform(ctx.batch_size, ctx.spec.obs_dim, ctx.spec.action_dim)
         },
     };
     let server = sample_svc
@@ -510,6 +510,8 @@ pub fn run(
                 inserts_total: limiter.inserts(),
                 frame_bytes: layout.frame_bytes as u32,
                 behaviour: u32::from(layout.behaviour),
+                obs_stats: u32::from(layout.obs_stats),
+                reserved: 0,
             };
             if let Err(e) = response.send() {
                 if request.is_connected() {

@@ -14,7 +14,7 @@ use std::path::Path;
 
 const MAGIC: &[u8; 8] = b"ARMRLRPL";
 /// Layout of the file; bump on any change.
-const FORMAT: u32 = 3;
+const FORMAT: u32 = 4;
 
 pub(crate) fn put_u64(w: &mut impl Write, v: u64) -> std::io::Result<()> {
     w.write_all(&v.to_le_bytes())
@@ -236,6 +236,9 @@ mod tests {
         back.write_to(&mut b).unwrap();
         assert_eq!(a, b);
         assert_eq!(back.num_transitions(), ring.num_transitions());
+        // The observation statistics count the 3 evicted steps too.
+        assert_eq!(back.inserted(), ring.inserted());
+        assert_eq!(back.inserted().count(), 11);
 
         // A ring not yet full writes only its steps, and reads back the same.
         let mut part = StepRing::with_frames(1000, 2, 1, 3);
