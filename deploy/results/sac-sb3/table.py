@@ -30,7 +30,7 @@ for budget in ("100k", "200k"):
     if all(sb3):
         reps = [r["evals"][0] if budget == "100k" else r["final_eval"] for r in sb3]
         print(row(f"SB3 SAC, {budget}", reps))
-    for variant in ("base", "log-std-5-5", "one-actor", "one-actor-log-std"):
+    for variant in ("base", "log-std-5-5", "one-actor", "one-actor-log-std", "inserted", "inserted-log-std"):
         for kind, suffix in (("averaged", ""), ("newest", "-newest")):
             reps = [load(f"{variant}-seed{s}-{budget}{suffix}.json") for s in (1, 2, 3)]
             if all(reps):
