@@ -653,6 +653,25 @@ mod tests {
         // SAC's keys under PPO, PPO's section under SAC.
         assert_eq!(key(format!("{ppo}  tau: 0.01\n")), "learner.tau");
         assert_eq!(
+            key(format!(
+                "{ppo}  normalise_observations: true\n  observation_statistics: inserted\n"
+            )),
+            "learner.observation_statistics"
+        );
+        // Inserted statistics for a normaliser that is off.
+        assert_eq!(
+            key(format!(
+                "{MINIMAL}learner:\n  observation_statistics: inserted\n"
+            )),
+            "learner.observation_statistics"
+        );
+        assert!(
+            parse(&format!(
+                "{MINIMAL}learner:\n  normalise_observations: true\n  observation_statistics: inserted\n"
+            ))
+            .is_ok()
+        );
+        assert_eq!(
             key(format!("{ppo}  batch_size: 64\n")),
             "learner.batch_size"
         );

@@ -135,8 +135,8 @@ pub enum ObservationStatistics {
     Sampled,
     /// Every observation inserted into replay, once each, as replay counts them and sends
     /// them with each batch (Stable-Baselines3's `VecNormalize` counts every observation
-    /// the env returns once). The same as `sampled` for PPO, whose queue hands each step
-    /// out once.
+    /// the env returns once). A SAC setting: PPO's queue hands each step out once, so its
+    /// sampled statistics already count every step once.
     Inserted,
 }
 
@@ -416,13 +416,13 @@ pub struct Config {
     /// Target entropy H̄; `null` means SAC's −|A| (default: `null`).
     pub target_entropy: Option<f32>,
     /// Normalise observations, x̂ = (x − μ) / σ per feature, with μ and σ the running
-    /// statistics of every observation the learner has sampled (the batches of the first
-    /// 4,096 train nothing); the actors receive the policy with the normaliser of its
+    /// statistics of the observations that `observation_statistics` names (training starts
+    /// once they cover 4,096 rows); the actors receive the policy with the normaliser of its
     /// publication folded into its first layer (default: `false`).
     pub normalise_observations: bool,
-    /// What the normaliser's statistics count: `sampled`, the rows of the batches the
-    /// learner samples, or `inserted`, every observation inserted into replay once
-    /// (default: `sampled`).
+    /// What the normaliser's statistics count (SAC, with `normalise_observations`):
+    /// `sampled`, the rows of the batches the learner samples, or `inserted`, every
+    /// observation inserted into replay once (default: `sampled`).
     pub observation_statistics: ObservationStatistics,
     /// Checkpoints also carry an exponential moving average of the acting network over
     /// about this many updates, which `armrl eval` evaluates (actors act with the newest
@@ -551,6 +551,14 @@ impl Config {
                 format!("[{lo}, {hi}] must be finite with -30 <= min < max <= 10"),
             );
         }
+        if self.observation_statistics != ObservationStatistics::Sampled
+            && !self.normalise_observations
+        {
+            return refuse(
+                "observation_statistics",
+                "chooses the normaliser's statistics, and learner.normalise_observations is false: set it to true or remove this key",
+            );
+        }
         self.encoder.validate()?;
         if self.threads == 0 || self.threads > 256 {
             return refuse(
@@ -573,7 +581,7 @@ impl Config {
     /// SAC's settings mean nothing to PPO: refused rather than ignored.
     fn refuse_sac_settings(&self) -> Result<(), ConfigError> {
         let sac = Config::default();
-        let sac_keys: [(&str, bool); 10] = [
+        let sac_keys: [(&str, bool); 11] = [
             ("hidden", self.hidden != sac.hidden),
             ("batch_size", self.batch_size != sac.batch_size),
             ("tau", self.tau != sac.tau),
@@ -586,6 +594,10 @@ impl Config {
             (
                 "policy_average_updates",
                 self.policy_average_updates != sac.policy_average_updates,
+            ),
+            (
+                "observation_statistics",
+                self.observation_statistics != sac.observation_statistics,
             ),
         ];
         match sac_keys.iter().find(|(_, set)| *set) {

@@ -1,8 +1,8 @@
 //! Observation normalisation: x̂ = (x − μ) / σ per feature, with μ and σ the running mean and
 //! standard deviation of every observation the learner samples, or of every observation
 //! inserted into replay (`learner.observation_statistics`: replay counts them and sends
-//! them with each batch). Training starts once the first [`WARMUP_ROWS`] have been seen; after that the statistics move only as slowly as a
-//! mean over millions of rows does. (Statistics fixed from the random warm-up alone were
+//! them with each batch). Training starts once the first [`WARMUP_ROWS`] have been seen;
+//! after that the statistics move only as slowly as a mean over millions of rows does. (Statistics fixed from the random warm-up alone were
 //! tried first: the warm-up barely moves the joints, their σ came out at 0.02–0.2, and a
 //! policy that later turned a joint by a radian fed the critics inputs of 50 and made one
 //! of two seeds diverge.)
