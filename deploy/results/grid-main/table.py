@@ -4,10 +4,14 @@ comparison, seeds 1 / 2 / 3 side by side (a seed not yet run is "–"), each bes
 finding for the row. The main job's row (the near cube under joint velocity control) is the
 seed study's seeds 1-3 (seed-study/eval-wrists-2pi-seed*.json).
 
-    python3 deploy/results/grid-main/table.py
+    python3 deploy/results/grid-main/table.py [--write]
+
+With --write the table in grid-main.md is replaced by the new one.
 """
+import io
 import json
 import os
+import sys
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 SEEDS = (1, 2, 3)
@@ -66,5 +70,22 @@ def main():
               + f" | {finding} |")
 
 
+def write():
+    out = io.StringIO()
+    sys.stdout, saved = out, sys.stdout
+    try:
+        main()
+    finally:
+        sys.stdout = saved
+    path = os.path.join(HERE, "..", "grid-main.md")
+    lines = open(path).read().split("\n")
+    i = next(k for k, l in enumerate(lines) if l.startswith("| row (seeds 1 / 2 / 3)"))
+    j = i
+    while j < len(lines) and lines[j].startswith("|"):
+        j += 1
+    lines[i:j] = out.getvalue().rstrip("\n").split("\n")
+    open(path, "w").write("\n".join(lines))
+
+
 if __name__ == "__main__":
-    main()
+    write() if "--write" in sys.argv[1:] else main()
