@@ -30,6 +30,9 @@ def main() -> None:
             if not evals:
                 print(f"{exp} seed {seed}: no evaluation report in {run}, not kept")
                 continue
+            kept = os.path.join(HERE, "episodes", exp, os.path.basename(os.path.normpath(run)), "episodes.csv.xz")
+            if os.path.exists(kept):
+                continue  # kept by an earlier call
             reports = os.path.join(HERE, "reports")
             os.makedirs(reports, exist_ok=True)
             shutil.copy(max(evals), os.path.join(reports, f"eval-{exp}-seed{seed}.json"))
