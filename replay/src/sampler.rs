@@ -28,7 +28,8 @@ impl UniformSampler {
     }
 
     /// Fills `payload` (laid out as [`BatchLayout`]) with `layout.batch_size` transitions,
-    /// and with the statistics of the inserted observations if the layout has them. Returns `false`, leaving `payload` untouched, if the ring holds no transition.
+    /// and with the statistics of the inserted observations if the layout has them.
+    /// Returns `false`, leaving `payload` untouched, if the ring holds no transition.
     pub fn sample_into(
         &mut self,
         ring: &StepRing,
