@@ -11,8 +11,8 @@ use crate::env::reacher::{Reacher, ReacherConfig, ReacherError};
 use crate::env::scene::RecordEncoder;
 use crate::env::{Env, StepType};
 use crate::env::{InvalidValue, mix_seed};
-use armrl_learner::network::PolicyInference;
-use armrl_learner::ppo::GaussianPolicy;
+use armrl_policy::network::PolicyShape;
+use armrl_policy::{Acting, FrameStack};
 use armrl_proto::ipc::{self, IpcError};
 use armrl_proto::{
     Algorithm, EpisodeStats, FrameHeader, MAX_ACTION_DIM, MAX_OBS_DIM, ReplayStatus, RunContext,
@@ -29,36 +29,6 @@ use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
-
-/// The policy an actor acts with: SAC's tanh-squashed Gaussian (an MLP to μ and log σ,
-/// behind the image encoder of visual tasks), or PPO's Gaussian with free log σ.
-enum Acting {
-    Sac(PolicyInference),
-    Ppo(GaussianPolicy),
-}
-
-impl Acting {
-    fn layout_hash(&self) -> u64 {
-        match self {
-            Acting::Sac(p) => p.layout_hash(),
-            Acting::Ppo(p) => p.layout_hash(),
-        }
-    }
-
-    fn param_count(&self) -> usize {
-        match self {
-            Acting::Sac(p) => p.param_count(),
-            Acting::Ppo(p) => p.param_count(),
-        }
-    }
-
-    fn load_flat(&mut self, flat: &[f32]) -> Result<(), armrl_learner::params::ParamsError> {
-        match self {
-            Acting::Sac(p) => p.load_flat(flat),
-            Acting::Ppo(p) => p.load_flat(flat),
-        }
-    }
-}
 
 /// How actors pace themselves.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -339,7 +309,7 @@ pub enum ActorError {
     },
     /// The policy network cannot be built for the run's shapes.
     #[error("actor: {0}")]
-    Network(#[from] armrl_learner::network::ShapeError),
+    Network(#[from] armrl_policy::network::ShapeError),
     /// The policy gave a NaN or infinite action (finite weights whose activations
     /// overflowed): the environment is not stepped with it.
     #[error(
@@ -412,58 +382,6 @@ pub struct ActorSummary {
     /// Real-time mode: cycles that ended past their control period's deadline (the next
     /// step then started late).
     pub deadline_misses: u64,
-}
-
-/// The last K frames of an episode, oldest first, as the policy reads them — the same
-/// stack replay gathers for the step (an episode's first frame repeated until K exist).
-#[derive(Debug)]
-pub struct FrameStack {
-    bytes: Vec<u8>,
-    frame: usize,
-}
-
-impl FrameStack {
-    /// Room for `k` frames of `frame_bytes` (0: a task without frames).
-    pub fn new(frame_bytes: usize, k: usize) -> Self {
-        Self {
-            bytes: vec![0; frame_bytes * k],
-            frame: frame_bytes,
-        }
-    }
-
-    /// The stack `shape`'s policy reads: empty unless it has an image encoder (a state
-    /// policy of a task that renders anyway ignores the frames).
-    pub fn for_policy(shape: &armrl_learner::network::PolicyShape) -> Self {
-        let frame = if shape.conv.is_some() {
-            shape.frame.bytes()
-        } else {
-            0
-        };
-        Self::new(frame, shape.frame_stack)
-    }
-
-    /// Starts an episode: every slot holds its first frame.
-    pub fn reset(&mut self, first: &[u8]) {
-        if self.frame > 0 {
-            for slot in self.bytes.chunks_exact_mut(self.frame) {
-                slot.copy_from_slice(first);
-            }
-        }
-    }
-
-    /// The newest frame in, the oldest out.
-    pub fn push(&mut self, frame: &[u8]) {
-        let n = self.bytes.len();
-        if self.frame > 0 {
-            self.bytes.copy_within(self.frame.., 0);
-            self.bytes[n - self.frame..].copy_from_slice(frame);
-        }
-    }
-
-    /// The stack, oldest frame first.
-    pub fn as_slice(&self) -> &[u8] {
-        &self.bytes
-    }
 }
 
 /// Which of an actor's steps replay has accounted for, across replay restarts.
@@ -1059,15 +977,8 @@ pub fn run_env(
             action_dim: spec.action_dim,
         });
     }
-    let shape = armrl_learner::network::PolicyShape::of_run(ctx)?;
-    let mut policy = match ctx.algorithm {
-        Algorithm::Sac => Acting::Sac(PolicyInference::new(&shape)?),
-        Algorithm::Ppo => Acting::Ppo(GaussianPolicy::new(
-            spec.obs_dim,
-            &ctx.policy_hidden,
-            spec.action_dim,
-        )),
-    };
+    let shape = PolicyShape::of_run(ctx)?;
+    let mut policy = Acting::new(ctx.algorithm, &shape)?;
     let mut frames = FrameStack::for_policy(&shape);
     let node = ipc::node(&format!("armrl-actor-{actor_id}-{}", ctx.run_id))?;
     let frame_bytes = spec.frame.bytes();
@@ -1103,7 +1014,6 @@ pub fn run_env(
     };
     let mut credit = Credit::new(status);
     let mut weights_version = 0u64;
-    let (mut mean, mut log_std) = (vec![0.0; spec.action_dim], vec![0.0; spec.action_dim]);
     let mut action = vec![0.0f32; spec.action_dim];
     let mut clipped = vec![0.0f32; spec.action_dim];
     let mut episode_id = incarnation.first_episode;
@@ -1176,7 +1086,7 @@ pub fn run_env(
 
             // PPO acts with its policy only (each step carries the policy's log-probability):
             // it waits for the learner's first weights rather than act at random.
-            if weights_version == 0 && matches!(policy, Acting::Ppo(_)) {
+            if weights_version == 0 && policy.algorithm() == Algorithm::Ppo {
                 ports.flush(&mut summary)?;
                 std::thread::sleep(Duration::from_millis(1));
                 // The control period starts with the first action.
@@ -1185,34 +1095,16 @@ pub fn run_env(
             }
             let cycle = Instant::now();
             let use_policy = weights_version > 0 && summary.env_steps >= random_budget;
-            // What the environment gets: SAC's squashed sample, PPO's sample clipped.
-            let mut clip = false;
             step.log_prob = 0.0;
             if use_policy {
-                match &mut policy {
-                    Acting::Sac(p) => {
-                        p.distribution(&obs, frames.as_slice(), &mut mean, &mut log_std);
-                        for ((a, m), s) in action.iter_mut().zip(&mean).zip(&log_std) {
-                            let noise: f32 = rng.sample(StandardNormal);
-                            *a = (m + s.exp() * noise).tanh();
-                        }
-                    }
-                    Acting::Ppo(p) => {
-                        p.distribution(&obs, &mut mean, &mut log_std);
-                        for ((a, m), s) in action.iter_mut().zip(&mean).zip(&log_std) {
-                            let noise: f32 = rng.sample(StandardNormal);
-                            *a = m + s.exp() * noise;
-                        }
-                        step.log_prob = armrl_learner::ppo::log_prob(&action, &mean, &log_std);
-                        clip = true;
-                    }
-                }
+                let mut noise = || rng.sample::<f32, _>(StandardNormal);
+                step.log_prob = policy.draw(&obs, frames.as_slice(), Some(&mut noise), &mut action);
                 if action.iter().any(|a| !a.is_finite()) {
                     return Err(ActorError::NonFiniteAction {
                         actor_id,
                         version: weights_version,
                         action: action.clone(),
-                        mean: mean.clone(),
+                        mean: policy.last_distribution().0.to_vec(),
                     });
                 }
                 summary.policy_steps += 1;
@@ -1225,11 +1117,10 @@ pub fn run_env(
                 }
                 episode.random_steps += 1;
             }
-            let env_action = if clip {
-                for (c, a) in clipped.iter_mut().zip(&action) {
-                    *c = a.clamp(-1.0, 1.0);
-                }
-                &clipped
+            // What the environment gets: SAC's squashed sample, PPO's sample clipped (a
+            // random action is in the box already).
+            let env_action = if use_policy {
+                policy.env_action(&action, &mut clipped)
             } else {
                 &action
             };
@@ -1350,22 +1241,5 @@ mod tests {
         // Later steps are acknowledged by the new process as usual.
         status.next_seq_per_actor[2] = 58;
         assert_eq!(acks.settled(&status, 2, 60), 58);
-    }
-
-    #[test]
-    fn the_frame_stack_repeats_the_first_frame_then_slides_oldest_first() {
-        let mut s = FrameStack::new(2, 3);
-        s.reset(&[1, 1]);
-        assert_eq!(s.as_slice(), [1, 1, 1, 1, 1, 1]);
-        s.push(&[2, 2]);
-        assert_eq!(s.as_slice(), [1, 1, 1, 1, 2, 2]);
-        s.push(&[3, 3]);
-        s.push(&[4, 4]);
-        assert_eq!(s.as_slice(), [2, 2, 3, 3, 4, 4]);
-        // Without frames it holds nothing.
-        let mut none = FrameStack::new(0, 3);
-        none.reset(&[]);
-        none.push(&[]);
-        assert!(none.as_slice().is_empty());
     }
 }

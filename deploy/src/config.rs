@@ -337,7 +337,7 @@ impl Experiment {
         {
             // The encoder must leave pixels of the image the reacher renders.
             let r = &self.env.reacher;
-            let shape = armrl_learner::network::EncoderShape::new(
+            let shape = armrl_policy::network::EncoderShape::new(
                 &l.encoder.conv(),
                 armrl_proto::FrameShape {
                     width: r.image_width as usize,

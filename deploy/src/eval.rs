@@ -11,7 +11,7 @@ use anyhow::{Context, Result};
 use armrl_actor::env::pusher::{IkMethod, Pusher};
 use armrl_actor::env::scripted::ScriptedPush;
 use armrl_actor::env::{Env, StepType};
-use armrl_actor::runner::FrameStack;
+use armrl_policy::FrameStack;
 use std::path::{Path, PathBuf};
 
 /// Which policy `armrl eval` runs.
@@ -64,7 +64,7 @@ struct Learned {
     policy: armrl::policy::Policy,
     frames: FrameStack,
     /// Per action element: steps whose mean lay beyond the action bound (|μ| > 1 before
-    /// PPO's clip; |μ| > [`SAC_SATURATED_MEAN`] before SAC's tanh), where the action
+    /// PPO's clip; |μ| > [`armrl_policy::acting::SAC_SATURATED_MEAN`] before SAC's tanh), where the action
     /// saturates and a small change of the mean changes nothing the env sees.
     beyond_bound: Vec<u64>,
     acted: u64,
@@ -73,9 +73,6 @@ struct Learned {
     noise: Option<(f32, rand_chacha::ChaCha8Rng, Vec<f32>)>,
     episodes: u64,
 }
-
-/// A pre-tanh mean beyond which SAC's squashed action is within 0.036 of its bound.
-const SAC_SATURATED_MEAN: f32 = 2.0;
 
 impl Acting<dyn Env> for Learned {
     fn reset(&mut self, env: &dyn Env) {
@@ -101,10 +98,7 @@ impl Acting<dyn Env> for Learned {
             }
             None => self.policy.act(obs, self.frames.as_slice(), action),
         }
-        let bound = match self.policy.network {
-            armrl::policy::Network::Sac(_) => SAC_SATURATED_MEAN,
-            armrl::policy::Network::Ppo(_) => 1.0,
-        };
+        let bound = self.policy.acting.saturation_bound();
         let (mean, _) = self.policy.last_distribution();
         for (n, m) in self.beyond_bound.iter_mut().zip(mean) {
             *n += u64::from(m.abs() > bound);

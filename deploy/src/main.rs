@@ -626,7 +626,7 @@ fn main() -> ExitCode {
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
     let cli = Cli::parse();
     // A GEMM path this CPU cannot run (or a misspelt one) is refused before any work.
-    if let Err(e) = armrl_learner::gemm::requested() {
+    if let Err(e) = armrl_policy::gemm::requested() {
         eprintln!("armrl: {e}");
         return ExitCode::from(2);
     }
@@ -957,7 +957,7 @@ fn main() -> ExitCode {
                     act: act.unwrap_or(pick(6, 7)),
                     image: (width, height),
                     frames,
-                    conv: armrl_learner::network::ConvSpec {
+                    conv: armrl_policy::network::ConvSpec {
                         channels,
                         kernel: 3,
                         strides,

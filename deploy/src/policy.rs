@@ -5,23 +5,14 @@
 
 use crate::rundir::{RunDir, context};
 use anyhow::{Context, Result};
-use armrl_learner::network::{PolicyInference, PolicyShape};
-use armrl_learner::ppo::GaussianPolicy;
-use armrl_proto::Algorithm;
+use armrl_policy::Acting;
+use armrl_policy::network::PolicyShape;
 use std::path::{Path, PathBuf};
-
-/// The acting network of either algorithm.
-pub enum Network {
-    /// SAC's tanh-squashed Gaussian (with its image encoder, for visual tasks).
-    Sac(PolicyInference),
-    /// PPO's Gaussian.
-    Ppo(GaussianPolicy),
-}
 
 /// A loaded policy.
 pub struct Policy {
     /// The network.
-    pub network: Network,
+    pub acting: Acting,
     /// What it reads: observation length, frames, stack.
     pub shape: PolicyShape,
     /// Length of its actions.
@@ -30,8 +21,8 @@ pub struct Policy {
     pub checkpoint: PathBuf,
     /// Whether these are the checkpoint's averaged weights (`learner.policy_average_updates`).
     pub averaged: bool,
-    mean: Vec<f32>,
-    log_std: Vec<f32>,
+    drawn: Vec<f32>,
+    clipped: Vec<f32>,
 }
 
 /// The seed of evaluation episode `episode`: a stream of its own, apart from the actors'
@@ -42,7 +33,7 @@ pub fn eval_seed(episode: u64) -> u64 {
 
 /// The newest checkpoint of a run, or an error naming the run directory.
 pub fn newest_checkpoint(run_dir: &Path) -> Result<PathBuf> {
-    armrl_learner::newest_checkpoint(run_dir).with_context(|| {
+    armrl_policy::checkpoint::newest_checkpoint(run_dir).with_context(|| {
         format!(
             "no checkpoint in {} (the learner writes them every learner.checkpoint_every updates and at its end)",
             run_dir.join("checkpoints").display()
@@ -62,35 +53,16 @@ impl Policy {
             None => newest_checkpoint(&run_dir.0)?,
         };
         let shape = PolicyShape::of_run(&context(&exp, &info))?;
-        let (network, averaged) = match exp.learner.algorithm {
-            Algorithm::Sac => {
-                let (flat, averaged) =
-                    armrl_learner::load_policy_checkpoint_as(&checkpoint, &shape, !newest)?;
-                let mut policy = PolicyInference::new(&shape)?;
-                policy.load_flat(&flat)?;
-                (Network::Sac(policy), averaged)
-            }
-            Algorithm::Ppo => {
-                let hidden = exp.learner.ppo().hidden;
-                let flat = armrl_learner::ppo_service::load_acting(
-                    &checkpoint,
-                    info.obs_dim,
-                    &hidden,
-                    info.action_dim,
-                )?;
-                let mut policy = GaussianPolicy::new(info.obs_dim, &hidden, info.action_dim);
-                policy.load_flat(&flat)?;
-                (Network::Ppo(policy), false)
-            }
-        };
+        let (acting, averaged) =
+            Acting::from_checkpoint(exp.learner.algorithm, &shape, &checkpoint, !newest)?;
         Ok(Self {
-            network,
+            acting,
             shape,
             action_dim: info.action_dim,
             checkpoint,
             averaged,
-            mean: vec![0.0; info.action_dim],
-            log_std: vec![0.0; info.action_dim],
+            drawn: vec![0.0; info.action_dim],
+            clipped: vec![0.0; info.action_dim],
         })
     }
 
@@ -103,7 +75,7 @@ impl Policy {
     /// The distribution's mean and log σ for the last observation acted on, before SAC's
     /// squash or PPO's clip.
     pub fn last_distribution(&self) -> (&[f32], &[f32]) {
-        (&self.mean, &self.log_std)
+        self.acting.last_distribution()
     }
 
     /// The action as the actors sample it, with `noise` (standard normal, one per action
@@ -119,17 +91,18 @@ impl Policy {
         noise: Option<&[f32]>,
         action: &mut [f32],
     ) {
-        let (mean, log_std) = (&mut self.mean, &mut self.log_std);
-        match &mut self.network {
-            Network::Sac(p) => p.distribution(obs, frames, mean, log_std),
-            Network::Ppo(p) => p.distribution(obs, mean, log_std),
-        }
-        for (i, (a, m)) in action.iter_mut().zip(mean.iter()).enumerate() {
-            let x = noise.map_or(*m, |n| m + log_std[i].exp() * n[i]);
-            *a = match self.network {
-                Network::Sac(_) => x.tanh(),
-                Network::Ppo(_) => x.clamp(-1.0, 1.0),
-            };
+        match noise {
+            Some(n) => {
+                let mut n = n.iter().copied();
+                let mut next = || n.next().expect("noise as long as the action");
+                self.acting
+                    .draw(obs, frames, Some(&mut next), &mut self.drawn)
+            }
+            None => self.acting.draw(obs, frames, None, &mut self.drawn),
+        };
+        let env = self.acting.env_action(&self.drawn, &mut self.clipped);
+        for (a, e) in action.iter_mut().zip(env) {
+            *a = *e;
         }
     }
 }

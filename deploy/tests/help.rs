@@ -14,7 +14,12 @@ fn every_help_text_is_the_kept_one() {
         .map(|e| e.unwrap().path())
         .collect();
     files.sort();
-    assert!(files.len() >= 20, "{} help texts in {}", files.len(), dir.display());
+    assert!(
+        files.len() >= 20,
+        "{} help texts in {}",
+        files.len(),
+        dir.display()
+    );
     let mut differ = Vec::new();
     for file in &files {
         let stem = file.file_stem().unwrap().to_str().unwrap();
@@ -31,7 +36,11 @@ fn every_help_text_is_the_kept_one() {
         assert!(out.status.success(), "armrl {}: {out:?}", args.join(" "));
         let kept = std::fs::read_to_string(file).unwrap();
         if String::from_utf8_lossy(&out.stdout) != kept {
-            differ.push(format!("armrl {} (kept in {})", args.join(" "), file.display()));
+            differ.push(format!(
+                "armrl {} (kept in {})",
+                args.join(" "),
+                file.display()
+            ));
         }
     }
     assert!(

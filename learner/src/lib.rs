@@ -3,9 +3,6 @@
 //! visual tasks, its image encoder) to the actors every few updates with a version number,
 //! and writes safetensors checkpoints.
 
-pub mod conv;
-pub mod dense;
-pub mod gemm;
 pub mod head;
 pub mod network;
 pub mod normalise;
@@ -16,10 +13,12 @@ pub mod ppo_service;
 pub mod sac;
 mod service;
 
-pub use service::{
-    LearnerError, LearnerSummary, PolicyAverage, Resume, checkpoint_path, checkpoints,
-    load_policy_checkpoint, load_policy_checkpoint_as, newest_checkpoint, run,
-};
+/// The kernels, shared with acting: the GEMM, the MLPs' and the encoder's arithmetic (their
+/// backward passes through `armrl-policy`'s `train` feature).
+pub use armrl_policy::{conv, dense, gemm};
+
+pub use armrl_policy::checkpoint::{checkpoint_path_of, checkpoints, newest_checkpoint};
+pub use service::{LearnerError, LearnerSummary, PolicyAverage, Resume, checkpoint_path, run};
 
 /// The image encoder of visual tasks (ignored by state-only tasks).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

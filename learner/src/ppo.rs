@@ -11,11 +11,11 @@
 //! cost more than the MLPs themselves: a graph node and an allocation per operation. The
 //! learner loop and the on-policy queue table that feed these are built on top of them.
 
+pub use armrl_policy::gaussian::{GaussianPolicy, log_prob, log_probs};
+
 use crate::dense::{self, HostLinear, Tape};
 use crate::network::Mlp;
-use crate::normalise::ObsNorm;
 use crate::optim::Adam;
-use crate::params::{ParamInfo, ParamsError};
 use burn::module::ParamId;
 use burn::tensor::Device;
 
@@ -598,136 +598,10 @@ impl PpoGrads {
     }
 }
 
-/// The acting side of PPO's policy, as actors and evaluation run it: μ(s) on the host and
-/// the free log σ. Weights messages carry, per layer, the weights [in, out] then the
-/// biases, then log σ ([`Self::flatten`]).
-pub struct GaussianPolicy {
-    layout: Vec<ParamInfo>,
-    layers: Vec<HostLinear>,
-    log_std: Vec<f32>,
-    tape: Tape,
-}
-
-impl GaussianPolicy {
-    /// A policy of `obs_dim → hidden → action_dim`, all zero until weights arrive.
-    pub fn new(obs_dim: usize, hidden: &[usize], action_dim: usize) -> Self {
-        let mut dims = vec![obs_dim];
-        dims.extend_from_slice(hidden);
-        dims.push(action_dim);
-        let mut layout = Vec::new();
-        let layers = dims
-            .windows(2)
-            .enumerate()
-            .map(|(n, w)| {
-                layout.push(ParamInfo {
-                    name: format!("ppo.policy.{n}.weight"),
-                    shape: vec![w[0], w[1]],
-                });
-                layout.push(ParamInfo {
-                    name: format!("ppo.policy.{n}.bias"),
-                    shape: vec![w[1]],
-                });
-                HostLinear {
-                    w: vec![0.0; w[0] * w[1]],
-                    b: vec![0.0; w[1]],
-                }
-            })
-            .collect();
-        layout.push(ParamInfo {
-            name: "ppo.log_std".into(),
-            shape: vec![action_dim],
-        });
-        Self {
-            layout,
-            layers,
-            log_std: vec![0.0; action_dim],
-            tape: Tape::default(),
-        }
-    }
-
-    /// Hash of the parameter layout, as weights messages carry it.
-    pub fn layout_hash(&self) -> u64 {
-        crate::params::layout_hash(&self.layout)
-    }
-
-    /// Number of parameters.
-    pub fn param_count(&self) -> usize {
-        self.layout.iter().map(ParamInfo::numel).sum()
-    }
-
-    /// The acting parameters of `nets` in weights-message order, with the observation
-    /// normaliser (if any) folded into the first layer so that they act on raw
-    /// observations.
-    pub fn flatten(nets: &PpoNets, norm: Option<&ObsNorm>) -> Vec<f32> {
-        let mut layers = nets.policy.clone();
-        if let (Some(n), Some(first)) = (norm, layers.first_mut()) {
-            n.fold_into(first, 0);
-        }
-        let mut flat = Vec::new();
-        for l in &layers {
-            flat.extend_from_slice(&l.w);
-            flat.extend_from_slice(&l.b);
-        }
-        flat.extend_from_slice(&nets.log_std);
-        flat
-    }
-
-    /// Replaces the parameters by a flat vector in [`Self::flatten`] order.
-    pub fn load_flat(&mut self, flat: &[f32]) -> Result<(), ParamsError> {
-        let expected = self.param_count();
-        if flat.len() != expected {
-            return Err(ParamsError::Length {
-                got: flat.len(),
-                expected,
-            });
-        }
-        let mut at = 0;
-        let mut take = |dst: &mut [f32]| {
-            dst.copy_from_slice(&flat[at..at + dst.len()]);
-            at += dst.len();
-        };
-        for l in &mut self.layers {
-            take(&mut l.w);
-            take(&mut l.b);
-        }
-        take(&mut self.log_std);
-        Ok(())
-    }
-
-    /// (μ, log σ) for one observation, written to the two slices.
-    pub fn distribution(&mut self, obs: &[f32], mean: &mut [f32], log_std: &mut [f32]) {
-        mean.copy_from_slice(dense::forward(&self.layers, obs, 1, 1, &mut self.tape));
-        log_std.copy_from_slice(&self.log_std);
-    }
-}
-
-/// [`log_prob`] of each of the rows of `actions` and `means` ([n, A], row-major) under the
-/// shared `log_std` [A].
-pub fn log_probs(actions: &[f32], means: &[f32], log_std: &[f32]) -> Vec<f32> {
-    let a = log_std.len();
-    actions
-        .chunks_exact(a)
-        .zip(means.chunks_exact(a))
-        .map(|(u, m)| log_prob(u, m, log_std))
-        .collect()
-}
-
-/// log N(u; μ, σ²) summed over the components, on the host (the actors' log π_b).
-pub fn log_prob(u: &[f32], mean: &[f32], log_std: &[f32]) -> f32 {
-    let half_log_2pi = 0.5 * (2.0 * std::f32::consts::PI).ln();
-    u.iter()
-        .zip(mean)
-        .zip(log_std)
-        .map(|((u, m), l)| {
-            let z = (u - m) / l.exp();
-            -0.5 * z * z - l - half_log_2pi
-        })
-        .sum()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::normalise::ObsNorm;
 
     #[test]
     fn gae_matches_a_hand_computed_fragment_with_a_truncation_and_a_termination() {
@@ -1052,7 +926,11 @@ mod tests {
         let mut acting = GaussianPolicy::new(3, &[8], 2);
         assert!(acting.load_flat(&[0.0; 3]).is_err());
         acting
-            .load_flat(&GaussianPolicy::flatten(&nets, Some(&norm)))
+            .load_flat(&GaussianPolicy::acting_flat(
+                &nets.policy,
+                &nets.log_std,
+                Some(&norm),
+            ))
             .unwrap();
         let (mut mean, mut log_std) = ([0.0; 2], [0.0; 2]);
         acting.distribution(&raw, &mut mean, &mut log_std);

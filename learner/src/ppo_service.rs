@@ -20,6 +20,7 @@ use crate::service::{
     LearnerError, LearnerSummary, Resume, checkpoint_counts, port_err, send_weights,
 };
 use crate::{Config, PpoConfig};
+use armrl_policy::checkpoint::take_values;
 use armrl_proto::ipc::{self, IpcError};
 use armrl_proto::{BatchLayout, LearnerStats, RunContext, SampleRequest, algorithm, role_kind};
 use iceoryx2::port::update_connections::UpdateConnections;
@@ -68,59 +69,18 @@ pub fn nets_from_tensors(
     fresh: PpoNets,
     path: &Path,
 ) -> Result<PpoNets, ParamsError> {
-    let bad = |reason: String| ParamsError::Checkpoint {
-        path: path.display().to_string(),
-        reason,
-    };
-    let take = |name: String, dst: &mut Vec<f32>| -> Result<(), ParamsError> {
-        match tensors.get(&name) {
-            Some((_, v)) if v.len() == dst.len() => {
-                dst.clone_from(v);
-                Ok(())
-            }
-            Some((shape, _)) => Err(bad(format!(
-                "{name} has shape {shape:?}, this run's network needs {} values",
-                dst.len()
-            ))),
-            None => Err(bad(format!("{name} is missing"))),
-        }
-    };
     let mut nets = fresh;
     for (group, layers) in [
         ("ppo.policy", &mut nets.policy),
         ("ppo.value", &mut nets.value),
     ] {
         for (n, l) in layers.iter_mut().enumerate() {
-            take(format!("{group}.{n}.weight"), &mut l.w)?;
-            take(format!("{group}.{n}.bias"), &mut l.b)?;
+            take_values(tensors, &format!("{group}.{n}.weight"), &mut l.w, path)?;
+            take_values(tensors, &format!("{group}.{n}.bias"), &mut l.b, path)?;
         }
     }
-    take("ppo.log_std".into(), &mut nets.log_std)?;
+    take_values(tensors, "ppo.log_std", &mut nets.log_std, path)?;
     Ok(nets)
-}
-
-/// The acting parameters of a PPO checkpoint, on raw observations (weights-message order).
-pub fn load_acting(
-    path: &Path,
-    obs_dim: usize,
-    hidden: &[usize],
-    action_dim: usize,
-) -> Result<Vec<f32>, ParamsError> {
-    let (tensors, _) = params::read_safetensors(path)?;
-    let fresh = PpoNets::new(
-        obs_dim,
-        hidden,
-        action_dim,
-        0.0,
-        &burn::tensor::Device::flex(),
-    );
-    let nets = nets_from_tensors(&tensors, fresh, path)?;
-    let norm =
-        ObsNorm::from_tensors(&tensors, obs_dim).map_err(|reason| ParamsError::Checkpoint {
-            path: path.display().to_string(),
-            reason,
-        })?;
-    Ok(GaussianPolicy::flatten(&nets, norm.as_ref()))
 }
 
 /// The updates (minibatch steps) of a run of `total_env_steps`.
@@ -233,7 +193,7 @@ pub fn run(
     let mut rng = Rng(seed ^ 0x9e37_79b9_7f4a_7c15);
 
     let publish = |nets: &PpoNets, norm: Option<&ObsNorm>, version: u64, updates: u64| {
-        let flat = GaussianPolicy::flatten(nets, norm);
+        let flat = GaussianPolicy::acting_flat(&nets.policy, &nets.log_std, norm);
         send_weights(&weights_pub, &flat, version, layout_hash, updates)
     };
     weights_version += 1;
@@ -832,5 +792,30 @@ mod tests {
             err.contains("ppo.policy.0.weight") && err.contains("ckpt.safetensors"),
             "{err}"
         );
+    }
+
+    #[test]
+    fn acting_reads_a_ppo_checkpoint_as_the_learner_publishes_it() {
+        let nets = PpoNets::seeded(4, &[8, 8], 2, -0.5, 9);
+        let norm = ObsNorm {
+            mean: vec![0.5; 4],
+            std: vec![2.0; 4],
+        };
+        let t = checkpoint_tensors(&nets, Some(&norm), 77, None);
+        let dir = std::env::temp_dir().join(format!("armrl-ppo-acting-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("ppo-0000000001.safetensors");
+        params::write_safetensors(&path, &t, HashMap::new()).unwrap();
+        let flat = armrl_policy::checkpoint::load_ppo(&path, 4, &[8, 8], 2).unwrap();
+        let published = GaussianPolicy::acting_flat(&nets.policy, &nets.log_std, Some(&norm));
+        assert_eq!(flat, published);
+        let err = armrl_policy::checkpoint::load_ppo(&path, 4, &[16, 8], 2)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("ppo.policy.0.weight") && err.contains("ppo-0000000001"),
+            "{err}"
+        );
+        std::fs::remove_dir_all(dir).unwrap();
     }
 }

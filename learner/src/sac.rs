@@ -9,7 +9,8 @@
 use crate::dense::{self, HostLinear};
 use crate::head::{self, Squashed};
 use crate::network::{
-    Actor, Critic, EncoderTape, Images, Policy, PolicyShape, ShapeError, images_from_frames, matrix,
+    Actor, Critic, EncoderTape, EncoderTrain, Images, MlpAdam, Policy, PolicyShape, ShapeError,
+    images_from_frames, matrix,
 };
 use crate::optim::Adam;
 use crate::params::polyak_update;
@@ -205,7 +206,7 @@ pub struct Sac {
 }
 
 /// Named tensors, as a checkpoint holds them: name → (shape, values).
-pub type Tensors = std::collections::BTreeMap<String, (Vec<usize>, Vec<f32>)>;
+pub use crate::params::Tensors;
 
 fn moment_key(group: &str, param: &str) -> String {
     if param.is_empty() {

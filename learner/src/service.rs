@@ -2,10 +2,11 @@
 //! and statistics out, checkpoints on disk.
 
 use crate::Config;
-use crate::network::{Actor, ImageEncoder, Policy, PolicyShape, ShapeError};
+use crate::network::{PolicyShape, ShapeError};
 use crate::normalise::{self, ObsNorm, Running};
 use crate::params::{self, ParamsError};
 use crate::sac::{Batch, Sac, UpdateInfo};
+use armrl_policy::checkpoint::{POLICY_AVERAGE, acting_on_raw, checkpoint_path_of, checkpoints};
 use armrl_proto::ipc::{self, IpcError, MAX_SAMPLE_REQUESTS_IN_FLIGHT};
 use armrl_proto::{
     BatchLayout, LearnerStats, PROTOCOL_VERSION, RunContext, SampleRequest, WeightsHeader,
@@ -130,37 +131,6 @@ pub struct LearnerSummary {
 /// The path of the SAC checkpoint written after `updates` updates.
 pub fn checkpoint_path(run_dir: &Path, updates: u64) -> PathBuf {
     checkpoint_path_of(run_dir, "sac", updates)
-}
-
-/// The path of the checkpoint of `algorithm` (`sac`, `ppo`) written after `updates`
-/// updates.
-pub fn checkpoint_path_of(run_dir: &Path, algorithm: &str, updates: u64) -> PathBuf {
-    run_dir
-        .join("checkpoints")
-        .join(format!("{algorithm}-{updates:010}.safetensors"))
-}
-
-/// The checkpoints of a run directory (`sac-*` or `ppo-*`: a run has one algorithm),
-/// oldest first (an unfinished write's temporary file is not one).
-pub fn checkpoints(run_dir: &Path) -> Vec<PathBuf> {
-    let mut files: Vec<PathBuf> = std::fs::read_dir(run_dir.join("checkpoints"))
-        .into_iter()
-        .flatten()
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| {
-            p.file_name().and_then(|n| n.to_str()).is_some_and(|n| {
-                (n.starts_with("sac-") || n.starts_with("ppo-")) && n.ends_with(".safetensors")
-            })
-        })
-        .collect();
-    files.sort();
-    files
-}
-
-/// The newest checkpoint of a run directory (see [`checkpoints`]), if it has one: what a
-/// restarted or resumed learner goes on from and what `armrl eval` evaluates.
-pub fn newest_checkpoint(run_dir: &Path) -> Option<PathBuf> {
-    checkpoints(run_dir).pop()
 }
 
 /// The learner's checkpoints as they are written: a checkpoint that cannot be written (a
@@ -298,63 +268,6 @@ pub(crate) fn write_checkpoint_as(
     Ok(path)
 }
 
-/// Loads the acting network of a checkpoint (for evaluation), checking its shapes; the
-/// flat vector is in the order weights messages carry.
-pub fn load_policy_checkpoint(path: &Path, shape: &PolicyShape) -> Result<Vec<f32>, ParamsError> {
-    load_policy_checkpoint_as(path, shape, true).map(|(flat, _)| flat)
-}
-
-/// [`load_policy_checkpoint`], choosing: the averaged policy when the checkpoint has one
-/// and `averaged` is asked for (the second value says which was loaded), else the newest.
-pub fn load_policy_checkpoint_as(
-    path: &Path,
-    shape: &PolicyShape,
-    averaged: bool,
-) -> Result<(Vec<f32>, bool), ParamsError> {
-    let (tensors, _) = params::read_safetensors(path)?;
-    let device = burn::tensor::Device::flex();
-    let fresh = Actor::new(shape, &device);
-    let encoder: Option<ImageEncoder> = match fresh.encoder {
-        Some(e) => Some(params::load_group("actor_encoder", e, &tensors, path)?),
-        None => None,
-    };
-    let policy: Policy = params::load_group("actor", fresh.policy, &tensors, path)?;
-    let actor = Actor { encoder, policy };
-    // A policy trained on normalised observations acts on raw ones with the normaliser
-    // folded into its first layer, as the actors receive it.
-    let norm = ObsNorm::from_tensors(&tensors, shape.obs_dim).map_err(|reason| {
-        ParamsError::Checkpoint {
-            path: path.display().to_string(),
-            reason,
-        }
-    })?;
-    let flat = params::flatten(&acting_on_raw(actor, norm.as_ref()));
-    match tensors.get(POLICY_AVERAGE) {
-        Some((_, average)) if averaged => {
-            if average.len() != flat.len() {
-                return Err(ParamsError::Checkpoint {
-                    path: path.display().to_string(),
-                    reason: format!(
-                        "{POLICY_AVERAGE} has {} parameters, the policy {}",
-                        average.len(),
-                        flat.len()
-                    ),
-                });
-            }
-            Ok((average.clone(), true))
-        }
-        _ => Ok((flat, false)),
-    }
-}
-
-/// The acting network as the actors run it, on raw observations.
-fn acting_on_raw(actor: Actor, norm: Option<&ObsNorm>) -> Actor {
-    match norm {
-        Some(n) => n.fold(actor),
-        None => actor,
-    }
-}
-
 /// Everything a checkpoint holds: SAC's state, the observation normaliser over `norm_rows`
 /// rows, and the averaged acting network (flat, on raw observations), if any.
 fn checkpoint_tensors(
@@ -372,9 +285,6 @@ fn checkpoint_tensors(
     }
     tensors
 }
-
-/// Checkpoint tensor of the averaged acting network, flat in weights-message order.
-const POLICY_AVERAGE: &str = "policy_average";
 
 /// An exponential moving average of the published acting network's parameters (Polyak
 /// averaging of the iterates): evaluation reads it, since a SAC policy's quality swings

@@ -9,7 +9,7 @@ use armrl_actor::env::pusher::{Pusher, PusherConfig, PusherError};
 use armrl_actor::env::reacher::{Reacher, ReacherConfig, ReacherError};
 use armrl_actor::env::view::{self, SceneView};
 use armrl_actor::env::{Env, StepType};
-use armrl_actor::runner::FrameStack;
+use armrl_policy::FrameStack;
 use pyo3::exceptions::{PyRuntimeError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict};

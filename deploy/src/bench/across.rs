@@ -358,7 +358,7 @@ fn wait_listening(log: &Path) -> Result<()> {
 /// f32s of the main job's policy (PPO, 64-64) and of the visual reacher's (SAC, the
 /// published encoder and 1024-wide MLPs).
 fn policy_sizes() -> Result<(usize, usize)> {
-    let state = armrl_learner::ppo::GaussianPolicy::new(21, &[64, 64], 6).param_count();
+    let state = armrl_policy::gaussian::GaussianPolicy::new(21, &[64, 64], 6).param_count();
     let text = include_str!("../../experiments/reacher-torque-visual.yaml");
     let path = Path::new("reacher-torque-visual.yaml");
     let exp =
@@ -374,8 +374,8 @@ fn policy_sizes() -> Result<(usize, usize)> {
         shared_budget: false,
     };
     let ctx = crate::rundir::context(&exp, &info);
-    let shape = armrl_learner::network::PolicyShape::of_run(&ctx)?;
-    let visual = armrl_learner::network::PolicyInference::new(&shape)?.param_count();
+    let shape = armrl_policy::network::PolicyShape::of_run(&ctx)?;
+    let visual = armrl_policy::network::PolicyInference::new(&shape)?.param_count();
     Ok((state, visual))
 }
 

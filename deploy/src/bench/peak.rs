@@ -61,7 +61,7 @@ fn fma_kernel_portable(iters: u64) -> f32 {
     acc.iter().flatten().sum()
 }
 
-/// The vector width of the learner's GEMM path (`armrl_learner::gemm::kernel`, which
+/// The vector width of the learner's GEMM path (`armrl_policy::gemm::kernel`, which
 /// `ARMRL_GEMM` may hold below the CPU's widest): AVX-512 for its AVX-512 kernel, AVX2 for
 /// its AVX2 kernel and for the `gemm` crate (whose AVX-512 kernels this build leaves off),
 /// else scalar.
@@ -73,7 +73,7 @@ enum Simd {
 }
 
 fn simd() -> Simd {
-    use armrl_learner::gemm::{Kernel, kernel};
+    use armrl_policy::gemm::{Kernel, kernel};
     match kernel() {
         Kernel::Avx512 => Simd::Avx512,
         _ if Kernel::Avx2.available() => Simd::Avx2,

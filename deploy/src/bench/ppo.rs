@@ -60,7 +60,7 @@ fn minibatch_step_ms(args: &PpoBenchArgs) -> impl FnMut() -> f64 {
     let log_sigma_old = vec![0.0f32; a];
     let log_pi_old: Vec<f32> = (0..b)
         .map(|i| {
-            armrl_learner::ppo::log_prob(
+            armrl_policy::gaussian::log_prob(
                 &action[i * a..(i + 1) * a],
                 &mu_old[i * a..(i + 1) * a],
                 &log_sigma_old,

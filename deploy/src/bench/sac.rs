@@ -5,8 +5,8 @@
 
 use super::{median, peak};
 use anyhow::{Context, Result};
-use armrl_learner::network::{ConvSpec, EncoderShape, PolicyShape};
 use armrl_learner::sac::{Batch, Sac, SacParams};
+use armrl_policy::network::{ConvSpec, EncoderShape, PolicyShape};
 use armrl_proto::FrameShape;
 use rand::{Rng, SeedableRng};
 use std::path::PathBuf;
@@ -77,7 +77,7 @@ pub fn update_flops(b: usize, features: usize, act: usize, hidden: &[usize]) -> 
 /// nothing needs.
 pub fn encoder_flops(b: usize, shape: &EncoderShape, shared: bool) -> f64 {
     // The layer shapes the learner's convolutions run with.
-    let layers: Vec<f64> = armrl_learner::conv::layers(
+    let layers: Vec<f64> = armrl_policy::conv::layers(
         shape.height,
         shape.width,
         shape.in_channels,
@@ -174,10 +174,10 @@ pub fn run(args: &SacBenchArgs) -> Result<()> {
         median(&mut reps)
     };
     let task = if args.visual { "visual" } else { "state" };
-    let gemm = armrl_learner::gemm::kernel();
+    let gemm = armrl_policy::gemm::kernel();
     let reference = |python: &PathBuf| -> Result<serde_json::Value> {
         let mut cmd = std::process::Command::new(python);
-        if gemm != armrl_learner::gemm::Kernel::Avx512 {
+        if gemm != armrl_policy::gemm::Kernel::Avx512 {
             // PyTorch held to the same instructions: ATen's kernels and oneDNN's to AVX2.
             cmd.env("ATEN_CPU_CAPABILITY", "avx2")
                 .env("ONEDNN_MAX_CPU_ISA", "AVX2");
@@ -247,9 +247,9 @@ pub fn run(args: &SacBenchArgs) -> Result<()> {
     let kernel = format!(
         "{} ({}={}{})",
         gemm.describe(),
-        armrl_learner::gemm::KERNEL_ENV,
+        armrl_policy::gemm::KERNEL_ENV,
         gemm.name(),
-        if armrl_learner::gemm::requested().ok().flatten().is_some() {
+        if armrl_policy::gemm::requested().ok().flatten().is_some() {
             ""
         } else {
             ", the best this CPU runs"

@@ -1,8 +1,6 @@
 //! SAC's twin Q critics, behind an optional image encoder of their own.
 
-use super::encoder::{ImageEncoder, Images};
-use super::mlp::Mlp;
-use super::policy::{PolicyShape, encoder, features};
+use super::{ImageEncoder, Images, Mlp, PolicyShape, features};
 use burn::module::Module;
 use burn::tensor::{Device, Tensor};
 
@@ -88,7 +86,7 @@ impl Critic {
     /// Fresh critics of the given shape (the shape must have passed [`PolicyShape::check`]).
     pub fn new(shape: &PolicyShape, device: &Device) -> Self {
         Self {
-            encoder: encoder(shape, device),
+            encoder: shape.image_encoder(device),
             twin: TwinQ::new(shape.features(), &shape.hidden, shape.action_dim, device),
         }
     }

@@ -7,6 +7,7 @@ use burn::nn::{Linear, LinearConfig};
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::tensor::activation::relu;
 use burn::tensor::activation::softmax;
+use burn::tensor::{Device, Tensor, TensorData};
 
 fn host(data: Vec<f32>, n: usize, height: usize, width: usize, channels: usize) -> Images {
     Images {
@@ -150,7 +151,7 @@ fn the_encoder_is_the_tensor_librarys_convolutions_forward_and_backward() {
     let theirs = {
         let mut x = Tensor::<4>::from_data(TensorData::new(data.clone(), [b, h, w, c]), &device)
             .permute([0, 3, 1, 2]);
-        for (i, conv) in enc.convs.iter().enumerate() {
+        for (i, conv) in enc.convs().iter().enumerate() {
             if i > 0 {
                 x = relu(x);
             }
@@ -169,7 +170,7 @@ fn the_encoder_is_the_tensor_librarys_convolutions_forward_and_backward() {
     let g_ours = (tape.features.clone() * r).sum().backward();
     let mut ours = GradientsParams::new();
     enc.gradients(&tape, &g_ours, &mut ours);
-    for conv in &enc.convs {
+    for conv in enc.convs() {
         let want = conv.weight.val().grad(&g_theirs).unwrap();
         let got = ours.get::<4>(conv.weight.id).unwrap();
         let scale = want.clone().abs().max().into_scalar::<f32>();

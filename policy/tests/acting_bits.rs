@@ -1,13 +1,13 @@
 //! The acting policies' arithmetic, bit for bit: SAC's squashed Gaussian (state-only and
 //! behind the image encoder) and PPO's Gaussian, from fixed weights, observations, frames
-//! and noise, as the actors and `armrl eval` act. The hashes were taken before issue 32
+//! and noise, through [`Acting`] as the actors and `armrl eval` act. The hashes were taken before issue 32
 //! moved the acting code into a crate of its own, the same under every GEMM path
 //! (`ARMRL_GEMM=avx512`, `avx2`, `portable`, on an AMD EPYC with AVX-512); any move or
 //! refactor must keep them (an action that changes by one ulp changes a run).
 
-use armrl_learner::network::{ConvSpec, PolicyInference, PolicyShape};
-use armrl_learner::ppo::{GaussianPolicy, log_prob};
-use armrl_proto::FrameShape;
+use armrl_policy::Acting;
+use armrl_policy::network::{ConvSpec, PolicyShape};
+use armrl_proto::{Algorithm, FrameShape};
 
 /// Values in [-scale, scale) from SplitMix64: the same on every machine.
 fn pseudo(n: usize, seed: u64, scale: f32) -> Vec<f32> {
@@ -38,26 +38,25 @@ fn fnv(values: &[f32]) -> u64 {
 
 /// Mean, log σ and the sampled action, for three observations.
 fn sac_outputs(shape: &PolicyShape) -> Vec<f32> {
-    let mut p = PolicyInference::new(shape).unwrap();
+    let mut p = Acting::new(Algorithm::Sac, shape).unwrap();
     p.load_flat(&pseudo(p.param_count(), 1, 0.3)).unwrap();
-    let a = shape.action_dim;
-    let (mut mean, mut log_std) = (vec![0.0; a], vec![0.0; a]);
+    let mut action = vec![0.0; shape.action_dim];
     let mut out = Vec::new();
     for i in 0..3 {
         let obs = pseudo(shape.obs_dim, 10 + i, 1.0);
         let frames: Vec<u8> = (0..shape.stack_bytes())
             .map(|j| (j as u64 * 31 + i * 7) as u8)
             .collect();
-        let noise = pseudo(a, 20 + i, 2.0);
-        p.distribution(&obs, &frames, &mut mean, &mut log_std);
-        out.extend_from_slice(&mean);
-        out.extend_from_slice(&log_std);
-        out.extend(
-            mean.iter()
-                .zip(&log_std)
-                .zip(&noise)
-                .map(|((m, s), n)| (m + s.exp() * n).tanh()),
-        );
+        let mut noise = pseudo(shape.action_dim, 20 + i, 2.0).into_iter();
+        let mut next = || noise.next().unwrap();
+        let log_prob = p.draw(&obs, &frames, Some(&mut next), &mut action);
+        assert_eq!(log_prob, 0.0);
+        let (mean, log_std) = p.last_distribution();
+        out.extend_from_slice(mean);
+        out.extend_from_slice(log_std);
+        out.extend_from_slice(&action);
+        let mut clipped = vec![9.0; action.len()];
+        assert_eq!(p.env_action(&action, &mut clipped), action);
     }
     out
 }
@@ -91,26 +90,22 @@ fn sac_visual_policy_acts_as_pinned() {
 
 #[test]
 fn ppo_policy_acts_as_pinned() {
-    let (obs_dim, action_dim) = (21, 6);
-    let mut p = GaussianPolicy::new(obs_dim, &[64, 64], action_dim);
+    let shape = PolicyShape::state(21, &[64, 64], 6);
+    let mut p = Acting::new(Algorithm::Ppo, &shape).unwrap();
     p.load_flat(&pseudo(p.param_count(), 2, 0.3)).unwrap();
-    let (mut mean, mut log_std) = (vec![0.0; action_dim], vec![0.0; action_dim]);
+    let (mut u, mut clipped) = (vec![0.0; 6], vec![0.0; 6]);
     let mut out = Vec::new();
     for i in 0..3 {
-        let obs = pseudo(obs_dim, 30 + i, 1.0);
-        let noise = pseudo(action_dim, 40 + i, 2.0);
-        p.distribution(&obs, &mut mean, &mut log_std);
-        let u: Vec<f32> = mean
-            .iter()
-            .zip(&log_std)
-            .zip(&noise)
-            .map(|((m, s), n)| m + s.exp() * n)
-            .collect();
-        out.extend_from_slice(&mean);
-        out.extend_from_slice(&log_std);
+        let obs = pseudo(shape.obs_dim, 30 + i, 1.0);
+        let mut noise = pseudo(shape.action_dim, 40 + i, 2.0).into_iter();
+        let mut next = || noise.next().unwrap();
+        let log_prob = p.draw(&obs, &[], Some(&mut next), &mut u);
+        let (mean, log_std) = p.last_distribution();
+        out.extend_from_slice(mean);
+        out.extend_from_slice(log_std);
         out.extend_from_slice(&u);
-        out.push(log_prob(&u, &mean, &log_std));
-        out.extend(u.iter().map(|x| x.clamp(-1.0, 1.0)));
+        out.push(log_prob);
+        out.extend_from_slice(p.env_action(&u, &mut clipped));
     }
     assert_eq!(fnv(&out), 11_723_192_434_247_250_606, "{out:?}");
 }

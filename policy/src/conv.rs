@@ -89,6 +89,7 @@ pub fn to_gemm_layout(w: &[f32], c_out: usize, c_in: usize, k: usize) -> Vec<f32
 }
 
 /// `wm` [k·k·C_in, C_out] back to PyTorch's [C_out, C_in, k, k].
+#[cfg(feature = "train")]
 pub fn from_gemm_layout(wm: &[f32], c_out: usize, c_in: usize, k: usize) -> Vec<f32> {
     let mut out = vec![0.0; wm.len()];
     for o in 0..c_out {
@@ -147,6 +148,8 @@ fn give(v: Vec<f32>) {
 }
 
 /// What the backward pass needs of a forward pass.
+// (What only the backward pass reads is there without the `train` feature too.)
+#[cfg_attr(not(feature = "train"), allow(dead_code))]
 #[derive(Debug, Default)]
 pub struct Tape {
     /// Per layer, its im2col matrix [B·H_o·W_o, k·k·C_in].
@@ -170,6 +173,7 @@ impl Drop for Tape {
 }
 
 /// Gradients of one layer: `dwm` in the GEMM layout, `db` per filter.
+#[cfg(feature = "train")]
 #[derive(Debug, Clone, PartialEq)]
 pub struct LayerGrad {
     /// d loss / d wm, [k·k·C_in, C_out].
@@ -238,6 +242,7 @@ fn im2col(l: &Layer, x: &[f32], batch: usize) -> Vec<f32> {
 }
 
 /// The adjoint of [`im2col`]: sums each column entry back into the pixel it came from.
+#[cfg(feature = "train")]
 fn col2im(l: &Layer, dcols: &[f32], batch: usize) -> Vec<f32> {
     let (ho, wo) = l.out();
     let (k, c, s) = (l.k, l.c_in, l.stride);
@@ -378,6 +383,7 @@ pub fn forward(
 /// The weights' gradients from the features' gradient `d_features` [B, 2C], for the
 /// forward pass recorded in `tape`. The images' own gradient is never needed, so the first
 /// layer's is not computed.
+#[cfg(feature = "train")]
 pub fn backward(
     layers: &[Layer],
     weights: &[(Vec<f32>, Vec<f32>)],
@@ -470,7 +476,8 @@ pub fn backward(
     grads
 }
 
-#[cfg(test)]
+// The tests check the backward pass, and the forward one against a direct convolution.
+#[cfg(all(test, feature = "train"))]
 mod tests {
     use super::*;
 

@@ -34,6 +34,8 @@ impl HostLinear {
 
 /// A forward pass's activations, kept for [`backward`]; its buffers are reused by the next
 /// pass through the same tape.
+// (What only the backward pass reads is there without the `train` feature too.)
+#[cfg_attr(not(feature = "train"), allow(dead_code))]
 #[derive(Debug, Default)]
 pub struct Tape {
     /// The input of every layer (the previous layer's ReLU output after the first).
@@ -45,6 +47,7 @@ pub struct Tape {
 }
 
 /// The gradients of one backward pass.
+#[cfg(feature = "train")]
 #[derive(Debug, Default, Clone)]
 pub struct Grads {
     /// d loss / d W per layer, [in, out] (empty unless parameters were asked for).
@@ -106,6 +109,7 @@ pub fn forward<'t>(
 
 /// Gradients given `dy` = d loss / d output [B, out] of the forward pass recorded in
 /// `tape`: every layer's weights and biases if `params`, the input's if `input`.
+#[cfg(feature = "train")]
 pub fn backward(
     layers: &[HostLinear],
     tape: &mut Tape,
@@ -190,7 +194,8 @@ pub fn concat(a: &[f32], p: usize, b: &[f32], q: usize) -> Vec<f32> {
     out
 }
 
-#[cfg(test)]
+// The tests check the backward pass against differences of the forward one.
+#[cfg(all(test, feature = "train"))]
 mod tests {
     use super::*;
 

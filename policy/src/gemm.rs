@@ -1,5 +1,5 @@
-//! Single-precision matrix products for the learner's hand-written layers (the image
-//! encoder in [`crate::conv`], the MLPs in [`crate::dense`]).
+//! Single-precision matrix products for armrl's hand-written layers, the learner's and the
+//! actors' (the image encoder in [`crate::conv`], the MLPs in [`crate::dense`]).
 //!
 //! On x86-64 this is a packed GEMM in the BLIS style (Goto & van de Geijn, "Anatomy of
 //! high-performance matrix multiplication", 2008): B is packed in panels of `NR` columns

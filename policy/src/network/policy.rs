@@ -152,6 +152,14 @@ impl PolicyShape {
             .map(|c| EncoderShape::new(c, self.frame, self.frame_stack))
     }
 
+    /// A fresh image encoder of this shape, if it has one (the shape must have passed
+    /// [`Self::check`]).
+    pub fn image_encoder(&self, device: &Device) -> Option<ImageEncoder> {
+        self.encoder().map(|e| {
+            ImageEncoder::new(&e, device).expect("PolicyShape::check accepted the encoder")
+        })
+    }
+
     /// Refuses an encoder whose convolutions do not fit the image.
     pub fn check(&self) -> Result<(), ShapeError> {
         match self.encoder() {
@@ -181,12 +189,6 @@ impl PolicyShape {
     }
 }
 
-pub(super) fn encoder(shape: &PolicyShape, device: &Device) -> Option<ImageEncoder> {
-    shape
-        .encoder()
-        .map(|e| ImageEncoder::new(&e, device).expect("PolicyShape::check accepted the encoder"))
-}
-
 /// The MLPs' input: the encoder's features of `images` (if any, as constants), then `obs` —
 /// the order of the published code.
 pub fn features(
@@ -214,7 +216,7 @@ impl Actor {
     /// A fresh network of the given shape (the shape must have passed [`PolicyShape::check`]).
     pub fn new(shape: &PolicyShape, device: &Device) -> Self {
         Self {
-            encoder: encoder(shape, device),
+            encoder: shape.image_encoder(device),
             policy: Policy::new(shape.features(), &shape.hidden, shape.action_dim, device)
                 .with_log_std_bounds(shape.log_std_bounds),
         }

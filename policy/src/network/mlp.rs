@@ -25,6 +25,11 @@ impl Mlp {
         Self { layers }
     }
 
+    /// The layers (the learner's optimiser steps them by their parameter ids).
+    pub fn layers(&self) -> &[Linear] {
+        &self.layers
+    }
+
     /// The layers' weights and biases on the host, for [`crate::dense`].
     pub fn linears(&self) -> Vec<crate::dense::HostLinear> {
         self.layers
@@ -37,24 +42,6 @@ impl Mlp {
                 }
             })
             .collect()
-    }
-
-    /// One Adam step of the layers' host copies `host` by the gradients `g` (moments kept
-    /// in `adam` under the parameters' ids); [`Self::with_host`] then hands the values to
-    /// the layers.
-    pub fn adam_host(
-        &self,
-        host: &mut [crate::dense::HostLinear],
-        g: &crate::dense::Grads,
-        adam: &mut crate::optim::Adam,
-        lr: f32,
-    ) {
-        for (((l, h), dw), db) in self.layers.iter().zip(host).zip(&g.dw).zip(&g.db) {
-            adam.update(l.weight.id, &mut h.w, dw, lr);
-            if let Some(b) = &l.bias {
-                adam.update(b.id, &mut h.b, db, lr);
-            }
-        }
     }
 
     /// The same layers (same parameter ids) with the weights and biases of `host`.
@@ -86,17 +73,17 @@ impl Mlp {
 }
 
 /// A tensor's elements on the host.
-pub(super) fn host_values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+pub(crate) fn host_values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
     t.into_data().try_into_vec::<f32>().expect("f32 parameters")
 }
 
 /// A layer's biases on the host (zeros for a layer without them).
-pub(super) fn biases(bias: Option<&burn::module::Param<Tensor<1>>>, n: usize) -> Vec<f32> {
+pub(crate) fn biases(bias: Option<&burn::module::Param<Tensor<1>>>, n: usize) -> Vec<f32> {
     bias.map_or_else(|| vec![0.0; n], |b| host_values(b.val()))
 }
 
 /// A tensor of `old`'s shape, device and gradient tracking holding `values`.
-pub(super) fn replaced<const D: usize>(old: Tensor<D>, values: &[f32]) -> Tensor<D> {
+pub(crate) fn replaced<const D: usize>(old: Tensor<D>, values: &[f32]) -> Tensor<D> {
     let (shape, device) = (old.shape(), old.device());
     let require_grad = old.is_require_grad();
     let new = Tensor::<D>::from_data(TensorData::new(values.to_vec(), shape), &device);

@@ -81,23 +81,13 @@ pub struct Images {
 /// The parameters live here as the tensor library's modules (so they flatten, average and
 /// checkpoint like every other network's, in PyTorch's [C_out, C_in, k, k] layout); the
 /// arithmetic is [`crate::conv`]'s, which takes channels-last images (the camera's byte
-/// order) and hands back features and, for training, weight gradients.
+/// order) and hands back features (and, for the learner, weight gradients).
 #[derive(Module, Debug)]
 pub struct ImageEncoder {
-    pub(super) convs: Vec<Conv2d>,
+    convs: Vec<Conv2d>,
     channels: usize,
     kernel: usize,
     strides: Vec<usize>,
-}
-
-/// What training needs of an encoder's forward pass (see [`ImageEncoder::encode_train`]).
-pub struct EncoderTape {
-    layers: Vec<crate::conv::Layer>,
-    weights: Vec<(Vec<f32>, Vec<f32>)>,
-    tape: crate::conv::Tape,
-    /// The features, a leaf of the autodiff graph whose gradient
-    /// [`ImageEncoder::gradients`] reads.
-    pub features: Tensor<2>,
 }
 
 impl ImageEncoder {
@@ -124,7 +114,18 @@ impl ImageEncoder {
         })
     }
 
-    fn layers(&self, images: &Images) -> Vec<crate::conv::Layer> {
+    /// The convolutions (the learner's optimiser steps them by their parameter ids).
+    pub fn convs(&self) -> &[Conv2d] {
+        &self.convs
+    }
+
+    /// Filters per convolution (the features are 2 per filter).
+    pub fn channels(&self) -> usize {
+        self.channels
+    }
+
+    /// The convolutions' shapes for `images`.
+    pub fn layers(&self, images: &Images) -> Vec<crate::conv::Layer> {
         crate::conv::layers(
             images.height,
             images.width,
@@ -136,7 +137,7 @@ impl ImageEncoder {
     }
 
     /// Each layer's weights in the GEMM's layout, and its biases.
-    fn gemm_weights(&self) -> Vec<(Vec<f32>, Vec<f32>)> {
+    pub fn gemm_weights(&self) -> Vec<(Vec<f32>, Vec<f32>)> {
         self.convs
             .iter()
             .map(|conv| {
@@ -159,75 +160,6 @@ impl ImageEncoder {
             None,
         );
         Tensor::from_data(TensorData::new(f, [images.n, 2 * self.channels]), device)
-    }
-
-    /// Features of `images` as a leaf on the autodiff `device` that records its gradient,
-    /// with the tape [`Self::gradients`] turns that gradient into the weights' with.
-    pub fn encode_train(&self, images: &Images, device: &Device) -> EncoderTape {
-        let layers = self.layers(images);
-        let weights = self.gemm_weights();
-        let mut tape = crate::conv::Tape::default();
-        let f = crate::conv::forward(
-            &layers,
-            &weights,
-            &images.data,
-            images.n,
-            rayon::current_num_threads(),
-            Some(&mut tape),
-        );
-        let features = Tensor::from_data(TensorData::new(f, [images.n, 2 * self.channels]), device)
-            .require_grad();
-        EncoderTape {
-            layers,
-            weights,
-            tape,
-            features,
-        }
-    }
-
-    /// Adds the gradients of every weight and bias to `grads`, given the backward pass
-    /// `autodiff` of a loss that read `tape.features`. Nothing is added if the loss did not
-    /// depend on them.
-    pub fn gradients(
-        &self,
-        tape: &EncoderTape,
-        autodiff: &burn::tensor::Gradients,
-        grads: &mut burn::optim::GradientsParams,
-    ) {
-        let Some(d) = tape.features.grad(autodiff) else {
-            return;
-        };
-        let device = d.device();
-        let d = d.into_data().try_into_vec::<f32>().expect("f32 gradient");
-        self.gradients_of(tape, &d, &device, grads);
-    }
-
-    /// [`Self::gradients`] given the features' gradient `d` [N, 2C] itself.
-    pub fn gradients_of(
-        &self,
-        tape: &EncoderTape,
-        d: &[f32],
-        device: &Device,
-        grads: &mut burn::optim::GradientsParams,
-    ) {
-        let device = device.clone();
-        let layer_grads = crate::conv::backward(
-            &tape.layers,
-            &tape.weights,
-            &tape.tape,
-            d,
-            rayon::current_num_threads(),
-        );
-        for ((conv, l), g) in self.convs.iter().zip(&tape.layers).zip(layer_grads) {
-            let dw = crate::conv::from_gemm_layout(&g.dwm, l.c_out, l.c_in, l.k);
-            let dw =
-                Tensor::<4>::from_data(TensorData::new(dw, [l.c_out, l.c_in, l.k, l.k]), &device);
-            grads.register(conv.weight.id, dw);
-            if let Some(b) = &conv.bias {
-                let db = Tensor::<1>::from_data(TensorData::new(g.db, [l.c_out]), &device);
-                grads.register(b.id, db);
-            }
-        }
     }
 }
 
