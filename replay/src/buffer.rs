@@ -464,7 +464,7 @@ impl StepRing {
     /// Writes the ring's steps, frames and transition index to `w`, as [`Self::read_from`]
     /// reads them back (a ring not yet full writes only its filled slots).
     pub fn write_to(&self, w: &mut impl std::io::Write) -> std::io::Result<()> {
-        use crate::snapshot::{put_f32s, put_u32s, put_u64};
+        use crate::codec::{put_f32s, put_u32s, put_u64};
         for v in [
             self.capacity,
             self.obs_dim,
@@ -521,7 +521,7 @@ impl StepRing {
         action_dim: usize,
         frame_bytes: usize,
     ) -> Result<Self, String> {
-        use crate::snapshot::{get_f32s, get_u32s, get_u64};
+        use crate::codec::{get_f32s, get_u32s, get_u64};
         let io = |e: std::io::Error| format!("truncated or unreadable ({e})");
         let mut head = [0usize; 7];
         for h in head.iter_mut() {

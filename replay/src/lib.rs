@@ -6,6 +6,7 @@
 //! without shared memory; [`service`] is the process loop.
 
 pub mod buffer;
+mod codec;
 pub mod queue;
 pub mod rate_limiter;
 pub mod sampler;

@@ -8,49 +8,14 @@
 //! them (`lost_total`). That is the documented window.
 
 use crate::buffer::StepRing;
+use crate::codec::{get_u64, put_u64};
 use armrl_proto::{MAX_ACTORS, PROTOCOL_VERSION};
 use std::io::{BufReader, BufWriter, Read, Write};
 use std::path::Path;
 
 const MAGIC: &[u8; 8] = b"ARMRLRPL";
-/// Layout of the file; bump on any change.
+/// Layout of the file; bump on any change. Every number is little-endian ([`crate::codec`]).
 const FORMAT: u32 = 4;
-
-pub(crate) fn put_u64(w: &mut impl Write, v: u64) -> std::io::Result<()> {
-    w.write_all(&v.to_le_bytes())
-}
-
-pub(crate) fn put_f32s(w: &mut impl Write, v: &[f32]) -> std::io::Result<()> {
-    w.write_all(bytemuck::cast_slice::<f32, u8>(v))
-}
-
-pub(crate) fn put_u32s(w: &mut impl Write, v: &[u32]) -> std::io::Result<()> {
-    for x in v {
-        w.write_all(&x.to_le_bytes())?;
-    }
-    Ok(())
-}
-
-pub(crate) fn get_u64(r: &mut impl Read) -> std::io::Result<u64> {
-    let mut b = [0; 8];
-    r.read_exact(&mut b)?;
-    Ok(u64::from_le_bytes(b))
-}
-
-pub(crate) fn get_f32s(r: &mut impl Read, v: &mut [f32]) -> std::io::Result<()> {
-    r.read_exact(bytemuck::cast_slice_mut::<f32, u8>(v))?;
-    // Stored little-endian, as this machine is: nothing to swap on x86-64 and aarch64.
-    Ok(())
-}
-
-pub(crate) fn get_u32s(r: &mut impl Read, v: &mut [u32]) -> std::io::Result<()> {
-    let mut b = [0; 4];
-    for x in v.iter_mut() {
-        r.read_exact(&mut b)?;
-        *x = u32::from_le_bytes(b);
-    }
-    Ok(())
-}
 
 /// Replay's counts, beside the ring.
 #[derive(Debug, Clone, PartialEq, Eq)]

@@ -1,6 +1,7 @@
 //! Controllers: how a normalised action in [-1, 1] becomes joint commands. One file per
 //! controller.
 
+pub mod dls;
 pub mod ee_position;
 pub mod ee_velocity;
 pub mod joint_position;

@@ -141,7 +141,7 @@ impl QpIk {
         let x = solved.unwrap_or_else(|| {
             self.stats.failures += 1;
             // Fall back to least squares clamped into the bounds.
-            let dls = super::ee_velocity::damped_least_squares(jac, de, 0.01);
+            let dls = super::dls::damped_least_squares(jac, de, 0.01);
             dls.iter().map(|&v| f64::from(v)).collect()
         });
         DVector::from_iterator(

@@ -17,7 +17,7 @@
 //! twist becomes the action by damped least squares (λ = 0.01) for the joint modes and
 //! directly for the end-effector modes.
 
-use crate::control::ee_velocity::damped_least_squares;
+use crate::control::dls::damped_least_squares;
 use crate::env::pusher::{ControlMode, ObjectKind, Pusher, PusherConfig, PusherError, StartConfig};
 use crate::robot::to_nalgebra;
 use nalgebra::{DVector, Quaternion, UnitQuaternion, Vector3, Vector6};
