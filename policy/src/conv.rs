@@ -203,16 +203,8 @@ fn matmul(
         k,
         dst,
         accumulate,
-        Mat {
-            data: a,
-            rs: a_rs,
-            cs: a_cs,
-        },
-        Mat {
-            data: b,
-            rs: b_rs,
-            cs: b_cs,
-        },
+        Mat::new(a, a_rs, a_cs),
+        Mat::new(b, b_rs, b_cs),
         threads,
     );
 }

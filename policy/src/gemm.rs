@@ -131,18 +131,21 @@ pub fn kernel() -> Kernel {
     *KERNEL.get_or_init(|| requested().ok().flatten().unwrap_or_else(Kernel::best))
 }
 
-/// A matrix operand: its elements and the strides between rows and between columns.
+/// A matrix operand: its elements and the strides between rows and between columns
+/// ([`matmul`] checks that they stay inside the elements).
 #[derive(Debug, Clone, Copy)]
 pub struct Mat<'a> {
-    /// The elements.
-    pub data: &'a [f32],
-    /// Row stride.
-    pub rs: usize,
-    /// Column stride.
-    pub cs: usize,
+    data: &'a [f32],
+    rs: usize,
+    cs: usize,
 }
 
 impl<'a> Mat<'a> {
+    /// `data` with row stride `rs` and column stride `cs`.
+    pub fn new(data: &'a [f32], rs: usize, cs: usize) -> Self {
+        Self { data, rs, cs }
+    }
+
     /// Row-major with `cols` columns.
     pub fn rows(data: &'a [f32], cols: usize) -> Self {
         Self {
@@ -207,22 +210,21 @@ fn product(
     if m == 0 || n == 0 {
         return;
     }
+    // Bounds first, in checked arithmetic: this crate is built without overflow checks, and
+    // a stride whose products wrapped would pass an unchecked comparison.
+    assert!(fits(c.len(), m, c_rs, n, c_cs), "dst out of bounds");
+    assert!(
+        k == 0 || fits(lhs.data.len(), m, lhs.rs, k, lhs.cs),
+        "lhs out of bounds"
+    );
+    assert!(
+        k == 0 || fits(rhs.data.len(), k, rhs.rs, n, rhs.cs),
+        "rhs out of bounds"
+    );
     assert!(
         disjoint(m, c_rs, n, c_cs),
         "dst strides overlap: {m}x{n} with row stride {c_rs} and column stride {c_cs} \
          puts two elements at one place"
-    );
-    assert!(
-        c.len() > (m - 1) * c_rs + (n - 1) * c_cs,
-        "dst out of bounds"
-    );
-    assert!(
-        k == 0 || lhs.data.len() > (m - 1) * lhs.rs + (k - 1) * lhs.cs,
-        "lhs out of bounds"
-    );
-    assert!(
-        k == 0 || rhs.data.len() > (k - 1) * rhs.rs + (n - 1) * rhs.cs,
-        "rhs out of bounds"
     );
     if k == 0 {
         if !accumulate {
@@ -291,6 +293,16 @@ fn product(
     }
 }
 
+/// Whether a `rows` × `cols` matrix (both at least 1) with row stride `rs` and column stride
+/// `cs` lies within `len` elements; false if its last index does not fit a `usize`.
+fn fits(len: usize, rows: usize, rs: usize, cols: usize, cs: usize) -> bool {
+    (rows - 1)
+        .checked_mul(rs)
+        .zip((cols - 1).checked_mul(cs))
+        .and_then(|(r, c)| r.checked_add(c))
+        .is_some_and(|last| last < len)
+}
+
 /// Whether an `m` × `n` matrix with row stride `rs` and column stride `cs` gives every
 /// element its own place: the smaller stride steps over distinct elements and the larger
 /// one over whole runs of the smaller (true of row- and column-major layouts and their
@@ -303,7 +315,12 @@ fn disjoint(m: usize, rs: usize, n: usize, cs: usize) -> bool {
         ((rs, m), (cs, n))
     };
     let inner_ok = inner.1 <= 1 || inner.0 >= 1;
-    let outer_ok = outer.1 <= 1 || outer.0 >= inner.0.max(1) * inner.1;
+    let outer_ok = outer.1 <= 1
+        || inner
+            .0
+            .max(1)
+            .checked_mul(inner.1)
+            .is_some_and(|run| outer.0 >= run);
     inner_ok && outer_ok
 }
 
@@ -1220,6 +1237,20 @@ mod tests {
         assert!(!disjoint(3, 1, 4, 1));
         assert!(!disjoint(3, 3, 4, 1)); // rows of 4 three apart
         assert!(!disjoint(5, 0, 1, 1));
+        // Rows 2^63 apart over columns 2^62 apart: the 5 columns span 5 * 2^62, which
+        // wraps to 2^62 in unchecked arithmetic and would pass.
+        assert!(!disjoint(2, 1 << 63, 5, 1 << 62));
+    }
+
+    #[test]
+    fn operands_must_fit_their_slices_even_where_the_products_wrap() {
+        assert!(fits(12, 3, 4, 4, 1)); // 3x4 row-major
+        assert!(!fits(11, 3, 4, 4, 1));
+        assert!(fits(1, 1, usize::MAX, 1, usize::MAX)); // one element: strides never step
+        // (2 - 1) * 2^63 + (3 - 1) * 2^63 wraps to 2^63 in unchecked arithmetic, and a
+        // stride of 2^64 - 1 wraps (2 - 1) * s + 1 to 0: both refused.
+        assert!(!fits(usize::MAX, 2, 1 << 63, 3, 1 << 63));
+        assert!(!fits(16, 2, usize::MAX, 2, 1));
     }
 
     #[test]
