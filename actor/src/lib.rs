@@ -2,6 +2,8 @@
 //! steps an environment, streams every step to replay and picks up new policy weights
 //! without ever blocking the control loop.
 
+#![forbid(unsafe_code)]
+
 pub mod camera;
 pub mod control;
 pub mod env;

@@ -8,6 +8,8 @@
 //! ([`resend`]); steps cross in version-headed batches ([`wire`]); the threads that carry a
 //! run's messages between each host's iceoryx2 services and the link ([`forward`]).
 
+#![forbid(unsafe_code)]
+
 pub mod forward;
 pub mod hello;
 pub mod refusals;

@@ -5,6 +5,8 @@
 //! The buffer logic ([`buffer`], [`sampler`], [`rate_limiter`]) is pure and unit-tested
 //! without shared memory; [`service`] is the process loop.
 
+#![forbid(unsafe_code)]
+
 pub mod buffer;
 mod codec;
 pub mod queue;

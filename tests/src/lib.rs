@@ -1,6 +1,8 @@
 //! Helpers of the end-to-end tests: find the real `armrl` binary, make scratch directories,
 //! run experiments and read what they leave behind.
 
+#![forbid(unsafe_code)]
+
 pub use armrl::records::{RunStatus, Summary};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
