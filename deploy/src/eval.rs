@@ -278,16 +278,16 @@ fn recorder_at(args: &EvalArgs, path: PathBuf) -> Result<Option<crate::record::R
 }
 
 fn run_learned(args: &EvalArgs) -> Result<i32> {
-    let run_dir = RunDir(args.run_dir.clone());
+    let run_dir = RunDir::new(args.run_dir.clone());
     // Evaluation reads the config and a checkpoint and runs the env in this process: the
     // message protocol of the run does not matter.
     let (mut exp, info) = run_dir.read_any_protocol()?;
     anyhow::ensure!(
         exp.env.task != armrl_actor::Task::Gymnasium,
         "{} trained on Gymnasium's {}, which only Python builds: evaluate it from the Python package, armrl.eval({:?}) (README, From Python)",
-        run_dir.0.display(),
+        run_dir.path().display(),
         exp.env.gymnasium.id,
-        run_dir.0.display().to_string()
+        run_dir.path().display().to_string()
     );
     let trained_ik = exp.env.pusher.ik;
     let ee = exp.env.task == armrl_actor::Task::Pusher && exp.env.pusher.control.is_end_effector();
@@ -295,7 +295,7 @@ fn run_learned(args: &EvalArgs) -> Result<i32> {
         anyhow::ensure!(
             ee,
             "--ik applies to the pusher's end-effector control only; {} is {}",
-            run_dir.0.display(),
+            run_dir.path().display(),
             match exp.env.task {
                 armrl_actor::Task::Pusher => format!("{} control", control_name(&exp)),
                 armrl_actor::Task::Reacher => "the reacher".into(),
@@ -340,7 +340,7 @@ fn run_learned(args: &EvalArgs) -> Result<i32> {
             String::new()
         }
     );
-    let mut recorder = recorder_at(args, run_dir.0.join(format!("{name}.mcap")))?;
+    let mut recorder = recorder_at(args, run_dir.path().join(format!("{name}.mcap")))?;
     let outcome = evaluate(
         env.as_mut(),
         &mut learned,
@@ -371,7 +371,7 @@ fn run_learned(args: &EvalArgs) -> Result<i32> {
         .collect();
     let extra = serde_json::json!({
         "action_mean_beyond_bound_fraction": beyond,
-        "run_dir": run_dir.0,
+        "run_dir": run_dir.path(),
         "checkpoint": ckpt,
         "policy": "learned",
         "weights": if averaged { "average" } else { "newest" },
@@ -385,7 +385,7 @@ fn run_learned(args: &EvalArgs) -> Result<i32> {
         &outcome,
         extra,
         &what,
-        &run_dir.0.join(format!("{name}.json")),
+        &run_dir.path().join(format!("{name}.json")),
         recorder,
     )?;
     let saturated: Vec<String> = beyond
@@ -412,7 +412,7 @@ fn run_scripted(args: &EvalArgs) -> Result<i32> {
     );
     let (exp, out_dir) = if args.run_dir.is_dir() {
         (
-            RunDir(args.run_dir.clone()).read_any_protocol()?.0,
+            RunDir::new(args.run_dir.clone()).read_any_protocol()?.0,
             args.run_dir.clone(),
         )
     } else {

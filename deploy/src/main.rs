@@ -981,7 +981,7 @@ fn main() -> ExitCode {
                     incarnation,
                 } => (
                     "replay",
-                    roles::replay(&rundir::RunDir(run_dir), restore, incarnation, shutdown),
+                    roles::replay(&rundir::RunDir::new(run_dir), restore, incarnation, shutdown),
                 ),
                 RoleCmd::Learner {
                     run_dir,
@@ -991,7 +991,7 @@ fn main() -> ExitCode {
                 } => (
                     "learner",
                     roles::learner(
-                        &rundir::RunDir(run_dir),
+                        &rundir::RunDir::new(run_dir),
                         armrl_learner::Resume {
                             checkpoint: resume_from,
                             weights_version_floor,
@@ -1002,7 +1002,7 @@ fn main() -> ExitCode {
                 ),
                 RoleCmd::Recorder { run_dir, segment } => (
                     "recorder",
-                    roles::recorder(&rundir::RunDir(run_dir), segment, shutdown),
+                    roles::recorder(&rundir::RunDir::new(run_dir), segment, shutdown),
                 ),
                 RoleCmd::Actor {
                     id,
@@ -1013,7 +1013,7 @@ fn main() -> ExitCode {
                 } => (
                     "actor",
                     roles::actor(
-                        &rundir::RunDir(run_dir),
+                        &rundir::RunDir::new(run_dir),
                         id,
                         armrl_actor::Incarnation {
                             number: incarnation,

@@ -50,7 +50,7 @@ impl Policy {
         let (exp, info) = run_dir.read_any_protocol()?;
         let checkpoint = match checkpoint {
             Some(p) => p.to_path_buf(),
-            None => newest_checkpoint(&run_dir.0)?,
+            None => newest_checkpoint(run_dir.path())?,
         };
         let shape = PolicyShape::of_run(&context(&exp, &info))?;
         let (acting, averaged) =

@@ -61,7 +61,7 @@ pub fn learner(
         &exp.learner,
         &ctx,
         seed,
-        &run_dir.0,
+        run_dir.path(),
         &resume,
         exp.planned_updates(),
         shutdown,
@@ -95,7 +95,7 @@ pub fn actor(
         let error = armrl::acting::python_command(&exp.env.gymnasium)
             .arg("run")
             .arg("--run-dir")
-            .arg(&run_dir.0)
+            .arg(run_dir.path())
             .args(["--id", &id.to_string()])
             .args(["--incarnation", &incarnation.number.to_string()])
             .args(["--env-steps-done", &incarnation.env_steps_done.to_string()])

@@ -35,24 +35,36 @@ pub struct RunInfo {
 
 /// Paths inside a run directory.
 #[derive(Debug, Clone)]
-pub struct RunDir(pub PathBuf);
+pub struct RunDir {
+    path: PathBuf,
+}
 
 impl RunDir {
+    /// The run directory at `path`.
+    pub fn new(path: impl Into<PathBuf>) -> Self {
+        Self { path: path.into() }
+    }
+
+    /// Its path.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
     /// The resolved experiment.
     pub fn config(&self) -> PathBuf {
-        self.0.join("config.yaml")
+        self.path.join("config.yaml")
     }
     /// [`RunInfo`].
     pub fn info(&self) -> PathBuf {
-        self.0.join("run.json")
+        self.path.join("run.json")
     }
     /// Log of a role.
     pub fn log(&self, role: &str) -> PathBuf {
-        self.0.join("logs").join(format!("{role}.log"))
+        self.path.join("logs").join(format!("{role}.log"))
     }
     /// Summary of a role.
     pub fn role_summary(&self, role: &str) -> PathBuf {
-        self.0.join("roles").join(format!("{role}.json"))
+        self.path.join("roles").join(format!("{role}.json"))
     }
 
     /// Writes a role's summary; a summary that cannot be written (a full disk) is a
@@ -74,18 +86,18 @@ impl RunDir {
     /// recorder starts a new one).
     pub fn mcap_segment(&self, k: u32) -> PathBuf {
         if k == 0 {
-            self.0.join("run.mcap")
+            self.path.join("run.mcap")
         } else {
-            self.0.join(format!("run-{k}.mcap"))
+            self.path.join(format!("run-{k}.mcap"))
         }
     }
     /// Replay's snapshot.
     pub fn replay_snapshot(&self) -> PathBuf {
-        self.0.join("replay").join("snapshot.bin")
+        self.path.join("replay").join("snapshot.bin")
     }
     /// The run's summary.
     pub fn summary(&self) -> PathBuf {
-        self.0.join("summary.json")
+        self.path.join("summary.json")
     }
 
     /// Creates a fresh run directory under `runs_dir`.
@@ -101,7 +113,7 @@ impl RunDir {
             std::fs::create_dir_all(dir.join(sub))
                 .with_context(|| format!("cannot create run directory {}", dir.display()))?;
         }
-        Ok(Self(dir))
+        Ok(Self { path: dir })
     }
 
     /// Writes the resolved experiment and the run facts.
@@ -120,7 +132,7 @@ impl RunDir {
         if info.protocol_version != armrl_proto::PROTOCOL_VERSION {
             anyhow::bail!(
                 "run {} was started by armrl protocol v{}, this binary speaks v{}",
-                self.0.display(),
+                self.path.display(),
                 info.protocol_version,
                 armrl_proto::PROTOCOL_VERSION
             );

@@ -17,7 +17,8 @@ use crate::normalise::{ObsNorm, Running, ValueNorm};
 use crate::params::{self, ParamsError};
 use crate::ppo::{GaussianPolicy, Minibatch, Ppo, PpoInfo, PpoNets, gae, log_probs};
 use crate::service::{
-    LearnerError, LearnerSummary, Resume, checkpoint_counts, port_err, send_weights,
+    CheckpointCounts, LearnerError, LearnerSummary, Resume, checkpoint_counts, port_err,
+    send_weights,
 };
 use crate::{Config, PpoConfig};
 use armrl_policy::checkpoint::take_values;
@@ -122,7 +123,7 @@ pub fn run(
     let device = burn::tensor::Device::flex();
     device.seed(seed);
     let mut nets = PpoNets::new(obs_dim, &p.hidden, action_dim, p.init_log_std, &device);
-    let mut resumed_at = (0u64, 0u64, 0u64);
+    let mut resumed_at = CheckpointCounts::default();
     let mut value_norm = p.value_norm_decay.map(ValueNorm::new);
     let mut norm: Option<ObsNorm> = None;
     let mut norm_rows = 0u64;
@@ -147,11 +148,11 @@ pub fn run(
         armrl_proto::log_line!(
             "armrl learner: resuming PPO from {} ({} updates, weights v{}; Adam starts afresh)",
             path.display(),
-            resumed_at.0,
-            resumed_at.1
+            resumed_at.updates,
+            resumed_at.weights_version
         );
     }
-    resumed_at.1 = resumed_at.1.max(resume.weights_version_floor);
+    resumed_at.weights_version = resumed_at.weights_version.max(resume.weights_version_floor);
     let mut running = config.normalise_observations.then(|| match &norm {
         Some(n) => Running::resume(n, norm_rows),
         None => Running::new(obs_dim),
@@ -184,7 +185,11 @@ pub fn run(
     let per_batch = (p.epochs * batch.div_ceil(p.minibatch_size.min(batch))) as u64;
     let mut early_stops = 0u64;
     let expected = BatchLayout::on_policy(batch, obs_dim, action_dim);
-    let (mut updates, mut weights_version, mut samples_total) = resumed_at;
+    let CheckpointCounts {
+        mut updates,
+        mut weights_version,
+        mut samples_total,
+    } = resumed_at;
     let resumed_samples = samples_total;
     let mut last = PpoInfo::default();
     let mut first_update: Option<Instant> = None;

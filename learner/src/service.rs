@@ -369,12 +369,23 @@ pub struct Resume {
     pub weights_version_floor: u64,
 }
 
-/// The counts a checkpoint of `format` was taken at: (updates, weights version, samples).
+/// The counts a checkpoint was taken at, which a resumed learner goes on from.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub(crate) struct CheckpointCounts {
+    /// Updates (SAC's updates, PPO's minibatch steps).
+    pub updates: u64,
+    /// The newest weights version published.
+    pub weights_version: u64,
+    /// Transitions sampled.
+    pub samples_total: u64,
+}
+
+/// The counts a checkpoint of `format` was taken at.
 pub(crate) fn checkpoint_counts(
     meta: &HashMap<String, String>,
     path: &Path,
     format: &str,
-) -> Result<(u64, u64, u64), LearnerError> {
+) -> Result<CheckpointCounts, LearnerError> {
     let get = |key: &str| -> Result<u64, LearnerError> {
         meta.get(key).and_then(|v| v.parse().ok()).ok_or_else(|| {
             LearnerError::Checkpoint(ParamsError::Checkpoint {
@@ -392,11 +403,11 @@ pub(crate) fn checkpoint_counts(
             ),
         }));
     }
-    Ok((
-        get("updates")?,
-        get("weights_version")?,
-        get("samples_total").unwrap_or(0),
-    ))
+    Ok(CheckpointCounts {
+        updates: get("updates")?,
+        weights_version: get("weights_version")?,
+        samples_total: get("samples_total").unwrap_or(0),
+    })
 }
 
 /// Runs the learner until `shutdown` is set; writes a final checkpoint. With a checkpoint
@@ -425,7 +436,7 @@ pub fn run(
     let (obs_dim, action_dim) = (ctx.spec.obs_dim, ctx.spec.action_dim);
     let shape = PolicyShape::of_run(ctx)?;
     let mut sac = Sac::new(config.sac_params(action_dim), &shape, seed)?;
-    let mut resumed_at = (0u64, 0u64, 0u64);
+    let mut resumed_at = CheckpointCounts::default();
     // The observation normaliser: the running statistics of every sampled (or inserted)
     // observation, from the checkpoint on, or from the first batches (which are then not
     // trained on until the statistics cover `WARMUP_ROWS`).
@@ -448,11 +459,11 @@ pub fn run(
         armrl_proto::log_line!(
             "armrl learner: resuming from {} ({} updates, weights v{})",
             path.display(),
-            resumed_at.0,
-            resumed_at.1
+            resumed_at.updates,
+            resumed_at.weights_version
         );
     }
-    resumed_at.1 = resumed_at.1.max(resume.weights_version_floor);
+    resumed_at.weights_version = resumed_at.weights_version.max(resume.weights_version_floor);
     if config.lr_schedule != crate::LrSchedule::Constant {
         armrl_proto::log_line!(
             "armrl learner: learning rates {:?} over {planned_updates} planned updates",
@@ -496,7 +507,11 @@ pub fn run(
         frame_stack: ctx.frame_stack,
         ..BatchLayout::uniform(config.batch_size, obs_dim, action_dim)
     };
-    let (mut updates, mut weights_version, mut samples_total) = resumed_at;
+    let CheckpointCounts {
+        mut updates,
+        mut weights_version,
+        mut samples_total,
+    } = resumed_at;
     let mut seq = 0u64;
     let mut last = UpdateInfo::default();
     let mut first_update: Option<Instant> = None;

@@ -195,7 +195,7 @@ pub fn run_gymnasium_actor(
         stop,
     };
     let result = armrl::acting::actor(
-        &armrl::rundir::RunDir(run_dir),
+        &armrl::rundir::RunDir::new(run_dir),
         actor_id,
         armrl_actor::Incarnation {
             number: incarnation,
@@ -214,7 +214,7 @@ pub fn run_gymnasium_actor(
 /// The `env.gymnasium` section of the run in `run_dir`, as JSON: what its Python actors build.
 #[pyfunction]
 pub fn gymnasium_section(run_dir: PathBuf) -> PyResult<String> {
-    let (exp, _) = armrl::rundir::RunDir(run_dir)
+    let (exp, _) = armrl::rundir::RunDir::new(run_dir)
         .read()
         .map_err(|e| PyRuntimeError::new_err(format!("{e:#}")))?;
     serde_json::to_string(&exp.env.gymnasium).map_err(|e| PyRuntimeError::new_err(e.to_string()))
@@ -254,7 +254,7 @@ impl NativePolicy {
                 path.display()
             )));
         }
-        let run_dir = armrl::rundir::RunDir(run_dir);
+        let run_dir = armrl::rundir::RunDir::new(run_dir);
         let failed = |e: anyhow::Error| PyRuntimeError::new_err(format!("{e:#}"));
         let (exp, _) = run_dir.read_any_protocol().map_err(failed)?;
         let policy =

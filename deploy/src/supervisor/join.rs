@@ -105,7 +105,7 @@ pub fn join(args: &JoinArgs) -> Result<i32> {
         exp.total_env_steps,
         ids[0],
         ids[ids.len() - 1],
-        dir.0.display()
+        dir.path().display()
     );
     clean_stale_resources();
     let ctx = crate::rundir::context(&exp, &info);
@@ -148,16 +148,16 @@ fn prepare(
         .context("the learner host's run facts cannot be read")?;
     info.shared_budget = true;
     let name = armrl_gateway::forward::plain_name(host);
-    let dir = RunDir(
+    let dir = RunDir::new(
         runs_dir
             .join("joined")
             .join(format!("{}-{name}-{}", info.run_id, offer.first_actor_id)),
     );
     for sub in ["logs", "roles"] {
-        std::fs::create_dir_all(dir.0.join(sub))
-            .with_context(|| format!("cannot create {}", dir.0.display()))?;
+        std::fs::create_dir_all(dir.path().join(sub))
+            .with_context(|| format!("cannot create {}", dir.path().display()))?;
     }
-    let offered = dir.0.join("offered.yaml");
+    let offered = dir.path().join("offered.yaml");
     std::fs::write(&offered, &offer.experiment_yaml)
         .with_context(|| format!("cannot write {}", offered.display()))?;
     let mut exp = Experiment::load(&offered).map_err(anyhow::Error::from)?;

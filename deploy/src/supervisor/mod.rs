@@ -128,13 +128,13 @@ pub fn train(args: &TrainArgs) -> Result<TrainOutcome> {
 impl Plan {
     /// Reads and checks what `args` ask for; the refusal, to print, if anything is wrong.
     pub fn new(args: &TrainArgs) -> Result<Self, String> {
-        let resume_dir = args.resume.as_ref().map(|d| RunDir(d.clone()));
+        let resume_dir = args.resume.as_ref().map(|d| RunDir::new(d.clone()));
         if let Some(d) = &resume_dir
             && !(d.config().exists() && d.info().exists())
         {
             return Err(format!(
                 "{} is not a run directory (no config.yaml and run.json); --resume takes the directory armrl train created",
-                d.0.display()
+                d.path().display()
             ));
         }
         let path = resume_dir
@@ -209,7 +209,7 @@ pub fn run(plan: Plan, shutdown: Shutdown) -> Result<TrainOutcome> {
         &run.node,
         &run.info.run_id,
         &run.ctx.shape,
-        &run.dir.0,
+        run.dir.path(),
         exp.learner.algorithm,
         run.resumed.is_some(),
     )?;
@@ -249,7 +249,7 @@ pub fn run(plan: Plan, shutdown: Shutdown) -> Result<TrainOutcome> {
         );
         summary.failure.get_or_insert_with(|| format!("{e:#}"));
     }
-    let _ = std::fs::remove_file(run.dir.0.join("supervisor.pid"));
+    let _ = std::fs::remove_file(run.dir.path().join("supervisor.pid"));
     Ok(report(&run.dir, &summary, written.is_ok()))
 }
 
@@ -274,7 +274,10 @@ impl Run {
         shared_budget: bool,
     ) -> Result<Self> {
         // `--resume` refuses the run while this process lives.
-        std::fs::write(dir.0.join("supervisor.pid"), std::process::id().to_string())?;
+        std::fs::write(
+            dir.path().join("supervisor.pid"),
+            std::process::id().to_string(),
+        )?;
         let run_id = format!("{stamp}-{:x}", std::process::id());
         let info = RunInfo {
             run_id: run_id.clone(),
@@ -290,7 +293,7 @@ impl Run {
         armrl_proto::log_line!(
             "armrl: run {} in {} ({} actors, {} env steps, obs {} / action {}){}",
             run_id,
-            dir.0.display(),
+            dir.path().display(),
             exp.actors.count,
             exp.total_env_steps,
             spec.obs_dim,
@@ -480,10 +483,10 @@ impl Supervision {
                         "{}armrl: warning: {} could not write {what}, {n} so far{}; {kept}, training goes on (see {})",
                         if in_place { "\n" } else { "" },
                         r.name,
-                        free_space(&run.dir.0).map_or(String::new(), |b| format!(
+                        free_space(run.dir.path()).map_or(String::new(), |b| format!(
                             " ({:.1} MB free in {})",
                             b as f64 / 1e6,
-                            run.dir.0.display()
+                            run.dir.path().display()
                         )),
                         run.dir.log(&r.name).display()
                     );
@@ -769,7 +772,7 @@ fn restart_args(role: &mut Role, run: &Run, tally: &Tally) -> Vec<String> {
                 "--weights-version-floor".into(),
                 tally.newest_weights.to_string(),
             ];
-            if let Some(c) = armrl_learner::newest_checkpoint(&run.dir.0) {
+            if let Some(c) = armrl_learner::newest_checkpoint(run.dir.path()) {
                 args.extend(["--resume-from".into(), c.display().to_string()]);
             }
             args
@@ -838,7 +841,7 @@ fn summary(
     Summary {
         experiment: exp.experiment.clone(),
         run_id: run.info.run_id.clone(),
-        run_dir: run.dir.0.clone(),
+        run_dir: run.dir.path().to_path_buf(),
         status: sup.status,
         failure: sup.failure.clone(),
         wall_time_s: wall,
@@ -934,7 +937,7 @@ fn report(run_dir: &RunDir, s: &Summary, written: bool) -> TrainOutcome {
     }
     TrainOutcome {
         code,
-        run_dir: Some(run_dir.0.clone()),
+        run_dir: Some(run_dir.path().to_path_buf()),
     }
 }
 

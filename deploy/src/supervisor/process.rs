@@ -386,7 +386,7 @@ fn start(run_dir: &RunDir, name: &str, role_args: &[String], append: bool) -> Re
     cmd.arg("role")
         .args(role_args)
         .arg("--run-dir")
-        .arg(&run_dir.0)
+        .arg(run_dir.path())
         .stdin(Stdio::null())
         .stdout(log.try_clone()?)
         .stderr(log)

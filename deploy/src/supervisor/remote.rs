@@ -46,7 +46,7 @@ impl Serving {
             facts,
             offer,
             exp.actors.count as u32,
-            run.dir.0.join("roles"),
+            run.dir.path().join("roles"),
         )
         .map_err(|e| e.to_string())?;
         armrl_proto::log_line!(

@@ -46,8 +46,8 @@ fn last_episodes(path: &Path, n_actors: usize) -> Vec<Option<(u64, u64)>> {
 /// Reads what `run_dir` goes on from, refusing a run that is still going or has nothing
 /// left to do.
 pub(super) fn resume_state(run_dir: &RunDir, exp: &Experiment) -> Result<Resumed, String> {
-    let dir = run_dir.0.display();
-    if let Ok(pid) = std::fs::read_to_string(run_dir.0.join("supervisor.pid"))
+    let dir = run_dir.path().display();
+    if let Ok(pid) = std::fs::read_to_string(run_dir.path().join("supervisor.pid"))
         && let Ok(pid) = pid.trim().parse::<i32>()
         && pid != std::process::id() as i32
         && std::fs::read(format!("/proc/{pid}/cmdline"))
@@ -60,9 +60,9 @@ pub(super) fn resume_state(run_dir: &RunDir, exp: &Experiment) -> Result<Resumed
     // A run whose supervisor was killed has no summary: its clock and episodes start
     // from what the CSV says.
     let previous = Summary::read(&run_dir.summary()).ok();
-    let episodes_csv = last_episodes(&run_dir.0.join("episodes.csv"), exp.actors.count);
+    let episodes_csv = last_episodes(&run_dir.path().join("episodes.csv"), exp.actors.count);
     let mut r = Resumed {
-        checkpoint: armrl_learner::newest_checkpoint(&run_dir.0),
+        checkpoint: armrl_learner::newest_checkpoint(run_dir.path()),
         wall_s: previous.as_ref().map_or(0.0, |s| s.wall_time_s),
         episodes: previous.as_ref().map_or(0, |s| s.episodes),
         resumes: run_dir.read().map_or(0, |(_, info)| info.resumes),
