@@ -15,9 +15,9 @@ use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-/// Distributed actor-learner SAC training for robot arms: actor processes simulate robot
+/// Distributed actor-learner training for robot arms: actor processes simulate robot
 /// episodes with rapier, stream every step through an iceoryx2 shared-memory replay service
-/// to a SAC learner, and get its policy weights back.
+/// to a SAC or PPO learner, and get its policy weights back.
 #[derive(Parser)]
 #[command(name = "armrl", version, about, long_about = None)]
 struct Cli {
@@ -564,7 +564,7 @@ enum RoleCmd {
         #[arg(long, default_value_t = 0)]
         incarnation: u32,
     },
-    /// The SAC learner.
+    /// The learner (SAC or PPO, as the experiment says).
     Learner {
         /// Run directory created by `armrl train`.
         #[arg(long)]

@@ -1,7 +1,8 @@
-//! armrl learner: SAC on the CPU. It keeps a few sample requests in flight to replay, runs
-//! one SAC update per batch, publishes the acting network's parameters (the policy and, for
-//! visual tasks, its image encoder) to the actors every few updates with a version number,
-//! and writes safetensors checkpoints.
+//! armrl learner: SAC and PPO on the CPU. It keeps sample requests in flight to replay, runs
+//! SAC's update per batch or PPO's epochs over a batch of trajectory fragments, publishes the
+//! acting network's parameters (the policy and, for visual tasks, its image encoder) to the
+//! actors with a version number, and writes safetensors checkpoints. The acting networks
+//! themselves are `armrl-policy`'s.
 
 pub mod head;
 pub mod network;
