@@ -435,7 +435,7 @@ enum BenchCmd {
     /// The whole SAC loop (`armrl train` of deploy/experiments/sac-pusher-cube-jointvel.yaml)
     /// in env steps/s and updates/s, beside Stable-Baselines3's SAC `learn()` with the same
     /// network, batch and update ratio on the same env with --python (through
-    /// deploy/bench/sb3_baseline.py), in alternating rounds.
+    /// python/bench/sb3_baseline.py), in alternating rounds.
     E2e {
         /// Env steps of each run (5000 of them random, as the experiment's learning_starts).
         #[arg(long, default_value_t = 20_000)]
@@ -445,7 +445,7 @@ enum BenchCmd {
         #[arg(long)]
         python: Option<PathBuf>,
         /// The Stable-Baselines3 script.
-        #[arg(long, default_value = "deploy/bench/sb3_baseline.py")]
+        #[arg(long, default_value = "python/bench/sb3_baseline.py")]
         script: PathBuf,
         /// Alternating rounds (the speed-up is the median of the rounds').
         #[arg(long, default_value_t = 1)]

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""One table row per report: Stable-Baselines3 reports of deploy/bench/sb3_baseline.py and
+"""One table row per report: Stable-Baselines3 reports of python/bench/sb3_baseline.py and
 armrl eval reports (armrl eval / armrl.eval JSON), for deploy/results/python.md.
 
   python3 deploy/results/python/summarise.py deploy/results/python/*.json

@@ -1,7 +1,7 @@
 //! `armrl bench e2e`: the whole SAC loop against Stable-Baselines3's. The real `armrl train`
 //! of `deploy/experiments/sac-pusher-cube-jointvel.yaml` (2 actors, replay, learner;
 //! 128-128 MLPs, batch 128, one update per env step) for a number of env steps, beside
-//! `deploy/bench/sb3_baseline.py --like pusher-sac` (SB3's SAC `learn()` on
+//! `python/bench/sb3_baseline.py --like pusher-sac` (SB3's SAC `learn()` on
 //! `armrl/Pusher-v0` with the same network, batch, update ratio and random steps; one torch
 //! thread) for as many, in alternating rounds: env steps/s and updates/s of each, and the
 //! ratio.

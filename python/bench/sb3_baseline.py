@@ -26,7 +26,7 @@ The settings mirror an armrl experiment file (`--like`):
   is left unset here.)
 
   python3 -m venv sb3 && sb3/bin/pip install torch stable-baselines3 "gymnasium[mujoco]" ./python
-  sb3/bin/python deploy/bench/sb3_baseline.py --like pusher-v5-sac --steps 100000 -o sb3.json
+  sb3/bin/python python/bench/sb3_baseline.py --like pusher-v5-sac --steps 100000 -o sb3.json
 """
 from __future__ import annotations
 
