@@ -22,10 +22,28 @@ fn a_reacher_run_trains_evaluates_and_reports_its_safety_box() {
         );
     }
 
+    // An exit is a physics step from inside the box to outside: at most every other one of
+    // a 75-step episode's 300 (4 per control step).
+    for r in &rows {
+        assert!(r.box_exits <= 150, "{r:?}");
+    }
+
     let eval = eval(&dir, &["--episodes", "2"]);
     assert!(eval.status.success(), "{}", stderr(&eval));
     let text = String::from_utf8_lossy(&eval.stdout);
     assert!(text.contains("end-effector to target"), "{text}");
+    assert!(text.contains("safety box exits per episode"), "{text}");
+    let report = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| {
+            let name = p.file_name().unwrap().to_string_lossy();
+            name.starts_with("eval-") && name.ends_with(".json")
+        })
+        .expect("an eval-*.json report");
+    let report = read_json(&report);
+    let exits = report["box_exits_per_episode"].as_f64().unwrap();
+    assert!((0.0..=150.0).contains(&exits), "{report}");
     std::fs::remove_dir_all(runs).unwrap();
 }
 

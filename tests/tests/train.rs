@@ -314,11 +314,34 @@ fn realtime_actors_keep_the_control_period_and_never_wait_for_the_learner() {
         .replace("episode_steps: 100", "episode_steps: 50");
     let out = train(&write(&dir, "realtime.yaml", &text), &runs);
     assert!(out.status.success(), "{}", stderr(&out));
-    let summary = read_summary(&only_run_dir(&runs, "realtime"));
+    let run = only_run_dir(&runs, "realtime");
+    let summary = read_summary(&run);
     // 150 steps per actor at 50 Hz cannot take less than 3 s of wall time.
     assert!(summary.wall_time_s >= 2.9, "{summary:?}");
+    // Nor can any of an actor's 50-step episodes take less than 1 s: the period is kept
+    // step by step, not made up at the end. (The supervisor stamps an episode when it
+    // drains it, so each end is late by up to one of its polls.)
+    let rows = records::episodes(&run).unwrap();
+    for id in 0..2 {
+        let ends: Vec<f64> = rows
+            .iter()
+            .filter(|r| r.actor_id == id)
+            .map(|r| r.wall_time_s)
+            .collect();
+        assert_eq!(ends.len(), 3, "{rows:?}");
+        for w in ends.windows(2) {
+            assert!(
+                w[1] - w[0] >= 0.8,
+                "actor {id}: episodes ended at {ends:?} s"
+            );
+        }
+    }
     for a in &summary.actors {
         assert_eq!(u(a, "env_steps"), 150);
+        // The loop has room in its 20 ms period (a step costs well under it), and most
+        // steps started on time: a missed deadline is counted, not caught up.
+        assert!(a["cycle_time_p50_us"].as_f64().unwrap() < 20_000.0, "{a}");
+        assert!(u(a, "deadline_misses") < 75, "{a}");
         assert_eq!(a["rate_limited_s"].as_f64(), Some(0.0), "{a}");
         // Replay keeps up with 2 × 50 steps/s: nothing dropped, everything acknowledged.
         assert_eq!(u(a, "steps_dropped"), 0);
