@@ -1,0 +1,682 @@
+//! The learner host's end of the link: hellos answered, steps, episodes and frames from the
+//! actor hosts published into this host's services, replay's status and the weights out.
+
+use super::{GatewayError, Goodbye, Keys, RunFacts, Threads, steps_publisher, zenoh_err};
+use crate::wire::{self, WireError};
+use armrl_proto::ipc::{self};
+use armrl_proto::{EpisodeStats, FrameHeader, Heartbeat, MAX_ACTORS, ReplayStatus, Step};
+use iceoryx2::prelude::{AllocationStrategy, BackpressureStrategy};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+use zenoh::Wait;
+use zenoh::handlers::FifoChannel;
+use zenoh::qos::CongestionControl;
+use zenoh::sample::SampleKind;
+
+/// A remote actor host, as the learner host knows it.
+#[derive(Debug, Clone)]
+pub struct RemoteHost {
+    /// The name it gave.
+    pub name: String,
+    /// Its first actor id.
+    pub first_actor_id: u32,
+    /// Its actor ids: `first_actor_id .. first_actor_id + actors`.
+    pub actors: u32,
+    /// Its link is up (its liveliness token is seen).
+    pub connected: bool,
+    /// It said goodbye with its actors' summaries.
+    pub left: bool,
+    /// Its link was up at some time (a host given ids that never came, because it failed
+    /// before it started its actors, has not).
+    pub came: bool,
+    token: String,
+    /// Its link went down at this time, not yet said (a goodbye may still be on its way).
+    lost_at: Option<Instant>,
+}
+
+/// What the learner host's gateway has done, for the supervisor.
+#[derive(Debug, Clone, Default)]
+pub struct LearnerCounts {
+    /// Steps published into replay.
+    pub steps_in: u64,
+    /// Steps skipped because replay had them already (sent again after a link fault).
+    pub repeats_skipped: u64,
+    /// Batches discarded because they did not follow what replay had of their actor (their
+    /// host sends them again).
+    pub batches_out_of_order: u64,
+    /// Messages refused: damaged, of another protocol version, or for actor ids no host
+    /// was given.
+    pub messages_refused: u64,
+    /// Weights versions sent out.
+    pub weights_sent: u64,
+    /// Recorded frames from actor hosts that no recorder took (none running, or it fell
+    /// more than a second behind).
+    pub frames_dropped: u64,
+}
+
+#[derive(Default)]
+struct LearnerState {
+    hosts: Vec<RemoteHost>,
+    next_actor_id: u32,
+    counts: LearnerCounts,
+    notices: Vec<String>,
+    last_beat: Vec<Option<Instant>>,
+    /// Sentences said once (a peer of another version).
+    said: Vec<String>,
+}
+
+impl LearnerState {
+    fn notice(&mut self, text: String) {
+        self.notices.push(text);
+    }
+
+    fn notice_once(&mut self, text: String) {
+        if !self.said.contains(&text) {
+            self.said.push(text.clone());
+            self.notices.push(text);
+        }
+    }
+
+    fn given(&self, actor_id: u32) -> bool {
+        self.hosts
+            .iter()
+            .any(|h| (h.first_actor_id..h.first_actor_id + h.actors).contains(&actor_id))
+    }
+}
+
+struct LearnerShared {
+    stop: AtomicBool,
+    stop_remote: AtomicBool,
+    state: Mutex<LearnerState>,
+}
+
+impl LearnerShared {
+    fn state(&self) -> std::sync::MutexGuard<'_, LearnerState> {
+        self.state.lock().unwrap_or_else(|e| e.into_inner())
+    }
+}
+
+/// The learner host's gateway: serves the run to actor hosts until [`Self::close`].
+pub struct LearnerLink {
+    session: zenoh::Session,
+    shared: Arc<LearnerShared>,
+    threads: Threads,
+    _declared: (
+        zenoh::query::Queryable<()>,
+        zenoh::pubsub::Subscriber<()>,
+        zenoh::pubsub::Subscriber<()>,
+        zenoh::pubsub::Subscriber<()>,
+        zenoh::liveliness::LivelinessToken,
+    ),
+}
+
+impl LearnerLink {
+    /// Starts serving run `facts` on `session`: hellos are answered with `offer` (the ids
+    /// filled in per host, from `first_free_actor_id`), summaries of remote actors are
+    /// written to `summaries_dir/actor-<id>.json`.
+    pub fn start(
+        session: zenoh::Session,
+        facts: RunFacts,
+        offer: crate::RunOffer,
+        first_free_actor_id: u32,
+        summaries_dir: PathBuf,
+    ) -> Result<Self, GatewayError> {
+        let keys = Keys::of(&facts.run_id);
+        let shared = Arc::new(LearnerShared {
+            stop: AtomicBool::new(false),
+            stop_remote: AtomicBool::new(false),
+            state: Mutex::new(LearnerState {
+                next_actor_id: first_free_actor_id,
+                last_beat: vec![None; MAX_ACTORS],
+                ..Default::default()
+            }),
+        });
+        let hello = {
+            let shared = shared.clone();
+            let refused = shared.clone();
+            let keys = keys.clone();
+            crate::hello::serve(
+                &session,
+                move |host, n| {
+                    let mut st = shared.state();
+                    let left = MAX_ACTORS as u32 - st.next_actor_id.min(MAX_ACTORS as u32);
+                    if n == 0 {
+                        return Err("it asked for no actors (--actors 0)".into());
+                    }
+                    if n > left {
+                        return Err(format!(
+                            "it asked for {n} actors and the run has {left} actor ids left (of {MAX_ACTORS}, never given twice in a run)"
+                        ));
+                    }
+                    let first = st.next_actor_id;
+                    st.next_actor_id += n;
+                    st.hosts.push(RemoteHost {
+                        name: host.to_owned(),
+                        first_actor_id: first,
+                        actors: n,
+                        connected: false,
+                        left: false,
+                        came: false,
+                        token: keys.host(host, first),
+                        lost_at: None,
+                    });
+                    Ok(crate::RunOffer {
+                        first_actor_id: first,
+                        actors: n,
+                        ..offer.clone()
+                    })
+                },
+                move |why| refused.state().notice(why),
+            )
+            .map_err(zenoh_err("the hello queryable"))?
+        };
+        let liveliness = {
+            let shared = shared.clone();
+            session
+                .liveliness()
+                .declare_subscriber(format!("{}/*", keys.hosts))
+                .history(true)
+                .callback(move |sample| {
+                    let key = sample.key_expr().as_str().to_owned();
+                    let up = sample.kind() == SampleKind::Put;
+                    let mut st = shared.state();
+                    let Some(i) = st.hosts.iter().position(|h| h.token == key) else {
+                        return;
+                    };
+                    let was = st.hosts[i].connected;
+                    st.hosts[i].connected = up;
+                    let name = st.hosts[i].name.clone();
+                    if was && !up {
+                        // Said later, unless its goodbye comes meanwhile.
+                        st.hosts[i].lost_at = Some(Instant::now());
+                    } else if !was && up {
+                        if !st.hosts[i].came {
+                            st.hosts[i].came = true;
+                            let (first, n) = (st.hosts[i].first_actor_id, st.hosts[i].actors);
+                            let ids = if n == 1 {
+                                format!("1 actor (id {first})")
+                            } else {
+                                format!("{n} actors (ids {first}..{})", first + n - 1)
+                            };
+                            st.notice(format!("actor host {name} joined with {ids}"));
+                        } else if st.hosts[i].lost_at.take().is_none() && st.said.contains(&key) {
+                            st.notice(format!("actor host {name}: link back"));
+                        }
+                        if !st.said.contains(&key) {
+                            st.said.push(key);
+                        }
+                    }
+                })
+                .wait()
+                .map_err(zenoh_err("the hosts' liveliness subscriber"))?
+        };
+        let beats = {
+            let shared = shared.clone();
+            session
+                .declare_subscriber(&keys.heartbeats)
+                .callback(move |sample| {
+                    if let Ok(b) = wire::open_pod::<Heartbeat>(&sample.payload().to_bytes())
+                        && let Some(slot) = shared.state().last_beat.get_mut(b.id as usize)
+                    {
+                        *slot = Some(Instant::now());
+                    }
+                })
+                .wait()
+                .map_err(zenoh_err("the heartbeats subscriber"))?
+        };
+        let summaries = {
+            let shared = shared.clone();
+            session
+                .declare_subscriber(&keys.summaries)
+                .callback(move |sample| {
+                    let bytes = sample.payload().to_bytes();
+                    let Ok(body) = wire::open(&bytes) else { return };
+                    let Ok(bye) = serde_json::from_slice::<Goodbye>(body) else {
+                        return;
+                    };
+                    let mut st = shared.state();
+                    for s in &bye.summaries {
+                        let id = s["actor_id"].as_u64().unwrap_or(u64::MAX);
+                        if id < MAX_ACTORS as u64 && st.given(id as u32) {
+                            let path = summaries_dir.join(format!("actor-{id}.json"));
+                            let _ = std::fs::write(
+                                &path,
+                                serde_json::to_string_pretty(s).unwrap_or_default(),
+                            );
+                        }
+                    }
+                    if let Some(h) = st.hosts.iter_mut().find(|h| h.token == bye.token) {
+                        h.left = true;
+                        let name = h.name.clone();
+                        let n = bye.summaries.len();
+                        st.notice(format!(
+                            "actor host {name} left ({n} actor {})",
+                            if n == 1 { "summary" } else { "summaries" }
+                        ));
+                    }
+                })
+                .wait()
+                .map_err(zenoh_err("the summaries subscriber"))?
+        };
+        let token = session
+            .liveliness()
+            .declare_token(&keys.learner)
+            .wait()
+            .map_err(zenoh_err("the learner host's liveliness token"))?;
+
+        let mut threads = Threads::default();
+        for (name, f) in [
+            ("uplink", learner_uplink as LearnerThread),
+            ("weights", learner_weights),
+            ("status", learner_status),
+        ] {
+            let (session, facts, keys, shared) =
+                (session.clone(), facts.clone(), keys.clone(), shared.clone());
+            threads.spawn(name, move || {
+                let r = f(&session, &facts, &keys, &shared);
+                if r.is_err() {
+                    shared.stop.store(true, Ordering::Relaxed);
+                }
+                r
+            })?;
+        }
+        Ok(Self {
+            session,
+            shared,
+            threads,
+            _declared: (hello, liveliness, beats, summaries, token),
+        })
+    }
+
+    /// The actor hosts that joined so far.
+    pub fn hosts(&self) -> Vec<RemoteHost> {
+        self.shared.state().hosts.clone()
+    }
+
+    /// Remote actors whose heartbeat came within `within`.
+    pub fn actors_alive(&self, within: Duration) -> usize {
+        self.shared
+            .state()
+            .last_beat
+            .iter()
+            .filter(|b| b.is_some_and(|t| t.elapsed() < within))
+            .count()
+    }
+
+    /// What happened since the last call (hosts joining, leaving, refused), one sentence
+    /// each, for the log.
+    pub fn take_notices(&self) -> Vec<String> {
+        let mut st = self.shared.state();
+        let mut lost = Vec::new();
+        for h in &mut st.hosts {
+            if let Some(t) = h.lost_at
+                && t.elapsed() > Duration::from_secs(1)
+            {
+                h.lost_at = None;
+                if !h.left {
+                    lost.push(format!(
+                        "actor host {}: link lost (what it kept comes again once it is back)",
+                        h.name
+                    ));
+                }
+            }
+        }
+        for l in lost {
+            st.notice(l);
+        }
+        std::mem::take(&mut st.notices)
+    }
+
+    /// The counts so far.
+    pub fn counts(&self) -> LearnerCounts {
+        self.shared.state().counts.clone()
+    }
+
+    /// The gateway failed: the reason (its threads stopped).
+    pub fn failure(&mut self) -> Option<String> {
+        self.threads.failure()
+    }
+
+    /// Asks every actor host to stop its actors (they send what they kept, then their
+    /// summaries, then leave).
+    pub fn stop_remote_actors(&self) {
+        self.shared.stop_remote.store(true, Ordering::Relaxed);
+    }
+
+    /// Hosts still connected that have not said goodbye.
+    pub fn hosts_staying(&self) -> usize {
+        self.shared
+            .state()
+            .hosts
+            .iter()
+            .filter(|h| h.connected && !h.left)
+            .count()
+    }
+
+    /// Stops the gateway's threads and closes the link; the final counts.
+    pub fn close(self) -> LearnerCounts {
+        self.shared.stop.store(true, Ordering::Relaxed);
+        self.threads.join();
+        let counts = self.shared.state().counts.clone();
+        drop(self._declared);
+        let _ = self.session.close().wait();
+        counts
+    }
+}
+
+type LearnerThread = fn(&zenoh::Session, &RunFacts, &Keys, &LearnerShared) -> Result<(), String>;
+
+/// Steps, episodes and frames from the actor hosts into this host's services.
+fn learner_uplink(
+    session: &zenoh::Session,
+    facts: &RunFacts,
+    keys: &Keys,
+    shared: &LearnerShared,
+) -> Result<(), String> {
+    let text = |e: &dyn std::fmt::Display| e.to_string();
+    let node = ipc::node(&format!("armrl-gateway-in-{}", facts.run_id)).map_err(|e| text(&e))?;
+    let steps = steps_publisher(&node, facts, BackpressureStrategy::RetryUntilDelivered)
+        .map_err(|e| text(&e))?;
+    let episodes = ipc::episodes_service(&node, &facts.run_id, &facts.shape)
+        .map_err(|e| text(&e))?
+        .publisher_builder()
+        .backpressure_strategy(BackpressureStrategy::DiscardData)
+        .create()
+        .map_err(|e| format!("episodes publisher: {e:?}"))?;
+    // A recorder that falls behind a burst of frames (a recorded episode arrives at once)
+    // is waited for a little, then its frames are dropped and counted.
+    let frames = ipc::frames_service(&node, &facts.run_id, &facts.shape)
+        .map_err(|e| text(&e))?
+        .publisher_builder()
+        .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+        .set_backpressure_handler(ipc::give_up_after(
+            BackpressureStrategy::RetryUntilDelivered,
+            Duration::from_secs(1),
+        ))
+        .initial_max_slice_len(64 << 10)
+        .allocation_strategy(AllocationStrategy::PowerOfTwo)
+        .create()
+        .map_err(|e| format!("frames publisher: {e:?}"))?;
+    let status = ipc::replay_status_service(&node, &facts.run_id, &facts.shape)
+        .map_err(|e| text(&e))?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| format!("replay-status subscriber: {e:?}"))?;
+    // A full channel holds Zenoh's receiving thread, and so the link: backpressure from
+    // replay reaches the actor hosts.
+    let z_steps = session
+        .declare_subscriber(&keys.steps)
+        .with(FifoChannel::new(64))
+        .wait()
+        .map_err(|e| text(&e))?;
+    let z_episodes = session
+        .declare_subscriber(&keys.episodes)
+        .with(FifoChannel::new(1024))
+        .wait()
+        .map_err(|e| text(&e))?;
+    let z_frames = session
+        .declare_subscriber(&keys.frames)
+        .with(FifoChannel::new(64))
+        .wait()
+        .map_err(|e| text(&e))?;
+
+    // The step replay expects next of each actor, as far as this gateway knows: what
+    // replay said, or past what this gateway published since.
+    let mut expected = [0u64; MAX_ACTORS];
+    // After a replay restart, each actor's next batch is taken wherever it starts: the
+    // steps the dead replay had acknowledged and its snapshot lacks are gone (replay counts
+    // the gap lost), and the actor hosts no longer keep them.
+    let mut resync = [false; MAX_ACTORS];
+    let mut epoch = None;
+    let mut waiting = None;
+    while !shared.stop.load(Ordering::Relaxed) {
+        while let Ok(Some(s)) = status.receive() {
+            let s = *s;
+            if epoch != Some(s.epoch) {
+                // A replay (re)started from its snapshot: it knows what it knows.
+                if epoch.is_some() {
+                    resync = [true; MAX_ACTORS];
+                }
+                epoch = Some(s.epoch);
+                expected = s.next_seq_per_actor;
+            }
+            for (e, n) in expected.iter_mut().zip(s.next_seq_per_actor) {
+                *e = (*e).max(n);
+            }
+        }
+        let mut idle = true;
+        for _ in 0..64 {
+            let Some(sample) = waiting.take().or_else(|| z_steps.try_recv().ok().flatten()) else {
+                break;
+            };
+            idle = false;
+            let bytes = sample.payload().to_bytes();
+            let batch = match wire::StepsView::parse(&bytes) {
+                Ok(b) => b,
+                Err(e) => {
+                    refuse(shared, &e);
+                    continue;
+                }
+            };
+            let id = batch.actor_id as usize;
+            if id >= MAX_ACTORS || !shared.state().given(batch.actor_id) {
+                let mut st = shared.state();
+                st.counts.messages_refused += 1;
+                st.notice_once(format!(
+                    "steps of actor {id} arrived, an id no actor host was given: refused"
+                ));
+                continue;
+            }
+            let starts = batch.first_seq - u64::from(batch.lead).min(batch.first_seq);
+            let resynced = std::mem::take(&mut resync[id]);
+            if starts > expected[id] && !resynced {
+                // Steps before it were lost on the link: it comes again, after them.
+                shared.state().counts.batches_out_of_order += 1;
+                continue;
+            }
+            let (mut published, mut skipped) = (0, 0);
+            // State steps go into replay batched, as local actors send theirs.
+            let mut out = ipc::StepBatch::default();
+            for (i, bytes) in batch.steps.iter().copied().enumerate() {
+                let seq = batch.first_seq + i as u64;
+                if seq < expected[id] {
+                    skipped += 1;
+                    continue;
+                }
+                let Some(head) = bytes.get(..size_of::<Step>()) else {
+                    refuse(
+                        shared,
+                        &WireError::Malformed("a step shorter than its header"),
+                    );
+                    break;
+                };
+                let mut step: Step = bytemuck::pod_read_unaligned(head);
+                if step.actor_id != batch.actor_id || step.seq != seq as u32 {
+                    refuse(
+                        shared,
+                        &WireError::Malformed("a step of another actor or counter"),
+                    );
+                    break;
+                }
+                step.seq = seq as u32;
+                let mut frame = &bytes[size_of::<Step>()..];
+                if frame.len() != facts.frame_bytes {
+                    // Replay refuses (and counts) a step of the wrong shape.
+                    frame = &[];
+                }
+                expected[id] = seq + 1;
+                published += 1;
+                if frame.is_empty() {
+                    if out.push(step) {
+                        out.send(&steps)?;
+                    }
+                    continue;
+                }
+                out.send(&steps)?;
+                let mut sample = steps
+                    .loan_slice_uninit(frame.len())
+                    .map_err(|e| format!("loan step: {e:?}"))?;
+                *sample.user_header_mut() = step;
+                sample
+                    .write_from_slice(frame)
+                    .send()
+                    .map_err(|e| format!("publish step: {e:?}"))?;
+            }
+            out.send(&steps)?;
+            let mut st = shared.state();
+            st.counts.steps_in += published;
+            st.counts.repeats_skipped += skipped;
+        }
+        while let Ok(Some(sample)) = z_episodes.try_recv() {
+            idle = false;
+            match wire::open_pod::<EpisodeStats>(&sample.payload().to_bytes()) {
+                Ok(e) if shared.state().given(e.actor_id) => {
+                    let _ = episodes.send_copy(e);
+                }
+                Ok(_) => shared.state().counts.messages_refused += 1,
+                Err(e) => refuse(shared, &e),
+            }
+        }
+        while let Ok(Some(sample)) = z_frames.try_recv() {
+            idle = false;
+            let bytes = sample.payload().to_bytes();
+            match wire::open_headed::<FrameHeader>(&bytes) {
+                Ok((h, body)) => {
+                    let delivered = frames.loan_slice_uninit(body.len()).ok().and_then(|s| {
+                        let mut s = s;
+                        *s.user_header_mut() = h;
+                        s.write_from_slice(body).send().ok()
+                    });
+                    if delivered.unwrap_or(0) == 0 {
+                        // Counted in instants, as the actors count theirs.
+                        let n = armrl_proto::frames_of(&h, body).map_or(1, |i| i.count());
+                        shared.state().counts.frames_dropped += n as u64;
+                    }
+                }
+                Err(e) => refuse(shared, &e),
+            }
+        }
+        if idle {
+            // Woken by the next message of steps rather than a timer.
+            waiting = z_steps
+                .recv_timeout(Duration::from_micros(500))
+                .ok()
+                .flatten();
+        }
+    }
+    Ok(())
+}
+
+fn refuse(shared: &LearnerShared, e: &WireError) {
+    let mut st = shared.state();
+    st.counts.messages_refused += 1;
+    st.notice_once(format!("refused from an actor host: {e}"));
+}
+
+/// The newest weights out, each version once (reliably: a host behind gets the newest,
+/// never a backlog, since only the newest is taken).
+fn learner_weights(
+    session: &zenoh::Session,
+    facts: &RunFacts,
+    keys: &Keys,
+    shared: &LearnerShared,
+) -> Result<(), String> {
+    let node =
+        ipc::node(&format!("armrl-gateway-weights-{}", facts.run_id)).map_err(|e| e.to_string())?;
+    let weights = ipc::weights_service(&node, &facts.run_id, &facts.shape)
+        .map_err(|e| e.to_string())?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| format!("weights subscriber: {e:?}"))?;
+    let publisher = session
+        .declare_publisher(&keys.weights)
+        .congestion_control(CongestionControl::Block)
+        .wait()
+        .map_err(|e| e.to_string())?;
+    // The newest version, and whether it is yet to be sent.
+    let mut newest: Option<Vec<u8>> = None;
+    let mut unsent = false;
+    let mut sent_version = 0;
+    let mut sent_at = Instant::now();
+    while !shared.stop.load(Ordering::Relaxed) {
+        while let Ok(Some(w)) = weights.receive() {
+            let h = *w.user_header();
+            if h.version > sent_version {
+                newest = Some(wire::seal(&[
+                    bytemuck::bytes_of(&h),
+                    bytemuck::cast_slice(w.payload()),
+                ]));
+                (sent_version, unsent) = (h.version, true);
+            }
+        }
+        // Sent again now and then, for a host that joined between versions.
+        let again = sent_at.elapsed() > Duration::from_secs(2);
+        match &newest {
+            Some(message) if unsent || again => {
+                publisher
+                    .put(message.clone())
+                    .wait()
+                    .map_err(|e| e.to_string())?;
+                if unsent {
+                    shared.state().counts.weights_sent += 1;
+                }
+                (unsent, sent_at) = (false, Instant::now());
+            }
+            _ => std::thread::sleep(Duration::from_millis(1)),
+        }
+    }
+    Ok(())
+}
+
+/// Replay's status out, whenever it changed (and every 100 ms regardless, since a status
+/// may be dropped on a congested link), and "stop" once asked.
+fn learner_status(
+    session: &zenoh::Session,
+    facts: &RunFacts,
+    keys: &Keys,
+    shared: &LearnerShared,
+) -> Result<(), String> {
+    let node =
+        ipc::node(&format!("armrl-gateway-status-{}", facts.run_id)).map_err(|e| e.to_string())?;
+    let status = ipc::replay_status_service(&node, &facts.run_id, &facts.shape)
+        .map_err(|e| e.to_string())?
+        .subscriber_builder()
+        .create()
+        .map_err(|e| format!("replay-status subscriber: {e:?}"))?;
+    let publisher = session
+        .declare_publisher(&keys.status)
+        .congestion_control(CongestionControl::Drop)
+        .express(true)
+        .wait()
+        .map_err(|e| e.to_string())?;
+    let mut newest: Option<ReplayStatus> = None;
+    let (mut changed, mut sent_at, mut stop_at) = (false, Instant::now(), Instant::now());
+    while !shared.stop.load(Ordering::Relaxed) {
+        while let Ok(Some(s)) = status.receive() {
+            newest = Some(*s);
+            changed = true;
+        }
+        if let Some(s) = newest
+            && (changed || sent_at.elapsed() > Duration::from_millis(100))
+        {
+            publisher
+                .put(wire::seal(&[bytemuck::bytes_of(&s)]))
+                .wait()
+                .map_err(|e| e.to_string())?;
+            (changed, sent_at) = (false, Instant::now());
+        }
+        if shared.stop_remote.load(Ordering::Relaxed)
+            && stop_at.elapsed() > Duration::from_millis(200)
+        {
+            session
+                .put(&keys.control, wire::seal(&[b"stop"]))
+                .wait()
+                .map_err(|e| e.to_string())?;
+            stop_at = Instant::now();
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    Ok(())
+}
