@@ -4,14 +4,18 @@
 //! actors with a version number, and writes safetensors checkpoints. The acting networks
 //! themselves are `armrl-policy`'s.
 
+mod checkpoint;
 pub mod head;
 pub mod network;
 pub mod normalise;
 pub mod optim;
 pub mod params;
+mod ports;
 pub mod ppo;
 pub mod ppo_service;
+mod role;
 pub mod sac;
+mod sac_service;
 mod service;
 
 /// The kernels, shared with acting: the GEMM, the MLPs' and the encoder's arithmetic (their
@@ -19,7 +23,10 @@ mod service;
 pub use armrl_policy::{conv, dense, gemm};
 
 pub use armrl_policy::checkpoint::{checkpoint_path_of, checkpoints, newest_checkpoint};
-pub use service::{LearnerError, LearnerSummary, PolicyAverage, Resume, checkpoint_path, run};
+pub use checkpoint::checkpoint_path;
+pub use role::{LearnerError, LearnerSummary, Resume};
+pub use sac_service::PolicyAverage;
+pub use service::run;
 
 /// The image encoder of visual tasks (ignored by state-only tasks).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

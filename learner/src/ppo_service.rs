@@ -13,17 +13,15 @@
 //! |log π_old − log π_b|); fragments beyond `max_policy_lag` versions are dropped by replay
 //! and counted there.
 
+use crate::checkpoint::{CheckpointCounts, Checkpoints, checkpoint_counts, write_checkpoint_as};
 use crate::normalise::{ObsNorm, Running, ValueNorm};
 use crate::params::{self, ParamsError};
+use crate::ports::LearnerPorts;
 use crate::ppo::{GaussianPolicy, Minibatch, Ppo, PpoInfo, PpoNets, gae, log_probs};
-use crate::service::{
-    CheckpointCounts, LearnerError, LearnerSummary, Resume, checkpoint_counts, port_err,
-    send_weights,
-};
+use crate::role::{LearnerError, LearnerSummary, Resume, port_err};
 use crate::{Config, PpoConfig};
 use armrl_policy::checkpoint::take_values;
-use armrl_proto::ipc::{self, IpcError};
-use armrl_proto::{BatchLayout, LearnerStats, RunContext, SampleRequest, algorithm, role_kind};
+use armrl_proto::{BatchLayout, LearnerStats, RunContext, SampleRequest, algorithm};
 use iceoryx2::port::update_connections::UpdateConnections;
 use std::collections::HashMap;
 use std::path::Path;
@@ -161,25 +159,7 @@ pub fn run(
     let acting = GaussianPolicy::new(obs_dim, &p.hidden, action_dim);
     let (layout_hash, param_count) = (acting.layout_hash(), acting.param_count());
 
-    let node = ipc::node(&format!("armrl-learner-{}", ctx.run_id))?;
-    let sample_svc = ipc::sample_service(&node, &ctx.run_id, &ctx.shape, ctx.algorithm)?;
-    let weights_svc = ipc::weights_service(&node, &ctx.run_id, &ctx.shape)?;
-    let stats_svc = ipc::learner_stats_service(&node, &ctx.run_id, &ctx.shape)?;
-    let client = sample_svc
-        .client_builder()
-        .max_active_requests(ipc::MAX_SAMPLE_REQUESTS_IN_FLIGHT)
-        .create()
-        .map_err(|e| IpcError::port("client", "sample", e))?;
-    let weights_pub = weights_svc
-        .publisher_builder()
-        .initial_max_slice_len(param_count)
-        .max_loaned_samples(1)
-        .create()
-        .map_err(|e| IpcError::port("publisher", "weights", e))?;
-    let stats_pub = stats_svc
-        .publisher_builder()
-        .create()
-        .map_err(|e| IpcError::port("publisher", "learner-stats", e))?;
+    let mut ports = LearnerPorts::open(ctx, param_count)?;
 
     let batch = p.batch();
     let per_batch = (p.epochs * batch.div_ceil(p.minibatch_size.min(batch))) as u64;
@@ -197,24 +177,28 @@ pub fn run(
     let mut waiting_s = 0.0f64;
     let mut rng = Rng(seed ^ 0x9e37_79b9_7f4a_7c15);
 
-    let publish = |nets: &PpoNets, norm: Option<&ObsNorm>, version: u64, updates: u64| {
+    let publish = |ports: &LearnerPorts,
+                   nets: &PpoNets,
+                   norm: Option<&ObsNorm>,
+                   version: u64,
+                   updates: u64| {
         let flat = GaussianPolicy::acting_flat(&nets.policy, &nets.log_std, norm);
-        send_weights(&weights_pub, &flat, version, layout_hash, updates)
+        ports.send_weights(&flat, version, layout_hash, updates)
     };
     weights_version += 1;
-    publish(ppo.nets(), norm.as_ref(), weights_version, updates)?;
+    publish(&ports, ppo.nets(), norm.as_ref(), weights_version, updates)?;
 
     let mut seq = 0u64;
     let mut in_flight = None;
     let mut last_refresh = Instant::now();
-    let mut heart = ipc::Heart::new(&node, &ctx.run_id, &ctx.shape, role_kind::LEARNER, 0)?;
-    let mut checkpoints = crate::service::Checkpoints::new(resume.checkpoint.as_deref());
+    let mut checkpoints = Checkpoints::new(resume.checkpoint.as_deref());
     while !shutdown.load(Ordering::Relaxed) {
-        heart.beat();
+        ports.heart.beat();
         if in_flight.is_none() {
             // Fragments acted by weights older than this are dropped by replay.
             let min_version = weights_version.saturating_sub(p.max_policy_lag) as u32;
-            let pending = client
+            let pending = ports
+                .client
                 .send_copy(SampleRequest {
                     seq,
                     batch_size: batch as u32,
@@ -240,7 +224,8 @@ pub fn run(
                 in_flight = None;
             }
             if last_refresh.elapsed() > Duration::from_millis(100) {
-                weights_pub
+                ports
+                    .weights
                     .update_connections()
                     .map_err(|e| port_err("update connections", e))?;
                 last_refresh = Instant::now();
@@ -311,7 +296,7 @@ pub fn run(
             last = info;
         }
         weights_version += 1;
-        publish(ppo.nets(), norm.as_ref(), weights_version, updates)?;
+        publish(&ports, ppo.nets(), norm.as_ref(), weights_version, updates)?;
         // A checkpoint at the end of each batch that crossed a multiple of checkpoint_every,
         // after the weights were published (so never of weights refused as non-finite).
         if before / config.checkpoint_every != updates / config.checkpoint_every {
@@ -321,15 +306,20 @@ pub fn run(
                 (norm.as_ref(), norm_rows, value_norm.as_ref()),
                 config,
                 ctx,
-                (updates, weights_version, samples_total),
+                CheckpointCounts {
+                    updates,
+                    weights_version,
+                    samples_total,
+                },
             );
-            checkpoints.record(written, &mut heart);
+            checkpoints.record(written, &mut ports.heart);
         }
         last_refresh = Instant::now();
 
         let (t0, u0) = stats_clock;
         let dt = t0.elapsed().as_secs_f64().max(1e-9);
-        stats_pub
+        ports
+            .stats
             .send_copy(LearnerStats {
                 updates,
                 samples_total,
@@ -353,9 +343,13 @@ pub fn run(
         (norm.as_ref(), norm_rows, value_norm.as_ref()),
         config,
         ctx,
-        (updates, weights_version, samples_total),
+        CheckpointCounts {
+            updates,
+            weights_version,
+            samples_total,
+        },
     );
-    checkpoints.record(written, &mut heart);
+    checkpoints.record(written, &mut ports.heart);
     if p.target_kl.is_some() {
         let batches = samples_total.saturating_sub(resumed_samples) / batch as u64;
         armrl_proto::log_line!(
@@ -388,7 +382,7 @@ fn write(
     (norm, norm_rows, value_norm): (Option<&ObsNorm>, u64, Option<&ValueNorm>),
     config: &Config,
     ctx: &RunContext,
-    counts: (u64, u64, u64),
+    counts: CheckpointCounts,
 ) -> Result<std::path::PathBuf, LearnerError> {
     let extra: HashMap<String, String> = [(
         "hidden".to_string(),
@@ -401,7 +395,7 @@ fn write(
             .join(","),
     )]
     .into();
-    crate::service::write_checkpoint_as(
+    write_checkpoint_as(
         run_dir,
         FORMAT,
         &checkpoint_tensors(ppo.nets(), norm, norm_rows, value_norm),

@@ -1,0 +1,469 @@
+//! The SAC learner loop: sample requests in flight, one SAC update per batch, weights and
+//! statistics out, checkpoints on disk.
+
+use crate::Config;
+use crate::checkpoint::{CheckpointCounts, Checkpoints, checkpoint_counts, write_checkpoint_as};
+use crate::network::PolicyShape;
+use crate::normalise::{self, ObsNorm, Running};
+use crate::params::{self, ParamsError};
+use crate::ports::LearnerPorts;
+use crate::role::{LearnerError, LearnerSummary, Resume, port_err};
+use crate::sac::{Batch, Sac, UpdateInfo};
+use armrl_policy::checkpoint::{POLICY_AVERAGE, acting_on_raw};
+use armrl_proto::ipc::MAX_SAMPLE_REQUESTS_IN_FLIGHT;
+use armrl_proto::{BatchLayout, LearnerStats, RunContext, SampleRequest};
+use iceoryx2::port::update_connections::UpdateConnections;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+fn write_checkpoint(
+    run_dir: &Path,
+    tensors: &crate::sac::Tensors,
+    config: &Config,
+    ctx: &RunContext,
+    counts: CheckpointCounts,
+) -> Result<PathBuf, LearnerError> {
+    let hidden = config
+        .hidden
+        .iter()
+        .map(|h| h.to_string())
+        .collect::<Vec<_>>()
+        .join(",");
+    write_checkpoint_as(
+        run_dir,
+        "armrl-sac",
+        tensors,
+        config,
+        ctx,
+        counts,
+        [("hidden".to_string(), hidden)].into(),
+    )
+}
+
+/// Everything a checkpoint holds: SAC's state, the observation normaliser over `norm_rows`
+/// rows, and the averaged acting network (flat, on raw observations), if any.
+fn checkpoint_tensors(
+    sac: &Sac,
+    norm: Option<&ObsNorm>,
+    norm_rows: u64,
+    average: Option<&[f32]>,
+) -> crate::sac::Tensors {
+    let mut tensors = sac.checkpoint_tensors();
+    if let Some(n) = norm {
+        n.to_tensors(norm_rows, &mut tensors);
+    }
+    if let Some(a) = average {
+        tensors.insert(POLICY_AVERAGE.into(), (vec![a.len()], a.to_vec()));
+    }
+    tensors
+}
+
+/// An exponential moving average of the published acting network's parameters (Polyak
+/// averaging of the iterates): evaluation reads it, since a SAC policy's quality swings
+/// from one checkpoint to the next (the main job's, 10k updates apart: 1.4, 0.7 and
+/// 1.5 cm median final distance).
+pub struct PolicyAverage {
+    values: Vec<f32>,
+    rate: f32,
+}
+
+impl PolicyAverage {
+    /// Starts at `first`; each [`Self::add`] moves `rate` of the way to its argument.
+    pub fn new(first: Vec<f32>, rate: f32) -> Self {
+        Self {
+            values: first,
+            rate: rate.clamp(0.0, 1.0),
+        }
+    }
+
+    /// θ̄ ← (1 − rate) θ̄ + rate θ.
+    pub fn add(&mut self, theta: &[f32]) {
+        for (a, t) in self.values.iter_mut().zip(theta) {
+            *a += self.rate * (t - *a);
+        }
+    }
+
+    /// The averaged parameters.
+    pub fn values(&self) -> &[f32] {
+        &self.values
+    }
+}
+
+/// Runs the SAC learner until `shutdown` is set; writes a final checkpoint. With a checkpoint
+/// in `resume`, it first loads it and goes on from its counts. `planned_updates` is the
+/// run's number of updates, which the learning-rate schedule spans.
+pub fn run(
+    config: &Config,
+    ctx: &RunContext,
+    seed: u64,
+    run_dir: &Path,
+    resume: &Resume,
+    planned_updates: u64,
+    shutdown: &AtomicBool,
+) -> Result<LearnerSummary, LearnerError> {
+    let (obs_dim, action_dim) = (ctx.spec.obs_dim, ctx.spec.action_dim);
+    let shape = PolicyShape::of_run(ctx)?;
+    let mut sac = Sac::new(config.sac_params(action_dim), &shape, seed)?;
+    let mut resumed_at = CheckpointCounts::default();
+    // The observation normaliser: the running statistics of every sampled (or inserted)
+    // observation, from the checkpoint on, or from the first batches (which are then not
+    // trained on until the statistics cover `WARMUP_ROWS`).
+    let mut norm: Option<ObsNorm> = None;
+    let mut norm_rows = 0u64;
+    let mut resumed_average: Option<Vec<f32>> = None;
+    if let Some(path) = &resume.checkpoint {
+        let (tensors, meta) = params::read_safetensors(path)?;
+        resumed_at = checkpoint_counts(&meta, path, "armrl-sac")?;
+        sac.load_checkpoint(&tensors, path)?;
+        norm =
+            ObsNorm::from_tensors(&tensors, obs_dim).map_err(|reason| ParamsError::Checkpoint {
+                path: path.display().to_string(),
+                reason,
+            })?;
+        norm_rows = ObsNorm::count_in(&tensors);
+        resumed_average = tensors
+            .get(POLICY_AVERAGE)
+            .map(|(_, values)| values.clone());
+        armrl_proto::log_line!(
+            "armrl learner: resuming from {} ({} updates, weights v{})",
+            path.display(),
+            resumed_at.updates,
+            resumed_at.weights_version
+        );
+    }
+    resumed_at.weights_version = resumed_at.weights_version.max(resume.weights_version_floor);
+    if config.lr_schedule != crate::LrSchedule::Constant {
+        armrl_proto::log_line!(
+            "armrl learner: learning rates {:?} over {planned_updates} planned updates",
+            config.lr_schedule
+        );
+    }
+    // Sampled statistics are the learner's own; inserted ones come with each batch.
+    let inserted_stats = config.normalise_observations
+        && config.observation_statistics == crate::ObservationStatistics::Inserted;
+    let mut running = (config.normalise_observations && !inserted_stats).then(|| match &norm {
+        Some(n) => Running::resume(n, norm_rows),
+        None => Running::new(obs_dim),
+    });
+    let device = sac.device().clone();
+    let layout = params::layout(&sac.acting());
+    let layout_hash = params::layout_hash(&layout);
+    let param_count: usize = layout.iter().map(|p| p.numel()).sum();
+
+    let mut ports = LearnerPorts::open(ctx, param_count)?;
+
+    let expected = BatchLayout {
+        frame_bytes: ctx.spec.frame.bytes(),
+        frame_stack: ctx.frame_stack,
+        ..BatchLayout::uniform(config.batch_size, obs_dim, action_dim)
+    };
+    let CheckpointCounts {
+        mut updates,
+        mut weights_version,
+        mut samples_total,
+    } = resumed_at;
+    let mut seq = 0u64;
+    let mut last = UpdateInfo::default();
+    let mut first_update: Option<Instant> = None;
+    let mut stats_clock = (Instant::now(), 0u64);
+    let mut waiting_s = 0.0f64;
+
+    let publish_weights = |ports: &LearnerPorts,
+                           sac: &Sac,
+                           norm: Option<&ObsNorm>,
+                           version: u64,
+                           updates: u64|
+     -> Result<Vec<f32>, LearnerError> {
+        let flat = params::flatten(&acting_on_raw(sac.acting(), norm));
+        ports.send_weights(&flat, version, layout_hash, updates)?;
+        Ok(flat)
+    };
+    // Version 1 is the initial policy, so actors past `learning_starts` act with the same
+    // untrained policy SAC starts from rather than waiting for the first update.
+    weights_version += 1;
+    let initial = publish_weights(&ports, &sac, norm.as_ref(), weights_version, 0)?;
+    // The averaged policy that checkpoints carry for evaluation (actors act with the newest).
+    let mut average = (config.policy_average_updates > 0).then(|| {
+        PolicyAverage::new(
+            resumed_average
+                .filter(|a| a.len() == initial.len())
+                .unwrap_or(initial),
+            config.publish_weights_every as f32 / config.policy_average_updates as f32,
+        )
+    });
+
+    let request = |seq: &mut u64| {
+        let pending = ports
+            .client
+            .send_copy(SampleRequest {
+                seq: *seq,
+                batch_size: config.batch_size as u32,
+                min_weights_version: 0,
+            })
+            .map_err(|e| port_err("send sample request", e));
+        *seq += 1;
+        pending
+    };
+    let mut in_flight = Vec::with_capacity(MAX_SAMPLE_REQUESTS_IN_FLIGHT);
+    let mut last_weights_refresh = Instant::now();
+    let mut checkpoints = Checkpoints::new(resume.checkpoint.as_deref());
+    while !shutdown.load(Ordering::Relaxed) {
+        ports.heart.beat();
+        // Keep the pipeline full so replay prepares the next batch during an update.
+        while in_flight.len() < MAX_SAMPLE_REQUESTS_IN_FLIGHT {
+            let pending = request(&mut seq)?;
+            if pending.number_of_server_connections() == 0 {
+                break; // replay not connected yet: the request went nowhere
+            }
+            in_flight.push(pending);
+        }
+
+        let mut batch = None;
+        let mut i = 0;
+        while i < in_flight.len() {
+            match in_flight[i]
+                .receive()
+                .map_err(|e| port_err("receive batch", e))?
+            {
+                Some(response) => {
+                    let h = *response.user_header();
+                    let got = BatchLayout::of(&h);
+                    if got != expected || response.payload().len() != expected.len() {
+                        return Err(LearnerError::BatchShape { got, expected });
+                    }
+                    let payload = response.payload();
+                    let [obs_r, act_r, rew_r, disc_r, next_r] = expected.ranges();
+                    let fresh = if let Some(r) = running.as_mut() {
+                        r.add(&payload[obs_r.clone()]);
+                        norm_rows = r.count();
+                        Some(r.current(normalise::WARMUP_ROWS))
+                    } else if inserted_stats {
+                        let [mean, std] = expected.obs_stats_ranges();
+                        norm_rows = h.inserts_total;
+                        Some(ObsNorm::of_inserted(
+                            &payload[mean],
+                            &payload[std],
+                            norm_rows,
+                            normalise::WARMUP_ROWS,
+                        ))
+                    } else {
+                        None
+                    };
+                    if let Some(fresh) = fresh {
+                        let warming = norm.is_none();
+                        norm = fresh;
+                        match &norm {
+                            // Warm-up: the batch only feeds the statistics.
+                            None => {
+                                drop(response);
+                                in_flight.swap_remove(i);
+                                continue;
+                            }
+                            Some(n) if warming => armrl_proto::log_line!(
+                                "armrl learner: observation normaliser from {} rows: mean {:?}, std {:?}",
+                                norm_rows,
+                                n.mean,
+                                n.std
+                            ),
+                            Some(_) => {}
+                        }
+                    }
+                    // Normalised copies of s and s'; the payload as it is otherwise.
+                    let normalised = norm.as_ref().map(|n| {
+                        let (mut obs, mut next) = (
+                            payload[obs_r.clone()].to_vec(),
+                            payload[next_r.clone()].to_vec(),
+                        );
+                        n.apply(&mut obs);
+                        n.apply(&mut next);
+                        (obs, next)
+                    });
+                    let (obs, next_obs) = match &normalised {
+                        Some((obs, next)) => (&obs[..], &next[..]),
+                        None => (&payload[obs_r], &payload[next_r]),
+                    };
+                    let mut b = Batch::from_slices(
+                        [
+                            obs,
+                            &payload[act_r],
+                            &payload[rew_r],
+                            &payload[disc_r],
+                            next_obs,
+                        ],
+                        config.batch_size,
+                        obs_dim,
+                        action_dim,
+                        &device,
+                    );
+                    if shape.conv.is_some() {
+                        let bytes =
+                            bytemuck::cast_slice::<f32, u8>(&payload[expected.state_len()..]);
+                        let n = expected.frames_block_bytes();
+                        b = b.with_frames(
+                            &bytes[..n],
+                            &bytes[n..2 * n],
+                            shape.frame_stack,
+                            shape.frame,
+                        );
+                    }
+                    batch = Some(b);
+                    drop(response);
+                    in_flight.swap_remove(i);
+                    break;
+                }
+                None if !in_flight[i].is_connected() => {
+                    in_flight.swap_remove(i);
+                }
+                None => i += 1,
+            }
+        }
+
+        let Some(batch) = batch else {
+            // Keep a rarely-updated weights service delivering its history to late actors.
+            if last_weights_refresh.elapsed() > Duration::from_millis(100) {
+                ports
+                    .weights
+                    .update_connections()
+                    .map_err(|e| port_err("update connections", e))?;
+                last_weights_refresh = Instant::now();
+            }
+            let idle = Instant::now();
+            std::thread::sleep(Duration::from_micros(200));
+            waiting_s += idle.elapsed().as_secs_f64();
+            continue;
+        };
+
+        // Ask for the next batch before computing on this one.
+        if in_flight.len() < MAX_SAMPLE_REQUESTS_IN_FLIGHT {
+            in_flight.push(request(&mut seq)?);
+        }
+
+        first_update.get_or_insert_with(Instant::now);
+        sac.set_lr_factor(config.lr_schedule.factor(updates, planned_updates));
+        last = sac.update(&batch);
+        updates += 1;
+        samples_total += config.batch_size as u64;
+        if !(last.critic_loss.is_finite() && last.actor_loss.is_finite() && last.alpha.is_finite())
+        {
+            return Err(LearnerError::Diverged {
+                update: updates,
+                info: last,
+            });
+        }
+
+        if updates.is_multiple_of(config.publish_weights_every) {
+            weights_version += 1;
+            let flat = publish_weights(&ports, &sac, norm.as_ref(), weights_version, updates)?;
+            if let Some(avg) = average.as_mut() {
+                avg.add(&flat);
+            }
+            last_weights_refresh = Instant::now();
+        }
+        if updates.is_multiple_of(config.stats_every) {
+            let (t0, u0) = stats_clock;
+            let dt = t0.elapsed().as_secs_f64().max(1e-9);
+            ports
+                .stats
+                .send_copy(LearnerStats {
+                    updates,
+                    samples_total,
+                    weights_version,
+                    critic_loss: last.critic_loss,
+                    actor_loss: last.actor_loss,
+                    alpha_loss: last.alpha_loss,
+                    alpha: last.alpha,
+                    q_mean: last.q_mean,
+                    log_pi_mean: last.log_pi_mean,
+                    updates_per_s: ((updates - u0) as f64 / dt) as f32,
+                    algorithm: armrl_proto::algorithm::SAC,
+                })
+                .map_err(|e| port_err("publish stats", e))?;
+            stats_clock = (Instant::now(), updates);
+        }
+        if updates.is_multiple_of(config.checkpoint_every) {
+            let written = write_checkpoint(
+                run_dir,
+                &checkpoint_tensors(
+                    &sac,
+                    norm.as_ref(),
+                    norm_rows,
+                    average.as_ref().map(PolicyAverage::values),
+                ),
+                config,
+                ctx,
+                CheckpointCounts {
+                    updates,
+                    weights_version,
+                    samples_total,
+                },
+            );
+            checkpoints.record(written, &mut ports.heart);
+        }
+    }
+
+    let written = write_checkpoint(
+        run_dir,
+        &checkpoint_tensors(
+            &sac,
+            norm.as_ref(),
+            norm_rows,
+            average.as_ref().map(PolicyAverage::values),
+        ),
+        config,
+        ctx,
+        CheckpointCounts {
+            updates,
+            weights_version,
+            samples_total,
+        },
+    );
+    checkpoints.record(written, &mut ports.heart);
+    let updates_per_s = first_update.map_or(0.0, |t| {
+        updates as f64 / t.elapsed().as_secs_f64().max(1e-9)
+    });
+    Ok(LearnerSummary {
+        updates,
+        samples_total,
+        weights_version,
+        updates_per_s,
+        checkpoint: checkpoints.newest,
+        checkpoint_failures: checkpoints.failures,
+        checkpoint_error: checkpoints.error,
+        critic_loss: last.critic_loss,
+        actor_loss: last.actor_loss,
+        alpha: last.alpha,
+        waiting_s,
+        early_stops: None,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_policy_average_is_an_exponential_moving_average() {
+        let mut a = PolicyAverage::new(vec![0.0, 10.0], 0.25);
+        a.add(&[4.0, 10.0]);
+        assert_eq!(a.values(), &[1.0, 10.0]);
+        a.add(&[4.0, 2.0]);
+        assert_eq!(a.values(), &[1.75, 8.0]);
+        assert_eq!(
+            PolicyAverage::new(vec![1.0], 7.0).rate,
+            1.0,
+            "rate capped at 1"
+        );
+    }
+
+    #[test]
+    fn checkpoint_groups_cover_every_network() {
+        let device = burn::tensor::Device::flex();
+        let q = crate::network::TwinQ::new(2, &[3], 1, &device);
+        let names: Vec<_> = params::layout(&q).into_iter().map(|p| p.name).collect();
+        assert!(
+            names.iter().any(|n| n.starts_with("q1."))
+                && names.iter().any(|n| n.starts_with("q2."))
+        );
+    }
+}
