@@ -61,7 +61,7 @@ trait Acting<E: Env + ?Sized> {
 
 /// The trained policy (deterministic) and the frames it reads.
 struct Learned {
-    policy: armrl::policy::Policy,
+    policy: armrl_run::policy::Policy,
     frames: FrameStack,
     /// Per action element: steps whose mean lay beyond the action bound (|μ| > 1 before
     /// PPO's clip; |μ| > [`armrl_policy::acting::SAC_SATURATED_MEAN`] before SAC's tanh), where the action
@@ -80,7 +80,7 @@ impl Acting<dyn Env> for Learned {
         if let Some((_, rng, _)) = &mut self.noise {
             use rand::SeedableRng;
             *rng = rand_chacha::ChaCha8Rng::seed_from_u64(
-                armrl::policy::eval_seed(self.episodes) ^ 0x006e_6f69_7365,
+                armrl_run::policy::eval_seed(self.episodes) ^ 0x006e_6f69_7365,
             );
         }
         self.episodes += 1;
@@ -123,7 +123,7 @@ impl Acting<Pusher> for ScriptedPush {
     fn observe(&mut self, _env: &Pusher) {}
 }
 
-pub use armrl::policy::newest_checkpoint;
+pub use armrl_run::policy::newest_checkpoint;
 
 /// The q-quantile (0..=1) of sorted values, by linear interpolation.
 pub fn quantile(sorted: &[f64], q: f64) -> f64 {
@@ -185,7 +185,10 @@ fn evaluate<E: Env + ?Sized>(
     };
     for ep in 0..episodes {
         // Evaluation seeds: a stream of their own, apart from the actors' training seeds.
-        let mut obs = env.reset(armrl::policy::eval_seed(ep)).observation.to_vec();
+        let mut obs = env
+            .reset(armrl_run::policy::eval_seed(ep))
+            .observation
+            .to_vec();
         actor.reset(env);
         if let Some(rec) = recorder.as_deref_mut() {
             record_step(rec, env, t_ns, ep, 0, 0.0)?;
@@ -304,7 +307,8 @@ fn run_learned(args: &EvalArgs) -> Result<i32> {
         );
         exp.env.pusher.ik = ik;
     }
-    let policy = armrl::policy::Policy::load(&run_dir, args.checkpoint.as_deref(), args.newest)?;
+    let policy =
+        armrl_run::policy::Policy::load(&run_dir, args.checkpoint.as_deref(), args.newest)?;
     let (ckpt, averaged) = (policy.checkpoint.clone(), policy.averaged);
     let mut env = armrl_actor::make_env(&exp.env).map_err(|e| anyhow::anyhow!("{e}"))?;
     let mut learned = Learned {

@@ -1,7 +1,7 @@
 //! `armrl`: the command line of the armrl training service.
 
 mod bench;
-use armrl::{config, rundir, signals};
+use armrl_run::{config, rundir, signals};
 mod eval;
 mod plot;
 mod record;
@@ -1031,8 +1031,8 @@ fn main() -> ExitCode {
         Ok(code) => ExitCode::from(code as u8),
         Err(e) => {
             armrl_proto::log_line!("armrl: {e:#}");
-            match e.downcast_ref::<armrl::rundir::SummaryUnwritten>() {
-                Some(_) => ExitCode::from(armrl::rundir::SummaryUnwritten::EXIT_CODE as u8),
+            match e.downcast_ref::<armrl_run::rundir::SummaryUnwritten>() {
+                Some(_) => ExitCode::from(armrl_run::rundir::SummaryUnwritten::EXIT_CODE as u8),
                 None => ExitCode::from(1),
             }
         }
@@ -1087,7 +1087,7 @@ fn check(path: &std::path::Path) -> anyhow::Result<i32> {
             if let Some(w) = exp.env.pusher.warning() {
                 eprintln!("armrl: warning: {w}");
             }
-            if let Err(e) = armrl::acting::env_spec(&exp.env) {
+            if let Err(e) = armrl_run::acting::env_spec(&exp.env) {
                 eprintln!("armrl: {}: {e}", path.display());
                 return Ok(2);
             }

@@ -5,7 +5,7 @@
 //! numbers beside it as CSV.
 
 use anyhow::{Context, Result, bail};
-use armrl::records::{self, EpisodeRow};
+use armrl_run::records::{self, EpisodeRow};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use std::collections::BTreeMap;

@@ -92,7 +92,7 @@ pub fn actor(
     let (exp, _) = run_dir.read()?;
     if exp.env.task == armrl_actor::Task::Gymnasium {
         use std::os::unix::process::CommandExt;
-        let error = armrl::acting::python_command(&exp.env.gymnasium)
+        let error = armrl_run::acting::python_command(&exp.env.gymnasium)
             .arg("run")
             .arg("--run-dir")
             .arg(run_dir.path())
@@ -108,5 +108,5 @@ pub fn actor(
             )
         });
     }
-    armrl::acting::actor(run_dir, id, incarnation, shutdown, None)
+    armrl_run::acting::actor(run_dir, id, incarnation, shutdown, None)
 }

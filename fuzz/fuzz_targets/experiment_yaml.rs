@@ -6,6 +6,6 @@ use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {
     if let Ok(text) = std::str::from_utf8(data) {
-        let _ = armrl::config::Experiment::from_text(text, std::path::Path::new("fuzz.yaml"));
+        let _ = armrl_run::config::Experiment::from_text(text, std::path::Path::new("fuzz.yaml"));
     }
 });

@@ -178,7 +178,7 @@ pub fn run_gymnasium_actor(
     action_dim: usize,
     control_dt_s: f32,
 ) -> PyResult<()> {
-    let stop = armrl::signals::install();
+    let stop = armrl_run::signals::install();
     let error = Rc::new(RefCell::new(None));
     let env = PyEnv {
         stepper,
@@ -194,8 +194,8 @@ pub fn run_gymnasium_actor(
         error: Rc::clone(&error),
         stop,
     };
-    let result = armrl::acting::actor(
-        &armrl::rundir::RunDir::new(run_dir),
+    let result = armrl_run::acting::actor(
+        &armrl_run::rundir::RunDir::new(run_dir),
         actor_id,
         armrl_actor::Incarnation {
             number: incarnation,
@@ -214,7 +214,7 @@ pub fn run_gymnasium_actor(
 /// The `env.gymnasium` section of the run in `run_dir`, as JSON: what its Python actors build.
 #[pyfunction]
 pub fn gymnasium_section(run_dir: PathBuf) -> PyResult<String> {
-    let (exp, _) = armrl::rundir::RunDir::new(run_dir)
+    let (exp, _) = armrl_run::rundir::RunDir::new(run_dir)
         .read()
         .map_err(|e| PyRuntimeError::new_err(format!("{e:#}")))?;
     serde_json::to_string(&exp.env.gymnasium).map_err(|e| PyRuntimeError::new_err(e.to_string()))
@@ -225,7 +225,7 @@ pub fn gymnasium_section(run_dir: PathBuf) -> PyResult<String> {
 pub struct NativePolicy {
     /// Boxed: the networks hold 64-byte-aligned buffers, more than a Python object's
     /// allocation guarantees.
-    policy: std::sync::Mutex<Box<armrl::policy::Policy>>,
+    policy: std::sync::Mutex<Box<armrl_run::policy::Policy>>,
     /// The run's env section, as JSON.
     env: String,
     algorithm: &'static str,
@@ -254,11 +254,11 @@ impl NativePolicy {
                 path.display()
             )));
         }
-        let run_dir = armrl::rundir::RunDir::new(run_dir);
+        let run_dir = armrl_run::rundir::RunDir::new(run_dir);
         let failed = |e: anyhow::Error| PyRuntimeError::new_err(format!("{e:#}"));
         let (exp, _) = run_dir.read_any_protocol().map_err(failed)?;
-        let policy =
-            armrl::policy::Policy::load(&run_dir, checkpoint.as_deref(), newest).map_err(failed)?;
+        let policy = armrl_run::policy::Policy::load(&run_dir, checkpoint.as_deref(), newest)
+            .map_err(failed)?;
         Ok(Self {
             policy: std::sync::Mutex::new(Box::new(policy)),
             env: serde_json::to_string(&exp.env).unwrap_or_default(),
@@ -354,5 +354,5 @@ impl NativePolicy {
 /// The seed of evaluation episode `episode`, as `armrl eval` draws it.
 #[pyfunction]
 pub fn eval_seed(episode: u64) -> u64 {
-    armrl::policy::eval_seed(episode)
+    armrl_run::policy::eval_seed(episode)
 }

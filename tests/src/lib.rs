@@ -3,7 +3,7 @@
 
 #![forbid(unsafe_code)]
 
-pub use armrl::records::{RunStatus, Summary};
+pub use armrl_run::records::{RunStatus, Summary};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 

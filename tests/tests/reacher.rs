@@ -13,7 +13,7 @@ fn a_reacher_run_trains_evaluates_and_reports_its_safety_box() {
 
     // Every episode is in the CSV with its box exits; the return is the paper's reward
     // (negative early on: the torque penalty dominates a random policy).
-    let rows = armrl::records::episodes(&dir).unwrap();
+    let rows = armrl_run::records::episodes(&dir).unwrap();
     assert_eq!(rows.len(), 20, "1500 steps of 75-step episodes");
     for r in &rows {
         assert!(

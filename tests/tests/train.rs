@@ -2,7 +2,7 @@
 //! shared memory, rapier and the burn learner. Checks nothing is lost, the rate limiter
 //! holds its band, weights reach the actors, and stops and failures are clean.
 
-use armrl::records;
+use armrl_run::records;
 use armrl_tests::{
     RunStatus, only_run_dir, pids_with, read_json, read_summary, scratch, stderr, train,
     train_completed, workspace,

@@ -22,8 +22,8 @@ use crate::config::Experiment;
 use crate::rundir::{RunDir, RunInfo, utc_stamp, write_json};
 
 use anyhow::Result;
-use armrl::records::{self, Restarts, RunStatus, Summary, WriteFailures};
 use armrl_proto::{EnvSpec, ipc};
+use armrl_run::records::{self, Restarts, RunStatus, Summary, WriteFailures};
 use iceoryx2::service::port_factory::PortFactory as _;
 use process::{Deaths, Kind, Role, Verdict, clean_stale_resources};
 use resume::Resumed;
@@ -161,8 +161,8 @@ impl Plan {
         }
         // Build the environment once here: a bad URDF or an unreachable start is reported
         // before any process starts, and the shapes of the run follow from it.
-        let spec =
-            armrl::acting::env_spec(&exp.env).map_err(|e| format!("{}: {e}", path.display()))?;
+        let spec = armrl_run::acting::env_spec(&exp.env)
+            .map_err(|e| format!("{}: {e}", path.display()))?;
         let listen = match &args.listen {
             Some((endpoint, file)) => Some((
                 endpoint.clone(),

@@ -4,9 +4,9 @@
 use crate::config::{RestartConfig, RestartPolicy};
 use crate::rundir::{RunDir, SummaryUnwritten};
 use anyhow::{Context, Result};
-use armrl::records::Death;
 use armrl_proto::ipc;
 use armrl_proto::role_kind;
+use armrl_run::records::Death;
 use iceoryx2::prelude::*;
 use std::io::Write;
 use std::os::unix::process::CommandExt;

@@ -2,7 +2,7 @@
 
 use crate::config::Experiment;
 use crate::rundir::RunDir;
-use armrl::records::{self, Summary};
+use armrl_run::records::{self, Summary};
 use std::path::{Path, PathBuf};
 
 /// Where a resumed run goes on from.

@@ -4,9 +4,9 @@
 
 use super::process::Role;
 use anyhow::Result;
-use armrl::records::{CsvLog, EpisodeRow, PpoLearnerRow, SacLearnerRow};
 use armrl_proto::ipc::{self, Ipc, RunShape};
 use armrl_proto::{Algorithm, EpisodeStats, Heartbeat, LearnerStats, ReplayStatus};
+use armrl_run::records::{CsvLog, EpisodeRow, PpoLearnerRow, SacLearnerRow};
 use iceoryx2::node::Node;
 use iceoryx2::port::subscriber::Subscriber;
 use std::path::Path;

@@ -509,7 +509,7 @@ mod tests {
     /// an error naming the file, never a panic.
     #[test]
     fn mutated_experiment_files_are_refused_or_accepted_never_a_panic() {
-        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("experiments");
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/experiments");
         let mut files: Vec<_> = std::fs::read_dir(&dir)
             .unwrap()
             .filter_map(|e| e.ok().map(|e| e.path()))
