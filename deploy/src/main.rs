@@ -3,6 +3,7 @@
 mod bench;
 use armrl_run::{config, rundir, signals};
 mod eval;
+mod logging;
 mod plot;
 mod record;
 mod recorder;
@@ -973,6 +974,7 @@ fn main() -> ExitCode {
             }
         },
         Cmd::Role { role } => {
+            logging::init_role();
             let shutdown = signals::install();
             let (name, r) = match role {
                 RoleCmd::Replay {

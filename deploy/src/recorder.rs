@@ -334,7 +334,7 @@ impl Spool {
             }
             Err(e) => {
                 let why = format!("cannot write {}: {e}", self.path.display());
-                armrl_proto::log_line!(
+                tracing::warn!(
                     "armrl recorder: {why}; {} recorded instants lost, episodes are skipped from now on when the writer is behind",
                     self.frames
                 );
@@ -511,14 +511,14 @@ fn lower_priority(priority: Priority) {
         // SAFETY: sched_setscheduler(2) on the calling thread (pid 0) with a valid
         // parameter; lowering one's own priority needs no privilege.
         if unsafe { libc::sched_setscheduler(0, libc::SCHED_IDLE, &param) } != 0 {
-            armrl_proto::log_line!(
+            tracing::warn!(
                 "armrl recorder: cannot lower the writer's priority ({}); it competes with training",
                 std::io::Error::last_os_error()
             );
         }
     }
     #[cfg(not(target_os = "linux"))]
-    armrl_proto::log_line!(
+    tracing::warn!(
         "armrl recorder: idle CPU priority is Linux's (SCHED_IDLE); here the writer competes with training"
     );
 }
@@ -604,7 +604,7 @@ impl Writer {
             Err(e) => {
                 w.frames_rejected += 1;
                 if self.first_error {
-                    armrl_proto::log_line!("armrl recorder: frame refused: {e:#}");
+                    tracing::warn!("armrl recorder: frame refused: {e:#}");
                     self.first_error = false;
                 }
             }
@@ -636,7 +636,7 @@ impl Writer {
         if let Some(why) = why {
             let lost = frames.saturating_sub(done);
             if self.written.spool_error.is_none() {
-                armrl_proto::log_line!("armrl recorder: {why}; {lost} recorded instants lost");
+                tracing::warn!("armrl recorder: {why}; {lost} recorded instants lost");
                 self.written.spool_error = Some(why);
             }
             self.written.frames_lost += lost;
@@ -657,7 +657,7 @@ impl Writer {
             && let Some(why) = self.rec.failure().or(self.error.take())
         {
             // A full disk: the file keeps its whole chunks; the run goes on unrecorded.
-            armrl_proto::log_line!(
+            tracing::warn!(
                 "armrl recorder: {why}; recording stopped, the run goes on (the file keeps what was written before)"
             );
             self.rec.stop();
@@ -673,7 +673,7 @@ impl Writer {
         if self.recording
             && let Err(e) = self.rec.finish()
         {
-            armrl_proto::log_line!("armrl recorder: {e:#}; the file keeps its whole chunks");
+            tracing::error!("armrl recorder: {e:#}; the file keeps its whole chunks");
             w.error = Some(format!("{e:#}"));
         }
         w
@@ -804,7 +804,7 @@ pub fn run(
                     Err(e) => {
                         summary.frames_rejected += 1;
                         if !bad_sample_logged {
-                            armrl_proto::log_line!("armrl recorder: frames refused: {e}");
+                            tracing::warn!("armrl recorder: frames refused: {e}");
                             bad_sample_logged = true;
                         }
                         continue;
@@ -931,7 +931,7 @@ pub fn run(
         summary.writer_cpu_s = writer_cpu_s;
         let left = waiting.memory.load(Ordering::Relaxed) + waiting.spooled.load(Ordering::Relaxed);
         if left > 1 << 20 {
-            armrl_proto::log_line!(
+            tracing::info!(
                 "armrl recorder: writing the last {:.1} MB of recorded episodes",
                 left as f64 / 1e6
             );

@@ -47,7 +47,7 @@ impl Checkpoints {
             Err(e) => {
                 self.failures += 1;
                 heart.write_failed();
-                armrl_proto::log_line!(
+                tracing::warn!(
                     "armrl learner: {e}; training goes on (newest checkpoint: {}; {} failed so far)",
                     self.newest
                         .as_ref()

@@ -143,7 +143,7 @@ pub fn run(
         if let (Some(decay), Some(saved)) = (p.value_norm_decay, saved) {
             value_norm = Some(saved.with_decay(decay));
         }
-        armrl_proto::log_line!(
+        tracing::info!(
             "armrl learner: resuming PPO from {} ({} updates, weights v{}; Adam starts afresh)",
             path.display(),
             resumed_at.updates,
@@ -352,7 +352,7 @@ pub fn run(
     checkpoints.record(written, &mut ports.heart);
     if p.target_kl.is_some() {
         let batches = samples_total.saturating_sub(resumed_samples) / batch as u64;
-        armrl_proto::log_line!(
+        tracing::info!(
             "armrl learner: {early_stops} of {batches} batches stopped their epochs early on the KL (target_kl {})",
             p.target_kl.unwrap_or_default()
         );

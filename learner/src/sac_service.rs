@@ -125,7 +125,7 @@ pub fn run(
         resumed_average = tensors
             .get(POLICY_AVERAGE)
             .map(|(_, values)| values.clone());
-        armrl_proto::log_line!(
+        tracing::info!(
             "armrl learner: resuming from {} ({} updates, weights v{})",
             path.display(),
             resumed_at.updates,
@@ -134,7 +134,7 @@ pub fn run(
     }
     resumed_at.weights_version = resumed_at.weights_version.max(resume.weights_version_floor);
     if config.lr_schedule != crate::LrSchedule::Constant {
-        armrl_proto::log_line!(
+        tracing::info!(
             "armrl learner: learning rates {:?} over {planned_updates} planned updates",
             config.lr_schedule
         );
@@ -260,7 +260,7 @@ pub fn run(
                                 in_flight.swap_remove(i);
                                 continue;
                             }
-                            Some(n) if warming => armrl_proto::log_line!(
+                            Some(n) if warming => tracing::info!(
                                 "armrl learner: observation normaliser from {} rows: mean {:?}, std {:?}",
                                 norm_rows,
                                 n.mean,

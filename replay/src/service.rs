@@ -171,7 +171,7 @@ fn snapshot_written(
         Err(e) => {
             summary.snapshot_failures += 1;
             heart.write_failed();
-            armrl_proto::log_line!(
+            tracing::warn!(
                 "armrl replay: {e}; replay goes on, the previous snapshot stays ({} failed so far)",
                 summary.snapshot_failures
             );
@@ -232,7 +232,7 @@ impl Writing {
         match thread {
             Ok(thread) => Some(Self { thread, started }),
             Err(e) => {
-                armrl_proto::log_line!(
+                tracing::warn!(
                     "armrl replay: cannot start the snapshot thread ({e}); this snapshot is skipped"
                 );
                 None
@@ -316,7 +316,7 @@ pub fn run(
                 ctx.spec.frame.bytes(),
             )
             .map_err(ReplayError::Snapshot)?;
-            armrl_proto::log_line!(
+            tracing::info!(
                 "armrl replay: restored {} steps ({} inserted so far) from {}",
                 ring.len(),
                 counts.inserts,
