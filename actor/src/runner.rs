@@ -461,7 +461,7 @@ fn build_and_send_frame(
     summary: &mut ActorSummary,
 ) -> Result<(), String> {
     // The shapes do not change within an episode: they go with its first frame only, and
-    // the recorder writes the scene's primitives then (see `deploy/src/record.rs`).
+    // the recorder writes the scene's primitives then (see `recorder/src/mcap.rs`).
     let first = header.flags & step_flags::FIRST != 0;
     let full = first || state.resend_full;
     state.buffer.clear();

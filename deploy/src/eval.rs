@@ -157,12 +157,12 @@ fn evaluate<E: Env + ?Sized>(
     actor: &mut impl Acting<E>,
     action_dim: usize,
     episodes: u64,
-    mut recorder: Option<&mut crate::record::Recorder>,
+    mut recorder: Option<&mut armrl_recorder::mcap::Recorder>,
 ) -> Result<Outcome> {
     // Recorded time: simulated time, episodes one after another, from now.
     let dt_ns = (f64::from(env.control_dt_s()) * 1e9) as u64;
-    let mut t_ns = crate::record::now_ns();
-    let record_step = |rec: &mut crate::record::Recorder,
+    let mut t_ns = armrl_recorder::mcap::now_ns();
+    let record_step = |rec: &mut armrl_recorder::mcap::Recorder,
                        env: &E,
                        t_ns: u64,
                        ep: u64,
@@ -172,7 +172,7 @@ fn evaluate<E: Env + ?Sized>(
         let stats = armrl_actor::env::scene::step_stats(env, ep, step, reward);
         let image = env
             .camera()
-            .map(|(rgb, width, height)| crate::record::Image { rgb, width, height });
+            .map(|(rgb, width, height)| armrl_recorder::mcap::Image { rgb, width, height });
         // The shapes with an episode's first frame only, as the actors send them.
         rec.step(0, t_ns, &env.scene_with(step == 0), image, &stats)
     };
@@ -274,9 +274,9 @@ fn control_name(exp: &Experiment) -> String {
         .unwrap_or_else(|| "?".into())
 }
 
-fn recorder_at(args: &EvalArgs, path: PathBuf) -> Result<Option<crate::record::Recorder>> {
+fn recorder_at(args: &EvalArgs, path: PathBuf) -> Result<Option<armrl_recorder::mcap::Recorder>> {
     args.mcap
-        .then(|| crate::record::Recorder::create(&path))
+        .then(|| armrl_recorder::mcap::Recorder::create(&path))
         .transpose()
 }
 
@@ -493,7 +493,7 @@ fn report(
     extra: serde_json::Value,
     what: &str,
     out: &Path,
-    recorder: Option<crate::record::Recorder>,
+    recorder: Option<armrl_recorder::mcap::Recorder>,
 ) -> Result<i32> {
     let distance_name = match exp.env.task {
         armrl_actor::Task::Pusher => "object to goal",

@@ -5,8 +5,6 @@ use armrl_run::{config, rundir, signals};
 mod eval;
 mod logging;
 mod plot;
-mod record;
-mod recorder;
 mod roles;
 mod supervisor;
 mod sweep;

@@ -76,7 +76,7 @@ pub fn recorder(run_dir: &RunDir, segment: u32, shutdown: &AtomicBool) -> Result
     let (exp, info) = run_dir.read()?;
     let ctx = context(&exp, &info);
     let summary =
-        crate::recorder::run(&ctx, &run_dir.mcap_segment(segment), &exp.record, shutdown)?;
+        armrl_recorder::service::run(&ctx, &run_dir.mcap_segment(segment), &exp.record, shutdown)?;
     run_dir.write_role_summary("recorder", &summary)
 }
 

@@ -23,8 +23,8 @@ fn every_rust_file_opens_with_a_module_doc_and_no_test_is_disabled() {
     let root = armrl_tests::workspace();
     let mut files = Vec::new();
     for krate in [
-        "proto", "policy", "actor", "replay", "learner", "gateway", "deploy", "tests", "python",
-        "fuzz",
+        "proto", "policy", "actor", "replay", "learner", "gateway", "run", "recorder", "deploy",
+        "tests", "python", "fuzz",
     ] {
         rust_files(&root.join(krate), &mut files);
     }

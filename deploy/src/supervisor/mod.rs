@@ -729,7 +729,7 @@ impl Supervision {
             }
         }
         // A recorder that did not finish leaves what it had not written in its spool.
-        crate::recorder::remove_stale_spools(&run_dir.mcap_segment(0));
+        armrl_recorder::service::remove_stale_spools(&run_dir.mcap_segment(0));
         if self.failure.is_some() {
             self.status = RunStatus::Failed;
         }

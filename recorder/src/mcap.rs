@@ -500,7 +500,7 @@ mod tests {
     #[test]
     fn the_foxglove_layout_reads_only_topics_recordings_have() {
         let layout: serde_json::Value =
-            serde_json::from_str(include_str!("../foxglove/armrl.json")).unwrap();
+            serde_json::from_str(include_str!("../../deploy/foxglove/armrl.json")).unwrap();
         let mut all = Vec::new();
         strings(&layout, &mut all);
         let named: Vec<&String> = all.iter().filter(|s| s.starts_with('/')).collect();

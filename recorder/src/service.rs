@@ -14,7 +14,7 @@
 //! has played out, if that is later) and its steps follow at the control period, so
 //! Foxglove plays them back as the robot moved. Statistics are at wall-clock time.
 
-use crate::record::{Image, Recorder, now_ns};
+use crate::mcap::{Image, Recorder, now_ns};
 use anyhow::{Context, Result};
 use armrl_actor::RecordConfig;
 use armrl_actor::RecordPriority as Priority;
@@ -393,7 +393,7 @@ impl Spool {
 
 /// Removes what a recorder of the run killed before its end left in spool files beside
 /// `recording` (the instants in them were never written: they are lost with it).
-pub(crate) fn remove_stale_spools(recording: &Path) {
+pub fn remove_stale_spools(recording: &Path) {
     let dir = match recording.parent() {
         Some(d) if !d.as_os_str().is_empty() => d,
         _ => Path::new("."),
