@@ -25,27 +25,37 @@ pub enum PolicyKind {
 }
 
 /// Options of `armrl eval`.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, clap::Args)]
 pub struct EvalArgs {
-    /// The run directory; for the scripted policy, a run directory or an experiment file.
+    /// Run directory created by `armrl train` (or, with --policy scripted, an
+    /// experiment file).
+    #[arg(value_name = "RUN_DIR")]
     pub run_dir: PathBuf,
-    /// Episodes to run.
-    pub episodes: u64,
-    /// A checkpoint file; the run's newest if `None`.
-    pub checkpoint: Option<PathBuf>,
-    /// Evaluate an end-effector policy under this inverse kinematics instead of the one it
-    /// was trained with: the same policy's joint-limit and singularity figures under `dls`
-    /// and `qp`.
-    pub ik: Option<IkMethod>,
-    /// Record every episode as MCAP beside the report.
-    pub mcap: bool,
-    /// The policy to evaluate.
+    /// The policy: the run's trained one, or the scripted pusher.
+    #[arg(long, value_enum, default_value = "learned")]
     pub policy: PolicyKind,
-    /// Evaluate the checkpoint's newest policy even when it carries an averaged one
-    /// (`learner.policy_average_updates`).
+    /// Episodes to run.
+    #[arg(long, default_value_t = 20)]
+    pub episodes: u64,
+    /// A checkpoint file (default: the run's newest).
+    #[arg(long)]
+    pub checkpoint: Option<PathBuf>,
+    /// End-effector runs only: evaluate under this inverse kinematics (dls or qp)
+    /// instead of the one the policy was trained with.
+    #[arg(long, value_parser = crate::parse_ik)]
+    pub ik: Option<IkMethod>,
+    /// Do not record the episodes as MCAP.
+    #[arg(long)]
+    pub no_mcap: bool,
+    /// Evaluate the checkpoint's newest policy, not the averaged one it carries
+    /// (learner.policy_average_updates); the report is named eval-<checkpoint>-newest.
+    #[arg(long)]
     pub newest: bool,
-    /// Sample actions with the policy's σ times this, as the actors sample them (0: the
-    /// deterministic mean).
+    /// Sample the actions as the actors do, with the policy's σ times this (0: the
+    /// deterministic mean, what every learning figure uses; 1: the training noise): how
+    /// much of a result comes from the noise. The report is named
+    /// eval-<checkpoint>-noise<K>.
+    #[arg(long, default_value_t = 0.0, value_parser = crate::parse_noise_scale)]
     pub noise_scale: f32,
 }
 
@@ -275,7 +285,7 @@ fn control_name(exp: &Experiment) -> String {
 }
 
 fn recorder_at(args: &EvalArgs, path: PathBuf) -> Result<Option<armrl_recorder::mcap::Recorder>> {
-    args.mcap
+    (!args.no_mcap)
         .then(|| armrl_recorder::mcap::Recorder::create(&path))
         .transpose()
 }

@@ -29,100 +29,16 @@ enum Cmd {
     /// Train: start replay, the recorder, the learner and the actors of EXPERIMENT (or go on
     /// with a run: --resume) and watch them until the step budget is done, restarting a
     /// role that dies (Ctrl-C stops cleanly; a second Ctrl-C kills).
-    Train {
-        /// Experiment file (YAML), e.g. deploy/experiments/pusher-cube-jointvel.yaml.
-        #[arg(required_unless_present = "resume")]
-        experiment: Option<PathBuf>,
-        /// Go on with a stopped or crashed run: RUN_DIR's experiment, replay's snapshot,
-        /// the learner's newest checkpoint and each actor's steps; the run directory's CSVs,
-        /// logs and summary go on too. With --total-env-steps, a finished run goes further.
-        #[arg(long, value_name = "RUN_DIR", conflicts_with_all = ["experiment", "seed"])]
-        resume: Option<PathBuf>,
-        /// Where run directories are created: <RUNS_DIR>/<experiment>/<timestamp>/.
-        #[arg(long, default_value = "runs")]
-        runs_dir: PathBuf,
-        /// Replace the experiment's seed.
-        #[arg(long)]
-        seed: Option<u64>,
-        /// Replace the experiment's total_env_steps.
-        #[arg(long)]
-        total_env_steps: Option<u64>,
-        /// Replace the experiment's actors.count: actor processes on this host (0 with
-        /// --listen: every actor joins from other hosts).
-        #[arg(long, value_name = "N", conflicts_with = "resume")]
-        actors: Option<usize>,
-        /// No progress lines: only the run's start, its end and errors. (On a terminal
-        /// progress is one line rewritten in place; otherwise a plain line per interval.)
-        #[arg(long, short)]
-        quiet: bool,
-        /// When the run completes, evaluate its final policy on this many fresh episodes,
-        /// as `armrl eval RUN_DIR --episodes N` does (report and MCAP in the run
-        /// directory); 0 skips it.
-        #[arg(long, default_value_t = 50, value_name = "N")]
-        eval_episodes: u64,
-        /// Serve the run to actor hosts (`armrl join`) on this Zenoh TCP endpoint, e.g.
-        /// tcp/0.0.0.0:7447; needs --secret-file. The step budget then counts every host's
-        /// steps, and `actors.count` may be 0. Without it nothing listens.
-        #[arg(long, value_name = "tcp/HOST:PORT", requires = "secret_file")]
-        listen: Option<armrl_gateway::Endpoint>,
-        /// With --listen: the credentials actor hosts must present, one `user:password` line
-        /// (password of 8 characters or more), readable by its owner only (chmod 600).
-        #[arg(long, value_name = "FILE", requires = "listen")]
-        secret_file: Option<PathBuf>,
-    },
+    Train(supervisor::TrainArgs),
     /// Join a run served by `armrl train … --listen` on another host: receive its experiment,
     /// run N actors here under this host's supervision (restarts, heartbeats) and stream
     /// their steps to the learner host, keeping each until replay there acknowledges it (a
     /// link that drops loses nothing). Ctrl-C stops this host's actors only; the learner
     /// host's end of the run stops them too.
-    Join {
-        /// The learner host's endpoint, e.g. tcp/learner.local:7447.
-        #[arg(value_name = "tcp/HOST:PORT")]
-        endpoint: armrl_gateway::Endpoint,
-        /// The credentials, the same file contents as the learner host's --secret-file
-        /// (one `user:password` line, chmod 600).
-        #[arg(long, value_name = "FILE")]
-        secret_file: PathBuf,
-        /// Actor processes to run on this host.
-        #[arg(long, default_value_t = 1, value_name = "N")]
-        actors: u32,
-        /// This host's name for the learner host's log (default: the system's host name).
-        #[arg(long)]
-        host: Option<String>,
-        /// Where this host's part of the run is kept (logs, actor summaries):
-        /// <RUNS_DIR>/joined/<run-id>-<host>-<first actor id>/.
-        #[arg(long, default_value = "runs")]
-        runs_dir: PathBuf,
-        /// Unacknowledged steps kept per actor, MiB: past it, actors in simulation mode
-        /// wait, real-time ones drop their oldest kept step (counted).
-        #[arg(long, default_value_t = 256, value_name = "MIB")]
-        max_unacked_mib: usize,
-        /// How long to wait for the learner host: to connect at the start, and for its
-        /// return when it is gone during the run (then this host's actors are stopped).
-        #[arg(long, default_value_t = 60.0, value_name = "SECONDS", value_parser = parse_seconds)]
-        patience_s: f64,
-        /// No progress lines.
-        #[arg(long, short)]
-        quiet: bool,
-    },
+    Join(supervisor::JoinArgs),
     /// Run a list of experiments × seeds one after another, evaluate each, and write one
     /// results table (CSV and Markdown) under <RUNS_DIR>/sweeps/.
-    Sweep {
-        /// Sweep file (YAML): sweep, experiments, seeds, total_env_steps, eval_episodes.
-        sweep: PathBuf,
-        /// Where run directories are created.
-        #[arg(long, default_value = "runs")]
-        runs_dir: PathBuf,
-        /// Go on with a sweep stopped part-way: a run that an earlier table of the same
-        /// sweep under RUNS_DIR lists as completed, with its full budget and an evaluation
-        /// of as many episodes, is not run again; its row is carried into the new table.
-        #[arg(long = "continue")]
-        continue_: bool,
-        /// Check the sweep file and every experiment it lists, print the runs it would
-        /// make (and, with --continue, the ones it would carry over), and exit.
-        #[arg(long)]
-        dry_run: bool,
-    },
+    Sweep(sweep::SweepArgs),
     /// Inspect a robot model.
     Robot {
         #[command(subcommand)]
@@ -142,58 +58,11 @@ enum Cmd {
     /// the object on the goal line, push, stop) through the task's own control mode instead:
     /// what the physics and action space allow, apart from any learner. It takes a run
     /// directory or an experiment file (reports then go to runs/<experiment>/).
-    Eval {
-        /// Run directory created by `armrl train` (or, with --policy scripted, an
-        /// experiment file).
-        #[arg(value_name = "RUN_DIR")]
-        run_dir: PathBuf,
-        /// The policy: the run's trained one, or the scripted pusher.
-        #[arg(long, value_enum, default_value = "learned")]
-        policy: eval::PolicyKind,
-        /// Episodes to run.
-        #[arg(long, default_value_t = 20)]
-        episodes: u64,
-        /// A checkpoint file (default: the run's newest).
-        #[arg(long)]
-        checkpoint: Option<PathBuf>,
-        /// End-effector runs only: evaluate under this inverse kinematics (dls or qp)
-        /// instead of the one the policy was trained with.
-        #[arg(long, value_parser = parse_ik)]
-        ik: Option<IkMethod>,
-        /// Do not record the episodes as MCAP.
-        #[arg(long)]
-        no_mcap: bool,
-        /// Evaluate the checkpoint's newest policy, not the averaged one it carries
-        /// (learner.policy_average_updates); the report is named eval-<checkpoint>-newest.
-        #[arg(long)]
-        newest: bool,
-        /// Sample the actions as the actors do, with the policy's σ times this (0: the
-        /// deterministic mean, what every learning figure uses; 1: the training noise): how
-        /// much of a result comes from the noise. The report is named
-        /// eval-<checkpoint>-noise<K>.
-        #[arg(long, default_value_t = 0.0, value_parser = parse_noise_scale)]
-        noise_scale: f32,
-    },
+    Eval(eval::EvalArgs),
     /// Learning curves of runs against env steps, from their episodes.csv: one curve per
     /// experiment (runs under one runs/<experiment>/ are its seeds), the mean across seeds
     /// with a 95% confidence band; PNG or SVG, the numbers beside it as CSV.
-    Plot {
-        /// Run directories created by `armrl train`.
-        #[arg(required = true)]
-        runs: Vec<PathBuf>,
-        /// A column of episodes.csv: return, final_distance, length, box_exits, ...
-        #[arg(long, default_value = "return")]
-        metric: String,
-        /// Points along the horizontal axis.
-        #[arg(long, default_value_t = 40)]
-        bins: usize,
-        /// The horizontal axis: env steps (summed over actors) or wall-clock time.
-        #[arg(long, value_enum, default_value = "env-steps")]
-        x: plot::XAxis,
-        /// Output image (.png or .svg).
-        #[arg(short, long, default_value = "curves.png")]
-        output: PathBuf,
-    },
+    Plot(plot::PlotArgs),
     /// Measure speed against a baseline run beside it.
     Bench {
         #[command(subcommand)]
@@ -300,34 +169,11 @@ enum BenchCmd {
     },
     /// Pusher env steps/s on one core for every control mode and object, beside Gymnasium's
     /// MuJoCo Pusher-v5 with --python, and the contact fidelity of the physics settings.
-    Env {
-        /// Env steps per case.
-        #[arg(long, default_value_t = 5000)]
-        steps: u64,
-        /// A Python interpreter with gymnasium[mujoco]: runs Pusher-v5 in the same run.
-        #[arg(long)]
-        python: Option<PathBuf>,
-        /// The baseline script.
-        #[arg(long, default_value = "deploy/bench/gym_pusher_baseline.py")]
-        script: PathBuf,
-        /// Print one JSON object only.
-        #[arg(long)]
-        json: bool,
-    },
+    Env(bench::env::EnvBenchArgs),
     /// The main job split across two simulated hosts (network namespaces joined by a veth
     /// pair, private shared memory each; needs root): the learner host without actors and
     /// an actor host with them, over Zenoh, beside the same job on one host, in env steps/s.
-    Hosts {
-        /// Env steps of each run.
-        #[arg(long, default_value_t = 2_000_000)]
-        steps: u64,
-        /// Delay added on the link each way, ms (through a forwarder; 0: none).
-        #[arg(long, default_value_t = 0)]
-        delay_ms: u64,
-        /// Print JSON only.
-        #[arg(long)]
-        json: bool,
-    },
+    Hosts(bench::hosts::HostsBenchArgs),
     /// A TCP forwarder adding DELAY_MS each way and, at random, stalls (link delay and a
     /// lossy link's stalls without the kernel's netem or nftables; used by the across-hosts
     /// tests).
@@ -355,24 +201,7 @@ enum BenchCmd {
     },
     /// A publisher process of `bench transport` (started by it).
     #[command(hide = true)]
-    TransportPeer {
-        #[arg(long)]
-        transport: String,
-        #[arg(long)]
-        target: String,
-        #[arg(long, value_enum)]
-        kind: bench::transport::Kind,
-        #[arg(long)]
-        count: u64,
-        #[arg(long)]
-        id: u32,
-        #[arg(long)]
-        start_ns: u128,
-        #[arg(long)]
-        notify: bool,
-        #[arg(long)]
-        batched: bool,
-    },
+    TransportPeer(bench::transport::PeerArgs),
     /// SAC updates per second of the learner, as a fraction of the FP32 peak measured in the
     /// same run, and beside PyTorch with --torch (same shapes as its reference script).
     Sac {
@@ -435,106 +264,24 @@ enum BenchCmd {
     /// in env steps/s and updates/s, beside Stable-Baselines3's SAC `learn()` with the same
     /// network, batch and update ratio on the same env with --python (through
     /// python/bench/sb3_baseline.py), in alternating rounds.
-    E2e {
-        /// Env steps of each run (5000 of them random, as the experiment's learning_starts).
-        #[arg(long, default_value_t = 20_000)]
-        steps: u64,
-        /// A Python with torch, stable-baselines3 and this package (`pip install torch
-        /// stable-baselines3 ./python`): runs Stable-Baselines3 beside armrl.
-        #[arg(long)]
-        python: Option<PathBuf>,
-        /// The Stable-Baselines3 script.
-        #[arg(long, default_value = "python/bench/sb3_baseline.py")]
-        script: PathBuf,
-        /// Alternating rounds (the speed-up is the median of the rounds').
-        #[arg(long, default_value_t = 1)]
-        rounds: usize,
-        /// Print one JSON object only.
-        #[arg(long)]
-        json: bool,
-    },
+    E2e(bench::e2e::E2eBenchArgs),
     /// What recording episodes costs the actors: the real `armrl train` of the task's file
     /// (pusher: the main job; reacher: the paper's visual reacher, within its random steps)
     /// with no episode recorded, the default (every 10th of actor 0) and every episode (the
     /// recorder's writer at idle priority, then at normal), in alternating rounds; actor
     /// steps/s from episodes.csv, the loss against none, and the episodes written.
-    Record {
-        /// `pusher` or `reacher`.
-        #[arg(long, default_value = "pusher")]
-        task: String,
-        /// Env steps of each run [default: 200000 pusher, 3000 reacher].
-        #[arg(long, default_value_t = 0)]
-        steps: u64,
-        /// Alternating rounds of the three settings (the cost is the median of the
-        /// rounds').
-        #[arg(long, default_value_t = 3)]
-        rounds: usize,
-        /// Print one JSON object only.
-        #[arg(long)]
-        json: bool,
-    },
+    Record(bench::record::RecordBenchArgs),
     /// The longest pause a replay snapshot makes an actor see: the real replay service
     /// restored from a full ring of the visual reacher's camera steps, snapshotting every
     /// --every-s, while an actor publishes at --rate; replay waiting for each snapshot (the
     /// baseline) and writing it in the background (the default), in one run. Needs twice
     /// the ring's size free in --dir and in memory.
-    Snapshot {
-        /// Camera steps (160 × 90 RGB, 43.2 kB each) in the ring.
-        #[arg(long, default_value_t = 100_000)]
-        frames: usize,
-        /// Steps per second the actor publishes.
-        #[arg(long, default_value_t = 500.0)]
-        rate: f64,
-        /// Seconds between snapshots.
-        #[arg(long, default_value_t = 3.0)]
-        every_s: f64,
-        /// Seconds the actor publishes in each round (long enough for a whole snapshot).
-        #[arg(long, default_value_t = 25.0)]
-        window_s: f64,
-        /// Where the snapshot files go [default: a directory in the system's temp dir].
-        #[arg(long)]
-        dir: Option<PathBuf>,
-        /// Print one JSON object only.
-        #[arg(long)]
-        json: bool,
-    },
+    Snapshot(bench::snapshot::SnapshotBenchArgs),
     /// PPO: the learner's minibatch step beside PyTorch with --torch (the golden test's
     /// reference, same shapes and loss), and the whole loop (`armrl train` of
     /// deploy/experiments/pusher-cube-jointvel.yaml, the main job: actors, queue table, learner) in
     /// env steps/s beside the bare env on one core, with where the time goes.
-    Ppo {
-        /// State vector length.
-        #[arg(long, default_value_t = 21)]
-        obs: usize,
-        /// Action length.
-        #[arg(long, default_value_t = 6)]
-        act: usize,
-        /// Width of the two hidden layers of each network.
-        #[arg(long, default_value_t = 64)]
-        hidden: usize,
-        /// Transitions per minibatch step.
-        #[arg(long, default_value_t = 64)]
-        batch: usize,
-        /// Steps per timed repetition.
-        #[arg(long, default_value_t = 200)]
-        updates: usize,
-        /// A Python interpreter with torch: runs the PyTorch reference in the same run.
-        #[arg(long)]
-        torch: Option<PathBuf>,
-        /// With --torch: alternate this many armrl and PyTorch measurements; the speed-up
-        /// is the median of the rounds' ratios.
-        #[arg(long, default_value_t = 3)]
-        rounds: usize,
-        /// The PyTorch reference script.
-        #[arg(long, default_value = PPO_REFERENCE)]
-        torch_script: PathBuf,
-        /// Env steps of the whole-loop run (0 skips it).
-        #[arg(long, default_value_t = 300_000)]
-        loop_steps: u64,
-        /// Print one JSON object only.
-        #[arg(long)]
-        json: bool,
-    },
+    Ppo(bench::ppo::PpoBenchArgs),
 }
 
 /// The PyTorch PPO reference `armrl bench ppo --torch` runs.
@@ -630,80 +377,28 @@ fn main() -> ExitCode {
         return ExitCode::from(2);
     }
     let result = match cli.command {
-        Cmd::Train {
-            experiment,
-            resume,
-            runs_dir,
-            seed,
-            total_env_steps,
-            quiet,
-            eval_episodes,
-            listen,
-            secret_file,
-            actors,
-        } => supervisor::train(&supervisor::TrainArgs {
-            experiment: experiment.unwrap_or_default(),
-            resume,
-            runs_dir,
-            seed,
-            total_env_steps,
-            quiet,
-            actors,
-            listen: listen.zip(secret_file),
-        })
-        .and_then(|outcome| {
-            match outcome.run_dir {
-                Some(run_dir) if outcome.code == 0 && eval_episodes > 0 => {
-                    println!(
-                        "armrl: evaluating the final policy (armrl eval {} --episodes {eval_episodes}):",
-                        run_dir.display()
-                    );
-                    eval::run(&eval::EvalArgs {
-                        run_dir,
-                        episodes: eval_episodes,
-                        checkpoint: None,
-                        ik: None,
-                        mcap: true,
-                        policy: eval::PolicyKind::Learned,
-                        newest: false,
-                        noise_scale: 0.0,
-                    })
-                }
-                _ => Ok(outcome.code),
+        Cmd::Train(args) => supervisor::train(&args).and_then(|outcome| match outcome.run_dir {
+            Some(run_dir) if outcome.code == 0 && args.eval_episodes > 0 => {
+                println!(
+                    "armrl: evaluating the final policy (armrl eval {} --episodes {}):",
+                    run_dir.display(),
+                    args.eval_episodes
+                );
+                eval::run(&eval::EvalArgs {
+                    run_dir,
+                    episodes: args.eval_episodes,
+                    checkpoint: None,
+                    ik: None,
+                    no_mcap: false,
+                    policy: eval::PolicyKind::Learned,
+                    newest: false,
+                    noise_scale: 0.0,
+                })
             }
+            _ => Ok(outcome.code),
         }),
-        Cmd::Join {
-            endpoint,
-            secret_file,
-            actors,
-            host,
-            runs_dir,
-            max_unacked_mib,
-            patience_s,
-            quiet,
-        } => supervisor::join(&supervisor::JoinArgs {
-            endpoint,
-            secret_file,
-            actors,
-            host,
-            runs_dir,
-            max_unacked_bytes: max_unacked_mib << 20,
-            patience: std::time::Duration::from_secs_f64(patience_s),
-            quiet,
-        }),
-        Cmd::Sweep {
-            sweep,
-            runs_dir,
-            continue_,
-            dry_run,
-        } => sweep::run(
-            &sweep,
-            &runs_dir,
-            sweep::Options {
-                continue_,
-                dry_run,
-            },
-        ),
+        Cmd::Join(args) => supervisor::join(&args),
+        Cmd::Sweep(args) => sweep::run(&args),
         Cmd::Check { experiment } => check(&experiment),
         Cmd::EnvDigest {
             task,
@@ -720,50 +415,10 @@ fn main() -> ExitCode {
                     gravity,
                 },
         } => robot_inspect(&urdf, &q, ee.as_deref(), &gravity),
-        Cmd::Eval {
-            run_dir,
-            policy,
-            episodes,
-            checkpoint,
-            ik,
-            no_mcap,
-            newest,
-            noise_scale,
-        } => eval::run(&eval::EvalArgs {
-            run_dir,
-            episodes,
-            checkpoint,
-            ik,
-            mcap: !no_mcap,
-            policy,
-            newest,
-            noise_scale,
-        }),
-        Cmd::Plot {
-            runs,
-            metric,
-            bins,
-            x,
-            output,
-        } => plot::run(&plot::PlotArgs {
-            runs,
-            metric,
-            bins,
-            x,
-            output,
-        })
-        .map(|()| 0),
+        Cmd::Eval(args) => eval::run(&args),
+        Cmd::Plot(args) => plot::run(&args).map(|()| 0),
         Cmd::Bench { which } => match which {
-            BenchCmd::Hosts {
-                steps,
-                delay_ms,
-                json,
-            } => bench::hosts::run(&bench::hosts::HostsBenchArgs {
-                steps,
-                delay_ms,
-                json,
-            })
-            .map(|()| 0),
+            BenchCmd::Hosts(args) => bench::hosts::run(&args).map(|()| 0),
             BenchCmd::DelayProxy {
                 listen,
                 to,
@@ -779,18 +434,7 @@ fn main() -> ExitCode {
                 };
                 bench::delay::run(&listen, &to, &link, seed).map(|()| 0)
             }
-            BenchCmd::Env {
-                steps,
-                python,
-                script,
-                json,
-            } => bench::env::run(&bench::env::EnvBenchArgs {
-                steps,
-                python,
-                script,
-                json,
-            })
-            .map(|()| 0),
+            BenchCmd::Env(args) => bench::env::run(&args).map(|()| 0),
             BenchCmd::Transport {
                 state_count,
                 image_count,
@@ -840,92 +484,11 @@ fn main() -> ExitCode {
                 }
                 .map(|()| 0)
             }
-            BenchCmd::TransportPeer {
-                transport,
-                target,
-                kind,
-                count,
-                id,
-                start_ns,
-                notify,
-                batched,
-            } => bench::transport::peer(&bench::transport::PeerArgs {
-                transport,
-                target,
-                kind,
-                count,
-                id,
-                start_ns,
-                notify,
-                batched,
-            })
-            .map(|()| 0),
-            BenchCmd::E2e {
-                steps,
-                python,
-                script,
-                rounds,
-                json,
-            } => bench::e2e::run(&bench::e2e::E2eBenchArgs {
-                steps,
-                python,
-                script,
-                rounds,
-                json,
-            })
-            .map(|()| 0),
-            BenchCmd::Record {
-                task,
-                steps,
-                rounds,
-                json,
-            } => bench::record::run(&bench::record::RecordBenchArgs {
-                task,
-                steps,
-                rounds,
-                json,
-            })
-            .map(|()| 0),
-            BenchCmd::Snapshot {
-                frames,
-                rate,
-                every_s,
-                window_s,
-                dir,
-                json,
-            } => bench::snapshot::run(&bench::snapshot::SnapshotBenchArgs {
-                frames,
-                rate,
-                every_s,
-                window_s,
-                dir,
-                json,
-            })
-            .map(|()| 0),
-            BenchCmd::Ppo {
-                obs,
-                act,
-                hidden,
-                batch,
-                updates,
-                torch,
-                rounds,
-                torch_script,
-                loop_steps,
-                json,
-            } => bench::ppo::run(&bench::ppo::PpoBenchArgs {
-                obs,
-                act,
-                hidden,
-                batch,
-                updates,
-                rounds,
-                torch,
-                torch_script,
-                loop_steps,
-                json,
-            })
-            .map(|()| 0),
+            BenchCmd::TransportPeer(args) => bench::transport::peer(&args).map(|()| 0),
+            BenchCmd::E2e(args) => bench::e2e::run(&args).map(|()| 0),
+            BenchCmd::Record(args) => bench::record::run(&args).map(|()| 0),
+            BenchCmd::Snapshot(args) => bench::snapshot::run(&args).map(|()| 0),
+            BenchCmd::Ppo(args) => bench::ppo::run(&args).map(|()| 0),
             BenchCmd::Sac {
                 task,
                 batch,
@@ -981,7 +544,12 @@ fn main() -> ExitCode {
                     incarnation,
                 } => (
                     "replay",
-                    roles::replay(&rundir::RunDir::new(run_dir), restore, incarnation, shutdown),
+                    roles::replay(
+                        &rundir::RunDir::new(run_dir),
+                        restore,
+                        incarnation,
+                        shutdown,
+                    ),
                 ),
                 RoleCmd::Learner {
                     run_dir,

@@ -30,17 +30,22 @@ impl XAxis {
 }
 
 /// Options of `armrl plot`.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, clap::Args)]
 pub struct PlotArgs {
-    /// Run directories.
+    /// Run directories created by `armrl train`.
+    #[arg(required = true)]
     pub runs: Vec<PathBuf>,
-    /// A numeric column of `episodes.csv` (`final_distance` means `final_distance_m`).
+    /// A column of episodes.csv: return, final_distance, length, box_exits, ...
+    #[arg(long, default_value = "return")]
     pub metric: String,
     /// Points along the horizontal axis.
+    #[arg(long, default_value_t = 40)]
     pub bins: usize,
-    /// The horizontal axis.
+    /// The horizontal axis: env steps (summed over actors) or wall-clock time.
+    #[arg(long, value_enum, default_value = "env-steps")]
     pub x: XAxis,
-    /// Output image, `.png` or `.svg`.
+    /// Output image (.png or .svg).
+    #[arg(short, long, default_value = "curves.png")]
     pub output: PathBuf,
 }
 

@@ -95,12 +95,22 @@ fn f(v: &serde_json::Value, path: &[&str]) -> f64 {
         .unwrap_or(f64::NAN)
 }
 
-/// How `armrl sweep` goes about its runs.
-#[derive(Debug, Clone, Copy, Default)]
-pub struct Options {
-    /// Carry over the runs an earlier table of the same sweep lists as done.
+/// What `armrl sweep` was asked.
+#[derive(Debug, Clone, clap::Args)]
+pub struct SweepArgs {
+    /// Sweep file (YAML): sweep, experiments, seeds, total_env_steps, eval_episodes.
+    pub sweep: PathBuf,
+    /// Where run directories are created.
+    #[arg(long, default_value = "runs")]
+    pub runs_dir: PathBuf,
+    /// Go on with a sweep stopped part-way: a run that an earlier table of the same
+    /// sweep under RUNS_DIR lists as completed, with its full budget and an evaluation
+    /// of as many episodes, is not run again; its row is carried into the new table.
+    #[arg(long = "continue")]
     pub continue_: bool,
-    /// Check and list the plan; run nothing.
+    /// Check the sweep file and every experiment it lists, print the runs it would
+    /// make (and, with --continue, the ones it would carry over), and exit.
+    #[arg(long)]
     pub dry_run: bool,
 }
 
@@ -182,7 +192,8 @@ fn eval_report_path(dir: &Path, ckpt: &Path) -> PathBuf {
 }
 
 /// Runs the sweep; returns the exit code.
-pub fn run(path: &Path, runs_dir: &Path, opts: Options) -> Result<i32> {
+pub fn run(args: &SweepArgs) -> Result<i32> {
+    let (path, runs_dir) = (args.sweep.as_path(), args.runs_dir.as_path());
     let sweep = load(path)?;
     let base = path.parent().unwrap_or(Path::new("."));
     let files: Vec<PathBuf> = sweep.experiments.iter().map(|e| base.join(e)).collect();
@@ -199,7 +210,7 @@ pub fn run(path: &Path, runs_dir: &Path, opts: Options) -> Result<i32> {
         let steps = sweep.total_env_steps.unwrap_or(exp.total_env_steps);
         plan.push((exp.experiment, steps));
     }
-    let earlier = if opts.continue_ {
+    let earlier = if args.continue_ {
         earlier_rows(runs_dir, &sweep.sweep)
     } else {
         Vec::new()
@@ -212,7 +223,7 @@ pub fn run(path: &Path, runs_dir: &Path, opts: Options) -> Result<i32> {
             .cloned()
     };
     let total = files.len() * sweep.seeds.len();
-    if opts.dry_run {
+    if args.dry_run {
         let mut k = 0;
         for (name, steps) in &plan {
             for &seed in &sweep.seeds {
@@ -251,14 +262,9 @@ pub fn run(path: &Path, runs_dir: &Path, opts: Options) -> Result<i32> {
                 rows.len() + 1
             );
             let outcome = train(&TrainArgs {
-                experiment: file.clone(),
-                resume: None,
-                runs_dir: runs_dir.to_path_buf(),
                 seed: Some(seed),
                 total_env_steps: sweep.total_env_steps,
-                quiet: false,
-                actors: None,
-                listen: None,
+                ..TrainArgs::new(file.clone(), runs_dir.to_path_buf())
             })?;
             let mut row = Row {
                 experiment: name.clone(),
@@ -278,7 +284,7 @@ pub fn run(path: &Path, runs_dir: &Path, opts: Options) -> Result<i32> {
                         episodes: sweep.eval_episodes,
                         checkpoint: Some(ckpt.clone()),
                         ik: None,
-                        mcap: true,
+                        no_mcap: false,
                         policy: crate::eval::PolicyKind::Learned,
                         newest: false,
                         noise_scale: 0.0,

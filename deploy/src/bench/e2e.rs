@@ -14,17 +14,23 @@ use std::path::PathBuf;
 const EXPERIMENT: &str = include_str!("../../experiments/sac-pusher-cube-jointvel.yaml");
 
 /// Options of `armrl bench e2e`.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, clap::Args)]
 pub struct E2eBenchArgs {
-    /// Env steps of each run.
+    /// Env steps of each run (5000 of them random, as the experiment's learning_starts).
+    #[arg(long, default_value_t = 20_000)]
     pub steps: u64,
-    /// A Python with torch, stable-baselines3 and the armrl package.
+    /// A Python with torch, stable-baselines3 and this package (`pip install torch
+    /// stable-baselines3 ./python`): runs Stable-Baselines3 beside armrl.
+    #[arg(long)]
     pub python: Option<PathBuf>,
-    /// The SB3 script.
+    /// The Stable-Baselines3 script.
+    #[arg(long, default_value = "python/bench/sb3_baseline.py")]
     pub script: PathBuf,
-    /// Alternating rounds.
+    /// Alternating rounds (the speed-up is the median of the rounds').
+    #[arg(long, default_value_t = 1)]
     pub rounds: usize,
-    /// Print JSON only.
+    /// Print one JSON object only.
+    #[arg(long)]
     pub json: bool,
 }
 

@@ -18,15 +18,19 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 /// Options of `armrl bench env`.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, clap::Args)]
 pub struct EnvBenchArgs {
     /// Env steps per case.
+    #[arg(long, default_value_t = 5000)]
     pub steps: u64,
-    /// A Python with gymnasium[mujoco], for the baseline.
+    /// A Python interpreter with gymnasium[mujoco]: runs Pusher-v5 in the same run.
+    #[arg(long)]
     pub python: Option<PathBuf>,
     /// The baseline script.
+    #[arg(long, default_value = "deploy/bench/gym_pusher_baseline.py")]
     pub script: PathBuf,
-    /// Print JSON only.
+    /// Print one JSON object only.
+    #[arg(long)]
     pub json: bool,
 }
 

@@ -9,12 +9,16 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 /// What `armrl bench hosts` was asked.
+#[derive(Debug, Clone, clap::Args)]
 pub struct HostsBenchArgs {
     /// Env steps of each run.
+    #[arg(long, default_value_t = 2_000_000)]
     pub steps: u64,
-    /// Milliseconds added each way on the link (0: none).
+    /// Delay added on the link each way, ms (through a forwarder; 0: none).
+    #[arg(long, default_value_t = 0)]
     pub delay_ms: u64,
     /// Print JSON only.
+    #[arg(long)]
     pub json: bool,
 }
 

@@ -13,27 +13,38 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 /// Options of `armrl bench ppo`.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, clap::Args)]
 pub struct PpoBenchArgs {
-    /// Observation length.
+    /// State vector length.
+    #[arg(long, default_value_t = 21)]
     pub obs: usize,
     /// Action length.
+    #[arg(long, default_value_t = 6)]
     pub act: usize,
-    /// Hidden width (two layers each network).
+    /// Width of the two hidden layers of each network.
+    #[arg(long, default_value_t = 64)]
     pub hidden: usize,
     /// Transitions per minibatch step.
+    #[arg(long, default_value_t = 64)]
     pub batch: usize,
     /// Steps per timed repetition.
+    #[arg(long, default_value_t = 200)]
     pub updates: usize,
-    /// Alternating armrl / PyTorch measurements (with `torch`).
-    pub rounds: usize,
-    /// A Python with torch, for the reference.
+    /// A Python interpreter with torch: runs the PyTorch reference in the same run.
+    #[arg(long)]
     pub torch: Option<PathBuf>,
-    /// The reference script.
+    /// With --torch: alternate this many armrl and PyTorch measurements; the speed-up
+    /// is the median of the rounds' ratios.
+    #[arg(long, default_value_t = 3)]
+    pub rounds: usize,
+    /// The PyTorch reference script.
+    #[arg(long, default_value = crate::PPO_REFERENCE)]
     pub torch_script: PathBuf,
-    /// Env steps of the whole-loop run (0: skip it).
+    /// Env steps of the whole-loop run (0 skips it).
+    #[arg(long, default_value_t = 300_000)]
     pub loop_steps: u64,
-    /// Print JSON only.
+    /// Print one JSON object only.
+    #[arg(long)]
     pub json: bool,
 }
 

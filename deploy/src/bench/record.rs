@@ -17,15 +17,20 @@ const PUSHER: &str = include_str!("../../experiments/pusher-cube-jointvel.yaml")
 const REACHER: &str = include_str!("../../experiments/reacher-torque-visual-paper.yaml");
 
 /// Options of `armrl bench record`.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, clap::Args)]
 pub struct RecordBenchArgs {
     /// `pusher` or `reacher`.
+    #[arg(long, default_value = "pusher")]
     pub task: String,
-    /// Env steps of each run (0: the task's default).
+    /// Env steps of each run [default: 200000 pusher, 3000 reacher].
+    #[arg(long, default_value_t = 0)]
     pub steps: u64,
-    /// Alternating rounds of the three settings.
+    /// Alternating rounds of the three settings (the cost is the median of the
+    /// rounds').
+    #[arg(long, default_value_t = 3)]
     pub rounds: usize,
-    /// Print JSON only.
+    /// Print one JSON object only.
+    #[arg(long)]
     pub json: bool,
 }
 

@@ -21,19 +21,25 @@ use std::time::{Duration, Instant};
 const REACHER: &str = include_str!("../../experiments/reacher-torque-visual-paper.yaml");
 
 /// Options of `armrl bench snapshot`.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, clap::Args)]
 pub struct SnapshotBenchArgs {
-    /// Camera steps in the ring.
+    /// Camera steps (160 × 90 RGB, 43.2 kB each) in the ring.
+    #[arg(long, default_value_t = 100_000)]
     pub frames: usize,
     /// Steps per second the actor publishes.
+    #[arg(long, default_value_t = 500.0)]
     pub rate: f64,
     /// Seconds between snapshots.
+    #[arg(long, default_value_t = 3.0)]
     pub every_s: f64,
-    /// Seconds the actor publishes in each round.
+    /// Seconds the actor publishes in each round (long enough for a whole snapshot).
+    #[arg(long, default_value_t = 25.0)]
     pub window_s: f64,
-    /// Where the snapshot files go (twice the ring's size on disk).
+    /// Where the snapshot files go [default: a directory in the system's temp dir].
+    #[arg(long)]
     pub dir: Option<PathBuf>,
-    /// Print JSON only.
+    /// Print one JSON object only.
+    #[arg(long)]
     pub json: bool,
 }
 

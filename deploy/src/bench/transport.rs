@@ -67,23 +67,23 @@ pub enum Receiver {
 }
 
 /// What one peer process is told.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, clap::Args)]
 pub struct PeerArgs {
-    /// iceoryx2 or TCP.
+    #[arg(long)]
     pub transport: String,
-    /// Service name (iceoryx2) or address (TCP).
+    #[arg(long)]
     pub target: String,
-    /// Message kind.
+    #[arg(long, value_enum)]
     pub kind: Kind,
-    /// Messages to send.
+    #[arg(long)]
     pub count: u64,
-    /// Actor id to stamp into the steps.
+    #[arg(long)]
     pub id: u32,
-    /// Unix time (ns) at which to start sending.
+    #[arg(long)]
     pub start_ns: u128,
-    /// Raise an event after each send.
+    #[arg(long)]
     pub notify: bool,
-    /// State steps batched as actors send them ([`ipc::StepBatch`]).
+    #[arg(long)]
     pub batched: bool,
 }
 

@@ -20,24 +20,48 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 /// What `armrl join` was asked.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, clap::Args)]
 pub struct JoinArgs {
-    /// The learner host's endpoint.
+    /// The learner host's endpoint, e.g. tcp/learner.local:7447.
+    #[arg(value_name = "tcp/HOST:PORT")]
     pub endpoint: Endpoint,
-    /// The credentials.
+    /// The credentials, the same file contents as the learner host's --secret-file
+    /// (one `user:password` line, chmod 600).
+    #[arg(long, value_name = "FILE")]
     pub secret_file: PathBuf,
-    /// Actor processes to run here.
+    /// Actor processes to run on this host.
+    #[arg(long, default_value_t = 1, value_name = "N")]
     pub actors: u32,
-    /// This host's name (default: the system's).
+    /// This host's name for the learner host's log (default: the system's host name).
+    #[arg(long)]
     pub host: Option<String>,
-    /// Parent of this host's run directories.
+    /// Where this host's part of the run is kept (logs, actor summaries):
+    /// <RUNS_DIR>/joined/<run-id>-<host>-<first actor id>/.
+    #[arg(long, default_value = "runs")]
     pub runs_dir: PathBuf,
-    /// Unacknowledged steps kept per actor, bytes.
-    pub max_unacked_bytes: usize,
-    /// How long to wait for the learner host.
-    pub patience: Duration,
+    /// Unacknowledged steps kept per actor, MiB: past it, actors in simulation mode
+    /// wait, real-time ones drop their oldest kept step (counted).
+    #[arg(long, default_value_t = 256, value_name = "MIB")]
+    pub max_unacked_mib: usize,
+    /// How long to wait for the learner host: to connect at the start, and for its
+    /// return when it is gone during the run (then this host's actors are stopped).
+    #[arg(long, default_value_t = 60.0, value_name = "SECONDS", value_parser = crate::parse_seconds)]
+    pub patience_s: f64,
     /// No progress lines.
+    #[arg(long, short)]
     pub quiet: bool,
+}
+
+impl JoinArgs {
+    /// Unacknowledged steps kept per actor, bytes.
+    pub fn max_unacked_bytes(&self) -> usize {
+        self.max_unacked_mib.saturating_mul(1 << 20)
+    }
+
+    /// How long to wait for the learner host.
+    pub fn patience(&self) -> Duration {
+        Duration::from_secs_f64(self.patience_s)
+    }
 }
 
 /// Joins the run at `args.endpoint`; the exit code (0: the learner host ended the run,
@@ -61,7 +85,7 @@ pub fn join(args: &JoinArgs) -> Result<i32> {
     }
     let host = args.host.clone().unwrap_or_else(host_name);
     armrl_proto::log_line!("armrl: connecting to {} as {host} …", args.endpoint);
-    let session = match armrl_gateway::session::connect(&args.endpoint, &secret, args.patience) {
+    let session = match armrl_gateway::session::connect(&args.endpoint, &secret, args.patience()) {
         Ok(s) => s,
         Err(e) => {
             armrl_proto::log_line!("armrl: {e}");
@@ -116,7 +140,7 @@ pub fn join(args: &JoinArgs) -> Result<i32> {
     };
     let options = ActorOptions {
         realtime: exp.actors.mode == armrl_actor::Mode::Realtime,
-        max_unacked_bytes: args.max_unacked_bytes,
+        max_unacked_bytes: args.max_unacked_bytes(),
         resend_after: Duration::from_secs(1),
     };
     let link = ActorLink::start(session, facts, &host, offer.first_actor_id, options)
@@ -248,7 +272,7 @@ fn supervise(
             break (0, None);
         }
         if let Some(gone) = link.learner_gone_for()
-            && gone > args.patience
+            && gone > args.patience()
         {
             break (
                 1,
@@ -256,7 +280,7 @@ fn supervise(
                     "the learner host at {} has been gone for {:.0} s (--patience-s {})",
                     args.endpoint,
                     gone.as_secs_f64(),
-                    args.patience.as_secs_f64()
+                    args.patience().as_secs_f64()
                 )),
             );
         }

@@ -34,24 +34,70 @@ use std::time::{Duration, Instant};
 use topics::{Rate, Tally, Topics};
 
 /// What `armrl train` was asked.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, clap::Args)]
 pub struct TrainArgs {
-    /// The experiment file (a new run).
-    pub experiment: PathBuf,
-    /// A stopped or crashed run to go on with (`experiment` is then its `config.yaml`).
+    /// Experiment file (YAML), e.g. deploy/experiments/pusher-cube-jointvel.yaml.
+    #[arg(required_unless_present = "resume")]
+    pub experiment: Option<PathBuf>,
+    /// Go on with a stopped or crashed run: RUN_DIR's experiment, replay's snapshot,
+    /// the learner's newest checkpoint and each actor's steps; the run directory's CSVs,
+    /// logs and summary go on too. With --total-env-steps, a finished run goes further.
+    #[arg(long, value_name = "RUN_DIR", conflicts_with_all = ["experiment", "seed"])]
     pub resume: Option<PathBuf>,
-    /// Parent of the run directories.
+    /// Where run directories are created: <RUNS_DIR>/<experiment>/<timestamp>/.
+    #[arg(long, default_value = "runs")]
     pub runs_dir: PathBuf,
-    /// Replaces the file's `seed`.
+    /// Replace the experiment's seed.
+    #[arg(long)]
     pub seed: Option<u64>,
-    /// Replaces the file's `total_env_steps`.
+    /// Replace the experiment's total_env_steps.
+    #[arg(long)]
     pub total_env_steps: Option<u64>,
-    /// No progress lines (the start, the end and errors are still printed).
-    pub quiet: bool,
-    /// Replaces the file's `actors.count`.
+    /// Replace the experiment's actors.count: actor processes on this host (0 with
+    /// --listen: every actor joins from other hosts).
+    #[arg(long, value_name = "N", conflicts_with = "resume")]
     pub actors: Option<usize>,
-    /// Serve the run to actor hosts on this endpoint, with these credentials.
-    pub listen: Option<(armrl_gateway::Endpoint, PathBuf)>,
+    /// No progress lines: only the run's start, its end and errors. (On a terminal
+    /// progress is one line rewritten in place; otherwise a plain line per interval.)
+    #[arg(long, short)]
+    pub quiet: bool,
+    /// When the run completes, evaluate its final policy on this many fresh episodes,
+    /// as `armrl eval RUN_DIR --episodes N` does (report and MCAP in the run
+    /// directory); 0 skips it.
+    #[arg(long, default_value_t = 50, value_name = "N")]
+    pub eval_episodes: u64,
+    /// Serve the run to actor hosts (`armrl join`) on this Zenoh TCP endpoint, e.g.
+    /// tcp/0.0.0.0:7447; needs --secret-file. The step budget then counts every host's
+    /// steps, and `actors.count` may be 0. Without it nothing listens.
+    #[arg(long, value_name = "tcp/HOST:PORT", requires = "secret_file")]
+    pub listen: Option<armrl_gateway::Endpoint>,
+    /// With --listen: the credentials actor hosts must present, one `user:password` line
+    /// (password of 8 characters or more), readable by its owner only (chmod 600).
+    #[arg(long, value_name = "FILE", requires = "listen")]
+    pub secret_file: Option<PathBuf>,
+}
+
+impl TrainArgs {
+    /// A new run of the experiment file `experiment` under `runs_dir`, as the file says.
+    pub fn new(experiment: PathBuf, runs_dir: PathBuf) -> Self {
+        Self {
+            experiment: Some(experiment),
+            resume: None,
+            runs_dir,
+            seed: None,
+            total_env_steps: None,
+            actors: None,
+            quiet: false,
+            eval_episodes: 0,
+            listen: None,
+            secret_file: None,
+        }
+    }
+
+    /// Where to serve the run to actor hosts, and the credentials' file.
+    fn listen(&self) -> Option<(&armrl_gateway::Endpoint, &PathBuf)> {
+        self.listen.as_ref().zip(self.secret_file.as_ref())
+    }
 }
 
 /// How `train` ended: the exit code and the run directory, once one was created.
@@ -139,7 +185,7 @@ impl Plan {
         }
         let path = resume_dir
             .as_ref()
-            .map_or(args.experiment.clone(), RunDir::config);
+            .map_or(args.experiment.clone().unwrap_or_default(), RunDir::config);
         let mut exp = Experiment::load(&path).map_err(|e| e.to_string())?;
         exp.seed = args.seed.unwrap_or(exp.seed);
         exp.total_env_steps = args.total_env_steps.unwrap_or(exp.total_env_steps);
@@ -150,7 +196,7 @@ impl Plan {
                 path.display()
             )
         })?;
-        if exp.actors.count == 0 && args.listen.is_none() {
+        if exp.actors.count == 0 && args.listen().is_none() {
             return Err(format!(
                 "{}: actors.count: 0 runs no actor on this host, and without --listen none can join from another: give it 1 or more, or serve the run to actor hosts (armrl train … --listen tcp/0.0.0.0:7447 --secret-file FILE)",
                 path.display()
@@ -163,7 +209,7 @@ impl Plan {
         // before any process starts, and the shapes of the run follow from it.
         let spec = armrl_run::acting::env_spec(&exp.env)
             .map_err(|e| format!("{}: {e}", path.display()))?;
-        let listen = match &args.listen {
+        let listen = match args.listen() {
             Some((endpoint, file)) => Some((
                 endpoint.clone(),
                 armrl_gateway::Secret::read(file).map_err(|e| e.to_string())?,
