@@ -17,6 +17,10 @@ use armrl_proto::{
     Algorithm, BatchHeader, BatchLayout, MAX_ACTORS, ReplayStatus, RunContext, role_kind,
 };
 use iceoryx2::active_request::ActiveRequest;
+use iceoryx2::node::Node;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::server::Server;
+use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::update_connections::UpdateConnections;
 use serde::Serialize;
 use std::collections::VecDeque;
@@ -250,207 +254,279 @@ impl Writing {
     }
 }
 
-/// Runs the replay service until `shutdown` is set, then drains what the actors already sent,
-/// writes a last snapshot, and returns the counts. With `persist.restore` it starts from the
-/// snapshot.
-pub fn run(
-    config: &Config,
-    ctx: &RunContext,
-    seed: u64,
-    gamma: f32,
-    persist: &Persist,
-    shutdown: &AtomicBool,
-) -> Result<ReplaySummary, ReplayError> {
-    let node = ipc::node(&format!("armrl-replay-{}", ctx.run_id))?;
-    // Alive from the start: restoring a large snapshot takes a while.
-    let mut heart = ipc::Heart::new(&node, &ctx.run_id, &ctx.shape, role_kind::REPLAY, 0)?;
-    let steps = ipc::steps_service(&node, &ctx.run_id, &ctx.shape)?;
-    let status_svc = ipc::replay_status_service(&node, &ctx.run_id, &ctx.shape)?;
-    let sample_svc = ipc::sample_service(&node, &ctx.run_id, &ctx.shape, ctx.algorithm)?;
+/// The replay process's ports.
+struct Ports {
+    /// The actors' steps.
+    steps: Subscriber<ipc::Ipc, [u8], armrl_proto::Step>,
+    /// Replay's status (counts, insert credit, acknowledgements) to the actors and the
+    /// supervisor.
+    status: Publisher<ipc::Ipc, ReplayStatus, ()>,
+    /// The learner's sample requests.
+    server: Server<ipc::Ipc, armrl_proto::SampleRequest, (), [f32], BatchHeader>,
+    /// The heartbeat.
+    heart: ipc::Heart,
+    // Last: the ports above are dropped before their node.
+    _node: Node<ipc::Ipc>,
+}
 
-    let subscriber = steps
-        .subscriber_builder()
-        .buffer_size(ctx.shape.step_buffer)
-        .create()
-        .map_err(|e| IpcError::port("subscriber", "steps", e))?;
-    let status_pub = status_svc
-        .publisher_builder()
-        .create()
-        .map_err(|e| IpcError::port("publisher", "replay-status", e))?;
-    // PPO's queue of trajectory fragments in place of the uniform table's ring.
-    let mut queue = (ctx.algorithm == Algorithm::Ppo).then(|| {
-        FragmentQueue::new(
-            ctx.fragment_steps,
-            config.queue_fragments,
-            ctx.spec.obs_dim,
-            ctx.spec.action_dim,
-        )
-    });
-    let max_layout = match queue {
-        Some(_) => BatchLayout::on_policy(ctx.batch_size, ctx.spec.obs_dim, ctx.spec.action_dim),
-        None => BatchLayout {
+impl Ports {
+    /// The heartbeat first (restoring a large snapshot takes a while), then the run's steps,
+    /// status and sample services; batches up to `max_layout`.
+    fn open(ctx: &RunContext, max_layout: &BatchLayout) -> Result<Self, ReplayError> {
+        let node = ipc::node(&format!("armrl-replay-{}", ctx.run_id))?;
+        let heart = ipc::Heart::new(&node, &ctx.run_id, &ctx.shape, role_kind::REPLAY, 0)?;
+        let steps_svc = ipc::steps_service(&node, &ctx.run_id, &ctx.shape)?;
+        let status_svc = ipc::replay_status_service(&node, &ctx.run_id, &ctx.shape)?;
+        let sample_svc = ipc::sample_service(&node, &ctx.run_id, &ctx.shape, ctx.algorithm)?;
+        let steps = steps_svc
+            .subscriber_builder()
+            .buffer_size(ctx.shape.step_buffer)
+            .create()
+            .map_err(|e| IpcError::port("subscriber", "steps", e))?;
+        let status = status_svc
+            .publisher_builder()
+            .create()
+            .map_err(|e| IpcError::port("publisher", "replay-status", e))?;
+        let server = sample_svc
+            .server_builder()
+            .initial_max_slice_len(max_layout.len())
+            .max_loaned_responses_per_request(1)
+            .create()
+            .map_err(|e| IpcError::port("server", "sample", e))?;
+        Ok(Self {
+            steps,
+            status,
+            server,
+            heart,
+            _node: node,
+        })
+    }
+}
+
+/// The largest batch a run's learner asks for: PPO's whole batches of fragments from the
+/// queue, or the uniform table's transitions (with their frames, for visual tasks).
+fn max_layout(ctx: &RunContext) -> BatchLayout {
+    match ctx.algorithm {
+        Algorithm::Ppo => {
+            BatchLayout::on_policy(ctx.batch_size, ctx.spec.obs_dim, ctx.spec.action_dim)
+        }
+        Algorithm::Sac => BatchLayout {
             frame_bytes: ctx.spec.frame.bytes(),
             frame_stack: ctx.frame_stack,
             ..BatchLayout::uniform(ctx.batch_size, ctx.spec.obs_dim, ctx.spec.action_dim)
         },
-    };
-    let server = sample_svc
-        .server_builder()
-        .initial_max_slice_len(max_layout.len())
-        .max_loaned_responses_per_request(1)
-        .create()
-        .map_err(|e| IpcError::port("server", "sample", e))?;
+    }
+}
 
-    let mut summary = ReplaySummary::default();
-    let restore = persist
-        .snapshot
-        .as_ref()
-        .filter(|p| persist.restore && p.exists());
-    let (mut ring, mut counts) = match restore {
-        Some(path) => {
-            let (ring, counts) = snapshot::read(
-                path,
-                config.capacity,
+/// What replay holds and counts: the ring (or PPO's queue), the rate limiter, the sampler,
+/// the requests waiting for credit, and when it last published its status and its snapshot.
+struct Replay<'a> {
+    ctx: &'a RunContext,
+    persist: &'a Persist,
+    ring: StepRing,
+    /// PPO's queue of trajectory fragments in place of the uniform table's ring.
+    queue: Option<FragmentQueue>,
+    counts: snapshot::Counts,
+    limiter: SampleToInsertRatio,
+    sampler: UniformSampler,
+    summary: ReplaySummary,
+    max_layout: BatchLayout,
+    /// A new value per process: actors learn from it that replay restarted.
+    epoch: u64,
+    pending: VecDeque<PendingRequest>,
+    last_status: Instant,
+    status_dirty: bool,
+    writing: Option<Writing>,
+    last_snapshot: Instant,
+    snapshot_every: Option<Duration>,
+}
+
+impl<'a> Replay<'a> {
+    /// An empty replay, or the one `persist` restores from its snapshot.
+    fn open(
+        config: &'a Config,
+        ctx: &'a RunContext,
+        seed: u64,
+        gamma: f32,
+        persist: &'a Persist,
+    ) -> Result<Self, ReplayError> {
+        let queue = (ctx.algorithm == Algorithm::Ppo).then(|| {
+            FragmentQueue::new(
+                ctx.fragment_steps,
+                config.queue_fragments,
                 ctx.spec.obs_dim,
                 ctx.spec.action_dim,
-                ctx.spec.frame.bytes(),
             )
-            .map_err(ReplayError::Snapshot)?;
-            tracing::info!(
-                "armrl replay: restored {} steps ({} inserted so far) from {}",
-                ring.len(),
-                counts.inserts,
-                path.display()
-            );
-            summary.restored_from = Some(path.clone());
-            (ring, counts)
-        }
-        None => (
-            StepRing::with_frames(
-                config.capacity,
-                ctx.spec.obs_dim,
-                ctx.spec.action_dim,
-                ctx.spec.frame.bytes(),
+        });
+        let mut summary = ReplaySummary::default();
+        let restore = persist
+            .snapshot
+            .as_ref()
+            .filter(|p| persist.restore && p.exists());
+        let (ring, counts) = match restore {
+            Some(path) => {
+                let (ring, counts) = snapshot::read(
+                    path,
+                    config.capacity,
+                    ctx.spec.obs_dim,
+                    ctx.spec.action_dim,
+                    ctx.spec.frame.bytes(),
+                )
+                .map_err(ReplayError::Snapshot)?;
+                tracing::info!(
+                    "armrl replay: restored {} steps ({} inserted so far) from {}",
+                    ring.len(),
+                    counts.inserts,
+                    path.display()
+                );
+                summary.restored_from = Some(path.clone());
+                (ring, counts)
+            }
+            None => (
+                StepRing::with_frames(
+                    config.capacity,
+                    ctx.spec.obs_dim,
+                    ctx.spec.action_dim,
+                    ctx.spec.frame.bytes(),
+                ),
+                snapshot::Counts::default(),
             ),
-            snapshot::Counts::default(),
-        ),
-    };
-    let mut limiter =
-        SampleToInsertRatio::resume(config.rate_limiter(), counts.inserts, counts.samples);
-    let mut sampler = UniformSampler::new(seed).with_n_step(crate::NStep {
-        steps: config.n_step.max(1),
-        gamma,
-    });
-    summary.rejected_total = counts.rejected;
-    // A new value per process: actors learn from it that replay restarted.
-    let epoch = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(1, |d| d.as_nanos() as u64)
-        ^ u64::from(std::process::id());
-    let mut last_snapshot = Instant::now();
-    let mut writing: Option<Writing> = None;
-    let snapshot_every =
-        (config.snapshot_every_s > 0.0).then(|| Duration::from_secs_f64(config.snapshot_every_s));
-    let mut pending: VecDeque<PendingRequest> = VecDeque::new();
-    let idle = Duration::from_micros(config.idle_sleep_us);
-    let mut last_status = Instant::now();
-    let mut status_dirty = true;
-    let mut draining_since: Option<Instant> = None;
+        };
+        let limiter =
+            SampleToInsertRatio::resume(config.rate_limiter(), counts.inserts, counts.samples);
+        let sampler = UniformSampler::new(seed).with_n_step(crate::NStep {
+            steps: config.n_step.max(1),
+            gamma,
+        });
+        summary.rejected_total = counts.rejected;
+        let epoch = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(1, |d| d.as_nanos() as u64)
+            ^ u64::from(std::process::id());
+        Ok(Self {
+            ctx,
+            persist,
+            ring,
+            queue,
+            counts,
+            limiter,
+            sampler,
+            summary,
+            max_layout: max_layout(ctx),
+            epoch,
+            pending: VecDeque::new(),
+            last_status: Instant::now(),
+            status_dirty: true,
+            writing: None,
+            last_snapshot: Instant::now(),
+            snapshot_every: (config.snapshot_every_s > 0.0)
+                .then(|| Duration::from_secs_f64(config.snapshot_every_s)),
+        })
+    }
 
-    loop {
-        heart.beat();
+    /// Takes what the actors sent, into the ring or the queue; whether anything came.
+    fn take_steps(&mut self, ports: &Ports) -> Result<bool, ReplayError> {
         let mut busy = false;
-
         // Steps: copy out of shared memory at once, so the actors' buffers stay free.
         for _ in 0..4096 {
-            let Some(sample) = subscriber
+            let Some(sample) = ports
+                .steps
                 .receive()
                 .map_err(|e| port_err("receive step", e))?
             else {
                 break;
             };
             busy = true;
-            status_dirty = true;
+            self.status_dirty = true;
             // One step, or a batch of state steps (see `armrl_proto::steps_of`).
             let steps = match armrl_proto::steps_of(sample.user_header(), sample.payload()) {
                 Ok(steps) => steps,
                 Err(e) => {
                     // Its steps' counters are not readable: they count as lost when the
                     // actor's next step arrives.
-                    summary.rejected_total += 1;
-                    summary.first_rejection.get_or_insert_with(|| e.to_string());
+                    self.summary.rejected_total += 1;
+                    self.summary
+                        .first_rejection
+                        .get_or_insert_with(|| e.to_string());
                     continue;
                 }
             };
             for (step, frame) in steps {
                 let actor = step.actor_id as usize;
-                if actor < MAX_ACTORS && !account(&mut counts, actor, step.seq) {
+                if actor < MAX_ACTORS && !account(&mut self.counts, actor, step.seq) {
                     // A repeat of a step already accounted for: refused, not stored twice.
-                    summary.rejected_total += 1;
-                    if summary.first_rejection.is_none() {
-                        summary.first_rejection = Some(format!(
+                    self.summary.rejected_total += 1;
+                    if self.summary.first_rejection.is_none() {
+                        self.summary.first_rejection = Some(format!(
                             "step {} of actor {actor} (counter {}) arrived again",
                             step.t, step.seq
                         ));
                     }
                     continue;
                 }
-                let inserted = match queue.as_mut() {
+                let inserted = match self.queue.as_mut() {
                     Some(q) => q.insert(&step),
-                    None => ring.insert_with_frame(&step, frame),
+                    None => self.ring.insert_with_frame(&step, frame),
                 };
                 match inserted {
                     Ok(()) => {
-                        limiter.on_insert();
-                        counts.per_actor[actor] += 1;
+                        self.limiter.on_insert();
+                        self.counts.per_actor[actor] += 1;
                     }
                     Err(e) => {
-                        summary.rejected_total += 1;
-                        if summary.first_rejection.is_none() {
-                            summary.first_rejection = Some(e.to_string());
+                        self.summary.rejected_total += 1;
+                        if self.summary.first_rejection.is_none() {
+                            self.summary.first_rejection = Some(e.to_string());
                         }
                         // A misshapen step from a valid actor id still counts as received, so
                         // the actor's wait for its acknowledgement ends.
                         if !matches!(e, InsertError::ActorId { .. }) {
-                            counts.per_actor[actor] += 1;
+                            self.counts.per_actor[actor] += 1;
                         }
                     }
                 }
             }
         }
+        Ok(busy)
+    }
 
+    /// Answers the learner's sample requests in arrival order as the limiter allows;
+    /// whether any arrived or was answered.
+    fn serve_samples(&mut self, ports: &Ports) -> Result<bool, ReplayError> {
+        let mut busy = false;
         // Sample requests, served in arrival order as the limiter allows.
-        while let Some(request) = server
+        while let Some(request) = ports
+            .server
             .receive()
             .map_err(|e| port_err("receive request", e))?
         {
-            pending.push_back(request);
+            self.pending.push_back(request);
             busy = true;
         }
-        while let Some(request) = pending.front() {
+        while let Some(request) = self.pending.front() {
             let n = request.batch_size as usize;
-            if n == 0 || n > ctx.batch_size {
+            if n == 0 || n > self.ctx.batch_size {
                 // A malformed request: answer nothing and drop it, which closes the stream.
-                pending.pop_front();
+                self.pending.pop_front();
                 continue;
             }
             if !request.is_connected() {
                 // Its learner is gone (it died and is being restarted): nobody to answer.
-                pending.pop_front();
-                summary.requests_abandoned += 1;
+                self.pending.pop_front();
+                self.summary.requests_abandoned += 1;
                 continue;
             }
             let layout = BatchLayout {
                 batch_size: n,
-                ..max_layout
+                ..self.max_layout
             };
             // The queue hands out whole fragments, once each; the uniform table samples as
             // its rate limiter allows.
-            let fragments = match queue.as_mut() {
+            let fragments = match self.queue.as_mut() {
                 Some(q) => {
                     let t = q.fragment_steps();
                     if !n.is_multiple_of(t) {
-                        pending.pop_front();
+                        self.pending.pop_front();
                         continue;
                     }
                     match q.pop(n / t, request.min_weights_version) {
@@ -459,19 +535,19 @@ pub fn run(
                     }
                 }
                 None => {
-                    if !limiter.can_sample(n as u64) || ring.num_transitions() == 0 {
+                    if !self.limiter.can_sample(n as u64) || self.ring.num_transitions() == 0 {
                         break;
                     }
                     None
                 }
             };
-            let request = pending.pop_front().expect("front exists");
+            let request = self.pending.pop_front().expect("front exists");
             let mut response = match request.loan_slice(layout.len()) {
                 Ok(r) => r,
                 // The learner went away between the check and the loan.
                 Err(_) if !request.is_connected() => {
-                    summary.requests_abandoned += 1;
-                    give_back(&mut queue, fragments);
+                    self.summary.requests_abandoned += 1;
+                    give_back(&mut self.queue, fragments);
                     continue;
                 }
                 Err(e) => return Err(port_err("loan batch", e)),
@@ -493,12 +569,13 @@ pub fn run(
                 }
                 None => {
                     // The ring holds a transition (checked above): the batch is filled.
-                    sampler.sample_into(&ring, &layout, response.payload_mut());
+                    self.sampler
+                        .sample_into(&self.ring, &layout, response.payload_mut());
                 }
             }
-            let size = match &queue {
+            let size = match &self.queue {
                 Some(q) => (q.ready() * q.fragment_steps()) as u64,
-                None => ring.len() as u64,
+                None => self.ring.len() as u64,
             };
             *response.user_header_mut() = BatchHeader {
                 seq: request.seq,
@@ -507,7 +584,7 @@ pub fn run(
                 action_dim: layout.action_dim as u32,
                 frame_stack: layout.frame_stack as u32,
                 replay_size: size,
-                inserts_total: limiter.inserts(),
+                inserts_total: self.limiter.inserts(),
                 frame_bytes: layout.frame_bytes as u32,
                 behaviour: u32::from(layout.behaviour),
                 obs_stats: u32::from(layout.obs_stats),
@@ -517,74 +594,157 @@ pub fn run(
                 if request.is_connected() {
                     return Err(port_err("send batch", e));
                 }
-                summary.requests_abandoned += 1;
-                give_back(&mut queue, fragments);
+                self.summary.requests_abandoned += 1;
+                give_back(&mut self.queue, fragments);
                 continue;
             }
             // Counted once delivered: a batch its learner never got is not a sample.
-            limiter.on_sample(n as u64);
-            summary.batches_served += 1;
+            self.limiter.on_sample(n as u64);
+            self.summary.batches_served += 1;
             busy = true;
-            status_dirty = true;
+            self.status_dirty = true;
         }
+        Ok(busy)
+    }
 
+    /// Publishes the status when it changed (at most every 200 µs) and every 100 ms anyway.
+    fn publish_status(&mut self, ports: &Ports) -> Result<(), ReplayError> {
         // Fresh credit matters to actors in simulation mode; a heartbeat keeps late
         // subscribers and the supervisor informed when nothing changes.
-        let since_status = last_status.elapsed();
-        if (status_dirty && since_status >= Duration::from_micros(200))
+        let since_status = self.last_status.elapsed();
+        if (self.status_dirty && since_status >= Duration::from_micros(200))
             || since_status >= Duration::from_millis(100)
         {
             let mut status = ReplayStatus::zeroed();
-            status.size = match &queue {
+            status.size = match &self.queue {
                 Some(q) => (q.ready() * q.fragment_steps()) as u64,
-                None => ring.len() as u64,
+                None => self.ring.len() as u64,
             };
-            status.inserts_total = limiter.inserts();
-            status.samples_total = limiter.samples();
-            status.rejected_total = summary.rejected_total;
-            status.insert_credit = match &queue {
+            status.inserts_total = self.limiter.inserts();
+            status.samples_total = self.limiter.samples();
+            status.rejected_total = self.summary.rejected_total;
+            status.insert_credit = match &self.queue {
                 Some(q) => q.insert_credit(),
-                None => limiter.insert_credit(),
+                None => self.limiter.insert_credit(),
             };
-            status.inserts_per_actor = counts.per_actor;
-            status.next_seq_per_actor = counts.next_seq;
-            status.lost_total = counts.lost;
-            status.epoch = epoch;
-            status_pub
+            status.inserts_per_actor = self.counts.per_actor;
+            status.next_seq_per_actor = self.counts.next_seq;
+            status.lost_total = self.counts.lost;
+            status.epoch = self.epoch;
+            ports
+                .status
                 .send_copy(status)
                 .map_err(|e| port_err("publish status", e))?;
-            status_pub
+            ports
+                .status
                 .update_connections()
                 .map_err(|e| port_err("update connections", e))?;
-            last_status = Instant::now();
-            status_dirty = false;
+            self.last_status = Instant::now();
+            self.status_dirty = false;
         }
+        Ok(())
+    }
 
-        if writing.as_ref().is_some_and(|w| w.thread.is_finished()) {
-            let w = writing.take().expect("checked");
-            w.finish(&mut summary, &mut heart);
-        }
-        if writing.is_none() && snapshot_every.is_some_and(|every| last_snapshot.elapsed() >= every)
+    /// Accounts for a background snapshot that finished, and starts (or writes) the next
+    /// when it is due.
+    fn snapshot_if_due(&mut self, heart: &mut ipc::Heart) {
+        if self
+            .writing
+            .as_ref()
+            .is_some_and(|w| w.thread.is_finished())
         {
-            match persist.background {
+            let w = self.writing.take().expect("checked");
+            w.finish(&mut self.summary, heart);
+        }
+        if self.writing.is_none()
+            && self
+                .snapshot_every
+                .is_some_and(|every| self.last_snapshot.elapsed() >= every)
+        {
+            match self.persist.background {
                 true => {
-                    writing = Writing::start(persist, &ring, &mut counts, &limiter, &mut summary)
+                    self.writing = Writing::start(
+                        self.persist,
+                        &self.ring,
+                        &mut self.counts,
+                        &self.limiter,
+                        &mut self.summary,
+                    )
                 }
                 false => {
                     let took = write_snapshot(
-                        persist,
-                        &ring,
-                        &mut counts,
-                        &limiter,
-                        &mut summary,
-                        &mut heart,
+                        self.persist,
+                        &self.ring,
+                        &mut self.counts,
+                        &self.limiter,
+                        &mut self.summary,
+                        heart,
                     );
-                    summary.snapshot_pause_s = summary.snapshot_pause_s.max(took.as_secs_f64());
+                    self.summary.snapshot_pause_s =
+                        self.summary.snapshot_pause_s.max(took.as_secs_f64());
                 }
             }
-            last_snapshot = Instant::now();
+            self.last_snapshot = Instant::now();
         }
+    }
 
+    /// The stop's snapshot and the counts.
+    fn finish(mut self, heart: &mut ipc::Heart) -> ReplaySummary {
+        // The stop's snapshot: a resumed run goes on from here, nothing lost.
+        if let Some(w) = self.writing.take() {
+            w.finish(&mut self.summary, heart);
+        }
+        write_snapshot(
+            self.persist,
+            &self.ring,
+            &mut self.counts,
+            &self.limiter,
+            &mut self.summary,
+            heart,
+        );
+        self.summary.size = self.ring.len() as u64;
+        self.summary.inserts_total = self.limiter.inserts();
+        self.summary.samples_total = self.limiter.samples();
+        self.summary.transitions = self.ring.num_transitions() as u64;
+        self.summary.lost_total = self.counts.lost;
+        self.summary.duplicates_total = self.counts.duplicates;
+        let used = self
+            .counts
+            .per_actor
+            .iter()
+            .rposition(|&n| n > 0)
+            .map_or(0, |i| i + 1);
+        self.summary.inserts_per_actor = self.counts.per_actor[..used].to_vec();
+        if let Some(q) = &self.queue {
+            self.summary.queue = Some(q.counts());
+            self.summary.queue_left = Some((q.ready() + q.open()) as u64);
+        }
+        self.summary.lost_per_actor = self.counts.lost_per_actor[..used].to_vec();
+        self.summary
+    }
+}
+
+/// Runs the replay service until `shutdown` is set, then drains what the actors already sent,
+/// writes a last snapshot, and returns the counts. With `persist.restore` it starts from the
+/// snapshot.
+pub fn run(
+    config: &Config,
+    ctx: &RunContext,
+    seed: u64,
+    gamma: f32,
+    persist: &Persist,
+    shutdown: &AtomicBool,
+) -> Result<ReplaySummary, ReplayError> {
+    let mut ports = Ports::open(ctx, &max_layout(ctx))?;
+    let mut replay = Replay::open(config, ctx, seed, gamma, persist)?;
+    let idle = Duration::from_micros(config.idle_sleep_us);
+    let mut draining_since: Option<Instant> = None;
+    loop {
+        ports.heart.beat();
+        let mut busy = replay.take_steps(&ports)?;
+        busy |= replay.serve_samples(&ports)?;
+        replay.publish_status(&ports)?;
+        replay.snapshot_if_due(&mut ports.heart);
         if shutdown.load(Ordering::Relaxed) {
             // Drain: keep receiving until nothing has arrived for a short while.
             let since = draining_since.get_or_insert_with(Instant::now);
@@ -598,37 +758,7 @@ pub fn run(
             std::thread::sleep(idle);
         }
     }
-
-    // The stop's snapshot: a resumed run goes on from here, nothing lost.
-    if let Some(w) = writing.take() {
-        w.finish(&mut summary, &mut heart);
-    }
-    write_snapshot(
-        persist,
-        &ring,
-        &mut counts,
-        &limiter,
-        &mut summary,
-        &mut heart,
-    );
-    summary.size = ring.len() as u64;
-    summary.inserts_total = limiter.inserts();
-    summary.samples_total = limiter.samples();
-    summary.transitions = ring.num_transitions() as u64;
-    summary.lost_total = counts.lost;
-    summary.duplicates_total = counts.duplicates;
-    let used = counts
-        .per_actor
-        .iter()
-        .rposition(|&n| n > 0)
-        .map_or(0, |i| i + 1);
-    summary.inserts_per_actor = counts.per_actor[..used].to_vec();
-    if let Some(q) = &queue {
-        summary.queue = Some(q.counts());
-        summary.queue_left = Some((q.ready() + q.open()) as u64);
-    }
-    summary.lost_per_actor = counts.lost_per_actor[..used].to_vec();
-    Ok(summary)
+    Ok(replay.finish(&mut ports.heart))
 }
 
 #[cfg(test)]
