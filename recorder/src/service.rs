@@ -21,6 +21,8 @@ use armrl_actor::RecordPriority as Priority;
 use armrl_actor::env::scene::{Record, RecordDecoder};
 use armrl_proto::ipc;
 use armrl_proto::{FrameHeader, LearnerStats, ReplayStatus, RunContext, role_kind};
+use iceoryx2::node::Node;
+use iceoryx2::port::subscriber::Subscriber;
 use serde::Serialize;
 use std::collections::HashMap;
 use std::fs::File;
@@ -703,6 +705,265 @@ fn write_until(
     (writer, items, thread_cpu_s())
 }
 
+/// The recorder's ports: what the roles send, and its heartbeat.
+struct Ports {
+    episodes: Subscriber<ipc::Ipc, armrl_proto::EpisodeStats, ()>,
+    learner: Subscriber<ipc::Ipc, LearnerStats, ()>,
+    status: Subscriber<ipc::Ipc, ReplayStatus, ()>,
+    frames: Subscriber<ipc::Ipc, [u8], FrameHeader>,
+    heart: ipc::Heart,
+    // Last: the ports above are dropped before their node.
+    _node: Node<ipc::Ipc>,
+}
+
+impl Ports {
+    fn open(ctx: &RunContext) -> Result<Self> {
+        let node = ipc::node(&format!("armrl-recorder-{}", ctx.run_id))?;
+        let sub_err = |what: &'static str| {
+            move |e: &dyn std::fmt::Debug| anyhow::anyhow!("{what} subscriber: {e:?}")
+        };
+        let episodes = ipc::episodes_service(&node, &ctx.run_id, &ctx.shape)?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| sub_err("episodes")(&e))?;
+        let learner = ipc::learner_stats_service(&node, &ctx.run_id, &ctx.shape)?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| sub_err("learner-stats")(&e))?;
+        let status = ipc::replay_status_service(&node, &ctx.run_id, &ctx.shape)?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| sub_err("replay-status")(&e))?;
+        // Last: the supervisor starts the actors once this subscriber exists, so every other
+        // subscription is in place by then too.
+        let frames = ipc::frames_service(&node, &ctx.run_id, &ctx.shape)?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| sub_err("frames")(&e))?;
+        let heart = ipc::Heart::new(&node, &ctx.run_id, &ctx.shape, role_kind::RECORDER, 0)?;
+        Ok(Self {
+            episodes,
+            learner,
+            status,
+            frames,
+            heart,
+            _node: node,
+        })
+    }
+}
+
+/// What the receiving thread keeps: the summary it fills, each actor's timeline and
+/// admission, the newest replay status and learner version (for the statistics' lag), and
+/// what it has said already.
+struct Intake {
+    summary: RecorderSummary,
+    timelines: HashMap<u32, Timeline>,
+    admissions: HashMap<u32, Admission>,
+    replay: Option<ReplayStatus>,
+    learner_version: u64,
+    last_lag: Option<u64>,
+    memory_limit: usize,
+    /// A write failure was told to the supervisor; frames are dropped from then on.
+    reported: bool,
+    spool_reported: bool,
+    bad_sample_logged: bool,
+}
+
+impl Intake {
+    /// Tells the supervisor (once each) that the writer or the spool could not write.
+    fn report_failures(&mut self, heart: &mut ipc::Heart, failure: &Failure, spool: &Spool) {
+        if !self.reported && failure.load(Ordering::Acquire) {
+            heart.write_failed();
+            self.reported = true;
+        }
+        if !self.spool_reported && spool.broken.is_some() {
+            // A spool that cannot be written (a full disk) is a file not written too.
+            heart.write_failed();
+            self.spool_reported = true;
+        }
+    }
+
+    /// Takes the recorded actor's frames: into memory for the writer, to the spool past the
+    /// memory's limit, or skipped whole episodes at a time; whether any came.
+    fn take_frames(
+        &mut self,
+        ports: &Ports,
+        spool: &mut Spool,
+        waiting: &Waiting,
+        give: &impl Fn(Item),
+    ) -> Result<bool> {
+        let mut busy = false;
+        while let Some(f) = ports
+            .frames
+            .receive()
+            .map_err(|e| anyhow::anyhow!("receive frame: {e:?}"))?
+        {
+            busy = true;
+            let instants = match armrl_proto::frames_of(f.user_header(), f.payload()) {
+                Ok(i) => i,
+                Err(e) => {
+                    self.summary.frames_rejected += 1;
+                    if !self.bad_sample_logged {
+                        tracing::warn!("armrl recorder: frames refused: {e}");
+                        self.bad_sample_logged = true;
+                    }
+                    continue;
+                }
+            };
+            for (h, payload) in instants {
+                if self.reported {
+                    self.summary.frames_dropped += 1;
+                    continue;
+                }
+                let in_memory = waiting.memory.load(Ordering::Relaxed);
+                let spooled = waiting.spooled.load(Ordering::Relaxed);
+                let (verdict, new) = self.admissions.entry(h.actor_id).or_default().admit(
+                    h.episode_id,
+                    in_memory + spooled,
+                    self.memory_limit.saturating_add(spool.room()),
+                );
+                match verdict {
+                    Verdict::Take => {}
+                    Verdict::Skip => {
+                        self.summary.episodes_skipped += u64::from(new);
+                        self.summary.frames_skipped += 1;
+                        continue;
+                    }
+                    Verdict::Cut => {
+                        self.summary.frames_skipped += 1;
+                        continue;
+                    }
+                }
+                let t_ns = self.timelines.entry(h.actor_id).or_default().place(
+                    h.episode_id,
+                    h.sim_time_ns,
+                    now_ns(),
+                );
+                // Past the memory's limit instants go to the spool, until the memory is
+                // down to half (the writer reads what is in memory first: the spool's
+                // blocks follow in order).
+                if in_memory <= self.memory_limit / 2 {
+                    spool.active = false;
+                }
+                if spool.room() > 0
+                    && (spool.active || in_memory + payload.len() > self.memory_limit)
+                {
+                    spool.active = true;
+                    spool.push(t_ns, &h, payload, &waiting.spooled);
+                    if spool.block.len() >= Spool::BLOCK {
+                        spool.flush(&give, &waiting.spooled, &mut self.summary.frames_skipped);
+                    }
+                    self.summary.spool_peak_bytes = self
+                        .summary
+                        .spool_peak_bytes
+                        .max(waiting.spooled.load(Ordering::Relaxed) as u64);
+                    continue;
+                }
+                spool.flush(&give, &waiting.spooled, &mut self.summary.frames_skipped);
+                let payload = payload.to_vec();
+                waiting.memory.fetch_add(payload.len(), Ordering::Relaxed);
+                self.summary.backlog_peak_bytes = self
+                    .summary
+                    .backlog_peak_bytes
+                    .max((in_memory + payload.len()) as u64);
+                give(Item::Frame {
+                    t_ns,
+                    header: h,
+                    payload,
+                });
+            }
+        }
+        Ok(busy)
+    }
+
+    /// Takes replay's status, the learner's statistics and the episodes; whether any of the
+    /// last two came.
+    fn take_scalars(&mut self, ports: &Ports, give: &impl Fn(Item)) -> Result<bool> {
+        let mut busy = false;
+        while let Some(s) = ports
+            .status
+            .receive()
+            .map_err(|e| anyhow::anyhow!("receive status: {e:?}"))?
+        {
+            self.replay = Some(*s);
+        }
+        while let Some(l) = ports
+            .learner
+            .receive()
+            .map_err(|e| anyhow::anyhow!("receive learner stats: {e:?}"))?
+        {
+            busy = true;
+            let l = *l;
+            self.learner_version = l.weights_version;
+            give(Item::Learner {
+                t_ns: now_ns(),
+                stats: learner_json(&l, self.replay.as_ref(), self.last_lag),
+            });
+        }
+        while let Some(e) = ports
+            .episodes
+            .receive()
+            .map_err(|e| anyhow::anyhow!("receive episode: {e:?}"))?
+        {
+            busy = true;
+            let e = *e;
+            let lag = self
+                .learner_version
+                .saturating_sub(u64::from(e.weights_version));
+            self.last_lag = Some(lag);
+            give(Item::Episode {
+                t_ns: now_ns(),
+                stats: episode_json(&e, lag),
+            });
+        }
+        Ok(busy)
+    }
+}
+
+/// After the stop: what the writer has not written yet, this thread writes (at training's
+/// priority: a writer left at idle priority could starve on a machine kept busy by others),
+/// its heart beating meanwhile.
+#[allow(clippy::too_many_arguments)]
+fn hand_over(
+    thread: std::thread::ScopedJoinHandle<'_, (Writer, mpsc::Receiver<Item>, f64)>,
+    send: mpsc::Sender<Item>,
+    handover: &AtomicBool,
+    priority: Priority,
+    writer_tid: &std::sync::atomic::AtomicI32,
+    waiting: &Waiting,
+    failure: &Failure,
+    summary: &mut RecorderSummary,
+    heart: &mut ipc::Heart,
+) -> Result<Written> {
+    handover.store(true, Ordering::Release);
+    if priority == Priority::Idle {
+        restore_priority(writer_tid.load(Ordering::Acquire));
+    }
+    drop(send);
+    while !thread.is_finished() {
+        heart.beat();
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let (mut writer, items, writer_cpu_s) = thread
+        .join()
+        .map_err(|_| anyhow::anyhow!("the recorder's writer thread panicked"))?;
+    summary.writer_cpu_s = writer_cpu_s;
+    let left = waiting.memory.load(Ordering::Relaxed) + waiting.spooled.load(Ordering::Relaxed);
+    if left > 1 << 20 {
+        tracing::info!(
+            "armrl recorder: writing the last {:.1} MB of recorded episodes",
+            left as f64 / 1e6
+        );
+    }
+    for (i, item) in items.try_iter().enumerate() {
+        writer.handle(item, waiting, failure);
+        if i % 256 == 0 {
+            heart.beat();
+        }
+    }
+    Ok(writer.finish())
+}
+
 /// Records the run `ctx` to `path` until `shutdown` is set. This thread takes what the
 /// roles send as it comes (it must keep up, or the actors' frames are lost); a writer
 /// thread at `config.priority` encodes and writes it, and after `shutdown` writes what is
@@ -715,50 +976,29 @@ pub fn run(
 ) -> Result<RecorderSummary> {
     let priority = config.priority;
     let mb = |n: u64| usize::try_from(n.saturating_mul(1 << 20)).unwrap_or(usize::MAX);
-    let memory_limit = mb(config.memory_mb);
     remove_stale_spools(path);
     let mut spool = Spool::new(path, mb(config.spool_mb));
     let rec = Recorder::create(path)?;
-    let node = ipc::node(&format!("armrl-recorder-{}", ctx.run_id))?;
-    let sub_err = |what: &'static str| {
-        move |e: &dyn std::fmt::Debug| anyhow::anyhow!("{what} subscriber: {e:?}")
+    let mut ports = Ports::open(ctx)?;
+    let mut intake = Intake {
+        summary: RecorderSummary {
+            path: path.to_path_buf(),
+            ..Default::default()
+        },
+        timelines: HashMap::new(),
+        admissions: HashMap::new(),
+        replay: None,
+        learner_version: 0,
+        last_lag: None,
+        memory_limit: mb(config.memory_mb),
+        reported: false,
+        spool_reported: false,
+        bad_sample_logged: false,
     };
-    let episodes = ipc::episodes_service(&node, &ctx.run_id, &ctx.shape)?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| sub_err("episodes")(&e))?;
-    let learner = ipc::learner_stats_service(&node, &ctx.run_id, &ctx.shape)?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| sub_err("learner-stats")(&e))?;
-    let status = ipc::replay_status_service(&node, &ctx.run_id, &ctx.shape)?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| sub_err("replay-status")(&e))?;
-    // Last: the supervisor starts the actors once this subscriber exists, so every other
-    // subscription is in place by then too.
-    let frames = ipc::frames_service(&node, &ctx.run_id, &ctx.shape)?
-        .subscriber_builder()
-        .create()
-        .map_err(|e| sub_err("frames")(&e))?;
-
-    let mut summary = RecorderSummary {
-        path: path.to_path_buf(),
-        ..Default::default()
-    };
-    let mut timelines: HashMap<u32, Timeline> = HashMap::new();
-    let mut admissions: HashMap<u32, Admission> = HashMap::new();
-    let mut replay: Option<ReplayStatus> = None;
-    let mut learner_version = 0u64;
-    let mut last_lag: Option<u64> = None;
-    let mut heart = ipc::Heart::new(&node, &ctx.run_id, &ctx.shape, role_kind::RECORDER, 0)?;
     let waiting = Waiting::default();
     let failure = Failure::default();
     let handover = AtomicBool::new(false);
     let writer_tid = std::sync::atomic::AtomicI32::new(0);
-    let mut reported = false;
-    let mut spool_reported = false;
-    let mut bad_sample_logged = false;
     let written = std::thread::scope(|s| -> Result<Written> {
         let (send, items) = mpsc::channel();
         let writer = Writer::new(rec);
@@ -781,174 +1021,41 @@ pub fn run(
             let _ = send.send(item);
         };
         loop {
-            heart.beat();
-            if !reported && failure.load(Ordering::Acquire) {
-                heart.write_failed();
-                reported = true;
-            }
-            if !spool_reported && spool.broken.is_some() {
-                // A spool that cannot be written (a full disk) is a file not written too.
-                heart.write_failed();
-                spool_reported = true;
-            }
+            ports.heart.beat();
+            intake.report_failures(&mut ports.heart, &failure, &spool);
             // Read the flag first: what was sent before it was set is still drained below.
             let stopping = shutdown.load(Ordering::Relaxed);
-            let mut busy = false;
-            while let Some(f) = frames
-                .receive()
-                .map_err(|e| anyhow::anyhow!("receive frame: {e:?}"))?
-            {
-                busy = true;
-                let instants = match armrl_proto::frames_of(f.user_header(), f.payload()) {
-                    Ok(i) => i,
-                    Err(e) => {
-                        summary.frames_rejected += 1;
-                        if !bad_sample_logged {
-                            tracing::warn!("armrl recorder: frames refused: {e}");
-                            bad_sample_logged = true;
-                        }
-                        continue;
-                    }
-                };
-                for (h, payload) in instants {
-                    if reported {
-                        summary.frames_dropped += 1;
-                        continue;
-                    }
-                    let in_memory = waiting.memory.load(Ordering::Relaxed);
-                    let spooled = waiting.spooled.load(Ordering::Relaxed);
-                    let (verdict, new) = admissions.entry(h.actor_id).or_default().admit(
-                        h.episode_id,
-                        in_memory + spooled,
-                        memory_limit.saturating_add(spool.room()),
-                    );
-                    match verdict {
-                        Verdict::Take => {}
-                        Verdict::Skip => {
-                            summary.episodes_skipped += u64::from(new);
-                            summary.frames_skipped += 1;
-                            continue;
-                        }
-                        Verdict::Cut => {
-                            summary.frames_skipped += 1;
-                            continue;
-                        }
-                    }
-                    let t_ns = timelines.entry(h.actor_id).or_default().place(
-                        h.episode_id,
-                        h.sim_time_ns,
-                        now_ns(),
-                    );
-                    // Past the memory's limit instants go to the spool, until the memory is
-                    // down to half (the writer reads what is in memory first: the spool's
-                    // blocks follow in order).
-                    if in_memory <= memory_limit / 2 {
-                        spool.active = false;
-                    }
-                    if spool.room() > 0
-                        && (spool.active || in_memory + payload.len() > memory_limit)
-                    {
-                        spool.active = true;
-                        spool.push(t_ns, &h, payload, &waiting.spooled);
-                        if spool.block.len() >= Spool::BLOCK {
-                            spool.flush(&give, &waiting.spooled, &mut summary.frames_skipped);
-                        }
-                        summary.spool_peak_bytes = summary
-                            .spool_peak_bytes
-                            .max(waiting.spooled.load(Ordering::Relaxed) as u64);
-                        continue;
-                    }
-                    spool.flush(&give, &waiting.spooled, &mut summary.frames_skipped);
-                    let payload = payload.to_vec();
-                    waiting.memory.fetch_add(payload.len(), Ordering::Relaxed);
-                    summary.backlog_peak_bytes = summary
-                        .backlog_peak_bytes
-                        .max((in_memory + payload.len()) as u64);
-                    give(Item::Frame {
-                        t_ns,
-                        header: h,
-                        payload,
-                    });
-                }
-            }
-            while let Some(s) = status
-                .receive()
-                .map_err(|e| anyhow::anyhow!("receive status: {e:?}"))?
-            {
-                replay = Some(*s);
-            }
-            while let Some(l) = learner
-                .receive()
-                .map_err(|e| anyhow::anyhow!("receive learner stats: {e:?}"))?
-            {
-                busy = true;
-                let l = *l;
-                learner_version = l.weights_version;
-                give(Item::Learner {
-                    t_ns: now_ns(),
-                    stats: learner_json(&l, replay.as_ref(), last_lag),
-                });
-            }
-            while let Some(e) = episodes
-                .receive()
-                .map_err(|e| anyhow::anyhow!("receive episode: {e:?}"))?
-            {
-                busy = true;
-                let e = *e;
-                let lag = learner_version.saturating_sub(u64::from(e.weights_version));
-                last_lag = Some(lag);
-                give(Item::Episode {
-                    t_ns: now_ns(),
-                    stats: episode_json(&e, lag),
-                });
-            }
+            let mut busy = intake.take_frames(&ports, &mut spool, &waiting, &give)?;
+            busy |= intake.take_scalars(&ports, &give)?;
             if stopping {
                 break;
             }
             if !busy {
-                spool.flush(&give, &waiting.spooled, &mut summary.frames_skipped);
+                spool.flush(&give, &waiting.spooled, &mut intake.summary.frames_skipped);
                 spool.recycle(&waiting.spooled);
                 std::thread::sleep(Duration::from_millis(5));
             }
         }
-        spool.flush(&give, &waiting.spooled, &mut summary.frames_skipped);
-        summary.receiver_cpu_s = thread_cpu_s();
-        // What the writer has not written yet, this thread writes (at training's priority:
-        // a writer left at idle priority could starve on a machine kept busy by others),
-        // its heart beating meanwhile.
-        handover.store(true, Ordering::Release);
-        if priority == Priority::Idle {
-            restore_priority(writer_tid.load(Ordering::Acquire));
-        }
-        drop(send);
-        while !thread.is_finished() {
-            heart.beat();
-            std::thread::sleep(Duration::from_millis(5));
-        }
-        let (mut writer, items, writer_cpu_s) = thread
-            .join()
-            .map_err(|_| anyhow::anyhow!("the recorder's writer thread panicked"))?;
-        summary.writer_cpu_s = writer_cpu_s;
-        let left = waiting.memory.load(Ordering::Relaxed) + waiting.spooled.load(Ordering::Relaxed);
-        if left > 1 << 20 {
-            tracing::info!(
-                "armrl recorder: writing the last {:.1} MB of recorded episodes",
-                left as f64 / 1e6
-            );
-        }
-        for (i, item) in items.try_iter().enumerate() {
-            writer.handle(item, &waiting, &failure);
-            if i % 256 == 0 {
-                heart.beat();
-            }
-        }
-        Ok(writer.finish())
+        spool.flush(&give, &waiting.spooled, &mut intake.summary.frames_skipped);
+        intake.summary.receiver_cpu_s = thread_cpu_s();
+        hand_over(
+            thread,
+            send,
+            &handover,
+            priority,
+            &writer_tid,
+            &waiting,
+            &failure,
+            &mut intake.summary,
+            &mut ports.heart,
+        )
     })?;
+    let mut summary = intake.summary;
     summary.spooled_bytes = spool.total;
     summary.spool_error = spool.broken.take().or(written.spool_error);
     spool.remove();
-    if written.error.is_some() && !reported {
-        heart.write_failed();
+    if written.error.is_some() && !intake.reported {
+        ports.heart.write_failed();
     }
     summary.frames = written.frames;
     summary.frames_rejected += written.frames_rejected;
