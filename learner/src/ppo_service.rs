@@ -106,157 +106,187 @@ struct Rollout {
 /// exceeds this times `target_kl` (Stable-Baselines3's rule).
 pub const KL_STOP_FACTOR: f32 = 1.5;
 
-/// Runs the PPO learner until `shutdown` is set; writes a final checkpoint.
-pub fn run(
-    config: &Config,
-    ctx: &RunContext,
-    seed: u64,
-    run_dir: &Path,
-    resume: &Resume,
+/// The PPO learner between its batches: the networks and their optimiser, the observation
+/// and value normalisers, the counts, and what it reports.
+struct PpoLearner<'a> {
+    config: &'a Config,
+    p: PpoConfig,
+    ctx: &'a RunContext,
+    run_dir: &'a Path,
     planned: u64,
-    shutdown: &AtomicBool,
-) -> Result<LearnerSummary, LearnerError> {
-    let p = &config.ppo();
-    let (obs_dim, action_dim) = (ctx.spec.obs_dim, ctx.spec.action_dim);
-    let device = burn::tensor::Device::flex();
-    device.seed(seed);
-    let mut nets = PpoNets::new(obs_dim, &p.hidden, action_dim, p.init_log_std, &device);
-    let mut resumed_at = CheckpointCounts::default();
-    let mut value_norm = p.value_norm_decay.map(ValueNorm::new);
-    let mut norm: Option<ObsNorm> = None;
-    let mut norm_rows = 0u64;
-    if let Some(path) = &resume.checkpoint {
-        let (tensors, meta) = params::read_safetensors(path)?;
-        resumed_at = checkpoint_counts(&meta, path, FORMAT)?;
-        nets = nets_from_tensors(&tensors, nets, path)?;
-        norm =
-            ObsNorm::from_tensors(&tensors, obs_dim).map_err(|reason| ParamsError::Checkpoint {
-                path: path.display().to_string(),
-                reason,
+    ppo: Ppo,
+    value_norm: Option<ValueNorm>,
+    norm: Option<ObsNorm>,
+    norm_rows: u64,
+    running: Option<Running>,
+    layout_hash: u64,
+    param_count: usize,
+    /// Transitions per batch, and the minibatch steps the plan has for each.
+    batch: usize,
+    per_batch: u64,
+    expected: BatchLayout,
+    counts: CheckpointCounts,
+    resumed_samples: u64,
+    early_stops: u64,
+    /// Minibatch steps of the last batch.
+    last_batch_steps: u64,
+    last: PpoInfo,
+    first_update: Option<Instant>,
+    stats_clock: (Instant, u64),
+    waiting_s: f64,
+    rng: Rng,
+    checkpoints: Checkpoints,
+}
+
+/// What a batch's epochs report beside their counts.
+struct BatchFigures {
+    value_mean: f32,
+    behaviour_gap: f32,
+}
+
+impl<'a> PpoLearner<'a> {
+    /// Fresh networks (the tensor library's initialisation from `seed`), or the checkpoint
+    /// `resume` names (Adam starts afresh).
+    fn open(
+        config: &'a Config,
+        ctx: &'a RunContext,
+        seed: u64,
+        run_dir: &'a Path,
+        resume: &Resume,
+        planned: u64,
+    ) -> Result<Self, LearnerError> {
+        let p = config.ppo();
+        let (obs_dim, action_dim) = (ctx.spec.obs_dim, ctx.spec.action_dim);
+        let device = burn::tensor::Device::flex();
+        device.seed(seed);
+        let mut nets = PpoNets::new(obs_dim, &p.hidden, action_dim, p.init_log_std, &device);
+        let mut counts = CheckpointCounts::default();
+        let mut value_norm = p.value_norm_decay.map(ValueNorm::new);
+        let mut norm: Option<ObsNorm> = None;
+        let mut norm_rows = 0u64;
+        if let Some(path) = &resume.checkpoint {
+            let (tensors, meta) = params::read_safetensors(path)?;
+            counts = checkpoint_counts(&meta, path, FORMAT)?;
+            nets = nets_from_tensors(&tensors, nets, path)?;
+            norm = ObsNorm::from_tensors(&tensors, obs_dim).map_err(|reason| {
+                ParamsError::Checkpoint {
+                    path: path.display().to_string(),
+                    reason,
+                }
             })?;
-        norm_rows = ObsNorm::count_in(&tensors);
-        let saved =
-            ValueNorm::from_tensors(&tensors).map_err(|reason| ParamsError::Checkpoint {
-                path: path.display().to_string(),
-                reason,
-            })?;
-        if let (Some(decay), Some(saved)) = (p.value_norm_decay, saved) {
-            value_norm = Some(saved.with_decay(decay));
+            norm_rows = ObsNorm::count_in(&tensors);
+            let saved =
+                ValueNorm::from_tensors(&tensors).map_err(|reason| ParamsError::Checkpoint {
+                    path: path.display().to_string(),
+                    reason,
+                })?;
+            if let (Some(decay), Some(saved)) = (p.value_norm_decay, saved) {
+                value_norm = Some(saved.with_decay(decay));
+            }
+            tracing::info!(
+                "armrl learner: resuming PPO from {} ({} updates, weights v{}; Adam starts afresh)",
+                path.display(),
+                counts.updates,
+                counts.weights_version
+            );
         }
-        tracing::info!(
-            "armrl learner: resuming PPO from {} ({} updates, weights v{}; Adam starts afresh)",
-            path.display(),
-            resumed_at.updates,
-            resumed_at.weights_version
-        );
+        counts.weights_version = counts.weights_version.max(resume.weights_version_floor);
+        let running = config.normalise_observations.then(|| match &norm {
+            Some(n) => Running::resume(n, norm_rows),
+            None => Running::new(obs_dim),
+        });
+        let acting = GaussianPolicy::new(obs_dim, &p.hidden, action_dim);
+        let batch = p.batch();
+        Ok(Self {
+            config,
+            ctx,
+            run_dir,
+            planned,
+            ppo: Ppo::new(config.ppo_params(), nets, p.lr),
+            value_norm,
+            norm,
+            norm_rows,
+            running,
+            layout_hash: acting.layout_hash(),
+            param_count: acting.param_count(),
+            batch,
+            per_batch: (p.epochs * batch.div_ceil(p.minibatch_size.min(batch))) as u64,
+            expected: BatchLayout::on_policy(batch, obs_dim, action_dim),
+            counts,
+            resumed_samples: counts.samples_total,
+            early_stops: 0,
+            last_batch_steps: 0,
+            last: PpoInfo::default(),
+            first_update: None,
+            stats_clock: (Instant::now(), 0),
+            waiting_s: 0.0,
+            rng: Rng(seed ^ 0x9e37_79b9_7f4a_7c15),
+            checkpoints: Checkpoints::new(resume.checkpoint.as_deref()),
+            p,
+        })
     }
-    resumed_at.weights_version = resumed_at.weights_version.max(resume.weights_version_floor);
-    let mut running = config.normalise_observations.then(|| match &norm {
-        Some(n) => Running::resume(n, norm_rows),
-        None => Running::new(obs_dim),
-    });
-    let mut ppo = Ppo::new(config.ppo_params(), nets, p.lr);
-    let acting = GaussianPolicy::new(obs_dim, &p.hidden, action_dim);
-    let (layout_hash, param_count) = (acting.layout_hash(), acting.param_count());
 
-    let mut ports = LearnerPorts::open(ctx, param_count)?;
+    /// Publishes the policy (on raw observations) as the next weights version.
+    fn publish(&mut self, ports: &LearnerPorts) -> Result<(), LearnerError> {
+        self.counts.weights_version += 1;
+        let nets = self.ppo.nets();
+        let flat = GaussianPolicy::acting_flat(&nets.policy, &nets.log_std, self.norm.as_ref());
+        ports.send_weights(
+            &flat,
+            self.counts.weights_version,
+            self.layout_hash,
+            self.counts.updates,
+        )
+    }
 
-    let batch = p.batch();
-    let per_batch = (p.epochs * batch.div_ceil(p.minibatch_size.min(batch))) as u64;
-    let mut early_stops = 0u64;
-    let expected = BatchLayout::on_policy(batch, obs_dim, action_dim);
-    let CheckpointCounts {
-        mut updates,
-        mut weights_version,
-        mut samples_total,
-    } = resumed_at;
-    let resumed_samples = samples_total;
-    let mut last = PpoInfo::default();
-    let mut first_update: Option<Instant> = None;
-    let mut stats_clock = (Instant::now(), 0u64);
-    let mut waiting_s = 0.0f64;
-    let mut rng = Rng(seed ^ 0x9e37_79b9_7f4a_7c15);
-
-    let publish = |ports: &LearnerPorts,
-                   nets: &PpoNets,
-                   norm: Option<&ObsNorm>,
-                   version: u64,
-                   updates: u64| {
-        let flat = GaussianPolicy::acting_flat(&nets.policy, &nets.log_std, norm);
-        ports.send_weights(&flat, version, layout_hash, updates)
-    };
-    weights_version += 1;
-    publish(&ports, ppo.nets(), norm.as_ref(), weights_version, updates)?;
-
-    let mut seq = 0u64;
-    let mut in_flight = None;
-    let mut last_refresh = Instant::now();
-    let mut checkpoints = Checkpoints::new(resume.checkpoint.as_deref());
-    while !shutdown.load(Ordering::Relaxed) {
-        ports.heart.beat();
-        if in_flight.is_none() {
-            // Fragments acted by weights older than this are dropped by replay.
-            let min_version = weights_version.saturating_sub(p.max_policy_lag) as u32;
-            let pending = ports
-                .client
-                .send_copy(SampleRequest {
-                    seq,
-                    batch_size: batch as u32,
-                    min_weights_version: min_version,
-                })
-                .map_err(|e| port_err("send sample request", e))?;
-            seq += 1;
-            if pending.number_of_server_connections() > 0 {
-                in_flight = Some(pending);
-            }
+    /// The next batch's request: fragments acted by weights older than `max_policy_lag`
+    /// versions are dropped by replay.
+    fn request(&self, seq: u64) -> SampleRequest {
+        SampleRequest {
+            seq,
+            batch_size: self.batch as u32,
+            min_weights_version: self
+                .counts
+                .weights_version
+                .saturating_sub(self.p.max_policy_lag) as u32,
         }
-        let Some(pending) = in_flight.as_ref() else {
-            let idle = Instant::now();
-            std::thread::sleep(Duration::from_millis(1));
-            waiting_s += idle.elapsed().as_secs_f64();
-            continue;
-        };
-        let Some(response) = pending
-            .receive()
-            .map_err(|e| port_err("receive batch", e))?
-        else {
-            if !pending.is_connected() {
-                in_flight = None;
-            }
-            if last_refresh.elapsed() > Duration::from_millis(100) {
-                ports
-                    .weights
-                    .update_connections()
-                    .map_err(|e| port_err("update connections", e))?;
-                last_refresh = Instant::now();
-            }
-            let idle = Instant::now();
-            std::thread::sleep(Duration::from_micros(200));
-            waiting_s += idle.elapsed().as_secs_f64();
-            continue;
-        };
-        let got = BatchLayout::of(response.user_header());
-        if got != expected || response.payload().len() != expected.len() {
+    }
+
+    /// Whether the minibatch steps of the last batch crossed a multiple of `every`.
+    fn last_batch_crossed(&self, every: u64) -> bool {
+        let before = self.counts.updates - self.last_batch_steps;
+        before / every != self.counts.updates / every
+    }
+
+    /// One batch of fragments from replay as a rollout: the observations normalised (the
+    /// statistics fed), GAE over each fragment, the behaviour's log-probabilities.
+    fn rollout_of(
+        &mut self,
+        header: &armrl_proto::BatchHeader,
+        payload: &[f32],
+    ) -> Result<(Rollout, BatchFigures), LearnerError> {
+        let (p, expected, batch) = (&self.p, self.expected, self.batch);
+        let got = BatchLayout::of(header);
+        if got != expected || payload.len() != expected.len() {
             return Err(LearnerError::BatchShape { got, expected });
         }
-        let payload = response.payload();
         let [obs_r, act_r, rew_r, disc_r, next_r] = expected.ranges();
         let [logp_r, end_r] = expected.behaviour_ranges();
         let (mut obs, mut next) = (payload[obs_r].to_vec(), payload[next_r].to_vec());
-        if let Some(r) = running.as_mut() {
+        if let Some(r) = self.running.as_mut() {
             r.add(&obs);
-            norm_rows = r.count();
-            norm = r.current(1);
+            self.norm_rows = r.count();
+            self.norm = r.current(1);
         }
-        if let Some(n) = &norm {
+        if let Some(n) = &self.norm {
             n.apply(&mut obs);
             n.apply(&mut next);
         }
         let mut rollout = rollout(
-            &mut ppo,
+            &mut self.ppo,
             p,
-            value_norm.as_mut(),
-            config.gamma,
+            self.value_norm.as_mut(),
+            self.config.gamma,
             obs,
             &next,
             &payload[act_r],
@@ -275,105 +305,185 @@ pub fn run(
         // The ratio's denominator: the behaviour's probability of the action it took.
         rollout.log_pi_old.copy_from_slice(log_pi_b);
         let value_mean = rollout.value_mean;
-        drop(response);
-        in_flight = None;
-        samples_total += batch as u64;
+        self.counts.samples_total += batch as u64;
+        Ok((
+            rollout,
+            BatchFigures {
+                value_mean,
+                behaviour_gap,
+            },
+        ))
+    }
 
+    /// The epochs of minibatch steps over `rollout`; the counts move on.
+    fn epochs_over(&mut self, rollout: &Rollout) -> Result<(), LearnerError> {
+        let (p, batch) = (&self.p, self.batch);
         // Epochs of shuffled minibatches over the batch. The schedule's position counts
         // every minibatch step the plan has for the batches taken so far, done or skipped by
         // an early stop, so that stopping early does not stretch the schedule.
-        first_update.get_or_insert_with(Instant::now);
+        self.first_update.get_or_insert_with(Instant::now);
         let schedule = Schedule {
-            kind: config.lr_schedule,
-            at: (samples_total / batch as u64).saturating_sub(1) * per_batch,
-            planned,
+            kind: self.config.lr_schedule,
+            at: (self.counts.samples_total / batch as u64).saturating_sub(1) * self.per_batch,
+            planned: self.planned,
         };
-        let before = updates;
-        let done = epochs(&mut ppo, &rollout, p, schedule, &mut rng, updates)?;
-        updates += done.steps;
-        early_stops += u64::from(done.stopped_early);
+        let done = epochs(
+            &mut self.ppo,
+            rollout,
+            p,
+            schedule,
+            &mut self.rng,
+            self.counts.updates,
+        )?;
+        self.counts.updates += done.steps;
+        self.last_batch_steps = done.steps;
+        self.early_stops += u64::from(done.stopped_early);
         if let Some(info) = done.last {
-            last = info;
+            self.last = info;
         }
-        weights_version += 1;
-        publish(&ports, ppo.nets(), norm.as_ref(), weights_version, updates)?;
-        // A checkpoint at the end of each batch that crossed a multiple of checkpoint_every,
-        // after the weights were published (so never of weights refused as non-finite).
-        if before / config.checkpoint_every != updates / config.checkpoint_every {
-            let written = write(
-                run_dir,
-                &ppo,
-                (norm.as_ref(), norm_rows, value_norm.as_ref()),
-                config,
-                ctx,
-                CheckpointCounts {
-                    updates,
-                    weights_version,
-                    samples_total,
-                },
-            );
-            checkpoints.record(written, &mut ports.heart);
-        }
-        last_refresh = Instant::now();
+        Ok(())
+    }
 
-        let (t0, u0) = stats_clock;
+    /// The last batch's scalars to the supervisor.
+    fn send_stats(
+        &mut self,
+        ports: &LearnerPorts,
+        figures: &BatchFigures,
+    ) -> Result<(), LearnerError> {
+        let (t0, u0) = self.stats_clock;
         let dt = t0.elapsed().as_secs_f64().max(1e-9);
+        let (c, last) = (self.counts, self.last);
         ports
             .stats
             .send_copy(LearnerStats {
-                updates,
-                samples_total,
-                weights_version,
+                updates: c.updates,
+                samples_total: c.samples_total,
+                weights_version: c.weights_version,
                 critic_loss: last.value_loss,
                 actor_loss: last.l_clip,
                 alpha_loss: last.kl,
                 alpha: last.entropy,
-                q_mean: value_mean,
-                log_pi_mean: behaviour_gap,
-                updates_per_s: ((updates - u0) as f64 / dt) as f32,
+                q_mean: figures.value_mean,
+                log_pi_mean: figures.behaviour_gap,
+                updates_per_s: ((c.updates - u0) as f64 / dt) as f32,
                 algorithm: algorithm::PPO,
             })
             .map_err(|e| port_err("publish stats", e))?;
-        stats_clock = (Instant::now(), updates);
+        self.stats_clock = (Instant::now(), c.updates);
+        Ok(())
     }
 
-    let written = write(
-        run_dir,
-        &ppo,
-        (norm.as_ref(), norm_rows, value_norm.as_ref()),
-        config,
-        ctx,
-        CheckpointCounts {
-            updates,
-            weights_version,
-            samples_total,
-        },
-    );
-    checkpoints.record(written, &mut ports.heart);
-    if p.target_kl.is_some() {
-        let batches = samples_total.saturating_sub(resumed_samples) / batch as u64;
-        tracing::info!(
-            "armrl learner: {early_stops} of {batches} batches stopped their epochs early on the KL (target_kl {})",
-            p.target_kl.unwrap_or_default()
+    /// Writes a checkpoint (a failure is accounted for and training goes on).
+    fn checkpoint(&mut self, ports: &mut LearnerPorts) {
+        let written = write(
+            self.run_dir,
+            &self.ppo,
+            (self.norm.as_ref(), self.norm_rows, self.value_norm.as_ref()),
+            self.config,
+            self.ctx,
+            self.counts,
         );
+        self.checkpoints.record(written, &mut ports.heart);
     }
-    let updates_per_s = first_update.map_or(0.0, |t| {
-        updates as f64 / t.elapsed().as_secs_f64().max(1e-9)
-    });
-    Ok(LearnerSummary {
-        updates,
-        samples_total,
-        weights_version,
-        updates_per_s,
-        checkpoint: checkpoints.newest,
-        checkpoint_failures: checkpoints.failures,
-        checkpoint_error: checkpoints.error,
-        critic_loss: last.value_loss,
-        actor_loss: last.loss,
-        alpha: 0.0,
-        waiting_s,
-        early_stops: p.target_kl.map(|_| early_stops),
-    })
+
+    /// The final checkpoint and the summary.
+    fn finish(mut self, ports: &mut LearnerPorts) -> LearnerSummary {
+        self.checkpoint(ports);
+        let (p, c) = (&self.p, self.counts);
+        if p.target_kl.is_some() {
+            let batches = c.samples_total.saturating_sub(self.resumed_samples) / self.batch as u64;
+            tracing::info!(
+                "armrl learner: {} of {batches} batches stopped their epochs early on the KL (target_kl {})",
+                self.early_stops,
+                p.target_kl.unwrap_or_default()
+            );
+        }
+        let updates_per_s = self.first_update.map_or(0.0, |t| {
+            c.updates as f64 / t.elapsed().as_secs_f64().max(1e-9)
+        });
+        LearnerSummary {
+            updates: c.updates,
+            samples_total: c.samples_total,
+            weights_version: c.weights_version,
+            updates_per_s,
+            checkpoint: self.checkpoints.newest,
+            checkpoint_failures: self.checkpoints.failures,
+            checkpoint_error: self.checkpoints.error,
+            critic_loss: self.last.value_loss,
+            actor_loss: self.last.loss,
+            alpha: 0.0,
+            waiting_s: self.waiting_s,
+            early_stops: p.target_kl.map(|_| self.early_stops),
+        }
+    }
+}
+
+/// Runs the PPO learner until `shutdown` is set; writes a final checkpoint.
+pub fn run(
+    config: &Config,
+    ctx: &RunContext,
+    seed: u64,
+    run_dir: &Path,
+    resume: &Resume,
+    planned: u64,
+    shutdown: &AtomicBool,
+) -> Result<LearnerSummary, LearnerError> {
+    let mut learner = PpoLearner::open(config, ctx, seed, run_dir, resume, planned)?;
+    let mut ports = LearnerPorts::open(ctx, learner.param_count)?;
+    learner.publish(&ports)?;
+    let mut seq = 0u64;
+    let mut in_flight = None;
+    let mut last_refresh = Instant::now();
+    while !shutdown.load(Ordering::Relaxed) {
+        ports.heart.beat();
+        if in_flight.is_none() {
+            let pending = ports
+                .client
+                .send_copy(learner.request(seq))
+                .map_err(|e| port_err("send sample request", e))?;
+            seq += 1;
+            if pending.number_of_server_connections() > 0 {
+                in_flight = Some(pending);
+            }
+        }
+        let Some(pending) = in_flight.as_ref() else {
+            let idle = Instant::now();
+            std::thread::sleep(Duration::from_millis(1));
+            learner.waiting_s += idle.elapsed().as_secs_f64();
+            continue;
+        };
+        let Some(response) = pending
+            .receive()
+            .map_err(|e| port_err("receive batch", e))?
+        else {
+            if !pending.is_connected() {
+                in_flight = None;
+            }
+            if last_refresh.elapsed() > Duration::from_millis(100) {
+                ports
+                    .weights
+                    .update_connections()
+                    .map_err(|e| port_err("update connections", e))?;
+                last_refresh = Instant::now();
+            }
+            let idle = Instant::now();
+            std::thread::sleep(Duration::from_micros(200));
+            learner.waiting_s += idle.elapsed().as_secs_f64();
+            continue;
+        };
+        let header = *response.user_header();
+        let (rollout, figures) = learner.rollout_of(&header, response.payload())?;
+        drop(response);
+        in_flight = None;
+        learner.epochs_over(&rollout)?;
+        learner.publish(&ports)?;
+        if learner.last_batch_crossed(config.checkpoint_every) {
+            learner.checkpoint(&mut ports);
+        }
+        last_refresh = Instant::now();
+        learner.send_stats(&ports, &figures)?;
+    }
+    Ok(learner.finish(&mut ports))
 }
 
 fn write(

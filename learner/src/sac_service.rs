@@ -90,6 +90,380 @@ impl PolicyAverage {
     }
 }
 
+/// A sample request on its way to replay, its batch to come.
+type Pending = iceoryx2::pending_response::PendingResponse<
+    armrl_proto::ipc::Ipc,
+    SampleRequest,
+    (),
+    [f32],
+    armrl_proto::BatchHeader,
+>;
+
+/// The SAC learner between its batches: the networks and their optimisers, the observation
+/// normaliser, the averaged policy, the counts, and what it reports.
+struct SacLearner<'a> {
+    config: &'a Config,
+    ctx: &'a RunContext,
+    run_dir: &'a Path,
+    planned_updates: u64,
+    shape: PolicyShape,
+    sac: Sac,
+    device: burn::tensor::Device,
+    /// The observation normaliser: the running statistics of every sampled (or inserted)
+    /// observation, from the checkpoint on, or from the first batches (which are then not
+    /// trained on until the statistics cover `WARMUP_ROWS`).
+    norm: Option<ObsNorm>,
+    norm_rows: u64,
+    /// Sampled statistics are the learner's own; inserted ones come with each batch.
+    running: Option<Running>,
+    inserted_stats: bool,
+    /// The averaged policy that checkpoints carry for evaluation (actors act with the
+    /// newest).
+    average: Option<PolicyAverage>,
+    layout_hash: u64,
+    param_count: usize,
+    expected: BatchLayout,
+    counts: CheckpointCounts,
+    last: UpdateInfo,
+    first_update: Option<Instant>,
+    stats_clock: (Instant, u64),
+    waiting_s: f64,
+    checkpoints: Checkpoints,
+}
+
+impl<'a> SacLearner<'a> {
+    /// Fresh networks, or the checkpoint `resume` names.
+    fn open(
+        config: &'a Config,
+        ctx: &'a RunContext,
+        seed: u64,
+        run_dir: &'a Path,
+        resume: &Resume,
+        planned_updates: u64,
+    ) -> Result<(Self, Option<Vec<f32>>), LearnerError> {
+        let (obs_dim, action_dim) = (ctx.spec.obs_dim, ctx.spec.action_dim);
+        let shape = PolicyShape::of_run(ctx)?;
+        let mut sac = Sac::new(config.sac_params(action_dim), &shape, seed)?;
+        let mut counts = CheckpointCounts::default();
+        let mut norm: Option<ObsNorm> = None;
+        let mut norm_rows = 0u64;
+        let mut resumed_average: Option<Vec<f32>> = None;
+        if let Some(path) = &resume.checkpoint {
+            let (tensors, meta) = params::read_safetensors(path)?;
+            counts = checkpoint_counts(&meta, path, "armrl-sac")?;
+            sac.load_checkpoint(&tensors, path)?;
+            norm = ObsNorm::from_tensors(&tensors, obs_dim).map_err(|reason| {
+                ParamsError::Checkpoint {
+                    path: path.display().to_string(),
+                    reason,
+                }
+            })?;
+            norm_rows = ObsNorm::count_in(&tensors);
+            resumed_average = tensors
+                .get(POLICY_AVERAGE)
+                .map(|(_, values)| values.clone());
+            tracing::info!(
+                "armrl learner: resuming from {} ({} updates, weights v{})",
+                path.display(),
+                counts.updates,
+                counts.weights_version
+            );
+        }
+        counts.weights_version = counts.weights_version.max(resume.weights_version_floor);
+        if config.lr_schedule != crate::LrSchedule::Constant {
+            tracing::info!(
+                "armrl learner: learning rates {:?} over {planned_updates} planned updates",
+                config.lr_schedule
+            );
+        }
+        let inserted_stats = config.normalise_observations
+            && config.observation_statistics == crate::ObservationStatistics::Inserted;
+        let running = (config.normalise_observations && !inserted_stats).then(|| match &norm {
+            Some(n) => Running::resume(n, norm_rows),
+            None => Running::new(obs_dim),
+        });
+        let device = sac.device().clone();
+        let layout = params::layout(&sac.acting());
+        let learner = Self {
+            config,
+            ctx,
+            run_dir,
+            planned_updates,
+            expected: BatchLayout {
+                frame_bytes: ctx.spec.frame.bytes(),
+                frame_stack: ctx.frame_stack,
+                ..BatchLayout::uniform(config.batch_size, obs_dim, action_dim)
+            },
+            shape,
+            sac,
+            device,
+            norm,
+            norm_rows,
+            running,
+            inserted_stats,
+            average: None,
+            layout_hash: params::layout_hash(&layout),
+            param_count: layout.iter().map(|p| p.numel()).sum(),
+            counts,
+            last: UpdateInfo::default(),
+            first_update: None,
+            stats_clock: (Instant::now(), 0),
+            waiting_s: 0.0,
+            checkpoints: Checkpoints::new(resume.checkpoint.as_deref()),
+        };
+        Ok((learner, resumed_average))
+    }
+
+    /// Publishes the acting network (on raw observations) as the next weights version,
+    /// taken after `updates` updates.
+    fn publish(&mut self, ports: &LearnerPorts, updates: u64) -> Result<Vec<f32>, LearnerError> {
+        self.counts.weights_version += 1;
+        let flat = params::flatten(&acting_on_raw(self.sac.acting(), self.norm.as_ref()));
+        ports.send_weights(
+            &flat,
+            self.counts.weights_version,
+            self.layout_hash,
+            updates,
+        )?;
+        Ok(flat)
+    }
+
+    /// The first weights: version 1 is the initial policy, so actors past `learning_starts`
+    /// act with the same untrained policy SAC starts from rather than waiting for the first
+    /// update; the average starts from it (or from the checkpoint's).
+    fn publish_initial(
+        &mut self,
+        ports: &LearnerPorts,
+        resumed_average: Option<Vec<f32>>,
+    ) -> Result<(), LearnerError> {
+        let initial = self.publish(ports, 0)?;
+        let c = self.config;
+        self.average = (c.policy_average_updates > 0).then(|| {
+            PolicyAverage::new(
+                resumed_average
+                    .filter(|a| a.len() == initial.len())
+                    .unwrap_or(initial),
+                c.publish_weights_every as f32 / c.policy_average_updates as f32,
+            )
+        });
+        Ok(())
+    }
+
+    /// The first batch that has arrived for one of the requests `in_flight` (dropping the
+    /// answered ones and those whose replay went away), or `None`.
+    fn next_batch(&mut self, in_flight: &mut Vec<Pending>) -> Result<Option<Batch>, LearnerError> {
+        let mut i = 0;
+        while i < in_flight.len() {
+            match in_flight[i]
+                .receive()
+                .map_err(|e| port_err("receive batch", e))?
+            {
+                Some(response) => {
+                    let header = *response.user_header();
+                    let batch = self.batch_of(&header, response.payload())?;
+                    drop(response);
+                    in_flight.swap_remove(i);
+                    match batch {
+                        Some(b) => return Ok(Some(b)),
+                        // Warm-up: the batch only fed the statistics.
+                        None => continue,
+                    }
+                }
+                None if !in_flight[i].is_connected() => {
+                    in_flight.swap_remove(i);
+                }
+                None => i += 1,
+            }
+        }
+        Ok(None)
+    }
+
+    /// The training batch of replay's answer: the observation statistics fed, s and s'
+    /// normalised, the frames attached; `None` while the normaliser warms up.
+    fn batch_of(
+        &mut self,
+        h: &armrl_proto::BatchHeader,
+        payload: &[f32],
+    ) -> Result<Option<Batch>, LearnerError> {
+        let expected = self.expected;
+        let got = BatchLayout::of(h);
+        if got != expected || payload.len() != expected.len() {
+            return Err(LearnerError::BatchShape { got, expected });
+        }
+        let [obs_r, act_r, rew_r, disc_r, next_r] = expected.ranges();
+        let fresh = if let Some(r) = self.running.as_mut() {
+            r.add(&payload[obs_r.clone()]);
+            self.norm_rows = r.count();
+            Some(r.current(normalise::WARMUP_ROWS))
+        } else if self.inserted_stats {
+            let [mean, std] = expected.obs_stats_ranges();
+            self.norm_rows = h.inserts_total;
+            Some(ObsNorm::of_inserted(
+                &payload[mean],
+                &payload[std],
+                self.norm_rows,
+                normalise::WARMUP_ROWS,
+            ))
+        } else {
+            None
+        };
+        if let Some(fresh) = fresh {
+            let warming = self.norm.is_none();
+            self.norm = fresh;
+            match &self.norm {
+                None => return Ok(None),
+                Some(n) if warming => tracing::info!(
+                    "armrl learner: observation normaliser from {} rows: mean {:?}, std {:?}",
+                    self.norm_rows,
+                    n.mean,
+                    n.std
+                ),
+                Some(_) => {}
+            }
+        }
+        // Normalised copies of s and s'; the payload as it is otherwise.
+        let normalised = self.norm.as_ref().map(|n| {
+            let (mut obs, mut next) = (
+                payload[obs_r.clone()].to_vec(),
+                payload[next_r.clone()].to_vec(),
+            );
+            n.apply(&mut obs);
+            n.apply(&mut next);
+            (obs, next)
+        });
+        let (obs, next_obs) = match &normalised {
+            Some((obs, next)) => (&obs[..], &next[..]),
+            None => (&payload[obs_r], &payload[next_r]),
+        };
+        let (obs_dim, action_dim) = (self.ctx.spec.obs_dim, self.ctx.spec.action_dim);
+        let mut b = Batch::from_slices(
+            [
+                obs,
+                &payload[act_r],
+                &payload[rew_r],
+                &payload[disc_r],
+                next_obs,
+            ],
+            self.config.batch_size,
+            obs_dim,
+            action_dim,
+            &self.device,
+        );
+        if self.shape.conv.is_some() {
+            let bytes = bytemuck::cast_slice::<f32, u8>(&payload[expected.state_len()..]);
+            let n = expected.frames_block_bytes();
+            b = b.with_frames(
+                &bytes[..n],
+                &bytes[n..2 * n],
+                self.shape.frame_stack,
+                self.shape.frame,
+            );
+        }
+        Ok(Some(b))
+    }
+
+    /// One SAC update on `batch`, then what is due: weights to the actors, statistics to
+    /// the supervisor, a checkpoint.
+    fn update(&mut self, batch: &Batch, ports: &mut LearnerPorts) -> Result<(), LearnerError> {
+        let config = self.config;
+        self.first_update.get_or_insert_with(Instant::now);
+        self.sac.set_lr_factor(
+            config
+                .lr_schedule
+                .factor(self.counts.updates, self.planned_updates),
+        );
+        self.last = self.sac.update(batch);
+        self.counts.updates += 1;
+        self.counts.samples_total += config.batch_size as u64;
+        let (updates, last) = (self.counts.updates, self.last);
+        if !(last.critic_loss.is_finite() && last.actor_loss.is_finite() && last.alpha.is_finite())
+        {
+            return Err(LearnerError::Diverged {
+                update: updates,
+                info: last,
+            });
+        }
+        if updates.is_multiple_of(config.publish_weights_every) {
+            let flat = self.publish(ports, updates)?;
+            if let Some(avg) = self.average.as_mut() {
+                avg.add(&flat);
+            }
+        }
+        if updates.is_multiple_of(config.stats_every) {
+            self.send_stats(ports)?;
+        }
+        if updates.is_multiple_of(config.checkpoint_every) {
+            self.checkpoint(ports);
+        }
+        Ok(())
+    }
+
+    /// The last update's scalars to the supervisor.
+    fn send_stats(&mut self, ports: &LearnerPorts) -> Result<(), LearnerError> {
+        let (t0, u0) = self.stats_clock;
+        let dt = t0.elapsed().as_secs_f64().max(1e-9);
+        let (c, last) = (self.counts, self.last);
+        ports
+            .stats
+            .send_copy(LearnerStats {
+                updates: c.updates,
+                samples_total: c.samples_total,
+                weights_version: c.weights_version,
+                critic_loss: last.critic_loss,
+                actor_loss: last.actor_loss,
+                alpha_loss: last.alpha_loss,
+                alpha: last.alpha,
+                q_mean: last.q_mean,
+                log_pi_mean: last.log_pi_mean,
+                updates_per_s: ((c.updates - u0) as f64 / dt) as f32,
+                algorithm: armrl_proto::algorithm::SAC,
+            })
+            .map_err(|e| port_err("publish stats", e))?;
+        self.stats_clock = (Instant::now(), c.updates);
+        Ok(())
+    }
+
+    /// Writes a checkpoint (a failure is accounted for and training goes on).
+    fn checkpoint(&mut self, ports: &mut LearnerPorts) {
+        let written = write_checkpoint(
+            self.run_dir,
+            &checkpoint_tensors(
+                &self.sac,
+                self.norm.as_ref(),
+                self.norm_rows,
+                self.average.as_ref().map(PolicyAverage::values),
+            ),
+            self.config,
+            self.ctx,
+            self.counts,
+        );
+        self.checkpoints.record(written, &mut ports.heart);
+    }
+
+    /// The final checkpoint and the summary.
+    fn finish(mut self, ports: &mut LearnerPorts) -> LearnerSummary {
+        self.checkpoint(ports);
+        let c = self.counts;
+        let updates_per_s = self.first_update.map_or(0.0, |t| {
+            c.updates as f64 / t.elapsed().as_secs_f64().max(1e-9)
+        });
+        LearnerSummary {
+            updates: c.updates,
+            samples_total: c.samples_total,
+            weights_version: c.weights_version,
+            updates_per_s,
+            checkpoint: self.checkpoints.newest,
+            checkpoint_failures: self.checkpoints.failures,
+            checkpoint_error: self.checkpoints.error,
+            critic_loss: self.last.critic_loss,
+            actor_loss: self.last.actor_loss,
+            alpha: self.last.alpha,
+            waiting_s: self.waiting_s,
+            early_stops: None,
+        }
+    }
+}
+
 /// Runs the SAC learner until `shutdown` is set; writes a final checkpoint. With a checkpoint
 /// in `resume`, it first loads it and goes on from its counts. `planned_updates` is the
 /// run's number of updates, which the learning-rate schedule spans.
@@ -102,98 +476,12 @@ pub fn run(
     planned_updates: u64,
     shutdown: &AtomicBool,
 ) -> Result<LearnerSummary, LearnerError> {
-    let (obs_dim, action_dim) = (ctx.spec.obs_dim, ctx.spec.action_dim);
-    let shape = PolicyShape::of_run(ctx)?;
-    let mut sac = Sac::new(config.sac_params(action_dim), &shape, seed)?;
-    let mut resumed_at = CheckpointCounts::default();
-    // The observation normaliser: the running statistics of every sampled (or inserted)
-    // observation, from the checkpoint on, or from the first batches (which are then not
-    // trained on until the statistics cover `WARMUP_ROWS`).
-    let mut norm: Option<ObsNorm> = None;
-    let mut norm_rows = 0u64;
-    let mut resumed_average: Option<Vec<f32>> = None;
-    if let Some(path) = &resume.checkpoint {
-        let (tensors, meta) = params::read_safetensors(path)?;
-        resumed_at = checkpoint_counts(&meta, path, "armrl-sac")?;
-        sac.load_checkpoint(&tensors, path)?;
-        norm =
-            ObsNorm::from_tensors(&tensors, obs_dim).map_err(|reason| ParamsError::Checkpoint {
-                path: path.display().to_string(),
-                reason,
-            })?;
-        norm_rows = ObsNorm::count_in(&tensors);
-        resumed_average = tensors
-            .get(POLICY_AVERAGE)
-            .map(|(_, values)| values.clone());
-        tracing::info!(
-            "armrl learner: resuming from {} ({} updates, weights v{})",
-            path.display(),
-            resumed_at.updates,
-            resumed_at.weights_version
-        );
-    }
-    resumed_at.weights_version = resumed_at.weights_version.max(resume.weights_version_floor);
-    if config.lr_schedule != crate::LrSchedule::Constant {
-        tracing::info!(
-            "armrl learner: learning rates {:?} over {planned_updates} planned updates",
-            config.lr_schedule
-        );
-    }
-    // Sampled statistics are the learner's own; inserted ones come with each batch.
-    let inserted_stats = config.normalise_observations
-        && config.observation_statistics == crate::ObservationStatistics::Inserted;
-    let mut running = (config.normalise_observations && !inserted_stats).then(|| match &norm {
-        Some(n) => Running::resume(n, norm_rows),
-        None => Running::new(obs_dim),
-    });
-    let device = sac.device().clone();
-    let layout = params::layout(&sac.acting());
-    let layout_hash = params::layout_hash(&layout);
-    let param_count: usize = layout.iter().map(|p| p.numel()).sum();
-
-    let mut ports = LearnerPorts::open(ctx, param_count)?;
-
-    let expected = BatchLayout {
-        frame_bytes: ctx.spec.frame.bytes(),
-        frame_stack: ctx.frame_stack,
-        ..BatchLayout::uniform(config.batch_size, obs_dim, action_dim)
-    };
-    let CheckpointCounts {
-        mut updates,
-        mut weights_version,
-        mut samples_total,
-    } = resumed_at;
+    let (mut learner, resumed_average) =
+        SacLearner::open(config, ctx, seed, run_dir, resume, planned_updates)?;
+    let mut ports = LearnerPorts::open(ctx, learner.param_count)?;
+    learner.publish_initial(&ports, resumed_average)?;
     let mut seq = 0u64;
-    let mut last = UpdateInfo::default();
-    let mut first_update: Option<Instant> = None;
-    let mut stats_clock = (Instant::now(), 0u64);
-    let mut waiting_s = 0.0f64;
-
-    let publish_weights = |ports: &LearnerPorts,
-                           sac: &Sac,
-                           norm: Option<&ObsNorm>,
-                           version: u64,
-                           updates: u64|
-     -> Result<Vec<f32>, LearnerError> {
-        let flat = params::flatten(&acting_on_raw(sac.acting(), norm));
-        ports.send_weights(&flat, version, layout_hash, updates)?;
-        Ok(flat)
-    };
-    // Version 1 is the initial policy, so actors past `learning_starts` act with the same
-    // untrained policy SAC starts from rather than waiting for the first update.
-    weights_version += 1;
-    let initial = publish_weights(&ports, &sac, norm.as_ref(), weights_version, 0)?;
-    // The averaged policy that checkpoints carry for evaluation (actors act with the newest).
-    let mut average = (config.policy_average_updates > 0).then(|| {
-        PolicyAverage::new(
-            resumed_average
-                .filter(|a| a.len() == initial.len())
-                .unwrap_or(initial),
-            config.publish_weights_every as f32 / config.policy_average_updates as f32,
-        )
-    });
-
-    let request = |seq: &mut u64| {
+    let request = |ports: &LearnerPorts, seq: &mut u64| {
         let pending = ports
             .client
             .send_copy(SampleRequest {
@@ -207,119 +495,17 @@ pub fn run(
     };
     let mut in_flight = Vec::with_capacity(MAX_SAMPLE_REQUESTS_IN_FLIGHT);
     let mut last_weights_refresh = Instant::now();
-    let mut checkpoints = Checkpoints::new(resume.checkpoint.as_deref());
     while !shutdown.load(Ordering::Relaxed) {
         ports.heart.beat();
         // Keep the pipeline full so replay prepares the next batch during an update.
         while in_flight.len() < MAX_SAMPLE_REQUESTS_IN_FLIGHT {
-            let pending = request(&mut seq)?;
+            let pending = request(&ports, &mut seq)?;
             if pending.number_of_server_connections() == 0 {
                 break; // replay not connected yet: the request went nowhere
             }
             in_flight.push(pending);
         }
-
-        let mut batch = None;
-        let mut i = 0;
-        while i < in_flight.len() {
-            match in_flight[i]
-                .receive()
-                .map_err(|e| port_err("receive batch", e))?
-            {
-                Some(response) => {
-                    let h = *response.user_header();
-                    let got = BatchLayout::of(&h);
-                    if got != expected || response.payload().len() != expected.len() {
-                        return Err(LearnerError::BatchShape { got, expected });
-                    }
-                    let payload = response.payload();
-                    let [obs_r, act_r, rew_r, disc_r, next_r] = expected.ranges();
-                    let fresh = if let Some(r) = running.as_mut() {
-                        r.add(&payload[obs_r.clone()]);
-                        norm_rows = r.count();
-                        Some(r.current(normalise::WARMUP_ROWS))
-                    } else if inserted_stats {
-                        let [mean, std] = expected.obs_stats_ranges();
-                        norm_rows = h.inserts_total;
-                        Some(ObsNorm::of_inserted(
-                            &payload[mean],
-                            &payload[std],
-                            norm_rows,
-                            normalise::WARMUP_ROWS,
-                        ))
-                    } else {
-                        None
-                    };
-                    if let Some(fresh) = fresh {
-                        let warming = norm.is_none();
-                        norm = fresh;
-                        match &norm {
-                            // Warm-up: the batch only feeds the statistics.
-                            None => {
-                                drop(response);
-                                in_flight.swap_remove(i);
-                                continue;
-                            }
-                            Some(n) if warming => tracing::info!(
-                                "armrl learner: observation normaliser from {} rows: mean {:?}, std {:?}",
-                                norm_rows,
-                                n.mean,
-                                n.std
-                            ),
-                            Some(_) => {}
-                        }
-                    }
-                    // Normalised copies of s and s'; the payload as it is otherwise.
-                    let normalised = norm.as_ref().map(|n| {
-                        let (mut obs, mut next) = (
-                            payload[obs_r.clone()].to_vec(),
-                            payload[next_r.clone()].to_vec(),
-                        );
-                        n.apply(&mut obs);
-                        n.apply(&mut next);
-                        (obs, next)
-                    });
-                    let (obs, next_obs) = match &normalised {
-                        Some((obs, next)) => (&obs[..], &next[..]),
-                        None => (&payload[obs_r], &payload[next_r]),
-                    };
-                    let mut b = Batch::from_slices(
-                        [
-                            obs,
-                            &payload[act_r],
-                            &payload[rew_r],
-                            &payload[disc_r],
-                            next_obs,
-                        ],
-                        config.batch_size,
-                        obs_dim,
-                        action_dim,
-                        &device,
-                    );
-                    if shape.conv.is_some() {
-                        let bytes =
-                            bytemuck::cast_slice::<f32, u8>(&payload[expected.state_len()..]);
-                        let n = expected.frames_block_bytes();
-                        b = b.with_frames(
-                            &bytes[..n],
-                            &bytes[n..2 * n],
-                            shape.frame_stack,
-                            shape.frame,
-                        );
-                    }
-                    batch = Some(b);
-                    drop(response);
-                    in_flight.swap_remove(i);
-                    break;
-                }
-                None if !in_flight[i].is_connected() => {
-                    in_flight.swap_remove(i);
-                }
-                None => i += 1,
-            }
-        }
-
-        let Some(batch) = batch else {
+        let Some(batch) = learner.next_batch(&mut in_flight)? else {
             // Keep a rarely-updated weights service delivering its history to late actors.
             if last_weights_refresh.elapsed() > Duration::from_millis(100) {
                 ports
@@ -330,112 +516,20 @@ pub fn run(
             }
             let idle = Instant::now();
             std::thread::sleep(Duration::from_micros(200));
-            waiting_s += idle.elapsed().as_secs_f64();
+            learner.waiting_s += idle.elapsed().as_secs_f64();
             continue;
         };
-
         // Ask for the next batch before computing on this one.
         if in_flight.len() < MAX_SAMPLE_REQUESTS_IN_FLIGHT {
-            in_flight.push(request(&mut seq)?);
+            in_flight.push(request(&ports, &mut seq)?);
         }
-
-        first_update.get_or_insert_with(Instant::now);
-        sac.set_lr_factor(config.lr_schedule.factor(updates, planned_updates));
-        last = sac.update(&batch);
-        updates += 1;
-        samples_total += config.batch_size as u64;
-        if !(last.critic_loss.is_finite() && last.actor_loss.is_finite() && last.alpha.is_finite())
-        {
-            return Err(LearnerError::Diverged {
-                update: updates,
-                info: last,
-            });
-        }
-
-        if updates.is_multiple_of(config.publish_weights_every) {
-            weights_version += 1;
-            let flat = publish_weights(&ports, &sac, norm.as_ref(), weights_version, updates)?;
-            if let Some(avg) = average.as_mut() {
-                avg.add(&flat);
-            }
+        let version = learner.counts.weights_version;
+        learner.update(&batch, &mut ports)?;
+        if learner.counts.weights_version != version {
             last_weights_refresh = Instant::now();
         }
-        if updates.is_multiple_of(config.stats_every) {
-            let (t0, u0) = stats_clock;
-            let dt = t0.elapsed().as_secs_f64().max(1e-9);
-            ports
-                .stats
-                .send_copy(LearnerStats {
-                    updates,
-                    samples_total,
-                    weights_version,
-                    critic_loss: last.critic_loss,
-                    actor_loss: last.actor_loss,
-                    alpha_loss: last.alpha_loss,
-                    alpha: last.alpha,
-                    q_mean: last.q_mean,
-                    log_pi_mean: last.log_pi_mean,
-                    updates_per_s: ((updates - u0) as f64 / dt) as f32,
-                    algorithm: armrl_proto::algorithm::SAC,
-                })
-                .map_err(|e| port_err("publish stats", e))?;
-            stats_clock = (Instant::now(), updates);
-        }
-        if updates.is_multiple_of(config.checkpoint_every) {
-            let written = write_checkpoint(
-                run_dir,
-                &checkpoint_tensors(
-                    &sac,
-                    norm.as_ref(),
-                    norm_rows,
-                    average.as_ref().map(PolicyAverage::values),
-                ),
-                config,
-                ctx,
-                CheckpointCounts {
-                    updates,
-                    weights_version,
-                    samples_total,
-                },
-            );
-            checkpoints.record(written, &mut ports.heart);
-        }
     }
-
-    let written = write_checkpoint(
-        run_dir,
-        &checkpoint_tensors(
-            &sac,
-            norm.as_ref(),
-            norm_rows,
-            average.as_ref().map(PolicyAverage::values),
-        ),
-        config,
-        ctx,
-        CheckpointCounts {
-            updates,
-            weights_version,
-            samples_total,
-        },
-    );
-    checkpoints.record(written, &mut ports.heart);
-    let updates_per_s = first_update.map_or(0.0, |t| {
-        updates as f64 / t.elapsed().as_secs_f64().max(1e-9)
-    });
-    Ok(LearnerSummary {
-        updates,
-        samples_total,
-        weights_version,
-        updates_per_s,
-        checkpoint: checkpoints.newest,
-        checkpoint_failures: checkpoints.failures,
-        checkpoint_error: checkpoints.error,
-        critic_loss: last.critic_loss,
-        actor_loss: last.actor_loss,
-        alpha: last.alpha,
-        waiting_s,
-        early_stops: None,
-    })
+    Ok(learner.finish(&mut ports))
 }
 
 #[cfg(test)]
