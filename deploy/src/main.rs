@@ -89,7 +89,7 @@ enum Cmd {
     /// Run one role of a run (the supervisor starts these; useful for debugging).
     Role {
         #[command(subcommand)]
-        role: RoleCmd,
+        role: roles::RoleCmd,
     },
 }
 
@@ -204,62 +204,7 @@ enum BenchCmd {
     TransportPeer(bench::transport::PeerArgs),
     /// SAC updates per second of the learner, as a fraction of the FP32 peak measured in the
     /// same run, and beside PyTorch with --torch (same shapes as its reference script).
-    Sac {
-        /// `state` (the pusher's features) or `visual` (the torque reacher's images).
-        #[arg(long, value_enum, default_value_t = SacTask::State)]
-        task: SacTask,
-        /// Transitions per update.
-        #[arg(long, default_value_t = 256)]
-        batch: usize,
-        /// Threads of the tensor library.
-        #[arg(long, default_value_t = 1)]
-        threads: usize,
-        /// Width of the two hidden layers [default: 256 state, 1024 visual].
-        #[arg(long)]
-        hidden: Option<usize>,
-        /// State vector length (21: the pusher's simple features, the reacher's joints).
-        #[arg(long, default_value_t = 21)]
-        obs: usize,
-        /// Action length [default: 6 state, 7 visual].
-        #[arg(long)]
-        act: Option<usize>,
-        /// Image width (visual).
-        #[arg(long, default_value_t = 160)]
-        width: usize,
-        /// Image height (visual).
-        #[arg(long, default_value_t = 90)]
-        height: usize,
-        /// Frames stacked per observation (visual).
-        #[arg(long, default_value_t = 1)]
-        frames: usize,
-        /// Filters per convolution (visual).
-        #[arg(long, default_value_t = 32)]
-        channels: usize,
-        /// Strides of the convolutions, comma-separated (visual).
-        #[arg(long, value_delimiter = ',', default_value = "2,2,2,1")]
-        strides: Vec<usize>,
-        /// One encoder shared by policy and critics, as armrl trains by default (the
-        /// PyTorch reference has one each).
-        #[arg(long)]
-        shared_encoder: bool,
-        /// Updates per timed repetition [default: 50 state, 2 visual].
-        #[arg(long)]
-        updates: Option<usize>,
-        /// A Python interpreter with torch: runs the PyTorch reference in the same run.
-        #[arg(long)]
-        torch: Option<PathBuf>,
-        /// With --torch: alternate this many armrl and PyTorch measurements, so that a
-        /// shared machine's slow spells fall on both; the speed-up is the median of the
-        /// rounds' ratios.
-        #[arg(long, default_value_t = 1)]
-        rounds: usize,
-        /// The PyTorch reference script.
-        #[arg(long, default_value = "learner/tests/golden/torch_sac_reference.py")]
-        torch_script: PathBuf,
-        /// Print one JSON object only.
-        #[arg(long)]
-        json: bool,
-    },
+    Sac(bench::sac::SacCliArgs),
     /// The whole SAC loop (`armrl train` of deploy/experiments/sac-pusher-cube-jointvel.yaml)
     /// in env steps/s and updates/s, beside Stable-Baselines3's SAC `learn()` with the same
     /// network, batch and update ratio on the same env with --python (through
@@ -286,74 +231,6 @@ enum BenchCmd {
 
 /// The PyTorch PPO reference `armrl bench ppo --torch` runs.
 const PPO_REFERENCE: &str = "learner/tests/golden/ppo.py";
-
-/// The networks `armrl bench sac` times.
-#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-enum SacTask {
-    /// A state vector in, MLPs only.
-    State,
-    /// Images through a conv encoder, then the MLPs.
-    Visual,
-}
-
-#[derive(Subcommand)]
-enum RoleCmd {
-    /// The replay service.
-    Replay {
-        /// Run directory created by `armrl train`.
-        #[arg(long)]
-        run_dir: PathBuf,
-        /// Start from the run's replay snapshot (replay/snapshot.bin), if there is one.
-        #[arg(long)]
-        restore: bool,
-        /// How many times this role was started before in this run.
-        #[arg(long, default_value_t = 0)]
-        incarnation: u32,
-    },
-    /// The learner (SAC or PPO, as the experiment says).
-    Learner {
-        /// Run directory created by `armrl train`.
-        #[arg(long)]
-        run_dir: PathBuf,
-        /// Go on from this checkpoint (networks, optimiser state, counts).
-        #[arg(long)]
-        resume_from: Option<PathBuf>,
-        /// Weights versions up to this one were published already (by a learner that died):
-        /// the first this one publishes is newer.
-        #[arg(long, default_value_t = 0)]
-        weights_version_floor: u64,
-        /// How many times this role was started before in this run.
-        #[arg(long, default_value_t = 0)]
-        incarnation: u32,
-    },
-    /// The recorder: writes the run's `run.mcap`.
-    Recorder {
-        /// Run directory created by `armrl train`.
-        #[arg(long)]
-        run_dir: PathBuf,
-        /// Segment of the recording (a restarted recorder writes `run-<k>.mcap`).
-        #[arg(long, default_value_t = 0)]
-        segment: u32,
-    },
-    /// One actor.
-    Actor {
-        /// Actor id, 0-based.
-        #[arg(long)]
-        id: u32,
-        /// Run directory created by `armrl train`.
-        #[arg(long)]
-        run_dir: PathBuf,
-        /// How many times this actor was started before in this run.
-        #[arg(long, default_value_t = 0)]
-        incarnation: u32,
-        /// Env steps its predecessors took in finished episodes.
-        #[arg(long, default_value_t = 0)]
-        env_steps_done: u64,
-        /// Its first episode id.
-        #[arg(long, default_value_t = 0)]
-        first_episode: u64,
-    },
-}
 
 /// A number of seconds: finite, 0 or more, at most a day.
 fn parse_seconds(text: &str) -> Result<f64, String> {
@@ -489,110 +366,11 @@ fn main() -> ExitCode {
             BenchCmd::Record(args) => bench::record::run(&args).map(|()| 0),
             BenchCmd::Snapshot(args) => bench::snapshot::run(&args).map(|()| 0),
             BenchCmd::Ppo(args) => bench::ppo::run(&args).map(|()| 0),
-            BenchCmd::Sac {
-                task,
-                batch,
-                threads,
-                hidden,
-                obs,
-                act,
-                width,
-                height,
-                frames,
-                channels,
-                strides,
-                shared_encoder,
-                updates,
-                rounds,
-                torch,
-                torch_script,
-                json,
-            } => {
-                let visual = task == SacTask::Visual;
-                let pick = |state: usize, vis: usize| if visual { vis } else { state };
-                bench::sac::run(&bench::sac::SacBenchArgs {
-                    visual,
-                    batch,
-                    threads,
-                    hidden: hidden.unwrap_or(pick(256, 1024)),
-                    obs,
-                    act: act.unwrap_or(pick(6, 7)),
-                    image: (width, height),
-                    frames,
-                    conv: armrl_policy::network::ConvSpec {
-                        channels,
-                        kernel: 3,
-                        strides,
-                    },
-                    shared_encoder,
-                    updates: updates.unwrap_or(pick(50, 2)),
-                    rounds,
-                    torch,
-                    torch_script,
-                    json,
-                })
-                .map(|()| 0)
-            }
+            BenchCmd::Sac(args) => bench::sac::run(&args.resolve()).map(|()| 0),
         },
         Cmd::Role { role } => {
             logging::init_role();
-            let shutdown = signals::install();
-            let (name, r) = match role {
-                RoleCmd::Replay {
-                    run_dir,
-                    restore,
-                    incarnation,
-                } => (
-                    "replay",
-                    roles::replay(
-                        &rundir::RunDir::new(run_dir),
-                        restore,
-                        incarnation,
-                        shutdown,
-                    ),
-                ),
-                RoleCmd::Learner {
-                    run_dir,
-                    resume_from,
-                    weights_version_floor,
-                    incarnation,
-                } => (
-                    "learner",
-                    roles::learner(
-                        &rundir::RunDir::new(run_dir),
-                        armrl_learner::Resume {
-                            checkpoint: resume_from,
-                            weights_version_floor,
-                        },
-                        incarnation,
-                        shutdown,
-                    ),
-                ),
-                RoleCmd::Recorder { run_dir, segment } => (
-                    "recorder",
-                    roles::recorder(&rundir::RunDir::new(run_dir), segment, shutdown),
-                ),
-                RoleCmd::Actor {
-                    id,
-                    run_dir,
-                    incarnation,
-                    env_steps_done,
-                    first_episode,
-                } => (
-                    "actor",
-                    roles::actor(
-                        &rundir::RunDir::new(run_dir),
-                        id,
-                        armrl_actor::Incarnation {
-                            number: incarnation,
-                            env_steps_done,
-                            first_episode,
-                        },
-                        shutdown,
-                    ),
-                ),
-            };
-            r.map(|()| 0).map_err(|e| e.context(format!("role {name}")))
+            roles::run(role, signals::install()).map(|()| 0)
         }
     };
     match result {

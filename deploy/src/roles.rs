@@ -4,7 +4,123 @@
 
 use crate::rundir::{RunDir, context};
 use anyhow::{Context, Result};
+use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
+
+/// One role of a run, as the supervisor starts it (`armrl role ...`).
+#[derive(clap::Subcommand)]
+pub enum RoleCmd {
+    /// The replay service.
+    Replay {
+        /// Run directory created by `armrl train`.
+        #[arg(long)]
+        run_dir: PathBuf,
+        /// Start from the run's replay snapshot (replay/snapshot.bin), if there is one.
+        #[arg(long)]
+        restore: bool,
+        /// How many times this role was started before in this run.
+        #[arg(long, default_value_t = 0)]
+        incarnation: u32,
+    },
+    /// The learner (SAC or PPO, as the experiment says).
+    Learner {
+        /// Run directory created by `armrl train`.
+        #[arg(long)]
+        run_dir: PathBuf,
+        /// Go on from this checkpoint (networks, optimiser state, counts).
+        #[arg(long)]
+        resume_from: Option<PathBuf>,
+        /// Weights versions up to this one were published already (by a learner that died):
+        /// the first this one publishes is newer.
+        #[arg(long, default_value_t = 0)]
+        weights_version_floor: u64,
+        /// How many times this role was started before in this run.
+        #[arg(long, default_value_t = 0)]
+        incarnation: u32,
+    },
+    /// The recorder: writes the run's `run.mcap`.
+    Recorder {
+        /// Run directory created by `armrl train`.
+        #[arg(long)]
+        run_dir: PathBuf,
+        /// Segment of the recording (a restarted recorder writes `run-<k>.mcap`).
+        #[arg(long, default_value_t = 0)]
+        segment: u32,
+    },
+    /// One actor.
+    Actor {
+        /// Actor id, 0-based.
+        #[arg(long)]
+        id: u32,
+        /// Run directory created by `armrl train`.
+        #[arg(long)]
+        run_dir: PathBuf,
+        /// How many times this actor was started before in this run.
+        #[arg(long, default_value_t = 0)]
+        incarnation: u32,
+        /// Env steps its predecessors took in finished episodes.
+        #[arg(long, default_value_t = 0)]
+        env_steps_done: u64,
+        /// Its first episode id.
+        #[arg(long, default_value_t = 0)]
+        first_episode: u64,
+    },
+}
+
+/// Runs `role` until `shutdown` is set; an error names the role.
+pub fn run(role: RoleCmd, shutdown: &AtomicBool) -> Result<()> {
+    let (name, r) = match role {
+        RoleCmd::Replay {
+            run_dir,
+            restore,
+            incarnation,
+        } => (
+            "replay",
+            replay(&RunDir::new(run_dir), restore, incarnation, shutdown),
+        ),
+        RoleCmd::Learner {
+            run_dir,
+            resume_from,
+            weights_version_floor,
+            incarnation,
+        } => (
+            "learner",
+            learner(
+                &RunDir::new(run_dir),
+                armrl_learner::Resume {
+                    checkpoint: resume_from,
+                    weights_version_floor,
+                },
+                incarnation,
+                shutdown,
+            ),
+        ),
+        RoleCmd::Recorder { run_dir, segment } => (
+            "recorder",
+            recorder(&RunDir::new(run_dir), segment, shutdown),
+        ),
+        RoleCmd::Actor {
+            id,
+            run_dir,
+            incarnation,
+            env_steps_done,
+            first_episode,
+        } => (
+            "actor",
+            actor(
+                &RunDir::new(run_dir),
+                id,
+                armrl_actor::Incarnation {
+                    number: incarnation,
+                    env_steps_done,
+                    first_episode,
+                },
+                shutdown,
+            ),
+        ),
+    };
+    r.map_err(|e| e.context(format!("role {name}")))
+}
 
 /// Sizes the global thread pool of the tensor library (rayon). Actors and replay use one
 /// thread: on a small machine every process shares the same cores.

@@ -133,6 +133,8 @@ struct PpoLearner<'a> {
     last: PpoInfo,
     first_update: Option<Instant>,
     stats_clock: (Instant, u64),
+    /// The updates of the checkpoint resumed from (0 for a fresh learner).
+    resumed_updates: u64,
     waiting_s: f64,
     rng: Rng,
     checkpoints: Checkpoints,
@@ -218,7 +220,9 @@ impl<'a> PpoLearner<'a> {
             last_batch_steps: 0,
             last: PpoInfo::default(),
             first_update: None,
-            stats_clock: (Instant::now(), 0),
+            // A resumed learner's rates count its own updates, not the checkpoint's.
+            stats_clock: (Instant::now(), counts.updates),
+            resumed_updates: counts.updates,
             waiting_s: 0.0,
             rng: Rng(seed ^ 0x9e37_79b9_7f4a_7c15),
             checkpoints: Checkpoints::new(resume.checkpoint.as_deref()),
@@ -399,7 +403,7 @@ impl<'a> PpoLearner<'a> {
             );
         }
         let updates_per_s = self.first_update.map_or(0.0, |t| {
-            c.updates as f64 / t.elapsed().as_secs_f64().max(1e-9)
+            (c.updates - self.resumed_updates) as f64 / t.elapsed().as_secs_f64().max(1e-9)
         });
         LearnerSummary {
             updates: c.updates,

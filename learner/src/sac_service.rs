@@ -127,6 +127,8 @@ struct SacLearner<'a> {
     last: UpdateInfo,
     first_update: Option<Instant>,
     stats_clock: (Instant, u64),
+    /// The updates of the checkpoint resumed from (0 for a fresh learner).
+    resumed_updates: u64,
     waiting_s: f64,
     checkpoints: Checkpoints,
 }
@@ -207,7 +209,9 @@ impl<'a> SacLearner<'a> {
             counts,
             last: UpdateInfo::default(),
             first_update: None,
-            stats_clock: (Instant::now(), 0),
+            // A resumed learner's rates count its own updates, not the checkpoint's.
+            stats_clock: (Instant::now(), counts.updates),
+            resumed_updates: counts.updates,
             waiting_s: 0.0,
             checkpoints: Checkpoints::new(resume.checkpoint.as_deref()),
         };
@@ -445,7 +449,7 @@ impl<'a> SacLearner<'a> {
         self.checkpoint(ports);
         let c = self.counts;
         let updates_per_s = self.first_update.map_or(0.0, |t| {
-            c.updates as f64 / t.elapsed().as_secs_f64().max(1e-9)
+            (c.updates - self.resumed_updates) as f64 / t.elapsed().as_secs_f64().max(1e-9)
         });
         LearnerSummary {
             updates: c.updates,

@@ -12,6 +12,104 @@ use rand::{Rng, SeedableRng};
 use std::path::PathBuf;
 use std::time::Instant;
 
+/// The networks `armrl bench sac` times.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SacTask {
+    /// A state vector in, MLPs only.
+    State,
+    /// Images through a conv encoder, then the MLPs.
+    Visual,
+}
+
+/// What `armrl bench sac` was asked: the defaults that depend on the task are filled in by
+/// [`SacCliArgs::resolve`].
+#[derive(Debug, Clone, clap::Args)]
+pub struct SacCliArgs {
+    /// `state` (the pusher's features) or `visual` (the torque reacher's images).
+    #[arg(long, value_enum, default_value_t = SacTask::State)]
+    pub task: SacTask,
+    /// Transitions per update.
+    #[arg(long, default_value_t = 256)]
+    pub batch: usize,
+    /// Threads of the tensor library.
+    #[arg(long, default_value_t = 1)]
+    pub threads: usize,
+    /// Width of the two hidden layers [default: 256 state, 1024 visual].
+    #[arg(long)]
+    pub hidden: Option<usize>,
+    /// State vector length (21: the pusher's simple features, the reacher's joints).
+    #[arg(long, default_value_t = 21)]
+    pub obs: usize,
+    /// Action length [default: 6 state, 7 visual].
+    #[arg(long)]
+    pub act: Option<usize>,
+    /// Image width (visual).
+    #[arg(long, default_value_t = 160)]
+    pub width: usize,
+    /// Image height (visual).
+    #[arg(long, default_value_t = 90)]
+    pub height: usize,
+    /// Frames stacked per observation (visual).
+    #[arg(long, default_value_t = 1)]
+    pub frames: usize,
+    /// Filters per convolution (visual).
+    #[arg(long, default_value_t = 32)]
+    pub channels: usize,
+    /// Strides of the convolutions, comma-separated (visual).
+    #[arg(long, value_delimiter = ',', default_value = "2,2,2,1")]
+    pub strides: Vec<usize>,
+    /// One encoder shared by policy and critics, as armrl trains by default (the
+    /// PyTorch reference has one each).
+    #[arg(long)]
+    pub shared_encoder: bool,
+    /// Updates per timed repetition [default: 50 state, 2 visual].
+    #[arg(long)]
+    pub updates: Option<usize>,
+    /// A Python interpreter with torch: runs the PyTorch reference in the same run.
+    #[arg(long)]
+    pub torch: Option<PathBuf>,
+    /// With --torch: alternate this many armrl and PyTorch measurements, so that a
+    /// shared machine's slow spells fall on both; the speed-up is the median of the
+    /// rounds' ratios.
+    #[arg(long, default_value_t = 1)]
+    pub rounds: usize,
+    /// The PyTorch reference script.
+    #[arg(long, default_value = "learner/tests/golden/torch_sac_reference.py")]
+    pub torch_script: PathBuf,
+    /// Print one JSON object only.
+    #[arg(long)]
+    pub json: bool,
+}
+
+impl SacCliArgs {
+    /// The shapes to time: the task's defaults where none were given.
+    pub fn resolve(&self) -> SacBenchArgs {
+        let visual = self.task == SacTask::Visual;
+        let pick = |state: usize, vis: usize| if visual { vis } else { state };
+        SacBenchArgs {
+            visual,
+            batch: self.batch,
+            threads: self.threads,
+            hidden: self.hidden.unwrap_or(pick(256, 1024)),
+            obs: self.obs,
+            act: self.act.unwrap_or(pick(6, 7)),
+            image: (self.width, self.height),
+            frames: self.frames,
+            conv: armrl_policy::network::ConvSpec {
+                channels: self.channels,
+                kernel: 3,
+                strides: self.strides.clone(),
+            },
+            shared_encoder: self.shared_encoder,
+            updates: self.updates.unwrap_or(pick(50, 2)),
+            rounds: self.rounds,
+            torch: self.torch.clone(),
+            torch_script: self.torch_script.clone(),
+            json: self.json,
+        }
+    }
+}
+
 /// Options of `armrl bench sac`.
 #[derive(Debug, Clone)]
 pub struct SacBenchArgs {
