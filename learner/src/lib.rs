@@ -4,6 +4,7 @@
 //! actors with a version number, and writes safetensors checkpoints. The acting networks
 //! themselves are `armrl-policy`'s.
 
+mod algorithm;
 mod checkpoint;
 pub mod head;
 pub mod network;

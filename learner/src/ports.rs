@@ -8,6 +8,10 @@ use iceoryx2::node::Node;
 use iceoryx2::port::client::Client;
 use iceoryx2::port::publisher::Publisher;
 
+/// A sample request on its way to replay, its batch to come.
+pub(crate) type Pending =
+    iceoryx2::pending_response::PendingResponse<Ipc, SampleRequest, (), [f32], BatchHeader>;
+
 /// The ports of a learner process.
 pub(crate) struct LearnerPorts {
     /// Sample requests to replay, batches back.

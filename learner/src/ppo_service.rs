@@ -13,7 +13,8 @@
 //! |log π_old − log π_b|); fragments beyond `max_policy_lag` versions are dropped by replay
 //! and counted there.
 
-use crate::checkpoint::{CheckpointCounts, Checkpoints, checkpoint_counts, write_checkpoint_as};
+use crate::algorithm::{FinalLosses, LearnerAlgorithm, Progress};
+use crate::checkpoint::{CheckpointCounts, checkpoint_counts, write_checkpoint_as};
 use crate::normalise::{ObsNorm, Running, ValueNorm};
 use crate::params::{self, ParamsError};
 use crate::ports::LearnerPorts;
@@ -21,12 +22,9 @@ use crate::ppo::{GaussianPolicy, Minibatch, Ppo, PpoInfo, PpoNets, gae, log_prob
 use crate::role::{LearnerError, LearnerSummary, Resume, port_err};
 use crate::{Config, PpoConfig};
 use armrl_policy::checkpoint::take_values;
-use armrl_proto::{BatchLayout, LearnerStats, RunContext, SampleRequest, algorithm};
-use iceoryx2::port::update_connections::UpdateConnections;
+use armrl_proto::{BatchHeader, BatchLayout, LearnerStats, RunContext, SampleRequest, algorithm};
 use std::collections::HashMap;
 use std::path::Path;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::{Duration, Instant};
 
 /// The checkpoint format of PPO runs (metadata `format`).
 pub const FORMAT: &str = "armrl-ppo";
@@ -90,7 +88,7 @@ pub fn planned_updates(ppo: &PpoConfig, total_env_steps: u64) -> u64 {
 }
 
 /// A batch of fragments as the learner trains on it, observations normalised.
-struct Rollout {
+pub(crate) struct Rollout {
     obs: Vec<f32>,
     action: Vec<f32>,
     log_pi_old: Vec<f32>,
@@ -108,7 +106,7 @@ pub const KL_STOP_FACTOR: f32 = 1.5;
 
 /// The PPO learner between its batches: the networks and their optimiser, the observation
 /// and value normalisers, the counts, and what it reports.
-struct PpoLearner<'a> {
+pub(crate) struct PpoLearner<'a> {
     config: &'a Config,
     p: PpoConfig,
     ctx: &'a RunContext,
@@ -125,23 +123,17 @@ struct PpoLearner<'a> {
     batch: usize,
     per_batch: u64,
     expected: BatchLayout,
-    counts: CheckpointCounts,
     resumed_samples: u64,
     early_stops: u64,
     /// Minibatch steps of the last batch.
     last_batch_steps: u64,
     last: PpoInfo,
-    first_update: Option<Instant>,
-    stats_clock: (Instant, u64),
-    /// The updates of the checkpoint resumed from (0 for a fresh learner).
-    resumed_updates: u64,
-    waiting_s: f64,
     rng: Rng,
-    checkpoints: Checkpoints,
+    progress: Progress,
 }
 
 /// What a batch's epochs report beside their counts.
-struct BatchFigures {
+pub(crate) struct BatchFigures {
     value_mean: f32,
     behaviour_gap: f32,
 }
@@ -149,7 +141,7 @@ struct BatchFigures {
 impl<'a> PpoLearner<'a> {
     /// Fresh networks (the tensor library's initialisation from `seed`), or the checkpoint
     /// `resume` names (Adam starts afresh).
-    fn open(
+    pub fn open(
         config: &'a Config,
         ctx: &'a RunContext,
         seed: u64,
@@ -214,59 +206,40 @@ impl<'a> PpoLearner<'a> {
             batch,
             per_batch: (p.epochs * batch.div_ceil(p.minibatch_size.min(batch))) as u64,
             expected: BatchLayout::on_policy(batch, obs_dim, action_dim),
-            counts,
             resumed_samples: counts.samples_total,
             early_stops: 0,
             last_batch_steps: 0,
             last: PpoInfo::default(),
-            first_update: None,
-            // A resumed learner's rates count its own updates, not the checkpoint's.
-            stats_clock: (Instant::now(), counts.updates),
-            resumed_updates: counts.updates,
-            waiting_s: 0.0,
             rng: Rng(seed ^ 0x9e37_79b9_7f4a_7c15),
-            checkpoints: Checkpoints::new(resume.checkpoint.as_deref()),
+            progress: Progress::new(counts, resume.checkpoint.as_deref()),
             p,
         })
     }
 
     /// Publishes the policy (on raw observations) as the next weights version.
     fn publish(&mut self, ports: &LearnerPorts) -> Result<(), LearnerError> {
-        self.counts.weights_version += 1;
+        self.progress.counts.weights_version += 1;
         let nets = self.ppo.nets();
         let flat = GaussianPolicy::acting_flat(&nets.policy, &nets.log_std, self.norm.as_ref());
         ports.send_weights(
             &flat,
-            self.counts.weights_version,
+            self.progress.counts.weights_version,
             self.layout_hash,
-            self.counts.updates,
+            self.progress.counts.updates,
         )
-    }
-
-    /// The next batch's request: fragments acted by weights older than `max_policy_lag`
-    /// versions are dropped by replay.
-    fn request(&self, seq: u64) -> SampleRequest {
-        SampleRequest {
-            seq,
-            batch_size: self.batch as u32,
-            min_weights_version: self
-                .counts
-                .weights_version
-                .saturating_sub(self.p.max_policy_lag) as u32,
-        }
     }
 
     /// Whether the minibatch steps of the last batch crossed a multiple of `every`.
     fn last_batch_crossed(&self, every: u64) -> bool {
-        let before = self.counts.updates - self.last_batch_steps;
-        before / every != self.counts.updates / every
+        let before = self.progress.counts.updates - self.last_batch_steps;
+        before / every != self.progress.counts.updates / every
     }
 
     /// One batch of fragments from replay as a rollout: the observations normalised (the
     /// statistics fed), GAE over each fragment, the behaviour's log-probabilities.
     fn rollout_of(
         &mut self,
-        header: &armrl_proto::BatchHeader,
+        header: &BatchHeader,
         payload: &[f32],
     ) -> Result<(Rollout, BatchFigures), LearnerError> {
         let (p, expected, batch) = (&self.p, self.expected, self.batch);
@@ -309,7 +282,7 @@ impl<'a> PpoLearner<'a> {
         // The ratio's denominator: the behaviour's probability of the action it took.
         rollout.log_pi_old.copy_from_slice(log_pi_b);
         let value_mean = rollout.value_mean;
-        self.counts.samples_total += batch as u64;
+        self.progress.counts.samples_total += batch as u64;
         Ok((
             rollout,
             BatchFigures {
@@ -325,10 +298,11 @@ impl<'a> PpoLearner<'a> {
         // Epochs of shuffled minibatches over the batch. The schedule's position counts
         // every minibatch step the plan has for the batches taken so far, done or skipped by
         // an early stop, so that stopping early does not stretch the schedule.
-        self.first_update.get_or_insert_with(Instant::now);
+        self.progress.updating();
         let schedule = Schedule {
             kind: self.config.lr_schedule,
-            at: (self.counts.samples_total / batch as u64).saturating_sub(1) * self.per_batch,
+            at: (self.progress.counts.samples_total / batch as u64).saturating_sub(1)
+                * self.per_batch,
             planned: self.planned,
         };
         let done = epochs(
@@ -337,9 +311,9 @@ impl<'a> PpoLearner<'a> {
             p,
             schedule,
             &mut self.rng,
-            self.counts.updates,
+            self.progress.counts.updates,
         )?;
-        self.counts.updates += done.steps;
+        self.progress.counts.updates += done.steps;
         self.last_batch_steps = done.steps;
         self.early_stops += u64::from(done.stopped_early);
         if let Some(info) = done.last {
@@ -354,9 +328,8 @@ impl<'a> PpoLearner<'a> {
         ports: &LearnerPorts,
         figures: &BatchFigures,
     ) -> Result<(), LearnerError> {
-        let (t0, u0) = self.stats_clock;
-        let dt = t0.elapsed().as_secs_f64().max(1e-9);
-        let (c, last) = (self.counts, self.last);
+        let updates_per_s = self.progress.stats_rate();
+        let (c, last) = (self.progress.counts, self.last);
         ports
             .stats
             .send_copy(LearnerStats {
@@ -369,11 +342,10 @@ impl<'a> PpoLearner<'a> {
                 alpha: last.entropy,
                 q_mean: figures.value_mean,
                 log_pi_mean: figures.behaviour_gap,
-                updates_per_s: ((c.updates - u0) as f64 / dt) as f32,
+                updates_per_s,
                 algorithm: algorithm::PPO,
             })
             .map_err(|e| port_err("publish stats", e))?;
-        self.stats_clock = (Instant::now(), c.updates);
         Ok(())
     }
 
@@ -385,15 +357,69 @@ impl<'a> PpoLearner<'a> {
             (self.norm.as_ref(), self.norm_rows, self.value_norm.as_ref()),
             self.config,
             self.ctx,
-            self.counts,
+            self.progress.counts,
         );
-        self.checkpoints.record(written, &mut ports.heart);
+        self.progress.checkpoints.record(written, &mut ports.heart);
+    }
+}
+
+impl LearnerAlgorithm for PpoLearner<'_> {
+    type Batch = (Rollout, BatchFigures);
+    const REQUESTS_IN_FLIGHT: usize = 1;
+    const ASK_AHEAD: bool = false;
+
+    fn param_count(&self) -> usize {
+        self.param_count
     }
 
-    /// The final checkpoint and the summary.
+    fn publish_initial(&mut self, ports: &LearnerPorts) -> Result<(), LearnerError> {
+        self.publish(ports)
+    }
+
+    /// Fragments acted by weights older than `max_policy_lag` versions are dropped by
+    /// replay.
+    fn request(&self, seq: u64) -> SampleRequest {
+        SampleRequest {
+            seq,
+            batch_size: self.batch as u32,
+            min_weights_version: self
+                .progress
+                .counts
+                .weights_version
+                .saturating_sub(self.p.max_policy_lag) as u32,
+        }
+    }
+
+    fn prepare(
+        &mut self,
+        header: &BatchHeader,
+        payload: &[f32],
+    ) -> Result<Option<Self::Batch>, LearnerError> {
+        self.rollout_of(header, payload).map(Some)
+    }
+
+    /// The batch's epochs, the new policy out, a checkpoint when the batch's steps crossed
+    /// a multiple of `checkpoint_every`, and the batch's statistics.
+    fn train(
+        &mut self,
+        (rollout, figures): Self::Batch,
+        ports: &mut LearnerPorts,
+    ) -> Result<(), LearnerError> {
+        self.epochs_over(&rollout)?;
+        self.publish(ports)?;
+        if self.last_batch_crossed(self.config.checkpoint_every) {
+            self.checkpoint(ports);
+        }
+        self.send_stats(ports, &figures)
+    }
+
+    fn progress(&mut self) -> &mut Progress {
+        &mut self.progress
+    }
+
     fn finish(mut self, ports: &mut LearnerPorts) -> LearnerSummary {
         self.checkpoint(ports);
-        let (p, c) = (&self.p, self.counts);
+        let (p, c) = (&self.p, self.progress.counts);
         if p.target_kl.is_some() {
             let batches = c.samples_total.saturating_sub(self.resumed_samples) / self.batch as u64;
             tracing::info!(
@@ -402,92 +428,14 @@ impl<'a> PpoLearner<'a> {
                 p.target_kl.unwrap_or_default()
             );
         }
-        let updates_per_s = self.first_update.map_or(0.0, |t| {
-            (c.updates - self.resumed_updates) as f64 / t.elapsed().as_secs_f64().max(1e-9)
-        });
-        LearnerSummary {
-            updates: c.updates,
-            samples_total: c.samples_total,
-            weights_version: c.weights_version,
-            updates_per_s,
-            checkpoint: self.checkpoints.newest,
-            checkpoint_failures: self.checkpoints.failures,
-            checkpoint_error: self.checkpoints.error,
+        let last = FinalLosses {
             critic_loss: self.last.value_loss,
             actor_loss: self.last.loss,
             alpha: 0.0,
-            waiting_s: self.waiting_s,
-            early_stops: p.target_kl.map(|_| self.early_stops),
-        }
-    }
-}
-
-/// Runs the PPO learner until `shutdown` is set; writes a final checkpoint.
-pub fn run(
-    config: &Config,
-    ctx: &RunContext,
-    seed: u64,
-    run_dir: &Path,
-    resume: &Resume,
-    planned: u64,
-    shutdown: &AtomicBool,
-) -> Result<LearnerSummary, LearnerError> {
-    let mut learner = PpoLearner::open(config, ctx, seed, run_dir, resume, planned)?;
-    let mut ports = LearnerPorts::open(ctx, learner.param_count)?;
-    learner.publish(&ports)?;
-    let mut seq = 0u64;
-    let mut in_flight = None;
-    let mut last_refresh = Instant::now();
-    while !shutdown.load(Ordering::Relaxed) {
-        ports.heart.beat();
-        if in_flight.is_none() {
-            let pending = ports
-                .client
-                .send_copy(learner.request(seq))
-                .map_err(|e| port_err("send sample request", e))?;
-            seq += 1;
-            if pending.number_of_server_connections() > 0 {
-                in_flight = Some(pending);
-            }
-        }
-        let Some(pending) = in_flight.as_ref() else {
-            let idle = Instant::now();
-            std::thread::sleep(Duration::from_millis(1));
-            learner.waiting_s += idle.elapsed().as_secs_f64();
-            continue;
         };
-        let Some(response) = pending
-            .receive()
-            .map_err(|e| port_err("receive batch", e))?
-        else {
-            if !pending.is_connected() {
-                in_flight = None;
-            }
-            if last_refresh.elapsed() > Duration::from_millis(100) {
-                ports
-                    .weights
-                    .update_connections()
-                    .map_err(|e| port_err("update connections", e))?;
-                last_refresh = Instant::now();
-            }
-            let idle = Instant::now();
-            std::thread::sleep(Duration::from_micros(200));
-            learner.waiting_s += idle.elapsed().as_secs_f64();
-            continue;
-        };
-        let header = *response.user_header();
-        let (rollout, figures) = learner.rollout_of(&header, response.payload())?;
-        drop(response);
-        in_flight = None;
-        learner.epochs_over(&rollout)?;
-        learner.publish(&ports)?;
-        if learner.last_batch_crossed(config.checkpoint_every) {
-            learner.checkpoint(&mut ports);
-        }
-        last_refresh = Instant::now();
-        learner.send_stats(&ports, &figures)?;
+        let early_stops = p.target_kl.map(|_| self.early_stops);
+        self.progress.summary(last, early_stops)
     }
-    Ok(learner.finish(&mut ports))
 }
 
 fn write(

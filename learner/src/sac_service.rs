@@ -2,7 +2,8 @@
 //! statistics out, checkpoints on disk.
 
 use crate::Config;
-use crate::checkpoint::{CheckpointCounts, Checkpoints, checkpoint_counts, write_checkpoint_as};
+use crate::algorithm::{FinalLosses, LearnerAlgorithm, Progress};
+use crate::checkpoint::{CheckpointCounts, checkpoint_counts, write_checkpoint_as};
 use crate::network::PolicyShape;
 use crate::normalise::{self, ObsNorm, Running};
 use crate::params::{self, ParamsError};
@@ -11,11 +12,8 @@ use crate::role::{LearnerError, LearnerSummary, Resume, port_err};
 use crate::sac::{Batch, Sac, UpdateInfo};
 use armrl_policy::checkpoint::{POLICY_AVERAGE, acting_on_raw};
 use armrl_proto::ipc::MAX_SAMPLE_REQUESTS_IN_FLIGHT;
-use armrl_proto::{BatchLayout, LearnerStats, RunContext, SampleRequest};
-use iceoryx2::port::update_connections::UpdateConnections;
+use armrl_proto::{BatchHeader, BatchLayout, LearnerStats, RunContext, SampleRequest};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::{Duration, Instant};
 
 fn write_checkpoint(
     run_dir: &Path,
@@ -90,18 +88,9 @@ impl PolicyAverage {
     }
 }
 
-/// A sample request on its way to replay, its batch to come.
-type Pending = iceoryx2::pending_response::PendingResponse<
-    armrl_proto::ipc::Ipc,
-    SampleRequest,
-    (),
-    [f32],
-    armrl_proto::BatchHeader,
->;
-
 /// The SAC learner between its batches: the networks and their optimisers, the observation
 /// normaliser, the averaged policy, the counts, and what it reports.
-struct SacLearner<'a> {
+pub(crate) struct SacLearner<'a> {
     config: &'a Config,
     ctx: &'a RunContext,
     run_dir: &'a Path,
@@ -120,29 +109,25 @@ struct SacLearner<'a> {
     /// The averaged policy that checkpoints carry for evaluation (actors act with the
     /// newest).
     average: Option<PolicyAverage>,
+    /// The checkpoint's average, which the first weights' average starts from.
+    resumed_average: Option<Vec<f32>>,
     layout_hash: u64,
     param_count: usize,
     expected: BatchLayout,
-    counts: CheckpointCounts,
     last: UpdateInfo,
-    first_update: Option<Instant>,
-    stats_clock: (Instant, u64),
-    /// The updates of the checkpoint resumed from (0 for a fresh learner).
-    resumed_updates: u64,
-    waiting_s: f64,
-    checkpoints: Checkpoints,
+    progress: Progress,
 }
 
 impl<'a> SacLearner<'a> {
     /// Fresh networks, or the checkpoint `resume` names.
-    fn open(
+    pub fn open(
         config: &'a Config,
         ctx: &'a RunContext,
         seed: u64,
         run_dir: &'a Path,
         resume: &Resume,
         planned_updates: u64,
-    ) -> Result<(Self, Option<Vec<f32>>), LearnerError> {
+    ) -> Result<Self, LearnerError> {
         let (obs_dim, action_dim) = (ctx.spec.obs_dim, ctx.spec.action_dim);
         let shape = PolicyShape::of_run(ctx)?;
         let mut sac = Sac::new(config.sac_params(action_dim), &shape, seed)?;
@@ -186,7 +171,7 @@ impl<'a> SacLearner<'a> {
         });
         let device = sac.device().clone();
         let layout = params::layout(&sac.acting());
-        let learner = Self {
+        Ok(Self {
             config,
             ctx,
             run_dir,
@@ -204,28 +189,22 @@ impl<'a> SacLearner<'a> {
             running,
             inserted_stats,
             average: None,
+            resumed_average,
             layout_hash: params::layout_hash(&layout),
             param_count: layout.iter().map(|p| p.numel()).sum(),
-            counts,
             last: UpdateInfo::default(),
-            first_update: None,
-            // A resumed learner's rates count its own updates, not the checkpoint's.
-            stats_clock: (Instant::now(), counts.updates),
-            resumed_updates: counts.updates,
-            waiting_s: 0.0,
-            checkpoints: Checkpoints::new(resume.checkpoint.as_deref()),
-        };
-        Ok((learner, resumed_average))
+            progress: Progress::new(counts, resume.checkpoint.as_deref()),
+        })
     }
 
     /// Publishes the acting network (on raw observations) as the next weights version,
     /// taken after `updates` updates.
     fn publish(&mut self, ports: &LearnerPorts, updates: u64) -> Result<Vec<f32>, LearnerError> {
-        self.counts.weights_version += 1;
+        self.progress.counts.weights_version += 1;
         let flat = params::flatten(&acting_on_raw(self.sac.acting(), self.norm.as_ref()));
         ports.send_weights(
             &flat,
-            self.counts.weights_version,
+            self.progress.counts.weights_version,
             self.layout_hash,
             updates,
         )?;
@@ -235,13 +214,10 @@ impl<'a> SacLearner<'a> {
     /// The first weights: version 1 is the initial policy, so actors past `learning_starts`
     /// act with the same untrained policy SAC starts from rather than waiting for the first
     /// update; the average starts from it (or from the checkpoint's).
-    fn publish_initial(
-        &mut self,
-        ports: &LearnerPorts,
-        resumed_average: Option<Vec<f32>>,
-    ) -> Result<(), LearnerError> {
+    fn publish_first(&mut self, ports: &LearnerPorts) -> Result<(), LearnerError> {
         let initial = self.publish(ports, 0)?;
         let c = self.config;
+        let resumed_average = self.resumed_average.take();
         self.average = (c.policy_average_updates > 0).then(|| {
             PolicyAverage::new(
                 resumed_average
@@ -253,40 +229,11 @@ impl<'a> SacLearner<'a> {
         Ok(())
     }
 
-    /// The first batch that has arrived for one of the requests `in_flight` (dropping the
-    /// answered ones and those whose replay went away), or `None`.
-    fn next_batch(&mut self, in_flight: &mut Vec<Pending>) -> Result<Option<Batch>, LearnerError> {
-        let mut i = 0;
-        while i < in_flight.len() {
-            match in_flight[i]
-                .receive()
-                .map_err(|e| port_err("receive batch", e))?
-            {
-                Some(response) => {
-                    let header = *response.user_header();
-                    let batch = self.batch_of(&header, response.payload())?;
-                    drop(response);
-                    in_flight.swap_remove(i);
-                    match batch {
-                        Some(b) => return Ok(Some(b)),
-                        // Warm-up: the batch only fed the statistics.
-                        None => continue,
-                    }
-                }
-                None if !in_flight[i].is_connected() => {
-                    in_flight.swap_remove(i);
-                }
-                None => i += 1,
-            }
-        }
-        Ok(None)
-    }
-
     /// The training batch of replay's answer: the observation statistics fed, s and s'
     /// normalised, the frames attached; `None` while the normaliser warms up.
     fn batch_of(
         &mut self,
-        h: &armrl_proto::BatchHeader,
+        h: &BatchHeader,
         payload: &[f32],
     ) -> Result<Option<Batch>, LearnerError> {
         let expected = self.expected;
@@ -370,16 +317,16 @@ impl<'a> SacLearner<'a> {
     /// the supervisor, a checkpoint.
     fn update(&mut self, batch: &Batch, ports: &mut LearnerPorts) -> Result<(), LearnerError> {
         let config = self.config;
-        self.first_update.get_or_insert_with(Instant::now);
+        self.progress.updating();
         self.sac.set_lr_factor(
             config
                 .lr_schedule
-                .factor(self.counts.updates, self.planned_updates),
+                .factor(self.progress.counts.updates, self.planned_updates),
         );
         self.last = self.sac.update(batch);
-        self.counts.updates += 1;
-        self.counts.samples_total += config.batch_size as u64;
-        let (updates, last) = (self.counts.updates, self.last);
+        self.progress.counts.updates += 1;
+        self.progress.counts.samples_total += config.batch_size as u64;
+        let (updates, last) = (self.progress.counts.updates, self.last);
         if !(last.critic_loss.is_finite() && last.actor_loss.is_finite() && last.alpha.is_finite())
         {
             return Err(LearnerError::Diverged {
@@ -404,9 +351,8 @@ impl<'a> SacLearner<'a> {
 
     /// The last update's scalars to the supervisor.
     fn send_stats(&mut self, ports: &LearnerPorts) -> Result<(), LearnerError> {
-        let (t0, u0) = self.stats_clock;
-        let dt = t0.elapsed().as_secs_f64().max(1e-9);
-        let (c, last) = (self.counts, self.last);
+        let updates_per_s = self.progress.stats_rate();
+        let (c, last) = (self.progress.counts, self.last);
         ports
             .stats
             .send_copy(LearnerStats {
@@ -419,11 +365,10 @@ impl<'a> SacLearner<'a> {
                 alpha: last.alpha,
                 q_mean: last.q_mean,
                 log_pi_mean: last.log_pi_mean,
-                updates_per_s: ((c.updates - u0) as f64 / dt) as f32,
+                updates_per_s,
                 algorithm: armrl_proto::algorithm::SAC,
             })
             .map_err(|e| port_err("publish stats", e))?;
-        self.stats_clock = (Instant::now(), c.updates);
         Ok(())
     }
 
@@ -439,101 +384,58 @@ impl<'a> SacLearner<'a> {
             ),
             self.config,
             self.ctx,
-            self.counts,
+            self.progress.counts,
         );
-        self.checkpoints.record(written, &mut ports.heart);
-    }
-
-    /// The final checkpoint and the summary.
-    fn finish(mut self, ports: &mut LearnerPorts) -> LearnerSummary {
-        self.checkpoint(ports);
-        let c = self.counts;
-        let updates_per_s = self.first_update.map_or(0.0, |t| {
-            (c.updates - self.resumed_updates) as f64 / t.elapsed().as_secs_f64().max(1e-9)
-        });
-        LearnerSummary {
-            updates: c.updates,
-            samples_total: c.samples_total,
-            weights_version: c.weights_version,
-            updates_per_s,
-            checkpoint: self.checkpoints.newest,
-            checkpoint_failures: self.checkpoints.failures,
-            checkpoint_error: self.checkpoints.error,
-            critic_loss: self.last.critic_loss,
-            actor_loss: self.last.actor_loss,
-            alpha: self.last.alpha,
-            waiting_s: self.waiting_s,
-            early_stops: None,
-        }
+        self.progress.checkpoints.record(written, &mut ports.heart);
     }
 }
 
-/// Runs the SAC learner until `shutdown` is set; writes a final checkpoint. With a checkpoint
-/// in `resume`, it first loads it and goes on from its counts. `planned_updates` is the
-/// run's number of updates, which the learning-rate schedule spans.
-pub fn run(
-    config: &Config,
-    ctx: &RunContext,
-    seed: u64,
-    run_dir: &Path,
-    resume: &Resume,
-    planned_updates: u64,
-    shutdown: &AtomicBool,
-) -> Result<LearnerSummary, LearnerError> {
-    let (mut learner, resumed_average) =
-        SacLearner::open(config, ctx, seed, run_dir, resume, planned_updates)?;
-    let mut ports = LearnerPorts::open(ctx, learner.param_count)?;
-    learner.publish_initial(&ports, resumed_average)?;
-    let mut seq = 0u64;
-    let request = |ports: &LearnerPorts, seq: &mut u64| {
-        let pending = ports
-            .client
-            .send_copy(SampleRequest {
-                seq: *seq,
-                batch_size: config.batch_size as u32,
-                min_weights_version: 0,
-            })
-            .map_err(|e| port_err("send sample request", e));
-        *seq += 1;
-        pending
-    };
-    let mut in_flight = Vec::with_capacity(MAX_SAMPLE_REQUESTS_IN_FLIGHT);
-    let mut last_weights_refresh = Instant::now();
-    while !shutdown.load(Ordering::Relaxed) {
-        ports.heart.beat();
-        // Keep the pipeline full so replay prepares the next batch during an update.
-        while in_flight.len() < MAX_SAMPLE_REQUESTS_IN_FLIGHT {
-            let pending = request(&ports, &mut seq)?;
-            if pending.number_of_server_connections() == 0 {
-                break; // replay not connected yet: the request went nowhere
-            }
-            in_flight.push(pending);
-        }
-        let Some(batch) = learner.next_batch(&mut in_flight)? else {
-            // Keep a rarely-updated weights service delivering its history to late actors.
-            if last_weights_refresh.elapsed() > Duration::from_millis(100) {
-                ports
-                    .weights
-                    .update_connections()
-                    .map_err(|e| port_err("update connections", e))?;
-                last_weights_refresh = Instant::now();
-            }
-            let idle = Instant::now();
-            std::thread::sleep(Duration::from_micros(200));
-            learner.waiting_s += idle.elapsed().as_secs_f64();
-            continue;
-        };
-        // Ask for the next batch before computing on this one.
-        if in_flight.len() < MAX_SAMPLE_REQUESTS_IN_FLIGHT {
-            in_flight.push(request(&ports, &mut seq)?);
-        }
-        let version = learner.counts.weights_version;
-        learner.update(&batch, &mut ports)?;
-        if learner.counts.weights_version != version {
-            last_weights_refresh = Instant::now();
+impl LearnerAlgorithm for SacLearner<'_> {
+    type Batch = Batch;
+    const REQUESTS_IN_FLIGHT: usize = MAX_SAMPLE_REQUESTS_IN_FLIGHT;
+    const ASK_AHEAD: bool = true;
+
+    fn param_count(&self) -> usize {
+        self.param_count
+    }
+
+    fn publish_initial(&mut self, ports: &LearnerPorts) -> Result<(), LearnerError> {
+        self.publish_first(ports)
+    }
+
+    fn request(&self, seq: u64) -> SampleRequest {
+        SampleRequest {
+            seq,
+            batch_size: self.config.batch_size as u32,
+            min_weights_version: 0,
         }
     }
-    Ok(learner.finish(&mut ports))
+
+    fn prepare(
+        &mut self,
+        header: &BatchHeader,
+        payload: &[f32],
+    ) -> Result<Option<Batch>, LearnerError> {
+        self.batch_of(header, payload)
+    }
+
+    fn train(&mut self, batch: Batch, ports: &mut LearnerPorts) -> Result<(), LearnerError> {
+        self.update(&batch, ports)
+    }
+
+    fn progress(&mut self) -> &mut Progress {
+        &mut self.progress
+    }
+
+    fn finish(mut self, ports: &mut LearnerPorts) -> LearnerSummary {
+        self.checkpoint(ports);
+        let last = FinalLosses {
+            critic_loss: self.last.critic_loss,
+            actor_loss: self.last.actor_loss,
+            alpha: self.last.alpha,
+        };
+        self.progress.summary(last, None)
+    }
 }
 
 #[cfg(test)]
