@@ -244,6 +244,9 @@ mod tests {
     use std::os::unix::fs::PermissionsExt;
     use std::sync::{Arc, Mutex};
 
+    const WAIT: Duration = Duration::from_secs(5);
+    const PASSWORD: &str = "lab:correct-horse-battery";
+
     /// A secret file of `contents` in a fresh directory.
     fn secret_file(name: &str, contents: &str) -> Secret {
         let dir = std::env::temp_dir().join(format!("armrl-hello-{}-{name}", std::process::id()));
@@ -254,34 +257,52 @@ mod tests {
         Secret::read(&path).unwrap()
     }
 
-    /// A free TCP port on the loopback interface.
-    fn free_port() -> u16 {
-        std::net::TcpListener::bind("127.0.0.1:0")
+    /// A loopback endpoint on a port that was free a moment ago.
+    fn loopback_endpoint() -> Endpoint {
+        let port = std::net::TcpListener::bind("127.0.0.1:0")
             .unwrap()
             .local_addr()
             .unwrap()
-            .port()
+            .port();
+        format!("tcp/127.0.0.1:{port}").parse().unwrap()
     }
 
-    #[test]
-    fn a_host_with_the_secret_gets_the_run_and_others_are_refused() {
-        let port = free_port();
-        let endpoint: Endpoint = format!("tcp/127.0.0.1:{port}").parse().unwrap();
-        let secret = secret_file("server", "lab:correct-horse-battery\n");
-        let server = listen(&endpoint, &secret).unwrap();
-        let offer = RunOffer {
+    /// The run every test's learner host offers (ids from the serving closure's).
+    fn offer() -> RunOffer {
+        RunOffer {
             run_id: "20261216T180000Z-abcd".into(),
             experiment_yaml: "experiment: e\n".into(),
             context: serde_json::json!({ "obs_dim": 21 }),
             first_actor_id: 0,
             actors: 0,
-        };
+        }
+    }
+
+    /// A learner host serving [`offer`] with ids 2 to 5 free (a host asking for more than
+    /// are left is turned away), and the refusals it heard.
+    struct Served {
+        endpoint: Endpoint,
+        secret: Secret,
+        refusals: Arc<Mutex<Vec<String>>>,
+        _queryable: zenoh::query::Queryable<()>,
+        server: zenoh::Session,
+    }
+
+    /// [`Served`] on a fresh loopback port (another, if another process took the free
+    /// port first), its secret file named after `test`.
+    fn served(test: &str) -> Served {
+        let secret = secret_file(&format!("{test}-server"), &format!("{PASSWORD}\n"));
+        let (endpoint, server) = (0..5)
+            .find_map(|_| {
+                let endpoint = loopback_endpoint();
+                listen(&endpoint, &secret).ok().map(|s| (endpoint, s))
+            })
+            .expect("a loopback port to listen on in five tries");
         let refusals = Arc::new(Mutex::new(Vec::new()));
         let log = refusals.clone();
-        // Ids 2 to 5 are free; a host asking for more than are left is turned away.
         let next = Arc::new(Mutex::new(2u32));
-        let base = offer.clone();
-        let _queryable = serve(
+        let base = offer();
+        let queryable = serve(
             &server,
             move |_host, n| {
                 let mut next = next.lock().unwrap();
@@ -298,66 +319,82 @@ mod tests {
             move |m| log.lock().unwrap().push(m),
         )
         .unwrap();
-        let wait = Duration::from_secs(5);
+        Served {
+            endpoint,
+            secret,
+            refusals,
+            _queryable: queryable,
+            server,
+        }
+    }
 
-        // The right credentials: the run, as offered.
-        let client = connect(
-            &endpoint,
-            &secret_file("good", "lab:correct-horse-battery"),
-            wait,
+    /// A client of `s` with the right credentials.
+    fn client_of(s: &Served, test: &str) -> zenoh::Session {
+        connect(
+            &s.endpoint,
+            &secret_file(&format!("{test}-good"), PASSWORD),
+            WAIT,
         )
-        .unwrap();
-        let hello = ask(&client, &endpoint, "actor-host-1", 2, wait).unwrap();
+        .unwrap()
+    }
+
+    #[test]
+    fn a_host_with_the_secret_gets_the_run_and_the_next_ids() {
+        let s = served("ids");
+        let client = client_of(&s, "ids");
+        let hello = ask(&client, &s.endpoint, "actor-host-1", 2, WAIT).unwrap();
         let given = RunOffer {
             first_actor_id: 2,
             actors: 2,
-            ..offer.clone()
+            ..offer()
         };
         assert_eq!(
             (hello.protocol_version, &hello.offer),
             (PROTOCOL_VERSION, &given)
         );
-        // The next host gets the next ids; one asking for more than are left is told why.
-        assert_eq!(
-            ask(&client, &endpoint, "actor-host-2", 1, wait)
-                .unwrap()
-                .offer
-                .first_actor_id,
-            4
-        );
-        let e = ask(&client, &endpoint, "actor-host-3", 2, wait).unwrap_err();
+        // The next host gets the next ids.
+        let next = ask(&client, &s.endpoint, "actor-host-2", 1, WAIT).unwrap();
+        assert_eq!(next.offer.first_actor_id, 4);
+        client.close().wait().unwrap();
+    }
+
+    #[test]
+    fn a_host_asking_for_more_ids_than_are_left_is_told_why() {
+        let s = served("left");
+        let client = client_of(&s, "left");
+        ask(&client, &s.endpoint, "actor-host-1", 3, WAIT).unwrap();
+        let e = ask(&client, &s.endpoint, "actor-host-2", 2, WAIT).unwrap_err();
         assert!(
             matches!(e, HelloError::Refused { .. }) && e.to_string().contains("1 ids left"),
             "{e}"
         );
-        refusals.lock().unwrap().clear();
+        client.close().wait().unwrap();
+    }
 
-        // Another protocol version: refused on both sides, naming both versions.
-        let e = ask_as(
-            &client,
-            &endpoint,
-            "old-host",
-            1,
-            wait,
-            PROTOCOL_VERSION + 1,
-        )
-        .unwrap_err();
+    #[test]
+    fn a_host_of_another_protocol_version_is_refused_on_both_sides() {
+        let s = served("version");
+        let client = client_of(&s, "version");
+        let old = PROTOCOL_VERSION + 1;
+        let e = ask_as(&client, &s.endpoint, "old-host", 1, WAIT, old).unwrap_err();
         let text = e.to_string();
         assert!(
-            matches!(e, HelloError::OtherVersion { theirs, ours, .. } if theirs == PROTOCOL_VERSION && ours == PROTOCOL_VERSION + 1),
+            matches!(e, HelloError::OtherVersion { theirs, ours, .. } if theirs == PROTOCOL_VERSION && ours == old),
             "{text}"
         );
-        let seen = refusals.lock().unwrap().clone();
+        let seen = s.refusals.lock().unwrap().clone();
         assert!(
-            seen.len() == 1
-                && seen[0].contains("old-host")
-                && seen[0].contains(&format!("v{}", PROTOCOL_VERSION + 1)),
+            seen.len() == 1 && seen[0].contains("old-host") && seen[0].contains(&format!("v{old}")),
             "{seen:?}"
         );
         client.close().wait().unwrap();
+    }
 
-        // A wrong password, an unknown user: refused, naming the secret file presented, and
-        // the learner host hears of each.
+    /// The only test of this crate that installs a global tracing subscriber: Zenoh reports
+    /// a refused peer from its own threads, which a thread's default would not hear.
+    #[test]
+    fn a_wrong_password_or_an_unknown_user_is_refused_naming_the_secret_file() {
+        let s = served("credentials");
         let turned_away = Arc::new(Mutex::new(Vec::new()));
         let log = turned_away.clone();
         crate::refusals::install(move |m| log.lock().unwrap().push(m)).unwrap();
@@ -368,7 +405,7 @@ mod tests {
             let bad = secret_file(name, contents);
             // Told after a few attempts, not after the whole patience.
             let started = std::time::Instant::now();
-            let e = connect(&endpoint, &bad, Duration::from_secs(60)).unwrap_err();
+            let e = connect(&s.endpoint, &bad, Duration::from_secs(60)).unwrap_err();
             assert!(
                 started.elapsed() < Duration::from_secs(10),
                 "{:?}",
@@ -380,27 +417,31 @@ mod tests {
                 "{name}: {e}"
             );
         }
-
-        let heard = |n: usize| {
-            let deadline = std::time::Instant::now() + Duration::from_secs(10);
-            while turned_away.lock().unwrap().len() < n && std::time::Instant::now() < deadline {
-                std::thread::sleep(Duration::from_millis(20));
+        // The learner host hears of each: one sentence per refused host, or two if its
+        // attempts spread past the 5 s in which a repeat is not said again.
+        let deadline = std::time::Instant::now() + Duration::from_secs(10);
+        let heard = loop {
+            let heard = turned_away.lock().unwrap().clone();
+            let both = heard.iter().any(|m| m.contains("invalid password"))
+                && heard.iter().any(|m| m.contains("invalid user"));
+            if both || std::time::Instant::now() > deadline {
+                break heard;
             }
-            turned_away.lock().unwrap().clone()
+            std::thread::sleep(Duration::from_millis(20));
         };
-        let heard = heard(2);
-        // One sentence per refused host, or two if its attempts spread past the 5 s in
-        // which a repeat is not said again.
         assert!(
             (2..=4).contains(&heard.len())
                 && heard.iter().any(|m| m.contains("invalid password"))
                 && heard.iter().any(|m| m.contains("invalid user")),
             "{heard:?}"
         );
+    }
 
-        // Nothing listening: tried again for the patience given, then said so, with the
-        // command to start it.
-        server.close().wait().unwrap();
+    #[test]
+    fn with_nothing_listening_a_host_tries_for_its_patience_then_says_how_to_start_one() {
+        let s = served("nothing");
+        let (endpoint, secret) = (s.endpoint.clone(), s.secret.clone());
+        s.server.close().wait().unwrap();
         let started = std::time::Instant::now();
         let e = connect(&endpoint, &secret, Duration::from_secs(1)).unwrap_err();
         assert!(

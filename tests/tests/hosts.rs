@@ -178,12 +178,13 @@ fn completed_run(dir: &Path) -> armrl_tests::Summary {
     summary
 }
 
-/// Waits until actor host `k` has sent 500 steps (a fault then hits a run under way).
+/// Waits until 500 steps of actor host `k` have reached the learner host (a fault then hits
+/// a run under way).
 fn wait_for_steps(dir: &Path, k: usize) {
     wait_until(
         "the actor host's steps flowing",
         Duration::from_secs(60),
-        || steps_sent(dir, k) >= 500,
+        || steps_arrived(dir, k) >= 500,
     );
 }
 
@@ -215,16 +216,33 @@ fn host_ids(v: &serde_json::Value) -> Vec<u64> {
         .collect()
 }
 
-/// Steps actor host `k` has sent so far, from its newest progress line.
-fn steps_sent(dir: &Path, k: usize) -> u64 {
-    log(dir, &format!("host{k}"))
-        .lines()
-        .rev()
-        .find_map(|l| {
-            let rest = l.split("steps sent").nth(1)?;
-            rest.split_whitespace().next()?.parse().ok()
-        })
-        .unwrap_or(0)
+/// Steps of actor host `k`'s actors that have reached the learner host so far: the newest
+/// `actor_env_steps` of each of them in the learner host's `episodes.csv` (the host's
+/// actors are the ids from the one in its joined run directory's name,
+/// `<run>-<host>-<first id>`, on).
+fn steps_arrived(dir: &Path, k: usize) -> u64 {
+    let joined = dir.join(format!("runs-host{k}")).join("joined");
+    let first: Option<u32> = std::fs::read_dir(&joined)
+        .ok()
+        .and_then(|mut d| d.next())
+        .and_then(|e| e.ok())
+        .and_then(|e| e.file_name().to_str()?.rsplit('-').next()?.parse().ok());
+    let runs = dir.join("runs-learner").join("hosts");
+    let run = std::fs::read_dir(&runs)
+        .ok()
+        .and_then(|mut d| d.next())
+        .and_then(|e| e.ok());
+    let (Some(first), Some(run)) = (first, run) else {
+        return 0;
+    };
+    let mut newest = std::collections::BTreeMap::new();
+    for row in armrl_run::records::episodes_readable(&run.path().join("episodes.csv")) {
+        if row.actor_id >= first {
+            let steps = newest.entry(row.actor_id).or_insert(0);
+            *steps = row.actor_env_steps.max(*steps);
+        }
+    }
+    newest.values().sum()
 }
 
 #[test]
