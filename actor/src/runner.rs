@@ -15,8 +15,8 @@ use armrl_policy::network::PolicyShape;
 use armrl_policy::{Acting, FrameStack};
 use armrl_proto::ipc::{self, IpcError};
 use armrl_proto::{
-    Algorithm, EpisodeStats, FrameHeader, MAX_ACTION_DIM, MAX_OBS_DIM, ReplayStatus, RunContext,
-    Step, WeightsHeader, role_kind, step_flags,
+    Algorithm, EnvSpec, EpisodeStats, FrameHeader, MAX_ACTION_DIM, MAX_OBS_DIM, ReplayStatus,
+    RunContext, Step, WeightsHeader, role_kind, step_flags,
 };
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
@@ -960,7 +960,7 @@ pub fn run(
 /// the `armrl` Python package).
 #[allow(clippy::too_many_arguments)]
 pub fn run_env(
-    mut env: Box<dyn Env + '_>,
+    env: Box<dyn Env + '_>,
     config: &Config,
     record: &RecordConfig,
     ctx: &RunContext,
@@ -970,239 +970,452 @@ pub fn run_env(
     seed: u64,
     shutdown: &AtomicBool,
 ) -> Result<ActorSummary, ActorError> {
-    let spec = env.spec();
-    if spec.obs_dim > MAX_OBS_DIM || spec.action_dim > MAX_ACTION_DIM {
-        return Err(ActorError::Shape {
-            obs_dim: spec.obs_dim,
-            action_dim: spec.action_dim,
-        });
-    }
-    let shape = PolicyShape::of_run(ctx)?;
-    let mut policy = Acting::new(ctx.algorithm, &shape)?;
-    let mut frames = FrameStack::for_policy(&shape);
-    let node = ipc::node(&format!("armrl-actor-{actor_id}-{}", ctx.run_id))?;
-    let frame_bytes = spec.frame.bytes();
-    let recording = record
-        .records(actor_id)
-        .then(|| env.camera().map_or(0, |(rgb, _, _)| rgb.len()));
-    let ports = Ports::open(&node, ctx, actor_id, config.mode, frame_bytes, recording)?;
-    let mut frame_state = FrameState::default();
-    let dt_ns = (f64::from(env.control_dt_s()) * 1e9) as u64;
-    let mut heart = ipc::Heart::new(&node, &ctx.run_id, &ctx.shape, role_kind::ACTOR, actor_id)?;
-    let Some(status) = ports.wait_for_replay(&mut heart, config.replay_timeout_s, shutdown)? else {
+    let Some(mut actor) = ActorLoop::open(
+        env,
+        config,
+        record,
+        ctx,
+        actor_id,
+        incarnation,
+        env_steps_budget,
+        seed,
+        shutdown,
+    )?
+    else {
         return Ok(ActorSummary {
             actor_id,
             ..Default::default()
         });
     };
+    while actor.summary.env_steps < env_steps_budget && !shutdown.load(Ordering::Relaxed) {
+        if !actor.run_episode()? {
+            break;
+        }
+    }
+    actor.finish()
+}
 
-    // A restarted actor draws other actions; its episodes (new ids) get other seeds.
-    let mut rng = ChaCha8Rng::seed_from_u64(mix_seed(
-        seed ^ 0xac70_0000 ^ (u64::from(incarnation.number) << 48),
-    ));
-    let random_budget = config
-        .learning_starts
-        .div_ceil(ctx.shape.n_actors.max(1) as u64);
-    // Counts go on from the predecessors': the budget, the random steps, and the steps
-    // replay has taken from this actor id (so the insert credit and the final
-    // acknowledgement stay right after a restart).
-    let mut summary = ActorSummary {
-        actor_id,
-        env_steps: incarnation.env_steps_done,
-        steps_sent: status.next_seq_per_actor[actor_id as usize],
-        ..Default::default()
-    };
-    let mut credit = Credit::new(status);
-    let mut weights_version = 0u64;
-    let mut action = vec![0.0f32; spec.action_dim];
-    let mut clipped = vec![0.0f32; spec.action_dim];
-    let mut episode_id = incarnation.first_episode;
-    let mut returns_sum = 0.0f64;
-    let period = Duration::from_secs_f64(f64::from(env.control_dt_s()));
-    let mut next_tick = Instant::now();
-    let mut cycles = CycleHistogram::default();
+/// An actor's loop between [`ActorLoop::open`] and [`ActorLoop::finish`]: its environment,
+/// policy and ports, and what it has counted so far.
+///
+/// The fields drop in this order, as `run_env`'s locals did: the heart and the ports before
+/// the node, the environment last.
+struct ActorLoop<'a> {
+    cycles: CycleHistogram,
+    next_tick: Instant,
+    period: Duration,
+    returns_sum: f64,
+    episode_id: u64,
+    clipped: Vec<f32>,
+    action: Vec<f32>,
+    weights_version: u64,
+    credit: Credit,
+    summary: ActorSummary,
+    rng: ChaCha8Rng,
+    random_budget: u64,
+    heart: ipc::Heart,
+    /// The control period, ns (the recorded instants' simulated time).
+    dt_ns: u64,
+    frame_state: FrameState,
+    ports: Ports,
+    frame_bytes: usize,
+    /// The actor's iceoryx2 node, kept until its ports and heart are gone.
+    _node: iceoryx2::node::Node<ipc::Ipc>,
+    frames: FrameStack,
+    policy: Acting,
+    spec: EnvSpec,
+    env: Box<dyn Env + 'a>,
+    config: &'a Config,
+    record: &'a RecordConfig,
+    shutdown: &'a AtomicBool,
+    actor_id: u32,
+    env_steps_budget: u64,
+    seed: u64,
+}
 
-    'episodes: while summary.env_steps < env_steps_budget && !shutdown.load(Ordering::Relaxed) {
-        let episode_seed = mix_seed(seed.wrapping_add(episode_id.wrapping_mul(0x9e37_79b9)));
-        let ts = env.reset(episode_seed);
-        let mut step = Step::zeroed();
-        step.actor_id = actor_id;
-        step.episode_id = episode_id;
-        step.obs_dim = spec.obs_dim as u16;
-        step.action_dim = spec.action_dim as u16;
-        step.flags = step_flags::FIRST;
-        step.discount = ts.discount;
-        step.observation[..spec.obs_dim].copy_from_slice(ts.observation);
-        let mut obs = ts.observation.to_vec();
-        check_frame(env.image(), frame_bytes)?;
-        ports.publish(&step, env.image().unwrap_or(&[]), &mut summary)?;
-        frames.reset(env.image().unwrap_or(&[]));
-        credit.spend();
-        let recorder = ports
-            .frames
-            .as_ref()
-            .filter(|_| record.records_episode(actor_id, episode_id));
-        let frame_header = move |t: u32, flags: u32| FrameHeader {
-            episode_id,
-            sim_time_ns: u64::from(t) * dt_ns,
+/// The episode an actor is in: the message of its next step, its newest observation,
+/// whether it is recorded in full, and its statistics so far.
+struct Episode {
+    step: Step,
+    obs: Vec<f32>,
+    recorded: bool,
+    tally: EpisodeTally,
+}
+
+impl<'a> ActorLoop<'a> {
+    /// Checks `env`'s shapes, builds the policy, opens the ports of actor `actor_id` and
+    /// waits for replay (None if `shutdown` comes first). Counts go on from the
+    /// predecessors' (see [`Incarnation`]).
+    #[allow(clippy::too_many_arguments)]
+    fn open(
+        env: Box<dyn Env + 'a>,
+        config: &'a Config,
+        record: &'a RecordConfig,
+        ctx: &RunContext,
+        actor_id: u32,
+        incarnation: Incarnation,
+        env_steps_budget: u64,
+        seed: u64,
+        shutdown: &'a AtomicBool,
+    ) -> Result<Option<Self>, ActorError> {
+        let spec = env.spec();
+        if spec.obs_dim > MAX_OBS_DIM || spec.action_dim > MAX_ACTION_DIM {
+            return Err(ActorError::Shape {
+                obs_dim: spec.obs_dim,
+                action_dim: spec.action_dim,
+            });
+        }
+        let shape = PolicyShape::of_run(ctx)?;
+        let policy = Acting::new(ctx.algorithm, &shape)?;
+        let frames = FrameStack::for_policy(&shape);
+        let node = ipc::node(&format!("armrl-actor-{actor_id}-{}", ctx.run_id))?;
+        let frame_bytes = spec.frame.bytes();
+        let recording = record
+            .records(actor_id)
+            .then(|| env.camera().map_or(0, |(rgb, _, _)| rgb.len()));
+        let ports = Ports::open(&node, ctx, actor_id, config.mode, frame_bytes, recording)?;
+        let frame_state = FrameState::default();
+        let dt_ns = (f64::from(env.control_dt_s()) * 1e9) as u64;
+        let mut heart =
+            ipc::Heart::new(&node, &ctx.run_id, &ctx.shape, role_kind::ACTOR, actor_id)?;
+        let Some(status) = ports.wait_for_replay(&mut heart, config.replay_timeout_s, shutdown)?
+        else {
+            return Ok(None);
+        };
+
+        // A restarted actor draws other actions; its episodes (new ids) get other seeds.
+        let rng = ChaCha8Rng::seed_from_u64(mix_seed(
+            seed ^ 0xac70_0000 ^ (u64::from(incarnation.number) << 48),
+        ));
+        let random_budget = config
+            .learning_starts
+            .div_ceil(ctx.shape.n_actors.max(1) as u64);
+        // Counts go on from the predecessors': the budget, the random steps, and the steps
+        // replay has taken from this actor id (so the insert credit and the final
+        // acknowledgement stay right after a restart).
+        let summary = ActorSummary {
             actor_id,
-            t,
-            flags,
+            env_steps: incarnation.env_steps_done,
+            steps_sent: status.next_seq_per_actor[actor_id as usize],
             ..Default::default()
         };
-        if let Some(p) = recorder {
-            send_frame(
-                p,
-                env.as_ref(),
-                frame_header(0, step_flags::FIRST),
-                0.0,
-                &mut frame_state,
-                &mut summary,
-            )
-            .map_err(|e| ports.error("publish frame", &e))?;
-            summary.episodes_recorded += 1;
-        }
-        let mut episode = EpisodeTally::default();
+        let credit = Credit::new(status);
+        let weights_version = 0u64;
+        let action = vec![0.0f32; spec.action_dim];
+        let clipped = vec![0.0f32; spec.action_dim];
+        let episode_id = incarnation.first_episode;
+        let returns_sum = 0.0f64;
+        let period = Duration::from_secs_f64(f64::from(env.control_dt_s()));
+        let next_tick = Instant::now();
+        let cycles = CycleHistogram::default();
+        Ok(Some(Self {
+            cycles,
+            next_tick,
+            period,
+            returns_sum,
+            episode_id,
+            clipped,
+            action,
+            weights_version,
+            credit,
+            summary,
+            rng,
+            random_budget,
+            heart,
+            dt_ns,
+            frame_state,
+            ports,
+            frame_bytes,
+            _node: node,
+            frames,
+            policy,
+            spec,
+            env,
+            config,
+            record,
+            shutdown,
+            actor_id,
+            env_steps_budget,
+            seed,
+        }))
+    }
 
+    /// Runs the next episode, from its reset to its last step: false if the stop or the
+    /// budget cut it short.
+    fn run_episode(&mut self) -> Result<bool, ActorError> {
+        let mut episode = self.start_episode()?;
         loop {
-            heart.beat();
-            if shutdown.load(Ordering::Relaxed) || summary.env_steps >= env_steps_budget {
-                break 'episodes;
+            self.heart.beat();
+            if self.shutdown.load(Ordering::Relaxed)
+                || self.summary.env_steps >= self.env_steps_budget
+            {
+                return Ok(false);
             }
-            ports.take_weights(&mut policy, &mut weights_version, &mut summary)?;
-            credit.refresh(&ports, summary.steps_sent)?;
-            if config.mode == Mode::Simulation && credit.exhausted() {
-                // Replay's credit grows with the steps it has: send them first.
-                ports.flush(&mut summary)?;
-                let wait = Instant::now();
-                while credit.exhausted() && !shutdown.load(Ordering::Relaxed) {
-                    heart.beat();
-                    std::thread::sleep(Duration::from_micros(200));
-                    credit.refresh(&ports, summary.steps_sent)?;
-                }
-                summary.rate_limited_s += wait.elapsed().as_secs_f64();
+            self.ports.take_weights(
+                &mut self.policy,
+                &mut self.weights_version,
+                &mut self.summary,
+            )?;
+            self.credit.refresh(&self.ports, self.summary.steps_sent)?;
+            if self.config.mode == Mode::Simulation && self.credit.exhausted() {
+                self.wait_for_credit()?;
                 continue;
             }
 
             // PPO acts with its policy only (each step carries the policy's log-probability):
             // it waits for the learner's first weights rather than act at random.
-            if weights_version == 0 && policy.algorithm() == Algorithm::Ppo {
-                ports.flush(&mut summary)?;
-                std::thread::sleep(Duration::from_millis(1));
-                // The control period starts with the first action.
-                next_tick = Instant::now();
+            if self.weights_version == 0 && self.policy.algorithm() == Algorithm::Ppo {
+                self.idle_without_weights()?;
                 continue;
             }
-            let cycle = Instant::now();
-            let use_policy = weights_version > 0 && summary.env_steps >= random_budget;
-            step.log_prob = 0.0;
-            if use_policy {
-                let mut noise = || rng.sample::<f32, _>(StandardNormal);
-                step.log_prob = policy.draw(&obs, frames.as_slice(), Some(&mut noise), &mut action);
-                if action.iter().any(|a| !a.is_finite()) {
-                    return Err(ActorError::NonFiniteAction {
-                        actor_id,
-                        version: weights_version,
-                        action: action.clone(),
-                        mean: policy.last_distribution().0.to_vec(),
-                    });
-                }
-                summary.policy_steps += 1;
-                summary.max_weights_version_used =
-                    summary.max_weights_version_used.max(weights_version);
-                episode.version = episode.version.max(weights_version);
-            } else {
-                for a in action.iter_mut() {
-                    *a = rng.random_range(-1.0..=1.0);
-                }
-                episode.random_steps += 1;
-            }
-            // What the environment gets: SAC's squashed sample, PPO's sample clipped (a
-            // random action is in the box already).
-            let env_action = if use_policy {
-                policy.env_action(&action, &mut clipped)
-            } else {
-                &action
-            };
-            let ts = env.step(env_action);
-            summary.env_steps += 1;
-            let last = ts.step_type == StepType::Last;
-
-            step.t = episode.len + 1;
-            step.flags = if last { step_flags::LAST } else { 0 }
-                | if use_policy {
-                    0
-                } else {
-                    step_flags::RANDOM_ACTION
-                };
-            step.weights_version = if use_policy {
-                weights_version as u32
-            } else {
-                0
-            };
-            step.reward = ts.reward;
-            step.discount = ts.discount;
-            step.action[..spec.action_dim].copy_from_slice(&action);
-            step.observation[..spec.obs_dim].copy_from_slice(ts.observation);
-            obs.copy_from_slice(ts.observation);
-            ports.publish(&step, env.image().unwrap_or(&[]), &mut summary)?;
-            frames.push(env.image().unwrap_or(&[]));
-            credit.spend();
-            if let Some(p) = recorder {
-                send_frame(
-                    p,
-                    env.as_ref(),
-                    frame_header(step.t, step.flags),
-                    step.reward,
-                    &mut frame_state,
-                    &mut summary,
-                )
-                .map_err(|e| ports.error("publish frame", &e))?;
-            }
-            let cycle_us = cycle.elapsed().as_secs_f64() * 1e6;
-            episode.step(step.reward, cycle_us);
-            cycles.add(cycle_us);
-            if config.mode == Mode::Realtime {
-                next_tick += period;
-                let now = Instant::now();
-                if next_tick > now {
-                    std::thread::sleep(next_tick - now);
-                } else {
-                    summary.deadline_misses += 1;
-                    next_tick = now;
-                }
-            }
-
-            if last {
-                let stats = episode.stats(episode_id, actor_id, summary.env_steps, env.as_ref());
-                ports
-                    .episodes
-                    .send_copy(stats)
-                    .map_err(|e| ports.error("publish episode", &e))?;
-                summary.episodes += 1;
-                returns_sum += episode.ret;
-                episode_id += 1;
-                break;
+            if self.take_step(&mut episode)? {
+                self.end_episode(&episode.tally)?;
+                return Ok(true);
             }
         }
     }
-    // The instants of an episode the stop cut short.
-    if let Some(p) = ports.frames.as_ref() {
-        send_pending(p, &mut frame_state, &mut summary)
-            .map_err(|e| ports.error("publish frame", &e))?;
+
+    /// Resets the environment with the episode's seed, publishes the episode's first step
+    /// and, if the episode is recorded, sends its first instant to the recorder.
+    fn start_episode(&mut self) -> Result<Episode, ActorError> {
+        let spec = self.spec;
+        let episode_seed = mix_seed(
+            self.seed
+                .wrapping_add(self.episode_id.wrapping_mul(0x9e37_79b9)),
+        );
+        let ts = self.env.reset(episode_seed);
+        let mut step = Step::zeroed();
+        step.actor_id = self.actor_id;
+        step.episode_id = self.episode_id;
+        step.obs_dim = spec.obs_dim as u16;
+        step.action_dim = spec.action_dim as u16;
+        step.flags = step_flags::FIRST;
+        step.discount = ts.discount;
+        step.observation[..spec.obs_dim].copy_from_slice(ts.observation);
+        let obs = ts.observation.to_vec();
+        check_frame(self.env.image(), self.frame_bytes)?;
+        self.ports
+            .publish(&step, self.env.image().unwrap_or(&[]), &mut self.summary)?;
+        self.frames.reset(self.env.image().unwrap_or(&[]));
+        self.credit.spend();
+        let recorded = self.record.records_episode(self.actor_id, self.episode_id);
+        if self.record_frame(recorded, 0, step_flags::FIRST, 0.0)? {
+            self.summary.episodes_recorded += 1;
+        }
+        Ok(Episode {
+            step,
+            obs,
+            recorded,
+            tally: EpisodeTally::default(),
+        })
     }
-    if summary.episodes > 0 {
-        summary.mean_return = returns_sum / summary.episodes as f64;
+
+    /// Simulation mode without insert credit: sends the batched steps (replay's credit
+    /// grows with the steps it has), then waits until replay gives credit or the stop comes,
+    /// counting the time waited.
+    fn wait_for_credit(&mut self) -> Result<(), ActorError> {
+        self.ports.flush(&mut self.summary)?;
+        let wait = Instant::now();
+        while self.credit.exhausted() && !self.shutdown.load(Ordering::Relaxed) {
+            self.heart.beat();
+            std::thread::sleep(Duration::from_micros(200));
+            self.credit.refresh(&self.ports, self.summary.steps_sent)?;
+        }
+        self.summary.rate_limited_s += wait.elapsed().as_secs_f64();
+        Ok(())
     }
-    summary.cycle_time_p50_us = cycles.quantile(0.5);
-    summary.cycle_time_p99_us = cycles.quantile(0.99);
-    ports.wait_for_acks(
-        &mut credit,
-        &mut heart,
-        &mut summary,
-        config.replay_timeout_s,
-    )?;
-    Ok(summary)
+
+    /// A PPO actor without weights yet: sends the batched steps and sleeps a millisecond.
+    fn idle_without_weights(&mut self) -> Result<(), ActorError> {
+        self.ports.flush(&mut self.summary)?;
+        std::thread::sleep(Duration::from_millis(1));
+        // The control period starts with the first action.
+        self.next_tick = Instant::now();
+        Ok(())
+    }
+
+    /// One control cycle of `episode`: chooses the action (the policy's once it has weights
+    /// and the random steps are done, else uniformly random), steps the environment,
+    /// publishes and records the step, and in realtime mode keeps the control period.
+    /// Whether the step was the episode's last.
+    fn take_step(&mut self, episode: &mut Episode) -> Result<bool, ActorError> {
+        let Episode {
+            step,
+            obs,
+            recorded,
+            tally,
+        } = episode;
+        let cycle = Instant::now();
+        let use_policy = self.weights_version > 0 && self.summary.env_steps >= self.random_budget;
+        step.log_prob = 0.0;
+        if use_policy {
+            step.log_prob = self.policy_action(obs.as_slice(), tally)?;
+        } else {
+            for a in self.action.iter_mut() {
+                *a = self.rng.random_range(-1.0..=1.0);
+            }
+            tally.random_steps += 1;
+        }
+        // What the environment gets: SAC's squashed sample, PPO's sample clipped (a
+        // random action is in the box already).
+        let env_action = if use_policy {
+            self.policy.env_action(&self.action, &mut self.clipped)
+        } else {
+            &self.action
+        };
+        let ts = self.env.step(env_action);
+        self.summary.env_steps += 1;
+        let last = ts.step_type == StepType::Last;
+
+        step.t = tally.len + 1;
+        step.flags = if last { step_flags::LAST } else { 0 }
+            | if use_policy {
+                0
+            } else {
+                step_flags::RANDOM_ACTION
+            };
+        step.weights_version = if use_policy {
+            self.weights_version as u32
+        } else {
+            0
+        };
+        step.reward = ts.reward;
+        step.discount = ts.discount;
+        step.action[..self.spec.action_dim].copy_from_slice(&self.action);
+        step.observation[..self.spec.obs_dim].copy_from_slice(ts.observation);
+        obs.copy_from_slice(ts.observation);
+        self.ports
+            .publish(step, self.env.image().unwrap_or(&[]), &mut self.summary)?;
+        self.frames.push(self.env.image().unwrap_or(&[]));
+        self.credit.spend();
+        self.record_frame(*recorded, step.t, step.flags, step.reward)?;
+        let cycle_us = cycle.elapsed().as_secs_f64() * 1e6;
+        tally.step(step.reward, cycle_us);
+        self.cycles.add(cycle_us);
+        if self.config.mode == Mode::Realtime {
+            self.keep_period();
+        }
+        Ok(last)
+    }
+
+    /// Draws the policy's action for `obs` into `self.action`, refusing a non-finite one,
+    /// and counts it in the summary and the episode's `tally`: its log-probability.
+    fn policy_action(&mut self, obs: &[f32], tally: &mut EpisodeTally) -> Result<f32, ActorError> {
+        let rng = &mut self.rng;
+        let mut noise = || rng.sample::<f32, _>(StandardNormal);
+        let log_prob = self.policy.draw(
+            obs,
+            self.frames.as_slice(),
+            Some(&mut noise),
+            &mut self.action,
+        );
+        if self.action.iter().any(|a| !a.is_finite()) {
+            return Err(ActorError::NonFiniteAction {
+                actor_id: self.actor_id,
+                version: self.weights_version,
+                action: self.action.clone(),
+                mean: self.policy.last_distribution().0.to_vec(),
+            });
+        }
+        self.summary.policy_steps += 1;
+        self.summary.max_weights_version_used = self
+            .summary
+            .max_weights_version_used
+            .max(self.weights_version);
+        tally.version = tally.version.max(self.weights_version);
+        Ok(log_prob)
+    }
+
+    /// Sends the environment's instant `t` (with `flags` and `reward`) to the recorder if
+    /// the episode is `recorded` and the actor records: whether it was sent.
+    fn record_frame(
+        &mut self,
+        recorded: bool,
+        t: u32,
+        flags: u32,
+        reward: f32,
+    ) -> Result<bool, ActorError> {
+        let Some(p) = self.ports.frames.as_ref().filter(|_| recorded) else {
+            return Ok(false);
+        };
+        let header = self.frame_header(t, flags);
+        send_frame(
+            p,
+            self.env.as_ref(),
+            header,
+            reward,
+            &mut self.frame_state,
+            &mut self.summary,
+        )
+        .map_err(|e| self.ports.error("publish frame", &e))?;
+        Ok(true)
+    }
+
+    /// The header of the current episode's recorded instant `t`, with `flags`.
+    fn frame_header(&self, t: u32, flags: u32) -> FrameHeader {
+        FrameHeader {
+            episode_id: self.episode_id,
+            sim_time_ns: u64::from(t) * self.dt_ns,
+            actor_id: self.actor_id,
+            t,
+            flags,
+            ..Default::default()
+        }
+    }
+
+    /// Realtime mode: sleeps until the next control period starts, or counts a missed
+    /// deadline and starts it now.
+    fn keep_period(&mut self) {
+        self.next_tick += self.period;
+        let now = Instant::now();
+        if self.next_tick > now {
+            std::thread::sleep(self.next_tick - now);
+        } else {
+            self.summary.deadline_misses += 1;
+            self.next_tick = now;
+        }
+    }
+
+    /// Publishes the statistics of the episode that just ended (counted in `tally`), adds
+    /// its return, and moves on to the next episode id.
+    fn end_episode(&mut self, tally: &EpisodeTally) -> Result<(), ActorError> {
+        let stats = tally.stats(
+            self.episode_id,
+            self.actor_id,
+            self.summary.env_steps,
+            self.env.as_ref(),
+        );
+        self.ports
+            .episodes
+            .send_copy(stats)
+            .map_err(|e| self.ports.error("publish episode", &e))?;
+        self.summary.episodes += 1;
+        self.returns_sum += tally.ret;
+        self.episode_id += 1;
+        Ok(())
+    }
+
+    /// Sends the recorder what is pending, fills in the summary's mean return and cycle
+    /// quantiles, and waits for replay to acknowledge every step: the actor's summary.
+    fn finish(mut self) -> Result<ActorSummary, ActorError> {
+        // The instants of an episode the stop cut short.
+        if let Some(p) = self.ports.frames.as_ref() {
+            send_pending(p, &mut self.frame_state, &mut self.summary)
+                .map_err(|e| self.ports.error("publish frame", &e))?;
+        }
+        if self.summary.episodes > 0 {
+            self.summary.mean_return = self.returns_sum / self.summary.episodes as f64;
+        }
+        self.summary.cycle_time_p50_us = self.cycles.quantile(0.5);
+        self.summary.cycle_time_p99_us = self.cycles.quantile(0.99);
+        self.ports.wait_for_acks(
+            &mut self.credit,
+            &mut self.heart,
+            &mut self.summary,
+            self.config.replay_timeout_s,
+        )?;
+        Ok(self.summary)
+    }
 }
 
 #[cfg(test)]

@@ -8,10 +8,10 @@ mod plot;
 mod roles;
 mod supervisor;
 mod sweep;
+mod tools;
 
 use armrl_actor::env::pusher::IkMethod;
 use clap::{Parser, Subcommand};
-use std::path::PathBuf;
 use std::process::ExitCode;
 
 /// Distributed actor-learner training for robot arms: actor processes simulate robot
@@ -42,13 +42,10 @@ enum Cmd {
     /// Inspect a robot model.
     Robot {
         #[command(subcommand)]
-        which: RobotCmd,
+        which: tools::RobotCmd,
     },
     /// Check an experiment file and print it with every default filled in.
-    Check {
-        /// Experiment file (YAML).
-        experiment: PathBuf,
-    },
+    Check(tools::CheckArgs),
     /// Evaluate a run's policy (deterministic) on fresh episodes: the task's final distance
     /// (object to goal, or end-effector to target; median, p90), success within 1 and 2 cm,
     /// joint-limit, singularity and safety-box figures; also written as JSON into the run,
@@ -72,55 +69,11 @@ enum Cmd {
     /// pattern (FNV-1a over its observations, frames and rewards): what the Python
     /// package's tests compare its Gymnasium envs with.
     #[command(hide = true)]
-    EnvDigest {
-        /// `pusher` or `reacher`.
-        #[arg(long)]
-        task: String,
-        /// The task's section (as in the experiment file's env.<task>) as a JSON object.
-        #[arg(long, default_value = "{}")]
-        config: String,
-        /// The episode's seed.
-        #[arg(long)]
-        seed: u64,
-        /// At most this many steps.
-        #[arg(long, default_value_t = 1000)]
-        max_steps: u32,
-    },
+    EnvDigest(tools::EnvDigestArgs),
     /// Run one role of a run (the supervisor starts these; useful for debugging).
     Role {
         #[command(subcommand)]
         role: roles::RoleCmd,
-    },
-}
-
-#[derive(Subcommand)]
-enum RobotCmd {
-    /// Print, as JSON, what a URDF means at joint positions Q: every link's pose as rapier
-    /// places it, the end-effector pose from armrl's kinematics beside rapier's, the
-    /// end-effector Jacobian, the gravity torques g(q) and the mass matrix M(q).
-    Inspect {
-        /// A URDF file, or a built-in robot: `panda` or `ur5_stick`.
-        urdf: String,
-        /// Joint positions, rad, comma-separated, base to tip, e.g. 0,-0.3,0,-2.2,0,2,0.8.
-        #[arg(
-            long,
-            value_delimiter = ',',
-            allow_negative_numbers = true,
-            required = true
-        )]
-        q: Vec<f32>,
-        /// End-effector link (default: `panda_tcp` / `stick` for the built-ins, else the
-        /// URDF's only leaf link).
-        #[arg(long)]
-        ee: Option<String>,
-        /// Gravity in the base frame, m/s², comma-separated.
-        #[arg(
-            long,
-            value_delimiter = ',',
-            allow_negative_numbers = true,
-            default_value = "0,0,-9.81"
-        )]
-        gravity: Vec<f32>,
     },
 }
 
@@ -130,43 +83,10 @@ enum BenchCmd {
     /// and sleeping receiver; state steps one per sample and batched as actors send them),
     /// beside loopback TCP and a plain memory copy, for a state step and an image-sized
     /// step.
-    Transport {
-        /// State steps per publisher.
-        #[arg(long, default_value_t = 200_000)]
-        state_count: u64,
-        /// Image-sized steps per publisher.
-        #[arg(long, default_value_t = 20_000)]
-        image_count: u64,
-        /// Repetitions of each case (the median is reported).
-        #[arg(long, default_value_t = 3)]
-        reps: usize,
-        /// Between two simulated hosts instead (network namespaces, root): through the
-        /// gateways and Zenoh beside plain TCP on the same link, with weights delivery
-        /// latency for the state and the visual policy.
-        #[arg(long)]
-        across_hosts: bool,
-        /// Print JSON only.
-        #[arg(long)]
-        json: bool,
-    },
+    Transport(bench::transport::TransportArgs),
     /// One side of `bench transport --across-hosts` (started by it).
     #[command(hide = true)]
-    AcrossSide {
-        #[arg(long)]
-        side: String,
-        #[arg(long)]
-        transport: String,
-        #[arg(long)]
-        address: String,
-        #[arg(long)]
-        secret_file: Option<PathBuf>,
-        #[arg(long, value_enum)]
-        kind: bench::transport::Kind,
-        #[arg(long)]
-        count: u64,
-        #[arg(long, default_value_t = 0)]
-        weights_floats: usize,
-    },
+    AcrossSide(bench::across::SideArgs),
     /// Pusher env steps/s on one core for every control mode and object, beside Gymnasium's
     /// MuJoCo Pusher-v5 with --python, and the contact fidelity of the physics settings.
     Env(bench::env::EnvBenchArgs),
@@ -178,27 +98,7 @@ enum BenchCmd {
     /// lossy link's stalls without the kernel's netem or nftables; used by the across-hosts
     /// tests).
     #[command(hide = true)]
-    DelayProxy {
-        /// Address to accept on, e.g. 10.0.1.1:7448.
-        #[arg(long)]
-        listen: String,
-        /// Address to forward to, e.g. 127.0.0.1:7447.
-        #[arg(long)]
-        to: String,
-        /// Delay each way, ms.
-        #[arg(long, default_value_t = 0)]
-        delay_ms: u64,
-        /// The share of reads (up to 64 KiB each) held STALL_MS more, with everything
-        /// behind them, each way, %.
-        #[arg(long, default_value_t = 0.0)]
-        stall_percent: f64,
-        /// How long a stalled read is held, ms.
-        #[arg(long, default_value_t = 200)]
-        stall_ms: u64,
-        /// Seed of the stalls.
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
-    },
+    DelayProxy(bench::delay::DelayProxyArgs),
     /// A publisher process of `bench transport` (started by it).
     #[command(hide = true)]
     TransportPeer(bench::transport::PeerArgs),
@@ -276,91 +176,18 @@ fn main() -> ExitCode {
         }),
         Cmd::Join(args) => supervisor::join(&args),
         Cmd::Sweep(args) => sweep::run(&args),
-        Cmd::Check { experiment } => check(&experiment),
-        Cmd::EnvDigest {
-            task,
-            config,
-            seed,
-            max_steps,
-        } => env_digest(&task, &config, seed, max_steps).map(|()| 0),
-        Cmd::Robot {
-            which:
-                RobotCmd::Inspect {
-                    urdf,
-                    q,
-                    ee,
-                    gravity,
-                },
-        } => robot_inspect(&urdf, &q, ee.as_deref(), &gravity),
+        Cmd::Check(args) => tools::check(&args),
+        Cmd::EnvDigest(args) => tools::env_digest(&args).map(|()| 0),
+        Cmd::Robot { which } => tools::robot(&which),
         Cmd::Eval(args) => eval::run(&args),
         Cmd::Plot(args) => plot::run(&args).map(|()| 0),
         Cmd::Bench { which } => match which {
             BenchCmd::Hosts(args) => bench::hosts::run(&args).map(|()| 0),
-            BenchCmd::DelayProxy {
-                listen,
-                to,
-                delay_ms,
-                stall_percent,
-                stall_ms,
-                seed,
-            } => {
-                let link = armrl::hosts::Link {
-                    delay_ms,
-                    stall_percent,
-                    stall_ms,
-                };
-                bench::delay::run(&listen, &to, &link, seed).map(|()| 0)
-            }
+            BenchCmd::DelayProxy(args) => bench::delay::proxy(&args).map(|()| 0),
             BenchCmd::Env(args) => bench::env::run(&args).map(|()| 0),
-            BenchCmd::Transport {
-                state_count,
-                image_count,
-                across_hosts: true,
-                json,
-                ..
-            } => bench::across::run(&bench::across::AcrossArgs {
-                state_count,
-                image_count,
-                json,
-            })
-            .map(|()| 0),
-            BenchCmd::Transport {
-                state_count,
-                image_count,
-                reps,
-                json,
-                ..
-            } => bench::transport::run(&bench::transport::TransportArgs {
-                state_count,
-                image_count,
-                reps,
-                json,
-            })
-            .map(|()| 0),
-            BenchCmd::AcrossSide {
-                side,
-                transport,
-                address,
-                secret_file,
-                kind,
-                count,
-                weights_floats,
-            } => {
-                let args = bench::across::SideArgs {
-                    transport,
-                    address,
-                    secret_file,
-                    kind,
-                    count,
-                    weights_floats,
-                };
-                if side == "sink" {
-                    bench::across::sink(&args)
-                } else {
-                    bench::across::source(&args)
-                }
-                .map(|()| 0)
-            }
+            BenchCmd::Transport(args) if args.across_hosts => bench::across::run(&args).map(|()| 0),
+            BenchCmd::Transport(args) => bench::transport::run(&args).map(|()| 0),
+            BenchCmd::AcrossSide(args) => bench::across::side(&args).map(|()| 0),
             BenchCmd::TransportPeer(args) => bench::transport::peer(&args).map(|()| 0),
             BenchCmd::E2e(args) => bench::e2e::run(&args).map(|()| 0),
             BenchCmd::Record(args) => bench::record::run(&args).map(|()| 0),
@@ -385,31 +212,7 @@ fn main() -> ExitCode {
     }
 }
 
-/// `armrl robot inspect`.
-fn robot_inspect(urdf: &str, q: &[f32], ee: Option<&str>, gravity: &[f32]) -> anyhow::Result<i32> {
-    use armrl_actor::robot::{Builtin, RobotModel};
-    let gravity: [f32; 3] = gravity
-        .try_into()
-        .map_err(|_| anyhow::anyhow!("--gravity needs 3 numbers, got {}", gravity.len()))?;
-    let model = match urdf {
-        "panda" => RobotModel::load_or(None, Builtin::Panda, ee.unwrap_or("panda_tcp"))?,
-        "ur5_stick" => RobotModel::load_or(None, Builtin::Ur5Stick, ee.unwrap_or("stick"))?,
-        path => {
-            let path = std::path::Path::new(path);
-            let ee = match ee {
-                Some(e) => e.to_owned(),
-                None => armrl_actor::robot::only_leaf_link(path)?,
-            };
-            RobotModel::load(Some(path), &ee)?
-        }
-    };
-    let report = armrl_actor::robot::inspect::inspect(&model, q, gravity)
-        .map_err(|e| anyhow::anyhow!("{}: {e}", model.source_name))?;
-    println!("{}", serde_json::to_string_pretty(&report)?);
-    Ok(0)
-}
-
-/// `--ik dls|qp`.
+/// `--noise-scale`: a number from 0 to 10.
 fn parse_noise_scale(s: &str) -> Result<f32, String> {
     match s.parse::<f32>() {
         Ok(k) if k.is_finite() && (0.0..=10.0).contains(&k) => Ok(k),
@@ -419,49 +222,11 @@ fn parse_noise_scale(s: &str) -> Result<f32, String> {
     }
 }
 
+/// `--ik dls|qp`.
 fn parse_ik(s: &str) -> Result<IkMethod, String> {
     match s {
         "dls" => Ok(IkMethod::Dls),
         "qp" => Ok(IkMethod::Qp),
         _ => Err(format!("`{s}` is not an inverse kinematics: use dls or qp")),
     }
-}
-
-fn check(path: &std::path::Path) -> anyhow::Result<i32> {
-    match config::Experiment::load(path) {
-        Ok(exp) => {
-            if let Some(w) = exp.env.pusher.warning() {
-                eprintln!("armrl: warning: {w}");
-            }
-            if let Err(e) = armrl_run::acting::env_spec(&exp.env) {
-                eprintln!("armrl: {}: {e}", path.display());
-                return Ok(2);
-            }
-            print!("{}", serde_saphyr::to_string(&exp)?);
-            eprintln!("armrl: {} is valid", path.display());
-            Ok(0)
-        }
-        Err(e) => {
-            eprintln!("armrl: {e}");
-            Ok(2)
-        }
-    }
-}
-
-/// `armrl env-digest`: one seeded episode's fingerprint (see
-/// [`armrl_actor::env::rollout_digest`]).
-fn env_digest(task: &str, config: &str, seed: u64, max_steps: u32) -> anyhow::Result<()> {
-    use armrl_actor::env::{pusher::Pusher, reacher::Reacher};
-    let what = |e: serde_json::Error| anyhow::anyhow!("--config: {e}");
-    let mut env: Box<dyn armrl_actor::env::Env> = match task {
-        "pusher" => Box::new(Pusher::new(&serde_json::from_str(config).map_err(what)?)?),
-        "reacher" => Box::new(Reacher::new(&serde_json::from_str(config).map_err(what)?)?),
-        other => anyhow::bail!("--task {other}: armrl has pusher and reacher"),
-    };
-    let (hash, steps) = armrl_actor::env::rollout_digest(env.as_mut(), seed, max_steps);
-    println!(
-        "{}",
-        serde_json::json!({ "digest": hash.to_string(), "steps": steps })
-    );
-    Ok(())
 }

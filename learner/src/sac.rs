@@ -481,16 +481,50 @@ impl Sac {
             ..self.params
         };
         let log_alpha = self.log_alpha();
-        let alpha = log_alpha.exp();
-        let threads = rayon::current_num_threads();
-        let device = self.device.clone();
         let fixed = plain(batch);
-        // Gradients live on the plain device (as burn's own backward returns them).
-        let plain_device = fixed.obs.device();
         let [b, obs_dim] = batch.obs.dims();
-        let a_dim = self.actor.policy.action_dim();
+        let dims = Dims {
+            b,
+            obs_dim,
+            a_dim: self.actor.policy.action_dim(),
+            threads: rayon::current_num_threads(),
+            device: self.device.clone(),
+            // Gradients live on the plain device (as burn's own backward returns them).
+            plain_device: fixed.obs.device(),
+        };
+        let critics = self.critic_step(batch, &fixed, &p, log_alpha.exp(), eps_next, &dims);
+        let policy = self.policy_step(batch, &critics, &p, log_alpha, eps_now, &dims);
+        self.update_targets(&p);
+        UpdateInfo {
+            critic_loss: critics.loss,
+            actor_loss: policy.loss,
+            alpha_loss: policy.alpha_loss,
+            alpha: self.log_alpha().exp(),
+            q_mean: critics.q_mean,
+            log_pi_mean: policy.log_pi_mean,
+        }
+    }
 
-        // Critics, against y (Eq. SAC 3) from the policy and the target critics on s'.
+    /// The critics' step: L_Q against y (Eq. SAC 3) from the policy and the target critics
+    /// on s', α = `alpha`, a' drawn with `eps_next` (or afresh); one Adam step of the
+    /// critics and their encoder.
+    fn critic_step(
+        &mut self,
+        batch: &Batch,
+        fixed: &Batch,
+        p: &SacParams,
+        alpha: f32,
+        eps_next: Option<Tensor<2>>,
+        dims: &Dims,
+    ) -> CriticStep {
+        let Dims {
+            b,
+            obs_dim,
+            a_dim,
+            threads,
+            ref device,
+            ref plain_device,
+        } = *dims;
         let pi_encoder = if p.shared_encoder {
             &self.critic.encoder
         } else {
@@ -504,11 +538,6 @@ impl Sac {
         let q_next = self
             .target
             .features(fixed.next_obs.clone(), fixed.next_images.as_ref());
-        let draw = |given: Option<Tensor<2>>| {
-            host(&given.unwrap_or_else(|| {
-                Tensor::random([b, a_dim], Distribution::Normal(0.0, 1.0), &plain_device)
-            }))
-        };
         let reward = host(&fixed.reward);
         let discount = host(&fixed.discount);
         let y = td_target(
@@ -520,7 +549,7 @@ impl Sac {
             (&reward, &discount),
             alpha,
             p.gamma,
-            &draw(eps_next),
+            &draw(eps_next, [b, a_dim], plain_device),
             &mut self.tapes,
             threads,
         );
@@ -530,7 +559,7 @@ impl Sac {
             .encoder
             .as_ref()
             .zip(batch.obs_images.as_ref())
-            .map(|(e, x)| e.encode_train(x, &device));
+            .map(|(e, x)| e.encode_train(x, device));
         let obs = host(&fixed.obs);
         let phi = with_features(critic_tape.as_ref(), &obs, obs_dim);
         let f_phi = phi.len() / b;
@@ -540,14 +569,14 @@ impl Sac {
         let q1 = dense::forward(&twin[0], &x, b, threads, t1).to_vec();
         let q2 = dense::forward(&twin[1], &x, b, threads, t2);
         let q_mean = head::mean(&q1);
-        let (critic_loss_value, dq1, dq2) = head::critic_loss(&q1, q2, &y);
+        let (loss, dq1, dq2) = head::critic_loss(&q1, q2, &y);
         let train_encoder = critic_tape.is_some();
         let g1 = dense::backward(&twin[0], t1, &dq1, true, train_encoder, threads);
         let g2 = dense::backward(&twin[1], t2, &dq2, true, train_encoder, threads);
         let mut grads = GradientsParams::new();
         if let (Some(e), Some(t)) = (&self.critic.encoder, &critic_tape) {
             let d = columns(&[&g1, &g2], f_phi + a_dim, 0, f_phi - obs_dim);
-            e.gradients_of(t, &d, &plain_device, &mut grads);
+            e.gradients_of(t, &d, plain_device, &mut grads);
         }
         let mut critic = self.critic.clone();
         if !grads.is_empty() {
@@ -562,24 +591,59 @@ impl Sac {
             .mlp()
             .adam_host(&mut self.host.critic[1], &g2, opt, lr);
         self.critic = critic;
+        CriticStep {
+            phi,
+            f_phi,
+            obs,
+            loss,
+            q_mean,
+        }
+    }
 
-        // Policy and temperature, against the updated critics held fixed.
+    /// The policy's and the temperature's step, against the updated critics held fixed
+    /// (their features of s from `critics`): L_π (Eq. SAC 7) with ã drawn with `eps_now`
+    /// (or afresh), L_α; one Adam step each, the policy's encoder with the policy unless
+    /// the encoder is shared.
+    fn policy_step(
+        &mut self,
+        batch: &Batch,
+        critics: &CriticStep,
+        p: &SacParams,
+        log_alpha: f32,
+        eps_now: Option<Tensor<2>>,
+        dims: &Dims,
+    ) -> PolicyStep {
+        let Dims {
+            b,
+            obs_dim,
+            a_dim,
+            threads,
+            ref device,
+            ref plain_device,
+        } = *dims;
+        let CriticStep {
+            ref phi,
+            f_phi,
+            ref obs,
+            ..
+        } = *critics;
+        let alpha = log_alpha.exp();
         let actor_tape = match (&self.actor.encoder, &batch.obs_images) {
-            (Some(e), Some(x)) if !p.shared_encoder => Some(e.encode_train(x, &device)),
+            (Some(e), Some(x)) if !p.shared_encoder => Some(e.encode_train(x, device)),
             _ => None,
         };
         // A shared encoder is read without gradient (state tasks: the input is s).
         let pi_in = match &actor_tape {
-            Some(_) => with_features(actor_tape.as_ref(), &obs, obs_dim),
+            Some(_) => with_features(actor_tape.as_ref(), obs, obs_dim),
             None => phi.clone(),
         };
         let pi_tape = &mut self.tapes.policy;
         let out = dense::forward(&self.host.policy, &pi_in, b, threads, pi_tape);
         let bounds = self.actor.policy.log_std_bounds();
-        let now = Squashed::new(out, &draw(eps_now), a_dim, bounds);
+        let now = Squashed::new(out, &draw(eps_now, [b, a_dim], plain_device), a_dim, bounds);
         // min_i Q_i(s, ã) and its derivative in ã, through the updated critics.
         let twin = &self.host.critic;
-        let x = dense::concat(&phi, f_phi, &now.action, a_dim);
+        let x = dense::concat(phi, f_phi, &now.action, a_dim);
         let [t1, t2] = &mut self.tapes.q;
         let q1 = dense::forward(&twin[0], &x, b, threads, t1).to_vec();
         let q2 = dense::forward(&twin[1], &x, b, threads, t2).to_vec();
@@ -603,7 +667,7 @@ impl Sac {
         let d_a = columns(&[&g1, &g2], f_phi + a_dim, f_phi, a_dim);
         // Eq. (SAC 7), L_π = E[α log π(ã|s) − min_i Q_i(s, ã)]: its derivative in the
         // policy's output through ã (the critics' d_a) and log π (α/B in every row).
-        let info_actor = head::mean(
+        let loss = head::mean(
             &now.log_pi
                 .iter()
                 .zip(&q_min)
@@ -611,7 +675,7 @@ impl Sac {
                 .collect::<Vec<_>>(),
         );
         let d_out = now.backward(&d_a, alpha / b as f32);
-        let (info_alpha, d_log_alpha) = head::alpha_loss(log_alpha, &now.log_pi, p.target_entropy);
+        let (alpha_loss, d_log_alpha) = head::alpha_loss(log_alpha, &now.log_pi, p.target_entropy);
         let log_pi_mean = head::mean(&now.log_pi);
         let train_encoder = actor_tape.is_some();
         let policy = &self.host.policy;
@@ -619,7 +683,7 @@ impl Sac {
         let mut g_actor = GradientsParams::new();
         if let (Some(e), Some(t)) = (&self.actor.encoder, &actor_tape) {
             let d = columns(&[&g], pi_in.len() / b, 0, pi_in.len() / b - obs_dim);
-            e.gradients_of(t, &d, &plain_device, &mut g_actor);
+            e.gradients_of(t, &d, plain_device, &mut g_actor);
         }
         let mut actor = self.actor.clone();
         if !g_actor.is_empty() {
@@ -632,12 +696,20 @@ impl Sac {
         let mut g_alpha = GradientsParams::new();
         g_alpha.register(
             self.log_alpha.id,
-            Tensor::<1>::from_floats([d_log_alpha], &plain_device),
+            Tensor::<1>::from_floats([d_log_alpha], plain_device),
         );
         let log_alpha = self.log_alpha.clone();
         self.log_alpha = self.alpha_opt.step(p.alpha_lr, log_alpha, g_alpha);
+        PolicyStep {
+            loss,
+            alpha_loss,
+            log_pi_mean,
+        }
+    }
 
-        // Targets: θ̄ ← τ θ + (1 − τ) θ̄ (the MLPs on their host copies).
+    /// Targets: θ̄ ← τ θ + (1 − τ) θ̄ (the MLPs on their host copies; the encoder with
+    /// `encoder_tau`).
+    fn update_targets(&mut self, p: &SacParams) {
         for (target, source) in self.host.target.iter_mut().zip(&self.host.critic) {
             for (t, s) in target.iter_mut().zip(source) {
                 for (t, s) in [(&mut t.w, &s.w), (&mut t.b, &s.b)] {
@@ -652,16 +724,39 @@ impl Sac {
             twin: target.twin,
             encoder: polyak_update(&self.critic.encoder.valid(), target.encoder, p.encoder_tau),
         };
-
-        UpdateInfo {
-            critic_loss: critic_loss_value,
-            actor_loss: info_actor,
-            alpha_loss: info_alpha,
-            alpha: self.log_alpha().exp(),
-            q_mean,
-            log_pi_mean,
-        }
     }
+}
+
+/// What an update's steps share: the batch's sizes, the threads and the devices.
+struct Dims {
+    b: usize,
+    obs_dim: usize,
+    a_dim: usize,
+    threads: usize,
+    device: Device,
+    plain_device: Device,
+}
+
+/// What the critics' step leaves the policy's: φ(s) rows (features beside s) and their
+/// width, s on the host, and its own scalars.
+struct CriticStep {
+    phi: Vec<f32>,
+    f_phi: usize,
+    obs: Vec<f32>,
+    loss: f32,
+    q_mean: f32,
+}
+
+/// The policy's and the temperature's step's scalars.
+struct PolicyStep {
+    loss: f32,
+    alpha_loss: f32,
+    log_pi_mean: f32,
+}
+
+/// ε [B, A] of a Gaussian draw: `given`, or standard normal draws on `device`.
+fn draw(given: Option<Tensor<2>>, shape: [usize; 2], device: &Device) -> Vec<f32> {
+    host(&given.unwrap_or_else(|| Tensor::random(shape, Distribution::Normal(0.0, 1.0), device)))
 }
 
 /// A tensor's elements on the host.

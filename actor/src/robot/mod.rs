@@ -206,120 +206,13 @@ impl RobotModel {
         // What rapier's loader assumes and does not check (it panics): every joint joins
         // two links the file defines, and link names are unique.
         let parsed = urdf_rs::read_from_string(text).map_err(|e| parse(format!("{e:#}")))?;
-        let mut names = std::collections::HashSet::new();
-        for l in &parsed.links {
-            if !names.insert(l.name.as_str()) {
-                return Err(structure(format!("link {:?} is defined twice", l.name)));
-            }
-        }
-        for j in &parsed.joints {
-            for (end, link) in [("parent", &j.parent.link), ("child", &j.child.link)] {
-                if !names.contains(link.as_str()) {
-                    return Err(structure(format!(
-                        "joint {:?} names {end} link {link:?}, which the file does not define",
-                        j.name
-                    )));
-                }
-            }
-        }
+        check_links(&parsed).map_err(structure)?;
         // Anything else rapier's loader trips on is an error too, not a crash.
-        let (urdf, robot) = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-            UrdfRobot::from_str(text, options, mesh_dir)
-        }))
-        .map_err(|p| {
-            let why = p
-                .downcast_ref::<&str>()
-                .map(|s| s.to_string())
-                .or_else(|| p.downcast_ref::<String>().cloned())
-                .unwrap_or_default();
-            parse(format!("the URDF loader failed ({why})"))
-        })?
-        .map_err(|e| parse(format!("{e:#}")))?;
-        let ee = urdf
-            .links
-            .iter()
-            .position(|l| robot.links[l.urdf_link_index].name == ee_link)
-            .ok_or_else(|| {
-                let names: Vec<&str> = robot.links.iter().map(|l| l.name.as_str()).collect();
-                structure(format!(
-                    "end-effector link {ee_link:?} not found (links with a body: {names:?})"
-                ))
-            })?;
-
-        // The chain from the end-effector back to a root, which must hold every actuated joint.
-        let mut chain = Vec::new();
-        let mut link = ee;
-        while let Some(j) = urdf.joints.iter().position(|j| j.link2 == link) {
-            chain.push(j);
-            link = urdf.joints[j].link1;
-            if chain.len() > urdf.joints.len() {
-                return Err(structure("the joint graph has a cycle".into()));
-            }
-        }
-        chain.reverse();
-
-        let mut joints = Vec::new();
-        let mut joint_slots = vec![None; urdf.joints.len()];
-        for (ji, uj) in urdf.joints.iter().enumerate() {
-            let j = &robot.joints[uj.urdf_joint_index];
-            match &j.joint_type {
-                urdf_rs::JointType::Fixed => {}
-                urdf_rs::JointType::Revolute => {
-                    if !chain.contains(&ji) {
-                        return Err(structure(format!(
-                            "joint {:?} is not on the path from the base to {ee_link:?}",
-                            j.name
-                        )));
-                    }
-                    let (lower, upper) = (j.limit.lower as f32, j.limit.upper as f32);
-                    if lower.is_nan() || upper.is_nan() || lower >= upper {
-                        return Err(structure(format!(
-                            "joint {:?} has limits [{lower}, {upper}]: lower must be below upper",
-                            j.name
-                        )));
-                    }
-                    if !(j.limit.velocity > 0.0 && j.limit.effort > 0.0) {
-                        return Err(structure(format!(
-                            "joint {:?} needs positive velocity and effort limits (has {} rad/s, {} N·m)",
-                            j.name, j.limit.velocity, j.limit.effort
-                        )));
-                    }
-                    // Actuated joints are numbered base to tip, whatever the file's order.
-                    let slot = chain
-                        .iter()
-                        .take_while(|&&c| c != ji)
-                        .filter(|&&c| {
-                            robot.joints[urdf.joints[c].urdf_joint_index].joint_type
-                                != urdf_rs::JointType::Fixed
-                        })
-                        .count();
-                    joint_slots[ji] = Some(slot);
-                    joints.push((
-                        slot,
-                        JointInfo {
-                            name: j.name.clone(),
-                            lower,
-                            upper,
-                            velocity: j.limit.velocity as f32,
-                            effort: j.limit.effort as f32,
-                        },
-                    ));
-                }
-                other => {
-                    return Err(structure(format!(
-                        "joint {:?} is {other:?}; armrl supports revolute and fixed joints",
-                        j.name
-                    )));
-                }
-            }
-        }
-        if joints.is_empty() {
-            return Err(structure(format!(
-                "no revolute joint between the base and {ee_link:?}"
-            )));
-        }
-        joints.sort_by_key(|(slot, _)| *slot);
-        let joints: Vec<JointInfo> = joints.into_iter().map(|(_, j)| j).collect();
+        let (urdf, robot) = load_catching_panics(text, options, mesh_dir).map_err(parse)?;
+        let ee = ee_index(&urdf, &robot, ee_link).map_err(structure)?;
+        let chain = chain_to_root(&urdf, ee).map_err(structure)?;
+        let (joints, joint_slots) =
+            actuated_joints(&urdf, &robot, &chain, ee_link).map_err(structure)?;
         let chain = Chain::from_urdf(&robot, ee_link).map_err(structure)?;
         let dynamics = Dynamics::from_urdf(&robot, ee_link).map_err(structure)?;
         if chain.dof() != joints.len() {
@@ -392,6 +285,156 @@ impl RobotModel {
             link_bodies: handles.links.iter().map(|l| l.body).collect(),
         }
     }
+}
+
+/// Checks what rapier's loader assumes of a parsed URDF and does not check (it panics):
+/// link names are unique, and every joint joins two links the file defines. The reason it
+/// is not so, if any.
+fn check_links(parsed: &urdf_rs::Robot) -> Result<(), String> {
+    let mut names = std::collections::HashSet::new();
+    for l in &parsed.links {
+        if !names.insert(l.name.as_str()) {
+            return Err(format!("link {:?} is defined twice", l.name));
+        }
+    }
+    for j in &parsed.joints {
+        for (end, link) in [("parent", &j.parent.link), ("child", &j.child.link)] {
+            if !names.contains(link.as_str()) {
+                return Err(format!(
+                    "joint {:?} names {end} link {link:?}, which the file does not define",
+                    j.name
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Loads URDF text with rapier's loader, a panic of the loader turned into an error: the
+/// rapier description and the parsed URDF, or the reason it failed.
+fn load_catching_panics(
+    text: &str,
+    options: UrdfLoaderOptions,
+    mesh_dir: &Path,
+) -> Result<(UrdfRobot, urdf_rs::Robot), String> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        UrdfRobot::from_str(text, options, mesh_dir)
+    }))
+    .map_err(|p| {
+        let why = p
+            .downcast_ref::<&str>()
+            .map(|s| s.to_string())
+            .or_else(|| p.downcast_ref::<String>().cloned())
+            .unwrap_or_default();
+        format!("the URDF loader failed ({why})")
+    })?
+    .map_err(|e| format!("{e:#}"))
+}
+
+/// The index in `urdf.links` of the link named `ee_link`, or why there is none (naming the
+/// links that have a body).
+fn ee_index(urdf: &UrdfRobot, robot: &urdf_rs::Robot, ee_link: &str) -> Result<usize, String> {
+    urdf.links
+        .iter()
+        .position(|l| robot.links[l.urdf_link_index].name == ee_link)
+        .ok_or_else(|| {
+            let names: Vec<&str> = robot.links.iter().map(|l| l.name.as_str()).collect();
+            format!("end-effector link {ee_link:?} not found (links with a body: {names:?})")
+        })
+}
+
+/// The indices in `urdf.joints` of the chain from a root to link `ee`, base to tip, which
+/// must hold every actuated joint; an error if the joint graph has a cycle.
+fn chain_to_root(urdf: &UrdfRobot, ee: usize) -> Result<Vec<usize>, String> {
+    let mut chain = Vec::new();
+    let mut link = ee;
+    while let Some(j) = urdf.joints.iter().position(|j| j.link2 == link) {
+        chain.push(j);
+        link = urdf.joints[j].link1;
+        if chain.len() > urdf.joints.len() {
+            return Err("the joint graph has a cycle".into());
+        }
+    }
+    chain.reverse();
+    Ok(chain)
+}
+
+/// The actuated joints, base to tip, and for each entry of `urdf.joints` its actuated-joint
+/// index (None for fixed joints); an error for a joint of another type, a revolute joint off
+/// `chain` (the joints from the base to `ee_link`) or with bad limits, or no revolute joint.
+fn actuated_joints(
+    urdf: &UrdfRobot,
+    robot: &urdf_rs::Robot,
+    chain: &[usize],
+    ee_link: &str,
+) -> Result<(Vec<JointInfo>, Vec<Option<usize>>), String> {
+    let mut joints = Vec::new();
+    let mut joint_slots = vec![None; urdf.joints.len()];
+    for (ji, uj) in urdf.joints.iter().enumerate() {
+        let j = &robot.joints[uj.urdf_joint_index];
+        match &j.joint_type {
+            urdf_rs::JointType::Fixed => {}
+            urdf_rs::JointType::Revolute => {
+                if !chain.contains(&ji) {
+                    return Err(format!(
+                        "joint {:?} is not on the path from the base to {ee_link:?}",
+                        j.name
+                    ));
+                }
+                let info = revolute_info(j)?;
+                // Actuated joints are numbered base to tip, whatever the file's order.
+                let slot = chain
+                    .iter()
+                    .take_while(|&&c| c != ji)
+                    .filter(|&&c| {
+                        robot.joints[urdf.joints[c].urdf_joint_index].joint_type
+                            != urdf_rs::JointType::Fixed
+                    })
+                    .count();
+                joint_slots[ji] = Some(slot);
+                joints.push((slot, info));
+            }
+            other => {
+                return Err(format!(
+                    "joint {:?} is {other:?}; armrl supports revolute and fixed joints",
+                    j.name
+                ));
+            }
+        }
+    }
+    if joints.is_empty() {
+        return Err(format!(
+            "no revolute joint between the base and {ee_link:?}"
+        ));
+    }
+    joints.sort_by_key(|(slot, _)| *slot);
+    let joints: Vec<JointInfo> = joints.into_iter().map(|(_, j)| j).collect();
+    Ok((joints, joint_slots))
+}
+
+/// The limits of revolute joint `j`, or why they are unusable: a range that is empty or NaN,
+/// or a velocity or effort limit that is not positive.
+fn revolute_info(j: &urdf_rs::Joint) -> Result<JointInfo, String> {
+    let (lower, upper) = (j.limit.lower as f32, j.limit.upper as f32);
+    if lower.is_nan() || upper.is_nan() || lower >= upper {
+        return Err(format!(
+            "joint {:?} has limits [{lower}, {upper}]: lower must be below upper",
+            j.name
+        ));
+    }
+    if !(j.limit.velocity > 0.0 && j.limit.effort > 0.0) {
+        return Err(format!(
+            "joint {:?} needs positive velocity and effort limits (has {} rad/s, {} N·m)",
+            j.name, j.limit.velocity, j.limit.effort
+        ));
+    }
+    Ok(JointInfo {
+        name: j.name.clone(),
+        lower,
+        upper,
+        velocity: j.limit.velocity as f32,
+        effort: j.limit.effort as f32,
+    })
 }
 
 /// A robot inside one rapier world.

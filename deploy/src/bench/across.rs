@@ -22,30 +22,39 @@ use std::path::{Path, PathBuf};
 
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
-/// What the bench was asked.
-pub struct AcrossArgs {
-    /// State steps per case.
-    pub state_count: u64,
-    /// Image steps per case.
-    pub image_count: u64,
-    /// Print JSON only.
-    pub json: bool,
-}
-
-/// What a sink or source process of the bench is asked (hidden subcommands).
+/// What a sink or source process of the bench is asked (a hidden subcommand).
+#[derive(Debug, Clone, clap::Args)]
 pub struct SideArgs {
+    /// `sink` or `source`.
+    #[arg(long)]
+    pub side: String,
     /// `tcp` or `zenoh`.
+    #[arg(long)]
     pub transport: String,
     /// Where to listen (sink) or connect (source).
+    #[arg(long)]
     pub address: String,
     /// The credentials (zenoh).
+    #[arg(long)]
     pub secret_file: Option<PathBuf>,
     /// Message kind.
+    #[arg(long, value_enum)]
     pub kind: Kind,
     /// Messages.
+    #[arg(long)]
     pub count: u64,
     /// f32s of the weights the sink publishes (zenoh).
+    #[arg(long, default_value_t = 0)]
     pub weights_floats: usize,
+}
+
+/// Runs one side of the bench: the sink or the source.
+pub fn side(args: &SideArgs) -> Result<()> {
+    if args.side == "sink" {
+        sink(args)
+    } else {
+        source(args)
+    }
 }
 
 fn unix_ns() -> u64 {
@@ -379,14 +388,189 @@ fn policy_sizes() -> Result<(usize, usize)> {
     Ok((state, visual))
 }
 
+/// What every case of the bench runs with: the simulated hosts, this binary, the scratch
+/// directory, the secret file and the learner host's address as the actor host reaches it.
+struct Cases {
+    hosts: armrl::hosts::Hosts,
+    bin: PathBuf,
+    dir: PathBuf,
+    secret: String,
+    learner_ip: String,
+}
+
+impl Cases {
+    /// The baseline: `n` steps of `kind_s` over one plain TCP stream, the same veth pair;
+    /// the seconds the sink took from the first to the last.
+    fn tcp(&self, kind_s: &str, n: &str) -> Result<f64> {
+        let hosts = &self.hosts;
+        let tcp_addr = format!("{}:7500", self.learner_ip);
+        let log = self.dir.join(format!("tcp-sink-{kind_s}.log"));
+        let sink = hosts
+            .armrl(
+                &self.bin,
+                &hosts.learner,
+                &[
+                    "bench",
+                    "across-side",
+                    "--side",
+                    "sink",
+                    "--transport",
+                    "tcp",
+                    "--address",
+                    &tcp_addr,
+                    "--kind",
+                    kind_s,
+                    "--count",
+                    n,
+                ],
+                &log,
+            )
+            .spawn()?;
+        wait_listening(&log)?;
+        let start = (SystemTime::now() + Duration::from_millis(200))
+            .duration_since(UNIX_EPOCH)?
+            .as_nanos()
+            .to_string();
+        let slog = self.dir.join(format!("tcp-source-{kind_s}.log"));
+        let source = hosts
+            .armrl(
+                &self.bin,
+                &hosts.actors[0],
+                &[
+                    "bench",
+                    "transport-peer",
+                    "--transport",
+                    "tcp",
+                    "--target",
+                    &tcp_addr,
+                    "--kind",
+                    kind_s,
+                    "--count",
+                    n,
+                    "--id",
+                    "0",
+                    "--start-ns",
+                    &start,
+                ],
+                &slog,
+            )
+            .spawn()?;
+        wait(source, "the TCP source", &slog)?;
+        wait(sink, "the TCP sink", &log)?;
+        Ok(last_json(&log)?["elapsed_s"].as_f64().unwrap_or(f64::NAN))
+    }
+
+    /// Through the gateways: `n` steps of `kind_s` from a source on the actor host to a sink
+    /// on the learner host that publishes weights of `floats` f32s; the sink's result and
+    /// the source's.
+    fn gateway(
+        &self,
+        kind_s: &str,
+        n: &str,
+        floats: usize,
+    ) -> Result<(serde_json::Value, serde_json::Value)> {
+        let hosts = &self.hosts;
+        let fl = floats.to_string();
+        let log = self.dir.join(format!("zenoh-sink-{kind_s}.log"));
+        let sink = hosts
+            .armrl(
+                &self.bin,
+                &hosts.learner,
+                &[
+                    "bench",
+                    "across-side",
+                    "--side",
+                    "sink",
+                    "--transport",
+                    "zenoh",
+                    "--address",
+                    "tcp/0.0.0.0:7447",
+                    "--secret-file",
+                    &self.secret,
+                    "--kind",
+                    kind_s,
+                    "--count",
+                    n,
+                    "--weights-floats",
+                    &fl,
+                ],
+                &log,
+            )
+            .spawn()?;
+        wait_listening(&log)?;
+        let endpoint = format!("tcp/{}:7447", self.learner_ip);
+        let slog = self.dir.join(format!("zenoh-source-{kind_s}.log"));
+        let source = hosts
+            .armrl(
+                &self.bin,
+                &hosts.actors[0],
+                &[
+                    "bench",
+                    "across-side",
+                    "--side",
+                    "source",
+                    "--transport",
+                    "zenoh",
+                    "--address",
+                    &endpoint,
+                    "--secret-file",
+                    &self.secret,
+                    "--kind",
+                    kind_s,
+                    "--count",
+                    n,
+                ],
+                &slog,
+            )
+            .spawn()?;
+        wait(source, "the gateway source", &slog)?;
+        wait(sink, "the gateway sink", &log)?;
+        let sink_r = last_json(&log)?;
+        let source_r = last_json(&slog)?;
+        Ok((sink_r, source_r))
+    }
+}
+
+/// Prints the rows as a Markdown table.
+fn print_table(rows: &[serde_json::Value]) {
+    println!(
+        "| step | bytes | plain TCP | gateway | gateway / TCP | steps per message | weights (f32s) | weights p50 / p99 |"
+    );
+    println!("|---|---|---|---|---|---|---|---|");
+    for r in rows {
+        let f = |k: &str| r[k].as_f64().unwrap_or(f64::NAN);
+        println!(
+            "| {} | {} | {:.0}/s, {:.3} GB/s | {:.0}/s, {:.3} GB/s | {:.2}× | {:.1} | {} | {:.2} / {:.2} ms |",
+            r["kind"].as_str().unwrap_or(""),
+            f("bytes_per_step"),
+            f("tcp_steps_per_s"),
+            f("tcp_gb_per_s"),
+            f("gateway_steps_per_s"),
+            f("gateway_gb_per_s"),
+            f("gateway_over_tcp"),
+            f("steps_per_message"),
+            r["weights_floats"],
+            f("weights_latency_p50_ms"),
+            f("weights_latency_p99_ms"),
+        );
+    }
+}
+
 /// Runs the benchmark and prints its table.
-pub fn run(args: &AcrossArgs) -> Result<()> {
+pub fn run(args: &super::transport::TransportArgs) -> Result<()> {
     let (hosts, dir, secret) =
         super::across_hosts("across", 41, "armrl bench transport --across-hosts")?;
     let bin = std::env::current_exe()?;
     let secret_s = secret.display().to_string();
     let (state_floats, visual_floats) = policy_sizes()?;
     let learner_ip = hosts.learner_address(1);
+    let cases = Cases {
+        hosts,
+        bin,
+        dir,
+        secret: secret_s,
+        learner_ip,
+    };
     let mut rows = Vec::new();
     for kind in [Kind::State, Kind::Image] {
         let count = match kind {
@@ -402,62 +586,7 @@ pub fn run(args: &AcrossArgs) -> Result<()> {
         if !args.json {
             eprintln!("{kind_s} steps: plain TCP between the hosts…");
         }
-        // The baseline: the same messages, one TCP stream, the same veth pair.
-        let tcp_addr = format!("{learner_ip}:7500");
-        let log = dir.join(format!("tcp-sink-{kind_s}.log"));
-        let sink = hosts
-            .armrl(
-                &bin,
-                &hosts.learner,
-                &[
-                    "bench",
-                    "across-side",
-                    "--side",
-                    "sink",
-                    "--transport",
-                    "tcp",
-                    "--address",
-                    &tcp_addr,
-                    "--kind",
-                    kind_s,
-                    "--count",
-                    &n,
-                ],
-                &log,
-            )
-            .spawn()?;
-        wait_listening(&log)?;
-        let start = (SystemTime::now() + Duration::from_millis(200))
-            .duration_since(UNIX_EPOCH)?
-            .as_nanos()
-            .to_string();
-        let slog = dir.join(format!("tcp-source-{kind_s}.log"));
-        let source = hosts
-            .armrl(
-                &bin,
-                &hosts.actors[0],
-                &[
-                    "bench",
-                    "transport-peer",
-                    "--transport",
-                    "tcp",
-                    "--target",
-                    &tcp_addr,
-                    "--kind",
-                    kind_s,
-                    "--count",
-                    &n,
-                    "--id",
-                    "0",
-                    "--start-ns",
-                    &start,
-                ],
-                &slog,
-            )
-            .spawn()?;
-        wait(source, "the TCP source", &slog)?;
-        wait(sink, "the TCP sink", &log)?;
-        let tcp_s = last_json(&log)?["elapsed_s"].as_f64().unwrap_or(f64::NAN);
+        let tcp_s = cases.tcp(kind_s, &n)?;
 
         if !args.json {
             eprintln!("{kind_s} steps: through the gateways (iceoryx2, Zenoh, iceoryx2)…");
@@ -466,63 +595,7 @@ pub fn run(args: &AcrossArgs) -> Result<()> {
             Kind::State => state_floats,
             Kind::Image => visual_floats,
         };
-        let fl = floats.to_string();
-        let log = dir.join(format!("zenoh-sink-{kind_s}.log"));
-        let sink = hosts
-            .armrl(
-                &bin,
-                &hosts.learner,
-                &[
-                    "bench",
-                    "across-side",
-                    "--side",
-                    "sink",
-                    "--transport",
-                    "zenoh",
-                    "--address",
-                    "tcp/0.0.0.0:7447",
-                    "--secret-file",
-                    &secret_s,
-                    "--kind",
-                    kind_s,
-                    "--count",
-                    &n,
-                    "--weights-floats",
-                    &fl,
-                ],
-                &log,
-            )
-            .spawn()?;
-        wait_listening(&log)?;
-        let endpoint = format!("tcp/{learner_ip}:7447");
-        let slog = dir.join(format!("zenoh-source-{kind_s}.log"));
-        let source = hosts
-            .armrl(
-                &bin,
-                &hosts.actors[0],
-                &[
-                    "bench",
-                    "across-side",
-                    "--side",
-                    "source",
-                    "--transport",
-                    "zenoh",
-                    "--address",
-                    &endpoint,
-                    "--secret-file",
-                    &secret_s,
-                    "--kind",
-                    kind_s,
-                    "--count",
-                    &n,
-                ],
-                &slog,
-            )
-            .spawn()?;
-        wait(source, "the gateway source", &slog)?;
-        wait(sink, "the gateway sink", &log)?;
-        let sink_r = last_json(&log)?;
-        let source_r = last_json(&slog)?;
+        let (sink_r, source_r) = cases.gateway(kind_s, &n, floats)?;
         let gw_s = sink_r["elapsed_s"].as_f64().unwrap_or(f64::NAN);
         let row = serde_json::json!({
             "kind": kind_s,
@@ -542,30 +615,10 @@ pub fn run(args: &AcrossArgs) -> Result<()> {
         });
         rows.push(row);
     }
-    let _ = std::fs::remove_dir_all(&dir);
+    let _ = std::fs::remove_dir_all(&cases.dir);
     let report = serde_json::json!({ "across_hosts": rows });
     if !args.json {
-        println!(
-            "| step | bytes | plain TCP | gateway | gateway / TCP | steps per message | weights (f32s) | weights p50 / p99 |"
-        );
-        println!("|---|---|---|---|---|---|---|---|");
-        for r in &rows {
-            let f = |k: &str| r[k].as_f64().unwrap_or(f64::NAN);
-            println!(
-                "| {} | {} | {:.0}/s, {:.3} GB/s | {:.0}/s, {:.3} GB/s | {:.2}× | {:.1} | {} | {:.2} / {:.2} ms |",
-                r["kind"].as_str().unwrap_or(""),
-                f("bytes_per_step"),
-                f("tcp_steps_per_s"),
-                f("tcp_gb_per_s"),
-                f("gateway_steps_per_s"),
-                f("gateway_gb_per_s"),
-                f("gateway_over_tcp"),
-                f("steps_per_message"),
-                r["weights_floats"],
-                f("weights_latency_p50_ms"),
-                f("weights_latency_p99_ms"),
-            );
-        }
+        print_table(&rows);
     }
     println!("{report}");
     Ok(())

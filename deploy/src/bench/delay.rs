@@ -13,6 +13,40 @@ use std::net::{Shutdown, TcpListener, TcpStream};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
+/// What `armrl bench delay-proxy` is asked.
+#[derive(Debug, Clone, clap::Args)]
+pub struct DelayProxyArgs {
+    /// Address to accept on, e.g. 10.0.1.1:7448.
+    #[arg(long)]
+    pub listen: String,
+    /// Address to forward to, e.g. 127.0.0.1:7447.
+    #[arg(long)]
+    pub to: String,
+    /// Delay each way, ms.
+    #[arg(long, default_value_t = 0)]
+    pub delay_ms: u64,
+    /// The share of reads (up to 64 KiB each) held STALL_MS more, with everything
+    /// behind them, each way, %.
+    #[arg(long, default_value_t = 0.0)]
+    pub stall_percent: f64,
+    /// How long a stalled read is held, ms.
+    #[arg(long, default_value_t = 200)]
+    pub stall_ms: u64,
+    /// Seed of the stalls.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
+
+/// `armrl bench delay-proxy`: [`run`] with the link its arguments describe.
+pub fn proxy(args: &DelayProxyArgs) -> Result<()> {
+    let link = Link {
+        delay_ms: args.delay_ms,
+        stall_percent: args.stall_percent,
+        stall_ms: args.stall_ms,
+    };
+    run(&args.listen, &args.to, &link, args.seed)
+}
+
 /// Forwards connections to `listen` to `target` through `link`, until killed; `seed` draws
 /// the stalls (each direction of each connection its own stream).
 pub fn run(listen: &str, target: &str, link: &Link, seed: u64) -> Result<()> {

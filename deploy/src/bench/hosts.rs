@@ -34,6 +34,103 @@ fn summary_of(runs: &Path) -> Result<serde_json::Value> {
     super::read_summary(&run)
 }
 
+/// `, N ms added each way` with a delay on the link; empty without.
+fn delay_text(args: &HostsBenchArgs) -> String {
+    if args.delay_ms > 0 {
+        format!(", {} ms added each way", args.delay_ms)
+    } else {
+        String::new()
+    }
+}
+
+/// Env steps per second in a run's summary.
+fn steps_rate(summary: &serde_json::Value) -> f64 {
+    summary["env_steps_per_s"].as_f64().unwrap_or(f64::NAN)
+}
+
+/// Updates per second in a run's summary.
+fn updates_rate(summary: &serde_json::Value) -> f64 {
+    summary["updates_per_s"].as_f64().unwrap_or(f64::NAN)
+}
+
+/// Steps that came over the link, in the two-host run's summary.
+fn steps_over_link(split: &serde_json::Value) -> u64 {
+    split["actor_hosts"]["steps_in"].as_u64().unwrap_or(0)
+}
+
+/// The endpoint the actor host joins: the learner host's own, or with `--delay-ms` that of
+/// a forwarder adding the delay each way, started here and returned to be stopped.
+fn join_endpoint(
+    args: &HostsBenchArgs,
+    hosts: &armrl::hosts::Hosts,
+    bin: &Path,
+    dir: &Path,
+) -> Result<(String, Option<std::process::Child>)> {
+    if args.delay_ms > 0 {
+        let link = armrl::hosts::Link {
+            delay_ms: args.delay_ms,
+            ..Default::default()
+        };
+        let (mut forwarder, endpoint) = hosts.forwarder(bin, 1, &link, &dir.join("proxy.log"));
+        let proxy = forwarder.spawn()?;
+        Ok((endpoint, Some(proxy)))
+    } else {
+        Ok((format!("tcp/{}:7447", hosts.learner_address(1)), None))
+    }
+}
+
+/// The report as JSON: both runs' rates, the two-host run's link.
+fn report_of(
+    args: &HostsBenchArgs,
+    actors: usize,
+    one_summary: &serde_json::Value,
+    split_summary: &serde_json::Value,
+) -> serde_json::Value {
+    let link = &split_summary["actor_hosts"];
+    serde_json::json!({
+        "experiment": "deploy/experiments/pusher-cube-jointvel.yaml",
+        "env_steps": args.steps,
+        "actors": actors,
+        "delay_ms_each_way": args.delay_ms,
+        "one_host": {
+            "env_steps_per_s": steps_rate(one_summary),
+            "updates_per_s": updates_rate(one_summary),
+            "wall_time_s": one_summary["wall_time_s"],
+        },
+        "two_hosts": {
+            "env_steps_per_s": steps_rate(split_summary),
+            "updates_per_s": updates_rate(split_summary),
+            "wall_time_s": split_summary["wall_time_s"],
+            "steps_over_the_link": steps_over_link(split_summary),
+            "lost": split_summary["replay"]["lost_total"],
+            "link": link,
+        },
+        "two_hosts_over_one_host": steps_rate(split_summary) / steps_rate(one_summary),
+    })
+}
+
+/// Prints both runs' rates as text.
+fn print_text(
+    args: &HostsBenchArgs,
+    actors: usize,
+    one_summary: &serde_json::Value,
+    split_summary: &serde_json::Value,
+) {
+    println!(
+        "main job, {} env steps, {} actors{}:\n  one host:  {:>8.0} env steps/s, {:>7.1} updates/s\n  two hosts: {:>8.0} env steps/s, {:>7.1} updates/s  ({:.2}× one host; {} steps over the link, {} lost)",
+        args.steps,
+        actors,
+        delay_text(args),
+        steps_rate(one_summary),
+        updates_rate(one_summary),
+        steps_rate(split_summary),
+        updates_rate(split_summary),
+        steps_rate(split_summary) / steps_rate(one_summary),
+        steps_over_link(split_summary),
+        split_summary["replay"]["lost_total"],
+    );
+}
+
 /// Runs the benchmark and prints its report.
 pub fn run(args: &HostsBenchArgs) -> Result<()> {
     let (hosts, dir, secret) = super::across_hosts("hosts", 40, "armrl bench hosts")?;
@@ -72,11 +169,7 @@ pub fn run(args: &HostsBenchArgs) -> Result<()> {
     if !args.json {
         eprintln!(
             "two hosts: the learner host and an actor host with {actors} actors{}…",
-            if args.delay_ms > 0 {
-                format!(", {} ms added each way", args.delay_ms)
-            } else {
-                String::new()
-            }
+            delay_text(args)
         );
     }
     let split = dir.join("two-hosts");
@@ -98,18 +191,7 @@ pub fn run(args: &HostsBenchArgs) -> Result<()> {
     let learner = hosts
         .armrl(&bin, &hosts.learner, &a, &dir.join("learner-host.log"))
         .spawn()?;
-    let mut proxy = None;
-    let endpoint = if args.delay_ms > 0 {
-        let link = armrl::hosts::Link {
-            delay_ms: args.delay_ms,
-            ..Default::default()
-        };
-        let (mut forwarder, endpoint) = hosts.forwarder(&bin, 1, &link, &dir.join("proxy.log"));
-        proxy = Some(forwarder.spawn()?);
-        endpoint
-    } else {
-        format!("tcp/{}:7447", hosts.learner_address(1))
-    };
+    let (endpoint, proxy) = join_endpoint(args, &hosts, &bin, &dir)?;
     let host_runs = s(&dir.join("actor-host"));
     let joiner = hosts
         .armrl(
@@ -137,50 +219,11 @@ pub fn run(args: &HostsBenchArgs) -> Result<()> {
     }
     let split_summary = summary_of(&split)?;
 
-    let rate = |v: &serde_json::Value| v["env_steps_per_s"].as_f64().unwrap_or(f64::NAN);
-    let updates = |v: &serde_json::Value| v["updates_per_s"].as_f64().unwrap_or(f64::NAN);
-    let link = &split_summary["actor_hosts"];
-    let steps_in = link["steps_in"].as_u64().unwrap_or(0);
-    let report = serde_json::json!({
-        "experiment": "deploy/experiments/pusher-cube-jointvel.yaml",
-        "env_steps": args.steps,
-        "actors": exp.actors.count,
-        "delay_ms_each_way": args.delay_ms,
-        "one_host": {
-            "env_steps_per_s": rate(&one_summary),
-            "updates_per_s": updates(&one_summary),
-            "wall_time_s": one_summary["wall_time_s"],
-        },
-        "two_hosts": {
-            "env_steps_per_s": rate(&split_summary),
-            "updates_per_s": updates(&split_summary),
-            "wall_time_s": split_summary["wall_time_s"],
-            "steps_over_the_link": steps_in,
-            "lost": split_summary["replay"]["lost_total"],
-            "link": link,
-        },
-        "two_hosts_over_one_host": rate(&split_summary) / rate(&one_summary),
-    });
+    let report = report_of(args, exp.actors.count, &one_summary, &split_summary);
     if args.json {
         println!("{report}");
     } else {
-        println!(
-            "main job, {} env steps, {} actors{}:\n  one host:  {:>8.0} env steps/s, {:>7.1} updates/s\n  two hosts: {:>8.0} env steps/s, {:>7.1} updates/s  ({:.2}× one host; {} steps over the link, {} lost)",
-            args.steps,
-            exp.actors.count,
-            if args.delay_ms > 0 {
-                format!(", {} ms added each way", args.delay_ms)
-            } else {
-                String::new()
-            },
-            rate(&one_summary),
-            updates(&one_summary),
-            rate(&split_summary),
-            updates(&split_summary),
-            rate(&split_summary) / rate(&one_summary),
-            steps_in,
-            split_summary["replay"]["lost_total"],
-        );
+        print_text(args, exp.actors.count, &one_summary, &split_summary);
         println!("{report}");
     }
     let _ = std::fs::remove_dir_all(&dir);

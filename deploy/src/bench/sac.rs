@@ -6,10 +6,11 @@
 use super::{median, peak};
 use anyhow::{Context, Result};
 use armrl_learner::sac::{Batch, Sac, SacParams};
+use armrl_policy::gemm::Kernel;
 use armrl_policy::network::{ConvSpec, EncoderShape, PolicyShape};
 use armrl_proto::FrameShape;
 use rand::{Rng, SeedableRng};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 /// The networks `armrl bench sac` times.
@@ -202,6 +203,273 @@ fn random_batch(b: usize, obs: usize, act: usize) -> [Vec<f32>; 5] {
     [v(b * obs), v(b * act), v(b), vec![1.0; b], v(b * obs)]
 }
 
+/// The SAC settings the update is timed with: the usual rates, the entropy target from the
+/// action length.
+fn sac_params(args: &SacBenchArgs) -> SacParams {
+    SacParams {
+        gamma: 0.99,
+        tau: 0.005,
+        actor_lr: 3e-4,
+        critic_lr: 3e-4,
+        alpha_lr: 3e-4,
+        init_alpha: 1.0,
+        target_entropy: -(args.act as f32),
+        encoder_tau: 0.005,
+        shared_encoder: args.shared_encoder,
+    }
+}
+
+/// The networks to time: the state MLPs, behind an encoder of `frame` images when visual.
+fn policy_shape(args: &SacBenchArgs, hidden: &[usize], frame: FrameShape) -> PolicyShape {
+    PolicyShape {
+        conv: args.visual.then(|| args.conv.clone()),
+        frame: if args.visual { frame } else { FrameShape::NONE },
+        frame_stack: args.frames,
+        ..PolicyShape::state(args.obs, hidden, args.act)
+    }
+}
+
+/// armrl's time per update: the median of 5 timed repetitions of `updates` updates, each on
+/// a batch made by `batch`, in ms.
+fn measure(sac: &mut Sac, updates: usize, batch: &impl Fn() -> Batch) -> f64 {
+    let mut reps = Vec::new();
+    for _ in 0..5 {
+        let t0 = Instant::now();
+        for _ in 0..updates {
+            sac.update(&batch());
+        }
+        reps.push(t0.elapsed().as_secs_f64() * 1e3 / updates as f64);
+    }
+    median(&mut reps)
+}
+
+/// Runs the PyTorch reference script with `python` on the same shapes (held to AVX2 unless
+/// armrl runs its AVX-512 GEMM) and returns the JSON it printed last.
+fn torch_reference(
+    args: &SacBenchArgs,
+    python: &Path,
+    task: &str,
+    gemm: Kernel,
+) -> Result<serde_json::Value> {
+    let mut cmd = std::process::Command::new(python);
+    if gemm != Kernel::Avx512 {
+        // PyTorch held to the same instructions: ATen's kernels and oneDNN's to AVX2.
+        cmd.env("ATEN_CPU_CAPABILITY", "avx2")
+            .env("ONEDNN_MAX_CPU_ISA", "AVX2");
+    }
+    let out = cmd
+        .arg(&args.torch_script)
+        .args(["--task", task, "--threads", &args.threads.to_string()])
+        .args([
+            "--batch",
+            &args.batch.to_string(),
+            "--hidden",
+            &args.hidden.to_string(),
+        ])
+        .args([
+            "--obs",
+            &args.obs.to_string(),
+            "--act",
+            &args.act.to_string(),
+        ])
+        .args(["--frames", &args.frames.to_string()])
+        .args(["--width", &args.image.0.to_string()])
+        .args(["--height", &args.image.1.to_string()])
+        .output()
+        .with_context(|| format!("cannot run {}", python.display()))?;
+    if !out.status.success() {
+        anyhow::bail!(
+            "the PyTorch reference failed:\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    let line = String::from_utf8_lossy(&out.stdout);
+    serde_json::from_str::<serde_json::Value>(line.trim().lines().last().unwrap_or(""))
+        .context("the PyTorch reference printed no JSON")
+}
+
+/// The timed rounds: in each, armrl's ms per update, then (with `--torch`) the PyTorch
+/// reference's; both lists, and the reference's last report.
+fn alternate(
+    args: &SacBenchArgs,
+    rounds: usize,
+    task: &str,
+    gemm: Kernel,
+    sac: &mut Sac,
+    batch: &impl Fn() -> Batch,
+) -> Result<(Vec<f64>, Vec<f64>, Option<serde_json::Value>)> {
+    let (mut ours, mut theirs, mut torch) = (Vec::new(), Vec::new(), None);
+    for r in 0..rounds {
+        if rounds > 1 {
+            eprintln!("round {} of {rounds}", r + 1);
+        }
+        ours.push(measure(sac, args.updates, batch));
+        if let Some(python) = &args.torch {
+            let t = torch_reference(args, python, task, gemm)?;
+            theirs.push(
+                t["ms_per_update_median"]
+                    .as_f64()
+                    .context("the PyTorch reference gave no ms_per_update_median")?,
+            );
+            torch = Some(t);
+        }
+    }
+    Ok((ours, theirs, torch))
+}
+
+/// The GEMM path the update ran on, for the report: what it is, its `ARMRL_GEMM` name, and
+/// whether it was the CPU's best.
+fn kernel_text(gemm: Kernel) -> String {
+    format!(
+        "{} ({}={}{})",
+        gemm.describe(),
+        armrl_policy::gemm::KERNEL_ENV,
+        gemm.name(),
+        if armrl_policy::gemm::requested().ok().flatten().is_some() {
+            ""
+        } else {
+            ", the best this CPU runs"
+        }
+    )
+}
+
+/// The encoder's part of the report's first line (empty for the state task).
+fn encoder_text(args: &SacBenchArgs) -> String {
+    if args.visual {
+        format!(
+            ", {}x{}x{} image, encoder {}ch {}x{} strides {:?} ({})",
+            args.image.0,
+            args.image.1,
+            3 * args.frames,
+            args.conv.channels,
+            args.conv.kernel,
+            args.conv.kernel,
+            args.conv.strides,
+            if args.shared_encoder {
+                "shared"
+            } else {
+                "policy and critics each"
+            }
+        )
+    } else {
+        String::new()
+    }
+}
+
+/// What the benchmark measured, ready to report.
+struct Figures {
+    /// `state` or `visual`.
+    task: &'static str,
+    /// The two hidden widths.
+    hidden: [usize; 2],
+    /// Rounds timed.
+    rounds: usize,
+    /// armrl's ms per update, per round.
+    ours: Vec<f64>,
+    /// The PyTorch reference's ms per update, per round (with `--torch`).
+    theirs: Vec<f64>,
+    /// The reference's time over armrl's, per round.
+    ratios: Vec<f64>,
+    /// The reference's last report.
+    torch: Option<serde_json::Value>,
+    /// armrl's median ms per update.
+    ms: f64,
+    /// FLOPs of one update.
+    flops: f64,
+    /// GFLOP/s achieved.
+    gflops: f64,
+    /// The FP32 peak measured in the same run, GFLOP/s.
+    peak: f64,
+    /// The reference's median ms per update.
+    torch_ms: Option<f64>,
+    /// The median of the rounds' ratios.
+    speedup: Option<f64>,
+    /// The GEMM path, described.
+    kernel: String,
+}
+
+impl Figures {
+    /// The figures as one JSON object, with the shapes they were measured on.
+    fn json(&self, args: &SacBenchArgs) -> serde_json::Value {
+        serde_json::json!({
+            "task": self.task,
+            "batch": args.batch,
+            "image": args.visual.then_some([args.image.0, args.image.1]),
+            "frames": args.frames,
+            "encoder": args.visual.then(|| serde_json::json!({
+                "channels": args.conv.channels,
+                "kernel": args.conv.kernel,
+                "strides": args.conv.strides,
+                "shared": args.shared_encoder,
+            })),
+            "threads": args.threads,
+            "hidden": self.hidden,
+            "obs": args.obs,
+            "act": args.act,
+            "ms_per_update_median": self.ms,
+            "updates_per_s": 1e3 / self.ms,
+            "gflop_per_update": self.flops / 1e9,
+            "achieved_gflops": self.gflops,
+            "fp32_peak_gflops": self.peak,
+            "peak_simd": peak::simd_name(),
+            "fraction_of_peak": self.gflops / self.peak,
+            "gemm": self.kernel,
+            "rounds": self.rounds,
+            "ms_per_update_rounds": self.ours,
+            "torch": self.torch,
+            "torch_ms_per_update_rounds": self.theirs,
+            "torch_ms_per_update_median": self.torch_ms,
+            "speedup_vs_torch_rounds": self.ratios,
+            "speedup_vs_torch": self.speedup,
+        })
+    }
+
+    /// Prints the figures as lines of text.
+    fn print(&self, args: &SacBenchArgs) {
+        let (task, rounds, ms, gflops, peak) =
+            (self.task, self.rounds, self.ms, self.gflops, self.peak);
+        let kernel = &self.kernel;
+        let encoder = encoder_text(args);
+        println!(
+            "armrl SAC update, {task} (obs {}, action {}, MLP {}-{}{encoder}, batch {}, {} thread(s)):",
+            args.obs, args.act, args.hidden, args.hidden, args.batch, args.threads
+        );
+        println!(
+            "  {ms:.3} ms per update (median of 5 × {}{}), {:.1} updates/s, on {kernel}",
+            args.updates,
+            if rounds > 1 {
+                format!(", median of {rounds} rounds")
+            } else {
+                String::new()
+            },
+            1e3 / ms
+        );
+        println!(
+            "  {:.3} GFLOP per update, {gflops:.1} GFLOP/s = {:.1}% of the {peak:.1} GFLOP/s FP32 peak ({} FMA) measured now",
+            self.flops / 1e9,
+            100.0 * gflops / peak,
+            peak::simd_name()
+        );
+        match (self.torch_ms, self.speedup) {
+            (Some(t), Some(x)) => println!(
+                "  PyTorch reference: {t:.3} ms per update; armrl is {x:.2}× its speed{}",
+                if rounds > 1 {
+                    let r: Vec<String> = self.ratios.iter().map(|r| format!("{r:.2}")).collect();
+                    format!(" (median of the rounds' {})", r.join(", "))
+                } else {
+                    String::new()
+                }
+            ),
+            _ => println!(
+                "  PyTorch beside it: armrl bench sac --task {task} --torch .venv/bin/python  (or run: python3 {} --task {task} --threads {} --batch {})",
+                args.torch_script.display(),
+                args.threads,
+                args.batch
+            ),
+        }
+    }
+}
+
 /// Runs the benchmark and prints its figures.
 pub fn run(args: &SacBenchArgs) -> Result<()> {
     rayon::ThreadPoolBuilder::new()
@@ -213,28 +481,13 @@ pub fn run(args: &SacBenchArgs) -> Result<()> {
         "--frames, --batch and --updates must be at least 1"
     );
     let hidden = [args.hidden, args.hidden];
-    let params = SacParams {
-        gamma: 0.99,
-        tau: 0.005,
-        actor_lr: 3e-4,
-        critic_lr: 3e-4,
-        alpha_lr: 3e-4,
-        init_alpha: 1.0,
-        target_entropy: -(args.act as f32),
-        encoder_tau: 0.005,
-        shared_encoder: args.shared_encoder,
-    };
+    let params = sac_params(args);
     let frame = FrameShape {
         width: args.image.0,
         height: args.image.1,
         channels: 3,
     };
-    let shape = PolicyShape {
-        conv: args.visual.then(|| args.conv.clone()),
-        frame: if args.visual { frame } else { FrameShape::NONE },
-        frame_stack: args.frames,
-        ..PolicyShape::state(args.obs, &hidden, args.act)
-    };
+    let shape = policy_shape(args, &hidden, frame);
     let mut sac = Sac::new(params, &shape, 0)?;
     let [o, a, r, d, o2] = random_batch(args.batch, args.obs, args.act);
     let stack = shape.stack_bytes() * args.batch;
@@ -260,77 +513,14 @@ pub fn run(args: &SacBenchArgs) -> Result<()> {
     for _ in 0..warmup {
         sac.update(&batch());
     }
-    let measure = |sac: &mut Sac| {
-        let mut reps = Vec::new();
-        for _ in 0..5 {
-            let t0 = Instant::now();
-            for _ in 0..args.updates {
-                sac.update(&batch());
-            }
-            reps.push(t0.elapsed().as_secs_f64() * 1e3 / args.updates as f64);
-        }
-        median(&mut reps)
-    };
     let task = if args.visual { "visual" } else { "state" };
     let gemm = armrl_policy::gemm::kernel();
-    let reference = |python: &PathBuf| -> Result<serde_json::Value> {
-        let mut cmd = std::process::Command::new(python);
-        if gemm != armrl_policy::gemm::Kernel::Avx512 {
-            // PyTorch held to the same instructions: ATen's kernels and oneDNN's to AVX2.
-            cmd.env("ATEN_CPU_CAPABILITY", "avx2")
-                .env("ONEDNN_MAX_CPU_ISA", "AVX2");
-        }
-        let out = cmd
-            .arg(&args.torch_script)
-            .args(["--task", task, "--threads", &args.threads.to_string()])
-            .args([
-                "--batch",
-                &args.batch.to_string(),
-                "--hidden",
-                &args.hidden.to_string(),
-            ])
-            .args([
-                "--obs",
-                &args.obs.to_string(),
-                "--act",
-                &args.act.to_string(),
-            ])
-            .args(["--frames", &args.frames.to_string()])
-            .args(["--width", &args.image.0.to_string()])
-            .args(["--height", &args.image.1.to_string()])
-            .output()
-            .with_context(|| format!("cannot run {}", python.display()))?;
-        if !out.status.success() {
-            anyhow::bail!(
-                "the PyTorch reference failed:\n{}",
-                String::from_utf8_lossy(&out.stderr)
-            );
-        }
-        let line = String::from_utf8_lossy(&out.stdout);
-        serde_json::from_str::<serde_json::Value>(line.trim().lines().last().unwrap_or(""))
-            .context("the PyTorch reference printed no JSON")
-    };
     let rounds = if args.torch.is_some() {
         args.rounds.max(1)
     } else {
         1
     };
-    let (mut ours, mut theirs, mut torch) = (Vec::new(), Vec::new(), None);
-    for r in 0..rounds {
-        if rounds > 1 {
-            eprintln!("round {} of {rounds}", r + 1);
-        }
-        ours.push(measure(&mut sac));
-        if let Some(python) = &args.torch {
-            let t = reference(python)?;
-            theirs.push(
-                t["ms_per_update_median"]
-                    .as_f64()
-                    .context("the PyTorch reference gave no ms_per_update_median")?,
-            );
-            torch = Some(t);
-        }
-    }
+    let (ours, theirs, torch) = alternate(args, rounds, task, gemm, &mut sac, &batch)?;
     let ratios: Vec<f64> = theirs.iter().zip(&ours).map(|(t, o)| t / o).collect();
     let ms = median(&mut ours.clone());
     let flops = update_flops(args.batch, shape.features(), args.act, &hidden)
@@ -342,108 +532,28 @@ pub fn run(args: &SacBenchArgs) -> Result<()> {
 
     let torch_ms = (!theirs.is_empty()).then(|| median(&mut theirs.clone()));
     let speedup = (!ratios.is_empty()).then(|| median(&mut ratios.clone()));
-    let kernel = format!(
-        "{} ({}={}{})",
-        gemm.describe(),
-        armrl_policy::gemm::KERNEL_ENV,
-        gemm.name(),
-        if armrl_policy::gemm::requested().ok().flatten().is_some() {
-            ""
-        } else {
-            ", the best this CPU runs"
-        }
-    );
-    let report = serde_json::json!({
-        "task": task,
-        "batch": args.batch,
-        "image": args.visual.then_some([args.image.0, args.image.1]),
-        "frames": args.frames,
-        "encoder": args.visual.then(|| serde_json::json!({
-            "channels": args.conv.channels,
-            "kernel": args.conv.kernel,
-            "strides": args.conv.strides,
-            "shared": args.shared_encoder,
-        })),
-        "threads": args.threads,
-        "hidden": hidden,
-        "obs": args.obs,
-        "act": args.act,
-        "ms_per_update_median": ms,
-        "updates_per_s": 1e3 / ms,
-        "gflop_per_update": flops / 1e9,
-        "achieved_gflops": gflops,
-        "fp32_peak_gflops": peak,
-        "peak_simd": peak::simd_name(),
-        "fraction_of_peak": gflops / peak,
-        "gemm": kernel,
-        "rounds": rounds,
-        "ms_per_update_rounds": ours,
-        "torch": torch,
-        "torch_ms_per_update_rounds": theirs,
-        "torch_ms_per_update_median": torch_ms,
-        "speedup_vs_torch_rounds": ratios,
-        "speedup_vs_torch": speedup,
-    });
+    let figures = Figures {
+        task,
+        hidden,
+        rounds,
+        ours,
+        theirs,
+        ratios,
+        torch,
+        ms,
+        flops,
+        gflops,
+        peak,
+        torch_ms,
+        speedup,
+        kernel: kernel_text(gemm),
+    };
+    let report = figures.json(args);
     if args.json {
         println!("{report}");
         return Ok(());
     }
-    let encoder = if args.visual {
-        format!(
-            ", {}x{}x{} image, encoder {}ch {}x{} strides {:?} ({})",
-            args.image.0,
-            args.image.1,
-            3 * args.frames,
-            args.conv.channels,
-            args.conv.kernel,
-            args.conv.kernel,
-            args.conv.strides,
-            if args.shared_encoder {
-                "shared"
-            } else {
-                "policy and critics each"
-            }
-        )
-    } else {
-        String::new()
-    };
-    println!(
-        "armrl SAC update, {task} (obs {}, action {}, MLP {}-{}{encoder}, batch {}, {} thread(s)):",
-        args.obs, args.act, args.hidden, args.hidden, args.batch, args.threads
-    );
-    println!(
-        "  {ms:.3} ms per update (median of 5 × {}{}), {:.1} updates/s, on {kernel}",
-        args.updates,
-        if rounds > 1 {
-            format!(", median of {rounds} rounds")
-        } else {
-            String::new()
-        },
-        1e3 / ms
-    );
-    println!(
-        "  {:.3} GFLOP per update, {gflops:.1} GFLOP/s = {:.1}% of the {peak:.1} GFLOP/s FP32 peak ({} FMA) measured now",
-        flops / 1e9,
-        100.0 * gflops / peak,
-        peak::simd_name()
-    );
-    match (torch_ms, speedup) {
-        (Some(t), Some(x)) => println!(
-            "  PyTorch reference: {t:.3} ms per update; armrl is {x:.2}× its speed{}",
-            if rounds > 1 {
-                let r: Vec<String> = ratios.iter().map(|r| format!("{r:.2}")).collect();
-                format!(" (median of the rounds' {})", r.join(", "))
-            } else {
-                String::new()
-            }
-        ),
-        _ => println!(
-            "  PyTorch beside it: armrl bench sac --task {task} --torch .venv/bin/python  (or run: python3 {} --task {task} --threads {} --batch {})",
-            args.torch_script.display(),
-            args.threads,
-            args.batch
-        ),
-    }
+    figures.print(args);
     Ok(())
 }
 

@@ -517,19 +517,29 @@ fn run_memcpy(kind: Kind, count: u64) -> f64 {
 }
 
 /// Options of `armrl bench transport`.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, clap::Args)]
 pub struct TransportArgs {
-    /// Messages per publisher for the state step.
+    /// State steps per publisher.
+    #[arg(long, default_value_t = 200_000)]
     pub state_count: u64,
-    /// Messages per publisher for the image-sized step.
+    /// Image-sized steps per publisher.
+    #[arg(long, default_value_t = 20_000)]
     pub image_count: u64,
-    /// Repetitions (the median is reported).
+    /// Repetitions of each case (the median is reported).
+    #[arg(long, default_value_t = 3)]
     pub reps: usize,
+    /// Between two simulated hosts instead (network namespaces, root): through the
+    /// gateways and Zenoh beside plain TCP on the same link, with weights delivery
+    /// latency for the state and the visual policy.
+    #[arg(long)]
+    pub across_hosts: bool,
     /// Print JSON only.
+    #[arg(long)]
     pub json: bool,
 }
 
-/// Runs every case and prints the table.
+/// Runs every case on this host and prints the table (`--across-hosts` is
+/// [`super::across::run`]'s).
 pub fn run(args: &TransportArgs) -> Result<()> {
     let mut report = Vec::new();
     let pid = std::process::id();

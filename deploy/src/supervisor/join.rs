@@ -15,6 +15,7 @@ use crate::rundir::{RunDir, RunInfo, write_json};
 use anyhow::{Context, Result};
 use armrl_gateway::{ActorLink, ActorOptions, Endpoint, HelloError, RunFacts, Secret};
 use armrl_proto::{EpisodeStats, Heartbeat, ipc};
+use iceoryx2::port::subscriber::Subscriber;
 use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -197,6 +198,270 @@ struct Outcome {
     code: i32,
 }
 
+/// This host's actors while the run goes on, and what the loop keeps of them: their deaths,
+/// each one's newest episode, the episodes counted and the newest return, the progress
+/// line.
+struct Watch<'a> {
+    exp: &'a Experiment,
+    dir: &'a RunDir,
+    args: &'a JoinArgs,
+    ids: &'a [usize],
+    started: Instant,
+    roles: Vec<Role>,
+    deaths: Deaths,
+    /// Each actor's newest finished episode: (id, its env steps so far).
+    last_episode: Vec<Option<(u64, u64)>>,
+    n_episodes: u64,
+    last_return: Option<f32>,
+    /// An actor is killed when its heartbeats stop for this long.
+    hang: Duration,
+    /// Between progress lines.
+    interval: Duration,
+    /// The progress line is rewritten in place (a terminal, not `--quiet`).
+    in_place: bool,
+    last_print: Instant,
+    /// Steps forwarded at the last progress line.
+    forwarded_before: u64,
+}
+
+impl<'a> Watch<'a> {
+    /// Starts the actors `ids` in `dir`, each under the experiment's supervision.
+    fn open(
+        exp: &'a Experiment,
+        dir: &'a RunDir,
+        args: &'a JoinArgs,
+        ids: &'a [usize],
+        started: Instant,
+    ) -> Result<Self> {
+        let mut roles = Vec::new();
+        for &id in ids {
+            roles.push(Role::spawn(dir, Kind::Actor(id), &[], 0)?);
+        }
+        let mut deaths = Deaths::new(started);
+        let hang = Duration::from_secs_f64(exp.supervisor.heartbeat_timeout_s);
+        let interval = Duration::from_secs_f64(exp.supervisor.progress_interval_s);
+        let tty = std::io::stderr().is_terminal();
+        let in_place = tty && !args.quiet;
+        deaths.newline_first = in_place;
+        Ok(Self {
+            exp,
+            dir,
+            args,
+            ids,
+            started,
+            roles,
+            deaths,
+            last_episode: vec![None; armrl_proto::MAX_ACTORS],
+            n_episodes: 0,
+            last_return: None,
+            hang,
+            interval,
+            in_place,
+            last_print: Instant::now(),
+            forwarded_before: 0,
+        })
+    }
+
+    /// Counts the episodes the actors finished, keeping each actor's newest and the newest
+    /// return.
+    fn take_episodes(&mut self, episodes: &Subscriber<ipc::Ipc, EpisodeStats, ()>) {
+        while let Ok(Some(e)) = episodes.receive() {
+            let e: EpisodeStats = *e;
+            if let Some(slot) = self.last_episode.get_mut(e.actor_id as usize) {
+                *slot = Some((e.episode_id, e.actor_steps_total));
+            }
+            self.n_episodes += 1;
+            self.last_return = Some(e.episode_return);
+        }
+    }
+
+    /// Hands the heartbeats that came to the actors.
+    fn take_heartbeats(&mut self, heartbeats: &Subscriber<ipc::Ipc, Heartbeat, ()>) {
+        while let Ok(Some(b)) = heartbeats.receive() {
+            let b: Heartbeat = *b;
+            for r in self.roles.iter_mut() {
+                r.heard(&b);
+            }
+        }
+    }
+
+    /// Kills the actors whose heartbeats stopped, records the dead ones and restarts those
+    /// whose restart is due; why this host fails, if an actor's restarts are spent.
+    fn tend_actors(&mut self) -> Result<Option<String>> {
+        let mut failure = None;
+        for r in self.roles.iter_mut() {
+            r.kill_if_hung(self.hang);
+            if let Some(st) = r.newly_dead()
+                && let Verdict::Spent(why) =
+                    self.deaths
+                        .record(r, st, r.kind.policy(&self.exp.supervisor.restart))
+            {
+                failure = Some(why);
+            }
+            if r.restart_due() {
+                let extra = match r.kind {
+                    Kind::Actor(id) => super::actor_restart_args(r, self.last_episode[id], 0),
+                    _ => Vec::new(),
+                };
+                r.respawn(self.dir, &extra)?;
+            }
+        }
+        Ok(failure)
+    }
+
+    /// How the loop ends, if it does now: `failure` or the link's (1), the learner host
+    /// ending the run (0) or gone for longer than the patience (1), a stop asked here (130),
+    /// or every actor done (0); with why it failed.
+    fn end(
+        &mut self,
+        failure: Option<String>,
+        link: &mut ActorLink,
+        shutdown: Shutdown,
+    ) -> Option<(i32, Option<String>)> {
+        if let Some(why) = failure.or_else(|| link.failure()) {
+            return Some((1, Some(why)));
+        }
+        if link.learner_says_stop() {
+            return Some((0, None));
+        }
+        if let Some(gone) = link.learner_gone_for()
+            && gone > self.args.patience()
+        {
+            return Some((
+                1,
+                Some(format!(
+                    "the learner host at {} has been gone for {:.0} s (--patience-s {})",
+                    self.args.endpoint,
+                    gone.as_secs_f64(),
+                    self.args.patience().as_secs_f64()
+                )),
+            ));
+        }
+        if shutdown.requested() {
+            if self.in_place {
+                armrl_proto::log_line!();
+            }
+            armrl_proto::log_line!(
+                "armrl: stopping this host's actors (the run goes on on the other hosts; a second Ctrl-C kills them at once)"
+            );
+            return Some((130, None));
+        }
+        if self.roles.iter_mut().all(Role::finished) {
+            return Some((0, None));
+        }
+        None
+    }
+
+    /// Prints the progress line once per interval (not with `--quiet`): steps sent and
+    /// their rate since the last line, episodes, weights received.
+    fn progress(&mut self, link: &ActorLink) {
+        if !self.args.quiet && self.last_print.elapsed() >= self.interval {
+            let c = link.counts();
+            let rate = (c.steps_forwarded - self.forwarded_before) as f64
+                / self.last_print.elapsed().as_secs_f64().max(1e-9);
+            self.forwarded_before = c.steps_forwarded;
+            let line = format!(
+                "[{:>6.0}s] steps sent {:>9} ({:>6.0}/s) unacknowledged {:>6} resent {:>6} | episodes {:>5} return {} | weights received {}{}",
+                self.started.elapsed().as_secs_f64(),
+                c.steps_forwarded,
+                rate,
+                c.steps_unacknowledged,
+                c.steps_resent,
+                self.n_episodes,
+                self.last_return.map_or("-".into(), |r| format!("{r:>8.1}")),
+                c.weights_received,
+                if link.replay_heard() {
+                    ""
+                } else {
+                    " | waiting for the learner host's replay"
+                },
+            );
+            if self.in_place {
+                armrl_proto::log_part!("\r\x1b[2K{line}");
+            } else {
+                armrl_proto::log_line!("{line}");
+            }
+            self.last_print = Instant::now();
+        }
+    }
+
+    /// The loop ended with `code` (and why, if it failed): stops the actors, the gateway
+    /// saying goodbye with their summaries, then writes this host's summary and says how
+    /// it went.
+    fn finish(
+        mut self,
+        code: i32,
+        why: Option<String>,
+        link: ActorLink,
+        ctx: &armrl_proto::RunContext,
+        shutdown: Shutdown,
+    ) -> Result<Outcome> {
+        if self.in_place && code != 130 {
+            armrl_proto::log_line!();
+        }
+        if code == 0 {
+            armrl_proto::log_line!(
+                "armrl: the learner host is ending the run; stopping this host's actors"
+            );
+        }
+        // The actors send what they have and wait for replay's acknowledgement, the gateway
+        // still forwarding, then the gateway says goodbye with their summaries.
+        let mut group: Vec<&mut Role> = self.roles.iter_mut().collect();
+        process::stop(
+            &mut group,
+            Duration::from_secs_f64(self.exp.supervisor.stop_timeout_s),
+            || shutdown.forced(),
+        );
+        let summaries: Vec<serde_json::Value> = self
+            .ids
+            .iter()
+            .map(|&id| self.dir.read_role_summary(&Kind::Actor(id).name()))
+            .filter(|v| !v.is_null())
+            .collect();
+        let sent: u64 = summaries
+            .iter()
+            .filter_map(|s| s["steps_sent"].as_u64())
+            .sum();
+        let acknowledged: u64 = summaries
+            .iter()
+            .filter_map(|s| s["steps_acknowledged"].as_u64())
+            .sum();
+        let counts = link.close(summaries.clone());
+        let status = match (code, &why) {
+            (_, Some(_)) => "failed",
+            (130, _) => "interrupted",
+            _ => "completed",
+        };
+        write_json(
+            &self.dir.summary(),
+            &serde_json::json!({
+                "run_id": ctx.run_id,
+                "status": status,
+                "failure": why,
+                "endpoint": self.args.endpoint.to_string(),
+                "wall_time_s": self.started.elapsed().as_secs_f64(),
+                "actor_ids": self.ids,
+                "steps_sent": sent,
+                "steps_acknowledged": acknowledged,
+                "link": counts,
+                "deaths": self.deaths.events,
+                "actors": summaries,
+            }),
+        )?;
+        if let Some(why) = &why {
+            armrl_proto::log_line!("armrl: {why}");
+        }
+        armrl_proto::log_line!(
+            "armrl: {status}: {} steps sent by this host's actors, {} acknowledged by replay, {} sent again (unacknowledged for a second); summary in {}",
+            sent,
+            acknowledged,
+            counts.steps_resent,
+            self.dir.summary().display()
+        );
+        Ok(Outcome { code })
+    }
+}
+
 /// Runs this host's actors until the run ends, this host is stopped, or the learner host
 /// is gone for longer than the patience; stops them and says goodbye.
 fn supervise(
@@ -218,174 +483,16 @@ fn supervise(
         .subscriber_builder()
         .create()
         .map_err(|e| anyhow::anyhow!("heartbeats subscriber: {e:?}"))?;
-    let mut roles = Vec::new();
-    for &id in ids {
-        roles.push(Role::spawn(dir, Kind::Actor(id), &[], 0)?);
-    }
-    let mut deaths = Deaths::new(started);
-    let mut last_episode: Vec<Option<(u64, u64)>> = vec![None; armrl_proto::MAX_ACTORS];
-    let mut n_episodes = 0u64;
-    let mut last_return = None;
-    let hang = Duration::from_secs_f64(exp.supervisor.heartbeat_timeout_s);
-    let interval = Duration::from_secs_f64(exp.supervisor.progress_interval_s);
-    let tty = std::io::stderr().is_terminal();
-    let in_place = tty && !args.quiet;
-    deaths.newline_first = in_place;
-    let mut last_print = Instant::now();
-    let mut forwarded_before = 0;
+    let mut watch = Watch::open(exp, dir, args, ids, started)?;
     let (code, why) = loop {
-        while let Ok(Some(e)) = episodes.receive() {
-            let e: EpisodeStats = *e;
-            if let Some(slot) = last_episode.get_mut(e.actor_id as usize) {
-                *slot = Some((e.episode_id, e.actor_steps_total));
-            }
-            n_episodes += 1;
-            last_return = Some(e.episode_return);
+        watch.take_episodes(&episodes);
+        watch.take_heartbeats(&heartbeats);
+        let failure = watch.tend_actors()?;
+        if let Some(end) = watch.end(failure, &mut link, shutdown) {
+            break end;
         }
-        while let Ok(Some(b)) = heartbeats.receive() {
-            let b: Heartbeat = *b;
-            for r in roles.iter_mut() {
-                r.heard(&b);
-            }
-        }
-        let mut failure = None;
-        for r in roles.iter_mut() {
-            r.kill_if_hung(hang);
-            if let Some(st) = r.newly_dead()
-                && let Verdict::Spent(why) =
-                    deaths.record(r, st, r.kind.policy(&exp.supervisor.restart))
-            {
-                failure = Some(why);
-            }
-            if r.restart_due() {
-                let extra = match r.kind {
-                    Kind::Actor(id) => super::actor_restart_args(r, last_episode[id], 0),
-                    _ => Vec::new(),
-                };
-                r.respawn(dir, &extra)?;
-            }
-        }
-        if let Some(why) = failure.or_else(|| link.failure()) {
-            break (1, Some(why));
-        }
-        if link.learner_says_stop() {
-            break (0, None);
-        }
-        if let Some(gone) = link.learner_gone_for()
-            && gone > args.patience()
-        {
-            break (
-                1,
-                Some(format!(
-                    "the learner host at {} has been gone for {:.0} s (--patience-s {})",
-                    args.endpoint,
-                    gone.as_secs_f64(),
-                    args.patience().as_secs_f64()
-                )),
-            );
-        }
-        if shutdown.requested() {
-            if in_place {
-                armrl_proto::log_line!();
-            }
-            armrl_proto::log_line!(
-                "armrl: stopping this host's actors (the run goes on on the other hosts; a second Ctrl-C kills them at once)"
-            );
-            break (130, None);
-        }
-        if roles.iter_mut().all(Role::finished) {
-            break (0, None);
-        }
-        if !args.quiet && last_print.elapsed() >= interval {
-            let c = link.counts();
-            let rate = (c.steps_forwarded - forwarded_before) as f64
-                / last_print.elapsed().as_secs_f64().max(1e-9);
-            forwarded_before = c.steps_forwarded;
-            let line = format!(
-                "[{:>6.0}s] steps sent {:>9} ({:>6.0}/s) unacknowledged {:>6} resent {:>6} | episodes {:>5} return {} | weights received {}{}",
-                started.elapsed().as_secs_f64(),
-                c.steps_forwarded,
-                rate,
-                c.steps_unacknowledged,
-                c.steps_resent,
-                n_episodes,
-                last_return.map_or("-".into(), |r| format!("{r:>8.1}")),
-                c.weights_received,
-                if link.replay_heard() {
-                    ""
-                } else {
-                    " | waiting for the learner host's replay"
-                },
-            );
-            if in_place {
-                armrl_proto::log_part!("\r\x1b[2K{line}");
-            } else {
-                armrl_proto::log_line!("{line}");
-            }
-            last_print = Instant::now();
-        }
+        watch.progress(&link);
         std::thread::sleep(Duration::from_millis(50));
     };
-    if in_place && code != 130 {
-        armrl_proto::log_line!();
-    }
-    if code == 0 {
-        armrl_proto::log_line!(
-            "armrl: the learner host is ending the run; stopping this host's actors"
-        );
-    }
-    // The actors send what they have and wait for replay's acknowledgement, the gateway
-    // still forwarding, then the gateway says goodbye with their summaries.
-    let mut group: Vec<&mut Role> = roles.iter_mut().collect();
-    process::stop(
-        &mut group,
-        Duration::from_secs_f64(exp.supervisor.stop_timeout_s),
-        || shutdown.forced(),
-    );
-    let summaries: Vec<serde_json::Value> = ids
-        .iter()
-        .map(|&id| dir.read_role_summary(&Kind::Actor(id).name()))
-        .filter(|v| !v.is_null())
-        .collect();
-    let sent: u64 = summaries
-        .iter()
-        .filter_map(|s| s["steps_sent"].as_u64())
-        .sum();
-    let acknowledged: u64 = summaries
-        .iter()
-        .filter_map(|s| s["steps_acknowledged"].as_u64())
-        .sum();
-    let counts = link.close(summaries.clone());
-    let status = match (code, &why) {
-        (_, Some(_)) => "failed",
-        (130, _) => "interrupted",
-        _ => "completed",
-    };
-    write_json(
-        &dir.summary(),
-        &serde_json::json!({
-            "run_id": ctx.run_id,
-            "status": status,
-            "failure": why,
-            "endpoint": args.endpoint.to_string(),
-            "wall_time_s": started.elapsed().as_secs_f64(),
-            "actor_ids": ids,
-            "steps_sent": sent,
-            "steps_acknowledged": acknowledged,
-            "link": counts,
-            "deaths": deaths.events,
-            "actors": summaries,
-        }),
-    )?;
-    if let Some(why) = &why {
-        armrl_proto::log_line!("armrl: {why}");
-    }
-    armrl_proto::log_line!(
-        "armrl: {status}: {} steps sent by this host's actors, {} acknowledged by replay, {} sent again (unacknowledged for a second); summary in {}",
-        sent,
-        acknowledged,
-        counts.steps_resent,
-        dir.summary().display()
-    );
-    Ok(Outcome { code })
+    watch.finish(code, why, link, ctx, shutdown)
 }

@@ -5,7 +5,7 @@ use super::{GatewayError, Goodbye, Keys, MAX_BATCH_BYTES, RunFacts, Threads, zen
 use crate::resend::{KeepError, Unacked};
 use crate::wire::{self};
 use armrl_proto::ipc::{self};
-use armrl_proto::{MAX_ACTORS, ReplayStatus, WeightsHeader};
+use armrl_proto::{MAX_ACTORS, ReplayStatus, Step, WeightsHeader};
 use iceoryx2::prelude::AllocationStrategy;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
@@ -258,6 +258,167 @@ struct Outbox {
     start: u64,
 }
 
+/// The uplink's steps between the host's actors and the link: a box of kept steps per
+/// actor, replay's newest status, and the steps taken that wait for room.
+struct Outboxes<'a> {
+    shared: &'a ActorShared,
+    options: &'a ActorOptions,
+    /// One per actor id, opened at the actor's first step.
+    boxes: Vec<Option<Outbox>>,
+    /// The number of the newest status taken (each is numbered as it comes).
+    status_seen: u64,
+    newest: Option<ReplayStatus>,
+    /// Steps taken from shared memory that did not fit, in order (simulation mode waits
+    /// for room).
+    held: std::collections::VecDeque<(usize, u64, Vec<u8>)>,
+}
+
+impl Outboxes<'_> {
+    /// Takes the newest status from the learner host, if another came, and lets each box
+    /// release the steps replay acknowledged.
+    fn acknowledge(&mut self) {
+        {
+            let slot = self.shared.status.lock().unwrap_or_else(|e| e.into_inner());
+            if slot.0 != self.status_seen {
+                self.status_seen = slot.0;
+                self.newest = slot.1;
+            }
+        }
+        if let Some(s) = &self.newest {
+            for (id, b) in self.boxes.iter_mut().enumerate() {
+                if let Some(b) = b {
+                    let ack = s.next_seq_per_actor[id];
+                    b.unacked.acknowledge(ack);
+                    if ack > b.acknowledged {
+                        (b.acknowledged, b.ack_moved) = (ack, Instant::now());
+                    }
+                }
+            }
+        }
+    }
+
+    /// Keeps the held steps, oldest first, until one does not fit (it waits on); whether
+    /// all did, so that there is room to take more.
+    fn keep_held(&mut self) -> bool {
+        let mut room = true;
+        while let Some((id, seq, bytes)) = self.held.pop_front() {
+            let b = self.boxes[id].as_mut().expect("held steps have a box");
+            match b.unacked.keep(seq, &bytes) {
+                Ok(()) => {
+                    b.fresh_from.get_or_insert(seq);
+                }
+                Err(KeepError::Full { .. }) => {
+                    self.held.push_front((id, seq, bytes));
+                    room = false;
+                    break;
+                }
+            }
+        }
+        room
+    }
+
+    /// Keeps step `head` with its `frame` in its actor's box (opened at the actor's first
+    /// step), or holds it if it does not fit or an earlier step waits (no `room`): a
+    /// real-time host drops its oldest kept step instead (counted). Whether there is room
+    /// still.
+    fn keep(&mut self, head: Step, frame: &[u8], room: bool) -> bool {
+        let id = head.actor_id as usize;
+        if id >= MAX_ACTORS {
+            return room;
+        }
+        let b = self.boxes[id].get_or_insert_with(|| {
+            let start = self.newest.map_or(0, |s| s.next_seq_per_actor[id]);
+            Outbox {
+                unacked: Unacked::new(self.options.max_unacked_bytes),
+                acknowledged: start,
+                ack_moved: Instant::now(),
+                resent: Instant::now(),
+                fresh_from: None,
+                start,
+            }
+        });
+        let next = self
+            .held
+            .iter()
+            .rev()
+            .find(|(i, _, _)| *i == id)
+            .map(|(_, seq, _)| seq + 1)
+            .or_else(|| b.unacked.next())
+            .unwrap_or(b.start);
+        let seq = extend(next, head.seq);
+        let parts = [bytemuck::bytes_of(&head), frame];
+        if !room {
+            // An earlier step of the sample waits for room: this one after it.
+            self.held.push_back((id, seq, parts.concat()));
+            return false;
+        }
+        let mut kept = b.unacked.keep_parts(seq, &parts);
+        if kept.is_err() && self.options.realtime {
+            // Real time never waits: the oldest kept step makes room, counted (replay
+            // counts it lost unless it arrived already).
+            b.unacked.drop_oldest();
+            self.shared.counts().steps_dropped += 1;
+            kept = b.unacked.keep_parts(seq, &parts);
+        }
+        match kept {
+            Ok(()) => {
+                if b.fresh_from.is_none_or(|f| seq < f) {
+                    b.fresh_from = Some(seq);
+                }
+                true
+            }
+            Err(KeepError::Full { .. }) => {
+                self.held.push_back((id, seq, parts.concat()));
+                false
+            }
+        }
+    }
+
+    /// Sends each box's steps taken this round, and all it keeps again when replay
+    /// acknowledged none of them for [`ActorOptions::resend_after`]; counts what was sent
+    /// and what is kept.
+    fn send(&mut self, z_steps: &zenoh::pubsub::Publisher<'_>) -> Result<(), String> {
+        let (mut forwarded, mut resent, mut messages) = (0, 0, 0);
+        let (mut kept, mut max_kept) = (0u64, 0u64);
+        for (id, b) in self.boxes.iter_mut().enumerate() {
+            let Some(b) = b else { continue };
+            if let Some(from) = b.fresh_from.take() {
+                let (before, fresh) = b.unacked.pending_from(from);
+                let fresh: Vec<(u64, &[u8])> = fresh.collect();
+                forwarded += fresh.len() as u64;
+                messages += send_steps(
+                    z_steps,
+                    id as u32,
+                    before,
+                    b.unacked.acknowledged(),
+                    fresh.into_iter(),
+                )?;
+            }
+            let quiet = b.ack_moved.elapsed().min(b.resent.elapsed());
+            if !b.unacked.is_empty() && quiet > self.options.resend_after {
+                resent += b.unacked.len() as u64;
+                messages += send_steps(
+                    z_steps,
+                    id as u32,
+                    None,
+                    b.unacked.acknowledged(),
+                    b.unacked.pending(),
+                )?;
+                b.resent = Instant::now();
+            }
+            kept += b.unacked.len() as u64;
+            max_kept = max_kept.max(b.unacked.bytes() as u64);
+        }
+        let mut c = self.shared.counts();
+        c.steps_forwarded += forwarded;
+        c.steps_resent += resent;
+        c.batches += messages;
+        c.steps_unacknowledged = kept;
+        c.max_kept_bytes = c.max_kept_bytes.max(max_kept);
+        Ok(())
+    }
+}
+
 /// Sends `steps` (in order) of `actor` in messages of consecutive steps of at most
 /// [`MAX_BATCH_BYTES`] (a larger step alone), each with its lead: the kept step `before`
 /// the first (if any) and replay's acknowledgement `acknowledged` say which steps before it
@@ -350,49 +511,20 @@ fn actor_uplink(
     // Recorded episodes are whole or useless: their frames wait for the link as steps do.
     let z_frames = z_small(&keys.frames, CongestionControl::Block)?;
 
-    let mut boxes: Vec<Option<Outbox>> = (0..MAX_ACTORS).map(|_| None).collect();
-    let mut status_seen = 0;
-    let mut newest: Option<ReplayStatus> = None;
-    // Steps taken from shared memory that did not fit, in order (simulation mode waits for
-    // room).
-    let mut held: std::collections::VecDeque<(usize, u64, Vec<u8>)> = Default::default();
+    let mut out = Outboxes {
+        shared,
+        options,
+        boxes: (0..MAX_ACTORS).map(|_| None).collect(),
+        status_seen: 0,
+        newest: None,
+        held: Default::default(),
+    };
     loop {
         let stopping = shared.stop.load(Ordering::Relaxed);
         let mut idle = true;
-        // Acknowledgements.
-        {
-            let slot = shared.status.lock().unwrap_or_else(|e| e.into_inner());
-            if slot.0 != status_seen {
-                status_seen = slot.0;
-                newest = slot.1;
-            }
-        }
-        if let Some(s) = &newest {
-            for (id, b) in boxes.iter_mut().enumerate() {
-                if let Some(b) = b {
-                    let ack = s.next_seq_per_actor[id];
-                    b.unacked.acknowledge(ack);
-                    if ack > b.acknowledged {
-                        (b.acknowledged, b.ack_moved) = (ack, Instant::now());
-                    }
-                }
-            }
-        }
+        out.acknowledge();
         // Steps, unless one waits for room.
-        let mut room = true;
-        while let Some((id, seq, bytes)) = held.pop_front() {
-            let b = boxes[id].as_mut().expect("held steps have a box");
-            match b.unacked.keep(seq, &bytes) {
-                Ok(()) => {
-                    b.fresh_from.get_or_insert(seq);
-                }
-                Err(KeepError::Full { .. }) => {
-                    held.push_front((id, seq, bytes));
-                    room = false;
-                    break;
-                }
-            }
-        }
+        let mut room = out.keep_held();
         while room {
             let Ok(Some(sample)) = steps.receive() else {
                 break;
@@ -404,95 +536,10 @@ fn actor_uplink(
                 continue;
             };
             for (head, frame) in steps {
-                let id = head.actor_id as usize;
-                if id >= MAX_ACTORS {
-                    continue;
-                }
-                let b = boxes[id].get_or_insert_with(|| {
-                    let start = newest.map_or(0, |s| s.next_seq_per_actor[id]);
-                    Outbox {
-                        unacked: Unacked::new(options.max_unacked_bytes),
-                        acknowledged: start,
-                        ack_moved: Instant::now(),
-                        resent: Instant::now(),
-                        fresh_from: None,
-                        start,
-                    }
-                });
-                let next = held
-                    .iter()
-                    .rev()
-                    .find(|(i, _, _)| *i == id)
-                    .map(|(_, seq, _)| seq + 1)
-                    .or_else(|| b.unacked.next())
-                    .unwrap_or(b.start);
-                let seq = extend(next, head.seq);
-                let parts = [bytemuck::bytes_of(&head), frame];
-                if !room {
-                    // An earlier step of the sample waits for room: this one after it.
-                    held.push_back((id, seq, parts.concat()));
-                    continue;
-                }
-                let mut kept = b.unacked.keep_parts(seq, &parts);
-                if kept.is_err() && options.realtime {
-                    // Real time never waits: the oldest kept step makes room, counted (replay
-                    // counts it lost unless it arrived already).
-                    b.unacked.drop_oldest();
-                    shared.counts().steps_dropped += 1;
-                    kept = b.unacked.keep_parts(seq, &parts);
-                }
-                match kept {
-                    Ok(()) => {
-                        if b.fresh_from.is_none_or(|f| seq < f) {
-                            b.fresh_from = Some(seq);
-                        }
-                    }
-                    Err(KeepError::Full { .. }) => {
-                        held.push_back((id, seq, parts.concat()));
-                        room = false;
-                    }
-                }
+                room = out.keep(head, frame, room);
             }
         }
-        let (mut forwarded, mut resent, mut messages) = (0, 0, 0);
-        let (mut kept, mut max_kept) = (0u64, 0u64);
-        for (id, b) in boxes.iter_mut().enumerate() {
-            let Some(b) = b else { continue };
-            if let Some(from) = b.fresh_from.take() {
-                let (before, fresh) = b.unacked.pending_from(from);
-                let fresh: Vec<(u64, &[u8])> = fresh.collect();
-                forwarded += fresh.len() as u64;
-                messages += send_steps(
-                    &z_steps,
-                    id as u32,
-                    before,
-                    b.unacked.acknowledged(),
-                    fresh.into_iter(),
-                )?;
-            }
-            let quiet = b.ack_moved.elapsed().min(b.resent.elapsed());
-            if !b.unacked.is_empty() && quiet > options.resend_after {
-                resent += b.unacked.len() as u64;
-                messages += send_steps(
-                    &z_steps,
-                    id as u32,
-                    None,
-                    b.unacked.acknowledged(),
-                    b.unacked.pending(),
-                )?;
-                b.resent = Instant::now();
-            }
-            kept += b.unacked.len() as u64;
-            max_kept = max_kept.max(b.unacked.bytes() as u64);
-        }
-        {
-            let mut c = shared.counts();
-            c.steps_forwarded += forwarded;
-            c.steps_resent += resent;
-            c.batches += messages;
-            c.steps_unacknowledged = kept;
-            c.max_kept_bytes = c.max_kept_bytes.max(max_kept);
-        }
+        out.send(&z_steps)?;
         while let Ok(Some(e)) = episodes.receive() {
             idle = false;
             z_episodes
@@ -512,7 +559,7 @@ fn actor_uplink(
                 ]))
                 .wait();
         }
-        if stopping && idle && held.is_empty() {
+        if stopping && idle && out.held.is_empty() {
             return Ok(());
         }
         if idle {

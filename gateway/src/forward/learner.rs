@@ -3,10 +3,11 @@
 
 use super::{GatewayError, Goodbye, Keys, RunFacts, Threads, steps_publisher, zenoh_err};
 use crate::wire::{self, WireError};
-use armrl_proto::ipc::{self};
+use armrl_proto::ipc::{self, Ipc};
 use armrl_proto::{EpisodeStats, FrameHeader, Heartbeat, MAX_ACTORS, ReplayStatus, Step};
+use iceoryx2::port::publisher::Publisher;
 use iceoryx2::prelude::{AllocationStrategy, BackpressureStrategy};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -84,6 +85,96 @@ impl LearnerState {
             .iter()
             .any(|h| (h.first_actor_id..h.first_actor_id + h.actors).contains(&actor_id))
     }
+
+    /// Gives `host`, which asks for `n` actors, the next `n` actor ids (never given twice in
+    /// a run) and adds it to the hosts: `offer` with its ids filled in, or why not.
+    fn give_ids(
+        &mut self,
+        keys: &Keys,
+        offer: &crate::RunOffer,
+        host: &str,
+        n: u32,
+    ) -> Result<crate::RunOffer, String> {
+        let left = MAX_ACTORS as u32 - self.next_actor_id.min(MAX_ACTORS as u32);
+        if n == 0 {
+            return Err("it asked for no actors (--actors 0)".into());
+        }
+        if n > left {
+            return Err(format!(
+                "it asked for {n} actors and the run has {left} actor ids left (of {MAX_ACTORS}, never given twice in a run)"
+            ));
+        }
+        let first = self.next_actor_id;
+        self.next_actor_id += n;
+        self.hosts.push(RemoteHost {
+            name: host.to_owned(),
+            first_actor_id: first,
+            actors: n,
+            connected: false,
+            left: false,
+            came: false,
+            token: keys.host(host, first),
+            lost_at: None,
+        });
+        Ok(crate::RunOffer {
+            first_actor_id: first,
+            actors: n,
+            ..offer.clone()
+        })
+    }
+
+    /// The liveliness token `key` of a host was put (`up`) or deleted: its link is up or
+    /// down. A host is said as it joins and when its link comes back; a lost link is marked
+    /// to be said later.
+    fn host_link(&mut self, key: String, up: bool) {
+        let Some(i) = self.hosts.iter().position(|h| h.token == key) else {
+            return;
+        };
+        let was = self.hosts[i].connected;
+        self.hosts[i].connected = up;
+        let name = self.hosts[i].name.clone();
+        if was && !up {
+            // Said later, unless its goodbye comes meanwhile.
+            self.hosts[i].lost_at = Some(Instant::now());
+        } else if !was && up {
+            if !self.hosts[i].came {
+                self.hosts[i].came = true;
+                let (first, n) = (self.hosts[i].first_actor_id, self.hosts[i].actors);
+                let ids = if n == 1 {
+                    format!("1 actor (id {first})")
+                } else {
+                    format!("{n} actors (ids {first}..{})", first + n - 1)
+                };
+                self.notice(format!("actor host {name} joined with {ids}"));
+            } else if self.hosts[i].lost_at.take().is_none() && self.said.contains(&key) {
+                self.notice(format!("actor host {name}: link back"));
+            }
+            if !self.said.contains(&key) {
+                self.said.push(key);
+            }
+        }
+    }
+
+    /// A host's goodbye `bye`: the summaries of actors with ids some host was given are
+    /// written to `summaries_dir/actor-<id>.json`, and the host is marked as left and said.
+    fn goodbye(&mut self, bye: &Goodbye, summaries_dir: &Path) {
+        for s in &bye.summaries {
+            let id = s["actor_id"].as_u64().unwrap_or(u64::MAX);
+            if id < MAX_ACTORS as u64 && self.given(id as u32) {
+                let path = summaries_dir.join(format!("actor-{id}.json"));
+                let _ = std::fs::write(&path, serde_json::to_string_pretty(s).unwrap_or_default());
+            }
+        }
+        if let Some(h) = self.hosts.iter_mut().find(|h| h.token == bye.token) {
+            h.left = true;
+            let name = h.name.clone();
+            let n = bye.summaries.len();
+            self.notice(format!(
+                "actor host {name} left ({n} actor {})",
+                if n == 1 { "summary" } else { "summaries" }
+            ));
+        }
+    }
 }
 
 struct LearnerShared {
@@ -139,35 +230,7 @@ impl LearnerLink {
             let keys = keys.clone();
             crate::hello::serve(
                 &session,
-                move |host, n| {
-                    let mut st = shared.state();
-                    let left = MAX_ACTORS as u32 - st.next_actor_id.min(MAX_ACTORS as u32);
-                    if n == 0 {
-                        return Err("it asked for no actors (--actors 0)".into());
-                    }
-                    if n > left {
-                        return Err(format!(
-                            "it asked for {n} actors and the run has {left} actor ids left (of {MAX_ACTORS}, never given twice in a run)"
-                        ));
-                    }
-                    let first = st.next_actor_id;
-                    st.next_actor_id += n;
-                    st.hosts.push(RemoteHost {
-                        name: host.to_owned(),
-                        first_actor_id: first,
-                        actors: n,
-                        connected: false,
-                        left: false,
-                        came: false,
-                        token: keys.host(host, first),
-                        lost_at: None,
-                    });
-                    Ok(crate::RunOffer {
-                        first_actor_id: first,
-                        actors: n,
-                        ..offer.clone()
-                    })
-                },
+                move |host, n| shared.state().give_ids(&keys, &offer, host, n),
                 move |why| refused.state().notice(why),
             )
             .map_err(zenoh_err("the hello queryable"))?
@@ -181,33 +244,7 @@ impl LearnerLink {
                 .callback(move |sample| {
                     let key = sample.key_expr().as_str().to_owned();
                     let up = sample.kind() == SampleKind::Put;
-                    let mut st = shared.state();
-                    let Some(i) = st.hosts.iter().position(|h| h.token == key) else {
-                        return;
-                    };
-                    let was = st.hosts[i].connected;
-                    st.hosts[i].connected = up;
-                    let name = st.hosts[i].name.clone();
-                    if was && !up {
-                        // Said later, unless its goodbye comes meanwhile.
-                        st.hosts[i].lost_at = Some(Instant::now());
-                    } else if !was && up {
-                        if !st.hosts[i].came {
-                            st.hosts[i].came = true;
-                            let (first, n) = (st.hosts[i].first_actor_id, st.hosts[i].actors);
-                            let ids = if n == 1 {
-                                format!("1 actor (id {first})")
-                            } else {
-                                format!("{n} actors (ids {first}..{})", first + n - 1)
-                            };
-                            st.notice(format!("actor host {name} joined with {ids}"));
-                        } else if st.hosts[i].lost_at.take().is_none() && st.said.contains(&key) {
-                            st.notice(format!("actor host {name}: link back"));
-                        }
-                        if !st.said.contains(&key) {
-                            st.said.push(key);
-                        }
-                    }
+                    shared.state().host_link(key, up);
                 })
                 .wait()
                 .map_err(zenoh_err("the hosts' liveliness subscriber"))?
@@ -236,26 +273,7 @@ impl LearnerLink {
                     let Ok(bye) = serde_json::from_slice::<Goodbye>(body) else {
                         return;
                     };
-                    let mut st = shared.state();
-                    for s in &bye.summaries {
-                        let id = s["actor_id"].as_u64().unwrap_or(u64::MAX);
-                        if id < MAX_ACTORS as u64 && st.given(id as u32) {
-                            let path = summaries_dir.join(format!("actor-{id}.json"));
-                            let _ = std::fs::write(
-                                &path,
-                                serde_json::to_string_pretty(s).unwrap_or_default(),
-                            );
-                        }
-                    }
-                    if let Some(h) = st.hosts.iter_mut().find(|h| h.token == bye.token) {
-                        h.left = true;
-                        let name = h.name.clone();
-                        let n = bye.summaries.len();
-                        st.notice(format!(
-                            "actor host {name} left ({n} actor {})",
-                            if n == 1 { "summary" } else { "summaries" }
-                        ));
-                    }
+                    shared.state().goodbye(&bye, &summaries_dir);
                 })
                 .wait()
                 .map_err(zenoh_err("the summaries subscriber"))?
@@ -422,29 +440,15 @@ fn learner_uplink(
         .wait()
         .map_err(|e| text(&e))?;
 
-    // The step replay expects next of each actor, as far as this gateway knows: what
-    // replay said, or past what this gateway published since.
-    let mut expected = [0u64; MAX_ACTORS];
-    // After a replay restart, each actor's next batch is taken wherever it starts: the
-    // steps the dead replay had acknowledged and its snapshot lacks are gone (replay counts
-    // the gap lost), and the actor hosts no longer keep them.
-    let mut resync = [false; MAX_ACTORS];
-    let mut epoch = None;
+    let mut expected = Expected {
+        next: [0u64; MAX_ACTORS],
+        resync: [false; MAX_ACTORS],
+        epoch: None,
+    };
     let mut waiting = None;
     while !shared.stop.load(Ordering::Relaxed) {
         while let Ok(Some(s)) = status.receive() {
-            let s = *s;
-            if epoch != Some(s.epoch) {
-                // A replay (re)started from its snapshot: it knows what it knows.
-                if epoch.is_some() {
-                    resync = [true; MAX_ACTORS];
-                }
-                epoch = Some(s.epoch);
-                expected = s.next_seq_per_actor;
-            }
-            for (e, n) in expected.iter_mut().zip(s.next_seq_per_actor) {
-                *e = (*e).max(n);
-            }
+            expected.heard(*s);
         }
         let mut idle = true;
         for _ in 0..64 {
@@ -453,81 +457,7 @@ fn learner_uplink(
             };
             idle = false;
             let bytes = sample.payload().to_bytes();
-            let batch = match wire::StepsView::parse(&bytes) {
-                Ok(b) => b,
-                Err(e) => {
-                    refuse(shared, &e);
-                    continue;
-                }
-            };
-            let id = batch.actor_id as usize;
-            if id >= MAX_ACTORS || !shared.state().given(batch.actor_id) {
-                let mut st = shared.state();
-                st.counts.messages_refused += 1;
-                st.notice_once(format!(
-                    "steps of actor {id} arrived, an id no actor host was given: refused"
-                ));
-                continue;
-            }
-            let starts = batch.first_seq - u64::from(batch.lead).min(batch.first_seq);
-            let resynced = std::mem::take(&mut resync[id]);
-            if starts > expected[id] && !resynced {
-                // Steps before it were lost on the link: it comes again, after them.
-                shared.state().counts.batches_out_of_order += 1;
-                continue;
-            }
-            let (mut published, mut skipped) = (0, 0);
-            // State steps go into replay batched, as local actors send theirs.
-            let mut out = ipc::StepBatch::default();
-            for (i, bytes) in batch.steps.iter().copied().enumerate() {
-                let seq = batch.first_seq + i as u64;
-                if seq < expected[id] {
-                    skipped += 1;
-                    continue;
-                }
-                let Some(head) = bytes.get(..size_of::<Step>()) else {
-                    refuse(
-                        shared,
-                        &WireError::Malformed("a step shorter than its header"),
-                    );
-                    break;
-                };
-                let mut step: Step = bytemuck::pod_read_unaligned(head);
-                if step.actor_id != batch.actor_id || step.seq != seq as u32 {
-                    refuse(
-                        shared,
-                        &WireError::Malformed("a step of another actor or counter"),
-                    );
-                    break;
-                }
-                step.seq = seq as u32;
-                let mut frame = &bytes[size_of::<Step>()..];
-                if frame.len() != facts.frame_bytes {
-                    // Replay refuses (and counts) a step of the wrong shape.
-                    frame = &[];
-                }
-                expected[id] = seq + 1;
-                published += 1;
-                if frame.is_empty() {
-                    if out.push(step) {
-                        out.send(&steps)?;
-                    }
-                    continue;
-                }
-                out.send(&steps)?;
-                let mut sample = steps
-                    .loan_slice_uninit(frame.len())
-                    .map_err(|e| format!("loan step: {e:?}"))?;
-                *sample.user_header_mut() = step;
-                sample
-                    .write_from_slice(frame)
-                    .send()
-                    .map_err(|e| format!("publish step: {e:?}"))?;
-            }
-            out.send(&steps)?;
-            let mut st = shared.state();
-            st.counts.steps_in += published;
-            st.counts.repeats_skipped += skipped;
+            steps_in(shared, facts, &steps, &mut expected, &bytes)?;
         }
         while let Ok(Some(sample)) = z_episodes.try_recv() {
             idle = false;
@@ -542,21 +472,7 @@ fn learner_uplink(
         while let Ok(Some(sample)) = z_frames.try_recv() {
             idle = false;
             let bytes = sample.payload().to_bytes();
-            match wire::open_headed::<FrameHeader>(&bytes) {
-                Ok((h, body)) => {
-                    let delivered = frames.loan_slice_uninit(body.len()).ok().and_then(|s| {
-                        let mut s = s;
-                        *s.user_header_mut() = h;
-                        s.write_from_slice(body).send().ok()
-                    });
-                    if delivered.unwrap_or(0) == 0 {
-                        // Counted in instants, as the actors count theirs.
-                        let n = armrl_proto::frames_of(&h, body).map_or(1, |i| i.count());
-                        shared.state().counts.frames_dropped += n as u64;
-                    }
-                }
-                Err(e) => refuse(shared, &e),
-            }
+            frame_in(shared, &frames, &bytes);
         }
         if idle {
             // Woken by the next message of steps rather than a timer.
@@ -567,6 +483,162 @@ fn learner_uplink(
         }
     }
     Ok(())
+}
+
+/// What this gateway knows of the steps replay has of each actor.
+struct Expected {
+    /// The step replay expects next of each actor, as far as this gateway knows: what
+    /// replay said, or past what this gateway published since.
+    next: [u64; MAX_ACTORS],
+    /// After a replay restart, each actor's next batch is taken wherever it starts: the
+    /// steps the dead replay had acknowledged and its snapshot lacks are gone (replay counts
+    /// the gap lost), and the actor hosts no longer keep them.
+    resync: [bool; MAX_ACTORS],
+    /// The epoch of the replay heard last (`None` before its first status).
+    epoch: Option<u64>,
+}
+
+impl Expected {
+    /// Takes replay's status `s`: a replay of a new epoch is believed as it is (and each
+    /// actor resynced if one came before it), otherwise no counter goes back.
+    fn heard(&mut self, s: ReplayStatus) {
+        if self.epoch != Some(s.epoch) {
+            // A replay (re)started from its snapshot: it knows what it knows.
+            if self.epoch.is_some() {
+                self.resync = [true; MAX_ACTORS];
+            }
+            self.epoch = Some(s.epoch);
+            self.next = s.next_seq_per_actor;
+        }
+        for (e, n) in self.next.iter_mut().zip(s.next_seq_per_actor) {
+            *e = (*e).max(n);
+        }
+    }
+}
+
+/// One message of steps from an actor host, `bytes`, into replay through `steps`: refused
+/// if damaged or of an actor id no host was given, discarded if it does not follow what
+/// replay has of its actor (it comes again), else the steps replay lacks are published and
+/// counted.
+fn steps_in(
+    shared: &LearnerShared,
+    facts: &RunFacts,
+    steps: &Publisher<Ipc, [u8], Step>,
+    expected: &mut Expected,
+    bytes: &[u8],
+) -> Result<(), String> {
+    let batch = match wire::StepsView::parse(bytes) {
+        Ok(b) => b,
+        Err(e) => {
+            refuse(shared, &e);
+            return Ok(());
+        }
+    };
+    let id = batch.actor_id as usize;
+    if id >= MAX_ACTORS || !shared.state().given(batch.actor_id) {
+        let mut st = shared.state();
+        st.counts.messages_refused += 1;
+        st.notice_once(format!(
+            "steps of actor {id} arrived, an id no actor host was given: refused"
+        ));
+        return Ok(());
+    }
+    let starts = batch.first_seq - u64::from(batch.lead).min(batch.first_seq);
+    let resynced = std::mem::take(&mut expected.resync[id]);
+    if starts > expected.next[id] && !resynced {
+        // Steps before it were lost on the link: it comes again, after them.
+        shared.state().counts.batches_out_of_order += 1;
+        return Ok(());
+    }
+    let (published, skipped) = publish_steps(shared, facts, steps, &batch, &mut expected.next[id])?;
+    let mut st = shared.state();
+    st.counts.steps_in += published;
+    st.counts.repeats_skipped += skipped;
+    Ok(())
+}
+
+/// Publishes the steps of `batch` from `expected` on (the one replay expects next of the
+/// actor, moved past each step published) through `steps`: state steps batched, a step
+/// with a frame alone. Stops at a malformed step (refused). The steps published, and those
+/// skipped because replay has them.
+fn publish_steps(
+    shared: &LearnerShared,
+    facts: &RunFacts,
+    steps: &Publisher<Ipc, [u8], Step>,
+    batch: &wire::StepsView<'_>,
+    expected: &mut u64,
+) -> Result<(u64, u64), String> {
+    let (mut published, mut skipped) = (0, 0);
+    // State steps go into replay batched, as local actors send theirs.
+    let mut out = ipc::StepBatch::default();
+    for (i, bytes) in batch.steps.iter().copied().enumerate() {
+        let seq = batch.first_seq + i as u64;
+        if seq < *expected {
+            skipped += 1;
+            continue;
+        }
+        let Some(head) = bytes.get(..size_of::<Step>()) else {
+            refuse(
+                shared,
+                &WireError::Malformed("a step shorter than its header"),
+            );
+            break;
+        };
+        let mut step: Step = bytemuck::pod_read_unaligned(head);
+        if step.actor_id != batch.actor_id || step.seq != seq as u32 {
+            refuse(
+                shared,
+                &WireError::Malformed("a step of another actor or counter"),
+            );
+            break;
+        }
+        step.seq = seq as u32;
+        let mut frame = &bytes[size_of::<Step>()..];
+        if frame.len() != facts.frame_bytes {
+            // Replay refuses (and counts) a step of the wrong shape.
+            frame = &[];
+        }
+        *expected = seq + 1;
+        published += 1;
+        if frame.is_empty() {
+            if out.push(step) {
+                out.send(steps)?;
+            }
+            continue;
+        }
+        out.send(steps)?;
+        let mut sample = steps
+            .loan_slice_uninit(frame.len())
+            .map_err(|e| format!("loan step: {e:?}"))?;
+        *sample.user_header_mut() = step;
+        sample
+            .write_from_slice(frame)
+            .send()
+            .map_err(|e| format!("publish step: {e:?}"))?;
+    }
+    out.send(steps)?;
+    Ok((published, skipped))
+}
+
+/// One recorded frame message from an actor host, `bytes`, published to the recorder
+/// through `frames`; refused if damaged, counted dropped (in instants) if no recorder
+/// took it.
+fn frame_in(shared: &LearnerShared, frames: &Publisher<Ipc, [u8], FrameHeader>, bytes: &[u8]) {
+    match wire::open_headed::<FrameHeader>(bytes) {
+        Ok((h, body)) => {
+            let delivered = frames.loan_slice_uninit(body.len()).ok().and_then(|s| {
+                let mut s = s;
+                *s.user_header_mut() = h;
+                s.write_from_slice(body).send().ok()
+            });
+            if delivered.unwrap_or(0) == 0 {
+                // Counted in instants, as the actors count theirs.
+                let n = armrl_proto::frames_of(&h, body).map_or(1, |i| i.count());
+                shared.state().counts.frames_dropped += n as u64;
+            }
+        }
+        Err(e) => refuse(shared, &e),
+    }
 }
 
 fn refuse(shared: &LearnerShared, e: &WireError) {
