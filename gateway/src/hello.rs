@@ -282,10 +282,9 @@ mod tests {
     /// are left is turned away), and the refusals it heard.
     struct Served {
         endpoint: Endpoint,
-        secret: Secret,
         refusals: Arc<Mutex<Vec<String>>>,
         _queryable: zenoh::query::Queryable<()>,
-        server: zenoh::Session,
+        _server: zenoh::Session,
     }
 
     /// [`Served`] on a fresh loopback port (another, if another process took the free
@@ -321,10 +320,9 @@ mod tests {
         .unwrap();
         Served {
             endpoint,
-            secret,
             refusals,
             _queryable: queryable,
-            server,
+            _server: server,
         }
     }
 
@@ -439,9 +437,9 @@ mod tests {
 
     #[test]
     fn with_nothing_listening_a_host_tries_for_its_patience_then_says_how_to_start_one() {
-        let s = served("nothing");
-        let (endpoint, secret) = (s.endpoint.clone(), s.secret.clone());
-        s.server.close().wait().unwrap();
+        // A port no test listens on (another test's server could take one just closed).
+        let endpoint = loopback_endpoint();
+        let secret = secret_file("nothing", PASSWORD);
         let started = std::time::Instant::now();
         let e = connect(&endpoint, &secret, Duration::from_secs(1)).unwrap_err();
         assert!(

@@ -24,6 +24,10 @@ pub(crate) trait LearnerAlgorithm {
     /// batch may come from, which the batch in hand moves on.
     const ASK_AHEAD: bool;
 
+    /// With no request in flight (replay not there yet, or restarting), sleep this long
+    /// without refreshing the weights service; `None`: idle as when waiting for a batch.
+    const IDLE_WITHOUT_REPLAY: Option<std::time::Duration>;
+
     /// Values in a weights message.
     fn param_count(&self) -> usize;
 

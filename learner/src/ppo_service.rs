@@ -367,6 +367,8 @@ impl LearnerAlgorithm for PpoLearner<'_> {
     type Batch = (Rollout, BatchFigures);
     const REQUESTS_IN_FLIGHT: usize = 1;
     const ASK_AHEAD: bool = false;
+    const IDLE_WITHOUT_REPLAY: Option<std::time::Duration> =
+        Some(std::time::Duration::from_millis(1));
 
     fn param_count(&self) -> usize {
         self.param_count

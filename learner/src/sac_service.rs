@@ -394,6 +394,7 @@ impl LearnerAlgorithm for SacLearner<'_> {
     type Batch = Batch;
     const REQUESTS_IN_FLIGHT: usize = MAX_SAMPLE_REQUESTS_IN_FLIGHT;
     const ASK_AHEAD: bool = true;
+    const IDLE_WITHOUT_REPLAY: Option<std::time::Duration> = None;
 
     fn param_count(&self) -> usize {
         self.param_count

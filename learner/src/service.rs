@@ -65,6 +65,12 @@ fn drive<A: LearnerAlgorithm>(
     while !shutdown.load(Ordering::Relaxed) {
         ports.heart.beat();
         requests.top_up(&learner, &ports)?;
+        if let (true, Some(idle)) = (requests.in_flight.is_empty(), A::IDLE_WITHOUT_REPLAY) {
+            let t = Instant::now();
+            std::thread::sleep(idle);
+            learner.progress().waiting_s += t.elapsed().as_secs_f64();
+            continue;
+        }
         let Some(batch) = requests.next_batch(&mut learner)? else {
             if last_weights_refresh.elapsed() > WEIGHTS_REFRESH {
                 ports
@@ -78,8 +84,11 @@ fn drive<A: LearnerAlgorithm>(
             learner.progress().waiting_s += idle.elapsed().as_secs_f64();
             continue;
         };
-        if A::ASK_AHEAD {
-            requests.top_up(&learner, &ports)?;
+        if A::ASK_AHEAD && requests.in_flight.len() < A::REQUESTS_IN_FLIGHT {
+            // The next request before computing on this batch (sent whether or not replay
+            // is still there: a request that went nowhere is dropped at the next scan).
+            let pending = requests.send(&learner, &ports)?;
+            requests.in_flight.push(pending);
         }
         let version = learner.progress().counts.weights_version;
         learner.train(batch, &mut ports)?;
@@ -106,17 +115,27 @@ impl Requests {
         ports: &LearnerPorts,
     ) -> Result<(), LearnerError> {
         while self.in_flight.len() < A::REQUESTS_IN_FLIGHT {
-            let pending = ports
-                .client
-                .send_copy(learner.request(self.seq))
-                .map_err(|e| port_err("send sample request", e))?;
-            self.seq += 1;
+            let pending = self.send(learner, ports)?;
             if pending.number_of_server_connections() == 0 {
                 break;
             }
             self.in_flight.push(pending);
         }
         Ok(())
+    }
+
+    /// Sends the next request.
+    fn send<A: LearnerAlgorithm>(
+        &mut self,
+        learner: &A,
+        ports: &LearnerPorts,
+    ) -> Result<Pending, LearnerError> {
+        let pending = ports
+            .client
+            .send_copy(learner.request(self.seq))
+            .map_err(|e| port_err("send sample request", e))?;
+        self.seq += 1;
+        Ok(pending)
     }
 
     /// The first training batch that has arrived for a request in flight (dropping the

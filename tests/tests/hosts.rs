@@ -178,13 +178,13 @@ fn completed_run(dir: &Path) -> armrl_tests::Summary {
     summary
 }
 
-/// Waits until 500 steps of actor host `k` have reached the learner host (a fault then hits
-/// a run under way).
-fn wait_for_steps(dir: &Path, k: usize) {
+/// Waits until actor host `k`'s `actors` actors have run 500 steps by the learner host's
+/// episodes (a fault then hits a run under way).
+fn wait_for_steps(dir: &Path, k: usize, actors: u32) {
     wait_until(
         "the actor host's steps flowing",
         Duration::from_secs(60),
-        || steps_arrived(dir, k) >= 500,
+        || steps_arrived(dir, k, actors) >= 500,
     );
 }
 
@@ -216,28 +216,34 @@ fn host_ids(v: &serde_json::Value) -> Vec<u64> {
         .collect()
 }
 
-/// Steps of actor host `k`'s actors that have reached the learner host so far: the newest
-/// `actor_env_steps` of each of them in the learner host's `episodes.csv` (the host's
-/// actors are the ids from the one in its joined run directory's name,
-/// `<run>-<host>-<first id>`, on).
-fn steps_arrived(dir: &Path, k: usize) -> u64 {
-    let joined = dir.join(format!("runs-host{k}")).join("joined");
-    let first: Option<u32> = std::fs::read_dir(&joined)
-        .ok()
-        .and_then(|mut d| d.next())
-        .and_then(|e| e.ok())
-        .and_then(|e| e.file_name().to_str()?.rsplit('-').next()?.parse().ok());
-    let runs = dir.join("runs-learner").join("hosts");
-    let run = std::fs::read_dir(&runs)
-        .ok()
-        .and_then(|mut d| d.next())
-        .and_then(|e| e.ok());
+/// The one entry of directory `dir`, if it has exactly one.
+fn only_entry(dir: &Path) -> Option<PathBuf> {
+    let entries: Vec<PathBuf> = std::fs::read_dir(dir)
+        .ok()?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .collect();
+    match entries.as_slice() {
+        [one] => Some(one.clone()),
+        _ => None,
+    }
+}
+
+/// Env steps of actor host `k`'s `actors` actors as the learner host's `episodes.csv` has
+/// them so far: the newest `actor_env_steps` of each (the host's actor ids from the first
+/// one in its joined run directory's name, `<run>-<host>-<first id>`). An episode's record
+/// reaches the learner host after the host's actors ran its steps: the steps are flowing.
+fn steps_arrived(dir: &Path, k: usize, actors: u32) -> u64 {
+    let joined = only_entry(&dir.join(format!("runs-host{k}")).join("joined"));
+    let first: Option<u32> = joined
+        .as_ref()
+        .and_then(|p| p.file_name()?.to_str()?.rsplit('-').next()?.parse().ok());
+    let run = only_entry(&dir.join("runs-learner").join("hosts"));
     let (Some(first), Some(run)) = (first, run) else {
         return 0;
     };
     let mut newest = std::collections::BTreeMap::new();
-    for row in armrl_run::records::episodes_readable(&run.path().join("episodes.csv")) {
-        if row.actor_id >= first {
+    for row in armrl_run::records::episodes_readable(&run.join("episodes.csv")) {
+        if (first..first + actors).contains(&row.actor_id) {
             let steps = newest.entry(row.actor_id).or_insert(0);
             *steps = row.actor_env_steps.max(*steps);
         }
@@ -351,7 +357,7 @@ fn nothing_is_lost_when_the_link_drops_for_5_s_or_stalls_at_random() {
     };
     let (_proxy, endpoint) = forwarder(&hosts, &dir, 1, &stalls);
     let mut a1 = join_via(&hosts, &dir, 1, 2, &key, &endpoint, &[]);
-    wait_for_steps(&dir, 1);
+    wait_for_steps(&dir, 1, 2);
     hosts.link(1, false);
     std::thread::sleep(Duration::from_secs(5));
     hosts.link(1, true);
@@ -380,7 +386,7 @@ fn an_actor_host_killed_leaves_the_run_going_and_a_late_joiner_takes_part() {
     let key = secret(&dir, "run.secret", "lab:correct-horse-battery");
     let mut l = learner(&hosts, &dir, &exp, &key, &[]);
     let _a1 = join(&hosts, &dir, 1, 2, &key);
-    wait_for_steps(&dir, 1);
+    wait_for_steps(&dir, 1, 2);
     hosts.kill_host(1);
     let mut a2 = join(&hosts, &dir, 2, 1, &key);
     let limit = Duration::from_secs(240);
@@ -541,7 +547,7 @@ fn a_replay_restart_on_the_learner_host_keeps_remote_actors_going_and_every_step
     let key = secret(&dir, "run.secret", "lab:correct-horse-battery");
     let mut l = learner(&hosts, &dir, &exp, &key, &[]);
     let mut a = join(&hosts, &dir, 1, 2, &key);
-    wait_for_steps(&dir, 1);
+    wait_for_steps(&dir, 1, 2);
     // Replay dies; the supervisor restarts it from its snapshot (a new epoch).
     // This test's replay only (other tests' learner hosts run beside it).
     let runs = dir.join("runs-learner");
@@ -580,7 +586,7 @@ fn past_the_bound_real_time_actors_drop_their_oldest_kept_steps_and_count_them()
     let mut l = learner(&hosts, &dir, &exp, &key, &[]);
     // A store of one step per actor: a link down for 2 s overflows it at once.
     let mut a = join_with(&hosts, &dir, 1, 2, &key, &["--max-unacked-mib", "0"]);
-    wait_for_steps(&dir, 1);
+    wait_for_steps(&dir, 1, 2);
     hosts.link(1, false);
     std::thread::sleep(Duration::from_secs(2));
     hosts.link(1, true);
