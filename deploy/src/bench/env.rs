@@ -65,20 +65,11 @@ fn gym_baseline(args: &EnvBenchArgs, extra: &[&str], steps: u64) -> Result<Optio
     let Some(py) = &args.python else {
         return Ok(None);
     };
-    let out = std::process::Command::new(py)
-        .arg(&args.script)
+    let mut cmd = std::process::Command::new(py);
+    cmd.arg(&args.script)
         .args(["--steps", &steps.to_string()])
-        .args(extra)
-        .output()
-        .with_context(|| format!("cannot run {}", py.display()))?;
-    anyhow::ensure!(
-        out.status.success(),
-        "the Gymnasium baseline {extra:?} failed:\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let text = String::from_utf8_lossy(&out.stdout);
-    let v: serde_json::Value = serde_json::from_str(text.trim().lines().last().unwrap_or(""))
-        .context("the Gymnasium baseline printed no JSON")?;
+        .args(extra);
+    let v = super::reference_json(&mut cmd, &format!("the Gymnasium baseline {extra:?}"))?;
     Ok(v["steps_per_s"].as_f64())
 }
 

@@ -35,6 +35,28 @@ pub fn across_hosts(
     Ok((hosts, dir, secret))
 }
 
+/// Runs a reference script (`cmd`, its program a Python; `what` names it in errors) to its
+/// end and returns the JSON object it printed on its last line of stdout: the one contract
+/// every baseline script in python/bench/ keeps. Its stderr is quoted when it fails.
+pub fn reference_json(
+    cmd: &mut std::process::Command,
+    what: &str,
+) -> anyhow::Result<serde_json::Value> {
+    use anyhow::Context;
+    let out = cmd
+        .output()
+        .with_context(|| format!("cannot run {what} ({:?})", cmd.get_program()))?;
+    anyhow::ensure!(
+        out.status.success(),
+        "{what} failed ({}):\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    serde_json::from_str(text.trim().lines().last().unwrap_or(""))
+        .with_context(|| format!("{what} printed no JSON on its last line"))
+}
+
 /// Waits up to `limit` for `child` (`what`) to exit, and fails unless it succeeded; its
 /// `log`, if given, is quoted in the failure.
 pub fn wait_child(

@@ -107,8 +107,8 @@ fn minibatch_step_ms(args: &PpoBenchArgs) -> impl FnMut() -> f64 {
 }
 
 fn reference(args: &PpoBenchArgs, python: &PathBuf) -> Result<serde_json::Value> {
-    let out = std::process::Command::new(python)
-        .arg(&args.torch_script)
+    let mut cmd = std::process::Command::new(python);
+    cmd.arg(&args.torch_script)
         .arg("--bench")
         .args([
             "--obs",
@@ -118,18 +118,8 @@ fn reference(args: &PpoBenchArgs, python: &PathBuf) -> Result<serde_json::Value>
         ])
         .args(["--hidden", &args.hidden.to_string()])
         .args(["--batch", &args.batch.to_string(), "--threads", "1"])
-        .args(["--updates", &args.updates.to_string()])
-        .output()
-        .with_context(|| format!("cannot run {}", python.display()))?;
-    if !out.status.success() {
-        anyhow::bail!(
-            "the PyTorch reference failed:\n{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-    }
-    let text = String::from_utf8_lossy(&out.stdout);
-    serde_json::from_str(text.trim().lines().last().unwrap_or(""))
-        .context("the PyTorch reference printed no JSON")
+        .args(["--updates", &args.updates.to_string()]);
+    super::reference_json(&mut cmd, "the PyTorch reference")
 }
 
 /// The whole loop: `armrl train` of the PPO pusher file for `steps` env steps in a scratch

@@ -257,8 +257,7 @@ fn torch_reference(
         cmd.env("ATEN_CPU_CAPABILITY", "avx2")
             .env("ONEDNN_MAX_CPU_ISA", "AVX2");
     }
-    let out = cmd
-        .arg(&args.torch_script)
+    cmd.arg(&args.torch_script)
         .args(["--task", task, "--threads", &args.threads.to_string()])
         .args([
             "--batch",
@@ -274,18 +273,8 @@ fn torch_reference(
         ])
         .args(["--frames", &args.frames.to_string()])
         .args(["--width", &args.image.0.to_string()])
-        .args(["--height", &args.image.1.to_string()])
-        .output()
-        .with_context(|| format!("cannot run {}", python.display()))?;
-    if !out.status.success() {
-        anyhow::bail!(
-            "the PyTorch reference failed:\n{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-    }
-    let line = String::from_utf8_lossy(&out.stdout);
-    serde_json::from_str::<serde_json::Value>(line.trim().lines().last().unwrap_or(""))
-        .context("the PyTorch reference printed no JSON")
+        .args(["--height", &args.image.1.to_string()]);
+    super::reference_json(&mut cmd, "the PyTorch reference")
 }
 
 /// The timed rounds: in each, armrl's ms per update, then (with `--torch`) the PyTorch
