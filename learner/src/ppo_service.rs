@@ -22,6 +22,9 @@ use crate::ppo::{GaussianPolicy, Minibatch, Ppo, PpoInfo, PpoNets, gae, log_prob
 use crate::role::{LearnerError, LearnerSummary, Resume, port_err};
 use crate::{Config, PpoConfig};
 use armrl_policy::checkpoint::take_values;
+use rand::SeedableRng;
+use rand::seq::SliceRandom;
+use rand_chacha::ChaCha8Rng;
 use armrl_proto::{BatchHeader, BatchLayout, LearnerStats, RunContext, SampleRequest, algorithm};
 use std::collections::HashMap;
 use std::path::Path;
@@ -128,7 +131,8 @@ pub(crate) struct PpoLearner<'a> {
     /// Minibatch steps of the last batch.
     last_batch_steps: u64,
     last: PpoInfo,
-    rng: Rng,
+    /// The minibatches' order.
+    rng: ChaCha8Rng,
     progress: Progress,
 }
 
@@ -210,7 +214,7 @@ impl<'a> PpoLearner<'a> {
             early_stops: 0,
             last_batch_steps: 0,
             last: PpoInfo::default(),
-            rng: Rng(seed ^ 0x9e37_79b9_7f4a_7c15),
+            rng: ChaCha8Rng::seed_from_u64(seed ^ 0x9e37_79b9_7f4a_7c15),
             progress: Progress::new(counts, resume.checkpoint.as_deref()),
             p,
         })
@@ -506,7 +510,7 @@ fn epochs(
     rollout: &Rollout,
     p: &PpoConfig,
     schedule: Schedule,
-    rng: &mut Rng,
+    rng: &mut ChaCha8Rng,
     updates: u64,
 ) -> Result<Epochs, LearnerError> {
     let (o, a) = (ppo.nets().obs_dim(), ppo.nets().action_dim());
@@ -522,7 +526,7 @@ fn epochs(
     };
     let mut at = schedule.at;
     for _ in 0..p.epochs {
-        rng.shuffle(&mut order);
+        order.shuffle(rng);
         for rows in order.chunks(m) {
             mb.gather(rollout, rows, o, a);
             ppo.set_lr(p.lr * schedule.kind.factor(at, schedule.planned));
@@ -683,27 +687,6 @@ impl MinibatchBuffers {
     }
 }
 
-/// SplitMix64, for the minibatch order.
-struct Rng(u64);
-
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^ (z >> 31)
-    }
-
-    /// Fisher–Yates.
-    fn shuffle(&mut self, v: &mut [usize]) {
-        for i in (1..v.len()).rev() {
-            let j = (self.next() % (i as u64 + 1)) as usize;
-            v.swap(i, j);
-        }
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -721,11 +704,9 @@ mod tests {
     /// A rollout of `n` random steps for `nets`, as [`rollout`] would leave it.
     fn random_rollout(ppo: &mut Ppo, n: usize, seed: u64) -> Rollout {
         let (o, a) = (ppo.nets().obs_dim(), ppo.nets().action_dim());
-        let mut rng = Rng(seed);
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut uniform = |k: usize| -> Vec<f32> {
-            (0..k)
-                .map(|_| (rng.next() >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0)
-                .collect()
+            (0..k).map(|_| rand::Rng::random_range(&mut rng, -1.0..1.0)).collect()
         };
         let obs = uniform(n * o);
         let action = uniform(n * a);
@@ -768,7 +749,7 @@ mod tests {
                 epochs: epochs_n,
                 ..p.clone()
             };
-            let done = epochs(&mut ppo, &rollout, &p, schedule, &mut Rng(1), 0).unwrap();
+            let done = epochs(&mut ppo, &rollout, &p, schedule, &mut ChaCha8Rng::seed_from_u64(1), 0).unwrap();
             let value: Vec<Vec<f32>> = ppo.nets().value.iter().map(|l| l.w.clone()).collect();
             (done, ppo.nets().log_std.clone(), value)
         };
@@ -804,16 +785,6 @@ mod tests {
             (12, 12, false)
         );
         assert_eq!(loose.last, all.last);
-    }
-
-    #[test]
-    fn a_shuffle_is_a_permutation() {
-        let mut v: Vec<usize> = (0..100).collect();
-        Rng(3).shuffle(&mut v);
-        let mut sorted = v.clone();
-        sorted.sort();
-        assert_eq!(sorted, (0..100).collect::<Vec<_>>());
-        assert_ne!(v, sorted);
     }
 
     #[test]
