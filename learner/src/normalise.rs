@@ -81,6 +81,32 @@ impl Running {
         self.n += nb as u64;
     }
 
+    /// The exact state, bit for bit (a checkpoint's `ppo_resume`: the f32 mean and σ of
+    /// [`ObsNorm`] would not give back the same sums).
+    pub fn to_bits(&self) -> RunningBits {
+        RunningBits {
+            n: self.n,
+            mean: self.mean.iter().map(|x| x.to_bits()).collect(),
+            m2: self.m2.iter().map(|x| x.to_bits()).collect(),
+        }
+    }
+
+    /// The state [`Self::to_bits`] gave, for `dim` features.
+    pub fn from_bits(bits: &RunningBits, dim: usize) -> Result<Self, String> {
+        if bits.mean.len() != dim || bits.m2.len() != dim {
+            return Err(format!(
+                "the observation statistics have {} / {} features, the run's observations {dim}",
+                bits.mean.len(),
+                bits.m2.len()
+            ));
+        }
+        Ok(Self {
+            n: bits.n,
+            mean: bits.mean.iter().map(|b| f64::from_bits(*b)).collect(),
+            m2: bits.m2.iter().map(|b| f64::from_bits(*b)).collect(),
+        })
+    }
+
     /// The statistics now, once at least `rows` rows have been added.
     pub fn current(&self, rows: u64) -> Option<ObsNorm> {
         if self.n < rows.max(1) {
@@ -96,6 +122,18 @@ impl Running {
                 .collect(),
         })
     }
+}
+
+/// [`Running`]'s state as bits: the count, and each feature's mean and sum of squared
+/// deviations as `f64::to_bits`.
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct RunningBits {
+    /// Rows.
+    pub n: u64,
+    /// Means.
+    pub mean: Vec<u64>,
+    /// Sums of squared deviations.
+    pub m2: Vec<u64>,
 }
 
 /// Value-target normalisation (MAPPO's `ValueNorm`, without PopArt's output rescaling): the
@@ -171,6 +209,23 @@ impl ValueNorm {
         }
     }
 
+    /// The averages' exact state, `f64::to_bits` of (mean, mean², weight); the decay is the
+    /// run's.
+    pub fn to_bits(&self) -> [u64; 3] {
+        [self.mean, self.mean_sq, self.weight].map(f64::to_bits)
+    }
+
+    /// The averages [`Self::to_bits`] gave, going on with `decay`.
+    pub fn from_bits(bits: [u64; 3], decay: f64) -> Self {
+        let [mean, mean_sq, weight] = bits.map(f64::from_bits);
+        Self {
+            decay,
+            mean,
+            mean_sq,
+            weight,
+        }
+    }
+
     /// Into checkpoint tensors (`value_norm`: decay, mean, mean², weight).
     pub fn to_tensors(&self, out: &mut Tensors) {
         let v = [self.decay, self.mean, self.mean_sq, self.weight];
@@ -203,6 +258,21 @@ impl ValueNorm {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_exact_state_gives_back_the_same_statistics_bit_for_bit() {
+        let mut r = Running::new(2);
+        r.add(&[0.1, -3.0, 0.7, 2.5, 1e-3, 9.0]);
+        let back = Running::from_bits(&r.to_bits(), 2).unwrap();
+        let (mut a, mut b) = (r.clone(), back);
+        a.add(&[0.3, 0.2]);
+        b.add(&[0.3, 0.2]);
+        assert_eq!(a.to_bits(), b.to_bits());
+        assert!(Running::from_bits(&r.to_bits(), 3).unwrap_err().contains("2 / 2 features"));
+        let mut v = ValueNorm::new(0.99);
+        v.update(&[-12.5, -3.25, 7.0]);
+        assert_eq!(ValueNorm::from_bits(v.to_bits(), 0.99), v);
+    }
 
     #[test]
     fn value_norm_is_the_identity_first_then_the_targets_moments() {

@@ -343,6 +343,95 @@ impl Ppo {
         &self.nets
     }
 
+    /// The parameter arrays as Adam steps them, in its ids' order: each policy layer's
+    /// weights and biases, log σ, each value layer's weights and biases; by their checkpoint
+    /// names, with their lengths.
+    fn arrays(&self) -> Vec<(String, usize)> {
+        let layers = |group: &str, layers: &[HostLinear]| {
+            layers
+                .iter()
+                .enumerate()
+                .flat_map(|(n, l)| {
+                    [
+                        (format!("{group}.{n}.weight"), l.w.len()),
+                        (format!("{group}.{n}.bias"), l.b.len()),
+                    ]
+                })
+                .collect::<Vec<_>>()
+        };
+        let mut arrays = layers("ppo.policy", &self.nets.policy);
+        arrays.push(("ppo.log_std".into(), self.nets.log_std.len()));
+        arrays.extend(layers("ppo.value", &self.nets.value));
+        arrays
+    }
+
+    /// Adam's state as checkpoint tensors, `adam.<array>.{m,v,t}` for every array it has
+    /// stepped (SAC's names, [`crate::sac`]). `t` is an f32: exact up to 2²⁴ steps of an
+    /// array (the main job takes under a million).
+    pub fn optimiser_tensors(&self, out: &mut crate::params::Tensors) {
+        for ((name, _), id) in self.arrays().iter().zip(&self.ids) {
+            if let Some((m, v, t)) = self.adam.moments(*id) {
+                out.insert(format!("adam.{name}.m"), (vec![m.len()], m.to_vec()));
+                out.insert(format!("adam.{name}.v"), (vec![v.len()], v.to_vec()));
+                out.insert(format!("adam.{name}.t"), (vec![1], vec![t as f32]));
+            }
+        }
+    }
+
+    /// Adam's state from a checkpoint's tensors ([`Self::optimiser_tensors`]): `false` when
+    /// the checkpoint has none (one written before any step, or by an older armrl: Adam then
+    /// starts afresh); a partial or misshapen state is refused, naming the tensor.
+    pub fn load_optimiser(
+        &mut self,
+        tensors: &crate::params::Tensors,
+        path: &std::path::Path,
+    ) -> Result<bool, crate::params::ParamsError> {
+        let bad = |reason: String| crate::params::ParamsError::Checkpoint {
+            path: path.display().to_string(),
+            reason,
+        };
+        let arrays = self.arrays();
+        if !arrays
+            .iter()
+            .any(|(name, _)| tensors.contains_key(&format!("adam.{name}.t")))
+        {
+            return Ok(false);
+        }
+        let mut loaded = Vec::with_capacity(arrays.len());
+        for (name, len) in &arrays {
+            let get = |part: &str| {
+                let key = format!("adam.{name}.{part}");
+                match tensors.get(&key) {
+                    Some((_, v)) => Ok(v),
+                    None => Err(bad(format!(
+                        "{key} is missing: the optimiser's state is partial"
+                    ))),
+                }
+            };
+            let (m, v, t) = (get("m")?, get("v")?, get("t")?);
+            if m.len() != *len || v.len() != *len {
+                return Err(bad(format!(
+                    "adam.{name}.m / .v hold {} / {} values for an array of {len}",
+                    m.len(),
+                    v.len()
+                )));
+            }
+            let steps = match t[..] {
+                [t] if t >= 1.0 && t.fract() == 0.0 && t <= 16_777_216.0 => t as i32,
+                _ => {
+                    return Err(bad(format!(
+                        "adam.{name}.t is {t:?}: not a whole number of steps"
+                    )));
+                }
+            };
+            loaded.push((m.clone(), v.clone(), steps));
+        }
+        for (id, (m, v, t)) in self.ids.iter().zip(loaded) {
+            self.adam.set_moments(*id, m, v, t);
+        }
+        Ok(true)
+    }
+
     /// The hyper-parameters.
     pub fn params(&self) -> &PpoParams {
         &self.params

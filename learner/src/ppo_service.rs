@@ -144,7 +144,9 @@ pub(crate) struct BatchFigures {
 
 impl<'a> PpoLearner<'a> {
     /// Fresh networks (the tensor library's initialisation from `seed`), or the checkpoint
-    /// `resume` names (Adam starts afresh).
+    /// `resume` names: its networks, Adam's moments, the normalisers and the minibatch
+    /// order's generator exactly as they were ([`ResumeState`]), so that the learner goes on
+    /// as an uninterrupted one would on the same batches.
     pub fn open(
         config: &'a Config,
         ctx: &'a RunContext,
@@ -157,67 +159,88 @@ impl<'a> PpoLearner<'a> {
         let (obs_dim, action_dim) = (ctx.spec.obs_dim, ctx.spec.action_dim);
         let device = burn::tensor::Device::flex();
         device.seed(seed);
-        let mut nets = PpoNets::new(obs_dim, &p.hidden, action_dim, p.init_log_std, &device);
-        let mut counts = CheckpointCounts::default();
-        let mut value_norm = p.value_norm_decay.map(ValueNorm::new);
-        let mut norm: Option<ObsNorm> = None;
-        let mut norm_rows = 0u64;
-        if let Some(path) = &resume.checkpoint {
-            let (tensors, meta) = params::read_safetensors(path)?;
-            counts = checkpoint_counts(&meta, path, FORMAT)?;
-            nets = nets_from_tensors(&tensors, nets, path)?;
-            norm = ObsNorm::from_tensors(&tensors, obs_dim).map_err(|reason| {
-                ParamsError::Checkpoint {
-                    path: path.display().to_string(),
-                    reason,
-                }
-            })?;
-            norm_rows = ObsNorm::count_in(&tensors);
-            let saved =
-                ValueNorm::from_tensors(&tensors).map_err(|reason| ParamsError::Checkpoint {
-                    path: path.display().to_string(),
-                    reason,
-                })?;
-            if let (Some(decay), Some(saved)) = (p.value_norm_decay, saved) {
-                value_norm = Some(saved.with_decay(decay));
-            }
-            tracing::info!(
-                "armrl learner: resuming PPO from {} ({} updates, weights v{}; Adam starts afresh)",
-                path.display(),
-                counts.updates,
-                counts.weights_version
-            );
-        }
-        counts.weights_version = counts.weights_version.max(resume.weights_version_floor);
-        let running = config.normalise_observations.then(|| match &norm {
-            Some(n) => Running::resume(n, norm_rows),
-            None => Running::new(obs_dim),
-        });
+        let nets = PpoNets::new(obs_dim, &p.hidden, action_dim, p.init_log_std, &device);
         let acting = GaussianPolicy::new(obs_dim, &p.hidden, action_dim);
         let batch = p.batch();
-        Ok(Self {
+        let mut learner = Self {
             config,
             ctx,
             run_dir,
             planned,
             ppo: Ppo::new(config.ppo_params(), nets, p.lr),
-            value_norm,
-            norm,
-            norm_rows,
-            running,
+            value_norm: p.value_norm_decay.map(ValueNorm::new),
+            norm: None,
+            norm_rows: 0,
+            running: config.normalise_observations.then(|| Running::new(obs_dim)),
             layout_hash: acting.layout_hash(),
             param_count: acting.param_count(),
             batch,
             per_batch: (p.epochs * batch.div_ceil(p.minibatch_size.min(batch))) as u64,
             expected: BatchLayout::on_policy(batch, obs_dim, action_dim),
-            resumed_samples: counts.samples_total,
+            resumed_samples: 0,
             early_stops: 0,
             last_batch_steps: 0,
             last: PpoInfo::default(),
             rng: ChaCha8Rng::seed_from_u64(seed ^ 0x9e37_79b9_7f4a_7c15),
-            progress: Progress::new(counts, resume.checkpoint.as_deref()),
+            progress: Progress::new(CheckpointCounts::default(), None),
             p,
-        })
+        };
+        let mut counts = CheckpointCounts::default();
+        if let Some(path) = &resume.checkpoint {
+            counts = learner.resume_from(path)?;
+        }
+        counts.weights_version = counts.weights_version.max(resume.weights_version_floor);
+        learner.resumed_samples = counts.samples_total;
+        learner.progress = Progress::new(counts, resume.checkpoint.as_deref());
+        Ok(learner)
+    }
+
+    /// Loads the checkpoint at `path` into the fresh learner: its counts.
+    fn resume_from(&mut self, path: &Path) -> Result<CheckpointCounts, LearnerError> {
+        let obs_dim = self.ctx.spec.obs_dim;
+        let bad = |reason: String| ParamsError::Checkpoint {
+            path: path.display().to_string(),
+            reason,
+        };
+        let (tensors, meta) = params::read_safetensors(path)?;
+        let counts = checkpoint_counts(&meta, path, FORMAT)?;
+        let nets = nets_from_tensors(&tensors, self.ppo.nets().clone(), path)?;
+        self.ppo = Ppo::new(self.config.ppo_params(), nets, self.p.lr);
+        let adam = self.ppo.load_optimiser(&tensors, path)?;
+        self.norm = ObsNorm::from_tensors(&tensors, obs_dim).map_err(bad)?;
+        self.norm_rows = ObsNorm::count_in(&tensors);
+        let saved = ValueNorm::from_tensors(&tensors).map_err(bad)?;
+        if let (Some(decay), Some(saved)) = (self.p.value_norm_decay, saved) {
+            self.value_norm = Some(saved.with_decay(decay));
+        }
+        if let Some(n) = &self.norm {
+            self.running = self
+                .config
+                .normalise_observations
+                .then(|| Running::resume(n, self.norm_rows));
+        }
+        // The exact state, where the checkpoint has it (armrl from protocol v6 on).
+        let exact = match meta.get(RESUME_KEY) {
+            Some(text) => {
+                let state: ResumeState = serde_json::from_str(text)
+                    .map_err(|e| bad(format!("{RESUME_KEY} cannot be read: {e}")))?;
+                state.apply(self).map_err(bad)?;
+                true
+            }
+            None => false,
+        };
+        tracing::info!(
+            "armrl learner: resuming PPO from {} ({} updates, weights v{}; {})",
+            path.display(),
+            counts.updates,
+            counts.weights_version,
+            match (adam, exact) {
+                (true, true) => "Adam's moments and the normalisers as they were",
+                (true, false) => "Adam's moments as they were, the normalisers from f32",
+                (false, _) => "Adam starts afresh: the checkpoint has no optimiser state",
+            }
+        );
+        Ok(counts)
     }
 
     /// Publishes the policy (on raw observations) as the next weights version.
@@ -355,15 +378,114 @@ impl<'a> PpoLearner<'a> {
 
     /// Writes a checkpoint (a failure is accounted for and training goes on).
     fn checkpoint(&mut self, ports: &mut LearnerPorts) {
-        let written = write(
+        let written = self.write_checkpoint();
+        self.progress.checkpoints.record(written, &mut ports.heart);
+    }
+
+    /// Writes a checkpoint: the networks, Adam's moments, the observation and value
+    /// normalisers, and (metadata) the hidden widths and the [`ResumeState`].
+    fn write_checkpoint(&self) -> Result<std::path::PathBuf, LearnerError> {
+        let mut tensors = checkpoint_tensors(
+            self.ppo.nets(),
+            self.norm.as_ref(),
+            self.norm_rows,
+            self.value_norm.as_ref(),
+        );
+        self.ppo.optimiser_tensors(&mut tensors);
+        let hidden = self.p.hidden.iter().map(|h| h.to_string()).collect::<Vec<_>>();
+        let state = serde_json::to_string(&ResumeState::of(self))
+            .expect("the resume state serialises");
+        let extra: HashMap<String, String> = [
+            ("hidden".to_string(), hidden.join(",")),
+            (RESUME_KEY.to_string(), state),
+        ]
+        .into();
+        write_checkpoint_as(
             self.run_dir,
-            &self.ppo,
-            (self.norm.as_ref(), self.norm_rows, self.value_norm.as_ref()),
+            FORMAT,
+            &tensors,
             self.config,
             self.ctx,
             self.progress.counts,
-        );
-        self.progress.checkpoints.record(written, &mut ports.heart);
+            extra,
+        )
+    }
+}
+
+/// The metadata key of a PPO checkpoint's [`ResumeState`].
+pub const RESUME_KEY: &str = "ppo_resume";
+
+/// What a PPO checkpoint holds exactly beside its tensors (metadata [`RESUME_KEY`], JSON):
+/// the minibatch order's generator and the normalisers' f64 state, bit for bit (the
+/// tensors' f32 copies of the normalisers would not give back the same sums).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+struct ResumeState {
+    /// ChaCha8's seed (hex), stream and word position (decimal: a u128).
+    rng_seed: String,
+    rng_stream: u64,
+    rng_word_pos: String,
+    /// The running observation statistics, if the run normalises observations.
+    running: Option<crate::normalise::RunningBits>,
+    /// The value normaliser's averages, if the run normalises values.
+    value_norm: Option<[u64; 3]>,
+}
+
+impl ResumeState {
+    fn of(l: &PpoLearner<'_>) -> Self {
+        Self {
+            rng_seed: l.rng.get_seed().iter().map(|b| format!("{b:02x}")).collect(),
+            rng_stream: l.rng.get_stream(),
+            rng_word_pos: l.rng.get_word_pos().to_string(),
+            running: l.running.as_ref().map(Running::to_bits),
+            value_norm: l.value_norm.as_ref().map(ValueNorm::to_bits),
+        }
+    }
+
+    /// Sets `l`'s generator and normalisers; refuses a state of another shape than the
+    /// run's (a checkpoint of another experiment).
+    fn apply(&self, l: &mut PpoLearner<'_>) -> Result<(), String> {
+        let seed = (0..32)
+            .map(|i| {
+                self.rng_seed
+                    .get(2 * i..2 * i + 2)
+                    .and_then(|h| u8::from_str_radix(h, 16).ok())
+            })
+            .collect::<Option<Vec<u8>>>()
+            .and_then(|v| <[u8; 32]>::try_from(v).ok())
+            .filter(|_| self.rng_seed.len() == 64)
+            .ok_or_else(|| format!("{RESUME_KEY}: rng_seed is not 64 hex digits"))?;
+        let word_pos: u128 = self
+            .rng_word_pos
+            .parse()
+            .map_err(|_| format!("{RESUME_KEY}: rng_word_pos is not a whole number"))?;
+        let mut rng = ChaCha8Rng::from_seed(seed);
+        rng.set_stream(self.rng_stream);
+        rng.set_word_pos(word_pos);
+        l.rng = rng;
+        match (&self.running, l.running.is_some()) {
+            (Some(bits), true) => {
+                l.running = Some(
+                    Running::from_bits(bits, l.ctx.spec.obs_dim)
+                        .map_err(|e| format!("{RESUME_KEY}: {e}"))?,
+                );
+            }
+            (None, false) => {}
+            (saved, _) => {
+                return Err(format!(
+                    "{RESUME_KEY}: the checkpoint {} observation statistics and the run {}",
+                    if saved.is_some() { "has" } else { "has no" },
+                    if l.running.is_some() {
+                        "normalises observations"
+                    } else {
+                        "does not"
+                    }
+                ));
+            }
+        }
+        if let (Some(bits), Some(decay)) = (self.value_norm, l.p.value_norm_decay) {
+            l.value_norm = Some(ValueNorm::from_bits(bits, decay));
+        }
+        Ok(())
     }
 }
 
@@ -442,36 +564,6 @@ impl LearnerAlgorithm for PpoLearner<'_> {
         let early_stops = p.target_kl.map(|_| self.early_stops);
         self.progress.summary(last, early_stops)
     }
-}
-
-fn write(
-    run_dir: &Path,
-    ppo: &Ppo,
-    (norm, norm_rows, value_norm): (Option<&ObsNorm>, u64, Option<&ValueNorm>),
-    config: &Config,
-    ctx: &RunContext,
-    counts: CheckpointCounts,
-) -> Result<std::path::PathBuf, LearnerError> {
-    let extra: HashMap<String, String> = [(
-        "hidden".to_string(),
-        config
-            .ppo()
-            .hidden
-            .iter()
-            .map(|h| h.to_string())
-            .collect::<Vec<_>>()
-            .join(","),
-    )]
-    .into();
-    write_checkpoint_as(
-        run_dir,
-        FORMAT,
-        &checkpoint_tensors(ppo.nets(), norm, norm_rows, value_norm),
-        config,
-        ctx,
-        counts,
-        extra,
-    )
 }
 
 /// Where a batch's minibatch steps sit on the learning-rate schedule.
@@ -785,6 +877,148 @@ mod tests {
             (12, 12, false)
         );
         assert_eq!(loose.last, all.last);
+    }
+
+    /// A PPO run small enough for a unit test that takes every path of the learner's state:
+    /// the observation and value normalisers, an early stop on the KL, a linear schedule,
+    /// the gradient norm clip and the log σ ceiling.
+    fn resume_config() -> Config {
+        Config {
+            algorithm: armrl_proto::Algorithm::Ppo,
+            ppo: Some(PpoConfig {
+                hidden: vec![8],
+                fragment_steps: 8,
+                fragments_per_batch: 4,
+                epochs: 3,
+                minibatch_size: 8,
+                lr: 1e-2,
+                target_kl: Some(0.002),
+                max_grad_norm: Some(0.5),
+                final_log_std: Some(-1.0),
+                value_norm_decay: Some(0.9),
+                ..PpoConfig::default()
+            }),
+            normalise_observations: true,
+            lr_schedule: crate::LrSchedule::Linear,
+            keep_checkpoints: 10,
+            ..Config::default()
+        }
+    }
+
+    fn resume_context() -> RunContext {
+        RunContext {
+            run_id: "resume-test".into(),
+            shape: armrl_proto::ipc::RunShape {
+                n_actors: 1,
+                step_buffer: 8,
+            },
+            spec: armrl_proto::EnvSpec {
+                obs_dim: 3,
+                action_dim: 2,
+                frame: armrl_proto::FrameShape::NONE,
+            },
+            batch_size: 32,
+            frame_stack: 1,
+            policy_hidden: vec![8],
+            policy_encoder: None,
+            policy_log_std_bounds: [-5.0, 2.0],
+            algorithm: armrl_proto::Algorithm::Ppo,
+            fragment_steps: 8,
+        }
+    }
+
+    /// Replay's answer number `k`: 4 fragments of 8 seeded steps (3 observations, 2
+    /// actions, an episode ending in fragment 2).
+    fn answer(k: u64) -> (BatchHeader, Vec<f32>) {
+        let layout = BatchLayout::on_policy(32, 3, 2);
+        let mut rng = ChaCha8Rng::seed_from_u64(1000 + k);
+        let mut payload: Vec<f32> = (0..layout.len())
+            .map(|_| rand::Rng::random_range(&mut rng, -1.0..1.0))
+            .collect();
+        let [_, _, _, disc, _] = layout.ranges();
+        let [logp, end] = layout.behaviour_ranges();
+        payload[disc].fill(0.99);
+        for v in &mut payload[logp] {
+            *v -= 2.0;
+        }
+        let end_of = |i: usize| f32::from(i == 2 * 8 + 5);
+        for (i, v) in payload[end].iter_mut().enumerate() {
+            *v = end_of(i);
+        }
+        let header = BatchHeader {
+            batch_size: 32,
+            obs_dim: 3,
+            action_dim: 2,
+            frame_stack: 1,
+            behaviour: 1,
+            ..BatchHeader::default()
+        };
+        (header, payload)
+    }
+
+    fn train_on(l: &mut PpoLearner<'_>, k: u64) {
+        let (header, payload) = answer(k);
+        let (rollout, _) = l.prepare(&header, &payload).unwrap().unwrap();
+        l.epochs_over(&rollout).unwrap();
+    }
+
+    /// Everything a next batch's training reads, as bits: the networks, Adam's moments,
+    /// the normalisers, the generator and the counts.
+    fn state_of(l: &PpoLearner<'_>) -> (Vec<(String, Vec<u32>)>, ResumeState, CheckpointCounts) {
+        let mut t = checkpoint_tensors(l.ppo.nets(), l.norm.as_ref(), l.norm_rows, None);
+        l.ppo.optimiser_tensors(&mut t);
+        let bits = t
+            .into_iter()
+            .map(|(k, (_, v))| (k, v.iter().map(|x| x.to_bits()).collect()))
+            .collect();
+        (bits, ResumeState::of(l), l.progress.counts)
+    }
+
+    #[test]
+    fn a_resumed_learner_goes_on_bit_for_bit_as_an_uninterrupted_one() {
+        let (config, ctx) = (resume_config(), resume_context());
+        let dir = std::env::temp_dir().join(format!("armrl-ppo-resume-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let planned = planned_updates(&config.ppo(), 32 * 6);
+        let fresh = Resume::default();
+        let mut a = PpoLearner::open(&config, &ctx, 1, &dir, &fresh, planned).unwrap();
+        for k in 0..3 {
+            train_on(&mut a, k);
+        }
+        assert!(a.early_stops > 0, "the test takes the KL stop's path");
+        let path = a.write_checkpoint().unwrap();
+        let resume = Resume {
+            checkpoint: Some(path.clone()),
+            weights_version_floor: 0,
+        };
+        // Another seed: nothing of the fresh initialisation may leak into the resumed one.
+        let mut b = PpoLearner::open(&config, &ctx, 77, &dir, &resume, planned).unwrap();
+        assert_eq!(state_of(&b), state_of(&a), "the checkpoint gives back the state");
+        for k in 3..6 {
+            train_on(&mut a, k);
+            train_on(&mut b, k);
+            assert_eq!(state_of(&b), state_of(&a), "after batch {k}");
+        }
+
+        // A checkpoint missing one of Adam's tensors is refused, naming it.
+        let (mut tensors, meta) = params::read_safetensors(&path).unwrap();
+        tensors.remove("adam.ppo.value.0.bias.v").unwrap();
+        let partial = dir.join("partial.safetensors");
+        params::write_safetensors(&partial, &tensors, meta).unwrap();
+        let resume = Resume {
+            checkpoint: Some(partial),
+            weights_version_floor: 0,
+        };
+        let err = PpoLearner::open(&config, &ctx, 1, &dir, &resume, planned)
+            .err()
+            .expect("a partial optimiser state is refused")
+            .to_string();
+        assert!(
+            err.contains("adam.ppo.value.0.bias.v") && err.contains("partial.safetensors"),
+            "{err}"
+        );
+        std::fs::remove_dir_all(dir).unwrap();
     }
 
     #[test]
