@@ -9,6 +9,7 @@
 
 pub mod buffer;
 mod codec;
+pub mod log;
 pub mod queue;
 pub mod rate_limiter;
 pub mod sampler;
