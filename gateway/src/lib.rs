@@ -13,7 +13,8 @@
 pub mod forward;
 pub mod hello;
 pub mod refusals;
-pub mod resend;
+/// The store of sent, not yet acknowledged steps (the steps protocol's, in `armrl-proto`).
+pub use armrl_proto::resend;
 pub mod secret;
 pub mod session;
 pub mod wire;

@@ -14,6 +14,7 @@ use bytemuck::{Pod, Zeroable};
 use iceoryx2::prelude::ZeroCopySend;
 
 pub mod ipc;
+pub mod resend;
 
 /// `eprintln!` that never panics: a line to stderr, dropped if stderr cannot be written (a
 /// role's stderr is its log file in the run directory, which may be on a full disk; the

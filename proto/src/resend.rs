@@ -1,12 +1,16 @@
-//! What an actor host keeps of the steps it has forwarded until replay on the learner host
-//! acknowledges them, so that nothing is lost when the link drops: after a reconnect the
-//! kept steps are sent again, and replay's per-actor counters refuse the ones it already
-//! has. Replay's acknowledgement is [`armrl_proto::ReplayStatus::next_seq_per_actor`]: the
-//! step it expects next from an actor, everything before it accounted for.
+//! What a sender of steps keeps of them until replay acknowledges them, so that nothing is
+//! lost when the way to replay breaks: an actor host keeps what it forwarded across the link
+//! (the gateway), and a local actor what it published (the same store and the same policy
+//! for both). After a reconnect, or a replay restart, the kept steps are sent again, and
+//! replay's per-actor counters refuse the ones it already has. Replay's acknowledgement is
+//! [`crate::ReplayStatus::next_seq_per_actor`]: the step it expects next from an actor,
+//! everything before it accounted for.
 //!
 //! The store is bounded in bytes. When it is full, an actor in simulation mode waits for
 //! acknowledgements; one in real-time mode drops its oldest kept step, and the drop is
 //! counted (replay then counts it lost, as a gap in the actor's sequence) — never silent.
+//! This is the one piece of the steps protocol's sender side beside
+//! [`crate::ipc::StepBatch`] that lives here rather than with a role: every sender uses it.
 
 use std::collections::VecDeque;
 
@@ -165,8 +169,8 @@ impl Unacked {
     }
 }
 
-/// How many steps just before `first` the sender will never send (see
-/// [`crate::wire::StepBatch::lead`]): those after the kept step `before`, or, with none
+/// How many steps just before `first` the sender will never send (the `lead` of the
+/// gateway's wire batches): those after the kept step `before`, or, with none
 /// kept before it, those from replay's acknowledgement `acknowledged` on.
 pub fn lead(first: u64, before: Option<u64>, acknowledged: u64) -> u32 {
     let from = before.map_or(acknowledged, |b| b + 1);
