@@ -404,13 +404,24 @@ impl Acks {
         }
     }
 
-    /// Steps of `actor_id` settled by `status`, with `steps_sent` sent so far.
+    /// Steps of `actor_id` settled by `status` (acknowledged), with `steps_sent` sent so far.
     fn settled(&mut self, status: &ReplayStatus, actor_id: u32, steps_sent: u64) -> u64 {
+        self.follow(status, steps_sent);
+        status.next_seq_per_actor[actor_id as usize].max(self.base)
+    }
+
+    /// Steps of `actor_id` replay has received (what its rate limiter has counted), with
+    /// `steps_sent` sent so far.
+    fn received(&mut self, status: &ReplayStatus, actor_id: u32, steps_sent: u64) -> u64 {
+        self.follow(status, steps_sent);
+        status.received_seq_per_actor[actor_id as usize].max(self.base)
+    }
+
+    fn follow(&mut self, status: &ReplayStatus, steps_sent: u64) {
         if status.epoch != self.epoch {
             self.epoch = status.epoch;
             self.base = steps_sent;
         }
-        status.next_seq_per_actor[actor_id as usize].max(self.base)
     }
 }
 
@@ -816,8 +827,9 @@ impl Credit {
             .map_err(|e| ports.error("receive status", &e))?
         {
             self.status = *s;
-            let settled = self.acks.settled(&self.status, ports.actor_id, steps_sent);
-            self.left = self.status.insert_credit - steps_sent.saturating_sub(settled) as i64;
+            // The credit counts what replay's limiter has counted: received, durable or not.
+            let received = self.acks.received(&self.status, ports.actor_id, steps_sent);
+            self.left = self.status.insert_credit - steps_sent.saturating_sub(received) as i64;
         }
         Ok(())
     }
@@ -1096,7 +1108,7 @@ impl<'a> ActorLoop<'a> {
         let summary = ActorSummary {
             actor_id,
             env_steps: incarnation.env_steps_done,
-            steps_sent: status.next_seq_per_actor[actor_id as usize],
+            steps_sent: status.received_seq_per_actor[actor_id as usize],
             ..Default::default()
         };
         let credit = Credit::new(status);
@@ -1453,6 +1465,10 @@ mod tests {
         assert_eq!(acks.settled(&status, 2, 50), 50);
         // Later steps are acknowledged by the new process as usual.
         status.next_seq_per_actor[2] = 58;
+        assert_eq!(acks.settled(&status, 2, 60), 58);
+        // What was received counts apart from what is acknowledged (durable).
+        status.received_seq_per_actor[2] = 59;
+        assert_eq!(acks.received(&status, 2, 60), 59);
         assert_eq!(acks.settled(&status, 2, 60), 58);
     }
 }

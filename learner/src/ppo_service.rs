@@ -219,7 +219,7 @@ impl<'a> PpoLearner<'a> {
                 .normalise_observations
                 .then(|| Running::resume(n, self.norm_rows));
         }
-        // The exact state, where the checkpoint has it (armrl from protocol v6 on).
+        // The exact state, where the checkpoint has it (armrl from protocol v7 on).
         let exact = match meta.get(RESUME_KEY) {
             Some(text) => {
                 let state: ResumeState = serde_json::from_str(text)

@@ -38,8 +38,10 @@ macro_rules! log_part {
 
 /// Version of the message layouts below. Bump it with any layout change (and any change of
 /// a payload's encoding: v5, recorded instants sent as their values after an episode's first;
-/// v6, the uniform table's batches carry the statistics of every observation inserted).
-pub const PROTOCOL_VERSION: u32 = 6;
+/// v6, the uniform table's batches carry the statistics of every observation inserted; v7,
+/// replay acknowledges durable steps apart from received ones, and a step declares the
+/// steps its sender dropped before it).
+pub const PROTOCOL_VERSION: u32 = 7;
 
 /// Largest observation vector a [`Step`] can carry.
 pub const MAX_OBS_DIM: usize = 48;
@@ -205,6 +207,13 @@ pub mod step_flags {
     /// [`crate::MAX_STEPS_PER_SAMPLE`] per sample; see [`crate::steps_of`]); on a frames
     /// sample's, its next recorded instants (see [`crate::frames_of`]).
     pub const MORE: u32 = 8;
+    /// The sender keeps every step until replay acknowledges it (and sends it again after a
+    /// replay restart): replay may discard a step that does not follow what it has of the
+    /// actor (the gap is resent) instead of counting the gap as lost.
+    pub const KEEPS: u32 = 16;
+    /// The step is sent again (after a replay restart, or a link's resend): a repeat of it
+    /// is expected and harmless, counted apart from duplicates.
+    pub const RESENT: u32 = 32;
 }
 
 /// The most steps one sample of the steps service carries (its header and the payload's).
@@ -263,7 +272,7 @@ pub fn steps_of<'a>(
 /// observation travels and is stored once.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend, Pod, Zeroable)]
-#[type_name("armrl.v6.Step")]
+#[type_name("armrl.v7.Step")]
 pub struct Step {
     /// Episode counter of this actor, from 0.
     pub episode_id: u64,
@@ -289,8 +298,10 @@ pub struct Step {
     /// log π_b(a|s) of the action that led here under the policy that chose it (PPO's
     /// Gaussian, before the environment clipped the sample); 0 for SAC and random actions.
     pub log_prob: f32,
-    /// Always 0.
-    pub reserved: u32,
+    /// Steps just before this one (by [`Self::seq`]) that its sender dropped by policy and
+    /// will never send (a real-time actor past its bound of kept steps): replay counts them
+    /// as dropped, not lost. 0 for every other step.
+    pub lead: u32,
     /// The action that led to this step: in [-1, 1] for SAC; for PPO the Gaussian's sample,
     /// which the environment clips to [-1, 1].
     pub action: [f32; MAX_ACTION_DIM],
@@ -314,7 +325,7 @@ impl Step {
             action_dim: 0,
             seq: 0,
             log_prob: 0.0,
-            reserved: 0,
+            lead: 0,
             action: [0.0; MAX_ACTION_DIM],
             observation: [0.0; MAX_OBS_DIM],
         }
@@ -350,7 +361,7 @@ impl Default for Step {
 /// The learner's request for one batch of transitions.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend, Pod, Zeroable)]
-#[type_name("armrl.v6.SampleRequest")]
+#[type_name("armrl.v7.SampleRequest")]
 pub struct SampleRequest {
     /// Sequence number chosen by the learner; echoed in the [`BatchHeader`].
     pub seq: u64,
@@ -366,7 +377,7 @@ const _: () = assert!(size_of::<SampleRequest>() == 16);
 /// [`BatchLayout`].
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, ZeroCopySend, Pod, Zeroable)]
-#[type_name("armrl.v6.BatchHeader")]
+#[type_name("armrl.v7.BatchHeader")]
 pub struct BatchHeader {
     /// The request's [`SampleRequest::seq`].
     pub seq: u64,
@@ -526,7 +537,7 @@ impl BatchLayout {
 
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, ZeroCopySend, Pod, Zeroable)]
-#[type_name("armrl.v6.WeightsHeader")]
+#[type_name("armrl.v7.WeightsHeader")]
 pub struct WeightsHeader {
     /// Monotonic version, from 1; an actor that has none acts with version 0.
     pub version: u64,
@@ -545,7 +556,7 @@ const _: () = assert!(size_of::<WeightsHeader>() == 32);
 /// Statistics of one finished episode.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend, Pod, Zeroable)]
-#[type_name("armrl.v6.EpisodeStats")]
+#[type_name("armrl.v7.EpisodeStats")]
 pub struct EpisodeStats {
     /// The actor's episode counter.
     pub episode_id: u64,
@@ -582,7 +593,7 @@ const _: () = assert!(size_of::<EpisodeStats>() == 56);
 /// rgb8 (none when both are 0).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, ZeroCopySend, Pod, Zeroable)]
-#[type_name("armrl.v6.FrameHeader")]
+#[type_name("armrl.v7.FrameHeader")]
 pub struct FrameHeader {
     /// Episode of the actor.
     pub episode_id: u64,
@@ -691,7 +702,7 @@ pub mod role_kind {
 /// heartbeats stop is hung, and the supervisor treats it as dead.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, Default, ZeroCopySend, Pod, Zeroable)]
-#[type_name("armrl.v6.Heartbeat")]
+#[type_name("armrl.v7.Heartbeat")]
 pub struct Heartbeat {
     /// Beats sent by this process.
     pub seq: u64,
@@ -711,7 +722,7 @@ const _: () = assert!(size_of::<Heartbeat>() == 24);
 /// Learner progress, published every few updates.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend, Pod, Zeroable)]
-#[type_name("armrl.v6.LearnerStats")]
+#[type_name("armrl.v7.LearnerStats")]
 pub struct LearnerStats {
     /// Updates done (SAC's updates, PPO's minibatch steps).
     pub updates: u64,
@@ -751,7 +762,7 @@ pub mod algorithm {
 /// Replay's state as the actors and the supervisor need it; history 1, newest wins.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend, Pod, Zeroable)]
-#[type_name("armrl.v6.ReplayStatus")]
+#[type_name("armrl.v7.ReplayStatus")]
 pub struct ReplayStatus {
     /// Steps currently stored.
     pub size: u64,
@@ -767,17 +778,24 @@ pub struct ReplayStatus {
     /// Steps received from each actor id, stored or refused (refusals are counted in
     /// `rejected_total`).
     pub inserts_per_actor: [u64; MAX_ACTORS],
-    /// The [`Step::seq`] replay expects next from each actor id: every step before it is
-    /// accounted for (stored, refused, or lost). An actor's acknowledgement.
+    /// Each actor id's acknowledgement: every step before this [`Step::seq`] is accounted
+    /// for (stored, refused, dropped or lost) and survives a restart of replay. Actors trim
+    /// the steps they keep by it.
     pub next_seq_per_actor: [u64; MAX_ACTORS],
+    /// The [`Step::seq`] replay expects next from each actor id: every step before it has
+    /// been received and counted by its rate limiter (durable or not yet). At least
+    /// [`Self::next_seq_per_actor`]; what an actor's insert credit is reckoned from.
+    pub received_seq_per_actor: [u64; MAX_ACTORS],
     /// Steps lost: gaps in an actor's [`Step::seq`] (steps sent to a replay process that
     /// died after its last snapshot, or dropped by a realtime actor).
     pub lost_total: u64,
+    /// Steps their senders declared dropped by policy ([`Step::lead`]).
+    pub dropped_by_policy_total: u64,
     /// Changes whenever a replay process starts (a restart): actors then know that steps
     /// they sent before are either accounted for or lost.
     pub epoch: u64,
 }
-const _: () = assert!(size_of::<ReplayStatus>() == 56 + 16 * MAX_ACTORS);
+const _: () = assert!(size_of::<ReplayStatus>() == 64 + 24 * MAX_ACTORS);
 
 impl ReplayStatus {
     /// A zeroed status.
@@ -790,7 +808,9 @@ impl ReplayStatus {
             insert_credit: 0,
             inserts_per_actor: [0; MAX_ACTORS],
             next_seq_per_actor: [0; MAX_ACTORS],
+            received_seq_per_actor: [0; MAX_ACTORS],
             lost_total: 0,
+            dropped_by_policy_total: 0,
             epoch: 0,
         }
     }

@@ -629,6 +629,7 @@ impl<'a> Replay<'a> {
             };
             status.inserts_per_actor = self.counts.per_actor;
             status.next_seq_per_actor = self.counts.next_seq;
+            status.received_seq_per_actor = self.counts.next_seq;
             status.lost_total = self.counts.lost;
             status.epoch = self.epoch;
             ports

@@ -150,8 +150,9 @@ pub fn sink(args: &SideArgs) -> Result<()> {
             for (h, _) in armrl_proto::steps_of(s.user_header(), s.payload())? {
                 first.get_or_insert_with(Instant::now);
                 received += 1;
-                st.next_seq_per_actor[h.actor_id as usize % armrl_proto::MAX_ACTORS] =
-                    u64::from(h.seq) + 1;
+                let id = h.actor_id as usize % armrl_proto::MAX_ACTORS;
+                st.next_seq_per_actor[id] = u64::from(h.seq) + 1;
+                st.received_seq_per_actor[id] = u64::from(h.seq) + 1;
                 st.inserts_total = received;
                 if received == args.count {
                     last = Some(Instant::now());

@@ -508,9 +508,9 @@ impl Expected {
                 self.resync = [true; MAX_ACTORS];
             }
             self.epoch = Some(s.epoch);
-            self.next = s.next_seq_per_actor;
+            self.next = s.received_seq_per_actor;
         }
-        for (e, n) in self.next.iter_mut().zip(s.next_seq_per_actor) {
+        for (e, n) in self.next.iter_mut().zip(s.received_seq_per_actor) {
             *e = (*e).max(n);
         }
     }
