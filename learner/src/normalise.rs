@@ -268,7 +268,11 @@ mod tests {
         a.add(&[0.3, 0.2]);
         b.add(&[0.3, 0.2]);
         assert_eq!(a.to_bits(), b.to_bits());
-        assert!(Running::from_bits(&r.to_bits(), 3).unwrap_err().contains("2 / 2 features"));
+        assert!(
+            Running::from_bits(&r.to_bits(), 3)
+                .unwrap_err()
+                .contains("2 / 2 features")
+        );
         let mut v = ValueNorm::new(0.99);
         v.update(&[-12.5, -3.25, 7.0]);
         assert_eq!(ValueNorm::from_bits(v.to_bits(), 0.99), v);

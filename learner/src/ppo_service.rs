@@ -22,10 +22,10 @@ use crate::ppo::{GaussianPolicy, Minibatch, Ppo, PpoInfo, PpoNets, gae, log_prob
 use crate::role::{LearnerError, LearnerSummary, Resume, port_err};
 use crate::{Config, PpoConfig};
 use armrl_policy::checkpoint::take_values;
+use armrl_proto::{BatchHeader, BatchLayout, LearnerStats, RunContext, SampleRequest, algorithm};
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
-use armrl_proto::{BatchHeader, BatchLayout, LearnerStats, RunContext, SampleRequest, algorithm};
 use std::collections::HashMap;
 use std::path::Path;
 
@@ -392,9 +392,14 @@ impl<'a> PpoLearner<'a> {
             self.value_norm.as_ref(),
         );
         self.ppo.optimiser_tensors(&mut tensors);
-        let hidden = self.p.hidden.iter().map(|h| h.to_string()).collect::<Vec<_>>();
-        let state = serde_json::to_string(&ResumeState::of(self))
-            .expect("the resume state serialises");
+        let hidden = self
+            .p
+            .hidden
+            .iter()
+            .map(|h| h.to_string())
+            .collect::<Vec<_>>();
+        let state =
+            serde_json::to_string(&ResumeState::of(self)).expect("the resume state serialises");
         let extra: HashMap<String, String> = [
             ("hidden".to_string(), hidden.join(",")),
             (RESUME_KEY.to_string(), state),
@@ -433,7 +438,12 @@ struct ResumeState {
 impl ResumeState {
     fn of(l: &PpoLearner<'_>) -> Self {
         Self {
-            rng_seed: l.rng.get_seed().iter().map(|b| format!("{b:02x}")).collect(),
+            rng_seed: l
+                .rng
+                .get_seed()
+                .iter()
+                .map(|b| format!("{b:02x}"))
+                .collect(),
             rng_stream: l.rng.get_stream(),
             rng_word_pos: l.rng.get_word_pos().to_string(),
             running: l.running.as_ref().map(Running::to_bits),
@@ -798,7 +808,9 @@ mod tests {
         let (o, a) = (ppo.nets().obs_dim(), ppo.nets().action_dim());
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut uniform = |k: usize| -> Vec<f32> {
-            (0..k).map(|_| rand::Rng::random_range(&mut rng, -1.0..1.0)).collect()
+            (0..k)
+                .map(|_| rand::Rng::random_range(&mut rng, -1.0..1.0))
+                .collect()
         };
         let obs = uniform(n * o);
         let action = uniform(n * a);
@@ -841,7 +853,15 @@ mod tests {
                 epochs: epochs_n,
                 ..p.clone()
             };
-            let done = epochs(&mut ppo, &rollout, &p, schedule, &mut ChaCha8Rng::seed_from_u64(1), 0).unwrap();
+            let done = epochs(
+                &mut ppo,
+                &rollout,
+                &p,
+                schedule,
+                &mut ChaCha8Rng::seed_from_u64(1),
+                0,
+            )
+            .unwrap();
             let value: Vec<Vec<f32>> = ppo.nets().value.iter().map(|l| l.w.clone()).collect();
             (done, ppo.nets().log_std.clone(), value)
         };
@@ -994,7 +1014,11 @@ mod tests {
         };
         // Another seed: nothing of the fresh initialisation may leak into the resumed one.
         let mut b = PpoLearner::open(&config, &ctx, 77, &dir, &resume, planned).unwrap();
-        assert_eq!(state_of(&b), state_of(&a), "the checkpoint gives back the state");
+        assert_eq!(
+            state_of(&b),
+            state_of(&a),
+            "the checkpoint gives back the state"
+        );
         for k in 3..6 {
             train_on(&mut a, k);
             train_on(&mut b, k);

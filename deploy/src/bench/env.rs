@@ -7,7 +7,7 @@
 //! with its 160×90 wrist camera rendered every step, for each safety filter, beside
 //! Gymnasium's `Reacher-v5` rendering 160×90 `rgb_array` frames (software OpenGL).
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use armrl_actor::control::safety::SafetyMode;
 use armrl_actor::env::Env;
 use armrl_actor::env::probe::{Physics, push_probe};
