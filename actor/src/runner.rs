@@ -14,6 +14,7 @@ use crate::env::{InvalidValue, mix_seed};
 use armrl_policy::network::PolicyShape;
 use armrl_policy::{Acting, FrameStack};
 use armrl_proto::ipc::{self, IpcError};
+use armrl_proto::resend::Unacked;
 use armrl_proto::{
     Algorithm, EnvSpec, EpisodeStats, FrameHeader, MAX_ACTION_DIM, MAX_OBS_DIM, ReplayStatus,
     RunContext, Step, WeightsHeader, role_kind, step_flags,
@@ -350,6 +351,9 @@ pub struct ActorSummary {
     pub env_steps: u64,
     /// Steps replay accounted for at the end (stored, refused or lost; its counter).
     pub steps_acknowledged: u64,
+    /// Kept steps let go before replay acknowledged them (realtime mode only, past the
+    /// bound of kept steps): lost if replay then restarts before it has them.
+    pub kept_dropped: u64,
     /// Steps replay could not take (realtime mode only).
     pub steps_dropped: u64,
     /// Finished episodes.
@@ -386,10 +390,12 @@ pub struct ActorSummary {
 
 /// Which of an actor's steps replay has accounted for, across replay restarts.
 ///
-/// Replay's status says, per actor id, the step counter it expects next. A restarted replay
-/// (a new epoch) starts from its snapshot and never sees the steps sent to the process that
-/// died: they are lost, and will never be acknowledged. So, once an actor sees a new epoch,
-/// every step it sent before counts as settled (lost, or on its way to the new process).
+/// Replay's status says, per actor id, the step counter it has acknowledged (every step
+/// before it durable) and the one it has received. The actor keeps every step it sent until
+/// acknowledged, and sends the kept ones again to a restarted replay (a new epoch), which
+/// comes back with every step it acknowledged. Steps sent before the oldest one kept then
+/// (a real-time actor's dropped ones, or any a replay without its log lost) will never
+/// come: they count as settled.
 #[derive(Debug, Clone, Copy)]
 struct Acks {
     epoch: u64,
@@ -404,24 +410,26 @@ impl Acks {
         }
     }
 
-    /// Steps of `actor_id` settled by `status` (acknowledged), with `steps_sent` sent so far.
-    fn settled(&mut self, status: &ReplayStatus, actor_id: u32, steps_sent: u64) -> u64 {
-        self.follow(status, steps_sent);
+    /// Steps of `actor_id` settled by `status` (acknowledged).
+    fn settled(&self, status: &ReplayStatus, actor_id: u32) -> u64 {
         status.next_seq_per_actor[actor_id as usize].max(self.base)
     }
 
-    /// Steps of `actor_id` replay has received (what its rate limiter has counted), with
-    /// `steps_sent` sent so far.
-    fn received(&mut self, status: &ReplayStatus, actor_id: u32, steps_sent: u64) -> u64 {
-        self.follow(status, steps_sent);
+    /// Steps of `actor_id` replay has received (what its rate limiter has counted).
+    fn received(&self, status: &ReplayStatus, actor_id: u32) -> u64 {
         status.received_seq_per_actor[actor_id as usize].max(self.base)
     }
 
-    fn follow(&mut self, status: &ReplayStatus, steps_sent: u64) {
-        if status.epoch != self.epoch {
-            self.epoch = status.epoch;
-            self.base = steps_sent;
+    /// Follows `status`: whether it is of a new replay process (its epoch changed), which
+    /// then gets the kept steps again, from `oldest_kept` (or, with none kept, from
+    /// `steps_sent`: everything before is settled).
+    fn follow(&mut self, status: &ReplayStatus, steps_sent: u64, oldest_kept: Option<u64>) -> bool {
+        if status.epoch == self.epoch {
+            return false;
         }
+        self.epoch = status.epoch;
+        self.base = self.base.max(oldest_kept.unwrap_or(steps_sent));
+        true
     }
 }
 
@@ -573,6 +581,13 @@ struct Ports {
     /// State steps not yet sent (see [`ipc::StepBatch`]); a real-time actor sends each at
     /// once.
     batch: std::cell::RefCell<ipc::StepBatch>,
+    /// Every step sent and not yet acknowledged (its bytes and its frame's), for a
+    /// restarted replay: a simulation actor waits at [`Credit`]'s bound before this store
+    /// fills; a real-time actor drops its oldest kept step then (counted).
+    kept: std::cell::RefCell<Unacked>,
+    /// After a replay restart with none of the steps it lacks kept: the counter it has, which
+    /// the next step declares (its `lead`) so that replay takes it across the gap.
+    resync_from: std::cell::Cell<Option<u64>>,
     realtime: bool,
     episodes: Publisher<ipc::Ipc, EpisodeStats, ()>,
     status: Subscriber<ipc::Ipc, ReplayStatus, ()>,
@@ -632,6 +647,8 @@ impl Ports {
             actor_id,
             steps,
             batch: Default::default(),
+            kept: std::cell::RefCell::new(Unacked::new(MAX_UNACKED_BYTES as usize)),
+            resync_from: Default::default(),
             realtime: mode == Mode::Realtime,
             episodes,
             status,
@@ -697,10 +714,16 @@ impl Ports {
         frame: &[u8],
         summary: &mut ActorSummary,
     ) -> Result<(), ActorError> {
-        let step = Step {
+        let mut step = Step {
             seq: summary.steps_sent as u32,
+            flags: step.flags | step_flags::KEEPS,
             ..*step
         };
+        if let Some(from) = self.resync_from.take() {
+            step.flags |= step_flags::RESENT;
+            step.lead = (summary.steps_sent - from).min(u64::from(u32::MAX)) as u32;
+        }
+        self.keep(summary.steps_sent, &step, frame, summary);
         summary.steps_sent += 1;
         if frame.is_empty() {
             let due = self.batch.borrow_mut().push(step);
@@ -722,6 +745,61 @@ impl Ports {
             .map_err(|e| self.error("publish step", &e))?;
         if n == 0 {
             summary.steps_dropped += 1;
+        }
+        Ok(())
+    }
+
+    /// Keeps step number `seq` with its `frame` until replay acknowledges it: past the
+    /// store's bound (a real-time actor only: one in simulation waits before) its oldest
+    /// kept step is let go, counted.
+    fn keep(&self, seq: u64, step: &Step, frame: &[u8], summary: &mut ActorSummary) {
+        let mut kept = self.kept.borrow_mut();
+        let parts = [bytemuck::bytes_of(step), frame];
+        while kept.keep_parts(seq, &parts).is_err() {
+            if kept.drop_oldest().is_none() {
+                break;
+            }
+            summary.kept_dropped += 1;
+        }
+    }
+
+    /// Sends the kept steps from `from` on again (a restarted replay has the ones before),
+    /// each as a sample of its own, marked [`step_flags::RESENT`], the first declaring the
+    /// steps before it that are not kept (its `lead`); with none kept, the next step sent
+    /// declares them. The steps publisher first connects to the new replay's subscriber,
+    /// and the batch goes out first (its steps are kept: replay takes them once, in order).
+    fn send_again(&self, from: u64, steps_sent: u64) -> Result<(), ActorError> {
+        self.steps
+            .update_connections()
+            .map_err(|e| self.error("connect steps", &e))?;
+        self.batch
+            .borrow_mut()
+            .send(&self.steps)
+            .map_err(|e| self.error("publish steps", &e))?;
+        let kept = self.kept.borrow();
+        let (_, steps) = kept.pending_from(from);
+        let mut first = true;
+        for (seq, bytes) in steps {
+            let n = size_of::<Step>();
+            let mut step: Step = bytemuck::pod_read_unaligned(&bytes[..n]);
+            step.flags |= step_flags::RESENT;
+            if std::mem::take(&mut first) {
+                step.lead = (seq - from).min(u64::from(u32::MAX)) as u32;
+            }
+            let frame = &bytes[n..];
+            let sample = self
+                .steps
+                .loan_slice_uninit(frame.len())
+                .map_err(|e| self.error("loan step", &e))?;
+            let mut sample = sample;
+            *sample.user_header_mut() = step;
+            sample
+                .write_from_slice(frame)
+                .send()
+                .map_err(|e| self.error("publish step", &e))?;
+        }
+        if first && from < steps_sent {
+            self.resync_from.set(Some(from));
         }
         Ok(())
     }
@@ -784,7 +862,7 @@ impl Ports {
             heart.beat();
             credit.refresh(self, summary.steps_sent)?;
             summary.steps_acknowledged = credit.status.next_seq_per_actor[self.actor_id as usize];
-            if credit.settled(self.actor_id, summary.steps_sent) >= expected {
+            if credit.settled(self.actor_id) >= expected {
                 return Ok(());
             }
             if t0.elapsed().as_secs_f64() > timeout_s {
@@ -808,14 +886,23 @@ struct Credit {
     status: ReplayStatus,
     left: i64,
     acks: Acks,
+    /// Steps sent and not yet acknowledged (durable) past which a simulation actor waits.
+    max_unacked: u64,
 }
 
+/// Bytes of steps sent and not yet acknowledged past which a simulation actor waits: what a
+/// replay whose log cannot be written (a full disk) holds for it in memory.
+const MAX_UNACKED_BYTES: u64 = 64 << 20;
+
 impl Credit {
-    fn new(status: ReplayStatus) -> Self {
+    /// The credit of a replay status, for steps of `frame_bytes` frames.
+    fn new(status: ReplayStatus, frame_bytes: usize) -> Self {
+        let step_bytes = (size_of::<armrl_proto::Step>() + frame_bytes) as u64;
         Self {
             left: status.insert_credit,
             acks: Acks::new(&status),
             status,
+            max_unacked: (MAX_UNACKED_BYTES / step_bytes).max(1024),
         }
     }
 
@@ -827,16 +914,30 @@ impl Credit {
             .map_err(|e| ports.error("receive status", &e))?
         {
             self.status = *s;
-            // The credit counts what replay's limiter has counted: received, durable or not.
-            let received = self.acks.received(&self.status, ports.actor_id, steps_sent);
-            self.left = self.status.insert_credit - steps_sent.saturating_sub(received) as i64;
+            let id = ports.actor_id as usize;
+            ports
+                .kept
+                .borrow_mut()
+                .acknowledge(self.status.next_seq_per_actor[id]);
+            let oldest = ports.kept.borrow().pending().next().map(|(seq, _)| seq);
+            if self.acks.follow(&self.status, steps_sent, oldest) {
+                // A new replay process: it gets what it lacks of the kept steps.
+                ports.send_again(self.status.received_seq_per_actor[id], steps_sent)?;
+            }
+            // The credit counts what replay's limiter has counted: received, durable or not;
+            // and no more than `max_unacked` steps go ahead of replay's acknowledgement.
+            let received = self.acks.received(&self.status, ports.actor_id);
+            let acked = self.acks.settled(&self.status, ports.actor_id);
+            let unacked_left = self.max_unacked as i64 - steps_sent.saturating_sub(acked) as i64;
+            self.left = (self.status.insert_credit - steps_sent.saturating_sub(received) as i64)
+                .min(unacked_left);
         }
         Ok(())
     }
 
     /// Steps of `actor_id` replay has settled.
-    fn settled(&mut self, actor_id: u32, steps_sent: u64) -> u64 {
-        self.acks.settled(&self.status, actor_id, steps_sent)
+    fn settled(&self, actor_id: u32) -> u64 {
+        self.acks.settled(&self.status, actor_id)
     }
 
     /// One step sent.
@@ -1111,7 +1212,7 @@ impl<'a> ActorLoop<'a> {
             steps_sent: status.received_seq_per_actor[actor_id as usize],
             ..Default::default()
         };
-        let credit = Credit::new(status);
+        let credit = Credit::new(status, spec.frame.bytes());
         let weights_version = 0u64;
         let action = vec![0.0f32; spec.action_dim];
         let clipped = vec![0.0f32; spec.action_dim];
@@ -1457,18 +1558,28 @@ mod tests {
         status.epoch = 7;
         let mut acks = Acks::new(&status);
         status.next_seq_per_actor[2] = 40;
-        assert_eq!(acks.settled(&status, 2, 50), 40);
-        // A new replay process, restored from a snapshot that had 30 of this actor's steps:
-        // the 20 sent since are lost or on their way, never waited for.
+        assert!(!acks.follow(&status, 50, Some(40)));
+        assert_eq!(acks.settled(&status, 2), 40);
+        // A new replay process, restored with 30 of this actor's steps, when the actor kept
+        // none (a replay without its log): the 20 sent since are lost, never waited for.
         status.epoch = 8;
         status.next_seq_per_actor[2] = 30;
-        assert_eq!(acks.settled(&status, 2, 50), 50);
+        assert!(acks.follow(&status, 50, None));
+        assert_eq!(acks.settled(&status, 2), 50);
         // Later steps are acknowledged by the new process as usual.
         status.next_seq_per_actor[2] = 58;
-        assert_eq!(acks.settled(&status, 2, 60), 58);
+        assert_eq!(acks.settled(&status, 2), 58);
         // What was received counts apart from what is acknowledged (durable).
         status.received_seq_per_actor[2] = 59;
-        assert_eq!(acks.received(&status, 2, 60), 59);
-        assert_eq!(acks.settled(&status, 2, 60), 58);
+        assert_eq!(acks.received(&status, 2), 59);
+        assert_eq!(acks.settled(&status, 2), 58);
+        // Another restart, with steps 55.. kept: those are sent again and waited for, the
+        // ones before them the actor no longer has are settled.
+        status.epoch = 9;
+        status.next_seq_per_actor[2] = 52;
+        assert!(acks.follow(&status, 60, Some(55)));
+        assert_eq!(acks.settled(&status, 2), 55);
+        status.next_seq_per_actor[2] = 60;
+        assert_eq!(acks.settled(&status, 2), 60);
     }
 }

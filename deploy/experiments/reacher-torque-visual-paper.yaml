@@ -39,8 +39,9 @@ env:
 replay:
   capacity: 100000
   # A snapshot holds every frame (about 4 GB here, some 10 s of disk writes); it is written
-  # in the background (actors wait ~2 ms, deploy/results/snapshot.md). A restarted replay
-  # loses the steps since the last one.
+  # in the background (actors wait ~2 ms, deploy/results/snapshot.md). The steps since the
+  # last one are in replay's write-ahead log (replay/log/, up to 300 s of frames on disk): a
+  # restarted replay loses none it acknowledged.
   snapshot_every_s: 300.0
   min_size_to_sample: 5000
   samples_per_insert: 153.6

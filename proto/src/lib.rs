@@ -207,12 +207,14 @@ pub mod step_flags {
     /// [`crate::MAX_STEPS_PER_SAMPLE`] per sample; see [`crate::steps_of`]); on a frames
     /// sample's, its next recorded instants (see [`crate::frames_of`]).
     pub const MORE: u32 = 8;
-    /// The sender keeps every step until replay acknowledges it (and sends it again after a
-    /// replay restart): replay may discard a step that does not follow what it has of the
-    /// actor (the gap is resent) instead of counting the gap as lost.
+    /// The sender keeps every step until replay acknowledges it and sends the kept ones
+    /// again to a restarted replay: until the sender's stream is in order again (a step at
+    /// the counter replay expects, or one marked [`RESENT`]), a restarted replay discards
+    /// its steps that leave a gap (they come again) instead of counting the gap lost.
     pub const KEEPS: u32 = 16;
-    /// The step is sent again (after a replay restart, or a link's resend): a repeat of it
-    /// is expected and harmless, counted apart from duplicates.
+    /// The step is sent again (to a restarted replay, or after a link's resend): a repeat
+    /// of it is expected and harmless, counted apart from duplicates; its
+    /// [`crate::Step::lead`] declares the steps before it that will never come.
     pub const RESENT: u32 = 32;
 }
 
@@ -298,9 +300,10 @@ pub struct Step {
     /// log π_b(a|s) of the action that led here under the policy that chose it (PPO's
     /// Gaussian, before the environment clipped the sample); 0 for SAC and random actions.
     pub log_prob: f32,
-    /// Steps just before this one (by [`Self::seq`]) that its sender dropped by policy and
-    /// will never send (a real-time actor past its bound of kept steps): replay counts them
-    /// as dropped, not lost. 0 for every other step.
+    /// With [`step_flags::RESENT`]: the steps just before this one (by [`Self::seq`]) that
+    /// its sender no longer has and will never send (a real-time actor past its bound of
+    /// kept steps, or steps a replay without its log lost): replay takes this step across
+    /// the gap and counts it lost. 0 otherwise.
     pub lead: u32,
     /// The action that led to this step: in [-1, 1] for SAC; for PPO the Gaussian's sample,
     /// which the environment clips to [-1, 1].
@@ -789,13 +792,11 @@ pub struct ReplayStatus {
     /// Steps lost: gaps in an actor's [`Step::seq`] (steps sent to a replay process that
     /// died after its last snapshot, or dropped by a realtime actor).
     pub lost_total: u64,
-    /// Steps their senders declared dropped by policy ([`Step::lead`]).
-    pub dropped_by_policy_total: u64,
     /// Changes whenever a replay process starts (a restart): actors then know that steps
     /// they sent before are either accounted for or lost.
     pub epoch: u64,
 }
-const _: () = assert!(size_of::<ReplayStatus>() == 64 + 24 * MAX_ACTORS);
+const _: () = assert!(size_of::<ReplayStatus>() == 56 + 24 * MAX_ACTORS);
 
 impl ReplayStatus {
     /// A zeroed status.
@@ -810,7 +811,6 @@ impl ReplayStatus {
             next_seq_per_actor: [0; MAX_ACTORS],
             received_seq_per_actor: [0; MAX_ACTORS],
             lost_total: 0,
-            dropped_by_policy_total: 0,
             epoch: 0,
         }
     }

@@ -9,6 +9,7 @@
 
 pub mod buffer;
 mod codec;
+pub mod durable;
 pub mod log;
 pub mod queue;
 pub mod rate_limiter;
@@ -17,7 +18,7 @@ mod service;
 pub mod snapshot;
 
 pub use buffer::NStep;
-pub use service::{Persist, ReplayError, ReplaySummary, run};
+pub use service::{Persist, ReplayError, ReplaySummary, restore, run};
 
 use serde::{Deserialize, Serialize};
 
@@ -58,6 +59,27 @@ pub struct Config {
     /// the number of actors, so that a full queue always holds a whole batch (default:
     /// `32`).
     pub queue_fragments: usize,
+    /// When replay acknowledges a step to its actor (the acknowledgement actors trim the
+    /// steps they keep by): `log`, once the step is in replay's write-ahead log on disk
+    /// (`replay/log/` in the run directory, synced in groups and truncated by each
+    /// snapshot), so a replay killed at any moment comes back with every step it
+    /// acknowledged; `none`, once received, so the steps since the last snapshot die with
+    /// replay, counted as `lost_total` (default: `log`).
+    pub durability: Durability,
+    /// The log's group commit: the longest a step waits before its group is written and
+    /// synced, in milliseconds (a group also goes when a sync ends and one is due; default:
+    /// `2.0`).
+    pub log_commit_ms: f64,
+}
+
+/// See [`Config::durability`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Durability {
+    /// Acknowledged once in the write-ahead log on disk.
+    Log,
+    /// Acknowledged once received.
+    None,
 }
 
 impl Default for Config {
@@ -73,6 +95,8 @@ impl Default for Config {
             snapshot_every_s: 60.0,
             n_step: 1,
             queue_fragments: 32,
+            durability: Durability::Log,
+            log_commit_ms: 2.0,
         }
     }
 }
@@ -141,6 +165,15 @@ impl Config {
         }
         if self.n_step == 0 || self.n_step > 100 {
             return refuse("n_step", format!("{} is out of range 1..=100", self.n_step));
+        }
+        if !(self.log_commit_ms.is_finite()
+            && self.log_commit_ms > 0.0
+            && self.log_commit_ms <= 1000.0)
+        {
+            return refuse(
+                "log_commit_ms",
+                format!("{} is out of range (0, 1000]", self.log_commit_ms),
+            );
         }
         if self.step_buffer == 0 || self.step_buffer > 1 << 20 {
             return refuse(

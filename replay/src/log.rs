@@ -27,9 +27,9 @@
 use armrl_proto::PROTOCOL_VERSION;
 use std::fs::{File, OpenOptions};
 use std::io::{Seek, SeekFrom, Write};
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::path::{Path, PathBuf};
 use std::sync::mpsc::{self, Receiver, Sender};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -326,7 +326,10 @@ pub fn read(dir: &Path, log_id: u64, from_lsn: u64) -> Result<Replayed, LogError
             out.covered.push(path);
             continue;
         }
-        if header.base_lsn != expected {
+        // The first segment read may start before the snapshot's position (a roll that
+        // failed left the log in one segment): its records before the position are skipped.
+        let first = out.segments.is_empty();
+        if (first && header.base_lsn > expected) || (!first && header.base_lsn != expected) {
             return Err(LogError::Sequence {
                 path,
                 what: format!(
@@ -340,9 +343,27 @@ pub fn read(dir: &Path, log_id: u64, from_lsn: u64) -> Result<Replayed, LogError
                 ),
             });
         }
+        let before = out.records.len();
         let (records_end, torn) = read_records(&bytes, &header, &path, last, &mut out.records)?;
+        let seg_end = header.base_lsn + (records_end - SEGMENT_HEADER) as u64;
+        if first && header.base_lsn < from_lsn {
+            let covered = out.records[before..]
+                .iter()
+                .position(|r| r.lsn >= from_lsn)
+                .map_or(out.records.len(), |k| before + k);
+            let at = out.records.get(covered).map_or(seg_end, |r| r.lsn);
+            if at != from_lsn {
+                return Err(LogError::Sequence {
+                    path,
+                    what: format!(
+                        "no record starts at position {from_lsn}, where the snapshot ends"
+                    ),
+                });
+            }
+            out.records.drain(before..covered);
+        }
         out.segments.push((header.base_lsn, path));
-        expected = header.base_lsn + (records_end - SEGMENT_HEADER) as u64;
+        expected = seg_end;
         out.torn = out.torn.or(torn);
     }
     out.end_lsn = expected;
@@ -526,8 +547,20 @@ impl Log {
     /// A log in `dir` (created if missing) going on from position `base_lsn` (a restored
     /// snapshot's, after its records were read) with id `log_id`: a new segment at
     /// `base_lsn`, its header and the directory synced, and the writer thread.
-    pub fn create(dir: &Path, log_id: u64, base_lsn: u64, commit: Commit) -> Result<Self, LogError> {
+    pub fn create(
+        dir: &Path,
+        log_id: u64,
+        base_lsn: u64,
+        commit: Commit,
+    ) -> Result<Self, LogError> {
         std::fs::create_dir_all(dir).map_err(|e| io(dir, e))?;
+        // The segments before it (read by the restore) are forgotten like its own.
+        let mut bases: Vec<u64> = segments(dir)?
+            .into_iter()
+            .map(|(base, _)| base)
+            .filter(|&base| base < base_lsn)
+            .collect();
+        bases.push(base_lsn);
         let file = new_segment(dir, log_id, base_lsn)?;
         let (jobs, job_rx) = mpsc::channel();
         let (event_tx, events) = mpsc::channel();
@@ -538,7 +571,7 @@ impl Log {
             log_id,
             file,
             path: segment_path(dir, base_lsn),
-            segments: vec![base_lsn],
+            segments: bases,
             events: event_tx,
         };
         let thread = std::thread::Builder::new()
@@ -603,7 +636,9 @@ impl Log {
                 other => said.push(other),
             }
         }
-        let due = self.group_since.is_some_and(|t| t.elapsed() >= self.commit.interval)
+        let due = self
+            .group_since
+            .is_some_and(|t| t.elapsed() >= self.commit.interval)
             || self.group.len() >= self.commit.bytes;
         if !self.group.is_empty() && (now || (due && self.in_flight == 0)) {
             self.hand_off();
@@ -849,6 +884,17 @@ mod tests {
             back.end_lsn,
             last.lsn + (RECORD_OVERHEAD + last.payload.len()) as u64
         );
+        // From a position inside the one segment (a snapshot whose roll failed): the
+        // records from it on; a position between records' starts is refused.
+        for k in [1, 17, 39] {
+            let from = read(&dir, 7, records[k].lsn).unwrap();
+            assert_eq!(from.records, records[k..]);
+            assert_eq!(from.end_lsn, back.end_lsn);
+        }
+        let end = read(&dir, 7, back.end_lsn).unwrap();
+        assert!(end.records.is_empty());
+        let err = read(&dir, 7, records[5].lsn + 1).unwrap_err().to_string();
+        assert!(err.contains("no record starts at position"), "{err}");
         std::fs::remove_dir_all(dir).unwrap();
     }
 
@@ -907,7 +953,17 @@ mod tests {
         let dir = scratch("other");
         written(&dir, 3);
         let e = read(&dir, 8, 0).unwrap_err();
-        assert!(matches!(e, LogError::OtherLog { theirs: 7, ours: 8, .. }), "{e}");
+        assert!(
+            matches!(
+                e,
+                LogError::OtherLog {
+                    theirs: 7,
+                    ours: 8,
+                    ..
+                }
+            ),
+            "{e}"
+        );
         // The snapshot says the log goes on from a position no segment starts at.
         let e = read(&dir, 7, 5).unwrap_err();
         assert!(matches!(e, LogError::Sequence { .. }), "{e}");
@@ -921,7 +977,8 @@ mod tests {
         let e = read(&dir, 7, 0).unwrap_err();
         assert!(
             matches!(e, LogError::OtherVersion { .. })
-                && e.to_string().contains(&format!("v{}", PROTOCOL_VERSION + 1)),
+                && e.to_string()
+                    .contains(&format!("v{}", PROTOCOL_VERSION + 1)),
             "{e}"
         );
         std::fs::remove_dir_all(dir).unwrap();

@@ -16,8 +16,10 @@
 //! weights older than the learner's limit are dropped when they come up, and counted.
 
 use crate::buffer::{InsertError, non_finite, validate_step};
+use crate::codec::{get_f32s, get_u64, put_f32s, put_u64};
 use armrl_proto::{MAX_ACTORS, Step};
 use std::collections::VecDeque;
+use std::io::{Read, Write};
 
 /// T transitions of one actor, column by column.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -72,6 +74,7 @@ pub struct QueueCounts {
 }
 
 /// The queue of fragments.
+#[derive(Clone)]
 pub struct FragmentQueue {
     steps: usize,
     capacity: usize,
@@ -189,9 +192,7 @@ impl FragmentQueue {
     /// Drops the fragments at the front acted by weights older than `min_version`
     /// (counted), then hands out the next `n` if that many are ready.
     pub fn pop(&mut self, n: usize, min_version: u32) -> Option<Vec<Fragment>> {
-        let before = self.ready.len();
-        self.ready.retain(|f| f.oldest_version >= min_version);
-        self.counts.fragments_stale += (before - self.ready.len()) as u64;
+        self.drop_stale(min_version);
         if self.ready.len() < n {
             return None;
         }
@@ -208,6 +209,128 @@ impl FragmentQueue {
         for f in fragments.into_iter().rev() {
             self.ready.push_front(f);
         }
+    }
+
+    /// Drops the ready fragments acted by weights older than `min_version` (counted): how
+    /// many.
+    pub fn drop_stale(&mut self, min_version: u32) -> usize {
+        let before = self.ready.len();
+        self.ready.retain(|f| f.oldest_version >= min_version);
+        let dropped = before - self.ready.len();
+        self.counts.fragments_stale += dropped as u64;
+        dropped
+    }
+
+    /// Writes the queue (ready and open fragments, each actor's tail, the counts) for a
+    /// snapshot, little-endian ([`crate::codec`]).
+    pub fn write_to(&self, w: &mut impl Write) -> std::io::Result<()> {
+        let c = &self.counts;
+        for v in [
+            c.transitions,
+            c.fragments_in,
+            c.fragments_out,
+            c.fragments_stale,
+            c.breaks,
+        ] {
+            put_u64(w, v)?;
+        }
+        put_u64(w, self.ready.len() as u64)?;
+        for f in self.ready.iter().chain(&self.open) {
+            put_u64(w, u64::from(f.actor) | u64::from(f.oldest_version) << 32)?;
+            put_u64(w, f.len() as u64)?;
+            for col in [
+                &f.obs,
+                &f.action,
+                &f.reward,
+                &f.discount,
+                &f.next_obs,
+                &f.log_prob,
+                &f.end,
+            ] {
+                put_f32s(w, col)?;
+            }
+        }
+        for tail in &self.tails {
+            match tail {
+                None => put_u64(w, u64::MAX)?,
+                Some(t) => {
+                    put_u64(w, u64::from(t.t))?;
+                    put_u64(w, t.episode)?;
+                    put_f32s(w, &t.obs)?;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Reads back what [`Self::write_to`] wrote into this (empty) queue of the same shape;
+    /// a queue that does not fit its shape or its capacity is refused.
+    pub fn read_from(&mut self, r: &mut impl Read) -> Result<(), String> {
+        let io = |e: std::io::Error| format!("the queue table is truncated ({e})");
+        let c = &mut self.counts;
+        for v in [
+            &mut c.transitions,
+            &mut c.fragments_in,
+            &mut c.fragments_out,
+            &mut c.fragments_stale,
+            &mut c.breaks,
+        ] {
+            *v = get_u64(r).map_err(io)?;
+        }
+        let ready = get_u64(r).map_err(io)? as usize;
+        if ready > self.capacity {
+            return Err(format!(
+                "the queue table holds {ready} fragments; this run's queue_fragments is {}",
+                self.capacity
+            ));
+        }
+        let (o, a) = (self.obs_dim, self.action_dim);
+        for i in 0..ready + MAX_ACTORS {
+            let head = get_u64(r).map_err(io)?;
+            let n = get_u64(r).map_err(io)? as usize;
+            if n > self.steps || (i < ready && n != self.steps) {
+                return Err(format!(
+                    "a fragment of {n} steps in a queue of {}",
+                    self.steps
+                ));
+            }
+            let mut f = Fragment {
+                actor: head as u32,
+                oldest_version: (head >> 32) as u32,
+                ..Fragment::default()
+            };
+            for (col, width) in [
+                (&mut f.obs, o),
+                (&mut f.action, a),
+                (&mut f.reward, 1),
+                (&mut f.discount, 1),
+                (&mut f.next_obs, o),
+                (&mut f.log_prob, 1),
+                (&mut f.end, 1),
+            ] {
+                col.resize(n * width, 0.0);
+                get_f32s(r, col).map_err(io)?;
+            }
+            match i.checked_sub(ready) {
+                None => self.ready.push_back(f),
+                Some(actor) => self.open[actor] = f,
+            }
+        }
+        for tail in self.tails.iter_mut() {
+            let t = get_u64(r).map_err(io)?;
+            if t == u64::MAX {
+                continue;
+            }
+            let episode = get_u64(r).map_err(io)?;
+            let mut obs = vec![0.0; o];
+            get_f32s(r, &mut obs).map_err(io)?;
+            *tail = Some(Tail {
+                episode,
+                t: t as u32,
+                obs,
+            });
+        }
+        Ok(())
     }
 }
 
@@ -401,5 +524,41 @@ mod tests {
         assert_eq!(q.pop(2, 0).unwrap(), first);
         assert_eq!(q.counts().fragments_out, 2);
         assert_eq!(q.ready(), 1);
+    }
+
+    #[test]
+    fn a_queue_written_for_a_snapshot_reads_back_and_goes_on_alike() {
+        let mut q = FragmentQueue::new(3, 10, 2, 1);
+        feed(&mut q, 1, 1, 8); // two fragments ready, one open
+        feed(&mut q, 4, 2, 2);
+        // An episode under way: actor 5's tail.
+        q.insert(&step(5, 9, 0, false, 1.0)).unwrap();
+        q.insert(&step(5, 9, 1, false, 2.0)).unwrap();
+        let _ = q.pop(1, 0).unwrap();
+        let mut bytes = Vec::new();
+        q.write_to(&mut bytes).unwrap();
+        let mut back = FragmentQueue::new(3, 10, 2, 1);
+        back.read_from(&mut bytes.as_slice()).unwrap();
+        assert_eq!(back.counts(), q.counts());
+        assert_eq!((back.ready(), back.open()), (q.ready(), q.open()));
+        // Both take the same next steps into the same fragments.
+        for q in [&mut q, &mut back] {
+            q.insert(&step(5, 9, 2, true, 3.0)).unwrap();
+            feed(q, 1, 1, 12);
+        }
+        assert_eq!(back.counts(), q.counts());
+        while let Some(f) = q.pop(1, 0) {
+            assert_eq!(back.pop(1, 0), Some(f));
+        }
+        assert_eq!(back.pop(1, 0), None);
+        // Another shape, a truncated queue and a larger one than the run allows are refused.
+        let mut other = FragmentQueue::new(4, 10, 2, 1);
+        assert!(other.read_from(&mut bytes.as_slice()).is_err());
+        let mut short = FragmentQueue::new(3, 10, 2, 1);
+        let err = short.read_from(&mut &bytes[..bytes.len() - 3]).unwrap_err();
+        assert!(err.contains("truncated"), "{err}");
+        let mut small = FragmentQueue::new(3, 1, 2, 1);
+        let err = small.read_from(&mut bytes.as_slice()).unwrap_err();
+        assert!(err.contains("queue_fragments"), "{err}");
     }
 }

@@ -3,19 +3,23 @@
 //! rename), so a replay process that dies is restarted from the newest snapshot and a
 //! stopped run resumes from the one written at its stop.
 //!
-//! Steps inserted after the newest snapshot are lost with the process that held them;
-//! the actors' step counters ([`armrl_proto::Step::seq`]) let the restarted replay count
-//! them (`lost_total`). That is the documented window.
+//! Steps inserted after the newest snapshot are in replay's write-ahead log ([`crate::log`]),
+//! which the snapshot names (its id and the position it covers up to): a restarted replay
+//! reads the snapshot, then the log from that position. Without the log (`durability:
+//! none`) steps inserted after the snapshot are lost with the process that held them, and
+//! the actors' step counters ([`armrl_proto::Step::seq`]) let the restarted replay count them
+//! (`lost_total`).
 
 use crate::buffer::StepRing;
 use crate::codec::{get_u64, put_u64};
+use crate::queue::FragmentQueue;
 use armrl_proto::{MAX_ACTORS, PROTOCOL_VERSION};
 use std::io::{BufReader, BufWriter, Read, Write};
 use std::path::Path;
 
 const MAGIC: &[u8; 8] = b"ARMRLRPL";
 /// Layout of the file; bump on any change. Every number is little-endian ([`crate::codec`]).
-const FORMAT: u32 = 4;
+const FORMAT: u32 = 5;
 
 /// Replay's counts, beside the ring.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -36,6 +40,10 @@ pub struct Counts {
     pub next_seq: [u64; MAX_ACTORS],
     /// Steps lost per actor id.
     pub lost_per_actor: [u64; MAX_ACTORS],
+    /// The id of the write-ahead log that goes on from this snapshot (0: none).
+    pub log_id: u64,
+    /// The log's position the snapshot covers: its records before it are in the snapshot.
+    pub log_lsn: u64,
 }
 
 impl Default for Counts {
@@ -49,19 +57,27 @@ impl Default for Counts {
             per_actor: [0; MAX_ACTORS],
             next_seq: [0; MAX_ACTORS],
             lost_per_actor: [0; MAX_ACTORS],
+            log_id: 0,
+            log_lsn: 0,
         }
     }
 }
 
-/// Writes `ring` and `counts` to `path` atomically.
-pub fn write(path: &Path, ring: &StepRing, counts: &Counts) -> Result<(), String> {
+/// Writes `ring`, PPO's `queue` (if the run has one) and `counts` to `path` atomically.
+pub fn write(
+    path: &Path,
+    ring: &StepRing,
+    queue: Option<&FragmentQueue>,
+    counts: &Counts,
+) -> Result<(), String> {
     let err = |e: std::io::Error| format!("cannot write replay snapshot {}: {e}", path.display());
     if let Some(dir) = path.parent() {
         std::fs::create_dir_all(dir).map_err(err)?;
     }
     let tmp = path.with_extension("tmp");
-    let written = write_to(&tmp, ring, counts)
+    let written = write_to(&tmp, ring, queue, counts)
         .and_then(|()| std::fs::rename(&tmp, path))
+        .and_then(|()| sync_parent(path))
         .map_err(err);
     if written.is_err() {
         // A full disk: nothing half-written stays behind, the previous snapshot is intact.
@@ -70,7 +86,18 @@ pub fn write(path: &Path, ring: &StepRing, counts: &Counts) -> Result<(), String
     written
 }
 
-fn write_to(tmp: &Path, ring: &StepRing, counts: &Counts) -> std::io::Result<()> {
+/// Syncs the directory of `path`, so that a rename into it survives a crash of the host.
+fn sync_parent(path: &Path) -> std::io::Result<()> {
+    let dir = path.parent().filter(|d| !d.as_os_str().is_empty());
+    std::fs::File::open(dir.unwrap_or(Path::new(".")))?.sync_all()
+}
+
+fn write_to(
+    tmp: &Path,
+    ring: &StepRing,
+    queue: Option<&FragmentQueue>,
+    counts: &Counts,
+) -> std::io::Result<()> {
     let mut w = BufWriter::with_capacity(1 << 20, std::fs::File::create(tmp)?);
     w.write_all(MAGIC)?;
     w.write_all(&FORMAT.to_le_bytes())?;
@@ -81,6 +108,8 @@ fn write_to(tmp: &Path, ring: &StepRing, counts: &Counts) -> std::io::Result<()>
         counts.rejected,
         counts.lost,
         counts.duplicates,
+        counts.log_id,
+        counts.log_lsn,
     ] {
         put_u64(&mut w, v)?;
     }
@@ -93,18 +122,25 @@ fn write_to(tmp: &Path, ring: &StepRing, counts: &Counts) -> std::io::Result<()>
         put_u64(&mut w, *v)?;
     }
     ring.write_to(&mut w)?;
+    put_u64(&mut w, u64::from(queue.is_some()))?;
+    if let Some(q) = queue {
+        q.write_to(&mut w)?;
+    }
     w.write_all(MAGIC)?;
     // On the disk before the rename makes it the snapshot.
     w.into_inner().map_err(|e| e.into_error())?.sync_all()
 }
 
-/// Reads a snapshot for a ring of the given shape.
+/// Reads a snapshot for a ring of the given shape, and into `queue` (empty, of the run's
+/// shape) the queue table it holds: a snapshot with a queue for a run without one, or the
+/// other way round, is refused.
 pub fn read(
     path: &Path,
     capacity: usize,
     obs_dim: usize,
     action_dim: usize,
     frame_bytes: usize,
+    queue: Option<&mut FragmentQueue>,
 ) -> Result<(StepRing, Counts), String> {
     let bad = |why: String| format!("replay snapshot {}: {why}", path.display());
     let io = |e: std::io::Error| bad(format!("truncated or unreadable ({e})"));
@@ -134,6 +170,8 @@ pub fn read(
         &mut counts.rejected,
         &mut counts.lost,
         &mut counts.duplicates,
+        &mut counts.log_id,
+        &mut counts.log_lsn,
     ] {
         *v = get_u64(&mut r).map_err(io)?;
     }
@@ -147,6 +185,21 @@ pub fn read(
     }
     let ring =
         StepRing::read_from(&mut r, capacity, obs_dim, action_dim, frame_bytes).map_err(bad)?;
+    let has_queue = get_u64(&mut r).map_err(io)? != 0;
+    match queue {
+        Some(q) if has_queue => q.read_from(&mut r).map_err(bad)?,
+        None if !has_queue => {}
+        Some(_) => {
+            return Err(bad(
+                "it has no queue table, and this run (PPO) needs one".into()
+            ));
+        }
+        None => {
+            return Err(bad(
+                "it holds a queue table (PPO's), and this run has none".into()
+            ));
+        }
+    }
     r.read_exact(&mut magic).map_err(io)?;
     if &magic != MAGIC {
         return Err(bad("the end marker is missing".into()));
@@ -188,12 +241,14 @@ mod tests {
             inserts: 11,
             samples: 40,
             lost: 2,
+            log_id: 0xfeed,
+            log_lsn: 1234,
             ..Default::default()
         };
         counts.next_seq[1] = 6;
         counts.lost_per_actor[1] = 2;
-        write(&path, &ring, &counts).unwrap();
-        let (back, c) = read(&path, 8, 2, 1, 3).unwrap();
+        write(&path, &ring, None, &counts).unwrap();
+        let (back, c) = read(&path, 8, 2, 1, 3, None).unwrap();
         assert_eq!(c, counts);
         let mut a = Vec::new();
         let mut b = Vec::new();
@@ -212,9 +267,9 @@ mod tests {
                 .unwrap();
         }
         let part_path = dir.join("part.bin");
-        write(&part_path, &part, &Counts::default()).unwrap();
+        write(&part_path, &part, None, &Counts::default()).unwrap();
         assert!(std::fs::metadata(&part_path).unwrap().len() < 4096);
-        let (back, _) = read(&part_path, 1000, 2, 1, 3).unwrap();
+        let (back, _) = read(&part_path, 1000, 2, 1, 3, None).unwrap();
         let (mut a, mut b) = (Vec::new(), Vec::new());
         part.write_to(&mut a).unwrap();
         back.write_to(&mut b).unwrap();
@@ -222,16 +277,16 @@ mod tests {
         assert_eq!(back.num_transitions(), 4);
 
         // Another shape, a truncated file and a foreign file are refused with the path.
-        let err = read(&path, 16, 2, 1, 3).err().unwrap();
+        let err = read(&path, 16, 2, 1, 3, None).err().unwrap();
         assert!(err.contains("snapshot.bin") && err.contains("16"), "{err}");
         let bytes = std::fs::read(&path).unwrap();
         std::fs::write(&path, &bytes[..bytes.len() - 20]).unwrap();
-        let err = read(&path, 8, 2, 1, 3).err().unwrap();
+        let err = read(&path, 8, 2, 1, 3, None).err().unwrap();
         assert!(err.contains("truncated"), "{err}");
         std::fs::write(&path, b"hello").unwrap();
-        assert!(read(&path, 8, 2, 1, 3).is_err());
+        assert!(read(&path, 8, 2, 1, 3, None).is_err());
         std::fs::write(&path, [MAGIC.as_slice(), &[0; 64]].concat()).unwrap();
-        let err = read(&path, 8, 2, 1, 3).err().unwrap();
+        let err = read(&path, 8, 2, 1, 3, None).err().unwrap();
         assert!(err.contains("format 0"), "{err}");
         std::fs::remove_dir_all(dir).unwrap();
     }

@@ -151,7 +151,7 @@ fn a_full_disk_loses_no_whole_file_and_training_goes_on() {
     wait("the learner's and replay's write failures", &|| {
         let e = stderr();
         e.contains("learner could not write a checkpoint")
-            && e.contains("replay could not write its snapshot")
+            && e.contains("replay could not write its snapshot or its log")
     });
     // Room again: the run goes on writing.
     std::fs::remove_file(&filler).unwrap();
@@ -194,11 +194,21 @@ fn a_full_disk_loses_no_whole_file_and_training_goes_on() {
             .contains("No space left on device"),
         "{learner}"
     );
+    // Replay's snapshot, its log or both could not be written; acknowledgements waited for
+    // the log, and no step was lost (the actors held theirs meanwhile).
     let replay = read_json(&dir.join("roles/replay.json"));
     assert!(
-        replay["snapshot_failures"].as_u64().unwrap() >= 1,
+        replay["snapshot_failures"].as_u64().unwrap() + replay["log_failures"].as_u64().unwrap()
+            >= 1,
         "{replay}"
     );
+    assert_eq!(replay["lost_total"], 0, "{replay}");
+    let sent: u64 = summary
+        .actors
+        .iter()
+        .map(|a| a["steps_sent"].as_u64().unwrap())
+        .sum();
+    assert_eq!(replay["inserts_total"].as_u64().unwrap(), sent, "{replay}");
 
     // Nothing half-written is left behind.
     let files = files_under(&dir);

@@ -835,9 +835,9 @@ fn a_run_survives_an_actor_the_learner_replay_and_the_recorder_killed_in_turn() 
     assert_eq!(summary.restarts.recorder, 1, "{summary:?}");
     assert_eq!(summary.restarts.replay, 1, "{summary:?}");
     assert_eq!(summary.deaths.len(), 4, "{summary:?}");
-    // The whole budget was taken. Every step sent is accounted for once: inserted, or lost
-    // with the replay process that died after its last snapshot (the documented window);
-    // none twice. The restarted actor's counter goes on from its predecessor's.
+    // The whole budget was taken. Every step sent is inserted once: replay acknowledged
+    // only what its log had on disk, and the actors sent again what it had not; none
+    // twice. The restarted actor's counter goes on from its predecessor's.
     assert_eq!(summary.env_steps, 60000, "{summary:?}");
     let replay = &summary.replay;
     let actors = &summary.actors;
@@ -848,7 +848,8 @@ fn a_run_survives_an_actor_the_learner_replay_and_the_recorder_killed_in_turn() 
         .iter()
         .map(|v| v.as_u64().unwrap())
         .sum();
-    assert_eq!(inserted + u(replay, "lost_total"), sent, "{summary:?}");
+    assert_eq!(u(replay, "lost_total"), 0, "{summary:?}");
+    assert_eq!(inserted, sent, "{summary:?}");
     assert_eq!(u(replay, "duplicates_total"), 0, "{summary:?}");
     assert_eq!(u(replay, "rejected_total"), 0, "{summary:?}");
     assert!(replay["restored_from"].is_string(), "{summary:?}");
@@ -883,6 +884,109 @@ fn a_run_survives_an_actor_the_learner_replay_and_the_recorder_killed_in_turn() 
         second.counts
     );
     assert!(pids_with(&run_dir.display().to_string()).is_empty());
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
+/// Trains `text` (experiment `long`) and kills its replay `kills` times, each past the
+/// previous restart with the run at work again (the second time while it writes a snapshot,
+/// if the test catches one): the run's summary once it completed.
+fn kill_replay_during(dir: &Path, text: &str, kills: usize) -> (PathBuf, armrl_tests::Summary) {
+    let runs = dir.join("runs");
+    let mut child = spawn_train(&write(dir, "long.yaml", text), &runs);
+    let run_dir = wait_for_training(&runs, &mut child);
+    for k in 0..kills {
+        if k == 1 {
+            // During a snapshot's write, if one shows within 5 s (they take milliseconds).
+            let tmp = run_dir.join("replay/snapshot.tmp");
+            let t0 = Instant::now();
+            while !tmp.exists() && t0.elapsed() < Duration::from_secs(5) {
+                std::thread::sleep(Duration::from_micros(200));
+            }
+        }
+        let pid = signal_role(&run_dir, "replay", libc::SIGKILL);
+        wait_for_restart(&run_dir, "replay", pid, 1);
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "the run ended after replay was killed"
+        );
+    }
+    let status = wait_exit(&mut child, Duration::from_secs(180));
+    let mut err = String::new();
+    std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
+    assert_eq!(status.code(), Some(0), "{err}");
+    let summary = read_summary(&run_dir);
+    assert_eq!(summary.status, RunStatus::Completed, "{summary:?}");
+    assert_eq!(summary.restarts.replay, kills, "{summary:?}");
+    (run_dir, summary)
+}
+
+/// Every step each actor sent is in replay once: none lost, none twice.
+fn assert_every_step_inserted_once(summary: &armrl_tests::Summary) {
+    let replay = &summary.replay;
+    assert_eq!(u(replay, "lost_total"), 0, "{summary:?}");
+    assert_eq!(u(replay, "duplicates_total"), 0, "{summary:?}");
+    assert_eq!(u(replay, "rejected_total"), 0, "{summary:?}");
+    for (i, a) in summary.actors.iter().enumerate() {
+        assert_eq!(
+            replay["inserts_per_actor"][i].as_u64().unwrap(),
+            u(a, "steps_sent"),
+            "{summary:?}"
+        );
+        assert_eq!(u(a, "steps_acknowledged"), u(a, "steps_sent"), "{a}");
+    }
+    assert_eq!(replay["durability"], "log", "{replay}");
+}
+
+#[test]
+fn replay_killed_three_times_loses_no_step_it_acknowledged() {
+    let dir = scratch("kill-replay");
+    let text = std::fs::read_to_string(smoke())
+        .unwrap()
+        .replace("experiment: smoke", "experiment: long")
+        .replace("total_env_steps: 3000", "total_env_steps: 60000")
+        .replace(
+            "  error_buffer: 512.0",
+            "  error_buffer: 512.0\n  snapshot_every_s: 0.5",
+        )
+        + "  restart:\n    replay:\n      backoff_s: 0.2\n";
+    let (run_dir, summary) = kill_replay_during(&dir, &text, 3);
+    assert_eq!(summary.env_steps, 60000, "{summary:?}");
+    assert_every_step_inserted_once(&summary);
+    // Each restarted replay read its log back after its snapshot.
+    let log = std::fs::read_to_string(run_dir.join("logs/replay.log")).unwrap();
+    assert_eq!(log.matches("records of the log read").count(), 3, "{log}");
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
+#[test]
+fn a_ppo_replay_killed_twice_keeps_its_queue_and_every_step() {
+    let dir = scratch("kill-ppo-replay");
+    let text = std::fs::read_to_string(workspace().join("deploy/experiments/smoke-ppo.yaml"))
+        .unwrap()
+        .replace("experiment: smoke-ppo", "experiment: long")
+        .replace("total_env_steps: 4000", "total_env_steps: 30000")
+        .replace(
+            "  queue_fragments: 8",
+            "  queue_fragments: 8\n  snapshot_every_s: 0.5",
+        )
+        + "  restart:\n    replay:\n      backoff_s: 0.2\n";
+    let (_, summary) = kill_replay_during(&dir, &text, 2);
+    assert_eq!(summary.env_steps, 30000, "{summary:?}");
+    assert_every_step_inserted_once(&summary);
+    // 2 actors × 150 episodes of 100 steps: every transition in a fragment, and every
+    // fragment handed out, dropped as too old, or still queued at the stop (one batch may
+    // have gone out twice: handed out just before a kill, before that was on disk).
+    let replay = &summary.replay;
+    let queue = &replay["queue"];
+    assert_eq!(u(queue, "transitions"), 30000, "{queue}");
+    assert_eq!(u(queue, "fragments_in"), 600, "{queue}");
+    let (out, stale, left) = (
+        u(queue, "fragments_out"),
+        u(queue, "fragments_stale"),
+        u(replay, "queue_left"),
+    );
+    assert!(out + stale + left >= 600, "{replay}");
+    assert!(out + stale + left <= 600 + 2 * 4, "{replay}");
     std::fs::remove_dir_all(dir).unwrap();
 }
 
@@ -994,9 +1098,24 @@ fn a_stopped_and_then_a_crashed_run_resume_to_the_end_of_its_budget() {
         }
     }
     let _ = child.wait();
+    // The crash cut a record of replay's log in half: the newest segment ends in a torn
+    // record (never synced, so never acknowledged).
+    let newest = std::fs::read_dir(run_dir.join("replay/log"))
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|x| x == "wal"))
+        .max()
+        .expect("a segment of replay's log");
+    let mut torn = std::fs::OpenOptions::new()
+        .append(true)
+        .open(&newest)
+        .unwrap();
+    std::io::Write::write_all(&mut torn, &[0xab; 13]).unwrap();
+    drop(torn);
 
-    // Resumed again, from the periodic snapshot and checkpoint: the run completes, after
-    // removing the shared memory the killed processes left.
+    // Resumed again, from the periodic snapshot, the log after it and the checkpoint: the
+    // run completes, after removing the shared memory the killed processes left.
     let mut child = resume(&run_dir);
     let status = wait_exit(&mut child, Duration::from_secs(120));
     let err = stderr_of(&mut child);
@@ -1015,9 +1134,17 @@ fn a_stopped_and_then_a_crashed_run_resume_to_the_end_of_its_budget() {
         .iter()
         .map(|v| v.as_u64().unwrap())
         .sum();
-    // Steps lost only in the crash's window (after the last snapshot), none twice.
-    assert_eq!(inserted + u(replay, "lost_total"), sent, "{summary:?}");
+    // No step lost in the crash: each actor goes on from what replay's log had (a step it
+    // sent and replay had not acknowledged died with it, and was never counted as sent);
+    // none twice.
+    assert_eq!(u(replay, "lost_total"), 0, "{summary:?}");
+    assert_eq!(inserted, sent, "{summary:?}");
     assert_eq!(u(replay, "duplicates_total"), 0, "{summary:?}");
+    let log = std::fs::read_to_string(run_dir.join("logs/replay.log")).unwrap();
+    assert!(
+        log.contains("a torn last record at offset") && log.contains(".wal"),
+        "{log}"
+    );
     let log = std::fs::read_to_string(run_dir.join("logs/learner.log")).unwrap();
     assert_eq!(log.matches("resuming from").count(), 2, "{log}");
     assert_unique_episodes(&run_dir);

@@ -96,7 +96,7 @@ fn seed_snapshot(path: &Path, frames: usize, obs: usize, act: usize, fb: usize) 
     };
     counts.per_actor[0] = frames as u64;
     counts.next_seq[0] = frames as u64;
-    armrl_replay::snapshot::write(path, &ring, &counts).map_err(|e| anyhow::anyhow!(e))
+    armrl_replay::snapshot::write(path, &ring, None, &counts).map_err(|e| anyhow::anyhow!(e))
 }
 
 /// One round: replay restored from `seed` (snapshotting in the background or not), an
@@ -230,6 +230,8 @@ pub fn run(args: &SnapshotBenchArgs) -> Result<()> {
     .map_err(|e| anyhow::anyhow!("{e}"))?;
     exp.replay.capacity = args.frames;
     exp.replay.snapshot_every_s = args.every_s;
+    // The snapshot's pause alone (`armrl bench durability` measures the log).
+    exp.replay.durability = armrl_replay::Durability::None;
     let spec = armrl_actor::make_env(&exp.env)?.spec();
     let info = crate::rundir::RunInfo {
         run_id: String::new(),

@@ -76,7 +76,10 @@ impl Kind {
     pub(super) fn what_it_writes(self) -> (&'static str, &'static str) {
         match self {
             Kind::Learner => ("a checkpoint", "the previous ones are intact"),
-            Kind::Replay => ("its snapshot", "the previous one is intact"),
+            Kind::Replay => (
+                "its snapshot or its log",
+                "the previous snapshot is intact; acknowledgements wait for the log",
+            ),
             Kind::Recorder => (
                 "the recording",
                 "it stopped, the file keeps what was written before",
@@ -88,7 +91,7 @@ impl Kind {
     /// What a restarted process's log says it starts from.
     pub(super) fn restart_note(self) -> &'static str {
         match self {
-            Kind::Replay => "it died; from its snapshot",
+            Kind::Replay => "it died; from its snapshot and its log",
             Kind::Recorder => "it died; a new segment",
             Kind::Learner | Kind::Actor(_) => "it died",
         }

@@ -593,6 +593,10 @@ fn publish_steps(
             break;
         }
         step.seq = seq as u32;
+        // This side keeps replay's stream in order itself (`Expected`): replay sees a plain
+        // sender, whose gaps are lost.
+        step.flags &= !(armrl_proto::step_flags::KEEPS | armrl_proto::step_flags::RESENT);
+        step.lead = 0;
         let mut frame = &bytes[size_of::<Step>()..];
         if frame.len() != facts.frame_bytes {
             // Replay refuses (and counts) a step of the wrong shape.
