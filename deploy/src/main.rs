@@ -122,6 +122,11 @@ enum BenchCmd {
     /// baseline) and writing it in the background (the default), in one run. Needs twice
     /// the ring's size free in --dir and in memory.
     Snapshot(bench::snapshot::SnapshotBenchArgs),
+    /// What durable acknowledgements cost: the real `armrl train` of the main job and of the
+    /// visual reacher with replay.durability none and log, in alternating rounds (env
+    /// steps/s and the ratio, the log's bytes and syncs per second), and the recovery time
+    /// of a restarted replay from a snapshot of a 1M-step ring and a log of 1M steps.
+    Durability(bench::durability::DurabilityBenchArgs),
     /// PPO: the learner's minibatch step beside PyTorch with --torch (the golden test's
     /// reference, same shapes and loss), and the whole loop (`armrl train` of
     /// deploy/experiments/pusher-cube-jointvel.yaml, the main job: actors, queue table, learner) in
@@ -192,6 +197,7 @@ fn main() -> ExitCode {
             BenchCmd::E2e(args) => bench::e2e::run(&args).map(|()| 0),
             BenchCmd::Record(args) => bench::record::run(&args).map(|()| 0),
             BenchCmd::Snapshot(args) => bench::snapshot::run(&args).map(|()| 0),
+            BenchCmd::Durability(args) => bench::durability::run(&args).map(|()| 0),
             BenchCmd::Ppo(args) => bench::ppo::run(&args).map(|()| 0),
             BenchCmd::Sac(args) => bench::sac::run(&args.resolve()).map(|()| 0),
         },

@@ -4,6 +4,7 @@
 
 pub mod across;
 pub mod delay;
+pub mod durability;
 pub mod e2e;
 pub mod env;
 pub mod hosts;
