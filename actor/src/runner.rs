@@ -857,13 +857,31 @@ impl Ports {
     ) -> Result<(), ActorError> {
         self.flush(summary)?;
         let t0 = Instant::now();
-        let expected = summary.steps_sent - summary.steps_dropped;
+        // Every step is kept until acknowledged, so every one is waited for; a real-time
+        // actor's undelivered steps may have left the store (past its bound) and are not.
+        let expected = match self.realtime {
+            true => summary.steps_sent - summary.steps_dropped,
+            false => summary.steps_sent,
+        };
+        let mut resent_at = Instant::now();
+        let mut last_ack = 0;
         loop {
             heart.beat();
             credit.refresh(self, summary.steps_sent)?;
             summary.steps_acknowledged = credit.status.next_seq_per_actor[self.actor_id as usize];
-            if credit.settled(self.actor_id) >= expected {
+            let settled = credit.settled(self.actor_id);
+            if settled >= expected {
                 return Ok(());
+            }
+            if settled != last_ack {
+                last_ack = settled;
+                resent_at = Instant::now();
+            } else if resent_at.elapsed() > Duration::from_secs(1) {
+                // No acknowledgement for a second: the steps replay lacks (a send given up
+                // on a replay that stalled) go again; a repeat of one it has is harmless.
+                let received = credit.status.received_seq_per_actor[self.actor_id as usize];
+                self.send_again(received, summary.steps_sent)?;
+                resent_at = Instant::now();
             }
             if t0.elapsed().as_secs_f64() > timeout_s {
                 return Err(ActorError::ReplayTimeout {

@@ -15,11 +15,17 @@
 use std::collections::VecDeque;
 
 /// One actor's forwarded, not yet acknowledged steps, oldest first.
+///
+/// Their bytes are kept one after the other in one buffer (no allocation per step: a local
+/// actor keeps tens of thousands of steps a second), the front given up as acknowledgements
+/// come and the buffer compacted once that front is most of it.
 #[derive(Debug)]
 pub struct Unacked {
     max_bytes: usize,
     bytes: usize,
-    steps: VecDeque<(u64, Vec<u8>)>,
+    /// Each kept step: its sequence number, and where its bytes are in `arena`.
+    steps: VecDeque<(u64, usize, usize)>,
+    arena: Vec<u8>,
     /// The sequence number the actor's next step should have.
     next: Option<u64>,
     acknowledged: u64,
@@ -46,6 +52,7 @@ impl Unacked {
             max_bytes,
             bytes: 0,
             steps: VecDeque::new(),
+            arena: Vec::new(),
             next: None,
             acknowledged: 0,
             dropped: 0,
@@ -76,7 +83,11 @@ impl Unacked {
                 });
             }
             self.bytes += len;
-            self.steps.push_back((seq, parts.concat()));
+            let at = self.arena.len();
+            for p in parts {
+                self.arena.extend_from_slice(p);
+            }
+            self.steps.push_back((seq, at, len));
         }
         self.next = Some(seq + 1);
         Ok(())
@@ -92,15 +103,31 @@ impl Unacked {
     pub fn acknowledge(&mut self, next: u64) -> usize {
         self.acknowledged = self.acknowledged.max(next);
         let mut released = 0;
-        while let Some((seq, step)) = self.steps.front() {
-            if *seq >= self.acknowledged {
+        while let Some(&(seq, _, len)) = self.steps.front() {
+            if seq >= self.acknowledged {
                 break;
             }
-            self.bytes -= step.len();
+            self.bytes -= len;
             self.steps.pop_front();
             released += 1;
         }
+        self.compact();
         released
+    }
+
+    /// Gives the buffer's front back once the steps before the oldest kept one are most of
+    /// it.
+    fn compact(&mut self) {
+        let Some(&(_, head, _)) = self.steps.front() else {
+            self.arena.clear();
+            return;
+        };
+        if head > (1 << 16) && head > self.arena.len() / 2 {
+            self.arena.drain(..head);
+            for s in &mut self.steps {
+                s.1 -= head;
+            }
+        }
     }
 
     /// The newest acknowledgement.
@@ -110,41 +137,51 @@ impl Unacked {
 
     fn rewind(&mut self, seq: u64) -> usize {
         let mut let_go = 0;
-        while let Some((s, step)) = self.steps.back() {
-            if *s < seq {
+        while let Some(&(s, at, len)) = self.steps.back() {
+            if s < seq {
                 break;
             }
-            self.bytes -= step.len();
+            self.bytes -= len;
+            self.arena.truncate(at);
             self.steps.pop_back();
             let_go += 1;
         }
+        self.compact();
         let_go
     }
 
     /// Drops the oldest kept step to make room (a real-time actor that cannot wait); its
     /// sequence number, and the drop is counted.
     pub fn drop_oldest(&mut self) -> Option<u64> {
-        let (seq, step) = self.steps.pop_front()?;
-        self.bytes -= step.len();
+        let (seq, _, len) = self.steps.pop_front()?;
+        self.bytes -= len;
         self.dropped += 1;
+        self.compact();
         Some(seq)
+    }
+
+    /// The bytes of a kept step.
+    fn bytes_of(&self, at: usize, len: usize) -> &[u8] {
+        &self.arena[at..at + len]
     }
 
     /// The kept steps, oldest first: what to send again after a reconnect.
     pub fn pending(&self) -> impl Iterator<Item = (u64, &[u8])> {
-        self.steps.iter().map(|(seq, step)| (*seq, step.as_slice()))
+        self.steps
+            .iter()
+            .map(|&(seq, at, len)| (seq, self.bytes_of(at, len)))
     }
 
     /// The kept steps from `seq` on, and the sequence number of the kept step before them
     /// (`None` if there is none): what to send of the steps taken since `seq`.
     pub fn pending_from(&self, seq: u64) -> (Option<u64>, impl Iterator<Item = (u64, &[u8])>) {
-        let i = self.steps.partition_point(|(s, _)| *s < seq);
+        let i = self.steps.partition_point(|&(s, _, _)| s < seq);
         let before = i.checked_sub(1).map(|j| self.steps[j].0);
         (
             before,
             self.steps
                 .range(i..)
-                .map(|(seq, step)| (*seq, step.as_slice())),
+                .map(|&(seq, at, len)| (seq, self.bytes_of(at, len))),
         )
     }
 
@@ -207,6 +244,32 @@ mod tests {
         assert_eq!(u.acknowledge(9), 1);
         u.keep(6, &step(6)).unwrap();
         assert!(u.is_empty());
+    }
+
+    #[test]
+    fn kept_steps_read_back_whole_across_the_buffers_compaction() {
+        let mut u = Unacked::new(1 << 30);
+        let big = |seq: u64| vec![seq as u8; 1000];
+        for seq in 0..500 {
+            u.keep(seq, &big(seq)).unwrap();
+            if seq % 7 == 6 {
+                // Most of the front released now and then: the buffer is compacted.
+                u.acknowledge(seq - 2);
+            }
+        }
+        assert_eq!(u.bytes(), u.len() * 1000);
+        for (seq, bytes) in u.pending() {
+            assert_eq!(bytes, big(seq).as_slice(), "step {seq}");
+        }
+        // A rewind and a drop keep the rest whole too.
+        let first = u.pending().next().unwrap().0;
+        u.keep(first + 3, &big(first + 3)).unwrap();
+        assert_eq!(u.drop_oldest(), Some(first));
+        let kept: Vec<(u64, Vec<u8>)> = u.pending().map(|(s, b)| (s, b.to_vec())).collect();
+        assert_eq!(kept.len(), 3);
+        for (seq, bytes) in kept {
+            assert_eq!(bytes, big(seq));
+        }
     }
 
     #[test]

@@ -73,11 +73,9 @@ impl Durable {
 
     /// Appends one sample of the steps service as it came (its header step and payload).
     pub fn steps(&mut self, header: &Step, payload: &[u8]) {
-        let mut bytes = Vec::with_capacity(size_of::<Step>() + payload.len());
-        bytes.extend_from_slice(bytemuck::bytes_of(header));
-        bytes.extend_from_slice(payload);
-        self.log.append(Kind::Steps, &bytes);
-        self.bytes += bytes.len() as u64;
+        self.log
+            .append_parts(Kind::Steps, &[bytemuck::bytes_of(header), payload]);
+        self.bytes += (size_of::<Step>() + payload.len()) as u64;
     }
 
     /// Appends another record (the queue table's hand-outs and stale drops).

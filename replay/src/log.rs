@@ -210,11 +210,19 @@ fn u64_at(b: &[u8], at: usize) -> u64 {
 
 /// Appends the record `kind` of `payload`, at position `lsn`, to `out`.
 pub fn encode(out: &mut Vec<u8>, kind: Kind, lsn: u64, payload: &[u8]) {
+    encode_parts(out, kind, lsn, &[payload]);
+}
+
+/// [`encode`] of a payload that is `parts` one after the other (copied once, into `out`).
+pub fn encode_parts(out: &mut Vec<u8>, kind: Kind, lsn: u64, parts: &[&[u8]]) {
     let start = out.len();
-    out.extend_from_slice(&(payload.len() as u32).to_le_bytes());
+    let len: usize = parts.iter().map(|p| p.len()).sum();
+    out.extend_from_slice(&(len as u32).to_le_bytes());
     out.extend_from_slice(&[kind as u8, 0, 0, 0]);
     out.extend_from_slice(&lsn.to_le_bytes());
-    out.extend_from_slice(payload);
+    for p in parts {
+        out.extend_from_slice(p);
+    }
     let crc = crc32c::crc32c(&out[start..]);
     out.extend_from_slice(&crc.to_le_bytes());
 }
@@ -600,9 +608,15 @@ impl Log {
 
     /// Appends a record of `kind` to the open group: its position.
     pub fn append(&mut self, kind: Kind, payload: &[u8]) -> u64 {
+        self.append_parts(kind, &[payload])
+    }
+
+    /// [`Self::append`] of a payload that is `parts` one after the other.
+    pub fn append_parts(&mut self, kind: Kind, parts: &[&[u8]]) -> u64 {
         let lsn = self.next_lsn;
-        encode(&mut self.group, kind, lsn, payload);
-        self.next_lsn += (RECORD_OVERHEAD + payload.len()) as u64;
+        encode_parts(&mut self.group, kind, lsn, parts);
+        let len: usize = parts.iter().map(|p| p.len()).sum();
+        self.next_lsn += (RECORD_OVERHEAD + len) as u64;
         self.group_since.get_or_insert_with(Instant::now);
         lsn
     }
@@ -647,7 +661,9 @@ impl Log {
     }
 
     fn hand_off(&mut self) {
-        let bytes = std::mem::take(&mut self.group);
+        // The next group starts with room for one as large (it grows by doubling else).
+        let room = self.group.len();
+        let bytes = std::mem::replace(&mut self.group, Vec::with_capacity(room));
         self.group_since = None;
         self.in_flight += 1;
         self.send(Job::Write {

@@ -242,7 +242,24 @@ pub fn run(args: &DurabilityBenchArgs) -> Result<()> {
     let main_job = task_rounds(args, "main", "pusher-cube-jointvel", MAIN_JOB, args.steps)?;
     let reacher = match args.image_steps {
         0 => serde_json::Value::Null,
-        n => task_rounds(args, "reacher", "reacher-torque-visual-paper", REACHER, n)?,
+        n => {
+            // Within its random steps, and its learner never starts (a run shorter than
+            // replay's minimum is refused): the minimum becomes the run's length.
+            let exp = crate::config::Experiment::from_text(
+                REACHER,
+                Path::new("reacher-torque-visual-paper.yaml"),
+            )
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+            anyhow::ensure!(
+                n <= exp.actors.learning_starts,
+                "--image-steps {n}: the reacher's runs stay within actors.learning_starts ({})",
+                exp.actors.learning_starts
+            );
+            let from = format!("min_size_to_sample: {}", exp.replay.min_size_to_sample);
+            anyhow::ensure!(REACHER.contains(&from), "no `{from}` to shorten");
+            let text = REACHER.replace(&from, &format!("min_size_to_sample: {n}"));
+            task_rounds(args, "reacher", "reacher-torque-visual-paper", &text, n)?
+        }
     };
     let recovery = match args.recovery_steps {
         0 => serde_json::Value::Null,
