@@ -35,6 +35,8 @@ pub struct Durable {
     acked: [u64; MAX_ACTORS],
     /// The position of the last mark.
     marked: u64,
+    /// Where the log was last rolled (a snapshot covers what is before).
+    rolled_at: u64,
     samples: u64,
     /// Bytes of steps appended over this process.
     pub bytes: u64,
@@ -60,6 +62,7 @@ impl Durable {
             marks: VecDeque::new(),
             acked,
             marked: lsn,
+            rolled_at: lsn,
             samples,
             bytes: 0,
             syncs: 0,
@@ -135,7 +138,13 @@ impl Durable {
 
     /// Starts a new segment for a snapshot taken now: the position it covers up to.
     pub fn roll(&mut self) -> u64 {
-        self.log.roll()
+        self.rolled_at = self.log.roll();
+        self.rolled_at
+    }
+
+    /// Bytes appended since the last roll (the last snapshot's start).
+    pub fn since_roll(&self) -> u64 {
+        self.log.next_lsn() - self.rolled_at
     }
 
     /// Deletes the segments a durable snapshot covering up to `lsn` made needless.

@@ -46,8 +46,10 @@ pub struct Config {
     /// step's predecessors in its episode (default: `1`; visual tasks only).
     pub frame_stack: usize,
     /// Seconds between snapshots of the buffer to `replay/snapshot.bin` in the run
-    /// directory; a restarted replay goes on from the newest, and one is also written when
-    /// the run stops, for `armrl train --resume` (default: `60.0`; `0`: only at the stop).
+    /// directory; a restarted replay goes on from the newest and its log, and one is also
+    /// written when the run stops, for `armrl train --resume`; with the log, one is also due
+    /// once the log since the last holds more than the ring (at least 256 MiB) (default:
+    /// `60.0`; `0`: only at the stop and by the log's size).
     /// Actors wait while one is written (the time is in `roles/replay.json`).
     pub snapshot_every_s: f64,
     /// n-step returns: each sampled transition sums the discounted rewards of up to this
@@ -67,8 +69,10 @@ pub struct Config {
     /// replay, counted as `lost_total` (default: `log`).
     pub durability: Durability,
     /// The log's group commit: the longest a step waits before its group is written and
-    /// synced, in milliseconds (a group also goes when a sync ends and one is due; default:
-    /// `2.0`).
+    /// synced, in milliseconds (default: `20.0`). Each sync costs the host's I/O path CPU:
+    /// at 2 ms (315 syncs/s) the main job ran at 0.85 of its speed without the log, at 20 ms
+    /// (47 syncs/s) within noise of it (deploy/results/durability.md). Actors keep their
+    /// steps until acknowledged, so a longer wait costs memory (tens of kB), never steps.
     pub log_commit_ms: f64,
 }
 
@@ -96,7 +100,7 @@ impl Default for Config {
             n_step: 1,
             queue_fragments: 32,
             durability: Durability::Log,
-            log_commit_ms: 2.0,
+            log_commit_ms: 20.0,
         }
     }
 }

@@ -491,7 +491,7 @@ pub struct Commit {
 impl Default for Commit {
     fn default() -> Self {
         Self {
-            interval: Duration::from_millis(2),
+            interval: Duration::from_millis(20),
             bytes: 1 << 20,
         }
     }

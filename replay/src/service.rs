@@ -1038,8 +1038,23 @@ impl<'a> Replay<'a> {
         }
     }
 
+    /// Whether the log since the last snapshot holds more than the ring (at least 256 MiB):
+    /// a snapshot is then due whatever the period, so that the log on disk (and a restore's
+    /// reading of it) stays within the snapshot's size.
+    fn log_outgrew_snapshot(&self) -> bool {
+        let Some(log) = &self.log else {
+            return false;
+        };
+        let step = (size_of::<Step>() + self.ctx.spec.frame.bytes()) as u64;
+        let ring = match &self.queue {
+            Some(q) => ((q.ready() + q.open()) * q.fragment_steps()) as u64 * step,
+            None => self.ring.len() as u64 * step,
+        };
+        log.since_roll() > ring.max(256 << 20)
+    }
+
     /// Accounts for a background snapshot that finished, and starts (or writes) the next
-    /// when it is due.
+    /// when it is due (its period passed, or the log outgrew it).
     fn snapshot_if_due(&mut self, heart: &mut ipc::Heart) {
         if self
             .writing
@@ -1049,11 +1064,10 @@ impl<'a> Replay<'a> {
             let w = self.writing.take().expect("checked");
             w.finish(&mut self.summary, heart, self.log.as_mut());
         }
-        if self.writing.is_none()
-            && self
-                .snapshot_every
-                .is_some_and(|every| self.last_snapshot.elapsed() >= every)
-        {
+        let timed = self
+            .snapshot_every
+            .is_some_and(|every| self.last_snapshot.elapsed() >= every);
+        if self.writing.is_none() && (timed || self.log_outgrew_snapshot()) {
             match self.persist.background {
                 true => self.writing = Writing::start(self.persist, self.parts()),
                 false => {
