@@ -201,6 +201,22 @@ fn millis(s: f64) -> f64 {
     (s * 1000.0).round() / 1000.0
 }
 
+/// Cuts a last line without its newline off the file at `path` (a row a crash left half
+/// written), synced: where it started and its length, if there was one.
+pub fn cut_torn_line(path: &Path) -> Result<Option<(u64, u64)>> {
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    if bytes.is_empty() || bytes.ends_with(b"\n") {
+        return Ok(None);
+    }
+    let keep = bytes.iter().rposition(|&b| b == b'\n').map_or(0, |i| i + 1);
+    std::fs::OpenOptions::new()
+        .write(true)
+        .open(path)
+        .and_then(|f| f.set_len(keep as u64).and_then(|()| f.sync_all()))
+        .with_context(|| format!("cannot cut the torn last line of {}", path.display()))?;
+    Ok(Some((keep as u64, (bytes.len() - keep) as u64)))
+}
+
 /// A CSV file written a row at a time; a new file gets the header of `R`, an appended one
 /// (a resumed run's) goes on after its rows. Rows reach the file at [`Self::flush`]; a
 /// flush that cannot write them (a full disk) cuts the file back to its last whole row and
@@ -252,6 +268,13 @@ impl<R: Serialize> CsvLog<R> {
     /// Creates `path`, or appends to it if `append` and it exists.
     pub fn open(path: &Path, append: bool) -> Result<Self> {
         let append = append && path.exists();
+        if append && let Some((offset, bytes)) = cut_torn_line(path)? {
+            // A crash in the middle of a row: the rows before it are whole, and go on.
+            eprintln!(
+                "armrl: {}: a torn last line at offset {offset} ({bytes} bytes, cut by a crash) was removed",
+                path.display()
+            );
+        }
         let file = std::fs::OpenOptions::new()
             .create(true)
             .write(true)
@@ -470,6 +493,18 @@ pub fn sum_field(summaries: &[serde_json::Value], field: &str) -> u64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_torn_last_line_is_cut_and_whole_lines_stay() {
+        let path = std::env::temp_dir().join(format!("armrl-torn-{}.csv", std::process::id()));
+        std::fs::write(&path, "a,b\n1,2\n3,").unwrap();
+        assert_eq!(cut_torn_line(&path).unwrap(), Some((8, 2)));
+        assert_eq!(std::fs::read_to_string(&path).unwrap(), "a,b\n1,2\n");
+        assert_eq!(cut_torn_line(&path).unwrap(), None);
+        std::fs::write(&path, "no newline").unwrap();
+        assert_eq!(cut_torn_line(&path).unwrap(), Some((0, 10)));
+        std::fs::remove_file(&path).unwrap();
+    }
 
     #[test]
     fn rows_that_cannot_be_written_wait_for_the_next_flush() {

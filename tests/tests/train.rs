@@ -964,29 +964,30 @@ fn a_ppo_replay_killed_twice_keeps_its_queue_and_every_step() {
     let text = std::fs::read_to_string(workspace().join("deploy/experiments/smoke-ppo.yaml"))
         .unwrap()
         .replace("experiment: smoke-ppo", "experiment: long")
-        .replace("total_env_steps: 4000", "total_env_steps: 30000")
+        .replace("total_env_steps: 4000", "total_env_steps: 400000")
         .replace(
             "  queue_fragments: 8",
             "  queue_fragments: 8\n  snapshot_every_s: 0.5",
         )
         + "  restart:\n    replay:\n      backoff_s: 0.2\n";
     let (_, summary) = kill_replay_during(&dir, &text, 2);
-    assert_eq!(summary.env_steps, 30000, "{summary:?}");
+    assert_eq!(summary.env_steps, 400000, "{summary:?}");
     assert_every_step_inserted_once(&summary);
-    // 2 actors × 150 episodes of 100 steps: every transition in a fragment, and every
+    // 2 actors × 2000 episodes of 100 steps (a budget the run takes some 10 s for, so that
+    // both kills come before its end): every transition in a fragment, and every
     // fragment handed out, dropped as too old, or still queued at the stop (one batch may
     // have gone out twice: handed out just before a kill, before that was on disk).
     let replay = &summary.replay;
     let queue = &replay["queue"];
-    assert_eq!(u(queue, "transitions"), 30000, "{queue}");
-    assert_eq!(u(queue, "fragments_in"), 600, "{queue}");
+    assert_eq!(u(queue, "transitions"), 400000, "{queue}");
+    assert_eq!(u(queue, "fragments_in"), 8000, "{queue}");
     let (out, stale, left) = (
         u(queue, "fragments_out"),
         u(queue, "fragments_stale"),
         u(replay, "queue_left"),
     );
-    assert!(out + stale + left >= 600, "{replay}");
-    assert!(out + stale + left <= 600 + 2 * 4, "{replay}");
+    assert!(out + stale + left >= 8000, "{replay}");
+    assert!(out + stale + left <= 8000 + 2 * 4, "{replay}");
     std::fs::remove_dir_all(dir).unwrap();
 }
 
@@ -1113,6 +1114,13 @@ fn a_stopped_and_then_a_crashed_run_resume_to_the_end_of_its_budget() {
         .unwrap();
     std::io::Write::write_all(&mut torn, &[0xab; 13]).unwrap();
     drop(torn);
+    // And half a row of episodes.csv.
+    let mut torn = std::fs::OpenOptions::new()
+        .append(true)
+        .open(run_dir.join("episodes.csv"))
+        .unwrap();
+    std::io::Write::write_all(&mut torn, b"0,99999,0.5,").unwrap();
+    drop(torn);
 
     // Resumed again, from the periodic snapshot, the log after it and the checkpoint: the
     // run completes, after removing the shared memory the killed processes left.
@@ -1121,6 +1129,10 @@ fn a_stopped_and_then_a_crashed_run_resume_to_the_end_of_its_budget() {
     let err = stderr_of(&mut child);
     assert_eq!(status.code(), Some(0), "{err}");
     assert!(err.contains("removed stale resources of"), "{err}");
+    assert!(
+        err.contains("episodes.csv: a torn last line at offset"),
+        "{err}"
+    );
     let summary = read_summary(&run_dir);
     assert_eq!(summary.status, RunStatus::Completed, "{summary:?}");
     assert_eq!(summary.env_steps, 40000, "{summary:?}");
