@@ -173,6 +173,11 @@ def main():
     if train.returncode not in (0, 130):
         print(err, file=sys.stderr)
         sys.exit(1)
+    # Replay acknowledges only what its log has on disk and actors send again what it had
+    # not: no fault may lose a step or store one twice.
+    if report["replay_lost_total"] or report["replay_duplicates_total"]:
+        print("soak: replay lost or duplicated steps", file=sys.stderr)
+        sys.exit(1)
 
 
 if __name__ == "__main__":
