@@ -187,6 +187,16 @@ struct InOrder {
     restoring: bool,
 }
 
+impl InOrder {
+    /// A replay process's start: no actor's stream in order with it yet.
+    fn new() -> Self {
+        Self {
+            actors: [false; MAX_ACTORS],
+            restoring: false,
+        }
+    }
+}
+
 /// Per-process counts of the verdicts other than `Accept`'s plain case.
 #[derive(Debug, Clone, Copy, Default)]
 struct Refusals {
@@ -591,10 +601,7 @@ impl<'a> Replay<'a> {
             snapshot_every: (config.snapshot_every_s > 0.0)
                 .then(|| Duration::from_secs_f64(config.snapshot_every_s)),
             log: None,
-            order: InOrder {
-                actors: [false; MAX_ACTORS],
-                restoring: false,
-            },
+            order: InOrder::new(),
             refusals: Refusals::default(),
         };
         if let Some(path) = &persist.snapshot {
@@ -673,10 +680,7 @@ impl<'a> Replay<'a> {
         let mut samples = self.limiter.samples();
         self.order.restoring = true;
         let applied = self.apply_records(records, &mut samples);
-        self.order = InOrder {
-            actors: [false; MAX_ACTORS],
-            restoring: false,
-        };
+        self.order = InOrder::new();
         applied?;
         self.limiter =
             SampleToInsertRatio::resume(*self.limiter.params(), self.limiter.inserts(), samples);
@@ -1173,20 +1177,23 @@ pub fn run(
 mod tests {
     use super::*;
 
+    /// A step as `account` reads it: its counter, flags and lead.
+    fn counted(seq: u32, flags: u32, lead: u32) -> Step {
+        Step {
+            seq,
+            flags,
+            lead,
+            ..Step::zeroed()
+        }
+    }
+
     #[test]
     fn step_counters_account_for_gaps_as_lost_and_repeats_as_duplicates() {
         let mut c = snapshot::Counts::default();
-        let mut order = InOrder {
-            actors: [false; MAX_ACTORS],
-            restoring: false,
-        };
+        let mut order = InOrder::new();
         let mut r = Refusals::default();
         let mut take = |c: &mut snapshot::Counts, actor: usize, seq: u32, flags: u32, lead: u32| {
-            let mut s = Step::zeroed();
-            s.seq = seq;
-            s.flags = flags;
-            s.lead = lead;
-            account(c, &mut order, &mut r, actor, &s)
+            account(c, &mut order, &mut r, actor, &counted(seq, flags, lead))
         };
         assert_eq!(take(&mut c, 3, 0, 0, 0), Verdict::Accept);
         assert_eq!(take(&mut c, 3, 1, 0, 0), Verdict::Accept);
@@ -1208,19 +1215,12 @@ mod tests {
     fn a_keeping_senders_steps_past_a_gap_wait_for_its_resend_after_a_restart() {
         use armrl_proto::step_flags::{KEEPS, RESENT};
         let mut c = snapshot::Counts::default();
-        let mut order = InOrder {
-            actors: [false; MAX_ACTORS],
-            restoring: false,
-        };
+        let mut order = InOrder::new();
         let mut r = Refusals::default();
         // A restarted replay that has actor 1's steps to 10; 14 and 15 were in flight.
         c.next_seq[1] = 10;
         let mut take = |c: &mut snapshot::Counts, seq: u32, flags: u32, lead: u32| {
-            let mut s = Step::zeroed();
-            s.seq = seq;
-            s.flags = flags;
-            s.lead = lead;
-            account(c, &mut order, &mut r, 1, &s)
+            account(c, &mut order, &mut r, 1, &counted(seq, flags, lead))
         };
         assert_eq!(take(&mut c, 14, KEEPS, 0), Verdict::Ahead);
         assert_eq!(take(&mut c, 15, KEEPS, 0), Verdict::Ahead);

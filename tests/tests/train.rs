@@ -911,8 +911,7 @@ fn kill_replay_during(dir: &Path, text: &str, kills: usize) -> (PathBuf, armrl_t
         );
     }
     let status = wait_exit(&mut child, Duration::from_secs(180));
-    let mut err = String::new();
-    std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
+    let err = stderr_of(&mut child);
     assert_eq!(status.code(), Some(0), "{err}");
     let summary = read_summary(&run_dir);
     assert_eq!(summary.status, RunStatus::Completed, "{summary:?}");
