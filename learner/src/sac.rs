@@ -15,7 +15,7 @@ use crate::network::{
 use crate::optim::Adam;
 use crate::params::polyak_update;
 use armrl_proto::FrameShape;
-use burn::module::{Module, Param};
+use burn::module::{Module, ParamId};
 use burn::optim::GradientsParams;
 use burn::tensor::activation::softplus;
 use burn::tensor::{Device, Distribution, Tensor};
@@ -193,7 +193,13 @@ pub struct Sac {
     critic: Critic,
     /// Q̄: plain device, updated only by Polyak averaging.
     target: Critic,
-    log_alpha: Param<Tensor<1>>,
+    /// log α, on the host. Not a burn parameter: the state learner never runs a backward
+    /// pass, and burn frees a tracked tensor's graph only during one, so a fresh tracked
+    /// log α per update held ~1.2 KB each until the process ended (the SAC learner's
+    /// resident memory grew ~8 MB/s in the soak).
+    log_alpha: f32,
+    /// The key of log α's moments in `alpha_opt`.
+    log_alpha_id: ParamId,
     actor_opt: Adam,
     critic_opt: Adam,
     alpha_opt: Adam,
@@ -301,7 +307,7 @@ impl Sac {
         // then start the targets equal to the critics.
         let _ = crate::params::flatten(&actor);
         let target = critic.valid();
-        let log_alpha = Param::from_tensor(Tensor::from_floats([params.init_alpha.ln()], &device));
+        let log_alpha = params.init_alpha.ln();
         // Adam with PyTorch's defaults; learning rates are given per step.
         Ok(Self {
             host: HostWeights::of(&actor, &critic, &target),
@@ -315,6 +321,7 @@ impl Sac {
             critic,
             target,
             log_alpha,
+            log_alpha_id: ParamId::new(),
             tapes: Tapes::default(),
         })
     }
@@ -387,7 +394,12 @@ impl Sac {
     pub fn optimiser_tensors(&self, out: &mut Tensors) {
         export_moments(&self.actor_opt, "actor", &self.actor, out);
         export_moments(&self.critic_opt, "critic", &self.critic, out);
-        export_moments(&self.alpha_opt, "log_alpha", &self.log_alpha, out);
+        if let Some((m, v, t)) = self.alpha_opt.moments(self.log_alpha_id) {
+            let key = moment_key("log_alpha", "");
+            out.insert(format!("{key}.m"), (vec![1], m.to_vec()));
+            out.insert(format!("{key}.v"), (vec![1], v.to_vec()));
+            out.insert(format!("{key}.t"), (vec![1], vec![t as f32]));
+        }
     }
 
     /// Restores every network, log α and Adam's state from a checkpoint's tensors (as
@@ -398,7 +410,7 @@ impl Sac {
         tensors: &Tensors,
         path: &std::path::Path,
     ) -> Result<(), crate::params::ParamsError> {
-        use crate::params::{ParamsError, load_flat, load_group};
+        use crate::params::{ParamsError, load_group};
         self.actor.policy = load_group("actor", self.actor.policy.clone(), tensors, path)?;
         if !self.params.shared_encoder {
             self.actor.encoder =
@@ -416,17 +428,28 @@ impl Sac {
                 reason: "tensor log_alpha of shape [1] is missing".into(),
             });
         };
-        self.log_alpha = load_flat(self.log_alpha.clone(), log_alpha)?;
+        self.log_alpha = log_alpha[0];
         self.host = HostWeights::of(&self.actor, &self.critic, &self.target);
         import_moments(&mut self.actor_opt, "actor", &self.actor, tensors, path)?;
         import_moments(&mut self.critic_opt, "critic", &self.critic, tensors, path)?;
-        import_moments(
-            &mut self.alpha_opt,
-            "log_alpha",
-            &self.log_alpha,
-            tensors,
-            path,
-        )?;
+        let key = moment_key("log_alpha", "");
+        let get = |part: &str| tensors.get(&format!("{key}.{part}"));
+        match (get("m"), get("v"), get("t")) {
+            (Some((_, m)), Some((_, v)), Some((_, t)))
+                if m.len() == 1 && v.len() == 1 && t.len() == 1 =>
+            {
+                let id = self.log_alpha_id;
+                self.alpha_opt
+                    .set_moments(id, m.clone(), v.clone(), t[0] as i32);
+            }
+            (None, None, None) => {}
+            _ => {
+                return Err(ParamsError::Checkpoint {
+                    path: path.display().to_string(),
+                    reason: format!("optimiser state {key} is incomplete or not of shape [1]"),
+                });
+            }
+        }
         Ok(())
     }
 
@@ -448,7 +471,7 @@ impl Sac {
 
     /// log α.
     pub fn log_alpha(&self) -> f32 {
-        self.log_alpha.val().into_scalar::<f32>()
+        self.log_alpha
     }
 
     /// One SAC update on `batch`: critics, then policy and temperature, then targets.
@@ -693,13 +716,10 @@ impl Sac {
         let mlp = actor.policy.mlp();
         mlp.adam_host(&mut self.host.policy, &g, &mut self.actor_opt, lr);
         self.actor = actor;
-        let mut g_alpha = GradientsParams::new();
-        g_alpha.register(
-            self.log_alpha.id,
-            Tensor::<1>::from_floats([d_log_alpha], plain_device),
-        );
-        let log_alpha = self.log_alpha.clone();
-        self.log_alpha = self.alpha_opt.step(p.alpha_lr, log_alpha, g_alpha);
+        let mut log_alpha = [self.log_alpha];
+        let lr = p.alpha_lr as f32;
+        (self.alpha_opt).update(self.log_alpha_id, &mut log_alpha, &[d_log_alpha], lr);
+        self.log_alpha = log_alpha[0];
         PolicyStep {
             loss,
             alpha_loss,
@@ -812,6 +832,7 @@ fn plain(batch: &Batch) -> Batch {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use burn::module::Param;
 
     // The losses as tensor operations, for autodiff to check `crate::head` against.
 
@@ -919,7 +940,7 @@ mod tests {
         }
     }
 
-    fn params() -> SacParams {
+    pub(super) fn params() -> SacParams {
         SacParams {
             gamma: 0.99,
             tau: 0.005,
@@ -1250,5 +1271,48 @@ mod visual_tests {
                 }
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod leak_probe {
+    use super::*;
+    fn rss_kib() -> u64 {
+        let s = std::fs::read_to_string("/proc/self/status").unwrap();
+        s.lines()
+            .find(|l| l.starts_with("VmRSS"))
+            .unwrap()
+            .split_whitespace()
+            .nth(1)
+            .unwrap()
+            .parse()
+            .unwrap()
+    }
+    #[test]
+    #[ignore]
+    fn leak_probe() {
+        let mut sac = Sac::new(tests::params(), &PolicyShape::state(21, &[64, 64], 6), 1).unwrap();
+        let device = sac.device().clone();
+        let b = 64;
+        let obs: Vec<f32> = (0..b * 21)
+            .map(|i| ((i * 37 % 101) as f32 / 50.0) - 1.0)
+            .collect();
+        let act: Vec<f32> = (0..b * 6)
+            .map(|i| ((i * 13 % 17) as f32 / 8.5) - 1.0)
+            .collect();
+        let rew = vec![1.0; b];
+        let disc = vec![0.0; b];
+        let fresh = std::env::var("FRESH").is_ok();
+        let mut batch = Batch::from_slices([&obs, &act, &rew, &disc, &obs], b, 21, 6, &device);
+        for i in 0..20000 {
+            if fresh {
+                batch = Batch::from_slices([&obs, &act, &rew, &disc, &obs], b, 21, 6, &device);
+            }
+            sac.update(&batch);
+            if i % 4000 == 0 {
+                eprintln!("{i} {} KiB", rss_kib());
+            }
+        }
+        eprintln!("end {} KiB", rss_kib());
     }
 }
