@@ -789,8 +789,9 @@ pub struct ReplayStatus {
     /// been received and counted by its rate limiter (durable or not yet). At least
     /// [`Self::next_seq_per_actor`]; what an actor's insert credit is reckoned from.
     pub received_seq_per_actor: [u64; MAX_ACTORS],
-    /// Steps lost: gaps in an actor's [`Step::seq`] (steps sent to a replay process that
-    /// died after its last snapshot, or dropped by a realtime actor).
+    /// Steps lost: gaps in an actor's [`Step::seq`] (steps a real-time actor dropped past
+    /// its bound of kept steps, or steps a replay without its log, `durability: none`, had
+    /// acknowledged before it died).
     pub lost_total: u64,
     /// Changes whenever a replay process starts (a restart): actors then know that steps
     /// they sent before are either accounted for or lost.

@@ -538,41 +538,69 @@ fn real_time_actors_keep_their_deadline_behind_20_ms_of_link_delay_each_way() {
 }
 
 #[test]
-fn a_replay_restart_on_the_learner_host_keeps_remote_actors_going_and_every_step_accounted() {
+fn replay_killed_three_times_on_the_learner_host_loses_no_step_of_the_remote_actors() {
     let Some(hosts) = simulated_hosts("replay", 36, 1) else {
         return;
     };
     let dir = scratch("hosts-replay");
-    let exp = experiment(&dir, 0, 200_000);
+    // PPO: the queue's fragments too.
+    let exp = experiment(&dir, 0, 500_000);
     let key = secret(&dir, "run.secret", "lab:correct-horse-battery");
     let mut l = learner(&hosts, &dir, &exp, &key, &[]);
     let mut a = join(&hosts, &dir, 1, 2, &key);
     wait_for_steps(&dir, 1, 2);
-    // Replay dies; the supervisor restarts it from its snapshot (a new epoch).
-    // This test's replay only (other tests' learner hosts run beside it).
+    // This test's replay only (other tests' learner hosts run beside it; a restarted
+    // replay has more arguments before `--run-dir`).
     let runs = dir.join("runs-learner");
-    let replay = armrl_tests::pids_with(&format!("role replay --run-dir {}", runs.display()));
-    assert!(!replay.is_empty(), "no replay process");
-    for pid in replay {
+    let replay_pids = || -> Vec<u32> {
+        armrl_tests::pids_with(&format!("--run-dir {}", runs.display()))
+            .into_iter()
+            .filter(|p| {
+                std::fs::read(format!("/proc/{p}/cmdline"))
+                    .is_ok_and(|c| String::from_utf8_lossy(&c).contains("role\0replay\0"))
+            })
+            .collect()
+    };
+    for kill in 0..3 {
+        let replay = replay_pids();
+        assert_eq!(
+            replay.len(),
+            1,
+            "replay processes before kill {kill}: {replay:?}"
+        );
         // SAFETY: kill(2) on the test's own run's replay process.
         unsafe {
-            libc::kill(pid as i32, libc::SIGKILL);
+            libc::kill(replay[0] as i32, libc::SIGKILL);
         }
+        // The supervisor restarts it from its snapshot and log (a new epoch), and the
+        // remote actors' steps flow into it again.
+        let before = steps_arrived(&dir, 1, 2);
+        wait_until("replay restarted", Duration::from_secs(60), || {
+            let now = replay_pids();
+            now.len() == 1 && now[0] != replay[0]
+        });
+        wait_until(
+            "the remote actors' steps flowing again",
+            Duration::from_secs(60),
+            || steps_arrived(&dir, 1, 2) >= before + 500,
+        );
     }
     let limit = Duration::from_secs(240);
     exit_ok(&mut l, limit, &dir, "learner");
     exit_ok(&mut a, limit, &dir, "host1");
     let summary = completed_run(&dir);
-    assert_eq!(summary.restarts.replay, 1, "{summary:?}");
-    assert!(summary.env_steps >= 200_000);
-    // What the restarted replay lacks (sent after the dead one's last snapshot) is counted
-    // lost, the rest inserted: inserted + lost == sent.
-    let (inserted, lost) = (
-        u(&summary.replay, "inserts_total"),
-        u(&summary.replay, "lost_total"),
-    );
-    assert_eq!(inserted + lost, summary.steps_sent, "{:?}", summary.replay);
+    assert_eq!(summary.restarts.replay, 3, "{summary:?}");
+    assert!(summary.env_steps >= 500_000);
+    // Replay acknowledged only what its log had on disk, the actor host kept the rest and
+    // sent it again: every step sent is in replay once.
+    let replay = &summary.replay;
+    assert_eq!(u(replay, "lost_total"), 0, "{replay}");
+    assert_eq!(u(replay, "duplicates_total"), 0, "{replay}");
+    assert_eq!(u(replay, "inserts_total"), summary.steps_sent, "{replay}");
     assert_eq!(summary.steps_acknowledged, summary.steps_sent);
+    let h = host_summary(&dir, 1);
+    assert_eq!(u(&h["link"], "steps_dropped"), 0, "{h}");
+    std::fs::remove_dir_all(dir).unwrap();
 }
 
 #[test]

@@ -256,6 +256,9 @@ struct Outbox {
     /// The counter the next step should have when the box opened (replay's
     /// acknowledgement then).
     start: u64,
+    /// A new replay process was heard: every kept step goes to it at the next send, not
+    /// after [`ActorOptions::resend_after`] without an acknowledgement.
+    resend_now: bool,
 }
 
 /// The uplink's steps between the host's actors and the link: a box of kept steps per
@@ -281,6 +284,15 @@ impl Outboxes<'_> {
             let slot = self.shared.status.lock().unwrap_or_else(|e| e.into_inner());
             if slot.0 != self.status_seen {
                 self.status_seen = slot.0;
+                let restarted = self
+                    .newest
+                    .zip(slot.1)
+                    .is_some_and(|(old, new)| old.epoch != new.epoch);
+                if restarted {
+                    for b in self.boxes.iter_mut().flatten() {
+                        b.resend_now = true;
+                    }
+                }
                 self.newest = slot.1;
             }
         }
@@ -335,6 +347,7 @@ impl Outboxes<'_> {
                 resent: Instant::now(),
                 fresh_from: None,
                 start,
+                resend_now: false,
             }
         });
         let next = self
@@ -395,7 +408,8 @@ impl Outboxes<'_> {
                 )?;
             }
             let quiet = b.ack_moved.elapsed().min(b.resent.elapsed());
-            if !b.unacked.is_empty() && quiet > self.options.resend_after {
+            let resend = std::mem::take(&mut b.resend_now) || quiet > self.options.resend_after;
+            if !b.unacked.is_empty() && resend {
                 resent += b.unacked.len() as u64;
                 messages += send_steps(
                     z_steps,

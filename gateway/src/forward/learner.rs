@@ -440,11 +440,7 @@ fn learner_uplink(
         .wait()
         .map_err(|e| text(&e))?;
 
-    let mut expected = Expected {
-        next: [0u64; MAX_ACTORS],
-        resync: [false; MAX_ACTORS],
-        epoch: None,
-    };
+    let mut expected = Expected::default();
     let mut waiting = None;
     while !shared.stop.load(Ordering::Relaxed) {
         while let Ok(Some(s)) = status.receive() {
@@ -486,32 +482,84 @@ fn learner_uplink(
 }
 
 /// What this gateway knows of the steps replay has of each actor.
+///
+/// The actor hosts keep every step until replay acknowledges it, and replay acknowledges a
+/// step once its log has it on disk: a restarted replay has every step it acknowledged, and
+/// the hosts send it the rest again. So the steps go into replay as a keeping sender's
+/// ([`armrl_proto::step_flags::KEEPS`]): a replay restarted before this gateway heard it
+/// discards what leaves a gap (it comes again) instead of counting the gap lost.
+#[derive(Debug)]
 struct Expected {
     /// The step replay expects next of each actor, as far as this gateway knows: what
     /// replay said, or past what this gateway published since.
     next: [u64; MAX_ACTORS],
-    /// After a replay restart, each actor's next batch is taken wherever it starts: the
-    /// steps the dead replay had acknowledged and its snapshot lacks are gone (replay counts
-    /// the gap lost), and the actor hosts no longer keep them.
+    /// One past the newest step of each actor published into replay, over every replay
+    /// process: a step before it may be in replay already (published to a restarted replay
+    /// before its status came), and goes as sent again.
+    published: [u64; MAX_ACTORS],
+    /// The newest acknowledgement heard of each actor: the actor hosts keep its steps from
+    /// it on.
+    acked: [u64; MAX_ACTORS],
+    /// After the restart of a replay without its log (`durability: none`) that lacks steps
+    /// it had acknowledged: no host keeps them any more, so the actor's next batch is taken
+    /// wherever it starts and the gap declared lost.
     resync: [bool; MAX_ACTORS],
     /// The epoch of the replay heard last (`None` before its first status).
     epoch: Option<u64>,
 }
 
+impl Default for Expected {
+    fn default() -> Self {
+        Self {
+            next: [0; MAX_ACTORS],
+            published: [0; MAX_ACTORS],
+            acked: [0; MAX_ACTORS],
+            resync: [false; MAX_ACTORS],
+            epoch: None,
+        }
+    }
+}
+
 impl Expected {
-    /// Takes replay's status `s`: a replay of a new epoch is believed as it is (and each
-    /// actor resynced if one came before it), otherwise no counter goes back.
+    /// Takes replay's status `s`: a replay of a new epoch is believed as it is (an actor
+    /// resynced if the replay lacks what an earlier one acknowledged), otherwise no counter
+    /// goes back.
     fn heard(&mut self, s: ReplayStatus) {
         if self.epoch != Some(s.epoch) {
-            // A replay (re)started from its snapshot: it knows what it knows.
             if self.epoch.is_some() {
-                self.resync = [true; MAX_ACTORS];
+                for ((r, has), acked) in self
+                    .resync
+                    .iter_mut()
+                    .zip(s.received_seq_per_actor)
+                    .zip(self.acked)
+                {
+                    *r = has < acked;
+                }
             }
             self.epoch = Some(s.epoch);
             self.next = s.received_seq_per_actor;
         }
         for (e, n) in self.next.iter_mut().zip(s.received_seq_per_actor) {
             *e = (*e).max(n);
+        }
+        for (a, n) in self.acked.iter_mut().zip(s.next_seq_per_actor) {
+            *a = (*a).max(n);
+        }
+    }
+
+    /// Marks `step` (counter `seq`, its actor `id`'s next to publish) as a keeping sender's
+    /// for replay: sent again if it may have been published before, and past a gap (steps
+    /// its host declared it no longer has, or a resync's) with the gap declared.
+    fn stamp(&self, id: usize, seq: u64, step: &mut Step) {
+        use armrl_proto::step_flags::{KEEPS, RESENT};
+        step.flags = (step.flags & !RESENT) | KEEPS;
+        step.lead = 0;
+        let next = self.next[id];
+        if seq > next {
+            step.flags |= RESENT;
+            step.lead = u32::try_from(seq - next).unwrap_or(u32::MAX);
+        } else if seq < self.published[id] {
+            step.flags |= RESENT;
         }
     }
 }
@@ -550,30 +598,31 @@ fn steps_in(
         shared.state().counts.batches_out_of_order += 1;
         return Ok(());
     }
-    let (published, skipped) = publish_steps(shared, facts, steps, &batch, &mut expected.next[id])?;
+    let (published, skipped) = publish_steps(shared, facts, steps, &batch, expected)?;
     let mut st = shared.state();
     st.counts.steps_in += published;
     st.counts.repeats_skipped += skipped;
     Ok(())
 }
 
-/// Publishes the steps of `batch` from `expected` on (the one replay expects next of the
-/// actor, moved past each step published) through `steps`: state steps batched, a step
-/// with a frame alone. Stops at a malformed step (refused). The steps published, and those
-/// skipped because replay has them.
+/// Publishes the steps of `batch` from the one replay expects next of the actor on
+/// (`expected`, moved past each step published) through `steps`: state steps batched, a
+/// step with a frame alone. Stops at a malformed step (refused). The steps published, and
+/// those skipped because replay has them.
 fn publish_steps(
     shared: &LearnerShared,
     facts: &RunFacts,
     steps: &Publisher<Ipc, [u8], Step>,
     batch: &wire::StepsView<'_>,
-    expected: &mut u64,
+    expected: &mut Expected,
 ) -> Result<(u64, u64), String> {
+    let id = batch.actor_id as usize;
     let (mut published, mut skipped) = (0, 0);
     // State steps go into replay batched, as local actors send theirs.
     let mut out = ipc::StepBatch::default();
     for (i, bytes) in batch.steps.iter().copied().enumerate() {
         let seq = batch.first_seq + i as u64;
-        if seq < *expected {
+        if seq < expected.next[id] {
             skipped += 1;
             continue;
         }
@@ -593,16 +642,14 @@ fn publish_steps(
             break;
         }
         step.seq = seq as u32;
-        // This side keeps replay's stream in order itself (`Expected`): replay sees a plain
-        // sender, whose gaps are lost.
-        step.flags &= !(armrl_proto::step_flags::KEEPS | armrl_proto::step_flags::RESENT);
-        step.lead = 0;
+        expected.stamp(id, seq, &mut step);
         let mut frame = &bytes[size_of::<Step>()..];
         if frame.len() != facts.frame_bytes {
             // Replay refuses (and counts) a step of the wrong shape.
             frame = &[];
         }
-        *expected = seq + 1;
+        expected.next[id] = seq + 1;
+        expected.published[id] = expected.published[id].max(seq + 1);
         published += 1;
         if frame.is_empty() {
             if out.push(step) {
@@ -755,4 +802,54 @@ fn learner_status(
         std::thread::sleep(Duration::from_millis(2));
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use armrl_proto::step_flags::{KEEPS, RESENT};
+
+    fn status(epoch: u64, acked: u64, received: u64) -> ReplayStatus {
+        let mut s: ReplayStatus = bytemuck::Zeroable::zeroed();
+        s.epoch = epoch;
+        s.next_seq_per_actor[0] = acked;
+        s.received_seq_per_actor[0] = received;
+        s
+    }
+
+    fn stamped(e: &Expected, seq: u64) -> (u32, u32) {
+        let mut step = Step::zeroed();
+        step.flags = RESENT;
+        e.stamp(0, seq, &mut step);
+        (step.flags & (KEEPS | RESENT), step.lead)
+    }
+
+    #[test]
+    fn a_restarted_replay_with_its_log_is_waited_for_and_one_without_is_resynced() {
+        let mut e = Expected::default();
+        e.heard(status(1, 100, 120));
+        assert_eq!(e.next[0], 120);
+        // An older status of the same replay moves nothing back.
+        e.heard(status(1, 90, 110));
+        assert_eq!((e.next[0], e.acked[0]), (120, 100));
+        // Published up to 150, then replay restarted with everything it acknowledged (and
+        // more): believed as it is, no resync — the hosts keep the rest.
+        e.next[0] = 150;
+        e.published[0] = 150;
+        e.heard(status(2, 110, 110));
+        assert_eq!((e.next[0], e.resync[0]), (110, 110 < 100));
+        // A step before the newest published goes as sent again; the next new one plainly.
+        assert_eq!(stamped(&e, 110), (KEEPS | RESENT, 0));
+        e.next[0] = 149;
+        assert_eq!(stamped(&e, 149), (KEEPS | RESENT, 0));
+        e.next[0] = 150;
+        assert_eq!(stamped(&e, 150), (KEEPS, 0));
+        // A step past a gap its host declared: sent again, the gap declared.
+        assert_eq!(stamped(&e, 160), (KEEPS | RESENT, 10));
+        // A replay without its log that lacks what was acknowledged (110): resynced.
+        e.heard(status(3, 50, 50));
+        assert!(e.resync[0]);
+        assert_eq!(e.next[0], 50);
+        assert!(!e.resync[1], "an actor without steps is not resynced");
+    }
 }
