@@ -56,6 +56,11 @@ pub struct Config {
     /// How long an actor waits for replay to appear at start and to acknowledge its last
     /// step at the end, seconds (default: `30.0`).
     pub replay_timeout_s: f64,
+    /// MiB of steps (their frames included) each actor keeps sent and not yet acknowledged
+    /// — not yet on replay's disk — for a restarted replay (default: `64.0`). At the bound
+    /// a simulation actor waits (`unacked_wait_s` in its summary), a real-time one lets its
+    /// oldest kept step go (`kept_dropped`). At least one step is kept.
+    pub max_unacked_mib: f64,
 }
 
 impl Default for Config {
@@ -65,6 +70,7 @@ impl Default for Config {
             mode: Mode::Simulation,
             learning_starts: 5000,
             replay_timeout_s: 30.0,
+            max_unacked_mib: 64.0,
         }
     }
 }
@@ -88,9 +94,27 @@ impl Config {
                 expected: "must be > 0".into(),
             });
         }
+        if !(self.max_unacked_mib.is_finite()
+            && self.max_unacked_mib > 0.0
+            && self.max_unacked_mib <= MAX_UNACKED_MIB)
+        {
+            return Err(InvalidValue {
+                key: "max_unacked_mib",
+                value: self.max_unacked_mib.to_string(),
+                expected: format!("is out of range (0, {MAX_UNACKED_MIB}]"),
+            });
+        }
         Ok(())
     }
+
+    /// Bytes of steps kept unacknowledged ([`Self::max_unacked_mib`]).
+    pub fn max_unacked_bytes(&self) -> usize {
+        (self.max_unacked_mib * (1 << 20) as f64) as usize
+    }
 }
+
+/// The largest `actors.max_unacked_mib`: 64 GiB.
+const MAX_UNACKED_MIB: f64 = 65536.0;
 
 /// Which episodes actors record in full for `run.mcap` (the `record` section of an
 /// experiment). Episode and learner statistics are recorded whenever `enabled`.
@@ -366,8 +390,12 @@ pub struct ActorSummary {
     pub max_weights_version_used: u64,
     /// Env steps whose action came from the policy.
     pub policy_steps: u64,
-    /// Time spent waiting for the rate limiter, seconds.
+    /// Time spent waiting for the rate limiter, seconds (that at the bound of kept steps
+    /// included).
     pub rate_limited_s: f64,
+    /// Of `rate_limited_s`, the time spent at the bound of steps kept unacknowledged
+    /// (`actors.max_unacked_mib`): replay's log fell behind, or replay was restarting.
+    pub unacked_wait_s: f64,
     /// Mean return of finished episodes.
     pub mean_return: f64,
     /// Episodes recorded in full (sent to the recorder).
@@ -605,7 +633,7 @@ impl Ports {
         ctx: &RunContext,
         actor_id: u32,
         mode: Mode,
-        frame_bytes: usize,
+        (frame_bytes, max_unacked_bytes): (usize, usize),
         recording: Option<usize>,
     ) -> Result<Self, ActorError> {
         let backpressure = match mode {
@@ -647,7 +675,12 @@ impl Ports {
             actor_id,
             steps,
             batch: Default::default(),
-            kept: std::cell::RefCell::new(Unacked::new(MAX_UNACKED_BYTES as usize)),
+            // A simulation actor waits at the bound before the store is full (the store
+            // has a step's room more).
+            kept: std::cell::RefCell::new(Unacked::new(match mode {
+                Mode::Simulation => max_unacked_bytes + step_bytes(frame_bytes),
+                Mode::Realtime => max_unacked_bytes,
+            })),
             resync_from: Default::default(),
             realtime: mode == Mode::Realtime,
             episodes,
@@ -906,21 +939,26 @@ struct Credit {
     acks: Acks,
     /// Steps sent and not yet acknowledged (durable) past which a simulation actor waits.
     max_unacked: u64,
+    /// The newest status left less credit below the bound of unacknowledged steps than
+    /// replay's limiter left: a wait now is a wait at the bound.
+    at_bound: bool,
 }
 
-/// Bytes of steps sent and not yet acknowledged past which a simulation actor waits: what a
-/// replay whose log cannot be written (a full disk) holds for it in memory.
-const MAX_UNACKED_BYTES: u64 = 64 << 20;
+/// The bytes a kept step of `frame_bytes` frames takes.
+fn step_bytes(frame_bytes: usize) -> usize {
+    size_of::<armrl_proto::Step>() + frame_bytes
+}
 
 impl Credit {
-    /// The credit of a replay status, for steps of `frame_bytes` frames.
-    fn new(status: ReplayStatus, frame_bytes: usize) -> Self {
-        let step_bytes = (size_of::<armrl_proto::Step>() + frame_bytes) as u64;
+    /// The credit of a replay status, for steps of `frame_bytes` frames, at most
+    /// `max_unacked_bytes` of them sent and not yet acknowledged (at least one step).
+    fn new(status: ReplayStatus, frame_bytes: usize, max_unacked_bytes: usize) -> Self {
         Self {
             left: status.insert_credit,
             acks: Acks::new(&status),
             status,
-            max_unacked: (MAX_UNACKED_BYTES / step_bytes).max(1024),
+            max_unacked: (max_unacked_bytes / step_bytes(frame_bytes)).max(1) as u64,
+            at_bound: false,
         }
     }
 
@@ -947,8 +985,10 @@ impl Credit {
             let received = self.acks.received(&self.status, ports.actor_id);
             let acked = self.acks.settled(&self.status, ports.actor_id);
             let unacked_left = self.max_unacked as i64 - steps_sent.saturating_sub(acked) as i64;
-            self.left = (self.status.insert_credit - steps_sent.saturating_sub(received) as i64)
-                .min(unacked_left);
+            let limiter_left =
+                self.status.insert_credit - steps_sent.saturating_sub(received) as i64;
+            self.left = limiter_left.min(unacked_left);
+            self.at_bound = unacked_left < limiter_left;
         }
         Ok(())
     }
@@ -1204,7 +1244,9 @@ impl<'a> ActorLoop<'a> {
         let recording = record
             .records(actor_id)
             .then(|| env.camera().map_or(0, |(rgb, _, _)| rgb.len()));
-        let ports = Ports::open(&node, ctx, actor_id, config.mode, frame_bytes, recording)?;
+        let max_unacked = config.max_unacked_bytes();
+        let sizes = (frame_bytes, max_unacked);
+        let ports = Ports::open(&node, ctx, actor_id, config.mode, sizes, recording)?;
         let frame_state = FrameState::default();
         let dt_ns = (f64::from(env.control_dt_s()) * 1e9) as u64;
         let mut heart =
@@ -1230,7 +1272,7 @@ impl<'a> ActorLoop<'a> {
             steps_sent: status.received_seq_per_actor[actor_id as usize],
             ..Default::default()
         };
-        let credit = Credit::new(status, spec.frame.bytes());
+        let credit = Credit::new(status, frame_bytes, max_unacked);
         let weights_version = 0u64;
         let action = vec![0.0f32; spec.action_dim];
         let clipped = vec![0.0f32; spec.action_dim];
@@ -1347,10 +1389,17 @@ impl<'a> ActorLoop<'a> {
     fn wait_for_credit(&mut self) -> Result<(), ActorError> {
         self.ports.flush(&mut self.summary)?;
         let wait = Instant::now();
+        let mut slice = wait;
         while self.credit.exhausted() && !self.shutdown.load(Ordering::Relaxed) {
             self.heart.beat();
             std::thread::sleep(Duration::from_micros(200));
+            let at_bound = self.credit.at_bound;
             self.credit.refresh(&self.ports, self.summary.steps_sent)?;
+            let now = Instant::now();
+            if at_bound {
+                self.summary.unacked_wait_s += (now - slice).as_secs_f64();
+            }
+            slice = now;
         }
         self.summary.rate_limited_s += wait.elapsed().as_secs_f64();
         Ok(())

@@ -605,6 +605,17 @@ mod tests {
             "{err}"
         );
 
+        for bad in ["0", "-1.0", ".nan", "100000"] {
+            let text = format!(
+                "experiment: t\ntotal_env_steps: 1000\nactors:\n  max_unacked_mib: {bad}\n"
+            );
+            let err = parse(&text).unwrap_err();
+            assert_eq!(
+                (err.key.as_str(), err.line),
+                ("actors.max_unacked_mib", Some(4))
+            );
+        }
+
         let text = "experiment: t\ntotal_env_steps: 1000\nreplay:\n  capacity: 10\n  min_size_to_sample: 5\n";
         let err = parse(text).unwrap_err();
         assert_eq!((err.key.as_str(), err.line), ("replay.capacity", Some(4)));
