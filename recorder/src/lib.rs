@@ -6,4 +6,5 @@
 //! records its episodes with too.
 
 pub mod mcap;
+pub mod recover;
 pub mod service;

@@ -141,6 +141,10 @@ pub struct ReplaySummary {
     pub restored_log_steps: u64,
     /// Seconds this process took to restore its snapshot and its log.
     pub restore_s: f64,
+    /// The torn last record of the log this process cut at its start (a crash during its
+    /// write: never acknowledged): its segment, offset and bytes.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub torn_log: Option<String>,
 }
 
 /// Fragments taken for a learner that went away go back to the front of the queue, for the
@@ -637,6 +641,14 @@ impl<'a> Replay<'a> {
                 .map_err(hint)?;
             for line in said {
                 tracing::info!("armrl replay: {line}");
+            }
+            if let Some(t) = &replayed.torn {
+                self.summary.torn_log = Some(format!(
+                    "{}: a torn last record at offset {} ({} bytes, never acknowledged) was cut",
+                    t.path.display(),
+                    t.offset,
+                    t.bytes
+                ));
             }
             self.apply_log(&replayed.records).map_err(hint)?;
             lsn = replayed.end_lsn;

@@ -470,6 +470,11 @@ pub struct Summary {
     /// With `--listen`: the actor hosts that joined and what crossed the link.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub actor_hosts: Option<serde_json::Value>,
+    /// Files a crash tore, found and mended when the run was resumed (a CSV's last line,
+    /// a recording segment without its index and footer) or by replay at its start (its
+    /// log's last record): each file and what was done.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub torn_files: Vec<String>,
 }
 
 impl Summary {

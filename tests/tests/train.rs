@@ -958,35 +958,69 @@ fn replay_killed_three_times_loses_no_step_it_acknowledged() {
 }
 
 #[test]
-fn a_ppo_replay_killed_twice_keeps_its_queue_and_every_step() {
-    let dir = scratch("kill-ppo-replay");
-    let text = std::fs::read_to_string(workspace().join("deploy/experiments/smoke-ppo.yaml"))
+fn replay_killed_while_its_actors_wait_at_their_bound_loses_nothing() {
+    // 10 KiB of unacknowledged steps per actor (37 state steps) and a limiter that never
+    // binds: the actors run at their bound, one group commit of the log after another, and
+    // wait there through each kill until the restarted replay has what they kept.
+    let dir = scratch("kill-replay-bound");
+    let text = std::fs::read_to_string(smoke())
         .unwrap()
-        .replace("experiment: smoke-ppo", "experiment: long")
-        .replace("total_env_steps: 4000", "total_env_steps: 400000")
+        .replace("experiment: smoke", "experiment: long")
+        .replace("total_env_steps: 3000", "total_env_steps: 20000")
         .replace(
-            "  queue_fragments: 8",
-            "  queue_fragments: 8\n  snapshot_every_s: 0.5",
+            "  learning_starts: 400",
+            "  learning_starts: 400\n  max_unacked_mib: 0.01",
+        )
+        .replace("samples_per_insert: 16.0", "samples_per_insert: 1.0")
+        .replace(
+            "  error_buffer: 512.0",
+            "  error_buffer: 512.0\n  snapshot_every_s: 0.5",
         )
         + "  restart:\n    replay:\n      backoff_s: 0.2\n";
     let (_, summary) = kill_replay_during(&dir, &text, 2);
-    assert_eq!(summary.env_steps, 400000, "{summary:?}");
+    assert_eq!(summary.env_steps, 20000, "{summary:?}");
     assert_every_step_inserted_once(&summary);
-    // 2 actors × 2000 episodes of 100 steps (a budget the run takes some 10 s for, so that
-    // both kills come before its end): every transition in a fragment, and every
-    // fragment handed out, dropped as too old, or still queued at the stop (one batch may
-    // have gone out twice: handed out just before a kill, before that was on disk).
+    for a in &summary.actors {
+        // At least the two restarts' backoffs (0.2 s each) at the bound.
+        let waited = a["unacked_wait_s"].as_f64().unwrap();
+        assert!(waited > 0.3, "{a}");
+    }
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
+#[test]
+fn the_main_jobs_replay_killed_twice_keeps_its_queue_and_every_step() {
+    // The main job's own file (PPO, 2 actors, the queue table of 128 fragments, batches of
+    // 64), on a budget of some 30 s, snapshots every 0.5 s.
+    let dir = scratch("kill-ppo-replay");
+    let text = std::fs::read_to_string(
+        workspace().join("deploy/experiments/pusher-cube-jointvel.yaml"),
+    )
+    .unwrap()
+    .replace("experiment: pusher-cube-jointvel", "experiment: long")
+    .replace("total_env_steps: 20000000", "total_env_steps: 600000")
+    .replace(
+        "  queue_fragments: 128",
+        "  queue_fragments: 128\n  snapshot_every_s: 0.5",
+    ) + "supervisor:\n  progress_interval_s: 1.0\n  restart:\n    replay:\n      backoff_s: 0.2\n";
+    assert!(text.contains("total_env_steps: 600000") && text.contains("snapshot_every_s"));
+    let (_, summary) = kill_replay_during(&dir, &text, 2);
+    assert_eq!(summary.env_steps, 600000, "{summary:?}");
+    assert_every_step_inserted_once(&summary);
+    // Every transition in a fragment, and every fragment handed out, dropped as too old, or
+    // still queued at the stop (a batch handed out just before a kill, before that was on
+    // disk, may go out again: at most one per kill).
     let replay = &summary.replay;
     let queue = &replay["queue"];
-    assert_eq!(u(queue, "transitions"), 400000, "{queue}");
-    assert_eq!(u(queue, "fragments_in"), 8000, "{queue}");
+    assert_eq!(u(queue, "transitions"), 600000, "{queue}");
+    let fragments = u(queue, "fragments_in");
     let (out, stale, left) = (
         u(queue, "fragments_out"),
         u(queue, "fragments_stale"),
         u(replay, "queue_left"),
     );
-    assert!(out + stale + left >= 8000, "{replay}");
-    assert!(out + stale + left <= 8000 + 2 * 4, "{replay}");
+    assert!(out + stale + left >= fragments, "{replay}");
+    assert!(out + stale + left <= fragments + 2 * 64, "{replay}");
     std::fs::remove_dir_all(dir).unwrap();
 }
 
@@ -1156,6 +1190,30 @@ fn a_stopped_and_then_a_crashed_run_resume_to_the_end_of_its_budget() {
         log.contains("a torn last record at offset") && log.contains(".wal"),
         "{log}"
     );
+    // The recording's segment the crash cut short (no index, no footer) was rewritten
+    // whole: every segment opens with its index.
+    assert!(
+        err.contains("no index or footer (cut by a crash): rewritten whole"),
+        "{err}"
+    );
+    assert!(summary.recording.len() >= 3, "{summary:?}");
+    for segment in &summary.recording {
+        let bytes = std::fs::read(segment).unwrap();
+        let index = mcap::Summary::read(&bytes);
+        assert!(
+            index.as_ref().is_ok_and(|s| s.is_some()),
+            "{}: {index:?}",
+            segment.display()
+        );
+    }
+    // Each torn file is named in the summary.
+    for what in ["episodes.csv", ".mcap", ".wal"] {
+        assert!(
+            summary.torn_files.iter().any(|t| t.contains(what)),
+            "{what}: {:?}",
+            summary.torn_files
+        );
+    }
     let log = std::fs::read_to_string(run_dir.join("logs/learner.log")).unwrap();
     assert_eq!(log.matches("resuming from").count(), 2, "{log}");
     assert_unique_episodes(&run_dir);

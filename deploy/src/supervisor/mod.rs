@@ -884,6 +884,9 @@ fn summary(
     let wall = run.wall(started);
     let env_steps = records::sum_field(&actors, "env_steps");
     let learner = read_role("learner");
+    let replay = read_role("replay");
+    let mut torn_files = run.resumed.as_ref().map_or(Vec::new(), |r| r.torn.clone());
+    torn_files.extend(replay["torn_log"].as_str().map(str::to_string));
     Summary {
         experiment: exp.experiment.clone(),
         run_id: run.info.run_id.clone(),
@@ -903,7 +906,7 @@ fn summary(
         updates: learner.get("updates").cloned(),
         updates_per_s: learner.get("updates_per_s").cloned(),
         learner,
-        replay: read_role("replay"),
+        replay,
         recorder: read_role("recorder"),
         recorder_failure: sup.recorder_failure.clone(),
         recording: (0..)
@@ -920,6 +923,7 @@ fn summary(
         write_failures: sup.write_failures(topics),
         actors,
         actor_hosts: None,
+        torn_files,
     }
 }
 

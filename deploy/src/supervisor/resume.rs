@@ -20,6 +20,8 @@ pub(super) struct Resumed {
     pub(super) episodes: u64,
     /// Times it was resumed before.
     pub(super) resumes: u64,
+    /// Files the crash before tore, and what was done about each (see [`mend_torn`]).
+    pub(super) torn: Vec<String>,
 }
 
 impl Resumed {
@@ -43,8 +45,56 @@ fn last_episodes(path: &Path, n_actors: usize) -> Vec<Option<(u64, u64)>> {
     last
 }
 
+/// Finds and mends what a crash tore in `run_dir` (segments `0..segments` of the
+/// recording): a CSV's torn last line is cut (the row was never whole), a recording segment
+/// without its index and footer is rewritten whole with every message of its whole chunks
+/// (see [`armrl_recorder::recover`]). Each is said on stderr, the resumed run's log, and
+/// returned for `summary.json`; one that cannot be mended is said and left as it is (the
+/// run goes on). Replay's log mends its own torn record when replay starts.
+fn mend_torn(run_dir: &RunDir, segments: u32) -> Vec<String> {
+    use armrl_recorder::recover;
+    let mut said = Vec::new();
+    for name in ["episodes.csv", "learner.csv"] {
+        let path = run_dir.path().join(name);
+        if !path.exists() {
+            continue;
+        }
+        said.push(match records::cut_torn_line(&path) {
+            Ok(None) => continue,
+            Ok(Some((offset, bytes))) => format!(
+                "{}: a torn last line at offset {offset} ({bytes} bytes, cut by a crash) was removed",
+                path.display()
+            ),
+            Err(e) => format!("{}: torn, left as it is: {e:#}", path.display()),
+        });
+    }
+    for k in 0..segments {
+        let path = run_dir.mcap_segment(k);
+        if recover::is_whole(&path).unwrap_or(true) {
+            continue;
+        }
+        said.push(match recover::recover(&path) {
+            Ok(r) => format!(
+                "{}: no index or footer (cut by a crash): rewritten whole, {} messages of its whole chunks kept (of {} bytes torn; read up to {})",
+                path.display(),
+                r.messages,
+                r.torn_bytes,
+                r.stopped_at
+            ),
+            Err(e) => format!(
+                "{}: no index or footer (cut by a crash), and it could not be rewritten: {e:#}; Foxglove may open it without an index",
+                path.display()
+            ),
+        });
+    }
+    for line in &said {
+        armrl_proto::log_line!("armrl: {line}");
+    }
+    said
+}
+
 /// Reads what `run_dir` goes on from, refusing a run that is still going or has nothing
-/// left to do.
+/// left to do; mends what a crash tore (see [`mend_torn`]).
 pub(super) fn resume_state(run_dir: &RunDir, exp: &Experiment) -> Result<Resumed, String> {
     let dir = run_dir.path().display();
     if let Ok(pid) = std::fs::read_to_string(run_dir.path().join("supervisor.pid"))
@@ -88,5 +138,6 @@ pub(super) fn resume_state(run_dir: &RunDir, exp: &Experiment) -> Result<Resumed
             exp.total_env_steps
         ));
     }
+    r.torn = mend_torn(run_dir, r.segment);
     Ok(r)
 }
