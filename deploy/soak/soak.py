@@ -9,7 +9,9 @@ hung), and samples every role's resident memory and the run's shared memory as i
 Writes <run dir>/soak.csv (one row per sample: time, role, pid, RSS in KiB; and a row per
 sample for shared memory, role "shm") and <run dir>/soak.json (faults injected, restarts
 counted by the supervisor, and per role the RSS at the end of the first tenth of the run,
-at the end and its maximum), and prints the same summary. Python standard library only.
+at the end and its maximum), and prints the same summary. Exits 1 if replay lost or
+duplicated a step, or an actor's steps sent are not all inserted (less those a real-time
+actor let go, counted). Python standard library only.
 """
 
 import argparse
@@ -152,6 +154,15 @@ def main():
         memory[role] = {"kib_after_warmup": after[0], "kib_end": pts[-1][1],
                         "kib_max_after_warmup": max(after), "samples": len(pts)}
     deaths = summary.get("deaths", [])
+    # Per actor: the steps it numbered (sent) against those replay inserted, when the
+    # actor's last process left its summary.
+    inserted = (summary.get("replay") or {}).get("inserts_per_actor") or []
+    accounts = []
+    for actor in summary.get("actors", []):
+        i, sent = actor.get("actor_id"), actor.get("steps_sent")
+        if sent is not None and i is not None and i < len(inserted):
+            accounts.append({"actor_id": i, "sent": sent, "inserted": inserted[i],
+                             "kept_dropped": actor.get("kept_dropped", 0)})
     report = {
         "run_dir": str(run_dir),
         "minutes": args.minutes,
@@ -165,6 +176,7 @@ def main():
         "failure": summary.get("failure"),
         "replay_lost_total": summary.get("replay", {}).get("lost_total"),
         "replay_duplicates_total": summary.get("replay", {}).get("duplicates_total"),
+        "actors_sent_inserted": accounts,
         "memory": memory,
         "faults": faults,
     }
@@ -177,6 +189,10 @@ def main():
     # not: no fault may lose a step or store one twice.
     if report["replay_lost_total"] or report["replay_duplicates_total"]:
         print("soak: replay lost or duplicated steps", file=sys.stderr)
+        sys.exit(1)
+    short = [a for a in accounts if a["inserted"] + a["kept_dropped"] != a["sent"]]
+    if short:
+        print(f"soak: actors whose steps sent were not all inserted: {short}", file=sys.stderr)
         sys.exit(1)
 
 

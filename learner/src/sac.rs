@@ -940,7 +940,7 @@ mod tests {
         }
     }
 
-    pub(super) fn params() -> SacParams {
+    fn params() -> SacParams {
         SacParams {
             gamma: 0.99,
             tau: 0.005,
@@ -1271,48 +1271,5 @@ mod visual_tests {
                 }
             }
         }
-    }
-}
-
-#[cfg(test)]
-mod leak_probe {
-    use super::*;
-    fn rss_kib() -> u64 {
-        let s = std::fs::read_to_string("/proc/self/status").unwrap();
-        s.lines()
-            .find(|l| l.starts_with("VmRSS"))
-            .unwrap()
-            .split_whitespace()
-            .nth(1)
-            .unwrap()
-            .parse()
-            .unwrap()
-    }
-    #[test]
-    #[ignore]
-    fn leak_probe() {
-        let mut sac = Sac::new(tests::params(), &PolicyShape::state(21, &[64, 64], 6), 1).unwrap();
-        let device = sac.device().clone();
-        let b = 64;
-        let obs: Vec<f32> = (0..b * 21)
-            .map(|i| ((i * 37 % 101) as f32 / 50.0) - 1.0)
-            .collect();
-        let act: Vec<f32> = (0..b * 6)
-            .map(|i| ((i * 13 % 17) as f32 / 8.5) - 1.0)
-            .collect();
-        let rew = vec![1.0; b];
-        let disc = vec![0.0; b];
-        let fresh = std::env::var("FRESH").is_ok();
-        let mut batch = Batch::from_slices([&obs, &act, &rew, &disc, &obs], b, 21, 6, &device);
-        for i in 0..20000 {
-            if fresh {
-                batch = Batch::from_slices([&obs, &act, &rew, &disc, &obs], b, 21, 6, &device);
-            }
-            sac.update(&batch);
-            if i % 4000 == 0 {
-                eprintln!("{i} {} KiB", rss_kib());
-            }
-        }
-        eprintln!("end {} KiB", rss_kib());
     }
 }
