@@ -58,6 +58,19 @@ pub enum IpcError {
         /// iceoryx2's error.
         reason: String,
     },
+    /// The service has no room for another port of this kind: every place the run's
+    /// processes were counted for is taken.
+    #[error(
+        "cannot open iceoryx2 service {service}: it has no room for another {what} ({reason}); another process of this run on this machine holds it — a second `armrl train --resume` of the run, or a process left from an earlier session of it (`pgrep -af armrl` shows them): stop it and start again"
+    )]
+    Full {
+        /// Service name.
+        service: String,
+        /// What could not be added: publisher, subscriber, node, ...
+        what: String,
+        /// iceoryx2's error.
+        reason: String,
+    },
     /// Any other failure to open or create the service.
     #[error("cannot open iceoryx2 service {service}: {reason}")]
     Service {
@@ -89,12 +102,27 @@ impl IpcError {
     }
 }
 
+/// What an iceoryx2 error `DoesNotSupportRequestedAmountOf<Kind>s` lacks room for, in
+/// words (`publisher`, `subscriber`, ...).
+fn full_of(reason: &str) -> Option<String> {
+    let (_, rest) = reason.split_once("DoesNotSupportRequestedAmountOf")?;
+    let kind: String = rest.chars().take_while(char::is_ascii_alphabetic).collect();
+    let kind = kind.strip_suffix('s').unwrap_or(&kind);
+    Some(kind.to_ascii_lowercase())
+}
+
 fn service_error(service: &str, type_name: &'static str, e: impl std::fmt::Debug) -> IpcError {
     let reason = format!("{e:?}");
     if reason.contains("Incompatible") {
         IpcError::IncompatibleProtocol {
             service: service.to_owned(),
             type_name,
+            reason,
+        }
+    } else if let Some(what) = full_of(&reason) {
+        IpcError::Full {
+            service: service.to_owned(),
+            what,
             reason,
         }
     } else {
@@ -486,6 +514,27 @@ mod tests {
     #[type_name("armrl.v2.Step")]
     struct OldStep {
         payload: [u8; 272],
+    }
+
+    #[test]
+    fn a_service_without_room_says_what_it_lacks_and_what_to_do() {
+        let e = service_error(
+            "armrl/r1/episodes",
+            "armrl.v7.EpisodeStats",
+            "PublishSubscribeOpenError(DoesNotSupportRequestedAmountOfPublishers)",
+        );
+        assert!(
+            matches!(&e, IpcError::Full { what, .. } if what == "publisher"),
+            "{e:?}"
+        );
+        let text = e.to_string();
+        assert!(text.contains("no room for another publisher"), "{text}");
+        assert!(text.contains("pgrep -af armrl"), "{text}");
+        assert_eq!(
+            full_of("DoesNotSupportRequestedAmountOfNodes").as_deref(),
+            Some("node")
+        );
+        assert_eq!(full_of("ServiceInCorruptedState"), None);
     }
 
     #[test]

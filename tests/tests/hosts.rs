@@ -537,6 +537,79 @@ fn real_time_actors_keep_their_deadline_behind_20_ms_of_link_delay_each_way() {
     }
 }
 
+/// A free TCP port on loopback (bound, then let go).
+fn free_port() -> u16 {
+    let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    l.local_addr().unwrap().port()
+}
+
+#[test]
+fn an_actor_host_on_the_learner_hosts_own_machine_takes_part() {
+    // What anyone tries before using two machines: both ends on one, sharing its /dev/shm
+    // and /tmp (no namespaces, no root). The joining host's services are kept apart from
+    // the learner host's.
+    let dir = scratch("hosts-one-machine");
+    let exp = experiment(&dir, 0, 20_000);
+    let key = secret(&dir, "run.secret", "lab:correct-horse-battery");
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let spawn = |args: &[&str], name: &str| -> KillOnDrop {
+        let out = std::fs::File::create(dir.join(format!("{name}.log"))).unwrap();
+        KillOnDrop(
+            std::process::Command::new(armrl_bin())
+                .args(args)
+                .stdout(out.try_clone().unwrap())
+                .stderr(out)
+                .spawn()
+                .unwrap(),
+        )
+    };
+    let (runs, host_runs) = (dir.join("runs-learner"), dir.join("runs-host1"));
+    let mut l = spawn(
+        &[
+            "train",
+            s(&exp),
+            "--runs-dir",
+            s(&runs),
+            "--listen",
+            &endpoint,
+            "--secret-file",
+            s(&key),
+            "--eval-episodes",
+            "0",
+        ],
+        "learner",
+    );
+    let mut a = spawn(
+        &[
+            "join",
+            &endpoint,
+            "--secret-file",
+            s(&key),
+            "--actors",
+            "2",
+            "--host",
+            "host1",
+            "--runs-dir",
+            s(&host_runs),
+        ],
+        "host1",
+    );
+    let limit = Duration::from_secs(120);
+    exit_ok(&mut l, limit, &dir, "learner");
+    exit_ok(&mut a, limit, &dir, "host1");
+    let summary = completed_run(&dir);
+    assert!(summary.env_steps >= 20_000, "{summary:?}");
+    let replay = &summary.replay;
+    assert_eq!(u(replay, "lost_total"), 0, "{replay}");
+    assert_eq!(u(replay, "inserts_total"), summary.steps_sent, "{replay}");
+    assert_eq!(summary.steps_acknowledged, summary.steps_sent);
+    let h = host_summary(&dir, 1);
+    assert_eq!(h["status"], "completed", "{h}");
+    assert_eq!(h["run_id"], summary.run_id.as_str(), "{h}");
+    assert_eq!(u(&h, "steps_sent"), u(&h, "steps_acknowledged"), "{h}");
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
 #[test]
 fn replay_killed_three_times_on_the_learner_host_loses_no_step_of_the_remote_actors() {
     let Some(hosts) = simulated_hosts("replay", 36, 1) else {

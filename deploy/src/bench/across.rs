@@ -108,6 +108,7 @@ pub fn sink(args: &SideArgs) -> Result<()> {
     let session = armrl_gateway::session::listen(&endpoint, &secret)?;
     let facts = RunFacts {
         run_id: RUN_ID.into(),
+        services: RUN_ID.into(),
         shape: shape(),
         frame_bytes: frame_bytes(args.kind),
     };
@@ -221,6 +222,7 @@ pub fn source(args: &SideArgs) -> Result<()> {
     )?;
     let facts = RunFacts {
         run_id: hello.offer.run_id.clone(),
+        services: hello.offer.run_id.clone(),
         shape: shape(),
         frame_bytes: frame_bytes(args.kind),
     };

@@ -125,7 +125,7 @@ pub fn join(args: &JoinArgs) -> Result<i32> {
     let ids: Vec<usize> = (first..first + offer.actors as usize).collect();
     armrl_proto::log_line!(
         "armrl: joined run {} ({}, {} env steps over every host): actors {}..{} here, logs in {}",
-        info.run_id,
+        offer.run_id,
         exp.experiment,
         exp.total_env_steps,
         ids[0],
@@ -135,7 +135,8 @@ pub fn join(args: &JoinArgs) -> Result<i32> {
     clean_stale_resources();
     let ctx = crate::rundir::context(&exp, &info);
     let facts = RunFacts {
-        run_id: info.run_id.clone(),
+        run_id: offer.run_id.clone(),
+        services: info.run_id.clone(),
         shape: ctx.shape,
         frame_bytes: ctx.spec.frame.bytes(),
     };
@@ -172,11 +173,14 @@ fn prepare(
     let mut info: RunInfo = serde_json::from_value(offer.context.clone())
         .context("the learner host's run facts cannot be read")?;
     info.shared_budget = true;
+    // This host's actors and gateway name their shared-memory services apart from the
+    // learner host's: the two may share a machine (and its /dev/shm).
+    info.run_id = armrl_gateway::forward::actor_host_services(&offer.run_id, offer.first_actor_id);
     let name = armrl_gateway::forward::plain_name(host);
     let dir = RunDir::new(
         runs_dir
             .join("joined")
-            .join(format!("{}-{name}-{}", info.run_id, offer.first_actor_id)),
+            .join(format!("{}-{name}-{}", offer.run_id, offer.first_actor_id)),
     );
     for sub in ["logs", "roles"] {
         std::fs::create_dir_all(dir.path().join(sub))
@@ -435,7 +439,8 @@ impl<'a> Watch<'a> {
         write_json(
             &self.dir.summary(),
             &serde_json::json!({
-                "run_id": ctx.run_id,
+                "run_id": armrl_gateway::forward::run_of_actor_host_services(&ctx.run_id),
+                "services": ctx.run_id,
                 "status": status,
                 "failure": why,
                 "endpoint": self.args.endpoint.to_string(),

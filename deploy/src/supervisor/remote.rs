@@ -38,6 +38,7 @@ impl Serving {
         };
         let facts = RunFacts {
             run_id: run.info.run_id.clone(),
+            services: run.info.run_id.clone(),
             shape: run.ctx.shape,
             frame_bytes: run.ctx.spec.frame.bytes(),
         };

@@ -484,24 +484,24 @@ fn actor_uplink(
     options: &ActorOptions,
 ) -> Result<(), String> {
     let node =
-        ipc::node(&format!("armrl-gateway-up-{}", facts.run_id)).map_err(|e| e.to_string())?;
-    let steps = ipc::steps_service(&node, &facts.run_id, &facts.shape)
+        ipc::node(&format!("armrl-gateway-up-{}", facts.services)).map_err(|e| e.to_string())?;
+    let steps = ipc::steps_service(&node, &facts.services, &facts.shape)
         .map_err(|e| e.to_string())?
         .subscriber_builder()
         .buffer_size(facts.shape.step_buffer)
         .create()
         .map_err(|e| format!("steps subscriber: {e:?}"))?;
-    let episodes = ipc::episodes_service(&node, &facts.run_id, &facts.shape)
+    let episodes = ipc::episodes_service(&node, &facts.services, &facts.shape)
         .map_err(|e| e.to_string())?
         .subscriber_builder()
         .create()
         .map_err(|e| format!("episodes subscriber: {e:?}"))?;
-    let heartbeats = ipc::heartbeats_service(&node, &facts.run_id, &facts.shape)
+    let heartbeats = ipc::heartbeats_service(&node, &facts.services, &facts.shape)
         .map_err(|e| e.to_string())?
         .subscriber_builder()
         .create()
         .map_err(|e| format!("heartbeats subscriber: {e:?}"))?;
-    let frames = ipc::frames_service(&node, &facts.run_id, &facts.shape)
+    let frames = ipc::frames_service(&node, &facts.services, &facts.shape)
         .map_err(|e| e.to_string())?
         .subscriber_builder()
         .create()
@@ -586,14 +586,14 @@ fn actor_uplink(
 /// actors.
 fn actor_downlink(facts: &RunFacts, shared: &ActorShared) -> Result<(), String> {
     let node =
-        ipc::node(&format!("armrl-gateway-down-{}", facts.run_id)).map_err(|e| e.to_string())?;
-    let status = ipc::replay_status_service(&node, &facts.run_id, &facts.shape)
+        ipc::node(&format!("armrl-gateway-down-{}", facts.services)).map_err(|e| e.to_string())?;
+    let status = ipc::replay_status_service(&node, &facts.services, &facts.shape)
         .map_err(|e| e.to_string())?
         .publisher_builder()
         .create()
         .map_err(|e| format!("replay-status publisher: {e:?}"))?;
     let weights_service =
-        ipc::weights_service(&node, &facts.run_id, &facts.shape).map_err(|e| e.to_string())?;
+        ipc::weights_service(&node, &facts.services, &facts.shape).map_err(|e| e.to_string())?;
     let mut weights = None;
     let mut seen = 0;
     while !shared.stop.load(Ordering::Relaxed) {

@@ -394,10 +394,10 @@ fn learner_uplink(
     shared: &LearnerShared,
 ) -> Result<(), String> {
     let text = |e: &dyn std::fmt::Display| e.to_string();
-    let node = ipc::node(&format!("armrl-gateway-in-{}", facts.run_id)).map_err(|e| text(&e))?;
+    let node = ipc::node(&format!("armrl-gateway-in-{}", facts.services)).map_err(|e| text(&e))?;
     let steps = steps_publisher(&node, facts, BackpressureStrategy::RetryUntilDelivered)
         .map_err(|e| text(&e))?;
-    let episodes = ipc::episodes_service(&node, &facts.run_id, &facts.shape)
+    let episodes = ipc::episodes_service(&node, &facts.services, &facts.shape)
         .map_err(|e| text(&e))?
         .publisher_builder()
         .backpressure_strategy(BackpressureStrategy::DiscardData)
@@ -405,7 +405,7 @@ fn learner_uplink(
         .map_err(|e| format!("episodes publisher: {e:?}"))?;
     // A recorder that falls behind a burst of frames (a recorded episode arrives at once)
     // is waited for a little, then its frames are dropped and counted.
-    let frames = ipc::frames_service(&node, &facts.run_id, &facts.shape)
+    let frames = ipc::frames_service(&node, &facts.services, &facts.shape)
         .map_err(|e| text(&e))?
         .publisher_builder()
         .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
@@ -417,7 +417,7 @@ fn learner_uplink(
         .allocation_strategy(AllocationStrategy::PowerOfTwo)
         .create()
         .map_err(|e| format!("frames publisher: {e:?}"))?;
-    let status = ipc::replay_status_service(&node, &facts.run_id, &facts.shape)
+    let status = ipc::replay_status_service(&node, &facts.services, &facts.shape)
         .map_err(|e| text(&e))?
         .subscriber_builder()
         .create()
@@ -706,9 +706,9 @@ fn learner_weights(
     keys: &Keys,
     shared: &LearnerShared,
 ) -> Result<(), String> {
-    let node =
-        ipc::node(&format!("armrl-gateway-weights-{}", facts.run_id)).map_err(|e| e.to_string())?;
-    let weights = ipc::weights_service(&node, &facts.run_id, &facts.shape)
+    let node = ipc::node(&format!("armrl-gateway-weights-{}", facts.services))
+        .map_err(|e| e.to_string())?;
+    let weights = ipc::weights_service(&node, &facts.services, &facts.shape)
         .map_err(|e| e.to_string())?
         .subscriber_builder()
         .create()
@@ -761,9 +761,9 @@ fn learner_status(
     keys: &Keys,
     shared: &LearnerShared,
 ) -> Result<(), String> {
-    let node =
-        ipc::node(&format!("armrl-gateway-status-{}", facts.run_id)).map_err(|e| e.to_string())?;
-    let status = ipc::replay_status_service(&node, &facts.run_id, &facts.shape)
+    let node = ipc::node(&format!("armrl-gateway-status-{}", facts.services))
+        .map_err(|e| e.to_string())?;
+    let status = ipc::replay_status_service(&node, &facts.services, &facts.shape)
         .map_err(|e| e.to_string())?
         .subscriber_builder()
         .create()

@@ -82,8 +82,13 @@ impl Keys {
 /// What both sides' gateways must know of the run.
 #[derive(Debug, Clone)]
 pub struct RunFacts {
-    /// The run id (service names and keys).
+    /// The run id (the link's keys).
     pub run_id: String,
+    /// What this host's shared-memory services are named under: the run id on the learner
+    /// host; on an actor host the run id and the host's place in the run (see
+    /// [`actor_host_services`]), so that an actor host on the learner host's own machine
+    /// keeps its services apart from the learner host's.
+    pub services: String,
     /// The host's run shape (its processes' service sizes).
     pub shape: RunShape,
     /// Bytes of the camera frame each step carries (0: none).
@@ -117,6 +122,19 @@ fn zenoh_err(what: &'static str) -> impl Fn(zenoh::Error) -> GatewayError {
 /// image step), so that a message fits one Zenoh transport batch (64 KiB) unfragmented.
 const MAX_BATCH_BYTES: usize = 60 << 10;
 
+/// The name an actor host's shared-memory services go under, for run `run_id` and the
+/// host's first actor id: `<run id>.host<first id>` (each host's first id is its own).
+pub fn actor_host_services(run_id: &str, first_actor_id: u32) -> String {
+    format!("{run_id}.host{first_actor_id}")
+}
+
+/// The run id of an actor host's service name ([`actor_host_services`]).
+pub fn run_of_actor_host_services(services: &str) -> &str {
+    services
+        .rsplit_once(".host")
+        .map_or(services, |(run, _)| run)
+}
+
 /// A published step that waits for replay, up to [`ipc::STEPS_GIVE_UP`] (as the actors'
 /// own publishers do).
 fn steps_publisher(
@@ -126,7 +144,7 @@ fn steps_publisher(
 ) -> Result<iceoryx2::port::publisher::Publisher<Ipc, [u8], Step>, IpcError> {
     ipc::steps_publisher(
         node,
-        &facts.run_id,
+        &facts.services,
         &facts.shape,
         facts.frame_bytes,
         strategy,
@@ -205,5 +223,11 @@ mod tests {
         assert_eq!(k.host("lab-2.local", 4), "armrl/r1/hosts/lab-2.local-4");
         assert_eq!(k.host("a/b*c", 0), "armrl/r1/hosts/a_b_c-0");
         assert_eq!(k.steps, "armrl/r1/steps");
+        let services = actor_host_services("20261225T051320Z-4a22", 3);
+        assert_eq!(services, "20261225T051320Z-4a22.host3");
+        assert_eq!(
+            run_of_actor_host_services(&services),
+            "20261225T051320Z-4a22"
+        );
     }
 }
