@@ -46,6 +46,11 @@ enum Cmd {
     },
     /// Check an experiment file and print it with every default filled in.
     Check(tools::CheckArgs),
+    /// Certificates for an encrypted run across hosts (quic/ endpoints).
+    Certs {
+        #[command(subcommand)]
+        which: tools::CertsCmd,
+    },
     /// Evaluate a run's policy (deterministic) on fresh episodes: the task's final distance
     /// (object to goal, or end-effector to target; median, p90), success within 1 and 2 cm,
     /// joint-limit, singularity and safety-box figures; also written as JSON into the run,
@@ -127,6 +132,10 @@ enum BenchCmd {
     /// steps/s and the ratio, the log's bytes and syncs per second), and the recovery time
     /// of a restarted replay from a snapshot of a 1M-step ring and a log of 1M steps.
     Durability(bench::durability::DurabilityBenchArgs),
+    /// Large messages both ways at once over one Zenoh link for minutes (the pattern of
+    /// upstream zenoh#2557, whose TLS link crashes under it): the QUIC link with mutual TLS,
+    /// then plain TCP for the ratio; every message checked whole and in order.
+    LinkStress(bench::link_stress::LinkStressArgs),
     /// PPO: the learner's minibatch step beside PyTorch with --torch (the golden test's
     /// reference, same shapes and loss), and the whole loop (`armrl train` of
     /// deploy/experiments/pusher-cube-jointvel.yaml, the main job: actors, queue table, learner) in
@@ -182,6 +191,7 @@ fn main() -> ExitCode {
         Cmd::Join(args) => supervisor::join(&args),
         Cmd::Sweep(args) => sweep::run(&args),
         Cmd::Check(args) => tools::check(&args),
+        Cmd::Certs { which } => tools::certs(&which),
         Cmd::EnvDigest(args) => tools::env_digest(&args).map(|()| 0),
         Cmd::Robot { which } => tools::robot(&which),
         Cmd::Eval(args) => eval::run(&args),
@@ -198,6 +208,7 @@ fn main() -> ExitCode {
             BenchCmd::Record(args) => bench::record::run(&args).map(|()| 0),
             BenchCmd::Snapshot(args) => bench::snapshot::run(&args).map(|()| 0),
             BenchCmd::Durability(args) => bench::durability::run(&args).map(|()| 0),
+            BenchCmd::LinkStress(args) => bench::link_stress::run(&args).map(|()| 0),
             BenchCmd::Ppo(args) => bench::ppo::run(&args).map(|()| 0),
             BenchCmd::Sac(args) => bench::sac::run(&args.resolve()).map(|()| 0),
         },

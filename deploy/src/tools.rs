@@ -144,3 +144,53 @@ pub fn env_digest(args: &EnvDigestArgs) -> anyhow::Result<()> {
     );
     Ok(())
 }
+
+/// `armrl certs …`.
+#[derive(Debug, clap::Subcommand)]
+pub enum CertsCmd {
+    /// Make a run's certificates in DIR: its own authority (ca.pem, ca.key), the learner
+    /// host's certificate for the names actor hosts reach it by (learner.pem, learner.key)
+    /// and a joining certificate (join.pem, join.key); private keys 0600. The learner host
+    /// keeps DIR (`armrl train … --listen quic/0.0.0.0:7447 --certs DIR`); each actor host
+    /// gets ca.pem, join.pem and join.key (`armrl join quic/HOST:7447 --certs DIR2`), over a
+    /// channel you trust (scp).
+    New(CertsNewArgs),
+}
+
+/// Options of `armrl certs new`.
+#[derive(Debug, clap::Args)]
+pub struct CertsNewArgs {
+    /// The directory to write (created if missing; refused if it holds an authority).
+    pub dir: std::path::PathBuf,
+    /// A DNS name or IP address actor hosts connect to the learner host by (repeat it for
+    /// several): its certificate is valid for these only, and `armrl join quic/HOST:PORT`
+    /// checks HOST against them.
+    #[arg(long = "name", value_name = "HOST", required = true)]
+    pub names: Vec<String>,
+}
+
+/// `armrl certs …`: the exit code.
+pub fn certs(cmd: &CertsCmd) -> anyhow::Result<i32> {
+    let CertsCmd::New(args) = cmd;
+    if args.dir.join("ca.pem").exists() {
+        anyhow::bail!(
+            "{} holds a run authority already (ca.pem): a new one would shut out every host given the old certificates; choose another directory",
+            args.dir.display()
+        );
+    }
+    let label = args
+        .dir
+        .file_name()
+        .map_or("run".into(), |n| n.to_string_lossy().into_owned());
+    let (learner, join) = armrl_gateway::certs::make_run(&args.dir, &label, &args.names)?;
+    println!(
+        "armrl: certificates in {dir}:\n  learner host (keep all of {dir}; ca.key signs certificates, keep it there only):\n    armrl train EXPERIMENT --listen quic/0.0.0.0:7447 --certs {dir} --secret-file FILE\n  each actor host: copy {ca}, {cert} and {key} into a directory DIR2, then\n    armrl join quic/{host}:7447 --certs DIR2 --secret-file FILE",
+        dir = args.dir.display(),
+        ca = join.ca.display(),
+        cert = join.identity.cert.display(),
+        key = join.identity.key.display(),
+        host = args.names[0],
+    );
+    let _ = learner;
+    Ok(0)
+}

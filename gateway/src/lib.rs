@@ -10,6 +10,7 @@
 
 #![forbid(unsafe_code)]
 
+pub mod certs;
 pub mod forward;
 pub mod hello;
 pub mod refusals;
@@ -19,6 +20,7 @@ pub mod secret;
 pub mod session;
 pub mod wire;
 
+pub use certs::{CertError, Credentials, Identity};
 pub use forward::{
     ActorCounts, ActorLink, ActorOptions, GatewayError, LearnerCounts, LearnerLink, RemoteHost,
     RunFacts,
@@ -26,5 +28,5 @@ pub use forward::{
 pub use hello::{Hello, HelloError, RunOffer};
 pub use resend::{KeepError, Unacked};
 pub use secret::{Secret, SecretError};
-pub use session::{Endpoint, EndpointError, LinkError};
+pub use session::{Endpoint, EndpointError, LinkError, Scheme};
 pub use wire::{StepBatch, WireError};

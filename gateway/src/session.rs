@@ -4,22 +4,43 @@
 //! on both (they fail in containers and network namespaces, and would let actor hosts find
 //! each other): every link is one the user named.
 
+use crate::certs::Credentials;
 use crate::secret::Secret;
 use std::net::{TcpStream, ToSocketAddrs};
 use std::time::Duration;
 use zenoh::Wait;
 
-/// A Zenoh TCP endpoint, `tcp/HOST:PORT`.
+/// A Zenoh endpoint: `quic/HOST:PORT` (QUIC, TLS 1.3 with certificates on both sides) or
+/// `tcp/HOST:PORT` (plaintext).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Endpoint {
+    scheme: Scheme,
     host: String,
     port: u16,
 }
 
-/// An endpoint that is not `tcp/HOST:PORT`.
+/// How an endpoint's link is carried.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Scheme {
+    /// Plain TCP: readable and alterable by anyone on the path.
+    Tcp,
+    /// QUIC over UDP: TLS 1.3, both sides presenting a certificate of the run's authority.
+    Quic,
+}
+
+impl Scheme {
+    fn prefix(self) -> &'static str {
+        match self {
+            Scheme::Tcp => "tcp",
+            Scheme::Quic => "quic",
+        }
+    }
+}
+
+/// An endpoint that is not `quic/HOST:PORT` or `tcp/HOST:PORT`.
 #[derive(Debug, thiserror::Error)]
 #[error(
-    "{value:?} is not an endpoint: {problem}; write tcp/HOST:PORT, e.g. tcp/0.0.0.0:7447 to listen or tcp/learner.local:7447 to join"
+    "{value:?} is not an endpoint: {problem}; write quic/HOST:PORT (encrypted) or tcp/HOST:PORT, e.g. quic/0.0.0.0:7447 to listen or quic/learner.local:7447 to join"
 )]
 pub struct EndpointError {
     value: String,
@@ -34,9 +55,13 @@ impl std::str::FromStr for Endpoint {
             value: value.to_owned(),
             problem,
         };
-        let rest = value
-            .strip_prefix("tcp/")
-            .ok_or_else(|| err("only TCP is supported (tcp/…)"))?;
+        let (scheme, rest) = if let Some(rest) = value.strip_prefix("tcp/") {
+            (Scheme::Tcp, rest)
+        } else if let Some(rest) = value.strip_prefix("quic/") {
+            (Scheme::Quic, rest)
+        } else {
+            return Err(err("only QUIC (quic/…) and TCP (tcp/…) are supported"));
+        };
         let (host, port) = rest
             .rsplit_once(':')
             .ok_or_else(|| err("it has no :PORT"))?;
@@ -51,6 +76,7 @@ impl std::str::FromStr for Endpoint {
             return Err(err("its port is not a number from 1 to 65535"));
         }
         Ok(Self {
+            scheme,
             host: host.to_owned(),
             port,
         })
@@ -59,10 +85,11 @@ impl std::str::FromStr for Endpoint {
 
 impl std::fmt::Display for Endpoint {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let scheme = self.scheme.prefix();
         if self.host.contains(':') {
-            write!(f, "tcp/[{}]:{}", self.host, self.port)
+            write!(f, "{scheme}/[{}]:{}", self.host, self.port)
         } else {
-            write!(f, "tcp/{}:{}", self.host, self.port)
+            write!(f, "{scheme}/{}:{}", self.host, self.port)
         }
     }
 }
@@ -71,6 +98,16 @@ impl Endpoint {
     /// The port.
     pub fn port(&self) -> u16 {
         self.port
+    }
+
+    /// The host, as written.
+    pub fn host(&self) -> &str {
+        &self.host
+    }
+
+    /// How the link is carried.
+    pub fn scheme(&self) -> Scheme {
+        self.scheme
     }
 }
 
@@ -101,6 +138,17 @@ pub enum LinkError {
         /// The endpoint.
         endpoint: Endpoint,
         /// The system's error.
+        reason: String,
+    },
+    /// A QUIC endpoint answered, but the link did not come up: the TLS handshake refused
+    /// this host's certificate or the learner host's, or Zenoh's refused the credentials.
+    #[error("the learner host at {endpoint} did not accept this host: its certificate must be of the run's authority (copy ca.pem, join.pem and join.key from the learner host's `armrl certs new` directory), the learner host's certificate must name {host} (`armrl certs new … --name {host}`), and the credentials in {} must be ones it accepts ({reason})", secret.display(), host = endpoint.host)]
+    RefusedTls {
+        /// The endpoint.
+        endpoint: Endpoint,
+        /// The secret file presented.
+        secret: std::path::PathBuf,
+        /// Zenoh's error.
         reason: String,
     },
     /// Something listens, but closed the link during Zenoh's handshake.
@@ -137,10 +185,71 @@ fn base(mode: &str) -> Result<zenoh::Config, LinkError> {
     Ok(c)
 }
 
+/// A QUIC endpoint's TLS: the run authority `creds.ca`, whose certificates alone the other
+/// side may present, and this side's own (`listen_*` on the learner host, `connect_*` on an
+/// actor host); mutual, TLS 1.3.
+fn set_tls(
+    c: &mut zenoh::Config,
+    endpoint: &Endpoint,
+    tls: Option<&Credentials>,
+    side: &str,
+) -> Result<(), LinkError> {
+    let Some(creds) = tls else {
+        return match endpoint.scheme {
+            Scheme::Tcp => Ok(()),
+            Scheme::Quic => Err(LinkError::Config {
+                key: "transport/link/tls",
+                reason: format!("{endpoint} needs the run's certificates (--certs DIR)"),
+            }),
+        };
+    };
+    let path = |p: &std::path::Path| serde_json::Value::from(p.display().to_string());
+    set(c, "transport/link/tls/root_ca_certificate", path(&creds.ca))?;
+    match side {
+        "listen" => {
+            set(
+                c,
+                "transport/link/tls/listen_certificate",
+                path(&creds.identity.cert),
+            )?;
+            set(
+                c,
+                "transport/link/tls/listen_private_key",
+                path(&creds.identity.key),
+            )?;
+        }
+        _ => {
+            set(
+                c,
+                "transport/link/tls/connect_certificate",
+                path(&creds.identity.cert),
+            )?;
+            set(
+                c,
+                "transport/link/tls/connect_private_key",
+                path(&creds.identity.key),
+            )?;
+        }
+    }
+    set(c, "transport/link/tls/enable_mtls", true.into())?;
+    set(c, "transport/link/tls/verify_name_on_connect", true.into())
+}
+
 /// The learner host's session: a router on `endpoint` that accepts the users of `secret`'s
 /// file and no one else.
 pub fn listen(endpoint: &Endpoint, secret: &Secret) -> Result<zenoh::Session, LinkError> {
+    listen_with(endpoint, secret, None)
+}
+
+/// [`listen`], on a QUIC endpoint with the learner host's credentials `tls` (the joining
+/// hosts must present a certificate of the same authority).
+pub fn listen_with(
+    endpoint: &Endpoint,
+    secret: &Secret,
+    tls: Option<&Credentials>,
+) -> Result<zenoh::Session, LinkError> {
     let mut c = base("router")?;
+    set_tls(&mut c, endpoint, tls, "listen")?;
     set(
         &mut c,
         "listen/endpoints",
@@ -178,18 +287,33 @@ pub fn connect(
     secret: &Secret,
     patience: Duration,
 ) -> Result<zenoh::Session, LinkError> {
+    connect_with(endpoint, secret, patience, None)
+}
+
+/// [`connect`], on a QUIC endpoint with the joining host's credentials `tls`.
+pub fn connect_with(
+    endpoint: &Endpoint,
+    secret: &Secret,
+    patience: Duration,
+    tls: Option<&Credentials>,
+) -> Result<zenoh::Session, LinkError> {
     let deadline = std::time::Instant::now() + patience;
     let mut refused = 0;
     loop {
         let left = deadline.saturating_duration_since(std::time::Instant::now());
         let attempt = left.min(ATTEMPT).max(Duration::from_millis(100));
-        match zenoh::open(client_config(endpoint, secret, attempt)?).wait() {
+        let mut config = client_config(endpoint, secret, attempt)?;
+        set_tls(&mut config, endpoint, tls, "connect")?;
+        match zenoh::open(config).wait() {
             Ok(session) => return Ok(session),
             Err(e) => {
                 let err = classify(endpoint, secret, e.to_string(), attempt);
                 // A handshake slowed past the attempt by a lossy link looks like a refusal
                 // too: only a few in a row are one.
-                if matches!(err, LinkError::Refused { .. }) {
+                if matches!(
+                    err,
+                    LinkError::Refused { .. } | LinkError::RefusedTls { .. }
+                ) {
                     refused += 1;
                 }
                 let give_up = refused >= REFUSALS
@@ -232,9 +356,55 @@ fn client_config(
     Ok(c)
 }
 
+/// Whether a UDP datagram to `endpoint` is answered by the system's "port unreachable"
+/// (nothing listens there; a QUIC listener drops a stray datagram without a word).
+fn udp_unreachable(endpoint: &Endpoint, timeout: Duration) -> Result<bool, String> {
+    let addr = (endpoint.host.as_str(), endpoint.port)
+        .to_socket_addrs()
+        .map_err(|e| e.to_string())?
+        .next()
+        .ok_or_else(|| "no address".to_owned())?;
+    let local = if addr.is_ipv4() {
+        "0.0.0.0:0"
+    } else {
+        "[::]:0"
+    };
+    let socket = std::net::UdpSocket::bind(local).map_err(|e| e.to_string())?;
+    socket.connect(addr).map_err(|e| e.to_string())?;
+    socket
+        .set_read_timeout(Some(
+            timeout.clamp(Duration::from_millis(100), Duration::from_secs(1)),
+        ))
+        .map_err(|e| e.to_string())?;
+    let _ = socket.send(&[0]);
+    let mut buf = [0u8; 64];
+    Ok(matches!(
+        socket.recv(&mut buf),
+        Err(e) if e.kind() == std::io::ErrorKind::ConnectionRefused
+    ))
+}
+
 /// Zenoh says only that it could not connect: a plain TCP connection tells "nothing
-/// listens" from "it listens and closed the handshake" (wrong credentials, or not armrl).
+/// listens" from "it listens and closed the handshake" (wrong credentials, or not armrl);
+/// for QUIC, a datagram answered by "port unreachable" tells that nothing listens.
 fn classify(endpoint: &Endpoint, secret: &Secret, reason: String, timeout: Duration) -> LinkError {
+    if endpoint.scheme == Scheme::Quic {
+        return match udp_unreachable(endpoint, timeout) {
+            Ok(false) => LinkError::RefusedTls {
+                endpoint: endpoint.clone(),
+                secret: secret.path.clone(),
+                reason,
+            },
+            Ok(true) => LinkError::NotListening {
+                endpoint: endpoint.clone(),
+                reason: "nothing receives UDP there".into(),
+            },
+            Err(io) => LinkError::NotListening {
+                endpoint: endpoint.clone(),
+                reason: io,
+            },
+        };
+    }
     let probe = (endpoint.host.as_str(), endpoint.port)
         .to_socket_addrs()
         .map_err(|e| e.to_string())
@@ -259,6 +429,49 @@ fn classify(endpoint: &Endpoint, secret: &Secret, reason: String, timeout: Durat
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::os::unix::fs::PermissionsExt;
+
+    #[test]
+    fn a_quic_listener_takes_only_its_run_authoritys_hosts() {
+        let dir = std::env::temp_dir().join(format!("armrl-session-quic-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("run.secret");
+        std::fs::write(&path, "lab:correct-horse-battery\n").unwrap();
+        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600)).unwrap();
+        let secret = Secret::read(&path).unwrap();
+        let names = ["127.0.0.1".to_string()];
+        let (learner, join) = crate::certs::make_run(&dir.join("run"), "run", &names).unwrap();
+        let (_, stranger) = crate::certs::make_run(&dir.join("other"), "other", &names).unwrap();
+        let port = std::net::UdpSocket::bind("127.0.0.1:0")
+            .unwrap()
+            .local_addr()
+            .unwrap()
+            .port();
+        let endpoint: Endpoint = format!("quic/127.0.0.1:{port}").parse().unwrap();
+        // A QUIC endpoint without certificates is not opened.
+        let e = listen(&endpoint, &secret).unwrap_err();
+        assert!(e.to_string().contains("--certs"), "{e}");
+        let server = listen_with(&endpoint, &secret, Some(&learner)).unwrap();
+        // A host with another run's certificate is turned away in the TLS handshake, told
+        // after a few attempts, not the whole patience.
+        let t0 = std::time::Instant::now();
+        let e =
+            connect_with(&endpoint, &secret, Duration::from_secs(60), Some(&stranger)).unwrap_err();
+        assert!(matches!(e, LinkError::RefusedTls { .. }), "{e}");
+        assert!(e.to_string().contains("authority"), "{e}");
+        assert!(t0.elapsed() < Duration::from_secs(20), "{:?}", t0.elapsed());
+        // The run's own joining certificate gets in.
+        let client =
+            connect_with(&endpoint, &secret, Duration::from_secs(10), Some(&join)).unwrap();
+        close(client);
+        close(server);
+        // Nothing listening on a QUIC port is told as such.
+        let e =
+            connect_with(&endpoint, &secret, Duration::from_millis(500), Some(&join)).unwrap_err();
+        assert!(matches!(e, LinkError::NotListening { .. }), "{e}");
+        std::fs::remove_dir_all(dir).unwrap();
+    }
 
     #[test]
     fn endpoints_are_tcp_host_and_port() {
@@ -269,9 +482,18 @@ mod tests {
         );
         let v6: Endpoint = "tcp/[::1]:7447".parse().unwrap();
         assert_eq!(v6.to_string(), "tcp/[::1]:7447");
+        let q: Endpoint = "quic/learner.local:7447".parse().unwrap();
+        assert_eq!(
+            (q.to_string(), q.scheme(), q.host()),
+            (
+                "quic/learner.local:7447".into(),
+                Scheme::Quic,
+                "learner.local"
+            )
+        );
         for (bad, why) in [
-            ("udp/10.0.0.2:7447", "only TCP"),
-            ("10.0.0.2:7447", "only TCP"),
+            ("udp/10.0.0.2:7447", "only QUIC"),
+            ("10.0.0.2:7447", "only QUIC"),
             ("tcp/10.0.0.2", "no :PORT"),
             ("tcp/:7447", "no host"),
             ("tcp/h:0", "port"),

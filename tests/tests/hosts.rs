@@ -537,21 +537,32 @@ fn real_time_actors_keep_their_deadline_behind_20_ms_of_link_delay_each_way() {
     }
 }
 
-/// A free TCP port on loopback (bound, then let go).
-fn free_port() -> u16 {
-    let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+/// A free UDP port on loopback (bound, then let go).
+fn free_udp_port() -> u16 {
+    let l = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
     l.local_addr().unwrap().port()
 }
 
 #[test]
-fn an_actor_host_on_the_learner_hosts_own_machine_takes_part() {
+fn an_actor_host_on_the_learner_hosts_own_machine_takes_part_over_quic() {
     // What anyone tries before using two machines: both ends on one, sharing its /dev/shm
     // and /tmp (no namespaces, no root). The joining host's services are kept apart from
-    // the learner host's.
+    // the learner host's. Over QUIC, with the run's certificates as `armrl certs new`
+    // makes them and an actor host's copy of its three files.
     let dir = scratch("hosts-one-machine");
     let exp = experiment(&dir, 0, 20_000);
     let key = secret(&dir, "run.secret", "lab:correct-horse-battery");
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let (certs, copy) = (dir.join("certs"), dir.join("host-certs"));
+    let out = std::process::Command::new(armrl_bin())
+        .args(["certs", "new", s(&certs), "--name", "127.0.0.1"])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{out:?}");
+    std::fs::create_dir_all(&copy).unwrap();
+    for f in ["ca.pem", "join.pem", "join.key"] {
+        std::fs::copy(certs.join(f), copy.join(f)).unwrap();
+    }
+    let endpoint = format!("quic/127.0.0.1:{}", free_udp_port());
     let spawn = |args: &[&str], name: &str| -> KillOnDrop {
         let out = std::fs::File::create(dir.join(format!("{name}.log"))).unwrap();
         KillOnDrop(
@@ -572,6 +583,8 @@ fn an_actor_host_on_the_learner_hosts_own_machine_takes_part() {
             s(&runs),
             "--listen",
             &endpoint,
+            "--certs",
+            s(&certs),
             "--secret-file",
             s(&key),
             "--eval-episodes",
@@ -583,6 +596,8 @@ fn an_actor_host_on_the_learner_hosts_own_machine_takes_part() {
         &[
             "join",
             &endpoint,
+            "--certs",
+            s(&copy),
             "--secret-file",
             s(&key),
             "--actors",

@@ -8,12 +8,36 @@ pub mod durability;
 pub mod e2e;
 pub mod env;
 pub mod hosts;
+pub mod link_stress;
 pub mod peak;
 pub mod ppo;
 pub mod record;
 pub mod sac;
 pub mod snapshot;
 pub mod transport;
+
+/// This machine's CPU as a figure should name it: the model (from /proc/cpuinfo) and its
+/// widest vector unit.
+pub fn cpu_name() -> String {
+    let info = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+    let field = |name: &str| {
+        info.lines()
+            .find(|l| l.starts_with(name))
+            .and_then(|l| l.split_once(':'))
+            .map(|(_, v)| v.trim().to_owned())
+    };
+    let model = field("model name").unwrap_or_else(|| "unknown CPU".into());
+    let flags = field("flags").unwrap_or_default();
+    let simd = if flags.split(' ').any(|f| f == "avx512f") {
+        "AVX-512"
+    } else if flags.split(' ').any(|f| f == "avx2") {
+        "AVX2"
+    } else {
+        "no AVX2"
+    };
+    let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
+    format!("{model}, {simd}, {cores} cores")
+}
 
 /// Simulated hosts for a benchmark across hosts (network namespaces, see
 /// [`armrl::hosts`]), a fresh scratch directory `armrl-bench-<tag>-<pid>` and a secret file

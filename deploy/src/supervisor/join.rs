@@ -23,9 +23,14 @@ use std::time::{Duration, Instant};
 /// What `armrl join` was asked.
 #[derive(Debug, Clone, clap::Args)]
 pub struct JoinArgs {
-    /// The learner host's endpoint, e.g. tcp/learner.local:7447.
-    #[arg(value_name = "tcp/HOST:PORT")]
+    /// The learner host's endpoint, e.g. quic/learner.local:7447 (with --certs) or
+    /// tcp/learner.local:7447 (plaintext).
+    #[arg(value_name = "quic/HOST:PORT")]
     pub endpoint: Endpoint,
+    /// With a quic/ endpoint: a directory with the run's ca.pem, join.pem and join.key
+    /// (copied from the one `armrl certs new` wrote on the learner host).
+    #[arg(long, value_name = "DIR")]
+    pub certs: Option<PathBuf>,
     /// The credentials, the same file contents as the learner host's --secret-file
     /// (one `user:password` line, chmod 600).
     #[arg(long, value_name = "FILE")]
@@ -86,12 +91,33 @@ pub fn join(args: &JoinArgs) -> Result<i32> {
     }
     let host = args.host.clone().unwrap_or_else(host_name);
     armrl_proto::log_line!("armrl: connecting to {} as {host} …", args.endpoint);
-    let session = match armrl_gateway::session::connect(&args.endpoint, &secret, args.patience()) {
+    let tls = match (args.endpoint.scheme(), &args.certs) {
+        (armrl_gateway::Scheme::Quic, Some(dir)) => Some(armrl_gateway::Credentials::join_in(dir)?),
+        (armrl_gateway::Scheme::Quic, None) => anyhow::bail!(
+            "{} needs the run's certificates: copy ca.pem, join.pem and join.key from the directory `armrl certs new` wrote on the learner host into a directory here and give --certs DIR",
+            args.endpoint
+        ),
+        (armrl_gateway::Scheme::Tcp, Some(_)) => anyhow::bail!(
+            "--certs is for quic/ endpoints; {} is plaintext TCP",
+            args.endpoint
+        ),
+        (armrl_gateway::Scheme::Tcp, None) => None,
+    };
+    let session = match armrl_gateway::session::connect_with(
+        &args.endpoint,
+        &secret,
+        args.patience(),
+        tls.as_ref(),
+    ) {
         Ok(s) => s,
         Err(e) => {
             armrl_proto::log_line!("armrl: {e}");
             // Credentials the learner host refuses are the user's to fix, like bad input.
-            let refused = matches!(e, armrl_gateway::LinkError::Refused { .. });
+            let refused = matches!(
+                e,
+                armrl_gateway::LinkError::Refused { .. }
+                    | armrl_gateway::LinkError::RefusedTls { .. }
+            );
             return Ok(if refused { 2 } else { 1 });
         }
     };

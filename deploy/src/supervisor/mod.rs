@@ -66,15 +66,21 @@ pub struct TrainArgs {
     /// directory); 0 skips it.
     #[arg(long, default_value_t = 50, value_name = "N")]
     pub eval_episodes: u64,
-    /// Serve the run to actor hosts (`armrl join`) on this Zenoh TCP endpoint, e.g.
-    /// tcp/0.0.0.0:7447; needs --secret-file. The step budget then counts every host's
-    /// steps, and `actors.count` may be 0. Without it nothing listens.
-    #[arg(long, value_name = "tcp/HOST:PORT", requires = "secret_file")]
+    /// Serve the run to actor hosts (`armrl join`) on this Zenoh endpoint: quic/HOST:PORT
+    /// (TLS 1.3, with --certs) or tcp/HOST:PORT (plaintext), e.g. quic/0.0.0.0:7447; needs
+    /// --secret-file. The step budget then counts every host's steps, and `actors.count`
+    /// may be 0. Without it nothing listens.
+    #[arg(long, value_name = "quic/HOST:PORT", requires = "secret_file")]
     pub listen: Option<armrl_gateway::Endpoint>,
     /// With --listen: the credentials actor hosts must present, one `user:password` line
     /// (password of 8 characters or more), readable by its owner only (chmod 600).
     #[arg(long, value_name = "FILE", requires = "listen")]
     pub secret_file: Option<PathBuf>,
+    /// With a quic/ --listen: the directory `armrl certs new` wrote (its ca.pem,
+    /// learner.pem and learner.key): only hosts with a certificate of the same authority
+    /// may connect.
+    #[arg(long, value_name = "DIR", requires = "listen")]
+    pub certs: Option<PathBuf>,
 }
 
 impl TrainArgs {
@@ -91,6 +97,7 @@ impl TrainArgs {
             eval_episodes: 0,
             listen: None,
             secret_file: None,
+            certs: None,
         }
     }
 
@@ -148,7 +155,15 @@ pub struct Plan {
     /// A new run's parent directory, or the resumed run's own directory.
     dir: RunPlace,
     quiet: bool,
-    listen: Option<(armrl_gateway::Endpoint, armrl_gateway::Secret)>,
+    listen: Option<Listen>,
+}
+
+/// Where and how the run is served to actor hosts: the endpoint, the credentials hosts
+/// present, and on a QUIC endpoint the learner host's certificates.
+pub(super) struct Listen {
+    pub(super) endpoint: armrl_gateway::Endpoint,
+    pub(super) secret: armrl_gateway::Secret,
+    pub(super) tls: Option<armrl_gateway::Credentials>,
 }
 
 enum RunPlace {
@@ -210,10 +225,30 @@ impl Plan {
         let spec = armrl_run::acting::env_spec(&exp.env)
             .map_err(|e| format!("{}: {e}", path.display()))?;
         let listen = match args.listen() {
-            Some((endpoint, file)) => Some((
-                endpoint.clone(),
-                armrl_gateway::Secret::read(file).map_err(|e| e.to_string())?,
-            )),
+            Some((endpoint, file)) => {
+                use armrl_gateway::Scheme;
+                let tls = match (endpoint.scheme(), &args.certs) {
+                    (Scheme::Quic, Some(dir)) => Some(
+                        armrl_gateway::Credentials::learner_in(dir).map_err(|e| e.to_string())?,
+                    ),
+                    (Scheme::Quic, None) => {
+                        return Err(format!(
+                            "--listen {endpoint} needs the run's certificates: make them with `armrl certs new DIR --name HOST` (HOST: the name or address actor hosts reach this host by) and give --certs DIR"
+                        ));
+                    }
+                    (Scheme::Tcp, Some(_)) => {
+                        return Err(format!(
+                            "--certs is for quic/ endpoints; --listen {endpoint} is plaintext TCP"
+                        ));
+                    }
+                    (Scheme::Tcp, None) => None,
+                };
+                Some(Listen {
+                    endpoint: endpoint.clone(),
+                    secret: armrl_gateway::Secret::read(file).map_err(|e| e.to_string())?,
+                    tls,
+                })
+            }
             None => None,
         };
         let dir = match resume_dir {
@@ -271,9 +306,9 @@ pub fn run(plan: Plan, shutdown: Shutdown) -> Result<TrainOutcome> {
     };
     sup.failure = start_roles(&exp, &run, &mut sup.roles, &topics, &mut tally, shutdown)?;
     if sup.failure.is_none()
-        && let Some((endpoint, secret)) = &listen
+        && let Some(listen) = &listen
     {
-        match remote::Serving::start(endpoint, secret, &exp, &run) {
+        match remote::Serving::start(listen, &exp, &run) {
             Ok(s) => sup.serving = Some(s),
             Err(why) => sup.failure = Some(why),
         }

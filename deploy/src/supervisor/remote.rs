@@ -5,7 +5,7 @@
 
 use super::Run;
 use crate::config::Experiment;
-use armrl_gateway::{Endpoint, LearnerLink, RunFacts, RunOffer, Secret};
+use armrl_gateway::{Endpoint, LearnerLink, RunFacts, RunOffer};
 use std::time::Duration;
 
 /// A run being served to actor hosts.
@@ -18,13 +18,13 @@ impl Serving {
     /// Listens on `endpoint` for hosts presenting `secret` and serves `run` to them; why
     /// not, if it cannot.
     pub(super) fn start(
-        endpoint: &Endpoint,
-        secret: &Secret,
+        listen: &super::Listen,
         exp: &Experiment,
         run: &Run,
     ) -> Result<Self, String> {
-        let session =
-            armrl_gateway::session::listen(endpoint, secret).map_err(|e| e.to_string())?;
+        let (endpoint, secret) = (&listen.endpoint, &listen.secret);
+        let session = armrl_gateway::session::listen_with(endpoint, secret, listen.tls.as_ref())
+            .map_err(|e| e.to_string())?;
         // The learner host's log names every host Zenoh turns away for its credentials.
         let _ = armrl_gateway::refusals::install(|m| armrl_proto::log_line!("\narmrl: {m}"));
         let experiment_yaml = std::fs::read_to_string(run.dir.config())
@@ -51,8 +51,16 @@ impl Serving {
         )
         .map_err(|e| e.to_string())?;
         armrl_proto::log_line!(
-            "armrl: serving the run to actor hosts at {endpoint}: on each, `armrl join tcp/<this host>:{} --secret-file FILE --actors N`",
-            endpoint.port()
+            "armrl: serving the run to actor hosts at {endpoint}: on each, `armrl join {scheme}/<this host>:{} {certs}--secret-file FILE --actors N`",
+            endpoint.port(),
+            scheme = match endpoint.scheme() {
+                armrl_gateway::Scheme::Quic => "quic",
+                armrl_gateway::Scheme::Tcp => "tcp",
+            },
+            certs = match endpoint.scheme() {
+                armrl_gateway::Scheme::Quic => "--certs DIR ",
+                armrl_gateway::Scheme::Tcp => "",
+            },
         );
         Ok(Self {
             link,
