@@ -109,6 +109,46 @@ impl Endpoint {
     pub fn scheme(&self) -> Scheme {
         self.scheme
     }
+
+    /// Whether the host is this machine's loopback (`localhost`, 127.0.0.0/8, `::1`): a
+    /// link that never leaves the machine.
+    pub fn is_loopback(&self) -> bool {
+        self.host == "localhost"
+            || self
+                .host
+                .parse::<std::net::IpAddr>()
+                .is_ok_and(|ip| ip.is_loopback())
+    }
+
+    /// Why a plaintext endpoint that leaves this machine is refused without
+    /// `--insecure-plaintext`, or `None` if it may be used (encrypted, loopback, or
+    /// `insecure` given); `Err` for `--insecure-plaintext` on an encrypted endpoint.
+    pub fn plaintext_refusal(&self, insecure: bool) -> Result<Option<String>, String> {
+        match (self.scheme, insecure) {
+            (Scheme::Quic, true) => Err(format!(
+                "--insecure-plaintext is for tcp/ endpoints; {self} is encrypted"
+            )),
+            (Scheme::Tcp, false) if !self.is_loopback() => Ok(Some(format!(
+                "{self} is plaintext TCP across the network: anyone on the path can read the experiment, the weights and every step, and alter them. Use quic/{host}:{port} with the run's certificates (`armrl certs new DIR --name HOST`, then --certs DIR on both hosts), or add --insecure-plaintext on a network you trust",
+                host = if self.host.contains(':') {
+                    format!("[{}]", self.host)
+                } else {
+                    self.host.clone()
+                },
+                port = self.port
+            ))),
+            _ => Ok(None),
+        }
+    }
+
+    /// The warning a plaintext link across the network prints on each side.
+    pub fn plaintext_warning(&self) -> Option<String> {
+        (self.scheme == Scheme::Tcp && !self.is_loopback()).then(|| {
+            format!(
+                "warning: the link on {self} is plaintext (--insecure-plaintext): anyone on the network path can read the experiment, the weights and every step, and alter them"
+            )
+        })
+    }
 }
 
 /// A session that could not be opened, and why as far as can be told.
@@ -482,6 +522,25 @@ mod tests {
         );
         let v6: Endpoint = "tcp/[::1]:7447".parse().unwrap();
         assert_eq!(v6.to_string(), "tcp/[::1]:7447");
+        // Plaintext that leaves the machine needs --insecure-plaintext; loopback does not.
+        let out: Endpoint = "tcp/0.0.0.0:7447".parse().unwrap();
+        let why = out.plaintext_refusal(false).unwrap().unwrap();
+        assert!(
+            why.contains("--insecure-plaintext") && why.contains("quic/0.0.0.0:7447"),
+            "{why}"
+        );
+        assert_eq!(out.plaintext_refusal(true), Ok(None));
+        assert!(out.plaintext_warning().is_some());
+        for local in ["tcp/127.0.0.1:7447", "tcp/localhost:7447", "tcp/[::1]:7447"] {
+            let e: Endpoint = local.parse().unwrap();
+            assert_eq!(
+                (e.plaintext_refusal(false), e.plaintext_warning()),
+                (Ok(None), None)
+            );
+        }
+        let quic: Endpoint = "quic/10.0.0.2:7447".parse().unwrap();
+        assert!(quic.plaintext_refusal(true).is_err());
+        assert_eq!(quic.plaintext_refusal(false), Ok(None));
         let q: Endpoint = "quic/learner.local:7447".parse().unwrap();
         assert_eq!(
             (q.to_string(), q.scheme(), q.host()),

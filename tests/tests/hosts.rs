@@ -59,6 +59,7 @@ fn learner(hosts: &Hosts, dir: &Path, exp: &Path, secret: &Path, extra: &[&str])
         s(&runs),
         "--listen",
         "tcp/0.0.0.0:7447",
+        "--insecure-plaintext",
         "--secret-file",
         s(secret),
         "--eval-episodes",
@@ -112,6 +113,7 @@ fn join_via(
     let mut args = vec![
         "join",
         endpoint,
+        "--insecure-plaintext",
         "--secret-file",
         s(secret),
         "--actors",
@@ -497,6 +499,7 @@ fn real_time_actors_keep_their_deadline_behind_20_ms_of_link_delay_each_way() {
                 &[
                     "join",
                     &endpoint,
+                    "--insecure-plaintext",
                     "--secret-file",
                     s(&key),
                     "--actors",

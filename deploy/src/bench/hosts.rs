@@ -184,6 +184,7 @@ pub fn run(args: &HostsBenchArgs) -> Result<()> {
         "0",
         "--listen",
         "tcp/0.0.0.0:7447",
+        "--insecure-plaintext",
         "--secret-file",
         &secret_s,
     ];
@@ -200,6 +201,7 @@ pub fn run(args: &HostsBenchArgs) -> Result<()> {
             &[
                 "join",
                 &endpoint,
+                "--insecure-plaintext",
                 "--secret-file",
                 &secret_s,
                 "--actors",

@@ -31,6 +31,10 @@ pub struct JoinArgs {
     /// (copied from the one `armrl certs new` wrote on the learner host).
     #[arg(long, value_name = "DIR")]
     pub certs: Option<PathBuf>,
+    /// With a tcp/ endpoint other than loopback: join in plaintext anyway (a network you
+    /// trust); a warning says so.
+    #[arg(long)]
+    pub insecure_plaintext: bool,
     /// The credentials, the same file contents as the learner host's --secret-file
     /// (one `user:password` line, chmod 600).
     #[arg(long, value_name = "FILE")]
@@ -90,7 +94,17 @@ pub fn join(args: &JoinArgs) -> Result<i32> {
         return Ok(2);
     }
     let host = args.host.clone().unwrap_or_else(host_name);
-    armrl_proto::log_line!("armrl: connecting to {} as {host} …", args.endpoint);
+    if let Some(why) = args
+        .endpoint
+        .plaintext_refusal(args.insecure_plaintext)
+        .map_err(anyhow::Error::msg)?
+    {
+        armrl_proto::log_line!("armrl: {why}");
+        return Ok(2);
+    }
+    if let Some(w) = args.endpoint.plaintext_warning() {
+        armrl_proto::log_line!("armrl: {w}");
+    }
     let tls = match (args.endpoint.scheme(), &args.certs) {
         (armrl_gateway::Scheme::Quic, Some(dir)) => Some(armrl_gateway::Credentials::join_in(dir)?),
         (armrl_gateway::Scheme::Quic, None) => anyhow::bail!(
@@ -103,6 +117,7 @@ pub fn join(args: &JoinArgs) -> Result<i32> {
         ),
         (armrl_gateway::Scheme::Tcp, None) => None,
     };
+    armrl_proto::log_line!("armrl: connecting to {} as {host} …", args.endpoint);
     let session = match armrl_gateway::session::connect_with(
         &args.endpoint,
         &secret,

@@ -81,6 +81,10 @@ pub struct TrainArgs {
     /// may connect.
     #[arg(long, value_name = "DIR", requires = "listen")]
     pub certs: Option<PathBuf>,
+    /// With a tcp/ --listen on an address other than loopback: serve the run in plaintext
+    /// anyway (a network you trust); a warning says so on both hosts.
+    #[arg(long, requires = "listen")]
+    pub insecure_plaintext: bool,
 }
 
 impl TrainArgs {
@@ -98,6 +102,7 @@ impl TrainArgs {
             listen: None,
             secret_file: None,
             certs: None,
+            insecure_plaintext: false,
         }
     }
 
@@ -227,6 +232,12 @@ impl Plan {
         let listen = match args.listen() {
             Some((endpoint, file)) => {
                 use armrl_gateway::Scheme;
+                if let Some(why) = endpoint.plaintext_refusal(args.insecure_plaintext)? {
+                    return Err(format!("--listen {why}"));
+                }
+                if let Some(w) = endpoint.plaintext_warning() {
+                    armrl_proto::log_line!("armrl: {w}");
+                }
                 let tls = match (endpoint.scheme(), &args.certs) {
                     (Scheme::Quic, Some(dir)) => Some(
                         armrl_gateway::Credentials::learner_in(dir).map_err(|e| e.to_string())?,
