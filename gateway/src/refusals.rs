@@ -1,8 +1,13 @@
 //! The learner host's side of a refused peer. Zenoh turns away a host whose credentials are
 //! not in the secret file during its handshake and says so only in a debug-level trace
 //! event of its transport (`UsrPwd extension - … Invalid user.` or `Invalid password.`);
-//! [`install`] listens for exactly those events, so that the learner host can log the
-//! refusal where its user looks, as the joining host reports it on its side.
+//! On a QUIC endpoint a host without a certificate of the run's authority is turned away
+//! earlier, in the TLS handshake, which Zenoh's QUIC link reports as a warning of its own
+//! (`QUIC acceptor failed: … invalid peer certificate: UnknownIssuer`, or `peer sent no
+//! certificates`). [`install`] listens for exactly those events, so that the learner host
+//! can log the refusal where its user looks, as the joining host reports it on its side —
+//! the same sentence at most once per [`QUIET`], however many attempts a host (or a flood)
+//! makes.
 
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -13,8 +18,28 @@ use tracing_subscriber::layer::{Context, Layer, SubscriberExt};
 /// Zenoh's transport crate, whose handshake reports the refusal.
 const TARGET: &str = "zenoh_transport";
 
+/// Zenoh's QUIC link, whose acceptor reports a failed TLS handshake.
+const QUIC_TARGET: &str = "zenoh_link_commons::quic";
+
 /// What Zenoh's user–password extension says when it refuses a peer.
 const REFUSALS: [&str; 2] = ["Invalid user.", "Invalid password."];
+
+/// What the QUIC acceptor's warning says of a certificate it refused, and the sentence
+/// for it.
+const TLS_REFUSALS: [(&str, &str); 3] = [
+    (
+        "UnknownIssuer",
+        "refused a host whose certificate is not of this run's authority (its --certs are another run's)",
+    ),
+    (
+        "peer sent no certificates",
+        "refused a host that presented no certificate",
+    ),
+    (
+        "invalid peer certificate",
+        "refused a host whose certificate is not valid here (expired, or not for joining)",
+    ),
+];
 
 type Report = Arc<dyn Fn(String) + Send + Sync>;
 
@@ -30,7 +55,25 @@ const QUIET: Duration = Duration::from_secs(5);
 
 impl Refusals {
     fn interesting(meta: &Metadata<'_>) -> bool {
-        meta.target().starts_with(TARGET) && *meta.level() <= Level::DEBUG
+        (meta.target().starts_with(TARGET) && *meta.level() <= Level::DEBUG)
+            || (meta.target().starts_with(QUIC_TARGET) && *meta.level() <= Level::WARN)
+    }
+
+    /// The sentence for a refusal `message` says, if it says one.
+    fn sentence(message: &str) -> Option<String> {
+        if let Some(why) = REFUSALS.iter().find(|r| message.contains(*r)) {
+            let why = why.trim_end_matches('.').to_lowercase();
+            return Some(format!(
+                "refused a host that asked to join with credentials not in the secret file ({why})"
+            ));
+        }
+        if !message.contains("QUIC acceptor failed") {
+            return None;
+        }
+        TLS_REFUSALS
+            .iter()
+            .find(|(k, _)| message.contains(k))
+            .map(|(_, s)| s.to_string())
     }
 }
 
@@ -45,11 +88,7 @@ impl<S: Subscriber> Layer<S> for Refusals {
         }
         let mut message = Message(String::new());
         event.record(&mut message);
-        if let Some(why) = REFUSALS.iter().find(|r| message.0.contains(*r)) {
-            let why = why.trim_end_matches('.').to_lowercase();
-            let sentence = format!(
-                "refused a host that asked to join with credentials not in the secret file ({why})"
-            );
+        if let Some(sentence) = Self::sentence(&message.0) {
             let mut last = self.last.lock().unwrap_or_else(|p| p.into_inner());
             let now = Instant::now();
             if let Some((said, at)) = last.as_ref()
@@ -85,4 +124,25 @@ pub fn install(report: impl Fn(String) + Send + Sync + 'static) -> Result<(), St
     };
     tracing::subscriber::set_global_default(tracing_subscriber::registry().with(layer))
         .map_err(|e| format!("cannot listen for refused peers: {e}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn each_refusal_zenoh_reports_has_its_sentence() {
+        let s = |m: &str| Refusals::sentence(m);
+        assert!(
+            s("UsrPwd extension - Rcv InitSyn. Invalid password.")
+                .unwrap()
+                .contains("(invalid password)")
+        );
+        let tls = "QUIC acceptor failed: TransportError(Error { code: Code::crypto(30), frame: None, reason: \"invalid peer certificate: UnknownIssuer\" }) at x.rs:686. Hint: increase the system open file limit.";
+        assert!(s(tls).unwrap().contains("not of this run's authority"));
+        let none = "QUIC acceptor failed: TransportError(Error { code: Code::crypto(74), frame: None, reason: \"peer sent no certificates\" })";
+        assert!(s(none).unwrap().contains("no certificate"));
+        assert_eq!(s("Accepted QUIC connection on 127.0.0.1:7447"), None);
+        assert_eq!(s("QUIC acceptor failed: too many open files"), None);
+    }
 }

@@ -595,6 +595,40 @@ fn an_actor_host_on_the_learner_hosts_own_machine_takes_part_over_quic() {
         ],
         "learner",
     );
+    // A host with another run's certificates is turned away in the TLS handshake, told on
+    // both sides, and the run goes on.
+    let other = dir.join("other-certs");
+    let out = std::process::Command::new(armrl_bin())
+        .args(["certs", "new", s(&other), "--name", "127.0.0.1"])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{out:?}");
+    let stranger = std::process::Command::new(armrl_bin())
+        .args([
+            "join",
+            &endpoint,
+            "--certs",
+            s(&other),
+            "--secret-file",
+            s(&key),
+        ])
+        .args([
+            "--host",
+            "stranger",
+            "--runs-dir",
+            s(&dir.join("runs-stranger")),
+        ])
+        .args(["--patience-s", "30"])
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&stranger.stderr);
+    assert_eq!(stranger.status.code(), Some(2), "{said}");
+    assert!(said.contains("did not accept this host"), "{said}");
+    wait_until(
+        "the learner host's word of it",
+        Duration::from_secs(10),
+        || log(&dir, "learner").contains("not of this run's authority"),
+    );
     let mut a = spawn(
         &[
             "join",
