@@ -595,6 +595,24 @@ fn an_actor_host_on_the_learner_hosts_own_machine_takes_part_over_quic() {
         ],
         "learner",
     );
+    // Hostile bytes first: 20,000 datagrams of random bytes and sizes at the QUIC port,
+    // as fast as they go (a flood, and nothing a QUIC handshake can parse).
+    wait_until(
+        "the learner host listening",
+        Duration::from_secs(60),
+        || log(&dir, "learner").contains("serving the run"),
+    );
+    let port: u16 = endpoint.rsplit(':').next().unwrap().parse().unwrap();
+    let noise = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let mut x: u64 = 0x2545_f491_4f6c_dd1d;
+    for _ in 0..20_000 {
+        x ^= x << 13;
+        x ^= x >> 7;
+        x ^= x << 17;
+        let len = 1 + (x % 1400) as usize;
+        let bytes: Vec<u8> = (0..len).map(|i| (x >> (i % 57)) as u8).collect();
+        let _ = noise.send_to(&bytes, ("127.0.0.1", port));
+    }
     // A host with another run's certificates is turned away in the TLS handshake, told on
     // both sides, and the run goes on.
     let other = dir.join("other-certs");
