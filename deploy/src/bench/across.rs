@@ -37,6 +37,9 @@ pub struct SideArgs {
     /// The credentials (zenoh).
     #[arg(long)]
     pub secret_file: Option<PathBuf>,
+    /// The run's certificates, as `armrl certs new` writes them (zenoh on a quic/ address).
+    #[arg(long)]
+    pub certs: Option<PathBuf>,
     /// Message kind.
     #[arg(long, value_enum)]
     pub kind: Kind,
@@ -105,7 +108,11 @@ pub fn sink(args: &SideArgs) -> Result<()> {
     }
     let endpoint: Endpoint = args.address.parse()?;
     let secret = Secret::read(args.secret_file.as_deref().context("--secret-file")?)?;
-    let session = armrl_gateway::session::listen(&endpoint, &secret)?;
+    let tls = match &args.certs {
+        Some(dir) => Some(armrl_gateway::Credentials::learner_in(dir)?),
+        None => None,
+    };
+    let session = armrl_gateway::session::listen_with(&endpoint, &secret, tls.as_ref())?;
     let facts = RunFacts {
         run_id: RUN_ID.into(),
         services: RUN_ID.into(),
@@ -212,7 +219,16 @@ pub fn sink(args: &SideArgs) -> Result<()> {
 pub fn source(args: &SideArgs) -> Result<()> {
     let endpoint: Endpoint = args.address.parse()?;
     let secret = Secret::read(args.secret_file.as_deref().context("--secret-file")?)?;
-    let session = armrl_gateway::session::connect(&endpoint, &secret, Duration::from_secs(30))?;
+    let tls = match &args.certs {
+        Some(dir) => Some(armrl_gateway::Credentials::join_in(dir)?),
+        None => None,
+    };
+    let session = armrl_gateway::session::connect_with(
+        &endpoint,
+        &secret,
+        Duration::from_secs(30),
+        tls.as_ref(),
+    )?;
     let hello = armrl_gateway::hello::ask(
         &session,
         &endpoint,
@@ -399,6 +415,8 @@ struct Cases {
     dir: PathBuf,
     secret: String,
     learner_ip: String,
+    /// The run's certificates for the QUIC case (`armrl certs new`'s directory).
+    certs: String,
 }
 
 impl Cases {
@@ -464,67 +482,68 @@ impl Cases {
     }
 
     /// Through the gateways: `n` steps of `kind_s` from a source on the actor host to a sink
-    /// on the learner host that publishes weights of `floats` f32s; the sink's result and
-    /// the source's.
+    /// on the learner host that publishes weights of `floats` f32s, over Zenoh's `scheme`
+    /// link (`tcp`, or `quic` with the run's certificates); the sink's result and the
+    /// source's.
     fn gateway(
         &self,
+        scheme: &str,
         kind_s: &str,
         n: &str,
         floats: usize,
     ) -> Result<(serde_json::Value, serde_json::Value)> {
         let hosts = &self.hosts;
         let fl = floats.to_string();
-        let log = self.dir.join(format!("zenoh-sink-{kind_s}.log"));
+        let log = self.dir.join(format!("zenoh-{scheme}-sink-{kind_s}.log"));
+        let listen = format!("{scheme}/0.0.0.0:7447");
+        let certs: Vec<&str> = match scheme {
+            "quic" => vec!["--certs", &self.certs],
+            _ => Vec::new(),
+        };
+        let mut sink_args = vec![
+            "bench",
+            "across-side",
+            "--side",
+            "sink",
+            "--transport",
+            "zenoh",
+            "--address",
+            &listen,
+            "--secret-file",
+            &self.secret,
+            "--kind",
+            kind_s,
+            "--count",
+            n,
+            "--weights-floats",
+            &fl,
+        ];
+        sink_args.extend_from_slice(&certs);
         let sink = hosts
-            .armrl(
-                &self.bin,
-                &hosts.learner,
-                &[
-                    "bench",
-                    "across-side",
-                    "--side",
-                    "sink",
-                    "--transport",
-                    "zenoh",
-                    "--address",
-                    "tcp/0.0.0.0:7447",
-                    "--secret-file",
-                    &self.secret,
-                    "--kind",
-                    kind_s,
-                    "--count",
-                    n,
-                    "--weights-floats",
-                    &fl,
-                ],
-                &log,
-            )
+            .armrl(&self.bin, &hosts.learner, &sink_args, &log)
             .spawn()?;
         wait_listening(&log)?;
-        let endpoint = format!("tcp/{}:7447", self.learner_ip);
-        let slog = self.dir.join(format!("zenoh-source-{kind_s}.log"));
+        let endpoint = format!("{scheme}/{}:7447", self.learner_ip);
+        let slog = self.dir.join(format!("zenoh-{scheme}-source-{kind_s}.log"));
+        let mut source_args = vec![
+            "bench",
+            "across-side",
+            "--side",
+            "source",
+            "--transport",
+            "zenoh",
+            "--address",
+            &endpoint,
+            "--secret-file",
+            &self.secret,
+            "--kind",
+            kind_s,
+            "--count",
+            n,
+        ];
+        source_args.extend_from_slice(&certs);
         let source = hosts
-            .armrl(
-                &self.bin,
-                &hosts.actors[0],
-                &[
-                    "bench",
-                    "across-side",
-                    "--side",
-                    "source",
-                    "--transport",
-                    "zenoh",
-                    "--address",
-                    &endpoint,
-                    "--secret-file",
-                    &self.secret,
-                    "--kind",
-                    kind_s,
-                    "--count",
-                    n,
-                ],
-                &slog,
-            )
+            .armrl(&self.bin, &hosts.actors[0], &source_args, &slog)
             .spawn()?;
         wait(source, "the gateway source", &slog)?;
         wait(sink, "the gateway sink", &log)?;
@@ -540,6 +559,7 @@ fn print_table(rows: &[serde_json::Value]) {
         "| step | bytes | plain TCP | gateway | gateway / TCP | steps per message | weights (f32s) | weights p50 / p99 |"
     );
     println!("|---|---|---|---|---|---|---|---|");
+    let table = rows.to_vec();
     for r in rows {
         let f = |k: &str| r[k].as_f64().unwrap_or(f64::NAN);
         println!(
@@ -557,6 +577,24 @@ fn print_table(rows: &[serde_json::Value]) {
             f("weights_latency_p99_ms"),
         );
     }
+    println!();
+    println!(
+        "| step | gateway over QUIC (TLS 1.3) | QUIC / TCP | QUIC / gateway over TCP | weights p50 / p99 over QUIC |"
+    );
+    println!("|---|---|---|---|---|");
+    for r in &table {
+        let f = |k: &str| r[k].as_f64().unwrap_or(f64::NAN);
+        println!(
+            "| {} | {:.0}/s, {:.3} GB/s | {:.2}× | {:.2}× | {:.2} / {:.2} ms |",
+            r["kind"].as_str().unwrap_or(""),
+            f("quic_steps_per_s"),
+            f("quic_gb_per_s"),
+            f("quic_over_tcp"),
+            f("quic_over_gateway"),
+            f("quic_weights_latency_p50_ms"),
+            f("quic_weights_latency_p99_ms"),
+        );
+    }
 }
 
 /// Runs the benchmark and prints its table.
@@ -567,12 +605,15 @@ pub fn run(args: &super::transport::TransportArgs) -> Result<()> {
     let secret_s = secret.display().to_string();
     let (state_floats, visual_floats) = policy_sizes()?;
     let learner_ip = hosts.learner_address(1);
+    let certs = dir.join("certs");
+    armrl_gateway::certs::make_run(&certs, "bench", std::slice::from_ref(&learner_ip))?;
     let cases = Cases {
         hosts,
         bin,
         dir,
         secret: secret_s,
         learner_ip,
+        certs: certs.display().to_string(),
     };
     let mut rows = Vec::new();
     for kind in [Kind::State, Kind::Image] {
@@ -598,8 +639,13 @@ pub fn run(args: &super::transport::TransportArgs) -> Result<()> {
             Kind::State => state_floats,
             Kind::Image => visual_floats,
         };
-        let (sink_r, source_r) = cases.gateway(kind_s, &n, floats)?;
+        let (sink_r, source_r) = cases.gateway("tcp", kind_s, &n, floats)?;
         let gw_s = sink_r["elapsed_s"].as_f64().unwrap_or(f64::NAN);
+        if !args.json {
+            eprintln!("{kind_s} steps: through the gateways over QUIC (TLS 1.3, both certificates)…");
+        }
+        let (q_sink, q_source) = cases.gateway("quic", kind_s, &n, floats)?;
+        let q_s = q_sink["elapsed_s"].as_f64().unwrap_or(f64::NAN);
         let row = serde_json::json!({
             "kind": kind_s,
             "steps": count,
@@ -614,7 +660,14 @@ pub fn run(args: &super::transport::TransportArgs) -> Result<()> {
             "weights_latency_p50_ms": source_r["weights_latency_p50_ms"],
             "weights_latency_p99_ms": source_r["weights_latency_p99_ms"],
             "weights_received": source_r["weights_received"],
+            "quic_steps_per_s": count as f64 / q_s,
+            "quic_gb_per_s": count as f64 * bytes / q_s / 1e9,
+            "quic_over_tcp": tcp_s / q_s,
+            "quic_over_gateway": gw_s / q_s,
+            "quic_weights_latency_p50_ms": q_source["weights_latency_p50_ms"],
+            "quic_weights_latency_p99_ms": q_source["weights_latency_p99_ms"],
             "sink": sink_r,
+            "quic_sink": q_sink,
         });
         rows.push(row);
     }
