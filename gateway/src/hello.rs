@@ -418,8 +418,12 @@ mod tests {
         // The learner host hears of each: one sentence per refused host, or two if its
         // attempts spread past the 5 s in which a repeat is not said again.
         let deadline = std::time::Instant::now() + Duration::from_secs(10);
+        // (This crate's QUIC test, running beside it, has its certificate refusals said too.)
         let heard = loop {
-            let heard = turned_away.lock().unwrap().clone();
+            let heard: Vec<String> = (turned_away.lock().unwrap().iter())
+                .filter(|m| m.contains("credentials"))
+                .cloned()
+                .collect();
             let both = heard.iter().any(|m| m.contains("invalid password"))
                 && heard.iter().any(|m| m.contains("invalid user"));
             if both || std::time::Instant::now() > deadline {

@@ -45,9 +45,10 @@ type Report = Arc<dyn Fn(String) + Send + Sync>;
 
 struct Refusals {
     report: Report,
-    /// The last report and when: a joining host retries within one attempt, and each retry
-    /// is refused again; the same sentence within [`QUIET`] is not repeated.
-    last: Mutex<Option<(String, Instant)>>,
+    /// When each sentence was last reported: a joining host retries within one attempt,
+    /// and each retry is refused again; the same sentence within [`QUIET`] is not repeated,
+    /// however the refusals of different kinds interleave.
+    last: Mutex<std::collections::HashMap<String, Instant>>,
 }
 
 /// How long the same refusal is not reported again.
@@ -91,13 +92,13 @@ impl<S: Subscriber> Layer<S> for Refusals {
         if let Some(sentence) = Self::sentence(&message.0) {
             let mut last = self.last.lock().unwrap_or_else(|p| p.into_inner());
             let now = Instant::now();
-            if let Some((said, at)) = last.as_ref()
-                && *said == sentence
-                && now.duration_since(*at) < QUIET
+            if last
+                .get(&sentence)
+                .is_some_and(|at| now.duration_since(*at) < QUIET)
             {
                 return;
             }
-            *last = Some((sentence.clone(), now));
+            last.insert(sentence.clone(), now);
             drop(last);
             (self.report)(sentence);
         }
@@ -120,7 +121,7 @@ impl Visit for Message {
 pub fn install(report: impl Fn(String) + Send + Sync + 'static) -> Result<(), String> {
     let layer = Refusals {
         report: Arc::new(report),
-        last: Mutex::new(None),
+        last: Mutex::new(Default::default()),
     };
     tracing::subscriber::set_global_default(tracing_subscriber::registry().with(layer))
         .map_err(|e| format!("cannot listen for refused peers: {e}"))

@@ -642,7 +642,9 @@ pub fn run(args: &super::transport::TransportArgs) -> Result<()> {
         let (sink_r, source_r) = cases.gateway("tcp", kind_s, &n, floats)?;
         let gw_s = sink_r["elapsed_s"].as_f64().unwrap_or(f64::NAN);
         if !args.json {
-            eprintln!("{kind_s} steps: through the gateways over QUIC (TLS 1.3, both certificates)…");
+            eprintln!(
+                "{kind_s} steps: through the gateways over QUIC (TLS 1.3, both certificates)…"
+            );
         }
         let (q_sink, q_source) = cases.gateway("quic", kind_s, &n, floats)?;
         let q_s = q_sink["elapsed_s"].as_f64().unwrap_or(f64::NAN);
