@@ -120,6 +120,32 @@ pub fn check_private(path: &Path) -> Result<(), CertError> {
     Ok(())
 }
 
+/// Days a host certificate is valid for (about two years; the authority ten times that).
+pub const VALID_DAYS: i64 = 730;
+
+/// Days since 1970-01-01, UTC.
+fn today() -> i64 {
+    let s = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
+    (s / 86_400) as i64
+}
+
+/// The calendar date (year, month, day) of the day `days` after 1970-01-01 (H. Hinnant's
+/// `civil_from_days`).
+fn civil(days: i64) -> (i32, u8, u8) {
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z.rem_euclid(146_097);
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = (doy - (153 * mp + 2) / 5 + 1) as u8;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 } as u8;
+    let y = (yoe + era * 400 + i64::from(m <= 2)) as i32;
+    (y, m, d)
+}
+
 fn make_err(what: &str) -> impl Fn(rcgen::Error) -> CertError + '_ {
     move |e| CertError::Make {
         what: what.to_owned(),
@@ -150,6 +176,10 @@ impl Authority {
             KeyUsagePurpose::CrlSign,
             KeyUsagePurpose::DigitalSignature,
         ];
+        let (y, m, d) = civil(today() - 1);
+        p.not_before = rcgen::date_time_ymd(y, m, d);
+        let (y, m, d) = civil(today() + 10 * VALID_DAYS);
+        p.not_after = rcgen::date_time_ymd(y, m, d);
         let key = KeyPair::generate().map_err(make_err(what))?;
         let cert = p.self_signed(&key).map_err(make_err(what))?;
         Ok(Self {
@@ -161,15 +191,32 @@ impl Authority {
 
     /// A certificate signed by this authority for a host called `name` (its subject, and
     /// the name the other side is told), valid for the DNS names and IP addresses `names`
-    /// (a server's: what the actor hosts connect to) and for serving (`server`) or joining.
+    /// (a server's: what the actor hosts connect to) and for serving (`server`) or joining,
+    /// from yesterday for [`VALID_DAYS`].
     pub fn sign(
         &self,
         name: &str,
         names: &[String],
         server: bool,
     ) -> Result<(String, String), CertError> {
+        self.sign_for(name, names, server, (-1, VALID_DAYS))
+    }
+
+    /// [`Self::sign`], valid from the first to the last of `days` (days from today, UTC;
+    /// negative: before it).
+    pub fn sign_for(
+        &self,
+        name: &str,
+        names: &[String],
+        server: bool,
+        days: (i64, i64),
+    ) -> Result<(String, String), CertError> {
         let what = format!("of {name}");
         let mut p = CertificateParams::new(names.to_vec()).map_err(make_err(&what))?;
+        let (y, m, d) = civil(today() + days.0);
+        p.not_before = rcgen::date_time_ymd(y, m, d);
+        let (y, m, d) = civil(today() + days.1);
+        p.not_after = rcgen::date_time_ymd(y, m, d);
         p.distinguished_name = DistinguishedName::new();
         p.distinguished_name.push(DnType::CommonName, name);
         p.is_ca = IsCa::ExplicitNoCa;
@@ -248,6 +295,15 @@ pub fn make_run(
 mod tests {
     use super::*;
     use std::os::unix::fs::PermissionsExt;
+
+    #[test]
+    fn days_become_calendar_dates() {
+        assert_eq!(civil(0), (1970, 1, 1));
+        assert_eq!(civil(-1), (1969, 12, 31));
+        assert_eq!(civil(19_723), (2024, 1, 1));
+        assert_eq!(civil(19_782), (2024, 2, 29));
+        assert_eq!(civil(20_812), (2026, 12, 25));
+    }
 
     #[test]
     fn a_runs_credentials_are_pem_files_with_private_keys() {

@@ -489,6 +489,12 @@ mod tests {
             .unwrap()
             .port();
         let endpoint: Endpoint = format!("quic/127.0.0.1:{port}").parse().unwrap();
+        let port2 = std::net::UdpSocket::bind("127.0.0.1:0")
+            .unwrap()
+            .local_addr()
+            .unwrap()
+            .port();
+        let endpoint2: Endpoint = format!("quic/127.0.0.1:{port2}").parse().unwrap();
         // A QUIC endpoint without certificates is not opened.
         let e = listen(&endpoint, &secret).unwrap_err();
         assert!(e.to_string().contains("--certs"), "{e}");
@@ -501,6 +507,29 @@ mod tests {
         assert!(matches!(e, LinkError::RefusedTls { .. }), "{e}");
         assert!(e.to_string().contains("authority"), "{e}");
         assert!(t0.elapsed() < Duration::from_secs(20), "{:?}", t0.elapsed());
+        // One of the run's own authority that has expired is turned away too.
+        let ca = crate::certs::Authority::new("run").unwrap();
+        let (cert, key) = ca.sign("learner host", &names, true).unwrap();
+        let current =
+            crate::certs::write_identity(&dir.join("dated"), "learner", &cert, &key).unwrap();
+        let (cert, key) = ca.sign_for("actor host", &[], false, (-30, -1)).unwrap();
+        let expired =
+            crate::certs::write_identity(&dir.join("dated"), "join", &cert, &key).unwrap();
+        let ca_files = ca.write(&dir.join("dated")).unwrap();
+        let dated = |identity| crate::certs::Credentials {
+            ca: ca_files.cert.clone(),
+            identity,
+        };
+        let dated_server = listen_with(&endpoint2, &secret, Some(&dated(current))).unwrap();
+        let e = connect_with(
+            &endpoint2,
+            &secret,
+            Duration::from_secs(60),
+            Some(&dated(expired)),
+        )
+        .unwrap_err();
+        assert!(matches!(e, LinkError::RefusedTls { .. }), "{e}");
+        close(dated_server);
         // The run's own joining certificate gets in.
         let client =
             connect_with(&endpoint, &secret, Duration::from_secs(10), Some(&join)).unwrap();
