@@ -483,18 +483,16 @@ mod tests {
         let names = ["127.0.0.1".to_string()];
         let (learner, join) = crate::certs::make_run(&dir.join("run"), "run", &names).unwrap();
         let (_, stranger) = crate::certs::make_run(&dir.join("other"), "other", &names).unwrap();
-        let port = std::net::UdpSocket::bind("127.0.0.1:0")
-            .unwrap()
-            .local_addr()
-            .unwrap()
-            .port();
-        let endpoint: Endpoint = format!("quic/127.0.0.1:{port}").parse().unwrap();
-        let port2 = std::net::UdpSocket::bind("127.0.0.1:0")
-            .unwrap()
-            .local_addr()
-            .unwrap()
-            .port();
-        let endpoint2: Endpoint = format!("quic/127.0.0.1:{port2}").parse().unwrap();
+        // Loopback QUIC endpoints on UDP ports that were free a moment ago.
+        let free = || -> Endpoint {
+            let port = std::net::UdpSocket::bind("127.0.0.1:0")
+                .unwrap()
+                .local_addr()
+                .unwrap()
+                .port();
+            format!("quic/127.0.0.1:{port}").parse().unwrap()
+        };
+        let (endpoint, endpoint2) = (free(), free());
         // A QUIC endpoint without certificates is not opened.
         let e = listen(&endpoint, &secret).unwrap_err();
         assert!(e.to_string().contains("--certs"), "{e}");

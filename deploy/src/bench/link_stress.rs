@@ -203,14 +203,8 @@ fn stress(
 
 /// `armrl bench link-stress`.
 pub fn run(args: &LinkStressArgs) -> Result<()> {
-    use std::os::unix::fs::PermissionsExt;
     anyhow::ensure!(args.message_kib > 0, "--message-kib must be at least 1");
-    let dir = std::env::temp_dir().join(format!("armrl-bench-link-stress-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir)?;
-    let secret_path = dir.join("run.secret");
-    std::fs::write(&secret_path, "bench:bench-secret-0123\n")?;
-    std::fs::set_permissions(&secret_path, std::fs::Permissions::from_mode(0o600))?;
+    let (dir, secret_path) = super::scratch_with_secret("link-stress")?;
     let secret = Secret::read(&secret_path)?;
     let (learner, join) =
         armrl_gateway::certs::make_run(&dir.join("certs"), "link-stress", &["127.0.0.1".into()])?;

@@ -47,17 +47,24 @@ pub fn across_hosts(
     net: u8,
     what: &str,
 ) -> anyhow::Result<(armrl::hosts::Hosts, std::path::PathBuf, std::path::PathBuf)> {
-    use std::os::unix::fs::PermissionsExt;
     let hosts = armrl::hosts::Hosts::new(tag, net, 1).map_err(|e| {
         anyhow::anyhow!("{e}; `{what}` simulates two hosts with network namespaces")
     })?;
+    let (dir, secret) = scratch_with_secret(tag)?;
+    Ok((hosts, dir, secret))
+}
+
+/// A fresh scratch directory `armrl-bench-<tag>-<pid>` and a secret file in it (one
+/// `user:password` line, 0600) for a benchmark's link.
+pub fn scratch_with_secret(tag: &str) -> anyhow::Result<(std::path::PathBuf, std::path::PathBuf)> {
+    use std::os::unix::fs::PermissionsExt;
     let dir = std::env::temp_dir().join(format!("armrl-bench-{tag}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir)?;
     let secret = dir.join("run.secret");
     std::fs::write(&secret, "bench:bench-secret-0123\n")?;
     std::fs::set_permissions(&secret, std::fs::Permissions::from_mode(0o600))?;
-    Ok((hosts, dir, secret))
+    Ok((dir, secret))
 }
 
 /// Runs a reference script (`cmd`, its program a Python; `what` names it in errors) to its
