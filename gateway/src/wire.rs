@@ -39,6 +39,16 @@ pub enum WireError {
     /// It is cut short or its lengths do not add up.
     #[error("a malformed steps message ({0})")]
     Malformed(&'static str),
+    /// It is larger than any message of steps an actor host makes.
+    #[error(
+        "an oversized steps message ({bytes} bytes; an actor host's batches are at most {max})"
+    )]
+    Oversized {
+        /// Its bytes.
+        bytes: usize,
+        /// The most an actor host sends in one.
+        max: usize,
+    },
 }
 
 /// Header: version u32, actor u32, first seq u64, count u32, lead u32 (little endian).
@@ -78,6 +88,60 @@ pub fn encode_steps(actor_id: u32, first_seq: u64, lead: u32, steps: &[&[u8]]) -
         out.extend_from_slice(s);
     }
     out
+}
+
+/// The actor a message of steps says it is of, read from its header without trusting the
+/// rest (`None` if it is too short to say): whose host sent a malformed one.
+pub fn claimed_actor(bytes: &[u8]) -> Option<u32> {
+    Some(u32::from_le_bytes(bytes.get(4..8)?.try_into().ok()?))
+}
+
+/// The largest message of steps an actor host sends: a batch's steps (each with its
+/// length) are cut before `batch_bytes`, and a larger step (its camera frame of
+/// `frame_bytes`) goes alone.
+pub fn max_steps_message(batch_bytes: usize, frame_bytes: usize) -> usize {
+    HEADER + batch_bytes.max(4 + size_of::<armrl_proto::Step>() + frame_bytes)
+}
+
+/// What the learner host says to its actor hosts on the run's control key.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Control {
+    /// Every host: stop your actors, send what you kept, say goodbye.
+    Stop,
+    /// The host whose liveliness token is `token`: you are disconnected, for `why` (the
+    /// learner host refuses whatever comes under your actor ids from now on).
+    Expel {
+        /// The host's liveliness key.
+        token: String,
+        /// What it sent.
+        why: String,
+    },
+}
+
+impl Control {
+    /// The message, sealed.
+    pub fn encode(&self) -> Vec<u8> {
+        match self {
+            Self::Stop => seal(&[b"stop"]),
+            Self::Expel { token, why } => {
+                seal(&[b"expel\n", token.as_bytes(), b"\n", why.as_bytes()])
+            }
+        }
+    }
+
+    /// Reads a message made by [`Self::encode`] (`None`: not one).
+    pub fn decode(bytes: &[u8]) -> Option<Self> {
+        let body = open(bytes).ok()?;
+        if body == b"stop" {
+            return Some(Self::Stop);
+        }
+        let text = std::str::from_utf8(body.strip_prefix(b"expel\n")?).ok()?;
+        let (token, why) = text.split_once('\n')?;
+        Some(Self::Expel {
+            token: token.to_owned(),
+            why: why.to_owned(),
+        })
+    }
 }
 
 /// A message of steps read in place: the steps are slices of the message.
@@ -223,6 +287,35 @@ mod tests {
         assert_eq!(
             open(&sealed[..3]).err(),
             Some(WireError::Malformed("cut short"))
+        );
+    }
+
+    #[test]
+    fn control_messages_read_back_and_strangers_do_not() {
+        for c in [
+            Control::Stop,
+            Control::Expel {
+                token: "armrl/r1/hosts/lab-2-4".into(),
+                why: "a malformed steps message (cut short)".into(),
+            },
+        ] {
+            assert_eq!(Control::decode(&c.encode()), Some(c));
+        }
+        assert_eq!(Control::decode(&seal(&[b"expel\nno-reason"])), None);
+        assert_eq!(Control::decode(&seal(&[b"halt"])), None);
+        assert_eq!(Control::decode(b"stop"), None);
+    }
+
+    #[test]
+    fn the_claimed_actor_is_read_from_any_message_long_enough() {
+        let m = batch().encode();
+        assert_eq!(claimed_actor(&m), Some(3));
+        assert_eq!(claimed_actor(&m[..8]), Some(3));
+        assert_eq!(claimed_actor(&m[..7]), None);
+        assert_eq!(max_steps_message(60 << 10, 0), 24 + (60 << 10));
+        assert_eq!(
+            max_steps_message(60 << 10, 43_200 * 3),
+            24 + 4 + 272 + 129_600
         );
     }
 

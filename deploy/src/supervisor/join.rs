@@ -366,6 +366,14 @@ impl<'a> Watch<'a> {
         if let Some(why) = failure.or_else(|| link.failure()) {
             return Some((1, Some(why)));
         }
+        if let Some(why) = link.expelled() {
+            return Some((
+                1,
+                Some(format!(
+                    "the learner host disconnected this host: it sent {why}. This host and the learner host must run one armrl build (`armrl --version` on both); what replay acknowledged of this host's actors stays in the run"
+                )),
+            ));
+        }
         if link.learner_says_stop() {
             return Some((0, None));
         }
@@ -451,12 +459,13 @@ impl<'a> Watch<'a> {
         }
         // The actors send what they have and wait for replay's acknowledgement, the gateway
         // still forwarding, then the gateway says goodbye with their summaries.
+        // A host disconnected gets no more acknowledgements: its actors are not waited for.
+        let patience = match link.expelled() {
+            Some(_) => Duration::from_secs(2),
+            None => Duration::from_secs_f64(self.exp.supervisor.stop_timeout_s),
+        };
         let mut group: Vec<&mut Role> = self.roles.iter_mut().collect();
-        process::stop(
-            &mut group,
-            Duration::from_secs_f64(self.exp.supervisor.stop_timeout_s),
-            || shutdown.forced(),
-        );
+        process::stop(&mut group, patience, || shutdown.forced());
         let summaries: Vec<serde_json::Value> = self
             .ids
             .iter()

@@ -81,7 +81,10 @@ impl Serving {
     /// The progress line's part for the hosts.
     pub(super) fn progress(&self) -> String {
         let hosts = self.link.hosts();
-        let connected = hosts.iter().filter(|h| h.connected && !h.left).count();
+        let connected = hosts
+            .iter()
+            .filter(|h| h.connected && !h.left && h.expelled.is_none())
+            .count();
         let alive = self.link.actors_alive(Duration::from_secs(2));
         format!(" | hosts {connected} ({alive} remote actors)")
     }
@@ -121,6 +124,7 @@ impl Serving {
                     "first_actor_id": h.first_actor_id,
                     "actors": h.actors,
                     "said_goodbye": h.left,
+                    "disconnected_for": h.expelled,
                 })
             })
             .collect();
@@ -132,6 +136,7 @@ impl Serving {
             "repeats_skipped": c.repeats_skipped,
             "batches_out_of_order": c.batches_out_of_order,
             "messages_refused": c.messages_refused,
+            "hosts_disconnected": c.hosts_expelled,
             "weights_sent": c.weights_sent,
             "frames_dropped": c.frames_dropped,
         })

@@ -51,6 +51,8 @@ pub struct ActorCounts {
 struct ActorShared {
     stop: AtomicBool,
     learner_says_stop: AtomicBool,
+    /// The learner host disconnected this host: why.
+    expelled: Mutex<Option<String>>,
     /// The newest status from the learner host, numbered.
     status: Mutex<(u64, Option<ReplayStatus>)>,
     weights: Mutex<Option<Vec<u8>>>,
@@ -95,6 +97,7 @@ impl ActorLink {
         let shared = Arc::new(ActorShared {
             stop: AtomicBool::new(false),
             learner_says_stop: AtomicBool::new(false),
+            expelled: Mutex::new(None),
             status: Mutex::new((0, None)),
             weights: Mutex::new(None),
             subscribed: AtomicBool::new(false),
@@ -125,15 +128,22 @@ impl ActorLink {
                 .wait()
                 .map_err(zenoh_err("the weights subscriber"))?
         };
+        let token_key = keys.host(host, first_actor_id);
         let control = {
-            let shared = shared.clone();
+            let (shared, ours) = (shared.clone(), token_key.clone());
             session
                 .declare_subscriber(&keys.control)
-                .callback(move |sample| {
-                    if wire::open(&sample.payload().to_bytes()) == Ok(b"stop") {
-                        shared.learner_says_stop.store(true, Ordering::Relaxed);
-                    }
-                })
+                .callback(
+                    move |sample| match wire::Control::decode(&sample.payload().to_bytes()) {
+                        Some(wire::Control::Stop) => {
+                            shared.learner_says_stop.store(true, Ordering::Relaxed);
+                        }
+                        Some(wire::Control::Expel { token, why }) if token == ours => {
+                            *shared.expelled.lock().unwrap_or_else(|e| e.into_inner()) = Some(why);
+                        }
+                        _ => {}
+                    },
+                )
                 .wait()
                 .map_err(zenoh_err("the control subscriber"))?
         };
@@ -153,7 +163,6 @@ impl ActorLink {
                 .wait()
                 .map_err(zenoh_err("the learner host's liveliness subscriber"))?
         };
-        let token_key = keys.host(host, first_actor_id);
         let token = session
             .liveliness()
             .declare_token(&token_key)
@@ -184,6 +193,15 @@ impl ActorLink {
     /// The learner host asked this host to stop its actors.
     pub fn learner_says_stop(&self) -> bool {
         self.shared.learner_says_stop.load(Ordering::Relaxed)
+    }
+
+    /// The learner host disconnected this host, for what it sent: why.
+    pub fn expelled(&self) -> Option<String> {
+        self.shared
+            .expelled
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .clone()
     }
 
     /// How long the learner host has been gone (its liveliness token unseen), if it is.

@@ -1,8 +1,10 @@
 //! The learner host's end of the link: hellos answered, steps, episodes and frames from the
 //! actor hosts published into this host's services, replay's status and the weights out.
 
-use super::{GatewayError, Goodbye, Keys, RunFacts, Threads, steps_publisher, zenoh_err};
-use crate::wire::{self, WireError};
+use super::{
+    GatewayError, Goodbye, Keys, MAX_BATCH_BYTES, RunFacts, Threads, steps_publisher, zenoh_err,
+};
+use crate::wire::{self, Control, WireError};
 use armrl_proto::ipc::{self, Ipc};
 use armrl_proto::{EpisodeStats, FrameHeader, Heartbeat, MAX_ACTORS, ReplayStatus, Step};
 use iceoryx2::port::publisher::Publisher;
@@ -32,6 +34,9 @@ pub struct RemoteHost {
     /// Its link was up at some time (a host given ids that never came, because it failed
     /// before it started its actors, has not).
     pub came: bool,
+    /// It was disconnected for what it sent (a message under its actor ids that could not
+    /// be read): why. Nothing under its ids is taken from then on.
+    pub expelled: Option<String>,
     token: String,
     /// Its link went down at this time, not yet said (a goodbye may still be on its way).
     lost_at: Option<Instant>,
@@ -48,8 +53,10 @@ pub struct LearnerCounts {
     /// host sends them again).
     pub batches_out_of_order: u64,
     /// Messages refused: damaged, of another protocol version, or for actor ids no host
-    /// was given.
+    /// was given (or of a host disconnected).
     pub messages_refused: u64,
+    /// Hosts disconnected for a message of steps that could not be read.
+    pub hosts_expelled: u64,
     /// Weights versions sent out.
     pub weights_sent: u64,
     /// Recorded frames from actor hosts that no recorder took (none running, or it fell
@@ -66,6 +73,8 @@ struct LearnerState {
     last_beat: Vec<Option<Instant>>,
     /// Sentences said once (a peer of another version).
     said: Vec<String>,
+    /// Hosts disconnected, to be told so: their liveliness key, why, and since when.
+    expelling: Vec<(String, String, Instant)>,
 }
 
 impl LearnerState {
@@ -80,10 +89,37 @@ impl LearnerState {
         }
     }
 
-    fn given(&self, actor_id: u32) -> bool {
+    /// The host given `actor_id`.
+    fn owner(&mut self, actor_id: u32) -> Option<&mut RemoteHost> {
         self.hosts
-            .iter()
-            .any(|h| (h.first_actor_id..h.first_actor_id + h.actors).contains(&actor_id))
+            .iter_mut()
+            .find(|h| (h.first_actor_id..h.first_actor_id + h.actors).contains(&actor_id))
+    }
+
+    /// `actor_id` was given to a host, not disconnected: what comes under it is taken.
+    fn given(&mut self, actor_id: u32) -> bool {
+        self.owner(actor_id).is_some_and(|h| h.expelled.is_none())
+    }
+
+    /// The host given `actor_id` sent `e` under it: it is disconnected (told so, everything
+    /// under its ids refused from now on; what replay has of its actors stays), counted and
+    /// said. The message is refused and counted either way. Whether a host was
+    /// disconnected (one that already was, or an id no host was given: no).
+    fn expel(&mut self, actor_id: u32, e: &WireError) -> bool {
+        self.counts.messages_refused += 1;
+        let why = e.to_string();
+        let Some(h) = self.owner(actor_id).filter(|h| h.expelled.is_none()) else {
+            self.notice_once(format!("refused from an actor host: {why}"));
+            return false;
+        };
+        h.expelled = Some(why.clone());
+        let (name, token) = (h.name.clone(), h.token.clone());
+        self.counts.hosts_expelled += 1;
+        self.notice(format!(
+            "actor host {name} sent {why} under actor id {actor_id}: refused and disconnected (what replay acknowledged of its actors stays; nothing under its ids is taken from now on)"
+        ));
+        self.expelling.push((token, why, Instant::now()));
+        true
     }
 
     /// Gives `host`, which asks for `n` actors, the next `n` actor ids (never given twice in
@@ -113,6 +149,7 @@ impl LearnerState {
             connected: false,
             left: false,
             came: false,
+            expelled: None,
             token: keys.host(host, first),
             lost_at: None,
         });
@@ -363,13 +400,13 @@ impl LearnerLink {
         self.shared.stop_remote.store(true, Ordering::Relaxed);
     }
 
-    /// Hosts still connected that have not said goodbye.
+    /// Hosts still connected that have not said goodbye (nor were disconnected).
     pub fn hosts_staying(&self) -> usize {
         self.shared
             .state()
             .hosts
             .iter()
-            .filter(|h| h.connected && !h.left)
+            .filter(|h| h.connected && !h.left && h.expelled.is_none())
             .count()
     }
 
@@ -575,10 +612,26 @@ fn steps_in(
     expected: &mut Expected,
     bytes: &[u8],
 ) -> Result<(), String> {
-    let batch = match wire::StepsView::parse(bytes) {
+    let max = wire::max_steps_message(MAX_BATCH_BYTES, facts.frame_bytes);
+    let parsed = if bytes.len() > max {
+        Err(WireError::Oversized {
+            bytes: bytes.len(),
+            max,
+        })
+    } else {
+        wire::StepsView::parse(bytes)
+    };
+    let batch = match parsed {
         Ok(b) => b,
         Err(e) => {
-            refuse(shared, &e);
+            // A host that sends what it cannot have made (a bug, another build, a hostile
+            // peer holding the run's credentials) is disconnected.
+            match wire::claimed_actor(bytes) {
+                Some(id) => {
+                    shared.state().expel(id, &e);
+                }
+                None => refuse(shared, &e),
+            }
             return Ok(());
         }
     };
@@ -627,18 +680,14 @@ fn publish_steps(
             continue;
         }
         let Some(head) = bytes.get(..size_of::<Step>()) else {
-            refuse(
-                shared,
-                &WireError::Malformed("a step shorter than its header"),
-            );
+            let e = WireError::Malformed("a step shorter than its header");
+            shared.state().expel(batch.actor_id, &e);
             break;
         };
         let mut step: Step = bytemuck::pod_read_unaligned(head);
         if step.actor_id != batch.actor_id || step.seq != seq as u32 {
-            refuse(
-                shared,
-                &WireError::Malformed("a step of another actor or counter"),
-            );
+            let e = WireError::Malformed("a step of another actor or counter");
+            shared.state().expel(batch.actor_id, &e);
             break;
         }
         step.seq = seq as u32;
@@ -790,13 +839,29 @@ fn learner_status(
                 .map_err(|e| e.to_string())?;
             (changed, sent_at) = (false, Instant::now());
         }
-        if shared.stop_remote.load(Ordering::Relaxed)
-            && stop_at.elapsed() > Duration::from_millis(200)
-        {
-            session
-                .put(&keys.control, wire::seal(&[b"stop"]))
-                .wait()
-                .map_err(|e| e.to_string())?;
+        if stop_at.elapsed() > Duration::from_millis(200) {
+            let mut say = Vec::new();
+            if shared.stop_remote.load(Ordering::Relaxed) {
+                say.push(Control::Stop);
+            }
+            // A disconnected host is told so for a while (a message may be lost on a
+            // congested link); it closes its link as it hears it.
+            shared
+                .state()
+                .expelling
+                .retain(|(_, _, since)| since.elapsed() < Duration::from_secs(30));
+            for (token, why, _) in &shared.state().expelling {
+                say.push(Control::Expel {
+                    token: token.clone(),
+                    why: why.clone(),
+                });
+            }
+            for c in say {
+                session
+                    .put(&keys.control, c.encode())
+                    .wait()
+                    .map_err(|e| e.to_string())?;
+            }
             stop_at = Instant::now();
         }
         std::thread::sleep(Duration::from_millis(2));
@@ -822,6 +887,43 @@ mod tests {
         step.flags = RESENT;
         e.stamp(0, seq, &mut step);
         (step.flags & (KEEPS | RESENT), step.lead)
+    }
+
+    #[test]
+    fn a_host_that_sends_what_it_cannot_have_made_is_disconnected_once() {
+        let keys = Keys::of("r1");
+        let offer = crate::RunOffer {
+            run_id: "r1".into(),
+            experiment_yaml: String::new(),
+            context: serde_json::Value::Null,
+            first_actor_id: 0,
+            actors: 0,
+        };
+        let mut st = LearnerState::default();
+        st.give_ids(&keys, &offer, "a", 2).unwrap();
+        st.give_ids(&keys, &offer, "b", 1).unwrap();
+        assert!(st.given(1) && st.given(2));
+        let lying = WireError::Malformed("more steps than bytes");
+        assert!(st.expel(1, &lying));
+        // Both of its ids are closed; the other host's stays open.
+        assert!(!st.given(0) && !st.given(1) && st.given(2));
+        assert!(!st.expel(0, &lying), "disconnected once");
+        assert!(!st.expel(9, &lying), "an id no host was given");
+        assert_eq!(
+            (st.counts.hosts_expelled, st.counts.messages_refused),
+            (1, 3)
+        );
+        assert_eq!(st.expelling.len(), 1);
+        assert_eq!(st.expelling[0].0, keys.host("a", 0));
+        let said = st.notices.join("\n");
+        assert!(
+            said.contains("actor host a sent a malformed steps message (more steps than bytes) under actor id 1: refused and disconnected"),
+            "{said}"
+        );
+        assert_eq!(
+            st.hosts[0].expelled.as_deref(),
+            Some(lying.to_string().as_str())
+        );
     }
 
     #[test]
