@@ -786,3 +786,251 @@ fn past_the_bound_real_time_actors_drop_their_oldest_kept_steps_and_count_them()
     assert!(lost <= dropped, "lost {lost}, dropped {dropped}");
     assert_eq!(inserted + lost, summary.steps_sent, "{:?}", summary.replay);
 }
+
+/// A hostile peer holding the run's credentials: it joins as a host of one actor through
+/// the link's own parts (the hello, the liveliness token, the steps key), then sends what
+/// it likes.
+struct Rogue {
+    session: zenoh::Session,
+    keys: armrl_gateway::forward::Keys,
+    id: u32,
+    token: String,
+    dims: (u16, u16),
+    control: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    status: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    _alive: zenoh::liveliness::LivelinessToken,
+}
+
+impl Rogue {
+    fn join(endpoint: &str, secret: &Path, name: &str) -> Self {
+        use zenoh::Wait;
+        let endpoint: armrl_gateway::Endpoint = endpoint.parse().unwrap();
+        let secret = armrl_gateway::Secret::read(secret).unwrap();
+        let session =
+            armrl_gateway::session::connect(&endpoint, &secret, Duration::from_secs(30)).unwrap();
+        let hello =
+            armrl_gateway::hello::ask(&session, &endpoint, name, 1, Duration::from_secs(30))
+                .unwrap();
+        let keys = armrl_gateway::forward::Keys::of(&hello.offer.run_id);
+        let id = hello.offer.first_actor_id;
+        let token = keys.host(name, id);
+        let dim = |k: &str| hello.offer.context[k].as_u64().unwrap() as u16;
+        Self {
+            control: session.declare_subscriber(&keys.control).wait().unwrap(),
+            status: session.declare_subscriber(&keys.status).wait().unwrap(),
+            _alive: session.liveliness().declare_token(&token).wait().unwrap(),
+            dims: (dim("obs_dim"), dim("action_dim")),
+            session,
+            keys,
+            id,
+            token,
+        }
+    }
+
+    /// Steps `from .. from + n` of its actor, as an actor makes them: one episode.
+    fn steps(&self, from: u64, n: u64) -> Vec<Vec<u8>> {
+        (from..from + n)
+            .map(|seq| {
+                let mut s = armrl_proto::Step::zeroed();
+                (s.actor_id, s.seq, s.t) = (self.id, seq as u32, seq as u32);
+                (s.obs_dim, s.action_dim, s.discount) = (self.dims.0, self.dims.1, 1.0);
+                if seq == 0 {
+                    s.flags = armrl_proto::step_flags::FIRST;
+                }
+                bytemuck::bytes_of(&s).to_vec()
+            })
+            .collect()
+    }
+
+    fn batch(&self, from: u64, n: u64) -> Vec<u8> {
+        let steps = self.steps(from, n);
+        let steps: Vec<&[u8]> = steps.iter().map(Vec::as_slice).collect();
+        armrl_gateway::wire::encode_steps(self.id, from, 0, &steps)
+    }
+
+    fn send(&self, message: Vec<u8>) {
+        use zenoh::Wait;
+        self.session.put(&self.keys.steps, message).wait().unwrap();
+    }
+
+    /// What replay acknowledged of its actor, by the newest status heard.
+    fn acknowledged(&self, newest: &mut u64) -> u64 {
+        while let Ok(Some(s)) = self.status.try_recv() {
+            let bytes = s.payload().to_bytes();
+            if let Ok(st) = armrl_gateway::wire::open_pod::<armrl_proto::ReplayStatus>(&bytes) {
+                *newest = (*newest).max(st.next_seq_per_actor[self.id as usize]);
+            }
+        }
+        *newest
+    }
+
+    /// Why the learner host disconnected it, once it says so.
+    fn expelled(&self) -> Option<String> {
+        while let Ok(Some(s)) = self.control.try_recv() {
+            if let Some(armrl_gateway::wire::Control::Expel { token, why }) =
+                armrl_gateway::wire::Control::decode(&s.payload().to_bytes())
+                && token == self.token
+            {
+                return Some(why);
+            }
+        }
+        None
+    }
+}
+
+#[test]
+fn a_joined_host_that_sends_malformed_steps_is_disconnected_and_what_replay_acknowledged_stays() {
+    // Three peers that hold the run's credentials join, have 50 steps each acknowledged,
+    // then each sends one message of steps no armrl host makes: another protocol version,
+    // a count that lies, a message larger than any batch. Each is told it is disconnected,
+    // and what it sends after is refused; its 50 steps stay in replay. Then a real host
+    // joins and the run completes. One machine, no root.
+    let dir = scratch("hosts-malformed");
+    let exp = experiment(&dir, 0, 20_000);
+    let key = secret(&dir, "run.secret", "lab:correct-horse-battery");
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let spawn = |args: &[&str], name: &str| -> KillOnDrop {
+        let out = std::fs::File::create(dir.join(format!("{name}.log"))).unwrap();
+        KillOnDrop(
+            std::process::Command::new(armrl_bin())
+                .args(args)
+                .stdout(out.try_clone().unwrap())
+                .stderr(out)
+                .spawn()
+                .unwrap(),
+        )
+    };
+    let runs = dir.join("runs-learner");
+    let mut l = spawn(
+        &[
+            "train",
+            s(&exp),
+            "--runs-dir",
+            s(&runs),
+            "--listen",
+            &endpoint,
+            "--secret-file",
+            s(&key),
+            "--eval-episodes",
+            "0",
+        ],
+        "learner",
+    );
+    wait_until(
+        "the learner host listening",
+        Duration::from_secs(60),
+        || log(&dir, "learner").contains("serving the run"),
+    );
+    let kinds: [(&str, &str, fn(&Rogue) -> Vec<u8>); 3] = [
+        ("rogue-version", "protocol v", |r| {
+            let mut m = r.batch(50, 5);
+            m[..4].copy_from_slice(&(armrl_proto::PROTOCOL_VERSION + 1).to_le_bytes());
+            m
+        }),
+        ("rogue-count", "more steps than bytes", |r| {
+            let mut m = r.batch(50, 5);
+            m[16..20].copy_from_slice(&u32::MAX.to_le_bytes());
+            m
+        }),
+        ("rogue-size", "oversized", |r| r.batch(50, 300)),
+    ];
+    let mut rogues = Vec::new();
+    for (name, word, malformed) in kinds {
+        let r = Rogue::join(&endpoint, &key, name);
+        // Sent again each second until acknowledged, as a host sends what it keeps (the
+        // first may go before the peer has heard of the learner host's subscriber).
+        let (mut acked, mut sent_at) = (0, None::<Instant>);
+        wait_until(
+            "replay acknowledging the peer's 50 steps",
+            Duration::from_secs(30),
+            || {
+                if sent_at.is_none_or(|t| t.elapsed() > Duration::from_secs(1)) {
+                    r.send(r.batch(0, 50));
+                    sent_at = Some(Instant::now());
+                }
+                r.acknowledged(&mut acked) >= 50
+            },
+        );
+        r.send(malformed(&r));
+        let mut why = None;
+        wait_until(
+            "the peer told it is disconnected",
+            Duration::from_secs(10),
+            || {
+                why = why.take().or_else(|| r.expelled());
+                why.is_some()
+            },
+        );
+        let why = why.unwrap();
+        assert!(why.contains(word), "{name}: {why}");
+        // What it sends after (good steps, as it happens) is refused.
+        r.send(r.batch(50, 10));
+        rogues.push(r);
+    }
+    let mut a = spawn(
+        &[
+            "join",
+            &endpoint,
+            "--secret-file",
+            s(&key),
+            "--actors",
+            "1",
+            "--host",
+            "host1",
+            "--runs-dir",
+            s(&dir.join("runs-host1")),
+        ],
+        "host1",
+    );
+    let limit = Duration::from_secs(120);
+    // The rogues' links stay up to the end, disconnected: the run does not wait for them.
+    exit_ok(&mut l, limit, &dir, "learner");
+    exit_ok(&mut a, limit, &dir, "host1");
+    let said = log(&dir, "learner");
+    for r in &rogues {
+        let name = r.token.rsplit('/').next().unwrap();
+        let name = &name[..name.rfind('-').unwrap()];
+        assert_eq!(
+            said.matches(&format!("actor host {name} sent")).count(),
+            1,
+            "{said}"
+        );
+    }
+    assert!(said.contains("refused and disconnected"), "{said}");
+    let summary = completed_run(&dir);
+    let replay = &summary.replay;
+    let inserted = replay["inserts_per_actor"].as_array().unwrap();
+    for r in &rogues {
+        assert_eq!(inserted[r.id as usize], 50, "{replay}");
+    }
+    assert_eq!(u(replay, "lost_total"), 0, "{replay}");
+    assert_eq!(
+        u(replay, "inserts_total"),
+        summary.steps_sent + 150,
+        "{replay}"
+    );
+    let hosts = summary.actor_hosts.unwrap();
+    assert_eq!(u(&hosts, "hosts_disconnected"), 3, "{hosts}");
+    // Each malformed message and each batch after it.
+    assert!(u(&hosts, "messages_refused") >= 6, "{hosts}");
+    let listed = hosts["hosts"].as_array().unwrap();
+    for (r, (_, word, _)) in rogues.iter().zip(kinds) {
+        let h = listed
+            .iter()
+            .find(|h| h["first_actor_id"] == r.id)
+            .unwrap_or_else(|| panic!("{hosts}"));
+        assert!(
+            h["disconnected_for"].as_str().unwrap().contains(word),
+            "{h}"
+        );
+    }
+    let h = host_summary(&dir, 1);
+    assert_eq!(h["status"], "completed", "{h}");
+    assert_eq!(u(&h, "steps_sent"), u(&h, "steps_acknowledged"), "{h}");
+    std::fs::remove_dir_all(dir).unwrap();
+}
