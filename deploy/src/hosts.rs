@@ -20,16 +20,22 @@ pub struct Link {
     pub stall_percent: f64,
     /// How long a stalled read is held more, and everything behind it, ms.
     pub stall_ms: u64,
+    /// The share of datagrams dropped, each way, % (a UDP forwarder's: QUIC's loss).
+    pub loss_percent: f64,
 }
 
 impl Link {
     /// Refuses a share of stalls outside [0, 100], named.
     pub fn check(&self) -> Result<(), String> {
-        if !(0.0..=100.0).contains(&self.stall_percent) {
-            return Err(format!(
-                "--stall-percent {}: expected a share between 0 and 100",
-                self.stall_percent
-            ));
+        for (flag, share) in [
+            ("--stall-percent", self.stall_percent),
+            ("--loss-percent", self.loss_percent),
+        ] {
+            if !(0.0..=100.0).contains(&share) {
+                return Err(format!(
+                    "{flag} {share}: expected a share between 0 and 100"
+                ));
+            }
         }
         Ok(())
     }
@@ -44,6 +50,9 @@ impl std::fmt::Display for Link {
                 ", {} % of reads stalled {} ms",
                 self.stall_percent, self.stall_ms
             )?;
+        }
+        if self.loss_percent > 0.0 {
+            write!(f, ", {} % of datagrams dropped", self.loss_percent)?;
         }
         Ok(())
     }
@@ -170,13 +179,37 @@ impl Hosts {
     /// learner host listening on port 7447 through `link` (`armrl bench delay-proxy`, where
     /// the kernel has no netem), and the endpoint host `k` joins through it.
     pub fn forwarder(&self, bin: &Path, k: usize, link: &Link, log: &Path) -> (Command, String) {
+        self.forwarder_of("tcp", bin, k, link, log)
+    }
+
+    /// [`Self::forwarder`] of UDP datagrams, for a learner host listening on QUIC port
+    /// 7447: its endpoint is `quic/…`.
+    pub fn udp_forwarder(
+        &self,
+        bin: &Path,
+        k: usize,
+        link: &Link,
+        log: &Path,
+    ) -> (Command, String) {
+        self.forwarder_of("quic", bin, k, link, log)
+    }
+
+    fn forwarder_of(
+        &self,
+        scheme: &str,
+        bin: &Path,
+        k: usize,
+        link: &Link,
+        log: &Path,
+    ) -> (Command, String) {
         let listen = format!("{}:7448", self.learner_address(k));
-        let (ms, percent, stall) = (
+        let (ms, percent, stall, loss) = (
             link.delay_ms.to_string(),
             link.stall_percent.to_string(),
             link.stall_ms.to_string(),
+            link.loss_percent.to_string(),
         );
-        let args = [
+        let mut args = vec![
             "bench",
             "delay-proxy",
             "--listen",
@@ -189,10 +222,15 @@ impl Hosts {
             &percent,
             "--stall-ms",
             &stall,
+            "--loss-percent",
+            &loss,
         ];
+        if scheme == "quic" {
+            args.push("--udp");
+        }
         (
             self.armrl(bin, &self.learner, &args, log),
-            format!("tcp/{listen}"),
+            format!("{scheme}/{listen}"),
         )
     }
 
@@ -245,5 +283,113 @@ impl Drop for Hosts {
             }
             let _ = run(&["ip", "netns", "del", ns]);
         }
+    }
+}
+
+/// A packet capture on one interface of a network namespace, as `tcpdump` would make it
+/// (a fresh machine has none): an `AF_PACKET` socket opened by a thread that entered the
+/// namespace, every frame either way, up to a number of bytes. [`Capture::stop`] ends it.
+pub struct Capture {
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    thread: std::thread::JoinHandle<Vec<Vec<u8>>>,
+}
+
+impl Hosts {
+    /// Starts capturing the frames of the learner host's link to actor host `k` (1-based),
+    /// both ways, keeping at most `limit` bytes of them.
+    pub fn capture(&self, k: usize, limit: usize) -> Result<Capture, String> {
+        Capture::start(&self.learner, &format!("armrl{}l{k}", self.net), limit)
+    }
+}
+
+impl Capture {
+    /// Captures on `interface` of network namespace `netns` (one `ip netns add` made).
+    pub fn start(netns: &str, interface: &str, limit: usize) -> Result<Self, String> {
+        use std::os::fd::AsRawFd;
+        use std::sync::atomic::{AtomicBool, Ordering};
+        let ns = std::fs::File::open(format!("/var/run/netns/{netns}"))
+            .map_err(|e| format!("network namespace {netns}: {e}"))?;
+        let name = std::ffi::CString::new(interface).map_err(|e| e.to_string())?;
+        let stop = std::sync::Arc::new(AtomicBool::new(false));
+        let (ready, started) = std::sync::mpsc::channel::<Result<(), String>>();
+        let halt = stop.clone();
+        let thread = std::thread::spawn(move || {
+            let io = |what: &str| format!("{what}: {}", std::io::Error::last_os_error());
+            // SAFETY: setns(2) on an open namespace file moves this thread alone into it;
+            // socket, bind, setsockopt, recv and close on the socket this thread owns, with
+            // buffers and lengths of their own sizes.
+            let fd = unsafe {
+                if libc::setns(ns.as_raw_fd(), libc::CLONE_NEWNET) != 0 {
+                    let _ = ready.send(Err(io("setns")));
+                    return Vec::new();
+                }
+                let all = (libc::ETH_P_ALL as u16).to_be();
+                let fd = libc::socket(libc::AF_PACKET, libc::SOCK_RAW, i32::from(all));
+                if fd < 0 {
+                    let _ = ready.send(Err(io("AF_PACKET socket")));
+                    return Vec::new();
+                }
+                let mut at: libc::sockaddr_ll = std::mem::zeroed();
+                at.sll_family = libc::AF_PACKET as u16;
+                at.sll_protocol = all;
+                at.sll_ifindex = libc::if_nametoindex(name.as_ptr()) as i32;
+                let timeout = libc::timeval {
+                    tv_sec: 0,
+                    tv_usec: 50_000,
+                };
+                let room: libc::c_int = 64 << 20;
+                let bound = at.sll_ifindex != 0
+                    && libc::bind(
+                        fd,
+                        (&raw const at).cast(),
+                        size_of::<libc::sockaddr_ll>() as u32,
+                    ) == 0
+                    && libc::setsockopt(
+                        fd,
+                        libc::SOL_SOCKET,
+                        libc::SO_RCVTIMEO,
+                        (&raw const timeout).cast(),
+                        size_of::<libc::timeval>() as u32,
+                    ) == 0;
+                // Room for bursts (root may pass the system's limit).
+                libc::setsockopt(
+                    fd,
+                    libc::SOL_SOCKET,
+                    libc::SO_RCVBUFFORCE,
+                    (&raw const room).cast(),
+                    size_of::<libc::c_int>() as u32,
+                );
+                if !bound {
+                    let _ = ready.send(Err(io("bind to the interface")));
+                    libc::close(fd);
+                    return Vec::new();
+                }
+                fd
+            };
+            let _ = ready.send(Ok(()));
+            let (mut frames, mut kept) = (Vec::new(), 0);
+            let mut buf = vec![0u8; 1 << 16];
+            while !halt.load(Ordering::Relaxed) {
+                // SAFETY: as above.
+                let n = unsafe { libc::recv(fd, buf.as_mut_ptr().cast(), buf.len(), 0) };
+                if n > 0 && kept < limit {
+                    kept += n as usize;
+                    frames.push(buf[..n as usize].to_vec());
+                }
+            }
+            // SAFETY: as above.
+            unsafe { libc::close(fd) };
+            frames
+        });
+        started
+            .recv()
+            .map_err(|_| "the capture thread ended".to_string())??;
+        Ok(Self { stop, thread })
+    }
+
+    /// Ends the capture: the frames, in the order they came.
+    pub fn stop(self) -> Vec<Vec<u8>> {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        self.thread.join().unwrap_or_default()
     }
 }

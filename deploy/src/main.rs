@@ -99,9 +99,9 @@ enum BenchCmd {
     /// pair, private shared memory each; needs root): the learner host without actors and
     /// an actor host with them, over Zenoh, beside the same job on one host, in env steps/s.
     Hosts(bench::hosts::HostsBenchArgs),
-    /// A TCP forwarder adding DELAY_MS each way and, at random, stalls (link delay and a
-    /// lossy link's stalls without the kernel's netem or nftables; used by the across-hosts
-    /// tests).
+    /// A TCP forwarder adding DELAY_MS each way and, at random, stalls, or with --udp a
+    /// datagram forwarder dropping LOSS_PERCENT (link delay and loss without the kernel's
+    /// netem or nftables; used by the across-hosts tests).
     #[command(hide = true)]
     DelayProxy(bench::delay::DelayProxyArgs),
     /// A publisher process of `bench transport` (started by it).

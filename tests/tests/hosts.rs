@@ -356,6 +356,7 @@ fn nothing_is_lost_when_the_link_drops_for_5_s_or_stalls_at_random() {
         delay_ms: 0,
         stall_percent: 5.0,
         stall_ms: 200,
+        ..Link::default()
     };
     let (_proxy, endpoint) = forwarder(&hosts, &dir, 1, &stalls);
     let mut a1 = join_via(&hosts, &dir, 1, 2, &key, &endpoint, &[]);
@@ -787,6 +788,9 @@ fn past_the_bound_real_time_actors_drop_their_oldest_kept_steps_and_count_them()
     assert_eq!(inserted + lost, summary.steps_sent, "{:?}", summary.replay);
 }
 
+type Samples =
+    zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
+
 /// A hostile peer holding the run's credentials: it joins as a host of one actor through
 /// the link's own parts (the hello, the liveliness token, the steps key), then sends what
 /// it likes.
@@ -796,8 +800,8 @@ struct Rogue {
     id: u32,
     token: String,
     dims: (u16, u16),
-    control: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
-    status: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    control: Samples,
+    status: Samples,
     _alive: zenoh::liveliness::LivelinessToken,
 }
 
@@ -926,7 +930,8 @@ fn a_joined_host_that_sends_malformed_steps_is_disconnected_and_what_replay_ackn
         Duration::from_secs(60),
         || log(&dir, "learner").contains("serving the run"),
     );
-    let kinds: [(&str, &str, fn(&Rogue) -> Vec<u8>); 3] = [
+    type Malformed = fn(&Rogue) -> Vec<u8>;
+    let kinds: [(&str, &str, Malformed); 3] = [
         ("rogue-version", "protocol v", |r| {
             let mut m = r.batch(50, 5);
             m[..4].copy_from_slice(&(armrl_proto::PROTOCOL_VERSION + 1).to_le_bytes());
@@ -1032,5 +1037,241 @@ fn a_joined_host_that_sends_malformed_steps_is_disconnected_and_what_replay_ackn
     let h = host_summary(&dir, 1);
     assert_eq!(h["status"], "completed", "{h}");
     assert_eq!(u(&h, "steps_sent"), u(&h, "steps_acknowledged"), "{h}");
+    std::fs::remove_dir_all(dir).unwrap();
+}
+
+/// The TCP payload carried from `port` in `frames` (Ethernet, IPv4), one stream per
+/// receiving port, each put back in sequence order (a segment sent again counts once).
+fn tcp_streams_from(frames: &[Vec<u8>], port: u16) -> Vec<Vec<u8>> {
+    let mut by_peer: std::collections::BTreeMap<
+        u16,
+        (u32, std::collections::BTreeMap<u32, Vec<u8>>),
+    > = Default::default();
+    for f in frames {
+        if f.len() < 34 || f[12..14] != [0x08, 0x00] || f[23] != 6 {
+            continue;
+        }
+        let ip = 14;
+        let total = usize::from(u16::from_be_bytes([f[ip + 2], f[ip + 3]]));
+        let t = ip + usize::from(f[ip] & 0x0f) * 4;
+        if f.len() < t + 20 || f.len() < ip + total {
+            continue;
+        }
+        let (src, dst) = (
+            u16::from_be_bytes([f[t], f[t + 1]]),
+            u16::from_be_bytes([f[t + 2], f[t + 3]]),
+        );
+        let seq = u32::from_be_bytes(f[t + 4..t + 8].try_into().unwrap());
+        let data = &f[t + usize::from(f[t + 12] >> 4) * 4..ip + total];
+        if src != port || data.is_empty() {
+            continue;
+        }
+        let (first, segments) = by_peer.entry(dst).or_insert((seq, Default::default()));
+        segments.insert(seq.wrapping_sub(*first), data.to_vec());
+    }
+    by_peer
+        .into_values()
+        .map(|(_, segments)| {
+            let mut stream = Vec::new();
+            for (at, data) in segments {
+                let at = at as usize;
+                if at + data.len() > stream.len() {
+                    let from = stream.len().saturating_sub(at).min(data.len());
+                    stream.extend_from_slice(&data[from..]);
+                }
+            }
+            stream
+        })
+        .collect()
+}
+
+/// The first weights message in `stream`: the envelope, a `WeightsHeader` of version 1 and
+/// no updates (the untrained policy), then its parameters.
+fn first_weights(stream: &[u8]) -> Option<Vec<u8>> {
+    let mut head = armrl_proto::PROTOCOL_VERSION.to_le_bytes().to_vec();
+    head.extend_from_slice(&0u32.to_le_bytes());
+    head.extend_from_slice(&1u64.to_le_bytes());
+    (0..stream.len().saturating_sub(40)).find_map(|i| {
+        let m = &stream[i..];
+        if !m.starts_with(&head) || m[24..32] != [0; 8] || m[36..40] != [0; 4] {
+            return None;
+        }
+        let n = u32::from_le_bytes(m[32..36].try_into().unwrap()) as usize;
+        let message = m.get(..40 + 4 * n)?;
+        let finite = message[40..]
+            .chunks_exact(4)
+            .all(|c| f32::from_le_bytes(c.try_into().unwrap()).abs() < 10.0);
+        (n > 100 && finite).then(|| message.to_vec())
+    })
+}
+
+/// Whether any frame holds a 64-byte window of `message`.
+fn holds_a_window_of(frames: &[Vec<u8>], message: &[u8]) -> bool {
+    const W: usize = 64;
+    let key = |b: &[u8]| u64::from_le_bytes(b[..8].try_into().unwrap());
+    let starts: std::collections::HashSet<u64> = message.windows(W).map(key).collect();
+    frames.iter().any(|f| {
+        f.windows(W)
+            .any(|w| starts.contains(&key(w)) && message.windows(W).any(|m| m == w))
+    })
+}
+
+fn holds(frames: &[Vec<u8>], needle: &[u8]) -> bool {
+    frames
+        .iter()
+        .any(|f| f.windows(needle.len()).any(|w| w == needle))
+}
+
+#[test]
+fn over_quic_the_wire_shows_neither_experiment_nor_weights_and_a_5_s_drop_under_5_percent_loss_loses_nothing()
+ {
+    let Some(hosts) = simulated_hosts("wire", 38, 1) else {
+        return;
+    };
+    let dir = scratch("hosts-wire");
+    let name = "wire-canary-q7z3";
+    let yaml = |total: u64| {
+        let text = std::fs::read_to_string(experiment(&dir, 0, total))
+            .unwrap()
+            .replace("experiment: hosts", &format!("experiment: {name}"));
+        let path = dir.join(format!("{total}.yaml"));
+        std::fs::write(&path, text).unwrap();
+        path
+    };
+    let key = secret(&dir, "run.secret", "lab:correct-horse-battery");
+    let summary_of = |runs: &Path| {
+        let summary = read_summary(&only_run_dir(runs, name));
+        assert_eq!(summary.status, RunStatus::Completed, "{summary:?}");
+        summary
+    };
+    let limit = Duration::from_secs(240);
+
+    // Plaintext first: what the wire shows of a run, so that the test can fail.
+    let capture = hosts.capture(1, 256 << 20).unwrap();
+    let mut l = learner(&hosts, &dir, &yaml(5_000), &key, &[]);
+    let mut a = join(&hosts, &dir, 1, 1, &key);
+    exit_ok(&mut l, limit, &dir, "learner");
+    exit_ok(&mut a, limit, &dir, "host1");
+    let plain = capture.stop();
+    summary_of(&dir.join("runs-learner"));
+    assert!(holds(&plain, name.as_bytes()), "{} frames", plain.len());
+    let weights = tcp_streams_from(&plain, 7447)
+        .iter()
+        .find_map(|s| first_weights(s))
+        .expect("the first weights message in the plaintext capture");
+    assert!(holds_a_window_of(&plain, &weights));
+    for d in ["runs-learner", "runs-host1"] {
+        std::fs::remove_dir_all(dir.join(d)).unwrap();
+    }
+
+    // Over QUIC, through a forwarder that drops 5 % of the datagrams each way.
+    let certs = dir.join("certs");
+    let out = std::process::Command::new(armrl_bin())
+        .args([
+            "certs",
+            "new",
+            s(&certs),
+            "--name",
+            &hosts.learner_address(1),
+        ])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{out:?}");
+    let capture = hosts.capture(1, 256 << 20).unwrap();
+    let exp = yaml(150_000);
+    let runs = dir.join("runs-learner");
+    let mut l = KillOnDrop(
+        hosts
+            .armrl(
+                &armrl_bin(),
+                &hosts.learner,
+                &[
+                    "train",
+                    s(&exp),
+                    "--runs-dir",
+                    s(&runs),
+                    "--listen",
+                    "quic/0.0.0.0:7447",
+                    "--certs",
+                    s(&certs),
+                    "--secret-file",
+                    s(&key),
+                    "--eval-episodes",
+                    "0",
+                ],
+                &dir.join("learner.log"),
+            )
+            .spawn()
+            .unwrap(),
+    );
+    let lossy = Link {
+        loss_percent: 5.0,
+        ..Link::default()
+    };
+    let (mut command, endpoint) =
+        hosts.udp_forwarder(&armrl_bin(), 1, &lossy, &dir.join("proxy.log"));
+    let _proxy = KillOnDrop(command.spawn().unwrap());
+    wait_until("the forwarder listening", Duration::from_secs(30), || {
+        log(&dir, "proxy").contains("forwarding")
+    });
+    let mut a = KillOnDrop(
+        hosts
+            .armrl(
+                &armrl_bin(),
+                &hosts.actors[0],
+                &[
+                    "join",
+                    &endpoint,
+                    "--certs",
+                    s(&certs),
+                    "--secret-file",
+                    s(&key),
+                    "--actors",
+                    "2",
+                    "--host",
+                    "host1",
+                    "--runs-dir",
+                    s(&dir.join("runs-host1")),
+                ],
+                &dir.join("host1.log"),
+            )
+            .spawn()
+            .unwrap(),
+    );
+    wait_until(
+        "the actor host's steps flowing",
+        Duration::from_secs(90),
+        || {
+            log(&dir, "learner").contains("joined") && {
+                let run = only_entry(&runs.join(name));
+                run.is_some_and(|r| {
+                    armrl_run::records::episodes_readable(&r.join("episodes.csv")).len() >= 5
+                })
+            }
+        },
+    );
+    hosts.link(1, false);
+    std::thread::sleep(Duration::from_secs(5));
+    hosts.link(1, true);
+    exit_ok(&mut l, limit, &dir, "learner");
+    exit_ok(&mut a, limit, &dir, "host1");
+    let sealed = capture.stop();
+
+    let summary = summary_of(&runs);
+    let h = host_summary(&dir, 1);
+    assert!(u(&h["link"], "steps_resent") > 0, "{h}");
+    assert_eq!(u(&summary.replay, "lost_total"), 0, "{:?}", summary.replay);
+    assert_eq!(u(&summary.replay, "inserts_total"), u(&h, "steps_sent"));
+    assert_eq!(u(&h, "steps_sent"), u(&h, "steps_acknowledged"), "{h}");
+    let bytes: usize = sealed.iter().map(Vec::len).sum();
+    assert!(bytes > 1 << 20, "{} frames, {bytes} bytes", sealed.len());
+    assert!(
+        !holds(&sealed, name.as_bytes()),
+        "the experiment's name on the wire"
+    );
+    assert!(
+        !holds_a_window_of(&sealed, &weights),
+        "64 bytes of the first weights on the wire"
+    );
     std::fs::remove_dir_all(dir).unwrap();
 }
