@@ -99,6 +99,10 @@ enum BenchCmd {
     /// pair, private shared memory each; needs root): the learner host without actors and
     /// an actor host with them, over Zenoh, beside the same job on one host, in env steps/s.
     Hosts(bench::hosts::HostsBenchArgs),
+    /// Many actor hosts (one real-time actor each) joining and leaving at random over QUIC
+    /// while the learner host trains (simulated hosts; needs root): every session's steps
+    /// sent, acknowledged and inserted, and the learner host's memory and threads over time.
+    Churn(bench::churn::ChurnArgs),
     /// A TCP forwarder adding DELAY_MS each way and, at random, stalls, or with --udp a
     /// datagram forwarder dropping LOSS_PERCENT (link delay and loss without the kernel's
     /// netem or nftables; used by the across-hosts tests).
@@ -198,6 +202,7 @@ fn main() -> ExitCode {
         Cmd::Plot(args) => plot::run(&args).map(|()| 0),
         Cmd::Bench { which } => match which {
             BenchCmd::Hosts(args) => bench::hosts::run(&args).map(|()| 0),
+            BenchCmd::Churn(args) => bench::churn::run(&args).map(|()| 0),
             BenchCmd::DelayProxy(args) => bench::delay::proxy(&args).map(|()| 0),
             BenchCmd::Env(args) => bench::env::run(&args).map(|()| 0),
             BenchCmd::Transport(args) if args.across_hosts => bench::across::run(&args).map(|()| 0),

@@ -3,6 +3,7 @@
 //! little).
 
 pub mod across;
+pub mod churn;
 pub mod delay;
 pub mod durability;
 pub mod e2e;

@@ -332,6 +332,9 @@ pub fn run(plan: Plan, shutdown: Shutdown) -> Result<TrainOutcome> {
     sup.verdict(&run.dir);
     let mut summary = summary(&exp, &run, &sup, &tally, &topics, started);
     summary.actor_hosts = sup.serving.take().map(remote::Serving::close);
+    if let Some(hosts) = &mut summary.actor_hosts {
+        remote::count_inserted(hosts, &summary.replay);
+    }
     let written = write_json(&run.dir.summary(), &summary);
     if let Err(e) = &written {
         // A full disk to the end: the summary goes to the terminal instead.

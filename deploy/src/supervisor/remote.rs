@@ -81,12 +81,17 @@ impl Serving {
     /// The progress line's part for the hosts.
     pub(super) fn progress(&self) -> String {
         let hosts = self.link.hosts();
-        let connected = hosts
+        let connected: Vec<&str> = hosts
             .iter()
             .filter(|h| h.connected && !h.left && h.expelled.is_none())
-            .count();
+            .map(|h| h.name.as_str())
+            .collect();
         let alive = self.link.actors_alive(Duration::from_secs(2));
-        format!(" | hosts {connected} ({alive} remote actors)")
+        format!(
+            " | hosts {}{} ({alive} remote actors)",
+            connected.len(),
+            names_within(&connected, 60)
+        )
     }
 
     /// Asks every actor host to stop its actors.
@@ -140,5 +145,62 @@ impl Serving {
             "weights_sent": c.weights_sent,
             "frames_dropped": c.frames_dropped,
         })
+    }
+}
+
+/// Puts each host's steps in replay (`steps_inserted`, from `replay`'s summary, over its
+/// actor ids) beside it in `hosts` (what [`Serving::close`] said).
+pub(super) fn count_inserted(hosts: &mut serde_json::Value, replay: &serde_json::Value) {
+    let per_actor = replay["inserts_per_actor"]
+        .as_array()
+        .cloned()
+        .unwrap_or_default();
+    let Some(list) = hosts["hosts"].as_array_mut() else {
+        return;
+    };
+    for h in list {
+        let first = h["first_actor_id"].as_u64().unwrap_or(0) as usize;
+        let n = h["actors"].as_u64().unwrap_or(0) as usize;
+        let inserted: u64 = per_actor
+            .iter()
+            .skip(first)
+            .take(n)
+            .filter_map(serde_json::Value::as_u64)
+            .sum();
+        h["steps_inserted"] = inserted.into();
+    }
+}
+
+/// `: a b c` of the connected hosts' `names`, as many as fit in `budget` characters, then
+/// `+N` for the rest; empty without any.
+fn names_within(names: &[&str], budget: usize) -> String {
+    let mut out = String::new();
+    for (i, n) in names.iter().enumerate() {
+        if out.len() + n.len() + 1 > budget {
+            out.push_str(&format!(" +{}", names.len() - i));
+            break;
+        }
+        out.push(' ');
+        out.push_str(n);
+    }
+    if out.is_empty() {
+        out
+    } else {
+        format!(":{out}")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::names_within;
+
+    #[test]
+    fn the_progress_line_names_the_hosts_that_fit() {
+        assert_eq!(names_within(&[], 60), "");
+        assert_eq!(names_within(&["a1", "b2"], 60), ": a1 b2");
+        assert_eq!(
+            names_within(&["host1", "host2", "host3"], 12),
+            ": host1 host2 +1"
+        );
     }
 }
