@@ -393,3 +393,28 @@ impl Capture {
         self.thread.join().unwrap_or_default()
     }
 }
+
+impl Hosts {
+    /// Runs `f` on a thread inside actor host `k`'s (1-based) network namespace: sockets it
+    /// opens are that host's, reaching the learner host as it would (a hostile peer's
+    /// datagrams, from its own address).
+    pub fn on_actor_host<T: Send + 'static>(
+        &self,
+        k: usize,
+        f: impl FnOnce() -> T + Send + 'static,
+    ) -> Result<T, String> {
+        use std::os::fd::AsRawFd;
+        let ns = &self.actors[k - 1];
+        let file = std::fs::File::open(format!("/var/run/netns/{ns}"))
+            .map_err(|e| format!("network namespace {ns}: {e}"))?;
+        std::thread::spawn(move || {
+            // SAFETY: setns(2) on an open namespace file moves this thread alone into it.
+            if unsafe { libc::setns(file.as_raw_fd(), libc::CLONE_NEWNET) } != 0 {
+                return Err(format!("setns: {}", std::io::Error::last_os_error()));
+            }
+            Ok(f())
+        })
+        .join()
+        .map_err(|_| "the thread in the namespace panicked".to_string())?
+    }
+}

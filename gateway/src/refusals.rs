@@ -7,7 +7,9 @@
 //! certificates`). [`install`] listens for exactly those events, so that the learner host
 //! can log the refusal where its user looks, as the joining host reports it on its side —
 //! the same sentence at most once per [`QUIET`], however many attempts a host (or a flood)
-//! makes.
+//! makes. Armrl's patched QUIC acceptor (vendor/zenoh-link-commons) names the peer's
+//! address in each warning and also reports handshakes never finished: each sentence names
+//! the source, so a refusal is said once per source per [`QUIET`].
 
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -26,18 +28,23 @@ const REFUSALS: [&str; 2] = ["Invalid user.", "Invalid password."];
 
 /// What the QUIC acceptor's warning says of a certificate it refused, and the sentence
 /// for it.
-const TLS_REFUSALS: [(&str, &str); 3] = [
+const TLS_REFUSALS: [(&str, &str); 5] = [
     (
         "UnknownIssuer",
-        "refused a host whose certificate is not of this run's authority (its --certs are another run's)",
+        "whose certificate is not of this run's authority (its --certs are another run's)",
     ),
-    (
-        "peer sent no certificates",
-        "refused a host that presented no certificate",
-    ),
+    ("peer sent no certificates", "that presented no certificate"),
     (
         "invalid peer certificate",
-        "refused a host whose certificate is not valid here (expired, or not for joining)",
+        "whose certificate is not valid here (expired, or not for joining)",
+    ),
+    (
+        "did not finish within",
+        "that began a QUIC handshake and did not finish it (a truncated handshake, a replayed capture, or a link too lossy)",
+    ),
+    (
+        "handshakes under way",
+        "while too many handshakes were under way (a flood of connection attempts)",
     ),
 ];
 
@@ -71,10 +78,15 @@ impl Refusals {
         if !message.contains("QUIC acceptor failed") {
             return None;
         }
-        TLS_REFUSALS
-            .iter()
-            .find(|(k, _)| message.contains(k))
-            .map(|(_, s)| s.to_string())
+        // `(from 10.0.1.2:51234)`: the source is its address without the port.
+        let source = message
+            .rsplit_once("(from ")
+            .and_then(|(_, a)| a.split(')').next())
+            .and_then(|a| a.parse::<std::net::SocketAddr>().ok())
+            .map(|a| format!(" at {}", a.ip()))
+            .unwrap_or_default();
+        let (_, why) = TLS_REFUSALS.iter().find(|(k, _)| message.contains(k))?;
+        Some(format!("refused a host{source} {why}"))
     }
 }
 
@@ -143,6 +155,18 @@ mod tests {
         assert!(s(tls).unwrap().contains("not of this run's authority"));
         let none = "QUIC acceptor failed: TransportError(Error { code: Code::crypto(74), frame: None, reason: \"peer sent no certificates\" })";
         assert!(s(none).unwrap().contains("no certificate"));
+        let from = "QUIC acceptor failed: ConnectionError(TransportError(Error { code: Code::crypto(30), frame: None, reason: \"invalid peer certificate: UnknownIssuer\" })) (from 10.39.2.2:51234)";
+        assert_eq!(
+            s(from).unwrap(),
+            "refused a host at 10.39.2.2 whose certificate is not of this run's authority (its --certs are another run's)"
+        );
+        let unfinished =
+            "QUIC acceptor failed: the handshake did not finish within 10s (from [fd00::2]:4000)";
+        assert!(
+            s(unfinished)
+                .unwrap()
+                .starts_with("refused a host at fd00::2 that began a QUIC handshake")
+        );
         assert_eq!(s("Accepted QUIC connection on 127.0.0.1:7447"), None);
         assert_eq!(s("QUIC acceptor failed: too many open files"), None);
     }

@@ -1275,3 +1275,235 @@ fn over_quic_the_wire_shows_neither_experiment_nor_weights_and_a_5_s_drop_under_
     );
     std::fs::remove_dir_all(dir).unwrap();
 }
+
+/// The UDP payloads sent to `port` in `frames` (Ethernet, IPv4), in the order they went.
+fn udp_payloads_to(frames: &[Vec<u8>], port: u16) -> Vec<Vec<u8>> {
+    frames
+        .iter()
+        .filter(|f| f.len() >= 42 && f[12..14] == [0x08, 0x00] && f[23] == 17)
+        .filter_map(|f| {
+            let ip = 14;
+            let total = usize::from(u16::from_be_bytes([f[ip + 2], f[ip + 3]]));
+            let udp = ip + usize::from(f[ip] & 0x0f) * 4;
+            let dst = u16::from_be_bytes([f[udp + 2], f[udp + 3]]);
+            (dst == port && f.len() >= ip + total).then(|| f[udp + 8..ip + total].to_vec())
+        })
+        .collect()
+}
+
+/// `n` QUIC handshakes to `target` begun and never finished: each a fresh connection (its
+/// own connection id, from its own port) of which only the first datagram goes, the client's
+/// Initial with its TLS ClientHello offering Zenoh's protocols. The learner host answers
+/// each and waits for a client that never speaks again.
+fn unfinished_handshakes(target: std::net::SocketAddr, n: usize, ca_pem: &[u8]) {
+    use rustls::pki_types::{CertificateDer, pem::PemObject};
+    use std::sync::Arc;
+    let mut roots = rustls::RootCertStore::empty();
+    roots
+        .add(CertificateDer::from_pem_slice(ca_pem).unwrap())
+        .unwrap();
+    // ring: the provider the tree builds, as Zenoh's QUIC link uses it.
+    #[expect(
+        deprecated,
+        reason = "ring has no post-quantum key exchange; none is needed here"
+    )]
+    let provider = rustls::crypto::ring::default_provider();
+    let mut tls = rustls::ClientConfig::builder_with_provider(Arc::new(provider))
+        .with_protocol_versions(&[&rustls::version::TLS13])
+        .unwrap()
+        .with_root_certificates(roots)
+        .with_no_client_auth();
+    tls.alpn_protocols = ["zenoh-ms-mr", "zenoh-ms", "zenoh-mr", "zenoh", "hq-29"]
+        .map(|p| p.as_bytes().to_vec())
+        .to_vec();
+    let quic = quinn_proto::crypto::rustls::QuicClientConfig::try_from(tls).unwrap();
+    let config = quinn_proto::ClientConfig::new(Arc::new(quic));
+    let mut endpoint = quinn_proto::Endpoint::new(Arc::new(Default::default()), None, false, None);
+    for _ in 0..n {
+        let socket = std::net::UdpSocket::bind("0.0.0.0:0").unwrap();
+        let (_, mut conn) = endpoint
+            .connect(Instant::now(), config.clone(), target, "learner")
+            .unwrap();
+        let mut buf = Vec::new();
+        if let Some(t) = conn.poll_transmit(Instant::now(), 1, &mut buf) {
+            let _ = socket.send_to(&buf[..t.size], target);
+        }
+    }
+}
+
+#[test]
+fn hostile_quic_peers_from_two_hosts_leave_the_run_going_and_a_host_joins_after_them() {
+    // Host 1 joins and leaves (a previous session, captured). Then hosts 2 and 3 each
+    // replay that capture, begin 200 QUIC handshakes they never finish (each from a new
+    // port) and send 5,000 datagrams of random bytes; then host 1 joins again, and the run
+    // completes. The learner host says each kind of refusal once per source, never one
+    // line per packet. (Zenoh 1.10.2's QUIC acceptor, unpatched, waited out each unfinished
+    // handshake before the next connection: the next join did not get in within 120 s.)
+    let Some(hosts) = simulated_hosts("hostile", 39, 3) else {
+        return;
+    };
+    let dir = scratch("hosts-hostile");
+    let key = secret(&dir, "run.secret", "lab:correct-horse-battery");
+    let certs = dir.join("certs");
+    let mut new = std::process::Command::new(armrl_bin());
+    new.args(["certs", "new", s(&certs)]);
+    for k in 1..=3 {
+        new.args(["--name", &hosts.learner_address(k)]);
+    }
+    let out = new.output().unwrap();
+    assert!(out.status.success(), "{out:?}");
+    // Long enough for the unfinished handshakes to time out (10 s) while it runs.
+    let exp = experiment(&dir, 0, 400_000);
+    let runs = dir.join("runs-learner");
+    let mut l = KillOnDrop(
+        hosts
+            .armrl(
+                &armrl_bin(),
+                &hosts.learner,
+                &[
+                    "train",
+                    s(&exp),
+                    "--runs-dir",
+                    s(&runs),
+                    "--listen",
+                    "quic/0.0.0.0:7447",
+                    "--certs",
+                    s(&certs),
+                    "--secret-file",
+                    s(&key),
+                    "--eval-episodes",
+                    "0",
+                ],
+                &dir.join("learner.log"),
+            )
+            .spawn()
+            .unwrap(),
+    );
+    let endpoint = format!("quic/{}:7447", hosts.learner_address(1));
+    let join_as = |k: usize, session: &str, actors: &str| -> KillOnDrop {
+        KillOnDrop(
+            hosts
+                .armrl(
+                    &armrl_bin(),
+                    &hosts.actors[k - 1],
+                    &[
+                        "join",
+                        &endpoint,
+                        "--certs",
+                        s(&certs),
+                        "--secret-file",
+                        s(&key),
+                        "--actors",
+                        actors,
+                        "--host",
+                        "host1",
+                        "--runs-dir",
+                        s(&dir.join(format!("runs-{session}"))),
+                    ],
+                    &dir.join(format!("{session}.log")),
+                )
+                .spawn()
+                .unwrap(),
+        )
+    };
+    let capture = hosts.capture(1, 64 << 20).unwrap();
+    let mut first = join_as(1, "first", "1");
+    wait_until("the first session's steps", Duration::from_secs(90), || {
+        log(&dir, "learner").contains("host1 joined")
+            && only_entry(&runs.join("hosts")).is_some_and(|r| {
+                armrl_run::records::episodes_readable(&r.join("episodes.csv")).len() >= 3
+            })
+    });
+    // SAFETY: kill(2) on the process group the test started (a Ctrl-C).
+    unsafe {
+        libc::kill(-(first.0.id() as i32), libc::SIGINT);
+    }
+    let st = wait_exit(&mut first, Duration::from_secs(60), &dir, "first");
+    assert_eq!(st.code(), Some(130), "{}", log(&dir, "first"));
+    let datagrams = udp_payloads_to(&capture.stop(), 7447);
+    assert!(
+        datagrams.len() > 100,
+        "{} datagrams captured",
+        datagrams.len()
+    );
+
+    let ca = std::fs::read(certs.join("ca.pem")).unwrap();
+    // Both hostile hosts at once, each at the learner host's address on its own link.
+    let t0 = Instant::now();
+    std::thread::scope(|scope| {
+        for k in [2usize, 3] {
+            let (datagrams, ca) = (datagrams.clone(), ca.clone());
+            let target: std::net::SocketAddr = format!("{}:7447", hosts.learner_address(k))
+                .parse()
+                .unwrap();
+            let hosts = &hosts;
+            scope.spawn(move || {
+                hosts
+                    .on_actor_host(k, move || {
+                        let any = std::net::UdpSocket::bind("0.0.0.0:0").unwrap();
+                        for d in &datagrams {
+                            let _ = any.send_to(d, target);
+                        }
+                        unfinished_handshakes(target, 200, &ca);
+                        let mut x: u64 = 0x9e37_79b9_7f4a_7c15 ^ k as u64;
+                        for _ in 0..5_000 {
+                            x ^= x << 13;
+                            x ^= x >> 7;
+                            x ^= x << 17;
+                            let len = 1 + (x % 1400) as usize;
+                            let bytes: Vec<u8> = (0..len).map(|i| (x >> (i % 57)) as u8).collect();
+                            let _ = any.send_to(&bytes, target);
+                        }
+                    })
+                    .unwrap();
+            });
+        }
+    });
+    let flooded = t0.elapsed();
+    let joined_before = log(&dir, "learner").matches("host1 joined").count();
+    let t1 = Instant::now();
+    let mut second = join_as(1, "second", "2");
+    wait_until(
+        "the second session joined",
+        Duration::from_secs(120),
+        || log(&dir, "learner").matches("host1 joined").count() > joined_before,
+    );
+    let to_join = t1.elapsed();
+    wait_until(
+        "the learner host's word of both sources",
+        Duration::from_secs(60),
+        || {
+            let said = log(&dir, "learner");
+            [2, 3]
+                .iter()
+                .all(|k| said.contains(&format!("refused a host at 10.39.{k}.2 ")))
+        },
+    );
+    let limit = Duration::from_secs(240);
+    exit_ok(&mut l, limit, &dir, "learner");
+    exit_ok(&mut second, limit, &dir, "second");
+    let summary = completed_run(&dir);
+    assert_eq!(u(&summary.replay, "lost_total"), 0, "{:?}", summary.replay);
+    let joined = only_entry(&dir.join("runs-second").join("joined")).unwrap();
+    let h = read_json(&joined.join("summary.json"));
+    assert_eq!(h["status"], "completed", "{h}");
+    assert_eq!(u(&h, "steps_sent"), u(&h, "steps_acknowledged"), "{h}");
+    let said = log(&dir, "learner");
+    let lines = said.lines().filter(|l| !l.starts_with('[')).count();
+    assert!(
+        lines < 40,
+        "{lines} lines of the learner host's log:\n{said}"
+    );
+    let refusals: Vec<&str> = said.lines().filter(|l| l.contains("refused")).collect();
+    eprintln!(
+        "hostile peers: {} datagrams replayed, 400 unfinished handshakes, 10,000 random datagrams in {flooded:?}; the next join took {to_join:?}; the learner host said:\n{}",
+        2 * datagrams.len(),
+        refusals.join("\n")
+    );
+    // Each source is named, and said once per 5 s at most.
+    for k in [2, 3] {
+        let source = format!("refused a host at 10.39.{k}.2 ");
+        assert!(refusals.iter().any(|l| l.contains(&source)), "{said}");
+    }
+    std::fs::remove_dir_all(dir).unwrap();
+}
