@@ -139,6 +139,8 @@ pub struct RecordConfig {
     /// at the end), when the memory is full (default: `4096`; `0`: none). Only with both
     /// half full are whole episodes skipped.
     pub spool_mb: u64,
+    /// Write TensorBoard event files beside the CSVs, in the run's `tb/` (default: `true`).
+    pub tensorboard: bool,
 }
 
 /// The CPU priority of the recorder's writing.
@@ -166,6 +168,7 @@ impl Default for RecordConfig {
             priority: RecordPriority::Idle,
             memory_mb: 64,
             spool_mb: 4096,
+            tensorboard: true,
         }
     }
 }

@@ -57,6 +57,12 @@ pub struct EvalArgs {
     /// eval-<checkpoint>-noise<K>.
     #[arg(long, default_value_t = 0.0, value_parser = crate::parse_noise_scale)]
     pub noise_scale: f32,
+    /// Serve the episodes live over the Foxglove WebSocket protocol as they are recorded
+    /// (as `armrl train --live`): ws://ADDR, 127.0.0.1:8765 without one. Each recorded
+    /// episode plays at simulated speed; with a client connected, the evaluation waits at
+    /// the end until its last episode has played (at most 2 minutes).
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = "127.0.0.1:8765")]
+    pub live: Option<String>,
 }
 
 /// What acts in an evaluation episode: the trained policy, or the scripted one.
@@ -290,6 +296,49 @@ fn recorder_at(args: &EvalArgs, path: PathBuf) -> Result<Option<armrl_recorder::
         .transpose()
 }
 
+/// The live view of `--live`, serving `recorder`'s channels.
+fn serve_live(
+    args: &EvalArgs,
+    recorder: Option<&armrl_recorder::mcap::Recorder>,
+    name: &str,
+) -> Result<Option<armrl_recorder::live::Live>> {
+    use armrl_recorder::live;
+    let Some(addr) = args.live.as_deref() else {
+        return Ok(None);
+    };
+    let Some(recorder) = recorder else {
+        anyhow::bail!("--live serves the episodes' recording, which --no-mcap turns off");
+    };
+    let addr = live::parse_address(addr)?;
+    let served = live::Live::serve(live::bind(addr)?, &format!("armrl eval {name}"), name)?;
+    if let Some(w) = live::exposure_warning(&addr) {
+        eprintln!("{w}");
+    }
+    recorder.serve_live(&served);
+    eprintln!(
+        "armrl: live view on ws://{addr} (Foxglove: Open connection → Foxglove WebSocket; layout deploy/foxglove/armrl.json)"
+    );
+    Ok(Some(served))
+}
+
+/// With a client watching, waits (at most 2 minutes) until the live view has played the
+/// last episode.
+fn play_out(live: Option<armrl_recorder::live::Live>) {
+    let Some(live) = live else { return };
+    let t0 = std::time::Instant::now();
+    if live.connected() > 0 && live.playing() {
+        eprintln!("armrl: the live view is playing the last episode (Ctrl-C stops)");
+    }
+    while live.connected() > 0 && live.playing() && t0.elapsed().as_secs() < 120 {
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    let c = live.counts();
+    eprintln!(
+        "armrl: live view: {} clients, {} episodes played ({} passed over), {} messages sent, {} dropped",
+        c.clients, c.episodes_played, c.episodes_passed_over, c.messages_sent, c.messages_dropped
+    );
+}
+
 fn run_learned(args: &EvalArgs) -> Result<i32> {
     let run_dir = RunDir::new(args.run_dir.clone());
     // Evaluation reads the config and a checkpoint and runs the env in this process: the
@@ -355,6 +404,7 @@ fn run_learned(args: &EvalArgs) -> Result<i32> {
         }
     );
     let mut recorder = recorder_at(args, run_dir.path().join(format!("{name}.mcap")))?;
+    let live = serve_live(args, recorder.as_ref(), &name)?;
     let outcome = evaluate(
         env.as_mut(),
         &mut learned,
@@ -402,6 +452,14 @@ fn run_learned(args: &EvalArgs) -> Result<i32> {
         &run_dir.path().join(format!("{name}.json")),
         recorder,
     )?;
+    // Beside the run's curves, if it keeps them: `eval/…` (`eval-newest/…`,
+    // `eval-noise0.5/…`, `eval-qp/…` for the other kinds), at the run's env steps.
+    let group = format!(
+        "eval{}",
+        name.strip_prefix(&format!("eval-{stem}")).unwrap_or("")
+    );
+    tensorboard_eval(run_dir.path(), &group, &outcome);
+    play_out(live);
     let saturated: Vec<String> = beyond
         .iter()
         .enumerate()
@@ -456,6 +514,7 @@ fn run_scripted(args: &EvalArgs) -> Result<i32> {
         .with_context(|| format!("cannot create {}", out_dir.display()))?;
     let name = "eval-scripted";
     let mut recorder = recorder_at(args, out_dir.join(format!("{name}.mcap")))?;
+    let live = serve_live(args, recorder.as_ref(), name)?;
     let mut scripted = ScriptedPush::for_env(&env).map_err(|e| anyhow::anyhow!("{e}"))?;
     let outcome = evaluate(
         &mut env,
@@ -484,7 +543,7 @@ fn run_scripted(args: &EvalArgs) -> Result<i32> {
         "start": cfg.start,
         "ik": ee.then(|| ik_name(cfg.ik)),
     });
-    report(
+    let code = report(
         args,
         &exp,
         &outcome,
@@ -492,7 +551,9 @@ fn run_scripted(args: &EvalArgs) -> Result<i32> {
         &what,
         &out_dir.join(format!("{name}.json")),
         recorder,
-    )
+    )?;
+    play_out(live);
+    Ok(code)
 }
 
 /// Writes the report (JSON, with `extra`'s fields) and prints its summary.
@@ -577,6 +638,49 @@ fn report(
         out.display()
     );
     Ok(0)
+}
+
+/// Writes an evaluation's figures into the run's TensorBoard files (`RUN_DIR/tb/`, when the
+/// run keeps them) as `group/…` at the env steps its `summary.json` gives; an evaluation of
+/// the same steps again adds nothing. A failure is a warning: the report is written.
+fn tensorboard_eval(run_dir: &Path, group: &str, o: &Outcome) {
+    let dir = run_dir.join("tb");
+    if !dir.is_dir() || o.distances.is_empty() {
+        return;
+    }
+    let steps =
+        armrl_run::records::Summary::read(&run_dir.join("summary.json")).map_or(0, |s| s.env_steps);
+    let mut sorted = o.distances.clone();
+    sorted.sort_by(f64::total_cmp);
+    let n = o.distances.len() as f64;
+    let within = |m: f64| o.distances.iter().filter(|d| **d <= m).count() as f64 / n;
+    let figures = [
+        ("final_distance_cm_median", 100.0 * quantile(&sorted, 0.5)),
+        ("final_distance_cm_p90", 100.0 * quantile(&sorted, 0.9)),
+        (
+            "final_distance_cm_mean",
+            100.0 * o.distances.iter().sum::<f64>() / n,
+        ),
+        ("success_within_1cm", within(0.01)),
+        ("success_within_2cm", within(0.02)),
+        ("mean_return", o.returns.iter().sum::<f64>() / n),
+        (
+            "joint_limit_step_fraction",
+            o.limit_steps as f64 / o.steps.max(1) as f64,
+        ),
+    ];
+    let tagged: Vec<(String, f32)> = figures
+        .iter()
+        .map(|(t, v)| (format!("{group}/{t}"), *v as f32))
+        .collect();
+    let tagged: Vec<(&str, f32)> = tagged.iter().map(|(t, v)| (t.as_str(), *v)).collect();
+    let written = armrl_run::tensorboard::EventWriter::append(&dir).and_then(|mut w| {
+        w.scalars(steps, &tagged)?;
+        w.flush()
+    });
+    if let Err(e) = written {
+        eprintln!("armrl: warning: the evaluation is not in the run's TensorBoard curves: {e:#}");
+    }
 }
 
 /// " (wrist_1_joint at its lower limit −3.14 rad in 93.0 %, …)": the joints that spent

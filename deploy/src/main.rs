@@ -188,6 +188,8 @@ fn main() -> ExitCode {
                     policy: eval::PolicyKind::Learned,
                     newest: false,
                     noise_scale: 0.0,
+                    // The live view goes on with the evaluation, on the same address.
+                    live: args.live.clone(),
                 })
             }
             _ => Ok(outcome.code),

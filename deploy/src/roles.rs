@@ -46,6 +46,9 @@ pub enum RoleCmd {
         /// Segment of the recording (a restarted recorder writes `run-<k>.mcap`).
         #[arg(long, default_value_t = 0)]
         segment: u32,
+        /// Serve the recording live on this address (Foxglove WebSocket protocol).
+        #[arg(long)]
+        live: Option<std::net::SocketAddr>,
     },
     /// One actor.
     Actor {
@@ -95,9 +98,13 @@ pub fn run(role: RoleCmd, shutdown: &AtomicBool) -> Result<()> {
                 shutdown,
             ),
         ),
-        RoleCmd::Recorder { run_dir, segment } => (
+        RoleCmd::Recorder {
+            run_dir,
+            segment,
+            live,
+        } => (
             "recorder",
-            recorder(&RunDir::new(run_dir), segment, shutdown),
+            recorder(&RunDir::new(run_dir), segment, live, shutdown),
         ),
         RoleCmd::Actor {
             id,
@@ -187,12 +194,22 @@ pub fn learner(
 
 /// Runs the recorder of the run in `run_dir`, writing segment `segment` of its recording.
 /// Segment `k > 0` (a restarted recorder's) is `run-<k>.mcap`.
-pub fn recorder(run_dir: &RunDir, segment: u32, shutdown: &AtomicBool) -> Result<()> {
+pub fn recorder(
+    run_dir: &RunDir,
+    segment: u32,
+    live: Option<std::net::SocketAddr>,
+    shutdown: &AtomicBool,
+) -> Result<()> {
     threads(1)?;
     let (exp, info) = run_dir.read()?;
     let ctx = context(&exp, &info);
-    let summary =
-        armrl_recorder::service::run(&ctx, &run_dir.mcap_segment(segment), &exp.record, shutdown)?;
+    let summary = armrl_recorder::service::run(
+        &ctx,
+        &run_dir.mcap_segment(segment),
+        &exp.record,
+        live,
+        shutdown,
+    )?;
     run_dir.write_role_summary("recorder", &summary)
 }
 

@@ -288,6 +288,7 @@ pub fn run(args: &SweepArgs) -> Result<i32> {
                         policy: crate::eval::PolicyKind::Learned,
                         newest: false,
                         noise_scale: 0.0,
+                        live: None,
                     })?;
                     let report = read_json(&eval_report_path(dir, &ckpt));
                     row.eval_median_distance_m = f(&report, &["final_distance_m", "median"]);

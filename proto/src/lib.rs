@@ -762,6 +762,56 @@ pub mod algorithm {
     pub const PPO: u32 = 1;
 }
 
+impl LearnerStats {
+    /// The algorithm's own name for each of the six shared fields, in their order
+    /// (`critic_loss`, `actor_loss`, `alpha_loss`, `alpha`, `q_mean`, `log_pi_mean`): SAC's
+    /// are the fields' own, PPO's the columns of its `learner.csv`.
+    pub const fn names(&self) -> [&'static str; 6] {
+        match self.algorithm {
+            algorithm::PPO => [
+                "value_loss",
+                "l_clip",
+                "kl",
+                "entropy",
+                "v_mean",
+                "behaviour_gap",
+            ],
+            _ => [
+                "critic_loss",
+                "actor_loss",
+                "alpha_loss",
+                "alpha",
+                "q_mean",
+                "log_pi_mean",
+            ],
+        }
+    }
+
+    /// The statistics under the algorithm's own names ([`Self::names`]), then
+    /// `updates_per_s`: what every sink (the recording, the live view, TensorBoard) shows.
+    pub fn named(&self) -> [(&'static str, f32); 7] {
+        let n = self.names();
+        [
+            (n[0], self.critic_loss),
+            (n[1], self.actor_loss),
+            (n[2], self.alpha_loss),
+            (n[3], self.alpha),
+            (n[4], self.q_mean),
+            (n[5], self.log_pi_mean),
+            ("updates_per_s", self.updates_per_s),
+        ]
+    }
+
+    /// The name of the algorithm's statistics message: `armrl.SacLearnerStats` or
+    /// `armrl.PpoLearnerStats`.
+    pub const fn message_name(&self) -> &'static str {
+        match self.algorithm {
+            algorithm::PPO => "armrl.PpoLearnerStats",
+            _ => "armrl.SacLearnerStats",
+        }
+    }
+}
+
 /// Replay's state as the actors and the supervisor need it; history 1, newest wins.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, ZeroCopySend, Pod, Zeroable)]

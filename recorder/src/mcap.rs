@@ -14,8 +14,10 @@
 //! - `/joint_states` (`foxglove.JointStates`);
 //! - `/step` (JSON): episode, step, reward and its terms, the task distance;
 //! - `/episode` (JSON): one message per finished episode;
-//! - `/learner` (JSON, training runs): the learner's losses, alpha, Q, updates/s, and
-//!   replay's size, with the policy lag.
+//! - `/learner` (JSON, training runs): the learner's statistics under its algorithm's own
+//!   names (`armrl.SacLearnerStats`: losses, α, Q; `armrl.PpoLearnerStats`: value loss,
+//!   L^CLIP, KL, entropy, V; the columns of `learner.csv`), updates/s, replay's size and the
+//!   policy lag.
 //!
 //! In a training run, actor `n > 0` records under `/actor<n>/…` (its frames `actor<n>/…`,
 //! drawn 1.5 m beside actor 0 along y).
@@ -184,11 +186,18 @@ fn quaternion(q: [f32; 4]) -> Option<Quaternion> {
 
 fn json_channel(ctx: &Arc<Context>, topic: &str, name: &str) -> Result<Arc<RawChannel>> {
     // An open object schema: the fields are numbers and named in each message.
-    let schema = Schema::new(
-        name,
-        "jsonschema",
-        br#"{"type":"object","additionalProperties":true}"#.as_slice(),
-    );
+    let open = br#"{"type":"object","additionalProperties":true}"#.to_vec();
+    typed_json_channel(ctx, topic, name, open)
+}
+
+/// A JSON channel on `topic` whose messages `name` follow the JSON schema `schema`.
+fn typed_json_channel(
+    ctx: &Arc<Context>,
+    topic: &str,
+    name: &str,
+    schema: Vec<u8>,
+) -> Result<Arc<RawChannel>> {
+    let schema = Schema::new(name, "jsonschema", schema);
     ctx.channel_builder(topic)
         .message_encoding("json")
         .schema(schema)
@@ -233,6 +242,11 @@ impl Recorder {
             failure,
             last_flush: Instant::now(),
         })
+    }
+
+    /// Serves every channel of the recording, as it is written, on `live` too.
+    pub fn serve_live(&self, live: &crate::live::Live) {
+        self.context.add_sink(live.sink());
     }
 
     /// `/scene`: a primitive per shape of `scene`, locked to its frame.
@@ -374,10 +388,47 @@ impl Recorder {
         self.flush_if_due()
     }
 
-    /// The learner's and replay's statistics (a JSON object) on `/learner`.
-    pub fn learner(&mut self, t_ns: u64, stats: &serde_json::Value) -> Result<()> {
+    /// The learner's and replay's statistics (a JSON object) on `/learner`, as `message`:
+    /// its name and the algorithm's six statistics (its JSON schema names every field).
+    pub fn learner(
+        &mut self,
+        t_ns: u64,
+        message: (&str, [&str; 6]),
+        stats: &serde_json::Value,
+    ) -> Result<()> {
         if self.learner.is_none() {
-            self.learner = Some(json_channel(&self.context, LEARNER, "armrl.Learner")?);
+            let (name, fields) = message;
+            let mut properties = serde_json::Map::new();
+            let number = serde_json::json!({ "type": "number" });
+            let count = serde_json::json!({ "type": "integer" });
+            for f in fields.iter().chain(&["updates_per_s"]) {
+                properties.insert((*f).to_owned(), number.clone());
+            }
+            for f in [
+                "updates",
+                "samples_total",
+                "weights_version",
+                "replay_size",
+                "replay_inserts",
+                "replay_rejected",
+            ] {
+                properties.insert(f.to_owned(), count.clone());
+            }
+            properties.insert(
+                "policy_lag".into(),
+                serde_json::json!({ "type": ["integer", "null"] }),
+            );
+            let schema = serde_json::json!({
+                "title": name,
+                "type": "object",
+                "properties": properties,
+            });
+            self.learner = Some(typed_json_channel(
+                &self.context,
+                LEARNER,
+                name,
+                serde_json::to_vec(&schema)?,
+            )?);
         }
         if let Some(channel) = &self.learner {
             Self::json(channel, t_ns, stats)?;
@@ -511,6 +562,34 @@ mod tests {
                 TOPICS.contains(&topic),
                 "the layout names {path}, not a recorded topic"
             );
+        }
+        // The learner's plots name only fields of one algorithm's statistics or the shared
+        // ones, and each algorithm's main statistics have a plot.
+        let shared = [
+            "updates",
+            "samples_total",
+            "weights_version",
+            "updates_per_s",
+            "policy_lag",
+            "replay_size",
+        ];
+        let of = |code| {
+            let mut l: armrl_proto::LearnerStats = bytemuck::Zeroable::zeroed();
+            l.algorithm = code;
+            l.names()
+        };
+        let (sac, ppo) = (
+            of(armrl_proto::algorithm::SAC),
+            of(armrl_proto::algorithm::PPO),
+        );
+        for path in all.iter().filter_map(|s| s.strip_prefix("/learner.")) {
+            assert!(
+                sac.contains(&path) || ppo.contains(&path) || shared.contains(&path),
+                "the layout plots /learner.{path}, a field neither algorithm has"
+            );
+        }
+        for field in ["critic_loss", "alpha", "value_loss", "kl", "entropy"] {
+            assert!(all.contains(&format!("/learner.{field}")), "{field}");
         }
         // Every panel the layout places is configured.
         let mut placed = Vec::new();

@@ -73,6 +73,9 @@ pub struct RecorderSummary {
     pub spool_error: Option<String>,
     /// CPU seconds of the receiving thread until the stop.
     pub receiver_cpu_s: f64,
+    /// The live view's counts (`armrl train --live`), if it served one.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub live: Option<crate::live::LiveCounts>,
     /// CPU seconds of the writer thread until the stop (what it wrote while training ran).
     pub writer_cpu_s: f64,
 }
@@ -159,19 +162,16 @@ fn learner_json(
     replay: Option<&ReplayStatus>,
     lag: Option<u64>,
 ) -> serde_json::Value {
+    // Each algorithm's statistics under its own names, as its learner.csv has them.
     let mut v = serde_json::json!({
         "updates": l.updates,
         "samples_total": l.samples_total,
         "weights_version": l.weights_version,
-        "critic_loss": l.critic_loss,
-        "actor_loss": l.actor_loss,
-        "alpha_loss": l.alpha_loss,
-        "alpha": l.alpha,
-        "q_mean": l.q_mean,
-        "log_pi_mean": l.log_pi_mean,
-        "updates_per_s": l.updates_per_s,
         "policy_lag": lag,
     });
+    for (name, value) in l.named() {
+        v[name] = value.into();
+    }
     if let Some(r) = replay {
         v["replay_size"] = r.size.into();
         v["replay_inserts"] = r.inserts_total.into();
@@ -214,7 +214,12 @@ enum Item {
     /// A finished episode's statistics, at its arrival.
     Episode { t_ns: u64, stats: serde_json::Value },
     /// The learner's and replay's statistics, at their arrival.
-    Learner { t_ns: u64, stats: serde_json::Value },
+    Learner {
+        t_ns: u64,
+        stats: serde_json::Value,
+        /// The algorithm's statistics message (`LearnerStats::message_name`) and its fields.
+        message: (&'static str, [&'static str; 6]),
+    },
 }
 
 /// Which recorded episodes the recorder takes, per actor.
@@ -576,8 +581,12 @@ impl Writer {
                 failed(&mut self.error, self.rec.episode(t_ns, &stats));
                 self.written.episodes += 1;
             }
-            Item::Learner { t_ns, stats } => {
-                failed(&mut self.error, self.rec.learner(t_ns, &stats));
+            Item::Learner {
+                t_ns,
+                stats,
+                message,
+            } => {
+                failed(&mut self.error, self.rec.learner(t_ns, message, &stats));
                 self.written.learner_stats += 1;
             }
         }
@@ -898,6 +907,7 @@ impl Intake {
             give(Item::Learner {
                 t_ns: now_ns(),
                 stats: learner_json(&l, self.replay.as_ref(), self.last_lag),
+                message: (l.message_name(), l.names()),
             });
         }
         while let Some(e) = ports
@@ -967,11 +977,14 @@ fn hand_over(
 /// Records the run `ctx` to `path` until `shutdown` is set. This thread takes what the
 /// roles send as it comes (it must keep up, or the actors' frames are lost); a writer
 /// thread at `config.priority` encodes and writes it, and after `shutdown` writes what is
-/// left.
+/// left. With `live`, the recording is served on that address too ([`crate::live`]); an
+/// address that cannot be bound (the supervisor checked it before the run) is said, and
+/// the recording goes on without it.
 pub fn run(
     ctx: &RunContext,
     path: &Path,
     config: &RecordConfig,
+    live: Option<std::net::SocketAddr>,
     shutdown: &AtomicBool,
 ) -> Result<RecorderSummary> {
     let priority = config.priority;
@@ -979,6 +992,22 @@ pub fn run(
     remove_stale_spools(path);
     let mut spool = Spool::new(path, mb(config.spool_mb));
     let rec = Recorder::create(path)?;
+    let live = live.and_then(|addr| {
+        let served = crate::live::bind(addr).and_then(|l| {
+            crate::live::Live::serve(l, &format!("armrl {}", ctx.run_id), &ctx.run_id)
+        });
+        match served {
+            Ok(live) => {
+                rec.serve_live(&live);
+                tracing::info!("armrl recorder: serving the live view on ws://{addr}");
+                Some(live)
+            }
+            Err(e) => {
+                tracing::warn!("armrl recorder: {e:#}; recording without the live view");
+                None
+            }
+        }
+    });
     let mut ports = Ports::open(ctx)?;
     let mut intake = Intake {
         summary: RecorderSummary {
@@ -1066,6 +1095,7 @@ pub fn run(
     summary.frames_skipped += written.frames_lost;
     summary.write_error = written.error;
     summary.bytes = std::fs::metadata(path).map_or(0, |m| m.len());
+    summary.live = live.map(|l| l.counts());
     Ok(summary)
 }
 

@@ -212,7 +212,11 @@ fn a_training_run_leaves_a_run_mcap_with_the_arms_the_camera_and_learner_statist
         }
     }
     want.push(("/episode".into(), "armrl.Episode".into(), "json".into()));
-    want.push(("/learner".into(), "armrl.Learner".into(), "json".into()));
+    want.push((
+        "/learner".into(),
+        "armrl.SacLearnerStats".into(),
+        "json".into(),
+    ));
     want.sort();
     assert_eq!(read.channels, want);
 

@@ -21,9 +21,68 @@ fn u(v: &serde_json::Value, key: &str) -> u64 {
         .unwrap_or_else(|| panic!("{key} missing in {v}"))
 }
 
+/// The run's recording carries the learner's statistics as `message`, under the names of
+/// its `learner.csv`'s `columns`, with the values of that file's rows: the first and last
+/// `/learner` messages are each found among the rows by their update count, and every named
+/// field equals its column (both f32 as the learner sent them).
+fn assert_learner_messages_are_its_csv(dir: &Path, message: &str, columns: [&str; 6]) {
+    let read = armrl_tests::read_mcap(&dir.join("run.mcap"));
+    assert!(
+        read.channels
+            .iter()
+            .any(|(t, schema, _)| t == "/learner" && schema == message),
+        "{:?}",
+        read.channels
+    );
+    let csv = std::fs::read_to_string(dir.join("learner.csv")).unwrap();
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    let col = |name: &str| {
+        header
+            .iter()
+            .position(|h| *h == name)
+            .unwrap_or_else(|| panic!("{name} not in {header:?}"))
+    };
+    let first: serde_json::Value = serde_json::from_slice(&read.first["/learner"].1).unwrap();
+    for m in [first, read.last_json("/learner")] {
+        let updates = m["updates"].as_u64().unwrap().to_string();
+        let row = rows
+            .iter()
+            .find(|r| r[col("updates")] == updates)
+            .unwrap_or_else(|| panic!("no learner.csv row of {updates} updates: {m}"));
+        for name in columns.iter().chain(&["updates_per_s"]) {
+            let recorded = m[*name]
+                .as_f64()
+                .unwrap_or_else(|| panic!("{name} missing in {m}"))
+                as f32;
+            let written: f32 = row[col(name)].parse().unwrap();
+            assert_eq!(recorded, written, "{name}: {m} vs {row:?}");
+        }
+        for other in ["critic_loss", "alpha", "value_loss", "entropy"] {
+            assert!(
+                columns.contains(&other) || m.get(other).is_none(),
+                "{other} in {m}"
+            );
+        }
+    }
+}
+
 #[test]
 fn smoke_run_loses_nothing_keeps_the_ratio_and_delivers_weights() {
     let (runs, dir, summary) = train_completed("smoke", "smoke");
+    assert_learner_messages_are_its_csv(
+        &dir,
+        "armrl.SacLearnerStats",
+        [
+            "critic_loss",
+            "actor_loss",
+            "alpha_loss",
+            "alpha",
+            "q_mean",
+            "log_pi_mean",
+        ],
+    );
 
     // Nothing lost: every step each actor sent was inserted, and replay refused none.
     let replay = &summary.replay;
@@ -132,6 +191,19 @@ fn smoke_run_loses_nothing_keeps_the_ratio_and_delivers_weights() {
 #[test]
 fn a_ppo_smoke_run_takes_every_fragment_once_through_the_queue_table() {
     let (_runs, dir, summary) = train_completed("smoke-ppo", "smoke-ppo");
+    // PPO's statistics under PPO's names in the recording (not SAC's), as in learner.csv.
+    assert_learner_messages_are_its_csv(
+        &dir,
+        "armrl.PpoLearnerStats",
+        [
+            "value_loss",
+            "l_clip",
+            "kl",
+            "entropy",
+            "v_mean",
+            "behaviour_gap",
+        ],
+    );
     let replay = &summary.replay;
     let queue = &replay["queue"];
     // Every step inserted; every transition in a fragment handed out once, dropped as too

@@ -85,6 +85,13 @@ pub struct TrainArgs {
     /// anyway (a network you trust); a warning says so on both hosts.
     #[arg(long, requires = "listen")]
     pub insecure_plaintext: bool,
+    /// Serve the run live over the Foxglove WebSocket protocol, the channels of run.mcap
+    /// as they are written: in Foxglove or Lichtblick, Open connection → Foxglove
+    /// WebSocket → ws://ADDR, then load deploy/foxglove/armrl.json. ADDR: HOST:PORT or a
+    /// port; without one 127.0.0.1:8765 (this machine only). An address other machines can
+    /// reach prints a warning: the protocol has no authentication.
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = "127.0.0.1:8765")]
+    pub live: Option<String>,
 }
 
 impl TrainArgs {
@@ -103,6 +110,7 @@ impl TrainArgs {
             secret_file: None,
             certs: None,
             insecure_plaintext: false,
+            live: None,
         }
     }
 
@@ -161,6 +169,34 @@ pub struct Plan {
     dir: RunPlace,
     quiet: bool,
     listen: Option<Listen>,
+    /// Where the recorder serves the live view (`--live`), checked free.
+    live: Option<std::net::SocketAddr>,
+}
+
+/// `--live ADDR` checked before any role starts: an address, one this host can serve on
+/// now, and a recording to serve (`record.enabled`); the warning for an address others
+/// can reach is printed.
+pub fn check_live(
+    live: Option<&str>,
+    recording: bool,
+    file: &Path,
+) -> Result<Option<std::net::SocketAddr>, String> {
+    let Some(live) = live else {
+        return Ok(None);
+    };
+    let addr = armrl_recorder::live::parse_address(live).map_err(|e| format!("{e:#}"))?;
+    if !recording {
+        return Err(format!(
+            "--live serves the run's recording, and {} turns it off (record.enabled: false)",
+            file.display()
+        ));
+    }
+    // Bound and let go: the recorder binds it again (SO_REUSEADDR) when it starts.
+    drop(armrl_recorder::live::bind(addr).map_err(|e| format!("{e:#}"))?);
+    if let Some(w) = armrl_recorder::live::exposure_warning(&addr) {
+        armrl_proto::log_line!("{w}");
+    }
+    Ok(Some(addr))
 }
 
 /// Where and how the run is served to actor hosts: the endpoint, the credentials hosts
@@ -262,6 +298,7 @@ impl Plan {
             }
             None => None,
         };
+        let live = check_live(args.live.as_deref(), exp.record.enabled, &path)?;
         let dir = match resume_dir {
             Some(d) => {
                 let r =
@@ -276,6 +313,7 @@ impl Plan {
             dir,
             quiet: args.quiet,
             listen,
+            live,
         })
     }
 }
@@ -288,15 +326,25 @@ pub fn run(plan: Plan, shutdown: Shutdown) -> Result<TrainOutcome> {
         dir,
         quiet,
         listen,
+        live,
     } = plan;
     let stamp = utc_stamp();
     let (run_dir, resumed) = match dir {
         RunPlace::New(runs_dir) => (RunDir::create(&runs_dir, &exp, &stamp)?, None),
         RunPlace::Resumed(d, r) => (d, Some(r)),
     };
-    let run = Run::open(&exp, &spec, run_dir, &stamp, resumed, listen.is_some())?;
+    let mut run = Run::open(&exp, &spec, run_dir, &stamp, resumed, listen.is_some())?;
+    run.live = live;
+    if let Some(addr) = live {
+        armrl_proto::log_line!(
+            "armrl: live view on ws://{addr} (Foxglove: Open connection → Foxglove WebSocket; layout deploy/foxglove/armrl.json)"
+        );
+    }
     let started = Instant::now();
     let mut tally = Tally::new();
+    tally.steps_before = (0..armrl_proto::MAX_ACTORS)
+        .map(|i| run.steps_before(i))
+        .collect();
     let mut topics = Topics::open(
         &run.node,
         &run.info.run_id,
@@ -304,6 +352,7 @@ pub fn run(plan: Plan, shutdown: Shutdown) -> Result<TrainOutcome> {
         run.dir.path(),
         exp.learner.algorithm,
         run.resumed.is_some(),
+        exp.record.tensorboard,
     )?;
     let mut sup = Supervision {
         roles: Vec::new(),
@@ -355,6 +404,8 @@ struct Run {
     ctx: armrl_proto::RunContext,
     node: iceoryx2::node::Node<ipc::Ipc>,
     resumed: Option<Resumed>,
+    /// Where the recorder serves the live view.
+    live: Option<std::net::SocketAddr>,
 }
 
 impl Run {
@@ -407,7 +458,15 @@ impl Run {
             ctx,
             node,
             resumed,
+            live: None,
         })
+    }
+
+    /// The recorder's `--live ADDR`, if the run is served live.
+    fn live_args(&self) -> Vec<String> {
+        self.live
+            .map(|a| vec!["--live".to_string(), a.to_string()])
+            .unwrap_or_default()
     }
 
     /// Wall-clock seconds of the run: a resumed run's clock goes on from where it stopped.
@@ -470,7 +529,8 @@ fn start_roles(
     }
     if exp.record.enabled {
         let segment = resumed.map_or(0, |r| r.segment);
-        let args = on_resume(&["--segment".to_string(), segment.to_string()]);
+        let mut args = on_resume(&["--segment".to_string(), segment.to_string()]);
+        args.extend(run.live_args());
         let recorder = push(
             roles,
             Role::spawn(&run.dir, Kind::Recorder, &args, segment)?,
@@ -873,7 +933,7 @@ fn restart_args(role: &mut Role, run: &Run, tally: &Tally) -> Vec<String> {
             args
         }
         Kind::Replay => vec!["--restore".into(), "--incarnation".into(), number],
-        Kind::Recorder => vec!["--segment".into(), number],
+        Kind::Recorder => [vec!["--segment".into(), number], run.live_args()].concat(),
     }
 }
 

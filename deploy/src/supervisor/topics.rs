@@ -27,6 +27,9 @@ pub(super) struct Topics {
     status: Subscriber<Ipc, ReplayStatus, ()>,
     episodes_csv: CsvLog<EpisodeRow>,
     learner_csv: LearnerLog,
+    /// The run's TensorBoard event file (`tb/`), unless `record.tensorboard` is off or it
+    /// could not be written (said once; the run goes on).
+    tb: Option<armrl_run::tensorboard::EventWriter>,
     /// Why the CSVs cannot be written now (a full disk), if they cannot.
     csv_error: Option<String>,
     /// Times the CSVs stopped being writable.
@@ -46,6 +49,9 @@ pub(super) struct Tally {
     pub(super) last_episode: Vec<Option<(u64, u64)>>,
     /// The newest weights version published: a restarted learner goes on above it.
     pub(super) newest_weights: u64,
+    /// Each actor's env steps in the sessions before this one (a resumed run), counted
+    /// until its first episode of this session comes.
+    pub(super) steps_before: Vec<u64>,
 }
 
 impl Tally {
@@ -75,9 +81,15 @@ impl Tally {
             .then(|| r.iter().map(|e| f64::from(e.final_distance_m)).sum::<f64>() / r.len() as f64)
     }
 
-    /// Env steps of every actor's finished episodes.
+    /// Env steps of every actor's finished episodes, with those of earlier sessions.
     pub(super) fn env_steps(&self) -> u64 {
-        self.last_episode.iter().flatten().map(|(_, s)| s).sum()
+        self.last_episode
+            .iter()
+            .enumerate()
+            .map(|(i, last)| {
+                last.map_or_else(|| self.steps_before.get(i).copied().unwrap_or(0), |l| l.1)
+            })
+            .sum()
     }
 
     /// The progress line: `steps_per_s` measured by the caller, the rest from the tally.
@@ -119,6 +131,7 @@ impl Topics {
         run_dir: &Path,
         algorithm: Algorithm,
         append: bool,
+        tensorboard: bool,
     ) -> Result<Self> {
         macro_rules! subscribe {
             ($service:path, $what:literal) => {
@@ -140,6 +153,22 @@ impl Topics {
                 Algorithm::Sac => LearnerLog::Sac(CsvLog::open(&learner_path, append)?),
                 Algorithm::Ppo => LearnerLog::Ppo(CsvLog::open(&learner_path, append)?),
             },
+            tb: tensorboard
+                .then(|| {
+                    let dir = run_dir.join("tb");
+                    if append {
+                        armrl_run::tensorboard::EventWriter::append(&dir)
+                    } else {
+                        armrl_run::tensorboard::EventWriter::create(&dir)
+                    }
+                    .map_err(|e| {
+                        armrl_proto::log_line!(
+                            "armrl: warning: {e:#}; no TensorBoard curves for this run"
+                        );
+                    })
+                    .ok()
+                })
+                .flatten(),
             csv_error: None,
             csv_failures: 0,
         })
@@ -172,6 +201,7 @@ impl Topics {
                 *slot = Some((e.episode_id, e.actor_steps_total));
             }
             tally.episodes.push(e);
+            self.tensorboard(tally.env_steps(), &episode_scalars(&e, lag));
         }
         while let Ok(Some(l)) = self.learner.receive() {
             let l = *l;
@@ -180,6 +210,19 @@ impl Topics {
                 LearnerLog::Ppo(csv) => csv.write(&PpoLearnerRow::new(wall_s, &l))?,
             }
             tally.learner = Some(l);
+            // Against env steps (`learner/…`, the first at each count) and against updates
+            // (`learner_by_update/…`).
+            let named = l.named();
+            let by_steps: Vec<(String, f32)> = named
+                .iter()
+                .map(|(n, v)| (format!("learner/{n}"), *v))
+                .collect();
+            let by_updates: Vec<(String, f32)> = named
+                .iter()
+                .map(|(n, v)| (format!("learner_by_update/{n}"), *v))
+                .collect();
+            self.tensorboard(tally.env_steps(), &by_steps);
+            self.tensorboard(l.updates, &by_updates);
         }
         while let Some(s) = self.replay_status() {
             tally.replay = Some(s);
@@ -195,10 +238,31 @@ impl Topics {
         Ok(())
     }
 
+    /// Scalars `(tag, value)` at `step` into the TensorBoard file; one that cannot be
+    /// written is said once and closed, the run goes on.
+    fn tensorboard(&mut self, step: u64, scalars: &[(String, f32)]) {
+        let Some(tb) = &mut self.tb else { return };
+        let tagged: Vec<(&str, f32)> = scalars.iter().map(|(t, v)| (t.as_str(), *v)).collect();
+        if let Err(e) = tb.scalars(step, &tagged) {
+            armrl_proto::log_line!(
+                "armrl: warning: {e:#}; no more TensorBoard curves for this run"
+            );
+            self.tb = None;
+        }
+    }
+
     /// Writes what the CSVs buffer to their files. A file that cannot be written (a full
     /// disk) keeps its rows for the next time; the first failure and the recovery are
     /// reported, and the run goes on.
     pub(super) fn flush(&mut self, newline_first: bool) {
+        if let Some(tb) = &mut self.tb
+            && let Err(e) = tb.flush()
+        {
+            armrl_proto::log_line!(
+                "armrl: warning: {e:#}; no more TensorBoard curves for this run"
+            );
+            self.tb = None;
+        }
         let written = self
             .episodes_csv
             .flush()
@@ -259,4 +323,20 @@ impl Rate {
         (self.since, self.inserts) = (Instant::now(), inserts);
         rate
     }
+}
+
+/// An episode's TensorBoard scalars (`episode/…`), as `episodes.csv` has them (distance in
+/// cm), with its policy lag `lag`.
+fn episode_scalars(e: &EpisodeStats, lag: u64) -> Vec<(String, f32)> {
+    [
+        ("return", e.episode_return),
+        ("final_distance_cm", e.final_distance_m * 100.0),
+        ("length", e.length as f32),
+        ("policy_lag", lag as f32),
+        ("box_exits", e.box_exits as f32),
+        ("joint_limit_steps", e.joint_limit_steps as f32),
+    ]
+    .into_iter()
+    .map(|(n, v)| (format!("episode/{n}"), v))
+    .collect()
 }
