@@ -44,8 +44,14 @@ const SUBPROTOCOLS: [&str; 2] = ["foxglove.websocket.v1", "foxglove.sdk.v1"];
 /// At most this many clients at once; one more is turned away (HTTP 503).
 pub const MAX_CLIENTS: usize = 16;
 
-/// A client's outbox holds at most this many bytes of messages; past it the oldest go.
+/// A client's outbox holds at most this many bytes of messages, and this many messages;
+/// past either the oldest go.
 const OUTBOX_BYTES: usize = 16 << 20;
+const OUTBOX_MESSAGES: usize = 1024;
+
+/// The kernel's send buffer of a client's socket: what a client that stops reading holds
+/// there, before its outbox starts to drop.
+const SOCKET_SEND_BYTES: libc::c_int = 512 << 10;
 
 /// An episode waiting to be played live holds at most this many bytes; past it its later
 /// instants are not played (counted).
@@ -225,7 +231,9 @@ impl Client {
         let mut out = self.outbox.lock().unwrap_or_else(|e| e.into_inner());
         out.bytes += frame.len();
         out.messages.push_back(frame);
-        while out.bytes > OUTBOX_BYTES && out.messages.len() > 1 {
+        while (out.bytes > OUTBOX_BYTES || out.messages.len() > OUTBOX_MESSAGES)
+            && out.messages.len() > 1
+        {
             if let Some(old) = out.messages.pop_front() {
                 out.bytes -= old.len();
                 self.dropped.fetch_add(1, Ordering::Relaxed);
@@ -550,6 +558,20 @@ fn serve_client(shared: &Arc<Shared>, stream: TcpStream, addr: SocketAddr) {
     let _ = stream.set_read_timeout(Some(Duration::from_secs(5)));
     let _ = stream.set_write_timeout(Some(Duration::from_secs(5)));
     let _ = stream.set_nodelay(true);
+    {
+        use std::os::fd::AsRawFd as _;
+        let bytes = SOCKET_SEND_BYTES;
+        // SAFETY: a valid socket and an int option of the size given.
+        unsafe {
+            libc::setsockopt(
+                stream.as_raw_fd(),
+                libc::SOL_SOCKET,
+                libc::SO_SNDBUF,
+                (&raw const bytes).cast(),
+                std::mem::size_of::<libc::c_int>() as libc::socklen_t,
+            );
+        }
+    }
     let config = tungstenite::protocol::WebSocketConfig::default()
         .max_message_size(Some(1 << 20))
         .max_frame_size(Some(1 << 20));
@@ -1032,11 +1054,20 @@ mod tests {
         for i in 0..40u8 {
             c.push(vec![i; 1 << 20], &total);
         }
-        let out = c.outbox.lock().unwrap();
-        assert!(out.bytes <= OUTBOX_BYTES);
-        assert_eq!(out.messages.len(), 16);
-        assert_eq!(out.messages.front().unwrap()[0], 24);
+        {
+            let out = c.outbox.lock().unwrap();
+            assert!(out.bytes <= OUTBOX_BYTES);
+            assert_eq!(out.messages.len(), 16);
+            assert_eq!(out.messages.front().unwrap()[0], 24);
+        }
         assert_eq!(total.load(Ordering::Relaxed), 24);
         assert_eq!(c.dropped.load(Ordering::Relaxed), 24);
+        // Small messages: at most OUTBOX_MESSAGES of them.
+        *c.outbox.lock().unwrap() = Outbox::default();
+        for _ in 0..OUTBOX_MESSAGES + 10 {
+            c.push(vec![0; 8], &total);
+        }
+        assert_eq!(c.outbox.lock().unwrap().messages.len(), OUTBOX_MESSAGES);
+        assert_eq!(total.load(Ordering::Relaxed), 34);
     }
 }
