@@ -125,6 +125,11 @@ enum BenchCmd {
     /// recorder's writer at idle priority, then at normal), in alternating rounds; actor
     /// steps/s from episodes.csv, the loss against none, and the episodes written.
     Record(bench::record::RecordBenchArgs),
+    /// What the live view (`armrl train --live`) costs training: the main job without it,
+    /// with it and no client, with one client reading every channel and with one that never
+    /// reads, in alternating rounds (env steps/s over the baseline of the same round; the
+    /// clients' messages and the live view's drops).
+    Live(bench::live::LiveBenchArgs),
     /// The longest pause a replay snapshot makes an actor see: the real replay service
     /// restored from a full ring of the visual reacher's camera steps, snapshotting every
     /// --every-s, while an actor publishes at --rate; replay waiting for each snapshot (the
@@ -213,6 +218,7 @@ fn main() -> ExitCode {
             BenchCmd::TransportPeer(args) => bench::transport::peer(&args).map(|()| 0),
             BenchCmd::E2e(args) => bench::e2e::run(&args).map(|()| 0),
             BenchCmd::Record(args) => bench::record::run(&args).map(|()| 0),
+            BenchCmd::Live(args) => bench::live::run(&args).map(|()| 0),
             BenchCmd::Snapshot(args) => bench::snapshot::run(&args).map(|()| 0),
             BenchCmd::Durability(args) => bench::durability::run(&args).map(|()| 0),
             BenchCmd::LinkStress(args) => bench::link_stress::run(&args).map(|()| 0),

@@ -10,6 +10,7 @@ pub mod e2e;
 pub mod env;
 pub mod hosts;
 pub mod link_stress;
+pub mod live;
 pub mod peak;
 pub mod ppo;
 pub mod record;
@@ -136,6 +137,18 @@ pub fn train_scratch<T>(
     steps: u64,
     read: impl FnOnce(&std::path::Path) -> anyhow::Result<T>,
 ) -> anyhow::Result<T> {
+    train_scratch_with(tag, name, text, steps, &[], read)
+}
+
+/// [`train_scratch`] with more arguments for `armrl train`.
+pub fn train_scratch_with<T>(
+    tag: &str,
+    name: &str,
+    text: &str,
+    steps: u64,
+    args: &[String],
+    read: impl FnOnce(&std::path::Path) -> anyhow::Result<T>,
+) -> anyhow::Result<T> {
     use anyhow::Context;
     let dir = std::env::temp_dir().join(format!("armrl-bench-{tag}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
@@ -150,6 +163,7 @@ pub fn train_scratch<T>(
             .arg(&dir)
             .args(["--total-env-steps", &steps.to_string()])
             .args(["--quiet", "--eval-episodes", "0"])
+            .args(args)
             // Its run and done lines are not the benchmark's; its errors are (stderr).
             .stdout(std::process::Stdio::null())
             .status()

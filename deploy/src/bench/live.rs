@@ -1,0 +1,275 @@
+//! `armrl bench live`: what the live view costs training. The real `armrl train` of the
+//! main job's file in alternating rounds: without `--live` (the baseline), with `--live` and
+//! no client, with one client subscribed to every channel and reading everything, and with
+//! one that subscribes to everything and never reads (a slow client). The figure is each
+//! run's env steps/s over the baseline's of the same round, the median over the rounds;
+//! the clients' messages and the live view's drops come from the recorder's counts.
+//!
+//! The clients are threads of this process speaking the Foxglove WebSocket protocol
+//! (`tungstenite`, the subprotocol `foxglove.websocket.v1`), on the same 2 cores as the
+//! run, as a Foxglove on the same machine would be.
+
+use super::median;
+use anyhow::{Context, Result};
+use std::net::{SocketAddr, TcpListener, TcpStream};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::Duration;
+
+/// The main job's file (PPO, 2 actors).
+const PUSHER: &str = include_str!("../../experiments/pusher-cube-jointvel.yaml");
+
+/// Options of `armrl bench live`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct LiveBenchArgs {
+    /// Env steps of each run.
+    #[arg(long, default_value_t = 300_000)]
+    pub steps: u64,
+    /// Alternating rounds of the four settings (each figure is the median of the
+    /// rounds').
+    #[arg(long, default_value_t = 5)]
+    pub rounds: usize,
+    /// Print one JSON object only.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Clone, Copy, PartialEq)]
+enum Setting {
+    NoLive,
+    NoClient,
+    Reader,
+    Slow,
+}
+
+const SETTINGS: [(Setting, &str); 4] = [
+    (Setting::NoLive, "no live view"),
+    (Setting::NoClient, "--live, no client"),
+    (Setting::Reader, "--live, one client reading every channel"),
+    (Setting::Slow, "--live, one client that never reads"),
+];
+
+struct Run {
+    env_steps_per_s: f64,
+    client_messages: u64,
+    client_bytes: u64,
+    live: serde_json::Value,
+}
+
+/// A client of the live view at `addr`: connects as soon as it serves, subscribes to every
+/// channel advertised, and reads (counting messages and bytes) or, `slow`, never reads
+/// again; ends when the run closes the connection or `stop` is set.
+fn client(
+    addr: SocketAddr,
+    slow: bool,
+    stop: Arc<AtomicBool>,
+    messages: Arc<AtomicU64>,
+    bytes: Arc<AtomicU64>,
+) -> std::thread::JoinHandle<()> {
+    std::thread::spawn(move || {
+        use tungstenite::client::IntoClientRequest as _;
+        let stream = loop {
+            if stop.load(Ordering::Relaxed) {
+                return;
+            }
+            match TcpStream::connect(addr) {
+                Ok(s) => break s,
+                Err(_) => std::thread::sleep(Duration::from_millis(20)),
+            }
+        };
+        let Ok(mut request) = format!("ws://{addr}").into_client_request() else {
+            return;
+        };
+        request.headers_mut().insert(
+            "sec-websocket-protocol",
+            tungstenite::http::HeaderValue::from_static("foxglove.websocket.v1"),
+        );
+        let Ok((mut ws, _)) = tungstenite::client(request, stream) else {
+            return;
+        };
+        let _ = ws
+            .get_ref()
+            .set_read_timeout(Some(Duration::from_millis(200)));
+        let mut next_id = 0u64;
+        while !stop.load(Ordering::Relaxed) {
+            match ws.read() {
+                Ok(tungstenite::Message::Text(t)) => {
+                    let Ok(v) = serde_json::from_str::<serde_json::Value>(t.as_str()) else {
+                        continue;
+                    };
+                    if v["op"] != "advertise" {
+                        continue;
+                    }
+                    let subs: Vec<serde_json::Value> = v["channels"]
+                        .as_array()
+                        .into_iter()
+                        .flatten()
+                        .filter_map(|c| c["id"].as_u64())
+                        .map(|c| {
+                            next_id += 1;
+                            serde_json::json!({"id": next_id, "channelId": c})
+                        })
+                        .collect();
+                    let op = serde_json::json!({"op": "subscribe", "subscriptions": subs});
+                    if ws.send(tungstenite::Message::text(op.to_string())).is_err() {
+                        return;
+                    }
+                    if slow {
+                        // Subscribed; from now on nothing is read until the run ends.
+                        while !stop.load(Ordering::Relaxed) {
+                            std::thread::sleep(Duration::from_millis(50));
+                        }
+                        return;
+                    }
+                }
+                Ok(tungstenite::Message::Binary(b)) => {
+                    messages.fetch_add(1, Ordering::Relaxed);
+                    bytes.fetch_add(b.len() as u64, Ordering::Relaxed);
+                }
+                Ok(_) => {}
+                Err(tungstenite::Error::Io(e))
+                    if matches!(
+                        e.kind(),
+                        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                    ) => {}
+                Err(_) => return,
+            }
+        }
+    })
+}
+
+fn run_once(setting: Setting, steps: u64) -> Result<Run> {
+    let port = TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
+    let addr = SocketAddr::from(([127, 0, 0, 1], port));
+    let args: Vec<String> = match setting {
+        Setting::NoLive => Vec::new(),
+        _ => vec!["--live".into(), addr.to_string()],
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    let (messages, bytes) = (Arc::new(AtomicU64::new(0)), Arc::new(AtomicU64::new(0)));
+    let thread = matches!(setting, Setting::Reader | Setting::Slow).then(|| {
+        client(
+            addr,
+            setting == Setting::Slow,
+            stop.clone(),
+            messages.clone(),
+            bytes.clone(),
+        )
+    });
+    let result = super::train_scratch_with(
+        "live",
+        "pusher-cube-jointvel",
+        PUSHER,
+        steps,
+        &args,
+        |run| {
+            let s = super::read_summary(run)?;
+            let recorder = std::fs::read_to_string(run.join("roles/recorder.json"))
+                .ok()
+                .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok());
+            Ok(Run {
+                env_steps_per_s: s["env_steps_per_s"].as_f64().unwrap_or(f64::NAN),
+                client_messages: 0,
+                client_bytes: 0,
+                live: recorder.map_or(serde_json::Value::Null, |r| r["live"].clone()),
+            })
+        },
+    );
+    stop.store(true, Ordering::Relaxed);
+    if let Some(t) = thread {
+        let _ = t.join();
+    }
+    let mut run = result?;
+    run.client_messages = messages.load(Ordering::Relaxed);
+    run.client_bytes = bytes.load(Ordering::Relaxed);
+    Ok(run)
+}
+
+/// Runs the benchmark and prints its report.
+pub fn run(args: &LiveBenchArgs) -> Result<()> {
+    let rounds = args.rounds.max(1);
+    let cpu = super::cpu_name();
+    let mut runs: Vec<Vec<Run>> = SETTINGS.iter().map(|_| Vec::new()).collect();
+    for r in 0..rounds {
+        for (i, (setting, name)) in SETTINGS.iter().enumerate() {
+            if !args.json {
+                eprintln!(
+                    "round {} of {rounds}: the main job with {name} ({} env steps)",
+                    r + 1,
+                    args.steps
+                );
+            }
+            runs[i].push(
+                run_once(*setting, args.steps)
+                    .with_context(|| format!("round {} with {name}", r + 1))?,
+            );
+        }
+    }
+    let rows: Vec<serde_json::Value> = SETTINGS
+        .iter()
+        .zip(&runs)
+        .map(|((_, name), rs)| {
+            let ratios: Vec<f64> = rs
+                .iter()
+                .zip(&runs[0])
+                .map(|(r, base)| r.env_steps_per_s / base.env_steps_per_s)
+                .collect();
+            let live = |k: &str| -> Vec<u64> {
+                rs.iter().map(|r| r.live[k].as_u64().unwrap_or(0)).collect()
+            };
+            serde_json::json!({
+                "setting": name,
+                "env_steps_per_s_rounds": rs.iter().map(|r| r.env_steps_per_s).collect::<Vec<_>>(),
+                "env_steps_per_s": median(&mut rs.iter().map(|r| r.env_steps_per_s).collect::<Vec<_>>()),
+                "ratio_rounds": ratios,
+                "ratio": median(&mut ratios.clone()),
+                "client_messages_rounds": rs.iter().map(|r| r.client_messages).collect::<Vec<_>>(),
+                "client_mb_rounds": rs.iter().map(|r| r.client_bytes as f64 / 1e6).collect::<Vec<_>>(),
+                "live_messages_sent_rounds": live("messages_sent"),
+                "live_messages_dropped_rounds": live("messages_dropped"),
+                "live_episodes_played_rounds": live("episodes_played"),
+            })
+        })
+        .collect();
+    let report = serde_json::json!({
+        "cpu": cpu,
+        "experiment": "pusher-cube-jointvel",
+        "env_steps_per_run": args.steps,
+        "rounds": rounds,
+        "settings": rows,
+    });
+    if args.json {
+        println!("{report}");
+        return Ok(());
+    }
+    println!(
+        "the live view's cost, the main job (pusher-cube-jointvel, {} env steps per run, median of {rounds} rounds, {cpu}):",
+        args.steps
+    );
+    for row in &rows {
+        let list = |k: &str, scale: f64, digits: usize| {
+            row[k]
+                .as_array()
+                .map(|a| {
+                    a.iter()
+                        .map(|v| format!("{:.*}", digits, scale * v.as_f64().unwrap_or(f64::NAN)))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                })
+                .unwrap_or_default()
+        };
+        println!(
+            "  {:<42} {:>7.0} env steps/s, {:.3}× no live view (rounds {}); client got {} messages ({} MB); the live view sent {}, dropped {}, played {} episodes",
+            row["setting"].as_str().unwrap_or(""),
+            row["env_steps_per_s"].as_f64().unwrap_or(f64::NAN),
+            row["ratio"].as_f64().unwrap_or(f64::NAN),
+            list("ratio_rounds", 1.0, 3),
+            list("client_messages_rounds", 1.0, 0),
+            list("client_mb_rounds", 1.0, 1),
+            list("live_messages_sent_rounds", 1.0, 0),
+            list("live_messages_dropped_rounds", 1.0, 0),
+            list("live_episodes_played_rounds", 1.0, 0),
+        );
+    }
+    Ok(())
+}
