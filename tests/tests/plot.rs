@@ -93,3 +93,98 @@ fn two_seeds_of_one_experiment_become_one_curve_with_a_band() {
     );
     std::fs::remove_dir_all(runs).unwrap();
 }
+
+/// `--paper pusher` finds the runs below the directories given, tells their rows apart by
+/// config.yaml (a smoke run: cube, near, joint velocity) or by name (kept episodes of the
+/// grid), and draws each figure from the rows the paper put in it; one with none is said,
+/// not drawn.
+#[test]
+fn the_pusher_papers_figures_come_from_the_rows_they_compare() {
+    let runs = scratch("plot-paper");
+    let out = Command::new(armrl_bin())
+        .arg("train")
+        .arg(workspace().join("deploy/experiments/smoke.yaml"))
+        .arg("--runs-dir")
+        .arg(&runs)
+        .args(["--quiet", "--eval-episodes", "0"])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    // Two seeds of a far-start row and one of the sphere, as the grid keeps them: no
+    // config.yaml, the row in the experiment's name.
+    let episodes = |dist: f64| {
+        let mut t = String::from(
+            "wall_time_s,actor_id,episode_id,actor_env_steps,length,return,final_distance_m,weights_version,random_steps,policy_lag,cycle_time_mean_us,cycle_time_max_us,box_exits,joint_limit_steps\n",
+        );
+        for e in 0..20 {
+            t.push_str(&format!(
+                "{e},0,{e},{},300,-1.0,{},1,0,0,80,500,0,0\n",
+                300 * (e + 1),
+                dist / (1.0 + e as f64)
+            ));
+        }
+        t
+    };
+    for (exp, seed, dist) in [
+        ("main-cube-eepos-far", "s1", 0.15),
+        ("main-cube-eepos-far", "s2", 0.12),
+        ("main-sphere-jointvel-near", "s1", 0.10),
+    ] {
+        let dir = runs.join("kept").join(exp).join(seed);
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(dir.join("episodes.csv"), episodes(dist)).unwrap();
+    }
+    let figures = runs.join("paper");
+    let out = Command::new(armrl_bin())
+        .args(["plot", "--paper", "pusher", "--bins", "5", "-o"])
+        .arg(&figures)
+        .arg(runs.join("smoke"))
+        .arg(runs.join("kept"))
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{said}{}", stderr(&out));
+    let csv = |stem: &str| std::fs::read_to_string(figures.join(format!("{stem}.csv"))).unwrap();
+    let far = csv("fig6-far");
+    assert!(
+        far.lines()
+            .skip(1)
+            .all(|l| l.starts_with("end-effector position (full features),2,")),
+        "{far}"
+    );
+    let near = csv("fig7-near");
+    assert!(
+        near.lines()
+            .skip(1)
+            .all(|l| l.starts_with("joint velocity,1,")),
+        "{near}"
+    );
+    assert!(csv("fig9-sphere-joint").contains("joint velocity (near),1,"));
+    assert!(csv("fig8-ee-features").contains("end-effector position, full features (far),2,"));
+    for stem in [
+        "fig6-far",
+        "fig7-near",
+        "fig8-ee-features",
+        "fig9-sphere-joint",
+    ] {
+        let png = std::fs::read(figures.join(format!("{stem}.png"))).unwrap();
+        assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+        let svg = std::fs::read_to_string(figures.join(format!("{stem}.svg"))).unwrap();
+        assert!(
+            svg.contains("final distance (cm)") && svg.contains("seed 001"),
+            "{stem}"
+        );
+    }
+    // The reacher's figure has no run here: said, and refused as nothing drawn.
+    let out = Command::new(armrl_bin())
+        .args(["plot", "--paper", "reacher", "-o"])
+        .arg(&figures)
+        .arg(runs.join("kept"))
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
+    assert!(
+        String::from_utf8_lossy(&out.stdout)
+            .contains("fig4-reacher: not drawn, it needs reacher runs")
+    );
+}

@@ -53,7 +53,18 @@ struct Run {
     env_steps_per_s: f64,
     client_messages: u64,
     client_bytes: u64,
+    /// How late the run's own messages (`/episode`, `/learner`, sent as they come) reached
+    /// the reading client: its wall clock at arrival minus their log time, ms.
+    latency_ms: Vec<f64>,
     live: serde_json::Value,
+}
+
+/// What a client counted.
+#[derive(Default)]
+struct Got {
+    messages: AtomicU64,
+    bytes: AtomicU64,
+    latency_ms: std::sync::Mutex<Vec<f64>>,
 }
 
 /// A client of the live view at `addr`: connects as soon as it serves, subscribes to every
@@ -63,8 +74,7 @@ fn client(
     addr: SocketAddr,
     slow: bool,
     stop: Arc<AtomicBool>,
-    messages: Arc<AtomicU64>,
-    bytes: Arc<AtomicU64>,
+    got: Arc<Got>,
 ) -> std::thread::JoinHandle<()> {
     std::thread::spawn(move || {
         use tungstenite::client::IntoClientRequest as _;
@@ -91,6 +101,8 @@ fn client(
             .get_ref()
             .set_read_timeout(Some(Duration::from_millis(200)));
         let mut next_id = 0u64;
+        // The subscriptions to the run's own channels, timed on arrival.
+        let mut timed = std::collections::HashSet::new();
         while !stop.load(Ordering::Relaxed) {
             match ws.read() {
                 Ok(tungstenite::Message::Text(t)) => {
@@ -104,9 +116,12 @@ fn client(
                         .as_array()
                         .into_iter()
                         .flatten()
-                        .filter_map(|c| c["id"].as_u64())
-                        .map(|c| {
+                        .filter_map(|c| Some((c["id"].as_u64()?, c["topic"].as_str()?)))
+                        .map(|(c, topic)| {
                             next_id += 1;
+                            if matches!(topic, "/episode" | "/learner") {
+                                timed.insert(next_id as u32);
+                            }
                             serde_json::json!({"id": next_id, "channelId": c})
                         })
                         .collect();
@@ -123,8 +138,21 @@ fn client(
                     }
                 }
                 Ok(tungstenite::Message::Binary(b)) => {
-                    messages.fetch_add(1, Ordering::Relaxed);
-                    bytes.fetch_add(b.len() as u64, Ordering::Relaxed);
+                    got.messages.fetch_add(1, Ordering::Relaxed);
+                    got.bytes.fetch_add(b.len() as u64, Ordering::Relaxed);
+                    // opcode 1, subscription id (u32), log time (u64 ns), payload.
+                    if b.len() >= 13 && b[0] == 1 {
+                        let sub = u32::from_le_bytes([b[1], b[2], b[3], b[4]]);
+                        if timed.contains(&sub) {
+                            let mut t = [0; 8];
+                            t.copy_from_slice(&b[5..13]);
+                            let late_ns = armrl_recorder::mcap::now_ns() as f64
+                                - u64::from_le_bytes(t) as f64;
+                            if let Ok(mut l) = got.latency_ms.lock() {
+                                l.push(late_ns * 1e-6);
+                            }
+                        }
+                    }
                 }
                 Ok(_) => {}
                 Err(tungstenite::Error::Io(e))
@@ -146,16 +174,9 @@ fn run_once(setting: Setting, steps: u64) -> Result<Run> {
         _ => vec!["--live".into(), addr.to_string()],
     };
     let stop = Arc::new(AtomicBool::new(false));
-    let (messages, bytes) = (Arc::new(AtomicU64::new(0)), Arc::new(AtomicU64::new(0)));
-    let thread = matches!(setting, Setting::Reader | Setting::Slow).then(|| {
-        client(
-            addr,
-            setting == Setting::Slow,
-            stop.clone(),
-            messages.clone(),
-            bytes.clone(),
-        )
-    });
+    let got = Arc::new(Got::default());
+    let thread = matches!(setting, Setting::Reader | Setting::Slow)
+        .then(|| client(addr, setting == Setting::Slow, stop.clone(), got.clone()));
     let result = super::train_scratch_with(
         "live",
         "pusher-cube-jointvel",
@@ -171,6 +192,7 @@ fn run_once(setting: Setting, steps: u64) -> Result<Run> {
                 env_steps_per_s: s["env_steps_per_s"].as_f64().unwrap_or(f64::NAN),
                 client_messages: 0,
                 client_bytes: 0,
+                latency_ms: Vec::new(),
                 live: recorder.map_or(serde_json::Value::Null, |r| r["live"].clone()),
             })
         },
@@ -180,8 +202,9 @@ fn run_once(setting: Setting, steps: u64) -> Result<Run> {
         let _ = t.join();
     }
     let mut run = result?;
-    run.client_messages = messages.load(Ordering::Relaxed);
-    run.client_bytes = bytes.load(Ordering::Relaxed);
+    run.client_messages = got.messages.load(Ordering::Relaxed);
+    run.client_bytes = got.bytes.load(Ordering::Relaxed);
+    run.latency_ms = std::mem::take(&mut *got.latency_ms.lock().unwrap_or_else(|e| e.into_inner()));
     Ok(run)
 }
 
@@ -217,6 +240,12 @@ pub fn run(args: &LiveBenchArgs) -> Result<()> {
             let live = |k: &str| -> Vec<u64> {
                 rs.iter().map(|r| r.live[k].as_u64().unwrap_or(0)).collect()
             };
+            let mut late: Vec<f64> = rs.iter().flat_map(|r| r.latency_ms.clone()).collect();
+            late.sort_by(f64::total_cmp);
+            let q = |f: f64| {
+                (!late.is_empty())
+                    .then(|| late[((late.len() - 1) as f64 * f).round() as usize])
+            };
             serde_json::json!({
                 "setting": name,
                 "env_steps_per_s_rounds": rs.iter().map(|r| r.env_steps_per_s).collect::<Vec<_>>(),
@@ -228,6 +257,9 @@ pub fn run(args: &LiveBenchArgs) -> Result<()> {
                 "live_messages_sent_rounds": live("messages_sent"),
                 "live_messages_dropped_rounds": live("messages_dropped"),
                 "live_episodes_played_rounds": live("episodes_played"),
+                "run_messages_timed": late.len(),
+                "run_messages_late_ms_p50": q(0.5),
+                "run_messages_late_ms_p99": q(0.99),
             })
         })
         .collect();
@@ -259,13 +291,19 @@ pub fn run(args: &LiveBenchArgs) -> Result<()> {
                 .unwrap_or_default()
         };
         println!(
-            "  {:<42} {:>7.0} env steps/s, {:.3}× no live view (rounds {}); client got {} messages ({} MB); the live view sent {}, dropped {}, played {} episodes",
+            "  {:<42} {:>7.0} env steps/s, {:.3}× no live view (rounds {}); client got {} messages ({} MB; /episode and /learner {} ms late at p50, {} ms at p99); the live view sent {}, dropped {}, played {} episodes",
             row["setting"].as_str().unwrap_or(""),
             row["env_steps_per_s"].as_f64().unwrap_or(f64::NAN),
             row["ratio"].as_f64().unwrap_or(f64::NAN),
             list("ratio_rounds", 1.0, 3),
             list("client_messages_rounds", 1.0, 0),
             list("client_mb_rounds", 1.0, 1),
+            row["run_messages_late_ms_p50"]
+                .as_f64()
+                .map_or("-".into(), |v| format!("{v:.1}")),
+            row["run_messages_late_ms_p99"]
+                .as_f64()
+                .map_or("-".into(), |v| format!("{v:.1}")),
             list("live_messages_sent_rounds", 1.0, 0),
             list("live_messages_dropped_rounds", 1.0, 0),
             list("live_episodes_played_rounds", 1.0, 0),
