@@ -49,6 +49,9 @@ pub enum RoleCmd {
         /// Serve the recording live on this address (Foxglove WebSocket protocol).
         #[arg(long)]
         live: Option<std::net::SocketAddr>,
+        /// The actor drawn on the plain topics (an actor host's first).
+        #[arg(long, default_value_t = 0)]
+        first_actor: u32,
     },
     /// One actor.
     Actor {
@@ -102,9 +105,10 @@ pub fn run(role: RoleCmd, shutdown: &AtomicBool) -> Result<()> {
             run_dir,
             segment,
             live,
+            first_actor,
         } => (
             "recorder",
-            recorder(&RunDir::new(run_dir), segment, live, shutdown),
+            recorder(&RunDir::new(run_dir), segment, live, first_actor, shutdown),
         ),
         RoleCmd::Actor {
             id,
@@ -198,6 +202,7 @@ pub fn recorder(
     run_dir: &RunDir,
     segment: u32,
     live: Option<std::net::SocketAddr>,
+    first_actor: u32,
     shutdown: &AtomicBool,
 ) -> Result<()> {
     threads(1)?;
@@ -208,6 +213,7 @@ pub fn recorder(
         &run_dir.mcap_segment(segment),
         &exp.record,
         live,
+        first_actor,
         shutdown,
     )?;
     run_dir.write_role_summary("recorder", &summary)

@@ -148,6 +148,9 @@ pub struct Recorder {
     /// Made at the first learner message (evaluations have none).
     learner: Option<Arc<RawChannel>>,
     last_flush: Instant,
+    /// The actor drawn on the plain topics (an actor host's first; 0 elsewhere): actor `n`
+    /// is drawn as `n - first_actor`.
+    first_actor: u32,
 }
 
 /// An image to record with a step.
@@ -241,7 +244,14 @@ impl Recorder {
             writer: Some(writer),
             failure,
             last_flush: Instant::now(),
+            first_actor: 0,
         })
+    }
+
+    /// Draws actor `first` on the plain topics, and actor `n` as `n - first` (an actor
+    /// host's recording: its actors' ids begin past the learner host's).
+    pub fn set_first_actor(&mut self, first: u32) {
+        self.first_actor = first;
     }
 
     /// Serves every channel of the recording, as it is written, on `live` too.
@@ -313,6 +323,7 @@ impl Recorder {
         image: Option<Image<'_>>,
         stats: &serde_json::Map<String, serde_json::Value>,
     ) -> Result<()> {
+        let actor = actor.saturating_sub(self.first_actor);
         if !self.arms.contains_key(&actor) {
             let arm = Arm::new(&self.context, actor)?;
             self.arms.insert(actor, arm);

@@ -979,19 +979,22 @@ fn hand_over(
 /// thread at `config.priority` encodes and writes it, and after `shutdown` writes what is
 /// left. With `live`, the recording is served on that address too ([`crate::live`]); an
 /// address that cannot be bound (the supervisor checked it before the run) is said, and
-/// the recording goes on without it.
+/// the recording goes on without it. Actor `first_actor` is drawn on the plain topics (an
+/// actor host's first actor; 0 on the learner host).
 pub fn run(
     ctx: &RunContext,
     path: &Path,
     config: &RecordConfig,
     live: Option<std::net::SocketAddr>,
+    first_actor: u32,
     shutdown: &AtomicBool,
 ) -> Result<RecorderSummary> {
     let priority = config.priority;
     let mb = |n: u64| usize::try_from(n.saturating_mul(1 << 20)).unwrap_or(usize::MAX);
     remove_stale_spools(path);
     let mut spool = Spool::new(path, mb(config.spool_mb));
-    let rec = Recorder::create(path)?;
+    let mut rec = Recorder::create(path)?;
+    rec.set_first_actor(first_actor);
     let live = live.and_then(|addr| {
         let served = crate::live::bind(addr).and_then(|l| {
             crate::live::Live::serve(l, &format!("armrl {}", ctx.run_id), &ctx.run_id)

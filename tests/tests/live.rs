@@ -220,3 +220,101 @@ fn the_reference_client_reads_a_live_run_while_garbage_and_slow_clients_leave_it
     );
     assert!(log.contains("(it read slower than the run wrote)"), "{log}");
 }
+
+/// `armrl join --live` serves the actor host's own actors: beside the learner host on one
+/// machine (loopback, as a new user tries it first), the reference client reads the
+/// actor host's first actor on the plain topics and its episodes.
+#[test]
+fn an_actor_host_serves_its_own_actors_live() {
+    let Some(dir) = reference_client() else {
+        return;
+    };
+    let runs = scratch("live-join");
+    let secret = runs.join("run.secret");
+    std::fs::write(&secret, "armrl:live-view-test\n").unwrap();
+    {
+        use std::os::unix::fs::PermissionsExt as _;
+        std::fs::set_permissions(&secret, std::fs::Permissions::from_mode(0o600)).unwrap();
+    }
+    let (link, live) = (free_port(), free_port());
+    let endpoint = format!("tcp/127.0.0.1:{link}");
+    let addr: SocketAddr = format!("127.0.0.1:{live}").parse().unwrap();
+    let smoke = workspace().join("deploy/experiments/smoke.yaml");
+    let mut learner = KillOnDrop(
+        Command::new(armrl_bin())
+            .arg("train")
+            .arg(&smoke)
+            .arg("--runs-dir")
+            .arg(&runs)
+            .args([
+                "--actors",
+                "1",
+                "--total-env-steps",
+                "50000000",
+                "--eval-episodes",
+                "0",
+            ])
+            .args(["--quiet", "--listen", &endpoint, "--secret-file"])
+            .arg(&secret)
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("armrl runs"),
+    );
+    let mut host = KillOnDrop(
+        Command::new(armrl_bin())
+            .args([
+                "join",
+                &endpoint,
+                "--actors",
+                "1",
+                "--quiet",
+                "--secret-file",
+            ])
+            .arg(&secret)
+            .arg("--runs-dir")
+            .arg(runs.join("host"))
+            .args(["--live", &addr.to_string(), "--patience-s", "60"])
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("armrl runs"),
+    );
+    wait_until(
+        "the actor host's live view serves",
+        Duration::from_secs(90),
+        || TcpStream::connect(addr).is_ok(),
+    );
+    let out = client(
+        &dir,
+        &format!("ws://{addr}"),
+        &["--want", "/tf,/episode", "--timeout-s", "120"],
+    )
+    .output()
+    .expect("node runs");
+    let got = lines(&out);
+    assert!(
+        out.status.success(),
+        "the reference client did not decode /tf and /episode: {got:?}"
+    );
+    // The actor host's actor has id 1 (the learner host's is 0); it is drawn on /tf.
+    let episode = &decoded(&got, "/episode")["decoded"];
+    assert_eq!(episode["actor_id"], 1, "{episode}");
+    let tf = &decoded(&got, "/tf")["decoded"];
+    assert_eq!(tf["first"]["parent_frame_id"], "world", "{tf}");
+    // A Ctrl-C on the learner host ends both.
+    // SAFETY: a signal to our own child, which has not been reaped.
+    unsafe {
+        libc::kill(learner.0.id() as i32, libc::SIGINT);
+    }
+    wait_until("both hosts stop", Duration::from_secs(90), || {
+        learner.0.try_wait().ok().flatten().is_some() && host.0.try_wait().ok().flatten().is_some()
+    });
+    let joined: Vec<PathBuf> = std::fs::read_dir(runs.join("host/joined"))
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .collect();
+    assert_eq!(joined.len(), 1, "{joined:?}");
+    let live = read_json(&joined[0].join("roles/recorder.json"))["live"].clone();
+    assert!(live["clients"].as_u64().unwrap_or(0) >= 1, "{live}");
+    assert!(joined[0].join("run.mcap").exists());
+}

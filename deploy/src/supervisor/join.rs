@@ -16,6 +16,7 @@ use anyhow::{Context, Result};
 use armrl_gateway::{ActorLink, ActorOptions, Endpoint, HelloError, RunFacts, Secret};
 use armrl_proto::{EpisodeStats, Heartbeat, ipc};
 use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::service::port_factory::PortFactory as _;
 use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -60,6 +61,11 @@ pub struct JoinArgs {
     /// No progress lines.
     #[arg(long, short)]
     pub quiet: bool,
+    /// Serve this host's actors live over the Foxglove WebSocket protocol (as `armrl train
+    /// --live`): this host's first actor records every episode the experiment's `record`
+    /// says, into this host's run.mcap, served on ws://ADDR (127.0.0.1:8765 without one).
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = "127.0.0.1:8765")]
+    pub live: Option<String>,
 }
 
 impl JoinArgs {
@@ -93,6 +99,13 @@ pub fn join(args: &JoinArgs) -> Result<i32> {
         );
         return Ok(2);
     }
+    let live = match super::check_live(args.live.as_deref(), true, std::path::Path::new("")) {
+        Ok(l) => l,
+        Err(e) => {
+            armrl_proto::log_line!("armrl: {e}");
+            return Ok(2);
+        }
+    };
     let host = args.host.clone().unwrap_or_else(host_name);
     if let Some(why) = args
         .endpoint
@@ -154,7 +167,7 @@ pub fn join(args: &JoinArgs) -> Result<i32> {
         }
     };
     let offer = hello.offer;
-    let (dir, exp, info) = match prepare(&args.runs_dir, &host, &offer) {
+    let (dir, exp, info) = match prepare(&args.runs_dir, &host, &offer, live.is_some()) {
         Ok(x) => x,
         Err(e) => {
             armrl_proto::log_line!("armrl: cannot take part in run {}: {e:#}", offer.run_id);
@@ -188,7 +201,7 @@ pub fn join(args: &JoinArgs) -> Result<i32> {
     };
     let link = ActorLink::start(session, facts, &host, offer.first_actor_id, options)
         .map_err(|e| anyhow::anyhow!("{e}"))?;
-    let outcome = supervise(&exp, &dir, &ctx, &ids, link, args, shutdown);
+    let outcome = supervise(&exp, &dir, &ctx, &ids, link, args, live, shutdown);
     outcome.map(|o| o.code)
 }
 
@@ -206,10 +219,12 @@ fn host_name() -> String {
 
 /// This host's run directory for `offer`, with the experiment as offered (its actor count
 /// reaching this host's last id, so each actor's id is in range) and the run's facts.
+/// `live`: this host's first actor records (for the live view), whatever the offer says.
 fn prepare(
     runs_dir: &std::path::Path,
     host: &str,
     offer: &armrl_gateway::RunOffer,
+    live: bool,
 ) -> Result<(RunDir, Experiment, RunInfo)> {
     let mut info: RunInfo = serde_json::from_value(offer.context.clone())
         .context("the learner host's run facts cannot be read")?;
@@ -232,6 +247,13 @@ fn prepare(
         .with_context(|| format!("cannot write {}", offered.display()))?;
     let mut exp = Experiment::load(&offered).map_err(anyhow::Error::from)?;
     exp.actors.count = (offer.first_actor_id + offer.actors) as usize;
+    if live {
+        exp.record.enabled = true;
+        exp.record.actors = offer.first_actor_id as usize + 1;
+        if exp.record.every_episodes == 0 {
+            exp.record.every_episodes = 1;
+        }
+    }
     // The robot and the task must load here too (a URDF this host lacks is said now).
     armrl_actor::make_env(&exp.env).map_err(|e| anyhow::anyhow!("{e}"))?;
     dir.write_start(&exp, &info)?;
@@ -519,6 +541,7 @@ impl<'a> Watch<'a> {
 
 /// Runs this host's actors until the run ends, this host is stopped, or the learner host
 /// is gone for longer than the patience; stops them and says goodbye.
+#[allow(clippy::too_many_arguments)]
 fn supervise(
     exp: &Experiment,
     dir: &RunDir,
@@ -526,6 +549,7 @@ fn supervise(
     ids: &[usize],
     mut link: ActorLink,
     args: &JoinArgs,
+    live: Option<std::net::SocketAddr>,
     shutdown: Shutdown,
 ) -> Result<Outcome> {
     let started = Instant::now();
@@ -538,6 +562,34 @@ fn supervise(
         .subscriber_builder()
         .create()
         .map_err(|e| anyhow::anyhow!("heartbeats subscriber: {e:?}"))?;
+    // The live view: a recorder of this host's services, up before any actor sends it a
+    // frame (iceoryx2 delivers nothing to a subscriber that connects later).
+    let mut recorder = match live {
+        Some(addr) => {
+            let args = [
+                "--live".to_string(),
+                addr.to_string(),
+                "--first-actor".to_string(),
+                ids[0].to_string(),
+            ];
+            let mut r = Role::spawn(dir, Kind::Recorder, &args, 0)?;
+            let frames = ipc::frames_service(&node, &ctx.run_id, &ctx.shape)?;
+            let timeout = Duration::from_secs_f64(exp.supervisor.start_timeout_s);
+            if let Some(why) = r.wait_until_up(
+                timeout,
+                || shutdown.requested(),
+                || frames.dynamic_config().number_of_subscribers() > 0,
+            ) {
+                armrl_proto::log_line!("armrl: no live view: {why}");
+            } else {
+                armrl_proto::log_line!(
+                    "armrl: live view of this host's actors on ws://{addr} (Foxglove: Open connection → Foxglove WebSocket; layout deploy/foxglove/armrl.json)"
+                );
+            }
+            Some(r)
+        }
+        None => None,
+    };
     let mut watch = Watch::open(exp, dir, args, ids, started)?;
     let (code, why) = loop {
         watch.take_episodes(&episodes);
@@ -549,5 +601,10 @@ fn supervise(
         watch.progress(&link);
         std::thread::sleep(Duration::from_millis(50));
     };
-    watch.finish(code, why, link, ctx, shutdown)
+    let outcome = watch.finish(code, why, link, ctx, shutdown);
+    // The recorder after the actors: it writes what they sent.
+    if let Some(r) = &mut recorder {
+        process::stop(&mut [r], Duration::from_secs(10), || shutdown.forced());
+    }
+    outcome
 }
