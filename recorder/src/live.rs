@@ -17,7 +17,9 @@
 //! out when its log time, counted from its episode's first, has passed on the wall clock.
 //! While an episode plays, only the newest one begun after it waits; those between are in
 //! the file and not played live (counted). The run's channels (`/episode`, `/learner`) go
-//! out as they come. A client that sends what the protocol does not
+//! out as they come: the recorder role publishes them from its receiving thread
+//! ([`Live::direct`]), not from its writer, which writes at idle priority and may be seconds
+//! behind while training keeps the cores busy. A client that sends what the protocol does not
 //! have (not JSON, an unknown operation, binary data, which needs a capability armrl does
 //! not offer) is disconnected and said once.
 //!
@@ -267,6 +269,29 @@ struct Shared {
     players: Mutex<BTreeMap<String, Player>>,
     played: AtomicU64,
     passed_over: AtomicU64,
+    /// Topics published straight ([`Live::direct`]): the recording's own channels of these
+    /// topics are not served.
+    direct_topics: Mutex<Vec<String>>,
+    next_direct: AtomicU64,
+}
+
+/// Ids of the channels [`Live::direct`] makes: apart from the recording's (which count up
+/// from 1).
+const DIRECT_IDS: u64 = 1 << 40;
+
+/// A channel published straight to the clients, not through the recording.
+pub struct Direct {
+    shared: Arc<Shared>,
+    id: u64,
+}
+
+impl Direct {
+    /// One message, logged at `log_time_ns`, to every client subscribed.
+    pub fn publish(&self, log_time_ns: u64, msg: &[u8]) {
+        if self.shared.connected.load(Ordering::Relaxed) > 0 {
+            self.shared.deliver(self.id, log_time_ns, msg, false);
+        }
+    }
 }
 
 impl Shared {
@@ -401,6 +426,8 @@ impl Live {
             players: Mutex::default(),
             played: AtomicU64::new(0),
             passed_over: AtomicU64::new(0),
+            direct_topics: Mutex::default(),
+            next_direct: AtomicU64::new(DIRECT_IDS),
         });
         let s = shared.clone();
         let accept = std::thread::Builder::new()
@@ -422,6 +449,53 @@ impl Live {
     /// The address served.
     pub fn address(&self) -> SocketAddr {
         self.addr
+    }
+
+    /// Topics to be published straight ([`Self::direct`]), named before the recording's
+    /// channels reach the live view ([`crate::mcap::Recorder::serve_live`]): the recording's
+    /// own channels of these topics are then not served.
+    pub fn reserve_direct(&self, topics: &[&str]) {
+        self.shared
+            .direct_topics
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .extend(topics.iter().map(|t| t.to_string()));
+    }
+
+    /// A JSON channel on `topic` (reserved with [`Self::reserve_direct`]) whose messages
+    /// `schema_name` follow the JSON schema `schema`, published straight to the clients.
+    pub fn direct(&self, topic: &str, schema_name: &str, schema: &[u8]) -> Direct {
+        let shared = &self.shared;
+        let id = shared.next_direct.fetch_add(1, Ordering::Relaxed);
+        let json = serde_json::json!({
+            "id": id,
+            "topic": topic,
+            "encoding": "json",
+            "schemaName": schema_name,
+            "schema": String::from_utf8_lossy(schema),
+            "schemaEncoding": "jsonschema",
+        });
+        let text = serde_json::json!({"op": "advertise", "channels": [json.clone()]}).to_string();
+        let mut channels = shared.channels.lock().unwrap_or_else(|e| e.into_inner());
+        channels.insert(
+            id,
+            Advertised {
+                json,
+                latched: None,
+            },
+        );
+        for c in shared
+            .clients
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .iter()
+        {
+            c.control(text.clone());
+        }
+        Direct {
+            shared: shared.clone(),
+            id,
+        }
     }
 
     /// The sink to add to the recording's context.
@@ -891,6 +965,15 @@ impl Sink for LiveSink {
         let id: u64 = channel.id().into();
         let topic = channel.topic();
         let scene = topic.ends_with("/scene");
+        if !shared
+            .channels
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .contains_key(&id)
+        {
+            // A channel not served (published straight instead).
+            return Ok(());
+        }
         match arm_of(topic) {
             // With nobody watching, only the newest scene is kept, for the first to come.
             Some(_) if shared.connected.load(Ordering::Relaxed) == 0 => {
@@ -916,9 +999,17 @@ impl Sink for LiveSink {
 
     fn add_channels(&self, channels: &[&Arc<RawChannel>]) -> Option<Vec<foxglove::ChannelId>> {
         let shared = &self.0;
+        let direct = shared
+            .direct_topics
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .clone();
         let mut known = shared.channels.lock().unwrap_or_else(|e| e.into_inner());
         let mut new = Vec::new();
-        for c in channels {
+        for c in channels
+            .iter()
+            .filter(|c| !direct.iter().any(|t| t == c.topic()))
+        {
             let a = advertisement(c);
             new.push(a.clone());
             known.insert(

@@ -187,10 +187,48 @@ fn quaternion(q: [f32; 4]) -> Option<Quaternion> {
     })
 }
 
+/// An open object schema: the fields are numbers and named in each message.
+pub const OPEN_SCHEMA: &[u8] = br#"{"type":"object","additionalProperties":true}"#;
+
+/// `/episode`'s topic and message name, for a live view that publishes it straight.
+pub const EPISODE_CHANNEL: (&str, &str) = (EPISODE, "armrl.Episode");
+
+/// `/learner`'s topic.
+pub const LEARNER_TOPIC: &str = LEARNER;
+
 fn json_channel(ctx: &Arc<Context>, topic: &str, name: &str) -> Result<Arc<RawChannel>> {
-    // An open object schema: the fields are numbers and named in each message.
-    let open = br#"{"type":"object","additionalProperties":true}"#.to_vec();
-    typed_json_channel(ctx, topic, name, open)
+    typed_json_channel(ctx, topic, name, OPEN_SCHEMA.to_vec())
+}
+
+/// The JSON schema of `/learner`'s message `name`: the algorithm's six statistics `fields`,
+/// updates/s, and the counts.
+pub fn learner_schema(name: &str, fields: [&str; 6]) -> Vec<u8> {
+    let mut properties = serde_json::Map::new();
+    let number = serde_json::json!({ "type": "number" });
+    let count = serde_json::json!({ "type": "integer" });
+    for f in fields.iter().chain(&["updates_per_s"]) {
+        properties.insert((*f).to_owned(), number.clone());
+    }
+    for f in [
+        "updates",
+        "samples_total",
+        "weights_version",
+        "replay_size",
+        "replay_inserts",
+        "replay_rejected",
+    ] {
+        properties.insert(f.to_owned(), count.clone());
+    }
+    properties.insert(
+        "policy_lag".into(),
+        serde_json::json!({ "type": ["integer", "null"] }),
+    );
+    let schema = serde_json::json!({
+        "title": name,
+        "type": "object",
+        "properties": properties,
+    });
+    serde_json::to_vec(&schema).unwrap_or_default()
 }
 
 /// A JSON channel on `topic` whose messages `name` follow the JSON schema `schema`.
@@ -409,36 +447,11 @@ impl Recorder {
     ) -> Result<()> {
         if self.learner.is_none() {
             let (name, fields) = message;
-            let mut properties = serde_json::Map::new();
-            let number = serde_json::json!({ "type": "number" });
-            let count = serde_json::json!({ "type": "integer" });
-            for f in fields.iter().chain(&["updates_per_s"]) {
-                properties.insert((*f).to_owned(), number.clone());
-            }
-            for f in [
-                "updates",
-                "samples_total",
-                "weights_version",
-                "replay_size",
-                "replay_inserts",
-                "replay_rejected",
-            ] {
-                properties.insert(f.to_owned(), count.clone());
-            }
-            properties.insert(
-                "policy_lag".into(),
-                serde_json::json!({ "type": ["integer", "null"] }),
-            );
-            let schema = serde_json::json!({
-                "title": name,
-                "type": "object",
-                "properties": properties,
-            });
             self.learner = Some(typed_json_channel(
                 &self.context,
                 LEARNER,
                 name,
-                serde_json::to_vec(&schema)?,
+                learner_schema(name, fields),
             )?);
         }
         if let Some(channel) = &self.learner {

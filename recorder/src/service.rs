@@ -73,6 +73,8 @@ pub struct RecorderSummary {
     pub spool_error: Option<String>,
     /// CPU seconds of the receiving thread until the stop.
     pub receiver_cpu_s: f64,
+    /// CPU seconds of the recorder's whole process (its threads and the live view's).
+    pub process_cpu_s: f64,
     /// The live view's counts (`armrl train --live`), if it served one.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub live: Option<crate::live::LiveCounts>,
@@ -81,6 +83,19 @@ pub struct RecorderSummary {
 }
 
 /// CPU seconds the calling thread has run.
+/// CPU seconds of this whole process so far (every thread: the live view's too).
+fn process_cpu_s() -> f64 {
+    let mut t = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime(2) with a valid clock id and out-parameter.
+    if unsafe { libc::clock_gettime(libc::CLOCK_PROCESS_CPUTIME_ID, &mut t) } != 0 {
+        return 0.0;
+    }
+    t.tv_sec as f64 + t.tv_nsec as f64 * 1e-9
+}
+
 fn thread_cpu_s() -> f64 {
     let mut t = libc::timespec {
         tv_sec: 0,
@@ -776,6 +791,10 @@ struct Intake {
     reported: bool,
     spool_reported: bool,
     bad_sample_logged: bool,
+    /// The live view's `/episode` and `/learner`, published as they come (the learner's made
+    /// at its first message, which names the algorithm's statistics).
+    live_episode: Option<crate::live::Direct>,
+    live_learner: Option<crate::live::Direct>,
 }
 
 impl Intake {
@@ -887,7 +906,12 @@ impl Intake {
 
     /// Takes replay's status, the learner's statistics and the episodes; whether any of the
     /// last two came.
-    fn take_scalars(&mut self, ports: &Ports, give: &impl Fn(Item)) -> Result<bool> {
+    fn take_scalars(
+        &mut self,
+        ports: &Ports,
+        give: &impl Fn(Item),
+        live: Option<&crate::live::Live>,
+    ) -> Result<bool> {
         let mut busy = false;
         while let Some(s) = ports
             .status
@@ -904,9 +928,20 @@ impl Intake {
             busy = true;
             let l = *l;
             self.learner_version = l.weights_version;
+            let (t_ns, stats) = (
+                now_ns(),
+                learner_json(&l, self.replay.as_ref(), self.last_lag),
+            );
+            if let Some(live) = live {
+                let direct = self.live_learner.get_or_insert_with(|| {
+                    let schema = crate::mcap::learner_schema(l.message_name(), l.names());
+                    live.direct(crate::mcap::LEARNER_TOPIC, l.message_name(), &schema)
+                });
+                direct.publish(t_ns, &serde_json::to_vec(&stats).unwrap_or_default());
+            }
             give(Item::Learner {
-                t_ns: now_ns(),
-                stats: learner_json(&l, self.replay.as_ref(), self.last_lag),
+                t_ns,
+                stats,
                 message: (l.message_name(), l.names()),
             });
         }
@@ -921,10 +956,11 @@ impl Intake {
                 .learner_version
                 .saturating_sub(u64::from(e.weights_version));
             self.last_lag = Some(lag);
-            give(Item::Episode {
-                t_ns: now_ns(),
-                stats: episode_json(&e, lag),
-            });
+            let (t_ns, stats) = (now_ns(), episode_json(&e, lag));
+            if let Some(direct) = &self.live_episode {
+                direct.publish(t_ns, &serde_json::to_vec(&stats).unwrap_or_default());
+            }
+            give(Item::Episode { t_ns, stats });
         }
         Ok(busy)
     }
@@ -1001,6 +1037,8 @@ pub fn run(
         });
         match served {
             Ok(live) => {
+                // The run's own channels go out from the receiving thread, as they come.
+                live.reserve_direct(&[crate::mcap::EPISODE_CHANNEL.0, crate::mcap::LEARNER_TOPIC]);
                 rec.serve_live(&live);
                 tracing::info!("armrl recorder: serving the live view on ws://{addr}");
                 Some(live)
@@ -1026,6 +1064,11 @@ pub fn run(
         reported: false,
         spool_reported: false,
         bad_sample_logged: false,
+        live_episode: live.as_ref().map(|l| {
+            let (topic, name) = crate::mcap::EPISODE_CHANNEL;
+            l.direct(topic, name, crate::mcap::OPEN_SCHEMA)
+        }),
+        live_learner: None,
     };
     let waiting = Waiting::default();
     let failure = Failure::default();
@@ -1058,7 +1101,7 @@ pub fn run(
             // Read the flag first: what was sent before it was set is still drained below.
             let stopping = shutdown.load(Ordering::Relaxed);
             let mut busy = intake.take_frames(&ports, &mut spool, &waiting, &give)?;
-            busy |= intake.take_scalars(&ports, &give)?;
+            busy |= intake.take_scalars(&ports, &give, live.as_ref())?;
             if stopping {
                 break;
             }
@@ -1099,6 +1142,7 @@ pub fn run(
     summary.write_error = written.error;
     summary.bytes = std::fs::metadata(path).map_or(0, |m| m.len());
     summary.live = live.map(|l| l.counts());
+    summary.process_cpu_s = process_cpu_s();
     Ok(summary)
 }
 

@@ -1,9 +1,14 @@
 //! `armrl bench live`: what the live view costs training. The real `armrl train` of the
 //! main job's file in alternating rounds: without `--live` (the baseline), with `--live` and
 //! no client, with one client subscribed to every channel and reading everything, and with
-//! one that subscribes to everything and never reads (a slow client). The figure is each
+//! one that subscribes to everything and never reads (a slow client); each round begins
+//! with the next setting. The figure is each
 //! run's env steps/s over the baseline's of the same round, the median over the rounds;
-//! the clients' messages and the live view's drops come from the recorder's counts.
+//! the clients' messages and the live view's drops come from the recorder's counts. As the
+//! run's rate varies more between runs than the live view can cost, its CPU is measured
+//! too: the recorder's process (which serves the live view) over the baseline's recorder
+//! in the same round, as a share of the whole run's CPU seconds (every process of it, from
+//! `getrusage`), and the client thread's beside it.
 //!
 //! The clients are threads of this process speaking the Foxglove WebSocket protocol
 //! (`tungstenite`, the subprotocol `foxglove.websocket.v1`), on the same 2 cores as the
@@ -53,6 +58,11 @@ struct Run {
     env_steps_per_s: f64,
     client_messages: u64,
     client_bytes: u64,
+    /// CPU seconds of the whole run (every process of it), of its recorder (which serves
+    /// the live view), and of the client thread.
+    run_cpu_s: f64,
+    recorder_cpu_s: f64,
+    client_cpu_s: f64,
     /// How late the run's own messages (`/episode`, `/learner`, sent as they come) reached
     /// the reading client: its wall clock at arrival minus their log time, ms.
     latency_ms: Vec<f64>,
@@ -62,6 +72,8 @@ struct Run {
 /// What a client counted.
 #[derive(Default)]
 struct Got {
+    /// The client thread's CPU seconds, bits of an f64.
+    cpu_s_bits: AtomicU64,
     messages: AtomicU64,
     bytes: AtomicU64,
     latency_ms: std::sync::Mutex<Vec<f64>>,
@@ -77,6 +89,8 @@ fn client(
     got: Arc<Got>,
 ) -> std::thread::JoinHandle<()> {
     std::thread::spawn(move || {
+        let got_cpu = got.clone();
+        let _cpu = CpuOnExit(got_cpu);
         use tungstenite::client::IntoClientRequest as _;
         let stream = loop {
             if stop.load(Ordering::Relaxed) {
@@ -166,6 +180,41 @@ fn client(
     })
 }
 
+/// CPU seconds of the calling thread.
+fn thread_cpu_s() -> f64 {
+    let mut t = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime(2) with a valid clock id and out-parameter.
+    if unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut t) } != 0 {
+        return 0.0;
+    }
+    t.tv_sec as f64 + t.tv_nsec as f64 * 1e-9
+}
+
+/// CPU seconds of this process's children that ended and were waited for, and theirs.
+fn children_cpu_s() -> f64 {
+    // SAFETY: getrusage(2) with a valid `who` and out-parameter.
+    let mut u: libc::rusage = unsafe { std::mem::zeroed() };
+    if unsafe { libc::getrusage(libc::RUSAGE_CHILDREN, &mut u) } != 0 {
+        return 0.0;
+    }
+    let s = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+    s(u.ru_utime) + s(u.ru_stime)
+}
+
+/// Stores the client thread's CPU time when it ends, however it ends.
+struct CpuOnExit(Arc<Got>);
+
+impl Drop for CpuOnExit {
+    fn drop(&mut self) {
+        self.0
+            .cpu_s_bits
+            .store(thread_cpu_s().to_bits(), Ordering::Relaxed);
+    }
+}
+
 fn run_once(setting: Setting, steps: u64) -> Result<Run> {
     let port = TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
     let addr = SocketAddr::from(([127, 0, 0, 1], port));
@@ -177,6 +226,7 @@ fn run_once(setting: Setting, steps: u64) -> Result<Run> {
     let got = Arc::new(Got::default());
     let thread = matches!(setting, Setting::Reader | Setting::Slow)
         .then(|| client(addr, setting == Setting::Slow, stop.clone(), got.clone()));
+    let cpu_before = children_cpu_s();
     let result = super::train_scratch_with(
         "live",
         "pusher-cube-jointvel",
@@ -190,6 +240,12 @@ fn run_once(setting: Setting, steps: u64) -> Result<Run> {
                 .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok());
             Ok(Run {
                 env_steps_per_s: s["env_steps_per_s"].as_f64().unwrap_or(f64::NAN),
+                run_cpu_s: 0.0,
+                recorder_cpu_s: recorder
+                    .as_ref()
+                    .and_then(|r| r["process_cpu_s"].as_f64())
+                    .unwrap_or(f64::NAN),
+                client_cpu_s: 0.0,
                 client_messages: 0,
                 client_bytes: 0,
                 latency_ms: Vec::new(),
@@ -202,6 +258,8 @@ fn run_once(setting: Setting, steps: u64) -> Result<Run> {
         let _ = t.join();
     }
     let mut run = result?;
+    run.run_cpu_s = children_cpu_s() - cpu_before;
+    run.client_cpu_s = f64::from_bits(got.cpu_s_bits.load(Ordering::Relaxed));
     run.client_messages = got.messages.load(Ordering::Relaxed);
     run.client_bytes = got.bytes.load(Ordering::Relaxed);
     run.latency_ms = std::mem::take(&mut *got.latency_ms.lock().unwrap_or_else(|e| e.into_inner()));
@@ -214,7 +272,11 @@ pub fn run(args: &LiveBenchArgs) -> Result<()> {
     let cpu = super::cpu_name();
     let mut runs: Vec<Vec<Run>> = SETTINGS.iter().map(|_| Vec::new()).collect();
     for r in 0..rounds {
-        for (i, (setting, name)) in SETTINGS.iter().enumerate() {
+        // Each round begins with another setting: a drift of the machine within a round
+        // falls on each setting alike.
+        for k in 0..SETTINGS.len() {
+            let i = (k + r) % SETTINGS.len();
+            let (setting, name) = &SETTINGS[i];
             if !args.json {
                 eprintln!(
                     "round {} of {rounds}: the main job with {name} ({} env steps)",
@@ -246,8 +308,26 @@ pub fn run(args: &LiveBenchArgs) -> Result<()> {
                 (!late.is_empty())
                     .then(|| late[((late.len() - 1) as f64 * f).round() as usize])
             };
+            // The recorder's CPU over the baseline's recorder in the same round, as a share
+            // of the baseline run's CPU: what serving the live view took.
+            let recorder_extra: Vec<f64> = rs
+                .iter()
+                .zip(&runs[0])
+                .map(|(r, base)| (r.recorder_cpu_s - base.recorder_cpu_s) / base.run_cpu_s)
+                .collect();
+            let client_share: Vec<f64> = rs
+                .iter()
+                .zip(&runs[0])
+                .map(|(r, base)| r.client_cpu_s / base.run_cpu_s)
+                .collect();
             serde_json::json!({
                 "setting": name,
+                "run_cpu_s_rounds": rs.iter().map(|r| r.run_cpu_s).collect::<Vec<_>>(),
+                "recorder_cpu_s_rounds": rs.iter().map(|r| r.recorder_cpu_s).collect::<Vec<_>>(),
+                "client_cpu_s_rounds": rs.iter().map(|r| r.client_cpu_s).collect::<Vec<_>>(),
+                "live_cpu_share_rounds": recorder_extra.clone(),
+                "live_cpu_share": median(&mut recorder_extra.clone()),
+                "client_cpu_share": median(&mut client_share.clone()),
                 "env_steps_per_s_rounds": rs.iter().map(|r| r.env_steps_per_s).collect::<Vec<_>>(),
                 "env_steps_per_s": median(&mut rs.iter().map(|r| r.env_steps_per_s).collect::<Vec<_>>()),
                 "ratio_rounds": ratios,
@@ -291,11 +371,13 @@ pub fn run(args: &LiveBenchArgs) -> Result<()> {
                 .unwrap_or_default()
         };
         println!(
-            "  {:<42} {:>7.0} env steps/s, {:.3}× no live view (rounds {}); client got {} messages ({} MB; /episode and /learner {} ms late at p50, {} ms at p99); the live view sent {}, dropped {}, played {} episodes",
+            "  {:<42} {:>7.0} env steps/s, {:.3}× no live view (rounds {}); the live view's CPU {:.2}% of the run's, the client's {:.2}%; client got {} messages ({} MB; /episode and /learner {} ms late at p50, {} ms at p99); the live view sent {}, dropped {}, played {} episodes",
             row["setting"].as_str().unwrap_or(""),
             row["env_steps_per_s"].as_f64().unwrap_or(f64::NAN),
             row["ratio"].as_f64().unwrap_or(f64::NAN),
             list("ratio_rounds", 1.0, 3),
+            100.0 * row["live_cpu_share"].as_f64().unwrap_or(f64::NAN),
+            100.0 * row["client_cpu_share"].as_f64().unwrap_or(f64::NAN),
             list("client_messages_rounds", 1.0, 0),
             list("client_mb_rounds", 1.0, 1),
             row["run_messages_late_ms_p50"]
