@@ -323,6 +323,11 @@ impl Shared {
 
 fn play_loop(shared: &Shared) {
     while !shared.stop.load(Ordering::Relaxed) {
+        // With nobody watching there is nothing to play: wake seldom.
+        if shared.connected.load(Ordering::Relaxed) == 0 {
+            std::thread::sleep(PLAY_EVERY * 10);
+            continue;
+        }
         std::thread::sleep(PLAY_EVERY);
         let now = Instant::now();
         let due: Vec<(u64, u64, Vec<u8>)> = shared
