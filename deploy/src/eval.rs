@@ -453,12 +453,19 @@ fn run_learned(args: &EvalArgs) -> Result<i32> {
         recorder,
     )?;
     // Beside the run's curves, if it keeps them: `eval/…` (`eval-newest/…`,
-    // `eval-noise0.5/…`, `eval-qp/…` for the other kinds), at the run's env steps.
+    // `eval-noise0.5/…`, `eval-qp/…` for the other kinds), at the run's env steps; only
+    // for the run's newest checkpoint, whose steps those are.
     let group = format!(
         "eval{}",
         name.strip_prefix(&format!("eval-{stem}")).unwrap_or("")
     );
-    tensorboard_eval(run_dir.path(), &group, &outcome);
+    let same = |a: &Path, b: &Path| match (a.canonicalize(), b.canonicalize()) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => false,
+    };
+    if armrl_run::policy::newest_checkpoint(run_dir.path()).is_ok_and(|n| same(&n, &ckpt)) {
+        tensorboard_eval(run_dir.path(), &group, &outcome);
+    }
     play_out(live);
     let saturated: Vec<String> = beyond
         .iter()

@@ -195,8 +195,9 @@ fn thread_cpu_s() -> f64 {
 
 /// CPU seconds of this process's children that ended and were waited for, and theirs.
 fn children_cpu_s() -> f64 {
-    // SAFETY: getrusage(2) with a valid `who` and out-parameter.
+    // SAFETY: an all-zero `rusage` is a valid value of the plain C struct.
     let mut u: libc::rusage = unsafe { std::mem::zeroed() };
+    // SAFETY: getrusage(2) with a valid `who` and out-parameter.
     if unsafe { libc::getrusage(libc::RUSAGE_CHILDREN, &mut u) } != 0 {
         return 0.0;
     }
