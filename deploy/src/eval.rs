@@ -58,11 +58,16 @@ pub struct EvalArgs {
     #[arg(long, default_value_t = 0.0, value_parser = crate::parse_noise_scale)]
     pub noise_scale: f32,
     /// Serve the episodes live over the Foxglove WebSocket protocol as they are recorded
-    /// (as `armrl train --live`): ws://ADDR, 127.0.0.1:8765 without one. Each recorded
-    /// episode plays at simulated speed; with a client connected, the evaluation waits at
-    /// the end until its last episode has played (at most 2 minutes).
+    /// (as `armrl train --live`): ws://ADDR, 127.0.0.1:8765 without one. The evaluation
+    /// waits for the first client (at most 5 minutes) before its first episode; each
+    /// recorded episode plays at simulated speed, and it waits at the end until its last
+    /// episode has played (at most 2 minutes).
     #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = "127.0.0.1:8765")]
     pub live: Option<String>,
+    /// With --live: how long to wait for the first client, s (`train --live` gives its
+    /// evaluation a few seconds: a client of the training reconnects by then).
+    #[arg(skip = 300.0)]
+    pub live_wait_s: f64,
 }
 
 /// What acts in an evaluation episode: the trained policy, or the scripted one.
@@ -316,8 +321,16 @@ fn serve_live(
     }
     recorder.serve_live(&served);
     eprintln!(
-        "armrl: live view on ws://{addr} (Foxglove: Open connection → Foxglove WebSocket; layout deploy/foxglove/armrl.json)"
+        "armrl: live view on ws://{addr} (Foxglove: Open connection → Foxglove WebSocket; layout deploy/foxglove/armrl.json); waiting up to {:.0} s for a client before the first episode",
+        args.live_wait_s
     );
+    let t0 = std::time::Instant::now();
+    while served.connected() == 0 && t0.elapsed().as_secs_f64() < args.live_wait_s {
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    if served.connected() == 0 {
+        eprintln!("armrl: no live client came; evaluating without one");
+    }
     Ok(Some(served))
 }
 

@@ -195,6 +195,7 @@ fn main() -> ExitCode {
                     noise_scale: 0.0,
                     // The live view goes on with the evaluation, on the same address.
                     live: args.live.clone(),
+                    live_wait_s: 10.0,
                 })
             }
             _ => Ok(outcome.code),

@@ -289,6 +289,7 @@ pub fn run(args: &SweepArgs) -> Result<i32> {
                         newest: false,
                         noise_scale: 0.0,
                         live: None,
+                        live_wait_s: 0.0,
                     })?;
                     let report = read_json(&eval_report_path(dir, &ckpt));
                     row.eval_median_distance_m = f(&report, &["final_distance_m", "median"]);

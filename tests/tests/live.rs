@@ -318,3 +318,72 @@ fn an_actor_host_serves_its_own_actors_live() {
     assert!(live["clients"].as_u64().unwrap_or(0) >= 1, "{live}");
     assert!(joined[0].join("run.mcap").exists());
 }
+
+/// `armrl eval --live` waits for its first client, then serves the evaluation's episodes:
+/// the reference client decodes the arm and an episode.
+#[test]
+fn an_evaluation_waits_for_its_live_client_and_serves_its_episodes() {
+    let Some(dir) = reference_client() else {
+        return;
+    };
+    let runs = scratch("live-eval");
+    let out = Command::new(armrl_bin())
+        .arg("train")
+        .arg(workspace().join("deploy/experiments/smoke.yaml"))
+        .arg("--runs-dir")
+        .arg(&runs)
+        .args(["--quiet", "--eval-episodes", "0"])
+        .output()
+        .expect("armrl runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let run = std::fs::read_dir(runs.join("smoke"))
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .next()
+        .expect("the run directory");
+    let addr: SocketAddr = format!("127.0.0.1:{}", free_port()).parse().unwrap();
+    let mut eval = KillOnDrop(
+        Command::new(armrl_bin())
+            .arg("eval")
+            .arg(&run)
+            .args(["--episodes", "20", "--live", &addr.to_string()])
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("armrl runs"),
+    );
+    wait_until(
+        "the evaluation's live view serves",
+        Duration::from_secs(60),
+        || TcpStream::connect(addr).is_ok(),
+    );
+    let out = client(
+        &dir,
+        &format!("ws://{addr}"),
+        &["--want", "/tf,/scene,/episode", "--timeout-s", "60"],
+    )
+    .output()
+    .expect("node runs");
+    let got = lines(&out);
+    assert!(out.status.success(), "{got:?}");
+    assert!(
+        decoded(&got, "/episode")["decoded"]["final_distance_m"]
+            .as_f64()
+            .is_some()
+    );
+    let mut said = String::new();
+    {
+        use std::io::Read as _;
+        let mut err = eval.0.stderr.take().expect("its stderr");
+        err.read_to_string(&mut said).unwrap();
+    }
+    let status = eval.0.wait().unwrap();
+    assert!(status.success(), "{said}");
+    assert!(said.contains("waiting up to 300 s for a client"), "{said}");
+    assert!(!said.contains("no live client came"), "{said}");
+}
