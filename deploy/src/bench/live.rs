@@ -34,6 +34,10 @@ pub struct LiveBenchArgs {
     /// rounds').
     #[arg(long, default_value_t = 5)]
     pub rounds: usize,
+    /// The settings to alternate, of `none` (the baseline, always run), `idle` (--live, no
+    /// client), `reader` (one client reading everything) and `slow` (one that never reads).
+    #[arg(long, value_delimiter = ',', default_value = "none,idle,reader,slow")]
+    pub settings: Vec<String>,
     /// Print one JSON object only.
     #[arg(long)]
     pub json: bool,
@@ -47,11 +51,15 @@ enum Setting {
     Slow,
 }
 
-const SETTINGS: [(Setting, &str); 4] = [
-    (Setting::NoLive, "no live view"),
-    (Setting::NoClient, "--live, no client"),
-    (Setting::Reader, "--live, one client reading every channel"),
-    (Setting::Slow, "--live, one client that never reads"),
+const SETTINGS: [(Setting, &str, &str); 4] = [
+    (Setting::NoLive, "none", "no live view"),
+    (Setting::NoClient, "idle", "--live, no client"),
+    (
+        Setting::Reader,
+        "reader",
+        "--live, one client reading every channel",
+    ),
+    (Setting::Slow, "slow", "--live, one client that never reads"),
 ];
 
 struct Run {
@@ -271,13 +279,25 @@ fn run_once(setting: Setting, steps: u64) -> Result<Run> {
 pub fn run(args: &LiveBenchArgs) -> Result<()> {
     let rounds = args.rounds.max(1);
     let cpu = super::cpu_name();
-    let mut runs: Vec<Vec<Run>> = SETTINGS.iter().map(|_| Vec::new()).collect();
+    for s in &args.settings {
+        anyhow::ensure!(
+            SETTINGS.iter().any(|(_, key, _)| key == s),
+            "--settings {s}: expected none, idle, reader or slow"
+        );
+    }
+    // The baseline first, then the others asked for, in the table's order.
+    let chosen: Vec<(Setting, &str)> = SETTINGS
+        .iter()
+        .filter(|(_, key, _)| *key == "none" || args.settings.iter().any(|s| s == key))
+        .map(|(s, _, name)| (*s, *name))
+        .collect();
+    let mut runs: Vec<Vec<Run>> = chosen.iter().map(|_| Vec::new()).collect();
     for r in 0..rounds {
         // Each round begins with another setting: a drift of the machine within a round
         // falls on each setting alike.
-        for k in 0..SETTINGS.len() {
-            let i = (k + r) % SETTINGS.len();
-            let (setting, name) = &SETTINGS[i];
+        for k in 0..chosen.len() {
+            let i = (k + r) % chosen.len();
+            let (setting, name) = &chosen[i];
             if !args.json {
                 eprintln!(
                     "round {} of {rounds}: the main job with {name} ({} env steps)",
@@ -291,7 +311,7 @@ pub fn run(args: &LiveBenchArgs) -> Result<()> {
             );
         }
     }
-    let rows: Vec<serde_json::Value> = SETTINGS
+    let rows: Vec<serde_json::Value> = chosen
         .iter()
         .zip(&runs)
         .map(|((_, name), rs)| {
