@@ -43,7 +43,8 @@ def test_a_ppo_smoke_runs_event_files_hold_its_csvs(tmp_path):
     tags = set(acc.Tags()["scalars"])
     for tag in ["episode/return", "episode/final_distance_cm", "episode/length",
                 "learner/value_loss", "learner/kl", "learner/entropy",
-                "learner_by_update/value_loss", "learner_by_update/updates_per_s"]:
+                "learner_by_update/value_loss", "learner_by_update/updates_per_s",
+                "learner/policy_lag", "learner_by_update/replay_size"]:
         assert tag in tags, sorted(tags)
     # PPO's statistics under PPO's names only.
     assert not any(t.endswith(("critic_loss", "/alpha")) for t in tags), sorted(tags)

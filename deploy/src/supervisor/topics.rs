@@ -211,8 +211,15 @@ impl Topics {
             }
             tally.learner = Some(l);
             // Against env steps (`learner/…`, the first at each count) and against updates
-            // (`learner_by_update/…`).
-            let named = l.named();
+            // (`learner_by_update/…`): the algorithm's statistics, the newest episode's
+            // policy lag and replay's size beside them.
+            let mut named: Vec<(&str, f32)> = l.named().to_vec();
+            if let Some(lag) = tally.lags.last() {
+                named.push(("policy_lag", *lag as f32));
+            }
+            if let Some(r) = &tally.replay {
+                named.push(("replay_size", r.size as f32));
+            }
             let by_steps: Vec<(String, f32)> = named
                 .iter()
                 .map(|(n, v)| (format!("learner/{n}"), *v))
