@@ -295,13 +295,30 @@ impl Direct {
 }
 
 impl Shared {
+    /// Keeps `msg` as `channel`'s newest, for a client that subscribes later.
+    fn latch(&self, channel: u64, log_time: u64, msg: &[u8]) {
+        let mut channels = self.channels.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(a) = channels.get_mut(&channel) {
+            a.latched = Some((log_time, msg.to_vec()));
+        }
+    }
+
+    /// A text message (an advertisement) for every client.
+    fn broadcast(&self, text: &str) {
+        for c in self
+            .clients
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .iter()
+        {
+            c.control(text.to_string());
+        }
+    }
+
     /// Puts a message of `channel` in the outbox of every client subscribed to it.
     fn deliver(&self, channel: u64, log_time: u64, msg: &[u8], scene: bool) {
         if scene {
-            let mut channels = self.channels.lock().unwrap_or_else(|e| e.into_inner());
-            if let Some(a) = channels.get_mut(&channel) {
-                a.latched = Some((log_time, msg.to_vec()));
-            }
+            self.latch(channel, log_time, msg);
         }
         let clients = self.clients.lock().unwrap_or_else(|e| e.into_inner());
         for c in clients.iter().filter(|c| !c.gone.load(Ordering::Relaxed)) {
@@ -489,14 +506,7 @@ impl Live {
                 latched: None,
             },
         );
-        for c in shared
-            .clients
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .iter()
-        {
-            c.control(text.clone());
-        }
+        shared.broadcast(&text);
         Direct {
             shared: shared.clone(),
             id,
@@ -983,10 +993,7 @@ impl Sink for LiveSink {
             // With nobody watching, only the newest scene is kept, for the first to come.
             Some(_) if shared.connected.load(Ordering::Relaxed) == 0 => {
                 if scene {
-                    let mut channels = shared.channels.lock().unwrap_or_else(|e| e.into_inner());
-                    if let Some(a) = channels.get_mut(&id) {
-                        a.latched = Some((metadata.log_time, msg.to_vec()));
-                    }
+                    shared.latch(id, metadata.log_time, msg);
                 }
             }
             Some(arm) => shared
@@ -1027,14 +1034,7 @@ impl Sink for LiveSink {
         }
         if !new.is_empty() {
             let text = serde_json::json!({"op": "advertise", "channels": new}).to_string();
-            for c in shared
-                .clients
-                .lock()
-                .unwrap_or_else(|e| e.into_inner())
-                .iter()
-            {
-                c.control(text.clone());
-            }
+            shared.broadcast(&text);
         }
         None
     }

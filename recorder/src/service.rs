@@ -82,30 +82,28 @@ pub struct RecorderSummary {
     pub writer_cpu_s: f64,
 }
 
-/// CPU seconds the calling thread has run.
-/// CPU seconds of this whole process so far (every thread: the live view's too).
-fn process_cpu_s() -> f64 {
+/// CPU seconds `clock` has counted: `CLOCK_THREAD_CPUTIME_ID`, the calling thread's;
+/// `CLOCK_PROCESS_CPUTIME_ID`, every thread of this process (the live view's too).
+fn cpu_s(clock: libc::clockid_t) -> f64 {
     let mut t = libc::timespec {
         tv_sec: 0,
         tv_nsec: 0,
     };
     // SAFETY: clock_gettime(2) with a valid clock id and out-parameter.
-    if unsafe { libc::clock_gettime(libc::CLOCK_PROCESS_CPUTIME_ID, &mut t) } != 0 {
+    if unsafe { libc::clock_gettime(clock, &mut t) } != 0 {
         return 0.0;
     }
     t.tv_sec as f64 + t.tv_nsec as f64 * 1e-9
 }
 
-fn thread_cpu_s() -> f64 {
-    let mut t = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: clock_gettime(2) with a valid clock id and out-parameter.
-    if unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut t) } != 0 {
-        return 0.0;
-    }
-    t.tv_sec as f64 + t.tv_nsec as f64 * 1e-9
+/// CPU seconds of this whole process so far.
+fn process_cpu_s() -> f64 {
+    cpu_s(libc::CLOCK_PROCESS_CPUTIME_ID)
+}
+
+/// CPU seconds the calling thread has run.
+pub fn thread_cpu_s() -> f64 {
+    cpu_s(libc::CLOCK_THREAD_CPUTIME_ID)
 }
 
 /// Where one actor's recorded episodes go on the time line.

@@ -5,7 +5,10 @@
 //! the run goes on) and one that subscribes to everything and never reads (its messages
 //! dropped and counted). An address in use is refused before any role starts.
 
-use armrl_tests::{KillOnDrop, armrl_bin, read_json, scratch, skip, wait_until, workspace};
+use armrl_tests::{
+    KillOnDrop, armrl_bin, only_run_dir, read_json, scratch, skip, train_completed, wait_until,
+    workspace,
+};
 use std::net::{SocketAddr, TcpListener, TcpStream};
 use std::path::PathBuf;
 use std::process::{Command, Output, Stdio};
@@ -60,6 +63,37 @@ fn lines(out: &Output) -> Vec<serde_json::Value> {
         .collect()
 }
 
+/// Waits until something serves on `addr` (a TCP connection is taken).
+fn serving(addr: SocketAddr, what: &str) {
+    wait_until(what, Duration::from_secs(90), || {
+        TcpStream::connect(addr).is_ok()
+    });
+}
+
+/// The reference client's lines from `ws://{addr}` once it decoded every topic of `want`
+/// (comma-separated); fails the test if it did not within `timeout_s`.
+fn read_live(
+    dir: &std::path::Path,
+    addr: SocketAddr,
+    want: &str,
+    timeout_s: &str,
+) -> Vec<serde_json::Value> {
+    let out = client(
+        dir,
+        &format!("ws://{addr}"),
+        &["--want", want, "--timeout-s", timeout_s],
+    )
+    .output()
+    .expect("node runs");
+    let got = lines(&out);
+    assert!(
+        out.status.success(),
+        "the reference client did not decode {want}: {got:?}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    got
+}
+
 fn decoded<'a>(lines: &'a [serde_json::Value], topic: &str) -> &'a serde_json::Value {
     lines
         .iter()
@@ -89,9 +123,7 @@ fn the_reference_client_reads_a_live_run_while_garbage_and_slow_clients_leave_it
             .spawn()
             .expect("armrl runs"),
     );
-    wait_until("the live view serves", Duration::from_secs(90), || {
-        TcpStream::connect(addr).is_ok()
-    });
+    serving(addr, "the live view serves");
 
     // Another run on the same address is refused before it starts anything.
     let second = Command::new(armrl_bin())
@@ -128,15 +160,11 @@ fn the_reference_client_reads_a_live_run_while_garbage_and_slow_clients_leave_it
     );
 
     // The reference client: advertised channels, subscribed, decoded with their schemas.
-    let want = "/tf,/scene,/joint_states,/step,/episode,/learner";
-    let out = client(&dir, &url, &["--want", want, "--timeout-s", "120"])
-        .output()
-        .expect("node runs");
-    let got = lines(&out);
-    assert!(
-        out.status.success(),
-        "the reference client did not decode {want}: {got:?}\n{}",
-        String::from_utf8_lossy(&out.stderr)
+    let got = read_live(
+        &dir,
+        addr,
+        "/tf,/scene,/joint_states,/step,/episode,/learner",
+        "120",
     );
     let advertised: Vec<(String, String)> = got
         .iter()
@@ -196,12 +224,7 @@ fn the_reference_client_reads_a_live_run_while_garbage_and_slow_clients_leave_it
     wait_until("the run stops on Ctrl-C", Duration::from_secs(60), || {
         train.0.try_wait().ok().flatten().is_some()
     });
-    let run = std::fs::read_dir(runs.join("smoke"))
-        .unwrap()
-        .flatten()
-        .map(|e| e.path())
-        .next()
-        .expect("the run directory");
+    let run = only_run_dir(&runs, "smoke");
     let live = read_json(&run.join("roles/recorder.json"))["live"].clone();
     let n = |k: &str| live[k].as_u64().unwrap_or_else(|| panic!("{k} in {live}"));
     assert!(n("clients") >= 3, "{live}");
@@ -278,23 +301,8 @@ fn an_actor_host_serves_its_own_actors_live() {
             .spawn()
             .expect("armrl runs"),
     );
-    wait_until(
-        "the actor host's live view serves",
-        Duration::from_secs(90),
-        || TcpStream::connect(addr).is_ok(),
-    );
-    let out = client(
-        &dir,
-        &format!("ws://{addr}"),
-        &["--want", "/tf,/episode", "--timeout-s", "120"],
-    )
-    .output()
-    .expect("node runs");
-    let got = lines(&out);
-    assert!(
-        out.status.success(),
-        "the reference client did not decode /tf and /episode: {got:?}"
-    );
+    serving(addr, "the actor host's live view serves");
+    let got = read_live(&dir, addr, "/tf,/episode", "120");
     // The actor host's actor has id 1 (the learner host's is 0); it is drawn on /tf.
     let episode = &decoded(&got, "/episode")["decoded"];
     assert_eq!(episode["actor_id"], 1, "{episode}");
@@ -326,26 +334,7 @@ fn an_evaluation_waits_for_its_live_client_and_serves_its_episodes() {
     let Some(dir) = reference_client() else {
         return;
     };
-    let runs = scratch("live-eval");
-    let out = Command::new(armrl_bin())
-        .arg("train")
-        .arg(workspace().join("deploy/experiments/smoke.yaml"))
-        .arg("--runs-dir")
-        .arg(&runs)
-        .args(["--quiet", "--eval-episodes", "0"])
-        .output()
-        .expect("armrl runs");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let run = std::fs::read_dir(runs.join("smoke"))
-        .unwrap()
-        .flatten()
-        .map(|e| e.path())
-        .next()
-        .expect("the run directory");
+    let (_runs, run, _) = train_completed("smoke", "live-eval");
     let addr: SocketAddr = format!("127.0.0.1:{}", free_port()).parse().unwrap();
     let mut eval = KillOnDrop(
         Command::new(armrl_bin())
@@ -357,20 +346,8 @@ fn an_evaluation_waits_for_its_live_client_and_serves_its_episodes() {
             .spawn()
             .expect("armrl runs"),
     );
-    wait_until(
-        "the evaluation's live view serves",
-        Duration::from_secs(60),
-        || TcpStream::connect(addr).is_ok(),
-    );
-    let out = client(
-        &dir,
-        &format!("ws://{addr}"),
-        &["--want", "/tf,/scene,/episode", "--timeout-s", "60"],
-    )
-    .output()
-    .expect("node runs");
-    let got = lines(&out);
-    assert!(out.status.success(), "{got:?}");
+    serving(addr, "the evaluation's live view serves");
+    let got = read_live(&dir, addr, "/tf,/scene,/episode", "60");
     assert!(
         decoded(&got, "/episode")["decoded"]["final_distance_m"]
             .as_f64()

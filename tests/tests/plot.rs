@@ -1,7 +1,7 @@
 //! End-to-end: `armrl plot` over two seeds of a smoke run draws one curve with its 95%
 //! band as PNG and SVG, writes the numbers as CSV, and refuses a metric the runs lack.
 
-use armrl_tests::{armrl_bin, scratch, stderr, workspace};
+use armrl_tests::{armrl_bin, scratch, stderr, train_completed, workspace};
 use std::process::Command;
 
 #[test]
@@ -100,16 +100,7 @@ fn two_seeds_of_one_experiment_become_one_curve_with_a_band() {
 /// not drawn.
 #[test]
 fn the_pusher_papers_figures_come_from_the_rows_they_compare() {
-    let runs = scratch("plot-paper");
-    let out = Command::new(armrl_bin())
-        .arg("train")
-        .arg(workspace().join("deploy/experiments/smoke.yaml"))
-        .arg("--runs-dir")
-        .arg(&runs)
-        .args(["--quiet", "--eval-episodes", "0"])
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "{}", stderr(&out));
+    let (runs, _, _) = train_completed("smoke", "plot-paper");
     // Two seeds of a far-start row and one of the sphere, as the grid keeps them: no
     // config.yaml, the row in the experiment's name.
     let episodes = |dist: f64| {

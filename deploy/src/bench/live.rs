@@ -188,19 +188,6 @@ fn client(
     })
 }
 
-/// CPU seconds of the calling thread.
-fn thread_cpu_s() -> f64 {
-    let mut t = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: clock_gettime(2) with a valid clock id and out-parameter.
-    if unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut t) } != 0 {
-        return 0.0;
-    }
-    t.tv_sec as f64 + t.tv_nsec as f64 * 1e-9
-}
-
 /// CPU seconds of this process's children that ended and were waited for, and theirs.
 fn children_cpu_s() -> f64 {
     // SAFETY: an all-zero `rusage` is a valid value of the plain C struct.
@@ -218,9 +205,10 @@ struct CpuOnExit(Arc<Got>);
 
 impl Drop for CpuOnExit {
     fn drop(&mut self) {
-        self.0
-            .cpu_s_bits
-            .store(thread_cpu_s().to_bits(), Ordering::Relaxed);
+        self.0.cpu_s_bits.store(
+            armrl_recorder::service::thread_cpu_s().to_bits(),
+            Ordering::Relaxed,
+        );
     }
 }
 
