@@ -29,6 +29,10 @@ ROWS = [
     ("main-cube-eepos-far", "cube, far, end-effector position, full features", "end-effector velocity better near, end-effector position better far"),
     ("main-cube-eevel-near-simple", "cube, near, end-effector velocity, simple features", "full features help end-effector position control only (velocity: no significant difference near)"),
     ("main-cube-eepos-near-simple", "cube, near, end-effector position, simple features", "full features help end-effector position control only (velocity: no significant difference near)"),
+    # The rows of Figs. 6 and 8 the first grid did not run (sweep-far-rows.yaml, issue 35).
+    ("main-cube-jointpos-far", "cube, far, joint position", "joint velocity control learns fastest; position control: a target each step the arm may not reach (Fig. 6)"),
+    ("main-cube-eevel-far-simple", "cube, far, end-effector velocity, simple features", "velocity control from the far start does not converge, whatever the features (Fig. 8)"),
+    ("main-cube-eepos-far-simple", "cube, far, end-effector position, simple features", "full features help end-effector position control (Fig. 8)"),
 ]
 
 
