@@ -726,6 +726,42 @@ mod tests {
         }
     }
 
+    /// vendor/rapier3d's mass matrices (VENDORED.md) against upstream 0.36.1's, computed by
+    /// both on the same state: both arms, at rest and moving fast, where the gyroscopic and
+    /// Coriolis terms the patch rewrote are large.
+    #[test]
+    fn the_patched_mass_matrices_equal_upstream_rapiers() {
+        let stick = RobotModel::load(None, "stick").unwrap();
+        let panda = RobotModel::load_or(None, Builtin::Panda, "panda_tcp").unwrap();
+        let cases: [(&RobotModel, &[f32], &[f32]); 2] = [
+            (&stick, &[0.3, -1.2, 0.5, -0.4, 0.2, 0.1], &[1.5, -2.0, 2.5, -3.0, 3.0, 2.0]),
+            (&panda, &PANDA_Q, &[0.8, 0.1, -0.9, 0.05, 0.3, -0.05, -1.5]),
+        ];
+        for (m, q, qd) in cases {
+            for speed in [0.0, 1.0, 3.0] {
+                let mut w = PhysicsWorld::new();
+                w.gravity = Vector::new(0.0, 0.0, -9.81);
+                let r = m.insert(&mut w, Pose::IDENTITY);
+                r.set_positions(&mut w, q);
+                let (mb, _) = w.multibody_joints.get_mut(r.joints[0]).unwrap();
+                let v: Vec<f32> = qd.iter().map(|x| x * speed).collect();
+                mb.generalized_velocity_mut().copy_from_slice(&v);
+                // Steps move the bodies and leave the multibody's Jacobians at their pose.
+                for _ in 0..3 {
+                    w.step();
+                }
+                let dt = w.integration_parameters.dt;
+                let (mb, _) = w.multibody_joints.get_mut(r.joints[0]).unwrap();
+                let diff = mb.patched_mass_matrix_difference(dt, &w.bodies);
+                assert!(
+                    diff < 1e-5,
+                    "{} DoF at {speed}× speed: relative difference {diff}",
+                    q.len()
+                );
+            }
+        }
+    }
+
     #[test]
     fn velocity_torques_predict_rapiers_accelerations_at_speed() {
         let dt = 1e-4;
