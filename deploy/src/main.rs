@@ -114,10 +114,12 @@ enum BenchCmd {
     /// SAC updates per second of the learner, as a fraction of the FP32 peak measured in the
     /// same run, and beside PyTorch with --torch (same shapes as its reference script).
     Sac(bench::sac::SacCliArgs),
-    /// The whole SAC loop (`armrl train` of deploy/experiments/sac-pusher-cube-jointvel.yaml)
-    /// in env steps/s and updates/s, beside Stable-Baselines3's SAC `learn()` with the same
-    /// network, batch and update ratio on the same env with --python (through
-    /// python/bench/sb3_baseline.py), in alternating rounds.
+    /// The whole loop in env steps/s and updates/s, beside Stable-Baselines3's `learn()` on
+    /// the same env with --python (through python/bench/sb3_baseline.py), in alternating
+    /// rounds: SAC (`armrl train` of deploy/experiments/sac-pusher-cube-jointvel.yaml against
+    /// SB3's SAC with the same network, batch and update ratio) or, with `--algorithm ppo`,
+    /// the main job's file against SB3's PPO with the same networks, batch and epochs over a
+    /// SubprocVecEnv of one env process per actor.
     E2e(bench::e2e::E2eBenchArgs),
     /// What recording episodes costs the actors: the real `armrl train` of the task's file
     /// (pusher: the main job; reacher: the paper's visual reacher, within its random steps)

@@ -44,7 +44,7 @@ import torch
 import stable_baselines3 as sb3
 from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
 
 import armrl
 from armrl.gym_actor import task_distance
@@ -69,7 +69,7 @@ class LrSAC(SAC):
         self.logger.record("train/learning_rate", actor_lr)
 
 
-def build(like: str, env: VecNormalize | DummyVecEnv, seed: int):
+def build(like: str, env: VecNormalize | DummyVecEnv | SubprocVecEnv, seed: int):
     if like == "pusher-v5-sac":
         return LrSAC("MlpPolicy", env, actor_lr=3e-4, critic_lr=1e-3, alpha_lr=1e-3,
                      buffer_size=1_000_000, learning_starts=5000, batch_size=256, tau=0.005,
@@ -81,7 +81,8 @@ def build(like: str, env: VecNormalize | DummyVecEnv, seed: int):
                    gradient_steps=1, ent_coef="auto_1.0", n_steps=3,
                    policy_kwargs=dict(net_arch=[128, 128]), seed=seed, device="cpu")
     if like == "pusher-ppo":
-        return PPO("MlpPolicy", env, learning_rate=lambda left: 3e-4 * left, n_steps=8192,
+        # 8192 steps per batch over all envs, as the main job's batch is over its actors.
+        return PPO("MlpPolicy", env, learning_rate=lambda left: 3e-4 * left, n_steps=8192 // env.num_envs,
                    batch_size=256, n_epochs=10, gamma=0.99, gae_lambda=0.95, clip_range=0.2,
                    ent_coef=0.001, policy_kwargs=dict(net_arch=dict(pi=[64, 64], vf=[64, 64]),
                                                       activation_fn=torch.nn.ReLU, log_std_init=0.0),
@@ -90,6 +91,7 @@ def build(like: str, env: VecNormalize | DummyVecEnv, seed: int):
 
 
 def make_env(like: str) -> gym.Env:
+    import armrl  # noqa: F401  registers armrl/Pusher-v0, in a SubprocVecEnv's env process too
     return gym.make("Pusher-v5") if like == "pusher-v5-sac" else gym.make("armrl/Pusher-v0", **PUSHER)
 
 
@@ -161,6 +163,9 @@ def main() -> int:
     ap.add_argument("--like", required=True, choices=["pusher-v5-sac", "pusher-sac", "pusher-ppo"])
     ap.add_argument("--steps", type=int, required=True, help="env steps to train")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--envs", type=int, default=1,
+                    help="env processes (SubprocVecEnv) for pusher-ppo, as the main job's actors; "
+                         "1: one env in this process (DummyVecEnv)")
     ap.add_argument("--eval-episodes", type=int, default=50, help="0: no evaluation (speed only)")
     ap.add_argument("--eval-at", type=int, nargs="*", default=[], help="env steps of the intermediate evaluations")
     ap.add_argument("-o", "--out", required=True, help="the JSON report")
@@ -170,7 +175,10 @@ def main() -> int:
     def factory():
         return make_env(a.like)
 
-    env = DummyVecEnv([factory])
+    if a.envs < 1 or (a.envs > 1 and a.like != "pusher-ppo") or 8192 % a.envs:
+        ap.error(f"--envs {a.envs}: more than one env is for --like pusher-ppo, and 8192 steps per batch must divide among them")
+    # Each env process runs its own one-threaded simulation, as an armrl actor does.
+    env = DummyVecEnv([factory]) if a.envs == 1 else SubprocVecEnv([factory] * a.envs, start_method="forkserver")
     vecnorm = None
     if a.like != "pusher-v5-sac":
         env = vecnorm = VecNormalize(env, norm_obs=True, norm_reward=False, clip_obs=1e6)
@@ -178,12 +186,17 @@ def main() -> int:
     progress = Progress(a.like, a.eval_at, a.eval_episodes, vecnorm)
     model.learn(total_timesteps=a.steps, callback=progress)
     train_s = progress.train_wall_s()
+    env_steps = int(model.num_timesteps)  # PPO rounds up to whole batches
+    updates = int(model._n_updates)
+    if a.like == "pusher-ppo":
+        # SB3 counts a PPO epoch as an update; armrl counts minibatch steps.
+        updates *= model.n_steps * model.n_envs // model.batch_size
     if vecnorm is not None:
         vecnorm.training = False
     final = evaluate(model, a.like, a.eval_episodes, vecnorm) if a.eval_episodes > 0 else None
     report = {
-        "like": a.like, "env_steps": a.steps, "seed": a.seed, "train_wall_s": train_s,
-        "env_steps_per_s": a.steps / train_s, "updates": int(model._n_updates),
+        "like": a.like, "envs": a.envs, "env_steps": env_steps, "seed": a.seed, "train_wall_s": train_s,
+        "env_steps_per_s": env_steps / train_s, "updates": updates,
         "versions": {"stable_baselines3": sb3.__version__, "torch": torch.__version__,
                      "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
                      "gymnasium": gym.__version__, "armrl": armrl.__version__, "python": platform.python_version()},
@@ -191,7 +204,7 @@ def main() -> int:
     }
     with open(a.out, "w") as f:
         json.dump(report, f)
-    print(f"done: {a.steps} env steps in {train_s:.0f} s ({a.steps / train_s:.1f}/s)", flush=True)
+    print(f"done: {env_steps} env steps in {train_s:.0f} s ({env_steps / train_s:.1f}/s)", flush=True)
     if final is not None:
         print(f"eval {a.eval_episodes} episodes: mean return {final['mean_return']:.2f}, median final distance "
               f"{100 * final['final_distance_m']['median']:.2f} cm")

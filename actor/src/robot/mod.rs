@@ -734,7 +734,11 @@ mod tests {
         let stick = RobotModel::load(None, "stick").unwrap();
         let panda = RobotModel::load_or(None, Builtin::Panda, "panda_tcp").unwrap();
         let cases: [(&RobotModel, &[f32], &[f32]); 2] = [
-            (&stick, &[0.3, -1.2, 0.5, -0.4, 0.2, 0.1], &[1.5, -2.0, 2.5, -3.0, 3.0, 2.0]),
+            (
+                &stick,
+                &[0.3, -1.2, 0.5, -0.4, 0.2, 0.1],
+                &[1.5, -2.0, 2.5, -3.0, 3.0, 2.0],
+            ),
             (&panda, &PANDA_Q, &[0.8, 0.1, -0.9, 0.05, 0.3, -0.05, -1.5]),
         ];
         for (m, q, qd) in cases {

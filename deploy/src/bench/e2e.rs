@@ -1,24 +1,62 @@
-//! `armrl bench e2e`: the whole SAC loop against Stable-Baselines3's. The real `armrl train`
-//! of `deploy/experiments/sac-pusher-cube-jointvel.yaml` (2 actors, replay, learner;
-//! 128-128 MLPs, batch 128, one update per env step) for a number of env steps, beside
-//! `python/bench/sb3_baseline.py --like pusher-sac` (SB3's SAC `learn()` on
-//! `armrl/Pusher-v0` with the same network, batch, update ratio and random steps; one torch
-//! thread) for as many, in alternating rounds: env steps/s and updates/s of each, and the
-//! ratio.
+//! `armrl bench e2e`: the whole loop against Stable-Baselines3's, in alternating rounds of
+//! one run, env steps/s of each and the ratio.
+//!
+//! - `--algorithm sac` (the default): the real `armrl train` of
+//!   `deploy/experiments/sac-pusher-cube-jointvel.yaml` (2 actors, replay, learner; 128-128
+//!   MLPs, batch 128, one update per env step) beside `python/bench/sb3_baseline.py --like
+//!   pusher-sac` (SB3's SAC `learn()` on `armrl/Pusher-v0` with the same network, batch,
+//!   update ratio and random steps; one env, one torch thread).
+//! - `--algorithm ppo`: the main job's file, `deploy/experiments/pusher-cube-jointvel.yaml`
+//!   (2 actors, one env each, replay, the PPO learner on one thread; 64-64 policy and value,
+//!   batches of 8,192, 10 epochs of minibatch 256) beside `sb3_baseline.py --like pusher-ppo
+//!   --envs 2`: SB3's PPO `learn()` with the same network, batch and epochs over a
+//!   `SubprocVecEnv` of as many env processes as the file has actors (SB3's way of running
+//!   envs in processes), one torch thread.
 
 use super::median;
 use anyhow::{Context, Result};
 use std::path::PathBuf;
 
-/// The SAC pusher experiment the loop runs (its budget replaced).
-const EXPERIMENT: &str = include_str!("../../experiments/sac-pusher-cube-jointvel.yaml");
+/// The SAC pusher experiment (its budget replaced).
+const SAC_EXPERIMENT: &str = include_str!("../../experiments/sac-pusher-cube-jointvel.yaml");
+/// The main job (its budget replaced).
+const PPO_EXPERIMENT: &str = include_str!("../../experiments/pusher-cube-jointvel.yaml");
+
+/// The loop `armrl bench e2e` compares.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Algorithm {
+    /// SAC: sac-pusher-cube-jointvel.yaml against SB3's SAC.
+    Sac,
+    /// PPO: the main job's file against SB3's PPO over a SubprocVecEnv.
+    Ppo,
+}
+
+impl Algorithm {
+    fn experiment(self) -> (&'static str, &'static str) {
+        match self {
+            Algorithm::Sac => ("sac-pusher-cube-jointvel", SAC_EXPERIMENT),
+            Algorithm::Ppo => ("pusher-cube-jointvel", PPO_EXPERIMENT),
+        }
+    }
+
+    fn default_steps(self) -> u64 {
+        match self {
+            Algorithm::Sac => 20_000,
+            Algorithm::Ppo => 262_144,
+        }
+    }
+}
 
 /// Options of `armrl bench e2e`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct E2eBenchArgs {
-    /// Env steps of each run (5000 of them random, as the experiment's learning_starts).
-    #[arg(long, default_value_t = 20_000)]
-    pub steps: u64,
+    /// The loop: SAC (sac-pusher-cube-jointvel.yaml) or PPO (the main job's file).
+    #[arg(long, value_enum, default_value = "sac")]
+    pub algorithm: Algorithm,
+    /// Env steps of each run [default: 20000 for SAC (5000 of them random, as the
+    /// experiment's learning_starts), 262144 (32 batches) for PPO].
+    #[arg(long)]
+    pub steps: Option<u64>,
     /// A Python with torch, stable-baselines3 and this package (`pip install torch
     /// stable-baselines3 ./python`): runs Stable-Baselines3 beside armrl.
     #[arg(long)]
@@ -39,28 +77,43 @@ struct Rates {
     updates_per_s: f64,
 }
 
-fn armrl_loop(steps: u64) -> Result<Rates> {
-    super::train_scratch(
-        "e2e",
-        "sac-pusher-cube-jointvel",
-        EXPERIMENT,
-        steps,
-        |run| {
-            let s = super::read_summary(run)?;
-            let wall = s["wall_time_s"].as_f64().unwrap_or(f64::NAN);
-            Ok(Rates {
-                env_steps_per_s: s["env_steps"].as_f64().unwrap_or(f64::NAN) / wall,
-                updates_per_s: s["updates"].as_f64().unwrap_or(f64::NAN) / wall,
-            })
-        },
-    )
+fn armrl_loop(algorithm: Algorithm, steps: u64) -> Result<Rates> {
+    let (name, text) = algorithm.experiment();
+    super::train_scratch("e2e", name, text, steps, |run| {
+        let s = super::read_summary(run)?;
+        let wall = s["wall_time_s"].as_f64().unwrap_or(f64::NAN);
+        Ok(Rates {
+            env_steps_per_s: s["env_steps"].as_f64().unwrap_or(f64::NAN) / wall,
+            updates_per_s: s["updates"].as_f64().unwrap_or(f64::NAN) / wall,
+        })
+    })
 }
 
-fn sb3_loop(python: &PathBuf, script: &PathBuf, steps: u64) -> Result<Rates> {
+/// The actors of the experiment `algorithm` runs: SB3's PPO gets as many env processes.
+fn actors(algorithm: Algorithm) -> Result<usize> {
+    let (name, text) = algorithm.experiment();
+    let exp =
+        crate::config::Experiment::from_text(text, std::path::Path::new(&format!("{name}.yaml")))
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+    Ok(exp.actors.count)
+}
+
+fn sb3_loop(algorithm: Algorithm, python: &PathBuf, script: &PathBuf, steps: u64) -> Result<Rates> {
     let out = std::env::temp_dir().join(format!("armrl-bench-e2e-sb3-{}.json", std::process::id()));
+    let like: Vec<String> = match algorithm {
+        Algorithm::Sac => vec!["--like".into(), "pusher-sac".into()],
+        // One env process per actor of the main job's file.
+        Algorithm::Ppo => vec![
+            "--like".into(),
+            "pusher-ppo".into(),
+            "--envs".into(),
+            actors(algorithm)?.to_string(),
+        ],
+    };
     let status = std::process::Command::new(python)
         .arg(script)
-        .args(["--like", "pusher-sac", "--steps", &steps.to_string()])
+        .args(&like)
+        .args(["--steps", &steps.to_string()])
         .args(["--eval-episodes", "0", "-o"])
         .arg(&out)
         .stdout(std::process::Stdio::null())
@@ -86,21 +139,27 @@ fn sb3_loop(python: &PathBuf, script: &PathBuf, steps: u64) -> Result<Rates> {
 /// Runs the benchmark and prints its report.
 pub fn run(args: &E2eBenchArgs) -> Result<()> {
     let rounds = args.rounds.max(1);
+    let algorithm = args.algorithm;
+    let steps = args.steps.unwrap_or(algorithm.default_steps());
+    let (name, _) = algorithm.experiment();
+    let sb3 = match algorithm {
+        Algorithm::Sac => "SAC",
+        Algorithm::Ppo => "PPO",
+    };
     let (mut ours, mut theirs) = (Vec::new(), Vec::new());
     for r in 0..rounds {
         if !args.json {
             eprintln!(
-                "round {} of {rounds}: armrl train ({} env steps)…",
-                r + 1,
-                args.steps
+                "round {} of {rounds}: armrl train {name} ({steps} env steps)…",
+                r + 1
             );
         }
-        ours.push(armrl_loop(args.steps)?);
+        ours.push(armrl_loop(algorithm, steps)?);
         if let Some(python) = &args.python {
             if !args.json {
-                eprintln!("round {} of {rounds}: Stable-Baselines3's SAC…", r + 1);
+                eprintln!("round {} of {rounds}: Stable-Baselines3's {sb3}…", r + 1);
             }
-            theirs.push(sb3_loop(python, &args.script, args.steps)?);
+            theirs.push(sb3_loop(algorithm, python, &args.script, steps)?);
         }
     }
     let med = |v: &[Rates], f: fn(&Rates) -> f64| median(&mut v.iter().map(f).collect::<Vec<_>>());
@@ -110,8 +169,9 @@ pub fn run(args: &E2eBenchArgs) -> Result<()> {
         .map(|(o, t)| o.env_steps_per_s / t.env_steps_per_s)
         .collect();
     let report = serde_json::json!({
-        "experiment": "sac-pusher-cube-jointvel",
-        "env_steps_per_run": args.steps,
+        "algorithm": sb3.to_lowercase(),
+        "experiment": name,
+        "env_steps_per_run": steps,
         "rounds": rounds,
         "armrl_env_steps_per_s": med(&ours, |r| r.env_steps_per_s),
         "armrl_updates_per_s": med(&ours, |r| r.updates_per_s),
@@ -125,12 +185,16 @@ pub fn run(args: &E2eBenchArgs) -> Result<()> {
         return Ok(());
     }
     let f = |k: &str| report[k].as_f64().unwrap_or(f64::NAN);
+    let shape = match algorithm {
+        Algorithm::Sac => "128-128, batch 128, one update per env step",
+        Algorithm::Ppo => "64-64 policy and value, batches of 8,192, 10 epochs of minibatch 256",
+    };
     println!(
-        "the whole SAC loop, armrl/Pusher-v0 (sac-pusher-cube-jointvel: 128-128, batch 128, one update per env step), {} env steps per run, median of {rounds} round(s):",
-        args.steps
+        "the whole {sb3} loop, armrl/Pusher-v0 ({name}: {shape}), {steps} env steps per run, median of {rounds} round(s):"
     );
     println!(
-        "  armrl (2 actors, replay, learner; wall time from start to stop): {:.0} env steps/s, {:.0} updates/s",
+        "  armrl ({} actors, replay, learner; wall time from start to stop): {:.0} env steps/s, {:.0} updates/s",
+        actors(algorithm)?,
         f("armrl_env_steps_per_s"),
         f("armrl_updates_per_s")
     );
@@ -139,8 +203,12 @@ pub fn run(args: &E2eBenchArgs) -> Result<()> {
             "  Stable-Baselines3 beside it: armrl bench e2e --python PYTHON (a Python with torch, stable-baselines3 and ./python)"
         );
     } else {
+        let how = match algorithm {
+            Algorithm::Sac => "one env".to_string(),
+            Algorithm::Ppo => format!("a SubprocVecEnv of {} env processes", actors(algorithm)?),
+        };
         println!(
-            "  Stable-Baselines3 SAC learn() (one env, one torch thread; training time): {:.0} env steps/s, {:.0} updates/s",
+            "  Stable-Baselines3 {sb3} learn() ({how}, one torch thread; training time): {:.0} env steps/s, {:.0} updates/s",
             f("sb3_env_steps_per_s"),
             f("sb3_updates_per_s")
         );

@@ -29,6 +29,11 @@ pub struct EnvBenchArgs {
     /// The baseline script.
     #[arg(long, default_value = "deploy/bench/gym_pusher_baseline.py")]
     pub script: PathBuf,
+    /// Rounds of the pusher table: each round times every case and, with --python, a
+    /// Pusher-v5 run right after each; a case's figures are the medians over the rounds
+    /// of its steps/s and of its ratio to the Pusher-v5 run beside it.
+    #[arg(long, default_value_t = 1)]
+    pub rounds: usize,
     /// Print one JSON object only.
     #[arg(long)]
     pub json: bool,
@@ -199,7 +204,7 @@ pub fn run(args: &EnvBenchArgs) -> Result<()> {
         &["--env", "Reacher-v5", "--render", "160", "90"],
         (reacher_steps / 4).max(200),
     )?;
-    let mut rows = Vec::new();
+    let mut cases = Vec::new();
     for object in [ObjectKind::Cube, ObjectKind::Sphere] {
         for control in [
             ControlMode::JointVelocity,
@@ -217,14 +222,38 @@ pub fn run(args: &EnvBenchArgs) -> Result<()> {
                 },
                 ..Default::default()
             };
-            let sps = steps_per_s(&cfg, args.steps)?;
-            rows.push(serde_json::json!({
-                "object": format!("{object:?}").to_lowercase(),
-                "control": serde_json::to_value(control)?,
-                "steps_per_s": sps,
-                "vs_gym_pusher_v5": baseline.map(|b| sps / b),
-            }));
+            cases.push((object, control, cfg));
         }
+    }
+    // Per case, its steps/s and its ratio to the Pusher-v5 run right after it, each round.
+    let rounds = args.rounds.max(1);
+    let mut sps = vec![Vec::new(); cases.len()];
+    let mut ratios = vec![Vec::new(); cases.len()];
+    for round in 0..rounds {
+        if rounds > 1 && !args.json {
+            eprintln!("round {} of {rounds}…", round + 1);
+        }
+        for (i, (_, _, cfg)) in cases.iter().enumerate() {
+            let s = steps_per_s(cfg, args.steps)?;
+            sps[i].push(s);
+            if args.python.is_some()
+                && let Some(b) = gym_baseline(args, &[], args.steps)?
+            {
+                ratios[i].push(s / b);
+            }
+        }
+    }
+    let med = |v: &[f64]| (!v.is_empty()).then(|| super::median(&mut v.to_vec()));
+    let mut rows = Vec::new();
+    for (i, (object, control, _)) in cases.iter().enumerate() {
+        rows.push(serde_json::json!({
+            "object": format!("{object:?}").to_lowercase(),
+            "control": serde_json::to_value(control)?,
+            "steps_per_s": med(&sps[i]),
+            "vs_gym_pusher_v5": med(&ratios[i]),
+            "steps_per_s_rounds": sps[i],
+            "vs_gym_pusher_v5_rounds": ratios[i],
+        }));
     }
     let contacts = contact_table(args.steps, baseline)?;
     let reacher = reacher_rows(reacher_steps, reacher_baseline)?;
@@ -232,6 +261,7 @@ pub fn run(args: &EnvBenchArgs) -> Result<()> {
         println!(
             "{}",
             serde_json::json!({
+                "rounds": rounds,
                 "gym_pusher_v5_steps_per_s": baseline,
                 "gym_reacher_v5_rendering_steps_per_s": reacher_baseline,
                 "cases": rows,
@@ -243,8 +273,17 @@ pub fn run(args: &EnvBenchArgs) -> Result<()> {
     }
     let d = Physics::of(&PusherConfig::default());
     println!(
-        "pusher env steps/s on one core, random actions, default physics ({} step × {} solver substeps × {} PGS iterations per 20 ms):",
-        d.substeps, d.solver_iterations, d.pgs_iterations
+        "pusher env steps/s on one core, random actions, default physics ({} step × {} solver substeps × {} PGS iterations per 20 ms){}:",
+        d.substeps,
+        d.solver_iterations,
+        d.pgs_iterations,
+        if rounds > 1 {
+            format!(
+                ", medians of {rounds} rounds (the ratio: to the Pusher-v5 run beside each case)"
+            )
+        } else {
+            String::new()
+        }
     );
     println!(
         "{:<8} {:<16} {:>12} {:>14}",
