@@ -672,7 +672,16 @@ fn an_actor_host_on_the_learner_hosts_own_machine_takes_part_over_quic() {
     assert!(summary.env_steps >= 20_000, "{summary:?}");
     let replay = &summary.replay;
     assert_eq!(u(replay, "lost_total"), 0, "{replay}");
-    assert_eq!(u(replay, "inserts_total"), summary.steps_sent, "{replay}");
+    // The actors' own summaries beside replay's, to tell a miscount from a missing summary
+    // (the first of these failed once in a full suite run on a loaded 2-core VM,
+    // 2026-12-25, and not in 6 runs after).
+    assert_eq!(
+        u(replay, "inserts_total"),
+        summary.steps_sent,
+        "{replay}\nactors: {:?}\nacknowledged {}",
+        summary.actors,
+        summary.steps_acknowledged
+    );
     assert_eq!(summary.steps_acknowledged, summary.steps_sent);
     let h = host_summary(&dir, 1);
     assert_eq!(h["status"], "completed", "{h}");
@@ -740,7 +749,16 @@ fn replay_killed_three_times_on_the_learner_host_loses_no_step_of_the_remote_act
     let replay = &summary.replay;
     assert_eq!(u(replay, "lost_total"), 0, "{replay}");
     assert_eq!(u(replay, "duplicates_total"), 0, "{replay}");
-    assert_eq!(u(replay, "inserts_total"), summary.steps_sent, "{replay}");
+    // The actors' own summaries beside replay's, to tell a miscount from a missing summary
+    // (the first of these failed once in a full suite run on a loaded 2-core VM,
+    // 2026-12-25, and not in 6 runs after).
+    assert_eq!(
+        u(replay, "inserts_total"),
+        summary.steps_sent,
+        "{replay}\nactors: {:?}\nacknowledged {}",
+        summary.actors,
+        summary.steps_acknowledged
+    );
     assert_eq!(summary.steps_acknowledged, summary.steps_sent);
     let h = host_summary(&dir, 1);
     assert_eq!(u(&h["link"], "steps_dropped"), 0, "{h}");
