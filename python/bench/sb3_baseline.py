@@ -23,7 +23,9 @@ The settings mirror an armrl experiment file (`--like`):
   has no KL penalty.
   Since 2026-12-23 the main job also stops its policy's epochs at a KL of 1.5 x 0.05 and
   adds a bounds loss on the mean; SB3's target_kl would stop its value epochs too, so it
-  is left unset here.)
+  is left unset here.) `--envs N` runs the envs in a SubprocVecEnv of N processes, 8192 / N
+  steps each per batch, as the main job's actors do (`armrl bench e2e --algorithm ppo`
+  passes its actor count).
 
   python3 -m venv sb3 && sb3/bin/pip install torch stable-baselines3 "gymnasium[mujoco]" ./python
   sb3/bin/python python/bench/sb3_baseline.py --like pusher-v5-sac --steps 100000 -o sb3.json
