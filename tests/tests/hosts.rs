@@ -174,6 +174,22 @@ fn exit_ok(child: &mut KillOnDrop, limit: Duration, dir: &Path, name: &str) {
 }
 
 /// The learner host's summary, of a run that completed.
+/// Replay inserted every step the actors sent, and they were all acknowledged; on failure
+/// the actors' own summaries stand beside replay's, to tell a miscount from a missing
+/// summary (this failed once in a full suite run on a loaded 2-core VM, 2026-12-25, and not
+/// in 6 runs after).
+fn every_step_sent_inserted_and_acknowledged(summary: &armrl_tests::Summary) {
+    let replay = &summary.replay;
+    assert_eq!(
+        u(replay, "inserts_total"),
+        summary.steps_sent,
+        "{replay}\nactors: {:?}\nacknowledged {}",
+        summary.actors,
+        summary.steps_acknowledged
+    );
+    assert_eq!(summary.steps_acknowledged, summary.steps_sent);
+}
+
 fn completed_run(dir: &Path) -> armrl_tests::Summary {
     let summary = read_summary(&only_run_dir(&dir.join("runs-learner"), "hosts"));
     assert_eq!(summary.status, RunStatus::Completed, "{summary:?}");
@@ -672,17 +688,7 @@ fn an_actor_host_on_the_learner_hosts_own_machine_takes_part_over_quic() {
     assert!(summary.env_steps >= 20_000, "{summary:?}");
     let replay = &summary.replay;
     assert_eq!(u(replay, "lost_total"), 0, "{replay}");
-    // The actors' own summaries beside replay's, to tell a miscount from a missing summary
-    // (the first of these failed once in a full suite run on a loaded 2-core VM,
-    // 2026-12-25, and not in 6 runs after).
-    assert_eq!(
-        u(replay, "inserts_total"),
-        summary.steps_sent,
-        "{replay}\nactors: {:?}\nacknowledged {}",
-        summary.actors,
-        summary.steps_acknowledged
-    );
-    assert_eq!(summary.steps_acknowledged, summary.steps_sent);
+    every_step_sent_inserted_and_acknowledged(&summary);
     let h = host_summary(&dir, 1);
     assert_eq!(h["status"], "completed", "{h}");
     assert_eq!(h["run_id"], summary.run_id.as_str(), "{h}");
@@ -749,17 +755,7 @@ fn replay_killed_three_times_on_the_learner_host_loses_no_step_of_the_remote_act
     let replay = &summary.replay;
     assert_eq!(u(replay, "lost_total"), 0, "{replay}");
     assert_eq!(u(replay, "duplicates_total"), 0, "{replay}");
-    // The actors' own summaries beside replay's, to tell a miscount from a missing summary
-    // (the first of these failed once in a full suite run on a loaded 2-core VM,
-    // 2026-12-25, and not in 6 runs after).
-    assert_eq!(
-        u(replay, "inserts_total"),
-        summary.steps_sent,
-        "{replay}\nactors: {:?}\nacknowledged {}",
-        summary.actors,
-        summary.steps_acknowledged
-    );
-    assert_eq!(summary.steps_acknowledged, summary.steps_sent);
+    every_step_sent_inserted_and_acknowledged(&summary);
     let h = host_summary(&dir, 1);
     assert_eq!(u(&h["link"], "steps_dropped"), 0, "{h}");
     std::fs::remove_dir_all(dir).unwrap();
