@@ -114,6 +114,11 @@ enum BenchCmd {
     /// SAC updates per second of the learner, as a fraction of the FP32 peak measured in the
     /// same run, and beside PyTorch with --torch (same shapes as its reference script).
     Sac(bench::sac::SacCliArgs),
+    /// The visual encoder's convolutions one layer and product at a time (forward, the
+    /// weights' gradient, the input's) on the implicit GEMM armrl runs and on the im2col +
+    /// GEMM path it replaced, in alternating rounds, each as a fraction of the FP32 peak
+    /// measured in the same run.
+    Conv(bench::conv::ConvBenchArgs),
     /// The whole loop in env steps/s and updates/s, beside Stable-Baselines3's `learn()` on
     /// the same env with --python (through python/bench/sb3_baseline.py), in alternating
     /// rounds: SAC (`armrl train` of deploy/experiments/sac-pusher-cube-jointvel.yaml against
@@ -227,6 +232,7 @@ fn main() -> ExitCode {
             BenchCmd::LinkStress(args) => bench::link_stress::run(&args).map(|()| 0),
             BenchCmd::Ppo(args) => bench::ppo::run(&args).map(|()| 0),
             BenchCmd::Sac(args) => bench::sac::run(&args.resolve()).map(|()| 0),
+            BenchCmd::Conv(args) => bench::conv::run(&args).map(|()| 0),
         },
         Cmd::Role { role } => {
             logging::init_role();

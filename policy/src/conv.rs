@@ -1,9 +1,11 @@
 //! The image encoder's arithmetic on plain f32 slices: "valid" convolutions of channels-last
-//! images as im2col + one GEMM each, ReLU between them, a spatial softmax at the end — the
-//! forward pass with a tape, and the backward pass from the features' gradient to every
-//! weight's. The tensor library's own convolution (and its autodiff of one) costs several
-//! times this on a CPU; the networks around it stay in the tensor library, which hands in
-//! the features' gradient and takes back the weights'.
+//! images, ReLU between them, a spatial softmax at the end — the forward pass with a tape,
+//! and the backward pass from the features' gradient to every weight's. Each convolution is
+//! an implicit GEMM ([`crate::implicit`]: the windows read where they lie) on the AVX2 and
+//! AVX-512 paths, and im2col + one GEMM each on the portable one. The tensor library's own
+//! convolution (and its autodiff of one) costs several times this on a CPU; the networks
+//! around it stay in the tensor library, which hands in the features' gradient and takes
+//! back the weights'.
 //!
 //! Layouts: images [B, H, W, C]; a layer's weights as the GEMM reads them, `wm` [k·k·C_in,
 //! C_out] with row (i·k + j)·C_in + c for kernel tap (i, j) and input channel c (see
@@ -38,8 +40,8 @@ impl Layer {
         )
     }
 
-    /// im2col row length.
-    fn taps(&self) -> usize {
+    /// Taps of a window (k·k·C_in), the GEMM's depth.
+    pub fn taps(&self) -> usize {
         self.k * self.k * self.c_in
     }
 }
@@ -106,9 +108,10 @@ pub fn from_gemm_layout(wm: &[f32], c_out: usize, c_in: usize, k: usize) -> Vec<
 }
 
 thread_local! {
-    /// Buffers of earlier passes. The im2col matrices of a visual batch are hundreds of
-    /// megabytes; allocating them afresh each update costs a page fault per 4 KiB, which
-    /// was a third of an update's time at batch 256.
+    /// Buffers of earlier passes. A visual batch's activations (and, on the portable path,
+    /// its im2col matrices) are tens to hundreds of megabytes; allocating them afresh each
+    /// update costs a page fault per 4 KiB, which was a third of an update's time at batch
+    /// 256.
     static POOL: RefCell<Vec<Vec<f32>>> = const { RefCell::new(Vec::new()) };
 }
 
@@ -152,10 +155,8 @@ fn give(v: Vec<f32>) {
 #[cfg_attr(not(feature = "train"), allow(dead_code))]
 #[derive(Debug, Default)]
 pub struct Tape {
-    /// Per layer, its im2col matrix [B·H_o·W_o, k·k·C_in].
-    cols: Vec<Vec<f32>>,
-    /// Per layer but the first, its input (the previous layer's output after ReLU): the
-    /// ReLU's mask.
+    /// Per layer, its input: the images for the first, the previous layer's output after
+    /// ReLU (also the ReLU's mask) for the others.
     inputs: Vec<Vec<f32>>,
     /// The spatial softmax's probabilities [B, H·W, C] and expectations [B, 2C].
     probs: Vec<f32>,
@@ -165,7 +166,7 @@ pub struct Tape {
 
 impl Drop for Tape {
     fn drop(&mut self) {
-        for v in self.cols.drain(..).chain(self.inputs.drain(..)) {
+        for v in self.inputs.drain(..) {
             give(v);
         }
         give(std::mem::take(&mut self.probs));
@@ -233,13 +234,13 @@ fn im2col(l: &Layer, x: &[f32], batch: usize) -> Vec<f32> {
     cols
 }
 
-/// The adjoint of [`im2col`]: sums each column entry back into the pixel it came from.
+/// The adjoint of [`im2col`]: `dx` ← each column entry summed back into the pixel it came
+/// from.
 #[cfg(feature = "train")]
-fn col2im(l: &Layer, dcols: &[f32], batch: usize) -> Vec<f32> {
+fn col2im(l: &Layer, dcols: &[f32], batch: usize, dx: &mut [f32]) {
     let (ho, wo) = l.out();
     let (k, c, s) = (l.k, l.c_in, l.stride);
     let taps = l.taps();
-    let mut dx = take(batch * l.h * l.w * c);
     dx.fill(0.0);
     let mut row = 0;
     for b in 0..batch {
@@ -259,7 +260,105 @@ fn col2im(l: &Layer, dcols: &[f32], batch: usize) -> Vec<f32> {
             }
         }
     }
-    dx
+}
+
+/// [`crate::implicit::forward`] through an im2col matrix and one GEMM: the portable path,
+/// and the baseline `armrl bench conv` times the implicit one against.
+#[allow(clippy::too_many_arguments)]
+pub fn im2col_forward(
+    l: &Layer,
+    x: &[f32],
+    batch: usize,
+    wm: &[f32],
+    bias: &[f32],
+    relu: bool,
+    y: &mut [f32],
+    threads: usize,
+) {
+    let (ho, wo) = l.out();
+    let rows = batch * ho * wo;
+    assert_eq!(y.len(), rows * l.c_out, "output size");
+    let cols = im2col(l, x, batch);
+    for row in y.chunks_exact_mut(l.c_out) {
+        row.copy_from_slice(bias);
+    }
+    matmul(
+        rows,
+        l.c_out,
+        l.taps(),
+        (y, l.c_out, 1),
+        true,
+        (&cols, l.taps(), 1),
+        (wm, l.c_out, 1),
+        threads,
+    );
+    give(cols);
+    if relu {
+        for v in y.iter_mut() {
+            *v = v.max(0.0);
+        }
+    }
+}
+
+/// [`crate::implicit::weight_grad`] through an im2col matrix (see [`im2col_forward`]).
+#[cfg(feature = "train")]
+pub fn im2col_weight_grad(
+    l: &Layer,
+    x: &[f32],
+    batch: usize,
+    dy: &[f32],
+    dwm: &mut [f32],
+    threads: usize,
+) {
+    let (ho, wo) = l.out();
+    let (rows, taps) = (batch * ho * wo, l.taps());
+    assert_eq!(dwm.len(), taps * l.c_out, "weights gradient size");
+    // colsᵀ · dy, computed column-major, then turned row-major.
+    let cols = im2col(l, x, batch);
+    let mut dwm_cm = vec![0.0f32; taps * l.c_out];
+    matmul(
+        taps,
+        l.c_out,
+        rows,
+        (&mut dwm_cm, 1, taps),
+        false,
+        (&cols, 1, taps),
+        (dy, l.c_out, 1),
+        threads,
+    );
+    give(cols);
+    for (o, col) in dwm_cm.chunks_exact(taps).enumerate() {
+        for (a, &v) in col.iter().enumerate() {
+            dwm[a * l.c_out + o] = v;
+        }
+    }
+}
+
+/// [`crate::implicit::input_grad`] through an im2col-sized matrix (see [`im2col_forward`]).
+#[cfg(feature = "train")]
+pub fn im2col_input_grad(
+    l: &Layer,
+    dy: &[f32],
+    batch: usize,
+    wm: &[f32],
+    dx: &mut [f32],
+    threads: usize,
+) {
+    let (ho, wo) = l.out();
+    let (rows, taps) = (batch * ho * wo, l.taps());
+    let mut dcols = take(rows * taps);
+    matmul(
+        rows,
+        taps,
+        l.c_out,
+        (&mut dcols, taps, 1),
+        false,
+        (dy, l.c_out, 1),
+        (wm, 1, l.c_out),
+        threads,
+    );
+    col2im(l, &dcols, batch, dx);
+    give(dcols);
 }
 
 /// Coordinate of cell `i` of `n` in [-1, 1].
@@ -283,51 +382,42 @@ pub fn forward(
 ) -> Vec<f32> {
     let mut tape = tape;
     if let Some(t) = tape.as_deref_mut() {
-        for v in t.cols.drain(..).chain(t.inputs.drain(..)) {
+        for v in t.inputs.drain(..) {
             give(v);
         }
         t.batch = batch;
     }
+    let kernel = crate::gemm::kernel();
+    let implicit = crate::implicit::supported(kernel);
     let mut input: Vec<f32> = Vec::new();
     let mut y = Vec::new();
     for (n, (l, (wm, bias))) in layers.iter().zip(weights).enumerate() {
         let x_l: &[f32] = if n == 0 { x } else { &input };
-        let cols = im2col(l, x_l, batch);
         let (ho, wo) = l.out();
         let rows = batch * ho * wo;
-        give(std::mem::take(&mut y));
-        y = take(rows * l.c_out);
-        for row in y.chunks_exact_mut(l.c_out) {
-            row.copy_from_slice(bias);
+        // Every layer but the last goes through a ReLU.
+        let relu = n + 1 < layers.len();
+        // Every element is written below.
+        let mut out = take(rows * l.c_out);
+        if implicit {
+            crate::implicit::forward(kernel, l, x_l, batch, wm, bias, relu, &mut out, threads);
+        } else {
+            im2col_forward(l, x_l, batch, wm, bias, relu, &mut out, threads);
         }
-        matmul(
-            rows,
-            l.c_out,
-            l.taps(),
-            (&mut y, l.c_out, 1),
-            true,
-            (&cols, l.taps(), 1),
-            (wm, l.c_out, 1),
-            threads,
-        );
-        let used = std::mem::take(&mut input);
         match tape.as_deref_mut() {
-            Some(t) => {
-                t.cols.push(cols);
-                if n > 0 {
-                    t.inputs.push(used);
-                }
-            }
-            None => {
-                give(cols);
-                give(used);
-            }
+            Some(t) => t.inputs.push(if n == 0 {
+                let mut copy = take(x.len());
+                copy.copy_from_slice(x);
+                copy
+            } else {
+                std::mem::take(&mut input)
+            }),
+            None => give(std::mem::take(&mut input)),
         }
-        if n + 1 < layers.len() {
-            input = take(y.len());
-            for (i, &v) in input.iter_mut().zip(&y) {
-                *i = v.max(0.0);
-            }
+        if relu {
+            input = out;
+        } else {
+            y = out;
         }
     }
 
@@ -412,28 +502,18 @@ pub fn backward(
         };
         layers.len()
     ];
+    let kernel = crate::gemm::kernel();
+    let implicit = crate::implicit::supported(kernel);
     for n in (0..layers.len()).rev() {
         let l = &layers[n];
-        let (ho, wo) = l.out();
-        let rows = batch * ho * wo;
         let taps = l.taps();
-        // dwm = colsᵀ · dy (computed column-major, then row-major); db = Σ_rows dy.
-        let mut dwm_cm = vec![0.0f32; taps * l.c_out];
-        matmul(
-            taps,
-            l.c_out,
-            rows,
-            (&mut dwm_cm, 1, taps),
-            false,
-            (&tape.cols[n], 1, taps),
-            (&dy, l.c_out, 1),
-            threads,
-        );
+        let input = &tape.inputs[n];
+        // dwm = colsᵀ · dy; db = Σ_rows dy.
         let mut dwm = vec![0.0f32; taps * l.c_out];
-        for (o, col) in dwm_cm.chunks_exact(taps).enumerate() {
-            for (a, &v) in col.iter().enumerate() {
-                dwm[a * l.c_out + o] = v;
-            }
+        if implicit {
+            crate::implicit::weight_grad(kernel, l, input, batch, &dy, &mut dwm, threads);
+        } else {
+            im2col_weight_grad(l, input, batch, &dy, &mut dwm, threads);
         }
         let mut db = vec![0.0f32; l.c_out];
         for r in dy.chunks_exact(l.c_out) {
@@ -445,21 +525,14 @@ pub fn backward(
         if n == 0 {
             break;
         }
-        // dcols = dy · wmᵀ, back to the input's pixels, through the ReLU.
-        let mut dcols = take(rows * taps);
-        matmul(
-            rows,
-            taps,
-            l.c_out,
-            (&mut dcols, taps, 1),
-            false,
-            (&dy, l.c_out, 1),
-            (&weights[n].0, 1, l.c_out),
-            threads,
-        );
-        let mut dx = col2im(l, &dcols, batch);
-        give(dcols);
-        for (d, &x) in dx.iter_mut().zip(&tape.inputs[n - 1]) {
+        // dx = dy · wmᵀ summed back into the input's pixels, through the ReLU.
+        let mut dx = take(input.len());
+        if implicit {
+            crate::implicit::input_grad(kernel, l, &dy, batch, &weights[n].0, &mut dx, threads);
+        } else {
+            im2col_input_grad(l, &dy, batch, &weights[n].0, &mut dx, threads);
+        }
+        for (d, &x) in dx.iter_mut().zip(input) {
             *d = if x > 0.0 { *d } else { 0.0 };
         }
         give(std::mem::replace(&mut dy, dx));
@@ -566,7 +639,8 @@ mod tests {
         let cols = im2col(&l, &x, 1);
         let g = pseudo(cols.len(), 6);
         let lhs: f64 = cols.iter().zip(&g).map(|(a, b)| f64::from(a * b)).sum();
-        let back = col2im(&l, &g, 1);
+        let mut back = vec![f32::NAN; x.len()];
+        col2im(&l, &g, 1, &mut back);
         let rhs: f64 = x.iter().zip(&back).map(|(a, b)| f64::from(a * b)).sum();
         assert!((lhs - rhs).abs() < 1e-3, "{lhs} vs {rhs}");
     }

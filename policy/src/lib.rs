@@ -7,7 +7,8 @@
 //! camera frames a visual policy reads; [`checkpoint`] finds a run's checkpoints and loads
 //! the acting network of one. Under them: the parameters as flat vectors and named layouts
 //! ([`params`]), the observation normaliser folded into a first layer ([`norm`]), and the
-//! hand-written kernels on plain slices ([`gemm`], [`dense`], [`conv`]) whose backward
+//! hand-written kernels on plain slices ([`gemm`], [`dense`], [`conv`] and its
+//! [`implicit`] GEMMs) whose backward
 //! passes the learner turns on with the `train` feature. No autodiff and no optimiser here:
 //! an actor's build has none.
 
@@ -18,6 +19,7 @@ pub mod dense;
 pub mod frames;
 pub mod gaussian;
 pub mod gemm;
+pub mod implicit;
 pub mod network;
 pub mod norm;
 pub mod params;

@@ -3,7 +3,11 @@
 //! and noise, through [`Acting`] as the actors and `armrl eval` act. The hashes were taken before issue 32
 //! moved the acting code into a crate of its own, the same under every GEMM path
 //! (`ARMRL_GEMM=avx512`, `avx2`, `portable`, on an AMD EPYC with AVX-512); any move or
-//! refactor must keep them (an action that changes by one ulp changes a run).
+//! refactor must keep them (an action that changes by one ulp changes a run). The visual
+//! policy's has two since issue 36 made the convolutions implicit GEMMs on the AVX2 and
+//! AVX-512 paths (each output a fused multiply-add per tap in tap order, the same bits on
+//! both): those paths' own, and the portable path's (im2col and the `gemm` crate), which is
+//! the one from before.
 
 use armrl_policy::Acting;
 use armrl_policy::network::{ConvSpec, PolicyShape};
@@ -85,7 +89,13 @@ fn sac_visual_policy_acts_as_pinned() {
         ..PolicyShape::state(7, &[16], 3)
     };
     let out = sac_outputs(&shape);
-    assert_eq!(fnv(&out), 1_094_721_185_978_210_925, "{out:?}");
+    let kernel = armrl_policy::gemm::kernel();
+    let pinned = if armrl_policy::implicit::supported(kernel) {
+        14_684_245_687_767_737_471
+    } else {
+        1_094_721_185_978_210_925
+    };
+    assert_eq!(fnv(&out), pinned, "{} path: {out:?}", kernel.name());
 }
 
 #[test]

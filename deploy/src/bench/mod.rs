@@ -4,6 +4,7 @@
 
 pub mod across;
 pub mod churn;
+pub mod conv;
 pub mod delay;
 pub mod durability;
 pub mod e2e;
