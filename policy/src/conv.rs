@@ -155,13 +155,35 @@ fn give(v: Vec<f32>) {
 #[cfg_attr(not(feature = "train"), allow(dead_code))]
 #[derive(Debug, Default)]
 pub struct Tape {
-    /// Per layer, its input: the images for the first, the previous layer's output after
-    /// ReLU (also the ReLU's mask) for the others.
+    /// Per layer, its input: the images for the first (empty when they are `shared`), the
+    /// previous layer's output after ReLU (also the ReLU's mask) for the others.
     inputs: Vec<Vec<f32>>,
+    /// The images of the next [`forward`], if the caller holds them shared: kept instead of
+    /// a copy.
+    shared: Option<std::sync::Arc<[f32]>>,
     /// The spatial softmax's probabilities [B, H·W, C] and expectations [B, 2C].
     probs: Vec<f32>,
     features: Vec<f32>,
     batch: usize,
+}
+
+impl Tape {
+    /// A tape for a [`forward`] of `images`, which it keeps (a reference, not a copy) for
+    /// the backward pass.
+    pub fn sharing(images: std::sync::Arc<[f32]>) -> Self {
+        let mut tape = Tape::default();
+        tape.shared = Some(images);
+        tape
+    }
+
+    /// Layer `n`'s input.
+    #[cfg_attr(not(feature = "train"), allow(dead_code))]
+    fn input(&self, n: usize) -> &[f32] {
+        match &self.shared {
+            Some(images) if n == 0 => images,
+            _ => &self.inputs[n],
+        }
+    }
 }
 
 impl Drop for Tape {
@@ -406,9 +428,19 @@ pub fn forward(
         }
         match tape.as_deref_mut() {
             Some(t) => t.inputs.push(if n == 0 {
-                let mut copy = take(x.len());
-                copy.copy_from_slice(x);
-                copy
+                // The images themselves if the tape holds them, else a copy.
+                let held = t
+                    .shared
+                    .as_ref()
+                    .is_some_and(|i| std::ptr::eq(i.as_ptr(), x.as_ptr()) && i.len() == x.len());
+                if held {
+                    Vec::new()
+                } else {
+                    t.shared = None;
+                    let mut copy = take(x.len());
+                    copy.copy_from_slice(x);
+                    copy
+                }
             } else {
                 std::mem::take(&mut input)
             }),
@@ -507,7 +539,7 @@ pub fn backward(
     for n in (0..layers.len()).rev() {
         let l = &layers[n];
         let taps = l.taps();
-        let input = &tape.inputs[n];
+        let input = tape.input(n);
         // dwm = colsᵀ · dy; db = Σ_rows dy.
         let mut dwm = vec![0.0f32; taps * l.c_out];
         if implicit {

@@ -386,46 +386,51 @@ mod driver {
         }
         let (mr, nr) = (I::MR, I::NR);
         let run = l.k * l.c_in;
-        // Tiles of MR taps within one run of a window are read where they lie; otherwise
-        // each block's windows are gathered first (taps padded with zeros to whole tiles).
-        let direct = run % mr == 0;
-        let width = if direct {
-            taps
-        } else {
-            taps.next_multiple_of(mr)
-        };
-        let tiles: Vec<(usize, usize)> = if direct {
-            (0..l.k)
-                .flat_map(|i| {
-                    (0..run)
-                        .step_by(mr)
-                        .map(move |e| (i * l.w * l.c_in + e, i * run + e))
-                })
-                .collect()
-        } else {
-            (0..width).step_by(mr).map(|p| (p, p)).collect()
-        };
+        // Tiles of MR taps from each run of a window, read where they lie: (offset in the
+        // window, first tap, taps). Where MR does not divide a run (the 3-channel first
+        // layer) a run's last tile is partial and reads past the run (into the next pixels
+        // of the image row, values it does not store), which at the very end of `x` can lie
+        // past it: a block whose windows would read past `x` gathers them into a buffer
+        // first, each padded with zeros to whole tiles.
+        let direct_tiles: Vec<(usize, usize, usize)> = (0..l.k)
+            .flat_map(|i| {
+                (0..run)
+                    .step_by(mr)
+                    .map(move |e| (i * l.w * l.c_in + e, i * run + e, mr.min(run - e)))
+            })
+            .collect();
+        let reach = direct_tiles
+            .iter()
+            .map(|&(off, _, _)| off + mr)
+            .max()
+            .unwrap_or(0);
+        let width = taps.next_multiple_of(mr);
+        let gathered_tiles: Vec<(usize, usize, usize)> = (0..width)
+            .step_by(mr)
+            .map(|p| (p, p, mr.min(taps - p)))
+            .collect();
         let panels = o.div_ceil(nr);
         let block = |r0: usize, r1: usize, dwm: &mut [f32]| {
             dwm.fill(0.0);
             let mut windows = Windows::at(l, r0);
-            let mut gathered = if direct {
-                Vec::new()
-            } else {
-                vec![0.0f32; CHUNK * width]
-            };
+            let mut gathered: Vec<f32> = Vec::new();
+            let mut starts: Vec<usize> = Vec::with_capacity(CHUNK);
             let mut at: Vec<*const f32> = Vec::with_capacity(CHUNK);
             for c0 in (r0..r1).step_by(CHUNK) {
                 let n = CHUNK.min(r1 - c0);
+                starts.clear();
+                starts.extend((0..n).map(|_| windows.next_offset()));
                 at.clear();
-                if direct {
-                    for _ in 0..n {
-                        // In bounds: an output pixel's window (see `forward`).
-                        at.push(x[windows.next_offset()..].as_ptr());
-                    }
+                // The windows' offsets increase: the last reads furthest.
+                let direct = starts.last().is_some_and(|&s| s + reach <= x.len());
+                let tiles = if direct {
+                    at.extend(starts.iter().map(|&s| x[s..].as_ptr()));
+                    &direct_tiles
                 } else {
-                    for j in 0..n {
-                        let start = windows.next_offset();
+                    if gathered.is_empty() {
+                        gathered = vec![0.0f32; CHUNK * width];
+                    }
+                    for (j, &start) in starts.iter().enumerate() {
                         let dst = &mut gathered[j * width..(j + 1) * width];
                         for i in 0..l.k {
                             let s = start + i * l.w * l.c_in;
@@ -433,14 +438,14 @@ mod driver {
                         }
                     }
                     at.extend((0..n).map(|j| gathered[j * width..].as_ptr()));
-                }
-                for &(off, p0) in &tiles {
-                    let t = mr.min(taps - p0);
+                    &gathered_tiles
+                };
+                for &(off, p0, t) in tiles {
                     for jp in 0..panels {
                         let cols = nr.min(o - jp * nr);
                         // SAFETY: the CPU has I's instructions; each window (or gathered
-                        // row) has MR values from `off` (a whole tile within one run of a
-                        // window, or of a row padded to whole tiles); rows c0..c0 + n of dy
+                        // row) has MR values from `off` (within x: `reach` checked above;
+                        // or a row padded to whole tiles); rows c0..c0 + n of dy
                         // have `cols` values from jp·NR; the tile's rows p0..p0 + t and
                         // columns jp·NR.. are in `dwm`.
                         unsafe {

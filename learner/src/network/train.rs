@@ -45,7 +45,8 @@ impl EncoderTrain for ImageEncoder {
     fn encode_train(&self, images: &Images, device: &Device) -> EncoderTape {
         let layers = self.layers(images);
         let weights = self.gemm_weights();
-        let mut tape = crate::conv::Tape::default();
+        // The tape keeps the images (shared) rather than a copy for the backward pass.
+        let mut tape = crate::conv::Tape::sharing(images.data.clone());
         let f = crate::conv::forward(
             &layers,
             &weights,

@@ -173,8 +173,9 @@ pub fn images_from_frames(
 ) -> Images {
     let (h, w, c, k) = (frame.height, frame.width, frame.channels, frame_stack);
     let plane = h * w;
-    debug_assert_eq!(frames.len(), n * k * plane * c);
-    let mut out = vec![0.0f32; frames.len()];
+    assert_eq!(frames.len(), n * k * plane * c, "n whole stacks of frames");
+    let mut data = Arc::<[f32]>::new_uninit_slice(frames.len());
+    let out = Arc::get_mut(&mut data).expect("a new Arc is unique");
     // One pass over the source in its order: frame f of a stack fills channels 3f..3f+3
     // of every pixel.
     for (stack, dst) in frames
@@ -185,13 +186,17 @@ pub fn images_from_frames(
             for (p, px) in src.chunks_exact(c).enumerate() {
                 let base = p * k * c + f * c;
                 for (ch, &v) in px.iter().enumerate() {
-                    dst[base + ch] = f32::from(v) * (1.0 / 255.0);
+                    dst[base + ch].write(f32::from(v) * (1.0 / 255.0));
                 }
             }
         }
     }
+    // SAFETY: every element was written above: the stacks cover `out` exactly (n whole
+    // stacks, asserted), and within a stack pixel p of frame f fills channels f·c.. of
+    // pixel p, for every p < plane and f < k.
+    let data = unsafe { data.assume_init() };
     Images {
-        data: out.into(),
+        data,
         n,
         height: h,
         width: w,
