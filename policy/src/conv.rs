@@ -542,30 +542,32 @@ pub fn backward(
         let input = tape.input(n);
         // dwm = colsᵀ · dy; db = Σ_rows dy.
         let mut dwm = vec![0.0f32; taps * l.c_out];
+        let mut db = vec![0.0f32; l.c_out];
         if implicit {
-            crate::implicit::weight_grad(kernel, l, input, batch, &dy, &mut dwm, threads);
+            crate::implicit::weight_grad(kernel, l, input, batch, &dy, &mut dwm, &mut db, threads);
         } else {
             im2col_weight_grad(l, input, batch, &dy, &mut dwm, threads);
-        }
-        let mut db = vec![0.0f32; l.c_out];
-        for r in dy.chunks_exact(l.c_out) {
-            for (d, v) in db.iter_mut().zip(r) {
-                *d += v;
+            for r in dy.chunks_exact(l.c_out) {
+                for (d, v) in db.iter_mut().zip(r) {
+                    *d += v;
+                }
             }
         }
         grads[n] = LayerGrad { dwm, db };
         if n == 0 {
             break;
         }
-        // dx = dy · wmᵀ summed back into the input's pixels, through the ReLU.
+        // dx = dy · wmᵀ summed back into the input's pixels, through the ReLU (the input is
+        // its output: zero where it did not pass).
         let mut dx = take(input.len());
         if implicit {
-            crate::implicit::input_grad(kernel, l, &dy, batch, &weights[n].0, &mut dx, threads);
+            let w = &weights[n].0;
+            crate::implicit::input_grad(kernel, l, &dy, batch, w, Some(input), &mut dx, threads);
         } else {
             im2col_input_grad(l, &dy, batch, &weights[n].0, &mut dx, threads);
-        }
-        for (d, &x) in dx.iter_mut().zip(input) {
-            *d = if x > 0.0 { *d } else { 0.0 };
+            for (d, &x) in dx.iter_mut().zip(input) {
+                *d = if x > 0.0 { *d } else { 0.0 };
+            }
         }
         give(std::mem::replace(&mut dy, dx));
     }

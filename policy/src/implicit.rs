@@ -64,10 +64,13 @@ pub fn forward(
     }
 }
 
-/// dwm [k·k·C_in, C_out] ← windows(x)ᵀ × dy, for the output's gradient dy [B·H_o·W_o, C_out].
+/// dwm [k·k·C_in, C_out] ← windows(x)ᵀ × dy and db [C_out] ← the sum of dy's rows, for the
+/// output's gradient dy [B·H_o·W_o, C_out] (the bias's gradient summed from the blocks of
+/// dy the weights' gradient has in cache).
 ///
 /// # Panics
 /// As [`forward`].
+#[allow(clippy::too_many_arguments)]
 pub fn weight_grad(
     kernel: Kernel,
     l: &Layer,
@@ -75,35 +78,40 @@ pub fn weight_grad(
     batch: usize,
     dy: &[f32],
     dwm: &mut [f32],
+    db: &mut [f32],
     threads: usize,
 ) {
     match isa(kernel) {
         #[cfg(target_arch = "x86_64")]
-        Path::Avx512 => driver::weight_grad::<avx512::Isa>(l, x, batch, dy, dwm, threads),
+        Path::Avx512 => driver::weight_grad::<avx512::Isa>(l, x, batch, dy, dwm, db, threads),
         #[cfg(target_arch = "x86_64")]
-        Path::Avx2 => driver::weight_grad::<avx2::Isa>(l, x, batch, dy, dwm, threads),
+        Path::Avx2 => driver::weight_grad::<avx2::Isa>(l, x, batch, dy, dwm, db, threads),
     }
 }
 
 /// dx [B, H, W, C_in] ← the input's gradient of the layer for the output's gradient dy
-/// (every window's share, dy × wmᵀ, summed into the pixels it read).
+/// (every window's share, dy × wmᵀ, summed into the pixels it read); with `relu_of`, the
+/// layer's input (a ReLU's output), through that ReLU: zero where the input is not
+/// positive (applied to each image while its gradient is in cache).
 ///
 /// # Panics
-/// As [`forward`].
+/// As [`forward`], or if `relu_of` is not the size of dx.
+#[allow(clippy::too_many_arguments)]
 pub fn input_grad(
     kernel: Kernel,
     l: &Layer,
     dy: &[f32],
     batch: usize,
     wm: &[f32],
+    relu_of: Option<&[f32]>,
     dx: &mut [f32],
     threads: usize,
 ) {
     match isa(kernel) {
         #[cfg(target_arch = "x86_64")]
-        Path::Avx512 => driver::input_grad::<avx512::Isa>(l, dy, batch, wm, dx, threads),
+        Path::Avx512 => driver::input_grad::<avx512::Isa>(l, dy, batch, wm, relu_of, dx, threads),
         #[cfg(target_arch = "x86_64")]
-        Path::Avx2 => driver::input_grad::<avx2::Isa>(l, dy, batch, wm, dx, threads),
+        Path::Avx2 => driver::input_grad::<avx2::Isa>(l, dy, batch, wm, relu_of, dx, threads),
     }
 }
 
@@ -366,12 +374,14 @@ mod driver {
         });
     }
 
+    #[allow(clippy::too_many_arguments)]
     pub fn weight_grad<I: Isa>(
         l: &Layer,
         x: &[f32],
         batch: usize,
         dy: &[f32],
         dwm: &mut [f32],
+        db: &mut [f32],
         threads: usize,
     ) {
         let (ho, wo) = l.out();
@@ -380,8 +390,10 @@ mod driver {
         assert_eq!(x.len(), batch * l.h * l.w * l.c_in, "input size");
         assert_eq!(dy.len(), rows * o, "output gradient size");
         assert_eq!(dwm.len(), taps * o, "weights gradient size");
+        assert_eq!(db.len(), o, "bias gradient size");
         if rows == 0 {
             dwm.fill(0.0);
+            db.fill(0.0);
             return;
         }
         let (mr, nr) = (I::MR, I::NR);
@@ -410,8 +422,9 @@ mod driver {
             .map(|p| (p, p, mr.min(taps - p)))
             .collect();
         let panels = o.div_ceil(nr);
-        let block = |r0: usize, r1: usize, dwm: &mut [f32]| {
+        let block = |r0: usize, r1: usize, dwm: &mut [f32], db: &mut [f32]| {
             dwm.fill(0.0);
+            db.fill(0.0);
             let mut windows = Windows::at(l, r0);
             let mut gathered: Vec<f32> = Vec::new();
             let mut starts: Vec<usize> = Vec::with_capacity(CHUNK);
@@ -462,35 +475,46 @@ mod driver {
                         }
                     }
                 }
+                for r in dy[c0 * o..(c0 + n) * o].chunks_exact(o) {
+                    for (d, v) in db.iter_mut().zip(r) {
+                        *d += v;
+                    }
+                }
             }
         };
         if threads <= 1 || rows < 2 * CHUNK {
-            block(0, rows, dwm);
+            block(0, rows, dwm, db);
             return;
         }
         use rayon::prelude::*;
         let per = rows.div_ceil(threads).next_multiple_of(CHUNK);
-        let parts: Vec<Vec<f32>> = (0..rows.div_ceil(per))
+        let parts: Vec<(Vec<f32>, Vec<f32>)> = (0..rows.div_ceil(per))
             .into_par_iter()
             .map(|p| {
-                let mut part = vec![0.0; taps * o];
-                block(p * per, rows.min((p + 1) * per), &mut part);
-                part
+                let (mut dwm, mut db) = (vec![0.0; taps * o], vec![0.0; o]);
+                block(p * per, rows.min((p + 1) * per), &mut dwm, &mut db);
+                (dwm, db)
             })
             .collect();
         dwm.fill(0.0);
-        for part in parts {
-            for (d, v) in dwm.iter_mut().zip(part) {
+        db.fill(0.0);
+        for (part_dwm, part_db) in parts {
+            for (d, v) in dwm.iter_mut().zip(part_dwm) {
+                *d += v;
+            }
+            for (d, v) in db.iter_mut().zip(part_db) {
                 *d += v;
             }
         }
     }
 
+    #[allow(clippy::too_many_arguments)]
     pub fn input_grad<I: Isa>(
         l: &Layer,
         dy: &[f32],
         batch: usize,
         wm: &[f32],
+        relu_of: Option<&[f32]>,
         dx: &mut [f32],
         threads: usize,
     ) {
@@ -500,6 +524,9 @@ mod driver {
         assert_eq!(dy.len(), batch * pixels * o, "output gradient size");
         assert_eq!(wm.len(), taps * o, "weights size");
         assert_eq!(dx.len(), batch * image, "input gradient size");
+        if let Some(m) = relu_of {
+            assert_eq!(m.len(), dx.len(), "ReLU output size");
+        }
         if pixels == 0 || dx.is_empty() {
             dx.fill(0.0);
             return;
@@ -568,6 +595,12 @@ mod driver {
                             }
                         }
                     }
+                }
+            }
+            if let Some(m) = relu_of {
+                // A select, not a conditional store, so that it vectorises.
+                for (d, &x) in dx.iter_mut().zip(&m[b * image..(b + 1) * image]) {
+                    *d = if x > 0.0 { *d } else { 0.0 };
                 }
             }
         };
@@ -1169,12 +1202,30 @@ mod tests {
                     forward(kernel, &l, &x, batch, &wm, &bias, true, &mut y, threads);
                     let relu: Vec<f64> = with_bias.iter().map(|v| v.max(0.0)).collect();
                     close(&format!("relu(y), {what}"), &y, &relu);
-                    let mut dwm = vec![f32::NAN; wm.len()];
-                    weight_grad(kernel, &l, &x, batch, &dy, &mut dwm, threads);
+                    let (mut dwm, mut db) = (vec![f32::NAN; wm.len()], vec![f32::NAN; l.c_out]);
+                    weight_grad(kernel, &l, &x, batch, &dy, &mut dwm, &mut db, threads);
                     close(&format!("dwm, {what}"), &dwm, &dwm0);
+                    let db0: Vec<f64> = (0..l.c_out)
+                        .map(|f| {
+                            dy.iter()
+                                .skip(f)
+                                .step_by(l.c_out)
+                                .map(|&v| f64::from(v))
+                                .sum()
+                        })
+                        .collect();
+                    close(&format!("db, {what}"), &db, &db0);
                     let mut dx = vec![f32::NAN; x.len()];
-                    input_grad(kernel, &l, &dy, batch, &wm, &mut dx, threads);
+                    input_grad(kernel, &l, &dy, batch, &wm, None, &mut dx, threads);
                     close(&format!("dx, {what}"), &dx, &dx0);
+                    // Through a ReLU whose output is x (zero where x ≤ 0).
+                    input_grad(kernel, &l, &dy, batch, &wm, Some(&x), &mut dx, threads);
+                    let masked: Vec<f64> = dx0
+                        .iter()
+                        .zip(&x)
+                        .map(|(&d, &v)| if v > 0.0 { d } else { 0.0 })
+                        .collect();
+                    close(&format!("relu'(x) dx, {what}"), &dx, &masked);
                 }
             }
         }

@@ -70,6 +70,7 @@ struct Operands {
     dy: Vec<f32>,
     out: Vec<f32>,
     dwm: Vec<f32>,
+    db: Vec<f32>,
     dx: Vec<f32>,
 }
 
@@ -94,6 +95,7 @@ fn operands(l: &Layer, batch: usize) -> Operands {
         dy: values(rows * l.c_out),
         out: vec![0.0; rows * l.c_out],
         dwm: vec![0.0; l.taps() * l.c_out],
+        db: vec![0.0; l.c_out],
         dx: vec![0.0; x.len()],
         x,
     }
@@ -132,17 +134,42 @@ fn time(
             &mut ops.out,
             threads,
         ),
-        (true, Product::WeightGrad) => {
-            implicit::weight_grad(kernel, l, &ops.x, batch, &ops.dy, &mut ops.dwm, threads)
-        }
+        // Each with what the learner does beside it: the bias's gradient (fused on the
+        // implicit path), the ReLU of the input's (fused likewise).
+        (true, Product::WeightGrad) => implicit::weight_grad(
+            kernel,
+            l,
+            &ops.x,
+            batch,
+            &ops.dy,
+            &mut ops.dwm,
+            &mut ops.db,
+            threads,
+        ),
         (false, Product::WeightGrad) => {
-            conv::im2col_weight_grad(l, &ops.x, batch, &ops.dy, &mut ops.dwm, threads)
+            conv::im2col_weight_grad(l, &ops.x, batch, &ops.dy, &mut ops.dwm, threads);
+            ops.db.fill(0.0);
+            for r in ops.dy.chunks_exact(l.c_out) {
+                for (d, v) in ops.db.iter_mut().zip(r) {
+                    *d += v;
+                }
+            }
         }
-        (true, Product::InputGrad) => {
-            implicit::input_grad(kernel, l, &ops.dy, batch, &ops.wm, &mut ops.dx, threads)
-        }
+        (true, Product::InputGrad) => implicit::input_grad(
+            kernel,
+            l,
+            &ops.dy,
+            batch,
+            &ops.wm,
+            Some(&ops.x),
+            &mut ops.dx,
+            threads,
+        ),
         (false, Product::InputGrad) => {
-            conv::im2col_input_grad(l, &ops.dy, batch, &ops.wm, &mut ops.dx, threads)
+            conv::im2col_input_grad(l, &ops.dy, batch, &ops.wm, &mut ops.dx, threads);
+            for (d, &x) in ops.dx.iter_mut().zip(&ops.x) {
+                *d = if x > 0.0 { *d } else { 0.0 };
+            }
         }
     };
     once(ops);

@@ -176,17 +176,24 @@ pub fn images_from_frames(
     assert_eq!(frames.len(), n * k * plane * c, "n whole stacks of frames");
     let mut data = Arc::<[f32]>::new_uninit_slice(frames.len());
     let out = Arc::get_mut(&mut data).expect("a new Arc is unique");
-    // One pass over the source in its order: frame f of a stack fills channels 3f..3f+3
-    // of every pixel.
-    for (stack, dst) in frames
-        .chunks_exact(k * plane * c)
-        .zip(out.chunks_exact_mut(k * plane * c))
-    {
-        for (f, src) in stack.chunks_exact(plane * c).enumerate() {
-            for (p, px) in src.chunks_exact(c).enumerate() {
-                let base = p * k * c + f * c;
-                for (ch, &v) in px.iter().enumerate() {
-                    dst[base + ch].write(f32::from(v) * (1.0 / 255.0));
+    const SCALE: f32 = 1.0 / 255.0;
+    if k == 1 {
+        // One frame per image: the same order, value for value.
+        for (d, &v) in out.iter_mut().zip(frames) {
+            d.write(f32::from(v) * SCALE);
+        }
+    } else {
+        // One pass over the source in its order: frame f of a stack fills channels
+        // f·c..(f + 1)·c of every pixel.
+        for (stack, dst) in frames
+            .chunks_exact(k * plane * c)
+            .zip(out.chunks_exact_mut(k * plane * c))
+        {
+            for (f, src) in stack.chunks_exact(plane * c).enumerate() {
+                for (px, d) in src.chunks_exact(c).zip(dst.chunks_exact_mut(k * c)) {
+                    for (d, &v) in d[f * c..(f + 1) * c].iter_mut().zip(px) {
+                        d.write(f32::from(v) * SCALE);
+                    }
                 }
             }
         }
