@@ -1140,6 +1140,29 @@ fn resume(run_dir: &Path) -> std::process::Child {
         .unwrap()
 }
 
+/// The iceoryx2 node directories (this user's armrl domain) whose details name one of
+/// `pids` as their process.
+fn iceoryx_nodes_of(pids: &[u32]) -> Vec<PathBuf> {
+    // SAFETY: getuid has no preconditions.
+    let uid = unsafe { libc::getuid() };
+    let nodes = PathBuf::from(format!("/tmp/armrl-{uid}/iceoryx2/nodes"));
+    let mut found = Vec::new();
+    for entry in std::fs::read_dir(&nodes).into_iter().flatten().flatten() {
+        let details = entry.path().join(format!("armrl{uid}_node.details"));
+        let Ok(text) = std::fs::read_to_string(&details) else {
+            continue;
+        };
+        let process = text.lines().find_map(|l| {
+            l.strip_prefix("process = ")
+                .and_then(|v| v.trim().parse::<u32>().ok())
+        });
+        if process.is_some_and(|p| pids.contains(&p)) {
+            found.push(entry.path());
+        }
+    }
+    found
+}
+
 fn stderr_of(child: &mut std::process::Child) -> String {
     let mut err = String::new();
     std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
@@ -1197,6 +1220,7 @@ fn a_stopped_and_then_a_crashed_run_resume_to_the_end_of_its_budget() {
     // Then the machine "crashes": every process of the run killed at once, no clean stop.
     let pids = pids_with(&run_dir.display().to_string());
     assert!(pids.len() >= 5, "{pids:?}");
+    let killed = pids.clone();
     for pid in pids {
         // SAFETY: killing processes this test started (through armrl).
         unsafe {
@@ -1233,7 +1257,17 @@ fn a_stopped_and_then_a_crashed_run_resume_to_the_end_of_its_budget() {
     let status = wait_exit(&mut child, Duration::from_secs(120));
     let err = stderr_of(&mut child);
     assert_eq!(status.code(), Some(0), "{err}");
-    assert!(err.contains("removed stale resources of"), "{err}");
+    // The killed processes' shared memory is gone: removed by this start (which says so)
+    // or, the clean-up being machine-wide for the user, by another run's start in between
+    // (the other tests of this binary start runs at the same time).
+    let left = iceoryx_nodes_of(&killed);
+    assert!(
+        left.is_empty(),
+        "nodes of killed processes left: {left:?}\n{err}"
+    );
+    if !err.contains("removed stale resources of") {
+        eprintln!("(the killed run's resources were removed by another run's start)");
+    }
     assert!(
         err.contains("episodes.csv: a torn last line at offset"),
         "{err}"
