@@ -192,6 +192,24 @@ trait Isa {
         cols: usize,
     );
 
+    /// [`Self::input_tile`] for every panel of NR taps at once, each panel `jp` (packed
+    /// at `b + jp·depth·NR`) added into the NR values at `dx + starts[i] + offsets[jp]` for
+    /// rows i < `rows`.
+    ///
+    /// # Safety
+    /// As [`Self::input_tile`], for every panel's targets.
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn input_panels(
+        dy: *const f32,
+        ldy: usize,
+        depth: usize,
+        b: *const f32,
+        dx: *mut f32,
+        starts: &[usize],
+        offsets: &[usize],
+        rows: usize,
+    );
+
     /// For each row i < `rows`: `cols` values at `dx[i]` += Σ_o dy[i·ldy + o] · b[o] (`b`
     /// packed [depth][NR]). Rows past `rows` repeat the last and are not stored.
     ///
@@ -537,7 +555,13 @@ mod driver {
         let packed = pack(wm, o, taps, 1, o, nr);
         let panels = taps.div_ceil(nr);
         // Every panel within one run of a window: its NR taps are NR contiguous inputs.
-        let aligned = run % nr == 0;
+        let aligned = run.is_multiple_of(nr);
+        // Each panel's first input from its window's start, and the furthest a panel
+        // reaches (aligned panels only).
+        let offsets: Vec<usize> = (0..panels)
+            .map(|jp| (jp * nr / run) * l.w * l.c_in + jp * nr % run)
+            .collect();
+        let reach = offsets.iter().max().map_or(0, |m| m + nr);
         let one = |b: usize, dx: &mut [f32]| {
             dx.fill(0.0);
             let dy = &dy[b * pixels * o..(b + 1) * pixels * o];
@@ -554,45 +578,50 @@ mod driver {
                 for s in starts.iter_mut().take(rows) {
                     *s = windows.next_offset();
                 }
+                if aligned {
+                    // The last window reads furthest.
+                    assert!(starts[rows - 1] + reach <= image);
+                    // SAFETY: the CPU has I's instructions; rows t0.. (rows of them) of
+                    // this image's dy have C_out values; the panels hold C_out rows of NR
+                    // each; every panel's targets are NR contiguous inputs of a window,
+                    // within this image's dx (asserted through the furthest).
+                    unsafe {
+                        I::input_panels(
+                            dy[t0 * o..].as_ptr(),
+                            o,
+                            o,
+                            packed.as_ptr(),
+                            base,
+                            &starts,
+                            &offsets,
+                            rows,
+                        );
+                    }
+                    continue;
+                }
                 for jp in 0..panels {
                     let p0 = jp * nr;
                     let cols = nr.min(taps - p0);
                     let b = packed[jp * o * nr..].as_ptr();
-                    if aligned {
-                        let (i, e) = (p0 / run, p0 % run);
-                        for (t, &s) in to.iter_mut().zip(&starts).take(rows) {
-                            let at = s + i * l.w * l.c_in + e;
-                            assert!(at + cols <= image);
-                            *t = base.wrapping_add(at);
-                        }
-                        // SAFETY: the CPU has I's instructions; rows t0.. (rows of them) of
-                        // this image's dy have C_out values; the panel holds C_out rows of
-                        // NR; each of the first `rows` targets is `cols` contiguous inputs
-                        // of its window, within this image's dx (asserted).
+                    for (i, t) in to.iter_mut().enumerate() {
+                        // SAFETY: row i < MR of `tile` (MR rows of NR).
                         unsafe {
-                            I::input_tile(dy[t0 * o..].as_ptr(), o, o, b, &to, rows, cols);
+                            *t = tile_base.add(i * nr);
+                            std::ptr::write_bytes(*t, 0, nr);
                         }
-                    } else {
-                        for (i, t) in to.iter_mut().enumerate() {
-                            // SAFETY: row i < MR of `tile` (MR rows of NR).
-                            unsafe {
-                                *t = tile_base.add(i * nr);
-                                std::ptr::write_bytes(*t, 0, nr);
-                            }
-                        }
-                        // SAFETY: as above, the targets being the rows of `tile`.
-                        unsafe {
-                            I::input_tile(dy[t0 * o..].as_ptr(), o, o, b, &to, rows, cols);
-                        }
-                        for (i, &s) in starts.iter().enumerate().take(rows) {
-                            for j in 0..cols {
-                                let p = p0 + j;
-                                let at = s + p / run * l.w * l.c_in + p % run;
-                                assert!(at < image);
-                                // SAFETY: `at` is in this image's dx (asserted); element
-                                // (i, j) of `tile`.
-                                unsafe { *base.add(at) += *tile_base.add(i * nr + j) };
-                            }
+                    }
+                    // SAFETY: as above, the targets being the rows of `tile`.
+                    unsafe {
+                        I::input_tile(dy[t0 * o..].as_ptr(), o, o, b, &to, rows, cols);
+                    }
+                    for (i, &s) in starts.iter().enumerate().take(rows) {
+                        for j in 0..cols {
+                            let p = p0 + j;
+                            let at = s + p / run * l.w * l.c_in + p % run;
+                            assert!(at < image);
+                            // SAFETY: `at` is in this image's dx (asserted); element
+                            // (i, j) of `tile`.
+                            unsafe { *base.add(at) += *tile_base.add(i * nr + j) };
                         }
                     }
                 }
@@ -675,6 +704,20 @@ macro_rules! kernels {
             ) {
                 // SAFETY: the caller's.
                 unsafe { input_tile(dy, ldy, depth, b, dx, rows, cols) }
+            }
+
+            unsafe fn input_panels(
+                dy: *const f32,
+                ldy: usize,
+                depth: usize,
+                b: *const f32,
+                dx: *mut f32,
+                starts: &[usize],
+                offsets: &[usize],
+                rows: usize,
+            ) {
+                // SAFETY: the caller's.
+                unsafe { input_panels(dy, ldy, depth, b, dx, starts, offsets, rows) }
             }
         }
 
@@ -798,6 +841,57 @@ macro_rules! kernels {
                     for v in 0..NV {
                         let (p, n) = (row.wrapping_add(v * L), cols.saturating_sub(v * L));
                         store(p, add(acc[i][v], load(p, n)), n);
+                    }
+                }
+            }
+        }
+
+        /// See [`super::Isa::input_panels`].
+        ///
+        /// # Safety
+        /// As there.
+        #[target_feature(enable = $features)]
+        #[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
+        unsafe fn input_panels(
+            dy: *const f32,
+            ldy: usize,
+            depth: usize,
+            b: *const f32,
+            dx: *mut f32,
+            starts: &[usize],
+            offsets: &[usize],
+            rows: usize,
+        ) {
+            assert!((1..=MR).contains(&rows) && starts.len() >= rows);
+            // SAFETY: as `input_tile`, for each panel: the panel depth rows of NR from
+            // b + jp·depth·NR, its targets NR values at dx + starts[i] + offsets[jp].
+            unsafe {
+                let mut a = [dy; MR];
+                for i in 0..MR {
+                    a[i] = dy.add(i.min(rows - 1) * ldy);
+                }
+                let mut bp = b;
+                for &offset in offsets {
+                    let mut acc = [[zero(); NV]; MR];
+                    for o in 0..depth {
+                        let mut bv = [zero(); NV];
+                        for v in 0..NV {
+                            bv[v] = load_full(bp.add(v * L));
+                        }
+                        for i in 0..MR {
+                            let ai = splat(a[i].add(o));
+                            for v in 0..NV {
+                                acc[i][v] = fma(ai, bv[v], acc[i][v]);
+                            }
+                        }
+                        bp = bp.add(NR);
+                    }
+                    for i in 0..rows {
+                        let row = dx.add(starts[i] + offset);
+                        for v in 0..NV {
+                            let p = row.add(v * L);
+                            store(p, add(load_full(p), acc[i][v]), L);
+                        }
                     }
                 }
             }
