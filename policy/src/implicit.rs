@@ -192,12 +192,14 @@ trait Isa {
         cols: usize,
     );
 
-    /// [`Self::input_tile`] for every panel of NR taps at once, each panel `jp` (packed
-    /// at `b + jp·depth·NR`) added into the NR values at `dx + starts[i] + offsets[jp]` for
-    /// rows i < `rows`.
+    /// For each panel jp of `offsets` (packed [depth][NR] at `b + jp·depth·NR`) and each row
+    /// i < `rows`: the NR values at `dx + starts[i] + offsets[jp]` += Σ_o dy[i·ldy + o] ·
+    /// b[o]. Rows past `rows` repeat the last and are not stored.
     ///
     /// # Safety
-    /// As [`Self::input_tile`], for every panel's targets.
+    /// The CPU has the instructions; `depth` values readable at `dy + i·ldy` for i < rows;
+    /// `b` holds depth rows of NR per panel; NR values readable and writable at every
+    /// target.
     #[allow(clippy::too_many_arguments)]
     unsafe fn input_panels(
         dy: *const f32,
@@ -208,24 +210,6 @@ trait Isa {
         starts: &[usize],
         offsets: &[usize],
         rows: usize,
-    );
-
-    /// For each row i < `rows`: `cols` values at `dx[i]` += Σ_o dy[i·ldy + o] · b[o] (`b`
-    /// packed [depth][NR]). Rows past `rows` repeat the last and are not stored.
-    ///
-    /// # Safety
-    /// The CPU has the instructions; `depth` values readable at `dy + i·ldy` for i < rows;
-    /// `b` holds depth rows of NR; `dx` holds MR pointers, the first `rows` valid for `cols`
-    /// values.
-    #[allow(clippy::too_many_arguments)]
-    unsafe fn input_tile(
-        dy: *const f32,
-        ldy: usize,
-        depth: usize,
-        b: *const f32,
-        dx: &[*mut f32],
-        rows: usize,
-        cols: usize,
     );
 }
 
@@ -570,9 +554,10 @@ mod driver {
             let base = dx.as_mut_ptr();
             let mut windows = Windows::at(l, 0);
             let mut starts = vec![0usize; mr];
+            // Panels that straddle a window's runs go through a tile of MR rows of NR.
             let mut tile = vec![0.0f32; mr * nr];
             let tile_base = tile.as_mut_ptr();
-            let mut to: Vec<*mut f32> = vec![base; mr];
+            let tile_rows: Vec<usize> = (0..mr).map(|i| i * nr).collect();
             for t0 in (0..pixels).step_by(mr) {
                 let rows = mr.min(pixels - t0);
                 for s in starts.iter_mut().take(rows) {
@@ -603,16 +588,20 @@ mod driver {
                     let p0 = jp * nr;
                     let cols = nr.min(taps - p0);
                     let b = packed[jp * o * nr..].as_ptr();
-                    for (i, t) in to.iter_mut().enumerate() {
-                        // SAFETY: row i < MR of `tile` (MR rows of NR).
-                        unsafe {
-                            *t = tile_base.add(i * nr);
-                            std::ptr::write_bytes(*t, 0, nr);
-                        }
-                    }
-                    // SAFETY: as above, the targets being the rows of `tile`.
+                    // SAFETY: `tile` holds MR · NR values; then as above, the targets
+                    // being its rows.
                     unsafe {
-                        I::input_tile(dy[t0 * o..].as_ptr(), o, o, b, &to, rows, cols);
+                        std::ptr::write_bytes(tile_base, 0, mr * nr);
+                        I::input_panels(
+                            dy[t0 * o..].as_ptr(),
+                            o,
+                            o,
+                            b,
+                            tile_base,
+                            &tile_rows,
+                            &[0],
+                            rows,
+                        );
                     }
                     for (i, &s) in starts.iter().enumerate().take(rows) {
                         for j in 0..cols {
@@ -691,19 +680,6 @@ macro_rules! kernels {
             ) {
                 // SAFETY: the caller's.
                 unsafe { weight_tile(windows, off, dy, ldy, c, ldc, taps, cols) }
-            }
-
-            unsafe fn input_tile(
-                dy: *const f32,
-                ldy: usize,
-                depth: usize,
-                b: *const f32,
-                dx: &[*mut f32],
-                rows: usize,
-                cols: usize,
-            ) {
-                // SAFETY: the caller's.
-                unsafe { input_tile(dy, ldy, depth, b, dx, rows, cols) }
             }
 
             unsafe fn input_panels(
@@ -863,8 +839,9 @@ macro_rules! kernels {
             rows: usize,
         ) {
             assert!((1..=MR).contains(&rows) && starts.len() >= rows);
-            // SAFETY: as `input_tile`, for each panel: the panel depth rows of NR from
-            // b + jp·depth·NR, its targets NR values at dx + starts[i] + offsets[jp].
+            // SAFETY: rows of dy below `rows` (later rows repeat the last) have `depth`
+            // values; each panel depth rows of NR from b + jp·depth·NR; its targets NR
+            // values at dx + starts[i] + offsets[jp] (the caller's).
             unsafe {
                 let mut a = [dy; MR];
                 for i in 0..MR {
@@ -892,55 +869,6 @@ macro_rules! kernels {
                             let p = row.add(v * L);
                             store(p, add(load_full(p), acc[i][v]), L);
                         }
-                    }
-                }
-            }
-        }
-
-        /// See [`super::Isa::input_tile`].
-        ///
-        /// # Safety
-        /// As there.
-        #[target_feature(enable = $features)]
-        #[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
-        unsafe fn input_tile(
-            dy: *const f32,
-            ldy: usize,
-            depth: usize,
-            b: *const f32,
-            dx: &[*mut f32],
-            rows: usize,
-            cols: usize,
-        ) {
-            let dx: &[*mut f32; MR] = dx.try_into().expect("MR targets");
-            assert!((1..=MR).contains(&rows) && cols <= NR);
-            // SAFETY: rows of dy below `rows` (later rows repeat the last) have `depth`
-            // values; the panel depth rows of NR; the first `rows` targets `cols` values
-            // each, read and written (masked as in `forward_tile`).
-            unsafe {
-                let mut a = [dy; MR];
-                for i in 0..MR {
-                    a[i] = dy.add(i.min(rows - 1) * ldy);
-                }
-                let mut acc = [[zero(); NV]; MR];
-                let mut bp = b;
-                for o in 0..depth {
-                    let mut bv = [zero(); NV];
-                    for v in 0..NV {
-                        bv[v] = load_full(bp.add(v * L));
-                    }
-                    for i in 0..MR {
-                        let ai = splat(a[i].add(o));
-                        for v in 0..NV {
-                            acc[i][v] = fma(ai, bv[v], acc[i][v]);
-                        }
-                    }
-                    bp = bp.add(NR);
-                }
-                for i in 0..rows {
-                    for v in 0..NV {
-                        let (p, n) = (dx[i].wrapping_add(v * L), cols.saturating_sub(v * L));
-                        store(p, add(load(p, n), acc[i][v]), n);
                     }
                 }
             }
